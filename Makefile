@@ -1,0 +1,39 @@
+# Two commands do all the set-up on a fresh Debian machine: `make demo` and `make test`.
+# Each creates .venv once, installs the package with its test extra once (re-installed only
+# when pyproject.toml changes) and installs Debian's libosmesa6 when it is missing.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+STAMP := $(VENV)/.installed
+OUT ?= demo-out
+PYTEST_ARGS ?=
+
+.PHONY: demo test bench clean osmesa
+
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --upgrade pip
+
+$(STAMP): pyproject.toml | $(VENV)/bin/python
+	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+osmesa:
+	@if ! ldconfig -p | grep -q libOSMesa; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libosmesa6) >/dev/null; \
+	  else \
+	    echo "libOSMesa is missing; run: sudo apt-get install -y libosmesa6" >&2; exit 1; \
+	  fi; \
+	fi
+
+demo: $(STAMP) osmesa
+	$(VENV)/bin/mhvcsp demo --out $(OUT)
+
+test: $(STAMP) osmesa
+	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
+
+bench: $(STAMP) osmesa
+	$(VENV)/bin/mhvcsp bench
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache

@@ -1,0 +1,67 @@
+"""Safe output: every writer builds its results in a temporary folder and renames it into place.
+
+An interrupted run (Ctrl-C, a crash, a killed process) therefore never leaves a half-written
+result behind: the output folder is either as it was, or complete.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+from .errors import OutputError
+
+__all__ = ["atomic_output_dir", "check_output_dir", "write_json"]
+
+
+def check_output_dir(out: str | os.PathLike) -> Path:
+    """Validate an output folder path before any work starts; return it absolute."""
+    out = Path(out).expanduser().absolute()
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output folder {out} is a file; give a folder path with --out")
+    parent = out if out.exists() else out.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"output folder {out} is not writable; choose another --out")
+    return out
+
+
+@contextlib.contextmanager
+def atomic_output_dir(out: str | os.PathLike, *, keep: tuple[str, ...] = ()) -> Iterator[Path]:
+    """Yield a fresh temporary folder beside `out`; on success it replaces `out`.
+
+    Entries of an existing `out` named in `keep` (e.g. a cache folder, renders) are moved into
+    the new folder before the swap unless the new folder already has them. On any exception
+    (KeyboardInterrupt included) the temporary folder is removed and `out` is left untouched.
+    """
+    out = check_output_dir(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        yield tmp
+        if out.exists():
+            for name in keep:
+                src, dst = out / name, tmp / name
+                if src.exists() and not dst.exists():
+                    shutil.move(str(src), str(dst))
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_json(path: str | os.PathLike, data, *, indent: int = 2) -> None:
+    """Write JSON deterministically (sorted keys are not used: order is the writer's)."""
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=indent, allow_nan=False)
+        fh.write("\n")

@@ -1,0 +1,262 @@
+"""Augmented Motion History Volumes (METHOD.md section 2, paper eq. 1-2).
+
+An `MHV` describes one actor, or one part of it, over one normalised segment of ``tau``
+frames, on the world-aligned voxel grid of `mhvcsp.voxel`: voxel ``(i, j, k)`` covers
+``[i p, (i + 1) p) x [j p, (j + 1) p) x [k p, (k + 1) p)`` in metres (z up) and its centre is
+``(index + 0.5) * p``. Because the grid is anchored at the world origin, MHVs of A and of B at
+the same pitch can be compared voxel for voxel.
+
+Storage is sparse: only the voxels occupied at least once (the set ``V``) are kept, sorted
+lexicographically by ``(i, j, k)``. Per voxel it keeps ``t_start``, ``t_end`` (frames counted
+from the segment start, ``T_start = 0``, ``T_end = tau - 1``) and the per-frame occupancy
+``V'_t`` as a bit mask (bit ``t % 64`` of word ``t // 64``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["MHV", "pack_frames", "frame_mask_words"]
+
+
+def frame_mask_words(tau: int) -> int:
+    """Number of 64-bit words needed for `tau` frame bits."""
+    return max(1, (int(tau) + 63) // 64)
+
+
+def pack_frames(frame_indices: np.ndarray, tau: int) -> np.ndarray:
+    """Bit masks ``(n, w) uint64`` from a boolean occupancy matrix ``(n, tau)``."""
+    occ = np.asarray(frame_indices, dtype=bool)
+    n = occ.shape[0]
+    w = frame_mask_words(tau)
+    padded = np.zeros((n, w * 64), dtype=bool)
+    padded[:, : occ.shape[1]] = occ
+    # little-endian bit order inside each byte, bytes little-endian inside each word
+    packed = np.packbits(padded.reshape(n, w, 64), axis=2, bitorder="little")
+    return packed.view("<u8").reshape(n, w).astype(np.uint64, copy=False)
+
+
+def _unpack_frames(bits: np.ndarray, tau: int) -> np.ndarray:
+    """Boolean occupancy ``(n, tau)`` from bit masks ``(n, w) uint64``."""
+    bits = np.ascontiguousarray(bits, dtype="<u8")
+    n, w = bits.shape
+    as_bytes = bits.view(np.uint8).reshape(n, w, 8)
+    occ = np.unpackbits(as_bytes, axis=2, bitorder="little").reshape(n, w * 64)
+    return occ[:, :tau].astype(bool)
+
+
+@dataclass(frozen=True, eq=False)
+class MHV:
+    """The augmented MHV of one actor or part over one normalised segment.
+
+    Attributes
+    ----------
+    pitch : float
+        Voxel edge length, metres.
+    tau : int
+        Number of frames of the (normalised) segment; ``T_end = tau - 1``.
+    ijk : (n, 3) int32
+        Indices of the voxels of ``V`` (occupied at least once), lexicographically sorted,
+        unique.
+    t_start, t_end : (n,) int32
+        First and last frame (0-based within the segment) at which each voxel is occupied.
+    frames : (n, w) uint64
+        Per-frame occupancy ``V'_t``: bit ``t % 64`` of word ``t // 64`` is set when the voxel
+        is occupied at frame ``t``.
+    facing : (2,) float
+        Mean facing over the segment in the ground plane, unit length (METHOD.md section 0).
+    name : str
+        What it describes (``"A/sword"``), for messages.
+    """
+
+    pitch: float
+    tau: int
+    ijk: np.ndarray
+    t_start: np.ndarray
+    t_end: np.ndarray
+    frames: np.ndarray
+    facing: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0]))
+    name: str = ""
+
+    # -- construction -------------------------------------------------------------------
+    @classmethod
+    def from_frames(
+        cls,
+        frame_voxels: Sequence[np.ndarray],
+        *,
+        pitch: float,
+        facing: np.ndarray | Sequence[float] = (1.0, 0.0),
+        name: str = "",
+    ) -> "MHV":
+        """Build from the occupied voxel indices of every frame.
+
+        Parameters
+        ----------
+        frame_voxels : sequence of (m_t, 3) int arrays
+            For each frame ``t = 0..tau-1`` of the segment, the indices of the voxels inside
+            the mesh at that frame (duplicates allowed).
+        pitch : float
+            Voxel edge length, metres.
+        facing : (2,) float
+            Mean facing over the segment (normalised here).
+        """
+        tau = len(frame_voxels)
+        if tau == 0:
+            raise ValueError(f"MHV {name!r}: a segment needs at least one frame")
+        arrays = [np.asarray(v, dtype=np.int64).reshape(-1, 3) for v in frame_voxels]
+        counts = np.array([len(a) for a in arrays])
+        allv = np.concatenate(arrays) if counts.sum() else np.zeros((0, 3), np.int64)
+        tt = np.repeat(np.arange(tau), counts)
+        if len(allv):
+            ijk, inverse = np.unique(allv, axis=0, return_inverse=True)
+            inverse = inverse.reshape(-1)
+        else:
+            ijk, inverse = np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
+        occ = np.zeros((len(ijk), tau), dtype=bool)
+        occ[inverse, tt] = True
+        return cls.from_occupancy(ijk, occ, pitch=pitch, facing=facing, name=name)
+
+    @classmethod
+    def from_occupancy(
+        cls,
+        ijk: np.ndarray,
+        occupancy: np.ndarray,
+        *,
+        pitch: float,
+        facing: np.ndarray | Sequence[float] = (1.0, 0.0),
+        name: str = "",
+    ) -> "MHV":
+        """Build from unique voxel indices ``(n, 3)`` and a boolean matrix ``(n, tau)``.
+
+        Rows never occupied are dropped; rows are sorted lexicographically.
+        """
+        ijk = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+        occ = np.asarray(occupancy, dtype=bool)
+        if occ.ndim != 2 or occ.shape[0] != len(ijk):
+            raise ValueError("occupancy must be (n, tau) with one row per voxel")
+        tau = occ.shape[1]
+        keep = occ.any(axis=1)
+        ijk, occ = ijk[keep], occ[keep]
+        order = np.lexsort((ijk[:, 2], ijk[:, 1], ijk[:, 0]))
+        ijk, occ = ijk[order], occ[order]
+        t_start = np.argmax(occ, axis=1).astype(np.int32)
+        t_end = (tau - 1 - np.argmax(occ[:, ::-1], axis=1)).astype(np.int32)
+        f = np.asarray(facing, dtype=float).reshape(-1)[:2]
+        norm = float(np.hypot(*f))
+        f = f / norm if norm > 0 else np.array([1.0, 0.0])
+        return cls(
+            pitch=float(pitch),
+            tau=int(tau),
+            ijk=np.ascontiguousarray(ijk, dtype=np.int32),
+            t_start=t_start,
+            t_end=t_end,
+            frames=pack_frames(occ, tau),
+            facing=f,
+            name=name,
+        )
+
+    # -- derived data (cached) ------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(len(self.ijk))
+
+    @property
+    def T_end(self) -> int:
+        """Index of the last frame of the segment, ``tau - 1``."""
+        return self.tau - 1
+
+    @cached_property
+    def centers(self) -> np.ndarray:
+        """(n, 3) float, metres: voxel centres."""
+        return (self.ijk.astype(np.float64) + 0.5) * self.pitch
+
+    @cached_property
+    def root(self) -> np.ndarray:
+        """(3,) float, metres: the MHV's root ``C``, the centroid of ``V``."""
+        if len(self) == 0:
+            return np.full(3, np.nan)
+        return self.centers.mean(axis=0)
+
+    @cached_property
+    def occupancy(self) -> np.ndarray:
+        """(n, tau) bool: ``occupancy[v, t]`` is ``D(x_v, t)``."""
+        return _unpack_frames(self.frames, self.tau)
+
+    @cached_property
+    def non_interval(self) -> int:
+        """Count of voxels whose occupancy is not one single interval of frames.
+
+        The paper asks key-segment motion to be one-directional; such voxels break that and
+        are reported as a warning.
+        """
+        occupied_frames = self.occupancy.sum(axis=1)
+        return int(np.count_nonzero(occupied_frames != (self.t_end - self.t_start + 1)))
+
+    @cached_property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) int: inclusive min and max voxel index of ``V``."""
+        if len(self) == 0:
+            return np.zeros((2, 3), dtype=np.int64)
+        return np.stack([self.ijk.min(axis=0), self.ijk.max(axis=0)]).astype(np.int64)
+
+    def at_frame(self, t: int) -> np.ndarray:
+        """(m, 3) int32: indices of the voxels occupied at frame `t` (``V'_t``)."""
+        if not 0 <= t < self.tau:
+            raise IndexError(f"frame {t} outside 0..{self.tau - 1} of MHV {self.name!r}")
+        word, bit = divmod(int(t), 64)
+        mask = (self.frames[:, word] >> np.uint64(bit)) & np.uint64(1)
+        return self.ijk[mask.astype(bool)]
+
+    def classic(self, t: int | None = None) -> np.ndarray:
+        """(n,) int: the classic MHV of Weinland et al. (paper eq. 1) at frame `t`.
+
+        ``v_t(x) = tau`` where ``D(x, t) = 1``, else ``max(0, v_{t-1}(x) - 1)``; `t` defaults to
+        ``T_end``, where it equals ``t_end + 1``.
+        """
+        t = self.T_end if t is None else int(t)
+        occ = self.occupancy[:, : t + 1]
+        if occ.shape[1] == 0:
+            return np.zeros(len(self), dtype=np.int64)
+        last = np.where(occ.any(axis=1), t - np.argmax(occ[:, ::-1], axis=1), -10**9)
+        return np.maximum(0, self.tau - (t - last)).astype(np.int64)
+
+    def union(self, other: "MHV", *, name: str | None = None) -> "MHV":
+        """The MHV of the union of two volumes (e.g. the parts of one actor).
+
+        Both must share pitch and ``tau``; the facing is kept from `self`.
+        """
+        if other.pitch != self.pitch or other.tau != self.tau:
+            raise ValueError(
+                f"cannot unite MHVs {self.name!r} and {other.name!r}: pitch or frame count differ"
+            )
+        ijk = np.concatenate([self.ijk, other.ijk]).astype(np.int64)
+        occ = np.concatenate([self.occupancy, other.occupancy])
+        uniq, inverse = np.unique(ijk, axis=0, return_inverse=True)
+        merged = np.zeros((len(uniq), self.tau), dtype=bool)
+        np.logical_or.at(merged, inverse.reshape(-1), occ)
+        return MHV.from_occupancy(
+            uniq, merged, pitch=self.pitch, facing=self.facing,
+            name=self.name if name is None else name,
+        )
+
+    def dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Dense views for display: ``(origin (3,) int, t_start, t_end)``.
+
+        The arrays have the shape of the bounding box; voxels outside ``V`` hold -1.
+        """
+        lo, hi = self.bounds
+        shape = tuple((hi - lo + 1).tolist())
+        ts = np.full(shape, -1, dtype=np.int32)
+        te = np.full(shape, -1, dtype=np.int32)
+        local = (self.ijk - lo).T
+        ts[tuple(local)] = self.t_start
+        te[tuple(local)] = self.t_end
+        return lo, ts, te
+
+    def __repr__(self) -> str:
+        return (
+            f"MHV(name={self.name!r}, voxels={len(self)}, tau={self.tau}, "
+            f"pitch={self.pitch:g} m)"
+        )

@@ -1,0 +1,1 @@
+"""Headless rendering (pyrender on OSMesa), image I/O and comparison (OpenImageIO)."""
