@@ -1,0 +1,172 @@
+"""The command line: a thin layer of argparse subcommands over the Python API.
+
+Each subcommand parses its options, calls one API function and turns a `MhvcspError` into one
+sentence on stderr and a non-zero exit. This is the only engine module that reaches the
+`render` package, and only lazily inside the commands that render.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Callable, Sequence
+
+from .errors import MhvcspError
+
+__all__ = ["main", "build_parser"]
+
+
+class NotBuiltYet(MhvcspError, NotImplementedError):
+    """A stage of the pipeline that this version does not have yet."""
+
+    exit_code = 4
+
+
+def _not_built(what: str) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        raise NotBuiltYet(f"'mhvcsp {what}' is not built yet in this version")
+
+    return run
+
+
+# ---------------------------------------------------------------------------------------
+# subcommands: each `_cmd_X(args) -> int` calls the API and returns the exit status
+# ---------------------------------------------------------------------------------------
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from .synth import write_synthetic
+
+    path = write_synthetic(args.out, size=args.size, seed=args.seed, progress=not args.quiet)
+    print(f"synthetic capture written to {path} (edit script: {path / 'edit.toml'})")
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from .script import load_script
+
+    script = load_script(args.script)
+    print(f"{args.script}: valid edit script with {len(script.keys)} key segment(s)")
+    return 0
+
+
+_cmd_mhv = _not_built("mhv")
+_cmd_search = _not_built("search")
+_cmd_edit = _not_built("edit")
+_cmd_render = _not_built("render")
+_cmd_compare = _not_built("compare")
+_cmd_demo = _not_built("demo")
+_cmd_bench = _not_built("bench")
+
+
+# ---------------------------------------------------------------------------------------
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        if w <= 0 or h <= 0:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size {text!r} is not WIDTHxHEIGHT, e.g. 640x480")
+    return w, h
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mhvcsp",
+        description="Spatiotemporal editing of separately captured 3D videos into one "
+        "multi-party interaction scene (Shi, Nobuhara, Matsuyama 2013).",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("demo", help="build the bundled synthetic capture, edit it, render, report")
+    p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
+    p.set_defaults(run=lambda a: _cmd_demo(a))
+
+    p = sub.add_parser("synth", help="write a synthetic separately-captured two-actor data set")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--size", choices=["demo", "paper"], default="demo")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(run=lambda a: _cmd_synth(a))
+
+    p = sub.add_parser("validate", help="check an edit script and its inputs without editing")
+    p.add_argument("script", help="edit script (TOML)")
+    p.set_defaults(run=lambda a: _cmd_validate(a))
+
+    p = sub.add_parser("mhv", help="write the MHVs and labelled surfaces of one key segment")
+    p.add_argument("script", help="edit script (TOML)")
+    p.add_argument("--key", required=True, help="name of the key segment")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(run=lambda a: _cmd_mhv(a))
+
+    p = sub.add_parser("search", help="the placement search of the key segments only")
+    p.add_argument("script", help="edit script (TOML)")
+    p.add_argument("--key", action="append", help="only this key segment (repeatable)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
+    p.set_defaults(run=lambda a: _cmd_search(a))
+
+    p = sub.add_parser("edit", help="one scripted editing run (METHOD.md sections 1-8)")
+    p.add_argument("script", help="edit script (TOML)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
+    p.add_argument("--anchor", choices=["A", "B"], default="A", help="the actor that stays put")
+    p.add_argument("--meshes", action="store_true", help="also write edited meshes (PLY)")
+    p.add_argument("--usd", action="store_true", help="also write a USD stage (extra 'usd')")
+    p.set_defaults(run=lambda a: _cmd_edit(a))
+
+    p = sub.add_parser("render", help="headless renders of a finished run")
+    p.add_argument("dir", help="folder of a finished 'mhvcsp edit' run")
+    p.add_argument("--views", default="orbit,first-person,figures",
+                   help="comma-separated: orbit, first-person, figures, sheet, video")
+    p.add_argument("--size", type=_size, default=(640, 480), help="WIDTHxHEIGHT")
+    p.add_argument("--frames", default=None, help="timeline frames a:b (end exclusive)")
+    p.set_defaults(run=lambda a: _cmd_render(a))
+
+    p = sub.add_parser("compare", help="compare two images with the three-threshold rule")
+    p.add_argument("actual")
+    p.add_argument("reference")
+    p.add_argument("--fail", type=float, default=None, help="per-pixel failure threshold")
+    p.add_argument("--failpercent", type=float, default=None, help="allowed failing pixels, %%")
+    p.add_argument("--hardfail", type=float, default=None, help="hard maximum difference")
+    p.set_defaults(run=lambda a: _cmd_compare(a))
+
+    p = sub.add_parser("bench", help="the performance benchmark on the paper's workload")
+    p.add_argument("--size", choices=["demo", "paper"], default="paper")
+    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    p.add_argument("--out", default="bench-out", help="working folder (data is reused)")
+    p.set_defaults(run=lambda a: _cmd_bench(a))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except MhvcspError as exc:
+        if args.debug:
+            raise
+        print(f"mhvcsp {args.command}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"mhvcsp {args.command}: interrupted; no partial output was kept", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: still one sentence, the traceback only with --debug
+        if args.debug or os.environ.get("MHVCSP_DEBUG"):
+            raise
+        print(
+            f"mhvcsp {args.command}: internal error {type(exc).__name__}: {exc} "
+            "(rerun with --debug for the traceback and report it)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
