@@ -19,7 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["MHV", "pack_frames", "frame_mask_words"]
+__all__ = ["MHV", "ActorVolumes", "pack_frames", "frame_mask_words"]
 
 
 def frame_mask_words(tau: int) -> int:
@@ -260,3 +260,67 @@ class MHV:
             f"MHV(name={self.name!r}, voxels={len(self)}, tau={self.tau}, "
             f"pitch={self.pitch:g} m)"
         )
+
+
+@dataclass(frozen=True, eq=False)
+class ActorVolumes:
+    """Everything the constraints need of one actor over one normalised key segment.
+
+    Attributes
+    ----------
+    name : str
+        ``"A"`` or ``"B"``.
+    parts : dict[str, MHV]
+        The MHV of every named part (same pitch and ``tau``), ``"body"`` first.
+    eye : (tau, 3) float, metres
+        Eye position (midpoint of the eyes) per normalised frame.
+    gaze : (tau, 3) float
+        Unit gaze direction per normalised frame.
+    """
+
+    name: str
+    parts: dict
+    eye: np.ndarray
+    gaze: np.ndarray
+
+    @cached_property
+    def whole(self) -> MHV:
+        """The MHV of the whole actor, the union of its parts; its facing is the mean facing."""
+        mhvs = list(self.parts.values())
+        out = mhvs[0]
+        for other in mhvs[1:]:
+            out = out.union(other)
+        flat = np.asarray(self.gaze, dtype=float)[:, :2]
+        norms = np.linalg.norm(flat, axis=1, keepdims=True)
+        mean = (flat / np.where(norms > 0, norms, 1.0)).mean(axis=0)
+        return MHV(
+            pitch=out.pitch, tau=out.tau, ijk=out.ijk, t_start=out.t_start, t_end=out.t_end,
+            frames=out.frames,
+            facing=mean / np.hypot(*mean) if np.hypot(*mean) > 0 else np.array([1.0, 0.0]),
+            name=self.name,
+        )
+
+    @property
+    def root(self) -> np.ndarray:
+        """(3,) float, metres: root ``C`` of the whole actor's MHV."""
+        return self.whole.root
+
+    @property
+    def facing(self) -> np.ndarray:
+        """(2,) float: mean facing of the actor over the segment."""
+        return self.whole.facing
+
+    @property
+    def tau(self) -> int:
+        return next(iter(self.parts.values())).tau
+
+    def part(self, name: str | None) -> MHV:
+        """The MHV of part `name`, or of the whole actor for ``None`` or ``"*"``."""
+        if name is None or name == "*":
+            return self.whole
+        try:
+            return self.parts[name]
+        except KeyError:
+            raise KeyError(
+                f"actor {self.name} has no part {name!r}; it has {sorted(self.parts)}"
+            ) from None
