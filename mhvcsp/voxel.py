@@ -1,0 +1,532 @@
+"""Solid voxelisation of triangle meshes on the world-anchored grid (docs/internals.md).
+
+Voxel ``(i, j, k)`` covers ``[i p, (i + 1) p) x [j p, (j + 1) p) x [k p, (k + 1) p)`` (metres)
+and is *occupied* when its centre ``(index + 0.5) * p`` is inside the solid.
+
+The fast path is an exact scan conversion (a numba kernel): every triangle is rasterised onto
+the voxel columns whose centre line (parallel to z) it crosses, ties on shared edges and
+vertices broken by simulation of simplicity so that a closed surface is crossed exactly once per
+sheet. Crossings are sorted per column and the column is filled between them by the non-zero
+winding rule, which unites overlapping components and self-intersections and is indifferent to
+a globally flipped orientation. Exact duplicate faces are counted once.
+
+3D video is not watertight. A column is *suspect* when its crossings are odd in number (a hole
+on its line), when its winding does not return to zero, or when a crossing has no orientation
+(a face duplicated with both orientations). Only then the mesh is scan-converted along x and
+along y as well, and every voxel of a suspect column is decided by a vote of six half-lines
+(``+-x, +-y, +-z``): a closed line gives two votes from its winding (or parity, when its
+orientation is inconsistent), a leaky line one vote per half-line from the parity of the
+crossings on that side. Ties count as inside: holes remove crossings, they do not add them.
+
+No ray casting is done here; every ray query of the project goes through Embree
+(`mhvcsp.rays`). Scan conversion is exact where a ray caster would need epsilons.
+"""
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from typing import Sequence
+
+import numpy as np
+import trimesh
+from numba import njit
+
+from .errors import MeshError
+
+__all__ = [
+    "voxelize",
+    "voxelize_arrays",
+    "voxelize_many",
+    "column_crossings",
+    "voxel_centers",
+    "voxel_keys",
+    "METHODS",
+]
+
+METHODS = ("auto", "vote")
+
+# Crossings of one line closer than this (in voxel units) are compared for being duplicates.
+_DUP_TOL = 1e-7
+
+
+# ---------------------------------------------------------------------------------------
+# numba kernels
+# ---------------------------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _canon_edge_sign(q0u, q0v, q1u, q1v, pu, pv):
+    """Sign of orient2d(q0, q1, p) with p perturbed by (eps, eps^2); q0 < q1 lexicographically."""
+    e = (q1u - q0u) * (pv - q0v) - (q1v - q0v) * (pu - q0u)
+    if e > 0.0:
+        return 1
+    if e < 0.0:
+        return -1
+    d = q0v - q1v
+    if d > 0.0:
+        return 1
+    if d < 0.0:
+        return -1
+    d = q1u - q0u
+    if d > 0.0:
+        return 1
+    if d < 0.0:
+        return -1
+    return 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _edge_sign(au, av, bu, bv, pu, pv):
+    """Orientation of p against the directed edge a->b, evaluated canonically (bitwise the
+    same for the two triangles that share the edge, with opposite sign)."""
+    if au < bu or (au == bu and av < bv):
+        return _canon_edge_sign(au, av, bu, bv, pu, pv)
+    return -_canon_edge_sign(bu, bv, au, av, pu, pv)
+
+
+@njit(cache=True, nogil=True)
+def _raster(G, faces, au, av, aw, i0, j0, nI, nJ, counts, offsets, Wout, Sout, Fout, fill):
+    """Rasterise every triangle onto the integer lattice of lines along axis `aw`.
+
+    G is (nv, 3) vertex coordinates in voxel units (centres at integers). With ``fill`` false
+    only ``counts[line]`` is incremented; with ``fill`` true each crossing's position along the
+    line, sign (+1 entering an outward surface) and face index are written at
+    ``offsets[line] + counts[line]``.
+    """
+    nf = faces.shape[0]
+    for f in range(nf):
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        Au = G[a, au]
+        Av = G[a, av]
+        Aw = G[a, aw]
+        Bu = G[b, au]
+        Bv = G[b, av]
+        Bw = G[b, aw]
+        Cu = G[c, au]
+        Cv = G[c, av]
+        Cw = G[c, aw]
+        d1u = Bu - Au
+        d1v = Bv - Av
+        d1w = Bw - Aw
+        d2u = Cu - Au
+        d2v = Cv - Av
+        d2w = Cw - Aw
+        nw = d1u * d2v - d1v * d2u
+        if nw == 0.0:
+            continue
+        orient = 1 if nw > 0.0 else -1
+        nu = d1v * d2w - d1w * d2v
+        nv = d1w * d2u - d1u * d2w
+        umin = int(np.ceil(min(Au, Bu, Cu)))
+        umax = int(np.floor(max(Au, Bu, Cu)))
+        vmin = int(np.ceil(min(Av, Bv, Cv)))
+        vmax = int(np.floor(max(Av, Bv, Cv)))
+        for i in range(umin, umax + 1):
+            pu = float(i)
+            for j in range(vmin, vmax + 1):
+                pv = float(j)
+                if _edge_sign(Au, Av, Bu, Bv, pu, pv) != orient:
+                    continue
+                if _edge_sign(Bu, Bv, Cu, Cv, pu, pv) != orient:
+                    continue
+                if _edge_sign(Cu, Cv, Au, Av, pu, pv) != orient:
+                    continue
+                line = (i - i0) * nJ + (j - j0)
+                if fill:
+                    slot = offsets[line] + counts[line]
+                    Wout[slot] = Aw - (nu * (pu - Au) + nv * (pv - Av)) / nw
+                    Sout[slot] = -orient
+                    Fout[slot] = f
+                counts[line] += 1
+
+
+@njit(cache=True, nogil=True)
+def _same_triangle(G, faces, f1, f2):
+    for x in range(3):
+        a = faces[f1, x]
+        found = False
+        for y in range(3):
+            b = faces[f2, y]
+            if G[a, 0] == G[b, 0] and G[a, 1] == G[b, 1] and G[a, 2] == G[b, 2]:
+                found = True
+                break
+        if not found:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _finish_lines(G, faces, offsets, counts, W, S, F, tol):
+    """Sort every line's crossings, merge exact duplicate faces, classify the line.
+
+    Returns ``lens`` (crossings kept per line) and ``status`` per line: 0 closed and
+    consistently oriented (winding returns to zero), 1 even but orientation inconsistent,
+    2 odd (leaky).
+    """
+    nl = counts.shape[0]
+    lens = np.zeros(nl, np.int64)
+    status = np.zeros(nl, np.int8)
+    for line in range(nl):
+        st = offsets[line]
+        n = counts[line]
+        # insertion sort by position (lines hold a handful of crossings)
+        for q in range(st + 1, st + n):
+            w = W[q]
+            s = S[q]
+            fq = F[q]
+            r = q - 1
+            while r >= st and W[r] > w:
+                W[r + 1] = W[r]
+                S[r + 1] = S[r]
+                F[r + 1] = F[r]
+                r -= 1
+            W[r + 1] = w
+            S[r + 1] = s
+            F[r + 1] = fq
+        kept = 0
+        for q in range(st, st + n):
+            dup = False
+            r = st + kept - 1
+            while r >= st and W[q] - W[r] <= tol:
+                if _same_triangle(G, faces, F[q], F[r]):
+                    if S[r] != S[q]:
+                        S[r] = 0
+                    dup = True
+                    break
+                r -= 1
+            if not dup:
+                W[st + kept] = W[q]
+                S[st + kept] = S[q]
+                F[st + kept] = F[q]
+                kept += 1
+        lens[line] = kept
+        if kept % 2 == 1:
+            status[line] = 2
+        else:
+            wind = 0
+            ok = True
+            for q in range(st, st + kept):
+                if S[q] == 0:
+                    ok = False
+                wind += S[q]
+            if not ok or wind != 0:
+                status[line] = 1
+    return lens, status
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _line_votes(i0, j0, nI, nJ, offsets, lens, W, S, status, u, v, t):
+    """Inside votes (0, 1 or 2) of the two half-lines through lattice point t of line (u, v)."""
+    li = u - i0
+    lj = v - j0
+    if li < 0 or li >= nI or lj < 0 or lj >= nJ:
+        return 0
+    line = li * nJ + lj
+    st = offsets[line]
+    n = lens[line]
+    below = 0
+    wind = 0
+    for q in range(st, st + n):
+        if W[q] <= t:
+            below += 1
+            wind += S[q]
+        else:
+            break
+    s = status[line]
+    if s == 0:
+        return 2 if wind != 0 else 0
+    if s == 1:
+        return 2 if below % 2 == 1 else 0
+    return (below % 2) + ((n - below) % 2)
+
+
+@njit(cache=True, nogil=True)
+def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
+              xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst,
+              yi0, yj0, ynI, ynJ, yoff, ylen, yW, yS, yst,
+              k_lo, k_hi, vote_all, with_xy):
+    """Occupied voxels, lexicographically sorted: good columns by winding, the rest by vote."""
+    nl = nI * nJ
+    nk = max(0, k_hi - k_lo + 1)
+    per_line = np.zeros(nl, np.int64)
+    nsus = 0
+    for line in range(nl):
+        if vote_all or zst[line] != 0:
+            nsus += 1
+    votes = np.zeros((nsus, nk), np.bool_)
+    sid = 0
+    for line in range(nl):
+        st = zoff[line]
+        n = zlen[line]
+        if not (vote_all or zst[line] != 0):
+            wind = 0
+            cnt = 0
+            for q in range(st, st + n - 1):
+                wind += zS[q]
+                if wind != 0:
+                    ka = int(np.ceil(zW[q]))
+                    kb = int(np.ceil(zW[q + 1]))
+                    if kb > ka:
+                        cnt += kb - ka
+            per_line[line] = cnt
+            continue
+        li = line // nJ
+        lj = line - li * nJ
+        i = zi0 + li
+        j = zj0 + lj
+        cnt = 0
+        for kk in range(nk):
+            k = k_lo + kk
+            v = _line_votes(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst, i, j, k)
+            if with_xy:
+                v += _line_votes(xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst, j, k, i)
+                v += _line_votes(yi0, yj0, ynI, ynJ, yoff, ylen, yW, yS, yst, k, i, j)
+                inside = v >= 3
+            else:
+                inside = v >= 1
+            if inside:
+                votes[sid, kk] = True
+                cnt += 1
+        per_line[line] = cnt
+        sid += 1
+    total = 0
+    for line in range(nl):
+        total += per_line[line]
+    out = np.empty((total, 3), np.int32)
+    pos = 0
+    sid = 0
+    for line in range(nl):
+        li = line // nJ
+        lj = line - li * nJ
+        i = zi0 + li
+        j = zj0 + lj
+        if not (vote_all or zst[line] != 0):
+            st = zoff[line]
+            n = zlen[line]
+            wind = 0
+            for q in range(st, st + n - 1):
+                wind += zS[q]
+                if wind != 0:
+                    ka = int(np.ceil(zW[q]))
+                    kb = int(np.ceil(zW[q + 1]))
+                    for k in range(ka, kb):
+                        out[pos, 0] = i
+                        out[pos, 1] = j
+                        out[pos, 2] = k
+                        pos += 1
+            continue
+        for kk in range(nk):
+            if votes[sid, kk]:
+                out[pos, 0] = i
+                out[pos, 1] = j
+                out[pos, 2] = k_lo + kk
+                pos += 1
+        sid += 1
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Python side
+# ---------------------------------------------------------------------------------------
+
+# (u, v, w) axes of the scans along z, x and y: cyclic, so the cross product keeps its sense.
+_AXES = {"z": (0, 1, 2), "x": (1, 2, 0), "y": (2, 0, 1)}
+
+
+def _scan(G: np.ndarray, faces: np.ndarray, along: str):
+    au, av, aw = _AXES[along]
+    lo = G.min(axis=0)
+    hi = G.max(axis=0)
+    i0, j0 = int(np.ceil(lo[au])), int(np.ceil(lo[av]))
+    nI = max(0, int(np.floor(hi[au])) - i0 + 1)
+    nJ = max(0, int(np.floor(hi[av])) - j0 + 1)
+    counts = np.zeros(nI * nJ, np.int64)
+    dummy_f = np.empty(0, np.float64)
+    dummy_i8 = np.empty(0, np.int8)
+    dummy_i = np.empty(0, np.int64)
+    _raster(G, faces, au, av, aw, i0, j0, nI, nJ, counts, dummy_i, dummy_f, dummy_i8, dummy_i,
+            False)
+    offsets = np.zeros(nI * nJ + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    total = int(offsets[-1])
+    W = np.empty(total, np.float64)
+    S = np.empty(total, np.int8)
+    F = np.empty(total, np.int64)
+    counts[:] = 0
+    _raster(G, faces, au, av, aw, i0, j0, nI, nJ, counts, offsets, W, S, F, True)
+    lens, status = _finish_lines(G, faces, offsets, counts, W, S, F, _DUP_TOL)
+    return i0, j0, nI, nJ, offsets, lens, W, S, status
+
+
+def _empty_scan():
+    e = np.zeros(1, np.int64)
+    return (0, 0, 0, 0, e, np.zeros(0, np.int64), np.zeros(0, np.float64),
+            np.zeros(0, np.int8), np.zeros(0, np.int8))
+
+
+def _grid_vertices(vertices: np.ndarray, pitch: float) -> np.ndarray:
+    return np.ascontiguousarray(vertices, dtype=np.float64) * (1.0 / pitch) - 0.5
+
+
+def _check_pitch(pitch: float) -> float:
+    p = float(pitch)
+    if not np.isfinite(p) or p <= 0.0:
+        raise MeshError(f"voxel pitch must be a positive number of metres, got {pitch!r}; "
+                        "set [grid] voxel in the edit script (e.g. 0.010)")
+    return p
+
+
+def voxelize_arrays(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    pitch: float,
+    *,
+    method: str = "auto",
+    name: str = "mesh",
+) -> np.ndarray:
+    """Solid occupancy of a triangle soup given as arrays.
+
+    Parameters
+    ----------
+    vertices : (nv, 3) float, metres
+    faces : (nf, 3) int
+        Vertex indices of each triangle; orientation may be inconsistent.
+    pitch : float
+        Voxel edge length, metres.
+    method : {"auto", "vote"}
+        ``"auto"``: winding fill of every closed column, six-way vote only in suspect
+        columns. ``"vote"``: six-way vote for every voxel of the bounding box (slower; the
+        robust reference for leaky meshes).
+    name : str
+        What the mesh is (``"A/body frame 12"``), for error messages.
+
+    Returns
+    -------
+    (m, 3) int32
+        Indices of the voxels whose centre lies inside, sorted lexicographically, unique.
+    """
+    p = _check_pitch(pitch)
+    if method not in METHODS:
+        raise ValueError(f"unknown voxelisation method {method!r}; use one of {METHODS}")
+    V = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    Fc = np.ascontiguousarray(np.asarray(faces).reshape(-1, 3), dtype=np.int64)
+    if len(Fc) == 0 or len(V) == 0:
+        return np.zeros((0, 3), np.int32)
+    if not np.isfinite(V).all():
+        raise MeshError(f"{name}: vertices contain NaN or infinity; repair or drop the frame")
+    if Fc.min() < 0 or Fc.max() >= len(V):
+        raise MeshError(f"{name}: face indices outside 0..{len(V) - 1}; the mesh is corrupt")
+    G = _grid_vertices(V, p)
+    z = _scan(G, Fc, "z")
+    zst = z[8]
+    vote_all = method == "vote"
+    suspect = vote_all or bool(zst.any())
+    x = y = _empty_scan()
+    if suspect:
+        x = _scan(G, Fc, "x")
+        y = _scan(G, Fc, "y")
+    k_lo = int(np.ceil(G[:, 2].min()))
+    k_hi = int(np.floor(G[:, 2].max()))
+    return _assemble(*z, *x, *y, k_lo, k_hi, vote_all, suspect)
+
+
+def _as_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(mesh, trimesh.Trimesh):
+        return mesh.vertices.view(np.ndarray), mesh.faces.view(np.ndarray)
+    if isinstance(mesh, (list, tuple)) and all(isinstance(m, trimesh.Trimesh) for m in mesh):
+        vs, fs, base = [], [], 0
+        for m in mesh:
+            vs.append(m.vertices.view(np.ndarray))
+            fs.append(m.faces.view(np.ndarray) + base)
+            base += len(m.vertices)
+        if not vs:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+        return np.concatenate(vs), np.concatenate(fs)
+    raise TypeError(
+        f"voxelize expects a trimesh.Trimesh or a list of them, got {type(mesh).__name__}"
+    )
+
+
+def voxelize(
+    mesh: trimesh.Trimesh | Sequence[trimesh.Trimesh],
+    pitch: float,
+    *,
+    method: str = "auto",
+    name: str = "mesh",
+) -> np.ndarray:
+    """Indices of the voxels whose centre is inside the solid bounded by `mesh`.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, or a list of them
+        Metres, z up. A list is voxelised as the union of its members (the parts of an
+        actor): overlapping volumes count once. Holes, self-intersections, several
+        components, flipped orientation and exact duplicate faces are handled (module doc).
+    pitch : float
+        Voxel edge length, metres.
+    method : {"auto", "vote"}
+        See `voxelize_arrays`.
+
+    Returns
+    -------
+    (m, 3) int32
+        Sorted, unique voxel indices on the world-anchored grid; the volume is ``m * pitch**3``.
+    """
+    V, F = _as_arrays(mesh)
+    return voxelize_arrays(V, F, pitch, method=method, name=name)
+
+
+def voxelize_many(
+    meshes: Sequence[trimesh.Trimesh],
+    pitch: float,
+    *,
+    method: str = "auto",
+    workers: int = 1,
+) -> list[np.ndarray]:
+    """`voxelize` every mesh; ``workers > 1`` uses threads (the kernels release the GIL).
+
+    The result is the same list, in order, whatever `workers` is.
+    """
+    if workers <= 1 or len(meshes) < 2:
+        return [voxelize(m, pitch, method=method) for m in meshes]
+    with ThreadPoolExecutor(max_workers=int(workers)) as pool:
+        return list(pool.map(lambda m: voxelize(m, pitch, method=method), meshes))
+
+
+def column_crossings(
+    mesh: trimesh.Trimesh, pitch: float, *, along: str = "z"
+) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+    """Crossings of the mesh with every voxel-centre line along `along` (for inspection).
+
+    Returns ``{(u, v): (positions (c,) float metres along the axis, signs (c,) int8)}`` for
+    every line with at least one crossing, where ``(u, v)`` are the line's voxel indices on
+    the other two axes in cyclic order (``z``: (i, j); ``x``: (j, k); ``y``: (k, i)). Sign
+    ``+1`` means entering an outward-oriented surface, ``0`` a face duplicated with both
+    orientations. Duplicate faces are already merged.
+    """
+    if along not in _AXES:
+        raise ValueError(f"along must be 'x', 'y' or 'z', got {along!r}")
+    p = _check_pitch(pitch)
+    V, F = _as_arrays(mesh)
+    G = _grid_vertices(V, p)
+    i0, j0, nI, nJ, offsets, lens, W, S, _ = _scan(G, np.ascontiguousarray(F, np.int64), along)
+    out = {}
+    for line in np.flatnonzero(lens):
+        st, n = offsets[line], lens[line]
+        u, v = divmod(int(line), nJ)
+        out[(i0 + u, j0 + v)] = ((W[st:st + n] + 0.5) * p, S[st:st + n].copy())
+    return out
+
+
+def voxel_centers(ijk: np.ndarray, pitch: float) -> np.ndarray:
+    """(m, 3) float, metres: centres ``(index + 0.5) * pitch`` of voxel indices ``(m, 3)``."""
+    return (np.asarray(ijk, dtype=np.float64) + 0.5) * float(pitch)
+
+
+def voxel_keys(ijk: np.ndarray, lo: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """(m,) int64 keys of voxel indices in a box ``lo + [0, shape)``; key order is
+    lexicographic ``(i, j, k)`` order."""
+    d = np.asarray(ijk, dtype=np.int64) - np.asarray(lo, dtype=np.int64)
+    s = np.asarray(shape, dtype=np.int64)
+    return (d[:, 0] * s[1] + d[:, 1]) * s[2] + d[:, 2]
