@@ -44,9 +44,29 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .script import load_script
+    from .sequence import load_actor
+    from .timeline import Timeline
 
     script = load_script(args.script)
-    print(f"{args.script}: valid edit script with {len(script.keys)} key segment(s)")
+    open_frames = bool(getattr(args, "open_frames", False))
+    actors = {name: load_actor(script, name) for name in script.actors}
+    timeline = Timeline.from_script(script)
+    print(f"{args.script}: valid edit script ({script.units}, {script.up} up, {script.fps:g} fps, "
+          f"voxel {script.grid.voxel:g} m, steps {script.grid.step_xy:g} m / "
+          f"{script.grid.step_deg:g} deg)")
+    for name, actor in actors.items():
+        head = "head track" if actor.has_head_track else "constant gaze"
+        print(f"  actor {name}: {actor.n_frames} frames, parts {', '.join(actor.parts)}, {head}")
+        if open_frames:
+            n = actor.check_frames(progress=None)
+            print(f"    opened all {n} frame files: every mesh is readable")
+    for key in script.keys:
+        mode = f" ({key.mode})" if key.mode else ""
+        parts = "/".join(p or "*" for p in key.parts)
+        print(f"  key {key.name}: A {key.A[0]}..{key.A[1] - 1}, B {key.B[0]}..{key.B[1] - 1}, "
+              f"{key.type}{mode}, parts {parts}, {len(key.forbid)} forbidden pair(s)"
+              f"{', visibility' if key.visibility else ''}")
+    print(f"  timeline: {timeline.n_frames} frames in {len(timeline.segments)} segments")
     return 0
 
 

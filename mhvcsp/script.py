@@ -1,0 +1,833 @@
+"""The edit script (FORMATS.md "Edit script"): parse, validate completely, fill every default.
+
+A script is read with `tomllib` and checked in full before any work starts; the result is a
+frozen `EditScript` of nested frozen dataclasses in which every optional value has its default.
+A script is data only: nothing in it is ever executed or evaluated (frame patterns accept one
+``{frame}`` field with an integer format spec and nothing else).
+
+Every problem raises a `ScriptError` whose message is one sentence naming the script, the key
+path (``grid.voxel``, ``key[2].type``, ``actors.B.parts.sword``) and the fix, with the closest
+valid name for a misspelt key or value.
+
+Defaults
+--------
+========================  ==========================================================
+``fps``                   25.0 (frames per second of both captures)
+``units`` / ``up``        ``"m"`` / ``"z"``
+``grid``                  ``voxel = 0.010``, ``step_xy = 0.010`` (metres), ``step_deg = 2.0``
+``actors.X.gaze``         ``[1, 0, 0]`` in input axes (used only without ``head``)
+``actors.X.eye_height``   1.6 m expressed in the input ``units`` (used only without ``head``)
+``key[i].name``           ``"key<i>"``
+``key[i].mode``           none: required for ``lateral&lateral`` (the three modes mean opposite
+                          things, so the script must say which), forbidden for the other types
+``key[i].parts``          ``["*", "*"]``: the whole actors (``"*"`` is stored as ``None``)
+``key[i].forbid``         ``[["body", "body"]]``; ``[]`` switches fidelity off
+``key[i].visibility``     absent = no visibility constraint; when given, ``half_angle = 30``
+                          degrees, ``range`` none (metres), ``occlusion = false``, ``frames``
+                          none = the whole key segment; ``frames = [a, b]`` counts frames of the
+                          *normalised* key segment, end exclusive, ``0 <= a < b <= tau``
+``key[i].tolerance``      ``frames = 0`` (e_t), ``contact`` = one voxel (e_c, metres)
+``key[i].bounds``         each of ``L`` (metres), ``theta_A``, ``theta_B`` (degrees) optional
+``path``                  ``delta = 0.5``, ``lambda = 1.0``, ``alpha = 20.0``, ``v_k = 0.02``
+                          (metres per frame), ``r_k = 0.02`` (facing change per frame)
+========================  ==========================================================
+
+Frame numbers (key ranges, ``visibility.frames`` aside) count the frames of each capture from 0
+at its first frame file, end exclusive.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import string
+import tomllib
+import warnings
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Mapping
+
+from .errors import InputNotFoundError, ScriptError, SegmentError, suggest
+
+__all__ = [
+    "EditScript", "GridOptions", "ActorSpec", "KeySpec", "VisibilitySpec", "ToleranceSpec",
+    "BoundsSpec", "PathOptions", "KeyRangeError", "ScriptWarning", "INTERACTION_TYPES",
+    "LATERAL_MODES", "UNITS", "UP_AXES", "load_script", "parse_script", "check_inputs",
+]
+
+UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+UP_AXES = ("z", "y")
+ACTOR_NAMES = ("A", "B")
+INTERACTION_TYPES = (
+    "end&start", "start&end", "end&end", "start&start", "end&lateral", "lateral&end",
+    "start&lateral", "lateral&start", "lateral&lateral",
+)
+LATERAL_MODES = ("always", "sometimes", "never")
+WHOLE = "*"
+DEFAULT_EYE_HEIGHT_M = 1.6
+
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+_PART_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+_TOP_KEYS = ("fps", "units", "up", "grid", "actors", "key", "path")
+_GRID_KEYS = ("voxel", "step_xy", "step_deg")
+_ACTOR_KEYS = ("frames", "parts", "head", "gaze", "eye_height", "bvh")
+_KEY_KEYS = ("name", "A", "B", "type", "mode", "parts", "forbid", "visibility", "tolerance",
+             "bounds")
+_VIS_KEYS = ("half_angle", "range", "occlusion", "frames")
+_TOL_KEYS = ("frames", "contact")
+_BOUNDS_KEYS = ("L", "theta_A", "theta_B")
+_PATH_KEYS = ("delta", "lambda", "alpha", "v_k", "r_k")
+
+
+class KeyRangeError(ScriptError, SegmentError):
+    """A key segment range is reversed, empty, overlapping or beyond the capture."""
+
+
+class ScriptWarning(UserWarning):
+    """Something in the edit script is allowed but probably not meant (e.g. an absolute path)."""
+
+
+# ---------------------------------------------------------------------------------------
+# the frozen values
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GridOptions:
+    """Voxel pitch and placement grid: `voxel`, `step_xy` in metres, `step_deg` in degrees."""
+
+    voxel: float = 0.010
+    step_xy: float = 0.010
+    step_deg: float = 2.0
+
+
+@dataclass(frozen=True)
+class ActorSpec:
+    """One actor's inputs as the script names them, paths absolute.
+
+    Attributes
+    ----------
+    name : str
+        ``"A"`` or ``"B"``.
+    parts : dict[str, str]
+        Frame source of every part, ``"body"`` first (from ``frames``): an absolute frame
+        pattern with a ``{frame}`` field, or an absolute folder of frame files.
+    head : str or None
+        Absolute path of the head-track CSV.
+    gaze : (3,) tuple of float
+        Fallback gaze in the *input* axes (not normalised).
+    eye_height : float
+        Fallback eye height in the *input* units.
+    """
+
+    name: str
+    parts: dict[str, str]
+    head: str | None = None
+    gaze: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    eye_height: float = DEFAULT_EYE_HEIGHT_M
+
+    @property
+    def frames(self) -> str:
+        """The frame source of the part ``"body"``."""
+        return self.parts["body"]
+
+
+@dataclass(frozen=True)
+class VisibilitySpec:
+    """Mutual visibility (METHOD.md section 5): degrees, metres, normalised key frames."""
+
+    half_angle: float = 30.0
+    range: float | None = None
+    occlusion: bool = False
+    frames: tuple[int, int] | None = None
+
+
+@dataclass(frozen=True)
+class ToleranceSpec:
+    """`frames` = e_t (frames, >= 0); `contact` = e_c (metres, >= 0; default one voxel)."""
+
+    frames: int = 0
+    contact: float = 0.010
+
+
+@dataclass(frozen=True)
+class BoundsSpec:
+    """Optional ``[lo, hi]`` limits on `L` (metres), `theta_A`, `theta_B` (degrees)."""
+
+    L: tuple[float, float] | None = None
+    theta_A: tuple[float, float] | None = None
+    theta_B: tuple[float, float] | None = None
+
+    def __bool__(self) -> bool:
+        return any(v is not None for v in (self.L, self.theta_A, self.theta_B))
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One key segment pair.
+
+    Attributes
+    ----------
+    index : int
+        Position in the script, from 0.
+    name : str
+        Unique, usable as a file name.
+    A, B : (start, stop) tuple of int
+        Frames of each capture, end exclusive.
+    type : str
+        One of `INTERACTION_TYPES`.
+    mode : str or None
+        One of `LATERAL_MODES` for ``lateral&lateral``, else None.
+    parts : (str or None, str or None)
+        Interest volumes of A and of B; None = the whole actor.
+    forbid : tuple of (str or None, str or None)
+        Fidelity pairs (A part, B part); None = the whole actor.
+    visibility : VisibilitySpec or None
+    tolerance : ToleranceSpec
+    bounds : BoundsSpec
+    """
+
+    index: int
+    name: str
+    A: tuple[int, int]
+    B: tuple[int, int]
+    type: str
+    mode: str | None = None
+    parts: tuple[str | None, str | None] = (None, None)
+    forbid: tuple[tuple[str | None, str | None], ...] = (("body", "body"),)
+    visibility: VisibilitySpec | None = None
+    tolerance: ToleranceSpec = field(default_factory=ToleranceSpec)
+    bounds: BoundsSpec = field(default_factory=BoundsSpec)
+
+    def range(self, actor: str) -> tuple[int, int]:
+        """The ``(start, stop)`` range of actor ``"A"`` or ``"B"``."""
+        return {"A": self.A, "B": self.B}[actor]
+
+    @property
+    def tau(self) -> int:
+        """Length of the normalised key segment, ``min(len A, len B)``."""
+        return min(self.A[1] - self.A[0], self.B[1] - self.B[0])
+
+
+@dataclass(frozen=True)
+class PathOptions:
+    """Transitional path optimisation (METHOD.md section 8); `lambda_` is the script's ``lambda``."""
+
+    delta: float = 0.5
+    lambda_: float = 1.0
+    alpha: float = 20.0
+    v_k: float = 0.02
+    r_k: float = 0.02
+
+
+@dataclass(frozen=True)
+class EditScript:
+    """A validated edit script, every default filled in.
+
+    Attributes
+    ----------
+    source : str
+        The script's file (or the `source_name` given to `parse_script`), for messages.
+    base_dir : str
+        Absolute folder that relative paths are resolved against.
+    fps : float
+    units : str
+        ``"m"``, ``"cm"`` or ``"mm"``: units of every input mesh and head track.
+    up : str
+        ``"z"`` or ``"y"``: up axis of the inputs.
+    grid : GridOptions
+    actors : dict[str, ActorSpec]
+        ``"A"`` and ``"B"``.
+    keys : tuple of KeySpec
+        In time order.
+    path : PathOptions
+    capture_frames : dict[str, int] or None
+        Frame count of each actor's capture when `load_script` checked the inputs.
+    """
+
+    source: str
+    base_dir: str
+    fps: float
+    units: str
+    up: str
+    grid: GridOptions
+    actors: dict[str, ActorSpec]
+    keys: tuple[KeySpec, ...]
+    path: PathOptions
+    capture_frames: dict[str, int] | None = None
+
+    @property
+    def unit_scale(self) -> float:
+        """Metres per input unit."""
+        return UNITS[self.units]
+
+    def key(self, name: str) -> KeySpec:
+        """The key segment called `name`; ScriptError naming the choices otherwise."""
+        for key in self.keys:
+            if key.name == name:
+                return key
+        names = [k.name for k in self.keys]
+        raise ScriptError(
+            f"{self.source}: there is no key segment named {name!r}{suggest(name, names)}; "
+            f"the script has {names}"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The script as a plain TOML-shaped dict with every default written out.
+
+        Paths inside `base_dir` are written relative to it, so ``parse_script(s.to_dict(),
+        base_dir=s.base_dir)`` gives the same script back. Used for result.json provenance.
+        """
+        def rel(p: str) -> str:
+            inside = _inside(p, self.base_dir)
+            return os.path.relpath(p, self.base_dir).replace(os.sep, "/") if inside else p
+
+        actors = {}
+        for name, spec in self.actors.items():
+            entry: dict[str, Any] = {"frames": rel(spec.parts["body"])}
+            extra = {k: rel(v) for k, v in spec.parts.items() if k != "body"}
+            if extra:
+                entry["parts"] = extra
+            if spec.head is not None:
+                entry["head"] = rel(spec.head)
+            entry["gaze"] = list(spec.gaze)
+            entry["eye_height"] = spec.eye_height
+            actors[name] = entry
+        keys = []
+        for k in self.keys:
+            entry = {"name": k.name, "A": list(k.A), "B": list(k.B), "type": k.type}
+            if k.mode is not None:
+                entry["mode"] = k.mode
+            entry["parts"] = [WHOLE if p is None else p for p in k.parts]
+            entry["forbid"] = [[WHOLE if p is None else p for p in pair] for pair in k.forbid]
+            if k.visibility is not None:
+                vis: dict[str, Any] = {"half_angle": k.visibility.half_angle,
+                                       "occlusion": k.visibility.occlusion}
+                if k.visibility.range is not None:
+                    vis["range"] = k.visibility.range
+                if k.visibility.frames is not None:
+                    vis["frames"] = list(k.visibility.frames)
+                entry["visibility"] = vis
+            entry["tolerance"] = {"frames": k.tolerance.frames, "contact": k.tolerance.contact}
+            bounds = {n: list(v) for n in _BOUNDS_KEYS
+                      if (v := getattr(k.bounds, n)) is not None}
+            if bounds:
+                entry["bounds"] = bounds
+            keys.append(entry)
+        p = self.path
+        return {
+            "fps": self.fps, "units": self.units, "up": self.up,
+            "grid": {"voxel": self.grid.voxel, "step_xy": self.grid.step_xy,
+                     "step_deg": self.grid.step_deg},
+            "actors": actors,
+            "key": keys,
+            "path": {"delta": p.delta, "lambda": p.lambda_, "alpha": p.alpha, "v_k": p.v_k,
+                     "r_k": p.r_k},
+        }
+
+
+# ---------------------------------------------------------------------------------------
+# public functions
+# ---------------------------------------------------------------------------------------
+
+
+def load_script(path: str | os.PathLike, *, check_inputs: bool = True) -> EditScript:
+    """Read, parse and validate the edit script at `path`.
+
+    With `check_inputs` (default) the frame files of every part are counted (not loaded), the
+    head tracks must exist, every part of an actor must have the same number of frames and
+    every key range must lie inside its capture; the counts are kept in
+    ``EditScript.capture_frames``.
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        hint = "it is a folder; name the .toml file inside it" if path.is_dir() else \
+            "check the path"
+        raise InputNotFoundError(f"edit script {path} does not exist or is not a file; {hint}")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScriptError(f"{path}: cannot be read as UTF-8 text ({exc}); save it as UTF-8 TOML")
+    script = parse_script(text, base_dir=path.absolute().parent, source_name=str(path))
+    if check_inputs:
+        script = _check_inputs(script)
+    return script
+
+
+def parse_script(
+    text_or_dict: str | Mapping[str, Any],
+    *,
+    base_dir: str | os.PathLike = ".",
+    source_name: str = "<script>",
+) -> EditScript:
+    """Validate a script given as TOML text or as an already parsed dict.
+
+    Relative paths are resolved against `base_dir` and must stay inside it; `source_name`
+    names the script in messages. No file is opened (see `check_inputs`).
+    """
+    ctx = _Ctx(source_name, os.path.normpath(os.path.abspath(os.fspath(base_dir))))
+    if isinstance(text_or_dict, str):
+        try:
+            data = tomllib.loads(text_or_dict)
+        except tomllib.TOMLDecodeError as exc:
+            raise ScriptError(f"{source_name}: is not valid TOML ({exc}); fix the syntax there")
+    elif isinstance(text_or_dict, Mapping):
+        data = text_or_dict
+    else:
+        raise ScriptError(
+            f"{source_name}: an edit script must be TOML text or a dict, "
+            f"got {type(text_or_dict).__name__}"
+        )
+    return _parse(ctx, data)
+
+
+def _check_inputs(script: EditScript) -> EditScript:
+    """Count every part's frames and check head tracks and key ranges against the captures.
+
+    Returns the script with `capture_frames` filled in. Frame files are listed, not opened.
+    """
+    from .sequence import frame_files
+
+    counts: dict[str, int] = {}
+    for name, spec in script.actors.items():
+        n_body = None
+        for part, source in spec.parts.items():
+            where = f"actors.{name}.frames" if part == "body" else f"actors.{name}.parts.{part}"
+            n = len(frame_files(source, what=f"{script.source}: {where}"))
+            if n_body is None:
+                n_body = n
+            elif n != n_body:
+                raise ScriptError(
+                    f"{script.source}: {where} has {n} frames but actors.{name}.frames has "
+                    f"{n_body}; every part of an actor needs one file per frame"
+                )
+        if spec.head is not None and not os.path.isfile(spec.head):
+            raise InputNotFoundError(
+                f"{script.source}: actors.{name}.head file {spec.head} does not exist; "
+                f"fix the path or remove 'head' to use gaze and eye_height"
+            )
+        counts[name] = int(n_body)
+    for key in script.keys:
+        for actor in ACTOR_NAMES:
+            start, stop = key.range(actor)
+            if stop > counts[actor]:
+                raise KeyRangeError(
+                    f"{script.source}: key[{key.index}].{actor} = [{start}, {stop}] ends beyond "
+                    f"the capture of actor {actor}, which has {counts[actor]} frames "
+                    f"(0..{counts[actor] - 1}); the end is exclusive, use at most {counts[actor]}"
+                )
+    return replace(script, capture_frames=counts)
+
+
+check_inputs = _check_inputs
+
+
+# ---------------------------------------------------------------------------------------
+# validation
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Ctx:
+    source: str
+    base_dir: str
+
+    def error(self, keypath: str, what: str, cls=ScriptError) -> ScriptError:
+        where = f"{keypath}: " if keypath else ""
+        return cls(f"{self.source}: {where}{what}")
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, (list, tuple)):
+        return "an array"
+    if isinstance(value, Mapping):
+        return "a table"
+    return f"a {type(value).__name__}"
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _table(ctx: _Ctx, value: Any, path: str, allowed: tuple[str, ...]) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ctx.error(path, f"must be a table, got {_kind(value)}")
+    for key in value:
+        if not isinstance(key, str) or key not in allowed:
+            raise ctx.error(
+                _join(path, str(key)),
+                f"unknown key{suggest(key, allowed)}; allowed here: {', '.join(allowed)}",
+            )
+    return value
+
+
+def _number(ctx: _Ctx, table: Mapping, key: str, path: str, default: float | None, *,
+            lo: float | None = None, lo_open: bool = False, hi: float | None = None,
+            unit: str = "") -> float | None:
+    full = _join(path, key)
+    if key not in table:
+        return default
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ctx.error(full, f"must be a number{unit}, got {_kind(value)} {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ctx.error(full, f"must be a finite number{unit}, got {value!r}")
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        rel = "greater than" if lo_open else "at least"
+        raise ctx.error(full, f"must be {rel} {lo:g}{unit}, got {value:g}")
+    if hi is not None and value > hi:
+        raise ctx.error(full, f"must be at most {hi:g}{unit}, got {value:g}")
+    return value
+
+
+def _integer(ctx: _Ctx, value: Any, path: str, *, lo: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, float) and value.is_integer():
+            raise ctx.error(path, f"must be an integer, got {value!r} (write {int(value)})")
+        raise ctx.error(path, f"must be an integer, got {_kind(value)} {value!r}")
+    if lo is not None and value < lo:
+        raise ctx.error(path, f"must be at least {lo}, got {value}")
+    return int(value)
+
+
+def _string(ctx: _Ctx, value: Any, path: str) -> str:
+    if not isinstance(value, str):
+        raise ctx.error(path, f"must be a string, got {_kind(value)} {value!r}")
+    return value
+
+
+def _choice(ctx: _Ctx, value: Any, path: str, choices: tuple[str, ...]) -> str:
+    value = _string(ctx, value, path)
+    if value not in choices:
+        raise ctx.error(
+            path, f"{value!r} is not one of {', '.join(repr(c) for c in choices)}"
+                  f"{suggest(value, choices)}"
+        )
+    return value
+
+
+def _pair(ctx: _Ctx, value: Any, path: str, what: str) -> list:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        got = f"{len(value)} values" if isinstance(value, (list, tuple)) else _kind(value)
+        raise ctx.error(path, f"must be {what}, got {got}")
+    return list(value)
+
+
+def _interval(ctx: _Ctx, value: Any, path: str, *, lo: float, hi: float, unit: str
+              ) -> tuple[float, float]:
+    pair = _pair(ctx, value, path, f"[lo, hi] in {unit}")
+    out = []
+    for i, v in enumerate(pair):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ctx.error(f"{path}[{i}]", f"must be a finite number of {unit}, got {v!r}")
+        if not lo <= v <= hi:
+            raise ctx.error(f"{path}[{i}]", f"must lie in [{lo:g}, {hi:g}] {unit}, got {v:g}")
+        out.append(float(v))
+    if out[0] > out[1]:
+        raise ctx.error(path, f"is reversed ({out[0]:g} > {out[1]:g}); write [{out[1]:g}, "
+                              f"{out[0]:g}]")
+    return out[0], out[1]
+
+
+def _inside(path: str, base: str) -> bool:
+    try:
+        return os.path.commonpath([path, base]) == base
+    except ValueError:
+        return False
+
+
+def _check_pattern(ctx: _Ctx, text: str, keypath: str) -> None:
+    """A frame pattern has exactly one kind of field, ``{frame}`` with an integer format spec."""
+    try:
+        fields = list(string.Formatter().parse(text))
+    except ValueError as exc:
+        raise ctx.error(keypath, f"is not a valid frame pattern ({exc}); write e.g. "
+                                 f"\"A/body_{{frame:04d}}.ply\" (use {{{{ }}}} for a literal brace)")
+    names = [f[1] for f in fields if f[1] is not None]
+    for name, spec, conv in ((f[1], f[2], f[3]) for f in fields if f[1] is not None):
+        if name != "frame" or conv is not None or "{" in (spec or ""):
+            raise ctx.error(keypath, f"has the field {{{name}}}; a frame pattern may only use "
+                                     f"{{frame}} or {{frame:04d}}-style fields"
+                                     f"{suggest(name, ['frame'])}")
+        try:
+            format(0, spec or "")
+        except (ValueError, TypeError):
+            raise ctx.error(keypath, f"has the format spec {spec!r}, which does not format an "
+                                     f"integer; use e.g. {{frame:04d}}")
+    if not names:
+        raise ctx.error(keypath, "contains '{' but no {frame} field; write e.g. "
+                                 "\"A/body_{frame:04d}.ply\"")
+    directory = os.path.dirname(text)
+    if "{" in directory.replace("{{", ""):
+        raise ctx.error(keypath, "puts {frame} in a folder name; only the file name may vary "
+                                 "with the frame")
+
+
+def _path(ctx: _Ctx, value: Any, keypath: str, *, pattern_ok: bool) -> str:
+    text = _string(ctx, value, keypath)
+    if not text.strip():
+        raise ctx.error(keypath, "is an empty path; give a file, folder or frame pattern")
+    if "\x00" in text:
+        raise ctx.error(keypath, "contains a NUL character; give a plain path")
+    is_pattern = pattern_ok and ("{" in text or "}" in text)
+    if is_pattern:
+        _check_pattern(ctx, text, keypath)
+    expanded = os.path.expanduser(text)
+    if os.path.isabs(expanded):
+        warnings.warn(
+            f"{ctx.source}: {keypath} is the absolute path {text!r}; the script will not work "
+            f"when its folder moves, prefer a path relative to the script's folder",
+            ScriptWarning, stacklevel=4,
+        )
+        return os.path.normpath(expanded)
+    full = os.path.normpath(os.path.join(ctx.base_dir, expanded))
+    if not _inside(full, ctx.base_dir):
+        raise ctx.error(keypath, f"{text!r} leaves the script's folder {ctx.base_dir}; keep "
+                                 f"inputs inside it or give an absolute path")
+    return full
+
+
+def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
+    top = _table(ctx, data, "", _TOP_KEYS)
+    fps = _number(ctx, top, "fps", "", 25.0, lo=0.0, lo_open=True, unit=" frames per second")
+    units = _choice(ctx, top.get("units", "m"), "units", tuple(UNITS))
+    up = _choice(ctx, top.get("up", "z"), "up", UP_AXES)
+
+    grid_t = _table(ctx, top.get("grid", {}), "grid", _GRID_KEYS)
+    lengths = {}
+    for name in ("voxel", "step_xy"):
+        v = _number(ctx, grid_t, name, "grid", 0.010, lo=0.0, lo_open=True, unit=" metres")
+        if v > 1.0:
+            raise ctx.error(f"grid.{name}", f"is {v:g} metres, more than 1 m; it is in metres "
+                                            f"(did you mean {v / 1000:g}?)")
+        lengths[name] = v
+    step_deg = _number(ctx, grid_t, "step_deg", "grid", 2.0, lo=0.0, lo_open=True, hi=360.0,
+                       unit=" degrees")
+    turns = 360.0 / step_deg
+    if abs(turns - round(turns)) > 1e-6:
+        near = 360.0 / max(1, round(turns))
+        raise ctx.error("grid.step_deg", f"{step_deg:g} does not divide 360 degrees; use a "
+                                         f"divisor such as {near:g}")
+    grid = GridOptions(voxel=lengths["voxel"], step_xy=lengths["step_xy"], step_deg=step_deg)
+
+    if "actors" not in top:
+        raise ctx.error("actors", "is missing; add [actors.A] and [actors.B] tables with "
+                                  "their frames")
+    actors_t = _table(ctx, top["actors"], "actors", ACTOR_NAMES)
+    actors = {}
+    for name in ACTOR_NAMES:
+        if name not in actors_t:
+            raise ctx.error(f"actors.{name}", f"is missing; add an [actors.{name}] table with "
+                                              f"its frames")
+        actors[name] = _parse_actor(ctx, actors_t[name], name, units, up)
+
+    if "key" not in top:
+        raise ctx.error("key", "is missing; add at least one [[key]] table (a key segment pair)")
+    keys_v = top["key"]
+    if not isinstance(keys_v, (list, tuple)):
+        raise ctx.error("key", f"must be an array of tables ([[key]]), got {_kind(keys_v)}")
+    if not keys_v:
+        raise ctx.error("key", "is empty; add at least one [[key]] table")
+    keys: list[KeySpec] = []
+    for i, kv in enumerate(keys_v):
+        keys.append(_parse_key(ctx, kv, i, actors, grid, keys))
+
+    path_t = _table(ctx, top.get("path", {}), "path", _PATH_KEYS)
+    path = PathOptions(
+        delta=_number(ctx, path_t, "delta", "path", 0.5, lo=0.0, hi=1.0),
+        lambda_=_number(ctx, path_t, "lambda", "path", 1.0, lo=0.0),
+        alpha=_number(ctx, path_t, "alpha", "path", 20.0, lo=0.0),
+        v_k=_number(ctx, path_t, "v_k", "path", 0.02, lo=0.0, unit=" metres per frame"),
+        r_k=_number(ctx, path_t, "r_k", "path", 0.02, lo=0.0),
+    )
+    return EditScript(source=ctx.source, base_dir=ctx.base_dir, fps=fps, units=units, up=up,
+                      grid=grid, actors=actors, keys=tuple(keys), path=path)
+
+
+def _parse_actor(ctx: _Ctx, value: Any, name: str, units: str, up: str) -> ActorSpec:
+    where = f"actors.{name}"
+    t = _table(ctx, value, where, _ACTOR_KEYS)
+    if "bvh" in t:
+        raise ctx.error(f"{where}.bvh", "is not supported yet (skeleton input is reserved for a "
+                                        "later version); remove it and give mesh frames")
+    if "frames" not in t:
+        raise ctx.error(f"{where}.frames", "is missing; give a frame pattern such as "
+                                           f"\"{name}/body_{{frame:04d}}.ply\" or a folder")
+    parts = {"body": _path(ctx, t["frames"], f"{where}.frames", pattern_ok=True)}
+    if "parts" in t:
+        pt = t["parts"]
+        if not isinstance(pt, Mapping):
+            raise ctx.error(f"{where}.parts", f"must be a table of part = frame pattern, got "
+                                              f"{_kind(pt)}")
+        for part, src in pt.items():
+            kp = f"{where}.parts.{part}"
+            if not isinstance(part, str) or not _PART_RE.match(part):
+                raise ctx.error(kp, "is not a valid part name; use letters, digits, '_' or '-', "
+                                    "starting with a letter")
+            if part == "body":
+                raise ctx.error(kp, f"repeats the part 'body', which is {where}.frames; give "
+                                    f"this part another name")
+            parts[part] = _path(ctx, src, kp, pattern_ok=True)
+    head = _path(ctx, t["head"], f"{where}.head", pattern_ok=False) if "head" in t else None
+
+    gaze = (1.0, 0.0, 0.0)
+    if "gaze" in t:
+        g = t["gaze"]
+        if not isinstance(g, (list, tuple)) or len(g) != 3:
+            raise ctx.error(f"{where}.gaze", "must be three numbers [x, y, z] in the input axes")
+        for i, c in enumerate(g):
+            if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c):
+                raise ctx.error(f"{where}.gaze[{i}]", f"must be a finite number, got {c!r}")
+        gaze = tuple(float(c) for c in g)
+        horizontal = (gaze[0], gaze[2]) if up == "y" else (gaze[0], gaze[1])
+        if math.hypot(*horizontal) < 1e-9:
+            raise ctx.error(f"{where}.gaze", f"{list(gaze)} has no horizontal component (up is "
+                                             f"{up!r}); the facing needs one, e.g. [1, 0, 0]")
+    eye_height = _number(ctx, t, "eye_height", where, DEFAULT_EYE_HEIGHT_M / UNITS[units],
+                         lo=0.0, lo_open=True, unit=f" {units}")
+    metres = eye_height * UNITS[units]
+    if not 0.05 <= metres <= 5.0:
+        raise ctx.error(f"{where}.eye_height", f"is {eye_height:g} {units} = {metres:g} m, not a "
+                                               f"person's eye height; it is in the script's "
+                                               f"units ({units!r}), e.g. "
+                                               f"{DEFAULT_EYE_HEIGHT_M / UNITS[units]:g}")
+    return ActorSpec(name=name, parts=parts, head=head, gaze=gaze, eye_height=eye_height)
+
+
+def _part_name(ctx: _Ctx, value: Any, path: str, actor: ActorSpec) -> str | None:
+    text = _string(ctx, value, path)
+    if text == WHOLE:
+        return None
+    if text not in actor.parts:
+        choices = list(actor.parts) + [WHOLE]
+        raise ctx.error(path, f"actor {actor.name} has no part {text!r}{suggest(text, choices)}; "
+                              f"it has {', '.join(repr(c) for c in choices)} ('*' = whole actor)")
+    return text
+
+
+def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid: GridOptions,
+               previous: list[KeySpec]) -> KeySpec:
+    where = f"key[{i}]"
+    t = _table(ctx, value, where, _KEY_KEYS)
+    name = _string(ctx, t.get("name", f"key{i}"), f"{where}.name")
+    if not _NAME_RE.match(name):
+        raise ctx.error(f"{where}.name", f"{name!r} cannot be used as a file name; use letters, "
+                                         f"digits, '_', '-' or '.'")
+    for other in previous:
+        if other.name == name:
+            raise ctx.error(f"{where}.name", f"{name!r} is already the name of "
+                                             f"key[{other.index}]; key names must be unique")
+    ranges = {}
+    for actor in ACTOR_NAMES:
+        kp = f"{where}.{actor}"
+        if actor not in t:
+            raise ctx.error(kp, f"is missing; every [[key]] pairs a range of A with a range of "
+                                f"B, add {actor} = [start, stop]", KeyRangeError)
+        pair = _pair(ctx, t[actor], kp, "[start, stop] frame numbers (end exclusive)")
+        start = _integer(ctx, pair[0], f"{kp}[0]", lo=0)
+        stop = _integer(ctx, pair[1], f"{kp}[1]", lo=0)
+        if stop <= start:
+            what = "is empty" if stop == start else "is reversed"
+            raise ctx.error(kp, f"[{start}, {stop}] {what}; the end is exclusive and must be "
+                                f"greater than the start, e.g. [{min(start, stop)}, "
+                                f"{max(start, stop) + (stop == start)}]", KeyRangeError)
+        if previous:
+            last = previous[-1].range(actor)
+            if start < last[1]:
+                raise ctx.error(kp, f"[{start}, {stop}] starts before key[{i - 1}].{actor} = "
+                                    f"[{last[0]}, {last[1]}] ends; keys must be in time order "
+                                    f"without overlap, start at {last[1]} or later",
+                                KeyRangeError)
+        ranges[actor] = (start, stop)
+
+    if "type" not in t:
+        raise ctx.error(f"{where}.type", f"is missing; give one of "
+                                         f"{', '.join(INTERACTION_TYPES)}")
+    itype = _choice(ctx, t["type"], f"{where}.type", INTERACTION_TYPES)
+    mode = None
+    if itype == "lateral&lateral":
+        if "mode" not in t:
+            raise ctx.error(f"{where}.mode", "is missing; lateral&lateral needs mode = "
+                                             "\"always\", \"sometimes\" or \"never\"")
+        mode = _choice(ctx, t["mode"], f"{where}.mode", LATERAL_MODES)
+    elif "mode" in t:
+        raise ctx.error(f"{where}.mode", f"applies only to type 'lateral&lateral', not "
+                                         f"{itype!r}; remove it")
+
+    parts: tuple[str | None, str | None] = (None, None)
+    if "parts" in t:
+        pv = _pair(ctx, t["parts"], f"{where}.parts", "[part of A, part of B]")
+        parts = (_part_name(ctx, pv[0], f"{where}.parts[0]", actors["A"]),
+                 _part_name(ctx, pv[1], f"{where}.parts[1]", actors["B"]))
+
+    forbid: tuple = (("body", "body"),)
+    if "forbid" in t:
+        fv = t["forbid"]
+        if not isinstance(fv, (list, tuple)):
+            raise ctx.error(f"{where}.forbid", f"must be an array of [A part, B part] pairs, "
+                                               f"got {_kind(fv)}")
+        pairs = []
+        for j, pair in enumerate(fv):
+            kp = f"{where}.forbid[{j}]"
+            pv = _pair(ctx, pair, kp, "[A part, B part]")
+            pairs.append((_part_name(ctx, pv[0], f"{kp}[0]", actors["A"]),
+                          _part_name(ctx, pv[1], f"{kp}[1]", actors["B"])))
+        forbid = tuple(dict.fromkeys(pairs))
+
+    tau = min(ranges["A"][1] - ranges["A"][0], ranges["B"][1] - ranges["B"][0])
+    visibility = None
+    if "visibility" in t:
+        vp = f"{where}.visibility"
+        vt = _table(ctx, t["visibility"], vp, _VIS_KEYS)
+        frames = None
+        if "frames" in vt:
+            fp = f"{vp}.frames"
+            pair = _pair(ctx, vt["frames"], fp, "[start, stop] of the normalised key segment")
+            a = _integer(ctx, pair[0], f"{fp}[0]", lo=0)
+            b = _integer(ctx, pair[1], f"{fp}[1]", lo=0)
+            if not a < b <= tau:
+                raise ctx.error(fp, f"[{a}, {b}] must satisfy 0 <= start < stop <= {tau} (frames "
+                                    f"of the normalised key segment, end exclusive)")
+            frames = (a, b)
+        occlusion = vt.get("occlusion", False)
+        if not isinstance(occlusion, bool):
+            raise ctx.error(f"{vp}.occlusion", f"must be true or false, got {_kind(occlusion)}")
+        visibility = VisibilitySpec(
+            half_angle=_number(ctx, vt, "half_angle", vp, 30.0, lo=0.0, lo_open=True, hi=90.0,
+                               unit=" degrees"),
+            range=_number(ctx, vt, "range", vp, None, lo=0.0, lo_open=True, unit=" metres"),
+            occlusion=occlusion, frames=frames,
+        )
+
+    tp = f"{where}.tolerance"
+    tt = _table(ctx, t.get("tolerance", {}), tp, _TOL_KEYS)
+    tolerance = ToleranceSpec(
+        frames=_integer(ctx, tt["frames"], f"{tp}.frames", lo=0) if "frames" in tt else 0,
+        contact=_number(ctx, tt, "contact", tp, grid.voxel, lo=0.0, unit=" metres"),
+    )
+    if tolerance.contact > 1.0:
+        raise ctx.error(f"{tp}.contact", f"is {tolerance.contact:g} metres; it is in metres "
+                                         f"(did you mean {tolerance.contact / 1000:g}?)")
+
+    bp = f"{where}.bounds"
+    bt = _table(ctx, t.get("bounds", {}), bp, _BOUNDS_KEYS)
+    bounds = BoundsSpec(
+        L=_interval(ctx, bt["L"], f"{bp}.L", lo=0.0, hi=math.inf, unit="metres")
+        if "L" in bt else None,
+        theta_A=_interval(ctx, bt["theta_A"], f"{bp}.theta_A", lo=-180.0, hi=180.0,
+                          unit="degrees") if "theta_A" in bt else None,
+        theta_B=_interval(ctx, bt["theta_B"], f"{bp}.theta_B", lo=-180.0, hi=180.0,
+                          unit="degrees") if "theta_B" in bt else None,
+    )
+    return KeySpec(index=i, name=name, A=ranges["A"], B=ranges["B"], type=itype, mode=mode,
+                   parts=parts, forbid=forbid, visibility=visibility, tolerance=tolerance,
+                   bounds=bounds)

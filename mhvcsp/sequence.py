@@ -1,0 +1,698 @@
+"""Captured inputs: lazy, cached mesh sequences, head tracks and actors (METHOD.md section 0).
+
+Everything here converts once, at load time, from the script's input units and up axis to the
+toolkit's internal frame: metres, right-handed, z up (``up = "y"`` maps ``(x, y, z)`` to
+``(x, -z, y)``, a proper rotation, so triangle winding is kept).
+
+Frame ``k`` of a sequence is the ``k``-th frame file counted from 0: for a pattern such as
+``"A/body_{frame:04d}.ply"`` the frame numbers must be consecutive from the first file that
+exists (``body_0001.ply`` is then frame 0); for a folder the files are taken in natural order
+(``body_2`` before ``body_10``). Meshes are opened only when a frame is asked for and kept in
+a small LRU cache, so a sequence of any length costs only a directory listing up front.
+
+Meshes are loaded with ``process=False``: vertices are not merged (an STL file stays a triangle
+soup) and faces are not reordered; vertex colours are kept (textures become vertex colours).
+"""
+from __future__ import annotations
+
+import collections
+import csv
+import math
+import os
+import re
+import string
+import threading
+import warnings
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Iterable, Sequence
+
+import numpy as np
+
+from .errors import HeadTrackError, InputNotFoundError, MeshError, suggest
+
+if TYPE_CHECKING:  # pragma: no cover
+    import trimesh
+
+    from .script import EditScript
+
+__all__ = [
+    "MeshSequence", "HeadTrack", "Actor", "InputWarning", "MESH_EXTENSIONS", "HEAD_COLUMNS",
+    "load_actor", "load_mesh", "frame_files", "natural_key", "input_transform",
+    "convert_points", "convert_directions", "frame_root",
+]
+
+UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+MESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
+HEAD_COLUMNS = ("frame", "eye_x", "eye_y", "eye_z", "gaze_x", "gaze_y", "gaze_z")
+PLAUSIBLE_SIZE_M = (0.05, 50.0)
+
+_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+class InputWarning(UserWarning):
+    """An input is usable but looks wrong (e.g. a mesh ~1000x too big for the declared units)."""
+
+
+# ---------------------------------------------------------------------------------------
+# units and axes
+# ---------------------------------------------------------------------------------------
+
+
+def _check_units(units: str, up: str) -> None:
+    if units not in UNIT_SCALE:
+        raise ValueError(f"units must be one of {sorted(UNIT_SCALE)}, got {units!r}"
+                         f"{suggest(units, UNIT_SCALE)}")
+    if up not in ("z", "y"):
+        raise ValueError(f"up must be 'z' or 'y', got {up!r}")
+
+
+def input_transform(*, units: str = "m", up: str = "z") -> np.ndarray:
+    """(4, 4) float: the map from input coordinates to metres, z up."""
+    _check_units(units, up)
+    out = np.eye(4)
+    out[:3, :3] = (_Y_UP if up == "y" else np.eye(3)) * UNIT_SCALE[units]
+    return out
+
+
+def convert_points(points, *, units: str = "m", up: str = "z") -> np.ndarray:
+    """(n, 3) float, metres z up, from input points `points` (n, 3) in `units`, `up` axis."""
+    m = input_transform(units=units, up=up)[:3, :3]
+    return np.asarray(points, dtype=float).reshape(-1, 3) @ m.T
+
+
+def convert_directions(vectors, *, up: str = "z") -> np.ndarray:
+    """(n, 3) float: input directions rotated to z up (not scaled, not normalised)."""
+    m = input_transform(units="m", up=up)[:3, :3]
+    return np.asarray(vectors, dtype=float).reshape(-1, 3) @ m.T
+
+
+# ---------------------------------------------------------------------------------------
+# frame files
+# ---------------------------------------------------------------------------------------
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key putting ``body_2`` before ``body_10`` (digit runs compare as numbers)."""
+    parts = re.split(r"(\d+)", name)
+    return tuple((0, int(p), p) if p.isdigit() else (1, p.lower(), p) for p in parts if p)
+
+
+def _is_pattern(source: str) -> bool:
+    return "{" in source or "}" in source
+
+
+def frame_files(source: str | os.PathLike, *, what: str = "") -> list[Path]:
+    """The frame files of one part, frame 0 first.
+
+    `source` is a frame pattern with a ``{frame}`` field in the file name (numbers consecutive
+    from the first file that exists; a gap is an error naming the missing frame) or a folder
+    whose mesh files (`MESH_EXTENSIONS`) are taken in natural order. `what` prefixes messages
+    (e.g. ``"edit.toml: actors.A.frames"``). Nothing is opened.
+    """
+    source = os.fspath(source)
+    label = f"{what} " if what else ""
+    if not _is_pattern(source):
+        folder = Path(source)
+        if not folder.is_dir():
+            hint = ("it is a file; give a frame pattern such as body_{frame:04d}.ply or the "
+                    "folder of frames") if folder.is_file() else "check the path"
+            raise InputNotFoundError(f"{label}folder {folder} does not exist; {hint}")
+        files = [p for p in folder.iterdir()
+                 if p.suffix.lower() in MESH_EXTENSIONS and not p.name.startswith(".")
+                 and p.is_file()]
+        if not files:
+            raise InputNotFoundError(
+                f"{label}folder {folder} has no mesh files ({', '.join(MESH_EXTENSIONS)}); "
+                f"put one file per frame there"
+            )
+        return sorted(files, key=lambda p: natural_key(p.name))
+
+    folder = Path(os.path.dirname(source.format(frame=0)) or ".")
+    name_pattern = os.path.basename(source)
+    regex = "".join(
+        re.escape(literal) + (r"(\d+)" if field is not None else "")
+        for literal, field, _, _ in string.Formatter().parse(name_pattern)
+    )
+    if not folder.is_dir():
+        raise InputNotFoundError(
+            f"{label}frame pattern {source}: folder {folder} does not exist; check the path"
+        )
+    numbers = []
+    compiled = re.compile(f"^{regex}$")
+    for entry in os.scandir(folder):
+        match = compiled.match(entry.name)
+        if match and entry.is_file():
+            n = int(match.group(1))
+            if name_pattern.format(frame=n) == entry.name:
+                numbers.append(n)
+    if not numbers:
+        raise InputNotFoundError(
+            f"{label}no file matches the frame pattern {source} (e.g. "
+            f"{folder / name_pattern.format(frame=0)}); check the pattern and its zero padding"
+        )
+    numbers.sort()
+    first, last = numbers[0], numbers[-1]
+    if len(numbers) != last - first + 1:
+        present = set(numbers)
+        missing = next(n for n in range(first, last + 1) if n not in present)
+        raise InputNotFoundError(
+            f"{label}frame {missing - first} is missing: {folder / name_pattern.format(frame=missing)} "
+            f"does not exist although frames {first}..{last} of {source} do; frame numbers must "
+            f"be consecutive, fill the gap or renumber the files"
+        )
+    return [folder / name_pattern.format(frame=n) for n in numbers]
+
+
+# ---------------------------------------------------------------------------------------
+# one mesh
+# ---------------------------------------------------------------------------------------
+
+
+def _frame_label(path, frame) -> str:
+    return f"{path}" + (f" (frame {frame})" if frame is not None else "")
+
+
+def _validate_mesh(mesh, label: str) -> None:
+    import trimesh
+
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise MeshError(f"{label} is not a triangle mesh (got {type(mesh).__name__}); export "
+                        f"the frame as a mesh with faces")
+    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        raise MeshError(f"{label} has no triangles; the frame file is empty or only holds "
+                        f"points, re-export it with faces")
+    vertices = mesh.vertices.view(np.ndarray)
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        raise MeshError(f"{label} has {int(bad.sum())} vertices with NaN or infinite "
+                        f"coordinates (first: vertex {int(np.argmax(bad))}); repair or "
+                        f"re-export the frame")
+    faces = mesh.faces.view(np.ndarray)
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise MeshError(f"{label} has faces indexing missing vertices (the file is probably "
+                        f"truncated or corrupt); re-export the frame")
+    extent = float(np.ptp(vertices, axis=0).max())
+    tri = vertices[faces]
+    doubled = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if extent == 0.0 or not (doubled > 1e-12 * extent * extent).any():
+        raise MeshError(f"{label} has only degenerate (zero-area) triangles; the frame holds no "
+                        f"surface, re-export it")
+
+
+def load_mesh(path: str | os.PathLike, *, units: str = "m", up: str = "z",
+              frame: int | None = None) -> "trimesh.Trimesh":
+    """Read one frame file (any format trimesh reads) into metres, z up.
+
+    Scenes with several geometries are concatenated with their transforms; textures are turned
+    into vertex colours. `frame` only names the frame in error messages. Raises `MeshError`
+    for unreadable, empty, truncated, non-finite or fully degenerate meshes.
+    """
+    import trimesh
+
+    _check_units(units, up)
+    label = _frame_label(path, frame)
+    if not os.path.isfile(path):
+        raise InputNotFoundError(f"{label} does not exist; check the frame files")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mesh = trimesh.load(os.fspath(path), force="mesh", process=False)
+    except Exception as exc:  # any reader failure is a bad input file
+        raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
+                        f"check that the file is complete and in a format trimesh reads") from exc
+    if isinstance(mesh, list):  # some readers return one mesh per body
+        mesh = trimesh.util.concatenate(mesh) if mesh else None
+    _validate_mesh(mesh, label)
+    if getattr(mesh.visual, "kind", None) == "texture":
+        try:
+            mesh.visual = mesh.visual.to_color()
+        except Exception:  # a texture without image: keep the default colour
+            mesh.visual = trimesh.visual.ColorVisuals(mesh)
+    transform = input_transform(units=units, up=up)
+    if not np.array_equal(transform, np.eye(4)):
+        mesh.vertices = mesh.vertices.view(np.ndarray) @ transform[:3, :3].T
+    return mesh
+
+
+def _scale_warning(mesh, label: str, units: str) -> None:
+    size = float(np.ptp(mesh.vertices.view(np.ndarray), axis=0).max())
+    lo, hi = PLAUSIBLE_SIZE_M
+    if lo <= size <= hi:
+        return
+    fits = [u for u, s in UNIT_SCALE.items() if lo <= size / UNIT_SCALE[units] * s <= hi]
+    hint = f"; it fits units = {fits[-1]!r}" if fits and fits[-1] != units else ""
+    warnings.warn(
+        f"{label} is {size:g} m across after converting from {units!r}, not the size of a "
+        f"person ({lo:g}-{hi:g} m); check the script's units{hint}",
+        InputWarning, stacklevel=4,
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# sequences
+# ---------------------------------------------------------------------------------------
+
+
+class MeshSequence:
+    """One part's frames: ``len(seq)``, ``seq[k] -> trimesh.Trimesh`` (metres, z up).
+
+    Frames are loaded on demand and kept in an LRU cache of `cache_size` meshes (bounded
+    memory for any length). ``seq[k]`` returns a fresh copy, so callers may transform it.
+    Build one with `MeshSequence.from_source` (pattern or folder), the constructor (a list of
+    files) or `MeshSequence.from_meshes` (in memory, already metres z up).
+    """
+
+    def __init__(self, files: Sequence[str | os.PathLike], *, name: str = "", units: str = "m",
+                 up: str = "z", cache_size: int = 16):
+        _check_units(units, up)
+        if isinstance(cache_size, bool) or not isinstance(cache_size, int) or cache_size < 1:
+            raise ValueError(f"cache_size must be a positive integer, got {cache_size!r}")
+        self._files = tuple(Path(f) for f in files)
+        self._meshes: tuple | None = None
+        self.name = name
+        self.units = units
+        self.up = up
+        self.cache_size = cache_size
+        self._init_cache()
+
+    def _init_cache(self) -> None:
+        self._cache: collections.OrderedDict[int, object] = collections.OrderedDict()
+        self._lock = threading.Lock()
+        self._checked_scale = False
+        self.loads = 0
+
+    @classmethod
+    def from_source(cls, source: str | os.PathLike, *, name: str = "", units: str = "m",
+                    up: str = "z", cache_size: int = 16, what: str = "") -> "MeshSequence":
+        """The frames of a pattern or folder (see `frame_files`); lists files, opens none."""
+        return cls(frame_files(source, what=what), name=name, units=units, up=up,
+                   cache_size=cache_size)
+
+    @classmethod
+    def from_meshes(cls, meshes: Iterable["trimesh.Trimesh"], *, name: str = "") -> "MeshSequence":
+        """An in-memory sequence of meshes already in metres, z up (validated here)."""
+        meshes = tuple(meshes)
+        if not meshes:
+            raise MeshError(f"sequence {name or '(unnamed)'} has no meshes; give at least one")
+        for k, mesh in enumerate(meshes):
+            _validate_mesh(mesh, f"mesh {k} of sequence {name or '(unnamed)'}")
+        seq = cls((), name=name)
+        seq._meshes = meshes
+        seq._checked_scale = True
+        return seq
+
+    def __len__(self) -> int:
+        return len(self._meshes) if self._meshes is not None else len(self._files)
+
+    def _index(self, k) -> int:
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise TypeError(f"frame index must be an integer, got {type(k).__name__}")
+        n = len(self)
+        k = int(k)
+        if not -n <= k < n:
+            raise IndexError(f"frame {k} is outside sequence {self.name or '(unnamed)'} of "
+                             f"{n} frames (0..{n - 1})")
+        return k % n
+
+    def path(self, k: int) -> Path | None:
+        """The file of frame `k` (None for an in-memory sequence)."""
+        k = self._index(k)
+        return None if self._meshes is not None else self._files[k]
+
+    def __getitem__(self, k: int) -> "trimesh.Trimesh":
+        k = self._index(k)
+        if self._meshes is not None:
+            return self._meshes[k].copy()
+        with self._lock:
+            mesh = self._cache.get(k)
+            if mesh is not None:
+                self._cache.move_to_end(k)
+                return mesh.copy()
+        mesh = load_mesh(self._files[k], units=self.units, up=self.up, frame=k)
+        with self._lock:
+            self.loads += 1
+            if not self._checked_scale:
+                self._checked_scale = True
+                _scale_warning(mesh, _frame_label(self._files[k], k), self.units)
+            self._cache[k] = mesh
+            self._cache.move_to_end(k)
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
+        return mesh.copy()
+
+    def __iter__(self):
+        for k in range(len(self)):
+            yield self[k]
+
+    @property
+    def cached(self) -> tuple[int, ...]:
+        """Frames currently held in the cache, least recently used first."""
+        with self._lock:
+            return tuple(self._cache)
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        for key in ("_cache", "_lock"):
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        checked = state.get("_checked_scale", False)
+        self._init_cache()
+        self._checked_scale = checked
+
+    def __repr__(self) -> str:
+        where = "in memory" if self._meshes is not None else (
+            f"{self._files[0].parent}" if self._files else "no files")
+        return f"MeshSequence(name={self.name!r}, frames={len(self)}, {where})"
+
+
+# ---------------------------------------------------------------------------------------
+# head tracks
+# ---------------------------------------------------------------------------------------
+
+
+def frame_root(mesh: "trimesh.Trimesh") -> np.ndarray:
+    """(3,) float, metres: the fallback root of one frame for eye placement.
+
+    x, y: the area-weighted centroid of the surface (independent of how densely the frame is
+    tessellated); z: the frame's lowest vertex (its ground). The voxel root of METHOD.md is
+    computed by `mhvcsp.mhv`; this one only places a fallback eye.
+    """
+    vertices = mesh.vertices.view(np.ndarray)
+    tri = vertices[mesh.faces.view(np.ndarray)]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    centres = tri.mean(axis=1)
+    xy = (centres[:, :2] * area[:, None]).sum(axis=0) / area.sum()
+    return np.array([xy[0], xy[1], vertices[:, 2].min()])
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class HeadTrack:
+    """Per-frame eye position and gaze of one actor.
+
+    Attributes
+    ----------
+    eye : (n, 3) float, metres, z up
+        Midpoint of the eyes.
+    gaze : (n, 3) float
+        Unit gaze direction.
+    """
+
+    eye: np.ndarray
+    gaze: np.ndarray
+
+    def __post_init__(self):
+        eye = np.asarray(self.eye, dtype=float)
+        gaze = np.asarray(self.gaze, dtype=float)
+        if eye.ndim != 2 or eye.shape[1] != 3 or gaze.shape != eye.shape or len(eye) == 0:
+            raise HeadTrackError(f"a head track needs eye and gaze arrays of the same shape "
+                                 f"(n, 3), n >= 1; got {eye.shape} and {gaze.shape}")
+        if not (np.isfinite(eye).all() and np.isfinite(gaze).all()):
+            raise HeadTrackError("a head track has NaN or infinite values; give finite eye "
+                                 "positions and gaze directions")
+        norm = np.linalg.norm(gaze, axis=1)
+        if (norm < 1e-12).any():
+            raise HeadTrackError(f"a head track has a zero-length gaze at frame "
+                                 f"{int(np.argmax(norm < 1e-12))}; give a direction")
+        object.__setattr__(self, "eye", _readonly(eye))
+        object.__setattr__(self, "gaze", _readonly(gaze / norm[:, None]))
+
+    def __len__(self) -> int:
+        return len(self.eye)
+
+    @classmethod
+    def from_csv(cls, path: str | os.PathLike, *, units: str = "m", up: str = "z",
+                 n_frames: int | None = None) -> "HeadTrack":
+        """Read a CSV with the header ``frame,eye_x,eye_y,eye_z,gaze_x,gaze_y,gaze_z``.
+
+        Columns may come in any order; frames must be 0..n-1, each once (rows in any order).
+        Eyes are converted from `units` and the `up` axis, gazes rotated and normalised. With
+        `n_frames` the track must have exactly that many frames.
+        """
+        _check_units(units, up)
+        path = Path(path)
+        if not path.is_file():
+            raise InputNotFoundError(f"head track {path} does not exist; fix the path or drop "
+                                     f"'head' from the script to use gaze and eye_height")
+        try:
+            with open(path, newline="", encoding="utf-8-sig") as fh:
+                rows = [r for r in csv.reader(fh)]
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise HeadTrackError(f"head track {path} cannot be read as CSV ({exc}); save it as "
+                                 f"UTF-8 text with the header {','.join(HEAD_COLUMNS)}") from exc
+        rows = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
+        if not rows:
+            raise HeadTrackError(f"head track {path} is empty; it needs the header "
+                                 f"{','.join(HEAD_COLUMNS)} and one row per frame")
+        header = [c.strip() for c in rows[0][1]]
+        for col in header:
+            if col not in HEAD_COLUMNS:
+                raise HeadTrackError(f"head track {path} has the unknown column {col!r}"
+                                     f"{suggest(col, HEAD_COLUMNS)}; the header must be "
+                                     f"{','.join(HEAD_COLUMNS)}")
+        missing = [c for c in HEAD_COLUMNS if c not in header]
+        if missing or len(set(header)) != len(header):
+            what = f"lacks the column(s) {', '.join(missing)}" if missing else "repeats a column"
+            raise HeadTrackError(f"head track {path} {what}; the header must be "
+                                 f"{','.join(HEAD_COLUMNS)}")
+        order = [header.index(c) for c in HEAD_COLUMNS]
+        data = rows[1:]
+        if not data:
+            raise HeadTrackError(f"head track {path} has a header but no rows; add one row per "
+                                 f"frame")
+        frames = np.empty(len(data), dtype=np.int64)
+        values = np.empty((len(data), 6))
+        for r, (line, row) in enumerate(data):
+            if len(row) != len(header):
+                raise HeadTrackError(f"head track {path} line {line} has {len(row)} values, "
+                                     f"the header has {len(header)}; fix that row")
+            cells = [row[i].strip() for i in order]
+            try:
+                frames[r] = int(cells[0])
+            except ValueError:
+                raise HeadTrackError(f"head track {path} line {line}: frame {cells[0]!r} is not "
+                                     f"an integer; number frames 0, 1, 2, ...") from None
+            try:
+                values[r] = [float(c) for c in cells[1:]]
+            except ValueError:
+                raise HeadTrackError(f"head track {path} line {line} (frame {frames[r]}) has a "
+                                     f"value that is not a number; fix that row") from None
+            if not np.isfinite(values[r]).all():
+                raise HeadTrackError(f"head track {path} line {line} (frame {frames[r]}) has a "
+                                     f"NaN or infinite value; fix that row")
+            if np.linalg.norm(values[r, 3:]) < 1e-12:
+                raise HeadTrackError(f"head track {path} line {line}: frame {frames[r]} has a "
+                                     f"zero-length gaze; give its gaze direction")
+        idx = np.argsort(frames, kind="stable")
+        frames, values = frames[idx], values[idx]
+        dup = np.flatnonzero(np.diff(frames) == 0)
+        if dup.size:
+            raise HeadTrackError(f"head track {path} has frame {frames[dup[0]]} twice; keep one "
+                                 f"row per frame")
+        expected = n_frames if n_frames is not None else int(frames[-1]) + 1
+        present = set(frames.tolist())
+        gap = next((k for k in range(expected) if k not in present), None)
+        if gap is not None:
+            raise HeadTrackError(f"head track {path} has no row for frame {gap}; frames must be "
+                                 f"0..{expected - 1}, one row each")
+        if frames[-1] >= expected or frames[0] < 0:
+            bad = frames[-1] if frames[-1] >= expected else frames[0]
+            raise HeadTrackError(f"head track {path} has frame {bad}, outside the capture's "
+                                 f"frames 0..{expected - 1}; remove that row")
+        eye = convert_points(values[:, :3], units=units, up=up)
+        gaze = convert_directions(values[:, 3:], up=up)
+        return cls(eye=eye, gaze=gaze)
+
+    @classmethod
+    def constant(cls, n: int, gaze, eye_height: float, roots, *, units: str = "m",
+                 up: str = "z") -> "HeadTrack":
+        """The fallback track: eye `eye_height` above each frame's root, gaze constant.
+
+        Parameters
+        ----------
+        n : int
+            Number of frames.
+        gaze : (3,) float
+            Gaze direction in the input axes (`up`); rotated and normalised.
+        eye_height : float
+            In the input `units`.
+        roots : (n, 3) float, metres, z up
+            Per-frame roots (see `frame_root`: surface centroid in xy, lowest point in z).
+        """
+        _check_units(units, up)
+        roots = np.asarray(roots, dtype=float)
+        if roots.shape != (n, 3):
+            raise HeadTrackError(f"constant head track: roots must have shape ({n}, 3), got "
+                                 f"{roots.shape}")
+        if not (isinstance(eye_height, (int, float)) and math.isfinite(eye_height)
+                and eye_height > 0):
+            raise HeadTrackError(f"constant head track: eye_height must be a positive number "
+                                 f"of {units}, got {eye_height!r}")
+        g = convert_directions(np.asarray(gaze, dtype=float), up=up)[0]
+        eye = roots.copy()
+        eye[:, 2] += eye_height * UNIT_SCALE[units]
+        return cls(eye=eye, gaze=np.tile(g, (n, 1)))
+
+
+# ---------------------------------------------------------------------------------------
+# actors
+# ---------------------------------------------------------------------------------------
+
+
+class Actor:
+    """One captured actor: its parts, head track and per-frame facing.
+
+    Parameters
+    ----------
+    name : str
+    parts : dict[str, MeshSequence]
+        ``"body"`` first (reordered if needed); all parts must have the same length.
+    head : HeadTrack, optional
+        Without one, `head` is built on first use by `HeadTrack.constant` from
+        `fallback_gaze` (metres z up axes) and `eye_height` (metres), placing the eye above
+        every frame's `root` (this opens every body frame once).
+    """
+
+    def __init__(self, name: str, parts: dict[str, MeshSequence], head: HeadTrack | None = None,
+                 *, fallback_gaze=(1.0, 0.0, 0.0), eye_height: float = 1.6):
+        if not parts:
+            raise MeshError(f"actor {name} has no parts; give at least its body frames")
+        if "body" not in parts:
+            raise MeshError(f"actor {name} has no part 'body' (parts: {sorted(parts)}); name "
+                            f"its main frames 'body'")
+        self.name = name
+        self.parts = {"body": parts["body"], **{k: v for k, v in parts.items() if k != "body"}}
+        n = len(self.parts["body"])
+        for part, seq in self.parts.items():
+            if len(seq) != n:
+                raise MeshError(f"actor {name}: part {part!r} has {len(seq)} frames but 'body' "
+                                f"has {n}; every part needs one mesh per frame")
+        if head is not None and len(head) != n:
+            raise HeadTrackError(f"actor {name}: the head track has {len(head)} frames but the "
+                                 f"meshes have {n}; give one row per frame")
+        g = np.asarray(fallback_gaze, dtype=float).reshape(3)
+        if not np.isfinite(g).all() or np.hypot(g[0], g[1]) < 1e-12:
+            raise HeadTrackError(f"actor {name}: fallback gaze {g.tolist()} has no horizontal "
+                                 f"component; give a direction such as (1, 0, 0)")
+        self.n_frames = n
+        self._head = head
+        self._fallback_gaze = g / np.linalg.norm(g)
+        self._eye_height = float(eye_height)
+        self._roots: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __repr__(self) -> str:
+        kind = "head track" if self._head is not None else "constant gaze"
+        return f"Actor({self.name!r}, frames={self.n_frames}, parts={list(self.parts)}, {kind})"
+
+    @property
+    def has_head_track(self) -> bool:
+        return self._head is not None
+
+    def _part_list(self, parts) -> list[str]:
+        if parts is None or parts == "*":
+            return list(self.parts)
+        names = [parts] if isinstance(parts, str) else list(parts)
+        for p in names:
+            if p not in self.parts:
+                raise KeyError(f"actor {self.name} has no part {p!r}"
+                               f"{suggest(p, self.parts)}; it has {list(self.parts)}")
+        return names
+
+    def mesh(self, k: int, parts: str | Sequence[str] | None = None) -> "trimesh.Trimesh":
+        """The union (concatenation) of the named parts at frame `k`; None = every part."""
+        import trimesh
+
+        meshes = [self.parts[p][k] for p in self._part_list(parts)]
+        return meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
+
+    def root(self, k: int) -> np.ndarray:
+        """(3,) float, metres: `frame_root` of the body at frame `k` (cached)."""
+        k = self.parts["body"]._index(k)
+        if k not in self._roots:
+            self._roots[k] = frame_root(self.parts["body"][k])
+        return self._roots[k]
+
+    def check_frames(self, progress=None) -> int:
+        """Open every frame of every part once (raising `MeshError` on the first bad one).
+
+        `progress`, if given, is called with ``(done, total)``. Returns the number of files.
+        Uses `load_mesh` directly, so the caches are left as they were.
+        """
+        total = self.n_frames * len(self.parts)
+        done = 0
+        for seq in self.parts.values():
+            for k in range(len(seq)):
+                if seq._meshes is None:
+                    load_mesh(seq.path(k), units=seq.units, up=seq.up, frame=k)
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+        return done
+
+    @cached_property
+    def head(self) -> HeadTrack:
+        """The head track, or the constant fallback (opens every body frame once)."""
+        if self._head is not None:
+            return self._head
+        roots = np.array([self.root(k) for k in range(self.n_frames)])
+        return HeadTrack.constant(self.n_frames, self._fallback_gaze, self._eye_height, roots)
+
+    @cached_property
+    def facings(self) -> np.ndarray:
+        """(n, 2) float: unit facing per frame, the gaze projected on the ground.
+
+        A frame whose gaze is vertical takes the facing of the nearest frame that has one.
+        """
+        if self._head is None:
+            f = self._fallback_gaze[:2] / np.hypot(*self._fallback_gaze[:2])
+            out = np.tile(f, (self.n_frames, 1))
+        else:
+            flat = self._head.gaze[:, :2]
+            norm = np.hypot(flat[:, 0], flat[:, 1])
+            ok = norm > 1e-6
+            if not ok.any():
+                raise HeadTrackError(f"actor {self.name}: the gaze is vertical in every frame, "
+                                     f"so there is no facing; check the head track's up axis")
+            good = np.flatnonzero(ok)
+            nearest = good[np.abs(np.arange(self.n_frames)[:, None] - good[None]).argmin(axis=1)]
+            out = flat[nearest] / norm[nearest, None]
+        out.setflags(write=False)
+        return out
+
+    def facing(self, k: int) -> np.ndarray:
+        """(2,) float: unit facing at frame `k` (gaze projected on the ground)."""
+        return self.facings[self.parts["body"]._index(k)]
+
+
+def load_actor(script: "EditScript", name: str, *, cache_size: int = 16) -> Actor:
+    """Build actor `name` ("A" or "B") of a validated script; lists files, opens no mesh."""
+    if name not in script.actors:
+        raise KeyError(f"the script has no actor {name!r}; it has {sorted(script.actors)}")
+    spec = script.actors[name]
+    parts = {}
+    for part, source in spec.parts.items():
+        where = f"actors.{name}.frames" if part == "body" else f"actors.{name}.parts.{part}"
+        parts[part] = MeshSequence.from_source(
+            source, name=f"{name}.{part}", units=script.units, up=script.up,
+            cache_size=cache_size, what=f"{script.source}: {where}",
+        )
+    n = len(parts["body"])
+    head = None
+    if spec.head is not None:
+        head = HeadTrack.from_csv(spec.head, units=script.units, up=script.up, n_frames=n)
+    gaze = convert_directions(spec.gaze, up=script.up)[0]
+    return Actor(name, parts, head, fallback_gaze=gaze,
+                 eye_height=spec.eye_height * UNIT_SCALE[script.units])
