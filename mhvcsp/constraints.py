@@ -22,6 +22,7 @@ import numpy as np
 from .dictionary import InteractionType, interaction_type
 from .errors import ScriptError
 from .mhv import MHV, ActorVolumes
+from .rays import DEFAULT_CLEARANCE
 from .tolerances import Tolerances
 
 __all__ = [
@@ -31,9 +32,6 @@ __all__ = [
     "DEFAULT_CLEARANCE",
 ]
 
-DEFAULT_CLEARANCE = 0.15
-"""Metres around the eye within which the viewer's own MHV does not occlude (the eye sits
-inside the head's volume)."""
 
 _FRAC_BITS = 20  # translations are quantised to 2**-20 voxel so that shifts by k*p are exact
 

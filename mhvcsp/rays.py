@@ -1,0 +1,294 @@
+"""Embree ray queries on labelled surfaces (METHOD.md sections 3 and 5).
+
+- `RayScene`: an Embree (embreex) scene of one triangle mesh with first-hit queries.
+- `cone_directions` / `cone_meets`: does a visual cone meet a target surface, optionally not
+  hidden behind the viewer's own surface? The rays are dense enough that no voxel whose centre
+  lies inside the cone within the range can be missed.
+- `labelled_contact` / `labelled_contact_rays`: with which label pairs two placed labelled
+  surfaces touch, counted per ``(label_A, label_B)``.
+
+Embree works in float32; coordinates are taken relative to a local origin (the ray apex or the
+mesh's corner), so that precision is that of the scene's size, not of its distance from the
+world origin.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dictionary import Label
+from .surface import DIRECTIONS, LabelledSurface, voxel_keys
+from .tolerances import Tolerances
+
+__all__ = [
+    "RayScene", "cone_spacing", "cone_directions", "cone_meets", "cone_hits",
+    "labelled_contact", "labelled_contact_rays", "DEFAULT_CLEARANCE",
+]
+
+DEFAULT_CLEARANCE = 0.15
+"""Metres: the viewer's own surface closer than this to the eye never occludes (the eye sits
+inside the own head volume, so every ray would otherwise start blocked)."""
+
+
+class RayScene:
+    """An Embree scene of one triangle mesh.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh or (vertices (v, 3) float, faces (f, 3) int)
+        Metres.
+    """
+
+    def __init__(self, mesh) -> None:
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        if isinstance(mesh, tuple):
+            vertices, faces = mesh
+        else:
+            vertices, faces = mesh.vertices, mesh.faces
+        vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        self.n_faces = len(faces)
+        self.origin = vertices.min(axis=0) if len(vertices) else np.zeros(3)
+        self.bounds = (np.stack([vertices.min(axis=0), vertices.max(axis=0)])
+                       if len(vertices) else np.zeros((2, 3)))
+        self._scene = rtcore_scene.EmbreeScene()
+        if self.n_faces:
+            TriangleMesh(self._scene, (vertices - self.origin).astype(np.float32),
+                         faces.astype(np.int32))
+
+    def first_hit(self, origins: np.ndarray, directions: np.ndarray,
+                  max_distance: float | np.ndarray | None = None):
+        """First intersection of each ray.
+
+        Parameters
+        ----------
+        origins : (n, 3) float, metres
+        directions : (n, 3) float, unit
+        max_distance : float or (n,) float, metres, optional
+
+        Returns
+        -------
+        face : (n,) int64
+            Index of the triangle hit first, -1 for a miss.
+        distance : (n,) float64
+            Distance to the hit, metres; ``inf`` for a miss.
+        """
+        origins = np.atleast_2d(np.asarray(origins, dtype=np.float64))
+        directions = np.atleast_2d(np.asarray(directions, dtype=np.float64))
+        origins, directions = np.broadcast_arrays(origins, directions)
+        n = len(origins)
+        if n == 0 or self.n_faces == 0:
+            return np.full(n, -1, dtype=np.int64), np.full(n, np.inf)
+        o = np.ascontiguousarray(origins - self.origin, dtype=np.float32)
+        d = np.ascontiguousarray(directions, dtype=np.float32)
+        kwargs = {}
+        if max_distance is not None:
+            kwargs["dists"] = np.ascontiguousarray(
+                np.broadcast_to(np.asarray(max_distance, dtype=np.float32), (n,)))
+        res = self._scene.run(o, d, output=1, **kwargs)
+        face = res["primID"].astype(np.int64)
+        hit = res["geomID"] >= 0
+        face[~hit] = -1
+        dist = np.where(hit, res["tfar"].astype(np.float64), np.inf)
+        return face, dist
+
+
+def _scene(mesh_or_scene) -> RayScene:
+    return mesh_or_scene if isinstance(mesh_or_scene, RayScene) else RayScene(mesh_or_scene)
+
+
+def cone_spacing(pitch: float, distance: float) -> float:
+    """Ray spacing (radians) that cannot miss a voxel of edge `pitch` within `distance`.
+
+    A voxel whose centre is at distance ``d <= R`` holds a ball of radius ``p / 2``, which
+    every ray within ``alpha = asin(p / (2 R))`` of the centre direction crosses. Rings of rays
+    ``delta`` apart in polar angle, with ``ceil(2 pi sin(theta + delta / 2) / delta)`` rays each,
+    leave no direction farther than ``2 asin(delta / (2 sqrt 2))`` from a ray (haversine bound),
+    so ``delta = 2 sqrt(2) sin(alpha / 2)`` (about ``sqrt(2) asin(p / (2 R))``) suffices.
+    """
+    if not pitch > 0 or not distance > 0:
+        raise ValueError(f"cone spacing needs pitch > 0 and distance > 0, got {pitch}, {distance}")
+    alpha = math.asin(min(1.0, pitch / (2.0 * distance)))
+    return 2.0 * math.sqrt(2.0) * math.sin(alpha / 2.0)
+
+
+def cone_directions(axis: np.ndarray, half_angle: float, spacing: float) -> np.ndarray:
+    """Unit ray directions ``(n, 3)`` filling a cone, deterministic.
+
+    The axis, then rings at polar angles ``k * half_angle / K`` (the last on the cone's
+    boundary), ``K = ceil(half_angle / spacing)``; ring ``k`` has
+    ``ceil(2 pi sin(theta_k + delta / 2) / delta)`` evenly spaced rays. `half_angle` in degrees,
+    `spacing` in radians (`cone_spacing`).
+    """
+    axis = np.asarray(axis, dtype=np.float64).reshape(3)
+    axis = axis / np.linalg.norm(axis)
+    h = math.radians(float(half_angle))
+    K = max(1, math.ceil(h / spacing))
+    delta = h / K
+    thetas, psis = [np.zeros(1)], [np.zeros(1)]
+    for k in range(1, K + 1):
+        theta = k * delta
+        m = max(3, math.ceil(2.0 * math.pi * math.sin(min(theta + delta / 2, math.pi / 2))
+                             / delta))
+        thetas.append(np.full(m, theta))
+        psis.append((np.arange(m) + 0.5 * (k % 2)) * (2.0 * math.pi / m))
+    theta = np.concatenate(thetas)
+    psi = np.concatenate(psis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(axis, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    st = np.sin(theta)
+    return (np.cos(theta)[:, None] * axis + (st * np.cos(psi))[:, None] * u
+            + (st * np.sin(psi))[:, None] * v)
+
+
+def _farthest_corner(bounds: np.ndarray, apex: np.ndarray) -> float:
+    corners = np.array([[bounds[i, 0], bounds[j, 1], bounds[k, 2]]
+                        for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    return float(np.linalg.norm(corners - apex, axis=1).max())
+
+
+@dataclass(frozen=True)
+class ConeHits:
+    """Result of a cone query: per ray, the target face hit first (-1) and whether it is seen."""
+
+    directions: np.ndarray
+    face: np.ndarray
+    distance: np.ndarray
+    visible: np.ndarray
+
+    @property
+    def any(self) -> bool:
+        return bool(self.visible.any())
+
+
+def cone_hits(apex, axis, target, *, half_angle: float, pitch: float,
+              max_range: float | None = None, own=None,
+              clearance: float = DEFAULT_CLEARANCE) -> ConeHits:
+    """Cast the cone's rays against `target` (and `own`); see `cone_meets`."""
+    apex = np.asarray(apex, dtype=np.float64).reshape(3)
+    tgt = _scene(target)
+    if tgt.n_faces == 0:
+        z = np.zeros(0)
+        return ConeHits(np.zeros((0, 3)), z.astype(np.int64), z, z.astype(bool))
+    R = float(max_range) if max_range is not None else _farthest_corner(tgt.bounds, apex)
+    R = max(R, pitch)
+    dirs = cone_directions(axis, half_angle, cone_spacing(pitch, R))
+    origins = np.broadcast_to(apex, dirs.shape)
+    face, dist = tgt.first_hit(origins, dirs, R if max_range is not None else None)
+    visible = face >= 0
+    if max_range is not None:
+        visible &= dist <= max_range
+    if own is not None and visible.any():
+        sc = _scene(own)
+        idx = np.flatnonzero(visible & (dist > clearance))
+        _, od = sc.first_hit(apex + clearance * dirs[idx], dirs[idx], dist[idx] - clearance)
+        visible[idx[od + clearance < dist[idx]]] = False
+    return ConeHits(dirs, face, dist, visible)
+
+
+def cone_meets(apex, axis, target, *, half_angle: float, pitch: float,
+               max_range: float | None = None, own=None,
+               clearance: float = DEFAULT_CLEARANCE) -> bool:
+    """Does the visual cone meet the `target` surface (not hidden behind `own`)?
+
+    Parameters
+    ----------
+    apex : (3,) float, metres
+        The eye.
+    axis : (3,) float
+        The gaze (normalised here).
+    target, own : trimesh.Trimesh or RayScene
+        The other actor's surface and, to test occlusion, the viewer's own surface.
+    half_angle : float
+        Degrees.
+    pitch : float
+        Voxel edge, metres: the smallest thing that must not be missed.
+    max_range : float, optional
+        Metres; default unlimited, and then ``R`` is the distance from the apex to the
+        farthest corner of the target's bounding box.
+    clearance : float
+        Metres around the apex where `own` is ignored (default 0.15 m: the eye is inside the
+        head's volume).
+
+    Notes
+    -----
+    Rays are spaced by `cone_spacing` ``(pitch, R)``: every voxel of edge ``p`` whose centre is
+    inside the cone within ``R`` is crossed by a ray. A voxel only partly inside the cone may
+    also be hit, so this answers "yes" at least whenever the voxel-centre reference
+    (`mhvcsp.constraints.sees_reference`) does, and may say "yes" up to one voxel beyond it.
+    With `own`, a ray sees the target when its first target hit comes before any own hit
+    beyond the clearance.
+    """
+    return cone_hits(apex, axis, target, half_angle=half_angle, pitch=pitch,
+                     max_range=max_range, own=own, clearance=clearance).any
+
+
+# ---------------------------------------------------------------------------------------------
+# labelled contact
+# ---------------------------------------------------------------------------------------------
+def _expand_pairs(la: np.ndarray, lb: np.ndarray) -> dict[tuple[Label, Label], int]:
+    out: dict[tuple[Label, Label], int] = {}
+    for a in Label:
+        ha = (la & np.uint8(a.bit)) != 0
+        for b in Label:
+            count = int(np.count_nonzero(ha & ((lb & np.uint8(b.bit)) != 0)))
+            if count:
+                out[(a, b)] = count
+    return out
+
+
+def labelled_contact(a: LabelledSurface, b: LabelledSurface, *,
+                     tol: Tolerances = Tolerances()) -> dict[tuple[Label, Label], int]:
+    """Label pairs with which two placed surfaces touch, counted over voxel pairs.
+
+    A pair is a boundary voxel ``x`` of `a` and a boundary voxel ``y`` of `b` with
+    ``y - x`` in the contact neighbourhood ``N`` of `tol`; a voxel with two labels (start and
+    end) counts for each. Both surfaces must be on the same grid (B placed with
+    `mhvcsp.constraints.place_mhv`). Returns ``{(label_A, label_B): count}`` without zeros.
+    """
+    if a.pitch != b.pitch:
+        raise ValueError(f"surfaces {a.mhv.name!r} and {b.mhv.name!r} have different pitches")
+    if len(a) == 0 or len(b) == 0:
+        return {}
+    offsets = tol.contact_offsets(a.pitch).astype(np.int64)
+    r = int(np.abs(offsets).max())
+    ia, ib = a.ijk.astype(np.int64), b.ijk.astype(np.int64)
+    lo = np.minimum(ia.min(0), ib.min(0)) - r
+    ext = np.maximum(ia.max(0), ib.max(0)) + r - lo + 1
+    kb = voxel_keys(ib, lo, ext)                      # sorted: b.ijk is lexicographic
+    la_all, lb_all = [], []
+    for d in offsets:
+        keys = voxel_keys(ia + d, lo, ext)
+        pos = np.minimum(np.searchsorted(kb, keys), len(kb) - 1)
+        hit = kb[pos] == keys
+        la_all.append(a.labels[hit])
+        lb_all.append(b.labels[pos[hit]])
+    return _expand_pairs(np.concatenate(la_all), np.concatenate(lb_all))
+
+
+def labelled_contact_rays(a: LabelledSurface, b: LabelledSurface, *,
+                          distance: float | None = None) -> dict[tuple[Label, Label], int]:
+    """Label pairs found with rays: from each exposed face of `a`, a ray from its voxel's
+    centre along the face normal, ``p / 2 + distance`` long (`distance` = ``e_c``, default one
+    voxel), against `b`'s mesh; counted per (label of `a`'s voxel, label of the hit voxel).
+
+    A cross-check of `labelled_contact`: it finds the same label pairs on touching or
+    overlapping surfaces, with counts per exposed face instead of per voxel pair.
+    """
+    if len(a) == 0 or len(b) == 0:
+        return {}
+    p = a.pitch
+    e_c = p if distance is None else float(distance)
+    bits = np.unpackbits(a.exposed[:, None], axis=1, bitorder="little")[:, :6]
+    vox, d = np.nonzero(bits)
+    centre = (a.ijk[vox].astype(np.float64) + 0.5) * p
+    dirs = DIRECTIONS[d].astype(np.float64)
+    face, _ = RayScene(b.mesh).first_hit(centre, dirs, p / 2.0 + e_c + 1e-6 * p)
+    hit = face >= 0
+    return _expand_pairs(a.labels[vox[hit]], b.face_labels[face[hit]])

@@ -1,0 +1,230 @@
+"""Labelled boundary of an MHV (METHOD.md section 3, paper Fig. 4).
+
+The boundary of ``V`` is the set of voxels of ``V`` with at least one of their 6 face
+neighbours outside ``V``. With a time tolerance ``e_t`` each boundary voxel is labelled
+
+- *start* (bit 1) if ``t_start <= e_t``,
+- *end* (bit 2) if ``t_end >= T_end - e_t``,
+- *lateral* (bit 4) if neither;
+
+start and end together (3) mark a part that did not move. The boundary is also a triangle mesh:
+every exposed voxel face becomes two triangles with outward normals on shared vertices, and each
+face carries its voxel's row in the MHV, labels, ``t_start`` and ``t_end`` (``mesh.face_attributes``
+and the ``face_*`` arrays), ready for Embree queries (`mhvcsp.rays`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .dictionary import Label
+from .mhv import MHV
+
+__all__ = [
+    "LabelledSurface", "labelled_surface", "placed_surface", "place_surface_mesh",
+    "START", "END", "LATERAL", "DIRECTIONS", "voxel_keys",
+]
+
+START, END, LATERAL = Label.START.bit, Label.END.bit, Label.LATERAL.bit
+
+DIRECTIONS = np.array(
+    [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], dtype=np.int64)
+"""The 6 face directions; bit ``d`` of `LabelledSurface.exposed` is direction ``d``."""
+
+# corners of the face in direction d, counter-clockwise seen from outside (outward normal)
+_QUADS = np.array([
+    [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)],
+    [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
+    [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)],
+    [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
+    [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
+    [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
+], dtype=np.int64)
+
+
+def voxel_keys(ijk: np.ndarray, lo: np.ndarray, ext: np.ndarray) -> np.ndarray:
+    """Linear int64 keys of voxel indices ``(n, 3)`` in the box ``lo + [0, ext)``.
+
+    Lexicographic order of ``ijk`` is the order of the keys.
+    """
+    local = np.asarray(ijk, dtype=np.int64) - lo
+    return (local[:, 0] * ext[1] + local[:, 1]) * ext[2] + local[:, 2]
+
+
+def _member(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    pos = np.searchsorted(sorted_keys, keys)
+    pos = np.minimum(pos, len(sorted_keys) - 1)
+    return sorted_keys[pos] == keys
+
+
+@dataclass(frozen=True, eq=False)
+class LabelledSurface:
+    """The labelled boundary of one MHV.
+
+    Attributes
+    ----------
+    mhv : MHV
+        The volume (possibly placed).
+    frames_tol : int
+        ``e_t`` used for the labels.
+    index : (m,) int64
+        Rows of ``mhv.ijk`` that are boundary voxels, ascending.
+    labels : (m,) uint8
+        Label bits per boundary voxel (start 1, end 2, lateral 4).
+    exposed : (m,) uint8
+        Bit ``d`` set when the face in `DIRECTIONS` ``[d]`` is exposed.
+    """
+
+    mhv: MHV
+    frames_tol: int
+    index: np.ndarray
+    labels: np.ndarray
+    exposed: np.ndarray
+
+    def __len__(self) -> int:
+        return int(len(self.index))
+
+    @property
+    def pitch(self) -> float:
+        return self.mhv.pitch
+
+    @property
+    def ijk(self) -> np.ndarray:
+        """(m, 3) int32: indices of the boundary voxels."""
+        return self.mhv.ijk[self.index]
+
+    def has(self, label: Label) -> np.ndarray:
+        """(m,) bool: boundary voxels carrying `label`."""
+        return (self.labels & np.uint8(label.bit)) != 0
+
+    def counts(self) -> dict[Label, int]:
+        """Number of boundary voxels per label (a start+end voxel counts for both)."""
+        return {label: int(self.has(label).sum()) for label in Label}
+
+    @property
+    def n_faces_exposed(self) -> int:
+        """Number of exposed voxel faces (the mesh has twice as many triangles)."""
+        return int(np.unpackbits(self.exposed[:, None], axis=1).sum())
+
+    @property
+    def area(self) -> float:
+        """Boundary area, square metres: exposed faces times ``p^2``."""
+        return self.n_faces_exposed * self.pitch ** 2
+
+    @cached_property
+    def _faces(self):
+        bits = np.unpackbits(self.exposed[:, None], axis=1, bitorder="little")[:, :6]
+        vox, d = np.nonzero(bits)                      # voxel-major, then direction
+        base = self.mhv.ijk[self.index[vox]].astype(np.int64)
+        corners = base[:, None, :] + _QUADS[d]         # (q, 4, 3) integer grid corners
+        flat = corners.reshape(-1, 3)
+        if len(flat):
+            lo = flat.min(axis=0)
+            ext = flat.max(axis=0) - lo + 1
+            keys = voxel_keys(flat, lo, ext)
+            uniq, inverse = np.unique(keys, return_inverse=True)
+            first = np.zeros(len(uniq), dtype=np.int64)
+            first[inverse.reshape(-1)[::-1]] = np.arange(len(flat))[::-1]
+            verts = flat[first]
+        else:
+            inverse = np.zeros(0, dtype=np.int64)
+            verts = np.zeros((0, 3), dtype=np.int64)
+        quad = inverse.reshape(-1, 4)
+        tri = np.stack([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]], axis=1).reshape(-1, 3)
+        row = np.repeat(self.index[vox], 2)
+        return verts, tri, row, np.repeat(vox, 2)
+
+    @property
+    def face_voxel(self) -> np.ndarray:
+        """(F,) int64: per triangle, the row of its voxel in ``mhv.ijk``."""
+        return self._faces[2]
+
+    @property
+    def face_boundary(self) -> np.ndarray:
+        """(F,) int64: per triangle, the position of its voxel in `index`/`labels`."""
+        return self._faces[3]
+
+    @property
+    def face_labels(self) -> np.ndarray:
+        """(F,) uint8: label bits of each triangle's voxel."""
+        return self.labels[self._faces[3]]
+
+    @cached_property
+    def mesh(self):
+        """The boundary as a `trimesh.Trimesh` (metres), closed, outward normals.
+
+        ``mesh.face_attributes`` holds ``voxel`` (row in ``mhv.ijk``), ``labels``, ``t_start``
+        and ``t_end`` per triangle. The mesh is watertight in trimesh's sense whenever no two
+        voxels of V touch only along an edge or a corner (digital balls and boxes); otherwise
+        such edges have four faces, which ray queries do not mind.
+        """
+        import trimesh
+
+        verts, tri, row, _ = self._faces
+        attrs = {
+            "voxel": row,
+            "labels": self.labels[self._faces[3]],
+            "t_start": self.mhv.t_start[row],
+            "t_end": self.mhv.t_end[row],
+        }
+        return trimesh.Trimesh(vertices=verts.astype(np.float64) * self.pitch, faces=tri,
+                               face_attributes=attrs, process=False, validate=False)
+
+
+def labelled_surface(mhv: MHV, *, frames_tol: int = 0) -> LabelledSurface:
+    """Boundary voxels, labels and exposed faces of `mhv` with time tolerance ``e_t``.
+
+    Parameters
+    ----------
+    mhv : MHV
+    frames_tol : int
+        ``e_t >= 0`` frames.
+    """
+    if not isinstance(mhv, MHV):
+        raise TypeError(f"labelled_surface needs an MHV, got {type(mhv).__name__}")
+    if isinstance(frames_tol, bool) or int(frames_tol) != frames_tol or frames_tol < 0:
+        raise ValueError(f"frames_tol (e_t) must be a whole number >= 0, got {frames_tol!r}")
+    e = int(frames_tol)
+    n = len(mhv)
+    if n == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return LabelledSurface(mhv, e, empty, empty.astype(np.uint8), empty.astype(np.uint8))
+    lo = mhv.ijk.min(axis=0).astype(np.int64) - 1
+    ext = mhv.ijk.max(axis=0).astype(np.int64) - lo + 2
+    keys = voxel_keys(mhv.ijk, lo, ext)               # sorted, since ijk is
+    strides = np.array([ext[1] * ext[2], ext[2], 1], dtype=np.int64)
+    exposed = np.zeros(n, dtype=np.uint8)
+    for d, direction in enumerate(DIRECTIONS):
+        step = int(direction @ strides)
+        exposed |= (~_member(keys, keys + step)).astype(np.uint8) << np.uint8(d)
+    index = np.flatnonzero(exposed)
+    ts, te = mhv.t_start[index], mhv.t_end[index]
+    start = ts <= e
+    end = te >= mhv.T_end - e
+    labels = (start * START | end * END | (~start & ~end) * LATERAL).astype(np.uint8)
+    return LabelledSurface(mhv, e, index.astype(np.int64), labels, exposed[index])
+
+
+def placed_surface(mhv: MHV, *, pivot, pose, frames_tol: int = 0) -> LabelledSurface:
+    """The labelled surface of `mhv` placed at `pose` on the grid (`constraints.place_mhv`).
+
+    This is the surface the constraints see: voxel-exact, unlike a rigidly moved mesh.
+    """
+    from .constraints import place_mhv
+
+    return labelled_surface(place_mhv(mhv, pivot=pivot, pose=pose), frames_tol=frames_tol)
+
+
+def place_surface_mesh(surface: LabelledSurface, *, pivot, pose):
+    """The surface mesh moved rigidly by `pose` (vertices via `constraints.place_points`).
+
+    Face attributes are kept. Use it to show or ray-trace a placed actor without re-sampling
+    the voxels; for constraint decisions use `placed_surface`.
+    """
+    from .constraints import place_points
+
+    mesh = surface.mesh.copy()
+    mesh.vertices = place_points(surface.mesh.vertices, pivot=pivot, pose=pose)
+    return mesh
