@@ -1,0 +1,643 @@
+"""Transitional path optimisation (METHOD.md section 8, paper eq. 19-25).
+
+One actor, one transitional segment: frames ``0..m`` of that actor's capture, where frames ``0``
+and ``m`` are the last frame of the key segment before and the first frame of the key segment
+after, both already placed by the key edits (`mhvcsp.choose`). The edited roots ``C'_i`` (ground
+plane; z kept) and unit facings ``F'_i`` of the interior frames ``i = 1..m-1`` minimise
+
+``f = sum_i [delta f_a(C_i) + (1 - delta) w^C_i f_v(C_i)
++ lam (delta f_a(F_i) + (1 - delta) w^F_i f_v(F_i))]``,  subject to ``|F'_i| = 1``,
+
+with ``f_a`` the squared difference of original and edited second differences
+(``x_{i+1} - 2 x_i + x_{i-1}``) and ``f_v`` of central differences (``(x_{i+1} - x_{i-1}) / 2``),
+the sums over the interior frames, whose neighbours include the fixed boundary.
+``w^C_i = 1 / (1 + exp(alpha (v_i - v_k)))`` with ``v_i`` the mean of the original horizontal
+speeds into and out of frame ``i`` (m/frame, eq. 24); ``w^F_i`` the same with ``r_i``, the mean
+of the original facing turns into and out of frame ``i`` (radians/frame, eq. 25).
+
+Frame of comparison. By default (``PathOptions.covariant=True``) the original differences of
+frame ``i`` are compared *after rotating them with that frame's own edit*, ``R_i = R(phi_i)``,
+``phi_i = angle(F'_i) - angle(F_i)``: ``f_a(C_i) = |R_i ddC_i - ddC'_i|^2`` and so on. Because
+``R_i x = F'_i (F_i . x) + perp(F'_i) (perp(F_i) . x)`` for unit ``F_i``, this is still linear in
+the unknowns inside every square. It makes ``f`` invariant to rigid edits: a path edited rigidly
+costs exactly 0, so when both ends receive the same edit the segment carries it, and a segment
+with one fixed end (before the first or after the last key segment) carrying its neighbour's edit
+rigidly is *the* optimum (f = 0 is the least value of a sum of squares, and the free end leaves
+nothing else to satisfy). The paper's literal world-frame comparison (``covariant=False``)
+penalises any rotation of the motion, even a rigid one.
+
+The NLP is built once per segment length ``m`` with every datum a parameter (CasADi ``SX`` and
+``nlpsol``) and solved by IPOPT from the baseline: the linear interpolation of the two boundary
+edits' parameters ``(phi, tx, ty)`` applied to the original frames (`linear_path`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from .rigid import (
+    apply_edit,
+    apply_edit_to_facings,
+    edit_from_frames,
+    perp,
+    rotate_2d,
+    signed_angle_deg,
+    transform_4x4,
+    wrap_deg,
+)
+
+__all__ = [
+    "PathOptions",
+    "PathMetrics",
+    "PathResult",
+    "sigmoid_weight",
+    "path_weights",
+    "path_objective",
+    "path_metrics",
+    "build_path_solver",
+    "path_solver",
+    "optimise_path",
+    "linear_path",
+    "carry_path",
+    "jump_path",
+    "transitional_path",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PathOptions:
+    """Editor parameters of the path NLP (FORMATS.md ``[path]``).
+
+    Attributes
+    ----------
+    delta : float
+        Share of the acceleration terms, in [0, 1]; ``1 - delta`` goes to the velocity terms.
+    lam : float
+        Weight of the facing terms relative to the root terms, >= 0.
+    alpha : float
+        Steepness of the sigmoid velocity weights, >= 0 (per m/frame for roots, per rad/frame
+        for facings).
+    v_k : float
+        Root speed (m/frame) at which ``w^C`` is 1/2.
+    r_k : float
+        Facing turn rate (rad/frame) at which ``w^F`` is 1/2.
+    covariant : bool
+        Compare differences in each frame's edited orientation (see the module docstring).
+    tol, max_iter :
+        IPOPT's convergence tolerance and iteration limit.
+    """
+
+    delta: float = 0.5
+    lam: float = 1.0
+    alpha: float = 20.0
+    v_k: float = 0.02
+    r_k: float = 0.02
+    covariant: bool = True
+    tol: float = 1e-10
+    max_iter: int = 200
+
+    def __post_init__(self):
+        checks = {
+            "delta": (0.0 <= self.delta <= 1.0, "a number in [0, 1]"),
+            "lam": (self.lam >= 0.0, "a number >= 0"),
+            "alpha": (self.alpha >= 0.0, "a number >= 0"),
+            "v_k": (self.v_k >= 0.0, "a speed >= 0 in metres per frame"),
+            "r_k": (self.r_k >= 0.0, "a turn rate >= 0 in radians per frame"),
+            "tol": (self.tol > 0.0, "a positive number"),
+        }
+        for name, (ok, what) in checks.items():
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+                raise ValueError(f"path option {name} = {value!r} is invalid; set it to {what}")
+        if not (isinstance(self.max_iter, int) and self.max_iter >= 0):
+            raise ValueError(f"path option max_iter = {self.max_iter!r} is invalid; set it to an integer >= 0")
+
+
+@dataclass(frozen=True)
+class PathMetrics:
+    """RMS errors of the edited against the original path over the interior frames.
+
+    ``acceleration_rms`` (m/frame^2) and ``velocity_rms`` (m/frame) of the roots;
+    ``facing_acceleration_rms`` and ``facing_velocity_rms`` (1/frame^2, 1/frame) of the facings.
+    """
+
+    acceleration_rms: float
+    velocity_rms: float
+    facing_acceleration_rms: float = 0.0
+    facing_velocity_rms: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class PathResult:
+    """An edited transitional segment of one actor.
+
+    Attributes
+    ----------
+    roots : (m+1, 3) float
+        Edited roots, metres (z as captured).
+    facings : (m+1, 2) float
+        Edited unit facings.
+    edits : (m+1, 3) float
+        Per-frame rigid edit ``(phi_deg, tx, ty)``: ``phi = angle(F') - angle(F)``,
+        ``t = C' - R(phi) C``.
+    objective : float
+        ``f`` at the result (evaluated by `path_objective`).
+    status : str
+        IPOPT's return status, or ``"carry"``, ``"jump"``, ``"linear"`` for the closed-form cases,
+        or ``"error: ..."`` when the solver raised.
+    success : bool
+        Whether the solver reported success (always true for the closed-form cases).
+    iterations : int
+        IPOPT iterations (0 for the closed-form cases).
+    method : str
+        ``"ipopt"``, ``"carry"`` (one fixed end), ``"jump"`` (no interior frame) or ``"linear"``.
+    metrics : PathMetrics
+        Acceleration and velocity errors against the original path.
+    jump_distance : float
+        Metres between where frame ``m`` lands and where frame 0's edit would have put it,
+        ``|(C'_m - C'_0) - R(phi_0) (C_m - C_0)|``; 0 unless ``method == "jump"``.
+    jump_deg : float
+        The facing jump ``wrap(phi_m - phi_0)``, degrees; 0 unless ``method == "jump"``.
+    baseline_objective : float or None
+        ``f`` of the linear-interpolation baseline (the warm start) for IPOPT results.
+    constraint_violation : float
+        ``max | |F'_i| - 1 |`` of the raw solver output before normalisation.
+    """
+
+    roots: np.ndarray
+    facings: np.ndarray
+    edits: np.ndarray
+    objective: float
+    status: str
+    success: bool
+    iterations: int
+    method: str
+    metrics: PathMetrics
+    jump_distance: float = 0.0
+    jump_deg: float = 0.0
+    baseline_objective: float | None = None
+    constraint_violation: float = 0.0
+
+    @property
+    def m(self) -> int:
+        return int(self.roots.shape[0] - 1)
+
+    @property
+    def transforms(self) -> np.ndarray:
+        """(m+1, 4, 4) float: the per-frame rigid transforms as homogeneous matrices."""
+        return transform_4x4(self.edits)
+
+
+def sigmoid_weight(values, *, alpha: float, threshold: float) -> np.ndarray:
+    """``1 / (1 + exp(alpha (values - threshold)))``, overflow-safe (eq. 24-25)."""
+    from scipy.special import expit
+
+    return expit(-float(alpha) * (np.asarray(values, dtype=float) - float(threshold)))
+
+
+def _check_frames(roots, facings, *, min_frames: int = 2):
+    c = np.asarray(roots, dtype=float)
+    f = np.asarray(facings, dtype=float)
+    if c.ndim != 2 or c.shape[1] not in (2, 3) or c.shape[0] < min_frames:
+        raise ValueError(
+            f"roots must be (m+1, 2 or 3) metres with m+1 >= {min_frames} frames, got shape {c.shape}"
+        )
+    if f.shape != (c.shape[0], 2):
+        raise ValueError(f"facings must be ({c.shape[0]}, 2) to match the roots, got shape {f.shape}")
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(f))):
+        raise ValueError("roots or facings hold NaN or infinite values; fix the MHV roots and head track")
+    norm = np.linalg.norm(f, axis=1)
+    bad = np.flatnonzero(norm < 1e-12)
+    if bad.size:
+        raise ValueError(f"facing of frame {bad[0]} of the segment is a zero vector; give it a direction")
+    if c.shape[1] == 2:
+        c = np.concatenate([c, np.zeros((c.shape[0], 1))], 1)
+    return c, f / norm[:, None]
+
+
+def path_weights(roots, facings, *, options: PathOptions | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity weights ``w^C``, ``w^F`` ``(m-1,)`` of the interior frames (eq. 24-25).
+
+    ``v_i`` is the mean of ``|C_i - C_{i-1}|`` and ``|C_{i+1} - C_i|`` (horizontal, m/frame),
+    ``r_i`` the mean of the unsigned facing turns into and out of frame ``i`` (rad/frame).
+    """
+    o = options or PathOptions()
+    c, f = _check_frames(roots, facings)
+    step = np.linalg.norm(np.diff(c[:, :2], axis=0), axis=1)
+    turn = np.abs(np.deg2rad(signed_angle_deg(f[:-1], f[1:])))
+    v = 0.5 * (step[:-1] + step[1:])
+    r = 0.5 * (turn[:-1] + turn[1:])
+    return (
+        sigmoid_weight(v, alpha=o.alpha, threshold=o.v_k),
+        sigmoid_weight(r, alpha=o.alpha, threshold=o.r_k),
+    )
+
+
+def _rotate_by_frames(vectors, facings, edited_facings):
+    """``R_i v_i`` with ``R_i`` taking unit ``F_i`` to ``F'_i`` (linear in ``F'_i``)."""
+    along = np.sum(facings * vectors, axis=1, keepdims=True)
+    across = np.sum(perp(facings) * vectors, axis=1, keepdims=True)
+    return edited_facings * along + perp(edited_facings) * across
+
+
+def _differences(x):
+    return x[2:] - 2.0 * x[1:-1] + x[:-2], 0.5 * (x[2:] - x[:-2])
+
+
+def path_objective(
+    roots, facings, edited_roots, edited_facings, *, options: PathOptions | None = None
+) -> float:
+    """``f`` of eq. 19 for an edited segment, in plain NumPy (the reference of the NLP).
+
+    All four arrays are ``(m+1, ...)`` over frames ``0..m``; roots ``(m+1, 2 or 3)`` metres,
+    facings ``(m+1, 2)``. ``edited_facings`` are used as given (the NLP's iterate need not be unit).
+    """
+    o = options or PathOptions()
+    c, f = _check_frames(roots, facings)
+    c2 = np.asarray(edited_roots, dtype=float)[:, :2]
+    f2 = np.asarray(edited_facings, dtype=float)
+    if c2.shape != (c.shape[0], 2) or f2.shape != f.shape:
+        raise ValueError(f"edited roots/facings must have {c.shape[0]} frames like the original ones")
+    if c.shape[0] < 3:
+        return 0.0
+    wc, wf = path_weights(c, f, options=o)
+    ac, vc = _differences(c[:, :2])
+    af, vf = _differences(f)
+    ac2, vc2 = _differences(c2)
+    af2, vf2 = _differences(f2)
+    if o.covariant:
+        fi, fi2 = f[1:-1], f2[1:-1]
+        ac, vc, af, vf = (_rotate_by_frames(x, fi, fi2) for x in (ac, vc, af, vf))
+    sq = lambda d: np.sum(d**2, axis=1)  # noqa: E731
+    total = (
+        o.delta * sq(ac - ac2)
+        + (1 - o.delta) * wc * sq(vc - vc2)
+        + o.lam * (o.delta * sq(af - af2) + (1 - o.delta) * wf * sq(vf - vf2))
+    )
+    return float(np.sum(total))
+
+
+def path_metrics(original, edited, *, edits=None) -> PathMetrics:
+    """RMS acceleration and velocity errors of `edited` roots against `original` roots.
+
+    `original`, `edited`: ``(m+1, 2 or 3)`` metres. With `edits` ``(m+1, 3)`` the original
+    differences of frame ``i`` are first rotated by that frame's ``phi`` (the covariant
+    comparison); without, they are compared as captured. Errors are over frames ``1..m-1``.
+    """
+    c = np.asarray(original, dtype=float)[:, :2]
+    c2 = np.asarray(edited, dtype=float)[:, :2]
+    if c.shape != c2.shape or c.ndim != 2:
+        raise ValueError(f"original and edited roots must have the same (m+1, 2|3) shape, got {c.shape}, {c2.shape}")
+    if c.shape[0] < 3:
+        return PathMetrics(0.0, 0.0)
+    a, v = _differences(c)
+    a2, v2 = _differences(c2)
+    if edits is not None:
+        phi = np.asarray(edits, dtype=float)[1:-1, 0]
+        a, v = rotate_2d(a, phi), rotate_2d(v, phi)
+    rms = lambda d: float(np.sqrt(np.mean(np.sum(d**2, axis=1))))  # noqa: E731
+    return PathMetrics(rms(a - a2), rms(v - v2))
+
+
+def _metrics(roots, facings, edited_roots, edited_facings, edits, options: PathOptions) -> PathMetrics:
+    m = path_metrics(roots, edited_roots, edits=edits if options.covariant else None)
+    f = np.asarray(facings, dtype=float)
+    f2 = np.asarray(edited_facings, dtype=float)
+    if f.shape[0] < 3:
+        return m
+    a, v = _differences(f)
+    a2, v2 = _differences(f2)
+    if options.covariant:
+        phi = edits[1:-1, 0]
+        a, v = rotate_2d(a, phi), rotate_2d(v, phi)
+    rms = lambda d: float(np.sqrt(np.mean(np.sum(d**2, axis=1))))  # noqa: E731
+    return PathMetrics(m.acceleration_rms, m.velocity_rms, rms(a - a2), rms(v - v2))
+
+
+def _n_params(capacity: int) -> int:
+    return 4 * (capacity + 1) + 8 + 3 * (capacity - 1) + 2
+
+
+_LADDER = (4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024)
+
+
+def solver_capacity(m: int) -> int:
+    """The cached solver size used for segments of length `m` (the next rung of a x1.5 ladder)."""
+    for rung in _LADDER:
+        if rung >= m:
+            return rung
+    return int(2 ** math.ceil(math.log2(m)))
+
+
+def build_path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-10, max_iter: int = 200) -> Any:
+    """A fresh CasADi IPOPT solver (``casadi.Function``) for segments of up to `capacity` frames + 1.
+
+    Unknowns ``x = [C'_1..C'_{M-1}, F'_1..F'_{M-1}]`` (xy pairs, ``M = capacity``); parameters
+    ``p`` = original roots and facings (``2 (M+1)`` each), edited ``C'_0, C'_M, F'_0, F'_M``,
+    weights ``w^C``, ``w^F`` and a term mask (``M-1`` each), ``delta``, ``lam``; constraints
+    ``|F'_i|^2 - 1 = 0``. A shorter segment (``m < M``) is solved exactly by fixing the unknowns
+    of frames ``m..M-1`` to the end frame through equal bounds (IPOPT removes fixed variables),
+    masking their terms and freeing their constraints (infinite bounds); see `optimise_path`.
+    Building costs tens of milliseconds and solving a few, hence the cache `path_solver`.
+    """
+    import casadi as ca
+
+    m = int(capacity)
+    if m < 2:
+        raise ValueError(f"a path NLP needs capacity >= 2 (at least one interior frame), got {capacity}")
+    n = m - 1
+    x = ca.SX.sym("x", 4 * n)
+    p = ca.SX.sym("p", _n_params(m))
+    k = 0
+
+    def take(size):
+        nonlocal k
+        out = p[k : k + size]
+        k += size
+        return out
+
+    C = ca.reshape(take(2 * (m + 1)), 2, m + 1)
+    F = ca.reshape(take(2 * (m + 1)), 2, m + 1)
+    c0, cm, f0, fm = take(2), take(2), take(2), take(2)
+    wc = ca.reshape(take(n), 1, n)
+    wf = ca.reshape(take(n), 1, n)
+    mask = ca.reshape(take(n), 1, n)
+    delta, lam = take(1), take(1)
+    Ci = ca.reshape(x[: 2 * n], 2, n)
+    Fi = ca.reshape(x[2 * n :], 2, n)
+    C2 = ca.horzcat(c0, Ci, cm)
+    F2 = ca.horzcat(f0, Fi, fm)
+
+    def diffs(z):
+        return z[:, 2:] - 2 * z[:, 1:-1] + z[:, :-2], 0.5 * (z[:, 2:] - z[:, :-2])
+
+    def turn(z):
+        return ca.vertcat(-z[1, :], z[0, :])
+
+    def rotate(v):
+        if not covariant:
+            return v
+        fo = F[:, 1:-1]
+        along = ca.repmat(ca.sum1(fo * v), 2, 1)
+        across = ca.repmat(ca.sum1(turn(fo) * v), 2, 1)
+        return Fi * along + turn(Fi) * across
+
+    ac, vc = diffs(C)
+    af, vf = diffs(F)
+    ac2, vc2 = diffs(C2)
+    af2, vf2 = diffs(F2)
+    sq = lambda d: ca.sum1(d**2)  # noqa: E731
+    terms = (
+        delta * sq(rotate(ac) - ac2)
+        + (1 - delta) * wc * sq(rotate(vc) - vc2)
+        + lam * (delta * sq(rotate(af) - af2) + (1 - delta) * wf * sq(rotate(vf) - vf2))
+    )
+    f = ca.sum2(mask * terms)
+    g = ca.reshape(ca.sum1(Fi**2) - 1, n, 1)
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": 0,
+        "ipopt.sb": "yes",
+        "ipopt.tol": float(tol),
+        "ipopt.max_iter": int(max_iter),
+    }
+    return ca.nlpsol(f"mhvcsp_path_{m}", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
+
+
+def path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-10, max_iter: int = 200) -> Any:
+    """The cached `build_path_solver` for one capacity and option set (built once per process)."""
+    return _cached_solver(int(capacity), bool(covariant), float(tol), int(max_iter))
+
+
+@lru_cache(maxsize=64)
+def _cached_solver(capacity: int, covariant: bool, tol: float, max_iter: int) -> Any:
+    return build_path_solver(capacity, covariant=covariant, tol=tol, max_iter=max_iter)
+
+
+def _blend(edit_0, edit_m, n_frames: int) -> np.ndarray:
+    """Edits ``(n_frames, 3)`` linear in ``(phi, tx, ty)`` from `edit_0` to `edit_m` (short way)."""
+    e0 = np.asarray(edit_0, dtype=float)
+    em = np.asarray(edit_m, dtype=float)
+    s = np.linspace(0.0, 1.0, n_frames)[:, None]
+    dphi = float(wrap_deg(em[0] - e0[0]))
+    end = np.array([e0[0] + dphi, em[1], em[2]])
+    return (1 - s) * e0 + s * end
+
+
+def _result_from_edits(c, f, edits, options, *, status, method, **extra) -> PathResult:
+    roots = apply_edit(edits, c)
+    facings = apply_edit_to_facings(edits, f)
+    return PathResult(
+        roots=roots,
+        facings=facings,
+        edits=edits,
+        objective=path_objective(c, f, roots, facings, options=options),
+        status=status,
+        success=True,
+        iterations=0,
+        method=method,
+        metrics=_metrics(c, f, roots, facings, edits, options),
+        **extra,
+    )
+
+
+def _check_edit(edit, name):
+    e = np.asarray(edit, dtype=float).reshape(-1)
+    if e.shape != (3,) or not np.all(np.isfinite(e)):
+        raise ValueError(f"{name} must be a finite rigid edit (phi_deg, tx, ty), got {edit!r}")
+    return e
+
+
+def linear_path(roots, facings, *, edit_0, edit_m, options: PathOptions | None = None) -> PathResult:
+    """The baseline: edit parameters ``(phi, tx, ty)`` interpolated linearly over frames 0..m.
+
+    `edit_0`, `edit_m` are the rigid edits ``(phi_deg, tx, ty)`` of the key segments before and
+    after; the per-frame edit is applied to the original roots and facings.
+    """
+    o = options or PathOptions()
+    c, f = _check_frames(roots, facings)
+    edits = _blend(_check_edit(edit_0, "edit_0"), _check_edit(edit_m, "edit_m"), c.shape[0])
+    return _result_from_edits(c, f, edits, o, status="linear", method="linear")
+
+
+def carry_path(roots, facings, *, edit, options: PathOptions | None = None) -> PathResult:
+    """A segment with one fixed end: every frame gets the neighbouring key segment's `edit`.
+
+    With the covariant objective this is the optimum, f = 0 (see the module docstring).
+    """
+    o = options or PathOptions()
+    c, f = _check_frames(roots, facings, min_frames=1)
+    edits = np.repeat(_check_edit(edit, "edit")[None], c.shape[0], axis=0)
+    return _result_from_edits(c, f, edits, o, status="carry", method="carry")
+
+
+def jump_path(roots, facings, *, edit_0, edit_m, options: PathOptions | None = None) -> PathResult:
+    """An empty transitional segment (``m = 1``): both frames fixed, the jump between them reported."""
+    o = options or PathOptions()
+    c, f = _check_frames(roots, facings)
+    if c.shape[0] != 2:
+        raise ValueError(f"jump_path is for m = 1 (two frames), got {c.shape[0]} frames; use optimise_path")
+    e0, em = _check_edit(edit_0, "edit_0"), _check_edit(edit_m, "edit_m")
+    edits = np.stack([e0, em])
+    moved = apply_edit(edits, c)
+    expected = rotate_2d(c[1, :2] - c[0, :2], e0[0])
+    distance = float(np.linalg.norm((moved[1, :2] - moved[0, :2]) - expected))
+    return _result_from_edits(
+        c, f, edits, o, status="jump", method="jump",
+        jump_distance=distance, jump_deg=float(wrap_deg(em[0] - e0[0])),
+    )
+
+
+def optimise_path(
+    roots,
+    facings,
+    *,
+    root_0,
+    facing_0,
+    root_m,
+    facing_m,
+    options: PathOptions | None = None,
+    solver: Any = None,
+) -> PathResult:
+    """Solve the path NLP of one transitional segment with both ends fixed.
+
+    Parameters
+    ----------
+    roots : (m+1, 2 or 3) float
+        Original roots of frames 0..m, metres, in the actor's capture coordinates.
+    facings : (m+1, 2) float
+        Original facings (normalised here).
+    root_0, facing_0, root_m, facing_m : (2 or 3,), (2,) float
+        Edited root and facing of frames 0 and m (the key edits applied to them); z is ignored.
+    options : PathOptions
+    solver : casadi.Function, optional
+        A solver from `build_path_solver` for this ``m``; by default the cached `path_solver`.
+
+    Returns
+    -------
+    PathResult
+        Boundary frames equal the given ones exactly. A failed solve is reported through
+        ``status``/``success`` (the last iterate is returned), never raised.
+    """
+    o = options or PathOptions()
+    c, f = _check_frames(roots, facings)
+    m = c.shape[0] - 1
+    ends = []
+    for name, value, size in (("root_0", root_0, 2), ("facing_0", facing_0, 2), ("root_m", root_m, 2), ("facing_m", facing_m, 2)):
+        v = np.asarray(value, dtype=float).reshape(-1)
+        if v.shape[0] < size or not np.all(np.isfinite(v)):
+            raise ValueError(f"{name} must be a finite 2-D (or 3-D) vector, got {value!r}")
+        ends.append(v[:2].copy())
+    c0, f0, cm, fm = ends
+    for name, v in (("facing_0", f0), ("facing_m", fm)):
+        if np.linalg.norm(v) < 1e-12:
+            raise ValueError(f"{name} is a zero vector; give the boundary frame a facing direction")
+    f0, fm = f0 / np.linalg.norm(f0), fm / np.linalg.norm(fm)
+    boundary = edit_from_frames(c[[0, m]], f[[0, m]], np.stack([c0, cm]), np.stack([f0, fm]))
+    if m == 1:
+        return jump_path(c, f, edit_0=boundary[0], edit_m=boundary[1], options=o)
+    warm = _blend(boundary[0], boundary[1], m + 1)
+    warm_roots = apply_edit(warm, c)[:, :2]
+    warm_facings = apply_edit_to_facings(warm, f)
+    baseline = path_objective(c, f, warm_roots, warm_facings, options=o)
+    wc, wf = path_weights(c, f, options=o)
+    if solver is None:
+        capacity = solver_capacity(m)
+        solver = path_solver(capacity, covariant=o.covariant, tol=o.tol, max_iter=o.max_iter)
+    else:
+        capacity = int(solver.size1_in("x0") // 4 + 1)
+        if capacity < m:
+            raise ValueError(f"the given solver holds segments up to m = {capacity}, this one has m = {m}")
+    n, pad = m - 1, capacity - m
+    inf = np.inf
+
+    def padded(a, value):
+        return np.concatenate([a, np.repeat(np.asarray(value, dtype=float)[None], pad, 0)])
+
+    p = np.concatenate([
+        padded(c[:, :2], c[m, :2]).reshape(-1), padded(f, f[m]).reshape(-1),
+        c0, cm, f0, fm,
+        padded(wc, 0.0), padded(wf, 0.0), padded(np.ones(n), 0.0), [o.delta, o.lam],
+    ])
+    fixed_c = np.repeat(cm[None], pad, 0)
+    fixed_f = np.repeat(fm[None], pad, 0)
+    # x = [C'_1..C'_{M-1}, F'_1..F'_{M-1}] as xy pairs: frames m..M-1 are pinned to the end frame
+    x0 = np.concatenate([warm_roots[1:-1], fixed_c, warm_facings[1:-1], fixed_f]).reshape(-1)
+    free = np.full((n, 2), inf)
+    lbx = np.concatenate([-free, fixed_c, -free, fixed_f]).reshape(-1)
+    ubx = np.concatenate([free, fixed_c, free, fixed_f]).reshape(-1)
+    lbg = np.concatenate([np.zeros(n), np.full(pad, -inf)])
+    ubg = np.concatenate([np.zeros(n), np.full(pad, inf)])
+    try:
+        sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        xs = np.asarray(sol["x"], dtype=float).reshape(-1)
+        status = str(stats.get("return_status", "unknown"))
+        success = bool(stats.get("success", False))
+        iterations = int(stats.get("iter_count", 0))
+    except RuntimeError as exc:  # CasADi raises on evaluation errors; report, never hide
+        xs, status, success, iterations = x0, f"error: {exc}".splitlines()[0], False, 0
+    if not np.all(np.isfinite(xs)):
+        xs, status, success = x0, f"{status} (non-finite iterate, warm start returned)", False
+    half = 2 * (capacity - 1)
+    xs = np.concatenate([xs[: 2 * n], xs[half : half + 2 * n]])
+    ci = xs[: 2 * n].reshape(n, 2)
+    fi = xs[2 * n :].reshape(n, 2)
+    norms = np.linalg.norm(fi, axis=1)
+    violation = float(np.max(np.abs(norms - 1.0)))
+    fi = fi / np.where(norms > 1e-12, norms, 1.0)[:, None]
+    roots_xy = np.concatenate([c0[None], ci, cm[None]])
+    edited_facings = np.concatenate([f0[None], fi, fm[None]])
+    edited_roots = np.concatenate([roots_xy, c[:, 2:]], 1)
+    edits = edit_from_frames(c, f, edited_roots, edited_facings)
+    return PathResult(
+        roots=edited_roots,
+        facings=edited_facings,
+        edits=edits,
+        objective=path_objective(c, f, edited_roots, edited_facings, options=o),
+        status=status,
+        success=success,
+        iterations=iterations,
+        method="ipopt",
+        metrics=_metrics(c, f, edited_roots, edited_facings, edits, o),
+        baseline_objective=baseline,
+        constraint_violation=violation,
+    )
+
+
+def transitional_path(
+    roots,
+    facings,
+    *,
+    edit_before=None,
+    edit_after=None,
+    options: PathOptions | None = None,
+) -> PathResult:
+    """Edit one transitional segment of one actor from the key edits around it.
+
+    `roots` ``(m+1, 2|3)`` and `facings` ``(m+1, 2)`` are the original frames ``0..m``;
+    `edit_before` / `edit_after` ``(phi_deg, tx, ty)`` are the rigid edits of the key segment
+    that ends at frame 0 and of the one that starts at frame m. ``None`` marks a free end (before
+    the first or after the last key segment): the other edit is carried rigidly. With both given,
+    ``m = 1`` reports the jump and ``m >= 2`` solves the NLP.
+    """
+    o = options or PathOptions()
+    if edit_before is None and edit_after is None:
+        raise ValueError("a transitional segment needs the edit of at least one neighbouring key segment")
+    if edit_before is None or edit_after is None:
+        return carry_path(roots, facings, edit=edit_after if edit_before is None else edit_before, options=o)
+    c, f = _check_frames(roots, facings)
+    e0, em = _check_edit(edit_before, "edit_before"), _check_edit(edit_after, "edit_after")
+    if c.shape[0] == 2:
+        return jump_path(c, f, edit_0=e0, edit_m=em, options=o)
+    m = c.shape[0] - 1
+    return optimise_path(
+        c, f,
+        root_0=apply_edit(e0, c[0]), facing_0=apply_edit_to_facings(e0, f[0]),
+        root_m=apply_edit(em, c[m]), facing_m=apply_edit_to_facings(em, f[m]),
+        options=o,
+    )
