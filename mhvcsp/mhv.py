@@ -19,7 +19,10 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["MHV", "ActorVolumes", "pack_frames", "frame_mask_words"]
+__all__ = [
+    "MHV", "ActorVolumes", "pack_frames", "frame_mask_words", "NonIntervalWarning",
+    "mhv_from_voxels", "build_mhv", "build_actor_volumes", "frame_roots", "mean_facing",
+]
 
 
 def frame_mask_words(tau: int) -> int:
@@ -324,3 +327,258 @@ class ActorVolumes:
             raise KeyError(
                 f"actor {self.name} has no part {name!r}; it has {sorted(self.parts)}"
             ) from None
+
+
+# ---------------------------------------------------------------------------------------
+# building MHVs from meshes (voxelisation of every source frame, mhvcsp.voxel)
+# ---------------------------------------------------------------------------------------
+
+
+class NonIntervalWarning(UserWarning):
+    """Many voxels of an MHV are occupied in more than one interval of frames: the motion of
+    the segment is not one-directional, as the paper asks of key segments."""
+
+
+def _unit_facing(facing) -> np.ndarray:
+    f = np.asarray(facing, dtype=float).reshape(-1)[:2]
+    norm = float(np.hypot(*f)) if f.size == 2 else 0.0
+    return f / norm if norm > 0 else np.array([1.0, 0.0])
+
+
+def mhv_from_voxels(
+    frame_voxels: Sequence[np.ndarray],
+    *,
+    pitch: float,
+    facing: np.ndarray | Sequence[float] = (1.0, 0.0),
+    name: str = "",
+    non_interval_warn: float | None = 0.01,
+) -> MHV:
+    """The same MHV as `MHV.from_frames`, built in O(total voxels) with integer keys.
+
+    Parameters
+    ----------
+    frame_voxels : sequence of (m_t, 3) int arrays
+        Occupied voxels of every frame ``t = 0..tau-1`` (duplicates allowed). Repeated frames
+        may be the same array object; each distinct object is indexed once.
+    pitch : float
+        Voxel edge length, metres.
+    facing : (2,) float
+        Mean facing over the segment (normalised here).
+    non_interval_warn : float or None
+        Warn with `NonIntervalWarning` when more than this fraction of the voxels is occupied
+        in more than one interval of frames; ``None`` never warns.
+    """
+    import warnings
+
+    tau = len(frame_voxels)
+    if tau == 0:
+        raise ValueError(f"MHV {name!r}: a segment needs at least one frame")
+    distinct: dict[int, np.ndarray] = {}
+    for v in frame_voxels:
+        if id(v) not in distinct:
+            distinct[id(v)] = np.asarray(v).reshape(-1, 3).astype(np.int64, copy=False)
+    nonempty = [a for a in distinct.values() if len(a)]
+    w = frame_mask_words(tau)
+    if not nonempty:
+        mhv = MHV(pitch=float(pitch), tau=tau, ijk=np.zeros((0, 3), np.int32),
+                  t_start=np.zeros(0, np.int32), t_end=np.zeros(0, np.int32),
+                  frames=np.zeros((0, w), np.uint64), facing=_unit_facing(facing), name=name)
+        mhv.__dict__["non_interval"] = 0
+        return mhv
+    lo = np.min([a.min(axis=0) for a in nonempty], axis=0)
+    hi = np.max([a.max(axis=0) for a in nonempty], axis=0)
+    shape = hi - lo + 1
+    if float(np.prod(shape.astype(float))) >= 2.0**62:
+        raise ValueError(f"MHV {name!r}: voxel index range {shape.tolist()} is too large")
+
+    def keys(a: np.ndarray) -> np.ndarray:
+        d = a - lo
+        return (d[:, 0] * shape[1] + d[:, 1]) * shape[2] + d[:, 2]
+
+    key_of = {k: keys(a) for k, a in distinct.items()}
+    uniq = np.unique(np.concatenate([key_of[k] for k in key_of]))
+    index_of = {k: np.searchsorted(uniq, kk) for k, kk in key_of.items()}
+    n = len(uniq)
+    t_start = np.full(n, -1, np.int32)
+    t_end = np.full(n, -1, np.int32)
+    bits = np.zeros((n, w), np.uint64)
+    for t, v in enumerate(frame_voxels):
+        idx = index_of[id(v)]
+        if len(idx) == 0:
+            continue
+        fresh = idx[t_start[idx] < 0]
+        t_start[fresh] = t
+        t_end[idx] = t
+        word, bit = divmod(t, 64)
+        bits[idx, word] |= np.uint64(1) << np.uint64(bit)
+    d = uniq
+    k = d % shape[2]
+    d = d // shape[2]
+    ijk = np.stack([d // shape[1] + lo[0], d % shape[1] + lo[1], k + lo[2]], axis=1)
+    mhv = MHV(
+        pitch=float(pitch), tau=int(tau), ijk=np.ascontiguousarray(ijk, dtype=np.int32),
+        t_start=t_start, t_end=t_end, frames=bits, facing=_unit_facing(facing), name=name,
+    )
+    occupied = np.bitwise_count(bits).sum(axis=1)
+    bad = int(np.count_nonzero(occupied != (t_end - t_start + 1)))
+    mhv.__dict__["non_interval"] = bad  # the cached_property's value, computed cheaply here
+    if non_interval_warn is not None and bad > non_interval_warn * n:
+        warnings.warn(
+            f"MHV {name!r}: {bad} of {n} voxels ({100.0 * bad / n:.1f} %) are occupied in more "
+            "than one interval of frames, so the motion of this segment is not "
+            "one-directional; split the key segment where the motion turns back",
+            NonIntervalWarning, stacklevel=2,
+        )
+    return mhv
+
+
+def _frame_getter(meshes, what: str):
+    if hasattr(meshes, "__getitem__"):
+        n = len(meshes) if hasattr(meshes, "__len__") else None
+        return meshes.__getitem__, n
+    if callable(meshes):
+        return meshes, None
+    raise TypeError(f"{what}: meshes must be a sequence of trimesh.Trimesh or a callable "
+                    f"frame -> Trimesh, got {type(meshes).__name__}")
+
+
+def _check_frames(frames, n: int | None, what: str) -> np.ndarray:
+    from .errors import SegmentError
+
+    fr = np.asarray(frames).reshape(-1)
+    if len(fr) == 0:
+        raise SegmentError(f"{what}: the segment has no frames; give at least one source frame")
+    if not np.issubdtype(fr.dtype, np.integer):
+        if not np.all(np.equal(np.mod(fr, 1), 0)):
+            raise SegmentError(f"{what}: source frames must be integers, got {fr[:5]}")
+        fr = fr.astype(np.int64)
+    bad = fr[(fr < 0) | (fr >= n)] if n is not None else fr[fr < 0]
+    if len(bad):
+        limit = f"0..{n - 1}" if n is not None else "non-negative"
+        raise SegmentError(f"{what}: source frame {int(bad[0])} is outside the capture "
+                           f"({limit}); fix the key segment range")
+    return fr.astype(np.int64)
+
+
+def build_mhv(
+    meshes,
+    frames: Sequence[int],
+    *,
+    pitch: float,
+    facing: np.ndarray | Sequence[float] = (1.0, 0.0),
+    name: str = "",
+    method: str = "auto",
+    non_interval_warn: float | None = 0.01,
+) -> MHV:
+    """The augmented MHV of one part over one normalised segment, from its meshes.
+
+    Parameters
+    ----------
+    meshes : sequence of trimesh.Trimesh, or callable ``frame -> Trimesh``
+        The part's capture (e.g. a ``MeshSequence``), metres, z up.
+    frames : sequence of int, length tau
+        The source frame shown at each normalised segment frame (may repeat); every distinct
+        source frame is loaded and voxelised once.
+    pitch : float
+        Voxel edge length, metres.
+    facing : (2,) float
+        Mean facing over the segment.
+    method : str
+        Voxelisation method (`mhvcsp.voxel.voxelize`).
+    non_interval_warn : float or None
+        See `mhv_from_voxels`.
+    """
+    from .voxel import voxelize
+
+    get, n = _frame_getter(meshes, f"MHV {name!r}")
+    fr = _check_frames(frames, n, f"MHV {name!r}")
+    cache: dict[int, np.ndarray] = {}
+    for f in fr.tolist():
+        if f not in cache:
+            cache[f] = voxelize(get(f), pitch, method=method, name=f"{name or 'mesh'} frame {f}")
+    return mhv_from_voxels([cache[f] for f in fr.tolist()], pitch=pitch, facing=facing,
+                           name=name, non_interval_warn=non_interval_warn)
+
+
+def mean_facing(gaze: np.ndarray) -> np.ndarray:
+    """(2,) float: mean of the unit ground-plane projections of gaze directions ``(n, 3)``,
+    normalised (``(1, 0)`` when they cancel)."""
+    flat = np.asarray(gaze, dtype=float).reshape(-1, 3)[:, :2]
+    norms = np.linalg.norm(flat, axis=1, keepdims=True)
+    return _unit_facing((flat / np.where(norms > 0, norms, 1.0)).mean(axis=0))
+
+
+def build_actor_volumes(
+    actor,
+    frames: Sequence[int],
+    *,
+    pitch: float,
+    name: str | None = None,
+    method: str = "auto",
+    non_interval_warn: float | None = 0.01,
+) -> ActorVolumes:
+    """MHVs of every part of `actor`, with its eye and gaze, over one normalised segment.
+
+    Parameters
+    ----------
+    actor : object with ``parts: dict[str, sequence]`` (``seq[k] -> trimesh.Trimesh``) and
+        ``head`` with ``eye (n, 3)`` and ``gaze (n, 3)`` arrays (`mhvcsp.sequence.Actor`).
+    frames : sequence of int, length tau
+        Source frame of each normalised segment frame (may repeat).
+    pitch : float
+        Voxel edge length, metres.
+    name : str, optional
+        Defaults to ``actor.name``; part MHVs are named ``"name/part"``.
+    """
+    name = str(getattr(actor, "name", "")) if name is None else name
+    parts = dict(actor.parts)
+    if not parts:
+        raise ValueError(f"actor {name!r} has no parts to build MHVs of")
+    eye_all = np.asarray(actor.head.eye, dtype=float).reshape(-1, 3)
+    gaze_all = np.asarray(actor.head.gaze, dtype=float).reshape(-1, 3)
+    n = min([len(eye_all), len(gaze_all)] + [len(s) for s in parts.values() if hasattr(s, "__len__")])
+    fr = _check_frames(frames, n, f"actor {name!r}")
+    eye, gaze = eye_all[fr], gaze_all[fr]
+    facing = mean_facing(gaze)
+    mhvs = {
+        part: build_mhv(seq, fr, pitch=pitch, facing=facing, name=f"{name}/{part}",
+                        method=method, non_interval_warn=non_interval_warn)
+        for part, seq in parts.items()
+    }
+    return ActorVolumes(name=name, parts=mhvs, eye=eye, gaze=gaze)
+
+
+def frame_roots(
+    actor,
+    frames: Sequence[int],
+    *,
+    pitch: float,
+    method: str = "auto",
+) -> np.ndarray:
+    """(n, 3) float, metres: the root ``C_k`` of each given frame, the centroid of the voxels
+    occupied by the whole actor (the union of its parts) at that frame (METHOD.md section 0).
+
+    `pitch` is normally the script's voxel pitch; a coarser pitch (e.g. 0.02 m) is about four
+    times faster and moves each root by well under a millimetre on human-sized shapes, but it
+    is no longer the root of the MHVs built at the fine pitch.
+    """
+    from .errors import MeshError
+    from .voxel import voxelize
+
+    name = str(getattr(actor, "name", ""))
+    parts = dict(actor.parts)
+    if not parts:
+        raise ValueError(f"actor {name!r} has no parts")
+    n = min([len(s) for s in parts.values() if hasattr(s, "__len__")], default=None)
+    fr = _check_frames(frames, n, f"actor {name!r}")
+    roots: dict[int, np.ndarray] = {}
+    for f in fr.tolist():
+        if f in roots:
+            continue
+        ijk = voxelize([seq[f] for seq in parts.values()], pitch, method=method,
+                       name=f"actor {name} frame {f}")
+        if len(ijk) == 0:
+            raise MeshError(f"actor {name!r} frame {f}: no voxel centre lies inside the mesh at "
+                            f"pitch {pitch:g} m; use a finer [grid] voxel or check the frame")
+        roots[f] = (ijk.sum(axis=0, dtype=np.int64) / len(ijk) + 0.5) * float(pitch)
+    return np.array([roots[f] for f in fr.tolist()], dtype=float).reshape(-1, 3)

@@ -18,6 +18,11 @@ along y as well, and every voxel of a suspect column is decided by a vote of six
 orientation is inconsistent), a leaky line one vote per half-line from the parity of the
 crossings on that side. Ties count as inside: holes remove crossings, they do not add them.
 
+Known limits: a hole that removes *both* crossings of a z column (e.g. a hole symmetric about a
+horizontal plane) leaves that column looking closed and empty, so its volume is lost unless
+``method="vote"``; two overlapping components of ONE mesh with opposite orientations cancel in
+their overlap (pass the parts as a list instead: each is voxelised alone).
+
 No ray casting is done here; every ray query of the project goes through Embree
 (`mhvcsp.rays`). Scan conversion is exact where a ray caster would need epsilons.
 """
@@ -39,6 +44,7 @@ __all__ = [
     "column_crossings",
     "voxel_centers",
     "voxel_keys",
+    "union_voxels",
     "METHODS",
 ]
 
@@ -245,21 +251,21 @@ def _line_votes(i0, j0, nI, nJ, offsets, lens, W, S, status, u, v, t):
 def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
               xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst,
               yi0, yj0, ynI, ynJ, yoff, ylen, yW, yS, yst,
-              k_lo, k_hi, vote_all, with_xy):
+              k_lo, k_hi, vote_line, with_xy):
     """Occupied voxels, lexicographically sorted: good columns by winding, the rest by vote."""
     nl = nI * nJ
     nk = max(0, k_hi - k_lo + 1)
     per_line = np.zeros(nl, np.int64)
     nsus = 0
     for line in range(nl):
-        if vote_all or zst[line] != 0:
+        if vote_line[line]:
             nsus += 1
     votes = np.zeros((nsus, nk), np.bool_)
     sid = 0
     for line in range(nl):
         st = zoff[line]
         n = zlen[line]
-        if not (vote_all or zst[line] != 0):
+        if not vote_line[line]:
             wind = 0
             cnt = 0
             for q in range(st, st + n - 1):
@@ -301,7 +307,7 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
         lj = line - li * nJ
         i = zi0 + li
         j = zj0 + lj
-        if not (vote_all or zst[line] != 0):
+        if not vote_line[line]:
             st = zoff[line]
             n = zlen[line]
             wind = 0
@@ -419,33 +425,45 @@ def voxelize_arrays(
         raise MeshError(f"{name}: face indices outside 0..{len(V) - 1}; the mesh is corrupt")
     G = _grid_vertices(V, p)
     z = _scan(G, Fc, "z")
-    zst = z[8]
-    vote_all = method == "vote"
-    suspect = vote_all or bool(zst.any())
+    nI, nJ, zst = z[2], z[3], z[8]
+    if method == "vote":
+        vote_line = np.ones(nI * nJ, bool)
+    else:
+        vote_line = zst != 0
+    suspect = bool(vote_line.any())
     x = y = _empty_scan()
     if suspect:
         x = _scan(G, Fc, "x")
         y = _scan(G, Fc, "y")
     k_lo = int(np.ceil(G[:, 2].min()))
     k_hi = int(np.floor(G[:, 2].max()))
-    return _assemble(*z, *x, *y, k_lo, k_hi, vote_all, suspect)
+    return _assemble(*z, *x, *y, k_lo, k_hi, vote_line, suspect)
 
 
 def _as_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(mesh, trimesh.Trimesh):
         return mesh.vertices.view(np.ndarray), mesh.faces.view(np.ndarray)
-    if isinstance(mesh, (list, tuple)) and all(isinstance(m, trimesh.Trimesh) for m in mesh):
-        vs, fs, base = [], [], 0
-        for m in mesh:
-            vs.append(m.vertices.view(np.ndarray))
-            fs.append(m.faces.view(np.ndarray) + base)
-            base += len(m.vertices)
-        if not vs:
-            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-        return np.concatenate(vs), np.concatenate(fs)
     raise TypeError(
         f"voxelize expects a trimesh.Trimesh or a list of them, got {type(mesh).__name__}"
     )
+
+
+def union_voxels(parts: Sequence[np.ndarray]) -> np.ndarray:
+    """(m, 3) int32: sorted union of several sorted or unsorted voxel index arrays."""
+    parts = [np.asarray(a, dtype=np.int32).reshape(-1, 3) for a in parts]
+    parts = [a for a in parts if len(a)]
+    if not parts:
+        return np.zeros((0, 3), np.int32)
+    if len(parts) == 1:
+        return parts[0]
+    allv = np.concatenate(parts).astype(np.int64)
+    lo = allv.min(axis=0)
+    shape = allv.max(axis=0) - lo + 1
+    keys = np.unique(voxel_keys(allv, lo, shape))
+    k = keys % shape[2]
+    d = keys // shape[2]
+    out = np.stack([d // shape[1] + lo[0], d % shape[1] + lo[1], k + lo[2]], axis=1)
+    return out.astype(np.int32)
 
 
 def voxelize(
@@ -461,8 +479,10 @@ def voxelize(
     ----------
     mesh : trimesh.Trimesh, or a list of them
         Metres, z up. A list is voxelised as the union of its members (the parts of an
-        actor): overlapping volumes count once. Holes, self-intersections, several
-        components, flipped orientation and exact duplicate faces are handled (module doc).
+        actor): each is voxelised alone and the results united, so overlapping parts count
+        once whatever their orientation. Within one mesh, overlapping components and
+        self-intersections are united by the winding rule when consistently oriented;
+        holes, flipped orientation and exact duplicate faces are handled (module doc).
     pitch : float
         Voxel edge length, metres.
     method : {"auto", "vote"}
@@ -473,6 +493,8 @@ def voxelize(
     (m, 3) int32
         Sorted, unique voxel indices on the world-anchored grid; the volume is ``m * pitch**3``.
     """
+    if isinstance(mesh, (list, tuple)):
+        return union_voxels([voxelize(m, pitch, method=method, name=name) for m in mesh])
     V, F = _as_arrays(mesh)
     return voxelize_arrays(V, F, pitch, method=method, name=name)
 

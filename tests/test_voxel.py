@@ -1,0 +1,187 @@
+"""Solid voxelisation: closed-form volumes, exact reference on convex shapes, robustness."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings, strategies as st
+
+from mhvcsp.errors import MeshError
+from mhvcsp.voxel import column_crossings, union_voxels, voxel_centers, voxelize, voxelize_many
+
+
+def convex_reference(meshes, pitch):
+    """Slow obvious answer: every voxel centre of the bounding box tested against the face
+    planes of each convex mesh (inside one of them = inside the union)."""
+    meshes = meshes if isinstance(meshes, list) else [meshes]
+    lo = np.floor(np.min([m.bounds[0] for m in meshes], axis=0) / pitch).astype(int) - 1
+    hi = np.ceil(np.max([m.bounds[1] for m in meshes], axis=0) / pitch).astype(int) + 1
+    grid = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(lo, hi)], indexing="ij"), -1)
+    ijk = grid.reshape(-1, 3)
+    c = voxel_centers(ijk, pitch)
+    inside = np.zeros(len(c), bool)
+    for m in meshes:
+        hull = m.convex_hull
+        normals = hull.face_normals
+        offsets = np.einsum("ij,ij->i", normals, hull.triangles[:, 0])
+        here = np.ones(len(c), bool)
+        for n, d in zip(normals, offsets):
+            here &= c @ n < d
+        inside |= here
+    return ijk[inside]
+
+
+def as_set(ijk):
+    return set(map(tuple, np.asarray(ijk).tolist()))
+
+
+def sphere(radius, subdivisions=4, center=(0, 0, 0)):
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    m.apply_translation(center)
+    return m
+
+
+@pytest.mark.parametrize("pitch", [0.005, 0.01, 0.02])
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.0031, 0.0047, 0.0013), (0.25, -0.5, 1.0)])
+def test_sphere_volume_within_one_percent(pitch, offset):
+    m = sphere(0.25, 5, center=np.asarray(offset) + 0.37 * pitch)
+    ijk = voxelize(m, pitch)
+    assert ijk.dtype == np.int32 and ijk.shape[1] == 3
+    assert abs(len(ijk) * pitch**3 / m.volume - 1) < 0.01
+    assert abs(len(ijk) * pitch**3 / (4 / 3 * np.pi * 0.25**3) - 1) < 0.01
+
+
+@pytest.mark.parametrize("pitch", [0.01, 0.02])
+def test_capsule_volume(pitch):
+    r, h = 0.15, 0.6
+    m = trimesh.creation.capsule(height=h, radius=r, count=[64, 64])
+    m.apply_translation([0.123, -0.456, 0.9])
+    ijk = voxelize(m, pitch)
+    true = np.pi * r**2 * h + 4 / 3 * np.pi * r**3
+    assert abs(len(ijk) * pitch**3 / true - 1) < 0.01
+
+
+def test_axis_aligned_box_is_exact():
+    p = 0.01
+    # faces strictly between voxel centres: x in [0.1033, 0.4021] holds centres 0.105..0.395
+    lo, hi = np.array([0.1033, -0.2012, 0.0021]), np.array([0.4021, 0.1987, 1.7029])
+    m = trimesh.creation.box(bounds=[lo, hi])
+    ijk = voxelize(m, p)
+    n_axis = np.floor(hi / p - 0.5) - np.ceil(lo / p - 0.5) + 1
+    assert len(ijk) == int(np.prod(n_axis))
+    assert as_set(ijk) == as_set(convex_reference(m, p))
+    # output is sorted lexicographically and unique
+    assert np.array_equal(ijk, np.unique(ijk, axis=0))
+
+
+def test_flipped_normals_and_duplicate_faces():
+    m = sphere(0.2, 4, center=(0.01, 0.02, 0.5))
+    ref = voxelize(m, 0.01)
+    flipped = trimesh.Trimesh(m.vertices, m.faces[:, ::-1], process=False)
+    assert np.array_equal(voxelize(flipped, 0.01), ref)
+    rng = np.random.default_rng(1)
+    faces = m.faces.copy()
+    some = rng.random(len(faces)) < 0.3
+    faces[some] = faces[some][:, ::-1]
+    assert np.array_equal(voxelize(trimesh.Trimesh(m.vertices, faces, process=False), 0.01), ref)
+    dup = np.vstack([m.faces, m.faces[:400], np.roll(m.faces[200:900], 1, axis=1)])
+    assert np.array_equal(voxelize(trimesh.Trimesh(m.vertices, dup, process=False), 0.01), ref)
+    both = np.vstack([m.faces, m.faces[:600, ::-1]])
+    assert np.array_equal(voxelize(trimesh.Trimesh(m.vertices, both, process=False), 0.01), ref)
+    # duplicates with their own vertex copies (unmerged soup)
+    soup = trimesh.Trimesh(m.triangles.reshape(-1, 3), np.arange(3 * len(m.faces)).reshape(-1, 3),
+                           process=False)
+    assert np.array_equal(voxelize(trimesh.util.concatenate([soup, soup]), 0.01), ref)
+
+
+def test_overlapping_components_count_once():
+    a = sphere(0.2, 4, center=(0.0, 0.0, 0.0))
+    b = sphere(0.2, 4, center=(0.15, 0.05, 0.02))
+    union = voxelize(trimesh.util.concatenate([a, b]), 0.01)
+    assert as_set(union) == as_set(voxelize(a, 0.01)) | as_set(voxelize(b, 0.01))
+    assert np.array_equal(voxelize([a, b], 0.01), union)
+    # parts are voxelised alone and united: one flipped inside-out changes nothing
+    bf = trimesh.Trimesh(b.vertices, b.faces[:, ::-1], process=False)
+    assert np.array_equal(voxelize([a, bf], 0.01), union)
+    # one mesh that intersects itself (a torus-like knot of two overlapping spheres) is solid
+    assert np.array_equal(union_voxels([voxelize(b, 0.01), voxelize(a, 0.01)]), union)
+
+
+@pytest.mark.parametrize("fraction", [0.002, 0.01, 0.03])
+def test_sphere_with_holes_close_to_closed(fraction):
+    m = sphere(0.3, 5, center=(0.003, -0.002, 0.9))
+    closed = len(voxelize(m, 0.01))
+    rng = np.random.default_rng(7)
+    keep = rng.random(len(m.faces)) >= fraction
+    holed = trimesh.Trimesh(m.vertices, m.faces[keep], process=False)
+    assert not holed.is_watertight
+    assert abs(len(voxelize(holed, 0.01)) / closed - 1) < 0.01
+    assert abs(len(voxelize(holed, 0.01, method="vote")) / closed - 1) < 0.01
+
+
+def test_one_big_hole_still_solid():
+    m = sphere(0.3, 5)
+    closed = voxelize(m, 0.01)
+    centers = m.triangles_center
+    keep = ~((centers[:, 0] > 0.28) & (np.abs(centers[:, 1]) < 0.05))  # 2 % of the surface
+    holed = trimesh.Trimesh(m.vertices, m.faces[keep], process=False)
+    assert abs(len(voxelize(holed, 0.01)) / len(closed) - 1) < 0.01
+    assert abs(len(voxelize(holed, 0.01, method="vote")) / len(closed) - 1) < 0.002
+
+
+def _random_convex(draw):
+    kind = draw(st.sampled_from(["box", "sphere", "capsule"]))
+    size = draw(st.floats(0.03, 0.25))
+    if kind == "box":
+        ext = [size * draw(st.floats(0.3, 1.0)) for _ in range(3)]
+        m = trimesh.creation.box(extents=ext)
+    elif kind == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=draw(st.integers(1, 3)), radius=size / 2)
+    else:
+        m = trimesh.creation.capsule(height=size, radius=size / 3, count=[12, 12])
+    angles = [draw(st.floats(0, 2 * np.pi)) for _ in range(3)]
+    R = trimesh.transformations.euler_matrix(*angles)
+    R[:3, 3] = [draw(st.floats(-0.5, 0.5)) for _ in range(3)]
+    m.apply_transform(R)
+    return m
+
+
+@st.composite
+def convex_scenes(draw):
+    return [_random_convex(draw) for _ in range(draw(st.integers(1, 2)))]
+
+
+@settings(max_examples=40, deadline=None)
+@given(convex_scenes(), st.sampled_from([0.007, 0.01, 0.013]))
+def test_matches_slow_reference_on_random_convex_shapes(meshes, pitch):
+    ref = as_set(convex_reference(meshes, pitch))
+    assert as_set(voxelize(meshes, pitch)) == ref
+    assert as_set(voxelize(meshes, pitch, method="vote")) == ref
+
+
+def test_column_crossings_and_many():
+    m = trimesh.creation.box(bounds=[[0.0021, 0.0021, 0.1], [0.0279, 0.0179, 0.3]])
+    cross = column_crossings(m, 0.01)
+    assert sorted(cross) == [(i, j) for i in range(3) for j in range(2)]
+    for pos, sign in cross.values():
+        assert np.allclose(pos, [0.1, 0.3]) and sign.tolist() == [1, -1]
+    assert sorted(column_crossings(m, 0.01, along="x")) == [(j, k) for j in range(2) for k in range(10, 30)]
+    meshes = [sphere(0.1, 3, center=(0.1 * t, 0, 0)) for t in range(4)]
+    serial = voxelize_many(meshes, 0.01)
+    threaded = voxelize_many(meshes, 0.01, workers=2)
+    assert all(np.array_equal(a, b) for a, b in zip(serial, threaded))
+
+
+def test_invalid_input():
+    m = sphere(0.1, 2)
+    with pytest.raises(MeshError, match="pitch"):
+        voxelize(m, 0.0)
+    with pytest.raises(ValueError, match="method"):
+        voxelize(m, 0.01, method="magic")
+    bad = trimesh.Trimesh(np.array([[0, 0, 0], [1, 0, 0], [np.nan, 1, 0]]), [[0, 1, 2]],
+                          process=False)
+    with pytest.raises(MeshError, match="NaN"):
+        voxelize(bad, 0.01, name="A/body frame 3")
+    with pytest.raises(TypeError):
+        voxelize("mesh.ply", 0.01)
+    assert voxelize(trimesh.Trimesh(), 0.01).shape == (0, 3)
