@@ -94,9 +94,10 @@ def convert_directions(vectors, *, up: str = "z") -> np.ndarray:
 
 
 def natural_key(name: str) -> tuple:
-    """Sort key putting ``body_2`` before ``body_10`` (digit runs compare as numbers)."""
+    """Sort key putting ``body_2`` before ``body_10`` (digit runs compare as numbers, case
+    ignored; the exact name breaks ties)."""
     parts = re.split(r"(\d+)", name)
-    return tuple((0, int(p), p) if p.isdigit() else (1, p.lower(), p) for p in parts if p)
+    return tuple((0, int(p)) if p.isdigit() else (1, p.lower()) for p in parts if p), name
 
 
 def _is_pattern(source: str) -> bool:
