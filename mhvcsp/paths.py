@@ -166,6 +166,8 @@ class PathResult:
         ``f`` of the linear-interpolation baseline (the warm start) for IPOPT results.
     constraint_violation : float
         ``max | |F'_i| - 1 |`` of the raw solver output before normalisation.
+    solver_objective : float or None
+        ``f`` as IPOPT reports it at its raw output (before the facings are normalised).
     """
 
     roots: np.ndarray
@@ -181,6 +183,7 @@ class PathResult:
     jump_deg: float = 0.0
     baseline_objective: float | None = None
     constraint_violation: float = 0.0
+    solver_objective: float | None = None
 
     @property
     def m(self) -> int:
@@ -576,11 +579,13 @@ def optimise_path(
         sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         stats = solver.stats()
         xs = np.asarray(sol["x"], dtype=float).reshape(-1)
+        solver_f = float(sol["f"])
         status = str(stats.get("return_status", "unknown"))
         success = bool(stats.get("success", False))
         iterations = int(stats.get("iter_count", 0))
     except RuntimeError as exc:  # CasADi raises on evaluation errors; report, never hide
         xs, status, success, iterations = x0, f"error: {exc}".splitlines()[0], False, 0
+        solver_f = None
     if not np.all(np.isfinite(xs)):
         xs, status, success = x0, f"{status} (non-finite iterate, warm start returned)", False
     half = 2 * (capacity - 1)
@@ -606,6 +611,7 @@ def optimise_path(
         metrics=_metrics(c, f, edited_roots, edited_facings, edits, o),
         baseline_objective=baseline,
         constraint_violation=violation,
+        solver_objective=solver_f,
     )
 
 
