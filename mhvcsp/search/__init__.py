@@ -1,0 +1,123 @@
+"""The placement search (METHOD.md section 6): every grid pose of B that satisfies a key segment.
+
+`search` is exhaustive over the pose grid (translations ``C^A_xy + (i, j) step_xy``, rotations
+``k step_deg``) inside the window where A and the placed B can touch, and exact at voxel
+resolution: its solution group is the set of grid poses for which the reference
+``KeyProblem.check`` holds, no more and no fewer. How it gets there fast is in
+`mhvcsp.search.cascade`; who runs the rotations in `mhvcsp.search.executors`; the slow reference
+search it is tested against in `mhvcsp.search.reference`.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from .grid import SearchResult, SolutionGroup, Window, grid_steps
+
+__all__ = ["search", "SearchResult", "SolutionGroup", "Window", "explain_survivors",
+           "run_search", "DEFAULT_MAX_MEMORY"]
+
+DEFAULT_MAX_MEMORY = 4 * 2**30
+
+
+def explain_survivors(problem, survivors) -> str | None:
+    """For an empty group: the stage that removed the last poses, how many, and what to relax."""
+    if not survivors or survivors[-1][1] > 0:
+        return None
+    names = [n for n, _ in survivors]
+    counts = [c for _, c in survivors]
+    if counts[0] == 0:
+        return ("the window is empty: A and the placed B never come within reach (their bounding "
+                "boxes do not touch at any rotation, e.g. their heights differ); check the key "
+                "segment frames and parts, or give a larger Window")
+    last = max(i for i, c in enumerate(counts) if c > 0)
+    stage = names[last + 1]
+    removed = counts[last]
+    by_name = {c.name: c for c in problem.constraints}
+    advice = by_name[stage].advice() if stage in by_name else "relax it"
+    return f"{stage} removed the last {removed} poses; {advice}"
+
+
+def search(
+    problem,
+    *,
+    workers: int | None = None,
+    client=None,
+    window: Window | None = None,
+    max_memory: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SearchResult:
+    """The solution group of one key segment.
+
+    Parameters
+    ----------
+    problem : mhvcsp.constraints.KeyProblem
+        The two actors' volumes, the constraints and the grid steps.
+    workers : int, optional
+        Local processes; ``None`` uses every core, ``1`` runs in this process.
+    client : distributed.Client or str, optional
+        A Dask client or a scheduler address; the rotations then run on its workers (needs the
+        ``distributed`` extra).
+    window : Window, optional
+        Explicit translation index ranges (and rotations) instead of the automatic window
+        (every placement where the bounding boxes, grown by the contact tolerance, can touch).
+    max_memory : int, optional
+        Bytes; the estimated need is checked before any work and above it `ResourceError` says
+        what to change. Default 4 GiB.
+    progress : callable(done, total), optional
+        Called as rotations finish.
+
+    Returns
+    -------
+    SearchResult
+        Solutions sorted by rotation index, then ``i``, then ``j``; survivors after the window
+        and after each constraint in the order applied (bounds, interaction, fidelity,
+        visibility, others); an explanation when the group is empty.
+    """
+    from ..constraints import KeyProblem
+    from .cascade import check_memory, prepare
+    from .executors import default_workers, run_rotations
+
+    if not isinstance(problem, KeyProblem):
+        raise TypeError(f"search needs a KeyProblem, got {type(problem).__name__}")
+    if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
+        raise ValueError(f"workers must be a positive number of processes, got {workers!r}")
+    t0 = time.perf_counter()
+    prep = prepare(problem, window=window)
+    n_workers = default_workers() if workers is None else int(workers)
+    limit = DEFAULT_MAX_MEMORY if max_memory is None else int(max_memory)
+    check_memory(prep, workers=1 if client is not None else n_workers, max_memory=limit)
+    results = run_rotations(prep, workers=n_workers, client=client, progress=progress)
+    counts = np.zeros(len(prep.stage_names), dtype=np.int64)
+    ks, ii, jj = [], [], []
+    for r in results:
+        counts += np.asarray(r.counts, dtype=np.int64)
+        ks.append(np.full(len(r.i), r.k, dtype=np.int64))
+        ii.append(r.i)
+        jj.append(r.j)
+    k = np.concatenate(ks) if ks else np.zeros(0, np.int64)
+    i = np.concatenate(ii) if ii else np.zeros(0, np.int64)
+    j = np.concatenate(jj) if jj else np.zeros(0, np.int64)
+    ca = problem.A.root
+    step = float(problem.step_xy)
+    x = ca[0] + i * step
+    y = ca[1] + j * step
+    phi = k * float(problem.step_deg) % 360.0
+    L, ta, tb = problem.relative_arrays(x, y, phi)
+    group = SolutionGroup(x, y, phi, L, ta, tb, k, i, j)
+    survivors = tuple((name, int(c)) for name, c in zip(prep.stage_names, counts))
+    status = "ok" if len(group) else "empty"
+    return SearchResult(
+        name=problem.name, status=status, group=group, survivors=survivors,
+        seconds=time.perf_counter() - t0,
+        explanation=explain_survivors(problem, survivors) if status == "empty" else None,
+    )
+
+
+def run_search(*args, **kwargs):
+    """`mhvcsp search`: see `mhvcsp.search.run.run_search`."""
+    from .run import run_search as _run
+
+    return _run(*args, **kwargs)

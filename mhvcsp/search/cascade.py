@@ -1,0 +1,619 @@
+"""The fast cascade: a key problem prepared once, then evaluated rotation by rotation.
+
+For a rotation ``phi_k`` B is placed once, at grid translation ``(0, 0)``, as a *column map*:
+`mhvcsp.constraints.place_mhv` applied to B's footprint (one voxel per column, carrying the
+column's id) says which source column every target column copies. Yaw does not change a column,
+so every part of B follows from that map without moving a voxel, and the grid translation
+``(i, j)`` is the exact integer shift ``(s i, s j)`` of it (``s = step_xy / pitch``;
+`place_mhv` quantises translations so that this holds to the bit).
+
+Per rotation the constraints are applied from the cheapest and most selective on:
+
+1. window: translations where the bounding boxes can touch (within the contact reach);
+2. bounds: analytic, on ``(L, theta_A, theta_B)``;
+3. interaction: sparse voting of *good* contacting pairs (pairs at compatible height whose
+   ``pairs_ok`` is true) gives the candidates, then each candidate is verified exactly against a
+   dense field of A's contact neighbourhood (bit sets of A's temporal groups, and frame words
+   for the per-frame modes), stopping at the first bad pair;
+4. fidelity: per-frame interpenetration with frame bit masks, early exit;
+5. visibility: cone tests of voxel centres (occlusion by the reference on the few left);
+6. any other constraint value: its reference ``holds`` on the survivors.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..constraints import (
+    Bounds, Fidelity, Interaction, KeyProblem, Pose, Visibility, cone_of, place_mhv,
+    place_points, place_vectors, relative_placement, rotation_2d, signed_angle,
+    sees_reference, split_translation,
+)
+from ..errors import ResourceError
+from ..mhv import MHV
+from . import kernels
+from .grid import Window, grid_steps
+
+__all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "estimate_memory"]
+
+
+# ---------------------------------------------------------------------------------------------
+# B: columns
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class _Columns:
+    """One part of B (unplaced) as columns: the arrays of `mhvcsp.search.kernels`."""
+
+    col_of_whole: np.ndarray   # (n_whole_cols,) int64: this part's column id, -1 if absent
+    col_start: np.ndarray      # (ncols + 1,) int64
+    vz: np.ndarray             # (nv,) int64 layer
+    vg: np.ndarray             # (nv,) int64 group (0 unless an interaction needs groups)
+    vf: np.ndarray             # (nv, w) uint64 frame words
+    ijk: np.ndarray            # (nv, 3) int64 source voxel indices (column order)
+
+
+def _column_ids(ij: np.ndarray, whole_cols: np.ndarray) -> np.ndarray:
+    """Index of each row of `ij (n, 2)` in the sorted unique rows `whole_cols`."""
+    key = whole_cols[:, 0] * (1 << 32) + (whole_cols[:, 1] - whole_cols[:, 1].min())
+    q = ij[:, 0] * (1 << 32) + (ij[:, 1] - whole_cols[:, 1].min())
+    return np.searchsorted(key, q)
+
+
+def _columns(mhv: MHV, whole_cols: np.ndarray, groups: np.ndarray | None) -> _Columns:
+    ijk = mhv.ijk.astype(np.int64)  # sorted by (i, j, k): every column is contiguous
+    n = len(ijk)
+    new = np.ones(n, dtype=bool)
+    new[1:] = np.any(ijk[1:, :2] != ijk[:-1, :2], axis=1)
+    starts = np.flatnonzero(new)
+    col_start = np.append(starts, n).astype(np.int64)
+    ids = _column_ids(ijk[starts, :2], whole_cols)
+    col_of_whole = np.full(len(whole_cols), -1, dtype=np.int64)
+    col_of_whole[ids] = np.arange(len(starts))
+    vg = np.zeros(n, np.int64) if groups is None else groups.astype(np.int64)
+    return _Columns(col_of_whole, col_start, np.ascontiguousarray(ijk[:, 2]),
+                    np.ascontiguousarray(vg), np.ascontiguousarray(mhv.frames, dtype=np.uint64),
+                    ijk)
+
+
+# ---------------------------------------------------------------------------------------------
+# A: dense fields
+# ---------------------------------------------------------------------------------------------
+def _unique_rows_inverse(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    uniq, inv = np.unique(rows, axis=0, return_inverse=True)
+    return uniq, inv.reshape(-1)
+
+
+def _dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
+              shape: tuple[int, int, int]) -> np.ndarray:
+    """Dense ``shape + (w,)`` uint64 array with the OR of `values (n, w)` at each cell."""
+    w = values.shape[1]
+    out = np.zeros(shape + (w,), dtype=np.uint64)
+    if len(keys_xyz) == 0:
+        return out
+    rel = keys_xyz - lo
+    lin = (rel[:, 0] * shape[1] + rel[:, 1]) * shape[2] + rel[:, 2]
+    order = np.argsort(lin, kind="stable")
+    lin, vals = lin[order], values[order]
+    first = np.ones(len(lin), dtype=bool)
+    first[1:] = lin[1:] != lin[:-1]
+    starts = np.flatnonzero(first)
+    reduced = np.bitwise_or.reduceat(vals, starts, axis=0)
+    out.reshape(-1, w)[lin[starts]] = reduced
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _InteractionData:
+    constraint: Interaction
+    b_part: str | None
+    # A side
+    org: np.ndarray            # (3,) int64 lower corner of the dilated field
+    gfield: np.ndarray         # (nx, ny, nz, nwg) uint64 A-group bit sets
+    ffield: np.ndarray         # (nx, ny, nz, nwf) or (1, 1, 1, nwf) frame words
+    a_xy: np.ndarray           # (na, 2) int64 dilated voxels sorted by (z, group)
+    a_z0: int
+    layer_group_start: np.ndarray  # (nz, m + 1) int64
+    # B side
+    badmask: np.ndarray        # (n_bgroups, nwg) uint64
+    good_groups: np.ndarray    # flattened A groups pairing well with each B group
+    good_start: np.ndarray     # (n_bgroups + 1,) int64
+    mode: int                  # 0 pairs, 1 always, 2 sometimes
+    full: np.ndarray           # (nwf,) uint64 all frames
+    reach: int                 # max |d| of the contact neighbourhood, voxels
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.gfield.nbytes + self.ffield.nbytes + self.a_xy.nbytes
+                   + self.layer_group_start.nbytes)
+
+
+def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_InteractionData, np.ndarray]:
+    """The A-side fields of an interaction and the B-side group of every B interest voxel."""
+    a = problem.A.part(c.parts[0])
+    b = problem.B.part(c.parts[1])
+    tau = problem.tau
+    offsets = c.tol.contact_offsets(problem.pitch).astype(np.int64)
+    reach = int(np.abs(offsets).max()) if len(offsets) else 0
+    # temporal classes, then groups of classes with the same partners (pairs_ok is THE predicate)
+    ca, inv_a = _unique_rows_inverse(np.stack([a.t_start, a.t_end], 1).astype(np.int64)
+                                     if len(a) else np.zeros((0, 2), np.int64))
+    cb, inv_b = _unique_rows_inverse(np.stack([b.t_start, b.t_end], 1).astype(np.int64)
+                                     if len(b) else np.zeros((0, 2), np.int64))
+    if len(ca) and len(cb):
+        ok = np.asarray(c.type.pairs_ok(ca[:, None, 0], ca[:, None, 1], cb[None, :, 0],
+                                        cb[None, :, 1], tau=tau, frames_tol=c.tol.frames),
+                        dtype=bool)
+    else:
+        ok = np.zeros((len(ca), len(cb)), dtype=bool)
+    rows, group_of_ca = _unique_rows_inverse(ok.astype(np.uint8)) if len(ca) else (
+        np.zeros((0, len(cb)), np.uint8), np.zeros(0, np.int64))
+    cols, group_of_cb = _unique_rows_inverse(rows.T) if len(cb) else (
+        np.zeros((0, len(rows)), np.uint8), np.zeros(0, np.int64))
+    M = cols.T.astype(bool)               # (m A groups, n B groups)
+    m, nbg = M.shape
+    nwg = max(1, (m + 63) // 64)
+    badmask = np.zeros((max(nbg, 1), nwg), dtype=np.uint64)
+    good_lists = []
+    for gb in range(nbg):
+        for g in np.flatnonzero(~M[:, gb]):
+            badmask[gb, g // 64] |= np.uint64(1) << np.uint64(g % 64)
+        good_lists.append(np.flatnonzero(M[:, gb]))
+    good_start = np.zeros(max(nbg, 1) + 1, dtype=np.int64)
+    if nbg:
+        good_start[1:nbg + 1] = np.cumsum([len(g) for g in good_lists])
+    good_groups = (np.concatenate(good_lists).astype(np.int64) if good_lists
+                   else np.zeros(0, np.int64))
+
+    ga = group_of_ca[inv_a] if len(a) else np.zeros(0, np.int64)
+    gb_vox = group_of_cb[inv_b] if len(b) else np.zeros(0, np.int64)
+    # dilated A: every a + d with a's group
+    aijk = a.ijk.astype(np.int64)
+    dil = (aijk[:, None, :] + offsets[None, :, :]).reshape(-1, 3)
+    dil_g = np.repeat(ga, len(offsets))
+    if len(dil):
+        lo = dil.min(axis=0)
+        hi = dil.max(axis=0)
+    else:
+        lo = np.zeros(3, np.int64)
+        hi = -np.ones(3, np.int64)
+    shape = tuple(int(v) for v in (hi - lo + 1).clip(min=1))
+    bits = np.zeros((len(dil), nwg), dtype=np.uint64)
+    if len(dil):
+        bits[np.arange(len(dil)), dil_g // 64] = np.uint64(1) << (dil_g % 64).astype(np.uint64)
+    gfield = _dense_or(dil, bits, lo, shape)
+    mode = {"always": 1, "sometimes": 2}.get(c.type.mode, 0) if c.type.per_frame else 0
+    nwf = a.frames.shape[1]
+    if mode:
+        ffield = _dense_or(dil, np.repeat(a.frames, len(offsets), axis=0), lo, shape)
+    else:
+        ffield = np.zeros((1, 1, 1, nwf), dtype=np.uint64)
+    full = np.zeros(nwf, dtype=np.uint64)
+    for t in range(tau):
+        full[t // 64] |= np.uint64(1) << np.uint64(t % 64)
+    # voting lists: unique (x, y, z, g) sorted by (z, g)
+    if len(dil):
+        uniq = np.unique(np.concatenate([dil, dil_g[:, None]], axis=1), axis=0)
+        order = np.lexsort((uniq[:, 1], uniq[:, 0], uniq[:, 3], uniq[:, 2]))
+        uniq = uniq[order]
+        a_z0 = int(lo[2])
+        nz = shape[2]
+        key = (uniq[:, 2] - a_z0) * (m + 1) + uniq[:, 3]
+        bounds_ = np.searchsorted(key, np.arange(nz * (m + 1) + 1))
+        layer_group_start = np.empty((nz, m + 1), dtype=np.int64)
+        # start of (z, g) for g = 0..m-1 and the end of the last group of layer z at column m
+        for g in range(m + 1):
+            layer_group_start[:, g] = bounds_[np.arange(nz) * (m + 1) + g]
+        a_xy = np.ascontiguousarray(uniq[:, :2])
+    else:
+        a_z0 = 0
+        layer_group_start = np.zeros((1, m + 1), dtype=np.int64)
+        a_xy = np.zeros((0, 2), np.int64)
+    data = _InteractionData(
+        constraint=c, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
+        a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
+        good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach)
+    return data, gb_vox
+
+
+@dataclass(frozen=True, eq=False)
+class _FidelityField:
+    a_part: str | None
+    b_part: str | None
+    org: np.ndarray
+    field: np.ndarray          # (nx, ny, nz, w) uint64
+    zlo: np.ndarray            # (nx, ny) int64
+    zhi: np.ndarray
+
+
+def _fidelity_field(mhv: MHV, a_part, b_part) -> _FidelityField:
+    ijk = mhv.ijk.astype(np.int64)
+    if len(ijk):
+        lo, hi = ijk.min(axis=0), ijk.max(axis=0)
+    else:
+        lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
+    shape = tuple(int(v) for v in (hi - lo + 1))
+    fieldv = _dense_or(ijk, np.ascontiguousarray(mhv.frames, dtype=np.uint64), lo, shape)
+    zlo = np.full(shape[:2], np.iinfo(np.int64).max // 2, dtype=np.int64)
+    zhi = np.full(shape[:2], -1, dtype=np.int64)
+    if len(ijk):
+        rel = ijk - lo
+        np.minimum.at(zlo, (rel[:, 0], rel[:, 1]), rel[:, 2])
+        np.maximum.at(zhi, (rel[:, 0], rel[:, 1]), rel[:, 2])
+    return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi)
+
+
+# ---------------------------------------------------------------------------------------------
+# the prepared problem
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """A key problem with everything that does not depend on the rotation computed once.
+
+    Plain arrays and the problem itself: cheap to send to worker processes or Dask workers.
+    """
+
+    problem: KeyProblem
+    s: int
+    n_rot: int
+    rotations: tuple[int, ...]
+    window: Window | None
+    reach: int
+    whole_cols: np.ndarray         # (nc, 2) int64 unique columns of B's whole MHV
+    footprint: MHV                 # one voxel per column of B, t_start = column id
+    b_columns: dict                # part name (None = whole) -> _Columns
+    stages: tuple                  # ("bounds" | "interaction" | ..., payload) in applied order
+    a_lo: np.ndarray               # (3,) A whole bounding box (voxels, inclusive)
+    a_hi: np.ndarray
+    b_z: tuple[int, int]
+    frac_ok: bool = True
+    extra_bytes: int = 0
+    stage_names: tuple = field(default=())
+
+
+def _order_constraints(constraints) -> list:
+    rank = {Bounds: 0, Interaction: 1, Fidelity: 2, Visibility: 3}
+    indexed = list(enumerate(constraints))
+    indexed.sort(key=lambda ic: (rank.get(type(ic[1]), 4), ic[0]))
+    return [c for _, c in indexed]
+
+
+def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
+    """Precompute the fields of A and the column tables of B for `problem`."""
+    if not isinstance(problem, KeyProblem):
+        raise TypeError(f"search needs a KeyProblem, got {type(problem).__name__}")
+    s, n_rot = grid_steps(problem.pitch, float(problem.step_xy), float(problem.step_deg),
+                          name=problem.name)
+    if window is not None and not isinstance(window, Window):
+        raise TypeError("window must be a mhvcsp.search.Window(i=(lo, hi), j=(lo, hi)) or None")
+    rotations = tuple(range(n_rot)) if window is None or window.rotations is None else tuple(
+        k for k in window.rotations if 0 <= k < n_rot)
+    B = problem.B
+    whole = B.whole
+    wij = whole.ijk[:, :2].astype(np.int64)
+    new = np.ones(len(wij), dtype=bool)
+    new[1:] = np.any(wij[1:] != wij[:-1], axis=1)
+    whole_cols = wij[new]
+    footprint = MHV(pitch=whole.pitch, tau=whole.tau,
+                    ijk=np.ascontiguousarray(np.concatenate(
+                        [whole_cols, np.zeros((len(whole_cols), 1), np.int64)], 1), np.int32),
+                    t_start=np.arange(len(whole_cols), dtype=np.int32),
+                    t_end=np.arange(len(whole_cols), dtype=np.int32),
+                    frames=np.zeros((len(whole_cols), 1), np.uint64), facing=whole.facing,
+                    name="B/footprint")
+    b_columns: dict = {}
+    stages = []
+    reach = 0
+    extra = 0
+    for c in _order_constraints(problem.constraints):
+        if isinstance(c, Bounds):
+            stages.append(("bounds", c))
+        elif isinstance(c, Interaction):
+            data, groups = _interaction_data(problem, c)
+            reach = max(reach, data.reach)
+            key = ("interaction", len(stages))
+            b_columns[key] = _columns(B.part(c.parts[1]), whole_cols, groups)
+            stages.append(("interaction", (data, key)))
+            extra += data.nbytes
+        elif isinstance(c, Fidelity):
+            fields = []
+            for pa, pb in c.pairs:
+                ff = _fidelity_field(problem.A.part(pa), pa, pb)
+                pb_key = None if pb in (None, "*") else pb
+                if pb_key not in b_columns:
+                    b_columns[pb_key] = _columns(B.part(pb), whole_cols, None)
+                fields.append(ff)
+                extra += ff.field.nbytes
+            stages.append(("fidelity", (c, tuple(fields))))
+        elif isinstance(c, Visibility):
+            c._check_frames(problem)
+            stages.append(("visibility", c))
+        else:
+            stages.append(("reference", c))
+    if None not in b_columns:
+        b_columns[None] = _columns(whole, whole_cols, None)
+    a = problem.A.whole
+    return Prepared(
+        problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window, reach=reach,
+        whole_cols=whole_cols, footprint=footprint, b_columns=b_columns, stages=tuple(stages),
+        a_lo=a.bounds[0].astype(np.int64), a_hi=a.bounds[1].astype(np.int64),
+        b_z=(int(whole.bounds[0][2]), int(whole.bounds[1][2])), extra_bytes=extra,
+        stage_names=tuple(("window",) + tuple(
+            st[1].name if st[0] == "reference" else st[0] for st in stages)),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# one rotation
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class RotationResult:
+    """Survivors of one rotation: counts per stage and the solutions' grid indices."""
+
+    k: int
+    counts: tuple[int, ...]
+    i: np.ndarray
+    j: np.ndarray
+
+
+def _window_ranges(prep: Prepared, txy: np.ndarray) -> tuple[int, int, int, int] | None:
+    """Inclusive translation index ranges where the boxes can touch, or None if empty."""
+    s, r = prep.s, prep.reach
+    if len(txy) == 0:
+        return None
+    bz0, bz1 = prep.b_z
+    if bz0 > prep.a_hi[2] + r or bz1 < prep.a_lo[2] - r:
+        return None
+    blo = txy.min(axis=0)
+    bhi = txy.max(axis=0)
+    i0 = int(-((-(prep.a_lo[0] - r - bhi[0])) // s))
+    i1 = int((prep.a_hi[0] + r - blo[0]) // s)
+    j0 = int(-((-(prep.a_lo[1] - r - bhi[1])) // s))
+    j1 = int((prep.a_hi[1] + r - blo[1]) // s)
+    if prep.window is not None:
+        i0, i1 = prep.window.i
+        j0, j1 = prep.window.j
+    if i0 > i1 or j0 > j1:
+        return None
+    return i0, i1, j0, j1
+
+
+def _placed_columns(prep: Prepared, k: int) -> tuple[np.ndarray, np.ndarray, Pose]:
+    problem = prep.problem
+    c = problem.A.root
+    pose0 = Pose(c[0], c[1], k * float(problem.step_deg))
+    placed = place_mhv(prep.footprint, pivot=problem.pivot, pose=pose0)
+    txy = placed.ijk[:, :2].astype(np.int64)
+    src = placed.t_start.astype(np.int64)
+    return txy, src, pose0
+
+
+def _part(prep: Prepared, key, txy: np.ndarray, src: np.ndarray):
+    cols = prep.b_columns[key]
+    ids = cols.col_of_whole[src]
+    keep = ids >= 0
+    return np.ascontiguousarray(txy[keep]), np.ascontiguousarray(ids[keep]), cols
+
+
+def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
+    """Every stage of the cascade for rotation index `k`; exact on the grid."""
+    problem = prep.problem
+    nstages = len(prep.stage_names)
+    txy, src, pose0 = _placed_columns(prep, k)
+    rng = _window_ranges(prep, txy)
+    if rng is None:
+        return RotationResult(k, (0,) * nstages, np.zeros(0, np.int64), np.zeros(0, np.int64))
+    i0, i1, j0, j1 = rng
+    ni, nj = i1 - i0 + 1, j1 - j0 + 1
+    win_lo = np.array([i0, j0], dtype=np.int64)
+    step = float(problem.step_xy)
+    ca = problem.A.root
+    phi = k * float(problem.step_deg)
+    counts = [ni * nj]
+    mask = np.ones((ni, nj), dtype=bool)
+    irregular = _irregular(prep, i0, i1, j0, j1)
+    cand = None  # (n, 2) grid indices, once the mask has been turned into a list
+
+    def as_list():
+        ii, jj = np.nonzero(mask)
+        return np.stack([ii + i0, jj + j0], axis=1).astype(np.int64)
+
+    for kind, payload in prep.stages:
+        if counts[-1] == 0:
+            counts.append(0)
+            continue
+        if kind == "bounds":
+            if cand is None:
+                ii = ca[0] + np.arange(i0, i1 + 1)[:, None] * step
+                jj = ca[1] + np.arange(j0, j1 + 1)[None, :] * step
+                x, y = np.broadcast_arrays(ii, jj)
+                L, ta, tb = problem.relative_arrays(x, y, np.full(x.shape, phi))
+                mask &= payload.mask(L, ta, tb)
+            else:
+                x = ca[0] + cand[:, 0] * step
+                y = ca[1] + cand[:, 1] * step
+                L, ta, tb = problem.relative_arrays(x, y, np.full(x.shape, phi))
+                cand = cand[payload.mask(L, ta, tb)]
+        elif kind == "interaction":
+            data, key = payload
+            ptxy, psrc, cols = _part(prep, key, txy, src)
+            if cand is not None:
+                mask = np.zeros((ni, nj), dtype=bool)
+                mask[cand[:, 0] - i0, cand[:, 1] - j0] = True
+            voted = kernels.vote_candidates(
+                ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,
+                data.layer_group_start, data.good_groups, data.good_start, prep.s, win_lo, mask)
+            mask = voted
+            cand = as_list()
+            ok = kernels.verify_interaction(
+                cand, ptxy, psrc, cols.col_start, cols.vz, cols.vg, cols.vf, data.gfield,
+                data.org, data.badmask, data.ffield, data.mode, data.full, prep.s)
+            cand = cand[ok]
+        elif kind == "fidelity":
+            if cand is None:
+                cand = as_list()
+            _, fields = payload
+            for ff in fields:
+                if len(cand) == 0:
+                    break
+                ptxy, psrc, cols = _part(prep, None if ff.b_part in (None, "*") else ff.b_part,
+                                         txy, src)
+                ok = kernels.verify_fidelity(cand, ptxy, psrc, cols.col_start, cols.vz,
+                                             cols.vf, ff.field, ff.zlo, ff.zhi, ff.org, prep.s)
+                cand = cand[ok]
+        elif kind == "visibility":
+            if cand is None:
+                cand = as_list()
+            cand = _visibility(prep, payload, k, cand, txy, src)
+        else:  # any other constraint value: its reference on the survivors
+            if cand is None:
+                cand = as_list()
+            keep = [payload.holds(problem, problem.grid_pose(int(a), int(b), k)) for a, b in cand]
+            cand = cand[np.array(keep, dtype=bool)] if len(cand) else cand
+        counts.append(int(mask.sum()) if cand is None else len(cand))
+    if cand is None:
+        cand = as_list()
+    if irregular is not None and len(irregular):
+        cand = _fix_irregular(prep, k, cand, irregular, rng)
+    order = np.lexsort((cand[:, 1], cand[:, 0])) if len(cand) else np.zeros(0, np.int64)
+    cand = cand[order]
+    return RotationResult(k, tuple(counts), cand[:, 0].copy(), cand[:, 1].copy())
+
+
+# ---------------------------------------------------------------------------------------------
+# exactness of the integer shift
+# ---------------------------------------------------------------------------------------------
+def _irregular(prep: Prepared, i0, i1, j0, j1):
+    """Grid translations whose quantised fraction differs from that of ``(0, 0)``.
+
+    `place_mhv` quantises a translation to ``2**-20`` voxel; a grid translation is then an exact
+    integer shift unless rounding lands differently, which is checked here (it practically never
+    happens; such translations are decided by the reference).
+    """
+    problem = prep.problem
+    ca = problem.A.root
+    p = problem.pitch
+    step = float(problem.step_xy)
+    s = prep.s
+    shift0, frac0 = split_translation(ca[0], ca[1], p)
+    bad = []
+    for axis, (lo, hi) in enumerate(((i0, i1), (j0, j1))):
+        idx = np.arange(lo, hi + 1)
+        d = (ca[axis] + idx * step) / p
+        q = np.round(d * (1 << 20)).astype(np.int64)
+        sh = q >> 20
+        fr = q - (sh << 20)
+        q0 = int(np.round(ca[axis] / p * (1 << 20)))
+        fr0 = q0 - ((q0 >> 20) << 20)
+        wrong = (fr != fr0) | (sh - (q0 >> 20) != idx * s)
+        bad.append(idx[wrong])
+    if not len(bad[0]) and not len(bad[1]):
+        return None
+    return bad
+
+
+def _fix_irregular(prep: Prepared, k: int, cand: np.ndarray, irregular, rng) -> np.ndarray:
+    i0, i1, j0, j1 = rng
+    problem = prep.problem
+    bi, bj = set(irregular[0].tolist()), set(irregular[1].tolist())
+    keep = [not (a in bi or b in bj) for a, b in cand.tolist()]
+    cand = cand[np.array(keep, dtype=bool)] if len(cand) else cand
+    extra = []
+    for a in range(i0, i1 + 1):
+        for b in range(j0, j1 + 1):
+            if (a in bi or b in bj) and problem.check(problem.grid_pose(a, b, k))[0]:
+                extra.append((a, b))
+    if extra:
+        cand = np.concatenate([cand, np.array(extra, dtype=np.int64)])
+    return cand
+
+
+# ---------------------------------------------------------------------------------------------
+# visibility
+# ---------------------------------------------------------------------------------------------
+def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray, txy, src) -> np.ndarray:
+    if len(cand) == 0:
+        return cand
+    problem = prep.problem
+    p = problem.pitch
+    s = prep.s
+    step = float(problem.step_xy)
+    ca = problem.A.root
+    phi = k * float(problem.step_deg)
+    apex_a, axis_a = cone_of(problem.A, vis.frames)
+    apex_b0, axis_b0 = cone_of(problem.B, vis.frames)
+    pose_k = Pose(0.0, 0.0, phi)
+    axis_b = place_vectors(axis_b0, pose=pose_k)
+    R = rotation_2d(pose_k.phi)
+    base = (np.asarray(apex_b0, float)[:2] - np.asarray(problem.pivot, float)[:2]) @ R.T
+    x = ca[0] + cand[:, 0] * step
+    y = ca[1] + cand[:, 1] * step
+    apex_b = np.empty((len(cand), 3))
+    apex_b[:, 0] = base[0] + x
+    apex_b[:, 1] = base[1] + y
+    apex_b[:, 2] = apex_b0[2]
+    cos_half = float(np.cos(np.radians(vis.half_angle)))
+    rmax = -1.0 if vis.max_range is None else float(vis.max_range)
+    # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels
+    ptxy, psrc, cols = _part(prep, None, txy, src)
+    b_ijk = _expand(ptxy, psrc, cols)
+    shifts = np.zeros((len(cand), 3), dtype=np.int64)
+    shifts[:, :2] = cand * s
+    a_sees = kernels.any_centre_in_cone(b_ijk, shifts, p, apex_a, axis_a, cos_half, rmax)
+    a_ijk = problem.A.whole.ijk.astype(np.int64)
+    b_sees = np.zeros(len(cand), dtype=bool)
+    sel = np.flatnonzero(a_sees)
+    if len(sel):
+        b_sees[sel] = kernels.any_centre_in_cone_apex(a_ijk, p, apex_b[sel], axis_b, cos_half,
+                                                      rmax)
+    ok = a_sees & b_sees
+    if vis.occlusion:
+        for q in np.flatnonzero(ok):
+            pose = problem.grid_pose(int(cand[q, 0]), int(cand[q, 1]), k)
+            ok[q] = vis.holds(problem, pose)
+    return cand[ok]
+
+
+def _expand(ptxy: np.ndarray, psrc: np.ndarray, cols: _Columns) -> np.ndarray:
+    """(n, 3) int64 voxels of a placed part at translation (0, 0), column by column."""
+    lens = cols.col_start[psrc + 1] - cols.col_start[psrc]
+    total = int(lens.sum())
+    first = np.repeat(cols.col_start[psrc] - (np.cumsum(lens) - lens), lens)
+    idx = first + np.arange(total)
+    out = np.empty((total, 3), dtype=np.int64)
+    out[:, :2] = np.repeat(ptxy, lens, axis=0)
+    out[:, 2] = cols.vz[idx]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# memory
+# ---------------------------------------------------------------------------------------------
+def estimate_memory(prep: Prepared, *, workers: int = 1) -> tuple[int, int]:
+    """``(bytes, window cells)``: fields held by each worker plus per-rotation working arrays."""
+    cells = 0
+    worst = 0
+    for k in prep.rotations[:: max(1, len(prep.rotations) // 8)] or (0,):
+        txy, _, _ = _placed_columns(prep, k)
+        rng = _window_ranges(prep, txy)
+        if rng is not None:
+            worst = max(worst, (rng[1] - rng[0] + 1) * (rng[3] - rng[2] + 1))
+    cells = worst * len(prep.rotations)
+    per_cell = 8 * 4 if any(st[0] == "bounds" for st in prep.stages) else 8 * 2
+    fixed = prep.extra_bytes + sum(c.vf.nbytes + c.vz.nbytes * 3 + c.ijk.nbytes
+                                   for c in prep.b_columns.values())
+    per_worker = fixed + worst * per_cell
+    # kept: the survivors of every rotation, at most every window cell (two int64 per pose)
+    return int(per_worker * max(1, workers) + cells * 2), int(cells)
+
+
+def check_memory(prep: Prepared, *, workers: int, max_memory: int) -> int:
+    est, cells = estimate_memory(prep, workers=workers)
+    if est > max_memory:
+        raise ResourceError(
+            f"key {prep.problem.name!r}: the search would need about {est / 2**30:.2f} GiB "
+            f"({len(prep.rotations)} rotations x up to {cells // max(1, len(prep.rotations))} "
+            f"window cells, {workers} worker(s)), over the limit of {max_memory / 2**30:.2f} GiB; "
+            "use a coarser grid.step_xy or grid.step_deg, a smaller window (bounds.L), fewer "
+            "workers, or raise max_memory")
+    return est

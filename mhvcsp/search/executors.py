@@ -1,0 +1,109 @@
+"""Who evaluates the rotations: this process, local worker processes, or a Dask cluster.
+
+Rotations are independent, so they are cut into chunks and evaluated anywhere; the results are
+sorted by rotation index afterwards, so the outcome never depends on who ran what or when.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
+from typing import Callable, Sequence
+
+from ..errors import MissingDependencyError
+from .cascade import Prepared, RotationResult, evaluate_rotation
+
+__all__ = ["run_rotations", "default_workers"]
+
+_PREPARED: Prepared | None = None
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _init_worker(prep: Prepared) -> None:
+    global _PREPARED
+    _PREPARED = prep
+
+
+def _run_chunk(rotations: Sequence[int]) -> list[RotationResult]:
+    return [evaluate_rotation(_PREPARED, k) for k in rotations]
+
+
+def _run_chunk_with(prep: Prepared, rotations: Sequence[int]) -> list[RotationResult]:
+    return [evaluate_rotation(prep, k) for k in rotations]
+
+
+def _chunks(rotations: Sequence[int], n: int) -> list[list[int]]:
+    # interleaved, so that every chunk gets a fair mix of cheap and expensive rotations
+    n = max(1, min(n, len(rotations)))
+    return [list(rotations[c::n]) for c in range(n)]
+
+
+def run_rotations(
+    prep: Prepared,
+    *,
+    workers: int = 1,
+    client=None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[RotationResult]:
+    """Evaluate every rotation of `prep`; results sorted by rotation index.
+
+    `client` (a ``distributed.Client`` or a scheduler address ``"tcp://host:port"``) sends the
+    chunks to Dask workers; otherwise ``workers > 1`` uses a local process pool and
+    ``workers == 1`` runs here. `progress(done, total)` is called as rotations finish.
+    """
+    rotations = list(prep.rotations)
+    total = len(rotations)
+    done = 0
+    results: list[RotationResult] = []
+
+    def report(batch):
+        nonlocal done
+        results.extend(batch)
+        done += len(batch)
+        if progress is not None:
+            progress(done, total)
+
+    if client is not None:
+        _run_dask(prep, rotations, client, report)
+    elif workers <= 1 or total <= 1:
+        for k in rotations:
+            report([evaluate_rotation(prep, k)])
+    else:
+        chunks = _chunks(rotations, workers * 4)
+        methods = mp.get_all_start_methods()
+        ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
+                                 initializer=_init_worker, initargs=(prep,)) as pool:
+            for batch in pool.map(_run_chunk, chunks):
+                report(batch)
+    results.sort(key=lambda r: r.k)
+    return results
+
+
+def _run_dask(prep: Prepared, rotations: list[int], client, report) -> None:
+    try:
+        distributed = __import__("distributed")
+    except ImportError as exc:
+        raise MissingDependencyError(
+            "a Dask client or scheduler was given but dask.distributed is not installed; "
+            "install it with: pip install 'mhvcsp[distributed]'") from exc
+    own = None
+    if isinstance(client, str):
+        own = client = distributed.Client(client)
+    try:
+        n = max(1, sum(client.nthreads().values()))
+        [scattered] = client.scatter([prep], broadcast=True)
+        futures = [client.submit(_run_chunk_with, scattered, chunk, pure=False)
+                   for chunk in _chunks(rotations, n * 4)]
+        for fut in distributed.as_completed(futures):
+            report(fut.result())
+    finally:
+        if own is not None:
+            own.close()

@@ -1,0 +1,227 @@
+"""Compiled inner loops of the placement search (numba, cached on disk).
+
+Conventions shared by every kernel:
+
+* B's placed volume at translation ``(0, 0)`` of the grid is a list of *target columns*
+  ``txy (nc, 2) int64`` (voxel indices ``i, j``) with the source column of each in ``tsrc (nc,)``.
+  The voxels of source column ``c`` are ``col_start[c]:col_start[c + 1]`` of the per-voxel arrays
+  (``vz (nv,)`` layer index, ``vg (nv,)`` group, ``vf (nv, w)`` frame words). A grid translation
+  ``(ti, tj)`` moves every voxel by ``(s ti, s tj, 0)`` voxels, ``s = step_xy / pitch``.
+* A's side is a dense field over a box with lower corner ``org (3,)`` (voxel indices): the box
+  arrays are indexed ``[x - org0, y - org1, z - org2, word]``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
+    "any_centre_in_cone_apex",
+]
+
+
+@njit(cache=True, nogil=True)
+def vote_candidates(
+    txy, tsrc, col_start, vz, vg,
+    a_xy, a_z0, layer_group_start, good_groups, good_start,
+    s, win_lo, mask,
+):
+    """Translations with at least one *good* contacting pair, restricted to `mask`.
+
+    A's dilated interest voxels ``a_xy (na, 2)`` are sorted by (layer, group); those of layer
+    ``z`` and group ``g`` are ``layer_group_start[z - a_z0, g] : layer_group_start[z - a_z0, g+1]``.
+    B group ``gb`` pairs well with the A groups ``good_groups[good_start[gb]:good_start[gb+1]]``.
+    `mask (ni, nj) bool` is the incoming candidate set over the window whose lowest translation
+    is ``win_lo (2,)``; the result is the subset that received a vote.
+    """
+    ni, nj = mask.shape
+    out = np.zeros((ni, nj), dtype=np.bool_)
+    nlayers = layer_group_start.shape[0]
+    for c in range(txy.shape[0]):
+        bx = txy[c, 0]
+        by = txy[c, 1]
+        src = tsrc[c]
+        for v in range(col_start[src], col_start[src + 1]):
+            zl = vz[v] - a_z0
+            if zl < 0 or zl >= nlayers:
+                continue
+            gb = vg[v]
+            for q in range(good_start[gb], good_start[gb + 1]):
+                g = good_groups[q]
+                for u in range(layer_group_start[zl, g], layer_group_start[zl, g + 1]):
+                    dx = a_xy[u, 0] - bx
+                    dy = a_xy[u, 1] - by
+                    if dx % s != 0 or dy % s != 0:
+                        continue
+                    ti = dx // s - win_lo[0]
+                    tj = dy // s - win_lo[1]
+                    if 0 <= ti < ni and 0 <= tj < nj and mask[ti, tj]:
+                        out[ti, tj] = True
+    return out
+
+
+@njit(cache=True, nogil=True)
+def verify_interaction(
+    cand, txy, tsrc, col_start, vz, vg, vf,
+    gfield, org, badmask, ffield, mode, full,
+    s,
+):
+    """Exact interaction test of candidate translations ``cand (n, 2)`` (grid units).
+
+    ``gfield[x, y, z, :]`` is the bit set of A groups with a voxel within the contact
+    neighbourhood of ``(x, y, z)``; a B voxel of group ``gb`` at ``(x, y, z)`` forms a bad pair
+    when ``gfield & badmask[gb]`` is not zero and a contacting pair when ``gfield`` is not zero.
+    `mode` 0: pair conditions only; 1 ("always"): the OR over contacting pairs of the common
+    frame words (``ffield`` of A, ``vf`` of B) must equal `full`; 2 ("sometimes"): it must be
+    non-zero. Returns ``ok (n,) bool``.
+    """
+    n = cand.shape[0]
+    ok = np.zeros(n, dtype=np.bool_)
+    nx, ny, nz, nw = gfield.shape
+    nwf = full.shape[0]
+    acc = np.zeros(nwf, dtype=np.uint64)
+    for q in range(n):
+        sx = s * cand[q, 0] - org[0]
+        sy = s * cand[q, 1] - org[1]
+        contact = False
+        bad = False
+        for w in range(nwf):
+            acc[w] = 0
+        for c in range(txy.shape[0]):
+            x = txy[c, 0] + sx
+            y = txy[c, 1] + sy
+            if x < 0 or x >= nx or y < 0 or y >= ny:
+                continue
+            src = tsrc[c]
+            for v in range(col_start[src], col_start[src + 1]):
+                z = vz[v] - org[2]
+                if z < 0 or z >= nz:
+                    continue
+                gb = vg[v]
+                hit = False
+                for w in range(nw):
+                    f = gfield[x, y, z, w]
+                    if f != 0:
+                        hit = True
+                        if f & badmask[gb, w]:
+                            bad = True
+                if bad:
+                    break
+                if hit:
+                    contact = True
+                    if mode != 0:
+                        for w in range(nwf):
+                            acc[w] |= ffield[x, y, z, w] & vf[v, w]
+            if bad:
+                break
+        if bad or not contact:
+            continue
+        if mode == 0:
+            ok[q] = True
+        elif mode == 1:
+            good = True
+            for w in range(nwf):
+                if acc[w] != full[w]:
+                    good = False
+            ok[q] = good
+        else:
+            good = False
+            for w in range(nwf):
+                if acc[w] != 0:
+                    good = True
+            ok[q] = good
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def verify_fidelity(cand, txy, tsrc, col_start, vz, vf, field, zlo, zhi, org, s):
+    """Per-frame interpenetration test of candidate translations ``cand (n, 2)``.
+
+    ``field[x, y, z, :]`` holds A's frame words of voxel ``(x, y, z)`` (zero where A is never);
+    ``zlo/zhi[x, y]`` are the lowest and highest occupied layer of A's column (``zlo > zhi`` for an
+    empty column). A candidate fails as soon as one B voxel shares a frame with A's voxel at the
+    same place. Returns ``ok (n,) bool``: True where no frame interpenetrates.
+    """
+    n = cand.shape[0]
+    ok = np.ones(n, dtype=np.bool_)
+    nx, ny, nz, nw = field.shape
+    for q in range(n):
+        sx = s * cand[q, 0] - org[0]
+        sy = s * cand[q, 1] - org[1]
+        clash = False
+        for c in range(txy.shape[0]):
+            x = txy[c, 0] + sx
+            y = txy[c, 1] + sy
+            if x < 0 or x >= nx or y < 0 or y >= ny:
+                continue
+            lo = zlo[x, y]
+            hi = zhi[x, y]
+            if lo > hi:
+                continue
+            src = tsrc[c]
+            for v in range(col_start[src], col_start[src + 1]):
+                z = vz[v] - org[2]
+                if z < lo or z > hi:
+                    continue
+                for w in range(nw):
+                    if field[x, y, z, w] & vf[v, w]:
+                        clash = True
+                        break
+                if clash:
+                    break
+            if clash:
+                break
+        if clash:
+            ok[q] = False
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+    dx = cx - apex[0]
+    dy = cy - apex[1]
+    dz = cz - apex[2]
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if max_range > 0 and d > max_range:
+        return False
+    return dx * axis[0] + dy * axis[1] + dz * axis[2] >= cos_half * d - 1e-12
+
+
+@njit(cache=True, nogil=True)
+def any_centre_in_cone(ijk, shifts, pitch, apex, axis, cos_half, max_range):
+    """For each shift ``shifts[q] (3,) int``: is some voxel centre of ``ijk + shifts[q]`` in the cone?
+
+    Centres are ``(index + 0.5) * pitch`` (metres). The cone has apex `apex`, unit axis `axis`,
+    ``cos_half = cos(half_angle)``; a point ``c`` is inside when
+    ``(c - apex) . axis >= cos_half |c - apex| - 1e-12`` and, if ``max_range > 0``,
+    ``|c - apex| <= max_range`` (the reference test of `mhvcsp.constraints`). Returns ``(n,) bool``.
+    """
+    n = shifts.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    for q in range(n):
+        for v in range(ijk.shape[0]):
+            cx = (np.float64(ijk[v, 0] + shifts[q, 0]) + 0.5) * pitch
+            cy = (np.float64(ijk[v, 1] + shifts[q, 1]) + 0.5) * pitch
+            cz = (np.float64(ijk[v, 2] + shifts[q, 2]) + 0.5) * pitch
+            if _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+                out[q] = True
+                break
+    return out
+
+
+@njit(cache=True, nogil=True)
+def any_centre_in_cone_apex(ijk, pitch, apexes, axis, cos_half, max_range):
+    """Like `any_centre_in_cone` for fixed voxels ``ijk`` and one apex ``apexes[q]`` per query."""
+    n = apexes.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    for q in range(n):
+        apex = apexes[q]
+        for v in range(ijk.shape[0]):
+            cx = (np.float64(ijk[v, 0]) + 0.5) * pitch
+            cy = (np.float64(ijk[v, 1]) + 0.5) * pitch
+            cz = (np.float64(ijk[v, 2]) + 0.5) * pitch
+            if _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+                out[q] = True
+                break
+    return out
