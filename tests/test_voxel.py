@@ -64,7 +64,7 @@ def test_capsule_volume(pitch):
 def test_axis_aligned_box_is_exact():
     p = 0.01
     # faces strictly between voxel centres: x in [0.1033, 0.4021] holds centres 0.105..0.395
-    lo, hi = np.array([0.1033, -0.2012, 0.0021]), np.array([0.4021, 0.1987, 1.7029])
+    lo, hi = np.array([0.1033, -0.2012, 0.0021]), np.array([0.4021, 0.1987, 0.5029])
     m = trimesh.creation.box(bounds=[lo, hi])
     ijk = voxelize(m, p)
     n_axis = np.floor(hi / p - 0.5) - np.ceil(lo / p - 0.5) + 1

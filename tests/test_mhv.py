@@ -1,0 +1,196 @@
+"""Building MHVs from meshes: closed-form times, swept volumes, roots, caching, warnings."""
+from __future__ import annotations
+
+import warnings
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings, strategies as st
+
+from mhvcsp.errors import SegmentError
+from mhvcsp.mhv import (
+    MHV, NonIntervalWarning, build_actor_volumes, build_mhv, frame_roots, mean_facing,
+    mhv_from_voxels,
+)
+from mhvcsp.voxel import union_voxels, voxel_centers, voxelize
+
+P = 0.01
+R = 0.1
+BASE = trimesh.creation.icosphere(subdivisions=3, radius=R)
+START = np.array([0.0123, 0.0047, 0.5])
+STEP = np.array([0.013, 0.0, 0.0])
+
+
+def ball_at(c):
+    m = BASE.copy()
+    m.apply_translation(c)
+    return m
+
+
+def inside_base(points):
+    """Exact inside test of the convex base polyhedron (centred at the origin), whose
+    vertices lie on the sphere of radius R."""
+    n = BASE.face_normals
+    d = np.einsum("ij,ij->i", n, BASE.triangles[:, 0])
+    out = np.zeros(len(points), bool)
+    near = np.flatnonzero(np.einsum("ij,ij->i", points, points) < R * R * (1 + 1e-9))
+    out[near] = (points[near] @ n.T < d).all(axis=1)
+    return out
+
+
+@pytest.fixture(scope="module")
+def moving():
+    tau = 20
+    centers = [START + t * STEP for t in range(tau)]
+    return tau, centers, [ball_at(c) for c in centers]
+
+
+def test_straight_line_times_are_exact(moving):
+    tau, centers, meshes = moving
+    mhv = build_mhv(meshes, range(tau), pitch=P, name="ball")
+    assert mhv.tau == tau and mhv.non_interval == 0
+    # closed form: voxel x is occupied at frame t iff its centre minus the ball centre is
+    # inside the polyhedron; along a straight line that set of frames is one interval
+    lo, hi = mhv.bounds
+    grid = np.stack(np.meshgrid(*[np.arange(a - 1, b + 2) for a, b in zip(lo, hi)],
+                                indexing="ij"), -1).reshape(-1, 3)
+    c = voxel_centers(grid, P)
+    occ = np.stack([inside_base(c - ct) for ct in centers], axis=1)
+    ref = MHV.from_occupancy(grid, occ, pitch=P)
+    assert np.array_equal(mhv.ijk, ref.ijk)
+    assert np.array_equal(mhv.t_start, ref.t_start)
+    assert np.array_equal(mhv.t_end, ref.t_end)
+    assert np.array_equal(mhv.frames, ref.frames)
+    # a voxel on the path: first and last frame its centre is inside
+    on_path = np.floor((START + np.array([0.1, 0, 0])) / P).astype(int)
+    x = voxel_centers(on_path[None], P)[0]
+    t_in = [t for t in range(tau) if inside_base((x - centers[t])[None])[0]]
+    row = np.flatnonzero((mhv.ijk == on_path).all(axis=1))[0]
+    assert (mhv.t_start[row], mhv.t_end[row]) == (t_in[0], t_in[-1])
+
+
+def test_swept_capsule_volume_and_root(moving):
+    tau, centers, meshes = moving
+    mhv = build_mhv(meshes, range(tau), pitch=P)
+    L = np.linalg.norm(centers[-1] - centers[0])
+    capsule = np.pi * R**2 * L + 4 / 3 * np.pi * R**3
+    assert abs(len(mhv) * P**3 / capsule - 1) < 0.03
+    assert np.allclose(mhv.root, (centers[0] + centers[-1]) / 2, atol=1e-3)
+
+
+def test_frame_roots_follow_the_ball(moving):
+    tau, centers, meshes = moving
+    stick = [trimesh.creation.box(extents=(0.02, 0.02, 0.3)) for _ in range(tau)]
+    for t, s in enumerate(stick):
+        s.apply_translation(centers[t] + [0, 0, 0.1])
+    actor = SimpleNamespace(name="A", parts={"body": meshes, "stick": stick},
+                            head=SimpleNamespace(eye=np.zeros((tau, 3)), gaze=np.ones((tau, 3))))
+    frames = [0, 3, 3, 7, 19]
+    roots = frame_roots(SimpleNamespace(name="A", parts={"body": meshes}, head=None), frames,
+                        pitch=P)
+    assert roots.shape == (5, 3)
+    assert np.allclose(roots, [centers[f] for f in frames], atol=5e-4)
+    both = frame_roots(actor, frames, pitch=P)
+    for f, r in zip(frames, both):
+        u = union_voxels([voxelize(meshes[f], P), voxelize(stick[f], P)])
+        assert np.allclose(r, voxel_centers(u, P).mean(axis=0))
+
+
+def test_static_box_spans_the_whole_segment():
+    box = trimesh.creation.box(bounds=[[0.0031, 0.0052, 0.0], [0.2012, 0.1023, 0.4]])
+    tau = 70  # more than one 64-bit word of frame bits
+    mhv = build_mhv([box], [0] * tau, pitch=P, name="box")
+    assert len(mhv) == 20 * 9 * 40  # centres 0.005..0.195, 0.015..0.095, 0.005..0.395
+    assert (mhv.t_start == 0).all() and (mhv.t_end == tau - 1).all()
+    assert mhv.non_interval == 0
+    assert mhv.occupancy.all()
+
+
+def test_forth_and_back_is_not_one_interval():
+    meshes = [ball_at(START + t * np.array([0.03, 0, 0])) for t in range(10)]
+    frames = list(range(10)) + list(range(8, -1, -1))
+    with pytest.warns(NonIntervalWarning, match="not one-directional"):
+        mhv = build_mhv(meshes, frames, pitch=P, name="A/ball")
+    assert mhv.non_interval > 0
+    assert mhv.non_interval == MHV.from_occupancy(mhv.ijk, mhv.occupancy, pitch=P).non_interval
+    # voxels of the start position are occupied at both ends
+    row = np.flatnonzero((mhv.ijk == np.floor(START / P).astype(int)).all(axis=1))[0]
+    assert mhv.t_start[row] == 0 and mhv.t_end[row] == len(frames) - 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        build_mhv(meshes, frames, pitch=P, non_interval_warn=None)
+
+
+def test_actor_volumes_cache_each_source_frame_once(moving):
+    tau, centers, meshes = moving
+    loads = []
+
+    class Seq:
+        def __init__(self, ms, tag):
+            self.ms, self.tag = ms, tag
+
+        def __len__(self):
+            return len(self.ms)
+
+        def __getitem__(self, k):
+            loads.append((self.tag, k))
+            return self.ms[k]
+
+    stick = [trimesh.creation.box(extents=(0.02, 0.02, 0.3)).apply_translation(c) for c in centers]
+    gaze = np.tile([0.0, 2.0, 0.5], (tau, 1))
+    gaze[::2] = [1.0, 0.0, 0.0]
+    eye = np.arange(tau * 3, dtype=float).reshape(tau, 3)
+    actor = SimpleNamespace(name="B", parts={"body": Seq(meshes, "body"),
+                                             "sword": Seq(stick, "sword")},
+                            head=SimpleNamespace(eye=eye, gaze=gaze))
+    frames = [0, 0, 1, 1, 2, 4, 4, 4]
+    vols = build_actor_volumes(actor, frames, pitch=P)
+    assert sorted(loads) == sorted({(tag, f) for tag in ("body", "sword") for f in frames})
+    assert list(vols.parts) == ["body", "sword"]
+    assert vols.parts["sword"].name == "B/sword" and vols.name == "B"
+    assert np.array_equal(vols.eye, eye[frames]) and np.array_equal(vols.gaze, gaze[frames])
+    assert np.allclose(vols.parts["body"].facing, mean_facing(gaze[frames]))
+    assert np.allclose(mean_facing(gaze[frames]), np.array([3, 1]) / np.hypot(3, 1))
+    assert vols.tau == len(frames)
+    body = build_mhv(meshes, frames, pitch=P)
+    assert np.array_equal(vols.parts["body"].ijk, body.ijk)
+    assert np.array_equal(vols.parts["body"].frames, body.frames)
+    assert len(vols.whole) >= len(body)
+    with pytest.raises(SegmentError, match="frame 20"):
+        build_actor_volumes(actor, [0, 20], pitch=P)
+
+
+def test_callable_source_and_bad_frames(moving):
+    tau, centers, meshes = moving
+    a = build_mhv(lambda k: meshes[k], [2, 3], pitch=P)
+    b = build_mhv(meshes, [2, 3], pitch=P)
+    assert np.array_equal(a.ijk, b.ijk) and np.array_equal(a.frames, b.frames)
+    with pytest.raises(SegmentError, match="no frames"):
+        build_mhv(meshes, [], pitch=P)
+    with pytest.raises(SegmentError, match="-1"):
+        build_mhv(meshes, [-1], pitch=P)
+    with pytest.raises(TypeError):
+        build_mhv(42, [0], pitch=P)
+
+
+voxel_sets = st.lists(
+    st.lists(st.tuples(*[st.integers(-3, 3)] * 3), max_size=12).map(
+        lambda v: np.array(v, dtype=np.int64).reshape(-1, 3)),
+    min_size=1, max_size=70,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(voxel_sets, st.data())
+def test_fast_builder_equals_from_frames(frame_sets, data):
+    # repeated frames as the same object, as build_mhv hands them on
+    order = data.draw(st.lists(st.integers(0, len(frame_sets) - 1), min_size=1, max_size=80))
+    frames = [frame_sets[i] for i in order]
+    fast = mhv_from_voxels(frames, pitch=0.02, facing=(0, 3), non_interval_warn=None)
+    slow = MHV.from_frames(frames, pitch=0.02, facing=(0, 3))
+    for attr in ("ijk", "t_start", "t_end", "frames", "facing"):
+        assert np.array_equal(getattr(fast, attr), getattr(slow, attr)), attr
+    assert fast.tau == slow.tau
+    assert fast.non_interval == MHV.from_frames(frames, pitch=0.02).non_interval
