@@ -453,6 +453,14 @@ def _kind(value: Any) -> str:
     return f"a {type(value).__name__}"
 
 
+def _suggest(word: Any, choices) -> str:
+    """Like `errors.suggest`, preferring a match that differs only in case."""
+    for choice in choices:
+        if str(word).lower() == choice.lower():
+            return f" (did you mean {choice!r}?)"
+    return suggest(str(word), choices)
+
+
 def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
@@ -464,7 +472,7 @@ def _table(ctx: _Ctx, value: Any, path: str, allowed: tuple[str, ...]) -> Mappin
         if not isinstance(key, str) or key not in allowed:
             raise ctx.error(
                 _join(path, str(key)),
-                f"unknown key{suggest(key, allowed)}; allowed here: {', '.join(allowed)}",
+                f"unknown key{_suggest(key, allowed)}; allowed here: {', '.join(allowed)}",
             )
     return value
 
@@ -478,7 +486,7 @@ def _number(ctx: _Ctx, table: Mapping, key: str, path: str, default: float | Non
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ctx.error(full, f"must be a number{unit}, got {_kind(value)} {value!r}")
-    value = float(value)
+    value = _as_float(value)
     if not math.isfinite(value):
         raise ctx.error(full, f"must be a finite number{unit}, got {value!r}")
     if lo is not None and (value <= lo if lo_open else value < lo):
@@ -487,6 +495,19 @@ def _number(ctx: _Ctx, table: Mapping, key: str, path: str, default: float | Non
     if hi is not None and value > hi:
         raise ctx.error(full, f"must be at most {hi:g}{unit}, got {value:g}")
     return value
+
+
+def _as_float(value: int | float) -> float:
+    """float(value), with integers too large for a float mapped to infinity."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
+def _is_finite_number(value: Any) -> bool:
+    return (not isinstance(value, bool) and isinstance(value, (int, float))
+            and math.isfinite(_as_float(value)))
 
 
 def _integer(ctx: _Ctx, value: Any, path: str, *, lo: int | None = None) -> int:
@@ -510,7 +531,7 @@ def _choice(ctx: _Ctx, value: Any, path: str, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ctx.error(
             path, f"{value!r} is not one of {', '.join(repr(c) for c in choices)}"
-                  f"{suggest(value, choices)}"
+                  f"{_suggest(value, choices)}"
         )
     return value
 
@@ -527,7 +548,7 @@ def _interval(ctx: _Ctx, value: Any, path: str, *, lo: float, hi: float, unit: s
     pair = _pair(ctx, value, path, f"[lo, hi] in {unit}")
     out = []
     for i, v in enumerate(pair):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if not _is_finite_number(v):
             raise ctx.error(f"{path}[{i}]", f"must be a finite number of {unit}, got {v!r}")
         if not lo <= v <= hi:
             raise ctx.error(f"{path}[{i}]", f"must lie in [{lo:g}, {hi:g}] {unit}, got {v:g}")
@@ -612,6 +633,9 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
         lengths[name] = v
     step_deg = _number(ctx, grid_t, "step_deg", "grid", 2.0, lo=0.0, lo_open=True, hi=360.0,
                        unit=" degrees")
+    if step_deg < 0.001:
+        raise ctx.error("grid.step_deg", f"{step_deg:g} degrees is too fine a rotation step; use "
+                                         f"at least 0.001 (the paper uses 2.0)")
     turns = 360.0 / step_deg
     if abs(turns - round(turns)) > 1e-6:
         near = 360.0 / max(1, round(turns))
@@ -685,7 +709,7 @@ def _parse_actor(ctx: _Ctx, value: Any, name: str, units: str, up: str) -> Actor
         if not isinstance(g, (list, tuple)) or len(g) != 3:
             raise ctx.error(f"{where}.gaze", "must be three numbers [x, y, z] in the input axes")
         for i, c in enumerate(g):
-            if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c):
+            if not _is_finite_number(c):
                 raise ctx.error(f"{where}.gaze[{i}]", f"must be a finite number, got {c!r}")
         gaze = tuple(float(c) for c in g)
         horizontal = (gaze[0], gaze[2]) if up == "y" else (gaze[0], gaze[1])
@@ -696,10 +720,12 @@ def _parse_actor(ctx: _Ctx, value: Any, name: str, units: str, up: str) -> Actor
                          lo=0.0, lo_open=True, unit=f" {units}")
     metres = eye_height * UNITS[units]
     if not 0.05 <= metres <= 5.0:
-        raise ctx.error(f"{where}.eye_height", f"is {eye_height:g} {units} = {metres:g} m, not a "
-                                               f"person's eye height; it is in the script's "
-                                               f"units ({units!r}), e.g. "
-                                               f"{DEFAULT_EYE_HEIGHT_M / UNITS[units]:g}")
+        what = (f"is {eye_height:g} {units} = {metres:g} m, not a person's eye height; it is in "
+                f"the script's units ({units!r}), e.g. {DEFAULT_EYE_HEIGHT_M / UNITS[units]:g}")
+        if head is None:
+            raise ctx.error(f"{where}.eye_height", what)
+        # unused while a head track is given: say so, but do not stop
+        warnings.warn(f"{ctx.source}: {where}.eye_height: {what}", ScriptWarning, stacklevel=3)
     return ActorSpec(name=name, parts=parts, head=head, gaze=gaze, eye_height=eye_height)
 
 
@@ -709,7 +735,7 @@ def _part_name(ctx: _Ctx, value: Any, path: str, actor: ActorSpec) -> str | None
         return None
     if text not in actor.parts:
         choices = list(actor.parts) + [WHOLE]
-        raise ctx.error(path, f"actor {actor.name} has no part {text!r}{suggest(text, choices)}; "
+        raise ctx.error(path, f"actor {actor.name} has no part {text!r}{_suggest(text, choices)}; "
                               f"it has {', '.join(repr(c) for c in choices)} ('*' = whole actor)")
     return text
 
