@@ -1,7 +1,7 @@
 """Image files through OpenImageIO: 8-bit PNG, float EXR (colour and depth), MP4 video.
 
 Metadata (frame, camera pose, actor, view, ...) travels in the image spec's attributes, under
-``mhvcsp:<key>``: strings and numbers as they are, a camera pose as 16 numbers (row-major
+``mhvcsp:<key>``, as text (PNG keeps only text; `read_image` turns numbers back), a camera pose as 16 numbers (row-major
 camera-to-world) in ``mhvcsp:camera_pose``; EXR files also get OpenEXR's standard
 ``worldtocamera`` matrix.
 """
@@ -14,7 +14,7 @@ import numpy as np
 
 from mhvcsp.errors import InputNotFoundError, MeshError, OutputError
 
-__all__ = ["write_image", "read_image", "write_video", "to_float", "to_uint8", "label"]
+__all__ = ["write_image", "read_image", "write_video", "VideoWriter", "to_float", "to_uint8", "label"]
 
 
 def to_float(img: np.ndarray) -> np.ndarray:
@@ -46,14 +46,18 @@ def _set_metadata(spec, metadata: Mapping | None, exr: bool) -> None:
                 w2c = np.linalg.inv(pose).astype(np.float32)
                 # OpenEXR stores matrices row-vector style: the transpose of ours
                 spec.attribute("worldtocamera", oiio.TypeDesc("matrix"), tuple(w2c.T.ravel()))
-        elif isinstance(value, (bool, np.bool_)):
-            spec.attribute(name, int(value))
-        elif isinstance(value, (int, np.integer)):
-            spec.attribute(name, int(value))
-        elif isinstance(value, (float, np.floating)):
-            spec.attribute(name, float(value))
         else:
-            spec.attribute(name, str(value))
+            # strings everywhere: PNG keeps only text chunks; read_image parses numbers back
+            spec.attribute(name, str(int(value)) if isinstance(value, (bool, np.bool_)) else str(value))
+
+
+def _parse(value):
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except (TypeError, ValueError):
+            pass
+    return value
 
 
 def write_image(path: str | Path, color: np.ndarray, *, depth: np.ndarray | None = None,
@@ -135,44 +139,66 @@ def read_image(path: str | Path) -> tuple[np.ndarray, dict]:
             value = attr.value
             if key == "camera_pose":
                 value = np.array([float(x) for x in str(value).split()]).reshape(4, 4)
-            meta[key] = value
+            meta[key] = _parse(value)
     return np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels), meta
+
+
+class VideoWriter:
+    """Streaming H.264 MP4 encoder (imageio-ffmpeg); use as a context manager.
+
+    ``append`` takes (h, w, 3) uint8 frames of one size; odd sizes are padded by one black
+    pixel (H.264 needs even dimensions). Nothing is written when no frame was appended.
+    """
+
+    def __init__(self, path: str | Path, *, fps: float = 25.0, quality: int = 7):
+        self.path = Path(path)
+        self.fps, self.quality = float(fps), int(quality)
+        self._writer = None
+        self._size = None
+        self.n_frames = 0
+
+    def append(self, frame: np.ndarray) -> None:
+        import imageio_ffmpeg
+
+        img = to_uint8(np.asarray(frame))[..., :3]
+        h, w = img.shape[:2]
+        size = (w + w % 2, h + h % 2)
+        if self._writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._size = size
+            self._writer = imageio_ffmpeg.write_frames(
+                str(self.path), size, fps=self.fps, quality=self.quality, macro_block_size=1,
+                pix_fmt_out="yuv420p", ffmpeg_log_level="error")
+            self._writer.send(None)
+        elif size != self._size:
+            raise ValueError(f"video {self.path}: frame {self.n_frames} is {w}x{h}, the first was "
+                             f"{self._size[0]}x{self._size[1]}; render every frame at one size")
+        if size != (w, h):
+            img = np.pad(img, ((0, size[1] - h), (0, size[0] - w), (0, 0)))
+        self._writer.send(np.ascontiguousarray(img))
+        self.n_frames += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self) -> "VideoWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def write_video(path: str | Path, frames: Iterable[np.ndarray], *, fps: float = 25.0,
                 quality: int = 7) -> Path:
-    """Encode (h, w, 3) uint8 frames as H.264 MP4 with imageio-ffmpeg; returns `path`.
-
-    Odd sizes are padded by one black pixel (H.264 needs even dimensions).
-    """
-    import imageio_ffmpeg
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    writer = None
-    n = 0
-    try:
+    """Encode (h, w, 3) uint8 frames as an H.264 MP4 (see `VideoWriter`); returns `path`."""
+    with VideoWriter(path, fps=fps, quality=quality) as video:
         for frame in frames:
-            img = to_uint8(frame)[..., :3]
-            h, w = img.shape[:2]
-            if writer is None:
-                size = (w + w % 2, h + h % 2)
-                writer = imageio_ffmpeg.write_frames(str(path), size, fps=fps, quality=quality,
-                                                     macro_block_size=1, pix_fmt_out="yuv420p",
-                                                     ffmpeg_log_level="error")
-                writer.send(None)
-            if (w + w % 2, h + h % 2) != size:
-                raise ValueError(f"video {path}: frame {n} is {w}x{h}, the first was {size[0]}x{size[1]}")
-            if size != (w, h):
-                img = np.pad(img, ((0, size[1] - h), (0, size[0] - w), (0, 0)))
-            writer.send(np.ascontiguousarray(img))
-            n += 1
-    finally:
-        if writer is not None:
-            writer.close()
-    if n == 0:
+            video.append(frame)
+    if video.n_frames == 0:
         raise ValueError(f"video {path}: no frames to write")
-    return path
+    return Path(path)
 
 
 def label(img: np.ndarray, text: str, *, size: int = 14, xy: tuple[int, int] | None = None,

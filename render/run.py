@@ -1,0 +1,362 @@
+"""Renders of a finished run folder: the thin layer between result files and the renderer.
+
+`load_run` reads ``timeline.json`` and ``result.json``; `RunScene` turns a timeline frame into
+scene items and first-person cameras using the actors of the run's edit script;
+`render_run` writes every requested view into ``DIR/renders/`` (layout in `render`).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from mhvcsp.errors import InputNotFoundError, ScriptError
+
+from .camera import Camera, first_person, orbit
+from .scene import ACTOR_COLORS, DEFAULT_COLOR, SceneItem
+
+__all__ = ["RunData", "load_run", "RunScene", "render_run", "VIEWS", "parse_frames"]
+
+VIEWS = ("orbit", "first-person", "figures", "sheet", "video")
+
+
+@dataclass(frozen=True, eq=False)
+class RunData:
+    """The files of a finished run.
+
+    Attributes
+    ----------
+    folder : Path
+    actors : tuple of str
+        Actor names in timeline order (``("A", "B")``).
+    source : dict[str, (n,) int]
+        Source frame of each actor per timeline frame.
+    transform : dict[str, (n, 4, 4) float]
+        Edit transform of each actor per timeline frame (capture -> edited scene, metres).
+    script : Path
+        The edit script (``result.json["script"]``).
+    result : dict
+        ``result.json`` as read.
+    """
+
+    folder: Path
+    actors: tuple
+    source: dict
+    transform: dict
+    script: Path
+    result: dict
+
+    @property
+    def n_frames(self) -> int:
+        return int(len(next(iter(self.source.values()))))
+
+
+def _read_json(path: Path, fix: str) -> dict:
+    if not path.is_file():
+        raise InputNotFoundError(f"{path} does not exist; {fix}")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ScriptError(f"{path} is not valid JSON (line {exc.lineno}: {exc.msg}); rerun 'mhvcsp edit'") from None
+
+
+def load_run(folder: str | Path) -> RunData:
+    """Read and validate the timeline and result of the run in `folder`."""
+    folder = Path(folder).expanduser().absolute()
+    if not folder.is_dir():
+        raise InputNotFoundError(f"run folder {folder} does not exist; give the --out folder of 'mhvcsp edit'")
+    fix = "give the folder of a finished 'mhvcsp edit' run"
+    timeline = _read_json(folder / "timeline.json", fix)
+    result = _read_json(folder / "result.json", fix)
+    frames = timeline.get("frames") if isinstance(timeline, dict) else None
+    if not isinstance(frames, list) or not frames:
+        raise ScriptError(f"{folder / 'timeline.json'}: 'frames' must be a non-empty list; rerun 'mhvcsp edit'")
+    actors = tuple(frames[0])
+    source = {a: np.zeros(len(frames), dtype=np.int64) for a in actors}
+    transform = {a: np.zeros((len(frames), 4, 4)) for a in actors}
+    for t, entry in enumerate(frames):
+        for a in actors:
+            try:
+                source[a][t] = int(entry[a]["source"])
+                m = np.asarray(entry[a]["transform"], dtype=float)
+                if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+                    raise ValueError("not a finite 4x4 matrix")
+                transform[a][t] = m
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ScriptError(
+                    f"{folder / 'timeline.json'}: frames[{t}].{a} is malformed ({exc}); each entry needs "
+                    "'source' (int) and 'transform' (4x4); rerun 'mhvcsp edit'"
+                ) from None
+    script = result.get("script")
+    if not script:
+        raise ScriptError(f"{folder / 'result.json'} has no 'script'; rerun 'mhvcsp edit' with this version")
+    return RunData(folder, actors, source, transform, Path(script), result)
+
+
+def parse_frames(text: str | None, n: int) -> range:
+    """Timeline frames ``a:b`` (end exclusive, either side optional, negatives from the end)."""
+    if text is None or text == "":
+        return range(n)
+    try:
+        parts = text.split(":")
+        if len(parts) == 1:
+            a = int(parts[0])
+            sl = slice(a, a + 1 if a != -1 else None)
+        elif len(parts) == 2:
+            sl = slice(int(parts[0]) if parts[0] else None, int(parts[1]) if parts[1] else None)
+        else:
+            raise ValueError
+    except ValueError:
+        raise ScriptError(f"--frames {text!r} is not a:b; give e.g. 0:100") from None
+    r = range(n)[sl]
+    if len(r) == 0:
+        raise ScriptError(f"--frames {text!r} selects no frame of the {n}-frame timeline; give a range inside 0:{n}")
+    return r
+
+
+class RunScene:
+    """Scene items and cameras of a run's timeline frames.
+
+    Parameters
+    ----------
+    run : RunData
+    actors : dict[str, Actor], optional
+        Objects with ``parts: dict[str, sequence of trimesh]`` and ``head.eye``/``head.gaze``
+        (`mhvcsp.sequence.Actor`); loaded from the run's script when omitted.
+    """
+
+    def __init__(self, run: RunData, actors: Mapping | None = None):
+        self.run = run
+        self.script = None
+        if actors is None:
+            from mhvcsp.script import load_script
+            from mhvcsp.sequence import load_actor
+
+            self.script = load_script(run.script)
+            actors = {a: load_actor(self.script, a) for a in run.actors}
+        self.actors = dict(actors)
+
+    @property
+    def n_frames(self) -> int:
+        return self.run.n_frames
+
+    def items(self, t: int, *, naive: bool = False) -> list[SceneItem]:
+        """The parts of every actor at timeline frame `t`; `naive` = identity transforms."""
+        out = []
+        for a in self.run.actors:
+            actor = self.actors[a]
+            k = int(self.run.source[a][t])
+            m = np.eye(4) if naive else self.run.transform[a][t]
+            for i, (part, seq) in enumerate(actor.parts.items()):
+                mesh = seq[k]
+                color = None
+                if getattr(mesh.visual, "kind", None) != "vertex":
+                    shade = 1.0 if i == 0 else 0.6
+                    color = tuple(shade * c for c in ACTOR_COLORS.get(a, DEFAULT_COLOR))
+                out.append(SceneItem(f"{a}/{part}", mesh, m, color))
+        return out
+
+    def first_person(self, t: int, actor: str, *, yfov: float = 70.0, naive: bool = False) -> Camera:
+        """The camera at `actor`'s eye at timeline frame `t`, looking along its gaze."""
+        k = int(self.run.source[actor][t])
+        head = self.actors[actor].head
+        m = np.eye(4) if naive else self.run.transform[actor][t]
+        return first_person(head.eye[k], head.gaze[k], m, yfov=yfov, name=f"first-person {actor}")
+
+    def bounds(self, frames: Iterable[int], *, naive: bool = False, samples: int = 6) -> np.ndarray:
+        """(2, 3) float, metres: box around the actors at up to `samples` of `frames`."""
+        frames = list(frames)
+        pick = sorted({frames[int(round(i))] for i in np.linspace(0, len(frames) - 1, min(samples, len(frames)))})
+        pts = []
+        for t in pick:
+            for it in self.items(t, naive=naive):
+                lo, hi = np.asarray(it.mesh.bounds)
+                corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+                pts.append(corners @ it.transform[:3, :3].T + it.transform[:3, 3])
+        pts = np.concatenate(pts)
+        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+
+def _orbit_cameras(box: np.ndarray, n: int, aspect: float, *, yfov: float = 45.0,
+                   elevation: float = 20.0) -> list[Camera]:
+    """One turn around the box's centre over `n` frames, framing its bounding sphere."""
+    center = (box[0] + box[1]) / 2
+    r = max(0.5, float(np.linalg.norm(box[1] - box[0])) / 2)
+    half = math.radians(yfov) / 2
+    half = min(half, math.atan(math.tan(half) * aspect))
+    dist = 1.1 * r / math.sin(half)
+    e = math.radians(elevation)
+    return orbit(center, radius=dist * math.cos(e), height=dist * math.sin(e), n=n, start_deg=-90.0, yfov=yfov)
+
+
+def _side_camera(box: np.ndarray, aspect: float, name: str) -> Camera:
+    from .figures import fit_camera
+
+    return fit_camera(box[0], box[1], direction=(0.35, -1.0, 0.45), yfov=40.0, aspect=aspect, margin=1.05, name=name)
+
+
+def render_run(
+    folder: str | Path,
+    *,
+    views: Sequence[str] = ("orbit", "first-person", "figures"),
+    size: tuple[int, int] = (640, 480),
+    frames: str | range | None = None,
+    fov: float = 70.0,
+    progress: bool = True,
+    scene: RunScene | None = None,
+) -> dict[str, list[Path]]:
+    """Render the views of the run in `folder` into ``folder/renders``; returns the files by view.
+
+    Parameters
+    ----------
+    views : names from `VIEWS`
+    size : (width, height) pixels
+    frames : ``"a:b"`` or a range of timeline frames (default all)
+    fov : vertical field of view of the first-person cameras, degrees
+    """
+    from mhvcsp.errors import suggest
+    from mhvcsp.io import atomic_output_dir, write_json
+
+    from .images import VideoWriter, write_image
+    from .scene import Renderer
+
+    views = [v.strip() for v in views if v.strip()]
+    for v in views:
+        if v not in VIEWS:
+            raise ScriptError(f"unknown view {v!r}{suggest(v, VIEWS)}; choose from {', '.join(VIEWS)}")
+    run = load_run(folder)
+    scene = scene or RunScene(run)
+    sel = frames if isinstance(frames, range) else parse_frames(frames, run.n_frames)
+    w, h = int(size[0]), int(size[1])
+    aspect = w / h
+    fps = float(getattr(scene.script, "fps", 25.0) or 25.0)
+    box = scene.bounds(sel)
+    orbit_cams = _orbit_cameras(box, len(sel), aspect)
+    need_orbit = any(v in views for v in ("orbit", "sheet", "video"))
+    files: dict[str, list[Path]] = {v: [] for v in views}
+    keep = tuple(v for v in VIEWS if v not in views)
+
+    with atomic_output_dir(run.folder / "renders", keep=keep) as out, \
+            _progress(progress) as bar, Renderer(w, h, ground_center=(box[0][:2] + box[1][:2]) / 2) as r:
+        videos = {}
+        if "video" in views:
+            videos["orbit"] = VideoWriter(out / "video" / "orbit.mp4", fps=fps)
+            if "first-person" in views:
+                for a in run.actors:
+                    videos[a] = VideoWriter(out / "video" / f"first-person_{a}.mp4", fps=fps)
+        thumbs, thumb_labels = [], []
+        task = bar.add_task("rendering frames", total=len(sel))
+        try:
+            for i, t in enumerate(sel):
+                r.set_frame(scene.items(t))
+                meta = {"frame": t, **{f"source_{a}": int(run.source[a][t]) for a in run.actors}}
+                if need_orbit:
+                    v = r.render(orbit_cams[i])
+                    if "orbit" in views:
+                        md = {**meta, "view": "orbit", "camera_pose": v.camera.pose}
+                        files["orbit"].append(write_image(out / "orbit" / f"frame_{t:04d}.png", v.color, metadata=md))
+                        files["orbit"].append(write_image(out / "orbit" / f"frame_{t:04d}.exr", v.color, depth=v.depth, metadata=md))
+                    if "sheet" in views:
+                        thumbs.append(_thumb(v.color, 160))
+                        thumb_labels.append(f"{t}")
+                    if "orbit" in videos:
+                        videos["orbit"].append(v.color)
+                if "first-person" in views:
+                    for a in run.actors:
+                        cam = scene.first_person(t, a, yfov=fov)
+                        v = r.render(cam)
+                        md = {**meta, "view": "first-person", "actor": a, "camera_pose": cam.pose, "yfov": fov}
+                        files["first-person"].append(
+                            write_image(out / "first-person" / f"{a}_{t:04d}.png", v.color, metadata=md))
+                        if a in videos:
+                            videos[a].append(v.color)
+                bar.advance(task)
+        finally:
+            for vw in videos.values():
+                vw.close()
+        if "video" in views:
+            files["video"] = [vw.path for vw in videos.values()]
+        if "sheet" in views:
+            from .figures import contact_sheet
+
+            sheet = contact_sheet(thumbs, [f"frame {s}" for s in thumb_labels], columns=10, thumb_width=thumbs[0].shape[1])
+            files["sheet"].append(write_image(out / "sheet" / "orbit.png", sheet, metadata={"view": "sheet"}))
+        if "figures" in views:
+            files["figures"] = _figures(scene, out / "figures", r, (w, h), fov, bar)
+        write_json(out / "index.json", {k: [str(p.relative_to(out)) for p in v] for k, v in files.items()})
+    final = run.folder / "renders"
+    return {k: [final / p.relative_to(out) for p in v] for k, v in files.items()}
+
+
+def _thumb(img: np.ndarray, width: int) -> np.ndarray:
+    step = max(1, img.shape[1] // width)
+    return np.ascontiguousarray(img[::step, ::step])
+
+
+def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]:
+    """Fig. 3, 4, 7 and 8 for every key segment of the run's script."""
+    from mhvcsp.mhv import build_actor_volumes
+    from mhvcsp.timeline import Timeline
+
+    from .figures import first_person_pair, naive_vs_edited, render_mhv
+    from .images import write_image
+
+    if scene.script is None:
+        return []
+    timeline = Timeline.from_script(scene.script)
+    keys = timeline.keys
+    task = bar.add_task("figures", total=len(keys))
+    written = []
+    w, h = size
+    for seg, spec in zip(keys, scene.script.keys):
+        t = seg.stop - 1  # the end of the key segment: where its interaction happens
+        if t >= scene.n_frames:
+            continue
+        box = np.concatenate([scene.bounds([t]), scene.bounds([t], naive=True)])
+        box = np.stack([box.min(axis=0), box.max(axis=0)])
+        cam = _side_camera(box, w / h, f"key {seg.name}")
+        img = naive_vs_edited(scene.items(t, naive=True), scene.items(t), cam, renderer=r)
+        written.append(write_image(out / f"fig7_naive_vs_edited_{seg.name}.png", img,
+                                   metadata={"frame": t, "view": "fig7", "key": seg.name}))
+        cams = {a: scene.first_person(t, a, yfov=fov) for a in scene.run.actors}
+        img = first_person_pair(scene.items(t), cams, renderer=r)
+        written.append(write_image(out / f"fig8_first_person_{seg.name}.png", img,
+                                   metadata={"frame": t, "view": "fig8", "key": seg.name}))
+        for a in scene.run.actors:
+            vol = build_actor_volumes(scene.actors[a], seg.frames[a], pitch=scene.script.grid.voxel,
+                                      name=a, non_interval_warn=None).whole
+            for by, fig in (("t_end", "fig3_mhv_t_end"), ("labels", "fig4_labels")):
+                img = render_mhv(vol, color_by=by, size=size, frames_tol=spec.tolerance.frames,
+                                 title=f"{seg.name} {a}: " + ("t_end / T_end" if by == "t_end"
+                                                             else "start blue, end red, lateral grey"))
+                written.append(write_image(out / f"{fig}_{seg.name}_{a}.png", img,
+                                           metadata={"view": fig, "key": seg.name, "actor": a}))
+        bar.advance(task)
+    return written
+
+
+class _Quiet:
+    def add_task(self, *a, **k):
+        return 0
+
+    def advance(self, *a, **k):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+
+def _progress(show: bool):
+    if not show:
+        return _Quiet()
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    return Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                    TimeRemainingColumn(), transient=False)
