@@ -72,9 +72,63 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 _cmd_mhv = _not_built("mhv")
 _cmd_search = _not_built("search")
-_cmd_edit = _not_built("edit")
-_cmd_render = _not_built("render")
-_cmd_compare = _not_built("compare")
+def _progress(args: argparse.Namespace):
+    """A progress callback ``(stage, done, total)`` printing one line per step to stderr."""
+    if args.quiet:
+        return lambda stage, done, total: None
+    import time
+
+    start = time.perf_counter()
+
+    def report(stage: str, done: int, total: int) -> None:
+        if total and done < total:
+            print(f"[{time.perf_counter() - start:6.1f} s] {stage} {done + 1}/{total}",
+                  file=sys.stderr, flush=True)
+
+    return report
+
+
+def _print_edit_summary(result) -> None:
+    for s, pose in zip(result.searches, result.choice.poses):
+        print(f"  {s.name}: {len(s.group)} solutions in {s.seconds:.2f} s; chosen x={pose[0]:.3f} "
+              f"y={pose[1]:.3f} phi={pose[2]:.1f}")
+    failed = [t for t in result.transitional if not t.path.success]
+    for t in failed:
+        print(f"  warning: path of {t.actor} in {t.segment.name} did not converge: {t.path.status}")
+
+
+def _cmd_edit(args: argparse.Namespace) -> int:
+    from .edit import run_edit
+
+    result = run_edit(args.script, args.out, anchor=args.anchor, workers=args.workers,
+                      client=args.scheduler, meshes=args.meshes, usd=args.usd,
+                      progress=_progress(args))
+    print(f"edit written to {os.path.abspath(args.out)} ({result.plan.timeline.n_frames} frames, "
+          f"{len(result.searches)} key segments, {result.timing.get('total', 0):.1f} s)")
+    _print_edit_summary(result)
+    return 0
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from render.run import render_run
+
+    files = render_run(args.dir, views=args.views.split(","), size=args.size, frames=args.frames,
+                       progress=not args.quiet)
+    for view, paths in files.items():
+        print(f"{view}: {len(paths)} file(s)" + (f" in {paths[0].parent}" if paths else ""))
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from render.compare import compare
+
+    options = {k: getattr(args, k) for k in ("fail", "failpercent", "hardfail")
+               if getattr(args, k) is not None}
+    result = compare(args.actual, args.reference, name=os.path.basename(args.actual), **options)
+    print(result.message)
+    return 0 if result.passed else 1
+
+
 _cmd_demo = _not_built("demo")
 _cmd_bench = _not_built("bench")
 

@@ -1,0 +1,411 @@
+"""The whole edit (METHOD.md sections 1-9): search every key segment, choose one solution per
+key segment by dynamic programming, optimise every transitional path, and write the result.
+
+The Python API in a few calls::
+
+    from mhvcsp.edit import edit
+    result = edit("synth/edit.toml", workers=2)          # an EditResult
+    result.write("run")                                  # result.json, timeline.json, solutions/
+
+or stage by stage (to inspect a solution group, or to rerun only the paths with other weights)::
+
+    from mhvcsp.plan import plan_edit, Cache
+    from mhvcsp.edit import search_keys, assemble
+    plan = plan_edit("synth/edit.toml")
+    searches, problems = search_keys(plan, cache=Cache("run/cache"))
+    result = assemble(plan, problems, searches, path_options=PathOptions(delta=0.8))
+
+`run_edit` is what ``mhvcsp edit`` calls: the same, with progress, caching in ``DIR/cache`` and
+an atomic output folder.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import NoSolutionError
+from .plan import Cache, EditPlan, key_problem, plan_edit
+
+__all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit", "path_options_of",
+           "versions"]
+
+Progress = Callable[[str, int, int], None]
+
+
+def _noop(stage: str, done: int, total: int) -> None:
+    pass
+
+
+def versions() -> dict[str, str]:
+    """Versions of the toolkit and of its main dependencies."""
+    from importlib import metadata
+
+    from . import __version__
+
+    out = {"mhvcsp": __version__}
+    for dist in ("numpy", "scipy", "trimesh", "embreex", "casadi", "numba"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# stage 1: the key segments' searches
+# ---------------------------------------------------------------------------------------------
+def _problem_digest(problem) -> str:
+    h = hashlib.sha256()
+    for actor in (problem.A, problem.B):
+        for name, m in actor.parts.items():
+            h.update(name.encode())
+            for arr in (m.ijk, m.t_start, m.t_end, m.frames, m.facing):
+                h.update(np.ascontiguousarray(arr).tobytes())
+        h.update(np.ascontiguousarray(actor.eye, dtype=np.float64).tobytes())
+        h.update(np.ascontiguousarray(actor.gaze, dtype=np.float64).tobytes())
+    h.update(repr((problem.constraints, problem.step_xy, problem.step_deg, 2)).encode())
+    return h.hexdigest()[:32]
+
+
+def _cached_search(problem, cache: Cache, **kwargs):
+    from .search import SearchResult, SolutionGroup, search
+
+    key = _problem_digest(problem)
+    hit = cache.load("search", key)
+    if hit is not None:
+        meta = json.loads(str(hit["meta"]))
+        group = SolutionGroup(*(hit[c] for c in ("x", "y", "phi", "L", "theta_A", "theta_B",
+                                                 "k", "i", "j")))
+        return SearchResult(name=problem.name, status=meta["status"], group=group,
+                            survivors=tuple((s, int(n)) for s, n in meta["survivors"]),
+                            seconds=float(meta["seconds"]), explanation=meta["explanation"])
+    result = search(problem, **kwargs)
+    g = result.group
+    cache.save("search", key, {
+        "x": g.x, "y": g.y, "phi": g.phi, "L": g.L, "theta_A": g.theta_A, "theta_B": g.theta_B,
+        "k": g.k, "i": g.i, "j": g.j,
+        "meta": np.array(json.dumps({"status": result.status, "survivors": result.survivors,
+                                     "seconds": result.seconds,
+                                     "explanation": result.explanation})),
+    })
+    return result
+
+
+def search_keys(
+    plan: EditPlan,
+    *,
+    keys: list[int] | None = None,
+    cache: Cache | None = None,
+    workers: int | None = None,
+    client=None,
+    progress: Progress = _noop,
+    timing: dict | None = None,
+):
+    """Build the MHVs and search every key segment (or those in `keys`).
+
+    Returns ``(searches, problems)``, lists in script order. Nothing is raised for an empty
+    group: its `SearchResult` says so and why.
+    """
+    cache = cache or Cache(None)
+    indices = list(range(len(plan.script.keys))) if keys is None else list(keys)
+    timing = {} if timing is None else timing
+    problems, searches = [], []
+    for n, i in enumerate(indices):
+        progress("mhv", n, len(indices))
+        t0 = time.perf_counter()
+        problem = key_problem(plan, i, cache=cache)
+        timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
+        progress("search", n, len(indices))
+        t0 = time.perf_counter()
+        searches.append(_cached_search(problem, cache, workers=workers, client=client))
+        timing["search"] = timing.get("search", 0.0) + time.perf_counter() - t0
+        problems.append(problem)
+    progress("search", len(indices), len(indices))
+    return searches, problems
+
+
+# ---------------------------------------------------------------------------------------------
+# stage 2 and 3: the choice and the paths
+# ---------------------------------------------------------------------------------------------
+def path_options_of(script):
+    """`mhvcsp.paths.PathOptions` from a script's ``[path]`` table."""
+    from .paths import PathOptions
+
+    p = script.path
+    return PathOptions(delta=p.delta, lam=p.lambda_, alpha=p.alpha, v_k=p.v_k, r_k=p.r_k)
+
+
+def _facings(actor, frames: np.ndarray) -> np.ndarray:
+    g = np.asarray(actor.head.gaze, dtype=float)[frames][:, :2]
+    n = np.linalg.norm(g, axis=1, keepdims=True)
+    return g / np.where(n > 0, n, 1.0)
+
+
+def _frame_roots(plan: EditPlan, actor: str, frames: np.ndarray, cache: Cache) -> np.ndarray:
+    from .mhv import frame_roots
+    from .plan import _fingerprint
+
+    act = plan.actors[actor]
+    desc = {"v": 1, "roots": actor, "pitch": plan.pitch, "frames": frames.tolist(),
+            "files": [_fingerprint(s, frames) for s in act.parts.values()],
+            "units": plan.script.units, "up": plan.script.up}
+    key = Cache.key(desc)
+    hit = cache.load("roots", key)
+    if hit is not None:
+        return hit["roots"]
+    roots = frame_roots(act, frames, pitch=plan.pitch)
+    cache.save("roots", key, {"roots": roots})
+    return roots
+
+
+@dataclass(frozen=True, eq=False)
+class TransitionalOutcome:
+    """The edited path of one actor over one transitional segment."""
+
+    segment: Any  # mhvcsp.timeline.Segment
+    actor: str
+    path: Any  # mhvcsp.paths.PathResult, over frames 0..m (boundary frames included)
+    baseline: Any  # the linear-interpolation PathResult (None for one fixed end)
+    first: int  # index in `path` of the segment's first timeline frame
+
+
+@dataclass(frozen=True, eq=False)
+class EditResult:
+    """A finished edit.
+
+    Attributes
+    ----------
+    plan : EditPlan
+    problems : list of KeyProblem
+    searches : list of SearchResult
+    choice : mhvcsp.choose.Choice
+    transitional : list of TransitionalOutcome
+    transforms : dict[str, (n_frames, 4, 4) float]
+        Per timeline frame and actor, the rigid transform that maps the loaded mesh (metres,
+        z up, that actor's capture coordinates) into the edited scene.
+    timing : dict[str, float]
+        Seconds per stage.
+    """
+
+    plan: EditPlan
+    problems: list
+    searches: list
+    choice: Any
+    transitional: list
+    transforms: dict
+    timing: dict = field(default_factory=dict)
+
+    # -- files ------------------------------------------------------------------------------
+    def timeline_json(self) -> dict:
+        tl = self.plan.timeline
+        frames = []
+        for t in range(tl.n_frames):
+            frames.append({a: {"source": int(tl.source[a][t]),
+                               "transform": np.round(self.transforms[a][t], 9).tolist()}
+                           for a in ("A", "B")})
+        return {"frames": frames}
+
+    def result_json(self) -> dict:
+        from .metrics import quality_metrics
+
+        keys = []
+        for i, (s, p) in enumerate(zip(self.searches, self.problems)):
+            entry = s.to_json()
+            x, y, phi = (float(v) for v in self.choice.poses[i])
+            L, ta, tb = p.relative_from_pose(x, y, phi) if hasattr(p, "relative_from_pose") \
+                else _relative(p, x, y, phi)
+            entry["chosen"] = {"L": L, "theta_A": ta, "theta_B": tb, "x": x, "y": y, "phi": phi,
+                               "index": int(self.choice.indices[i])}
+            seg = self.plan.timeline.keys[i]
+            entry["frames"] = {"timeline": [seg.start, seg.stop],
+                               "A": list(seg.source["A"]), "B": list(seg.source["B"])}
+            keys.append(entry)
+        trans = []
+        for tr in self.transitional:
+            seg, path = tr.segment, tr.path
+            item = {
+                "name": seg.name, "actor": tr.actor,
+                "frames": {"timeline": [seg.start, seg.stop], "A": list(seg.source["A"]),
+                           "B": list(seg.source["B"])},
+                "method": path.method, "objective": float(path.objective),
+                "status": path.status, "success": bool(path.success),
+                "iterations": int(path.iterations),
+                "jump": {"metres": float(path.jump_distance), "degrees": float(path.jump_deg)},
+            }
+            trans.append(item)
+        out = {
+            "script": str(Path(self.plan.script.source).absolute()),
+            "frames": int(self.plan.timeline.n_frames),
+            "anchor": self.choice.anchor,
+            "key": keys,
+            "transitional": trans,
+            "choice": {"cost": float(self.choice.cost), **self.choice.objective.as_dict(),
+                       "group_sizes": self.choice.group_sizes.tolist(),
+                       "reduced_sizes": self.choice.reduced_sizes.tolist()},
+            "metrics": quality_metrics(self),
+            "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
+            "versions": versions(),
+        }
+        return out
+
+    def write(self, out, *, meshes: bool = False, usd: bool = False) -> Path:
+        """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""
+        from .io import atomic_output_dir, write_json
+
+        with atomic_output_dir(out, keep=("cache", "renders")) as tmp:
+            self.write_into(tmp, meshes=meshes, usd=usd)
+        return Path(out).absolute()
+
+    def write_into(self, folder: Path, *, meshes: bool = False, usd: bool = False) -> None:
+        from .io import write_json
+
+        folder = Path(folder)
+        (folder / "solutions").mkdir(parents=True, exist_ok=True)
+        for s in self.searches:
+            s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
+        write_json(folder / "timeline.json", self.timeline_json(), indent=None)
+        t0 = time.perf_counter()
+        if meshes or usd:
+            from . import export
+
+            if meshes:
+                export.write_meshes(self, folder / "meshes")
+            if usd:
+                export.write_usd(self, folder / "scene.usda")
+        self.timing["export"] = time.perf_counter() - t0
+        write_json(folder / "result.json", self.result_json())
+
+
+def _relative(problem, x, y, phi):
+    L, ta, tb = problem.relative_arrays(np.array([x]), np.array([y]), np.array([phi]))
+    return float(L[0]), float(ta[0]), float(tb[0])
+
+
+def assemble(
+    plan: EditPlan,
+    problems: list,
+    searches: list,
+    *,
+    anchor: str = "A",
+    lam: float | None = None,
+    path_options=None,
+    cache: Cache | None = None,
+    progress: Progress = _noop,
+    timing: dict | None = None,
+) -> EditResult:
+    """Choose one solution per key segment (DP) and optimise every transitional path.
+
+    Raises `NoSolutionError` when a key segment's group is empty, with the search's
+    explanation of which constraint to relax.
+    """
+    from .choose import choose_solutions
+    from .paths import linear_path, transitional_path
+    from .rigid import transform_4x4
+
+    cache = cache or Cache(None)
+    timing = {} if timing is None else timing
+    for s in searches:
+        if len(s.group) == 0:
+            raise NoSolutionError(
+                f"key segment {s.name!r} has no solution: {s.explanation or 'no pose survived'}")
+    options = path_options or path_options_of(plan.script)
+    lam = float(options.lam if lam is None else lam)
+
+    progress("choose", 0, 1)
+    t0 = time.perf_counter()
+    choice = choose_solutions(
+        [s.group for s in searches],
+        np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
+        np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
+        lam=lam, anchor=anchor,
+    )
+    timing["dp"] = time.perf_counter() - t0
+    progress("choose", 1, 1)
+
+    tl = plan.timeline
+    n = tl.n_frames
+    edits = {a: np.zeros((n, 3)) for a in ("A", "B")}
+    key_edits = {"A": choice.edits_A, "B": choice.edits_B}
+    for i, seg in enumerate(tl.keys):
+        for a in ("A", "B"):
+            edits[a][seg.start:seg.stop] = key_edits[a][i]
+
+    t0 = time.perf_counter()
+    keys = tl.keys
+    outcomes = []
+    trans = [s for s in tl.transitionals]
+    total = 2 * len(trans)
+    done = 0
+    for seg in trans:
+        i = seg.index  # T_i lies between key i-1 and key i
+        before = keys[i - 1] if i > 0 else None
+        after = keys[i] if i < len(keys) else None
+        for a in ("A", "B"):
+            progress("paths", done, total)
+            done += 1
+            inner = np.asarray(seg.frames[a], dtype=np.int64)
+            frames = list(inner)
+            first = 0
+            if before is not None:
+                frames = [int(before.frames[a][-1])] + frames
+                first = 1
+            if after is not None:
+                frames = frames + [int(after.frames[a][0])]
+            frames = np.asarray(frames, dtype=np.int64)
+            if len(inner) == 0 and (before is None or after is None):
+                continue  # nothing before the first / after the last key segment
+            actor = plan.actors[a]
+            roots = _frame_roots(plan, a, frames, cache)
+            facings = _facings(actor, frames)
+            e_before = key_edits[a][i - 1] if before is not None else None
+            e_after = key_edits[a][i] if after is not None else None
+            path = transitional_path(roots, facings, edit_before=e_before, edit_after=e_after,
+                                     options=options)
+            baseline = None
+            if e_before is not None and e_after is not None and len(frames) > 2:
+                baseline = linear_path(roots, facings, edit_0=e_before, edit_m=e_after,
+                                       options=options)
+            if len(inner):
+                edits[a][seg.start:seg.stop] = path.edits[first:first + len(inner)]
+            outcomes.append(TransitionalOutcome(seg, a, path, baseline, first))
+    progress("paths", total, total)
+    timing["paths"] = time.perf_counter() - t0
+    transforms = {a: transform_4x4(edits[a]) for a in ("A", "B")}
+    # keep z untouched: transform_4x4 is a rotation about z and a ground translation
+    return EditResult(plan=plan, problems=problems, searches=searches, choice=choice,
+                      transitional=outcomes, transforms=transforms, timing=timing)
+
+
+def edit(script, *, anchor: str = "A", workers: int | None = None, client=None,
+         cache: Cache | None = None, path_options=None, progress: Progress = _noop) -> EditResult:
+    """The whole edit of a script (an `EditScript` or a TOML path), in memory."""
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    plan = plan_edit(script)
+    timing["load"] = time.perf_counter() - t0
+    searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
+                                     progress=progress, timing=timing)
+    result = assemble(plan, problems, searches, anchor=anchor, path_options=path_options,
+                      cache=cache, progress=progress, timing=timing)
+    timing["total"] = time.perf_counter() - t0
+    return result
+
+
+def run_edit(script_path, out, *, anchor: str = "A", workers: int | None = None,
+             client=None, meshes: bool = False, usd: bool = False,
+             progress: Progress = _noop) -> EditResult:
+    """`mhvcsp edit`: the edit with its cache in ``out/cache``, written atomically to `out`."""
+    from .io import check_output_dir
+
+    out = check_output_dir(out)
+    cache = Cache(out / "cache")
+    result = edit(script_path, anchor=anchor, workers=workers, client=client, cache=cache,
+                  progress=progress)
+    result.write(out, meshes=meshes, usd=usd)
+    return result

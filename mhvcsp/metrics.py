@@ -1,0 +1,161 @@
+"""Quality metrics of a finished edit (the ``"metrics"`` table of result.json).
+
+Per key segment: the contact found at the chosen placement (how many contacting voxel pairs,
+at which frames, with which surface labels), the interpenetration volume of every forbidden
+pair per frame (zero when fidelity holds), and, when the script's folder has the
+``ground_truth.json`` of `mhvcsp synth`, the error of the chosen placement against the truth
+and whether the truth is in the solution group. Per transitional segment: the jump left (empty
+segments), and the acceleration and velocity errors against the original motion beside those of
+plain linear interpolation between the key-segment edits.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .mhv import MHV
+
+__all__ = ["quality_metrics", "overlap_per_frame", "contact_summary", "truth_comparison"]
+
+
+def _keys(ijk: np.ndarray, lo: np.ndarray, ext: np.ndarray) -> np.ndarray:
+    rel = ijk.astype(np.int64) - lo
+    return (rel[:, 0] * ext[1] + rel[:, 1]) * ext[2] + rel[:, 2]
+
+
+def _match(a: MHV, b: MHV, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``(ia, ib)`` of every pair with ``b.ijk - a.ijk`` in `offsets`."""
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    lo = np.minimum(a.ijk.min(0), b.ijk.min(0)).astype(np.int64) - 2
+    hi = np.maximum(a.ijk.max(0), b.ijk.max(0)).astype(np.int64) + 2
+    ext = hi - lo + 1
+    kb = _keys(b.ijk, lo, ext)
+    order = np.argsort(kb, kind="stable")
+    kb_sorted = kb[order]
+    ia_all, ib_all = [], []
+    for d in np.asarray(offsets, dtype=np.int64):
+        ka = _keys(a.ijk.astype(np.int64) + d, lo, ext)
+        pos = np.searchsorted(kb_sorted, ka)
+        pos = np.minimum(pos, len(kb_sorted) - 1)
+        hit = kb_sorted[pos] == ka
+        ia_all.append(np.flatnonzero(hit))
+        ib_all.append(order[pos[hit]])
+    return np.concatenate(ia_all), np.concatenate(ib_all)
+
+
+def _bits(words: np.ndarray, tau: int) -> np.ndarray:
+    """(n, tau) bool from (n, w) uint64 frame masks."""
+    by = np.ascontiguousarray(words, dtype="<u8").view(np.uint8).reshape(len(words), -1)
+    return np.unpackbits(by, axis=1, bitorder="little")[:, :tau].astype(bool)
+
+
+def overlap_per_frame(a: MHV, b: MHV) -> np.ndarray:
+    """(tau,) int: voxels occupied by both `a` and `b` at each frame."""
+    ia, ib = _match(a, b, np.zeros((1, 3), np.int64))
+    if len(ia) == 0:
+        return np.zeros(a.tau, dtype=np.int64)
+    both = _bits(a.frames[ia] & b.frames[ib], a.tau)
+    return both.sum(axis=0).astype(np.int64)
+
+
+def contact_summary(problem, interaction, pose) -> dict:
+    """Contact at `pose`: pair count, frames where a pair is occupied in both, label pairs."""
+    a = problem.A.part(interaction.parts[0])
+    b = problem.placed(interaction.parts[1], pose)
+    ia, ib = _match(a, b, interaction.tol.contact_offsets(problem.pitch))
+    tau, e_t = problem.tau, interaction.tol.frames
+    out = {"pairs": int(len(ia)), "frames": [], "labels": {}}
+    if len(ia) == 0:
+        return out
+    both = _bits(a.frames[ia] & b.frames[ib], tau).any(axis=0)
+    f = np.flatnonzero(both)
+    out["frames"] = [int(f.min()), int(f.max())] if len(f) else []
+
+    def label(ts, te):
+        start, end = ts <= e_t, te >= tau - 1 - e_t
+        return np.where(start & end, "start+end",
+                        np.where(start, "start", np.where(end, "end", "lateral")))
+
+    la = label(a.t_start[ia], a.t_end[ia])
+    lb = label(b.t_start[ib], b.t_end[ib])
+    names, counts = np.unique(np.char.add(np.char.add(la, "&"), lb), return_counts=True)
+    out["labels"] = {str(n): int(c) for n, c in zip(names, counts)}
+    return out
+
+
+def truth_comparison(result) -> list | None:
+    """Chosen placement against ``ground_truth.json`` beside the script, or None."""
+    path = Path(result.plan.script.base_dir) / "ground_truth.json"
+    if not path.exists():
+        return None
+    try:
+        truth = {k["name"]: k for k in json.loads(path.read_text())["key"]}
+    except (ValueError, KeyError, TypeError):
+        return None
+    step = float(result.plan.script.grid.step_xy)
+    step_deg = float(result.plan.script.grid.step_deg)
+    rows = []
+    for i, s in enumerate(result.searches):
+        t = truth.get(s.name)
+        if t is None:
+            continue
+        x, y, phi = (float(v) for v in result.choice.poses[i])
+        dphi = (phi - float(t["phi"]) + 180.0) % 360.0 - 180.0
+        g = s.group
+        gd = np.hypot(g.x - t["x"], g.y - t["y"])
+        gphi = np.abs((g.phi - float(t["phi"]) + 180.0) % 360.0 - 180.0)
+        near = (gd <= step * np.sqrt(2) + 1e-9) & (gphi <= step_deg + 1e-9)
+        rows.append({
+            "name": s.name,
+            "error_mm": round(float(np.hypot(x - t["x"], y - t["y"]) * 1000.0), 3),
+            "error_deg": round(abs(dphi), 4),
+            "truth_in_group": bool(near.any()),
+        })
+    return rows
+
+
+def quality_metrics(result) -> dict:
+    """The metrics table of result.json for an `mhvcsp.edit.EditResult`."""
+    from .constraints import Fidelity, Interaction, Pose
+
+    keys = []
+    for i, problem in enumerate(result.problems):
+        x, y, phi = (float(v) for v in result.choice.poses[i])
+        pose = Pose(x, y, phi)
+        entry: dict = {"name": problem.name}
+        inter = next((c for c in problem.constraints if isinstance(c, Interaction)), None)
+        if inter is not None:
+            entry["contact"] = contact_summary(problem, inter, pose)
+        fid = next((c for c in problem.constraints if isinstance(c, Fidelity)), None)
+        pairs = fid.pairs if fid is not None else (("body", "body"),)
+        vol = np.zeros(problem.tau)
+        for pa, pb in pairs:
+            try:
+                a, b = problem.A.part(pa), problem.placed(pb, pose)
+            except KeyError:
+                continue
+            vol = vol + overlap_per_frame(a, b) * problem.pitch ** 3
+        entry["interpenetration_m3"] = {"pairs": [list(p) for p in pairs],
+                                        "max": float(vol.max(initial=0.0)),
+                                        "per_frame": [float(v) for v in vol]}
+        keys.append(entry)
+    trans = []
+    for tr in result.transitional:
+        p, base = tr.path, tr.baseline
+        item = {"name": tr.segment.name, "actor": tr.actor, "method": p.method,
+                "jump_m": float(p.jump_distance), "jump_deg": float(p.jump_deg),
+                "acceleration_rms": float(p.metrics.acceleration_rms),
+                "velocity_rms": float(p.metrics.velocity_rms)}
+        if base is not None:
+            item["linear"] = {"objective": float(base.objective),
+                              "acceleration_rms": float(base.metrics.acceleration_rms),
+                              "velocity_rms": float(base.metrics.velocity_rms)}
+        trans.append(item)
+    out = {"key": keys, "transitional": trans}
+    truth = truth_comparison(result)
+    if truth is not None:
+        out["truth"] = truth
+    return out

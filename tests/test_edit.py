@@ -1,0 +1,81 @@
+"""End to end through the command line on a small analytic capture (tests/scenes.py)."""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from mhvcsp.cli import main
+
+from scenes import write_reach_scene
+
+
+@pytest.fixture(scope="module")
+def reach_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("reach")
+    script = write_reach_scene(root)
+    out = root / "run"
+    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 0
+    return script, out
+
+
+def test_files_of_formats_md(reach_run):
+    script, out = reach_run
+    result = json.loads((out / "result.json").read_text())
+    timeline = json.loads((out / "timeline.json").read_text())
+    assert result["frames"] == len(timeline["frames"]) == 30
+    assert [k["name"] for k in result["key"]] == ["reach0", "reach1"]
+    for k in result["key"]:
+        assert k["solutions"] > 0
+        assert k["survivors"][0]["stage"] == "window"
+        assert set(k["chosen"]) >= {"L", "theta_A", "theta_B", "x", "y", "phi"}
+        with open(out / "solutions" / f"{k['name']}.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        assert len(rows) == k["solutions"]
+        assert list(rows[0]) == ["x", "y", "phi", "L", "theta_A", "theta_B"]
+    assert {"mhv", "search", "dp", "paths", "total"} <= set(result["timing"])
+    assert "numpy" in result["versions"]
+    for frame in timeline["frames"]:
+        for actor in ("A", "B"):
+            m = np.array(frame[actor]["transform"])
+            assert m.shape == (4, 4)
+            np.testing.assert_allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-8)
+            assert m[2, 3] == pytest.approx(0.0)
+
+
+def test_chosen_placement_satisfies_contact_and_fidelity(reach_run):
+    _, out = reach_run
+    metrics = json.loads((out / "result.json").read_text())["metrics"]
+    for k in metrics["key"]:
+        assert k["contact"]["pairs"] > 0
+        assert set(k["contact"]["labels"]) <= {"end&end", "start+end&end", "end&start+end",
+                                               "start+end&start+end"}
+        assert k["interpenetration_m3"]["max"] == 0.0
+    for t in metrics["transitional"]:
+        assert np.isfinite(t["acceleration_rms"])
+
+
+def test_anchor_A_keeps_A_in_place(reach_run):
+    _, out = reach_run
+    timeline = json.loads((out / "timeline.json").read_text())
+    for frame in timeline["frames"]:
+        np.testing.assert_allclose(frame["A"]["transform"], np.eye(4), atol=1e-9)
+
+
+def test_rerun_is_deterministic_and_uses_cache(reach_run, tmp_path):
+    script, out = reach_run
+    again = tmp_path / "again"
+    assert main(["-q", "edit", str(script), "--out", str(again), "--workers", "1"]) == 0
+    assert (out / "timeline.json").read_bytes() == (again / "timeline.json").read_bytes()
+    for name in ("reach0", "reach1"):
+        assert ((out / "solutions" / f"{name}.csv").read_bytes()
+                == (again / "solutions" / f"{name}.csv").read_bytes())
+    a = json.loads((out / "result.json").read_text())
+    b = json.loads((again / "result.json").read_text())
+    for r in (a, b):
+        r.pop("timing")
+        for k in r["key"]:
+            k.pop("seconds")
+    assert a == b
