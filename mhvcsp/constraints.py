@@ -271,6 +271,20 @@ class Constraint(Protocol):
 # ---------------------------------------------------------------------------------------------
 # interaction type
 # ---------------------------------------------------------------------------------------------
+def _pair_failure(t: InteractionType, ta: tuple[int, int], tb: tuple[int, int], tau: int,
+                  e: int) -> str:
+    """Which part of the type's condition one contacting pair breaks, with its numbers."""
+    if t.mode == "never":
+        return f"t_start^A = {ta[0]} is not > t_end^B - e_t = {tb[1] - e}"
+    out = []
+    for side, label, (ts, te) in (("A", t.a, ta), ("B", t.b, tb)):
+        if label.value == "start" and ts > e:
+            out.append(f"t_start^{side} = {ts} > T_start + e_t = {e}")
+        if label.value == "end" and te < tau - 1 - e:
+            out.append(f"t_end^{side} = {te} < T_end - e_t = {tau - 1 - e}")
+    return " and ".join(out)
+
+
 @dataclass(frozen=True)
 class Interaction:
     """The key segment's interaction type on two interest volumes (eq. 3-11).
@@ -345,11 +359,14 @@ class Interaction:
             return True, f"{t.label} holds on all {len(pairs)} contacting pairs"
         bad = int(np.flatnonzero(~ok)[0])
         va, vb = ia[bad], ib[bad]
+        why = _pair_failure(t, (int(a.t_start[va]), int(a.t_end[va])),
+                            (int(b.t_start[vb]), int(b.t_end[vb])), problem.tau, self.tol.frames)
         return False, (
             f"{t.label} needs {t.condition} (T_end = {problem.tau - 1}, e_t = "
             f"{self.tol.frames}), but {int((~ok).sum())} of {len(pairs)} pairs fail, e.g. A voxel "
             f"{tuple(a.ijk[va].tolist())} (t_start {a.t_start[va]}, t_end {a.t_end[va]}) with B "
-            f"voxel {tuple(b.ijk[vb].tolist())} (t_start {b.t_start[vb]}, t_end {b.t_end[vb]})")
+            f"voxel {tuple(b.ijk[vb].tolist())} (t_start {b.t_start[vb]}, t_end {b.t_end[vb]}): "
+            f"{why}")
 
     def holds(self, problem: "KeyProblem", pose: Pose) -> bool:
         """Reference: contact exists and the type's condition holds (pairs or frames)."""
@@ -510,8 +527,8 @@ class Visibility:
         from .surface import labelled_surface
 
         (apex_a, axis_a), (apex_b, axis_b) = self.cones(problem, pose)
-        a_mesh = labelled_surface(problem.A.whole).mesh
-        b_mesh = labelled_surface(problem.placed(None, pose)).mesh
+        a_mesh = labelled_surface(problem.A.whole)
+        b_mesh = labelled_surface(problem.placed(None, pose))
         p = problem.pitch
         kw = dict(half_angle=self.half_angle, max_range=self.max_range, pitch=p,
                   clearance=self.clearance)

@@ -37,8 +37,8 @@ class RayScene:
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh or (vertices (v, 3) float, faces (f, 3) int)
-        Metres.
+    mesh : trimesh.Trimesh, LabelledSurface or (vertices (v, 3) float, faces (f, 3) int)
+        Metres. A `LabelledSurface` is used without building its Trimesh.
     """
 
     def __init__(self, mesh) -> None:
@@ -47,6 +47,8 @@ class RayScene:
 
         if isinstance(mesh, tuple):
             vertices, faces = mesh
+        elif isinstance(mesh, LabelledSurface):
+            vertices, faces = mesh.vertices, mesh.triangles
         else:
             vertices, faces = mesh.vertices, mesh.faces
         vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
@@ -87,7 +89,7 @@ class RayScene:
         d = np.ascontiguousarray(directions, dtype=np.float32)
         kwargs = {}
         if max_distance is not None:
-            kwargs["dists"] = np.ascontiguousarray(
+            kwargs["dists"] = np.array(
                 np.broadcast_to(np.asarray(max_distance, dtype=np.float32), (n,)))
         res = self._scene.run(o, d, output=1, **kwargs)
         face = res["primID"].astype(np.int64)
@@ -203,7 +205,7 @@ def cone_meets(apex, axis, target, *, half_angle: float, pitch: float,
         The eye.
     axis : (3,) float
         The gaze (normalised here).
-    target, own : trimesh.Trimesh or RayScene
+    target, own : trimesh.Trimesh, LabelledSurface or RayScene
         The other actor's surface and, to test occlusion, the viewer's own surface.
     half_angle : float
         Degrees.
@@ -289,6 +291,6 @@ def labelled_contact_rays(a: LabelledSurface, b: LabelledSurface, *,
     vox, d = np.nonzero(bits)
     centre = (a.ijk[vox].astype(np.float64) + 0.5) * p
     dirs = DIRECTIONS[d].astype(np.float64)
-    face, _ = RayScene(b.mesh).first_hit(centre, dirs, p / 2.0 + e_c + 1e-6 * p)
+    face, _ = RayScene(b).first_hit(centre, dirs, p / 2.0 + e_c + 1e-6 * p)
     hit = face >= 0
     return _expand_pairs(a.labels[vox[hit]], b.face_labels[face[hit]])

@@ -151,6 +151,16 @@ class LabelledSurface:
         """(F,) uint8: label bits of each triangle's voxel."""
         return self.labels[self._faces[3]]
 
+    @property
+    def vertices(self) -> np.ndarray:
+        """(v, 3) float, metres: mesh vertices (grid corners), without building a Trimesh."""
+        return self._faces[0].astype(np.float64) * self.pitch
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """(F, 3) int64: mesh triangles into `vertices`, two per exposed face."""
+        return self._faces[1]
+
     @cached_property
     def mesh(self):
         """The boundary as a `trimesh.Trimesh` (metres), closed, outward normals.
