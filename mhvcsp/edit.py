@@ -277,7 +277,7 @@ class EditResult:
             if meshes:
                 export.write_meshes(self, folder / "meshes")
             if usd:
-                export.write_usd(self, folder / "scene.usda")
+                export.write_usd(self, folder / "scene.usdc")
         self.timing["export"] = time.perf_counter() - t0
         write_json(folder / "result.json", self.result_json())
 

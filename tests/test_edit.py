@@ -79,3 +79,26 @@ def test_rerun_is_deterministic_and_uses_cache(reach_run, tmp_path):
         for k in r["key"]:
             k.pop("seconds")
     assert a == b
+
+
+def test_exports_meshes_and_usd(reach_run, tmp_path):
+    import trimesh
+
+    script, out = reach_run
+    run = tmp_path / "exp"
+    assert main(["-q", "edit", str(script), "--out", str(run), "--workers", "1",
+                 "--meshes", "--usd"]) == 0
+    timeline = json.loads((run / "timeline.json").read_text())
+    t = 10
+    mesh = trimesh.load(run / "meshes" / f"B_{t:04d}.ply", process=False)
+    src = timeline["frames"][t]["B"]["source"]
+    body = trimesh.load(script.parent / "B" / f"body_{src:04d}.ply", process=False)
+    moved = trimesh.transform_points(body.vertices, np.array(timeline["frames"][t]["B"]["transform"]))
+    np.testing.assert_allclose(mesh.vertices[: len(moved)], moved, atol=1e-5)
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(run / "scene.usdc"))
+    points = stage.GetPrimAtPath("/Scene/B").GetAttribute("points")
+    assert len(points.GetTimeSamples()) == 30
+    np.testing.assert_allclose(np.array(points.Get(t))[: len(moved)], moved, atol=1e-4)
+    assert stage.GetTimeCodesPerSecond() == 25.0
