@@ -322,93 +322,100 @@ def _metrics(roots, facings, edited_roots, edited_facings, edits, options: PathO
 
 
 def _n_params(capacity: int) -> int:
-    return 4 * (capacity + 1) + 8 + 3 * (capacity - 1) + 2
-
-
-_LADDER = (4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024)
+    return 4 * (capacity + 1) + 8 + 5 * (capacity - 1)
 
 
 def solver_capacity(m: int) -> int:
-    """The cached solver size used for segments of length `m` (the next rung of a x1.5 ladder)."""
-    for rung in _LADDER:
-        if rung >= m:
-            return rung
-    return int(2 ** math.ceil(math.log2(m)))
+    """The cached solver size used for segments of length `m`: the next power of two, >= 8.
+
+    Padding at most doubles the evaluated size (measured: +35 % solve time at m = 30 in a
+    64-frame solver) and saves most builds (tens of ms each).
+    """
+    return max(8, 1 << (max(1, int(m)) - 1).bit_length())
+
+
+def _frame_term(covariant: bool) -> Any:
+    """The SX function of one interior frame's term of ``f`` (eq. 19), to be mapped over frames.
+
+    Inputs: edited ``(C'x, C'y, F'x, F'y)`` of frames ``i-1, i, i+1``, the original ones, and
+    ``(w^C_i, w^F_i, mask_i, delta, lam)``.
+    """
+    import casadi as ca
+
+    zp, z, zn = (ca.SX.sym(n, 4) for n in ("zp", "z", "zn"))
+    op, o, on = (ca.SX.sym(n, 4) for n in ("op", "o", "on"))
+    w = ca.SX.sym("w", 5)
+
+    def turn(v):
+        return ca.vertcat(-v[1], v[0])
+
+    def rotate(v):  # R_i v with R_i taking F_i to F'_i; linear in F'_i
+        if not covariant:
+            return v
+        return z[2:] * ca.dot(o[2:], v) + turn(z[2:]) * ca.dot(turn(o[2:]), v)
+
+    def acc(a, b, c, part):
+        return c[part] - 2 * b[part] + a[part]
+
+    def vel(a, c, part):
+        return 0.5 * (c[part] - a[part])
+
+    root, face = slice(0, 2), slice(2, 4)
+    wc, wf, mask, delta, lam = (w[k] for k in range(5))
+    sq = ca.sumsqr
+    term = mask * (
+        delta * sq(rotate(acc(op, o, on, root)) - acc(zp, z, zn, root))
+        + (1 - delta) * wc * sq(rotate(vel(op, on, root)) - vel(zp, zn, root))
+        + lam * (
+            delta * sq(rotate(acc(op, o, on, face)) - acc(zp, z, zn, face))
+            + (1 - delta) * wf * sq(rotate(vel(op, on, face)) - vel(zp, zn, face))
+        )
+    )
+    return ca.Function("mhvcsp_path_term", [zp, z, zn, op, o, on, w], [term])
 
 
 def build_path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-10, max_iter: int = 200) -> Any:
     """A fresh CasADi IPOPT solver (``casadi.Function``) for segments of up to `capacity` frames + 1.
 
-    Unknowns ``x = [C'_1..C'_{M-1}, F'_1..F'_{M-1}]`` (xy pairs, ``M = capacity``); parameters
-    ``p`` = original roots and facings (``2 (M+1)`` each), edited ``C'_0, C'_M, F'_0, F'_M``,
-    weights ``w^C``, ``w^F`` and a term mask (``M-1`` each), ``delta``, ``lam``; constraints
-    ``|F'_i|^2 - 1 = 0``. A shorter segment (``m < M``) is solved exactly by fixing the unknowns
-    of frames ``m..M-1`` to the end frame through equal bounds (IPOPT removes fixed variables),
-    masking their terms and freeing their constraints (infinite bounds); see `optimise_path`.
-    Building costs tens of milliseconds and solving a few, hence the cache `path_solver`.
+    Unknowns ``x`` = ``(C'x, C'y, F'x, F'y)`` of frames ``1..M-1`` (``M = capacity``), frame by
+    frame; parameters ``p`` = the original ``(Cx, Cy, Fx, Fy)`` of frames ``0..M``, the edited
+    ones of frames 0 and M, then ``(w^C, w^F, mask, delta, lam)`` of every interior frame;
+    constraints ``|F'_i|^2 - 1 = 0``. The objective maps one SX frame term over the frames (MX),
+    then expanded to SX (builds take ~40-90 ms, solves ~3-5 ms at m = 30).
+
+    A shorter segment (``m < M``) is solved exactly by pinning the unknowns of frames ``m..M-1``
+    to the end frame through equal bounds (IPOPT removes fixed variables), masking their terms
+    and freeing their constraints (infinite bounds); see `optimise_path`.
     """
     import casadi as ca
 
-    m = int(capacity)
-    if m < 2:
+    M = int(capacity)
+    if M < 2:
         raise ValueError(f"a path NLP needs capacity >= 2 (at least one interior frame), got {capacity}")
-    n = m - 1
-    x = ca.SX.sym("x", 4 * n)
-    p = ca.SX.sym("p", _n_params(m))
-    k = 0
-
-    def take(size):
-        nonlocal k
-        out = p[k : k + size]
-        k += size
-        return out
-
-    C = ca.reshape(take(2 * (m + 1)), 2, m + 1)
-    F = ca.reshape(take(2 * (m + 1)), 2, m + 1)
-    c0, cm, f0, fm = take(2), take(2), take(2), take(2)
-    wc = ca.reshape(take(n), 1, n)
-    wf = ca.reshape(take(n), 1, n)
-    mask = ca.reshape(take(n), 1, n)
-    delta, lam = take(1), take(1)
-    Ci = ca.reshape(x[: 2 * n], 2, n)
-    Fi = ca.reshape(x[2 * n :], 2, n)
-    C2 = ca.horzcat(c0, Ci, cm)
-    F2 = ca.horzcat(f0, Fi, fm)
-
-    def diffs(z):
-        return z[:, 2:] - 2 * z[:, 1:-1] + z[:, :-2], 0.5 * (z[:, 2:] - z[:, :-2])
-
-    def turn(z):
-        return ca.vertcat(-z[1, :], z[0, :])
-
-    def rotate(v):
-        if not covariant:
-            return v
-        fo = F[:, 1:-1]
-        along = ca.repmat(ca.sum1(fo * v), 2, 1)
-        across = ca.repmat(ca.sum1(turn(fo) * v), 2, 1)
-        return Fi * along + turn(Fi) * across
-
-    ac, vc = diffs(C)
-    af, vf = diffs(F)
-    ac2, vc2 = diffs(C2)
-    af2, vf2 = diffs(F2)
-    sq = lambda d: ca.sum1(d**2)  # noqa: E731
-    terms = (
-        delta * sq(rotate(ac) - ac2)
-        + (1 - delta) * wc * sq(rotate(vc) - vc2)
-        + lam * (delta * sq(rotate(af) - af2) + (1 - delta) * wf * sq(rotate(vf) - vf2))
-    )
-    f = ca.sum2(mask * terms)
-    g = ca.reshape(ca.sum1(Fi**2) - 1, n, 1)
+    n = M - 1
+    x = ca.MX.sym("x", 4 * n)
+    p = ca.MX.sym("p", _n_params(M))
+    original = ca.reshape(p[: 4 * (M + 1)], 4, M + 1)
+    k = 4 * (M + 1)
+    z0, zm = p[k : k + 4], p[k + 4 : k + 8]
+    weights = ca.reshape(p[k + 8 :], 5, n)
+    inner = ca.reshape(x, 4, n)
+    edited = ca.horzcat(z0, inner, zm)
+    term = _frame_term(covariant).map(n)
+    f = ca.sum2(term(
+        edited[:, :-2], edited[:, 1:-1], edited[:, 2:],
+        original[:, :-2], original[:, 1:-1], original[:, 2:], weights,
+    ))
+    g = ca.reshape(ca.sum1(inner[2:, :] ** 2) - 1, n, 1)
     opts = {
         "ipopt.print_level": 0,
         "print_time": 0,
         "ipopt.sb": "yes",
         "ipopt.tol": float(tol),
         "ipopt.max_iter": int(max_iter),
+        "expand": True,  # SX evaluation: 2-3x faster solves for ~2x the build time (measured)
     }
-    return ca.nlpsol(f"mhvcsp_path_{m}", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
+    return ca.nlpsol(f"mhvcsp_path_{M}", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
 
 
 def path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-10, max_iter: int = 200) -> Any:
@@ -557,22 +564,18 @@ def optimise_path(
             raise ValueError(f"the given solver holds segments up to m = {capacity}, this one has m = {m}")
     n, pad = m - 1, capacity - m
     inf = np.inf
-
-    def padded(a, value):
-        return np.concatenate([a, np.repeat(np.asarray(value, dtype=float)[None], pad, 0)])
-
-    p = np.concatenate([
-        padded(c[:, :2], c[m, :2]).reshape(-1), padded(f, f[m]).reshape(-1),
-        c0, cm, f0, fm,
-        padded(wc, 0.0), padded(wf, 0.0), padded(np.ones(n), 0.0), [o.delta, o.lam],
-    ])
-    fixed_c = np.repeat(cm[None], pad, 0)
-    fixed_f = np.repeat(fm[None], pad, 0)
-    # x = [C'_1..C'_{M-1}, F'_1..F'_{M-1}] as xy pairs: frames m..M-1 are pinned to the end frame
-    x0 = np.concatenate([warm_roots[1:-1], fixed_c, warm_facings[1:-1], fixed_f]).reshape(-1)
-    free = np.full((n, 2), inf)
-    lbx = np.concatenate([-free, fixed_c, -free, fixed_f]).reshape(-1)
-    ubx = np.concatenate([free, fixed_c, free, fixed_f]).reshape(-1)
+    end = np.r_[cm, fm]
+    original = np.concatenate([np.c_[c[:, :2], f], np.repeat(np.r_[c[m, :2], f[m]][None], pad, 0)])
+    weights = np.zeros((capacity - 1, 5))
+    weights[:n, 0], weights[:n, 1], weights[:n, 2] = wc, wf, 1.0
+    weights[:, 3], weights[:, 4] = o.delta, o.lam
+    p = np.concatenate([original.reshape(-1), c0, f0, end, weights.reshape(-1)])
+    # frames m..M-1 of the capacity-M problem are pinned to the end frame
+    pinned = np.repeat(end[None], pad, 0)
+    x0 = np.concatenate([np.c_[warm_roots[1:-1], warm_facings[1:-1]], pinned]).reshape(-1)
+    free = np.full((n, 4), inf)
+    lbx = np.concatenate([-free, pinned]).reshape(-1)
+    ubx = np.concatenate([free, pinned]).reshape(-1)
     lbg = np.concatenate([np.zeros(n), np.full(pad, -inf)])
     ubg = np.concatenate([np.zeros(n), np.full(pad, inf)])
     try:
@@ -588,10 +591,8 @@ def optimise_path(
         solver_f = None
     if not np.all(np.isfinite(xs)):
         xs, status, success = x0, f"{status} (non-finite iterate, warm start returned)", False
-    half = 2 * (capacity - 1)
-    xs = np.concatenate([xs[: 2 * n], xs[half : half + 2 * n]])
-    ci = xs[: 2 * n].reshape(n, 2)
-    fi = xs[2 * n :].reshape(n, 2)
+    frames = xs[: 4 * n].reshape(n, 4)
+    ci, fi = frames[:, :2], frames[:, 2:]
     norms = np.linalg.norm(fi, axis=1)
     violation = float(np.max(np.abs(norms - 1.0)))
     fi = fi / np.where(norms > 1e-12, norms, 1.0)[:, None]
