@@ -200,6 +200,22 @@ class EditResult:
     transitional: list
     transforms: dict
     timing: dict = field(default_factory=dict)
+    roots: dict = field(default_factory=dict)
+    baseline_roots: dict = field(default_factory=dict)
+
+    def roots_json(self) -> dict:
+        """Per actor and timeline frame: original root (capture coordinates), edited root, and
+        the root under plain linear interpolation of the key edits (the baseline; equal to the
+        edited root inside key segments and at free ends). Metres."""
+        out = {}
+        for a in ("A", "B"):
+            orig = self.roots[a]
+            edited = np.einsum("nij,nj->ni", self.transforms[a][:, :3, :3], orig) \
+                + self.transforms[a][:, :3, 3]
+            out[a] = {"original": np.round(orig, 6).tolist(),
+                      "edited": np.round(edited, 6).tolist(),
+                      "linear": np.round(self.baseline_roots[a], 6).tolist()}
+        return out
 
     # -- files ------------------------------------------------------------------------------
     def timeline_json(self) -> dict:
@@ -270,6 +286,8 @@ class EditResult:
         for s in self.searches:
             s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
+        if self.roots:
+            write_json(folder / "roots.json", self.roots_json(), indent=None)
         t0 = time.perf_counter()
         if meshes or usd:
             from . import export
@@ -331,14 +349,20 @@ def assemble(
     tl = plan.timeline
     n = tl.n_frames
     edits = {a: np.zeros((n, 3)) for a in ("A", "B")}
+    roots = {a: np.full((n, 3), np.nan) for a in ("A", "B")}
     key_edits = {"A": choice.edits_A, "B": choice.edits_B}
     for i, seg in enumerate(tl.keys):
-        for a in ("A", "B"):
+        for a, vol in (("A", problems[i].A), ("B", problems[i].B)):
             edits[a][seg.start:seg.stop] = key_edits[a][i]
+            whole = vol.whole
+            occ = whole.occupancy.astype(np.float64)  # (n_vox, tau): per-frame centroids
+            counts = np.maximum(occ.sum(axis=0), 1.0)
+            roots[a][seg.start:seg.stop] = (occ.T @ whole.centers) / counts[:, None]
 
     t0 = time.perf_counter()
     keys = tl.keys
     outcomes = []
+    base_roots: dict = {}
     trans = [s for s in tl.transitionals]
     total = 2 * len(trans)
     done = 0
@@ -361,25 +385,36 @@ def assemble(
             if len(inner) == 0 and (before is None or after is None):
                 continue  # nothing before the first / after the last key segment
             actor = plan.actors[a]
-            roots = _frame_roots(plan, a, frames, cache)
+            roots_ = _frame_roots(plan, a, frames, cache)
             facings = _facings(actor, frames)
             e_before = key_edits[a][i - 1] if before is not None else None
             e_after = key_edits[a][i] if after is not None else None
-            path = transitional_path(roots, facings, edit_before=e_before, edit_after=e_after,
+            path = transitional_path(roots_, facings, edit_before=e_before, edit_after=e_after,
                                      options=options)
             baseline = None
             if e_before is not None and e_after is not None and len(frames) > 2:
-                baseline = linear_path(roots, facings, edit_0=e_before, edit_m=e_after,
+                baseline = linear_path(roots_, facings, edit_0=e_before, edit_m=e_after,
                                        options=options)
             if len(inner):
                 edits[a][seg.start:seg.stop] = path.edits[first:first + len(inner)]
+                roots[a][seg.start:seg.stop] = np.asarray(roots_)[first:first + len(inner)]
+                if baseline is not None:
+                    base_roots[(a, seg.index)] = baseline.roots[first:first + len(inner)]
             outcomes.append(TransitionalOutcome(seg, a, path, baseline, first))
     progress("paths", total, total)
     timing["paths"] = time.perf_counter() - t0
     transforms = {a: transform_4x4(edits[a]) for a in ("A", "B")}
-    # keep z untouched: transform_4x4 is a rotation about z and a ground translation
+    baseline = {}
+    for a in ("A", "B"):
+        moved = np.einsum("nij,nj->ni", transforms[a][:, :3, :3], roots[a]) + transforms[a][:, :3, 3]
+        for seg in trans:
+            part = base_roots.get((a, seg.index))
+            if part is not None:
+                moved[seg.start:seg.stop] = part
+        baseline[a] = moved
     return EditResult(plan=plan, problems=problems, searches=searches, choice=choice,
-                      transitional=outcomes, transforms=transforms, timing=timing)
+                      transitional=outcomes, transforms=transforms, timing=timing,
+                      roots=roots, baseline_roots=baseline)
 
 
 def edit(script, *, anchor: str = "A", workers: int | None = None, client=None,
