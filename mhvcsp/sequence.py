@@ -158,8 +158,9 @@ def frame_files(source: str | os.PathLike, *, what: str = "") -> list[Path]:
     if len(numbers) != last - first + 1:
         present = set(numbers)
         missing = next(n for n in range(first, last + 1) if n not in present)
+        gap = folder / name_pattern.format(frame=missing)
         raise InputNotFoundError(
-            f"{label}frame {missing - first} is missing: {folder / name_pattern.format(frame=missing)} "
+            f"{label}frame {missing - first} is missing: {gap} "
             f"does not exist although frames {first}..{last} of {source} do; frame numbers must "
             f"be consecutive, fill the gap or renumber the files"
         )
@@ -173,6 +174,12 @@ def frame_files(source: str | os.PathLike, *, what: str = "") -> list[Path]:
 
 def _frame_label(path, frame) -> str:
     return f"{path}" + (f" (frame {frame})" if frame is not None else "")
+
+
+def _has_area(vertices: np.ndarray, faces: np.ndarray, extent: float) -> bool:
+    tri = vertices[faces]
+    doubled = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return bool((doubled > 1e-12 * extent * extent).any())
 
 
 def _validate_mesh(mesh, label: str) -> None:
@@ -195,11 +202,85 @@ def _validate_mesh(mesh, label: str) -> None:
         raise MeshError(f"{label} has faces indexing missing vertices (the file is probably "
                         f"truncated or corrupt); re-export the frame")
     extent = float(np.ptp(vertices, axis=0).max())
-    tri = vertices[faces]
-    doubled = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    if extent == 0.0 or not (doubled > 1e-12 * extent * extent).any():
+    if extent == 0.0 or not any(_has_area(vertices, faces[i:i + 4096], extent)
+                                for i in range(0, len(faces), 4096)):
         raise MeshError(f"{label} has only degenerate (zero-area) triangles; the frame holds no "
                         f"surface, re-export it")
+
+
+DEFAULT_COLOUR = np.array([102, 102, 102, 255], dtype=np.uint8)
+
+
+def _vertex_colours(geom) -> np.ndarray | None:
+    """(n, 4) uint8 vertex colours of a geometry, textures sampled; None when it has none."""
+    visual = getattr(geom, "visual", None)
+    kind = getattr(visual, "kind", None)
+    try:
+        if kind == "texture":
+            return np.asarray(visual.to_color().vertex_colors, dtype=np.uint8)
+        if kind in ("vertex", "face"):
+            return np.asarray(visual.vertex_colors, dtype=np.uint8)
+    except Exception:  # a texture without an image, odd colour arrays: no colours
+        return None
+    return None
+
+
+def _build(vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray | None):
+    import trimesh
+
+    return trimesh.Trimesh(vertices=vertices, faces=faces, vertex_colors=colours,
+                           process=False, validate=False)
+
+
+def _flatten(loaded):
+    """One Trimesh from whatever a reader returned: a mesh, a list, or a scene (transforms
+    applied, geometries concatenated, vertex colours kept)."""
+    import trimesh
+
+    if isinstance(loaded, trimesh.Trimesh) and getattr(loaded.visual, "kind", None) != "texture":
+        return loaded
+    if isinstance(loaded, trimesh.Scene):
+        pieces = []
+        for node in loaded.graph.nodes_geometry:
+            transform, name = loaded.graph[node]
+            geom = loaded.geometry.get(name)
+            if isinstance(geom, trimesh.Trimesh):
+                pieces.append((geom, np.asarray(transform, dtype=float)))
+    elif isinstance(loaded, (list, tuple)):
+        pieces = [(g, np.eye(4)) for g in loaded if isinstance(g, trimesh.Trimesh)]
+    elif isinstance(loaded, trimesh.Trimesh):
+        pieces = [(loaded, np.eye(4))]
+    else:
+        return loaded
+    if not pieces:
+        return None
+    vertices, faces, colours, offset = [], [], [], 0
+    for geom, transform in pieces:
+        v = geom.vertices.view(np.ndarray)
+        if not np.array_equal(transform, np.eye(4)):
+            v = v @ transform[:3, :3].T + transform[:3, 3]
+        vertices.append(v)
+        faces.append(geom.faces.view(np.ndarray) + offset)
+        colours.append(_vertex_colours(geom))
+        offset += len(v)
+    if all(c is None for c in colours):
+        cols = None
+    else:
+        cols = np.concatenate([c if c is not None and len(c) == len(v)
+                               else np.tile(DEFAULT_COLOUR, (len(v), 1))
+                               for c, v in zip(colours, vertices)])
+    return _build(np.concatenate(vertices), np.concatenate(faces), cols)
+
+
+def _copy(mesh):
+    """A cheap independent copy of a loaded mesh: geometry and colours, no caches."""
+    kind = getattr(mesh.visual, "kind", None)
+    colours = mesh.visual.vertex_colors.copy() if kind == "vertex" else None
+    out = _build(mesh.vertices.view(np.ndarray).copy(), mesh.faces.view(np.ndarray).copy(),
+                 colours)
+    if kind == "face":
+        out.visual.face_colors = mesh.visual.face_colors.copy()
+    return out
 
 
 def load_mesh(path: str | os.PathLike, *, units: str = "m", up: str = "z",
@@ -219,18 +300,11 @@ def load_mesh(path: str | os.PathLike, *, units: str = "m", up: str = "z",
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            mesh = trimesh.load(os.fspath(path), force="mesh", process=False)
+            mesh = _flatten(trimesh.load(os.fspath(path), process=False))
     except Exception as exc:  # any reader failure is a bad input file
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
-    if isinstance(mesh, list):  # some readers return one mesh per body
-        mesh = trimesh.util.concatenate(mesh) if mesh else None
     _validate_mesh(mesh, label)
-    if getattr(mesh.visual, "kind", None) == "texture":
-        try:
-            mesh.visual = mesh.visual.to_color()
-        except Exception:  # a texture without image: keep the default colour
-            mesh.visual = trimesh.visual.ColorVisuals(mesh)
     transform = input_transform(units=units, up=up)
     if not np.array_equal(transform, np.eye(4)):
         mesh.vertices = mesh.vertices.view(np.ndarray) @ transform[:3, :3].T
@@ -325,12 +399,12 @@ class MeshSequence:
     def __getitem__(self, k: int) -> "trimesh.Trimesh":
         k = self._index(k)
         if self._meshes is not None:
-            return self._meshes[k].copy()
+            return _copy(self._meshes[k])
         with self._lock:
             mesh = self._cache.get(k)
             if mesh is not None:
                 self._cache.move_to_end(k)
-                return mesh.copy()
+                return _copy(mesh)
         mesh = load_mesh(self._files[k], units=self.units, up=self.up, frame=k)
         with self._lock:
             self.loads += 1
@@ -341,7 +415,7 @@ class MeshSequence:
             self._cache.move_to_end(k)
             while len(self._cache) > self.cache_size:
                 self._cache.popitem(last=False)
-        return mesh.copy()
+        return _copy(mesh)
 
     def __iter__(self):
         for k in range(len(self)):

@@ -84,6 +84,23 @@ def test_scene_with_several_geometries_is_concatenated(tmp_path):
     assert np.allclose(mesh.bounds, [[-0.5, -0.5, -0.5], [3.5, 0.5, 0.5]])
 
 
+def test_textures_become_vertex_colours_and_uncoloured_parts_get_a_default(tmp_path):
+    from PIL import Image
+
+    textured = _box((1, 1, 1), (0, 0, 0))
+    uv = np.full((len(textured.vertices), 2), 0.5)
+    image = Image.new("RGB", (4, 4), (250, 10, 10))
+    textured.visual = trimesh.visual.TextureVisuals(uv=uv, image=image)
+    plain = _box((1, 1, 1), (3, 0, 0))
+    trimesh.Scene([textured, plain]).export(tmp_path / "t.glb")
+    mesh = load_mesh(tmp_path / "t.glb")
+    assert mesh.visual.kind == "vertex"
+    colours = mesh.visual.vertex_colors
+    red = mesh.vertices[:, 0] < 1.5
+    assert np.all(np.abs(colours[red, :3].astype(int) - [250, 10, 10]) <= 2)
+    assert np.all(colours[~red] == sequence.DEFAULT_COLOUR)
+
+
 def test_scale_warning_for_wrong_units(tmp_path):
     _write_frames(tmp_path / "A", 2)  # millimetres
     seq = MeshSequence.from_source(str(tmp_path / "A/body_{frame:04d}.ply"), units="m", up="y")
@@ -197,7 +214,7 @@ def test_bad_frames_raise_mesh_error_naming_file_and_frame(tmp_path):
     assert len(seq) == 7
     seq[0]
     expectations = {1: "cannot be read", 2: "cannot be read", 3: "NaN", 4: "degenerate",
-                    5: "no triangles", 6: "cannot be read|no triangles"}
+                    5: "not a triangle mesh", 6: "cannot be read|no triangles|not a triangle"}
     for k, text in expectations.items():
         with pytest.raises(MeshError, match=text) as info:
             seq[k]
