@@ -211,7 +211,11 @@ class KeySpec:
 
 @dataclass(frozen=True)
 class PathOptions:
-    """Transitional path optimisation (METHOD.md section 8); `lambda_` is the script's ``lambda``."""
+    """Transitional path optimisation (METHOD.md section 8).
+
+    `lambda_` is the script's ``lambda``; `v_k` in metres per frame, `r_k` facing change per
+    frame.
+    """
 
     delta: float = 0.5
     lambda_: float = 1.0
@@ -572,7 +576,8 @@ def _check_pattern(ctx: _Ctx, text: str, keypath: str) -> None:
         fields = list(string.Formatter().parse(text))
     except ValueError as exc:
         raise ctx.error(keypath, f"is not a valid frame pattern ({exc}); write e.g. "
-                                 f"\"A/body_{{frame:04d}}.ply\" (use {{{{ }}}} for a literal brace)")
+                                 f"\"A/body_{{frame:04d}}.ply\" "
+                                 f"(use {{{{ }}}} for a literal brace)")
     names = [f[1] for f in fields if f[1] is not None]
     for name, spec, conv in ((f[1], f[2], f[3]) for f in fields if f[1] is not None):
         if name != "frame" or conv is not None or "{" in (spec or ""):
