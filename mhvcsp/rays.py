@@ -275,22 +275,23 @@ def labelled_contact(a: LabelledSurface, b: LabelledSurface, *,
 
 
 def labelled_contact_rays(a: LabelledSurface, b: LabelledSurface, *,
-                          distance: float | None = None) -> dict[tuple[Label, Label], int]:
-    """Label pairs found with rays: from each exposed face of `a`, a ray from its voxel's
-    centre along the face normal, ``p / 2 + distance`` long (`distance` = ``e_c``, default one
-    voxel), against `b`'s mesh; counted per (label of `a`'s voxel, label of the hit voxel).
+                          distance: float = 0.0) -> dict[tuple[Label, Label], int]:
+    """Label pairs found with rays, a cross-check of `labelled_contact`.
 
-    A cross-check of `labelled_contact`: it finds the same label pairs on touching or
-    overlapping surfaces, with counts per exposed face instead of per voxel pair.
+    From every exposed face of `a`, a ray starts at its voxel's centre and runs along the face
+    normal for ``p / 2 + distance`` metres: it finds `b`'s faces that touch `a`'s face
+    (``distance = 0``) or lie up to `distance` beyond it, and counts the pair (label of `a`'s
+    voxel, label of the voxel of `b`'s face hit). ``distance = e_c - p`` corresponds to the
+    voxel query with contact tolerance ``e_c`` along the face normals; counts are per exposed
+    face instead of per voxel pair.
     """
     if len(a) == 0 or len(b) == 0:
         return {}
     p = a.pitch
-    e_c = p if distance is None else float(distance)
     bits = np.unpackbits(a.exposed[:, None], axis=1, bitorder="little")[:, :6]
     vox, d = np.nonzero(bits)
     centre = (a.ijk[vox].astype(np.float64) + 0.5) * p
     dirs = DIRECTIONS[d].astype(np.float64)
-    face, _ = RayScene(b).first_hit(centre, dirs, p / 2.0 + e_c + 1e-6 * p)
+    face, _ = RayScene(b).first_hit(centre, dirs, p / 2.0 + float(distance) + 1e-3 * p)
     hit = face >= 0
     return _expand_pairs(a.labels[vox[hit]], b.face_labels[face[hit]])
