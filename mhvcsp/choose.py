@@ -145,6 +145,19 @@ class Choice:
     def __len__(self) -> int:
         return int(self.indices.shape[0])
 
+    def summary(self) -> dict:
+        """JSON-ready summary: per key the chosen row, pose and both edits; the objective."""
+        keys = [
+            {
+                "index": int(j),
+                "x": float(p[0]), "y": float(p[1]), "phi": float(p[2]),
+                "edit_A": [float(v) for v in ea],
+                "edit_B": [float(v) for v in eb],
+            }
+            for j, p, ea, eb in zip(self.indices, self.poses, self.edits_A, self.edits_B)
+        ]
+        return {"anchor": self.anchor, "cost": float(self.cost), "objective": self.objective.as_dict(), "key": keys}
+
 
 def as_poses(group: Any, *, key: int = 0) -> np.ndarray:
     """A solution group as an ``(n, 3)`` float array ``(x, y, phi_deg)``.

@@ -26,9 +26,12 @@ rigidly is *the* optimum (f = 0 is the least value of a sum of squares, and the 
 nothing else to satisfy). The paper's literal world-frame comparison (``covariant=False``)
 penalises any rotation of the motion, even a rigid one.
 
-The NLP is built once per segment length ``m`` with every datum a parameter (CasADi ``SX`` and
-``nlpsol``) and solved by IPOPT from the baseline: the linear interpolation of the two boundary
-edits' parameters ``(phi, tx, ty)`` applied to the original frames (`linear_path`).
+The NLP is built once per solver *capacity* (the next power of two >= m, `solver_capacity`) with
+every datum a parameter (CasADi ``nlpsol``, one frame term mapped over the frames) and cached
+(`path_solver`); a shorter segment pins the surplus unknowns to its end frame, which IPOPT removes,
+so the solution is that of the exact-length problem. IPOPT starts from the baseline: the linear
+interpolation of the two boundary edits' parameters ``(phi, tx, ty)`` applied to the original
+frames (`linear_path`). A failed solve is reported in `PathResult`, never raised.
 """
 from __future__ import annotations
 
@@ -116,6 +119,23 @@ class PathOptions:
         if not (isinstance(self.max_iter, int) and self.max_iter >= 0):
             raise ValueError(f"path option max_iter = {self.max_iter!r} is invalid; set it to an integer >= 0")
 
+    @classmethod
+    def from_mapping(cls, table) -> "PathOptions":
+        """Options from an edit script's ``[path]`` table (``lambda`` is accepted for ``lam``)."""
+        d = dict(table)
+        if "lambda" in d:
+            d["lam"] = d.pop("lambda")
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - names)
+        if unknown:
+            from .errors import suggest
+
+            raise ValueError(
+                f"unknown path option {unknown[0]!r}{suggest(unknown[0], names | {'lambda'})}; "
+                f"use one of {sorted(names | {'lambda'})}"
+            )
+        return cls(**d)
+
 
 @dataclass(frozen=True)
 class PathMetrics:
@@ -193,6 +213,24 @@ class PathResult:
     def transforms(self) -> np.ndarray:
         """(m+1, 4, 4) float: the per-frame rigid transforms as homogeneous matrices."""
         return transform_4x4(self.edits)
+
+    def summary(self) -> dict:
+        """JSON-ready summary (for ``result.json``'s ``"transitional"`` entries)."""
+        out = {
+            "method": self.method,
+            "frames": self.m + 1,
+            "objective": float(self.objective),
+            "status": self.status,
+            "success": bool(self.success),
+            "iterations": int(self.iterations),
+            "acceleration_rms": self.metrics.acceleration_rms,
+            "velocity_rms": self.metrics.velocity_rms,
+        }
+        if self.baseline_objective is not None:
+            out["baseline_objective"] = float(self.baseline_objective)
+        if self.method == "jump":
+            out["jump"] = {"distance": float(self.jump_distance), "degrees": float(self.jump_deg)}
+        return out
 
 
 def sigmoid_weight(values, *, alpha: float, threshold: float) -> np.ndarray:

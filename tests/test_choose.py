@@ -201,3 +201,13 @@ def test_angle_wrapping():
     np.testing.assert_allclose(rigid.wrap_deg360([-90.0, 360.0, 725.0, -1e-17]), [270, 0, 5, 0])
     assert rigid.signed_angle_deg([1.0, 0.0], [0.0, -3.0]) == pytest.approx(-90.0)
     assert rigid.heading_deg([-1.0, 0.0]) == pytest.approx(180.0)
+
+
+def test_summary_is_json_ready():
+    import json
+
+    rng = np.random.default_rng(2)
+    c = choose_solutions(*_instance(rng, 2, [3, 3]))
+    s = json.loads(json.dumps(c.summary()))
+    assert len(s["key"]) == 2 and s["cost"] == pytest.approx(c.cost)
+    assert s["key"][1]["index"] == int(c.indices[1])

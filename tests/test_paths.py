@@ -242,3 +242,14 @@ def test_bad_inputs():
         transitional_path(c, f, edit_before=[0, 0, 0], edit_after=[0, 0])
     with pytest.raises(ValueError, match="holds segments up to"):
         optimise_path(c, f, root_0=c[0], facing_0=f[0], root_m=c[-1], facing_m=f[-1], solver=build_path_solver(3))
+
+
+def test_options_from_script_table_and_summary():
+    o = PathOptions.from_mapping({"delta": 0.3, "lambda": 2.0, "alpha": 10.0, "v_k": 0.01, "r_k": 0.05})
+    assert (o.delta, o.lam, o.alpha, o.v_k, o.r_k) == (0.3, 2.0, 10.0, 0.01, 0.05)
+    with pytest.raises(ValueError, match="unknown path option 'detla' \\(did you mean 'delta'\\?\\)"):
+        PathOptions.from_mapping({"detla": 0.3})
+    c = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    f = np.array([[1.0, 0.0], [1.0, 0.0]])
+    s = transitional_path(c, f, edit_before=[0, 0, 0], edit_after=[0.0, 0.3, 0.4]).summary()
+    assert s["method"] == "jump" and s["jump"]["distance"] == pytest.approx(0.5) and s["frames"] == 2
