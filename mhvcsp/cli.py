@@ -129,7 +129,48 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0 if result.passed else 1
 
 
-_cmd_demo = _not_built("demo")
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """Synthetic capture -> edit -> renders -> report, in ``--out``; data is reused."""
+    import json
+    import time
+    from pathlib import Path
+
+    from .edit import run_edit
+    from .io import check_output_dir
+    from .report import write_report
+    from .synth import write_synthetic
+
+    out = check_output_dir(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    data = out / "data"
+    if not (data / "edit.toml").exists() or not (data / "ground_truth.json").exists():
+        if not args.quiet:
+            print("building the synthetic two-actor capture (mhvcsp synth --size demo) ...",
+                  file=sys.stderr)
+        write_synthetic(data, size="demo", seed=0, progress=not args.quiet)
+    run = out / "run"
+    result = run_edit(data / "edit.toml", run, workers=None, progress=_progress(args))
+    from render.run import render_run
+
+    n = result.plan.timeline.n_frames
+    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet)
+    report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight")
+    summary = json.loads((run / "result.json").read_text())
+    truth = summary["metrics"].get("truth", [])
+    print(f"report: {report}")
+    print(f"edited {n} timeline frames, {len(result.searches)} key segments in "
+          f"{time.perf_counter() - t0:.1f} s (search {result.timing.get('search', 0):.2f} s, "
+          f"paths {result.timing.get('paths', 0):.2f} s)")
+    sizes = ", ".join(f"{s.name} {len(s.group)}" for s in result.searches)
+    print(f"solution groups: {sizes}")
+    if truth:
+        worst_mm = max(t["error_mm"] for t in truth)
+        worst_deg = max(t["error_deg"] for t in truth)
+        inside = sum(t["truth_in_group"] for t in truth)
+        print(f"against the ground truth: truth in {inside}/{len(truth)} groups; chosen placements "
+              f"within {worst_mm:.0f} mm and {worst_deg:.0f} degrees")
+    return 0
 _cmd_bench = _not_built("bench")
 
 

@@ -1,0 +1,197 @@
+"""A self-contained HTML report of a finished run (what ``mhvcsp demo`` writes).
+
+The page shows, per key segment, the naive composition beside the edited result (Fig. 7), the
+solution group in ``(L, theta_A, theta_B)`` with the chosen solution and the truth marked, and
+the survivors per constraint; the first-person views (Fig. 8); the MHVs by ``t_end`` and by
+label (Figs. 3, 4); the root paths of both actors before and after the path optimisation with
+the linear-interpolation baseline; the quality metrics; the timings and versions. Every image is
+embedded (base64), so the page can be mailed or archived alone.
+"""
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_report"]
+
+
+def _img(path: Path, alt: str, width: str = "100%") -> str:
+    if not path.exists():
+        return f"<p><em>{html.escape(alt)}: not rendered</em></p>"
+    data = base64.b64encode(path.read_bytes()).decode()
+    return (f'<figure><img alt="{html.escape(alt)}" style="max-width:{width}" '
+            f'src="data:image/png;base64,{data}"><figcaption>{html.escape(alt)}</figcaption></figure>')
+
+
+def _fig(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight", metadata={"Software": None})
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return f'<img style="max-width:100%" src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
+
+
+def _table(rows: list[list], head: list[str]) -> str:
+    th = "".join(f"<th>{html.escape(str(h))}</th>" for h in head)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>"
+                   for r in rows)
+    return f"<table><tr>{th}</tr>{body}</table>"
+
+
+def _solutions(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    cols = ("x", "y", "phi", "L", "theta_A", "theta_B")
+    return {c: np.array([float(r[c]) for r in rows]) for c in cols}
+
+
+def _group_plot(sol, chosen, truth) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8.5, 3.2))
+    for ax, (xa, ya) in zip(axes, (("theta_A", "L"), ("theta_B", "L"))):
+        sc = ax.scatter(sol[xa], sol[ya], c=sol["theta_B" if xa == "theta_A" else "theta_A"],
+                        s=4, cmap="viridis", rasterized=True)
+        ax.plot(chosen[xa], chosen[ya], "r*", ms=14, label="chosen")
+        if truth is not None:
+            ax.plot(truth[xa], truth[ya], "kx", ms=11, mew=2, label="truth")
+        ax.set_xlabel(f"{xa} (deg)")
+        ax.set_ylabel("L (m)")
+        fig.colorbar(sc, ax=ax, label="theta_B (deg)" if xa == "theta_A" else "theta_A (deg)")
+    axes[0].legend(loc="best", fontsize=8)
+    fig.suptitle(f"solution group: {len(sol['L'])} poses")
+    return _fig(fig)
+
+
+def _paths_plot(roots: dict, timeline_keys: list) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    colours = {"A": "tab:orange", "B": "tab:blue"}
+    for a, r in roots.items():
+        orig = np.array(r["original"])
+        axes[0].plot(orig[:, 0], orig[:, 1], color=colours[a], label=f"{a} as captured")
+        axes[0].plot(*orig[0, :2], "o", color=colours[a])
+        ed = np.array(r["edited"])
+        lin = np.array(r["linear"])
+        axes[1].plot(lin[:, 0], lin[:, 1], ":", color=colours[a], label=f"{a} linear baseline")
+        axes[1].plot(ed[:, 0], ed[:, 1], color=colours[a], label=f"{a} edited (NLP)")
+        axes[1].plot(*ed[0, :2], "o", color=colours[a])
+        for k0, k1 in timeline_keys:
+            axes[1].plot(ed[k0:k1, 0], ed[k0:k1, 1], color=colours[a], lw=4, alpha=0.5)
+    axes[0].set_title("roots in each capture's own coordinates")
+    axes[1].set_title("edited scene (thick: key segments)")
+    for ax in axes:
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(fontsize=7)
+    return _fig(fig)
+
+
+def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report") -> Path:
+    """Write the HTML report of the run folder `run` to `path`; return `path`."""
+    run = Path(run)
+    path = Path(path)
+    result = json.loads((run / "result.json").read_text())
+    roots = json.loads((run / "roots.json").read_text()) if (run / "roots.json").exists() else None
+    script_dir = Path(result["script"]).parent
+    truth_file = script_dir / "ground_truth.json"
+    truth = {}
+    if truth_file.exists():
+        truth = {k["name"]: k for k in json.loads(truth_file.read_text()).get("key", [])}
+    figs = run / "renders" / "figures"
+    metrics = result.get("metrics", {})
+    truth_rows = {t["name"]: t for t in metrics.get("truth", [])}
+    parts = [f"<h1>{html.escape(title)}</h1>",
+             f"<p>Edit script <code>{html.escape(result['script'])}</code>: "
+             f"{result['frames']} timeline frames, {len(result['key'])} key segments, anchor "
+             f"{result.get('anchor', 'A')}.</p>"]
+    summary = []
+    for k in result["key"]:
+        t = truth_rows.get(k["name"])
+        summary.append([k["name"], k["solutions"], f"{k['seconds']:.3f}",
+                        f"{k['chosen']['L']:.3f}", f"{k['chosen']['theta_A']:.1f}",
+                        f"{k['chosen']['theta_B']:.1f}",
+                        "-" if t is None else f"{t['error_mm']:.1f} mm / {t['error_deg']:.1f} deg",
+                        "-" if t is None else ("yes" if t["truth_in_group"] else "NO")])
+    parts.append("<h2>Key segments</h2>")
+    parts.append(_table(summary, ["key", "solutions", "search s", "L (m)", "theta_A",
+                                  "theta_B", "chosen vs truth", "truth in group"]))
+    for i, k in enumerate(result["key"]):
+        name = k["name"]
+        parts.append(f"<h3>{html.escape(name)}</h3>")
+        parts.append(_img(figs / f"fig7_naive_vs_edited_{name}.png",
+                          f"Fig. 7: naive composition (left) and edited result (right), {name}"))
+        surv = [[s["stage"], s["poses"]] for s in k["survivors"]]
+        parts.append(_table(surv, ["after", "poses left"]))
+        csv_path = run / "solutions" / f"{name}.csv"
+        if csv_path.exists() and k["solutions"]:
+            parts.append(_group_plot(_solutions(csv_path), k["chosen"], truth.get(name)))
+        mk = next((m for m in metrics.get("key", []) if m["name"] == name), None)
+        if mk:
+            c = mk.get("contact", {})
+            parts.append(
+                f"<p>Contact at the chosen placement: {c.get('pairs', 0)} voxel pairs, frames "
+                f"{c.get('frames')}, labels {html.escape(json.dumps(c.get('labels', {})))}; "
+                f"largest interpenetration of the forbidden pairs: "
+                f"{mk['interpenetration_m3']['max'] * 1e6:.1f} cm&sup3;.</p>")
+        parts.append(_img(figs / f"fig8_first_person_{name}.png",
+                          f"Fig. 8: first-person views of A and B, {name}"))
+        if i == 0:
+            for a in ("A", "B"):
+                parts.append(_img(figs / f"fig3_mhv_t_end_{name}_{a}.png",
+                                  f"Fig. 3: MHV of {a} coloured by t_end, {name}", "48%"))
+                parts.append(_img(figs / f"fig4_labels_{name}_{a}.png",
+                                  f"Fig. 4: labelled surface of {a} (start / end / lateral), {name}",
+                                  "48%"))
+    if roots is not None:
+        parts.append("<h2>Root paths (plan view)</h2>")
+        keys = [tuple(k["frames"]["timeline"]) for k in result["key"]]
+        parts.append(_paths_plot(roots, keys))
+    rows = []
+    for t in metrics.get("transitional", []):
+        lin = t.get("linear", {})
+        rows.append([t["name"], t["actor"], t["method"], f"{t['acceleration_rms'] * 1000:.3f}",
+                     f"{lin.get('acceleration_rms', float('nan')) * 1000:.3f}",
+                     f"{t['velocity_rms'] * 1000:.3f}",
+                     f"{lin.get('velocity_rms', float('nan')) * 1000:.3f}",
+                     f"{t['jump_m'] * 1000:.1f}"])
+    if rows:
+        parts.append("<h2>Transitional segments</h2><p>RMS errors against the original motion, "
+                     "mm/frame&sup2; and mm/frame: the path NLP beside linear interpolation of the "
+                     "key edits.</p>")
+        parts.append(_table(rows, ["segment", "actor", "method", "accel NLP", "accel linear",
+                                   "vel NLP", "vel linear", "jump mm"]))
+    sheets = sorted((run / "renders" / "sheet").glob("*.png"))
+    if sheets:
+        parts.append("<h2>The whole sequence</h2>" + "".join(
+            _img(p, f"contact sheet ({p.stem})") for p in sheets))
+    parts.append("<h2>Timings and versions</h2>")
+    parts.append(_table([[k, f"{v:.3f}"] for k, v in result.get("timing", {}).items()],
+                        ["stage", "seconds"]))
+    parts.append(_table([[k, v] for k, v in result.get("versions", {}).items()],
+                        ["package", "version"]))
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+             "table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;"
+             "padding:2px 8px;font-size:90%}figure{display:inline-block;margin:.3em}"
+             "figcaption{font-size:85%;color:#555}")
+    text = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+            f"</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n")
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path
