@@ -19,7 +19,8 @@ Defaults
 ``actors.X.eye_height``   1.6 m expressed in the input ``units`` (used only without ``head``)
 ``key[i].name``           ``"key<i>"``
 ``key[i].mode``           none: required for ``lateral&lateral`` (the three modes mean opposite
-                          things, so the script must say which), forbidden for the other types
+                          things, so the script must say which); beside another type it is
+                          ignored with a `ScriptWarning` (FORMATS.md's example does that)
 ``key[i].parts``          ``["*", "*"]``: the whole actors (``"*"`` is stored as ``None``)
 ``key[i].forbid``         ``[["body", "body"]]``; ``[]`` switches fidelity off
 ``key[i].visibility``     absent = no visibility constraint; when given, ``half_angle = 30``
@@ -32,7 +33,9 @@ Defaults
                           (metres per frame), ``r_k = 0.02`` (facing change per frame)
 ========================  ==========================================================
 
-Frame numbers (key ranges, ``visibility.frames`` aside) count the frames of each capture from 0
+Relative paths must stay inside the script's folder; this is checked on the normalised path
+(``..`` may not climb out), so symlinks inside the folder may point anywhere. An absolute
+path is accepted with a `ScriptWarning`. Frame numbers (key ranges, ``visibility.frames`` aside) count the frames of each capture from 0
 at its first frame file, end exclusive.
 """
 from __future__ import annotations
@@ -791,8 +794,10 @@ def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid
                                              "\"always\", \"sometimes\" or \"never\"")
         mode = _choice(ctx, t["mode"], f"{where}.mode", LATERAL_MODES)
     elif "mode" in t:
-        raise ctx.error(f"{where}.mode", f"applies only to type 'lateral&lateral', not "
-                                         f"{itype!r}; remove it")
+        _choice(ctx, t["mode"], f"{where}.mode", LATERAL_MODES)
+        # FORMATS.md's own example writes a mode beside end&end: accept it, ignored, and say so
+        warnings.warn(f"{ctx.source}: {where}.mode applies only to type 'lateral&lateral', not "
+                      f"{itype!r}; it is ignored, remove it", ScriptWarning, stacklevel=3)
 
     parts: tuple[str | None, str | None] = (None, None)
     if "parts" in t:

@@ -39,46 +39,48 @@ GOOD = {
     "path": {"delta": 0.5, "lambda": 1.0, "alpha": 20.0, "v_k": 0.02, "r_k": 0.02},
 }
 
+# verbatim from FORMATS.md "Edit script"
 FORMATS_EXAMPLE = '''
 fps = 25              # frame rate of both captures
-units = "mm"
-up = "y"
+units = "mm"          # units of every input mesh and head track: "m", "cm" or "mm"
+up = "y"              # up axis of the inputs: "z", or "y" (then (x, y, z) -> (x, -z, y))
 
 [grid]
-voxel = 0.010
-step_xy = 0.010
-step_deg = 2.0
+voxel = 0.010         # MHV voxel pitch, metres
+step_xy = 0.010       # placement grid pitch, metres
+step_deg = 2.0        # placement rotation step, degrees
 
 [actors.A]
-frames = "A/body_{frame:04d}.ply"
-parts = { sword = "A/sword_{frame:04d}.ply" }
-head = "A/head.csv"
-gaze = [1.0, 0.0, 0.0]
-eye_height = 1.6
+frames = "A/body_{frame:04d}.ply"        # the part named "body": a pattern, or a folder of frames in order
+parts = { sword = "A/sword_{frame:04d}.ply" }   # more parts, same frame numbering
+head = "A/head.csv"   # optional: header "frame,eye_x,eye_y,eye_z,gaze_x,gaze_y,gaze_z"
+gaze = [1.0, 0.0, 0.0]   # used when there is no head track (input axes)
+eye_height = 1.6         # used when there is no head track (input units)
 
 [actors.B]
 frames = "B/body_{frame:04d}.ply"
 parts = { sword = "B/sword_{frame:04d}.ply" }
 head = "B/head.csv"
 
-[[key]]
+[[key]]               # one table per key segment pair, in time order
 name = "attack-guard"
-A = [40, 62]
+A = [40, 62]          # frames of A's capture, end exclusive
 B = [35, 61]
-type = "lateral&lateral"
-mode = "never"
-parts = ["sword", "sword"]
-forbid = [["body", "body"], ["sword", "body"], ["body", "sword"]]
-visibility = { half_angle = 30.0 }
-tolerance = { frames = 0, contact = 0.010 }
-bounds = { L = [0.3, 2.0], theta_A = [-90.0, 90.0] }
+type = "end&end"      # end&start, start&end, end&end, start&start, end&lateral,
+                      # lateral&end, start&lateral, lateral&start, lateral&lateral
+mode = "never"        # lateral&lateral only: "always", "sometimes" or "never"
+parts = ["sword", "sword"]                # interest volumes of A and of B (default: whole actors)
+forbid = [["body", "body"], ["sword", "body"], ["body", "sword"]]   # fidelity pairs (A part, B part)
+visibility = { half_angle = 30.0 }        # optional mutual visibility, degrees
+tolerance = { frames = 0, contact = 0.010 }   # e_t in frames, e_c in metres
+bounds = { L = [0.3, 2.0], theta_A = [-90.0, 90.0] }   # optional limits on the solutions
 
-[path]
+[path]                # transitional path optimisation, METHOD.md section 8
 delta = 0.5
 lambda = 1.0
 alpha = 20.0
-v_k = 0.02
-r_k = 0.02
+v_k = 0.02            # metres per frame
+r_k = 0.02            # facing change per frame
 '''
 
 
@@ -154,8 +156,13 @@ def test_contact_defaults_to_one_voxel():
 def test_formats_example_parses_from_toml_text():
     # FORMATS.md gives eye_height = 1.6 with units = "mm": unused beside a head track, so a
     # warning (without a head track it is an error, see BAD)
-    with pytest.warns(ScriptWarning, match=r"actors\.A\.eye_height: is 1\.6 mm"):
+    # and a mode beside end&end: ignored, with a warning. The example is kept verbatim.
+    with pytest.warns(ScriptWarning) as record:
         s = _parse(FORMATS_EXAMPLE)
+    messages = [str(w.message) for w in record]
+    assert any("actors.A.eye_height: is 1.6 mm" in m for m in messages)
+    assert any("key[0].mode applies only to type 'lateral&lateral'" in m for m in messages)
+    assert s.keys[0].mode is None and s.keys[0].type == "end&end"
     assert s.keys[0].name == "attack-guard" and s.keys[0].A == (40, 62)
     assert s.actors["B"].head == "/data/shoot/B/head.csv"
 
@@ -248,7 +255,7 @@ BAD = [
     (["key", 1, "A"], [6, 14], "key[1].A", "start at 8 or later"),
     (["key", 1, "mode"], _DELETE, "key[1].mode", "\"always\", \"sometimes\" or \"never\""),
     (["key", 1, "mode"], "sometime", "key[1].mode", "did you mean 'sometimes'"),
-    (["key", 0, "mode"], "never", "key[0].mode", "remove it"),
+    (["key", 0, "mode"], "nevr", "key[0].mode", "did you mean 'never'"),
     (["key", 0, "parts"], ["sword", "swrod"], "key[0].parts[1]", "did you mean 'sword'"),
     (["key", 0, "parts"], ["sword"], "key[0].parts", "[part of A, part of B]"),
     (["key", 0, "forbid"], [["body", "hand"]], "key[0].forbid[0][1]", "no part 'hand'"),
@@ -293,6 +300,19 @@ def test_bad_scripts_name_key_and_fix(path, value, keypath, fix):
     assert f"{keypath}:" in message or f"{keypath} " in message, message
     assert fix in message, message
     assert "\n" not in message
+
+
+def test_mode_beside_another_type_is_ignored_with_a_warning():
+    with pytest.warns(ScriptWarning, match=r"key\[0\]\.mode applies only"):
+        s = _parse(_mutated(["key", 0, "mode"], "never"))
+    assert s.keys[0].mode is None
+
+
+def test_script_pickles():
+    import pickle
+
+    s = _parse(GOOD)
+    assert pickle.loads(pickle.dumps(s)) == s
 
 
 def test_range_errors_are_segment_errors_too():
