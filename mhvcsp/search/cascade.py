@@ -45,7 +45,7 @@ __all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "estima
 class _Columns:
     """One part of B (unplaced) as columns: the arrays of `mhvcsp.search.kernels`."""
 
-    col_of_whole: np.ndarray   # (n_whole_cols,) int64: this part's column id, -1 if absent
+    footprint: MHV             # one voxel per column at k = 0, t_start = the column's id
     col_start: np.ndarray      # (ncols + 1,) int64
     vz: np.ndarray             # (nv,) int64 layer
     vg: np.ndarray             # (nv,) int64 group (0 unless an interaction needs groups)
@@ -53,27 +53,52 @@ class _Columns:
     ijk: np.ndarray            # (nv, 3) int64 source voxel indices (column order)
 
 
-def _column_ids(ij: np.ndarray, whole_cols: np.ndarray) -> np.ndarray:
-    """Index of each row of `ij (n, 2)` in the sorted unique rows `whole_cols`."""
-    key = whole_cols[:, 0] * (1 << 32) + (whole_cols[:, 1] - whole_cols[:, 1].min())
-    q = ij[:, 0] * (1 << 32) + (ij[:, 1] - whole_cols[:, 1].min())
-    return np.searchsorted(key, q)
+def _footprint(cols_ij: np.ndarray, like: MHV, name: str) -> MHV:
+    """One voxel per column ``cols_ij (n, 2)``, carrying the column's id in ``t_start``.
+
+    `place_mhv` copies ``t_start`` from source to target, so placing this tells which source
+    column every target column takes: the column map of the placement.
+    """
+    n = len(cols_ij)
+    ijk = np.zeros((n, 3), dtype=np.int32)
+    ijk[:, :2] = cols_ij
+    ids = np.arange(n, dtype=np.int32)
+    return MHV(pitch=like.pitch, tau=like.tau, ijk=ijk, t_start=ids, t_end=ids,
+               frames=np.zeros((n, 1), np.uint64), facing=like.facing, name=name)
 
 
-def _columns(mhv: MHV, whole_cols: np.ndarray, groups: np.ndarray | None) -> _Columns:
+def _columns(mhv: MHV, groups: np.ndarray | None) -> _Columns:
     ijk = mhv.ijk.astype(np.int64)  # sorted by (i, j, k): every column is contiguous
     n = len(ijk)
     new = np.ones(n, dtype=bool)
     new[1:] = np.any(ijk[1:, :2] != ijk[:-1, :2], axis=1)
     starts = np.flatnonzero(new)
     col_start = np.append(starts, n).astype(np.int64)
-    ids = _column_ids(ijk[starts, :2], whole_cols)
-    col_of_whole = np.full(len(whole_cols), -1, dtype=np.int64)
-    col_of_whole[ids] = np.arange(len(starts))
     vg = np.zeros(n, np.int64) if groups is None else groups.astype(np.int64)
-    return _Columns(col_of_whole, col_start, np.ascontiguousarray(ijk[:, 2]),
-                    np.ascontiguousarray(vg), np.ascontiguousarray(mhv.frames, dtype=np.uint64),
-                    ijk)
+    return _Columns(_footprint(ijk[starts, :2], mhv, f"{mhv.name}/columns"), col_start,
+                    np.ascontiguousarray(ijk[:, 2]), np.ascontiguousarray(vg),
+                    np.ascontiguousarray(mhv.frames, dtype=np.uint64), ijk)
+
+
+def _boundary_columns(mhv: MHV) -> np.ndarray:
+    """(n, 2) int64: columns of `mhv` with a missing 8-neighbour column.
+
+    The placed bounding box of a volume is that of its placed boundary columns: the target of an
+    interior column has all its 8 neighbours filled (each samples a point within one voxel of the
+    source column, so inside one of its 8 neighbours).
+    """
+    ij = np.unique(mhv.ijk[:, :2].astype(np.int64), axis=0)
+    if len(ij) == 0:
+        return ij
+    lo = ij.min(axis=0) - 1
+    shape = tuple(ij.max(axis=0) - lo + 2)
+    occ = np.zeros(shape, dtype=bool)
+    occ[ij[:, 0] - lo[0], ij[:, 1] - lo[1]] = True
+    full = np.ones(len(ij), dtype=bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            full &= occ[ij[:, 0] - lo[0] + di, ij[:, 1] - lo[1] + dj]
+    return ij[~full]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -259,8 +284,7 @@ class Prepared:
     rotations: tuple[int, ...]
     window: Window | None
     reach: int
-    whole_cols: np.ndarray         # (nc, 2) int64 unique columns of B's whole MHV
-    footprint: MHV                 # one voxel per column of B, t_start = column id
+    boundary: MHV                  # footprint of the boundary columns of B's whole MHV
     b_columns: dict                # part name (None = whole) -> _Columns
     stages: tuple                  # ("bounds" | "interaction" | ..., payload) in applied order
     a_lo: np.ndarray               # (3,) A whole bounding box (voxels, inclusive)
@@ -290,17 +314,7 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
         k for k in window.rotations if 0 <= k < n_rot)
     B = problem.B
     whole = B.whole
-    wij = whole.ijk[:, :2].astype(np.int64)
-    new = np.ones(len(wij), dtype=bool)
-    new[1:] = np.any(wij[1:] != wij[:-1], axis=1)
-    whole_cols = wij[new]
-    footprint = MHV(pitch=whole.pitch, tau=whole.tau,
-                    ijk=np.ascontiguousarray(np.concatenate(
-                        [whole_cols, np.zeros((len(whole_cols), 1), np.int64)], 1), np.int32),
-                    t_start=np.arange(len(whole_cols), dtype=np.int32),
-                    t_end=np.arange(len(whole_cols), dtype=np.int32),
-                    frames=np.zeros((len(whole_cols), 1), np.uint64), facing=whole.facing,
-                    name="B/footprint")
+    boundary = _footprint(_boundary_columns(whole), whole, "B/boundary")
     b_columns: dict = {}
     stages = []
     reach = 0
@@ -312,7 +326,7 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
             data, groups = _interaction_data(problem, c)
             reach = max(reach, data.reach)
             key = ("interaction", len(stages))
-            b_columns[key] = _columns(B.part(c.parts[1]), whole_cols, groups)
+            b_columns[key] = _columns(B.part(c.parts[1]), groups)
             stages.append(("interaction", (data, key)))
             extra += data.nbytes
         elif isinstance(c, Fidelity):
@@ -321,7 +335,7 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
                 ff = _fidelity_field(problem.A.part(pa), pa, pb)
                 pb_key = None if pb in (None, "*") else pb
                 if pb_key not in b_columns:
-                    b_columns[pb_key] = _columns(B.part(pb), whole_cols, None)
+                    b_columns[pb_key] = _columns(B.part(pb), None)
                 fields.append(ff)
                 extra += ff.field.nbytes
             stages.append(("fidelity", (c, tuple(fields))))
@@ -331,11 +345,11 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
         else:
             stages.append(("reference", c))
     if None not in b_columns:
-        b_columns[None] = _columns(whole, whole_cols, None)
+        b_columns[None] = _columns(whole, None)
     a = problem.A.whole
     return Prepared(
         problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window, reach=reach,
-        whole_cols=whole_cols, footprint=footprint, b_columns=b_columns, stages=tuple(stages),
+        boundary=boundary, b_columns=b_columns, stages=tuple(stages),
         a_lo=a.bounds[0].astype(np.int64), a_hi=a.bounds[1].astype(np.int64),
         b_z=(int(whole.bounds[0][2]), int(whole.bounds[1][2])), extra_bytes=extra,
         stage_names=tuple(("window",) + tuple(
@@ -378,29 +392,41 @@ def _window_ranges(prep: Prepared, txy: np.ndarray) -> tuple[int, int, int, int]
     return i0, i1, j0, j1
 
 
-def _placed_columns(prep: Prepared, k: int) -> tuple[np.ndarray, np.ndarray, Pose]:
-    problem = prep.problem
-    c = problem.A.root
-    pose0 = Pose(c[0], c[1], k * float(problem.step_deg))
-    placed = place_mhv(prep.footprint, pivot=problem.pivot, pose=pose0)
-    txy = placed.ijk[:, :2].astype(np.int64)
-    src = placed.t_start.astype(np.int64)
-    return txy, src, pose0
+class _Placer:
+    """B placed at rotation `k`, grid translation (0, 0): column maps made on demand."""
 
+    def __init__(self, prep: Prepared, k: int) -> None:
+        problem = prep.problem
+        c = problem.A.root
+        self.prep = prep
+        self.pose = Pose(c[0], c[1], k * float(problem.step_deg))
+        self._cache: dict = {}
 
-def _part(prep: Prepared, key, txy: np.ndarray, src: np.ndarray):
-    cols = prep.b_columns[key]
-    ids = cols.col_of_whole[src]
-    keep = ids >= 0
-    return np.ascontiguousarray(txy[keep]), np.ascontiguousarray(ids[keep]), cols
+    def _place(self, footprint: MHV) -> tuple[np.ndarray, np.ndarray]:
+        placed = place_mhv(footprint, pivot=self.prep.problem.pivot, pose=self.pose)
+        return (np.ascontiguousarray(placed.ijk[:, :2], dtype=np.int64),
+                placed.t_start.astype(np.int64))
+
+    def boundary(self) -> np.ndarray:
+        """(n, 2) target columns of B's boundary: their box is the placed box of B."""
+        if "boundary" not in self._cache:
+            self._cache["boundary"] = self._place(self.prep.boundary)[0]
+        return self._cache["boundary"]
+
+    def part(self, key):
+        """``(txy, src, columns)`` of B's part `key` (see `mhvcsp.search.kernels`)."""
+        if key not in self._cache:
+            cols = self.prep.b_columns[key]
+            self._cache[key] = self._place(cols.footprint) + (cols,)
+        return self._cache[key]
 
 
 def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
     """Every stage of the cascade for rotation index `k`; exact on the grid."""
     problem = prep.problem
     nstages = len(prep.stage_names)
-    txy, src, pose0 = _placed_columns(prep, k)
-    rng = _window_ranges(prep, txy)
+    placer = _Placer(prep, k)
+    rng = _window_ranges(prep, placer.boundary())
     if rng is None:
         return RotationResult(k, (0,) * nstages, np.zeros(0, np.int64), np.zeros(0, np.int64))
     i0, i1, j0, j1 = rng
@@ -424,19 +450,13 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
             continue
         if kind == "bounds":
             if cand is None:
-                ii = ca[0] + np.arange(i0, i1 + 1)[:, None] * step
-                jj = ca[1] + np.arange(j0, j1 + 1)[None, :] * step
-                x, y = np.broadcast_arrays(ii, jj)
-                L, ta, tb = problem.relative_arrays(x, y, np.full(x.shape, phi))
-                mask &= payload.mask(L, ta, tb)
+                mask &= _bounds_mask(prep, payload, k, i0, i1, j0, j1)
             else:
-                x = ca[0] + cand[:, 0] * step
-                y = ca[1] + cand[:, 1] * step
-                L, ta, tb = problem.relative_arrays(x, y, np.full(x.shape, phi))
-                cand = cand[payload.mask(L, ta, tb)]
+                keep = _bounds_mask(prep, payload, k, i0, i1, j0, j1)
+                cand = cand[keep[cand[:, 0] - i0, cand[:, 1] - j0]]
         elif kind == "interaction":
             data, key = payload
-            ptxy, psrc, cols = _part(prep, key, txy, src)
+            ptxy, psrc, cols = placer.part(key)
             if cand is not None:
                 mask = np.zeros((ni, nj), dtype=bool)
                 mask[cand[:, 0] - i0, cand[:, 1] - j0] = True
@@ -456,15 +476,15 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
             for ff in fields:
                 if len(cand) == 0:
                     break
-                ptxy, psrc, cols = _part(prep, None if ff.b_part in (None, "*") else ff.b_part,
-                                         txy, src)
+                ptxy, psrc, cols = placer.part(
+                    None if ff.b_part in (None, "*") else ff.b_part)
                 ok = kernels.verify_fidelity(cand, ptxy, psrc, cols.col_start, cols.vz,
                                              cols.vf, ff.field, ff.zlo, ff.zhi, ff.org, prep.s)
                 cand = cand[ok]
         elif kind == "visibility":
             if cand is None:
                 cand = as_list()
-            cand = _visibility(prep, payload, k, cand, txy, src)
+            cand = _visibility(prep, payload, k, cand, placer)
         else:  # any other constraint value: its reference on the survivors
             if cand is None:
                 cand = as_list()
@@ -478,6 +498,46 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
     order = np.lexsort((cand[:, 1], cand[:, 0])) if len(cand) else np.zeros(0, np.int64)
     cand = cand[order]
     return RotationResult(k, tuple(counts), cand[:, 0].copy(), cand[:, 1].copy())
+
+
+# ---------------------------------------------------------------------------------------------
+# bounds
+# ---------------------------------------------------------------------------------------------
+_NEAR = {"L": 1e-9, "theta_A": 1e-7, "theta_B": 1e-7}
+
+
+def _bounds_mask(prep: Prepared, bounds: Bounds, k: int, i0, i1, j0, j1) -> np.ndarray:
+    """``(ni, nj) bool`` over the window: the bounds hold.
+
+    Vectorised with the functions of the reference (`relative_placement`, `signed_angle`);
+    poses within rounding distance of an interval end are decided by ``Bounds.holds`` itself,
+    so the result is the reference's to the bit.
+    """
+    problem = prep.problem
+    ca = problem.A.root
+    step = float(problem.step_xy)
+    x = ca[0] + np.arange(i0, i1 + 1, dtype=np.int64)[:, None] * step
+    y = ca[1] + np.arange(j0, j1 + 1, dtype=np.int64)[None, :] * step
+    d = np.stack(np.broadcast_arrays(x - ca[0], y - ca[1]), axis=-1)
+    values = {}
+    if bounds.L is not None:
+        values["L"] = np.hypot(d[..., 0], d[..., 1])
+    if bounds.theta_A is not None:
+        values["theta_A"] = signed_angle(np.asarray(problem.A.facing, float)[:2], d)
+    if bounds.theta_B is not None:
+        phi = np.array([k * float(problem.step_deg)]) % 360.0
+        fb = (rotation_2d(phi) @ np.asarray(problem.B.facing, dtype=np.float64))[0]
+        values["theta_B"] = signed_angle(fb, -d)
+    ok = np.ones(d.shape[:2], dtype=bool)
+    near = np.zeros(d.shape[:2], dtype=bool)
+    for key, val in values.items():
+        lo, hi = getattr(bounds, key)
+        ok &= (val >= lo) & (val <= hi)
+        tol = _NEAR[key] * np.maximum(1.0, np.abs(val))
+        near |= (np.abs(val - lo) <= tol) | (np.abs(val - hi) <= tol)
+    for a, b in zip(*np.nonzero(near)):
+        ok[a, b] = bounds.holds(problem, problem.grid_pose(int(a) + i0, int(b) + j0, k))
+    return ok
 
 
 # ---------------------------------------------------------------------------------------------
@@ -531,7 +591,8 @@ def _fix_irregular(prep: Prepared, k: int, cand: np.ndarray, irregular, rng) -> 
 # ---------------------------------------------------------------------------------------------
 # visibility
 # ---------------------------------------------------------------------------------------------
-def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray, txy, src) -> np.ndarray:
+def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray,
+                placer: _Placer) -> np.ndarray:
     if len(cand) == 0:
         return cand
     problem = prep.problem
@@ -555,7 +616,7 @@ def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray, txy, 
     cos_half = float(np.cos(np.radians(vis.half_angle)))
     rmax = -1.0 if vis.max_range is None else float(vis.max_range)
     # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels
-    ptxy, psrc, cols = _part(prep, None, txy, src)
+    ptxy, psrc, cols = placer.part(None)
     b_ijk = _expand(ptxy, psrc, cols)
     shifts = np.zeros((len(cand), 3), dtype=np.int64)
     shifts[:, :2] = cand * s
@@ -594,8 +655,7 @@ def estimate_memory(prep: Prepared, *, workers: int = 1) -> tuple[int, int]:
     cells = 0
     worst = 0
     for k in prep.rotations[:: max(1, len(prep.rotations) // 8)] or (0,):
-        txy, _, _ = _placed_columns(prep, k)
-        rng = _window_ranges(prep, txy)
+        rng = _window_ranges(prep, _Placer(prep, k).boundary())
         if rng is not None:
             worst = max(worst, (rng[1] - rng[0] + 1) * (rng[3] - rng[2] + 1))
     cells = worst * len(prep.rotations)

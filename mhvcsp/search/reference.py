@@ -14,13 +14,12 @@ __all__ = ["window_ranges", "reference_search", "reference_check", "time_referen
 
 def window_ranges(problem, *, window=None) -> dict[int, tuple[int, int, int, int] | None]:
     """Per rotation index, the inclusive ``(i0, i1, j0, j1)`` the fast search uses (or None)."""
-    from .cascade import _placed_columns, _window_ranges, prepare
+    from .cascade import _Placer, _window_ranges, prepare
 
     prep = prepare(problem, window=window)
     out = {}
     for k in prep.rotations:
-        txy, _, _ = _placed_columns(prep, k)
-        out[k] = _window_ranges(prep, txy)
+        out[k] = _window_ranges(prep, _Placer(prep, k).boundary())
     return out
 
 
