@@ -688,10 +688,8 @@ class Actor:
 
     def mesh(self, k: int, parts: str | Sequence[str] | None = None) -> "trimesh.Trimesh":
         """The union (concatenation) of the named parts at frame `k`; None = every part."""
-        import trimesh
-
         meshes = [self.parts[p][k] for p in self._part_list(parts)]
-        return meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
+        return meshes[0] if len(meshes) == 1 else _flatten(meshes)
 
     def root(self, k: int) -> np.ndarray:
         """(3,) float, metres: `frame_root` of the body at frame `k` (cached)."""
