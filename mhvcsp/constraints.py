@@ -14,6 +14,7 @@ constraint removes the last poses.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 from typing import Iterable, Protocol, Sequence, runtime_checkable
 
@@ -91,6 +92,29 @@ def split_translation(x: float, y: float, pitch: float) -> tuple[np.ndarray, np.
     return shift, frac
 
 
+_COLUMNS: "weakref.WeakKeyDictionary[MHV, tuple]" = weakref.WeakKeyDictionary()
+
+
+def _columns(mhv: MHV) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertical columns of a sorted MHV: first row, row count, ``(i, j)`` (float) of each, and
+    the k index of every voxel (contiguous).
+
+    Cached per MHV object, since the search places the same MHV at every rotation.
+    """
+    hit = _COLUMNS.get(mhv)
+    if hit is None:
+        n = len(mhv)
+        key = np.ascontiguousarray(mhv.ijk[:, :2], dtype=np.int32).view(np.int64).reshape(n)
+        new = np.ones(n, dtype=bool)
+        np.not_equal(key[1:], key[:-1], out=new[1:])
+        starts = np.flatnonzero(new)
+        counts = np.diff(np.append(starts, n))
+        hit = (starts, counts, mhv.ijk[starts, :2].astype(np.float64),
+               np.ascontiguousarray(mhv.ijk[:, 2]))
+        _COLUMNS[mhv] = hit
+    return hit
+
+
 _OFFSETS_3X3 = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], dtype=np.float64)
 
 
@@ -130,7 +154,6 @@ def place_mhv(mhv: MHV, *, pivot: np.ndarray | Sequence[float], pose: Pose) -> M
         raise ValueError(f"pivot must be a finite (3,) point in metres, got {pivot!r}")
     p = mhv.pitch
     R = rotation_2d(pose.phi)
-    Rinv = R.T
     shift, frac = split_translation(pose.x, pose.y, p)
     c = pivot[:2] / p
     facing = R @ np.asarray(mhv.facing, dtype=np.float64)
@@ -140,31 +163,31 @@ def place_mhv(mhv: MHV, *, pivot: np.ndarray | Sequence[float], pose: Pose) -> M
                    t_end=mhv.t_end.copy(), frames=mhv.frames.copy(), facing=facing,
                    name=mhv.name)
 
-    ij = mhv.ijk[:, :2].astype(np.int64)
-    new = np.ones(n, dtype=bool)
-    new[1:] = np.any(ij[1:] != ij[:-1], axis=1)
-    starts = np.flatnonzero(new)
-    counts = np.diff(np.append(starts, n))
-    cols = ij[starts].astype(np.float64)
+    starts, counts, cols, k_column = _columns(mhv)
 
-    image = (cols + 0.5 - c) @ R.T + frac
-    cand = np.floor(image)[:, None, :] + _OFFSETS_3X3[None]          # (ncol, 9, 2)
-    back = np.floor((cand + 0.5 - frac) @ Rinv.T + c)
-    hit = np.all(back == cols[:, None, :], axis=2)
+    (r00, r01), (r10, r11) = R
+    u, v = cols[:, 0] + 0.5 - c[0], cols[:, 1] + 0.5 - c[1]
+    ci = np.floor(r00 * u + r01 * v + frac[0])[:, None] + _OFFSETS_3X3[:, 0]   # (ncol, 9)
+    cj = np.floor(r10 * u + r11 * v + frac[1])[:, None] + _OFFSETS_3X3[:, 1]
+    du, dv = ci + (0.5 - frac[0]), cj + (0.5 - frac[1])
+    hit = ((np.floor(r00 * du + r10 * dv + c[0]) == cols[:, :1])       # R^-1 = R^T
+           & (np.floor(r01 * du + r11 * dv + c[1]) == cols[:, 1:]))
     col_idx, which = np.nonzero(hit)
-    target = cand[col_idx, which].astype(np.int64)
+    target = np.stack([ci[col_idx, which], cj[col_idx, which]], axis=1).astype(np.int64)
     order = np.lexsort((target[:, 1], target[:, 0]))
     target, col_idx = target[order], col_idx[order]
 
     reps = counts[col_idx]
     total = int(reps.sum())
-    first = np.repeat(starts[col_idx] - (np.cumsum(reps) - reps), reps)
-    src = first + np.arange(total)
+    src = np.repeat(starts[col_idx] - (np.cumsum(reps) - reps), reps)
+    src += np.arange(total)
     out_ijk = np.empty((total, 3), dtype=np.int32)
-    out_ijk[:, :2] = np.repeat(target + shift, reps, axis=0)
-    out_ijk[:, 2] = mhv.ijk[src, 2]
-    return MHV(pitch=p, tau=mhv.tau, ijk=out_ijk, t_start=mhv.t_start[src],
-               t_end=mhv.t_end[src], frames=mhv.frames[src], facing=facing, name=mhv.name)
+    out_ijk[:, 0] = np.repeat((target[:, 0] + shift[0]).astype(np.int32), reps)
+    out_ijk[:, 1] = np.repeat((target[:, 1] + shift[1]).astype(np.int32), reps)
+    out_ijk[:, 2] = k_column.take(src)
+    return MHV(pitch=p, tau=mhv.tau, ijk=out_ijk, t_start=mhv.t_start.take(src),
+               t_end=mhv.t_end.take(src), frames=mhv.frames.take(src, axis=0), facing=facing,
+               name=mhv.name)
 
 
 def place_points(points: np.ndarray, *, pivot: np.ndarray | Sequence[float],
