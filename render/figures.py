@@ -12,7 +12,7 @@ import numpy as np
 
 from .camera import Camera
 from .images import label, to_float, to_uint8
-from .scene import Renderer, SceneItem
+from .scene import HeadCut, Renderer, SceneItem
 
 __all__ = [
     "LABEL_COLORS", "voxel_mesh", "mhv_t_end_mesh", "mhv_label_mesh", "mhv_camera",
@@ -93,14 +93,14 @@ def mhv_camera(mhv, *, azimuth: float = 50.0, elevation: float = 25.0, yfov: flo
 
 
 def render_items(items: Sequence[SceneItem], camera: Camera, *, size=(640, 480), ground: bool = True,
-                 renderer: Renderer | None = None) -> np.ndarray:
+                 renderer: Renderer | None = None, cut: HeadCut | None = None) -> np.ndarray:
     """(h, w, 3) uint8: one frame of `items` from `camera` (a fresh renderer unless given one)."""
     if renderer is not None:
         renderer.set_frame(items)
-        return renderer.render(camera, ground=ground).color
+        return renderer.render(camera, ground=ground, cut=cut).color
     with Renderer(*size, ground=ground, ground_center=camera.target[:2]) as r:
         r.set_frame(items)
-        return r.render(camera, ground=ground).color
+        return r.render(camera, ground=ground, cut=cut).color
 
 
 def render_mhv(mhv, *, color_by: str = "t_end", size=(640, 480), camera: Camera | None = None,
@@ -145,11 +145,16 @@ def naive_vs_edited(naive: Sequence[SceneItem], edited: Sequence[SceneItem], cam
 
 
 def first_person_pair(items: Sequence[SceneItem], cameras: Mapping[str, Camera], *, size=(640, 480),
-                      renderer: Renderer | None = None) -> np.ndarray:
-    """Fig. 8: the first-person view of each actor (`cameras` name -> camera), side by side."""
+                      renderer: Renderer | None = None,
+                      cuts: Mapping[str, HeadCut] | None = None) -> np.ndarray:
+    """Fig. 8: the first-person view of each actor (`cameras` name -> camera), side by side.
+
+    `cuts` (name -> `HeadCut`) leaves each viewer's own head out of its view.
+    """
     imgs, titles = [], []
     for name, cam in cameras.items():
-        imgs.append(render_items(items, cam, size=size, renderer=renderer))
+        cut = (cuts or {}).get(name)
+        imgs.append(render_items(items, cam, size=size, renderer=renderer, cut=cut))
         titles.append(f"seen by {name}")
     return side_by_side(imgs, titles)
 

@@ -167,6 +167,13 @@ class RunScene:
         m = np.eye(4) if naive else self.run.transform[actor][t]
         return first_person(head.eye[k], head.gaze[k], m, yfov=yfov, name=f"first-person {actor}")
 
+    def head_cut(self, t: int, actor: str, *, radius: float = 0.2):
+        """The `HeadCut` that leaves `actor`'s own head out of its first-person view at `t`."""
+        from .scene import HeadCut
+
+        cam = self.first_person(t, actor)
+        return HeadCut(tuple(f"{actor}/{p}" for p in self.actors[actor].parts), cam.eye, radius)
+
     def bounds(self, frames: Iterable[int], *, naive: bool = False, samples: int = 6) -> np.ndarray:
         """(2, 3) float, metres: box around the actors at up to `samples` of `frames`."""
         frames = list(frames)
@@ -268,7 +275,7 @@ def render_run(
                 if "first-person" in views:
                     for a in run.actors:
                         cam = scene.first_person(t, a, yfov=fov)
-                        v = r.render(cam)
+                        v = r.render(cam, cut=scene.head_cut(t, a))
                         md = {**meta, "view": "first-person", "actor": a, "camera_pose": cam.pose, "yfov": fov}
                         files["first-person"].append(
                             write_image(out / "first-person" / f"{a}_{t:04d}.png", v.color, metadata=md))
@@ -323,7 +330,8 @@ def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]
         written.append(write_image(out / f"fig7_naive_vs_edited_{seg.name}.png", img,
                                    metadata={"frame": t, "view": "fig7", "key": seg.name}))
         cams = {a: scene.first_person(t, a, yfov=fov) for a in scene.run.actors}
-        img = first_person_pair(scene.items(t), cams, renderer=r)
+        cuts = {a: scene.head_cut(t, a) for a in scene.run.actors}
+        img = first_person_pair(scene.items(t), cams, renderer=r, cuts=cuts)
         written.append(write_image(out / f"fig8_first_person_{seg.name}.png", img,
                                    metadata={"frame": t, "view": "fig8", "key": seg.name}))
         for a in scene.run.actors:

@@ -17,7 +17,7 @@ import numpy as np
 from . import _gl  # noqa: F401  (OSMesa before any OpenGL import)
 from .camera import Camera
 
-__all__ = ["SceneItem", "Renderer", "RenderedView", "ACTOR_COLORS", "checker_ground", "vertex_normals"]
+__all__ = ["SceneItem", "HeadCut", "Renderer", "RenderedView", "ACTOR_COLORS", "checker_ground", "vertex_normals"]
 
 # flat colours of actors without vertex colours: A warm, B cool, then more
 ACTOR_COLORS = {
@@ -56,6 +56,29 @@ class SceneItem:
         if t.shape != (4, 4) or not np.all(np.isfinite(t)):
             raise ValueError(f"scene item {self.name!r}: transform must be a finite 4x4 matrix")
         object.__setattr__(self, "transform", t)
+
+
+@dataclass(frozen=True)
+class HeadCut:
+    """Leave out the viewer's own head in a first-person view.
+
+    Triangles of the items named in `items` that come within `radius` metres of `center`
+    (scene coordinates, the eye) are not drawn (tested on each triangle's bounding sphere, so
+    large triangles near the sphere go too). The default 0.2 m covers a head seen from the
+    midpoint of its eyes; the camera's near plane (0.12 m) alone cannot, when the eye estimate
+    lies deeper inside the head than that.
+    """
+
+    items: tuple
+    center: tuple
+    radius: float = 0.2
+
+    def __post_init__(self):
+        object.__setattr__(self, "items", tuple(self.items))
+        c = np.asarray(self.center, dtype=float).reshape(-1)
+        if c.shape != (3,) or not np.all(np.isfinite(c)) or not self.radius >= 0:
+            raise ValueError(f"head cut needs a finite 3D centre and a radius >= 0, got {self.center}, {self.radius}")
+        object.__setattr__(self, "center", tuple(c.tolist()))
 
 
 @dataclass(frozen=True, eq=False)
@@ -238,8 +261,13 @@ class Renderer:
         self._cam_node.camera = cam
         self._scene.set_pose(self._cam_node, camera.pose)
 
-    def render(self, camera: Camera, *, hide: Sequence[str] = (), ground: bool = True) -> RenderedView:
-        """Draw the current frame from `camera`; `hide` names items left out of this view."""
+    def render(self, camera: Camera, *, hide: Sequence[str] = (), ground: bool = True,
+               cut: HeadCut | None = None) -> RenderedView:
+        """Draw the current frame from `camera`.
+
+        `hide` names items left out of this view; `cut` leaves out the viewer's own head
+        (the cut items are uploaded again without it, for this view only).
+        """
         import pyrender
 
         if self._r is None:
@@ -248,6 +276,14 @@ class Renderer:
         hidden = [self._nodes[n] for n in hide if n in self._nodes]
         if not ground and self._ground is not None:
             hidden.append(self._ground)
+        temporary = []
+        if cut is not None and cut.radius > 0:
+            for it in self._items:
+                if it.name in cut.items and it.name not in hide:
+                    hidden.append(self._nodes[it.name])
+                    trimmed = _without_sphere(self._nodes[it.name].mesh, it.transform, cut)
+                    if trimmed is not None:
+                        temporary.append(self._scene.add(trimmed, pose=it.transform))
         for node in hidden:
             node.mesh.is_visible = False
         try:
@@ -255,25 +291,76 @@ class Renderer:
         finally:
             for node in hidden:
                 node.mesh.is_visible = True
+            for node in temporary:
+                self._scene.remove_node(node)
         return RenderedView(np.ascontiguousarray(color[..., :3]), depth.astype(np.float32), camera)
 
-    def segmentation(self, camera: Camera, colors: dict[str, Sequence[int]] | None = None) -> np.ndarray:
-        """(h, w, 3) uint8: every item in a flat colour (no lighting, no ground), black elsewhere.
+    def segmentation(self, camera: Camera, colors: dict[str, Sequence[int]] | None = None, *,
+                     background: Sequence[int] = (0, 0, 0), cut: HeadCut | None = None) -> np.ndarray:
+        """(h, w, 3) uint8: every item in one flat colour (no lighting, no ground).
 
-        `colors` maps item names to RGB 0-255; by default item ``i`` gets ``(i + 1) * 40`` in red.
+        `colors` maps item names to RGB 0-255 (items not named are left out); by default item
+        ``i`` gets red ``(i + 1) * 40``. `cut` as in `render`. Both sides of every triangle are drawn, as in `render`
+        (pyrender's own segmentation pass culls back faces, which hides open meshes seen from
+        inside). Silhouette pixels are antialiased, so they may hold blends of two colours.
         """
         import pyrender
 
         if self._r is None:
             raise RuntimeError("this Renderer was closed; open a new one")
-        self._place_camera(camera)
-        names = list(self._nodes)
         if colors is None:
-            colors = {n: ((i + 1) * 40 % 256, 0, 0) for i, n in enumerate(names)}
-        seg_map = {self._nodes[n]: np.asarray(c, dtype=np.uint8) for n, c in colors.items() if n in self._nodes}
-        color, _ = self._r.render(self._scene, flags=pyrender.RenderFlags.SEG | pyrender.RenderFlags.SKIP_CULL_FACES,
-                                  seg_node_map=seg_map)
+            colors = {n: ((i + 1) * 40 % 256, 0, 0) for i, n in enumerate(self._nodes)}
+        self._place_camera(camera)
+        shown = [n for n in self._scene.mesh_nodes if n.mesh.is_visible]
+        temporary = []
+        for name, color in colors.items():
+            node = self._nodes.get(name)
+            if node is None:
+                continue
+            rgb = np.asarray(color, dtype=float).reshape(3) / 255.0
+            material = pyrender.MetallicRoughnessMaterial(baseColorFactor=np.array([*rgb, 1.0]),
+                                                         doubleSided=True)
+            mesh = node.mesh
+            if cut is not None and name in cut.items:
+                mesh = _without_sphere(mesh, self._scene.get_pose(node), cut)
+                if mesh is None:
+                    continue
+            prims = [pyrender.Primitive(positions=p.positions, indices=p.indices, material=material, mode=p.mode)
+                     for p in mesh.primitives]
+            temporary.append(self._scene.add(pyrender.Mesh(primitives=prims), pose=self._scene.get_pose(node)))
+        bg = self._scene.bg_color.copy()
+        for node in shown:
+            node.mesh.is_visible = False
+        try:
+            self._scene.bg_color = np.array([*(np.asarray(background, float) / 255.0), 1.0])
+            color, _ = self._r.render(self._scene, flags=pyrender.RenderFlags.FLAT | pyrender.RenderFlags.SKIP_CULL_FACES)
+        finally:
+            self._scene.bg_color = bg
+            for node in temporary:
+                self._scene.remove_node(node)
+            for node in shown:
+                node.mesh.is_visible = True
         return np.ascontiguousarray(color[..., :3])
+
+
+def _without_sphere(mesh, transform: np.ndarray, cut: HeadCut):
+    """pyrender.Mesh `mesh` without the triangles touching the cut sphere (None if empty)."""
+    import pyrender
+
+    inv = np.linalg.inv(transform)
+    center = inv[:3, :3] @ np.asarray(cut.center) + inv[:3, 3]
+    prims = []
+    for p in mesh.primitives:
+        faces = np.asarray(p.indices, dtype=np.int64).reshape(-1, 3)
+        tri = np.asarray(p.positions, dtype=np.float64)[faces]
+        mid = tri.mean(axis=1)
+        reach = np.sqrt(((tri - mid[:, None]) ** 2).sum(axis=2).max(axis=1))
+        # a triangle's bounding sphere meeting the cut sphere: conservative for large triangles
+        keep = faces[np.linalg.norm(mid - center, axis=1) > cut.radius + reach]
+        if len(keep):
+            prims.append(pyrender.Primitive(positions=p.positions, normals=p.normals, color_0=p.color_0,
+                                            indices=keep.astype(np.uint32), material=p.material, mode=4))
+    return pyrender.Mesh(primitives=prims) if prims else None
 
 
 def _frame_along(z: np.ndarray) -> np.ndarray:

@@ -149,9 +149,10 @@ def test_invalid_inputs_are_rejected_with_the_fix():
 
 @pytest.mark.parametrize("actor", ["A", "B"])
 def test_first_person_view_sees_the_other_actor(actor):
-    """Segmentation pass: from each actor's eye the other covers a real part of the image and
-    the viewer's own head (a sphere around the eye) is clipped away by the near plane."""
-    from render.scene import Renderer, SceneItem
+    """Segmentation pass: from each actor's eye the other covers a real part of the image; the
+    viewer's own head is left out (A: a sphere around the eye, clipped by the near plane; B: the
+    eye deep inside a box, which needs the head cut)."""
+    from render.scene import HeadCut, Renderer, SceneItem
 
     from render_helpers import actor_a, actor_b
 
@@ -160,12 +161,18 @@ def test_first_person_view_sees_the_other_actor(actor):
     items = [SceneItem("A", actor_a()), SceneItem("B", actor_b(), m_b)]
     cam = first_person(EYE_A, GAZE_A) if actor == "A" else first_person(eye_b, gaze_b, m_b)
     other = "B" if actor == "A" else "A"
+    colors = {actor: (255, 0, 0), other: (0, 255, 0)}
     with Renderer(*SIZE) as r:
         r.set_frame(items)
-        seg = r.segmentation(cam, {actor: (255, 0, 0), other: (0, 255, 0)})
+        seg = r.segmentation(cam, colors, cut=HeadCut([actor], cam.eye, 0.25))
+        uncut = r.segmentation(cam, colors)
+        color = r.render(cam, cut=HeadCut([actor], cam.eye, 0.25)).color
     n = SIZE[0] * SIZE[1]
     assert (seg[..., 1] == 255).sum() > 0.05 * n
     assert (seg[..., 0] == 255).sum() < 0.01 * n
+    if actor == "B":  # without the cut B sees the inside of its own box
+        assert (uncut[..., 0] == 255).sum() > 0.5 * n
+    assert (color != 255).any(axis=2).mean() > 0.05  # the colour pass draws the same view
 
 
 # -- image regression --------------------------------------------------------------------
