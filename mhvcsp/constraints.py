@@ -24,6 +24,7 @@ from .dictionary import InteractionType, interaction_type
 from .errors import ScriptError
 from .mhv import MHV, ActorVolumes
 from .rays import DEFAULT_CLEARANCE
+from .surface import voxel_keys
 from .tolerances import Tolerances
 
 __all__ = [
@@ -391,6 +392,19 @@ class Interaction:
             f"voxel {tuple(b.ijk[vb].tolist())} (t_start {b.t_start[vb]}, t_end {b.t_end[vb]}): "
             f"{why}")
 
+    def contact_labels(self, problem: "KeyProblem", pose: Pose) -> dict:
+        """Label pairs the two interest volumes' surfaces touch with at `pose`, for reports.
+
+        ``{(Label of A, Label of B): voxel pairs}`` (`mhvcsp.rays.labelled_contact`), labels
+        with this constraint's ``e_t``, contact with its ``e_c``.
+        """
+        from .rays import labelled_contact
+        from .surface import labelled_surface
+
+        a = labelled_surface(problem.A.part(self.parts[0]), frames_tol=self.tol.frames)
+        b = labelled_surface(problem.placed(self.parts[1], pose), frames_tol=self.tol.frames)
+        return labelled_contact(a, b, tol=self.tol)
+
     def holds(self, problem: "KeyProblem", pose: Pose) -> bool:
         """Reference: contact exists and the type's condition holds (pairs or frames)."""
         return self._evaluate(problem, pose)[0]
@@ -436,17 +450,26 @@ def _in_cone(points: np.ndarray, apex: np.ndarray, axis: np.ndarray, half_angle:
     return inside
 
 
-def _segment_blocked(apex: np.ndarray, target: np.ndarray, own: set, pitch: float,
-                     clearance: float) -> bool:
-    """Reference occlusion: a sample every p/4 from the clearance to the target lies in `own`."""
-    v = target - apex
-    d = float(np.linalg.norm(v))
-    if d <= clearance:
-        return False
-    u = v / d
-    s = np.arange(clearance, d, pitch / 4.0)
-    pts = np.floor((apex + s[:, None] * u) / pitch).astype(np.int64)
-    return any(tuple(q) in own for q in pts.tolist())
+def _segments_blocked(apex: np.ndarray, targets: np.ndarray, own_keys: np.ndarray,
+                      lo: np.ndarray, ext: np.ndarray, pitch: float,
+                      clearance: float) -> np.ndarray:
+    """Reference occlusion for targets ``(m, 3)``: a sample every ``p / 4`` along the segment,
+    from `clearance` metres up to (not including) the target, lies in an own voxel."""
+    v = targets - apex
+    d = np.linalg.norm(v, axis=1)
+    u = v / np.where(d > 0, d, 1.0)[:, None]
+    s = np.arange(clearance, max(float(d.max()), clearance), pitch / 4.0)
+    blocked = np.zeros(len(targets), dtype=bool)
+    for lo_s in range(0, len(s), 64):
+        ss = s[lo_s:lo_s + 64]
+        pts = apex + ss[None, :, None] * u[:, None, :]              # (m, S, 3)
+        idx = np.floor(pts / pitch).astype(np.int64).reshape(-1, 3)
+        inside = np.all((idx >= lo) & (idx < lo + ext), axis=1)
+        keys = voxel_keys(np.where(inside[:, None], idx, lo), lo, ext)
+        pos = np.minimum(np.searchsorted(own_keys, keys), len(own_keys) - 1)
+        hit = (inside & (own_keys[pos] == keys)).reshape(len(targets), -1)
+        blocked |= np.any(hit & (ss[None, :] < d[:, None]), axis=1)
+    return blocked
 
 
 def sees_reference(apex: np.ndarray, axis: np.ndarray, *, half_angle: float,
@@ -454,15 +477,31 @@ def sees_reference(apex: np.ndarray, axis: np.ndarray, *, half_angle: float,
                    clearance: float = DEFAULT_CLEARANCE) -> bool:
     """Reference cone test: some voxel centre of `target` is inside the cone (and in range);
     with `own` given, the segment from the apex to that centre also avoids `own`'s voxels
-    beyond `clearance` metres (sampled every ``p / 4``)."""
+    beyond `clearance` metres (sampled every ``p / 4``).
+
+    Parameters
+    ----------
+    apex : (3,) float, metres
+    axis : (3,) float, unit
+    half_angle : float, degrees
+    max_range : float or None, metres
+    target, own : MHV
+        On the same grid (B placed with `place_mhv`).
+    """
     inside = _in_cone(target.centers, apex, axis, half_angle, max_range)
-    if own is None:
+    if own is None or not inside.any() or len(own) == 0:
         return bool(inside.any())
-    own_set = {tuple(v) for v in own.ijk.tolist()}
+    lo = own.ijk.min(axis=0).astype(np.int64)
+    ext = own.ijk.max(axis=0).astype(np.int64) - lo + 1
+    own_keys = voxel_keys(own.ijk, lo, ext)             # sorted, since ijk is
     cand = target.centers[inside]
-    order = np.argsort(np.linalg.norm(cand - apex, axis=1), kind="stable")
-    return any(not _segment_blocked(apex, cand[i], own_set, target.pitch, clearance)
-               for i in order)
+    cand = cand[np.argsort(np.linalg.norm(cand - apex, axis=1), kind="stable")]
+    for first in range(0, len(cand), 256):
+        chunk = cand[first:first + 256]
+        if not _segments_blocked(apex, chunk, own_keys, lo, ext, target.pitch,
+                                 clearance).all():
+            return True
+    return False
 
 
 @dataclass(frozen=True)

@@ -236,6 +236,16 @@ def test_explain_names_the_failing_condition(config_problems):
     assert "t_start^A > t_end^B - e_t" in msg and "is not > t_end^B - e_t = 9" in msg
 
 
+def test_contact_labels_for_the_report(config_problems):
+    from mhvcsp.dictionary import Label
+    pr = config_problems["end", "start"]
+    assert Interaction(TYPES["end&start"]).contact_labels(pr, identity(pr)) == \
+        {(Label.END, Label.START): 9}
+    pr = config_problems["lateral", "static"]
+    got = Interaction(TYPES["lateral&end"]).contact_labels(pr, identity(pr))
+    assert set(got) == {(Label.LATERAL, Label.START), (Label.LATERAL, Label.END)}
+
+
 def test_no_contact_fails_every_type(config_problems):
     pr = config_problems["static", "static"]
     c = pr.B.root
