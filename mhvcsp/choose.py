@@ -26,7 +26,6 @@ just those, which is exact and, for anchor A, collapses the many angles of each 
 """
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -53,6 +52,9 @@ __all__ = [
 ]
 
 _CHUNK_BYTES = 2**20  # blocks that stay in cache are fastest (measured)
+# OpenBLAS threads a GEMM once m*n*k >= 65536 * 4; for this k = 3 product on a shared machine the
+# threaded version measured 10-20x slower than single-threaded blocks, so blocks stay below it.
+_SINGLE_THREAD_GEMM = 65536 * 4 - 1
 
 
 class EmptyGroupError(MhvcspError, ValueError):
@@ -296,7 +298,8 @@ def _stage_min(values: np.ndarray, a: np.ndarray, b: np.ndarray, chunk_bytes: in
     bb = np.einsum("ij,ij->i", b, b)
     best = np.empty(b.shape[0])
     arg = np.empty(b.shape[0], dtype=np.int64)
-    step = max(1, int(chunk_bytes // (8 * max(1, a.shape[0]))))
+    n = max(1, a.shape[0])
+    step = max(1, min(int(chunk_bytes // (8 * n)), _SINGLE_THREAD_GEMM // (3 * n)))
     lhs_t = np.ascontiguousarray(lhs.T)
     for lo in range(0, b.shape[0], step):
         hi = min(lo + step, b.shape[0])
@@ -408,7 +411,8 @@ def choose_solutions(
     reduce : bool
         Drop solutions that cannot be optimal (same edited root, higher unary cost); exact.
     chunk_bytes : int
-        Memory bound of one block of a transition cost matrix.
+        Memory bound of one block of a transition cost matrix. Blocks are also kept small
+        enough that OpenBLAS multiplies them on one thread (measured far faster here).
 
     Returns
     -------
@@ -479,14 +483,39 @@ def choose_loop(groups, roots_A, roots_B, facings_A, facings_B, *, lam: float = 
 
 
 def choose_bruteforce(groups, roots_A, roots_B, facings_A, facings_B, *, lam: float = 1.0, anchor: str = "A") -> Choice:
-    """Every combination evaluated with `evaluate_choice`'s formula; for tests on tiny inputs."""
+    """Every combination evaluated at once (eq. 16 on the full product grid); for tiny inputs.
+
+    Both actors' edited roots and facings come straight from the edits, not from the DP's
+    reduced stage description, and the lowest flat index of the product wins ties.
+    """
     prob = _prepare(groups, roots_A, roots_B, facings_A, facings_B, lam, anchor)
     sizes = [p.shape[0] for p in prob.poses]
-    if int(np.prod(sizes, dtype=float)) > 200_000:
+    n_keys = len(sizes)
+    if int(np.prod(sizes, dtype=float)) > 2_000_000:
         raise ValueError(f"brute force over {sizes} solutions is too large; use choose_solutions")
-    best, best_idx = np.inf, None
-    for combo in itertools.product(*(range(n) for n in sizes)):
-        c = _objective(prob, np.array(combo, dtype=np.int64)).total
-        if c < best:
-            best, best_idx = c, combo
-    return _make_choice(prob, np.array(best_idx, dtype=np.int64), sizes)
+    edited = []
+    for i in range(n_keys):
+        ea, eb = prob.edits(i)
+        edited.append((
+            apply_edit(ea, prob.roots_A[i])[:, :2], apply_edit(eb, prob.roots_B[i])[:, :2],
+            apply_edit_to_facings(ea, prob.facings_A[i]), apply_edit_to_facings(eb, prob.facings_B[i]),
+        ))
+
+    def axis(values, i):  # put a per-solution vector of key i on axis i of the product grid
+        shape = [1] * n_keys
+        shape[i] = sizes[i]
+        return values.reshape(shape)
+
+    total = np.zeros([1] * n_keys)
+    for i in range(n_keys):
+        ra, rb, fa, fb = edited[i]
+        unary = np.sum((prob.facings_A[i] - fa) ** 2, 1) + np.sum((prob.facings_B[i] - fb) ** 2, 1)
+        total = total + prob.lam * axis(unary, i)
+    for i in range(n_keys - 1):
+        for k, roots in ((0, prob.roots_A), (1, prob.roots_B)):
+            d = roots[i + 1, :2] - roots[i, :2]
+            for c in range(2):
+                e = d[c] - (axis(edited[i + 1][k][:, c], i + 1) - axis(edited[i][k][:, c], i))
+                total = total + e**2
+    best = np.unravel_index(int(np.argmin(total)), total.shape)
+    return _make_choice(prob, np.array(best, dtype=np.int64), sizes)
