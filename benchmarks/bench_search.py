@@ -60,21 +60,38 @@ def figure_frames(origin, facing_deg: float, tau: int, *, step: float, sword_fro
         hand = shoulder + fwd * 0.45 - [0, 0, 0.15]
         parts.append(capsule_voxels(shoulder, hand, 0.05))
         tip = hand + 1.0 * (np.cos(e) * fwd + np.sin(e) * np.array([0, 0, 1.0]))
-        body.append(np.unique(np.concatenate(parts), axis=0))
+        body.append(np.concatenate(parts))
         sword.append(capsule_voxels(hand, tip, 0.02))
     return body, sword, fwd
+
+
+def mhv_from_frames(frames, *, facing, name):
+    """`MHV.from_occupancy` of per-frame voxel lists, deduplicated on 1-D keys (fast)."""
+    from mhvcsp.mhv import MHV
+
+    tau = len(frames)
+    allv = np.concatenate(frames).astype(np.int64)
+    tt = np.repeat(np.arange(tau), [len(f) for f in frames])
+    lo = allv.min(axis=0)
+    span = allv.max(axis=0) - lo + 1
+    key = ((allv[:, 0] - lo[0]) * span[1] + (allv[:, 1] - lo[1])) * span[2] + (allv[:, 2] - lo[2])
+    uniq, inv = np.unique(key, return_inverse=True)
+    occ = np.zeros((len(uniq), tau), dtype=bool)
+    occ[inv.reshape(-1), tt] = True
+    ijk = np.stack([uniq // (span[1] * span[2]), (uniq // span[2]) % span[1], uniq % span[2]], 1)
+    return MHV.from_occupancy(ijk + lo, occ, pitch=PITCH, facing=facing, name=name)
 
 
 def build_problem(*, tau: int = 40, step_deg: float = 2.0, visibility: bool = False):
     from mhvcsp.constraints import Bounds, Fidelity, Interaction, KeyProblem, Visibility
     from mhvcsp.dictionary import interaction_type
-    from mhvcsp.mhv import MHV, ActorVolumes
+    from mhvcsp.mhv import ActorVolumes
 
     def actor(name, origin, facing_deg, step, s0, s1):
         body, sword, fwd = figure_frames(origin, facing_deg, tau, step=step, sword_from=s0,
                                          sword_to=s1)
-        b = MHV.from_frames(body, pitch=PITCH, facing=fwd[:2], name=f"{name}/body")
-        s = MHV.from_frames(sword, pitch=PITCH, facing=fwd[:2], name=f"{name}/sword")
+        b = mhv_from_frames(body, facing=fwd[:2], name=f"{name}/body")
+        s = mhv_from_frames(sword, facing=fwd[:2], name=f"{name}/sword")
         eye = np.tile(np.asarray(origin, float) + [0, 0, 1.62], (tau, 1))
         eye[:, :2] += np.linspace(0, step, tau)[:, None] * fwd[:2]
         gaze = np.tile(fwd, (tau, 1))

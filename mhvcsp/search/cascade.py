@@ -87,7 +87,11 @@ def _boundary_columns(mhv: MHV) -> np.ndarray:
     interior column has all its 8 neighbours filled (each samples a point within one voxel of the
     source column, so inside one of its 8 neighbours).
     """
-    ij = np.unique(mhv.ijk[:, :2].astype(np.int64), axis=0)
+    ij = mhv.ijk[:, :2].astype(np.int64)  # sorted: unique columns where (i, j) changes
+    if len(ij):
+        new = np.ones(len(ij), dtype=bool)
+        new[1:] = np.any(ij[1:] != ij[:-1], axis=1)
+        ij = ij[new]
     if len(ij) == 0:
         return ij
     lo = ij.min(axis=0) - 1
@@ -218,17 +222,20 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
         full[t // 64] |= np.uint64(1) << np.uint64(t % 64)
     # voting lists: unique (x, y, z, g) sorted by (z, g)
     if len(dil):
-        uniq = np.unique(np.concatenate([dil, dil_g[:, None]], axis=1), axis=0)
-        order = np.lexsort((uniq[:, 1], uniq[:, 0], uniq[:, 3], uniq[:, 2]))
-        uniq = uniq[order]
+        # unique (x, y, z, g) sorted by (z, g, x, y), through one int64 key
+        nx, ny, nz = shape
+        rel = dil - lo
+        key = ((rel[:, 2] * m + dil_g) * nx + rel[:, 0]) * ny + rel[:, 1]
+        key = np.unique(key)
         a_z0 = int(lo[2])
-        nz = shape[2]
-        key = (uniq[:, 2] - a_z0) * (m + 1) + uniq[:, 3]
-        bounds_ = np.searchsorted(key, np.arange(nz * (m + 1) + 1))
+        zg = key // (nx * ny)
+        xy = key % (nx * ny)
+        uniq = np.stack([xy // ny + lo[0], xy % ny + lo[1]], axis=1)
+        bounds_ = np.searchsorted(zg, np.arange(nz * m + 1))
         layer_group_start = np.empty((nz, m + 1), dtype=np.int64)
-        # start of (z, g) for g = 0..m-1 and the end of the last group of layer z at column m
+        # start of (z, g) for g = 0..m-1; column m is the end of layer z's last group
         for g in range(m + 1):
-            layer_group_start[:, g] = bounds_[np.arange(nz) * (m + 1) + g]
+            layer_group_start[:, g] = bounds_[np.arange(nz) * m + g]
         a_xy = np.ascontiguousarray(uniq[:, :2])
     else:
         a_z0 = 0
@@ -293,6 +300,8 @@ class Prepared:
     frac_ok: bool = True
     extra_bytes: int = 0
     stage_names: tuple = field(default=())
+    windows: dict = field(default_factory=dict)   # k -> (i0, i1, j0, j1) or None
+    _cache: dict = field(default_factory=dict, repr=False)
 
 
 def _order_constraints(constraints) -> list:
@@ -347,7 +356,7 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
     if None not in b_columns:
         b_columns[None] = _columns(whole, None)
     a = problem.A.whole
-    return Prepared(
+    prep = Prepared(
         problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window, reach=reach,
         boundary=boundary, b_columns=b_columns, stages=tuple(stages),
         a_lo=a.bounds[0].astype(np.int64), a_hi=a.bounds[1].astype(np.int64),
@@ -355,6 +364,8 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
         stage_names=tuple(("window",) + tuple(
             st[1].name if st[0] == "reference" else st[0] for st in stages)),
     )
+    prep.windows.update({k: _window_ranges(prep, _Placer(prep, k).boundary()) for k in rotations})
+    return prep
 
 
 # ---------------------------------------------------------------------------------------------
@@ -426,7 +437,7 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
     problem = prep.problem
     nstages = len(prep.stage_names)
     placer = _Placer(prep, k)
-    rng = _window_ranges(prep, placer.boundary())
+    rng = prep.windows[k]
     if rng is None:
         return RotationResult(k, (0,) * nstages, np.zeros(0, np.int64), np.zeros(0, np.int64))
     i0, i1, j0, j1 = rng
@@ -506,37 +517,72 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
 _NEAR = {"L": 1e-9, "theta_A": 1e-7, "theta_B": 1e-7}
 
 
-def _bounds_mask(prep: Prepared, bounds: Bounds, k: int, i0, i1, j0, j1) -> np.ndarray:
-    """``(ni, nj) bool`` over the window: the bounds hold.
+def _bounds_grid(prep: Prepared, bounds: Bounds):
+    """``(i0, j0, ok)``: the L and theta_A bounds over the union of all windows (they do not
+    depend on the rotation), computed once per process."""
+    key = ("bounds", id(bounds))
+    if key not in prep._cache:
+        ranges = [r for r in prep.windows.values() if r is not None]
+        i0 = min(r[0] for r in ranges)
+        i1 = max(r[1] for r in ranges)
+        j0 = min(r[2] for r in ranges)
+        j1 = max(r[3] for r in ranges)
+        problem = prep.problem
+        d = _offsets(prep, i0, i1, j0, j1)
+        ok = np.ones(d.shape[:2], dtype=bool)
+        near = np.zeros(d.shape[:2], dtype=bool)
+        if bounds.L is not None:
+            _test(ok, near, np.hypot(d[..., 0], d[..., 1]), bounds.L, "L")
+        if bounds.theta_A is not None:
+            _test(ok, near, signed_angle(np.asarray(problem.A.facing, float)[:2], d),
+                  bounds.theta_A, "theta_A")
+        for a, b in zip(*np.nonzero(near)):
+            L, ta, _ = problem.relative(problem.grid_pose(int(a) + i0, int(b) + j0, 0))
+            ok[a, b] = all(rng is None or rng[0] <= v <= rng[1]
+                           for rng, v in ((bounds.L, L), (bounds.theta_A, ta)))
+        prep._cache[key] = (i0, j0, ok)
+    return prep._cache[key]
 
-    Vectorised with the functions of the reference (`relative_placement`, `signed_angle`);
-    poses within rounding distance of an interval end are decided by ``Bounds.holds`` itself,
-    so the result is the reference's to the bit.
-    """
-    problem = prep.problem
-    ca = problem.A.root
-    step = float(problem.step_xy)
+
+def _offsets(prep: Prepared, i0, i1, j0, j1) -> np.ndarray:
+    """``(ni, nj, 2)``: ``C'^B - C^A`` of the grid translations, as the reference computes it."""
+    ca = prep.problem.A.root
+    step = float(prep.problem.step_xy)
     x = ca[0] + np.arange(i0, i1 + 1, dtype=np.int64)[:, None] * step
     y = ca[1] + np.arange(j0, j1 + 1, dtype=np.int64)[None, :] * step
-    d = np.stack(np.broadcast_arrays(x - ca[0], y - ca[1]), axis=-1)
-    values = {}
-    if bounds.L is not None:
-        values["L"] = np.hypot(d[..., 0], d[..., 1])
-    if bounds.theta_A is not None:
-        values["theta_A"] = signed_angle(np.asarray(problem.A.facing, float)[:2], d)
+    return np.stack(np.broadcast_arrays(x - ca[0], y - ca[1]), axis=-1)
+
+
+def _test(ok, near, val, rng, key) -> None:
+    lo, hi = rng
+    ok &= (val >= lo) & (val <= hi)
+    tol = _NEAR[key] * np.maximum(1.0, np.abs(val))
+    near |= (np.abs(val - lo) <= tol) | (np.abs(val - hi) <= tol)
+
+
+def _bounds_mask(prep: Prepared, bounds: Bounds, k: int, i0, i1, j0, j1) -> np.ndarray:
+    """``(ni, nj) bool`` over the window of rotation `k`: the bounds hold.
+
+    Vectorised with the functions of the reference (`relative_placement` and `signed_angle`);
+    poses within rounding distance of an interval end are decided by the reference's own scalar
+    path, so the result is the reference's to the bit.
+    """
+    problem = prep.problem
+    if bounds.L is None and bounds.theta_A is None:
+        ok = np.ones((i1 - i0 + 1, j1 - j0 + 1), dtype=bool)
+    else:
+        gi, gj, grid = _bounds_grid(prep, bounds)
+        ok = grid[i0 - gi:i1 - gi + 1, j0 - gj:j1 - gj + 1].copy()
     if bounds.theta_B is not None:
+        d = _offsets(prep, i0, i1, j0, j1)
         phi = np.array([k * float(problem.step_deg)]) % 360.0
         fb = (rotation_2d(phi) @ np.asarray(problem.B.facing, dtype=np.float64))[0]
-        values["theta_B"] = signed_angle(fb, -d)
-    ok = np.ones(d.shape[:2], dtype=bool)
-    near = np.zeros(d.shape[:2], dtype=bool)
-    for key, val in values.items():
-        lo, hi = getattr(bounds, key)
-        ok &= (val >= lo) & (val <= hi)
-        tol = _NEAR[key] * np.maximum(1.0, np.abs(val))
-        near |= (np.abs(val - lo) <= tol) | (np.abs(val - hi) <= tol)
-    for a, b in zip(*np.nonzero(near)):
-        ok[a, b] = bounds.holds(problem, problem.grid_pose(int(a) + i0, int(b) + j0, k))
+        okb = np.ones(ok.shape, dtype=bool)
+        near = np.zeros(ok.shape, dtype=bool)
+        _test(okb, near, signed_angle(fb, -d), bounds.theta_B, "theta_B")
+        for a, b in zip(*np.nonzero(near & ok)):
+            okb[a, b] = bounds.holds(problem, problem.grid_pose(int(a) + i0, int(b) + j0, k))
+        ok &= okb
     return ok
 
 
@@ -652,19 +698,16 @@ def _expand(ptxy: np.ndarray, psrc: np.ndarray, cols: _Columns) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 def estimate_memory(prep: Prepared, *, workers: int = 1) -> tuple[int, int]:
     """``(bytes, window cells)``: fields held by each worker plus per-rotation working arrays."""
-    cells = 0
-    worst = 0
-    for k in prep.rotations[:: max(1, len(prep.rotations) // 8)] or (0,):
-        rng = _window_ranges(prep, _Placer(prep, k).boundary())
-        if rng is not None:
-            worst = max(worst, (rng[1] - rng[0] + 1) * (rng[3] - rng[2] + 1))
-    cells = worst * len(prep.rotations)
+    sizes = [(r[1] - r[0] + 1) * (r[3] - r[2] + 1) for r in prep.windows.values()
+             if r is not None]
+    worst = max(sizes, default=0)
+    cells = int(sum(sizes))
     per_cell = 8 * 4 if any(st[0] == "bounds" for st in prep.stages) else 8 * 2
     fixed = prep.extra_bytes + sum(c.vf.nbytes + c.vz.nbytes * 3 + c.ijk.nbytes
                                    for c in prep.b_columns.values())
     per_worker = fixed + worst * per_cell
     # kept: the survivors of every rotation, at most every window cell (two int64 per pose)
-    return int(per_worker * max(1, workers) + cells * 2), int(cells)
+    return int(per_worker * max(1, workers) + cells * 16), int(cells)
 
 
 def check_memory(prep: Prepared, *, workers: int, max_memory: int) -> int:
@@ -672,8 +715,7 @@ def check_memory(prep: Prepared, *, workers: int, max_memory: int) -> int:
     if est > max_memory:
         raise ResourceError(
             f"key {prep.problem.name!r}: the search would need about {est / 2**30:.2f} GiB "
-            f"({len(prep.rotations)} rotations x up to {cells // max(1, len(prep.rotations))} "
-            f"window cells, {workers} worker(s)), over the limit of {max_memory / 2**30:.2f} GiB; "
+            f"({len(prep.rotations)} rotations, {cells} window cells in all, {workers} worker(s)), over the limit of {max_memory / 2**30:.2f} GiB; "
             "use a coarser grid.step_xy or grid.step_deg, a smaller window (bounds.L), fewer "
             "workers, or raise max_memory")
     return est
