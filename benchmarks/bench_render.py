@@ -101,6 +101,20 @@ def main(argv=None) -> int:
                 write_image(tmp / f"f_{i:04d}.exr", v.color, depth=v.depth, metadata={"frame": i})
             seq_io = (time.perf_counter() - t) / args.frames
 
+        import pyrender
+
+        from render.scene import _primitive_mesh
+
+        conv = {"pyrender.Mesh.from_trimesh": 0.0, "render.scene (own normals)": 0.0}
+        for i in range(args.frames):
+            fresh, fresh2 = trimesh.load(pa[i], process=False), trimesh.load(pa[i], process=False)
+            t1 = time.perf_counter()
+            pyrender.Mesh.from_trimesh(fresh, smooth=True)  # fresh meshes: no cached normals
+            t2 = time.perf_counter()
+            _primitive_mesh(fresh2, None)
+            conv["pyrender.Mesh.from_trimesh"] += t2 - t1
+            conv["render.scene (own normals)"] += time.perf_counter() - t2
+
     print(f"size {w}x{h}")
     print(f"static scene (baseline)     {static * 1e3:7.1f} ms/frame  {1 / static:6.1f} fps")
     print(f"sequence load+upload+render {seq * 1e3:7.1f} ms/frame  {1 / seq:6.1f} fps  "
@@ -108,6 +122,8 @@ def main(argv=None) -> int:
     print("   per stage: " + ", ".join(f"{k} {v / args.frames * 1e3:.1f} ms" for k, v in parts.items())
           + " (render includes the upload to the GPU context)")
     print(f"sequence + PNG + EXR        {seq_io * 1e3:7.1f} ms/frame  {1 / seq_io:6.1f} fps")
+    print("mesh conversion per actor-frame: " + ", ".join(
+        f"{k} {v / args.frames * 1e3:.1f} ms" for k, v in conv.items()))
     return 0
 
 

@@ -248,7 +248,9 @@ def render_run(
     keep = tuple(v for v in VIEWS if v not in views)
 
     with atomic_output_dir(run.folder / "renders", keep=keep) as out, \
-            _progress(progress) as bar, Renderer(w, h, ground_center=(box[0][:2] + box[1][:2]) / 2) as r:
+            _progress(progress) as bar, Renderer(
+                w, h, ground_center=(box[0][:2] + box[1][:2]) / 2,
+                ground_extent=max(8.0, 2.0 * float((box[1] - box[0])[:2].max()) + 4.0)) as r:
         videos = {}
         if "video" in views:
             videos["orbit"] = VideoWriter(out / "video" / "orbit.mp4", fps=fps)

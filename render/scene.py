@@ -227,7 +227,8 @@ class Renderer:
     def set_frame(self, items: Sequence[SceneItem]) -> None:
         """Show exactly `items`: nodes of known names get the new mesh, others are removed.
 
-        Each mesh is uploaded once here, however many views are then rendered.
+        Each mesh is converted once here and uploaded on the next `render`, however many views
+        are then rendered; the replaced meshes' buffers are freed then.
         """
         names = [it.name for it in items]
         if len(set(names)) != len(names):
