@@ -111,3 +111,47 @@ def test_render_command_and_its_errors(run_dir, tmp_path, capsys):
     assert "selects no frame" in capsys.readouterr().err
     assert main(["-q", "render", str(tmp_path)]) != 0
     assert "timeline.json does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_first_person_views_of_the_synthetic_fight():
+    """On the synthetic sword fight, placed by its true capture transforms, each actor's
+    first-person view at the end of 'attack-guard' shows the other actor, not its own head."""
+    import trimesh
+
+    from mhvcsp.synth import frame_meshes, head_track, make_choreography
+    from render.camera import first_person
+    from render.scene import HeadCut, Renderer, SceneItem
+
+    choreo = make_choreography("demo", 0)
+    seg = next(i for i, s in enumerate(choreo.segments) if s.kind == "key")
+
+    def from_file(p):  # file axes (mm, y up) -> capture (m, z up)
+        p = np.asarray(p, float)
+        return np.stack([p[:, 0], -p[:, 2], p[:, 1]], axis=1) / 1000.0
+
+    def world_to_capture(actor):
+        yaw, off = choreo.capture[actor]
+        m = np.eye(4)
+        m[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        m[:2, 3] = off
+        return m
+
+    items, cams = [], {}
+    for actor in "AB":
+        f = choreo.capture_range(actor, seg)[1] - 1
+        to_scene = world_to_capture("A") @ np.linalg.inv(world_to_capture(actor))
+        for part, (v, faces, cols) in frame_meshes(choreo, actor, f).items():
+            mesh = trimesh.Trimesh(from_file(v), faces, vertex_colors=cols, process=False)
+            items.append(SceneItem(f"{actor}/{part}", mesh, to_scene))
+        eye, gaze = head_track(choreo, actor)
+        cams[actor] = first_person(from_file(eye[f:f + 1])[0], from_file(gaze[f:f + 1] * 1000)[0], to_scene)
+    with Renderer(160, 120) as r:
+        r.set_frame(items)
+        for viewer, other in (("A", "B"), ("B", "A")):
+            names = [it.name for it in items]
+            colors = {n: (255, 0, 0) if n.startswith(viewer) else (0, 255, 0) for n in names}
+            cut = HeadCut([n for n in names if n.startswith(viewer)], cams[viewer].eye)
+            seg_img = r.segmentation(cams[viewer], colors, cut=cut)
+            assert (seg_img[..., 1] == 255).mean() > 0.03, viewer
+            assert (seg_img[..., 0] == 255).mean() < 0.25, viewer  # own arms and sword may show
