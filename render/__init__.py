@@ -36,6 +36,7 @@ figures/fig7_naive_vs_edited_KEY.png  both captures untransformed beside the edi
 figures/fig8_first_person_KEY.png  both first-person views at that frame
 sheet/orbit.png                 contact sheet of the orbit frames, labelled with frame numbers
 video/orbit.mp4, video/first-person_A.mp4, ...   the sequences as H.264 at the script's fps
+path/frame_TTTT.png             with ``render_run(camera_path=FILE)``: one camera per frame
 index.json                      the files written by the last call, by view
 
 ``TTTT`` is the timeline frame. Every image carries metadata attributes ``mhvcsp:frame``,

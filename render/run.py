@@ -213,6 +213,7 @@ def render_run(
     size: tuple[int, int] = (640, 480),
     frames: str | range | None = None,
     fov: float = 70.0,
+    camera_path: str | Path | None = None,
     progress: bool = True,
     scene: RunScene | None = None,
 ) -> dict[str, list[Path]]:
@@ -224,6 +225,8 @@ def render_run(
     size : (width, height) pixels
     frames : ``"a:b"`` or a range of timeline frames (default all)
     fov : vertical field of view of the first-person cameras, degrees
+    camera_path : CSV or JSON of one camera per selected frame (`render.camera.load_camera_path`);
+        adds the view ``path`` (``renders/path/frame_TTTT.png``)
     """
     from mhvcsp.errors import suggest
     from mhvcsp.io import atomic_output_dir, write_json
@@ -244,8 +247,17 @@ def render_run(
     box = scene.bounds(sel)
     orbit_cams = _orbit_cameras(box, len(sel), aspect)
     need_orbit = any(v in views for v in ("orbit", "sheet", "video"))
+    path_cams = None
+    if camera_path is not None:
+        from .camera import load_camera_path
+
+        path_cams = load_camera_path(camera_path)
+        if len(path_cams) < len(sel):
+            raise ScriptError(f"camera path {camera_path} has {len(path_cams)} cameras for {len(sel)} "
+                              "frames; give one camera per rendered frame or fewer --frames")
+        views = [*views, "path"]
     files: dict[str, list[Path]] = {v: [] for v in views}
-    keep = tuple(v for v in VIEWS if v not in views)
+    keep = tuple(v for v in (*VIEWS, "path") if v not in views)
 
     with atomic_output_dir(run.folder / "renders", keep=keep) as out, \
             _progress(progress) as bar, Renderer(
@@ -274,6 +286,10 @@ def render_run(
                         thumb_labels.append(f"{t}")
                     if "orbit" in videos:
                         videos["orbit"].append(v.color)
+                if path_cams is not None:
+                    v = r.render(path_cams[i])
+                    md = {**meta, "view": "path", "camera_pose": v.camera.pose}
+                    files["path"].append(write_image(out / "path" / f"frame_{t:04d}.png", v.color, metadata=md))
                 if "first-person" in views:
                     for a in run.actors:
                         cam = scene.first_person(t, a, yfov=fov)

@@ -100,6 +100,22 @@ def test_rerendering_one_view_keeps_the_others(run_dir):
     assert (run_dir / "renders" / "sheet" / "orbit.png").is_file()
 
 
+def test_camera_path_view(run_dir, tmp_path):
+    from render.images import read_image
+    from render.run import render_run
+
+    path = tmp_path / "cams.json"
+    path.write_text(json.dumps({"cameras": [{"eye": [3, -3, 2], "target": [0.6, 0, 0.9]},
+                                            {"eye": [3, 3, 2], "target": [0.6, 0, 0.9]}]}))
+    files = render_run(run_dir, views=["sheet"], size=(64, 48), frames="1:3", camera_path=path,
+                       progress=False)
+    assert [p.name for p in files["path"]] == ["frame_0001.png", "frame_0002.png"]
+    _, meta = read_image(files["path"][1])
+    np.testing.assert_allclose(meta["camera_pose"][:3, 3], [3, 3, 2], atol=1e-6)
+    with pytest.raises(ValueError, match="2 cameras for 3 frames"):
+        render_run(run_dir, views=["sheet"], size=(64, 48), frames="0:3", camera_path=path, progress=False)
+
+
 def test_render_command_and_its_errors(run_dir, tmp_path, capsys):
     from mhvcsp.cli import main
 
