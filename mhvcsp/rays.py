@@ -41,24 +41,24 @@ class RayScene:
         Metres. A `LabelledSurface` is used without building its Trimesh.
     """
 
-    def __init__(self, mesh) -> None:
+    def __init__(self, mesh, *, keep: np.ndarray | None = None) -> None:
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
-        if isinstance(mesh, tuple):
-            vertices, faces = mesh
-        elif isinstance(mesh, LabelledSurface):
-            vertices, faces = mesh.vertices, mesh.triangles
-        else:
-            vertices, faces = mesh.vertices, mesh.faces
-        vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        self.n_faces = len(faces)
-        self.origin = vertices.min(axis=0) if len(vertices) else np.zeros(3)
+        vertices, faces = _arrays(mesh)
         self.bounds = (np.stack([vertices.min(axis=0), vertices.max(axis=0)])
                        if len(vertices) else np.zeros((2, 3)))
+        self._ids = None
+        if keep is not None:
+            self._ids = np.flatnonzero(keep) if np.asarray(keep).dtype == bool else \
+                np.asarray(keep, dtype=np.int64)
+            used, faces = np.unique(faces[self._ids], return_inverse=True)
+            vertices, faces = vertices[used], faces.reshape(-1, 3)
+        self.n_faces = len(faces)
+        self.origin = vertices.min(axis=0) if len(vertices) else np.zeros(3)
         self._scene = rtcore_scene.EmbreeScene()
         if self.n_faces:
+            # embreex copies about 2 us per vertex and per triangle: cull what rays cannot reach
             TriangleMesh(self._scene, (vertices - self.origin).astype(np.float32),
                          faces.astype(np.int32))
 
@@ -94,13 +94,55 @@ class RayScene:
         res = self._scene.run(o, d, output=1, **kwargs)
         face = res["primID"].astype(np.int64)
         hit = res["geomID"] >= 0
+        if self._ids is not None:
+            face[hit] = self._ids[face[hit]]
         face[~hit] = -1
         dist = np.where(hit, res["tfar"].astype(np.float64), np.inf)
         return face, dist
 
 
-def _scene(mesh_or_scene) -> RayScene:
-    return mesh_or_scene if isinstance(mesh_or_scene, RayScene) else RayScene(mesh_or_scene)
+def _arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(mesh, tuple):
+        vertices, faces = mesh
+    elif isinstance(mesh, LabelledSurface):
+        vertices, faces = mesh.vertices, mesh.triangles
+    else:
+        vertices, faces = mesh.vertices, mesh.faces
+    return (np.asarray(vertices, dtype=np.float64).reshape(-1, 3),
+            np.asarray(faces, dtype=np.int64).reshape(-1, 3))
+
+
+def _cone_scene(mesh_or_scene, apex: np.ndarray, axis: np.ndarray, half_angle: float,
+                reach: float | None) -> RayScene:
+    """A scene of the triangles a ray of the cone can reach (all of a prebuilt `RayScene`).
+
+    Conservative: every triangle lies in a ball (its voxel's for a `LabelledSurface`, else
+    around its centroid) and is kept when that ball meets the cone (and lies within `reach`).
+    """
+    if isinstance(mesh_or_scene, RayScene):
+        return mesh_or_scene
+    vertices, faces = _arrays(mesh_or_scene)
+    if len(faces) == 0:
+        return RayScene((vertices, faces))
+    if isinstance(mesh_or_scene, LabelledSurface):
+        # per boundary voxel: its faces lie in the ball of radius sqrt(3) p / 2 around its centre
+        centre = (mesh_or_scene.ijk + 0.5) * mesh_or_scene.pitch
+        radius = math.sqrt(3.0) / 2.0 * mesh_or_scene.pitch
+    else:
+        tri = vertices[faces]
+        centre = tri.mean(axis=1)
+        radius = np.sqrt(((tri - centre[:, None, :]) ** 2).sum(axis=2).max(axis=1))
+    v = centre - apex
+    d = np.sqrt((v * v).sum(axis=1))
+    safe = np.where(d > 0, d, 1.0)
+    angle = np.arccos(np.clip((v @ axis) / safe, -1.0, 1.0))
+    slack = np.arcsin(np.clip(radius / safe, 0.0, 1.0))
+    keep = (d <= radius) | (angle <= math.radians(half_angle) + slack + 1e-9)
+    if reach is not None:
+        keep &= d - radius <= reach
+    if isinstance(mesh_or_scene, LabelledSurface):
+        keep = keep[mesh_or_scene.face_boundary]
+    return RayScene((vertices, faces), keep=keep)
 
 
 def cone_spacing(pitch: float, distance: float) -> float:
@@ -174,10 +216,13 @@ def cone_hits(apex, axis, target, *, half_angle: float, pitch: float,
               clearance: float = DEFAULT_CLEARANCE) -> ConeHits:
     """Cast the cone's rays against `target` (and `own`); see `cone_meets`."""
     apex = np.asarray(apex, dtype=np.float64).reshape(3)
-    tgt = _scene(target)
+    axis = np.asarray(axis, dtype=np.float64).reshape(3)
+    axis = axis / np.linalg.norm(axis)
+    tgt = _cone_scene(target, apex, axis, half_angle, max_range)
+    dirs = np.zeros((0, 3))
     if tgt.n_faces == 0:
         z = np.zeros(0)
-        return ConeHits(np.zeros((0, 3)), z.astype(np.int64), z, z.astype(bool))
+        return ConeHits(dirs, z.astype(np.int64), z, z.astype(bool))
     R = float(max_range) if max_range is not None else _farthest_corner(tgt.bounds, apex)
     R = max(R, pitch)
     dirs = cone_directions(axis, half_angle, cone_spacing(pitch, R))
@@ -187,7 +232,7 @@ def cone_hits(apex, axis, target, *, half_angle: float, pitch: float,
     if max_range is not None:
         visible &= dist <= max_range
     if own is not None and visible.any():
-        sc = _scene(own)
+        sc = _cone_scene(own, apex, axis, half_angle, float(dist[visible].max()))
         idx = np.flatnonzero(visible & (dist > clearance))
         _, od = sc.first_hit(apex + clearance * dirs[idx], dirs[idx], dist[idx] - clearance)
         visible[idx[od + clearance < dist[idx]]] = False

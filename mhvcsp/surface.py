@@ -53,6 +53,9 @@ def voxel_keys(ijk: np.ndarray, lo: np.ndarray, ext: np.ndarray) -> np.ndarray:
     return (local[:, 0] * ext[1] + local[:, 1]) * ext[2] + local[:, 2]
 
 
+_DENSE_CELLS = 1 << 27   # up to this many bounding-box cells, neighbours are looked up densely
+
+
 def _member(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
     pos = np.searchsorted(sorted_keys, keys)
     pos = np.minimum(pos, len(sorted_keys) - 1)
@@ -201,14 +204,19 @@ def labelled_surface(mhv: MHV, *, frames_tol: int = 0) -> LabelledSurface:
     if n == 0:
         empty = np.zeros(0, dtype=np.int64)
         return LabelledSurface(mhv, e, empty, empty.astype(np.uint8), empty.astype(np.uint8))
-    lo = mhv.ijk.min(axis=0).astype(np.int64) - 1
-    ext = mhv.ijk.max(axis=0).astype(np.int64) - lo + 2
+    lo = mhv.bounds[0] - 1
+    ext = mhv.bounds[1] - lo + 2                       # one empty layer on every side
     keys = voxel_keys(mhv.ijk, lo, ext)               # sorted, since ijk is
     strides = np.array([ext[1] * ext[2], ext[2], 1], dtype=np.int64)
+    dense = int(np.prod(ext)) <= _DENSE_CELLS
+    if dense:
+        occupied = np.zeros(int(np.prod(ext)), dtype=bool)
+        occupied[keys] = True
     exposed = np.zeros(n, dtype=np.uint8)
     for d, direction in enumerate(DIRECTIONS):
         step = int(direction @ strides)
-        exposed |= (~_member(keys, keys + step)).astype(np.uint8) << np.uint8(d)
+        inside = occupied[keys + step] if dense else _member(keys, keys + step)
+        exposed |= (~inside).view(np.uint8) << np.uint8(d)
     index = np.flatnonzero(exposed)
     ts, te = mhv.t_start[index], mhv.t_end[index]
     start = ts <= e

@@ -171,3 +171,15 @@ def test_empty_target():
     assert not cone_meets(np.zeros(3), np.array([1.0, 0, 0]), empty, half_angle=30, pitch=P)
     assert RayScene(empty).first_hit(np.zeros((2, 3)), np.array([[1.0, 0, 0]] * 2))[0].tolist() \
         == [-1, -1]
+
+
+def test_culling_keeps_every_reachable_triangle():
+    """Culled scenes (LabelledSurface, Trimesh) give the same hits as the full scene."""
+    s = _surface(np.concatenate([box((-20, -20, 30), (20, 20, 32)), box((-5, 30, 10), (5, 34, 60))]))
+    apex, axis = np.array([0.01, 0.02, 0.0]), np.array([0.0, 0.3, 1.0])
+    for half in (5.0, 20.0, 45.0):
+        full = cone_hits(apex, axis, RayScene(s), half_angle=half, pitch=P)
+        for target in (s, s.mesh):
+            h = cone_hits(apex, axis, target, half_angle=half, pitch=P)
+            assert np.array_equal(h.face, full.face)
+            assert np.allclose(h.distance[h.face >= 0], full.distance[full.face >= 0], atol=1e-6)

@@ -127,3 +127,15 @@ def test_empty_and_invalid():
     assert len(s) == 0 and s.n_faces_exposed == 0
     with pytest.raises(ValueError, match="whole number"):
         labelled_surface(m, frames_tol=-1)
+
+
+def test_sparse_neighbour_lookup_agrees_with_dense(monkeypatch):
+    import mhvcsp.surface as surface
+
+    m = MHV.from_frames(moving(ball((0, 0, 0), 5), (1, 2, 0), 5), pitch=P)
+    dense = labelled_surface(m)
+    monkeypatch.setattr(surface, "_DENSE_CELLS", 0)
+    sparse = labelled_surface(m)
+    assert np.array_equal(dense.index, sparse.index)
+    assert np.array_equal(dense.exposed, sparse.exposed)
+    assert np.array_equal(dense.labels, sparse.labels)
