@@ -34,7 +34,8 @@ figures/fig4_labels_KEY_A.png      its labelled surface: start blue, end red, la
 figures/fig7_naive_vs_edited_KEY.png  both captures untransformed beside the edited result, at
                                    the last frame of the key segment
 figures/fig8_first_person_KEY.png  both first-person views at that frame
-sheet/orbit.png                 contact sheet of the orbit frames, labelled with frame numbers
+sheet/orbit.png                 contact sheet of the orbit view, labelled with frame numbers
+                                (at most 64 thumbnails: longer sequences are sampled evenly)
 video/orbit.mp4, video/first-person_A.mp4, ...   the sequences as H.264 at the script's fps
 path/frame_TTTT.png             with ``render_run(camera_path=FILE)``: one camera per frame
 index.json                      the files written by the last call, by view

@@ -22,6 +22,7 @@ from .scene import ACTOR_COLORS, DEFAULT_COLOR, SceneItem
 __all__ = ["RunData", "load_run", "RunScene", "render_run", "VIEWS", "parse_frames"]
 
 VIEWS = ("orbit", "first-person", "figures", "sheet", "video")
+SHEET_MAX = 64  # thumbnails on a contact sheet; longer sequences are sampled evenly
 
 
 @dataclass(frozen=True, eq=False)
@@ -246,7 +247,9 @@ def render_run(
     fps = float(getattr(scene.script, "fps", 25.0) or 25.0)
     box = scene.bounds(sel)
     orbit_cams = _orbit_cameras(box, len(sel), aspect)
-    need_orbit = any(v in views for v in ("orbit", "sheet", "video"))
+    sheet_step = max(1, math.ceil(len(sel) / SHEET_MAX))
+    sheet_frames = set(sel[::sheet_step]) if "sheet" in views else set()
+    every_frame = any(v in views for v in ("orbit", "video", "first-person")) or camera_path is not None
     path_cams = None
     if camera_path is not None:
         from .camera import load_camera_path
@@ -273,16 +276,19 @@ def render_run(
         task = bar.add_task("rendering frames", total=len(sel))
         try:
             for i, t in enumerate(sel):
+                if not every_frame and t not in sheet_frames:
+                    bar.advance(task)
+                    continue
                 r.set_frame(scene.items(t))
                 meta = {"frame": t, **{f"source_{a}": int(run.source[a][t]) for a in run.actors}}
-                if need_orbit:
+                if "orbit" in views or "video" in views or t in sheet_frames:
                     v = r.render(orbit_cams[i])
                     if "orbit" in views:
                         md = {**meta, "view": "orbit", "camera_pose": v.camera.pose}
                         files["orbit"].append(write_image(out / "orbit" / f"frame_{t:04d}.png", v.color, metadata=md))
                         files["orbit"].append(write_image(out / "orbit" / f"frame_{t:04d}.exr", v.color, depth=v.depth, metadata=md))
-                    if "sheet" in views:
-                        thumbs.append(_thumb(v.color, 160))
+                    if t in sheet_frames:
+                        thumbs.append(_thumb(v.color, 320))
                         thumb_labels.append(f"{t}")
                     if "orbit" in videos:
                         videos["orbit"].append(v.color)
@@ -308,7 +314,7 @@ def render_run(
         if "sheet" in views:
             from .figures import contact_sheet
 
-            sheet = contact_sheet(thumbs, [f"frame {s}" for s in thumb_labels], columns=10, thumb_width=thumbs[0].shape[1])
+            sheet = contact_sheet(thumbs, [f"frame {s}" for s in thumb_labels], columns=8, thumb_width=160)
             files["sheet"].append(write_image(out / "sheet" / "orbit.png", sheet, metadata={"view": "sheet"}))
         if "figures" in views:
             files["figures"] = _figures(scene, out / "figures", r, (w, h), fov, bar)
@@ -318,6 +324,7 @@ def render_run(
 
 
 def _thumb(img: np.ndarray, width: int) -> np.ndarray:
+    """Every k-th pixel, at least `width` wide: small enough to keep 64 of, resized later."""
     step = max(1, img.shape[1] // width)
     return np.ascontiguousarray(img[::step, ::step])
 

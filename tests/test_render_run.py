@@ -91,13 +91,20 @@ def test_first_person_in_the_run_looks_at_the_other_actor(run_dir):
         assert (seg[..., 0] == 255).mean() < 0.01, viewer
 
 
-def test_rerendering_one_view_keeps_the_others(run_dir):
+def test_rerendering_one_view_keeps_the_others(run_dir, monkeypatch):
+    import render.run
+    from render.images import read_image
     from render.run import render_run
 
     render_run(run_dir, views=["orbit"], size=(64, 48), frames="0:2", progress=False)
     render_run(run_dir, views=["sheet"], size=(64, 48), frames="0:2", progress=False)
     assert (run_dir / "renders" / "orbit" / "frame_0000.png").is_file()
-    assert (run_dir / "renders" / "sheet" / "orbit.png").is_file()
+    sheet, _ = read_image(run_dir / "renders" / "sheet" / "orbit.png")
+    assert sheet.shape[1] == 2 * (160 + 2) + 2  # two thumbnails in a row
+    monkeypatch.setattr(render.run, "SHEET_MAX", 2)
+    render_run(run_dir, views=["sheet"], size=(64, 48), frames="0:6", progress=False)
+    sheet, _ = read_image(run_dir / "renders" / "sheet" / "orbit.png")
+    assert sheet.shape[1] == 2 * (160 + 2) + 2  # six frames sampled down to two
 
 
 def test_camera_path_view(run_dir, tmp_path):
