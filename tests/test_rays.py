@@ -181,5 +181,8 @@ def test_culling_keeps_every_reachable_triangle():
         full = cone_hits(apex, axis, RayScene(s), half_angle=half, pitch=P)
         for target in (s, s.mesh):
             h = cone_hits(apex, axis, target, half_angle=half, pitch=P)
-            assert np.array_equal(h.face, full.face)
+            # same rays hit, at the same distance (a ray through a shared edge may report
+            # either neighbouring triangle)
+            assert np.array_equal(h.face >= 0, full.face >= 0)
             assert np.allclose(h.distance[h.face >= 0], full.distance[full.face >= 0], atol=1e-6)
+            assert np.array_equal(h.visible, full.visible)
