@@ -8,6 +8,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from render_helpers import EYE_A, GAZE_A, SIZE, b_transform, check_golden, sweep_mhv, two_actor_items
 
@@ -229,3 +231,45 @@ def test_contact_sheet_grid_and_labels():
     unlabelled = contact_sheet(imgs, None, columns=3, thumb_width=20)
     assert (unlabelled[2 + 17 + 10, 2 + 10] == 120).all()  # thumbnail 3 (row 1, col 0), centre
     assert not np.array_equal(sheet, unlabelled)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(3, 40), st.integers(1, 60))
+def test_vertex_normals_agree_with_a_plain_loop(seed, n_vertices, n_faces):
+    from render.scene import vertex_normals
+
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n_vertices, 3))
+    f = np.array([rng.choice(n_vertices, 3, replace=False) for _ in range(n_faces)])
+    slow = np.zeros((n_vertices, 3))
+    for a, b, c in f:
+        n = np.cross(v[b] - v[a], v[c] - v[a])  # length = twice the area: area weighting
+        for i in (a, b, c):
+            slow[i] += n
+    norm = np.linalg.norm(slow, axis=1, keepdims=True)
+    slow = np.where(norm > 1e-12, slow / np.where(norm > 0, norm, 1), 0)
+    fast = vertex_normals(v, f)
+    ok = norm[:, 0] > 1e-6
+    np.testing.assert_allclose(fast[ok], slow[ok], atol=1e-5)
+    assert np.all(fast[norm[:, 0] == 0] == 0)
+
+
+def test_head_cut_removes_exactly_the_triangles_near_the_eye():
+    import trimesh
+
+    from render.scene import HeadCut, _primitive_mesh, _without_sphere
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    shift = np.eye(4)
+    shift[:3, 3] = [5.0, 0.0, 0.0]
+    center = np.array([6.0, 0.0, 0.0])  # the sphere's +x pole in scene coordinates
+    cut = _without_sphere(_primitive_mesh(sphere, (0.5, 0.5, 0.5)), shift, HeadCut(["A"], center, 0.5))
+    kept = np.asarray(cut.primitives[0].indices, dtype=np.int64).reshape(-1, 3)
+    tri = sphere.vertices[sphere.faces] + [5.0, 0, 0]
+    mid = tri.mean(axis=1)
+    reach = np.linalg.norm(tri - mid[:, None], axis=2).max(axis=1)
+    expect = np.linalg.norm(mid - center, axis=1) > 0.5 + reach
+    assert len(kept) == expect.sum() < len(sphere.faces)
+    dist = np.linalg.norm(sphere.vertices[kept.reshape(-1)] + [5.0, 0, 0] - center, axis=1)
+    assert dist.min() > 0.5
+    assert _without_sphere(_primitive_mesh(sphere, None), np.eye(4), HeadCut(["A"], (0, 0, 0), 5.0)) is None
