@@ -877,7 +877,8 @@ def build_constraints(
 ) -> tuple:
     """The constraint values of one script key (FORMATS.md ``[[key]]``), in evaluation order.
 
-    Parameters mirror the script keys: ``type``/``mode`` (dictionary names), ``parts``
+    Parameters mirror the script keys: ``type``/``mode`` (dictionary names; a mode beside a
+    type other than ``lateral&lateral`` is ignored, as `mhvcsp.script` warns), ``parts``
     (``[A part, B part]``, default whole actors), ``forbid`` (fidelity pairs; ``None`` gives
     the default ``[["body", "body"]]``, an empty list no fidelity), ``visibility``
     (``{half_angle, max_range, occlusion, frames}`` or ``None`` for none), ``tolerance``
@@ -886,7 +887,11 @@ def build_constraints(
     Returns ``(Interaction, [Fidelity], [Visibility], [Bounds])``, the optional ones only when
     asked for.
     """
-    itype = type if isinstance(type, InteractionType) else interaction_type(type, mode)
+    if isinstance(type, InteractionType):
+        itype = type
+    else:
+        lateral = str(type).strip().lower().replace(" ", "") == "lateral&lateral"
+        itype = interaction_type(type, mode if lateral else None)
     if isinstance(tolerance, Tolerances):
         tol = tolerance
     else:

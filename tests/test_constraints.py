@@ -417,6 +417,9 @@ def test_build_constraints_maps_script_keys():
     assert cs[1].pairs == (("body", "body"), ("sword", "body"))
     assert cs[2].half_angle == 25.0 and cs[3].L == (0.3, 2.0)
     assert [c.name for c in build_constraints(type="end&end")] == ["interaction", "fidelity"]
+    assert build_constraints(type="end&end", mode="never")[0].type.mode is None   # FORMATS.md
+    with pytest.raises(ScriptError, match="needs mode"):
+        build_constraints(type="lateral&lateral")
     assert [c.name for c in build_constraints(type="end&end", forbid=[])] == ["interaction"]
     for c in cs:
         assert c.describe() and c.advice()
