@@ -144,7 +144,7 @@ def place_mhv(mhv: MHV, *, pivot: np.ndarray | Sequence[float], pose: Pose) -> M
         Same pitch, ``tau`` and name; sorted voxels; facing rotated by ``phi``. The translation
         is quantised to ``2**-20`` voxel (see `split_translation`), so that poses differing by
         multiples of the pitch give exactly shifted results. Cost is linear in the voxels
-        (about 30 ms per million).
+        (a few times the cost of gathering its arrays once; columns are cached per MHV).
     """
     if not isinstance(mhv, MHV):
         raise TypeError(f"place_mhv needs an MHV, got {type(mhv).__name__}")

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
-from hypothesis import assume, given, settings
+from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
 from analytic_shapes import a_frames, b_frames, box
@@ -186,3 +186,49 @@ def test_culling_keeps_every_reachable_triangle():
             assert np.array_equal(h.face >= 0, full.face >= 0)
             assert np.allclose(h.distance[h.face >= 0], full.distance[full.face >= 0], atol=1e-6)
             assert np.array_equal(h.visible, full.visible)
+
+
+def _grown(voxels: np.ndarray, step: int) -> np.ndarray:
+    """26-neighbourhood dilation (step 1) or erosion (step -1) of a voxel set."""
+    ax = np.array([-1, 0, 1])
+    nb = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    have = {tuple(v) for v in voxels.tolist()}
+    if step > 0:
+        return np.unique((voxels[:, None, :] + nb[None]).reshape(-1, 3), axis=0)
+    keep = [v for v in voxels.tolist() if all((v[0] + a, v[1] + b, v[2] + c) in have
+                                              for a, b, c in nb.tolist())]
+    return np.array(keep, dtype=np.int64).reshape(-1, 3)
+
+
+@settings(max_examples=30, deadline=None)
+@given(t_lo=st.tuples(st.integers(-8, 4), st.integers(-8, 4)), t_size=st.integers(1, 5),
+       o_lo=st.tuples(st.integers(-14, 4), st.integers(-14, 4), st.integers(15, 28)),
+       o_size=st.tuples(st.integers(2, 20), st.integers(2, 20), st.integers(1, 6)))
+def test_occluded_rays_agree_with_the_reference_when_robust(t_lo, t_size, o_lo, o_size):
+    """Occlusion: rays and the sampled-segment reference agree wherever a one-voxel change of
+    the occluder cannot change the reference's answer."""
+    apex, axis = np.array([0.011, 0.007, 0.0]), np.array([0.0, 0.0, 1.0])
+    half = 25.0
+    target = MHV.from_frames([box((*t_lo, 45), (t_lo[0] + t_size, t_lo[1] + t_size, 45 + t_size))],
+                             pitch=P)
+    corners = np.array([[x, y, z] for x in target.bounds[:, 0] for y in target.bounds[:, 1]
+                        for z in target.bounds[:, 2]]) * P
+    corners = np.concatenate([corners, corners + P])
+    v = corners - apex
+    assume(np.all(v @ axis >= np.cos(np.radians(half - 1.0)) * np.linalg.norm(v, axis=1)))
+    own_vox = box(o_lo, np.array(o_lo) + np.array(o_size))
+    own = MHV.from_frames([own_vox], pitch=P)
+    kw = dict(half_angle=half, max_range=None, target=target, clearance=0.0)
+    dil = sees_reference(apex, axis, own=MHV.from_frames([_grown(own_vox, 1)], pitch=P), **kw)
+    ero_vox = _grown(own_vox, -1)
+    ero = True if len(ero_vox) == 0 else sees_reference(
+        apex, axis, own=MHV.from_frames([ero_vox], pitch=P), **kw)
+    ref = sees_reference(apex, axis, own=own, **kw)
+    assert (ref or not dil) and (ero or not ref)     # monotone in the occluder
+    event(f"dilated sees {dil}, eroded sees {ero}")
+    got = cone_meets(apex, axis, labelled_surface(target), half_angle=half, pitch=P,
+                     own=labelled_surface(own), clearance=0.0)
+    if dil:
+        assert got
+    if not ero:
+        assert not got
