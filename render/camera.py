@@ -121,14 +121,19 @@ def orbit(
 
     Camera `i` stands at azimuth ``start_deg + 360 * turns * i / n`` (counter-clockwise from +x,
     seen from above), `radius` metres away horizontally and `height` metres above `center`.
+    `center` is one point (3,) or one per camera (n, 3) (an orbit that follows the action).
     """
     if n < 1:
         raise ValueError(f"an orbit needs at least one camera, got n={n}")
     if radius <= 0:
         raise ValueError(f"orbit radius must be positive, got {radius}")
-    c = np.asarray(center, dtype=float).reshape(3)
+    centers = np.asarray(center, dtype=float)
+    centers = np.broadcast_to(centers.reshape(3), (int(n), 3)) if centers.size == 3 else centers
+    if centers.shape != (int(n), 3):
+        raise ValueError(f"orbit center must be (3,) or ({n}, 3), got shape {centers.shape}")
     cams = []
     for i in range(int(n)):
+        c = centers[i]
         a = math.radians(start_deg + 360.0 * turns * i / n)
         eye = c + np.array([radius * math.cos(a), radius * math.sin(a), height])
         cams.append(Camera(eye, c, yfov=yfov, zfar=max(100.0, 4 * (radius + abs(height))), name="orbit"))

@@ -175,6 +175,18 @@ class RunScene:
         cam = self.first_person(t, actor)
         return HeadCut(tuple(f"{actor}/{p}" for p in self.actors[actor].parts), cam.eye, radius)
 
+    def center(self, t: int) -> np.ndarray:
+        """(3,) float, metres: mean of the actors' edited roots at `t`, at half body height."""
+        pts = []
+        for a in self.run.actors:
+            k = int(self.run.source[a][t])
+            head = self.actors[a].head
+            eye = np.asarray(head.eye[k], dtype=float)
+            m = self.run.transform[a][t]
+            pts.append(m[:3, :3] @ eye + m[:3, 3])
+        c = np.mean(pts, axis=0)
+        return np.array([c[0], c[1], 0.55 * c[2]])
+
     def bounds(self, frames: Iterable[int], *, naive: bool = False, samples: int = 6) -> np.ndarray:
         """(2, 3) float, metres: box around the actors at up to `samples` of `frames`."""
         frames = list(frames)
@@ -189,16 +201,27 @@ class RunScene:
         return np.stack([pts.min(axis=0), pts.max(axis=0)])
 
 
-def _orbit_cameras(box: np.ndarray, n: int, aspect: float, *, yfov: float = 45.0,
-                   elevation: float = 20.0) -> list[Camera]:
-    """One turn around the box's centre over `n` frames, framing its bounding sphere."""
-    center = (box[0] + box[1]) / 2
-    r = max(0.5, float(np.linalg.norm(box[1] - box[0])) / 2)
+def _orbit_cameras(scene: RunScene, frames: range, aspect: float, *, yfov: float = 45.0,
+                   elevation: float = 20.0, follow: float = 0.15) -> list[Camera]:
+    """One turn over `frames` around the actors, following them as they move.
+
+    The distance frames the largest per-frame bounding sphere of a few sampled frames; the
+    centre follows the actors' eyes (`RunScene.center`, smoothed by an exponential
+    average with weight `follow` per frame), so the view does not pump or jerk.
+    """
+    pick = sorted({frames[int(round(i))] for i in np.linspace(0, len(frames) - 1, min(8, len(frames)))})
+    r = max(0.9, max(float(np.linalg.norm(np.subtract(*scene.bounds([t])[::-1]))) / 2 for t in pick))
     half = math.radians(yfov) / 2
     half = min(half, math.atan(math.tan(half) * aspect))
-    dist = 1.1 * r / math.sin(half)
+    dist = 0.8 * r / math.sin(half)  # the sphere is loose around two standing people
     e = math.radians(elevation)
-    return orbit(center, radius=dist * math.cos(e), height=dist * math.sin(e), n=n, start_deg=-90.0, yfov=yfov)
+    centers, c = [], None
+    for t in frames:
+        target = scene.center(t)
+        c = target if c is None else c + follow * (target - c)
+        centers.append(c)
+    return orbit(np.array(centers), radius=dist * math.cos(e), height=dist * math.sin(e), n=len(frames),
+                 start_deg=-90.0, yfov=yfov)
 
 
 def _side_camera(box: np.ndarray, aspect: float, name: str) -> Camera:
@@ -246,7 +269,7 @@ def render_run(
     aspect = w / h
     fps = float(getattr(scene.script, "fps", 25.0) or 25.0)
     box = scene.bounds(sel)
-    orbit_cams = _orbit_cameras(box, len(sel), aspect)
+    orbit_cams = _orbit_cameras(scene, sel, aspect)
     sheet_step = max(1, math.ceil(len(sel) / SHEET_MAX))
     sheet_frames = set(sel[::sheet_step]) if "sheet" in views else set()
     every_frame = any(v in views for v in ("orbit", "video", "first-person")) or camera_path is not None
