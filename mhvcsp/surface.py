@@ -62,6 +62,43 @@ def _member(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
     return sorted_keys[pos] == keys
 
 
+def _membership(mhv: MHV):
+    """``(lo, ext, member)``: `mhv`'s bounding box padded by one voxel and a function from
+    `voxel_keys` in that box to "is the voxel in V" (dense lookup when the box is small)."""
+    lo = mhv.bounds[0] - 1
+    ext = mhv.bounds[1] - lo + 2
+    keys = voxel_keys(mhv.ijk, lo, ext)               # sorted, since ijk is
+    if int(np.prod(ext)) <= _DENSE_CELLS:
+        occupied = np.zeros(int(np.prod(ext)), dtype=bool)
+        occupied[keys] = True
+        return lo, ext, occupied.__getitem__
+    return lo, ext, lambda q: _member(keys, q)
+
+
+_GROUPS: list = []
+
+
+def _corner_groups() -> np.ndarray:
+    """(256, 8) int: for each occupancy pattern of the 8 voxels around a grid corner (bit
+    ``cell``, ``cell = 4 dx + 2 dy + dz``) and each cell, the smallest cell of its 6-connected
+    group within the block."""
+    if not _GROUPS:
+        table = np.zeros((256, 8), dtype=np.int64)
+        for pattern in range(256):
+            for cell in range(8):
+                seen, todo = {cell}, [cell]
+                while todo:
+                    c = todo.pop()
+                    for bit in (1, 2, 4):
+                        n = c ^ bit
+                        if (pattern >> n) & 1 and n not in seen:
+                            seen.add(n)
+                            todo.append(n)
+                table[pattern, cell] = min(seen)
+        _GROUPS.append(table)
+    return _GROUPS[0]
+
+
 @dataclass(frozen=True, eq=False)
 class LabelledSurface:
     """The labelled boundary of one MHV.
@@ -124,13 +161,27 @@ class LabelledSurface:
         corners = base[:, None, :] + _QUADS[d]         # (q, 4, 3) integer grid corners
         flat = corners.reshape(-1, 3)
         if len(flat):
-            lo = flat.min(axis=0)
-            ext = flat.max(axis=0) - lo + 1
-            keys = voxel_keys(flat, lo, ext)
-            uniq, inverse = np.unique(keys, return_inverse=True)
+            # one vertex per corner and per 6-connected group of V's voxels around it, so
+            # that voxels touching only along an edge or at a corner do not share it
+            lo, ext, member = _membership(self.mhv)    # corners lie inside its padded box
+            strides = np.array([ext[1] * ext[2], ext[2], 1], dtype=np.int64)
+            ckeys = voxel_keys(flat, lo, ext)
+            uniq, inverse = np.unique(ckeys, return_inverse=True)
+            inverse = inverse.reshape(-1)
             first = np.zeros(len(uniq), dtype=np.int64)
-            first[inverse.reshape(-1)[::-1]] = np.arange(len(flat))[::-1]
-            verts = flat[first]
+            first[inverse[::-1]] = np.arange(len(flat))[::-1]
+            ucorner = flat[first]
+            pattern = np.zeros(len(uniq), dtype=np.int64)
+            for cell in range(8):
+                off = np.array([(cell >> 2) & 1, (cell >> 1) & 1, cell & 1]) - 1
+                pattern |= member(uniq + int(off @ strides)).astype(np.int64) << cell
+            o = _QUADS[d].reshape(-1, 3)                   # corner offset within its voxel
+            cell = (1 - o[:, 0]) * 4 + (1 - o[:, 1]) * 2 + (1 - o[:, 2])
+            group = _corner_groups()[pattern[inverse], cell]
+            vkeys = inverse * 8 + group
+            uv, vinv = np.unique(vkeys, return_inverse=True)
+            verts = ucorner[uv // 8]
+            inverse = vinv.reshape(-1)
         else:
             inverse = np.zeros(0, dtype=np.int64)
             verts = np.zeros((0, 3), dtype=np.int64)
@@ -169,9 +220,11 @@ class LabelledSurface:
         """The boundary as a `trimesh.Trimesh` (metres), closed, outward normals.
 
         ``mesh.face_attributes`` holds ``voxel`` (row in ``mhv.ijk``), ``labels``, ``t_start``
-        and ``t_end`` per triangle. The mesh is watertight in trimesh's sense whenever no two
-        voxels of V touch only along an edge or a corner (digital balls and boxes); otherwise
-        such edges have four faces, which ray queries do not mind.
+        and ``t_end`` per triangle. Vertices are shared between the faces of voxels that are
+        6-connected around the vertex, and split where voxels touch only along an edge or at a
+        corner, so every edge has exactly two faces (watertight in trimesh's sense) except in
+        the rare case where two voxels touching along an edge are also connected around both
+        of its ends; such an edge keeps four faces, which ray queries do not mind.
         """
         import trimesh
 
@@ -204,18 +257,12 @@ def labelled_surface(mhv: MHV, *, frames_tol: int = 0) -> LabelledSurface:
     if n == 0:
         empty = np.zeros(0, dtype=np.int64)
         return LabelledSurface(mhv, e, empty, empty.astype(np.uint8), empty.astype(np.uint8))
-    lo = mhv.bounds[0] - 1
-    ext = mhv.bounds[1] - lo + 2                       # one empty layer on every side
-    keys = voxel_keys(mhv.ijk, lo, ext)               # sorted, since ijk is
+    lo, ext, member = _membership(mhv)               # one empty layer on every side
+    keys = voxel_keys(mhv.ijk, lo, ext)
     strides = np.array([ext[1] * ext[2], ext[2], 1], dtype=np.int64)
-    dense = int(np.prod(ext)) <= _DENSE_CELLS
-    if dense:
-        occupied = np.zeros(int(np.prod(ext)), dtype=bool)
-        occupied[keys] = True
     exposed = np.zeros(n, dtype=np.uint8)
     for d, direction in enumerate(DIRECTIONS):
-        step = int(direction @ strides)
-        inside = occupied[keys + step] if dense else _member(keys, keys + step)
+        inside = member(keys + int(direction @ strides))
         exposed |= (~inside).view(np.uint8) << np.uint8(d)
     index = np.flatnonzero(exposed)
     ts, te = mhv.t_start[index], mhv.t_end[index]

@@ -139,3 +139,36 @@ def test_sparse_neighbour_lookup_agrees_with_dense(monkeypatch):
     assert np.array_equal(dense.index, sparse.index)
     assert np.array_equal(dense.exposed, sparse.exposed)
     assert np.array_equal(dense.labels, sparse.labels)
+
+
+def _edge_counts(s) -> np.ndarray:
+    t = s.triangles
+    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    return np.unique(e, axis=0, return_counts=True)[1]
+
+
+@pytest.mark.parametrize("voxels", [
+    [(0, 0, 0), (1, 1, 0)],                                   # touching along an edge
+    [(0, 0, 0), (1, 1, 1)],                                   # touching at a corner
+    [(0, 0, 0), (1, 1, 0), (1, 0, 1), (2, 2, 2), (3, 3, 2)],  # several such contacts
+])
+def test_voxels_touching_along_edges_or_corners_stay_watertight(voxels):
+    m = MHV.from_frames([np.array(voxels)], pitch=P)
+    s = labelled_surface(m)
+    assert np.all(_edge_counts(s) == 2)
+    mesh = s.mesh
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert np.isclose(mesh.volume, len(m) * P ** 3)
+    assert len(mesh.vertices) == 8 * len(voxels)          # no face contacts: nothing shared
+
+
+def test_pinched_edge_is_the_one_documented_exception():
+    # (0,0,0) and (1,1,0) touch along the z edge at x = y = 1, and are also joined below it
+    # (through z = -1) and above it (through z = 1): that edge keeps four faces
+    voxels = [(0, 0, 0), (1, 1, 0), (0, 0, -1), (1, 0, -1), (1, 1, -1),
+              (0, 0, 1), (0, 1, 1), (1, 1, 1)]
+    m = MHV.from_frames([np.array(voxels)], pitch=P)
+    s = labelled_surface(m)
+    counts = _edge_counts(s)
+    assert np.count_nonzero(counts == 4) == 1 and np.all((counts == 2) | (counts == 4))
+    assert np.isclose(s.mesh.volume, len(m) * P ** 3)
