@@ -334,6 +334,11 @@ class ActorVolumes:
 # ---------------------------------------------------------------------------------------
 
 
+# Above this many cells in the bounding box, `mhv_from_voxels` sorts keys instead of using a
+# dense lookup table (4 bytes per cell).
+_DENSE_CELLS = 1 << 24
+
+
 class NonIntervalWarning(UserWarning):
     """Many voxels of an MHV are occupied in more than one interval of frames: the motion of
     the segment is not one-directional, as the paper asks of key segments."""
@@ -376,7 +381,7 @@ def mhv_from_voxels(
     distinct: dict[int, np.ndarray] = {}
     for v in frame_voxels:
         if id(v) not in distinct:
-            distinct[id(v)] = np.asarray(v).reshape(-1, 3).astype(np.int64, copy=False)
+            distinct[id(v)] = np.asarray(v).reshape(-1, 3)
     nonempty = [a for a in distinct.values() if len(a)]
     w = frame_mask_words(tau)
     if not nonempty:
@@ -385,36 +390,51 @@ def mhv_from_voxels(
                   frames=np.zeros((0, w), np.uint64), facing=_unit_facing(facing), name=name)
         mhv.__dict__["non_interval"] = 0
         return mhv
-    lo = np.min([a.min(axis=0) for a in nonempty], axis=0)
-    hi = np.max([a.max(axis=0) for a in nonempty], axis=0)
+    # per-column reductions: numpy reduces (n, 3) along axis 0 several times slower
+    lo = np.array([min(int(a[:, d].min()) for a in nonempty) for d in range(3)], np.int64)
+    hi = np.array([max(int(a[:, d].max()) for a in nonempty) for d in range(3)], np.int64)
     shape = hi - lo + 1
     if float(np.prod(shape.astype(float))) >= 2.0**62:
         raise ValueError(f"MHV {name!r}: voxel index range {shape.tolist()} is too large")
+    cells = int(np.prod(shape))
+    if cells <= _DENSE_CELLS:
+        # the usual case: a dense lookup table of the bounding box, no sorting (numba)
+        from .voxel import _history
 
-    def keys(a: np.ndarray) -> np.ndarray:
-        d = a - lo
-        return (d[:, 0] * shape[1] + d[:, 1]) * shape[2] + d[:, 2]
+        ids = list(distinct)
+        row = {k: r for r, k in enumerate(ids)}
+        stacked = np.concatenate([distinct[k] for k in ids]).astype(np.int32)
+        starts = np.zeros(len(ids) + 1, np.int64)
+        np.cumsum([len(distinct[k]) for k in ids], out=starts[1:])
+        source = np.array([row[id(v)] for v in frame_voxels], np.int64)
+        ijk, t_start, t_end, bits = _history(stacked, starts, source, lo.astype(np.int64),
+                                             shape.astype(np.int64), w)
+    else:
+        def keys(a: np.ndarray) -> np.ndarray:
+            d = a.astype(np.int64) - lo
+            return (d[:, 0] * shape[1] + d[:, 1]) * shape[2] + d[:, 2]
 
-    key_of = {k: keys(a) for k, a in distinct.items()}
-    uniq = np.unique(np.concatenate([key_of[k] for k in key_of]))
-    index_of = {k: np.searchsorted(uniq, kk) for k, kk in key_of.items()}
-    n = len(uniq)
-    t_start = np.full(n, -1, np.int32)
-    t_end = np.full(n, -1, np.int32)
-    bits = np.zeros((n, w), np.uint64)
-    for t, v in enumerate(frame_voxels):
-        idx = index_of[id(v)]
-        if len(idx) == 0:
-            continue
-        fresh = idx[t_start[idx] < 0]
-        t_start[fresh] = t
-        t_end[idx] = t
-        word, bit = divmod(t, 64)
-        bits[idx, word] |= np.uint64(1) << np.uint64(bit)
-    d = uniq
-    k = d % shape[2]
-    d = d // shape[2]
-    ijk = np.stack([d // shape[1] + lo[0], d % shape[1] + lo[1], k + lo[2]], axis=1)
+        key_of = {k: keys(a) for k, a in distinct.items()}
+        uniq = np.unique(np.concatenate([key_of[k] for k in key_of]))
+        index_of = {k: np.searchsorted(uniq, kk) for k, kk in key_of.items()}
+        n = len(uniq)
+        t_start = np.full(n, -1, np.int32)
+        t_end = np.full(n, -1, np.int32)
+        bits = np.zeros((n, w), np.uint64)
+        for t, v in enumerate(frame_voxels):
+            idx = index_of[id(v)]
+            if len(idx) == 0:
+                continue
+            fresh = idx[t_start[idx] < 0]
+            t_start[fresh] = t
+            t_end[idx] = t
+            word, bit = divmod(t, 64)
+            bits[idx, word] |= np.uint64(1) << np.uint64(bit)
+        d = uniq
+        k = d % shape[2]
+        d = d // shape[2]
+        ijk = np.stack([d // shape[1] + lo[0], d % shape[1] + lo[1], k + lo[2]], axis=1)
+    n = len(ijk)
     mhv = MHV(
         pitch=float(pitch), tau=int(tau), ijk=np.ascontiguousarray(ijk, dtype=np.int32),
         t_start=t_start, t_end=t_end, frames=bits, facing=_unit_facing(facing), name=name,

@@ -90,44 +90,48 @@ def _edge_sign(au, av, bu, bv, pu, pv):
 
 
 @njit(cache=True, nogil=True)
-def _raster(G, faces, au, av, aw, i0, j0, nI, nJ, counts, offsets, Wout, Sout, Fout, fill):
+def _raster(G, faces, au, av, aw, i0, j0, nJ, Lout, Wout, Sout, Fout):
     """Rasterise every triangle onto the integer lattice of lines along axis `aw`.
 
-    G is (nv, 3) vertex coordinates in voxel units (centres at integers). With ``fill`` false
-    only ``counts[line]`` is incremented; with ``fill`` true each crossing's position along the
-    line, sign (+1 entering an outward surface) and face index are written at
-    ``offsets[line] + counts[line]``.
+    G is (nv, 3) vertex coordinates in voxel units (centres at integers). Each crossing's
+    line, position along the line, sign (+1 entering an outward surface) and face index are
+    written while they fit in the output arrays; returns the number of crossings (the caller
+    retries with bigger arrays when it exceeds their length).
     """
+    cap = Lout.shape[0]
+    n = 0
     nf = faces.shape[0]
     for f in range(nf):
         a = faces[f, 0]
         b = faces[f, 1]
         c = faces[f, 2]
         Au = G[a, au]
-        Av = G[a, av]
-        Aw = G[a, aw]
         Bu = G[b, au]
-        Bv = G[b, av]
-        Bw = G[b, aw]
         Cu = G[c, au]
+        umin = int(np.ceil(min(Au, Bu, Cu)))
+        umax = int(np.floor(max(Au, Bu, Cu)))
+        if umin > umax:
+            continue
+        Av = G[a, av]
+        Bv = G[b, av]
         Cv = G[c, av]
-        Cw = G[c, aw]
+        vmin = int(np.ceil(min(Av, Bv, Cv)))
+        vmax = int(np.floor(max(Av, Bv, Cv)))
+        if vmin > vmax:
+            continue
         d1u = Bu - Au
         d1v = Bv - Av
-        d1w = Bw - Aw
         d2u = Cu - Au
         d2v = Cv - Av
-        d2w = Cw - Aw
         nw = d1u * d2v - d1v * d2u
         if nw == 0.0:
             continue
         orient = 1 if nw > 0.0 else -1
+        Aw = G[a, aw]
+        d1w = G[b, aw] - Aw
+        d2w = G[c, aw] - Aw
         nu = d1v * d2w - d1w * d2v
         nv = d1w * d2u - d1u * d2w
-        umin = int(np.ceil(min(Au, Bu, Cu)))
-        umax = int(np.floor(max(Au, Bu, Cu)))
-        vmin = int(np.ceil(min(Av, Bv, Cv)))
-        vmax = int(np.floor(max(Av, Bv, Cv)))
         for i in range(umin, umax + 1):
             pu = float(i)
             for j in range(vmin, vmax + 1):
@@ -138,13 +142,50 @@ def _raster(G, faces, au, av, aw, i0, j0, nI, nJ, counts, offsets, Wout, Sout, F
                     continue
                 if _edge_sign(Cu, Cv, Au, Av, pu, pv) != orient:
                     continue
-                line = (i - i0) * nJ + (j - j0)
-                if fill:
-                    slot = offsets[line] + counts[line]
-                    Wout[slot] = Aw - (nu * (pu - Au) + nv * (pv - Av)) / nw
-                    Sout[slot] = -orient
-                    Fout[slot] = f
-                counts[line] += 1
+                if n < cap:
+                    Lout[n] = (i - i0) * nJ + (j - j0)
+                    Wout[n] = Aw - (nu * (pu - Au) + nv * (pv - Av)) / nw
+                    Sout[n] = -orient
+                    Fout[n] = f
+                n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _bucket(L, W, S, F, n, nlines):
+    """Counting sort of the first `n` crossings by line: ``offsets (nlines + 1,)``, counts."""
+    counts = np.zeros(nlines, np.int64)
+    for q in range(n):
+        counts[L[q]] += 1
+    offsets = np.zeros(nlines + 1, np.int64)
+    for line in range(nlines):
+        offsets[line + 1] = offsets[line] + counts[line]
+    W2 = np.empty(n, np.float64)
+    S2 = np.empty(n, np.int8)
+    F2 = np.empty(n, np.int64)
+    fill = np.zeros(nlines, np.int64)
+    for q in range(n):
+        line = L[q]
+        slot = offsets[line] + fill[line]
+        fill[line] += 1
+        W2[slot] = W[q]
+        S2[slot] = S[q]
+        F2[slot] = F[q]
+    return offsets, counts, W2, S2, F2
+
+
+@njit(cache=True, nogil=True)
+def _bounds(G):
+    lo = G[0].copy()
+    hi = G[0].copy()
+    for v in range(1, G.shape[0]):
+        for d in range(3):
+            x = G[v, d]
+            if x < lo[d]:
+                lo[d] = x
+            elif x > hi[d]:
+                hi[d] = x
+    return lo, hi
 
 
 @njit(cache=True, nogil=True)
@@ -332,6 +373,52 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
     return out
 
 
+@njit(cache=True, nogil=True)
+def _history(vox, starts, source, lo, shape, words):
+    """Per-voxel history of a segment on a dense lookup table of the bounding box.
+
+    vox (N, 3) int32 stacks the distinct frames' voxels, distinct frame d owning rows
+    ``starts[d]:starts[d+1]``; ``source[t]`` is the distinct frame shown at segment frame t.
+    Returns ijk (n, 3) sorted lexicographically, t_start, t_end (n,) int32, bits (n, words).
+    """
+    s1 = shape[1]
+    s2 = shape[2]
+    cells = shape[0] * s1 * s2
+    lut = np.full(cells, -1, np.int32)
+    N = vox.shape[0]
+    for q in range(N):
+        key = ((vox[q, 0] - lo[0]) * s1 + (vox[q, 1] - lo[1])) * s2 + (vox[q, 2] - lo[2])
+        lut[key] = 0
+    n = 0
+    for c in range(cells):
+        if lut[c] == 0:
+            lut[c] = n + 1
+            n += 1
+    ijk = np.empty((n, 3), np.int32)
+    for c in range(cells):
+        m = lut[c]
+        if m > 0:
+            ijk[m - 1, 0] = c // (s1 * s2) + lo[0]
+            ijk[m - 1, 1] = (c // s2) % s1 + lo[1]
+            ijk[m - 1, 2] = c % s2 + lo[2]
+    t_start = np.full(n, -1, np.int32)
+    t_end = np.full(n, -1, np.int32)
+    bits = np.zeros((n, words), np.uint64)
+    one = np.uint64(1)
+    for t in range(source.shape[0]):
+        d = source[t]
+        word = t >> 6
+        bit = one << np.uint64(t & 63)
+        for q in range(starts[d], starts[d + 1]):
+            key = ((vox[q, 0] - lo[0]) * s1 + (vox[q, 1] - lo[1])) * s2 + (vox[q, 2] - lo[2])
+            m = lut[key] - 1
+            if t_start[m] < 0:
+                t_start[m] = t
+            t_end[m] = t
+            bits[m, word] |= bit
+    return ijk, t_start, t_end, bits
+
+
 # ---------------------------------------------------------------------------------------
 # Python side
 # ---------------------------------------------------------------------------------------
@@ -340,27 +427,22 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
 _AXES = {"z": (0, 1, 2), "x": (1, 2, 0), "y": (2, 0, 1)}
 
 
-def _scan(G: np.ndarray, faces: np.ndarray, along: str):
+def _scan(G: np.ndarray, faces: np.ndarray, along: str, lo: np.ndarray, hi: np.ndarray):
     au, av, aw = _AXES[along]
-    lo = G.min(axis=0)
-    hi = G.max(axis=0)
     i0, j0 = int(np.ceil(lo[au])), int(np.ceil(lo[av]))
     nI = max(0, int(np.floor(hi[au])) - i0 + 1)
     nJ = max(0, int(np.floor(hi[av])) - j0 + 1)
-    counts = np.zeros(nI * nJ, np.int64)
-    dummy_f = np.empty(0, np.float64)
-    dummy_i8 = np.empty(0, np.int8)
-    dummy_i = np.empty(0, np.int64)
-    _raster(G, faces, au, av, aw, i0, j0, nI, nJ, counts, dummy_i, dummy_f, dummy_i8, dummy_i,
-            False)
-    offsets = np.zeros(nI * nJ + 1, np.int64)
-    np.cumsum(counts, out=offsets[1:])
-    total = int(offsets[-1])
-    W = np.empty(total, np.float64)
-    S = np.empty(total, np.int8)
-    F = np.empty(total, np.int64)
-    counts[:] = 0
-    _raster(G, faces, au, av, aw, i0, j0, nI, nJ, counts, offsets, W, S, F, True)
+    cap = 4 * nI * nJ + 1024
+    while True:
+        L = np.empty(cap, np.int64)
+        W = np.empty(cap, np.float64)
+        S = np.empty(cap, np.int8)
+        F = np.empty(cap, np.int64)
+        n = _raster(G, faces, au, av, aw, i0, j0, nJ, L, W, S, F)
+        if n <= cap:
+            break
+        cap = n
+    offsets, counts, W, S, F = _bucket(L, W, S, F, n, nI * nJ)
     lens, status = _finish_lines(G, faces, offsets, counts, W, S, F, _DUP_TOL)
     return i0, j0, nI, nJ, offsets, lens, W, S, status
 
@@ -424,7 +506,8 @@ def voxelize_arrays(
     if Fc.min() < 0 or Fc.max() >= len(V):
         raise MeshError(f"{name}: face indices outside 0..{len(V) - 1}; the mesh is corrupt")
     G = _grid_vertices(V, p)
-    z = _scan(G, Fc, "z")
+    lo, hi = _bounds(G)
+    z = _scan(G, Fc, "z", lo, hi)
     nI, nJ, zst = z[2], z[3], z[8]
     if method == "vote":
         vote_line = np.ones(nI * nJ, bool)
@@ -433,10 +516,10 @@ def voxelize_arrays(
     suspect = bool(vote_line.any())
     x = y = _empty_scan()
     if suspect:
-        x = _scan(G, Fc, "x")
-        y = _scan(G, Fc, "y")
-    k_lo = int(np.ceil(G[:, 2].min()))
-    k_hi = int(np.floor(G[:, 2].max()))
+        x = _scan(G, Fc, "x", lo, hi)
+        y = _scan(G, Fc, "y", lo, hi)
+    k_lo = int(np.ceil(lo[2]))
+    k_hi = int(np.floor(hi[2]))
     return _assemble(*z, *x, *y, k_lo, k_hi, vote_line, suspect)
 
 
@@ -457,8 +540,8 @@ def union_voxels(parts: Sequence[np.ndarray]) -> np.ndarray:
     if len(parts) == 1:
         return parts[0]
     allv = np.concatenate(parts).astype(np.int64)
-    lo = allv.min(axis=0)
-    shape = allv.max(axis=0) - lo + 1
+    lo = np.array([allv[:, d].min() for d in range(3)])
+    shape = np.array([allv[:, d].max() for d in range(3)]) - lo + 1
     keys = np.unique(voxel_keys(allv, lo, shape))
     k = keys % shape[2]
     d = keys // shape[2]
@@ -531,8 +614,12 @@ def column_crossings(
         raise ValueError(f"along must be 'x', 'y' or 'z', got {along!r}")
     p = _check_pitch(pitch)
     V, F = _as_arrays(mesh)
+    if len(F) == 0:
+        return {}
     G = _grid_vertices(V, p)
-    i0, j0, nI, nJ, offsets, lens, W, S, _ = _scan(G, np.ascontiguousarray(F, np.int64), along)
+    lo, hi = _bounds(G)
+    i0, j0, nI, nJ, offsets, lens, W, S, _ = _scan(G, np.ascontiguousarray(F, np.int64), along,
+                                                   lo, hi)
     out = {}
     for line in np.flatnonzero(lens):
         st, n = offsets[line], lens[line]

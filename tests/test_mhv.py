@@ -183,12 +183,19 @@ voxel_sets = st.lists(
 
 
 @settings(max_examples=60, deadline=None)
-@given(voxel_sets, st.data())
-def test_fast_builder_equals_from_frames(frame_sets, data):
+@given(voxel_sets, st.data(), st.booleans())
+def test_fast_builder_equals_from_frames(frame_sets, data, dense):
     # repeated frames as the same object, as build_mhv hands them on
     order = data.draw(st.lists(st.integers(0, len(frame_sets) - 1), min_size=1, max_size=80))
     frames = [frame_sets[i] for i in order]
-    fast = mhv_from_voxels(frames, pitch=0.02, facing=(0, 3), non_interval_warn=None)
+    import mhvcsp.mhv as mhv_module
+
+    saved = mhv_module._DENSE_CELLS
+    mhv_module._DENSE_CELLS = saved if dense else 0  # the sorting path for huge boxes
+    try:
+        fast = mhv_from_voxels(frames, pitch=0.02, facing=(0, 3), non_interval_warn=None)
+    finally:
+        mhv_module._DENSE_CELLS = saved
     slow = MHV.from_frames(frames, pitch=0.02, facing=(0, 3))
     for attr in ("ijk", "t_start", "t_end", "frames", "facing"):
         assert np.array_equal(getattr(fast, attr), getattr(slow, attr)), attr
