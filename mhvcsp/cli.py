@@ -70,8 +70,6 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-_cmd_mhv = _not_built("mhv")
-_cmd_search = _not_built("search")
 def _progress(args: argparse.Namespace):
     """A progress callback ``(stage, done, total)`` printing one line per step to stderr."""
     if args.quiet:
@@ -86,6 +84,26 @@ def _progress(args: argparse.Namespace):
                   file=sys.stderr, flush=True)
 
     return report
+
+
+def _cmd_mhv(args: argparse.Namespace) -> int:
+    from .inspect import write_key_mhvs
+
+    out = write_key_mhvs(args.script, args.key, args.out, progress=_progress(args))
+    print(f"MHVs and labelled surfaces of key segment {args.key!r} written to {out}")
+    return 0
+def _cmd_search(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from .search import run_search
+
+    results = run_search(args.script, args.key, args.out, workers=args.workers,
+                         client=args.scheduler, progress=_progress(args),
+                         console=Console(stderr=False))
+    empty = [r.name for r in results if r.status == "empty"]
+    print(f"search written to {os.path.abspath(args.out)} ({len(results)} key segment(s)"
+          + (f", no solution for {', '.join(empty)}" if empty else "") + ")")
+    return 3 if empty else 0
 
 
 def _print_edit_summary(result) -> None:
@@ -209,6 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="check an edit script and its inputs without editing")
     p.add_argument("script", help="edit script (TOML)")
+    p.add_argument("--open-frames", action="store_true",
+                   help="also open every frame file and check it is a usable mesh")
     p.set_defaults(run=lambda a: _cmd_validate(a))
 
     p = sub.add_parser("mhv", help="write the MHVs and labelled surfaces of one key segment")

@@ -102,3 +102,29 @@ def test_exports_meshes_and_usd(reach_run, tmp_path):
     assert len(points.GetTimeSamples()) == 30
     np.testing.assert_allclose(np.array(points.Get(t))[: len(moved)], moved, atol=1e-4)
     assert stage.GetTimeCodesPerSecond() == 25.0
+
+
+def test_mhv_command_writes_volumes_and_surfaces(reach_run, tmp_path):
+    import trimesh
+
+    script, _ = reach_run
+    out = tmp_path / "mhv"
+    assert main(["-q", "mhv", str(script), "--key", "reach1", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["tau"] == 8
+    data = np.load(out / "B_hand.npz")
+    assert data["ijk"].shape[1] == 3 and len(data["t_end"]) == summary["volumes"]["B_hand"]["voxels"]
+    assert (data["t_start"] <= data["t_end"]).all()
+    surface = trimesh.load(out / "A_whole_surface.ply", process=False)
+    assert len(surface.faces) > 0
+    # the hand moves: its surface has start, end and lateral voxels
+    labels = summary["volumes"]["A_hand"]["labels"]
+    assert labels["start"] > 0 and labels["end"] > 0 and labels["lateral"] > 0
+
+
+def test_unknown_key_is_one_sentence(reach_run, tmp_path, capsys):
+    script, _ = reach_run
+    code = main(["mhv", str(script), "--key", "reach9", "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert code != 0 and "reach9" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()
