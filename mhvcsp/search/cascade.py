@@ -109,8 +109,21 @@ def _boundary_columns(mhv: MHV) -> np.ndarray:
 # A: dense fields
 # ---------------------------------------------------------------------------------------------
 def _unique_rows_inverse(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    uniq, inv = np.unique(rows, axis=0, return_inverse=True)
-    return uniq, inv.reshape(-1)
+    """Sorted unique rows of a small-valued 2-D array and the inverse, via 1-D keys."""
+    rows = np.asarray(rows)
+    if rows.shape[0] == 0 or rows.shape[1] == 0:
+        return np.unique(rows, axis=0, return_inverse=True)[0], np.zeros(len(rows), np.int64)
+    r = rows.astype(np.int64)
+    lo = r.min(axis=0)
+    span = r.max(axis=0) - lo + 1
+    if np.prod(span.astype(float)) > 2.0 ** 62:
+        uniq, inv = np.unique(rows, axis=0, return_inverse=True)
+        return uniq, inv.reshape(-1)
+    key = np.zeros(len(r), dtype=np.int64)
+    for c in range(r.shape[1]):
+        key = key * span[c] + (r[:, c] - lo[c])
+    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    return rows[first], inv.reshape(-1)
 
 
 def _dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
@@ -122,13 +135,7 @@ def _dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
         return out
     rel = keys_xyz - lo
     lin = (rel[:, 0] * shape[1] + rel[:, 1]) * shape[2] + rel[:, 2]
-    order = np.argsort(lin, kind="stable")
-    lin, vals = lin[order], values[order]
-    first = np.ones(len(lin), dtype=bool)
-    first[1:] = lin[1:] != lin[:-1]
-    starts = np.flatnonzero(first)
-    reduced = np.bitwise_or.reduceat(vals, starts, axis=0)
-    out.reshape(-1, w)[lin[starts]] = reduced
+    kernels.scatter_or(out.reshape(-1, w), lin, np.ascontiguousarray(values, dtype=np.uint64))
     return out
 
 

@@ -16,9 +16,18 @@ import numpy as np
 from numba import njit
 
 __all__ = [
+    "scatter_or",
     "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
     "any_centre_in_cone_apex",
 ]
+
+
+@njit(cache=True, nogil=True)
+def scatter_or(out, lin, values):
+    """``out[lin[v], :] |= values[v, :]`` for every row `v` (out is ``(cells, w)`` uint64)."""
+    for v in range(lin.shape[0]):
+        for w in range(values.shape[1]):
+            out[lin[v], w] |= values[v, w]
 
 
 @njit(cache=True, nogil=True)
