@@ -578,9 +578,10 @@ def frame_roots(
     """(n, 3) float, metres: the root ``C_k`` of each given frame, the centroid of the voxels
     occupied by the whole actor (the union of its parts) at that frame (METHOD.md section 0).
 
-    `pitch` is normally the script's voxel pitch; a coarser pitch (e.g. 0.02 m) is about four
-    times faster and moves each root by well under a millimetre on human-sized shapes, but it
-    is no longer the root of the MHVs built at the fine pitch.
+    `pitch` is normally the script's voxel pitch, so that the roots agree with the MHVs'. A
+    coarser pitch is faster (20 mm: about 2.5x) but the centroid of coarser voxels moves by
+    up to about half a voxel vertically on a person (flat soles and crown): measured 11 mm
+    at 20 mm against 10 mm (``benchmarks/bench_voxel.py``).
     """
     from .errors import MeshError
     from .voxel import voxelize

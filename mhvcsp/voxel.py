@@ -35,7 +35,7 @@ import numpy as np
 import trimesh
 from numba import njit
 
-from .errors import MeshError
+from .errors import MeshError, ResourceError
 
 __all__ = [
     "voxelize",
@@ -52,6 +52,8 @@ METHODS = ("auto", "vote")
 
 # Crossings of one line closer than this (in voxel units) are compared for being duplicates.
 _DUP_TOL = 1e-7
+# Largest bounding box (in voxels) one mesh may span: 10 m x 10 m x 3 m at 10 mm.
+_MAX_CELLS = 3e8
 
 
 # ---------------------------------------------------------------------------------------
@@ -507,6 +509,13 @@ def voxelize_arrays(
         raise MeshError(f"{name}: face indices outside 0..{len(V) - 1}; the mesh is corrupt")
     G = _grid_vertices(V, p)
     lo, hi = _bounds(G)
+    cells = float(np.prod(np.floor(hi) - np.ceil(lo) + 1))
+    if cells > _MAX_CELLS:
+        raise ResourceError(
+            f"{name}: its bounding box {np.round((hi - lo) * p, 3).tolist()} m holds "
+            f"{cells:.3g} voxels of {p:g} m (limit {_MAX_CELLS:.3g}); remove stray vertices "
+            "far from the actor or use a coarser [grid] voxel"
+        )
     z = _scan(G, Fc, "z", lo, hi)
     nI, nJ, zst = z[2], z[3], z[8]
     if method == "vote":

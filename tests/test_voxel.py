@@ -6,7 +6,7 @@ import pytest
 import trimesh
 from hypothesis import given, settings, strategies as st
 
-from mhvcsp.errors import MeshError
+from mhvcsp.errors import MeshError, ResourceError
 from mhvcsp.voxel import column_crossings, union_voxels, voxel_centers, voxelize, voxelize_many
 
 
@@ -129,6 +129,16 @@ def test_one_big_hole_still_solid():
     assert abs(len(voxelize(holed, 0.01, method="vote")) / len(closed) - 1) < 0.002
 
 
+def test_open_bottom_like_a_capture_without_soles():
+    r, h = 0.15, 0.6
+    m = trimesh.creation.capsule(height=h, radius=r, count=[64, 64])
+    m.apply_translation([0.0123, 0.0456, 0.5])
+    keep = m.triangles_center[:, 2] > 0.3  # drops the bottom hemisphere: a cup, open below
+    cup = trimesh.Trimesh(m.vertices, m.faces[keep], process=False)
+    true = np.pi * r**2 * h + 2 / 3 * np.pi * r**3
+    assert abs(len(voxelize(cup, 0.01)) * 0.01**3 / true - 1) < 0.01
+
+
 def _random_convex(draw):
     kind = draw(st.sampled_from(["box", "sphere", "capsule"]))
     size = draw(st.floats(0.03, 0.25))
@@ -185,3 +195,7 @@ def test_invalid_input():
     with pytest.raises(TypeError):
         voxelize("mesh.ply", 0.01)
     assert voxelize(trimesh.Trimesh(), 0.01).shape == (0, 3)
+    stray = trimesh.Trimesh(np.vstack([m.vertices, [[500.0, 0, 0]]]),
+                            np.vstack([m.faces, [[0, 1, len(m.vertices)]]]), process=False)
+    with pytest.raises(ResourceError, match="stray vertices"):
+        voxelize(stray, 0.001)
