@@ -23,7 +23,7 @@ attack-guard*  end&end           sword, sword            A slashes down, B raise
 bind           lateral&lateral   sword, sword            blades crossed, both side-step together
                always                                    (paper only)
 after-guard*   start&start       sword, sword            the blades start together and part
-dodge*         lateral&lateral   sword, body             A sweeps at head height through where B's
+dodge*         lateral&lateral   sword, body             A thrusts at head height through where B's
                never                                     head was, after B stepped back
 punch*         end&lateral       glove, body             A's glove ends on B's chest while B
                                                          moves sideways into it
@@ -117,7 +117,7 @@ STEP_XY = 0.010
 STEP_DEG = 2.0
 TEMPO_RANGE = (0.75, 1.35)
 PAPER_TIMELINE = 425
-SPACING = {"body": 0.012, "sword": 0.007, "glove": 0.008}
+SPACING = {"body": 0.015, "sword": 0.008, "glove": 0.008}
 PARTS = ("body", "sword", "glove")
 SIZES = ("demo", "paper")
 
@@ -178,6 +178,7 @@ DODGE_DISTANCE = 1.10
 BIND_SHIFT = 0.30
 GLOVE_TARGET = np.array([0.54, 0.06, 1.30])
 GLOVE_PENETRATION = 0.008
+PRESS = 0.005   # metres a contact presses on while it is held
 
 
 def _state(root, yaw_deg, rhand, sword_deg, lhand) -> dict:
@@ -205,12 +206,16 @@ def _key_frames(kind: str, b1: Build, b2: Build, shift: float) -> tuple[list, li
     D = AG_DISTANCE
     if kind in ("attack-guard", "counter", "bind", "after-guard"):
         a_up = _state((0, shift), 0, (0.10, -0.20, 1.62), (0, 105), n1["lhand"])
-        a_hit = _with(a_up, rhand=(0.45, -0.18, 1.30), sword=np.radians([0, 0]))
+        # the blades meet at 0.78 and press 5 mm further into each other while held, so that
+        # every voxel near the contact is occupied again by the last frame
+        a_meet = _with(a_up, rhand=(0.45, -0.18, 1.300 + PRESS), sword=np.radians([0, 0]))
+        a_hit = _with(a_up, rhand=(0.45, -0.18, 1.300), sword=np.radians([0, 0]))
         g_low = _state((D, shift), 180, (0.32, -0.22, 1.00), (90, 0), n2["lhand"])
-        g_hit = _with(g_low, rhand=(0.50, -0.22, 1.28))
+        g_meet = _with(g_low, rhand=(0.50, -0.22, 1.280 - PRESS))
+        g_hit = _with(g_low, rhand=(0.50, -0.22, 1.280))
         if kind in ("attack-guard", "counter"):
-            return ([(0, a_up, "lin"), (0.10, a_up, "lin"), (0.78, a_hit, "in3"), (1, a_hit, "lin")],
-                    [(0, g_low, "lin"), (0.10, g_low, "lin"), (0.78, g_hit, "in3"), (1, g_hit, "lin")])
+            return ([(0, a_up, "lin"), (0.10, a_up, "lin"), (0.78, a_meet, "in3"), (1, a_hit, "lin")],
+                    [(0, g_low, "lin"), (0.10, g_low, "lin"), (0.78, g_meet, "in3"), (1, g_hit, "lin")])
         if kind == "bind":
             a_end = _with(a_hit, root=(0, shift + BIND_SHIFT))
             g_end = _with(g_hit, root=(D, shift + BIND_SHIFT))
@@ -221,21 +226,24 @@ def _key_frames(kind: str, b1: Build, b2: Build, shift: float) -> tuple[list, li
         return ([(0, a_hit, "lin"), (0.7, a_off, "out3"), (1, a_off, "lin")],
                 [(0, g_hit, "lin"), (0.7, g_off, "out3"), (1, g_off, "lin")])
     if kind == "dodge":
-        a0 = _state((0, 0), 0, (0.15, -0.30, 1.35), (-120, 15), n1["lhand"])
-        a1 = _with(a0, rhand=(0.30, 0.22, 1.42), sword=np.radians([75, 5]))
+        # a thrust: every frame's blade overlaps the previous one along its axis, so the
+        # swept volume is continuous however the normalisation samples it
+        a0 = _state((0, 0), 0, (-0.05, -0.28, 1.40), (0, 8), n1["lhand"])
+        a1 = _with(a0, rhand=(0.50, -0.02, 1.47), sword=np.radians([2, 8]))
         d0 = _state((DODGE_DISTANCE, 0), 180, n2["rhand"], np.degrees(n2["sword"]), n2["lhand"])
         d1 = _with(d0, root=(DODGE_DISTANCE + 0.55, 0))
-        return ([(0, a0, "lin"), (0.45, a0, "lin"), (0.88, a1, "lin"), (1, a1, "lin")],
+        return ([(0, a0, "lin"), (0.50, a0, "lin"), (0.85, a1, "in2"), (1, a1, "lin")],
                 [(0, d0, "lin"), (0.05, d0, "lin"), (0.38, d1, "smooth"), (1, d1, "lin")])
     if kind in ("punch", "after-punch", "push", "push-back"):
         D = _glove_distance(b1, b2, kind)
         yg = GLOVE_TARGET[1]
         p0 = _state((0, 0), 0, n1["rhand"], np.degrees(n1["sword"]), (0.15, 0.24, 1.12))
         p1 = _with(p0, lhand=GLOVE_TARGET)
+        p_meet = _with(p0, lhand=GLOVE_TARGET - [PRESS, 0, 0])
         if kind == "punch":
             d0 = _state((D, yg + 0.28), 180, n2["rhand"], np.degrees(n2["sword"]), n2["lhand"])
             d1 = _with(d0, root=(D, yg + 0.05))
-            return ([(0, p0, "lin"), (0.15, p0, "lin"), (0.80, p1, "in2"), (1, p1, "lin")],
+            return ([(0, p0, "lin"), (0.15, p0, "lin"), (0.80, p_meet, "in2"), (1, p1, "lin")],
                     [(0, d0, "lin"), (0.10, d0, "lin"), (0.80, d1, "smooth"), (1, d1, "lin")])
         if kind == "after-punch":
             d0 = _state((D, yg + 0.05), 180, n2["rhand"], np.degrees(n2["sword"]), n2["lhand"])
@@ -245,7 +253,7 @@ def _key_frames(kind: str, b1: Build, b2: Build, shift: float) -> tuple[list, li
         d0 = _state((D, 0), 180, n2["rhand"], np.degrees(n2["sword"]), n2["lhand"])
         d1 = _with(d0, rhand=(0.15, -0.30, 1.45), sword=np.radians([-30, 75]),
                    lhand=(0.10, 0.32, 1.40))
-        return ([(0, p0, "lin"), (0.15, p0, "lin"), (0.80, p1, "in2"), (1, p1, "lin")],
+        return ([(0, p0, "lin"), (0.15, p0, "lin"), (0.80, p_meet, "in2"), (1, p1, "lin")],
                 [(0, d0, "lin"), (0.2, d0, "lin"), (0.9, d1, "smooth"), (1, d1, "lin")])
     raise ValueError(f"unknown key design {kind!r}")
 
