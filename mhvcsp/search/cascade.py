@@ -154,6 +154,8 @@ class _InteractionData:
     badmask: np.ndarray        # (n_bgroups, nwg) uint64
     good_groups: np.ndarray    # flattened A groups pairing well with each B group
     good_start: np.ndarray     # (n_bgroups + 1,) int64
+    zlo: np.ndarray            # (nx, ny) lowest non-empty layer of each field column
+    zhi: np.ndarray            # (nx, ny) highest (zlo > zhi: empty column)
     mode: int                  # 0 pairs, 1 always, 2 sometimes
     full: np.ndarray           # (nwf,) uint64 all frames
     reach: int                 # max |d| of the contact neighbourhood, voxels
@@ -248,8 +250,12 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
         a_z0 = 0
         layer_group_start = np.zeros((1, m + 1), dtype=np.int64)
         a_xy = np.zeros((0, 2), np.int64)
+    occ = gfield.any(axis=3)
+    has = occ.any(axis=2)
+    zlo = np.where(has, np.argmax(occ, axis=2), 1).astype(np.int64)
+    zhi = np.where(has, occ.shape[2] - 1 - np.argmax(occ[:, :, ::-1], axis=2), 0).astype(np.int64)
     data = _InteractionData(
-        constraint=c, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
+        constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
         a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
         good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach)
     return data, gb_vox
@@ -485,7 +491,8 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
             cand = as_list()
             ok = kernels.verify_interaction(
                 cand, ptxy, psrc, cols.col_start, cols.vz, cols.vg, cols.vf, data.gfield,
-                data.org, data.badmask, data.ffield, data.mode, data.full, prep.s)
+                data.org, data.badmask, data.ffield, data.mode, data.full, prep.s,
+                data.zlo, data.zhi)
             cand = cand[ok]
         elif kind == "fidelity":
             if cand is None:
@@ -668,24 +675,51 @@ def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray,
     apex_b[:, 2] = apex_b0[2]
     cos_half = float(np.cos(np.radians(vis.half_angle)))
     rmax = -1.0 if vis.max_range is None else float(vis.max_range)
+    half = float(np.radians(vis.half_angle))
     # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels
     ptxy, psrc, cols = placer.part(None)
-    b_ijk = _expand(ptxy, psrc, cols)
+    b_bricks = _bricks(_expand(ptxy, psrc, cols), p)
     shifts = np.zeros((len(cand), 3), dtype=np.int64)
     shifts[:, :2] = cand * s
-    a_sees = kernels.any_centre_in_cone(b_ijk, shifts, p, apex_a, axis_a, cos_half, rmax)
-    a_ijk = problem.A.whole.ijk.astype(np.int64)
+    apex_a_rep = np.repeat(np.asarray(apex_a, float)[None], len(cand), axis=0)
+    a_sees = kernels.any_in_cone_bricks(*b_bricks, shifts, p, apex_a_rep, axis_a, cos_half, half,
+                                        rmax)
+    if "A_bricks" not in prep._cache:
+        prep._cache["A_bricks"] = _bricks(problem.A.whole.ijk.astype(np.int64), p)
     b_sees = np.zeros(len(cand), dtype=bool)
     sel = np.flatnonzero(a_sees)
     if len(sel):
-        b_sees[sel] = kernels.any_centre_in_cone_apex(a_ijk, p, apex_b[sel], axis_b, cos_half,
-                                                      rmax)
+        b_sees[sel] = kernels.any_in_cone_bricks(
+            *prep._cache["A_bricks"], np.zeros((len(sel), 3), np.int64), p,
+            np.ascontiguousarray(apex_b[sel]), axis_b, cos_half, half, rmax)
     ok = a_sees & b_sees
     if vis.occlusion:
         for q in np.flatnonzero(ok):
             pose = problem.grid_pose(int(cand[q, 0]), int(cand[q, 1]), k)
             ok[q] = vis.holds(problem, pose)
     return cand[ok]
+
+
+def _bricks(ijk: np.ndarray, pitch: float, size: int = 8):
+    """Voxels grouped in bricks of `size`^3: ``(centre (nb, 3), radius (nb,), start (nb + 1,),
+    ijk sorted by brick)``; every voxel centre lies within `radius` metres of its brick centre."""
+    if len(ijk) == 0:
+        return (np.zeros((0, 3)), np.zeros(0), np.zeros(1, np.int64), ijk.reshape(0, 3))
+    bid = ijk // size
+    lo = bid.min(axis=0)
+    span = bid.max(axis=0) - lo + 1
+    key = ((bid[:, 0] - lo[0]) * span[1] + (bid[:, 1] - lo[1])) * span[2] + (bid[:, 2] - lo[2])
+    order = np.argsort(key, kind="stable")
+    key, ijk = key[order], np.ascontiguousarray(ijk[order])
+    first = np.ones(len(key), dtype=bool)
+    first[1:] = key[1:] != key[:-1]
+    start = np.append(np.flatnonzero(first), len(key)).astype(np.int64)
+    c = (ijk.astype(np.float64) + 0.5) * pitch
+    cmin = np.minimum.reduceat(c, start[:-1], axis=0)
+    cmax = np.maximum.reduceat(c, start[:-1], axis=0)
+    centre = (cmin + cmax) / 2
+    radius = np.linalg.norm(cmax - cmin, axis=1) / 2 * (1 + 1e-12)
+    return np.ascontiguousarray(centre), radius, start, ijk
 
 
 def _expand(ptxy: np.ndarray, psrc: np.ndarray, cols: _Columns) -> np.ndarray:

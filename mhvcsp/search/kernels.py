@@ -74,7 +74,7 @@ def vote_candidates(
 def verify_interaction(
     cand, txy, tsrc, col_start, vz, vg, vf,
     gfield, org, badmask, ffield, mode, full,
-    s,
+    s, zlo, zhi,
 ):
     """Exact interaction test of candidate translations ``cand (n, 2)`` (grid units).
 
@@ -83,7 +83,8 @@ def verify_interaction(
     when ``gfield & badmask[gb]`` is not zero and a contacting pair when ``gfield`` is not zero.
     `mode` 0: pair conditions only; 1 ("always"): the OR over contacting pairs of the common
     frame words (``ffield`` of A, ``vf`` of B) must equal `full`; 2 ("sometimes"): it must be
-    non-zero. Returns ``ok (n,) bool``.
+    non-zero. ``zlo/zhi[x, y]`` bound the non-empty layers of each field column (``zlo > zhi``
+    when empty). Returns ``ok (n,) bool``.
     """
     n = cand.shape[0]
     ok = np.zeros(n, dtype=np.bool_)
@@ -102,10 +103,14 @@ def verify_interaction(
             y = txy[c, 1] + sy
             if x < 0 or x >= nx or y < 0 or y >= ny:
                 continue
+            lo = zlo[x, y]
+            hi = zhi[x, y]
+            if lo > hi:
+                continue
             src = tsrc[c]
             for v in range(col_start[src], col_start[src + 1]):
                 z = vz[v] - org[2]
-                if z < 0 or z >= nz:
+                if z < lo or z > hi:
                     continue
                 gb = vg[v]
                 hit = False
@@ -233,4 +238,57 @@ def any_centre_in_cone_apex(ijk, pitch, apexes, axis, cos_half, max_range):
             if _inside(cx, cy, cz, apex, axis, cos_half, max_range):
                 out[q] = True
                 break
+    return out
+
+
+@njit(cache=True, nogil=True)
+def any_in_cone_bricks(b_centre, b_radius, b_start, ijk, shifts, pitch, apexes, axis, cos_half,
+                       half_rad, max_range):
+    """`any_centre_in_cone` with culling by bricks of voxels, one (shift, apex) per query.
+
+    The voxels ``ijk`` are grouped in bricks: brick ``b`` holds rows ``b_start[b]:b_start[b+1]``
+    whose centres lie within ``b_radius[b]`` metres of ``b_centre[b]`` (at shift 0). A brick is
+    skipped when its sphere is outside the cone (or out of range) and accepted when the sphere
+    is inside, both with a margin of 1e-9 so that only the exact per-centre test of the
+    reference decides borderline bricks. Query ``q`` moves the voxels by ``shifts[q]`` (voxels)
+    and puts the apex at ``apexes[q]``.
+    """
+    n = shifts.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    margin = 1e-9
+    for q in range(n):
+        apex = apexes[q]
+        ox = shifts[q, 0] * pitch
+        oy = shifts[q, 1] * pitch
+        oz = shifts[q, 2] * pitch
+        found = False
+        for b in range(b_centre.shape[0]):
+            sx = b_centre[b, 0] + ox - apex[0]
+            sy = b_centre[b, 1] + oy - apex[1]
+            sz = b_centre[b, 2] + oz - apex[2]
+            D = np.sqrt(sx * sx + sy * sy + sz * sz)
+            rho = b_radius[b] + margin
+            if max_range > 0 and D - rho > max_range:
+                continue
+            if D > rho:
+                c = (sx * axis[0] + sy * axis[1] + sz * axis[2]) / D
+                c = min(1.0, max(-1.0, c))
+                alpha = np.arccos(c)
+                spread = np.arcsin(min(1.0, rho / D))
+                if alpha - spread > half_rad + margin:
+                    continue
+                if alpha + spread < half_rad - margin and (max_range <= 0
+                                                           or D + rho < max_range - margin):
+                    found = True
+                    break
+            for v in range(b_start[b], b_start[b + 1]):
+                cx = (np.float64(ijk[v, 0] + shifts[q, 0]) + 0.5) * pitch
+                cy = (np.float64(ijk[v, 1] + shifts[q, 1]) + 0.5) * pitch
+                cz = (np.float64(ijk[v, 2] + shifts[q, 2]) + 0.5) * pitch
+                if _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+                    found = True
+                    break
+            if found:
+                break
+        out[q] = found
     return out
