@@ -15,9 +15,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Sequence
+from typing import TYPE_CHECKING, Callable, Sequence, Union
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from .sequence import Actor
+
+    MeshSource = Union[Sequence[trimesh.Trimesh], Callable[[int], trimesh.Trimesh]]
 
 __all__ = [
     "MHV", "ActorVolumes", "pack_frames", "frame_mask_words", "NonIntervalWarning",
@@ -481,7 +488,7 @@ def _check_frames(frames, n: int | None, what: str) -> np.ndarray:
 
 
 def build_mhv(
-    meshes,
+    meshes: "MeshSource",
     frames: Sequence[int],
     *,
     pitch: float,
@@ -529,7 +536,7 @@ def mean_facing(gaze: np.ndarray) -> np.ndarray:
 
 
 def build_actor_volumes(
-    actor,
+    actor: "Actor",
     frames: Sequence[int],
     *,
     pitch: float,
@@ -569,7 +576,7 @@ def build_actor_volumes(
 
 
 def frame_roots(
-    actor,
+    actor: "Actor",
     frames: Sequence[int],
     *,
     pitch: float,

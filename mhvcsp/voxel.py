@@ -10,17 +10,20 @@ sheet. Crossings are sorted per column and the column is filled between them by 
 winding rule, which unites overlapping components and self-intersections and is indifferent to
 a globally flipped orientation. Exact duplicate faces are counted once.
 
-3D video is not watertight. A column is *suspect* when its crossings are odd in number (a hole
-on its line), when its winding does not return to zero, or when a crossing has no orientation
-(a face duplicated with both orientations). Only then the mesh is scan-converted along x and
-along y as well, and every voxel of a suspect column is decided by a vote of six half-lines
-(``+-x, +-y, +-z``): a closed line gives two votes from its winding (or parity, when its
-orientation is inconsistent), a leaky line one vote per half-line from the parity of the
-crossings on that side. Ties count as inside: holes remove crossings, they do not add them.
+3D video is not watertight. A line (of any of the three axes) is *suspect* when its crossings
+are odd in number (a hole on it), when its winding does not return to zero, or when a crossing
+has no orientation (a face duplicated with both orientations). The mesh is therefore
+scan-converted along x and along y as well; when every line of all three scans is closed, the
+z winding fill is the answer. Otherwise every voxel of a suspect z column, x row or y row is
+decided by a vote of six half-lines (``+-x, +-y, +-z``): a closed line gives two votes from its
+winding (or parity, when its orientation is inconsistent), a leaky line one vote per half-line
+from the parity of the crossings on that side. Ties count as inside: holes remove crossings,
+they do not add them. ``method="fast"`` looks for leaks along z only (a third of the work on
+closed meshes, but blind to a hole that removes both crossings of a column, as on a side
+wall); ``method="vote"`` votes every voxel of the bounding box.
 
-Known limits: a hole that removes *both* crossings of a z column (e.g. a hole symmetric about a
-horizontal plane) leaves that column looking closed and empty, so its volume is lost unless
-``method="vote"``; two overlapping components of ONE mesh with opposite orientations cancel in
+Known limits: a line through two holes looks closed; a big hole's inside (a bowl) is outside,
+as it should be; two overlapping components of ONE mesh with opposite orientations cancel in
 their overlap (pass the parts as a list instead: each is voxelised alone).
 
 No ray casting is done here; every ray query of the project goes through Embree
@@ -48,12 +51,12 @@ __all__ = [
     "METHODS",
 ]
 
-METHODS = ("auto", "vote")
+METHODS = ("auto", "fast", "vote")
 
 # Crossings of one line closer than this (in voxel units) are compared for being duplicates.
 _DUP_TOL = 1e-7
-# Largest bounding box (in voxels) one mesh may span: 10 m x 10 m x 3 m at 10 mm.
-_MAX_CELLS = 3e8
+# Largest bounding box (in voxels) one mesh may span: 5 m x 5 m x 4 m at 10 mm.
+_MAX_CELLS = 1e8
 
 
 # ---------------------------------------------------------------------------------------
@@ -376,6 +379,70 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
 
 
 @njit(cache=True, nogil=True)
+def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
+                    xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst,
+                    yi0, yj0, ynI, ynJ, yoff, ylen, yW, yS, yst,
+                    k_lo, k_hi, vote_all):
+    """Occupied voxels on a dense box: closed z columns by winding, then every voxel on a
+    suspect line of any of the three scans (or every voxel, `vote_all`) by the six-way vote.
+
+    The three scans span the same lattice (``zi0, zj0, k_lo`` are their first lines)."""
+    nK = max(0, k_hi - k_lo + 1)
+    occ = np.zeros((nI, nJ, nK), np.bool_)
+    mark = np.zeros((nI, nJ, nK), np.bool_)
+    for line in range(nI * nJ):
+        li = line // nJ
+        lj = line - li * nJ
+        if vote_all or zst[line] != 0:
+            mark[li, lj, :] = True
+            continue
+        st = zoff[line]
+        wind = 0
+        for q in range(st, st + zlen[line] - 1):
+            wind += zS[q]
+            if wind != 0:
+                ka = max(int(np.ceil(zW[q])), k_lo)
+                kb = min(int(np.ceil(zW[q + 1])), k_hi + 1)
+                for k in range(ka, kb):
+                    occ[li, lj, k - k_lo] = True
+    for line in range(xnI * xnJ):  # rows along x, lattice (j, k)
+        if xst[line] != 0:
+            lj = line // xnJ
+            kk = line - lj * xnJ
+            mark[:, lj, kk] = True
+    for line in range(ynI * ynJ):  # rows along y, lattice (k, i)
+        if yst[line] != 0:
+            kk = line // ynJ
+            li = line - kk * ynJ
+            mark[li, :, kk] = True
+    total = 0
+    for li in range(nI):
+        i = zi0 + li
+        for lj in range(nJ):
+            j = zj0 + lj
+            for kk in range(nK):
+                if mark[li, lj, kk]:
+                    k = k_lo + kk
+                    v = _line_votes(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst, i, j, k)
+                    v += _line_votes(xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst, j, k, i)
+                    v += _line_votes(yi0, yj0, ynI, ynJ, yoff, ylen, yW, yS, yst, k, i, j)
+                    occ[li, lj, kk] = v >= 3
+                if occ[li, lj, kk]:
+                    total += 1
+    out = np.empty((total, 3), np.int32)
+    pos = 0
+    for li in range(nI):
+        for lj in range(nJ):
+            for kk in range(nK):
+                if occ[li, lj, kk]:
+                    out[pos, 0] = zi0 + li
+                    out[pos, 1] = zj0 + lj
+                    out[pos, 2] = k_lo + kk
+                    pos += 1
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _history(vox, starts, source, lo, shape, words):
     """Per-voxel history of a segment on a dense lookup table of the bounding box.
 
@@ -484,10 +551,10 @@ def voxelize_arrays(
         Vertex indices of each triangle; orientation may be inconsistent.
     pitch : float
         Voxel edge length, metres.
-    method : {"auto", "vote"}
-        ``"auto"``: winding fill of every closed column, six-way vote only in suspect
-        columns. ``"vote"``: six-way vote for every voxel of the bounding box (slower; the
-        robust reference for leaky meshes).
+    method : {"auto", "fast", "vote"}
+        ``"auto"``: scans along z, x and y; winding fill of the closed z columns, six-way vote
+        on every suspect line. ``"fast"``: leaks looked for along z only. ``"vote"``: six-way
+        vote for every voxel of the bounding box (slowest). All three agree on closed meshes.
     name : str
         What the mesh is (``"A/body frame 12"``), for error messages.
 
@@ -518,18 +585,21 @@ def voxelize_arrays(
         )
     z = _scan(G, Fc, "z", lo, hi)
     nI, nJ, zst = z[2], z[3], z[8]
-    if method == "vote":
-        vote_line = np.ones(nI * nJ, bool)
-    else:
-        vote_line = zst != 0
-    suspect = bool(vote_line.any())
-    x = y = _empty_scan()
-    if suspect:
-        x = _scan(G, Fc, "x", lo, hi)
-        y = _scan(G, Fc, "y", lo, hi)
     k_lo = int(np.ceil(lo[2]))
     k_hi = int(np.floor(hi[2]))
-    return _assemble(*z, *x, *y, k_lo, k_hi, vote_line, suspect)
+    if method == "fast":
+        vote_line = zst != 0
+        suspect = bool(vote_line.any())
+        x = y = _empty_scan()
+        if suspect:
+            x = _scan(G, Fc, "x", lo, hi)
+            y = _scan(G, Fc, "y", lo, hi)
+        return _assemble(*z, *x, *y, k_lo, k_hi, vote_line, suspect)
+    x = _scan(G, Fc, "x", lo, hi)
+    y = _scan(G, Fc, "y", lo, hi)
+    if method == "vote" or zst.any() or x[8].any() or y[8].any():
+        return _assemble_dense(*z, *x, *y, k_lo, k_hi, method == "vote")
+    return _assemble(*z, *x, *y, k_lo, k_hi, np.zeros(nI * nJ, bool), False)
 
 
 def _as_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -577,7 +647,7 @@ def voxelize(
         holes, flipped orientation and exact duplicate faces are handled (module doc).
     pitch : float
         Voxel edge length, metres.
-    method : {"auto", "vote"}
+    method : {"auto", "fast", "vote"}
         See `voxelize_arrays`.
 
     Returns

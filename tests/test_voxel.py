@@ -123,10 +123,11 @@ def test_one_big_hole_still_solid():
     m = sphere(0.3, 5)
     closed = voxelize(m, 0.01)
     centers = m.triangles_center
-    keep = ~((centers[:, 0] > 0.28) & (np.abs(centers[:, 1]) < 0.05))  # 2 % of the surface
+    # a cap on the +x side wall (6 % of the surface): z columns there lose both crossings
+    keep = ~((centers[:, 0] > 0.25) & (np.abs(centers[:, 1]) < 0.1))
     holed = trimesh.Trimesh(m.vertices, m.faces[keep], process=False)
     assert abs(len(voxelize(holed, 0.01)) / len(closed) - 1) < 0.01
-    assert abs(len(voxelize(holed, 0.01, method="vote")) / len(closed) - 1) < 0.002
+    assert abs(len(voxelize(holed, 0.01, method="vote")) / len(closed) - 1) < 0.01
 
 
 def test_open_bottom_like_a_capture_without_soles():
@@ -167,6 +168,7 @@ def test_matches_slow_reference_on_random_convex_shapes(meshes, pitch):
     ref = as_set(convex_reference(meshes, pitch))
     assert as_set(voxelize(meshes, pitch)) == ref
     assert as_set(voxelize(meshes, pitch, method="vote")) == ref
+    assert as_set(voxelize(meshes, pitch, method="fast")) == ref
 
 
 def test_column_crossings_and_many():
