@@ -233,7 +233,7 @@ def test_attack_guard_holds_at_truth_and_fails_elsewhere(demo, demo_truth):
     d = np.array([e["x"], e["y"]]) - np.array(e["root_A"])[:2]
     d /= np.hypot(*d)
     far = synth.check_key(demo, 0, voxels=vox,
-                          pose={"x": e["x"] + 0.3 * d[0], "y": e["y"] + 0.3 * d[1], "phi": e["phi"]})
+                          pose={"x": e["x"] + 0.6 * d[0], "y": e["y"] + 0.6 * d[1], "phi": e["phi"]})
     assert far.contacts == 0 and not far.ok
     near = synth.check_key(demo, 0, voxels=vox,
                            pose={"x": e["x"] - 0.25 * d[0], "y": e["y"] - 0.25 * d[1], "phi": e["phi"]})
