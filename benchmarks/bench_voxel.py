@@ -94,6 +94,8 @@ def bench_voxelize(pitch: float, repeat: int, with_trimesh: bool) -> list[dict]:
                                 process=False)
         row["leaky_ms"] = 1e3 * _time(lambda: voxelize(leaky, pitch), max(3, repeat // 4))
         row["leaky_err"] = len(voxelize(leaky, pitch)) * pitch**3 / true - 1
+        row["fast_ms"] = 1e3 * _time(lambda: voxelize(mesh, pitch, method="fast"), repeat)
+        row["leaky_fast_err"] = len(voxelize(leaky, pitch, method="fast")) * pitch**3 / true - 1
         row["vote_ms"] = 1e3 * _time(lambda: voxelize(mesh, pitch, method="vote"), 3)
         if with_trimesh:
             t = time.process_time()
@@ -136,13 +138,18 @@ def main(argv=None) -> int:
 
     print(f"solid voxelisation at {1e3 * args.pitch:g} mm: CPU ms per frame, median of "
           f"{args.repeat}, one core; err = voxel volume / exact mesh volume - 1")
-    print(f"{'faces':>7} {'ours ms':>8} {'err %':>7} {'trimesh ms':>10} {'err %':>7} "
-          f"{'ratio':>6} {'leaky ms':>8} {'err %':>7} {'vote ms':>8}")
+    print("columns: auto (default) ms and error; trimesh voxelized().fill() ms and error; "
+          "ratio trimesh/auto;\n  leaky = 1 % of faces removed (error against the closed "
+          "mesh's volume); fast = z-only leak check; vote = six-way vote everywhere")
+    print(f"{'faces':>7} {'auto ms':>8} {'err %':>7} {'trimesh ms':>10} {'err %':>7} "
+          f"{'ratio':>6} {'leaky ms':>8} {'err %':>7} {'fast ms':>8} {'leaky err':>9} "
+          f"{'vote ms':>8}")
     for r in bench_voxelize(args.pitch, args.repeat, not args.no_trimesh):
         tm = (f"{r['trimesh_ms']:10.1f} {100 * r['trimesh_err']:7.2f} "
               f"{r['trimesh_ms'] / r['ms']:6.0f}") if "trimesh_ms" in r else f"{'-':>10} {'-':>7} {'-':>6}"
         print(f"{r['faces']:7d} {r['ms']:8.2f} {100 * r['err']:7.3f} {tm} "
-              f"{r['leaky_ms']:8.2f} {100 * r['leaky_err']:7.3f} {r['vote_ms']:8.1f}")
+              f"{r['leaky_ms']:8.2f} {100 * r['leaky_err']:7.3f} {r['fast_ms']:8.2f} "
+              f"{100 * r['leaky_fast_err']:9.3f} {r['vote_ms']:8.1f}")
     m = bench_mhv(args.pitch, args.frames)
     print(f"build_mhv: {m['frames']} source frames (~50k faces), tau={m['tau']}: "
           f"{m['mhv_ms']:.1f} ms per source frame, {m['voxels']} voxels, "

@@ -117,6 +117,7 @@ def test_sphere_with_holes_close_to_closed(fraction):
     assert not holed.is_watertight
     assert abs(len(voxelize(holed, 0.01)) / closed - 1) < 0.01
     assert abs(len(voxelize(holed, 0.01, method="vote")) / closed - 1) < 0.01
+    assert abs(len(voxelize(holed, 0.01, method="fast")) / closed - 1) < 0.01
 
 
 def test_one_big_hole_still_solid():
