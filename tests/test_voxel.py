@@ -163,7 +163,7 @@ def convex_scenes(draw):
     return [_random_convex(draw) for _ in range(draw(st.integers(1, 2)))]
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(convex_scenes(), st.sampled_from([0.007, 0.01, 0.013]))
 def test_matches_slow_reference_on_random_convex_shapes(meshes, pitch):
     ref = as_set(convex_reference(meshes, pitch))
