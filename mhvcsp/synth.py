@@ -117,7 +117,7 @@ STEP_XY = 0.010
 STEP_DEG = 2.0
 TEMPO_RANGE = (0.75, 1.35)
 PAPER_TIMELINE = 425
-SPACING = {"body": 0.014, "sword": 0.008, "glove": 0.008}
+SPACING = {"body": 0.013, "sword": 0.008, "glove": 0.008}
 PARTS = ("body", "sword", "glove")
 SIZES = ("demo", "paper")
 
