@@ -87,11 +87,9 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -1028,7 +1026,7 @@ def _pool_call(job):
     return fn((_POOL_CHOREO, *args))
 
 
-def edit_toml(choreo: Choreography, truth: dict | None = None) -> str:
+def edit_toml(choreo: Choreography) -> str:
     """The edit script of the data set (FORMATS.md), key ranges in each capture's frames."""
     lines = [
         "# synthetic two-actor capture written by `mhvcsp synth` "
@@ -1119,7 +1117,7 @@ def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0
         truth = ground_truth(choreo, voxels=voxels)
         truth["triangles"] = {a: {p: [counts[(a, f)][p] for f in range(choreo.n_frames(a))]
                                   for p in PARTS} for a in "AB"}
-        (tmp / "edit.toml").write_text(edit_toml(choreo, truth), encoding="utf-8")
+        (tmp / "edit.toml").write_text(edit_toml(choreo), encoding="utf-8")
         write_json(tmp / "ground_truth.json", truth)
     return Path(out).expanduser().absolute()
 
