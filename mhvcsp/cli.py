@@ -189,7 +189,50 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         print(f"against the ground truth: truth in {inside}/{len(truth)} groups; chosen placements "
               f"within {worst_mm:.0f} mm and {worst_deg:.0f} degrees")
     return 0
-_cmd_bench = _not_built("bench")
+def _render_timer(n_frames: int = 40, size: tuple[int, int] = (640, 480)):
+    """Seconds per frame to load, upload and render both actors of an edit at `size`."""
+
+    def timer(script_path, result) -> float:
+        import tempfile
+        import time
+
+        from render.camera import orbit
+        from render.run import RunScene, load_run
+        from render.scene import Renderer
+
+        with tempfile.TemporaryDirectory() as tmp:
+            result.write(tmp)
+            scene = RunScene(load_run(tmp))
+            frames = range(min(n_frames, scene.n_frames))
+            box = scene.bounds(frames)
+            centre = (box[0] + box[1]) / 2
+            radius = float(np.linalg.norm(box[1][:2] - box[0][:2])) + 1.0
+            cams = orbit(centre, radius=radius, height=float(box[1][2]) + 0.5, n=len(frames))
+            with Renderer(*size, ground_center=centre[:2]) as r:
+                r.set_frame(scene.items(frames[0]))
+                r.render(cams[0])  # warm-up: shaders, first upload
+                t0 = time.perf_counter()
+                for cam, t in zip(cams, frames):
+                    r.set_frame(scene.items(t))
+                    r.render(cam)
+                return (time.perf_counter() - t0) / len(frames)
+
+    import numpy as np
+
+    return timer
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import format_table, run_bench, write_json_figures
+
+    figures = run_bench(size=args.size, out=args.out, workers=args.workers,
+                        render_timer=None if args.no_render else _render_timer(),
+                        progress=_progress(args))
+    print(format_table(figures))
+    if args.json:
+        write_json_figures(figures, args.json)
+        print(f"figures written to {args.json}")
+    return 0
 
 
 # ---------------------------------------------------------------------------------------
@@ -275,6 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", choices=["demo", "paper"], default="paper")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.add_argument("--out", default="bench-out", help="working folder (data is reused)")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--no-render", action="store_true", help="skip the render timing")
     p.set_defaults(run=lambda a: _cmd_bench(a))
     return parser
 

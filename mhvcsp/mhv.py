@@ -235,20 +235,35 @@ class MHV:
     def union(self, other: "MHV", *, name: str | None = None) -> "MHV":
         """The MHV of the union of two volumes (e.g. the parts of one actor).
 
-        Both must share pitch and ``tau``; the facing is kept from `self`.
+        Both must share pitch and ``tau``; the facing is kept from `self`. Works on the bit
+        masks directly (sort by linear voxel key, OR-reduce), never on unpacked occupancy.
         """
         if other.pitch != self.pitch or other.tau != self.tau:
             raise ValueError(
                 f"cannot unite MHVs {self.name!r} and {other.name!r}: pitch or frame count differ"
             )
         ijk = np.concatenate([self.ijk, other.ijk]).astype(np.int64)
-        occ = np.concatenate([self.occupancy, other.occupancy])
-        uniq, inverse = np.unique(ijk, axis=0, return_inverse=True)
-        merged = np.zeros((len(uniq), self.tau), dtype=bool)
-        np.logical_or.at(merged, inverse.reshape(-1), occ)
-        return MHV.from_occupancy(
-            uniq, merged, pitch=self.pitch, facing=self.facing,
-            name=self.name if name is None else name,
+        frames = np.concatenate([self.frames, other.frames])
+        t_start = np.concatenate([self.t_start, other.t_start])
+        t_end = np.concatenate([self.t_end, other.t_end])
+        label = self.name if name is None else name
+        if len(ijk) == 0:
+            return MHV(pitch=self.pitch, tau=self.tau, ijk=self.ijk, t_start=self.t_start,
+                       t_end=self.t_end, frames=self.frames, facing=self.facing, name=label)
+        lo = ijk.min(axis=0)
+        ext = ijk.max(axis=0) - lo + 1
+        rel = ijk - lo
+        keys = (rel[:, 0] * ext[1] + rel[:, 1]) * ext[2] + rel[:, 2]
+        order = np.argsort(keys, kind="stable")
+        keys = keys[order]
+        first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+        return MHV(
+            pitch=self.pitch, tau=self.tau,
+            ijk=np.ascontiguousarray(ijk[order][first], dtype=np.int32),
+            t_start=np.minimum.reduceat(t_start[order], first).astype(np.int32),
+            t_end=np.maximum.reduceat(t_end[order], first).astype(np.int32),
+            frames=np.bitwise_or.reduceat(frames[order], first, axis=0).astype(np.uint64),
+            facing=self.facing, name=label,
         )
 
     def dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

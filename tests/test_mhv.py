@@ -201,3 +201,26 @@ def test_fast_builder_equals_from_frames(frame_sets, data, dense):
         assert np.array_equal(getattr(fast, attr), getattr(slow, attr)), attr
     assert fast.tau == slow.tau
     assert fast.non_interval == MHV.from_frames(frames, pitch=0.02).non_interval
+
+
+def test_union_on_bit_masks_matches_dense_union():
+    """`MHV.union` (sorted keys, OR of masks) equals the union of unpacked occupancies."""
+    from mhvcsp.mhv import MHV
+
+    rng = np.random.default_rng(3)
+    for tau in (1, 64, 130):
+        vols = []
+        for n in (400, 300):
+            ijk = np.unique(rng.integers(0, 12, (n, 3)), axis=0)
+            occ = rng.random((len(ijk), tau)) < 0.3
+            occ[:, 0] |= ~occ.any(axis=1)
+            vols.append(MHV.from_occupancy(ijk, occ, pitch=0.01))
+        u = vols[0].union(vols[1])
+        ijk = np.concatenate([v.ijk for v in vols])
+        occ = np.concatenate([v.occupancy for v in vols])
+        keys, inv = np.unique(ijk, axis=0, return_inverse=True)
+        merged = np.zeros((len(keys), tau), bool)
+        np.logical_or.at(merged, inv.reshape(-1), occ)
+        ref = MHV.from_occupancy(keys, merged, pitch=0.01)
+        for name in ("ijk", "t_start", "t_end", "frames"):
+            np.testing.assert_array_equal(getattr(u, name), getattr(ref, name))

@@ -1,0 +1,156 @@
+"""The performance benchmark (``mhvcsp bench``): every stage of the edit on the paper's workload.
+
+It generates (or reuses) the synthetic capture of the requested size, runs the edit at the
+script's resolution (10 mm, 2 degrees) with no cache, and times each stage; it measures the fast
+search against the reference per-pose evaluation on the same sample of poses in the same run;
+and, when given a render timer (the command line passes one from `render`), the render time per
+frame at 640x480. Figures are printed beside the paper's (Core 2 Duo E6850).
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["run_bench", "PAPER_MINUTES", "TARGETS"]
+
+PAPER_MINUTES = {"mhv_per_object_segment": 1.0, "search_per_key": 5.0, "dp": 98.0,
+                 "paths_per_transitional": 7.0, "total": 287.0}
+"""The paper's timings (section 5.3), minutes."""
+
+TARGETS = {"total": 10.0, "search": 5.0, "mhv": 2.0, "dp": 1.0, "paths": 0.5,
+           "search_vs_reference": 1e4, "peak_memory_bytes": 4 * 2**30}
+"""This project's targets on a 2-core machine (seconds, ratio, bytes)."""
+
+
+def _peak_memory() -> int:
+    self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return int(max(self_kb, child_kb) * 1024)
+
+
+def _reference_ratio(problem, search_result, *, n_sample: int, seed: int = 0) -> dict:
+    """Seconds per pose of the reference `KeyProblem.check` on a sample, against the search's."""
+    from .constraints import Pose
+
+    rng = np.random.default_rng(seed)
+    g = search_result.group
+    window = search_result.survivors[0][1]
+    poses = []
+    if len(g):
+        take = rng.choice(len(g), size=min(n_sample // 2, len(g)), replace=False)
+        poses += [Pose(float(g.x[i]), float(g.y[i]), float(g.phi[i])) for i in sorted(take)]
+    ca = problem.A.root
+    reach = 1.5
+    while len(poses) < n_sample:
+        i, j = rng.integers(-int(reach / problem.step_xy), int(reach / problem.step_xy), 2)
+        k = int(rng.integers(0, problem.n_rotations))
+        poses.append(problem.grid_pose(int(i), int(j), k))
+    t0 = time.perf_counter()
+    for p in poses:
+        problem.check(p)
+    ref = (time.perf_counter() - t0) / len(poses)
+    fast = search_result.seconds / max(1, window)
+    return {"reference_s_per_pose": ref, "search_s_per_pose": fast,
+            "ratio": ref / fast if fast > 0 else float("inf"), "poses_sampled": len(poses)}
+
+
+def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = None,
+              reference_sample: int = 8, render_timer: Callable | None = None,
+              progress=None) -> dict:
+    """Run the benchmark; return the figures (the ``--json`` document)."""
+    from .choose import choose_solutions  # noqa: F401  (imported before timing starts)
+    from .edit import assemble, path_options_of, search_keys
+    from .plan import plan_edit
+    from .search.executors import default_workers
+    from .synth import write_synthetic
+
+    out = Path(out).absolute()
+    data = out / f"data-{size}"
+    if not (data / "edit.toml").exists():
+        write_synthetic(data, size=size, seed=0, progress=progress is not None)
+    timing: dict[str, float] = {}
+    t_start = time.perf_counter()
+    plan = plan_edit(data / "edit.toml")
+    timing["load"] = time.perf_counter() - t_start
+    searches, problems = search_keys(plan, workers=workers, progress=progress or (lambda *a: None),
+                                     timing=timing)
+    result = assemble(plan, problems, searches, path_options=path_options_of(plan.script),
+                      timing=timing)
+    timing["total"] = time.perf_counter() - t_start
+    ratios = [_reference_ratio(p, s, n_sample=reference_sample)
+              for p, s in zip(problems, searches)]
+    ratio = float(np.median([r["ratio"] for r in ratios]))
+    render_s = render_timer(data / "edit.toml", result) if render_timer else None
+    tris = []
+    for a in ("A", "B"):
+        seq = plan.actors[a].parts["body"]
+        for k in (0, len(seq) // 2, len(seq) - 1):
+            tris.append(len(plan.actors[a].mesh(k).faces))
+    n_trans = sum(1 for t in result.transitional if t.path.method == "ipopt")
+    figures = {
+        "seconds": {"mhv": timing.get("mhv", 0.0), "search": timing.get("search", 0.0),
+                    "dp": timing.get("dp", 0.0), "paths": timing.get("paths", 0.0),
+                    "load": timing.get("load", 0.0), "total": timing["total"],
+                    "render_per_frame": render_s},
+        "search_per_key": [round(s.seconds, 4) for s in searches],
+        "solutions_per_key": [len(s.group) for s in searches],
+        "search_vs_reference": ratio,
+        "reference_detail": ratios,
+        "peak_memory_bytes": _peak_memory(),
+        "cores": os.cpu_count(),
+        "workers": default_workers() if workers is None else workers,
+        "machine": f"{platform.processor() or platform.machine()} ({platform.platform()})",
+        "paper_minutes": PAPER_MINUTES,
+        "workload": {"frames": int(plan.timeline.n_frames), "key_segments": len(problems),
+                     "voxel": plan.script.grid.voxel, "step_xy": plan.script.grid.step_xy,
+                     "step_deg": plan.script.grid.step_deg,
+                     "triangles_per_frame": [int(min(tris)), int(max(tris))],
+                     "transitional_segments_optimised": n_trans},
+        "truth": result.result_json()["metrics"].get("truth"),
+    }
+    return figures
+
+
+def format_table(f: dict) -> str:
+    """The benchmark as a plain-text table beside the paper's figures."""
+    s = f["seconds"]
+    k = f["workload"]["key_segments"]
+    n_t = max(1, f["workload"]["transitional_segments_optimised"])
+    pm = f["paper_minutes"]
+    rows = [
+        ("MHV building (all keys, both actors)", s["mhv"], pm["mhv_per_object_segment"] * 60 * 2 * k * 2,
+         TARGETS["mhv"]),
+        ("constraint search (all keys)", s["search"], pm["search_per_key"] * 60 * k, TARGETS["search"]),
+        ("optimal solution choice (DP)", s["dp"], pm["dp"] * 60, TARGETS["dp"]),
+        ("path optimisation (all)", s["paths"], pm["paths_per_transitional"] * 60 * n_t,
+         TARGETS["paths"]),
+        ("whole edit", s["total"], pm["total"] * 60, TARGETS["total"]),
+    ]
+    lines = [f"workload: {f['workload']['frames']} timeline frames, {k} key segments, voxel "
+             f"{f['workload']['voxel'] * 1000:g} mm, {f['workload']['step_deg']:g} deg, "
+             f"{f['workload']['triangles_per_frame'][0]}-{f['workload']['triangles_per_frame'][1]} "
+             f"triangles per frame; {f['cores']} cores ({f['workers']} workers); {f['machine']}",
+             f"{'stage':40s} {'seconds':>9s} {'paper s':>9s} {'speed-up':>9s} {'target s':>9s}"]
+    for name, ours, paper, target in rows:
+        mark = "" if ours <= target else "  (target missed)"
+        lines.append(f"{name:40s} {ours:9.3f} {paper:9.0f} {paper / max(ours, 1e-9):9.0f} "
+                     f"{target:9.2f}{mark}")
+    lines.append(f"search per key (s): {', '.join(f'{v:.3f}' for v in f['search_per_key'])}")
+    lines.append(f"fast search vs reference per-pose evaluation: {f['search_vs_reference']:.3g}x "
+                 f"(target >= {TARGETS['search_vs_reference']:.0e})")
+    if s.get("render_per_frame") is not None:
+        lines.append(f"render 640x480, two actors, per frame: {s['render_per_frame'] * 1000:.1f} ms "
+                     f"({1 / s['render_per_frame']:.1f} fps)")
+    lines.append(f"peak memory: {f['peak_memory_bytes'] / 2**30:.2f} GiB")
+    return "\n".join(lines)
+
+
+def write_json_figures(figures: dict, path) -> None:
+    Path(path).write_text(json.dumps(figures, indent=2) + "\n")
