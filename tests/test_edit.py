@@ -128,3 +128,20 @@ def test_unknown_key_is_one_sentence(reach_run, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code != 0 and "reach9" in err and "Traceback" not in err
     assert not (tmp_path / "x").exists()
+
+
+def test_examples_run(reach_run, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script, out = reach_run
+    examples = Path(__file__).parent.parent / "examples"
+    runs = [["load_and_edit.py", str(script), str(tmp_path / "ex")],
+            ["rerun_paths.py", str(script), str(out)],
+            ["inspect_solution_group.py", str(script), "reach0"]]
+    for name, *argv in runs:
+        proc = subprocess.run([sys.executable, str(examples / name), *argv], capture_output=True,
+                              text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.strip()
