@@ -51,6 +51,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     open_frames = bool(getattr(args, "open_frames", False))
     actors = {name: load_actor(script, name) for name in script.actors}
     timeline = Timeline.from_script(script)
+    # every check first, so that nothing says "valid" before an error
+    opened = {name: actor.check_frames(progress=None) if open_frames else 0
+              for name, actor in actors.items()}
     print(f"{args.script}: valid edit script ({script.units}, {script.up} up, {script.fps:g} fps, "
           f"voxel {script.grid.voxel:g} m, steps {script.grid.step_xy:g} m / "
           f"{script.grid.step_deg:g} deg)")
@@ -58,8 +61,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         head = "head track" if actor.has_head_track else "constant gaze"
         print(f"  actor {name}: {actor.n_frames} frames, parts {', '.join(actor.parts)}, {head}")
         if open_frames:
-            n = actor.check_frames(progress=None)
-            print(f"    opened all {n} frame files: every mesh is readable")
+            print(f"    opened all {opened[name]} frame files: every mesh is readable")
     for key in script.keys:
         mode = f" ({key.mode})" if key.mode else ""
         parts = "/".join(p or "*" for p in key.parts)
@@ -238,6 +240,26 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive whole number, e.g. 2")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number >= 0, e.g. 0.02")
+    return value
+
+
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -284,14 +306,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("script", help="edit script (TOML)")
     p.add_argument("--key", action="append", help="only this key segment (repeatable)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
     p.set_defaults(run=lambda a: _cmd_search(a))
 
     p = sub.add_parser("edit", help="one scripted editing run (METHOD.md sections 1-8)")
     p.add_argument("script", help="edit script (TOML)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
     p.add_argument("--anchor", choices=["A", "B"], default="A", help="the actor that stays put")
     p.add_argument("--meshes", action="store_true", help="also write edited meshes (PLY)")
@@ -309,16 +331,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="compare two images with the three-threshold rule")
     p.add_argument("actual")
     p.add_argument("reference")
-    p.add_argument("--fail", type=float, default=None, help="per-pixel failure threshold")
-    p.add_argument("--failpercent", type=float, default=None, help="allowed failing pixels, %%")
-    p.add_argument("--hardfail", type=float, default=None, help="hard maximum difference")
+    p.add_argument("--fail", type=_non_negative, default=None, help="per-pixel failure threshold")
+    p.add_argument("--failpercent", type=_non_negative, default=None, help="allowed failing pixels, %%")
+    p.add_argument("--hardfail", type=_non_negative, default=None, help="hard maximum difference")
     p.set_defaults(run=lambda a: _cmd_compare(a))
 
     p = sub.add_parser("bench", help="the performance benchmark on the paper's workload")
     p.add_argument("--size", choices=["demo", "paper"], default="paper")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.add_argument("--out", default="bench-out", help="working folder (data is reused)")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--no-render", action="store_true", help="skip the render timing")
     p.set_defaults(run=lambda a: _cmd_bench(a))
     return parser
@@ -327,6 +349,18 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    import warnings
+
+    def one_line(message, category, filename, lineno, file=None, line=None):
+        print(f"mhvcsp {args.command}: warning: {message}", file=sys.stderr, flush=True)
+
+    with warnings.catch_warnings():
+        if not args.debug:
+            warnings.showwarning = one_line
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return int(args.run(args) or 0)
     except MhvcspError as exc:

@@ -587,6 +587,12 @@ def build_actor_volumes(
                         method=method, non_interval_warn=non_interval_warn)
         for part, seq in parts.items()
     }
+    if all(len(m) == 0 for m in mhvs.values()):
+        from .errors import MeshError
+
+        raise MeshError(f"actor {name!r}: no voxel centre of {pitch:g} m lies inside any part in "
+                        f"frames {int(fr.min())}..{int(fr.max())}; check the script's units (a "
+                        f"mesh in mm declared as m, or the reverse) or use a finer grid.voxel")
     return ActorVolumes(name=name, parts=mhvs, eye=eye, gaze=gaze)
 
 

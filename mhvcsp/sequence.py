@@ -297,6 +297,9 @@ def load_mesh(path: str | os.PathLike, *, units: str = "m", up: str = "z",
     label = _frame_label(path, frame)
     if not os.path.isfile(path):
         raise InputNotFoundError(f"{label} does not exist; check the frame files")
+    if os.path.getsize(path) == 0:
+        raise MeshError(f"{label} is empty (0 bytes) and has no triangles; the export or copy "
+                        f"did not finish, re-export the frame")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -709,7 +712,9 @@ class Actor:
         for seq in self.parts.values():
             for k in range(len(seq)):
                 if seq._meshes is None:
-                    load_mesh(seq.path(k), units=seq.units, up=seq.up, frame=k)
+                    mesh = load_mesh(seq.path(k), units=seq.units, up=seq.up, frame=k)
+                    if k == 0:
+                        _scale_warning(mesh, _frame_label(seq.path(k), k), seq.units)
                 done += 1
                 if progress is not None:
                     progress(done, total)
@@ -755,6 +760,10 @@ def load_actor(script: "EditScript", name: str, *, cache_size: int = 16) -> Acto
     if name not in script.actors:
         raise KeyError(f"the script has no actor {name!r}; it has {sorted(script.actors)}")
     spec = script.actors[name]
+    if getattr(spec, "bvh", None) is not None:
+        from .bvh import script_actor
+
+        return script_actor(script, name, cache_size=cache_size)
     parts = {}
     for part, source in spec.parts.items():
         where = f"actors.{name}.frames" if part == "body" else f"actors.{name}.parts.{part}"
