@@ -33,6 +33,33 @@ Defaults
                           (metres per frame), ``r_k = 0.02`` (facing change per frame)
 ========================  ==========================================================
 
+Motion-capture actors
+---------------------
+``[actors.X] bvh = "file.bvh"`` gives an actor by a BVH clip instead of mesh frames
+(`mhvcsp.bvh`): its ``body`` is made of capsules around the bones, ``props`` add parts held by
+joints, and the head track comes from the head joint. ``frames``, ``parts``, ``head``, ``gaze``
+and ``eye_height`` cannot be given with it. Optional keys (defaults in brackets):
+
+========================  ==========================================================
+``bvh_units``             the file's unit: ``"m"``, ``"cm"``, ``"mm"``, ``"in"``/``"inches"``
+                          or ``"cmu"`` (inches / 0.45, the CMU database) [guessed from the
+                          skeleton's height, with a warning]
+``bvh_scale``             instead of ``bvh_units``: metres per file unit
+``bvh_up``                up axis of the file [``"y"``, the BVH convention]
+``start`` / ``stop``      rows of the BVH file used, end exclusive [0 / the last row]
+``mirror``                mirror left and right [false]
+``delay``                 frames at the script's fps the first pose is held [0]
+``radius``                limb capsule radius, metres; torso, head, hands, fingers scaled [0.05]
+``remesh``                re-mesh every frame (smooth union, marching cubes) [false]
+``props``                 ``{ sword = { joint = "RightHand", length = 0.9, offset = [x, y, z],
+                          axis = [x, y, z], radius = 0.016 } }``: offset (metres) and axis in
+                          the joint's local BVH axes; axis [along the joint's bone]
+``gaze_axis``             the head's forward axis in the head joint's local axes [[0, 0, 1]]
+``head_joint``            [``"Head"``]
+========================  ==========================================================
+
+The clip is resampled to the script's ``fps``; key ranges count its frames at that rate.
+
 Relative paths must stay inside the script's folder; this is checked on the normalised path
 (``..`` may not climb out), so symlinks inside the folder may point anywhere. An absolute
 path is accepted with a `ScriptWarning`. Frame numbers (key ranges, ``visibility.frames`` aside) count the frames of each capture from 0
@@ -53,7 +80,7 @@ from typing import Any, Mapping
 from .errors import InputNotFoundError, ScriptError, SegmentError, suggest
 
 __all__ = [
-    "EditScript", "GridOptions", "ActorSpec", "KeySpec", "VisibilitySpec", "ToleranceSpec",
+    "EditScript", "GridOptions", "ActorSpec", "BvhSpec", "PropSpec", "KeySpec", "VisibilitySpec", "ToleranceSpec",
     "BoundsSpec", "PathOptions", "KeyRangeError", "ScriptWarning", "INTERACTION_TYPES",
     "LATERAL_MODES", "UNITS", "UP_AXES", "load_script", "parse_script", "check_inputs",
 ]
@@ -73,7 +100,13 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 _PART_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 _TOP_KEYS = ("fps", "units", "up", "grid", "actors", "key", "path")
 _GRID_KEYS = ("voxel", "step_xy", "step_deg")
-_ACTOR_KEYS = ("frames", "parts", "head", "gaze", "eye_height", "bvh")
+_ACTOR_KEYS = ("frames", "parts", "head", "gaze", "eye_height", "bvh", "bvh_units",
+               "bvh_scale", "bvh_up", "start", "stop", "mirror", "delay", "radius", "remesh",
+               "props", "gaze_axis", "head_joint")
+_BVH_ONLY = ("bvh_units", "bvh_scale", "bvh_up", "start", "stop", "mirror", "delay", "radius",
+             "remesh", "props", "gaze_axis", "head_joint")
+_PROP_KEYS = ("joint", "length", "offset", "axis", "radius")
+BVH_UNIT_NAMES = ("m", "cm", "mm", "in", "inch", "inches", "cmu")
 _KEY_KEYS = ("name", "A", "B", "type", "mode", "parts", "forbid", "visibility", "tolerance",
              "bounds")
 _VIS_KEYS = ("half_angle", "range", "occlusion", "frames")
@@ -105,6 +138,64 @@ class GridOptions:
 
 
 @dataclass(frozen=True)
+class PropSpec:
+    """A prop of a BVH actor: a capsule held by `joint` (see `mhvcsp.bvh.Prop`).
+
+    `length` and `radius` in metres; `offset` (metres) and `axis` in the joint's local BVH
+    axes; `axis` None = along the joint's bone.
+    """
+
+    joint: str
+    length: float
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    axis: tuple[float, float, float] | None = None
+    radius: float = 0.016
+
+
+@dataclass(frozen=True)
+class BvhSpec:
+    """A motion-capture actor (``bvh = "file.bvh"``); see `mhvcsp.bvh.bvh_actor`.
+
+    Attributes
+    ----------
+    path : str
+        Absolute path of the BVH file.
+    units : str or None
+        ``bvh_units`` as written (None when `scale` was given or units are guessed).
+    scale : float or None
+        Metres per file unit; None = guessed from the skeleton's height (with a warning).
+    up : str
+        Up axis of the file, ``"y"`` (BVH convention) or ``"z"``.
+    start, stop : int, int or None
+        Rows of the file used (BVH file frames, end exclusive; None = to the end).
+    mirror : bool
+    delay : int
+        Frames (at the script's fps) the first pose is held before the motion starts.
+    radius : float
+        Limb capsule radius, metres (torso, head, hands, fingers scaled from it).
+    remesh : bool
+    props : dict[str, PropSpec]
+    gaze_axis : (3,) tuple of float
+        The head's forward axis in the head joint's local BVH axes.
+    head_joint : str
+    """
+
+    path: str
+    units: str | None = None
+    scale: float | None = None
+    up: str = "y"
+    start: int = 0
+    stop: int | None = None
+    mirror: bool = False
+    delay: int = 0
+    radius: float = 0.05
+    remesh: bool = False
+    props: dict[str, PropSpec] = field(default_factory=dict)
+    gaze_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    head_joint: str = "Head"
+
+
+@dataclass(frozen=True)
 class ActorSpec:
     """One actor's inputs as the script names them, paths absolute.
 
@@ -121,6 +212,9 @@ class ActorSpec:
         Fallback gaze in the *input* axes (not normalised).
     eye_height : float
         Fallback eye height in the *input* units.
+    bvh : BvhSpec or None
+        Set for a motion-capture actor; its `parts` then map ``"body"`` and every prop to the
+        BVH file (the meshes are generated, see `mhvcsp.bvh`) and `head` is None.
     """
 
     name: str
@@ -128,6 +222,7 @@ class ActorSpec:
     head: str | None = None
     gaze: tuple[float, float, float] = (1.0, 0.0, 0.0)
     eye_height: float = DEFAULT_EYE_HEIGHT_M
+    bvh: BvhSpec | None = None
 
     @property
     def frames(self) -> str:
@@ -291,6 +386,9 @@ class EditScript:
 
         actors = {}
         for name, spec in self.actors.items():
+            if spec.bvh is not None:
+                actors[name] = _bvh_dict(spec.bvh, rel)
+                continue
             entry: dict[str, Any] = {"frames": rel(spec.parts["body"])}
             extra = {k: rel(v) for k, v in spec.parts.items() if k != "body"}
             if extra:
@@ -397,6 +495,9 @@ def _check_inputs(script: EditScript) -> EditScript:
 
     counts: dict[str, int] = {}
     for name, spec in script.actors.items():
+        if spec.bvh is not None:
+            counts[name] = _bvh_frames(script, name)
+            continue
         n_body = None
         for part, source in spec.parts.items():
             where = f"actors.{name}.frames" if part == "body" else f"actors.{name}.parts.{part}"
@@ -427,6 +528,55 @@ def _check_inputs(script: EditScript) -> EditScript:
 
 
 check_inputs = _check_inputs
+
+
+def _bvh_dict(b: BvhSpec, rel) -> dict[str, Any]:
+    entry: dict[str, Any] = {"bvh": rel(b.path)}
+    if b.scale is not None and b.units is None:
+        entry["bvh_scale"] = b.scale
+    elif b.units is not None:
+        entry["bvh_units"] = b.units
+    entry.update(bvh_up=b.up, start=b.start, mirror=b.mirror, delay=b.delay, radius=b.radius,
+                 remesh=b.remesh, gaze_axis=list(b.gaze_axis), head_joint=b.head_joint)
+    if b.stop is not None:
+        entry["stop"] = b.stop
+    if b.props:
+        props = {}
+        for part, p in b.props.items():
+            props[part] = {"joint": p.joint, "length": p.length, "offset": list(p.offset),
+                           "radius": p.radius}
+            if p.axis is not None:
+                props[part]["axis"] = list(p.axis)
+        entry["props"] = props
+    return entry
+
+
+def _bvh_frames(script: EditScript, name: str) -> int:
+    """Frames of a BVH actor at the script's fps; checks its rows and joint names."""
+    from .bvh import BvhError, read_bvh, resample_frames
+
+    b = script.actors[name].bvh
+    where = f"{script.source}: actors.{name}"
+    if not os.path.isfile(b.path):
+        raise InputNotFoundError(f"{where}.bvh file {b.path} does not exist; check the path")
+    try:
+        clip = read_bvh(b.path)
+    except BvhError as exc:
+        raise ScriptError(f"{where}.bvh: {exc}") from None
+    stop = clip.n_frames if b.stop is None else b.stop
+    if stop > clip.n_frames or b.start >= stop:
+        raise ScriptError(f"{where}: start = {b.start}, stop = {stop} do not fit the "
+                          f"{clip.n_frames} motion rows of {b.path}; use 0 <= start < stop <= "
+                          f"{clip.n_frames}")
+    joints = [n for n, e in zip(clip.skeleton.names, clip.skeleton.end) if not e]
+    checks = [(f"{where}.head_joint", b.head_joint)]
+    checks += [(f"{where}.props.{part}.joint", p.joint) for part, p in b.props.items()]
+    for keypath, joint in checks:
+        if joint not in joints:
+            raise ScriptError(f"{keypath}: {b.path} has no joint {joint!r}"
+                              f"{_suggest(joint, joints)}; its joints are {', '.join(joints)}")
+    n = len(resample_frames(clip.n_frames, clip.fps, script.fps, start=b.start, stop=stop))
+    return n + b.delay
 
 
 # ---------------------------------------------------------------------------------------
@@ -689,8 +839,11 @@ def _parse_actor(ctx: _Ctx, value: Any, name: str, units: str, up: str) -> Actor
     where = f"actors.{name}"
     t = _table(ctx, value, where, _ACTOR_KEYS)
     if "bvh" in t:
-        raise ctx.error(f"{where}.bvh", "is not supported yet (skeleton input is reserved for a "
-                                        "later version); remove it and give mesh frames")
+        return _parse_bvh_actor(ctx, t, name)
+    for key in _BVH_ONLY:
+        if key in t:
+            raise ctx.error(f"{where}.{key}", "applies only to a motion-capture actor given by "
+                                              "bvh = \"file.bvh\"; remove it or add bvh")
     if "frames" not in t:
         raise ctx.error(f"{where}.frames", "is missing; give a frame pattern such as "
                                            f"\"{name}/body_{{frame:04d}}.ply\" or a folder")
@@ -735,6 +888,99 @@ def _parse_actor(ctx: _Ctx, value: Any, name: str, units: str, up: str) -> Actor
         # unused while a head track is given: say so, but do not stop
         warnings.warn(f"{ctx.source}: {where}.eye_height: {what}", ScriptWarning, stacklevel=3)
     return ActorSpec(name=name, parts=parts, head=head, gaze=gaze, eye_height=eye_height)
+
+
+def _vector(ctx: _Ctx, value: Any, keypath: str, *, nonzero: bool) -> tuple[float, float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise ctx.error(keypath, f"must be three numbers [x, y, z], got {_kind(value)}")
+    for i, c in enumerate(value):
+        if not _is_finite_number(c):
+            raise ctx.error(f"{keypath}[{i}]", f"must be a finite number, got {c!r}")
+    out = tuple(float(c) for c in value)
+    if nonzero and math.hypot(*out) < 1e-9:
+        raise ctx.error(keypath, "is the zero vector; give a direction such as [0, 0, 1]")
+    return out
+
+
+def _bool(ctx: _Ctx, t: Mapping, key: str, where: str, default: bool) -> bool:
+    v = t.get(key, default)
+    if not isinstance(v, bool):
+        raise ctx.error(f"{where}.{key}", f"must be true or false, got {_kind(v)}")
+    return v
+
+
+def _parse_bvh_actor(ctx: _Ctx, t: Mapping[str, Any], name: str) -> ActorSpec:
+    """``[actors.X] bvh = "file.bvh"`` and its options (see `BvhSpec`)."""
+    where = f"actors.{name}"
+    for key in ("frames", "parts", "head", "gaze", "eye_height"):
+        if key in t:
+            hint = {"parts": "give props = { name = { joint = ..., length = ... } } instead",
+                    "head": "the head track comes from the skeleton's head_joint",
+                    "gaze": "use gaze_axis (the head joint's forward axis) instead",
+                    "eye_height": "the eye comes from the skeleton's head_joint"}.get(
+                        key, "the frames are generated from the BVH file")
+            raise ctx.error(f"{where}.bvh", f"cannot be combined with {key}; {hint}, remove "
+                                            f"{key} (or bvh)")
+    path = _path(ctx, t["bvh"], f"{where}.bvh", pattern_ok=False)
+    if "bvh_units" in t and "bvh_scale" in t:
+        raise ctx.error(f"{where}.bvh_scale", "and bvh_units both give the BVH file's unit; "
+                                              "keep one")
+    units = None
+    scale = _number(ctx, t, "bvh_scale", where, None, lo=0.0, lo_open=True,
+                    unit=" metres per file unit")
+    if "bvh_units" in t:
+        units = _choice(ctx, t["bvh_units"], f"{where}.bvh_units", BVH_UNIT_NAMES)
+        from .bvh import BVH_UNITS
+
+        scale = BVH_UNITS[units]
+    up = _choice(ctx, t.get("bvh_up", "y"), f"{where}.bvh_up", ("y", "z"))
+    start = _integer(ctx, t["start"], f"{where}.start", lo=0) if "start" in t else 0
+    stop = _integer(ctx, t["stop"], f"{where}.stop", lo=1) if "stop" in t else None
+    if stop is not None and stop <= start:
+        raise ctx.error(f"{where}.stop", f"{stop} is not after start = {start}; the clip is "
+                                         f"rows start .. stop - 1 of the file")
+    delay = _integer(ctx, t["delay"], f"{where}.delay", lo=0) if "delay" in t else 0
+    radius = _number(ctx, t, "radius", where, 0.05, lo=0.0, lo_open=True, unit=" metres")
+    if radius > 0.5:
+        raise ctx.error(f"{where}.radius", f"is {radius:g} metres, not a limb's radius; it is "
+                                           f"in metres (e.g. 0.05)")
+    props = {}
+    if "props" in t:
+        pt = t["props"]
+        if not isinstance(pt, Mapping):
+            raise ctx.error(f"{where}.props", f"must be a table of name = {{ joint = ..., "
+                                              f"length = ... }}, got {_kind(pt)}")
+        for part, spec in pt.items():
+            kp = f"{where}.props.{part}"
+            if not isinstance(part, str) or not _PART_RE.match(part) or part == "body":
+                raise ctx.error(kp, "is not a valid prop name; use letters, digits, '_' or '-', "
+                                    "starting with a letter, and not 'body'")
+            st = _table(ctx, spec, kp, _PROP_KEYS)
+            for req in ("joint", "length"):
+                if req not in st:
+                    raise ctx.error(f"{kp}.{req}", "is missing; a prop needs joint = \"RightHand"
+                                                   "\" and length = metres")
+            length = _number(ctx, st, "length", kp, None, lo=0.0, lo_open=True, unit=" metres")
+            if length > 5.0:
+                raise ctx.error(f"{kp}.length", f"is {length:g} metres; it is in metres")
+            props[part] = PropSpec(
+                joint=_string(ctx, st["joint"], f"{kp}.joint"), length=length,
+                offset=_vector(ctx, st["offset"], f"{kp}.offset", nonzero=False)
+                if "offset" in st else (0.0, 0.0, 0.0),
+                axis=_vector(ctx, st["axis"], f"{kp}.axis", nonzero=True)
+                if "axis" in st else None,
+                radius=_number(ctx, st, "radius", kp, 0.016, lo=0.0, lo_open=True,
+                               unit=" metres"),
+            )
+    gaze_axis = _vector(ctx, t["gaze_axis"], f"{where}.gaze_axis", nonzero=True) \
+        if "gaze_axis" in t else (0.0, 0.0, 1.0)
+    head_joint = _string(ctx, t.get("head_joint", "Head"), f"{where}.head_joint")
+    spec = BvhSpec(path=path, units=units, scale=scale, up=up, start=start, stop=stop,
+                   mirror=_bool(ctx, t, "mirror", where, False), delay=delay, radius=radius,
+                   remesh=_bool(ctx, t, "remesh", where, False), props=props,
+                   gaze_axis=gaze_axis, head_joint=head_joint)
+    parts = {"body": path, **{p: path for p in props}}
+    return ActorSpec(name=name, parts=parts, bvh=spec)
 
 
 def _part_name(ctx: _Ctx, value: Any, path: str, actor: ActorSpec) -> str | None:
