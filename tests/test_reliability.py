@@ -398,3 +398,431 @@ def test_synth_output_folder_is_a_file(tmp_path, capsys):
     out = tmp_path / "file"
     out.write_text("x")
     fails_cleanly(["synth", "--out", str(out)], capsys, out=out, names=(str(out), "is a file"))
+
+
+# ---------------------------------------------------------------------------------------------
+# faults inside a stage
+# ---------------------------------------------------------------------------------------------
+def _interrupt(*args, **kwargs):
+    raise KeyboardInterrupt
+
+
+def _interrupt_mhv_after_first_volume():
+    import mhvcsp.inspect
+
+    real = mhvcsp.inspect._write_volume
+    calls = []
+
+    def write(*args, **kwargs):
+        if calls:
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    return mhvcsp.inspect, "_write_volume", write
+
+
+INTERRUPTS = {
+    "edit-search": ("edit", lambda: (__import__("mhvcsp.search").search, "search", _interrupt)),
+    "edit-paths": ("edit", lambda: (__import__("mhvcsp.paths").paths, "transitional_path",
+                                    _interrupt)),
+    "edit-write": ("edit", lambda: (__import__("mhvcsp.io").io, "write_json", _interrupt)),
+    "search-search": ("search", lambda: (__import__("mhvcsp.search").search, "search",
+                                         _interrupt)),
+    "mhv-volumes": ("mhv", _interrupt_mhv_after_first_volume),
+}
+
+
+@pytest.mark.parametrize("fresh", [False, True], ids=["existing-out", "new-out"])
+@pytest.mark.parametrize("where", list(INTERRUPTS))
+def test_ctrl_c_in_a_stage_leaves_no_result(where, fresh, scene, capsys, monkeypatch):
+    command, target = INTERRUPTS[where]
+    module, name, replacement = target()
+    monkeypatch.setattr(module, name, replacement)
+    out = scene.parent / "out"
+    if not fresh:
+        _with_marker(out)
+    before, siblings = _listing(out), _siblings(scene)
+    code = main(["-q", *_argv(command, scene / "edit.toml", out)])
+    err = capsys.readouterr().err
+    assert code == 130 and "interrupted" in err and "Traceback" not in err
+    assert _listing(out) == before
+    if fresh and out.exists():  # only the finished cache entries (README), never a result
+        assert [p.name for p in out.iterdir()] == ["cache"]
+        assert not [p for p in (out / "cache").rglob("*") if p.name.startswith(".")]
+        shutil.rmtree(out)
+    assert _siblings(scene) == siblings
+
+
+def _failing_solver_on_call(n: int):
+    """`mhvcsp.paths.path_solver` whose `n`-th solver raises as CasADi does on an evaluation
+    error; the other calls get the real solver."""
+    import mhvcsp.paths
+
+    real = mhvcsp.paths.path_solver
+    calls = []
+
+    class Failing:
+        def __init__(self, solver):
+            self.solver = solver
+
+        def __call__(self, **kwargs):
+            raise RuntimeError("Error in Function::call for 'solver' [IpoptInterface] at "
+                               ".../casadi/core/function.cpp: Invalid_Number_Detected")
+
+        def stats(self):
+            return {}
+
+        def size1_in(self, name):
+            return self.solver.size1_in(name)
+
+    def solver(*args, **kwargs):
+        calls.append(1)
+        s = real(*args, **kwargs)
+        return Failing(s) if len(calls) == n else s
+
+    return solver
+
+
+def test_ipopt_failure_is_reported_for_its_segment_and_the_rest_kept(scene, capsys,
+                                                                      monkeypatch):
+    import mhvcsp.paths
+
+    good = scene.parent / "good"
+    assert main(["-q", "edit", str(scene / "edit.toml"), "--out", str(good),
+                 "--workers", "1"]) == 0
+    capsys.readouterr()
+    monkeypatch.setattr(mhvcsp.paths, "path_solver", _failing_solver_on_call(2))
+    bad = scene.parent / "bad"
+    assert main(["-q", "edit", str(scene / "edit.toml"), "--out", str(bad),
+                 "--workers", "1"]) == 0
+    captured = capsys.readouterr()
+    ok = json.loads((good / "result.json").read_text())
+    res = json.loads((bad / "result.json").read_text())
+    ipopt = [t for t in res["transitional"] if t["method"] == "ipopt"]
+    failed = [t for t in ipopt if not t["success"]]
+    assert len(ipopt) == 2 and len(failed) == 1
+    assert failed[0]["status"].startswith("error: ") and "Invalid_Number" in failed[0]["status"]
+    assert f"path of {failed[0]['actor']} in {failed[0]['name']} did not converge" in captured.out
+    # every other segment and every key segment is as in the clean run
+    for a, b in zip(ok["transitional"], res["transitional"]):
+        if b is not failed[0]:
+            assert a == b
+    assert [k["chosen"] for k in ok["key"]] == [k["chosen"] for k in res["key"]]
+    good_tl = json.loads((good / "timeline.json").read_text())["frames"]
+    bad_tl = json.loads((bad / "timeline.json").read_text())["frames"]
+    assert len(good_tl) == len(bad_tl) == res["frames"]
+    lo, hi = failed[0]["frames"]["timeline"]
+    actor = failed[0]["actor"]
+    for t, (g, b) in enumerate(zip(good_tl, bad_tl)):
+        if not lo <= t < hi:
+            assert g == b
+        for a in ("A", "B"):  # the failed segment keeps the warm start: finite rigid transforms
+            m = np.array(b[a]["transform"])
+            assert np.isfinite(m).all()
+            np.testing.assert_allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-8)
+    assert actor in ("A", "B")
+
+
+def test_empty_solution_group_stops_with_the_explanation(scene, capsys):
+    _edit_script(scene, "tolerance = { frames = 1, contact = 0.02 }",
+                 "tolerance = { frames = 1, contact = 0.02 }\nbounds = { L = [50.0, 60.0] }")
+    out = _with_marker(scene.parent / "out")
+    line = fails_cleanly(_argv("edit", scene / "edit.toml", out), capsys, out=out,
+                         names=("reach0", "no solution", "bounds", "bounds.L"))
+    assert line.startswith("mhvcsp edit: key segment 'reach0' has no solution: ")
+    # the search command writes the groups it found and explains the empty one; exit status 3
+    sout = scene.parent / "search"
+    assert main(["-q", "search", str(scene / "edit.toml"), "--out", str(sout),
+                 "--workers", "1"]) == 3
+    captured = capsys.readouterr()
+    assert "no solution for reach0" in captured.out
+    res = json.loads((sout / "result.json").read_text())
+    assert res["key"][0]["solutions"] == 0 and "bounds.L" in res["key"][0]["explanation"]
+    assert res["key"][1]["solutions"] > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# determinism
+# ---------------------------------------------------------------------------------------------
+def _without_timing(result: dict) -> dict:
+    result = json.loads(json.dumps(result))
+    result.pop("timing", None)
+    for k in result.get("key", []):
+        k.pop("seconds", None)
+    return result
+
+
+def _assert_same_run(a: Path, b: Path) -> None:
+    for name in ("timeline.json", "roots.json"):
+        if (a / name).exists() or (b / name).exists():
+            assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    csvs = sorted(p.name for p in (a / "solutions").iterdir())
+    assert csvs == sorted(p.name for p in (b / "solutions").iterdir()) and csvs
+    for name in csvs:
+        assert (a / "solutions" / name).read_bytes() == (b / "solutions" / name).read_bytes()
+    ra = _without_timing(json.loads((a / "result.json").read_text()))
+    rb = _without_timing(json.loads((b / "result.json").read_text()))
+    assert ra == rb
+
+
+def test_same_inputs_same_bytes_across_runs_and_process_counts(scene, capsys):
+    runs = {}
+    for tag, workers in (("w1", "1"), ("w1-again", "1"), ("w2", "2")):
+        runs[tag] = scene.parent / tag
+        assert main(["-q", "edit", str(scene / "edit.toml"), "--out", str(runs[tag]),
+                     "--workers", workers]) == 0
+    for command in ("search",):
+        for tag, workers in (("s1", "1"), ("s2", "2")):
+            runs[tag] = scene.parent / tag
+            assert main(["-q", command, str(scene / "edit.toml"), "--out", str(runs[tag]),
+                         "--workers", workers]) == 0
+    capsys.readouterr()
+    _assert_same_run(runs["w1"], runs["w1-again"])
+    _assert_same_run(runs["w1"], runs["w2"])
+    _assert_same_run(runs["s1"], runs["s2"])
+    # a rerun into the same folder, from the cache, changes nothing either
+    first = runs["w1"] / "timeline.json"
+    saved = scene.parent / "first.json"
+    shutil.copy(first, saved)
+    assert main(["-q", "edit", str(scene / "edit.toml"), "--out", str(runs["w1"]),
+                 "--workers", "1"]) == 0
+    assert first.read_bytes() == saved.read_bytes()
+
+
+@pytest.mark.slow
+def test_same_bytes_local_versus_dask(scene, capsys):
+    distributed = pytest.importorskip("distributed")
+    local = scene.parent / "local"
+    assert main(["-q", "search", str(scene / "edit.toml"), "--out", str(local),
+                 "--workers", "1"]) == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        dask = scene.parent / "dask"
+        assert main(["-q", "edit", str(scene / "edit.toml"), "--out", str(dask),
+                     "--scheduler", cluster.scheduler_address]) == 0
+        dask_search = scene.parent / "dask-search"
+        assert main(["-q", "search", str(scene / "edit.toml"), "--out", str(dask_search),
+                     "--scheduler", cluster.scheduler_address]) == 0
+    edit_local = scene.parent / "edit-local"
+    assert main(["-q", "edit", str(scene / "edit.toml"), "--out", str(edit_local),
+                 "--workers", "1"]) == 0
+    capsys.readouterr()
+    _assert_same_run(local, dask_search)
+    _assert_same_run(edit_local, dask)
+
+
+# ---------------------------------------------------------------------------------------------
+# an edit script is data
+# ---------------------------------------------------------------------------------------------
+CODE_IN_STRINGS = [
+    ('name = "reach0"', 'name = "__import__(\'os\').system(\'touch PWNED\')"', "key[0].name"),
+    ('name = "reach0"', 'name = "../../escaped"', "key[0].name"),
+    ('"A/body_{frame:04d}.ply"', '"A/body_{frame.__class__.__init__.__globals__}.ply"',
+     "actors.A.frames"),
+    ('"A/body_{frame:04d}.ply"', '"A/body_{frame!r}.ply"', "actors.A.frames"),
+    ('"A/body_{frame:04d}.ply"', '"A/body_{os.system}.ply"', "actors.A.frames"),
+    ('"A/head.csv"', '"$(touch PWNED)"', "actors.A.head"),
+    ("fps = 25", "fps = \"__import__('os').system('touch PWNED') or 25\"", "fps"),
+]
+
+
+@pytest.mark.parametrize("old,new,key", CODE_IN_STRINGS)
+def test_code_in_a_script_is_just_a_string(old, new, key, scene, capsys, monkeypatch):
+    monkeypatch.chdir(scene)
+    _edit_script(scene, old, new)
+    out = _with_marker(scene.parent / "out")
+    for command in ("validate", "edit"):
+        fails_cleanly(_argv(command, scene / "edit.toml", out), capsys, out=out, names=(key,))
+    assert not list(scene.parent.rglob("PWNED")) and not list(scene.parent.rglob("escaped*"))
+
+
+def test_nothing_is_written_outside_out(scene, capsys):
+    snapshot = _listing(scene)
+    out = scene.parent / "run"
+    assert main(["-q", "edit", str(scene / "edit.toml"), "--out", str(out), "--workers", "1",
+                 "--meshes"]) == 0
+    capsys.readouterr()
+    assert _listing(scene) == snapshot
+    assert sorted(p.name for p in scene.parent.iterdir()) == ["run", "scene"]
+
+
+# ---------------------------------------------------------------------------------------------
+# meshes from real capture
+# ---------------------------------------------------------------------------------------------
+PITCH = 0.01
+R = 0.25
+
+
+def _sphere(centre=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:
+    m = trimesh.creation.icosphere(subdivisions=4, radius=R)
+    m.apply_translation(centre)
+    return m
+
+
+def _concat(*meshes) -> trimesh.Trimesh:
+    return trimesh.util.concatenate(meshes)
+
+
+def _holes(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    keep = np.random.default_rng(0).random(len(m.faces)) > 0.01
+    return trimesh.Trimesh(m.vertices, m.faces[keep], process=False)
+
+
+def _fins_and_duplicates(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Non-manifold: faces repeated, fins on edges (three or four faces per edge)."""
+    v = m.vertices.copy()
+    extra_v, extra_f = [], []
+    for f in m.faces[::97]:
+        a, b = v[f[0]], v[f[1]]
+        extra_v.append((a + b) / 2 * 1.2)  # a fin sticking out of edge (a, b)
+        extra_f.append([f[0], f[1], len(v) + len(extra_v) - 1])
+    faces = np.concatenate([m.faces, m.faces[::50], np.array(extra_f)])
+    return trimesh.Trimesh(np.concatenate([v, extra_v]), faces, process=False)
+
+
+def _flipped(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    m = m.copy()
+    m.invert()
+    return m
+
+
+SPHERE_V = 4.0 / 3.0 * np.pi * R ** 3
+D = 0.3  # centre distance of the overlapping pair
+LENS_V = np.pi * (4 * R + D) * (2 * R - D) ** 2 / 12
+
+# defect -> (mesh, volume of the closed shape in m^3)
+DEFECTS = {
+    "flipped-normals": (lambda: _flipped(_sphere()), SPHERE_V),
+    "holes": (lambda: _holes(_sphere()), SPHERE_V),
+    "two-components": (lambda: _concat(_sphere(), _sphere((1.0, 0.0, 0.0))), 2 * SPHERE_V),
+    "self-intersecting": (lambda: _concat(_sphere(), _sphere((D, 0.0, 0.0))),
+                          2 * SPHERE_V - LENS_V),
+    "one-component-flipped": (lambda: _concat(_sphere(), _flipped(_sphere((1.0, 0.0, 0.0)))),
+                              2 * SPHERE_V),
+    "non-manifold": (lambda: _fins_and_duplicates(_sphere()), SPHERE_V),
+}
+
+
+@pytest.mark.parametrize("ext", [".ply", ".stl", ".obj"])
+@pytest.mark.parametrize("defect", list(DEFECTS))
+def test_capture_defects_load_and_voxelise_sensibly(defect, ext, tmp_path):
+    from mhvcsp.sequence import load_mesh
+    from mhvcsp.voxel import voxelize
+
+    make, volume = DEFECTS[defect]
+    mesh = make()
+    if defect in ("holes", "non-manifold"):
+        edges = np.sort(mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        per_edge = np.unique(edges, axis=0, return_counts=True)[1]
+        assert (per_edge != 2).any()  # the defect is really there
+    path = tmp_path / f"frame{ext}"
+    mesh.export(path)
+    loaded = load_mesh(path, units="m", up="z", frame=0)
+    assert len(loaded.faces) == len(mesh.faces)
+    n = len(voxelize(loaded, PITCH, name=str(path)))
+    assert n * PITCH ** 3 == pytest.approx(volume, rel=0.03), defect
+
+
+# ---------------------------------------------------------------------------------------------
+# fuzz: the loaders never crash
+# ---------------------------------------------------------------------------------------------
+HEADERS = {
+    ".ply": [b"", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                  b"property float y\nproperty float z\nelement face 1\n"
+                  b"property list uchar int vertex_indices\nend_header\n",
+             b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+             b"property float y\nproperty float z\nelement face 1\n"
+             b"property list uchar int vertex_indices\nend_header\n",
+             b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\n"
+             b"property double x\nend_header\n"],
+    ".obj": [b"", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 ", b"v nan 0 0\nv 1 0 0\nv 0 1 0\n"
+                  b"f 1 2 3\n", b"mtllib missing.mtl\nusemtl x\nvt 0 0\nf 1/1 2/2 "],
+    ".stl": [b"", b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\n",
+             b"\0" * 80 + (10**6).to_bytes(4, "little")],
+}
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.function_scoped_fixture])
+@given(ext=st.sampled_from(sorted(HEADERS)), header=st.integers(0, 3),
+       tail=st.binary(max_size=300))
+def test_loaders_never_crash_on_random_bytes(ext, header, tail, tmp_path):
+    from mhvcsp.sequence import load_mesh
+
+    heads = HEADERS[ext]
+    path = tmp_path / f"fuzz{ext}"
+    path.write_bytes(heads[header % len(heads)] + tail)
+    try:
+        mesh = load_mesh(path, units="mm", up="y", frame=3)
+    except MeshError as exc:
+        assert "fuzz" in str(exc) and "frame 3" in str(exc)
+        return
+    assert len(mesh.faces) > 0 and np.isfinite(mesh.vertices).all()
+    assert mesh.faces.min() >= 0 and mesh.faces.max() < len(mesh.vertices)
+
+
+_HEADER = "frame,eye_x,eye_y,eye_z,gaze_x,gaze_y,gaze_z\n"
+
+
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(header=st.booleans(), text=st.text(alphabet="0123456789.,-e naif\n\r\t\"", max_size=200))
+def test_head_track_loader_never_crashes(header, text, tmp_path):
+    from mhvcsp.errors import HeadTrackError
+    from mhvcsp.sequence import HeadTrack
+
+    path = tmp_path / "head.csv"
+    path.write_text((_HEADER if header else "") + text)
+    try:
+        track = HeadTrack.from_csv(path, units="cm", up="y")
+    except HeadTrackError as exc:
+        assert "head.csv" in str(exc)
+        return
+    assert np.isfinite(track.eye).all()
+    np.testing.assert_allclose(np.linalg.norm(track.gaze, axis=1), 1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# in a real process: exit status, stderr, Ctrl-C
+# ---------------------------------------------------------------------------------------------
+def _mhvcsp(*argv, **kwargs):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("MHVCSP_DEBUG", None)
+    return subprocess.run([sys.executable, "-m", "mhvcsp", *argv], capture_output=True,
+                          text=True, timeout=120, env=env, **kwargs)
+
+
+def test_subprocess_bad_inputs_exit_non_zero_without_traceback(scene):
+    _edit_script(scene, 'type = "end&end"', 'type = "end&ned"')
+    out = _with_marker(scene.parent / "out")
+    before = _listing(out)
+    for argv in (["validate", str(scene / "edit.toml")],
+                 ["edit", str(scene / "edit.toml"), "--out", str(out)],
+                 ["render", str(scene / "missing")]):
+        proc = _mhvcsp(*argv)
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert _listing(out) == before
+    proc = _mhvcsp("--debug", "validate", str(scene / "edit.toml"))
+    assert proc.returncode != 0 and "Traceback" in proc.stderr  # --debug shows it
+
+
+def test_subprocess_ctrl_c_during_an_edit(scene):
+    """SIGINT as soon as the edit reports its first stage: exit 130, no result anywhere."""
+    import signal
+
+    out = _with_marker(scene.parent / "out")
+    before, siblings = _listing(out), _siblings(out)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "mhvcsp", "edit", str(scene / "edit.toml"),
+                             "--out", str(out), "--workers", "1"], stderr=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True, env=env)
+    first = proc.stderr.readline()
+    assert "mhv 1/2" in first, first
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert _listing(out) == before and _siblings(out) == siblings
