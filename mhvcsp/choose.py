@@ -360,9 +360,9 @@ def _objective(prob: _Problem, indices: np.ndarray) -> Objective:
     )
 
 
-def _make_choice(prob: _Problem, indices: np.ndarray, reduced_sizes) -> Choice:
+def _make_choice(prob: _Problem, indices: np.ndarray, reduced_sizes, objective_fn=None) -> Choice:
     ea, eb, ra, rb, fa, fb = _edited(prob, indices)
-    obj = _objective(prob, indices)
+    obj = (objective_fn or _objective)(prob, indices)
     return Choice(
         indices=indices,
         cost=obj.total,
@@ -391,6 +391,8 @@ def choose_solutions(
     anchor: str = "A",
     reduce: bool = True,
     chunk_bytes: int = _CHUNK_BYTES,
+    objective: str = "paper",
+    step_xy: float | None = None,
 ) -> Choice:
     """Pick one solution per key segment minimising eq. 16 exactly, by dynamic programming.
 
@@ -413,6 +415,14 @@ def choose_solutions(
     chunk_bytes : int
         Memory bound of one block of a transition cost matrix. Blocks are also kept small
         enough that OpenBLAS multiplies them on one thread (measured far faster here).
+    objective : {"paper", "relative"}
+        ``"paper"``: eq. 16 as written (edited against original displacements and facings in
+        each actor's own capture coordinates). ``"relative"``: its frame-invariant form, which
+        compares each key segment's edit with the next one's (`mhvcsp.choose_relative`); the
+        choice for separately captured actors whose capture coordinates are unrelated.
+    step_xy : float, optional
+        The placement grid pitch; with anchor A it lets the relative objective use exact
+        distance transforms instead of dense transitions.
 
     Returns
     -------
@@ -425,6 +435,13 @@ def choose_solutions(
         A key segment's solution group is empty (a ``ValueError``).
     """
     prob = _prepare(groups, roots_A, roots_B, facings_A, facings_B, lam, anchor)
+    if objective not in ("paper", "relative"):
+        raise ValueError(f"objective must be 'paper' or 'relative', got {objective!r}")
+    if objective == "relative":
+        from .choose_relative import choose_relative, relative_objective
+
+        indices = choose_relative(prob, step_xy=step_xy)
+        return _make_choice(prob, indices, [p.shape[0] for p in prob.poses], relative_objective)
     n_keys = len(prob.poses)
     kept: list[np.ndarray] = []
     stage_roots: list[np.ndarray] = []

@@ -120,7 +120,8 @@ def _print_edit_summary(result) -> None:
 def _cmd_edit(args: argparse.Namespace) -> int:
     from .edit import run_edit
 
-    result = run_edit(args.script, args.out, anchor=args.anchor, workers=args.workers,
+    result = run_edit(args.script, args.out, anchor=args.anchor, objective=args.objective,
+                      workers=args.workers,
                       client=args.scheduler, meshes=args.meshes, usd=args.usd,
                       progress=_progress(args))
     print(f"edit written to {os.path.abspath(args.out)} ({result.plan.timeline.n_frames} frames, "
@@ -316,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
     p.add_argument("--anchor", choices=["A", "B"], default="A", help="the actor that stays put")
+    p.add_argument("--objective", choices=["relative", "paper"], default="relative",
+                   help="DP objective: eq. 16 invariant to the capture coordinates (default) or "
+                   "as written in the paper")
     p.add_argument("--meshes", action="store_true", help="also write edited meshes (PLY)")
     p.add_argument("--usd", action="store_true", help="also write a USD stage (extra 'usd')")
     p.set_defaults(run=lambda a: _cmd_edit(a))

@@ -202,6 +202,7 @@ class EditResult:
     timing: dict = field(default_factory=dict)
     roots: dict = field(default_factory=dict)
     baseline_roots: dict = field(default_factory=dict)
+    objective: str = "relative"
 
     def roots_json(self) -> dict:
         """Per actor and timeline frame: original root (capture coordinates), edited root, and
@@ -261,7 +262,8 @@ class EditResult:
             "anchor": self.choice.anchor,
             "key": keys,
             "transitional": trans,
-            "choice": {"cost": float(self.choice.cost), **self.choice.objective.as_dict(),
+            "choice": {"objective": self.objective, "cost": float(self.choice.cost),
+                       **self.choice.objective.as_dict(),
                        "group_sizes": self.choice.group_sizes.tolist(),
                        "reduced_sizes": self.choice.reduced_sizes.tolist()},
             "metrics": quality_metrics(self),
@@ -312,12 +314,16 @@ def assemble(
     *,
     anchor: str = "A",
     lam: float | None = None,
+    objective: str = "relative",
     path_options=None,
     cache: Cache | None = None,
     progress: Progress = _noop,
     timing: dict | None = None,
 ) -> EditResult:
     """Choose one solution per key segment (DP) and optimise every transitional path.
+
+    `objective` is the DP's form of eq. 16: ``"relative"`` (default; invariant to the capture
+    coordinates, see `mhvcsp.choose_relative`) or ``"paper"`` (eq. 16 as written).
 
     Raises `NoSolutionError` when a key segment's group is empty, with the search's
     explanation of which constraint to relax.
@@ -341,7 +347,7 @@ def assemble(
         [s.group for s in searches],
         np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
         np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
-        lam=lam, anchor=anchor,
+        lam=lam, anchor=anchor, objective=objective, step_xy=float(plan.script.grid.step_xy),
     )
     timing["dp"] = time.perf_counter() - t0
     progress("choose", 1, 1)
@@ -414,11 +420,12 @@ def assemble(
         baseline[a] = moved
     return EditResult(plan=plan, problems=problems, searches=searches, choice=choice,
                       transitional=outcomes, transforms=transforms, timing=timing,
-                      roots=roots, baseline_roots=baseline)
+                      roots=roots, baseline_roots=baseline, objective=objective)
 
 
-def edit(script, *, anchor: str = "A", workers: int | None = None, client=None,
-         cache: Cache | None = None, path_options=None, progress: Progress = _noop) -> EditResult:
+def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int | None = None,
+         client=None, cache: Cache | None = None, path_options=None,
+         progress: Progress = _noop) -> EditResult:
     """The whole edit of a script (an `EditScript` or a TOML path), in memory."""
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -426,21 +433,21 @@ def edit(script, *, anchor: str = "A", workers: int | None = None, client=None,
     timing["load"] = time.perf_counter() - t0
     searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
                                      progress=progress, timing=timing)
-    result = assemble(plan, problems, searches, anchor=anchor, path_options=path_options,
-                      cache=cache, progress=progress, timing=timing)
+    result = assemble(plan, problems, searches, anchor=anchor, objective=objective,
+                      path_options=path_options, cache=cache, progress=progress, timing=timing)
     timing["total"] = time.perf_counter() - t0
     return result
 
 
-def run_edit(script_path, out, *, anchor: str = "A", workers: int | None = None,
-             client=None, meshes: bool = False, usd: bool = False,
+def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative",
+             workers: int | None = None, client=None, meshes: bool = False, usd: bool = False,
              progress: Progress = _noop) -> EditResult:
     """`mhvcsp edit`: the edit with its cache in ``out/cache``, written atomically to `out`."""
     from .io import check_output_dir
 
     out = check_output_dir(out)
     cache = Cache(out / "cache")
-    result = edit(script_path, anchor=anchor, workers=workers, client=client, cache=cache,
-                  progress=progress)
+    result = edit(script_path, anchor=anchor, objective=objective, workers=workers, client=client,
+                  cache=cache, progress=progress)
     result.write(out, meshes=meshes, usd=usd)
     return result

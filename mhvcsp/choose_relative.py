@@ -1,0 +1,271 @@
+"""The frame-invariant ("relative") form of eq. 16, solved exactly with distance transforms.
+
+Separately captured actors arrive in unrelated capture coordinates: B's capture may be turned
+by any yaw against A's. Eq. 16 taken literally (`mhvcsp.choose`, ``objective="paper"``) compares
+B's edited displacements and facings with those *of its own capture*, so it charges the edit
+for that arbitrary yaw and prefers solutions that turn B least, whatever the true placement.
+The relative form compares each key segment's edit with the next one's instead:
+
+``sum_{i<I-1} |R(phi_i) dC_i - dC'_i|^2 + lam (2 - 2 cos(phi_{i+1} - phi_i))``
+
+per moving actor, where ``phi_i`` is the moving actor's edit rotation at key ``i``, ``dC_i =
+C_{i+1} - C_i`` its original root displacement and ``dC'_i`` the edited one. Equivalently the
+first term is ``|T_i(C_{i+1}) - T_{i+1}(C_{i+1})|^2``: how far key i's edit and key i+1's edit
+disagree about where the actor stands at key i+1; the second is ``|R(phi_i) F - R(phi_{i+1}) F|^2``
+for a unit facing ``F``: how much the edit's turn changes. A constant rigid edit costs 0, so the
+objective does not depend on the capture coordinates, and the chain still keeps every original
+displacement and facing change as well as it can.
+
+For anchor A the poses of one key segment lie on a regular grid per rotation, so a transition
+``min_a V[a] + |p_a - x_b|^2 + lam c(phi_a - phi_b)`` is, for each rotation class of ``a``, a 2-D
+squared-Euclidean distance transform (Felzenszwalb and Huttenlocher's lower envelope of
+parabolas, separable, evaluated at shifted grid positions), followed by a minimum over the
+rotation classes: ``O(n_phi (grid + n))`` per stage instead of ``O(n_a n_b)``, and exact.
+For anchor B (whose edits are inverse placements, not on a grid) the transitions are evaluated
+densely in bounded blocks.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .rigid import rotate_2d
+
+__all__ = ["relative_objective", "choose_relative", "relative_bruteforce"]
+
+
+def _numba():
+    import numba
+
+    return numba
+
+
+def relative_objective(prob, indices: np.ndarray):
+    """The relative objective's terms for one solution per key segment (direct formula)."""
+    from .choose import Objective, _edited
+
+    ea, eb, ra, rb, _, _ = _edited(prob, np.asarray(indices, dtype=np.int64))
+
+    def disp(roots, edits, edited):
+        d = np.diff(roots[:, :2], axis=0)
+        rotated = rotate_2d(d, edits[:-1, 0])
+        return float(np.sum((rotated - np.diff(edited[:, :2], axis=0)) ** 2))
+
+    def turn(edits):
+        return float(np.sum(2.0 - 2.0 * np.cos(np.radians(np.diff(edits[:, 0])))))
+
+    return Objective(displacement_A=disp(prob.roots_A, ea, ra), displacement_B=disp(prob.roots_B, eb, rb),
+                     facing_A=turn(ea), facing_B=turn(eb), lam=prob.lam)
+
+
+def relative_bruteforce(prob) -> np.ndarray:
+    """Indices minimising the relative objective over every combination (tiny inputs only)."""
+    import itertools
+
+    sizes = [p.shape[0] for p in prob.poses]
+    if int(np.prod(sizes, dtype=float)) > 200_000:
+        raise ValueError(f"brute force over {sizes} solutions is too large")
+    best, best_idx = np.inf, None
+    for combo in itertools.product(*[range(n) for n in sizes]):
+        c = relative_objective(prob, np.array(combo)).total
+        if c < best - 1e-15:
+            best, best_idx = c, combo
+    return np.array(best_idx, dtype=np.int64)
+
+
+def _kernels():
+    nb = _numba()
+
+    @nb.njit(cache=True)
+    def envelope_1d(f, queries, out, arg, v, z):
+        """Lower envelope of ``f[q] + (x - q)^2`` (finite f) at sorted `queries`."""
+        n = f.shape[0]
+        k = -1
+        for q in range(n):
+            if not np.isfinite(f[q]):
+                continue
+            if k < 0:
+                k = 0
+                v[0] = q
+                z[0] = -np.inf
+                z[1] = np.inf
+                continue
+            while True:
+                p = v[k]
+                s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * q - 2.0 * p)
+                if s <= z[k] and k > 0:
+                    k -= 1
+                    continue
+                if s <= z[k]:  # k == 0: the new parabola dominates the first one
+                    v[0] = q
+                    z[0] = -np.inf
+                    z[1] = np.inf
+                    break
+                k += 1
+                v[k] = q
+                z[k] = s
+                z[k + 1] = np.inf
+                break
+        m = queries.shape[0]
+        if k < 0:
+            for j in range(m):
+                out[j] = np.inf
+                arg[j] = -1
+            return
+        j0 = 0
+        for j in range(m):
+            x = queries[j]
+            while z[j0 + 1] < x:
+                j0 += 1
+            p = v[j0]
+            out[j] = (x - p) * (x - p) + f[p]
+            arg[j] = p
+
+    @nb.njit(cache=True)
+    def transition(a_ix, a_iy, a_cls, values, shifts, n_cls, nx_a, ny_a,
+                   b_ix, b_iy, b_cls_angle, a_cls_angle, nx_b, ny_b, scale, lam):
+        """Best predecessor of every b: ``min_a values[a] + scale |p_a - x_b|^2 + lam c(dphi)``."""
+        nb_ = b_ix.shape[0]
+        best = np.full(nb_, np.inf)
+        best_a = np.full(nb_, -1, np.int64)
+        grid = np.empty((nx_a, ny_a))
+        owner = np.empty((nx_a, ny_a), np.int64)
+        tmp = np.empty((nx_a, ny_b))
+        tmp_arg = np.empty((nx_a, ny_b), np.int64)
+        col = np.empty(nx_a)
+        dcol = np.empty(nx_b)
+        acol = np.empty(nx_b, np.int64)
+        size = max(nx_a, ny_a) + 2
+        v = np.empty(size, np.int64)
+        z = np.empty(size + 1)
+        qy = np.empty(ny_b)
+        qx = np.empty(nx_b)
+        dist = np.empty((nx_b, ny_b))
+        darg = np.empty((nx_b, ny_b), np.int64)
+        fy = np.empty(ny_a)
+        oy = np.empty(ny_b)
+        ay = np.empty(ny_b, np.int64)
+        for c in range(n_cls):
+            grid[:, :] = np.inf
+            owner[:, :] = -1
+            for a in range(a_ix.shape[0]):
+                if a_cls[a] == c:
+                    grid[a_ix[a], a_iy[a]] = values[a] / scale
+                    owner[a_ix[a], a_iy[a]] = a
+            for j in range(ny_b):
+                qy[j] = j + shifts[c, 1]
+            for j in range(nx_b):
+                qx[j] = j + shifts[c, 0]
+            for i in range(nx_a):
+                for j in range(ny_a):
+                    fy[j] = grid[i, j]
+                envelope_1d(fy, qy, oy, ay, v, z)
+                for j in range(ny_b):
+                    tmp[i, j] = oy[j]
+                    tmp_arg[i, j] = ay[j]
+            for j in range(ny_b):
+                for i in range(nx_a):
+                    col[i] = tmp[i, j]
+                envelope_1d(col, qx, dcol, acol, v, z)
+                for i in range(nx_b):
+                    dist[i, j] = dcol[i]
+                    darg[i, j] = acol[i]
+            for b in range(nb_):
+                d = dist[b_ix[b], b_iy[b]]
+                if not np.isfinite(d):
+                    continue
+                dphi = b_cls_angle[b] - a_cls_angle[c]
+                cost = d * scale + lam * (2.0 - 2.0 * np.cos(dphi))
+                if cost < best[b]:
+                    ix = darg[b_ix[b], b_iy[b]]
+                    iy = tmp_arg[ix, b_iy[b]]
+                    best[b] = cost
+                    best_a[b] = owner[ix, iy]
+        return best, best_a
+
+    return envelope_1d, transition
+
+
+_KERNELS = None
+
+
+def _get_kernels():
+    global _KERNELS
+    if _KERNELS is None:
+        _KERNELS = _kernels()
+    return _KERNELS
+
+
+def _grid_index(values: np.ndarray, step: float) -> tuple[np.ndarray, float] | None:
+    lo = float(values.min())
+    idx = (values - lo) / step
+    r = np.round(idx)
+    if np.max(np.abs(idx - r), initial=0.0) > 1e-4:
+        return None
+    return r.astype(np.int64), lo
+
+
+def _dense_transition(values, pa, phia, pb, phib, lam, chunk=2048):
+    best = np.full(len(pb), np.inf)
+    arg = np.zeros(len(pb), np.int64)
+    ga = np.stack([np.cos(np.radians(phia)), np.sin(np.radians(phia))], -1)
+    gb = np.stack([np.cos(np.radians(phib)), np.sin(np.radians(phib))], -1)
+    for lo in range(0, len(pb), chunk):
+        hi = min(lo + chunk, len(pb))
+        d = ((pb[lo:hi, None, :] - pa[None, :, :]) ** 2).sum(-1)
+        turn = 2.0 - 2.0 * (gb[lo:hi] @ ga.T)
+        m = values[None, :] + d + lam * turn
+        j = np.argmin(m, axis=1)
+        arg[lo:hi] = j
+        best[lo:hi] = m[np.arange(hi - lo), j]
+    return best, arg
+
+
+def choose_relative(prob, *, step_xy: float | None = None) -> np.ndarray:
+    """Indices minimising the relative objective exactly (see the module docstring)."""
+    n_keys = len(prob.poses)
+    moving = "B" if prob.anchor == "A" else "A"
+    roots = prob.roots_B if moving == "B" else prob.roots_A
+    stages = []
+    for i in range(n_keys):
+        ea, eb = prob.edits(i)
+        e = eb if moving == "B" else ea
+        pos = rotate_2d(roots[i, :2][None, :], e[:, 0]) + e[:, 1:]
+        stages.append((pos, e[:, 0].copy()))
+    values = np.zeros(len(stages[0][0]))
+    back = []
+    use_grid = prob.anchor == "A" and step_xy is not None and step_xy > 0
+    for i in range(n_keys - 1):
+        pa, phia = stages[i]
+        pb, phib = stages[i + 1]
+        dC = roots[i + 1, :2] - roots[i, :2]
+        pred = pa + rotate_2d(np.broadcast_to(dC, pa.shape), phia)
+        done = False
+        if use_grid:
+            gxa, gya = _grid_index(pa[:, 0], step_xy), _grid_index(pa[:, 1], step_xy)
+            gxb, gyb = _grid_index(pb[:, 0], step_xy), _grid_index(pb[:, 1], step_xy)
+            if None not in (gxa, gya, gxb, gyb):
+                _, transition = _get_kernels()
+                angles_a, a_cls = np.unique(np.round(phia, 9), return_inverse=True)
+                angles_b, b_cls = np.unique(np.round(phib, 9), return_inverse=True)
+                # query position of b in a's grid units: (x_b - R(phi_a) dC - lo_a) / step
+                shifts = np.empty((len(angles_a), 2))
+                for c, ang in enumerate(angles_a):
+                    off = rotate_2d(dC[None, :], np.array([ang]))[0]
+                    shifts[c, 0] = (gxb[1] - off[0] - gxa[1]) / step_xy
+                    shifts[c, 1] = (gyb[1] - off[1] - gya[1]) / step_xy
+                best, arg = transition(
+                    gxa[0], gya[0], a_cls.astype(np.int64), values, shifts, len(angles_a),
+                    int(gxa[0].max()) + 1, int(gya[0].max()) + 1,
+                    gxb[0], gyb[0], np.radians(angles_b[b_cls]), np.radians(angles_a),
+                    int(gxb[0].max()) + 1, int(gyb[0].max()) + 1, float(step_xy) ** 2,
+                    float(prob.lam))
+                done = True
+        if not done:
+            best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
+        back.append(arg)
+        values = best
+    idx = np.empty(n_keys, dtype=np.int64)
+    idx[-1] = int(np.argmin(values))
+    for i in range(n_keys - 2, -1, -1):
+        idx[i] = back[i][idx[i + 1]]
+    return idx
