@@ -826,3 +826,13 @@ def test_subprocess_ctrl_c_during_an_edit(scene):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert _listing(out) == before and _siblings(out) == siblings
+
+
+@pytest.mark.parametrize("frame", [2, 17, 29])  # before, between and after the key segments
+def test_bad_frame_outside_the_key_segments(frame, scene, capsys):
+    (scene / "B" / f"body_{frame:04d}.ply").write_text("solid broken\nfacet normal\n")
+    out = _with_marker(scene.parent / "out")
+    fails_cleanly(_argv("edit", scene / "edit.toml", out), capsys, out=out,
+                  names=(f"body_{frame:04d}.ply", f"frame {frame}"))
+    fails_cleanly(_argv("validate", scene / "edit.toml", out), capsys,
+                  names=(f"body_{frame:04d}.ply", f"frame {frame}"))
