@@ -44,7 +44,7 @@ __all__ = [
     "BvhError", "BvhWarning", "BVH_UNITS", "Skeleton", "BvhClip", "Motion", "Prop",
     "read_bvh", "forward_kinematics", "guess_units", "resample_frames", "mirror_motion",
     "mirror_name", "bone_radius", "body_segments", "prop_segments", "BvhBody",
-    "generated_sequence", "bvh_motion", "bvh_actor", "script_actor", "head_track",
+    "generated_sequence", "part_capsules", "bvh_motion", "bvh_actor", "script_actor", "head_track",
 ]
 
 BVH_UNITS: dict[str, float] = {
@@ -752,6 +752,15 @@ class _Frames:
             while len(self._cache) > self.cache_size:
                 self._cache.popitem(last=False)
         return mesh
+
+
+def part_capsules(sequence, k: int) -> np.ndarray:
+    """(c, 7) float: the capsules ``(a, b, radius)`` (metres, capture coordinates) of frame `k`
+    of a part built by `bvh_actor`, e.g. a sword's blade as a segment."""
+    frames = getattr(sequence, "_meshes", None)
+    if not isinstance(frames, _Frames) or not isinstance(frames.build, BvhBody):
+        raise TypeError(f"{sequence!r} is not a part of a BVH actor (see bvh_actor)")
+    return frames.build.capsules(sequence._index(k))
 
 
 def generated_sequence(n: int, build, *, name: str = "", cache_size: int = 16):

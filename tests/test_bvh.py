@@ -379,3 +379,16 @@ def test_edit_on_bvh_input_runs_end_to_end(tmp_path):
     assert result["key"][0]["solutions"] > 0
     timeline = json.loads((out / "timeline.json").read_text())
     assert len(timeline["frames"]) == result["frames"]
+
+
+@pytest.mark.slow
+def test_mocap_example_runs_and_the_blades_touch(tmp_path):
+    import subprocess
+    import sys
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "mocap_edit.py"
+    proc = subprocess.run([sys.executable, str(example)], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "mirrored, delayed 10 frames" in proc.stdout
+    assert "(they touch)" in proc.stdout, proc.stdout
