@@ -219,6 +219,10 @@ def test_mirror_swaps_sides_and_keeps_the_start():
     rel = lambda x, j: (x.positions[:, j] - m.positions[0, 0]) @ side
     np.testing.assert_allclose(rel(mm, mm.index("RightHand")), -rel(m, m.index("LeftHand")),
                                atol=1e-9)
+    # a reflection flips triangle winding; the mirrored body must still be wound outwards
+    mirrored = bvh.bvh_actor("B", EXAMPLE, fps=25, units="cmu", mirror=True).parts["body"][7]
+    plain = bvh.bvh_actor("A", EXAMPLE, fps=25, units="cmu").parts["body"][7]
+    assert mirrored.volume == pytest.approx(plain.volume, rel=1e-9) and mirrored.volume > 0
     delayed = bvh.bvh_motion(EXAMPLE, fps=25, units="cmu", delay=5)
     assert len(delayed) == len(m) + 5
     np.testing.assert_array_equal(delayed.positions[:6], np.repeat(m.positions[:1], 6, 0))
