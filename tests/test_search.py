@@ -253,3 +253,51 @@ def test_explicit_window_and_csv_roundtrip(tmp_path):
     poses = full.group.poses()
     assert reference_check(prob, np.stack([full.group.k, full.group.i, full.group.j], 1)).all()
     assert len(poses) == len(full.group)
+
+
+# --- fast paths against obvious ones ------------------------------------------------------------
+def _placed_columns(vox: np.ndarray):
+    """Unrotated columns of voxels ``(n, 4)`` of (x, y, z, group), as the kernels take them."""
+    vox = vox[np.lexsort((vox[:, 2], vox[:, 1], vox[:, 0]))]
+    new = np.ones(len(vox), dtype=bool)
+    new[1:] = np.any(vox[1:, :2] != vox[:-1, :2], axis=1)
+    starts = np.flatnonzero(new)
+    col_start = np.append(starts, len(vox)).astype(np.int64)
+    txy = np.ascontiguousarray(vox[starts, :2], dtype=np.int64)
+    return (txy, np.arange(len(starts), dtype=np.int64), col_start,
+            np.ascontiguousarray(vox[:, 2], dtype=np.int64),
+            np.ascontiguousarray(vox[:, 3], dtype=np.int64))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 3), st.integers(1, 2))
+def test_runs_meet_equals_brute_force(seed, s, n_groups):
+    from mhvcsp.search import runs
+
+    rng = np.random.default_rng(seed)
+    occ = rng.random((7, 9, 4)) < 0.3
+    org = rng.integers(-5, 5, 3)
+    a = np.argwhere(occ) + org
+    b = np.unique(rng.integers(-4, 6, (int(rng.integers(1, 30)), 3)), axis=0)
+    b = np.concatenate([b, rng.integers(0, n_groups, (len(b), 1))], axis=1)
+    group = int(rng.integers(0, n_groups))
+    win_lo = rng.integers(-8, 0, 2)
+    ni, nj = int(rng.integers(1, 15)), int(rng.integers(1, 140))
+    a_runs, a_start, a_z0 = runs.field_runs(occ, org)
+    txy, src, col_start, vz, vg = _placed_columns(b)
+    z0, nz = int(b[:, 2].min()) - 1, int(np.ptp(b[:, 2])) + 3
+    b_runs, b_start = runs.column_runs(txy, src, col_start, vz, vg, n_groups, z0, nz)
+    out = np.zeros((ni, runs.mask_words(nj)), dtype=np.uint64)
+    runs.meet(out, a_runs, a_start, a_z0, b_runs, b_start, z0, nz, group, s, win_lo)
+    got = runs.bits_to_mask(out, nj)
+    want = np.zeros((ni, nj), dtype=bool)
+    aset = set(map(tuple, a.tolist()))
+    for x, y, z, g in b.tolist():
+        if g != group:
+            continue
+        for ti in range(ni):
+            for tj in range(nj):
+                i, j = ti + win_lo[0], tj + win_lo[1]
+                if (x + s * i, y + s * j, z) in aset:
+                    want[ti, tj] = True
+    np.testing.assert_array_equal(got, want)

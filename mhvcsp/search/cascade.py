@@ -32,7 +32,7 @@ from ..constraints import (
 )
 from ..errors import ResourceError
 from ..mhv import MHV
-from . import kernels
+from . import kernels, runs
 from .grid import Window, grid_steps
 
 __all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "estimate_memory"]
@@ -159,11 +159,20 @@ class _InteractionData:
     mode: int                  # 0 pairs, 1 always, 2 sometimes
     full: np.ndarray           # (nwf,) uint64 all frames
     reach: int                 # max |d| of the contact neighbourhood, voxels
+    # runs (`mhvcsp.search.runs`) of the dilated field: any A voxel, and per B group the bad ones
+    contact_runs: tuple = ()   # (runs, start, z0)
+    bad_runs: tuple = ()       # per B group: (runs, start, z0) or None (no bad partner)
+
+    @property
+    def n_bgroups(self) -> int:
+        return int(self.badmask.shape[0])
 
     @property
     def nbytes(self) -> int:
+        runs = [self.contact_runs] + [r for r in self.bad_runs if r is not None]
         return int(self.gfield.nbytes + self.ffield.nbytes + self.a_xy.nbytes
-                   + self.layer_group_start.nbytes)
+                   + self.layer_group_start.nbytes
+                   + sum(r[0].nbytes + r[1].nbytes for r in runs if r))
 
 
 def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_InteractionData, np.ndarray]:
@@ -251,13 +260,24 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
         layer_group_start = np.zeros((1, m + 1), dtype=np.int64)
         a_xy = np.zeros((0, 2), np.int64)
     occ = gfield.any(axis=3)
+    contact_runs = runs.field_runs(occ, lo)
+    bad_runs = []
+    for gb in range(badmask.shape[0]):
+        if mode or not badmask[gb].any():
+            bad_runs.append(None)
+            continue
+        bad = np.zeros(occ.shape, dtype=bool)
+        for w in range(nwg):
+            bad |= (gfield[..., w] & badmask[gb, w]) != 0
+        bad_runs.append(runs.field_runs(bad, lo) if bad.any() else None)
     has = occ.any(axis=2)
     zlo = np.where(has, np.argmax(occ, axis=2), 1).astype(np.int64)
     zhi = np.where(has, occ.shape[2] - 1 - np.argmax(occ[:, :, ::-1], axis=2), 0).astype(np.int64)
     data = _InteractionData(
         constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
         a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
-        good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach)
+        good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach,
+        contact_runs=contact_runs, bad_runs=tuple(bad_runs))
     return data, gb_vox
 
 
@@ -484,16 +504,14 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
             if cand is not None:
                 mask = np.zeros((ni, nj), dtype=bool)
                 mask[cand[:, 0] - i0, cand[:, 1] - j0] = True
-            voted = kernels.vote_candidates(
-                ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,
-                data.layer_group_start, data.good_groups, data.good_start, prep.s, win_lo, mask)
-            mask = voted
+            mask &= _interaction_mask(data, ptxy, psrc, cols, prep.s, win_lo, ni, nj)
             cand = as_list()
-            ok = kernels.verify_interaction(
-                cand, ptxy, psrc, cols.col_start, cols.vz, cols.vg, cols.vf, data.gfield,
-                data.org, data.badmask, data.ffield, data.mode, data.full, prep.s,
-                data.zlo, data.zhi)
-            cand = cand[ok]
+            if data.mode != 0 and len(cand):
+                ok = kernels.verify_interaction(
+                    cand, ptxy, psrc, cols.col_start, cols.vz, cols.vg, cols.vf, data.gfield,
+                    data.org, data.badmask, data.ffield, data.mode, data.full, prep.s,
+                    data.zlo, data.zhi)
+                cand = cand[ok]
         elif kind == "fidelity":
             if cand is None:
                 cand = as_list()
@@ -523,6 +541,32 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
     order = np.lexsort((cand[:, 1], cand[:, 0])) if len(cand) else np.zeros(0, np.int64)
     cand = cand[order]
     return RotationResult(k, tuple(counts), cand[:, 0].copy(), cand[:, 1].copy())
+
+
+def _interaction_mask(data: _InteractionData, ptxy, psrc, cols: _Columns, s: int,
+                      win_lo: np.ndarray, ni: int, nj: int) -> np.ndarray:
+    """``(ni, nj) bool``: translations with a contacting pair and (pair modes) no bad pair.
+
+    Both are Minkowski differences of runs (`mhvcsp.search.runs`): contact of every B voxel
+    with A's dilated volume, bad pairs of each B group with the A groups it pairs badly with.
+    For the per-frame modes every pair is good and the frames are verified afterwards.
+    """
+    c_runs, c_start, c_z0 = data.contact_runs
+    nz = len(c_start) - 1
+    ng = data.n_bgroups
+    b_runs, b_start = runs.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng,
+                                       c_z0, nz)
+    nw = runs.mask_words(nj)
+    contact = np.zeros((ni, nw), dtype=np.uint64)
+    for gb in range(ng):
+        runs.meet(contact, c_runs, c_start, c_z0, b_runs, b_start, c_z0, nz, gb, s, win_lo)
+    if data.mode == 0:
+        bad = np.zeros((ni, nw), dtype=np.uint64)
+        for gb, br in enumerate(data.bad_runs):
+            if br is not None:
+                runs.meet(bad, br[0], br[1], br[2], b_runs, b_start, c_z0, nz, gb, s, win_lo)
+        contact &= ~bad
+    return runs.bits_to_mask(contact, nj)
 
 
 # ---------------------------------------------------------------------------------------------

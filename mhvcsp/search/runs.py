@@ -1,0 +1,154 @@
+"""Translations where two voxel sets meet, by Minkowski differences of runs (numba, cached).
+
+For one layer ``z`` the translations ``t`` (grid units, ``s`` voxels per step) for which a voxel
+``b`` of B lands on a voxel ``f`` of a field of A (``b + s t = f``) are the Minkowski difference
+``F_z - B_z``. Both sets are stored as *runs* along y, ``(x, y0, y1)`` inclusive, grouped by
+layer, so one pair of runs gives one interval of translations in one row of the window: the cost
+is (runs of A) x (runs of B) per layer instead of (voxels of B) x (voxels of A), or (voxels of B)
+per candidate translation. The result is a bit set over the window, ``(ni, ceil(nj / 64))``
+uint64, bit ``j % 64`` of word ``j // 64`` of row ``i`` for translation ``(i0 + i, j0 + j)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["field_runs", "column_runs", "meet", "bits_to_mask", "mask_words"]
+
+
+def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Runs of a dense boolean field ``occ (nx, ny, nz)`` with lower corner ``org (3,)`` (voxels).
+
+    Returns ``runs (nr, 3) int64`` of absolute ``(x, y0, y1)`` sorted by (layer, x, y0),
+    ``start (nz + 1,) int64`` (runs of layer ``org[2] + z`` are ``start[z]:start[z + 1]``) and
+    the lowest layer ``org[2]``.
+    """
+    nx, ny, nz = occ.shape
+    t = np.ascontiguousarray(np.transpose(occ, (2, 0, 1)))  # (z, x, y)
+    pad = np.zeros((nz, nx, ny + 2), dtype=np.int8)
+    pad[:, :, 1:-1] = t
+    d = np.diff(pad, axis=2)
+    zs, xs, y0 = np.nonzero(d == 1)     # row-major: sorted by (z, x, y)
+    _, _, y1 = np.nonzero(d == -1)
+    runs = np.empty((len(zs), 3), dtype=np.int64)
+    runs[:, 0] = xs + org[0]
+    runs[:, 1] = y0 + org[1]
+    runs[:, 2] = y1 - 1 + org[1]
+    start = np.searchsorted(zs, np.arange(nz + 1)).astype(np.int64)
+    return runs, start, int(org[2])
+
+
+@njit(cache=True, nogil=True)
+def column_runs(txy, tsrc, col_start, vz, vg, n_groups, z0, nz):
+    """Runs along y of B's placed voxels, per (group, layer).
+
+    B's voxels are given as placed columns (see `mhvcsp.search.kernels`): ``txy (nc, 2)`` sorted
+    by (x, y), voxels of source column ``tsrc[c]`` at ``col_start[src]:col_start[src + 1]``
+    with layer ``vz`` and group ``vg``. Only layers ``z0 <= z < z0 + nz`` are kept. Returns
+    ``runs (nr, 3)`` of ``(x, y0, y1)`` and ``start (n_groups * nz + 1,)``: runs of group ``g``
+    and layer ``z0 + z`` are ``start[g * nz + z]:start[g * nz + z + 1]``, sorted by (x, y0).
+    """
+    nb = n_groups * nz
+    count = np.zeros(nb + 1, dtype=np.int64)
+    for c in range(txy.shape[0]):
+        src = tsrc[c]
+        for v in range(col_start[src], col_start[src + 1]):
+            z = vz[v] - z0
+            if 0 <= z < nz:
+                count[vg[v] * nz + z + 1] += 1
+    for b in range(nb):
+        count[b + 1] += count[b]
+    fill = count[:-1].copy()
+    xs = np.empty(count[nb], dtype=np.int64)
+    ys = np.empty(count[nb], dtype=np.int64)
+    for c in range(txy.shape[0]):   # in (x, y) order: every bucket stays sorted
+        src = tsrc[c]
+        for v in range(col_start[src], col_start[src + 1]):
+            z = vz[v] - z0
+            if 0 <= z < nz:
+                b = vg[v] * nz + z
+                xs[fill[b]] = txy[c, 0]
+                ys[fill[b]] = txy[c, 1]
+                fill[b] += 1
+    runs = np.empty((count[nb], 3), dtype=np.int64)
+    start = np.zeros(nb + 1, dtype=np.int64)
+    nr = 0
+    for b in range(nb):
+        start[b] = nr
+        for q in range(count[b], count[b + 1]):
+            if (nr > start[b] and runs[nr - 1, 0] == xs[q] and runs[nr - 1, 2] + 1 == ys[q]):
+                runs[nr - 1, 2] = ys[q]
+            else:
+                runs[nr, 0] = xs[q]
+                runs[nr, 1] = ys[q]
+                runs[nr, 2] = ys[q]
+                nr += 1
+    start[nb] = nr
+    return runs[:nr].copy(), start
+
+
+@njit(cache=True, nogil=True)
+def meet(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s, win_lo):
+    """OR into ``out (ni, nw) uint64`` every translation where a run of B (group `b_group`)
+    lands on a run of A in the same layer.
+
+    ``a_runs/a_start/a_z0`` as returned by `field_runs`; ``b_runs/b_start/b_z0/b_nz`` as
+    returned by `column_runs` (group `b_group` is used). Translation ``(i, j)`` moves B by
+    ``(s i, s j)`` voxels; ``win_lo (2,)`` is the window's lowest translation.
+    """
+    ni = out.shape[0]
+    nj = out.shape[1] * 64
+    i0 = win_lo[0]
+    j0 = win_lo[1]
+    na = a_start.shape[0] - 1
+    for zb in range(b_nz):
+        za = zb + b_z0 - a_z0
+        if za < 0 or za >= na:
+            continue
+        bb = b_group * b_nz + zb
+        b_lo = b_start[bb]
+        b_hi = b_start[bb + 1]
+        if b_lo == b_hi:
+            continue
+        for u in range(a_start[za], a_start[za + 1]):
+            xa = a_runs[u, 0]
+            ya0 = a_runs[u, 1]
+            ya1 = a_runs[u, 2]
+            for v in range(b_lo, b_hi):
+                dx = xa - b_runs[v, 0]
+                if dx % s != 0:
+                    continue
+                ti = dx // s - i0
+                if ti < 0 or ti >= ni:
+                    continue
+                lo = ya0 - b_runs[v, 2]
+                hi = ya1 - b_runs[v, 1]
+                jlo = -((-lo) // s) - j0
+                jhi = hi // s - j0
+                if jlo < 0:
+                    jlo = 0
+                if jhi >= nj:
+                    jhi = nj - 1
+                if jlo > jhi:
+                    continue
+                wlo = jlo >> 6
+                whi = jhi >> 6
+                for w in range(wlo, whi + 1):
+                    bits = np.uint64(0xFFFFFFFFFFFFFFFF)
+                    if w == wlo:
+                        bits &= np.uint64(0xFFFFFFFFFFFFFFFF) << np.uint64(jlo & 63)
+                    if w == whi:
+                        bits &= np.uint64(0xFFFFFFFFFFFFFFFF) >> np.uint64(63 - (jhi & 63))
+                    out[ti, w] |= bits
+    return out
+
+
+def mask_words(nj: int) -> int:
+    """Words per row of a window bit set with `nj` columns."""
+    return max(1, (nj + 63) // 64)
+
+
+def bits_to_mask(bits: np.ndarray, nj: int) -> np.ndarray:
+    """``(ni, nj) bool`` from a window bit set ``(ni, nw) uint64``."""
+    b = np.ascontiguousarray(bits, dtype="<u8").view(np.uint8)
+    return np.unpackbits(b, axis=1, bitorder="little")[:, :nj].astype(bool)
