@@ -58,7 +58,7 @@ def _group_plot(sol, chosen, truth) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(8.5, 3.2))
+    fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.4), layout="constrained")
     for ax, (xa, ya) in zip(axes, (("theta_A", "L"), ("theta_B", "L"))):
         sc = ax.scatter(sol[xa], sol[ya], c=sol["theta_B" if xa == "theta_A" else "theta_A"],
                         s=4, cmap="viridis", rasterized=True)
@@ -79,7 +79,7 @@ def _paths_plot(roots: dict, timeline_keys: list) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), layout="constrained")
     colours = {"A": "tab:orange", "B": "tab:blue"}
     for a, r in roots.items():
         orig = np.array(r["original"])
