@@ -235,7 +235,7 @@ BAD = [
     (["actors", "A", "frames"], "A/{frame}/body.ply", "actors.A.frames",
      "only the file name may vary"),
     (["actors", "A", "frames"], "A/body_}.ply", "actors.A.frames", "literal brace"),
-    (["actors", "A", "bvh"], "A/motion.bvh", "actors.A.bvh", "not supported yet"),
+    (["actors", "A", "bvh"], "A/motion.bvh", "actors.A.bvh", "cannot be combined with frames"),
     (["actors", "A", "heda"], "A/head.csv", "actors.A.heda", "did you mean 'head'"),
     (["actors", "B", "gaze"], [0, 1, 0], "actors.B.gaze", "no horizontal component"),
     (["actors", "B", "gaze"], [1, 0], "actors.B.gaze", "three numbers"),
