@@ -152,9 +152,11 @@ def _frame_roots(plan: EditPlan, actor: str, frames: np.ndarray, cache: Cache) -
     from .plan import _fingerprint
 
     act = plan.actors[actor]
+    files = [_fingerprint(s, frames) for s in act.parts.values()]
+    if any(f is None for f in files):
+        return frame_roots(act, frames, pitch=plan.pitch)
     desc = {"v": 1, "roots": actor, "pitch": plan.pitch, "frames": frames.tolist(),
-            "files": [_fingerprint(s, frames) for s in act.parts.values()],
-            "units": plan.script.units, "up": plan.script.up}
+            "files": files, "units": plan.script.units, "up": plan.script.up}
     key = Cache.key(desc)
     hit = cache.load("roots", key)
     if hit is not None:

@@ -97,13 +97,17 @@ class Cache:
         os.replace(tmp, folder / f"{key}.npz")
 
 
-def _fingerprint(seq, frames: np.ndarray) -> list:
-    """Paths, sizes and mtimes of the distinct source frames of a mesh sequence."""
+def _fingerprint(seq, frames: np.ndarray) -> list | None:
+    """Paths, sizes and mtimes of the distinct source frames of a mesh sequence.
+
+    None for a sequence without files (in memory, or generated from a BVH clip): its results
+    are not cached, since nothing on disk identifies them.
+    """
     out = []
     for k in np.unique(frames).tolist():
         path = seq.path(k) if hasattr(seq, "path") else None
         if path is None:
-            return [("in-memory", id(seq))]
+            return None
         st = os.stat(path)
         out.append((str(path), st.st_size, st.st_mtime_ns))
     return out
@@ -133,11 +137,12 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
     missing = []
     keys = {}
     for part, seq in act.parts.items():
-        desc = {"v": 1, "part": part, "files": _fingerprint(seq, frames),
+        files = _fingerprint(seq, frames)
+        desc = {"v": 1, "part": part, "files": files,
                 "frames": frames.tolist(), "pitch": plan.pitch,
                 "units": plan.script.units, "up": plan.script.up}
-        keys[part] = Cache.key(desc)
-        hit = cache.load("mhv", keys[part])
+        keys[part] = Cache.key(desc) if files is not None else None
+        hit = cache.load("mhv", keys[part]) if keys[part] is not None else None
         if hit is None:
             missing.append(part)
         else:
@@ -151,7 +156,8 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
         built = build_actor_volumes(_Subset, frames, pitch=plan.pitch, name=actor)
         for part in missing:
             parts[part] = built.parts[part]
-            cache.save("mhv", keys[part], _mhv_arrays(built.parts[part]))
+            if keys[part] is not None:
+                cache.save("mhv", keys[part], _mhv_arrays(built.parts[part]))
     ordered = {p: parts[p] for p in act.parts}
     eye = np.asarray(act.head.eye, dtype=float)[frames]
     gaze = np.asarray(act.head.gaze, dtype=float)[frames]
