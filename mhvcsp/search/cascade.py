@@ -289,9 +289,39 @@ class _FidelityField:
     field: np.ndarray          # (nx, ny, nz, w) uint64
     zlo: np.ndarray            # (nx, ny) int64
     zhi: np.ndarray
+    rows: np.ndarray           # (nx, ceil(ny / 64)) uint64 bit rows of the non-empty columns
+    # per column, A's (field) and B's (source columns of the part): layers and frames it has
+    a_colz: np.ndarray         # (nx, ny, nzw) uint64 bit z - org[2]
+    a_colf: np.ndarray         # (nx, ny, w) uint64 frame words, OR over the column
+    b_colz: np.ndarray         # (nb_cols, nzw)
+    b_colf: np.ndarray         # (nb_cols, w)
+    foot_runs: np.ndarray      # `runs.field_runs` of A's non-empty columns as one layer 0
+    foot_start: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.field.nbytes + self.zlo.nbytes * 2 + self.rows.nbytes
+                   + self.a_colz.nbytes + self.a_colf.nbytes + self.b_colz.nbytes
+                   + self.b_colf.nbytes)
 
 
-def _fidelity_field(mhv: MHV, a_part, b_part) -> _FidelityField:
+def _bit_rows(occ: np.ndarray) -> np.ndarray:
+    """``(nx, ceil(ny / 64)) uint64`` bit rows of a boolean ``(nx, ny)`` map (bit y of row x)."""
+    nx, ny = occ.shape
+    nw = max(1, (ny + 63) // 64)
+    pad = np.zeros((nx, nw * 64), dtype=bool)
+    pad[:, :ny] = occ
+    return np.packbits(pad, axis=1, bitorder="little").view("<u8").astype(np.uint64)
+
+
+def _layer_bits(z: np.ndarray, nzw: int) -> np.ndarray:
+    """``(n, nzw) uint64``: bit ``z`` set in each row (``0 <= z < 64 nzw``)."""
+    out = np.zeros((len(z), nzw), dtype=np.uint64)
+    out[np.arange(len(z)), z // 64] = np.uint64(1) << (z % 64).astype(np.uint64)
+    return out
+
+
+def _fidelity_field(mhv: MHV, a_part, b_part, bcols: _Columns) -> _FidelityField:
     ijk = mhv.ijk.astype(np.int64)
     if len(ijk):
         lo, hi = ijk.min(axis=0), ijk.max(axis=0)
@@ -305,7 +335,26 @@ def _fidelity_field(mhv: MHV, a_part, b_part) -> _FidelityField:
         rel = ijk - lo
         np.minimum.at(zlo, (rel[:, 0], rel[:, 1]), rel[:, 2])
         np.maximum.at(zhi, (rel[:, 0], rel[:, 1]), rel[:, 2])
-    return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi)
+    nzw = max(1, (shape[2] + 63) // 64)
+    w = fieldv.shape[3]
+    a_colz = np.zeros(shape[:2] + (nzw,), dtype=np.uint64)
+    if len(ijk):
+        lin = rel[:, 0] * shape[1] + rel[:, 1]
+        kernels.scatter_or(a_colz.reshape(-1, nzw), lin, _layer_bits(rel[:, 2], nzw))
+    a_colf = np.bitwise_or.reduce(fieldv, axis=2) if shape[2] else np.zeros(shape[:2] + (w,),
+                                                                             np.uint64)
+    ncols = len(bcols.col_start) - 1
+    col_of = np.repeat(np.arange(ncols, dtype=np.int64), np.diff(bcols.col_start))
+    bz = bcols.vz - lo[2]
+    keep = (bz >= 0) & (bz < shape[2])
+    b_colz = np.zeros((ncols, nzw), dtype=np.uint64)
+    kernels.scatter_or(b_colz, col_of[keep], _layer_bits(bz[keep], nzw))
+    b_colf = np.zeros((ncols, bcols.vf.shape[1]), dtype=np.uint64)
+    kernels.scatter_or(b_colf, col_of, bcols.vf)
+    foot, foot_start, _ = runs.field_runs((zhi >= 0)[:, :, None], np.array([lo[0], lo[1], 0]))
+    return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, _bit_rows(zhi >= 0),
+                          np.ascontiguousarray(a_colz), np.ascontiguousarray(a_colf), b_colz,
+                          b_colf, foot, foot_start)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -374,12 +423,12 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
         elif isinstance(c, Fidelity):
             fields = []
             for pa, pb in c.pairs:
-                ff = _fidelity_field(problem.A.part(pa), pa, pb)
                 pb_key = None if pb in (None, "*") else pb
                 if pb_key not in b_columns:
                     b_columns[pb_key] = _columns(B.part(pb), None)
+                ff = _fidelity_field(problem.A.part(pa), pa, pb, b_columns[pb_key])
                 fields.append(ff)
-                extra += ff.field.nbytes
+                extra += ff.nbytes
             stages.append(("fidelity", (c, tuple(fields))))
         elif isinstance(c, Visibility):
             c._check_frames(problem)
@@ -457,6 +506,24 @@ class _Placer:
             self._cache["boundary"] = self._place(self.prep.boundary)[0]
         return self._cache["boundary"]
 
+    def rows(self, txy: np.ndarray):
+        """`kernels.footprint_rows` of placed columns `txy`, cached with them."""
+        key = ("rows", id(txy))
+        if key not in self._cache:
+            self._cache[key] = kernels.footprint_rows(txy)
+        return self._cache[key]
+
+    def foot_runs(self, txy: np.ndarray):
+        """`runs.column_runs` of placed columns `txy` as one layer ``0``, cached with them."""
+        key = ("foot", id(txy))
+        if key not in self._cache:
+            n = len(txy)
+            zeros = np.zeros(n, dtype=np.int64)
+            self._cache[key] = runs.column_runs(txy, np.arange(n, dtype=np.int64),
+                                                np.arange(n + 1, dtype=np.int64), zeros, zeros,
+                                                1, 0, 1)
+        return self._cache[key]
+
     def part(self, key):
         """``(txy, src, columns)`` of B's part `key` (see `mhvcsp.search.kernels`)."""
         if key not in self._cache:
@@ -521,8 +588,20 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
                     break
                 ptxy, psrc, cols = placer.part(
                     None if ff.b_part in (None, "*") else ff.b_part)
-                ok = kernels.verify_fidelity(cand, ptxy, psrc, cols.col_start, cols.vz,
-                                             cols.vf, ff.field, ff.zlo, ff.zhi, ff.org, prep.s)
+                if len(ptxy) == 0:
+                    continue
+                # only candidates where the footprints (columns) overlap can interpenetrate
+                over = np.zeros((ni, runs.mask_words(nj)), dtype=np.uint64)
+                runs.meet(over, ff.foot_runs, ff.foot_start, 0, *placer.foot_runs(ptxy), 0, 1,
+                          0, prep.s, win_lo)
+                test = np.flatnonzero(runs.bits_to_mask(over, nj)[cand[:, 0] - i0,
+                                                                  cand[:, 1] - j0])
+                b_lo, b_rows, b_colmap = placer.rows(ptxy)
+                ok = np.ones(len(cand), dtype=bool)
+                ok[test] = kernels.verify_fidelity_rows(
+                    cand[test], b_lo, b_rows, b_colmap, psrc, cols.col_start, cols.vz, cols.vf,
+                    ff.field, ff.rows, ff.zlo, ff.zhi, ff.org, prep.s,
+                    ff.a_colz, ff.a_colf, ff.b_colz, ff.b_colf)
                 cand = cand[ok]
         elif kind == "visibility":
             if cand is None:

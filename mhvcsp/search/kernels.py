@@ -292,3 +292,116 @@ def any_in_cone_bricks(b_centre, b_radius, b_start, ijk, shifts, pitch, apexes, 
                 break
         out[q] = found
     return out
+
+
+@njit(cache=True, nogil=True)
+def _bits_at(row, offset, w):
+    """64 bits of bit row ``row (nw,) uint64`` starting at bit ``offset + 64 w`` (zeros outside)."""
+    start = offset + 64 * w
+    nw = row.shape[0]
+    q = start >> 6          # floor division, also for negative starts
+    r = start & 63
+    lo = row[q] if 0 <= q < nw else np.uint64(0)
+    if r == 0:
+        return lo
+    hi = row[q + 1] if 0 <= q + 1 < nw else np.uint64(0)
+    return (lo >> np.uint64(r)) | (hi << np.uint64(64 - r))
+
+
+@njit(cache=True, nogil=True)
+def _low_bit(m):
+    """Index of the lowest set bit of a non-zero uint64 (powers of two are exact in float64)."""
+    low = m & (~m + np.uint64(1))
+    return int(np.log2(np.float64(low)) + 0.5)
+
+
+@njit(cache=True, nogil=True)
+def footprint_rows(txy):
+    """Bit rows of placed columns ``txy (nc, 2)``: ``(lo (2,), rows (nx, nw) uint64, colmap
+    (nx, ny) int64)``; bit ``y - lo[1]`` of row ``x - lo[0]`` is set for every column, and
+    ``colmap`` holds its row in `txy` (-1 elsewhere)."""
+    lo = np.empty(2, dtype=np.int64)
+    lo[0] = txy[:, 0].min()
+    lo[1] = txy[:, 1].min()
+    nx = txy[:, 0].max() - lo[0] + 1
+    ny = txy[:, 1].max() - lo[1] + 1
+    rows = np.zeros((nx, (ny + 63) // 64), dtype=np.uint64)
+    colmap = np.full((nx, ny), -1, dtype=np.int64)
+    for c in range(txy.shape[0]):
+        x = txy[c, 0] - lo[0]
+        y = txy[c, 1] - lo[1]
+        rows[x, y >> 6] |= np.uint64(1) << np.uint64(y & 63)
+        colmap[x, y] = c
+    return lo, rows, colmap
+
+
+@njit(cache=True, nogil=True)
+def verify_fidelity_rows(cand, b_lo, b_rows, b_colmap, tsrc, col_start, vz, vf,
+                         field, a_rows, zlo, zhi, org, s, a_colz, a_colf, b_colz, b_colf):
+    """`verify_fidelity` visiting only the B columns that land on a column of A.
+
+    ``b_lo, b_rows, b_colmap`` are `footprint_rows` of B's placed columns; ``a_rows (nx, nwa)``
+    are the bit rows of A's non-empty field columns (bit ``y`` of row ``x``, field indices).
+    Per candidate the overlap is found a word at a time, then those columns are tested voxel
+    by voxel as in `verify_fidelity`, unless the columns have no layer (``a_colz[x, y]`` and
+    ``b_colz[src]``, bit sets of layers ``z - org[2]``) or no frame (``a_colf``, ``b_colf``)
+    in common. Returns ``ok (n,) bool``.
+    """
+    nzw = a_colz.shape[2]
+    n = cand.shape[0]
+    ok = np.ones(n, dtype=np.bool_)
+    nx, ny, nz, nw = field.shape
+    nbx, nbw = b_rows.shape
+    for q in range(n):
+        sx = s * cand[q, 0] - org[0] + b_lo[0]
+        sy = s * cand[q, 1] - org[1] + b_lo[1]
+        clash = False
+        for r in range(nbx):
+            x = r + sx
+            if x < 0 or x >= nx:
+                continue
+            arow = a_rows[x]
+            for w in range(nbw):
+                m = b_rows[r, w] & _bits_at(arow, sy, w)
+                while m != 0:
+                    bit = _low_bit(m)
+                    m &= m - np.uint64(1)
+                    yb = 64 * w + bit
+                    y = yb + sy
+                    c = b_colmap[r, yb]
+                    lo = zlo[x, y]
+                    hi = zhi[x, y]
+                    src = tsrc[c]
+                    common = False
+                    for k in range(nzw):
+                        if a_colz[x, y, k] & b_colz[src, k]:
+                            common = True
+                            break
+                    if not common:
+                        continue
+                    common = False
+                    for k in range(nw):
+                        if a_colf[x, y, k] & b_colf[src, k]:
+                            common = True
+                            break
+                    if not common:
+                        continue
+                    for v in range(col_start[src], col_start[src + 1]):
+                        z = vz[v] - org[2]
+                        if z < lo or z > hi:
+                            continue
+                        for k in range(nw):
+                            if field[x, y, z, k] & vf[v, k]:
+                                clash = True
+                                break
+                        if clash:
+                            break
+                    if clash:
+                        break
+                if clash:
+                    break
+            if clash:
+                break
+        if clash:
+            ok[q] = False
+    return ok
