@@ -801,7 +801,7 @@ def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray,
     half = float(np.radians(vis.half_angle))
     # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels
     ptxy, psrc, cols = placer.part(None)
-    b_bricks = _bricks(_expand(ptxy, psrc, cols), p)
+    b_bricks = kernels.bricks_from_columns(ptxy, psrc, cols.col_start, cols.vz, p, 8)
     shifts = np.zeros((len(cand), 3), dtype=np.int64)
     shifts[:, :2] = cand * s
     apex_a_rep = np.repeat(np.asarray(apex_a, float)[None], len(cand), axis=0)

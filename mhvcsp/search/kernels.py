@@ -405,3 +405,80 @@ def verify_fidelity_rows(cand, b_lo, b_rows, b_colmap, tsrc, col_start, vz, vf,
         if clash:
             ok[q] = False
     return ok
+
+
+@njit(cache=True, nogil=True)
+def bricks_from_columns(txy, tsrc, col_start, vz, pitch, size):
+    """`mhvcsp.search.cascade._bricks` of a placed part given as columns, without sorting.
+
+    Voxels are bucketed by brick ``(x, y, z) // size`` with a counting sort. Returns
+    ``(centre (nb, 3), radius (nb,), start (nb + 1,), ijk (nv, 3) int64 grouped by brick)``;
+    every voxel centre lies within ``radius`` metres of its brick's centre.
+    """
+    nc = txy.shape[0]
+    if nc == 0:
+        return (np.zeros((0, 3)), np.zeros(0), np.zeros(1, dtype=np.int64),
+                np.zeros((0, 3), dtype=np.int64))
+    bx0 = (txy[:, 0] // size).min()
+    by0 = (txy[:, 1] // size).min()
+    nbx = (txy[:, 0] // size).max() - bx0 + 1
+    nby = (txy[:, 1] // size).max() - by0 + 1
+    zmin = 1 << 40
+    zmax = -(1 << 40)
+    total = 0
+    for c in range(nc):
+        src = tsrc[c]
+        for v in range(col_start[src], col_start[src + 1]):
+            zmin = min(zmin, vz[v])
+            zmax = max(zmax, vz[v])
+        total += col_start[src + 1] - col_start[src]
+    bz0 = zmin // size
+    nbz = zmax // size - bz0 + 1
+    nkey = nbx * nby * nbz
+    count = np.zeros(nkey + 1, dtype=np.int64)
+    for c in range(nc):
+        kxy = ((txy[c, 0] // size - bx0) * nby + (txy[c, 1] // size - by0)) * nbz
+        src = tsrc[c]
+        for v in range(col_start[src], col_start[src + 1]):
+            count[kxy + vz[v] // size - bz0 + 1] += 1
+    for k in range(nkey):
+        count[k + 1] += count[k]
+    fill = count[:-1].copy()
+    ijk = np.empty((total, 3), dtype=np.int64)
+    for c in range(nc):
+        kxy = ((txy[c, 0] // size - bx0) * nby + (txy[c, 1] // size - by0)) * nbz
+        src = tsrc[c]
+        for v in range(col_start[src], col_start[src + 1]):
+            k = kxy + vz[v] // size - bz0
+            ijk[fill[k], 0] = txy[c, 0]
+            ijk[fill[k], 1] = txy[c, 1]
+            ijk[fill[k], 2] = vz[v]
+            fill[k] += 1
+    nb = 0
+    for k in range(nkey):
+        if count[k + 1] > count[k]:
+            nb += 1
+    centre = np.empty((nb, 3))
+    radius = np.empty(nb)
+    start = np.empty(nb + 1, dtype=np.int64)
+    b = 0
+    for k in range(nkey):
+        lo = count[k]
+        hi = count[k + 1]
+        if hi == lo:
+            continue
+        start[b] = lo
+        dd = 0.0
+        for a in range(3):
+            cmin = np.inf
+            cmax = -np.inf
+            for v in range(lo, hi):
+                cc = (np.float64(ijk[v, a]) + 0.5) * pitch
+                cmin = min(cmin, cc)
+                cmax = max(cmax, cc)
+            centre[b, a] = (cmin + cmax) / 2
+            dd += (cmax - cmin) * (cmax - cmin)
+        radius[b] = np.sqrt(dd) / 2 * (1 + 1e-12)
+        b += 1
+    start[nb] = total
+    return centre, radius, start, ijk
