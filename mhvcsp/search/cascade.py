@@ -11,12 +11,15 @@ Per rotation the constraints are applied from the cheapest and most selective on
 
 1. window: translations where the bounding boxes can touch (within the contact reach);
 2. bounds: analytic, on ``(L, theta_A, theta_B)``;
-3. interaction: sparse voting of *good* contacting pairs (pairs at compatible height whose
-   ``pairs_ok`` is true) gives the candidates, then each candidate is verified exactly against a
-   dense field of A's contact neighbourhood (bit sets of A's temporal groups, and frame words
-   for the per-frame modes), stopping at the first bad pair;
-4. fidelity: per-frame interpenetration with frame bit masks, early exit;
-5. visibility: cone tests of voxel centres (occlusion by the reference on the few left);
+3. interaction: the translations with a contacting pair and those with a *bad* pair (one whose
+   ``pairs_ok`` is false) over the whole window at once, as Minkowski differences of y-runs of
+   A's dilated volume (per temporal group) and of B's placed volume, layer by layer
+   (`mhvcsp.search.runs`); for the per-frame modes every pair is good and each candidate's
+   frames are verified against dense frame words of A's contact neighbourhood;
+4. fidelity: only where the column footprints overlap (runs again), then per candidate only
+   the B columns that land on A's columns (bit rows), per-frame bit masks, early exit;
+5. visibility: cone tests of voxel centres culled by bricks (occlusion by the reference on the
+   few left);
 6. any other constraint value: its reference ``holds`` on the survivors.
 """
 from __future__ import annotations
