@@ -256,13 +256,24 @@ def any_in_cone_bricks(b_centre, b_radius, b_start, ijk, shifts, pitch, apexes, 
     n = shifts.shape[0]
     out = np.zeros(n, dtype=np.bool_)
     margin = 1e-9
+    last = -1
     for q in range(n):
         apex = apexes[q]
         ox = shifts[q, 0] * pitch
         oy = shifts[q, 1] * pitch
         oz = shifts[q, 2] * pitch
         found = False
-        for b in range(b_centre.shape[0]):
+        nb = b_centre.shape[0]
+        for bi in range(nb + 1):
+            # the brick that answered the previous query first: nearby queries share it
+            if bi == 0:
+                b = last
+            else:
+                b = bi - 1
+                if b == last:
+                    continue
+            if b < 0 or b >= nb:
+                continue
             sx = b_centre[b, 0] + ox - apex[0]
             sy = b_centre[b, 1] + oy - apex[1]
             sz = b_centre[b, 2] + oz - apex[2]
@@ -280,6 +291,7 @@ def any_in_cone_bricks(b_centre, b_radius, b_start, ijk, shifts, pitch, apexes, 
                 if alpha + spread < half_rad - margin and (max_range <= 0
                                                            or D + rho < max_range - margin):
                     found = True
+                    last = b
                     break
             for v in range(b_start[b], b_start[b + 1]):
                 cx = (np.float64(ijk[v, 0] + shifts[q, 0]) + 0.5) * pitch
@@ -289,6 +301,7 @@ def any_in_cone_bricks(b_centre, b_radius, b_start, ijk, shifts, pitch, apexes, 
                     found = True
                     break
             if found:
+                last = b
                 break
         out[q] = found
     return out
