@@ -386,7 +386,21 @@ class Prepared:
     extra_bytes: int = 0
     stage_names: tuple = field(default=())
     windows: dict = field(default_factory=dict)   # k -> (i0, i1, j0, j1) or None
+    b_maps: dict = field(default_factory=dict)    # part key -> (whole columns,) part column or -1
     _cache: dict = field(default_factory=dict, repr=False)
+
+
+def _column_map(whole_ij: np.ndarray, part_ij: np.ndarray) -> np.ndarray:
+    """``(len(whole_ij),) int64``: row of each whole column in `part_ij` (both sorted, unique,
+    the part's columns a subset of the whole's), -1 where the part has no voxel."""
+    out = np.full(len(whole_ij), -1, dtype=np.int64)
+    if len(part_ij):
+        lo = whole_ij.min(axis=0)
+        span = whole_ij.max(axis=0) - lo + 1
+        kw = (whole_ij[:, 0] - lo[0]) * span[1] + (whole_ij[:, 1] - lo[1])
+        kp = (part_ij[:, 0] - lo[0]) * span[1] + (part_ij[:, 1] - lo[1])
+        out[np.searchsorted(kw, kp)] = np.arange(len(part_ij), dtype=np.int64)
+    return out
 
 
 def _order_constraints(constraints) -> list:
@@ -449,6 +463,10 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
         stage_names=tuple(("window",) + tuple(
             st[1].name if st[0] == "reference" else st[0] for st in stages)),
     )
+    whole_ij = b_columns[None].footprint.ijk[:, :2].astype(np.int64)
+    for key, cols in b_columns.items():
+        if key is not None:
+            prep.b_maps[key] = _column_map(whole_ij, cols.footprint.ijk[:, :2].astype(np.int64))
     prep.windows.update({k: _window_ranges(prep, _Placer(prep, k).boundary()) for k in rotations})
     return prep
 
@@ -528,10 +546,21 @@ class _Placer:
         return self._cache[key]
 
     def part(self, key):
-        """``(txy, src, columns)`` of B's part `key` (see `mhvcsp.search.kernels`)."""
+        """``(txy, src, columns)`` of B's part `key` (see `mhvcsp.search.kernels`).
+
+        Only the whole B is placed: a target column copies the source column its centre falls
+        in, whatever else is there, so a part's column map is the whole's restricted to the
+        part's columns (the same rows, in the same order, as placing the part).
+        """
         if key not in self._cache:
             cols = self.prep.b_columns[key]
-            self._cache[key] = self._place(cols.footprint) + (cols,)
+            if key is None:
+                self._cache[key] = self._place(cols.footprint) + (cols,)
+            else:
+                txy, src, _ = self.part(None)
+                m = self.prep.b_maps[key][src]
+                keep = m >= 0
+                self._cache[key] = (np.ascontiguousarray(txy[keep]), m[keep], cols)
         return self._cache[key]
 
 
