@@ -329,6 +329,26 @@ def _low_bit(m):
 
 
 @njit(cache=True, nogil=True)
+def _row_extents(rows):
+    """``(nx, 2) int64``: lowest and highest set bit of each bit row (``lo > hi`` if empty)."""
+    nx, nw = rows.shape
+    ext = np.empty((nx, 2), dtype=np.int64)
+    for x in range(nx):
+        ext[x, 0] = 64 * nw
+        ext[x, 1] = -1
+        for w in range(nw):
+            m = rows[x, w]
+            if m != 0:
+                if ext[x, 0] == 64 * nw:
+                    ext[x, 0] = 64 * w + _low_bit(m)
+                hi = 63
+                while not (m >> np.uint64(hi)) & np.uint64(1):
+                    hi -= 1
+                ext[x, 1] = 64 * w + hi
+    return ext
+
+
+@njit(cache=True, nogil=True)
 def footprint_rows(txy):
     """Bit rows of placed columns ``txy (nc, 2)``: ``(lo (2,), rows (nx, nw) uint64, colmap
     (nx, ny) int64)``; bit ``y - lo[1]`` of row ``x - lo[0]`` is set for every column, and
@@ -365,6 +385,9 @@ def verify_fidelity_rows(cand, b_lo, b_rows, b_colmap, tsrc, col_start, vz, vf,
     ok = np.ones(n, dtype=np.bool_)
     nx, ny, nz, nw = field.shape
     nbx, nbw = b_rows.shape
+    # y extent of every row (bits), so that rows whose extents miss are skipped at once
+    a_ext = _row_extents(a_rows)
+    b_ext = _row_extents(b_rows)
     for q in range(n):
         sx = s * cand[q, 0] - org[0] + b_lo[0]
         sy = s * cand[q, 1] - org[1] + b_lo[1]
@@ -373,8 +396,11 @@ def verify_fidelity_rows(cand, b_lo, b_rows, b_colmap, tsrc, col_start, vz, vf,
             x = r + sx
             if x < 0 or x >= nx:
                 continue
+            if (b_ext[r, 0] > b_ext[r, 1] or b_ext[r, 0] + sy > a_ext[x, 1]
+                    or b_ext[r, 1] + sy < a_ext[x, 0]):
+                continue
             arow = a_rows[x]
-            for w in range(nbw):
+            for w in range(b_ext[r, 0] >> 6, (b_ext[r, 1] >> 6) + 1):
                 m = b_rows[r, w] & _bits_at(arow, sy, w)
                 while m != 0:
                     bit = _low_bit(m)
