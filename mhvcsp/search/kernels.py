@@ -425,10 +425,21 @@ def verify_fidelity_rows(cand, b_lo, b_rows, b_colmap, tsrc, col_start, vz, vf,
                             break
                     if not common:
                         continue
-                    for v in range(col_start[src], col_start[src + 1]):
+                    # the column's voxels are sorted by layer: start at A's lowest
+                    a = col_start[src]
+                    b = col_start[src + 1]
+                    v1 = b
+                    target = lo + org[2]
+                    while a < b:
+                        mid = (a + b) >> 1
+                        if vz[mid] < target:
+                            a = mid + 1
+                        else:
+                            b = mid
+                    for v in range(a, v1):
                         z = vz[v] - org[2]
-                        if z < lo or z > hi:
-                            continue
+                        if z > hi:
+                            break
                         for k in range(nw):
                             if field[x, y, z, k] & vf[v, k]:
                                 clash = True
