@@ -97,6 +97,7 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
     figures = {
         "seconds": {"mhv": timing.get("mhv", 0.0), "search": timing.get("search", 0.0),
                     "dp": timing.get("dp", 0.0), "paths": timing.get("paths", 0.0),
+                    "roots": timing.get("roots", 0.0),
                     "load": timing.get("load", 0.0), "total": timing["total"],
                     "render_per_frame": render_s},
         "search_per_key": [round(s.seconds, 4) for s in searches],
@@ -131,6 +132,7 @@ def format_table(f: dict) -> str:
         ("optimal solution choice (DP)", s["dp"], pm["dp"] * 60, TARGETS["dp"]),
         ("path optimisation (all)", s["paths"], pm["paths_per_transitional"] * 60 * n_t,
          TARGETS["paths"]),
+        ("frame roots of the transitional frames", s.get("roots", 0.0), float("nan"), float("nan")),
         ("whole edit", s["total"], pm["total"] * 60, TARGETS["total"]),
     ]
     lines = [f"workload: {f['workload']['frames']} timeline frames, {k} key segments, voxel "
@@ -139,7 +141,7 @@ def format_table(f: dict) -> str:
              f"triangles per frame; {f['cores']} cores ({f['workers']} workers); {f['machine']}",
              f"{'stage':40s} {'seconds':>9s} {'paper s':>9s} {'speed-up':>9s} {'target s':>9s}"]
     for name, ours, paper, target in rows:
-        mark = "" if ours <= target else "  (target missed)"
+        mark = "" if not ours > target else "  (target missed)"
         lines.append(f"{name:40s} {ours:9.3f} {paper:9.0f} {paper / max(ours, 1e-9):9.0f} "
                      f"{target:9.2f}{mark}")
     lines.append(f"search per key (s): {', '.join(f'{v:.3f}' for v in f['search_per_key'])}")

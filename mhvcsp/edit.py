@@ -21,6 +21,7 @@ an atomic output folder.
 from __future__ import annotations
 
 import hashlib
+import os
 import json
 import time
 from dataclasses import dataclass, field, replace
@@ -147,23 +148,66 @@ def _facings(actor, frames: np.ndarray) -> np.ndarray:
     return g / np.where(n > 0, n, 1.0)
 
 
-def _frame_roots(plan: EditPlan, actor: str, frames: np.ndarray, cache: Cache) -> np.ndarray:
+def _roots_chunk(actor, frames, pitch):
     from .mhv import frame_roots
+
+    return frame_roots(actor, frames, pitch=pitch)
+
+
+def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None) -> dict:
+    """Roots of the given source frames of each actor: ``{actor: {frame: (3,) root}}``.
+
+    Frames of both actors are voxelised on `workers` local processes (all cores by default),
+    and cached on disk when their files identify them.
+    """
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
     from .plan import _fingerprint
 
-    act = plan.actors[actor]
-    files = [_fingerprint(s, frames) for s in act.parts.values()]
-    if any(f is None for f in files):
-        return frame_roots(act, frames, pitch=plan.pitch)
-    desc = {"v": 1, "roots": actor, "pitch": plan.pitch, "frames": frames.tolist(),
-            "files": files, "units": plan.script.units, "up": plan.script.up}
-    key = Cache.key(desc)
-    hit = cache.load("roots", key)
-    if hit is not None:
-        return hit["roots"]
-    roots = frame_roots(act, frames, pitch=plan.pitch)
-    cache.save("roots", key, {"roots": roots})
-    return roots
+    out: dict = {}
+    todo = []
+    keys = {}
+    for a, frames in needed.items():
+        frames = np.unique(np.asarray(frames, dtype=np.int64))
+        act = plan.actors[a]
+        files = [_fingerprint(s, frames) for s in act.parts.values()]
+        key = None
+        if all(f is not None for f in files):
+            key = Cache.key({"v": 2, "roots": a, "pitch": plan.pitch, "frames": frames.tolist(),
+                             "files": files, "units": plan.script.units, "up": plan.script.up})
+            hit = cache.load("roots", key)
+            if hit is not None:
+                out[a] = dict(zip(frames.tolist(), hit["roots"]))
+                continue
+        keys[a] = (key, frames)
+        todo.append(a)
+    n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    total = sum(len(keys[a][1]) for a in todo)
+    if not todo:
+        return out
+    if n_workers <= 1 or total < 40:
+        results = {a: _roots_chunk(plan.actors[a], keys[a][1], plan.pitch) for a in todo}
+    else:
+        chunks = []
+        for a in todo:
+            frames = keys[a][1]
+            for part in np.array_split(frames, max(1, min(len(frames), 2 * n_workers))):
+                if len(part):
+                    chunks.append((a, part))
+        ctx = mp.get_context("fork")
+        with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_roots_chunk, plan.actors[a], part, plan.pitch)
+                       for a, part in chunks]
+            parts = [f.result() for f in futures]
+        results = {a: np.concatenate([r for (b, _), r in zip(chunks, parts) if b == a])
+                   for a in todo}
+    for a in todo:
+        key, frames = keys[a]
+        if key is not None:
+            cache.save("roots", key, {"roots": results[a]})
+        out[a] = dict(zip(frames.tolist(), results[a]))
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -319,6 +363,7 @@ def assemble(
     objective: str = "relative",
     path_options=None,
     cache: Cache | None = None,
+    workers: int | None = None,
     progress: Progress = _noop,
     timing: dict | None = None,
 ) -> EditResult:
@@ -369,6 +414,18 @@ def assemble(
 
     t0 = time.perf_counter()
     keys = tl.keys
+    needed: dict = {"A": [], "B": []}
+    for seg in tl.transitionals:
+        i = seg.index
+        for a in ("A", "B"):
+            needed[a].extend(np.asarray(seg.frames[a]).tolist())
+            if i > 0:
+                needed[a].append(int(keys[i - 1].frames[a][-1]))
+            if i < len(keys):
+                needed[a].append(int(keys[i].frames[a][0]))
+    root_of = _frame_roots(plan, needed, cache, workers)
+    timing["roots"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     outcomes = []
     base_roots: dict = {}
     trans = [s for s in tl.transitionals]
@@ -393,7 +450,7 @@ def assemble(
             if len(inner) == 0 and (before is None or after is None):
                 continue  # nothing before the first / after the last key segment
             actor = plan.actors[a]
-            roots_ = _frame_roots(plan, a, frames, cache)
+            roots_ = np.stack([root_of[a][int(f)] for f in frames])
             facings = _facings(actor, frames)
             e_before = key_edits[a][i - 1] if before is not None else None
             e_after = key_edits[a][i] if after is not None else None
@@ -436,7 +493,8 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
     searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
                                      progress=progress, timing=timing)
     result = assemble(plan, problems, searches, anchor=anchor, objective=objective,
-                      path_options=path_options, cache=cache, progress=progress, timing=timing)
+                      path_options=path_options, cache=cache, workers=workers,
+                      progress=progress, timing=timing)
     timing["total"] = time.perf_counter() - t0
     return result
 

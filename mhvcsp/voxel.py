@@ -621,7 +621,15 @@ def union_voxels(parts: Sequence[np.ndarray]) -> np.ndarray:
     allv = np.concatenate(parts).astype(np.int64)
     lo = np.array([allv[:, d].min() for d in range(3)])
     shape = np.array([allv[:, d].max() for d in range(3)]) - lo + 1
-    keys = np.unique(voxel_keys(allv, lo, shape))
+    keys = voxel_keys(allv, lo, shape)
+    cells = int(np.prod(shape))
+    if cells <= 1 << 26:
+        # dense flags of the bounding box: flatnonzero is sorted and unique, without a sort
+        flags = np.zeros(cells, dtype=bool)
+        flags[keys] = True
+        keys = np.flatnonzero(flags)
+    else:
+        keys = np.unique(keys)
     k = keys % shape[2]
     d = keys // shape[2]
     out = np.stack([d // shape[1] + lo[0], d % shape[1] + lo[1], k + lo[2]], axis=1)
