@@ -121,7 +121,7 @@ def _kernels():
             arg[j] = p
 
     @nb.njit(cache=True)
-    def transition(a_ix, a_iy, a_cls, values, shifts, n_cls, nx_a, ny_a,
+    def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
                    b_ix, b_iy, b_cls_angle, a_cls_angle, nx_b, ny_b, scale, lam):
         """Best predecessor of every b: ``min_a values[a] + scale |p_a - x_b|^2 + lam c(dphi)``."""
         nb_ = b_ix.shape[0]
@@ -147,10 +147,10 @@ def _kernels():
         for c in range(n_cls):
             grid[:, :] = np.inf
             owner[:, :] = -1
-            for a in range(a_ix.shape[0]):
-                if a_cls[a] == c:
-                    grid[a_ix[a], a_iy[a]] = values[a] / scale
-                    owner[a_ix[a], a_iy[a]] = a
+            for r in range(a_start[c], a_start[c + 1]):
+                a = a_order[r]
+                grid[a_ix[a], a_iy[a]] = values[a] / scale
+                owner[a_ix[a], a_iy[a]] = a
             for j in range(ny_b):
                 qy[j] = j + shifts[c, 1]
             for j in range(nx_b):
@@ -253,8 +253,10 @@ def choose_relative(prob, *, step_xy: float | None = None) -> np.ndarray:
                     off = rotate_2d(dC[None, :], np.array([ang]))[0]
                     shifts[c, 0] = (gxb[1] - off[0] - gxa[1]) / step_xy
                     shifts[c, 1] = (gyb[1] - off[1] - gya[1]) / step_xy
+                a_order = np.argsort(a_cls, kind="stable").astype(np.int64)
+                a_start = np.searchsorted(a_cls[a_order], np.arange(len(angles_a) + 1)).astype(np.int64)
                 best, arg = transition(
-                    gxa[0], gya[0], a_cls.astype(np.int64), values, shifts, len(angles_a),
+                    gxa[0], gya[0], a_order, a_start, values, shifts, len(angles_a),
                     int(gxa[0].max()) + 1, int(gya[0].max()) + 1,
                     gxb[0], gyb[0], np.radians(angles_b[b_cls]), np.radians(angles_a),
                     int(gxb[0].max()) + 1, int(gyb[0].max()) + 1, float(step_xy) ** 2,
