@@ -332,3 +332,14 @@ def test_fidelity_rows_and_bricks_equal_plain_kernels(seed, s):
     got = kernels.bricks_from_columns(txy, src, cols.col_start, cols.vz, P, 4)
     for w, g in zip(want, got):
         np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.parametrize("method", ["votes", "runs"])
+@settings(max_examples=10, deadline=None, suppress_health_check=[
+    HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(problem=_problem_strategy())
+def test_interaction_methods_match_reference(method, problem, monkeypatch):
+    from mhvcsp.search import cascade
+
+    monkeypatch.setattr(cascade, "INTERACTION_METHOD", method)
+    assert_exact(problem)

@@ -163,7 +163,7 @@ class _InteractionData:
     full: np.ndarray           # (nwf,) uint64 all frames
     reach: int                 # max |d| of the contact neighbourhood, voxels
     # runs (`mhvcsp.search.runs`) of the dilated field: any A voxel, and per B group the bad ones
-    contact_runs: tuple = ()   # (runs, start, z0)
+    good_runs: tuple = ()      # per B group: (runs, start, z0) or None (no good partner)
     bad_runs: tuple = ()       # per B group: (runs, start, z0) or None (no bad partner)
 
     @property
@@ -172,7 +172,7 @@ class _InteractionData:
 
     @property
     def nbytes(self) -> int:
-        runs = [self.contact_runs] + [r for r in self.bad_runs if r is not None]
+        runs = {id(r): r for r in self.good_runs + self.bad_runs if r is not None}.values()
         return int(self.gfield.nbytes + self.ffield.nbytes + self.a_xy.nbytes
                    + self.layer_group_start.nbytes
                    + sum(r[0].nbytes + r[1].nbytes for r in runs if r))
@@ -264,14 +264,21 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
         a_xy = np.zeros((0, 2), np.int64)
     occ = gfield.any(axis=3)
     contact_runs = runs.field_runs(occ, lo)
-    bad_runs = []
+    good_runs, bad_runs = [], []
     for gb in range(badmask.shape[0]):
-        if mode or not badmask[gb].any():
+        if mode or not badmask[gb].any():   # every partner is good
+            good_runs.append(contact_runs)
             bad_runs.append(None)
             continue
+        good = np.zeros(occ.shape, dtype=bool)
         bad = np.zeros(occ.shape, dtype=bool)
+        goodmask = np.zeros(nwg, dtype=np.uint64)
+        for g in np.flatnonzero(M[:, gb]) if gb < nbg else ():
+            goodmask[g // 64] |= np.uint64(1) << np.uint64(g % 64)
         for w in range(nwg):
+            good |= (gfield[..., w] & goodmask[w]) != 0
             bad |= (gfield[..., w] & badmask[gb, w]) != 0
+        good_runs.append(runs.field_runs(good, lo) if good.any() else None)
         bad_runs.append(runs.field_runs(bad, lo) if bad.any() else None)
     has = occ.any(axis=2)
     zlo = np.where(has, np.argmax(occ, axis=2), 1).astype(np.int64)
@@ -280,7 +287,7 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
         constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
         a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
         good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach,
-        contact_runs=contact_runs, bad_runs=tuple(bad_runs))
+        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs))
     return data, gb_vox
 
 
@@ -387,6 +394,7 @@ class Prepared:
     stage_names: tuple = field(default=())
     windows: dict = field(default_factory=dict)   # k -> (i0, i1, j0, j1) or None
     b_maps: dict = field(default_factory=dict)    # part key -> (whole columns,) part column or -1
+    vote_pairs: dict = field(default_factory=dict)  # interaction key -> `_vote_pairs`
     _cache: dict = field(default_factory=dict, repr=False)
 
 
@@ -463,6 +471,9 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
         stage_names=tuple(("window",) + tuple(
             st[1].name if st[0] == "reference" else st[0] for st in stages)),
     )
+    for kind, payload in stages:
+        if kind == "interaction":
+            prep.vote_pairs[payload[1]] = _vote_pairs(payload[0], b_columns[payload[1]])
     whole_ij = b_columns[None].footprint.ijk[:, :2].astype(np.int64)
     for key, cols in b_columns.items():
         if key is not None:
@@ -603,9 +614,10 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
             if cand is not None:
                 mask = np.zeros((ni, nj), dtype=bool)
                 mask[cand[:, 0] - i0, cand[:, 1] - j0] = True
-            mask &= _interaction_mask(data, ptxy, psrc, cols, prep.s, win_lo, ni, nj)
+            mask, verify = _interaction_mask(data, prep.vote_pairs[key], ptxy, psrc, cols,
+                                             prep.s, win_lo, mask)
             cand = as_list()
-            if data.mode != 0 and len(cand):
+            if verify and len(cand):
                 ok = kernels.verify_interaction(
                     cand, ptxy, psrc, cols.col_start, cols.vz, cols.vg, cols.vf, data.gfield,
                     data.org, data.badmask, data.ffield, data.mode, data.full, prep.s,
@@ -654,30 +666,85 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
     return RotationResult(k, tuple(counts), cand[:, 0].copy(), cand[:, 1].copy())
 
 
-def _interaction_mask(data: _InteractionData, ptxy, psrc, cols: _Columns, s: int,
-                      win_lo: np.ndarray, ni: int, nj: int) -> np.ndarray:
-    """``(ni, nj) bool``: translations with a contacting pair and (pair modes) no bad pair.
+INTERACTION_METHOD = "auto"
+"""How the interaction stage finds its translations: ``"auto"`` (the cheaper, by estimated
+operation counts), ``"votes"`` (votes of good pairs, then each candidate verified) or ``"runs"``
+(Minkowski differences of runs for good and bad pairs). All three are exact."""
 
-    Both are Minkowski differences of runs (`mhvcsp.search.runs`): contact of every B voxel
-    with A's dilated volume, bad pairs of each B group with the A groups it pairs badly with.
-    For the per-frame modes every pair is good and the frames are verified afterwards.
+# nanoseconds per operation of each kind, measured on the demo and the benchmark: a pair of
+# voxels voted, a pair of runs met, a B column and a B voxel looked at per verified candidate
+_COST_VOTE, _COST_RUNS, _COST_COLUMN, _COST_VOXEL = 3.0, 3.5, 1.1, 0.1
+
+
+def _run_pairs(field_runs, b_start, gb: int, nz: int) -> float:
+    if field_runs is None:
+        return 0.0
+    return float(np.dot(np.diff(field_runs[1]).astype(np.float64),
+                        np.diff(b_start[gb * nz:(gb + 1) * nz + 1]).astype(np.float64)))
+
+
+def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, cols: _Columns,
+                      s: int, win_lo: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``(mask, verify)``: the translations of `mask` with a good contacting pair and, unless
+    `verify` is True (then each one still has to be verified), no bad pair.
+
+    Good pairs come from votes (every B voxel against A's dilated voxels of its layer, cost
+    `vote_pairs`) or from Minkowski differences of runs (`mhvcsp.search.runs`) of each B group
+    with A's dilated volume of the groups it pairs well with; bad pairs from runs the same way
+    or by verifying each candidate, whichever is estimated cheaper. With no bad pair, "some
+    pair" and "some good pair" are the same. For the per-frame modes every pair is good and
+    the frames are always verified.
     """
-    c_runs, c_start, c_z0 = data.contact_runs
-    nz = len(c_start) - 1
+    ni, nj = mask.shape
+    nz = data.gfield.shape[2]
+    z0 = int(data.org[2])
     ng = data.n_bgroups
-    b_runs, b_start = runs.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng,
-                                       c_z0, nz)
+    b_runs, b_start = runs.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng, z0, nz)
     nw = runs.mask_words(nj)
-    contact = np.zeros((ni, nw), dtype=np.uint64)
+    good_cost = _COST_RUNS * sum(_run_pairs(data.good_runs[gb], b_start, gb, nz)
+                                 for gb in range(ng))
+    method = INTERACTION_METHOD
+    if method == "votes" or (method == "auto" and _COST_VOTE * vote_pairs < good_cost):
+        good = kernels.vote_candidates(
+            ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,
+            data.layer_group_start, data.good_groups, data.good_start, s, win_lo, mask)
+    else:
+        bits = np.zeros((ni, nw), dtype=np.uint64)
+        for gb in range(ng):
+            fr = data.good_runs[gb]
+            if fr is not None:
+                runs.meet(bits, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s, win_lo)
+        good = mask & runs.bits_to_mask(bits, nj)
+    if data.mode != 0:
+        return good, True
+    bad_cost = _COST_RUNS * sum(_run_pairs(data.bad_runs[gb], b_start, gb, nz)
+                                for gb in range(ng))
+    verify_cost = float(np.count_nonzero(good)) * (_COST_COLUMN * len(ptxy)
+                                                   + _COST_VOXEL * len(cols.vz))
+    if method == "votes" or (method == "auto" and verify_cost < bad_cost):
+        return good, True
+    bits = np.zeros((ni, nw), dtype=np.uint64)
     for gb in range(ng):
-        runs.meet(contact, c_runs, c_start, c_z0, b_runs, b_start, c_z0, nz, gb, s, win_lo)
-    if data.mode == 0:
-        bad = np.zeros((ni, nw), dtype=np.uint64)
-        for gb, br in enumerate(data.bad_runs):
-            if br is not None:
-                runs.meet(bad, br[0], br[1], br[2], b_runs, b_start, c_z0, nz, gb, s, win_lo)
-        contact &= ~bad
-    return runs.bits_to_mask(contact, nj)
+        fr = data.bad_runs[gb]
+        if fr is not None:
+            runs.meet(bits, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s, win_lo)
+    return good & ~runs.bits_to_mask(bits, nj), False
+
+
+def _vote_pairs(data: _InteractionData, cols: _Columns) -> float:
+    """Pairs of voxels the votes of good pairs look at (B unplaced: about the same placed)."""
+    nz, m1 = data.layer_group_start.shape
+    per_group = np.diff(data.layer_group_start, axis=1).astype(np.float64)   # (nz, m)
+    z = cols.vz - data.a_z0
+    keep = (z >= 0) & (z < nz)
+    ng = data.n_bgroups
+    b_count = np.bincount(cols.vg[keep] * nz + z[keep], minlength=ng * nz).reshape(ng, nz)
+    total = 0.0
+    for gb in range(ng):
+        g = data.good_groups[data.good_start[gb]:data.good_start[gb + 1]]
+        if len(g):
+            total += float(np.dot(per_group[:, g].sum(axis=1), b_count[gb]))
+    return total
 
 
 # ---------------------------------------------------------------------------------------------

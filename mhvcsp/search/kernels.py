@@ -61,10 +61,14 @@ def vote_candidates(
                 for u in range(layer_group_start[zl, g], layer_group_start[zl, g + 1]):
                     dx = a_xy[u, 0] - bx
                     dy = a_xy[u, 1] - by
-                    if dx % s != 0 or dy % s != 0:
-                        continue
-                    ti = dx // s - win_lo[0]
-                    tj = dy // s - win_lo[1]
+                    if s == 1:  # no integer division in the common case
+                        ti = dx - win_lo[0]
+                        tj = dy - win_lo[1]
+                    else:
+                        if dx % s != 0 or dy % s != 0:
+                            continue
+                        ti = dx // s - win_lo[0]
+                        tj = dy // s - win_lo[1]
                     if 0 <= ti < ni and 0 <= tj < nj and mask[ti, tj]:
                         out[ti, tj] = True
     return out

@@ -116,15 +116,20 @@ def meet(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s, wi
             ya1 = a_runs[u, 2]
             for v in range(b_lo, b_hi):
                 dx = xa - b_runs[v, 0]
-                if dx % s != 0:
-                    continue
-                ti = dx // s - i0
-                if ti < 0 or ti >= ni:
-                    continue
                 lo = ya0 - b_runs[v, 2]
                 hi = ya1 - b_runs[v, 1]
-                jlo = -((-lo) // s) - j0
-                jhi = hi // s - j0
+                if s == 1:  # no integer division in the common case
+                    ti = dx - i0
+                    jlo = lo - j0
+                    jhi = hi - j0
+                else:
+                    if dx % s != 0:
+                        continue
+                    ti = dx // s - i0
+                    jlo = -((-lo) // s) - j0
+                    jhi = hi // s - j0
+                if ti < 0 or ti >= ni:
+                    continue
                 if jlo < 0:
                     jlo = 0
                 if jhi >= nj:
