@@ -1,6 +1,6 @@
 """Benchmark of the constraint layer on body-sized analytic MHVs: prints figures, returns them.
 
-``python -m mhvcsp.bench_constraints`` places, labels and ray-traces a walking "body" (torso,
+``python benchmarks/bench_constraints.py`` places, labels and ray-traces a walking "body" (torso,
 head, legs, a swinging arm; 10 mm voxels, 25 frames) and times the reference constraints per
 pose. Each figure is printed next to a baseline measured in the same run (a plain gather of
 the same arrays), because the machine may be shared.
