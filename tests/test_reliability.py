@@ -836,3 +836,48 @@ def test_bad_frame_outside_the_key_segments(frame, scene, capsys):
                   names=(f"body_{frame:04d}.ply", f"frame {frame}"))
     fails_cleanly(_argv("validate", scene / "edit.toml", out), capsys,
                   names=(f"body_{frame:04d}.ply", f"frame {frame}"))
+
+
+def test_unreachable_scheduler_is_one_sentence(monkeypatch, tmp_path, capsys):
+    """A scheduler address where nothing listens: one sentence naming it, no partial output."""
+    from scenes import write_reach_scene
+
+    import mhvcsp.search.executors as ex
+
+    monkeypatch.setattr(ex, "DASK_CONNECT_TIMEOUT", "2s")
+    script = write_reach_scene(tmp_path / "data")
+    out = tmp_path / "run"
+    code = main(["search", str(script), "--out", str(out), "--scheduler", "tcp://127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert code != 0
+    assert "tcp://127.0.0.1:9" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_workers_dying_is_reported(monkeypatch, tmp_path, capsys):
+    """When Dask gives up on a chunk because its workers kept dying (KilledWorker), the run
+    stops with one sentence and writes nothing."""
+    import distributed
+
+    from scenes import write_reach_scene
+
+    import mhvcsp.search.executors as ex
+
+    def dying(futures):
+        from types import SimpleNamespace
+
+        raise distributed.KilledWorker("_run_chunk_with-0",
+                                       SimpleNamespace(address="tcp://127.0.0.1:1"), 3)
+        yield  # pragma: no cover
+
+    monkeypatch.setattr(distributed, "as_completed", dying)
+    script = write_reach_scene(tmp_path / "data")
+    out = tmp_path / "run"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        code = main(["-q", "edit", str(script), "--out", str(out), "--scheduler",
+                     cluster.scheduler_address])
+    err = capsys.readouterr().err
+    assert code != 0
+    assert "died" in err and "Traceback" not in err
+    assert not (out / "result.json").exists()

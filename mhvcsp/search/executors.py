@@ -10,10 +10,22 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Sequence
 
-from ..errors import MissingDependencyError
+from ..errors import MhvcspError, MissingDependencyError
 from .cascade import Prepared, RotationResult, evaluate_rotation
 
-__all__ = ["run_rotations", "default_workers"]
+__all__ = ["run_rotations", "default_workers", "ClusterError", "DASK_CONNECT_TIMEOUT",
+           "DASK_RETRIES"]
+
+DASK_CONNECT_TIMEOUT = "20s"
+"""How long to try to reach a scheduler given by address before giving up."""
+
+DASK_RETRIES = 2
+"""Extra attempts of a chunk whose evaluation raised (a worker that dies is rescheduled by Dask
+itself, up to its ``distributed.scheduler.allowed-failures``)."""
+
+
+class ClusterError(MhvcspError, RuntimeError):
+    """The Dask cluster could not be reached, or its workers kept dying."""
 
 _PREPARED: Prepared | None = None
 
@@ -96,14 +108,28 @@ def _run_dask(prep: Prepared, rotations: list[int], client, report) -> None:
             "install it with: pip install 'mhvcsp[distributed]'") from exc
     own = None
     if isinstance(client, str):
-        own = client = distributed.Client(client)
+        address = client
+        try:
+            own = client = distributed.Client(address, timeout=DASK_CONNECT_TIMEOUT)
+        except (OSError, TimeoutError) as exc:
+            raise ClusterError(
+                f"could not reach the Dask scheduler at {address} within "
+                f"{DASK_CONNECT_TIMEOUT}; check the address (tcp://host:port) and that the "
+                "scheduler runs, or drop --scheduler to run on local processes") from exc
     try:
         n = max(1, sum(client.nthreads().values()))
         [scattered] = client.scatter([prep], broadcast=True)
-        futures = [client.submit(_run_chunk_with, scattered, chunk, pure=False)
+        futures = [client.submit(_run_chunk_with, scattered, chunk, pure=False,
+                                 retries=DASK_RETRIES)
                    for chunk in _chunks(rotations, n * 4)]
-        for fut in distributed.as_completed(futures):
-            report(fut.result())
+        try:
+            for fut in distributed.as_completed(futures):
+                report(fut.result())
+        except distributed.KilledWorker as exc:
+            raise ClusterError(
+                f"Dask workers died repeatedly while evaluating rotations ({exc}); the search "
+                "was not finished and nothing was written; give the workers more memory, or run "
+                "without --scheduler") from exc
     finally:
         if own is not None:
             own.close()
