@@ -502,12 +502,19 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
 def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative",
              workers: int | None = None, client=None, meshes: bool = False, usd: bool = False,
              progress: Progress = _noop) -> EditResult:
-    """`mhvcsp edit`: the edit with its cache in ``out/cache``, written atomically to `out`."""
-    from .io import check_output_dir
+    """`mhvcsp edit`: the edit with its cache in ``out/cache``, written atomically to `out`.
+
+    Everything, the cache included, is built in a temporary folder beside `out` that replaces it
+    at the end; an earlier run's cache is read, and its entries carried over. An interrupted or
+    failed run leaves `out` exactly as it was.
+    """
+    from .io import atomic_output_dir, check_output_dir
 
     out = check_output_dir(out)
-    cache = Cache(out / "cache")
-    result = edit(script_path, anchor=anchor, objective=objective, workers=workers, client=client,
-                  cache=cache, progress=progress)
-    result.write(out, meshes=meshes, usd=usd)
+    with atomic_output_dir(out, keep=("renders",)) as tmp:
+        cache = Cache(tmp / "cache", previous=out / "cache")
+        result = edit(script_path, anchor=anchor, objective=objective, workers=workers,
+                      client=client, cache=cache, progress=progress)
+        result.write_into(tmp, meshes=meshes, usd=usd)
+        cache.adopt_previous()
     return result

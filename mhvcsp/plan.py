@@ -64,11 +64,25 @@ class Cache:
     """A folder of ``.npz`` files keyed by the SHA-256 of a JSON description of their inputs.
 
     ``Cache(None)`` caches nothing. Writes are atomic (temporary file, then rename), so a run
-    that is interrupted leaves no corrupt entry.
+    that is interrupted leaves no corrupt entry. With `previous`, entries are also read from
+    that folder (an earlier run's cache) but only ever written to `root`; `adopt_previous`
+    then moves the entries of `previous` that `root` lacks into `root`.
     """
 
-    def __init__(self, root: str | os.PathLike | None):
+    def __init__(self, root: str | os.PathLike | None, *,
+                 previous: str | os.PathLike | None = None):
         self.root = None if root is None else Path(root)
+        self.previous = None if previous is None else Path(previous)
+
+    def adopt_previous(self) -> None:
+        """Move the earlier run's entries that this cache does not have into it."""
+        if self.root is None or self.previous is None or not self.previous.is_dir():
+            return
+        for src in self.previous.glob("*/*.npz"):
+            dst = self.root / src.parent.name / src.name
+            if not dst.exists():
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(src, dst)
 
     @staticmethod
     def key(description: Any) -> str:
@@ -79,6 +93,8 @@ class Cache:
         if self.root is None:
             return None
         path = self.root / kind / f"{key}.npz"
+        if not path.exists() and self.previous is not None:
+            path = self.previous / kind / f"{key}.npz"
         if not path.exists():
             return None
         try:

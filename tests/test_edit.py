@@ -145,3 +145,31 @@ def test_examples_run(reach_run, tmp_path):
                               text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.strip()
+
+
+def test_interrupted_edit_leaves_out_exactly_as_it_was(reach_run, tmp_path, monkeypatch):
+    """Ctrl-C in the path stage: no new folder at all, not even a cache; an existing run folder
+    keeps every file, its cache included, byte for byte."""
+    import mhvcsp.paths
+
+    script, out = reach_run
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    monkeypatch.setattr(mhvcsp.paths, "transitional_path", interrupt)
+    fresh = tmp_path / "fresh"
+    assert main(["-q", "edit", str(script), "--out", str(fresh), "--workers", "1"]) == 130
+    assert not fresh.exists()
+    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 130
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+    assert [p.name for p in tmp_path.iterdir()] == []
+
+
+def test_cache_carries_over_between_runs(reach_run):
+    _, out = reach_run
+    entries = sorted(p.relative_to(out) for p in (out / "cache").rglob("*.npz"))
+    assert any(p.parts[1] == "mhv" for p in entries)
+    assert any(p.parts[1] == "search" for p in entries)
