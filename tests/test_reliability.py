@@ -881,3 +881,17 @@ def test_workers_dying_is_reported(monkeypatch, tmp_path, capsys):
     assert code != 0
     assert "died" in err and "Traceback" not in err
     assert not (out / "result.json").exists()
+
+
+def test_million_triangle_frame_loads_and_voxelises(tmp_path):
+    """A frame of 1.3 million triangles (a finely tessellated sphere) loads and voxelises to its
+    closed-form volume."""
+    from mhvcsp.sequence import load_mesh
+    from mhvcsp.voxel import voxelize
+
+    path = tmp_path / "big.ply"
+    trimesh.creation.icosphere(subdivisions=8, radius=0.3).export(path)
+    mesh = load_mesh(path)
+    assert len(mesh.faces) > 1_000_000
+    volume = len(voxelize(mesh, 0.01)) * 0.01 ** 3
+    assert volume == pytest.approx(4 / 3 * np.pi * 0.3 ** 3, rel=0.01)
