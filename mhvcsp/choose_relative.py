@@ -26,17 +26,12 @@ densely in bounded blocks.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .rigid import rotate_2d
 
 __all__ = ["relative_objective", "choose_relative", "relative_bruteforce"]
-
-
-def _numba():
-    import numba
-
-    return numba
 
 
 def relative_objective(prob, indices: np.ndarray):
@@ -72,127 +67,164 @@ def relative_bruteforce(prob) -> np.ndarray:
     return np.array(best_idx, dtype=np.int64)
 
 
-def _kernels():
-    nb = _numba()
-
-    @nb.njit(cache=True)
-    def envelope_1d(f, queries, out, arg, v, z):
-        """Lower envelope of ``f[q] + (x - q)^2`` (finite f) at sorted `queries`."""
-        n = f.shape[0]
-        k = -1
-        for q in range(n):
-            if not np.isfinite(f[q]):
+@numba.njit(cache=True)
+def envelope_1d(f, queries, out, arg, v, z):
+    """Lower envelope of ``f[q] + (x - q)^2`` (finite f) at sorted `queries`."""
+    n = f.shape[0]
+    k = -1
+    for q in range(n):
+        if not np.isfinite(f[q]):
+            continue
+        if k < 0:
+            k = 0
+            v[0] = q
+            z[0] = -np.inf
+            z[1] = np.inf
+            continue
+        while True:
+            p = v[k]
+            s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * q - 2.0 * p)
+            if s <= z[k] and k > 0:
+                k -= 1
                 continue
-            if k < 0:
-                k = 0
+            if s <= z[k]:  # k == 0: the new parabola dominates the first one
                 v[0] = q
                 z[0] = -np.inf
                 z[1] = np.inf
-                continue
-            while True:
-                p = v[k]
-                s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * q - 2.0 * p)
-                if s <= z[k] and k > 0:
-                    k -= 1
-                    continue
-                if s <= z[k]:  # k == 0: the new parabola dominates the first one
-                    v[0] = q
-                    z[0] = -np.inf
-                    z[1] = np.inf
-                    break
-                k += 1
-                v[k] = q
-                z[k] = s
-                z[k + 1] = np.inf
                 break
-        m = queries.shape[0]
-        if k < 0:
-            for j in range(m):
-                out[j] = np.inf
-                arg[j] = -1
-            return
-        j0 = 0
+            k += 1
+            v[k] = q
+            z[k] = s
+            z[k + 1] = np.inf
+            break
+    m = queries.shape[0]
+    if k < 0:
         for j in range(m):
-            x = queries[j]
-            while z[j0 + 1] < x:
-                j0 += 1
-            p = v[j0]
-            out[j] = (x - p) * (x - p) + f[p]
-            arg[j] = p
+            out[j] = np.inf
+            arg[j] = -1
+        return
+    j0 = 0
+    for j in range(m):
+        x = queries[j]
+        while z[j0 + 1] < x:
+            j0 += 1
+        p = v[j0]
+        out[j] = (x - p) * (x - p) + f[p]
+        arg[j] = p
 
-    @nb.njit(cache=True)
-    def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
-                   b_ix, b_iy, b_cls_angle, a_cls_angle, nx_b, ny_b, scale, lam):
-        """Best predecessor of every b: ``min_a values[a] + scale |p_a - x_b|^2 + lam c(dphi)``."""
-        nb_ = b_ix.shape[0]
-        best = np.full(nb_, np.inf)
-        best_a = np.full(nb_, -1, np.int64)
-        grid = np.empty((nx_a, ny_a))
-        owner = np.empty((nx_a, ny_a), np.int64)
-        tmp = np.empty((nx_a, ny_b))
-        tmp_arg = np.empty((nx_a, ny_b), np.int64)
-        col = np.empty(nx_a)
-        dcol = np.empty(nx_b)
-        acol = np.empty(nx_b, np.int64)
-        size = max(nx_a, ny_a) + 2
-        v = np.empty(size, np.int64)
-        z = np.empty(size + 1)
-        qy = np.empty(ny_b)
-        qx = np.empty(nx_b)
-        dist = np.empty((nx_b, ny_b))
-        darg = np.empty((nx_b, ny_b), np.int64)
-        fy = np.empty(ny_a)
-        oy = np.empty(ny_b)
-        ay = np.empty(ny_b, np.int64)
-        for c in range(n_cls):
-            grid[:, :] = np.inf
-            owner[:, :] = -1
-            for r in range(a_start[c], a_start[c + 1]):
-                a = a_order[r]
-                grid[a_ix[a], a_iy[a]] = values[a] / scale
-                owner[a_ix[a], a_iy[a]] = a
-            for j in range(ny_b):
-                qy[j] = j + shifts[c, 1]
-            for j in range(nx_b):
-                qx[j] = j + shifts[c, 0]
-            for i in range(nx_a):
-                for j in range(ny_a):
-                    fy[j] = grid[i, j]
-                envelope_1d(fy, qy, oy, ay, v, z)
+@numba.njit(cache=True)
+def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
+               b_ix, b_iy, b_order, b_start, b_angles, a_cls_angle, c_order, nx_b, ny_b,
+               scale, lam):
+    """Best predecessor of every b: ``min_a values[a] + scale |p_a - x_b|^2 + lam c(dphi)``.
+
+    Rotation classes of a are visited coarse to fine (`c_order`); a class of b is skipped
+    for a class of a whose turn cost alone, ``lam (2 - 2 cos dphi)``, is at least the worst
+    best cost found so far among its members, since the distance term is never negative:
+    exact, and most (class, class) pairs are skipped once every b has a near candidate.
+    """
+    nb_ = b_ix.shape[0]
+    n_bcls = b_angles.shape[0]
+    bound = np.full(n_bcls, np.inf)
+    best = np.full(nb_, np.inf)
+    best_a = np.full(nb_, -1, np.int64)
+    grid = np.empty((nx_a, ny_a))
+    owner = np.empty((nx_a, ny_a), np.int64)
+    tmp = np.empty((nx_a, ny_b))
+    tmp_arg = np.empty((nx_a, ny_b), np.int64)
+    col = np.empty(nx_a)
+    dcol = np.empty(nx_b)
+    acol = np.empty(nx_b, np.int64)
+    size = max(nx_a, ny_a) + 2
+    v = np.empty(size, np.int64)
+    z = np.empty(size + 1)
+    qy = np.empty(ny_b)
+    qx = np.empty(nx_b)
+    dist = np.empty((nx_b, ny_b))
+    darg = np.empty((nx_b, ny_b), np.int64)
+    fy = np.empty(ny_a)
+    oy = np.empty(ny_b)
+    ay = np.empty(ny_b, np.int64)
+    row_used = np.zeros(nx_a, np.bool_)
+    col_used = np.zeros(ny_b, np.bool_)
+    for b in range(nb_):
+        col_used[b_iy[b]] = True
+    for cc in range(n_cls):
+        c = c_order[cc]
+        needed = False
+        for beta in range(n_bcls):
+            if lam * (2.0 - 2.0 * np.cos(b_angles[beta] - a_cls_angle[c])) < bound[beta]:
+                needed = True
+                break
+        if not needed:
+            continue
+        grid[:, :] = np.inf
+        owner[:, :] = -1
+        row_used[:] = False
+        for r in range(a_start[c], a_start[c + 1]):
+            a = a_order[r]
+            grid[a_ix[a], a_iy[a]] = values[a] / scale
+            owner[a_ix[a], a_iy[a]] = a
+            row_used[a_ix[a]] = True
+        for j in range(ny_b):
+            qy[j] = j + shifts[c, 1]
+        for j in range(nx_b):
+            qx[j] = j + shifts[c, 0]
+        for i in range(nx_a):
+            if not row_used[i]:  # no a in this row: its envelope is empty
                 for j in range(ny_b):
-                    tmp[i, j] = oy[j]
-                    tmp_arg[i, j] = ay[j]
+                    tmp[i, j] = np.inf
+                continue
+            for j in range(ny_a):
+                fy[j] = grid[i, j]
+            envelope_1d(fy, qy, oy, ay, v, z)
             for j in range(ny_b):
-                for i in range(nx_a):
-                    col[i] = tmp[i, j]
-                envelope_1d(col, qx, dcol, acol, v, z)
-                for i in range(nx_b):
-                    dist[i, j] = dcol[i]
-                    darg[i, j] = acol[i]
-            for b in range(nb_):
+                tmp[i, j] = oy[j]
+                tmp_arg[i, j] = ay[j]
+        for j in range(ny_b):
+            if not col_used[j]:  # no b in this column needs the distance
+                continue
+            for i in range(nx_a):
+                col[i] = tmp[i, j]
+            envelope_1d(col, qx, dcol, acol, v, z)
+            for i in range(nx_b):
+                dist[i, j] = dcol[i]
+                darg[i, j] = acol[i]
+        for beta in range(n_bcls):
+            turn = lam * (2.0 - 2.0 * np.cos(b_angles[beta] - a_cls_angle[c]))
+            if turn >= bound[beta]:
+                continue
+            worst = 0.0
+            for r in range(b_start[beta], b_start[beta + 1]):
+                b = b_order[r]
                 d = dist[b_ix[b], b_iy[b]]
-                if not np.isfinite(d):
-                    continue
-                dphi = b_cls_angle[b] - a_cls_angle[c]
-                cost = d * scale + lam * (2.0 - 2.0 * np.cos(dphi))
-                if cost < best[b]:
-                    ix = darg[b_ix[b], b_iy[b]]
-                    iy = tmp_arg[ix, b_iy[b]]
-                    best[b] = cost
-                    best_a[b] = owner[ix, iy]
-        return best, best_a
-
-    return envelope_1d, transition
-
-
-_KERNELS = None
+                if np.isfinite(d):
+                    cost = d * scale + turn
+                    if cost < best[b]:
+                        ix = darg[b_ix[b], b_iy[b]]
+                        iy = tmp_arg[ix, b_iy[b]]
+                        best[b] = cost
+                        best_a[b] = owner[ix, iy]
+                if best[b] > worst:
+                    worst = best[b]
+            bound[beta] = worst
+    return best, best_a
 
 
-def _get_kernels():
-    global _KERNELS
-    if _KERNELS is None:
-        _KERNELS = _kernels()
-    return _KERNELS
+
+def _coarse_to_fine(n: int) -> np.ndarray:
+    """0..n-1 ordered so that every prefix is spread evenly (bit-reversal-like sampling)."""
+    order, seen = [], np.zeros(n, dtype=bool)
+    stride = 1
+    while stride < n:
+        stride *= 2
+    while stride >= 1:
+        for i in range(0, n, stride):
+            if not seen[i]:
+                seen[i] = True
+                order.append(i)
+        stride //= 2
+    return np.array(order, dtype=np.int64)
 
 
 def _grid_index(values: np.ndarray, step: float) -> tuple[np.ndarray, float] | None:
@@ -244,7 +276,6 @@ def choose_relative(prob, *, step_xy: float | None = None) -> np.ndarray:
             gxa, gya = _grid_index(pa[:, 0], step_xy), _grid_index(pa[:, 1], step_xy)
             gxb, gyb = _grid_index(pb[:, 0], step_xy), _grid_index(pb[:, 1], step_xy)
             if None not in (gxa, gya, gxb, gyb):
-                _, transition = _get_kernels()
                 angles_a, a_cls = np.unique(np.round(phia, 9), return_inverse=True)
                 angles_b, b_cls = np.unique(np.round(phib, 9), return_inverse=True)
                 # query position of b in a's grid units: (x_b - R(phi_a) dC - lo_a) / step
@@ -255,10 +286,13 @@ def choose_relative(prob, *, step_xy: float | None = None) -> np.ndarray:
                     shifts[c, 1] = (gyb[1] - off[1] - gya[1]) / step_xy
                 a_order = np.argsort(a_cls, kind="stable").astype(np.int64)
                 a_start = np.searchsorted(a_cls[a_order], np.arange(len(angles_a) + 1)).astype(np.int64)
+                b_order = np.argsort(b_cls, kind="stable").astype(np.int64)
+                b_start = np.searchsorted(b_cls[b_order], np.arange(len(angles_b) + 1)).astype(np.int64)
                 best, arg = transition(
                     gxa[0], gya[0], a_order, a_start, values, shifts, len(angles_a),
                     int(gxa[0].max()) + 1, int(gya[0].max()) + 1,
-                    gxb[0], gyb[0], np.radians(angles_b[b_cls]), np.radians(angles_a),
+                    gxb[0], gyb[0], b_order, b_start, np.radians(angles_b), np.radians(angles_a),
+                    _coarse_to_fine(len(angles_a)),
                     int(gxb[0].max()) + 1, int(gyb[0].max()) + 1, float(step_xy) ** 2,
                     float(prob.lam))
                 done = True
