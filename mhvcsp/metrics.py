@@ -15,14 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .mhv import MHV
+from .mhv import MHV, unpack_frames as _bits
+from .voxel import voxel_keys as _keys
 
 __all__ = ["quality_metrics", "overlap_per_frame", "contact_summary", "truth_comparison"]
-
-
-def _keys(ijk: np.ndarray, lo: np.ndarray, ext: np.ndarray) -> np.ndarray:
-    rel = ijk.astype(np.int64) - lo
-    return (rel[:, 0] * ext[1] + rel[:, 1]) * ext[2] + rel[:, 2]
 
 
 def _match(a: MHV, b: MHV, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -44,12 +40,6 @@ def _match(a: MHV, b: MHV, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         ia_all.append(np.flatnonzero(hit))
         ib_all.append(order[pos[hit]])
     return np.concatenate(ia_all), np.concatenate(ib_all)
-
-
-def _bits(words: np.ndarray, tau: int) -> np.ndarray:
-    """(n, tau) bool from (n, w) uint64 frame masks."""
-    by = np.ascontiguousarray(words, dtype="<u8").view(np.uint8).reshape(len(words), -1)
-    return np.unpackbits(by, axis=1, bitorder="little")[:, :tau].astype(bool)
 
 
 def overlap_per_frame(a: MHV, b: MHV) -> np.ndarray:

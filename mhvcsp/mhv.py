@@ -49,7 +49,7 @@ def pack_frames(frame_indices: np.ndarray, tau: int) -> np.ndarray:
     return packed.view("<u8").reshape(n, w).astype(np.uint64, copy=False)
 
 
-def _unpack_frames(bits: np.ndarray, tau: int) -> np.ndarray:
+def unpack_frames(bits: np.ndarray, tau: int) -> np.ndarray:
     """Boolean occupancy ``(n, tau)`` from bit masks ``(n, w) uint64``."""
     bits = np.ascontiguousarray(bits, dtype="<u8")
     n, w = bits.shape
@@ -192,7 +192,7 @@ class MHV:
     @cached_property
     def occupancy(self) -> np.ndarray:
         """(n, tau) bool: ``occupancy[v, t]`` is ``D(x_v, t)``."""
-        return _unpack_frames(self.frames, self.tau)
+        return unpack_frames(self.frames, self.tau)
 
     @cached_property
     def non_interval(self) -> int:
