@@ -14,8 +14,9 @@ Per rotation the constraints are applied from the cheapest and most selective on
 3. interaction: the translations with a contacting pair and those with a *bad* pair (one whose
    ``pairs_ok`` is false) over the whole window at once, as Minkowski differences of y-runs of
    A's dilated volume (per temporal group) and of B's placed volume, layer by layer
-   (`mhvcsp.search.runs`); for the per-frame modes every pair is good and each candidate's
-   frames are verified against dense frame words of A's contact neighbourhood;
+   (`mhvcsp.search.runs`); for the per-frame modes ("always", "sometimes") the same, frame by
+   frame: A's dilated voxels of frame t against B's placed voxels of frame t, the window bit
+   sets ANDed ("always") or ORed ("sometimes") over the frames;
 4. fidelity: only where the column footprints overlap (runs again), then per candidate only
    the B columns that land on A's columns (bit rows), per-frame bit masks, early exit;
 5. visibility: cone tests of voxel centres culled by bricks (occlusion by the reference on the
@@ -165,6 +166,10 @@ class _InteractionData:
     # runs (`mhvcsp.search.runs`) of the dilated field: any A voxel, and per B group the bad ones
     good_runs: tuple = ()      # per B group: (runs, start, z0) or None (no good partner)
     bad_runs: tuple = ()       # per B group: (runs, start, z0) or None (no bad partner)
+    # per-frame modes: A's dilated runs of every frame, ``(runs, start (tau, nz + 1))``, and B's
+    # voxels once per frame they are occupied in, ``(col_start, vz, frame)`` (`_frame_columns`)
+    frame_runs: tuple = ()
+    b_frames: tuple = ()
 
     @property
     def n_bgroups(self) -> int:
@@ -175,7 +180,36 @@ class _InteractionData:
         runs = {id(r): r for r in self.good_runs + self.bad_runs if r is not None}.values()
         return int(self.gfield.nbytes + self.ffield.nbytes + self.a_xy.nbytes
                    + self.layer_group_start.nbytes
-                   + sum(r[0].nbytes + r[1].nbytes for r in runs if r))
+                   + sum(r[0].nbytes + r[1].nbytes for r in runs if r)
+                   + sum(a.nbytes for a in self.frame_runs + self.b_frames))
+
+
+def _frame_columns(mhv: MHV, col_start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """B's voxels repeated once per frame they are occupied in, still grouped by column.
+
+    ``(col_start (ncols + 1,), vz (ne,), frame (ne,))`` int64, for `runs.column_runs` with one
+    group per frame; `col_start` are the columns of `_columns` (voxel rows).
+    """
+    v, t = np.nonzero(mhv.occupancy)          # sorted by voxel: columns stay contiguous
+    starts = np.searchsorted(v, col_start).astype(np.int64)
+    return (starts, np.ascontiguousarray(mhv.ijk[v, 2], dtype=np.int64),
+            np.ascontiguousarray(t, dtype=np.int64))
+
+
+def _dilated_frame_runs(a: MHV, offsets: np.ndarray, z0: int, nz: int):
+    """``(runs, start (tau, nz + 1))``: `runs.voxel_runs` of A's voxels of each frame dilated by
+    the contact neighbourhood, concatenated (``start`` indexes the concatenation)."""
+    occ = a.occupancy
+    aijk = a.ijk.astype(np.int64)
+    out, starts, n = [], np.zeros((a.tau, nz + 1), dtype=np.int64), 0
+    for t in range(a.tau):
+        at = aijk[occ[:, t]]
+        r, st = runs.voxel_runs((at[:, None, :] + offsets[None, :, :]).reshape(-1, 3), z0, nz)
+        out.append(r)
+        starts[t] = st + n
+        n += len(r)
+    allr = np.concatenate(out) if out else np.zeros((0, 3), np.int64)
+    return np.ascontiguousarray(allr, dtype=np.int64), starts
 
 
 def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_InteractionData, np.ndarray]:
@@ -283,11 +317,19 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
     has = occ.any(axis=2)
     zlo = np.where(has, np.argmax(occ, axis=2), 1).astype(np.int64)
     zhi = np.where(has, occ.shape[2] - 1 - np.argmax(occ[:, :, ::-1], axis=2), 0).astype(np.int64)
+    frame_runs, b_frames = (), ()
+    if mode:
+        frame_runs = _dilated_frame_runs(a, offsets, int(lo[2]), shape[2])
+        ijk_b = b.ijk.astype(np.int64)
+        new = np.ones(len(ijk_b), dtype=bool)
+        new[1:] = np.any(ijk_b[1:, :2] != ijk_b[:-1, :2], axis=1)
+        b_frames = _frame_columns(b, np.append(np.flatnonzero(new), len(ijk_b)))
     data = _InteractionData(
         constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
         a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
         good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach,
-        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs))
+        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs), frame_runs=frame_runs,
+        b_frames=b_frames)
     return data, gb_vox
 
 
@@ -669,7 +711,9 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
 INTERACTION_METHOD = "auto"
 """How the interaction stage finds its translations: ``"auto"`` (the cheaper, by estimated
 operation counts), ``"votes"`` (votes of good pairs, then each candidate verified) or ``"runs"``
-(Minkowski differences of runs for good and bad pairs). All three are exact."""
+(Minkowski differences of runs for good and bad pairs). All three are exact. The per-frame
+modes use per-frame runs except under ``"votes"`` (votes, then each candidate's frames verified:
+the slower path, kept to test the other against)."""
 
 # nanoseconds per operation of each kind, measured on the demo and the benchmark: a pair of
 # voxels voted, a pair of runs met, a B column and a B voxel looked at per verified candidate
@@ -698,12 +742,21 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
     ni, nj = mask.shape
     nz = data.gfield.shape[2]
     z0 = int(data.org[2])
+    method = INTERACTION_METHOD
+    if data.mode != 0 and method != "votes":
+        # per frame: A's dilated voxels of frame t met with B's voxels of frame t; "always"
+        # needs every frame, "sometimes" one (either implies a contacting pair)
+        col_start_t, vz_t, frame_t = data.b_frames
+        tau = data.frame_runs[1].shape[0]
+        b_runs, b_start = runs.column_runs(ptxy, psrc, col_start_t, vz_t, frame_t, tau, z0, nz)
+        bits = runs.meet_frames(runs.mask_to_bits(mask), *data.frame_runs, z0, b_runs, b_start,
+                                z0, nz, data.mode == 1, s, win_lo)
+        return runs.bits_to_mask(bits, nj), False
     ng = data.n_bgroups
     b_runs, b_start = runs.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng, z0, nz)
     nw = runs.mask_words(nj)
     good_cost = _COST_RUNS * sum(_run_pairs(data.good_runs[gb], b_start, gb, nz)
                                  for gb in range(ng))
-    method = INTERACTION_METHOD
     if method == "votes" or (method == "auto" and _COST_VOTE * vote_pairs < good_cost):
         good = kernels.vote_candidates(
             ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,

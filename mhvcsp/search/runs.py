@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["field_runs", "column_runs", "meet", "bits_to_mask", "mask_words"]
+__all__ = ["field_runs", "column_runs", "meet", "bits_to_mask", "mask_words", "voxel_runs",
+           "meet_frames", "mask_to_bits"]
 
 
 def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -157,3 +158,140 @@ def bits_to_mask(bits: np.ndarray, nj: int) -> np.ndarray:
     """``(ni, nj) bool`` from a window bit set ``(ni, nw) uint64``."""
     b = np.ascontiguousarray(bits, dtype="<u8").view(np.uint8)
     return np.unpackbits(b, axis=1, bitorder="little")[:, :nj].astype(bool)
+
+
+def voxel_runs(ijk: np.ndarray, z0: int, nz: int) -> tuple[np.ndarray, np.ndarray]:
+    """Runs along y of a sparse voxel set ``ijk (n, 3)`` (duplicates allowed), per layer.
+
+    Returns ``runs (nr, 3) int64`` of ``(x, y0, y1)`` sorted by (layer, x, y0) and
+    ``start (nz + 1,) int64``: runs of layer ``z0 + z`` are ``start[z]:start[z + 1]``. Voxels
+    outside layers ``z0 .. z0 + nz - 1`` are dropped. Same runs as `field_runs` of the dense set.
+    """
+    v = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+    v = v[(v[:, 2] >= z0) & (v[:, 2] < z0 + nz)]
+    if len(v) == 0:
+        return np.zeros((0, 3), np.int64), np.zeros(nz + 1, np.int64)
+    lo = v.min(axis=0)
+    span = v.max(axis=0) - lo + 1
+    key = np.unique(((v[:, 2] - lo[2]) * span[0] + (v[:, 0] - lo[0])) * span[1]
+                    + (v[:, 1] - lo[1]))
+    y = key % span[1] + lo[1]
+    zx = key // span[1]
+    new = np.ones(len(key), dtype=bool)
+    new[1:] = (zx[1:] != zx[:-1]) | (y[1:] != y[:-1] + 1)
+    first = np.flatnonzero(new)
+    last = np.append(first[1:], len(key)) - 1
+    z = zx[first] // span[0] + lo[2]
+    runs = np.stack([zx[first] % span[0] + lo[0], y[first], y[last]], axis=1).astype(np.int64)
+    start = np.searchsorted(z, np.arange(z0, z0 + nz + 1)).astype(np.int64)
+    return np.ascontiguousarray(runs), start
+
+
+@njit(cache=True, nogil=True)
+def _meet_frame(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
+                win_lo):
+    """`meet` of one frame restricted to the window rows with ``alive[row]``."""
+    ni = out.shape[0]
+    nj = out.shape[1] * 64
+    i0 = win_lo[0]
+    j0 = win_lo[1]
+    na = a_start.shape[0] - 1
+    for zb in range(b_nz):
+        za = zb + b_z0 - a_z0
+        if za < 0 or za >= na:
+            continue
+        bb = b_group * b_nz + zb
+        b_lo = b_start[bb]
+        b_hi = b_start[bb + 1]
+        if b_lo == b_hi:
+            continue
+        for u in range(a_start[za], a_start[za + 1]):
+            xa = a_runs[u, 0]
+            ya0 = a_runs[u, 1]
+            ya1 = a_runs[u, 2]
+            for v in range(b_lo, b_hi):
+                dx = xa - b_runs[v, 0]
+                lo = ya0 - b_runs[v, 2]
+                hi = ya1 - b_runs[v, 1]
+                if s == 1:
+                    ti = dx - i0
+                    jlo = lo - j0
+                    jhi = hi - j0
+                else:
+                    if dx % s != 0:
+                        continue
+                    ti = dx // s - i0
+                    jlo = -((-lo) // s) - j0
+                    jhi = hi // s - j0
+                if ti < 0 or ti >= ni or not alive[ti]:
+                    continue
+                if jlo < 0:
+                    jlo = 0
+                if jhi >= nj:
+                    jhi = nj - 1
+                if jlo > jhi:
+                    continue
+                wlo = jlo >> 6
+                whi = jhi >> 6
+                for w in range(wlo, whi + 1):
+                    bits = np.uint64(0xFFFFFFFFFFFFFFFF)
+                    if w == wlo:
+                        bits &= np.uint64(0xFFFFFFFFFFFFFFFF) << np.uint64(jlo & 63)
+                    if w == whi:
+                        bits &= np.uint64(0xFFFFFFFFFFFFFFFF) >> np.uint64(63 - (jhi & 63))
+                    out[ti, w] |= bits
+
+
+@njit(cache=True, nogil=True)
+def meet_frames(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, every, s, win_lo):
+    """Translations where A and B meet at every frame (`every`) or at some frame.
+
+    Frame ``t`` of A has the runs ``a_runs[a_start[t, z]:a_start[t, z + 1]]`` in layer
+    ``a_z0 + z``; B's runs of frame ``t`` are its group ``t`` (`column_runs` with one group per
+    frame). ``out (ni, nw) uint64`` is the incoming window bit set (as for `meet`); it is
+    replaced by its intersection with the AND (`every`) or the OR over the frames of `meet`.
+    For `every` the frames are met on the rows still alive only and stop once none is.
+    """
+    ni, nw = out.shape
+    tau = a_start.shape[0]
+    alive = np.zeros(ni, dtype=np.bool_)
+    for i in range(ni):
+        for w in range(nw):
+            if out[i, w] != 0:
+                alive[i] = True
+    acc = np.zeros((ni, nw), dtype=np.uint64)
+    cur = np.zeros((ni, nw), dtype=np.uint64)
+    for t in range(tau):
+        if every:
+            cur[:, :] = 0
+            _meet_frame(cur, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
+                        s, win_lo)
+            left = False
+            for i in range(ni):
+                if not alive[i]:
+                    continue
+                row = False
+                for w in range(nw):
+                    out[i, w] &= cur[i, w]
+                    if out[i, w] != 0:
+                        row = True
+                alive[i] = row
+                left = left or row
+            if not left:
+                break
+        else:
+            _meet_frame(acc, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
+                        s, win_lo)
+    if not every:
+        for i in range(ni):
+            for w in range(nw):
+                out[i, w] &= acc[i, w]
+    return out
+
+
+def mask_to_bits(mask: np.ndarray) -> np.ndarray:
+    """Window bit set ``(ni, ceil(nj / 64)) uint64`` of a boolean ``(ni, nj)`` mask."""
+    ni, nj = mask.shape
+    pad = np.zeros((ni, mask_words(nj) * 64), dtype=bool)
+    pad[:, :nj] = mask
+    return np.packbits(pad, axis=1, bitorder="little").view("<u8").astype(np.uint64)

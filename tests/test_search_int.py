@@ -1,0 +1,137 @@
+"""Fast paths of the interaction stage and of the per-rotation costs against obvious ones."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mhvcsp.constraints import Interaction, KeyProblem
+from mhvcsp.dictionary import interaction_type
+from mhvcsp.mhv import MHV
+from mhvcsp.search import cascade, kernels, runs
+from mhvcsp.tolerances import Tolerances
+
+from test_search import _placed_columns, _problem_strategy, actor, assert_exact, moving
+
+P = 0.01
+PER_FRAME = [interaction_type("lateral&lateral", m) for m in ("always", "sometimes")]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_voxel_runs_equal_field_runs(seed):
+    rng = np.random.default_rng(seed)
+    occ = rng.random((int(rng.integers(1, 8)), int(rng.integers(1, 70)),
+                      int(rng.integers(1, 5)))) < 0.4
+    org = rng.integers(-5, 5, 3)
+    want_runs, want_start, z0 = runs.field_runs(occ, org)
+    vox = np.argwhere(occ) + org
+    vox = np.concatenate([vox, vox[: len(vox) // 3]])[rng.permutation(len(vox) + len(vox) // 3)]
+    got_runs, got_start = runs.voxel_runs(vox, z0, occ.shape[2])
+    np.testing.assert_array_equal(got_runs, want_runs)
+    np.testing.assert_array_equal(got_start, want_start)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 3), st.booleans())
+def test_meet_frames_equals_brute_force(seed, s, every):
+    """Per frame t: translations where a B voxel of frame t lands on an A voxel of frame t;
+    AND (every) or OR over the frames, within the incoming mask."""
+    rng = np.random.default_rng(seed)
+    tau = int(rng.integers(1, 6))
+    z0, nz = -1, 5
+    a_sets = [np.unique(rng.integers([-4, -4, z0], [5, 5, z0 + nz], (int(rng.integers(0, 25)), 3)),
+                        axis=0) for _ in range(tau)]
+    b = np.unique(rng.integers(-3, 4, (int(rng.integers(1, 25)), 3)), axis=0)
+    b_occ = rng.random((len(b), tau)) < 0.5
+    # B's voxels once per frame (group = frame), as the cascade's _frame_columns gives them
+    v, t = np.nonzero(b_occ)
+    txy, src, col_start, vz, vg = _placed_columns(np.concatenate([b[v], t[:, None]], 1))
+    b_runs, b_start = runs.column_runs(txy, src, col_start, vz, vg, tau, z0, nz)
+    a_runs, a_start, n = [], np.zeros((tau, nz + 1), np.int64), 0
+    for f in range(tau):
+        r, st_ = runs.voxel_runs(a_sets[f], z0, nz)
+        a_runs.append(r)
+        a_start[f] = st_ + n
+        n += len(r)
+    a_runs = np.concatenate(a_runs)
+    win_lo = rng.integers(-6, 0, 2)
+    ni, nj = int(rng.integers(1, 12)), int(rng.integers(1, 100))
+    mask = rng.random((ni, nj)) < 0.8
+    out = runs.meet_frames(runs.mask_to_bits(mask), a_runs, a_start, z0, b_runs, b_start, z0,
+                           nz, every, s, win_lo)
+    got = runs.bits_to_mask(out, nj)
+    per = np.zeros((tau, ni, nj), dtype=bool)
+    for f in range(tau):
+        aset = set(map(tuple, a_sets[f].tolist()))
+        for (x, y, z) in b[b_occ[:, f]].tolist():
+            for ti in range(ni):
+                for tj in range(nj):
+                    if (x + s * (ti + win_lo[0]), y + s * (tj + win_lo[1]), z) in aset:
+                        per[f, ti, tj] = True
+    want = mask & (per.all(axis=0) if every else per.any(axis=0))
+    np.testing.assert_array_equal(got, want)
+
+
+def test_mask_bits_roundtrip():
+    rng = np.random.default_rng(3)
+    for nj in (1, 63, 64, 65, 130):
+        m = rng.random((5, nj)) < 0.5
+        np.testing.assert_array_equal(runs.bits_to_mask(runs.mask_to_bits(m), nj), m)
+
+
+def _per_frame_problems():
+    @st.composite
+    def problems(draw):
+        base = draw(_problem_strategy())
+        inter = [c for c in base.constraints if isinstance(c, Interaction)][0]
+        itype = draw(st.sampled_from(PER_FRAME))
+        cons = tuple(Interaction(itype, parts=c.parts, tol=c.tol) if c is inter else c
+                     for c in base.constraints)
+        return KeyProblem("pf", base.A, base.B, cons, step_xy=base.step_xy,
+                          step_deg=base.step_deg)
+    return problems()
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[
+    HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(problem=_per_frame_problems())
+def test_per_frame_modes_match_reference_and_old_kernel(problem, monkeypatch):
+    """The per-frame meet (auto) against the reference, and against votes + the verification
+    kernel (the previous path) survivor for survivor."""
+    fast = assert_exact(problem)
+    monkeypatch.setattr(cascade, "INTERACTION_METHOD", "votes")
+    from mhvcsp.search import search
+
+    old = search(problem, workers=1)
+    assert old.survivors == fast.survivors
+    assert old.group.keys() == fast.group.keys()
+
+
+@pytest.mark.parametrize("mode", ["always", "sometimes"])
+def test_per_frame_closed_form(mode):
+    """Two unit voxels, each occupied at one frame only: touching in space is not enough.
+
+    A occupies (0, 0, 0) at frame 0 and (5, 0, 0) at frame 1; B's (0, 0, 0) at frame 1 only.
+    With e_c = 0 and no rotation that matters (step 360), B at translation (i, j) meets A's
+    frame-1 voxel at i = 5, j = 0 only; A's frame-0 voxel is met in space at (0, 0) but at no
+    common frame. "sometimes" keeps exactly (5, 0); "always" keeps none.
+    """
+    a_frames = [np.array([[0, 0, 0]]), np.array([[5, 0, 0]])]
+    b_frames = [np.zeros((0, 3), int), np.array([[0, 0, 0]])]
+    A = actor("A", {"body": a_frames})
+    B = actor("B", {"body": b_frames}, facing=(-1.0, 0.0))
+    prob = KeyProblem("cf", A, B, (Interaction(interaction_type("lateral&lateral", mode),
+                                               tol=Tolerances(contact=0.0)),),
+                      step_xy=P, step_deg=360.0)
+    from mhvcsp.search import search
+
+    res = search(prob, workers=1)
+    # roots: A's at x = 3 p (mean of the two centres), B's at its voxel's centre 0.5 p, y equal.
+    # Target voxel x samples source floor(x + 0.5 - 3 - i + 0.5) = x - 2 - i (internals.md), so
+    # B's voxel lands at x = 2 + i: on A's frame-1 voxel at i = 3, its frame-0 one at i = -2
+    keys = {(int(i), int(j)) for i, j in zip(res.group.i, res.group.j)}
+    assert keys == (set() if mode == "always" else {(3, 0)})
+    assert res.survivors[0] == ("window", 6)   # i = -2 .. 3 reaches both A voxels
+    assert_exact(prob)
