@@ -135,3 +135,41 @@ def test_per_frame_closed_form(mode):
     assert keys == (set() if mode == "always" else {(3, 0)})
     assert res.survivors[0] == ("window", 6)   # i = -2 .. 3 reaches both A voxels
     assert_exact(prob)
+
+
+# --- memory: refused before the preparation ------------------------------------------------------
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_problem_strategy(), st.booleans(), st.integers(1, 3))
+def test_memory_floor_is_below_the_estimate(problem, explicit, workers):
+    from mhvcsp.search import Window
+
+    window = Window(i=(-4, 3), j=(-2, 5), rotations=(0, 1, 7)) if explicit else None
+    floor, cells, n_rot = cascade.memory_floor(problem, window=window, workers=workers)
+    prep = cascade.prepare(problem, window=window)
+    est, exact_cells = cascade.estimate_memory(prep, workers=workers)
+    assert n_rot == len(prep.rotations)
+    assert 0 < floor <= est
+    assert cells <= exact_cells
+    if explicit:
+        assert cells == exact_cells
+
+
+def test_huge_request_refused_before_prepare(monkeypatch):
+    """0.01 degree steps: 36,000 rotations, refused from the problem alone (prepare would place
+    B 36,000 times first)."""
+    from mhvcsp.constraints import Fidelity
+    from mhvcsp.errors import ResourceError
+    from mhvcsp.search import search
+    from test_search import sword_pair
+
+    def no_prepare(*args, **kwargs):
+        raise AssertionError("prepare was called")
+
+    monkeypatch.setattr(cascade, "prepare", no_prepare)
+    A, B = sword_pair()
+    prob = KeyProblem("huge", A, B, (Fidelity(),), step_xy=P, step_deg=0.01)
+    with pytest.raises(ResourceError, match=r"GiB \(36000 rotations.*step_deg"):
+        search(prob, workers=1, max_memory=2**20)
+    # under the limit the request goes on to prepare
+    with pytest.raises(AssertionError, match="prepare was called"):
+        search(prob, workers=1, max_memory=2**40)

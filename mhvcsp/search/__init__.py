@@ -77,18 +77,23 @@ def search(
         visibility, others); an explanation when the group is empty.
     """
     from ..constraints import KeyProblem
-    from .cascade import check_memory, prepare
+    from . import cascade
     from .executors import default_workers, run_rotations
 
     if not isinstance(problem, KeyProblem):
         raise TypeError(f"search needs a KeyProblem, got {type(problem).__name__}")
     if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
         raise ValueError(f"workers must be a positive number of processes, got {workers!r}")
+    if window is not None and not isinstance(window, Window):
+        raise TypeError("window must be a mhvcsp.search.Window(i=(lo, hi), j=(lo, hi)) or None")
     t0 = time.perf_counter()
-    prep = prepare(problem, window=window)
     n_workers = default_workers() if workers is None else int(workers)
     limit = DEFAULT_MAX_MEMORY if max_memory is None else int(max_memory)
-    check_memory(prep, workers=1 if client is not None else n_workers, max_memory=limit)
+    held = 1 if client is not None else n_workers
+    # a lower bound from the problem alone first: a huge request is refused before `prepare`
+    cascade.check_memory_floor(problem, window=window, workers=held, max_memory=limit)
+    prep = cascade.prepare(problem, window=window)
+    cascade.check_memory(prep, workers=held, max_memory=limit)
     results = run_rotations(prep, workers=n_workers, client=client, progress=progress)
     counts = np.zeros(len(prep.stage_names), dtype=np.int64)
     ks, ii, jj = [], [], []

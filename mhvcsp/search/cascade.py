@@ -39,7 +39,8 @@ from ..mhv import MHV
 from . import kernels, runs
 from .grid import Window, grid_steps
 
-__all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "estimate_memory"]
+__all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "estimate_memory",
+           "memory_floor"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1026,12 +1027,110 @@ def estimate_memory(prep: Prepared, *, workers: int = 1) -> tuple[int, int]:
     return int(per_worker * max(1, workers) + cells * 16), int(cells)
 
 
+def _memory_error(name: str, est: int, n_rot: int, cells: int, workers: int,
+                  max_memory: int) -> ResourceError:
+    return ResourceError(
+        f"key {name!r}: the search would need about {est / 2**30:.2f} GiB "
+        f"({n_rot} rotations, {cells} window cells in all, {workers} worker(s)), over the limit "
+        f"of {max_memory / 2**30:.2f} GiB; use a coarser grid.step_xy or grid.step_deg, a "
+        "smaller window (bounds.L), fewer workers, or raise max_memory")
+
+
 def check_memory(prep: Prepared, *, workers: int, max_memory: int) -> int:
     est, cells = estimate_memory(prep, workers=workers)
     if est > max_memory:
-        raise ResourceError(
-            f"key {prep.problem.name!r}: the search would need about {est / 2**30:.2f} GiB "
-            f"({len(prep.rotations)} rotations, {cells} window cells in all, {workers} worker(s)), over the limit of {max_memory / 2**30:.2f} GiB; "
-            "use a coarser grid.step_xy or grid.step_deg, a smaller window (bounds.L), fewer "
-            "workers, or raise max_memory")
+        raise _memory_error(prep.problem.name, est, len(prep.rotations), cells, workers,
+                            max_memory)
+    return est
+
+
+def memory_floor(problem: KeyProblem, *, window: Window | None = None,
+                 workers: int = 1) -> tuple[int, int, int]:
+    """``(bytes, window cells, rotations)``: a lower bound of `estimate_memory` from the problem
+    alone, without `prepare` (no placement, no field), so a huge request is refused at once.
+
+    Every term of `estimate_memory` is bounded from below: the fields by their boxes (MHV bounds
+    grown by the contact reach) at one word per cell, B's column tables exactly, and each
+    rotation's window by the width of B's placed footprint, which is at least the width of its
+    rotated *interior* columns (all 8 neighbours present) less ``sqrt(2)`` voxels: the target
+    grid has a centre within ``sqrt(2) / 2`` of every point, and around an interior column that
+    point samples the column's 3 x 3 block, so it is placed.
+    """
+    s, n_rot = grid_steps(problem.pitch, float(problem.step_xy), float(problem.step_deg),
+                          name=problem.name)
+    rotations = (np.arange(n_rot) if window is None or window.rotations is None else np.array(
+        [k for k in window.rotations if 0 <= k < n_rot], dtype=np.int64))
+    A, B = problem.A, problem.B
+    whole = B.whole
+    w_b = whole.frames.shape[1]
+    col_bytes: dict = {}
+    fields = 0
+    reach = 0
+    has_bounds = False
+    for c in problem.constraints:
+        if isinstance(c, Bounds):
+            has_bounds = True
+        elif isinstance(c, Interaction):
+            offsets = c.tol.contact_offsets(problem.pitch)
+            r = int(np.abs(offsets).max()) if len(offsets) else 0
+            reach = max(reach, r)
+            a = A.part(c.parts[0])
+            if len(a):
+                fields += int(np.prod((a.bounds[1] - a.bounds[0] + 1 + 2 * r).astype(float))) * 8
+            col_bytes[("interaction", id(c))] = len(B.part(c.parts[1])) * (8 * w_b + 48)
+        elif isinstance(c, Fidelity):
+            for pa, pb in c.pairs:
+                pb_key = None if pb in (None, "*") else pb
+                col_bytes[pb_key] = len(B.part(pb)) * (8 * w_b + 48)
+                a = A.part(pa)
+                if len(a):
+                    fields += (int(np.prod((a.bounds[1] - a.bounds[0] + 1).astype(float)))
+                               * 8 * a.frames.shape[1])
+    col_bytes[None] = len(whole) * (8 * w_b + 48)
+    a_lo, a_hi = A.whole.bounds
+    bz0, bz1 = int(whole.bounds[0][2]), int(whole.bounds[1][2])
+    sizes = np.zeros(len(rotations), dtype=np.int64)
+    if len(whole) and len(A.whole) and not (bz0 > a_hi[2] + reach or bz1 < a_lo[2] - reach):
+        if window is not None:
+            sizes[:] = (window.i[1] - window.i[0] + 1) * (window.j[1] - window.j[0] + 1)
+        else:
+            ij = whole.ijk[:, :2].astype(np.int64)
+            new = np.ones(len(ij), dtype=bool)
+            new[1:] = np.any(ij[1:] != ij[:-1], axis=1)
+            cols = ij[new]
+            edge = {tuple(v) for v in _boundary_columns(whole).tolist()}
+            inner = np.array([v for v in cols.tolist() if tuple(v) not in edge],
+                             dtype=np.float64).reshape(-1, 2)
+            if len(inner) > 64:
+                from scipy.spatial import ConvexHull, QhullError
+
+                try:
+                    inner = inner[ConvexHull(inner).vertices]
+                except QhullError:   # collinear: every point is kept
+                    pass
+            phi = np.radians(rotations * float(problem.step_deg))
+            c, sn = np.cos(phi)[:, None], np.sin(phi)[:, None]
+            counts = []
+            for axis in (0, 1):
+                if len(inner):
+                    u = (c * inner[None, :, 0] - sn * inner[None, :, 1] if axis == 0
+                         else sn * inner[None, :, 0] + c * inner[None, :, 1])
+                    width = np.floor(np.ptp(u, axis=1) - 1.5).clip(min=0)
+                else:
+                    width = np.zeros(len(rotations))
+                d = (a_hi[axis] - a_lo[axis]) + 2 * reach + width
+                counts.append(np.ceil((d + 2 - s) / s).clip(min=0))
+            sizes = (counts[0] * counts[1]).astype(np.int64)
+    cells = int(sizes.sum())
+    per_cell = 8 * 4 if has_bounds else 8 * 2
+    per_worker = fields + sum(col_bytes.values()) + int(sizes.max(initial=0)) * per_cell
+    return int(per_worker * max(1, workers) + cells * 16), cells, len(rotations)
+
+
+def check_memory_floor(problem: KeyProblem, *, window: Window | None, workers: int,
+                       max_memory: int) -> int:
+    """Refuse with `ResourceError` when even `memory_floor` is over `max_memory`."""
+    est, cells, n_rot = memory_floor(problem, window=window, workers=workers)
+    if est > max_memory:
+        raise _memory_error(problem.name, est, n_rot, cells, workers, max_memory)
     return est
