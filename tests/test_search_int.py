@@ -173,3 +173,77 @@ def test_huge_request_refused_before_prepare(monkeypatch):
     # under the limit the request goes on to prepare
     with pytest.raises(AssertionError, match="prepare was called"):
         search(prob, workers=1, max_memory=2**40)
+
+
+# --- visibility: cone trees --------------------------------------------------------------------
+def _random_cone(rng, n):
+    apexes = rng.uniform(-0.05, 0.15, (n, 3))
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    half = float(rng.choice([5.0, 20.0, 45.0, 80.0]))
+    rmax = float(rng.choice([-1.0, 0.05, 0.12]))
+    return apexes, axis, float(np.cos(np.radians(half))), float(np.radians(half)), rmax
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_cone_tree_equals_plain_kernel(seed):
+    from mhvcsp.search import cones
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 400))
+    ijk = np.unique(rng.integers(-3, int(rng.integers(2, 40)), (n, 3)), axis=0)
+    tree = cones.tree_of_voxels(ijk, P)
+    nq = 60
+    shifts = np.zeros((nq, 3), np.int64)
+    shifts[:, :2] = rng.integers(-10, 10, (nq, 2))
+    apexes, axis, cos_half, half, rmax = _random_cone(rng, nq)
+    if rng.random() < 0.5:   # coherent queries: one apex, as for A's cone
+        apexes[:] = apexes[0]
+    got = cones.any_in_cone_tree(*tree.arrays(), shifts, P, apexes, axis, cos_half, half, rmax)
+    want = np.array([kernels.any_centre_in_cone_apex(ijk + shifts[q], P, apexes[q:q + 1], axis,
+                                                     cos_half, rmax)[0] for q in range(nq)])
+    np.testing.assert_array_equal(got, want)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 360.0))
+def test_placed_source_bricks_equal_plain_kernel(seed, phi):
+    """B's bricks moved rigidly and grown bound the placed voxels: same answers as testing every
+    placed voxel centre."""
+    from mhvcsp.constraints import Pose, place_mhv, rotation_2d
+    from mhvcsp.search import cones
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 500))
+    ijk = np.unique(rng.integers(0, int(rng.integers(2, 30)), (n, 3)), axis=0)
+    b = MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=P, facing=(1.0, 0.0))
+    cols = cascade._columns(b, None)
+    pivot = np.array([rng.uniform(0, 0.3), rng.uniform(0, 0.3), 0.0])
+    pose = Pose(rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), phi)
+    placed = place_mhv(cols.footprint, pivot=pivot, pose=pose)
+    ptxy = np.ascontiguousarray(placed.ijk[:, :2], dtype=np.int64)
+    psrc = placed.t_start.astype(np.int64)
+
+    sb = cones.source_bricks(cols.ijk, cols.col_start, P)
+    tree = sb.placed(ptxy, psrc, rotation_2d(pose.phi), pivot[:2], np.array([pose.x, pose.y]))
+    vox = cascade._expand(ptxy, psrc, cols)
+    np.testing.assert_array_equal(
+        np.sort(vox.view("i8,i8,i8").ravel()),
+        np.sort(place_mhv(b, pivot=pivot, pose=pose).ijk.astype(np.int64).view(
+            "i8,i8,i8").ravel()))
+    nq = 60
+    shifts = np.zeros((nq, 3), np.int64)
+    shifts[:, :2] = rng.integers(-8, 8, (nq, 2))
+    apexes, axis, cos_half, half, rmax = _random_cone(rng, nq)
+    apexes[:, :2] += np.array([pose.x, pose.y])
+    got = cones.any_in_cone_tree(*tree.arrays(), shifts, P, apexes, axis, cos_half, half, rmax)
+    want = np.array([kernels.any_centre_in_cone(vox, shifts[q:q + 1], P, apexes[q], axis,
+                                                cos_half, rmax)[0] for q in range(nq)])
+    np.testing.assert_array_equal(got, want)
+    # the spheres really bound the placed centres (not only the answers agree)
+    for bi in range(len(tree.b_radius)):
+        for x, y, v0, v1 in tree.entries[tree.b_start[bi]:tree.b_start[bi + 1]].tolist():
+            c = (np.stack([np.full(v1 - v0, x), np.full(v1 - v0, y), tree.vz[v0:v1]], 1)
+                 + 0.5) * P
+            assert (np.linalg.norm(c - tree.b_centre[bi], axis=1) <= tree.b_radius[bi]).all()

@@ -36,7 +36,7 @@ from ..constraints import (
 )
 from ..errors import ResourceError
 from ..mhv import MHV
-from . import kernels, runs
+from . import cones, kernels, runs
 from .grid import Window, grid_steps
 
 __all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "estimate_memory",
@@ -952,21 +952,25 @@ def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray,
     cos_half = float(np.cos(np.radians(vis.half_angle)))
     rmax = -1.0 if vis.max_range is None else float(vis.max_range)
     half = float(np.radians(vis.half_angle))
-    # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels
+    # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels, the bricks of
+    # the unplaced B moved rigidly (`mhvcsp.search.cones`)
     ptxy, psrc, cols = placer.part(None)
-    b_bricks = kernels.bricks_from_columns(ptxy, psrc, cols.col_start, cols.vz, p, 8)
+    if "B_source_bricks" not in prep._cache:
+        prep._cache["B_source_bricks"] = cones.source_bricks(cols.ijk, cols.col_start, p)
+    b_tree = prep._cache["B_source_bricks"].placed(
+        ptxy, psrc, R, np.asarray(problem.pivot, float)[:2], np.asarray(ca, float)[:2])
     shifts = np.zeros((len(cand), 3), dtype=np.int64)
     shifts[:, :2] = cand * s
     apex_a_rep = np.repeat(np.asarray(apex_a, float)[None], len(cand), axis=0)
-    a_sees = kernels.any_in_cone_bricks(*b_bricks, shifts, p, apex_a_rep, axis_a, cos_half, half,
-                                        rmax)
-    if "A_bricks" not in prep._cache:
-        prep._cache["A_bricks"] = _bricks(problem.A.whole.ijk.astype(np.int64), p)
+    a_sees = cones.any_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep, axis_a, cos_half,
+                                    half, rmax)
+    if "A_tree" not in prep._cache:
+        prep._cache["A_tree"] = cones.tree_of_voxels(problem.A.whole.ijk, p)
     b_sees = np.zeros(len(cand), dtype=bool)
     sel = np.flatnonzero(a_sees)
     if len(sel):
-        b_sees[sel] = kernels.any_in_cone_bricks(
-            *prep._cache["A_bricks"], np.zeros((len(sel), 3), np.int64), p,
+        b_sees[sel] = cones.any_in_cone_tree(
+            *prep._cache["A_tree"].arrays(), np.zeros((len(sel), 3), np.int64), p,
             np.ascontiguousarray(apex_b[sel]), axis_b, cos_half, half, rmax)
     ok = a_sees & b_sees
     if vis.occlusion:

@@ -1,0 +1,337 @@
+"""Visual-cone tests of the search: is some voxel centre of a volume inside a cone, per query.
+
+A volume is held as a two-level tree of bounding spheres over its voxel centres, a `ConeTree`:
+*bricks* of ``8^3`` voxels and *super-bricks* of ``4^3`` bricks. A brick lists *entries*,
+``(x, y, v0, v1)``: the voxels ``(x, y, vz[v])`` for ``v0 <= v < v1`` (one column's part inside the
+brick). A query skips every sphere outside the cone, accepts a non-empty brick whose sphere lies
+inside it, and tests the centres of the rest one by one with the reference's predicate
+(`mhvcsp.search.kernels._inside`), so the answer is the reference's.
+
+B's placed volume changes with the rotation, but its bricks need not be rebuilt from the placed
+voxels: a placed voxel of B copies a source voxel whose centre maps to within ``sqrt(2) / 2``
+voxel of it (inverse nearest-neighbour sampling of columns, docs/internals.md), so the bricks of
+the *unplaced* B, moved rigidly and grown by that much, bound the placed voxels that come from
+them. `SourceBricks.placed` turns them into the `ConeTree` of a rotation from the column map
+alone (which target columns copy which source column), in time linear in the columns.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .kernels import _inside
+
+__all__ = ["ConeTree", "SourceBricks", "tree_of_voxels", "source_bricks", "any_in_cone_tree"]
+
+BRICK = 8
+SUPER = 4
+# placed centres lie within sqrt(2)/2 voxel of their source centre moved rigidly; the translation
+# is quantised to 2**-20 voxel (`mhvcsp.constraints.split_translation`): 0.75 covers both
+_GROW = 0.75
+
+
+@dataclass(frozen=True, eq=False)
+class ConeTree:
+    """Bounding spheres over voxel centres (metres) and the voxels below them.
+
+    ``s_centre (ns, 3)``, ``s_radius (ns,)``, ``s_start (ns + 1,)``: super-bricks and their
+    bricks ``s_start[s]:s_start[s + 1]``; ``b_centre (nb, 3)``, ``b_radius (nb,)``,
+    ``b_start (nb + 1,)``: bricks and their entries; ``entries (ne, 4) int64`` of
+    ``(x, y, v0, v1)``; ``vz (nv,) int64`` layers.
+    """
+
+    s_centre: np.ndarray
+    s_radius: np.ndarray
+    s_start: np.ndarray
+    b_centre: np.ndarray
+    b_radius: np.ndarray
+    b_start: np.ndarray
+    entries: np.ndarray
+    vz: np.ndarray
+
+    def arrays(self) -> tuple:
+        return (self.s_centre, self.s_radius, self.s_start, self.b_centre, self.b_radius,
+                self.b_start, self.entries, self.vz)
+
+
+def _group(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stable order grouping equal `keys` and the group starts (with the end)."""
+    order = np.argsort(keys, kind="stable")
+    k = keys[order]
+    new = np.ones(len(k), dtype=bool)
+    new[1:] = k[1:] != k[:-1]
+    return order, np.append(np.flatnonzero(new), len(k)).astype(np.int64)
+
+
+def _super(b_index: np.ndarray, b_centre: np.ndarray, b_radius: np.ndarray):
+    """Super-bricks over bricks with integer indices ``b_index (nb, 3)``: the brick order and
+    ``(s_centre, s_radius, s_start)``; each super sphere holds its bricks' spheres."""
+    sk = b_index // SUPER
+    lo = sk.min(axis=0)
+    span = sk.max(axis=0) - lo + 1
+    key = ((sk[:, 0] - lo[0]) * span[1] + (sk[:, 1] - lo[1])) * span[2] + (sk[:, 2] - lo[2])
+    order, start = _group(key)
+    c, r = b_centre[order], b_radius[order]
+    cmin = np.minimum.reduceat(c, start[:-1], axis=0)
+    cmax = np.maximum.reduceat(c, start[:-1], axis=0)
+    s_centre = (cmin + cmax) / 2
+    owner = np.repeat(np.arange(len(start) - 1), np.diff(start))
+    dist = np.linalg.norm(c - s_centre[owner], axis=1) + r
+    s_radius = np.maximum.reduceat(dist, start[:-1]) * (1 + 1e-12)
+    return order, np.ascontiguousarray(s_centre), s_radius, start
+
+
+def _bricks_of_columns(ijk: np.ndarray, pitch: float):
+    """Bricks of a sorted voxel set: per brick its index, centre, radius and its entries as
+    ``(column row, v0, v1)`` (rows into ``ijk``), bricks in any order, entries grouped."""
+    n = len(ijk)
+    bid = ijk // BRICK
+    # (column, brick layer) runs: ijk is sorted by (i, j, k), so each is contiguous
+    new = np.ones(n, dtype=bool)
+    new[1:] = np.any(ijk[1:, :2] != ijk[:-1, :2], axis=1) | (bid[1:, 2] != bid[:-1, 2])
+    e0 = np.flatnonzero(new)
+    e1 = np.append(e0[1:], n)
+    eb = bid[e0]
+    lo = eb.min(axis=0)
+    span = eb.max(axis=0) - lo + 1
+    key = ((eb[:, 0] - lo[0]) * span[1] + (eb[:, 1] - lo[1])) * span[2] + (eb[:, 2] - lo[2])
+    order, start = _group(key)
+    e0, e1 = e0[order], e1[order]
+    # centre and radius from the voxel centres of each brick (bounding box)
+    vkey = ((bid[:, 0] - lo[0]) * span[1] + (bid[:, 1] - lo[1])) * span[2] + (bid[:, 2] - lo[2])
+    vorder, vstart = _group(vkey)
+    c = (ijk[vorder].astype(np.float64) + 0.5) * pitch
+    cmin = np.minimum.reduceat(c, vstart[:-1], axis=0)
+    cmax = np.maximum.reduceat(c, vstart[:-1], axis=0)
+    centre = (cmin + cmax) / 2
+    radius = np.linalg.norm(cmax - cmin, axis=1) / 2 * (1 + 1e-12)
+    return eb[order][start[:-1]], centre, radius, start, e0, e1
+
+
+def tree_of_voxels(ijk: np.ndarray, pitch: float) -> ConeTree:
+    """The `ConeTree` of a fixed voxel set ``ijk (n, 3)`` sorted by (i, j, k) (an MHV's)."""
+    ijk = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+    if len(ijk) == 0:
+        z = np.zeros((0, 3))
+        one = np.zeros(1, np.int64)
+        return ConeTree(z, np.zeros(0), one, z, np.zeros(0), one, np.zeros((0, 4), np.int64),
+                        np.zeros(0, np.int64))
+    b_index, centre, radius, start, e0, e1 = _bricks_of_columns(ijk, pitch)
+    order, s_centre, s_radius, s_start = _super(b_index, centre, radius)
+    # bricks in super order, their entries with them
+    lens = np.diff(start)[order]
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    idx = np.argsort(np.repeat(rank, np.diff(start)), kind="stable")
+    entries = np.stack([ijk[e0[idx], 0], ijk[e0[idx], 1], e0[idx], e1[idx]], axis=1)
+    b_start = np.append(0, np.cumsum(lens)).astype(np.int64)
+    return ConeTree(s_centre, s_radius, s_start, np.ascontiguousarray(centre[order]),
+                    radius[order], b_start, np.ascontiguousarray(entries, dtype=np.int64),
+                    np.ascontiguousarray(ijk[:, 2]))
+
+
+@dataclass(frozen=True, eq=False)
+class SourceBricks:
+    """Bricks of the unplaced B (whole), grown to bound its placed voxels at any pose.
+
+    ``centre (nb, 3)`` metres in capture coordinates, ``radius (nb,)`` grown by `_GROW` voxel,
+    super-bricks ``s_centre, s_radius, s_start``; brick ``b`` holds the source entries
+    ``e_col[e], e_v0[e], e_v1[e]`` for ``b_start[b] <= e < b_start[b + 1]`` (source column
+    row of `mhvcsp.search.cascade._Columns` and voxel range), ``vz`` the layers.
+    """
+
+    centre: np.ndarray
+    radius: np.ndarray
+    b_start: np.ndarray
+    s_centre: np.ndarray
+    s_radius: np.ndarray
+    s_start: np.ndarray
+    e_col: np.ndarray
+    e_v0: np.ndarray
+    e_v1: np.ndarray
+    vz: np.ndarray
+    ncols: int
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in (self.centre, self.radius, self.b_start, self.s_centre,
+                                          self.s_radius, self.s_start, self.e_col, self.e_v0,
+                                          self.e_v1)))
+
+    def placed(self, txy: np.ndarray, tsrc: np.ndarray, rot: np.ndarray, pivot_xy: np.ndarray,
+               to_xy: np.ndarray) -> ConeTree:
+        """The `ConeTree` of B placed by the column map ``txy (nc, 2), tsrc (nc,)`` of a pose
+        ``q' = rot (q - pivot_xy) + to_xy`` (xy metres, z kept) at translation (0, 0)."""
+        b_start, entries = _placed_entries(txy, tsrc, self.ncols, self.b_start, self.e_col,
+                                           self.e_v0, self.e_v1)
+        def move(c):
+            out = c.copy()
+            out[:, :2] = (c[:, :2] - pivot_xy) @ rot.T + to_xy
+            return out
+        return ConeTree(move(self.s_centre), self.s_radius, self.s_start, move(self.centre),
+                        self.radius, b_start, entries, self.vz)
+
+
+def source_bricks(ijk: np.ndarray, col_start: np.ndarray, pitch: float) -> SourceBricks:
+    """`SourceBricks` of B's sorted voxels ``ijk (n, 3)`` with columns ``col_start``."""
+    ijk = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+    tree = tree_of_voxels(ijk, pitch)
+    grow = _GROW * pitch
+    # source column of each entry: the column whose rows hold v0
+    col = np.searchsorted(col_start, tree.entries[:, 2], side="right") - 1
+    return SourceBricks(tree.b_centre, tree.b_radius + grow, tree.b_start, tree.s_centre,
+                        tree.s_radius + grow, tree.s_start, col.astype(np.int64),
+                        np.ascontiguousarray(tree.entries[:, 2]),
+                        np.ascontiguousarray(tree.entries[:, 3]), tree.vz,
+                        int(len(col_start) - 1))
+
+
+@njit(cache=True, nogil=True)
+def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
+    """Entries ``(x, y, v0, v1)`` of the placed bricks: every source entry once per target
+    column that copies its column."""
+    nc = txy.shape[0]
+    t_start = np.zeros(ncols + 1, dtype=np.int64)
+    for c in range(nc):
+        t_start[tsrc[c] + 1] += 1
+    for c in range(ncols):
+        t_start[c + 1] += t_start[c]
+    fill = t_start[:-1].copy()
+    targets = np.empty(nc, dtype=np.int64)
+    for c in range(nc):
+        targets[fill[tsrc[c]]] = c
+        fill[tsrc[c]] += 1
+    nb = b_start.shape[0] - 1
+    out_start = np.zeros(nb + 1, dtype=np.int64)
+    total = 0
+    for b in range(nb):
+        out_start[b] = total
+        for e in range(b_start[b], b_start[b + 1]):
+            total += t_start[e_col[e] + 1] - t_start[e_col[e]]
+    out_start[nb] = total
+    entries = np.empty((total, 4), dtype=np.int64)
+    q = 0
+    for b in range(nb):
+        for e in range(b_start[b], b_start[b + 1]):
+            col = e_col[e]
+            for u in range(t_start[col], t_start[col + 1]):
+                c = targets[u]
+                entries[q, 0] = txy[c, 0]
+                entries[q, 1] = txy[c, 1]
+                entries[q, 2] = e_v0[e]
+                entries[q, 3] = e_v1[e]
+                q += 1
+    return out_start, entries
+
+
+@njit(cache=True, nogil=True)
+def _sphere(cx, cy, cz, rho, apex, axis, half_rad, max_range, margin):
+    """-1: the sphere is outside the cone (or out of range); 1: inside; 0: undecided."""
+    sx = cx - apex[0]
+    sy = cy - apex[1]
+    sz = cz - apex[2]
+    D = np.sqrt(sx * sx + sy * sy + sz * sz)
+    rho = rho + margin
+    if max_range > 0 and D - rho > max_range:
+        return -1
+    if D <= rho:
+        return 0
+    c = (sx * axis[0] + sy * axis[1] + sz * axis[2]) / D
+    c = min(1.0, max(-1.0, c))
+    alpha = np.arccos(c)
+    spread = np.arcsin(min(1.0, rho / D))
+    if alpha - spread > half_rad + margin:
+        return -1
+    if alpha + spread < half_rad - margin and (max_range <= 0 or D + rho < max_range - margin):
+        return 1
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range):
+    cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
+    cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
+    for v in range(entries[e, 2], entries[e, 3]):
+        cz = (np.float64(vz[v] + s_z) + 0.5) * pitch
+        if _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz, pitch,
+               apex, axis, cos_half, half_rad, max_range):
+    """-1: no centre of brick `b` in the cone; -2: all of them (sphere inside); else the entry
+    with a centre inside."""
+    lo = b_start[b]
+    hi = b_start[b + 1]
+    if lo == hi:
+        return -1
+    state = _sphere(b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2] + oz, b_radius[b],
+                    apex, axis, half_rad, max_range, 1e-9)
+    if state < 0:
+        return -1
+    if state > 0:
+        return -2
+    for e in range(lo, hi):
+        if _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range):
+            return e
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
+                     shifts, pitch, apexes, axis, cos_half, half_rad, max_range):
+    """Per query ``q``: is some voxel centre of the tree, moved by ``shifts[q] (3,)`` voxels,
+    inside the cone with apex ``apexes[q]``, unit `axis`, ``cos_half``/``half_rad`` and range
+    `max_range` (``<= 0``: none)? Same answer as `kernels.any_centre_in_cone`. ``(n,) bool``.
+
+    The column entry and the brick that answered the previous query are tried first
+    (neighbouring queries share them).
+    """
+    n = shifts.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    ns = s_centre.shape[0]
+    last_b = -1
+    last_e = -1
+    for q in range(n):
+        apex = apexes[q]
+        s_x = shifts[q, 0]
+        s_y = shifts[q, 1]
+        s_z = shifts[q, 2]
+        ox = s_x * pitch
+        oy = s_y * pitch
+        oz = s_z * pitch
+        found = False
+        if last_e >= 0:
+            found = _entry_hit(last_e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                               max_range)
+        if not found and last_b >= 0:
+            r = _brick_hit(last_b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
+                           entries, vz, pitch, apex, axis, cos_half, half_rad, max_range)
+            if r != -1:
+                found = True
+                if r >= 0:
+                    last_e = r
+        if not found:
+            for si in range(ns):
+                if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
+                           s_radius[si], apex, axis, half_rad, max_range, 1e-9) < 0:
+                    continue
+                for b in range(s_start[si], s_start[si + 1]):
+                    if b == last_b:
+                        continue
+                    r = _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
+                                   entries, vz, pitch, apex, axis, cos_half, half_rad, max_range)
+                    if r != -1:
+                        found = True
+                        last_b = b
+                        if r >= 0:
+                            last_e = r
+                        break
+                if found:
+                    break
+        out[q] = found
+    return out
