@@ -36,7 +36,7 @@ from ..constraints import (
 )
 from ..errors import ResourceError
 from ..mhv import MHV
-from . import cones, kernels, runs
+from . import cones, fidelity, kernels, runs
 from .grid import Window, grid_steps
 
 __all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "estimate_memory",
@@ -350,12 +350,23 @@ class _FidelityField:
     b_colf: np.ndarray         # (nb_cols, w)
     foot_runs: np.ndarray      # `runs.field_runs` of A's non-empty columns as one layer 0
     foot_start: np.ndarray
+    # (layer block, frame block) signatures of `mhvcsp.search.fidelity`
+    a_sig: np.ndarray          # (nx, ny) uint64
+    a_win: np.ndarray          # (nx + TILE - 1, ny + TILE - 1) uint64, `fidelity.window_or`
+    b_sig: np.ndarray          # (nb_cols,) uint64
+    # per column and frame, the layer sets (`fidelity.frame_layers`); A's columns numbered
+    a_index: np.ndarray        # (nx, ny) int64, -1 where empty
+    a_cf: np.ndarray           # (na_cols, w) uint64 frame words of each numbered column
+    a_layers: np.ndarray       # (na_cols, tau, nzw) uint64
+    b_layers: np.ndarray       # (nb_cols, tau, nzw) uint64
 
     @property
     def nbytes(self) -> int:
         return int(self.field.nbytes + self.zlo.nbytes * 2 + self.rows.nbytes
                    + self.a_colz.nbytes + self.a_colf.nbytes + self.b_colz.nbytes
-                   + self.b_colf.nbytes)
+                   + self.b_colf.nbytes + self.a_sig.nbytes + self.a_win.nbytes
+                   + self.b_sig.nbytes + self.a_index.nbytes + self.a_cf.nbytes
+                   + self.a_layers.nbytes + self.b_layers.nbytes)
 
 
 def _bit_rows(occ: np.ndarray) -> np.ndarray:
@@ -405,9 +416,19 @@ def _fidelity_field(mhv: MHV, a_part, b_part, bcols: _Columns) -> _FidelityField
     b_colf = np.zeros((ncols, bcols.vf.shape[1]), dtype=np.uint64)
     kernels.scatter_or(b_colf, col_of, bcols.vf)
     foot, foot_start, _ = runs.field_runs((zhi >= 0)[:, :, None], np.array([lo[0], lo[1], 0]))
+    bz, bt, _, ntb = fidelity.signature_blocks(shape[2], mhv.tau)
+    a_sig = fidelity.column_signatures(fieldv, bz, bt, ntb)
+    b_sig = fidelity.source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
+                                       bz, bt, ntb)
+    a_index, a_layers = fidelity.field_columns(fieldv, mhv.tau)
+    a_cf = np.ascontiguousarray(a_colf[a_index >= 0])    # row-major: the numbering's order
+    b_layers = fidelity.frame_layers(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
+                                     mhv.tau)
     return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, _bit_rows(zhi >= 0),
                           np.ascontiguousarray(a_colz), np.ascontiguousarray(a_colf), b_colz,
-                          b_colf, foot, foot_start)
+                          b_colf, foot, foot_start, a_sig,
+                          fidelity.window_or(a_sig, fidelity.TILE), b_sig, a_index, a_cf,
+                          a_layers, b_layers)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -683,12 +704,14 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
                           0, prep.s, win_lo)
                 test = np.flatnonzero(runs.bits_to_mask(over, nj)[cand[:, 0] - i0,
                                                                   cand[:, 1] - j0])
-                b_lo, b_rows, b_colmap = placer.rows(ptxy)
+                b_lo, _, b_colmap = placer.rows(ptxy)
+                image, tiles, extent = fidelity.placed_signatures(b_colmap, psrc, ff.b_sig,
+                                                                  fidelity.TILE)
                 ok = np.ones(len(cand), dtype=bool)
-                ok[test] = kernels.verify_fidelity_rows(
-                    cand[test], b_lo, b_rows, b_colmap, psrc, cols.col_start, cols.vz, cols.vf,
-                    ff.field, ff.rows, ff.zlo, ff.zhi, ff.org, prep.s,
-                    ff.a_colz, ff.a_colf, ff.b_colz, ff.b_colf)
+                ok[test] = fidelity.verify(
+                    cand[test], prep.s, b_lo[:2] - ff.org[:2], image, tiles, extent, b_colmap,
+                    psrc, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_index, ff.a_cf,
+                    ff.a_layers, fidelity.TILE)
                 cand = cand[ok]
         elif kind == "visibility":
             if cand is None:

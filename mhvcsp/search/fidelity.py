@@ -1,0 +1,271 @@
+"""Per-frame interpenetration of forbidden part pairs (METHOD.md section 5), per candidate.
+
+A candidate translation is rejected when some B voxel and A's voxel at the same place share a
+frame. Two columns (one of A, one of B landing on it) clash exactly when, at some frame ``t``
+both occupy, their *layer sets* at ``t`` meet; every column keeps them as ``(tau, nzw)`` words
+(`frame_layers`), so a pair costs a few word ANDs per common frame instead of a voxel loop.
+Most pairs that meet share no (layer, frame) at all, and most candidates' footprints meet in
+hundreds of columns, so every column also carries a 64-bit *signature*: bit
+``(z // bz) * ntb + t // bt`` is set when the column has a voxel in layer block ``z // bz`` at a
+frame of frame block ``t // bt`` (layers counted from A's field, ``nzb x ntb <= 64`` blocks
+over the field's layers and the ``tau`` frames). A clash sets the same bit on both sides, so:
+
+* B's placed columns are laid out as a dense ``(nbx, nby)`` signature image per rotation, and
+  in *tiles* of ``T x T`` columns OR-ed together;
+* A's image is OR-ed over every ``T x T`` window (`window_or`), so one AND of a B tile with
+  A's window at the tile's landing corner says whether any column of the tile can clash;
+* only tiles that pass are opened, only column pairs whose signatures meet are tested exactly,
+  and the first clash ends the candidate;
+* the column pair that clashed last is tried first: neighbouring candidates (sorted by
+  translation) usually clash at the same place.
+
+Every test before the layer sets only skips what cannot clash, so the result is exactly
+`mhvcsp.search.kernels.verify_fidelity`'s.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numba.cpython.unsafe.numbers import trailing_zeros
+
+__all__ = ["TILE", "signature_blocks", "column_signatures", "source_signatures", "window_or",
+           "frame_layers", "field_columns", "placed_signatures", "verify"]
+
+TILE = 8
+"""Side of the square tiles of B's placed columns (columns); 8 was fastest on the paper data
+(4 and 2 were up to 1.7 times slower on the body-heavy keys, never faster by more than noise)."""
+
+
+def signature_blocks(nz: int, tau: int) -> tuple[int, int, int, int]:
+    """``(bz, bt, nzb, ntb)``: layers per block, frames per block and block counts for a field of
+    `nz` layers over `tau` frames (``nzb * ntb <= 64``)."""
+    ntb = max(1, min(int(tau), 8))
+    nzb = 64 // ntb
+    bz = max(1, -(-int(nz) // nzb))
+    bt = max(1, -(-int(tau) // ntb))
+    return bz, bt, nzb, ntb
+
+
+@njit(cache=True, nogil=True)
+def column_signatures(field, bz, bt, ntb):
+    """``(nx, ny) uint64`` signatures of A's field columns ``field (nx, ny, nz, w)`` (frame
+    words per voxel, zero where A is never); zero for empty columns."""
+    nx, ny, nz, nw = field.shape
+    out = np.zeros((nx, ny), dtype=np.uint64)
+    for x in range(nx):
+        for y in range(ny):
+            acc = np.uint64(0)
+            for z in range(nz):
+                row = (z // bz) * ntb
+                for w in range(nw):
+                    m = field[x, y, z, w]
+                    while m != 0:
+                        t = 64 * w + trailing_zeros(m)
+                        m &= m - np.uint64(1)
+                        acc |= np.uint64(1) << np.uint64(row + t // bt)
+            out[x, y] = acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def source_signatures(col_start, vz, vf, z0, nz, bz, bt, ntb):
+    """``(ncols,) uint64`` signatures of B's source columns (voxels ``col_start[c]:col_start[c+1]``
+    of layers ``vz``, frame words ``vf``) in the layer blocks of A's field ``z0 <= z < z0 + nz``;
+    voxels outside those layers cannot meet A and are left out."""
+    nc = col_start.shape[0] - 1
+    out = np.zeros(nc, dtype=np.uint64)
+    for c in range(nc):
+        acc = np.uint64(0)
+        for v in range(col_start[c], col_start[c + 1]):
+            z = vz[v] - z0
+            if z < 0 or z >= nz:
+                continue
+            row = (z // bz) * ntb
+            for w in range(vf.shape[1]):
+                m = vf[v, w]
+                while m != 0:
+                    t = 64 * w + trailing_zeros(m)
+                    m &= m - np.uint64(1)
+                    acc |= np.uint64(1) << np.uint64(row + t // bt)
+        out[c] = acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def window_or(sig, tile):
+    """``(nx + tile - 1, ny + tile - 1) uint64``: element ``[x + tile - 1, y + tile - 1]`` is the
+    OR of ``sig[x:x + tile, y:y + tile]`` (zero outside), for ``-tile < x < nx``, likewise y."""
+    nx, ny = sig.shape
+    p = tile - 1
+    tmp = np.zeros((nx + p, ny), dtype=np.uint64)
+    for x in range(-p, nx):
+        for d in range(tile):
+            if 0 <= x + d < nx:
+                for y in range(ny):
+                    tmp[x + p, y] |= sig[x + d, y]
+    out = np.zeros((nx + p, ny + p), dtype=np.uint64)
+    for x in range(nx + p):
+        for y in range(-p, ny):
+            acc = np.uint64(0)
+            for d in range(tile):
+                if 0 <= y + d < ny:
+                    acc |= tmp[x, y + d]
+            out[x, y + p] = acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def placed_signatures(b_colmap, tsrc, src_sig, tile):
+    """Signature image of B's placed columns and its tiles.
+
+    ``b_colmap (nbx, nby)`` is the row of each placed column in ``tsrc`` (-1 where none, as made
+    by `mhvcsp.search.kernels.footprint_rows`), ``src_sig`` the `source_signatures`. Returns
+    ``image (nbx, nby)``, ``tiles (ceil(nbx / tile), ceil(nby / tile))`` (OR over each tile) and
+    ``extent (ntx, 2) int64``: first and last non-zero tile of each tile row (first > last if
+    none).
+    """
+    nbx, nby = b_colmap.shape
+    image = np.zeros((nbx, nby), dtype=np.uint64)
+    ntx = (nbx + tile - 1) // tile
+    nty = (nby + tile - 1) // tile
+    tiles = np.zeros((ntx, nty), dtype=np.uint64)
+    for r in range(nbx):
+        for y in range(nby):
+            c = b_colmap[r, y]
+            if c >= 0:
+                g = src_sig[tsrc[c]]
+                image[r, y] = g
+                tiles[r // tile, y // tile] |= g
+    extent = np.empty((ntx, 2), dtype=np.int64)
+    for t in range(ntx):
+        extent[t, 0] = nty
+        extent[t, 1] = -1
+        for u in range(nty):
+            if tiles[t, u] != 0:
+                if extent[t, 0] == nty:
+                    extent[t, 0] = u
+                extent[t, 1] = u
+    return image, tiles, extent
+
+
+@njit(cache=True, nogil=True)
+def frame_layers(col_start, vz, vf, z0, nz, tau):
+    """``(ncols, tau, ceil(nz / 64)) uint64``: per column and frame, the bit set of its layers
+    ``z - z0`` (voxels ``col_start[c]:col_start[c + 1]`` of layers ``vz``, frame words ``vf``;
+    layers outside ``z0 <= z < z0 + nz`` are left out)."""
+    nzw = max(1, (nz + 63) // 64)
+    nc = col_start.shape[0] - 1
+    out = np.zeros((nc, tau, nzw), dtype=np.uint64)
+    for c in range(nc):
+        for v in range(col_start[c], col_start[c + 1]):
+            z = vz[v] - z0
+            if z < 0 or z >= nz:
+                continue
+            bit = np.uint64(1) << np.uint64(z & 63)
+            for w in range(vf.shape[1]):
+                m = vf[v, w]
+                while m != 0:
+                    t = 64 * w + trailing_zeros(m)
+                    m &= m - np.uint64(1)
+                    out[c, t, z >> 6] |= bit
+    return out
+
+
+def field_columns(field: np.ndarray, tau: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(index (nx, ny) int64, layers (n, tau, nzw) uint64)``: A's non-empty field columns
+    ``field (nx, ny, nz, w)`` numbered (-1 where empty) and their `frame_layers`."""
+    nx, ny, nz, _ = field.shape
+    xs, ys, zs = np.nonzero(np.any(field != 0, axis=3))   # sorted by (x, y, z)
+    col = xs * ny + ys
+    new = np.ones(len(col), dtype=bool)
+    new[1:] = col[1:] != col[:-1]
+    starts = np.flatnonzero(new)
+    index = np.full((nx, ny), -1, dtype=np.int64)
+    index[xs[starts], ys[starts]] = np.arange(len(starts))
+    col_start = np.append(starts, len(col)).astype(np.int64)
+    layers = frame_layers(col_start, zs.astype(np.int64),
+                          np.ascontiguousarray(field[xs, ys, zs]), 0, nz, int(tau))
+    return index, layers
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pair_clash(ac, bc, a_colf, b_colf, a_layers, b_layers):
+    """Do A's column `ac` and B's source column `bc` share a layer at a frame?"""
+    nzw = a_layers.shape[2]
+    for w in range(a_colf.shape[1]):
+        m = a_colf[ac, w] & b_colf[bc, w]
+        while m != 0:
+            t = 64 * w + trailing_zeros(m)
+            m &= m - np.uint64(1)
+            for k in range(nzw):
+                if a_layers[ac, t, k] & b_layers[bc, t, k]:
+                    return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, b_colf, b_layers,
+           a_sig, a_win, a_index, a_colf, a_layers, tile):
+    """``ok (n,) bool``: no B voxel shares a frame with A's voxel at its place, for each
+    candidate translation ``cand (n, 2)`` (grid units, ``s`` voxels per step).
+
+    Placed at translation 0, B's column ``(r, y)`` of ``image``/``b_colmap`` (made by
+    `mhvcsp.search.kernels.footprint_rows` and `placed_signatures`) lands on A's field column
+    ``(r, y) + shift (2,)``; ``tsrc[b_colmap[r, y]]`` is its source column, whose frame words
+    (OR over the column) are ``b_colf`` and `frame_layers` ``b_layers`` (layers of A's field).
+    A: ``a_sig`` = `column_signatures`, ``a_win`` = `window_or` ``(a_sig, tile)``, ``a_index``
+    and ``a_layers`` = `field_columns`, ``a_colf (n, w)`` the frame words of each numbered column.
+    """
+    n = cand.shape[0]
+    ok = np.ones(n, dtype=np.bool_)
+    nx, ny = a_sig.shape
+    nbx, nby = image.shape
+    ntx = tiles.shape[0]
+    p = tile - 1
+    last_r = -1
+    last_y = 0
+    for q in range(n):
+        sx = s * cand[q, 0] + shift[0]
+        sy = s * cand[q, 1] + shift[1]
+        if last_r >= 0:
+            x = last_r + sx
+            y = last_y + sy
+            if (0 <= x < nx and 0 <= y < ny and image[last_r, last_y] & a_sig[x, y]
+                    and _pair_clash(a_index[x, y], tsrc[b_colmap[last_r, last_y]], a_colf,
+                                    b_colf, a_layers, b_layers)):
+                ok[q] = False
+                continue
+        if sy > ny - 1:
+            continue
+        # tile rows t whose window corner tile * t + sx lies in [-p, nx), likewise columns u
+        t0 = 0 if sx >= -p else (-p - sx + tile - 1) // tile
+        t1 = min(ntx, (nx - 1 - sx) // tile + 1) if sx <= nx - 1 else 0
+        ulo = 0 if sy >= -p else (-p - sy + tile - 1) // tile
+        uhi = (ny - 1 - sy) // tile
+        clash = False
+        for t in range(t0, t1):
+            xw = tile * t + sx
+            for u in range(max(extent[t, 0], ulo), min(extent[t, 1], uhi) + 1):
+                if tiles[t, u] & a_win[xw + p, tile * u + sy + p] == 0:
+                    continue
+                for r in range(tile * t, min(nbx, tile * t + tile)):
+                    x = r + sx
+                    if x < 0 or x >= nx:
+                        continue
+                    for yb in range(max(tile * u, -sy), min(nby, tile * u + tile, ny - sy)):
+                        if (image[r, yb] & a_sig[x, yb + sy]
+                                and _pair_clash(a_index[x, yb + sy], tsrc[b_colmap[r, yb]],
+                                                a_colf, b_colf, a_layers, b_layers)):
+                            clash = True
+                            last_r = r
+                            last_y = yb
+                            break
+                    if clash:
+                        break
+                if clash:
+                    break
+            if clash:
+                break
+        if clash:
+            ok[q] = False
+    return ok

@@ -1,0 +1,126 @@
+"""The signature-and-tile fidelity kernel (`mhvcsp.search.fidelity`) against the plain kernel."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mhvcsp.mhv import MHV
+from mhvcsp.search import cascade, fidelity, kernels
+
+P = 0.01
+
+
+def _random_case(seed: int, tall: bool):
+    rng = np.random.default_rng(seed)
+    tau = int(rng.integers(1, 100))
+    zspan = 150 if tall else 9
+    a_ijk = np.unique(np.stack([rng.integers(0, 9, 400), rng.integers(0, 9, 400),
+                                rng.integers(0, zspan, 400)], 1), axis=0)
+    a_ijk = a_ijk[:int(rng.integers(1, len(a_ijk) + 1))]
+    a = MHV.from_occupancy(a_ijk, rng.random((len(a_ijk), tau)) < rng.uniform(0.05, 0.6),
+                           pitch=P, facing=(1.0, 0.0))
+    b_ijk = np.unique(np.stack([rng.integers(-3, 7, 300), rng.integers(-3, 7, 300),
+                                rng.integers(-5, zspan + 5, 300)], 1), axis=0)
+    b_ijk = b_ijk[:int(rng.integers(1, len(b_ijk) + 1))]
+    b = MHV.from_occupancy(b_ijk, rng.random((len(b_ijk), tau)) < rng.uniform(0.05, 0.6),
+                           pitch=P, facing=(1.0, 0.0))
+    cols = cascade._columns(b, None)
+    ncols = len(cols.col_start) - 1
+    # an arbitrary placement: distinct target columns, each copying some source column
+    grid = np.stack(np.meshgrid(np.arange(-4, 9), np.arange(-4, 9), indexing="ij"), -1)
+    grid = grid.reshape(-1, 2)
+    nt = int(rng.integers(1, len(grid) + 1))
+    txy = np.ascontiguousarray(np.sort(rng.choice(len(grid), nt, replace=False)))
+    txy = np.ascontiguousarray(grid[txy], dtype=np.int64)
+    src = rng.integers(0, ncols, nt).astype(np.int64)
+    cand = rng.integers(-8, 8, (80, 2)).astype(np.int64)
+    if rng.random() < 0.5:  # sorted, as the cascade hands them: the last clash is retried
+        cand = cand[np.lexsort((cand[:, 1], cand[:, 0]))]
+    return a, cols, txy, src, cand
+
+
+def _new(ff, cols, txy, src, cand, s, tile):
+    b_lo, _, b_colmap = kernels.footprint_rows(txy)
+    win = fidelity.window_or(ff.a_sig, tile)
+    image, tiles, extent = fidelity.placed_signatures(b_colmap, src, ff.b_sig, tile)
+    return fidelity.verify(cand, s, b_lo - ff.org[:2], image, tiles, extent, b_colmap, src,
+                           ff.b_colf, ff.b_layers, ff.a_sig, win, ff.a_index, ff.a_cf,
+                           ff.a_layers, tile)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 2), st.sampled_from([1, 2, 3, 8]),
+       st.booleans())
+def test_verify_equals_plain_kernel(seed, s, tile, tall):
+    a, cols, txy, src, cand = _random_case(seed, tall)
+    ff = cascade._fidelity_field(a, None, None, cols)
+    plain = kernels.verify_fidelity(cand, txy, src, cols.col_start, cols.vz, cols.vf, ff.field,
+                                    ff.zlo, ff.zhi, ff.org, s)
+    np.testing.assert_array_equal(_new(ff, cols, txy, src, cand, s, tile), plain)
+
+
+def _brute_signatures(occ_zt: np.ndarray, bz: int, bt: int, ntb: int) -> int:
+    sig = 0
+    for z, t in zip(*np.nonzero(occ_zt)):
+        sig |= 1 << int((z // bz) * ntb + t // bt)
+    return sig
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_signatures_and_window(seed):
+    a, cols, _, _, _ = _random_case(seed, bool(seed & 1))
+    ff = cascade._fidelity_field(a, None, None, cols)
+    nx, ny, nz, _ = ff.field.shape
+    bz, bt, nzb, ntb = fidelity.signature_blocks(nz, a.tau)
+    assert nzb * ntb <= 64 and nzb * bz >= nz and ntb * bt >= a.tau
+    occ = a.occupancy
+    want = np.zeros((nx, ny), dtype=object)
+    rel = a.ijk.astype(np.int64) - ff.org
+    for x in range(nx):
+        for y in range(ny):
+            sel = (rel[:, 0] == x) & (rel[:, 1] == y)
+            zt = np.zeros((nz, a.tau), dtype=bool)
+            zt[rel[sel, 2]] = occ[sel]
+            want[x, y] = _brute_signatures(zt, bz, bt, ntb)
+    np.testing.assert_array_equal(ff.a_sig.astype(object), want)
+    tile = 1 + seed % 4
+    win = fidelity.window_or(ff.a_sig, tile)
+    p = tile - 1
+    for x in range(-p, nx):
+        for y in range(-p, ny):
+            block = ff.a_sig[max(x, 0):x + tile, max(y, 0):y + tile]
+            assert int(win[x + p, y + p]) == int(np.bitwise_or.reduce(block.reshape(-1),
+                                                                      initial=0))
+
+
+def test_known_clash_and_miss():
+    """Two unit columns: a clash exactly where A's and B's voxel meet at a common frame."""
+    tau = 3
+    a = MHV.from_occupancy(np.array([[0, 0, 5], [0, 0, 6]]), np.array([[1, 0, 0], [0, 0, 1]],
+                           bool), pitch=P, facing=(1.0, 0.0))
+    b = MHV.from_occupancy(np.array([[0, 0, 5], [0, 0, 6]]), np.array([[0, 1, 1], [1, 0, 0]],
+                           bool), pitch=P, facing=(1.0, 0.0))
+    assert a.tau == b.tau == tau
+    cols = cascade._columns(b, None)
+    ff = cascade._fidelity_field(a, None, None, cols)
+    txy = np.zeros((1, 2), np.int64)
+    src = np.zeros(1, np.int64)
+    cand = np.array([[0, 0], [1, 0], [0, -1]], np.int64)
+    # layer 5: A at frame 0, B at 1-2; layer 6: A at frame 2, B at 0: never the same frame
+    np.testing.assert_array_equal(_new(ff, cols, txy, src, cand, 1, 8), [True, True, True])
+    b2 = MHV.from_occupancy(np.array([[0, 0, 6]]), np.array([[0, 0, 1]], bool), pitch=P,
+                            facing=(1.0, 0.0))
+    cols2 = cascade._columns(b2, None)
+    ff2 = cascade._fidelity_field(a, None, None, cols2)
+    np.testing.assert_array_equal(_new(ff2, cols2, txy, src, cand, 1, 8), [False, True, True])
+
+
+@pytest.mark.parametrize("tau", [1, 7, 8, 64, 65])
+def test_signature_blocks_cover(tau):
+    for nz in (1, 5, 63, 180, 1000):
+        bz, bt, nzb, ntb = fidelity.signature_blocks(nz, tau)
+        assert nzb * ntb <= 64
+        assert (nz - 1) // bz < nzb and (tau - 1) // bt < ntb
