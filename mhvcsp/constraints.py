@@ -13,6 +13,7 @@ constraint removes the last poses.
 """
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 from dataclasses import dataclass, field
@@ -28,7 +29,7 @@ from .surface import voxel_keys
 from .tolerances import Tolerances
 
 __all__ = [
-    "Pose", "place_mhv", "place_points", "place_vectors", "split_translation",
+    "Pose", "place_mhv", "place_columns", "place_points", "place_vectors", "split_translation",
     "rotation_2d", "relative_placement", "signed_angle", "Constraint", "Interaction",
     "Visibility", "Fidelity", "Bounds", "KeyProblem", "build_constraints",
     "DEFAULT_CLEARANCE",
@@ -116,7 +117,51 @@ def _columns(mhv: MHV) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return hit
 
 
-_OFFSETS_3X3 = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], dtype=np.float64)
+@functools.lru_cache(maxsize=8192)
+def _rotation(phi: float) -> np.ndarray:
+    """`rotation_2d` of one angle, cached (the search places at the same few angles again and
+    again); read-only."""
+    R = rotation_2d(phi)
+    R.setflags(write=False)
+    return R
+
+
+def _checked_pivot(pivot) -> np.ndarray:
+    pivot = np.asarray(pivot, dtype=np.float64).reshape(-1)
+    if pivot.shape[0] < 2 or not np.all(np.isfinite(pivot[:2])):
+        raise ValueError(f"pivot must be a finite (3,) point in metres, got {pivot!r}")
+    return pivot
+
+
+def place_columns(mhv: MHV, *, pivot: np.ndarray | Sequence[float],
+                  pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """The column map of `place_mhv`: which source column every target column copies.
+
+    Returns ``target (m, 2) int64`` voxel indices ``(i, j)`` of the placed columns, sorted, and
+    ``column (m,) int64``: the source column of each, as its rank among the sorted distinct
+    ``(i, j)`` of ``mhv.ijk``. `place_mhv` is this map followed by copying every source column's
+    voxels to its targets (so there is one placement, docs/internals.md).
+    """
+    from .columnmap import column_targets
+
+    if not isinstance(mhv, MHV):
+        raise TypeError(f"place_columns needs an MHV, got {type(mhv).__name__}")
+    if not isinstance(pose, Pose):
+        raise TypeError(f"place_columns needs a Pose, got {type(pose).__name__}; use "
+                        "Pose(x, y, phi)")
+    pivot = _checked_pivot(pivot)
+    if len(mhv) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    p = mhv.pitch
+    R = _rotation(pose.phi)
+    shift, frac = split_translation(pose.x, pose.y, p)
+    c = pivot[:2] / p
+    cols = _columns(mhv)[2]
+    (r00, r01), (r10, r11) = R
+    target, col = column_targets(cols, float(r00), float(r01), float(r10), float(r11),
+                                 float(frac[0]), float(frac[1]), float(c[0]), float(c[1]))
+    target += shift
+    return target, col
 
 
 def place_mhv(mhv: MHV, *, pivot: np.ndarray | Sequence[float], pose: Pose) -> MHV:
@@ -126,8 +171,8 @@ def place_mhv(mhv: MHV, *, pivot: np.ndarray | Sequence[float], pose: Pose) -> M
     voxel ``(i_s, j_s, k)`` with ``(i_s, j_s) = floor(P^-1(centre_xy(i, j)) / p)``, where
     ``P(q) = R(phi) (q - pivot) + (x, y)`` in the ground plane (z kept). Each source column is
     mapped forward, the 3 x 3 target columns around its image are tested with the inverse map,
-    and the matching ones copy the whole column: every target column is produced once, by the
-    column its centre falls in, so there are no holes and no duplicates.
+    and the matching ones copy the whole column (`place_columns`): every target column is
+    produced once, by the column its centre falls in, so there are no holes and no duplicates.
 
     Parameters
     ----------
@@ -150,41 +195,22 @@ def place_mhv(mhv: MHV, *, pivot: np.ndarray | Sequence[float], pose: Pose) -> M
         raise TypeError(f"place_mhv needs an MHV, got {type(mhv).__name__}")
     if not isinstance(pose, Pose):
         raise TypeError(f"place_mhv needs a Pose, got {type(pose).__name__}; use Pose(x, y, phi)")
-    pivot = np.asarray(pivot, dtype=np.float64).reshape(-1)
-    if pivot.shape[0] < 2 or not np.all(np.isfinite(pivot[:2])):
-        raise ValueError(f"pivot must be a finite (3,) point in metres, got {pivot!r}")
+    pivot = _checked_pivot(pivot)
     p = mhv.pitch
-    R = rotation_2d(pose.phi)
-    shift, frac = split_translation(pose.x, pose.y, p)
-    c = pivot[:2] / p
-    facing = R @ np.asarray(mhv.facing, dtype=np.float64)
-    n = len(mhv)
-    if n == 0:
+    facing = _rotation(pose.phi) @ np.asarray(mhv.facing, dtype=np.float64)
+    if len(mhv) == 0:
         return MHV(pitch=p, tau=mhv.tau, ijk=mhv.ijk.copy(), t_start=mhv.t_start.copy(),
                    t_end=mhv.t_end.copy(), frames=mhv.frames.copy(), facing=facing,
                    name=mhv.name)
-
-    starts, counts, cols, k_column = _columns(mhv)
-
-    (r00, r01), (r10, r11) = R
-    u, v = cols[:, 0] + 0.5 - c[0], cols[:, 1] + 0.5 - c[1]
-    ci = np.floor(r00 * u + r01 * v + frac[0])[:, None] + _OFFSETS_3X3[:, 0]   # (ncol, 9)
-    cj = np.floor(r10 * u + r11 * v + frac[1])[:, None] + _OFFSETS_3X3[:, 1]
-    du, dv = ci + (0.5 - frac[0]), cj + (0.5 - frac[1])
-    hit = ((np.floor(r00 * du + r10 * dv + c[0]) == cols[:, :1])       # R^-1 = R^T
-           & (np.floor(r01 * du + r11 * dv + c[1]) == cols[:, 1:]))
-    col_idx, which = np.nonzero(hit)
-    target = np.stack([ci[col_idx, which], cj[col_idx, which]], axis=1).astype(np.int64)
-    order = np.lexsort((target[:, 1], target[:, 0]))
-    target, col_idx = target[order], col_idx[order]
-
+    starts, counts, _, k_column = _columns(mhv)
+    target, col_idx = place_columns(mhv, pivot=pivot, pose=pose)
     reps = counts[col_idx]
     total = int(reps.sum())
     src = np.repeat(starts[col_idx] - (np.cumsum(reps) - reps), reps)
     src += np.arange(total)
     out_ijk = np.empty((total, 3), dtype=np.int32)
-    out_ijk[:, 0] = np.repeat((target[:, 0] + shift[0]).astype(np.int32), reps)
-    out_ijk[:, 1] = np.repeat((target[:, 1] + shift[1]).astype(np.int32), reps)
+    out_ijk[:, 0] = np.repeat(target[:, 0].astype(np.int32), reps)
+    out_ijk[:, 1] = np.repeat(target[:, 1].astype(np.int32), reps)
     out_ijk[:, 2] = k_column.take(src)
     return MHV(pitch=p, tau=mhv.tau, ijk=out_ijk, t_start=mhv.t_start.take(src),
                t_end=mhv.t_end.take(src), frames=mhv.frames.take(src, axis=0), facing=facing,

@@ -1,8 +1,9 @@
 """The fast cascade: a key problem prepared once, then evaluated rotation by rotation.
 
 For a rotation ``phi_k`` B is placed once, at grid translation ``(0, 0)``, as a *column map*:
-`mhvcsp.constraints.place_mhv` applied to B's footprint (one voxel per column, carrying the
-column's id) says which source column every target column copies. Yaw does not change a column,
+`mhvcsp.constraints.place_columns` (the column map of `place_mhv`) applied to B's footprint
+(one voxel per column, carrying the column's id) says which source column every target column
+copies. Yaw does not change a column,
 so every part of B follows from that map without moving a voxel, and the grid translation
 ``(i, j)`` is the exact integer shift ``(s i, s j)`` of it (``s = step_xy / pitch``;
 `place_mhv` quantises translations so that this holds to the bit).
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..constraints import (
-    Bounds, Fidelity, Interaction, KeyProblem, Pose, Visibility, cone_of, place_mhv,
+    Bounds, Fidelity, Interaction, KeyProblem, Pose, Visibility, cone_of, place_columns,
     place_points, place_vectors, relative_placement, rotation_2d, signed_angle,
     sees_reference, split_translation,
 )
@@ -252,37 +253,47 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
 
     ga = group_of_ca[inv_a] if len(a) else np.zeros(0, np.int64)
     gb_vox = group_of_cb[inv_b] if len(b) else np.zeros(0, np.int64)
-    # dilated A: every a + d with a's group
+    # dilated A: every a + d with a's group, as dense fields: A's bits ORed in at every offset
     aijk = a.ijk.astype(np.int64)
-    dil = (aijk[:, None, :] + offsets[None, :, :]).reshape(-1, 3)
-    dil_g = np.repeat(ga, len(offsets))
-    if len(dil):
-        lo = dil.min(axis=0)
-        hi = dil.max(axis=0)
+    mode = {"always": 1, "sometimes": 2}.get(c.type.mode, 0) if c.type.per_frame else 0
+    nwf = a.frames.shape[1]
+    if len(aijk) and len(offsets):
+        a_lo, a_hi = aijk.min(axis=0), aijk.max(axis=0)
+        lo = a_lo + offsets.min(axis=0)
+        hi = a_hi + offsets.max(axis=0)
     else:
         lo = np.zeros(3, np.int64)
         hi = -np.ones(3, np.int64)
     shape = tuple(int(v) for v in (hi - lo + 1).clip(min=1))
-    bits = np.zeros((len(dil), nwg), dtype=np.uint64)
-    if len(dil):
-        bits[np.arange(len(dil)), dil_g // 64] = np.uint64(1) << (dil_g % 64).astype(np.uint64)
-    gfield = _dense_or(dil, bits, lo, shape)
-    mode = {"always": 1, "sometimes": 2}.get(c.type.mode, 0) if c.type.per_frame else 0
-    nwf = a.frames.shape[1]
-    if mode:
-        ffield = _dense_or(dil, np.repeat(a.frames, len(offsets), axis=0), lo, shape)
-    else:
-        ffield = np.zeros((1, 1, 1, nwf), dtype=np.uint64)
+    gfield = np.zeros(shape + (nwg,), dtype=np.uint64)
+    ffield = (np.zeros(shape + (nwf,), dtype=np.uint64) if mode
+              else np.zeros((1, 1, 1, nwf), dtype=np.uint64))
+    if len(aijk) and len(offsets):
+        core = tuple(int(v) for v in a_hi - a_lo + 1)
+        bits = np.zeros((len(aijk), nwg), dtype=np.uint64)
+        bits[np.arange(len(aijk)), ga // 64] = np.uint64(1) << (ga % 64).astype(np.uint64)
+        fields = [(gfield, _dense_or(aijk, bits, a_lo, core))]
+        if mode:
+            fields.append((ffield, _dense_or(aijk, np.ascontiguousarray(a.frames,
+                                                                        dtype=np.uint64),
+                                             a_lo, core)))
+        for d in offsets:
+            o = a_lo + d - lo
+            sl = tuple(slice(int(o[i]), int(o[i]) + core[i]) for i in range(3))
+            for out, base in fields:
+                out[sl] |= base
     full = np.zeros(nwf, dtype=np.uint64)
     for t in range(tau):
         full[t // 64] |= np.uint64(1) << np.uint64(t % 64)
-    # voting lists: unique (x, y, z, g) sorted by (z, g)
-    if len(dil):
-        # unique (x, y, z, g) sorted by (z, g, x, y), through one int64 key
+    # voting lists: the cells of every group bit, sorted by (z, g, x, y) through one int64 key
+    if len(aijk) and len(offsets):
         nx, ny, nz = shape
-        rel = dil - lo
-        key = ((rel[:, 2] * m + dil_g) * nx + rel[:, 0]) * ny + rel[:, 1]
-        key = np.unique(key)
+        keys = []
+        for g in range(m):
+            has = ((gfield[..., g // 64] >> np.uint64(g % 64)) & np.uint64(1)).astype(bool)
+            idx = np.flatnonzero(np.transpose(has, (2, 0, 1)))   # (z, x, y) order
+            keys.append((idx // (nx * ny) * m + g) * (nx * ny) + idx % (nx * ny))
+        key = keys[0] if m == 1 else np.sort(np.concatenate(keys))
         a_z0 = int(lo[2])
         zg = key // (nx * ny)
         xy = key % (nx * ny)
@@ -591,10 +602,16 @@ class _Placer:
         self.pose = Pose(c[0], c[1], k * float(problem.step_deg))
         self._cache: dict = {}
 
+    def rotation(self) -> np.ndarray:
+        """``rotation_2d`` of the rotation (2, 2)."""
+        if "R" not in self._cache:
+            self._cache["R"] = rotation_2d(self.pose.phi)
+        return self._cache["R"]
+
     def _place(self, footprint: MHV) -> tuple[np.ndarray, np.ndarray]:
-        placed = place_mhv(footprint, pivot=self.prep.problem.pivot, pose=self.pose)
-        return (np.ascontiguousarray(placed.ijk[:, :2], dtype=np.int64),
-                placed.t_start.astype(np.int64))
+        # the column map of `place_mhv`: a footprint's rows are its columns, so the source
+        # column of a target is the id `place_mhv` would copy into its t_start
+        return place_columns(footprint, pivot=self.prep.problem.pivot, pose=self.pose)
 
     def boundary(self) -> np.ndarray:
         """(n, 2) target columns of B's boundary: their box is the placed box of B."""
@@ -960,11 +977,13 @@ def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray,
     step = float(problem.step_xy)
     ca = problem.A.root
     phi = k * float(problem.step_deg)
-    apex_a, axis_a = cone_of(problem.A, vis.frames)
-    apex_b0, axis_b0 = cone_of(problem.B, vis.frames)
-    pose_k = Pose(0.0, 0.0, phi)
-    axis_b = place_vectors(axis_b0, pose=pose_k)
-    R = rotation_2d(pose_k.phi)
+    key = ("cones", vis.frames)
+    if key not in prep._cache:
+        prep._cache[key] = cone_of(problem.A, vis.frames) + cone_of(problem.B, vis.frames)
+    apex_a, axis_a, apex_b0, axis_b0 = prep._cache[key]
+    R = placer.rotation()
+    axis_b = np.asarray(axis_b0, dtype=np.float64).copy()   # `place_vectors`, R computed once
+    axis_b[:2] = axis_b[:2] @ R.T
     base = (np.asarray(apex_b0, float)[:2] - np.asarray(problem.pivot, float)[:2]) @ R.T
     x = ca[0] + cand[:, 0] * step
     y = ca[1] + cand[:, 1] * step

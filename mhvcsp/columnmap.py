@@ -1,0 +1,85 @@
+"""The compiled core of `mhvcsp.constraints.place_columns`: which target column copies which
+source column under a rigid motion of the ground plane (docs/internals.md "Placing B").
+
+Kept apart so that `mhvcsp.constraints` imports numba only when a volume is placed.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["column_targets"]
+
+
+@njit(cache=True, nogil=True)
+def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
+    """Target columns of source columns ``cols (n, 2) float64`` (voxel indices ``i, j``).
+
+    Each source column is mapped forward, ``floor(R (col + 0.5 - c) + f)``, and the 3 x 3
+    target columns around it are kept when the inverse map of their centre,
+    ``floor(R^T (t + 0.5 - f) + c)``, falls back in the column. Every expression is evaluated
+    in the same order as the NumPy formulation it replaces, so the result is bit-identical.
+
+    Returns ``(target (m, 2) int64, col (m,) int64)`` sorted by target ``(i, j)`` (stable for
+    equal targets, which the inverse map excludes, so the order is lexicographic).
+    """
+    n = cols.shape[0]
+    ti = np.empty(9 * n, dtype=np.int64)
+    tj = np.empty(9 * n, dtype=np.int64)
+    tc = np.empty(9 * n, dtype=np.int64)
+    h0 = 0.5 - f0
+    h1 = 0.5 - f1
+    m = 0
+    for q in range(n):
+        u = cols[q, 0] + 0.5 - c0
+        v = cols[q, 1] + 0.5 - c1
+        bi = np.floor(r00 * u + r01 * v + f0)
+        bj = np.floor(r10 * u + r11 * v + f1)
+        for a in range(-1, 2):
+            ci = bi + np.float64(a)
+            du = ci + h0
+            for b in range(-1, 2):
+                cj = bj + np.float64(b)
+                dv = cj + h1
+                if (np.floor(r00 * du + r10 * dv + c0) == cols[q, 0]
+                        and np.floor(r01 * du + r11 * dv + c1) == cols[q, 1]):
+                    ti[m] = np.int64(ci)
+                    tj[m] = np.int64(cj)
+                    tc[m] = q
+                    m += 1
+    target = np.empty((m, 2), dtype=np.int64)
+    col = np.empty(m, dtype=np.int64)
+    if m == 0:
+        return target, col
+    lo_i = ti[:m].min()
+    lo_j = tj[:m].min()
+    ni = ti[:m].max() - lo_i + 1
+    nj = tj[:m].max() - lo_j + 1
+    if ni * nj <= 16 * m + 1024:
+        # counting sort through a dense grid of the targets' box
+        grid = np.full(ni * nj, -1, dtype=np.int64)
+        unique = True
+        for r in range(m):
+            cell = (ti[r] - lo_i) * nj + (tj[r] - lo_j)
+            if grid[cell] >= 0:
+                unique = False
+                break
+            grid[cell] = r
+        if unique:
+            w = 0
+            for cell in range(ni * nj):
+                r = grid[cell]
+                if r >= 0:
+                    target[w, 0] = ti[r]
+                    target[w, 1] = tj[r]
+                    col[w] = tc[r]
+                    w += 1
+            return target, col
+    key = (ti[:m] - lo_i) * nj + (tj[:m] - lo_j)
+    order = np.argsort(key, kind="mergesort")
+    for w in range(m):
+        r = order[w]
+        target[w, 0] = ti[r]
+        target[w, 1] = tj[r]
+        col[w] = tc[r]
+    return target, col
