@@ -35,6 +35,7 @@ from ..constraints import (
     place_points, place_vectors, relative_placement, rotation_2d, signed_angle,
     sees_reference, split_translation,
 )
+from ..constraints import _rotation  # rotation_2d cached per angle, shared with place_columns
 from ..errors import ResourceError
 from ..mhv import MHV
 from . import cones, fidelity, kernels, runs
@@ -603,10 +604,8 @@ class _Placer:
         self._cache: dict = {}
 
     def rotation(self) -> np.ndarray:
-        """``rotation_2d`` of the rotation (2, 2)."""
-        if "R" not in self._cache:
-            self._cache["R"] = rotation_2d(self.pose.phi)
-        return self._cache["R"]
+        """``rotation_2d`` of the rotation (2, 2), from the cache `place_columns` fills."""
+        return _rotation(self.pose.phi)
 
     def _place(self, footprint: MHV) -> tuple[np.ndarray, np.ndarray]:
         # the column map of `place_mhv`: a footprint's rows are its columns, so the source

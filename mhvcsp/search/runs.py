@@ -40,37 +40,56 @@ def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 @njit(cache=True, nogil=True)
+def _first_at_or_above(vz, lo, hi, z):
+    """First row of ``vz[lo:hi]`` (sorted) with ``vz >= z``."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if vz[mid] < z:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, nogil=True)
 def column_runs(txy, tsrc, col_start, vz, vg, n_groups, z0, nz):
     """Runs along y of B's placed voxels, per (group, layer).
 
     B's voxels are given as placed columns (see `mhvcsp.search.kernels`): ``txy (nc, 2)`` sorted
     by (x, y), voxels of source column ``tsrc[c]`` at ``col_start[src]:col_start[src + 1]``
-    with layer ``vz`` and group ``vg``. Only layers ``z0 <= z < z0 + nz`` are kept. Returns
+    with layer ``vz`` (sorted within each column) and group ``vg``. Only layers
+    ``z0 <= z < z0 + nz`` are kept (each column is entered at ``z0`` by bisection). Returns
     ``runs (nr, 3)`` of ``(x, y0, y1)`` and ``start (n_groups * nz + 1,)``: runs of group ``g``
     and layer ``z0 + z`` are ``start[g * nz + z]:start[g * nz + z + 1]``, sorted by (x, y0).
     """
     nb = n_groups * nz
     count = np.zeros(nb + 1, dtype=np.int64)
-    for c in range(txy.shape[0]):
+    nc = txy.shape[0]
+    first = np.empty(nc, dtype=np.int64)
+    for c in range(nc):
         src = tsrc[c]
-        for v in range(col_start[src], col_start[src + 1]):
+        v = _first_at_or_above(vz, col_start[src], col_start[src + 1], z0)
+        first[c] = v
+        for v in range(v, col_start[src + 1]):
             z = vz[v] - z0
-            if 0 <= z < nz:
-                count[vg[v] * nz + z + 1] += 1
+            if z >= nz:
+                break
+            count[vg[v] * nz + z + 1] += 1
     for b in range(nb):
         count[b + 1] += count[b]
     fill = count[:-1].copy()
     xs = np.empty(count[nb], dtype=np.int64)
     ys = np.empty(count[nb], dtype=np.int64)
-    for c in range(txy.shape[0]):   # in (x, y) order: every bucket stays sorted
+    for c in range(nc):   # in (x, y) order: every bucket stays sorted
         src = tsrc[c]
-        for v in range(col_start[src], col_start[src + 1]):
+        for v in range(first[c], col_start[src + 1]):
             z = vz[v] - z0
-            if 0 <= z < nz:
-                b = vg[v] * nz + z
-                xs[fill[b]] = txy[c, 0]
-                ys[fill[b]] = txy[c, 1]
-                fill[b] += 1
+            if z >= nz:
+                break
+            b = vg[v] * nz + z
+            xs[fill[b]] = txy[c, 0]
+            ys[fill[b]] = txy[c, 1]
+            fill[b] += 1
     runs = np.empty((count[nb], 3), dtype=np.int64)
     start = np.zeros(nb + 1, dtype=np.int64)
     nr = 0
