@@ -118,6 +118,11 @@ class Choice:
         ``"A"`` or ``"B"``, the actor whose edits are the identity.
     group_sizes, reduced_sizes : (I,) int64
         Solutions per key segment before and after the exact reduction.
+    equally_good : dict or None
+        Relative objective only: ``{"tie", "solutions", "spread_m", "spread_deg"}``, how many
+        chain ends are within ``tie`` (m^2) of the optimum and how far they spread from their
+        centre (metres, degrees). A large spread says the key segments leave the placement
+        under-determined: add a key segment or bounds.
     """
 
     indices: np.ndarray
@@ -133,6 +138,7 @@ class Choice:
     anchor: str
     group_sizes: np.ndarray
     reduced_sizes: np.ndarray
+    equally_good: dict | None = None
 
     @property
     def matrices_A(self) -> np.ndarray:
@@ -360,7 +366,8 @@ def _objective(prob: _Problem, indices: np.ndarray) -> Objective:
     )
 
 
-def _make_choice(prob: _Problem, indices: np.ndarray, reduced_sizes, objective_fn=None) -> Choice:
+def _make_choice(prob: _Problem, indices: np.ndarray, reduced_sizes, objective_fn=None,
+                 equally_good: dict | None = None) -> Choice:
     ea, eb, ra, rb, fa, fb = _edited(prob, indices)
     obj = (objective_fn or _objective)(prob, indices)
     return Choice(
@@ -377,6 +384,7 @@ def _make_choice(prob: _Problem, indices: np.ndarray, reduced_sizes, objective_f
         anchor=prob.anchor,
         group_sizes=np.array([p.shape[0] for p in prob.poses], dtype=np.int64),
         reduced_sizes=np.asarray(reduced_sizes, dtype=np.int64),
+        equally_good=equally_good,
     )
 
 
@@ -393,6 +401,7 @@ def choose_solutions(
     chunk_bytes: int = _CHUNK_BYTES,
     objective: str = "paper",
     step_xy: float | None = None,
+    tie: float | None = None,
 ) -> Choice:
     """Pick one solution per key segment minimising eq. 16 exactly, by dynamic programming.
 
@@ -423,11 +432,18 @@ def choose_solutions(
     step_xy : float, optional
         The placement grid pitch; with anchor A it lets the relative objective use exact
         distance transforms instead of dense transitions.
+    tie : float, optional
+        Relative objective only (m^2, >= 0): chains within `tie` of the optimum count as equally
+        good and the most central of them is taken (see `Choice.equally_good`). Default
+        ``step_xy ** 2``: a total disagreement of one grid step is below what the grid
+        resolves. Separately captured actors often leave a family of exact solutions (e.g. B
+        free to turn about a contact); the lowest-index optimum would then be a corner of it.
 
     Returns
     -------
     Choice
-        Ties are broken towards the lowest index: at the last key segment, then backwards.
+        Exact ties are broken towards the lowest index: at the last key segment, then
+        backwards; for the relative objective, near ties (`tie`) towards the centre.
 
     Raises
     ------
@@ -440,8 +456,14 @@ def choose_solutions(
     if objective == "relative":
         from .choose_relative import choose_relative, relative_objective
 
-        indices = choose_relative(prob, step_xy=step_xy)
-        return _make_choice(prob, indices, [p.shape[0] for p in prob.poses], relative_objective)
+        if tie is None:
+            tie = float(step_xy) ** 2 if step_xy else 0.0
+        tie = float(tie)
+        if not np.isfinite(tie) or tie < 0:
+            raise ValueError(f"tie must be a finite cost >= 0 (m^2), got {tie}")
+        indices, equally_good = choose_relative(prob, step_xy=step_xy, tie=tie)
+        return _make_choice(prob, indices, [p.shape[0] for p in prob.poses], relative_objective,
+                            equally_good)
     n_keys = len(prob.poses)
     kept: list[np.ndarray] = []
     stage_roots: list[np.ndarray] = []

@@ -23,6 +23,11 @@ parabolas, separable, evaluated at shifted grid positions), followed by a minimu
 rotation classes: ``O(n_phi (grid + n))`` per stage instead of ``O(n_a n_b)``, and exact.
 For anchor B (whose edits are inverse placements, not on a grid) the transitions are evaluated
 densely in bounded blocks.
+
+Since a constant rigid edit costs 0, key segments that leave the moving actor free to turn about
+a contact or slide along it give a whole family of optimal chains. `choose_relative` treats the
+chains within ``tie`` of the optimum as equally good and takes the one ending nearest their
+centre (`_central`), and says how many there were and how far they spread.
 """
 from __future__ import annotations
 
@@ -252,8 +257,40 @@ def _dense_transition(values, pa, phia, pb, phib, lam, chunk=2048):
     return best, arg
 
 
-def choose_relative(prob, *, step_xy: float | None = None) -> np.ndarray:
-    """Indices minimising the relative objective exactly (see the module docstring)."""
+def _central(values: np.ndarray, pos: np.ndarray, phi: np.ndarray, *, tie: float,
+             lam: float) -> tuple[int, dict]:
+    """The end of the most central near-optimal chain, and how many ends are that good.
+
+    ``values (n,)`` are the best chain costs ending at each solution of the last key, ``pos (n,
+    2)`` and ``phi (n,)`` its edited root (metres) and rotation (degrees). Among the solutions
+    within `tie` of the minimum, the one nearest their mean in the objective's own metric,
+    ``|p - p_mean|^2 + lam (2 - 2 cos(phi - phi_mean))`` (circular mean), lowest index first.
+    Returns ``(index, {"tie", "solutions", "spread_m", "spread_deg"})``: the spreads are the
+    largest distance of an equally good end from their mean position and rotation.
+    """
+    best = int(np.argmin(values))
+    near = np.flatnonzero(values <= values[best] + tie) if tie > 0 else np.array([best])
+    rad = np.radians(phi[near])
+    mean_phi = np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())
+    centre = pos[near].mean(axis=0)
+    d2 = np.sum((pos[near] - centre) ** 2, axis=1)
+    turn = np.degrees(np.abs(np.angle(np.exp(1j * (rad - mean_phi)))))
+    info = {"tie": float(tie), "solutions": int(len(near)),
+            "spread_m": float(np.sqrt(d2.max())), "spread_deg": float(turn.max())}
+    if len(near) < 2:
+        return best, info
+    d = d2 + lam * (2.0 - 2.0 * np.cos(rad - mean_phi))
+    return int(near[int(np.argmin(d))]), info
+
+
+def choose_relative(prob, *, step_xy: float | None = None,
+                    tie: float = 0.0) -> tuple[np.ndarray, dict]:
+    """Indices minimising the relative objective exactly (see the module docstring).
+
+    `tie` (m^2, >= 0): chains whose cost is within `tie` of the optimum count as equally good,
+    and the one ending nearest the centre of their last-key edits is taken (`_central`);
+    ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good)`` (`_central`).
+    """
     n_keys = len(prob.poses)
     moving = "B" if prob.anchor == "A" else "A"
     roots = prob.roots_B if moving == "B" else prob.roots_A
@@ -301,7 +338,7 @@ def choose_relative(prob, *, step_xy: float | None = None) -> np.ndarray:
         back.append(arg)
         values = best
     idx = np.empty(n_keys, dtype=np.int64)
-    idx[-1] = int(np.argmin(values))
+    idx[-1], equally_good = _central(values, *stages[-1], tie=tie, lam=float(prob.lam))
     for i in range(n_keys - 2, -1, -1):
         idx[i] = back[i][idx[i + 1]]
-    return idx
+    return idx, equally_good

@@ -112,6 +112,11 @@ def _print_edit_summary(result) -> None:
     for s, pose in zip(result.searches, result.choice.poses):
         print(f"  {s.name}: {len(s.group)} solutions in {s.seconds:.2f} s; chosen x={pose[0]:.3f} "
               f"y={pose[1]:.3f} phi={pose[2]:.1f}")
+    eg = result.choice.equally_good
+    if eg and eg["solutions"] > 1:
+        print(f"  {eg['solutions']} equally good placements (within {eg['tie']:.2g} m^2 of the "
+              f"optimum) spread {eg['spread_m'] * 1000:.0f} mm and {eg['spread_deg']:.1f} degrees "
+              "about the chosen centre; add a key segment or bounds to pin it down")
     failed = [t for t in result.transitional if not t.path.success]
     for t in failed:
         print(f"  warning: path of {t.actor} in {t.segment.name} did not converge: {t.path.status}")

@@ -311,7 +311,9 @@ class EditResult:
             "choice": {"objective": self.objective, "cost": float(self.choice.cost),
                        **self.choice.objective.as_dict(),
                        "group_sizes": self.choice.group_sizes.tolist(),
-                       "reduced_sizes": self.choice.reduced_sizes.tolist()},
+                       "reduced_sizes": self.choice.reduced_sizes.tolist(),
+                       **({"equally_good": self.choice.equally_good}
+                          if self.choice.equally_good is not None else {})},
             "metrics": quality_metrics(self),
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
             "versions": versions(),

@@ -31,10 +31,18 @@ def test_relative_dp_matches_bruteforce(seed, n_keys, anchor, lam):
     ra, rb = rng.normal(size=(n_keys, 3)), rng.normal(size=(n_keys, 3))
     fa, fb = rng.normal(size=(n_keys, 2)), rng.normal(size=(n_keys, 2))
     choice = choose_solutions(groups, ra, rb, fa, fb, lam=lam, anchor=anchor,
-                              objective="relative", step_xy=step)
+                              objective="relative", step_xy=step, tie=0.0)
     prob = _prepare(groups, ra, rb, fa, fb, lam, anchor)
     brute = relative_bruteforce(prob)
-    assert choice.cost == pytest.approx(relative_objective(prob, brute).total, abs=1e-9)
+    best = relative_objective(prob, brute).total
+    assert choice.cost == pytest.approx(best, abs=1e-9)
+    assert choice.equally_good["solutions"] == 1
+    # with a tolerance the choice may move to a more central chain, never beyond the tolerance
+    tie = 0.1
+    near = choose_solutions(groups, ra, rb, fa, fb, lam=lam, anchor=anchor,
+                            objective="relative", step_xy=step, tie=tie)
+    assert best - 1e-9 <= near.cost <= best + tie + 1e-9
+    assert near.equally_good["solutions"] >= 1
 
 
 def test_grid_and_dense_transitions_agree():
@@ -66,3 +74,42 @@ def test_constant_rigid_edit_costs_nothing_whatever_the_capture_yaw():
     np.testing.assert_array_equal(rel.indices, [0, 0, 0])
     paper = choose_solutions(groups, roots_A, roots_B, f, f, objective="paper")
     assert paper.cost > 1.0
+
+
+def _line_of_exact_solutions(n_shift: int, step: float):
+    """Three key segments whose groups hold the same rigid placement of B shifted by -k..k
+    steps along x: 2k+1 constant chains, all of cost 0."""
+    rng = np.random.default_rng(3)
+    roots_B = np.c_[rng.normal(size=(3, 2)), np.ones(3)]
+    phi = 90.0
+    c, s = np.cos(np.radians(phi)), np.sin(np.radians(phi))
+    moved = roots_B[:, :2] @ np.array([[c, -s], [s, c]]).T + [0.3, -0.2]
+    shifts = np.arange(-n_shift, n_shift + 1) * step
+    groups = [np.c_[x + shifts, np.full(len(shifts), y), np.full(len(shifts), phi)]
+              for x, y in moved]
+    f = np.tile([1.0, 0.0], (3, 1))
+    return groups, np.zeros((3, 3)), roots_B, f
+
+
+def test_equally_good_chains_give_the_central_one():
+    step = 0.01
+    groups, roots_A, roots_B, f = _line_of_exact_solutions(5, step)
+    exact = choose_solutions(groups, roots_A, roots_B, f, f, objective="relative",
+                             step_xy=step, tie=0.0)
+    central = choose_solutions(groups, roots_A, roots_B, f, f, objective="relative",
+                               step_xy=step)   # default tie: one grid step squared
+    assert exact.cost == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_array_equal(exact.indices, [0, 0, 0])     # a corner of the family
+    assert central.cost == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_array_equal(central.indices, [5, 5, 5])   # the middle of -5..5
+    eg = central.equally_good
+    assert eg["solutions"] == 11
+    assert eg["tie"] == pytest.approx(step ** 2)
+    assert eg["spread_m"] == pytest.approx(5 * step)
+    assert eg["spread_deg"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_tie_is_validated():
+    groups, roots_A, roots_B, f = _line_of_exact_solutions(1, 0.01)
+    with pytest.raises(ValueError, match="tie"):
+        choose_solutions(groups, roots_A, roots_B, f, f, objective="relative", tie=-1.0)
