@@ -247,3 +247,22 @@ def test_placed_source_bricks_equal_plain_kernel(seed, phi):
             c = (np.stack([np.full(v1 - v0, x), np.full(v1 - v0, y), tree.vz[v0:v1]], 1)
                  + 0.5) * P
             assert (np.linalg.norm(c - tree.b_centre[bi], axis=1) <= tree.b_radius[bi]).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1.0, 2.0, 7.5, 90.0]))
+def test_relative_per_rotation_equals_relative_arrays(seed, step_deg):
+    from mhvcsp.search import _relative
+    from test_search import sword_pair
+
+    rng = np.random.default_rng(seed)
+    A, B = sword_pair()
+    prob = KeyProblem("rel", A, B, (), step_xy=P, step_deg=step_deg)
+    n = int(rng.integers(0, 300))
+    k = np.sort(rng.integers(0, prob.n_rotations, n))
+    x = A.root[0] + rng.integers(-50, 50, n) * P
+    y = A.root[1] + rng.integers(-50, 50, n) * P
+    got = _relative(prob, x, y, k)
+    want = prob.relative_arrays(x, y, k * step_deg % 360.0)
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g, w)

@@ -40,6 +40,20 @@ def explain_survivors(problem, survivors) -> str | None:
     return f"{stage} removed the last {removed} poses; {advice}"
 
 
+def _relative(problem, x: np.ndarray, y: np.ndarray, k: np.ndarray):
+    """`KeyProblem.relative_arrays` of solutions ``(n,)``, B's facing rotated once per rotation
+    index in `k` rather than once per solution (the same values: elementwise functions)."""
+    from ..constraints import relative_placement, rotation_2d
+
+    if len(k) == 0:
+        return problem.relative_arrays(x, y, k * float(problem.step_deg) % 360.0)
+    uk, inv = np.unique(k, return_inverse=True)
+    fb = rotation_2d(uk * float(problem.step_deg) % 360.0) @ np.asarray(problem.B.facing,
+                                                                        dtype=np.float64)
+    return relative_placement(problem.A.root, problem.A.facing, np.stack([x, y], -1),
+                              fb[inv.reshape(-1)])
+
+
 def search(
     problem,
     *,
@@ -110,7 +124,7 @@ def search(
     x = ca[0] + i * step
     y = ca[1] + j * step
     phi = k * float(problem.step_deg) % 360.0
-    L, ta, tb = problem.relative_arrays(x, y, phi)
+    L, ta, tb = _relative(problem, x, y, k)
     group = SolutionGroup(x, y, phi, L, ta, tb, k, i, j)
     survivors = tuple((name, int(c)) for name, c in zip(prep.stage_names, counts))
     status = "ok" if len(group) else "empty"
