@@ -26,8 +26,8 @@ densely in bounded blocks.
 
 Since a constant rigid edit costs 0, key segments that leave the moving actor free to turn about
 a contact or slide along it give a whole family of optimal chains. `choose_relative` treats the
-chains within ``tie`` of the optimum as equally good and takes the one ending nearest their
-centre (`_central`), and says how many there were and how far they spread.
+chains within ``tie`` of the optimum as equally good and takes the one nearest their centre
+at every key (`_central`), and says how many there were and how far they spread.
 """
 from __future__ import annotations
 
@@ -257,30 +257,44 @@ def _dense_transition(values, pa, phia, pb, phib, lam, chunk=2048):
     return best, arg
 
 
-def _central(values: np.ndarray, pos: np.ndarray, phi: np.ndarray, *, tie: float,
-             lam: float) -> tuple[int, dict]:
-    """The end of the most central near-optimal chain, and how many ends are that good.
+def _chains(ends: np.ndarray, back: list) -> np.ndarray:
+    """``(len(ends), I)`` int64: the optimal chain ending at each of `ends` (backtracked)."""
+    out = np.empty((len(ends), len(back) + 1), dtype=np.int64)
+    out[:, -1] = ends
+    for i in range(len(back) - 1, -1, -1):
+        out[:, i] = back[i][out[:, i + 1]]
+    return out
 
-    ``values (n,)`` are the best chain costs ending at each solution of the last key, ``pos (n,
-    2)`` and ``phi (n,)`` its edited root (metres) and rotation (degrees). Among the solutions
-    within `tie` of the minimum, the one nearest their mean in the objective's own metric,
-    ``|p - p_mean|^2 + lam (2 - 2 cos(phi - phi_mean))`` (circular mean), lowest index first.
-    Returns ``(index, {"tie", "solutions", "spread_m", "spread_deg"})``: the spreads are the
-    largest distance of an equally good end from their mean position and rotation.
+
+def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
+             lam: float) -> tuple[np.ndarray, dict]:
+    """The most central near-optimal chain, and how many chains are that good.
+
+    ``values (n,)`` are the best chain costs ending at each solution of the last key;
+    ``stages[i] = (pos (n_i, 2), phi (n_i,))`` the moving actor's edited root (metres) and
+    rotation (degrees) at key i; ``back`` the DP's predecessor tables. The chains ending within
+    `tie` of the minimum are backtracked, and the one nearest their mean at every key in the
+    objective's own metric, ``sum_i |p_i - mean_i|^2 + lam (2 - 2 cos(phi_i - mean_phi_i))``
+    (circular means), is taken; exact ties towards the lowest index. Returns ``(indices,
+    {"tie", "solutions", "spread_m", "spread_deg"})``, the spreads being the largest distance
+    of an equally good chain from the mean at any key.
     """
     best = int(np.argmin(values))
     near = np.flatnonzero(values <= values[best] + tie) if tie > 0 else np.array([best])
-    rad = np.radians(phi[near])
-    mean_phi = np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())
-    centre = pos[near].mean(axis=0)
-    d2 = np.sum((pos[near] - centre) ** 2, axis=1)
-    turn = np.degrees(np.abs(np.angle(np.exp(1j * (rad - mean_phi)))))
-    info = {"tie": float(tie), "solutions": int(len(near)),
-            "spread_m": float(np.sqrt(d2.max())), "spread_deg": float(turn.max())}
-    if len(near) < 2:
-        return best, info
-    d = d2 + lam * (2.0 - 2.0 * np.cos(rad - mean_phi))
-    return int(near[int(np.argmin(d))]), info
+    chains = _chains(near, back)
+    score = np.zeros(len(near))
+    spread_m = spread_deg = 0.0
+    for i, (pos, phi) in enumerate(stages):
+        p = pos[chains[:, i]]
+        rad = np.radians(phi[chains[:, i]])
+        mean_phi = np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())
+        d2 = np.sum((p - p.mean(axis=0)) ** 2, axis=1)
+        score += d2 + lam * (2.0 - 2.0 * np.cos(rad - mean_phi))
+        spread_m = max(spread_m, float(np.sqrt(d2.max())))
+        spread_deg = max(spread_deg, float(np.degrees(np.abs(np.angle(np.exp(1j * (rad - mean_phi))))).max()))
+    info = {"tie": float(tie), "solutions": int(len(near)), "spread_m": spread_m,
+            "spread_deg": spread_deg}
+    return chains[int(np.argmin(score))], info
 
 
 def choose_relative(prob, *, step_xy: float | None = None,
@@ -288,7 +302,7 @@ def choose_relative(prob, *, step_xy: float | None = None,
     """Indices minimising the relative objective exactly (see the module docstring).
 
     `tie` (m^2, >= 0): chains whose cost is within `tie` of the optimum count as equally good,
-    and the one ending nearest the centre of their last-key edits is taken (`_central`);
+    and the one nearest their centre at every key is taken (`_central`);
     ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good)`` (`_central`).
     """
     n_keys = len(prob.poses)
@@ -337,8 +351,4 @@ def choose_relative(prob, *, step_xy: float | None = None,
             best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
         back.append(arg)
         values = best
-    idx = np.empty(n_keys, dtype=np.int64)
-    idx[-1], equally_good = _central(values, *stages[-1], tie=tie, lam=float(prob.lam))
-    for i in range(n_keys - 2, -1, -1):
-        idx[i] = back[i][idx[i + 1]]
-    return idx, equally_good
+    return _central(values, stages, back, tie=tie, lam=float(prob.lam))

@@ -114,9 +114,9 @@ def _print_edit_summary(result) -> None:
               f"y={pose[1]:.3f} phi={pose[2]:.1f}")
     eg = result.choice.equally_good
     if eg and eg["solutions"] > 1:
-        print(f"  {eg['solutions']} equally good placements (within {eg['tie']:.2g} m^2 of the "
-              f"optimum) spread {eg['spread_m'] * 1000:.0f} mm and {eg['spread_deg']:.1f} degrees "
-              "about the chosen centre; add a key segment or bounds to pin it down")
+        print(f"  {eg['solutions']} equally good chains (within {eg['tie']:.2g} m^2 of the "
+              f"optimum), up to {eg['spread_m'] * 1000:.0f} mm and {eg['spread_deg']:.1f} degrees "
+              "from their centre, which was chosen; add a key segment or bounds to pin it down")
     failed = [t for t in result.transitional if not t.path.success]
     for t in failed:
         print(f"  warning: path of {t.actor} in {t.segment.name} did not converge: {t.path.status}")
