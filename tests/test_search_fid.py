@@ -86,6 +86,15 @@ def test_signatures_and_window(seed):
             zt[rel[sel, 2]] = occ[sel]
             want[x, y] = _brute_signatures(zt, bz, bt, ntb)
     np.testing.assert_array_equal(ff.a_sig.astype(object), want)
+    ncols = len(cols.col_start) - 1
+    for c in range(ncols):
+        zt = np.zeros((nz, a.tau), dtype=bool)
+        for v in range(cols.col_start[c], cols.col_start[c + 1]):
+            z = int(cols.vz[v]) - int(ff.org[2])
+            if 0 <= z < nz:
+                bits = [int(w) for w in cols.vf[v]]
+                zt[z] = [(bits[t // 64] >> (t % 64)) & 1 for t in range(a.tau)]
+        assert int(ff.b_sig[c]) == _brute_signatures(zt, bz, bt, ntb)
     tile = 1 + seed % 4
     win = fidelity.window_or(ff.a_sig, tile)
     p = tile - 1

@@ -428,10 +428,9 @@ def _fidelity_field(mhv: MHV, a_part, b_part, bcols: _Columns) -> _FidelityField
     b_colf = np.zeros((ncols, bcols.vf.shape[1]), dtype=np.uint64)
     kernels.scatter_or(b_colf, col_of, bcols.vf)
     foot, foot_start, _ = runs.field_runs((zhi >= 0)[:, :, None], np.array([lo[0], lo[1], 0]))
-    bz, bt, _, ntb = fidelity.signature_blocks(shape[2], mhv.tau)
-    a_sig = fidelity.column_signatures(fieldv, bz, bt, ntb)
+    a_sig = fidelity.column_signatures(fieldv, mhv.tau)
     b_sig = fidelity.source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
-                                       bz, bt, ntb)
+                                       mhv.tau)
     a_index, a_layers = fidelity.field_columns(fieldv, mhv.tau)
     a_cf = np.ascontiguousarray(a_colf[a_index >= 0])    # row-major: the numbering's order
     b_layers = fidelity.frame_layers(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],

@@ -31,9 +31,10 @@ from numba.cpython.unsafe.numbers import trailing_zeros
 __all__ = ["TILE", "signature_blocks", "column_signatures", "source_signatures", "window_or",
            "frame_layers", "field_columns", "placed_signatures", "verify"]
 
-TILE = 8
-"""Side of the square tiles of B's placed columns (columns); 8 was fastest on the paper data
-(4 and 2 were up to 1.7 times slower on the body-heavy keys, never faster by more than noise)."""
+TILE = 4
+"""Side of the square tiles of B's placed columns (columns). On the paper keys 3 to 6 are about
+equally fast; 2 and 8 are up to 1.9 times slower (too many tile tests, too many tiles opened),
+16 up to 3.6 times."""
 
 
 def signature_blocks(nz: int, tau: int) -> tuple[int, int, int, int]:
@@ -46,49 +47,83 @@ def signature_blocks(nz: int, tau: int) -> tuple[int, int, int, int]:
     return bz, bt, nzb, ntb
 
 
+def _frame_block_masks(tau: int, bt: int, ntb: int, w: int) -> np.ndarray:
+    """``(ntb, w) uint64``: the frame bits of each frame block."""
+    out = np.zeros((ntb, w), dtype=np.uint64)
+    for t in range(int(tau)):
+        out[t // bt, t // 64] |= np.uint64(1) << np.uint64(t % 64)
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _signature(acc_frames, tmask, nzb, ntb):
+    """Signature bits from the per-layer-block OR of frame words ``acc_frames (nzb, w)``."""
+    sig = np.uint64(0)
+    for zb in range(nzb):
+        for j in range(ntb):
+            for w in range(acc_frames.shape[1]):
+                if acc_frames[zb, w] & tmask[j, w]:
+                    sig |= np.uint64(1) << np.uint64(zb * ntb + j)
+                    break
+    return sig
+
+
 @njit(cache=True, nogil=True)
-def column_signatures(field, bz, bt, ntb):
-    """``(nx, ny) uint64`` signatures of A's field columns ``field (nx, ny, nz, w)`` (frame
-    words per voxel, zero where A is never); zero for empty columns."""
+def _column_signatures(field, bz, nzb, tmask):
     nx, ny, nz, nw = field.shape
+    ntb = tmask.shape[0]
     out = np.zeros((nx, ny), dtype=np.uint64)
+    acc = np.zeros((nzb, nw), dtype=np.uint64)
     for x in range(nx):
         for y in range(ny):
-            acc = np.uint64(0)
+            acc[:] = 0
+            empty = True
             for z in range(nz):
-                row = (z // bz) * ntb
                 for w in range(nw):
                     m = field[x, y, z, w]
-                    while m != 0:
-                        t = 64 * w + trailing_zeros(m)
-                        m &= m - np.uint64(1)
-                        acc |= np.uint64(1) << np.uint64(row + t // bt)
-            out[x, y] = acc
+                    if m != 0:
+                        acc[z // bz, w] |= m
+                        empty = False
+            if not empty:
+                out[x, y] = _signature(acc, tmask, nzb, ntb)
     return out
 
 
 @njit(cache=True, nogil=True)
-def source_signatures(col_start, vz, vf, z0, nz, bz, bt, ntb):
-    """``(ncols,) uint64`` signatures of B's source columns (voxels ``col_start[c]:col_start[c+1]``
-    of layers ``vz``, frame words ``vf``) in the layer blocks of A's field ``z0 <= z < z0 + nz``;
-    voxels outside those layers cannot meet A and are left out."""
+def _source_signatures(col_start, vz, vf, z0, nz, bz, nzb, tmask):
     nc = col_start.shape[0] - 1
+    ntb = tmask.shape[0]
     out = np.zeros(nc, dtype=np.uint64)
+    acc = np.zeros((nzb, vf.shape[1]), dtype=np.uint64)
     for c in range(nc):
-        acc = np.uint64(0)
+        acc[:] = 0
+        empty = True
         for v in range(col_start[c], col_start[c + 1]):
             z = vz[v] - z0
-            if z < 0 or z >= nz:
-                continue
-            row = (z // bz) * ntb
-            for w in range(vf.shape[1]):
-                m = vf[v, w]
-                while m != 0:
-                    t = 64 * w + trailing_zeros(m)
-                    m &= m - np.uint64(1)
-                    acc |= np.uint64(1) << np.uint64(row + t // bt)
-        out[c] = acc
+            if 0 <= z < nz:
+                for w in range(vf.shape[1]):
+                    acc[z // bz, w] |= vf[v, w]
+                empty = False
+        if not empty:
+            out[c] = _signature(acc, tmask, nzb, ntb)
     return out
+
+
+def column_signatures(field: np.ndarray, tau: int) -> np.ndarray:
+    """``(nx, ny) uint64`` signatures of A's field columns ``field (nx, ny, nz, w)`` (frame
+    words per voxel, zero where A is never) over `tau` frames; zero for empty columns."""
+    bz, bt, nzb, ntb = signature_blocks(field.shape[2], tau)
+    return _column_signatures(field, bz, nzb, _frame_block_masks(tau, bt, ntb, field.shape[3]))
+
+
+def source_signatures(col_start: np.ndarray, vz: np.ndarray, vf: np.ndarray, z0: int, nz: int,
+                      tau: int) -> np.ndarray:
+    """``(ncols,) uint64`` signatures of B's source columns (voxels ``col_start[c]:col_start[c+1]``
+    of layers ``vz``, frame words ``vf (nv, w)``) in the layer blocks of A's field of `nz`
+    layers from `z0`; voxels outside those layers cannot meet A and are left out."""
+    bz, bt, nzb, ntb = signature_blocks(nz, tau)
+    return _source_signatures(col_start, vz, vf, int(z0), int(nz), bz, nzb,
+                              _frame_block_masks(tau, bt, ntb, vf.shape[1]))
 
 
 @njit(cache=True, nogil=True)
