@@ -21,6 +21,7 @@ import numpy as np
 
 from .dictionary import Label
 from .mhv import MHV
+from .voxel import voxel_keys  # re-exported: constraints and rays use it from here
 
 __all__ = [
     "LabelledSurface", "labelled_surface", "placed_surface", "place_surface_mesh",
@@ -42,15 +43,6 @@ _QUADS = np.array([
     [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
     [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
 ], dtype=np.int64)
-
-
-def voxel_keys(ijk: np.ndarray, lo: np.ndarray, ext: np.ndarray) -> np.ndarray:
-    """Linear int64 keys of voxel indices ``(n, 3)`` in the box ``lo + [0, ext)``.
-
-    Lexicographic order of ``ijk`` is the order of the keys.
-    """
-    local = np.asarray(ijk, dtype=np.int64) - lo
-    return (local[:, 0] * ext[1] + local[:, 1]) * ext[2] + local[:, 2]
 
 
 _DENSE_CELLS = 1 << 27   # up to this many bounding-box cells, neighbours are looked up densely
