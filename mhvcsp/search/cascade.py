@@ -169,6 +169,8 @@ class _InteractionData:
     # runs (`mhvcsp.search.runs`) of the dilated field: any A voxel, and per B group the bad ones
     good_runs: tuple = ()      # per B group: (runs, start, z0) or None (no good partner)
     bad_runs: tuple = ()       # per B group: (runs, start, z0) or None (no bad partner)
+    good_counts: np.ndarray = None   # (n_bgroups, nz) float64 runs per layer of good_runs
+    bad_counts: np.ndarray = None    # the same of bad_runs (0 where None)
     # per-frame modes: A's dilated runs of every frame, ``(runs, start (tau, nz + 1))``, and B's
     # voxels once per frame they are occupied in, ``(col_start, vz, frame)`` (`_frame_columns`)
     frame_runs: tuple = ()
@@ -213,6 +215,15 @@ def _dilated_frame_runs(a: MHV, offsets: np.ndarray, z0: int, nz: int):
         n += len(r)
     allr = np.concatenate(out) if out else np.zeros((0, 3), np.int64)
     return np.ascontiguousarray(allr, dtype=np.int64), starts
+
+
+def _layer_counts(field_runs: list, nz: int) -> np.ndarray:
+    """``(len(field_runs), nz) float64``: runs per layer of each group's field (0 for None)."""
+    out = np.zeros((len(field_runs), nz), dtype=np.float64)
+    for g, fr in enumerate(field_runs):
+        if fr is not None:
+            out[g] = np.diff(fr[1])
+    return out
 
 
 def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_InteractionData, np.ndarray]:
@@ -341,7 +352,9 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
         constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
         a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
         good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach,
-        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs), frame_runs=frame_runs,
+        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs),
+        good_counts=_layer_counts(good_runs, shape[2]), bad_counts=_layer_counts(bad_runs, shape[2]),
+        frame_runs=frame_runs,
         b_frames=b_frames)
     return data, gb_vox
 
@@ -390,54 +403,25 @@ def _bit_rows(occ: np.ndarray) -> np.ndarray:
     return np.packbits(pad, axis=1, bitorder="little").view("<u8").astype(np.uint64)
 
 
-def _layer_bits(z: np.ndarray, nzw: int) -> np.ndarray:
-    """``(n, nzw) uint64``: bit ``z`` set in each row (``0 <= z < 64 nzw``)."""
-    out = np.zeros((len(z), nzw), dtype=np.uint64)
-    out[np.arange(len(z)), z // 64] = np.uint64(1) << (z % 64).astype(np.uint64)
-    return out
-
-
 def _fidelity_field(mhv: MHV, a_part, b_part, bcols: _Columns) -> _FidelityField:
-    ijk = mhv.ijk.astype(np.int64)
+    ijk = mhv.ijk.astype(np.int64)   # sorted by (i, j, k)
     if len(ijk):
         lo, hi = ijk.min(axis=0), ijk.max(axis=0)
     else:
         lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
     shape = tuple(int(v) for v in (hi - lo + 1))
-    fieldv = _dense_or(ijk, np.ascontiguousarray(mhv.frames, dtype=np.uint64), lo, shape)
-    zlo = np.full(shape[:2], np.iinfo(np.int64).max // 2, dtype=np.int64)
-    zhi = np.full(shape[:2], -1, dtype=np.int64)
-    if len(ijk):
-        rel = ijk - lo
-        np.minimum.at(zlo, (rel[:, 0], rel[:, 1]), rel[:, 2])
-        np.maximum.at(zhi, (rel[:, 0], rel[:, 1]), rel[:, 2])
-    nzw = max(1, (shape[2] + 63) // 64)
-    w = fieldv.shape[3]
-    a_colz = np.zeros(shape[:2] + (nzw,), dtype=np.uint64)
-    if len(ijk):
-        lin = rel[:, 0] * shape[1] + rel[:, 1]
-        kernels.scatter_or(a_colz.reshape(-1, nzw), lin, _layer_bits(rel[:, 2], nzw))
-    a_colf = np.bitwise_or.reduce(fieldv, axis=2) if shape[2] else np.zeros(shape[:2] + (w,),
-                                                                             np.uint64)
-    ncols = len(bcols.col_start) - 1
-    col_of = np.repeat(np.arange(ncols, dtype=np.int64), np.diff(bcols.col_start))
-    bz = bcols.vz - lo[2]
-    keep = (bz >= 0) & (bz < shape[2])
-    b_colz = np.zeros((ncols, nzw), dtype=np.uint64)
-    kernels.scatter_or(b_colz, col_of[keep], _layer_bits(bz[keep], nzw))
-    b_colf = np.zeros((ncols, bcols.vf.shape[1]), dtype=np.uint64)
-    kernels.scatter_or(b_colf, col_of, bcols.vf)
+    frames = np.ascontiguousarray(mhv.frames, dtype=np.uint64)
+    fieldv = _dense_or(ijk, frames, lo, shape)
+    zlo, zhi, a_colz, a_colf, a_index, a_cf, a_layers = fidelity.field_tables(
+        np.ascontiguousarray(ijk - lo), frames, *shape, mhv.tau)
+    b_colz, b_colf, b_layers = fidelity.source_tables(bcols.col_start, bcols.vz, bcols.vf,
+                                                      int(lo[2]), shape[2], mhv.tau)
     foot, foot_start, _ = runs.field_runs((zhi >= 0)[:, :, None], np.array([lo[0], lo[1], 0]))
     a_sig = fidelity.column_signatures(fieldv, mhv.tau)
     b_sig = fidelity.source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
                                        mhv.tau)
-    a_index, a_layers = fidelity.field_columns(fieldv, mhv.tau)
-    a_cf = np.ascontiguousarray(a_colf[a_index >= 0])    # row-major: the numbering's order
-    b_layers = fidelity.frame_layers(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
-                                     mhv.tau)
-    return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, _bit_rows(zhi >= 0),
-                          np.ascontiguousarray(a_colz), np.ascontiguousarray(a_colf), b_colz,
-                          b_colf, foot, foot_start, a_sig,
+    return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, _bit_rows(zhi >= 0), a_colz,
+                          a_colf, b_colz, b_colf, foot, foot_start, a_sig,
                           fidelity.window_or(a_sig, fidelity.TILE), b_sig, a_index, a_cf,
                           a_layers, b_layers)
 
@@ -759,13 +743,6 @@ the slower path, kept to test the other against)."""
 _COST_VOTE, _COST_RUNS, _COST_COLUMN, _COST_VOXEL = 3.0, 3.5, 1.1, 0.1
 
 
-def _run_pairs(field_runs, b_start, gb: int, nz: int) -> float:
-    if field_runs is None:
-        return 0.0
-    return float(np.dot(np.diff(field_runs[1]).astype(np.float64),
-                        np.diff(b_start[gb * nz:(gb + 1) * nz + 1]).astype(np.float64)))
-
-
 def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, cols: _Columns,
                       s: int, win_lo: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, bool]:
     """``(mask, verify)``: the translations of `mask` with a good contacting pair and, unless
@@ -776,7 +753,8 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
     with A's dilated volume of the groups it pairs well with; bad pairs from runs the same way
     or by verifying each candidate, whichever is estimated cheaper. With no bad pair, "some
     pair" and "some good pair" are the same. For the per-frame modes every pair is good and
-    the frames are always verified.
+    the frames are met one by one (`runs.meet_frames`), except under the method ``"votes"``
+    (then they are verified per candidate).
     """
     ni, nj = mask.shape
     nz = data.gfield.shape[2]
@@ -794,8 +772,10 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
     ng = data.n_bgroups
     b_runs, b_start = runs.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng, z0, nz)
     nw = runs.mask_words(nj)
-    good_cost = _COST_RUNS * sum(_run_pairs(data.good_runs[gb], b_start, gb, nz)
-                                 for gb in range(ng))
+    # runs of B per (group, layer) against the field's: pairs the runs would meet (integers,
+    # so the sums are exact in any order)
+    b_counts = np.diff(b_start).reshape(ng, nz).astype(np.float64)
+    good_cost = _COST_RUNS * float((data.good_counts * b_counts).sum())
     if method == "votes" or (method == "auto" and _COST_VOTE * vote_pairs < good_cost):
         good = kernels.vote_candidates(
             ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,
@@ -809,8 +789,7 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
         good = mask & runs.bits_to_mask(bits, nj)
     if data.mode != 0:
         return good, True
-    bad_cost = _COST_RUNS * sum(_run_pairs(data.bad_runs[gb], b_start, gb, nz)
-                                for gb in range(ng))
+    bad_cost = _COST_RUNS * float((data.bad_counts * b_counts).sum())
     verify_cost = float(np.count_nonzero(good)) * (_COST_COLUMN * len(ptxy)
                                                    + _COST_VOXEL * len(cols.vz))
     if method == "votes" or (method == "auto" and verify_cost < bad_cost):
