@@ -29,7 +29,7 @@ from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
 
 __all__ = ["TILE", "signature_blocks", "column_signatures", "source_signatures", "window_or",
-           "frame_layers", "field_columns", "placed_signatures", "verify"]
+           "frame_layers", "field_tables", "source_tables", "placed_signatures", "verify"]
 
 TILE = 4
 """Side of the square tiles of B's placed columns (columns). On the paper keys 3 to 6 are about
@@ -206,21 +206,70 @@ def frame_layers(col_start, vz, vf, z0, nz, tau):
     return out
 
 
-def field_columns(field: np.ndarray, tau: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(index (nx, ny) int64, layers (n, tau, nzw) uint64)``: A's non-empty field columns
-    ``field (nx, ny, nz, w)`` numbered (-1 where empty) and their `frame_layers`."""
-    nx, ny, nz, _ = field.shape
-    xs, ys, zs = np.nonzero(np.any(field != 0, axis=3))   # sorted by (x, y, z)
-    col = xs * ny + ys
-    new = np.ones(len(col), dtype=bool)
-    new[1:] = col[1:] != col[:-1]
-    starts = np.flatnonzero(new)
+@njit(cache=True, nogil=True)
+def field_tables(rel, frames, nx, ny, nz, tau):
+    """Per-column tables of A's voxels ``rel (n, 3) int64`` (field indices, sorted by (x, y, z))
+    with frame words ``frames (n, w)`` in a field of shape ``(nx, ny, nz)``.
+
+    Returns ``zlo, zhi (nx, ny) int64`` (lowest and highest layer; ``zlo > zhi`` if empty),
+    ``colz (nx, ny, nzw)`` layer bit sets and ``colf (nx, ny, w)`` frame words of each column,
+    ``index (nx, ny) int64`` (the columns numbered in order, -1 where empty), and per numbered
+    column ``cf (na, w)`` frame words and ``layers (na, tau, nzw)`` (`frame_layers`).
+    """
+    n = rel.shape[0]
+    nw = frames.shape[1]
+    nzw = max(1, (nz + 63) // 64)
+    zlo = np.full((nx, ny), np.iinfo(np.int64).max // 2, dtype=np.int64)
+    zhi = np.full((nx, ny), -1, dtype=np.int64)
+    colz = np.zeros((nx, ny, nzw), dtype=np.uint64)
+    colf = np.zeros((nx, ny, nw), dtype=np.uint64)
     index = np.full((nx, ny), -1, dtype=np.int64)
-    index[xs[starts], ys[starts]] = np.arange(len(starts))
-    col_start = np.append(starts, len(col)).astype(np.int64)
-    layers = frame_layers(col_start, zs.astype(np.int64),
-                          np.ascontiguousarray(field[xs, ys, zs]), 0, nz, int(tau))
-    return index, layers
+    na = 0
+    for v in range(n):
+        x, y, z = rel[v, 0], rel[v, 1], rel[v, 2]
+        if index[x, y] < 0:
+            index[x, y] = na
+            na += 1
+        zlo[x, y] = min(zlo[x, y], z)
+        zhi[x, y] = max(zhi[x, y], z)
+        colz[x, y, z >> 6] |= np.uint64(1) << np.uint64(z & 63)
+        for w in range(nw):
+            colf[x, y, w] |= frames[v, w]
+    cf = np.zeros((na, nw), dtype=np.uint64)
+    layers = np.zeros((na, tau, nzw), dtype=np.uint64)
+    for v in range(n):
+        x, y, z = rel[v, 0], rel[v, 1], rel[v, 2]
+        c = index[x, y]
+        bit = np.uint64(1) << np.uint64(z & 63)
+        for w in range(nw):
+            m = frames[v, w]
+            cf[c, w] |= m
+            while m != 0:
+                t = 64 * w + trailing_zeros(m)
+                m &= m - np.uint64(1)
+                layers[c, t, z >> 6] |= bit
+    return zlo, zhi, colz, colf, index, cf, layers
+
+
+@njit(cache=True, nogil=True)
+def source_tables(col_start, vz, vf, z0, nz, tau):
+    """Per-column tables of B's source columns (voxels ``col_start[c]:col_start[c + 1]`` of
+    layers ``vz``, frame words ``vf (nv, w)``) against A's field of `nz` layers from `z0`:
+    ``colz (ncols, nzw)`` layer bit sets (layers ``z - z0`` in the field), ``colf (ncols, w)``
+    frame words (all voxels) and ``layers (ncols, tau, nzw)`` (`frame_layers`)."""
+    nc = col_start.shape[0] - 1
+    nw = vf.shape[1]
+    nzw = max(1, (nz + 63) // 64)
+    colz = np.zeros((nc, nzw), dtype=np.uint64)
+    colf = np.zeros((nc, nw), dtype=np.uint64)
+    for c in range(nc):
+        for v in range(col_start[c], col_start[c + 1]):
+            for w in range(nw):
+                colf[c, w] |= vf[v, w]
+            z = vz[v] - z0
+            if 0 <= z < nz:
+                colz[c, z >> 6] |= np.uint64(1) << np.uint64(z & 63)
+    return colz, colf, frame_layers(col_start, vz, vf, z0, nz, tau)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -248,8 +297,8 @@ def verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, b_colf, b_layer
     `mhvcsp.search.kernels.footprint_rows` and `placed_signatures`) lands on A's field column
     ``(r, y) + shift (2,)``; ``tsrc[b_colmap[r, y]]`` is its source column, whose frame words
     (OR over the column) are ``b_colf`` and `frame_layers` ``b_layers`` (layers of A's field).
-    A: ``a_sig`` = `column_signatures`, ``a_win`` = `window_or` ``(a_sig, tile)``, ``a_index``
-    and ``a_layers`` = `field_columns`, ``a_colf (n, w)`` the frame words of each numbered column.
+    A: ``a_sig`` = `column_signatures`, ``a_win`` = `window_or` ``(a_sig, tile)``, ``a_index``,
+    ``a_colf`` and ``a_layers`` = the ``index``, ``cf`` and ``layers`` of `field_tables`.
     """
     n = cand.shape[0]
     ok = np.ones(n, dtype=np.bool_)
