@@ -169,6 +169,8 @@ class _InteractionData:
     # runs (`mhvcsp.search.runs`) of the dilated field: any A voxel, and per B group the bad ones
     good_runs: tuple = ()      # per B group: (runs, start, z0) or None (no good partner)
     bad_runs: tuple = ()       # per B group: (runs, start, z0) or None (no bad partner)
+    good_counts: np.ndarray = None   # (n_bgroups, nz) float64 runs per layer of good_runs
+    bad_counts: np.ndarray = None    # the same of bad_runs (0 where None)
     # per-frame modes: A's dilated runs of every frame, ``(runs, start (tau, nz + 1))``, and B's
     # voxels once per frame they are occupied in, ``(col_start, vz, frame)`` (`_frame_columns`)
     frame_runs: tuple = ()
@@ -213,6 +215,15 @@ def _dilated_frame_runs(a: MHV, offsets: np.ndarray, z0: int, nz: int):
         n += len(r)
     allr = np.concatenate(out) if out else np.zeros((0, 3), np.int64)
     return np.ascontiguousarray(allr, dtype=np.int64), starts
+
+
+def _layer_counts(field_runs: list, nz: int) -> np.ndarray:
+    """``(len(field_runs), nz) float64``: runs per layer of each group's field (0 for None)."""
+    out = np.zeros((len(field_runs), nz), dtype=np.float64)
+    for g, fr in enumerate(field_runs):
+        if fr is not None:
+            out[g] = np.diff(fr[1])
+    return out
 
 
 def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_InteractionData, np.ndarray]:
@@ -341,7 +352,9 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
         constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
         a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
         good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach,
-        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs), frame_runs=frame_runs,
+        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs),
+        good_counts=_layer_counts(good_runs, shape[2]), bad_counts=_layer_counts(bad_runs, shape[2]),
+        frame_runs=frame_runs,
         b_frames=b_frames)
     return data, gb_vox
 
@@ -730,13 +743,6 @@ the slower path, kept to test the other against)."""
 _COST_VOTE, _COST_RUNS, _COST_COLUMN, _COST_VOXEL = 3.0, 3.5, 1.1, 0.1
 
 
-def _run_pairs(field_runs, b_start, gb: int, nz: int) -> float:
-    if field_runs is None:
-        return 0.0
-    return float(np.dot(np.diff(field_runs[1]).astype(np.float64),
-                        np.diff(b_start[gb * nz:(gb + 1) * nz + 1]).astype(np.float64)))
-
-
 def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, cols: _Columns,
                       s: int, win_lo: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, bool]:
     """``(mask, verify)``: the translations of `mask` with a good contacting pair and, unless
@@ -747,7 +753,8 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
     with A's dilated volume of the groups it pairs well with; bad pairs from runs the same way
     or by verifying each candidate, whichever is estimated cheaper. With no bad pair, "some
     pair" and "some good pair" are the same. For the per-frame modes every pair is good and
-    the frames are always verified.
+    the frames are met one by one (`runs.meet_frames`), except under the method ``"votes"``
+    (then they are verified per candidate).
     """
     ni, nj = mask.shape
     nz = data.gfield.shape[2]
@@ -765,8 +772,10 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
     ng = data.n_bgroups
     b_runs, b_start = runs.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng, z0, nz)
     nw = runs.mask_words(nj)
-    good_cost = _COST_RUNS * sum(_run_pairs(data.good_runs[gb], b_start, gb, nz)
-                                 for gb in range(ng))
+    # runs of B per (group, layer) against the field's: pairs the runs would meet (integers,
+    # so the sums are exact in any order)
+    b_counts = np.diff(b_start).reshape(ng, nz).astype(np.float64)
+    good_cost = _COST_RUNS * float((data.good_counts * b_counts).sum())
     if method == "votes" or (method == "auto" and _COST_VOTE * vote_pairs < good_cost):
         good = kernels.vote_candidates(
             ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,
@@ -780,8 +789,7 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
         good = mask & runs.bits_to_mask(bits, nj)
     if data.mode != 0:
         return good, True
-    bad_cost = _COST_RUNS * sum(_run_pairs(data.bad_runs[gb], b_start, gb, nz)
-                                for gb in range(ng))
+    bad_cost = _COST_RUNS * float((data.bad_counts * b_counts).sum())
     verify_cost = float(np.count_nonzero(good)) * (_COST_COLUMN * len(ptxy)
                                                    + _COST_VOXEL * len(cols.vz))
     if method == "votes" or (method == "auto" and verify_cost < bad_cost):
