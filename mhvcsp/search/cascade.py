@@ -403,54 +403,25 @@ def _bit_rows(occ: np.ndarray) -> np.ndarray:
     return np.packbits(pad, axis=1, bitorder="little").view("<u8").astype(np.uint64)
 
 
-def _layer_bits(z: np.ndarray, nzw: int) -> np.ndarray:
-    """``(n, nzw) uint64``: bit ``z`` set in each row (``0 <= z < 64 nzw``)."""
-    out = np.zeros((len(z), nzw), dtype=np.uint64)
-    out[np.arange(len(z)), z // 64] = np.uint64(1) << (z % 64).astype(np.uint64)
-    return out
-
-
 def _fidelity_field(mhv: MHV, a_part, b_part, bcols: _Columns) -> _FidelityField:
-    ijk = mhv.ijk.astype(np.int64)
+    ijk = mhv.ijk.astype(np.int64)   # sorted by (i, j, k)
     if len(ijk):
         lo, hi = ijk.min(axis=0), ijk.max(axis=0)
     else:
         lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
     shape = tuple(int(v) for v in (hi - lo + 1))
-    fieldv = _dense_or(ijk, np.ascontiguousarray(mhv.frames, dtype=np.uint64), lo, shape)
-    zlo = np.full(shape[:2], np.iinfo(np.int64).max // 2, dtype=np.int64)
-    zhi = np.full(shape[:2], -1, dtype=np.int64)
-    if len(ijk):
-        rel = ijk - lo
-        np.minimum.at(zlo, (rel[:, 0], rel[:, 1]), rel[:, 2])
-        np.maximum.at(zhi, (rel[:, 0], rel[:, 1]), rel[:, 2])
-    nzw = max(1, (shape[2] + 63) // 64)
-    w = fieldv.shape[3]
-    a_colz = np.zeros(shape[:2] + (nzw,), dtype=np.uint64)
-    if len(ijk):
-        lin = rel[:, 0] * shape[1] + rel[:, 1]
-        kernels.scatter_or(a_colz.reshape(-1, nzw), lin, _layer_bits(rel[:, 2], nzw))
-    a_colf = np.bitwise_or.reduce(fieldv, axis=2) if shape[2] else np.zeros(shape[:2] + (w,),
-                                                                             np.uint64)
-    ncols = len(bcols.col_start) - 1
-    col_of = np.repeat(np.arange(ncols, dtype=np.int64), np.diff(bcols.col_start))
-    bz = bcols.vz - lo[2]
-    keep = (bz >= 0) & (bz < shape[2])
-    b_colz = np.zeros((ncols, nzw), dtype=np.uint64)
-    kernels.scatter_or(b_colz, col_of[keep], _layer_bits(bz[keep], nzw))
-    b_colf = np.zeros((ncols, bcols.vf.shape[1]), dtype=np.uint64)
-    kernels.scatter_or(b_colf, col_of, bcols.vf)
+    frames = np.ascontiguousarray(mhv.frames, dtype=np.uint64)
+    fieldv = _dense_or(ijk, frames, lo, shape)
+    zlo, zhi, a_colz, a_colf, a_index, a_cf, a_layers = fidelity.field_tables(
+        np.ascontiguousarray(ijk - lo), frames, *shape, mhv.tau)
+    b_colz, b_colf, b_layers = fidelity.source_tables(bcols.col_start, bcols.vz, bcols.vf,
+                                                      int(lo[2]), shape[2], mhv.tau)
     foot, foot_start, _ = runs.field_runs((zhi >= 0)[:, :, None], np.array([lo[0], lo[1], 0]))
     a_sig = fidelity.column_signatures(fieldv, mhv.tau)
     b_sig = fidelity.source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
                                        mhv.tau)
-    a_index, a_layers = fidelity.field_columns(fieldv, mhv.tau)
-    a_cf = np.ascontiguousarray(a_colf[a_index >= 0])    # row-major: the numbering's order
-    b_layers = fidelity.frame_layers(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
-                                     mhv.tau)
-    return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, _bit_rows(zhi >= 0),
-                          np.ascontiguousarray(a_colz), np.ascontiguousarray(a_colf), b_colz,
-                          b_colf, foot, foot_start, a_sig,
+    return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, _bit_rows(zhi >= 0), a_colz,
+                          a_colf, b_colz, b_colf, foot, foot_start, a_sig,
                           fidelity.window_or(a_sig, fidelity.TILE), b_sig, a_index, a_cf,
                           a_layers, b_layers)
 
