@@ -134,11 +134,12 @@ class SolutionGroup:
     def to_csv(self, path: str | os.PathLike) -> None:
         """Write ``x,y,phi,L,theta_A,theta_B`` (metres, degrees), one row per solution."""
         with open(path, "w", newline="", encoding="utf-8") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(_COLUMNS)
-            cols = [getattr(self, c) for c in _COLUMNS]
-            for row in zip(*cols):
-                writer.writerow([repr(float(v)) for v in row])
+            fh.write(",".join(_COLUMNS) + "\r\n")
+            text = [_repr_column(np.asarray(getattr(self, c), dtype=np.float64))
+                    for c in _COLUMNS]
+            for lo in range(0, len(self), 65536):
+                fh.write("".join(",".join(r) + "\r\n"
+                                 for r in zip(*(t[lo:lo + 65536] for t in text))))
 
     @classmethod
     def from_csv(cls, path: str | os.PathLike) -> "SolutionGroup":
@@ -153,6 +154,17 @@ class SolutionGroup:
             rows = [[float(v) for v in row] for row in reader if row]
         data = np.array(rows, dtype=np.float64).reshape(-1, len(_COLUMNS))
         return cls(*(data[:, c] for c in range(len(_COLUMNS))))
+
+
+def _repr_column(values: np.ndarray) -> list[str]:
+    """``repr`` of every value (the shortest text that reads back exactly); grid columns repeat
+    few values, so those are formatted once each."""
+    bits, first, inverse = np.unique(values.view(np.int64), return_index=True,
+                                     return_inverse=True)   # by bits: -0.0 stays -0.0
+    if 2 * len(bits) > len(values):
+        return list(map(repr, values.tolist()))
+    text = list(map(repr, values[first].tolist()))
+    return [text[i] for i in inverse.tolist()]
 
 
 @dataclass(frozen=True, eq=False)
