@@ -7,6 +7,13 @@ and times the reference ``KeyProblem.check`` on a random sample of grid poses in
 
     .venv/bin/python benchmarks/bench_search.py [--tau 40] [--step-deg 2] [--workers N]
                                                 [--sample 6] [--visibility]
+
+With ``--script EDIT.toml`` it times instead every key segment of an edit script (e.g. the
+paper-size synthetic capture of ``mhvcsp synth --size paper``): per key the preparation, the
+search in one process and with ``--workers`` processes (default 2), and the survivors; both
+searches must agree.
+
+    .venv/bin/python benchmarks/bench_search.py --script /tmp/data-paper/edit.toml [--keys a,b]
 """
 from __future__ import annotations
 
@@ -107,8 +114,43 @@ def build_problem(*, tau: int = 40, step_deg: float = 2.0, visibility: bool = Fa
     return KeyProblem("attack-guard", A, B, tuple(cons), step_xy=PITCH, step_deg=step_deg)
 
 
+def bench_script(path: str, keys: str | None, workers: int) -> int:
+    """Per key segment of the script: prepare, search (1 process, `workers`), survivors."""
+    import warnings
+
+    from mhvcsp.plan import key_problem, plan_edit
+    from mhvcsp.search import search
+    from mhvcsp.search.cascade import prepare
+
+    warnings.simplefilter("ignore")   # the capture's non-interval voxels are reported elsewhere
+    plan = plan_edit(path)
+    names = [k.name for k in plan.script.keys]
+    chosen = names if not keys else [n for n in names if n in keys.split(",")]
+    problems = {n: key_problem(plan, names.index(n)) for n in chosen}
+    search(problems[chosen[0]], workers=1)   # compile / load the kernels once
+    print(f"{'key':14s} {'prepare':>8s} {'1 proc':>8s} {f'{workers} proc':>8s}  survivors")
+    tot1 = totn = 0.0
+    for n in chosen:
+        t0 = time.perf_counter()
+        prepare(problems[n])
+        t_prep = time.perf_counter() - t0
+        one = search(problems[n], workers=1)
+        par = search(problems[n], workers=workers)
+        if par.survivors != one.survivors or par.group.keys() != one.group.keys():
+            raise SystemExit(f"{n}: the parallel search disagrees with the in-process one")
+        tot1 += one.seconds
+        totn += par.seconds
+        print(f"{n:14s} {t_prep:8.2f} {one.seconds:8.2f} {par.seconds:8.2f}  "
+              + ", ".join(f"{s} {c:,}" for s, c in one.survivors))
+    print(f"{'total':14s} {'':8s} {tot1:8.2f} {totn:8.2f}  ({len(chosen)} keys; "
+          f"mean {totn / len(chosen):.2f} s per key with {workers} processes)")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--script", help="time every key segment of this edit script instead")
+    ap.add_argument("--keys", help="with --script: comma-separated key names (default all)")
     ap.add_argument("--tau", type=int, default=40)
     ap.add_argument("--step-deg", type=float, default=2.0)
     ap.add_argument("--workers", type=int, default=None)
@@ -116,6 +158,8 @@ def main(argv=None) -> int:
     ap.add_argument("--visibility", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.script:
+        return bench_script(args.script, args.keys, args.workers or 2)
 
     from mhvcsp.search import search
     from mhvcsp.search.reference import time_reference
