@@ -63,6 +63,12 @@ def test_edit_finds_the_truth_in_every_group(demo, tmp_path):
         assert k["contact"]["pairs"] > 0
     # the frame-invariant DP turns B as the truth does (one capture yaw for the whole fight)
     assert max(t["error_deg"] for t in truth) <= 4.0
+    # the demo's four keys leave a family of exact solutions about 0.5 m long (B turns about the
+    # contacts); the central chain of that family is within 0.1 m of the truth (a corner of it,
+    # the lowest-index optimum, was 0.17-0.25 m off)
+    eg = result["choice"]["equally_good"]
+    assert eg["solutions"] > 1 and eg["spread_m"] > 0.1
+    assert max(t["error_mm"] for t in truth) <= 100.0
     timeline = json.loads((out / "timeline.json").read_text())
     assert len(timeline["frames"]) == result["frames"]
     for t in result["transitional"]:
