@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Iterable, Sequence
 import numpy as np
 
 from .errors import HeadTrackError, InputNotFoundError, MeshError, suggest
+from .ply import read_triangle_ply
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
@@ -182,30 +183,39 @@ def _has_area(vertices: np.ndarray, faces: np.ndarray, extent: float) -> bool:
     return bool((doubled > 1e-12 * extent * extent).any())
 
 
+def _extent(vertices: np.ndarray) -> float:
+    """The largest side of the bounding box, ``np.ptp(vertices, axis=0).max()`` (per column:
+    numpy reduces (n, 3) along axis 0 several times slower)."""
+    return max(float(np.ptp(vertices[:, d])) for d in range(3))
+
+
+def _validate_arrays(vertices: np.ndarray, faces: np.ndarray, label: str) -> None:
+    if len(faces) == 0 or len(vertices) == 0:
+        raise MeshError(f"{label} has no triangles; the frame file is empty or only holds "
+                        f"points, re-export it with faces")
+    if not np.isfinite(vertices).all():
+        bad = ~np.isfinite(vertices).all(axis=1)
+        raise MeshError(f"{label} has {int(bad.sum())} vertices with NaN or infinite "
+                        f"coordinates (first: vertex {int(np.argmax(bad))}); repair or "
+                        f"re-export the frame")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise MeshError(f"{label} has faces indexing missing vertices (the file is probably "
+                        f"truncated or corrupt); re-export the frame")
+    extent = _extent(vertices)
+    # a few faces first: a real frame has area there, and the cross products are the cost
+    chunks = [(0, 64)] + [(i, i + 4096) for i in range(64, len(faces), 4096)]
+    if extent == 0.0 or not any(_has_area(vertices, faces[a:b], extent) for a, b in chunks):
+        raise MeshError(f"{label} has only degenerate (zero-area) triangles; the frame holds no "
+                        f"surface, re-export it")
+
+
 def _validate_mesh(mesh, label: str) -> None:
     import trimesh
 
     if not isinstance(mesh, trimesh.Trimesh):
         raise MeshError(f"{label} is not a triangle mesh (got {type(mesh).__name__}); export "
                         f"the frame as a mesh with faces")
-    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
-        raise MeshError(f"{label} has no triangles; the frame file is empty or only holds "
-                        f"points, re-export it with faces")
-    vertices = mesh.vertices.view(np.ndarray)
-    bad = ~np.isfinite(vertices).all(axis=1)
-    if bad.any():
-        raise MeshError(f"{label} has {int(bad.sum())} vertices with NaN or infinite "
-                        f"coordinates (first: vertex {int(np.argmax(bad))}); repair or "
-                        f"re-export the frame")
-    faces = mesh.faces.view(np.ndarray)
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise MeshError(f"{label} has faces indexing missing vertices (the file is probably "
-                        f"truncated or corrupt); re-export the frame")
-    extent = float(np.ptp(vertices, axis=0).max())
-    if extent == 0.0 or not any(_has_area(vertices, faces[i:i + 4096], extent)
-                                for i in range(0, len(faces), 4096)):
-        raise MeshError(f"{label} has only degenerate (zero-area) triangles; the frame holds no "
-                        f"surface, re-export it")
+    _validate_arrays(mesh.vertices.view(np.ndarray), mesh.faces.view(np.ndarray), label)
 
 
 DEFAULT_COLOUR = np.array([102, 102, 102, 255], dtype=np.uint8)
@@ -272,27 +282,75 @@ def _flatten(loaded):
     return _build(np.concatenate(vertices), np.concatenate(faces), cols)
 
 
-def _copy(mesh):
-    """A cheap independent copy of a loaded mesh: geometry and colours, no caches."""
-    kind = getattr(mesh.visual, "kind", None)
-    colours = mesh.visual.vertex_colors.copy() if kind == "vertex" else None
-    out = _build(mesh.vertices.view(np.ndarray).copy(), mesh.faces.view(np.ndarray).copy(),
-                 colours)
-    if kind == "face":
-        out.visual.face_colors = mesh.visual.face_colors.copy()
+def _readonly_view(a: np.ndarray) -> np.ndarray:
+    out = a.view(np.ndarray)
+    out.flags.writeable = False
     return out
 
 
-def load_mesh(path: str | os.PathLike, *, units: str = "m", up: str = "z",
-              frame: int | None = None) -> "trimesh.Trimesh":
-    """Read one frame file (any format trimesh reads) into metres, z up.
+@dataclass(frozen=True, eq=False)
+class _Frame:
+    """One loaded frame: read-only arrays, metres z up.
 
-    Scenes with several geometries are concatenated with their transforms; textures are turned
-    into vertex colours. `frame` only names the frame in error messages. Raises `MeshError`
-    for unreadable, empty, truncated, non-finite or fully degenerate meshes.
+    ``vertices (n, 3) float64``, ``faces (f, 3) int64``; ``colours (n, 4) uint8`` vertex
+    colours or ``face_colours (f, 4) uint8`` or neither.
     """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    colours: np.ndarray | None = None
+    face_colours: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, mesh) -> "_Frame":
+        """Geometry and colours of a Trimesh (no copy)."""
+        kind = getattr(mesh.visual, "kind", None)
+        return cls(_readonly_view(mesh.vertices), _readonly_view(mesh.faces),
+                   _readonly_view(mesh.visual.vertex_colors) if kind == "vertex" else None,
+                   _readonly_view(mesh.visual.face_colors) if kind == "face" else None)
+
+    def mesh(self):
+        """A fresh, independent Trimesh of this frame."""
+        colours = None if self.colours is None else self.colours.copy()
+        out = _build(self.vertices.copy(), self.faces.copy(), colours)
+        if self.face_colours is not None:
+            out.visual.face_colors = self.face_colours.copy()
+        return out
+
+
+def _copy(mesh):
+    """A cheap independent copy of a loaded mesh: geometry and colours, no caches."""
+    return _Frame.of(mesh).mesh()
+
+
+def _rgba(colours: np.ndarray) -> np.ndarray:
+    """(n, 4) uint8 from (n, 3|4) uint8, as trimesh stores vertex colours (opaque alpha)."""
+    if colours.shape[1] == 4:
+        return colours
+    out = np.full((len(colours), 4), 255, np.uint8)
+    out[:, :3] = colours
+    return out
+
+
+def _read(path) -> "_Frame | trimesh.Trimesh | object":
+    """The contents of one file: a `_Frame` (input units and axes) for common binary triangle
+    PLY files (`mhvcsp.ply`, the same arrays as trimesh's reader), otherwise whatever trimesh's
+    loader gives, flattened to one mesh where it can be."""
     import trimesh
 
+    if os.fspath(path).lower().endswith(".ply"):
+        arrays = read_triangle_ply(path)
+        if arrays is not None:
+            vertices, faces, colours = arrays
+            return _Frame(vertices, faces, None if colours is None else _rgba(colours))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return _flatten(trimesh.load(os.fspath(path), process=False))
+
+
+def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
+                frame: int | None = None) -> _Frame:
+    """`load_mesh` without building a Trimesh: the frame's read-only arrays."""
     _check_units(units, up)
     label = _frame_label(path, frame)
     if not os.path.isfile(path):
@@ -301,21 +359,39 @@ def load_mesh(path: str | os.PathLike, *, units: str = "m", up: str = "z",
         raise MeshError(f"{label} is empty (0 bytes) and has no triangles; the export or copy "
                         f"did not finish, re-export the frame")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            mesh = _flatten(trimesh.load(os.fspath(path), process=False))
+        loaded = _read(path)
     except Exception as exc:  # any reader failure is a bad input file
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
-    _validate_mesh(mesh, label)
+    if isinstance(loaded, _Frame):
+        _validate_arrays(loaded.vertices, loaded.faces, label)
+    else:
+        _validate_mesh(loaded, label)
+        loaded = _Frame.of(loaded)
     transform = input_transform(units=units, up=up)
+    vertices = loaded.vertices
     if not np.array_equal(transform, np.eye(4)):
-        mesh.vertices = mesh.vertices.view(np.ndarray) @ transform[:3, :3].T
-    return mesh
+        vertices = np.ascontiguousarray(vertices) @ transform[:3, :3].T
+    return _Frame(_readonly_view(np.ascontiguousarray(vertices, dtype=np.float64)),
+                  _readonly_view(np.ascontiguousarray(loaded.faces, dtype=np.int64)),
+                  *(None if c is None else _readonly_view(c)
+                    for c in (loaded.colours, loaded.face_colours)))
 
 
-def _scale_warning(mesh, label: str, units: str) -> None:
-    size = float(np.ptp(mesh.vertices.view(np.ndarray), axis=0).max())
+def load_mesh(path: str | os.PathLike, *, units: str = "m", up: str = "z",
+              frame: int | None = None) -> "trimesh.Trimesh":
+    """Read one frame file (any format trimesh reads) into metres, z up.
+
+    Scenes with several geometries are concatenated with their transforms; textures are turned
+    into vertex colours. `frame` only names the frame in error messages. Raises `MeshError`
+    for unreadable, empty, truncated, non-finite or fully degenerate meshes. The mesh holds
+    the file's geometry and vertex (or face) colours, nothing else.
+    """
+    return _load_frame(path, units=units, up=up, frame=frame).mesh()
+
+
+def _scale_warning(vertices: np.ndarray, label: str, units: str) -> None:
+    size = _extent(vertices)
     lo, hi = PLAUSIBLE_SIZE_M
     if lo <= size <= hi:
         return
@@ -403,22 +479,32 @@ class MeshSequence:
         k = self._index(k)
         if self._meshes is not None:
             return _copy(self._meshes[k])
+        return self._frame(k).mesh()
+
+    def _frame(self, k: int) -> _Frame:
         with self._lock:
-            mesh = self._cache.get(k)
-            if mesh is not None:
+            frame = self._cache.get(k)
+            if frame is not None:
                 self._cache.move_to_end(k)
-                return _copy(mesh)
-        mesh = load_mesh(self._files[k], units=self.units, up=self.up, frame=k)
+                return frame
+        frame = _load_frame(self._files[k], units=self.units, up=self.up, frame=k)
         with self._lock:
             self.loads += 1
             if not self._checked_scale:
                 self._checked_scale = True
-                _scale_warning(mesh, _frame_label(self._files[k], k), self.units)
-            self._cache[k] = mesh
+                _scale_warning(frame.vertices, _frame_label(self._files[k], k), self.units)
+            self._cache[k] = frame
             self._cache.move_to_end(k)
             while len(self._cache) > self.cache_size:
                 self._cache.popitem(last=False)
-        return _copy(mesh)
+        return frame
+
+    def arrays(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(vertices (n, 3) float, metres z up; faces (f, 3) int)`` of frame `k`: read-only
+        views of the cached frame, no mesh is built (what voxelisation needs)."""
+        k = self._index(k)
+        frame = _Frame.of(self._meshes[k]) if self._meshes is not None else self._frame(k)
+        return frame.vertices, frame.faces
 
     def __iter__(self):
         for k in range(len(self)):
@@ -705,16 +791,16 @@ class Actor:
         """Open every frame of every part once (raising `MeshError` on the first bad one).
 
         `progress`, if given, is called with ``(done, total)``. Returns the number of files.
-        Uses `load_mesh` directly, so the caches are left as they were.
+        Loads the files directly, so the caches are left as they were.
         """
         total = self.n_frames * len(self.parts)
         done = 0
         for seq in self.parts.values():
             for k in range(len(seq)):
                 if seq._meshes is None:
-                    mesh = load_mesh(seq.path(k), units=seq.units, up=seq.up, frame=k)
+                    frame = _load_frame(seq.path(k), units=seq.units, up=seq.up, frame=k)
                     if k == 0:
-                        _scale_warning(mesh, _frame_label(seq.path(k), k), seq.units)
+                        _scale_warning(frame.vertices, _frame_label(seq.path(k), k), seq.units)
                 done += 1
                 if progress is not None:
                     progress(done, total)

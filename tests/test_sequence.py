@@ -229,13 +229,13 @@ def test_bad_frames_raise_mesh_error_naming_file_and_frame(tmp_path):
 def test_frames_load_on_demand_and_cache_is_bounded(tmp_path, monkeypatch):
     _write_frames(tmp_path / "A", 10)
     calls = []
-    real = sequence.load_mesh
+    real = sequence._load_frame
 
     def counting(path, **kw):
         calls.append(path.name)
         return real(path, **kw)
 
-    monkeypatch.setattr(sequence, "load_mesh", counting)
+    monkeypatch.setattr(sequence, "_load_frame", counting)
     seq = MeshSequence.from_source(str(tmp_path / "A/body_{frame:04d}.ply"), units="mm",
                                    cache_size=3)
     assert calls == [] and len(seq) == 10           # listing opens nothing
@@ -432,3 +432,138 @@ type = "end&end"
     assert a.parts["body"].loads == 5                 # the fallback eye opened every frame
     assert a.check_frames() == 10
     assert a.parts["body"].loads == 5                 # check_frames bypasses the cache
+
+
+# ---------------------------------------------------------------------------------------
+# the fast binary PLY reader gives what trimesh's reader gives
+# ---------------------------------------------------------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from mhvcsp.ply import read_triangle_ply  # noqa: E402
+
+_PLY_TYPES = {"float": "f4", "double": "f8", "uchar": "u1", "uint8": "u1", "int": "i4",
+              "uint": "u4", "ushort": "u2", "short": "i2", "float32": "f4"}
+
+
+def _write_ply(path, vertices, faces, colours, *, fmt, real, count, index, alpha, normals,
+               comment):
+    """A PLY file of any of the layouts below; faces may have 3 or 4 corners each."""
+    end = ">" if fmt == "binary_big_endian" else "<"
+    props = [(c, real) for c in "xyz"]
+    props += [(c, "float") for c in ("nx", "ny", "nz")] if normals else []
+    cols = ["red", "green", "blue"] + (["alpha"] if alpha else []) if colours is not None else []
+    props += [(c, "uchar") for c in cols]
+    head = ["ply", f"format {fmt} 1.0"] + ([f"comment {comment}"] if comment else [])
+    head += [f"element vertex {len(vertices)}"] + [f"property {t} {n}" for n, t in props]
+    head += [f"element face {len(faces)}", f"property list {count} {index} vertex_indices",
+             "end_header"]
+    values = {c: vertices[:, d] for d, c in enumerate("xyz")}
+    values.update({c: np.full(len(vertices), 0.5) for c in ("nx", "ny", "nz")})
+    values.update({c: colours[:, d] for d, c in enumerate(cols)})
+    with open(path, "wb") as fh:
+        fh.write(("\n".join(head) + "\n").encode())
+        if fmt == "ascii":
+            for r in range(len(vertices)):
+                fh.write((" ".join(repr(float(values[n][r])) if t in ("float", "double")
+                                   else str(int(values[n][r])) for n, t in props) + "\n").encode())
+            for f in faces:
+                fh.write((f"{len(f)} " + " ".join(str(int(i)) for i in f) + "\n").encode())
+            return
+        vt = np.dtype([(n, end + _PLY_TYPES[t]) for n, t in props])
+        v = np.zeros(len(vertices), vt)
+        for n, _ in props:
+            v[n] = values[n]
+        fh.write(v.tobytes())
+        for f in faces:
+            fh.write(np.array([len(f)], end + _PLY_TYPES[count]).tobytes())
+            fh.write(np.asarray(f, end + _PLY_TYPES[index]).tobytes())
+
+
+def _reference(path):
+    """What the loader gave before the fast path: trimesh's reader, flattened and copied."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mesh = sequence._flatten(trimesh.load(str(path), process=False))
+    return sequence._Frame.of(mesh)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 40), f=st.integers(1, 40),
+       fmt=st.sampled_from(["binary_little_endian", "binary_little_endian",
+                            "binary_big_endian", "ascii"]),
+       real=st.sampled_from(["float", "double", "float32"]),
+       count=st.sampled_from(["uchar", "int", "uint8", "ushort"]),
+       index=st.sampled_from(["int", "uint"]), colour=st.sampled_from([None, "rgb", "rgba"]),
+       quads=st.sampled_from([0, 0, 1, 2]), normals=st.booleans(),
+       comment=st.sampled_from(["", "made by a scanner", "TextureFile t.png"]))
+def test_fast_ply_reader_gives_trimesh_arrays(tmp_path, seed, n, f, fmt, real, count, index,
+                                              colour, quads, normals, comment):
+    rng = np.random.default_rng(seed)
+    vertices = rng.normal(0.0, 100.0, (n, 3)).astype(np.float32)
+    faces = [list(rng.choice(n, 3, replace=False)) for _ in range(f)]
+    if quads == 1 and n >= 4:  # every face a quad
+        faces = [list(rng.choice(n, 4, replace=False)) for _ in range(f)]
+    elif quads == 2 and n >= 4:  # one quad among triangles
+        faces[-1] = list(rng.choice(n, 4, replace=False))
+    colours = rng.integers(0, 256, (n, 4 if colour == "rgba" else 3)).astype(np.uint8) \
+        if colour else None
+    path = tmp_path / "frame.ply"
+    _write_ply(path, vertices, faces, colours, fmt=fmt, real=real, count=count, index=index,
+               alpha=colour == "rgba", normals=normals, comment=comment)
+    supported = (fmt == "binary_little_endian" and not normals and "Texture" not in comment
+                 and all(len(x) == 3 for x in faces))
+    fast = read_triangle_ply(path)
+    assert (fast is not None) == supported
+    if not supported:
+        return
+    ours = sequence._read(path)
+    ref = _reference(path)
+    assert isinstance(ours, sequence._Frame)
+    assert ours.vertices.dtype == ref.vertices.dtype and ours.faces.dtype == ref.faces.dtype
+    assert np.array_equal(ours.vertices, ref.vertices) and np.array_equal(ours.faces, ref.faces)
+    assert (ours.colours is None) == (ref.colours is None) and ref.face_colours is None
+    if ref.colours is not None:
+        assert ours.colours.dtype == ref.colours.dtype
+        assert np.array_equal(ours.colours, ref.colours)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "extra-byte", "nan", "index", "count"])
+def test_fast_ply_reader_leaves_damaged_files_to_trimesh(tmp_path, damage):
+    rng = np.random.default_rng(1)
+    vertices = rng.normal(0.0, 1.0, (8, 3)).astype(np.float32)
+    faces = [[0, 1, 2], [2, 3, 4], [5, 6, 7]]
+    if damage == "nan":
+        vertices[3] = np.nan
+    if damage == "index":
+        faces[1] = [2, 3, 9]
+    path = tmp_path / "frame.ply"
+    _write_ply(path, vertices, faces, None, fmt="binary_little_endian", real="float",
+               count="uchar", index="int", alpha=False, normals=False, comment="")
+    assert read_triangle_ply(path) is not None or damage in ("nan", "index")
+    data = path.read_bytes()
+    if damage == "truncate":
+        path.write_bytes(data[:-5])
+    elif damage == "extra-byte":
+        path.write_bytes(data + b"\0")
+    elif damage == "count":  # a face count of 4 in a file sized for triangles
+        path.write_bytes(data[:-13] + b"\x04" + data[-12:])
+    assert read_triangle_ply(path) is None
+
+
+def test_synthetic_capture_frames_take_the_fast_path(tmp_path):
+    from mhvcsp.synth import write_ply
+
+    rng = np.random.default_rng(2)
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    colours = rng.integers(0, 256, (len(mesh.vertices), 3)).astype(np.uint8)
+    write_ply(tmp_path / "f.ply", mesh.vertices * 1000.0, mesh.faces, colours)
+    assert read_triangle_ply(tmp_path / "f.ply") is not None
+    ours = sequence._read(tmp_path / "f.ply")
+    ref = _reference(tmp_path / "f.ply")
+    assert np.array_equal(ours.vertices, ref.vertices) and np.array_equal(ours.faces, ref.faces)
+    assert np.array_equal(ours.colours, ref.colours)
+    loaded = load_mesh(tmp_path / "f.ply", units="mm", up="y")
+    assert loaded.visual.kind == "vertex" and np.array_equal(loaded.visual.vertex_colors[:, :3],
+                                                             colours)
