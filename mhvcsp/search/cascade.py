@@ -3,8 +3,8 @@
 For a rotation ``phi_k`` B is placed once, at grid translation ``(0, 0)``, as a *column map*:
 `mhvcsp.constraints.place_columns` (the column map of `place_mhv`) applied to B's footprint
 (one voxel per column, carrying the column's id) says which source column every target column
-copies. Yaw does not change a column,
-so every part of B follows from that map without moving a voxel, and the grid translation
+copies. Yaw does not change a column, so every part of B follows from that map without moving
+a voxel, and the grid translation
 ``(i, j)`` is the exact integer shift ``(s i, s j)`` of it (``s = step_xy / pitch``;
 `place_mhv` quantises translations so that this holds to the bit).
 
@@ -20,8 +20,9 @@ Per rotation the constraints are applied from the cheapest and most selective on
    sets ANDed ("always") or ORed ("sometimes") over the frames;
 4. fidelity: only where the column footprints overlap (runs again), then per candidate only
    the B columns that land on A's columns (bit rows), per-frame bit masks, early exit;
-5. visibility: cone tests of voxel centres culled by bricks (occlusion by the reference on the
-   few left);
+5. visibility: cone tests of voxel centres culled by two levels of bounding spheres; B's are
+   its unplaced bricks moved rigidly (`mhvcsp.search.cones`); occlusion by the reference on
+   the few left;
 6. any other constraint value: its reference ``holds`` on the survivors.
 """
 from __future__ import annotations
