@@ -374,8 +374,6 @@ class _FidelityField:
     a_colf: np.ndarray         # (nx, ny, w) uint64 frame words, OR over the column
     b_colz: np.ndarray         # (nb_cols, nzw)
     b_colf: np.ndarray         # (nb_cols, w)
-    foot_runs: np.ndarray      # `runs.field_runs` of A's non-empty columns as one layer 0
-    foot_start: np.ndarray
     # (layer block, frame block) signatures of `mhvcsp.search.fidelity`
     a_sig: np.ndarray          # (nx, ny) uint64
     a_win: np.ndarray          # (nx + TILE - 1, ny + TILE - 1) uint64, `fidelity.window_or`
@@ -417,12 +415,11 @@ def _fidelity_field(mhv: MHV, a_part, b_part, bcols: _Columns) -> _FidelityField
         np.ascontiguousarray(ijk - lo), frames, *shape, mhv.tau)
     b_colz, b_colf, b_layers = fidelity.source_tables(bcols.col_start, bcols.vz, bcols.vf,
                                                       int(lo[2]), shape[2], mhv.tau)
-    foot, foot_start, _ = runs.field_runs((zhi >= 0)[:, :, None], np.array([lo[0], lo[1], 0]))
     a_sig = fidelity.column_signatures(fieldv, mhv.tau)
     b_sig = fidelity.source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
                                        mhv.tau)
     return _FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, _bit_rows(zhi >= 0), a_colz,
-                          a_colf, b_colz, b_colf, foot, foot_start, a_sig,
+                          a_colf, b_colz, b_colf, a_sig,
                           fidelity.window_or(a_sig, fidelity.TILE), b_sig, a_index, a_cf,
                           a_layers, b_layers)
 
@@ -698,21 +695,15 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
                     None if ff.b_part in (None, "*") else ff.b_part)
                 if len(ptxy) == 0:
                     continue
-                # only candidates where the footprints (columns) overlap can interpenetrate
-                over = np.zeros((ni, runs.mask_words(nj)), dtype=np.uint64)
-                runs.meet(over, ff.foot_runs, ff.foot_start, 0, *placer.foot_runs(ptxy), 0, 1,
-                          0, prep.s, win_lo)
-                test = np.flatnonzero(runs.bits_to_mask(over, nj)[cand[:, 0] - i0,
-                                                                  cand[:, 1] - j0])
+                # no prefilter of overlapping footprints by runs: the tiles reject those
+                # candidates as fast (measured), without a window-sized mask per field
                 b_lo, _, b_colmap = placer.rows(ptxy)
                 image, tiles, extent = fidelity.placed_signatures(b_colmap, psrc, ff.b_sig,
                                                                   fidelity.TILE)
-                ok = np.ones(len(cand), dtype=bool)
-                ok[test] = fidelity.verify(
-                    cand[test], prep.s, b_lo[:2] - ff.org[:2], image, tiles, extent, b_colmap,
-                    psrc, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_index, ff.a_cf,
-                    ff.a_layers, fidelity.TILE)
-                cand = cand[ok]
+                cand = cand[fidelity.verify(
+                    cand, prep.s, b_lo[:2] - ff.org[:2], image, tiles, extent, b_colmap, psrc,
+                    ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_index, ff.a_cf,
+                    ff.a_layers, fidelity.TILE)]
         elif kind == "visibility":
             if cand is None:
                 cand = as_list()
