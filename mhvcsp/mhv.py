@@ -13,6 +13,7 @@ from the segment start, ``T_start = 0``, ``T_end = tau - 1``) and the per-frame 
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Callable, Sequence, Union
@@ -29,6 +30,7 @@ if TYPE_CHECKING:
 __all__ = [
     "MHV", "ActorVolumes", "pack_frames", "frame_mask_words", "NonIntervalWarning",
     "mhv_from_voxels", "build_mhv", "build_actor_volumes", "frame_roots", "mean_facing",
+    "default_workers",
 ]
 
 
@@ -412,25 +414,33 @@ def mhv_from_voxels(
                   frames=np.zeros((0, w), np.uint64), facing=_unit_facing(facing), name=name)
         mhv.__dict__["non_interval"] = 0
         return mhv
-    # per-column reductions: numpy reduces (n, 3) along axis 0 several times slower
-    lo = np.array([min(int(a[:, d].min()) for a in nonempty) for d in range(3)], np.int64)
-    hi = np.array([max(int(a[:, d].max()) for a in nonempty) for d in range(3)], np.int64)
+    from .voxel import _add_frame, _mark, _number, index_bounds
+
+    if all(a.dtype == np.int32 for a in nonempty):  # what voxelize gives
+        lo, hi = index_bounds([np.ascontiguousarray(a) for a in nonempty])
+    else:  # per-column reductions: numpy reduces (n, 3) along axis 0 several times slower
+        lo = np.array([min(int(a[:, d].min()) for a in nonempty) for d in range(3)], np.int64)
+        hi = np.array([max(int(a[:, d].max()) for a in nonempty) for d in range(3)], np.int64)
     shape = hi - lo + 1
     if float(np.prod(shape.astype(float))) >= 2.0**62:
         raise ValueError(f"MHV {name!r}: voxel index range {shape.tolist()} is too large")
     cells = int(np.prod(shape))
+    count = None
     if cells <= _DENSE_CELLS:
-        # the usual case: a dense lookup table of the bounding box, no sorting (numba)
-        from .voxel import _history
-
-        ids = list(distinct)
-        row = {k: r for r, k in enumerate(ids)}
-        stacked = np.concatenate([distinct[k] for k in ids]).astype(np.int32)
-        starts = np.zeros(len(ids) + 1, np.int64)
-        np.cumsum([len(distinct[k]) for k in ids], out=starts[1:])
-        source = np.array([row[id(v)] for v in frame_voxels], np.int64)
-        ijk, t_start, t_end, bits = _history(stacked, starts, source, lo.astype(np.int64),
-                                             shape.astype(np.int64), w)
+        # the usual case: a dense lookup table of the bounding box, no sorting (numba), each
+        # distinct frame marked once, then every segment frame recorded in order
+        rows = {k: np.ascontiguousarray(a, dtype=np.int32) for k, a in distinct.items()}
+        lut = np.zeros(cells, np.int32)
+        for a in rows.values():
+            _mark(lut, a, lo, shape)
+        ijk = _number(lut, lo, shape)
+        n = len(ijk)
+        t_start = np.full(n, -1, np.int32)
+        t_end = np.full(n, -1, np.int32)
+        bits = np.zeros((n, w), np.uint64)
+        count = np.zeros(n, np.int32)
+        for t, v in enumerate(frame_voxels):
+            _add_frame(lut, rows[id(v)], lo, shape, t, t_start, t_end, bits, count)
     else:
         def keys(a: np.ndarray) -> np.ndarray:
             d = a.astype(np.int64) - lo
@@ -461,7 +471,7 @@ def mhv_from_voxels(
         pitch=float(pitch), tau=int(tau), ijk=np.ascontiguousarray(ijk, dtype=np.int32),
         t_start=t_start, t_end=t_end, frames=bits, facing=_unit_facing(facing), name=name,
     )
-    occupied = np.bitwise_count(bits).sum(axis=1)
+    occupied = np.bitwise_count(bits).sum(axis=1) if count is None else count
     bad = int(np.count_nonzero(occupied != (t_end - t_start + 1)))
     mhv.__dict__["non_interval"] = bad  # the cached_property's value, computed cheaply here
     if non_interval_warn is not None and bad > non_interval_warn * n:
@@ -502,6 +512,45 @@ def _check_frames(frames, n: int | None, what: str) -> np.ndarray:
     return fr.astype(np.int64)
 
 
+def default_workers() -> int:
+    """All cores this process may use (threads for building MHVs and frame roots)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _voxelizer(meshes, *, pitch: float, method: str, label: str, what: str):
+    """``(frame -> (m, 3) int32 voxels, number of frames or None)`` of a mesh source.
+
+    A `mhvcsp.sequence.MeshSequence` hands its cached arrays straight to the voxeliser (no
+    mesh is built); any other source is asked for a Trimesh per frame."""
+    from .sequence import MeshSequence
+    from .voxel import voxelize, voxelize_arrays
+
+    if isinstance(meshes, MeshSequence):
+        def of(f: int) -> np.ndarray:
+            vertices, faces = meshes.arrays(f)
+            return voxelize_arrays(vertices, faces, pitch, method=method,
+                                   name=f"{label} frame {f}")
+
+        return of, len(meshes)
+    get, n = _frame_getter(meshes, what)
+    return (lambda f: voxelize(get(f), pitch, method=method, name=f"{label} frame {f}")), n
+
+
+def _ordered_map(fn, items: list, workers: int | None) -> list:
+    """``[fn(x) for x in items]`` on `workers` threads (the voxel kernels release the GIL);
+    the first failing item, in order, raises."""
+    workers = default_workers() if workers is None else int(workers)
+    if workers <= 1 or len(items) < 2:
+        return [fn(x) for x in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+        return list(pool.map(fn, items))
+
+
 def build_mhv(
     meshes: "MeshSource",
     frames: Sequence[int],
@@ -511,6 +560,7 @@ def build_mhv(
     name: str = "",
     method: str = "auto",
     non_interval_warn: float | None = 0.01,
+    workers: int | None = None,
 ) -> MHV:
     """The augmented MHV of one part over one normalised segment, from its meshes.
 
@@ -529,15 +579,14 @@ def build_mhv(
         Voxelisation method (`mhvcsp.voxel.voxelize`).
     non_interval_warn : float or None
         See `mhv_from_voxels`.
+    workers : int, optional
+        Threads voxelising frames (default: every core); the result does not depend on it.
     """
-    from .voxel import voxelize
-
-    get, n = _frame_getter(meshes, f"MHV {name!r}")
+    of, n = _voxelizer(meshes, pitch=pitch, method=method, label=name or "mesh",
+                       what=f"MHV {name!r}")
     fr = _check_frames(frames, n, f"MHV {name!r}")
-    cache: dict[int, np.ndarray] = {}
-    for f in fr.tolist():
-        if f not in cache:
-            cache[f] = voxelize(get(f), pitch, method=method, name=f"{name or 'mesh'} frame {f}")
+    distinct = list(dict.fromkeys(fr.tolist()))
+    cache = dict(zip(distinct, _ordered_map(of, distinct, workers)))
     return mhv_from_voxels([cache[f] for f in fr.tolist()], pitch=pitch, facing=facing,
                            name=name, non_interval_warn=non_interval_warn)
 
@@ -558,6 +607,7 @@ def build_actor_volumes(
     name: str | None = None,
     method: str = "auto",
     non_interval_warn: float | None = 0.01,
+    workers: int | None = None,
 ) -> ActorVolumes:
     """MHVs of every part of `actor`, with its eye and gaze, over one normalised segment.
 
@@ -571,6 +621,9 @@ def build_actor_volumes(
         Voxel edge length, metres.
     name : str, optional
         Defaults to ``actor.name``; part MHVs are named ``"name/part"``.
+    workers : int, optional
+        Threads voxelising the frames of all parts (default: every core); the result does
+        not depend on it.
     """
     name = str(getattr(actor, "name", "")) if name is None else name
     parts = dict(actor.parts)
@@ -582,10 +635,22 @@ def build_actor_volumes(
     fr = _check_frames(frames, n, f"actor {name!r}")
     eye, gaze = eye_all[fr], gaze_all[fr]
     facing = mean_facing(gaze)
+    distinct = list(dict.fromkeys(fr.tolist()))
+    jobs, voxelizers = [], {}
+    for part, seq in parts.items():
+        label = f"{name}/{part}"
+        of, count = _voxelizer(seq, pitch=pitch, method=method, label=label,
+                               what=f"MHV {label!r}")
+        _check_frames(fr, count, f"MHV {label!r}")
+        voxelizers[part] = of
+        jobs += [(part, f) for f in distinct]
+    done = _ordered_map(lambda job: voxelizers[job[0]](job[1]), jobs, workers)
+    voxels = dict(zip(jobs, done))
     mhvs = {
-        part: build_mhv(seq, fr, pitch=pitch, facing=facing, name=f"{name}/{part}",
-                        method=method, non_interval_warn=non_interval_warn)
-        for part, seq in parts.items()
+        part: mhv_from_voxels([voxels[part, f] for f in fr.tolist()], pitch=pitch,
+                              facing=facing, name=f"{name}/{part}",
+                              non_interval_warn=non_interval_warn)
+        for part in parts
     }
     if all(len(m) == 0 for m in mhvs.values()):
         from .errors import MeshError
@@ -602,6 +667,7 @@ def frame_roots(
     *,
     pitch: float,
     method: str = "auto",
+    workers: int | None = None,
 ) -> np.ndarray:
     """(n, 3) float, metres: the root ``C_k`` of each given frame, the centroid of the voxels
     occupied by the whole actor (the union of its parts) at that frame (METHOD.md section 0).
@@ -609,10 +675,11 @@ def frame_roots(
     `pitch` is normally the script's voxel pitch, so that the roots agree with the MHVs'. A
     coarser pitch is faster (20 mm: about 2.5x) but the centroid of coarser voxels moves by
     up to about half a voxel vertically on a person (flat soles and crown): measured 11 mm
-    at 20 mm against 10 mm (``benchmarks/bench_voxel.py``).
+    at 20 mm against 10 mm (``benchmarks/bench_voxel.py``). `workers` threads voxelise the
+    frames (default: every core); the result does not depend on it.
     """
     from .errors import MeshError
-    from .voxel import voxelize
+    from .voxel import union_moments
 
     name = str(getattr(actor, "name", ""))
     parts = dict(actor.parts)
@@ -620,14 +687,16 @@ def frame_roots(
         raise ValueError(f"actor {name!r} has no parts")
     n = min([len(s) for s in parts.values() if hasattr(s, "__len__")], default=None)
     fr = _check_frames(frames, n, f"actor {name!r}")
-    roots: dict[int, np.ndarray] = {}
-    for f in fr.tolist():
-        if f in roots:
-            continue
-        ijk = voxelize([seq[f] for seq in parts.values()], pitch, method=method,
-                       name=f"actor {name} frame {f}")
-        if len(ijk) == 0:
+    voxelizers = [_voxelizer(seq, pitch=pitch, method=method, label=f"actor {name}",
+                             what=f"actor {name!r}")[0] for seq in parts.values()]
+
+    def root(f: int) -> np.ndarray:
+        count, sums = union_moments([of(f) for of in voxelizers])
+        if count == 0:
             raise MeshError(f"actor {name!r} frame {f}: no voxel centre lies inside the mesh at "
                             f"pitch {pitch:g} m; use a finer [grid] voxel or check the frame")
-        roots[f] = (ijk.sum(axis=0, dtype=np.int64) / len(ijk) + 0.5) * float(pitch)
+        return (sums / count + 0.5) * float(pitch)
+
+    distinct = list(dict.fromkeys(fr.tolist()))
+    roots = dict(zip(distinct, _ordered_map(root, distinct, workers)))
     return np.array([roots[f] for f in fr.tolist()], dtype=float).reshape(-1, 3)

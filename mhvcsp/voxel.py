@@ -48,6 +48,8 @@ __all__ = [
     "voxel_centers",
     "voxel_keys",
     "union_voxels",
+    "union_moments",
+    "index_bounds",
     "METHODS",
 ]
 
@@ -443,49 +445,111 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
 
 
 @njit(cache=True, nogil=True)
-def _history(vox, starts, source, lo, shape, words):
-    """Per-voxel history of a segment on a dense lookup table of the bounding box.
+def _index_bounds(vox):
+    """Inclusive (lo, hi) (3,) int64 of voxel indices (m, 3) int32, m >= 1."""
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    for d in range(3):
+        lo[d] = vox[0, d]
+        hi[d] = vox[0, d]
+    for q in range(1, vox.shape[0]):
+        for d in range(3):
+            x = vox[q, d]
+            if x < lo[d]:
+                lo[d] = x
+            elif x > hi[d]:
+                hi[d] = x
+    return lo, hi
 
-    vox (N, 3) int32 stacks the distinct frames' voxels, distinct frame d owning rows
-    ``starts[d]:starts[d+1]``; ``source[t]`` is the distinct frame shown at segment frame t.
-    Returns ijk (n, 3) sorted lexicographically, t_start, t_end (n,) int32, bits (n, words).
-    """
+
+@njit(cache=True, nogil=True, inline="always")
+def _cell(vox, q, lo, s1, s2):
+    return ((vox[q, 0] - lo[0]) * s1 + (vox[q, 1] - lo[1])) * s2 + (vox[q, 2] - lo[2])
+
+
+@njit(cache=True, nogil=True)
+def _mark(lut, vox, lo, shape):
+    """Mark the cells of voxels (m, 3) int32 in a lookup table of the box ``lo + [0, shape)``."""
     s1 = shape[1]
     s2 = shape[2]
-    cells = shape[0] * s1 * s2
-    lut = np.full(cells, -1, np.int32)
-    N = vox.shape[0]
-    for q in range(N):
-        key = ((vox[q, 0] - lo[0]) * s1 + (vox[q, 1] - lo[1])) * s2 + (vox[q, 2] - lo[2])
-        lut[key] = 0
+    for q in range(vox.shape[0]):
+        lut[_cell(vox, q, lo, s1, s2)] = -1
+
+
+@njit(cache=True, nogil=True)
+def _number(lut, lo, shape):
+    """Number the marked cells 1.. in cell (= lexicographic) order; their indices (n, 3)."""
     n = 0
-    for c in range(cells):
-        if lut[c] == 0:
-            lut[c] = n + 1
+    for c in range(lut.shape[0]):
+        if lut[c] != 0:
             n += 1
     ijk = np.empty((n, 3), np.int32)
-    for c in range(cells):
-        m = lut[c]
-        if m > 0:
-            ijk[m - 1, 0] = c // (s1 * s2) + lo[0]
-            ijk[m - 1, 1] = (c // s2) % s1 + lo[1]
-            ijk[m - 1, 2] = c % s2 + lo[2]
-    t_start = np.full(n, -1, np.int32)
-    t_end = np.full(n, -1, np.int32)
-    bits = np.zeros((n, words), np.uint64)
-    one = np.uint64(1)
-    for t in range(source.shape[0]):
-        d = source[t]
-        word = t >> 6
-        bit = one << np.uint64(t & 63)
-        for q in range(starts[d], starts[d + 1]):
-            key = ((vox[q, 0] - lo[0]) * s1 + (vox[q, 1] - lo[1])) * s2 + (vox[q, 2] - lo[2])
-            m = lut[key] - 1
-            if t_start[m] < 0:
-                t_start[m] = t
-            t_end[m] = t
+    m = 0
+    c = 0
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            for k in range(shape[2]):
+                if lut[c] != 0:
+                    ijk[m, 0] = i + lo[0]
+                    ijk[m, 1] = j + lo[1]
+                    ijk[m, 2] = k + lo[2]
+                    m += 1
+                    lut[c] = m
+                c += 1
+    return ijk
+
+
+@njit(cache=True, nogil=True)
+def _add_frame(lut, vox, lo, shape, t, t_start, t_end, bits, count):
+    """Record segment frame `t` (frames in increasing order) for voxels (m, 3) int32 of a
+    numbered lookup table: first and last frame, frame bit, number of frames occupied."""
+    s1 = shape[1]
+    s2 = shape[2]
+    word = t >> 6
+    bit = np.uint64(1) << np.uint64(t & 63)
+    for q in range(vox.shape[0]):
+        m = lut[_cell(vox, q, lo, s1, s2)] - 1
+        if t_start[m] < 0:
+            t_start[m] = t
+        t_end[m] = t
+        if bits[m, word] & bit == 0:
             bits[m, word] |= bit
-    return ijk, t_start, t_end, bits
+            count[m] += 1
+
+
+@njit(cache=True, nogil=True)
+def _merge_rows(lut, vox, lo, shape, t_start, t_end, frames, out_start, out_end, out_frames):
+    """Unite rows of an MHV into the numbered lookup table's rows: min start, max end, OR."""
+    s1 = shape[1]
+    s2 = shape[2]
+    for q in range(vox.shape[0]):
+        m = lut[_cell(vox, q, lo, s1, s2)] - 1
+        if out_start[m] < 0 or t_start[q] < out_start[m]:
+            out_start[m] = t_start[q]
+        if t_end[q] > out_end[m]:
+            out_end[m] = t_end[q]
+        for w in range(frames.shape[1]):
+            out_frames[m, w] |= frames[q, w]
+
+
+@njit(cache=True, nogil=True)
+def _add_moments(flags, vox, lo, shape):
+    """Count and index sums (int64) of the voxels (m, 3) int32 not yet flagged; flags them."""
+    s1 = shape[1]
+    s2 = shape[2]
+    n = 0
+    si = 0
+    sj = 0
+    sk = 0
+    for q in range(vox.shape[0]):
+        c = _cell(vox, q, lo, s1, s2)
+        if not flags[c]:
+            flags[c] = True
+            n += 1
+            si += vox[q, 0]
+            sj += vox[q, 1]
+            sk += vox[q, 2]
+    return n, si, sj, sk
 
 
 # ---------------------------------------------------------------------------------------
@@ -634,6 +698,39 @@ def union_voxels(parts: Sequence[np.ndarray]) -> np.ndarray:
     d = keys // shape[2]
     out = np.stack([d // shape[1] + lo[0], d % shape[1] + lo[1], k + lo[2]], axis=1)
     return out.astype(np.int32)
+
+
+def index_bounds(parts: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Inclusive ``(lo, hi)`` (3,) int64 over voxel index arrays ``(m, 3)`` int32; None when
+    all are empty."""
+    box = [_index_bounds(a) for a in parts if len(a)]
+    if not box:
+        return None
+    return (np.min([b[0] for b in box], axis=0), np.max([b[1] for b in box], axis=0))
+
+
+def union_moments(parts: Sequence[np.ndarray]) -> tuple[int, np.ndarray]:
+    """``(n, sums (3,) int64)``: the size of the union of voxel index arrays ``(m, 3)`` and
+    the sum of its indices (duplicates count once), exactly ``len(u), u.sum(axis=0)`` of
+    ``u = union_voxels(parts)`` for duplicate-free parts (as `voxelize` gives), without
+    building or sorting the union."""
+    parts = [np.ascontiguousarray(np.asarray(a).reshape(-1, 3), dtype=np.int32) for a in parts]
+    box = index_bounds(parts)
+    if box is None:
+        return 0, np.zeros(3, np.int64)
+    lo, hi = box
+    shape = hi - lo + 1
+    cells = int(np.prod(shape))
+    if cells > 1 << 26:
+        u = union_voxels(parts)
+        return len(u), u.sum(axis=0, dtype=np.int64)
+    flags = np.zeros(cells, np.bool_)
+    total, sums = 0, np.zeros(3, np.int64)
+    for a in parts:
+        n, si, sj, sk = _add_moments(flags, a, lo, shape)
+        total += n
+        sums += np.array([si, sj, sk], np.int64)
+    return total, sums
 
 
 def voxelize(
