@@ -21,7 +21,6 @@ an atomic output folder.
 from __future__ import annotations
 
 import hashlib
-import os
 import json
 import time
 from dataclasses import dataclass, field, replace
@@ -148,26 +147,16 @@ def _facings(actor, frames: np.ndarray) -> np.ndarray:
     return g / np.where(n > 0, n, 1.0)
 
 
-def _roots_chunk(actor, frames, pitch):
-    from .mhv import frame_roots
-
-    return frame_roots(actor, frames, pitch=pitch)
-
-
 def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None) -> dict:
     """Roots of the given source frames of each actor: ``{actor: {frame: (3,) root}}``.
 
-    Frames of both actors are voxelised on `workers` local processes (all cores by default),
+    Frames are voxelised on `workers` threads (all cores by default, `mhvcsp.mhv.frame_roots`)
     and cached on disk when their files identify them.
     """
-    import concurrent.futures as cf
-    import multiprocessing as mp
-
+    from .mhv import frame_roots
     from .plan import _fingerprint
 
     out: dict = {}
-    todo = []
-    keys = {}
     for a, frames in needed.items():
         frames = np.unique(np.asarray(frames, dtype=np.int64))
         act = plan.actors[a]
@@ -180,33 +169,10 @@ def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
             if hit is not None:
                 out[a] = dict(zip(frames.tolist(), hit["roots"]))
                 continue
-        keys[a] = (key, frames)
-        todo.append(a)
-    n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
-    total = sum(len(keys[a][1]) for a in todo)
-    if not todo:
-        return out
-    if n_workers <= 1 or total < 40:
-        results = {a: _roots_chunk(plan.actors[a], keys[a][1], plan.pitch) for a in todo}
-    else:
-        chunks = []
-        for a in todo:
-            frames = keys[a][1]
-            for part in np.array_split(frames, max(1, min(len(frames), 2 * n_workers))):
-                if len(part):
-                    chunks.append((a, part))
-        ctx = mp.get_context("fork")
-        with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_roots_chunk, plan.actors[a], part, plan.pitch)
-                       for a, part in chunks]
-            parts = [f.result() for f in futures]
-        results = {a: np.concatenate([r for (b, _), r in zip(chunks, parts) if b == a])
-                   for a in todo}
-    for a in todo:
-        key, frames = keys[a]
+        roots = frame_roots(act, frames, pitch=plan.pitch, workers=workers)
         if key is not None:
-            cache.save("roots", key, {"roots": results[a]})
-        out[a] = dict(zip(frames.tolist(), results[a]))
+            cache.save("roots", key, {"roots": roots})
+        out[a] = dict(zip(frames.tolist(), roots))
     return out
 
 
