@@ -254,6 +254,8 @@ class MHV:
                        t_end=self.t_end, frames=self.frames, facing=self.facing, name=label)
         lo = ijk.min(axis=0)
         ext = ijk.max(axis=0) - lo + 1
+        if float(np.prod(ext.astype(float))) <= _DENSE_CELLS:
+            return self._union_dense(other, lo, ext, label)
         rel = ijk - lo
         keys = (rel[:, 0] * ext[1] + rel[:, 1]) * ext[2] + rel[:, 2]
         order = np.argsort(keys, kind="stable")
@@ -267,6 +269,26 @@ class MHV:
             frames=np.bitwise_or.reduceat(frames[order], first, axis=0).astype(np.uint64),
             facing=self.facing, name=label,
         )
+
+    def _union_dense(self, other: "MHV", lo: np.ndarray, ext: np.ndarray, label: str) -> "MHV":
+        """`union` on a dense lookup table of the joint bounding box (numba, no sort)."""
+        from .voxel import _mark, _merge_rows, _number
+
+        lut = np.zeros(int(np.prod(ext)), np.int32)
+        rows = [np.ascontiguousarray(m.ijk, dtype=np.int32) for m in (self, other)]
+        for r in rows:
+            _mark(lut, r, lo, ext)
+        ijk = _number(lut, lo, ext)
+        n = len(ijk)
+        t_start = np.full(n, np.iinfo(np.int32).max, np.int32)
+        t_end = np.full(n, np.iinfo(np.int32).min, np.int32)
+        frames = np.zeros((n, self.frames.shape[1]), np.uint64)
+        for m, r in zip((self, other), rows):
+            _merge_rows(lut, r, lo, ext, np.ascontiguousarray(m.t_start),
+                        np.ascontiguousarray(m.t_end),
+                        np.ascontiguousarray(m.frames, dtype=np.uint64), t_start, t_end, frames)
+        return MHV(pitch=self.pitch, tau=self.tau, ijk=ijk, t_start=t_start, t_end=t_end,
+                   frames=frames, facing=self.facing, name=label)
 
     def dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense views for display: ``(origin (3,) int, t_start, t_end)``.

@@ -519,12 +519,13 @@ def _add_frame(lut, vox, lo, shape, t, t_start, t_end, bits, count):
 
 @njit(cache=True, nogil=True)
 def _merge_rows(lut, vox, lo, shape, t_start, t_end, frames, out_start, out_end, out_frames):
-    """Unite rows of an MHV into the numbered lookup table's rows: min start, max end, OR."""
+    """Unite rows of an MHV into the numbered lookup table's rows: min start, max end, OR
+    (`out_start`, `out_end` start at the int32 maximum and minimum)."""
     s1 = shape[1]
     s2 = shape[2]
     for q in range(vox.shape[0]):
         m = lut[_cell(vox, q, lo, s1, s2)] - 1
-        if out_start[m] < 0 or t_start[q] < out_start[m]:
+        if t_start[q] < out_start[m]:
             out_start[m] = t_start[q]
         if t_end[q] > out_end[m]:
             out_end[m] = t_end[q]

@@ -183,9 +183,10 @@ voxel_sets = st.lists(
 
 
 @settings(max_examples=60, deadline=None)
-@given(voxel_sets, st.data(), st.booleans())
-def test_fast_builder_equals_from_frames(frame_sets, data, dense):
-    # repeated frames as the same object, as build_mhv hands them on
+@given(voxel_sets, st.data(), st.booleans(), st.sampled_from([np.int64, np.int32]))
+def test_fast_builder_equals_from_frames(frame_sets, data, dense, dtype):
+    # repeated frames as the same object, as build_mhv hands them on (int32 from voxelize)
+    frame_sets = [a.astype(dtype) for a in frame_sets]
     order = data.draw(st.lists(st.integers(0, len(frame_sets) - 1), min_size=1, max_size=80))
     frames = [frame_sets[i] for i in order]
     import mhvcsp.mhv as mhv_module
@@ -203,10 +204,15 @@ def test_fast_builder_equals_from_frames(frame_sets, data, dense):
     assert fast.non_interval == MHV.from_frames(frames, pitch=0.02).non_interval
 
 
-def test_union_on_bit_masks_matches_dense_union():
-    """`MHV.union` (sorted keys, OR of masks) equals the union of unpacked occupancies."""
+@pytest.mark.parametrize("dense", [True, False])
+def test_union_on_bit_masks_matches_dense_union(dense, monkeypatch):
+    """`MHV.union` (a dense lookup table, or sorted keys for huge boxes; OR of masks) equals
+    the union of unpacked occupancies."""
+    import mhvcsp.mhv as mhv_module
     from mhvcsp.mhv import MHV
 
+    if not dense:
+        monkeypatch.setattr(mhv_module, "_DENSE_CELLS", 0)
     rng = np.random.default_rng(3)
     for tau in (1, 64, 130):
         vols = []
@@ -224,3 +230,41 @@ def test_union_on_bit_masks_matches_dense_union():
         ref = MHV.from_occupancy(keys, merged, pitch=0.01)
         for name in ("ijk", "t_start", "t_end", "frames"):
             np.testing.assert_array_equal(getattr(u, name), getattr(ref, name))
+            assert getattr(u, name).dtype == getattr(ref, name).dtype
+
+
+def test_frames_from_files_equal_frames_from_meshes(moving, tmp_path):
+    """A `MeshSequence` of files is voxelised from its cached arrays, on threads: the MHVs and
+    roots are those of the loaded meshes, one at a time, bit for bit."""
+    from mhvcsp.sequence import MeshSequence, load_mesh
+    from mhvcsp.synth import write_ply
+
+    tau, centers, meshes = moving
+    for t, m in enumerate(meshes):
+        write_ply(tmp_path / f"ball_{t:04d}.ply", m.vertices * 1000.0, m.faces,
+                  np.zeros((len(m.vertices), 3), np.uint8))
+        stick = trimesh.creation.box(extents=(0.02, 0.3, 0.02))
+        stick.apply_translation(centers[t] * [1, 1, -1] + [0, 0.1, 0.0])
+        write_ply(tmp_path / f"stick_{t:04d}.ply", stick.vertices * 1000.0, stick.faces,
+                  np.zeros((8, 3), np.uint8))
+    seqs = {p: MeshSequence.from_source(str(tmp_path / f"{p}_{{frame:04d}}.ply"), units="mm",
+                                        up="y") for p in ("ball", "stick")}
+    loaded = {p: [load_mesh(s.path(k), units="mm", up="y") for k in range(tau)]
+              for p, s in seqs.items()}
+    frames = [0, 2, 2, 5, 9, 13, 19]
+    head = SimpleNamespace(eye=np.zeros((tau, 3)), gaze=np.ones((tau, 3)))
+    files = SimpleNamespace(name="A", parts={"body": seqs["ball"], "stick": seqs["stick"]},
+                            head=head)
+    plain = SimpleNamespace(name="A", parts={"body": loaded["ball"], "stick": loaded["stick"]},
+                            head=head)
+    a = build_actor_volumes(files, frames, pitch=P, workers=2)
+    b = build_actor_volumes(plain, frames, pitch=P, workers=1)
+    for part in ("body", "stick"):
+        for attr in ("ijk", "t_start", "t_end", "frames"):
+            x, y = getattr(a.parts[part], attr), getattr(b.parts[part], attr)
+            assert x.dtype == y.dtype and np.array_equal(x, y), (part, attr)
+    ra = frame_roots(files, frames, pitch=P, workers=2)
+    rb = frame_roots(plain, frames, pitch=P, workers=1)
+    assert ra.tobytes() == rb.tobytes()
+    u = union_voxels([voxelize(loaded["ball"][5], P), voxelize(loaded["stick"][5], P)])
+    assert np.array_equal(ra[3], (u.sum(axis=0, dtype=np.int64) / len(u) + 0.5) * P)

@@ -202,3 +202,26 @@ def test_invalid_input():
                             np.vstack([m.faces, [[0, 1, len(m.vertices)]]]), process=False)
     with pytest.raises(ResourceError, match="stray vertices"):
         voxelize(stray, 0.001)
+
+
+voxel_lists = st.lists(
+    st.lists(st.tuples(*[st.integers(-6, 6)] * 3), max_size=40, unique=True).map(
+        lambda v: np.array(v, dtype=np.int32).reshape(-1, 3)),
+    max_size=4,
+)
+
+
+@settings(max_examples=80, deadline=None)
+@given(voxel_lists)
+def test_union_moments_is_the_size_and_index_sum_of_the_union(parts):
+    from mhvcsp.voxel import index_bounds, union_moments
+
+    u = union_voxels(parts)
+    n, sums = union_moments(parts)
+    assert n == len(u) and sums.dtype == np.int64
+    assert np.array_equal(sums, u.astype(np.int64).sum(axis=0))
+    box = index_bounds(parts)
+    if len(u) == 0:
+        assert box is None
+    else:
+        assert np.array_equal(box[0], u.min(axis=0)) and np.array_equal(box[1], u.max(axis=0))
