@@ -16,8 +16,8 @@ over the field's layers and the ``tau`` frames). A clash sets the same bit on bo
   A's window at the tile's landing corner says whether any column of the tile can clash;
 * only tiles that pass are opened, only column pairs whose signatures meet are tested exactly,
   and the first clash ends the candidate;
-* the column pair that clashed last is tried first: neighbouring candidates (sorted by
-  translation) usually clash at the same place.
+* the column pair that clashed last is tried first, then the tile rows from its row on:
+  neighbouring candidates (sorted by translation) usually clash at the same place.
 
 Every test before the layer sets only skips what cannot clash, so the result is exactly
 `mhvcsp.search.kernels.verify_fidelity`'s.
@@ -327,7 +327,13 @@ def verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, b_colf, b_layer
         ulo = 0 if sy >= -p else (-p - sy + tile - 1) // tile
         uhi = (ny - 1 - sy) // tile
         clash = False
-        for t in range(t0, t1):
+        # tile rows from the last clash's on (wrapping): a clash near it is likelier
+        span = t1 - t0
+        first = last_r // tile - t0
+        if last_r < 0 or first < 0 or first >= span:
+            first = 0
+        for k in range(span):
+            t = t0 + (first + k) % span
             xw = tile * t + sx
             for u in range(max(extent[t, 0], ulo), min(extent[t, 1], uhi) + 1):
                 if tiles[t, u] & a_win[xw + p, tile * u + sy + p] == 0:
