@@ -18,8 +18,9 @@ Per rotation the constraints are applied from the cheapest and most selective on
    (`mhvcsp.search.runs`); for the per-frame modes ("always", "sometimes") the same, frame by
    frame: A's dilated voxels of frame t against B's placed voxels of frame t, the window bit
    sets ANDed ("always") or ORed ("sometimes") over the frames;
-4. fidelity: only where the column footprints overlap (runs again), then per candidate only
-   the B columns that land on A's columns (bit rows), per-frame bit masks, early exit;
+4. fidelity: per candidate, tiles of B's placed columns against OR-windows of A's columns by
+   (layer block, frame block) signatures, then column pairs by per-frame layer sets, the last
+   clash tried first (`mhvcsp.search.fidelity`);
 5. visibility: cone tests of voxel centres culled by two levels of bounding spheres; B's are
    its unplaced bricks moved rigidly (`mhvcsp.search.cones`); occlusion by the reference on
    the few left;
