@@ -3,9 +3,9 @@
 Runs every rotation of each key's cascade in one process. Every call of the fidelity kernel
 (`mhvcsp.search.fidelity.verify`) is timed, and the previous kernel
 (`mhvcsp.search.kernels.verify_fidelity_rows`, without its former footprint prefilter) is run on
-the same candidates in the same run;
-both must agree. Prints per key and forbidden pair the candidates, the survivors and the seconds
-of both kernels, and per key the whole cascade's seconds.
+the same candidates in the same run; both must agree. Prints per key and forbidden pair the
+candidates, the survivors and the seconds of both kernels, and per key the whole cascade's
+seconds.
 
     .venv/bin/python benchmarks/bench_fidelity.py /tmp/data-paper/edit.toml [--keys dodge,bind]
 
