@@ -13,6 +13,7 @@ from the segment start, ``T_start = 0``, ``T_end = tau - 1``) and the per-frame 
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -276,9 +277,8 @@ class MHV:
 
         lut = np.zeros(int(np.prod(ext)), np.int32)
         rows = [np.ascontiguousarray(m.ijk, dtype=np.int32) for m in (self, other)]
-        for r in rows:
-            _mark(lut, r, lo, ext)
-        ijk = _number(lut, lo, ext)
+        marked = sum(_mark(lut, r, lo, ext) for r in rows)
+        ijk = _number(lut, lo, ext, marked)
         n = len(ijk)
         t_start = np.full(n, np.iinfo(np.int32).max, np.int32)
         t_end = np.full(n, np.iinfo(np.int32).min, np.int32)
@@ -453,9 +453,8 @@ def mhv_from_voxels(
         # distinct frame marked once, then every segment frame recorded in order
         rows = {k: np.ascontiguousarray(a, dtype=np.int32) for k, a in distinct.items()}
         lut = np.zeros(cells, np.int32)
-        for a in rows.values():
-            _mark(lut, a, lo, shape)
-        ijk = _number(lut, lo, shape)
+        marked = sum(_mark(lut, a, lo, shape) for a in rows.values())
+        ijk = _number(lut, lo, shape, marked)
         n = len(ijk)
         t_start = np.full(n, -1, np.int32)
         t_end = np.full(n, -1, np.int32)
@@ -561,16 +560,28 @@ def _voxelizer(meshes, *, pitch: float, method: str, label: str, what: str):
     return (lambda f: voxelize(get(f), pitch, method=method, name=f"{label} frame {f}")), n
 
 
-def _ordered_map(fn, items: list, workers: int | None) -> list:
-    """``[fn(x) for x in items]`` on `workers` threads (the voxel kernels release the GIL);
-    the first failing item, in order, raises."""
+@contextlib.contextmanager
+def _ahead(fn, items: list, workers: int | None):
+    """An iterator over ``fn(x) for x in items``, in order, computed ahead on `workers`
+    threads (the voxel kernels release the GIL); the first failing item, in order, raises
+    when reached, and work not started by then is dropped."""
     workers = default_workers() if workers is None else int(workers)
     if workers <= 1 or len(items) < 2:
-        return [fn(x) for x in items]
+        yield (fn(x) for x in items)
+        return
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
-        return list(pool.map(fn, items))
+    pool = ThreadPoolExecutor(max_workers=min(workers, len(items)))
+    try:
+        yield pool.map(fn, items)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ordered_map(fn, items: list, workers: int | None) -> list:
+    """``[fn(x) for x in items]`` on `workers` threads (see `_ahead`)."""
+    with _ahead(fn, items, workers) as results:
+        return list(results)
 
 
 def build_mhv(
@@ -666,14 +677,14 @@ def build_actor_volumes(
         _check_frames(fr, count, f"MHV {label!r}")
         voxelizers[part] = of
         jobs += [(part, f) for f in distinct]
-    done = _ordered_map(lambda job: voxelizers[job[0]](job[1]), jobs, workers)
-    voxels = dict(zip(jobs, done))
-    mhvs = {
-        part: mhv_from_voxels([voxels[part, f] for f in fr.tolist()], pitch=pitch,
-                              facing=facing, name=f"{name}/{part}",
-                              non_interval_warn=non_interval_warn)
-        for part in parts
-    }
+    mhvs = {}
+    # the threads voxelise ahead, part after part, while this one builds each part's MHV
+    with _ahead(lambda job: voxelizers[job[0]](job[1]), jobs, workers) as results:
+        for part in parts:
+            voxels = {f: next(results) for f in distinct}
+            mhvs[part] = mhv_from_voxels([voxels[f] for f in fr.tolist()], pitch=pitch,
+                                         facing=facing, name=f"{name}/{part}",
+                                         non_interval_warn=non_interval_warn)
     if all(len(m) == 0 for m in mhvs.values()):
         from .errors import MeshError
 

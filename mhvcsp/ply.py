@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+from numpy.lib.recfunctions import structured_to_unstructured
 
 __all__ = ["read_triangle_ply", "PlyArrays"]
 
@@ -102,7 +103,10 @@ def read_triangle_ply(path: str | os.PathLike) -> PlyArrays | None:
         As stored (input units and axes, not converted).
     faces : (f, 3) int64
     colours : (n, 3) or (n, 4) uint8, or None
-        The ``red, green, blue[, alpha]`` columns when the file has them.
+        The ``red, green, blue[, alpha]`` columns when the file has them (a read-only view
+        of the file's bytes).
+
+    The vertices are finite and the faces index them (otherwise None).
     """
     with open(path, "rb") as fh:
         data = fh.read()
@@ -117,17 +121,11 @@ def read_triangle_ply(path: str | os.PathLike) -> PlyArrays | None:
     face = np.frombuffer(data, dtype=fdtype, count=nf, offset=start + vbytes)
     if not (face["n"] == 3).all():
         return None
-    vertices = np.empty((nv, 3), np.float64)
-    for d, c in enumerate("xyz"):
-        vertices[:, d] = vert[c]
+    vertices = structured_to_unstructured(vert[["x", "y", "z"]]).astype(np.float64)
     if not np.isfinite(vertices).all():
         return None
     faces = face["i"].astype(np.int64)
     if faces.min() < 0 or faces.max() >= nv:
         return None
-    cols = None
-    if colours:
-        cols = np.empty((nv, len(colours)), np.uint8)
-        for d, c in enumerate(colours):
-            cols[:, d] = vert[c]
+    cols = structured_to_unstructured(vert[colours]) if colours else None  # a view
     return vertices, faces, cols

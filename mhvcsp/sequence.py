@@ -189,16 +189,21 @@ def _extent(vertices: np.ndarray) -> float:
     return max(float(np.ptp(vertices[:, d])) for d in range(3))
 
 
-def _validate_arrays(vertices: np.ndarray, faces: np.ndarray, label: str) -> None:
+def _validate_arrays(vertices: np.ndarray, faces: np.ndarray, label: str, *,
+                     sound: bool = False) -> None:
+    """Raise `MeshError` for an empty, non-finite, badly indexed or degenerate frame;
+    `sound` says the vertices are known finite and the faces known to index them."""
     if len(faces) == 0 or len(vertices) == 0:
         raise MeshError(f"{label} has no triangles; the frame file is empty or only holds "
                         f"points, re-export it with faces")
-    if not np.isfinite(vertices).all():
+    if sound:
+        pass
+    elif not np.isfinite(vertices).all():
         bad = ~np.isfinite(vertices).all(axis=1)
         raise MeshError(f"{label} has {int(bad.sum())} vertices with NaN or infinite "
                         f"coordinates (first: vertex {int(np.argmax(bad))}); repair or "
                         f"re-export the frame")
-    if faces.min() < 0 or faces.max() >= len(vertices):
+    elif faces.min() < 0 or faces.max() >= len(vertices):
         raise MeshError(f"{label} has faces indexing missing vertices (the file is probably "
                         f"truncated or corrupt); re-export the frame")
     extent = _extent(vertices)
@@ -293,7 +298,7 @@ class _Frame:
     """One loaded frame: read-only arrays, metres z up.
 
     ``vertices (n, 3) float64``, ``faces (f, 3) int64``; ``colours (n, 4) uint8`` vertex
-    colours or ``face_colours (f, 4) uint8`` or neither.
+    colours (or ``(n, 3)``, opaque) or ``face_colours (f, 4) uint8`` or neither.
     """
 
     vertices: np.ndarray
@@ -309,9 +314,17 @@ class _Frame:
                    _readonly_view(mesh.visual.vertex_colors) if kind == "vertex" else None,
                    _readonly_view(mesh.visual.face_colors) if kind == "face" else None)
 
+    def rgba(self) -> np.ndarray | None:
+        """(n, 4) uint8 vertex colours, as trimesh stores them (opaque alpha), or None."""
+        if self.colours is None or self.colours.shape[1] == 4:
+            return self.colours
+        out = np.full((len(self.colours), 4), 255, np.uint8)
+        out[:, :3] = self.colours
+        return out
+
     def mesh(self):
         """A fresh, independent Trimesh of this frame."""
-        colours = None if self.colours is None else self.colours.copy()
+        colours = None if self.colours is None else np.array(self.colours)
         out = _build(self.vertices.copy(), self.faces.copy(), colours)
         if self.face_colours is not None:
             out.visual.face_colors = self.face_colours.copy()
@@ -323,15 +336,6 @@ def _copy(mesh):
     return _Frame.of(mesh).mesh()
 
 
-def _rgba(colours: np.ndarray) -> np.ndarray:
-    """(n, 4) uint8 from (n, 3|4) uint8, as trimesh stores vertex colours (opaque alpha)."""
-    if colours.shape[1] == 4:
-        return colours
-    out = np.full((len(colours), 4), 255, np.uint8)
-    out[:, :3] = colours
-    return out
-
-
 def _read(path) -> "_Frame | trimesh.Trimesh | object":
     """The contents of one file: a `_Frame` (input units and axes) for common binary triangle
     PLY files (`mhvcsp.ply`, the same arrays as trimesh's reader), otherwise whatever trimesh's
@@ -341,8 +345,7 @@ def _read(path) -> "_Frame | trimesh.Trimesh | object":
     if os.fspath(path).lower().endswith(".ply"):
         arrays = read_triangle_ply(path)
         if arrays is not None:
-            vertices, faces, colours = arrays
-            return _Frame(vertices, faces, None if colours is None else _rgba(colours))
+            return _Frame(*arrays)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return _flatten(trimesh.load(os.fspath(path), process=False))
@@ -364,7 +367,7 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
     if isinstance(loaded, _Frame):
-        _validate_arrays(loaded.vertices, loaded.faces, label)
+        _validate_arrays(loaded.vertices, loaded.faces, label, sound=True)
     else:
         _validate_mesh(loaded, label)
         loaded = _Frame.of(loaded)

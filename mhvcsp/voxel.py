@@ -158,6 +158,95 @@ def _raster(G, faces, au, av, aw, i0, j0, nJ, Lout, Wout, Sout, Fout):
     return n
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _raster_face(f, Au, Av, Aw, Bu, Bv, Bw, Cu, Cv, Cw, umin, umax, vmin, vmax,
+                 i0, j0, nJ, Lout, Wout, Sout, Fout, n):
+    """`_raster`'s work for one triangle and one axis (the same arithmetic, bit for bit);
+    ``umin..umax``, ``vmin..vmax`` are the lattice lines of its bounding box."""
+    if umin > umax or vmin > vmax:
+        return n
+    d1u = Bu - Au
+    d1v = Bv - Av
+    d2u = Cu - Au
+    d2v = Cv - Av
+    nw = d1u * d2v - d1v * d2u
+    if nw == 0.0:
+        return n
+    orient = 1 if nw > 0.0 else -1
+    d1w = Bw - Aw
+    d2w = Cw - Aw
+    nu = d1v * d2w - d1w * d2v
+    nv = d1w * d2u - d1u * d2w
+    cap = Lout.shape[0]
+    for i in range(umin, umax + 1):
+        pu = float(i)
+        for j in range(vmin, vmax + 1):
+            pv = float(j)
+            if _edge_sign(Au, Av, Bu, Bv, pu, pv) != orient:
+                continue
+            if _edge_sign(Bu, Bv, Cu, Cv, pu, pv) != orient:
+                continue
+            if _edge_sign(Cu, Cv, Au, Av, pu, pv) != orient:
+                continue
+            if n < cap:
+                Lout[n] = (i - i0) * nJ + (j - j0)
+                Wout[n] = Aw - (nu * (pu - Au) + nv * (pv - Av)) / nw
+                Sout[n] = -orient
+                Fout[n] = f
+            n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS, xF,
+             yi0, yj0, ynJ, yL, yW, yS, yF):
+    """`_raster` along z, x and y in one pass over the triangles; the three counts.
+
+    The lattice bounds use ``ceil(min(.)) = min(ceil(.))`` and ``floor(max(.)) =
+    max(floor(.))`` on per-vertex integer coordinates, computed once per vertex."""
+    nv = G.shape[0]
+    up = np.empty((nv, 3), np.int64)
+    dn = np.empty((nv, 3), np.int64)
+    for q in range(nv):
+        for d in range(3):
+            up[q, d] = int(np.ceil(G[q, d]))
+            dn[q, d] = int(np.floor(G[q, d]))
+    nz = 0
+    nx = 0
+    ny = 0
+    for f in range(faces.shape[0]):
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        x0 = min(up[a, 0], up[b, 0], up[c, 0])
+        x1 = max(dn[a, 0], dn[b, 0], dn[c, 0])
+        y0 = min(up[a, 1], up[b, 1], up[c, 1])
+        y1 = max(dn[a, 1], dn[b, 1], dn[c, 1])
+        z0 = min(up[a, 2], up[b, 2], up[c, 2])
+        z1 = max(dn[a, 2], dn[b, 2], dn[c, 2])
+        hx = x0 <= x1
+        hy = y0 <= y1
+        hz = z0 <= z1
+        if not ((hx and hy) or (hy and hz) or (hz and hx)):
+            continue
+        Ax = G[a, 0]
+        Ay = G[a, 1]
+        Az = G[a, 2]
+        Bx = G[b, 0]
+        By = G[b, 1]
+        Bz = G[b, 2]
+        Cx = G[c, 0]
+        Cy = G[c, 1]
+        Cz = G[c, 2]
+        nz = _raster_face(f, Ax, Ay, Az, Bx, By, Bz, Cx, Cy, Cz, x0, x1, y0, y1,
+                          zi0, zj0, znJ, zL, zW, zS, zF, nz)
+        nx = _raster_face(f, Ay, Az, Ax, By, Bz, Bx, Cy, Cz, Cx, y0, y1, z0, z1,
+                          xi0, xj0, xnJ, xL, xW, xS, xF, nx)
+        ny = _raster_face(f, Az, Ax, Ay, Bz, Bx, By, Cz, Cx, Cy, z0, z1, x0, x1,
+                          yi0, yj0, ynJ, yL, yW, yS, yF, ny)
+    return nz, nx, ny
+
+
 @njit(cache=True, nogil=True)
 def _bucket(L, W, S, F, n, nlines):
     """Counting sort of the first `n` crossings by line: ``offsets (nlines + 1,)``, counts."""
@@ -469,20 +558,22 @@ def _cell(vox, q, lo, s1, s2):
 
 @njit(cache=True, nogil=True)
 def _mark(lut, vox, lo, shape):
-    """Mark the cells of voxels (m, 3) int32 in a lookup table of the box ``lo + [0, shape)``."""
+    """Mark the cells of voxels (m, 3) int32 in a lookup table of the box ``lo + [0, shape)``;
+    the number of cells newly marked."""
     s1 = shape[1]
     s2 = shape[2]
+    n = 0
     for q in range(vox.shape[0]):
-        lut[_cell(vox, q, lo, s1, s2)] = -1
+        c = _cell(vox, q, lo, s1, s2)
+        if lut[c] == 0:
+            lut[c] = -1
+            n += 1
+    return n
 
 
 @njit(cache=True, nogil=True)
-def _number(lut, lo, shape):
-    """Number the marked cells 1.. in cell (= lexicographic) order; their indices (n, 3)."""
-    n = 0
-    for c in range(lut.shape[0]):
-        if lut[c] != 0:
-            n += 1
+def _number(lut, lo, shape, n):
+    """Number the `n` marked cells 1.. in cell (= lexicographic) order; their indices (n, 3)."""
     ijk = np.empty((n, 3), np.int32)
     m = 0
     c = 0
@@ -581,6 +672,36 @@ def _scan(G: np.ndarray, faces: np.ndarray, along: str, lo: np.ndarray, hi: np.n
     return i0, j0, nI, nJ, offsets, lens, W, S, status
 
 
+def _lattice(along: str, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int, int, int]:
+    au, av, _ = _AXES[along]
+    i0, j0 = int(np.ceil(lo[au])), int(np.ceil(lo[av]))
+    nI = max(0, int(np.floor(hi[au])) - i0 + 1)
+    nJ = max(0, int(np.floor(hi[av])) - j0 + 1)
+    return i0, j0, nI, nJ
+
+
+def _scan3(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """``_scan`` along z, x and y (in that order), the triangles read once."""
+    grids = [_lattice(a, lo, hi) for a in "zxy"]
+    caps = [4 * nI * nJ + 1024 for _, _, nI, nJ in grids]
+    while True:
+        bufs = [(np.empty(c, np.int64), np.empty(c, np.float64), np.empty(c, np.int8),
+                 np.empty(c, np.int64)) for c in caps]
+        args = []
+        for (i0, j0, _, nJ), buf in zip(grids, bufs):
+            args += [i0, j0, nJ, *buf]
+        counts = _raster3(G, faces, *args)
+        if all(n <= c for n, c in zip(counts, caps)):
+            break
+        caps = [max(n, c) for n, c in zip(counts, caps)]
+    out = []
+    for (i0, j0, nI, nJ), (L, W, S, F), n in zip(grids, bufs, counts):
+        offsets, cnt, W2, S2, F2 = _bucket(L, W, S, F, n, nI * nJ)
+        lens, status = _finish_lines(G, faces, offsets, cnt, W2, S2, F2, _DUP_TOL)
+        out.append((i0, j0, nI, nJ, offsets, lens, W2, S2, status))
+    return out
+
+
 def _empty_scan():
     e = np.zeros(1, np.int64)
     return (0, 0, 0, 0, e, np.zeros(0, np.int64), np.zeros(0, np.float64),
@@ -648,23 +769,21 @@ def voxelize_arrays(
             f"{cells:.3g} voxels of {p:g} m (limit {_MAX_CELLS:.3g}); remove stray vertices "
             "far from the actor or use a coarser [grid] voxel"
         )
-    z = _scan(G, Fc, "z", lo, hi)
-    nI, nJ, zst = z[2], z[3], z[8]
     k_lo = int(np.ceil(lo[2]))
     k_hi = int(np.floor(hi[2]))
     if method == "fast":
-        vote_line = zst != 0
+        z = _scan(G, Fc, "z", lo, hi)
+        vote_line = z[8] != 0
         suspect = bool(vote_line.any())
         x = y = _empty_scan()
         if suspect:
             x = _scan(G, Fc, "x", lo, hi)
             y = _scan(G, Fc, "y", lo, hi)
         return _assemble(*z, *x, *y, k_lo, k_hi, vote_line, suspect)
-    x = _scan(G, Fc, "x", lo, hi)
-    y = _scan(G, Fc, "y", lo, hi)
-    if method == "vote" or zst.any() or x[8].any() or y[8].any():
+    z, x, y = _scan3(G, Fc, lo, hi)
+    if method == "vote" or z[8].any() or x[8].any() or y[8].any():
         return _assemble_dense(*z, *x, *y, k_lo, k_hi, method == "vote")
-    return _assemble(*z, *x, *y, k_lo, k_hi, np.zeros(nI * nJ, bool), False)
+    return _assemble(*z, *x, *y, k_lo, k_hi, np.zeros(z[2] * z[3], bool), False)
 
 
 def _as_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:

@@ -525,8 +525,11 @@ def test_fast_ply_reader_gives_trimesh_arrays(tmp_path, seed, n, f, fmt, real, c
     assert np.array_equal(ours.vertices, ref.vertices) and np.array_equal(ours.faces, ref.faces)
     assert (ours.colours is None) == (ref.colours is None) and ref.face_colours is None
     if ref.colours is not None:
-        assert ours.colours.dtype == ref.colours.dtype
-        assert np.array_equal(ours.colours, ref.colours)
+        assert ours.rgba().dtype == ref.colours.dtype
+        assert np.array_equal(ours.rgba(), ref.colours)
+        mesh = ours.mesh()
+        assert mesh.visual.kind == "vertex"
+        assert np.array_equal(mesh.visual.vertex_colors, ref.colours)
 
 
 @pytest.mark.parametrize("damage", ["truncate", "extra-byte", "nan", "index", "count"])
@@ -563,7 +566,7 @@ def test_synthetic_capture_frames_take_the_fast_path(tmp_path):
     ours = sequence._read(tmp_path / "f.ply")
     ref = _reference(tmp_path / "f.ply")
     assert np.array_equal(ours.vertices, ref.vertices) and np.array_equal(ours.faces, ref.faces)
-    assert np.array_equal(ours.colours, ref.colours)
+    assert np.array_equal(ours.rgba(), ref.colours)
     loaded = load_mesh(tmp_path / "f.ply", units="mm", up="y")
     assert loaded.visual.kind == "vertex" and np.array_equal(loaded.visual.vertex_colors[:, :3],
                                                              colours)
