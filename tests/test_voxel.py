@@ -225,3 +225,31 @@ def test_union_moments_is_the_size_and_index_sum_of_the_union(parts):
         assert box is None
     else:
         assert np.array_equal(box[0], u.min(axis=0)) and np.array_equal(box[1], u.max(axis=0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from(["sphere", "soup", "holes"]),
+       st.sampled_from([0.01, 0.013]))
+def test_one_pass_scans_equal_three_scans(seed, kind, pitch):
+    """`_scan3` (the three axes in one pass over the triangles) gives `_scan`'s lines, bit for
+    bit, on closed, leaky and random meshes."""
+    from mhvcsp import voxel
+
+    rng = np.random.default_rng(seed)
+    if kind == "soup":
+        V = rng.normal(0.0, 0.05, (60, 3))
+        F = rng.integers(0, 60, (80, 3))
+    else:
+        m = trimesh.creation.icosphere(subdivisions=2, radius=0.08)
+        V = m.vertices + rng.normal(0.0, 0.004, m.vertices.shape) + rng.random(3) * 0.02
+        F = m.faces
+        if kind == "holes":
+            F = F[rng.random(len(F)) > 0.05]
+    G = voxel._grid_vertices(V, pitch)
+    lo, hi = voxel._bounds(G)
+    F = np.ascontiguousarray(F, np.int64)
+    fused = voxel._scan3(G, F, lo, hi)
+    for along, got in zip("zxy", fused):
+        ref = voxel._scan(G, F, along, lo, hi)
+        for a, b in zip(ref, got):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), along
