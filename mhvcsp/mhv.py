@@ -239,56 +239,14 @@ class MHV:
         """The MHV of the union of two volumes (e.g. the parts of one actor).
 
         Both must share pitch and ``tau``; the facing is kept from `self`. Works on the bit
-        masks directly (sort by linear voxel key, OR-reduce), never on unpacked occupancy.
+        masks directly (a dense lookup table of the joint bounding box, or sorted linear voxel
+        keys when that box is huge; OR-reduce), never on unpacked occupancy.
         """
         if other.pitch != self.pitch or other.tau != self.tau:
             raise ValueError(
                 f"cannot unite MHVs {self.name!r} and {other.name!r}: pitch or frame count differ"
             )
-        ijk = np.concatenate([self.ijk, other.ijk]).astype(np.int64)
-        frames = np.concatenate([self.frames, other.frames])
-        t_start = np.concatenate([self.t_start, other.t_start])
-        t_end = np.concatenate([self.t_end, other.t_end])
-        label = self.name if name is None else name
-        if len(ijk) == 0:
-            return MHV(pitch=self.pitch, tau=self.tau, ijk=self.ijk, t_start=self.t_start,
-                       t_end=self.t_end, frames=self.frames, facing=self.facing, name=label)
-        lo = ijk.min(axis=0)
-        ext = ijk.max(axis=0) - lo + 1
-        if float(np.prod(ext.astype(float))) <= _DENSE_CELLS:
-            return self._union_dense(other, lo, ext, label)
-        rel = ijk - lo
-        keys = (rel[:, 0] * ext[1] + rel[:, 1]) * ext[2] + rel[:, 2]
-        order = np.argsort(keys, kind="stable")
-        keys = keys[order]
-        first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-        return MHV(
-            pitch=self.pitch, tau=self.tau,
-            ijk=np.ascontiguousarray(ijk[order][first], dtype=np.int32),
-            t_start=np.minimum.reduceat(t_start[order], first).astype(np.int32),
-            t_end=np.maximum.reduceat(t_end[order], first).astype(np.int32),
-            frames=np.bitwise_or.reduceat(frames[order], first, axis=0).astype(np.uint64),
-            facing=self.facing, name=label,
-        )
-
-    def _union_dense(self, other: "MHV", lo: np.ndarray, ext: np.ndarray, label: str) -> "MHV":
-        """`union` on a dense lookup table of the joint bounding box (numba, no sort)."""
-        from .voxel import _mark, _merge_rows, _number
-
-        lut = np.zeros(int(np.prod(ext)), np.int32)
-        rows = [np.ascontiguousarray(m.ijk, dtype=np.int32) for m in (self, other)]
-        marked = sum(_mark(lut, r, lo, ext) for r in rows)
-        ijk = _number(lut, lo, ext, marked)
-        n = len(ijk)
-        t_start = np.full(n, np.iinfo(np.int32).max, np.int32)
-        t_end = np.full(n, np.iinfo(np.int32).min, np.int32)
-        frames = np.zeros((n, self.frames.shape[1]), np.uint64)
-        for m, r in zip((self, other), rows):
-            _merge_rows(lut, r, lo, ext, np.ascontiguousarray(m.t_start),
-                        np.ascontiguousarray(m.t_end),
-                        np.ascontiguousarray(m.frames, dtype=np.uint64), t_start, t_end, frames)
-        return MHV(pitch=self.pitch, tau=self.tau, ijk=ijk, t_start=t_start, t_end=t_end,
-                   frames=frames, facing=self.facing, name=label)
+        return _unite([self, other], self.name if name is None else name, self.facing)
 
     def dense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense views for display: ``(origin (3,) int, t_start, t_end)``.
@@ -338,7 +296,11 @@ class ActorVolumes:
         mhvs = list(self.parts.values())
         out = mhvs[0]
         for other in mhvs[1:]:
-            out = out.union(other)
+            if other.pitch != out.pitch or other.tau != out.tau:
+                raise ValueError(f"cannot unite MHVs {out.name!r} and {other.name!r}: pitch or "
+                                 f"frame count differ")
+        if len(mhvs) > 1:  # all parts at once: the same as uniting them one after another
+            out = _unite(mhvs, out.name, out.facing)
         flat = np.asarray(self.gaze, dtype=float)[:, :2]
         norms = np.linalg.norm(flat, axis=1, keepdims=True)
         mean = (flat / np.where(norms > 0, norms, 1.0)).mean(axis=0)
@@ -373,6 +335,66 @@ class ActorVolumes:
             raise KeyError(
                 f"actor {self.name} has no part {name!r}; it has {sorted(self.parts)}"
             ) from None
+
+
+def _union_sorted(a: MHV, b: MHV, label: str, facing: np.ndarray) -> MHV:
+    """`MHV.union` by sorting linear voxel keys (for bounding boxes too big for a table)."""
+    ijk = np.concatenate([a.ijk, b.ijk]).astype(np.int64)
+    frames = np.concatenate([a.frames, b.frames])
+    t_start = np.concatenate([a.t_start, b.t_start])
+    t_end = np.concatenate([a.t_end, b.t_end])
+    if len(ijk) == 0:
+        return MHV(pitch=a.pitch, tau=a.tau, ijk=a.ijk, t_start=a.t_start, t_end=a.t_end,
+                   frames=a.frames, facing=facing, name=label)
+    lo = ijk.min(axis=0)
+    ext = ijk.max(axis=0) - lo + 1
+    rel = ijk - lo
+    keys = (rel[:, 0] * ext[1] + rel[:, 1]) * ext[2] + rel[:, 2]
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    return MHV(
+        pitch=a.pitch, tau=a.tau,
+        ijk=np.ascontiguousarray(ijk[order][first], dtype=np.int32),
+        t_start=np.minimum.reduceat(t_start[order], first).astype(np.int32),
+        t_end=np.maximum.reduceat(t_end[order], first).astype(np.int32),
+        frames=np.bitwise_or.reduceat(frames[order], first, axis=0).astype(np.uint64),
+        facing=facing, name=label,
+    )
+
+
+def _unite(mhvs: Sequence[MHV], label: str, facing: np.ndarray) -> MHV:
+    """The union of MHVs of one pitch and ``tau``: sorted unique voxels, earliest start,
+    latest end, OR of the frame masks. A dense lookup table of the joint bounding box
+    (numba, no sort) unless that box is huge."""
+    from .voxel import _mark, _merge_rows, _number, index_bounds
+
+    first = mhvs[0]
+    rows = [np.ascontiguousarray(m.ijk, dtype=np.int32) for m in mhvs]
+    box = index_bounds(rows)
+    if box is None:
+        return MHV(pitch=first.pitch, tau=first.tau, ijk=first.ijk, t_start=first.t_start,
+                   t_end=first.t_end, frames=first.frames, facing=facing, name=label)
+    lo, hi = box
+    ext = hi - lo + 1
+    if float(np.prod(ext.astype(float))) > _DENSE_CELLS:
+        out = first
+        for other in mhvs[1:]:
+            out = _union_sorted(out, other, label, facing)
+        return out
+    lut = np.zeros(int(np.prod(ext)), np.int32)
+    marked = sum(_mark(lut, r, lo, ext) for r in rows)
+    ijk = _number(lut, lo, ext, marked)
+    n = len(ijk)
+    t_start = np.full(n, np.iinfo(np.int32).max, np.int32)
+    t_end = np.full(n, np.iinfo(np.int32).min, np.int32)
+    frames = np.zeros((n, first.frames.shape[1]), np.uint64)
+    for m, r in zip(mhvs, rows):
+        _merge_rows(lut, r, lo, ext, np.ascontiguousarray(m.t_start),
+                    np.ascontiguousarray(m.t_end),
+                    np.ascontiguousarray(m.frames, dtype=np.uint64), t_start, t_end, frames)
+    return MHV(pitch=first.pitch, tau=first.tau, ijk=ijk, t_start=t_start, t_end=t_end,
+               frames=frames, facing=facing, name=label)
 
 
 # ---------------------------------------------------------------------------------------

@@ -268,3 +268,27 @@ def test_frames_from_files_equal_frames_from_meshes(moving, tmp_path):
     assert ra.tobytes() == rb.tobytes()
     u = union_voxels([voxelize(loaded["ball"][5], P), voxelize(loaded["stick"][5], P)])
     assert np.array_equal(ra[3], (u.sum(axis=0, dtype=np.int64) / len(u) + 0.5) * P)
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_whole_actor_is_the_union_of_its_parts_one_after_another(dense, monkeypatch):
+    import mhvcsp.mhv as mhv_module
+    from mhvcsp.mhv import ActorVolumes
+
+    if not dense:
+        monkeypatch.setattr(mhv_module, "_DENSE_CELLS", 0)
+    rng = np.random.default_rng(5)
+    tau = 70
+    parts = {}
+    for name, n, off in (("body", 500, 0), ("sword", 80, 9), ("glove", 0, 0), ("hat", 60, -4)):
+        ijk = np.unique(rng.integers(off, off + 10, (n, 3)), axis=0).reshape(-1, 3)
+        occ = rng.random((len(ijk), tau)) < 0.2
+        occ[:, 3] |= ~occ.any(axis=1)
+        parts[name] = MHV.from_occupancy(ijk, occ, pitch=P, name=f"A/{name}")
+    gaze = np.tile([0.0, 1.0, 0.2], (tau, 1))
+    whole = ActorVolumes(name="A", parts=parts, eye=np.zeros((tau, 3)), gaze=gaze).whole
+    chained = parts["body"].union(parts["sword"]).union(parts["glove"]).union(parts["hat"])
+    for attr in ("ijk", "t_start", "t_end", "frames"):
+        x, y = getattr(whole, attr), getattr(chained, attr)
+        assert x.dtype == y.dtype and np.array_equal(x, y), attr
+    assert whole.name == "A" and np.allclose(whole.facing, [0.0, 1.0])
