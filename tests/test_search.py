@@ -303,37 +303,6 @@ def test_runs_meet_equals_brute_force(seed, s, n_groups):
     np.testing.assert_array_equal(got, want)
 
 
-@settings(max_examples=30, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.integers(1, 2))
-def test_fidelity_rows_and_bricks_equal_plain_kernels(seed, s):
-    from mhvcsp.search import cascade, kernels
-
-    rng = np.random.default_rng(seed)
-    tau = int(rng.integers(1, 70))
-    occ_a = rng.random((int(rng.integers(1, 60)), tau)) < 0.3
-    a_ijk = np.unique(rng.integers(0, 9, (len(occ_a), 3)), axis=0)
-    a = MHV.from_occupancy(a_ijk, occ_a[:len(a_ijk)], pitch=P, facing=(1.0, 0.0))
-    b_ijk = np.unique(rng.integers(-3, 7, (int(rng.integers(1, 60)), 3)), axis=0)
-    b = MHV.from_occupancy(b_ijk, rng.random((len(b_ijk), tau)) < 0.3, pitch=P,
-                           facing=(1.0, 0.0))
-    cols = cascade._columns(b, None)
-    ff = cascade._fidelity_field(a, None, None, cols)
-    txy = np.ascontiguousarray(cols.footprint.ijk[:, :2], dtype=np.int64)
-    src = np.arange(len(txy), dtype=np.int64)
-    cand = rng.integers(-6, 6, (50, 2)).astype(np.int64)
-    plain = kernels.verify_fidelity(cand, txy, src, cols.col_start, cols.vz, cols.vf, ff.field,
-                                    ff.zlo, ff.zhi, ff.org, s)
-    b_lo, b_rows, b_colmap = kernels.footprint_rows(txy)
-    rows = kernels.verify_fidelity_rows(cand, b_lo, b_rows, b_colmap, src, cols.col_start,
-                                        cols.vz, cols.vf, ff.field, ff.rows, ff.zlo, ff.zhi,
-                                        ff.org, s, ff.a_colz, ff.a_colf, ff.b_colz, ff.b_colf)
-    np.testing.assert_array_equal(rows, plain)
-    want = cascade._bricks(cols.ijk, P, 4)
-    got = kernels.bricks_from_columns(txy, src, cols.col_start, cols.vz, P, 4)
-    for w, g in zip(want, got):
-        np.testing.assert_array_equal(g, w)
-
-
 @pytest.mark.parametrize("method", ["votes", "runs"])
 @settings(max_examples=10, deadline=None, suppress_health_check=[
     HealthCheck.too_slow, HealthCheck.function_scoped_fixture])

@@ -34,8 +34,7 @@ import numpy as np
 
 from ..constraints import (
     Bounds, Fidelity, Interaction, KeyProblem, Pose, Visibility, cone_of, place_columns,
-    place_points, place_vectors, relative_placement, rotation_2d, signed_angle,
-    sees_reference, split_translation,
+    rotation_2d, signed_angle, split_translation,
 )
 from ..constraints import _rotation  # rotation_2d cached per angle, shared with place_columns
 from ..errors import ResourceError
@@ -607,17 +606,6 @@ class _Placer:
             self._cache[key] = kernels.footprint_rows(txy)
         return self._cache[key]
 
-    def foot_runs(self, txy: np.ndarray):
-        """`runs.column_runs` of placed columns `txy` as one layer ``0``, cached with them."""
-        key = ("foot", id(txy))
-        if key not in self._cache:
-            n = len(txy)
-            zeros = np.zeros(n, dtype=np.int64)
-            self._cache[key] = runs.column_runs(txy, np.arange(n, dtype=np.int64),
-                                                np.arange(n + 1, dtype=np.int64), zeros, zeros,
-                                                1, 0, 1)
-        return self._cache[key]
-
     def part(self, key):
         """``(txy, src, columns)`` of B's part `key` (see `mhvcsp.search.kernels`).
 
@@ -648,9 +636,6 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
     i0, i1, j0, j1 = rng
     ni, nj = i1 - i0 + 1, j1 - j0 + 1
     win_lo = np.array([i0, j0], dtype=np.int64)
-    step = float(problem.step_xy)
-    ca = problem.A.root
-    phi = k * float(problem.step_deg)
     counts = [ni * nj]
     mask = np.ones((ni, nj), dtype=bool)
     irregular = _irregular(prep, i0, i1, j0, j1)
@@ -946,7 +931,6 @@ def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray,
     s = prep.s
     step = float(problem.step_xy)
     ca = problem.A.root
-    phi = k * float(problem.step_deg)
     key = ("cones", vis.frames)
     if key not in prep._cache:
         prep._cache[key] = cone_of(problem.A, vis.frames) + cone_of(problem.B, vis.frames)
@@ -990,28 +974,6 @@ def _visibility(prep: Prepared, vis: Visibility, k: int, cand: np.ndarray,
             pose = problem.grid_pose(int(cand[q, 0]), int(cand[q, 1]), k)
             ok[q] = vis.holds(problem, pose)
     return cand[ok]
-
-
-def _bricks(ijk: np.ndarray, pitch: float, size: int = 8):
-    """Voxels grouped in bricks of `size`^3: ``(centre (nb, 3), radius (nb,), start (nb + 1,),
-    ijk sorted by brick)``; every voxel centre lies within `radius` metres of its brick centre."""
-    if len(ijk) == 0:
-        return (np.zeros((0, 3)), np.zeros(0), np.zeros(1, np.int64), ijk.reshape(0, 3))
-    bid = ijk // size
-    lo = bid.min(axis=0)
-    span = bid.max(axis=0) - lo + 1
-    key = ((bid[:, 0] - lo[0]) * span[1] + (bid[:, 1] - lo[1])) * span[2] + (bid[:, 2] - lo[2])
-    order = np.argsort(key, kind="stable")
-    key, ijk = key[order], np.ascontiguousarray(ijk[order])
-    first = np.ones(len(key), dtype=bool)
-    first[1:] = key[1:] != key[:-1]
-    start = np.append(np.flatnonzero(first), len(key)).astype(np.int64)
-    c = (ijk.astype(np.float64) + 0.5) * pitch
-    cmin = np.minimum.reduceat(c, start[:-1], axis=0)
-    cmax = np.maximum.reduceat(c, start[:-1], axis=0)
-    centre = (cmin + cmax) / 2
-    radius = np.linalg.norm(cmax - cmin, axis=1) / 2 * (1 + 1e-12)
-    return np.ascontiguousarray(centre), radius, start, ijk
 
 
 def _expand(ptxy: np.ndarray, psrc: np.ndarray, cols: _Columns) -> np.ndarray:

@@ -57,6 +57,14 @@ def _chunks(rotations: Sequence[int], n: int) -> list[list[int]]:
     return [list(rotations[c::n]) for c in range(n)]
 
 
+def _largest_window(prep: Prepared, rotations: Sequence[int]) -> int:
+    """The rotation whose translation window is largest (it reaches every stage if any does)."""
+    def cells(k):
+        r = prep.windows.get(k)
+        return -1 if r is None else (r[1] - r[0] + 1) * (r[3] - r[2] + 1)
+    return max(rotations, key=lambda k: (cells(k), -k))
+
+
 def run_rotations(
     prep: Prepared,
     *,
@@ -88,6 +96,11 @@ def run_rotations(
         for k in rotations:
             report([evaluate_rotation(prep, k)])
     else:
+        # one rotation here first: the compiled kernels it loads are then inherited by every
+        # forked worker instead of being loaded again from numba's cache in each of them
+        first = _largest_window(prep, rotations)
+        report([evaluate_rotation(prep, first)])
+        rotations = [k for k in rotations if k != first]
         chunks = _chunks(rotations, workers * 4)
         methods = mp.get_all_start_methods()
         ctx = mp.get_context("fork" if "fork" in methods else "spawn")
