@@ -321,7 +321,6 @@ def choose_relative(prob, *, step_xy: float | None = None,
         pa, phia = stages[i]
         pb, phib = stages[i + 1]
         dC = roots[i + 1, :2] - roots[i, :2]
-        pred = pa + rotate_2d(np.broadcast_to(dC, pa.shape), phia)
         done = False
         if use_grid:
             gxa, gya = _grid_index(pa[:, 0], step_xy), _grid_index(pa[:, 1], step_xy)
@@ -330,11 +329,10 @@ def choose_relative(prob, *, step_xy: float | None = None,
                 angles_a, a_cls = np.unique(np.round(phia, 9), return_inverse=True)
                 angles_b, b_cls = np.unique(np.round(phib, 9), return_inverse=True)
                 # query position of b in a's grid units: (x_b - R(phi_a) dC - lo_a) / step
+                off = rotate_2d(np.broadcast_to(dC, (len(angles_a), 2)), angles_a)
                 shifts = np.empty((len(angles_a), 2))
-                for c, ang in enumerate(angles_a):
-                    off = rotate_2d(dC[None, :], np.array([ang]))[0]
-                    shifts[c, 0] = (gxb[1] - off[0] - gxa[1]) / step_xy
-                    shifts[c, 1] = (gyb[1] - off[1] - gya[1]) / step_xy
+                shifts[:, 0] = (gxb[1] - off[:, 0] - gxa[1]) / step_xy
+                shifts[:, 1] = (gyb[1] - off[:, 1] - gya[1]) / step_xy
                 a_order = np.argsort(a_cls, kind="stable").astype(np.int64)
                 a_start = np.searchsorted(a_cls[a_order], np.arange(len(angles_a) + 1)).astype(np.int64)
                 b_order = np.argsort(b_cls, kind="stable").astype(np.int64)
@@ -348,6 +346,7 @@ def choose_relative(prob, *, step_xy: float | None = None,
                     float(prob.lam))
                 done = True
         if not done:
+            pred = pa + rotate_2d(np.broadcast_to(dC, pa.shape), phia)
             best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
         back.append(arg)
         values = best
