@@ -4,7 +4,8 @@ Person-shaped meshes (marching cubes of a smooth union of capsules, 1.8 m tall, 
 and 100k triangles) are voxelised by `mhvcsp.voxel.voxelize` and, in the same run, by trimesh's
 ``voxelized(p).fill()``; it prints milliseconds per frame, the ratio, and each method's volume
 error against the mesh's exact volume. It also times a leaky copy (1 % of faces removed),
-`build_mhv` over a walking segment and `frame_roots` at 10 and 20 mm.
+`build_mhv` over a walking segment and `frame_roots` at 10 and 20 mm (one thread), and the
+loading of a binary PLY frame by the fast reader against trimesh's reader.
 
     .venv/bin/python benchmarks/bench_voxel.py [--pitch 0.01] [--repeat 20] [--frames 25]
                                                [--no-trimesh]
@@ -106,21 +107,53 @@ def bench_voxelize(pitch: float, repeat: int, with_trimesh: bool) -> list[dict]:
     return rows
 
 
+def bench_load(repeat: int) -> list[dict]:
+    """CPU ms to load one binary PLY frame (float32 xyz, uchar rgb, uchar/int faces, as
+    ``mhvcsp synth`` writes): the fast reader, ``load_mesh`` (reader + checks + a Trimesh) and
+    trimesh's own PLY reader, in the same run."""
+    import tempfile
+    from pathlib import Path
+
+    from mhvcsp import sequence
+    from mhvcsp.ply import read_triangle_ply
+    from mhvcsp.synth import write_ply
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for target in (20_000, 50_000, 100_000):
+            mesh = person_mesh(target)
+            path = Path(tmp) / f"frame_{target}.ply"
+            colours = np.full((len(mesh.vertices), 3), 128, np.uint8)
+            write_ply(path, mesh.vertices * 1000.0, mesh.faces, colours)
+            rows.append(dict(
+                faces=len(mesh.faces),
+                fast_ms=1e3 * _time(lambda: read_triangle_ply(path), repeat),
+                frame_ms=1e3 * _time(lambda: sequence._load_frame(path, units="mm", up="y"),
+                                     repeat),
+                load_mesh_ms=1e3 * _time(lambda: sequence.load_mesh(path, units="mm", up="y"),
+                                         repeat),
+                trimesh_ms=1e3 * _time(lambda: trimesh.load(str(path), process=False), repeat),
+            ))
+    return rows
+
+
 def bench_mhv(pitch: float, n_frames: int) -> dict:
     from mhvcsp.mhv import build_mhv, frame_roots
 
     meshes = [person_mesh(50_000, phase=0.25 * t, offset=(0.02 * t, 0, 0))
               for t in range(n_frames)]
     frames = np.floor(np.arange(2 * n_frames) / 2).astype(int)  # normalisation repeats frames
+    build_mhv(meshes[:2], [0, 1], pitch=pitch, non_interval_warn=None)  # kernels loaded
+    frame_roots(SimpleNamespace(name="A", parts={"body": meshes[:1]}), [0], pitch=pitch)
     t = time.process_time()
-    mhv = build_mhv(meshes, frames, pitch=pitch, non_interval_warn=None)
+    mhv = build_mhv(meshes, frames, pitch=pitch, non_interval_warn=None, workers=1)
     t_mhv = time.process_time() - t
     actor = SimpleNamespace(name="A", parts={"body": meshes})
     t = time.process_time()
-    fine = frame_roots(actor, range(n_frames), pitch=pitch)
+    fine = frame_roots(actor, range(n_frames), pitch=pitch, workers=1)
     t_fine = time.process_time() - t
     t = time.process_time()
-    coarse = frame_roots(actor, range(n_frames), pitch=2 * pitch)
+    coarse = frame_roots(actor, range(n_frames), pitch=2 * pitch, workers=1)
     t_coarse = time.process_time() - t
     return dict(frames=n_frames, tau=len(frames), voxels=len(mhv), non_interval=mhv.non_interval,
                 mhv_ms=1e3 * t_mhv / n_frames, roots_ms=1e3 * t_fine / n_frames,
@@ -150,6 +183,12 @@ def main(argv=None) -> int:
         print(f"{r['faces']:7d} {r['ms']:8.2f} {100 * r['err']:7.3f} {tm} "
               f"{r['leaky_ms']:8.2f} {100 * r['leaky_err']:7.3f} {r['fast_ms']:8.2f} "
               f"{100 * r['leaky_fast_err']:9.3f} {r['vote_ms']:8.1f}")
+    print("loading one binary PLY frame, CPU ms: fast reader arrays; frame arrays (metres z "
+          "up, checked); load_mesh (+ a Trimesh); trimesh.load alone; ratio trimesh/frame")
+    for r in bench_load(args.repeat):
+        print(f"{r['faces']:7d} {r['fast_ms']:8.2f} {r['frame_ms']:8.2f} "
+              f"{r['load_mesh_ms']:8.2f} {r['trimesh_ms']:8.2f} "
+              f"{r['trimesh_ms'] / r['frame_ms']:6.1f}")
     m = bench_mhv(args.pitch, args.frames)
     print(f"build_mhv: {m['frames']} source frames (~50k faces), tau={m['tau']}: "
           f"{m['mhv_ms']:.1f} ms per source frame, {m['voxels']} voxels, "
