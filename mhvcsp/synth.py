@@ -1083,10 +1083,13 @@ def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0
         total = len(jobs) + len(vjobs)
         done = 0
 
+        tty = sys.stderr.isatty()
+
         def report():
-            if progress and (done == total or done % max(1, total // 20) == 0):
-                print(f"\rsynth {size}: {done}/{total} frames and key volumes", end="",
-                      file=sys.stderr, flush=True)
+            # a terminal gets one line rewritten in place, a log file a line per quarter
+            if progress and (done == total or done % max(1, total // (20 if tty else 4)) == 0):
+                print(f"{chr(13) if tty else ''}synth {size}: {done}/{total} frames and key "
+                      "volumes", end="" if tty else "\n", file=sys.stderr, flush=True)
 
         if workers == 1:
             _pool_init(choreo)
@@ -1105,7 +1108,7 @@ def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0
                     _collect(r, voxels, counts)
                     done += 1
                     report()
-        if progress:
+        if progress and tty:
             print(file=sys.stderr)
         for a in "AB":
             eye, gaze = head_track(choreo, a)
