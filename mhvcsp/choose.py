@@ -222,6 +222,12 @@ class _Problem:
             return identity, placement
         return invert_edit(placement), identity
 
+    def moving_edits(self, i: int) -> np.ndarray:
+        """Edits ``(n, 3)`` of the actor that moves (not the anchor) for key segment `i`."""
+        p = self.poses[i]
+        placement = edit_from_pose(p[:, 0], p[:, 1], p[:, 2], self.roots_B[i])
+        return placement if self.anchor == "A" else invert_edit(placement)
+
     def stage(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Moving actor's edited roots ``(n, 2)`` and unary costs ``(n,)`` of key segment `i`."""
         p = self.poses[i]

@@ -310,10 +310,9 @@ def choose_relative(prob, *, step_xy: float | None = None,
     roots = prob.roots_B if moving == "B" else prob.roots_A
     stages = []
     for i in range(n_keys):
-        ea, eb = prob.edits(i)
-        e = eb if moving == "B" else ea
+        e = prob.moving_edits(i)
         pos = rotate_2d(roots[i, :2][None, :], e[:, 0]) + e[:, 1:]
-        stages.append((pos, e[:, 0].copy()))
+        stages.append((pos, e[:, 0]))
     values = np.zeros(len(stages[0][0]))
     back = []
     use_grid = prob.anchor == "A" and step_xy is not None and step_xy > 0

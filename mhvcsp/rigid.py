@@ -55,7 +55,11 @@ def rotate_2d(vectors, phi_deg) -> np.ndarray:
     v = np.asarray(vectors, dtype=float)
     phi = np.deg2rad(np.asarray(phi_deg, dtype=float))
     c, s = np.cos(phi), np.sin(phi)
-    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+    x, y = v[..., 0], v[..., 1]
+    out = np.empty(np.broadcast_shapes(x.shape, c.shape) + (2,))
+    out[..., 0] = c * x - s * y
+    out[..., 1] = s * x + c * y
+    return out
 
 
 def perp(vectors) -> np.ndarray:
@@ -142,8 +146,10 @@ def edit_from_pose(x, y, phi_deg, root) -> np.ndarray:
     phi = np.asarray(phi_deg, dtype=float)
     xy = np.stack(np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float)), -1)
     t = xy - rotate_2d(c, phi)
-    phi_b = np.broadcast_to(phi, t.shape[:-1])
-    return np.concatenate([phi_b[..., None], t], -1)
+    out = np.empty(t.shape[:-1] + (3,))
+    out[..., 0] = phi
+    out[..., 1:] = t
+    return out
 
 
 def edit_from_frames(roots, facings, edited_roots, edited_facings) -> np.ndarray:
