@@ -73,19 +73,23 @@ def _problem_digest(problem) -> str:
     return h.hexdigest()[:32]
 
 
-def _cached_search(problem, cache: Cache, **kwargs):
-    from .search import SearchResult, SolutionGroup, search
+def _cached_search_result(problem, cache: Cache):
+    """The cached `SearchResult` of `problem`, or None."""
+    from .search import SearchResult, SolutionGroup
 
+    hit = cache.load("search", _problem_digest(problem))
+    if hit is None:
+        return None
+    meta = json.loads(str(hit["meta"]))
+    group = SolutionGroup(*(hit[c] for c in ("x", "y", "phi", "L", "theta_A", "theta_B",
+                                             "k", "i", "j")))
+    return SearchResult(name=problem.name, status=meta["status"], group=group,
+                        survivors=tuple((s, int(n)) for s, n in meta["survivors"]),
+                        seconds=float(meta["seconds"]), explanation=meta["explanation"])
+
+
+def _save_search(problem, cache: Cache, result) -> None:
     key = _problem_digest(problem)
-    hit = cache.load("search", key)
-    if hit is not None:
-        meta = json.loads(str(hit["meta"]))
-        group = SolutionGroup(*(hit[c] for c in ("x", "y", "phi", "L", "theta_A", "theta_B",
-                                                 "k", "i", "j")))
-        return SearchResult(name=problem.name, status=meta["status"], group=group,
-                            survivors=tuple((s, int(n)) for s, n in meta["survivors"]),
-                            seconds=float(meta["seconds"]), explanation=meta["explanation"])
-    result = search(problem, **kwargs)
     g = result.group
     cache.save("search", key, {
         "x": g.x, "y": g.y, "phi": g.phi, "L": g.L, "theta_A": g.theta_A, "theta_B": g.theta_B,
@@ -94,7 +98,6 @@ def _cached_search(problem, cache: Cache, **kwargs):
                                      "seconds": result.seconds,
                                      "explanation": result.explanation})),
     })
-    return result
 
 
 def search_keys(
@@ -115,17 +118,26 @@ def search_keys(
     cache = cache or Cache(None)
     indices = list(range(len(plan.script.keys))) if keys is None else list(keys)
     timing = {} if timing is None else timing
-    problems, searches = [], []
+    from .search import search_many
+
+    problems = []
     for n, i in enumerate(indices):
         progress("mhv", n, len(indices))
         t0 = time.perf_counter()
-        problem = key_problem(plan, i, cache=cache)
+        problems.append(key_problem(plan, i, cache=cache))
         timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
-        progress("search", n, len(indices))
-        t0 = time.perf_counter()
-        searches.append(_cached_search(problem, cache, workers=workers, client=client))
-        timing["search"] = timing.get("search", 0.0) + time.perf_counter() - t0
-        problems.append(problem)
+    progress("mhv", len(indices), len(indices))
+    t0 = time.perf_counter()
+    searches = [_cached_search_result(p, cache) for p in problems]
+    todo = [n for n, r in enumerate(searches) if r is None]
+    done = len(indices) - len(todo)
+    progress("search", done, len(indices))
+    found = search_many([problems[n] for n in todo], workers=workers, client=client,
+                        progress=lambda d, _: progress("search", done + d, len(indices)))
+    for n, r in zip(todo, found):
+        _save_search(problems[n], cache, r)
+        searches[n] = r
+    timing["search"] = timing.get("search", 0.0) + time.perf_counter() - t0
     progress("search", len(indices), len(indices))
     return searches, problems
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from .grid import SearchResult, SolutionGroup, Window, grid_steps
 
-__all__ = ["search", "SearchResult", "SolutionGroup", "Window", "explain_survivors",
+__all__ = ["search", "search_many", "SearchResult", "SolutionGroup", "Window", "explain_survivors",
            "run_search", "DEFAULT_MAX_MEMORY"]
 
 DEFAULT_MAX_MEMORY = 4 * 2**30
@@ -91,8 +91,7 @@ def search(
         visibility, others); an explanation when the group is empty.
     """
     from ..constraints import KeyProblem
-    from . import cascade
-    from .executors import default_workers, run_rotations
+    from .executors import default_workers
 
     if not isinstance(problem, KeyProblem):
         raise TypeError(f"search needs a KeyProblem, got {type(problem).__name__}")
@@ -100,15 +99,26 @@ def search(
         raise ValueError(f"workers must be a positive number of processes, got {workers!r}")
     if window is not None and not isinstance(window, Window):
         raise TypeError("window must be a mhvcsp.search.Window(i=(lo, hi), j=(lo, hi)) or None")
-    t0 = time.perf_counter()
     n_workers = default_workers() if workers is None else int(workers)
     limit = DEFAULT_MAX_MEMORY if max_memory is None else int(max_memory)
     held = 1 if client is not None else n_workers
+    return _search(problem, held=held, run_workers=n_workers, client=client, window=window,
+                   limit=limit, progress=progress)
+
+
+def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
+            progress) -> SearchResult:
+    """`search` once its options are checked: memory judged for `held` worker processes,
+    rotations evaluated by `run_workers` processes (or `client`)."""
+    from . import cascade
+    from .executors import run_rotations
+
+    t0 = time.perf_counter()
     # a lower bound from the problem alone first: a huge request is refused before `prepare`
     cascade.check_memory_floor(problem, window=window, workers=held, max_memory=limit)
     prep = cascade.prepare(problem, window=window)
     cascade.check_memory(prep, workers=held, max_memory=limit)
-    results = run_rotations(prep, workers=n_workers, client=client, progress=progress)
+    results = run_rotations(prep, workers=run_workers, client=client, progress=progress)
     counts = np.zeros(len(prep.stage_names), dtype=np.int64)
     ks, ii, jj = [], [], []
     for r in results:
@@ -133,6 +143,92 @@ def search(
         seconds=time.perf_counter() - t0,
         explanation=explain_survivors(problem, survivors) if status == "empty" else None,
     )
+
+
+_PROBLEMS: list = []
+
+
+def _search_one(index: int, held: int, limit: int) -> SearchResult:
+    return _search(_PROBLEMS[index], held=held, run_workers=1, client=None, window=None,
+                   limit=limit, progress=None)
+
+
+def _init_problems(problems) -> None:
+    global _PROBLEMS
+    _PROBLEMS = problems
+
+
+def search_many(
+    problems,
+    *,
+    workers: int | None = None,
+    client=None,
+    max_memory: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[SearchResult]:
+    """`search` of several key segments; the same results, in the same order.
+
+    With local worker processes and at least two problems, whole key segments run side by side,
+    one per process (no serial preparation, no fork per key), when the largest of them fit in
+    memory together; otherwise, and with a Dask `client`, one after the other with their
+    rotations spread as `search` does. Memory is judged per key exactly as `search` judges it
+    with `workers` processes, so what is refused does not depend on the way chosen.
+    `progress(done, total)` is called as key segments finish.
+    """
+    from ..constraints import KeyProblem
+    from . import cascade
+    from .executors import default_workers
+
+    problems = list(problems)
+    for p in problems:
+        if not isinstance(p, KeyProblem):
+            raise TypeError(f"search_many needs KeyProblems, got {type(p).__name__}")
+    if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
+        raise ValueError(f"workers must be a positive number of processes, got {workers!r}")
+    n_workers = default_workers() if workers is None else int(workers)
+    limit = DEFAULT_MAX_MEMORY if max_memory is None else int(max_memory)
+    n_procs = min(n_workers, len(problems))
+    side_by_side = client is None and n_procs >= 2
+    if side_by_side:
+        # memory_floor is per_worker * workers + kept cells: one call gives both figures
+        floors = [cascade.memory_floor(p, workers=1)[:2] for p in problems]
+        alone = [b for b, _ in floors]
+        with_all = [(b - 16 * c) * n_workers + 16 * c for b, c in floors]
+        side_by_side = (max(with_all) <= limit
+                        and sum(sorted(alone)[-n_procs:]) <= limit)
+    if not side_by_side:
+        out = []
+        for n, p in enumerate(problems):
+            out.append(search(p, workers=n_workers, client=client, max_memory=limit))
+            if progress is not None:
+                progress(n + 1, len(problems))
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    # largest first, so that the last key to finish is a small one
+    order = sorted(range(len(problems)), key=lambda i: (-alone[i], i))
+    held = 1 if client is not None else n_workers
+    methods = mp.get_all_start_methods()
+    ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+    from concurrent.futures import as_completed
+
+    results: dict[int, SearchResult] = {}
+    failed: dict[int, BaseException] = {}
+    with ProcessPoolExecutor(max_workers=n_procs, mp_context=ctx, initializer=_init_problems,
+                             initargs=(problems,)) as pool:
+        futures = {pool.submit(_search_one, i, held, limit): i for i in order}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                results[i] = fut.result()
+            except Exception as exc:   # raised below, the first key's in script order
+                failed[i] = exc
+            if progress is not None:
+                progress(len(results) + len(failed), len(problems))
+    if failed:
+        raise failed[min(failed)]
+    return [results[i] for i in range(len(problems))]
 
 
 def run_search(*args, **kwargs):

@@ -70,7 +70,7 @@ def run_search(
     """
     from ..edit import versions
     from ..plan import key_problem, plan_edit
-    from . import search
+    from . import search_many
 
     out = check_output_dir(out)
     plan = plan_edit(script)
@@ -84,15 +84,17 @@ def run_search(
         indices = [i for i, n in enumerate(names) if n in set(keys)]
     else:
         indices = list(range(len(names)))
-    results = []
     t0 = time.perf_counter()
+    problems = []
     for n, i in enumerate(indices):
         if progress is not None:
-            progress("search", n, len(indices))
-        problem = key_problem(plan, i)
-        results.append(search(problem, workers=workers, client=client))
+            progress("mhv", n, len(indices))
+        problems.append(key_problem(plan, i))
     if progress is not None:
-        progress("search", len(indices), len(indices))
+        progress("search", 0, len(indices))
+    results = search_many(problems, workers=workers, client=client,
+                          progress=None if progress is None else
+                          (lambda d, total: progress("search", d, total)))
     with atomic_output_dir(out) as tmp:
         (tmp / "solutions").mkdir()
         for r in results:

@@ -1,0 +1,80 @@
+"""Several key segments at once: side by side on local processes, the same as one by one."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mhvcsp.constraints import Fidelity, Interaction, KeyProblem
+from mhvcsp.dictionary import interaction_type
+from mhvcsp.errors import ResourceError
+from mhvcsp.search import search, search_many
+from mhvcsp.search import cascade
+from test_search import P, sword_pair
+
+
+def _problems():
+    out = []
+    for n, (kind, mode, deg) in enumerate([("lateral&lateral", "sometimes", 30.0),
+                                           ("lateral&lateral", "always", 45.0),
+                                           ("lateral&lateral", "sometimes", 90.0)]):
+        A, B = sword_pair(shift=((n, 0, 0), (0, 0, 0)))
+        out.append(KeyProblem(f"k{n}", A, B, (
+            Interaction(interaction_type(kind, mode), parts=("sword", "sword")), Fidelity()),
+            step_xy=P, step_deg=deg))
+    return out
+
+
+def _same(a, b):
+    assert a.name == b.name and a.status == b.status and a.survivors == b.survivors
+    for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j"):
+        np.testing.assert_array_equal(getattr(a.group, c), getattr(b.group, c))
+
+
+def test_side_by_side_equals_one_by_one():
+    problems = _problems()
+    one = [search(p, workers=1) for p in problems]
+    seen = []
+    many = search_many(problems, workers=2, progress=lambda d, t: seen.append((d, t)))
+    assert [r.name for r in many] == [p.name for p in problems]
+    for a, b in zip(one, many):
+        _same(a, b)
+    assert seen[-1] == (3, 3) and [d for d, _ in seen] == [1, 2, 3]
+    for a, b in zip(one, search_many(problems, workers=1)):
+        _same(a, b)
+
+
+def test_keys_that_do_not_fit_together_run_one_by_one(monkeypatch):
+    """Each key fits with its two workers (0.95 of the limit), two keys side by side would not
+    (1.3): the keys then run one after the other, with the same results."""
+    problems = _problems()
+    limit = 2**30
+    per_worker, cells = int(0.30 * limit), int(0.35 * limit) // 16
+
+    def floor(problem, *, window=None, workers=1):
+        return per_worker * workers + 16 * cells, cells, 1
+
+    monkeypatch.setattr(cascade, "memory_floor", floor)
+    calls = []
+    real = search
+    monkeypatch.setattr("mhvcsp.search.search",
+                        lambda p, **kw: calls.append(p.name) or real(p, **kw))
+    many = search_many(problems, workers=2, max_memory=limit)
+    assert calls == [p.name for p in problems]
+    for a, p in zip(many, problems):
+        _same(a, search(p, workers=1))
+    calls.clear()
+    search_many(problems, workers=2, max_memory=2 * limit)   # room for two: side by side
+    assert calls == []
+
+
+def test_first_refused_key_in_order_is_reported():
+    problems = _problems()
+    with pytest.raises(ResourceError, match="key 'k0'"):
+        search_many(problems, workers=2, max_memory=1)
+
+
+def test_bad_arguments():
+    with pytest.raises(TypeError, match="KeyProblems"):
+        search_many([object()])
+    with pytest.raises(ValueError, match="workers"):
+        search_many(_problems(), workers=0)
