@@ -24,7 +24,8 @@ PAPER_MINUTES = {"mhv_per_object_segment": 1.0, "search_per_key": 5.0, "dp": 98.
                  "paths_per_transitional": 7.0, "total": 287.0}
 """The paper's timings (section 5.3), minutes."""
 
-TARGETS = {"total": 10.0, "search": 5.0, "mhv": 2.0, "dp": 1.0, "paths": 0.5,
+TARGETS = {"total": 10.0, "search": 5.0, "search_per_key": 0.5, "mhv": 2.0, "dp": 1.0,
+           "paths": 0.5,
            "search_vs_reference": 1e4, "peak_memory_bytes": 4 * 2**30}
 """This project's targets on a 2-core machine (seconds, ratio, bytes)."""
 
@@ -144,7 +145,12 @@ def format_table(f: dict) -> str:
         mark = "" if not ours > target else "  (target missed)"
         lines.append(f"{name:40s} {ours:9.3f} {paper:9.0f} {paper / max(ours, 1e-9):9.0f} "
                      f"{target:9.2f}{mark}")
-    lines.append(f"search per key (s): {', '.join(f'{v:.3f}' for v in f['search_per_key'])}")
+    per_key = f["search_per_key"]
+    lines.append(f"search per key (s, each on its own process): "
+                 f"{', '.join(f'{v:.3f}' for v in per_key)}")
+    if per_key:
+        lines.append(f"search per key of the workload (all keys / {len(per_key)}): "
+                     f"{s['search'] / len(per_key):.3f} s (target {TARGETS['search_per_key']:.2f})")
     lines.append(f"fast search vs reference per-pose evaluation: {f['search_vs_reference']:.3g}x "
                  f"(target >= {TARGETS['search_vs_reference']:.0e})")
     if s.get("render_per_frame") is not None:
