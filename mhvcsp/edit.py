@@ -23,7 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -300,7 +300,7 @@ class EditResult:
 
     def write(self, out, *, meshes: bool = False, usd: bool = False) -> Path:
         """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""
-        from .io import atomic_output_dir, write_json
+        from .io import atomic_output_dir
 
         with atomic_output_dir(out, keep=("cache", "renders")) as tmp:
             self.write_into(tmp, meshes=meshes, usd=usd)

@@ -12,7 +12,7 @@ from mhvcsp.mhv import MHV
 from mhvcsp.search import cascade, kernels, runs
 from mhvcsp.tolerances import Tolerances
 
-from test_search import _placed_columns, _problem_strategy, actor, assert_exact, moving
+from test_search import _placed_columns, _problem_strategy, actor, assert_exact
 
 P = 0.01
 PER_FRAME = [interaction_type("lateral&lateral", m) for m in ("always", "sometimes")]
