@@ -154,7 +154,10 @@ def _search_one(index: int, held: int, limit: int) -> SearchResult:
 
 
 def _init_problems(problems) -> None:
+    from .._process import keep_freed_memory
+
     global _PROBLEMS
+    keep_freed_memory()
     _PROBLEMS = problems
 
 

@@ -10,6 +10,7 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Sequence
 
+from .._process import keep_freed_memory
 from ..errors import MhvcspError, MissingDependencyError
 from .cascade import Prepared, RotationResult, evaluate_rotation
 
@@ -40,6 +41,7 @@ def default_workers() -> int:
 
 def _init_worker(prep: Prepared) -> None:
     global _PREPARED
+    keep_freed_memory()
     _PREPARED = prep
 
 
