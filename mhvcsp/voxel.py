@@ -105,56 +105,21 @@ def _raster(G, faces, au, av, aw, i0, j0, nJ, Lout, Wout, Sout, Fout):
     written while they fit in the output arrays; returns the number of crossings (the caller
     retries with bigger arrays when it exceeds their length).
     """
-    cap = Lout.shape[0]
     n = 0
-    nf = faces.shape[0]
-    for f in range(nf):
+    for f in range(faces.shape[0]):
         a = faces[f, 0]
         b = faces[f, 1]
         c = faces[f, 2]
         Au = G[a, au]
         Bu = G[b, au]
         Cu = G[c, au]
-        umin = int(np.ceil(min(Au, Bu, Cu)))
-        umax = int(np.floor(max(Au, Bu, Cu)))
-        if umin > umax:
-            continue
         Av = G[a, av]
         Bv = G[b, av]
         Cv = G[c, av]
-        vmin = int(np.ceil(min(Av, Bv, Cv)))
-        vmax = int(np.floor(max(Av, Bv, Cv)))
-        if vmin > vmax:
-            continue
-        d1u = Bu - Au
-        d1v = Bv - Av
-        d2u = Cu - Au
-        d2v = Cv - Av
-        nw = d1u * d2v - d1v * d2u
-        if nw == 0.0:
-            continue
-        orient = 1 if nw > 0.0 else -1
-        Aw = G[a, aw]
-        d1w = G[b, aw] - Aw
-        d2w = G[c, aw] - Aw
-        nu = d1v * d2w - d1w * d2v
-        nv = d1w * d2u - d1u * d2w
-        for i in range(umin, umax + 1):
-            pu = float(i)
-            for j in range(vmin, vmax + 1):
-                pv = float(j)
-                if _edge_sign(Au, Av, Bu, Bv, pu, pv) != orient:
-                    continue
-                if _edge_sign(Bu, Bv, Cu, Cv, pu, pv) != orient:
-                    continue
-                if _edge_sign(Cu, Cv, Au, Av, pu, pv) != orient:
-                    continue
-                if n < cap:
-                    Lout[n] = (i - i0) * nJ + (j - j0)
-                    Wout[n] = Aw - (nu * (pu - Au) + nv * (pv - Av)) / nw
-                    Sout[n] = -orient
-                    Fout[n] = f
-                n += 1
+        n = _raster_face(f, Au, Av, G[a, aw], Bu, Bv, G[b, aw], Cu, Cv, G[c, aw],
+                         int(np.ceil(min(Au, Bu, Cu))), int(np.floor(max(Au, Bu, Cu))),
+                         int(np.ceil(min(Av, Bv, Cv))), int(np.floor(max(Av, Bv, Cv))),
+                         i0, j0, nJ, Lout, Wout, Sout, Fout, n)
     return n
 
 

@@ -211,7 +211,6 @@ def search_many(
 
     # largest first, so that the last key to finish is a small one
     order = sorted(range(len(problems)), key=lambda i: (-alone[i], i))
-    held = 1 if client is not None else n_workers
     methods = mp.get_all_start_methods()
     ctx = mp.get_context("fork" if "fork" in methods else "spawn")
     from concurrent.futures import as_completed
@@ -220,7 +219,7 @@ def search_many(
     failed: dict[int, BaseException] = {}
     with ProcessPoolExecutor(max_workers=n_procs, mp_context=ctx, initializer=_init_problems,
                              initargs=(problems,)) as pool:
-        futures = {pool.submit(_search_one, i, held, limit): i for i in order}
+        futures = {pool.submit(_search_one, i, n_workers, limit): i for i in order}
         for fut in as_completed(futures):
             i = futures[fut]
             try:

@@ -116,56 +116,9 @@ def meet(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s, wi
     returned by `column_runs` (group `b_group` is used). Translation ``(i, j)`` moves B by
     ``(s i, s j)`` voxels; ``win_lo (2,)`` is the window's lowest translation.
     """
-    ni = out.shape[0]
-    nj = out.shape[1] * 64
-    i0 = win_lo[0]
-    j0 = win_lo[1]
-    na = a_start.shape[0] - 1
-    for zb in range(b_nz):
-        za = zb + b_z0 - a_z0
-        if za < 0 or za >= na:
-            continue
-        bb = b_group * b_nz + zb
-        b_lo = b_start[bb]
-        b_hi = b_start[bb + 1]
-        if b_lo == b_hi:
-            continue
-        for u in range(a_start[za], a_start[za + 1]):
-            xa = a_runs[u, 0]
-            ya0 = a_runs[u, 1]
-            ya1 = a_runs[u, 2]
-            for v in range(b_lo, b_hi):
-                dx = xa - b_runs[v, 0]
-                lo = ya0 - b_runs[v, 2]
-                hi = ya1 - b_runs[v, 1]
-                if s == 1:  # no integer division in the common case
-                    ti = dx - i0
-                    jlo = lo - j0
-                    jhi = hi - j0
-                else:
-                    if dx % s != 0:
-                        continue
-                    ti = dx // s - i0
-                    jlo = -((-lo) // s) - j0
-                    jhi = hi // s - j0
-                if ti < 0 or ti >= ni:
-                    continue
-                if jlo < 0:
-                    jlo = 0
-                if jhi >= nj:
-                    jhi = nj - 1
-                if jlo > jhi:
-                    continue
-                wlo = jlo >> 6
-                whi = jhi >> 6
-                for w in range(wlo, whi + 1):
-                    bits = np.uint64(0xFFFFFFFFFFFFFFFF)
-                    if w == wlo:
-                        bits &= np.uint64(0xFFFFFFFFFFFFFFFF) << np.uint64(jlo & 63)
-                    if w == whi:
-                        bits &= np.uint64(0xFFFFFFFFFFFFFFFF) >> np.uint64(63 - (jhi & 63))
-                    out[ti, w] |= bits
-    return out
+    alive = np.ones(out.shape[0], dtype=np.bool_)
+    _meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
+               win_lo)
 
 
 def mask_words(nj: int) -> int:
@@ -207,9 +160,9 @@ def voxel_runs(ijk: np.ndarray, z0: int, nz: int) -> tuple[np.ndarray, np.ndarra
 
 
 @njit(cache=True, nogil=True)
-def _meet_frame(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
-                win_lo):
-    """`meet` of one frame restricted to the window rows with ``alive[row]``."""
+def _meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
+               win_lo):
+    """`meet` restricted to the window rows with ``alive[row]``."""
     ni = out.shape[0]
     nj = out.shape[1] * 64
     i0 = win_lo[0]
@@ -283,7 +236,7 @@ def meet_frames(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, every, 
     for t in range(tau):
         if every:
             cur[:, :] = 0
-            _meet_frame(cur, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
+            _meet_rows(cur, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
                         s, win_lo)
             left = False
             for i in range(ni):
@@ -299,7 +252,7 @@ def meet_frames(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, every, 
             if not left:
                 break
         else:
-            _meet_frame(acc, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
+            _meet_rows(acc, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
                         s, win_lo)
     if not every:
         for i in range(ni):
