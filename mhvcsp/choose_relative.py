@@ -31,6 +31,8 @@ at every key (`_central`), and says how many there were and how far they spread.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 
@@ -297,6 +299,54 @@ def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
     return chains[int(np.argmin(score))], info
 
 
+def _moving_stages(prob) -> list:
+    """Per key ``(pos (n, 2), phi (n,))``: the moving actor's edited root and edit rotation.
+
+    With anchor A a pose ``(x, y, phi)`` *is* B's edited root and rotation (docs/internals.md);
+    with anchor B they follow from the inverse edits.
+    """
+    if prob.anchor == "A":
+        return [(p[:, :2], p[:, 2]) for p in prob.poses]
+    stages = []
+    for i in range(len(prob.poses)):
+        e = prob.moving_edits(i)
+        pos = rotate_2d(prob.roots_A[i, :2][None, :], e[:, 0]) + e[:, 1:]
+        stages.append((pos, e[:, 0]))
+    return stages
+
+
+@dataclass(frozen=True, eq=False)
+class _GridStage:
+    """One key's solutions as grid cells and rotation classes (for `transition`)."""
+
+    ix: np.ndarray          # (n,) int64 cell indices along x and y
+    iy: np.ndarray
+    lo: tuple               # (x, y) of cell 0, metres
+    angles: np.ndarray      # (n_cls,) distinct rotations, degrees
+    order: np.ndarray       # (n,) solutions sorted by class
+    start: np.ndarray       # (n_cls + 1,) class boundaries in `order`
+
+    @classmethod
+    def of(cls, pos: np.ndarray, phi: np.ndarray, step: float) -> "_GridStage | None":
+        gx, gy = _grid_index(pos[:, 0], step), _grid_index(pos[:, 1], step)
+        if gx is None or gy is None:
+            return None
+        key = np.round(phi, 9)
+        if np.all(key[1:] >= key[:-1]):     # a search's group comes sorted by rotation
+            cut = np.flatnonzero(key[1:] != key[:-1]) + 1
+            start = np.concatenate([[0], cut, [len(key)]]).astype(np.int64)
+            angles, order = key[start[:-1]], np.arange(len(key), dtype=np.int64)
+        else:
+            angles, classes = np.unique(key, return_inverse=True)
+            order = np.argsort(classes, kind="stable").astype(np.int64)
+            start = np.searchsorted(classes[order], np.arange(len(angles) + 1)).astype(np.int64)
+        return cls(gx[0], gy[0], (gx[1], gy[1]), angles, order, start)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.ix.max()) + 1, int(self.iy.max()) + 1
+
+
 def choose_relative(prob, *, step_xy: float | None = None,
                     tie: float = 0.0) -> tuple[np.ndarray, dict]:
     """Indices minimising the relative objective exactly (see the module docstring).
@@ -306,45 +356,30 @@ def choose_relative(prob, *, step_xy: float | None = None,
     ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good)`` (`_central`).
     """
     n_keys = len(prob.poses)
-    moving = "B" if prob.anchor == "A" else "A"
-    roots = prob.roots_B if moving == "B" else prob.roots_A
-    stages = []
-    for i in range(n_keys):
-        e = prob.moving_edits(i)
-        pos = rotate_2d(roots[i, :2][None, :], e[:, 0]) + e[:, 1:]
-        stages.append((pos, e[:, 0]))
+    roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
+    stages = _moving_stages(prob)
+    grids: list = [None] * n_keys
+    if prob.anchor == "A" and step_xy is not None and step_xy > 0:
+        grids = [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in stages]
     values = np.zeros(len(stages[0][0]))
     back = []
-    use_grid = prob.anchor == "A" and step_xy is not None and step_xy > 0
     for i in range(n_keys - 1):
-        pa, phia = stages[i]
-        pb, phib = stages[i + 1]
         dC = roots[i + 1, :2] - roots[i, :2]
-        done = False
-        if use_grid:
-            gxa, gya = _grid_index(pa[:, 0], step_xy), _grid_index(pa[:, 1], step_xy)
-            gxb, gyb = _grid_index(pb[:, 0], step_xy), _grid_index(pb[:, 1], step_xy)
-            if None not in (gxa, gya, gxb, gyb):
-                angles_a, a_cls = np.unique(np.round(phia, 9), return_inverse=True)
-                angles_b, b_cls = np.unique(np.round(phib, 9), return_inverse=True)
-                # query position of b in a's grid units: (x_b - R(phi_a) dC - lo_a) / step
-                off = rotate_2d(np.broadcast_to(dC, (len(angles_a), 2)), angles_a)
-                shifts = np.empty((len(angles_a), 2))
-                shifts[:, 0] = (gxb[1] - off[:, 0] - gxa[1]) / step_xy
-                shifts[:, 1] = (gyb[1] - off[:, 1] - gya[1]) / step_xy
-                a_order = np.argsort(a_cls, kind="stable").astype(np.int64)
-                a_start = np.searchsorted(a_cls[a_order], np.arange(len(angles_a) + 1)).astype(np.int64)
-                b_order = np.argsort(b_cls, kind="stable").astype(np.int64)
-                b_start = np.searchsorted(b_cls[b_order], np.arange(len(angles_b) + 1)).astype(np.int64)
-                best, arg = transition(
-                    gxa[0], gya[0], a_order, a_start, values, shifts, len(angles_a),
-                    int(gxa[0].max()) + 1, int(gya[0].max()) + 1,
-                    gxb[0], gyb[0], b_order, b_start, np.radians(angles_b), np.radians(angles_a),
-                    _coarse_to_fine(len(angles_a)),
-                    int(gxb[0].max()) + 1, int(gyb[0].max()) + 1, float(step_xy) ** 2,
-                    float(prob.lam))
-                done = True
-        if not done:
+        ga, gb = grids[i], grids[i + 1]
+        if ga is not None and gb is not None:
+            # query position of b in a's grid units: (x_b - R(phi_a) dC - lo_a) / step
+            off = rotate_2d(np.broadcast_to(dC, (len(ga.angles), 2)), ga.angles)
+            shifts = np.empty((len(ga.angles), 2))
+            shifts[:, 0] = (gb.lo[0] - off[:, 0] - ga.lo[0]) / step_xy
+            shifts[:, 1] = (gb.lo[1] - off[:, 1] - ga.lo[1]) / step_xy
+            best, arg = transition(
+                ga.ix, ga.iy, ga.order, ga.start, values, shifts, len(ga.angles), *ga.shape,
+                gb.ix, gb.iy, gb.order, gb.start, np.radians(gb.angles), np.radians(ga.angles),
+                _coarse_to_fine(len(ga.angles)), *gb.shape, float(step_xy) ** 2,
+                float(prob.lam))
+        else:
+            pa, phia = stages[i]
+            pb, phib = stages[i + 1]
             pred = pa + rotate_2d(np.broadcast_to(dC, pa.shape), phia)
             best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
         back.append(arg)

@@ -56,6 +56,24 @@ def test_grid_and_dense_transitions_agree():
     assert grid.cost == pytest.approx(dense.cost, abs=1e-9)
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_groups_sorted_by_rotation_give_the_same_choice(seed):
+    """A search's groups come sorted by rotation (a fast path); any other order is the same."""
+    rng = np.random.default_rng(seed)
+    step = 0.02
+    groups = _groups(rng, 3, 12, step)
+    by_phi = [g[np.argsort(g[:, 2], kind="stable")] for g in groups]
+    ra, rb = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    fa, fb = rng.normal(size=(3, 2)), rng.normal(size=(3, 2))
+    a = choose_solutions(groups, ra, rb, fa, fb, objective="relative", step_xy=step, tie=0.0)
+    b = choose_solutions(by_phi, ra, rb, fa, fb, objective="relative", step_xy=step, tie=0.0)
+    assert b.cost == pytest.approx(a.cost, abs=1e-12)
+    prob = _prepare(by_phi, ra, rb, fa, fb, 1.0, "A")
+    assert b.cost == pytest.approx(relative_objective(prob, relative_bruteforce(prob)).total,
+                                   abs=1e-9)
+
+
 def test_constant_rigid_edit_costs_nothing_whatever_the_capture_yaw():
     """A chain of poses that all come from one rigid placement of B has zero relative cost,
     while the paper's literal objective charges it for B's capture yaw."""
