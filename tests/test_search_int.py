@@ -241,12 +241,18 @@ def test_placed_source_bricks_equal_plain_kernel(seed, phi):
     want = np.array([kernels.any_centre_in_cone(vox, shifts[q:q + 1], P, apexes[q], axis,
                                                 cos_half, rmax)[0] for q in range(nq)])
     np.testing.assert_array_equal(got, want)
-    # the spheres really bound the placed centres (not only the answers agree)
+    # the spheres really bound the placed centres (not only the answers agree), and the bricks
+    # hold every placed voxel once
+    listed = []
     for bi in range(len(tree.b_radius)):
         for x, y, v0, v1 in tree.entries[tree.b_start[bi]:tree.b_start[bi + 1]].tolist():
-            c = (np.stack([np.full(v1 - v0, x), np.full(v1 - v0, y), tree.vz[v0:v1]], 1)
-                 + 0.5) * P
+            v = np.stack([np.full(v1 - v0, x), np.full(v1 - v0, y), tree.vz[v0:v1]], 1)
+            listed.append(v)
+            c = (v + 0.5) * P
             assert (np.linalg.norm(c - tree.b_centre[bi], axis=1) <= tree.b_radius[bi]).all()
+    np.testing.assert_array_equal(
+        np.sort(np.concatenate(listed).astype(np.int64).view("i8,i8,i8").ravel()),
+        np.sort(vox.view("i8,i8,i8").ravel()))
 
 
 @settings(max_examples=40, deadline=None)
@@ -259,10 +265,11 @@ def test_relative_per_rotation_equals_relative_arrays(seed, step_deg):
     A, B = sword_pair()
     prob = KeyProblem("rel", A, B, (), step_xy=P, step_deg=step_deg)
     n = int(rng.integers(0, 300))
+    half = int(rng.integers(1, 50))   # small boxes take the per-cell table of L and theta_A
     k = np.sort(rng.integers(0, prob.n_rotations, n))
-    x = A.root[0] + rng.integers(-50, 50, n) * P
-    y = A.root[1] + rng.integers(-50, 50, n) * P
-    got = _relative(prob, x, y, k)
-    want = prob.relative_arrays(x, y, k * step_deg % 360.0)
+    i = rng.integers(-half, half, n)
+    j = rng.integers(-half, half, n) + int(rng.integers(-5, 5))
+    got = _relative(prob, i, j, k)
+    want = prob.relative_arrays(A.root[0] + i * P, A.root[1] + j * P, k * step_deg % 360.0)
     for g, w in zip(got, want):
         np.testing.assert_array_equal(g, w)

@@ -40,18 +40,41 @@ def explain_survivors(problem, survivors) -> str | None:
     return f"{stage} removed the last {removed} poses; {advice}"
 
 
-def _relative(problem, x: np.ndarray, y: np.ndarray, k: np.ndarray):
-    """`KeyProblem.relative_arrays` of solutions ``(n,)``, B's facing rotated once per rotation
-    index in `k` rather than once per solution (the same values: elementwise functions)."""
-    from ..constraints import relative_placement, rotation_2d
+def _relative(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray):
+    """`KeyProblem.relative_arrays` of the grid poses ``(i, j, k) (n,)``, sorted by `k`.
 
+    The same values, computed with fewer transcendental functions (all of them elementwise):
+    B's facing is rotated once per rotation index rather than once per solution, and ``L`` and
+    ``theta_A``, which depend on the translation only, once per cell of the box of ``(i, j)``
+    when that box has fewer cells than there are solutions.
+    """
+    from ..constraints import relative_placement, rotation_2d, signed_angle
+
+    step = float(problem.step_xy)
+    ca = np.asarray(problem.A.root, dtype=np.float64)
     if len(k) == 0:
+        x = ca[0] + i * step
+        y = ca[1] + j * step
         return problem.relative_arrays(x, y, k * float(problem.step_deg) % 360.0)
-    uk, inv = np.unique(k, return_inverse=True)
+    new = np.flatnonzero(np.diff(k)) + 1
+    first = np.concatenate([[0], new])
+    uk = k[first]
     fb = rotation_2d(uk * float(problem.step_deg) % 360.0) @ np.asarray(problem.B.facing,
                                                                         dtype=np.float64)
-    return relative_placement(problem.A.root, problem.A.facing, np.stack([x, y], -1),
-                              fb[inv.reshape(-1)])
+    fb = np.repeat(fb, np.diff(np.append(first, len(k))), axis=0)
+    i_lo, i_hi, j_lo, j_hi = int(i.min()), int(i.max()), int(j.min()), int(j.max())
+    if (i_hi - i_lo + 1) * (j_hi - j_lo + 1) >= len(k):
+        x = ca[0] + i * step
+        y = ca[1] + j * step
+        return relative_placement(ca, problem.A.facing, np.stack([x, y], -1), fb)
+    # d = C'^B - C^A exactly as relative_placement forms it: (C^A + i step) - C^A
+    di = (ca[0] + np.arange(i_lo, i_hi + 1, dtype=np.int64) * step) - ca[0]
+    dj = (ca[1] + np.arange(j_lo, j_hi + 1, dtype=np.int64) * step) - ca[1]
+    dt = np.stack(np.broadcast_arrays(di[:, None], dj[None, :]), axis=-1)
+    L_t, ta_t, _ = relative_placement(np.zeros(2), problem.A.facing, dt, problem.A.facing)
+    cell = (i - i_lo) * (j_hi - j_lo + 1) + (j - j_lo)
+    d = dt.reshape(-1, 2)[cell]
+    return L_t.reshape(-1)[cell], ta_t.reshape(-1)[cell], signed_angle(fb, -d)
 
 
 def search(
@@ -107,15 +130,17 @@ def search(
 
 
 def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
-            progress) -> SearchResult:
+            progress, floor_checked: bool = False) -> SearchResult:
     """`search` once its options are checked: memory judged for `held` worker processes,
-    rotations evaluated by `run_workers` processes (or `client`)."""
+    rotations evaluated by `run_workers` processes (or `client`); `floor_checked` when the
+    caller has already checked `cascade.memory_floor`."""
     from . import cascade
     from .executors import run_rotations
 
     t0 = time.perf_counter()
     # a lower bound from the problem alone first: a huge request is refused before `prepare`
-    cascade.check_memory_floor(problem, window=window, workers=held, max_memory=limit)
+    if not floor_checked:
+        cascade.check_memory_floor(problem, window=window, workers=held, max_memory=limit)
     prep = cascade.prepare(problem, window=window)
     cascade.check_memory(prep, workers=held, max_memory=limit)
     results = run_rotations(prep, workers=run_workers, client=client, progress=progress)
@@ -134,7 +159,7 @@ def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
     x = ca[0] + i * step
     y = ca[1] + j * step
     phi = k * float(problem.step_deg) % 360.0
-    L, ta, tb = _relative(problem, x, y, k)
+    L, ta, tb = _relative(problem, i, j, k)
     group = SolutionGroup(x, y, phi, L, ta, tb, k, i, j)
     survivors = tuple((name, int(c)) for name, c in zip(prep.stage_names, counts))
     status = "ok" if len(group) else "empty"
@@ -148,9 +173,16 @@ def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
 _PROBLEMS: list = []
 
 
-def _search_one(index: int, held: int, limit: int) -> SearchResult:
-    return _search(_PROBLEMS[index], held=held, run_workers=1, client=None, window=None,
-                   limit=limit, progress=None)
+def _search_one(index: int, held: int, limit: int, folder: str):
+    """`_search` of one problem in a worker: the result without its group, and the group
+    handed over through shared memory (`mhvcsp.search.handoff`)."""
+    import dataclasses
+
+    from .handoff import hand_over
+
+    r = _search(_PROBLEMS[index], held=held, run_workers=1, client=None, window=None,
+                limit=limit, progress=None, floor_checked=True)
+    return dataclasses.replace(r, group=SolutionGroup.empty()), hand_over(r.group, folder)
 
 
 def _init_problems(problems) -> None:
@@ -206,8 +238,11 @@ def search_many(
             if progress is not None:
                 progress(n + 1, len(problems))
         return out
+    import dataclasses
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
+
+    from .handoff import handoff_folder, take_over
 
     # largest first, so that the last key to finish is a small one
     order = sorted(range(len(problems)), key=lambda i: (-alone[i], i))
@@ -217,13 +252,15 @@ def search_many(
 
     results: dict[int, SearchResult] = {}
     failed: dict[int, BaseException] = {}
-    with ProcessPoolExecutor(max_workers=n_procs, mp_context=ctx, initializer=_init_problems,
-                             initargs=(problems,)) as pool:
-        futures = {pool.submit(_search_one, i, n_workers, limit): i for i in order}
+    with handoff_folder() as folder, ProcessPoolExecutor(
+            max_workers=n_procs, mp_context=ctx, initializer=_init_problems,
+            initargs=(problems,)) as pool:
+        futures = {pool.submit(_search_one, i, n_workers, limit, folder): i for i in order}
         for fut in as_completed(futures):
             i = futures[fut]
             try:
-                results[i] = fut.result()
+                r, handed = fut.result()
+                results[i] = dataclasses.replace(r, group=take_over(handed))
             except Exception as exc:   # raised below, the first key's in script order
                 failed[i] = exc
             if progress is not None:

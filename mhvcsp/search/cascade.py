@@ -879,16 +879,31 @@ def _irregular(prep: Prepared, i0, i1, j0, j1):
 
     `place_mhv` quantises a translation to ``2**-20`` voxel; a grid translation is then an exact
     integer shift unless rounding lands differently, which is checked here (it practically never
-    happens; such translations are decided by the reference).
+    happens; such translations are decided by the reference). The test is per axis and per
+    index, so it is made once over the union of the windows and cut to each rotation's.
     """
+    if "irregular" not in prep._cache:
+        ranges = [r for r in prep.windows.values() if r is not None]
+        spans = (((min(r[0] for r in ranges), max(r[1] for r in ranges)),
+                  (min(r[2] for r in ranges), max(r[3] for r in ranges))) if ranges
+                 else ((0, -1), (0, -1)))
+        prep._cache["irregular"] = _irregular_indices(prep, spans)
+    bad = [b[(b >= lo) & (b <= hi)] for b, (lo, hi) in zip(prep._cache["irregular"],
+                                                             ((i0, i1), (j0, j1)))]
+    if not len(bad[0]) and not len(bad[1]):
+        return None
+    return bad
+
+
+def _irregular_indices(prep: Prepared, spans) -> list[np.ndarray]:
+    """Per axis, the indices of ``spans ((lo, hi), (lo, hi))`` that are not exact shifts."""
     problem = prep.problem
     ca = problem.A.root
     p = problem.pitch
     step = float(problem.step_xy)
     s = prep.s
-    shift0, frac0 = split_translation(ca[0], ca[1], p)
     bad = []
-    for axis, (lo, hi) in enumerate(((i0, i1), (j0, j1))):
+    for axis, (lo, hi) in enumerate(spans):
         idx = np.arange(lo, hi + 1)
         d = (ca[axis] + idx * step) / p
         q = np.round(d * (1 << 20)).astype(np.int64)
@@ -898,8 +913,6 @@ def _irregular(prep: Prepared, i0, i1, j0, j1):
         fr0 = q0 - ((q0 >> 20) << 20)
         wrong = (fr != fr0) | (sh - (q0 >> 20) != idx * s)
         bad.append(idx[wrong])
-    if not len(bad[0]) and not len(bad[1]):
-        return None
     return bad
 
 

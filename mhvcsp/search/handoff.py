@@ -1,0 +1,74 @@
+"""Solution groups handed from a worker process to its parent through shared memory.
+
+A key segment's group holds up to millions of solutions (nine ``(n,)`` arrays, tens of MB);
+returned through the process pool's pipe it is pickled, copied through the pipe while the worker
+waits for the parent to read it, and unpickled. Instead the worker writes the arrays into one
+file in shared memory (``/dev/shm`` where there is one) and returns its name; the parent maps
+the file copy-on-write and deletes it at once, so the arrays are read in place.
+"""
+from __future__ import annotations
+
+import mmap
+import os
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import SolutionGroup
+
+__all__ = ["Handed", "hand_over", "take_over", "handoff_folder"]
+
+_FIELDS = ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j")
+
+
+@dataclass(frozen=True)
+class Handed:
+    """A solution group written by `hand_over`: the file and the ``(field, dtype, rows)`` of
+    each array, stored one after the other."""
+
+    path: str
+    layout: tuple
+
+
+def handoff_folder() -> tempfile.TemporaryDirectory:
+    """A new private folder for `hand_over`, in shared memory where there is some (else the
+    temporary folder); the parent removes it with whatever a failed worker left in it."""
+    shm = "/dev/shm"
+    where = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
+    return tempfile.TemporaryDirectory(prefix="mhvcsp-search-", dir=where)
+
+
+def hand_over(group: SolutionGroup, folder: str) -> Handed:
+    """Write `group` into a new file in `folder` (see `handoff_folder`)."""
+    fd, path = tempfile.mkstemp(prefix="group-", dir=folder)
+    layout = []
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            for name in _FIELDS:
+                arr = np.ascontiguousarray(getattr(group, name))
+                fh.write(memoryview(arr).cast("B"))
+                layout.append((name, arr.dtype.str, len(arr)))
+    except BaseException:
+        os.unlink(path)
+        raise
+    return Handed(path, tuple(layout))
+
+
+def take_over(handed: Handed) -> SolutionGroup:
+    """The group of `handed`, its arrays mapped from the file (writable, copy-on-write); the
+    file is deleted."""
+    try:
+        size = sum(np.dtype(dt).itemsize * n for _, dt, n in handed.layout)
+        if size == 0:
+            return SolutionGroup.empty()
+        with open(handed.path, "rb") as fh:
+            buf = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_COPY)
+    finally:
+        os.unlink(handed.path)
+    arrays = {}
+    offset = 0
+    for name, dt, n in handed.layout:
+        arrays[name] = np.frombuffer(buf, dtype=dt, count=n, offset=offset)
+        offset += np.dtype(dt).itemsize * n
+    return SolutionGroup(**arrays)
