@@ -119,9 +119,9 @@ class Choice:
     group_sizes, reduced_sizes : (I,) int64
         Solutions per key segment before and after the exact reduction.
     equally_good : dict or None
-        Relative objective only: ``{"tie", "solutions", "spread_m", "spread_deg"}``, how many
-        chain ends are within ``tie`` (m^2) of the optimum and how far they spread from their
-        centre (metres, degrees). A large spread says the key segments leave the placement
+        Relative objective only: ``{"tie", "optimum", "solutions", "spread_m", "spread_deg"}``,
+        how many chain ends are within ``tie`` (m^2) of the optimal cost and how far they
+        spread from their centre (metres, degrees). A large spread says the key segments leave the placement
         under-determined: add a key segment or bounds.
     """
 

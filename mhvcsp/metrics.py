@@ -4,7 +4,8 @@ Per key segment: the contact found at the chosen placement (how many contacting 
 at which frames, with which surface labels), the interpenetration volume of every forbidden
 pair per frame (zero when fidelity holds), and, when the script's folder has the
 ``ground_truth.json`` of `mhvcsp synth`, the error of the chosen placement against the truth
-and whether the truth is in the solution group. Per transitional segment: the jump left (empty
+and whether the truth is in the solution group, and whether the chain of the truth is one of
+the chains the DP found equally good (`truth_chain`). Per transitional segment: the jump left (empty
 segments), and the acceleration and velocity errors against the original motion beside those of
 plain linear interpolation between the key-segment edits.
 """
@@ -18,7 +19,8 @@ import numpy as np
 from .mhv import MHV, unpack_frames as _bits
 from .voxel import voxel_keys as _keys
 
-__all__ = ["quality_metrics", "overlap_per_frame", "contact_summary", "truth_comparison"]
+__all__ = ["quality_metrics", "overlap_per_frame", "contact_summary", "truth_comparison",
+           "truth_chain"]
 
 
 def _match(a: MHV, b: MHV, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -78,6 +80,13 @@ def contact_summary(problem, interaction, pose) -> dict:
 
 def truth_comparison(result) -> list | None:
     """Chosen placement against ``ground_truth.json`` beside the script, or None."""
+    found = _truth_rows(result)
+    return None if found is None else found[0]
+
+
+def _truth_rows(result) -> tuple[list, list] | None:
+    """``(rows, nearest)``: the `truth_comparison` rows, and per compared key segment the row
+    of its solution group nearest the truth when the truth is in the group (else None)."""
     path = Path(result.plan.script.base_dir) / "ground_truth.json"
     if not path.exists():
         return None
@@ -87,10 +96,11 @@ def truth_comparison(result) -> list | None:
         return None
     step = float(result.plan.script.grid.step_xy)
     step_deg = float(result.plan.script.grid.step_deg)
-    rows = []
+    rows, nearest = [], []
     for i, s in enumerate(result.searches):
         t = truth.get(s.name)
         if t is None:
+            nearest.append(None)
             continue
         x, y, phi = (float(v) for v in result.choice.poses[i])
         dphi = (phi - float(t["phi"]) + 180.0) % 360.0 - 180.0
@@ -98,13 +108,43 @@ def truth_comparison(result) -> list | None:
         gd = np.hypot(g.x - t["x"], g.y - t["y"])
         gphi = np.abs((g.phi - float(t["phi"]) + 180.0) % 360.0 - 180.0)
         near = (gd <= step * np.sqrt(2) + 1e-9) & (gphi <= step_deg + 1e-9)
+        score = np.where(near, (gd / step) ** 2 + (gphi / step_deg) ** 2, np.inf)
+        nearest.append(int(np.argmin(score)) if near.any() else None)
         rows.append({
             "name": s.name,
             "error_mm": round(float(np.hypot(x - t["x"], y - t["y"]) * 1000.0), 3),
             "error_deg": round(abs(dphi), 4),
             "truth_in_group": bool(near.any()),
         })
-    return rows
+    return rows, nearest
+
+
+def truth_chain(result) -> dict | None:
+    """The DP's objective at the truth: is the true placement one of the equally good chains?
+
+    With every key segment's truth in its group, the chain of the group solutions nearest the
+    truth is scored by the objective the edit used. ``{"cost", "optimum", "tie",
+    "equally_good"}`` (m^2): `equally_good` is ``cost <= optimum + tie``, i.e. nothing in the
+    objective prefers the chosen chain to the truth. None without a ground truth, or when a
+    key's truth is not in its group (see ``truth_in_group``).
+    """
+    from .choose import _objective, _prepare
+    from .choose_relative import relative_objective
+
+    found = _truth_rows(result)
+    if found is None or len(found[1]) != len(result.searches) or None in found[1]:
+        return None
+    choice, problems = result.choice, result.problems
+    prob = _prepare([s.group for s in result.searches],
+                    np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
+                    np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
+                    choice.objective.lam, choice.anchor)
+    evaluate = relative_objective if result.objective == "relative" else _objective
+    cost = evaluate(prob, np.asarray(found[1], dtype=np.int64)).total
+    eg = choice.equally_good or {}
+    optimum, tie = float(eg.get("optimum", choice.cost)), float(eg.get("tie", 0.0))
+    return {"cost": float(cost), "optimum": optimum, "tie": tie,
+            "equally_good": bool(cost <= optimum + tie + 1e-12)}
 
 
 def quality_metrics(result) -> dict:
@@ -148,4 +188,7 @@ def quality_metrics(result) -> dict:
     truth = truth_comparison(result)
     if truth is not None:
         out["truth"] = truth
+        chain = truth_chain(result)
+        if chain is not None:
+            out["truth_chain"] = chain
     return out

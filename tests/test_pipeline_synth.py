@@ -69,6 +69,11 @@ def test_edit_finds_the_truth_in_every_group(demo, tmp_path):
     eg = result["choice"]["equally_good"]
     assert eg["solutions"] > 1 and eg["spread_m"] > 0.1
     assert max(t["error_mm"] for t in truth) <= 100.0
+    # the DP's optimum is no worse than the truth's own chain under the same objective
+    chain = result["metrics"]["truth_chain"]
+    assert chain["optimum"] <= chain["cost"] + 1e-12
+    assert chain["optimum"] <= result["choice"]["cost"] <= chain["optimum"] + chain["tie"] + 1e-12
+    assert chain["equally_good"] == (chain["cost"] <= chain["optimum"] + chain["tie"] + 1e-12)
     timeline = json.loads((out / "timeline.json").read_text())
     assert len(timeline["frames"]) == result["frames"]
     for t in result["transitional"]:
