@@ -81,6 +81,19 @@ def test_mask_bits_roundtrip():
         np.testing.assert_array_equal(runs.bits_to_mask(runs.mask_to_bits(m), nj), m)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 200), st.integers(0, 6))
+def test_bits_to_list_equals_nonzero_of_mask(seed, nj, ni):
+    rng = np.random.default_rng(seed)
+    m = rng.random((ni, nj)) < rng.random()
+    lo = rng.integers(-50, 50, 2)
+    got = runs.bits_to_list(runs.mask_to_bits(m), lo)
+    ii, jj = np.nonzero(m)
+    np.testing.assert_array_equal(got, np.stack([ii + lo[0], jj + lo[1]], 1).reshape(-1, 2))
+    full = runs.full_bits(ni, nj)
+    np.testing.assert_array_equal(full, runs.mask_to_bits(np.ones((ni, nj), bool)))
+
+
 def _per_frame_problems():
     @st.composite
     def problems(draw):

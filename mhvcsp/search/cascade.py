@@ -640,6 +640,7 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
     mask = np.ones((ni, nj), dtype=bool)
     irregular = _irregular(prep, i0, i1, j0, j1)
     cand = None  # (n, 2) grid indices, once the mask has been turned into a list
+    bounded = False   # True once the mask is not all True
 
     def as_list():
         ii, jj = np.nonzero(mask)
@@ -650,6 +651,7 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
             counts.append(0)
             continue
         if kind == "bounds":
+            bounded = True
             if cand is None:
                 mask &= _bounds_mask(prep, payload, k, i0, i1, j0, j1)
             else:
@@ -661,9 +663,10 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
             if cand is not None:
                 mask = np.zeros((ni, nj), dtype=bool)
                 mask[cand[:, 0] - i0, cand[:, 1] - j0] = True
-            mask, verify = _interaction_mask(data, prep.vote_pairs[key], ptxy, psrc, cols,
-                                             prep.s, win_lo, mask)
-            cand = as_list()
+                bounded = True
+            bits, verify = _interaction_bits(data, prep.vote_pairs[key], ptxy, psrc, cols,
+                                             prep.s, win_lo, mask, bounded)
+            cand = runs.bits_to_list(bits, win_lo)
             if verify and len(cand):
                 ok = kernels.verify_interaction(
                     cand, ptxy, psrc, cols.col_start, cols.vz, cols.vg, cols.vf, data.gfield,
@@ -721,10 +724,12 @@ the slower path, kept to test the other against)."""
 _COST_VOTE, _COST_RUNS, _COST_COLUMN, _COST_VOXEL = 3.0, 3.5, 1.1, 0.1
 
 
-def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, cols: _Columns,
-                      s: int, win_lo: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, bool]:
-    """``(mask, verify)``: the translations of `mask` with a good contacting pair and, unless
-    `verify` is True (then each one still has to be verified), no bad pair.
+def _interaction_bits(data: _InteractionData, vote_pairs: float, ptxy, psrc, cols: _Columns,
+                      s: int, win_lo: np.ndarray, mask: np.ndarray,
+                      bounded: bool) -> tuple[np.ndarray, bool]:
+    """``(bits, verify)``: the window bit set (`mhvcsp.search.runs`) of the translations of
+    `mask` (every one unless `bounded`) with a good contacting pair and, unless `verify` is True
+    (then each one still has to be verified), no bad pair.
 
     Good pairs come from votes (every B voxel against A's dilated voxels of its layer, cost
     `vote_pairs`) or from Minkowski differences of runs (`mhvcsp.search.runs`) of each B group
@@ -738,15 +743,17 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
     nz = data.gfield.shape[2]
     z0 = int(data.org[2])
     method = INTERACTION_METHOD
+    # the incoming set; also clears the bits past nj in the last word that `runs.meet` may set
+    within = runs.mask_to_bits(mask) if bounded else runs.full_bits(ni, nj)
     if data.mode != 0 and method != "votes":
         # per frame: A's dilated voxels of frame t met with B's voxels of frame t; "always"
         # needs every frame, "sometimes" one (either implies a contacting pair)
         col_start_t, vz_t, frame_t = data.b_frames
         tau = data.frame_runs[1].shape[0]
         b_runs, b_start = runs.column_runs(ptxy, psrc, col_start_t, vz_t, frame_t, tau, z0, nz)
-        bits = runs.meet_frames(runs.mask_to_bits(mask), *data.frame_runs, z0, b_runs, b_start,
-                                z0, nz, data.mode == 1, s, win_lo)
-        return runs.bits_to_mask(bits, nj), False
+        bits = runs.meet_frames(within, *data.frame_runs, z0, b_runs, b_start, z0, nz,
+                                data.mode == 1, s, win_lo)
+        return bits, False
     ng = data.n_bgroups
     b_runs, b_start = runs.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng, z0, nz)
     nw = runs.mask_words(nj)
@@ -755,21 +762,21 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
     b_counts = np.diff(b_start).reshape(ng, nz).astype(np.float64)
     good_cost = _COST_RUNS * float((data.good_counts * b_counts).sum())
     if method == "votes" or (method == "auto" and _COST_VOTE * vote_pairs < good_cost):
-        good = kernels.vote_candidates(
+        good = runs.mask_to_bits(kernels.vote_candidates(
             ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,
-            data.layer_group_start, data.good_groups, data.good_start, s, win_lo, mask)
+            data.layer_group_start, data.good_groups, data.good_start, s, win_lo, mask))
     else:
-        bits = np.zeros((ni, nw), dtype=np.uint64)
+        good = np.zeros((ni, nw), dtype=np.uint64)
         for gb in range(ng):
             fr = data.good_runs[gb]
             if fr is not None:
-                runs.meet(bits, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s, win_lo)
-        good = mask & runs.bits_to_mask(bits, nj)
+                runs.meet(good, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s, win_lo)
+        good &= within
     if data.mode != 0:
         return good, True
     bad_cost = _COST_RUNS * float((data.bad_counts * b_counts).sum())
-    verify_cost = float(np.count_nonzero(good)) * (_COST_COLUMN * len(ptxy)
-                                                   + _COST_VOXEL * len(cols.vz))
+    verify_cost = float(np.bitwise_count(good).sum()) * (_COST_COLUMN * len(ptxy)
+                                                         + _COST_VOXEL * len(cols.vz))
     if method == "votes" or (method == "auto" and verify_cost < bad_cost):
         return good, True
     bits = np.zeros((ni, nw), dtype=np.uint64)
@@ -777,7 +784,7 @@ def _interaction_mask(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
         fr = data.bad_runs[gb]
         if fr is not None:
             runs.meet(bits, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s, win_lo)
-    return good & ~runs.bits_to_mask(bits, nj), False
+    return good & ~bits, False
 
 
 def _vote_pairs(data: _InteractionData, cols: _Columns) -> float:

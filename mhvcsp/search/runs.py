@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 __all__ = ["field_runs", "column_runs", "meet", "bits_to_mask", "mask_words", "voxel_runs",
-           "meet_frames", "mask_to_bits"]
+           "meet_frames", "mask_to_bits", "bits_to_list", "full_bits"]
 
 
 def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -130,6 +131,39 @@ def bits_to_mask(bits: np.ndarray, nj: int) -> np.ndarray:
     """``(ni, nj) bool`` from a window bit set ``(ni, nw) uint64``."""
     b = np.ascontiguousarray(bits, dtype="<u8").view(np.uint8)
     return np.unpackbits(b, axis=1, bitorder="little")[:, :nj].astype(bool)
+
+
+def full_bits(ni: int, nj: int) -> np.ndarray:
+    """The window bit set ``(ni, ceil(nj / 64)) uint64`` with every translation in it."""
+    bits = np.full((ni, mask_words(nj)), np.uint64(0xFFFFFFFFFFFFFFFF), dtype=np.uint64)
+    if nj % 64:
+        bits[:, -1] = np.uint64((1 << (nj % 64)) - 1)
+    return bits
+
+
+@njit(cache=True, nogil=True)
+def bits_to_list(bits, win_lo):
+    """``(n, 2) int64`` translations ``win_lo + (i, j)`` of the set bits of a window bit set
+    ``bits (ni, nw) uint64``, in row-major order (as `numpy.nonzero` of `bits_to_mask`)."""
+    ni, nw = bits.shape
+    n = 0
+    for i in range(ni):
+        for w in range(nw):
+            m = bits[i, w]
+            while m != 0:
+                m &= m - np.uint64(1)
+                n += 1
+    out = np.empty((n, 2), dtype=np.int64)
+    q = 0
+    for i in range(ni):
+        for w in range(nw):
+            m = bits[i, w]
+            while m != 0:
+                out[q, 0] = win_lo[0] + i
+                out[q, 1] = win_lo[1] + 64 * w + trailing_zeros(m)
+                m &= m - np.uint64(1)
+                q += 1
+    return out
 
 
 def voxel_runs(ijk: np.ndarray, z0: int, nz: int) -> tuple[np.ndarray, np.ndarray]:
