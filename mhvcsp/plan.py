@@ -140,6 +140,24 @@ def _mhv_from_arrays(d: dict[str, np.ndarray], name: str) -> MHV:
                t_end=d["t_end"], frames=d["frames"], facing=d["facing"], name=name)
 
 
+def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01) -> None:
+    """One `NonIntervalWarning` per key segment and actor, naming the parts above `fraction`
+    (METHOD.md section 2); the same whether the MHVs were built or read from the cache."""
+    import warnings
+
+    from .mhv import NonIntervalWarning
+
+    bad = [(p, m.non_interval, len(m)) for p, m in parts.items()
+           if len(m) and m.non_interval > fraction * len(m)]
+    if not bad:
+        return
+    what = ", ".join(f"{100.0 * n / total:.1f} % of its {p} voxels ({n} of {total})"
+                     for p, n, total in bad)
+    warnings.warn(f"key {key!r}, actor {actor}: {what} are occupied in more than one interval "
+                  "of frames, so the motion is not one-directional; split the key segment "
+                  "where the motion turns back", NonIntervalWarning, stacklevel=3)
+
+
 def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None = None
                 ) -> ActorVolumes:
     """`ActorVolumes` of `actor` ("A"/"B") over the normalised key segment `index`."""
@@ -169,12 +187,14 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
             head = act.head
             parts = {p: act.parts[p] for p in missing}
 
-        built = build_actor_volumes(_Subset, frames, pitch=plan.pitch, name=actor)
+        built = build_actor_volumes(_Subset, frames, pitch=plan.pitch, name=actor,
+                                    non_interval_warn=None)
         for part in missing:
             parts[part] = built.parts[part]
             if keys[part] is not None:
                 cache.save("mhv", keys[part], _mhv_arrays(built.parts[part]))
     ordered = {p: parts[p] for p in act.parts}
+    _warn_non_interval(seg.name, actor, ordered)
     eye = np.asarray(act.head.eye, dtype=float)[frames]
     gaze = np.asarray(act.head.gaze, dtype=float)[frames]
     return ActorVolumes(name=actor, parts=ordered, eye=eye, gaze=gaze)
