@@ -637,6 +637,41 @@ def test_code_in_a_script_is_just_a_string(old, new, key, scene, capsys, monkeyp
     assert not list(scene.parent.rglob("PWNED")) and not list(scene.parent.rglob("escaped*"))
 
 
+BAD_VALUES = ("-1", "0", "1e12", "-0.5", '"x"', '""', "[]", "{}", "true", "nan", "inf",
+              "[1]", '["a", "b"]', "[5, 2]", "[0, 1000000000]")
+
+
+def test_every_value_of_the_script_replaced_or_dropped_is_one_sentence_or_valid(scene, capsys):
+    """A sweep over the script: each ``name = value`` line in turn gets every value of
+    `BAD_VALUES` or is dropped, and `mhvcsp validate` either accepts the script or refuses it
+    in one sentence (never an internal error); 448 scripts."""
+    script = scene / "edit.toml"
+    original = script.read_text().splitlines()
+    tried = refused = 0
+    for n, line in enumerate(original):
+        name, eq, _ = line.partition(" = ")
+        if not eq or line.startswith("#"):
+            continue
+        for value in (*BAD_VALUES, None):
+            lines = list(original)
+            if value is None:
+                del lines[n]
+            else:
+                lines[n] = f"{name} = {value}"
+            script.write_text("\n".join(lines) + "\n")
+            code = main(["-q", "validate", str(script)])
+            err = capsys.readouterr().err
+            tried += 1
+            where = f"{lines[n] if value is not None else 'no ' + name!r}"
+            assert "Traceback" not in err and "internal error" not in err, (where, err)
+            if code != 0:
+                refused += 1
+                sentences = [ln for ln in err.splitlines() if ln.startswith("mhvcsp validate: ")
+                             and "warning:" not in ln]
+                assert len(sentences) == 1 and code == 2, (where, code, err)
+    assert tried > 300 and refused > 0.8 * tried
+
+
 def test_nothing_is_written_outside_out(scene, capsys):
     snapshot = _listing(scene)
     out = scene.parent / "run"
