@@ -220,6 +220,29 @@ def test_cone_tree_equals_plain_kernel(seed):
 
 
 @settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_bricks_are_the_boxes_of_their_voxels(seed):
+    """Each brick lists exactly its voxels, and its sphere is the box of their centres."""
+    from mhvcsp.search import cones
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 600))
+    ijk = np.unique(rng.integers(-20, int(rng.integers(-15, 30)), (n, 3)), axis=0)
+    index, centre, radius, start, e0, e1 = cones._bricks_of_columns(ijk, P)
+    seen = np.zeros(len(ijk), dtype=int)
+    for b in range(len(index)):
+        rows = np.concatenate([np.arange(e0[e], e1[e]) for e in range(start[b], start[b + 1])])
+        seen[rows] += 1
+        want = np.flatnonzero((ijk // cones.BRICK == index[b]).all(axis=1))
+        np.testing.assert_array_equal(np.sort(rows), want)
+        c = (ijk[rows].astype(np.float64) + 0.5) * P
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        np.testing.assert_array_equal(centre[b], (lo + hi) / 2)
+        assert radius[b] == np.linalg.norm((hi - lo)[None], axis=1)[0] / 2 * (1 + 1e-12)
+    assert (seen == 1).all()
+
+
+@settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(0.0, 360.0))
 def test_placed_source_bricks_equal_plain_kernel(seed, phi):
     """B's bricks moved rigidly and grown bound the placed voxels: same answers as testing every

@@ -271,7 +271,7 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
     mode = {"always": 1, "sometimes": 2}.get(c.type.mode, 0) if c.type.per_frame else 0
     nwf = a.frames.shape[1]
     if len(aijk) and len(offsets):
-        a_lo, a_hi = aijk.min(axis=0), aijk.max(axis=0)
+        a_lo, a_hi = a.bounds   # cached on the MHV (the memory floor has used it)
         lo = a_lo + offsets.min(axis=0)
         hi = a_hi + offsets.max(axis=0)
     else:
@@ -405,7 +405,7 @@ def _bit_rows(occ: np.ndarray) -> np.ndarray:
 def _fidelity_field(mhv: MHV, a_part, b_part, bcols: _Columns) -> _FidelityField:
     ijk = mhv.ijk.astype(np.int64)   # sorted by (i, j, k)
     if len(ijk):
-        lo, hi = ijk.min(axis=0), ijk.max(axis=0)
+        lo, hi = mhv.bounds
     else:
         lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
     shape = tuple(int(v) for v in (hi - lo + 1))

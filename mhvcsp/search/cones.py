@@ -83,28 +83,43 @@ def _super(b_index: np.ndarray, b_centre: np.ndarray, b_radius: np.ndarray):
     return order, np.ascontiguousarray(s_centre), s_radius, start
 
 
+@njit(cache=True, nogil=True)
+def _column_brick_starts(ijk):
+    """First row of every (column, brick layer) run of a voxel set sorted by (i, j, k)."""
+    n = ijk.shape[0]
+    e0 = np.empty(n, dtype=np.int64)
+    m = 0
+    for v in range(n):
+        if (v == 0 or ijk[v, 0] != ijk[v - 1, 0] or ijk[v, 1] != ijk[v - 1, 1]
+                or ijk[v, 2] // BRICK != ijk[v - 1, 2] // BRICK):
+            e0[m] = v
+            m += 1
+    return e0[:m].copy()
+
+
 def _bricks_of_columns(ijk: np.ndarray, pitch: float):
     """Bricks of a sorted voxel set: per brick its index, centre, radius and its entries as
-    ``(column row, v0, v1)`` (rows into ``ijk``), bricks in any order, entries grouped."""
+    ``(column row, v0, v1)`` (rows into ``ijk``), bricks in any order, entries grouped.
+
+    A brick's box is that of its entries (a column's layers are sorted): the extreme centres
+    are those of the extreme indices, ``(index + 0.5) * pitch`` being increasing.
+    """
     n = len(ijk)
-    bid = ijk // BRICK
-    # (column, brick layer) runs: ijk is sorted by (i, j, k), so each is contiguous
-    new = np.ones(n, dtype=bool)
-    new[1:] = np.any(ijk[1:, :2] != ijk[:-1, :2], axis=1) | (bid[1:, 2] != bid[:-1, 2])
-    e0 = np.flatnonzero(new)
+    e0 = _column_brick_starts(ijk)
     e1 = np.append(e0[1:], n)
-    eb = bid[e0]
+    eb = ijk[e0] // BRICK
     lo = eb.min(axis=0)
     span = eb.max(axis=0) - lo + 1
     key = ((eb[:, 0] - lo[0]) * span[1] + (eb[:, 1] - lo[1])) * span[2] + (eb[:, 2] - lo[2])
     order, start = _group(key)
     e0, e1 = e0[order], e1[order]
-    # centre and radius from the voxel centres of each brick (bounding box)
-    vkey = ((bid[:, 0] - lo[0]) * span[1] + (bid[:, 1] - lo[1])) * span[2] + (bid[:, 2] - lo[2])
-    vorder, vstart = _group(vkey)
-    c = (ijk[vorder].astype(np.float64) + 0.5) * pitch
-    cmin = np.minimum.reduceat(c, vstart[:-1], axis=0)
-    cmax = np.maximum.reduceat(c, vstart[:-1], axis=0)
+    first = ijk[e0]
+    last = ijk[e1 - 1]          # same column: only its layer differs from `first`
+    imin = np.minimum.reduceat(first, start[:-1], axis=0)
+    imax = np.maximum.reduceat(last, start[:-1], axis=0)
+    imax[:, :2] = np.maximum.reduceat(first[:, :2], start[:-1], axis=0)
+    cmin = (imin.astype(np.float64) + 0.5) * pitch
+    cmax = (imax.astype(np.float64) + 0.5) * pitch
     centre = (cmin + cmax) / 2
     radius = np.linalg.norm(cmax - cmin, axis=1) / 2 * (1 + 1e-12)
     return eb[order][start[:-1]], centre, radius, start, e0, e1

@@ -25,19 +25,36 @@ def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray
     ``start (nz + 1,) int64`` (runs of layer ``org[2] + z`` are ``start[z]:start[z + 1]``) and
     the lowest layer ``org[2]``.
     """
-    nx, ny, nz = occ.shape
-    t = np.ascontiguousarray(np.transpose(occ, (2, 0, 1)))  # (z, x, y)
-    pad = np.zeros((nz, nx, ny + 2), dtype=np.int8)
-    pad[:, :, 1:-1] = t
-    d = np.diff(pad, axis=2)
-    zs, xs, y0 = np.nonzero(d == 1)     # row-major: sorted by (z, x, y)
-    _, _, y1 = np.nonzero(d == -1)
-    runs = np.empty((len(zs), 3), dtype=np.int64)
-    runs[:, 0] = xs + org[0]
-    runs[:, 1] = y0 + org[1]
-    runs[:, 2] = y1 - 1 + org[1]
-    start = np.searchsorted(zs, np.arange(nz + 1)).astype(np.int64)
+    runs, start = _field_runs(np.ascontiguousarray(occ, dtype=np.bool_), int(org[0]), int(org[1]))
     return runs, start, int(org[2])
+
+
+@njit(cache=True, nogil=True)
+def _field_runs(occ, ox, oy):
+    nx, ny, nz = occ.shape
+    start = np.zeros(nz + 1, dtype=np.int64)
+    for x in range(nx):
+        for y in range(ny):
+            for z in range(nz):
+                if occ[x, y, z] and (y == 0 or not occ[x, y - 1, z]):
+                    start[z + 1] += 1
+    for z in range(nz):
+        start[z + 1] += start[z]
+    fill = start[:-1].copy()
+    runs = np.empty((start[nz], 3), dtype=np.int64)
+    for x in range(nx):          # x, then y ascending: each layer's runs come sorted
+        for y in range(ny):
+            for z in range(nz):
+                if occ[x, y, z] and (y == 0 or not occ[x, y - 1, z]):
+                    y1 = y
+                    while y1 + 1 < ny and occ[x, y1 + 1, z]:
+                        y1 += 1
+                    r = fill[z]
+                    runs[r, 0] = x + ox
+                    runs[r, 1] = y + oy
+                    runs[r, 2] = y1 + oy
+                    fill[z] = r + 1
+    return runs, start
 
 
 @njit(cache=True, nogil=True)
