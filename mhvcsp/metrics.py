@@ -124,9 +124,14 @@ def truth_chain(result) -> dict | None:
 
     With every key segment's truth in its group, the chain of the group solutions nearest the
     truth is scored by the objective the edit used. ``{"cost", "optimum", "tie",
-    "equally_good"}`` (m^2): `equally_good` is ``cost <= optimum + tie``, i.e. nothing in the
-    objective prefers the chosen chain to the truth. None without a ground truth, or when a
-    key's truth is not in its group (see ``truth_in_group``).
+    "equally_good", "grid_bound", "within_grid_bound"}`` (m^2): `equally_good` is ``cost <=
+    optimum + tie``, i.e. nothing in the objective prefers the chosen chain to the truth.
+    `grid_bound` is what rounding an exact constant rigid edit to the grid can cost the relative
+    objective, ``sum_i (sqrt(2) step_xy + radians(step_deg / 2) |dC_i|)^2`` over consecutive key
+    segments (`dC_i` the moving actor's root displacement): each key's pose moves by at most
+    ``step_xy / sqrt(2)`` and the rotation by ``step_deg / 2``. `within_grid_bound` says
+    whether the truth's chain is within it of the optimum. None without a ground truth, or when
+    a key's truth is not in its group (see ``truth_in_group``).
     """
     from .choose import _objective, _prepare
     from .choose_relative import relative_objective
@@ -143,8 +148,14 @@ def truth_chain(result) -> dict | None:
     cost = evaluate(prob, np.asarray(found[1], dtype=np.int64)).total
     eg = choice.equally_good or {}
     optimum, tie = float(eg.get("optimum", choice.cost)), float(eg.get("tie", 0.0))
+    grid = result.plan.script.grid
+    roots = prob.roots_B if choice.anchor == "A" else prob.roots_A
+    dC = np.linalg.norm(np.diff(roots[:, :2], axis=0), axis=1)
+    bound = float(np.sum((np.sqrt(2.0) * float(grid.step_xy)
+                          + np.radians(float(grid.step_deg) / 2.0) * dC) ** 2))
     return {"cost": float(cost), "optimum": optimum, "tie": tie,
-            "equally_good": bool(cost <= optimum + tie + 1e-12)}
+            "equally_good": bool(cost <= optimum + tie + 1e-12),
+            "grid_bound": bound, "within_grid_bound": bool(cost <= optimum + bound + 1e-12)}
 
 
 def quality_metrics(result) -> dict:

@@ -74,6 +74,9 @@ def test_edit_finds_the_truth_in_every_group(demo, tmp_path):
     assert chain["optimum"] <= chain["cost"] + 1e-12
     assert chain["optimum"] <= result["choice"]["cost"] <= chain["optimum"] + chain["tie"] + 1e-12
     assert chain["equally_good"] == (chain["cost"] <= chain["optimum"] + chain["tie"] + 1e-12)
+    # what keeps it off: rounding the truth to the 2-degree grid costs more than the tie, but
+    # no more than the grid's own bound
+    assert chain["within_grid_bound"] and chain["grid_bound"] > chain["tie"]
     timeline = json.loads((out / "timeline.json").read_text())
     assert len(timeline["frames"]) == result["frames"]
     for t in result["transitional"]:
