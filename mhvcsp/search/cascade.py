@@ -28,6 +28,7 @@ Per rotation the constraints are applied from the cheapest and most selective on
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,28 +89,42 @@ def _columns(mhv: MHV, groups: np.ndarray | None) -> _Columns:
                     np.ascontiguousarray(mhv.frames, dtype=np.uint64), ijk)
 
 
-def _boundary_columns(mhv: MHV) -> np.ndarray:
-    """(n, 2) int64: columns of `mhv` with a missing 8-neighbour column.
+_INTERIOR: "weakref.WeakKeyDictionary[MHV, tuple]" = weakref.WeakKeyDictionary()
+
+
+def _column_interior(mhv: MHV) -> tuple[np.ndarray, np.ndarray]:
+    """``(columns (n, 2) int64, interior (n,) bool)``: the sorted distinct columns of `mhv` and
+    which of them have all 8 neighbour columns; cached per MHV (the memory floor and `prepare`
+    both need it, and worker processes inherit what the parent computed).
 
     The placed bounding box of a volume is that of its placed boundary columns: the target of an
     interior column has all its 8 neighbours filled (each samples a point within one voxel of the
     source column, so inside one of its 8 neighbours).
     """
+    hit = _INTERIOR.get(mhv)
+    if hit is not None:
+        return hit
     ij = mhv.ijk[:, :2].astype(np.int64)  # sorted: unique columns where (i, j) changes
     if len(ij):
         new = np.ones(len(ij), dtype=bool)
         new[1:] = np.any(ij[1:] != ij[:-1], axis=1)
         ij = ij[new]
-    if len(ij) == 0:
-        return ij
-    lo = ij.min(axis=0) - 1
-    shape = tuple(ij.max(axis=0) - lo + 2)
-    occ = np.zeros(shape, dtype=bool)
-    occ[ij[:, 0] - lo[0], ij[:, 1] - lo[1]] = True
     full = np.ones(len(ij), dtype=bool)
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            full &= occ[ij[:, 0] - lo[0] + di, ij[:, 1] - lo[1] + dj]
+    if len(ij):
+        lo = ij.min(axis=0) - 1
+        shape = tuple(ij.max(axis=0) - lo + 2)
+        occ = np.zeros(shape, dtype=bool)
+        occ[ij[:, 0] - lo[0], ij[:, 1] - lo[1]] = True
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                full &= occ[ij[:, 0] - lo[0] + di, ij[:, 1] - lo[1] + dj]
+    _INTERIOR[mhv] = (ij, full)
+    return ij, full
+
+
+def _boundary_columns(mhv: MHV) -> np.ndarray:
+    """(n, 2) int64: columns of `mhv` with a missing 8-neighbour column (`_column_interior`)."""
+    ij, full = _column_interior(mhv)
     return ij[~full]
 
 
@@ -130,8 +145,20 @@ def _unique_rows_inverse(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     key = np.zeros(len(r), dtype=np.int64)
     for c in range(r.shape[1]):
         key = key * span[c] + (r[:, c] - lo[c])
-    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-    return rows[first], inv.reshape(-1)
+    size = float(np.prod(span.astype(float)))
+    if size > 4 * len(r) + 4096:
+        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        return rows[first], inv.reshape(-1)
+    # few possible keys (temporal classes: t_start, t_end < tau): rank them without sorting
+    present = np.zeros(int(size), dtype=bool)
+    present[key] = True
+    uniq = np.flatnonzero(present)
+    rank = np.cumsum(present, dtype=np.int64) - 1
+    out = np.empty((len(uniq), r.shape[1]), dtype=np.int64)
+    for c in range(r.shape[1] - 1, -1, -1):
+        out[:, c] = uniq % span[c] + lo[c]
+        uniq = uniq // span[c]
+    return out.astype(rows.dtype), rank[key]
 
 
 def _dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
@@ -619,9 +646,8 @@ class _Placer:
                 self._cache[key] = self._place(cols.footprint) + (cols,)
             else:
                 txy, src, _ = self.part(None)
-                m = self.prep.b_maps[key][src]
-                keep = m >= 0
-                self._cache[key] = (np.ascontiguousarray(txy[keep]), m[keep], cols)
+                self._cache[key] = kernels.restrict_columns(txy, src, self.prep.b_maps[key]) + (
+                    cols,)
         return self._cache[key]
 
 
@@ -707,8 +733,8 @@ def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
         cand = as_list()
     if irregular is not None and len(irregular):
         cand = _fix_irregular(prep, k, cand, irregular, rng)
-    order = np.lexsort((cand[:, 1], cand[:, 0])) if len(cand) else np.zeros(0, np.int64)
-    cand = cand[order]
+        # the lists above are made in (i, j) order and filtered in order; these are not
+        cand = cand[np.lexsort((cand[:, 1], cand[:, 0]))] if len(cand) else cand
     return RotationResult(k, tuple(counts), cand[:, 0].copy(), cand[:, 1].copy())
 
 
@@ -1092,13 +1118,8 @@ def memory_floor(problem: KeyProblem, *, window: Window | None = None,
         if window is not None:
             sizes[:] = (window.i[1] - window.i[0] + 1) * (window.j[1] - window.j[0] + 1)
         else:
-            ij = whole.ijk[:, :2].astype(np.int64)
-            new = np.ones(len(ij), dtype=bool)
-            new[1:] = np.any(ij[1:] != ij[:-1], axis=1)
-            cols = ij[new]
-            edge = {tuple(v) for v in _boundary_columns(whole).tolist()}
-            inner = np.array([v for v in cols.tolist() if tuple(v) not in edge],
-                             dtype=np.float64).reshape(-1, 2)
+            cols, interior = _column_interior(whole)
+            inner = cols[interior].astype(np.float64).reshape(-1, 2)
             if len(inner) > 64:
                 from scipy.spatial import ConvexHull, QhullError
 

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "scatter_or",
+    "scatter_or", "restrict_columns",
     "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
     "any_centre_in_cone_apex",
 ]
@@ -28,6 +28,28 @@ def scatter_or(out, lin, values):
     for v in range(lin.shape[0]):
         for w in range(values.shape[1]):
             out[lin[v], w] |= values[v, w]
+
+
+@njit(cache=True, nogil=True)
+def restrict_columns(txy, tsrc, part_of):
+    """The placed columns ``txy (nc, 2), tsrc (nc,)`` of a volume restricted to a part:
+    ``part_of[src]`` is the part's column of source column `src` (-1 where the part has none).
+    Returns the kept ``txy`` rows and their part columns, in order."""
+    n = 0
+    for c in range(tsrc.shape[0]):
+        if part_of[tsrc[c]] >= 0:
+            n += 1
+    out_xy = np.empty((n, 2), dtype=np.int64)
+    out_src = np.empty(n, dtype=np.int64)
+    q = 0
+    for c in range(tsrc.shape[0]):
+        m = part_of[tsrc[c]]
+        if m >= 0:
+            out_xy[q, 0] = txy[c, 0]
+            out_xy[q, 1] = txy[c, 1]
+            out_src[q] = m
+            q += 1
+    return out_xy, out_src
 
 
 @njit(cache=True, nogil=True)
