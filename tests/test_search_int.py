@@ -193,7 +193,7 @@ def _random_cone(rng, n):
     apexes = rng.uniform(-0.05, 0.15, (n, 3))
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
-    half = float(rng.choice([5.0, 20.0, 45.0, 80.0]))
+    half = float(rng.choice([5.0, 20.0, 45.0, 80.0, 90.0, 100.0, 135.0]))
     rmax = float(rng.choice([-1.0, 0.05, 0.12]))
     return apexes, axis, float(np.cos(np.radians(half))), float(np.radians(half)), rmax
 
