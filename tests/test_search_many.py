@@ -78,3 +78,16 @@ def test_bad_arguments():
         search_many([object()])
     with pytest.raises(ValueError, match="workers"):
         search_many(_problems(), workers=0)
+
+
+def test_groups_without_room_in_shared_memory_come_through_the_pipe(monkeypatch):
+    from mhvcsp.search import handoff
+
+    def full(group, folder):
+        raise OSError(28, "No space left on device")
+
+    problems = _problems()
+    one = [search(p, workers=1) for p in problems]
+    monkeypatch.setattr(handoff, "hand_over", full)   # inherited by the forked workers
+    for a, b in zip(one, search_many(problems, workers=2)):
+        _same(a, b)

@@ -175,14 +175,19 @@ _PROBLEMS: list = []
 
 def _search_one(index: int, held: int, limit: int, folder: str):
     """`_search` of one problem in a worker: the result without its group, and the group
-    handed over through shared memory (`mhvcsp.search.handoff`)."""
+    handed over through shared memory (`mhvcsp.search.handoff`); or the whole result and None
+    when the group does not fit there."""
     import dataclasses
 
     from .handoff import hand_over
 
     r = _search(_PROBLEMS[index], held=held, run_workers=1, client=None, window=None,
                 limit=limit, progress=None, floor_checked=True)
-    return dataclasses.replace(r, group=SolutionGroup.empty()), hand_over(r.group, folder)
+    try:
+        handed = hand_over(r.group, folder)
+    except OSError:   # no room in shared memory (a small /dev/shm): through the pipe
+        return r, None
+    return dataclasses.replace(r, group=SolutionGroup.empty()), handed
 
 
 def _init_problems(problems) -> None:
@@ -260,7 +265,8 @@ def search_many(
             i = futures[fut]
             try:
                 r, handed = fut.result()
-                results[i] = dataclasses.replace(r, group=take_over(handed))
+                results[i] = r if handed is None else dataclasses.replace(
+                    r, group=take_over(handed))
             except Exception as exc:   # raised below, the first key's in script order
                 failed[i] = exc
             if progress is not None:

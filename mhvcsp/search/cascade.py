@@ -806,10 +806,12 @@ def _interaction_bits(data: _InteractionData, vote_pairs: float, ptxy, psrc, col
     if method == "votes" or (method == "auto" and verify_cost < bad_cost):
         return good, True
     bits = np.zeros((ni, nw), dtype=np.uint64)
+    alive = good.any(axis=1)   # bad pairs matter only where there is a good one
     for gb in range(ng):
         fr = data.bad_runs[gb]
         if fr is not None:
-            runs.meet(bits, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s, win_lo)
+            runs.meet_rows(bits, alive, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s,
+                           win_lo)
     return good & ~bits, False
 
 

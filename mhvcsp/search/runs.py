@@ -15,7 +15,7 @@ from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
 
 __all__ = ["field_runs", "column_runs", "meet", "bits_to_mask", "mask_words", "voxel_runs",
-           "meet_frames", "mask_to_bits", "bits_to_list", "full_bits"]
+           "meet_frames", "meet_rows", "mask_to_bits", "bits_to_list", "full_bits"]
 
 
 def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -135,8 +135,8 @@ def meet(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s, wi
     ``(s i, s j)`` voxels; ``win_lo (2,)`` is the window's lowest translation.
     """
     alive = np.ones(out.shape[0], dtype=np.bool_)
-    _meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
-               win_lo)
+    meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
+              win_lo)
 
 
 def mask_words(nj: int) -> int:
@@ -211,9 +211,9 @@ def voxel_runs(ijk: np.ndarray, z0: int, nz: int) -> tuple[np.ndarray, np.ndarra
 
 
 @njit(cache=True, nogil=True)
-def _meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
-               win_lo):
-    """`meet` restricted to the window rows with ``alive[row]``."""
+def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
+              win_lo):
+    """`meet` restricted to the window rows with ``alive[row]`` (others are left as they are)."""
     ni = out.shape[0]
     nj = out.shape[1] * 64
     i0 = win_lo[0]
@@ -287,8 +287,8 @@ def meet_frames(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, every, 
     for t in range(tau):
         if every:
             cur[:, :] = 0
-            _meet_rows(cur, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
-                        s, win_lo)
+            meet_rows(cur, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
+                      s, win_lo)
             left = False
             for i in range(ni):
                 if not alive[i]:
@@ -303,8 +303,8 @@ def meet_frames(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, every, 
             if not left:
                 break
         else:
-            _meet_rows(acc, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
-                        s, win_lo)
+            meet_rows(acc, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
+                      s, win_lo)
     if not every:
         for i in range(ni):
             for w in range(nw):
