@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "scatter_or", "restrict_columns",
+    "scatter_or", "restrict_columns", "box",
     "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
     "any_centre_in_cone_apex",
 ]
@@ -28,6 +28,24 @@ def scatter_or(out, lin, values):
     for v in range(lin.shape[0]):
         for w in range(values.shape[1]):
             out[lin[v], w] |= values[v, w]
+
+
+@njit(cache=True, nogil=True)
+def box(ijk):
+    """``(2, 3) int64``: the lowest and highest index along each axis of ``ijk (n, 3)``,
+    ``n >= 1``."""
+    out = np.empty((2, 3), dtype=np.int64)
+    for a in range(3):
+        out[0, a] = ijk[0, a]
+        out[1, a] = ijk[0, a]
+    for v in range(1, ijk.shape[0]):
+        for a in range(3):
+            x = ijk[v, a]
+            if x < out[0, a]:
+                out[0, a] = x
+            elif x > out[1, a]:
+                out[1, a] = x
+    return out
 
 
 @njit(cache=True, nogil=True)
