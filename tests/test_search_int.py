@@ -305,7 +305,13 @@ def test_relative_per_rotation_equals_relative_arrays(seed, step_deg):
     k = np.sort(rng.integers(0, prob.n_rotations, n))
     i = rng.integers(-half, half, n)
     j = rng.integers(-half, half, n) + int(rng.integers(-5, 5))
-    got = _relative(prob, i, j, k)
+    import mhvcsp.search as search_pkg
+
+    block, search_pkg._BLOCK = search_pkg._BLOCK, int(rng.integers(1, 64))   # several blocks
+    try:
+        got = _relative(prob, i, j, k)
+    finally:
+        search_pkg._BLOCK = block
     want = prob.relative_arrays(A.root[0] + i * P, A.root[1] + j * P, k * step_deg % 360.0)
     for g, w in zip(got, want):
         np.testing.assert_array_equal(g, w)

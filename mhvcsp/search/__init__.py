@@ -73,8 +73,16 @@ def _relative(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray):
     dt = np.stack(np.broadcast_arrays(di[:, None], dj[None, :]), axis=-1)
     L_t, ta_t, _ = relative_placement(np.zeros(2), problem.A.facing, dt, problem.A.facing)
     cell = (i - i_lo) * (j_hi - j_lo + 1) + (j - j_lo)
-    d = dt.reshape(-1, 2)[cell]
-    return L_t.reshape(-1)[cell], ta_t.reshape(-1)[cell], signed_angle(fb, -d)
+    # theta_B in blocks: the temporaries stay small (fresh memory is slow to fault in)
+    tb = np.empty(len(k))
+    dt = dt.reshape(-1, 2)
+    for lo in range(0, len(k), _BLOCK):
+        sl = slice(lo, lo + _BLOCK)
+        tb[sl] = signed_angle(fb[sl], -dt[cell[sl]])
+    return L_t.reshape(-1)[cell], ta_t.reshape(-1)[cell], tb
+
+
+_BLOCK = 1 << 15
 
 
 def search(
