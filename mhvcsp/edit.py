@@ -162,7 +162,7 @@ def _facings(actor, frames: np.ndarray) -> np.ndarray:
 def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None) -> dict:
     """Roots of the given source frames of each actor: ``{actor: {frame: (3,) root}}``.
 
-    Frames are voxelised on `workers` threads (all cores by default, `mhvcsp.mhv.frame_roots`)
+    Frames are voxelised on `workers` processes (all cores by default, `mhvcsp.mhv.frame_roots`)
     and cached on disk when their files identify them.
     """
     from .mhv import frame_roots

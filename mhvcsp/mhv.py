@@ -606,6 +606,65 @@ def _ordered_map(fn, items: list, workers: int | None) -> list:
         return list(results)
 
 
+_FORKED_JOB: tuple | None = None   # (fn, items), set only in forked workers
+
+
+def _set_forked_job(fn, items) -> None:
+    global _FORKED_JOB
+    from ._process import keep_freed_memory
+
+    keep_freed_memory()
+    _FORKED_JOB = (fn, items)
+
+
+def _run_forked_chunk(rows: list) -> tuple[list, tuple | None]:
+    """``([(value, warnings)] for the rows done, (row, exception) or None)``."""
+    import warnings
+
+    fn, items = _FORKED_JOB
+    out = []
+    for r in rows:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                value = fn(items[r])
+            except Exception as exc:  # noqa: BLE001  (raised in the parent, in item order)
+                return out, (r, exc)
+        out.append((value, [(w.category, str(w.message)) for w in caught]))
+    return out, None
+
+
+def _forked_map(fn, items: list, workers: int | None) -> list:
+    """``[fn(x) for x in items]`` on `workers` forked processes; `fn` and `items` are inherited,
+    not pickled, and only the results come back, with the warnings each call gave (warned
+    again here, in item order). Falls back to `_ordered_map`'s threads where processes cannot
+    be forked. As there, the first failing item, in order, raises."""
+    import multiprocessing as mp
+    import warnings
+    from concurrent.futures import ProcessPoolExecutor
+
+    workers = default_workers() if workers is None else int(workers)
+    if workers <= 1 or len(items) < 2 or "fork" not in mp.get_all_start_methods():
+        return _ordered_map(fn, items, workers)
+    n = min(len(items), 4 * workers)
+    chunks = [list(range(c, len(items), n)) for c in range(n)]   # interleaved: fair shares
+    done: dict = {}
+    first_error: tuple | None = None
+    with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=mp.get_context("fork"),
+                             initializer=_set_forked_job, initargs=(fn, items)) as pool:
+        for rows, (results, error) in zip(chunks, pool.map(_run_forked_chunk, chunks)):
+            done.update(zip(rows, results))
+            if error is not None and (first_error is None or error[0] < first_error[0]):
+                first_error = error
+    stop = len(items) if first_error is None else first_error[0]
+    for r in range(stop):
+        for category, message in done[r][1]:
+            warnings.warn(message, category, stacklevel=2)
+    if first_error is not None:
+        raise first_error[1]
+    return [done[r][0] for r in range(len(items))]
+
+
 def build_mhv(
     meshes: "MeshSource",
     frames: Sequence[int],
@@ -730,8 +789,9 @@ def frame_roots(
     `pitch` is normally the script's voxel pitch, so that the roots agree with the MHVs'. A
     coarser pitch is faster (20 mm: about 2.5x) but the centroid of coarser voxels moves by
     up to about half a voxel vertically on a person (flat soles and crown): measured 11 mm
-    at 20 mm against 10 mm (``benchmarks/bench_voxel.py``). `workers` threads voxelise the
-    frames (default: every core); the result does not depend on it.
+    at 20 mm against 10 mm (``benchmarks/bench_voxel.py``). `workers` forked processes
+    voxelise the frames (default: every core; threads where the platform cannot fork); the
+    result does not depend on it.
     """
     from .errors import MeshError
     from .voxel import union_moments
@@ -753,5 +813,5 @@ def frame_roots(
         return (sums / count + 0.5) * float(pitch)
 
     distinct = list(dict.fromkeys(fr.tolist()))
-    roots = dict(zip(distinct, _ordered_map(root, distinct, workers)))
+    roots = dict(zip(distinct, _forked_map(root, distinct, workers)))
     return np.array([roots[f] for f in fr.tolist()], dtype=float).reshape(-1, 3)

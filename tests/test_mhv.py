@@ -292,3 +292,26 @@ def test_whole_actor_is_the_union_of_its_parts_one_after_another(dense, monkeypa
         x, y = getattr(whole, attr), getattr(chained, attr)
         assert x.dtype == y.dtype and np.array_equal(x, y), attr
     assert whole.name == "A" and np.allclose(whole.facing, [0.0, 1.0])
+
+
+def _square_warning_on_odd(x):
+    import warnings
+
+    if x == 13 or x == 25:
+        raise ValueError(f"item {x} is bad")
+    if x % 2:
+        warnings.warn(f"odd {x}", UserWarning)
+    return x * x
+
+
+def test_forked_map_is_the_plain_map_with_warnings_and_the_first_error_in_order():
+    from mhvcsp.mhv import _forked_map
+
+    items = list(range(12))
+    with pytest.warns(UserWarning) as record:
+        assert _forked_map(_square_warning_on_odd, items, 2) == [x * x for x in items]
+    assert [str(w.message) for w in record] == [f"odd {x}" for x in items if x % 2]
+    items = list(range(40))   # 13 and 25 fail, in chunks 5 and 1 of 8: 13 is reported
+    with pytest.warns(UserWarning) as record, pytest.raises(ValueError, match="item 13 is bad"):
+        _forked_map(_square_warning_on_odd, items, 2)
+    assert [str(w.message) for w in record] == [f"odd {x}" for x in range(13) if x % 2]
