@@ -209,10 +209,11 @@ class MHV:
 
     @cached_property
     def bounds(self) -> np.ndarray:
-        """(2, 3) int: inclusive min and max voxel index of ``V``."""
-        if len(self) == 0:
-            return np.zeros((2, 3), dtype=np.int64)
-        return np.stack([self.ijk.min(axis=0), self.ijk.max(axis=0)]).astype(np.int64)
+        """(2, 3) int64: inclusive min and max voxel index of ``V`` (one compiled pass)."""
+        from .voxel import index_bounds
+
+        box = index_bounds([self.ijk])
+        return np.zeros((2, 3), dtype=np.int64) if box is None else np.stack(box)
 
     def at_frame(self, t: int) -> np.ndarray:
         """(m, 3) int32: indices of the voxels occupied at frame `t` (``V'_t``)."""

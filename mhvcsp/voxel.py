@@ -501,19 +501,8 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
 @njit(cache=True, nogil=True)
 def _index_bounds(vox):
     """Inclusive (lo, hi) (3,) int64 of voxel indices (m, 3) int32, m >= 1."""
-    lo = np.empty(3, np.int64)
-    hi = np.empty(3, np.int64)
-    for d in range(3):
-        lo[d] = vox[0, d]
-        hi[d] = vox[0, d]
-    for q in range(1, vox.shape[0]):
-        for d in range(3):
-            x = vox[q, d]
-            if x < lo[d]:
-                lo[d] = x
-            elif x > hi[d]:
-                hi[d] = x
-    return lo, hi
+    lo, hi = _bounds(vox)
+    return lo.astype(np.int64), hi.astype(np.int64)
 
 
 @njit(cache=True, nogil=True, inline="always")

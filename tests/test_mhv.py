@@ -315,3 +315,16 @@ def test_forked_map_is_the_plain_map_with_warnings_and_the_first_error_in_order(
     with pytest.warns(UserWarning) as record, pytest.raises(ValueError, match="item 13 is bad"):
         _forked_map(_square_warning_on_odd, items, 2)
     assert [str(w.message) for w in record] == [f"odd {x}" for x in range(13) if x % 2]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_bounds_are_the_plain_min_and_max(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(0, 200))
+    ijk = np.unique(rng.integers(-60, 60, (n, 3)), axis=0)
+    m = MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=0.01, facing=(1.0, 0.0))
+    got = m.bounds
+    want = np.stack([ijk.min(axis=0), ijk.max(axis=0)]) if n else np.zeros((2, 3))
+    np.testing.assert_array_equal(got, want)
+    assert got.dtype == np.int64 and m.bounds is got

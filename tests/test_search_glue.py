@@ -46,17 +46,3 @@ def test_column_interior_of_a_square():
     np.testing.assert_array_equal(cols, ij)
     np.testing.assert_array_equal(interior, ((ij >= 1) & (ij <= 3)).all(axis=1))
     assert len(cascade._boundary_columns(m)) == 16
-
-
-@settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**32 - 1))
-def test_bounds_equal_mhv_bounds(seed):
-    from mhvcsp.mhv import MHV
-
-    rng = np.random.default_rng(seed)
-    n = int(rng.integers(0, 200))
-    ijk = np.unique(rng.integers(-60, 60, (n, 3)), axis=0)
-    m = MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=0.01, facing=(1.0, 0.0))
-    got = cascade._bounds(m)
-    np.testing.assert_array_equal(got, m.bounds)
-    assert got.dtype == np.int64 and cascade._bounds(m) is got

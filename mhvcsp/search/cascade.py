@@ -90,20 +90,6 @@ def _columns(mhv: MHV, groups: np.ndarray | None) -> _Columns:
 
 
 _INTERIOR: "weakref.WeakKeyDictionary[MHV, tuple]" = weakref.WeakKeyDictionary()
-_BOUNDS: "weakref.WeakKeyDictionary[MHV, np.ndarray]" = weakref.WeakKeyDictionary()
-
-
-def _bounds(mhv: MHV) -> np.ndarray:
-    """`MHV.bounds` (``(2, 3) int64``, read-only) in one compiled pass, cached per MHV like
-    `_column_interior` (the parent's memory floors compute it for the workers)."""
-    hit = _BOUNDS.get(mhv)
-    if hit is None:
-        hit = kernels.box(mhv.ijk) if len(mhv) else np.zeros((2, 3), dtype=np.int64)
-        hit.setflags(write=False)
-        _BOUNDS[mhv] = hit
-    return hit
-
-
 
 def _column_interior(mhv: MHV) -> tuple[np.ndarray, np.ndarray]:
     """``(columns (n, 2) int64, interior (n,) bool)``: the sorted distinct columns of `mhv` and
@@ -311,7 +297,7 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[_Interaction
     mode = {"always": 1, "sometimes": 2}.get(c.type.mode, 0) if c.type.per_frame else 0
     nwf = a.frames.shape[1]
     if len(aijk) and len(offsets):
-        a_lo, a_hi = _bounds(a)
+        a_lo, a_hi = a.bounds
         lo = a_lo + offsets.min(axis=0)
         hi = a_hi + offsets.max(axis=0)
     else:
@@ -445,7 +431,7 @@ def _bit_rows(occ: np.ndarray) -> np.ndarray:
 def _fidelity_field(mhv: MHV, a_part, b_part, bcols: _Columns) -> _FidelityField:
     ijk = mhv.ijk.astype(np.int64)   # sorted by (i, j, k)
     if len(ijk):
-        lo, hi = _bounds(mhv)
+        lo, hi = mhv.bounds
     else:
         lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
     shape = tuple(int(v) for v in (hi - lo + 1))
@@ -563,8 +549,8 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
     prep = Prepared(
         problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window, reach=reach,
         boundary=boundary, b_columns=b_columns, stages=tuple(stages),
-        a_lo=_bounds(a)[0].astype(np.int64), a_hi=_bounds(a)[1].astype(np.int64),
-        b_z=(int(_bounds(whole)[0][2]), int(_bounds(whole)[1][2])), extra_bytes=extra,
+        a_lo=a.bounds[0].astype(np.int64), a_hi=a.bounds[1].astype(np.int64),
+        b_z=(int(whole.bounds[0][2]), int(whole.bounds[1][2])), extra_bytes=extra,
         stage_names=tuple(("window",) + tuple(
             st[1].name if st[0] == "reference" else st[0] for st in stages)),
     )
@@ -1115,7 +1101,7 @@ def memory_floor(problem: KeyProblem, *, window: Window | None = None,
             reach = max(reach, r)
             a = A.part(c.parts[0])
             if len(a):
-                lo, hi = _bounds(a)
+                lo, hi = a.bounds
                 fields += int(np.prod((hi - lo + 1 + 2 * r).astype(float))) * 8
             col_bytes[("interaction", id(c))] = len(B.part(c.parts[1])) * (8 * w_b + 48)
         elif isinstance(c, Fidelity):
@@ -1124,12 +1110,12 @@ def memory_floor(problem: KeyProblem, *, window: Window | None = None,
                 col_bytes[pb_key] = len(B.part(pb)) * (8 * w_b + 48)
                 a = A.part(pa)
                 if len(a):
-                    lo, hi = _bounds(a)
+                    lo, hi = a.bounds
                     fields += (int(np.prod((hi - lo + 1).astype(float)))
                                * 8 * a.frames.shape[1])
     col_bytes[None] = len(whole) * (8 * w_b + 48)
-    a_lo, a_hi = _bounds(A.whole)
-    bz0, bz1 = int(_bounds(whole)[0][2]), int(_bounds(whole)[1][2])
+    a_lo, a_hi = A.whole.bounds
+    bz0, bz1 = int(whole.bounds[0][2]), int(whole.bounds[1][2])
     sizes = np.zeros(len(rotations), dtype=np.int64)
     if len(whole) and len(A.whole) and not (bz0 > a_hi[2] + reach or bz1 < a_lo[2] - reach):
         if window is not None:

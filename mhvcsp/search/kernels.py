@@ -31,24 +31,6 @@ def scatter_or(out, lin, values):
 
 
 @njit(cache=True, nogil=True)
-def box(ijk):
-    """``(2, 3) int64``: the lowest and highest index along each axis of ``ijk (n, 3)``,
-    ``n >= 1``."""
-    out = np.empty((2, 3), dtype=np.int64)
-    for a in range(3):
-        out[0, a] = ijk[0, a]
-        out[1, a] = ijk[0, a]
-    for v in range(1, ijk.shape[0]):
-        for a in range(3):
-            x = ijk[v, a]
-            if x < out[0, a]:
-                out[0, a] = x
-            elif x > out[1, a]:
-                out[1, a] = x
-    return out
-
-
-@njit(cache=True, nogil=True)
 def restrict_columns(txy, tsrc, part_of):
     """The placed columns ``txy (nc, 2), tsrc (nc,)`` of a volume restricted to a part:
     ``part_of[src]`` is the part's column of source column `src` (-1 where the part has none).
