@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "scatter_or", "restrict_columns", "box",
+    "scatter_or", "restrict_columns",
     "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
     "any_centre_in_cone_apex",
 ]
