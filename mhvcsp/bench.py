@@ -69,7 +69,7 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
     from .choose import choose_solutions  # noqa: F401  (imported before timing starts)
     from .edit import assemble, path_options_of, search_keys
     from .plan import plan_edit
-    from .search.executors import default_workers
+    from .parallel import default_workers
     from .synth import write_synthetic
 
     out = Path(out).absolute()

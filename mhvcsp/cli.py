@@ -356,7 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from ._process import keep_freed_memory
+    from .parallel import keep_freed_memory
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -13,13 +13,13 @@ from the segment start, ``T_start = 0``, ``T_end = tau - 1``) and the per-frame 
 """
 from __future__ import annotations
 
-import contextlib
-import os
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Callable, Sequence, Union
 
 import numpy as np
+
+from .parallel import ahead, forked_map, thread_map
 
 if TYPE_CHECKING:
     import trimesh
@@ -31,7 +31,6 @@ if TYPE_CHECKING:
 __all__ = [
     "MHV", "ActorVolumes", "pack_frames", "frame_mask_words", "NonIntervalWarning",
     "mhv_from_voxels", "build_mhv", "build_actor_volumes", "frame_roots", "mean_facing",
-    "default_workers",
 ]
 
 
@@ -556,14 +555,6 @@ def _check_frames(frames, n: int | None, what: str) -> np.ndarray:
     return fr.astype(np.int64)
 
 
-def default_workers() -> int:
-    """All cores this process may use (threads for building MHVs and frame roots)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
 def _voxelizer(meshes, *, pitch: float, method: str, label: str, what: str):
     """``(frame -> (m, 3) int32 voxels, number of frames or None)`` of a mesh source.
 
@@ -581,89 +572,6 @@ def _voxelizer(meshes, *, pitch: float, method: str, label: str, what: str):
         return of, len(meshes)
     get, n = _frame_getter(meshes, what)
     return (lambda f: voxelize(get(f), pitch, method=method, name=f"{label} frame {f}")), n
-
-
-@contextlib.contextmanager
-def _ahead(fn, items: list, workers: int | None):
-    """An iterator over ``fn(x) for x in items``, in order, computed ahead on `workers`
-    threads (the voxel kernels release the GIL); the first failing item, in order, raises
-    when reached, and work not started by then is dropped."""
-    workers = default_workers() if workers is None else int(workers)
-    if workers <= 1 or len(items) < 2:
-        yield (fn(x) for x in items)
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    pool = ThreadPoolExecutor(max_workers=min(workers, len(items)))
-    try:
-        yield pool.map(fn, items)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _ordered_map(fn, items: list, workers: int | None) -> list:
-    """``[fn(x) for x in items]`` on `workers` threads (see `_ahead`)."""
-    with _ahead(fn, items, workers) as results:
-        return list(results)
-
-
-_FORKED_JOB: tuple | None = None   # (fn, items), set only in forked workers
-
-
-def _set_forked_job(fn, items) -> None:
-    global _FORKED_JOB
-    from ._process import keep_freed_memory
-
-    keep_freed_memory()
-    _FORKED_JOB = (fn, items)
-
-
-def _run_forked_chunk(rows: list) -> tuple[list, tuple | None]:
-    """``([(value, warnings)] for the rows done, (row, exception) or None)``."""
-    import warnings
-
-    fn, items = _FORKED_JOB
-    out = []
-    for r in rows:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            try:
-                value = fn(items[r])
-            except Exception as exc:  # noqa: BLE001  (raised in the parent, in item order)
-                return out, (r, exc)
-        out.append((value, [(w.category, str(w.message)) for w in caught]))
-    return out, None
-
-
-def _forked_map(fn, items: list, workers: int | None) -> list:
-    """``[fn(x) for x in items]`` on `workers` forked processes; `fn` and `items` are inherited,
-    not pickled, and only the results come back, with the warnings each call gave (warned
-    again here, in item order). Falls back to `_ordered_map`'s threads where processes cannot
-    be forked. As there, the first failing item, in order, raises."""
-    import multiprocessing as mp
-    import warnings
-    from concurrent.futures import ProcessPoolExecutor
-
-    workers = default_workers() if workers is None else int(workers)
-    if workers <= 1 or len(items) < 2 or "fork" not in mp.get_all_start_methods():
-        return _ordered_map(fn, items, workers)
-    n = min(len(items), 4 * workers)
-    chunks = [list(range(c, len(items), n)) for c in range(n)]   # interleaved: fair shares
-    done: dict = {}
-    first_error: tuple | None = None
-    with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=mp.get_context("fork"),
-                             initializer=_set_forked_job, initargs=(fn, items)) as pool:
-        for rows, (results, error) in zip(chunks, pool.map(_run_forked_chunk, chunks)):
-            done.update(zip(rows, results))
-            if error is not None and (first_error is None or error[0] < first_error[0]):
-                first_error = error
-    stop = len(items) if first_error is None else first_error[0]
-    for r in range(stop):
-        for category, message in done[r][1]:
-            warnings.warn(message, category, stacklevel=2)
-    if first_error is not None:
-        raise first_error[1]
-    return [done[r][0] for r in range(len(items))]
 
 
 def build_mhv(
@@ -701,7 +609,7 @@ def build_mhv(
                        what=f"MHV {name!r}")
     fr = _check_frames(frames, n, f"MHV {name!r}")
     distinct = list(dict.fromkeys(fr.tolist()))
-    cache = dict(zip(distinct, _ordered_map(of, distinct, workers)))
+    cache = dict(zip(distinct, thread_map(of, distinct, workers)))
     return mhv_from_voxels([cache[f] for f in fr.tolist()], pitch=pitch, facing=facing,
                            name=name, non_interval_warn=non_interval_warn)
 
@@ -761,7 +669,7 @@ def build_actor_volumes(
         jobs += [(part, f) for f in distinct]
     mhvs = {}
     # the threads voxelise ahead, part after part, while this one builds each part's MHV
-    with _ahead(lambda job: voxelizers[job[0]](job[1]), jobs, workers) as results:
+    with ahead(lambda job: voxelizers[job[0]](job[1]), jobs, workers) as results:
         for part in parts:
             voxels = {f: next(results) for f in distinct}
             mhvs[part] = mhv_from_voxels([voxels[f] for f in fr.tolist()], pitch=pitch,
@@ -814,5 +722,5 @@ def frame_roots(
         return (sums / count + 0.5) * float(pitch)
 
     distinct = list(dict.fromkeys(fr.tolist()))
-    roots = dict(zip(distinct, _forked_map(root, distinct, workers)))
+    roots = dict(zip(distinct, forked_map(root, distinct, workers)))
     return np.array([roots[f] for f in fr.tolist()], dtype=float).reshape(-1, 3)

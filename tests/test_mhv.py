@@ -305,15 +305,15 @@ def _square_warning_on_odd(x):
 
 
 def test_forked_map_is_the_plain_map_with_warnings_and_the_first_error_in_order():
-    from mhvcsp.mhv import _forked_map
+    from mhvcsp.parallel import forked_map
 
     items = list(range(12))
     with pytest.warns(UserWarning) as record:
-        assert _forked_map(_square_warning_on_odd, items, 2) == [x * x for x in items]
+        assert forked_map(_square_warning_on_odd, items, 2) == [x * x for x in items]
     assert [str(w.message) for w in record] == [f"odd {x}" for x in items if x % 2]
     items = list(range(40))   # 13 and 25 fail, in chunks 5 and 1 of 8: 13 is reported
     with pytest.warns(UserWarning) as record, pytest.raises(ValueError, match="item 13 is bad"):
-        _forked_map(_square_warning_on_odd, items, 2)
+        forked_map(_square_warning_on_odd, items, 2)
     assert [str(w.message) for w in record] == [f"odd {x}" for x in range(13) if x % 2]
 
 

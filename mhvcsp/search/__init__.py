@@ -122,7 +122,7 @@ def search(
         visibility, others); an explanation when the group is empty.
     """
     from ..constraints import KeyProblem
-    from .executors import default_workers
+    from ..parallel import default_workers
 
     if not isinstance(problem, KeyProblem):
         raise TypeError(f"search needs a KeyProblem, got {type(problem).__name__}")
@@ -199,7 +199,7 @@ def _search_one(index: int, held: int, limit: int, folder: str):
 
 
 def _init_problems(problems) -> None:
-    from .._process import keep_freed_memory
+    from ..parallel import keep_freed_memory
 
     global _PROBLEMS
     keep_freed_memory()
@@ -225,7 +225,7 @@ def search_many(
     """
     from ..constraints import KeyProblem
     from . import cascade
-    from .executors import default_workers
+    from ..parallel import default_workers
 
     problems = list(problems)
     for p in problems:

@@ -6,15 +6,14 @@ sorted by rotation index afterwards, so the outcome never depends on who ran wha
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Sequence
 
-from .._process import keep_freed_memory
+from ..parallel import default_workers, keep_freed_memory
 from ..errors import MhvcspError, MissingDependencyError
 from .cascade import Prepared, RotationResult, evaluate_rotation
 
-__all__ = ["run_rotations", "default_workers", "ClusterError", "DASK_CONNECT_TIMEOUT",
+__all__ = ["run_rotations", "ClusterError", "DASK_CONNECT_TIMEOUT",
            "DASK_RETRIES"]
 
 DASK_CONNECT_TIMEOUT = "20s"
@@ -29,14 +28,6 @@ class ClusterError(MhvcspError, RuntimeError):
     """The Dask cluster could not be reached, or its workers kept dying."""
 
 _PREPARED: Prepared | None = None
-
-
-def default_workers() -> int:
-    """All cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def _init_worker(prep: Prepared) -> None:

@@ -1,0 +1,156 @@
+"""Local parallelism: worker counts, thread maps, forked process pools.
+
+Every process pool of mhvcsp is made here, so the one piece of module state that forking
+needs lives in one place: `forked_pool` puts its payload (the data the workers need: key
+problems, a prepared search, a choreography) into ``_INHERITED`` in each *child* as it starts,
+and worker functions read it back with `inherited`. The parent's ``_INHERITED`` is never
+set, so nothing leaks between calls. With fork the payload is inherited, not pickled.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+from typing import Any, Callable, Iterator, Sequence
+
+__all__ = ["default_workers", "keep_freed_memory", "ahead", "thread_map", "forked_pool",
+           "inherited", "forked_map", "can_fork"]
+
+_INHERITED: Any = None
+
+
+def default_workers() -> int:
+    """All cores this process may use (its CPU affinity)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _workers(workers: int | None) -> int:
+    return default_workers() if workers is None else int(workers)
+
+
+def keep_freed_memory() -> None:
+    """Let glibc keep freed memory mapped for reuse in this process (``mallopt``).
+
+    The pipeline allocates and frees arrays of tens of MB per frame, key segment and rotation;
+    by default glibc hands them back to the system and the next ones are faulted in page by page
+    again. Kept, the paper bench's MHV building is about 25 % and its search about 15 % faster
+    (measured in the same period). It changes the whole process, so only processes that are
+    ours call it: the command line and the worker processes; a program using the
+    Python API may call it too. Nothing is done where glibc is not the C library.
+    """
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return
+    M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_THRESHOLD = -1, -2, -3
+    mallopt(M_MMAP_THRESHOLD, ctypes.c_int(2**30))
+    mallopt(M_TRIM_THRESHOLD, ctypes.c_int(2**31 - 1))
+    mallopt(M_TOP_PAD, ctypes.c_int(2**28))
+
+
+def can_fork() -> bool:
+    """Whether this platform can start worker processes by fork."""
+    import multiprocessing as mp
+
+    return "fork" in mp.get_all_start_methods()
+
+
+@contextlib.contextmanager
+def ahead(fn: Callable, items: Sequence, workers: int | None = None) -> Iterator[Iterator]:
+    """An iterator over ``fn(x) for x in items``, in order, computed ahead on `workers`
+    threads (for kernels that release the GIL); the first failing item, in order, raises
+    when reached, and work not started by then is dropped."""
+    workers = _workers(workers)
+    if workers <= 1 or len(items) < 2:
+        yield (fn(x) for x in items)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=min(workers, len(items)))
+    try:
+        yield pool.map(fn, items)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def thread_map(fn: Callable, items: Sequence, workers: int | None = None) -> list:
+    """``[fn(x) for x in items]`` on `workers` threads (see `ahead`)."""
+    with ahead(fn, items, workers) as results:
+        return list(results)
+
+
+def _start_worker(payload: Any, keep_memory: bool) -> None:
+    global _INHERITED
+    if keep_memory:
+        keep_freed_memory()
+    _INHERITED = payload
+
+
+def inherited() -> Any:
+    """The payload of the `forked_pool` this worker process belongs to."""
+    if _INHERITED is None:
+        raise RuntimeError("inherited() is only meaningful in a worker of forked_pool")
+    return _INHERITED
+
+
+@contextlib.contextmanager
+def forked_pool(workers: int, payload: Any, *, keep_memory: bool = True):
+    """A `concurrent.futures.ProcessPoolExecutor` of `workers` processes started by fork
+    (spawn where fork is unavailable, the payload then pickled) whose workers see `payload`
+    through `inherited`; with `keep_memory` each worker calls `keep_freed_memory`."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("fork" if can_fork() else "spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_start_worker,
+                             initargs=(payload, keep_memory)) as pool:
+        yield pool
+
+
+def _run_forked_rows(rows: list) -> tuple[list, tuple | None]:
+    """``([(value, warnings)] for the rows done, (row, exception) or None)``."""
+    import warnings
+
+    fn, items = inherited()
+    out = []
+    for r in rows:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                value = fn(items[r])
+            except Exception as exc:  # noqa: BLE001  (raised in the parent, in item order)
+                return out, (r, exc)
+        out.append((value, [(w.category, str(w.message)) for w in caught]))
+    return out, None
+
+
+def forked_map(fn: Callable, items: Sequence, workers: int | None = None) -> list:
+    """``[fn(x) for x in items]`` on `workers` forked processes; `fn` and `items` are inherited,
+    not pickled, and only the results come back, with the warnings each call gave (warned
+    again here, in item order). Falls back to `thread_map` where processes cannot be forked.
+    As there, the first failing item, in order, raises."""
+    import warnings
+
+    workers = _workers(workers)
+    if workers <= 1 or len(items) < 2 or not can_fork():
+        return thread_map(fn, items, workers)
+    n = min(len(items), 4 * workers)
+    chunks = [list(range(c, len(items), n)) for c in range(n)]   # interleaved: fair shares
+    done: dict = {}
+    first_error: tuple | None = None
+    with forked_pool(min(workers, n), (fn, items)) as pool:
+        for rows, (results, error) in zip(chunks, pool.map(_run_forked_rows, chunks)):
+            done.update(zip(rows, results))
+            if error is not None and (first_error is None or error[0] < first_error[0]):
+                first_error = error
+    stop = len(items) if first_error is None else first_error[0]
+    for r in range(stop):
+        for category, message in done[r][1]:
+            warnings.warn(message, category, stacklevel=2)
+    if first_error is not None:
+        raise first_error[1]
+    return [done[r][0] for r in range(len(items))]
