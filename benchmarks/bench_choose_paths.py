@@ -15,7 +15,8 @@ import time
 
 import numpy as np
 
-from mhvcsp import choose, paths, rigid
+from mhvcsp import choose, paths
+from mhvcsp.geometry import rigid
 
 
 def solution_groups(rng, n_keys: int, n_solutions: int, *, half_width: float = 0.3, window_deg: float = 40.0):

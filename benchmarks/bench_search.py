@@ -74,7 +74,7 @@ def figure_frames(origin, facing_deg: float, tau: int, *, step: float, sword_fro
 
 def mhv_from_frames(frames, *, facing, name):
     """`MHV.from_occupancy` of per-frame voxel lists, deduplicated on 1-D keys (fast)."""
-    from mhvcsp.mhv import MHV
+    from mhvcsp.volumes.mhv import MHV
 
     tau = len(frames)
     allv = np.concatenate(frames).astype(np.int64)
@@ -91,8 +91,8 @@ def mhv_from_frames(frames, *, facing, name):
 
 def build_problem(*, tau: int = 40, step_deg: float = 2.0, visibility: bool = False):
     from mhvcsp.constraints import Bounds, Fidelity, Interaction, KeyProblem, Visibility
-    from mhvcsp.dictionary import interaction_type
-    from mhvcsp.mhv import ActorVolumes
+    from mhvcsp.constraints.dictionary import interaction_type
+    from mhvcsp.volumes.mhv import ActorVolumes
 
     def actor(name, origin, facing_deg, step, s0, s1):
         body, sword, fwd = figure_frames(origin, facing_deg, tau, step=step, sword_from=s0,

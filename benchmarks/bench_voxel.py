@@ -1,7 +1,7 @@
 """Benchmark of solid voxelisation at the paper's resolution (10 mm voxels).
 
 Person-shaped meshes (marching cubes of a smooth union of capsules, 1.8 m tall, about 20k, 50k
-and 100k triangles) are voxelised by `mhvcsp.voxel.voxelize` and, in the same run, by trimesh's
+and 100k triangles) are voxelised by `mhvcsp.volumes.voxel.voxelize` and, in the same run, by trimesh's
 ``voxelized(p).fill()``; it prints milliseconds per frame, the ratio, and each method's volume
 error against the mesh's exact volume. It also times a leaky copy (1 % of faces removed),
 `build_mhv` over a walking segment and `frame_roots` at 10 and 20 mm (one thread), and the
@@ -80,7 +80,7 @@ def _time(fn, repeat: int) -> float:
 
 
 def bench_voxelize(pitch: float, repeat: int, with_trimesh: bool) -> list[dict]:
-    from mhvcsp.voxel import voxelize
+    from mhvcsp.volumes.voxel import voxelize
 
     rows = []
     for target in (20_000, 50_000, 100_000):
@@ -138,7 +138,7 @@ def bench_load(repeat: int) -> list[dict]:
 
 
 def bench_mhv(pitch: float, n_frames: int) -> dict:
-    from mhvcsp.mhv import build_mhv, frame_roots
+    from mhvcsp.volumes.mhv import build_mhv, frame_roots
 
     meshes = [person_mesh(50_000, phase=0.25 * t, offset=(0.02 * t, 0, 0))
               for t in range(n_frames)]

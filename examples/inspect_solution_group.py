@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from mhvcsp.constraints import Pose
+from mhvcsp.geometry.placement import Pose
 from mhvcsp.plan import key_problem, plan_edit
 from mhvcsp.search import search
 

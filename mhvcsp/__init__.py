@@ -1,8 +1,8 @@
 """mhvcsp: spatiotemporal editing of separately captured 3D videos.
 
 Two actors captured alone become one synchronised interaction scene: augmented Motion History
-Volumes (`mhvcsp.mhv`), an interaction dictionary of spatiotemporal constraints
-(`mhvcsp.dictionary`, `mhvcsp.constraints`), an exhaustive placement search (`mhvcsp.search`),
+Volumes (`mhvcsp.volumes.mhv`), an interaction dictionary of spatiotemporal constraints
+(`mhvcsp.constraints.dictionary`, `mhvcsp.constraints`), an exhaustive placement search (`mhvcsp.search`),
 dynamic programming across key segments (`mhvcsp.choose`) and a path NLP for the transitional
 segments (`mhvcsp.paths`).
 

@@ -38,7 +38,7 @@ def _peak_memory() -> int:
 
 def _reference_ratio(problem, search_result, *, n_sample: int, seed: int = 0) -> dict:
     """Seconds per pose of the reference `KeyProblem.check` on a sample, against the search's."""
-    from .constraints import Pose
+    from .geometry.placement import Pose
 
     rng = np.random.default_rng(seed)
     g = search_result.group

@@ -2,7 +2,7 @@
 
 Every key segment ``i`` has a solution group: poses ``(x, y, phi)`` of B in A's capture
 coordinates (FORMATS.md, "Pose convention"). Each key segment receives one rigid edit per actor
-(`mhvcsp.rigid`). With ``anchor="A"`` A's edit is the identity and B's edit is the pose's
+(`mhvcsp.geometry.rigid`). With ``anchor="A"`` A's edit is the identity and B's edit is the pose's
 placement, so B's edited root is ``C'^B_i = (x, y, C^B_i,z)`` and its edited facing
 ``F'^B_i = R(phi) F^B_i``. With ``anchor="B"`` B stays and A receives the inverse of that
 placement, which leaves the relative placement of the pair unchanged.
@@ -32,7 +32,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import MhvcspError
-from .rigid import (
+from .geometry.rigid import (
     apply_edit,
     apply_edit_to_facings,
     edit_from_pose,
@@ -107,7 +107,7 @@ class Choice:
     poses : (I, 3) float
         The chosen poses ``(x, y, phi)``, metres and degrees.
     edits_A, edits_B : (I, 3) float
-        Per key segment rigid edit ``(phi_deg, tx, ty)`` of each actor (`mhvcsp.rigid`).
+        Per key segment rigid edit ``(phi_deg, tx, ty)`` of each actor (`mhvcsp.geometry.rigid`).
     roots_A, roots_B : (I, 3) float
         Edited roots ``C'`` of each key segment, metres.
     facings_A, facings_B : (I, 2) float

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .rigid import rotate_2d
+from .geometry.rigid import rotate_2d
 
 __all__ = ["relative_objective", "choose_relative", "relative_bruteforce"]
 

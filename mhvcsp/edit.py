@@ -162,10 +162,10 @@ def _facings(actor, frames: np.ndarray) -> np.ndarray:
 def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None) -> dict:
     """Roots of the given source frames of each actor: ``{actor: {frame: (3,) root}}``.
 
-    Frames are voxelised on `workers` processes (all cores by default, `mhvcsp.mhv.frame_roots`)
+    Frames are voxelised on `workers` processes (all cores by default, `mhvcsp.volumes.mhv.frame_roots`)
     and cached on disk when their files identify them.
     """
-    from .mhv import frame_roots
+    from .volumes.mhv import frame_roots
     from .plan import _fingerprint
 
     out: dict = {}
@@ -357,7 +357,7 @@ def assemble(
     """
     from .choose import choose_solutions
     from .paths import linear_path, transitional_path
-    from .rigid import transform_4x4
+    from .geometry.rigid import transform_4x4
 
     cache = cache or Cache(None)
     timing = {} if timing is None else timing

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mhv import MHV
+from .volumes.mhv import MHV
 
 __all__ = ["write_key_mhvs", "LABEL_COLOURS"]
 
@@ -27,7 +27,7 @@ LABEL_COLOURS = {1: (40, 90, 220), 2: (220, 50, 40), 3: (150, 60, 180), 4: (170,
 def _write_volume(folder: Path, stem: str, mhv: MHV, frames_tol: int) -> dict:
     import matplotlib
 
-    from .surface import labelled_surface
+    from .volumes.surface import labelled_surface
 
     np.savez_compressed(
         folder / f"{stem}.npz", ijk=mhv.ijk, t_start=mhv.t_start, t_end=mhv.t_end,

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .mhv import MHV, unpack_frames as _bits
-from .voxel import voxel_keys as _keys
+from .volumes.mhv import MHV, unpack_frames as _bits
+from .volumes.voxel import voxel_keys as _keys
 
 __all__ = ["quality_metrics", "overlap_per_frame", "contact_summary", "truth_comparison",
            "truth_chain"]
@@ -160,7 +160,8 @@ def truth_chain(result) -> dict | None:
 
 def quality_metrics(result) -> dict:
     """The metrics table of result.json for an `mhvcsp.edit.EditResult`."""
-    from .constraints import Fidelity, Interaction, Pose
+    from .constraints import Fidelity, Interaction
+    from .geometry.placement import Pose
 
     keys = []
     for i, problem in enumerate(result.problems):

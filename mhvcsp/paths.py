@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from .rigid import (
+from .geometry.rigid import (
     apply_edit,
     apply_edit_to_facings,
     edit_from_frames,

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .mhv import MHV, ActorVolumes
+from .volumes.mhv import MHV, ActorVolumes
 
 __all__ = ["EditPlan", "plan_edit", "key_problem", "key_volumes", "constraints_of", "Cache"]
 
@@ -145,7 +145,7 @@ def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01
     (METHOD.md section 2); the same whether the MHVs were built or read from the cache."""
     import warnings
 
-    from .mhv import NonIntervalWarning
+    from .volumes.mhv import NonIntervalWarning
 
     bad = [(p, m.non_interval, len(m)) for p, m in parts.items()
            if len(m) and m.non_interval > fraction * len(m)]
@@ -161,7 +161,7 @@ def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01
 def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None = None
                 ) -> ActorVolumes:
     """`ActorVolumes` of `actor` ("A"/"B") over the normalised key segment `index`."""
-    from .mhv import build_actor_volumes
+    from .volumes.mhv import build_actor_volumes
 
     seg = plan.timeline.keys[index]
     frames = np.asarray(seg.frames[actor], dtype=np.int64)

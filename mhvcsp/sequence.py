@@ -547,7 +547,7 @@ def frame_root(mesh: "trimesh.Trimesh") -> np.ndarray:
 
     x, y: the area-weighted centroid of the surface (independent of how densely the frame is
     tessellated); z: the frame's lowest vertex (its ground). The voxel root of METHOD.md is
-    computed by `mhvcsp.mhv`; this one only places a fallback eye.
+    computed by `mhvcsp.volumes.mhv`; this one only places a fallback eye.
     """
     vertices = mesh.vertices.view(np.ndarray)
     tri = vertices[mesh.faces.view(np.ndarray)]

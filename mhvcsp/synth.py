@@ -820,7 +820,7 @@ class KeyCheck:
 
 
 def _mhv(frames, pitch, name):
-    from .mhv import MHV
+    from .volumes.mhv import MHV
 
     keys = [_encode(v) for v in frames]
     uniq = np.unique(np.concatenate(keys))

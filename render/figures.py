@@ -25,7 +25,7 @@ LABEL_COLORS = {1: (0.20, 0.40, 0.95), 2: (0.90, 0.20, 0.15), 3: (0.60, 0.25, 0.
 
 
 def voxel_mesh(surface, face_colors: np.ndarray):
-    """The exposed voxel faces of a `mhvcsp.surface.LabelledSurface` as one trimesh.
+    """The exposed voxel faces of a `mhvcsp.volumes.surface.LabelledSurface` as one trimesh.
 
     Vertices are not shared, so each triangle shows its own colour `face_colors` (F, 3) float
     in [0, 1], one row per triangle of ``surface.mesh``. Metres.
@@ -45,7 +45,7 @@ def mhv_t_end_mesh(mhv, *, cmap: str = "viridis"):
     """Fig. 3: the MHV's exposed voxel faces coloured by ``t_end / T_end`` (matplotlib `cmap`)."""
     import matplotlib
 
-    from mhvcsp.surface import labelled_surface
+    from mhvcsp.volumes.surface import labelled_surface
 
     surface = labelled_surface(mhv)
     t = np.asarray(surface.mesh.face_attributes["t_end"], dtype=float) / max(mhv.T_end, 1)
@@ -57,7 +57,7 @@ def mhv_label_mesh(mhv, *, frames_tol: int = 0, colors: Mapping[int, Sequence[fl
 
     Labels follow METHOD.md section 3 with time tolerance `frames_tol` (``e_t``, frames).
     """
-    from mhvcsp.surface import labelled_surface
+    from mhvcsp.volumes.surface import labelled_surface
 
     surface = labelled_surface(mhv, frames_tol=int(frames_tol))
     bits = np.asarray(surface.face_labels, dtype=int)

@@ -354,7 +354,7 @@ def _thumb(img: np.ndarray, width: int) -> np.ndarray:
 
 def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]:
     """Fig. 3, 4, 7 and 8 for every key segment of the run's script."""
-    from mhvcsp.mhv import build_actor_volumes
+    from mhvcsp.volumes.mhv import build_actor_volumes
     from mhvcsp.timeline import Timeline
 
     from .figures import first_person_pair, naive_vs_edited, render_mhv

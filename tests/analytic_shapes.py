@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mhvcsp.constraints import KeyProblem, Pose
-from mhvcsp.mhv import MHV, ActorVolumes
+from mhvcsp.constraints import KeyProblem
+from mhvcsp.geometry.placement import Pose
+from mhvcsp.volumes.mhv import MHV, ActorVolumes
 
 
 def ball(center, r: float) -> np.ndarray:

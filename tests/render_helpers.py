@@ -58,7 +58,7 @@ def two_actor_items():
 
 def sweep_mhv():
     """A 5-voxel-thick wall sweeping along +x over 12 frames (2 cm voxels)."""
-    from mhvcsp.mhv import MHV
+    from mhvcsp.volumes.mhv import MHV
 
     frames = []
     for t in range(12):

@@ -1,4 +1,4 @@
-"""Tests of mhvcsp.choose (DP over key segments, eq. 16) and mhvcsp.rigid."""
+"""Tests of mhvcsp.choose (DP over key segments, eq. 16) and mhvcsp.geometry.rigid."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mhvcsp import rigid
+from mhvcsp.geometry import rigid
 from mhvcsp.choose import (
     Choice,
     EmptyGroupError,

@@ -1,12 +1,13 @@
-"""`constraints.place_columns` (compiled) against the NumPy formulation it replaced, bit for bit."""
+"""`mhvcsp.geometry.placement.place_columns` (compiled) against the NumPy formulation it replaced, bit for bit."""
 from __future__ import annotations
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mhvcsp.constraints import Pose, place_columns, place_mhv, rotation_2d, split_translation
-from mhvcsp.mhv import MHV
+from mhvcsp.geometry.placement import Pose, place_columns, place_mhv, split_translation
+from mhvcsp.geometry.rigid import rotation_2d
+from mhvcsp.volumes.mhv import MHV
 
 _OFF = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], dtype=np.float64)
 

@@ -13,12 +13,24 @@ from analytic_shapes import (
     CONFIGS, CUBE, TAU, a_frames, actor, b_frames, ball, box, identity, moving, problem,
 )
 from mhvcsp.constraints import (
-    Bounds, Fidelity, Interaction, KeyProblem, Pose, Visibility, build_constraints,
-    place_mhv, place_points, place_vectors, relative_placement, rotation_2d,
+    Bounds,
+    Fidelity,
+    Interaction,
+    KeyProblem,
+    Visibility,
+    build_constraints,
 )
-from mhvcsp.dictionary import ALL_TYPES, TYPES, interaction_type
+from mhvcsp.geometry.placement import (
+    Pose,
+    place_mhv,
+    place_points,
+    place_vectors,
+    relative_placement,
+)
+from mhvcsp.geometry.rigid import rotation_2d
+from mhvcsp.constraints.dictionary import ALL_TYPES, TYPES, interaction_type
 from mhvcsp.errors import ScriptError
-from mhvcsp.mhv import MHV
+from mhvcsp.volumes.mhv import MHV
 from mhvcsp.tolerances import Tolerances
 
 P = 0.01
@@ -237,7 +249,7 @@ def test_explain_names_the_failing_condition(config_problems):
 
 
 def test_contact_labels_for_the_report(config_problems):
-    from mhvcsp.dictionary import Label
+    from mhvcsp.volumes.surface import Label
     pr = config_problems["end", "start"]
     assert Interaction(TYPES["end&start"]).contact_labels(pr, identity(pr)) == \
         {(Label.END, Label.START): 9}

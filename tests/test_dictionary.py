@@ -6,9 +6,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mhvcsp.dictionary import (
-    ALL_TYPES, LATERAL_MODES, TYPE_NAMES, TYPES, InteractionType, Label, interaction_type,
+from mhvcsp.constraints.dictionary import (
+    ALL_TYPES,
+    LATERAL_MODES,
+    TYPE_NAMES,
+    TYPES,
+    InteractionType,
+    interaction_type,
 )
+from mhvcsp.volumes.surface import Label
 from mhvcsp.errors import ScriptError
 from mhvcsp.tolerances import Tolerances
 

@@ -10,11 +10,16 @@ import trimesh
 from hypothesis import given, settings, strategies as st
 
 from mhvcsp.errors import SegmentError
-from mhvcsp.mhv import (
-    MHV, NonIntervalWarning, build_actor_volumes, build_mhv, frame_roots, mean_facing,
+from mhvcsp.volumes.mhv import (
+    MHV,
+    NonIntervalWarning,
+    build_actor_volumes,
+    build_mhv,
+    frame_roots,
+    mean_facing,
     mhv_from_voxels,
 )
-from mhvcsp.voxel import union_voxels, voxel_centers, voxelize
+from mhvcsp.volumes.voxel import union_voxels, voxel_centers, voxelize
 
 P = 0.01
 R = 0.1
@@ -189,7 +194,7 @@ def test_fast_builder_equals_from_frames(frame_sets, data, dense, dtype):
     frame_sets = [a.astype(dtype) for a in frame_sets]
     order = data.draw(st.lists(st.integers(0, len(frame_sets) - 1), min_size=1, max_size=80))
     frames = [frame_sets[i] for i in order]
-    import mhvcsp.mhv as mhv_module
+    import mhvcsp.volumes.mhv as mhv_module
 
     saved = mhv_module._DENSE_CELLS
     mhv_module._DENSE_CELLS = saved if dense else 0  # the sorting path for huge boxes
@@ -208,8 +213,8 @@ def test_fast_builder_equals_from_frames(frame_sets, data, dense, dtype):
 def test_union_on_bit_masks_matches_dense_union(dense, monkeypatch):
     """`MHV.union` (a dense lookup table, or sorted keys for huge boxes; OR of masks) equals
     the union of unpacked occupancies."""
-    import mhvcsp.mhv as mhv_module
-    from mhvcsp.mhv import MHV
+    import mhvcsp.volumes.mhv as mhv_module
+    from mhvcsp.volumes.mhv import MHV
 
     if not dense:
         monkeypatch.setattr(mhv_module, "_DENSE_CELLS", 0)
@@ -272,8 +277,8 @@ def test_frames_from_files_equal_frames_from_meshes(moving, tmp_path):
 
 @pytest.mark.parametrize("dense", [True, False])
 def test_whole_actor_is_the_union_of_its_parts_one_after_another(dense, monkeypatch):
-    import mhvcsp.mhv as mhv_module
-    from mhvcsp.mhv import ActorVolumes
+    import mhvcsp.volumes.mhv as mhv_module
+    from mhvcsp.volumes.mhv import ActorVolumes
 
     if not dense:
         monkeypatch.setattr(mhv_module, "_DENSE_CELLS", 0)

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mhvcsp import rigid
+from mhvcsp.geometry import rigid
 from mhvcsp.paths import (
     PathOptions,
     build_path_solver,

@@ -6,7 +6,7 @@ import warnings
 
 import pytest
 
-from mhvcsp.mhv import NonIntervalWarning
+from mhvcsp.volumes.mhv import NonIntervalWarning
 from mhvcsp.plan import Cache, key_volumes, plan_edit
 
 from scenes import write_reach_scene

@@ -11,13 +11,18 @@ from hypothesis import strategies as st
 
 from analytic_shapes import a_frames, b_frames, box
 from mhvcsp.constraints import sees_reference
-from mhvcsp.dictionary import Label
-from mhvcsp.mhv import MHV
-from mhvcsp.rays import (
-    RayScene, cone_directions, cone_hits, cone_meets, cone_spacing, labelled_contact,
+from mhvcsp.volumes.surface import Label
+from mhvcsp.volumes.mhv import MHV
+from mhvcsp.geometry.rays import (
+    RayScene,
+    cone_directions,
+    cone_hits,
+    cone_meets,
+    cone_spacing,
+    labelled_contact,
     labelled_contact_rays,
 )
-from mhvcsp.surface import labelled_surface
+from mhvcsp.volumes.surface import labelled_surface
 from mhvcsp.tolerances import Tolerances
 
 P = 0.02

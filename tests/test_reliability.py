@@ -743,7 +743,7 @@ DEFECTS = {
 @pytest.mark.parametrize("defect", list(DEFECTS))
 def test_capture_defects_load_and_voxelise_sensibly(defect, ext, tmp_path):
     from mhvcsp.sequence import load_mesh
-    from mhvcsp.voxel import voxelize
+    from mhvcsp.volumes.voxel import voxelize
 
     make, volume = DEFECTS[defect]
     mesh = make()
@@ -922,7 +922,7 @@ def test_million_triangle_frame_loads_and_voxelises(tmp_path):
     """A frame of 1.3 million triangles (a finely tessellated sphere) loads and voxelises to its
     closed-form volume."""
     from mhvcsp.sequence import load_mesh
-    from mhvcsp.voxel import voxelize
+    from mhvcsp.volumes.voxel import voxelize
 
     path = tmp_path / "big.ply"
     trimesh.creation.icosphere(subdivisions=8, radius=0.3).export(path)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from mhvcsp.rigid import edit_from_pose, rotate_2d
+from mhvcsp.geometry.rigid import edit_from_pose, rotate_2d
 
 
 def _rotate(v, phi_deg):

@@ -7,9 +7,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mhvcsp.constraints import Bounds, Fidelity, Interaction, KeyProblem, Visibility
-from mhvcsp.dictionary import ALL_TYPES, interaction_type
+from mhvcsp.constraints.dictionary import ALL_TYPES, interaction_type
 from mhvcsp.errors import ResourceError, ScriptError
-from mhvcsp.mhv import MHV, ActorVolumes
+from mhvcsp.volumes.mhv import MHV, ActorVolumes
 from mhvcsp.search import SearchResult, SolutionGroup, Window, search
 from mhvcsp.search.reference import reference_check, reference_search
 from mhvcsp.tolerances import Tolerances

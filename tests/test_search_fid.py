@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mhvcsp.mhv import MHV
+from mhvcsp.volumes.mhv import MHV
 from mhvcsp.search import cascade, fidelity, kernels
 
 P = 0.01

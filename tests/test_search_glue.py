@@ -37,7 +37,7 @@ def test_restrict_columns_equals_mask(seed):
 
 def test_column_interior_of_a_square():
     """A 5 x 5 block of columns: the 3 x 3 inside are interior, the 16 around are not."""
-    from mhvcsp.mhv import MHV
+    from mhvcsp.volumes.mhv import MHV
 
     ij = np.stack(np.meshgrid(np.arange(5), np.arange(5), indexing="ij"), -1).reshape(-1, 2)
     ijk = np.concatenate([ij, np.zeros((25, 1), int)], 1)

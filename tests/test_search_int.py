@@ -7,8 +7,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mhvcsp.constraints import Interaction, KeyProblem
-from mhvcsp.dictionary import interaction_type
-from mhvcsp.mhv import MHV
+from mhvcsp.constraints.dictionary import interaction_type
+from mhvcsp.volumes.mhv import MHV
 from mhvcsp.search import cascade, kernels, runs
 from mhvcsp.tolerances import Tolerances
 
@@ -247,7 +247,8 @@ def test_bricks_are_the_boxes_of_their_voxels(seed):
 def test_placed_source_bricks_equal_plain_kernel(seed, phi):
     """B's bricks moved rigidly and grown bound the placed voxels: same answers as testing every
     placed voxel centre."""
-    from mhvcsp.constraints import Pose, place_mhv, rotation_2d
+    from mhvcsp.geometry.placement import Pose, place_mhv
+    from mhvcsp.geometry.rigid import rotation_2d
     from mhvcsp.search import cones
 
     rng = np.random.default_rng(seed)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mhvcsp.constraints import Fidelity, Interaction, KeyProblem
-from mhvcsp.dictionary import interaction_type
+from mhvcsp.constraints.dictionary import interaction_type
 from mhvcsp.errors import ResourceError
 from mhvcsp.search import search, search_many
 from mhvcsp.search import cascade

@@ -7,12 +7,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from analytic_shapes import ball, box, moving
-from mhvcsp.constraints import Pose, place_mhv
-from mhvcsp.dictionary import Label
-from mhvcsp.mhv import MHV
-from mhvcsp.surface import (
-    END, LATERAL, START, labelled_surface, place_surface_mesh, placed_surface,
-)
+from mhvcsp.geometry.placement import Pose, place_mhv
+from mhvcsp.volumes.surface import Label
+from mhvcsp.volumes.mhv import MHV
+from mhvcsp.volumes.surface import END, LATERAL, START, labelled_surface
+from mhvcsp.geometry.placement import place_surface_mesh, placed_surface
 
 P = 0.01
 
@@ -130,7 +129,7 @@ def test_empty_and_invalid():
 
 
 def test_sparse_neighbour_lookup_agrees_with_dense(monkeypatch):
-    import mhvcsp.surface as surface
+    import mhvcsp.volumes.surface as surface
 
     m = MHV.from_frames(moving(ball((0, 0, 0), 5), (1, 2, 0), 5), pitch=P)
     dense = labelled_surface(m)

@@ -7,7 +7,13 @@ import trimesh
 from hypothesis import given, settings, strategies as st
 
 from mhvcsp.errors import MeshError, ResourceError
-from mhvcsp.voxel import column_crossings, union_voxels, voxel_centers, voxelize, voxelize_many
+from mhvcsp.volumes.voxel import (
+    column_crossings,
+    union_voxels,
+    voxel_centers,
+    voxelize,
+    voxelize_many,
+)
 
 
 def convex_reference(meshes, pitch):
@@ -214,7 +220,7 @@ voxel_lists = st.lists(
 @settings(max_examples=80, deadline=None)
 @given(voxel_lists)
 def test_union_moments_is_the_size_and_index_sum_of_the_union(parts):
-    from mhvcsp.voxel import index_bounds, union_moments
+    from mhvcsp.volumes.voxel import index_bounds, union_moments
 
     u = union_voxels(parts)
     n, sums = union_moments(parts)
@@ -233,7 +239,7 @@ def test_union_moments_is_the_size_and_index_sum_of_the_union(parts):
 def test_one_pass_scans_equal_three_scans(seed, kind, pitch):
     """`_scan3` (the three axes in one pass over the triangles) gives `_scan`'s lines, bit for
     bit, on closed, leaky and random meshes."""
-    from mhvcsp import voxel
+    from mhvcsp.volumes import voxel
 
     rng = np.random.default_rng(seed)
     if kind == "soup":

@@ -48,7 +48,8 @@ def _relative(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray):
     ``theta_A``, which depend on the translation only, once per cell of the box of ``(i, j)``
     when that box has fewer cells than there are solutions.
     """
-    from ..constraints import relative_placement, rotation_2d, signed_angle
+    from ..geometry.placement import relative_placement
+    from ..geometry.rigid import rotation_2d, signed_angle_deg
 
     step = float(problem.step_xy)
     ca = np.asarray(problem.A.root, dtype=np.float64)
@@ -78,7 +79,7 @@ def _relative(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray):
     dt = dt.reshape(-1, 2)
     for lo in range(0, len(k), _BLOCK):
         sl = slice(lo, lo + _BLOCK)
-        tb[sl] = signed_angle(fb[sl], -dt[cell[sl]])
+        tb[sl] = signed_angle_deg(fb[sl], -dt[cell[sl]])
     return L_t.reshape(-1)[cell], ta_t.reshape(-1)[cell], tb
 
 

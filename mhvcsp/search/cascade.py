@@ -1,7 +1,7 @@
 """The fast cascade: a key problem prepared once, then evaluated rotation by rotation.
 
 For a rotation ``phi_k`` B is placed once, at grid translation ``(0, 0)``, as a *column map*:
-`mhvcsp.constraints.place_columns` (the column map of `place_mhv`) applied to B's footprint
+`mhvcsp.geometry.placement.place_columns` (the column map of `place_mhv`) applied to B's footprint
 (one voxel per column, carrying the column's id) says which source column every target column
 copies. Yaw does not change a column, so every part of B follows from that map without moving
 a voxel, and the grid translation
@@ -33,13 +33,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..constraints import (
-    Bounds, Fidelity, Interaction, KeyProblem, Pose, Visibility, cone_of, place_columns,
-    rotation_2d, signed_angle, split_translation,
-)
-from ..constraints import _rotation  # rotation_2d cached per angle, shared with place_columns
+from ..constraints import Bounds, Fidelity, Interaction, KeyProblem, Visibility, cone_of
+from ..geometry.placement import Pose, place_columns, split_translation
+from ..geometry.rigid import rotation_2d, signed_angle_deg
+from ..geometry.placement import rotation_of  # rotation_2d cached per angle, shared with place_columns
 from ..errors import ResourceError
-from ..mhv import MHV
+from ..volumes.mhv import MHV
 from . import cones, fidelity, kernels, runs
 from .grid import Window, grid_steps
 
@@ -612,7 +611,7 @@ class _Placer:
 
     def rotation(self) -> np.ndarray:
         """``rotation_2d`` of the rotation (2, 2), from the cache `place_columns` fills."""
-        return _rotation(self.pose.phi)
+        return rotation_of(self.pose.phi)
 
     def _place(self, footprint: MHV) -> tuple[np.ndarray, np.ndarray]:
         # the column map of `place_mhv`: a footprint's rows are its columns, so the source
@@ -853,7 +852,7 @@ def _bounds_grid(prep: Prepared, bounds: Bounds):
         if bounds.L is not None:
             _test(ok, near, np.hypot(d[..., 0], d[..., 1]), bounds.L, "L")
         if bounds.theta_A is not None:
-            _test(ok, near, signed_angle(np.asarray(problem.A.facing, float)[:2], d),
+            _test(ok, near, signed_angle_deg(np.asarray(problem.A.facing, float)[:2], d),
                   bounds.theta_A, "theta_A")
         for a, b in zip(*np.nonzero(near)):
             L, ta, _ = problem.relative(problem.grid_pose(int(a) + i0, int(b) + j0, 0))
@@ -898,7 +897,7 @@ def _bounds_mask(prep: Prepared, bounds: Bounds, k: int, i0, i1, j0, j1) -> np.n
         fb = (rotation_2d(phi) @ np.asarray(problem.B.facing, dtype=np.float64))[0]
         okb = np.ones(ok.shape, dtype=bool)
         near = np.zeros(ok.shape, dtype=bool)
-        _test(okb, near, signed_angle(fb, -d), bounds.theta_B, "theta_B")
+        _test(okb, near, signed_angle_deg(fb, -d), bounds.theta_B, "theta_B")
         for a, b in zip(*np.nonzero(near & ok)):
             okb[a, b] = bounds.holds(problem, problem.grid_pose(int(a) + i0, int(b) + j0, k))
         ok &= okb

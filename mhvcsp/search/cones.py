@@ -28,7 +28,7 @@ __all__ = ["ConeTree", "SourceBricks", "tree_of_voxels", "source_bricks", "any_i
 BRICK = 8
 SUPER = 4
 # placed centres lie within sqrt(2)/2 voxel of their source centre moved rigidly; the translation
-# is quantised to 2**-20 voxel (`mhvcsp.constraints.split_translation`): 0.75 covers both
+# is quantised to 2**-20 voxel (`mhvcsp.geometry.placement.split_translation`): 0.75 covers both
 _GROW = 0.75
 
 

@@ -9,7 +9,7 @@ import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Sequence
 
-from ..parallel import default_workers, keep_freed_memory
+from ..parallel import keep_freed_memory
 from ..errors import MhvcspError, MissingDependencyError
 from .cascade import Prepared, RotationResult, evaluate_rotation
 

@@ -122,8 +122,8 @@ class SolutionGroup:
         return cls(z, z, z, z, z, z)
 
     def poses(self) -> list:
-        """The solutions as `mhvcsp.constraints.Pose` values, in row order."""
-        from ..constraints import Pose
+        """The solutions as `mhvcsp.geometry.placement.Pose` values, in row order."""
+        from ..geometry.placement import Pose
 
         return [Pose(float(x), float(y), float(p)) for x, y, p in zip(self.x, self.y, self.phi)]
 

@@ -26,12 +26,12 @@ so swapping the actors of a "never" key means naming the other actor A.
 """
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ScriptError, suggest
+from ..errors import ScriptError, suggest
+from ..volumes.surface import Label
 
 __all__ = [
     "Label", "InteractionType", "TYPES", "TYPE_NAMES", "LATERAL_MODES", "ALL_TYPES",
@@ -40,21 +40,6 @@ __all__ = [
 
 LATERAL_MODES = ("always", "sometimes", "never")
 
-
-class Label(enum.Enum):
-    """Label of a boundary voxel of an MHV (METHOD.md section 3)."""
-
-    START = "start"
-    END = "end"
-    LATERAL = "lateral"
-
-    @property
-    def bit(self) -> int:
-        """Bit flag of the label in `mhvcsp.surface` label arrays (start 1, end 2, lateral 4)."""
-        return _BITS[self]
-
-
-_BITS = {Label.START: 1, Label.END: 2, Label.LATERAL: 4}
 
 _SIDE_WORDS = {
     Label.START: "as it is at the first frame",

@@ -27,7 +27,7 @@ as it should be; two overlapping components of ONE mesh with opposite orientatio
 their overlap (pass the parts as a list instead: each is voxelised alone).
 
 No ray casting is done here; every ray query of the project goes through Embree
-(`mhvcsp.rays`). Scan conversion is exact where a ray caster would need epsilons.
+(`mhvcsp.geometry.rays`). Scan conversion is exact where a ray caster would need epsilons.
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ import numpy as np
 import trimesh
 from numba import njit
 
-from .errors import MeshError, ResourceError
+from ..errors import MeshError, ResourceError
 
 __all__ = [
     "voxelize",

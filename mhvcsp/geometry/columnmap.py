@@ -1,4 +1,4 @@
-"""The compiled core of `mhvcsp.constraints.place_columns`: which target column copies which
+"""The compiled core of `mhvcsp.geometry.placement.place_columns`: which target column copies which
 source column under a rigid motion of the ground plane (docs/internals.md "Placing B").
 
 Kept apart so that `mhvcsp.constraints` imports numba only when a volume is placed.

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dictionary import Label
-from .surface import DIRECTIONS, LabelledSurface, voxel_keys
-from .tolerances import Tolerances
+from ..tolerances import Tolerances
+from ..volumes.surface import DIRECTIONS, Label, LabelledSurface
+from ..volumes.voxel import voxel_keys
 
 __all__ = [
     "RayScene", "cone_spacing", "cone_directions", "cone_meets", "cone_hits",
@@ -297,7 +297,7 @@ def labelled_contact(a: LabelledSurface, b: LabelledSurface, *,
     A pair is a boundary voxel ``x`` of `a` and a boundary voxel ``y`` of `b` with
     ``y - x`` in the contact neighbourhood ``N`` of `tol`; a voxel with two labels (start and
     end) counts for each. Both surfaces must be on the same grid (B placed with
-    `mhvcsp.constraints.place_mhv`). Returns ``{(label_A, label_B): count}`` without zeros.
+    `mhvcsp.geometry.placement.place_mhv`). Returns ``{(label_A, label_B): count}`` without zeros.
     """
     if a.pitch != b.pitch:
         raise ValueError(f"surfaces {a.mhv.name!r} and {b.mhv.name!r} have different pitches")

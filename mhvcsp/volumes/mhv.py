@@ -1,7 +1,7 @@
 """Augmented Motion History Volumes (METHOD.md section 2, paper eq. 1-2).
 
 An `MHV` describes one actor, or one part of it, over one normalised segment of ``tau``
-frames, on the world-aligned voxel grid of `mhvcsp.voxel`: voxel ``(i, j, k)`` covers
+frames, on the world-aligned voxel grid of `mhvcsp.volumes.voxel`: voxel ``(i, j, k)`` covers
 ``[i p, (i + 1) p) x [j p, (j + 1) p) x [k p, (k + 1) p)`` in metres (z up) and its centre is
 ``(index + 0.5) * p``. Because the grid is anchored at the world origin, MHVs of A and of B at
 the same pitch can be compared voxel for voxel.
@@ -19,12 +19,12 @@ from typing import TYPE_CHECKING, Callable, Sequence, Union
 
 import numpy as np
 
-from .parallel import ahead, forked_map, thread_map
+from ..parallel import ahead, forked_map, thread_map
 
 if TYPE_CHECKING:
     import trimesh
 
-    from .sequence import Actor
+    from ..sequence import Actor
 
     MeshSource = Union[Sequence[trimesh.Trimesh], Callable[[int], trimesh.Trimesh]]
 
@@ -398,7 +398,7 @@ def _unite(mhvs: Sequence[MHV], label: str, facing: np.ndarray) -> MHV:
 
 
 # ---------------------------------------------------------------------------------------
-# building MHVs from meshes (voxelisation of every source frame, mhvcsp.voxel)
+# building MHVs from meshes (voxelisation of every source frame, mhvcsp.volumes.voxel)
 # ---------------------------------------------------------------------------------------
 
 
@@ -538,7 +538,7 @@ def _frame_getter(meshes, what: str):
 
 
 def _check_frames(frames, n: int | None, what: str) -> np.ndarray:
-    from .errors import SegmentError
+    from ..errors import SegmentError
 
     fr = np.asarray(frames).reshape(-1)
     if len(fr) == 0:
@@ -560,7 +560,7 @@ def _voxelizer(meshes, *, pitch: float, method: str, label: str, what: str):
 
     A `mhvcsp.sequence.MeshSequence` hands its cached arrays straight to the voxeliser (no
     mesh is built); any other source is asked for a Trimesh per frame."""
-    from .sequence import MeshSequence
+    from ..sequence import MeshSequence
     from .voxel import voxelize, voxelize_arrays
 
     if isinstance(meshes, MeshSequence):
@@ -599,7 +599,7 @@ def build_mhv(
     facing : (2,) float
         Mean facing over the segment.
     method : str
-        Voxelisation method (`mhvcsp.voxel.voxelize`).
+        Voxelisation method (`mhvcsp.volumes.voxel.voxelize`).
     non_interval_warn : float or None
         See `mhv_from_voxels`.
     workers : int, optional
@@ -676,7 +676,7 @@ def build_actor_volumes(
                                          facing=facing, name=f"{name}/{part}",
                                          non_interval_warn=non_interval_warn)
     if all(len(m) == 0 for m in mhvs.values()):
-        from .errors import MeshError
+        from ..errors import MeshError
 
         raise MeshError(f"actor {name!r}: no voxel centre of {pitch:g} m lies inside any part in "
                         f"frames {int(fr.min())}..{int(fr.max())}; check the script's units (a "
@@ -702,7 +702,7 @@ def frame_roots(
     voxelise the frames (default: every core; threads where the platform cannot fork); the
     result does not depend on it.
     """
-    from .errors import MeshError
+    from ..errors import MeshError
     from .voxel import union_moments
 
     name = str(getattr(actor, "name", ""))

@@ -10,23 +10,39 @@ neighbours outside ``V``. With a time tolerance ``e_t`` each boundary voxel is l
 start and end together (3) mark a part that did not move. The boundary is also a triangle mesh:
 every exposed voxel face becomes two triangles with outward normals on shared vertices, and each
 face carries its voxel's row in the MHV, labels, ``t_start`` and ``t_end`` (``mesh.face_attributes``
-and the ``face_*`` arrays), ready for Embree queries (`mhvcsp.rays`).
+and the ``face_*`` arrays), ready for Embree queries (`mhvcsp.geometry.rays`).
 """
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
-from .dictionary import Label
 from .mhv import MHV
-from .voxel import voxel_keys  # re-exported: constraints and rays use it from here
+from .voxel import voxel_keys
 
 __all__ = [
-    "LabelledSurface", "labelled_surface", "placed_surface", "place_surface_mesh",
-    "START", "END", "LATERAL", "DIRECTIONS", "voxel_keys",
+    "Label", "LabelledSurface", "labelled_surface", "START", "END", "LATERAL", "DIRECTIONS",
 ]
+
+
+class Label(enum.Enum):
+    """Label of a boundary voxel of an MHV (METHOD.md section 3)."""
+
+    START = "start"
+    END = "end"
+    LATERAL = "lateral"
+
+    @property
+    def bit(self) -> int:
+        """Bit flag of the label in `LabelledSurface` label arrays (start 1, end 2, lateral 4)."""
+        return _BITS[self]
+
+
+_BITS = {Label.START: 1, Label.END: 2, Label.LATERAL: 4}
+
 
 START, END, LATERAL = Label.START.bit, Label.END.bit, Label.LATERAL.bit
 
@@ -262,26 +278,3 @@ def labelled_surface(mhv: MHV, *, frames_tol: int = 0) -> LabelledSurface:
     end = te >= mhv.T_end - e
     labels = (start * START | end * END | (~start & ~end) * LATERAL).astype(np.uint8)
     return LabelledSurface(mhv, e, index.astype(np.int64), labels, exposed[index])
-
-
-def placed_surface(mhv: MHV, *, pivot, pose, frames_tol: int = 0) -> LabelledSurface:
-    """The labelled surface of `mhv` placed at `pose` on the grid (`constraints.place_mhv`).
-
-    This is the surface the constraints see: voxel-exact, unlike a rigidly moved mesh.
-    """
-    from .constraints import place_mhv
-
-    return labelled_surface(place_mhv(mhv, pivot=pivot, pose=pose), frames_tol=frames_tol)
-
-
-def place_surface_mesh(surface: LabelledSurface, *, pivot, pose):
-    """The surface mesh moved rigidly by `pose` (vertices via `constraints.place_points`).
-
-    Face attributes are kept. Use it to show or ray-trace a placed actor without re-sampling
-    the voxels; for constraint decisions use `placed_surface`.
-    """
-    from .constraints import place_points
-
-    mesh = surface.mesh.copy()
-    mesh.vertices = place_points(surface.mesh.vertices, pivot=pivot, pose=pose)
-    return mesh

@@ -44,9 +44,18 @@ def wrap_deg360(angle) -> np.ndarray:
 
 
 def rotation_2d(phi_deg) -> np.ndarray:
-    """Rotation matrices ``(..., 2, 2)`` for angles ``(...)`` in degrees (counter-clockwise)."""
-    phi = np.deg2rad(np.asarray(phi_deg, dtype=float))
-    c, s = np.cos(phi), np.sin(phi)
+    """Rotation matrices ``(..., 2, 2)`` for angles ``(...)`` in degrees (counter-clockwise).
+
+    Multiples of 90 degrees are exact (no ``6e-17`` residue), so quarter turns of the voxel
+    grid are exact permutations.
+    """
+    phi = np.asarray(phi_deg, dtype=np.float64) % 360.0
+    rad = np.radians(phi)
+    c, s = np.cos(rad), np.sin(rad)
+    quarter = np.isclose(phi / 90.0, np.round(phi / 90.0), rtol=0.0, atol=1e-12)
+    k = np.round(phi / 90.0).astype(np.int64) % 4
+    c = np.where(quarter, np.array([1.0, 0.0, -1.0, 0.0])[k], c)
+    s = np.where(quarter, np.array([0.0, 1.0, 0.0, -1.0])[k], s)
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
@@ -75,12 +84,14 @@ def heading_deg(vectors) -> np.ndarray:
 
 
 def signed_angle_deg(u, v) -> np.ndarray:
-    """Signed angle from 2-D vectors `u` to `v` ``(..., 2)``, degrees in ``(-180, 180]``."""
-    u = np.asarray(u, dtype=float)
-    v = np.asarray(v, dtype=float)
+    """Signed angle from 2-D vectors `u` to `v` ``(..., 2)``, degrees in ``(-180, 180]``,
+    counter-clockwise positive."""
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
     cross = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
     dot = u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
-    return wrap_deg(np.degrees(np.arctan2(cross, dot)))
+    ang = np.degrees(np.arctan2(cross, dot))
+    return np.where(ang <= -180.0, 180.0, ang)
 
 
 def _as_edit(edit) -> np.ndarray:

@@ -1,0 +1,217 @@
+"""Mutual visibility: each actor's gaze cone must meet the other (METHOD.md section 5)."""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ScriptError
+from ..geometry.placement import Pose, place_points, place_vectors
+from ..geometry.rays import DEFAULT_CLEARANCE
+from ..volumes.mhv import MHV, ActorVolumes
+from ..volumes.voxel import voxel_keys
+
+if TYPE_CHECKING:
+    from .problem import KeyProblem
+
+__all__ = ['Visibility', 'cone_of', 'sees_reference']
+
+
+def cone_of(actor: ActorVolumes, frames: tuple[int, int] | None) -> tuple[np.ndarray, np.ndarray]:
+    """Apex ``(3,)`` metres (mean eye) and unit axis ``(3,)`` (mean gaze) over ``[f0, f1)``."""
+    eye = np.asarray(actor.eye, dtype=np.float64)
+    gaze = np.asarray(actor.gaze, dtype=np.float64)
+    lo, hi = (0, len(eye)) if frames is None else frames
+    axis = gaze[lo:hi].mean(axis=0)
+    norm = np.linalg.norm(axis)
+    if not norm > 1e-12:
+        raise ValueError(
+            f"actor {actor.name}: the mean gaze over frames {lo}..{hi - 1} is zero; choose "
+            "visibility.frames where the gaze is consistent")
+    return eye[lo:hi].mean(axis=0), axis / norm
+
+
+def _in_cone(points: np.ndarray, apex: np.ndarray, axis: np.ndarray, half_angle: float,
+             max_range: float | None) -> np.ndarray:
+    v = points - apex
+    d = np.linalg.norm(v, axis=1)
+    cos = np.cos(np.radians(half_angle))
+    inside = (v @ axis) >= cos * d - 1e-12
+    if max_range is not None:
+        inside &= d <= max_range
+    return inside
+
+
+def _segments_blocked(apex: np.ndarray, targets: np.ndarray, own_keys: np.ndarray,
+                      lo: np.ndarray, ext: np.ndarray, pitch: float,
+                      clearance: float) -> np.ndarray:
+    """Reference occlusion for targets ``(m, 3)``: a sample every ``p / 4`` along the segment,
+    from `clearance` metres up to (not including) the target, lies in an own voxel."""
+    v = targets - apex
+    d = np.linalg.norm(v, axis=1)
+    u = v / np.where(d > 0, d, 1.0)[:, None]
+    s = np.arange(clearance, max(float(d.max()), clearance), pitch / 4.0)
+    blocked = np.zeros(len(targets), dtype=bool)
+    for lo_s in range(0, len(s), 64):
+        ss = s[lo_s:lo_s + 64]
+        pts = apex + ss[None, :, None] * u[:, None, :]              # (m, S, 3)
+        idx = np.floor(pts / pitch).astype(np.int64).reshape(-1, 3)
+        inside = np.all((idx >= lo) & (idx < lo + ext), axis=1)
+        keys = voxel_keys(np.where(inside[:, None], idx, lo), lo, ext)
+        pos = np.minimum(np.searchsorted(own_keys, keys), len(own_keys) - 1)
+        hit = (inside & (own_keys[pos] == keys)).reshape(len(targets), -1)
+        blocked |= np.any(hit & (ss[None, :] < d[:, None]), axis=1)
+    return blocked
+
+
+def sees_reference(apex: np.ndarray, axis: np.ndarray, *, half_angle: float,
+                   max_range: float | None, target: MHV, own: MHV | None,
+                   clearance: float = DEFAULT_CLEARANCE) -> bool:
+    """Reference cone test: some voxel centre of `target` is inside the cone (and in range);
+    with `own` given, the segment from the apex to that centre also avoids `own`'s voxels
+    beyond `clearance` metres (sampled every ``p / 4``).
+
+    Parameters
+    ----------
+    apex : (3,) float, metres
+    axis : (3,) float, unit
+    half_angle : float, degrees
+    max_range : float or None, metres
+    target, own : MHV
+        On the same grid (B placed with `place_mhv`).
+    """
+    inside = _in_cone(target.centers, apex, axis, half_angle, max_range)
+    if own is None or not inside.any() or len(own) == 0:
+        return bool(inside.any())
+    lo = own.ijk.min(axis=0).astype(np.int64)
+    ext = own.ijk.max(axis=0).astype(np.int64) - lo + 1
+    own_keys = voxel_keys(own.ijk, lo, ext)             # sorted, since ijk is
+    cand = target.centers[inside]
+    cand = cand[np.argsort(np.linalg.norm(cand - apex, axis=1), kind="stable")]
+    for first in range(0, len(cand), 256):
+        chunk = cand[first:first + 256]
+        if not _segments_blocked(apex, chunk, own_keys, lo, ext, target.pitch,
+                                 clearance).all():
+            return True
+    return False
+
+
+@dataclass(frozen=True)
+class Visibility:
+    """Mutual visibility (eq. 14): A's cone meets B's placed MHV and B's cone meets A's.
+
+    Attributes
+    ----------
+    half_angle : float
+        Cone half-angle, degrees in (0, 90].
+    max_range : float or None
+        Metres; ``None`` is unlimited.
+    occlusion : bool
+        Also require the seen voxel not to be hidden behind the viewer's own MHV (beyond
+        `clearance` metres of the eye, since the eye sits inside the head volume).
+    frames : (int, int) or None
+        Normalised frames ``[f0, f1)`` over which eye and gaze are averaged; ``None`` is all.
+    clearance : float
+        Metres around the eye where the own MHV does not occlude.
+    """
+
+    half_angle: float = 30.0
+    max_range: float | None = None
+    occlusion: bool = False
+    frames: tuple[int, int] | None = None
+    clearance: float = DEFAULT_CLEARANCE
+    name: str = field(default="visibility", init=False)
+
+    def __post_init__(self) -> None:
+        h = float(self.half_angle)
+        if not 0.0 < h <= 90.0:
+            raise ScriptError(
+                f"visibility.half_angle must be in (0, 90] degrees, got {self.half_angle!r}")
+        object.__setattr__(self, "half_angle", h)
+        if self.max_range is not None:
+            r = float(self.max_range)
+            if not r > 0:
+                raise ScriptError(f"visibility.max_range must be > 0 metres, got {r!r}")
+            object.__setattr__(self, "max_range", r)
+        if self.frames is not None:
+            f = tuple(int(v) for v in self.frames)
+            if len(f) != 2 or f[0] < 0 or f[1] <= f[0]:
+                raise ScriptError(
+                    f"visibility.frames must be [first, end) with end > first >= 0, got "
+                    f"{self.frames!r}")
+            object.__setattr__(self, "frames", f)
+        if not float(self.clearance) >= 0:
+            raise ScriptError(f"visibility clearance must be >= 0 metres, got {self.clearance!r}")
+
+    def _check_frames(self, problem: "KeyProblem") -> None:
+        if self.frames is not None and self.frames[1] > problem.tau:
+            raise ScriptError(
+                f"key {problem.name!r}: visibility.frames {list(self.frames)} reach beyond the "
+                f"{problem.tau} normalised frames of the segment; use frames within 0..{problem.tau}")
+
+    def cones(self, problem: "KeyProblem", pose: Pose):
+        """``((apex_A, axis_A), (apex_B, axis_B))``, B's cone placed at `pose`."""
+        self._check_frames(problem)
+        apex_a, axis_a = cone_of(problem.A, self.frames)
+        apex_b, axis_b = cone_of(problem.B, self.frames)
+        apex_b = place_points(apex_b, pivot=problem.pivot, pose=pose)
+        axis_b = place_vectors(axis_b, pose=pose)
+        return (apex_a, axis_a), (apex_b, axis_b)
+
+    def _evaluate(self, problem: "KeyProblem", pose: Pose) -> tuple[bool, bool]:
+        (apex_a, axis_a), (apex_b, axis_b) = self.cones(problem, pose)
+        a = problem.A.whole
+        b = problem.placed(None, pose)
+        a_sees = sees_reference(apex_a, axis_a, half_angle=self.half_angle,
+                                max_range=self.max_range, target=b,
+                                own=a if self.occlusion else None, clearance=self.clearance)
+        b_sees = sees_reference(apex_b, axis_b, half_angle=self.half_angle,
+                                max_range=self.max_range, target=a,
+                                own=b if self.occlusion else None, clearance=self.clearance)
+        return a_sees, b_sees
+
+    def holds(self, problem: "KeyProblem", pose: Pose) -> bool:
+        """Reference: voxel centres inside each cone, occlusion by sampling segments."""
+        a_sees, b_sees = self._evaluate(problem, pose)
+        return a_sees and b_sees
+
+    def holds_rays(self, problem: "KeyProblem", pose: Pose) -> bool:
+        """The same question answered with Embree rays (`mhvcsp.geometry.rays.cone_meets`)."""
+        from ..geometry.rays import cone_meets
+        from ..volumes.surface import labelled_surface
+
+        (apex_a, axis_a), (apex_b, axis_b) = self.cones(problem, pose)
+        a_mesh = labelled_surface(problem.A.whole)
+        b_mesh = labelled_surface(problem.placed(None, pose))
+        p = problem.pitch
+        kw = dict(half_angle=self.half_angle, max_range=self.max_range, pitch=p,
+                  clearance=self.clearance)
+        return (cone_meets(apex_a, axis_a, b_mesh, own=a_mesh if self.occlusion else None, **kw)
+                and cone_meets(apex_b, axis_b, a_mesh,
+                               own=b_mesh if self.occlusion else None, **kw))
+
+    def explain(self, problem: "KeyProblem", pose: Pose) -> str:
+        a_sees, b_sees = self._evaluate(problem, pose)
+        if a_sees and b_sees:
+            return "visibility holds: each actor's cone meets the other"
+        what = "hidden or outside" if self.occlusion else "outside"
+        who = [f"B is {what} A's cone" if not a_sees else "",
+               f"A is {what} B's cone" if not b_sees else ""]
+        return (f"visibility (half-angle {self.half_angle:g} deg"
+                f"{'' if self.max_range is None else f', range {self.max_range:g} m'}): "
+                + " and ".join(w for w in who if w))
+
+    def describe(self) -> str:
+        rng = "unlimited range" if self.max_range is None else f"range {self.max_range:g} m"
+        occ = ", not hidden behind the viewer's own volume" if self.occlusion else ""
+        frames = "all frames" if self.frames is None else f"frames {self.frames[0]}..{self.frames[1] - 1}"
+        return (f"mutual visibility: each actor's visual cone (half-angle {self.half_angle:g} "
+                f"deg, {rng}, eye and gaze averaged over {frames}) meets the other's MHV{occ}")
+
+    def advice(self) -> str:
+        return ("widen visibility.half_angle, raise visibility.max_range, turn occlusion off or "
+                "drop visibility")
+
+
