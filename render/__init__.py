@@ -1,6 +1,6 @@
 """Headless rendering of edited interaction scenes: pyrender on OSMesa, OpenImageIO images.
 
-Importing `render` is cheap and imports no OpenGL; `render._gl` chooses OSMesa
+Importing `render` is cheap and imports no OpenGL; `render.osmesa` chooses OSMesa
 (``PYOPENGL_PLATFORM=osmesa``) before pyrender is first imported, inside the functions that draw.
 The engine (`mhvcsp`) never imports this package; only `mhvcsp.cli` does, lazily.
 

@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from . import _gl  # noqa: F401  (OSMesa before any OpenGL import)
+from . import osmesa  # noqa: F401  (OSMesa before any OpenGL import)
 from .camera import Camera
 
 __all__ = ["SceneItem", "HeadCut", "Renderer", "RenderedView", "ACTOR_COLORS", "checker_ground", "vertex_normals"]
@@ -207,7 +207,7 @@ class Renderer:
             prim = pyrender.Primitive(positions=v, normals=normals, indices=f, color_0=c,
                                       material=mat, mode=4)
             self._ground = self._scene.add(pyrender.Mesh(primitives=[prim]), name="ground")
-        self._r = _gl.open_renderer(self.width, self.height)
+        self._r = osmesa.open_renderer(self.width, self.height)
         self._items: list[SceneItem] = []
 
     # -- lifetime ---------------------------------------------------------------------

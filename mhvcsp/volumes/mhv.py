@@ -367,7 +367,8 @@ def _unite(mhvs: Sequence[MHV], label: str, facing: np.ndarray) -> MHV:
     """The union of MHVs of one pitch and ``tau``: sorted unique voxels, earliest start,
     latest end, OR of the frame masks. A dense lookup table of the joint bounding box
     (numba, no sort) unless that box is huge."""
-    from .voxel import _mark, _merge_rows, _number, index_bounds
+    from .lut import mark_cells, merge_rows, number_cells
+    from .voxel import index_bounds
 
     first = mhvs[0]
     rows = [np.ascontiguousarray(m.ijk, dtype=np.int32) for m in mhvs]
@@ -383,14 +384,14 @@ def _unite(mhvs: Sequence[MHV], label: str, facing: np.ndarray) -> MHV:
             out = _union_sorted(out, other, label, facing)
         return out
     lut = np.zeros(int(np.prod(ext)), np.int32)
-    marked = sum(_mark(lut, r, lo, ext) for r in rows)
-    ijk = _number(lut, lo, ext, marked)
+    marked = sum(mark_cells(lut, r, lo, ext) for r in rows)
+    ijk = number_cells(lut, lo, ext, marked)
     n = len(ijk)
     t_start = np.full(n, np.iinfo(np.int32).max, np.int32)
     t_end = np.full(n, np.iinfo(np.int32).min, np.int32)
     frames = np.zeros((n, first.frames.shape[1]), np.uint64)
     for m, r in zip(mhvs, rows):
-        _merge_rows(lut, r, lo, ext, np.ascontiguousarray(m.t_start),
+        merge_rows(lut, r, lo, ext, np.ascontiguousarray(m.t_start),
                     np.ascontiguousarray(m.t_end),
                     np.ascontiguousarray(m.frames, dtype=np.uint64), t_start, t_end, frames)
     return MHV(pitch=first.pitch, tau=first.tau, ijk=ijk, t_start=t_start, t_end=t_end,
@@ -458,7 +459,8 @@ def mhv_from_voxels(
                   frames=np.zeros((0, w), np.uint64), facing=_unit_facing(facing), name=name)
         mhv.__dict__["non_interval"] = 0
         return mhv
-    from .voxel import _add_frame, _mark, _number, index_bounds
+    from .lut import add_frame, mark_cells, number_cells
+    from .voxel import index_bounds
 
     if all(a.dtype == np.int32 for a in nonempty):  # what voxelize gives
         lo, hi = index_bounds([np.ascontiguousarray(a) for a in nonempty])
@@ -475,15 +477,15 @@ def mhv_from_voxels(
         # distinct frame marked once, then every segment frame recorded in order
         rows = {k: np.ascontiguousarray(a, dtype=np.int32) for k, a in distinct.items()}
         lut = np.zeros(cells, np.int32)
-        marked = sum(_mark(lut, a, lo, shape) for a in rows.values())
-        ijk = _number(lut, lo, shape, marked)
+        marked = sum(mark_cells(lut, a, lo, shape) for a in rows.values())
+        ijk = number_cells(lut, lo, shape, marked)
         n = len(ijk)
         t_start = np.full(n, -1, np.int32)
         t_end = np.full(n, -1, np.int32)
         bits = np.zeros((n, w), np.uint64)
         count = np.zeros(n, np.int32)
         for t, v in enumerate(frame_voxels):
-            _add_frame(lut, rows[id(v)], lo, shape, t, t_start, t_end, bits, count)
+            add_frame(lut, rows[id(v)], lo, shape, t, t_start, t_end, bits, count)
     else:
         def keys(a: np.ndarray) -> np.ndarray:
             d = a.astype(np.int64) - lo

@@ -39,6 +39,7 @@ import trimesh
 from numba import njit
 
 from ..errors import MeshError, ResourceError
+from .lut import add_moments
 
 __all__ = [
     "voxelize",
@@ -505,104 +506,6 @@ def _index_bounds(vox):
     return lo.astype(np.int64), hi.astype(np.int64)
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _cell(vox, q, lo, s1, s2):
-    return ((vox[q, 0] - lo[0]) * s1 + (vox[q, 1] - lo[1])) * s2 + (vox[q, 2] - lo[2])
-
-
-@njit(cache=True, nogil=True)
-def _mark(lut, vox, lo, shape):
-    """Mark the cells of voxels (m, 3) int32 in a lookup table of the box ``lo + [0, shape)``;
-    the number of cells newly marked."""
-    s1 = shape[1]
-    s2 = shape[2]
-    n = 0
-    for q in range(vox.shape[0]):
-        c = _cell(vox, q, lo, s1, s2)
-        if lut[c] == 0:
-            lut[c] = -1
-            n += 1
-    return n
-
-
-@njit(cache=True, nogil=True)
-def _number(lut, lo, shape, n):
-    """Number the `n` marked cells 1.. in cell (= lexicographic) order; their indices (n, 3)."""
-    ijk = np.empty((n, 3), np.int32)
-    m = 0
-    c = 0
-    for i in range(shape[0]):
-        for j in range(shape[1]):
-            for k in range(shape[2]):
-                if lut[c] != 0:
-                    ijk[m, 0] = i + lo[0]
-                    ijk[m, 1] = j + lo[1]
-                    ijk[m, 2] = k + lo[2]
-                    m += 1
-                    lut[c] = m
-                c += 1
-    return ijk
-
-
-@njit(cache=True, nogil=True)
-def _add_frame(lut, vox, lo, shape, t, t_start, t_end, bits, count):
-    """Record segment frame `t` (frames in increasing order) for voxels (m, 3) int32 of a
-    numbered lookup table: first and last frame, frame bit, number of frames occupied."""
-    s1 = shape[1]
-    s2 = shape[2]
-    word = t >> 6
-    bit = np.uint64(1) << np.uint64(t & 63)
-    for q in range(vox.shape[0]):
-        m = lut[_cell(vox, q, lo, s1, s2)] - 1
-        if t_start[m] < 0:
-            t_start[m] = t
-        t_end[m] = t
-        if bits[m, word] & bit == 0:
-            bits[m, word] |= bit
-            count[m] += 1
-
-
-@njit(cache=True, nogil=True)
-def _merge_rows(lut, vox, lo, shape, t_start, t_end, frames, out_start, out_end, out_frames):
-    """Unite rows of an MHV into the numbered lookup table's rows: min start, max end, OR
-    (`out_start`, `out_end` start at the int32 maximum and minimum)."""
-    s1 = shape[1]
-    s2 = shape[2]
-    for q in range(vox.shape[0]):
-        m = lut[_cell(vox, q, lo, s1, s2)] - 1
-        if t_start[q] < out_start[m]:
-            out_start[m] = t_start[q]
-        if t_end[q] > out_end[m]:
-            out_end[m] = t_end[q]
-        for w in range(frames.shape[1]):
-            out_frames[m, w] |= frames[q, w]
-
-
-@njit(cache=True, nogil=True)
-def _add_moments(flags, vox, lo, shape):
-    """Count and index sums (int64) of the voxels (m, 3) int32 not yet flagged; flags them."""
-    s1 = shape[1]
-    s2 = shape[2]
-    n = 0
-    si = 0
-    sj = 0
-    sk = 0
-    for q in range(vox.shape[0]):
-        c = _cell(vox, q, lo, s1, s2)
-        if not flags[c]:
-            flags[c] = True
-            n += 1
-            si += vox[q, 0]
-            sj += vox[q, 1]
-            sk += vox[q, 2]
-    return n, si, sj, sk
-
-
-# ---------------------------------------------------------------------------------------
-# Python side
-# ---------------------------------------------------------------------------------------
-
-# (u, v, w) axes of the scans along z, x and y: cyclic, so the cross product keeps its sense.
 _AXES = {"z": (0, 1, 2), "x": (1, 2, 0), "y": (2, 0, 1)}
 
 
@@ -801,7 +704,7 @@ def union_moments(parts: Sequence[np.ndarray]) -> tuple[int, np.ndarray]:
     flags = np.zeros(cells, np.bool_)
     total, sums = 0, np.zeros(3, np.int64)
     for a in parts:
-        n, si, sj, sk = _add_moments(flags, a, lo, shape)
+        n, si, sj, sk = add_moments(flags, a, lo, shape)
         total += n
         sums += np.array([si, sj, sk], np.int64)
     return total, sums
