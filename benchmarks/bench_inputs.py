@@ -44,8 +44,9 @@ def _best(fn, repeat: int) -> float:
 
 
 def main(argv=None) -> None:
-    from mhvcsp.script import load_script
-    from mhvcsp.sequence import MeshSequence, frame_files, load_actor
+    from mhvcsp.inputs.script import load_script
+    from mhvcsp.inputs.actors import load_actor
+    from mhvcsp.inputs.sequence import MeshSequence, frame_files
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)

@@ -114,8 +114,8 @@ def bench_load(repeat: int) -> list[dict]:
     import tempfile
     from pathlib import Path
 
-    from mhvcsp import sequence
-    from mhvcsp.ply import read_triangle_ply
+    from mhvcsp.inputs import sequence
+    from mhvcsp.inputs.ply import read_triangle_ply
     from mhvcsp.synth import write_ply
 
     rows = []

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mhvcsp.bvh import part_capsules, read_bvh
+from mhvcsp.inputs.bvh import part_capsules, read_bvh
 from mhvcsp.edit import edit
 
 here = Path(__file__).parent

@@ -43,8 +43,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from .script import load_script
-    from .sequence import load_actor
+    from .inputs.script import load_script
+    from .inputs.actors import load_actor
     from .timeline import Timeline
 
     script = load_script(args.script)

@@ -904,7 +904,7 @@ def build_constraints(
     """The constraint values of one script key (FORMATS.md ``[[key]]``), in evaluation order.
 
     Parameters mirror the script keys: ``type``/``mode`` (dictionary names; a mode beside a
-    type other than ``lateral&lateral`` is ignored, as `mhvcsp.script` warns), ``parts``
+    type other than ``lateral&lateral`` is ignored, as `mhvcsp.inputs.script` warns), ``parts``
     (``[A part, B part]``, default whole actors), ``forbid`` (fidelity pairs; ``None`` gives
     the default ``[["body", "body"]]``, an empty list no fidelity), ``visibility``
     (``{half_angle, max_range, occlusion, frames}`` or ``None`` for none), ``tolerance``

@@ -24,7 +24,7 @@ from .parallel import ahead, forked_map, thread_map
 if TYPE_CHECKING:
     import trimesh
 
-    from .sequence import Actor
+    from .inputs.sequence import Actor
 
     MeshSource = Union[Sequence[trimesh.Trimesh], Callable[[int], trimesh.Trimesh]]
 
@@ -558,9 +558,9 @@ def _check_frames(frames, n: int | None, what: str) -> np.ndarray:
 def _voxelizer(meshes, *, pitch: float, method: str, label: str, what: str):
     """``(frame -> (m, 3) int32 voxels, number of frames or None)`` of a mesh source.
 
-    A `mhvcsp.sequence.MeshSequence` hands its cached arrays straight to the voxeliser (no
+    A `mhvcsp.inputs.sequence.MeshSequence` hands its cached arrays straight to the voxeliser (no
     mesh is built); any other source is asked for a Trimesh per frame."""
-    from .sequence import MeshSequence
+    from .inputs.sequence import MeshSequence
     from .voxel import voxelize, voxelize_arrays
 
     if isinstance(meshes, MeshSequence):
@@ -637,7 +637,7 @@ def build_actor_volumes(
     Parameters
     ----------
     actor : object with ``parts: dict[str, sequence]`` (``seq[k] -> trimesh.Trimesh``) and
-        ``head`` with ``eye (n, 3)`` and ``gaze (n, 3)`` arrays (`mhvcsp.sequence.Actor`).
+        ``head`` with ``eye (n, 3)`` and ``gaze (n, 3)`` arrays (`mhvcsp.inputs.sequence.Actor`).
     frames : sequence of int, length tau
         Source frame of each normalised segment frame (may repeat).
     pitch : float

@@ -30,8 +30,8 @@ class EditPlan:
 
     Attributes
     ----------
-    script : mhvcsp.script.EditScript
-    actors : dict[str, mhvcsp.sequence.Actor]
+    script : mhvcsp.inputs.script.EditScript
+    actors : dict[str, mhvcsp.inputs.sequence.Actor]
         ``"A"`` and ``"B"``, frames loaded on demand.
     timeline : mhvcsp.timeline.Timeline
     """
@@ -47,8 +47,8 @@ class EditPlan:
 
 def plan_edit(script) -> EditPlan:
     """The plan of a script (an `EditScript`, or the path of a TOML file to load)."""
-    from .script import EditScript, load_script
-    from .sequence import load_actor
+    from .inputs.script import EditScript, load_script
+    from .inputs.actors import load_actor
     from .timeline import Timeline
 
     if not isinstance(script, EditScript):
@@ -201,7 +201,7 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
 
 
 def constraints_of(key_spec, *, voxel: float) -> tuple:
-    """The constraint values of one script key (`mhvcsp.script.KeySpec`), in search order."""
+    """The constraint values of one script key (`mhvcsp.inputs.script.KeySpec`), in search order."""
     from .constraints import build_constraints
 
     vis = None

@@ -23,7 +23,7 @@ import numpy as np
 from .errors import SegmentError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .script import EditScript
+    from .inputs.script import EditScript
 
 __all__ = ["Segment", "Timeline", "build_timeline", "normalise", "ACTORS"]
 

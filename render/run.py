@@ -127,15 +127,15 @@ class RunScene:
     run : RunData
     actors : dict[str, Actor], optional
         Objects with ``parts: dict[str, sequence of trimesh]`` and ``head.eye``/``head.gaze``
-        (`mhvcsp.sequence.Actor`); loaded from the run's script when omitted.
+        (`mhvcsp.inputs.sequence.Actor`); loaded from the run's script when omitted.
     """
 
     def __init__(self, run: RunData, actors: Mapping | None = None):
         self.run = run
         self.script = None
         if actors is None:
-            from mhvcsp.script import load_script
-            from mhvcsp.sequence import load_actor
+            from mhvcsp.inputs.script import load_script
+            from mhvcsp.inputs.actors import load_actor
 
             self.script = load_script(run.script)
             actors = {a: load_actor(self.script, a) for a in run.actors}

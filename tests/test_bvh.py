@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mhvcsp import bvh
+from mhvcsp.inputs import bvh
 from mhvcsp.errors import ScriptError
-from mhvcsp.script import load_script, parse_script
+from mhvcsp.inputs.script import load_script, parse_script
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap"
 if not DATA.is_dir():
@@ -282,7 +282,7 @@ def test_body_height_and_root_path_follow_the_skeleton():
 def test_frames_are_lazy_cached_and_picklable():
     actor = bvh.bvh_actor("A", EXAMPLE, fps=25, units="cmu", cache_size=4)
     seq = actor.parts["body"]
-    frames = seq._meshes
+    frames = seq.frames
     assert frames.builds == 0
     a, b = seq[3], seq[3]
     assert frames.builds == 1 and a is not b

@@ -236,7 +236,7 @@ def test_union_on_bit_masks_matches_dense_union(dense, monkeypatch):
 def test_frames_from_files_equal_frames_from_meshes(moving, tmp_path):
     """A `MeshSequence` of files is voxelised from its cached arrays, on threads: the MHVs and
     roots are those of the loaded meshes, one at a time, bit for bit."""
-    from mhvcsp.sequence import MeshSequence, load_mesh
+    from mhvcsp.inputs.sequence import MeshSequence, load_mesh
     from mhvcsp.synth import write_ply
 
     tau, centers, meshes = moving

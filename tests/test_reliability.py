@@ -742,7 +742,7 @@ DEFECTS = {
 @pytest.mark.parametrize("ext", [".ply", ".stl", ".obj"])
 @pytest.mark.parametrize("defect", list(DEFECTS))
 def test_capture_defects_load_and_voxelise_sensibly(defect, ext, tmp_path):
-    from mhvcsp.sequence import load_mesh
+    from mhvcsp.inputs.sequence import load_mesh
     from mhvcsp.voxel import voxelize
 
     make, volume = DEFECTS[defect]
@@ -783,7 +783,7 @@ HEADERS = {
 @given(ext=st.sampled_from(sorted(HEADERS)), header=st.integers(0, 3),
        tail=st.binary(max_size=300))
 def test_loaders_never_crash_on_random_bytes(ext, header, tail, tmp_path):
-    from mhvcsp.sequence import load_mesh
+    from mhvcsp.inputs.sequence import load_mesh
 
     heads = HEADERS[ext]
     path = tmp_path / f"fuzz{ext}"
@@ -805,7 +805,7 @@ _HEADER = "frame,eye_x,eye_y,eye_z,gaze_x,gaze_y,gaze_z\n"
 @given(header=st.booleans(), text=st.text(alphabet="0123456789.,-e naif\n\r\t\"", max_size=200))
 def test_head_track_loader_never_crashes(header, text, tmp_path):
     from mhvcsp.errors import HeadTrackError
-    from mhvcsp.sequence import HeadTrack
+    from mhvcsp.inputs.sequence import HeadTrack
 
     path = tmp_path / "head.csv"
     path.write_text((_HEADER if header else "") + text)
@@ -921,7 +921,7 @@ def test_workers_dying_is_reported(monkeypatch, tmp_path, capsys):
 def test_million_triangle_frame_loads_and_voxelises(tmp_path):
     """A frame of 1.3 million triangles (a finely tessellated sphere) loads and voxelises to its
     closed-form volume."""
-    from mhvcsp.sequence import load_mesh
+    from mhvcsp.inputs.sequence import load_mesh
     from mhvcsp.voxel import voxelize
 
     path = tmp_path / "big.ply"

@@ -33,7 +33,7 @@ def run_dir(tmp_path_factory):
         '[actors.A]\nframes = "A/body_{frame:04d}.ply"\nhead = "A/head.csv"\n'
         '[actors.B]\nframes = "B/body_{frame:04d}.ply"\ngaze = [1.0, 0.0, 0.0]\neye_height = 1.55\n'
         '[[key]]\nname = "meet"\nA = [2, 6]\nB = [2, 6]\ntype = "end&end"\n')
-    from mhvcsp.script import load_script
+    from mhvcsp.inputs.script import load_script
     from mhvcsp.timeline import Timeline
 
     tl = Timeline.from_script(load_script(script))

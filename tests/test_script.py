@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mhvcsp.errors import InputNotFoundError, ScriptError, SegmentError
-from mhvcsp.script import (
+from mhvcsp.inputs.script import (
     INTERACTION_TYPES, EditScript, KeyRangeError, ScriptWarning, load_script, parse_script,
 )
 

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from mhvcsp import sequence
 from mhvcsp.errors import HeadTrackError, InputNotFoundError, MeshError
-from mhvcsp.sequence import (
+from mhvcsp.inputs import sequence
+from mhvcsp.inputs.actors import load_actor
+from mhvcsp.inputs.sequence import (
     Actor, HeadTrack, InputWarning, MeshSequence, convert_points, frame_files, frame_root,
-    load_actor, load_mesh, natural_key,
+    load_mesh, natural_key,
 )
 
 HEADER = "frame,eye_x,eye_y,eye_z,gaze_x,gaze_y,gaze_z\n"
@@ -399,7 +400,7 @@ def test_actor_checks_counts(tmp_path):
 
 
 def test_load_actor_from_script(tmp_path):
-    from mhvcsp.script import load_script
+    from mhvcsp.inputs.script import load_script
 
     _write_frames(tmp_path / "A", 5)
     _write_frames(tmp_path / "A", 5, name="sword")
@@ -440,7 +441,7 @@ type = "end&end"
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from mhvcsp.ply import read_triangle_ply  # noqa: E402
+from mhvcsp.inputs.ply import read_triangle_ply  # noqa: E402
 
 _PLY_TYPES = {"float": "f4", "double": "f8", "uchar": "u1", "uint8": "u1", "int": "i4",
               "uint": "u4", "ushort": "u2", "short": "i2", "float32": "f4"}

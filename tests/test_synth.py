@@ -145,7 +145,7 @@ def test_frame_meshes_unstructured_and_in_range(demo):
 def test_file_axes_and_units_round_trip(demo, tmp_path):
     """A frame written in mm, y up, read back by the loader, lies on the capture-frame SDF and
     maps into the world where the scene says."""
-    from mhvcsp.sequence import load_mesh
+    from mhvcsp.inputs.sequence import load_mesh
 
     frame = 50
     meshes = synth.frame_meshes(demo, "B", frame)
@@ -179,7 +179,7 @@ def test_holes_are_punched_in_a_few_frames(demo):
 
 
 def test_head_track_is_at_the_eyes(demo):
-    from mhvcsp.sequence import convert_directions, convert_points
+    from mhvcsp.inputs.sequence import convert_directions, convert_points
 
     eye, gaze = synth.head_track(demo, "A")
     assert eye.shape == (demo.n_frames("A"), 3)
@@ -255,7 +255,7 @@ def test_every_key_holds_at_truth_and_grid_pose(size):
 
 
 def test_edit_script_follows_formats(demo, tmp_path):
-    from mhvcsp.script import load_script
+    from mhvcsp.inputs.script import load_script
 
     path = tmp_path / "edit.toml"
     path.write_text(synth.edit_toml(demo))
@@ -285,7 +285,7 @@ def test_ply_bytes_are_deterministic(tmp_path):
 @pytest.mark.slow
 def test_write_synthetic_is_deterministic_and_loadable(tmp_path):
     from mhvcsp.cli import main
-    from mhvcsp.script import load_script
+    from mhvcsp.inputs.script import load_script
 
     assert main(["-q", "synth", "--out", str(tmp_path / "one"), "--size", "demo"]) == 0
     two = synth.write_synthetic(tmp_path / "two", size="demo", seed=0, progress=False, workers=1)

@@ -128,7 +128,7 @@ def test_bad_ranges(a, b, n_a, n_b, text):
 
 
 def test_from_script_needs_counts():
-    from mhvcsp.script import parse_script
+    from mhvcsp.inputs.script import parse_script
 
     script = parse_script({
         "actors": {"A": {"frames": "A"}, "B": {"frames": "B"}},

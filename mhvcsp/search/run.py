@@ -52,7 +52,7 @@ def run_search(
 
     Parameters
     ----------
-    script : str, os.PathLike or mhvcsp.script.EditScript
+    script : str, os.PathLike or mhvcsp.inputs.script.EditScript
         The edit script.
     keys : sequence of str or None
         Key segment names, in any order (they are searched in script order).

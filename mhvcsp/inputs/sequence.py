@@ -30,18 +30,16 @@ from typing import TYPE_CHECKING, Iterable, Sequence
 
 import numpy as np
 
-from .errors import HeadTrackError, InputNotFoundError, MeshError, suggest
+from ..errors import HeadTrackError, InputNotFoundError, MeshError, suggest
 from .ply import read_triangle_ply
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
 
-    from .script import EditScript
-
 __all__ = [
     "MeshSequence", "HeadTrack", "Actor", "InputWarning", "MESH_EXTENSIONS", "HEAD_COLUMNS",
-    "load_actor", "load_mesh", "frame_files", "natural_key", "input_transform",
-    "convert_points", "convert_directions", "frame_root",
+    "UNIT_SCALE", "Y_UP", "load_mesh", "validate_mesh", "frame_files", "natural_key",
+    "input_transform", "convert_points", "convert_directions", "frame_root",
 ]
 
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -49,7 +47,9 @@ MESH_EXTENSIONS = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
 HEAD_COLUMNS = ("frame", "eye_x", "eye_y", "eye_z", "gaze_x", "gaze_y", "gaze_z")
 PLAUSIBLE_SIZE_M = (0.05, 50.0)
 
-_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+#: (3, 3) float: the rotation from y-up input axes to z up, ``(x, y, z) -> (x, -z, y)``.
+Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+Y_UP.setflags(write=False)
 
 
 class InputWarning(UserWarning):
@@ -73,7 +73,7 @@ def input_transform(*, units: str = "m", up: str = "z") -> np.ndarray:
     """(4, 4) float: the map from input coordinates to metres, z up."""
     _check_units(units, up)
     out = np.eye(4)
-    out[:3, :3] = (_Y_UP if up == "y" else np.eye(3)) * UNIT_SCALE[units]
+    out[:3, :3] = (Y_UP if up == "y" else np.eye(3)) * UNIT_SCALE[units]
     return out
 
 
@@ -214,7 +214,9 @@ def _validate_arrays(vertices: np.ndarray, faces: np.ndarray, label: str, *,
                         f"surface, re-export it")
 
 
-def _validate_mesh(mesh, label: str) -> None:
+def validate_mesh(mesh, label: str) -> None:
+    """Raise `MeshError` (message starting with `label`) unless `mesh` is a `trimesh.Trimesh`
+    with finite vertices, faces indexing them and at least one triangle of non-zero area."""
     import trimesh
 
     if not isinstance(mesh, trimesh.Trimesh):
@@ -338,7 +340,7 @@ def _copy(mesh):
 
 def _read(path) -> "_Frame | trimesh.Trimesh | object":
     """The contents of one file: a `_Frame` (input units and axes) for common binary triangle
-    PLY files (`mhvcsp.ply`, the same arrays as trimesh's reader), otherwise whatever trimesh's
+    PLY files (`mhvcsp.inputs.ply`, the same arrays as trimesh's reader), otherwise whatever trimesh's
     loader gives, flattened to one mesh where it can be."""
     import trimesh
 
@@ -369,7 +371,7 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
     if isinstance(loaded, _Frame):
         _validate_arrays(loaded.vertices, loaded.faces, label, sound=True)
     else:
-        _validate_mesh(loaded, label)
+        validate_mesh(loaded, label)
         loaded = _Frame.of(loaded)
     transform = input_transform(units=units, up=up)
     vertices = loaded.vertices
@@ -427,7 +429,7 @@ class MeshSequence:
         if isinstance(cache_size, bool) or not isinstance(cache_size, int) or cache_size < 1:
             raise ValueError(f"cache_size must be a positive integer, got {cache_size!r}")
         self._files = tuple(Path(f) for f in files)
-        self._meshes: tuple | None = None
+        self._meshes = None  # in-memory frames (from_frames), or None for files
         self.name = name
         self.units = units
         self.up = up
@@ -454,16 +456,32 @@ class MeshSequence:
         if not meshes:
             raise MeshError(f"sequence {name or '(unnamed)'} has no meshes; give at least one")
         for k, mesh in enumerate(meshes):
-            _validate_mesh(mesh, f"mesh {k} of sequence {name or '(unnamed)'}")
-        seq = cls((), name=name)
-        seq._meshes = meshes
+            validate_mesh(mesh, f"mesh {k} of sequence {name or '(unnamed)'}")
+        return cls.from_frames(meshes, name=name)
+
+    @classmethod
+    def from_frames(cls, frames, *, name: str = "", cache_size: int = 16) -> "MeshSequence":
+        """An in-memory sequence over `frames`: ``len(frames)`` meshes, ``frames[k]`` a
+        `trimesh.Trimesh` already in metres, z up (a tuple, or an object building frames on
+        demand and caching them itself). Nothing is validated here: `frames` answers for its
+        meshes (`from_meshes` validates a list). ``path(k)`` is None; ``seq[k]`` is a copy."""
+        seq = cls((), name=name, cache_size=cache_size)
+        seq._meshes = frames
         seq._checked_scale = True
         return seq
+
+    @property
+    def frames(self):
+        """What `from_meshes` or `from_frames` holds (``frames[k]`` is frame `k`, not copied);
+        None for a sequence of files."""
+        return self._meshes
 
     def __len__(self) -> int:
         return len(self._meshes) if self._meshes is not None else len(self._files)
 
-    def _index(self, k) -> int:
+    def frame_index(self, k) -> int:
+        """Frame `k` as an index in ``0..len - 1`` (negative `k` counts from the end);
+        `IndexError` outside the sequence, `TypeError` for a non-integer."""
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
             raise TypeError(f"frame index must be an integer, got {type(k).__name__}")
         n = len(self)
@@ -475,11 +493,11 @@ class MeshSequence:
 
     def path(self, k: int) -> Path | None:
         """The file of frame `k` (None for an in-memory sequence)."""
-        k = self._index(k)
+        k = self.frame_index(k)
         return None if self._meshes is not None else self._files[k]
 
     def __getitem__(self, k: int) -> "trimesh.Trimesh":
-        k = self._index(k)
+        k = self.frame_index(k)
         if self._meshes is not None:
             return _copy(self._meshes[k])
         return self._frame(k).mesh()
@@ -505,7 +523,7 @@ class MeshSequence:
     def arrays(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """``(vertices (n, 3) float, metres z up; faces (f, 3) int)`` of frame `k`: read-only
         views of the cached frame, no mesh is built (what voxelisation needs)."""
-        k = self._index(k)
+        k = self.frame_index(k)
         frame = _Frame.of(self._meshes[k]) if self._meshes is not None else self._frame(k)
         return frame.vertices, frame.faces
 
@@ -785,7 +803,7 @@ class Actor:
 
     def root(self, k: int) -> np.ndarray:
         """(3,) float, metres: `frame_root` of the body at frame `k` (cached)."""
-        k = self.parts["body"]._index(k)
+        k = self.parts["body"].frame_index(k)
         if k not in self._roots:
             self._roots[k] = frame_root(self.parts["body"][k])
         return self._roots[k]
@@ -841,29 +859,4 @@ class Actor:
 
     def facing(self, k: int) -> np.ndarray:
         """(2,) float: unit facing at frame `k` (gaze projected on the ground)."""
-        return self.facings[self.parts["body"]._index(k)]
-
-
-def load_actor(script: "EditScript", name: str, *, cache_size: int = 16) -> Actor:
-    """Build actor `name` ("A" or "B") of a validated script; lists files, opens no mesh."""
-    if name not in script.actors:
-        raise KeyError(f"the script has no actor {name!r}; it has {sorted(script.actors)}")
-    spec = script.actors[name]
-    if getattr(spec, "bvh", None) is not None:
-        from .bvh import script_actor
-
-        return script_actor(script, name, cache_size=cache_size)
-    parts = {}
-    for part, source in spec.parts.items():
-        where = f"actors.{name}.frames" if part == "body" else f"actors.{name}.parts.{part}"
-        parts[part] = MeshSequence.from_source(
-            source, name=f"{name}.{part}", units=script.units, up=script.up,
-            cache_size=cache_size, what=f"{script.source}: {where}",
-        )
-    n = len(parts["body"])
-    head = None
-    if spec.head is not None:
-        head = HeadTrack.from_csv(spec.head, units=script.units, up=script.up, n_frames=n)
-    gaze = convert_directions(spec.gaze, up=script.up)[0]
-    return Actor(name, parts, head, fallback_gaze=gaze,
-                 eye_height=spec.eye_height * UNIT_SCALE[script.units])
+        return self.facings[self.parts["body"].frame_index(k)]

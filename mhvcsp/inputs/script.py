@@ -36,7 +36,7 @@ Defaults
 Motion-capture actors
 ---------------------
 ``[actors.X] bvh = "file.bvh"`` gives an actor by a BVH clip instead of mesh frames
-(`mhvcsp.bvh`): its ``body`` is made of capsules around the bones, ``props`` add parts held by
+(`mhvcsp.inputs.bvh`): its ``body`` is made of capsules around the bones, ``props`` add parts held by
 joints, and the head track comes from the head joint. ``frames``, ``parts``, ``head``, ``gaze``
 and ``eye_height`` cannot be given with it. Optional keys (defaults in brackets):
 
@@ -77,7 +77,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import InputNotFoundError, ScriptError, SegmentError, suggest
+from ..errors import InputNotFoundError, ScriptError, SegmentError, suggest
 
 __all__ = [
     "EditScript", "GridOptions", "ActorSpec", "BvhSpec", "PropSpec", "KeySpec", "VisibilitySpec", "ToleranceSpec",
@@ -139,7 +139,7 @@ class GridOptions:
 
 @dataclass(frozen=True)
 class PropSpec:
-    """A prop of a BVH actor: a capsule held by `joint` (see `mhvcsp.bvh.Prop`).
+    """A prop of a BVH actor: a capsule held by `joint` (see `mhvcsp.inputs.bvh.Prop`).
 
     `length` and `radius` in metres; `offset` (metres) and `axis` in the joint's local BVH
     axes; `axis` None = along the joint's bone.
@@ -154,7 +154,7 @@ class PropSpec:
 
 @dataclass(frozen=True)
 class BvhSpec:
-    """A motion-capture actor (``bvh = "file.bvh"``); see `mhvcsp.bvh.bvh_actor`.
+    """A motion-capture actor (``bvh = "file.bvh"``); see `mhvcsp.inputs.bvh.bvh_actor`.
 
     Attributes
     ----------
@@ -214,7 +214,7 @@ class ActorSpec:
         Fallback eye height in the *input* units.
     bvh : BvhSpec or None
         Set for a motion-capture actor; its `parts` then map ``"body"`` and every prop to the
-        BVH file (the meshes are generated, see `mhvcsp.bvh`) and `head` is None.
+        BVH file (the meshes are generated, see `mhvcsp.inputs.bvh`) and `head` is None.
     """
 
     name: str

@@ -4,9 +4,9 @@ A Biovision Hierarchy file is read by `read_bvh` into a `BvhClip` (the skeleton 
 channel table). `forward_kinematics` poses it at any, possibly fractional, source frames
 (rotations slerped, translations interpolated linearly), vectorised over frames, and converts to
 the toolkit's frame once: metres (a `scale` in metres per file unit), z up (BVH is y up by
-convention: ``(x, y, z) -> (x, -z, y)``, see `mhvcsp.sequence`). `bvh_actor` turns a clip into
-an ordinary `mhvcsp.sequence.Actor` whose body is a set of capsules around the bones (and
-optional props attached to joints), built lazily per frame and cached like file sequences.
+convention: ``(x, y, z) -> (x, -z, y)``, see `mhvcsp.inputs.sequence`). `bvh_actor` turns a clip
+into an ordinary `mhvcsp.inputs.sequence.Actor` whose body is a set of capsules around the bones
+(and optional props attached to joints), built lazily per frame and cached like file sequences.
 
 Reading conventions
 -------------------
@@ -37,14 +37,14 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .errors import MhvcspError, suggest
-from .sequence import InputWarning
+from ..errors import MhvcspError, suggest
+from .sequence import Y_UP, Actor, HeadTrack, InputWarning, MeshSequence, validate_mesh
 
 __all__ = [
     "BvhError", "BvhWarning", "BVH_UNITS", "Skeleton", "BvhClip", "Motion", "Prop",
     "read_bvh", "forward_kinematics", "guess_units", "resample_frames", "mirror_motion",
     "mirror_name", "bone_radius", "body_segments", "prop_segments", "BvhBody",
-    "generated_sequence", "part_capsules", "bvh_motion", "bvh_actor", "script_actor", "head_track",
+    "generated_sequence", "part_capsules", "bvh_motion", "bvh_actor", "head_track",
 ]
 
 BVH_UNITS: dict[str, float] = {
@@ -53,7 +53,6 @@ BVH_UNITS: dict[str, float] = {
 }
 TYPICAL_HEIGHT_M = 1.7
 
-_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 _AXES = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
 
@@ -426,7 +425,7 @@ def forward_kinematics(clip: BvhClip, frames=None, *, scale: float = 1.0, up: st
     w = (at - i0)[:, None]
     values = (1 - w) * clip.motion[i0] + w * clip.motion[i1]  # translations only
 
-    axes = _Y_UP if up == "y" else np.eye(3)
+    axes = Y_UP if up == "y" else np.eye(3)
     pos = np.empty((m, n, 3))
     rot = np.empty((m, n, 3, 3))
     col = 0
@@ -689,8 +688,6 @@ def head_track(motion: Motion, *, joint: str = "Head", gaze_axis=(0.0, 0.0, 1.0)
                radius: float = 0.05, what: str = ""):
     """`HeadTrack` of a motion: the eye at the middle of the head bone, moved forward by 0.7
     of the head's capsule radius (`bone_radius`); the gaze is the head's local `gaze_axis`."""
-    from .sequence import HeadTrack
-
     j = motion.index(joint, what=what)
     axis = np.asarray(gaze_axis, float)
     gaze = np.einsum("fij,j->fi", motion.rotations[:, j], axis / np.linalg.norm(axis))
@@ -735,8 +732,6 @@ class _Frames:
         return self.n
 
     def __getitem__(self, k: int):
-        from .sequence import _validate_mesh
-
         with self._lock:
             mesh = self._cache.get(k)
             if mesh is not None:
@@ -744,7 +739,7 @@ class _Frames:
                 return mesh
         mesh = self.build(k)
         if not self._validated:
-            _validate_mesh(mesh, f"frame {k} of the generated sequence {self.name}")
+            validate_mesh(mesh, f"frame {k} of the generated sequence {self.name}")
             self._validated = True
         with self._lock:
             self.builds += 1
@@ -757,26 +752,22 @@ class _Frames:
 def part_capsules(sequence, k: int) -> np.ndarray:
     """(c, 7) float: the capsules ``(a, b, radius)`` (metres, capture coordinates) of frame `k`
     of a part built by `bvh_actor`, e.g. a sword's blade as a segment."""
-    frames = getattr(sequence, "_meshes", None)
+    frames = getattr(sequence, "frames", None)
     if not isinstance(frames, _Frames) or not isinstance(frames.build, BvhBody):
         raise TypeError(f"{sequence!r} is not a part of a BVH actor (see bvh_actor)")
-    return frames.build.capsules(sequence._index(k))
+    return frames.build.capsules(sequence.frame_index(k))
 
 
 def generated_sequence(n: int, build, *, name: str = "", cache_size: int = 16):
-    """A `mhvcsp.sequence.MeshSequence` of `n` frames made on demand by ``build(k)`` (metres, z
+    """A `mhvcsp.inputs.sequence.MeshSequence` of `n` frames made on demand by ``build(k)`` (metres, z
     up, deterministic), LRU cached. It behaves as an in-memory sequence: ``path(k)`` is None,
     ``seq[k]`` is a fresh copy."""
-    from .sequence import MeshSequence
-
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise BvhError(f"sequence {name or '(unnamed)'} needs at least one frame, got {n!r}")
     if isinstance(cache_size, bool) or not isinstance(cache_size, int) or cache_size < 1:
         raise ValueError(f"cache_size must be a positive integer, got {cache_size!r}")
-    seq = MeshSequence((), name=name, cache_size=cache_size)
-    seq._meshes = _Frames(int(n), build, name, cache_size)
-    seq._checked_scale = True
-    return seq
+    return MeshSequence.from_frames(_Frames(int(n), build, name, cache_size), name=name,
+                                    cache_size=cache_size)
 
 
 def bvh_motion(path: str | os.PathLike, *, fps: float, scale: float | None = None,
@@ -820,14 +811,12 @@ def bvh_actor(name: str, path: str | os.PathLike, *, fps: float, scale: float | 
               mirror: bool = False, delay: int = 0, radius: float = 0.05, remesh: bool = False,
               props: Mapping[str, Prop] | None = None, gaze_axis=(0.0, 0.0, 1.0),
               head_joint: str = "Head", cache_size: int = 16, what: str = ""):
-    """An `mhvcsp.sequence.Actor` played by a BVH clip (see `bvh_motion` for the timing).
+    """An `mhvcsp.inputs.sequence.Actor` played by a BVH clip (see `bvh_motion` for the timing).
 
     Parts: ``"body"`` (capsules around every bone, limb radius `radius` metres) and one part
     per entry of `props`. The head track comes from `head_joint` and `gaze_axis` (`head_track`).
     Frames are built on demand, a few milliseconds each, and LRU cached.
     """
-    from .sequence import Actor
-
     motion = bvh_motion(path, fps=fps, scale=scale, units=units, up=up, start=start,
                         stop=stop, mirror=mirror, delay=delay, gaze_axis=gaze_axis,
                         head_joint=head_joint, what=what)
@@ -842,15 +831,3 @@ def bvh_actor(name: str, path: str | os.PathLike, *, fps: float, scale: float | 
             cache_size=cache_size)
     head = head_track(motion, joint=head_joint, gaze_axis=gaze_axis, radius=radius, what=what)
     return Actor(name, parts, head)
-
-
-def script_actor(script, name: str, *, cache_size: int = 16):
-    """Actor `name` of an `mhvcsp.script.EditScript` that gives it as ``bvh = "file.bvh"``."""
-    b = script.actors[name].bvh
-    props = {part: Prop(joint=p.joint, length=p.length, offset=p.offset, axis=p.axis,
-                        radius=p.radius) for part, p in b.props.items()}
-    return bvh_actor(name, b.path, fps=script.fps, scale=b.scale, up=b.up, start=b.start,
-                     stop=b.stop, mirror=b.mirror, delay=b.delay, radius=b.radius,
-                     remesh=b.remesh, props=props, gaze_axis=b.gaze_axis,
-                     head_joint=b.head_joint, cache_size=cache_size,
-                     what=f"{script.source}: actors.{name}")
