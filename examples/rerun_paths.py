@@ -7,7 +7,7 @@ from the run's cache, so this takes seconds.
 import sys
 
 from mhvcsp.edit import assemble, search_keys
-from mhvcsp.paths import PathOptions
+from mhvcsp.inputs.script import PathOptions
 from mhvcsp.plan import Cache, plan_edit
 
 script, run = sys.argv[1], sys.argv[2]

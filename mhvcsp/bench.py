@@ -67,7 +67,7 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
               progress=None) -> dict:
     """Run the benchmark; return the figures (the ``--json`` document)."""
     from .choose import choose_solutions  # noqa: F401  (imported before timing starts)
-    from .edit import assemble, path_options_of, search_keys
+    from .edit import assemble, search_keys
     from .plan import plan_edit
     from .parallel import default_workers
     from .synth import write_synthetic
@@ -82,7 +82,7 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
     timing["load"] = time.perf_counter() - t_start
     searches, problems = search_keys(plan, workers=workers, progress=progress or (lambda *a: None),
                                      timing=timing)
-    result = assemble(plan, problems, searches, path_options=path_options_of(plan.script),
+    result = assemble(plan, problems, searches, path_options=plan.script.path,
                       timing=timing)
     timing["total"] = time.perf_counter() - t_start
     ratios = [_reference_ratio(p, s, n_sample=reference_sample)

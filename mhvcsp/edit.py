@@ -11,6 +11,7 @@ or stage by stage (to inspect a solution group, or to rerun only the paths with 
 
     from mhvcsp.plan import plan_edit, Cache
     from mhvcsp.edit import search_keys, assemble
+    from mhvcsp.inputs.script import PathOptions
     plan = plan_edit("synth/edit.toml")
     searches, problems = search_keys(plan, cache=Cache("run/cache"))
     result = assemble(plan, problems, searches, path_options=PathOptions(delta=0.8))
@@ -32,8 +33,7 @@ import numpy as np
 from .errors import NoSolutionError
 from .plan import Cache, EditPlan, key_problem, plan_edit
 
-__all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit", "path_options_of",
-           "versions"]
+__all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit", "versions"]
 
 Progress = Callable[[str, int, int], None]
 
@@ -145,14 +145,6 @@ def search_keys(
 # ---------------------------------------------------------------------------------------------
 # stage 2 and 3: the choice and the paths
 # ---------------------------------------------------------------------------------------------
-def path_options_of(script):
-    """`mhvcsp.paths.PathOptions` from a script's ``[path]`` table."""
-    from .paths import PathOptions
-
-    p = script.path
-    return PathOptions(delta=p.delta, lam=p.lambda_, alpha=p.alpha, v_k=p.v_k, r_k=p.r_k)
-
-
 def _facings(actor, frames: np.ndarray) -> np.ndarray:
     g = np.asarray(actor.head.gaze, dtype=float)[frames][:, :2]
     n = np.linalg.norm(g, axis=1, keepdims=True)
@@ -365,7 +357,7 @@ def assemble(
         if len(s.group) == 0:
             raise NoSolutionError(
                 f"key segment {s.name!r} has no solution: {s.explanation or 'no pose survived'}")
-    options = path_options or path_options_of(plan.script)
+    options = path_options or plan.script.path
     lam = float(options.lam if lam is None else lam)
 
     progress("choose", 0, 1)

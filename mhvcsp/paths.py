@@ -35,13 +35,13 @@ frames (`linear_path`). A failed solve is reported in `PathResult`, never raised
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
+from .inputs.script import PathOptions
 from .rigid import (
     apply_edit,
     apply_edit_to_facings,
@@ -54,7 +54,6 @@ from .rigid import (
 )
 
 __all__ = [
-    "PathOptions",
     "PathMetrics",
     "PathResult",
     "sigmoid_weight",
@@ -69,72 +68,6 @@ __all__ = [
     "jump_path",
     "transitional_path",
 ]
-
-
-@dataclass(frozen=True, kw_only=True)
-class PathOptions:
-    """Editor parameters of the path NLP (FORMATS.md ``[path]``).
-
-    Attributes
-    ----------
-    delta : float
-        Share of the acceleration terms, in [0, 1]; ``1 - delta`` goes to the velocity terms.
-    lam : float
-        Weight of the facing terms relative to the root terms, >= 0.
-    alpha : float
-        Steepness of the sigmoid velocity weights, >= 0 (per m/frame for roots, per rad/frame
-        for facings).
-    v_k : float
-        Root speed (m/frame) at which ``w^C`` is 1/2.
-    r_k : float
-        Facing turn rate (rad/frame) at which ``w^F`` is 1/2.
-    covariant : bool
-        Compare differences in each frame's edited orientation (see the module docstring).
-    tol, max_iter :
-        IPOPT's convergence tolerance and iteration limit.
-    """
-
-    delta: float = 0.5
-    lam: float = 1.0
-    alpha: float = 20.0
-    v_k: float = 0.02
-    r_k: float = 0.02
-    covariant: bool = True
-    tol: float = 1e-10
-    max_iter: int = 200
-
-    def __post_init__(self):
-        checks = {
-            "delta": (0.0 <= self.delta <= 1.0, "a number in [0, 1]"),
-            "lam": (self.lam >= 0.0, "a number >= 0"),
-            "alpha": (self.alpha >= 0.0, "a number >= 0"),
-            "v_k": (self.v_k >= 0.0, "a speed >= 0 in metres per frame"),
-            "r_k": (self.r_k >= 0.0, "a turn rate >= 0 in radians per frame"),
-            "tol": (self.tol > 0.0, "a positive number"),
-        }
-        for name, (ok, what) in checks.items():
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
-                raise ValueError(f"path option {name} = {value!r} is invalid; set it to {what}")
-        if not (isinstance(self.max_iter, int) and self.max_iter >= 0):
-            raise ValueError(f"path option max_iter = {self.max_iter!r} is invalid; set it to an integer >= 0")
-
-    @classmethod
-    def from_mapping(cls, table) -> "PathOptions":
-        """Options from an edit script's ``[path]`` table (``lambda`` is accepted for ``lam``)."""
-        d = dict(table)
-        if "lambda" in d:
-            d["lam"] = d.pop("lambda")
-        names = set(cls.__dataclass_fields__)
-        unknown = sorted(set(d) - names)
-        if unknown:
-            from .errors import suggest
-
-            raise ValueError(
-                f"unknown path option {unknown[0]!r}{suggest(unknown[0], names | {'lambda'})}; "
-                f"use one of {sorted(names | {'lambda'})}"
-            )
-        return cls(**d)
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mhvcsp import rigid
+from mhvcsp.inputs.script import PathOptions
 from mhvcsp.paths import (
-    PathOptions,
     build_path_solver,
     carry_path,
     jump_path,

@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from mhvcsp.errors import InputNotFoundError, ScriptError, SegmentError
 from mhvcsp.inputs.script import (
-    INTERACTION_TYPES, EditScript, KeyRangeError, ScriptWarning, load_script, parse_script,
+    INTERACTION_TYPES, EditScript, KeyRangeError, PathOptions, ScriptWarning, load_script,
+    parse_script,
 )
 
 GOOD = {
@@ -140,7 +141,8 @@ def test_minimal_script_gets_every_default():
     assert (s.fps, s.units, s.up) == (25.0, "m", "z")
     assert (s.grid.voxel, s.grid.step_xy, s.grid.step_deg) == (0.010, 0.010, 2.0)
     p = s.path
-    assert (p.delta, p.lambda_, p.alpha, p.v_k, p.r_k) == (0.5, 1.0, 20.0, 0.02, 0.02)
+    assert (p.delta, p.lam, p.alpha, p.v_k, p.r_k) == (0.5, 1.0, 20.0, 0.02, 0.02)
+    assert p == PathOptions()  # the path NLP's own defaults
     k = s.keys[0]
     assert k.name == "key0" and k.tolerance.contact == 0.010 and k.tolerance.frames == 0
     assert s.actors["A"].gaze == (1.0, 0.0, 0.0) and s.actors["A"].eye_height == 1.6
@@ -176,6 +178,14 @@ def test_round_trip_through_to_dict():
     assert again == s
     import json
     json.dumps(d)  # provenance must be JSON-serialisable
+
+
+def test_path_table_gives_the_path_nlp_options():
+    table = {"delta": 0.3, "lambda": 2.5, "alpha": 7.0, "v_k": 0.04, "r_k": 0.01}
+    s = _parse({**GOOD, "path": table})
+    assert s.path == PathOptions.from_mapping(table) == PathOptions(
+        delta=0.3, lam=2.5, alpha=7.0, v_k=0.04, r_k=0.01)
+    assert (s.path.covariant, s.path.tol, s.path.max_iter) == (True, 1e-10, 200)
 
 
 def test_whole_actor_star_and_empty_forbid():

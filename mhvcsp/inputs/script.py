@@ -307,19 +307,71 @@ class KeySpec:
         return min(self.A[1] - self.A[0], self.B[1] - self.B[0])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class PathOptions:
-    """Transitional path optimisation (METHOD.md section 8).
+    """Editor parameters of the transitional path NLP (METHOD.md section 8, FORMATS.md
+    ``[path]``; used by `mhvcsp.paths`). The script's ``[path]`` table gives the first five.
 
-    `lambda_` is the script's ``lambda``; `v_k` in metres per frame, `r_k` facing change per
-    frame.
+    Attributes
+    ----------
+    delta : float
+        Share of the acceleration terms, in [0, 1]; ``1 - delta`` goes to the velocity terms.
+    lam : float
+        The script's ``lambda``: weight of the facing terms relative to the root terms, >= 0.
+    alpha : float
+        Steepness of the sigmoid velocity weights, >= 0 (per m/frame for roots, per rad/frame
+        for facings).
+    v_k : float
+        Root speed (m/frame) at which ``w^C`` is 1/2.
+    r_k : float
+        Facing turn rate (rad/frame) at which ``w^F`` is 1/2.
+    covariant : bool
+        Compare differences in each frame's edited orientation (see `mhvcsp.paths`).
+    tol, max_iter :
+        IPOPT's convergence tolerance and iteration limit.
     """
 
     delta: float = 0.5
-    lambda_: float = 1.0
+    lam: float = 1.0
     alpha: float = 20.0
     v_k: float = 0.02
     r_k: float = 0.02
+    covariant: bool = True
+    tol: float = 1e-10
+    max_iter: int = 200
+
+    def __post_init__(self):
+        checks = {
+            "delta": (0.0 <= self.delta <= 1.0, "a number in [0, 1]"),
+            "lam": (self.lam >= 0.0, "a number >= 0"),
+            "alpha": (self.alpha >= 0.0, "a number >= 0"),
+            "v_k": (self.v_k >= 0.0, "a speed >= 0 in metres per frame"),
+            "r_k": (self.r_k >= 0.0, "a turn rate >= 0 in radians per frame"),
+            "tol": (self.tol > 0.0, "a positive number"),
+        }
+        for name, (ok, what) in checks.items():
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+                raise ValueError(f"path option {name} = {value!r} is invalid; set it to {what}")
+        if not (isinstance(self.max_iter, int) and self.max_iter >= 0):
+            raise ValueError(f"path option max_iter = {self.max_iter!r} is invalid; set it to "
+                             f"an integer >= 0")
+
+    @classmethod
+    def from_mapping(cls, table) -> "PathOptions":
+        """Options from a mapping such as a script's ``[path]`` table (``lambda`` is accepted
+        for ``lam``); an unknown name is a `ValueError` naming the closest one."""
+        d = dict(table)
+        if "lambda" in d:
+            d["lam"] = d.pop("lambda")
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(
+                f"unknown path option {unknown[0]!r}{suggest(unknown[0], names | {'lambda'})}; "
+                f"use one of {sorted(names | {'lambda'})}"
+            )
+        return cls(**d)
 
 
 @dataclass(frozen=True)
@@ -426,7 +478,7 @@ class EditScript:
                      "step_deg": self.grid.step_deg},
             "actors": actors,
             "key": keys,
-            "path": {"delta": p.delta, "lambda": p.lambda_, "alpha": p.alpha, "v_k": p.v_k,
+            "path": {"delta": p.delta, "lambda": p.lam, "alpha": p.alpha, "v_k": p.v_k,
                      "r_k": p.r_k},
         }
 
@@ -826,7 +878,7 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
     path_t = _table(ctx, top.get("path", {}), "path", _PATH_KEYS)
     path = PathOptions(
         delta=_number(ctx, path_t, "delta", "path", 0.5, lo=0.0, hi=1.0),
-        lambda_=_number(ctx, path_t, "lambda", "path", 1.0, lo=0.0),
+        lam=_number(ctx, path_t, "lambda", "path", 1.0, lo=0.0),
         alpha=_number(ctx, path_t, "alpha", "path", 20.0, lo=0.0),
         v_k=_number(ctx, path_t, "v_k", "path", 0.02, lo=0.0, unit=" metres per frame"),
         r_k=_number(ctx, path_t, "r_k", "path", 0.02, lo=0.0),
