@@ -14,13 +14,10 @@ from mhvcsp.inputs import bvh
 from mhvcsp.errors import ScriptError
 from mhvcsp.inputs.script import load_script, parse_script
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data/mocap")
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "mocap" / "01_01_hops.bvh"
+DATA = Path(__file__).resolve().parent / "data" / "mocap"   # real CMU clips, see README there
+CLIPS = sorted(p.name for p in DATA.glob("*.bvh"))
+EXAMPLE = DATA / "01_01_hops.bvh"
 CMU = 0.0254 / 0.45
-
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"mocap data folder {DATA} is absent")
 
 
 def _rx(a):
@@ -63,9 +60,14 @@ def _write_clip(path: Path, rows: slice, *, frames=None, newline="\n") -> Path:
 # ---------------------------------------------------------------------------------------
 
 
-@needs_data
-@pytest.mark.parametrize("name", sorted(p.name for p in DATA.glob("*.bvh")) or ["none"])
-def test_reads_every_shared_file(name):
+def test_the_real_clips_are_in_the_repository():
+    assert CLIPS == ["01_01_hops.bvh", "01_03_ladder.bvh"]
+    example = Path(__file__).resolve().parents[1] / "examples" / "mocap" / "01_01_hops.bvh"
+    assert example.read_bytes() == EXAMPLE.read_bytes()
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_reads_every_real_clip(name):
     path = DATA / name
     text = path.read_text()
     declared = int(text.split("Frames:")[1].split()[0])
