@@ -1,4 +1,4 @@
-"""Benchmark of the DP over key segments (mhvcsp.choose) and the path NLP (mhvcsp.paths).
+"""Benchmark of the DP over key segments (mhvcsp.choice) and the path NLP (mhvcsp.paths).
 
 Paper workload (METHOD.md 9): 9 key segments with a few thousand solutions each, and 18
 transitional segments (2 actors x 9) of 20-40 frames. Data are random but shaped like real ones:
@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from mhvcsp import choose, paths, rigid
+from mhvcsp import choice, paths, rigid
 
 
 def solution_groups(rng, n_keys: int, n_solutions: int, *, half_width: float = 0.3, window_deg: float = 40.0):
@@ -54,15 +54,15 @@ def _timed(fn, *args, repeat: int = 3, **kwargs):
 def bench_choose(*, n_keys: int = 9, n_solutions: int = 7000, small: int = 150, seed: int = 0, huge: bool = False) -> dict:
     rng = np.random.default_rng(seed)
     args = solution_groups(rng, n_keys, n_solutions)
-    t_red, c_red = _timed(choose.choose_solutions, *args, reduce=True)
-    t_full, c_full = _timed(choose.choose_solutions, *args, reduce=False)
-    t_b, c_b = _timed(choose.choose_solutions, *args, anchor="B")
+    t_red, c_red = _timed(choice.choose_solutions, *args, reduce=True)
+    t_full, c_full = _timed(choice.choose_solutions, *args, reduce=False)
+    t_b, c_b = _timed(choice.choose_solutions, *args, anchor="B")
     if abs(c_red.cost - c_full.cost) > 1e-9:
         raise RuntimeError("reduced and full DP disagree; this is a bug")
     pairs = sum(len(a) * len(b) for a, b in zip(args[0][:-1], args[0][1:]))
     small_args = solution_groups(np.random.default_rng(seed + 1), n_keys, small)
-    t_loop, c_loop = _timed(choose.choose_loop, *small_args, repeat=1)
-    t_fast_small, c_fast_small = _timed(choose.choose_solutions, *small_args, reduce=False, repeat=5)
+    t_loop, c_loop = _timed(choice.choose_loop, *small_args, repeat=1)
+    t_fast_small, c_fast_small = _timed(choice.choose_solutions, *small_args, reduce=False, repeat=5)
     if abs(c_loop.cost - c_fast_small.cost) > 1e-9:
         raise RuntimeError("loop DP and fast DP disagree; this is a bug")
     small_pairs = sum(len(a) * len(b) for a, b in zip(small_args[0][:-1], small_args[0][1:]))
@@ -82,7 +82,7 @@ def bench_choose(*, n_keys: int = 9, n_solutions: int = 7000, small: int = 150, 
     }
     if huge:
         big = solution_groups(np.random.default_rng(seed + 2), 2, 50_000, half_width=0.6)
-        t_big, _ = _timed(choose.choose_solutions, *big, reduce=False, repeat=1)
+        t_big, _ = _timed(choice.choose_solutions, *big, reduce=False, repeat=1)
         out["dp_seconds_2x50000_full"] = t_big
     return out
 

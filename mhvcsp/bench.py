@@ -66,7 +66,7 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
               reference_sample: int = 8, render_timer: Callable | None = None,
               progress=None) -> dict:
     """Run the benchmark; return the figures (the ``--json`` document)."""
-    from .choose import choose_solutions  # noqa: F401  (imported before timing starts)
+    from .choice import choose_solutions  # noqa: F401  (imported before timing starts)
     from .edit import assemble, path_options_of, search_keys
     from .plan import plan_edit
     from .parallel import default_workers

@@ -208,7 +208,7 @@ class EditResult:
     plan : EditPlan
     problems : list of KeyProblem
     searches : list of SearchResult
-    choice : mhvcsp.choose.Choice
+    choice : mhvcsp.choice.Choice
     transitional : list of TransitionalOutcome
     transforms : dict[str, (n_frames, 4, 4) float]
         Per timeline frame and actor, the rigid transform that maps the loaded mesh (metres,
@@ -350,12 +350,12 @@ def assemble(
     """Choose one solution per key segment (DP) and optimise every transitional path.
 
     `objective` is the DP's form of eq. 16: ``"relative"`` (default; invariant to the capture
-    coordinates, see `mhvcsp.choose_relative`) or ``"paper"`` (eq. 16 as written).
+    coordinates, see `mhvcsp.choice.relative`) or ``"paper"`` (eq. 16 as written).
 
     Raises `NoSolutionError` when a key segment's group is empty, with the search's
     explanation of which constraint to relax.
     """
-    from .choose import choose_solutions
+    from .choice import choose_solutions
     from .paths import linear_path, transitional_path
     from .rigid import transform_4x4
 

@@ -133,23 +133,22 @@ def truth_chain(result) -> dict | None:
     whether the truth's chain is within it of the optimum. None without a ground truth, or when
     a key's truth is not in its group (see ``truth_in_group``).
     """
-    from .choose import _objective, _prepare
-    from .choose_relative import relative_objective
+    from .choice import evaluate_choice
 
     found = _truth_rows(result)
     if found is None or len(found[1]) != len(result.searches) or None in found[1]:
         return None
     choice, problems = result.choice, result.problems
-    prob = _prepare([s.group for s in result.searches],
-                    np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
-                    np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
-                    choice.objective.lam, choice.anchor)
-    evaluate = relative_objective if result.objective == "relative" else _objective
-    cost = evaluate(prob, np.asarray(found[1], dtype=np.int64)).total
+    roots_A = np.stack([p.A.root for p in problems])
+    roots_B = np.stack([p.B.root for p in problems])
+    cost = evaluate_choice(np.asarray(found[1], dtype=np.int64), [s.group for s in result.searches],
+                           roots_A, roots_B, np.stack([p.A.facing for p in problems]),
+                           np.stack([p.B.facing for p in problems]), lam=choice.objective.lam,
+                           anchor=choice.anchor, objective=result.objective).total
     eg = choice.equally_good or {}
     optimum, tie = float(eg.get("optimum", choice.cost)), float(eg.get("tie", 0.0))
     grid = result.plan.script.grid
-    roots = prob.roots_B if choice.anchor == "A" else prob.roots_A
+    roots = roots_B if choice.anchor == "A" else roots_A
     dC = np.linalg.norm(np.diff(roots[:, :2], axis=0), axis=1)
     bound = float(np.sum((np.sqrt(2.0) * float(grid.step_xy)
                           + np.radians(float(grid.step_deg) / 2.0) * dC) ** 2))

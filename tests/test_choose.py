@@ -1,4 +1,4 @@
-"""Tests of mhvcsp.choose (DP over key segments, eq. 16) and mhvcsp.rigid."""
+"""Tests of mhvcsp.choice (DP over key segments, eq. 16) and mhvcsp.rigid."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -8,11 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from choice_oracles import choose_bruteforce
 from mhvcsp import rigid
-from mhvcsp.choose import (
+from mhvcsp.choice import (
     Choice,
     EmptyGroupError,
-    choose_bruteforce,
     choose_loop,
     choose_solutions,
     evaluate_choice,

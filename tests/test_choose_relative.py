@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from mhvcsp.choose import _prepare, choose_solutions
-from mhvcsp.choose_relative import relative_bruteforce, relative_objective
+from choice_oracles import relative_bruteforce
+from mhvcsp.choice import choose_solutions, prepare
+from mhvcsp.choice.relative import relative_objective
 
 
 def _groups(rng, n_keys, n_max, step):
@@ -32,7 +33,7 @@ def test_relative_dp_matches_bruteforce(seed, n_keys, anchor, lam):
     fa, fb = rng.normal(size=(n_keys, 2)), rng.normal(size=(n_keys, 2))
     choice = choose_solutions(groups, ra, rb, fa, fb, lam=lam, anchor=anchor,
                               objective="relative", step_xy=step, tie=0.0)
-    prob = _prepare(groups, ra, rb, fa, fb, lam, anchor)
+    prob = prepare(groups, ra, rb, fa, fb, lam=lam, anchor=anchor)
     brute = relative_bruteforce(prob)
     best = relative_objective(prob, brute).total
     assert choice.cost == pytest.approx(best, abs=1e-9)
@@ -69,7 +70,7 @@ def test_groups_sorted_by_rotation_give_the_same_choice(seed):
     a = choose_solutions(groups, ra, rb, fa, fb, objective="relative", step_xy=step, tie=0.0)
     b = choose_solutions(by_phi, ra, rb, fa, fb, objective="relative", step_xy=step, tie=0.0)
     assert b.cost == pytest.approx(a.cost, abs=1e-12)
-    prob = _prepare(by_phi, ra, rb, fa, fb, 1.0, "A")
+    prob = prepare(by_phi, ra, rb, fa, fb, lam=1.0, anchor="A")
     assert b.cost == pytest.approx(relative_objective(prob, relative_bruteforce(prob)).total,
                                    abs=1e-9)
 

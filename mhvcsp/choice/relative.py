@@ -1,7 +1,7 @@
 """The frame-invariant ("relative") form of eq. 16, solved exactly with distance transforms.
 
 Separately captured actors arrive in unrelated capture coordinates: B's capture may be turned
-by any yaw against A's. Eq. 16 taken literally (`mhvcsp.choose`, ``objective="paper"``) compares
+by any yaw against A's. Eq. 16 taken literally (`mhvcsp.choice.paper`, ``objective="paper"``) compares
 B's edited displacements and facings with those *of its own capture*, so it charges the edit
 for that arbitrary yaw and prefers solutions that turn B least, whatever the true placement.
 The relative form compares each key segment's edit with the next one's instead:
@@ -36,16 +36,15 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .rigid import rotate_2d
+from ..rigid import rotate_2d
+from .objective import ChoiceProblem, Objective
 
-__all__ = ["relative_objective", "choose_relative", "relative_bruteforce"]
+__all__ = ["relative_objective", "choose_relative"]
 
 
-def relative_objective(prob, indices: np.ndarray):
+def relative_objective(prob: ChoiceProblem, indices: np.ndarray) -> Objective:
     """The relative objective's terms for one solution per key segment (direct formula)."""
-    from .choose import Objective, _edited
-
-    ea, eb, ra, rb, _, _ = _edited(prob, np.asarray(indices, dtype=np.int64))
+    ea, eb, ra, rb, _, _ = prob.edited(np.asarray(indices, dtype=np.int64))
 
     def disp(roots, edits, edited):
         d = np.diff(roots[:, :2], axis=0)
@@ -57,21 +56,6 @@ def relative_objective(prob, indices: np.ndarray):
 
     return Objective(displacement_A=disp(prob.roots_A, ea, ra), displacement_B=disp(prob.roots_B, eb, rb),
                      facing_A=turn(ea), facing_B=turn(eb), lam=prob.lam)
-
-
-def relative_bruteforce(prob) -> np.ndarray:
-    """Indices minimising the relative objective over every combination (tiny inputs only)."""
-    import itertools
-
-    sizes = [p.shape[0] for p in prob.poses]
-    if int(np.prod(sizes, dtype=float)) > 200_000:
-        raise ValueError(f"brute force over {sizes} solutions is too large")
-    best, best_idx = np.inf, None
-    for combo in itertools.product(*[range(n) for n in sizes]):
-        c = relative_objective(prob, np.array(combo)).total
-        if c < best - 1e-15:
-            best, best_idx = c, combo
-    return np.array(best_idx, dtype=np.int64)
 
 
 @numba.njit(cache=True)
@@ -359,7 +343,7 @@ class _GridStage:
         return int(self.ix.max()) + 1, int(self.iy.max()) + 1
 
 
-def choose_relative(prob, *, step_xy: float | None = None,
+def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
                     tie: float = 0.0) -> tuple[np.ndarray, dict]:
     """Indices minimising the relative objective exactly (see the module docstring).
 
