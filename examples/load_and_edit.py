@@ -5,8 +5,8 @@
 """
 import sys
 
+from mhvcsp.cache import Cache
 from mhvcsp.edit import edit
-from mhvcsp.plan import Cache
 
 script, out = sys.argv[1], sys.argv[2]
 result = edit(script, cache=Cache(f"{out}/cache"), progress=lambda stage, done, total: None)

@@ -6,9 +6,10 @@ from the run's cache, so this takes seconds.
 """
 import sys
 
+from mhvcsp.cache import Cache
 from mhvcsp.edit import assemble, search_keys
 from mhvcsp.paths import PathOptions
-from mhvcsp.plan import Cache, plan_edit
+from mhvcsp.plan import plan_edit
 
 script, run = sys.argv[1], sys.argv[2]
 plan = plan_edit(script)

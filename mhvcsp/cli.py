@@ -97,7 +97,7 @@ def _cmd_mhv(args: argparse.Namespace) -> int:
 def _cmd_search(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from .search import run_search
+    from .searchrun import run_search
 
     results = run_search(args.script, args.key, args.out, workers=args.workers,
                          client=args.scheduler, progress=_progress(args),

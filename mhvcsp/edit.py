@@ -9,7 +9,8 @@ The Python API in a few calls::
 
 or stage by stage (to inspect a solution group, or to rerun only the paths with other weights)::
 
-    from mhvcsp.plan import plan_edit, Cache
+    from mhvcsp.cache import Cache
+    from mhvcsp.plan import plan_edit
     from mhvcsp.edit import search_keys, assemble
     plan = plan_edit("synth/edit.toml")
     searches, problems = search_keys(plan, cache=Cache("run/cache"))
@@ -29,32 +30,18 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .cache import Cache, fingerprint
 from .errors import NoSolutionError
-from .plan import Cache, EditPlan, key_problem, plan_edit
+from .io import versions
+from .plan import EditPlan, key_problem, plan_edit
 
-__all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit", "path_options_of",
-           "versions"]
+__all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit", "path_options_of"]
 
 Progress = Callable[[str, int, int], None]
 
 
 def _noop(stage: str, done: int, total: int) -> None:
     pass
-
-
-def versions() -> dict[str, str]:
-    """Versions of the toolkit and of its main dependencies."""
-    from importlib import metadata
-
-    from . import __version__
-
-    out = {"mhvcsp": __version__}
-    for dist in ("numpy", "scipy", "trimesh", "embreex", "casadi", "numba"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -166,13 +153,12 @@ def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
     and cached on disk when their files identify them.
     """
     from .mhv import frame_roots
-    from .plan import _fingerprint
 
     out: dict = {}
     for a, frames in needed.items():
         frames = np.unique(np.asarray(frames, dtype=np.int64))
         act = plan.actors[a]
-        files = [_fingerprint(s, frames) for s in act.parts.values()]
+        files = [fingerprint(s, frames) for s in act.parts.values()]
         key = None
         if all(f is not None for f in files):
             key = Cache.key({"v": 2, "roots": a, "pitch": plan.pitch, "frames": frames.tolist(),
@@ -259,8 +245,7 @@ class EditResult:
         for i, (s, p) in enumerate(zip(self.searches, self.problems)):
             entry = s.to_json()
             x, y, phi = (float(v) for v in self.choice.poses[i])
-            L, ta, tb = p.relative_from_pose(x, y, phi) if hasattr(p, "relative_from_pose") \
-                else _relative(p, x, y, phi)
+            L, ta, tb = _relative_placement_at(p, x, y, phi)
             entry["chosen"] = {"L": L, "theta_A": ta, "theta_B": tb, "x": x, "y": y, "phi": phi,
                                "index": int(self.choice.indices[i])}
             seg = self.plan.timeline.keys[i]
@@ -328,7 +313,8 @@ class EditResult:
         write_json(folder / "result.json", self.result_json())
 
 
-def _relative(problem, x, y, phi):
+def _relative_placement_at(problem, x, y, phi):
+    """``(L, theta_A, theta_B)`` of the one pose ``(x, y, phi)`` of `problem` (a KeyProblem)."""
     L, ta, tb = problem.relative_arrays(np.array([x]), np.array([y]), np.array([phi]))
     return float(L[0]), float(ta[0]), float(tb[0])
 

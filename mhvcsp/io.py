@@ -15,7 +15,7 @@ from typing import Iterator
 
 from .errors import OutputError
 
-__all__ = ["atomic_output_dir", "check_output_dir", "write_json"]
+__all__ = ["atomic_output_dir", "check_output_dir", "write_json", "versions"]
 
 
 def check_output_dir(out: str | os.PathLike) -> Path:
@@ -65,3 +65,18 @@ def write_json(path: str | os.PathLike, data, *, indent: int = 2) -> None:
     with open(path, "w", encoding="utf-8") as fh:
         json.dump(data, fh, indent=indent, allow_nan=False)
         fh.write("\n")
+
+
+def versions() -> dict[str, str]:
+    """Versions of the toolkit and of its main dependencies."""
+    from importlib import metadata
+
+    from . import __version__
+
+    out = {"mhvcsp": __version__}
+    for dist in ("numpy", "scipy", "trimesh", "embreex", "casadi", "numba"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out

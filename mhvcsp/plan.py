@@ -5,23 +5,21 @@ An `EditPlan` holds the script, the two (lazily loaded) actors and the shared ti
 normalised key frames and the constraint values the script asks for. Both `mhvcsp search` and
 `mhvcsp edit` start here, so a key segment means the same thing to both.
 
-MHVs are expensive, so `Cache` keeps them on disk keyed by everything they depend on (the frame
-files' paths, sizes and modification times, the frames used, the pitch, units and axes).
+MHVs are expensive, so `key_volumes` keeps them in a `mhvcsp.cache.Cache`, keyed by everything
+they depend on (the frame files' paths, sizes and modification times, the frames used, the
+pitch, units and axes).
 """
 from __future__ import annotations
 
-import hashlib
-import json
-import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .cache import Cache, fingerprint, mhv_from_arrays, mhv_to_arrays
 from .mhv import MHV, ActorVolumes
 
-__all__ = ["EditPlan", "plan_edit", "key_problem", "key_volumes", "constraints_of", "Cache"]
+__all__ = ["EditPlan", "plan_edit", "key_problem", "key_volumes", "constraints_of"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,86 +58,6 @@ def plan_edit(script) -> EditPlan:
     return EditPlan(script=script, actors=actors, timeline=timeline)
 
 
-class Cache:
-    """A folder of ``.npz`` files keyed by the SHA-256 of a JSON description of their inputs.
-
-    ``Cache(None)`` caches nothing. Writes are atomic (temporary file, then rename), so a run
-    that is interrupted leaves no corrupt entry. With `previous`, entries are also read from
-    that folder (an earlier run's cache) but only ever written to `root`; `adopt_previous`
-    then moves the entries of `previous` that `root` lacks into `root`.
-    """
-
-    def __init__(self, root: str | os.PathLike | None, *,
-                 previous: str | os.PathLike | None = None):
-        self.root = None if root is None else Path(root)
-        self.previous = None if previous is None else Path(previous)
-
-    def adopt_previous(self) -> None:
-        """Move the earlier run's entries that this cache does not have into it."""
-        if self.root is None or self.previous is None or not self.previous.is_dir():
-            return
-        for src in self.previous.glob("*/*.npz"):
-            dst = self.root / src.parent.name / src.name
-            if not dst.exists():
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(src, dst)
-
-    @staticmethod
-    def key(description: Any) -> str:
-        text = json.dumps(description, sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()[:32]
-
-    def load(self, kind: str, key: str) -> dict[str, np.ndarray] | None:
-        if self.root is None:
-            return None
-        path = self.root / kind / f"{key}.npz"
-        if not path.exists() and self.previous is not None:
-            path = self.previous / kind / f"{key}.npz"
-        if not path.exists():
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                return {k: data[k] for k in data.files}
-        except Exception:  # a damaged entry is recomputed, never trusted
-            return None
-
-    def save(self, kind: str, key: str, arrays: dict[str, np.ndarray]) -> None:
-        if self.root is None:
-            return
-        folder = self.root / kind
-        folder.mkdir(parents=True, exist_ok=True)
-        tmp = folder / f".{key}.{os.getpid()}.npz"
-        np.savez(tmp, **arrays)
-        os.replace(tmp, folder / f"{key}.npz")
-
-
-def _fingerprint(seq, frames: np.ndarray) -> list | None:
-    """Paths, sizes and mtimes of the distinct source frames of a mesh sequence.
-
-    None for a sequence without files (in memory, or generated from a BVH clip): its results
-    are not cached, since nothing on disk identifies them.
-    """
-    out = []
-    for k in np.unique(frames).tolist():
-        path = seq.path(k) if hasattr(seq, "path") else None
-        if path is None:
-            return None
-        st = os.stat(path)
-        out.append((str(path), st.st_size, st.st_mtime_ns))
-    return out
-
-
-def _mhv_arrays(m: MHV) -> dict[str, np.ndarray]:
-    return {"ijk": m.ijk, "t_start": m.t_start, "t_end": m.t_end, "frames": m.frames,
-            "facing": m.facing, "meta": np.array([m.pitch, m.tau], dtype=np.float64)}
-
-
-def _mhv_from_arrays(d: dict[str, np.ndarray], name: str) -> MHV:
-    pitch, tau = d["meta"]
-    return MHV(pitch=float(pitch), tau=int(tau), ijk=d["ijk"], t_start=d["t_start"],
-               t_end=d["t_end"], frames=d["frames"], facing=d["facing"], name=name)
-
-
 def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01) -> None:
     """One `NonIntervalWarning` per key segment and actor, naming the parts above `fraction`
     (METHOD.md section 2); the same whether the MHVs were built or read from the cache."""
@@ -171,7 +89,7 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
     missing = []
     keys = {}
     for part, seq in act.parts.items():
-        files = _fingerprint(seq, frames)
+        files = fingerprint(seq, frames)
         desc = {"v": 1, "part": part, "files": files,
                 "frames": frames.tolist(), "pitch": plan.pitch,
                 "units": plan.script.units, "up": plan.script.up}
@@ -180,7 +98,7 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
         if hit is None:
             missing.append(part)
         else:
-            parts[part] = _mhv_from_arrays(hit, f"{actor}/{part}")
+            parts[part] = mhv_from_arrays(hit, f"{actor}/{part}")
     if missing:
         class _Subset:  # the actor restricted to the parts still to build
             name = act.name
@@ -192,7 +110,7 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
         for part in missing:
             parts[part] = built.parts[part]
             if keys[part] is not None:
-                cache.save("mhv", keys[part], _mhv_arrays(built.parts[part]))
+                cache.save("mhv", keys[part], mhv_to_arrays(built.parts[part]))
     ordered = {p: parts[p] for p in act.parts}
     _warn_non_interval(seg.name, actor, ordered)
     eye = np.asarray(act.head.eye, dtype=float)[frames]

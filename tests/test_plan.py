@@ -6,8 +6,9 @@ import warnings
 
 import pytest
 
+from mhvcsp.cache import Cache
 from mhvcsp.mhv import NonIntervalWarning
-from mhvcsp.plan import Cache, key_volumes, plan_edit
+from mhvcsp.plan import key_volumes, plan_edit
 
 from scenes import write_reach_scene
 

@@ -17,7 +17,7 @@ import numpy as np
 from .grid import SearchResult, SolutionGroup, Window, grid_steps
 
 __all__ = ["search", "search_many", "SearchResult", "SolutionGroup", "Window", "explain_survivors",
-           "run_search", "DEFAULT_MAX_MEMORY"]
+           "DEFAULT_MAX_MEMORY"]
 
 DEFAULT_MAX_MEMORY = 4 * 2**30
 
@@ -282,10 +282,3 @@ def search_many(
     if failed:
         raise failed[min(failed)]
     return [results[i] for i in range(len(problems))]
-
-
-def run_search(*args, **kwargs):
-    """`mhvcsp search`: see `mhvcsp.search.run.run_search`."""
-    from .run import run_search as _run
-
-    return _run(*args, **kwargs)

@@ -11,8 +11,8 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-from ..errors import ScriptError, suggest
-from ..io import atomic_output_dir, check_output_dir, write_json
+from .errors import ScriptError, suggest
+from .io import atomic_output_dir, check_output_dir, versions, write_json
 
 __all__ = ["run_search", "survivors_table"]
 
@@ -68,9 +68,8 @@ def run_search(
     -------
     list of SearchResult, in script order.
     """
-    from ..edit import versions
-    from ..plan import key_problem, plan_edit
-    from . import search_many
+    from .plan import key_problem, plan_edit
+    from .search import search_many
 
     out = check_output_dir(out)
     plan = plan_edit(script)
