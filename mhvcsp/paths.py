@@ -2,7 +2,7 @@
 
 One actor, one transitional segment: frames ``0..m`` of that actor's capture, where frames ``0``
 and ``m`` are the last frame of the key segment before and the first frame of the key segment
-after, both already placed by the key edits (`mhvcsp.choose`). The edited roots ``C'_i`` (ground
+after, both already placed by the key edits (`mhvcsp.choice`). The edited roots ``C'_i`` (ground
 plane; z kept) and unit facings ``F'_i`` of the interior frames ``i = 1..m-1`` minimise
 
 ``f = sum_i [delta f_a(C_i) + (1 - delta) w^C_i f_v(C_i)
