@@ -642,7 +642,7 @@ class BvhBody:
     def arrays(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Vertices (v, 3) float metres and faces (f, 3) int64 of frame `k`."""
         if self.remesh:
-            from .humanoid import surface_mesh
+            from .inputs.capsules import surface_mesh
 
             shift = np.random.default_rng(int(k)).random(3)
             return surface_mesh(self.capsules(k), self.spacing, blend=self.blend, offset=shift)

@@ -1,4 +1,4 @@
-"""Tests of the humanoid model and the synthetic two-actor capture (mhvcsp.humanoid, .synth)."""
+"""Tests of the synthetic two-actor capture (mhvcsp.synth)."""
 from __future__ import annotations
 
 import hashlib
@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from mhvcsp import humanoid as hm
 from mhvcsp import synth
+from mhvcsp.inputs import capsules as cs
+from mhvcsp.synth.capture import hole_frames
 
 
 @pytest.fixture(scope="module")
@@ -21,64 +20,6 @@ def demo():
 @pytest.fixture(scope="module")
 def demo_truth(demo):
     return synth.ground_truth(demo)
-
-
-# -- signed distance, voxels, meshes -------------------------------------------------------
-
-
-def test_capsule_sdf_closed_form():
-    caps = np.array([[0, 0, 0, 1, 0, 0, 0.1], [3, 0, 0, 3, 0, 0, 0.5]], float)
-    pts = np.array([[0.5, 0.3, 0], [-0.2, 0, 0], [3, 0, 0], [3, 2, 0], [0.5, 0, 0]])
-    expect = [0.2, 0.1, -0.5, 1.5, -0.1]
-    np.testing.assert_allclose(hm.capsule_sdf(pts, caps), expect, atol=1e-12)
-
-
-@settings(max_examples=25, deadline=None)
-@given(st.lists(st.floats(-0.2, 0.2), min_size=6, max_size=6), st.floats(0.02, 0.1),
-       st.floats(0.0, 0.03))
-def test_sdf_volume_matches_pointwise_in_band(ends, radius, blend):
-    caps = np.array([ends + [radius], [0, 0, 0, 0.1, 0.1, 0.0, 0.05]], float)
-    origin, spacing, shape = np.array([-0.35, -0.35, -0.35]), 0.02, (36, 36, 36)
-    vol = hm.sdf_volume(caps, origin, shape, spacing, blend=blend, band=0.05)
-    grid = np.stack(np.meshgrid(*[origin[d] + spacing * np.arange(36) for d in range(3)],
-                                indexing="ij"), -1).reshape(-1, 3)
-    ref = hm.capsule_sdf(grid, caps, blend=blend).reshape(shape)
-    near = np.abs(ref) < 0.05 - blend - 1e-6
-    np.testing.assert_allclose(vol[near], ref[near], atol=1e-5)
-    assert np.all((vol < 0) == (ref < 0))
-
-
-@settings(max_examples=25, deadline=None)
-@given(st.lists(st.floats(-0.3, 0.3), min_size=6, max_size=6), st.floats(0.01, 0.06))
-def test_occupied_voxels_match_brute_force(ends, radius):
-    pitch = 0.01
-    for caps in (np.array([ends + [radius]]),
-                 np.array([ends + [radius], [0, 0, 0, 0, 0, 0.1, 0.04]])):
-        got = hm.occupied_voxels(caps, pitch)
-        lo = np.floor((np.minimum(caps[:, :3], caps[:, 3:6]) - caps[:, 6:]).min(0) / pitch) - 2
-        hi = np.ceil((np.maximum(caps[:, :3], caps[:, 3:6]) + caps[:, 6:]).max(0) / pitch) + 2
-        ijk = np.stack(np.meshgrid(*[np.arange(lo[d], hi[d]) for d in range(3)],
-                                   indexing="ij"), -1).reshape(-1, 3)
-        inside = hm.capsule_sdf((ijk + 0.5) * pitch, caps) < 0
-        want = ijk[inside].astype(np.int64)
-        assert {tuple(v) for v in got} == {tuple(v) for v in want}
-
-
-def test_sphere_mesh_volume_orientation_and_offset():
-    import trimesh
-
-    caps = np.array([[0.1, 0.2, 0.3, 0.1, 0.2, 0.3, 0.1], [0.1, 0.2, 0.3, 0.1, 0.2, 0.3, 0.1]])
-    v0, f0 = hm.surface_mesh(caps, 0.01, offset=np.array([0.0, 0.0, 0.0]))
-    v1, f1 = hm.surface_mesh(caps, 0.01, offset=np.array([0.37, 0.61, 0.13]))
-    m = trimesh.Trimesh(v0, f0, process=False)
-    assert m.is_watertight
-    assert m.volume == pytest.approx(4 / 3 * math.pi * 0.1 ** 3, rel=0.02)   # positive: outward
-    assert len(v0) != len(v1)
-    # a single capsule is meshed along its own axis: same surface
-    cap = np.array([[0, 0, 0, 0.3, 0.4, 0.5, 0.02]])
-    v, f = hm.surface_mesh(cap, 0.006, offset=np.array([0.5, 0.5, 0.5]))
-    assert np.abs(hm.capsule_sdf(v, cap)).max() < 0.002
-    assert trimesh.Trimesh(v, f, process=False).volume > 0
 
 
 # -- the choreography ---------------------------------------------------------------------
@@ -156,12 +97,12 @@ def test_file_axes_and_units_round_trip(demo, tmp_path):
         u = demo.source_time("B", frame)
         caps = demo.parts_at("B", u)[part][0]
         blend = demo.builds["B"].blend if part == "body" else 0.0
-        assert np.abs(hm.capsule_sdf(mesh.vertices, caps, blend=blend)).max() < 0.004
+        assert np.abs(cs.capsule_sdf(mesh.vertices, caps, blend=blend)).max() < 0.004
         # back to the world with the inverse capture transform: the world-frame capsules
         world = np.linalg.inv(demo.capture_matrix("B"))
         wv = mesh.vertices @ world[:3, :3].T + world[:3, 3]
         wcaps = demo.parts_at("B", u, frame="world")[part][0]
-        assert np.abs(hm.capsule_sdf(wv, wcaps, blend=blend)).max() < 0.004
+        assert np.abs(cs.capsule_sdf(wv, wcaps, blend=blend)).max() < 0.004
         if part == "body":
             assert mesh.visual.vertex_colors.shape[0] == len(mesh.vertices)
 
@@ -169,7 +110,7 @@ def test_file_axes_and_units_round_trip(demo, tmp_path):
 def test_holes_are_punched_in_a_few_frames(demo):
     import trimesh
 
-    holes = synth._hole_frames(demo, "A")
+    holes = hole_frames(demo, "A")
     assert 1 <= len(holes) <= 5
     f = sorted(holes)[0]
     v, fa, _ = synth.frame_meshes(demo, "A", f)["body"]
@@ -188,7 +129,7 @@ def test_head_track_is_at_the_eyes(demo):
     e = convert_points(eye[f:f + 1], units="mm", up="y")[0]
     g = convert_directions(gaze[f:f + 1], up="y")[0]
     caps = demo.parts_at("A", demo.source_time("A", f))["body"][0]
-    d_eye = hm.capsule_sdf(e[None], caps, blend=demo.builds["A"].blend)[0]
+    d_eye = cs.capsule_sdf(e[None], caps, blend=demo.builds["A"].blend)[0]
     assert -0.03 < d_eye < 0.0      # just inside the head, at its front
     assert abs(g[2]) < 0.2          # looking ahead, slightly down
 
@@ -201,7 +142,8 @@ def test_truth_pose_equals_true_relative_transform(demo, demo_truth):
     for k, e in enumerate(demo_truth["key"]):
         cb = np.array(e["root_B"])
         q = np.array([[0.3, -0.2, 1.0], [1.0, 2.0, 0.5], cb])
-        R = synth._rot2(e["phi"])
+        c, s = math.cos(math.radians(e["phi"])), math.sin(math.radians(e["phi"]))
+        R = np.array([[c, -s], [s, c]])
         mine = np.c_[(q[:, :2] - cb[:2]) @ R.T + [e["x"], e["y"]], q[:, 2]]
         np.testing.assert_allclose(mine, q @ rel[:3, :3].T + rel[:3, 3], atol=1e-9)
         assert 0 <= e["phi"] < 360

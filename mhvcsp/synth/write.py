@@ -1,0 +1,157 @@
+"""The synthetic capture on disk (command ``mhvcsp synth``; the files are listed in `mhvcsp.synth`)."""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScriptError
+from ..io import atomic_output_dir, write_json
+from ..parallel import forked_pool, inherited
+from .capture import frame_meshes, head_track
+from .choreography import Choreography, make_choreography
+from .design import FPS, PLANS, SIZES, STEP_DEG, STEP_XY, VOXEL
+from .humanoid import PARTS
+from .truth import ground_truth, segment_voxels
+
+__all__ = ["write_ply", "edit_toml", "write_synthetic"]
+
+
+def write_ply(path: str | os.PathLike, verts: np.ndarray, faces: np.ndarray,
+              colours: np.ndarray) -> None:
+    """Binary little-endian PLY: float32 x, y, z, uint8 red, green, blue; uchar/int faces."""
+    v = np.zeros(len(verts), dtype=[("p", "<f4", 3), ("c", "u1", 3)])
+    v["p"], v["c"] = verts, colours
+    f = np.zeros(len(faces), dtype=[("n", "u1"), ("i", "<i4", 3)])
+    f["n"], f["i"] = 3, faces
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment mhvcsp synthetic capture\n"
+        f"element vertex {len(verts)}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+        f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    with open(path, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(v.tobytes())
+        fh.write(f.tobytes())
+
+
+def _write_frame(choreo: Choreography, actor: str, frame: int,
+                 folder: str) -> tuple[str, int, dict]:
+    meshes = frame_meshes(choreo, actor, frame)
+    counts = {}
+    for p, (v, f, c) in meshes.items():
+        write_ply(Path(folder) / actor / f"{p}_{frame:04d}.ply", v, f, c)
+        counts[p] = len(f)
+    return actor, frame, counts
+
+
+def _voxel_job(choreo: Choreography, actor: str, seg: int):
+    return (actor, seg), segment_voxels(choreo, actor, seg)
+
+
+def _run_inherited(job):
+    """A job ``(fn, args)`` in a worker of `forked_pool`: ``fn(choreography, *args)``."""
+    fn, args = job
+    return fn(inherited(), *args)
+
+
+def edit_toml(choreo: Choreography) -> str:
+    """The edit script of the data set (FORMATS.md), key ranges in each capture's frames."""
+    lines = [
+        "# synthetic two-actor capture written by `mhvcsp synth` "
+        f"(size {choreo.size!r}, seed {choreo.seed}); ground truth in ground_truth.json",
+        f"fps = {FPS}", 'units = "mm"', 'up = "y"', "",
+        "[grid]", f"voxel = {VOXEL:.3f}", f"step_xy = {STEP_XY:.3f}", f"step_deg = {STEP_DEG:.1f}",
+        "",
+    ]
+    for a in "AB":
+        lines += [f"[actors.{a}]", f'frames = "{a}/body_{{frame:04d}}.ply"',
+                  f'parts = {{ sword = "{a}/sword_{{frame:04d}}.ply", '
+                  f'glove = "{a}/glove_{{frame:04d}}.ply" }}',
+                  f'head = "{a}/head.csv"', ""]
+    for i, s in enumerate(choreo.segments):
+        if s.kind != "key":
+            continue
+        d = s.design
+        ra, rb = choreo.capture_range("A", i), choreo.capture_range("B", i)
+        forbid = ", ".join(f'["{x}", "{y}"]' for x, y in d.forbid)
+        lines += ["[[key]]", f'name = "{s.name}"', f"A = [{ra[0]}, {ra[1]}]",
+                  f"B = [{rb[0]}, {rb[1]}]", f'type = "{d.type}"']
+        if d.mode:
+            lines.append(f'mode = "{d.mode}"')
+        lines += [f'parts = ["{d.parts[0]}", "{d.parts[1]}"]', f"forbid = [{forbid}]",
+                  "visibility = { half_angle = 40.0 }",
+                  f"tolerance = {{ frames = {d.frames}, contact = {d.contact:.3f} }}", ""]
+    lines += ["[path]", "delta = 0.5", "lambda = 1.0", "alpha = 20.0", "v_k = 0.02",
+              "r_k = 0.02", ""]
+    return "\n".join(lines)
+
+
+def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0,
+                    progress: bool = True, workers: int | None = None) -> Path:
+    """Write the synthetic capture, its edit script and ground truth into folder `out`.
+
+    The folder is written atomically (`mhvcsp.io.atomic_output_dir`); the same `size` and
+    `seed` always give the same bytes. `workers` processes build the frames (default: the
+    CPU count, at most 4; 1 = in this process). Returns the folder (absolute path).
+    """
+    if size not in PLANS:
+        raise ScriptError(f"--size {size!r} is not known; use one of {list(SIZES)}")
+    choreo = make_choreography(size, seed)
+    jobs = [(_write_frame, (a, f, None)) for a in "AB" for f in range(choreo.n_frames(a))]
+    vjobs = [(_voxel_job, (a, i)) for i, s in enumerate(choreo.segments) if s.kind == "key"
+             for a in "AB"]
+    workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    with atomic_output_dir(out) as tmp:
+        for a in "AB":
+            (tmp / a).mkdir()
+        jobs = [(fn, (a, f, str(tmp))) for fn, (a, f, _) in jobs]
+        voxels, counts = {}, {}
+        total = len(jobs) + len(vjobs)
+        done = 0
+
+        tty = sys.stderr.isatty()
+
+        def report():
+            # a terminal gets one line rewritten in place, a log file a line per quarter
+            if progress and (done == total or done % max(1, total // (20 if tty else 4)) == 0):
+                print(f"{chr(13) if tty else ''}synth {size}: {done}/{total} frames and key "
+                      "volumes", end="" if tty else "\n", file=sys.stderr, flush=True)
+
+        if workers == 1:
+            for r in (fn(choreo, *args) for fn, args in vjobs + jobs):
+                _collect(r, voxels, counts)
+                done += 1
+                report()
+        else:
+            with forked_pool(workers, choreo) as pool:
+                for r in pool.map(_run_inherited, vjobs + jobs, chunksize=4):
+                    _collect(r, voxels, counts)
+                    done += 1
+                    report()
+        if progress and tty:
+            print(file=sys.stderr)
+        for a in "AB":
+            eye, gaze = head_track(choreo, a)
+            with open(tmp / a / "head.csv", "w", encoding="ascii") as fh:
+                fh.write("frame,eye_x,eye_y,eye_z,gaze_x,gaze_y,gaze_z\n")
+                for f in range(len(eye)):
+                    fh.write(f"{f},{eye[f, 0]:.3f},{eye[f, 1]:.3f},{eye[f, 2]:.3f},"
+                             f"{gaze[f, 0]:.6f},{gaze[f, 1]:.6f},{gaze[f, 2]:.6f}\n")
+        truth = ground_truth(choreo, voxels=voxels)
+        truth["triangles"] = {a: {p: [counts[(a, f)][p] for f in range(choreo.n_frames(a))]
+                                  for p in PARTS} for a in "AB"}
+        (tmp / "edit.toml").write_text(edit_toml(choreo), encoding="utf-8")
+        write_json(tmp / "ground_truth.json", truth)
+    return Path(out).expanduser().absolute()
+
+
+def _collect(result, voxels, counts):
+    if len(result) == 2:
+        voxels[result[0]] = result[1]
+    else:
+        actor, frame, c = result
+        counts[(actor, frame)] = c
