@@ -89,7 +89,7 @@ def _progress(args: argparse.Namespace):
 
 
 def _cmd_mhv(args: argparse.Namespace) -> int:
-    from .inspect import write_key_mhvs
+    from .mhvdump import write_key_mhvs
 
     out = write_key_mhvs(args.script, args.key, args.out, progress=_progress(args))
     print(f"MHVs and labelled surfaces of key segment {args.key!r} written to {out}")

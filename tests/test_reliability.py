@@ -408,9 +408,9 @@ def _interrupt(*args, **kwargs):
 
 
 def _interrupt_mhv_after_first_volume():
-    import mhvcsp.inspect
+    import mhvcsp.mhvdump
 
-    real = mhvcsp.inspect._write_volume
+    real = mhvcsp.mhvdump.write_volume
     calls = []
 
     def write(*args, **kwargs):
@@ -419,7 +419,7 @@ def _interrupt_mhv_after_first_volume():
         calls.append(1)
         return real(*args, **kwargs)
 
-    return mhvcsp.inspect, "_write_volume", write
+    return mhvcsp.mhvdump, "write_volume", write
 
 
 INTERRUPTS = {

@@ -18,13 +18,15 @@ import numpy as np
 
 from .mhv import MHV
 
-__all__ = ["write_key_mhvs", "LABEL_COLOURS"]
+__all__ = ["write_key_mhvs", "write_volume", "LABEL_COLOURS"]
 
 LABEL_COLOURS = {1: (40, 90, 220), 2: (220, 50, 40), 3: (150, 60, 180), 4: (170, 170, 170)}
 """RGB per label bits: start, end, start+end, lateral."""
 
 
-def _write_volume(folder: Path, stem: str, mhv: MHV, frames_tol: int) -> dict:
+def write_volume(folder: Path, stem: str, mhv: MHV, frames_tol: int) -> dict:
+    """Write one MHV as ``stem.npz``, ``stem_surface.ply`` and ``stem_t_end.ply`` into `folder`
+    (the table above); returns its entry of ``summary.json``."""
     import matplotlib
 
     from .surface import labelled_surface
@@ -67,7 +69,7 @@ def write_key_mhvs(script, key: str, out, *, progress=None) -> Path:
             vol = key_volumes(plan, spec.index, actor)
             summary["tau"] = vol.tau
             for part, mhv in [*vol.parts.items(), ("whole", vol.whole)]:
-                summary["volumes"][f"{actor}_{part}"] = _write_volume(
+                summary["volumes"][f"{actor}_{part}"] = write_volume(
                     tmp, f"{actor}_{part}", mhv, spec.tolerance.frames)
         write_json(tmp / "summary.json", summary)
     return Path(out).absolute()
