@@ -53,6 +53,8 @@ def frame_meshes(choreo: Choreography, actor: str, frame: int) -> dict:
 
 
 def hole_frames(choreo: Choreography, actor: str) -> set:
+    """The capture frames of `actor` whose body mesh has holes: the middle frame of every walk
+    of 8 frames or more."""
     frames = set()
     for i, s in enumerate(choreo.segments):
         if s.kind == "transitional" and s.name == "walk" and s.lengths[actor] >= 8:

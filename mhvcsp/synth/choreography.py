@@ -179,7 +179,7 @@ class Choreography:
         st = self._state(actor, u)
         feet = self._feet(actor, u, st)
         return BodyPose(root=st["root"], yaw=float(st["yaw"]), rhand=st["rhand"],
-                    lhand=st["lhand"], sword=st["sword"], feet=feet)
+                        lhand=st["lhand"], sword=st["sword"], feet=feet)
 
     def _feet(self, actor: str, u: float, st: dict) -> np.ndarray:
         build = self.builds[actor]
@@ -310,12 +310,14 @@ def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:
                 nxt = key_tracks[ki][actor][0][1] if ki < len(key_tracks) else None
                 if prev is None:
                     ang = rng.uniform(0, 2 * math.pi)
-                    prev = replace_state(nxt, root=nxt["root"] + 1.8 * np.array([math.cos(ang), math.sin(ang)]),
-                                 yaw=nxt["yaw"] + rng.uniform(-1.5, 1.5), **neutral)
+                    prev = replace_state(
+                        nxt, root=nxt["root"] + 1.8 * np.array([math.cos(ang), math.sin(ang)]),
+                        yaw=nxt["yaw"] + rng.uniform(-1.5, 1.5), **neutral)
                 if nxt is None:
                     ang = rng.uniform(0, 2 * math.pi)
-                    nxt = replace_state(prev, root=prev["root"] + 1.8 * np.array([math.cos(ang), math.sin(ang)]),
-                                yaw=prev["yaw"] + rng.uniform(-1.5, 1.5), **neutral)
+                    nxt = replace_state(
+                        prev, root=prev["root"] + 1.8 * np.array([math.cos(ang), math.sin(ang)]),
+                        yaw=prev["yaw"] + rng.uniform(-1.5, 1.5), **neutral)
                 nxt = _unwrap(nxt, prev["yaw"])
                 if ki < len(key_tracks):
                     key_tracks[ki][actor] = tuple((t, _unwrap(st, prev["yaw"]), p)

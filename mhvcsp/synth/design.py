@@ -1,4 +1,4 @@
-"""The design of the synthetic fight: its key segments, the plans of the two sizes, the script's grid.
+"""The design of the synthetic fight: its key segments, the plans of its sizes, the script's grid.
 
 `KEYS` says what the edit script says of each key segment (`KeyDesign`), `PLANS` the order and
 true length of the segments of each size, and `key_frames` how both actors move in a key
@@ -153,7 +153,7 @@ def key_frames(kind: str, b1: Build, b2: Build, shift: float) -> tuple[list, lis
                     [(0, d0, "lin"), (0.8, d1, "smooth"), (1, d1, "lin")])
         d0 = make_state((D, 0), 180, n2["rhand"], np.degrees(n2["sword"]), n2["lhand"])
         d1 = replace_state(d0, rhand=(0.15, -0.30, 1.45), sword=np.radians([-30, 75]),
-                   lhand=(0.10, 0.32, 1.40))
+                           lhand=(0.10, 0.32, 1.40))
         return ([(0, p0, "lin"), (0.15, p0, "lin"), (0.80, p_meet, "in2"), (1, p1, "lin")],
                 [(0, d0, "lin"), (0.2, d0, "lin"), (0.9, d1, "smooth"), (1, d1, "lin")])
     raise ValueError(f"unknown key design {kind!r}")
@@ -168,8 +168,8 @@ def _glove_distance(b1: Build, b2: Build, kind: str) -> float:
     centre = GLOVE_TARGET.copy()
 
     def gap(D):
-        pose = BodyPose(root=np.array([D, y2]), yaw=math.pi, rhand=n2["rhand"], lhand=n2["lhand"],
-                    sword=n2["sword"])
+        pose = BodyPose(root=np.array([D, y2]), yaw=math.pi, rhand=n2["rhand"],
+                        lhand=n2["lhand"], sword=n2["sword"])
         body = posed_parts(b2, pose)["body"][0]
         return float(capsule_sdf(centre, body, blend=b2.blend)[0]) - b1.glove_radius
 

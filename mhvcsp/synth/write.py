@@ -1,4 +1,4 @@
-"""The synthetic capture on disk (command ``mhvcsp synth``; the files are listed in `mhvcsp.synth`)."""
+"""The synthetic capture on disk (command ``mhvcsp synth``; files listed in `mhvcsp.synth`)."""
 from __future__ import annotations
 
 import os
