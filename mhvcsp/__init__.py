@@ -1,10 +1,12 @@
 """mhvcsp: spatiotemporal editing of separately captured 3D videos.
 
-Two actors captured alone become one synchronised interaction scene: augmented Motion History
-Volumes (`mhvcsp.volumes.mhv`), an interaction dictionary of spatiotemporal constraints
-(`mhvcsp.constraints.dictionary`, `mhvcsp.constraints`), an exhaustive placement search (`mhvcsp.search`),
-dynamic programming across key segments (`mhvcsp.choose`) and a path NLP for the transitional
-segments (`mhvcsp.paths`).
+Two actors captured alone become one synchronised interaction scene. The subpackages follow the
+pipeline (docs/layers.md): `mhvcsp.inputs` (edit script, mesh sequences, BVH), `mhvcsp.timeline`,
+`mhvcsp.volumes` (voxels, augmented Motion History Volumes, labelled surfaces),
+`mhvcsp.geometry` (rigid edits, the placement of B, Embree rays), `mhvcsp.constraints` (the
+interaction dictionary and the constraints), `mhvcsp.plan` and `mhvcsp.cache`, `mhvcsp.search`
+(the exhaustive placement search), `mhvcsp.choice` (dynamic programming across key segments),
+`mhvcsp.paths` (the path NLP of the transitional segments) and `mhvcsp.edit`.
 
 Importing this package is cheap: submodules load on first use, and OpenGL is never imported
 by the engine.
@@ -16,9 +18,9 @@ import importlib
 __version__ = "0.1.0"
 
 _SUBMODULES = (
-    "errors", "script", "sequence", "timeline", "voxel", "mhv", "surface", "rays",
-    "dictionary", "constraints", "search", "choose", "paths", "edit", "export", "synth",
-    "tolerances",
+    "errors", "tolerances", "parallel", "io", "inputs", "timeline", "volumes", "geometry",
+    "constraints", "plan", "cache", "search", "choice", "paths", "edit", "metrics", "export",
+    "synth",
 )
 
 
