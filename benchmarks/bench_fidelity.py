@@ -1,9 +1,9 @@
 """Benchmark of the fidelity stage of the placement search on the key segments of an edit script.
 
 Runs every rotation of each key's cascade in one process. Every call of the fidelity kernel
-(`mhvcsp.search.fidelity.verify`) is timed, and the previous kernel
-(`mhvcsp.search.kernels.verify_fidelity_rows`, without its former footprint prefilter) is run on
-the same candidates in the same run; both must agree. Prints per key and forbidden pair the
+(`mhvcsp.search.fidelity.verify`) is timed, and the plain kernel
+(`mhvcsp.search.kernels.verify_fidelity`, voxel by voxel) is run on the same candidates in the
+same run; both must agree. Prints per key and forbidden pair the
 candidates, the survivors and the seconds of both kernels, and per key the whole cascade's
 seconds.
 
@@ -28,6 +28,7 @@ def main() -> None:
 
     from mhvcsp.plan import key_problem, plan_edit
     from mhvcsp.search import cascade, fidelity, kernels
+    from mhvcsp.search.fidelity import FidelityStage
 
     warnings.simplefilter("ignore")
     plan = plan_edit(args.script)
@@ -39,8 +40,9 @@ def main() -> None:
     for name in wanted:
         problem = key_problem(plan, names.index(name))
         prep = cascade.prepare(problem)
-        fields = [ff for kind, payload in prep.stages if kind == "fidelity"
-                  for ff in payload[1]]
+        stages = [st for st in prep.stages if isinstance(st, FidelityStage)]
+        fields = [ff for st in stages for ff in st.fields]
+        key_of = {id(ff): key for st in stages for ff, key in zip(st.fields, st.columns)}
         stats = {id(ff): [0, 0, 0.0, 0.0] for ff in fields}
 
         def timed(cand, s, shift, image, tiles, extent, b_colmap, tsrc, *rest):
@@ -49,11 +51,12 @@ def main() -> None:
             t0 = time.perf_counter()
             ok = new_verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, *rest)
             t1 = time.perf_counter()
-            cols = prep.b_columns[None if ff.b_part in (None, "*") else ff.b_part]
-            old = kernels.verify_fidelity_rows(
-                cand, shift + ff.org[:2], cascade._bit_rows(b_colmap >= 0), b_colmap, tsrc,
-                cols.col_start, cols.vz, cols.vf, ff.field, ff.rows, ff.zlo, ff.zhi, ff.org, s,
-                ff.a_colz, ff.a_colf, ff.b_colz, ff.b_colf)
+            cols = prep.b.tables[key_of[id(ff)]]
+            cells = np.argwhere(b_colmap >= 0)
+            txy = np.ascontiguousarray(cells + (shift + ff.org[:2]), dtype=np.int64)
+            src = np.ascontiguousarray(tsrc[b_colmap[cells[:, 0], cells[:, 1]]])
+            old = kernels.verify_fidelity(cand, txy, src, cols.col_start, cols.vz, cols.vf,
+                                          ff.field, ff.zlo, ff.zhi, ff.org, s)
             t2 = time.perf_counter()
             if not np.array_equal(ok, old):
                 raise AssertionError(f"key {name!r}: the fidelity kernels disagree")

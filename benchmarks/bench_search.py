@@ -162,7 +162,7 @@ def main(argv=None) -> int:
         return bench_script(args.script, args.keys, args.workers or 2)
 
     from mhvcsp.search import search
-    from mhvcsp.search.reference import time_reference
+    from mhvcsp.search.cascade import prepare
 
     t0 = time.perf_counter()
     problem = build_problem(tau=args.tau, step_deg=args.step_deg, visibility=args.visibility)
@@ -186,9 +186,7 @@ def main(argv=None) -> int:
 
     rng = np.random.default_rng(args.seed)
     sols = np.stack([res.group.k, res.group.i, res.group.j], 1) if len(res.group) else None
-    from mhvcsp.search.reference import window_ranges
-
-    ranges = [(k, r) for k, r in window_ranges(problem).items() if r is not None]
+    ranges = [(k, r) for k, r in prepare(problem).windows.items() if r is not None]
     picks = []
     for _ in range(args.sample):
         k, (i0, i1, j0, j1) = ranges[rng.integers(len(ranges))]
@@ -197,7 +195,9 @@ def main(argv=None) -> int:
         picks += [tuple(sols[q]) for q in rng.choice(len(sols), size=min(2, len(sols)),
                                                      replace=False)]
     sample = np.array(picks, dtype=np.int64)
-    verdict, ref_s = time_reference(problem, sample)
+    t0 = time.perf_counter()
+    verdict = [problem.check(problem.grid_pose(int(i), int(j), int(k)))[0] for k, i, j in sample]
+    ref_s = time.perf_counter() - t0
     fast_set = res.group.keys()
     agree = all(v == ((int(k), int(i), int(j)) in fast_set) for v, (k, i, j) in zip(verdict, sample))
     ref_rate = len(sample) / ref_s

@@ -11,7 +11,7 @@ from mhvcsp.dictionary import ALL_TYPES, interaction_type
 from mhvcsp.errors import ResourceError, ScriptError
 from mhvcsp.mhv import MHV, ActorVolumes
 from mhvcsp.search import SearchResult, SolutionGroup, Window, search
-from mhvcsp.search.reference import reference_check, reference_search
+from search_reference import in_windows, reference_check, reference_search
 from mhvcsp.tolerances import Tolerances
 
 P = 0.01
@@ -73,9 +73,14 @@ def sword_pair(tau=4, rot90=(0, 0), shift=((0, 0, 0), (0, 0, 0))):
 
 
 def assert_exact(problem, *, margin=1, workers=1):
+    """The search's group is exactly the reference's on the window (the translations where the
+    boxes of A and of the placed B come within the contact reach). With an interaction the
+    reference finds nothing beyond it either: over the window grown by `margin`, the sets are
+    equal; without one, poses off the window may satisfy the constraints and are not asked."""
     res = search(problem, workers=workers)
-    has_contact = any(isinstance(c, Interaction) for c in problem.constraints)
-    ref = reference_search(problem, margin=margin if has_contact else 0)
+    ref = reference_search(problem, margin=margin)
+    if not any(isinstance(c, Interaction) for c in problem.constraints):
+        ref = in_windows(problem, ref)
     assert res.group.keys() == ref
     assert res.survivors[-1][1] == len(ref)
     return res
@@ -92,7 +97,8 @@ def test_every_type_matches_reference(itype):
     assert [n for n, _ in res.survivors] == ["window", "bounds", "interaction"]
 
 
-def _problem_strategy():
+def _problem_strategy(*, interaction: bool | None = None):
+    """Random small problems; with or without an interaction (drawn unless `interaction`)."""
     @st.composite
     def problems(draw):
         tau = draw(st.integers(2, 5))
@@ -112,7 +118,7 @@ def _problem_strategy():
         B = actor("B", {"body": shape_frames(12), "sword": shape_frames(9)},
                   facing=(-1.0, draw(st.floats(-1, 1))), gaze_z=draw(st.floats(-0.5, 0.5)))
         cons = []
-        if draw(st.booleans()) or True:
+        if interaction or (interaction is None and draw(st.booleans())):
             parts = draw(st.sampled_from([(None, None), ("sword", "sword"), ("sword", "body"),
                                           ("body", None)]))
             tol = Tolerances(frames=draw(st.integers(0, 1)),
@@ -174,18 +180,18 @@ def test_invariance_quarter_turns_and_shifts():
         assert _relative_set(moved) == _relative_set(base)
 
 
-def test_invariance_general_rotation_within_one_step():
+def test_invariance_general_rotation():
+    """Quarter turns of the inputs at 30 degree steps: the placements at angles that are not
+    quarter turns are resampled with other rounding (cos 120 is not -sin 30 to the bit), yet the
+    solution group is the same, solution for solution (a voxel centre landing on a source
+    voxel's boundary could tell them apart; none does here), so no tolerance is needed."""
     base = search(_sword_problem(*sword_pair(), step_deg=30.0), workers=1)
-    moved = search(_sword_problem(*sword_pair(rot90=(1, 2)), step_deg=30.0), workers=1)
-    a = np.stack([base.group.L, base.group.theta_A, base.group.theta_B], 1)
-    b = np.stack([moved.group.L, moved.group.theta_A, moved.group.theta_B], 1)
-    assert abs(len(a) - len(b)) <= 0.2 * len(a)
-    # every solution of one has a solution of the other within one grid step
-    for x, y in ((a, b), (b, a)):
-        dL = np.abs(x[:, None, 0] - y[None, :, 0]) <= P * 1.5 + 1e-9
-        dA = np.abs((x[:, None, 1] - y[None, :, 1] + 180) % 360 - 180) <= 30.0 + 1e-6
-        dB = np.abs((x[:, None, 2] - y[None, :, 2] + 180) % 360 - 180) <= 30.0 + 1e-6
-        assert (dL & dA & dB).any(axis=1).mean() > 0.95
+    assert len(base.group) > 0
+    for rot in [(1, 2), (3, 1)]:
+        moved = search(_sword_problem(*sword_pair(rot90=rot), step_deg=30.0), workers=1)
+        assert len(moved.group) == len(base.group)
+        assert moved.survivors == base.survivors
+        assert _relative_set(moved) == _relative_set(base)
 
 
 # --- executors ----------------------------------------------------------------------------------
@@ -272,7 +278,7 @@ def _placed_columns(vox: np.ndarray):
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 3), st.integers(1, 2))
 def test_runs_meet_equals_brute_force(seed, s, n_groups):
-    from mhvcsp.search import runs
+    from mhvcsp.search import bits
 
     rng = np.random.default_rng(seed)
     occ = rng.random((7, 9, 4)) < 0.3
@@ -283,13 +289,13 @@ def test_runs_meet_equals_brute_force(seed, s, n_groups):
     group = int(rng.integers(0, n_groups))
     win_lo = rng.integers(-8, 0, 2)
     ni, nj = int(rng.integers(1, 15)), int(rng.integers(1, 140))
-    a_runs, a_start, a_z0 = runs.field_runs(occ, org)
+    a_runs, a_start, a_z0 = bits.field_runs(occ, org)
     txy, src, col_start, vz, vg = _placed_columns(b)
     z0, nz = int(b[:, 2].min()) - 1, int(np.ptp(b[:, 2])) + 3
-    b_runs, b_start = runs.column_runs(txy, src, col_start, vz, vg, n_groups, z0, nz)
-    out = np.zeros((ni, runs.mask_words(nj)), dtype=np.uint64)
-    runs.meet(out, a_runs, a_start, a_z0, b_runs, b_start, z0, nz, group, s, win_lo)
-    got = runs.bits_to_mask(out, nj)
+    b_runs, b_start = bits.column_runs(txy, src, col_start, vz, vg, n_groups, z0, nz)
+    out = np.zeros((ni, bits.mask_words(nj)), dtype=np.uint64)
+    bits.meet(out, a_runs, a_start, a_z0, b_runs, b_start, z0, nz, group, s, win_lo)
+    got = bits.bits_to_mask(out, nj)
     want = np.zeros((ni, nj), dtype=bool)
     aset = set(map(tuple, a.tolist()))
     for x, y, z, g in b.tolist():
@@ -306,9 +312,9 @@ def test_runs_meet_equals_brute_force(seed, s, n_groups):
 @pytest.mark.parametrize("method", ["votes", "runs"])
 @settings(max_examples=10, deadline=None, suppress_health_check=[
     HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(problem=_problem_strategy())
+@given(problem=_problem_strategy(interaction=True))
 def test_interaction_methods_match_reference(method, problem, monkeypatch):
-    from mhvcsp.search import cascade
+    from mhvcsp.search import interaction
 
-    monkeypatch.setattr(cascade, "INTERACTION_METHOD", method)
+    monkeypatch.setattr(interaction, "INTERACTION_METHOD", method)
     assert_exact(problem)

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mhvcsp.mhv import MHV
-from mhvcsp.search import cascade, fidelity, kernels
+from mhvcsp.search import columns, fidelity, kernels
 
 P = 0.01
 
@@ -26,7 +26,7 @@ def _random_case(seed: int, tall: bool):
     b_ijk = b_ijk[:int(rng.integers(1, len(b_ijk) + 1))]
     b = MHV.from_occupancy(b_ijk, rng.random((len(b_ijk), tau)) < rng.uniform(0.05, 0.6),
                            pitch=P, facing=(1.0, 0.0))
-    cols = cascade._columns(b, None)
+    cols = columns.columns_of(b, None)
     ncols = len(cols.col_start) - 1
     # an arbitrary placement: distinct target columns, each copying some source column
     grid = np.stack(np.meshgrid(np.arange(-4, 9), np.arange(-4, 9), indexing="ij"), -1)
@@ -55,7 +55,7 @@ def _new(ff, cols, txy, src, cand, s, tile):
        st.booleans())
 def test_verify_equals_plain_kernel(seed, s, tile, tall):
     a, cols, txy, src, cand = _random_case(seed, tall)
-    ff = cascade._fidelity_field(a, None, None, cols)
+    ff = fidelity.fidelity_field(a, None, None, cols)
     plain = kernels.verify_fidelity(cand, txy, src, cols.col_start, cols.vz, cols.vf, ff.field,
                                     ff.zlo, ff.zhi, ff.org, s)
     np.testing.assert_array_equal(_new(ff, cols, txy, src, cand, s, tile), plain)
@@ -72,7 +72,7 @@ def _brute_signatures(occ_zt: np.ndarray, bz: int, bt: int, ntb: int) -> int:
 @given(st.integers(0, 2**32 - 1))
 def test_signatures_and_window(seed):
     a, cols, _, _, _ = _random_case(seed, bool(seed & 1))
-    ff = cascade._fidelity_field(a, None, None, cols)
+    ff = fidelity.fidelity_field(a, None, None, cols)
     nx, ny, nz, _ = ff.field.shape
     bz, bt, nzb, ntb = fidelity.signature_blocks(nz, a.tau)
     assert nzb * ntb <= 64 and nzb * bz >= nz and ntb * bt >= a.tau
@@ -113,8 +113,8 @@ def test_known_clash_and_miss():
     b = MHV.from_occupancy(np.array([[0, 0, 5], [0, 0, 6]]), np.array([[0, 1, 1], [1, 0, 0]],
                            bool), pitch=P, facing=(1.0, 0.0))
     assert a.tau == b.tau == tau
-    cols = cascade._columns(b, None)
-    ff = cascade._fidelity_field(a, None, None, cols)
+    cols = columns.columns_of(b, None)
+    ff = fidelity.fidelity_field(a, None, None, cols)
     txy = np.zeros((1, 2), np.int64)
     src = np.zeros(1, np.int64)
     cand = np.array([[0, 0], [1, 0], [0, -1]], np.int64)
@@ -122,8 +122,8 @@ def test_known_clash_and_miss():
     np.testing.assert_array_equal(_new(ff, cols, txy, src, cand, 1, 8), [True, True, True])
     b2 = MHV.from_occupancy(np.array([[0, 0, 6]]), np.array([[0, 0, 1]], bool), pitch=P,
                             facing=(1.0, 0.0))
-    cols2 = cascade._columns(b2, None)
-    ff2 = cascade._fidelity_field(a, None, None, cols2)
+    cols2 = columns.columns_of(b2, None)
+    ff2 = fidelity.fidelity_field(a, None, None, cols2)
     np.testing.assert_array_equal(_new(ff2, cols2, txy, src, cand, 1, 8), [False, True, True])
 
 

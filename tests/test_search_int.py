@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from mhvcsp.constraints import Interaction, KeyProblem
 from mhvcsp.dictionary import interaction_type
 from mhvcsp.mhv import MHV
-from mhvcsp.search import cascade, kernels, runs
+from mhvcsp.search import bits, cascade, columns, interaction, kernels, memory
 from mhvcsp.tolerances import Tolerances
 
 from test_search import _placed_columns, _problem_strategy, actor, assert_exact
@@ -25,10 +25,10 @@ def test_voxel_runs_equal_field_runs(seed):
     occ = rng.random((int(rng.integers(1, 8)), int(rng.integers(1, 70)),
                       int(rng.integers(1, 5)))) < 0.4
     org = rng.integers(-5, 5, 3)
-    want_runs, want_start, z0 = runs.field_runs(occ, org)
+    want_runs, want_start, z0 = bits.field_runs(occ, org)
     vox = np.argwhere(occ) + org
     vox = np.concatenate([vox, vox[: len(vox) // 3]])[rng.permutation(len(vox) + len(vox) // 3)]
-    got_runs, got_start = runs.voxel_runs(vox, z0, occ.shape[2])
+    got_runs, got_start = bits.voxel_runs(vox, z0, occ.shape[2])
     np.testing.assert_array_equal(got_runs, want_runs)
     np.testing.assert_array_equal(got_start, want_start)
 
@@ -45,13 +45,13 @@ def test_meet_frames_equals_brute_force(seed, s, every):
                         axis=0) for _ in range(tau)]
     b = np.unique(rng.integers(-3, 4, (int(rng.integers(1, 25)), 3)), axis=0)
     b_occ = rng.random((len(b), tau)) < 0.5
-    # B's voxels once per frame (group = frame), as the cascade's _frame_columns gives them
+    # B's voxels once per frame (group = frame), as the interaction stage's _frame_columns gives them
     v, t = np.nonzero(b_occ)
     txy, src, col_start, vz, vg = _placed_columns(np.concatenate([b[v], t[:, None]], 1))
-    b_runs, b_start = runs.column_runs(txy, src, col_start, vz, vg, tau, z0, nz)
+    b_runs, b_start = bits.column_runs(txy, src, col_start, vz, vg, tau, z0, nz)
     a_runs, a_start, n = [], np.zeros((tau, nz + 1), np.int64), 0
     for f in range(tau):
-        r, st_ = runs.voxel_runs(a_sets[f], z0, nz)
+        r, st_ = bits.voxel_runs(a_sets[f], z0, nz)
         a_runs.append(r)
         a_start[f] = st_ + n
         n += len(r)
@@ -59,9 +59,9 @@ def test_meet_frames_equals_brute_force(seed, s, every):
     win_lo = rng.integers(-6, 0, 2)
     ni, nj = int(rng.integers(1, 12)), int(rng.integers(1, 100))
     mask = rng.random((ni, nj)) < 0.8
-    out = runs.meet_frames(runs.mask_to_bits(mask), a_runs, a_start, z0, b_runs, b_start, z0,
+    out = bits.meet_frames(bits.mask_to_bits(mask), a_runs, a_start, z0, b_runs, b_start, z0,
                            nz, every, s, win_lo)
-    got = runs.bits_to_mask(out, nj)
+    got = bits.bits_to_mask(out, nj)
     per = np.zeros((tau, ni, nj), dtype=bool)
     for f in range(tau):
         aset = set(map(tuple, a_sets[f].tolist()))
@@ -78,7 +78,7 @@ def test_mask_bits_roundtrip():
     rng = np.random.default_rng(3)
     for nj in (1, 63, 64, 65, 130):
         m = rng.random((5, nj)) < 0.5
-        np.testing.assert_array_equal(runs.bits_to_mask(runs.mask_to_bits(m), nj), m)
+        np.testing.assert_array_equal(bits.bits_to_mask(bits.mask_to_bits(m), nj), m)
 
 
 @settings(max_examples=60, deadline=None)
@@ -87,17 +87,17 @@ def test_bits_to_list_equals_nonzero_of_mask(seed, nj, ni):
     rng = np.random.default_rng(seed)
     m = rng.random((ni, nj)) < rng.random()
     lo = rng.integers(-50, 50, 2)
-    got = runs.bits_to_list(runs.mask_to_bits(m), lo)
+    got = bits.bits_to_list(bits.mask_to_bits(m), lo)
     ii, jj = np.nonzero(m)
     np.testing.assert_array_equal(got, np.stack([ii + lo[0], jj + lo[1]], 1).reshape(-1, 2))
-    full = runs.full_bits(ni, nj)
-    np.testing.assert_array_equal(full, runs.mask_to_bits(np.ones((ni, nj), bool)))
+    full = bits.full_bits(ni, nj)
+    np.testing.assert_array_equal(full, bits.mask_to_bits(np.ones((ni, nj), bool)))
 
 
 def _per_frame_problems():
     @st.composite
     def problems(draw):
-        base = draw(_problem_strategy())
+        base = draw(_problem_strategy(interaction=True))
         inter = [c for c in base.constraints if isinstance(c, Interaction)][0]
         itype = draw(st.sampled_from(PER_FRAME))
         cons = tuple(Interaction(itype, parts=c.parts, tol=c.tol) if c is inter else c
@@ -114,7 +114,7 @@ def test_per_frame_modes_match_reference_and_old_kernel(problem, monkeypatch):
     """The per-frame meet (auto) against the reference, and against votes + the verification
     kernel (the previous path) survivor for survivor."""
     fast = assert_exact(problem)
-    monkeypatch.setattr(cascade, "INTERACTION_METHOD", "votes")
+    monkeypatch.setattr(interaction, "INTERACTION_METHOD", "votes")
     from mhvcsp.search import search
 
     old = search(problem, workers=1)
@@ -157,9 +157,9 @@ def test_memory_floor_is_below_the_estimate(problem, explicit, workers):
     from mhvcsp.search import Window
 
     window = Window(i=(-4, 3), j=(-2, 5), rotations=(0, 1, 7)) if explicit else None
-    floor, cells, n_rot = cascade.memory_floor(problem, window=window, workers=workers)
+    floor, cells, n_rot = memory.memory_floor(problem, window=window, workers=workers)
     prep = cascade.prepare(problem, window=window)
-    est, exact_cells = cascade.estimate_memory(prep, workers=workers)
+    est, exact_cells = memory.estimate_memory(prep, workers=workers)
     assert n_rot == len(prep.rotations)
     assert 0 < floor <= est
     assert cells <= exact_cells
@@ -254,7 +254,7 @@ def test_placed_source_bricks_equal_plain_kernel(seed, phi):
     n = int(rng.integers(1, 500))
     ijk = np.unique(rng.integers(0, int(rng.integers(2, 30)), (n, 3)), axis=0)
     b = MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=P, facing=(1.0, 0.0))
-    cols = cascade._columns(b, None)
+    cols = columns.columns_of(b, None)
     pivot = np.array([rng.uniform(0, 0.3), rng.uniform(0, 0.3), 0.0])
     pose = Pose(rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), phi)
     placed = place_mhv(cols.footprint, pivot=pivot, pose=pose)
@@ -263,7 +263,7 @@ def test_placed_source_bricks_equal_plain_kernel(seed, phi):
 
     sb = cones.source_bricks(cols.ijk, cols.col_start, P)
     tree = sb.placed(ptxy, psrc, rotation_2d(pose.phi), pivot[:2], np.array([pose.x, pose.y]))
-    vox = cascade._expand(ptxy, psrc, cols)
+    vox = columns.expand(ptxy, psrc, cols)
     np.testing.assert_array_equal(
         np.sort(vox.view("i8,i8,i8").ravel()),
         np.sort(place_mhv(b, pivot=pivot, pose=pose).ijk.astype(np.int64).view(
@@ -294,7 +294,7 @@ def test_placed_source_bricks_equal_plain_kernel(seed, phi):
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.sampled_from([1.0, 2.0, 7.5, 90.0]))
 def test_relative_per_rotation_equals_relative_arrays(seed, step_deg):
-    from mhvcsp.search import _relative
+    from mhvcsp.search import relative_of_grid_poses
     from test_search import sword_pair
 
     rng = np.random.default_rng(seed)
@@ -309,7 +309,7 @@ def test_relative_per_rotation_equals_relative_arrays(seed, step_deg):
 
     block, search_pkg._BLOCK = search_pkg._BLOCK, int(rng.integers(1, 64))   # several blocks
     try:
-        got = _relative(prob, i, j, k)
+        got = relative_of_grid_poses(prob, i, j, k)
     finally:
         search_pkg._BLOCK = block
     want = prob.relative_arrays(A.root[0] + i * P, A.root[1] + j * P, k * step_deg % 360.0)

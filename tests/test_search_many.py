@@ -8,7 +8,7 @@ from mhvcsp.constraints import Fidelity, Interaction, KeyProblem
 from mhvcsp.dictionary import interaction_type
 from mhvcsp.errors import ResourceError
 from mhvcsp.search import search, search_many
-from mhvcsp.search import cascade
+from mhvcsp.search import memory
 from test_search import P, sword_pair
 
 
@@ -53,7 +53,7 @@ def test_keys_that_do_not_fit_together_run_one_by_one(monkeypatch):
     def floor(problem, *, window=None, workers=1):
         return per_worker * workers + 16 * cells, cells, 1
 
-    monkeypatch.setattr(cascade, "memory_floor", floor)
+    monkeypatch.setattr(memory, "memory_floor", floor)
     calls = []
     real = search
     monkeypatch.setattr("mhvcsp.search.search",

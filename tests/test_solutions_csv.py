@@ -6,14 +6,14 @@ import csv
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from mhvcsp.search.grid import _COLUMNS, SolutionGroup
+from mhvcsp.search.result import SOLUTION_COLUMNS, SolutionGroup
 
 
 def _plain(group: SolutionGroup, path) -> None:
     with open(path, "w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
-        writer.writerow(_COLUMNS)
-        for row in zip(*(getattr(group, c) for c in _COLUMNS)):
+        writer.writerow(SOLUTION_COLUMNS)
+        for row in zip(*(getattr(group, c) for c in SOLUTION_COLUMNS)):
             writer.writerow([repr(float(v)) for v in row])
 
 
@@ -31,6 +31,6 @@ def test_fast_writer_matches_plain_writer(tmp_path_factory, seed, n, levels):
     _plain(group, d / "plain.csv")
     assert (d / "fast.csv").read_bytes() == (d / "plain.csv").read_bytes()
     back = SolutionGroup.from_csv(d / "fast.csv")
-    for c in _COLUMNS:
+    for c in SOLUTION_COLUMNS:
         np.testing.assert_array_equal(np.signbit(getattr(back, c)), np.signbit(getattr(group, c)))
         np.testing.assert_array_equal(getattr(back, c), getattr(group, c))

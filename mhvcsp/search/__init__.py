@@ -4,8 +4,9 @@
 ``k step_deg``) inside the window where A and the placed B can touch, and exact at voxel
 resolution: its solution group is the set of grid poses for which the reference
 ``KeyProblem.check`` holds, no more and no fewer. How it gets there fast is in
-`mhvcsp.search.cascade`; who runs the rotations in `mhvcsp.search.executors`; the slow reference
-search it is tested against in `mhvcsp.search.reference`.
+`mhvcsp.search.cascade` (the driver) and its stages; who runs the rotations in
+`mhvcsp.search.executors`; the memory it needs in `mhvcsp.search.memory`. The slow reference
+search it is tested against is in the tests (tests/search_reference.py).
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from .grid import SearchResult, SolutionGroup, Window, grid_steps
+from .result import SearchResult, SolutionGroup, Window, grid_steps
 
 __all__ = ["search", "search_many", "SearchResult", "SolutionGroup", "Window", "explain_survivors",
            "run_search", "DEFAULT_MAX_MEMORY"]
@@ -40,7 +41,7 @@ def explain_survivors(problem, survivors) -> str | None:
     return f"{stage} removed the last {removed} poses; {advice}"
 
 
-def _relative(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray):
+def relative_of_grid_poses(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray):
     """`KeyProblem.relative_arrays` of the grid poses ``(i, j, k) (n,)``, sorted by `k`.
 
     The same values, computed with fewer transcendental functions (all of them elementwise):
@@ -141,16 +142,16 @@ def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
             progress, floor_checked: bool = False) -> SearchResult:
     """`search` once its options are checked: memory judged for `held` worker processes,
     rotations evaluated by `run_workers` processes (or `client`); `floor_checked` when the
-    caller has already checked `cascade.memory_floor`."""
-    from . import cascade
+    caller has already checked `memory.memory_floor`."""
+    from . import cascade, memory
     from .executors import run_rotations
 
     t0 = time.perf_counter()
     # a lower bound from the problem alone first: a huge request is refused before `prepare`
     if not floor_checked:
-        cascade.check_memory_floor(problem, window=window, workers=held, max_memory=limit)
+        memory.check_memory_floor(problem, window=window, workers=held, max_memory=limit)
     prep = cascade.prepare(problem, window=window)
-    cascade.check_memory(prep, workers=held, max_memory=limit)
+    memory.check_memory(prep, workers=held, max_memory=limit)
     results = run_rotations(prep, workers=run_workers, client=client, progress=progress)
     counts = np.zeros(len(prep.stage_names), dtype=np.int64)
     ks, ii, jj = [], [], []
@@ -167,7 +168,7 @@ def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
     x = ca[0] + i * step
     y = ca[1] + j * step
     phi = k * float(problem.step_deg) % 360.0
-    L, ta, tb = _relative(problem, i, j, k)
+    L, ta, tb = relative_of_grid_poses(problem, i, j, k)
     group = SolutionGroup(x, y, phi, L, ta, tb, k, i, j)
     survivors = tuple((name, int(c)) for name, c in zip(prep.stage_names, counts))
     status = "ok" if len(group) else "empty"
@@ -178,32 +179,22 @@ def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
     )
 
 
-_PROBLEMS: list = []
-
-
 def _search_one(index: int, held: int, limit: int, folder: str):
-    """`_search` of one problem in a worker: the result without its group, and the group
-    handed over through shared memory (`mhvcsp.search.handoff`); or the whole result and None
-    when the group does not fit there."""
+    """`_search` of problem `index` of the `forked_pool` payload, in a worker: the result
+    without its group, and the group handed over through shared memory
+    (`mhvcsp.search.handoff`); or the whole result and None when the group does not fit there."""
     import dataclasses
 
+    from ..parallel import inherited
     from .handoff import hand_over
 
-    r = _search(_PROBLEMS[index], held=held, run_workers=1, client=None, window=None,
+    r = _search(inherited()[index], held=held, run_workers=1, client=None, window=None,
                 limit=limit, progress=None, floor_checked=True)
     try:
         handed = hand_over(r.group, folder)
     except OSError:   # no room in shared memory (a small /dev/shm): through the pipe
         return r, None
     return dataclasses.replace(r, group=SolutionGroup.empty()), handed
-
-
-def _init_problems(problems) -> None:
-    from ..parallel import keep_freed_memory
-
-    global _PROBLEMS
-    keep_freed_memory()
-    _PROBLEMS = problems
 
 
 def search_many(
@@ -224,8 +215,8 @@ def search_many(
     `progress(done, total)` is called as key segments finish.
     """
     from ..constraints import KeyProblem
-    from . import cascade
     from ..parallel import default_workers
+    from . import memory
 
     problems = list(problems)
     for p in problems:
@@ -239,7 +230,7 @@ def search_many(
     side_by_side = client is None and n_procs >= 2
     if side_by_side:
         # memory_floor is per_worker * workers + kept cells: one call gives both figures
-        floors = [cascade.memory_floor(p, workers=1)[:2] for p in problems]
+        floors = [memory.memory_floor(p, workers=1)[:2] for p in problems]
         alone = [b for b, _ in floors]
         with_all = [(b - 16 * c) * n_workers + 16 * c for b, c in floors]
         side_by_side = (max(with_all) <= limit
@@ -252,22 +243,16 @@ def search_many(
                 progress(n + 1, len(problems))
         return out
     import dataclasses
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import as_completed
 
+    from ..parallel import forked_pool
     from .handoff import handoff_folder, take_over
 
     # largest first, so that the last key to finish is a small one
     order = sorted(range(len(problems)), key=lambda i: (-alone[i], i))
-    methods = mp.get_all_start_methods()
-    ctx = mp.get_context("fork" if "fork" in methods else "spawn")
-    from concurrent.futures import as_completed
-
     results: dict[int, SearchResult] = {}
     failed: dict[int, BaseException] = {}
-    with handoff_folder() as folder, ProcessPoolExecutor(
-            max_workers=n_procs, mp_context=ctx, initializer=_init_problems,
-            initargs=(problems,)) as pool:
+    with handoff_folder() as folder, forked_pool(n_procs, problems) as pool:
         futures = {pool.submit(_search_one, i, n_workers, limit, folder): i for i in order}
         for fut in as_completed(futures):
             i = futures[fut]

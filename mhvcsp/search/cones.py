@@ -5,7 +5,7 @@ A volume is held as a two-level tree of bounding spheres over its voxel centres,
 ``(x, y, v0, v1)``: the voxels ``(x, y, vz[v])`` for ``v0 <= v < v1`` (one column's part inside the
 brick). A query skips every sphere outside the cone, accepts a non-empty brick whose sphere lies
 inside it, and tests the centres of the rest one by one with the reference's predicate
-(`mhvcsp.search.kernels._inside`), so the answer is the reference's.
+(`mhvcsp.search.kernels.centre_in_cone`), so the answer is the reference's.
 
 B's placed volume changes with the rotation, but its bricks need not be rebuilt from the placed
 voxels: a placed voxel of B copies a source voxel whose centre maps to within ``sqrt(2) / 2``
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .kernels import _inside
+from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "tree_of_voxels", "source_bricks", "any_in_cone_tree"]
 
@@ -154,7 +154,7 @@ class SourceBricks:
     ``centre (nb, 3)`` metres in capture coordinates, ``radius (nb,)`` grown by `_GROW` voxel,
     super-bricks ``s_centre, s_radius, s_start``; brick ``b`` holds the source entries
     ``e_col[e], e_v0[e], e_v1[e]`` for ``b_start[b] <= e < b_start[b + 1]`` (source column
-    row of `mhvcsp.search.cascade._Columns` and voxel range), ``vz`` the layers.
+    row of `mhvcsp.search.columns.Columns` and voxel range), ``vz`` the layers.
     """
 
     centre: np.ndarray
@@ -270,7 +270,7 @@ def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_r
     cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
     for v in range(entries[e, 2], entries[e, 3]):
         cz = (np.float64(vz[v] + s_z) + 0.5) * pitch
-        if _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+        if centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
             return True
     return False
 

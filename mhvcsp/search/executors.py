@@ -5,11 +5,9 @@ sorted by rotation index afterwards, so the outcome never depends on who ran wha
 """
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Sequence
 
-from ..parallel import default_workers, keep_freed_memory
+from ..parallel import forked_pool, inherited
 from ..errors import MhvcspError, MissingDependencyError
 from .cascade import Prepared, RotationResult, evaluate_rotation
 
@@ -27,17 +25,11 @@ itself, up to its ``distributed.scheduler.allowed-failures``)."""
 class ClusterError(MhvcspError, RuntimeError):
     """The Dask cluster could not be reached, or its workers kept dying."""
 
-_PREPARED: Prepared | None = None
-
-
-def _init_worker(prep: Prepared) -> None:
-    global _PREPARED
-    keep_freed_memory()
-    _PREPARED = prep
-
 
 def _run_chunk(rotations: Sequence[int]) -> list[RotationResult]:
-    return [evaluate_rotation(_PREPARED, k) for k in rotations]
+    """`evaluate_rotation` of `rotations` in a worker of `forked_pool`, whose payload is the
+    prepared problem."""
+    return [evaluate_rotation(inherited(), k) for k in rotations]
 
 
 def _run_chunk_with(prep: Prepared, rotations: Sequence[int]) -> list[RotationResult]:
@@ -95,10 +87,7 @@ def run_rotations(
         report([evaluate_rotation(prep, first)])
         rotations = [k for k in rotations if k != first]
         chunks = _chunks(rotations, workers * 4)
-        methods = mp.get_all_start_methods()
-        ctx = mp.get_context("fork" if "fork" in methods else "spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
-                                 initializer=_init_worker, initargs=(prep,)) as pool:
+        with forked_pool(min(workers, len(chunks)), prep) as pool:
             for batch in pool.map(_run_chunk, chunks):
                 report(batch)
     results.sort(key=lambda r: r.k)

@@ -24,11 +24,20 @@ Every test before the layer sets only skips what cannot clash, so the result is 
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
 
-__all__ = ["TILE", "signature_blocks", "column_signatures", "source_signatures", "window_or",
+from ..constraints import Fidelity
+from ..mhv import MHV
+from . import kernels
+from .columns import Columns
+from .stage import Candidates, Rotation, Setup
+
+__all__ = ["FidelityStage", "FidelityField", "prepare", "fidelity_field", "bit_rows", "TILE",
+           "signature_blocks", "column_signatures", "source_signatures", "window_or",
            "frame_layers", "field_tables", "source_tables", "placed_signatures", "verify"]
 
 TILE = 4
@@ -359,3 +368,113 @@ def verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, b_colf, b_layer
         if clash:
             ok[q] = False
     return ok
+
+
+@dataclass(frozen=True, eq=False)
+class FidelityField:
+    a_part: str | None
+    b_part: str | None
+    org: np.ndarray
+    field: np.ndarray          # (nx, ny, nz, w) uint64
+    zlo: np.ndarray            # (nx, ny) int64
+    zhi: np.ndarray
+    rows: np.ndarray           # (nx, ceil(ny / 64)) uint64 bit rows of the non-empty columns
+    # per column, A's (field) and B's (source columns of the part): layers and frames it has
+    a_colz: np.ndarray         # (nx, ny, nzw) uint64 bit z - org[2]
+    a_colf: np.ndarray         # (nx, ny, w) uint64 frame words, OR over the column
+    b_colz: np.ndarray         # (nb_cols, nzw)
+    b_colf: np.ndarray         # (nb_cols, w)
+    # (layer block, frame block) signatures of `mhvcsp.search.fidelity`
+    a_sig: np.ndarray          # (nx, ny) uint64
+    a_win: np.ndarray          # (nx + TILE - 1, ny + TILE - 1) uint64, `window_or`
+    b_sig: np.ndarray          # (nb_cols,) uint64
+    # per column and frame, the layer sets (`frame_layers`); A's columns numbered
+    a_index: np.ndarray        # (nx, ny) int64, -1 where empty
+    a_cf: np.ndarray           # (na_cols, w) uint64 frame words of each numbered column
+    a_layers: np.ndarray       # (na_cols, tau, nzw) uint64
+    b_layers: np.ndarray       # (nb_cols, tau, nzw) uint64
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.field.nbytes + self.zlo.nbytes * 2 + self.rows.nbytes
+                   + self.a_colz.nbytes + self.a_colf.nbytes + self.b_colz.nbytes
+                   + self.b_colf.nbytes + self.a_sig.nbytes + self.a_win.nbytes
+                   + self.b_sig.nbytes + self.a_index.nbytes + self.a_cf.nbytes
+                   + self.a_layers.nbytes + self.b_layers.nbytes)
+
+
+def bit_rows(occ: np.ndarray) -> np.ndarray:
+    """``(nx, ceil(ny / 64)) uint64`` bit rows of a boolean ``(nx, ny)`` map (bit y of row x)."""
+    nx, ny = occ.shape
+    nw = max(1, (ny + 63) // 64)
+    pad = np.zeros((nx, nw * 64), dtype=bool)
+    pad[:, :ny] = occ
+    return np.packbits(pad, axis=1, bitorder="little").view("<u8").astype(np.uint64)
+
+
+def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns) -> FidelityField:
+    """The tables of A's part `mhv` against B's columns `bcols` (parts named for the record)."""
+    ijk = mhv.ijk.astype(np.int64)   # sorted by (i, j, k)
+    if len(ijk):
+        lo, hi = mhv.bounds
+    else:
+        lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
+    shape = tuple(int(v) for v in (hi - lo + 1))
+    frames = np.ascontiguousarray(mhv.frames, dtype=np.uint64)
+    fieldv = kernels.dense_or(ijk, frames, lo, shape)
+    zlo, zhi, a_colz, a_colf, a_index, a_cf, a_layers = field_tables(
+        np.ascontiguousarray(ijk - lo), frames, *shape, mhv.tau)
+    b_colz, b_colf, b_layers = source_tables(bcols.col_start, bcols.vz, bcols.vf,
+                                                      int(lo[2]), shape[2], mhv.tau)
+    a_sig = column_signatures(fieldv, mhv.tau)
+    b_sig = source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
+                                       mhv.tau)
+    return FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, bit_rows(zhi >= 0), a_colz,
+                          a_colf, b_colz, b_colf, a_sig,
+                          window_or(a_sig, TILE), b_sig, a_index, a_cf,
+                          a_layers, b_layers)
+
+
+@dataclass(frozen=True, eq=False)
+class FidelityStage:
+    """Per candidate, tiles of B's placed columns against OR-windows of A's columns by
+    (layer block, frame block) signatures, then column pairs by per-frame layer sets, the last
+    clash tried first; one field per forbidden pair of parts."""
+
+    constraint: Fidelity
+    fields: tuple[FidelityField, ...]
+    columns: tuple                       # key of B's column table of each field
+    name: str = "fidelity"
+    window_bytes_per_cell: int = 0
+
+    @property
+    def nbytes(self) -> int:
+        return sum(ff.nbytes for ff in self.fields)
+
+    def filter(self, rotation: Rotation, candidates: Candidates) -> Candidates:
+        cand = candidates.as_list()
+        placer = rotation.placer
+        for ff, key in zip(self.fields, self.columns):
+            if len(cand) == 0:
+                break
+            ptxy, psrc, cols = placer.part(key)
+            if len(ptxy) == 0:
+                continue
+            # no prefilter of overlapping footprints by runs: the tiles reject those
+            # candidates as fast (measured), without a window-sized mask per field
+            b_lo, _, b_colmap = placer.rows(ptxy)
+            image, tiles, extent = placed_signatures(b_colmap, psrc, ff.b_sig, TILE)
+            cand = cand[verify(
+                cand, rotation.s, b_lo[:2] - ff.org[:2], image, tiles, extent, b_colmap, psrc,
+                ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_index, ff.a_cf,
+                ff.a_layers, TILE)]
+        return candidates.with_list(cand)
+
+
+def prepare(setup: Setup, c: Fidelity) -> FidelityStage:
+    fields, keys = [], []
+    for pa, pb in c.pairs:
+        key = setup.b.part(pb)
+        fields.append(fidelity_field(setup.problem.A.part(pa), pa, pb, setup.b[key]))
+        keys.append(key)
+    return FidelityStage(c, tuple(fields), tuple(keys))

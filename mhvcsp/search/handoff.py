@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grid import SolutionGroup
+from .result import SolutionGroup
 
 __all__ = ["Handed", "hand_over", "take_over", "handoff_folder"]
 

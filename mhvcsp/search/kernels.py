@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "scatter_or", "restrict_columns",
+    "scatter_or", "dense_or", "restrict_columns", "centre_in_cone",
     "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
     "any_centre_in_cone_apex",
 ]
@@ -28,6 +28,20 @@ def scatter_or(out, lin, values):
     for v in range(lin.shape[0]):
         for w in range(values.shape[1]):
             out[lin[v], w] |= values[v, w]
+
+
+def dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
+             shape: tuple[int, int, int]) -> np.ndarray:
+    """Dense ``shape + (w,)`` uint64 array with the OR of `values (n, w)` at each cell
+    ``keys_xyz (n, 3) - lo``."""
+    w = values.shape[1]
+    out = np.zeros(shape + (w,), dtype=np.uint64)
+    if len(keys_xyz) == 0:
+        return out
+    rel = keys_xyz - lo
+    lin = (rel[:, 0] * shape[1] + rel[:, 1]) * shape[2] + rel[:, 2]
+    scatter_or(out.reshape(-1, w), lin, np.ascontiguousarray(values, dtype=np.uint64))
+    return out
 
 
 @njit(cache=True, nogil=True)
@@ -218,7 +232,9 @@ def verify_fidelity(cand, txy, tsrc, col_start, vz, vf, field, zlo, zhi, org, s)
 
 
 @njit(cache=True, nogil=True)
-def _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+def centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
+    """Is the point ``(cx, cy, cz)`` in the cone (the reference's test, see
+    `any_centre_in_cone`)?"""
     dx = cx - apex[0]
     dy = cy - apex[1]
     dz = cz - apex[2]
@@ -244,7 +260,7 @@ def any_centre_in_cone(ijk, shifts, pitch, apex, axis, cos_half, max_range):
             cx = (np.float64(ijk[v, 0] + shifts[q, 0]) + 0.5) * pitch
             cy = (np.float64(ijk[v, 1] + shifts[q, 1]) + 0.5) * pitch
             cz = (np.float64(ijk[v, 2] + shifts[q, 2]) + 0.5) * pitch
-            if _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+            if centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
                 out[q] = True
                 break
     return out
@@ -261,7 +277,7 @@ def any_centre_in_cone_apex(ijk, pitch, apexes, axis, cos_half, max_range):
             cx = (np.float64(ijk[v, 0]) + 0.5) * pitch
             cy = (np.float64(ijk[v, 1]) + 0.5) * pitch
             cz = (np.float64(ijk[v, 2]) + 0.5) * pitch
-            if _inside(cx, cy, cz, apex, axis, cos_half, max_range):
+            if centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
                 out[q] = True
                 break
     return out

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import ScriptError
 
-__all__ = ["Window", "SolutionGroup", "SearchResult", "grid_steps"]
+__all__ = ["Window", "SolutionGroup", "SearchResult", "grid_steps", "SOLUTION_COLUMNS"]
 
 
 def grid_steps(pitch: float, step_xy: float, step_deg: float, *, name: str = "") -> tuple[int, int]:
@@ -69,7 +69,7 @@ class Window:
             object.__setattr__(self, "rotations", tuple(sorted({int(k) for k in self.rotations})))
 
 
-_COLUMNS = ("x", "y", "phi", "L", "theta_A", "theta_B")
+SOLUTION_COLUMNS = ("x", "y", "phi", "L", "theta_A", "theta_B")
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,7 +102,7 @@ class SolutionGroup:
 
     def __post_init__(self) -> None:
         n = len(np.asarray(self.x))
-        for name in _COLUMNS:
+        for name in SOLUTION_COLUMNS:
             arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64).reshape(-1)
             if len(arr) != n:
                 raise ValueError(f"SolutionGroup.{name} has {len(arr)} rows, x has {n}")
@@ -134,9 +134,9 @@ class SolutionGroup:
     def to_csv(self, path: str | os.PathLike) -> None:
         """Write ``x,y,phi,L,theta_A,theta_B`` (metres, degrees), one row per solution."""
         with open(path, "w", newline="", encoding="utf-8") as fh:
-            fh.write(",".join(_COLUMNS) + "\r\n")
+            fh.write(",".join(SOLUTION_COLUMNS) + "\r\n")
             text = [_repr_column(np.asarray(getattr(self, c), dtype=np.float64))
-                    for c in _COLUMNS]
+                    for c in SOLUTION_COLUMNS]
             for lo in range(0, len(self), 65536):
                 fh.write("".join(",".join(r) + "\r\n"
                                  for r in zip(*(t[lo:lo + 65536] for t in text))))
@@ -147,13 +147,13 @@ class SolutionGroup:
         with open(path, newline="", encoding="utf-8") as fh:
             reader = csv.reader(fh)
             header = next(reader, None)
-            if header is None or tuple(h.strip() for h in header) != _COLUMNS:
+            if header is None or tuple(h.strip() for h in header) != SOLUTION_COLUMNS:
                 raise ValueError(
-                    f"{path}: header must be {','.join(_COLUMNS)}; is this a solutions CSV?"
+                    f"{path}: header must be {','.join(SOLUTION_COLUMNS)}; is this a solutions CSV?"
                 )
             rows = [[float(v) for v in row] for row in reader if row]
-        data = np.array(rows, dtype=np.float64).reshape(-1, len(_COLUMNS))
-        return cls(*(data[:, c] for c in range(len(_COLUMNS))))
+        data = np.array(rows, dtype=np.float64).reshape(-1, len(SOLUTION_COLUMNS))
+        return cls(*(data[:, c] for c in range(len(SOLUTION_COLUMNS))))
 
 
 def _repr_column(values: np.ndarray) -> list[str]:

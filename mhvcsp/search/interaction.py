@@ -1,0 +1,401 @@
+"""The interaction stage: translations with a contacting pair of the right kind (section 5).
+
+The translations with a contacting pair and those with a *bad* pair (one whose ``pairs_ok`` is
+false) are found over the whole window at once, as Minkowski differences of y-runs of A's
+dilated volume (per temporal group) and of B's placed volume, layer by layer
+(`mhvcsp.search.bits`), or by votes of B's voxels, whichever is estimated cheaper; for the
+per-frame modes ("always", "sometimes") the same, frame by frame: A's dilated voxels of frame t
+against B's placed voxels of frame t, the window bit sets ANDed ("always") or ORed
+("sometimes") over the frames.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Hashable
+
+import numpy as np
+
+from ..constraints import Interaction, KeyProblem
+from ..mhv import MHV
+from . import bits, kernels
+from .columns import Columns, columns_of
+from .stage import Candidates, Rotation, Setup
+
+__all__ = ["InteractionStage", "InteractionData", "prepare", "contact_reach",
+           "unique_rows_inverse", "INTERACTION_METHOD"]
+
+
+def unique_rows_inverse(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique rows of a small-valued 2-D array and the inverse, via 1-D keys."""
+    rows = np.asarray(rows)
+    if rows.shape[0] == 0 or rows.shape[1] == 0:
+        return np.unique(rows, axis=0, return_inverse=True)[0], np.zeros(len(rows), np.int64)
+    r = rows.astype(np.int64)
+    lo = r.min(axis=0)
+    span = r.max(axis=0) - lo + 1
+    if np.prod(span.astype(float)) > 2.0 ** 62:
+        uniq, inv = np.unique(rows, axis=0, return_inverse=True)
+        return uniq, inv.reshape(-1)
+    key = np.zeros(len(r), dtype=np.int64)
+    for c in range(r.shape[1]):
+        key = key * span[c] + (r[:, c] - lo[c])
+    size = float(np.prod(span.astype(float)))
+    if size > 4 * len(r) + 4096:
+        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        return rows[first], inv.reshape(-1)
+    # few possible keys (temporal classes: t_start, t_end < tau): rank them without sorting
+    present = np.zeros(int(size), dtype=bool)
+    present[key] = True
+    uniq = np.flatnonzero(present)
+    rank = np.cumsum(present, dtype=np.int64) - 1
+    out = np.empty((len(uniq), r.shape[1]), dtype=np.int64)
+    for c in range(r.shape[1] - 1, -1, -1):
+        out[:, c] = uniq % span[c] + lo[c]
+        uniq = uniq // span[c]
+    return out.astype(rows.dtype), rank[key]
+
+@dataclass(frozen=True, eq=False)
+class InteractionData:
+    constraint: Interaction
+    b_part: str | None
+    # A side
+    org: np.ndarray            # (3,) int64 lower corner of the dilated field
+    gfield: np.ndarray         # (nx, ny, nz, nwg) uint64 A-group bit sets
+    ffield: np.ndarray         # (nx, ny, nz, nwf) or (1, 1, 1, nwf) frame words
+    a_xy: np.ndarray           # (na, 2) int64 dilated voxels sorted by (z, group)
+    a_z0: int
+    layer_group_start: np.ndarray  # (nz, m + 1) int64
+    # B side
+    badmask: np.ndarray        # (n_bgroups, nwg) uint64
+    good_groups: np.ndarray    # flattened A groups pairing well with each B group
+    good_start: np.ndarray     # (n_bgroups + 1,) int64
+    zlo: np.ndarray            # (nx, ny) lowest non-empty layer of each field column
+    zhi: np.ndarray            # (nx, ny) highest (zlo > zhi: empty column)
+    mode: int                  # 0 pairs, 1 always, 2 sometimes
+    full: np.ndarray           # (nwf,) uint64 all frames
+    reach: int                 # max |d| of the contact neighbourhood, voxels
+    # runs (`mhvcsp.search.bits`) of the dilated field: any A voxel, and per B group the bad ones
+    good_runs: tuple = ()      # per B group: (runs, start, z0) or None (no good partner)
+    bad_runs: tuple = ()       # per B group: (runs, start, z0) or None (no bad partner)
+    good_counts: np.ndarray = None   # (n_bgroups, nz) float64 runs per layer of good_runs
+    bad_counts: np.ndarray = None    # the same of bad_runs (0 where None)
+    # per-frame modes: A's dilated runs of every frame, ``(runs, start (tau, nz + 1))``, and B's
+    # voxels once per frame they are occupied in, ``(col_start, vz, frame)`` (`_frame_columns`)
+    frame_runs: tuple = ()
+    b_frames: tuple = ()
+
+    @property
+    def n_bgroups(self) -> int:
+        return int(self.badmask.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        runs = {id(r): r for r in self.good_runs + self.bad_runs if r is not None}.values()
+        return int(self.gfield.nbytes + self.ffield.nbytes + self.a_xy.nbytes
+                   + self.layer_group_start.nbytes
+                   + sum(r[0].nbytes + r[1].nbytes for r in runs if r)
+                   + sum(a.nbytes for a in self.frame_runs + self.b_frames))
+
+
+def _frame_columns(mhv: MHV, col_start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """B's voxels repeated once per frame they are occupied in, still grouped by column.
+
+    ``(col_start (ncols + 1,), vz (ne,), frame (ne,))`` int64, for `bits.column_runs` with one
+    group per frame; `col_start` are the columns of `_columns` (voxel rows).
+    """
+    v, t = np.nonzero(mhv.occupancy)          # sorted by voxel: columns stay contiguous
+    starts = np.searchsorted(v, col_start).astype(np.int64)
+    return (starts, np.ascontiguousarray(mhv.ijk[v, 2], dtype=np.int64),
+            np.ascontiguousarray(t, dtype=np.int64))
+
+
+def _dilated_frame_runs(a: MHV, offsets: np.ndarray, z0: int, nz: int):
+    """``(runs, start (tau, nz + 1))``: `bits.voxel_runs` of A's voxels of each frame dilated by
+    the contact neighbourhood, concatenated (``start`` indexes the concatenation)."""
+    occ = a.occupancy
+    aijk = a.ijk.astype(np.int64)
+    out, starts, n = [], np.zeros((a.tau, nz + 1), dtype=np.int64), 0
+    for t in range(a.tau):
+        at = aijk[occ[:, t]]
+        r, st = bits.voxel_runs((at[:, None, :] + offsets[None, :, :]).reshape(-1, 3), z0, nz)
+        out.append(r)
+        starts[t] = st + n
+        n += len(r)
+    allr = np.concatenate(out) if out else np.zeros((0, 3), np.int64)
+    return np.ascontiguousarray(allr, dtype=np.int64), starts
+
+
+def _layer_counts(field_runs: list, nz: int) -> np.ndarray:
+    """``(len(field_runs), nz) float64``: runs per layer of each group's field (0 for None)."""
+    out = np.zeros((len(field_runs), nz), dtype=np.float64)
+    for g, fr in enumerate(field_runs):
+        if fr is not None:
+            out[g] = np.diff(fr[1])
+    return out
+
+
+def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionData, np.ndarray]:
+    """The A-side fields of an interaction and the B-side group of every B interest voxel."""
+    a = problem.A.part(c.parts[0])
+    b = problem.B.part(c.parts[1])
+    tau = problem.tau
+    offsets = c.tol.contact_offsets(problem.pitch).astype(np.int64)
+    reach = int(np.abs(offsets).max()) if len(offsets) else 0
+    # temporal classes, then groups of classes with the same partners (pairs_ok is THE predicate)
+    ca, inv_a = unique_rows_inverse(np.stack([a.t_start, a.t_end], 1).astype(np.int64)
+                                     if len(a) else np.zeros((0, 2), np.int64))
+    cb, inv_b = unique_rows_inverse(np.stack([b.t_start, b.t_end], 1).astype(np.int64)
+                                     if len(b) else np.zeros((0, 2), np.int64))
+    if len(ca) and len(cb):
+        ok = np.asarray(c.type.pairs_ok(ca[:, None, 0], ca[:, None, 1], cb[None, :, 0],
+                                        cb[None, :, 1], tau=tau, frames_tol=c.tol.frames),
+                        dtype=bool)
+    else:
+        ok = np.zeros((len(ca), len(cb)), dtype=bool)
+    rows, group_of_ca = unique_rows_inverse(ok.astype(np.uint8)) if len(ca) else (
+        np.zeros((0, len(cb)), np.uint8), np.zeros(0, np.int64))
+    cols, group_of_cb = unique_rows_inverse(rows.T) if len(cb) else (
+        np.zeros((0, len(rows)), np.uint8), np.zeros(0, np.int64))
+    M = cols.T.astype(bool)               # (m A groups, n B groups)
+    m, nbg = M.shape
+    nwg = max(1, (m + 63) // 64)
+    badmask = np.zeros((max(nbg, 1), nwg), dtype=np.uint64)
+    good_lists = []
+    for gb in range(nbg):
+        for g in np.flatnonzero(~M[:, gb]):
+            badmask[gb, g // 64] |= np.uint64(1) << np.uint64(g % 64)
+        good_lists.append(np.flatnonzero(M[:, gb]))
+    good_start = np.zeros(max(nbg, 1) + 1, dtype=np.int64)
+    if nbg:
+        good_start[1:nbg + 1] = np.cumsum([len(g) for g in good_lists])
+    good_groups = (np.concatenate(good_lists).astype(np.int64) if good_lists
+                   else np.zeros(0, np.int64))
+
+    ga = group_of_ca[inv_a] if len(a) else np.zeros(0, np.int64)
+    gb_vox = group_of_cb[inv_b] if len(b) else np.zeros(0, np.int64)
+    # dilated A: every a + d with a's group, as dense fields: A's bits ORed in at every offset
+    aijk = a.ijk.astype(np.int64)
+    mode = {"always": 1, "sometimes": 2}.get(c.type.mode, 0) if c.type.per_frame else 0
+    nwf = a.frames.shape[1]
+    if len(aijk) and len(offsets):
+        a_lo, a_hi = a.bounds
+        lo = a_lo + offsets.min(axis=0)
+        hi = a_hi + offsets.max(axis=0)
+    else:
+        lo = np.zeros(3, np.int64)
+        hi = -np.ones(3, np.int64)
+    shape = tuple(int(v) for v in (hi - lo + 1).clip(min=1))
+    gfield = np.zeros(shape + (nwg,), dtype=np.uint64)
+    ffield = (np.zeros(shape + (nwf,), dtype=np.uint64) if mode
+              else np.zeros((1, 1, 1, nwf), dtype=np.uint64))
+    if len(aijk) and len(offsets):
+        core = tuple(int(v) for v in a_hi - a_lo + 1)
+        group_bits = np.zeros((len(aijk), nwg), dtype=np.uint64)
+        group_bits[np.arange(len(aijk)), ga // 64] = np.uint64(1) << (ga % 64).astype(np.uint64)
+        fields = [(gfield, kernels.dense_or(aijk, group_bits, a_lo, core))]
+        if mode:
+            fields.append((ffield, kernels.dense_or(aijk, np.ascontiguousarray(a.frames,
+                                                                        dtype=np.uint64),
+                                             a_lo, core)))
+        for d in offsets:
+            o = a_lo + d - lo
+            sl = tuple(slice(int(o[i]), int(o[i]) + core[i]) for i in range(3))
+            for out, base in fields:
+                out[sl] |= base
+    full = np.zeros(nwf, dtype=np.uint64)
+    for t in range(tau):
+        full[t // 64] |= np.uint64(1) << np.uint64(t % 64)
+    # voting lists: the cells of every group bit, sorted by (z, g, x, y) through one int64 key
+    if len(aijk) and len(offsets):
+        nx, ny, nz = shape
+        keys = []
+        for g in range(m):
+            has = ((gfield[..., g // 64] >> np.uint64(g % 64)) & np.uint64(1)).astype(bool)
+            idx = np.flatnonzero(np.transpose(has, (2, 0, 1)))   # (z, x, y) order
+            keys.append((idx // (nx * ny) * m + g) * (nx * ny) + idx % (nx * ny))
+        key = keys[0] if m == 1 else np.sort(np.concatenate(keys))
+        a_z0 = int(lo[2])
+        zg = key // (nx * ny)
+        xy = key % (nx * ny)
+        uniq = np.stack([xy // ny + lo[0], xy % ny + lo[1]], axis=1)
+        bounds_ = np.searchsorted(zg, np.arange(nz * m + 1))
+        layer_group_start = np.empty((nz, m + 1), dtype=np.int64)
+        # start of (z, g) for g = 0..m-1; column m is the end of layer z's last group
+        for g in range(m + 1):
+            layer_group_start[:, g] = bounds_[np.arange(nz) * m + g]
+        a_xy = np.ascontiguousarray(uniq[:, :2])
+    else:
+        a_z0 = 0
+        layer_group_start = np.zeros((1, m + 1), dtype=np.int64)
+        a_xy = np.zeros((0, 2), np.int64)
+    occ = gfield.any(axis=3)
+    contact_runs = bits.field_runs(occ, lo)
+    good_runs, bad_runs = [], []
+    for gb in range(badmask.shape[0]):
+        if mode or not badmask[gb].any():   # every partner is good
+            good_runs.append(contact_runs)
+            bad_runs.append(None)
+            continue
+        good = np.zeros(occ.shape, dtype=bool)
+        bad = np.zeros(occ.shape, dtype=bool)
+        goodmask = np.zeros(nwg, dtype=np.uint64)
+        for g in np.flatnonzero(M[:, gb]) if gb < nbg else ():
+            goodmask[g // 64] |= np.uint64(1) << np.uint64(g % 64)
+        for w in range(nwg):
+            good |= (gfield[..., w] & goodmask[w]) != 0
+            bad |= (gfield[..., w] & badmask[gb, w]) != 0
+        good_runs.append(bits.field_runs(good, lo) if good.any() else None)
+        bad_runs.append(bits.field_runs(bad, lo) if bad.any() else None)
+    has = occ.any(axis=2)
+    zlo = np.where(has, np.argmax(occ, axis=2), 1).astype(np.int64)
+    zhi = np.where(has, occ.shape[2] - 1 - np.argmax(occ[:, :, ::-1], axis=2), 0).astype(np.int64)
+    frame_runs, b_frames = (), ()
+    if mode:
+        frame_runs = _dilated_frame_runs(a, offsets, int(lo[2]), shape[2])
+        ijk_b = b.ijk.astype(np.int64)
+        new = np.ones(len(ijk_b), dtype=bool)
+        new[1:] = np.any(ijk_b[1:, :2] != ijk_b[:-1, :2], axis=1)
+        b_frames = _frame_columns(b, np.append(np.flatnonzero(new), len(ijk_b)))
+    data = InteractionData(
+        constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
+        a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
+        good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach,
+        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs),
+        good_counts=_layer_counts(good_runs, shape[2]), bad_counts=_layer_counts(bad_runs, shape[2]),
+        frame_runs=frame_runs,
+        b_frames=b_frames)
+    return data, gb_vox
+
+INTERACTION_METHOD = "auto"
+"""How the interaction stage finds its translations: ``"auto"`` (the cheaper, by estimated
+operation counts), ``"votes"`` (votes of good pairs, then each candidate verified) or ``"runs"``
+(Minkowski differences of runs for good and bad pairs). All three are exact. The per-frame
+modes use per-frame runs except under ``"votes"`` (votes, then each candidate's frames verified:
+the slower path, kept to test the other against)."""
+
+# nanoseconds per operation of each kind, measured on the demo and the benchmark: a pair of
+# voxels voted, a pair of runs met, a B column and a B voxel looked at per verified candidate
+_COST_VOTE, _COST_RUNS, _COST_COLUMN, _COST_VOXEL = 3.0, 3.5, 1.1, 0.1
+
+
+def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols: Columns,
+                      s: int, win_lo: np.ndarray, mask: np.ndarray,
+                      bounded: bool) -> tuple[np.ndarray, bool]:
+    """``(hits, verify)``: the window bit set (`mhvcsp.search.bits`) of the translations of
+    `mask` (every one unless `bounded`) with a good contacting pair and, unless `verify` is True
+    (then each one still has to be verified), no bad pair.
+
+    Good pairs come from votes (every B voxel against A's dilated voxels of its layer, cost
+    `vote_pairs`) or from Minkowski differences of runs (`mhvcsp.search.bits`) of each B group
+    with A's dilated volume of the groups it pairs well with; bad pairs from runs the same way
+    or by verifying each candidate, whichever is estimated cheaper. With no bad pair, "some
+    pair" and "some good pair" are the same. For the per-frame modes every pair is good and
+    the frames are met one by one (`bits.meet_frames`), except under the method ``"votes"``
+    (then they are verified per candidate).
+    """
+    ni, nj = mask.shape
+    nz = data.gfield.shape[2]
+    z0 = int(data.org[2])
+    method = INTERACTION_METHOD
+    # the incoming set; also clears the bits past nj in the last word that `bits.meet` may set
+    within = bits.mask_to_bits(mask) if bounded else bits.full_bits(ni, nj)
+    if data.mode != 0 and method != "votes":
+        # per frame: A's dilated voxels of frame t met with B's voxels of frame t; "always"
+        # needs every frame, "sometimes" one (either implies a contacting pair)
+        col_start_t, vz_t, frame_t = data.b_frames
+        tau = data.frame_runs[1].shape[0]
+        b_runs, b_start = bits.column_runs(ptxy, psrc, col_start_t, vz_t, frame_t, tau, z0, nz)
+        hits = bits.meet_frames(within, *data.frame_runs, z0, b_runs, b_start, z0, nz,
+                                data.mode == 1, s, win_lo)
+        return hits, False
+    ng = data.n_bgroups
+    b_runs, b_start = bits.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng, z0, nz)
+    nw = bits.mask_words(nj)
+    # runs of B per (group, layer) against the field's: pairs the runs would meet (integers,
+    # so the sums are exact in any order)
+    b_counts = np.diff(b_start).reshape(ng, nz).astype(np.float64)
+    good_cost = _COST_RUNS * float((data.good_counts * b_counts).sum())
+    if method == "votes" or (method == "auto" and _COST_VOTE * vote_pairs < good_cost):
+        good = bits.mask_to_bits(kernels.vote_candidates(
+            ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,
+            data.layer_group_start, data.good_groups, data.good_start, s, win_lo, mask))
+    else:
+        good = np.zeros((ni, nw), dtype=np.uint64)
+        for gb in range(ng):
+            fr = data.good_runs[gb]
+            if fr is not None:
+                bits.meet(good, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s, win_lo)
+        good &= within
+    if data.mode != 0:
+        return good, True
+    bad_cost = _COST_RUNS * float((data.bad_counts * b_counts).sum())
+    verify_cost = float(np.bitwise_count(good).sum()) * (_COST_COLUMN * len(ptxy)
+                                                         + _COST_VOXEL * len(cols.vz))
+    if method == "votes" or (method == "auto" and verify_cost < bad_cost):
+        return good, True
+    bad = np.zeros((ni, nw), dtype=np.uint64)
+    alive = good.any(axis=1)   # bad pairs matter only where there is a good one
+    for gb in range(ng):
+        fr = data.bad_runs[gb]
+        if fr is not None:
+            bits.meet_rows(bad, alive, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s,
+                           win_lo)
+    return good & ~bad, False
+
+
+def _vote_pairs(data: InteractionData, cols: Columns) -> float:
+    """Pairs of voxels the votes of good pairs look at (B unplaced: about the same placed)."""
+    nz, m1 = data.layer_group_start.shape
+    per_group = np.diff(data.layer_group_start, axis=1).astype(np.float64)   # (nz, m)
+    z = cols.vz - data.a_z0
+    keep = (z >= 0) & (z < nz)
+    ng = data.n_bgroups
+    b_count = np.bincount(cols.vg[keep] * nz + z[keep], minlength=ng * nz).reshape(ng, nz)
+    total = 0.0
+    for gb in range(ng):
+        g = data.good_groups[data.good_start[gb]:data.good_start[gb + 1]]
+        if len(g):
+            total += float(np.dot(per_group[:, g].sum(axis=1), b_count[gb]))
+    return total
+
+
+def contact_reach(problem: KeyProblem, c: Interaction) -> int:
+    """Max ``|d|`` of the contact neighbourhood of `c`, voxels."""
+    offsets = c.tol.contact_offsets(problem.pitch)
+    return int(np.abs(offsets).max()) if len(offsets) else 0
+
+
+@dataclass(frozen=True, eq=False)
+class InteractionStage:
+    data: InteractionData
+    columns: Hashable              # key of B's grouped column table (`ColumnsBuilder`)
+    vote_pairs: float              # `_vote_pairs`: cost of the votes
+    name: str = "interaction"
+    window_bytes_per_cell: int = 0
+
+    @property
+    def nbytes(self) -> int:
+        return self.data.nbytes
+
+    def filter(self, rotation: Rotation, candidates: Candidates) -> Candidates:
+        data = self.data
+        ptxy, psrc, cols = rotation.placer.part(self.columns)
+        mask = candidates.as_mask()
+        bounded = candidates.bounded or candidates.listed is not None
+        win_lo = rotation.win_lo
+        hits, verify = _interaction_bits(data, self.vote_pairs, ptxy, psrc, cols, rotation.s,
+                                         win_lo, mask, bounded)
+        cand = bits.bits_to_list(hits, win_lo)
+        if verify and len(cand):
+            ok = kernels.verify_interaction(
+                cand, ptxy, psrc, cols.col_start, cols.vz, cols.vg, cols.vf, data.gfield,
+                data.org, data.badmask, data.ffield, data.mode, data.full, rotation.s,
+                data.zlo, data.zhi)
+            cand = cand[ok]
+        return candidates.with_list(cand)
+
+
+def prepare(setup: Setup, c: Interaction) -> InteractionStage:
+    data, groups = _interaction_data(setup.problem, c)
+    key = setup.b.add("interaction", columns_of(setup.problem.B.part(c.parts[1]), groups))
+    return InteractionStage(data, key, _vote_pairs(data, setup.b[key]))
