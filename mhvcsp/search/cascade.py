@@ -112,7 +112,6 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
     preparers = dict(_STAGES)
     stages = tuple(preparers[type(c)](setup, c) if type(c) in preparers else ReferenceStage(c)
                    for c in ordered)
-    builder.part(None)
     return Prepared(problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window,
                     reach=reach, b=builder.freeze(), stages=stages,
                     off_grid=shifts.prepare(problem, s, windows), windows=windows)

@@ -140,7 +140,7 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionD
     b = problem.B.part(c.parts[1])
     tau = problem.tau
     offsets = c.tol.contact_offsets(problem.pitch).astype(np.int64)
-    reach = int(np.abs(offsets).max()) if len(offsets) else 0
+    reach = contact_reach(problem, c)
     # temporal classes, then groups of classes with the same partners (pairs_ok is THE predicate)
     ca, inv_a = unique_rows_inverse(np.stack([a.t_start, a.t_end], 1).astype(np.int64)
                                      if len(a) else np.zeros((0, 2), np.int64))

@@ -10,6 +10,7 @@ import numpy as np
 from ..constraints import Bounds, Fidelity, Interaction, KeyProblem
 from ..errors import ResourceError
 from .columns import column_interior
+from .interaction import contact_reach
 from .result import Window, grid_steps
 
 __all__ = ["estimate_memory", "check_memory", "memory_floor", "check_memory_floor"]
@@ -73,8 +74,7 @@ def memory_floor(problem: KeyProblem, *, window: Window | None = None,
         if isinstance(c, Bounds):
             has_bounds = True
         elif isinstance(c, Interaction):
-            offsets = c.tol.contact_offsets(problem.pitch)
-            r = int(np.abs(offsets).max()) if len(offsets) else 0
+            r = contact_reach(problem, c)
             reach = max(reach, r)
             a = A.part(c.parts[0])
             if len(a):
