@@ -94,6 +94,51 @@ def _cmd_mhv(args: argparse.Namespace) -> int:
     out = write_key_mhvs(args.script, args.key, args.out, progress=_progress(args))
     print(f"MHVs and labelled surfaces of key segment {args.key!r} written to {out}")
     return 0
+def _cmd_explain(args: argparse.Namespace) -> int:
+    import json
+    import time
+
+    from .explain import PoseError, chosen_pose, explain, key_index, parse_pose, truth_pose
+    from .plan import plan_edit
+
+    t0 = time.perf_counter()
+    given = [n for n in ("pose", "truth", "chosen") if getattr(args, n)]
+    if len(given) != 1:
+        raise PoseError("give exactly one of --pose X,Y,PHI, --truth or --chosen")
+    pose = parse_pose(args.pose) if args.pose else None
+    if args.chosen and not args.run_dir:
+        raise PoseError("--chosen reads the chosen pose from an edit's result.json: give --run DIR")
+    plan = plan_edit(args.script)
+    key_index(plan, args.key)
+    if not args.verbose:   # the edit and search report them; here they only distract
+        import warnings
+
+        from .volumes.mhv import NonIntervalWarning
+
+        warnings.simplefilter("ignore", NonIntervalWarning)
+    if args.truth:
+        pose, source = truth_pose(plan, args.key), "ground truth"
+    elif args.chosen:
+        pose, source = chosen_pose(args.run_dir, args.key), "chosen"
+    else:
+        source = "given"
+    cache = args.cache or (os.path.join(args.run_dir, "cache") if args.run_dir else None)
+    result = explain(plan, args.key, pose, cache=cache, workers=args.workers, source=source,
+                     reference=args.reference)
+    total = time.perf_counter() - t0
+    if args.json:
+        out = result.to_dict()
+        out["seconds"]["command"] = round(total, 6)
+        print(json.dumps(out, indent=1))
+    else:
+        print(result)
+    if args.verbose:
+        s = result.seconds
+        print(f"timing: {total:.3f} s in all; explain {sum(s.values()):.3f} s (" +
+              ", ".join(f"{k} {v:.3f} s" for k, v in s.items()) + ")", file=sys.stderr)
+    return 0
+
+
 def _cmd_search(args: argparse.Namespace) -> int:
     from rich.console import Console
 
@@ -315,6 +360,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
     p.set_defaults(run=lambda a: _cmd_search(a))
+
+    p = sub.add_parser("explain", help="why a placement of B is (not) a solution of one key "
+                       "segment, and the nearest solution")
+    p.add_argument("script", help="edit script (TOML)")
+    p.add_argument("--key", required=True, help="name of the key segment")
+    p.add_argument("--pose", default=None, help="B's pose X,Y,PHI (metres, metres, degrees)")
+    p.add_argument("--truth", action="store_true",
+                   help="the pose of ground_truth.json beside the script (mhvcsp synth)")
+    p.add_argument("--chosen", action="store_true",
+                   help="the pose the edit in --run chose for the key segment")
+    p.add_argument("--run", dest="run_dir", default=None,
+                   help="an 'mhvcsp edit' output folder: its cache (MHVs, solution groups) is used")
+    p.add_argument("--cache", default=None, help="a cache folder to read and write instead")
+    p.add_argument("--workers", type=_positive_int, default=None,
+                   help="local processes when the group has to be searched")
+    p.add_argument("--reference", action="store_true",
+                   help="also show the slow reference evaluation of every constraint")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.add_argument("-v", "--verbose", action="store_true", help="print the timing to stderr")
+    p.set_defaults(run=lambda a: _cmd_explain(a))
 
     p = sub.add_parser("edit", help="one scripted editing run (METHOD.md sections 1-8)")
     p.add_argument("script", help="edit script (TOML)")
