@@ -618,44 +618,36 @@ def parse_pose(text: str) -> Pose:
     return Pose(*values)
 
 
-def truth_pose(plan, key: str) -> Pose:
-    """The true pose of `key` from ``ground_truth.json`` beside the script (`mhvcsp synth`)."""
-    key_index(plan, key)
-    path = Path(plan.script.base_dir) / "ground_truth.json"
+def _pose_in(path: Path, key: str, what: str, missing: str, field: str | None = None) -> Pose:
+    """``x, y, phi`` of key `key` in the ``"key"`` list of the JSON file `path` (of `field`
+    of that entry when given)."""
     if not path.exists():
-        raise InputNotFoundError(f"{path} does not exist, so there is no ground truth to read "
-                                 "the pose from; give the pose with --pose X,Y,PHI")
+        raise InputNotFoundError(f"{path} does not exist; {missing}")
     try:
         rows = {k["name"]: k for k in json.loads(path.read_text())["key"]}
     except (ValueError, KeyError, TypeError):
-        raise ScriptError(f"{path} is not a ground_truth.json of mhvcsp synth (no 'key' list "
-                          "of {name, x, y, phi}); give the pose with --pose X,Y,PHI") from None
+        raise ScriptError(f"{path} is not {what}; {missing}") from None
     if key not in rows:
-        raise ScriptError(f"{path} has no key segment named {key!r}{suggest(key, rows)}; give "
-                          "the pose with --pose X,Y,PHI")
+        raise ScriptError(f"{path} has no key segment named {key!r}{suggest(key, rows)}")
+    entry = rows[key] if field is None else (rows[key].get(field) or {})
     try:
-        return Pose(float(rows[key]["x"]), float(rows[key]["y"]), float(rows[key]["phi"]))
-    except (KeyError, TypeError, ValueError):
+        return Pose(float(entry["x"]), float(entry["y"]), float(entry["phi"]))
+    except (KeyError, TypeError, ValueError, AttributeError):
         raise ScriptError(f"{path}: key {key!r} has no numeric x, y, phi") from None
 
 
+def truth_pose(plan, key: str) -> Pose:
+    """The true pose of `key` from ``ground_truth.json`` beside the script (`mhvcsp synth`)."""
+    key_index(plan, key)
+    return _pose_in(Path(plan.script.base_dir) / "ground_truth.json", key,
+                    "a ground_truth.json of mhvcsp synth",
+                    "there is no ground truth to read the pose from: give it with --pose X,Y,PHI")
+
+
 def chosen_pose(run, key: str) -> Pose:
-    """The pose an ``mhvcsp edit`` run chose for `key` (its ``result.json``)."""
-    path = Path(run) / "result.json"
-    if not path.exists():
-        raise InputNotFoundError(f"{path} does not exist; give the folder an 'mhvcsp edit' "
-                                 "wrote with --run DIR")
-    try:
-        rows = {k["name"]: k for k in json.loads(path.read_text())["key"]}
-    except (ValueError, KeyError, TypeError):
-        raise ScriptError(f"{path} is not the result.json of 'mhvcsp edit'") from None
-    if key not in rows:
-        raise ScriptError(f"{path} has no key segment named {key!r}{suggest(key, rows)}")
-    c = rows[key].get("chosen") or {}
-    try:
-        return Pose(float(c["x"]), float(c["y"]), float(c["phi"]))
-    except (KeyError, TypeError, ValueError):
-        raise ScriptError(f"{path}: key {key!r} has no chosen x, y, phi") from None
+    """The pose an ``mhvcsp edit`` run (its output folder) chose for `key` (``result.json``)."""
+    return _pose_in(Path(run) / "result.json", key, "the result.json of 'mhvcsp edit'",
+                    "give the folder an 'mhvcsp edit' wrote with --run DIR", field="chosen")
 
 
 def key_index(plan, key) -> int:

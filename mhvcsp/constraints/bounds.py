@@ -70,7 +70,9 @@ class Bounds:
             rng = getattr(self, key)
             v = float(values[key])
             if rng is not None and not rng[0] <= v <= rng[1]:
-                return False, f"bounds: {key} = {v:.4g} lies outside [{rng[0]:g}, {rng[1]:g}]"
+                off = f"{rng[0] - v:.3g} below" if v < rng[0] else f"{v - rng[1]:.3g} above"
+                return False, (f"bounds: {key} = {v:.4g} lies outside [{rng[0]:g}, {rng[1]:g}], "
+                               f"{off} ({'metres' if key == 'L' else 'degrees'})")
         return True, "bounds hold"
 
     def holds(self, problem: "KeyProblem", pose: Pose) -> bool:

@@ -47,9 +47,13 @@ class Fidelity:
                 if ia is not None and ma[ia] & mb[ib]:
                     both = ma[ia] & mb[ib]
                     frame = (both & -both).bit_length() - 1
+                    n = sum(1 for jb, w in enumerate(b.ijk.tolist())
+                            if a_rows.get(tuple(w)) is not None
+                            and (ma[a_rows[tuple(w)]] & mb[jb]) >> frame & 1)
                     return False, (
                         f"fidelity: A's {part_words(pa)} and B's {part_words(pb)} both occupy "
-                        f"voxel {tuple(v)} at frame {frame}")
+                        f"voxel {tuple(v)} at frame {frame}, where they share {n} voxel"
+                        f"{'s' if n != 1 else ''} = {n * a.pitch ** 3 * 1e6:g} cm^3")
         return True, "fidelity holds: no forbidden pair ever overlaps at the same frame"
 
     def holds(self, problem: "KeyProblem", pose: Pose) -> bool:

@@ -33,6 +33,15 @@ def _pair_failure(t: InteractionType, ta: tuple[int, int], tb: tuple[int, int], 
     return " and ".join(out)
 
 
+def _gap(a, b) -> float | None:
+    """Smallest distance between a voxel centre of `a` and one of `b`, metres (None if empty)."""
+    from scipy.spatial import cKDTree
+
+    if len(a) == 0 or len(b) == 0:
+        return None
+    return float(cKDTree(b.centers).query(a.centers, k=1)[0].min())
+
+
 @dataclass(frozen=True)
 class Interaction:
     """The key segment's interaction type on two interest volumes (eq. 3-11).
@@ -79,9 +88,12 @@ class Interaction:
         pairs = self.contact_pairs(problem, pose)
         e_c = self.tol.contact_radius(problem.pitch)
         if not pairs:
+            gap = _gap(a, b)
             return False, (
                 f"no contact (eq. 3): no voxel of A's {part_words(self.parts[0])} lies within "
-                f"e_c = {e_c:g} m of B's placed {part_words(self.parts[1])}")
+                f"e_c = {e_c:g} m of B's placed {part_words(self.parts[1])}"
+                + ("" if gap is None else f": the nearest voxel centres are {gap * 1000:.0f} mm "
+                   f"apart, {(gap - e_c) * 1000:.0f} mm beyond e_c"))
         t = self.type
         if t.per_frame:
             ma, mb = frame_masks(a), frame_masks(b)

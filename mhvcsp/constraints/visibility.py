@@ -44,6 +44,21 @@ def _in_cone(points: np.ndarray, apex: np.ndarray, axis: np.ndarray, half_angle:
     return inside
 
 
+def _off_axis(target: MHV, apex: np.ndarray, axis: np.ndarray, max_range: float | None,
+              half_angle: float) -> str:
+    """In words: how far off the cone's axis the nearest voxel centre of `target` (in range) is."""
+    v = target.centers - apex
+    d = np.linalg.norm(v, axis=1)
+    ok = np.ones(len(d), dtype=bool) if max_range is None else d <= max_range
+    if not ok.any():
+        return "no voxel within range" if len(d) == 0 else \
+            f"its nearest voxel is {float(d.min()):.2f} m away, out of range"
+    cos = np.clip((v[ok] @ axis) / np.where(d[ok] > 0, d[ok], 1.0), -1.0, 1.0)
+    ang = float(np.degrees(np.arccos(cos.max())))
+    out = f" {ang - half_angle:.1f} deg outside the cone" if ang > half_angle else " inside it"
+    return f"its nearest voxel is {ang:.1f} deg off the gaze,{out}"
+
+
 def _segments_blocked(apex: np.ndarray, targets: np.ndarray, own_keys: np.ndarray,
                       lo: np.ndarray, ext: np.ndarray, pitch: float,
                       clearance: float) -> np.ndarray:
@@ -197,8 +212,12 @@ class Visibility:
         if a_sees and b_sees:
             return "visibility holds: each actor's cone meets the other"
         what = "hidden or outside" if self.occlusion else "outside"
-        who = [f"B is {what} A's cone" if not a_sees else "",
-               f"A is {what} B's cone" if not b_sees else ""]
+        (apex_a, axis_a), (apex_b, axis_b) = self.cones(problem, pose)
+        off_a = _off_axis(problem.placed(None, pose), apex_a, axis_a, self.max_range,
+                          self.half_angle)
+        off_b = _off_axis(problem.A.whole, apex_b, axis_b, self.max_range, self.half_angle)
+        who = [f"B is {what} A's cone ({off_a})" if not a_sees else "",
+               f"A is {what} B's cone ({off_b})" if not b_sees else ""]
         return (f"visibility (half-angle {self.half_angle:g} deg"
                 f"{'' if self.max_range is None else f', range {self.max_range:g} m'}): "
                 + " and ".join(w for w in who if w))
