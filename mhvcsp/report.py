@@ -102,8 +102,61 @@ def _paths_plot(roots: dict, timeline_keys: list) -> str:
     return _fig(fig)
 
 
-def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report") -> Path:
-    """Write the HTML report of the run folder `run` to `path`; return `path`."""
+def _explanations(run: Path, result: dict, truth: dict) -> dict:
+    """Per key segment, ``mhvcsp explain`` of the truth (when known) and of the chosen pose:
+    ``{name: [(what, command, text or None)]}``. The texts are computed from the run's cache
+    when it is there; without it (or on bad input) only the commands are given."""
+    import shlex
+    import warnings
+
+    from .errors import MhvcspError
+
+    script = result["script"]
+    out: dict = {}
+    for k in result["key"]:
+        c = k["chosen"]
+        rows = []
+        if k["name"] in truth:
+            rows.append(("ground truth", ["--truth"], truth[k["name"]]))
+        if {"x", "y", "phi"} <= set(c):
+            rows.append(("chosen", ["--chosen"], c))
+        out[k["name"]] = [[what, " ".join(shlex.quote(str(a)) for a in [
+            "mhvcsp", "explain", script, "--key", k["name"], *flag, "--run", run]), pose, None]
+            for what, flag, pose in rows]
+    if not (run / "cache").is_dir():
+        return out
+    try:
+        from .edit import search_keys
+        from .explain import explain
+        from .plan import Cache, plan_edit
+        from .volumes.mhv import NonIntervalWarning
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NonIntervalWarning)
+            plan = plan_edit(script)
+            names = [k.name for k in plan.script.keys]
+            for name, rows in out.items():
+                if name not in names or not rows:
+                    continue
+                searches, problems = search_keys(plan, keys=[names.index(name)],
+                                                 cache=Cache(run / "cache"))
+                for row in rows:
+                    pose = (float(row[2]["x"]), float(row[2]["y"]), float(row[2]["phi"]))
+                    row[3] = str(explain(plan, name, pose, source=row[0], problem=problems[0],
+                                         search=searches[0]))
+    except (MhvcspError, OSError):
+        pass    # the commands stay; the report is written all the same
+    return out
+
+
+def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report",
+                 explanations: bool = True) -> Path:
+    """Write the HTML report of the run folder `run` to `path`; return `path`.
+
+    With `explanations`, each key segment shows ``mhvcsp explain`` of the ground truth (synthetic
+    data) and of the chosen pose, computed from the run's cache (MHVs and solution groups);
+    the commands that print them are always given.
+    """
     run = Path(run)
     path = Path(path)
     result = json.loads((run / "result.json").read_text())
@@ -128,6 +181,7 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                         f"{k['chosen']['theta_B']:.1f}",
                         "-" if t is None else f"{t['error_mm']:.1f} mm / {t['error_deg']:.1f} deg",
                         "-" if t is None else ("yes" if t["truth_in_group"] else "NO")])
+    why = _explanations(run, result, truth) if explanations else {}
     parts.append("<h2>Key segments</h2>")
     parts.append(_table(summary, ["key", "solutions", "search s", "L (m)", "theta_A",
                                   "theta_B", "chosen vs truth", "truth in group"]))
@@ -149,6 +203,11 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                 f"{c.get('frames')}, labels {html.escape(json.dumps(c.get('labels', {})))}; "
                 f"largest interpenetration of the forbidden pairs: "
                 f"{mk['interpenetration_m3']['max'] * 1e6:.1f} cm&sup3;.</p>")
+        for what, command, _, text in why.get(name, []):
+            parts.append(f"<p>Why the {html.escape(what)} pose is (not) a solution: "
+                         f"<code>{html.escape(command)}</code></p>")
+            if text:
+                parts.append(f"<pre>{html.escape(text)}</pre>")
         parts.append(_img(figs / f"fig8_first_person_{name}.png",
                           f"Fig. 8: first-person views of A and B, {name}"))
         if i == 0:
@@ -188,7 +247,8 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
              "table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ccc;"
              "padding:2px 8px;font-size:90%}figure{display:inline-block;margin:.3em}"
-             "figcaption{font-size:85%;color:#555}")
+             "figcaption{font-size:85%;color:#555}pre{font-size:80%;white-space:pre-wrap;"
+             "background:#f6f6f6;padding:.4em}")
     text = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
             f"</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n")
     tmp = path.with_name(f".{path.name}.partial")

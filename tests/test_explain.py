@@ -264,3 +264,19 @@ def test_parse_pose():
     assert parse_pose(" 1.5, -2 ,370") == Pose(1.5, -2.0, 10.0)
     with pytest.raises(PoseError):
         parse_pose("1,2,nan")
+
+
+def test_report_shows_the_explanation_of_the_chosen_pose(reach_run, tmp_path):
+    import html
+
+    from mhvcsp.report import write_report
+
+    script, out = reach_run
+    text = html.unescape(write_report(out, tmp_path / "report.html").read_text())
+    for key in ("reach0", "reach1"):
+        assert f"mhvcsp explain {script} --key {key} --chosen --run {out}" in text
+        assert f"key {key}: B at" in text and "(chosen; grid pose" in text
+    assert "--truth" not in text          # no ground truth beside this script
+    bare = html.unescape(write_report(out, tmp_path / "bare.html", explanations=False)
+                         .read_text())
+    assert "mhvcsp explain" not in bare
