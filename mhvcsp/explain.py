@@ -327,6 +327,8 @@ class Evaluator:
 
     # -- interaction ---------------------------------------------------------------------
     def _interaction(self, c, pose: Pose, figures: bool) -> Verdict:
+        from .constraints.interaction import pair_failure
+
         pr = self.problem
         a, ka = self._a_part(c.parts[0])
         b = pr.placed(c.parts[1], pose)
@@ -422,6 +424,8 @@ class Evaluator:
         worst = int(miss[bad].max())
         best = int(bad[np.argmin(miss[bad])])
         va, vb = ia[best], ib[best]
+        why = pair_failure(t, (int(ts_a[best]), int(te_a[best])), (int(ts_b[best]), int(te_b[best])),
+                          tau, e)
         fig = {"pairs": len(ia), "failing_pairs": len(bad), "frames_missed_min": int(miss[best]),
                "frames_missed_max": worst, "T_end": tau - 1, "e_t": e,
                "A_voxel": a.ijk[va].tolist(), "B_voxel": b.ijk[vb].tolist()}
@@ -429,7 +433,7 @@ class Evaluator:
             f"{t.label} needs {t.condition} (T_end = {tau - 1}, e_t = {e}), but {len(bad)} of "
             f"{len(ia)} contacting pairs of {pa} and {pb} miss it by {int(miss[best])}"
             + (f" to {worst}" if worst != int(miss[best]) else "")
-            + f" frame{'s' if worst != 1 else ''} (closest: A voxel occupied at "
+            + f" frame{'s' if worst != 1 else ''} (closest: {why}; A voxel occupied at "
               f"{_span(range(int(a.t_start[va]), int(a.t_end[va]) + 1))} with B voxel at "
               f"{_span(range(int(b.t_start[vb]), int(b.t_end[vb]) + 1))})"), fig)
 

@@ -16,10 +16,10 @@ from .dictionary import InteractionType
 if TYPE_CHECKING:
     from .problem import KeyProblem
 
-__all__ = ['Interaction']
+__all__ = ['Interaction', 'pair_failure']
 
 
-def _pair_failure(t: InteractionType, ta: tuple[int, int], tb: tuple[int, int], tau: int,
+def pair_failure(t: InteractionType, ta: tuple[int, int], tb: tuple[int, int], tau: int,
                   e: int) -> str:
     """Which part of the type's condition one contacting pair breaks, with its numbers."""
     if t.mode == "never":
@@ -119,7 +119,7 @@ class Interaction:
             return True, f"{t.label} holds on all {len(pairs)} contacting pairs"
         bad = int(np.flatnonzero(~ok)[0])
         va, vb = ia[bad], ib[bad]
-        why = _pair_failure(t, (int(a.t_start[va]), int(a.t_end[va])),
+        why = pair_failure(t, (int(a.t_start[va]), int(a.t_end[va])),
                             (int(b.t_start[vb]), int(b.t_end[vb])), problem.tau, self.tol.frames)
         return False, (
             f"{t.label} needs {t.condition} (T_end = {problem.tau - 1}, e_t = "
