@@ -280,3 +280,21 @@ def test_report_shows_the_explanation_of_the_chosen_pose(reach_run, tmp_path):
     bare = html.unescape(write_report(out, tmp_path / "bare.html", explanations=False)
                          .read_text())
     assert "mhvcsp explain" not in bare
+
+
+def test_reference_sentences_and_an_empty_group(reach_run, reach_group, capsys):
+    from mhvcsp.search import SolutionGroup
+
+    script, out = reach_run
+    plan, pr, group = reach_group
+    c = pr.A.root
+    code, text, _ = _run(capsys, script, "--key", "reach0", "--pose", f"{c[0] + 0.8},{c[1]},0",
+                         "--run", out, "--json", "--reference")
+    d = json.loads(text)
+    assert code == 0
+    for v in d["constraints"]:
+        assert v["reference"].startswith("holds: " if v["holds"] else "fails: ")
+    e = explain(plan, "reach0", Pose(c[0] + 0.8, c[1], 0.0), problem=pr,
+                search=_Search(SolutionGroup.empty()))
+    assert e.nearest is None and e.group_size == 0 and "no solution in the group" in str(e)
+    assert e.to_dict()["nearest"] is None
