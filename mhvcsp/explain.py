@@ -252,6 +252,11 @@ def _span(frames) -> str:
     return ("frame " if len(frames) == 1 else "frames ") + text
 
 
+def _mm(metres: float) -> str:
+    """Metres as millimetres in words, ``"15 mm"``, ``"14.1 mm"``."""
+    return f"{metres * 1000:.1f}".removesuffix(".0") + " mm"
+
+
 def _inclusive(first_last) -> tuple[int, int]:
     return int(first_last[0]), int(first_last[1]) + 1
 
@@ -313,8 +318,12 @@ class Evaluator:
     def evaluate(self, pose: Pose, *, figures: bool = True, stop: bool = False) -> list[Verdict]:
         """One `Verdict` per constraint, in order; with `stop`, up to the first failure."""
         out = []
+        from .constraints import Bounds, Fidelity, Interaction, Visibility
+
+        methods = {Interaction: self._interaction, Fidelity: self._fidelity,
+                   Visibility: self._visibility, Bounds: self._bounds}
         for c in self.problem.constraints:
-            fn = getattr(self, f"_{c.name}", None)
+            fn = methods.get(type(c))
             if fn is None:  # a constraint this module does not know: ask its reference
                 ok = bool(c.holds(self.problem, pose))
                 v = Verdict(c.name, ok, c.explain(self.problem, pose) if figures else "")
@@ -369,10 +378,10 @@ class Evaluator:
                    "A_frames": [int(a.t_start[ra]), int(a.t_end[ra])],
                    "B_frames": [int(b.t_start[rb]), int(b.t_end[rb])]}
             return Verdict(c.name, False, (
-                f"no contact (eq. 3): {pa} and {pb} come no closer than {gap * 1000:.0f} mm "
+                f"no contact (eq. 3): {pa} and {pb} come no closer than {_mm(gap)} "
                 f"(voxel centres; A's occupied at {_span(range(*_inclusive(fig['A_frames'])))}"
                 f", B's at {_span(range(*_inclusive(fig['B_frames'])))}), "
-                f"{(gap - e_c) * 1000:.0f} mm beyond e_c = {e_c * 1000:.0f} mm"), fig)
+                f"{_mm(gap - e_c)} beyond e_c = {_mm(e_c)}"), fig)
         tau = pr.tau
         if t.per_frame:
             both = a.frames[ia] & b.frames[ib]
@@ -404,8 +413,8 @@ class Evaluator:
                    "gap_mm_at_first": None if not math.isfinite(gap) else round(gap * 1000, 3),
                    "e_c_mm": round(e_c * 1000, 3)}
             at = ("one of them is absent" if not math.isfinite(gap) else
-                  f"the nearest voxels are {gap * 1000:.0f} mm apart, "
-                  f"{(gap - e_c) * 1000:.0f} mm beyond e_c = {e_c * 1000:.0f} mm")
+                  f"the nearest voxels are {_mm(gap)} apart, {_mm(gap - e_c)} beyond e_c = "
+                  f"{_mm(e_c)}")
             return Verdict(c.name, False, (
                 f"{t.label}: {pa} and {pb} are out of contact at {len(missing)} of {tau} frames "
                 f"({_span(missing)}); at frame {f0} {at}"), fig)
@@ -551,7 +560,7 @@ def _quick_sees(apex, axis, c, target) -> bool:
     `_in_cone` of `mhvcsp.constraints.visibility`, on every 61st voxel): a sure yes, cheaply."""
     pts = target.centers[::61]
     v = pts - apex
-    d = np.sqrt(np.einsum("ij,ij->i", v, v))
+    d = np.linalg.norm(v, axis=1)
     inside = (v @ axis) >= np.cos(np.radians(c.half_angle)) * d - 1e-12
     if c.max_range is not None:
         inside &= d <= c.max_range
@@ -740,15 +749,12 @@ def explain(plan, key, pose, *, cache=None, workers: int | None = None,
     group = search.group
     grid = _grid_coords(problem, pose)
     on_grid = all(abs(g - round(g)) < 1e-6 for g in grid)
-    in_group = None
-    if on_grid:
-        kk = round(grid[0]) % problem.n_rotations
-        in_group = bool(np.any((group.k == kk) & (group.i == round(grid[1]))
-                               & (group.j == round(grid[2])))) if len(group.k) else \
-            bool(len(group) and _nearest_row(problem, group, pose)[1] < 1e-6)
+    in_group = False if on_grid else None
     nearest = None
     if len(group):
         r, steps = _nearest_row(problem, group, pose)
+        if on_grid:
+            in_group = steps < 1e-6
         q = Pose(float(group.x[r]), float(group.y[r]), float(group.phi[r]))
         gk = tuple(int(v) for v in (group.k[r], group.i[r], group.j[r])) if len(group.k) else \
             tuple(int(round(v)) for v in _grid_coords(problem, q))

@@ -139,6 +139,7 @@ def test_fast_verdicts_agree_with_the_reference_on_and_off_the_grid():
             for c, v in zip(pr.constraints, ev.evaluate(pose, figures=n % 2 == 0)):
                 assert v.holds == c.holds(pr, pose), (ca, cb, pose, c, v)
                 seen[v.holds] += 1
+                json.dumps(v.to_dict())          # the figures are plain JSON
     assert seen[True] > 20 and seen[False] > 20
 
 
