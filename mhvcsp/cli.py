@@ -365,14 +365,17 @@ def build_parser() -> argparse.ArgumentParser:
                        "segment, and the nearest solution")
     p.add_argument("script", help="edit script (TOML)")
     p.add_argument("--key", required=True, help="name of the key segment")
-    p.add_argument("--pose", default=None, help="B's pose X,Y,PHI (metres, metres, degrees)")
+    p.add_argument("--pose", default=None, metavar="X,Y,PHI",
+                   help="B's pose (metres, metres, degrees); write --pose=-1.2,0.5,90 when X "
+                   "is negative")
     p.add_argument("--truth", action="store_true",
                    help="the pose of ground_truth.json beside the script (mhvcsp synth)")
     p.add_argument("--chosen", action="store_true",
                    help="the pose the edit in --run chose for the key segment")
-    p.add_argument("--run", dest="run_dir", default=None,
+    p.add_argument("--run", dest="run_dir", default=None, metavar="DIR",
                    help="an 'mhvcsp edit' output folder: its cache (MHVs, solution groups) is used")
-    p.add_argument("--cache", default=None, help="a cache folder to read and write instead")
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="a cache folder to read and write instead")
     p.add_argument("--workers", type=_positive_int, default=None,
                    help="local processes when the group has to be searched")
     p.add_argument("--reference", action="store_true",

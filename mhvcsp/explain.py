@@ -199,6 +199,10 @@ class Explanation:
             lines.append("no solution in the group: the key segment has none to compare with")
         else:
             q = n.pose
+            if n.steps < 1e-6:
+                lines.append(f"the pose is one of the {self.group_size:,} solutions of the group "
+                             f"(k={n.grid[0]} i={n.grid[1]} j={n.grid[2]})")
+                return "\n".join(lines)
             lines.append(
                 f"nearest of the {self.group_size:,} solutions: x={q.x:.4f} m y={q.y:.4f} m "
                 f"phi={q.phi:.2f} deg (k={n.grid[0]} i={n.grid[1]} j={n.grid[2]}), "
