@@ -175,6 +175,9 @@ def test_a_pose_inside_the_group_explains_as_holding(reach_run, reach_group):
     assert e.nearest.steps == 0 and e.nearest.grid == (group.k[r], group.i[r], group.j[r])
     assert "-> a solution: every constraint holds" in str(e)
     assert all(c.holds(pr, pose) for c in pr.constraints)       # the reference agrees
+    # without a cache the script is planned, the key built and searched: the same answer
+    fresh = explain(str(reach_run[0]), "reach0", (pose.x, pose.y, pose.phi), workers=1)
+    assert fresh.verdicts == e.verdicts and fresh.group_size == e.group_size == len(group)
 
 
 def _brute_nearest(pr, group, pose):
