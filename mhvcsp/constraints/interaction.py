@@ -16,10 +16,10 @@ from .dictionary import InteractionType
 if TYPE_CHECKING:
     from .problem import KeyProblem
 
-__all__ = ['Interaction']
+__all__ = ['Interaction', 'pair_failure']
 
 
-def _pair_failure(t: InteractionType, ta: tuple[int, int], tb: tuple[int, int], tau: int,
+def pair_failure(t: InteractionType, ta: tuple[int, int], tb: tuple[int, int], tau: int,
                   e: int) -> str:
     """Which part of the type's condition one contacting pair breaks, with its numbers."""
     if t.mode == "never":
@@ -31,6 +31,15 @@ def _pair_failure(t: InteractionType, ta: tuple[int, int], tb: tuple[int, int], 
         if label.value == "end" and te < tau - 1 - e:
             out.append(f"t_end^{side} = {te} < T_end - e_t = {tau - 1 - e}")
     return " and ".join(out)
+
+
+def _gap(a, b) -> float | None:
+    """Smallest distance between a voxel centre of `a` and one of `b`, metres (None if empty)."""
+    from scipy.spatial import cKDTree
+
+    if len(a) == 0 or len(b) == 0:
+        return None
+    return float(cKDTree(b.centers).query(a.centers, k=1)[0].min())
 
 
 @dataclass(frozen=True)
@@ -79,9 +88,12 @@ class Interaction:
         pairs = self.contact_pairs(problem, pose)
         e_c = self.tol.contact_radius(problem.pitch)
         if not pairs:
+            gap = _gap(a, b)
             return False, (
                 f"no contact (eq. 3): no voxel of A's {part_words(self.parts[0])} lies within "
-                f"e_c = {e_c:g} m of B's placed {part_words(self.parts[1])}")
+                f"e_c = {e_c:g} m of B's placed {part_words(self.parts[1])}"
+                + ("" if gap is None else f": the nearest voxel centres are {gap * 1000:.0f} mm "
+                   f"apart, {(gap - e_c) * 1000:.0f} mm beyond e_c"))
         t = self.type
         if t.per_frame:
             ma, mb = frame_masks(a), frame_masks(b)
@@ -107,7 +119,7 @@ class Interaction:
             return True, f"{t.label} holds on all {len(pairs)} contacting pairs"
         bad = int(np.flatnonzero(~ok)[0])
         va, vb = ia[bad], ib[bad]
-        why = _pair_failure(t, (int(a.t_start[va]), int(a.t_end[va])),
+        why = pair_failure(t, (int(a.t_start[va]), int(a.t_end[va])),
                             (int(b.t_start[vb]), int(b.t_end[vb])), problem.tau, self.tol.frames)
         return False, (
             f"{t.label} needs {t.condition} (T_end = {problem.tau - 1}, e_t = "
