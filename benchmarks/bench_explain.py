@@ -24,7 +24,8 @@ def main() -> None:
     from mhvcsp.edit import search_keys
     from mhvcsp.explain import chosen_pose, explain, truth_pose
     from mhvcsp.geometry.placement import Pose
-    from mhvcsp.plan import Cache, plan_edit
+    from mhvcsp.cache import Cache
+    from mhvcsp.plan import plan_edit
     from mhvcsp.volumes.mhv import NonIntervalWarning
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -204,7 +204,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     """Synthetic capture -> edit -> renders -> report, in ``--out``; data is reused."""
     import json
     import time
-    from pathlib import Path
 
     from .edit import run_edit
     from .io import check_output_dir

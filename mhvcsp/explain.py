@@ -21,7 +21,6 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -724,7 +723,8 @@ def explain(plan, key, pose, *, cache=None, workers: int | None = None,
     problem, search : KeyProblem and SearchResult, optional
         Already built (the report passes them); then `plan` and `cache` are not used for them.
     """
-    from .plan import Cache, plan_edit
+    from .cache import Cache
+    from .plan import plan_edit
 
     if isinstance(per_step, bool) or int(per_step) < 1:
         raise ValueError(f"per_step must be a positive number of samples, got {per_step!r}")

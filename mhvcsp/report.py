@@ -128,7 +128,8 @@ def _explanations(run: Path, result: dict, truth: dict) -> dict:
     try:
         from .edit import search_keys
         from .explain import explain
-        from .plan import Cache, plan_edit
+        from .cache import Cache
+        from .plan import plan_edit
         from .volumes.mhv import NonIntervalWarning
 
         with warnings.catch_warnings():

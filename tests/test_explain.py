@@ -158,7 +158,8 @@ def reach_run(tmp_path_factory):
 @pytest.fixture(scope="module")
 def reach_group(reach_run):
     from mhvcsp.edit import search_keys
-    from mhvcsp.plan import Cache, plan_edit
+    from mhvcsp.cache import Cache
+    from mhvcsp.plan import plan_edit
 
     script, out = reach_run
     plan = plan_edit(script)
