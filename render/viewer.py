@@ -1,0 +1,153 @@
+"""The interactive 4D viewer of a finished run: a self-contained folder for any browser.
+
+`build_viewer` writes into ``RUN/viewer/`` (or `out`):
+
+- ``index.html``, ``viewer.js``, ``viewer.css``: the player (no build step, no network);
+- ``three/``: three.js, vendored from npm (version `THREE_VERSION`, its licence beside it);
+- ``scene.glb``: every actor's edited mesh per timeline frame (`render.gltf`);
+- ``viewer.json``: frames, source frames, edit transforms, eyes and gazes, key segments with
+  their solution groups (x, y, phi; sampled evenly down to `max_points`), chosen poses and the
+  ground truth when ``ground_truth.json`` lies beside the script.
+
+Browsers load JavaScript modules only over HTTP, so open it with `serve` (``mhvcsp view RUN
+--serve``) or any static server. ``index.html?frame=N&camera=orbit|A|B&naive=1&key=NAME&pose=I``
+opens a given state (`pose` is a row of ``solutions/NAME.csv``, shown as a ghost of B).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from mhvcsp.errors import InputNotFoundError, ScriptError
+
+__all__ = ["THREE_VERSION", "ASSETS", "build_viewer", "viewer_data", "serve"]
+
+THREE_VERSION = "0.187.0"
+ASSETS = Path(__file__).with_name("viewer")
+_FILES = ("index.html", "viewer.js", "viewer.css")
+
+
+def _read_solutions(path: Path, max_points: int) -> dict:
+    """Columns x, y, phi of a solution CSV, every k-th row kept so at most `max_points` remain."""
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header is None:
+            return {"count": 0, "step": 1, "index": [], "x": [], "y": [], "phi": []}
+        try:
+            cols = [header.index(c) for c in ("x", "y", "phi")]
+        except ValueError:
+            raise ScriptError(f"{path}: header must name x, y and phi (FORMATS.md); rerun 'mhvcsp edit'") from None
+        rows = [[float(r[c]) for c in cols] for r in reader if r]
+    n = len(rows)
+    step = max(1, math.ceil(n / max_points)) if max_points > 0 else max(1, n)
+    keep = list(range(0, n, step))
+    arr = np.asarray([rows[i] for i in keep], dtype=float).reshape(-1, 3)
+    return {"count": n, "step": step, "index": keep, "x": np.round(arr[:, 0], 5).tolist(),
+            "y": np.round(arr[:, 1], 5).tolist(), "phi": np.round(arr[:, 2], 4).tolist()}
+
+
+def _pose(entry) -> dict | None:
+    if not isinstance(entry, dict) or not all(k in entry for k in ("x", "y", "phi")):
+        return None
+    return {k: float(entry[k]) for k in ("x", "y", "phi")}
+
+
+def viewer_data(scene, *, max_points: int = 20000) -> dict:
+    """What the page needs beside the meshes (see the module docstring); `scene` a `RunScene`."""
+    run = scene.run
+    n = run.n_frames
+    eye, gaze = {}, {}
+    for a in run.actors:
+        head = scene.actors[a].head
+        src = run.source[a]
+        eye[a] = np.round(np.asarray(head.eye, dtype=float)[src], 5).tolist()
+        gaze[a] = np.round(np.asarray(head.gaze, dtype=float)[src], 5).tolist()
+    truth = {}
+    gt = Path(run.script).parent / "ground_truth.json"
+    if gt.is_file():
+        try:
+            truth = {k.get("name"): _pose(k) for k in json.loads(gt.read_text()).get("key", [])}
+        except (json.JSONDecodeError, AttributeError):
+            truth = {}
+    keys = []
+    for i, k in enumerate(run.result.get("key", []) or []):
+        name = k.get("name", f"key{i}")
+        frames = (k.get("frames") or {}).get("timeline")
+        if not frames:
+            continue
+        csv_path = run.folder / "solutions" / f"{name}.csv"
+        sols = _read_solutions(csv_path, max_points) if csv_path.is_file() else None
+        keys.append({"name": name, "start": int(frames[0]), "stop": int(frames[1]),
+                     "chosen": _pose(k.get("chosen")),
+                     "chosen_index": (k.get("chosen") or {}).get("index"),
+                     "truth": truth.get(name), "solutions": sols})
+    box = scene.bounds(range(n))
+    fps = float(getattr(scene.script, "fps", 25.0) or 25.0) if scene.script is not None else 25.0
+    return {
+        "format": 1, "three": THREE_VERSION, "fps": fps, "frames": n, "actors": list(run.actors),
+        "source": {a: run.source[a].tolist() for a in run.actors},
+        "transform": {a: [np.round(m, 9).reshape(-1).tolist() for m in run.transform[a]] for a in run.actors},
+        "eye": eye, "gaze": gaze, "keys": keys,
+        "box": np.round(box, 4).tolist(),
+        "anchor": run.result.get("anchor", "A"),
+    }
+
+
+def build_viewer(folder, out=None, *, scene=None, compress: bool | None = None,
+                 max_points: int = 20000,
+                 progress: Callable[[str, int, int], None] | None = None) -> Path:
+    """Write the viewer of the run in `folder` into `out` (default ``folder/viewer``), atomically.
+
+    Returns the folder. `compress` as in `render.gltf.write_glb`.
+    """
+    from mhvcsp.io import atomic_output_dir, write_json
+
+    from .gltf import write_glb
+    from .run import RunScene, load_run
+
+    for name in _FILES:
+        if not (ASSETS / name).is_file():
+            raise InputNotFoundError(f"viewer asset {ASSETS / name} is missing; reinstall mhvcsp")
+    run = load_run(folder)
+    scene = scene or RunScene(run)
+    target = Path(out) if out is not None else run.folder / "viewer"
+    with atomic_output_dir(target) as tmp:
+        tmp.chmod(0o755)  # mkdtemp's 0700 would hide it from a server run by another user
+        for name in _FILES:
+            shutil.copy2(ASSETS / name, tmp / name)
+        shutil.copytree(ASSETS / "three", tmp / "three")
+        data = viewer_data(scene, max_points=max_points)
+        stats = write_glb(scene, tmp / "scene.glb", compress=compress, normals=False, fps=data["fps"],
+                          progress=progress)
+        data["glb"] = {"file": "scene.glb", **stats}
+        write_json(tmp / "viewer.json", data, indent=None)
+    return Path(target).absolute()
+
+
+def serve(folder, *, host: str = "127.0.0.1", port: int = 0):
+    """A threaded HTTP server for `folder` only, on `host`; returns (server, url of index.html).
+
+    Call ``server.serve_forever()`` (or run it on a thread) and ``server.shutdown()``.
+    """
+    import functools
+    import http.server
+
+    folder = Path(folder).absolute()
+    if not (folder / "index.html").is_file():
+        raise InputNotFoundError(f"{folder} holds no index.html; build it with 'mhvcsp view RUN'")
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    handler = functools.partial(Quiet, directory=str(folder))
+    server = http.server.ThreadingHTTPServer((host, int(port)), handler)
+    h, p = server.server_address[:2]
+    return server, f"http://{h}:{p}/index.html"
