@@ -1,13 +1,14 @@
 # Two commands do all the set-up on a fresh Debian machine: `make demo` and `make test`.
 # Each creates .venv once, installs the package with its test extra once (re-installed only
-# when pyproject.toml changes) and installs Debian's libosmesa6 when it is missing.
+# when pyproject.toml changes) and installs Debian's libosmesa6 (and, for the tests of the
+# browser viewer, chromium) when they are missing.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 STAMP := $(VENV)/.installed
 OUT ?= demo-out
 PYTEST_ARGS ?=
 
-.PHONY: demo test bench clean osmesa
+.PHONY: demo test bench clean osmesa chromium
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -26,10 +27,19 @@ osmesa:
 	  fi; \
 	fi
 
+chromium:
+	@if ! command -v chromium >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) >/dev/null; \
+	  else \
+	    echo "chromium is missing (browser tests will be skipped); run: sudo apt-get install -y chromium" >&2; \
+	  fi; \
+	fi
+
 demo: $(STAMP) osmesa
 	$(VENV)/bin/mhvcsp demo --out $(OUT)
 
-test: $(STAMP) osmesa
+test: $(STAMP) osmesa chromium
 	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
 
 bench: $(STAMP) osmesa

@@ -129,6 +129,10 @@ def _cmd_edit(args: argparse.Namespace) -> int:
                       workers=args.workers,
                       client=args.scheduler, meshes=args.meshes, usd=args.usd,
                       progress=_progress(args))
+    if args.gltf:
+        from render.viewer import write_run_glb
+
+        print(f"glTF scene: {write_run_glb(args.out)}")
     print(f"edit written to {os.path.abspath(args.out)} ({result.plan.timeline.n_frames} frames, "
           f"{len(result.searches)} key segments, {result.timing.get('total', 0):.1f} s)")
     _print_edit_summary(result)
@@ -143,6 +147,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
     for view, paths in files.items():
         print(f"{view}: {len(paths)} file(s)" + (f" in {paths[0].parent}" if paths else ""))
     return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from render.viewer import view
+
+    return view(args.dir, out=args.out, serve_it=args.serve, port=args.port, progress=_progress(args))
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -181,10 +191,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     n = result.plan.timeline.n_frames
     render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet)
-    report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight")
+    from render.viewer import build_viewer
+
+    viewer = build_viewer(run, out / "viewer", progress=_progress(args))
+    report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
+                          viewer="viewer")
     summary = json.loads((run / "result.json").read_text())
     truth = summary["metrics"].get("truth", [])
     print(f"report: {report}")
+    print(f"viewer: {viewer} (mhvcsp view {viewer} --serve)")
     print(f"edited {n} timeline frames, {len(result.searches)} key segments in "
           f"{time.perf_counter() - t0:.1f} s (search {result.timing.get('search', 0):.2f} s, "
           f"paths {result.timing.get('paths', 0):.2f} s)")
@@ -327,7 +342,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "as written in the paper")
     p.add_argument("--meshes", action="store_true", help="also write edited meshes (PLY)")
     p.add_argument("--usd", action="store_true", help="also write a USD stage (extra 'usd')")
+    p.add_argument("--gltf", action="store_true", help="also write the edited scene as scene.glb")
     p.set_defaults(run=lambda a: _cmd_edit(a))
+
+    p = sub.add_parser("view", help="the interactive 4D viewer of a finished run (a folder for the browser)")
+    p.add_argument("dir", metavar="RUN", help="folder of a finished 'mhvcsp edit' run (or a viewer folder, to serve it)")
+    p.add_argument("--out", default=None, help="viewer folder (default: RUN/viewer)")
+    p.add_argument("--serve", action="store_true", help="serve it on 127.0.0.1 and print the address")
+    p.add_argument("--port", type=int, default=8000, help="port for --serve (0: any free one)")
+    p.set_defaults(run=lambda a: _cmd_view(a))
 
     p = sub.add_parser("render", help="headless renders of a finished run")
     p.add_argument("dir", help="folder of a finished 'mhvcsp edit' run")

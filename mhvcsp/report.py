@@ -102,8 +102,13 @@ def _paths_plot(roots: dict, timeline_keys: list) -> str:
     return _fig(fig)
 
 
-def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report") -> Path:
-    """Write the HTML report of the run folder `run` to `path`; return `path`."""
+def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report",
+                 viewer: str | None = None) -> Path:
+    """Write the HTML report of the run folder `run` to `path`; return `path`.
+
+    `viewer`: the interactive viewer's folder relative to the report (``mhvcsp view``), linked
+    from the top and from every key segment.
+    """
     run = Path(run)
     path = Path(path)
     result = json.loads((run / "result.json").read_text())
@@ -120,6 +125,10 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
              f"<p>Edit script <code>{html.escape(result['script'])}</code>: "
              f"{result['frames']} timeline frames, {len(result['key'])} key segments, anchor "
              f"{result.get('anchor', 'A')}.</p>"]
+    if viewer:
+        v = html.escape(viewer.rstrip("/"))
+        parts.append(f"<p>Interactive 4D viewer: <a href='{v}/index.html'>{v}/index.html</a> (browsers load "
+                     f"it over HTTP only: <code>mhvcsp view {v} --serve</code> prints its address).</p>")
     summary = []
     for k in result["key"]:
         t = truth_rows.get(k["name"])
@@ -134,6 +143,11 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
     for i, k in enumerate(result["key"]):
         name = k["name"]
         parts.append(f"<h3>{html.escape(name)}</h3>")
+        span = (k.get("frames") or {}).get("timeline")
+        if viewer and span:
+            q = f"frame={int(span[1]) - 1}&amp;key={html.escape(name)}"
+            parts.append(f"<p><a href='{html.escape(viewer.rstrip('/'))}/index.html?{q}'>open {html.escape(name)} "
+                         "in the viewer</a></p>")
         parts.append(_img(figs / f"fig7_naive_vs_edited_{name}.png",
                           f"Fig. 7: naive composition (left) and edited result (right), {name}"))
         surv = [[s["stage"], s["poses"]] for s in k["survivors"]]

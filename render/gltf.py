@@ -210,8 +210,9 @@ def write_glb(scene, path, *, compress: bool | None = None, normals: bool = True
     meshes, mesh_of, dequant, tris = [], {}, {}, 0
     nodes: list[dict] = [{"name": "mhvcsp", "matrix": _matrix(Z_UP_TO_Y_UP), "children": []}]
     jobs = [(a, int(k)) for a in run.actors for k in sorted(set(run.source[a].tolist()))]
+    every = max(1, len(jobs) // 10)
     for i, (a, k) in enumerate(jobs):
-        if progress:
+        if progress and i % every == 0:
             progress("glTF meshes", i, len(jobs))
         v, f, c = actor_frame_mesh(scene, a, k)
         prim, dq = _mesh_primitive(b, v, f, c, normals)

@@ -24,9 +24,9 @@ from typing import Callable
 
 import numpy as np
 
-from mhvcsp.errors import InputNotFoundError, ScriptError
+from mhvcsp.errors import InputNotFoundError, OutputError, ScriptError
 
-__all__ = ["THREE_VERSION", "ASSETS", "build_viewer", "viewer_data", "serve"]
+__all__ = ["THREE_VERSION", "ASSETS", "build_viewer", "viewer_data", "serve", "view", "write_run_glb"]
 
 THREE_VERSION = "0.187.0"
 ASSETS = Path(__file__).with_name("viewer")
@@ -131,13 +131,16 @@ def build_viewer(folder, out=None, *, scene=None, compress: bool | None = None,
     return Path(target).absolute()
 
 
-def serve(folder, *, host: str = "127.0.0.1", port: int = 0):
+def serve(folder, *, host: str = "127.0.0.1", port: int = 0, on_report: Callable[[dict], None] | None = None):
     """A threaded HTTP server for `folder` only, on `host`; returns (server, url of index.html).
 
-    Call ``server.serve_forever()`` (or run it on a thread) and ``server.shutdown()``.
+    Call ``server.serve_forever()`` (or run it on a thread) and ``server.shutdown()``. A page
+    opened with ``?report=1`` requests ``__report?state=..&ms=..&errors=..`` when it has drawn
+    its first frame or failed; `on_report` receives those fields.
     """
     import functools
     import http.server
+    import urllib.parse
 
     folder = Path(folder).absolute()
     if not (folder / "index.html").is_file():
@@ -147,7 +150,73 @@ def serve(folder, *, host: str = "127.0.0.1", port: int = 0):
         def log_message(self, *args):
             pass
 
+        def do_GET(self):
+            url = urllib.parse.urlsplit(self.path)
+            if url.path == "/__report":
+                fields = {k: v[0] for k, v in urllib.parse.parse_qs(url.query, keep_blank_values=True).items()}
+                if on_report is not None:
+                    on_report(fields)
+                self.send_response(204)
+                self.end_headers()
+                return
+            super().do_GET()
+
     handler = functools.partial(Quiet, directory=str(folder))
     server = http.server.ThreadingHTTPServer((host, int(port)), handler)
     h, p = server.server_address[:2]
     return server, f"http://{h}:{p}/index.html"
+
+
+def write_run_glb(folder, path=None, *, compress: bool = False) -> Path:
+    """The edited scene of the run in `folder` as ``folder/scene.glb`` (or `path`), for Blender
+    and other tools: with normals, and by default without meshopt coding (not every importer
+    reads it). Written beside and renamed, so a failure leaves no partial file."""
+    import os
+
+    from .gltf import write_glb
+    from .run import RunScene, load_run
+
+    run = load_run(folder)
+    scene = RunScene(run)
+    path = Path(path) if path is not None else run.folder / "scene.glb"
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        fps = float(getattr(scene.script, "fps", 25.0) or 25.0)
+        write_glb(scene, tmp, compress=compress, normals=True, fps=fps)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path.absolute()
+
+
+def view(run, *, out=None, serve_it: bool = False, port: int = 8000,
+         progress: Callable[[str, int, int], None] | None = None) -> int:
+    """``mhvcsp view``: build the viewer of the run folder `run` (or take `run` as a built viewer
+    folder) and, with `serve_it`, serve it on 127.0.0.1 until interrupted."""
+    run = Path(run)
+    built = (run / "index.html").is_file() and (run / "viewer.json").is_file() and not (run / "timeline.json").exists()
+    if built and out is None:
+        folder = run.absolute()
+    else:
+        folder = build_viewer(run, out, progress=progress)
+        print(f"viewer written to {folder}")
+    if not serve_it:
+        print(f"open it over HTTP: mhvcsp view {folder} --serve (browsers do not load modules from file://)")
+        return 0
+    def show(fields: dict) -> None:
+        if fields.get("errors"):
+            print(f"page error: {fields['errors']}", flush=True)
+
+    try:
+        server, url = serve(folder, port=port, on_report=show)
+    except OSError as exc:
+        raise OutputError(f"cannot serve on 127.0.0.1:{port} ({exc.strerror}); give another --port, "
+                          "or --port 0 for any free one") from None
+    print(f"serving {folder} at {url} (Ctrl-C stops)", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+    return 0

@@ -8,7 +8,7 @@ import pytest
 
 from mhvcsp.cli import build_parser, main
 
-COMMANDS = ["demo", "synth", "validate", "mhv", "search", "edit", "render", "compare", "bench"]
+COMMANDS = ["demo", "synth", "validate", "mhv", "search", "edit", "render", "compare", "bench", "view"]
 
 
 def test_every_command_has_help(capsys):

@@ -14,9 +14,8 @@ function fail(message) {
   document.title = 'mhvcsp viewer: error';
   report();
 }
-// ?report=1: tell the serving process the state (tests and the timing benchmark read it)
+// tell the serving process (`mhvcsp view --serve`, the tests) the state; other servers ignore it
 function report() {
-  if (!params.has('report')) return;
   const q = new URLSearchParams({ state: statusEl.dataset.state, ms: statusEl.dataset.firstFrameMs || '', errors: errors.join('; ') });
   fetch('__report?' + q.toString()).catch(() => {});
 }

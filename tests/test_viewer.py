@@ -1,0 +1,214 @@
+"""The browser viewer (`mhvcsp view`) and the glb scene (`mhvcsp edit --gltf`) of a small run.
+
+The browser tests load the page in Debian's chromium (headless, SwiftShader WebGL) and compare
+screenshots with tests/golden/viewer_*.png. SwiftShader's output was identical between runs
+here; the tolerances absorb another build's rounding and font hinting: a pixel fails above
+8/255 per channel, up to 1 % of the pixels may fail (silhouettes, text), none by more than 0.6
+except in the golden with the panels, where text may move by a pixel (3 %, no hard limit).
+"""
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mhvcsp.cli import main
+
+from browser_helpers import CHROMIUM, Browser
+from render_helpers import check_golden
+from scenes import write_reach_scene
+
+SCENE_TOLERANCE = dict(fail=8 / 255, failpercent=1.0, hardfail=0.6)
+UI_TOLERANCE = dict(fail=8 / 255, failpercent=3.0, hardfail=1.0)
+
+
+@pytest.fixture(scope="module")
+def reach_run(tmp_path_factory):
+    """A finished edit of the reach scene (30 frames, 2 key segments) with its glb and a truth."""
+    root = tmp_path_factory.mktemp("view")
+    script = write_reach_scene(root / "data")
+    out = root / "run"
+    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1", "--gltf"]) == 0
+    result = json.loads((out / "result.json").read_text())
+    # a made-up truth two grid steps from the chosen pose, to show the marker
+    truth = [{**{k: v for k, v in key["chosen"].items() if k in ("x", "y", "phi", "L", "theta_A", "theta_B")},
+              "name": key["name"], "x": key["chosen"]["x"] + 0.04} for key in result["key"]]
+    (script.parent / "ground_truth.json").write_text(json.dumps({"key": truth}))
+    return out
+
+
+@pytest.fixture(scope="module")
+def viewer(reach_run):
+    assert main(["-q", "view", str(reach_run)]) == 0
+    return reach_run / "viewer"
+
+
+def _glb(path):
+    data = path.read_bytes()
+    magic, version, total = struct.unpack("<III", data[:12])
+    assert (magic, version, total) == (0x46546C67, 2, len(data))
+    n = struct.unpack("<I", data[12:16])[0]
+    return json.loads(data[20:20 + n]), data[28 + n:]
+
+
+def _positions(gltf, binary, mesh: int, decode) -> np.ndarray:
+    """(n, 3) metres of a mesh's POSITION, de-quantised by its node's matrix."""
+    prim = gltf["meshes"][mesh]["primitives"][0]
+    acc = gltf["accessors"][prim["attributes"]["POSITION"]]
+    view = gltf["bufferViews"][acc["bufferView"]]
+    ext = view.get("extensions", {}).get("EXT_meshopt_compression")
+    if ext:
+        raw = decode(binary[ext["byteOffset"]:ext["byteOffset"] + ext["byteLength"]], ext["count"], ext["byteStride"])
+    else:
+        raw = binary[view["byteOffset"]:view["byteOffset"] + view["byteLength"]]
+    q = np.frombuffer(bytes(raw), dtype=np.uint16).reshape(acc["count"], 4)[:, :3].astype(float)
+    node = next(nd for nd in gltf["nodes"] if nd.get("mesh") == mesh)
+    m = np.asarray(node["matrix"]).reshape(4, 4).T
+    return q @ m[:3, :3].T + m[:3, 3]
+
+
+def test_glb_has_one_node_per_actor_and_frame(viewer, reach_run):
+    gltf, binary = _glb(viewer / "scene.glb")
+    timeline = json.loads((reach_run / "timeline.json").read_text())["frames"]
+    n = len(timeline)
+    root = gltf["nodes"][0]
+    assert root["name"] == "mhvcsp" and len(root["children"]) == 2 * n
+    names = [gltf["nodes"][i]["name"] for i in root["children"]]
+    assert names == [f"{a}_{t:04d}" for a in "AB" for t in range(n)]
+    sources = {(a, f[a]["source"]) for f in timeline for a in "AB"}
+    assert len(gltf["meshes"]) == len(sources)  # a source frame shown twice is stored once
+    assert "EXT_meshopt_compression" in gltf["extensionsRequired"]
+    assert len(gltf["animations"][0]["channels"]) == 2 * n
+    frame = gltf["nodes"][root["children"][n + 10]]
+    assert frame["extras"] == {"actor": "B", "frame": 10, "source": timeline[10]["B"]["source"]}
+
+
+def test_compressed_positions_decode_to_the_capture(viewer, reach_run):
+    """The meshopt-coded, quantised positions against the mesh read straight from the PLY."""
+    import meshoptimizer
+    import trimesh
+
+    gltf, binary = _glb(viewer / "scene.glb")
+    run = json.loads((reach_run / "result.json").read_text())
+    folder = Path(run["script"]).parent
+
+    def decode(buf, count, stride):
+        return meshoptimizer.decode_vertex_buffer(count, stride, bytes(buf)).tobytes()
+
+    mesh = [i for i, m in enumerate(gltf["meshes"]) if m["name"].startswith("B_source_")][5]
+    k = int(gltf["meshes"][mesh]["name"][-4:])
+    got = _positions(gltf, binary, mesh, decode)
+    body = trimesh.load(folder / "B" / f"body_{k:04d}.ply", process=False)
+    hand = trimesh.load(folder / "B" / f"hand_{k:04d}.ply", process=False)
+    want = np.concatenate([body.vertices, hand.vertices])
+    step = np.asarray(next(nd for nd in gltf["nodes"] if nd.get("mesh") == mesh)["matrix"])[0]
+    # the vertices are reordered for the decoder: compare as sets, within half a step
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(want).query(got)
+    assert len(got) == len(want) and d.max() <= 0.5 * step * np.sqrt(3) + 1e-9
+
+
+def test_gltf_of_edit_opens_in_trimesh_at_the_edited_place(reach_run):
+    import trimesh
+
+    scene = trimesh.load(reach_run / "scene.glb")
+    timeline = json.loads((reach_run / "timeline.json").read_text())["frames"]
+    t = 20
+    m, geom = scene.graph.get(f"B_{t:04d}/mesh")
+    moved = trimesh.transform_points(scene.geometry[geom].vertices, m)
+    y_up = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)
+    src = timeline[t]["B"]["source"]
+    folder = Path(json.loads((reach_run / "result.json").read_text())["script"]).parent
+    body = trimesh.load(folder / "B" / f"body_{src:04d}.ply", process=False)
+    want = trimesh.transform_points(body.vertices, np.array(timeline[t]["B"]["transform"])) @ y_up.T
+    lo, hi = moved.min(axis=0), moved.max(axis=0)
+    assert np.all(want.min(axis=0) >= lo - 1e-3) and np.all(want.max(axis=0) <= hi + 1e-3)
+
+
+def test_viewer_json_holds_the_solution_groups(viewer, reach_run):
+    data = json.loads((viewer / "viewer.json").read_text())
+    result = json.loads((reach_run / "result.json").read_text())
+    assert data["frames"] == result["frames"] and data["actors"] == ["A", "B"]
+    for key, entry in zip(data["keys"], result["key"]):
+        assert key["name"] == entry["name"]
+        assert key["solutions"]["count"] == entry["solutions"]
+        assert key["chosen"]["x"] == pytest.approx(entry["chosen"]["x"])
+        assert key["truth"]["x"] == pytest.approx(entry["chosen"]["x"] + 0.04)
+        assert [key["start"], key["stop"]] == entry["frames"]["timeline"]
+    for name in ("index.html", "viewer.js", "three/LICENSE", "three/build/three.module.js",
+                 "three/examples/jsm/libs/meshopt_decoder.module.js"):
+        assert (viewer / name).is_file(), name
+
+
+def test_view_of_a_missing_run_is_one_sentence(tmp_path, capsys):
+    assert main(["view", str(tmp_path / "nope")]) != 0
+    err = capsys.readouterr().err
+    assert "nope" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+# -- in the browser ---------------------------------------------------------------------------
+
+browser = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed "
+                             "(apt-get install chromium, or make test as root)")
+
+
+@pytest.fixture(scope="module")
+def page(viewer):
+    b = Browser(viewer)
+    yield b
+    b.close()
+
+
+def _ok(status):
+    assert status["state"] == "ready", status
+
+
+@browser
+@pytest.mark.browser
+def test_orbit_and_first_person_match_the_goldens(page, request):
+    img, status = page.capture("frame=12&camera=orbit&ui=0")
+    _ok(status)
+    check_golden(request, "viewer_orbit_12", img, **SCENE_TOLERANCE)
+    img, status = page.capture("frame=12&camera=A&ui=0")
+    _ok(status)
+    check_golden(request, "viewer_first_person_A_12", img, **SCENE_TOLERANCE)
+
+
+@browser
+@pytest.mark.browser
+def test_panels_with_a_picked_pose_match_the_golden(page, request, viewer):
+    data = json.loads((viewer / "viewer.json").read_text())
+    key = data["keys"][0]
+    pose = key["solutions"]["index"][len(key["solutions"]["index"]) // 3]
+    img, status = page.capture(f"frame={key['stop'] - 1}&key={key['name']}&pose={pose}", size=(640, 480))
+    _ok(status)
+    check_golden(request, "viewer_panels_ghost", img, **UI_TOLERANCE)
+    plain, status = page.capture(f"frame={key['stop'] - 1}&key={key['name']}", size=(640, 480))
+    _ok(status)
+    # the ghost of B (green, translucent) is the difference
+    diff = np.abs(img.astype(int) - plain.astype(int)).max(axis=2) > 16
+    assert diff.mean() > 0.002
+
+
+@browser
+@pytest.mark.browser
+def test_scrubbing_and_naive_change_the_picture(page):
+    a, sa = page.capture("frame=2&ui=0")
+    b, sb = page.capture("frame=27&ui=0")
+    c, sc = page.capture("frame=27&ui=0&naive=1&camera=B")
+    for s in (sa, sb, sc):
+        _ok(s)
+    for x, y in ((a, b), (b, c)):
+        assert (np.abs(x.astype(int) - y.astype(int)).max(axis=2) > 16).mean() > 0.01
+
+
+@browser
+@pytest.mark.browser
+def test_page_reports_its_first_frame_and_no_error(page):
+    report = page.first_report("frame=5&camera=orbit")
+    assert report["state"] == "ready" and report["errors"] == "", report
+    assert int(report["ms"]) > 0
