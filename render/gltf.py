@@ -193,10 +193,13 @@ def _matrix(m: np.ndarray) -> list[float]:
     return [float(x) for x in np.round(np.asarray(m, dtype=float).T.reshape(-1), 9)]
 
 
-def write_glb(scene, path, *, compress: bool | None = None, normals: bool = True, fps: float = 25.0,
+def write_glb(scene, path, *, frames: range | None = None, compress: bool | None = None,
+              normals: bool = True, fps: float = 25.0,
               progress: Callable[[str, int, int], None] | None = None) -> dict:
     """Write the edited scene of `scene` (a `render.run.RunScene`) to `path` (.glb).
 
+    `frames` (default all) limits it to those timeline frames (the viewer loads its scene in
+    such pieces, so that the first one is drawn before the rest has arrived).
     `compress` None uses meshopt compression when the `meshoptimizer` package is installed.
     `normals` False leaves out the vertex normals (a third of the compressed size; the viewer
     computes them when it first shows a frame).
@@ -206,10 +209,10 @@ def write_glb(scene, path, *, compress: bool | None = None, normals: bool = True
         compress = meshopt_available()
     b = _Builder(bool(compress))
     run = scene.run
-    n = run.n_frames
+    sel = range(run.n_frames) if frames is None else frames
     meshes, mesh_of, dequant, tris = [], {}, {}, 0
     nodes: list[dict] = [{"name": "mhvcsp", "matrix": _matrix(Z_UP_TO_Y_UP), "children": []}]
-    jobs = [(a, int(k)) for a in run.actors for k in sorted(set(run.source[a].tolist()))]
+    jobs = [(a, int(k)) for a in run.actors for k in sorted(set(run.source[a][list(sel)].tolist()))]
     every = max(1, len(jobs) // 10)
     for i, (a, k) in enumerate(jobs):
         if progress and i % every == 0:
@@ -225,7 +228,7 @@ def write_glb(scene, path, *, compress: bool | None = None, normals: bool = True
     channels, samplers = [], []
     dt = 1.0 / float(fps)
     for a in run.actors:
-        for t in range(n):
+        for t in sel:
             k = int(run.source[a][t])
             frame = len(nodes)
             nodes.append({"name": f"{a}_{t:04d}", "matrix": _matrix(run.transform[a][t]),

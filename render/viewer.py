@@ -4,7 +4,8 @@
 
 - ``index.html``, ``viewer.js``, ``viewer.css``: the player (no build step, no network);
 - ``three/``: three.js, vendored from npm (version `THREE_VERSION`, its licence beside it);
-- ``scene.glb``: every actor's edited mesh per timeline frame (`render.gltf`);
+- ``scene-000.glb``, ...: every actor's edited mesh per timeline frame (`render.gltf`), in
+  pieces of `chunk_frames` frames, meshopt-compressed, without normals (computed in the page);
 - ``viewer.json``: frames, source frames, edit transforms, eyes and gazes, key segments with
   their solution groups (x, y, phi; sampled evenly down to `max_points`), chosen poses and the
   ground truth when ``ground_truth.json`` lies beside the script.
@@ -101,17 +102,21 @@ def viewer_data(scene, *, max_points: int = 20000) -> dict:
 
 
 def build_viewer(folder, out=None, *, scene=None, compress: bool | None = None,
-                 max_points: int = 20000,
+                 max_points: int = 20000, chunk_frames: int = 16,
                  progress: Callable[[str, int, int], None] | None = None) -> Path:
     """Write the viewer of the run in `folder` into `out` (default ``folder/viewer``), atomically.
 
-    Returns the folder. `compress` as in `render.gltf.write_glb`.
+    Returns the folder. `compress` as in `render.gltf.write_glb`; the scene is written in
+    pieces of `chunk_frames` timeline frames (``scene-000.glb``, ...; the page loads the one
+    of the requested frame first and draws it before the others arrive).
     """
     from mhvcsp.io import atomic_output_dir, write_json
 
     from .gltf import write_glb
     from .run import RunScene, load_run
 
+    if int(chunk_frames) < 1:
+        raise ValueError(f"chunk_frames must be at least 1, got {chunk_frames}")
     for name in _FILES:
         if not (ASSETS / name).is_file():
             raise InputNotFoundError(f"viewer asset {ASSETS / name} is missing; reinstall mhvcsp")
@@ -124,9 +129,19 @@ def build_viewer(folder, out=None, *, scene=None, compress: bool | None = None,
             shutil.copy2(ASSETS / name, tmp / name)
         shutil.copytree(ASSETS / "three", tmp / "three")
         data = viewer_data(scene, max_points=max_points)
-        stats = write_glb(scene, tmp / "scene.glb", compress=compress, normals=False, fps=data["fps"],
-                          progress=progress)
-        data["glb"] = {"file": "scene.glb", **stats}
+        n = run.n_frames
+        chunks, total = [], {"bytes": 0, "meshes": 0, "triangles": 0, "nodes": 0}
+        for c, start in enumerate(range(0, n, chunk_frames)):
+            sel = range(start, min(n, start + chunk_frames))
+            name = f"scene-{c:03d}.glb"
+            if progress:
+                progress("glTF pieces", c, math.ceil(n / chunk_frames))
+            stats = write_glb(scene, tmp / name, frames=sel, compress=compress, normals=False, fps=data["fps"])
+            chunks.append({"file": name, "start": sel.start, "stop": sel.stop, "bytes": stats["bytes"]})
+            for k in total:
+                total[k] += stats[k]
+            compressed = stats["compressed"]
+        data["glb"] = {"chunks": chunks, "compressed": compressed, **total}
         write_json(tmp / "viewer.json", data, indent=None)
     return Path(target).absolute()
 

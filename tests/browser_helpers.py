@@ -85,9 +85,10 @@ class Browser:
 
 
 def status_of(dom: str) -> dict:
-    """``{"state", "text", "ms"}`` of the page's ``#status`` element in a ``--dump-dom`` dump."""
+    """``{"state", "text", "ms", "loaded"}`` of the page's ``#status`` element in a ``--dump-dom`` dump."""
     m = re.search(r'<div id="status"([^>]*)>([^<]*)<', dom)
     if not m:
-        return {"state": "missing", "text": dom[-500:], "ms": None}
+        return {"state": "missing", "text": dom[-500:], "ms": None, "loaded": None}
     attrs = dict(re.findall(r'([\w-]+)="([^"]*)"', m.group(1)))
-    return {"state": attrs.get("data-state"), "text": m.group(2), "ms": attrs.get("data-first-frame-ms")}
+    return {"state": attrs.get("data-state"), "text": m.group(2), "ms": attrs.get("data-first-frame-ms"),
+            "loaded": attrs.get("data-loaded")}

@@ -70,8 +70,8 @@ def _positions(gltf, binary, mesh: int, decode) -> np.ndarray:
     return q @ m[:3, :3].T + m[:3, 3]
 
 
-def test_glb_has_one_node_per_actor_and_frame(viewer, reach_run):
-    gltf, binary = _glb(viewer / "scene.glb")
+def test_glb_has_one_node_per_actor_and_frame(reach_run):
+    gltf, _ = _glb(reach_run / "scene.glb")  # mhvcsp edit --gltf: one file, no meshopt
     timeline = json.loads((reach_run / "timeline.json").read_text())["frames"]
     n = len(timeline)
     root = gltf["nodes"][0]
@@ -80,10 +80,25 @@ def test_glb_has_one_node_per_actor_and_frame(viewer, reach_run):
     assert names == [f"{a}_{t:04d}" for a in "AB" for t in range(n)]
     sources = {(a, f[a]["source"]) for f in timeline for a in "AB"}
     assert len(gltf["meshes"]) == len(sources)  # a source frame shown twice is stored once
-    assert "EXT_meshopt_compression" in gltf["extensionsRequired"]
+    assert gltf["extensionsRequired"] == ["KHR_mesh_quantization"]
     assert len(gltf["animations"][0]["channels"]) == 2 * n
     frame = gltf["nodes"][root["children"][n + 10]]
     assert frame["extras"] == {"actor": "B", "frame": 10, "source": timeline[10]["B"]["source"]}
+    assert "NORMAL" in gltf["meshes"][0]["primitives"][0]["attributes"]
+
+
+def test_viewer_pieces_cover_the_timeline(viewer, reach_run):
+    data = json.loads((viewer / "viewer.json").read_text())
+    chunks = data["glb"]["chunks"]
+    assert [c["file"] for c in chunks] == ["scene-000.glb", "scene-001.glb"]  # 30 frames, 16 a piece
+    names = []
+    for c in chunks:
+        gltf, _ = _glb(viewer / c["file"])
+        assert "EXT_meshopt_compression" in gltf["extensionsRequired"]
+        assert "NORMAL" not in gltf["meshes"][0]["primitives"][0]["attributes"]
+        names += [gltf["nodes"][i]["name"] for i in gltf["nodes"][0]["children"]]
+    n = data["frames"]
+    assert sorted(names) == sorted(f"{a}_{t:04d}" for a in "AB" for t in range(n))
 
 
 def test_compressed_positions_decode_to_the_capture(viewer, reach_run):
@@ -91,7 +106,7 @@ def test_compressed_positions_decode_to_the_capture(viewer, reach_run):
     import meshoptimizer
     import trimesh
 
-    gltf, binary = _glb(viewer / "scene.glb")
+    gltf, binary = _glb(viewer / "scene-001.glb")
     run = json.loads((reach_run / "result.json").read_text())
     folder = Path(run["script"]).parent
 
@@ -139,7 +154,7 @@ def test_viewer_json_holds_the_solution_groups(viewer, reach_run):
         assert key["chosen"]["x"] == pytest.approx(entry["chosen"]["x"])
         assert key["truth"]["x"] == pytest.approx(entry["chosen"]["x"] + 0.04)
         assert [key["start"], key["stop"]] == entry["frames"]["timeline"]
-    for name in ("index.html", "viewer.js", "three/LICENSE", "three/build/three.module.js",
+    for name in ("index.html", "viewer.js", "viewer.css", "three/LICENSE", "three/build/three.module.js",
                  "three/examples/jsm/libs/meshopt_decoder.module.js"):
         assert (viewer / name).is_file(), name
 
@@ -164,7 +179,7 @@ def page(viewer):
 
 
 def _ok(status):
-    assert status["state"] == "ready", status
+    assert status["state"] == "ready" and status["loaded"] == "all", status
 
 
 @browser

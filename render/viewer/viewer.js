@@ -16,7 +16,8 @@ function fail(message) {
 }
 // tell the serving process (`mhvcsp view --serve`, the tests) the state; other servers ignore it
 function report() {
-  const q = new URLSearchParams({ state: statusEl.dataset.state, ms: statusEl.dataset.firstFrameMs || '', errors: errors.join('; ') });
+  const q = new URLSearchParams({ state: statusEl.dataset.state, ms: statusEl.dataset.firstFrameMs || '',
+    errors: errors.join('; '), phases: JSON.stringify(phases) });
   fetch('__report?' + q.toString()).catch(() => {});
 }
 window.addEventListener('error', (e) => fail(e.message || e.error));
@@ -27,7 +28,6 @@ const params = new URLSearchParams(location.search);
 if (params.get('ui') === '0') document.body.classList.add('noui');
 
 // z up (the toolkit) -> y up (three.js / glTF): (x, y, z) -> (x, z, -y)
-const Z2Y = new THREE.Matrix4().set(1, 0, 0, 0, 0, 0, 1, 0, 0, -1, 0, 0, 0, 0, 0, 1);
 const yUp = (p) => new THREE.Vector3(p[0], p[2], -p[1]);
 const rowMajor = (a) => new THREE.Matrix4().set(...a);
 const pad = (t) => String(t).padStart(4, '0');
@@ -35,23 +35,55 @@ const pad = (t) => String(t).padStart(4, '0');
 const state = { frame: 0, camera: 'orbit', naive: false, key: 0, pose: null, playing: false };
 let data, root, nodes = {}, rest = new Map(), ghost, ghostMat;
 let renderer, scene, orbitCam, fpCam, controls, firstDrawn = false;
-const t0 = performance.now();
+const phases = { start: Math.round(performance.now()) };
+const mark = (name) => { phases[name] = Math.round(performance.now()); };
+
+const loader = new GLTFLoader();
+loader.setMeshoptDecoder(MeshoptDecoder);
+const loadGltf = (file) => new Promise((resolve, reject) => loader.load(file, resolve, undefined, reject));
 
 async function main() {
   data = await (await fetch('viewer.json')).json();
-  const gltf = await new Promise((resolve, reject) => {
-    const loader = new GLTFLoader();
-    loader.setMeshoptDecoder(MeshoptDecoder);
-    loader.load(data.glb.file, resolve, undefined, reject);
-  });
+  mark('json');
   readURL();
-  setupScene(gltf);
+  // the piece holding the requested frame first, drawn at once; then the others from there on
+  const chunks = data.glb.chunks;
+  const first = Math.max(0, chunks.findIndex((c) => state.frame >= c.start && state.frame < c.stop));
+  const gltf = await loadGltf(chunks[first].file);
+  mark('glb');
+  setupScene();
+  addChunk(gltf);
   setupUI();
   apply();
   draw();
+  for (let i = 1; i < chunks.length; i++) {
+    const c = (first + i) % chunks.length;
+    addChunk(await loadGltf(chunks[c].file));
+    if (state.frame >= chunks[c].start && state.frame < chunks[c].stop) apply(false);
+  }
+  mark('all');
+  for (const a of data.actors) {
+    const missing = nodes[a].findIndex((o) => !o);
+    if (missing >= 0) throw new Error(`the scene files hold no node ${a}_${pad(missing)}`);
+  }
+  statusEl.dataset.loaded = 'all';
 }
 
-function setupScene(gltf) {
+let material;
+function addChunk(gltf) {
+  const r = gltf.scene.getObjectByName('mhvcsp');
+  for (const o of [...r.children]) {
+    const m = /^(.+)_(\d{4})$/.exec(o.name);
+    if (!m || !nodes[m[1]]) continue;
+    o.traverse((x) => { if (x.isMesh) x.material = material; });
+    nodes[m[1]][Number(m[2])] = o;
+    rest.set(o, [o.position.clone(), o.quaternion.clone()]);
+    o.visible = false;
+    root.add(o);
+  }
+}
+
+function setupScene() {
   renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(1);
   renderer.setSize(innerWidth, innerHeight);
@@ -62,23 +94,13 @@ function setupScene(gltf) {
   const sun = new THREE.DirectionalLight(0xffffff, 1.6);
   sun.position.set(-2, 4, 3);
   scene.add(sun);
-  scene.add(gltf.scene);
-  root = gltf.scene.getObjectByName('mhvcsp');
-  // one lit material for all captures (the file's has no normals, which makes three.js shade flat)
-  const material = new THREE.MeshStandardMaterial({ vertexColors: true, side: THREE.DoubleSide, roughness: 1, metalness: 0 });
-  root.traverse((o) => { if (o.isMesh) o.material = material; });
+  root = new THREE.Group();
+  root.name = 'mhvcsp';
+  root.rotation.x = -Math.PI / 2;  // the toolkit's z up is three.js' y up
+  scene.add(root);
+  // one lit material for all captures (the files have no normals, which makes three.js shade flat)
+  material = new THREE.MeshStandardMaterial({ vertexColors: true, side: THREE.DoubleSide, roughness: 1, metalness: 0 });
   for (const a of data.actors) nodes[a] = new Array(data.frames);
-  root.children.forEach((o) => {
-    const m = /^(.+)_(\d{4})$/.exec(o.name);
-    if (m && nodes[m[1]]) {
-      nodes[m[1]][Number(m[2])] = o;
-      rest.set(o, [o.position.clone(), o.quaternion.clone()]);
-      o.visible = false;
-    }
-  });
-  for (const a of data.actors) {
-    for (let t = 0; t < data.frames; t++) if (!nodes[a][t]) throw new Error(`scene.glb has no node ${a}_${pad(t)}`);
-  }
   const [lo, hi] = data.box;
   const c = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2];
   const size = Math.max(hi[0] - lo[0], hi[1] - lo[1], 2.0);
@@ -249,9 +271,10 @@ function pickedPose() {
 function apply(url = true) {
   const t = state.frame;
   for (const a of data.actors) {
-    nodes[a].forEach((o, i) => { o.visible = i === t; });
-    withNormals(nodes[a][t]);
+    nodes[a].forEach((o, i) => { if (o) o.visible = i === t; });
+    if (nodes[a][t]) withNormals(nodes[a][t]);
     for (const o of nodes[a]) {
+      if (!o) continue;
       const [p, q] = rest.get(o);
       if (state.naive) { o.position.set(0, 0, 0); o.quaternion.identity(); } else { o.position.copy(p); o.quaternion.copy(q); }
     }
@@ -260,7 +283,7 @@ function apply(url = true) {
   ghost.clear();
   const k = data.keys[state.key];
   const p = pickedPose();
-  if (p && !state.naive && t >= k.start && t < k.stop) {
+  if (p && !state.naive && t >= k.start && t < k.stop && nodes[data.actors.find((a) => a !== data.anchor) || data.actors[1]][t]) {
     const g = ghostMatrix(k, p, t);
     ghost.matrix.copy(g.m);
     const inner = nodes[g.actor][t].children[0].clone();
@@ -304,6 +327,7 @@ function draw() {
     if (!firstDrawn) {
       firstDrawn = true;
       renderer.getContext().finish();
+      mark('drawn');
       const ms = Math.round(performance.now());
       statusEl.dataset.firstFrameMs = ms;
       if (!errors.length) {
