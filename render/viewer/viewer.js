@@ -49,13 +49,17 @@ async function main() {
   // the piece holding the requested frame first, drawn at once; then the others from there on
   const chunks = data.glb.chunks;
   const first = Math.max(0, chunks.findIndex((c) => state.frame >= c.start && state.frame < c.stop));
-  const gltf = await loadGltf(chunks[first].file);
+  const loading = loadGltf(chunks[first].file);
+  setupScene();  // creating the WebGL context takes long in software: while the piece arrives
+  const gltf = await loading;
   mark('glb');
-  setupScene();
   addChunk(gltf);
+  mark('scene');
   setupUI();
-  apply();
-  draw();
+  mark('setup');
+  apply(true, false);
+  mark('apply');
+  render();  // at once: the other pieces' decoding must not delay the first frame
   for (let i = 1; i < chunks.length; i++) {
     const c = (first + i) % chunks.length;
     addChunk(await loadGltf(chunks[c].file));
@@ -88,6 +92,7 @@ function setupScene() {
   renderer.setPixelRatio(1);
   renderer.setSize(innerWidth, innerHeight);
   $('view').appendChild(renderer.domElement);
+  mark('webgl');
   scene = new THREE.Scene();
   scene.background = new THREE.Color(0xffffff);
   scene.add(new THREE.HemisphereLight(0xffffff, 0x888888, 1.6));
@@ -268,7 +273,7 @@ function pickedPose() {
   return { x: s.x[i], y: s.y[i], phi: s.phi[i] };
 }
 
-function apply(url = true) {
+function apply(url = true, redraw = true) {
   const t = state.frame;
   for (const a of data.actors) {
     nodes[a].forEach((o, i) => { if (o) o.visible = i === t; });
@@ -301,7 +306,7 @@ function apply(url = true) {
     (here >= 0 ? ` · key ${data.keys[here].name}` : ' · transitional');
   if (url) writeURL();
   drawCloud();
-  draw();
+  if (redraw) draw();
 }
 
 function currentCamera() {
@@ -323,21 +328,24 @@ function draw() {
   pending = true;
   requestAnimationFrame(() => {
     pending = false;
-    renderer.render(scene, currentCamera());
-    if (!firstDrawn) {
-      firstDrawn = true;
-      renderer.getContext().finish();
-      mark('drawn');
-      const ms = Math.round(performance.now());
-      statusEl.dataset.firstFrameMs = ms;
-      if (!errors.length) {
-        statusEl.dataset.state = 'ready';
-        statusEl.textContent = `ready: ${data.frames} frames, first frame in ${ms} ms`;
-        document.title = `mhvcsp viewer: ready frame=${state.frame}`;
-      }
-      report();
-    }
+    render();
   });
+}
+
+function render() {
+  renderer.render(scene, currentCamera());
+  if (firstDrawn) return;
+  firstDrawn = true;
+  renderer.getContext().finish();
+  mark('drawn');
+  const ms = Math.round(performance.now());
+  statusEl.dataset.firstFrameMs = ms;
+  if (!errors.length) {
+    statusEl.dataset.state = 'ready';
+    statusEl.textContent = `ready: ${data.frames} frames, first frame in ${ms} ms`;
+    document.title = `mhvcsp viewer: ready frame=${state.frame}`;
+  }
+  report();
 }
 
 // -- the solution group as a point cloud (x, y, phi), an oblique view turned by dragging --------
@@ -383,15 +391,16 @@ function drawCloud() {
   }
   const s = k.solutions;
   const extra = [k.chosen, k.truth].filter(Boolean);
-  const xs = s.x.concat(extra.map((p) => p.x)), ys = s.y.concat(extra.map((p) => p.y));
-  const cx = (Math.min(...xs) + Math.max(...xs)) / 2, cy = (Math.min(...ys) + Math.max(...ys)) / 2;
-  const half = Math.max(Math.max(...xs) - Math.min(...xs), Math.max(...ys) - Math.min(...ys), 0.02) / 2;
+  const range = (v) => v.reduce(([lo, hi], x) => [Math.min(lo, x), Math.max(hi, x)], [Infinity, -Infinity]);
+  const [xlo, xhi] = range(s.x.concat(extra.map((p) => p.x))), [ylo, yhi] = range(s.y.concat(extra.map((p) => p.y)));
+  const cx = (xlo + xhi) / 2, cy = (ylo + yhi) / 2;
+  const half = Math.max(xhi - xlo, yhi - ylo, 0.02) / 2;
   const ca = Math.cos(cloud.az), sa = Math.sin(cloud.az), ce = Math.cos(cloud.el), se = Math.sin(cloud.el);
   const W = cv.width, H = cv.height, S = 0.32 * Math.min(W, H);
   const ref = k.chosen ? k.chosen.phi : s.phi[0];
   const rel = (phi) => ((phi - ref + 540) % 360) - 180;  // degrees from the chosen facing
   const ds = s.phi.map(rel).concat(extra.map((p) => rel(p.phi)));
-  const dlo = Math.min(...ds), dhi = Math.max(...ds), dmid = (dlo + dhi) / 2, dhalf = Math.max((dhi - dlo) / 2, 2);
+  const [dlo, dhi] = range(ds), dmid = (dlo + dhi) / 2, dhalf = Math.max((dhi - dlo) / 2, 2);
   const proj = (x, y, phi) => {
     const u = (x - cx) / half, v = (y - cy) / half, w = (rel(phi) - dmid) / dhalf;
     const X = ca * u - sa * v, D = sa * u + ca * v;
@@ -411,12 +420,17 @@ function drawCloud() {
   g.fillStyle = '#666';
   g.fillText(`phi ${(((ref + dmid - dhalf) % 360) + 360) % 360 | 0}..${(((ref + dmid + dhalf) % 360) + 360) % 360 | 0} deg`, 4, 10);
   g.fillText(`x, y: ${(2 * half).toFixed(2)} m`, 4, H - 4);
+  // points in 10-degree colour bins: one fill style per bin, not per point
+  const bins = Array.from({ length: 36 }, () => []);
   for (let i = 0; i < s.x.length; i++) {
     const [px, py] = proj(s.x[i], s.y[i], s.phi[i]);
-    g.fillStyle = `hsl(${s.phi[i]}, 70%, 45%)`;
-    g.fillRect(px - 1, py - 1, 2, 2);
+    bins[Math.floor((((s.phi[i] % 360) + 360) % 360) / 10)].push(px, py);
     cloud.pts.push([px, py, s.index[i]]);
   }
+  bins.forEach((b, j) => {
+    g.fillStyle = `hsl(${10 * j + 5}, 70%, 45%)`;
+    for (let i = 0; i < b.length; i += 2) g.fillRect(b[i] - 1, b[i + 1] - 1, 2, 2);
+  });
   const ring = (p, color, r) => {
     if (!p) return;
     const [px, py] = proj(p.x, p.y, p.phi);
