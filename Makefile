@@ -16,6 +16,8 @@ $(VENV)/bin/python:
 
 $(STAMP): pyproject.toml | $(VENV)/bin/python
 	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	$(VENV)/bin/python -m pip install --quiet -e '.[viewer]' || \
+	  echo "meshoptimizer could not be built (C++ compiler, python3-dev?): the viewer's scenes stay uncompressed" >&2
 	touch $(STAMP)
 
 osmesa:

@@ -18,9 +18,12 @@ import pytest
 from mhvcsp.cli import main
 
 from browser_helpers import CHROMIUM, Browser
+from render.gltf import meshopt_available
 from render_helpers import check_golden
 from scenes import write_reach_scene
 
+meshopt = pytest.mark.skipif(not meshopt_available(),
+                             reason="the meshoptimizer package is not installed (pip install -e '.[viewer]')")
 SCENE_TOLERANCE = dict(fail=8 / 255, failpercent=1.0, hardfail=0.6)
 UI_TOLERANCE = dict(fail=8 / 255, failpercent=3.0, hardfail=1.0)
 
@@ -87,6 +90,7 @@ def test_glb_has_one_node_per_actor_and_frame(reach_run):
     assert "NORMAL" in gltf["meshes"][0]["primitives"][0]["attributes"]
 
 
+@meshopt
 def test_viewer_pieces_cover_the_timeline(viewer, reach_run):
     data = json.loads((viewer / "viewer.json").read_text())
     chunks = data["glb"]["chunks"]
@@ -101,6 +105,7 @@ def test_viewer_pieces_cover_the_timeline(viewer, reach_run):
     assert sorted(names) == sorted(f"{a}_{t:04d}" for a in "AB" for t in range(n))
 
 
+@meshopt
 def test_compressed_positions_decode_to_the_capture(viewer, reach_run):
     """The meshopt-coded, quantised positions against the mesh read straight from the PLY."""
     import meshoptimizer
