@@ -418,7 +418,8 @@ function drawCloud() {
   g.moveTo(...o); g.lineTo(...top);
   g.stroke();
   g.fillStyle = '#666';
-  g.fillText(`phi ${(((ref + dmid - dhalf) % 360) + 360) % 360 | 0}..${(((ref + dmid + dhalf) % 360) + 360) % 360 | 0} deg`, 4, 10);
+  const deg = (d) => Math.round((((ref + d) % 360) + 360) % 360);
+  g.fillText(dhalf >= 170 ? 'phi: all turns (up)' : `phi ${deg(dmid - dhalf)}..${deg(dmid + dhalf)} deg (up)`, 4, 10);
   g.fillText(`x, y: ${(2 * half).toFixed(2)} m`, 4, H - 4);
   // points in 10-degree colour bins: one fill style per bin, not per point
   const bins = Array.from({ length: 36 }, () => []);
@@ -431,19 +432,22 @@ function drawCloud() {
     g.fillStyle = `hsl(${10 * j + 5}, 70%, 45%)`;
     for (let i = 0; i < b.length; i += 2) g.fillRect(b[i] - 1, b[i + 1] - 1, 2, 2);
   });
+  // markers with a white halo, so they read on any hue
+  const stroke = (path, color) => {
+    g.lineWidth = 4; g.strokeStyle = '#fff'; g.beginPath(); path(); g.stroke();
+    g.lineWidth = 2; g.strokeStyle = color; g.beginPath(); path(); g.stroke();
+    g.lineWidth = 1;
+  };
   const ring = (p, color, r) => {
     if (!p) return;
     const [px, py] = proj(p.x, p.y, p.phi);
-    g.strokeStyle = color; g.lineWidth = 2;
-    g.beginPath(); g.arc(px, py, r, 0, 2 * Math.PI); g.stroke(); g.lineWidth = 1;
+    stroke(() => g.arc(px, py, r, 0, 2 * Math.PI), color);
   };
   ring(k.chosen, '#000', 5);
   ring(pickedPose(), '#0a0', 6);
   if (k.truth) {
     const [px, py] = proj(k.truth.x, k.truth.y, k.truth.phi);
-    g.strokeStyle = '#d00'; g.lineWidth = 2;
-    g.beginPath(); g.moveTo(px - 5, py); g.lineTo(px + 5, py); g.moveTo(px, py - 5); g.lineTo(px, py + 5); g.stroke();
-    g.lineWidth = 1;
+    stroke(() => { g.moveTo(px - 6, py); g.lineTo(px + 6, py); g.moveTo(px, py - 6); g.lineTo(px, py + 6); }, '#000');
   }
   const shown = s.x.length < s.count ? ` (${s.x.length} shown)` : '';
   $('cloudinfo').textContent = `${s.count} solutions${shown}`;
