@@ -5,6 +5,8 @@ screenshots with tests/golden/viewer_*.png. SwiftShader's output was identical b
 here; the tolerances absorb another build's rounding and font hinting: a pixel fails above
 8/255 per channel, up to 1 % of the pixels may fail (silhouettes, text), none by more than 0.6
 except in the golden with the panels, where text may move by a pixel (3 %, no hard limit).
+The ghost of a picked pose is checked on its own: the pixels it changes must overlap those it
+changes in the golden by an intersection over union above 0.95 (10 degrees off gave 0.875).
 """
 from __future__ import annotations
 
@@ -19,13 +21,14 @@ from mhvcsp.cli import main
 
 from browser_helpers import CHROMIUM, Browser
 from render.gltf import meshopt_available
-from render_helpers import check_golden
+from render_helpers import GOLDEN, check_golden
 from scenes import write_reach_scene
 
 meshopt = pytest.mark.skipif(not meshopt_available(),
                              reason="the meshoptimizer package is not installed (pip install -e '.[viewer]')")
 SCENE_TOLERANCE = dict(fail=8 / 255, failpercent=1.0, hardfail=0.6)
 UI_TOLERANCE = dict(fail=8 / 255, failpercent=3.0, hardfail=1.0)
+GHOST_IOU = 0.95  # pixels the ghost changes, against those it changes in the golden
 
 
 @pytest.fixture(scope="module")
@@ -209,9 +212,22 @@ def test_panels_with_a_picked_pose_match_the_golden(page, request, viewer):
     check_golden(request, "viewer_panels_ghost", img, **UI_TOLERANCE)
     plain, status = page.capture(f"frame={key['stop'] - 1}&key={key['name']}", size=(640, 480))
     _ok(status)
-    # the ghost of B (green, translucent) is the difference
+    # the ghost of B (green, translucent) is the difference; it must lie where the golden's does
+    # (a placement 10 degrees off moves it enough to fail this, not the whole-image comparison)
+    from render.images import read_image, to_uint8
+
     diff = np.abs(img.astype(int) - plain.astype(int)).max(axis=2) > 16
-    assert diff.mean() > 0.002
+    gold = to_uint8(read_image(GOLDEN / "viewer_panels_ghost.png")[0][..., :3])
+    gold_diff = np.abs(gold.astype(int) - plain.astype(int)).max(axis=2) > 16
+    iou = (diff & gold_diff).sum() / max(1, (diff | gold_diff).sum())
+    assert diff.mean() > 0.002 and iou > GHOST_IOU, f"ghost overlaps the golden's by IoU {iou:.3f}"
+    # at the chosen pose the ghost covers B exactly: it tints B and nothing of the background
+    chosen, status = page.capture(f"frame={key['stop'] - 1}&key={key['name']}&pose={key['chosen_index']}",
+                                  size=(640, 480))
+    _ok(status)
+    tint = np.abs(chosen.astype(int) - plain.astype(int)).max(axis=2) > 16
+    background = plain.min(axis=2) > 235
+    assert tint.mean() > 0.002 and (tint & background).sum() < 0.02 * tint.sum()
 
 
 @browser
