@@ -167,6 +167,27 @@ def test_viewer_json_holds_the_solution_groups(viewer, reach_run):
         assert (viewer / name).is_file(), name
 
 
+def test_view_serve_prints_the_address_and_serves_the_folder(viewer):
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    proc = subprocess.Popen([sys.executable, "-m", "mhvcsp", "view", str(viewer), "--serve", "--port", "0"],
+                            stdout=subprocess.PIPE, text=True, cwd=Path(__file__).parents[1])
+    try:
+        line = proc.stdout.readline()
+        url = line.split(" at ")[1].split()[0]
+        assert url.startswith("http://127.0.0.1:") and url.endswith("/index.html"), line
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert b"viewer.js" in r.read()
+        with urllib.request.urlopen(url.replace("index.html", "viewer.json"), timeout=10) as r:
+            assert json.loads(r.read())["frames"] == 30
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == 0
+
+
 def test_view_of_a_missing_run_is_one_sentence(tmp_path, capsys):
     assert main(["view", str(tmp_path / "nope")]) != 0
     err = capsys.readouterr().err
@@ -236,10 +257,15 @@ def test_scrubbing_and_naive_change_the_picture(page):
     a, sa = page.capture("frame=2&ui=0")
     b, sb = page.capture("frame=27&ui=0")
     c, sc = page.capture("frame=27&ui=0&naive=1&camera=B")
-    for s in (sa, sb, sc):
+    d, sd = page.capture("frame=2&ui=0&scrub=27")  # the scrubber moved by its input event
+    for s in (sa, sb, sc, sd):
         _ok(s)
-    for x, y in ((a, b), (b, c)):
-        assert (np.abs(x.astype(int) - y.astype(int)).max(axis=2) > 16).mean() > 0.01
+
+    def changed(x, y):
+        return (np.abs(x.astype(int) - y.astype(int)).max(axis=2) > 16).mean()
+
+    assert changed(a, b) > 0.01 and changed(b, c) > 0.01 and changed(a, d) > 0.01
+    assert changed(b, d) < 0.001  # scrubbing to 27 shows what opening frame 27 shows
 
 
 @browser

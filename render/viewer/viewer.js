@@ -1,5 +1,6 @@
 // mhvcsp 4D viewer: plays the edited scene (scene.glb, one node per actor and frame) and shows
 // each key segment's solution group. State in the URL: ?frame=N&camera=orbit|A|B&naive=1&key=NAME&pose=I&ui=0
+// (&scrub=M moves the scrubber to M after the first frame, through its input event)
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
@@ -60,6 +61,10 @@ async function main() {
   apply(true, false);
   mark('apply');
   render();  // at once: the other pieces' decoding must not delay the first frame
+  if (params.has('scrub')) {  // move the scrubber as a user would (for the tests)
+    $('frame').value = params.get('scrub');
+    $('frame').dispatchEvent(new Event('input'));
+  }
   for (let i = 1; i < chunks.length; i++) {
     const c = (first + i) % chunks.length;
     addChunk(await loadGltf(chunks[c].file));
