@@ -117,6 +117,8 @@ def _print_edit_summary(result) -> None:
         print(f"  {eg['solutions']} equally good chains (within {eg['tie']:.2g} m^2 of the "
               f"optimum), up to {eg['spread_m'] * 1000:.0f} mm and {eg['spread_deg']:.1f} degrees "
               "from their centre, which was chosen; add a key segment or bounds to pin it down")
+    if getattr(result, "check", None) is not None:
+        print(f"  interpenetration: {result.check.line()}")
     failed = [t for t in result.transitional if not t.path.success]
     for t in failed:
         print(f"  warning: path of {t.actor} in {t.segment.name} did not converge: {t.path.status}")

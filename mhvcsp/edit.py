@@ -159,33 +159,54 @@ def _facings(actor, frames: np.ndarray) -> np.ndarray:
     return g / np.where(n > 0, n, 1.0)
 
 
-def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None) -> dict:
-    """Roots of the given source frames of each actor: ``{actor: {frame: (3,) root}}``.
+def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None) -> tuple:
+    """Roots and voxels of the given source frames of each actor: ``({actor: {frame: (3,)
+    root}}, {actor: {frame: FrameVoxels}})``.
 
-    Frames are voxelised on `workers` processes (all cores by default, `mhvcsp.volumes.mhv.frame_roots`)
-    and cached on disk when their files identify them.
+    Frames are voxelised once on `workers` processes (all cores by default,
+    `mhvcsp.volumes.frames.frame_voxels`; the roots are those of
+    `mhvcsp.volumes.mhv.frame_roots`) and cached on disk, voxel runs included, when their
+    files identify them.
     """
-    from .volumes.mhv import frame_roots
+    from .volumes.frames import FrameVoxels, frame_voxels
     from .plan import _fingerprint
 
     out: dict = {}
+    voxels: dict = {}
     for a, frames in needed.items():
         frames = np.unique(np.asarray(frames, dtype=np.int64))
         act = plan.actors[a]
         files = [_fingerprint(s, frames) for s in act.parts.values()]
         key = None
         if all(f is not None for f in files):
-            key = Cache.key({"v": 2, "roots": a, "pitch": plan.pitch, "frames": frames.tolist(),
-                             "files": files, "units": plan.script.units, "up": plan.script.up})
-            hit = cache.load("roots", key)
-            if hit is not None:
-                out[a] = dict(zip(frames.tolist(), hit["roots"]))
+            key = Cache.key({"v": 3, "frame-voxels": a, "pitch": plan.pitch,
+                             "frames": frames.tolist(), "files": files,
+                             "units": plan.script.units, "up": plan.script.up})
+            hit = cache.load("frames", key)
+            if hit is not None and len(hit["frames"]) == len(frames):
+                parts = [str(p) for p in hit["parts"]]
+                vox = {}
+                for n, f in enumerate(frames.tolist()):
+                    runs = {p: hit[f"runs_{p}"][hit[f"offsets_{p}"][n]:hit[f"offsets_{p}"][n + 1]]
+                            for p in parts}
+                    vox[f] = FrameVoxels(frame=f, root=hit["roots"][n], runs=runs,
+                                         pitch=plan.pitch)
+                voxels[a] = vox
+                out[a] = {f: v.root for f, v in vox.items()}
                 continue
-        roots = frame_roots(act, frames, pitch=plan.pitch, workers=workers)
+        vox = frame_voxels(act, frames, pitch=plan.pitch, workers=workers)
         if key is not None:
-            cache.save("roots", key, {"roots": roots})
-        out[a] = dict(zip(frames.tolist(), roots))
-    return out
+            parts = list(act.parts)
+            arrays = {"frames": frames, "parts": np.array(parts),
+                      "roots": np.stack([vox[f].root for f in frames.tolist()])}
+            for p in parts:
+                rs = [vox[f].runs[p] for f in frames.tolist()]
+                arrays[f"runs_{p}"] = np.concatenate(rs) if rs else np.zeros((0, 4), np.int32)
+                arrays[f"offsets_{p}"] = np.r_[0, np.cumsum([len(r) for r in rs])]
+            cache.save("frames", key, arrays)
+        voxels[a] = vox
+        out[a] = {f: v.root for f, v in vox.items()}
+    return out, voxels
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,6 +248,8 @@ class EditResult:
     roots: dict = field(default_factory=dict)
     baseline_roots: dict = field(default_factory=dict)
     objective: str = "relative"
+    frame_voxels: dict = field(default_factory=dict)  # {actor: {source frame: FrameVoxels}}
+    check: Any = None  # mhvcsp.overlap.TimelineCheck of every timeline frame
 
     def roots_json(self) -> dict:
         """Per actor and timeline frame: original root (capture coordinates), edited root, and
@@ -403,7 +426,7 @@ def assemble(
                 needed[a].append(int(keys[i - 1].frames[a][-1]))
             if i < len(keys):
                 needed[a].append(int(keys[i].frames[a][0]))
-    root_of = _frame_roots(plan, needed, cache, workers)
+    root_of, frame_vox = _frame_roots(plan, needed, cache, workers)
     timing["roots"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     outcomes = []
@@ -457,9 +480,16 @@ def assemble(
             if part is not None:
                 moved[seg.start:seg.stop] = part
         baseline[a] = moved
+    t0 = time.perf_counter()
+    from .overlap import FrameSource, check_timeline
+
+    check = check_timeline(FrameSource(tl, problems, frame_vox, plan.pitch), transforms,
+                           plan.script.keys)
+    timing["check"] = time.perf_counter() - t0
     return EditResult(plan=plan, problems=problems, searches=searches, choice=choice,
                       transitional=outcomes, transforms=transforms, timing=timing,
-                      roots=roots, baseline_roots=baseline, objective=objective)
+                      roots=roots, baseline_roots=baseline, objective=objective,
+                      frame_voxels=frame_vox, check=check)
 
 
 def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int | None = None,

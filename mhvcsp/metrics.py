@@ -197,6 +197,8 @@ def quality_metrics(result) -> dict:
                               "velocity_rms": float(base.metrics.velocity_rms)}
         trans.append(item)
     out = {"key": keys, "transitional": trans}
+    if getattr(result, "check", None) is not None:
+        out["frames"] = result.check.to_json()  # every timeline frame (mhvcsp.overlap)
     truth = truth_comparison(result)
     if truth is not None:
         out["truth"] = truth
