@@ -250,6 +250,7 @@ class EditResult:
     objective: str = "relative"
     frame_voxels: dict = field(default_factory=dict)  # {actor: {source frame: FrameVoxels}}
     check: Any = None  # mhvcsp.overlap.TimelineCheck of every timeline frame
+    collisions: list = field(default_factory=list)  # mhvcsp.avoid.SegmentAvoidance
 
     def roots_json(self) -> dict:
         """Per actor and timeline frame: original root (capture coordinates), edited root, and
@@ -309,6 +310,7 @@ class EditResult:
             "anchor": self.choice.anchor,
             "key": keys,
             "transitional": trans,
+            "collisions": [c.to_json() for c in self.collisions],
             "choice": {"objective": self.objective, "cost": float(self.choice.cost),
                        **self.choice.objective.as_dict(),
                        "group_sizes": self.choice.group_sizes.tolist(),
@@ -430,6 +432,7 @@ def assemble(
     timing["roots"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     outcomes = []
+    collision_inputs: list = []  # (segment, {actor: path inputs}) for mhvcsp.avoid
     base_roots: dict = {}
     trans = [s for s in tl.transitionals]
     total = 2 * len(trans)
@@ -438,6 +441,7 @@ def assemble(
         i = seg.index  # T_i lies between key i-1 and key i
         before = keys[i - 1] if i > 0 else None
         after = keys[i] if i < len(keys) else None
+        collision_inputs.append((seg, {}))
         for a in ("A", "B"):
             progress("paths", done, total)
             done += 1
@@ -469,8 +473,20 @@ def assemble(
                 if baseline is not None:
                     base_roots[(a, seg.index)] = baseline.roots[first:first + len(inner)]
             outcomes.append(TransitionalOutcome(seg, a, path, baseline, first))
+            if len(inner) and len(frames) > 2:
+                collision_inputs[-1][1][a] = {"frames": frames, "roots": roots_,
+                                              "facings": facings, "first": first,
+                                              "before": before is not None,
+                                              "after": after is not None, "path": path}
     progress("paths", total, total)
     timing["paths"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    from .avoid import avoid_collisions, replace_paths
+
+    collisions, replaced = avoid_collisions(plan, problems, frame_vox, collision_inputs, edits,
+                                            options)
+    outcomes = replace_paths(outcomes, replaced)
+    timing["collisions"] = time.perf_counter() - t0
     transforms = {a: transform_4x4(edits[a]) for a in ("A", "B")}
     baseline = {}
     for a in ("A", "B"):
@@ -489,7 +505,7 @@ def assemble(
     return EditResult(plan=plan, problems=problems, searches=searches, choice=choice,
                       transitional=outcomes, transforms=transforms, timing=timing,
                       roots=roots, baseline_roots=baseline, objective=objective,
-                      frame_voxels=frame_vox, check=check)
+                      frame_voxels=frame_vox, check=check, collisions=collisions)
 
 
 def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int | None = None,

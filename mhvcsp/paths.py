@@ -61,6 +61,8 @@ __all__ = [
     "path_weights",
     "path_objective",
     "path_metrics",
+    "segment_metrics",
+    "frame_term",
     "build_path_solver",
     "path_solver",
     "optimise_path",
@@ -92,6 +94,11 @@ class PathOptions:
         Compare differences in each frame's edited orientation (see the module docstring).
     tol, max_iter :
         IPOPT's convergence tolerance and iteration limit.
+    clearance : float
+        Metres kept between the two actors' body proxies on the frames the collision-free
+        paths constrain (`mhvcsp.collisions`), >= 0.
+    collisions : bool
+        Keep the forbidden pairs apart on every transitional frame (METHOD.md section 8).
     """
 
     delta: float = 0.5
@@ -102,6 +109,8 @@ class PathOptions:
     covariant: bool = True
     tol: float = 1e-10
     max_iter: int = 200
+    clearance: float = 0.02
+    collisions: bool = True
 
     def __post_init__(self):
         checks = {
@@ -111,11 +120,14 @@ class PathOptions:
             "v_k": (self.v_k >= 0.0, "a speed >= 0 in metres per frame"),
             "r_k": (self.r_k >= 0.0, "a turn rate >= 0 in radians per frame"),
             "tol": (self.tol > 0.0, "a positive number"),
+            "clearance": (self.clearance >= 0.0, "a distance >= 0 in metres"),
         }
         for name, (ok, what) in checks.items():
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
                 raise ValueError(f"path option {name} = {value!r} is invalid; set it to {what}")
+        if not isinstance(self.collisions, bool):
+            raise ValueError(f"path option collisions = {self.collisions!r} is invalid; set it to true or false")
         if not (isinstance(self.max_iter, int) and self.max_iter >= 0):
             raise ValueError(f"path option max_iter = {self.max_iter!r} is invalid; set it to an integer >= 0")
 
@@ -344,7 +356,8 @@ def path_metrics(original, edited, *, edits=None) -> PathMetrics:
     return PathMetrics(rms(a - a2), rms(v - v2))
 
 
-def _metrics(roots, facings, edited_roots, edited_facings, edits, options: PathOptions) -> PathMetrics:
+def segment_metrics(roots, facings, edited_roots, edited_facings, edits, options: PathOptions) -> PathMetrics:
+    """Root and facing errors of an edited segment (`PathResult.metrics`)."""
     m = path_metrics(roots, edited_roots, edits=edits if options.covariant else None)
     f = np.asarray(facings, dtype=float)
     f2 = np.asarray(edited_facings, dtype=float)
@@ -372,7 +385,7 @@ def solver_capacity(m: int) -> int:
     return max(8, 1 << (max(1, int(m)) - 1).bit_length())
 
 
-def _frame_term(covariant: bool) -> Any:
+def frame_term(covariant: bool) -> Any:
     """The SX function of one interior frame's term of ``f`` (eq. 19), to be mapped over frames.
 
     Inputs: edited ``(C'x, C'y, F'x, F'y)`` of frames ``i-1, i, i+1``, the original ones, and
@@ -439,7 +452,7 @@ def build_path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-
     weights = ca.reshape(p[k + 8 :], 5, n)
     inner = ca.reshape(x, 4, n)
     edited = ca.horzcat(z0, inner, zm)
-    term = _frame_term(covariant).map(n)
+    term = frame_term(covariant).map(n)
     f = ca.sum2(term(
         edited[:, :-2], edited[:, 1:-1], edited[:, 2:],
         original[:, :-2], original[:, 1:-1], original[:, 2:], weights,
@@ -488,7 +501,7 @@ def _result_from_edits(c, f, edits, options, *, status, method, **extra) -> Path
         success=True,
         iterations=0,
         method=method,
-        metrics=_metrics(c, f, roots, facings, edits, options),
+        metrics=segment_metrics(c, f, roots, facings, edits, options),
         **extra,
     )
 
@@ -647,7 +660,7 @@ def optimise_path(
         success=success,
         iterations=iterations,
         method="ipopt",
-        metrics=_metrics(c, f, edited_roots, edited_facings, edits, o),
+        metrics=segment_metrics(c, f, edited_roots, edited_facings, edits, o),
         baseline_objective=baseline,
         constraint_violation=violation,
         solver_objective=solver_f,

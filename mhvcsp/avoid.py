@@ -1,0 +1,208 @@
+"""Transitional segments made collision-free (METHOD.md section 8): check, constrain, re-solve.
+
+For every transitional segment with frames of its own, the paths from `mhvcsp.paths` (each
+actor alone, the paper's NLP, or the rigid carry of a head or tail) are checked frame by frame
+on the actual voxels (`mhvcsp.overlap`). Where a frame overlaps, both actors' paths over the
+segment are re-solved together (`mhvcsp.collisions.joint_paths`) with non-penetration
+constraints on the overlapping frames and their neighbours, and checked again; frames still
+overlapping get a larger clearance or join the constrained set, up to `ROUNDS` times. What stays
+overlapping is reported per frame with a suggestion, never hidden. A segment without overlap
+keeps its paths exactly.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .overlap import DEFAULT_PAIRS, TOLERANCE_M3, FrameSource, check_frames
+
+__all__ = ["SegmentAvoidance", "avoid_collisions", "replace_paths", "ROUNDS", "NEIGHBOURS"]
+
+ROUNDS = 5
+"""Re-solves per segment at most."""
+
+NEIGHBOURS = 3
+"""Frames on each side of an overlapping frame that are constrained too."""
+
+
+@dataclass(frozen=True)
+class SegmentAvoidance:
+    """What the collision-free paths did on one transitional segment (``result.json``'s
+    ``"collisions"`` entries)."""
+
+    segment: str
+    frames: list            # timeline frames that overlapped before
+    constrained: list       # timeline frames constrained in the last solve
+    rounds: int
+    status: str
+    objective: dict         # {"unconstrained", "constrained", "increase", "A", "B"}
+    worst_before_m3: float
+    remaining: list         # [{"frame", "volume_m3", "suggestion"}]
+    seconds: float
+
+    def to_json(self) -> dict:
+        return {"segment": self.segment, "overlapping_before": self.frames,
+                "worst_before_m3": self.worst_before_m3, "constrained": self.constrained,
+                "rounds": self.rounds, "status": self.status, "objective": self.objective,
+                "remaining": self.remaining, "collision_free": not self.remaining,
+                "seconds": round(self.seconds, 4)}
+
+
+def _suggestion(seg, keys, before: bool, after: bool) -> str:
+    near = []
+    if before:
+        near.append(f"key segment {keys[seg.index - 1].name!r} before it")
+    if after:
+        near.append(f"key segment {keys[seg.index].name!r} after it")
+    where = " or ".join(near) if near else "a key segment"
+    return (f"the original motions walk into each other here with no room to pass by moving the "
+            f"roots: move {where} (its edit sets where the actors start), shorten {seg.name} "
+            f"(end or start its source ranges where they still pass), or let its timing stretch "
+            f"(not built yet)")
+
+
+def _transforms_with(edits: dict, seg, first: int, paths: dict):
+    from .geometry.rigid import transform_4x4
+
+    out = {}
+    for a, e in edits.items():
+        e = e.copy()
+        e[seg.start:seg.stop] = paths[a].edits[first:first + seg.length]
+        out[a] = transform_4x4(e)
+    return out
+
+
+class _LazyProxies(dict):
+    """``{actor: {path frame: BodyProxy}}`` fitted on first use (only constrained frames)."""
+
+    def __init__(self, per, frame_voxels, parts, pitch):
+        super().__init__()
+        for a in ("A", "B"):
+            self[a] = _ActorProxies(per[a]["frames"], frame_voxels[a], parts[a], pitch)
+
+
+class _ActorProxies(dict):
+    def __init__(self, frames, voxels, part, pitch):
+        super().__init__()
+        self.frames, self.voxels, self.part, self.pitch = frames, voxels, part, pitch
+
+    def __missing__(self, j):
+        from .collisions import fit_proxy
+        from .volumes.frames import runs_of
+
+        fv = self.voxels[int(self.frames[j])]
+        runs = fv.runs[self.part] if self.part is not None else runs_of(fv.voxels(None))
+        self[j] = fit_proxy(runs, self.pitch)
+        return self[j]
+
+
+def _dilate(frames, free: set, width: int) -> set:
+    out = set()
+    for j in frames:
+        out.update(k for k in range(j - width, j + width + 1) if k in free)
+    return out
+
+
+def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: dict, options,
+                     *, pairs=DEFAULT_PAIRS, tolerance_m3: float = TOLERANCE_M3
+                     ) -> tuple[list, list]:
+    """Make every transitional segment collision-free where the roots can do it.
+
+    Parameters
+    ----------
+    segments : list of (Segment, {actor: dict})
+        Per transitional segment with frames of its own, per actor: ``frames`` (the path's
+        source frames 0..m), ``roots``, ``facings`` (as captured), ``first`` (path index of the
+        segment's first timeline frame), ``before`` / ``after`` (whether a key segment fixes
+        frame 0 / frame m) and ``path`` (the `PathResult` so far).
+    edits : {actor: (n_frames, 3)}
+        Per timeline frame edits; updated in place for the segments re-solved.
+
+    Returns
+    -------
+    (reports, new_paths)
+        A `SegmentAvoidance` per segment that overlapped, and ``(segment index, actor,
+        PathResult)`` of every path replaced.
+    """
+    from .collisions import joint_paths
+
+    if not options.collisions:
+        return [], []
+    source = FrameSource(plan.timeline, problems, frame_voxels, plan.pitch)
+    keys = plan.timeline.keys
+    pitch = plan.pitch
+    reports, replaced = [], []
+    for seg, per in segments:
+        if seg.length == 0 or set(per) != {"A", "B"}:
+            continue
+        t_start = time.perf_counter()
+        first = per["A"]["first"]
+        frames_t = list(range(seg.start, seg.stop))
+        current = {a: per[a]["path"] for a in ("A", "B")}
+        vol, _ = check_frames(source, _transforms_with(edits, seg, first, current), frames_t,
+                              plan.script.keys, default=pairs)
+        bad = [t for t, v in zip(frames_t, vol) if v > tolerance_m3]
+        if not bad:
+            continue
+        m = len(per["A"]["frames"]) - 1
+        fixed = np.zeros(m + 1, bool)
+        fixed[0] = per["A"]["before"]
+        fixed[m] = fixed[m] or per["A"]["after"]
+        free = {j for j in range(m + 1) if not fixed[j]}
+        part_a, part_b = pairs[0]
+        proxies = _LazyProxies(per, frame_voxels, {"A": part_a, "B": part_b}, pitch)
+        seg_in = {a: {"roots": per[a]["roots"], "facings": per[a]["facings"], "fixed": fixed,
+                      "start_roots": current[a].roots[:, :2], "start_facings": current[a].facings}
+                  for a in ("A", "B")}
+        to_j = {t: first + (t - seg.start) for t in frames_t}
+        clear = float(options.clearance)
+        constrained = {j: clear for j in _dilate([to_j[t] for t in bad], free, NEIGHBOURS)}
+        best, best_vol, rounds, status = None, float(np.sum(vol)), 0, "not solved"
+        remaining = [(t, float(v)) for t, v in zip(frames_t, vol) if v > tolerance_m3]
+        for rounds in range(1, ROUNDS + 1):
+            res = joint_paths(seg_in, proxies, constrained, options=options)
+            status = res.status
+            v2, _ = check_frames(source, _transforms_with(edits, seg, first, res.paths),
+                                 frames_t, plan.script.keys, default=pairs)
+            still = [(t, float(v)) for t, v in zip(frames_t, v2) if v > tolerance_m3]
+            if float(np.sum(v2)) < best_vol or (not still and best is None):
+                best, best_vol, remaining = res, float(np.sum(v2)), still
+            if not still:
+                break
+            for t, _ in still:
+                j = to_j[t]
+                if j in constrained:
+                    constrained[j] += 2 * pitch
+                else:
+                    for k in _dilate([j], free, 1):
+                        constrained.setdefault(k, clear)
+        before_f = {a: float(current[a].objective) for a in ("A", "B")}
+        objective = {"unconstrained": sum(before_f.values())}
+        if best is not None:
+            for a in ("A", "B"):
+                edits[a][seg.start:seg.stop] = best.paths[a].edits[first:first + seg.length]
+                replaced.append((seg.index, a, best.paths[a]))
+            after_f = {a: float(best.paths[a].objective) for a in ("A", "B")}
+            objective.update({"constrained": sum(after_f.values()),
+                              "increase": sum(after_f.values()) - sum(before_f.values()),
+                              **{a: {"unconstrained": before_f[a], "constrained": after_f[a]}
+                                 for a in ("A", "B")}})
+        suggestion = _suggestion(seg, keys, bool(per["A"]["before"]), bool(per["A"]["after"]))
+        reports.append(SegmentAvoidance(
+            segment=seg.name, frames=bad, constrained=sorted(t for t in frames_t
+                                                             if to_j[t] in constrained),
+            rounds=rounds, status=status, objective=objective,
+            worst_before_m3=float(np.max(vol)),
+            remaining=[{"frame": t, "volume_m3": v, "suggestion": suggestion}
+                       for t, v in remaining],
+            seconds=time.perf_counter() - t_start))
+    return reports, replaced
+
+
+def replace_paths(outcomes: list, replaced: list) -> list:
+    """`outcomes` (edit's TransitionalOutcome) with the re-solved paths swapped in."""
+    new = {(i, a): p for i, a, p in replaced}
+    return [replace(o, path=new[(o.segment.index, o.actor)])
+            if (o.segment.index, o.actor) in new else o for o in outcomes]

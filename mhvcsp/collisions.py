@@ -1,0 +1,302 @@
+"""Collision-free transitional paths (METHOD.md section 8, beyond the paper).
+
+The path NLP of `mhvcsp.paths` keeps each actor's dynamics but lets the two walk through each
+other. Here both actors of one transitional segment are optimised together, with the paper's
+objective (the sum of both actors' eq. 19) and, on the frames given, non-penetration
+constraints between differentiable *body proxies*:
+
+- A frame's proxy (`fit_proxy`) covers the part's voxels by circles in the ground plane, a few
+  per horizontal band of `band` metres: every voxel centre of a band lies in one of its circles,
+  half a voxel diagonal included. Two parts whose same-band circles keep apart cannot share a
+  voxel (a voxel lies in one band, and z is never edited), so the constraint is conservative.
+- A circle centre ``p`` (capture coordinates) of a frame with original root ``C`` and facing
+  ``F`` lands at ``C' + F' (F . (p - C)) + perp(F') (perp(F) . (p - C))``, linear in the
+  unknowns ``(C', F')``; for every constrained frame and every pair of same-band circles
+  ``|q_A - q_B|^2 >= (r_A + r_B + clearance)^2``.
+
+Frames are fixed or free per actor (a segment between two key segments fixes its first and last
+frame; one before the first or after the last key segment fixes only its key end, so that a
+head or tail bends instead of carrying the edit rigidly). `joint_paths` returns one
+`mhvcsp.paths.PathResult` per actor, the smallest proxy clearance per constrained frame, and the
+solver's status; it never raises for an infeasible problem.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry.rigid import edit_from_frames
+from .paths import PathOptions, PathResult, frame_term, path_objective, path_weights, segment_metrics
+
+__all__ = ["BodyProxy", "fit_proxy", "proxy_gaps", "JointResult", "joint_paths", "BAND_M"]
+
+BAND_M = 0.3
+"""Metres: height of the horizontal bands of a body proxy."""
+
+
+@dataclass(frozen=True)
+class BodyProxy:
+    """Circles covering one part at one frame, in capture coordinates.
+
+    Attributes
+    ----------
+    centres : (k, 2) float, metres
+    radii : (k,) float, metres
+    bands : (k,) int
+        Band of each circle (``floor(z / band)``); only circles of the same band are kept apart.
+    """
+
+    centres: np.ndarray
+    radii: np.ndarray
+    bands: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+
+def _cover(cells: np.ndarray, k: int, half_diagonal: float) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` circles covering points ``(n, 2)``: split along the principal axis, each point to
+    its nearest centre, radius the farthest point assigned plus `half_diagonal`."""
+    if len(cells) <= 2 or k <= 1:
+        c = 0.5 * (cells.min(0) + cells.max(0))
+        return c[None], np.array([np.linalg.norm(cells - c, axis=1).max() + half_diagonal])
+    mean = cells.mean(0)
+    d = cells - mean
+    w, v = np.linalg.eigh(d.T @ d)
+    s = d @ v[:, -1]
+    order = np.argsort(s, kind="stable")
+    groups = np.array_split(order, k)
+    centres = np.stack([0.5 * (cells[g].min(0) + cells[g].max(0)) for g in groups if len(g)])
+    dist = np.linalg.norm(cells[:, None, :] - centres[None], axis=2)
+    near = np.argmin(dist, axis=1)
+    radii = np.array([dist[near == j, j].max() if np.any(near == j) else 0.0
+                      for j in range(len(centres))]) + half_diagonal
+    keep = np.array([np.any(near == j) for j in range(len(centres))])
+    return centres[keep], radii[keep]
+
+
+def fit_proxy(runs: np.ndarray, pitch: float, *, band: float = BAND_M, per_band: int = 2
+              ) -> BodyProxy:
+    """The `BodyProxy` of voxel runs ``(r, 4)`` (`mhvcsp.volumes.frames`) at `pitch` metres."""
+    r = np.asarray(runs, dtype=np.int64).reshape(-1, 4)
+    if len(r) == 0:
+        return BodyProxy(np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64))
+    b0 = np.floor((r[:, 2] + 0.5) * pitch / band).astype(np.int64)
+    b1 = np.floor((r[:, 3] + 0.5) * pitch / band).astype(np.int64)
+    n = b1 - b0 + 1
+    row = np.repeat(np.arange(len(r)), n)
+    bands = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n) + b0[row]
+    ij = r[row, :2]
+    lo = ij.min(0)
+    span = ij.max(0) - lo + 1
+    flat = np.unique((bands - bands.min()) * (span[0] * span[1])
+                     + (ij[:, 0] - lo[0]) * span[1] + (ij[:, 1] - lo[1]))
+    kb, rest = np.divmod(flat, span[0] * span[1])
+    keys = np.c_[kb + bands.min(), rest // span[1] + lo[0], rest % span[1] + lo[1]]
+    centres, radii, out_bands = [], [], []
+    for b in np.unique(keys[:, 0]):
+        cells = (keys[keys[:, 0] == b, 1:] + 0.5) * pitch
+        c, rad = _cover(cells, per_band, pitch * np.sqrt(0.5))
+        centres.append(c)
+        radii.append(rad)
+        out_bands.append(np.full(len(rad), b))
+    return BodyProxy(np.concatenate(centres), np.concatenate(radii), np.concatenate(out_bands))
+
+
+def _place(proxy: BodyProxy, root, facing, edited_root, edited_facing):
+    """World centres of a proxy's circles under the frame edit (NumPy or CasADi arrays)."""
+    f = np.asarray(facing, float) / np.linalg.norm(facing)
+    d = proxy.centres - np.asarray(root, float)[:2]
+    along = d @ f
+    across = d @ np.array([-f[1], f[0]])
+    cx, cy = edited_root[0], edited_root[1]
+    fx, fy = edited_facing[0], edited_facing[1]
+    return [(cx + fx * a - fy * c, cy + fy * a + fx * c)
+            for a, c in zip(along.tolist(), across.tolist())]
+
+
+def _pairs(pa: BodyProxy, pb: BodyProxy):
+    return [(i, j) for i in range(len(pa)) for j in range(len(pb)) if pa.bands[i] == pb.bands[j]]
+
+
+def proxy_gaps(proxy_a: BodyProxy, frame_a, proxy_b: BodyProxy, frame_b) -> float:
+    """Metres: the smallest ``|q_A - q_B| - r_A - r_B`` over same-band circle pairs of two
+    placed proxies (``inf`` when no band is shared). `frame_x` = ``(root, facing, edited root,
+    edited facing)``."""
+    qa = np.array(_place(proxy_a, *frame_a), float).reshape(-1, 2)
+    qb = np.array(_place(proxy_b, *frame_b), float).reshape(-1, 2)
+    best = np.inf
+    for i, j in _pairs(proxy_a, proxy_b):
+        best = min(best, float(np.linalg.norm(qa[i] - qb[j]) - proxy_a.radii[i] - proxy_b.radii[j]))
+    return best
+
+
+@dataclass(frozen=True, eq=False)
+class JointResult:
+    """Both actors' paths over one transitional segment, kept apart.
+
+    Attributes
+    ----------
+    paths : dict[str, PathResult]
+        Per actor, frames ``0..m``.
+    gaps : dict[int, float]
+        Per constrained frame, the smallest proxy gap reached (metres; negative = the proxies
+        still overlap).
+    status : str
+        IPOPT's return status.
+    success : bool
+    iterations : int
+    constraints : int
+        Non-penetration constraints in the NLP.
+    """
+
+    paths: dict
+    gaps: dict
+    status: str
+    success: bool
+    iterations: int
+    constraints: int
+
+    @property
+    def objective(self) -> float:
+        return float(sum(p.objective for p in self.paths.values()))
+
+
+def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
+                options: PathOptions | None = None) -> JointResult:
+    """Solve both actors' path NLP of one transitional segment with non-penetration constraints.
+
+    Parameters
+    ----------
+    segments : {"A": seg, "B": seg}
+        Per actor a dict with ``roots`` (m+1, 3) and ``facings`` (m+1, 2) as captured,
+        ``fixed`` (m+1,) bool, and the edited ``start_roots`` (m+1, 2) and ``start_facings``
+        (m+1, 2) (the values of the fixed frames, and the warm start of the free ones). Both
+        actors have the same m.
+    proxies : {"A": {frame: BodyProxy}, "B": {...}}
+        The proxies of the constrained frames (capture coordinates).
+    constrained : {frame: clearance (metres)}
+        Frames (0..m, free in both actors) to keep apart, each with its clearance.
+    """
+    import casadi as ca
+
+    o = options or PathOptions()
+    names = ("A", "B")
+    m = len(segments["A"]["roots"]) - 1
+    if len(segments["B"]["roots"]) - 1 != m:
+        raise ValueError("both actors of a transitional segment need the same number of frames")
+    n_free = {a: int(np.count_nonzero(~np.asarray(segments[a]["fixed"], bool))) for a in names}
+    x = ca.SX.sym("x", 4 * sum(n_free.values()))
+    x0, Z, k = [], {}, 0
+    for a in names:
+        s = segments[a]
+        cols = []
+        for i in range(m + 1):
+            value = np.r_[np.asarray(s["start_roots"][i], float)[:2], s["start_facings"][i]]
+            if s["fixed"][i]:
+                cols.append(ca.SX(ca.DM(value)))
+            else:
+                cols.append(x[k:k + 4])
+                x0.append(value)
+                k += 4
+        Z[a] = ca.horzcat(*cols)  # (4, m+1): C'x, C'y, F'x, F'y per frame
+    f = 0
+    term = frame_term(o.covariant)
+    unit = {}
+    for a in names:
+        s = segments[a]
+        c = np.asarray(s["roots"], float)
+        fa = np.asarray(s["facings"], float)
+        fa = fa / np.linalg.norm(fa, axis=1, keepdims=True)
+        unit[a] = fa
+        if m >= 2:
+            wc, wf = path_weights(c, fa, options=o)
+            orig = ca.DM(np.c_[c[:, :2], fa].T)
+            w = ca.DM(np.c_[wc, wf, np.ones(m - 1), np.full(m - 1, o.delta),
+                            np.full(m - 1, o.lam)].T)
+            z = Z[a]
+            f = f + ca.sum2(term.map(m - 1)(z[:, :-2], z[:, 1:-1], z[:, 2:],
+                                            orig[:, :-2], orig[:, 1:-1], orig[:, 2:], w))
+    g, lbg = [], []
+    for a in names:
+        free = np.flatnonzero(~np.asarray(segments[a]["fixed"], bool))
+        if len(free):
+            zf = Z[a][2:, free.tolist()]
+            g.append(ca.transpose(ca.sum1(zf ** 2) - 1))
+            lbg += [0.0] * len(free)
+    ubg = list(lbg)
+    # every same-band circle pair of every constrained frame, as index and coefficient rows
+    rows = {a: ([], [], []) for a in names}  # frame, along, across
+    bound = []
+    placed = {}
+    for i, clear in sorted(constrained.items()):
+        pa, pb = proxies["A"][i], proxies["B"][i]
+        placed[i] = (pa, pb)
+        coef = {}
+        for a, p in (("A", pa), ("B", pb)):
+            d = p.centres - np.asarray(segments[a]["roots"][i], float)[:2]
+            fu = unit[a][i]
+            coef[a] = (d @ fu, d @ np.array([-fu[1], fu[0]]))
+        for u, v in _pairs(pa, pb):
+            for a, q in (("A", u), ("B", v)):
+                rows[a][0].append(i)
+                rows[a][1].append(coef[a][0][q])
+                rows[a][2].append(coef[a][1][q])
+            bound.append((pa.radii[u] + pb.radii[v] + float(clear)) ** 2)
+    n_pairs = len(bound)
+    if n_pairs:
+        world = {}
+        for a in names:
+            fr, al, ac = rows[a]
+            zi = Z[a][:, fr]
+            al, ac = ca.DM(al).T, ca.DM(ac).T
+            world[a] = (zi[0, :] + zi[2, :] * al - zi[3, :] * ac,
+                        zi[1, :] + zi[3, :] * al + zi[2, :] * ac)
+        d2 = (world["A"][0] - world["B"][0]) ** 2 + (world["A"][1] - world["B"][1]) ** 2
+        g.append(ca.transpose(d2) - ca.DM(bound))
+        lbg += [0.0] * n_pairs
+        ubg += [np.inf] * n_pairs
+    nlp = {"x": x, "f": f, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
+    opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
+            "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter))}
+    solver = ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)
+    start = np.concatenate(x0) if x0 else np.zeros(0)
+    try:
+        sol = solver(x0=start, lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        out = np.asarray(sol["x"], float).reshape(-1)
+        status = str(stats.get("return_status", "unknown"))
+        success = bool(stats.get("success", False))
+        iterations = int(stats.get("iter_count", 0))
+    except RuntimeError as exc:  # CasADi raises on evaluation errors; report, never hide
+        out, status, success, iterations = start, f"error: {exc}".splitlines()[0], False, 0
+    if not np.all(np.isfinite(out)):
+        out, status, success = start, f"{status} (non-finite iterate, warm start returned)", False
+    paths, k = {}, 0
+    for a in names:
+        s = segments[a]
+        c = np.asarray(s["roots"], float)
+        fa = np.asarray(s["facings"], float)
+        fa = fa / np.linalg.norm(fa, axis=1, keepdims=True)
+        roots_xy = np.array(s["start_roots"], float)[:, :2].copy()
+        facings = np.array(s["start_facings"], float).copy()
+        for i in range(m + 1):
+            if not s["fixed"][i]:
+                roots_xy[i], facings[i] = out[k:k + 2], out[k + 2:k + 4]
+                k += 4
+        facings = facings / np.linalg.norm(facings, axis=1, keepdims=True)
+        edited_roots = np.concatenate([roots_xy, c[:, 2:]], 1)
+        edits = edit_from_frames(c, fa, edited_roots, facings)
+        paths[a] = PathResult(
+            roots=edited_roots, facings=facings, edits=edits,
+            objective=path_objective(c, fa, edited_roots, facings, options=o),
+            status=status, success=success, iterations=iterations, method="ipopt-collisions",
+            metrics=segment_metrics(c, fa, edited_roots, facings, edits, o))
+    gaps = {}
+    for i, (pa, pb) in placed.items():
+        frame = {a: (segments[a]["roots"][i], segments[a]["facings"][i], paths[a].roots[i],
+                     paths[a].facings[i]) for a in names}
+        gaps[i] = proxy_gaps(pa, frame["A"], pb, frame["B"])
+    return JointResult(paths=paths, gaps=gaps, status=status, success=success,
+                       iterations=iterations, constraints=n_pairs)
