@@ -20,7 +20,7 @@ from .overlap import DEFAULT_PAIRS, TOLERANCE_M3, FrameSource, check_frames
 
 __all__ = ["SegmentAvoidance", "avoid_collisions", "replace_paths", "ROUNDS", "NEIGHBOURS"]
 
-ROUNDS = 5
+ROUNDS = 8
 """Re-solves per segment at most."""
 
 NEIGHBOURS = 3
@@ -126,7 +126,7 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
         A `SegmentAvoidance` per segment that overlapped, and ``(segment index, actor,
         PathResult)`` of every path replaced.
     """
-    from .collisions import joint_paths
+    from .collisions import joint_paths, proxy_gaps
 
     if not options.collisions:
         return [], []
@@ -158,7 +158,23 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
                   for a in ("A", "B")}
         to_j = {t: first + (t - seg.start) for t in frames_t}
         clear = float(options.clearance)
-        constrained = {j: clear for j in _dilate([to_j[t] for t in bad], free, NEIGHBOURS)}
+
+        def gap(j, paths):
+            return proxy_gaps(*(x for a in ("A", "B") for x in (
+                proxies[a][j], (per[a]["roots"][j], per[a]["facings"][j], paths[a].roots[j],
+                                paths[a].facings[j]))))
+
+        def step(volume):  # how much farther apart: about the overlap's depth, two voxels at least
+            return max(2 * pitch, float(volume) ** (1 / 3))
+
+        # targets for the proxies' gap, raised only as far as the voxels need (at most to the
+        # clearance, where the proxies alone guarantee no overlap)
+        constrained: dict = {}
+        for t, v in zip(frames_t, vol):
+            if v > tolerance_m3:
+                for j in _dilate([to_j[t]], free, NEIGHBOURS):
+                    want = gap(j, current) + (step(v) if j == to_j[t] else 0.5 * step(v))
+                    constrained[j] = min(clear, max(constrained.get(j, -np.inf), want))
         best, best_vol, rounds, status = None, float(np.sum(vol)), 0, "not solved"
         remaining = [(t, float(v)) for t, v in zip(frames_t, vol) if v > tolerance_m3]
         for rounds in range(1, ROUNDS + 1):
@@ -171,13 +187,17 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
                 best, best_vol, remaining = res, float(np.sum(v2)), still
             if not still:
                 break
-            for t, _ in still:
+            raised = False
+            for t, v in still:
                 j = to_j[t]
-                if j in constrained:
-                    constrained[j] += 2 * pitch
-                else:
-                    for k in _dilate([j], free, 1):
-                        constrained.setdefault(k, clear)
+                for k in _dilate([j], free, 1):
+                    now = gap(k, res.paths)
+                    want = min(clear, max(constrained.get(k, -np.inf), now) + step(v))
+                    if want > constrained.get(k, -np.inf) + 1e-9:
+                        constrained[k] = want
+                        raised = True
+            if not raised:
+                break  # every target is at the clearance already: the proxies cannot help more
         before_f = {a: float(current[a].objective) for a in ("A", "B")}
         objective = {"unconstrained": sum(before_f.values())}
         if best is not None:

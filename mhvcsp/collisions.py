@@ -243,7 +243,7 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
                 rows[a][0].append(i)
                 rows[a][1].append(coef[a][0][q])
                 rows[a][2].append(coef[a][1][q])
-            bound.append((pa.radii[u] + pb.radii[v] + float(clear)) ** 2)
+            bound.append(max(0.0, pa.radii[u] + pb.radii[v] + float(clear)) ** 2)
     n_pairs = len(bound)
     if n_pairs:
         world = {}
