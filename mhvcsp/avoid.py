@@ -46,8 +46,7 @@ class SegmentAvoidance:
         return {"segment": self.segment, "overlapping_before": self.frames,
                 "worst_before_m3": self.worst_before_m3, "constrained": self.constrained,
                 "rounds": self.rounds, "status": self.status, "objective": self.objective,
-                "remaining": self.remaining, "collision_free": not self.remaining,
-                "seconds": round(self.seconds, 4)}
+                "remaining": self.remaining, "collision_free": not self.remaining}
 
 
 def _suggestion(seg, keys, before: bool, after: bool) -> str:

@@ -25,7 +25,7 @@ PAPER_MINUTES = {"mhv_per_object_segment": 1.0, "search_per_key": 5.0, "dp": 98.
 """The paper's timings (section 5.3), minutes."""
 
 TARGETS = {"total": 10.0, "search": 5.0, "search_per_key": 0.5, "mhv": 2.0, "dp": 1.0,
-           "paths": 0.5,
+           "paths": 0.5, "collisions": 1.0,
            "search_vs_reference": 1e4, "peak_memory_bytes": 4 * 2**30}
 """This project's targets on a 2-core machine (seconds, ratio, bytes)."""
 
@@ -99,6 +99,8 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
         "seconds": {"mhv": timing.get("mhv", 0.0), "search": timing.get("search", 0.0),
                     "dp": timing.get("dp", 0.0), "paths": timing.get("paths", 0.0),
                     "roots": timing.get("roots", 0.0),
+                    "collisions": timing.get("collisions", 0.0),
+                    "check": timing.get("check", 0.0),
                     "load": timing.get("load", 0.0), "total": timing["total"],
                     "render_per_frame": render_s},
         "search_per_key": [round(s.seconds, 4) for s in searches],
@@ -116,6 +118,8 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
                      "triangles_per_frame": [int(min(tris)), int(max(tris))],
                      "transitional_segments_optimised": n_trans},
         "truth": result.result_json()["metrics"].get("truth"),
+        "collisions": [c.to_json() for c in result.collisions],
+        "frames_overlapping": result.check.summary()["frames_overlapping"] if result.check else None,
     }
     return figures
 
@@ -133,6 +137,10 @@ def format_table(f: dict) -> str:
         ("optimal solution choice (DP)", s["dp"], pm["dp"] * 60, TARGETS["dp"]),
         ("path optimisation (all)", s["paths"], pm["paths_per_transitional"] * 60 * n_t,
          TARGETS["paths"]),
+        ("collision-free paths (check, re-solve)", s.get("collisions", 0.0), float("nan"),
+         TARGETS["collisions"]),
+        ("per-frame overlap check (whole timeline)", s.get("check", 0.0), float("nan"),
+         TARGETS["collisions"]),
         ("frame roots of the transitional frames", s.get("roots", 0.0), float("nan"), float("nan")),
         ("whole edit", s["total"], pm["total"] * 60, TARGETS["total"]),
     ]

@@ -119,6 +119,14 @@ def _print_edit_summary(result) -> None:
               "from their centre, which was chosen; add a key segment or bounds to pin it down")
     if getattr(result, "check", None) is not None:
         print(f"  interpenetration: {result.check.line()}")
+    for c in getattr(result, "collisions", []):
+        inc = c.objective.get("increase")
+        done = "kept apart" if not c.remaining else "NOT collision-free"
+        print(f"  {c.segment}: bodies overlapped at {len(c.frames)} frame(s); re-solved both paths "
+              f"together, {done}" + (f" (path objective +{inc:.3g})" if inc is not None else ""))
+        for r in c.remaining:
+            print(f"    warning: frame {r['frame']} still overlaps by {r['volume_m3'] * 1e6:.1f} cm^3: "
+                  f"{r['suggestion']}")
     failed = [t for t in result.transitional if not t.path.success]
     for t in failed:
         print(f"  warning: path of {t.actor} in {t.segment.name} did not converge: {t.path.status}")

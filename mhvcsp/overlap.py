@@ -158,9 +158,9 @@ class TimelineCheck:
         return out
 
     def to_json(self) -> dict:
-        """``metrics.frames`` of result.json (volumes in m^3)."""
+        """``metrics.frames`` of result.json (volumes in m^3; the seconds go to ``timing``)."""
         return {"unit": "m3", "method": self.method, "pitch_m": self.pitch,
-                "tolerance_m3": self.tolerance_m3, "seconds": round(self.seconds, 4),
+                "tolerance_m3": self.tolerance_m3,
                 "summary": self.summary(),
                 "volume_m3": [float(v) for v in self.volume_m3],
                 "pair": [list(p) if p else None for p in self.pair],

@@ -102,6 +102,26 @@ def _paths_plot(roots: dict, timeline_keys: list) -> str:
     return _fig(fig)
 
 
+def _frames_plot(frames: dict, timeline_keys: list) -> str:
+    """Overlap volume of the forbidden pairs on every timeline frame (metrics.frames)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    vol = np.array(frames["volume_m3"]) * 1e6
+    fig, ax = plt.subplots(figsize=(11, 2.6), layout="constrained")
+    for k0, k1 in timeline_keys:
+        ax.axvspan(k0 - 0.5, k1 - 0.5, color="0.88", lw=0)
+    ax.bar(np.arange(len(vol)), vol, width=1.0, color="tab:red")
+    ax.axhline(frames["tolerance_m3"] * 1e6, color="k", ls=":", lw=1, label="tolerance")
+    ax.set_xlim(-0.5, len(vol) - 0.5)
+    ax.set_xlabel("timeline frame (grey: key segments)")
+    ax.set_ylabel("overlap (cm$^3$)")
+    ax.legend(fontsize=7, loc="upper right")
+    return _fig(fig)
+
+
 def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report") -> Path:
     """Write the HTML report of the run folder `run` to `path`; return `path`."""
     run = Path(run)
@@ -162,6 +182,31 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
         parts.append("<h2>Root paths (plan view)</h2>")
         keys = [tuple(k["frames"]["timeline"]) for k in result["key"]]
         parts.append(_paths_plot(roots, keys))
+    frames = metrics.get("frames")
+    if frames:
+        sm = frames["summary"]
+        parts.append("<h2>Interpenetration on every frame</h2>")
+        parts.append(
+            f"<p>{sm['frames_overlapping']} of {sm['frames']} timeline frames overlap by more than "
+            f"{frames['tolerance_m3'] * 1e6:g} cm&sup3; (largest {sm['worst_m3'] * 1e6:.1f} cm&sup3; "
+            f"at frame {sm['worst_frame']}, {html.escape(str(sm['worst_segment']))}), measured on the "
+            f"edited frames' {frames['pitch_m'] * 1000:g} mm voxels ({html.escape(frames['method'])}).</p>")
+        parts.append(_frames_plot(frames, [tuple(k["frames"]["timeline"]) for k in result["key"]]))
+    fixes = [[c["segment"], len(c["overlapping_before"]), f"{c['worst_before_m3'] * 1e6:.1f}",
+              c["rounds"], f"{c['objective'].get('increase', float('nan')):.3g}",
+              "yes" if c["collision_free"] else
+              "; ".join(f"frame {r['frame']}: {r['volume_m3'] * 1e6:.1f} cm3" for r in c["remaining"])]
+             for c in result.get("collisions", [])]
+    if fixes:
+        parts.append("<p>Transitional segments re-solved to keep the bodies apart (both actors "
+                     "together): frames that overlapped before, the worst volume then, solver rounds, "
+                     "the increase of the paper's objective over the unconstrained paths.</p>")
+        parts.append(_table(fixes, ["segment", "frames overlapping before", "worst cm3 before",
+                                    "rounds", "objective increase", "collision-free"]))
+        for c in result.get("collisions", []):
+            if c["remaining"]:
+                parts.append(f"<p><strong>{html.escape(c['segment'])}</strong>: "
+                             f"{html.escape(c['remaining'][0]['suggestion'])}.</p>")
     rows = []
     for t in metrics.get("transitional", []):
         lin = t.get("linear", {})
