@@ -176,8 +176,9 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
                     constrained[j] = min(clear, max(constrained.get(j, -np.inf), want))
         best, best_vol, rounds, status = None, float(np.sum(vol)), 0, "not solved"
         remaining = [(t, float(v)) for t, v in zip(frames_t, vol) if v > tolerance_m3]
+        solvers: dict = {}
         for rounds in range(1, ROUNDS + 1):
-            res = joint_paths(seg_in, proxies, constrained, options=options)
+            res = joint_paths(seg_in, proxies, constrained, options=options, cache=solvers)
             status = res.status
             v2, _ = check_frames(source, _transforms_with(edits, seg, first, res.paths),
                                  frames_t, plan.script.keys, default=pairs)

@@ -164,7 +164,7 @@ class JointResult:
 
 
 def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
-                options: PathOptions | None = None) -> JointResult:
+                options: PathOptions | None = None, cache: dict | None = None) -> JointResult:
     """Solve both actors' path NLP of one transitional segment with non-penetration constraints.
 
     Parameters
@@ -177,7 +177,11 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
     proxies : {"A": {frame: BodyProxy}, "B": {...}}
         The proxies of the constrained frames (capture coordinates).
     constrained : {frame: clearance (metres)}
-        Frames (0..m, free in both actors) to keep apart, each with its clearance.
+        Frames (0..m, free in both actors) to keep apart, each with its clearance (the gap to
+        keep between the proxies; may be negative, to only stop them coming closer).
+    cache : dict, optional
+        Solvers of earlier calls for the same segment and proxies, by constrained frame set:
+        the clearances only change the constraints' bounds, so a solver is built once.
     """
     import casadi as ca
 
@@ -254,13 +258,18 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
             world[a] = (zi[0, :] + zi[2, :] * al - zi[3, :] * ac,
                         zi[1, :] + zi[3, :] * al + zi[2, :] * ac)
         d2 = (world["A"][0] - world["B"][0]) ** 2 + (world["A"][1] - world["B"][1]) ** 2
-        g.append(ca.transpose(d2) - ca.DM(bound))
-        lbg += [0.0] * n_pairs
+        g.append(ca.transpose(d2))
+        lbg += bound
         ubg += [np.inf] * n_pairs
-    nlp = {"x": x, "f": f, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-    opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
-            "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter))}
-    solver = ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)
+    key = tuple(sorted(constrained))
+    solver = None if cache is None else cache.get(key)
+    if solver is None:
+        nlp = {"x": x, "f": f, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
+        opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
+                "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter))}
+        solver = ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)
+        if cache is not None:
+            cache[key] = solver
     start = np.concatenate(x0) if x0 else np.zeros(0)
     try:
         sol = solver(x0=start, lbg=lbg, ubg=ubg)
