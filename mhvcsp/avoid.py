@@ -26,6 +26,9 @@ ROUNDS = 8
 NEIGHBOURS = 3
 """Frames on each side of an overlapping frame that are constrained too."""
 
+LEAD = 10
+"""Frames of a head or tail optimised beyond its constrained ones; the rest carry their edit."""
+
 
 @dataclass(frozen=True)
 class SegmentAvoidance:
@@ -177,8 +180,18 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
         best, best_vol, rounds, status = None, float(np.sum(vol)), 0, "not solved"
         remaining = [(t, float(v)) for t, v in zip(frames_t, vol) if v > tolerance_m3]
         solvers: dict = {}
+        start = seg_in
         for rounds in range(1, ROUNDS + 1):
-            res = joint_paths(seg_in, proxies, constrained, options=options, cache=solvers)
+            window = None
+            if options.covariant and fixed[0] != fixed[m]:  # a tail or a head: bend, then carry
+                hi = min(m, max(constrained) + LEAD) if fixed[0] else m
+                lo = 0 if fixed[0] else max(0, min(constrained) - LEAD)
+                window = (lo, hi)
+            res = joint_paths(start, proxies, constrained, options=options, cache=solvers,
+                              window=window)
+            if res.success:  # the next round starts where this one ended
+                start = {a: {**seg_in[a], "start_roots": res.paths[a].roots[:, :2],
+                             "start_facings": res.paths[a].facings} for a in ("A", "B")}
             status = res.status
             v2, _ = check_frames(source, _transforms_with(edits, seg, first, res.paths),
                                  frames_t, plan.script.keys, default=pairs)

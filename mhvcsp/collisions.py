@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry.rigid import edit_from_frames
+from .geometry.rigid import apply_edit, apply_edit_to_facings, edit_from_frames
 from .paths import PathOptions, PathResult, frame_term, path_objective, path_weights, segment_metrics
 
 __all__ = ["BodyProxy", "fit_proxy", "proxy_gaps", "JointResult", "joint_paths", "BAND_M"]
@@ -116,6 +116,14 @@ def _place(proxy: BodyProxy, root, facing, edited_root, edited_facing):
             for a, c in zip(along.tolist(), across.tolist())]
 
 
+def _turn(z, facing, v):
+    """``R v`` with ``R`` turning unit `facing` to the edited facing ``z[2:]`` (CasADi)."""
+    import casadi as ca
+
+    return z[2:] * float(facing @ v) + ca.vertcat(-z[3], z[2]) * float(
+        np.array([-facing[1], facing[0]]) @ v)
+
+
 def _pairs(pa: BodyProxy, pb: BodyProxy):
     return [(i, j) for i in range(len(pa)) for j in range(len(pb)) if pa.bands[i] == pb.bands[j]]
 
@@ -164,7 +172,8 @@ class JointResult:
 
 
 def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
-                options: PathOptions | None = None, cache: dict | None = None) -> JointResult:
+                options: PathOptions | None = None, cache: dict | None = None,
+                window: tuple | None = None) -> JointResult:
     """Solve both actors' path NLP of one transitional segment with non-penetration constraints.
 
     Parameters
@@ -179,6 +188,11 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
     constrained : {frame: clearance (metres)}
         Frames (0..m, free in both actors) to keep apart, each with its clearance (the gap to
         keep between the proxies; may be negative, to only stop them coming closer).
+    window : (lo, hi), optional
+        Only frames ``lo..hi`` are unknowns; a head's frames before ``lo`` and a tail's after
+        ``hi`` (free frames) carry the edit of frame ``lo`` / ``hi`` rigidly. With the
+        covariant objective their terms are then exactly 0, so the objective is the whole
+        segment's, at a fraction of the size (a long tail bends where it must, then carries).
     cache : dict, optional
         Solvers of earlier calls for the same segment and proxies, by constrained frame set:
         the clearances only change the constraints' bounds, so a solver is built once.
@@ -190,51 +204,63 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
     m = len(segments["A"]["roots"]) - 1
     if len(segments["B"]["roots"]) - 1 != m:
         raise ValueError("both actors of a transitional segment need the same number of frames")
-    n_free = {a: int(np.count_nonzero(~np.asarray(segments[a]["fixed"], bool))) for a in names}
-    x = ca.SX.sym("x", 4 * sum(n_free.values()))
+    lo, hi = (0, m) if window is None else (max(0, int(window[0])), min(m, int(window[1])))
+    unknown = {a: [j for j in range(lo, hi + 1) if not segments[a]["fixed"][j]] for a in names}
+    for a in names:  # outside the window only free frames, which carry the window end's edit
+        if any(segments[a]["fixed"][j] for j in range(m + 1) if j < lo or j > hi):
+            raise ValueError("frames outside the window must be free (a head's or a tail's)")
+    x = ca.SX.sym("x", 4 * sum(len(u) for u in unknown.values()))
     x0, Z, k = [], {}, 0
-    for a in names:
-        s = segments[a]
-        cols = []
-        for i in range(m + 1):
-            value = np.r_[np.asarray(s["start_roots"][i], float)[:2], s["start_facings"][i]]
-            if s["fixed"][i]:
-                cols.append(ca.SX(ca.DM(value)))
-            else:
-                cols.append(x[k:k + 4])
-                x0.append(value)
-                k += 4
-        Z[a] = ca.horzcat(*cols)  # (4, m+1): C'x, C'y, F'x, F'y per frame
-    f = 0
-    term = frame_term(o.covariant)
     unit = {}
     for a in names:
         s = segments[a]
-        c = np.asarray(s["roots"], float)
         fa = np.asarray(s["facings"], float)
-        fa = fa / np.linalg.norm(fa, axis=1, keepdims=True)
-        unit[a] = fa
-        if m >= 2:
+        unit[a] = fa / np.linalg.norm(fa, axis=1, keepdims=True)
+        cols: list = [None] * (m + 1)
+        for i in range(lo, hi + 1):
+            value = np.r_[np.asarray(s["start_roots"][i], float)[:2], s["start_facings"][i]]
+            if s["fixed"][i]:
+                cols[i] = ca.SX(ca.DM(value))
+            else:
+                cols[i] = x[k:k + 4]
+                x0.append(value)
+                k += 4
+        c = np.asarray(s["roots"], float)
+        for j, end in ((lo - 1, lo), (hi + 1, hi)):
+            if 0 <= j <= m:  # the first carried frame, for the terms at the window's ends
+                ze, fe = cols[end], unit[a][end]
+                cols[j] = ca.vertcat(ze[:2] + _turn(ze, fe, c[j, :2] - c[end, :2]),
+                                     _turn(ze, fe, unit[a][j]))
+        Z[a] = cols  # per frame (C'x, C'y, F'x, F'y), None where not needed
+    f = 0
+    term = frame_term(o.covariant)
+    i0, i1 = max(1, lo), min(m - 1, hi)
+    for a in names:
+        s = segments[a]
+        c = np.asarray(s["roots"], float)
+        fa = unit[a]
+        if m >= 2 and i1 >= i0:
             wc, wf = path_weights(c, fa, options=o)
+            n = i1 - i0 + 1
             orig = ca.DM(np.c_[c[:, :2], fa].T)
-            w = ca.DM(np.c_[wc, wf, np.ones(m - 1), np.full(m - 1, o.delta),
-                            np.full(m - 1, o.lam)].T)
-            z = Z[a]
-            f = f + ca.sum2(term.map(m - 1)(z[:, :-2], z[:, 1:-1], z[:, 2:],
-                                            orig[:, :-2], orig[:, 1:-1], orig[:, 2:], w))
+            w = ca.DM(np.c_[wc[i0 - 1:i1], wf[i0 - 1:i1], np.ones(n), np.full(n, o.delta),
+                            np.full(n, o.lam)].T)
+            z = ca.horzcat(*Z[a][i0 - 1:i1 + 2])
+            f = f + ca.sum2(term.map(n)(z[:, :-2], z[:, 1:-1], z[:, 2:], orig[:, i0 - 1:i1],
+                                        orig[:, i0:i1 + 1], orig[:, i0 + 1:i1 + 2], w))
     g, lbg = [], []
     for a in names:
-        free = np.flatnonzero(~np.asarray(segments[a]["fixed"], bool))
-        if len(free):
-            zf = Z[a][2:, free.tolist()]
-            g.append(ca.transpose(ca.sum1(zf ** 2) - 1))
-            lbg += [0.0] * len(free)
+        for j in unknown[a]:
+            g.append(Z[a][j][2] ** 2 + Z[a][j][3] ** 2 - 1)
+            lbg.append(0.0)
     ubg = list(lbg)
     # every same-band circle pair of every constrained frame, as index and coefficient rows
     rows = {a: ([], [], []) for a in names}  # frame, along, across
     bound = []
     placed = {}
     for i, clear in sorted(constrained.items()):
+        if not lo <= i <= hi:
+            raise ValueError(f"constrained frame {i} lies outside the window {lo}..{hi}")
         pa, pb = proxies["A"][i], proxies["B"][i]
         placed[i] = (pa, pb)
         coef = {}
@@ -253,7 +279,7 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
         world = {}
         for a in names:
             fr, al, ac = rows[a]
-            zi = Z[a][:, fr]
+            zi = ca.horzcat(*[Z[a][j] for j in fr])
             al, ac = ca.DM(al).T, ca.DM(ac).T
             world[a] = (zi[0, :] + zi[2, :] * al - zi[3, :] * ac,
                         zi[1, :] + zi[3, :] * al + zi[2, :] * ac)
@@ -261,7 +287,7 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
         g.append(ca.transpose(d2))
         lbg += bound
         ubg += [np.inf] * n_pairs
-    key = tuple(sorted(constrained))
+    key = (lo, hi) + tuple(sorted(constrained))
     solver = None if cache is None else cache.get(key)
     if solver is None:
         nlp = {"x": x, "f": f, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
@@ -290,11 +316,15 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
         fa = fa / np.linalg.norm(fa, axis=1, keepdims=True)
         roots_xy = np.array(s["start_roots"], float)[:, :2].copy()
         facings = np.array(s["start_facings"], float).copy()
-        for i in range(m + 1):
-            if not s["fixed"][i]:
-                roots_xy[i], facings[i] = out[k:k + 2], out[k + 2:k + 4]
-                k += 4
+        for i in unknown[a]:
+            roots_xy[i], facings[i] = out[k:k + 2], out[k + 2:k + 4]
+            k += 4
         facings = facings / np.linalg.norm(facings, axis=1, keepdims=True)
+        for span, end in ((range(0, lo), lo), (range(hi + 1, m + 1), hi)):
+            if len(span):  # carried frames: the window end's edit, rigidly
+                e = edit_from_frames(c[[end]], fa[[end]], roots_xy[[end]], facings[[end]])[0]
+                roots_xy[list(span)] = apply_edit(e, c[list(span), :2])
+                facings[list(span)] = apply_edit_to_facings(e, fa[list(span)])
         edited_roots = np.concatenate([roots_xy, c[:, 2:]], 1)
         edits = edit_from_frames(c, fa, edited_roots, facings)
         paths[a] = PathResult(

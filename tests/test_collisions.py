@@ -17,7 +17,7 @@ import trimesh
 from hypothesis import given, settings, strategies as st
 
 from mhvcsp.collisions import BodyProxy, fit_proxy, joint_paths, proxy_gaps
-from mhvcsp.geometry.interpenetration import mhv_overlap, ray_overlap, voxel_overlap
+from mhvcsp.geometry.interpenetration import inside_runs, mhv_overlap, ray_overlap, voxel_overlap
 from mhvcsp.geometry.rigid import transform_4x4
 from mhvcsp.paths import PathOptions, carry_path
 from mhvcsp.volumes.frames import runs_of, voxels_of_runs
@@ -66,6 +66,17 @@ def test_runs_round_trip():
     r = runs_of(a[::-1])
     assert np.array_equal(voxels_of_runs(r), a)
     assert np.array_equal(runs_of(a, is_sorted=True), r)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000))
+def test_run_lookup_equals_set_membership(seed):
+    rng = np.random.default_rng(seed)
+    vox = np.unique(rng.integers(-6, 6, (300, 3)), axis=0)
+    pts = rng.uniform(-8, 8, (500, 3)) * PITCH
+    member = {tuple(v) for v in vox.tolist()}
+    slow = [tuple(np.floor(p / PITCH).astype(int).tolist()) in member for p in pts]
+    assert inside_runs(pts, runs_of(vox), PITCH).tolist() == slow
 
 
 def test_key_segment_check_equals_the_per_frame_check():

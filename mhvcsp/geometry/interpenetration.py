@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["mapping", "candidate_points", "voxel_overlap", "mhv_overlap", "ray_overlap",
-           "parity_inside"]
+           "parity_inside", "inside_runs"]
 
 
 def mapping(transform_a, transform_b) -> np.ndarray:
@@ -77,19 +77,25 @@ def _runs_box(runs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _lookup(pts: np.ndarray, voxels_b: np.ndarray, lo_i: np.ndarray, hi_i: np.ndarray,
-            pitch: float) -> np.ndarray:
-    """(n,) bool: the voxel of the second actor holding each point is in `voxels_b`."""
-    shape = hi_i - lo_i + 1
-    flags = np.zeros(int(np.prod(shape)), bool)
-    d = np.asarray(voxels_b, dtype=np.int64) - lo_i
-    flags[(d[:, 0] * shape[1] + d[:, 1]) * shape[2] + d[:, 2]] = True
-    q = np.floor(pts / pitch).astype(np.int64) - lo_i
-    ok = np.all((q >= 0) & (q < shape), axis=1)
-    out = np.zeros(len(pts), bool)
-    q = q[ok]
-    out[ok] = flags[(q[:, 0] * shape[1] + q[:, 1]) * shape[2] + q[:, 2]]
-    return out
+def inside_runs(pts: np.ndarray, runs_b: np.ndarray, pitch: float) -> np.ndarray:
+    """(n,) bool: the voxel holding each point (metres, the second actor's coordinates) is in
+    one of the runs ``(r, 4)`` (sorted by ``(i, j, k0)``, as `mhvcsp.volumes.frames` keeps them)."""
+    r = np.asarray(runs_b, dtype=np.int64).reshape(-1, 4)
+    q = np.floor(np.asarray(pts, float) / pitch).astype(np.int64)
+    if len(r) == 0 or len(q) == 0:
+        return np.zeros(len(q), bool)
+    lo = np.array([r[:, 0].min(), r[:, 1].min(), r[:, 2].min()])
+    span_j = int(r[:, 1].max() - lo[1] + 1)
+    span_k = int(r[:, 3].max() - lo[2] + 2)
+    col_r = (r[:, 0] - lo[0]) * span_j + (r[:, 1] - lo[1])
+    key_r = col_r * span_k + (r[:, 2] - lo[2])
+    ok = (q[:, 0] >= lo[0]) & (q[:, 1] >= lo[1]) & (q[:, 1] - lo[1] < span_j) & (q[:, 2] >= lo[2]) \
+        & (q[:, 2] - lo[2] < span_k)
+    col_q = (q[:, 0] - lo[0]) * span_j + (q[:, 1] - lo[1])
+    key_q = col_q * span_k + (q[:, 2] - lo[2])
+    run = np.searchsorted(key_r, key_q, side="right") - 1
+    run = np.maximum(run, 0)
+    return ok & (col_r[run] == col_q) & (q[:, 2] >= r[run, 2]) & (q[:, 2] <= r[run, 3])
 
 
 def voxel_overlap(runs_a: np.ndarray, transform_a, runs_b: np.ndarray, transform_b,
@@ -98,8 +104,6 @@ def voxel_overlap(runs_a: np.ndarray, transform_a, runs_b: np.ndarray, transform
     lies in an occupied voxel of the second (runs); transforms ``(4, 4)`` into the scene."""
     if len(runs_b) == 0 or len(runs_a) == 0:
         return 0
-    from ..volumes.frames import voxels_of_runs
-
     lo_i, hi_i = _runs_box(runs_b)
     to_b = mapping(transform_a, transform_b)
     if not _boxes_meet(*_runs_box(runs_a), pitch, to_b, lo_i, hi_i):
@@ -107,7 +111,7 @@ def voxel_overlap(runs_a: np.ndarray, transform_a, runs_b: np.ndarray, transform
     pts = candidate_points(runs_a, pitch, to_b, lo_i * pitch, (hi_i + 1) * pitch)
     if len(pts) == 0:
         return 0
-    return int(np.count_nonzero(_lookup(pts, voxels_of_runs(runs_b), lo_i, hi_i, pitch)))
+    return int(np.count_nonzero(inside_runs(pts, runs_b, pitch)))
 
 
 def mhv_overlap(mhv_a, transform_a, mhv_b, transform_b) -> np.ndarray:
