@@ -3,7 +3,7 @@ overlap check and the path NLP's body proxies need, METHOD.md section 8).
 
 A frame's voxels (`mhvcsp.volumes.voxel`, capture coordinates, metres, z up) are stored as
 *runs*: rows ``(i, j, k0, k1)`` int32, every voxel ``(i, j, k)`` with ``k0 <= k <= k1``, sorted
-by ``(i, j, k0)``. A body of 70 000 voxels at 10 mm is about 1 500 runs. `frame_voxels` also
+by ``(i, j, k0)``. A body of 80 000 voxels at 10 mm is about 3 000 runs. `frame_voxels` also
 returns the frame's root exactly as `mhvcsp.volumes.mhv.frame_roots` computes it (the centroid
 of the union of the parts' voxels), so one voxelisation serves the roots, the check and the NLP.
 """
