@@ -60,6 +60,8 @@ __all__ = [
     "path_weights",
     "path_objective",
     "path_metrics",
+    "segment_metrics",
+    "frame_term",
     "build_path_solver",
     "path_solver",
     "optimise_path",
@@ -277,7 +279,8 @@ def path_metrics(original, edited, *, edits=None) -> PathMetrics:
     return PathMetrics(rms(a - a2), rms(v - v2))
 
 
-def _metrics(roots, facings, edited_roots, edited_facings, edits, options: PathOptions) -> PathMetrics:
+def segment_metrics(roots, facings, edited_roots, edited_facings, edits, options: PathOptions) -> PathMetrics:
+    """Root and facing errors of an edited segment (`PathResult.metrics`)."""
     m = path_metrics(roots, edited_roots, edits=edits if options.covariant else None)
     f = np.asarray(facings, dtype=float)
     f2 = np.asarray(edited_facings, dtype=float)
@@ -305,7 +308,7 @@ def solver_capacity(m: int) -> int:
     return max(8, 1 << (max(1, int(m)) - 1).bit_length())
 
 
-def _frame_term(covariant: bool) -> Any:
+def frame_term(covariant: bool) -> Any:
     """The SX function of one interior frame's term of ``f`` (eq. 19), to be mapped over frames.
 
     Inputs: edited ``(C'x, C'y, F'x, F'y)`` of frames ``i-1, i, i+1``, the original ones, and
@@ -372,7 +375,7 @@ def build_path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-
     weights = ca.reshape(p[k + 8 :], 5, n)
     inner = ca.reshape(x, 4, n)
     edited = ca.horzcat(z0, inner, zm)
-    term = _frame_term(covariant).map(n)
+    term = frame_term(covariant).map(n)
     f = ca.sum2(term(
         edited[:, :-2], edited[:, 1:-1], edited[:, 2:],
         original[:, :-2], original[:, 1:-1], original[:, 2:], weights,
@@ -421,7 +424,7 @@ def _result_from_edits(c, f, edits, options, *, status, method, **extra) -> Path
         success=True,
         iterations=0,
         method=method,
-        metrics=_metrics(c, f, roots, facings, edits, options),
+        metrics=segment_metrics(c, f, roots, facings, edits, options),
         **extra,
     )
 
@@ -580,7 +583,7 @@ def optimise_path(
         success=success,
         iterations=iterations,
         method="ipopt",
-        metrics=_metrics(c, f, edited_roots, edited_facings, edits, o),
+        metrics=segment_metrics(c, f, edited_roots, edited_facings, edits, o),
         baseline_objective=baseline,
         constraint_violation=violation,
         solver_objective=solver_f,

@@ -112,7 +112,7 @@ _KEY_KEYS = ("name", "A", "B", "type", "mode", "parts", "forbid", "visibility", 
 _VIS_KEYS = ("half_angle", "range", "occlusion", "frames")
 _TOL_KEYS = ("frames", "contact")
 _BOUNDS_KEYS = ("L", "theta_A", "theta_B")
-_PATH_KEYS = ("delta", "lambda", "alpha", "v_k", "r_k")
+_PATH_KEYS = ("delta", "lambda", "alpha", "v_k", "r_k", "clearance", "collisions")
 
 
 class KeyRangeError(ScriptError, SegmentError):
@@ -329,6 +329,11 @@ class PathOptions:
         Compare differences in each frame's edited orientation (see `mhvcsp.paths`).
     tol, max_iter :
         IPOPT's convergence tolerance and iteration limit.
+    clearance : float
+        Metres kept between the two actors' body proxies on the frames the collision-free
+        paths constrain (`mhvcsp.collisions`), >= 0.
+    collisions : bool
+        Keep the forbidden pairs apart on every transitional frame (METHOD.md section 8).
     """
 
     delta: float = 0.5
@@ -339,6 +344,8 @@ class PathOptions:
     covariant: bool = True
     tol: float = 1e-10
     max_iter: int = 200
+    clearance: float = 0.02
+    collisions: bool = True
 
     def __post_init__(self):
         checks = {
@@ -348,11 +355,15 @@ class PathOptions:
             "v_k": (self.v_k >= 0.0, "a speed >= 0 in metres per frame"),
             "r_k": (self.r_k >= 0.0, "a turn rate >= 0 in radians per frame"),
             "tol": (self.tol > 0.0, "a positive number"),
+            "clearance": (self.clearance >= 0.0, "a distance >= 0 in metres"),
         }
         for name, (ok, what) in checks.items():
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
                 raise ValueError(f"path option {name} = {value!r} is invalid; set it to {what}")
+        if not isinstance(self.collisions, bool):
+            raise ValueError(f"path option collisions = {self.collisions!r} is invalid; set it "
+                             "to true or false")
         if not (isinstance(self.max_iter, int) and self.max_iter >= 0):
             raise ValueError(f"path option max_iter = {self.max_iter!r} is invalid; set it to "
                              f"an integer >= 0")
@@ -479,7 +490,7 @@ class EditScript:
             "actors": actors,
             "key": keys,
             "path": {"delta": p.delta, "lambda": p.lam, "alpha": p.alpha, "v_k": p.v_k,
-                     "r_k": p.r_k},
+                     "r_k": p.r_k, "clearance": p.clearance, "collisions": p.collisions},
         }
 
 
@@ -882,6 +893,8 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
         alpha=_number(ctx, path_t, "alpha", "path", 20.0, lo=0.0),
         v_k=_number(ctx, path_t, "v_k", "path", 0.02, lo=0.0, unit=" metres per frame"),
         r_k=_number(ctx, path_t, "r_k", "path", 0.02, lo=0.0),
+        clearance=_number(ctx, path_t, "clearance", "path", 0.02, lo=0.0, unit=" metres"),
+        collisions=_bool(ctx, path_t, "collisions", "path", True),
     )
     return EditScript(source=ctx.source, base_dir=ctx.base_dir, fps=fps, units=units, up=up,
                       grid=grid, actors=actors, keys=tuple(keys), path=path)
