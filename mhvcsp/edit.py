@@ -206,6 +206,7 @@ class EditResult:
     roots: dict = field(default_factory=dict)
     baseline_roots: dict = field(default_factory=dict)
     objective: str = "relative"
+    refined: list | None = None  # SearchResult per key on the fine grid ([grid] refine)
 
     def roots_json(self) -> dict:
         """Per actor and timeline frame: original root (capture coordinates), edited root, and
@@ -244,6 +245,9 @@ class EditResult:
             seg = self.plan.timeline.keys[i]
             entry["frames"] = {"timeline": [seg.start, seg.stop],
                                "A": list(seg.source["A"]), "B": list(seg.source["B"])}
+            if self.refined is not None:
+                r = self.refined[i].to_json()
+                entry["refined"] = {n: r[n] for n in ("solutions", "survivors", "seconds")}
             keys.append(entry)
         trans = []
         for tr in self.transitional:
@@ -291,6 +295,8 @@ class EditResult:
         (folder / "solutions").mkdir(parents=True, exist_ok=True)
         for s in self.searches:
             s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
+        for s in self.refined or ():
+            s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
         if self.roots:
             write_json(folder / "roots.json", self.roots_json(), indent=None)
@@ -357,6 +363,12 @@ def assemble(
     )
     timing["dp"] = time.perf_counter() - t0
     progress("choose", 1, 1)
+    refined = None
+    if plan.script.grid.refine:
+        t0 = time.perf_counter()
+        refined, choice = _refine(plan, problems, searches, choice, lam=lam, anchor=anchor,
+                                  objective=objective, workers=workers, progress=progress)
+        timing["refine"] = time.perf_counter() - t0
 
     tl = plan.timeline
     n = tl.n_frames
@@ -438,7 +450,41 @@ def assemble(
         baseline[a] = moved
     return EditResult(plan=plan, problems=problems, searches=searches, choice=choice,
                       transitional=outcomes, transforms=transforms, timing=timing,
-                      roots=roots, baseline_roots=baseline, objective=objective)
+                      roots=roots, baseline_roots=baseline, objective=objective,
+                      refined=refined)
+
+
+def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
+            objective: str, workers: int | None, progress: Progress):
+    """Sub-grid refinement (METHOD.md section 7): every key searched again on the grid a quarter
+    of ``step_xy`` and ``step_deg`` within one coarse step of its equally good poses (the chosen
+    one without a family), and the choice made again on the refined groups. Returns
+    ``(refined SearchResults, Choice)``."""
+    from .choice import choose_solutions
+    from .parallel import forked_map
+    from .search.refine import FACTOR, fine_region, refine
+
+    regions = []
+    for i, s in enumerate(searches):
+        rows = (np.asarray(choice.family[i]) if choice.family is not None
+                else np.array([choice.indices[i]]))
+        g = s.group
+        regions.append(fine_region(g.k[rows], g.i[rows], g.j[rows], problems[i].n_rotations))
+    progress("refine", 0, len(problems))
+    refined = forked_map(lambda n: refine(problems[n], regions[n]), list(range(len(problems))),
+                         workers)
+    progress("refine", len(problems), len(problems))
+    for r in refined:
+        if len(r.group) == 0:   # cannot happen: the coarse solutions are on the fine grid
+            raise NoSolutionError(f"key segment {r.name!r} has no solution on the refined grid")
+    fine = choose_solutions(
+        [r.group for r in refined],
+        np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
+        np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
+        lam=lam, anchor=anchor, objective=objective,
+        step_xy=float(plan.script.grid.step_xy) / FACTOR,
+    )
+    return refined, fine
 
 
 def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int | None = None,

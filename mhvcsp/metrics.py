@@ -84,9 +84,10 @@ def truth_comparison(result) -> list | None:
     return None if found is None else found[0]
 
 
-def _truth_rows(result) -> tuple[list, list] | None:
+def _truth_rows(result, refined: bool = False) -> tuple[list, list] | None:
     """``(rows, nearest)``: the `truth_comparison` rows, and per compared key segment the row
-    of its solution group nearest the truth when the truth is in the group (else None)."""
+    of its solution group nearest the truth when the truth is in the group (else None); with
+    `refined`, of the refined groups and their grid (when the edit refined)."""
     path = Path(result.plan.script.base_dir) / "ground_truth.json"
     if not path.exists():
         return None
@@ -96,8 +97,13 @@ def _truth_rows(result) -> tuple[list, list] | None:
         return None
     step = float(result.plan.script.grid.step_xy)
     step_deg = float(result.plan.script.grid.step_deg)
+    searches = result.searches
+    if refined and getattr(result, "refined", None) is not None:
+        from .search.refine import FACTOR
+
+        searches, step, step_deg = result.refined, step / FACTOR, step_deg / FACTOR
     rows, nearest = [], []
-    for i, s in enumerate(result.searches):
+    for i, s in enumerate(searches):
         t = truth.get(s.name)
         if t is None:
             nearest.append(None)
@@ -135,23 +141,25 @@ def truth_chain(result) -> dict | None:
     """
     from .choice import evaluate_choice
 
-    found = _truth_rows(result)
+    found = _truth_rows(result, refined=True)
     if found is None or len(found[1]) != len(result.searches) or None in found[1]:
         return None
     choice, problems = result.choice, result.problems
+    searches = result.searches if getattr(result, "refined", None) is None else result.refined
     roots_A = np.stack([p.A.root for p in problems])
     roots_B = np.stack([p.B.root for p in problems])
-    cost = evaluate_choice(np.asarray(found[1], dtype=np.int64), [s.group for s in result.searches],
+    cost = evaluate_choice(np.asarray(found[1], dtype=np.int64), [s.group for s in searches],
                            roots_A, roots_B, np.stack([p.A.facing for p in problems]),
                            np.stack([p.B.facing for p in problems]), lam=choice.objective.lam,
                            anchor=choice.anchor, objective=result.objective).total
     eg = choice.equally_good or {}
     optimum, tie = float(eg.get("optimum", choice.cost)), float(eg.get("tie", 0.0))
     grid = result.plan.script.grid
+    fine = 1 if getattr(result, "refined", None) is None else 4
     roots = roots_B if choice.anchor == "A" else roots_A
     dC = np.linalg.norm(np.diff(roots[:, :2], axis=0), axis=1)
-    bound = float(np.sum((np.sqrt(2.0) * float(grid.step_xy)
-                          + np.radians(float(grid.step_deg) / 2.0) * dC) ** 2))
+    bound = float(np.sum((np.sqrt(2.0) * float(grid.step_xy) / fine
+                          + np.radians(float(grid.step_deg) / fine / 2.0) * dC) ** 2))
     return {"cost": float(cost), "optimum": optimum, "tie": tie,
             "equally_good": bool(cost <= optimum + tie + 1e-12),
             "grid_bound": bound, "within_grid_bound": bool(cost <= optimum + bound + 1e-12)}

@@ -116,8 +116,9 @@ def choose_solutions(
         if not np.isfinite(tie) or tie < 0:
             raise ValueError(f"tie must be a finite cost >= 0 (m^2), got {tie}")
         indices, equally_good = choose_relative(prob, step_xy=step_xy, tie=tie)
+        family = equally_good.pop("family", None)
         return make_choice(prob, indices, [p.shape[0] for p in prob.poses], relative_objective,
-                           equally_good)
+                           equally_good, family=family)
     indices, reduced_sizes = choose_paper(prob, reduce=reduce, chunk_bytes=chunk_bytes)
     return make_choice(prob, indices, reduced_sizes, paper_objective)
 

@@ -98,6 +98,9 @@ class Choice:
         how many chain ends are within ``tie`` (m^2) of the optimal cost and how far they
         spread from their centre (metres, degrees). A large spread says the key segments leave the placement
         under-determined: add a key segment or bounds.
+    family : tuple of (n_i,) int64 or None
+        Relative objective only: per key segment the rows of its group that lie on one of the
+        equally good chains (what sub-grid refinement searches again).
     """
 
     indices: np.ndarray
@@ -114,6 +117,7 @@ class Choice:
     group_sizes: np.ndarray
     reduced_sizes: np.ndarray
     equally_good: dict | None = None
+    family: tuple | None = None
 
     @property
     def matrices_A(self) -> np.ndarray:
@@ -308,7 +312,7 @@ def prepare(groups, roots_A, roots_B, facings_A, facings_B, *, lam: float = 1.0,
 
 def make_choice(prob: ChoiceProblem, indices: np.ndarray, reduced_sizes,
                 objective: Callable[[ChoiceProblem, np.ndarray], Objective],
-                equally_good: dict | None = None) -> Choice:
+                equally_good: dict | None = None, family: tuple | None = None) -> Choice:
     """The `Choice` of `indices` (I,) int64, its cost evaluated by `objective(prob, indices)`."""
     ea, eb, ra, rb, fa, fb = prob.edited(indices)
     obj = objective(prob, indices)
@@ -327,4 +331,5 @@ def make_choice(prob: ChoiceProblem, indices: np.ndarray, reduced_sizes,
         group_sizes=np.array([p.shape[0] for p in prob.poses], dtype=np.int64),
         reduced_sizes=np.asarray(reduced_sizes, dtype=np.int64),
         equally_good=equally_good,
+        family=family,
     )

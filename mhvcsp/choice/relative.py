@@ -274,8 +274,9 @@ def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
     `tie` of the minimum are backtracked, and the one nearest their mean at every key in the
     objective's own metric, ``sum_i |p_i - mean_i|^2 + lam (2 - 2 cos(phi_i - mean_phi_i))``
     (circular means), is taken; exact ties towards the lowest index. Returns ``(indices,
-    {"tie", "optimum", "solutions", "spread_m", "spread_deg"})``, the spreads being the largest
-    distance of an equally good chain from the mean at any key.
+    {"tie", "optimum", "solutions", "spread_m", "spread_deg", "family"})``, the spreads being
+    the largest distance of an equally good chain from the mean at any key, `family` per key the
+    rows of its equally good poses (sorted).
     """
     best = int(np.argmin(values))
     near = np.flatnonzero(values <= values[best] + tie) if tie > 0 else np.array([best])
@@ -291,7 +292,8 @@ def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
         spread_m = max(spread_m, float(np.sqrt(d2.max())))
         spread_deg = max(spread_deg, float(np.degrees(np.abs(np.angle(np.exp(1j * (rad - mean_phi))))).max()))
     info = {"tie": float(tie), "optimum": float(values[best]), "solutions": int(len(near)),
-            "spread_m": spread_m, "spread_deg": spread_deg}
+            "spread_m": spread_m, "spread_deg": spread_deg,
+            "family": tuple(np.unique(chains[:, i]) for i in range(chains.shape[1]))}
     return chains[int(np.argmin(score))], info
 
 

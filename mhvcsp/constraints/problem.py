@@ -38,6 +38,9 @@ class KeyProblem:
         Translation grid pitch, metres: roots land on ``C^A_xy + (i, j) * step_xy``.
     step_deg : float
         Rotation step, degrees; must divide 360: ``phi = k * step_deg``.
+    grid_offset : (float, float)
+        Metres: the translation grid is ``C^A_xy + grid_offset + (i, j) * step_xy`` (sub-grid
+        refinement searches the grids offset by fractions of a step); default ``(0, 0)``.
     """
 
     name: str
@@ -46,10 +49,16 @@ class KeyProblem:
     constraints: tuple
     step_xy: float
     step_deg: float
+    grid_offset: tuple = (0.0, 0.0)
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "constraints", tuple(self.constraints))
+        off = tuple(float(v) for v in self.grid_offset)
+        if len(off) != 2 or not all(np.isfinite(off)):
+            raise ValueError(f"key {self.name!r}: grid_offset must be two finite metres, got "
+                             f"{self.grid_offset!r}")
+        object.__setattr__(self, "grid_offset", off)
         if not float(self.step_xy) > 0:
             raise ScriptError(f"key {self.name!r}: grid.step_xy must be > 0 metres, got "
                               f"{self.step_xy!r}")
@@ -84,6 +93,14 @@ class KeyProblem:
         return self.B.root
 
     @property
+    def grid_origin(self) -> np.ndarray:
+        """(3,) metres: where translation ``(0, 0)`` puts B's root (``C^A`` plus `grid_offset`)."""
+        c = self.A.root
+        if self.grid_offset == (0.0, 0.0):
+            return c
+        return np.asarray(c, dtype=np.float64) + np.array([*self.grid_offset, 0.0])
+
+    @property
     def n_rotations(self) -> int:
         """Number of rotations on the grid, ``round(360 / step_deg)``."""
         return int(round(360.0 / float(self.step_deg)))
@@ -93,8 +110,8 @@ class KeyProblem:
         return np.asarray(k) * float(self.step_deg)
 
     def grid_pose(self, i: int, j: int, k: int) -> Pose:
-        """The grid pose ``(C^A_xy + (i, j) step_xy, k step_deg)``."""
-        c = self.A.root
+        """The grid pose ``(C^A_xy + grid_offset + (i, j) step_xy, k step_deg)``."""
+        c = self.grid_origin
         return Pose(c[0] + i * self.step_xy, c[1] + j * self.step_xy, k * self.step_deg)
 
     def placed(self, part: str | None, pose: Pose) -> MHV:

@@ -14,7 +14,8 @@ Defaults
 ========================  ==========================================================
 ``fps``                   25.0 (frames per second of both captures)
 ``units`` / ``up``        ``"m"`` / ``"z"``
-``grid``                  ``voxel = 0.010``, ``step_xy = 0.010`` (metres), ``step_deg = 2.0``
+``grid``                  ``voxel = 0.010``, ``step_xy = 0.010`` (metres), ``step_deg = 2.0``,
+                          ``refine = false`` (sub-grid refinement after the choice)
 ``actors.X.gaze``         ``[1, 0, 0]`` in input axes (used only without ``head``)
 ``actors.X.eye_height``   1.6 m expressed in the input ``units`` (used only without ``head``)
 ``key[i].name``           ``"key<i>"``
@@ -29,6 +30,9 @@ Defaults
                           *normalised* key segment, end exclusive, ``0 <= a < b <= tau``
 ``key[i].tolerance``      ``frames = 0`` (e_t), ``contact`` = one voxel (e_c, metres)
 ``key[i].bounds``         each of ``L`` (metres), ``theta_A``, ``theta_B`` (degrees) optional
+``key[i].shift``          none; ``[lo, hi]`` integer frames, ``lo <= 0 <= hi``: B's range may
+                          slide by every ``dt`` in ``lo..hi`` (B's shifted ranges must stay in
+                          B's capture and keep the key order, checked with the capture)
 ``path``                  ``delta = 0.5``, ``lambda = 1.0``, ``alpha = 20.0``, ``v_k = 0.02``
                           (metres per frame), ``r_k = 0.02`` (facing change per frame)
 ========================  ==========================================================
@@ -99,7 +103,7 @@ DEFAULT_EYE_HEIGHT_M = 1.6
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 _PART_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 _TOP_KEYS = ("fps", "units", "up", "grid", "actors", "key", "path")
-_GRID_KEYS = ("voxel", "step_xy", "step_deg")
+_GRID_KEYS = ("voxel", "step_xy", "step_deg", "refine")
 _ACTOR_KEYS = ("frames", "parts", "head", "gaze", "eye_height", "bvh", "bvh_units",
                "bvh_scale", "bvh_up", "start", "stop", "mirror", "delay", "radius", "remesh",
                "props", "gaze_axis", "head_joint")
@@ -108,7 +112,7 @@ _BVH_ONLY = ("bvh_units", "bvh_scale", "bvh_up", "start", "stop", "mirror", "del
 _PROP_KEYS = ("joint", "length", "offset", "axis", "radius")
 BVH_UNIT_NAMES = ("m", "cm", "mm", "in", "inch", "inches", "cmu")
 _KEY_KEYS = ("name", "A", "B", "type", "mode", "parts", "forbid", "visibility", "tolerance",
-             "bounds")
+             "bounds", "shift")
 _VIS_KEYS = ("half_angle", "range", "occlusion", "frames")
 _TOL_KEYS = ("frames", "contact")
 _BOUNDS_KEYS = ("L", "theta_A", "theta_B")
@@ -130,11 +134,14 @@ class ScriptWarning(UserWarning):
 
 @dataclass(frozen=True)
 class GridOptions:
-    """Voxel pitch and placement grid: `voxel`, `step_xy` in metres, `step_deg` in degrees."""
+    """Voxel pitch and placement grid: `voxel`, `step_xy` in metres, `step_deg` in degrees;
+    `refine`: search each key again on a grid four times finer near its equally good poses
+    (METHOD.md section 7)."""
 
     voxel: float = 0.010
     step_xy: float = 0.010
     step_deg: float = 2.0
+    refine: bool = False
 
 
 @dataclass(frozen=True)
@@ -283,6 +290,8 @@ class KeySpec:
     visibility : VisibilitySpec or None
     tolerance : ToleranceSpec
     bounds : BoundsSpec
+    shift : (lo, hi) tuple of int or None
+        Frames B's range may slide by (``lo <= 0 <= hi``); None: B's range as given.
     """
 
     index: int
@@ -296,6 +305,7 @@ class KeySpec:
     visibility: VisibilitySpec | None = None
     tolerance: ToleranceSpec = field(default_factory=ToleranceSpec)
     bounds: BoundsSpec = field(default_factory=BoundsSpec)
+    shift: tuple[int, int] | None = None
 
     def range(self, actor: str) -> tuple[int, int]:
         """The ``(start, stop)`` range of actor ``"A"`` or ``"B"``."""
@@ -470,12 +480,15 @@ class EditScript:
                       if (v := getattr(k.bounds, n)) is not None}
             if bounds:
                 entry["bounds"] = bounds
+            if k.shift is not None:
+                entry["shift"] = list(k.shift)
             keys.append(entry)
         p = self.path
         return {
             "fps": self.fps, "units": self.units, "up": self.up,
             "grid": {"voxel": self.grid.voxel, "step_xy": self.grid.step_xy,
-                     "step_deg": self.grid.step_deg},
+                     "step_deg": self.grid.step_deg,
+                     **({"refine": True} if self.grid.refine else {})},
             "actors": actors,
             "key": keys,
             "path": {"delta": p.delta, "lambda": p.lam, "alpha": p.alpha, "v_k": p.v_k,
@@ -851,7 +864,8 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
         near = 360.0 / max(1, round(turns))
         raise ctx.error("grid.step_deg", f"{step_deg:g} does not divide 360 degrees; use a "
                                          f"divisor such as {near:g}")
-    grid = GridOptions(voxel=lengths["voxel"], step_xy=lengths["step_xy"], step_deg=step_deg)
+    grid = GridOptions(voxel=lengths["voxel"], step_xy=lengths["step_xy"], step_deg=step_deg,
+                       refine=_bool(ctx, grid_t, "refine", "grid", False))
 
     if "actors" not in top:
         raise ctx.error("actors", "is missing; add [actors.A] and [actors.B] tables with "
@@ -1162,6 +1176,29 @@ def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid
         theta_B=_interval(ctx, bt["theta_B"], f"{bp}.theta_B", lo=-180.0, hi=180.0,
                           unit="degrees") if "theta_B" in bt else None,
     )
+    shift = None
+    if "shift" in t:
+        sp = f"{where}.shift"
+        pair = _pair(ctx, t["shift"], sp, "[lo, hi] whole frames with lo <= 0 <= hi")
+        lo, hi = _integer(ctx, pair[0], f"{sp}[0]"), _integer(ctx, pair[1], f"{sp}[1]")
+        if not lo <= 0 <= hi:
+            raise ctx.error(sp, f"[{lo}, {hi}] must hold 0 (lo <= 0 <= hi): it is how far B's "
+                                f"range may slide either way, e.g. [{min(lo, 0)}, {max(hi, 0)}]")
+        start, stop = ranges["B"]
+        if start + lo < 0:
+            raise ctx.error(sp, f"[{lo}, {hi}] slides B = [{start}, {stop}] before frame 0; use "
+                                f"lo >= {-start}", KeyRangeError)
+        if previous and start + lo < previous[-1].range("B")[1]:
+            last = previous[-1].range("B")
+            raise ctx.error(sp, f"[{lo}, {hi}] slides B = [{start}, {stop}] into key[{i - 1}].B "
+                                f"= [{last[0]}, {last[1]}]; use lo >= {last[1] - start}",
+                            KeyRangeError)
+        if previous and previous[-1].shift is not None and \
+                previous[-1].range("B")[1] + previous[-1].shift[1] > start + lo:
+            raise ctx.error(sp, f"B's range slid by {lo} can overlap key[{i - 1}].B slid by "
+                                f"{previous[-1].shift[1]}; narrow one of the shifts",
+                            KeyRangeError)
+        shift = (lo, hi)
     return KeySpec(index=i, name=name, A=ranges["A"], B=ranges["B"], type=itype, mode=mode,
                    parts=parts, forbid=forbid, visibility=visibility, tolerance=tolerance,
-                   bounds=bounds)
+                   bounds=bounds, shift=shift)

@@ -54,9 +54,10 @@ def relative_of_grid_poses(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray)
 
     step = float(problem.step_xy)
     ca = np.asarray(problem.A.root, dtype=np.float64)
+    o = np.asarray(problem.grid_origin, dtype=np.float64)
     if len(k) == 0:
-        x = ca[0] + i * step
-        y = ca[1] + j * step
+        x = o[0] + i * step
+        y = o[1] + j * step
         return problem.relative_arrays(x, y, k * float(problem.step_deg) % 360.0)
     new = np.flatnonzero(np.diff(k)) + 1
     first = np.concatenate([[0], new])
@@ -66,12 +67,12 @@ def relative_of_grid_poses(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray)
     fb = np.repeat(fb, np.diff(np.append(first, len(k))), axis=0)
     i_lo, i_hi, j_lo, j_hi = int(i.min()), int(i.max()), int(j.min()), int(j.max())
     if (i_hi - i_lo + 1) * (j_hi - j_lo + 1) >= len(k):
-        x = ca[0] + i * step
-        y = ca[1] + j * step
+        x = o[0] + i * step
+        y = o[1] + j * step
         return relative_placement(ca, problem.A.facing, np.stack([x, y], -1), fb)
-    # d = C'^B - C^A exactly as relative_placement forms it: (C^A + i step) - C^A
-    di = (ca[0] + np.arange(i_lo, i_hi + 1, dtype=np.int64) * step) - ca[0]
-    dj = (ca[1] + np.arange(j_lo, j_hi + 1, dtype=np.int64) * step) - ca[1]
+    # d = C'^B - C^A exactly as relative_placement forms it: (origin + i step) - C^A
+    di = (o[0] + np.arange(i_lo, i_hi + 1, dtype=np.int64) * step) - ca[0]
+    dj = (o[1] + np.arange(j_lo, j_hi + 1, dtype=np.int64) * step) - ca[1]
     dt = np.stack(np.broadcast_arrays(di[:, None], dj[None, :]), axis=-1)
     L_t, ta_t, _ = relative_placement(np.zeros(2), problem.A.facing, dt, problem.A.facing)
     cell = (i - i_lo) * (j_hi - j_lo + 1) + (j - j_lo)
@@ -154,6 +155,12 @@ def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
     prep = cascade.prepare(problem, window=window)
     memory.check_memory(prep, workers=held, max_memory=limit)
     results = run_rotations(prep, workers=run_workers, client=client, progress=progress)
+    return collect(problem, prep, results, t0)
+
+
+def collect(problem, prep, results, t0: float) -> SearchResult:
+    """The `SearchResult` of `problem` from its rotations' `results` (`run_rotations` of
+    `prep`), timed from `t0` (``time.perf_counter``)."""
     counts = np.zeros(len(prep.stage_names), dtype=np.int64)
     ks, ii, jj = [], [], []
     for r in results:
@@ -164,10 +171,10 @@ def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
     k = np.concatenate(ks) if ks else np.zeros(0, np.int64)
     i = np.concatenate(ii) if ii else np.zeros(0, np.int64)
     j = np.concatenate(jj) if jj else np.zeros(0, np.int64)
-    ca = problem.A.root
+    o = problem.grid_origin
     step = float(problem.step_xy)
-    x = ca[0] + i * step
-    y = ca[1] + j * step
+    x = o[0] + i * step
+    y = o[1] + j * step
     phi = k * float(problem.step_deg) % 360.0
     L, ta, tb = relative_of_grid_poses(problem, i, j, k)
     group = SolutionGroup(x, y, phi, L, ta, tb, k, i, j)

@@ -22,9 +22,10 @@ _NEAR = {"L": 1e-9, "theta_A": 1e-7, "theta_B": 1e-7}
 def offsets(problem: KeyProblem, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
     """``(ni, nj, 2)``: ``C'^B - C^A`` of the grid translations, as the reference computes it."""
     ca = problem.A.root
+    o = problem.grid_origin
     step = float(problem.step_xy)
-    x = ca[0] + np.arange(i0, i1 + 1, dtype=np.int64)[:, None] * step
-    y = ca[1] + np.arange(j0, j1 + 1, dtype=np.int64)[None, :] * step
+    x = o[0] + np.arange(i0, i1 + 1, dtype=np.int64)[:, None] * step
+    y = o[1] + np.arange(j0, j1 + 1, dtype=np.int64)[None, :] * step
     return np.stack(np.broadcast_arrays(x - ca[0], y - ca[1]), axis=-1)
 
 

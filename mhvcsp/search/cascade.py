@@ -27,7 +27,8 @@ from .columns import BColumns, ColumnsBuilder, Placer, ReadOnlyMap
 from .result import Window, grid_steps
 from .stage import Candidates, ReferenceStage, Rotation, Setup, Stage
 
-__all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "window_ranges"]
+__all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "window_ranges",
+           "with_offset"]
 
 _STAGES = ((Bounds, bounds.prepare), (Interaction, interaction.prepare),
            (Fidelity, fidelity.prepare), (Visibility, visibility.prepare))
@@ -115,6 +116,32 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
     return Prepared(problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window,
                     reach=reach, b=builder.freeze(), stages=stages,
                     off_grid=shifts.prepare(problem, s, windows), windows=windows)
+
+
+def with_offset(prep: Prepared, problem: KeyProblem) -> Prepared:
+    """`prep` (made with an explicit `Window`) for `problem`, which differs from
+    ``prep.problem`` in its ``grid_offset`` only.
+
+    The fields of A, B's column tables, the windows and the interaction, fidelity and
+    visibility stages see a translation only as an integer shift of B placed at grid
+    translation ``(0, 0)``, and that placement is made per rotation from ``problem``: they are
+    shared, and the reference stages judge the poses of ``rotation.problem``. What depends on
+    where the grid lies is made again: the bounds stage and the off-grid translations. Sub-grid refinement searches one grid per offset this way
+    with one preparation.
+    """
+    old = prep.problem
+    if (problem.A is not old.A or problem.B is not old.B or problem.constraints != old.constraints
+            or problem.step_xy != old.step_xy or problem.step_deg != old.step_deg):
+        raise ValueError("with_offset: the problems must differ in grid_offset only")
+    if prep.window is None:
+        raise ValueError("with_offset needs a problem prepared with an explicit Window")
+    setup = Setup(problem, prep.s, prep.windows, None)
+    stages = []
+    for c, st in zip(_ordered(problem.constraints), prep.stages):
+        stages.append(bounds.prepare(setup, c) if isinstance(c, Bounds) else st)
+    return Prepared(problem=problem, s=prep.s, n_rot=prep.n_rot, rotations=prep.rotations,
+                    window=prep.window, reach=prep.reach, b=prep.b, stages=tuple(stages),
+                    off_grid=shifts.prepare(problem, prep.s, prep.windows), windows=prep.windows)
 
 
 @dataclass(frozen=True, eq=False)

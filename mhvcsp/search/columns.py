@@ -215,7 +215,7 @@ class Placer:
     tables are being made: only `boundary` is placed then."""
 
     def __init__(self, problem: KeyProblem, b: BColumns | ColumnsBuilder, k: int) -> None:
-        c = problem.A.root
+        c = problem.grid_origin
         self.problem = problem
         self.b = b
         self.pose = Pose(c[0], c[1], k * float(problem.step_deg))

@@ -56,7 +56,7 @@ class OffGrid:
 def prepare(problem: KeyProblem, s: int, windows) -> OffGrid:
     span = union_of_windows(windows)
     spans = ((0, -1), (0, -1)) if span is None else ((span[0], span[1]), (span[2], span[3]))
-    ca = problem.A.root
+    ca = problem.grid_origin
     p = problem.pitch
     step = float(problem.step_xy)
     bad = []

@@ -41,7 +41,7 @@ class VisibilityStage:
         p = problem.pitch
         s = rotation.s
         step = float(problem.step_xy)
-        ca = problem.A.root
+        ca = problem.grid_origin
         R = placer.rotation()
         axis_b = np.asarray(self.axis_b, dtype=np.float64).copy()   # `place_vectors`, R once
         axis_b[:2] = axis_b[:2] @ R.T

@@ -1,0 +1,122 @@
+"""Sub-grid refinement (METHOD.md section 7): one key segment searched again on a finer grid.
+
+The fine grid has ``factor`` times the resolution of the key's grid in x, y and rotation:
+translations ``C^A_xy + (I, J) step_xy / factor`` and rotations ``K step_deg / factor``. A
+translation step must stay a whole number of voxels (the search places B by integer shifts), so
+the fine grid is searched as ``factor**2`` grids of the coarse pitch, each offset by
+``(a, b) step_xy / factor`` (``I = factor i + a``), sharing one preparation
+(`mhvcsp.search.cascade.with_offset`). Like the search it is exact: the refined group is every
+fine grid pose of the region for which the reference ``KeyProblem.check`` holds.
+
+The region is what the choice leaves open: within one coarse step (in x, y and rotation) of
+the key's equally good poses, i.e. the box of their translations grown by one coarse step and,
+per pose, the rotations within one coarse step of its own.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from .result import SearchResult, SolutionGroup, Window
+
+__all__ = ["FACTOR", "FineRegion", "fine_region", "fine_problem", "refine"]
+
+FACTOR = 4
+"""Fine steps per coarse step (a quarter of ``step_xy`` and of ``step_deg``)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FineRegion:
+    """Fine grid indices to search: ``I`` in ``i`` and ``J`` in ``j`` (inclusive), rotations
+    ``K`` in `rotations` (``0 <= K < factor n_rot``)."""
+
+    i: tuple[int, int]
+    j: tuple[int, int]
+    rotations: tuple[int, ...]
+    factor: int = FACTOR
+
+    @property
+    def poses(self) -> int:
+        """Fine grid poses in the region."""
+        return (self.i[1] - self.i[0] + 1) * (self.j[1] - self.j[0] + 1) * len(self.rotations)
+
+
+def fine_region(k, i, j, n_rot: int, *, factor: int = FACTOR) -> FineRegion:
+    """The fine region within one coarse step of the coarse grid poses ``(k, i, j) (n,)``."""
+    k, i, j = (np.asarray(v, dtype=np.int64).reshape(-1) for v in (k, i, j))
+    if len(k) == 0 or not len(k) == len(i) == len(j):
+        raise ValueError("fine_region needs one or more poses (k, i, j) of equal length")
+    if isinstance(factor, bool) or int(factor) < 1:
+        raise ValueError(f"factor must be a whole number >= 1, got {factor!r}")
+    f = int(factor)
+    n_fine = f * int(n_rot)
+    ks = np.unique(k)
+    rot = np.unique(((f * ks)[:, None] + np.arange(-f, f + 1)[None, :]) % n_fine)
+    return FineRegion(i=(int(f * i.min() - f), int(f * i.max() + f)),
+                      j=(int(f * j.min() - f), int(f * j.max() + f)),
+                      rotations=tuple(int(r) for r in rot), factor=f)
+
+
+def fine_problem(problem, a: int, b: int, factor: int = FACTOR):
+    """`problem` on the fine grid offset by ``(a, b)`` fine steps: the coarse translation step,
+    the fine rotation step."""
+    from ..constraints import KeyProblem
+
+    step = float(problem.step_xy)
+    return KeyProblem(problem.name, problem.A, problem.B, problem.constraints,
+                      step_xy=step, step_deg=float(problem.step_deg) / factor,
+                      grid_offset=(problem.grid_offset[0] + a * step / factor,
+                                   problem.grid_offset[1] + b * step / factor))
+
+
+def refine(problem, region: FineRegion) -> SearchResult:
+    """The solution group of `problem` on the fine grid of `region`, exact.
+
+    The group's ``k, i, j`` are fine indices (``phi = k step_deg / factor``, B's root at
+    ``C^A_xy + (i, j) step_xy / factor``), rows sorted by them; survivors are summed over the
+    offset grids (their windows cover the region's box with whole coarse steps, a little more
+    than the region, and the poses outside it are dropped).
+    """
+    from . import cascade, collect
+    from .executors import run_rotations
+
+    t0 = time.perf_counter()
+    f = region.factor
+    (I0, I1), (J0, J1) = region.i, region.j
+    # coarse indices covering the box for every offset a in 0..f-1: I = f i' + a
+    win = Window(i=(-((f - 1 - I0) // f), I1 // f), j=(-((f - 1 - J0) // f), J1 // f),
+                 rotations=region.rotations)
+    base = None
+    parts, survivors = [], None
+    for a in range(f):
+        for b in range(f):
+            sub = fine_problem(problem, a, b, f)
+            if base is None:
+                base = prep = cascade.prepare(sub, window=win)
+            else:
+                prep = cascade.with_offset(base, sub)
+            r = collect(sub, prep, run_rotations(prep, workers=1), t0)
+            g = r.group
+            I, J = f * g.i + a, f * g.j + b
+            keep = (I >= I0) & (I <= I1) & (J >= J0) & (J <= J1)
+            parts.append((g, keep, I, J))
+            counts = np.array([n for _, n in r.survivors], dtype=np.int64)
+            survivors = counts if survivors is None else survivors + counts
+    names = [n for n, _ in r.survivors]
+    cols = {c: np.concatenate([getattr(g, c)[keep] for g, keep, _, _ in parts])
+            for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k")}
+    I = np.concatenate([I[keep] for _, keep, I, _ in parts])
+    J = np.concatenate([J[keep] for _, keep, _, J in parts])
+    order = np.lexsort((J, I, cols["k"]))
+    group = SolutionGroup(*(cols[c][order] for c in ("x", "y", "phi", "L", "theta_A",
+                                                       "theta_B", "k")), I[order], J[order])
+    survivors = tuple((n, int(c)) for n, c in zip(names, survivors))
+    from . import explain_survivors
+
+    status = "ok" if len(group) else "empty"
+    return SearchResult(name=problem.name, status=status, group=group, survivors=survivors,
+                        seconds=time.perf_counter() - t0,
+                        explanation=explain_survivors(problem, survivors)
+                        if status == "empty" else None)

@@ -1,0 +1,82 @@
+"""Sub-grid refinement against the reference on the fine grid (METHOD.md section 7)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mhvcsp.constraints import Bounds, Fidelity, Interaction, KeyProblem, Visibility
+from mhvcsp.constraints.dictionary import interaction_type
+from mhvcsp.search import Window, search
+from mhvcsp.search.refine import fine_problem, fine_region, refine
+from test_search import P, sword_pair
+
+
+def _reference(problem, region):
+    """``{(K, I, J)}``: every fine pose of `region` where the reference check holds."""
+    f = region.factor
+    out = set()
+    for I in range(region.i[0], region.i[1] + 1):
+        for J in range(region.j[0], region.j[1] + 1):
+            sub = fine_problem(problem, I % f, J % f, f)
+            for K in region.rotations:
+                if sub.check(sub.grid_pose(I // f, J // f, K))[0]:
+                    out.add((K, I, J))
+    return out
+
+
+def _problem(extra=()):
+    A, B = sword_pair()
+    return KeyProblem("r", A, B, (
+        Interaction(interaction_type("lateral&lateral", "sometimes"), parts=("sword", "sword")),
+        Fidelity((("body", "body"), ("sword", "body")))) + tuple(extra),
+        step_xy=P, step_deg=30.0)
+
+
+@pytest.mark.parametrize("extra", [(), (Visibility(half_angle=60.0), Bounds(L=(0.0, 0.2)))],
+                         ids=["interaction-fidelity", "with-visibility-bounds"])
+def test_refine_is_exact_on_the_fine_grid(extra):
+    problem = _problem(extra)
+    coarse = search(problem, workers=1)
+    assert len(coarse.group) > 2
+    rows = np.arange(0, len(coarse.group), max(1, len(coarse.group) // 3))[:3]
+    g = coarse.group
+    region = fine_region(g.k[rows], g.i[rows], g.j[rows], problem.n_rotations)
+    res = refine(problem, region)
+    ref = _reference(problem, region)
+    assert res.group.keys() == ref and len(ref) > len(rows)
+    # the coarse solutions of the region are fine solutions (every 4th index)
+    for k, i, j in zip(g.k.tolist(), g.i.tolist(), g.j.tolist()):
+        if 4 * k in region.rotations and region.i[0] <= 4 * i <= region.i[1] \
+                and region.j[0] <= 4 * j <= region.j[1]:
+            assert (4 * k, 4 * i, 4 * j) in ref
+    # poses, angles and relative placement agree with the fine grid's reference values
+    for n in range(0, len(res.group), max(1, len(res.group) // 7)):
+        K, I, J = (int(v[n]) for v in (res.group.k, res.group.i, res.group.j))
+        sub = fine_problem(problem, I % 4, J % 4)
+        pose = sub.grid_pose(I // 4, J // 4, K)
+        assert (res.group.x[n], res.group.y[n]) == (pose.x, pose.y)
+        assert res.group.phi[n] == pytest.approx(K * 7.5)
+        assert np.allclose([res.group.L[n], res.group.theta_A[n], res.group.theta_B[n]],
+                           sub.relative(pose), atol=1e-9)
+
+
+def test_fine_rotation_step_and_restricted_rotations_exact():
+    """The search on a 0.5 degree grid restricted to a few rotations, offset grid, against the
+    reference pose by pose over the window."""
+    A, B = sword_pair()
+    problem = KeyProblem("h", A, B, (
+        Interaction(interaction_type("lateral&lateral", "sometimes"), parts=("sword", "sword")),
+        Fidelity()), step_xy=P, step_deg=0.5, grid_offset=(0.0025, 0.0075))
+    win = Window(i=(-14, -4), j=(-6, 2), rotations=(0, 1, 2, 359, 360, 719))
+    res = search(problem, workers=1, window=win)
+    ref = {(k, i, j) for k in win.rotations for i in range(-14, -3) for j in range(-6, 3)
+           if problem.check(problem.grid_pose(i, j, k))[0]}
+    assert res.group.keys() == ref and len(ref) > 0
+
+
+def test_fine_region():
+    r = fine_region([0, 0], [2, 3], [-1, -1], 12)
+    assert r.i == (4, 16) and r.j == (-8, 0)
+    assert r.rotations == tuple(sorted({*range(0, 5), *range(44, 48)}))
+    with pytest.raises(ValueError):
+        fine_region([], [], [], 12)
