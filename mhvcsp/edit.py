@@ -34,7 +34,7 @@ import numpy as np
 from .cache import Cache, fingerprint
 from .errors import NoSolutionError
 from .io import versions
-from .plan import EditPlan, key_problem, plan_edit
+from .plan import EditPlan, key_problem, plan_edit, shifted_plan
 
 __all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit"]
 
@@ -97,11 +97,14 @@ def search_keys(
     client=None,
     progress: Progress = _noop,
     timing: dict | None = None,
+    shifted: dict | None = None,
 ):
     """Build the MHVs and search every key segment (or those in `keys`).
 
     Returns ``(searches, problems)``, lists in script order. Nothing is raised for an empty
-    group: its `SearchResult` says so and why.
+    group: its `SearchResult` says so and why. A key with a ``shift`` is searched at every
+    ``dt``; the lists hold its ``dt = 0`` search, and `shifted` (a dict, when given) receives
+    ``{n: [(dt, problem, result), ...]}`` for the n-th of them, by ``dt``.
     """
     cache = cache or Cache(None)
     indices = list(range(len(plan.script.keys))) if keys is None else list(keys)
@@ -115,6 +118,17 @@ def search_keys(
         problems.append(key_problem(plan, i, cache=cache))
         timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
     progress("mhv", len(indices), len(indices))
+    alternatives = []   # (n, dt): the shifted problems, searched beside the keys
+    t0 = time.perf_counter()
+    for n, i in enumerate(indices):
+        spec = plan.script.keys[i]
+        if spec.shift is not None:
+            for dt in range(spec.shift[0], spec.shift[1] + 1):
+                if dt:
+                    alternatives.append((n, dt))
+                    problems.append(key_problem(shifted_plan(plan, {i: dt}), i, cache=cache))
+    if alternatives:
+        timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
     t0 = time.perf_counter()
     searches = [_cached_search_result(p, cache) for p in problems]
     todo = [n for n, r in enumerate(searches) if r is None]
@@ -127,6 +141,14 @@ def search_keys(
         searches[n] = r
     timing["search"] = timing.get("search", 0.0) + time.perf_counter() - t0
     progress("search", len(indices), len(indices))
+    if alternatives:
+        out = shifted if shifted is not None else {}
+        for m, (n, dt) in enumerate(alternatives):
+            out.setdefault(n, [(0, problems[n], searches[n])]).append(
+                (dt, problems[len(indices) + m], searches[len(indices) + m]))
+        for n in out:
+            out[n].sort(key=lambda alt: alt[0])
+        problems, searches = problems[:len(indices)], searches[:len(indices)]
     return searches, problems
 
 
@@ -207,6 +229,7 @@ class EditResult:
     baseline_roots: dict = field(default_factory=dict)
     objective: str = "relative"
     refined: list | None = None  # SearchResult per key on the fine grid ([grid] refine)
+    shifts: dict | None = None   # key index -> `_choose_shifts` record (keys with a shift)
 
     def roots_json(self) -> dict:
         """Per actor and timeline frame: original root (capture coordinates), edited root, and
@@ -245,6 +268,11 @@ class EditResult:
             seg = self.plan.timeline.keys[i]
             entry["frames"] = {"timeline": [seg.start, seg.stop],
                                "A": list(seg.source["A"]), "B": list(seg.source["B"])}
+            if self.shifts is not None and i in self.shifts:
+                rec = self.shifts[i]
+                entry["chosen"]["dt"] = int(rec["dt"])
+                entry["shift"] = {"dt": int(rec["dt"]), "equally_good": rec["equally_good"],
+                                  "candidates": rec["candidates"]}
             if self.refined is not None:
                 r = self.refined[i].to_json()
                 entry["refined"] = {n: r[n] for n in ("solutions", "survivors", "seconds")}
@@ -293,7 +321,11 @@ class EditResult:
 
         folder = Path(folder)
         (folder / "solutions").mkdir(parents=True, exist_ok=True)
-        for s in self.searches:
+        for i, s in enumerate(self.searches):
+            if self.shifts is not None and i in self.shifts:
+                group, dt = self.shifts[i]["group"]
+                group.to_csv(folder / "solutions" / f"{s.name}.csv", dt=dt)
+                continue
             s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
         for s in self.refined or ():
             s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
@@ -331,8 +363,12 @@ def assemble(
     workers: int | None = None,
     progress: Progress = _noop,
     timing: dict | None = None,
+    shifted: dict | None = None,
 ) -> EditResult:
     """Choose one solution per key segment (DP) and optimise every transitional path.
+
+    `shifted` (from `search_keys`) holds the searches of the keys with a ``shift``: their
+    ``dt`` is chosen first (`_choose_shifts`), and the plan's timeline follows it.
 
     `objective` is the DP's form of eq. 16: ``"relative"`` (default; invariant to the capture
     coordinates, see `mhvcsp.choice.relative`) or ``"paper"`` (eq. 16 as written).
@@ -346,8 +382,8 @@ def assemble(
 
     cache = cache or Cache(None)
     timing = {} if timing is None else timing
-    for s in searches:
-        if len(s.group) == 0:
+    for n, s in enumerate(searches):
+        if len(s.group) == 0 and n not in (shifted or {}):
             raise NoSolutionError(
                 f"key segment {s.name!r} has no solution: {s.explanation or 'no pose survived'}")
     options = path_options or plan.script.path
@@ -355,6 +391,14 @@ def assemble(
 
     progress("choose", 0, 1)
     t0 = time.perf_counter()
+    shifts = None
+    if shifted:
+        problems, searches = list(problems), list(searches)
+        shifts = _choose_shifts(plan, problems, searches, shifted, lam=lam, anchor=anchor,
+                                objective=objective)
+        plan = shifted_plan(plan, {i: rec["dt"] for i, rec in shifts.items()})
+        timing["shift_choice"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
     choice = choose_solutions(
         [s.group for s in searches],
         np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
@@ -451,7 +495,62 @@ def assemble(
     return EditResult(plan=plan, problems=problems, searches=searches, choice=choice,
                       transitional=outcomes, transforms=transforms, timing=timing,
                       roots=roots, baseline_roots=baseline, objective=objective,
-                      refined=refined)
+                      refined=refined, shifts=shifts)
+
+
+def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict, *, lam: float,
+                   anchor: str, objective: str) -> dict:
+    """Choose ``dt`` of every key with a shift (METHOD.md section 7); `problems` and `searches`
+    are updated in place to the chosen ``dt``.
+
+    Key by key in script order, each ``dt`` with solutions is scored by the optimum of the
+    whole chain (the DP with the other keys as chosen so far); the ``dt`` within the tie
+    (``step_xy**2``) of the best form the equally good shifts, and the one deepest inside them
+    is taken: the margin rule along ``dt`` (one frame one step; a shift outside ``[lo, hi]`` or
+    without an equally good chain is outside), ties to the smallest ``|dt|``, then the smaller.
+    Returns per key index ``{"dt", "equally_good", "candidates": [{"dt", "solutions",
+    "seconds", "optimum"}], "group": (SolutionGroup of every dt, (n,) dt)}``.
+    """
+    from .choice import choose_solutions
+    from .search import SolutionGroup
+
+    tie = float(plan.script.grid.step_xy) ** 2
+    out = {}
+    for n in sorted(shifted):
+        alts = shifted[n]
+        cands, optima = [], {}
+        for dt, p, r in alts:
+            entry = {"dt": int(dt), "solutions": len(r.group), "seconds": round(r.seconds, 6)}
+            if len(r.group):
+                probs = list(problems)
+                probs[n] = p
+                groups = [s.group for s in searches]
+                groups[n] = r.group
+                c = choose_solutions(
+                    groups, np.stack([q.A.root for q in probs]), np.stack([q.B.root for q in probs]),
+                    np.stack([q.A.facing for q in probs]), np.stack([q.B.facing for q in probs]),
+                    lam=lam, anchor=anchor, objective=objective,
+                    step_xy=float(plan.script.grid.step_xy))
+                optima[dt] = float((c.equally_good or {}).get("optimum", c.cost))
+                entry["optimum"] = optima[dt]
+            cands.append(entry)
+        if not optima:
+            raise NoSolutionError(f"key segment {searches[n].name!r} has no solution at any "
+                                  f"shift: {searches[n].explanation or 'no pose survived'}")
+        best = min(optima.values())
+        good = sorted(dt for dt, v in optima.items() if v <= best + tie)
+        all_dt = [a[0] for a in alts]
+        outside = [d for d in range(min(all_dt) - 1, max(all_dt) + 2) if d not in good]
+        dt = max(good, key=lambda d: (min(abs(d - o) for o in outside), -abs(d), -d))
+        pick = next(a for a in alts if a[0] == dt)
+        problems[n], searches[n] = pick[1], pick[2]
+        with_rows = [a for a in alts if len(a[2].group)]
+        cols = {c: np.concatenate([getattr(a[2].group, c) for a in with_rows])
+                for c in ("x", "y", "phi", "L", "theta_A", "theta_B")}
+        dts = np.concatenate([np.full(len(a[2].group), a[0], np.int64) for a in with_rows])
+        out[n] = {"dt": int(dt), "equally_good": [int(d) for d in good], "candidates": cands,
+                  "group": (SolutionGroup(**cols), dts)}
+    return out
 
 
 def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
@@ -495,11 +594,12 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
     t0 = time.perf_counter()
     plan = plan_edit(script)
     timing["load"] = time.perf_counter() - t0
+    shifted: dict = {}
     searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
-                                     progress=progress, timing=timing)
+                                     progress=progress, timing=timing, shifted=shifted)
     result = assemble(plan, problems, searches, anchor=anchor, objective=objective,
                       path_options=path_options, cache=cache, workers=workers,
-                      progress=progress, timing=timing)
+                      progress=progress, timing=timing, shifted=shifted)
     timing["total"] = time.perf_counter() - t0
     return result
 

@@ -19,7 +19,7 @@ import numpy as np
 from .cache import Cache, fingerprint, mhv_from_arrays, mhv_to_arrays
 from .volumes.mhv import MHV, ActorVolumes
 
-__all__ = ["EditPlan", "plan_edit", "key_problem", "key_volumes", "constraints_of"]
+__all__ = ["EditPlan", "plan_edit", "key_problem", "key_volumes", "constraints_of", "shifted_plan"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,7 +55,49 @@ def plan_edit(script) -> EditPlan:
     timeline = Timeline.from_script(
         script, len(actors["A"].parts["body"]), len(actors["B"].parts["body"])
     )
-    return EditPlan(script=script, actors=actors, timeline=timeline)
+    plan = EditPlan(script=script, actors=actors, timeline=timeline)
+    _check_shifts(plan)
+    return plan
+
+
+def _check_shifts(plan: EditPlan) -> None:
+    """Every key's shifted B ranges stay inside B's capture and keep the keys in order."""
+    from .inputs.script import KeyRangeError
+
+    n_b = len(plan.actors["B"].parts["body"])
+    for i, k in enumerate(plan.script.keys):
+        if k.shift is None:
+            continue
+        lo, hi = k.shift
+        if k.B[1] + hi > n_b:
+            raise KeyRangeError(
+                f"{plan.script.source}: key[{i}].shift = [{lo}, {hi}] slides B = [{k.B[0]}, "
+                f"{k.B[1]}] beyond B's capture of {n_b} frames; use hi <= {n_b - k.B[1]}")
+        for dt in (lo, hi):
+            try:
+                shifted_plan(plan, {i: dt})
+            except Exception as exc:
+                raise KeyRangeError(f"{plan.script.source}: key[{i}].shift = [{lo}, {hi}]: B's "
+                                    f"range slid by {dt} frames is not valid: {exc}") from exc
+
+
+def shifted_plan(plan: EditPlan, dts: dict) -> EditPlan:
+    """`plan` with B's range of key ``i`` slid by ``dts[i]`` frames (METHOD.md section 7, time
+    shifts): the timeline is rebuilt from the shifted ranges, so the key segment's normalised
+    frames and the transitional segments around it follow."""
+    import dataclasses
+
+    from .timeline import build_timeline
+
+    if not any(dts.values()):
+        return plan
+    keys = tuple(dataclasses.replace(k, B=(k.B[0] + int(dts.get(i, 0)), k.B[1] + int(dts.get(i, 0))))
+                 for i, k in enumerate(plan.script.keys))
+    script = dataclasses.replace(plan.script, keys=keys)
+    timeline = build_timeline([k.A for k in keys], [k.B for k in keys],
+                              len(plan.actors["A"].parts["body"]),
+                              len(plan.actors["B"].parts["body"]), [k.name for k in keys])
+    return EditPlan(script=script, actors=plan.actors, timeline=timeline)
 
 
 def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01) -> None:

@@ -131,12 +131,18 @@ class SolutionGroup:
         """The grid indices ``{(k, i, j)}`` of the solutions (for comparisons)."""
         return set(zip(self.k.tolist(), self.i.tolist(), self.j.tolist()))
 
-    def to_csv(self, path: str | os.PathLike) -> None:
-        """Write ``x,y,phi,L,theta_A,theta_B`` (metres, degrees), one row per solution."""
+    def to_csv(self, path: str | os.PathLike, *, dt: np.ndarray | None = None) -> None:
+        """Write ``x,y,phi,L,theta_A,theta_B`` (metres, degrees), one row per solution; with
+        `dt` ``(n,) int`` (frames, a key with a time shift) a last column ``dt``."""
         with open(path, "w", newline="", encoding="utf-8") as fh:
-            fh.write(",".join(SOLUTION_COLUMNS) + "\r\n")
+            fh.write(",".join(SOLUTION_COLUMNS + (("dt",) if dt is not None else ())) + "\r\n")
             text = [_repr_column(np.asarray(getattr(self, c), dtype=np.float64))
                     for c in SOLUTION_COLUMNS]
+            if dt is not None:
+                dt = np.asarray(dt, dtype=np.int64).reshape(-1)
+                if len(dt) != len(self):
+                    raise ValueError(f"dt has {len(dt)} rows, the group {len(self)}")
+                text.append([str(v) for v in dt.tolist()])
             for lo in range(0, len(self), 65536):
                 fh.write("".join(",".join(r) + "\r\n"
                                  for r in zip(*(t[lo:lo + 65536] for t in text))))
