@@ -132,15 +132,15 @@ def search_keys(
     t0 = time.perf_counter()
     searches = [_cached_search_result(p, cache) for p in problems]
     todo = [n for n, r in enumerate(searches) if r is None]
-    done = len(indices) - len(todo)
-    progress("search", done, len(indices))
+    done = len(problems) - len(todo)
+    progress("search", done, len(problems))
     found = search_many([problems[n] for n in todo], workers=workers, client=client,
-                        progress=lambda d, _: progress("search", done + d, len(indices)))
+                        progress=lambda d, _: progress("search", done + d, len(problems)))
     for n, r in zip(todo, found):
         _save_search(problems[n], cache, r)
         searches[n] = r
     timing["search"] = timing.get("search", 0.0) + time.perf_counter() - t0
-    progress("search", len(indices), len(indices))
+    progress("search", len(problems), len(problems))
     if alternatives:
         out = shifted if shifted is not None else {}
         for m, (n, dt) in enumerate(alternatives):
