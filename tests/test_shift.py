@@ -83,3 +83,26 @@ def test_shift_beyond_capture_is_refused(tmp_path):
     (tmp_path / "edit.toml").write_text(text)
     with pytest.raises(ScriptError, match="beyond B's capture"):
         plan_edit(tmp_path / "edit.toml")
+
+
+@pytest.mark.slow
+def test_late_range_recovered_on_the_demo_capture(tmp_path):
+    """The demo's after-guard (start&start, e_t = 2) with B's range marked 4 frames late: with
+    shift = [-6, 6] the chosen dt is within one frame of -4 (the margin rule puts it in the
+    middle of the shifts that keep solutions)."""
+    from mhvcsp import synth
+    from mhvcsp.edit import edit
+
+    synth.write_synthetic(tmp_path, size="demo", seed=0, progress=False, workers=1)
+    text = (tmp_path / "edit.toml").read_text()
+    head, *tables = text.split("[[key]]")
+    key = next(t for t in tables if 'name = "after-guard"' in t)
+    tail = "[path]" + text.split("[path]")[1]
+    start, stop = (int(v) for v in key.split("B = [")[1].split("]")[0].split(","))
+    key = key.replace(f"B = [{start}, {stop}]", f"B = [{start + 4}, {stop + 4}]\nshift = [-6, 6]")
+    (tmp_path / "edit.toml").write_text(head + "[[key]]" + key + tail)
+    result = edit(tmp_path / "edit.toml", workers=2)
+    rec = result.shifts[0]
+    assert abs(rec["dt"] - (-4)) <= 1, rec
+    assert tuple(result.plan.timeline.keys[0].source["B"]) == (start + 4 + rec["dt"],
+                                                               stop + 4 + rec["dt"])
