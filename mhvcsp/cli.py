@@ -11,7 +11,7 @@ import os
 import sys
 from typing import Callable, Sequence
 
-from .errors import MhvcspError
+from .errors import Interrupted, MhvcspError
 
 __all__ = ["main", "build_parser"]
 
@@ -423,6 +423,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from .parallel import stop_on_signals
+
+    with stop_on_signals():   # SIGTERM, SIGHUP: as Ctrl-C, from here on
+        code = _main(argv)
+    if argv is None and code > 128:
+        _exit_now(code)
+    return code
+
+
+def _exit_now(code: int) -> None:
+    """End the command stopped by a signal at once: its cleanup is done, and finalising the
+    interpreter (native libraries' threads and destructors) would take seconds more."""
+    import atexit
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     from .parallel import keep_freed_memory
 
     parser = build_parser()
@@ -447,6 +471,9 @@ def _run(args: argparse.Namespace) -> int:
             raise
         print(f"mhvcsp {args.command}: {exc}", file=sys.stderr)
         return exc.exit_code
+    except Interrupted as exc:   # SIGTERM, SIGHUP (mhvcsp.parallel.stop_on_signals)
+        print(f"mhvcsp {args.command}: {exc}; no partial output was kept", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print(f"mhvcsp {args.command}: interrupted; no partial output was kept", file=sys.stderr)
         return 130

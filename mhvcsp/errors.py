@@ -60,6 +60,26 @@ class MissingDependencyError(MhvcspError, ImportError):
     """An optional dependency is not installed; the message names the extra to install."""
 
 
+class WorkerError(MhvcspError, RuntimeError):
+    """A local worker process died (killed from outside, or by the system out of memory)."""
+
+
+class ClusterError(MhvcspError, ConnectionError):
+    """The Dask cluster could not be reached, went away mid-run, or its workers kept dying."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop asked for by a signal (SIGTERM, SIGHUP), raised in the main thread and handled
+    exactly as Ctrl-C is: work is abandoned, temporary output removed, nothing kept.
+    ``signum`` is the signal; ``128 + signum`` the conventional exit status."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum = int(signum)
+        super().__init__(f"stopped by {signal.Signals(self.signum).name}")
+
+
 def suggest(word: str, choices: Iterable[str]) -> str:
     """Return ``" (did you mean 'x'?)"`` for the closest of `choices`, or ``""``."""
     match = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.5)

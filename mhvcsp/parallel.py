@@ -13,7 +13,11 @@ import os
 from typing import Any, Callable, Iterator, Sequence
 
 __all__ = ["default_workers", "keep_freed_memory", "ahead", "thread_map", "forked_pool",
-           "inherited", "forked_map", "can_fork"]
+           "inherited", "forked_map", "can_fork", "stop_on_signals", "STOP_SIGNALS"]
+
+STOP_SIGNALS = ("SIGTERM", "SIGHUP")
+"""Signals that `stop_on_signals` turns into `mhvcsp.errors.Interrupted` (as Ctrl-C gives
+KeyboardInterrupt): what ``timeout``, a job scheduler, ``docker stop`` or a closed terminal send."""
 
 _INHERITED: Any = None
 
@@ -83,8 +87,83 @@ def thread_map(fn: Callable, items: Sequence, workers: int | None = None) -> lis
         return list(results)
 
 
-def _start_worker(payload: Any, keep_memory: bool) -> None:
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """While active (in the main thread), SIGTERM and SIGHUP raise `Interrupted` where the main
+    thread is, so every ``with``/``finally`` on the way out runs as for Ctrl-C: worker processes
+    stopped, shared memory and temporary folders removed. Signals arriving while that cleanup
+    runs are ignored, so that a second SIGTERM cannot cut it short. Elsewhere: does nothing.
+
+    Python discards an exception raised where it runs Python code on its own behalf (an
+    at-fork hook, a ``__del__``, a weakref callback: "Exception ignored in ..."); a signal
+    handled there would be lost, so such an `Interrupted` is delivered again 50 ms later.
+    """
+    import signal
+    import sys
+    import threading
+
+    from .errors import Interrupted
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    main = threading.main_thread().ident
+    raised = []
+
+    def handler(signum, frame):
+        if raised:
+            return
+        raised.append(signum)
+        raise Interrupted(signum)
+
+    previous_hook = sys.unraisablehook
+
+    def unraisable(info):
+        if not isinstance(info.exc_value, Interrupted):
+            return previous_hook(info)
+        raised.clear()
+        timer = threading.Timer(0.05, signal.pthread_kill, (main, info.exc_value.signum))
+        timer.daemon = True
+        timer.start()
+
+    names = [n for n in STOP_SIGNALS if hasattr(signal, n)]
+    before = {n: signal.signal(getattr(signal, n), handler) for n in names}
+    sys.unraisablehook = unraisable
+    try:
+        yield
+    finally:
+        for n, old in before.items():
+            signal.signal(getattr(signal, n), old)
+        sys.unraisablehook = previous_hook
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent: int) -> None:
+    """Ask the kernel to SIGKILL this (worker) process when its parent dies (Linux), and exit
+    now if that already happened between the fork and here."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux: the getppid check only
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _start_worker(payload: Any, keep_memory: bool, parent: int) -> None:
     global _INHERITED
+    import signal
+
+    _die_with_parent(parent)
+    # the parent stops its workers itself: no inherited handler, no Ctrl-C traceback per worker
+    for name in STOP_SIGNALS:
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if keep_memory:
         keep_freed_memory()
     _INHERITED = payload
@@ -101,14 +180,45 @@ def inherited() -> Any:
 def forked_pool(workers: int, payload: Any, *, keep_memory: bool = True):
     """A `concurrent.futures.ProcessPoolExecutor` of `workers` processes started by fork
     (spawn where fork is unavailable, the payload then pickled) whose workers see `payload`
-    through `inherited`; with `keep_memory` each worker calls `keep_freed_memory`."""
+    through `inherited`; with `keep_memory` each worker calls `keep_freed_memory`.
+
+    The workers die with this process (``PR_SET_PDEATHSIG``), ignore Ctrl-C and SIGTERM's
+    handler of the parent, and are killed at once when the ``with`` body raises anything
+    (Ctrl-C, `Interrupted`, an error): nothing waits for work that will not be used. A worker
+    that dies (killed, out of memory) stops the pool with `mhvcsp.errors.WorkerError`.
+    """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    from .errors import WorkerError
 
     ctx = mp.get_context("fork" if can_fork() else "spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_start_worker,
-                             initargs=(payload, keep_memory)) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_start_worker,
+                               initargs=(payload, keep_memory, os.getpid()))
+    try:
         yield pool
+    except BaseException as exc:
+        _kill_workers(pool)
+        if isinstance(exc, BrokenProcessPool):
+            raise WorkerError(
+                "a worker process died before finishing its work (killed from outside, or by "
+                "the system when memory ran out); nothing was written; run again, with fewer "
+                "--workers if memory is short") from exc
+        raise
+    pool.shutdown(wait=True)
+
+
+def _kill_workers(pool) -> None:
+    """SIGKILL the worker processes of a ProcessPoolExecutor, reap them, drop queued work."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.join(1.0)
 
 
 def _run_forked_rows(rows: list) -> tuple[list, tuple | None]:

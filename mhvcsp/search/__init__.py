@@ -245,6 +245,7 @@ def search_many(
         return out
     import dataclasses
     from concurrent.futures import as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
     from ..parallel import forked_pool
     from .handoff import handoff_folder, take_over
@@ -261,6 +262,8 @@ def search_many(
                 r, handed = fut.result()
                 results[i] = r if handed is None else dataclasses.replace(
                     r, group=take_over(handed))
+            except BrokenProcessPool:   # a worker died: forked_pool says so, at once
+                raise
             except Exception as exc:   # raised below, the first key's in script order
                 failed[i] = exc
             if progress is not None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from ..parallel import forked_pool, inherited
-from ..errors import MhvcspError, MissingDependencyError
+from ..errors import ClusterError, MissingDependencyError
 from .cascade import Prepared, RotationResult, evaluate_rotation
 
 __all__ = ["run_rotations", "ClusterError", "DASK_CONNECT_TIMEOUT",
@@ -20,10 +20,6 @@ DASK_CONNECT_TIMEOUT = "20s"
 DASK_RETRIES = 2
 """Extra attempts of a chunk whose evaluation raised (a worker that dies is rescheduled by Dask
 itself, up to its ``distributed.scheduler.allowed-failures``)."""
-
-
-class ClusterError(MhvcspError, RuntimeError):
-    """The Dask cluster could not be reached, or its workers kept dying."""
 
 
 def _run_chunk(rotations: Sequence[int]) -> list[RotationResult]:

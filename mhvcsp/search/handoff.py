@@ -17,7 +17,7 @@ import numpy as np
 
 from .result import SolutionGroup
 
-__all__ = ["Handed", "hand_over", "take_over", "handoff_folder"]
+__all__ = ["Handed", "hand_over", "take_over", "handoff_folder", "remove_orphans", "PREFIX"]
 
 _FIELDS = ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j")
 
@@ -31,12 +31,52 @@ class Handed:
     layout: tuple
 
 
+PREFIX = "mhvcsp-search-"
+
+
 def handoff_folder() -> tempfile.TemporaryDirectory:
-    """A new private folder for `hand_over`, in shared memory where there is some (else the
-    temporary folder); the parent removes it with whatever a failed worker left in it."""
+    """A new private folder ``mhvcsp-search-PID-xxxx`` for `hand_over`, in shared memory where
+    there is some (else the temporary folder); the parent removes it with whatever a failed
+    worker left in it. Folders that a process killed outright (SIGKILL, no chance to clean up)
+    left behind are removed first: their PID no longer runs."""
     shm = "/dev/shm"
-    where = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
-    return tempfile.TemporaryDirectory(prefix="mhvcsp-search-", dir=where)
+    where = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else tempfile.gettempdir()
+    remove_orphans(where)
+    return tempfile.TemporaryDirectory(prefix=f"{PREFIX}{os.getpid()}-", dir=where)
+
+
+def remove_orphans(where: str) -> list[str]:
+    """Remove the hand-off folders in `where` whose owning process has exited; their paths."""
+    import shutil
+
+    removed = []
+    try:
+        names = os.listdir(where)
+    except OSError:
+        return removed
+    for name in names:
+        pid = name[len(PREFIX):].split("-", 1)[0]
+        if not name.startswith(PREFIX) or not pid.isdigit() or _alive(int(pid)):
+            continue
+        path = os.path.join(where, name)
+        try:
+            if os.stat(path).st_uid != os.getuid():
+                continue
+        except OSError:
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(path)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def hand_over(group: SolutionGroup, folder: str) -> Handed:

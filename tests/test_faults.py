@@ -1,0 +1,199 @@
+"""Faults for real (issue 21): a real `mhvcsp` process stopped by SIGTERM, SIGHUP, Ctrl-C or
+SIGKILL in each stage, and a worker process killed under it.
+
+Each test starts the command as a subprocess, waits for the stage from its progress lines on
+stderr, sends the signal and checks: the exit status, one sentence and no traceback, every
+process that was its child before the signal gone (by pid), no ``/dev/shm/mhvcsp-search-PID-*``
+folder of it, `--out` byte for byte as it was and no new entry beside it.
+
+A finished edit of the small reach scene (tests/scenes.py) is made once; each test starts from
+a copy of it as `--out`, with the parts of its cache removed that make the wanted stage run
+(the MHVs stay cached, so reaching the search takes a second, not the MHV build).
+"""
+from __future__ import annotations
+
+import glob
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from mhvcsp.cli import main
+
+from scenes import write_reach_scene
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> tuple[Path, Path]:
+    """(script, a finished edit of it with its cache)."""
+    root = tmp_path_factory.mktemp("faults")
+    script = write_reach_scene(root / "scene")
+    run = root / "run"
+    assert main(["-q", "edit", str(script), "--out", str(run), "--workers", "2"]) == 0
+    return script, run
+
+
+def _listing(folder: Path) -> list:
+    return sorted((str(p.relative_to(folder)), p.read_bytes() if p.is_file() else None)
+                  for p in folder.rglob("*"))
+
+
+def _start(argv: list[str]) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("MHVCSP_DEBUG", None)
+    return subprocess.Popen([sys.executable, "-m", "mhvcsp", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+
+
+def _wait_for_stage(proc: subprocess.Popen, stage: str) -> list[str]:
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if f"] {stage} " in line:
+            return lines
+    proc.wait()
+    pytest.fail(f"the command ended (status {proc.returncode}) before stage {stage!r}: "
+                + "".join(lines))
+
+
+def _wait_for(condition, what: str, timeout: float = 30.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.01)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def _segments(pid: int) -> list[str]:
+    return glob.glob(f"/dev/shm/mhvcsp-search-{pid}-*")
+
+
+def _gone(procs: list[psutil.Process], timeout: float = 5.0) -> list[int]:
+    """The pids of `procs` still running after `timeout` seconds (zombies count as gone)."""
+    _, alive = psutil.wait_procs(procs, timeout=timeout)
+    return [p.pid for p in alive if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+
+
+def _prepared_out(finished, tmp_path: Path, stage: str) -> Path:
+    """A copy of the finished run whose cache lacks what `stage` computes."""
+    out = tmp_path / "out"
+    shutil.copytree(finished[1], out)
+    cache = out / "cache"
+    if stage == "mhv":
+        shutil.rmtree(cache)
+    elif stage == "search":
+        shutil.rmtree(cache / "search")
+    return out
+
+
+# (command, stage, signal): a stage is waited for on stderr; "search" also waits for the forked
+# workers and their shared-memory folder, so the signal finds them running
+SLOW = [pytest.mark.slow]
+CASES = [
+    ("edit", "mhv", signal.SIGTERM, []),
+    ("edit", "search", signal.SIGTERM, []),
+    ("edit", "choose", signal.SIGTERM, SLOW),
+    ("edit", "paths", signal.SIGTERM, []),
+    ("edit", "search", signal.SIGHUP, SLOW),
+    ("mhv", "mhv", signal.SIGTERM, []),
+    ("search", "mhv", signal.SIGTERM, SLOW),
+]
+
+
+@pytest.mark.parametrize("command,stage,signum", [
+    pytest.param(c, s, g, marks=m, id=f"{c}-{s}-{g.name}") for c, s, g, m in CASES])
+def test_signal_in_a_stage_stops_everything(command, stage, signum, finished, tmp_path):
+    script, _ = finished
+    out = _prepared_out(finished, tmp_path, stage if command == "edit" else "mhv")
+    if command != "edit":
+        shutil.rmtree(out)
+        out.mkdir()
+        (out / "marker.txt").write_text("kept\n")
+    before, siblings = _listing(out), sorted(os.listdir(out.parent))
+    argv = [command, str(script), "--out", str(out)]
+    argv += ["--key", "reach0"] if command == "mhv" else ["--workers", "2"]
+    proc = _start(argv)
+    _wait_for_stage(proc, stage)
+    me = psutil.Process(proc.pid)
+    if stage == "search":
+        _wait_for(lambda: len(me.children()) == 2 and _segments(proc.pid),
+                  "the two search workers and their /dev/shm folder")
+    children = me.children(recursive=True)
+    t0 = time.perf_counter()
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=30)
+    print(f"{command} {stage} {signum.name}: exit after {time.perf_counter() - t0:.2f} s")
+    assert proc.returncode == 128 + signum, err
+    assert f"stopped by {signum.name}" in err and "Traceback" not in err, err
+    assert len([ln for ln in err.splitlines() if not ln.startswith("[")]) == 1, err
+    assert _gone(children) == []
+    assert _segments(proc.pid) == []
+    assert _listing(out) == before
+    assert sorted(os.listdir(out.parent)) == siblings
+
+
+def _running_search(finished, tmp_path):
+    """An edit started on a copy of the finished run without its search cache, once both
+    search workers and its /dev/shm folder exist: (proc, out, out listing, siblings, children)."""
+    script, _ = finished
+    out = _prepared_out(finished, tmp_path, "search")
+    before, siblings = _listing(out), sorted(os.listdir(out.parent))
+    proc = _start(["edit", str(script), "--out", str(out), "--workers", "2"])
+    _wait_for_stage(proc, "search")
+    me = psutil.Process(proc.pid)
+    _wait_for(lambda: len(me.children()) == 2 and _segments(proc.pid), "the search workers")
+    return proc, out, before, siblings, me.children(recursive=True)
+
+
+def test_ctrl_c_to_the_process_group_during_the_search(finished, tmp_path):
+    """SIGINT to the whole group, as a terminal's Ctrl-C: the workers ignore it and the parent
+    stops them; exit 130, no /dev/shm folder, no result."""
+    proc, out, before, siblings, children = _running_search(finished, tmp_path)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err, err
+    assert _gone(children) == [] and _segments(proc.pid) == []
+    assert _listing(out) == before and sorted(os.listdir(out.parent)) == siblings
+
+
+def test_a_search_worker_killed_is_one_sentence_and_leaves_nothing(finished, tmp_path):
+    """One forked search worker SIGKILLed (as the OOM killer does): the command stops with one
+    sentence (WorkerError), the other worker is stopped, nothing in /dev/shm, no result."""
+    proc, out, before, siblings, children = _running_search(finished, tmp_path)
+    children[0].kill()
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2, err
+    assert "worker process died" in err and "Traceback" not in err, err
+    assert len([ln for ln in err.splitlines() if not ln.startswith("[")]) == 1, err
+    assert _gone(children) == [] and _segments(proc.pid) == []
+    assert _listing(out) == before and sorted(os.listdir(out.parent)) == siblings
+
+
+@pytest.mark.slow
+def test_workers_exit_by_themselves_when_the_parent_is_killed(finished, tmp_path):
+    """SIGKILL of the command itself (no cleanup possible): its workers die with it
+    (PR_SET_PDEATHSIG), and the /dev/shm folder it left is removed by the next search."""
+    from mhvcsp.search.handoff import handoff_folder
+
+    proc, out, _, _, children = _running_search(finished, tmp_path)
+    left = _segments(proc.pid)
+    proc.kill()
+    proc.communicate(timeout=30)
+    assert _gone(children) == []
+    assert left and _segments(proc.pid) == left   # nobody could remove it ...
+    with handoff_folder():
+        pass
+    assert _segments(proc.pid) == []              # ... until the next search did
+    for p in out.parent.glob(".out.*.partial"):   # SIGKILL cannot clean this one up
+        shutil.rmtree(p)
