@@ -197,3 +197,150 @@ def test_workers_exit_by_themselves_when_the_parent_is_killed(finished, tmp_path
     assert _segments(proc.pid) == []              # ... until the next search did
     for p in out.parent.glob(".out.*.partial"):   # SIGKILL cannot clean this one up
         shutil.rmtree(p)
+
+
+# ---------------------------------------------------------------------------------------------
+# a real Dask cluster: a worker process SIGKILLed mid-search, the retry budget spent, the
+# scheduler gone. The chunks are slowed (0.5 s each, on the first workers only) so that "mid-search"
+# is certain on any machine; the rotations themselves are the real code's.
+# ---------------------------------------------------------------------------------------------
+def _slow_chunks(seconds: float = 0.5) -> int:
+    """Run on each worker (client.run): every chunk of rotations first sleeps; the worker's pid."""
+    import mhvcsp.search.executors as ex
+
+    real = ex._run_chunk_with
+
+    def slowed(prep, rotations):
+        time.sleep(seconds)
+        return real(prep, rotations)
+
+    ex._run_chunk_with = slowed
+    return os.getpid()
+
+
+def _local_cluster(**config):
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    with dask.config.set(config):
+        return distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                        host="127.0.0.1", dashboard_address=None)
+
+
+def _kill_busy_workers(client, stop, killed: list, *, once: bool):
+    """Until `stop` is set: SIGKILL every worker process that is running a chunk (its pid from
+    client.run); with `once`, only the first."""
+    while not stop.is_set():
+        for address, keys in client.processing().items():
+            if keys and address not in killed:
+                try:
+                    pid = client.run(os.getpid, workers=[address])[address]
+                except Exception:  # noqa: BLE001  (it died meanwhile)
+                    continue
+                os.kill(pid, signal.SIGKILL)
+                killed.append(address)
+                if once:
+                    return
+        time.sleep(0.05)
+
+
+def _run_with_killer(argv, client, *, once: bool):
+    import threading
+
+    stop, killed = threading.Event(), []
+    killer = threading.Thread(target=_kill_busy_workers, args=(client, stop, killed),
+                              kwargs={"once": once}, daemon=True)
+    killer.start()
+    try:
+        code = main(argv)
+    finally:
+        stop.set()
+        killer.join(10)
+    return code, killed
+
+
+@pytest.mark.slow
+def test_dask_worker_killed_mid_search_gives_the_same_bytes(finished, tmp_path, capsys):
+    distributed = pytest.importorskip("distributed")
+    script, local = finished
+    out = tmp_path / "dask"
+    with _local_cluster() as cluster, distributed.Client(cluster) as client:
+        client.run(_slow_chunks)
+        code, killed = _run_with_killer(
+            ["-q", "search", str(script), "--key", "reach0", "--out", str(out), "--scheduler",
+             cluster.scheduler_address], client, once=True)
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert len(killed) == 1
+    assert "run again on other Dask workers" in err and "Traceback" not in err, err
+    assert ((out / "solutions" / "reach0.csv").read_bytes()
+            == (local / "solutions" / "reach0.csv").read_bytes())
+
+
+@pytest.mark.slow
+def test_dask_workers_killed_until_the_retry_budget_is_spent(finished, tmp_path, capsys):
+    distributed = pytest.importorskip("distributed")
+    script, _ = finished
+    out = tmp_path / "dask"
+
+    class Slow(distributed.WorkerPlugin):   # restarted workers are slowed too
+        def setup(self, worker):
+            _slow_chunks()
+
+    with _local_cluster(**{"distributed.scheduler.allowed-failures": 1}) as cluster, \
+            distributed.Client(cluster) as client:
+        client.register_plugin(Slow())
+        code, killed = _run_with_killer(
+            ["search", str(script), "--key", "reach0", "--out", str(out), "--scheduler",
+             cluster.scheduler_address], client, once=False)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("mhvcsp search:")]
+    assert code == 2, err
+    assert len(killed) >= 2
+    assert len(lines) == 1 and "Dask workers died" in lines[0] and "Traceback" not in err, err
+    assert not out.exists() and sorted(os.listdir(tmp_path)) == []
+
+
+SCHEDULER = """
+import os, signal, sys, time
+import mhvcsp.search.executors as ex
+
+def dies(prep, rotations):   # the scheduler's process goes away as the first chunk starts
+    os.kill(os.getpid(), signal.SIGKILL)
+
+ex._run_chunk_with = dies
+if __name__ == "__main__":
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=1, processes=False, threads_per_worker=1, protocol="tcp",
+                           host="127.0.0.1", dashboard_address=None)
+    print(cluster.scheduler_address, flush=True)
+    time.sleep(600)
+"""
+
+
+@pytest.mark.slow
+def test_scheduler_going_away_mid_run_is_one_sentence(finished, tmp_path, capsys, monkeypatch):
+    pytest.importorskip("distributed")
+    import mhvcsp.search.executors as ex
+
+    monkeypatch.setattr(ex, "DASK_CONNECT_TIMEOUT", "2s")
+    script, _ = finished
+    (tmp_path / "scheduler.py").write_text(SCHEDULER)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    host = subprocess.Popen([sys.executable, str(tmp_path / "scheduler.py")], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        address = host.stdout.readline().strip()
+        assert address.startswith("tcp://"), address
+        out = tmp_path / "run"
+        code = main(["search", str(script), "--key", "reach0", "--out", str(out),
+                     "--scheduler", address])
+    finally:
+        host.kill()
+        host.wait()
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("mhvcsp search:")]
+    assert code == 2, err
+    assert len(lines) == 1 and "went away" in lines[0] and "Traceback" not in err, err
+    assert not out.exists() and sorted(os.listdir(tmp_path)) == ["scheduler.py"]

@@ -11,7 +11,7 @@ from ..parallel import forked_pool, inherited
 from ..errors import ClusterError, MissingDependencyError
 from .cascade import Prepared, RotationResult, evaluate_rotation
 
-__all__ = ["run_rotations", "ClusterError", "DASK_CONNECT_TIMEOUT",
+__all__ = ["run_rotations", "ClusterError", "ClusterWarning", "DASK_CONNECT_TIMEOUT",
            "DASK_RETRIES"]
 
 DASK_CONNECT_TIMEOUT = "20s"
@@ -108,19 +108,64 @@ def _run_dask(prep: Prepared, rotations: list[int], client, report) -> None:
                 f"{DASK_CONNECT_TIMEOUT}; check the address (tcp://host:port) and that the "
                 "scheduler runs, or drop --scheduler to run on local processes") from exc
     try:
-        n = max(1, sum(client.nthreads().values()))
-        [scattered] = client.scatter([prep], broadcast=True)
-        futures = [client.submit(_run_chunk_with, scattered, chunk, pure=False,
-                                 retries=DASK_RETRIES)
-                   for chunk in _chunks(rotations, n * 4)]
+        address = getattr(client.scheduler, "address", None) or "the scheduler"
         try:
+            n = max(1, sum(client.nthreads().values()))
+            [scattered] = client.scatter([prep], broadcast=True)
+            futures = [client.submit(_run_chunk_with, scattered, chunk, pure=False,
+                                     retries=DASK_RETRIES)
+                       for chunk in _chunks(rotations, n * 4)]
             for fut in distributed.as_completed(futures):
                 report(fut.result())
+            rerun = _rerun_chunks(client, futures)
         except distributed.KilledWorker as exc:
             raise ClusterError(
                 f"Dask workers died repeatedly while evaluating rotations ({exc}); the search "
                 "was not finished and nothing was written; give the workers more memory, or run "
                 "without --scheduler") from exc
+        except _lost_scheduler_errors(distributed) as exc:
+            if getattr(exc, "reason", "scheduler-connection-lost") != "scheduler-connection-lost":
+                raise ClusterError(
+                    f"Dask workers died while holding the search's data ({exc}); the search was "
+                    "not finished and nothing was written; give the workers more memory, or run "
+                    "without --scheduler") from exc
+            raise ClusterError(
+                f"the Dask scheduler {address} went away or stopped answering during the search "
+                f"({type(exc).__name__}); the search was not finished and nothing was written; "
+                "restart the scheduler and run again, or drop --scheduler") from exc
+        if rerun:
+            import warnings
+
+            warnings.warn(ClusterWarning(
+                f"{rerun} of {len(futures)} chunks of rotations were run again on other Dask "
+                "workers after the worker running them died; the result is the same"),
+                stacklevel=3)
     finally:
         if own is not None:
             own.close()
+
+
+class ClusterWarning(RuntimeWarning):
+    """Work was retried on the Dask cluster (a worker died); the result is not affected."""
+
+
+def _lost_scheduler_errors(distributed) -> tuple:
+    import asyncio
+    from concurrent.futures import CancelledError
+
+    return (CancelledError, asyncio.CancelledError, distributed.comm.CommClosedError, OSError,
+            TimeoutError)
+
+
+def _rerun_chunks(client, futures) -> int:
+    """How many of `futures` the scheduler had to start again because their worker died."""
+    keys = [f.key for f in futures]
+
+    def suspicious(dask_scheduler, keys=keys):
+        tasks = dask_scheduler.tasks
+        return sum(1 for k in keys if k in tasks and tasks[k].suspicious > 0)
+
+    try:
+        return int(client.run_on_scheduler(suspicious))
+    except Exception:  # noqa: BLE001  (a report only; an older scheduler may lack the field)
+        return 0
