@@ -16,7 +16,19 @@ import numpy as np
 
 from .volumes.mhv import MHV
 
-__all__ = ["Cache", "fingerprint", "mhv_to_arrays", "mhv_from_arrays"]
+__all__ = ["Cache", "CacheWarning", "FORMAT", "fingerprint", "mhv_to_arrays", "mhv_from_arrays"]
+
+
+FORMAT = 1
+"""The layout of a cache entry; an entry of another format (or of another mhvcsp version, whose
+results may differ) is recomputed."""
+
+_META = ("__cache_format__", "__cache_mhvcsp__")
+
+
+class CacheWarning(UserWarning):
+    """Cache entries could not be used (damaged, partial, or written by another version) and
+    are recomputed; the result is not affected."""
 
 
 class Cache:
@@ -26,20 +38,28 @@ class Cache:
     that is interrupted leaves no corrupt entry. With `previous`, entries are also read from
     that folder (an earlier run's cache) but only ever written to `root`; `adopt_previous`
     then moves the entries of `previous` that `root` lacks into `root`.
+
+    An entry that cannot be trusted (unreadable or truncated, a CRC error, written by another
+    format or mhvcsp version, or a partial file an interrupted run left) is treated as missing,
+    so it is recomputed and overwritten; the first one says so in a `CacheWarning`, once per
+    cache, and `stale` lists them all.
     """
 
     def __init__(self, root: str | os.PathLike | None, *,
                  previous: str | os.PathLike | None = None):
         self.root = None if root is None else Path(root)
         self.previous = None if previous is None else Path(previous)
+        self.stale: list[tuple[Path, str]] = []
 
     def adopt_previous(self) -> None:
         """Move the earlier run's entries that this cache does not have into it."""
         if self.root is None or self.previous is None or not self.previous.is_dir():
             return
         for src in self.previous.glob("*/*.npz"):
+            if src.name.startswith("."):
+                continue
             dst = self.root / src.parent.name / src.name
-            if not dst.exists():
+            if not dst.exists() and src not in {p for p, _ in self.stale}:
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(src, dst)
 
@@ -51,25 +71,74 @@ class Cache:
     def load(self, kind: str, key: str) -> dict[str, np.ndarray] | None:
         if self.root is None:
             return None
-        path = self.root / kind / f"{key}.npz"
-        if not path.exists() and self.previous is not None:
-            path = self.previous / kind / f"{key}.npz"
-        if not path.exists():
-            return None
+        for folder in (self.root, self.previous):
+            if folder is None:
+                continue
+            path = folder / kind / f"{key}.npz"
+            if path.exists():
+                return self._read(path)
+            partial = sorted((folder / kind).glob(f".{key}.*.npz"))
+            if partial and not _writer_alive(partial[0]):
+                self._distrust(partial[0], "is a partial entry an interrupted run left")
+                return None
+        return None
+
+    def _read(self, path: Path) -> dict[str, np.ndarray] | None:
+        from . import __version__
+
         try:
-            with np.load(path, allow_pickle=False) as data:
-                return {k: data[k] for k in data.files}
-        except Exception:  # a damaged entry is recomputed, never trusted
+            with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}   # reading checks every CRC
+        except Exception as exc:  # noqa: BLE001  (any damage: recomputed, never trusted)
+            self._distrust(path, f"is damaged ({type(exc).__name__}: {exc})")
             return None
+        fmt = arrays.pop(_META[0], None)
+        version = arrays.pop(_META[1], None)
+        if fmt is None or version is None:
+            self._distrust(path, "was written by an older mhvcsp (no format mark)")
+            return None
+        if int(fmt) != FORMAT or str(version) != __version__:
+            self._distrust(path, f"was written by mhvcsp {version} (cache format {int(fmt)}), "
+                           f"not {__version__} (format {FORMAT})")
+            return None
+        return arrays
+
+    def _distrust(self, path: Path, reason: str) -> None:
+        import warnings
+
+        if not self.stale:
+            warnings.warn(CacheWarning(
+                f"cache entry {path} {reason}; it is recomputed (as is any other such entry "
+                f"of this cache, without another warning)"), stacklevel=4)
+        self.stale.append((path, reason))
 
     def save(self, kind: str, key: str, arrays: dict[str, np.ndarray]) -> None:
+        from . import __version__
+
         if self.root is None:
             return
         folder = self.root / kind
         folder.mkdir(parents=True, exist_ok=True)
         tmp = folder / f".{key}.{os.getpid()}.npz"
-        np.savez(tmp, **arrays)
+        np.savez(tmp, **arrays, **{_META[0]: np.array(FORMAT), _META[1]: np.array(__version__)})
         os.replace(tmp, folder / f"{key}.npz")
+        for partial in folder.glob(f".{key}.*.npz"):   # what an interrupted writer left
+            if not _writer_alive(partial):
+                partial.unlink(missing_ok=True)
+
+
+def _writer_alive(partial: Path) -> bool:
+    """Whether the process that is writing the temporary entry `partial` still runs."""
+    pid = partial.name.split(".")[-2]
+    if not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def fingerprint(seq, frames: np.ndarray) -> list | None:

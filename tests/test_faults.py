@@ -344,3 +344,95 @@ def test_scheduler_going_away_mid_run_is_one_sentence(finished, tmp_path, capsys
     assert code == 2, err
     assert len(lines) == 1 and "went away" in lines[0] and "Traceback" not in err, err
     assert not out.exists() and sorted(os.listdir(tmp_path)) == ["scheduler.py"]
+
+
+# ---------------------------------------------------------------------------------------------
+# a cache that cannot be trusted is recomputed, with one warning
+# ---------------------------------------------------------------------------------------------
+def _entry(tmp_path: Path, key: str = "k"):
+    import numpy as np
+
+    from mhvcsp.cache import Cache
+
+    Cache(tmp_path).save("mhv", key, {"a": np.arange(1000.0)})
+    return tmp_path / "mhv" / f"{key}.npz"
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _flip_a_byte(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def _older_run(path: Path) -> None:
+    import numpy as np
+
+    np.savez(path, a=np.arange(1000.0))     # no format mark: as before this format
+
+
+def _other_version(path: Path) -> None:
+    import numpy as np
+
+    np.savez(path, a=np.arange(1000.0), __cache_format__=np.array(1),
+             __cache_mhvcsp__=np.array("0.0.1"))
+
+
+@pytest.mark.parametrize("damage,says", [(_truncate, "damaged"), (_flip_a_byte, "damaged"),
+                                         (_older_run, "older mhvcsp"),
+                                         (_other_version, "mhvcsp 0.0.1")])
+def test_untrusted_cache_entry_is_recomputed_with_one_warning(damage, says, tmp_path):
+    import warnings
+
+    from mhvcsp.cache import Cache, CacheWarning
+
+    paths = [_entry(tmp_path, key) for key in ("k1", "k2")]
+    cache = Cache(tmp_path)
+    assert cache.load("mhv", "k1")["a"].tolist() == list(range(1000))   # a sound one: silent
+    for path in paths:
+        damage(path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert cache.load("mhv", "k1") is None and cache.load("mhv", "k2") is None
+    assert [w.category for w in caught] == [CacheWarning]
+    assert says in str(caught[0].message) and str(paths[0]) in str(caught[0].message)
+    assert [p for p, _ in cache.stale] == paths
+
+
+def test_partial_entry_of_an_interrupted_run_is_noticed_and_removed(tmp_path):
+    from mhvcsp.cache import Cache, CacheWarning
+
+    path = _entry(tmp_path)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    partial = path.with_name(f".k.{dead}.npz")
+    os.replace(path, partial)
+    _truncate(partial)
+    cache = Cache(tmp_path)
+    with pytest.warns(CacheWarning, match="interrupted run"):
+        assert cache.load("mhv", "k") is None
+    import numpy as np
+
+    cache.save("mhv", "k", {"a": np.zeros(3)})
+    assert not partial.exists() and cache.load("mhv", "k")["a"].tolist() == [0, 0, 0]
+
+
+def test_edit_over_a_damaged_cache_warns_once_and_gives_the_same_result(finished, tmp_path,
+                                                                         capsys):
+    script, run = finished
+    out = tmp_path / "out"
+    shutil.copytree(run, out)
+    entries = sorted((out / "cache").glob("*/*.npz"))
+    for path in entries[:3]:
+        _truncate(path)
+    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 0
+    err = capsys.readouterr().err
+    warned = [ln for ln in err.splitlines() if "warning: cache entry" in ln]
+    assert len(warned) == 1 and "damaged" in warned[0], err
+    for name in ("timeline.json", "solutions/reach0.csv", "solutions/reach1.csv"):
+        assert (out / name).read_bytes() == (run / name).read_bytes()
+    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 0
+    assert "warning: cache" not in capsys.readouterr().err   # repaired
