@@ -120,15 +120,17 @@ def _run_dask(prep: Prepared, rotations: list[int], client, report) -> None:
             rerun = _rerun_chunks(client, futures)
         except distributed.KilledWorker as exc:
             raise ClusterError(
-                f"Dask workers died repeatedly while evaluating rotations ({exc}); the search "
-                "was not finished and nothing was written; give the workers more memory, or run "
-                "without --scheduler") from exc
+                "Dask workers died repeatedly while evaluating rotations "
+                f"({_one_line(exc)}); {_WORKERS_ADVICE}") from exc
         except _lost_scheduler_errors(distributed) as exc:
+            if (isinstance(exc, (OSError, TimeoutError))
+                    and not isinstance(exc, distributed.comm.CommClosedError)
+                    and client.status == "running"):
+                raise   # raised by the task itself, not by a lost connection
             if getattr(exc, "reason", "scheduler-connection-lost") != "scheduler-connection-lost":
                 raise ClusterError(
-                    f"Dask workers died while holding the search's data ({exc}); the search was "
-                    "not finished and nothing was written; give the workers more memory, or run "
-                    "without --scheduler") from exc
+                    f"Dask workers died while holding the search's data ({exc.reason}); "
+                    f"{_WORKERS_ADVICE}") from exc
             raise ClusterError(
                 f"the Dask scheduler {address} went away or stopped answering during the search "
                 f"({type(exc).__name__}); the search was not finished and nothing was written; "
@@ -143,6 +145,14 @@ def _run_dask(prep: Prepared, rotations: list[int], client, report) -> None:
     finally:
         if own is not None:
             own.close()
+
+
+_WORKERS_ADVICE = ("the search was not finished and nothing was written; give the workers more "
+                   "memory, or run without --scheduler")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
 
 
 class ClusterWarning(RuntimeWarning):
