@@ -426,7 +426,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .parallel import stop_on_signals
 
     with stop_on_signals():   # SIGTERM, SIGHUP: as Ctrl-C, from here on
-        code = _main(argv)
+        try:
+            code = _main(argv)
+        except Interrupted as exc:   # before a command started: nothing to clean up
+            print(f"mhvcsp: {exc}", file=sys.stderr)
+            code = 128 + exc.signum
     if argv is None and code > 128:
         _exit_now(code)
     return code

@@ -436,3 +436,20 @@ def test_edit_over_a_damaged_cache_warns_once_and_gives_the_same_result(finished
         assert (out / name).read_bytes() == (run / name).read_bytes()
     assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 0
     assert "warning: cache" not in capsys.readouterr().err   # repaired
+
+
+def test_sigterm_while_rendering_leaves_no_renders(finished, tmp_path):
+    """`mhvcsp render` stopped by SIGTERM once its temporary renders folder exists (rich draws
+    no progress lines on a pipe, so the stage is seen on disk): 143, no partial folder."""
+    _, run = finished
+    out = tmp_path / "run"
+    shutil.copytree(run, out)
+    before = _listing(out)
+    proc = _start(["render", str(out), "--views", "orbit", "--size", "64x48"])
+    _wait_for(lambda: list(out.glob(".renders.*.partial")), "the temporary renders folder")
+    children = psutil.Process(proc.pid).children(recursive=True)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143, err
+    assert "stopped by SIGTERM" in err and "Traceback" not in err, err
+    assert _gone(children) == [] and _listing(out) == before
