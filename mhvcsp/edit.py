@@ -354,6 +354,7 @@ def assemble(
         np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
         np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
         lam=lam, anchor=anchor, objective=objective, step_xy=float(plan.script.grid.step_xy),
+        step_deg=float(plan.script.grid.step_deg),
     )
     timing["dp"] = time.perf_counter() - t0
     progress("choose", 1, 1)

@@ -7,7 +7,7 @@ normalised key frames and the constraint values the script asks for. Both `mhvcs
 
 MHVs are expensive, so `key_volumes` keeps them in a `mhvcsp.cache.Cache`, keyed by everything
 they depend on (the frame files' paths, sizes and modification times, the frames used, the
-pitch, units and axes).
+pitch, units and axes, and the key's time tolerance, which closes flicker: METHOD.md 2).
 """
 from __future__ import annotations
 
@@ -83,6 +83,7 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
 
     seg = plan.timeline.keys[index]
     frames = np.asarray(seg.frames[actor], dtype=np.int64)
+    e_t = int(plan.script.keys[index].tolerance.frames)  # the flicker closing (METHOD.md 2)
     act = plan.actors[actor]
     cache = cache or Cache(None)
     parts: dict[str, MHV] = {}
@@ -92,7 +93,7 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
         files = fingerprint(seq, frames)
         desc = {"v": 1, "part": part, "files": files,
                 "frames": frames.tolist(), "pitch": plan.pitch,
-                "units": plan.script.units, "up": plan.script.up}
+                "units": plan.script.units, "up": plan.script.up, "e_t": e_t}
         keys[part] = Cache.key(desc) if files is not None else None
         hit = cache.load("mhv", keys[part]) if keys[part] is not None else None
         if hit is None:
@@ -106,7 +107,7 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
             parts = {p: act.parts[p] for p in missing}
 
         built = build_actor_volumes(_Subset, frames, pitch=plan.pitch, name=actor,
-                                    non_interval_warn=None)
+                                    non_interval_warn=None, e_t=e_t)
         for part in missing:
             parts[part] = built.parts[part]
             if keys[part] is not None:

@@ -188,8 +188,9 @@ voxel_sets = st.lists(
 
 
 @settings(max_examples=60, deadline=None)
-@given(voxel_sets, st.data(), st.booleans(), st.sampled_from([np.int64, np.int32]))
-def test_fast_builder_equals_from_frames(frame_sets, data, dense, dtype):
+@given(voxel_sets, st.data(), st.booleans(), st.sampled_from([np.int64, np.int32]),
+       st.integers(0, 3))
+def test_fast_builder_equals_from_frames(frame_sets, data, dense, dtype, e_t):
     # repeated frames as the same object, as build_mhv hands them on (int32 from voxelize)
     frame_sets = [a.astype(dtype) for a in frame_sets]
     order = data.draw(st.lists(st.integers(0, len(frame_sets) - 1), min_size=1, max_size=80))
@@ -199,14 +200,15 @@ def test_fast_builder_equals_from_frames(frame_sets, data, dense, dtype):
     saved = mhv_module._DENSE_CELLS
     mhv_module._DENSE_CELLS = saved if dense else 0  # the sorting path for huge boxes
     try:
-        fast = mhv_from_voxels(frames, pitch=0.02, facing=(0, 3), non_interval_warn=None)
+        fast = mhv_from_voxels(frames, pitch=0.02, facing=(0, 3), non_interval_warn=None,
+                               e_t=e_t)
     finally:
         mhv_module._DENSE_CELLS = saved
-    slow = MHV.from_frames(frames, pitch=0.02, facing=(0, 3))
+    slow = MHV.from_frames(frames, pitch=0.02, facing=(0, 3), e_t=e_t)  # the obvious closing
     for attr in ("ijk", "t_start", "t_end", "frames", "facing"):
         assert np.array_equal(getattr(fast, attr), getattr(slow, attr)), attr
     assert fast.tau == slow.tau
-    assert fast.non_interval == MHV.from_frames(frames, pitch=0.02).non_interval
+    assert fast.non_interval == MHV.from_frames(frames, pitch=0.02, e_t=e_t).non_interval
 
 
 @pytest.mark.parametrize("dense", [True, False])
@@ -333,3 +335,43 @@ def test_bounds_are_the_plain_min_and_max(seed):
     want = np.stack([ijk.min(axis=0), ijk.max(axis=0)]) if n else np.zeros((2, 3))
     np.testing.assert_array_equal(got, want)
     assert got.dtype == np.int64 and m.bounds is got
+
+
+def test_flicker_closing_on_a_sphere_with_dropped_frames():
+    """A still sphere whose frame 7 is lost (re-meshing flicker): with e_t = 1 every voxel is
+    occupied at all 20 frames again (t_start = 0, t_end = 19, one interval); two lost frames
+    are longer than e_t = 1 and stay open, and e_t = 0 closes nothing."""
+    tau = 20
+    full = voxelize(ball_at(START), P)
+    empty = np.zeros((0, 3), np.int32)
+    frames = [empty if t == 7 else full for t in range(tau)]
+    closed = mhv_from_voxels(frames, pitch=P, e_t=1)
+    assert len(closed) == len(full)
+    assert (closed.t_start == 0).all() and (closed.t_end == tau - 1).all()
+    assert closed.occupancy.all() and closed.non_interval == 0
+    with pytest.warns(NonIntervalWarning):
+        raw = mhv_from_voxels(frames, pitch=P, e_t=0)
+    assert raw.non_interval == len(full) and not raw.occupancy[:, 7].any()
+    two = [empty if t in (7, 8) else full for t in range(tau)]
+    with pytest.warns(NonIntervalWarning):
+        still_open = mhv_from_voxels(two, pitch=P, e_t=1)
+    assert still_open.non_interval == len(full)
+    assert not still_open.occupancy[:, 7:9].any() and still_open.occupancy[:, 9:].all()
+    assert mhv_from_voxels(two, pitch=P, e_t=2).occupancy.all()
+
+
+def test_flicker_closing_keeps_the_closed_form_times_of_a_moving_sphere(moving):
+    """The moving sphere with frame 7 lost and e_t = 2: every voxel whose closed-form interval
+    spans frames 6..8 gets back exactly the occupancy of the complete capture."""
+    tau, centers, meshes = moving
+    vox = [voxelize(m, P) for m in meshes]
+    complete = mhv_from_voxels(vox, pitch=P)
+    lost = mhv_from_voxels([np.zeros((0, 3), np.int32) if t == 7 else v for t, v in enumerate(vox)],
+                           pitch=P, e_t=2, non_interval_warn=None)
+    assert complete.non_interval == 0 and lost.non_interval == 0
+    spans = (complete.t_start <= 6) & (complete.t_end >= 8)
+    keys = {tuple(r): n for n, r in enumerate(lost.ijk.tolist())}
+    rows = np.array([keys[tuple(r)] for r in complete.ijk[spans].tolist()])
+    np.testing.assert_array_equal(lost.frames[rows], complete.frames[spans])
+    np.testing.assert_array_equal(lost.t_start[rows], complete.t_start[spans])
+    np.testing.assert_array_equal(lost.t_end[rows], complete.t_end[spans])

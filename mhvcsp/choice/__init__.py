@@ -56,6 +56,7 @@ def choose_solutions(
     chunk_bytes: int = CHUNK_BYTES,
     objective: str = "paper",
     step_xy: float | None = None,
+    step_deg: float | None = None,
     tie: float | None = None,
 ) -> Choice:
     """Pick one solution per key segment minimising eq. 16 exactly, by dynamic programming.
@@ -87,9 +88,14 @@ def choose_solutions(
     step_xy : float, optional
         The placement grid pitch; with anchor A it lets the relative objective use exact
         distance transforms instead of dense transitions.
+    step_deg : float, optional
+        The grid's rotation step (degrees, dividing 360). With `step_xy` it gives the relative
+        objective the margin rule (METHOD.md 7, `mhvcsp.choice.margin`): of the equally good
+        chains the one whose poses lie deepest inside their groups is taken.
     tie : float, optional
         Relative objective only (m^2, >= 0): chains within `tie` of the optimum count as equally
-        good and the most central of them is taken (see `Choice.equally_good`). Default
+        good; the margin rule (or, without the grid, the most central chain) picks among them
+        (see `Choice.equally_good`). Default
         ``step_xy ** 2``: a total disagreement of one grid step is below what the grid
         resolves. Separately captured actors often leave a family of exact solutions (e.g. B
         free to turn about a contact); the lowest-index optimum would then be a corner of it.
@@ -98,7 +104,9 @@ def choose_solutions(
     -------
     Choice
         Exact ties are broken towards the lowest index: at the last key segment, then
-        backwards; for the relative objective, near ties (`tie`) towards the centre.
+        backwards; for the relative objective, near ties (`tie`) by the margin rule, then
+        towards the smallest grid indices ``(i, j, k)`` key after key (off the grid: towards
+        the centre).
 
     Raises
     ------
@@ -115,9 +123,10 @@ def choose_solutions(
         tie = float(tie)
         if not np.isfinite(tie) or tie < 0:
             raise ValueError(f"tie must be a finite cost >= 0 (m^2), got {tie}")
-        indices, equally_good = choose_relative(prob, step_xy=step_xy, tie=tie)
+        indices, equally_good, family = choose_relative(prob, step_xy=step_xy,
+                                                        step_deg=step_deg, tie=tie)
         return make_choice(prob, indices, [p.shape[0] for p in prob.poses], relative_objective,
-                           equally_good)
+                           equally_good, family)
     indices, reduced_sizes = choose_paper(prob, reduce=reduce, chunk_bytes=chunk_bytes)
     return make_choice(prob, indices, reduced_sizes, paper_objective)
 

@@ -97,7 +97,11 @@ class Choice:
         Relative objective only: ``{"tie", "optimum", "solutions", "spread_m", "spread_deg"}``,
         how many chain ends are within ``tie`` (m^2) of the optimal cost and how far they
         spread from their centre (metres, degrees). A large spread says the key segments leave the placement
-        under-determined: add a key segment or bounds.
+        under-determined: add a key segment or bounds. On the pose grid also ``"margin"``, the
+        chosen chain's margin, and ``"margins"``, each key's (grid steps, METHOD.md 7).
+    family : list of (m_i,) int64 or None
+        Relative objective only: per key the sorted rows of its group that an equally good
+        chain passes through (the chosen one included), for display.
     """
 
     indices: np.ndarray
@@ -114,6 +118,7 @@ class Choice:
     group_sizes: np.ndarray
     reduced_sizes: np.ndarray
     equally_good: dict | None = None
+    family: list | None = None
 
     @property
     def matrices_A(self) -> np.ndarray:
@@ -308,7 +313,7 @@ def prepare(groups, roots_A, roots_B, facings_A, facings_B, *, lam: float = 1.0,
 
 def make_choice(prob: ChoiceProblem, indices: np.ndarray, reduced_sizes,
                 objective: Callable[[ChoiceProblem, np.ndarray], Objective],
-                equally_good: dict | None = None) -> Choice:
+                equally_good: dict | None = None, family: list | None = None) -> Choice:
     """The `Choice` of `indices` (I,) int64, its cost evaluated by `objective(prob, indices)`."""
     ea, eb, ra, rb, fa, fb = prob.edited(indices)
     obj = objective(prob, indices)
@@ -327,4 +332,5 @@ def make_choice(prob: ChoiceProblem, indices: np.ndarray, reduced_sizes,
         group_sizes=np.array([p.shape[0] for p in prob.poses], dtype=np.int64),
         reduced_sizes=np.asarray(reduced_sizes, dtype=np.int64),
         equally_good=equally_good,
+        family=family,
     )

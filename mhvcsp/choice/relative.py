@@ -26,8 +26,10 @@ densely in bounded blocks.
 
 Since a constant rigid edit costs 0, key segments that leave the moving actor free to turn about
 a contact or slide along it give a whole family of optimal chains. `choose_relative` treats the
-chains within ``tie`` of the optimum as equally good and takes the one nearest their centre
-at every key (`_central`), and says how many there were and how far they spread.
+chains within ``tie`` of the optimum as equally good and, on the pose grid, takes the one whose
+poses lie deepest inside their groups (the margin rule, METHOD.md 7, `_max_margin`), off the
+grid the one nearest their centre (`_central`); it says how many there were and how far they
+spread.
 """
 from __future__ import annotations
 
@@ -264,23 +266,14 @@ def _chains(ends: np.ndarray, back: list) -> np.ndarray:
     return out
 
 
-def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
-             lam: float) -> tuple[np.ndarray, dict]:
-    """The most central near-optimal chain, and how many chains are that good.
+def _family(chains: np.ndarray, stages: list, lam: float) -> tuple[np.ndarray, float, float]:
+    """How chains ``(m, I)`` spread: ``(score (m,), spread_m, spread_deg)``.
 
-    ``values (n,)`` are the best chain costs ending at each solution of the last key;
-    ``stages[i] = (pos (n_i, 2), phi (n_i,))`` the moving actor's edited root (metres) and
-    rotation (degrees) at key i; ``back`` the DP's predecessor tables. The chains ending within
-    `tie` of the minimum are backtracked, and the one nearest their mean at every key in the
-    objective's own metric, ``sum_i |p_i - mean_i|^2 + lam (2 - 2 cos(phi_i - mean_phi_i))``
-    (circular means), is taken; exact ties towards the lowest index. Returns ``(indices,
-    {"tie", "optimum", "solutions", "spread_m", "spread_deg"})``, the spreads being the largest
-    distance of an equally good chain from the mean at any key.
+    ``score`` is each chain's distance from the chains' mean at every key in the objective's
+    own metric, ``sum_i |p_i - mean_i|^2 + lam (2 - 2 cos(phi_i - mean_phi_i))`` (circular
+    means); the spreads are the largest distance of a chain from the mean at any key.
     """
-    best = int(np.argmin(values))
-    near = np.flatnonzero(values <= values[best] + tie) if tie > 0 else np.array([best])
-    chains = _chains(near, back)
-    score = np.zeros(len(near))
+    score = np.zeros(len(chains))
     spread_m = spread_deg = 0.0
     for i, (pos, phi) in enumerate(stages):
         p = pos[chains[:, i]]
@@ -290,9 +283,32 @@ def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
         score += d2 + lam * (2.0 - 2.0 * np.cos(rad - mean_phi))
         spread_m = max(spread_m, float(np.sqrt(d2.max())))
         spread_deg = max(spread_deg, float(np.degrees(np.abs(np.angle(np.exp(1j * (rad - mean_phi))))).max()))
-    info = {"tie": float(tie), "optimum": float(values[best]), "solutions": int(len(near)),
+    return score, spread_m, spread_deg
+
+
+def _near(values: np.ndarray, tie: float) -> np.ndarray:
+    """Chain ends within `tie` of the optimum (the lowest-index optimum alone for ``tie == 0``)."""
+    best = int(np.argmin(values))
+    return np.flatnonzero(values <= values[best] + tie) if tie > 0 else np.array([best])
+
+
+def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
+             lam: float) -> tuple[np.ndarray, dict, np.ndarray]:
+    """The most central near-optimal chain, and how many chains are that good.
+
+    ``values (n,)`` are the best chain costs ending at each solution of the last key;
+    ``stages[i] = (pos (n_i, 2), phi (n_i,))`` the moving actor's edited root (metres) and
+    rotation (degrees) at key i; ``back`` the DP's predecessor tables. The chains ending within
+    `tie` of the minimum are backtracked, and the one nearest their mean (`_family`) is taken;
+    exact ties towards the lowest index. Returns ``(indices, {"tie", "optimum", "solutions",
+    "spread_m", "spread_deg"}, chains)``.
+    """
+    near = _near(values, tie)
+    chains = _chains(near, back)
+    score, spread_m, spread_deg = _family(chains, stages, lam)
+    info = {"tie": float(tie), "optimum": float(values.min()), "solutions": int(len(near)),
             "spread_m": spread_m, "spread_deg": spread_deg}
-    return chains[int(np.argmin(score))], info
+    return chains[int(np.argmin(score))], info, chains
 
 
 def _moving_stages(prob) -> list:
@@ -343,21 +359,20 @@ class _GridStage:
         return int(self.ix.max()) + 1, int(self.iy.max()) + 1
 
 
-def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
-                    tie: float = 0.0) -> tuple[np.ndarray, dict]:
-    """Indices minimising the relative objective exactly (see the module docstring).
+def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
+        ) -> tuple[np.ndarray, list]:
+    """The relative DP over the solutions `rows[i]` (int64 arrays) of every key.
 
-    `tie` (m^2, >= 0): chains whose cost is within `tie` of the optimum count as equally good,
-    and the one nearest their centre at every key is taken (`_central`);
-    ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good)`` (`_central`).
+    Returns ``(values, back)``: the best chain cost ending at each of ``rows[-1]``, and the
+    predecessor tables in positions of ``rows`` (see `_chains`).
     """
     n_keys = len(prob.poses)
     roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
-    stages = _moving_stages(prob)
+    sub = [(pos[r], phi[r]) for (pos, phi), r in zip(stages, rows)]
     grids: list = [None] * n_keys
     if prob.anchor == "A" and step_xy is not None and step_xy > 0:
-        grids = [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in stages]
-    values = np.zeros(len(stages[0][0]))
+        grids = [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in sub]
+    values = np.zeros(len(rows[0]))
     back = []
     for i in range(n_keys - 1):
         dC = roots[i + 1, :2] - roots[i, :2]
@@ -374,10 +389,89 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
                 _coarse_to_fine(len(ga.angles)), *gb.shape, float(step_xy) ** 2,
                 float(prob.lam))
         else:
-            pa, phia = stages[i]
-            pb, phib = stages[i + 1]
+            pa, phia = sub[i]
+            pb, phib = sub[i + 1]
             pred = pa + rotate_2d(np.broadcast_to(dC, pa.shape), phia)
             best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
         back.append(arg)
         values = best
-    return _central(values, stages, back, tie=tie, lam=float(prob.lam))
+    return values, back
+
+
+def _max_margin(prob: ChoiceProblem, stages: list, values: np.ndarray, back: list,
+                margins: list, ranks: list, *, tie: float, step_xy: float | None):
+    """The margin rule (METHOD.md 7): among the chains within `tie` of the optimum, one of the
+    largest margin, then the smallest grid indices ``(i, j, k)`` key after key.
+
+    The largest margin ``M`` of an equally good chain is found exactly by bisection over the
+    distinct pose margins: a threshold ``T`` is reachable when the DP over the poses of margin
+    ``>= T`` alone still has a chain within `tie` of the unrestricted optimum (reachability
+    only shrinks as ``T`` grows). At ``M`` every such chain has margin exactly ``M``; of the
+    DP's chains (the cheapest one into each end) the lexicographically smallest is taken.
+    Returns ``(indices (I,), chain margin)``.
+    """
+    bound = float(values.min()) + tie
+    bound += 1e-12 * max(1.0, abs(bound))  # the restricted DP rounds its sums differently
+    ceiling = min(float(m.max()) for m in margins)
+    cands = np.unique(np.round(np.concatenate(margins), 9))
+    cands = cands[cands <= np.round(ceiling, 9)]
+    full = [np.arange(len(m), dtype=np.int64) for m in margins]
+    best = (full, values, back)          # the lowest threshold keeps every pose
+    lo, hi = 0, len(cands) - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        rows = [np.flatnonzero(np.round(m, 9) >= cands[mid]) for m in margins]
+        v, b = _dp(prob, stages, rows, step_xy)
+        if v.min() <= bound:
+            lo, best = mid, (rows, v, b)
+        else:
+            hi = mid - 1
+    rows, v, b = best
+    ends = np.flatnonzero(v <= bound)
+    local = _chains(ends, b)
+    chains = np.stack([rows[i][local[:, i]] for i in range(len(rows))], axis=1)
+    order = np.lexsort([ranks[i][chains[:, i]] for i in range(len(rows) - 1, -1, -1)])
+    chosen = chains[order[0]]
+    return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
+
+
+def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
+                    step_deg: float | None = None, tie: float = 0.0
+                    ) -> tuple[np.ndarray, dict, list]:
+    """Indices minimising the relative objective exactly (see the module docstring).
+
+    `tie` (m^2, >= 0): chains whose cost is within `tie` of the optimum count as equally good.
+    With the grid (`step_xy` and `step_deg`, poses on it) the margin rule picks among them
+    (`_max_margin`, `mhvcsp.choice.margin`); otherwise the one nearest their centre
+    (`_central`). ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good,
+    family)``: ``{"tie", "optimum", "solutions", "spread_m", "spread_deg"}`` (with the grid also
+    ``"margin"``, the chosen chain's margin in grid steps, and ``"margins"``, each key's pose
+    margin), and per key the rows (sorted) that some equally good chain passes through.
+    """
+    from .margin import grid_indices, group_margins
+
+    stages = _moving_stages(prob)
+    full = [np.arange(len(p), dtype=np.int64) for p in prob.poses]
+    values, back = _dp(prob, stages, full, step_xy)
+    indices, info, chains = _central(values, stages, back, tie=tie, lam=float(prob.lam))
+    grid = None
+    if step_xy and step_deg and step_xy > 0 and step_deg > 0:
+        grid = [grid_indices(p, float(step_xy), float(step_deg)) for p in prob.poses]
+    if grid is not None and all(g is not None for g in grid):
+        margins = [group_margins(*g) for g in grid]
+        ranks = []
+        for gi, gj, gk, _ in grid:
+            order = np.lexsort((gk, gj, gi))
+            r = np.empty(len(order), dtype=np.int64)
+            r[order] = np.arange(len(order))
+            ranks.append(r)
+        if tie > 0:
+            indices, margin = _max_margin(prob, stages, values, back, margins, ranks, tie=tie,
+                                          step_xy=step_xy)
+        else:
+            margin = float(min(margins[i][j] for i, j in enumerate(indices)))
+        info["margin"] = margin
+        info["margins"] = [float(margins[i][j]) for i, j in enumerate(indices)]
+    indices = np.asarray(indices, dtype=np.int64)
+    family = [np.unique(np.append(chains[:, i], j)) for i, j in enumerate(indices)]
+    return indices, info, family

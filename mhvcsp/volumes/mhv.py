@@ -102,6 +102,7 @@ class MHV:
         pitch: float,
         facing: np.ndarray | Sequence[float] = (1.0, 0.0),
         name: str = "",
+        e_t: int = 0,
     ) -> "MHV":
         """Build from the occupied voxel indices of every frame.
 
@@ -114,6 +115,9 @@ class MHV:
             Voxel edge length, metres.
         facing : (2,) float
             Mean facing over the segment (normalised here).
+        e_t : int
+            Time tolerance, frames: runs of at most `e_t` empty frames between two occupied
+            frames of a voxel count as occupied (`mhvcsp.volumes.closing`).
         """
         tau = len(frame_voxels)
         if tau == 0:
@@ -129,7 +133,7 @@ class MHV:
             ijk, inverse = np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
         occ = np.zeros((len(ijk), tau), dtype=bool)
         occ[inverse, tt] = True
-        return cls.from_occupancy(ijk, occ, pitch=pitch, facing=facing, name=name)
+        return cls.from_occupancy(ijk, occ, pitch=pitch, facing=facing, name=name, e_t=e_t)
 
     @classmethod
     def from_occupancy(
@@ -140,16 +144,22 @@ class MHV:
         pitch: float,
         facing: np.ndarray | Sequence[float] = (1.0, 0.0),
         name: str = "",
+        e_t: int = 0,
     ) -> "MHV":
         """Build from unique voxel indices ``(n, 3)`` and a boolean matrix ``(n, tau)``.
 
-        Rows never occupied are dropped; rows are sorted lexicographically.
+        Rows never occupied are dropped; rows are sorted lexicographically. With `e_t` > 0 the
+        occupancy is first closed in time (see `from_frames`).
         """
         ijk = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
         occ = np.asarray(occupancy, dtype=bool)
         if occ.ndim != 2 or occ.shape[0] != len(ijk):
             raise ValueError("occupancy must be (n, tau) with one row per voxel")
         tau = occ.shape[1]
+        if e_t:
+            from .closing import close_occupancy
+
+            occ = close_occupancy(occ, e_t)
         keep = occ.any(axis=1)
         ijk, occ = ijk[keep], occ[keep]
         order = np.lexsort((ijk[:, 2], ijk[:, 1], ijk[:, 0]))
@@ -426,6 +436,7 @@ def mhv_from_voxels(
     facing: np.ndarray | Sequence[float] = (1.0, 0.0),
     name: str = "",
     non_interval_warn: float | None = 0.01,
+    e_t: int = 0,
 ) -> MHV:
     """The same MHV as `MHV.from_frames`, built in O(total voxels) with integer keys.
 
@@ -440,7 +451,10 @@ def mhv_from_voxels(
         Mean facing over the segment (normalised here).
     non_interval_warn : float or None
         Warn with `NonIntervalWarning` when more than this fraction of the voxels is occupied
-        in more than one interval of frames; ``None`` never warns.
+        in more than one interval of frames (after the closing); ``None`` never warns.
+    e_t : int
+        Time tolerance, frames (METHOD.md 2): runs of at most `e_t` empty frames between two
+        occupied frames of a voxel count as occupied (`mhvcsp.volumes.closing`).
     """
     import warnings
 
@@ -512,6 +526,10 @@ def mhv_from_voxels(
         d = d // shape[2]
         ijk = np.stack([d // shape[1] + lo[0], d % shape[1] + lo[1], k + lo[2]], axis=1)
     n = len(ijk)
+    if e_t:
+        from .closing import close_bits
+
+        bits, count = close_bits(bits, t_start, t_end, e_t)
     mhv = MHV(
         pitch=float(pitch), tau=int(tau), ijk=np.ascontiguousarray(ijk, dtype=np.int32),
         t_start=t_start, t_end=t_end, frames=bits, facing=_unit_facing(facing), name=name,
@@ -586,6 +604,7 @@ def build_mhv(
     method: str = "auto",
     non_interval_warn: float | None = 0.01,
     workers: int | None = None,
+    e_t: int = 0,
 ) -> MHV:
     """The augmented MHV of one part over one normalised segment, from its meshes.
 
@@ -606,6 +625,8 @@ def build_mhv(
         See `mhv_from_voxels`.
     workers : int, optional
         Threads voxelising frames (default: every core); the result does not depend on it.
+    e_t : int
+        Time tolerance of the flicker closing, frames (`mhv_from_voxels`).
     """
     of, n = _voxelizer(meshes, pitch=pitch, method=method, label=name or "mesh",
                        what=f"MHV {name!r}")
@@ -613,7 +634,7 @@ def build_mhv(
     distinct = list(dict.fromkeys(fr.tolist()))
     cache = dict(zip(distinct, thread_map(of, distinct, workers)))
     return mhv_from_voxels([cache[f] for f in fr.tolist()], pitch=pitch, facing=facing,
-                           name=name, non_interval_warn=non_interval_warn)
+                           name=name, non_interval_warn=non_interval_warn, e_t=e_t)
 
 
 def mean_facing(gaze: np.ndarray) -> np.ndarray:
@@ -633,6 +654,7 @@ def build_actor_volumes(
     method: str = "auto",
     non_interval_warn: float | None = 0.01,
     workers: int | None = None,
+    e_t: int = 0,
 ) -> ActorVolumes:
     """MHVs of every part of `actor`, with its eye and gaze, over one normalised segment.
 
@@ -649,6 +671,9 @@ def build_actor_volumes(
     workers : int, optional
         Threads voxelising the frames of all parts (default: every core); the result does
         not depend on it.
+    e_t : int
+        Time tolerance of the flicker closing, frames (`mhv_from_voxels`): the key segment's
+        ``tolerance.frames``.
     """
     name = str(getattr(actor, "name", "")) if name is None else name
     parts = dict(actor.parts)
@@ -676,7 +701,7 @@ def build_actor_volumes(
             voxels = {f: next(results) for f in distinct}
             mhvs[part] = mhv_from_voxels([voxels[f] for f in fr.tolist()], pitch=pitch,
                                          facing=facing, name=f"{name}/{part}",
-                                         non_interval_warn=non_interval_warn)
+                                         non_interval_warn=non_interval_warn, e_t=e_t)
     if all(len(m) == 0 for m in mhvs.values()):
         from ..errors import MeshError
 

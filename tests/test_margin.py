@@ -1,0 +1,166 @@
+"""The margin rule (METHOD.md 7): pose margins against brute force, and the choice it makes."""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from mhvcsp.choice import choose_solutions, prepare
+from mhvcsp.choice.margin import group_margins, pose_margins
+from mhvcsp.choice.relative import relative_objective
+
+
+def _brute_margins(i, j, k, n_rot):
+    """Distance to every grid pose outside the group in a box wide enough to hold the nearest
+    one (all rotations, circular difference), minimum per pose."""
+    i, j, k = (np.asarray(v, dtype=np.int64) for v in (i, j, k % n_rot))
+    reach = max(i.max() - i.min(), j.max() - j.min()) + 2
+    x, y, r = np.meshgrid(np.arange(i.min() - reach, i.max() + reach + 1),
+                          np.arange(j.min() - reach, j.max() + reach + 1), np.arange(n_rot),
+                          indexing="ij")
+    x, y, r = x.ravel(), y.ravel(), r.ravel()
+    inside = {(a, b, c) for a, b, c in zip(i.tolist(), j.tolist(), k.tolist())}
+    outside = np.array([(a, b, c) not in inside for a, b, c in zip(x.tolist(), y.tolist(), r.tolist())])
+    x, y, r = x[outside], y[outside], r[outside]
+    out = []
+    for a, b, c in zip(i, j, k):
+        dk = np.abs(r - c)
+        dk = np.minimum(dk, n_rot - dk)
+        out.append(np.sqrt(((x - a) ** 2 + (y - b) ** 2 + dk ** 2).min()))
+    return np.array(out)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6), n_rot=st.sampled_from([1, 2, 3, 5, 8, 12]),
+       fill=st.floats(0.3, 1.0), span=st.integers(1, 7))
+def test_margins_match_brute_force(seed, n_rot, fill, span):
+    """Random groups, dense enough to leave deep poses; rotations from a random start class,
+    so that many groups wrap around k = 0 and some span every rotation."""
+    rng = np.random.default_rng(seed)
+    box = rng.random((n_rot, span, span)) < fill
+    box[0, 0, 0] = True
+    k, i, j = np.nonzero(box)
+    k = (k + int(rng.integers(0, n_rot))) % n_rot
+    i, j = i + int(rng.integers(-5, 5)), j + int(rng.integers(-5, 5))
+    np.testing.assert_allclose(group_margins(i, j, k, n_rot), _brute_margins(i, j, k, n_rot))
+
+
+def test_margins_wrap_around_the_rotation_axis():
+    """A solid block over every rotation is as deep as its xy extent allows; over rotations
+    178..182 degrees (classes 89, 90 and 0 ... of 180) the rotation axis limits it, across 0."""
+    n_rot = 6
+    k, i, j = np.meshgrid(np.arange(n_rot), np.arange(7), np.arange(7), indexing="ij")
+    m = group_margins(i.ravel(), j.ravel(), k.ravel(), n_rot)
+    assert m.max() == pytest.approx(4.0)     # the centre column, 4 steps from the xy border
+    k, i, j = np.meshgrid([n_rot - 2, n_rot - 1, 0, 1, 2], np.arange(9), np.arange(9), indexing="ij")
+    k, i, j = k.ravel(), i.ravel(), j.ravel()
+    m = group_margins(i, j, k, n_rot)
+    centre = (k == 0) & (i == 4) & (j == 4)  # the middle of the wrapped rotation run
+    assert m[centre][0] == pytest.approx(3.0)
+    np.testing.assert_allclose(m, _brute_margins(i, j, k, n_rot))
+
+
+def test_pose_margins_from_metres_and_degrees():
+    step, deg = 0.01, 2.0
+    i, j = np.meshgrid(np.arange(5), np.arange(5), indexing="ij")
+    poses = np.c_[0.3 + i.ravel() * step, -1.2 + j.ravel() * step, np.full(25, 358.0)]
+    m = pose_margins(poses, step, deg)
+    assert m.max() == pytest.approx(1.0)     # a single rotation class: one step to its neighbour
+    assert pose_margins(poses + [0.003, 0, 0], step, deg) is not None
+    assert pose_margins(np.r_[poses, [[0.3045, -1.2, 358.0]]], step, deg) is None   # off grid
+
+
+def _group_margins_brute(groups, step, deg):
+    return [_brute_margins(np.round(g[:, 0] / step).astype(int), np.round(g[:, 1] / step).astype(int),
+                           np.round(g[:, 2] / deg).astype(int), int(round(360 / deg))) for g in groups]
+
+
+def _blob(rng, centre, step, deg, n):
+    """A random blob of grid poses around `centre` (x, y metres, k class)."""
+    ij = rng.integers(-3, 4, (n, 2))
+    kk = rng.integers(-2, 3, n)
+    poses = np.c_[centre[0] + ij[:, 0] * step, centre[1] + ij[:, 1] * step, (centre[2] + kk) * deg % 360]
+    return np.unique(poses, axis=0)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10**6), n_keys=st.integers(1, 3))
+def test_choice_takes_the_largest_margin_of_the_equally_good(seed, n_keys):
+    """Brute force over every chain: of those within the tie of the optimum, the chosen one
+    has the largest chain margin (and is within the tie)."""
+    rng = np.random.default_rng(seed)
+    step, deg = 0.05, 30.0
+    roots_B = np.c_[rng.normal(size=(n_keys, 2)), np.ones(n_keys)]
+    groups = [_blob(rng, (*roots_B[i, :2], int(rng.integers(0, 12))), step, deg, 14)
+              for i in range(n_keys)]
+    f = np.tile([1.0, 0.0], (n_keys, 1))
+    ra = np.zeros((n_keys, 3))
+    tie = 0.02
+    choice = choose_solutions(groups, ra, roots_B, f, f, objective="relative", step_xy=step,
+                              step_deg=deg, tie=tie)
+    prob = prepare(groups, ra, roots_B, f, f)
+    chains = list(itertools.product(*[range(len(g)) for g in groups]))
+    cost = np.zeros(len(chains))
+    idx = np.array(chains).reshape(len(chains), n_keys)
+    for i in range(n_keys - 1):   # the relative objective's pair term, written out
+        a, b = groups[i][idx[:, i]], groups[i + 1][idx[:, i + 1]]
+        t = np.radians(a[:, 2])
+        d = roots_B[i + 1, :2] - roots_B[i, :2]
+        pred = a[:, :2] + np.c_[np.cos(t) * d[0] - np.sin(t) * d[1], np.sin(t) * d[0] + np.cos(t) * d[1]]
+        cost += np.sum((b[:, :2] - pred) ** 2, axis=1) + 2 - 2 * np.cos(np.radians(b[:, 2]) - t)
+    for c in rng.choice(len(chains), 5):   # the same as the objective itself
+        assert cost[c] == pytest.approx(relative_objective(prob, idx[c]).total, abs=1e-9)
+    good = [c for c, v in zip(chains, cost) if v <= cost.min() + tie + 1e-12]
+    pose_m = _group_margins_brute(groups, step, deg)
+    margins = {c: min(m[r] for m, r in zip(pose_m, c)) for c in good}
+    best = max(margins.values())
+    assert choice.cost <= cost.min() + tie + 1e-9
+    assert choice.equally_good["margin"] == pytest.approx(best)
+    assert min(m[r] for m, r in zip(pose_m, choice.indices)) == pytest.approx(best)
+    if n_keys == 1:    # every pose is equally good: the deepest, then the smallest (i, j, k)
+        g = groups[0]
+        deepest = [c[0] for c in good if margins[c] == pytest.approx(best)]
+        order = sorted(deepest, key=lambda r: (g[r, 0], g[r, 1], g[r, 2]))
+        assert choice.indices[0] == order[0]
+
+
+def test_single_key_disc_chooses_its_centre():
+    """A disc of radius 6 steps over rotations 10..30 degrees: the deepest pose is its centre
+    at 20 degrees (margin 6 from the rotation ends vs 6 from the rim: the centre wins)."""
+    step, deg = 0.01, 2.0
+    i, j, k = np.meshgrid(np.arange(-8, 9), np.arange(-8, 9), np.arange(5, 16), indexing="ij")
+    keep = i ** 2 + j ** 2 <= 36
+    poses = np.c_[1.0 + i[keep] * step, 2.0 + j[keep] * step, k[keep] * deg]
+    f = np.array([[1.0, 0.0]])
+    c = choose_solutions([poses], np.zeros((1, 3)), np.array([[1.0, 2.0, 1.0]]), f, f,
+                         objective="relative", step_xy=step, step_deg=deg)
+    np.testing.assert_allclose(c.poses[0], [1.0, 2.0, 20.0], atol=1e-9)
+    assert c.equally_good["margin"] == pytest.approx(6.0)
+    assert c.equally_good["solutions"] == len(poses)
+
+
+def test_two_keys_prefer_the_deep_chain_over_the_central_one():
+    """Two keys, B's captured roots 1 m apart; each group holds the exact constant placement
+    family along x (11 poses, cost 0) plus, for the first key only, a thick block around its
+    right end. Every chain along the line costs 0; the deepest chain sits at the block."""
+    step, deg = 0.01, 10.0
+    roots_B = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    xs = np.arange(-5, 6) * step
+    line0 = np.c_[xs, np.zeros(11), np.zeros(11)]
+    line1 = np.c_[1.0 + xs, np.zeros(11), np.zeros(11)]
+    bi, bj, bk = np.meshgrid(np.arange(0, 11), np.arange(-5, 6), np.arange(-5, 6), indexing="ij")
+    block = np.c_[bi.ravel() * step, bj.ravel() * step, bk.ravel() * deg % 360]
+    g0 = np.unique(np.r_[line0, block], axis=0)
+    g1 = np.unique(np.r_[line1, np.c_[1.0 + bi.ravel() * step, bj.ravel() * step,
+                                      bk.ravel() * deg % 360]], axis=0)
+    f = np.tile([1.0, 0.0], (2, 1))
+    c = choose_solutions([g0, g1], np.zeros((2, 3)), roots_B, f, f, objective="relative",
+                         step_xy=step, step_deg=deg)
+    assert c.cost == pytest.approx(0.0, abs=1e-12)
+    # the block spans x = 0..10 steps, y and k -5..5: its deepest poses have margin 6 at
+    # x = 5 steps; the line's part outside the block has margin 1
+    assert c.equally_good["margin"] == pytest.approx(6.0)
+    np.testing.assert_allclose(c.poses[0], [0.05, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(c.poses[1], [1.05, 0.0, 0.0], atol=1e-9)
