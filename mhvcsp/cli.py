@@ -154,14 +154,20 @@ def _cmd_search(args: argparse.Namespace) -> int:
 
 
 def _print_edit_summary(result) -> None:
-    for s, pose in zip(result.searches, result.choice.poses):
+    eg = result.choice.equally_good or {}
+    margins = eg.get("margins") or [None] * len(result.searches)
+    family = result.choice.family or [None] * len(result.searches)
+    for s, pose, m, fam in zip(result.searches, result.choice.poses, margins, family):
+        deep = "" if m is None else f", margin {m:.2f} grid steps"
+        among = "" if fam is None or len(fam) < 2 else f" of {len(fam)} equally good poses"
         print(f"  {s.name}: {len(s.group)} solutions in {s.seconds:.2f} s; chosen x={pose[0]:.3f} "
-              f"y={pose[1]:.3f} phi={pose[2]:.1f}")
-    eg = result.choice.equally_good
+              f"y={pose[1]:.3f} phi={pose[2]:.1f}{among}{deep}")
     if eg and eg["solutions"] > 1:
+        rule = (f"the one deepest inside the groups was chosen (margin {eg['margin']:.2f} grid "
+                "steps)" if "margin" in eg else "the most central one was chosen")
         print(f"  {eg['solutions']} equally good chains (within {eg['tie']:.2g} m^2 of the "
               f"optimum), up to {eg['spread_m'] * 1000:.0f} mm and {eg['spread_deg']:.1f} degrees "
-              "from their centre, which was chosen; add a key segment or bounds to pin it down")
+              f"from their centre; {rule}; add a key segment or bounds to pin it down")
     failed = [t for t in result.transitional if not t.path.success]
     for t in failed:
         print(f"  warning: path of {t.actor} in {t.segment.name} did not converge: {t.path.status}")

@@ -269,12 +269,24 @@ class EditResult:
                        "group_sizes": self.choice.group_sizes.tolist(),
                        "reduced_sizes": self.choice.reduced_sizes.tolist(),
                        **({"equally_good": self.choice.equally_good}
-                          if self.choice.equally_good is not None else {})},
+                          if self.choice.equally_good is not None else {}),
+                       **self._family_json()},
             "metrics": quality_metrics(self),
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
             "versions": versions(),
         }
         return out
+
+    def _family_json(self) -> dict:
+        """``{"family": [...]}``: per key the rows of solutions/NAME.csv that an equally good
+        chain passes through and the chosen pose's margin (grid steps, METHOD.md 7)."""
+        fam, eg = self.choice.family, self.choice.equally_good or {}
+        if fam is None:
+            return {}
+        margins = eg.get("margins") or [None] * len(fam)
+        return {"family": [{"name": s.name, "poses": int(len(rows)), "margin": m,
+                            "rows": [int(r) for r in rows]}
+                           for s, rows, m in zip(self.searches, fam, margins)]}
 
     def write(self, out, *, meshes: bool = False, usd: bool = False) -> Path:
         """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""

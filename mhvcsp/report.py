@@ -52,24 +52,38 @@ def _solutions(path: Path) -> dict[str, np.ndarray]:
     return {c: np.array([float(r[c]) for r in rows]) for c in cols}
 
 
-def _group_plot(sol, chosen, truth) -> str:
+def _group_plot(sol, chosen, truth, family=None) -> str:
+    """The group in ``(theta_A, L)``, ``(theta_B, L)`` and plan view ``(x, y)``, with the
+    poses of the equally good chains (`family`: result.json ``choice.family`` entry) and the
+    chosen one."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.4), layout="constrained")
-    for ax, (xa, ya) in zip(axes, (("theta_A", "L"), ("theta_B", "L"))):
+    rows = np.asarray(family["rows"], dtype=np.int64) if family else np.zeros(0, np.int64)
+    rows = rows[rows < len(sol["L"])]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), layout="constrained")
+    for ax, (xa, ya) in zip(axes, (("theta_A", "L"), ("theta_B", "L"), ("x", "y"))):
         sc = ax.scatter(sol[xa], sol[ya], c=sol["theta_B" if xa == "theta_A" else "theta_A"],
                         s=4, cmap="viridis", rasterized=True)
+        if len(rows) > 1:
+            ax.scatter(sol[xa][rows], sol[ya][rows], s=9, facecolors="none",
+                       edgecolors="tab:orange", lw=0.6, label="equally good", rasterized=True)
         ax.plot(chosen[xa], chosen[ya], "r*", ms=14, label="chosen")
-        if truth is not None:
+        if truth is not None and xa in truth:
             ax.plot(truth[xa], truth[ya], "kx", ms=11, mew=2, label="truth")
-        ax.set_xlabel(f"{xa} (deg)")
-        ax.set_ylabel("L (m)")
+        ax.set_xlabel(f"{xa} ({'m' if xa == 'x' else 'deg'})")
+        ax.set_ylabel(f"{ya} (m)")
         fig.colorbar(sc, ax=ax, label="theta_B (deg)" if xa == "theta_A" else "theta_A (deg)")
+    axes[2].set_aspect("equal", adjustable="datalim")
     axes[0].legend(loc="best", fontsize=8)
-    fig.suptitle(f"solution group: {len(sol['L'])} poses")
+    title = f"solution group: {len(sol['L'])} poses"
+    if family:
+        title += f"; {family['poses']} on equally good chains"
+        if family.get("margin") is not None:
+            title += f"; chosen pose {family['margin']:.2f} grid steps inside"
+    fig.suptitle(title)
     return _fig(fig)
 
 
@@ -186,6 +200,20 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
     parts.append("<h2>Key segments</h2>")
     parts.append(_table(summary, ["key", "solutions", "search s", "L (m)", "theta_A",
                                   "theta_B", "chosen vs truth", "truth in group"]))
+    choice = result.get("choice", {})
+    families = {f["name"]: f for f in choice.get("family", [])}
+    eg = choice.get("equally_good")
+    if eg:
+        rule = (f"the chain deepest inside its groups was chosen: its margin, the smallest "
+                f"distance of its poses to a pose outside their group, is {eg['margin']:.2f} "
+                "grid steps" if "margin" in eg else "the most central one was chosen")
+        parts.append(f"<p>{eg['solutions']} equally good chains (within {eg['tie']:.2g} "
+                     f"m&sup2; of the optimum), spread up to {eg['spread_m'] * 1000:.0f} mm and "
+                     f"{eg['spread_deg']:.1f} degrees from their centre; {rule} (METHOD.md 7).</p>")
+        if families:
+            parts.append(_table([[n, f["poses"], "-" if f["margin"] is None else
+                                  f"{f['margin']:.2f}"] for n, f in families.items()],
+                                ["key", "poses on equally good chains", "margin (grid steps)"]))
     for i, k in enumerate(result["key"]):
         name = k["name"]
         parts.append(f"<h3>{html.escape(name)}</h3>")
@@ -195,7 +223,8 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
         parts.append(_table(surv, ["after", "poses left"]))
         csv_path = run / "solutions" / f"{name}.csv"
         if csv_path.exists() and k["solutions"]:
-            parts.append(_group_plot(_solutions(csv_path), k["chosen"], truth.get(name)))
+            parts.append(_group_plot(_solutions(csv_path), k["chosen"], truth.get(name),
+                                     families.get(name)))
         mk = next((m for m in metrics.get("key", []) if m["name"] == name), None)
         if mk:
             c = mk.get("contact", {})

@@ -398,7 +398,7 @@ def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
     return values, back
 
 
-def _max_margin(prob: ChoiceProblem, stages: list, values: np.ndarray, back: list,
+def _max_margin(prob: ChoiceProblem, stages: list, values: np.ndarray, chains: np.ndarray,
                 margins: list, ranks: list, *, tie: float, step_xy: float | None):
     """The margin rule (METHOD.md 7): among the chains within `tie` of the optimum, one of the
     largest margin, then the smallest grid indices ``(i, j, k)`` key after key.
@@ -406,31 +406,45 @@ def _max_margin(prob: ChoiceProblem, stages: list, values: np.ndarray, back: lis
     The largest margin ``M`` of an equally good chain is found exactly by bisection over the
     distinct pose margins: a threshold ``T`` is reachable when the DP over the poses of margin
     ``>= T`` alone still has a chain within `tie` of the unrestricted optimum (reachability
-    only shrinks as ``T`` grows). At ``M`` every such chain has margin exactly ``M``; of the
-    DP's chains (the cheapest one into each end) the lexicographically smallest is taken.
+    only shrinks as ``T`` grows). The bisection starts at the best margin of the DP's own
+    equally good `chains` ``(m, I)`` (reachable by them), so every DP it runs holds only the
+    poses at least that deep. At ``M`` every such chain has margin exactly ``M``; of the DP's
+    chains there (the cheapest one into each end) the lexicographically smallest is taken.
     Returns ``(indices (I,), chain margin)``.
     """
     bound = float(values.min()) + tie
     bound += 1e-12 * max(1.0, abs(bound))  # the restricted DP rounds its sums differently
-    ceiling = min(float(m.max()) for m in margins)
-    cands = np.unique(np.round(np.concatenate(margins), 9))
-    cands = cands[cands <= np.round(ceiling, 9)]
-    full = [np.arange(len(m), dtype=np.int64) for m in margins]
-    best = (full, values, back)          # the lowest threshold keeps every pose
-    lo, hi = 0, len(cands) - 1
+    keys = range(len(margins))
+    rounded = [np.round(m, 9) for m in margins]
+    lower = float(np.max(np.min([rounded[i][chains[:, i]] for i in keys], axis=0)))
+    ceiling = min(float(m.max()) for m in rounded)
+    cands = np.unique(np.concatenate([m[(m >= lower) & (m <= ceiling)] for m in rounded]))
+
+    def run(threshold):
+        rows = [np.flatnonzero(m >= threshold) for m in rounded]
+        if any(len(r) == 0 for r in rows):
+            return None
+        v, b = _dp(prob, stages, rows, step_xy)
+        return (rows, v, b) if v.min() <= bound else None
+
+    lo, hi, best = 0, len(cands) - 1, None
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        rows = [np.flatnonzero(np.round(m, 9) >= cands[mid]) for m in margins]
-        v, b = _dp(prob, stages, rows, step_xy)
-        if v.min() <= bound:
-            lo, best = mid, (rows, v, b)
+        found = run(cands[mid])
+        if found is not None:
+            lo, best = mid, found
         else:
             hi = mid - 1
-    rows, v, b = best
-    ends = np.flatnonzero(v <= bound)
-    local = _chains(ends, b)
-    chains = np.stack([rows[i][local[:, i]] for i in range(len(rows))], axis=1)
-    order = np.lexsort([ranks[i][chains[:, i]] for i in range(len(rows) - 1, -1, -1)])
+    if best is None:
+        best = run(cands[lo])
+    if best is None:  # only rounding can get here: keep the DP's own chains of that margin
+        deep = np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower
+        chains = chains[deep]
+    else:
+        rows, v, b = best
+        local = _chains(np.flatnonzero(v <= bound), b)
+        chains = np.stack([rows[i][local[:, i]] for i in keys], axis=1)
+    order = np.lexsort([ranks[i][chains[:, i]] for i in reversed(keys)])
     chosen = chains[order[0]]
     return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
 
@@ -466,8 +480,8 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
             r[order] = np.arange(len(order))
             ranks.append(r)
         if tie > 0:
-            indices, margin = _max_margin(prob, stages, values, back, margins, ranks, tie=tie,
-                                          step_xy=step_xy)
+            indices, margin = _max_margin(prob, stages, values, chains, margins, ranks,
+                                          tie=tie, step_xy=step_xy)
         else:
             margin = float(min(margins[i][j] for i, j in enumerate(indices)))
         info["margin"] = margin
