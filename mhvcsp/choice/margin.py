@@ -5,16 +5,18 @@ the nearest grid pose outside the group, one step of x, of y and of rotation cou
 the rotation axis circular (``n_rot = 360 / step_deg`` classes). Poses outside the search
 window are outside the group. A chain's margin is the smallest margin of its poses.
 
-`group_margins` computes it exactly with one Euclidean distance transform
-(`scipy.ndimage.distance_transform_edt`) of the group's dense ``(k, i, j)`` box padded by one
-empty layer on every side. When the group leaves some rotation class empty, the box starts
-just after the largest run of empty classes, so its padded rotation layers are empty classes
-and nothing nearer lies across the wrap; when the group spans every rotation the box is tiled
-along the rotation axis as far as any margin can reach (half the smaller xy extent), so the
-distance across the wrap is the true circular one.
+`group_margins` computes it exactly with a squared Euclidean distance transform of the
+group's dense ``(i, j, k)`` box over all ``n_rot`` rotations, padded by one empty row on
+either side in x and y, separably (compiled): along x the nearest empty cell of each line,
+then Felzenszwalb and Huttenlocher's lower envelope of parabolas along y and along the
+rotation axis taken circularly (each line tripled, its middle kept: across the wrap the
+nearest image is within one period).
+`scipy.ndimage.distance_transform_edt` gives the same numbers on the non-circular part but
+was 50-100x slower on the demo's 500k-pose groups (a feature transform over the whole box).
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 __all__ = ["grid_indices", "group_margins", "pose_margins"]
@@ -43,14 +45,99 @@ def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float
     return out[0], out[1], out[2] % n_rot, n_rot
 
 
+_BIG = 1e12   # "no empty pose on this line yet"; far above any squared distance of a box
+
+
+@numba.njit(cache=True)
+def _envelope(f, n, d, v, z):
+    """``d[q] = min_p (q - p)^2 + f[p]`` over ``p, q < n`` (Felzenszwalb-Huttenlocher)."""
+    k = 0
+    v[0] = 0
+    z[0] = -np.inf
+    z[1] = np.inf
+    for q in range(1, n):
+        while True:
+            p = v[k]
+            s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+            if s <= z[k] and k > 0:
+                k -= 1
+                continue
+            break
+        if s <= z[k]:   # k == 0: the new parabola is lower everywhere
+            v[0] = q
+            z[0] = -np.inf
+            z[1] = np.inf
+            continue
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = np.inf
+    k = 0
+    for q in range(n):
+        while z[k + 1] < q:
+            k += 1
+        p = v[k]
+        d[q] = (q - p) * (q - p) + f[p]
+
+
+@numba.njit(cache=True)
+def _squared_edt(box):
+    """Squared distance of every cell of ``box (nx, ny, n_rot)`` (True inside) to the nearest
+    False cell; the last axis circular, the x and y borders of the box must be False.
+
+    Along x (the borders are empty) the distance is the nearest empty cell of the line, two
+    sweeps; then parabola envelopes along y and, each line tripled, along the rotation axis.
+    The rotation axis is the contiguous one."""
+    nx, ny, n_rot = box.shape
+    m = max(ny, 3 * n_rot)
+    f = np.empty(m)
+    d = np.empty(m)
+    v = np.empty(m, np.int64)
+    z = np.empty(m + 1)
+    out = np.zeros((nx, ny, n_rot))
+    for i in range(1, nx):
+        for j in range(ny):
+            for k in range(n_rot):
+                if box[i, j, k]:
+                    out[i, j, k] = out[i - 1, j, k] + 1.0
+    for i in range(nx - 2, -1, -1):
+        for j in range(ny):
+            for k in range(n_rot):
+                c = out[i + 1, j, k] + 1.0
+                if c < out[i, j, k]:
+                    out[i, j, k] = c
+    for i in range(nx):
+        for k in range(n_rot):
+            inside = False
+            for j in range(ny):
+                x = out[i, j, k]
+                f[j] = x * x
+                inside |= x > 0.0
+            if not inside:      # an empty line stays 0
+                continue
+            _envelope(f, ny, d, v, z)
+            for j in range(ny):
+                out[i, j, k] = d[j]
+        for j in range(ny):
+            inside = False
+            for k in range(n_rot):
+                inside |= out[i, j, k] > 0.0
+            if not inside:
+                continue
+            for r in range(3 * n_rot):
+                f[r] = out[i, j, r % n_rot]
+            _envelope(f, 3 * n_rot, d, v, z)
+            for k in range(n_rot):
+                out[i, j, k] = d[n_rot + k]
+    return out
+
+
 def group_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int) -> np.ndarray:
     """(n,) float, grid steps: the margin of every pose ``(i, j, k)`` of one group (exact).
 
     ``i, j`` are translation indices (any origin), ``k`` rotation classes ``0..n_rot-1``
     (circular). Duplicate poses are allowed. See the module docstring.
     """
-    from scipy.ndimage import distance_transform_edt
-
     i = np.asarray(i, dtype=np.int64).reshape(-1)
     j = np.asarray(j, dtype=np.int64).reshape(-1)
     k = np.asarray(k, dtype=np.int64).reshape(-1) % int(n_rot)
@@ -58,26 +145,9 @@ def group_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int) -> np
         return np.zeros(0)
     i = i - i.min() + 1
     j = j - j.min() + 1
-    nx, ny = int(i.max()) + 2, int(j.max()) + 2
-    present = np.zeros(n_rot, dtype=bool)
-    present[k] = True
-    if present.all():
-        # every pose is within (n - 1) / 2 steps of an empty xy pad layer of its own rotation
-        reach = (min(nx, ny) - 1) // 2 + 1
-        reps = -(-reach // n_rot)
-        box = np.zeros((n_rot, nx, ny), dtype=bool)
-        box[k, i, j] = True
-        tiled = np.concatenate([box] * (2 * reps + 1), axis=0)
-        d = distance_transform_edt(tiled)
-        return d[k + reps * n_rot, i, j]
-    classes = np.flatnonzero(present)
-    gaps = np.diff(np.concatenate([classes, [classes[0] + n_rot]]))  # to the next present class
-    after = int(classes[int(np.argmax(gaps))])                       # last class before the gap
-    first = (after + int(gaps.max())) % n_rot                         # first class after it
-    kk = (k - first) % n_rot + 1
-    box = np.zeros((int(kk.max()) + 2, nx, ny), dtype=bool)
-    box[kk, i, j] = True
-    return distance_transform_edt(box)[kk, i, j]
+    box = np.zeros((int(i.max()) + 2, int(j.max()) + 2, int(n_rot)), dtype=np.bool_)
+    box[i, j, k] = True
+    return np.sqrt(_squared_edt(box)[i, j, k])
 
 
 def pose_margins(poses: np.ndarray, step_xy: float, step_deg: float) -> np.ndarray | None:

@@ -363,8 +363,9 @@ def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
         ) -> tuple[np.ndarray, list]:
     """The relative DP over the solutions `rows[i]` (int64 arrays) of every key.
 
-    Returns ``(values, back)``: the best chain cost ending at each of ``rows[-1]``, and the
-    predecessor tables in positions of ``rows`` (see `_chains`).
+    Returns ``(values, back, prefix)``: the best chain cost ending at each of ``rows[-1]``,
+    the predecessor tables in positions of ``rows`` (see `_chains`), and per key the best cost
+    of a chain of the keys up to it ending at each of its rows (``prefix[-1] is values``).
     """
     n_keys = len(prob.poses)
     roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
@@ -373,7 +374,7 @@ def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
     if prob.anchor == "A" and step_xy is not None and step_xy > 0:
         grids = [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in sub]
     values = np.zeros(len(rows[0]))
-    back = []
+    back, prefix = [], [values]
     for i in range(n_keys - 1):
         dC = roots[i + 1, :2] - roots[i, :2]
         ga, gb = grids[i], grids[i + 1]
@@ -395,10 +396,11 @@ def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
             best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
         back.append(arg)
         values = best
-    return values, back
+        prefix.append(values)
+    return values, back, prefix
 
 
-def _max_margin(prob: ChoiceProblem, stages: list, values: np.ndarray, chains: np.ndarray,
+def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndarray,
                 margins: list, ranks: list, *, tie: float, step_xy: float | None):
     """The margin rule (METHOD.md 7): among the chains within `tie` of the optimum, one of the
     largest margin, then the smallest grid indices ``(i, j, k)`` key after key.
@@ -408,11 +410,13 @@ def _max_margin(prob: ChoiceProblem, stages: list, values: np.ndarray, chains: n
     ``>= T`` alone still has a chain within `tie` of the unrestricted optimum (reachability
     only shrinks as ``T`` grows). The bisection starts at the best margin of the DP's own
     equally good `chains` ``(m, I)`` (reachable by them), so every DP it runs holds only the
-    poses at least that deep. At ``M`` every such chain has margin exactly ``M``; of the DP's
+    poses at least that deep, and only those a chain of the keys before can reach within the
+    tie (`prefix`: a chain costs at least its prefix, exact pruning). At ``M`` every such chain
+    has margin exactly ``M``; of the DP's
     chains there (the cheapest one into each end) the lexicographically smallest is taken.
     Returns ``(indices (I,), chain margin)``.
     """
-    bound = float(values.min()) + tie
+    bound = float(prefix[-1].min()) + tie
     bound += 1e-12 * max(1.0, abs(bound))  # the restricted DP rounds its sums differently
     keys = range(len(margins))
     rounded = [np.round(m, 9) for m in margins]
@@ -420,11 +424,13 @@ def _max_margin(prob: ChoiceProblem, stages: list, values: np.ndarray, chains: n
     ceiling = min(float(m.max()) for m in rounded)
     cands = np.unique(np.concatenate([m[(m >= lower) & (m <= ceiling)] for m in rounded]))
 
+    reach = [f <= bound for f in prefix]
+
     def run(threshold):
-        rows = [np.flatnonzero(m >= threshold) for m in rounded]
+        rows = [np.flatnonzero((m >= threshold) & r) for m, r in zip(rounded, reach)]
         if any(len(r) == 0 for r in rows):
             return None
-        v, b = _dp(prob, stages, rows, step_xy)
+        v, b, _ = _dp(prob, stages, rows, step_xy)
         return (rows, v, b) if v.min() <= bound else None
 
     lo, hi, best = 0, len(cands) - 1, None
@@ -466,7 +472,7 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
 
     stages = _moving_stages(prob)
     full = [np.arange(len(p), dtype=np.int64) for p in prob.poses]
-    values, back = _dp(prob, stages, full, step_xy)
+    values, back, prefix = _dp(prob, stages, full, step_xy)
     indices, info, chains = _central(values, stages, back, tie=tie, lam=float(prob.lam))
     grid = None
     if step_xy and step_deg and step_xy > 0 and step_deg > 0:
@@ -480,7 +486,7 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
             r[order] = np.arange(len(order))
             ranks.append(r)
         if tie > 0:
-            indices, margin = _max_margin(prob, stages, values, chains, margins, ranks,
+            indices, margin = _max_margin(prob, stages, prefix, chains, margins, ranks,
                                           tie=tie, step_xy=step_xy)
         else:
             margin = float(min(margins[i][j] for i, j in enumerate(indices)))
