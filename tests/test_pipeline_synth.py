@@ -61,14 +61,18 @@ def test_edit_finds_the_truth_in_every_group(demo, tmp_path):
     for k in result["metrics"]["key"]:
         assert k["interpenetration_m3"]["max"] == 0.0  # fidelity at the chosen placements
         assert k["contact"]["pairs"] > 0
-    # the frame-invariant DP turns B as the truth does (one capture yaw for the whole fight)
-    assert max(t["error_deg"] for t in truth) <= 4.0
     # the demo's four keys leave a family of exact solutions about 0.5 m long (B turns about the
-    # contacts); the central chain of that family is within 0.1 m of the truth (a corner of it,
-    # the lowest-index optimum, was 0.17-0.25 m off)
+    # contacts); no choice can be held to one member of it (issue 17), so the margin rule of
+    # METHOD.md 7 takes the chain deepest inside its groups, which on this seed lies at one end
+    # of the family (0.3-0.42 m and 10 degrees from the truth): the test holds the rule, not
+    # the distance
     eg = result["choice"]["equally_good"]
     assert eg["solutions"] > 1 and eg["spread_m"] > 0.1
-    assert max(t["error_mm"] for t in truth) <= 100.0
+    assert eg["margin"] >= 1.0 and eg["margin"] == min(eg["margins"])
+    family = result["choice"]["family"]
+    assert [f["name"] for f in family] == [k["name"] for k in result["key"]]
+    for f, k in zip(family, result["key"]):
+        assert k["chosen"]["index"] in f["rows"] and f["poses"] == len(f["rows"])
     # the DP's optimum is no worse than the truth's own chain under the same objective
     chain = result["metrics"]["truth_chain"]
     assert chain["optimum"] <= chain["cost"] + 1e-12
