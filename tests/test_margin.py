@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from mhvcsp.choice import choose_solutions, prepare
-from mhvcsp.choice.margin import group_margins, pose_margins
+from mhvcsp.choice.margin import capped_margins, group_margins, margins_of, pose_margins
 from mhvcsp.choice.relative import relative_objective
 
 
@@ -44,7 +44,12 @@ def test_margins_match_brute_force(seed, n_rot, fill, span):
     k, i, j = np.nonzero(box)
     k = (k + int(rng.integers(0, n_rot))) % n_rot
     i, j = i + int(rng.integers(-5, 5)), j + int(rng.integers(-5, 5))
-    np.testing.assert_allclose(group_margins(i, j, k, n_rot), _brute_margins(i, j, k, n_rot))
+    brute = _brute_margins(i, j, k, n_rot)
+    np.testing.assert_allclose(group_margins(i, j, k, n_rot), brute)
+    for cap in (1.0, 1.5, 2.3):   # exact below the cap, the cap above it
+        np.testing.assert_allclose(capped_margins(i, j, k, n_rot, cap), np.minimum(brute, cap))
+    rows = rng.choice(len(i), min(5, len(i)), replace=False)
+    np.testing.assert_allclose(margins_of(i, j, k, n_rot, rows), brute[rows])
 
 
 def test_margins_wrap_around_the_rotation_axis():

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["grid_indices", "group_margins", "pose_margins"]
+__all__ = ["grid_indices", "group_margins", "capped_margins", "pose_margins"]
 
 
 def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float
@@ -148,6 +148,79 @@ def group_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int) -> np
     box = np.zeros((int(i.max()) + 2, int(j.max()) + 2, int(n_rot)), dtype=np.bool_)
     box[i, j, k] = True
     return np.sqrt(_squared_edt(box)[i, j, k])
+
+
+def _box(i, j, k, n_rot):
+    """The group as a dense ``(nx, ny, n_rot)`` bool box with one empty row round x and y, and
+    the poses' cells in it."""
+    i = np.asarray(i, dtype=np.int64).reshape(-1)
+    j = np.asarray(j, dtype=np.int64).reshape(-1)
+    k = np.asarray(k, dtype=np.int64).reshape(-1) % int(n_rot)
+    i = i - i.min() + 1
+    j = j - j.min() + 1
+    box = np.zeros((int(i.max()) + 2, int(j.max()) + 2, int(n_rot)), dtype=np.bool_)
+    box[i, j, k] = True
+    return box, i, j, k
+
+
+def offsets_within(radius: float) -> np.ndarray:
+    """(m, 3) int64 grid offsets ``0 < |o| <= radius``, nearest first."""
+    r = int(np.floor(radius))
+    g = np.arange(-r, r + 1)
+    o = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    d2 = (o ** 2).sum(1)
+    keep = (d2 > 0) & (d2 <= radius * radius + 1e-9)
+    o = o[keep]
+    return o[np.argsort(d2[keep], kind="stable")]
+
+
+@numba.njit(cache=True)
+def _first_outside_kernel(box, i, j, k, offsets, norms, out):
+    nx, ny, n_rot = box.shape
+    for p in range(i.shape[0]):
+        out[p] = np.inf
+        for o in range(offsets.shape[0]):
+            x = i[p] + offsets[o, 0]
+            y = j[p] + offsets[o, 1]
+            if x < 0 or x >= nx or y < 0 or y >= ny or not box[x, y, (k[p] + offsets[o, 2]) % n_rot]:
+                out[p] = norms[o]
+                break
+
+
+def _first_outside(box, i, j, k, offsets) -> np.ndarray:
+    """(n,) float: distance of the nearest offset (of `offsets`, nearest first) that leaves the
+    group from each pose, ``inf`` where none does."""
+    out = np.empty(len(i))
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    _first_outside_kernel(box, np.ascontiguousarray(i, dtype=np.int64),
+                          np.ascontiguousarray(j, dtype=np.int64),
+                          np.ascontiguousarray(k, dtype=np.int64), offsets,
+                          np.sqrt((offsets ** 2).sum(1).astype(np.float64)), out)
+    return out
+
+
+def capped_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
+                   cap: float) -> np.ndarray:
+    """(n,) float: ``min(margin, cap)`` of every pose, by looking at the grid poses within
+    `cap` of each (exact below `cap`); for a small `cap` far cheaper than `group_margins`."""
+    box, i, j, k = _box(i, j, k, n_rot)
+    return np.minimum(_first_outside(box, i, j, k, offsets_within(cap)), cap)
+
+
+def margins_of(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
+               rows: np.ndarray) -> np.ndarray:
+    """(len(rows),) float: the exact margin of poses `rows` of the group ``(i, j, k)`` alone,
+    searching ever larger balls around each."""
+    box, i, j, k = _box(i, j, k, n_rot)
+    rows = np.asarray(rows, dtype=np.int64)
+    out = np.full(len(rows), np.inf)
+    radius = 2.0
+    while np.isinf(out).any():
+        todo = np.flatnonzero(np.isinf(out))
+        out[todo] = _first_outside(box, i[rows[todo]], j[rows[todo]], k[rows[todo]],
+                                   offsets_within(radius))
+        radius *= 2.0
+    return out
 
 
 def pose_margins(poses: np.ndarray, step_xy: float, step_deg: float) -> np.ndarray | None:

@@ -401,7 +401,7 @@ def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
 
 
 def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndarray,
-                margins: list, ranks: list, *, tie: float, step_xy: float | None):
+                margins: list, grid: list, *, tie: float, step_xy: float | None):
     """The margin rule (METHOD.md 7): among the chains within `tie` of the optimum, one of the
     largest margin, then the smallest grid indices ``(i, j, k)`` key after key.
 
@@ -450,9 +450,36 @@ def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndar
         rows, v, b = best
         local = _chains(np.flatnonzero(v <= bound), b)
         chains = np.stack([rows[i][local[:, i]] for i in keys], axis=1)
-    order = np.lexsort([ranks[i][chains[:, i]] for i in reversed(keys)])
+    cols = [g[c][chains[:, i]] for i, g in enumerate(grid) for c in range(3)]  # (i, j, k) per key
+    order = np.lexsort(cols[::-1])
     chosen = chains[order[0]]
     return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
+
+
+_CAPPED_WORK = 3e7   # pose x offset look-ups above which a whole distance transform is cheaper
+
+
+def _margins(grid: list) -> list:
+    """Per key the margins of its poses, capped where that cannot change the choice.
+
+    A chain's margin is at most the smallest, over the keys, of each group's deepest margin, so
+    margins are only ever compared below that cap: the groups are taken smallest first, each
+    by a whole distance transform (`group_margins`) while the cap is unknown or large, then by
+    `capped_margins` (exact below the cap, the cap above it), which for the thin groups of
+    contact keys (margin 1-2 steps) is a few look-ups per pose.
+    """
+    from .margin import capped_margins, group_margins, offsets_within
+
+    out: list = [None] * len(grid)
+    cap = np.inf
+    for i in np.argsort([len(g[0]) for g in grid], kind="stable"):
+        g = grid[i]
+        if np.isfinite(cap) and len(offsets_within(cap)) * len(g[0]) <= _CAPPED_WORK:
+            out[i] = capped_margins(*g, cap)
+        else:
+            out[i] = group_margins(*g)
+            cap = min(cap, float(out[i].max()))
+    return out
 
 
 def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
@@ -468,7 +495,7 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
     ``"margin"``, the chosen chain's margin in grid steps, and ``"margins"``, each key's pose
     margin), and per key the rows (sorted) that some equally good chain passes through.
     """
-    from .margin import grid_indices, group_margins
+    from .margin import grid_indices, margins_of
 
     stages = _moving_stages(prob)
     full = [np.arange(len(p), dtype=np.int64) for p in prob.poses]
@@ -478,20 +505,12 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
     if step_xy and step_deg and step_xy > 0 and step_deg > 0:
         grid = [grid_indices(p, float(step_xy), float(step_deg)) for p in prob.poses]
     if grid is not None and all(g is not None for g in grid):
-        margins = [group_margins(*g) for g in grid]
-        ranks = []
-        for gi, gj, gk, _ in grid:
-            order = np.lexsort((gk, gj, gi))
-            r = np.empty(len(order), dtype=np.int64)
-            r[order] = np.arange(len(order))
-            ranks.append(r)
+        margins = _margins(grid)
         if tie > 0:
-            indices, margin = _max_margin(prob, stages, prefix, chains, margins, ranks,
-                                          tie=tie, step_xy=step_xy)
-        else:
-            margin = float(min(margins[i][j] for i, j in enumerate(indices)))
-        info["margin"] = margin
-        info["margins"] = [float(margins[i][j]) for i, j in enumerate(indices)]
+            indices, _ = _max_margin(prob, stages, prefix, chains, margins, grid, tie=tie,
+                                     step_xy=step_xy)
+        info["margins"] = [float(margins_of(*g, [j])[0]) for g, j in zip(grid, indices)]
+        info["margin"] = min(info["margins"])
     indices = np.asarray(indices, dtype=np.int64)
     family = [np.unique(np.append(chains[:, i], j)) for i, j in enumerate(indices)]
     return indices, info, family
