@@ -26,8 +26,10 @@ densely in bounded blocks.
 
 Since a constant rigid edit costs 0, key segments that leave the moving actor free to turn about
 a contact or slide along it give a whole family of optimal chains. `choose_relative` treats the
-chains within ``tie`` of the optimum as equally good and takes the one nearest their centre
-at every key (`_central`), and says how many there were and how far they spread.
+chains within ``tie`` of the optimum as equally good and, on the pose grid, takes the one whose
+poses lie deepest inside their groups (the margin rule, METHOD.md 7, `_max_margin`), off the
+grid the one nearest their centre (`_central`); it says how many there were and how far they
+spread.
 """
 from __future__ import annotations
 
@@ -264,24 +266,14 @@ def _chains(ends: np.ndarray, back: list) -> np.ndarray:
     return out
 
 
-def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
-             lam: float) -> tuple[np.ndarray, dict]:
-    """The most central near-optimal chain, and how many chains are that good.
+def _family(chains: np.ndarray, stages: list, lam: float) -> tuple[np.ndarray, float, float]:
+    """How chains ``(m, I)`` spread: ``(score (m,), spread_m, spread_deg)``.
 
-    ``values (n,)`` are the best chain costs ending at each solution of the last key;
-    ``stages[i] = (pos (n_i, 2), phi (n_i,))`` the moving actor's edited root (metres) and
-    rotation (degrees) at key i; ``back`` the DP's predecessor tables. The chains ending within
-    `tie` of the minimum are backtracked, and the one nearest their mean at every key in the
-    objective's own metric, ``sum_i |p_i - mean_i|^2 + lam (2 - 2 cos(phi_i - mean_phi_i))``
-    (circular means), is taken; exact ties towards the lowest index. Returns ``(indices,
-    {"tie", "optimum", "solutions", "spread_m", "spread_deg", "family"})``, the spreads being
-    the largest distance of an equally good chain from the mean at any key, `family` per key the
-    rows of its equally good poses (sorted).
+    ``score`` is each chain's distance from the chains' mean at every key in the objective's
+    own metric, ``sum_i |p_i - mean_i|^2 + lam (2 - 2 cos(phi_i - mean_phi_i))`` (circular
+    means); the spreads are the largest distance of a chain from the mean at any key.
     """
-    best = int(np.argmin(values))
-    near = np.flatnonzero(values <= values[best] + tie) if tie > 0 else np.array([best])
-    chains = _chains(near, back)
-    score = np.zeros(len(near))
+    score = np.zeros(len(chains))
     spread_m = spread_deg = 0.0
     for i, (pos, phi) in enumerate(stages):
         p = pos[chains[:, i]]
@@ -291,10 +283,32 @@ def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
         score += d2 + lam * (2.0 - 2.0 * np.cos(rad - mean_phi))
         spread_m = max(spread_m, float(np.sqrt(d2.max())))
         spread_deg = max(spread_deg, float(np.degrees(np.abs(np.angle(np.exp(1j * (rad - mean_phi))))).max()))
-    info = {"tie": float(tie), "optimum": float(values[best]), "solutions": int(len(near)),
-            "spread_m": spread_m, "spread_deg": spread_deg,
-            "family": tuple(np.unique(chains[:, i]) for i in range(chains.shape[1]))}
-    return chains[int(np.argmin(score))], info
+    return score, spread_m, spread_deg
+
+
+def _near(values: np.ndarray, tie: float) -> np.ndarray:
+    """Chain ends within `tie` of the optimum (the lowest-index optimum alone for ``tie == 0``)."""
+    best = int(np.argmin(values))
+    return np.flatnonzero(values <= values[best] + tie) if tie > 0 else np.array([best])
+
+
+def _central(values: np.ndarray, stages: list, back: list, *, tie: float,
+             lam: float) -> tuple[np.ndarray, dict, np.ndarray]:
+    """The most central near-optimal chain, and how many chains are that good.
+
+    ``values (n,)`` are the best chain costs ending at each solution of the last key;
+    ``stages[i] = (pos (n_i, 2), phi (n_i,))`` the moving actor's edited root (metres) and
+    rotation (degrees) at key i; ``back`` the DP's predecessor tables. The chains ending within
+    `tie` of the minimum are backtracked, and the one nearest their mean (`_family`) is taken;
+    exact ties towards the lowest index. Returns ``(indices, {"tie", "optimum", "solutions",
+    "spread_m", "spread_deg"}, chains)``.
+    """
+    near = _near(values, tie)
+    chains = _chains(near, back)
+    score, spread_m, spread_deg = _family(chains, stages, lam)
+    info = {"tie": float(tie), "optimum": float(values.min()), "solutions": int(len(near)),
+            "spread_m": spread_m, "spread_deg": spread_deg}
+    return chains[int(np.argmin(score))], info, chains
 
 
 def _moving_stages(prob) -> list:
@@ -345,22 +359,22 @@ class _GridStage:
         return int(self.ix.max()) + 1, int(self.iy.max()) + 1
 
 
-def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
-                    tie: float = 0.0) -> tuple[np.ndarray, dict]:
-    """Indices minimising the relative objective exactly (see the module docstring).
+def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
+        ) -> tuple[np.ndarray, list]:
+    """The relative DP over the solutions `rows[i]` (int64 arrays) of every key.
 
-    `tie` (m^2, >= 0): chains whose cost is within `tie` of the optimum count as equally good,
-    and the one nearest their centre at every key is taken (`_central`);
-    ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good)`` (`_central`).
+    Returns ``(values, back, prefix)``: the best chain cost ending at each of ``rows[-1]``,
+    the predecessor tables in positions of ``rows`` (see `_chains`), and per key the best cost
+    of a chain of the keys up to it ending at each of its rows (``prefix[-1] is values``).
     """
     n_keys = len(prob.poses)
     roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
-    stages = _moving_stages(prob)
+    sub = [(pos[r], phi[r]) for (pos, phi), r in zip(stages, rows)]
     grids: list = [None] * n_keys
     if prob.anchor == "A" and step_xy is not None and step_xy > 0:
-        grids = [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in stages]
-    values = np.zeros(len(stages[0][0]))
-    back = []
+        grids = [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in sub]
+    values = np.zeros(len(rows[0]))
+    back, prefix = [], [values]
     for i in range(n_keys - 1):
         dC = roots[i + 1, :2] - roots[i, :2]
         ga, gb = grids[i], grids[i + 1]
@@ -376,10 +390,127 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
                 _coarse_to_fine(len(ga.angles)), *gb.shape, float(step_xy) ** 2,
                 float(prob.lam))
         else:
-            pa, phia = stages[i]
-            pb, phib = stages[i + 1]
+            pa, phia = sub[i]
+            pb, phib = sub[i + 1]
             pred = pa + rotate_2d(np.broadcast_to(dC, pa.shape), phia)
             best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
         back.append(arg)
         values = best
-    return _central(values, stages, back, tie=tie, lam=float(prob.lam))
+        prefix.append(values)
+    return values, back, prefix
+
+
+def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndarray,
+                margins: list, grid: list, *, tie: float, step_xy: float | None):
+    """The margin rule (METHOD.md 7): among the chains within `tie` of the optimum, one of the
+    largest margin, then the smallest grid indices ``(i, j, k)`` key after key.
+
+    The largest margin ``M`` of an equally good chain is found exactly by bisection over the
+    distinct pose margins: a threshold ``T`` is reachable when the DP over the poses of margin
+    ``>= T`` alone still has a chain within `tie` of the unrestricted optimum (reachability
+    only shrinks as ``T`` grows). The bisection starts at the best margin of the DP's own
+    equally good `chains` ``(m, I)`` (reachable by them), so every DP it runs holds only the
+    poses at least that deep, and only those a chain of the keys before can reach within the
+    tie (`prefix`: a chain costs at least its prefix, exact pruning). At ``M`` every such chain
+    has margin exactly ``M``; of the DP's
+    chains there (the cheapest one into each end) the lexicographically smallest is taken.
+    Returns ``(indices (I,), chain margin)``.
+    """
+    bound = float(prefix[-1].min()) + tie
+    bound += 1e-12 * max(1.0, abs(bound))  # the restricted DP rounds its sums differently
+    keys = range(len(margins))
+    rounded = [np.round(m, 9) for m in margins]
+    lower = float(np.max(np.min([rounded[i][chains[:, i]] for i in keys], axis=0)))
+    ceiling = min(float(m.max()) for m in rounded)
+    cands = np.unique(np.concatenate([m[(m >= lower) & (m <= ceiling)] for m in rounded]))
+
+    reach = [f <= bound for f in prefix]
+
+    def run(threshold):
+        rows = [np.flatnonzero((m >= threshold) & r) for m, r in zip(rounded, reach)]
+        if any(len(r) == 0 for r in rows):
+            return None
+        v, b, _ = _dp(prob, stages, rows, step_xy)
+        return (rows, v, b) if v.min() <= bound else None
+
+    lo, hi, best = 0, len(cands) - 1, None
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        found = run(cands[mid])
+        if found is not None:
+            lo, best = mid, found
+        else:
+            hi = mid - 1
+    if best is None:
+        best = run(cands[lo])
+    if best is None:  # only rounding can get here: keep the DP's own chains of that margin
+        deep = np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower
+        chains = chains[deep]
+    else:
+        rows, v, b = best
+        local = _chains(np.flatnonzero(v <= bound), b)
+        chains = np.stack([rows[i][local[:, i]] for i in keys], axis=1)
+    cols = [g[c][chains[:, i]] for i, g in enumerate(grid) for c in range(3)]  # (i, j, k) per key
+    order = np.lexsort(cols[::-1])
+    chosen = chains[order[0]]
+    return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
+
+
+_CAPPED_WORK = 3e7   # pose x offset look-ups above which a whole distance transform is cheaper
+
+
+def _margins(grid: list) -> list:
+    """Per key the margins of its poses, capped where that cannot change the choice.
+
+    A chain's margin is at most the smallest, over the keys, of each group's deepest margin, so
+    margins are only ever compared below that cap: the groups are taken smallest first, each
+    by a whole distance transform (`group_margins`) while the cap is unknown or large, then by
+    `capped_margins` (exact below the cap, the cap above it), which for the thin groups of
+    contact keys (margin 1-2 steps) is a few look-ups per pose.
+    """
+    from .margin import capped_margins, group_margins, offsets_within
+
+    out: list = [None] * len(grid)
+    cap = np.inf
+    for i in np.argsort([len(g[0]) for g in grid], kind="stable"):
+        g = grid[i]
+        if np.isfinite(cap) and len(offsets_within(cap)) * len(g[0]) <= _CAPPED_WORK:
+            out[i] = capped_margins(*g, cap)
+        else:
+            out[i] = group_margins(*g)
+            cap = min(cap, float(out[i].max()))
+    return out
+
+
+def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
+                    step_deg: float | None = None, tie: float = 0.0
+                    ) -> tuple[np.ndarray, dict, list]:
+    """Indices minimising the relative objective exactly (see the module docstring).
+
+    `tie` (m^2, >= 0): chains whose cost is within `tie` of the optimum count as equally good.
+    With the grid (`step_xy` and `step_deg`, poses on it) the margin rule picks among them
+    (`_max_margin`, `mhvcsp.choice.margin`); otherwise the one nearest their centre
+    (`_central`). ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good,
+    family)``: ``{"tie", "optimum", "solutions", "spread_m", "spread_deg"}`` (with the grid also
+    ``"margin"``, the chosen chain's margin in grid steps, and ``"margins"``, each key's pose
+    margin), and per key the rows (sorted) that some equally good chain passes through.
+    """
+    from .margin import grid_indices, margins_of
+
+    stages = _moving_stages(prob)
+    full = [np.arange(len(p), dtype=np.int64) for p in prob.poses]
+    values, back, prefix = _dp(prob, stages, full, step_xy)
+    indices, info, chains = _central(values, stages, back, tie=tie, lam=float(prob.lam))
+    grid = None
+    if step_xy and step_deg and step_xy > 0 and step_deg > 0:
+        grid = [grid_indices(p, float(step_xy), float(step_deg)) for p in prob.poses]
+    if grid is not None and all(g is not None for g in grid):
+        margins = _margins(grid)
+        if tie > 0:
+            indices, _ = _max_margin(prob, stages, prefix, chains, margins, grid, tie=tie,
+                                     step_xy=step_xy)
+        info["margins"] = [float(margins_of(*g, [j])[0]) for g, j in zip(grid, indices)]
+        info["margin"] = min(info["margins"])
+    indices = np.asarray(indices, dtype=np.int64)
+    family = [np.unique(np.append(chains[:, i], j)) for i, j in enumerate(indices)]
+    return indices, info, family

@@ -1,0 +1,231 @@
+"""How deep a pose lies inside its solution group: the margin rule of METHOD.md section 7.
+
+The *margin* of a grid pose of a solution group is its Euclidean distance, in grid steps, to
+the nearest grid pose outside the group, one step of x, of y and of rotation counting alike,
+the rotation axis circular (``n_rot = 360 / step_deg`` classes). Poses outside the search
+window are outside the group. A chain's margin is the smallest margin of its poses.
+
+`group_margins` computes it exactly with a squared Euclidean distance transform of the
+group's dense ``(i, j, k)`` box over all ``n_rot`` rotations, padded by one empty row on
+either side in x and y, separably (compiled): along x the nearest empty cell of each line,
+then Felzenszwalb and Huttenlocher's lower envelope of parabolas along y and along the
+rotation axis taken circularly (each line tripled, its middle kept: across the wrap the
+nearest image is within one period).
+`scipy.ndimage.distance_transform_edt` gives the same numbers on the non-circular part but
+was 50-100x slower on the demo's 500k-pose groups (a feature transform over the whole box).
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["grid_indices", "group_margins", "capped_margins", "pose_margins"]
+
+
+def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+    """``(i, j, k, n_rot)`` of poses ``(n, 3)`` ``(x, y, phi)`` (metres, degrees) on the grid.
+
+    ``i, j`` (n,) int64 count steps of `step_xy` from the group's smallest x and y, ``k`` (n,)
+    int64 in ``0..n_rot-1`` steps of `step_deg`. None when a pose is off the grid (by more
+    than 1e-4 step) or `step_deg` does not divide 360.
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    n_rot = int(round(360.0 / float(step_deg)))
+    if n_rot < 1 or abs(n_rot * float(step_deg) - 360.0) > 1e-9 * 360.0:
+        return None
+    out = []
+    for col, step, lo in ((0, step_xy, None), (1, step_xy, None), (2, step_deg, 0.0)):
+        v = poses[:, col]
+        u = (v - (v.min() if lo is None else lo)) / float(step) if len(v) else v
+        r = np.round(u)
+        if len(v) and np.max(np.abs(u - r)) > 1e-4:
+            return None
+        out.append(r.astype(np.int64))
+    return out[0], out[1], out[2] % n_rot, n_rot
+
+
+_BIG = 1e12   # "no empty pose on this line yet"; far above any squared distance of a box
+
+
+@numba.njit(cache=True)
+def _envelope(f, n, d, v, z):
+    """``d[q] = min_p (q - p)^2 + f[p]`` over ``p, q < n`` (Felzenszwalb-Huttenlocher)."""
+    k = 0
+    v[0] = 0
+    z[0] = -np.inf
+    z[1] = np.inf
+    for q in range(1, n):
+        while True:
+            p = v[k]
+            s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+            if s <= z[k] and k > 0:
+                k -= 1
+                continue
+            break
+        if s <= z[k]:   # k == 0: the new parabola is lower everywhere
+            v[0] = q
+            z[0] = -np.inf
+            z[1] = np.inf
+            continue
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = np.inf
+    k = 0
+    for q in range(n):
+        while z[k + 1] < q:
+            k += 1
+        p = v[k]
+        d[q] = (q - p) * (q - p) + f[p]
+
+
+@numba.njit(cache=True)
+def _squared_edt(box):
+    """Squared distance of every cell of ``box (nx, ny, n_rot)`` (True inside) to the nearest
+    False cell; the last axis circular, the x and y borders of the box must be False.
+
+    Along x (the borders are empty) the distance is the nearest empty cell of the line, two
+    sweeps; then parabola envelopes along y and, each line tripled, along the rotation axis.
+    The rotation axis is the contiguous one."""
+    nx, ny, n_rot = box.shape
+    m = max(ny, 3 * n_rot)
+    f = np.empty(m)
+    d = np.empty(m)
+    v = np.empty(m, np.int64)
+    z = np.empty(m + 1)
+    out = np.zeros((nx, ny, n_rot))
+    for i in range(1, nx):
+        for j in range(ny):
+            for k in range(n_rot):
+                if box[i, j, k]:
+                    out[i, j, k] = out[i - 1, j, k] + 1.0
+    for i in range(nx - 2, -1, -1):
+        for j in range(ny):
+            for k in range(n_rot):
+                c = out[i + 1, j, k] + 1.0
+                if c < out[i, j, k]:
+                    out[i, j, k] = c
+    for i in range(nx):
+        for k in range(n_rot):
+            inside = False
+            for j in range(ny):
+                x = out[i, j, k]
+                f[j] = x * x
+                inside |= x > 0.0
+            if not inside:      # an empty line stays 0
+                continue
+            _envelope(f, ny, d, v, z)
+            for j in range(ny):
+                out[i, j, k] = d[j]
+        for j in range(ny):
+            inside = False
+            for k in range(n_rot):
+                inside |= out[i, j, k] > 0.0
+            if not inside:
+                continue
+            for r in range(3 * n_rot):
+                f[r] = out[i, j, r % n_rot]
+            _envelope(f, 3 * n_rot, d, v, z)
+            for k in range(n_rot):
+                out[i, j, k] = d[n_rot + k]
+    return out
+
+
+def group_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int) -> np.ndarray:
+    """(n,) float, grid steps: the margin of every pose ``(i, j, k)`` of one group (exact).
+
+    ``i, j`` are translation indices (any origin), ``k`` rotation classes ``0..n_rot-1``
+    (circular). Duplicate poses are allowed. See the module docstring.
+    """
+    i = np.asarray(i, dtype=np.int64).reshape(-1)
+    j = np.asarray(j, dtype=np.int64).reshape(-1)
+    k = np.asarray(k, dtype=np.int64).reshape(-1) % int(n_rot)
+    if len(i) == 0:
+        return np.zeros(0)
+    i = i - i.min() + 1
+    j = j - j.min() + 1
+    box = np.zeros((int(i.max()) + 2, int(j.max()) + 2, int(n_rot)), dtype=np.bool_)
+    box[i, j, k] = True
+    return np.sqrt(_squared_edt(box)[i, j, k])
+
+
+def _box(i, j, k, n_rot):
+    """The group as a dense ``(nx, ny, n_rot)`` bool box with one empty row round x and y, and
+    the poses' cells in it."""
+    i = np.asarray(i, dtype=np.int64).reshape(-1)
+    j = np.asarray(j, dtype=np.int64).reshape(-1)
+    k = np.asarray(k, dtype=np.int64).reshape(-1) % int(n_rot)
+    i = i - i.min() + 1
+    j = j - j.min() + 1
+    box = np.zeros((int(i.max()) + 2, int(j.max()) + 2, int(n_rot)), dtype=np.bool_)
+    box[i, j, k] = True
+    return box, i, j, k
+
+
+def offsets_within(radius: float) -> np.ndarray:
+    """(m, 3) int64 grid offsets ``0 < |o| <= radius``, nearest first."""
+    r = int(np.floor(radius))
+    g = np.arange(-r, r + 1)
+    o = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    d2 = (o ** 2).sum(1)
+    keep = (d2 > 0) & (d2 <= radius * radius + 1e-9)
+    o = o[keep]
+    return o[np.argsort(d2[keep], kind="stable")]
+
+
+@numba.njit(cache=True)
+def _first_outside_kernel(box, i, j, k, offsets, norms, out):
+    nx, ny, n_rot = box.shape
+    for p in range(i.shape[0]):
+        out[p] = np.inf
+        for o in range(offsets.shape[0]):
+            x = i[p] + offsets[o, 0]
+            y = j[p] + offsets[o, 1]
+            if x < 0 or x >= nx or y < 0 or y >= ny or not box[x, y, (k[p] + offsets[o, 2]) % n_rot]:
+                out[p] = norms[o]
+                break
+
+
+def _first_outside(box, i, j, k, offsets) -> np.ndarray:
+    """(n,) float: distance of the nearest offset (of `offsets`, nearest first) that leaves the
+    group from each pose, ``inf`` where none does."""
+    out = np.empty(len(i))
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    _first_outside_kernel(box, np.ascontiguousarray(i, dtype=np.int64),
+                          np.ascontiguousarray(j, dtype=np.int64),
+                          np.ascontiguousarray(k, dtype=np.int64), offsets,
+                          np.sqrt((offsets ** 2).sum(1).astype(np.float64)), out)
+    return out
+
+
+def capped_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
+                   cap: float) -> np.ndarray:
+    """(n,) float: ``min(margin, cap)`` of every pose, by looking at the grid poses within
+    `cap` of each (exact below `cap`); for a small `cap` far cheaper than `group_margins`."""
+    box, i, j, k = _box(i, j, k, n_rot)
+    return np.minimum(_first_outside(box, i, j, k, offsets_within(cap)), cap)
+
+
+def margins_of(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
+               rows: np.ndarray) -> np.ndarray:
+    """(len(rows),) float: the exact margin of poses `rows` of the group ``(i, j, k)`` alone,
+    searching ever larger balls around each."""
+    box, i, j, k = _box(i, j, k, n_rot)
+    rows = np.asarray(rows, dtype=np.int64)
+    out = np.full(len(rows), np.inf)
+    radius = 2.0
+    while np.isinf(out).any():
+        todo = np.flatnonzero(np.isinf(out))
+        out[todo] = _first_outside(box, i[rows[todo]], j[rows[todo]], k[rows[todo]],
+                                   offsets_within(radius))
+        radius *= 2.0
+    return out
+
+
+def pose_margins(poses: np.ndarray, step_xy: float, step_deg: float) -> np.ndarray | None:
+    """(n,) float: `group_margins` of a group given as poses ``(x, y, phi)``; None off grid."""
+    idx = grid_indices(poses, step_xy, step_deg)
+    if idx is None:
+        return None
+    return group_margins(*idx)
