@@ -483,18 +483,16 @@ class Evaluator:
 
     # -- visibility ----------------------------------------------------------------------
     def _visibility(self, c, pose: Pose, figures: bool) -> Verdict:
-        from .constraints import sees_reference
-
         pr = self.problem
         (apex_a, axis_a), (apex_b, axis_b) = c.cones(pr, pose)
         a = pr.A.whole
         b = pr.placed(None, pose)
+        seen = c.sees(pr, pose) if c.occlusion else (None, None)
         res = []
-        for viewer, apex, axis, target, own in (("A", apex_a, axis_a, b, a),
-                                                ("B", apex_b, axis_b, a, b)):
-            sees = (not c.occlusion and _quick_sees(apex, axis, c, target)) or sees_reference(
-                apex, axis, half_angle=c.half_angle, max_range=c.max_range, target=target,
-                own=own if c.occlusion else None, clearance=c.clearance)
+        for n, (viewer, apex, axis, target) in enumerate((("A", apex_a, axis_a, b),
+                                                          ("B", apex_b, axis_b, a))):
+            sees = seen[n] if c.occlusion else (_quick_sees(apex, axis, c, target)
+                                                or c.sees(pr, pose)[n])
             res.append((viewer, sees, apex, axis, target))
         ok = all(r[1] for r in res)
         if not figures:

@@ -13,8 +13,8 @@ from .dictionary import TYPE_NAMES, InteractionType, interaction_type
 from .fidelity import Fidelity
 from .interaction import Interaction
 from .problem import KeyProblem, build_constraints
-from .visibility import Visibility, cone_of, sees_reference
+from .visibility import Visibility, cone_of, own_free_depths, sees_reference
 
 __all__ = ["Constraint", "Interaction", "Visibility", "Fidelity", "Bounds", "KeyProblem",
-           "build_constraints", "cone_of", "sees_reference", "InteractionType",
+           "build_constraints", "cone_of", "own_free_depths", "sees_reference", "InteractionType",
            "interaction_type", "TYPE_NAMES"]

@@ -47,6 +47,7 @@ class KeyProblem:
     step_xy: float
     step_deg: float
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "constraints", tuple(self.constraints))
@@ -67,6 +68,11 @@ class KeyProblem:
         for c in self.constraints:
             if not isinstance(c, Constraint):
                 raise TypeError(f"key {self.name!r}: {c!r} is not a constraint value")
+
+    @property
+    def memo(self) -> dict:
+        """Pose-independent values derived once per problem (e.g. a viewer's free depths)."""
+        return self._memo
 
     @property
     def pitch(self) -> float:

@@ -16,7 +16,7 @@ from ..volumes.voxel import voxel_keys
 if TYPE_CHECKING:
     from .problem import KeyProblem
 
-__all__ = ['Visibility', 'cone_of', 'sees_reference']
+__all__ = ['Visibility', 'cone_of', 'sees_reference', 'own_free_depths']
 
 
 def cone_of(actor: ActorVolumes, frames: tuple[int, int] | None) -> tuple[np.ndarray, np.ndarray]:
@@ -81,12 +81,34 @@ def _segments_blocked(apex: np.ndarray, targets: np.ndarray, own_keys: np.ndarra
     return blocked
 
 
+def own_free_depths(problem: "KeyProblem", vis: "Visibility", viewer: str):
+    """The `FreeDepths` of `viewer`'s ("A" or "B") cone against its own whole labelled surface,
+    in its capture coordinates (B unplaced): the eye and the own MHV move together, so one
+    table serves every pose. Made once per problem and cone."""
+    from ..geometry.rays import free_depths
+    from ..volumes.surface import labelled_surface
+
+    key = ("free_depths", viewer, vis.half_angle, vis.max_range, vis.clearance, vis.frames)
+    memo = problem.memo
+    if key not in memo:
+        actor = problem.A if viewer == "A" else problem.B
+        apex, axis = cone_of(actor, vis.frames)
+        memo[key] = free_depths(apex, axis, labelled_surface(actor.whole),
+                                half_angle=vis.half_angle, pitch=problem.pitch,
+                                max_range=vis.max_range, clearance=vis.clearance)
+    return memo[key]
+
+
 def sees_reference(apex: np.ndarray, axis: np.ndarray, *, half_angle: float,
                    max_range: float | None, target: MHV, own: MHV | None,
                    clearance: float = DEFAULT_CLEARANCE) -> bool:
-    """Reference cone test: some voxel centre of `target` is inside the cone (and in range);
-    with `own` given, the segment from the apex to that centre also avoids `own`'s voxels
-    beyond `clearance` metres (sampled every ``p / 4``).
+    """Cone test by voxel centres: some voxel centre of `target` is inside the cone (and in
+    range); with `own` given, the segment from the apex to that centre also avoids `own`'s
+    voxels beyond `clearance` metres (sampled every ``p / 4``).
+
+    Without `own` this is the reference of `Visibility`. With `own` it is the sampled-segment
+    check the ray definition of occlusion (`Visibility.holds`) is tested against: the two agree
+    except where a line of sight passes within about a voxel of the own volume's silhouette.
 
     Parameters
     ----------
@@ -179,18 +201,26 @@ class Visibility:
         (apex_a, axis_a), (apex_b, axis_b) = self.cones(problem, pose)
         a = problem.A.whole
         b = problem.placed(None, pose)
-        a_sees = sees_reference(apex_a, axis_a, half_angle=self.half_angle,
-                                max_range=self.max_range, target=b,
-                                own=a if self.occlusion else None, clearance=self.clearance)
-        b_sees = sees_reference(apex_b, axis_b, half_angle=self.half_angle,
-                                max_range=self.max_range, target=a,
-                                own=b if self.occlusion else None, clearance=self.clearance)
-        return a_sees, b_sees
+        out = []
+        for viewer, apex, axis, target in (("A", apex_a, axis_a, b), ("B", apex_b, axis_b, a)):
+            c = target.centers
+            inside = _in_cone(c, apex, axis, self.half_angle, self.max_range)
+            if self.occlusion and inside.any():
+                free = own_free_depths(problem, self, viewer)
+                basis = free.basis if viewer == "A" else place_vectors(free.basis, pose=pose)
+                inside[inside] = free.seen(c[inside], apex=apex, basis=basis)
+            out.append(bool(inside.any()))
+        return out[0], out[1]
 
     def holds(self, problem: "KeyProblem", pose: Pose) -> bool:
-        """Reference: voxel centres inside each cone, occlusion by sampling segments."""
+        """Reference: some voxel centre of the other's MHV inside each cone; with `occlusion`,
+        also nearer than the free depth of its ray (`own_free_depths`, `FreeDepths.seen`)."""
         a_sees, b_sees = self._evaluate(problem, pose)
         return a_sees and b_sees
+
+    def sees(self, problem: "KeyProblem", pose: Pose) -> tuple[bool, bool]:
+        """``(A sees B, B sees A)`` as `holds` decides them."""
+        return self._evaluate(problem, pose)
 
     def holds_rays(self, problem: "KeyProblem", pose: Pose) -> bool:
         """The same question answered with Embree rays (`mhvcsp.geometry.rays.cone_meets`)."""

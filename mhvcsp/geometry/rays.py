@@ -23,7 +23,8 @@ from ..volumes.surface import DIRECTIONS, Label, LabelledSurface
 from ..volumes.voxel import voxel_keys
 
 __all__ = [
-    "RayScene", "cone_spacing", "cone_directions", "cone_meets", "cone_hits",
+    "RayScene", "cone_spacing", "cone_basis", "cone_rings", "cone_directions", "cone_meets",
+    "cone_hits", "FreeDepths", "free_depths",
     "labelled_contact", "labelled_contact_rays", "DEFAULT_CLEARANCE",
 ]
 
@@ -160,35 +161,137 @@ def cone_spacing(pitch: float, distance: float) -> float:
     return 2.0 * math.sqrt(2.0) * math.sin(alpha / 2.0)
 
 
-def cone_directions(axis: np.ndarray, half_angle: float, spacing: float) -> np.ndarray:
+def cone_basis(axis: np.ndarray) -> np.ndarray:
+    """``(3, 3)``: the unit `axis` and the two unit vectors ``u, v`` across it of
+    `cone_directions` (rows ``axis, u, v``, right-handed)."""
+    axis = np.asarray(axis, dtype=np.float64).reshape(3)
+    axis = axis / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(axis, helper)
+    u /= np.linalg.norm(u)
+    return np.stack([axis, u, np.cross(axis, u)])
+
+
+def cone_rings(half_angle: float, spacing: float) -> tuple[float, np.ndarray]:
+    """``(delta, m)``: the polar step (radians) and the ray count of every ring ``(K + 1,)``
+    of `cone_directions` (ring 0 is the axis)."""
+    h = math.radians(float(half_angle))
+    K = max(1, math.ceil(h / spacing))
+    delta = h / K
+    m = [1] + [max(3, math.ceil(2.0 * math.pi * math.sin(min(k * delta + delta / 2, math.pi / 2))
+                                / delta)) for k in range(1, K + 1)]
+    return delta, np.array(m, dtype=np.int64)
+
+
+def cone_directions(axis: np.ndarray, half_angle: float, spacing: float,
+                    basis: np.ndarray | None = None) -> np.ndarray:
     """Unit ray directions ``(n, 3)`` filling a cone, deterministic.
 
     The axis, then rings at polar angles ``k * half_angle / K`` (the last on the cone's
     boundary), ``K = ceil(half_angle / spacing)``; ring ``k`` has
-    ``ceil(2 pi sin(theta_k + delta / 2) / delta)`` evenly spaced rays. `half_angle` in degrees,
+    ``ceil(2 pi sin(theta_k + delta / 2) / delta)`` evenly spaced rays, ray ``j`` at azimuth
+    ``(j + (k mod 2) / 2) 2 pi / m_k`` about `cone_basis`. `half_angle` in degrees,
     `spacing` in radians (`cone_spacing`).
     """
-    axis = np.asarray(axis, dtype=np.float64).reshape(3)
-    axis = axis / np.linalg.norm(axis)
-    h = math.radians(float(half_angle))
-    K = max(1, math.ceil(h / spacing))
-    delta = h / K
-    thetas, psis = [np.zeros(1)], [np.zeros(1)]
-    for k in range(1, K + 1):
-        theta = k * delta
-        m = max(3, math.ceil(2.0 * math.pi * math.sin(min(theta + delta / 2, math.pi / 2))
-                             / delta))
-        thetas.append(np.full(m, theta))
-        psis.append((np.arange(m) + 0.5 * (k % 2)) * (2.0 * math.pi / m))
-    theta = np.concatenate(thetas)
-    psi = np.concatenate(psis)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(axis, helper)
-    u /= np.linalg.norm(u)
-    v = np.cross(axis, u)
+    delta, m = cone_rings(half_angle, spacing)
+    return _ring_directions(cone_basis(axis) if basis is None else basis, delta, m)
+
+
+def _ring_directions(basis: np.ndarray, delta: float, m: np.ndarray) -> np.ndarray:
+    axis, u, v = basis
+    k = np.repeat(np.arange(len(m)), m)
+    j = np.arange(len(k)) - np.repeat(np.cumsum(m) - m, m)
+    theta = k * delta
+    psi = (j + 0.5 * (k % 2)) * (2.0 * math.pi / m[k])
     st = np.sin(theta)
     return (np.cos(theta)[:, None] * axis + (st * np.cos(psi))[:, None] * u
             + (st * np.sin(psi))[:, None] * v)
+
+
+@dataclass(frozen=True)
+class FreeDepths:
+    """How far a viewer sees along each ray of its cone before its own surface.
+
+    The rays are `cone_directions` of ``(axis, half_angle, spacing)`` in the frame ``basis``
+    ``(3, 3)`` (rows ``axis, u, v``), numbered ring by ring: ring ``k`` holds the rays
+    ``start[k]:start[k + 1]``. ``free (n,) float64`` metres from the apex: the first crossing of
+    the own surface beyond `clearance`, ``inf`` where there is none. A direction belongs to the
+    ray nearest to it on the ring grid (`bins`): ring ``round(theta / delta)``, ray
+    ``round(psi m_k / 2 pi - (k mod 2) / 2) mod m_k``.
+    """
+
+    apex: np.ndarray
+    basis: np.ndarray
+    delta: float
+    start: np.ndarray
+    free: np.ndarray
+    clearance: float
+
+    @property
+    def m(self) -> np.ndarray:
+        return np.diff(self.start)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.free.nbytes + self.start.nbytes)
+
+    def directions(self) -> np.ndarray:
+        """The unit ray directions ``(n, 3)``, in the table's frame."""
+        return _ring_directions(self.basis, self.delta, self.m)
+
+    def bins(self, v: np.ndarray, basis: np.ndarray | None = None) -> np.ndarray:
+        """Ray index ``(n,) int64`` of each vector ``v (n, 3)`` from the apex, in the frame
+        `basis` (default this table's; a placed viewer passes its placed basis)."""
+        axis, u, w = self.basis if basis is None else basis
+        v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
+        # written out (not `v @ u`), the same sums as the search's compiled test
+        x = v[:, 0] * u[0] + v[:, 1] * u[1] + v[:, 2] * u[2]
+        y = v[:, 0] * w[0] + v[:, 1] * w[1] + v[:, 2] * w[2]
+        z = v[:, 0] * axis[0] + v[:, 1] * axis[1] + v[:, 2] * axis[2]
+        theta = np.arctan2(np.hypot(x, y), z)
+        K = len(self.start) - 2
+        k = np.minimum(np.floor(theta / self.delta + 0.5).astype(np.int64), K)
+        m = self.start[k + 1] - self.start[k]
+        psi = np.arctan2(y, x)
+        j = np.floor(psi * m / (2.0 * math.pi) - 0.5 * (k % 2) + 0.5).astype(np.int64) % m
+        return self.start[k] + j
+
+    def seen(self, points: np.ndarray, *, apex: np.ndarray | None = None,
+             basis: np.ndarray | None = None) -> np.ndarray:
+        """``(n,) bool``: each point ``(n, 3)`` metres is nearer than the free depth of its
+        ray (the caller checks that it is in the cone)."""
+        apex = self.apex if apex is None else np.asarray(apex, dtype=np.float64)
+        v = np.asarray(points, dtype=np.float64).reshape(-1, 3) - apex
+        d = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+        return d < self.free[self.bins(v, basis)]
+
+
+def free_depths(apex, axis, own, *, half_angle: float, pitch: float,
+                max_range: float | None = None,
+                clearance: float = DEFAULT_CLEARANCE) -> FreeDepths:
+    """Cast the cone's rays once against the viewer's `own` surface: `FreeDepths`.
+
+    The spacing is `cone_spacing` ``(pitch, R)`` with ``R`` the distance to the farthest
+    corner of `own`'s box (at most `max_range`): every own voxel whose centre lies in the cone
+    is crossed by a ray, so none is missed as an occluder. `own` is a `LabelledSurface`,
+    Trimesh or `RayScene` in the frame of `apex` and `axis`.
+    """
+    apex = np.asarray(apex, dtype=np.float64).reshape(3)
+    basis = cone_basis(axis)
+    clearance = float(clearance)
+    sc = _cone_scene(own, apex, basis[0], half_angle, max_range)
+    R = _farthest_corner(sc.bounds, apex) if sc.n_faces else pitch
+    if max_range is not None:
+        R = min(R, float(max_range))
+    R = max(R, pitch, clearance)
+    delta, m = cone_rings(half_angle, cone_spacing(pitch, R))
+    start = np.append(0, np.cumsum(m)).astype(np.int64)
+    free = np.full(int(start[-1]), np.inf)
+    if sc.n_faces and R > clearance:
+        dirs = _ring_directions(basis, delta, m)
+        _, dist = sc.first_hit(apex + clearance * dirs, dirs, R - clearance + pitch)
+        free = clearance + dist
+    return FreeDepths(apex, basis, float(delta), start, free, clearance)
 
 
 def _farthest_corner(bounds: np.ndarray, apex: np.ndarray) -> float:

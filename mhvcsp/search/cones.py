@@ -23,7 +23,8 @@ from numba import njit
 
 from .kernels import centre_in_cone
 
-__all__ = ["ConeTree", "SourceBricks", "tree_of_voxels", "source_bricks", "any_in_cone_tree"]
+__all__ = ["ConeTree", "SourceBricks", "tree_of_voxels", "source_bricks", "any_in_cone_tree",
+           "any_seen_in_cone_tree", "free_depth"]
 
 BRICK = 8
 SUPER = 4
@@ -242,8 +243,9 @@ def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
 
 
 @njit(cache=True, nogil=True)
-def _sphere(cx, cy, cz, rho, apex, axis, half_rad, max_range, margin):
-    """-1: the sphere is outside the cone (or out of range); 1: inside; 0: undecided."""
+def _sphere(cx, cy, cz, rho, apex, axis, half_rad, max_range, margin, reach):
+    """-1: the sphere is outside the cone (or out of range); 1: inside (and nearer than
+    `reach`); 0: undecided."""
     sx = cx - apex[0]
     sy = cy - apex[1]
     sz = cz - apex[2]
@@ -259,25 +261,52 @@ def _sphere(cx, cy, cz, rho, apex, axis, half_rad, max_range, margin):
     spread = np.arcsin(min(1.0, rho / D))
     if alpha - spread > half_rad + margin:
         return -1
-    if alpha + spread < half_rad - margin and (max_range <= 0 or D + rho < max_range - margin):
+    if (alpha + spread < half_rad - margin and (max_range <= 0 or D + rho < max_range - margin)
+            and D + rho < reach - margin):
         return 1
     return 0
 
 
 @njit(cache=True, nogil=True)
-def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range):
+def free_depth(dx, dy, dz, basis, delta, start, free):
+    """The free depth (metres) of the ray whose bin holds the direction ``(dx, dy, dz)``:
+    `mhvcsp.geometry.rays.FreeDepths.bins` with the viewer's (placed) `basis` ``(3, 3)``."""
+    x = dx * basis[1, 0] + dy * basis[1, 1] + dz * basis[1, 2]
+    y = dx * basis[2, 0] + dy * basis[2, 1] + dz * basis[2, 2]
+    z = dx * basis[0, 0] + dy * basis[0, 1] + dz * basis[0, 2]
+    theta = np.arctan2(np.hypot(x, y), z)
+    K = start.shape[0] - 2
+    k = np.int64(np.floor(theta / delta + 0.5))
+    if k > K:
+        k = K
+    m = start[k + 1] - start[k]
+    psi = np.arctan2(y, x)
+    j = np.int64(np.floor(psi * m / (2.0 * np.pi) - 0.5 * (k % 2) + 0.5)) % m
+    return free[start[k] + j]
+
+
+@njit(cache=True, nogil=True)
+def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
+               basis, delta, start, free):
     cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
     cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
     for v in range(entries[e, 2], entries[e, 3]):
         cz = (np.float64(vz[v] + s_z) + 0.5) * pitch
         if centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
-            return True
+            if free.shape[0] == 0:
+                return True
+            dx = cx - apex[0]
+            dy = cy - apex[1]
+            dz = cz - apex[2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) < free_depth(dx, dy, dz, basis, delta,
+                                                                  start, free):
+                return True
     return False
 
 
 @njit(cache=True, nogil=True)
 def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz, pitch,
-               apex, axis, cos_half, half_rad, max_range):
+               apex, axis, cos_half, half_rad, max_range, basis, delta, start, free, reach):
     """-1: no centre of brick `b` in the cone; -2: all of them (sphere inside); else the entry
     with a centre inside."""
     lo = b_start[b]
@@ -285,13 +314,14 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
     if lo == hi:
         return -1
     state = _sphere(b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2] + oz, b_radius[b],
-                    apex, axis, half_rad, max_range, 1e-9)
+                    apex, axis, half_rad, max_range, 1e-9, reach)
     if state < 0:
         return -1
     if state > 0:
         return -2
     for e in range(lo, hi):
-        if _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range):
+        if _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
+                      basis, delta, start, free):
             return e
     return -1
 
@@ -302,10 +332,29 @@ def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, e
     """Per query ``q``: is some voxel centre of the tree, moved by ``shifts[q] (3,)`` voxels,
     inside the cone with apex ``apexes[q]``, unit `axis`, ``cos_half``/``half_rad`` and range
     `max_range` (``<= 0``: none)? Same answer as `kernels.any_centre_in_cone`. ``(n,) bool``.
+    """
+    return any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start,
+                                 entries, vz, shifts, pitch, apexes, axis, cos_half, half_rad,
+                                 max_range, np.zeros((3, 3)), 1.0, np.zeros(1, np.int64),
+                                 np.zeros(0))
+
+
+@njit(cache=True, nogil=True)
+def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
+                          vz, shifts, pitch, apexes, axis, cos_half, half_rad, max_range,
+                          basis, delta, start, free):
+    """`any_in_cone_tree` with occlusion: a centre counts only when it is also nearer than the
+    free depth of its ray (`free_depth` of the viewer's table ``basis, delta, start, free``;
+    an empty `free` turns occlusion off). ``(n,) bool``.
 
     The column entry and the brick that answered the previous query are tried first
-    (neighbouring queries share them).
+    (neighbouring queries share them). A brick's sphere inside the cone accepts it whole only
+    when it is also nearer than the smallest free depth.
     """
+    reach = np.inf
+    for r in range(free.shape[0]):
+        if free[r] < reach:
+            reach = free[r]
     n = shifts.shape[0]
     out = np.zeros(n, dtype=np.bool_)
     ns = s_centre.shape[0]
@@ -322,10 +371,11 @@ def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, e
         found = False
         if last_e >= 0:
             found = _entry_hit(last_e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                               max_range)
+                               max_range, basis, delta, start, free)
         if not found and last_b >= 0:
             r = _brick_hit(last_b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
-                           entries, vz, pitch, apex, axis, cos_half, half_rad, max_range)
+                           entries, vz, pitch, apex, axis, cos_half, half_rad, max_range,
+                           basis, delta, start, free, reach)
             if r != -1:
                 found = True
                 if r >= 0:
@@ -333,13 +383,14 @@ def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, e
         if not found:
             for si in range(ns):
                 if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
-                           s_radius[si], apex, axis, half_rad, max_range, 1e-9) < 0:
+                           s_radius[si], apex, axis, half_rad, max_range, 1e-9, reach) < 0:
                     continue
                 for b in range(s_start[si], s_start[si + 1]):
                     if b == last_b:
                         continue
                     r = _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
-                                   entries, vz, pitch, apex, axis, cos_half, half_rad, max_range)
+                                   entries, vz, pitch, apex, axis, cos_half, half_rad, max_range,
+                           basis, delta, start, free, reach)
                     if r != -1:
                         found = True
                         last_b = b

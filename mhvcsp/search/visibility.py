@@ -1,7 +1,10 @@
 """The visibility stage: cone tests of voxel centres culled by two levels of bounding spheres.
 
-B's spheres are its unplaced bricks moved rigidly (`mhvcsp.search.cones`); occlusion is
-decided by the reference on the few candidates left.
+B's spheres are its unplaced bricks moved rigidly (`mhvcsp.search.cones`). With occlusion, each
+viewer's cone rays are cast once (Embree, `mhvcsp.geometry.rays.free_depths`) against its own
+labelled surface, in its own coordinates, since the eye and the own MHV move together: a centre
+then counts only when it is nearer than the free depth of its ray, the same test as the
+reference `Visibility.holds`.
 """
 from __future__ import annotations
 
@@ -10,7 +13,8 @@ from typing import Hashable
 
 import numpy as np
 
-from ..constraints import Visibility, cone_of
+from ..constraints import Visibility, cone_of, own_free_depths
+from ..geometry.rays import FreeDepths
 from . import cones
 from .stage import Candidates, Rotation, Setup
 
@@ -27,6 +31,8 @@ class VisibilityStage:
     b_columns: Hashable            # key of the whole B's column table
     b_bricks: cones.SourceBricks   # B's unplaced bricks
     a_tree: cones.ConeTree         # A's voxels
+    free_a: FreeDepths | None      # with occlusion: A's and B's (unplaced) free depths
+    free_b: FreeDepths | None
     name: str = "visibility"
     nbytes: int = 0
     window_bytes_per_cell: int = 0
@@ -63,20 +69,29 @@ class VisibilityStage:
         shifts = np.zeros((len(cand), 3), dtype=np.int64)
         shifts[:, :2] = cand * s
         apex_a_rep = np.repeat(np.asarray(self.apex_a, float)[None], len(cand), axis=0)
-        a_sees = cones.any_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep, self.axis_a,
-                                        cos_half, half, rmax)
+        if self.free_a is None:
+            a_sees = cones.any_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
+                                            self.axis_a, cos_half, half, rmax)
+        else:
+            f = self.free_a
+            a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
+                                                 self.axis_a, cos_half, half, rmax, f.basis,
+                                                 f.delta, f.start, f.free)
         b_sees = np.zeros(len(cand), dtype=bool)
         sel = np.flatnonzero(a_sees)
-        if len(sel):
+        if len(sel) and self.free_b is None:
             b_sees[sel] = cones.any_in_cone_tree(
                 *self.a_tree.arrays(), np.zeros((len(sel), 3), np.int64), p,
                 np.ascontiguousarray(apex_b[sel]), axis_b, cos_half, half, rmax)
-        ok = a_sees & b_sees
-        if vis.occlusion:
-            for q in np.flatnonzero(ok):
-                pose = problem.grid_pose(int(cand[q, 0]), int(cand[q, 1]), rotation.k)
-                ok[q] = vis.holds(problem, pose)
-        return candidates.with_list(cand[ok])
+        elif len(sel):
+            f = self.free_b
+            basis = f.basis.copy()                 # `place_vectors` of the basis, as axis_b
+            basis[:, :2] = f.basis[:, :2] @ R.T
+            b_sees[sel] = cones.any_seen_in_cone_tree(
+                *self.a_tree.arrays(), np.zeros((len(sel), 3), np.int64), p,
+                np.ascontiguousarray(apex_b[sel]), axis_b, cos_half, half, rmax,
+                np.ascontiguousarray(basis), f.delta, f.start, f.free)
+        return candidates.with_list(cand[a_sees & b_sees])
 
 
 def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
@@ -86,6 +101,10 @@ def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
     apex_b, axis_b = cone_of(problem.B, vis.frames)
     key = setup.b.part(None)
     cols = setup.b[key]
+    free_a = own_free_depths(problem, vis, "A") if vis.occlusion else None
+    free_b = own_free_depths(problem, vis, "B") if vis.occlusion else None
     return VisibilityStage(vis, apex_a, axis_a, apex_b, axis_b, key,
                            cones.source_bricks(cols.ijk, cols.col_start, problem.pitch),
-                           cones.tree_of_voxels(problem.A.whole.ijk, problem.pitch))
+                           cones.tree_of_voxels(problem.A.whole.ijk, problem.pitch),
+                           free_a, free_b,
+                           nbytes=0 if free_a is None else free_a.nbytes + free_b.nbytes)

@@ -1,0 +1,142 @@
+"""Occlusion by the viewer's own volume: a raised forearm in front of the eyes hides what a plain
+cone test accepts. The ray definition (`Visibility.holds`: free depths of the cone's rays
+against the own labelled surface), the sampled-segment check (`sees_reference` with `own`) and
+the search's visibility stage agree, in both directions (A viewing B, B viewing A)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from analytic_shapes import actor, box, identity, problem
+from mhvcsp.constraints import Visibility, own_free_depths, sees_reference
+from mhvcsp.geometry.placement import Pose
+from mhvcsp.search import Window, search
+from mhvcsp.volumes.mhv import MHV
+
+P = 0.02
+STEP = 2 * P
+WINDOW = Window(i=(20, 30), j=(-14, 14))
+
+
+def _pair(forearm_a: bool, forearm_b: bool):
+    """A's eye at (0, 0, 1.6) looking +x, B's at (1, 0, 1.6) looking -x, each inside a head box
+    of 0.2 m. A raised forearm is a slab 0.30..0.34 m in front of the eye, 0.24 m wide and
+    0.4 m high: from the eye it covers about 19.4 deg on each side of the gaze."""
+    parts_a = {"body": [box((-5, -5, 75), (5, 5, 85))]}
+    if forearm_a:
+        parts_a["forearm"] = [box((15, -6, 70), (17, 6, 90))]
+    parts_b = {"body": [box((45, -5, 75), (55, 5, 85))]}
+    if forearm_b:
+        parts_b["forearm"] = [box((33, -6, 70), (35, 6, 90))]
+    A = actor("A", parts_a, pitch=P, eye=(0.0, 0.0, 1.6), gaze=(1, 0, 0))
+    B = actor("B", parts_b, pitch=P, eye=(1.0, 0.0, 1.6), gaze=(-1, 0, 0))
+    return A, B
+
+
+def _sampled(vis: Visibility, pr, pose: Pose, own_grow: int = 0) -> tuple[bool, bool]:
+    """(A sees B, B sees A) by the sampled-segment check, the own volumes grown (1) or shrunk
+    (-1) by one voxel."""
+    (apex_a, axis_a), (apex_b, axis_b) = vis.cones(pr, pose)
+    a, b = pr.A.whole, pr.placed(None, pose)
+    out = []
+    for apex, axis, target, own in ((apex_a, axis_a, b, a), (apex_b, axis_b, a, b)):
+        if own_grow:
+            own = MHV.from_frames([_grown(own.ijk.astype(np.int64), own_grow)], pitch=P)
+        out.append(sees_reference(apex, axis, half_angle=vis.half_angle,
+                                  max_range=vis.max_range, target=target, own=own,
+                                  clearance=vis.clearance))
+    return out[0], out[1]
+
+
+def _grown(voxels: np.ndarray, step: int) -> np.ndarray:
+    ax = np.array([-1, 0, 1])
+    nb = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    if step > 0:
+        return np.unique((voxels[:, None, :] + nb[None]).reshape(-1, 3), axis=0)
+    have = {tuple(v) for v in voxels.tolist()}
+    keep = [v for v in voxels.tolist()
+            if all((v[0] + a, v[1] + b, v[2] + c) in have for a, b, c in nb.tolist())]
+    return np.array(keep, dtype=np.int64).reshape(-1, 3)
+
+
+def test_free_depths_of_the_forearm():
+    """Closed form: every ray of a 12 deg cone meets the slab at 0.30 m / cos(theta)."""
+    A, B = _pair(True, False)
+    vis = Visibility(half_angle=12.0, occlusion=True)
+    pr = problem(A, B, [vis])
+    free = own_free_depths(pr, vis, "A")
+    dirs = free.directions()
+    assert len(dirs) == len(free.free) > 100
+    assert np.allclose(free.free, 0.30 / dirs[:, 0], atol=1e-5)
+    # each ray's own direction falls in its own bin
+    assert np.array_equal(free.bins(dirs), np.arange(len(dirs)))
+
+
+@pytest.mark.parametrize("half", [12.0, 40.0])
+def test_raised_forearm_hides_b_from_a(half):
+    A, B = _pair(True, False)
+    plain, occl = Visibility(half_angle=half), Visibility(half_angle=half, occlusion=True)
+    pr = problem(A, B, [occl])
+    pose = identity(pr)                       # B straight ahead, 1 m away: behind the forearm
+    assert plain.holds(pr, pose)
+    assert occl.sees(pr, pose) == (False, True)
+    assert _sampled(occl, pr, pose) == (False, True)
+    assert "B is hidden or outside A's cone" in occl.explain(pr, pose)
+    # B stepped 0.5 m aside: 26.6 deg off A's gaze, past the forearm's 21.8 deg edge
+    aside = Pose(pose.x, pose.y + 0.5, 0.0)
+    expect = half > 26.6 + 6.0                # B's 0.1 m half-width at 1.1 m: about 5 deg
+    assert occl.holds(pr, aside) == expect
+    assert _sampled(occl, pr, aside) == (expect, expect)
+
+
+def test_raised_forearm_hides_a_from_b():
+    """The other direction: B's own forearm, B placed (turned by 0 and by 360 - 2 deg)."""
+    A, B = _pair(False, True)
+    occl = Visibility(half_angle=12.0, occlusion=True)
+    pr = problem(A, B, [occl])
+    for phi in (0.0, 358.0):
+        pose = Pose(identity(pr).x, identity(pr).y, phi)
+        assert Visibility(half_angle=12.0).holds(pr, pose)
+        assert occl.sees(pr, pose) == (True, False)
+        assert _sampled(occl, pr, pose) == (True, False)
+    assert "A is hidden or outside B's cone" in occl.explain(pr, identity(pr))
+
+
+@pytest.mark.parametrize("forearms", [(True, False), (False, True), (True, True)])
+def test_search_with_occlusion_matches_the_reference(forearms):
+    """The fast stage against `Visibility.holds` on every pose of a window where the forearms
+    decide some poses (they remove some of the plain cone test's poses, not all)."""
+    A, B = _pair(*forearms)
+    occl = Visibility(half_angle=40.0, occlusion=True)
+    pr = problem(A, B, [occl], step_xy=STEP, step_deg=30.0)
+    res = search(pr, window=WINDOW, workers=1)
+    ref = {(k, i, j) for k in range(pr.n_rotations)
+           for i in range(WINDOW.i[0], WINDOW.i[1] + 1)
+           for j in range(WINDOW.j[0], WINDOW.j[1] + 1)
+           if occl.holds(pr, pr.grid_pose(i, j, k))}
+    assert res.group.keys() == ref
+    plain = search(problem(A, B, [Visibility(half_angle=40.0)], step_xy=STEP, step_deg=30.0),
+                   window=WINDOW, workers=1)
+    assert ref and ref < plain.group.keys()
+
+
+def test_rays_and_sampled_segments_agree_but_at_the_silhouette():
+    """Over the window, the ray definition and the sampled-segment check give the same answer
+    wherever growing or shrinking the own volume by one voxel does not change the latter."""
+    A, B = _pair(True, True)
+    occl = Visibility(half_angle=40.0, occlusion=True)
+    pr = problem(A, B, [occl], step_xy=STEP, step_deg=90.0)
+    n = differ = 0
+    for k in range(pr.n_rotations):
+        for i in range(WINDOW.i[0], WINDOW.i[1] + 1, 2):
+            for j in range(WINDOW.j[0], WINDOW.j[1] + 1):
+                pose = pr.grid_pose(i, j, k)
+                rays, seg = occl.sees(pr, pose), _sampled(occl, pr, pose)
+                n += 1
+                if rays != seg:
+                    differ += 1
+                    grown, shrunk = _sampled(occl, pr, pose, 1), _sampled(occl, pr, pose, -1)
+                    for v in range(2):
+                        if rays[v] != seg[v]:
+                            assert grown[v] != shrunk[v], (k, i, j, v)
+    assert differ <= n // 10
