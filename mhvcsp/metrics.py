@@ -1,7 +1,7 @@
 """Quality metrics of a finished edit (the ``"metrics"`` table of result.json).
 
-Per key segment: the contact found at the chosen placement (how many contacting voxel pairs,
-at which frames, with which surface labels), the interpenetration volume of every forbidden
+Per key segment: the contact found by rays at the chosen placement (contact points, label
+pairs, penetration depth and gap, and whether the frame meshes at the key frame really touch), the interpenetration volume of every forbidden
 pair per frame (zero when fidelity holds), and, when the script's folder has the
 ``ground_truth.json`` of `mhvcsp synth`, the error of the chosen placement against the truth
 and whether the truth is in the solution group, and whether the chain of the truth is one of
@@ -53,29 +53,69 @@ def overlap_per_frame(a: MHV, b: MHV) -> np.ndarray:
     return both.sum(axis=0).astype(np.int64)
 
 
-def contact_summary(problem, interaction, pose) -> dict:
-    """Contact at `pose`: pair count, frames where a pair is occupied in both, label pairs."""
+def _label_name(bits: int) -> str:
+    """A boundary voxel's labels as one name: start, end, start+end or lateral."""
+    return {1: "start", 2: "end", 3: "start+end"}.get(int(bits) & 3, "lateral")
+
+
+def contact_summary(problem, interaction, pose, *, plan=None, positions: int = 8) -> dict:
+    """Contact at `pose` by rays (`mhvcsp.geometry.rays.surface_contact`): from every exposed
+    face of A's interest surface along its normal, both ways, within ``e_c``, onto B's placed
+    interest surface. ``points``: faces in contact, ``positions``: a few of them (metres, A's
+    capture coordinates, deepest first), ``labels``: faces per label pair, the largest
+    penetration depth and the smallest gap (metres). With the `plan`, ``mesh_check`` asks the
+    same of the frame meshes at the key frame of the contact (`mesh_contact`): ``real`` is
+    False when the contact exists only at voxel resolution."""
+    from .geometry.rays import surface_contact
+    from .volumes.surface import labelled_surface
+
+    e_t, e_c = interaction.tol.frames, interaction.tol.contact_radius(problem.pitch)
     a = problem.A.part(interaction.parts[0])
     b = problem.placed(interaction.parts[1], pose)
-    ia, ib = _match(a, b, interaction.tol.contact_offsets(problem.pitch))
-    tau, e_t = problem.tau, interaction.tol.frames
-    out = {"pairs": int(len(ia)), "frames": [], "labels": {}}
-    if len(ia) == 0:
-        return out
-    both = _bits(a.frames[ia] & b.frames[ib], tau).any(axis=0)
-    f = np.flatnonzero(both)
-    out["frames"] = [int(f.min()), int(f.max())] if len(f) else []
-
-    def label(ts, te):
-        start, end = ts <= e_t, te >= tau - 1 - e_t
-        return np.where(start & end, "start+end",
-                        np.where(start, "start", np.where(end, "end", "lateral")))
-
-    la = label(a.t_start[ia], a.t_end[ia])
-    lb = label(b.t_start[ib], b.t_end[ib])
-    names, counts = np.unique(np.char.add(np.char.add(la, "&"), lb), return_counts=True)
-    out["labels"] = {str(n): int(c) for n, c in zip(names, counts)}
+    c = surface_contact(labelled_surface(a, frames_tol=e_t), labelled_surface(b, frames_tol=e_t),
+                        reach=e_c)
+    order = np.argsort(c.gap, kind="stable")[:positions]
+    names = np.array([f"{_label_name(x)}&{_label_name(y)}" for x, y in zip(c.label_a, c.label_b)])
+    kinds, counts = np.unique(names, return_counts=True) if len(c) else ([], [])
+    labels = {str(k): int(n) for k, n in zip(kinds, counts)}
+    out = {"method": "rays", "points": len(c),
+           "positions": [[round(float(v), 5) for v in q] for q in c.points[order]],
+           "labels": labels, "largest_penetration_m": round(c.largest_penetration, 6),
+           "smallest_gap_m": None if c.smallest_gap is None else round(c.smallest_gap, 6),
+           "e_c_m": e_c}
+    if len(c):
+        both = _bits(a.frames[c.row_a] & b.frames[c.row_b], problem.tau)
+        per = both.sum(axis=0)
+        f = np.flatnonzero(per)
+        out["frames"] = [int(f.min()), int(f.max())] if len(f) else []
+        if len(f):       # the frame where most contact faces are occupied by both
+            fa = fb = int(np.flatnonzero(per == per.max())[-1])
+        else:            # never at one frame (e.g. "never"): A's arrival, B's departure
+            k = int(order[0])
+            fa, fb = int(a.t_start[c.row_a[k]]), int(b.t_end[c.row_b[k]])
+        if plan is not None:
+            out["mesh_check"] = _mesh_check(plan, problem, interaction, pose, fa, fb, e_c)
     return out
+
+
+def _mesh_check(plan, problem, interaction, pose, fa: int, fb: int, e_c: float) -> dict:
+    """Rays between the interest parts' frame meshes (B placed at `pose`) at normalised frames
+    `fa` of A and `fb` of B."""
+    import trimesh
+
+    from .geometry.placement import place_points
+    from .geometry.rays import mesh_contact
+
+    seg = plan.timeline.key(problem.name)
+    ka, kb = int(seg.frames["A"][fa]), int(seg.frames["B"][fb])
+    ma = plan.actors["A"].mesh(ka, interaction.parts[0])
+    mb = plan.actors["B"].mesh(kb, interaction.parts[1])
+    mb = trimesh.Trimesh(place_points(np.asarray(mb.vertices), pivot=problem.pivot, pose=pose),
+                         np.asarray(mb.faces), process=False)
+    hits, smallest = mesh_contact(ma, mb, reach=e_c)
+    return {"frame_A": fa, "frame_B": fb, "source_frame_A": ka, "source_frame_B": kb,
+            "rays_hit": hits, "smallest_distance_m": None if smallest is None
+            else round(smallest, 6), "real": hits > 0}
 
 
 def truth_comparison(result) -> list | None:
@@ -169,7 +209,7 @@ def quality_metrics(result) -> dict:
         entry: dict = {"name": problem.name}
         inter = next((c for c in problem.constraints if isinstance(c, Interaction)), None)
         if inter is not None:
-            entry["contact"] = contact_summary(problem, inter, pose)
+            entry["contact"] = contact_summary(problem, inter, pose, plan=result.plan)
         fid = next((c for c in problem.constraints if isinstance(c, Fidelity)), None)
         pairs = fid.pairs if fid is not None else (("body", "body"),)
         vol = np.zeros(problem.tau)

@@ -21,6 +21,21 @@ import numpy as np
 __all__ = ["write_report"]
 
 
+def _mm(metres) -> str:
+    return "none" if metres is None else f"{metres * 1000:.0f} mm"
+
+
+def _mesh_words(check) -> str:
+    """The frame-mesh check of a key's contact, in words."""
+    if not check:
+        return "not checked"
+    where = f"A frame {check['source_frame_A']}, B frame {check['source_frame_B']}"
+    if check["real"]:
+        return (f"real ({where}: {check['rays_hit']} rays meet B within e_c, nearest "
+                f"{_mm(check['smallest_distance_m'])})")
+    return f"<b>only at voxel resolution</b> ({where}: no ray meets B within e_c)"
+
+
 def _img(path: Path, alt: str, width: str = "100%") -> str:
     if not path.exists():
         return f"<p><em>{html.escape(alt)}: not rendered</em></p>"
@@ -200,8 +215,12 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
         if mk:
             c = mk.get("contact", {})
             parts.append(
-                f"<p>Contact at the chosen placement: {c.get('pairs', 0)} voxel pairs, frames "
-                f"{c.get('frames')}, labels {html.escape(json.dumps(c.get('labels', {})))}; "
+                f"<p>Contact at the chosen placement (rays): {c.get('points', 0)} points, "
+                f"frames {c.get('frames')}, labels "
+                f"{html.escape(json.dumps(c.get('labels', {})))}, deepest penetration "
+                f"{(c.get('largest_penetration_m') or 0) * 1000:.0f} mm, smallest gap "
+                f"{_mm(c.get('smallest_gap_m'))}; on the frame meshes "
+                f"{_mesh_words(c.get('mesh_check'))}; "
                 f"largest interpenetration of the forbidden pairs: "
                 f"{mk['interpenetration_m3']['max'] * 1e6:.1f} cm&sup3;.</p>")
         for what, command, _, text in why.get(name, []):

@@ -32,7 +32,8 @@ figures/fig3_mhv_t_end_KEY_A.png   MHV of actor A over key segment KEY coloured 
 figures/fig4_labels_KEY_A.png      its labelled surface: start blue, end red, lateral grey,
                                    start and end at once purple (e_t = the key's tolerance)
 figures/fig7_naive_vs_edited_KEY.png  both captures untransformed beside the edited result, at
-                                   the last frame of the key segment
+                                   the last frame of the key segment; the ray contact points
+                                   of result.json metrics.key[].contact in yellow
 figures/fig8_first_person_KEY.png  both first-person views at that frame
 sheet/orbit.png                 contact sheet of the orbit view, labelled with frame numbers
                                 (at most 64 thumbnails: longer sequences are sampled evenly)

@@ -49,7 +49,7 @@ def test_chosen_placement_satisfies_contact_and_fidelity(reach_run):
     _, out = reach_run
     metrics = json.loads((out / "result.json").read_text())["metrics"]
     for k in metrics["key"]:
-        assert k["contact"]["pairs"] > 0
+        assert k["contact"]["points"] > 0 and k["contact"]["mesh_check"]["real"]
         assert set(k["contact"]["labels"]) <= {"end&end", "start+end&end", "end&start+end",
                                                "start+end&start+end"}
         assert k["interpenetration_m3"]["max"] == 0.0

@@ -60,7 +60,7 @@ def test_edit_finds_the_truth_in_every_group(demo, tmp_path):
         assert 0 < k["solutions"] < window  # the constraints select, the group is not the window
     for k in result["metrics"]["key"]:
         assert k["interpenetration_m3"]["max"] == 0.0  # fidelity at the chosen placements
-        assert k["contact"]["pairs"] > 0
+        assert k["contact"]["points"] > 0 and k["contact"]["mesh_check"]["real"]
     # the frame-invariant DP turns B as the truth does (one capture yaw for the whole fight)
     assert max(t["error_deg"] for t in truth) <= 4.0
     # the demo's four keys leave a family of exact solutions about 0.5 m long (B turns about the

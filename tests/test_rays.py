@@ -237,3 +237,39 @@ def test_occluded_rays_agree_with_the_reference_when_robust(t_lo, t_size, o_lo, 
         assert got
     if not ero:
         assert not got
+
+
+@pytest.mark.parametrize("lo, n, gap, depth", [
+    (10, 25, 0.0, 0.0),        # B's face on A's face: touching
+    (11, 25, 0.01, 0.0),       # one empty voxel between: a gap of 0.01 m, within e_c
+    (8, 25, 0.0, 0.02),        # B two voxels into A
+    (13, 0, None, 0.0),        # three voxels apart: beyond e_c
+    (3, 0, None, 0.0),         # B wholly inside A: no surface of B near A's surface
+])
+def test_surface_contact_gap_and_penetration(lo, n, gap, depth):
+    """A: the cube 0..9 (voxels), B: a 5-voxel cube from x = lo, inside A's y, z span; e_c =
+    0.01 m. Closed form: A's +x face (25 voxel faces at x = 0.10 m) meets B."""
+    from mhvcsp.geometry.rays import surface_contact
+    a = _surface(box((0, 0, 0), (10, 10, 10)), pitch=0.01)
+    b = _surface(box((lo, 2, 2), (lo + 5, 7, 7)), pitch=0.01)
+    c = surface_contact(a, b, reach=0.01)
+    assert len(c) == n
+    assert c.smallest_gap == (None if gap is None else pytest.approx(gap, abs=1e-6))
+    assert c.largest_penetration == pytest.approx(depth, abs=1e-6)
+    if n:
+        assert np.allclose(c.points[:, 0], 0.10, atol=1e-9)
+        assert c.label_pairs() == {(x, y): n for x in (Label.START, Label.END)
+                                   for y in (Label.START, Label.END)}
+
+
+def test_mesh_contact_on_boxes():
+    import trimesh
+    from mhvcsp.geometry.rays import mesh_contact
+    a = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    # a 5 mm gap, a 50 mm gap, and 10 mm of overlap (the side faces are then coplanar: 0)
+    for shift, expect, nearest in ((1.005, True, 0.005), (1.05, False, None), (0.99, True, 0.0)):
+        b = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+        b.apply_translation((shift, 0, 0))
+        hits, near = mesh_contact(a, b, reach=0.01)
+        assert (hits > 0) == expect
+        assert near == (None if nearest is None else pytest.approx(nearest, abs=1e-5))

@@ -4,8 +4,12 @@
 - `cone_directions` / `cone_meets`: does a visual cone meet a target surface, optionally not
   hidden behind the viewer's own surface? The rays are dense enough that no voxel whose centre
   lies inside the cone within the range can be missed.
+- `free_depths`: a viewer's cone rays cast once against its own surface (occlusion).
 - `labelled_contact` / `labelled_contact_rays`: with which label pairs two placed labelled
   surfaces touch, counted per ``(label_A, label_B)``.
+- `surface_contact`: the contact points, gaps and penetration depths of two placed labelled
+  surfaces, by rays along the faces' normals both ways; `mesh_contact`: the same question on
+  two frame meshes (is a voxel-level contact real?).
 
 Embree works in float32; coordinates are taken relative to a local origin (the ray apex or the
 mesh's corner), so that precision is that of the scene's size, not of its distance from the
@@ -24,7 +28,8 @@ from ..volumes.voxel import voxel_keys
 
 __all__ = [
     "RayScene", "cone_spacing", "cone_basis", "cone_rings", "cone_directions", "cone_meets",
-    "cone_hits", "FreeDepths", "free_depths",
+    "cone_hits", "FreeDepths", "free_depths", "SurfaceContact", "surface_contact",
+    "mesh_contact",
     "labelled_contact", "labelled_contact_rays", "DEFAULT_CLEARANCE",
 ]
 
@@ -424,22 +429,145 @@ def labelled_contact(a: LabelledSurface, b: LabelledSurface, *,
 
 def labelled_contact_rays(a: LabelledSurface, b: LabelledSurface, *,
                           distance: float = 0.0) -> dict[tuple[Label, Label], int]:
-    """Label pairs found with rays, a cross-check of `labelled_contact`.
+    """Label pairs found with rays (`surface_contact` within `distance`), a cross-check of
+    `labelled_contact`: counts are per exposed face of `a` in contact instead of per voxel
+    pair; ``distance = e_c - p`` corresponds to the voxel query with contact tolerance ``e_c``
+    along the face normals."""
+    return surface_contact(a, b, reach=distance).label_pairs()
 
-    From every exposed face of `a`, a ray starts at its voxel's centre and runs along the face
-    normal for ``p / 2 + distance`` metres: it finds `b`'s faces that touch `a`'s face
-    (``distance = 0``) or lie up to `distance` beyond it, and counts the pair (label of `a`'s
-    voxel, label of the voxel of `b`'s face hit). ``distance = e_c - p`` corresponds to the
-    voxel query with contact tolerance ``e_c`` along the face normals; counts are per exposed
-    face instead of per voxel pair.
+
+@dataclass(frozen=True)
+class SurfaceContact:
+    """Where two placed labelled surfaces touch, found with rays along `a`'s face normals.
+
+    One row per exposed face of `a` in contact: ``points (n, 3)`` metres, the face's centre on
+    `a`'s surface; ``gap (n,)`` metres, signed: the distance along the outward normal to `b`'s
+    surface, negative where `b` lies inside `a` (minus the depth `b` reaches below the face),
+    0 where the surfaces touch; ``label_a``/``label_b (n,) uint8`` the label bits of `a`'s voxel
+    and of the voxel of `b`'s face hit; ``row_a``/``row_b (n,)`` those voxels' rows in the MHVs.
     """
-    if len(a) == 0 or len(b) == 0:
-        return {}
+
+    points: np.ndarray
+    gap: np.ndarray
+    label_a: np.ndarray
+    label_b: np.ndarray
+    row_a: np.ndarray
+    row_b: np.ndarray
+
+    def __len__(self) -> int:
+        return int(len(self.gap))
+
+    def label_pairs(self) -> dict[tuple[Label, Label], int]:
+        """``{(label_A, label_B): faces}`` without zeros (a two-label voxel counts for each)."""
+        return _expand_pairs(self.label_a, self.label_b)
+
+    @property
+    def largest_penetration(self) -> float:
+        """Metres: the deepest `b` reaches inside `a` below a face (0 when only touching)."""
+        return float(max(0.0, -float(self.gap.min()))) if len(self) else 0.0
+
+    @property
+    def smallest_gap(self) -> float | None:
+        """Metres: the smallest distance between the surfaces (0 when touching or
+        penetrating), None without contact."""
+        return float(max(0.0, float(self.gap.min()))) if len(self) else None
+
+
+def _hit_normals(scene_mesh, face: np.ndarray) -> np.ndarray:
+    vertices, faces = _arrays(scene_mesh)
+    tri = vertices[faces[face]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def surface_contact(a: LabelledSurface, b: LabelledSurface, *, reach: float,
+                    depth: float | None = None) -> SurfaceContact:
+    """Contact of `a` with `b` by rays from every exposed face of `a`, along its normal both ways.
+
+    Outward, from the voxel centre for ``p / 2 + reach``: `b`'s surface entered within `reach`
+    metres of the face is a contact with that gap. Inward, from the centre of the voxel outside
+    the face: a first hit that leaves `b` says that voxel is in `b` (the surfaces touch or `b`
+    goes into `a`; the depth is where it leaves, below the face); a first hit that enters `b`
+    exactly at the face says `b` fills `a` from the face on (a second ray, from the voxel
+    centre, finds where it leaves). `depth` (metres, default the diagonal of `a`'s box) bounds
+    the inward rays. Both surfaces on one grid (B placed with `place_mhv`), ``reach >= 0``.
+    """
     p = a.pitch
+    empty = SurfaceContact(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8),
+                           np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if len(a) == 0 or len(b) == 0:
+        return empty
     bits = np.unpackbits(a.exposed[:, None], axis=1, bitorder="little")[:, :6]
     vox, d = np.nonzero(bits)
-    centre = (a.ijk[vox].astype(np.float64) + 0.5) * p
-    dirs = DIRECTIONS[d].astype(np.float64)
-    face, _ = RayScene(b).first_hit(centre, dirs, p / 2.0 + float(distance) + 1e-3 * p)
-    hit = face >= 0
-    return _expand_pairs(a.labels[vox[hit]], b.face_labels[face[hit]])
+    n = DIRECTIONS[d].astype(np.float64)
+    c = (a.ijk[vox].astype(np.float64) + 0.5) * p
+    if depth is None:
+        ext = (a.ijk.max(axis=0) - a.ijk.min(axis=0) + 1) * p
+        depth = float(np.linalg.norm(ext))
+    scene = RayScene(b)
+    eps = 1e-3 * p
+    gap = np.full(len(vox), np.nan)
+    hit_face = np.full(len(vox), -1, dtype=np.int64)
+
+    def facing(face, dirs):      # (dot of the ray with b's outward normal) per ray hit
+        return (_hit_normals(b, face) * dirs).sum(axis=1)
+
+    # inward from the voxel outside the face
+    f1, t1 = scene.first_hit(c + p * n, -n, p / 2 + depth + eps)
+    hit = np.flatnonzero(f1 >= 0)
+    leaves = np.zeros(len(vox), dtype=bool)
+    enters_at_face = np.zeros(len(vox), dtype=bool)
+    if len(hit):
+        s = facing(f1[hit], -n[hit])
+        leaves[hit[s > 0]] = True
+        enters_at_face[hit[(s < 0) & (np.abs(t1[hit] - p / 2) <= eps)]] = True
+    gap[leaves] = -(t1[leaves] - p / 2)
+    hit_face[leaves] = f1[leaves]
+    sel = np.flatnonzero(enters_at_face)
+    if len(sel):
+        f2, t2 = scene.first_hit(c[sel], -n[sel], depth + eps)
+        ok = f2 >= 0
+        gap[sel] = np.where(ok, -(p / 2 + t2), -depth)
+        hit_face[sel] = f1[sel]
+    # outward from the voxel centre
+    rest = np.flatnonzero(np.isnan(gap))
+    if len(rest):
+        f3, t3 = scene.first_hit(c[rest], n[rest], p / 2 + float(reach) + eps)
+        h = np.flatnonzero(f3 >= 0)
+        if len(h):
+            ent = facing(f3[h], n[rest[h]]) < 0
+            r = rest[h[ent]]
+            gap[r] = np.maximum(t3[h[ent]] - p / 2, 0.0)
+            hit_face[r] = f3[h[ent]]
+    keep = np.flatnonzero(~np.isnan(gap))
+    gap[keep] = np.where(np.abs(gap[keep]) <= eps, 0.0, gap[keep])
+    return SurfaceContact(points=c[keep] + (p / 2) * n[keep], gap=gap[keep],
+                          label_a=a.labels[vox[keep]], label_b=b.face_labels[hit_face[keep]],
+                          row_a=a.index[vox[keep]], row_b=b.face_voxel[hit_face[keep]])
+
+
+def mesh_contact(a, b, *, reach: float) -> tuple[int, float | None]:
+    """Do two triangle meshes come within `reach` metres? Rays from every vertex (along its
+    normal) and every face centre (along the face normal) of `a`, both ways, for `reach`
+    metres, onto `b`.
+
+    Returns ``(hits, smallest)``: how many rays hit `b`, and the smallest hit distance
+    (metres, None without a hit). A hit inward means `b`'s surface passes within `reach`
+    below `a`'s (the meshes cross or nearly touch), outward that a gap of at most `reach`
+    separates them.
+    """
+    va, fa = _arrays(a)
+    if len(fa) == 0 or len(_arrays(b)[1]) == 0:
+        return 0, None
+    origins = np.concatenate([va, np.asarray(a.triangles_center, dtype=np.float64)])
+    normals = np.concatenate([np.asarray(a.vertex_normals, dtype=np.float64),
+                              np.asarray(a.face_normals, dtype=np.float64)])
+    good = np.isfinite(normals).all(axis=1) & (np.linalg.norm(normals, axis=1) > 0.5)
+    origins, normals = origins[good], normals[good]
+    scene = RayScene(b)
+    dist = np.full(len(origins), np.inf)
+    for sign in (1.0, -1.0):
+        _, t = scene.first_hit(origins, sign * normals, float(reach))
+        dist = np.minimum(dist, t)
+    hit = np.isfinite(dist)
+    return int(hit.sum()), (float(dist[hit].min()) if hit.any() else None)

@@ -24,7 +24,7 @@ from numba import njit
 from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "tree_of_voxels", "source_bricks", "any_in_cone_tree",
-           "any_seen_in_cone_tree", "free_depth"]
+           "any_seen_in_cone_tree", "free_depth", "coarse_free"]
 
 BRICK = 8
 SUPER = 4
@@ -267,6 +267,39 @@ def _sphere(cx, cy, cz, rho, apex, axis, half_rad, max_range, margin, reach):
     return 0
 
 
+def coarse_free(free, *, rings: int = 4, sectors: int = 128):
+    """The coarse map of a `mhvcsp.geometry.rays.FreeDepths` table the kernels prune with:
+    ``(cmin, cmax, pad, G)``: ``cmin[L], cmax[L] (levels, blocks, sectors)`` the smallest and
+    largest free depth of the rays of ring block ``k // G`` (``G = rings``) whose azimuth
+    falls in the ``2**L`` equal sectors (of `sectors`) from each one on (a sparse table: any
+    run of sectors is two lookups), and ``pad (blocks,)`` radians, half the largest azimuth
+    step in the block (a direction's ray lies within it of the direction)."""
+    m = np.diff(free.start)
+    K = len(m) - 1
+    G = max(1, int(rings))
+    nb = (K + G) // G
+    k = np.repeat(np.arange(K + 1), m)
+    j = np.arange(len(k)) - np.repeat(free.start[:-1], m)
+    psi = (j + 0.5 * (k % 2)) * (2.0 * np.pi / m[k])
+    sec = np.floor(psi / (2.0 * np.pi) * sectors).astype(np.int64) % sectors
+    cell = (k // G) * sectors + sec
+    cmin = np.full(nb * sectors, np.inf)
+    cmax = np.zeros(nb * sectors)
+    np.minimum.at(cmin, cell, free.free)
+    np.maximum.at(cmax, cell, free.free)
+    pad = np.array([np.pi / m[b * G:(b + 1) * G].min() for b in range(nb)])
+    # sparse tables over the circular sectors: level L holds the min / max of 2**L sectors
+    levels = max(1, int(sectors).bit_length())
+    lo = np.empty((levels, nb, sectors))
+    hi = np.empty((levels, nb, sectors))
+    lo[0], hi[0] = cmin.reshape(nb, sectors), cmax.reshape(nb, sectors)
+    for L in range(1, levels):
+        h = 1 << (L - 1)
+        lo[L] = np.minimum(lo[L - 1], np.roll(lo[L - 1], -h, axis=1))
+        hi[L] = np.maximum(hi[L - 1], np.roll(hi[L - 1], -h, axis=1))
+    return lo, hi, pad, G
+
+
 @njit(cache=True, nogil=True)
 def free_depth(dx, dy, dz, basis, delta, start, free):
     """The free depth (metres) of the ray whose bin holds the direction ``(dx, dy, dz)``:
@@ -286,44 +319,140 @@ def free_depth(dx, dy, dz, basis, delta, start, free):
 
 
 @njit(cache=True, nogil=True)
-def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
-               basis, delta, start, free):
+def _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
+                basis, delta, start, free):
+    """Is voxel `v` of entry `e` inside the cone (and, with a table, nearer than its ray's
+    free depth)?"""
     cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
     cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
-    for v in range(entries[e, 2], entries[e, 3]):
-        cz = (np.float64(vz[v] + s_z) + 0.5) * pitch
-        if centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
+    cz = (np.float64(vz[v] + s_z) + 0.5) * pitch
+    if not centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
+        return False
+    if free.shape[0] == 0:
+        return True
+    dx = cx - apex[0]
+    dy = cy - apex[1]
+    dz = cz - apex[2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz) < free_depth(dx, dy, dz, basis, delta, start,
+                                                              free)
+
+
+@njit(cache=True, nogil=True)
+def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
+               basis, delta, start, free):
+    """A voxel of entry `e` that `_voxel_seen` accepts, or -1: with a table, the middle of
+    the first run of accepted voxels (the next query, one grid step away, most likely
+    accepts it too, where the first of the run lies at the edge of what is seen)."""
+    v1 = entries[e, 3]
+    for v in range(entries[e, 2], v1):
+        if _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                       max_range, basis, delta, start, free):
             if free.shape[0] == 0:
-                return True
-            dx = cx - apex[0]
-            dy = cy - apex[1]
-            dz = cz - apex[2]
-            if np.sqrt(dx * dx + dy * dy + dz * dz) < free_depth(dx, dy, dz, basis, delta,
-                                                                  start, free):
-                return True
-    return False
+                return v
+            w = v + 1
+            while w < v1 and w < v + 64 and _voxel_seen(e, w, s_x, s_y, s_z, entries, vz,
+                                                        pitch, apex, axis, cos_half,
+                                                        max_range, basis, delta, start, free):
+                w += 1
+            return (v + w - 1) // 2
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _free_range(cx, cy, cz, rho, apex, basis, delta, K, cmin, cmax, pad, G):
+    """``(lo, hi)``: bounds of the free depth of every ray whose bin may hold a direction from
+    the apex into the sphere, from the coarse map (`coarse_free`); ``(0, inf)`` when the sphere
+    holds the apex."""
+    dx = cx - apex[0]
+    dy = cy - apex[1]
+    dz = cz - apex[2]
+    D = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if D <= rho:
+        return 0.0, np.inf
+    x = dx * basis[1, 0] + dy * basis[1, 1] + dz * basis[1, 2]
+    y = dx * basis[2, 0] + dy * basis[2, 1] + dz * basis[2, 2]
+    z = dx * basis[0, 0] + dy * basis[0, 1] + dz * basis[0, 2]
+    theta = np.arctan2(np.hypot(x, y), z)
+    sigma = np.arcsin(min(1.0, rho / D)) + 1e-9       # + rounding of the angles
+    k_lo = np.int64(np.floor((theta - sigma) / delta + 0.5))
+    k_hi = np.int64(np.floor((theta + sigma) / delta + 0.5))
+    k_lo = min(max(k_lo, 0), K)
+    k_hi = min(max(k_hi, 0), K)
+    S = cmin.shape[2]
+    full = theta <= sigma
+    w = 0.0
+    if not full:
+        w = np.arcsin(min(1.0, np.sin(sigma) / np.sin(theta)))
+    psi = np.arctan2(y, x)
+    lo = np.inf
+    hi = 0.0
+    for blk in range(k_lo // G, k_hi // G + 1):
+        wb = w + pad[blk] + 1e-9
+        s0 = 0
+        n = S
+        if not full and wb < np.pi:
+            s0 = np.int64(np.floor((psi - wb) / (2.0 * np.pi) * S))
+            n = min(S, np.int64(np.floor((psi + wb) / (2.0 * np.pi) * S)) - s0 + 1)
+        L = 0
+        while (2 << L) <= n:
+            L += 1
+        a0 = s0 % S
+        a1 = (s0 + n - (1 << L)) % S
+        lo = min(lo, cmin[L, blk, a0], cmin[L, blk, a1])
+        hi = max(hi, cmax[L, blk, a0], cmax[L, blk, a1])
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _occluded(cx, cy, cz, rho, apex, basis, delta, start, cmin, cmax, pad, G):
+    """Is every centre of the sphere at least as far as the free depth of its ray?"""
+    if cmin.shape[1] == 0:
+        return False
+    lo, hi = _free_range(cx, cy, cz, rho, apex, basis, delta, start.shape[0] - 2, cmin, cmax,
+                         pad, G)
+    dx = cx - apex[0]
+    dy = cy - apex[1]
+    dz = cz - apex[2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz) - rho >= hi * (1 + 1e-12) + 1e-9
 
 
 @njit(cache=True, nogil=True)
 def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz, pitch,
-               apex, axis, cos_half, half_rad, max_range, basis, delta, start, free, reach):
-    """-1: no centre of brick `b` in the cone; -2: all of them (sphere inside); else the entry
-    with a centre inside."""
+               apex, axis, cos_half, half_rad, max_range, basis, delta, start, free, cmin, cmax,
+               pad, G):
+    """``(r, v)``: r = -1: no centre of brick `b` in the cone (or seen); -2: all of them
+    (sphere inside, and nearer than every free depth it may meet); else the entry whose voxel
+    `v` is inside (and seen)."""
     lo = b_start[b]
     hi = b_start[b + 1]
     if lo == hi:
-        return -1
-    state = _sphere(b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2] + oz, b_radius[b],
-                    apex, axis, half_rad, max_range, 1e-9, reach)
+        return -1, -1
+    cx = b_centre[b, 0] + ox
+    cy = b_centre[b, 1] + oy
+    cz = b_centre[b, 2] + oz
+    state = _sphere(cx, cy, cz, b_radius[b], apex, axis, half_rad, max_range, 1e-9, np.inf)
     if state < 0:
-        return -1
+        return -1, -1
+    if cmin.shape[1] > 0:
+        f_lo, f_hi = _free_range(cx, cy, cz, b_radius[b], apex, basis, delta,
+                                 start.shape[0] - 2, cmin, cmax, pad, G)
+        dx = cx - apex[0]
+        dy = cy - apex[1]
+        dz = cz - apex[2]
+        D = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if D - b_radius[b] >= f_hi * (1 + 1e-12) + 1e-9:
+            return -1, -1
+        if state > 0 and D + b_radius[b] < f_lo * (1 - 1e-12) - 1e-9:
+            return -2, -1
+        state = 0
     if state > 0:
-        return -2
+        return -2, -1
     for e in range(lo, hi):
-        if _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
-                      basis, delta, start, free):
-            return e
-    return -1
+        v = _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
+                       basis, delta, start, free)
+        if v >= 0:
+            return e, v
+    return -1, -1
 
 
 @njit(cache=True, nogil=True)
@@ -336,30 +465,28 @@ def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, e
     return any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start,
                                  entries, vz, shifts, pitch, apexes, axis, cos_half, half_rad,
                                  max_range, np.zeros((3, 3)), 1.0, np.zeros(1, np.int64),
-                                 np.zeros(0))
+                                 np.zeros(0), np.zeros((1, 0, 1)), np.zeros((1, 0, 1)), np.zeros(0), 1)
 
 
 @njit(cache=True, nogil=True)
 def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                           vz, shifts, pitch, apexes, axis, cos_half, half_rad, max_range,
-                          basis, delta, start, free):
+                          basis, delta, start, free, cmin, cmax, pad, G):
     """`any_in_cone_tree` with occlusion: a centre counts only when it is also nearer than the
     free depth of its ray (`free_depth` of the viewer's table ``basis, delta, start, free``;
     an empty `free` turns occlusion off). ``(n,) bool``.
 
     The column entry and the brick that answered the previous query are tried first
-    (neighbouring queries share them). A brick's sphere inside the cone accepts it whole only
-    when it is also nearer than the smallest free depth.
+    (neighbouring queries share them). The coarse map ``cmin, cmax, pad, G`` (`coarse_free`)
+    bounds the free depths a sphere may meet: a sphere beyond all of them is skipped, a brick
+    inside the cone and nearer than all of them is accepted whole.
     """
-    reach = np.inf
-    for r in range(free.shape[0]):
-        if free[r] < reach:
-            reach = free[r]
     n = shifts.shape[0]
     out = np.zeros(n, dtype=np.bool_)
     ns = s_centre.shape[0]
     last_b = -1
     last_e = -1
+    last_v = -1
     for q in range(n):
         apex = apexes[q]
         s_x = shifts[q, 0]
@@ -369,33 +496,45 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
         oy = s_y * pitch
         oz = s_z * pitch
         found = False
-        if last_e >= 0:
-            found = _entry_hit(last_e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                               max_range, basis, delta, start, free)
+        if last_v >= 0:
+            found = _voxel_seen(last_e, last_v, s_x, s_y, s_z, entries, vz, pitch, apex, axis,
+                                cos_half, max_range, basis, delta, start, free)
+        if not found and last_e >= 0:
+            v = _entry_hit(last_e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                           max_range, basis, delta, start, free)
+            if v >= 0:
+                found = True
+                last_v = v
         if not found and last_b >= 0:
-            r = _brick_hit(last_b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
-                           entries, vz, pitch, apex, axis, cos_half, half_rad, max_range,
-                           basis, delta, start, free, reach)
+            r, v = _brick_hit(last_b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
+                              entries, vz, pitch, apex, axis, cos_half, half_rad, max_range,
+                              basis, delta, start, free, cmin, cmax, pad, G)
             if r != -1:
                 found = True
                 if r >= 0:
                     last_e = r
+                    last_v = v
         if not found:
             for si in range(ns):
                 if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
-                           s_radius[si], apex, axis, half_rad, max_range, 1e-9, reach) < 0:
+                           s_radius[si], apex, axis, half_rad, max_range, 1e-9, np.inf) < 0:
+                    continue
+                if _occluded(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
+                             s_radius[si], apex, basis, delta, start, cmin, cmax, pad, G):
                     continue
                 for b in range(s_start[si], s_start[si + 1]):
                     if b == last_b:
                         continue
-                    r = _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
-                                   entries, vz, pitch, apex, axis, cos_half, half_rad, max_range,
-                           basis, delta, start, free, reach)
+                    r, v = _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius,
+                                      b_start, entries, vz, pitch, apex, axis, cos_half,
+                                      half_rad, max_range, basis, delta, start, free, cmin,
+                                      cmax, pad, G)
                     if r != -1:
                         found = True
                         last_b = b
                         if r >= 0:
                             last_e = r
+                            last_v = v
                         break
                 if found:
                     break

@@ -33,6 +33,8 @@ class VisibilityStage:
     a_tree: cones.ConeTree         # A's voxels
     free_a: FreeDepths | None      # with occlusion: A's and B's (unplaced) free depths
     free_b: FreeDepths | None
+    coarse_a: tuple | None         # their `cones.coarse_free` maps
+    coarse_b: tuple | None
     name: str = "visibility"
     nbytes: int = 0
     window_bytes_per_cell: int = 0
@@ -76,7 +78,7 @@ class VisibilityStage:
             f = self.free_a
             a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
                                                  self.axis_a, cos_half, half, rmax, f.basis,
-                                                 f.delta, f.start, f.free)
+                                                 f.delta, f.start, f.free, *self.coarse_a)
         b_sees = np.zeros(len(cand), dtype=bool)
         sel = np.flatnonzero(a_sees)
         if len(sel) and self.free_b is None:
@@ -90,7 +92,7 @@ class VisibilityStage:
             b_sees[sel] = cones.any_seen_in_cone_tree(
                 *self.a_tree.arrays(), np.zeros((len(sel), 3), np.int64), p,
                 np.ascontiguousarray(apex_b[sel]), axis_b, cos_half, half, rmax,
-                np.ascontiguousarray(basis), f.delta, f.start, f.free)
+                np.ascontiguousarray(basis), f.delta, f.start, f.free, *self.coarse_b)
         return candidates.with_list(cand[a_sees & b_sees])
 
 
@@ -107,4 +109,6 @@ def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
                            cones.source_bricks(cols.ijk, cols.col_start, problem.pitch),
                            cones.tree_of_voxels(problem.A.whole.ijk, problem.pitch),
                            free_a, free_b,
+                           None if free_a is None else cones.coarse_free(free_a),
+                           None if free_b is None else cones.coarse_free(free_b),
                            nbytes=0 if free_a is None else free_a.nbytes + free_b.nbytes)
