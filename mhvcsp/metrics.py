@@ -60,20 +60,23 @@ def _label_name(bits: int) -> str:
 
 def contact_summary(problem, interaction, pose, *, plan=None, positions: int = 8) -> dict:
     """Contact at `pose` by rays (`mhvcsp.geometry.rays.surface_contact`): from every exposed
-    face of A's interest surface along its normal, both ways, within ``e_c``, onto B's placed
-    interest surface. ``points``: faces in contact, ``positions``: a few of them (metres, A's
+    face of A's interest surface along its normal, both ways, onto B's placed interest surface,
+    within ``e_c`` of the voxel centres (faces at most ``e_c - p`` apart: the pairs the
+    interaction constraint judged). ``points``: faces in contact, ``positions``: a few of them (metres, A's
     capture coordinates, deepest first), ``labels``: faces per label pair, the largest
     penetration depth and the smallest gap (metres). With the `plan`, ``mesh_check`` asks the
-    same of the frame meshes at the key frame of the contact (`mesh_contact`): ``real`` is
-    False when the contact exists only at voxel resolution."""
+    same of the frame meshes at the key frame of the contact (`mesh_contact`, within ``e_c``):
+    ``real`` is False when the contact exists only at voxel resolution."""
     from .geometry.rays import surface_contact
     from .volumes.surface import labelled_surface
 
     e_t, e_c = interaction.tol.frames, interaction.tol.contact_radius(problem.pitch)
     a = problem.A.part(interaction.parts[0])
     b = problem.placed(interaction.parts[1], pose)
+    # voxels in contact have centres within e_c: along a normal, faces within e_c - p
+    reach = max(0.0, e_c - problem.pitch)
     c = surface_contact(labelled_surface(a, frames_tol=e_t), labelled_surface(b, frames_tol=e_t),
-                        reach=e_c)
+                        reach=reach)
     order = np.argsort(c.gap, kind="stable")[:positions]
     names = np.array([f"{_label_name(x)}&{_label_name(y)}" for x, y in zip(c.label_a, c.label_b)])
     kinds, counts = np.unique(names, return_counts=True) if len(c) else ([], [])
@@ -82,7 +85,7 @@ def contact_summary(problem, interaction, pose, *, plan=None, positions: int = 8
            "positions": [[round(float(v), 5) for v in q] for q in c.points[order]],
            "labels": labels, "largest_penetration_m": round(c.largest_penetration, 6),
            "smallest_gap_m": None if c.smallest_gap is None else round(c.smallest_gap, 6),
-           "e_c_m": e_c}
+           "e_c_m": e_c, "reach_m": reach}
     if len(c):
         both = _bits(a.frames[c.row_a] & b.frames[c.row_b], problem.tau)
         per = both.sum(axis=0)

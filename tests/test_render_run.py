@@ -178,3 +178,27 @@ def test_first_person_views_of_the_synthetic_fight():
             seg_img = r.segmentation(cams[viewer], colors, cut=cut)
             assert (seg_img[..., 1] == 255).mean() > 0.03, viewer
             assert (seg_img[..., 0] == 255).mean() < 0.25, viewer  # own arms and sword may show
+
+
+def test_fig7_marks_the_ray_contact_points(run_dir, tmp_path):
+    """The contact positions of result.json (A's capture coordinates) become one yellow item
+    moved with A; without positions there is none."""
+    import shutil
+
+    from render.run import CONTACT_COLOR, RunScene, _contact_markers, load_run
+
+    out = tmp_path / "edited"
+    shutil.copytree(run_dir, out, ignore=shutil.ignore_patterns("renders"))
+    result = json.loads((out / "result.json").read_text())
+    pts = [[0.5, 0.0, 1.2], [0.6, 0.1, 1.3]]
+    result["metrics"] = {"key": [{"name": "meet", "contact": {"points": 2, "positions": pts}}]}
+    (out / "result.json").write_text(json.dumps(result))
+    scene = RunScene(load_run(out))
+    items = _contact_markers(scene, "meet", 3)
+    assert len(items) == 1 and items[0].color == CONTACT_COLOR
+    lo, hi = items[0].mesh.bounds
+    r = 1.5 * 0.04
+    np.testing.assert_allclose(lo, np.min(pts, axis=0) - r, atol=1e-6)
+    np.testing.assert_allclose(hi, np.max(pts, axis=0) + r, atol=1e-6)
+    np.testing.assert_allclose(items[0].transform, scene.run.transform["A"][3])
+    assert _contact_markers(scene, "other", 3) == []
