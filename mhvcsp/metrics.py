@@ -91,9 +91,10 @@ def contact_summary(problem, interaction, pose, *, plan=None, positions: int = 8
         per = both.sum(axis=0)
         f = np.flatnonzero(per)
         out["frames"] = [int(f.min()), int(f.max())] if len(f) else []
-        if len(f):       # the frame where most contact faces are occupied by both
+        never = getattr(getattr(interaction, "type", None), "mode", None) == "never"
+        if len(f) and not never:   # the frame where most contact faces are occupied by both
             fa = fb = int(np.flatnonzero(per == per.max())[-1])
-        else:            # never at one frame (e.g. "never"): A's arrival, B's departure
+        else:            # "never" (or no common frame): A's arrival, B's departure
             k = int(order[0])
             fa, fb = int(a.t_start[c.row_a[k]]), int(b.t_end[c.row_b[k]])
         if plan is not None:

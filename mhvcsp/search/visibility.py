@@ -105,10 +105,11 @@ def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
     cols = setup.b[key]
     free_a = own_free_depths(problem, vis, "A") if vis.occlusion else None
     free_b = own_free_depths(problem, vis, "B") if vis.occlusion else None
+    coarse_a = None if free_a is None else cones.coarse_free(free_a)
+    coarse_b = None if free_b is None else cones.coarse_free(free_b)
+    nbytes = 0 if free_a is None else int(
+        free_a.nbytes + free_b.nbytes + sum(a.nbytes for a in coarse_a[:3] + coarse_b[:3]))
     return VisibilityStage(vis, apex_a, axis_a, apex_b, axis_b, key,
                            cones.source_bricks(cols.ijk, cols.col_start, problem.pitch),
                            cones.tree_of_voxels(problem.A.whole.ijk, problem.pitch),
-                           free_a, free_b,
-                           None if free_a is None else cones.coarse_free(free_a),
-                           None if free_b is None else cones.coarse_free(free_b),
-                           nbytes=0 if free_a is None else free_a.nbytes + free_b.nbytes)
+                           free_a, free_b, coarse_a, coarse_b, nbytes=nbytes)
