@@ -49,7 +49,7 @@ def test_chosen_placement_satisfies_contact_and_fidelity(reach_run):
     _, out = reach_run
     metrics = json.loads((out / "result.json").read_text())["metrics"]
     for k in metrics["key"]:
-        assert k["contact"]["pairs"] > 0
+        assert k["contact"]["points"] > 0 and k["contact"]["mesh_check"]["real"]
         assert set(k["contact"]["labels"]) <= {"end&end", "start+end&end", "end&start+end",
                                                "start+end&start+end"}
         assert k["interpenetration_m3"]["max"] == 0.0
@@ -58,10 +58,21 @@ def test_chosen_placement_satisfies_contact_and_fidelity(reach_run):
 
 
 def test_anchor_A_keeps_A_in_place(reach_run):
+    """With anchor A, A is not moved, except in the transitional segments where both actors were
+    re-solved together to keep them apart (METHOD.md section 8); the key segments never."""
     _, out = reach_run
     timeline = json.loads((out / "timeline.json").read_text())
-    for frame in timeline["frames"]:
-        np.testing.assert_allclose(frame["A"]["transform"], np.eye(4), atol=1e-9)
+    result = json.loads((out / "result.json").read_text())
+    resolved = {c["segment"] for c in result["collisions"]}
+    moved = set()
+    for t in result["transitional"]:
+        if t["actor"] == "A" and t["name"] in resolved:
+            moved.update(range(*t["frames"]["timeline"]))
+    for k in result["key"]:
+        assert not moved & set(range(*k["frames"]["timeline"]))
+    for f, frame in enumerate(timeline["frames"]):
+        if f not in moved:
+            np.testing.assert_allclose(frame["A"]["transform"], np.eye(4), atol=1e-9)
 
 
 def test_rerun_is_deterministic_and_uses_cache(reach_run, tmp_path):

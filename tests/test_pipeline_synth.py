@@ -60,7 +60,7 @@ def test_edit_finds_the_truth_in_every_group(demo, tmp_path):
         assert 0 < k["solutions"] < window  # the constraints select, the group is not the window
     for k in result["metrics"]["key"]:
         assert k["interpenetration_m3"]["max"] == 0.0  # fidelity at the chosen placements
-        assert k["contact"]["pairs"] > 0
+        assert k["contact"]["points"] > 0 and k["contact"]["mesh_check"]["real"]
     # the demo's four keys leave a family of exact solutions about 0.5 m long (B turns about the
     # contacts); no choice can be held to one member of it (issue 17), so the margin rule of
     # METHOD.md 7 takes the chain deepest inside its groups, which on this seed lies at one end

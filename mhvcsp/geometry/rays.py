@@ -4,8 +4,12 @@
 - `cone_directions` / `cone_meets`: does a visual cone meet a target surface, optionally not
   hidden behind the viewer's own surface? The rays are dense enough that no voxel whose centre
   lies inside the cone within the range can be missed.
+- `free_depths`: a viewer's cone rays cast once against its own surface (occlusion).
 - `labelled_contact` / `labelled_contact_rays`: with which label pairs two placed labelled
   surfaces touch, counted per ``(label_A, label_B)``.
+- `surface_contact`: the contact points, gaps and penetration depths of two placed labelled
+  surfaces, by rays along the faces' normals both ways; `mesh_contact`: the same question on
+  two frame meshes (is a voxel-level contact real?).
 
 Embree works in float32; coordinates are taken relative to a local origin (the ray apex or the
 mesh's corner), so that precision is that of the scene's size, not of its distance from the
@@ -23,7 +27,9 @@ from ..volumes.surface import DIRECTIONS, Label, LabelledSurface
 from ..volumes.voxel import voxel_keys
 
 __all__ = [
-    "RayScene", "cone_spacing", "cone_directions", "cone_meets", "cone_hits",
+    "RayScene", "cone_spacing", "cone_basis", "cone_rings", "cone_directions", "cone_meets",
+    "cone_hits", "FreeDepths", "free_depths", "SurfaceContact", "surface_contact",
+    "mesh_contact",
     "labelled_contact", "labelled_contact_rays", "DEFAULT_CLEARANCE",
 ]
 
@@ -160,35 +166,137 @@ def cone_spacing(pitch: float, distance: float) -> float:
     return 2.0 * math.sqrt(2.0) * math.sin(alpha / 2.0)
 
 
-def cone_directions(axis: np.ndarray, half_angle: float, spacing: float) -> np.ndarray:
+def cone_basis(axis: np.ndarray) -> np.ndarray:
+    """``(3, 3)``: the unit `axis` and the two unit vectors ``u, v`` across it of
+    `cone_directions` (rows ``axis, u, v``, right-handed)."""
+    axis = np.asarray(axis, dtype=np.float64).reshape(3)
+    axis = axis / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(axis, helper)
+    u /= np.linalg.norm(u)
+    return np.stack([axis, u, np.cross(axis, u)])
+
+
+def cone_rings(half_angle: float, spacing: float) -> tuple[float, np.ndarray]:
+    """``(delta, m)``: the polar step (radians) and the ray count of every ring ``(K + 1,)``
+    of `cone_directions` (ring 0 is the axis)."""
+    h = math.radians(float(half_angle))
+    K = max(1, math.ceil(h / spacing))
+    delta = h / K
+    m = [1] + [max(3, math.ceil(2.0 * math.pi * math.sin(min(k * delta + delta / 2, math.pi / 2))
+                                / delta)) for k in range(1, K + 1)]
+    return delta, np.array(m, dtype=np.int64)
+
+
+def cone_directions(axis: np.ndarray, half_angle: float, spacing: float,
+                    basis: np.ndarray | None = None) -> np.ndarray:
     """Unit ray directions ``(n, 3)`` filling a cone, deterministic.
 
     The axis, then rings at polar angles ``k * half_angle / K`` (the last on the cone's
     boundary), ``K = ceil(half_angle / spacing)``; ring ``k`` has
-    ``ceil(2 pi sin(theta_k + delta / 2) / delta)`` evenly spaced rays. `half_angle` in degrees,
+    ``ceil(2 pi sin(theta_k + delta / 2) / delta)`` evenly spaced rays, ray ``j`` at azimuth
+    ``(j + (k mod 2) / 2) 2 pi / m_k`` about `cone_basis`. `half_angle` in degrees,
     `spacing` in radians (`cone_spacing`).
     """
-    axis = np.asarray(axis, dtype=np.float64).reshape(3)
-    axis = axis / np.linalg.norm(axis)
-    h = math.radians(float(half_angle))
-    K = max(1, math.ceil(h / spacing))
-    delta = h / K
-    thetas, psis = [np.zeros(1)], [np.zeros(1)]
-    for k in range(1, K + 1):
-        theta = k * delta
-        m = max(3, math.ceil(2.0 * math.pi * math.sin(min(theta + delta / 2, math.pi / 2))
-                             / delta))
-        thetas.append(np.full(m, theta))
-        psis.append((np.arange(m) + 0.5 * (k % 2)) * (2.0 * math.pi / m))
-    theta = np.concatenate(thetas)
-    psi = np.concatenate(psis)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(axis, helper)
-    u /= np.linalg.norm(u)
-    v = np.cross(axis, u)
+    delta, m = cone_rings(half_angle, spacing)
+    return _ring_directions(cone_basis(axis) if basis is None else basis, delta, m)
+
+
+def _ring_directions(basis: np.ndarray, delta: float, m: np.ndarray) -> np.ndarray:
+    axis, u, v = basis
+    k = np.repeat(np.arange(len(m)), m)
+    j = np.arange(len(k)) - np.repeat(np.cumsum(m) - m, m)
+    theta = k * delta
+    psi = (j + 0.5 * (k % 2)) * (2.0 * math.pi / m[k])
     st = np.sin(theta)
     return (np.cos(theta)[:, None] * axis + (st * np.cos(psi))[:, None] * u
             + (st * np.sin(psi))[:, None] * v)
+
+
+@dataclass(frozen=True)
+class FreeDepths:
+    """How far a viewer sees along each ray of its cone before its own surface.
+
+    The rays are `cone_directions` of ``(axis, half_angle, spacing)`` in the frame ``basis``
+    ``(3, 3)`` (rows ``axis, u, v``), numbered ring by ring: ring ``k`` holds the rays
+    ``start[k]:start[k + 1]``. ``free (n,) float64`` metres from the apex: the first crossing of
+    the own surface beyond `clearance`, ``inf`` where there is none. A direction belongs to the
+    ray nearest to it on the ring grid (`bins`): ring ``round(theta / delta)``, ray
+    ``round(psi m_k / 2 pi - (k mod 2) / 2) mod m_k``.
+    """
+
+    apex: np.ndarray
+    basis: np.ndarray
+    delta: float
+    start: np.ndarray
+    free: np.ndarray
+    clearance: float
+
+    @property
+    def m(self) -> np.ndarray:
+        return np.diff(self.start)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.free.nbytes + self.start.nbytes)
+
+    def directions(self) -> np.ndarray:
+        """The unit ray directions ``(n, 3)``, in the table's frame."""
+        return _ring_directions(self.basis, self.delta, self.m)
+
+    def bins(self, v: np.ndarray, basis: np.ndarray | None = None) -> np.ndarray:
+        """Ray index ``(n,) int64`` of each vector ``v (n, 3)`` from the apex, in the frame
+        `basis` (default this table's; a placed viewer passes its placed basis)."""
+        axis, u, w = self.basis if basis is None else basis
+        v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
+        # written out (not `v @ u`), the same sums as the search's compiled test
+        x = v[:, 0] * u[0] + v[:, 1] * u[1] + v[:, 2] * u[2]
+        y = v[:, 0] * w[0] + v[:, 1] * w[1] + v[:, 2] * w[2]
+        z = v[:, 0] * axis[0] + v[:, 1] * axis[1] + v[:, 2] * axis[2]
+        theta = np.arctan2(np.hypot(x, y), z)
+        K = len(self.start) - 2
+        k = np.minimum(np.floor(theta / self.delta + 0.5).astype(np.int64), K)
+        m = self.start[k + 1] - self.start[k]
+        psi = np.arctan2(y, x)
+        j = np.floor(psi * m / (2.0 * math.pi) - 0.5 * (k % 2) + 0.5).astype(np.int64) % m
+        return self.start[k] + j
+
+    def seen(self, points: np.ndarray, *, apex: np.ndarray | None = None,
+             basis: np.ndarray | None = None) -> np.ndarray:
+        """``(n,) bool``: each point ``(n, 3)`` metres is nearer than the free depth of its
+        ray (the caller checks that it is in the cone)."""
+        apex = self.apex if apex is None else np.asarray(apex, dtype=np.float64)
+        v = np.asarray(points, dtype=np.float64).reshape(-1, 3) - apex
+        d = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+        return d < self.free[self.bins(v, basis)]
+
+
+def free_depths(apex, axis, own, *, half_angle: float, pitch: float,
+                max_range: float | None = None,
+                clearance: float = DEFAULT_CLEARANCE) -> FreeDepths:
+    """Cast the cone's rays once against the viewer's `own` surface: `FreeDepths`.
+
+    The spacing is `cone_spacing` ``(pitch, R)`` with ``R`` the distance to the farthest
+    corner of `own`'s box (at most `max_range`): every own voxel whose centre lies in the cone
+    is crossed by a ray, so none is missed as an occluder. `own` is a `LabelledSurface`,
+    Trimesh or `RayScene` in the frame of `apex` and `axis`.
+    """
+    apex = np.asarray(apex, dtype=np.float64).reshape(3)
+    basis = cone_basis(axis)
+    clearance = float(clearance)
+    sc = _cone_scene(own, apex, basis[0], half_angle, max_range)
+    R = _farthest_corner(sc.bounds, apex) if sc.n_faces else pitch
+    if max_range is not None:
+        R = min(R, float(max_range))
+    R = max(R, pitch, clearance)
+    delta, m = cone_rings(half_angle, cone_spacing(pitch, R))
+    start = np.append(0, np.cumsum(m)).astype(np.int64)
+    free = np.full(int(start[-1]), np.inf)
+    if sc.n_faces and R > clearance:
+        dirs = _ring_directions(basis, delta, m)
+        _, dist = sc.first_hit(apex + clearance * dirs, dirs, R - clearance + pitch)
+        free = clearance + dist
+    return FreeDepths(apex, basis, float(delta), start, free, clearance)
 
 
 def _farthest_corner(bounds: np.ndarray, apex: np.ndarray) -> float:
@@ -321,22 +429,145 @@ def labelled_contact(a: LabelledSurface, b: LabelledSurface, *,
 
 def labelled_contact_rays(a: LabelledSurface, b: LabelledSurface, *,
                           distance: float = 0.0) -> dict[tuple[Label, Label], int]:
-    """Label pairs found with rays, a cross-check of `labelled_contact`.
+    """Label pairs found with rays (`surface_contact` within `distance`), a cross-check of
+    `labelled_contact`: counts are per exposed face of `a` in contact instead of per voxel
+    pair; ``distance = e_c - p`` corresponds to the voxel query with contact tolerance ``e_c``
+    along the face normals."""
+    return surface_contact(a, b, reach=distance).label_pairs()
 
-    From every exposed face of `a`, a ray starts at its voxel's centre and runs along the face
-    normal for ``p / 2 + distance`` metres: it finds `b`'s faces that touch `a`'s face
-    (``distance = 0``) or lie up to `distance` beyond it, and counts the pair (label of `a`'s
-    voxel, label of the voxel of `b`'s face hit). ``distance = e_c - p`` corresponds to the
-    voxel query with contact tolerance ``e_c`` along the face normals; counts are per exposed
-    face instead of per voxel pair.
+
+@dataclass(frozen=True)
+class SurfaceContact:
+    """Where two placed labelled surfaces touch, found with rays along `a`'s face normals.
+
+    One row per exposed face of `a` in contact: ``points (n, 3)`` metres, the face's centre on
+    `a`'s surface; ``gap (n,)`` metres, signed: the distance along the outward normal to `b`'s
+    surface, negative where `b` lies inside `a` (minus the depth `b` reaches below the face),
+    0 where the surfaces touch; ``label_a``/``label_b (n,) uint8`` the label bits of `a`'s voxel
+    and of the voxel of `b`'s face hit; ``row_a``/``row_b (n,)`` those voxels' rows in the MHVs.
     """
-    if len(a) == 0 or len(b) == 0:
-        return {}
+
+    points: np.ndarray
+    gap: np.ndarray
+    label_a: np.ndarray
+    label_b: np.ndarray
+    row_a: np.ndarray
+    row_b: np.ndarray
+
+    def __len__(self) -> int:
+        return int(len(self.gap))
+
+    def label_pairs(self) -> dict[tuple[Label, Label], int]:
+        """``{(label_A, label_B): faces}`` without zeros (a two-label voxel counts for each)."""
+        return _expand_pairs(self.label_a, self.label_b)
+
+    @property
+    def largest_penetration(self) -> float:
+        """Metres: the deepest `b` reaches inside `a` below a face (0 when only touching)."""
+        return float(max(0.0, -float(self.gap.min()))) if len(self) else 0.0
+
+    @property
+    def smallest_gap(self) -> float | None:
+        """Metres: the smallest distance between the surfaces (0 when touching or
+        penetrating), None without contact."""
+        return float(max(0.0, float(self.gap.min()))) if len(self) else None
+
+
+def _hit_normals(scene_mesh, face: np.ndarray) -> np.ndarray:
+    vertices, faces = _arrays(scene_mesh)
+    tri = vertices[faces[face]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def surface_contact(a: LabelledSurface, b: LabelledSurface, *, reach: float,
+                    depth: float | None = None) -> SurfaceContact:
+    """Contact of `a` with `b` by rays from every exposed face of `a`, along its normal both ways.
+
+    Outward, from the voxel centre for ``p / 2 + reach``: `b`'s surface entered within `reach`
+    metres of the face is a contact with that gap. Inward, from the centre of the voxel outside
+    the face: a first hit that leaves `b` says that voxel is in `b` (the surfaces touch or `b`
+    goes into `a`; the depth is where it leaves, below the face); a first hit that enters `b`
+    exactly at the face says `b` fills `a` from the face on (a second ray, from the voxel
+    centre, finds where it leaves). `depth` (metres, default the diagonal of `a`'s box) bounds
+    the inward rays. Both surfaces on one grid (B placed with `place_mhv`), ``reach >= 0``.
+    """
     p = a.pitch
+    empty = SurfaceContact(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8),
+                           np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if len(a) == 0 or len(b) == 0:
+        return empty
     bits = np.unpackbits(a.exposed[:, None], axis=1, bitorder="little")[:, :6]
     vox, d = np.nonzero(bits)
-    centre = (a.ijk[vox].astype(np.float64) + 0.5) * p
-    dirs = DIRECTIONS[d].astype(np.float64)
-    face, _ = RayScene(b).first_hit(centre, dirs, p / 2.0 + float(distance) + 1e-3 * p)
-    hit = face >= 0
-    return _expand_pairs(a.labels[vox[hit]], b.face_labels[face[hit]])
+    n = DIRECTIONS[d].astype(np.float64)
+    c = (a.ijk[vox].astype(np.float64) + 0.5) * p
+    if depth is None:
+        ext = (a.ijk.max(axis=0) - a.ijk.min(axis=0) + 1) * p
+        depth = float(np.linalg.norm(ext))
+    scene = RayScene(b)
+    eps = 1e-3 * p
+    gap = np.full(len(vox), np.nan)
+    hit_face = np.full(len(vox), -1, dtype=np.int64)
+
+    def facing(face, dirs):      # (dot of the ray with b's outward normal) per ray hit
+        return (_hit_normals(b, face) * dirs).sum(axis=1)
+
+    # inward from the voxel outside the face
+    f1, t1 = scene.first_hit(c + p * n, -n, p / 2 + depth + eps)
+    hit = np.flatnonzero(f1 >= 0)
+    leaves = np.zeros(len(vox), dtype=bool)
+    enters_at_face = np.zeros(len(vox), dtype=bool)
+    if len(hit):
+        s = facing(f1[hit], -n[hit])
+        leaves[hit[s > 0]] = True
+        enters_at_face[hit[(s < 0) & (np.abs(t1[hit] - p / 2) <= eps)]] = True
+    gap[leaves] = -(t1[leaves] - p / 2)
+    hit_face[leaves] = f1[leaves]
+    sel = np.flatnonzero(enters_at_face)
+    if len(sel):
+        f2, t2 = scene.first_hit(c[sel], -n[sel], depth + eps)
+        ok = f2 >= 0
+        gap[sel] = np.where(ok, -(p / 2 + t2), -depth)
+        hit_face[sel] = f1[sel]
+    # outward from the voxel centre
+    rest = np.flatnonzero(np.isnan(gap))
+    if len(rest):
+        f3, t3 = scene.first_hit(c[rest], n[rest], p / 2 + float(reach) + eps)
+        h = np.flatnonzero(f3 >= 0)
+        if len(h):
+            ent = facing(f3[h], n[rest[h]]) < 0
+            r = rest[h[ent]]
+            gap[r] = np.maximum(t3[h[ent]] - p / 2, 0.0)
+            hit_face[r] = f3[h[ent]]
+    keep = np.flatnonzero(~np.isnan(gap))
+    gap[keep] = np.where(np.abs(gap[keep]) <= eps, 0.0, gap[keep])
+    return SurfaceContact(points=c[keep] + (p / 2) * n[keep], gap=gap[keep],
+                          label_a=a.labels[vox[keep]], label_b=b.face_labels[hit_face[keep]],
+                          row_a=a.index[vox[keep]], row_b=b.face_voxel[hit_face[keep]])
+
+
+def mesh_contact(a, b, *, reach: float) -> tuple[int, float | None]:
+    """Do two triangle meshes come within `reach` metres? Rays from every vertex (along its
+    normal) and every face centre (along the face normal) of `a`, both ways, for `reach`
+    metres, onto `b`.
+
+    Returns ``(hits, smallest)``: how many rays hit `b`, and the smallest hit distance
+    (metres, None without a hit). A hit inward means `b`'s surface passes within `reach`
+    below `a`'s (the meshes cross or nearly touch), outward that a gap of at most `reach`
+    separates them.
+    """
+    va, fa = _arrays(a)
+    if len(fa) == 0 or len(_arrays(b)[1]) == 0:
+        return 0, None
+    origins = np.concatenate([va, np.asarray(a.triangles_center, dtype=np.float64)])
+    normals = np.concatenate([np.asarray(a.vertex_normals, dtype=np.float64),
+                              np.asarray(a.face_normals, dtype=np.float64)])
+    good = np.isfinite(normals).all(axis=1) & (np.linalg.norm(normals, axis=1) > 0.5)
+    origins, normals = origins[good], normals[good]
+    scene = RayScene(b)
+    dist = np.full(len(origins), np.inf)
+    for sign in (1.0, -1.0):
+        _, t = scene.first_hit(origins, sign * normals, float(reach))
+        dist = np.minimum(dist, t)
+    hit = np.isfinite(dist)
+    return int(hit.sum()), (float(dist[hit].min()) if hit.any() else None)
