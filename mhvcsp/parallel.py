@@ -117,12 +117,17 @@ def stop_on_signals() -> Iterator[None]:
         raise Interrupted(signum)
 
     previous_hook = sys.unraisablehook
+    active = [True]
+
+    def again(signum):
+        if active:
+            signal.pthread_kill(main, signum)
 
     def unraisable(info):
         if not isinstance(info.exc_value, Interrupted):
             return previous_hook(info)
         raised.clear()
-        timer = threading.Timer(0.05, signal.pthread_kill, (main, info.exc_value.signum))
+        timer = threading.Timer(0.05, again, (info.exc_value.signum,))
         timer.daemon = True
         timer.start()
 
@@ -132,6 +137,7 @@ def stop_on_signals() -> Iterator[None]:
     try:
         yield
     finally:
+        active.clear()
         for n, old in before.items():
             signal.signal(getattr(signal, n), old)
         sys.unraisablehook = previous_hook

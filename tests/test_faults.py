@@ -453,3 +453,28 @@ def test_sigterm_while_rendering_leaves_no_renders(finished, tmp_path):
     assert proc.returncode == 143, err
     assert "stopped by SIGTERM" in err and "Traceback" not in err, err
     assert _gone(children) == [] and _listing(out) == before
+
+
+def test_a_sigterm_handled_inside_a_finaliser_is_delivered_again():
+    """Python drops an exception raised in a __del__ (or an at-fork hook, where a real run lost
+    its SIGTERM once); stop_on_signals delivers it again, so the work still stops."""
+    from mhvcsp.errors import Interrupted
+    from mhvcsp.parallel import stop_on_signals
+
+    swallowed = []
+
+    class Finalised:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(10_000):   # the handler runs here, inside __del__
+                pass
+            swallowed.append(True)    # not reached: Interrupted left __del__ (and was dropped)
+
+    t0 = time.monotonic()
+    with pytest.raises(Interrupted) as caught, stop_on_signals():
+        obj = Finalised()
+        del obj
+        time.sleep(10)                # delivered again here
+    assert caught.value.signum == signal.SIGTERM and swallowed == []
+    assert time.monotonic() - t0 < 5
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
