@@ -235,7 +235,7 @@ def _kill_busy_workers(client, stop, killed: list, *, once: bool):
             if keys and address not in killed:
                 try:
                     pid = client.run(os.getpid, workers=[address])[address]
-                except Exception:  # noqa: BLE001  (it died meanwhile)
+                except Exception:  # noqa: BLE001, S112  (it died meanwhile)
                     continue
                 os.kill(pid, signal.SIGKILL)
                 killed.append(address)
@@ -407,7 +407,7 @@ def test_partial_entry_of_an_interrupted_run_is_noticed_and_removed(tmp_path):
 
     path = _entry(tmp_path)
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True).stdout.strip()
+                          capture_output=True, text=True, check=True).stdout.strip()
     partial = path.with_name(f".k.{dead}.npz")
     os.replace(path, partial)
     _truncate(partial)
