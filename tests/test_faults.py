@@ -235,7 +235,7 @@ def _kill_busy_workers(client, stop, killed: list, *, once: bool):
             if keys and address not in killed:
                 try:
                     pid = client.run(os.getpid, workers=[address])[address]
-                except Exception:  # noqa: BLE001  (it died meanwhile)
+                except Exception:  # noqa: BLE001, S112  (it died meanwhile)
                     continue
                 os.kill(pid, signal.SIGKILL)
                 killed.append(address)
@@ -407,7 +407,7 @@ def test_partial_entry_of_an_interrupted_run_is_noticed_and_removed(tmp_path):
 
     path = _entry(tmp_path)
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True).stdout.strip()
+                          capture_output=True, text=True, check=True).stdout.strip()
     partial = path.with_name(f".k.{dead}.npz")
     os.replace(path, partial)
     _truncate(partial)
@@ -453,3 +453,28 @@ def test_sigterm_while_rendering_leaves_no_renders(finished, tmp_path):
     assert proc.returncode == 143, err
     assert "stopped by SIGTERM" in err and "Traceback" not in err, err
     assert _gone(children) == [] and _listing(out) == before
+
+
+def test_a_sigterm_handled_inside_a_finaliser_is_delivered_again():
+    """Python drops an exception raised in a __del__ (or an at-fork hook, where a real run lost
+    its SIGTERM once); stop_on_signals delivers it again, so the work still stops."""
+    from mhvcsp.errors import Interrupted
+    from mhvcsp.parallel import stop_on_signals
+
+    swallowed = []
+
+    class Finalised:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(10_000):   # the handler runs here, inside __del__
+                pass
+            swallowed.append(True)    # not reached: Interrupted left __del__ (and was dropped)
+
+    t0 = time.monotonic()
+    with pytest.raises(Interrupted) as caught, stop_on_signals():
+        obj = Finalised()
+        del obj
+        time.sleep(10)                # delivered again here
+    assert caught.value.signum == signal.SIGTERM and swallowed == []
+    assert time.monotonic() - t0 < 5
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
