@@ -46,11 +46,18 @@ def _listing(folder: Path) -> list:
                   for p in folder.rglob("*"))
 
 
+def _default_sigint() -> None:
+    # a shell without job control starts background jobs with SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler: give the command the disposition a terminal gives
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(argv: list[str]) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("MHVCSP_DEBUG", None)
     return subprocess.Popen([sys.executable, "-m", "mhvcsp", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
+                            preexec_fn=_default_sigint)
 
 
 def _wait_for_stage(proc: subprocess.Popen, stage: str) -> list[str]:
