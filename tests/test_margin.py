@@ -169,3 +169,78 @@ def test_two_keys_prefer_the_deep_chain_over_the_central_one():
     assert c.equally_good["margin"] == pytest.approx(6.0)
     np.testing.assert_allclose(c.poses[0], [0.05, 0.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(c.poses[1], [1.05, 0.0, 0.0], atol=1e-9)
+
+
+def _brute_leximin(groups, roots_B, step, deg, tie):
+    """Every chain written out: of those within the tie, the largest sorted pose margins
+    (smallest first), then the smallest grid indices ``(i, j, k)`` key after key."""
+    from mhvcsp.choice.margin import grid_indices
+
+    n_keys = len(groups)
+    idx = np.array(list(itertools.product(*[range(len(g)) for g in groups]))).reshape(-1, n_keys)
+    cost = np.zeros(len(idx))
+    for i in range(n_keys - 1):
+        a, b = groups[i][idx[:, i]], groups[i + 1][idx[:, i + 1]]
+        t = np.radians(a[:, 2])
+        d = roots_B[i + 1, :2] - roots_B[i, :2]
+        pred = a[:, :2] + np.c_[np.cos(t) * d[0] - np.sin(t) * d[1], np.sin(t) * d[0] + np.cos(t) * d[1]]
+        cost += np.sum((b[:, :2] - pred) ** 2, axis=1) + 2 - 2 * np.cos(np.radians(b[:, 2]) - t)
+    pose_m = _group_margins_brute(groups, step, deg)
+    cells = [np.stack(grid_indices(g, step, deg)[:3], axis=1) for g in groups]
+    good = idx[cost <= cost.min() + tie + 1e-12]
+
+    def key(c):
+        vec = tuple(sorted(round(float(m[r]), 9) for m, r in zip(pose_m, c)))
+        return tuple(-v for v in vec), tuple(tuple(cells[i][r]) for i, r in enumerate(c))
+
+    return min((tuple(c) for c in good), key=key), pose_m
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10**6), n_keys=st.integers(1, 3))
+def test_choice_is_the_leximin_chain_of_the_equally_good(seed, n_keys):
+    """Brute force over every chain: the chosen chain is the one with the leximin-largest pose
+    margins among those within the tie, then the smallest (i, j, k): exactly, not just one of
+    the largest chain margin."""
+    rng = np.random.default_rng(seed)
+    step, deg = 0.05, 30.0
+    roots_B = np.c_[rng.normal(size=(n_keys, 2)), np.ones(n_keys)]
+    groups = [_blob(rng, (*roots_B[i, :2], int(rng.integers(0, 12))), step, deg, 14)
+              for i in range(n_keys)]
+    f = np.tile([1.0, 0.0], (n_keys, 1))
+    tie = float(rng.choice([0.003, 0.02, 0.3]))
+    choice = choose_solutions(groups, np.zeros((n_keys, 3)), roots_B, f, f, objective="relative",
+                              step_xy=step, step_deg=deg, tie=tie)
+    best, _ = _brute_leximin(groups, roots_B, step, deg, tie)
+    assert tuple(choice.indices) == best
+
+
+def test_the_second_smallest_margin_decides_when_the_smallest_ties():
+    """Two keys, B's roots 1 m apart along x; both groups hold the constant placement family
+    along x (11 poses). Key 0 is that line alone (margin 1 everywhere), so every chain's margin
+    is 1; key 1 adds a thick block over the line's right part. The chain through the block's
+    deepest line pose wins on the second smallest margin; by (i, j, k) alone the left end would."""
+    step, deg = 0.01, 10.0
+    roots_B = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    xs = np.arange(-5, 6) * step
+
+    def line(x0):
+        return np.c_[x0 + xs, np.zeros(11), np.zeros(11)]
+
+    bi, bj, bk = np.meshgrid(np.arange(0, 6), np.arange(-3, 4), np.arange(-3, 4), indexing="ij")
+    block = np.c_[1.0 + bi.ravel() * step, bj.ravel() * step, bk.ravel() * deg % 360]
+    groups = [line(0.0), np.unique(np.r_[line(1.0), block], axis=0)]
+    f = np.tile([1.0, 0.0], (2, 1))
+    tie = 0.5 * step ** 2     # only the exact family along the line is equally good
+    c = choose_solutions(groups, np.zeros((2, 3)), roots_B, f, f, objective="relative",
+                         step_xy=step, step_deg=deg, tie=tie)
+    assert c.equally_good["solutions"] == 11
+    best, pose_m = _brute_leximin(groups, roots_B, step, deg, tie)
+    assert tuple(c.indices) == best
+    margins = [m[r] for m, r in zip(pose_m, c.indices)]
+    assert margins[0] == pytest.approx(1.0)
+    # block x 0..5, y and k -3..3 on the line x -5..5: at x = 2 steps (x = -1 is off the block
+    # beside the line) sqrt(10), at x = 3 only 3 (x = 6 is past the line's end)
+    assert margins[1] == pytest.approx(np.sqrt(10.0))
+    np.testing.assert_allclose(c.poses[0], [0.02, 0.0, 0.0], atol=1e-9)
+    assert c.equally_good["margin"] == pytest.approx(1.0)

@@ -403,7 +403,8 @@ def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
 def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndarray,
                 margins: list, grid: list, *, tie: float, step_xy: float | None):
     """The margin rule (METHOD.md 7): among the chains within `tie` of the optimum, one of the
-    largest margin, then the smallest grid indices ``(i, j, k)`` key after key.
+    largest margin, then the leximin-best sorted pose margins, then the smallest grid indices
+    ``(i, j, k)`` key after key.
 
     The largest margin ``M`` of an equally good chain is found exactly by bisection over the
     distinct pose margins: a threshold ``T`` is reachable when the DP over the poses of margin
@@ -412,8 +413,8 @@ def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndar
     equally good `chains` ``(m, I)`` (reachable by them), so every DP it runs holds only the
     poses at least that deep, and only those a chain of the keys before can reach within the
     tie (`prefix`: a chain costs at least its prefix, exact pruning). At ``M`` every such chain
-    has margin exactly ``M``; of the DP's
-    chains there (the cheapest one into each end) the lexicographically smallest is taken.
+    has margin exactly ``M``; of all of them the one whose sorted pose margins are largest
+    lexicographically (leximin, `_leximin`), then the smallest ``(i, j, k)``, is taken.
     Returns ``(indices (I,), chain margin)``.
     """
     bound = float(prefix[-1].min()) + tie
@@ -430,8 +431,8 @@ def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndar
         rows = [np.flatnonzero((m >= threshold) & r) for m, r in zip(rounded, reach)]
         if any(len(r) == 0 for r in rows):
             return None
-        v, b, _ = _dp(prob, stages, rows, step_xy)
-        return (rows, v, b) if v.min() <= bound else None
+        v, b, pre = _dp(prob, stages, rows, step_xy)
+        return (rows, v, b, pre) if v.min() <= bound else None
 
     lo, hi, best = 0, len(cands) - 1, None
     while lo < hi:
@@ -443,17 +444,44 @@ def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndar
             hi = mid - 1
     if best is None:
         best = run(cands[lo])
-    if best is None:  # only rounding can get here: keep the DP's own chains of that margin
-        deep = np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower
-        chains = chains[deep]
-    else:
-        rows, v, b = best
+    if best is not None:
+        rows, v, b, pre = best
+        chosen = _leximin(prob, stages, grid, rows, pre, bound)
+        if chosen is not None:
+            return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
         local = _chains(np.flatnonzero(v <= bound), b)
         chains = np.stack([rows[i][local[:, i]] for i in keys], axis=1)
+    else:  # only rounding can get here: keep the DP's own chains of that margin
+        deep = np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower
+        chains = chains[deep]
     cols = [g[c][chains[:, i]] for i, g in enumerate(grid) for c in range(3)]  # (i, j, k) per key
     order = np.lexsort(cols[::-1])
     chosen = chains[order[0]]
     return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
+
+
+def _leximin(prob: ChoiceProblem, stages: list, grid: list, rows: list, prefix: list,
+             bound: float) -> np.ndarray | None:
+    """Of every chain within `bound` through the poses `rows` (those of the largest chain
+    margin and their restricted DP's `prefix`), the leximin-best by exact pose margins, then
+    the smallest ``(i, j, k)`` (`mhvcsp.choice.leximin`). None if rounding left no chain."""
+    from .leximin import equally_good_graph, leximin_chain
+    from .margin import margins_of
+
+    roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
+    sub = [(pos[r], phi[r]) for (pos, phi), r in zip(stages, rows)]
+    suffix, edges = equally_good_graph(sub, roots, prefix, bound, float(prob.lam))
+    exact, cells = [], []
+    for g, r, s in zip(grid, rows, suffix):
+        on = np.flatnonzero(np.isfinite(s))   # exact margins only where a chain passes
+        m = np.full(len(r), -1.0)
+        m[on] = np.round(margins_of(*g, r[on]), 9)
+        exact.append(m)
+        cells.append(np.stack([g[0][r], g[1][r], g[2][r]], axis=1))
+    found = leximin_chain(suffix, edges, exact, cells, bound)
+    if found is None:
+        return None
+    return np.array([r[p] for r, p in zip(rows, found[0])], dtype=np.int64)
 
 
 _CAPPED_WORK = 3e7   # pose x offset look-ups above which a whole distance transform is cheaper

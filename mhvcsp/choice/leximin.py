@@ -1,0 +1,139 @@
+"""Leximin among the deepest equally good chains (the margin rule of METHOD.md 7, refined).
+
+A chain's margin is the smallest margin of its poses, and on thin groups (contact keys, margin
+1 everywhere) every equally good chain has the same one. Chains of the largest chain margin are
+then compared by the sorted vector of their pose margins, smallest first (leximin: the smallest,
+then the next smallest, ...), and only then by the smallest grid indices ``(i, j, k)`` key after
+key.
+
+Exact over every chain within the tie, not only the DP's one chain per end:
+
+1. `equally_good_graph` builds the graph of every edge that lies on some chain within `bound`:
+   an edge ``a -> b`` between keys ``i`` and ``i + 1`` does iff ``f(a) + w(a, b) + g(b) <=
+   bound``, with ``f`` the DP's prefix cost (given) and ``g`` the best suffix cost, computed
+   backwards here over the candidate edges only: for a pair of rotation classes the turn cost
+   is constant, so the successors of a lie within ``sqrt(bound - f(a) - turn)`` of its predicted
+   position (a k-d tree per rotation class of b).
+2. `leximin_chain` walks that graph forwards with labels ``(cost, sorted margins, (i, j, k)
+   path)`` per node, dropping a label only when another at the same node costs no more and is
+   leximin-better (or equal and has the smaller path): appending the same poses keeps both
+   orders, so no dropped label could have led to a better chain. A label whose cost plus the
+   node's suffix exceeds the bound is dropped too. The best label at the last key is the chain.
+
+The number of labels is bounded by the number of chains in the graph but is in practice small:
+labels that differ only in cost or in equal margins collapse.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry.rigid import rotate_2d
+
+__all__ = ["equally_good_graph", "leximin_chain"]
+
+
+def _classes(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(angles (c,), class of each (n,))`` of rotations `phi` (degrees)."""
+    return np.unique(np.round(np.asarray(phi, dtype=np.float64) % 360.0, 9), return_inverse=True)
+
+
+def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: float, lam: float
+                       ) -> tuple[list, list]:
+    """Every edge of every chain within `bound` (see the module docstring).
+
+    ``stages[i] = (pos (n_i, 2) metres, phi (n_i,) degrees)`` of the candidate poses of key i,
+    ``roots (I, 2+)`` the moving actor's captured roots, ``prefix[i] (n_i,)`` the best cost of a
+    chain of the keys up to i ending at each candidate. Returns ``(suffix, edges)``: per key the
+    best cost of the rest of a chain from each candidate (``inf`` where no chain within `bound`
+    passes), and per pair of keys ``(a (e,), b (e,), w (e,))`` int64, int64, float edges.
+    """
+    from scipy.spatial import cKDTree
+
+    n_keys = len(stages)
+    suffix = [None] * n_keys
+    suffix[-1] = np.where(prefix[-1] <= bound, 0.0, np.inf)
+    edges = [None] * (n_keys - 1)
+    for i in range(n_keys - 2, -1, -1):
+        pa, phia = stages[i]
+        pb, phib = stages[i + 1]
+        f, g = prefix[i], suffix[i + 1]
+        pred = pa + rotate_2d(np.broadcast_to(roots[i + 1, :2] - roots[i, :2], pa.shape), phia)
+        ang_a, cls_a = _classes(phia)
+        ang_b, cls_b = _classes(phib)
+        trees = {}
+        ea, eb, ew = [], [], []
+        for ca in range(len(ang_a)):
+            members = np.flatnonzero((cls_a == ca) & (f <= bound))
+            if len(members) == 0:
+                continue
+            for cb in range(len(ang_b)):
+                turn = lam * (2.0 - 2.0 * np.cos(np.radians(ang_b[cb] - ang_a[ca])))
+                room = bound - f[members] - turn
+                if room.max() < 0:
+                    continue
+                if cb not in trees:
+                    live = np.flatnonzero((cls_b == cb) & np.isfinite(g))
+                    trees[cb] = (live, cKDTree(pb[live]) if len(live) else None)
+                live, tree = trees[cb]
+                if tree is None:
+                    continue
+                ok = members[room >= 0]
+                hits = tree.query_ball_point(pred[ok], np.sqrt(room[room >= 0]))
+                counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+                if counts.sum() == 0:
+                    continue
+                a = np.repeat(ok, counts)
+                b = live[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])]
+                w = np.sum((pb[b] - pred[a]) ** 2, axis=1) + turn
+                keep = f[a] + w + g[b] <= bound
+                ea.append(a[keep]), eb.append(b[keep]), ew.append(w[keep])
+        a = np.concatenate(ea) if ea else np.zeros(0, np.int64)
+        b = np.concatenate(eb) if eb else np.zeros(0, np.int64)
+        w = np.concatenate(ew) if ew else np.zeros(0)
+        edges[i] = (a, b, w)
+        s = np.full(len(pa), np.inf)
+        np.minimum.at(s, a, w + g[b])
+        suffix[i] = s
+    return suffix, edges
+
+
+def _prune(labels: list) -> list:
+    """The labels of one node that no other dominates (see the module docstring)."""
+    labels.sort(key=lambda L: (L[0], tuple(-m for m in L[1]), L[2]))
+    kept: list = []
+    for cost, vec, path, rows in labels:
+        if any(kv > vec or (kv == vec and kp <= path) for _, kv, kp, _ in kept):
+            continue
+        kept.append((cost, vec, path, rows))
+    return kept
+
+
+def leximin_chain(suffix: list, edges: list, margins: list, cells: list, bound: float
+                  ) -> tuple[np.ndarray, tuple] | None:
+    """The leximin-best chain within `bound`, then the smallest ``(i, j, k)`` key after key.
+
+    `suffix`, `edges` from `equally_good_graph`; ``margins[i] (n_i,)`` the exact margins of key
+    i's candidates (rounded by the caller so that equal margins compare equal), ``cells[i]
+    (n_i, 3)`` int64 their grid indices. Returns ``(positions (I,) int64, sorted margins)``,
+    None if rounding left no chain.
+    """
+    n_keys = len(suffix)
+    labels = {int(a): [(0.0, (float(margins[0][a]),), (tuple(cells[0][a]),), (int(a),))]
+              for a in np.flatnonzero(np.isfinite(suffix[0]))}
+    for i in range(n_keys - 1):
+        a_all, b_all, w_all = edges[i]
+        nxt: dict = {}
+        g = suffix[i + 1]
+        for a, b, w in zip(a_all.tolist(), b_all.tolist(), w_all.tolist()):
+            for cost, vec, path, rows in labels.get(a, ()):
+                c = cost + w
+                if c + g[b] > bound:
+                    continue
+                v = tuple(sorted(vec + (float(margins[i + 1][b]),)))
+                nxt.setdefault(b, []).append((c, v, path + (tuple(cells[i + 1][b]),), rows + (b,)))
+        labels = {b: _prune(ls) for b, ls in nxt.items()}
+    final = [L for ls in labels.values() for L in ls]
+    if not final:   # only rounding between the DP's sums and these can get here
+        return None
+    best = min(final, key=lambda L: (tuple(-m for m in L[1]), L[2]))
+    return np.array(best[3], dtype=np.int64), best[1]
