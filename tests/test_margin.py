@@ -196,16 +196,18 @@ def _brute_leximin(groups, roots_B, step, deg, tie):
     return min((tuple(c) for c in good), key=key), pose_m
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10**6), n_keys=st.integers(1, 3))
 def test_choice_is_the_leximin_chain_of_the_equally_good(seed, n_keys):
     """Brute force over every chain: the chosen chain is the one with the leximin-largest pose
     margins among those within the tie, then the smallest (i, j, k): exactly, not just one of
-    the largest chain margin."""
+    the largest chain margin. The first group is thin (margin 1 nearly everywhere, like a
+    contact key), so the smallest margin often ties and a later one decides (the rule of the
+    largest smallest margin alone, then (i, j, k), got about 1 in 6 of these wrong)."""
     rng = np.random.default_rng(seed)
     step, deg = 0.05, 30.0
     roots_B = np.c_[rng.normal(size=(n_keys, 2)), np.ones(n_keys)]
-    groups = [_blob(rng, (*roots_B[i, :2], int(rng.integers(0, 12))), step, deg, 14)
+    groups = [_blob(rng, (*roots_B[i, :2], int(rng.integers(0, 12))), step, deg, 80 if i else 10)
               for i in range(n_keys)]
     f = np.tile([1.0, 0.0], (n_keys, 1))
     tie = float(rng.choice([0.003, 0.02, 0.3]))
