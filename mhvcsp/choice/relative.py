@@ -27,7 +27,8 @@ densely in bounded blocks.
 Since a constant rigid edit costs 0, key segments that leave the moving actor free to turn about
 a contact or slide along it give a whole family of optimal chains. `choose_relative` treats the
 chains within ``tie`` of the optimum as equally good and, on the pose grid, takes the one whose
-poses lie deepest inside their groups (the margin rule, METHOD.md 7, `_max_margin`), off the
+poses lie deepest inside their groups (the margin rule, METHOD.md 7, `_max_margin`: the largest
+chain margin, then leximin over the sorted pose margins, `mhvcsp.choice.leximin`), off the
 grid the one nearest their centre (`_central`); it says how many there were and how far they
 spread.
 """
