@@ -447,7 +447,7 @@ def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndar
         best = run(cands[lo])
     if best is not None:
         rows, v, b, pre = best
-        chosen = _leximin(prob, stages, grid, rows, pre, bound)
+        chosen = _leximin(prob, stages, grid, margins, rows, pre, bound)
         if chosen is not None:
             return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
         local = _chains(np.flatnonzero(v <= bound), b)
@@ -461,11 +461,14 @@ def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndar
     return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
 
 
-def _leximin(prob: ChoiceProblem, stages: list, grid: list, rows: list, prefix: list,
-             bound: float) -> np.ndarray | None:
+def _leximin(prob: ChoiceProblem, stages: list, grid: list, margins: list, rows: list,
+             prefix: list, bound: float) -> np.ndarray | None:
     """Of every chain within `bound` through the poses `rows` (those of the largest chain
     margin and their restricted DP's `prefix`), the leximin-best by exact pose margins, then
-    the smallest ``(i, j, k)`` (`mhvcsp.choice.leximin`). None if rounding left no chain."""
+    the smallest ``(i, j, k)`` (`mhvcsp.choice.leximin`). None if rounding left no chain.
+
+    `margins` (`_margins`) are exact below their key's cap and equal to it above, so only the
+    poses at a key's largest value, on some equally good chain, are measured again exactly."""
     from .leximin import equally_good_graph, leximin_chain
     from .margin import margins_of
 
@@ -473,11 +476,11 @@ def _leximin(prob: ChoiceProblem, stages: list, grid: list, rows: list, prefix: 
     sub = [(pos[r], phi[r]) for (pos, phi), r in zip(stages, rows)]
     suffix, edges = equally_good_graph(sub, roots, prefix, bound, float(prob.lam))
     exact, cells = [], []
-    for g, r, s in zip(grid, rows, suffix):
-        on = np.flatnonzero(np.isfinite(s))   # exact margins only where a chain passes
-        m = np.full(len(r), -1.0)
-        m[on] = np.round(margins_of(*g, r[on]), 9)
-        exact.append(m)
+    for g, mg, r, s in zip(grid, margins, rows, suffix):
+        m = mg[r].copy()
+        again = np.flatnonzero(np.isfinite(s) & (m >= mg.max()))
+        m[again] = margins_of(*g, r[again])
+        exact.append(np.round(m, 9))
         cells.append(np.stack([g[0][r], g[1][r], g[2][r]], axis=1))
     found = leximin_chain(suffix, edges, exact, cells, bound)
     if found is None:
