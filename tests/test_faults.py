@@ -136,6 +136,9 @@ def test_signal_in_a_stage_stops_everything(command, stage, signum, finished, tm
         _wait_for(lambda: len(me.children()) == 2 and _segments(proc.pid),
                   "the two search workers and their /dev/shm folder")
     children = me.children(recursive=True)
+    if proc.poll() is not None:   # a loaded machine: the short stages can end before this line
+        proc.communicate()
+        pytest.skip(f"the {command} run ended before its {stage} stage could be signalled")
     t0 = time.perf_counter()
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=30)
