@@ -9,16 +9,6 @@ import pytest
 
 from mhvcsp.cli import main
 
-from scenes import write_reach_scene
-
-
-@pytest.fixture(scope="module")
-def reach_run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("reach")
-    script = write_reach_scene(root)
-    out = root / "run"
-    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 0
-    return script, out
 
 
 def test_files_of_formats_md(reach_run):

@@ -15,7 +15,6 @@ from mhvcsp.constraints.dictionary import TYPES, interaction_type
 from mhvcsp.explain import Evaluator, PoseError, explain, parse_pose
 from mhvcsp.geometry.placement import Pose
 from mhvcsp.tolerances import Tolerances
-from scenes import write_reach_scene
 
 
 def _verdict(pr, pose, name):
@@ -146,15 +145,6 @@ def test_fast_verdicts_agree_with_the_reference_on_and_off_the_grid():
 # ---------------------------------------------------------------------------------------------
 # on a capture on disk: the group, the nearest solution, the command line
 # ---------------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def reach_run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("reach")
-    script = write_reach_scene(root)
-    out = root / "run"
-    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 0
-    return script, out
-
-
 @pytest.fixture(scope="module")
 def reach_group(reach_run):
     from mhvcsp.edit import search_keys
