@@ -7,8 +7,10 @@ page's own report (``__report``, see `render.viewer.serve`).
 """
 from __future__ import annotations
 
+import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 import threading
@@ -50,7 +52,8 @@ class Browser:
         """(image (h, w, 3) uint8, status dict) of ``index.html?QUERY``."""
         from render.images import read_image, to_uint8
 
-        with tempfile.TemporaryDirectory(prefix="mhvcsp-chromium-") as tmp:
+        with tempfile.TemporaryDirectory(prefix="mhvcsp-chromium-",
+                                         ignore_cleanup_errors=True) as tmp:
             shot = Path(tmp) / "shot.png"
             cmd = self._command(str(Path(tmp) / "profile"), size,
                                 [f"--virtual-time-budget={budget_ms}", f"--screenshot={shot}", "--dump-dom",
@@ -65,23 +68,40 @@ class Browser:
         """The page's first report (state, ms to the first frame drawn, errors), in real time."""
         self._got.clear()
         self.reports.clear()
-        with tempfile.TemporaryDirectory(prefix="mhvcsp-chromium-") as tmp:
+        # chromium's helper processes may still write into the profile after the browser
+        # process exits: stop the whole process group, and do not fail on what they leave
+        with tempfile.TemporaryDirectory(prefix="mhvcsp-chromium-",
+                                         ignore_cleanup_errors=True) as tmp:
             cmd = self._command(str(Path(tmp) / "profile"), size, [f"{self.url}?{query}"])
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                    start_new_session=True)
             try:
                 t0 = time.perf_counter()
                 ok = self._got.wait(timeout)
                 wall = time.perf_counter() - t0
             finally:
-                proc.terminate()
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+                _stop_group(proc)
         if not ok:
             raise AssertionError(f"the page ?{query} sent no report within {timeout} s")
         return {**self.reports[0], "wall_s": wall}
+
+
+def _stop_group(proc: subprocess.Popen) -> None:
+    """Terminate chromium and every process of its group, killing what is left after 10 s."""
+    for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 10)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(wait)
+            break
+        except subprocess.TimeoutExpired:
+            continue
+    try:    # the group's helpers, after the browser process itself has gone
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
 
 
 def status_of(dom: str) -> dict:
