@@ -274,3 +274,39 @@ def test_page_reports_its_first_frame_and_no_error(page):
     report = page.first_report("frame=5&camera=orbit")
     assert report["state"] == "ready" and report["errors"] == "", report
     assert int(report["ms"]) > 0
+
+
+def test_server_binds_loopback_and_serves_only_its_folder(tmp_path):
+    """`mhvcsp view --serve`'s server: 127.0.0.1 by default, and no request reaches a file
+    outside its folder (``..`` plain or encoded, absolute paths)."""
+    import http.client
+    import threading
+
+    from render.viewer import serve
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "index.html").write_text("<html>viewer</html>")
+    (tmp_path / "secret.txt").write_text("outside the folder")
+    server, url = serve(site)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        host, port = server.server_address[:2]
+        assert host == "127.0.0.1" and url.startswith("http://127.0.0.1:")
+        bad = ["/../secret.txt", "/%2e%2e/secret.txt", "/..%2fsecret.txt", "//../secret.txt",
+               f"/{tmp_path / 'secret.txt'}", f"//{tmp_path / 'secret.txt'}", "/etc/passwd"]
+        for path in ["/index.html", *bad]:
+            conn = http.client.HTTPConnection(host, port, timeout=10)
+            conn.request("GET", path)
+            reply = conn.getresponse()
+            body = reply.read().decode(errors="replace")
+            conn.close()
+            if path == "/index.html":
+                assert reply.status == 200 and "viewer" in body
+            else:
+                assert "outside the folder" not in body and "root:" not in body, path
+                assert reply.status == 404, (path, reply.status)
+    finally:
+        server.shutdown()
+        server.server_close()
