@@ -19,6 +19,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .envelope import envelope_1d
+
 __all__ = ["grid_indices", "group_margins", "capped_margins", "pose_margins"]
 
 
@@ -45,39 +47,6 @@ def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float
     return out[0], out[1], out[2] % n_rot, n_rot
 
 
-_BIG = 1e12   # "no empty pose on this line yet"; far above any squared distance of a box
-
-
-@numba.njit(cache=True)
-def _envelope(f, n, d, v, z):
-    """``d[q] = min_p (q - p)^2 + f[p]`` over ``p, q < n`` (Felzenszwalb-Huttenlocher)."""
-    k = 0
-    v[0] = 0
-    z[0] = -np.inf
-    z[1] = np.inf
-    for q in range(1, n):
-        while True:
-            p = v[k]
-            s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
-            if s <= z[k] and k > 0:
-                k -= 1
-                continue
-            break
-        if s <= z[k]:   # k == 0: the new parabola is lower everywhere
-            v[0] = q
-            z[0] = -np.inf
-            z[1] = np.inf
-            continue
-        k += 1
-        v[k] = q
-        z[k] = s
-        z[k + 1] = np.inf
-    k = 0
-    for q in range(n):
-        while z[k + 1] < q:
-            k += 1
-        p = v[k]
-        d[q] = (q - p) * (q - p) + f[p]
 
 
 @numba.njit(cache=True)
@@ -94,6 +63,8 @@ def _squared_edt(box):
     d = np.empty(m)
     v = np.empty(m, np.int64)
     z = np.empty(m + 1)
+    q = np.arange(m).astype(np.float64)
+    arg = np.empty(m, np.int64)
     out = np.zeros((nx, ny, n_rot))
     for i in range(1, nx):
         for j in range(ny):
@@ -115,7 +86,7 @@ def _squared_edt(box):
                 inside |= x > 0.0
             if not inside:      # an empty line stays 0
                 continue
-            _envelope(f, ny, d, v, z)
+            envelope_1d(f[:ny], q[:ny], d, arg, v, z)
             for j in range(ny):
                 out[i, j, k] = d[j]
         for j in range(ny):
@@ -126,7 +97,7 @@ def _squared_edt(box):
                 continue
             for r in range(3 * n_rot):
                 f[r] = out[i, j, r % n_rot]
-            _envelope(f, 3 * n_rot, d, v, z)
+            envelope_1d(f[:3 * n_rot], q[:3 * n_rot], d, arg, v, z)
             for k in range(n_rot):
                 out[i, j, k] = d[n_rot + k]
     return out
