@@ -92,8 +92,8 @@ def _parse(data, base="/data/shoot"):
 _DELETE = object()
 
 
-def _mutated(path, value):
-    data = copy.deepcopy(GOOD)
+def _mutated(path, value, base=GOOD):
+    data = copy.deepcopy(base)
     node = data
     for part in path[:-1]:
         node = node[part]
@@ -227,7 +227,10 @@ BAD = [
     (["up"], "x", "up", "'z', 'y'"),
     (["fps"], 0, "fps", "greater than 0"),
     (["fps"], True, "fps", "must be a number"),
-    (["actors", "C"], {"frames": "C"}, "actors.C", "allowed here: A, B"),
+    (["actors", "C"], {"frames": "C"}, "actors.C", "is in no key segment"),
+    (["actors", "name"], {"frames": "C"}, "actors.name", "not a valid actor name"),
+    (["key", 0, "between"], ["A", "D"], "key[0].between[1]", "the actors are A, B"),
+    (["key", 0, "between"], ["A", "A"], "key[0].between", "two different actors"),
     (["actors", "B"], _DELETE, "actors.B", "add an [actors.B] table"),
     (["actors", "A", "frames"], _DELETE, "actors.A.frames", "give a frame pattern"),
     (["actors", "A", "frames"], "../../etc/passwd", "actors.A.frames",
@@ -298,13 +301,43 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("path, value, keypath, fix", BAD,
-                         ids=[f"{'.'.join(map(str, b[0]))}={b[1]!r}"[:60] for b in BAD])
-def test_bad_scripts_name_key_and_fix(path, value, keypath, fix):
+def _three(**top):
+    data = copy.deepcopy(GOOD)
+    data["actors"]["C"] = {"frames": "C/body_{frame:04d}.ply", "parts": {"stick": "C/s_{frame}.ply"}}
+    data["key"].append({"name": "ac", "between": ["A", "C"], "A": [20, 24], "C": [2, 7],
+                        "type": "end&lateral", "parts": ["sword", "stick"],
+                        "forbid": [["body", "body"], ["sword", "stick"]]})
+    data["key"].append({"name": "cb", "between": ["C", "B"], "C": [9, 12], "B": [16, 20],
+                        "type": "start&start", "shift": [-1, 2]})
+    data.update(top)
+    return data
+
+
+THREE_BAD = [
+    # the key's ranges are by actor name, and only of its two actors
+    (["key", 2, "C"], _DELETE, "key[2].C", "pairs a range of A with a range of C"),
+    (["key", 2, "B"], [0, 3], "key[2].B", "between = [\"A\", \"B\"]"),
+    # time order holds per actor: C's keys ac [2, 7] then cb [9, 12]
+    (["key", 3, "C"], [5, 9], "key[3].C", "starts before key[2].C = [2, 7] ends"),
+    # B's last key is dodge [12, 15]; cb may start there
+    (["key", 3, "B"], [14, 20], "key[3].B", "starts before key[1].B = [12, 15] ends"),
+    (["key", 3, "shift"], [-2, 0], "key[3].shift", "slides B = [16, 20] into key[1].B"),
+    (["key", 2, "parts"], ["sword", "sword"], "key[2].parts[1]", "actor C has no part 'sword'"),
+    (["key", 2, "forbid"], [["stick", "body"]], "key[2].forbid[0][0]", "actor A has no part"),
+    (["key", 2, "between"], ["A", "c"], "key[2].between[1]", "did you mean 'C'"),
+    (["key", 2, "between"], "C", "key[2].between", "the key's two actors"),
+]
+
+
+@pytest.mark.parametrize("three, path, value, keypath, fix",
+                         [(False, *b) for b in BAD] + [(True, *b) for b in THREE_BAD],
+                         ids=[f"{'.'.join(map(str, b[0]))}={b[1]!r}"[:60] for b in BAD]
+                         + [f"3:{'.'.join(map(str, b[0]))}={b[1]!r}"[:60] for b in THREE_BAD])
+def test_bad_scripts_name_key_and_fix(three, path, value, keypath, fix):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ScriptWarning)
         with pytest.raises(ScriptError) as info:
-            _parse(_mutated(path, value))
+            _parse(_mutated(path, value, _three() if three else GOOD))
     message = str(info.value)
     assert message.startswith("edit.toml: "), message
     assert f"{keypath}:" in message or f"{keypath} " in message, message
@@ -527,3 +560,69 @@ def test_numpy_is_not_needed_to_parse():
     # the validator works on plain TOML values only; numpy scalars are a caller's mistake
     with pytest.raises(ScriptError, match="must be a number"):
         _parse(_mutated(["grid", "voxel"], np.array([0.01])))
+
+
+# ---------------------------------------------------------------------------------------
+# multi-party scripts: any number of actors, keys between two of them (issue 18)
+# ---------------------------------------------------------------------------------------
+
+def test_three_actors_keys_between_named_actors():
+    s = _parse(_three())
+    assert s.actor_names == ("A", "B", "C") and s.anchor == "A" and not s.is_pair
+    ag, dodge, ac, cb = s.keys
+    assert ag.between == ("A", "B") and dodge.between == ("A", "B")
+    assert ac.between == ("A", "C") and (ac.A, ac.B) == ((20, 24), (2, 7))
+    assert ac.range("A") == (20, 24) and ac.range("C") == (2, 7)
+    assert ac.parts == ("sword", "stick") and ac.forbid == (("body", "body"), ("sword", "stick"))
+    assert cb.between == ("C", "B") and cb.range("C") == (9, 12) and cb.range("B") == (16, 20)
+    assert cb.shift == (-1, 2)
+    assert [k.name for k in s.keys_of("C")] == ["ac", "cb"]
+    with pytest.raises(KeyError, match="between A and C, not B"):
+        ac.range("B")
+    # the round trip keeps between and the ranges by actor name
+    again = parse_script(s.to_dict(), base_dir=s.base_dir, source_name=s.source)
+    assert again == s
+
+
+def test_a_classic_script_is_a_pair_and_writes_no_between():
+    s = _parse(GOOD)
+    assert s.is_pair and s.anchor == "A" and all(k.between == ("A", "B") for k in s.keys)
+    d = s.to_dict()
+    assert "anchor" not in d and all("between" not in k for k in d["key"])
+
+
+def test_anchor_is_any_actor():
+    assert _parse(_three(anchor="C")).anchor == "C"
+    with pytest.raises(ScriptError, match=r"edit.toml: anchor: 'D' is not one of 'A', 'B', 'C'"):
+        _parse(_three(anchor="D"))
+
+
+
+def test_an_actor_must_be_connected_to_the_anchor():
+    data = _three()
+    data["actors"]["D"] = {"frames": "D/body_{frame:04d}.ply"}
+    data["actors"]["E"] = {"frames": "E/body_{frame:04d}.ply"}
+    with pytest.raises(ScriptError, match=r"actors\.D: is in no key segment.*between = "
+                                          r"\[\"A\", \"D\"\]"):
+        _parse(data)
+    data["key"].append({"name": "de", "between": ["D", "E"], "D": [0, 4], "E": [0, 4],
+                        "type": "end&end"})
+    with pytest.raises(ScriptError, match=r"actors\.D: is not connected to the anchor A by key "
+                                          r"segments \(its keys de meet only E\)"):
+        _parse(data)
+    # anchored at D, A B C are the ones cut off
+    with pytest.raises(ScriptError, match=r"actors\.A: is not connected to the anchor D"):
+        _parse({**data, "anchor": "D"})
+
+
+def test_without_actor_b_the_default_between_is_refused():
+    data = _three()
+    data["actors"].pop("B")
+    data["key"] = [data["key"][2]]
+    s = _parse(data)
+    assert s.actor_names == ("A", "C") and not s.is_pair
+    data["key"][0] = {k: v for k, v in data["key"][0].items() if k != "between"}
+    with pytest.raises(ScriptError, match=r"key\[0\]\.between: is missing and the default "
+                                          r"\[\"A\", \"B\"\] names no actor B; .*between = "
+                                          r"\[\"A\", \"C\"\]"):
+        _parse(data)

@@ -91,7 +91,7 @@ __all__ = [
 
 UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 UP_AXES = ("z", "y")
-ACTOR_NAMES = ("A", "B")
+ACTOR_NAMES = ("A", "B")   # the two actors of a classic script, and a key's default `between`
 INTERACTION_TYPES = (
     "end&start", "start&end", "end&end", "start&start", "end&lateral", "lateral&end",
     "start&lateral", "lateral&start", "lateral&lateral",
@@ -101,8 +101,9 @@ WHOLE = "*"
 DEFAULT_EYE_HEIGHT_M = 1.6
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+_ACTOR_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _PART_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
-_TOP_KEYS = ("fps", "units", "up", "grid", "actors", "key", "path")
+_TOP_KEYS = ("fps", "units", "up", "grid", "anchor", "actors", "key", "path")
 _GRID_KEYS = ("voxel", "step_xy", "step_deg", "refine")
 _ACTOR_KEYS = ("frames", "parts", "head", "gaze", "eye_height", "bvh", "bvh_units",
                "bvh_scale", "bvh_up", "start", "stop", "mirror", "delay", "radius", "remesh",
@@ -111,8 +112,8 @@ _BVH_ONLY = ("bvh_units", "bvh_scale", "bvh_up", "start", "stop", "mirror", "del
              "remesh", "props", "gaze_axis", "head_joint")
 _PROP_KEYS = ("joint", "length", "offset", "axis", "radius")
 BVH_UNIT_NAMES = ("m", "cm", "mm", "in", "inch", "inches", "cmu")
-_KEY_KEYS = ("name", "A", "B", "type", "mode", "parts", "forbid", "visibility", "tolerance",
-             "bounds", "shift")
+_KEY_FIELDS = ("name", "between", "type", "mode", "parts", "forbid", "visibility", "tolerance",
+               "bounds", "shift")
 _VIS_KEYS = ("half_angle", "range", "occlusion", "frames")
 _TOL_KEYS = ("frames", "contact")
 _BOUNDS_KEYS = ("L", "theta_A", "theta_B")
@@ -271,6 +272,10 @@ class BoundsSpec:
 class KeySpec:
     """One key segment pair.
 
+    The key's two actors are `between`; the search places the second relative to the first, so
+    everything named "A" / "B" below (ranges, parts, forbid, ``theta_A`` / ``theta_B``) means the
+    first / the second actor of `between` (for the default ``("A", "B")`` that is actors A and B).
+
     Attributes
     ----------
     index : int
@@ -278,7 +283,7 @@ class KeySpec:
     name : str
         Unique, usable as a file name.
     A, B : (start, stop) tuple of int
-        Frames of each capture, end exclusive.
+        Frames of the captures of ``between[0]`` and ``between[1]``, end exclusive.
     type : str
         One of `INTERACTION_TYPES`.
     mode : str or None
@@ -292,6 +297,8 @@ class KeySpec:
     bounds : BoundsSpec
     shift : (lo, hi) tuple of int or None
         Frames B's range may slide by (``lo <= 0 <= hi``); None: B's range as given.
+    between : (str, str)
+        The names of the key's two actors, first the one the second is placed against.
     """
 
     index: int
@@ -306,10 +313,16 @@ class KeySpec:
     tolerance: ToleranceSpec = field(default_factory=ToleranceSpec)
     bounds: BoundsSpec = field(default_factory=BoundsSpec)
     shift: tuple[int, int] | None = None
+    between: tuple[str, str] = ACTOR_NAMES
 
     def range(self, actor: str) -> tuple[int, int]:
-        """The ``(start, stop)`` range of actor ``"A"`` or ``"B"``."""
-        return {"A": self.A, "B": self.B}[actor]
+        """The ``(start, stop)`` range of the actor named `actor` (one of `between`)."""
+        if actor == self.between[0]:
+            return self.A
+        if actor == self.between[1]:
+            return self.B
+        raise KeyError(f"key {self.name!r} is between {self.between[0]} and {self.between[1]}, "
+                       f"not {actor}")
 
     @property
     def tau(self) -> int:
@@ -412,12 +425,15 @@ class EditScript:
         ``"z"`` or ``"y"``: up axis of the inputs.
     grid : GridOptions
     actors : dict[str, ActorSpec]
-        ``"A"`` and ``"B"``.
+        Every actor, in script order (a classic script: ``"A"`` and ``"B"``).
     keys : tuple of KeySpec
         In time order.
     path : PathOptions
     capture_frames : dict[str, int] or None
         Frame count of each actor's capture when `load_script` checked the inputs.
+    anchor : str
+        The actor that stays where it was captured (default the first actor); every other
+        actor is placed.
     """
 
     source: str
@@ -430,6 +446,22 @@ class EditScript:
     keys: tuple[KeySpec, ...]
     path: PathOptions
     capture_frames: dict[str, int] | None = None
+    anchor: str = "A"
+
+    @property
+    def actor_names(self) -> tuple[str, ...]:
+        """Every actor's name, in script order."""
+        return tuple(self.actors)
+
+    @property
+    def is_pair(self) -> bool:
+        """A classic two-actor script: actors A and B, every key between them, anchor A."""
+        return (tuple(self.actors) == ACTOR_NAMES and self.anchor == "A"
+                and all(k.between == ACTOR_NAMES for k in self.keys))
+
+    def keys_of(self, actor: str) -> tuple[KeySpec, ...]:
+        """The key segments `actor` takes part in, in time order."""
+        return tuple(k for k in self.keys if actor in k.between)
 
     @property
     def unit_scale(self) -> float:
@@ -473,7 +505,10 @@ class EditScript:
             actors[name] = entry
         keys = []
         for k in self.keys:
-            entry = {"name": k.name, "A": list(k.A), "B": list(k.B), "type": k.type}
+            entry = {"name": k.name}
+            if k.between != ACTOR_NAMES:
+                entry["between"] = list(k.between)
+            entry.update({k.between[0]: list(k.A), k.between[1]: list(k.B), "type": k.type})
             if k.mode is not None:
                 entry["mode"] = k.mode
             entry["parts"] = [WHOLE if p is None else p for p in k.parts]
@@ -500,6 +535,7 @@ class EditScript:
             "grid": {"voxel": self.grid.voxel, "step_xy": self.grid.step_xy,
                      "step_deg": self.grid.step_deg,
                      **({"refine": True} if self.grid.refine else {})},
+            **({"anchor": self.anchor} if self.anchor != next(iter(self.actors)) else {}),
             "actors": actors,
             "key": keys,
             "path": {"delta": p.delta, "lambda": p.lam, "alpha": p.alpha, "v_k": p.v_k,
@@ -592,8 +628,8 @@ def _check_inputs(script: EditScript) -> EditScript:
             )
         counts[name] = int(n_body)
     for key in script.keys:
-        for actor in ACTOR_NAMES:
-            start, stop = key.range(actor)
+        for role, actor in zip("AB", key.between):
+            start, stop = getattr(key, role)
             if stop > counts[actor]:
                 raise KeyRangeError(
                     f"{script.source}: key[{key.index}].{actor} = [{start}, {stop}] ends beyond "
@@ -881,13 +917,22 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
     if "actors" not in top:
         raise ctx.error("actors", "is missing; add [actors.A] and [actors.B] tables with "
                                   "their frames")
-    actors_t = _table(ctx, top["actors"], "actors", ACTOR_NAMES)
-    actors = {}
-    for name in ACTOR_NAMES:
-        if name not in actors_t:
-            raise ctx.error(f"actors.{name}", f"is missing; add an [actors.{name}] table with "
-                                              f"its frames")
-        actors[name] = _parse_actor(ctx, actors_t[name], name, units, up)
+    actors_t = top["actors"]
+    if not isinstance(actors_t, Mapping):
+        raise ctx.error("actors", f"must be a table of [actors.NAME] tables, got "
+                                  f"{_kind(actors_t)}")
+    for name in actors_t:
+        if not isinstance(name, str) or not _ACTOR_RE.match(name) or name in _KEY_FIELDS:
+            raise ctx.error(f"actors.{name}", f"is not a valid actor name; use letters, digits "
+                                              f"or '_', starting with a letter, and none of "
+                                              f"{', '.join(_KEY_FIELDS)} (e.g. A, B, C)")
+    if len(actors_t) < 2:
+        missing = next((n for n in ACTOR_NAMES if n not in actors_t), "B")
+        raise ctx.error(f"actors.{missing}", f"is missing; add an [actors.{missing}] table "
+                                             f"with its frames (a scene needs two actors or "
+                                             f"more)")
+    actors = {name: _parse_actor(ctx, actors_t[name], name, units, up) for name in actors_t}
+    anchor = _choice(ctx, top.get("anchor", next(iter(actors))), "anchor", tuple(actors))
 
     if "key" not in top:
         raise ctx.error("key", "is missing; add at least one [[key]] table (a key segment pair)")
@@ -899,6 +944,7 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
     keys: list[KeySpec] = []
     for i, kv in enumerate(keys_v):
         keys.append(_parse_key(ctx, kv, i, actors, grid, keys))
+    _check_connected(ctx, actors, keys, anchor)
 
     path_t = _table(ctx, top.get("path", {}), "path", _PATH_KEYS)
     path = PathOptions(
@@ -911,7 +957,33 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
         collisions=_bool(ctx, path_t, "collisions", "path", True),
     )
     return EditScript(source=ctx.source, base_dir=ctx.base_dir, fps=fps, units=units, up=up,
-                      grid=grid, actors=actors, keys=tuple(keys), path=path)
+                      grid=grid, actors=actors, keys=tuple(keys), path=path, anchor=anchor)
+
+
+def _check_connected(ctx: _Ctx, actors: dict, keys: list[KeySpec], anchor: str) -> None:
+    """Every actor meets the anchor through a chain of key segments (so it can be placed)."""
+    reached, frontier = {anchor}, [anchor]
+    while frontier:
+        here = frontier.pop()
+        for k in keys:
+            if here in k.between:
+                other = k.between[1] if k.between[0] == here else k.between[0]
+                if other not in reached:
+                    reached.add(other)
+                    frontier.append(other)
+    for name in actors:
+        if name in reached:
+            continue
+        mine = [k for k in keys if name in k.between]
+        if not mine:
+            what = "is in no key segment, so nothing places it"
+        else:
+            what = (f"is not connected to the anchor {anchor} by key segments (its keys "
+                    f"{', '.join(k.name for k in mine)} meet only "
+                    f"{', '.join(sorted({a for k in mine for a in k.between} - {name}))})")
+        raise ctx.error(f"actors.{name}", f"{what}; add a [[key]] with between = "
+                                          f"[\"{anchor}\", \"{name}\"] (or with an actor "
+                                          f"that is connected), or remove the actor")
 
 
 def _parse_actor(ctx: _Ctx, value: Any, name: str, units: str, up: str) -> ActorSpec:
@@ -1076,7 +1148,17 @@ def _part_name(ctx: _Ctx, value: Any, path: str, actor: ActorSpec) -> str | None
 def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid: GridOptions,
                previous: list[KeySpec]) -> KeySpec:
     where = f"key[{i}]"
-    t = _table(ctx, value, where, _KEY_KEYS)
+    if not isinstance(value, Mapping):
+        raise ctx.error(where, f"must be a table, got {_kind(value)}")
+    between = _between(ctx, value, where, actors)
+    for other in actors:
+        if other in value and other not in between:
+            raise ctx.error(f"{where}.{other}", f"gives a range of actor {other}, but the key is "
+                                                f"between {between[0]} and {between[1]}; set "
+                                                f"between = [\"{between[0]}\", \"{other}\"] (or "
+                                                f"the pair you mean) or remove {other}",
+                            KeyRangeError)
+    t = _table(ctx, value, where, _KEY_FIELDS + between)
     name = _string(ctx, t.get("name", f"key{i}"), f"{where}.name")
     if not _NAME_RE.match(name):
         raise ctx.error(f"{where}.name", f"{name!r} cannot be used as a file name; use letters, "
@@ -1086,11 +1168,12 @@ def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid
             raise ctx.error(f"{where}.name", f"{name!r} is already the name of "
                                              f"key[{other.index}]; key names must be unique")
     ranges = {}
-    for actor in ACTOR_NAMES:
+    for actor in between:
         kp = f"{where}.{actor}"
         if actor not in t:
-            raise ctx.error(kp, f"is missing; every [[key]] pairs a range of A with a range of "
-                                f"B, add {actor} = [start, stop]", KeyRangeError)
+            raise ctx.error(kp, f"is missing; every [[key]] pairs a range of {between[0]} with "
+                                f"a range of {between[1]}, add {actor} = [start, stop]",
+                            KeyRangeError)
         pair = _pair(ctx, t[actor], kp, "[start, stop] frame numbers (end exclusive)")
         start = _integer(ctx, pair[0], f"{kp}[0]", lo=0)
         stop = _integer(ctx, pair[1], f"{kp}[1]", lo=0)
@@ -1099,14 +1182,16 @@ def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid
             raise ctx.error(kp, f"[{start}, {stop}] {what}; the end is exclusive and must be "
                                 f"greater than the start, e.g. [{min(start, stop)}, "
                                 f"{max(start, stop) + (stop == start)}]", KeyRangeError)
-        if previous:
-            last = previous[-1].range(actor)
+        before = _previous_of(previous, actor)
+        if before is not None:
+            last = before.range(actor)
             if start < last[1]:
-                raise ctx.error(kp, f"[{start}, {stop}] starts before key[{i - 1}].{actor} = "
-                                    f"[{last[0]}, {last[1]}] ends; keys must be in time order "
+                raise ctx.error(kp, f"[{start}, {stop}] starts before key[{before.index}].{actor} "
+                                    f"= [{last[0]}, {last[1]}] ends; keys must be in time order "
                                     f"without overlap, start at {last[1]} or later",
                                 KeyRangeError)
         ranges[actor] = (start, stop)
+    first, second = between
 
     if "type" not in t:
         raise ctx.error(f"{where}.type", f"is missing; give one of "
@@ -1126,25 +1211,25 @@ def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid
 
     parts: tuple[str | None, str | None] = (None, None)
     if "parts" in t:
-        pv = _pair(ctx, t["parts"], f"{where}.parts", "[part of A, part of B]")
-        parts = (_part_name(ctx, pv[0], f"{where}.parts[0]", actors["A"]),
-                 _part_name(ctx, pv[1], f"{where}.parts[1]", actors["B"]))
+        pv = _pair(ctx, t["parts"], f"{where}.parts", f"[part of {first}, part of {second}]")
+        parts = (_part_name(ctx, pv[0], f"{where}.parts[0]", actors[first]),
+                 _part_name(ctx, pv[1], f"{where}.parts[1]", actors[second]))
 
     forbid: tuple = (("body", "body"),)
     if "forbid" in t:
         fv = t["forbid"]
         if not isinstance(fv, (list, tuple)):
-            raise ctx.error(f"{where}.forbid", f"must be an array of [A part, B part] pairs, "
-                                               f"got {_kind(fv)}")
+            raise ctx.error(f"{where}.forbid", f"must be an array of [{first} part, {second} "
+                                               f"part] pairs, got {_kind(fv)}")
         pairs = []
         for j, pair in enumerate(fv):
             kp = f"{where}.forbid[{j}]"
-            pv = _pair(ctx, pair, kp, "[A part, B part]")
-            pairs.append((_part_name(ctx, pv[0], f"{kp}[0]", actors["A"]),
-                          _part_name(ctx, pv[1], f"{kp}[1]", actors["B"])))
+            pv = _pair(ctx, pair, kp, f"[{first} part, {second} part]")
+            pairs.append((_part_name(ctx, pv[0], f"{kp}[0]", actors[first]),
+                          _part_name(ctx, pv[1], f"{kp}[1]", actors[second])))
         forbid = tuple(dict.fromkeys(pairs))
 
-    tau = min(ranges["A"][1] - ranges["A"][0], ranges["B"][1] - ranges["B"][0])
+    tau = min(ranges[first][1] - ranges[first][0], ranges[second][1] - ranges[second][0])
     visibility = None
     if "visibility" in t:
         vp = f"{where}.visibility"
@@ -1197,21 +1282,51 @@ def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid
         if not lo <= 0 <= hi:
             raise ctx.error(sp, f"[{lo}, {hi}] must hold 0 (lo <= 0 <= hi): it is how far B's "
                                 f"range may slide either way, e.g. [{min(lo, 0)}, {max(hi, 0)}]")
-        start, stop = ranges["B"]
+        start, stop = ranges[second]
         if start + lo < 0:
-            raise ctx.error(sp, f"[{lo}, {hi}] slides B = [{start}, {stop}] before frame 0; use "
-                                f"lo >= {-start}", KeyRangeError)
-        if previous and start + lo < previous[-1].range("B")[1]:
-            last = previous[-1].range("B")
-            raise ctx.error(sp, f"[{lo}, {hi}] slides B = [{start}, {stop}] into key[{i - 1}].B "
-                                f"= [{last[0]}, {last[1]}]; use lo >= {last[1] - start}",
-                            KeyRangeError)
-        if previous and previous[-1].shift is not None and \
-                previous[-1].range("B")[1] + previous[-1].shift[1] > start + lo:
-            raise ctx.error(sp, f"B's range slid by {lo} can overlap key[{i - 1}].B slid by "
-                                f"{previous[-1].shift[1]}; narrow one of the shifts",
-                            KeyRangeError)
+            raise ctx.error(sp, f"[{lo}, {hi}] slides {second} = [{start}, {stop}] before frame "
+                                f"0; use lo >= {-start}", KeyRangeError)
+        before = _previous_of(previous, second)
+        if before is not None and start + lo < before.range(second)[1]:
+            last = before.range(second)
+            raise ctx.error(sp, f"[{lo}, {hi}] slides {second} = [{start}, {stop}] into "
+                                f"key[{before.index}].{second} = [{last[0]}, {last[1]}]; use "
+                                f"lo >= {last[1] - start}", KeyRangeError)
+        if before is not None and before.shift is not None and before.between[1] == second \
+                and before.range(second)[1] + before.shift[1] > start + lo:
+            raise ctx.error(sp, f"{second}'s range slid by {lo} can overlap "
+                                f"key[{before.index}].{second} slid by {before.shift[1]}; narrow "
+                                f"one of the shifts", KeyRangeError)
         shift = (lo, hi)
-    return KeySpec(index=i, name=name, A=ranges["A"], B=ranges["B"], type=itype, mode=mode,
+    return KeySpec(index=i, name=name, A=ranges[first], B=ranges[second], type=itype, mode=mode,
                    parts=parts, forbid=forbid, visibility=visibility, tolerance=tolerance,
-                   bounds=bounds, shift=shift)
+                   bounds=bounds, shift=shift, between=between)
+
+
+def _previous_of(previous: list[KeySpec], actor: str) -> KeySpec | None:
+    """The last key of `previous` that `actor` takes part in."""
+    return next((k for k in reversed(previous) if actor in k.between), None)
+
+
+def _between(ctx: _Ctx, t: Mapping[str, Any], where: str, actors: dict) -> tuple[str, str]:
+    """A key's two actors: ``between = ["A", "C"]``, default ``["A", "B"]``."""
+    names = tuple(actors)
+    if "between" not in t:
+        missing = [n for n in ACTOR_NAMES if n not in actors]
+        if missing:
+            raise ctx.error(f"{where}.between", f"is missing and the default [\"A\", \"B\"] "
+                                                f"names no actor {missing[0]}; name the key's "
+                                                f"two actors, e.g. between = [\"{names[0]}\", "
+                                                f"\"{names[1]}\"]")
+        return ACTOR_NAMES
+    pv = _pair(ctx, t["between"], f"{where}.between", "the key's two actors, e.g. [\"A\", \"C\"]")
+    for j, v in enumerate(pv):
+        name = _string(ctx, v, f"{where}.between[{j}]")
+        if name not in actors:
+            raise ctx.error(f"{where}.between[{j}]", f"{name!r} is not an actor of this script"
+                                                     f"{_suggest(name, names)}; the actors are "
+                                                     f"{', '.join(names)}")
+    if pv[0] == pv[1]:
+        raise ctx.error(f"{where}.between", f"names {pv[0]} twice; a key segment is between "
+                                            f"two different actors")
+    return (pv[0], pv[1])
