@@ -11,6 +11,18 @@ normalised segments, concatenated in order, are the shared timeline.
 When one actor's transitional segment is empty and the other's is not, ``tau = 0``: the pair
 vanishes from the timeline and the other actor's frames there are dropped, so its source frame
 jumps between the neighbouring key segments (the path stage reports that jump).
+
+Multi-party scenes (`build_scene_timeline`, any number of actors, each key between two of them):
+the timeline is still ``T0, K0, T1, ..., K(k-1), Tk`` in script order, one key after the other.
+Key ``K_i`` is normalised over its two actors as above. Each actor's own transitional segment
+(between two of its keys, or before its first / after its last) spans every timeline piece
+from the end of its previous key to the start of its next one, whatever other actors do there,
+and its frames are resampled to that span: ``floor(m * length / span)``, the same rule, which
+drops frames when the span is shorter and shows frames twice (slower) when it is longer; an empty
+one holds the previous key's last frame. The length of the piece ``T_i`` is fixed by the actors
+whose own transitional segment ends there (the two actors of key ``i``, or everyone for the last
+piece): the most that none of them needs stretching, ``min(length - frames already spanned)``
+(0 at least). With two actors every span is one piece and this is the rule above.
 """
 from __future__ import annotations
 
@@ -25,7 +37,8 @@ from .errors import SegmentError
 if TYPE_CHECKING:  # pragma: no cover
     from .inputs.script import EditScript
 
-__all__ = ["Segment", "Timeline", "build_timeline", "normalise", "ACTORS"]
+__all__ = ["Segment", "Span", "Timeline", "build_timeline", "build_scene_timeline",
+           "normalise", "resample", "ACTORS"]
 
 ACTORS = ("A", "B")
 
@@ -41,6 +54,22 @@ def normalise(length: int, tau: int) -> np.ndarray:
     if tau == 0:
         return np.zeros(0, dtype=np.int64)
     return (np.arange(tau, dtype=np.int64) * length) // tau
+
+
+def resample(length: int, span: int, hold: int = 0) -> np.ndarray:
+    """(span,) int64: offsets of a segment of `length` frames shown over `span` timeline frames.
+
+    ``floor(m * length / span)``, ``m = 0..span-1``: `normalise` when ``span <= length``, each
+    frame shown once or twice or more when ``span > length``. An empty segment (``length ==
+    0``) shows the offset `hold` (relative to the segment start, e.g. -1: the frame before it).
+    """
+    length, span = int(length), int(span)
+    if length < 0 or span < 0:
+        raise ValueError(f"cannot resample {length} frames to {span}; need both >= 0")
+    if length == 0:
+        return np.full(span, int(hold), dtype=np.int64)
+    return (np.arange(span, dtype=np.int64) * length) // span if span else \
+        np.zeros(0, dtype=np.int64)
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -69,6 +98,10 @@ class Segment:
         ``tau = min`` of the two source lengths (0 for a vanished segment).
     frames : dict[str, (length,) int64]
         Source frame of each actor per normalised frame.
+    between : (str, str) or None
+        A key's two actors (None for a transitional segment). In a multi-party timeline the
+        other actors' `source` and `frames` here are the part of their own transitional
+        segment that this piece shows (`Timeline.spans`).
     """
 
     kind: str
@@ -78,6 +111,7 @@ class Segment:
     start: int
     length: int
     frames: dict
+    between: tuple | None = None
 
     @property
     def stop(self) -> int:
@@ -89,8 +123,43 @@ class Segment:
         return b - a
 
     def __repr__(self) -> str:
-        return (f"Segment({self.kind} {self.name!r}, A={list(self.source['A'])}, "
-                f"B={list(self.source['B'])}, timeline=[{self.start}, {self.stop}))")
+        ranges = ", ".join(f"{a}={list(r)}" for a, r in self.source.items())
+        return f"Segment({self.kind} {self.name!r}, {ranges}, timeline=[{self.start}, {self.stop}))"
+
+
+@dataclass(frozen=True, eq=False)
+class Span:
+    """One actor's own segment on a multi-party timeline.
+
+    Attributes
+    ----------
+    actor : str
+    kind : str
+        ``"key"`` or ``"transitional"``.
+    key : int or None
+        The key's index (script order) for a key span.
+    before, after : int or None
+        For a transitional span: the key indices of the actor's keys before and after it
+        (None before its first / after its last key).
+    source : (start, stop)
+        The actor's capture frames, end exclusive (possibly empty).
+    start, stop : int
+        Timeline frames, end exclusive.
+    """
+
+    actor: str
+    kind: str
+    key: int | None
+    before: int | None
+    after: int | None
+    source: tuple
+    start: int
+    stop: int
+
+    @property
+    def length(self) -> int:
+        return self.stop - self.start
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,6 +181,27 @@ class Timeline:
     source: dict
     n_frames: int
     capture_frames: dict
+    spans_of: dict | None = None
+
+    @property
+    def actors(self) -> tuple:
+        """Every actor's name."""
+        return tuple(self.source)
+
+    def spans(self, actor: str) -> tuple:
+        """`actor`'s own segments in time order (`Span`): its keys and the transitional segments
+        between them, each over the timeline frames it covers."""
+        if self.spans_of is None:
+            out, kind = [], None
+            for seg in self.segments:
+                k = seg.index if seg.kind == "key" else None
+                before = seg.index - 1 if seg.kind == "transitional" and seg.index > 0 else None
+                after = seg.index if seg.kind == "transitional" and seg.index < len(self.keys) \
+                    else None
+                out.append(Span(actor, seg.kind, k, before, after, seg.source[actor], seg.start,
+                                seg.stop))
+            return tuple(out)
+        return self.spans_of[actor]
 
     @property
     def keys(self) -> tuple:
@@ -145,22 +235,32 @@ class Timeline:
         return keys[name_or_index]
 
     def to_list(self) -> list[dict]:
-        """Per timeline frame ``{"A": source, "B": source}`` (for timeline.json builders)."""
-        a, b = self.source["A"].tolist(), self.source["B"].tolist()
-        return [{"A": x, "B": y} for x, y in zip(a, b)]
+        """Per timeline frame ``{actor: source, ...}`` (for timeline.json builders)."""
+        cols = {a: f.tolist() for a, f in self.source.items()}
+        return [{a: cols[a][t] for a in cols} for t in range(self.n_frames)]
 
     @classmethod
     def from_script(cls, script: "EditScript", n_frames_A: int | None = None,
-                    n_frames_B: int | None = None) -> "Timeline":
-        """The timeline of a validated script; capture lengths default to the checked ones."""
-        counts = script.capture_frames or {}
-        n_a = n_frames_A if n_frames_A is not None else counts.get("A")
-        n_b = n_frames_B if n_frames_B is not None else counts.get("B")
-        if n_a is None or n_b is None:
+                    n_frames_B: int | None = None, *, counts: dict | None = None) -> "Timeline":
+        """The timeline of a validated script; capture lengths default to the checked ones
+        (`counts`: every actor's, by name; `n_frames_A` / `_B` for a two-actor script)."""
+        known = dict(script.capture_frames or {})
+        known.update(counts or {})
+        if n_frames_A is not None:
+            known["A"] = n_frames_A
+        if n_frames_B is not None:
+            known["B"] = n_frames_B
+        missing = [a for a in script.actors if known.get(a) is None]
+        if missing:
             raise SegmentError(f"{script.source}: the capture lengths are unknown; load the "
-                               f"script with check_inputs=True or pass n_frames_A and n_frames_B")
-        return build_timeline([k.A for k in script.keys], [k.B for k in script.keys], n_a, n_b,
-                              [k.name for k in script.keys])
+                               f"script with check_inputs=True or pass n_frames_A and n_frames_B"
+                               f" (or counts for actor {missing[0]})")
+        if not script.is_pair:
+            return build_scene_timeline([(k.between, k.A, k.B) for k in script.keys],
+                                        {a: known[a] for a in script.actors},
+                                        [k.name for k in script.keys])
+        return build_timeline([k.A for k in script.keys], [k.B for k in script.keys],
+                              known["A"], known["B"], [k.name for k in script.keys])
 
 
 def _check_ranges(ranges: Sequence, n: int, actor: str, names: Sequence[str]) -> list:
@@ -237,8 +337,112 @@ def build_timeline(key_ranges_A: Sequence, key_ranges_B: Sequence, n_A: int, n_B
             frames[a] = _readonly(f)
             columns[a].append(f)
         segments.append(Segment(kind=kind, index=index, name=name, source=source, start=start,
-                                length=tau, frames=frames))
+                                length=tau, frames=frames,
+                                between=ACTORS if kind == "key" else None))
         start += tau
     source = {a: _readonly(np.concatenate(columns[a]).astype(np.int64)) for a in ACTORS}
     return Timeline(segments=tuple(segments), source=source, n_frames=start,
                     capture_frames=totals)
+
+
+def build_scene_timeline(keys: Sequence, counts: dict, names: Sequence[str] | None = None
+                         ) -> Timeline:
+    """The timeline of a multi-party scene (module docstring).
+
+    Parameters
+    ----------
+    keys : sequence of ((first, second), (start, stop), (start, stop))
+        Every key segment in time order: its two actors' names and their frame ranges.
+    counts : dict[str, int]
+        Frames of every actor's capture, by name, in the scene's actor order.
+    names : sequence of str, optional
+        Key segment names (default ``key0``, ``key1``, ...).
+    """
+    actors = tuple(counts)
+    for a, n in counts.items():
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise SegmentError(f"actor {a} must have a positive whole number of frames, got {n!r}")
+    names = list(names) if names is not None else [f"key{i}" for i in range(len(keys))]
+    if len(names) != len(keys):
+        raise SegmentError(f"{len(names)} names for {len(keys)} key segments; give one name "
+                           f"per key segment")
+    ranges: dict = {a: [] for a in actors}   # actor -> [(key index, (start, stop))]
+    between = []
+    for i, (pair, ra, rb) in enumerate(keys):
+        pair = tuple(pair)
+        if len(pair) != 2 or pair[0] == pair[1] or any(a not in counts for a in pair):
+            raise SegmentError(f"key[{i}] ({names[i]}) must be between two different actors of "
+                               f"{list(actors)}, got {list(pair)}")
+        between.append(pair)
+        for a, r in zip(pair, (ra, rb)):
+            mine = _check_ranges([r], int(counts[a]), a, [names[i]])[0]
+            if ranges[a] and mine[0] < ranges[a][-1][1][1]:
+                raise SegmentError(f"key[{i}] ({names[i]}).{a} = [{mine[0]}, {mine[1]}] overlaps "
+                                   f"or precedes actor {a}'s previous key segment, which ends at "
+                                   f"{ranges[a][-1][1][1]}; keys must be in time order without "
+                                   f"overlap")
+            ranges[a].append((i, mine))
+    k = len(keys)
+    # an actor's transitional segments: (before key, after key, (start, stop)) in time order
+    trans: dict = {}
+    for a in actors:
+        cuts = [(None, 0)] + [(i, r[1]) for i, r in ranges[a]]
+        nexts = [(i, r[0]) for i, r in ranges[a]] + [(None, int(counts[a]))]
+        trans[a] = [(b, n, (s, e)) for (b, s), (n, e) in zip(cuts, nexts)]
+    key_len = [min(r[1] - r[0] for r in (ra, rb)) for _, ra, rb in keys]
+    piece_len: list = []   # T0, K0, T1, ... lengths as they are fixed
+
+    def span_start(before):   # piece index where a transitional after key `before` starts
+        return 0 if before is None else 2 * before + 2
+
+    for i in range(k + 1):
+        ending = [a for a in actors if i == k or a in between[i]]
+        budget = None
+        for a in ending:
+            before, _, (s, e) = next(t for t in trans[a] if t[1] == (i if i < k else None))
+            spanned = sum(piece_len[span_start(before):2 * i])
+            room = max(0, (e - s) - spanned)
+            budget = room if budget is None else min(budget, room)
+        piece_len.append(int(budget))
+        if i < k:
+            piece_len.append(int(key_len[i]))
+    starts = np.concatenate([[0], np.cumsum(piece_len)]).astype(np.int64)
+    n_frames = int(starts[-1])
+    source = {a: np.empty(n_frames, dtype=np.int64) for a in actors}
+    piece_src: list = [dict() for _ in piece_len]
+    spans: dict = {a: [] for a in actors}
+    for a in actors:
+        for i, r in ranges[a]:
+            p = 2 * i + 1
+            f = r[0] + normalise(r[1] - r[0], key_len[i])
+            source[a][starts[p]:starts[p + 1]] = f
+            piece_src[p][a] = (r, f)
+            spans[a].append(Span(a, "key", i, None, None, r, int(starts[p]), int(starts[p + 1])))
+        for before, after, (s, e) in trans[a]:
+            p0 = span_start(before)
+            p1 = 2 * (k if after is None else after)   # the span's last piece, a T
+            t0, t1 = int(starts[p0]), int(starts[p1 + 1])
+            f = s + resample(e - s, t1 - t0, hold=-1 if s > 0 else 0)
+            source[a][t0:t1] = f
+            spans[a].append(Span(a, "transitional", None, before, after, (s, e), t0, t1))
+            cut = s
+            for p in range(p0, p1 + 1):
+                part = f[starts[p] - t0:starts[p + 1] - t0]
+                stop = e if p == p1 else (max(cut, int(part[-1]) + 1) if len(part) else cut)
+                piece_src[p][a] = ((cut, stop), part)
+                cut = stop
+    segments = []
+    for p, length in enumerate(piece_len):
+        i = p // 2
+        kind = "key" if p % 2 else "transitional"
+        segments.append(Segment(
+            kind=kind, index=i, name=names[i] if p % 2 else f"T{i}",
+            source={a: tuple(int(v) for v in piece_src[p][a][0]) for a in actors},
+            start=int(starts[p]), length=int(length),
+            frames={a: _readonly(np.array(piece_src[p][a][1], dtype=np.int64)) for a in actors},
+            between=between[i] if p % 2 else None))
+    return Timeline(segments=tuple(segments),
+                    source={a: _readonly(source[a]) for a in actors}, n_frames=n_frames,
+                    capture_frames={a: int(n) for a, n in counts.items()},
+                    spans_of={a: tuple(sorted(v, key=lambda sp: (sp.start, sp.stop)))
+                              for a, v in spans.items()})

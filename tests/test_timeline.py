@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mhvcsp.errors import SegmentError
-from mhvcsp.timeline import Timeline, build_timeline, normalise
+from mhvcsp.timeline import Timeline, build_scene_timeline, build_timeline, normalise
 
 
 @pytest.mark.parametrize("length, tau, expected", [
@@ -186,3 +186,117 @@ def test_timeline_properties(layout):
                 assert f.tolist() == list(range(s, e))
             assert np.array_equal(tl.source[actor][seg.start:seg.stop], f)
     assert cursor == {"A": na, "B": nb}
+
+
+# ---------------------------------------------------------------------------------------
+# multi-party timelines (issue 18)
+# ---------------------------------------------------------------------------------------
+
+@settings(max_examples=150, deadline=None)
+@given(_layouts())
+def test_scene_timeline_of_two_actors_is_the_pair_timeline(layout):
+    (ra, na), (rb, nb) = layout["A"], layout["B"]
+    pair = build_timeline(ra, rb, na, nb)
+    scene = build_scene_timeline([(("A", "B"), a, b) for a, b in zip(ra, rb)], {"A": na, "B": nb})
+    assert scene.n_frames == pair.n_frames
+    for a in "AB":
+        assert np.array_equal(scene.source[a], pair.source[a])
+    for s, p in zip(scene.segments, pair.segments, strict=True):
+        assert (s.kind, s.index, s.name, s.start, s.length, s.source, s.between) == \
+               (p.kind, p.index, p.name, p.start, p.length, p.source, p.between)
+        for a in "AB":
+            assert np.array_equal(s.frames[a], p.frames[a])
+
+
+def _three_actor_worked():
+    # A 40 frames, B 30, C 50; keys: ab A[5,15) B[4,10); bc B[14,20) C[10,30); ac A[20,25) C[32,40)
+    return build_scene_timeline([(("A", "B"), (5, 15), (4, 10)),
+                                 (("B", "C"), (14, 20), (10, 30)),
+                                 (("A", "C"), (20, 25), (32, 40))],
+                                {"A": 40, "B": 30, "C": 50}, ["ab", "bc", "ac"])
+
+
+def test_three_actor_worked_example():
+    tl = _three_actor_worked()
+    # pieces: T0 = min(A 5, B 4) = 4 (C's first key is bc: C only needs to fill T0 K0 T1)
+    #         K0 = min(10, 6) = 6
+    #         T1: ends the transitionals of B (10..14: 4 frames) and C (0..10: 10 frames, of
+    #             which T0 + K0 = 10 are spanned already) -> min(4, 0) = 0
+    #         K1 = min(6, 20) = 6
+    #         T2: ends A's (15..20: 5 frames, K1 + T1 = 6 spanned) -> 0, and C's (30..32: 2)
+    #             -> min(0, 2) = 0
+    #         K2 = min(5, 8) = 5
+    #         T3: A 25..40: 15, B 20..30: 10 but T2 + K2 = 5 spanned -> 5, C 40..50: 10 -> 5
+    assert [(s.kind, s.name, s.start, s.length, s.between) for s in tl.segments] == [
+        ("transitional", "T0", 0, 4, None), ("key", "ab", 4, 6, ("A", "B")),
+        ("transitional", "T1", 10, 0, None), ("key", "bc", 10, 6, ("B", "C")),
+        ("transitional", "T2", 16, 0, None), ("key", "ac", 16, 5, ("A", "C")),
+        ("transitional", "T3", 21, 5, None)]
+    assert tl.n_frames == 26 and tl.actors == ("A", "B", "C")
+    ab, bc, ac = tl.keys
+    # key pieces: each normalises its two actors' ranges
+    assert ab.frames["A"].tolist() == [5, 6, 8, 10, 11, 13] and ab.frames["B"].tolist() == [4, 5, 6, 7, 8, 9]
+    assert bc.frames["B"].tolist() == [14, 15, 16, 17, 18, 19]
+    assert bc.frames["C"].tolist() == [10, 13, 16, 20, 23, 26]
+    assert ac.frames["C"].tolist() == [32, 33, 35, 36, 38]
+    # C's first transitional (0..10) spans T0 + ab = 10 frames: every frame once
+    assert tl.source["C"][0:10].tolist() == list(range(10))
+    assert ab.frames["C"].tolist() == [4, 5, 6, 7, 8, 9] and ab.source["C"] == (4, 10)
+    # A's transitional 15..20 (5 frames) spans bc's 6 frames: one frame shown twice
+    assert bc.frames["A"].tolist() == [15, 15, 16, 17, 18, 19]
+    # B's transitional after bc (20..30) spans ac (5) + T3 (5): every frame once
+    assert tl.source["B"][16:26].tolist() == list(range(20, 30))
+    # A's tail 25..40 into 5 frames
+    assert tl.source["A"][21:26].tolist() == [25, 28, 31, 34, 37]
+    spans = tl.spans("A")
+    assert [(s.kind, s.key, s.before, s.after, s.source, s.start, s.stop) for s in spans] == [
+        ("transitional", None, None, 0, (0, 5), 0, 4), ("key", 0, None, None, (5, 15), 4, 10),
+        ("transitional", None, 0, 2, (15, 20), 10, 16), ("key", 2, None, None, (20, 25), 16, 21),
+        ("transitional", None, 2, None, (25, 40), 21, 26)]
+    for a in tl.actors:   # every actor's spans tile the timeline and its capture
+        sp = tl.spans(a)
+        assert sp[0].start == 0 and sp[-1].stop == tl.n_frames
+        assert all(x.stop == y.start for x, y in zip(sp, sp[1:]))
+        assert all(x.source[1] == y.source[0] for x, y in zip(sp, sp[1:]))
+        assert sp[0].source[0] == 0 and sp[-1].source[1] == tl.capture_frames[a]
+        for seg in tl.segments:   # each piece's source ranges tile the capture too
+            f = seg.frames[a]
+            assert len(f) == seg.length
+            lo, hi = seg.source[a]
+            assert np.all((f >= min(lo, hi - 1)) & (f < max(hi, lo + 1)))
+
+
+def test_an_empty_transitional_holds_the_previous_key_frame():
+    # C's keys touch (ac ends at 10, cb starts at 10) while A and B fill ab (8 frames) between
+    tl = build_scene_timeline([(("A", "C"), (0, 6), (4, 10)), (("A", "B"), (6, 14), (0, 8)),
+                               (("C", "B"), (10, 14), (8, 12))],
+                              {"A": 14, "B": 12, "C": 14}, ["ac", "ab", "cb"])
+    ab = tl.key("ab")
+    assert ab.frames["C"].tolist() == [9] * 8   # C holds the last frame of ac
+    assert tl.spans("C")[2].source == (10, 10)
+
+
+def test_scene_timeline_errors():
+    with pytest.raises(SegmentError, match=r"key\[0\] \(k\) must be between two different actors"):
+        build_scene_timeline([(("A", "A"), (0, 2), (2, 4))], {"A": 5}, ["k"])
+    with pytest.raises(SegmentError, match=r"key\[1\] \(m\)\.C = \[3, 5\] overlaps"):
+        build_scene_timeline([(("A", "C"), (0, 2), (2, 4)), (("B", "C"), (0, 2), (3, 5))],
+                             {"A": 5, "B": 5, "C": 5}, ["k", "m"])
+    with pytest.raises(SegmentError, match=r"ends beyond the 5 frames of actor B"):
+        build_scene_timeline([(("A", "B"), (0, 2), (2, 6))], {"A": 5, "B": 5})
+
+
+def test_from_script_of_three_actors():
+    from mhvcsp.inputs.script import parse_script
+
+    script = parse_script({
+        "actors": {"A": {"frames": "A"}, "B": {"frames": "B"}, "C": {"frames": "C"}},
+        "key": [{"A": [1, 4], "B": [2, 8], "type": "end&end", "name": "k"},
+                {"between": ["C", "B"], "C": [0, 3], "B": [9, 12], "type": "end&end",
+                 "name": "m"}],
+    }, base_dir="/tmp")
+    with pytest.raises(SegmentError, match="counts for actor C"):
+        Timeline.from_script(script, 6, 12)
+    tl = Timeline.from_script(script, counts={"A": 6, "B": 12, "C": 5})
+    assert tl.key("m").between == ("C", "B") and tl.key("m").frames["B"].tolist() == [9, 10, 11]
+    assert tl.to_list()[0] == {"A": 0, "B": 0, "C": 0}
