@@ -1,0 +1,382 @@
+"""The choice of a multi-party scene: key segments form a graph over the actors (issue 18).
+
+Each key segment's solution group holds poses of its second actor in its first actor's capture
+coordinates (FORMATS.md, "Pose convention"). The anchor stays where it was captured; every other
+actor is placed through a chain of keys that connects it to the anchor:
+
+- **The placement tree.** From the anchor, actors are reached breadth first, each actor's keys
+  taken in time order: the first key that meets an actor not yet reached makes the actor it
+  meets that actor's *parent*. An actor's *placing keys* are all its keys with its parent.
+- **One chain per placed actor, exact.** Actor by actor in that order, the placing keys form a
+  chain in time, solved exactly by the DP of the two-actor choice (`choose_solutions`,
+  frame-invariant objective, the margin rule on the grid), with the parent's edits fixed: the
+  anchor's are the identity, and a placed parent has its own (chosen) edits at its placing keys
+  and, at its other keys, the edit *interpolated* in time between the placing keys around
+  (linearly in the edited root and the turn; before the first or after the last the nearest one,
+  carried rigidly). When every placing key names the parent first and the parent's edit is the
+  same at all of them (always so for a child of the anchor), the chain is the two-actor problem
+  itself, on the pose grid; otherwise its poses are taken into scene coordinates (off the grid:
+  ties go to the most central chain). With two actors this is exactly `choose_solutions`.
+- **Cycles.** A key between two actors neither of which is the other's parent closes a cycle of
+  the graph (C meets A and B, and B meets A). Both actors' edits there are already fixed by their
+  chains, so the composition gives the pose of the key's second actor relative to its first; the
+  cycle is *consistent* when that pose lies within `cycle_steps` grid steps (x, y in `step_xy`,
+  rotation in `step_deg`, Euclidean, rotation circular) of a pose of the key's group. A
+  consistent cycle is accepted: the key takes its nearest solution, the first actor keeps its
+  edit and the second is placed by that solution, so the pair stands exactly as a solution. An
+  inconsistent one is an error (`CycleError`) naming the cycle and how far apart the
+  composition and the group are, or with ``cycles="warn"`` a `CycleWarning` and the same
+  snapping (the key's constraints hold, the second actor's edit jumps there).
+
+The joint choice over the tree is made actor by actor (each chain exact given its parent), not
+over all chains at once: a placed parent's edits at its children's keys come from its own chain.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..errors import MhvcspError
+from ..geometry.rigid import (
+    apply_edit,
+    compose_edits,
+    edit_from_pose,
+    invert_edit,
+    rotate_2d,
+    wrap_deg,
+    wrap_deg360,
+)
+from .objective import Choice, EmptyGroupError, as_poses
+
+__all__ = ["SceneKey", "SceneChoice", "CycleError", "CycleWarning", "choose_scene"]
+
+
+class CycleError(MhvcspError, ValueError):
+    """Key segments that form a cycle disagree about where an actor stands."""
+
+    exit_code = 3
+
+
+class CycleWarning(UserWarning):
+    """An inconsistent cycle of key segments was accepted (``cycles="warn"``)."""
+
+
+@dataclass(frozen=True, eq=False)
+class SceneKey:
+    """One key segment of a scene, as the choice sees it.
+
+    Attributes
+    ----------
+    name : str
+    between : (str, str)
+        Its two actors; the group holds poses of the second in the first's capture coordinates.
+    group : (n, 3) float, or an object with ``.x``, ``.y``, ``.phi``
+        The solution group ``(x, y, phi)``, metres and degrees.
+    roots : ((3,), (3,)) float
+        The MHV roots of the first and the second actor over the key, each in its own capture
+        coordinates, metres.
+    facings : ((2,), (2,)) float
+        Their MHV facings.
+    time : float
+        Where the key lies in time (e.g. its first timeline frame); orders the keys and weighs
+        the interpolation of a parent's edit.
+    """
+
+    name: str
+    between: tuple
+    group: Any
+    roots: tuple
+    facings: tuple
+    time: float
+
+
+@dataclass(frozen=True, eq=False)
+class SceneChoice:
+    """One solution per key segment of a scene and every actor's edit at its keys.
+
+    Attributes
+    ----------
+    anchor : str
+    actors : tuple of str
+    indices : (I,) int64
+        The chosen row of every key's group.
+    poses : (I, 3) float
+        The chosen poses ``(x, y, phi)`` of each key's second actor in its first's capture
+        coordinates.
+    edits : dict[str, dict[int, (3,) float]]
+        Per actor, its rigid edit ``(phi_deg, tx, ty)`` at every key it takes part in.
+    parent : dict[str, str or None]
+        The placement tree (None for the anchor).
+    placing : dict[str, tuple of int]
+        Per placed actor, its keys with its parent (its chain).
+    chains : dict[str, Choice]
+        Per placed actor, the chain's two-actor `Choice` (costs, equally good family, margins).
+    on_grid : dict[str, bool]
+        Per placed actor, whether its chain was solved on the pose grid.
+    cycles : list of dict
+        Per key closing a cycle: ``{"key", "name", "between", "cycle", "distance_steps",
+        "distance_m", "distance_deg", "consistent", "row"}``.
+    cost : float
+        The sum of the chains' costs.
+    """
+
+    anchor: str
+    actors: tuple
+    indices: np.ndarray
+    poses: np.ndarray
+    edits: dict
+    parent: dict
+    placing: dict
+    chains: dict
+    on_grid: dict
+    cycles: list = field(default_factory=list)
+    cost: float = 0.0
+
+    def edit(self, actor: str, key: int) -> np.ndarray:
+        """(3,) float: `actor`'s edit at key `key` (an actor of that key)."""
+        return self.edits[actor][key]
+
+    def summary(self) -> dict:
+        """JSON-ready: the tree, each actor's chain cost and the cycles."""
+        return {
+            "anchor": self.anchor,
+            "cost": float(self.cost),
+            "tree": {a: {"parent": self.parent[a], "keys": [int(i) for i in self.placing[a]],
+                         "cost": float(self.chains[a].cost), "grid": bool(self.on_grid[a])}
+                     for a in self.actors if a != self.anchor},
+            "cycles": self.cycles,
+        }
+
+
+def _tree(keys: Sequence[SceneKey], actors: tuple, anchor: str) -> dict:
+    """parent of every actor reached from `anchor`, breadth first, keys in time order."""
+    order = sorted(range(len(keys)), key=lambda i: (keys[i].time, i))
+    parent: dict = {anchor: None}
+    queue = [anchor]
+    while queue:
+        u = queue.pop(0)
+        for i in order:
+            a, b = keys[i].between
+            if u in (a, b):
+                v = b if a == u else a
+                if v not in parent:
+                    parent[v] = u
+                    queue.append(v)
+    missing = [a for a in actors if a not in parent]
+    if missing:
+        raise ValueError(f"actor {missing[0]} is not connected to the anchor {anchor} by key "
+                         f"segments; add a key between it and an actor that is")
+    return parent
+
+
+def _interpolated(placed: dict, keys: Sequence[SceneKey], actor: str, i: int) -> np.ndarray:
+    """`actor`'s edit at key `i` from its chosen edits `placed` {key: edit} around it in time."""
+    root = np.asarray(keys[i].roots[keys[i].between.index(actor)], dtype=float)[:2]
+    t = keys[i].time
+    times = sorted(placed, key=lambda j: (keys[j].time, j))
+    before = [j for j in times if keys[j].time <= t]
+    after = [j for j in times if keys[j].time > t]
+    if not before or not after:
+        return np.asarray(placed[(before or after)[-1 if before else 0]], dtype=float)
+    e0, e1 = np.asarray(placed[before[-1]], float), np.asarray(placed[after[0]], float)
+    w = (t - keys[before[-1]].time) / (keys[after[0]].time - keys[before[-1]].time)
+    pos = (1 - w) * apply_edit(e0, root) + w * apply_edit(e1, root)
+    phi = e0[0] + w * wrap_deg(e1[0] - e0[0])
+    return np.r_[phi, pos - rotate_2d(root, phi)]
+
+
+def _scene_poses(poses: np.ndarray, key: SceneKey, actor: str, parent_edit: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """`actor`'s edits ``(n, 3)`` and poses ``(n, 3)`` in scene coordinates for every row of
+    `key`'s group, its other actor (the parent) standing by `parent_edit`."""
+    first, second = key.between
+    placed_root = np.asarray(key.roots[1], float)
+    placement = edit_from_pose(poses[:, 0], poses[:, 1], poses[:, 2], placed_root)
+    if second == actor:
+        edits = compose_edits(np.broadcast_to(parent_edit, placement.shape), placement)
+    else:
+        edits = compose_edits(np.broadcast_to(parent_edit, placement.shape),
+                              invert_edit(placement))
+    root = np.asarray(key.roots[key.between.index(actor)], float)[:2]
+    xy = apply_edit(edits, root)
+    return edits, np.column_stack([xy, wrap_deg360(edits[:, 0])])
+
+
+def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str | None = None,
+                 lam: float = 1.0, step_xy: float | None = None, step_deg: float | None = None,
+                 tie: float | None = None, cycles: str = "error", cycle_steps: float = 1.0
+                 ) -> SceneChoice:
+    """Choose one solution per key segment of a scene (module docstring).
+
+    Parameters
+    ----------
+    keys : sequence of SceneKey
+        Every key segment, in script order.
+    actors : sequence of str
+        Every actor's name; `anchor` (default the first) stays where it was captured.
+    lam, step_xy, step_deg, tie :
+        As for `mhvcsp.choice.choose_solutions` (relative objective); `step_xy` and `step_deg`
+        are needed when keys form a cycle.
+    cycles : {"error", "warn"}
+        What an inconsistent cycle does.
+    cycle_steps : float
+        How near (grid steps) the composed pose must come to a solution for a consistent cycle.
+
+    Raises
+    ------
+    EmptyGroupError
+        A key's group is empty.
+    CycleError
+        Keys forming a cycle disagree (with ``cycles="error"``).
+    ValueError
+        Unknown actors, an unconnected actor, bad options.
+    """
+    from . import choose_solutions
+
+    actors = tuple(actors)
+    anchor = actors[0] if anchor is None else anchor
+    if len(set(actors)) != len(actors) or len(actors) < 2:
+        raise ValueError(f"a scene needs two or more actors with distinct names, got {actors}")
+    if anchor not in actors:
+        raise ValueError(f"the anchor {anchor!r} is not one of the actors {list(actors)}")
+    if cycles not in ("error", "warn"):
+        raise ValueError(f"cycles must be 'error' or 'warn', got {cycles!r}")
+    keys = list(keys)
+    poses = []
+    for i, k in enumerate(keys):
+        if len(k.between) != 2 or k.between[0] == k.between[1] or \
+                any(a not in actors for a in k.between):
+            raise ValueError(f"key[{i}] ({k.name}) must be between two different actors of "
+                             f"{list(actors)}, got {list(k.between)}")
+        try:
+            poses.append(as_poses(k.group, key=i))
+        except EmptyGroupError as exc:
+            raise EmptyGroupError(f"key segment {k.name!r} ({k.between[0]}-{k.between[1]}): "
+                                  f"{exc}") from None
+    parent = _tree(keys, actors, anchor)
+    order = [anchor] + [a for a in _bfs(parent, anchor) if a != anchor]
+    edits: dict = {a: {} for a in actors}
+    for i, k in enumerate(keys):
+        if anchor in k.between:
+            edits[anchor][i] = np.zeros(3)
+    indices = np.full(len(keys), -1, dtype=np.int64)
+    placing, chains, on_grid = {}, {}, {}
+    placed_by: dict = {anchor: {i: e for i, e in edits[anchor].items()}}
+
+    def edit_of(actor: str, i: int) -> np.ndarray:
+        if actor == anchor:
+            return np.zeros(3)
+        return _interpolated(placed_by[actor], keys, actor, i)
+
+    for v in order[1:]:
+        p = parent[v]
+        chain = [i for i, k in enumerate(keys) if set(k.between) == {p, v}]
+        chain.sort(key=lambda i: (keys[i].time, i))
+        parent_edits = [edit_of(p, i) for i in chain]
+        grid = all(keys[i].between == (p, v) for i in chain) and \
+            all(np.allclose(e, parent_edits[0], rtol=0, atol=1e-12) for e in parent_edits)
+        roots_v = np.stack([np.asarray(keys[i].roots[keys[i].between.index(v)], float)[:3]
+                            for i in chain])
+        facings_v = np.stack([np.asarray(keys[i].facings[keys[i].between.index(v)], float)[:2]
+                              for i in chain])
+        roots_p = np.stack([np.asarray(keys[i].roots[keys[i].between.index(p)], float)[:3]
+                            for i in chain])
+        facings_p = np.stack([np.asarray(keys[i].facings[keys[i].between.index(p)], float)[:2]
+                              for i in chain])
+        scene = [_scene_poses(poses[i], keys[i], v, e) for i, e in zip(chain, parent_edits)]
+        if grid:
+            c = choose_solutions([poses[i] for i in chain], roots_p, roots_v, facings_p,
+                                 facings_v, lam=lam, anchor="A", objective="relative",
+                                 step_xy=step_xy, step_deg=step_deg, tie=tie)
+        else:
+            c = choose_solutions([s[1] for s in scene], roots_p, roots_v, facings_p, facings_v,
+                                 lam=lam, anchor="A", objective="relative", tie=tie if tie
+                                 is not None else (float(step_xy) ** 2 if step_xy else 0.0))
+        placed_by[v] = {}
+        for n, i in enumerate(chain):
+            j = int(c.indices[n])
+            indices[i] = j
+            e = scene[n][0][j]
+            if grid and not np.any(parent_edits[n]):
+                e = c.edits_B[n]   # the two-actor edit itself, bit for bit
+            placed_by[v][i] = edits[v][i] = e
+            if i not in edits[p]:
+                edits[p][i] = parent_edits[n]
+        placing[v], chains[v], on_grid[v] = tuple(chain), c, bool(grid)
+    found = []
+    for i, k in enumerate(keys):
+        if indices[i] >= 0:
+            continue
+        found.append(_close_cycle(i, keys, poses, parent, edit_of, step_xy=step_xy,
+                                  step_deg=step_deg, cycles=cycles, cycle_steps=cycle_steps))
+        first, second = k.between
+        e_first = edit_of(first, i)
+        j = found[-1]["row"]
+        indices[i] = j
+        edits[first][i] = e_first
+        edits[second][i] = compose_edits(e_first, edit_from_pose(
+            poses[i][j:j + 1, 0], poses[i][j:j + 1, 1], poses[i][j:j + 1, 2],
+            np.asarray(k.roots[1], float))[0])
+    return SceneChoice(anchor=anchor, actors=actors, indices=indices,
+                       poses=np.stack([poses[i][j] for i, j in enumerate(indices)]),
+                       edits=edits, parent=parent, placing=placing, chains=chains,
+                       on_grid=on_grid, cycles=found,
+                       cost=float(sum(c.cost for c in chains.values())))
+
+
+def _bfs(parent: dict, anchor: str) -> list:
+    """The actors of the tree in the order they were reached (parents before children)."""
+    return list(parent)   # `_tree` inserts them breadth first
+
+
+def _path(parent: dict, a: str, b: str) -> list:
+    """The actors on the tree path from `a` to `b`."""
+    up_a, x = [a], a
+    while parent[x] is not None:
+        x = parent[x]
+        up_a.append(x)
+    up_b, x = [b], b
+    while x not in up_a:
+        x = parent[x]
+        up_b.append(x)
+    return up_a[:up_a.index(x) + 1] + up_b[-2::-1]
+
+
+def _close_cycle(i: int, keys: Sequence[SceneKey], poses: list, parent: dict, edit_of, *,
+                 step_xy, step_deg, cycles: str, cycle_steps: float) -> dict:
+    """Check key `i`, which closes a cycle, against the composition of the tree's edits."""
+    k = keys[i]
+    if not step_xy or not step_deg:
+        raise ValueError(f"key {k.name!r} closes a cycle of key segments; checking it needs the "
+                         f"grid: pass step_xy and step_deg")
+    first, second = k.between
+    rel = compose_edits(invert_edit(edit_of(first, i)), edit_of(second, i))
+    root = np.asarray(k.roots[1], float)
+    xy = apply_edit(rel, root[:2])
+    phi = float(wrap_deg360(rel[0]))
+    g = poses[i]
+    d = np.sqrt(((g[:, 0] - xy[0]) / step_xy) ** 2 + ((g[:, 1] - xy[1]) / step_xy) ** 2
+                + (wrap_deg(g[:, 2] - phi) / step_deg) ** 2)
+    j = int(np.argmin(d))
+    cycle = _path(parent, first, second) + [first]
+    rec = {"key": i, "name": k.name, "between": list(k.between), "cycle": cycle,
+           "composed": {"x": float(xy[0]), "y": float(xy[1]), "phi": phi},
+           "distance_steps": float(d[j]),
+           "distance_m": float(np.hypot(g[j, 0] - xy[0], g[j, 1] - xy[1])),
+           "distance_deg": float(abs(wrap_deg(g[j, 2] - phi))),
+           "consistent": bool(d[j] <= cycle_steps), "row": j}
+    if not rec["consistent"]:
+        what = (f"key segment {k.name!r} closes the cycle {'-'.join(cycle)}, and the keys "
+                f"disagree: composed through {'-'.join(cycle[:-1])}, {second} stands "
+                f"{rec['distance_m']:.3f} m and {rec['distance_deg']:.1f} degrees "
+                f"({d[j]:.1f} grid steps) from the nearest of the {len(g)} solutions of "
+                f"{k.name!r}")
+        if cycles == "error":
+            raise CycleError(f"{what}; check that key's ranges and constraints, or remove one "
+                             f"key of the cycle")
+        warnings.warn(f"{what}; {k.name!r} takes its nearest solution and {second} jumps there",
+                      CycleWarning, stacklevel=3)
+    return rec

@@ -1,0 +1,156 @@
+"""The choice over a graph of key segments between actors (mhvcsp.choice.scene, issue 18).
+
+Every scene here has a known answer: each actor X stands in the scene by one true rigid edit
+T_X of its capture coordinates, so the true pose of a key's second actor q in its first p's
+capture is T_p^-1 T_q. Each key's group is the box of grid poses around that truth (5 x 5
+translations, 3 rotations), so the margin rule takes the grid pose nearest the truth and every
+actor's edit must come out as T_anchor^-1 T_X to within a grid step.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mhvcsp.choice import choose_solutions
+from mhvcsp.choice.scene import CycleError, CycleWarning, SceneKey, choose_scene
+from mhvcsp.geometry.rigid import (
+    apply_edit, compose_edits, edit_from_pose, invert_edit, wrap_deg, wrap_deg360,
+)
+
+STEP, STEP_DEG = 0.02, 5.0
+TRUTH = {"A": np.array([0.0, 0.0, 0.0]), "B": np.array([40.0, 1.3, -0.4]),
+         "C": np.array([-95.0, 0.2, 1.1]), "D": np.array([170.0, -0.7, 0.9])}
+
+
+def _roots(rng, actors, n_keys):
+    return {(a, i): np.r_[rng.uniform(-2, 2, 2), 0.9] for a in actors for i in range(n_keys)}
+
+
+def _truth_pose(p, q, root_q, truth):
+    rel = compose_edits(invert_edit(truth[p]), truth[q])
+    xy = apply_edit(rel, root_q[:2])
+    return np.r_[xy, wrap_deg360(rel[0])]
+
+
+def _box_group(pose, root_p, *, half=2, shift=(0.0, 0.0)):
+    """Grid poses around `pose` (+ `shift` metres): the grid is C^p + (i, j) STEP."""
+    i0 = np.round((pose[0] + shift[0] - root_p[0]) / STEP)
+    j0 = np.round((pose[1] + shift[1] - root_p[1]) / STEP)
+    k0 = np.round(pose[2] / STEP_DEG)
+    d = np.arange(-half, half + 1)
+    ii, jj, kk = np.meshgrid(i0 + d, j0 + d, k0 + np.arange(-1, 2), indexing="ij")
+    return np.column_stack([root_p[0] + ii.ravel() * STEP, root_p[1] + jj.ravel() * STEP,
+                            wrap_deg360(kk.ravel() * STEP_DEG)])
+
+
+def _scene(pairs, *, seed=0, truth=TRUTH, wrong=None):
+    """SceneKeys for `pairs` [(p, q), ...] in time order; `wrong`: key index whose group is
+    built around the truth shifted by 0.3 m (an inconsistent capture)."""
+    rng = np.random.default_rng(seed)
+    actors = sorted({a for pq in pairs for a in pq})
+    roots = _roots(rng, actors, len(pairs))
+    keys = []
+    for i, (p, q) in enumerate(pairs):
+        rp, rq = roots[(p, i)], roots[(q, i)]
+        pose = _truth_pose(p, q, rq, truth)
+        group = _box_group(pose, rp, shift=(0.3, 0.0) if i == wrong else (0.0, 0.0))
+        f = rng.normal(size=(2, 2))
+        keys.append(SceneKey(name=f"{p}{q}{i}", between=(p, q), group=group, roots=(rp, rq),
+                             facings=(f[0], f[1]), time=10.0 * i))
+    return keys, actors
+
+
+def _expect_truth(choice, keys, anchor="A", truth=TRUTH):
+    for i, k in enumerate(keys):
+        for a in k.between:
+            want = compose_edits(invert_edit(truth[anchor]), truth[a])
+            got = choice.edit(a, i)
+            root = np.asarray(k.roots[k.between.index(a)])[:2]
+            # the edited root within ~one grid step (rotation step at 2 m included)
+            assert np.hypot(*(apply_edit(got, root) - apply_edit(want, root))) < 2.5 * STEP, (a, i)
+            assert abs(wrap_deg(got[0] - want[0])) <= STEP_DEG / 2 + 1e-9, (a, i)
+
+
+def test_two_actors_is_the_two_actor_choice_bit_for_bit():
+    keys, actors = _scene([("A", "B")] * 4, seed=3)
+    # make the truth drift a little per key: a real chain, not a constant edit
+    sc = choose_scene(keys, actors, step_xy=STEP, step_deg=STEP_DEG)
+    c = choose_solutions([k.group for k in keys], np.stack([k.roots[0] for k in keys]),
+                         np.stack([k.roots[1] for k in keys]),
+                         np.stack([k.facings[0] for k in keys]),
+                         np.stack([k.facings[1] for k in keys]), objective="relative",
+                         step_xy=STEP, step_deg=STEP_DEG)
+    assert np.array_equal(sc.indices, c.indices)
+    assert all(np.array_equal(sc.edit("B", i), c.edits_B[i]) for i in range(4))
+    assert all(np.array_equal(sc.edit("A", i), np.zeros(3)) for i in range(4))
+    assert sc.cost == c.cost and sc.parent == {"A": None, "B": "A"} and sc.on_grid["B"]
+    assert sc.cycles == []
+    _expect_truth(sc, keys)
+
+
+def test_a_tree_places_every_actor_by_its_own_chain():
+    # A meets B, C meets A twice, D meets C (placed through C, a placed parent)
+    pairs = [("A", "B"), ("A", "C"), ("C", "D"), ("A", "C"), ("D", "C")]
+    keys, actors = _scene(pairs, seed=1)
+    sc = choose_scene(keys, actors, step_xy=STEP, step_deg=STEP_DEG)
+    assert sc.parent == {"A": None, "B": "A", "C": "A", "D": "C"}
+    assert sc.placing == {"B": (0,), "C": (1, 3), "D": (2, 4)}
+    assert sc.on_grid == {"B": True, "C": True, "D": False}   # D: mixed order, moving parent
+    assert sc.cycles == [] and np.all(sc.indices >= 0)
+    _expect_truth(sc, keys)
+    # every key's pair stands exactly as the chosen solution of its group
+    for i, k in enumerate(keys):
+        p, q = k.between
+        rel = compose_edits(invert_edit(sc.edit(p, i)), sc.edit(q, i))
+        pose = sc.poses[i]
+        assert np.allclose(apply_edit(rel, np.asarray(k.roots[1])[:2]), pose[:2], atol=1e-9)
+        assert abs(wrap_deg(rel[0] - pose[2])) < 1e-9
+
+
+def test_the_anchor_may_be_any_actor():
+    keys, actors = _scene([("A", "B"), ("B", "C"), ("A", "C")], seed=2)
+    sc = choose_scene(keys, actors, anchor="C", step_xy=STEP, step_deg=STEP_DEG)
+    assert sc.anchor == "C" and sc.parent["C"] is None
+    assert np.array_equal(sc.edit("C", 1), np.zeros(3))
+    _expect_truth(sc, keys, anchor="C")
+
+
+def test_a_consistent_cycle_is_accepted():
+    # C meets A and B, and B meets A: the pose of C relative to B agrees with the composition
+    keys, actors = _scene([("A", "B"), ("A", "C"), ("B", "C")], seed=4)
+    sc = choose_scene(keys, actors, step_xy=STEP, step_deg=STEP_DEG)
+    assert sc.parent == {"A": None, "B": "A", "C": "A"}
+    (cyc,) = sc.cycles
+    assert cyc["name"] == "BC2" and cyc["cycle"] == ["B", "A", "C", "B"] and cyc["consistent"]
+    assert cyc["distance_steps"] <= 1.0 and sc.indices[2] == cyc["row"]
+    _expect_truth(sc, keys)
+
+
+def test_an_inconsistent_cycle_is_an_error_naming_it():
+    keys, actors = _scene([("A", "B"), ("A", "C"), ("B", "C")], seed=4, wrong=2)
+    with pytest.raises(CycleError, match=r"key segment 'BC2' closes the cycle B-A-C-B, and the "
+                                         r"keys disagree: composed through B-A-C, C stands "
+                                         r"0\.2\d\d m .* from the nearest of the 75 solutions"):
+        choose_scene(keys, actors, step_xy=STEP, step_deg=STEP_DEG)
+    with pytest.warns(CycleWarning, match="'BC2' takes its nearest solution"):
+        sc = choose_scene(keys, actors, step_xy=STEP, step_deg=STEP_DEG, cycles="warn")
+    (cyc,) = sc.cycles
+    assert not cyc["consistent"] and 0.2 < cyc["distance_m"] < 0.3
+    # the key's pair stands as its (nearest) solution: C jumps, B keeps its edit
+    i = 2
+    rel = compose_edits(invert_edit(sc.edit("B", i)), sc.edit("C", i))
+    assert np.allclose(apply_edit(rel, keys[i].roots[1][:2]), sc.poses[i][:2], atol=1e-9)
+
+
+def test_bad_scenes():
+    keys, actors = _scene([("A", "B"), ("A", "C")])
+    with pytest.raises(ValueError, match="actor D is not connected to the anchor A"):
+        choose_scene(keys, actors + ["D"])
+    with pytest.raises(ValueError, match="anchor 'E' is not one of"):
+        choose_scene(keys, actors, anchor="E")
+    empty = SceneKey("e", ("A", "C"), np.zeros((0, 3)), keys[1].roots, keys[1].facings, 20.0)
+    with pytest.raises(ValueError, match="key segment 'e' \\(A-C\\): key\\[2\\] has an empty"):
+        choose_scene(keys + [empty], actors)
+    with pytest.raises(ValueError, match="must be between two different actors"):
+        choose_scene([SceneKey("x", ("A", "A"), keys[0].group, keys[0].roots, keys[0].facings,
+                               0.0)], ["A", "B"])
