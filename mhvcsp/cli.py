@@ -185,6 +185,10 @@ def _print_edit_summary(result) -> None:
 
 def _cmd_edit(args: argparse.Namespace) -> int:
     from .edit import run_edit
+    from .inputs.script import load_script
+
+    if not load_script(args.script, check_inputs=False).is_pair:
+        return _cmd_scene_edit(args)
 
     result = run_edit(args.script, args.out, anchor=args.anchor, objective=args.objective,
                       workers=args.workers,
@@ -197,6 +201,34 @@ def _cmd_edit(args: argparse.Namespace) -> int:
     print(f"edit written to {os.path.abspath(args.out)} ({result.plan.timeline.n_frames} frames, "
           f"{len(result.searches)} key segments, {result.timing.get('total', 0):.1f} s)")
     _print_edit_summary(result)
+    return 0
+
+
+def _cmd_scene_edit(args: argparse.Namespace) -> int:
+    """`mhvcsp edit` of a script with three or more actors (`mhvcsp.scene`)."""
+    from .scene import run_scene_edit
+
+    asked = [f"--{o}" for o in ("meshes", "usd", "gltf") if getattr(args, o)]
+    if asked:
+        print(f"mhvcsp edit: error: {' and '.join(asked)} are not yet available for a scene of "
+              f"three or more actors; run without them", file=sys.stderr)
+        return 2
+    result = run_scene_edit(args.script, args.out, workers=args.workers, client=args.scheduler,
+                            progress=_progress(args))
+    c = result.choice
+    print(f"edit written to {os.path.abspath(args.out)} ({result.plan.timeline.n_frames} frames, "
+          f"{len(result.searches)} key segments, {len(c.actors)} actors, anchor {c.anchor}, "
+          f"{result.timing.get('total', 0):.1f} s)")
+    for s, spec, pose in zip(result.searches, result.plan.script.keys, c.poses):
+        print(f"  {s.name} ({spec.between[0]}-{spec.between[1]}): {len(s.group)} solutions in "
+              f"{s.seconds:.2f} s; chosen x={pose[0]:.3f} y={pose[1]:.3f} phi={pose[2]:.1f}")
+    for a in c.actors:
+        if a != c.anchor:
+            print(f"  {a} placed through {c.parent[a]} by {len(c.placing[a])} key(s)")
+    for cyc in c.cycles:
+        state = "consistent" if cyc["consistent"] else "INCONSISTENT"
+        print(f"  cycle {'-'.join(cyc['cycle'])} closed by {cyc['name']}: {state}, "
+              f"{cyc['distance_steps']:.2f} grid steps from the composition")
     return 0
 
 

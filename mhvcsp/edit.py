@@ -652,6 +652,12 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     plan = plan_edit(script)
+    if not plan.script.is_pair:
+        from .errors import ScriptError
+
+        raise ScriptError(f"{plan.script.source}: is a scene of {len(plan.script.actors)} actors "
+                          f"({', '.join(plan.script.actors)}); edit it with mhvcsp.scene."
+                          f"edit_scene (mhvcsp edit does)")
     timing["load"] = time.perf_counter() - t0
     shifted: dict = {}
     searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,

@@ -30,7 +30,8 @@ class EditPlan:
     ----------
     script : mhvcsp.inputs.script.EditScript
     actors : dict[str, mhvcsp.inputs.sequence.Actor]
-        ``"A"`` and ``"B"``, frames loaded on demand.
+        Every actor of the script by name (``"A"`` and ``"B"`` in a classic script), frames
+        loaded on demand.
     timeline : mhvcsp.timeline.Timeline
     """
 
@@ -51,52 +52,52 @@ def plan_edit(script) -> EditPlan:
 
     if not isinstance(script, EditScript):
         script = load_script(script)
-    actors = {name: load_actor(script, name) for name in ("A", "B")}
+    actors = {name: load_actor(script, name) for name in script.actors}
     timeline = Timeline.from_script(
-        script, len(actors["A"].parts["body"]), len(actors["B"].parts["body"])
-    )
+        script, counts={n: len(a.parts["body"]) for n, a in actors.items()})
     plan = EditPlan(script=script, actors=actors, timeline=timeline)
     _check_shifts(plan)
     return plan
 
 
 def _check_shifts(plan: EditPlan) -> None:
-    """Every key's shifted B ranges stay inside B's capture and keep the keys in order."""
+    """Every key's shifted second-actor ranges stay inside its capture and keep the keys in
+    order."""
     from .inputs.script import KeyRangeError
 
-    n_b = len(plan.actors["B"].parts["body"])
     for i, k in enumerate(plan.script.keys):
         if k.shift is None:
             continue
         lo, hi = k.shift
+        b = k.between[1]
+        n_b = len(plan.actors[b].parts["body"])
         if k.B[1] + hi > n_b:
             raise KeyRangeError(
-                f"{plan.script.source}: key[{i}].shift = [{lo}, {hi}] slides B = [{k.B[0]}, "
-                f"{k.B[1]}] beyond B's capture of {n_b} frames; use hi <= {n_b - k.B[1]}")
+                f"{plan.script.source}: key[{i}].shift = [{lo}, {hi}] slides {b} = [{k.B[0]}, "
+                f"{k.B[1]}] beyond {b}'s capture of {n_b} frames; use hi <= {n_b - k.B[1]}")
         for dt in (lo, hi):
             try:
                 shifted_plan(plan, {i: dt})
             except Exception as exc:
-                raise KeyRangeError(f"{plan.script.source}: key[{i}].shift = [{lo}, {hi}]: B's "
+                raise KeyRangeError(f"{plan.script.source}: key[{i}].shift = [{lo}, {hi}]: {b}'s "
                                     f"range slid by {dt} frames is not valid: {exc}") from exc
 
 
 def shifted_plan(plan: EditPlan, dts: dict) -> EditPlan:
-    """`plan` with B's range of key ``i`` slid by ``dts[i]`` frames (METHOD.md section 7, time
-    shifts): the timeline is rebuilt from the shifted ranges, so the key segment's normalised
-    frames and the transitional segments around it follow."""
+    """`plan` with the second actor's range of key ``i`` slid by ``dts[i]`` frames (METHOD.md
+    section 7, time shifts): the timeline is rebuilt from the shifted ranges, so the key
+    segment's normalised frames and the transitional segments around it follow."""
     import dataclasses
 
-    from .timeline import build_timeline
+    from .timeline import Timeline
 
     if not any(dts.values()):
         return plan
     keys = tuple(dataclasses.replace(k, B=(k.B[0] + int(dts.get(i, 0)), k.B[1] + int(dts.get(i, 0))))
                  for i, k in enumerate(plan.script.keys))
     script = dataclasses.replace(plan.script, keys=keys)
-    timeline = build_timeline([k.A for k in keys], [k.B for k in keys],
-                              len(plan.actors["A"].parts["body"]),
-                              len(plan.actors["B"].parts["body"]), [k.name for k in keys])
+    timeline = Timeline.from_script(
+        script, counts={n: len(a.parts["body"]) for n, a in plan.actors.items()})
     return EditPlan(script=script, actors=plan.actors, timeline=timeline)
 
 
@@ -120,10 +121,12 @@ def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01
 
 def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None = None
                 ) -> ActorVolumes:
-    """`ActorVolumes` of `actor` ("A"/"B") over the normalised key segment `index`."""
+    """`ActorVolumes` over the normalised key segment `index` of its first (`actor` = "A") or
+    second ("B") actor of ``between``; they carry that actor's name."""
     from .volumes.mhv import build_actor_volumes
 
     seg = plan.timeline.keys[index]
+    actor = plan.script.keys[index].between["AB".index(actor)]
     frames = np.asarray(seg.frames[actor], dtype=np.int64)
     e_t = int(plan.script.keys[index].tolerance.frames)  # the flicker closing (METHOD.md 2)
     act = plan.actors[actor]

@@ -130,12 +130,15 @@ def test_an_inconsistent_cycle_is_an_error_naming_it():
     keys, actors = _scene([("A", "B"), ("A", "C"), ("B", "C")], seed=4, wrong=2)
     with pytest.raises(CycleError, match=r"key segment 'BC2' closes the cycle B-A-C-B, and the "
                                          r"keys disagree: composed through B-A-C, C stands "
-                                         r"0\.2\d\d m .* from the nearest of the 75 solutions"):
+                                         r"0\.\d+ m and [\d.]+ degrees \([\d.]+ grid steps\) "
+                                         r"from the nearest of the 75 solutions of 'BC2'"):
         choose_scene(keys, actors, step_xy=STEP, step_deg=STEP_DEG)
     with pytest.warns(CycleWarning, match="'BC2' takes its nearest solution"):
         sc = choose_scene(keys, actors, step_xy=STEP, step_deg=STEP_DEG, cycles="warn")
     (cyc,) = sc.cycles
-    assert not cyc["consistent"] and 0.2 < cyc["distance_m"] < 0.3
+    # C's chain holds BC too, so its A-C pose leans towards B-C's group: the gap that is left
+    # is well over a grid step but under the 0.3 m slip
+    assert not cyc["consistent"] and 3 * STEP < cyc["distance_m"] < 0.3
     # the key's pair stands as its (nearest) solution: C jumps, B keeps its edit
     i = 2
     rel = compose_edits(invert_edit(sc.edit("B", i)), sc.edit("C", i))

@@ -7,26 +7,29 @@ actor is placed through a chain of keys that connects it to the anchor:
 - **The placement tree.** From the anchor, actors are reached breadth first, each actor's keys
   taken in time order: the first key that meets an actor not yet reached makes the actor it
   meets that actor's *parent*. An actor's *placing keys* are all its keys with its parent.
-- **One chain per placed actor, exact.** Actor by actor in that order, the placing keys form a
-  chain in time, solved exactly by the DP of the two-actor choice (`choose_solutions`,
-  frame-invariant objective, the margin rule on the grid), with the parent's edits fixed: the
-  anchor's are the identity, and a placed parent has its own (chosen) edits at its placing keys
-  and, at its other keys, the edit *interpolated* in time between the placing keys around
-  (linearly in the edited root and the turn; before the first or after the last the nearest one,
-  carried rigidly). When every placing key names the parent first and the parent's edit is the
-  same at all of them (always so for a child of the anchor), the chain is the two-actor problem
+- **One chain per placed actor, exact.** Actor by actor in that order, the actor's keys with
+  every actor placed before it (its parent's and those that close a cycle) form a chain in
+  time, solved exactly by the DP of the two-actor choice (`choose_solutions`, frame-invariant
+  objective, the margin rule on the grid) with the other actors' edits fixed: the anchor's are
+  the identity, and a placed actor has its own (chosen) edits at its placing keys and, at its
+  other keys, the edit *interpolated* in time between the placing keys around (linearly in the
+  edited root and the turn; before the first or after the last the nearest one, carried
+  rigidly). So every key is in the chain of the later placed of its two actors, and a key that
+  closes a cycle pulls that actor's chain towards agreeing with it. When every key of the chain
+  is with the parent, names it first, and the parent's edit is the same at all of them (always
+  so for a child of the anchor that meets only the anchor), the chain is the two-actor problem
   itself, on the pose grid; otherwise its poses are taken into scene coordinates (off the grid:
   ties go to the most central chain). With two actors this is exactly `choose_solutions`.
 - **Cycles.** A key between two actors neither of which is the other's parent closes a cycle of
-  the graph (C meets A and B, and B meets A). Both actors' edits there are already fixed by their
-  chains, so the composition gives the pose of the key's second actor relative to its first; the
-  cycle is *consistent* when that pose lies within `cycle_steps` grid steps (x, y in `step_xy`,
-  rotation in `step_deg`, Euclidean, rotation circular) of a pose of the key's group. A
-  consistent cycle is accepted: the key takes its nearest solution, the first actor keeps its
-  edit and the second is placed by that solution, so the pair stands exactly as a solution. An
-  inconsistent one is an error (`CycleError`) naming the cycle and how far apart the
-  composition and the group are, or with ``cycles="warn"`` a `CycleWarning` and the same
-  snapping (the key's constraints hold, the second actor's edit jumps there).
+  the graph (C meets A and B, and B meets A). The placement tree composes, for its time, the
+  pose of the key's second actor relative to its first (each actor's edit from its placing keys,
+  interpolated); the cycle is *consistent* when that pose lies within `cycle_steps` grid steps
+  (x, y in `step_xy`, rotation in `step_deg`, Euclidean, rotation circular) of a pose of the
+  key's group. A consistent cycle is accepted: the key takes its nearest solution, the first
+  actor keeps its tree edit and the second is placed by that solution, so the pair stands
+  exactly as a solution. An inconsistent one is an error (`CycleError`) naming the cycle and
+  how far apart the composition and the group are, or with ``cycles="warn"`` a `CycleWarning`
+  and the same snapping (the key's constraints hold, the second actor's edit jumps there).
 
 The joint choice over the tree is made actor by actor (each chain exact given its parent), not
 over all chains at once: a placed parent's edits at its children's keys come from its own chain.
@@ -111,9 +114,10 @@ class SceneChoice:
     parent : dict[str, str or None]
         The placement tree (None for the anchor).
     placing : dict[str, tuple of int]
-        Per placed actor, its keys with its parent (its chain).
+        Per placed actor, its keys with its parent (its placing keys).
     chains : dict[str, Choice]
-        Per placed actor, the chain's two-actor `Choice` (costs, equally good family, margins).
+        Per placed actor, the `Choice` of its chain (its keys with the actors placed before it:
+        costs, equally good family, margins).
     on_grid : dict[str, bool]
         Per placed actor, whether its chain was solved on the pose grid.
     cycles : list of dict
@@ -264,6 +268,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
             edits[anchor][i] = np.zeros(3)
     indices = np.full(len(keys), -1, dtype=np.int64)
     placing, chains, on_grid = {}, {}, {}
+    found: list = []
     placed_by: dict = {anchor: {i: e for i, e in edits[anchor].items()}}
 
     def edit_of(actor: str, i: int) -> np.ndarray:
@@ -273,19 +278,20 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
 
     for v in order[1:]:
         p = parent[v]
-        chain = [i for i, k in enumerate(keys) if set(k.between) == {p, v}]
+        chain = [i for i, k in enumerate(keys) if v in k.between
+                 and _other(k, v) in placed_by]
         chain.sort(key=lambda i: (keys[i].time, i))
-        parent_edits = [edit_of(p, i) for i in chain]
+        parent_edits = [edit_of(_other(keys[i], v), i) for i in chain]
         grid = all(keys[i].between == (p, v) for i in chain) and \
             all(np.allclose(e, parent_edits[0], rtol=0, atol=1e-12) for e in parent_edits)
         roots_v = np.stack([np.asarray(keys[i].roots[keys[i].between.index(v)], float)[:3]
                             for i in chain])
         facings_v = np.stack([np.asarray(keys[i].facings[keys[i].between.index(v)], float)[:2]
                               for i in chain])
-        roots_p = np.stack([np.asarray(keys[i].roots[keys[i].between.index(p)], float)[:3]
+        roots_p = np.stack([np.asarray(keys[i].roots[1 - keys[i].between.index(v)], float)[:3]
                             for i in chain])
-        facings_p = np.stack([np.asarray(keys[i].facings[keys[i].between.index(p)], float)[:2]
-                              for i in chain])
+        facings_p = np.stack([np.asarray(keys[i].facings[1 - keys[i].between.index(v)],
+                                         float)[:2] for i in chain])
         scene = [_scene_poses(poses[i], keys[i], v, e) for i, e in zip(chain, parent_edits)]
         if grid:
             c = choose_solutions([poses[i] for i in chain], roots_p, roots_v, facings_p,
@@ -295,6 +301,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
             c = choose_solutions([s[1] for s in scene], roots_p, roots_v, facings_p, facings_v,
                                  lam=lam, anchor="A", objective="relative", tie=tie if tie
                                  is not None else (float(step_xy) ** 2 if step_xy else 0.0))
+        tree = [n for n, i in enumerate(chain) if _other(keys[i], v) == p]
         placed_by[v] = {}
         for n, i in enumerate(chain):
             j = int(c.indices[n])
@@ -302,29 +309,34 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
             e = scene[n][0][j]
             if grid and not np.any(parent_edits[n]):
                 e = c.edits_B[n]   # the two-actor edit itself, bit for bit
-            placed_by[v][i] = edits[v][i] = e
-            if i not in edits[p]:
-                edits[p][i] = parent_edits[n]
-        placing[v], chains[v], on_grid[v] = tuple(chain), c, bool(grid)
-    found = []
-    for i, k in enumerate(keys):
-        if indices[i] >= 0:
-            continue
-        found.append(_close_cycle(i, keys, poses, parent, edit_of, step_xy=step_xy,
-                                  step_deg=step_deg, cycles=cycles, cycle_steps=cycle_steps))
-        first, second = k.between
-        e_first = edit_of(first, i)
-        j = found[-1]["row"]
-        indices[i] = j
-        edits[first][i] = e_first
-        edits[second][i] = compose_edits(e_first, edit_from_pose(
-            poses[i][j:j + 1, 0], poses[i][j:j + 1, 1], poses[i][j:j + 1, 2],
-            np.asarray(k.roots[1], float))[0])
+            edits[v][i] = e
+            if n in tree:
+                placed_by[v][i] = e
+            edits[_other(keys[i], v)][i] = parent_edits[n]
+        placing[v] = tuple(chain[n] for n in tree)
+        chains[v], on_grid[v] = c, bool(grid)
+        for n, i in enumerate(chain):
+            if n in tree:
+                continue
+            found.append(_close_cycle(i, keys, poses, parent, edit_of, step_xy=step_xy,
+                                      step_deg=step_deg, cycles=cycles,
+                                      cycle_steps=cycle_steps))
+            k, j = keys[i], found[-1]["row"]
+            indices[i] = j
+            first = k.between[0]
+            edits[first][i] = edit_of(first, i)
+            edits[k.between[1]][i] = compose_edits(edits[first][i], edit_from_pose(
+                poses[i][j:j + 1, 0], poses[i][j:j + 1, 1], poses[i][j:j + 1, 2],
+                np.asarray(k.roots[1], float))[0])
     return SceneChoice(anchor=anchor, actors=actors, indices=indices,
                        poses=np.stack([poses[i][j] for i, j in enumerate(indices)]),
                        edits=edits, parent=parent, placing=placing, chains=chains,
                        on_grid=on_grid, cycles=found,
                        cost=float(sum(c.cost for c in chains.values())))
+
+
+def _other(key: SceneKey, actor: str) -> str:
+    return key.between[1] if key.between[0] == actor else key.between[0]
 
 
 def _bfs(parent: dict, anchor: str) -> list:

@@ -1,0 +1,232 @@
+"""The edit of a multi-party scene: three or more actors, each key between two of them (issue 18).
+
+The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
+
+1. the plan and its timeline (`mhvcsp.plan`, `mhvcsp.timeline.build_scene_timeline`);
+2. one search per key segment, for the pose of its second actor relative to its first, the
+   two-actor search unchanged (`mhvcsp.edit.search_keys`);
+3. the choice over the graph of keys between actors (`mhvcsp.choice.scene.choose_scene`: one
+   exact chain per placed actor, cycles checked against the composition);
+4. every actor's transform per timeline frame: at its keys the chosen edit; in its own
+   transitional segments the edit blended linearly between the neighbouring keys' edits (the
+   edited root along the straight line between where the two edits put it, the turn
+   proportionally), carried rigidly before its first and after its last key.
+
+Not yet (stage 6 of issue 18): the transitional path NLP and the collision-free transitions
+for more than two actors, fidelity between actors that share no key, time shifts and sub-grid
+refinement in a scene (a script using ``shift`` or ``refine`` is refused), renders and the
+viewer for N actors. A two-actor script goes to `mhvcsp.edit` as before.
+
+    from mhvcsp.scene import edit_scene
+    result = edit_scene("group/edit.toml")
+    result.write("run")    # result.json, timeline.json, solutions/NAME.csv
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .cache import Cache
+from .errors import NoSolutionError, ScriptError
+from .io import versions
+
+__all__ = ["SceneResult", "scene_keys", "choose", "scene_transforms", "edit_scene",
+           "run_scene_edit"]
+
+
+def scene_keys(plan, problems: list, searches: list) -> list:
+    """The `SceneKey` of every key segment (script order) from its problem and search."""
+    from .choice.scene import SceneKey
+
+    out = []
+    for spec, seg, p, s in zip(plan.script.keys, plan.timeline.keys, problems, searches):
+        out.append(SceneKey(name=spec.name, between=spec.between, group=s.group,
+                            roots=(p.A.root, p.B.root), facings=(p.A.facing, p.B.facing),
+                            time=float(seg.start)))
+    return out
+
+
+def choose(plan, problems: list, searches: list, *, lam: float | None = None,
+           cycles: str = "error"):
+    """The `SceneChoice` of a scene's searches (the relative objective, the margin rule)."""
+    from .choice.scene import choose_scene
+
+    for s in searches:
+        if len(s.group) == 0:
+            raise NoSolutionError(f"key segment {s.name!r} has no solution: "
+                                  f"{s.explanation or 'no pose survived'}")
+    grid = plan.script.grid
+    return choose_scene(scene_keys(plan, problems, searches), plan.script.actor_names,
+                        anchor=plan.script.anchor,
+                        lam=float(plan.script.path.lam if lam is None else lam),
+                        step_xy=float(grid.step_xy), step_deg=float(grid.step_deg),
+                        cycles=cycles)
+
+
+def _blend(e0: np.ndarray, e1: np.ndarray, pivot: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Edits ``(n, 3)`` between `e0` and `e1`: `pivot` (2,) moves along the straight line
+    between its two edited places, the turn goes proportionally (weights `w` (n,) in [0, 1])."""
+    from .geometry.rigid import apply_edit, rotate_2d, wrap_deg
+
+    p0, p1 = apply_edit(e0, pivot), apply_edit(e1, pivot)
+    phi = e0[0] + w * wrap_deg(e1[0] - e0[0])
+    pos = (1 - w)[:, None] * p0 + w[:, None] * p1
+    return np.column_stack([phi, pos - rotate_2d(np.broadcast_to(pivot, pos.shape), phi)])
+
+
+def scene_transforms(plan, problems: list, choice) -> dict:
+    """Per actor ``(n_frames, 4, 4)`` float: the transform of each timeline frame's mesh
+    (metres, z up, the actor's capture coordinates) into the scene (module docstring, 4)."""
+    from .geometry.rigid import transform_4x4
+
+    tl = plan.timeline
+    out = {}
+    for a in plan.script.actor_names:
+        edits = np.zeros((tl.n_frames, 3))
+        for sp in tl.spans(a):
+            if sp.kind == "key":
+                edits[sp.start:sp.stop] = choice.edit(a, sp.key)
+                continue
+            if sp.length == 0:
+                continue
+            ends = [k for k in (sp.before, sp.after) if k is not None]
+            if len(ends) == 1:
+                edits[sp.start:sp.stop] = choice.edit(a, ends[0])
+                continue
+            k0, k1 = sp.before, sp.after
+            t0, t1 = tl.keys[k0].stop - 1, tl.keys[k1].start
+            w = (np.arange(sp.start, sp.stop) - t0) / float(t1 - t0)
+            p = problems[k1]
+            pivot = np.asarray((p.A if plan.script.keys[k1].between[0] == a else p.B).root)[:2]
+            edits[sp.start:sp.stop] = _blend(choice.edit(a, k0), choice.edit(a, k1), pivot, w)
+        out[a] = transform_4x4(edits)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class SceneResult:
+    """A finished multi-party edit.
+
+    Attributes
+    ----------
+    plan : mhvcsp.plan.EditPlan
+    problems, searches : lists in script order
+    choice : mhvcsp.choice.scene.SceneChoice
+    transforms : dict[str, (n_frames, 4, 4) float]
+        Per actor and timeline frame (FORMATS.md timeline.json).
+    timing : dict[str, float]
+    """
+
+    plan: Any
+    problems: list
+    searches: list
+    choice: Any
+    transforms: dict
+    timing: dict = field(default_factory=dict)
+
+    def timeline_json(self) -> dict:
+        tl = self.plan.timeline
+        actors = self.plan.script.actor_names
+        return {"frames": [{a: {"source": int(tl.source[a][t]),
+                                "transform": np.round(self.transforms[a][t], 9).tolist()}
+                            for a in actors} for t in range(tl.n_frames)]}
+
+    def result_json(self) -> dict:
+        keys = []
+        for i, (s, p) in enumerate(zip(self.searches, self.problems)):
+            entry = s.to_json()
+            x, y, phi = (float(v) for v in self.choice.poses[i])
+            L, ta, tb = p.relative_arrays(np.array([x]), np.array([y]), np.array([phi]))
+            spec, seg = self.plan.script.keys[i], self.plan.timeline.keys[i]
+            entry["between"] = list(spec.between)
+            entry["chosen"] = {"L": float(L[0]), "theta_A": float(ta[0]),
+                               "theta_B": float(tb[0]), "x": x, "y": y, "phi": phi,
+                               "index": int(self.choice.indices[i])}
+            entry["frames"] = {"timeline": [seg.start, seg.stop],
+                               **{a: list(seg.source[a]) for a in spec.between}}
+            keys.append(entry)
+        return {
+            "script": str(Path(self.plan.script.source).absolute()),
+            "frames": int(self.plan.timeline.n_frames),
+            "actors": list(self.plan.script.actor_names),
+            "anchor": self.choice.anchor,
+            "key": keys,
+            "transitional": [],
+            "choice": {"objective": "relative", **self.choice.summary()},
+            "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
+            "versions": versions(),
+        }
+
+    def write(self, out) -> Path:
+        """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""
+        from .io import atomic_output_dir
+
+        with atomic_output_dir(out, keep=("cache", "renders")) as tmp:
+            self.write_into(tmp)
+        return Path(out).absolute()
+
+    def write_into(self, folder: Path) -> None:
+        from .io import write_json
+
+        folder = Path(folder)
+        (folder / "solutions").mkdir(parents=True, exist_ok=True)
+        for s in self.searches:
+            s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
+        write_json(folder / "timeline.json", self.timeline_json(), indent=None)
+        write_json(folder / "result.json", self.result_json())
+
+
+def _refuse_unsupported(script) -> None:
+    for k in script.keys:
+        if k.shift is not None:
+            raise ScriptError(f"{script.source}: key[{k.index}].shift: time shifts are not yet "
+                              f"supported in a scene of {len(script.actors)} actors; remove it")
+    if script.grid.refine:
+        raise ScriptError(f"{script.source}: grid.refine: sub-grid refinement is not yet "
+                          f"supported in a scene of {len(script.actors)} actors; remove it")
+
+
+def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache | None = None,
+               cycles: str = "error", progress=None) -> SceneResult:
+    """The whole edit of a multi-party script (an `EditScript` or a TOML path), in memory."""
+    from .edit import search_keys
+    from .plan import plan_edit
+
+    progress = progress or (lambda stage, done, total: None)
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    plan = plan_edit(script)
+    _refuse_unsupported(plan.script)
+    timing["load"] = time.perf_counter() - t0
+    searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
+                                     progress=progress, timing=timing)
+    t1 = time.perf_counter()
+    progress("choose", 0, 1)
+    choice = choose(plan, problems, searches, cycles=cycles)
+    progress("choose", 1, 1)
+    timing["choice"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    transforms = scene_transforms(plan, problems, choice)
+    timing["transforms"] = time.perf_counter() - t1
+    timing["total"] = time.perf_counter() - t0
+    return SceneResult(plan=plan, problems=problems, searches=searches, choice=choice,
+                       transforms=transforms, timing=timing)
+
+
+def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,
+                   cycles: str = "error", progress=None) -> SceneResult:
+    """`mhvcsp edit` of a multi-party script: the cache in ``out/cache``, written atomically."""
+    from .io import atomic_output_dir, check_output_dir
+
+    out = check_output_dir(out)
+    with atomic_output_dir(out, keep=("renders",)) as tmp:
+        cache = Cache(tmp / "cache", previous=out / "cache")
+        result = edit_scene(script_path, workers=workers, client=client, cache=cache,
+                            cycles=cycles, progress=progress)
+        result.write_into(tmp)
+        cache.adopt_previous()
+    return result

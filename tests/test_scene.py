@@ -1,0 +1,133 @@
+"""A three-actor scene end to end (issue 18): script, timeline, one search per key, the choice
+over the graph of keys, transforms for every actor, and ``mhvcsp edit`` writing it.
+
+The scene (`scenes.write_group_scene`): A, B and C stand at the corners of a triangle (1 m
+sides) and shake hands pair by pair, A-B, then B-C, then A-C (a cycle), each captured alone in
+its own coordinates. The truth: every actor's capture coordinates map into A's by one rigid edit
+(`scenes.group_truth`).
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mhvcsp.choice.scene import CycleError
+from mhvcsp.geometry.rigid import apply_edit, compose_edits, invert_edit, wrap_deg, wrap_deg360
+
+from scenes import TRIANGLE_CAPTURES, group_truth, write_group_scene
+
+STEP, STEP_DEG = 0.02, 10.0
+
+
+@pytest.fixture(scope="module")
+def group(tmp_path_factory):
+    from mhvcsp.scene import edit_scene
+
+    script = write_group_scene(tmp_path_factory.mktemp("group"))
+    return script, edit_scene(script, workers=1)
+
+
+def test_every_group_holds_the_truth(group):
+    _, result = group
+    truth = group_truth()
+    for spec, p, s in zip(result.plan.script.keys, result.problems, result.searches):
+        first, second = spec.between
+        rel = compose_edits(invert_edit(truth[first]), truth[second])
+        xy, phi = apply_edit(rel, p.B.root[:2]), wrap_deg360(rel[0])
+        g = s.group
+        near = (np.abs(g.x - xy[0]) <= STEP / 2 + 1e-9) & (np.abs(g.y - xy[1]) <= STEP / 2 + 1e-9) \
+            & (np.abs(wrap_deg(g.phi - phi)) < 1e-6)
+        assert near.any(), spec.name   # the grid pose nearest the truth is a solution
+
+
+def test_every_actor_is_placed_near_the_truth_and_the_cycle_closes(group):
+    _, result = group
+    c, truth = result.choice, group_truth()
+    assert c.parent == {"A": None, "B": "A", "C": "A"}
+    assert c.placing == {"B": (0,), "C": (2,)}
+    (cyc,) = c.cycles
+    assert cyc["name"] == "BC" and cyc["consistent"] and cyc["distance_steps"] <= 1.0
+    for i, spec in enumerate(result.plan.script.keys):
+        p = result.problems[i]
+        for a, vol in zip(spec.between, (p.A, p.B)):
+            got, want = c.edit(a, i), truth[a]
+            # the rotation exactly, the root within a quarter of the groups' spread (0.24 m):
+            # the margin rule takes the smallest grid index among the deepest poses
+            assert abs(wrap_deg(got[0] - want[0])) < 1e-6, (spec.name, a)
+            err = np.hypot(*(apply_edit(got, vol.root[:2]) - apply_edit(want, vol.root[:2])))
+            assert err < 0.07, (spec.name, a, err)
+        # the key's pair stands exactly as its chosen solution
+        first, second = spec.between
+        rel = compose_edits(invert_edit(c.edit(first, i)), c.edit(second, i))
+        assert np.allclose(apply_edit(rel, p.B.root[:2]), c.poses[i][:2], atol=1e-9)
+
+
+def test_transforms_follow_each_actors_keys_and_blend_between(group):
+    _, result = group
+    tl, c = result.plan.timeline, result.choice
+    for a in tl.actors:
+        m = result.transforms[a]
+        assert m.shape == (tl.n_frames, 4, 4)
+        for sp in tl.spans(a):
+            if sp.kind == "key":
+                want = np.eye(4)
+                e = c.edit(a, sp.key)
+                want[:2, :2] = [[np.cos(np.radians(e[0])), -np.sin(np.radians(e[0]))],
+                                [np.sin(np.radians(e[0])), np.cos(np.radians(e[0]))]]
+                want[:2, 3] = e[1:]
+                assert np.allclose(m[sp.start:sp.stop], want, atol=1e-12)
+    # A is the anchor: identity everywhere; B after its last key (AB, BC) carries BC's edit
+    assert np.allclose(result.transforms["A"], np.eye(4))
+    last_b = tl.spans("B")[-1]
+    assert last_b.kind == "transitional" and last_b.before == 1 and last_b.after is None
+    assert np.allclose(result.transforms["B"][last_b.start:], result.transforms["B"][tl.keys[1].start])
+
+
+def test_mhvcsp_edit_writes_a_three_actor_run(group, tmp_path):
+    script, result = group
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, "-m", "mhvcsp", "edit", str(script), "--out", str(out),
+                          "--workers", "1"], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert "3 actors, anchor A" in run.stdout and "cycle B-A-C-B closed by BC: consistent" in run.stdout
+    res = json.loads((out / "result.json").read_text())
+    assert res["actors"] == ["A", "B", "C"] and res["anchor"] == "A"
+    assert [k["between"] for k in res["key"]] == [["A", "B"], ["B", "C"], ["A", "C"]]
+    assert res["key"][1]["frames"]["C"] == [14, 22]
+    assert [k["chosen"]["index"] for k in res["key"]] == result.choice.indices.tolist()
+    assert res["choice"]["tree"]["C"]["parent"] == "A" and res["choice"]["cycles"][0]["consistent"]
+    frames = json.loads((out / "timeline.json").read_text())["frames"]
+    assert len(frames) == result.plan.timeline.n_frames and set(frames[0]) == {"A", "B", "C"}
+    assert np.allclose(frames[20]["C"]["transform"], result.transforms["C"][20], atol=1e-8)
+    for s in result.searches:
+        lines = (out / "solutions" / f"{s.name}.csv").read_text().splitlines()
+        assert lines[0] == "x,y,phi,L,theta_A,theta_B" and len(lines) == len(s.group) + 1
+
+
+def test_an_inconsistent_cycle_stops_the_edit(tmp_path):
+    from mhvcsp.scene import edit_scene
+
+    # C's capture of the B-C handshake is off: its frames there were written as if C's capture
+    # coordinates had jumped 0.3 m (a calibration slip), so where C stands by A-C and where it
+    # stands by B-C disagree, and the cycle cannot close
+    script = write_group_scene(tmp_path / "bad", keys=(("A", "B", 4, 12), ("A", "C", 14, 22)))
+    slipped = dict(TRIANGLE_CAPTURES, C=(-70.0, (-1.2, 2.5)))
+    bc = write_group_scene(tmp_path / "bc", keys=(("B", "C", 24, 32),), captures=slipped)
+    import shutil
+
+    for k in range(24, 32):
+        for part in ("body", "hand"):
+            shutil.copy(bc.parent / "C" / f"{part}_{k:04d}.ply",
+                        script.parent / "C" / f"{part}_{k:04d}.ply")
+            shutil.copy(bc.parent / "B" / f"{part}_{k:04d}.ply",
+                        script.parent / "B" / f"{part}_{k:04d}.ply")
+    text = script.read_text() + bc.read_text().split("\n[[key]]", 1)[1].join(["\n[[key]]", ""])
+    script.write_text(text)
+    with pytest.raises(CycleError, match=r"key segment 'BC' closes the cycle B-A-C-B, and the "
+                                         r"keys disagree: composed through B-A-C, C stands "
+                                         r"0\.\d+ m"):
+        edit_scene(script, workers=1)
