@@ -225,6 +225,13 @@ def _cmd_scene_edit(args: argparse.Namespace) -> int:
     for a in c.actors:
         if a != c.anchor:
             print(f"  {a} placed through {c.parent[a]} by {len(c.placing[a])} key(s)")
+    if result.check is not None:
+        sm = result.check["summary"]
+        print("  interpenetration: " + (
+            f"no pair of actors overlaps in any of the {sm['frames']} timeline frames"
+            if sm["collision_free"] else
+            f"{sm['frames_overlapping']} of {sm['frames']} timeline frames overlap (worst "
+            f"{sm['worst_m3'] * 1e6:.1f} cm^3, {sm['worst_pair']}, frame {sm['worst_frame']})"))
     for cyc in c.cycles:
         state = "consistent" if cyc["consistent"] else "INCONSISTENT"
         print(f"  cycle {'-'.join(cyc['cycle'])} closed by {cyc['name']}: {state}, "

@@ -10,7 +10,10 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
 4. every actor's transform per timeline frame: at its keys the chosen edit; in its own
    transitional segments the edit blended linearly between the neighbouring keys' edits (the
    edited root along the straight line between where the two edits put it, the turn
-   proportionally), carried rigidly before its first and after its last key.
+   proportionally), carried rigidly before its first and after its last key;
+5. the check of every pair of actors in every timeline frame (`check_scene`): the overlap
+   volume of its forbidden parts on the edited frames, at the MHV pitch: in a key, its own
+   ``forbid`` for its two actors; every other pair, and every pair outside keys, body/body.
 
 Not yet (stage 6 of issue 18): the transitional path NLP and the collision-free transitions
 for more than two actors, fidelity between actors that share no key, time shifts and sub-grid
@@ -34,8 +37,8 @@ from .cache import Cache
 from .errors import NoSolutionError, ScriptError
 from .io import versions
 
-__all__ = ["SceneResult", "scene_keys", "choose", "scene_transforms", "edit_scene",
-           "run_scene_edit"]
+__all__ = ["SceneResult", "scene_keys", "choose", "scene_transforms", "check_scene",
+           "edit_scene", "run_scene_edit"]
 
 
 def scene_keys(plan, problems: list, searches: list) -> list:
@@ -107,6 +110,71 @@ def scene_transforms(plan, problems: list, choice) -> dict:
     return out
 
 
+def check_scene(plan, transforms: dict, *, workers: int | None = None,
+                tolerance_m3: float | None = None) -> dict:
+    """The overlap of every pair of actors in every timeline frame (module docstring, 5).
+
+    Each actor's source frames are voxelised at the script's pitch (`frame_voxels`), placed by
+    `transforms` and tested against the other actor's (`voxel_overlap`). Returns the
+    ``metrics.frames`` of result.json: per pair ``"A-B"`` the volume per frame (m^3) and its
+    worst, and a summary (frames overlapping by more than `tolerance_m3`, default
+    `mhvcsp.overlap.TOLERANCE_M3`, and the worst frame and pair).
+    """
+    from itertools import combinations
+
+    from .geometry.interpenetration import voxel_overlap
+    from .overlap import DEFAULT_PAIRS, TOLERANCE_M3
+    from .volumes.frames import frame_voxels, runs_of
+
+    tol = TOLERANCE_M3 if tolerance_m3 is None else float(tolerance_m3)
+    tl, pitch = plan.timeline, plan.pitch
+    actors = plan.script.actor_names
+    vox = {a: frame_voxels(plan.actors[a], tl.source[a], pitch=pitch, workers=workers)
+           for a in actors}
+    key_of = np.full(tl.n_frames, -1, np.int64)
+    for i, seg in enumerate(tl.keys):
+        key_of[seg.start:seg.stop] = i
+    memo: dict = {}
+
+    def runs(a, t, part):
+        f = int(tl.source[a][t])
+        if (a, f, part) not in memo:
+            fv = vox[a][f]
+            memo[(a, f, part)] = runs_of(fv.voxels(None)) if part is None else fv.runs[part]
+        return memo[(a, f, part)]
+
+    pairs = {}
+    worst = (0.0, -1, None)
+    bad = np.zeros(tl.n_frames, bool)
+    for a, b in combinations(actors, 2):
+        vol = np.zeros(tl.n_frames)
+        for t in range(tl.n_frames):
+            spec = plan.script.keys[key_of[t]] if key_of[t] >= 0 else None
+            forbid = DEFAULT_PAIRS
+            if spec is not None and set(spec.between) == {a, b}:
+                forbid = spec.forbid if spec.between == (a, b) else \
+                    tuple((pb, pa) for pa, pb in spec.forbid)
+            for pa, pb in forbid:
+                if (pa is not None and pa not in plan.actors[a].parts) or \
+                        (pb is not None and pb not in plan.actors[b].parts):
+                    continue
+                n = voxel_overlap(runs(a, t, pa), transforms[a][t], runs(b, t, pb),
+                                  transforms[b][t], pitch)
+                vol[t] = max(vol[t], n * pitch ** 3)
+        name = f"{a}-{b}"
+        pairs[name] = {"volume_m3": [float(v) for v in vol], "worst_m3": float(vol.max()),
+                       "frames_overlapping": int(np.sum(vol > tol))}
+        bad |= vol > tol
+        t = int(np.argmax(vol))
+        if vol[t] > worst[0]:
+            worst = (float(vol[t]), t, name)
+    return {"unit": "m3", "method": "voxels", "pitch_m": pitch, "tolerance_m3": tol,
+            "pairs": pairs,
+            "summary": {"frames": int(tl.n_frames), "frames_overlapping": int(bad.sum()),
+                        "collision_free": bool(not bad.any()), "worst_m3": worst[0],
+                        "worst_frame": worst[1], "worst_pair": worst[2]}}
+
+
 @dataclass(frozen=True, eq=False)
 class SceneResult:
     """A finished multi-party edit.
@@ -127,6 +195,7 @@ class SceneResult:
     choice: Any
     transforms: dict
     timing: dict = field(default_factory=dict)
+    check: dict | None = None   # `check_scene`
 
     def timeline_json(self) -> dict:
         tl = self.plan.timeline
@@ -157,6 +226,7 @@ class SceneResult:
             "key": keys,
             "transitional": [],
             "choice": {"objective": "relative", **self.choice.summary()},
+            "metrics": {"frames": self.check} if self.check is not None else {},
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
             "versions": versions(),
         }
@@ -212,9 +282,12 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     t1 = time.perf_counter()
     transforms = scene_transforms(plan, problems, choice)
     timing["transforms"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    check = check_scene(plan, transforms, workers=workers)
+    timing["check"] = time.perf_counter() - t1
     timing["total"] = time.perf_counter() - t0
     return SceneResult(plan=plan, problems=problems, searches=searches, choice=choice,
-                       transforms=transforms, timing=timing)
+                       transforms=transforms, timing=timing, check=check)
 
 
 def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,

@@ -94,6 +94,7 @@ def test_mhvcsp_edit_writes_a_three_actor_run(group, tmp_path):
                           "--workers", "1"], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "3 actors, anchor A" in run.stdout and "cycle B-A-C-B closed by BC: consistent" in run.stdout
+    assert "no pair of actors overlaps in any of the 36 timeline frames" in run.stdout
     res = json.loads((out / "result.json").read_text())
     assert res["actors"] == ["A", "B", "C"] and res["anchor"] == "A"
     assert [k["between"] for k in res["key"]] == [["A", "B"], ["B", "C"], ["A", "C"]]
@@ -131,3 +132,30 @@ def test_an_inconsistent_cycle_stops_the_edit(tmp_path):
                                          r"keys disagree: composed through B-A-C, C stands "
                                          r"0\.\d+ m"):
         edit_scene(script, workers=1)
+
+
+def test_every_pair_is_checked_in_every_frame(group):
+    from mhvcsp.scene import check_scene
+
+    _, result = group
+    chk = result.check
+    assert set(chk["pairs"]) == {"A-B", "A-C", "B-C"}
+    assert chk["summary"]["collision_free"], chk["summary"]
+    assert all(len(p["volume_m3"]) == result.plan.timeline.n_frames for p in chk["pairs"].values())
+    # move C's root onto B's at one frame of A-B (C is not in that key: body/body applies):
+    # the pair B-C must overlap there, and nowhere else
+    moved = dict(result.transforms)
+    tl = result.plan.timeline
+    t = tl.keys[0].start + 2   # during A-B: C is not in the key, body/body applies
+    c_root = result.problems[2].B.root          # C's root in key AC (its capture)
+    b_root = result.problems[0].B.root          # B's root in key AB (its capture)
+    shift = np.eye(4)
+    shift[:3, 3] = (result.transforms["B"][t] @ np.r_[b_root, 1.0])[:3] \
+        - (result.transforms["C"][t] @ np.r_[c_root, 1.0])[:3]
+    shift[2, 3] = 0.0
+    moved["C"] = result.transforms["C"].copy()
+    moved["C"][t] = shift @ result.transforms["C"][t]
+    bad = check_scene(result.plan, moved, workers=1)
+    assert bad["pairs"]["B-C"]["volume_m3"][t] > 0.05   # two bodies of 0.19 m^3 one inside the other
+    assert bad["summary"]["frames_overlapping"] == 1 and bad["summary"]["worst_pair"] == "B-C"
+    assert bad["pairs"]["A-B"] == chk["pairs"]["A-B"]
