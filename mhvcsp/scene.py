@@ -6,7 +6,10 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
 2. one search per key segment, for the pose of its second actor relative to its first, the
    two-actor search unchanged (`mhvcsp.edit.search_keys`);
 3. the choice over the graph of keys between actors (`mhvcsp.choice.scene.choose_scene`: one
-   exact chain per placed actor, cycles checked against the composition);
+   exact chain per placed actor, cycles checked against the composition), with fidelity against
+   the actors already placed (`fidelity_filter`: in each key, the solutions that would put the
+   actor being placed into an actor placed before it and not in the key, body/body in some
+   frame of the key, are dropped before its chain is solved);
 4. every actor's transform per timeline frame: at its keys the chosen edit; in its own
    transitional segments the edit blended linearly between the neighbouring keys' edits (the
    edited root along the straight line between where the two edits put it, the turn
@@ -16,7 +19,7 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
    ``forbid`` for its two actors; every other pair, and every pair outside keys, body/body.
 
 Not yet (stage 6 of issue 18): the transitional path NLP and the collision-free transitions
-for more than two actors, fidelity between actors that share no key, time shifts and sub-grid
+for more than two actors (transitions are blended, and only checked), time shifts and sub-grid
 refinement in a scene (a script using ``shift`` or ``refine`` is refused), renders and the
 viewer for N actors. A two-actor script goes to `mhvcsp.edit` as before.
 
@@ -37,7 +40,8 @@ from .cache import Cache
 from .errors import NoSolutionError, ScriptError
 from .io import versions
 
-__all__ = ["SceneResult", "scene_keys", "choose", "scene_transforms", "check_scene",
+__all__ = ["SceneResult", "scene_keys", "choose", "fidelity_filter", "scene_transforms",
+           "check_scene",
            "edit_scene", "run_scene_edit"]
 
 
@@ -54,8 +58,10 @@ def scene_keys(plan, problems: list, searches: list) -> list:
 
 
 def choose(plan, problems: list, searches: list, *, lam: float | None = None,
-           cycles: str = "error"):
-    """The `SceneChoice` of a scene's searches (the relative objective, the margin rule)."""
+           cycles: str = "error", fidelity: bool = True, workers: int | None = None):
+    """The `SceneChoice` of a scene's searches (the relative objective, the margin rule); with
+    `fidelity`, no actor placed into one placed before it in a key they do not share
+    (`fidelity_filter`)."""
     from .choice.scene import choose_scene
 
     for s in searches:
@@ -67,7 +73,8 @@ def choose(plan, problems: list, searches: list, *, lam: float | None = None,
                         anchor=plan.script.anchor,
                         lam=float(plan.script.path.lam if lam is None else lam),
                         step_xy=float(grid.step_xy), step_deg=float(grid.step_deg),
-                        cycles=cycles)
+                        cycles=cycles, exclude=fidelity_filter(plan, problems, workers=workers)
+                        if fidelity else None)
 
 
 def _blend(e0: np.ndarray, e1: np.ndarray, pivot: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -81,6 +88,28 @@ def _blend(e0: np.ndarray, e1: np.ndarray, pivot: np.ndarray, w: np.ndarray) -> 
     return np.column_stack([phi, pos - rotate_2d(np.broadcast_to(pivot, pos.shape), phi)])
 
 
+def _volume(plan, problems: list, key: int, actor: str):
+    """`actor`'s `ActorVolumes` in key `key` (one of its two actors)."""
+    p = problems[key]
+    return p.A if plan.script.keys[key].between[0] == actor else p.B
+
+
+def _span_edits(plan, problems: list, sp, edit) -> np.ndarray:
+    """(sp.length, 3) edits of one actor's span (`mhvcsp.timeline.Span`), `edit(key)` giving
+    its edit at each of its keys (module docstring, 4)."""
+    tl = plan.timeline
+    if sp.kind == "key":
+        return np.tile(edit(sp.key), (sp.length, 1))
+    ends = [k for k in (sp.before, sp.after) if k is not None]
+    if len(ends) == 1 or sp.length == 0:
+        return np.tile(edit(ends[0]), (sp.length, 1))
+    k0, k1 = sp.before, sp.after
+    t0, t1 = tl.keys[k0].stop - 1, tl.keys[k1].start
+    w = (np.arange(sp.start, sp.stop) - t0) / float(t1 - t0)
+    pivot = np.asarray(_volume(plan, problems, k1, sp.actor).root)[:2]
+    return _blend(edit(k0), edit(k1), pivot, w)
+
+
 def scene_transforms(plan, problems: list, choice) -> dict:
     """Per actor ``(n_frames, 4, 4)`` float: the transform of each timeline frame's mesh
     (metres, z up, the actor's capture coordinates) into the scene (module docstring, 4)."""
@@ -91,23 +120,70 @@ def scene_transforms(plan, problems: list, choice) -> dict:
     for a in plan.script.actor_names:
         edits = np.zeros((tl.n_frames, 3))
         for sp in tl.spans(a):
-            if sp.kind == "key":
-                edits[sp.start:sp.stop] = choice.edit(a, sp.key)
-                continue
-            if sp.length == 0:
-                continue
-            ends = [k for k in (sp.before, sp.after) if k is not None]
-            if len(ends) == 1:
-                edits[sp.start:sp.stop] = choice.edit(a, ends[0])
-                continue
-            k0, k1 = sp.before, sp.after
-            t0, t1 = tl.keys[k0].stop - 1, tl.keys[k1].start
-            w = (np.arange(sp.start, sp.stop) - t0) / float(t1 - t0)
-            p = problems[k1]
-            pivot = np.asarray((p.A if plan.script.keys[k1].between[0] == a else p.B).root)[:2]
-            edits[sp.start:sp.stop] = _blend(choice.edit(a, k0), choice.edit(a, k1), pivot, w)
+            edits[sp.start:sp.stop] = _span_edits(plan, problems, sp,
+                                                  lambda k, a=a: choice.edit(a, k))
         out[a] = transform_4x4(edits)
     return out
+
+
+def fidelity_filter(plan, problems: list, *, workers: int | None = None):
+    """The `exclude` of `choose_scene`: a solution of key ``i`` is dropped when it puts the actor
+    being placed into an actor placed before it that is not in the key, in some frame of the
+    key (body/body, `mhvcsp.overlap.DEFAULT_PAIRS`, on the key's MHV frames and the other's
+    frame voxels, placed by its edits so far). Rows whose actors stand too far apart to touch
+    are kept without the voxel test."""
+    from .geometry.interpenetration import voxel_overlap
+    from .geometry.rigid import apply_edit, transform_4x4
+    from .overlap import DEFAULT_PAIRS
+    from .volumes.frames import frame_voxels, runs_of
+
+    tl, pitch = plan.timeline, plan.pitch
+    vox: dict = {}
+
+    def voxels(r, frames):
+        have = vox.setdefault(r, {})
+        todo = [int(f) for f in frames if int(f) not in have]
+        if todo:
+            have.update(frame_voxels(plan.actors[r], todo, pitch=pitch, workers=workers))
+        return [have[int(f)] for f in frames]
+
+    def radius(points_xy, centre):
+        return float(np.max(np.hypot(*(points_xy - centre).T))) if len(points_xy) else 0.0
+
+    def exclude(i, actor, edits, edit_of, placed):
+        spec, seg = plan.script.keys[i], tl.keys[i]
+        keep = np.ones(len(edits), bool)
+        (pa, pb), = DEFAULT_PAIRS
+        vol = _volume(plan, problems, i, actor)
+        if pa not in vol.parts:
+            return keep
+        mhv = vol.part(pa)
+        root_v = np.asarray(vol.root, float)
+        r_v = radius(mhv.centers[:, :2], root_v[:2])
+        placed_roots = apply_edit(edits, root_v[:2])
+        frames_v = [runs_of(mhv.at_frame(m), is_sorted=True) for m in range(seg.length)]
+        for r in placed:
+            if r in spec.between or pb not in plan.actors[r].parts:
+                continue
+            sp = next(x for x in tl.spans(r) if x.start <= seg.start < x.stop)
+            e_r = _span_edits(plan, problems, sp, lambda k, r=r: edit_of(r, k))
+            t_r = transform_4x4(e_r[seg.start - sp.start:seg.stop - sp.start])
+            fvs = voxels(r, tl.source[r][seg.start:seg.stop])
+            near = np.zeros(len(edits), bool)
+            for m, fv in enumerate(fvs):
+                c = (t_r[m] @ np.r_[fv.root, 1.0])[:2]
+                pts = fv.voxels(pb)[:, :2] * pitch + pitch / 2
+                reach = r_v + radius(pts, fv.root[:2]) + 2 * pitch
+                near |= np.hypot(*(placed_roots - c).T) <= reach
+            for j in np.flatnonzero(near & keep):
+                t_v = transform_4x4(edits[j])
+                for m, fv in enumerate(fvs):
+                    if voxel_overlap(frames_v[m], t_v, fv.runs[pb], t_r[m], pitch):
+                        keep[j] = False
+                        break
+        return keep
+
+    return exclude
 
 
 def check_scene(plan, transforms: dict, *, workers: int | None = None,
@@ -276,7 +352,7 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
                                      progress=progress, timing=timing)
     t1 = time.perf_counter()
     progress("choose", 0, 1)
-    choice = choose(plan, problems, searches, cycles=cycles)
+    choice = choose(plan, problems, searches, cycles=cycles, workers=workers)
     progress("choose", 1, 1)
     timing["choice"] = time.perf_counter() - t1
     t1 = time.perf_counter()

@@ -159,3 +159,27 @@ def test_every_pair_is_checked_in_every_frame(group):
     assert bad["pairs"]["B-C"]["volume_m3"][t] > 0.05   # two bodies of 0.19 m^3 one inside the other
     assert bad["summary"]["frames_overlapping"] == 1 and bad["summary"]["worst_pair"] == "B-C"
     assert bad["pairs"]["A-B"] == chk["pairs"]["A-B"]
+
+
+def test_an_actor_is_not_placed_into_a_third_one(tmp_path):
+    """A meets B, then C; B stands right beside where C shakes A's hand (the bodies of B and C
+    touch in the truth). Without fidelity against B, the chosen A-C pose puts C into B; with it
+    (the default) the poses that would are dropped and no pair overlaps in any frame."""
+    from mhvcsp.edit import search_keys
+    from mhvcsp.plan import plan_edit
+    from mhvcsp.scene import check_scene, choose, scene_transforms
+
+    world = {"A": (0.0, 0.0, 0.0), "B": (1.0, -0.40, 180.0), "C": (1.0, 0.0, 180.0)}
+    script = write_group_scene(tmp_path, keys=(("A", "B", 4, 12), ("A", "C", 16, 24)),
+                               world=world, n_frames=28)
+    plan = plan_edit(script)
+    searches, problems = search_keys(plan, workers=1)
+    ac = plan.timeline.keys[1]
+    loose = choose(plan, problems, searches, fidelity=False)
+    into = check_scene(plan, scene_transforms(plan, problems, loose), workers=1)["pairs"]["B-C"]
+    assert min(into["volume_m3"][ac.start:ac.stop]) > 1e-3   # litres of C inside B
+    kept = choose(plan, problems, searches, workers=1)
+    assert 0 < kept.excluded[1] < len(searches[1].group) and 0 not in kept.excluded
+    assert kept.indices[0] == loose.indices[0]               # B's key has no third actor placed
+    chk = check_scene(plan, scene_transforms(plan, problems, kept), workers=1)
+    assert chk["summary"]["collision_free"], chk["summary"]

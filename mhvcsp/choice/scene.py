@@ -125,6 +125,8 @@ class SceneChoice:
         "distance_m", "distance_deg", "consistent", "row"}``.
     cost : float
         The sum of the chains' costs.
+    excluded : dict[int, int]
+        Per key, how many of its solutions `exclude` removed before the choice.
     """
 
     anchor: str
@@ -138,6 +140,7 @@ class SceneChoice:
     on_grid: dict
     cycles: list = field(default_factory=list)
     cost: float = 0.0
+    excluded: dict = field(default_factory=dict)
 
     def edit(self, actor: str, key: int) -> np.ndarray:
         """(3,) float: `actor`'s edit at key `key` (an actor of that key)."""
@@ -152,6 +155,7 @@ class SceneChoice:
                          "cost": float(self.chains[a].cost), "grid": bool(self.on_grid[a])}
                      for a in self.actors if a != self.anchor},
             "cycles": self.cycles,
+            "excluded": {str(k): int(n) for k, n in self.excluded.items()},
         }
 
 
@@ -211,8 +215,8 @@ def _scene_poses(poses: np.ndarray, key: SceneKey, actor: str, parent_edit: np.n
 
 def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str | None = None,
                  lam: float = 1.0, step_xy: float | None = None, step_deg: float | None = None,
-                 tie: float | None = None, cycles: str = "error", cycle_steps: float = 1.0
-                 ) -> SceneChoice:
+                 tie: float | None = None, cycles: str = "error", cycle_steps: float = 1.0,
+                 exclude=None) -> SceneChoice:
     """Choose one solution per key segment of a scene (module docstring).
 
     Parameters
@@ -228,6 +232,12 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         What an inconsistent cycle does.
     cycle_steps : float
         How near (grid steps) the composed pose must come to a solution for a consistent cycle.
+    exclude : callable, optional
+        ``exclude(i, actor, edits, edit_of, placed) -> (n,) bool``: which solutions of key `i`
+        to keep when they give `actor` (the one being placed) the scene edits `edits` ``(n,
+        3)``; `edit_of(name, key)` gives an actor's edit so far and `placed` the actors placed
+        before (the caller's fidelity against them, `mhvcsp.scene`). A key left without a
+        solution is an `EmptyGroupError`.
 
     Raises
     ------
@@ -269,6 +279,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
     indices = np.full(len(keys), -1, dtype=np.int64)
     placing, chains, on_grid = {}, {}, {}
     found: list = []
+    excluded: dict = {}
     placed_by: dict = {anchor: {i: e for i, e in edits[anchor].items()}}
 
     def edit_of(actor: str, i: int) -> np.ndarray:
@@ -293,10 +304,25 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         facings_p = np.stack([np.asarray(keys[i].facings[1 - keys[i].between.index(v)],
                                          float)[:2] for i in chain])
         scene = [_scene_poses(poses[i], keys[i], v, e) for i, e in zip(chain, parent_edits)]
+        rows = [np.arange(len(poses[i])) for i in chain]
+        if exclude is not None:
+            for n, i in enumerate(chain):
+                keep = np.asarray(exclude(i, v, scene[n][0], edit_of, tuple(placed_by)), bool)
+                if not keep.all():
+                    excluded[i] = int((~keep).sum())
+                if not keep.any():
+                    raise EmptyGroupError(
+                        f"key segment {keys[i].name!r} ({keys[i].between[0]}-"
+                        f"{keys[i].between[1]}): every one of its {len(keep)} solutions puts "
+                        f"{v} into an actor placed before it (fidelity against the other "
+                        f"actors); relax that key or move the keys apart in time")
+                rows[n] = np.flatnonzero(keep)
+                scene[n] = (scene[n][0][keep], scene[n][1][keep])
         if grid:
-            c = choose_solutions([poses[i] for i in chain], roots_p, roots_v, facings_p,
-                                 facings_v, lam=lam, anchor="A", objective="relative",
-                                 step_xy=step_xy, step_deg=step_deg, tie=tie)
+            c = choose_solutions([poses[i][r] for i, r in zip(chain, rows)], roots_p, roots_v,
+                                 facings_p, facings_v, lam=lam, anchor="A",
+                                 objective="relative", step_xy=step_xy, step_deg=step_deg,
+                                 tie=tie)
         else:
             c = choose_solutions([s[1] for s in scene], roots_p, roots_v, facings_p, facings_v,
                                  lam=lam, anchor="A", objective="relative", tie=tie if tie
@@ -305,7 +331,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         placed_by[v] = {}
         for n, i in enumerate(chain):
             j = int(c.indices[n])
-            indices[i] = j
+            indices[i] = int(rows[n][j])
             e = scene[n][0][j]
             if grid and not np.any(parent_edits[n]):
                 e = c.edits_B[n]   # the two-actor edit itself, bit for bit
@@ -331,7 +357,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
     return SceneChoice(anchor=anchor, actors=actors, indices=indices,
                        poses=np.stack([poses[i][j] for i, j in enumerate(indices)]),
                        edits=edits, parent=parent, placing=placing, chains=chains,
-                       on_grid=on_grid, cycles=found,
+                       on_grid=on_grid, cycles=found, excluded=excluded,
                        cost=float(sum(c.cost for c in chains.values())))
 
 
