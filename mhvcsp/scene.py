@@ -10,16 +10,19 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
    the actors already placed (`fidelity_filter`: in each key, the solutions that would put the
    actor being placed into an actor placed before it and not in the key, body/body in some
    frame of the key, are dropped before its chain is solved);
-4. every actor's transform per timeline frame: at its keys the chosen edit; in its own
-   transitional segments the edit blended linearly between the neighbouring keys' edits (the
-   edited root along the straight line between where the two edits put it, the turn
-   proportionally), carried rigidly before its first and after its last key;
+4. every actor's transform per timeline frame: at its keys the chosen edit; in each of its own
+   transitional segments between two keys the path NLP of METHOD.md 8 (`mhvcsp.paths.
+   transitional_path`, per actor, from the frame roots and facings, the two key edits fixed;
+   an empty one reports its jump), carried rigidly before its first and after its last key
+   (`scene_paths`; while the choice is made, a placed actor's transitions are taken as the
+   linear blend of its key edits, `_span_edits`);
 5. the check of every pair of actors in every timeline frame (`check_scene`): the overlap
    volume of its forbidden parts on the edited frames, at the MHV pitch: in a key, its own
    ``forbid`` for its two actors; every other pair, and every pair outside keys, body/body.
 
-Not yet (stage 6 of issue 18): the transitional path NLP and the collision-free transitions
-for more than two actors (transitions are blended, and only checked), time shifts and sub-grid
+Not yet (stage 6 of issue 18): the collision-free transitions for more than two actors
+(transitions are optimised per actor without the non-penetration constraints, and every pair
+is checked), time shifts and sub-grid
 refinement in a scene (a script using ``shift`` or ``refine`` is refused), renders and the
 viewer for N actors. A two-actor script goes to `mhvcsp.edit` as before.
 
@@ -110,9 +113,11 @@ def _span_edits(plan, problems: list, sp, edit) -> np.ndarray:
     return _blend(edit(k0), edit(k1), pivot, w)
 
 
-def scene_transforms(plan, problems: list, choice) -> dict:
+def scene_transforms(plan, problems: list, choice, paths: dict | None = None) -> dict:
     """Per actor ``(n_frames, 4, 4)`` float: the transform of each timeline frame's mesh
-    (metres, z up, the actor's capture coordinates) into the scene (module docstring, 4)."""
+    (metres, z up, the actor's capture coordinates) into the scene (module docstring, 4).
+    `paths` (`scene_paths`) gives the transitional segments' edits; without it they are the
+    linear blend of the key edits around them."""
     from .geometry.rigid import transform_4x4
 
     tl = plan.timeline
@@ -122,7 +127,43 @@ def scene_transforms(plan, problems: list, choice) -> dict:
         for sp in tl.spans(a):
             edits[sp.start:sp.stop] = _span_edits(plan, problems, sp,
                                                   lambda k, a=a: choice.edit(a, k))
+            done = (paths or {}).get((a, sp.start, sp.stop))
+            if done is not None and sp.length:
+                edits[sp.start:sp.stop] = done["edits"]
         out[a] = transform_4x4(edits)
+    return out
+
+
+def scene_voxels(plan, *, workers: int | None = None) -> dict:
+    """``{actor: {source frame: FrameVoxels}}`` of every frame the timeline shows."""
+    from .volumes.frames import frame_voxels
+
+    return {a: frame_voxels(plan.actors[a], plan.timeline.source[a], pitch=plan.pitch,
+                            workers=workers) for a in plan.script.actor_names}
+
+
+def scene_paths(plan, choice, voxels: dict) -> dict:
+    """The path NLP of every actor's transitional segment between two of its keys (METHOD.md
+    8, without the non-penetration constraints): ``{(actor, start, stop): {"edits" (length, 3),
+    "path": PathResult, "before", "after"}}`` keyed by the span's timeline frames."""
+    from .paths import transitional_path
+
+    tl = plan.timeline
+    out = {}
+    for a in plan.script.actor_names:
+        gaze = np.asarray(plan.actors[a].head.gaze, dtype=float)[:, :2]
+        for sp in tl.spans(a):
+            if sp.kind != "transitional" or sp.before is None or sp.after is None:
+                continue
+            frames = np.r_[tl.source[a][tl.keys[sp.before].stop - 1],
+                           tl.source[a][sp.start:sp.stop], tl.source[a][tl.keys[sp.after].start]]
+            roots = np.stack([voxels[a][int(f)].root for f in frames])
+            f = gaze[frames]
+            f = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+            path = transitional_path(roots, f, edit_before=choice.edit(a, sp.before),
+                                     edit_after=choice.edit(a, sp.after), options=plan.script.path)
+            out[(a, sp.start, sp.stop)] = {"edits": path.edits[1:-1], "path": path,
+                                           "before": sp.before, "after": sp.after}
     return out
 
 
@@ -187,26 +228,26 @@ def fidelity_filter(plan, problems: list, *, workers: int | None = None):
 
 
 def check_scene(plan, transforms: dict, *, workers: int | None = None,
-                tolerance_m3: float | None = None) -> dict:
+                tolerance_m3: float | None = None, voxels: dict | None = None) -> dict:
     """The overlap of every pair of actors in every timeline frame (module docstring, 5).
 
     Each actor's source frames are voxelised at the script's pitch (`frame_voxels`), placed by
     `transforms` and tested against the other actor's (`voxel_overlap`). Returns the
     ``metrics.frames`` of result.json: per pair ``"A-B"`` the volume per frame (m^3) and its
     worst, and a summary (frames overlapping by more than `tolerance_m3`, default
-    `mhvcsp.overlap.TOLERANCE_M3`, and the worst frame and pair).
+    `mhvcsp.overlap.TOLERANCE_M3`, and the worst frame and pair). `voxels` (`scene_voxels`)
+    spares the voxelisation.
     """
     from itertools import combinations
 
     from .geometry.interpenetration import voxel_overlap
     from .overlap import DEFAULT_PAIRS, TOLERANCE_M3
-    from .volumes.frames import frame_voxels, runs_of
+    from .volumes.frames import runs_of
 
     tol = TOLERANCE_M3 if tolerance_m3 is None else float(tolerance_m3)
     tl, pitch = plan.timeline, plan.pitch
     actors = plan.script.actor_names
-    vox = {a: frame_voxels(plan.actors[a], tl.source[a], pitch=pitch, workers=workers)
-           for a in actors}
+    vox = voxels if voxels is not None else scene_voxels(plan, workers=workers)
     key_of = np.full(tl.n_frames, -1, np.int64)
     for i, seg in enumerate(tl.keys):
         key_of[seg.start:seg.stop] = i
@@ -272,6 +313,7 @@ class SceneResult:
     transforms: dict
     timing: dict = field(default_factory=dict)
     check: dict | None = None   # `check_scene`
+    paths: dict = field(default_factory=dict)   # `scene_paths`
 
     def timeline_json(self) -> dict:
         tl = self.plan.timeline
@@ -300,12 +342,22 @@ class SceneResult:
             "actors": list(self.plan.script.actor_names),
             "anchor": self.choice.anchor,
             "key": keys,
-            "transitional": [],
+            "transitional": [self._path_json(k, v) for k, v in self.paths.items()],
             "choice": {"objective": "relative", **self.choice.summary()},
             "metrics": {"frames": self.check} if self.check is not None else {},
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
             "versions": versions(),
         }
+
+    @staticmethod
+    def _path_json(span: tuple, rec: dict) -> dict:
+        (actor, start, stop), path = span, rec["path"]
+        return {"actor": actor, "between_keys": [int(rec["before"]), int(rec["after"])],
+                "frames": {"timeline": [int(start), int(stop)]},
+                "method": path.method, "objective": float(path.objective),
+                "status": path.status, "success": bool(path.success),
+                "iterations": int(path.iterations),
+                "jump": {"metres": float(path.jump_distance), "degrees": float(path.jump_deg)}}
 
     def write(self, out) -> Path:
         """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""
@@ -356,14 +408,20 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     progress("choose", 1, 1)
     timing["choice"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    transforms = scene_transforms(plan, problems, choice)
-    timing["transforms"] = time.perf_counter() - t1
+    progress("paths", 0, 1)
+    voxels = scene_voxels(plan, workers=workers)
+    timing["roots"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    check = check_scene(plan, transforms, workers=workers)
+    paths = scene_paths(plan, choice, voxels)
+    transforms = scene_transforms(plan, problems, choice, paths)
+    progress("paths", 1, 1)
+    timing["paths"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    check = check_scene(plan, transforms, voxels=voxels)
     timing["check"] = time.perf_counter() - t1
     timing["total"] = time.perf_counter() - t0
     return SceneResult(plan=plan, problems=problems, searches=searches, choice=choice,
-                       transforms=transforms, timing=timing, check=check)
+                       transforms=transforms, timing=timing, check=check, paths=paths)
 
 
 def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,

@@ -80,6 +80,13 @@ def test_transforms_follow_each_actors_keys_and_blend_between(group):
                                 [np.sin(np.radians(e[0])), np.cos(np.radians(e[0]))]]
                 want[:2, 3] = e[1:]
                 assert np.allclose(m[sp.start:sp.stop], want, atol=1e-12)
+    # the transitional segments between two keys: the path NLP of each actor (A between AB
+    # and AC, B between AB and BC, C between BC and AC); all stand still, so A, whose key edits
+    # are the identity, stays put
+    assert sorted((a, r["before"], r["after"]) for (a, _, _), r in result.paths.items()) == [
+        ("A", 0, 2), ("B", 0, 1), ("C", 1, 2)]
+    for (a, start, stop), r in result.paths.items():
+        assert r["path"].success and r["edits"].shape == (stop - start, 3)
     # A is the anchor: identity everywhere; B after its last key (AB, BC) carries BC's edit
     assert np.allclose(result.transforms["A"], np.eye(4))
     last_b = tl.spans("B")[-1]
@@ -101,6 +108,8 @@ def test_mhvcsp_edit_writes_a_three_actor_run(group, tmp_path):
     assert res["key"][1]["frames"]["C"] == [14, 22]
     assert [k["chosen"]["index"] for k in res["key"]] == result.choice.indices.tolist()
     assert res["choice"]["tree"]["C"]["parent"] == "A" and res["choice"]["cycles"][0]["consistent"]
+    assert sorted(t["actor"] for t in res["transitional"]) == ["A", "B", "C"]
+    assert all(t["success"] for t in res["transitional"])
     frames = json.loads((out / "timeline.json").read_text())["frames"]
     assert len(frames) == result.plan.timeline.n_frames and set(frames[0]) == {"A", "B", "C"}
     assert np.allclose(frames[20]["C"]["transform"], result.transforms["C"][20], atol=1e-8)
