@@ -1,0 +1,439 @@
+"""The edit of a multi-party scene: three or more actors, each key between two of them (issue 18).
+
+The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
+
+1. the plan and its timeline (`mhvcsp.plan`, `mhvcsp.timeline.build_scene_timeline`);
+2. one search per key segment, for the pose of its second actor relative to its first, the
+   two-actor search unchanged (`mhvcsp.edit.search_keys`);
+3. the choice over the graph of keys between actors (`mhvcsp.choice.scene.choose_scene`: one
+   exact chain per placed actor, cycles checked against the composition), with fidelity against
+   the actors already placed (`fidelity_filter`: in each key, the solutions that would put the
+   actor being placed into an actor placed before it and not in the key, body/body in some
+   frame of the key, are dropped before its chain is solved);
+4. every actor's transform per timeline frame: at its keys the chosen edit; in each of its own
+   transitional segments between two keys the path NLP of METHOD.md 8 (`mhvcsp.paths.
+   transitional_path`, per actor, from the frame roots and facings, the two key edits fixed;
+   an empty one reports its jump), carried rigidly before its first and after its last key
+   (`scene_paths`; while the choice is made, a placed actor's transitions are taken as the
+   linear blend of its key edits, `_span_edits`);
+5. the check of every pair of actors in every timeline frame (`check_scene`): the overlap
+   volume of its forbidden parts on the edited frames, at the MHV pitch: in a key, its own
+   ``forbid`` for its two actors; every other pair, and every pair outside keys, body/body.
+
+Not yet (stage 6 of issue 18): the collision-free transitions for more than two actors
+(transitions are optimised per actor without the non-penetration constraints, and every pair
+is checked), time shifts and sub-grid
+refinement in a scene (a script using ``shift`` or ``refine`` is refused), renders and the
+viewer for N actors. A two-actor script goes to `mhvcsp.edit` as before.
+
+    from mhvcsp.scene import edit_scene
+    result = edit_scene("group/edit.toml")
+    result.write("run")    # result.json, timeline.json, solutions/NAME.csv
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .cache import Cache
+from .errors import NoSolutionError, ScriptError
+from .io import versions
+
+__all__ = ["SceneResult", "scene_keys", "choose", "fidelity_filter", "scene_transforms",
+           "check_scene",
+           "edit_scene", "run_scene_edit"]
+
+
+def scene_keys(plan, problems: list, searches: list) -> list:
+    """The `SceneKey` of every key segment (script order) from its problem and search."""
+    from .choice.scene import SceneKey
+
+    out = []
+    for spec, seg, p, s in zip(plan.script.keys, plan.timeline.keys, problems, searches):
+        out.append(SceneKey(name=spec.name, between=spec.between, group=s.group,
+                            roots=(p.A.root, p.B.root), facings=(p.A.facing, p.B.facing),
+                            time=float(seg.start)))
+    return out
+
+
+def choose(plan, problems: list, searches: list, *, lam: float | None = None,
+           cycles: str = "error", fidelity: bool = True, workers: int | None = None):
+    """The `SceneChoice` of a scene's searches (the relative objective, the margin rule); with
+    `fidelity`, no actor placed into one placed before it in a key they do not share
+    (`fidelity_filter`)."""
+    from .choice.scene import choose_scene
+
+    for s in searches:
+        if len(s.group) == 0:
+            raise NoSolutionError(f"key segment {s.name!r} has no solution: "
+                                  f"{s.explanation or 'no pose survived'}")
+    grid = plan.script.grid
+    return choose_scene(scene_keys(plan, problems, searches), plan.script.actor_names,
+                        anchor=plan.script.anchor,
+                        lam=float(plan.script.path.lam if lam is None else lam),
+                        step_xy=float(grid.step_xy), step_deg=float(grid.step_deg),
+                        cycles=cycles, exclude=fidelity_filter(plan, problems, workers=workers)
+                        if fidelity else None)
+
+
+def _blend(e0: np.ndarray, e1: np.ndarray, pivot: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Edits ``(n, 3)`` between `e0` and `e1`: `pivot` (2,) moves along the straight line
+    between its two edited places, the turn goes proportionally (weights `w` (n,) in [0, 1])."""
+    from .geometry.rigid import apply_edit, rotate_2d, wrap_deg
+
+    p0, p1 = apply_edit(e0, pivot), apply_edit(e1, pivot)
+    phi = e0[0] + w * wrap_deg(e1[0] - e0[0])
+    pos = (1 - w)[:, None] * p0 + w[:, None] * p1
+    return np.column_stack([phi, pos - rotate_2d(np.broadcast_to(pivot, pos.shape), phi)])
+
+
+def _volume(plan, problems: list, key: int, actor: str):
+    """`actor`'s `ActorVolumes` in key `key` (one of its two actors)."""
+    p = problems[key]
+    return p.A if plan.script.keys[key].between[0] == actor else p.B
+
+
+def _span_edits(plan, problems: list, sp, edit) -> np.ndarray:
+    """(sp.length, 3) edits of one actor's span (`mhvcsp.timeline.Span`), `edit(key)` giving
+    its edit at each of its keys (module docstring, 4)."""
+    tl = plan.timeline
+    if sp.kind == "key":
+        return np.tile(edit(sp.key), (sp.length, 1))
+    ends = [k for k in (sp.before, sp.after) if k is not None]
+    if len(ends) == 1 or sp.length == 0:
+        return np.tile(edit(ends[0]), (sp.length, 1))
+    k0, k1 = sp.before, sp.after
+    t0, t1 = tl.keys[k0].stop - 1, tl.keys[k1].start
+    w = (np.arange(sp.start, sp.stop) - t0) / float(t1 - t0)
+    pivot = np.asarray(_volume(plan, problems, k1, sp.actor).root)[:2]
+    return _blend(edit(k0), edit(k1), pivot, w)
+
+
+def scene_transforms(plan, problems: list, choice, paths: dict | None = None) -> dict:
+    """Per actor ``(n_frames, 4, 4)`` float: the transform of each timeline frame's mesh
+    (metres, z up, the actor's capture coordinates) into the scene (module docstring, 4).
+    `paths` (`scene_paths`) gives the transitional segments' edits; without it they are the
+    linear blend of the key edits around them."""
+    from .geometry.rigid import transform_4x4
+
+    tl = plan.timeline
+    out = {}
+    for a in plan.script.actor_names:
+        edits = np.zeros((tl.n_frames, 3))
+        for sp in tl.spans(a):
+            edits[sp.start:sp.stop] = _span_edits(plan, problems, sp,
+                                                  lambda k, a=a: choice.edit(a, k))
+            done = (paths or {}).get((a, sp.start, sp.stop))
+            if done is not None and sp.length:
+                edits[sp.start:sp.stop] = done["edits"]
+        out[a] = transform_4x4(edits)
+    return out
+
+
+def scene_voxels(plan, *, workers: int | None = None) -> dict:
+    """``{actor: {source frame: FrameVoxels}}`` of every frame the timeline shows."""
+    from .volumes.frames import frame_voxels
+
+    return {a: frame_voxels(plan.actors[a], plan.timeline.source[a], pitch=plan.pitch,
+                            workers=workers) for a in plan.script.actor_names}
+
+
+def scene_paths(plan, choice, voxels: dict) -> dict:
+    """The path NLP of every actor's transitional segment between two of its keys (METHOD.md
+    8, without the non-penetration constraints): ``{(actor, start, stop): {"edits" (length, 3),
+    "path": PathResult, "before", "after"}}`` keyed by the span's timeline frames."""
+    from .paths import transitional_path
+
+    tl = plan.timeline
+    out = {}
+    for a in plan.script.actor_names:
+        gaze = np.asarray(plan.actors[a].head.gaze, dtype=float)[:, :2]
+        for sp in tl.spans(a):
+            if sp.kind != "transitional" or sp.before is None or sp.after is None:
+                continue
+            frames = np.r_[tl.source[a][tl.keys[sp.before].stop - 1],
+                           tl.source[a][sp.start:sp.stop], tl.source[a][tl.keys[sp.after].start]]
+            roots = np.stack([voxels[a][int(f)].root for f in frames])
+            f = gaze[frames]
+            f = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+            path = transitional_path(roots, f, edit_before=choice.edit(a, sp.before),
+                                     edit_after=choice.edit(a, sp.after), options=plan.script.path)
+            out[(a, sp.start, sp.stop)] = {"edits": path.edits[1:-1], "path": path,
+                                           "before": sp.before, "after": sp.after}
+    return out
+
+
+def fidelity_filter(plan, problems: list, *, workers: int | None = None):
+    """The `exclude` of `choose_scene`: a solution of key ``i`` is dropped when it puts the actor
+    being placed into an actor placed before it that is not in the key, in some frame of the
+    key (body/body, `mhvcsp.overlap.DEFAULT_PAIRS`, on the key's MHV frames and the other's
+    frame voxels, placed by its edits so far). Rows whose actors stand too far apart to touch
+    are kept without the voxel test."""
+    from .geometry.interpenetration import voxel_overlap
+    from .geometry.rigid import apply_edit, transform_4x4
+    from .overlap import DEFAULT_PAIRS
+    from .volumes.frames import frame_voxels, runs_of
+
+    tl, pitch = plan.timeline, plan.pitch
+    vox: dict = {}
+
+    def voxels(r, frames):
+        have = vox.setdefault(r, {})
+        todo = [int(f) for f in frames if int(f) not in have]
+        if todo:
+            have.update(frame_voxels(plan.actors[r], todo, pitch=pitch, workers=workers))
+        return [have[int(f)] for f in frames]
+
+    def radius(points_xy, centre):
+        return float(np.max(np.hypot(*(points_xy - centre).T))) if len(points_xy) else 0.0
+
+    def exclude(i, actor, edits, edit_of, placed):
+        spec, seg = plan.script.keys[i], tl.keys[i]
+        keep = np.ones(len(edits), bool)
+        (pa, pb), = DEFAULT_PAIRS
+        vol = _volume(plan, problems, i, actor)
+        if pa not in vol.parts:
+            return keep
+        mhv = vol.part(pa)
+        root_v = np.asarray(vol.root, float)
+        r_v = radius(mhv.centers[:, :2], root_v[:2])
+        placed_roots = apply_edit(edits, root_v[:2])
+        frames_v = [runs_of(mhv.at_frame(m), is_sorted=True) for m in range(seg.length)]
+        for r in placed:
+            if r in spec.between or pb not in plan.actors[r].parts:
+                continue
+            sp = next(x for x in tl.spans(r) if x.start <= seg.start < x.stop)
+            e_r = _span_edits(plan, problems, sp, lambda k, r=r: edit_of(r, k))
+            t_r = transform_4x4(e_r[seg.start - sp.start:seg.stop - sp.start])
+            fvs = voxels(r, tl.source[r][seg.start:seg.stop])
+            near = np.zeros(len(edits), bool)
+            for m, fv in enumerate(fvs):
+                c = (t_r[m] @ np.r_[fv.root, 1.0])[:2]
+                pts = fv.voxels(pb)[:, :2] * pitch + pitch / 2
+                reach = r_v + radius(pts, fv.root[:2]) + 2 * pitch
+                near |= np.hypot(*(placed_roots - c).T) <= reach
+            for j in np.flatnonzero(near & keep):
+                t_v = transform_4x4(edits[j])
+                for m, fv in enumerate(fvs):
+                    if voxel_overlap(frames_v[m], t_v, fv.runs[pb], t_r[m], pitch):
+                        keep[j] = False
+                        break
+        return keep
+
+    return exclude
+
+
+def check_scene(plan, transforms: dict, *, workers: int | None = None,
+                tolerance_m3: float | None = None, voxels: dict | None = None) -> dict:
+    """The overlap of every pair of actors in every timeline frame (module docstring, 5).
+
+    Each actor's source frames are voxelised at the script's pitch (`frame_voxels`), placed by
+    `transforms` and tested against the other actor's (`voxel_overlap`). Returns the
+    ``metrics.frames`` of result.json: per pair ``"A-B"`` the volume per frame (m^3) and its
+    worst, and a summary (frames overlapping by more than `tolerance_m3`, default
+    `mhvcsp.overlap.TOLERANCE_M3`, and the worst frame and pair). `voxels` (`scene_voxels`)
+    spares the voxelisation.
+    """
+    from itertools import combinations
+
+    from .geometry.interpenetration import voxel_overlap
+    from .overlap import DEFAULT_PAIRS, TOLERANCE_M3
+    from .volumes.frames import runs_of
+
+    tol = TOLERANCE_M3 if tolerance_m3 is None else float(tolerance_m3)
+    tl, pitch = plan.timeline, plan.pitch
+    actors = plan.script.actor_names
+    vox = voxels if voxels is not None else scene_voxels(plan, workers=workers)
+    key_of = np.full(tl.n_frames, -1, np.int64)
+    for i, seg in enumerate(tl.keys):
+        key_of[seg.start:seg.stop] = i
+    memo: dict = {}
+
+    def runs(a, t, part):
+        f = int(tl.source[a][t])
+        if (a, f, part) not in memo:
+            fv = vox[a][f]
+            memo[(a, f, part)] = runs_of(fv.voxels(None)) if part is None else fv.runs[part]
+        return memo[(a, f, part)]
+
+    pairs = {}
+    worst = (0.0, -1, None)
+    bad = np.zeros(tl.n_frames, bool)
+    for a, b in combinations(actors, 2):
+        vol = np.zeros(tl.n_frames)
+        for t in range(tl.n_frames):
+            spec = plan.script.keys[key_of[t]] if key_of[t] >= 0 else None
+            forbid = DEFAULT_PAIRS
+            if spec is not None and set(spec.between) == {a, b}:
+                forbid = spec.forbid if spec.between == (a, b) else \
+                    tuple((pb, pa) for pa, pb in spec.forbid)
+            for pa, pb in forbid:
+                if (pa is not None and pa not in plan.actors[a].parts) or \
+                        (pb is not None and pb not in plan.actors[b].parts):
+                    continue
+                n = voxel_overlap(runs(a, t, pa), transforms[a][t], runs(b, t, pb),
+                                  transforms[b][t], pitch)
+                vol[t] = max(vol[t], n * pitch ** 3)
+        name = f"{a}-{b}"
+        pairs[name] = {"volume_m3": [float(v) for v in vol], "worst_m3": float(vol.max()),
+                       "frames_overlapping": int(np.sum(vol > tol))}
+        bad |= vol > tol
+        t = int(np.argmax(vol))
+        if vol[t] > worst[0]:
+            worst = (float(vol[t]), t, name)
+    return {"unit": "m3", "method": "voxels", "pitch_m": pitch, "tolerance_m3": tol,
+            "pairs": pairs,
+            "summary": {"frames": int(tl.n_frames), "frames_overlapping": int(bad.sum()),
+                        "collision_free": bool(not bad.any()), "worst_m3": worst[0],
+                        "worst_frame": worst[1], "worst_pair": worst[2]}}
+
+
+@dataclass(frozen=True, eq=False)
+class SceneResult:
+    """A finished multi-party edit.
+
+    Attributes
+    ----------
+    plan : mhvcsp.plan.EditPlan
+    problems, searches : lists in script order
+    choice : mhvcsp.choice.scene.SceneChoice
+    transforms : dict[str, (n_frames, 4, 4) float]
+        Per actor and timeline frame (FORMATS.md timeline.json).
+    timing : dict[str, float]
+    """
+
+    plan: Any
+    problems: list
+    searches: list
+    choice: Any
+    transforms: dict
+    timing: dict = field(default_factory=dict)
+    check: dict | None = None   # `check_scene`
+    paths: dict = field(default_factory=dict)   # `scene_paths`
+
+    def timeline_json(self) -> dict:
+        tl = self.plan.timeline
+        actors = self.plan.script.actor_names
+        return {"frames": [{a: {"source": int(tl.source[a][t]),
+                                "transform": np.round(self.transforms[a][t], 9).tolist()}
+                            for a in actors} for t in range(tl.n_frames)]}
+
+    def result_json(self) -> dict:
+        keys = []
+        for i, (s, p) in enumerate(zip(self.searches, self.problems)):
+            entry = s.to_json()
+            x, y, phi = (float(v) for v in self.choice.poses[i])
+            L, ta, tb = p.relative_arrays(np.array([x]), np.array([y]), np.array([phi]))
+            spec, seg = self.plan.script.keys[i], self.plan.timeline.keys[i]
+            entry["between"] = list(spec.between)
+            entry["chosen"] = {"L": float(L[0]), "theta_A": float(ta[0]),
+                               "theta_B": float(tb[0]), "x": x, "y": y, "phi": phi,
+                               "index": int(self.choice.indices[i])}
+            entry["frames"] = {"timeline": [seg.start, seg.stop],
+                               **{a: list(seg.source[a]) for a in spec.between}}
+            keys.append(entry)
+        return {
+            "script": str(Path(self.plan.script.source).absolute()),
+            "frames": int(self.plan.timeline.n_frames),
+            "actors": list(self.plan.script.actor_names),
+            "anchor": self.choice.anchor,
+            "key": keys,
+            "transitional": [self._path_json(k, v) for k, v in self.paths.items()],
+            "choice": {"objective": "relative", **self.choice.summary()},
+            "metrics": {"frames": self.check} if self.check is not None else {},
+            "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
+            "versions": versions(),
+        }
+
+    @staticmethod
+    def _path_json(span: tuple, rec: dict) -> dict:
+        (actor, start, stop), path = span, rec["path"]
+        return {"actor": actor, "between_keys": [int(rec["before"]), int(rec["after"])],
+                "frames": {"timeline": [int(start), int(stop)]},
+                "method": path.method, "objective": float(path.objective),
+                "status": path.status, "success": bool(path.success),
+                "iterations": int(path.iterations),
+                "jump": {"metres": float(path.jump_distance), "degrees": float(path.jump_deg)}}
+
+    def write(self, out) -> Path:
+        """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""
+        from .io import atomic_output_dir
+
+        with atomic_output_dir(out, keep=("cache", "renders")) as tmp:
+            self.write_into(tmp)
+        return Path(out).absolute()
+
+    def write_into(self, folder: Path) -> None:
+        from .io import write_json
+
+        folder = Path(folder)
+        (folder / "solutions").mkdir(parents=True, exist_ok=True)
+        for s in self.searches:
+            s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
+        write_json(folder / "timeline.json", self.timeline_json(), indent=None)
+        write_json(folder / "result.json", self.result_json())
+
+
+def _refuse_unsupported(script) -> None:
+    for k in script.keys:
+        if k.shift is not None:
+            raise ScriptError(f"{script.source}: key[{k.index}].shift: time shifts are not yet "
+                              f"supported in a scene of {len(script.actors)} actors; remove it")
+    if script.grid.refine:
+        raise ScriptError(f"{script.source}: grid.refine: sub-grid refinement is not yet "
+                          f"supported in a scene of {len(script.actors)} actors; remove it")
+
+
+def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache | None = None,
+               cycles: str = "error", progress=None) -> SceneResult:
+    """The whole edit of a multi-party script (an `EditScript` or a TOML path), in memory."""
+    from .edit import search_keys
+    from .plan import plan_edit
+
+    progress = progress or (lambda stage, done, total: None)
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    plan = plan_edit(script)
+    _refuse_unsupported(plan.script)
+    timing["load"] = time.perf_counter() - t0
+    searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
+                                     progress=progress, timing=timing)
+    t1 = time.perf_counter()
+    progress("choose", 0, 1)
+    choice = choose(plan, problems, searches, cycles=cycles, workers=workers)
+    progress("choose", 1, 1)
+    timing["choice"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    progress("paths", 0, 1)
+    voxels = scene_voxels(plan, workers=workers)
+    timing["roots"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    paths = scene_paths(plan, choice, voxels)
+    transforms = scene_transforms(plan, problems, choice, paths)
+    progress("paths", 1, 1)
+    timing["paths"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    check = check_scene(plan, transforms, voxels=voxels)
+    timing["check"] = time.perf_counter() - t1
+    timing["total"] = time.perf_counter() - t0
+    return SceneResult(plan=plan, problems=problems, searches=searches, choice=choice,
+                       transforms=transforms, timing=timing, check=check, paths=paths)
+
+
+def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,
+                   cycles: str = "error", progress=None) -> SceneResult:
+    """`mhvcsp edit` of a multi-party script: the cache in ``out/cache``, written atomically."""
+    from .io import atomic_output_dir, check_output_dir
+
+    out = check_output_dir(out)
+    with atomic_output_dir(out, keep=("renders",)) as tmp:
+        cache = Cache(tmp / "cache", previous=out / "cache")
+        result = edit_scene(script_path, workers=workers, client=client, cache=cache,
+                            cycles=cycles, progress=progress)
+        result.write_into(tmp)
+        cache.adopt_previous()
+    return result
