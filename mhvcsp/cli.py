@@ -213,7 +213,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from render.viewer import view
 
-    return view(args.dir, out=args.out, serve_it=args.serve, port=args.port, progress=_progress(args))
+    return view(args.dir, out=args.out, serve_it=args.serve, port=args.port, explanations=not args.no_explain,
+                progress=_progress(args))
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -253,9 +254,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet)
     from render.viewer import build_viewer
 
-    viewer = build_viewer(run, out / "viewer", progress=_progress(args))
+    from .explain import explain_run
+
+    why = explain_run(run)    # once, for the viewer and the report
+    viewer = build_viewer(run, out / "viewer", explanations=why, progress=_progress(args))
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
-                          viewer="viewer")
+                          viewer="viewer", explanations=why)
     summary = json.loads((run / "result.json").read_text())
     truth = summary["metrics"].get("truth", [])
     print(f"report: {report}")
@@ -433,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="viewer folder (default: RUN/viewer)")
     p.add_argument("--serve", action="store_true", help="serve it on 127.0.0.1 and print the address")
     p.add_argument("--port", type=int, default=8000, help="port for --serve (0: any free one)")
+    p.add_argument("--no-explain", action="store_true",
+                   help="leave out the explanations of the chosen pose and the truth (their commands stay); "
+                   "they take a few seconds, reading the run's cache")
     p.set_defaults(run=lambda a: _cmd_view(a))
 
     p = sub.add_parser("render", help="headless renders of a finished run")

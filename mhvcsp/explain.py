@@ -28,7 +28,7 @@ from .errors import InputNotFoundError, MhvcspError, ScriptError, suggest
 from .geometry.placement import Pose
 
 __all__ = ["explain", "Explanation", "Verdict", "Nearest", "truth_pose", "chosen_pose", "parse_pose", "key_index",
-           "PoseError", "Evaluator"]
+           "PoseError", "Evaluator", "explain_command", "explain_run", "RunPose", "POSE_PLACEHOLDER"]
 
 
 class PoseError(MhvcspError, ValueError):
@@ -780,3 +780,120 @@ def explain(plan, key, pose, *, cache=None, workers: int | None = None,
 def _reference_sentence(constraint, problem, pose: Pose) -> str:
     ok = constraint.holds(problem, pose)
     return f"{'holds' if ok else 'fails'}: {constraint.explain(problem, pose)}"
+
+
+# ---------------------------------------------------------------------------------------------
+# the truth and the chosen pose of a finished run (the report and the viewer show them)
+# ---------------------------------------------------------------------------------------------
+POSE_PLACEHOLDER = "X,Y,PHI"
+
+
+def explain_command(script, key: str, *, pose=None, flag: str | None = None, run=None) -> str:
+    """The ``mhvcsp explain`` command line (shell-quoted) for key segment `key` of `script`:
+    with ``--pose=X,Y,PHI`` (`pose` a `Pose`, (x, y, phi) or the text `POSE_PLACEHOLDER`, the
+    numbers written exactly, so it explains that very pose) or with `flag` (``"--truth"``,
+    ``"--chosen"``), and ``--run RUN`` to read MHVs and groups from that run's cache."""
+    import shlex
+
+    args = ["mhvcsp", "explain", str(script), "--key", str(key)]
+    if pose is not None:
+        if pose != POSE_PLACEHOLDER:
+            p = _as_pose(pose)
+            pose = f"{p.x!r},{p.y!r},{p.phi!r}"
+        args.append(f"--pose={pose}")
+    if flag is not None:
+        args.append(flag)
+    if run is not None:
+        args += ["--run", str(run)]
+    return " ".join(shlex.quote(a) for a in args)
+
+
+@dataclass(frozen=True)
+class RunPose:
+    """The ground truth or the chosen pose of one key segment of a finished run.
+
+    Attributes
+    ----------
+    key : str
+    what : str
+        ``"ground truth"`` or ``"chosen"``.
+    pose : Pose
+    command : str
+        ``mhvcsp explain ... --truth`` or ``--chosen --run RUN``.
+    pose_command : str
+        The same with the pose written out (``--pose=X,Y,PHI --run RUN``).
+    explanation : Explanation or None
+        None when it was not computed (no cache, bad input, ``compute=False``).
+    """
+
+    key: str
+    what: str
+    pose: Pose
+    command: str
+    pose_command: str
+    explanation: Explanation | None = None
+
+
+def _xyz(entry) -> Pose | None:
+    """The pose of a result.json or ground_truth.json key entry, None without numeric x, y, phi."""
+    try:
+        return Pose(float(entry["x"]), float(entry["y"]), float(entry["phi"]))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+
+
+def explain_run(run, *, compute: bool = True) -> dict[str, list[RunPose]]:
+    """Per key segment of the ``mhvcsp edit`` output folder `run`, `explain` of the ground
+    truth (when ``ground_truth.json`` lies beside the script) and of the chosen pose.
+
+    The explanations are computed from the run's cache (MHVs and solution groups: a few
+    seconds for the demo's four key segments, most of it reading the cache); without a cache,
+    on bad input or with ``compute=False`` only the commands are given. Returns ``{name:
+    [RunPose, ...]}`` in result.json's key order, the truth first.
+    """
+    import warnings
+
+    run = Path(run).absolute()
+    result = json.loads((run / "result.json").read_text())
+    script = result["script"]
+    truth: dict = {}
+    gt = Path(script).parent / "ground_truth.json"
+    if gt.is_file():
+        try:
+            truth = {k["name"]: k for k in json.loads(gt.read_text()).get("key", [])}
+        except (ValueError, KeyError, TypeError, AttributeError):
+            truth = {}
+    out: dict[str, list[RunPose]] = {}
+    for k in result.get("key", []):
+        name = k["name"]
+        rows = []
+        for what, flag, entry in (("ground truth", "--truth", truth.get(name)),
+                                  ("chosen", "--chosen", k.get("chosen"))):
+            pose = _xyz(entry)
+            if pose is not None:
+                rows.append(RunPose(name, what, pose, explain_command(script, name, flag=flag, run=run),
+                                    explain_command(script, name, pose=pose, run=run)))
+        out[name] = rows
+    if not compute or not (run / "cache").is_dir():
+        return out
+    try:
+        from .cache import Cache
+        from .edit import search_keys
+        from .plan import plan_edit
+        from .volumes.mhv import NonIntervalWarning
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NonIntervalWarning)
+            plan = plan_edit(script)
+            names = [k.name for k in plan.script.keys]
+            for name, rows in out.items():
+                if name not in names or not rows:
+                    continue
+                searches, problems = search_keys(plan, keys=[names.index(name)], cache=Cache(run / "cache"))
+                out[name] = [RunPose(r.key, r.what, r.pose, r.command, r.pose_command,
+                                     explain(plan, name, r.pose, source=r.what, problem=problems[0],
+                                             search=searches[0]))
+                             for r in rows]
+    except (MhvcspError, OSError):
+        pass    # the commands stay
+    return out

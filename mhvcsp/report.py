@@ -131,54 +131,6 @@ def _paths_plot(roots: dict, timeline_keys: list) -> str:
     return _fig(fig)
 
 
-def _explanations(run: Path, result: dict, truth: dict) -> dict:
-    """Per key segment, ``mhvcsp explain`` of the truth (when known) and of the chosen pose:
-    ``{name: [(what, command, text or None)]}``. The texts are computed from the run's cache
-    when it is there; without it (or on bad input) only the commands are given."""
-    import shlex
-    import warnings
-
-    from .errors import MhvcspError
-
-    script = result["script"]
-    out: dict = {}
-    for k in result["key"]:
-        c = k["chosen"]
-        rows = []
-        if k["name"] in truth:
-            rows.append(("ground truth", ["--truth"], truth[k["name"]]))
-        if {"x", "y", "phi"} <= set(c):
-            rows.append(("chosen", ["--chosen"], c))
-        out[k["name"]] = [[what, " ".join(shlex.quote(str(a)) for a in [
-            "mhvcsp", "explain", script, "--key", k["name"], *flag, "--run", run]), pose, None]
-            for what, flag, pose in rows]
-    if not (run / "cache").is_dir():
-        return out
-    try:
-        from .edit import search_keys
-        from .explain import explain
-        from .cache import Cache
-        from .plan import plan_edit
-        from .volumes.mhv import NonIntervalWarning
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NonIntervalWarning)
-            plan = plan_edit(script)
-            names = [k.name for k in plan.script.keys]
-            for name, rows in out.items():
-                if name not in names or not rows:
-                    continue
-                searches, problems = search_keys(plan, keys=[names.index(name)],
-                                                 cache=Cache(run / "cache"))
-                for row in rows:
-                    pose = (float(row[2]["x"]), float(row[2]["y"]), float(row[2]["phi"]))
-                    row[3] = str(explain(plan, name, pose, source=row[0], problem=problems[0],
-                                         search=searches[0]))
-    except (MhvcspError, OSError):
-        pass    # the commands stay; the report is written all the same
-    return out
-
-
 def _frames_plot(frames: dict, timeline_keys: list) -> str:
     """Overlap volume of the forbidden pairs on every timeline frame (metrics.frames)."""
     import matplotlib
@@ -200,15 +152,17 @@ def _frames_plot(frames: dict, timeline_keys: list) -> str:
 
 
 def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report",
-                 explanations: bool = True, viewer: str | None = None) -> Path:
+                 explanations: bool | dict = True, viewer: str | None = None) -> Path:
     """Write the HTML report of the run folder `run` to `path`; return `path`.
 
     `viewer`: the interactive viewer's folder relative to the report (``mhvcsp view``), linked
     from the top and from every key segment.
 
     With `explanations`, each key segment shows ``mhvcsp explain`` of the ground truth (synthetic
-    data) and of the chosen pose, computed from the run's cache (MHVs and solution groups);
-    the commands that print them are always given.
+    data) and of the chosen pose, computed from the run's cache (MHVs and solution groups) by
+    `mhvcsp.explain.explain_run`, or taken from `explanations` when it is what that returned
+    (``mhvcsp demo`` computes them once for the report and the viewer); the commands that print
+    them are given even where the explanations could not be computed.
     """
     run = Path(run)
     path = Path(path)
@@ -238,7 +192,12 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                         f"{k['chosen']['theta_B']:.1f}",
                         "-" if t is None else f"{t['error_mm']:.1f} mm / {t['error_deg']:.1f} deg",
                         "-" if t is None else ("yes" if t["truth_in_group"] else "NO")])
-    why = _explanations(run, result, truth) if explanations else {}
+    if explanations is True or explanations is False:
+        from .explain import explain_run
+
+        why = explain_run(run) if explanations else {}
+    else:
+        why = explanations
     parts.append("<h2>Key segments</h2>")
     parts.append(_table(summary, ["key", "solutions", "search s", "L (m)", "theta_A",
                                   "theta_B", "chosen vs truth", "truth in group"]))
@@ -284,11 +243,11 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                 f"{_mesh_words(c.get('mesh_check'))}; "
                 f"largest interpenetration of the forbidden pairs: "
                 f"{mk['interpenetration_m3']['max'] * 1e6:.1f} cm&sup3;.</p>")
-        for what, command, _, text in why.get(name, []):
-            parts.append(f"<p>Why the {html.escape(what)} pose is (not) a solution: "
-                         f"<code>{html.escape(command)}</code></p>")
-            if text:
-                parts.append(f"<pre>{html.escape(text)}</pre>")
+        for row in why.get(name, []):
+            parts.append(f"<p>Why the {html.escape(row.what)} pose is (not) a solution: "
+                         f"<code>{html.escape(row.command)}</code></p>")
+            if row.explanation is not None:
+                parts.append(f"<pre>{html.escape(str(row.explanation))}</pre>")
         parts.append(_img(figs / f"fig8_first_person_{name}.png",
                           f"Fig. 8: first-person views of A and B, {name}"))
         if i == 0:

@@ -7,12 +7,16 @@
 - ``scene-000.glb``, ...: every actor's edited mesh per timeline frame (`render.gltf`), in
   pieces of `chunk_frames` frames, meshopt-compressed, without normals (computed in the page);
 - ``viewer.json``: frames, source frames, edit transforms, eyes and gazes, key segments with
-  their solution groups (x, y, phi; sampled evenly down to `max_points`), chosen poses and the
-  ground truth when ``ground_truth.json`` lies beside the script.
+  their solution groups (x, y, phi; sampled evenly down to `max_points`), the poses on equally
+  good chains (result.json ``choice.family``), chosen poses and the ground truth when
+  ``ground_truth.json`` lies beside the script, and ``mhvcsp explain`` of those two poses (its
+  verdicts, reasons and nearest solution, and the command that prints it).
 
 Browsers load JavaScript modules only over HTTP, so open it with `serve` (``mhvcsp view RUN
 --serve``) or any static server. ``index.html?frame=N&camera=orbit|A|B&naive=1&key=NAME&pose=I``
-opens a given state (`pose` is a row of ``solutions/NAME.csv``, shown as a ghost of B).
+opens a given state (`pose` is a row of ``solutions/NAME.csv``, shown as a ghost of B, with the
+``mhvcsp explain`` command of that pose; ``family=0`` hides the equally good poses, ``why=1``
+opens the explanations).
 """
 from __future__ import annotations
 
@@ -34,23 +38,28 @@ ASSETS = Path(__file__).with_name("viewer")
 _FILES = ("index.html", "viewer.js", "viewer.css")
 
 
-def _read_solutions(path: Path, max_points: int) -> dict:
-    """Columns x, y, phi of a solution CSV, every k-th row kept so at most `max_points` remain."""
+def _read_solutions(path: Path) -> np.ndarray:
+    """Columns x, y, phi of a solution CSV, ``(n, 3)`` float (metres, metres, degrees), exact."""
     with open(path, newline="") as fh:
         reader = csv.reader(fh)
         header = next(reader, None)
         if header is None:
-            return {"count": 0, "step": 1, "index": [], "x": [], "y": [], "phi": []}
+            return np.zeros((0, 3))
         try:
             cols = [header.index(c) for c in ("x", "y", "phi")]
         except ValueError:
             raise ScriptError(f"{path}: header must name x, y and phi (FORMATS.md); rerun 'mhvcsp edit'") from None
-        rows = [[float(r[c]) for c in cols] for r in reader if r]
+        return np.asarray([[float(r[c]) for c in cols] for r in reader if r], dtype=float).reshape(-1, 3)
+
+
+def _points(poses: np.ndarray, rows: np.ndarray, max_points: int) -> dict:
+    """The poses of CSV `rows`, every k-th kept so at most `max_points` remain, rounded for
+    drawing (0.01 mm, 0.0001 degree); ``index`` the CSV rows kept."""
     n = len(rows)
     step = max(1, math.ceil(n / max_points)) if max_points > 0 else max(1, n)
-    keep = list(range(0, n, step))
-    arr = np.asarray([rows[i] for i in keep], dtype=float).reshape(-1, 3)
-    return {"count": n, "step": step, "index": keep, "x": np.round(arr[:, 0], 5).tolist(),
+    keep = np.asarray(rows, dtype=np.int64)[::step]
+    arr = poses[keep].reshape(-1, 3)
+    return {"count": n, "step": step, "index": keep.tolist(), "x": np.round(arr[:, 0], 5).tolist(),
             "y": np.round(arr[:, 1], 5).tolist(), "phi": np.round(arr[:, 2], 4).tolist()}
 
 
@@ -60,8 +69,28 @@ def _pose(entry) -> dict | None:
     return {k: float(entry[k]) for k in ("x", "y", "phi")}
 
 
-def viewer_data(scene, *, max_points: int = 20000) -> dict:
-    """What the page needs beside the meshes (see the module docstring); `scene` a `RunScene`."""
+def _explained(row) -> dict:
+    """A `mhvcsp.explain.RunPose` for the page (without the timings, so the file is the same
+    on every build)."""
+    e = None
+    if row.explanation is not None:
+        e = row.explanation.to_dict()
+        e.pop("seconds", None)
+    p = row.pose
+    return {"what": row.what, "pose": {"x": p.x, "y": p.y, "phi": p.phi}, "command": row.pose_command,
+            "same_as": row.command, "explanation": e,
+            "text": None if row.explanation is None else str(row.explanation)}
+
+
+def viewer_data(scene, *, max_points: int = 20000, explanations: bool | dict = True) -> dict:
+    """What the page needs beside the meshes (see the module docstring); `scene` a `RunScene`.
+
+    `explanations`: compute ``mhvcsp explain`` of the chosen pose and the truth per key segment
+    (`mhvcsp.explain.explain_run`, from the run's cache), or take them when given as what that
+    returns; False gives only the commands.
+    """
+    from mhvcsp.explain import POSE_PLACEHOLDER, explain_command, explain_run
+
     run = scene.run
     n = run.n_frames
     eye, gaze = {}, {}
@@ -70,13 +99,9 @@ def viewer_data(scene, *, max_points: int = 20000) -> dict:
         src = run.source[a]
         eye[a] = np.round(np.asarray(head.eye, dtype=float)[src], 5).tolist()
         gaze[a] = np.round(np.asarray(head.gaze, dtype=float)[src], 5).tolist()
-    truth = {}
-    gt = Path(run.script).parent / "ground_truth.json"
-    if gt.is_file():
-        try:
-            truth = {k.get("name"): _pose(k) for k in json.loads(gt.read_text()).get("key", [])}
-        except (json.JSONDecodeError, AttributeError):
-            truth = {}
+    why = explanations if isinstance(explanations, dict) else explain_run(run.folder, compute=bool(explanations))
+    choice = run.result.get("choice") or {}
+    families = {f.get("name"): f for f in choice.get("family") or [] if isinstance(f, dict)}
     keys = []
     for i, k in enumerate(run.result.get("key", []) or []):
         name = k.get("name", f"key{i}")
@@ -84,31 +109,50 @@ def viewer_data(scene, *, max_points: int = 20000) -> dict:
         if not frames:
             continue
         csv_path = run.folder / "solutions" / f"{name}.csv"
-        sols = _read_solutions(csv_path, max_points) if csv_path.is_file() else None
+        sols = family = grid = None
+        if csv_path.is_file():
+            poses = _read_solutions(csv_path)
+            sols = _points(poses, np.arange(len(poses)), max_points)
+            # the exact coordinates on the grid, for the explain command of a picked pose
+            grid = {c: np.unique(poses[:, j]).tolist() for j, c in enumerate(("x", "y", "phi"))}
+            f = families.get(name)
+            if f is not None:
+                rows = np.asarray(f.get("rows") or [], dtype=np.int64)
+                family = {**_points(poses, rows[(rows >= 0) & (rows < len(poses))], max_points),
+                          "margin": f.get("margin")}
+        rows = why.get(name, [])
         keys.append({"name": name, "start": int(frames[0]), "stop": int(frames[1]),
                      "chosen": _pose(k.get("chosen")),
                      "chosen_index": (k.get("chosen") or {}).get("index"),
-                     "truth": truth.get(name), "solutions": sols})
+                     "truth": next(({"x": r.pose.x, "y": r.pose.y, "phi": r.pose.phi}
+                                    for r in rows if r.what == "ground truth"), None),
+                     "solutions": sols, "family": family, "grid": grid,
+                     "explain": {"command": explain_command(run.script, name, pose=POSE_PLACEHOLDER,
+                                                            run=run.folder),
+                                 "poses": [_explained(r) for r in rows]}})
     box = scene.bounds(range(n))
     fps = float(getattr(scene.script, "fps", 25.0) or 25.0) if scene.script is not None else 25.0
+    eg = choice.get("equally_good")
     return {
-        "format": 1, "three": THREE_VERSION, "fps": fps, "frames": n, "actors": list(run.actors),
+        "format": 2, "three": THREE_VERSION, "fps": fps, "frames": n, "actors": list(run.actors),
         "source": {a: run.source[a].tolist() for a in run.actors},
         "transform": {a: [np.round(m, 9).reshape(-1).tolist() for m in run.transform[a]] for a in run.actors},
         "eye": eye, "gaze": gaze, "keys": keys,
+        "equally_good": {k: v for k, v in eg.items() if k != "margins"} if isinstance(eg, dict) else None,
         "box": np.round(box, 4).tolist(),
         "anchor": run.result.get("anchor", "A"),
     }
 
 
 def build_viewer(folder, out=None, *, scene=None, compress: bool | None = None,
-                 max_points: int = 20000, chunk_frames: int = 16,
+                 max_points: int = 20000, chunk_frames: int = 16, explanations: bool | dict = True,
                  progress: Callable[[str, int, int], None] | None = None) -> Path:
     """Write the viewer of the run in `folder` into `out` (default ``folder/viewer``), atomically.
 
     Returns the folder. `compress` as in `render.gltf.write_glb`; the scene is written in
     pieces of `chunk_frames` timeline frames (``scene-000.glb``, ...; the page loads the one
-    of the requested frame first and draws it before the others arrive).
+    of the requested frame first and draws it before the others arrive). `explanations` as in
+    `viewer_data`.
     """
     from mhvcsp.io import atomic_output_dir, write_json
 
@@ -128,7 +172,7 @@ def build_viewer(folder, out=None, *, scene=None, compress: bool | None = None,
         for name in _FILES:
             shutil.copy2(ASSETS / name, tmp / name)
         shutil.copytree(ASSETS / "three", tmp / "three")
-        data = viewer_data(scene, max_points=max_points)
+        data = viewer_data(scene, max_points=max_points, explanations=explanations)
         n = run.n_frames
         chunks, total = [], {"bytes": 0, "meshes": 0, "triangles": 0, "nodes": 0}
         for c, start in enumerate(range(0, n, chunk_frames)):
@@ -204,7 +248,7 @@ def write_run_glb(folder, path=None, *, compress: bool = False) -> Path:
     return path.absolute()
 
 
-def view(run, *, out=None, serve_it: bool = False, port: int = 8000,
+def view(run, *, out=None, serve_it: bool = False, port: int = 8000, explanations: bool = True,
          progress: Callable[[str, int, int], None] | None = None) -> int:
     """``mhvcsp view``: build the viewer of the run folder `run` (or take `run` as a built viewer
     folder) and, with `serve_it`, serve it on 127.0.0.1 until interrupted."""
@@ -213,7 +257,7 @@ def view(run, *, out=None, serve_it: bool = False, port: int = 8000,
     if built and out is None:
         folder = run.absolute()
     else:
-        folder = build_viewer(run, out, progress=progress)
+        folder = build_viewer(run, out, explanations=explanations, progress=progress)
         print(f"viewer written to {folder}")
     if not serve_it:
         print(f"open it over HTTP: mhvcsp view {folder} --serve (browsers do not load modules from file://)")

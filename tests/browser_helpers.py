@@ -48,8 +48,10 @@ class Browser:
     def _command(self, profile: str, size, extra) -> list[str]:
         return [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", f"--window-size={size[0]},{size[1]}", *extra]
 
-    def capture(self, query: str, *, size=(320, 240), budget_ms: int = 20000, timeout: float = 90.0):
-        """(image (h, w, 3) uint8, status dict) of ``index.html?QUERY``."""
+    def capture(self, query: str, *, size=(320, 240), budget_ms: int = 20000, timeout: float = 90.0,
+                dom: bool = False):
+        """(image (h, w, 3) uint8, status dict) of ``index.html?QUERY``; with `dom`, also the
+        page's DOM as chromium's ``--dump-dom`` writes it (str)."""
         from render.images import read_image, to_uint8
 
         with tempfile.TemporaryDirectory(prefix="mhvcsp-chromium-",
@@ -62,7 +64,8 @@ class Browser:
             if not shot.is_file():
                 raise AssertionError(f"chromium wrote no screenshot of ?{query}: {out.stderr[-2000:]}")
             img, _ = read_image(shot)
-        return to_uint8(img[..., :3]), status_of(out.stdout)
+        shown = to_uint8(img[..., :3])
+        return (shown, status_of(out.stdout), out.stdout) if dom else (shown, status_of(out.stdout))
 
     def first_report(self, query: str, *, size=(640, 480), timeout: float = 60.0) -> dict:
         """The page's first report (state, ms to the first frame drawn, errors), in real time."""
@@ -102,6 +105,26 @@ def _stop_group(proc: subprocess.Popen) -> None:
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
         pass
+
+
+def element(dom: str, ident: str) -> tuple[dict, str]:
+    """(attributes, inner HTML) of the element with id `ident` (its first attribute) in a
+    ``--dump-dom`` dump, the attribute values unescaped; the inner HTML ends at the first closing
+    tag of its kind (so it is whole only for an element holding none of its own tag)."""
+    import html
+
+    m = re.search(rf'<(\w+) id="{re.escape(ident)}"([^>]*)>(.*?)</\1>', dom, re.S)
+    if not m:
+        raise AssertionError(f"the page has no element #{ident}")
+    attrs = {k: html.unescape(v) for k, v in re.findall(r'([\w-]+)="([^"]*)"', m.group(2))}
+    return attrs, m.group(3)
+
+
+def text_of(fragment: str) -> str:
+    """The text of an HTML fragment (tags dropped, entities unescaped)."""
+    import html
+
+    return html.unescape(re.sub(r"<[^>]+>", "", fragment))
 
 
 def status_of(dom: str) -> dict:

@@ -275,6 +275,11 @@ def test_report_shows_the_explanation_of_the_chosen_pose(reach_run, tmp_path):
     bare = html.unescape(write_report(out, tmp_path / "bare.html", explanations=False)
                          .read_text())
     assert "mhvcsp explain" not in bare
+    # computed once and handed over (mhvcsp demo gives the same to the viewer): the same page
+    from mhvcsp.explain import explain_run
+
+    given = write_report(out, tmp_path / "given.html", explanations=explain_run(out)).read_text()
+    assert given == (tmp_path / "report.html").read_text()
 
 
 def test_reference_sentences_and_an_empty_group(reach_run, reach_group, capsys):

@@ -5,8 +5,9 @@ screenshots with tests/golden/viewer_*.png. SwiftShader's output was identical b
 here; the tolerances absorb another build's rounding and font hinting: a pixel fails above
 8/255 per channel, up to 1 % of the pixels may fail (silhouettes, text), none by more than 0.6
 except in the golden with the panels, where text may move by a pixel (3 %, no hard limit).
-The ghost of a picked pose is checked on its own: the pixels it changes must overlap those it
-changes in the golden by an intersection over union above 0.95 (10 degrees off gave 0.875).
+The ghost of a picked pose is checked on its own, in the scene without the panels: the pixels it
+changes must overlap those it changes in the golden by an intersection over union above 0.95
+(10 degrees off gave 0.867).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import pytest
 
 from mhvcsp.cli import main
 
-from browser_helpers import CHROMIUM, Browser
+from browser_helpers import CHROMIUM, Browser, element, text_of
 from render.gltf import meshopt_available
 from render_helpers import GOLDEN, check_golden
 from scenes import write_reach_scene
@@ -29,6 +30,7 @@ meshopt = pytest.mark.skipif(not meshopt_available(),
 SCENE_TOLERANCE = dict(fail=8 / 255, failpercent=1.0, hardfail=0.6)
 UI_TOLERANCE = dict(fail=8 / 255, failpercent=3.0, hardfail=1.0)
 GHOST_IOU = 0.95  # pixels the ghost changes, against those it changes in the golden
+TRUTH_DX = {"reach0": 0.04, "reach1": 0.30}  # the made-up truth: metres beside the chosen pose
 
 
 @pytest.fixture(scope="module")
@@ -39,9 +41,10 @@ def reach_run(tmp_path_factory):
     out = root / "run"
     assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1", "--gltf"]) == 0
     result = json.loads((out / "result.json").read_text())
-    # a made-up truth two grid steps from the chosen pose, to show the marker
+    # a made-up truth two grid steps from the chosen pose, to show the marker, and in reach1
+    # 0.3 m off, where the hands do not touch (`mhvcsp explain` says interaction fails)
     truth = [{**{k: v for k, v in key["chosen"].items() if k in ("x", "y", "phi", "L", "theta_A", "theta_B")},
-              "name": key["name"], "x": key["chosen"]["x"] + 0.04} for key in result["key"]]
+              "name": key["name"], "x": key["chosen"]["x"] + TRUTH_DX[key["name"]]} for key in result["key"]]
     (script.parent / "ground_truth.json").write_text(json.dumps({"key": truth}))
     return out
 
@@ -160,11 +163,94 @@ def test_viewer_json_holds_the_solution_groups(viewer, reach_run):
         assert key["name"] == entry["name"]
         assert key["solutions"]["count"] == entry["solutions"]
         assert key["chosen"]["x"] == pytest.approx(entry["chosen"]["x"])
-        assert key["truth"]["x"] == pytest.approx(entry["chosen"]["x"] + 0.04)
+        assert key["truth"]["x"] == pytest.approx(entry["chosen"]["x"] + TRUTH_DX[key["name"]])
         assert [key["start"], key["stop"]] == entry["frames"]["timeline"]
     for name in ("index.html", "viewer.js", "viewer.css", "three/LICENSE", "three/build/three.module.js",
                  "three/examples/jsm/libs/meshopt_decoder.module.js"):
         assert (viewer / name).is_file(), name
+
+
+def _csv_poses(path) -> np.ndarray:
+    import csv
+
+    with open(path, newline="") as fh:
+        return np.array([[float(r["x"]), float(r["y"]), float(r["phi"])] for r in csv.DictReader(fh)])
+
+
+def _explain_cli(capsys, command: str) -> str:
+    """What the ``mhvcsp explain ...`` command line prints, run in this process."""
+    import shlex
+
+    args = shlex.split(command)
+    assert args[:2] == ["mhvcsp", "explain"], command
+    capsys.readouterr()
+    assert main(args[1:]) == 0
+    return capsys.readouterr().out.rstrip("\n")
+
+
+def test_viewer_json_holds_the_equally_good_poses(viewer, reach_run):
+    data = json.loads((viewer / "viewer.json").read_text())
+    result = json.loads((reach_run / "result.json").read_text())
+    families = {f["name"]: f for f in result["choice"]["family"]}
+    assert data["equally_good"]["solutions"] == result["choice"]["equally_good"]["solutions"]
+    for key in data["keys"]:
+        fam, want = key["family"], families[key["name"]]
+        assert fam["index"] == want["rows"] and fam["count"] == want["poses"] == len(want["rows"])
+        assert fam["margin"] == pytest.approx(want["margin"])
+        poses = _csv_poses(reach_run / "solutions" / f"{key['name']}.csv")
+        got = np.column_stack([fam["x"], fam["y"], fam["phi"]])
+        assert np.abs(got - poses[want["rows"]]).max() < 1e-4
+        assert key["chosen_index"] in fam["index"]  # the chosen chain is one of them
+        # the exact coordinates the page writes into a picked pose's command
+        assert sorted(set(poses[:, 0])) == key["grid"]["x"] and sorted(set(poses[:, 2])) == key["grid"]["phi"]
+
+
+def test_viewer_json_explains_the_chosen_pose_and_the_truth(viewer, reach_run, capsys):
+    data = json.loads((viewer / "viewer.json").read_text())
+    result = json.loads((reach_run / "result.json").read_text())
+    script = result["script"]
+    for key, entry in zip(data["keys"], result["key"]):
+        name = key["name"]
+        poses = _csv_poses(reach_run / "solutions" / f"{name}.csv")
+        ex = key["explain"]
+        assert ex["command"] == f"mhvcsp explain {script} --key {name} --pose=X,Y,PHI --run {reach_run}"
+        truth, chosen = ex["poses"]
+        assert (truth["what"], chosen["what"]) == ("ground truth", "chosen")
+        assert chosen["same_as"] == f"mhvcsp explain {script} --key {name} --chosen --run {reach_run}"
+        # the chosen pose is a row of the group: every constraint holds there
+        e = chosen["explanation"]
+        assert e["holds"] and e["in_group"] and e["nearest"]["steps"] == 0
+        assert [c["constraint"] for c in e["constraints"]] == ["interaction", "fidelity"]
+        assert chosen["pose"] == {k: entry["chosen"][k] for k in ("x", "y", "phi")}
+        # the truth holds exactly where the group has it (checked against the CSV)
+        t = truth["explanation"]
+        p = truth["pose"]
+        in_csv = bool(np.any(np.abs(poses - [p["x"], p["y"], p["phi"]]).max(axis=1) < 1e-9))
+        assert t["holds"] == in_csv == (TRUTH_DX[name] < 0.1)
+        assert t["pose"]["x"] == pytest.approx(entry["chosen"]["x"] + TRUTH_DX[name])
+        assert "seconds" not in t  # the same file on every build
+    # 0.3 m off, the hands are far from touching: interaction fails, saying by how much
+    t = data["keys"][1]["explain"]["poses"][0]
+    assert t["explanation"]["failing"] == ["interaction"]
+    reason = t["explanation"]["constraints"][0]["reason"]
+    assert "no contact" in reason and "beyond e_c" in reason
+    assert t["explanation"]["nearest"]["steps"] > 0
+    # the commands given reproduce the text shown: --truth exactly, --pose=X,Y,PHI but for the
+    # pose's source
+    assert _explain_cli(capsys, t["same_as"]) == t["text"]
+    assert _explain_cli(capsys, t["command"]) == t["text"].replace("(ground truth;", "(given;", 1)
+    assert t["text"].startswith("key reach1: B at") and "interaction  FAILS" in t["text"]
+
+
+def test_viewer_without_explanations_keeps_the_commands(reach_run, tmp_path):
+    from render.viewer import build_viewer
+
+    folder = build_viewer(reach_run, tmp_path / "viewer", explanations=False)
+    data = json.loads((folder / "viewer.json").read_text())
+    for key in data["keys"]:
+        assert [p["what"] for p in key["explain"]["poses"]] == ["ground truth", "chosen"]
+        assert all(p["explanation"] is None and p["text"] is None and "--pose=" in p["command"]
+                   for p in key["explain"]["poses"])
 
 
 def test_view_serve_prints_the_address_and_serves_the_folder(viewer):
@@ -228,27 +314,72 @@ def test_panels_with_a_picked_pose_match_the_golden(page, request, viewer):
     data = json.loads((viewer / "viewer.json").read_text())
     key = data["keys"][0]
     pose = key["solutions"]["index"][len(key["solutions"]["index"]) // 3]
-    img, status = page.capture(f"frame={key['stop'] - 1}&key={key['name']}&pose={pose}", size=(640, 480))
+    at = f"frame={key['stop'] - 1}&key={key['name']}"
+    img, status = page.capture(f"{at}&pose={pose}", size=(640, 480))
     _ok(status)
     check_golden(request, "viewer_panels_ghost", img, **UI_TOLERANCE)
-    plain, status = page.capture(f"frame={key['stop'] - 1}&key={key['name']}", size=(640, 480))
-    _ok(status)
-    # the ghost of B (green, translucent) is the difference; it must lie where the golden's does
-    # (a placement 10 degrees off moves it enough to fail this, not the whole-image comparison)
+    # the ghost of B (green, translucent) is the difference the pose makes to the scene (without
+    # the panels, whose picked-pose command names the run's folder); it must lie where the
+    # golden's does (a placement 10 degrees off moves it enough to fail this, not the
+    # whole-image comparison)
     from render.images import read_image, to_uint8
 
-    diff = np.abs(img.astype(int) - plain.astype(int)).max(axis=2) > 16
-    gold = to_uint8(read_image(GOLDEN / "viewer_panels_ghost.png")[0][..., :3])
+    ghost, status = page.capture(f"{at}&pose={pose}&ui=0", size=(640, 480))
+    _ok(status)
+    check_golden(request, "viewer_ghost", ghost, **SCENE_TOLERANCE)
+    plain, status = page.capture(f"{at}&ui=0", size=(640, 480))
+    _ok(status)
+    diff = np.abs(ghost.astype(int) - plain.astype(int)).max(axis=2) > 16
+    gold = to_uint8(read_image(GOLDEN / "viewer_ghost.png")[0][..., :3])
     gold_diff = np.abs(gold.astype(int) - plain.astype(int)).max(axis=2) > 16
     iou = (diff & gold_diff).sum() / max(1, (diff | gold_diff).sum())
     assert diff.mean() > 0.002 and iou > GHOST_IOU, f"ghost overlaps the golden's by IoU {iou:.3f}"
     # at the chosen pose the ghost covers B exactly: it tints B and nothing of the background
-    chosen, status = page.capture(f"frame={key['stop'] - 1}&key={key['name']}&pose={key['chosen_index']}",
-                                  size=(640, 480))
+    chosen, status = page.capture(f"{at}&pose={key['chosen_index']}&ui=0", size=(640, 480))
     _ok(status)
     tint = np.abs(chosen.astype(int) - plain.astype(int)).max(axis=2) > 16
     background = plain.min(axis=2) > 235
     assert tint.mean() > 0.002 and (tint & background).sum() < 0.02 * tint.sum()
+
+
+@browser
+@pytest.mark.browser
+def test_cloud_draws_the_equally_good_poses_and_the_panel_explains(page, viewer, capsys):
+    """The family is drawn (the page's count of drawn points, and black pixels that hiding it
+    with ``family=0`` takes away), the explanations of the chosen pose and the truth are shown
+    as viewer.json has them, and a picked pose of the family gets the command that explains it."""
+    import re
+
+    data = json.loads((viewer / "viewer.json").read_text())
+    key = data["keys"][1]
+    row = key["family"]["index"][len(key["family"]["index"]) // 2]
+    query = f"frame={key['stop'] - 1}&key={key['name']}&pose={row}&why=1"
+    img, status, dom = page.capture(query, size=(640, 480), dom=True)
+    _ok(status)
+    drawn = json.loads(element(dom, "cloud")[0]["data-drawn"])
+    assert drawn == {"key": key["name"], "group": len(key["solutions"]["index"]),
+                     "family": key["family"]["count"], "chosen": 1, "truth": 1}
+    off, status, dom_off = page.capture(query + "&family=0", size=(640, 480), dom=True)
+    _ok(status)
+    assert json.loads(element(dom_off, "cloud")[0]["data-drawn"])["family"] == 0
+    # the family's pixels: black where hiding it shows the hue of the group (or white) instead
+    black = img.max(axis=2) < 60
+    changed = np.abs(img.astype(int) - off.astype(int)).max(axis=2) > 40
+    assert (black & changed).sum() > 2 * key["family"]["count"], (black & changed).sum()
+    # the explanations as computed when the viewer was written
+    assert text_of(element(dom, "whysummary")[1]) == (
+        f"explain {key['name']}: ground truth not a solution (interaction fails) · chosen a solution")
+    assert "open" in element(dom, "why")[0]
+    shown = re.findall(r'<div class="pose" data-what="([^"]*)" data-holds="([^"]*)"><pre>(.*?)</pre>'
+                       r'<code>(.*?)</code></div>', dom, re.S)
+    assert [(w, h, text_of(t), text_of(c)) for w, h, t, c in shown] == [
+        (p["what"], str(p["explanation"]["holds"]).lower(), p["text"], p["command"])
+        for p in key["explain"]["poses"]]
+    # the picked pose: a solution, on an equally good chain, and its command explains it exactly
+    assert text_of(element(dom, "pickinfo")[1]).startswith(f"row {row}: a solution, equally good; ")
+    out = _explain_cli(capsys, text_of(element(dom, "pickcmd")[1]))
+    assert "(given; grid pose" in out and "in the group" in out
+    assert f"the pose is one of the {key['solutions']['count']:,} solutions" in out
 
 
 @browser

@@ -1,5 +1,6 @@
 // mhvcsp 4D viewer: plays the edited scene (scene.glb, one node per actor and frame) and shows
-// each key segment's solution group. State in the URL: ?frame=N&camera=orbit|A|B&naive=1&key=NAME&pose=I&ui=0
+// each key segment's solution group, its equally good poses and `mhvcsp explain` of the chosen pose
+// and the truth. State in the URL: ?frame=N&camera=orbit|A|B&naive=1&key=NAME&pose=I&family=0&why=1&ui=0
 // (&scrub=M moves the scrubber to M after the first frame, through its input event)
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
@@ -33,7 +34,7 @@ const yUp = (p) => new THREE.Vector3(p[0], p[2], -p[1]);
 const rowMajor = (a) => new THREE.Matrix4().set(...a);
 const pad = (t) => String(t).padStart(4, '0');
 
-const state = { frame: 0, camera: 'orbit', naive: false, key: 0, pose: null, playing: false };
+const state = { frame: 0, camera: 'orbit', naive: false, key: 0, pose: null, family: true, why: false, playing: false };
 let data, root, nodes = {}, rest = new Map(), ghost, ghostMat;
 let renderer, scene, orbitCam, fpCam, controls, firstDrawn = false;
 const phases = { start: Math.round(performance.now()) };
@@ -206,7 +207,9 @@ function setupUI() {
   cursor.id = 'cursor';
   bar.appendChild(cursor);
   $('key').onchange = () => { state.key = Number($('key').value); state.pose = null; apply(); };
-  if (!data.keys.length) $('cloud').style.display = 'none';
+  $('family').onchange = () => { state.family = $('family').checked; apply(); };
+  $('why').ontoggle = () => { if (state.why !== $('why').open) { state.why = $('why').open; writeURL(); } };
+  if (!data.keys.length) { $('cloud').style.display = 'none'; $('why').style.display = 'none'; }
   setupCloud();
 }
 
@@ -219,11 +222,18 @@ function readURL() {
   const k = data.keys.findIndex((x) => x.name === params.get('key'));
   const here = keyAt(state.frame);
   state.key = k >= 0 ? k : here >= 0 ? here : 0;
+  state.family = params.get('family') !== '0';
+  state.why = params.get('why') === '1';
   const p = params.get('pose');
-  const sk = data.keys[state.key] && data.keys[state.key].solutions;
+  const kk = data.keys[state.key];
+  const sk = kk && kk.solutions;
   if (p !== null && sk && sk.index.length) {
-    const i = Math.max(0, Math.min(sk.index.length - 1, Math.round(Number(p) / sk.step)));
-    state.pose = Number.isFinite(i) ? sk.index[i] : null;
+    const r = Number(p);
+    if (poseAt(kk, r)) state.pose = r;  // a row drawn (of the group or its equally good poses)
+    else {
+      const i = Math.max(0, Math.min(sk.index.length - 1, Math.round(r / sk.step)));
+      state.pose = Number.isFinite(i) ? sk.index[i] : null;
+    }
   } else state.pose = null;
 }
 
@@ -234,6 +244,8 @@ function writeURL() {
   if (state.naive) q.set('naive', '1'); else q.delete('naive');
   if (data.keys[state.key]) q.set('key', data.keys[state.key].name);
   if (state.pose !== null) q.set('pose', state.pose); else q.delete('pose');
+  if (!state.family) q.set('family', '0'); else q.delete('family');
+  if (state.why) q.set('why', '1'); else q.delete('why');
   history.replaceState(null, '', '?' + q.toString());
 }
 
@@ -269,13 +281,75 @@ function ghostMatrix(k, p, t) {
   return { m: ma.clone().multiply(q).multiply(ma.clone().invert()).multiply(mb), actor: other };
 }
 
+// the pose of CSV row r of key k among the points in viewer.json (rounded for drawing), or null
+function poseAt(k, r) {
+  for (const [s, family] of [[k.family, true], [k.solutions, false]]) {
+    const i = s ? s.index.indexOf(r) : -1;
+    if (i >= 0) return { x: s.x[i], y: s.y[i], phi: s.phi[i], row: r, family: family || (k.family ? k.family.index.includes(r) : false) };
+  }
+  return null;
+}
+
 function pickedPose() {
   const k = data.keys[state.key];
   if (!k || state.pose === null || !k.solutions || !k.chosen) return null;
-  const s = k.solutions;
-  const i = s.index.indexOf(state.pose);
-  if (i < 0) return null;
-  return { x: s.x[i], y: s.y[i], phi: s.phi[i] };
+  return poseAt(k, state.pose);
+}
+
+// the exact grid coordinate nearest v (viewer.json rounds the points; the command needs the pose itself)
+function exact(values, v) {
+  if (!values || !values.length) return v;
+  let best = values[0];
+  for (const x of values) if (Math.abs(x - v) < Math.abs(best - v)) best = x;
+  return best;
+}
+
+// `mhvcsp explain` of the chosen pose and the truth (computed when the viewer was written), and the
+// command for a picked pose; a picked pose is a row of the solution group, so every constraint holds
+function showExplain() {
+  const k = data.keys[state.key];
+  const why = $('why');
+  if (!k) return;
+  const sig = `${state.key} ${state.pose}`;
+  if (why.dataset.sig === sig) return;
+  why.dataset.sig = sig;
+  const ex = k.explain || { poses: [] };
+  const verdict = (e) => !e ? 'not computed' : e.holds ? 'a solution' : `not a solution (${e.failing.join(', ')} ${e.failing.length === 1 ? 'fails' : 'fail'})`;
+  $('whysummary').textContent = `explain ${k.name}: ` +
+    (ex.poses.length ? ex.poses.map((p) => `${p.what} ${verdict(p.explanation)}`).join(' · ') : 'no pose to explain');
+  const body = $('whybody');
+  body.replaceChildren();
+  for (const p of ex.poses) {
+    const div = document.createElement('div');
+    div.className = 'pose';
+    div.dataset.what = p.what;
+    div.dataset.holds = p.explanation ? String(p.explanation.holds) : '';
+    const pre = document.createElement('pre');
+    pre.textContent = p.text || `${p.what}: not computed when the viewer was written (no cache, or mhvcsp view --no-explain); the command prints it`;
+    const code = document.createElement('code');
+    code.textContent = p.command;
+    div.append(pre, code);
+    body.appendChild(div);
+  }
+  const picked = pickedPose();
+  const info = $('pickinfo'), cmd = $('pickcmd');
+  info.classList.toggle('none', !picked);
+  if (!picked) {
+    info.textContent = 'click a pose: ghost of B, explain command; drag: turn';
+    info.title = '';
+    cmd.textContent = '';
+    return;
+  }
+  const g = k.grid || {};
+  const x = exact(g.x, picked.x), y = exact(g.y, picked.y), phi = exact(g.phi, picked.phi);
+  const c = k.chosen;
+  const mm = Math.round(1000 * Math.hypot(x - c.x, y - c.y));
+  const deg = Math.abs(((phi - c.phi + 540) % 360) - 180);
+  info.textContent = `row ${picked.row}: a solution${picked.family ? ', equally good' : ''}; ` +
+    `${mm} mm, ${deg.toFixed(1)} deg from the chosen pose`;
+  info.title = 'a row of the solution group: every constraint holds there' +
+    (picked.family ? ', and an equally good chain passes through it' : '');
+  cmd.textContent = ex.command ? ex.command.replace('X,Y,PHI', `${x},${y},${phi}`) : '';
 }
 
 function apply(url = true, redraw = true) {
@@ -304,6 +378,8 @@ function apply(url = true, redraw = true) {
   $('camera').value = state.camera;
   $('naive').checked = state.naive;
   $('key').value = String(state.key);
+  $('family').checked = state.family;
+  $('why').open = state.why;
   $('cursor').style.left = `${100 * (t + 0.5) / data.frames}%`;
   const here = keyAt(t);
   $('info').textContent = `frame ${t} / ${data.frames - 1} · ` +
@@ -311,6 +387,7 @@ function apply(url = true, redraw = true) {
     (here >= 0 ? ` · key ${data.keys[here].name}` : ' · transitional');
   if (url) writeURL();
   drawCloud();
+  showExplain();
   if (redraw) draw();
 }
 
@@ -355,6 +432,7 @@ function render() {
 
 // -- the solution group as a point cloud (x, y, phi), an oblique view turned by dragging --------
 const cloud = { az: -0.6, el: 0.5, pts: [], drag: null };
+const FAMILY = '#000';
 function setupCloud() {
   const cv = $('cloudcanvas');
   cv.addEventListener('pointerdown', (e) => { cloud.drag = { x: e.offsetX, y: e.offsetY, az: cloud.az, moved: false }; });
@@ -383,7 +461,7 @@ function setupCloud() {
 
 let cloudDrawn = '';
 function drawCloud() {
-  const sig = `${state.key} ${state.pose} ${cloud.az}`;
+  const sig = `${state.key} ${state.pose} ${state.family} ${cloud.az}`;
   if (sig === cloudDrawn) return;
   cloudDrawn = sig;
   const cv = $('cloudcanvas'), g = cv.getContext('2d');
@@ -437,6 +515,19 @@ function drawCloud() {
     g.fillStyle = `hsl(${10 * j + 5}, 70%, 45%)`;
     for (let i = 0; i < b.length; i += 2) g.fillRect(b[i] - 1, b[i + 1] - 1, 2, 2);
   });
+  // the poses on equally good chains (result.json choice.family), black and a little larger
+  const f = state.family && k.family ? k.family : null;
+  if (f) {
+    g.fillStyle = FAMILY;
+    for (let i = 0; i < f.x.length; i++) {
+      const [px, py] = proj(f.x[i], f.y[i], f.phi[i]);
+      g.fillRect(px - 1.5, py - 1.5, 3, 3);
+      cloud.pts.push([px, py, f.index[i]]);
+    }
+  }
+  const drawn = { group: s.x.length, family: f ? f.x.length : 0, chosen: k.chosen ? 1 : 0, truth: k.truth ? 1 : 0 };
+  window.mhvcspDrawn = { ...(window.mhvcspDrawn || {}), [k.name]: drawn };
+  $('cloud').dataset.drawn = JSON.stringify({ key: k.name, ...drawn });
   // markers with a white halo, so they read on any hue
   const stroke = (path, color) => {
     g.lineWidth = 4; g.strokeStyle = '#fff'; g.beginPath(); path(); g.stroke();
@@ -455,7 +546,8 @@ function drawCloud() {
     stroke(() => { g.moveTo(px - 6, py); g.lineTo(px + 6, py); g.moveTo(px, py - 6); g.lineTo(px, py + 6); }, '#000');
   }
   const shown = s.x.length < s.count ? ` (${s.x.length} shown)` : '';
-  $('cloudinfo').textContent = `${s.count} solutions${shown}`;
+  const fam = k.family ? ` · ${k.family.count} equally good` : '';
+  $('cloudinfo').textContent = `${s.count} solutions${shown}${fam}`;
 }
 
 main().catch((e) => fail(e && e.message ? e.message : e));
