@@ -39,17 +39,25 @@ _FILES = ("index.html", "viewer.js", "viewer.css")
 
 
 def _read_solutions(path: Path) -> np.ndarray:
-    """Columns x, y, phi of a solution CSV, ``(n, 3)`` float (metres, metres, degrees), exact."""
+    """Columns x, y, phi of a solution CSV, ``(n, 3)`` float (metres, metres, degrees), exact
+    (numpy's C reader: a third of the time of the csv module on the demo's 500k-row groups)."""
+    import warnings
+
     with open(path, newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None:
-            return np.zeros((0, 3))
-        try:
-            cols = [header.index(c) for c in ("x", "y", "phi")]
-        except ValueError:
-            raise ScriptError(f"{path}: header must name x, y and phi (FORMATS.md); rerun 'mhvcsp edit'") from None
-        return np.asarray([[float(r[c]) for c in cols] for r in reader if r], dtype=float).reshape(-1, 3)
+        header = next(csv.reader(fh), None)
+    if header is None:
+        return np.zeros((0, 3))
+    try:
+        cols = [[h.strip() for h in header].index(c) for c in ("x", "y", "phi")]
+    except ValueError:
+        raise ScriptError(f"{path}: header must name x, y and phi (FORMATS.md); rerun 'mhvcsp edit'") from None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)    # a header without rows
+            return np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, dtype=np.float64,
+                              ndmin=2).reshape(-1, 3)
+    except ValueError as exc:
+        raise ScriptError(f"{path}: {exc}; rerun 'mhvcsp edit'") from None
 
 
 def _points(poses: np.ndarray, rows: np.ndarray, max_points: int) -> dict:
