@@ -21,7 +21,6 @@ opens the explanations).
 from __future__ import annotations
 
 import csv
-import json
 import math
 import shutil
 from pathlib import Path

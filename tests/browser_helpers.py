@@ -113,7 +113,7 @@ def element(dom: str, ident: str) -> tuple[dict, str]:
     tag of its kind (so it is whole only for an element holding none of its own tag)."""
     import html
 
-    m = re.search(rf'<(\w+) id="{re.escape(ident)}"([^>]*)>(.*?)</\1>', dom, re.S)
+    m = re.search(rf'<(\w+) id="{re.escape(ident)}"([^>]*)>(.*?)</\1>', dom, re.DOTALL)
     if not m:
         raise AssertionError(f"the page has no element #{ident}")
     attrs = {k: html.unescape(v) for k, v in re.findall(r'([\w-]+)="([^"]*)"', m.group(2))}

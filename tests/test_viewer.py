@@ -371,7 +371,7 @@ def test_cloud_draws_the_equally_good_poses_and_the_panel_explains(page, viewer,
         f"explain {key['name']}: ground truth not a solution (interaction fails) · chosen a solution")
     assert "open" in element(dom, "why")[0]
     shown = re.findall(r'<div class="pose" data-what="([^"]*)" data-holds="([^"]*)"><pre>(.*?)</pre>'
-                       r'<code>(.*?)</code></div>', dom, re.S)
+                       r'<code>(.*?)</code></div>', dom, re.DOTALL)
     assert [(w, h, text_of(t), text_of(c)) for w, h, t, c in shown] == [
         (p["what"], str(p["explanation"]["holds"]).lower(), p["text"], p["command"])
         for p in key["explain"]["poses"]]
