@@ -18,13 +18,13 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["run_bench", "PAPER_MINUTES", "TARGETS"]
+__all__ = ["run_bench", "cold_edit", "format_table", "PAPER_MINUTES", "TARGETS"]
 
 PAPER_MINUTES = {"mhv_per_object_segment": 1.0, "search_per_key": 5.0, "dp": 98.0,
                  "paths_per_transitional": 7.0, "total": 287.0}
 """The paper's timings (section 5.3), minutes."""
 
-TARGETS = {"total": 10.0, "search": 5.0, "search_per_key": 0.5, "mhv": 2.0, "dp": 1.0,
+TARGETS = {"total": 10.0, "cold_extra": 15.0, "search": 5.0, "search_per_key": 0.5, "mhv": 2.0, "dp": 1.0,
            "paths": 0.5, "collisions": 1.0,
            "search_vs_reference": 1e4, "peak_memory_bytes": 4 * 2**30}
 """This project's targets on a 2-core machine (seconds, ratio, bytes)."""
@@ -62,13 +62,117 @@ def _reference_ratio(problem, search_result, *, n_sample: int, seed: int = 0) ->
             "ratio": ref / fast if fast > 0 else float("inf"), "poses_sampled": len(poses)}
 
 
-def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = None,
-              reference_sample: int = 8, render_timer: Callable | None = None,
-              progress=None) -> dict:
-    """Run the benchmark; return the figures (the ``--json`` document)."""
+class _CompileMeter:
+    """Seconds numba spends compiling (outermost compiles only) while it is installed."""
+
+    def __enter__(self):
+        from numba.core import event
+
+        meter = self
+        self.seconds, self.kernels, self._depth, self._t0 = 0.0, 0, 0, 0.0
+
+        class Listener(event.Listener):
+            def on_start(self, ev):
+                if meter._depth == 0:
+                    meter._t0 = time.perf_counter()
+                meter._depth += 1
+
+            def on_end(self, ev):
+                meter._depth -= 1
+                meter.kernels += 1
+                if meter._depth == 0:
+                    meter.seconds += time.perf_counter() - meter._t0
+
+        self._listener = Listener()
+        event.register("numba:compile", self._listener)
+        return self
+
+    def __exit__(self, *exc):
+        from numba.core import event
+
+        event.unregister("numba:compile", self._listener)
+        return False
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds (user + system) of this process and its waited-for children so far."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def _timed_edit(script, *, workers: int | None, progress=None):
+    """The whole edit of `script` with no cache; ``(plan, problems, searches, result, timing)``.
+
+    `timing` holds each stage's wall seconds, ``total``, ``cpu`` (this process and its workers)
+    and what numba compiled in this process (``compile``: seconds, ``kernels``: count; the
+    workers' compiles are in the stages' wall time but not counted here).
+    """
     from .choice import choose_solutions  # noqa: F401  (imported before timing starts)
     from .edit import assemble, search_keys
     from .plan import plan_edit
+
+    timing: dict[str, float] = {}
+    with _CompileMeter() as meter:
+        cpu0 = _cpu_seconds()
+        t_start = time.perf_counter()
+        plan = plan_edit(script)
+        timing["load"] = time.perf_counter() - t_start
+        searches, problems = search_keys(plan, workers=workers,
+                                         progress=progress or (lambda *a: None), timing=timing)
+        result = assemble(plan, problems, searches, path_options=plan.script.path,
+                          timing=timing)
+        timing["total"] = time.perf_counter() - t_start
+        timing["cpu"] = _cpu_seconds() - cpu0
+    timing["compile"], timing["kernels"] = meter.seconds, meter.kernels
+    return plan, problems, searches, result, timing
+
+
+def _cold_child() -> None:
+    """Entry point of the cold run's process: the edit of ``argv[1]``, its timing as JSON."""
+    import sys
+
+    workers = None if sys.argv[2] == "-" else int(sys.argv[2])
+    *_, timing = _timed_edit(sys.argv[1], workers=workers)
+    print(json.dumps(timing))
+
+
+def cold_edit(script, *, workers: int | None = None) -> dict:
+    """The whole edit of `script` in a new process with an empty numba cache (a fresh
+    ``NUMBA_CACHE_DIR``, removed afterwards), as on a first run after installing: its timing
+    (the keys of `_timed_edit`), with ``process`` the process's wall seconds from start to exit."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from .errors import MhvcspError
+
+    package_root = str(Path(__file__).absolute().parent.parent)
+    with tempfile.TemporaryDirectory(prefix="mhvcsp-cold-numba-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache,
+                   PYTHONPATH=os.pathsep.join(filter(None, [package_root,
+                                                            os.environ.get("PYTHONPATH")])))
+        t0 = time.perf_counter()
+        done = subprocess.run(
+            [sys.executable, "-c", "from mhvcsp.bench import _cold_child; _cold_child()",
+             str(script), "-" if workers is None else str(workers)],
+            env=env, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        raise MhvcspError(f"the cold-cache run of {script} failed (exit {done.returncode}): {tail}")
+    timing = json.loads(done.stdout.strip().splitlines()[-1])
+    timing["process"] = wall
+    return timing
+
+
+def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = None,
+              reference_sample: int = 8, render_timer: Callable | None = None,
+              cold: bool = False, progress=None) -> dict:
+    """Run the benchmark; return the figures (the ``--json`` document).
+
+    With `cold`, the edit is first run once more in its own process with an empty numba cache
+    (`cold_edit`), and its figures are kept under ``"cold"``.
+    """
     from .parallel import default_workers
     from .synth import write_synthetic
 
@@ -76,15 +180,13 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
     data = out / f"data-{size}"
     if not (data / "edit.toml").exists():
         write_synthetic(data, size=size, seed=0, progress=progress is not None)
-    timing: dict[str, float] = {}
-    t_start = time.perf_counter()
-    plan = plan_edit(data / "edit.toml")
-    timing["load"] = time.perf_counter() - t_start
-    searches, problems = search_keys(plan, workers=workers, progress=progress or (lambda *a: None),
-                                     timing=timing)
-    result = assemble(plan, problems, searches, path_options=plan.script.path,
-                      timing=timing)
-    timing["total"] = time.perf_counter() - t_start
+    cold_timing = None
+    if cold:
+        if progress:
+            progress("cold run (empty numba cache, own process)", 0, 1)
+        cold_timing = cold_edit(data / "edit.toml", workers=workers)
+    plan, problems, searches, result, timing = _timed_edit(data / "edit.toml", workers=workers,
+                                                           progress=progress)
     ratios = [_reference_ratio(p, s, n_sample=reference_sample)
               for p, s in zip(problems, searches)]
     ratio = float(np.median([r["ratio"] for r in ratios]))
@@ -103,6 +205,9 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
                     "check": timing.get("check", 0.0),
                     "load": timing.get("load", 0.0), "total": timing["total"],
                     "render_per_frame": render_s},
+        "cpu_seconds": timing["cpu"],
+        "compile": {"seconds": timing["compile"], "kernels": int(timing["kernels"])},
+        "cold": cold_timing,
         "search_per_key": [round(s.seconds, 4) for s in searches],
         "solutions_per_key": [len(s.group) for s in searches],
         "search_vs_reference": ratio,
@@ -144,6 +249,10 @@ def format_table(f: dict) -> str:
         ("frame roots of the transitional frames", s.get("roots", 0.0), float("nan"), float("nan")),
         ("whole edit", s["total"], pm["total"] * 60, TARGETS["total"]),
     ]
+    cold = f.get("cold")
+    if cold:
+        rows.append(("whole edit, empty numba cache", cold["total"], pm["total"] * 60,
+                     s["total"] + TARGETS["cold_extra"]))
     lines = [f"workload: {f['workload']['frames']} timeline frames, {k} key segments, voxel "
              f"{f['workload']['voxel'] * 1000:g} mm, {f['workload']['step_deg']:g} deg, "
              f"{f['workload']['triangles_per_frame'][0]}-{f['workload']['triangles_per_frame'][1]} "
@@ -164,6 +273,21 @@ def format_table(f: dict) -> str:
     if s.get("render_per_frame") is not None:
         lines.append(f"render 640x480, two actors, per frame: {s['render_per_frame'] * 1000:.1f} ms "
                      f"({1 / s['render_per_frame']:.1f} fps)")
+    if cold:
+        lines.append(f"empty numba cache (own process, fresh NUMBA_CACHE_DIR): edit {cold['total']:.1f} s, "
+                     f"{cold['total'] - s['total']:+.1f} s on the warm run (target <= "
+                     f"+{TARGETS['cold_extra']:g} s); its main process compiled {cold['kernels']} "
+                     f"kernels in {cold['compile']:.1f} s; stages " +
+                     ", ".join(f"{k} {cold[k]:.2f}" for k in ("mhv", "search", "dp", "roots",
+                                                                "paths", "collisions", "check")
+                               if k in cold))
+    if f.get("cpu_seconds") is not None:
+        lines.append(f"CPU time of the edit (all processes): {f['cpu_seconds']:.1f} s warm"
+                     + (f", {cold['cpu']:.1f} s cold" if cold else ""))
+    comp = f.get("compile") or {}
+    if comp.get("kernels"):
+        lines.append(f"note: numba compiled {comp['kernels']} kernels ({comp['seconds']:.1f} s) "
+                     "during the timed run (its cache was cold): rerun for warm figures")
     lines.append(f"peak memory: {f['peak_memory_bytes'] / 2**30:.2f} GiB")
     return "\n".join(lines)
 

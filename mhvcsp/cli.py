@@ -310,7 +310,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     figures = run_bench(size=args.size, out=args.out, workers=args.workers,
                         render_timer=None if args.no_render else _render_timer(),
-                        progress=_progress(args))
+                        cold=args.cold, progress=_progress(args))
     print(format_table(figures))
     if args.json:
         write_json_figures(figures, args.json)
@@ -457,6 +457,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="bench-out", help="working folder (data is reused)")
     p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--no-render", action="store_true", help="skip the render timing")
+    p.add_argument("--cold", action="store_true",
+                   help="also time the edit in a new process with an empty numba cache (a fresh "
+                   "NUMBA_CACHE_DIR), as on the first run after installing; about a minute more")
     p.set_defaults(run=lambda a: _cmd_bench(a))
     return parser
 

@@ -432,10 +432,42 @@ class _Quiet:
         return None
 
 
+class _Lines(_Quiet):
+    """Progress as the edit prints it (``[   3.2 s] rendering frames 40/140`` on stderr), for
+    output that is not a terminal: a line at each quarter of a task and at its end."""
+
+    def __init__(self):
+        import time
+
+        self._clock = time.perf_counter
+        self._start = self._clock()
+        self._tasks: list[list] = []
+
+    def add_task(self, description, total=None, **k):
+        self._tasks.append([description, 0, int(total or 0)])
+        return len(self._tasks) - 1
+
+    def advance(self, task, advance=1):
+        import sys
+
+        entry = self._tasks[task]
+        entry[1] += advance
+        name, done, total = entry
+        if total and (done == total or done % max(1, total // 4) == 0):
+            print(f"[{self._clock() - self._start:6.1f} s] {name} {done}/{total}",
+                  file=sys.stderr, flush=True)
+
+
 def _progress(show: bool):
+    """Rich bars on a terminal (stderr), timed lines otherwise, nothing when not `show`."""
+    import sys
+
     if not show:
         return _Quiet()
+    if not sys.stderr.isatty():
+        return _Lines()
+    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     return Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                    TimeRemainingColumn(), transient=False)
+                    TimeRemainingColumn(), transient=False, console=Console(stderr=True))
