@@ -104,8 +104,10 @@ def render_items(items: Sequence[SceneItem], camera: Camera, *, size=(640, 480),
 
 
 def render_mhv(mhv, *, color_by: str = "t_end", size=(640, 480), camera: Camera | None = None,
-               frames_tol: int = 0, cmap: str = "viridis", title: str | None = None) -> np.ndarray:
-    """Fig. 3 (``color_by="t_end"``) or Fig. 4 (``color_by="labels"``) of one MHV, titled."""
+               frames_tol: int = 0, cmap: str = "viridis", title: str | None = None,
+               renderer: Renderer | None = None) -> np.ndarray:
+    """Fig. 3 (``color_by="t_end"``) or Fig. 4 (``color_by="labels"``) of one MHV, titled
+    (drawn by `renderer`, of `size`, when given; a fresh one otherwise)."""
     if color_by == "t_end":
         mesh = mhv_t_end_mesh(mhv, cmap=cmap)
         default = f"{mhv.name}: t_end / T_end ({cmap}, T_end = {mhv.T_end})"
@@ -115,7 +117,7 @@ def render_mhv(mhv, *, color_by: str = "t_end", size=(640, 480), camera: Camera 
     else:
         raise ValueError(f"color_by must be 't_end' or 'labels', got {color_by!r}")
     cam = camera or mhv_camera(mhv, aspect=size[0] / size[1])
-    img = render_items([SceneItem("mhv", mesh)], cam, size=size, ground=False)
+    img = render_items([SceneItem("mhv", mesh)], cam, size=size, ground=False, renderer=renderer)
     return label(img, title if title is not None else default, size=max(10, size[1] // 32))
 
 

@@ -389,6 +389,7 @@ def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]
                                       name=a, non_interval_warn=None).whole
             for by, fig in (("t_end", "fig3_mhv_t_end"), ("labels", "fig4_labels")):
                 img = render_mhv(vol, color_by=by, size=size, frames_tol=spec.tolerance.frames,
+                                 renderer=r,
                                  title=f"{seg.name} {a}: " + ("t_end / T_end" if by == "t_end"
                                                              else "start blue, end red, lateral grey"))
                 written.append(write_image(out / f"{fig}_{seg.name}_{a}.png", img,

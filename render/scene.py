@@ -245,7 +245,11 @@ class Renderer:
             if node is None:
                 self._nodes[it.name] = self._scene.add(mesh, name=it.name, pose=it.transform)
             else:
+                # out and back in: pyrender's scene indexes nodes by mesh, and a node whose mesh
+                # was swapped in place could not be removed later (KeyError)
+                self._scene.remove_node(node)
                 node.mesh = mesh
+                self._scene.add_node(node)
                 self._scene.set_pose(node, it.transform)
         self._items = list(items)
 

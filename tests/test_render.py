@@ -196,6 +196,23 @@ def test_golden_mhv_views(request):
     check_golden(request, "mhv_labels", render_mhv(mhv, color_by="labels", size=SIZE, title=""))
 
 
+def test_mhv_view_drawn_by_a_shared_renderer_is_the_same(renderer):
+    """The demo draws Figs. 3 and 4 with the renderer of its frames (one GL context): the
+    same picture as a fresh renderer's, and the frame drawn after it is unchanged too."""
+    from render.figures import render_mhv
+
+    mhv = sweep_mhv()
+    items = renderer.items
+    before = renderer.render(FREE_VIEWS["front"]).color
+    for by in ("t_end", "labels"):
+        fresh = render_mhv(mhv, color_by=by, size=SIZE, title="")
+        shared = render_mhv(mhv, color_by=by, size=SIZE, title="", renderer=renderer)
+        assert np.abs(fresh.astype(int) - shared.astype(int)).max() <= 1
+        assert (fresh != 255).any()
+    renderer.set_frame(items)
+    assert np.array_equal(renderer.render(FREE_VIEWS["front"]).color, before)
+
+
 # -- figures -----------------------------------------------------------------------------
 
 def test_label_colours_follow_the_definition():
