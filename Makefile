@@ -6,6 +6,7 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 STAMP := $(VENV)/.installed
 OUT ?= demo-out
+DATA ?= demo-data
 PYTEST_ARGS ?=
 
 .PHONY: demo test bench clean osmesa chromium
@@ -39,7 +40,7 @@ chromium:
 	fi
 
 demo: $(STAMP) osmesa
-	$(VENV)/bin/mhvcsp demo --out $(OUT)
+	$(VENV)/bin/mhvcsp demo --out $(OUT) --data $(DATA)
 
 test: $(STAMP) osmesa chromium
 	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
@@ -48,4 +49,4 @@ bench: $(STAMP) osmesa
 	$(VENV)/bin/mhvcsp bench
 
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache
+	rm -rf $(VENV) $(OUT) $(DATA) .pytest_cache

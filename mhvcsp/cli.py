@@ -229,6 +229,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     """Synthetic capture -> edit -> renders -> report, in ``--out``; data is reused."""
     import json
+    import shutil
     import time
 
     from .edit import run_edit
@@ -239,23 +240,29 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    data = out / "data"
+    data = check_output_dir(args.data) if args.data else out / "data"
     if not (data / "edit.toml").exists() or not (data / "ground_truth.json").exists():
         if not args.quiet:
-            print("building the synthetic two-actor capture (mhvcsp synth --size demo) ...",
-                  file=sys.stderr)
+            print(f"building the synthetic two-actor capture in {data} (mhvcsp synth --size "
+                  "demo) ...", file=sys.stderr)
         write_synthetic(data, size="demo", seed=0, progress=not args.quiet)
     run = out / "run"
     result = run_edit(data / "edit.toml", run, workers=None, progress=_progress(args))
-    from render.run import render_run
-
-    n = result.plan.timeline.n_frames
-    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet)
+    from render.run import RunScene, load_run, render_run
     from render.viewer import build_viewer
 
-    viewer = build_viewer(run, out / "viewer", progress=_progress(args))
+    n = result.plan.timeline.n_frames
+    scene = RunScene(load_run(run), actors=result.plan.actors, script=result.plan.script)
+    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet,
+               scene=scene)
+    viewer = build_viewer(run, out / "viewer", scene=scene, progress=_progress(args))
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
                           viewer="viewer")
+    dropped = []
+    for name, keep in (("cache", args.keep_cache), ("solutions", args.keep_solutions)):
+        if not keep and (run / name).exists():
+            shutil.rmtree(run / name)
+            dropped.append(name)
     summary = json.loads((run / "result.json").read_text())
     truth = summary["metrics"].get("truth", [])
     print(f"report: {report}")
@@ -265,6 +272,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
           f"paths {result.timing.get('paths', 0):.2f} s)")
     sizes = ", ".join(f"{s.name} {len(s.group)}" for s in result.searches)
     print(f"solution groups: {sizes}")
+    if dropped and not args.quiet:
+        print(f"left out of {run}: " + " and ".join(
+            {"cache": "the cache (--keep-cache keeps it for a faster rerun)",
+             "solutions": "the solution groups' CSVs (--keep-solutions)"}[d] for d in dropped))
     if truth:
         worst_mm = max(t["error_mm"] for t in truth)
         worst_deg = max(t["error_deg"] for t in truth)
@@ -363,6 +374,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="build the bundled synthetic capture, edit it, render, report")
     p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="the synthetic capture, written once and reused (default: OUT/data; "
+                   "about 240 MB)")
+    p.add_argument("--keep-cache", action="store_true",
+                   help="keep OUT/run/cache (MHVs and solution groups, about 140 MB): a rerun "
+                   "then skips the MHVs and the search")
+    p.add_argument("--keep-solutions", action="store_true",
+                   help="keep OUT/run/solutions/*.csv (every solution of every key, about 150 MB)")
     p.set_defaults(run=lambda a: _cmd_demo(a))
 
     p = sub.add_parser("synth", help="write a synthetic separately-captured two-actor data set")

@@ -61,10 +61,18 @@ def _table(rows: list[list], head: list[str]) -> str:
 
 
 def _solutions(path: Path) -> dict[str, np.ndarray]:
+    """The columns ``x, y, phi, L, theta_A, theta_B`` of a solutions CSV, (n,) float each
+    (NumPy's C reader: a demo group of half a million rows in about a second)."""
     with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
+        head = next(csv.reader(fh), [])
     cols = ("x", "y", "phi", "L", "theta_A", "theta_B")
-    return {c: np.array([float(r[c]) for r in rows]) for c in cols}
+    import warnings
+
+    with warnings.catch_warnings():   # an empty group: no rows, no warning
+        warnings.simplefilter("ignore", UserWarning)
+        table = np.loadtxt(path, delimiter=",", skiprows=1, usecols=[head.index(c) for c in cols],
+                           ndmin=2, dtype=float).reshape(-1, len(cols))
+    return {c: table[:, i] for i, c in enumerate(cols)}
 
 
 def _group_plot(sol, chosen, truth, family=None) -> str:

@@ -128,11 +128,13 @@ class RunScene:
     actors : dict[str, Actor], optional
         Objects with ``parts: dict[str, sequence of trimesh]`` and ``head.eye``/``head.gaze``
         (`mhvcsp.inputs.sequence.Actor`); loaded from the run's script when omitted.
+    script : EditScript, optional
+        The run's script, when `actors` are given (an edit's ``plan.script``): the figures need it.
     """
 
-    def __init__(self, run: RunData, actors: Mapping | None = None):
+    def __init__(self, run: RunData, actors: Mapping | None = None, script=None):
         self.run = run
-        self.script = None
+        self.script = script
         if actors is None:
             from mhvcsp.inputs.script import load_script
             from mhvcsp.inputs.actors import load_actor

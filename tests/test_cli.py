@@ -38,3 +38,29 @@ def test_import_is_light():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+@pytest.mark.slow
+def test_demo_on_given_data_keeps_the_folder_small_unless_asked(tmp_path, capsys):
+    """`mhvcsp demo --data DIR` edits the capture there (no synth), writes the report and the
+    viewer, and leaves out the run's cache and solution CSVs unless --keep-* asks for them."""
+    import json
+
+    from scenes import write_reach_scene
+
+    data = tmp_path / "data"
+    write_reach_scene(data)
+    (data / "ground_truth.json").write_text(json.dumps({"key": []}))
+    before = sorted(p.name for p in data.iterdir())
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--data", str(data)]) == 0
+    printed = capsys.readouterr().out
+    assert "report:" in printed and "left out of" in printed
+    assert (out / "report.html").stat().st_size > 10_000
+    assert (out / "viewer" / "viewer.json").is_file()
+    assert any((out / "run" / "renders" / "figures").glob("fig3_*.png"))
+    assert not (out / "data").exists() and sorted(p.name for p in data.iterdir()) == before
+    assert not (out / "run" / "cache").exists() and not (out / "run" / "solutions").exists()
+    assert main(["-q", "demo", "--out", str(out), "--data", str(data), "--keep-cache",
+                 "--keep-solutions"]) == 0
+    assert any((out / "run" / "cache").iterdir()) and any((out / "run" / "solutions").glob("*.csv"))
