@@ -94,6 +94,17 @@ class _CompileMeter:
         return False
 
 
+def _cpu_model() -> str:
+    """The processor's model name (``/proc/cpuinfo`` on Linux), else the machine type."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _cpu_seconds() -> float:
     """CPU seconds (user + system) of this process and its waited-for children so far."""
     t = os.times()
@@ -215,7 +226,7 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
         "peak_memory_bytes": _peak_memory(),
         "cores": os.cpu_count(),
         "workers": default_workers() if workers is None else workers,
-        "machine": f"{platform.processor() or platform.machine()} ({platform.platform()})",
+        "machine": f"{_cpu_model()} ({platform.platform()})",
         "paper_minutes": PAPER_MINUTES,
         "workload": {"frames": int(plan.timeline.n_frames), "key_segments": len(problems),
                      "voxel": plan.script.grid.voxel, "step_xy": plan.script.grid.step_xy,
