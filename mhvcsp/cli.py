@@ -269,6 +269,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     """Synthetic capture -> edit -> renders -> report, in ``--out``; data is reused."""
     import json
+    import shutil
     import time
 
     from .edit import run_edit
@@ -279,26 +280,33 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    data = out / "data"
+    data = check_output_dir(args.data) if args.data else out / "data"
     if not (data / "edit.toml").exists() or not (data / "ground_truth.json").exists():
         if not args.quiet:
-            print("building the synthetic two-actor capture (mhvcsp synth --size demo) ...",
-                  file=sys.stderr)
+            print(f"building the synthetic two-actor capture in {data} (mhvcsp synth --size "
+                  "demo) ...", file=sys.stderr)
         write_synthetic(data, size="demo", seed=0, progress=not args.quiet)
     run = out / "run"
     result = run_edit(data / "edit.toml", run, workers=None, progress=_progress(args))
-    from render.run import render_run
-
-    n = result.plan.timeline.n_frames
-    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet)
+    from render.run import RunScene, load_run, render_run
     from render.viewer import build_viewer
 
     from .explain import explain_run
 
-    why = explain_run(run)    # once, for the viewer and the report
-    viewer = build_viewer(run, out / "viewer", explanations=why, progress=_progress(args))
+    n = result.plan.timeline.n_frames
+    scene = RunScene(load_run(run), actors=result.plan.actors, script=result.plan.script)
+    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet,
+               scene=scene)
+    why = explain_run(run)    # once, for the viewer and the report; before the cache goes
+    viewer = build_viewer(run, out / "viewer", scene=scene, explanations=why,
+                          progress=_progress(args))
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
                           viewer="viewer", explanations=why)
+    dropped = []
+    for name, keep in (("cache", args.keep_cache), ("solutions", args.keep_solutions)):
+        if not keep and (run / name).exists():
+            shutil.rmtree(run / name)
+            dropped.append(name)
     summary = json.loads((run / "result.json").read_text())
     truth = summary["metrics"].get("truth", [])
     print(f"report: {report}")
@@ -308,6 +316,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
           f"paths {result.timing.get('paths', 0):.2f} s)")
     sizes = ", ".join(f"{s.name} {len(s.group)}" for s in result.searches)
     print(f"solution groups: {sizes}")
+    if dropped and not args.quiet:
+        print(f"left out of {run}: " + " and ".join(
+            {"cache": "the cache (--keep-cache keeps it for a faster rerun)",
+             "solutions": "the solution groups' CSVs (--keep-solutions)"}[d] for d in dropped))
     if truth:
         worst_mm = max(t["error_mm"] for t in truth)
         worst_deg = max(t["error_deg"] for t in truth)
@@ -353,7 +365,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     figures = run_bench(size=args.size, out=args.out, workers=args.workers,
                         render_timer=None if args.no_render else _render_timer(),
-                        progress=_progress(args))
+                        cold=args.cold, progress=_progress(args))
     print(format_table(figures))
     if args.json:
         write_json_figures(figures, args.json)
@@ -406,6 +418,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="build the bundled synthetic capture, edit it, render, report")
     p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="the synthetic capture, written once and reused (default: OUT/data; "
+                   "about 240 MB)")
+    p.add_argument("--keep-cache", action="store_true",
+                   help="keep OUT/run/cache (MHVs and solution groups, about 140 MB): a rerun "
+                   "then skips the MHVs and the search")
+    p.add_argument("--keep-solutions", action="store_true",
+                   help="keep OUT/run/solutions/*.csv (every solution of every key, about 150 MB)")
     p.set_defaults(run=lambda a: _cmd_demo(a))
 
     p = sub.add_parser("synth", help="write a synthetic separately-captured two-actor data set")
@@ -503,6 +523,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="bench-out", help="working folder (data is reused)")
     p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--no-render", action="store_true", help="skip the render timing")
+    p.add_argument("--cold", action="store_true",
+                   help="also time the edit in a new process with an empty numba cache (a fresh "
+                   "NUMBA_CACHE_DIR), as on the first run after installing; about a minute more")
     p.set_defaults(run=lambda a: _cmd_bench(a))
     return parser
 

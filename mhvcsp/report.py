@@ -10,7 +10,6 @@ embedded (base64), so the page can be mailed or archived alone.
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import io
 import json
@@ -61,10 +60,11 @@ def _table(rows: list[list], head: list[str]) -> str:
 
 
 def _solutions(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    cols = ("x", "y", "phi", "L", "theta_A", "theta_B")
-    return {c: np.array([float(r[c]) for r in rows]) for c in cols}
+    """The columns ``x, y, phi, L, theta_A, theta_B`` of a solutions CSV, (n,) float each."""
+    from .search.result import SOLUTION_COLUMNS, read_solution_columns
+
+    table = read_solution_columns(path, SOLUTION_COLUMNS)
+    return {c: table[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
 
 
 def _group_plot(sol, chosen, truth, family=None) -> str:

@@ -128,11 +128,13 @@ class RunScene:
     actors : dict[str, Actor], optional
         Objects with ``parts: dict[str, sequence of trimesh]`` and ``head.eye``/``head.gaze``
         (`mhvcsp.inputs.sequence.Actor`); loaded from the run's script when omitted.
+    script : EditScript, optional
+        The run's script, when `actors` are given (an edit's ``plan.script``): the figures need it.
     """
 
-    def __init__(self, run: RunData, actors: Mapping | None = None):
+    def __init__(self, run: RunData, actors: Mapping | None = None, script=None):
         self.run = run
-        self.script = None
+        self.script = script
         if actors is None:
             from mhvcsp.inputs.script import load_script
             from mhvcsp.inputs.actors import load_actor
@@ -389,6 +391,7 @@ def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]
                                       name=a, non_interval_warn=None).whole
             for by, fig in (("t_end", "fig3_mhv_t_end"), ("labels", "fig4_labels")):
                 img = render_mhv(vol, color_by=by, size=size, frames_tol=spec.tolerance.frames,
+                                 renderer=r,
                                  title=f"{seg.name} {a}: " + ("t_end / T_end" if by == "t_end"
                                                              else "start blue, end red, lateral grey"))
                 written.append(write_image(out / f"{fig}_{seg.name}_{a}.png", img,
@@ -432,10 +435,42 @@ class _Quiet:
         return None
 
 
+class _Lines(_Quiet):
+    """Progress as the edit prints it (``[   3.2 s] rendering frames 40/140`` on stderr), for
+    output that is not a terminal: a line at each quarter of a task and at its end."""
+
+    def __init__(self):
+        import time
+
+        self._clock = time.perf_counter
+        self._start = self._clock()
+        self._tasks: list[list] = []
+
+    def add_task(self, description, total=None, **k):
+        self._tasks.append([description, 0, int(total or 0)])
+        return len(self._tasks) - 1
+
+    def advance(self, task, advance=1):
+        import sys
+
+        entry = self._tasks[task]
+        entry[1] += advance
+        name, done, total = entry
+        if total and (done == total or done % max(1, total // 4) == 0):
+            print(f"[{self._clock() - self._start:6.1f} s] {name} {done}/{total}",
+                  file=sys.stderr, flush=True)
+
+
 def _progress(show: bool):
+    """Rich bars on a terminal (stderr), timed lines otherwise, nothing when not `show`."""
+    import sys
+
     if not show:
         return _Quiet()
+    if not sys.stderr.isatty():
+        return _Lines()
+    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     return Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                    TimeRemainingColumn(), transient=False)
+                    TimeRemainingColumn(), transient=False, console=Console(stderr=True))

@@ -20,7 +20,6 @@ opens the explanations).
 """
 from __future__ import annotations
 
-import csv
 import math
 import shutil
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from mhvcsp.errors import InputNotFoundError, OutputError, ScriptError
+from mhvcsp.errors import InputNotFoundError, OutputError
 
 __all__ = ["THREE_VERSION", "ASSETS", "build_viewer", "viewer_data", "serve", "view", "write_run_glb"]
 
@@ -38,25 +37,10 @@ _FILES = ("index.html", "viewer.js", "viewer.css")
 
 
 def _read_solutions(path: Path) -> np.ndarray:
-    """Columns x, y, phi of a solution CSV, ``(n, 3)`` float (metres, metres, degrees), exact
-    (numpy's C reader: a third of the time of the csv module on the demo's 500k-row groups)."""
-    import warnings
+    """Columns x, y, phi of a solution CSV, ``(n, 3)`` float (metres, metres, degrees), exact."""
+    from mhvcsp.search.result import read_solution_columns
 
-    with open(path, newline="") as fh:
-        header = next(csv.reader(fh), None)
-    if header is None:
-        return np.zeros((0, 3))
-    try:
-        cols = [[h.strip() for h in header].index(c) for c in ("x", "y", "phi")]
-    except ValueError:
-        raise ScriptError(f"{path}: header must name x, y and phi (FORMATS.md); rerun 'mhvcsp edit'") from None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)    # a header without rows
-            return np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, dtype=np.float64,
-                              ndmin=2).reshape(-1, 3)
-    except ValueError as exc:
-        raise ScriptError(f"{path}: {exc}; rerun 'mhvcsp edit'") from None
+    return read_solution_columns(path, ("x", "y", "phi"))
 
 
 def _points(poses: np.ndarray, rows: np.ndarray, max_points: int) -> dict:

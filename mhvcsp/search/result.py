@@ -157,9 +157,32 @@ class SolutionGroup:
                 raise ValueError(
                     f"{path}: header must be {','.join(SOLUTION_COLUMNS)}; is this a solutions CSV?"
                 )
-            rows = [[float(v) for v in row] for row in reader if row]
-        data = np.array(rows, dtype=np.float64).reshape(-1, len(SOLUTION_COLUMNS))
+        data = read_solution_columns(path, SOLUTION_COLUMNS)
         return cls(*(data[:, c] for c in range(len(SOLUTION_COLUMNS))))
+
+
+def read_solution_columns(path: str | os.PathLike, columns=SOLUTION_COLUMNS) -> np.ndarray:
+    """The named `columns` of a solutions CSV (FORMATS.md), ``(n, len(columns))`` float64, exact
+    (NumPy's C reader: half a million rows in about a second). Raises `ScriptError` naming the
+    file when its header lacks a column or a row does not parse."""
+    import warnings
+
+    with open(path, newline="", encoding="utf-8") as fh:
+        header = next(csv.reader(fh), None)
+    if header is None:
+        return np.zeros((0, len(columns)))
+    names = [h.strip() for h in header]
+    missing = [c for c in columns if c not in names]
+    if missing:
+        raise ScriptError(f"{path}: the header lacks {', '.join(missing)} (FORMATS.md: "
+                          f"{','.join(SOLUTION_COLUMNS)}); rerun 'mhvcsp edit'")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)    # a header without rows
+            return np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2,
+                              usecols=[names.index(c) for c in columns]).reshape(-1, len(columns))
+    except ValueError as exc:
+        raise ScriptError(f"{path}: {exc}; rerun 'mhvcsp edit'") from None
 
 
 def _repr_column(values: np.ndarray) -> list[str]:
