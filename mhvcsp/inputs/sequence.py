@@ -342,12 +342,12 @@ def _read(path) -> "_Frame | trimesh.Trimesh | object":
     """The contents of one file: a `_Frame` (input units and axes) for common binary triangle
     PLY files (`mhvcsp.inputs.ply`, the same arrays as trimesh's reader), otherwise whatever trimesh's
     loader gives, flattened to one mesh where it can be."""
-    import trimesh
-
     if os.fspath(path).lower().endswith(".ply"):
         arrays = read_triangle_ply(path)
         if arrays is not None:
             return _Frame(*arrays)
+    import trimesh
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return _flatten(trimesh.load(os.fspath(path), process=False))

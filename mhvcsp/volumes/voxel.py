@@ -32,14 +32,16 @@ No ray casting is done here; every ray query of the project goes through Embree
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-import trimesh
 from numba import njit
 
 from ..errors import MeshError, ResourceError
 from .lut import add_moments
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = [
     "voxelize",
@@ -644,6 +646,8 @@ def voxelize_arrays(
 
 
 def _as_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
     if isinstance(mesh, trimesh.Trimesh):
         return mesh.vertices.view(np.ndarray), mesh.faces.view(np.ndarray)
     raise TypeError(
