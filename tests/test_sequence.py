@@ -444,7 +444,8 @@ from hypothesis import strategies as st  # noqa: E402
 from mhvcsp.inputs.ply import read_triangle_ply  # noqa: E402
 
 _PLY_TYPES = {"float": "f4", "double": "f8", "uchar": "u1", "uint8": "u1", "int": "i4",
-              "uint": "u4", "ushort": "u2", "short": "i2", "float32": "f4"}
+              "uint": "u4", "ushort": "u2", "short": "i2", "float32": "f4", "char": "i1",
+              "uint32": "u4"}
 
 
 def _write_ply(path, vertices, faces, colours, *, fmt, real, count, index, alpha, normals,
@@ -495,7 +496,7 @@ def _reference(path):
        fmt=st.sampled_from(["binary_little_endian", "binary_little_endian",
                             "binary_big_endian", "ascii"]),
        real=st.sampled_from(["float", "double", "float32"]),
-       count=st.sampled_from(["uchar", "int", "uint8", "ushort"]),
+       count=st.sampled_from(["uchar", "int", "uint8", "ushort", "char", "short", "uint32"]),
        index=st.sampled_from(["int", "uint"]), colour=st.sampled_from([None, "rgb", "rgba"]),
        quads=st.sampled_from([0, 0, 1, 2]), normals=st.booleans(),
        comment=st.sampled_from(["", "made by a scanner", "TextureFile t.png"]))

@@ -17,7 +17,7 @@ import os
 import numpy as np
 from numpy.lib.recfunctions import structured_to_unstructured
 
-__all__ = ["read_triangle_ply", "PlyArrays"]
+__all__ = ["read_triangle_ply", "read_triangle_frame", "PlyArrays"]
 
 PlyArrays = tuple  # (vertices (n, 3) float64, faces (f, 3) int64, colours (n, 3|4) uint8 | None)
 
@@ -108,6 +108,16 @@ def read_triangle_ply(path: str | os.PathLike) -> PlyArrays | None:
 
     The vertices are finite and the faces index them (otherwise None).
     """
+    out = read_triangle_frame(path)
+    return None if out is None else out[:3]
+
+
+def read_triangle_frame(path: str | os.PathLike) -> tuple | None:
+    """`read_triangle_ply` and the largest side of the vertices' bounding box (input units):
+    ``(vertices, faces, colours, extent)``, or None. One compiled pass over the file's bytes
+    (`mhvcsp.inputs.plykernel`)."""
+    from .plykernel import decode_triangles
+
     with open(path, "rb") as fh:
         data = fh.read()
     parsed = _header(data)
@@ -117,15 +127,13 @@ def read_triangle_ply(path: str | os.PathLike) -> PlyArrays | None:
     vbytes, fbytes = nv * vdtype.itemsize, nf * fdtype.itemsize
     if len(data) - start != vbytes + fbytes:
         return None
+    count = fdtype["n"]
+    vertices, faces, lo, hi, ok = decode_triangles(
+        np.frombuffer(data, np.uint8), start, nv, vdtype.itemsize, vdtype["x"].itemsize, nf,
+        fdtype.itemsize, count.itemsize * (-1 if count.kind == "i" else 1),
+        fdtype["i"].base.kind == "i")
+    if not ok:
+        return None
     vert = np.frombuffer(data, dtype=vdtype, count=nv, offset=start)
-    face = np.frombuffer(data, dtype=fdtype, count=nf, offset=start + vbytes)
-    if not (face["n"] == 3).all():
-        return None
-    vertices = structured_to_unstructured(vert[["x", "y", "z"]]).astype(np.float64)
-    if not np.isfinite(vertices).all():
-        return None
-    faces = face["i"].astype(np.int64)
-    if faces.min() < 0 or faces.max() >= nv:
-        return None
     cols = structured_to_unstructured(vert[colours]) if colours else None  # a view
-    return vertices, faces, cols
+    return vertices, faces, cols, float((hi - lo).max())

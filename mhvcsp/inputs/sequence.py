@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Iterable, Sequence
 import numpy as np
 
 from ..errors import HeadTrackError, InputNotFoundError, MeshError, suggest
-from .ply import read_triangle_ply
+from .ply import read_triangle_frame
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
@@ -190,13 +190,14 @@ def _extent(vertices: np.ndarray) -> float:
 
 
 def _validate_arrays(vertices: np.ndarray, faces: np.ndarray, label: str, *,
-                     sound: bool = False) -> None:
-    """Raise `MeshError` for an empty, non-finite, badly indexed or degenerate frame;
-    `sound` says the vertices are known finite and the faces known to index them."""
+                     extent: float | None = None) -> None:
+    """Raise `MeshError` for an empty, non-finite, badly indexed or degenerate frame; an
+    `extent` (`_extent` of the vertices) says the vertices are known finite and the faces
+    known to index them."""
     if len(faces) == 0 or len(vertices) == 0:
         raise MeshError(f"{label} has no triangles; the frame file is empty or only holds "
                         f"points, re-export it with faces")
-    if sound:
+    if extent is not None:
         pass
     elif not np.isfinite(vertices).all():
         bad = ~np.isfinite(vertices).all(axis=1)
@@ -206,7 +207,7 @@ def _validate_arrays(vertices: np.ndarray, faces: np.ndarray, label: str, *,
     elif faces.min() < 0 or faces.max() >= len(vertices):
         raise MeshError(f"{label} has faces indexing missing vertices (the file is probably "
                         f"truncated or corrupt); re-export the frame")
-    extent = _extent(vertices)
+    extent = _extent(vertices) if extent is None else extent
     # a few faces first: a real frame has area there, and the cross products are the cost
     chunks = [(0, 64)] + [(i, i + 4096) for i in range(64, len(faces), 4096)]
     if extent == 0.0 or not any(_has_area(vertices, faces[a:b], extent) for a, b in chunks):
@@ -333,6 +334,14 @@ class _Frame:
         return out
 
 
+@dataclass(frozen=True, eq=False)
+class _PlyFrame(_Frame):
+    """A `_Frame` read by `mhvcsp.inputs.ply` (finite vertices, faces indexing them) with the
+    largest side of its bounding box, input units."""
+
+    extent: float = 0.0
+
+
 def _copy(mesh):
     """A cheap independent copy of a loaded mesh: geometry and colours, no caches."""
     return _Frame.of(mesh).mesh()
@@ -343,9 +352,10 @@ def _read(path) -> "_Frame | trimesh.Trimesh | object":
     PLY files (`mhvcsp.inputs.ply`, the same arrays as trimesh's reader), otherwise whatever trimesh's
     loader gives, flattened to one mesh where it can be."""
     if os.fspath(path).lower().endswith(".ply"):
-        arrays = read_triangle_ply(path)
+        arrays = read_triangle_frame(path)
         if arrays is not None:
-            return _Frame(*arrays)
+            vertices, faces, colours, extent = arrays
+            return _PlyFrame(vertices, faces, colours, extent=extent)
     import trimesh
 
     with warnings.catch_warnings():
@@ -368,8 +378,8 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
     except Exception as exc:  # any reader failure is a bad input file
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
-    if isinstance(loaded, _Frame):
-        _validate_arrays(loaded.vertices, loaded.faces, label, sound=True)
+    if isinstance(loaded, _PlyFrame):
+        _validate_arrays(loaded.vertices, loaded.faces, label, extent=loaded.extent)
     else:
         validate_mesh(loaded, label)
         loaded = _Frame.of(loaded)
