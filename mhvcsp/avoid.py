@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .overlap import DEFAULT_PAIRS, TOLERANCE_M3, FrameSource, check_frames
+from .parallel import forked_map
 
 __all__ = ["SegmentAvoidance", "avoid_collisions", "replace_paths", "ROUNDS", "NEIGHBOURS"]
 
@@ -108,8 +109,8 @@ def _dilate(frames, free: set, width: int) -> set:
 
 
 def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: dict, options,
-                     *, pairs=DEFAULT_PAIRS, tolerance_m3: float = TOLERANCE_M3
-                     ) -> tuple[list, list]:
+                     *, pairs=DEFAULT_PAIRS, tolerance_m3: float = TOLERANCE_M3,
+                     workers: int | None = None) -> tuple[list, list]:
     """Make every transitional segment collision-free where the roots can do it.
 
     Parameters
@@ -121,6 +122,9 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
         frame 0 / frame m) and ``path`` (the `PathResult` so far).
     edits : {actor: (n_frames, 3)}
         Per timeline frame edits; updated in place for the segments re-solved.
+    workers : int, optional
+        Segments are re-solved on this many forked processes (default: every core); the
+        result does not depend on it.
 
     Returns
     -------
@@ -128,110 +132,132 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
         A `SegmentAvoidance` per segment that overlapped, and ``(segment index, actor,
         PathResult)`` of every path replaced.
     """
-    from .collisions import joint_paths, proxy_gaps
-
     if not options.collisions:
         return [], []
     source = FrameSource(plan.timeline, problems, frame_voxels, plan.pitch)
+    work = [(seg, per) for seg, per in segments if seg.length and set(per) == {"A", "B"}]
+    store_memo = getattr(frame_voxels, "voxelised", None)
+
+    def one(item):
+        out = _avoid_segment(*item, source=source, plan=plan, edits=edits, options=options,
+                             pairs=pairs, tolerance_m3=tolerance_m3, frame_voxels=frame_voxels)
+        return out + ((store_memo() if store_memo else None),)
+
+    reports, replaced = [], []
+    for report, rep, new_edits, made in forked_map(one, work, workers):
+        if made and hasattr(frame_voxels, "adopt"):
+            frame_voxels.adopt(made)   # the voxels made in a worker serve the whole-timeline check
+        if report is None:
+            continue
+        seg = next(s for s, _ in work if s.name == report.segment)
+        for a, e in new_edits.items():
+            edits[a][seg.start:seg.stop] = e
+        reports.append(report)
+        replaced.extend(rep)
+    return reports, replaced
+
+
+def _avoid_segment(seg, per, *, source, plan, edits, options, pairs, tolerance_m3, frame_voxels):
+    """`avoid_collisions` of one segment: ``(SegmentAvoidance or None, [(segment index, actor,
+    PathResult)], {actor: (seg.length, 3) edits})``."""
+    from .collisions import joint_paths, proxy_gaps
+
     keys = plan.timeline.keys
     pitch = plan.pitch
-    reports, replaced = [], []
-    for seg, per in segments:
-        if seg.length == 0 or set(per) != {"A", "B"}:
-            continue
-        t_start = time.perf_counter()
-        first = per["A"]["first"]
-        frames_t = list(range(seg.start, seg.stop))
-        current = {a: per[a]["path"] for a in ("A", "B")}
-        vol, _ = check_frames(source, _transforms_with(edits, seg, first, current), frames_t,
-                              plan.script.keys, default=pairs)
-        bad = [t for t, v in zip(frames_t, vol) if v > tolerance_m3]
-        if not bad:
-            continue
-        m = len(per["A"]["frames"]) - 1
-        fixed = np.zeros(m + 1, bool)
-        fixed[0] = per["A"]["before"]
-        fixed[m] = fixed[m] or per["A"]["after"]
-        free = {j for j in range(m + 1) if not fixed[j]}
-        part_a, part_b = pairs[0]
-        proxies = _LazyProxies(per, frame_voxels, {"A": part_a, "B": part_b}, pitch)
-        seg_in = {a: {"roots": per[a]["roots"], "facings": per[a]["facings"], "fixed": fixed,
-                      "start_roots": current[a].roots[:, :2], "start_facings": current[a].facings}
-                  for a in ("A", "B")}
-        to_j = {t: first + (t - seg.start) for t in frames_t}
-        clear = float(options.clearance)
+    t_start = time.perf_counter()
+    first = per["A"]["first"]
+    frames_t = list(range(seg.start, seg.stop))
+    current = {a: per[a]["path"] for a in ("A", "B")}
+    vol, _ = check_frames(source, _transforms_with(edits, seg, first, current), frames_t,
+                          plan.script.keys, default=pairs)
+    bad = [t for t, v in zip(frames_t, vol) if v > tolerance_m3]
+    if not bad:
+        return None, [], {}
+    m = len(per["A"]["frames"]) - 1
+    fixed = np.zeros(m + 1, bool)
+    fixed[0] = per["A"]["before"]
+    fixed[m] = fixed[m] or per["A"]["after"]
+    free = {j for j in range(m + 1) if not fixed[j]}
+    part_a, part_b = pairs[0]
+    proxies = _LazyProxies(per, frame_voxels, {"A": part_a, "B": part_b}, pitch)
+    seg_in = {a: {"roots": per[a]["roots"], "facings": per[a]["facings"], "fixed": fixed,
+                  "start_roots": current[a].roots[:, :2], "start_facings": current[a].facings}
+              for a in ("A", "B")}
+    to_j = {t: first + (t - seg.start) for t in frames_t}
+    clear = float(options.clearance)
 
-        def gap(j, paths):
-            return proxy_gaps(*(x for a in ("A", "B") for x in (
-                proxies[a][j], (per[a]["roots"][j], per[a]["facings"][j], paths[a].roots[j],
-                                paths[a].facings[j]))))
+    def gap(j, paths):
+        return proxy_gaps(*(x for a in ("A", "B") for x in (
+            proxies[a][j], (per[a]["roots"][j], per[a]["facings"][j], paths[a].roots[j],
+                            paths[a].facings[j]))))
 
-        def step(volume):  # how much farther apart: about the overlap's depth, two voxels at least
-            return max(2 * pitch, float(volume) ** (1 / 3))
+    def step(volume):  # how much farther apart: about the overlap's depth, two voxels at least
+        return max(2 * pitch, float(volume) ** (1 / 3))
 
-        # targets for the proxies' gap, raised only as far as the voxels need (at most to the
-        # clearance, where the proxies alone guarantee no overlap)
-        constrained: dict = {}
-        for t, v in zip(frames_t, vol):
-            if v > tolerance_m3:
-                for j in _dilate([to_j[t]], free, NEIGHBOURS):
-                    want = gap(j, current) + (step(v) if j == to_j[t] else 0.5 * step(v))
-                    constrained[j] = min(clear, max(constrained.get(j, -np.inf), want))
-        best, best_vol, rounds, status = None, float(np.sum(vol)), 0, "not solved"
-        remaining = [(t, float(v)) for t, v in zip(frames_t, vol) if v > tolerance_m3]
-        solvers: dict = {}
-        start = seg_in
-        for rounds in range(1, ROUNDS + 1):
-            window = None
-            if options.covariant and fixed[0] != fixed[m]:  # a tail or a head: bend, then carry
-                hi = min(m, max(constrained) + LEAD) if fixed[0] else m
-                lo = 0 if fixed[0] else max(0, min(constrained) - LEAD)
-                window = (lo, hi)
-            res = joint_paths(start, proxies, constrained, options=options, cache=solvers,
-                              window=window)
-            if res.success:  # the next round starts where this one ended
-                start = {a: {**seg_in[a], "start_roots": res.paths[a].roots[:, :2],
-                             "start_facings": res.paths[a].facings} for a in ("A", "B")}
-            status = res.status
-            v2, _ = check_frames(source, _transforms_with(edits, seg, first, res.paths),
-                                 frames_t, plan.script.keys, default=pairs)
-            still = [(t, float(v)) for t, v in zip(frames_t, v2) if v > tolerance_m3]
-            if float(np.sum(v2)) < best_vol or (not still and best is None):
-                best, best_vol, remaining = res, float(np.sum(v2)), still
-            if not still:
-                break
-            raised = False
-            for t, v in still:
-                j = to_j[t]
-                for k in _dilate([j], free, 1):
-                    now = gap(k, res.paths)
-                    want = min(clear, max(constrained.get(k, -np.inf), now) + step(v))
-                    if want > constrained.get(k, -np.inf) + 1e-9:
-                        constrained[k] = want
-                        raised = True
-            if not raised:
-                break  # every target is at the clearance already: the proxies cannot help more
-        before_f = {a: float(current[a].objective) for a in ("A", "B")}
-        objective = {"unconstrained": sum(before_f.values())}
-        if best is not None:
-            for a in ("A", "B"):
-                edits[a][seg.start:seg.stop] = best.paths[a].edits[first:first + seg.length]
-                replaced.append((seg.index, a, best.paths[a]))
-            after_f = {a: float(best.paths[a].objective) for a in ("A", "B")}
-            objective.update({"constrained": sum(after_f.values()),
-                              "increase": sum(after_f.values()) - sum(before_f.values()),
-                              **{a: {"unconstrained": before_f[a], "constrained": after_f[a]}
-                                 for a in ("A", "B")}})
-        suggestion = _suggestion(seg, keys, bool(per["A"]["before"]), bool(per["A"]["after"]))
-        reports.append(SegmentAvoidance(
-            segment=seg.name, frames=bad, constrained=sorted(t for t in frames_t
-                                                             if to_j[t] in constrained),
-            rounds=rounds, status=status, objective=objective,
-            worst_before_m3=float(np.max(vol)),
-            remaining=[{"frame": t, "volume_m3": v, "suggestion": suggestion}
-                       for t, v in remaining],
-            seconds=time.perf_counter() - t_start))
-    return reports, replaced
+    # targets for the proxies' gap, raised only as far as the voxels need (at most to the
+    # clearance, where the proxies alone guarantee no overlap)
+    constrained: dict = {}
+    for t, v in zip(frames_t, vol):
+        if v > tolerance_m3:
+            for j in _dilate([to_j[t]], free, NEIGHBOURS):
+                want = gap(j, current) + (step(v) if j == to_j[t] else 0.5 * step(v))
+                constrained[j] = min(clear, max(constrained.get(j, -np.inf), want))
+    best, best_vol, rounds, status = None, float(np.sum(vol)), 0, "not solved"
+    remaining = [(t, float(v)) for t, v in zip(frames_t, vol) if v > tolerance_m3]
+    solvers: dict = {}
+    start = seg_in
+    for rounds in range(1, ROUNDS + 1):
+        window = None
+        if options.covariant and fixed[0] != fixed[m]:  # a tail or a head: bend, then carry
+            hi = min(m, max(constrained) + LEAD) if fixed[0] else m
+            lo = 0 if fixed[0] else max(0, min(constrained) - LEAD)
+            window = (lo, hi)
+        res = joint_paths(start, proxies, constrained, options=options, cache=solvers,
+                          window=window)
+        if res.success:  # the next round starts where this one ended
+            start = {a: {**seg_in[a], "start_roots": res.paths[a].roots[:, :2],
+                         "start_facings": res.paths[a].facings} for a in ("A", "B")}
+        status = res.status
+        v2, _ = check_frames(source, _transforms_with(edits, seg, first, res.paths),
+                             frames_t, plan.script.keys, default=pairs)
+        still = [(t, float(v)) for t, v in zip(frames_t, v2) if v > tolerance_m3]
+        if float(np.sum(v2)) < best_vol or (not still and best is None):
+            best, best_vol, remaining = res, float(np.sum(v2)), still
+        if not still:
+            break
+        raised = False
+        for t, v in still:
+            j = to_j[t]
+            for k in _dilate([j], free, 1):
+                now = gap(k, res.paths)
+                want = min(clear, max(constrained.get(k, -np.inf), now) + step(v))
+                if want > constrained.get(k, -np.inf) + 1e-9:
+                    constrained[k] = want
+                    raised = True
+        if not raised:
+            break  # every target is at the clearance already: the proxies cannot help more
+    before_f = {a: float(current[a].objective) for a in ("A", "B")}
+    objective = {"unconstrained": sum(before_f.values())}
+    replaced, new_edits = [], {}
+    if best is not None:
+        for a in ("A", "B"):
+            new_edits[a] = best.paths[a].edits[first:first + seg.length]
+            replaced.append((seg.index, a, best.paths[a]))
+        after_f = {a: float(best.paths[a].objective) for a in ("A", "B")}
+        objective.update({"constrained": sum(after_f.values()),
+                          "increase": sum(after_f.values()) - sum(before_f.values()),
+                          **{a: {"unconstrained": before_f[a], "constrained": after_f[a]}
+                             for a in ("A", "B")}})
+    suggestion = _suggestion(seg, keys, bool(per["A"]["before"]), bool(per["A"]["after"]))
+    report = SegmentAvoidance(
+        segment=seg.name, frames=bad, constrained=sorted(t for t in frames_t
+                                                         if to_j[t] in constrained),
+        rounds=rounds, status=status, objective=objective,
+        worst_before_m3=float(np.max(vol)),
+        remaining=[{"frame": t, "volume_m3": v, "suggestion": suggestion}
+                   for t, v in remaining],
+        seconds=time.perf_counter() - t_start)
+    return report, replaced, new_edits
 
 
 def replace_paths(outcomes: list, replaced: list) -> list:

@@ -161,53 +161,39 @@ def _facings(actor, frames: np.ndarray) -> np.ndarray:
     return g / np.where(n > 0, n, 1.0)
 
 
-def _frame_roots(plan: EditPlan, needed: dict, cache: Cache, workers: int | None) -> tuple:
-    """Roots and voxels of the given source frames of each actor: ``({actor: {frame: (3,)
-    root}}, {actor: {frame: FrameVoxels}})``.
+def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None):
+    """The `mhvcsp.volumes.frames.FrameStore` of the given source frames of each actor: each
+    frame's meshes loaded once on `workers` processes (all cores by default) for its root,
+    volume and part boxes, cached on disk when their files identify them; voxels on demand."""
+    from .volumes.frames import FrameShape, FrameStore, frame_shapes
 
-    Frames are voxelised once on `workers` processes (all cores by default,
-    `mhvcsp.volumes.frames.frame_voxels`; the roots are those of
-    `mhvcsp.volumes.mhv.frame_roots`) and cached on disk, voxel runs included, when their
-    files identify them.
-    """
-    from .volumes.frames import FrameVoxels, frame_voxels
-
-    out: dict = {}
-    voxels: dict = {}
+    shapes: dict = {}
     for a, frames in needed.items():
         frames = np.unique(np.asarray(frames, dtype=np.int64))
         act = plan.actors[a]
         files = [fingerprint(s, frames) for s in act.parts.values()]
         key = None
         if all(f is not None for f in files):
-            key = Cache.key({"v": 3, "frame-voxels": a, "pitch": plan.pitch,
-                             "frames": frames.tolist(), "files": files,
-                             "units": plan.script.units, "up": plan.script.up})
+            key = Cache.key({"v": 4, "frame-shapes": a, "frames": frames.tolist(),
+                             "files": files, "units": plan.script.units, "up": plan.script.up})
             hit = cache.load("frames", key)
             if hit is not None and len(hit["frames"]) == len(frames):
                 parts = [str(p) for p in hit["parts"]]
-                vox = {}
-                for n, f in enumerate(frames.tolist()):
-                    runs = {p: hit[f"runs_{p}"][hit[f"offsets_{p}"][n]:hit[f"offsets_{p}"][n + 1]]
-                            for p in parts}
-                    vox[f] = FrameVoxels(frame=f, root=hit["roots"][n], runs=runs,
-                                         pitch=plan.pitch)
-                voxels[a] = vox
-                out[a] = {f: v.root for f, v in vox.items()}
+                shapes[a] = {f: FrameShape(frame=f, root=hit["roots"][n],
+                                           volume=float(hit["volumes"][n]),
+                                           boxes={p: hit["boxes"][n, k] for k, p in enumerate(parts)})
+                             for n, f in enumerate(frames.tolist())}
                 continue
-        vox = frame_voxels(act, frames, pitch=plan.pitch, workers=workers)
+        shapes[a] = frame_shapes(act, frames, workers=workers)
         if key is not None:
             parts = list(act.parts)
-            arrays = {"frames": frames, "parts": np.array(parts),
-                      "roots": np.stack([vox[f].root for f in frames.tolist()])}
-            for p in parts:
-                rs = [vox[f].runs[p] for f in frames.tolist()]
-                arrays[f"runs_{p}"] = np.concatenate(rs) if rs else np.zeros((0, 4), np.int32)
-                arrays[f"offsets_{p}"] = np.r_[0, np.cumsum([len(r) for r in rs])]
-            cache.save("frames", key, arrays)
-        voxels[a] = vox
-        out[a] = {f: v.root for f, v in vox.items()}
-    return out, voxels
+            fl = frames.tolist()
+            cache.save("frames", key, {
+                "frames": frames, "parts": np.array(parts),
+                "roots": np.stack([shapes[a][f].root for f in fl]),
+                "volumes": np.array([shapes[a][f].volume for f in fl]),
+                "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts]) for f in fl])})
+    return FrameStore(plan.actors, shapes, plan.pitch)
 
 
 @dataclass(frozen=True, eq=False)
@@ -249,7 +235,7 @@ class EditResult:
     roots: dict = field(default_factory=dict)
     baseline_roots: dict = field(default_factory=dict)
     objective: str = "relative"
-    frame_voxels: dict = field(default_factory=dict)  # {actor: {source frame: FrameVoxels}}
+    frame_voxels: Any = None  # mhvcsp.volumes.frames.FrameStore: {actor: {source frame: FrameVoxels}}
     check: Any = None  # mhvcsp.overlap.TimelineCheck of every timeline frame
     collisions: list = field(default_factory=list)  # mhvcsp.avoid.SegmentAvoidance
     refined: list | None = None  # SearchResult per key on the fine grid ([grid] refine)
@@ -476,7 +462,7 @@ def assemble(
                 needed[a].append(int(keys[i - 1].frames[a][-1]))
             if i < len(keys):
                 needed[a].append(int(keys[i].frames[a][0]))
-    root_of, frame_vox = _frame_roots(plan, needed, cache, workers)
+    frame_vox = _frame_store(plan, needed, cache, workers)
     timing["roots"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     outcomes = []
@@ -505,7 +491,7 @@ def assemble(
             if len(inner) == 0 and (before is None or after is None):
                 continue  # nothing before the first / after the last key segment
             actor = plan.actors[a]
-            roots_ = np.stack([root_of[a][int(f)] for f in frames])
+            roots_ = np.stack([frame_vox.root(a, int(f)) for f in frames])
             facings = _facings(actor, frames)
             e_before = key_edits[a][i - 1] if before is not None else None
             e_after = key_edits[a][i] if after is not None else None
@@ -532,7 +518,7 @@ def assemble(
     from .avoid import avoid_collisions, replace_paths
 
     collisions, replaced = avoid_collisions(plan, problems, frame_vox, collision_inputs, edits,
-                                            options)
+                                            options, workers=workers)
     outcomes = replace_paths(outcomes, replaced)
     timing["collisions"] = time.perf_counter() - t0
     transforms = {a: transform_4x4(edits[a]) for a in ("A", "B")}

@@ -8,7 +8,9 @@ pitch, in its capture coordinates: inside key segments those of the key problem'
 built), elsewhere those voxelised once for the frame roots (`mhvcsp.volumes.frames`). The
 voxels are placed by the timeline's rigid transforms and tested against the other actor
 (`mhvcsp.geometry.interpenetration`): by its voxels (``method="voxels"``, the default) or by
-Embree ray parity against its mesh (``method="rays"``). Volumes are in cubic metres.
+Embree ray parity against its mesh (``method="rays"``). Volumes are in cubic metres. Where the
+frames come from a `mhvcsp.volumes.frames.FrameStore`, a frame whose two placed bounding boxes
+stay more than a voxel apart overlaps by nothing and is never voxelised (``method="voxels"``).
 
 Contact is not overlap: a frame counts as overlapping when its volume exceeds `TOLERANCE_M3`
 (5 cm^3, five 10 mm voxels).
@@ -21,7 +23,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .geometry.interpenetration import mhv_overlap, ray_overlap, voxel_overlap
+from .geometry.interpenetration import mapping, mhv_overlap, ray_overlap, voxel_overlap
 from .volumes.frames import runs_of
 
 __all__ = ["DEFAULT_PAIRS", "TOLERANCE_M3", "TimelineCheck", "FrameSource", "check_frames",
@@ -42,8 +44,9 @@ class FrameSource:
     timeline : mhvcsp.timeline.Timeline
     problems : list of KeyProblem
         Key problems in script order (their MHVs give the key segments' frames).
-    frames : dict[str, dict[int, FrameVoxels]]
-        Per actor, the voxels of the source frames outside key segments.
+    frames : dict[str, dict[int, FrameVoxels]] or FrameStore
+        Per actor, the voxels of the source frames outside key segments (a `FrameStore` also
+        gives their bounding boxes, so that frames far apart need no voxels).
     pitch : float
     """
 
@@ -82,6 +85,13 @@ class FrameSource:
             self._memo[key] = out
         return out
 
+    def box(self, actor: str, t: int, part) -> np.ndarray | None:
+        """(2, 3) float ``[min, max]`` metres of `part` at timeline frame `t` outside key
+        segments when the frames know it (a `FrameStore`), else None."""
+        if self.key_index(t) >= 0 or not hasattr(self.frames, "box"):
+            return None
+        return self.frames.box(actor, int(self.timeline.source[actor][t]), part)
+
     def has_part(self, actor: str, part) -> bool:
         if part is None:
             return True
@@ -96,11 +106,25 @@ class FrameSource:
         return tuple(script_keys[i].forbid) if i >= 0 else tuple(default)
 
 
+def _boxes_near(box_a, box_b, to_b, pitch: float) -> bool:
+    """Whether box `box_a` ``(2, 3)`` mapped by `to_b` can come within a voxel of `box_b`: A's
+    voxel centres lie in its box, and a centre counts inside B only in a cell of B whose centre
+    lies in B's box, within half a voxel diagonal."""
+    corners = np.array([[x, y, z] for x in box_a[:, 0] for y in box_a[:, 1] for z in box_a[:, 2]])
+    moved = corners @ to_b[:3, :3].T + to_b[:3, 3]
+    return bool(np.all(moved.max(0) >= box_b[0] - pitch) and np.all(moved.min(0) <= box_b[1] + pitch))
+
+
 def overlap_runs(source: FrameSource, t: int, pair, transforms: dict, *, method: str = "voxels",
                  meshes: Callable | None = None) -> int:
     """Voxels of A's part inside B's part at timeline frame `t` (see the module docstring)."""
     pa, pb = pair
     ta, tb = transforms["A"][t], transforms["B"][t]
+    if method == "voxels":
+        box_a, box_b = source.box("A", t, pa), source.box("B", t, pb)
+        if box_a is not None and box_b is not None and not _boxes_near(
+                box_a, box_b, mapping(ta, tb), source.pitch):
+            return 0
     runs_a = source.runs("A", t, pa)
     if method == "voxels":
         return voxel_overlap(runs_a, ta, source.runs("B", t, pb), tb, source.pitch)

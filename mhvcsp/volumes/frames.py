@@ -1,18 +1,29 @@
 """Per-frame voxels of an actor's parts, kept compactly as z runs (what the whole-timeline
-overlap check and the path NLP's body proxies need, METHOD.md section 8).
+overlap check and the path NLP's body proxies need, METHOD.md section 8), and the frame store
+of an edit's transitional frames.
 
 A frame's voxels (`mhvcsp.volumes.voxel`, capture coordinates, metres, z up) are stored as
 *runs*: rows ``(i, j, k0, k1)`` int32, every voxel ``(i, j, k)`` with ``k0 <= k <= k1``, sorted
 by ``(i, j, k0)``. A body of 80 000 voxels at 10 mm is about 3 000 runs. `frame_voxels` also
 returns the frame's root exactly as `mhvcsp.volumes.mhv.frame_roots` computes it (the centroid
 of the union of the parts' voxels), so one voxelisation serves the roots, the check and the NLP.
+
+`FrameStore` is what the edit keeps of its transitional frames: each frame's meshes are loaded
+once, on `workers` processes, for its root, its volume and each part's bounding box
+(`FrameShape`); voxels are made on demand, only for the frames whose bodies come near the other
+actor's (the overlap check and the NLP's proxies ask for them). The root there is the volume
+centroid of the closed or nearly closed meshes, a sum over their triangles (`mesh_moments`,
+holes capped), not a voxelisation; on the synthetic captures it lies within
+`ROOT_TOLERANCE_M` of the voxel centroid (``tests/test_frame_store.py``).
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+from numba import njit
 
 from ..parallel import forked_map
 from .voxel import union_moments, voxelize, voxelize_arrays
@@ -20,7 +31,13 @@ from .voxel import union_moments, voxelize, voxelize_arrays
 if TYPE_CHECKING:
     from ..inputs.sequence import Actor
 
-__all__ = ["FrameVoxels", "runs_of", "voxels_of_runs", "frame_voxels"]
+__all__ = ["FrameVoxels", "runs_of", "voxels_of_runs", "frame_voxels", "mesh_moments",
+           "FrameShape", "frame_shapes", "FrameStore", "ROOT_TOLERANCE_M"]
+
+ROOT_TOLERANCE_M = 0.005
+"""Metres: how far the triangle-sum root (`mesh_moments`) may lie from the voxel centroid of
+METHOD.md section 0 on a captured frame (half a 10 mm voxel; closed meshes agree to the
+voxelisation's own error)."""
 
 
 def runs_of(ijk: np.ndarray, *, is_sorted: bool = False) -> np.ndarray:
@@ -109,3 +126,278 @@ def frame_voxels(actor: "Actor", frames: Sequence[int], *, pitch: float,
 
     distinct = list(dict.fromkeys(int(f) for f in np.asarray(frames).reshape(-1)))
     return dict(zip(distinct, forked_map(one, distinct, workers)))
+
+
+def _tri_moments(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[float, np.ndarray]:
+    """Signed volume and first moment of the tetrahedra ``(0, a, b, c)`` summed."""
+    d = np.einsum("ij,ij->i", a, np.cross(b, c))
+    return float(d.sum()) / 6.0, ((a + b + c) * d[:, None]).sum(axis=0) / 24.0
+
+
+@njit(cache=True, nogil=True)
+def _moments_kernel(v, f):  # pragma: no cover - compiled
+    """The vertices' box ``lo, hi (3,)``, then one pass over the faces, vertices relative to
+    the box centre ``o``: (signed volume, first moment (3,), area vector (3,)) of the
+    tetrahedra (o, a, b, c), lo, hi."""
+    lo = v[0].copy()
+    hi = v[0].copy()
+    for i in range(v.shape[0]):
+        for d in range(3):
+            lo[d] = min(lo[d], v[i, d])
+            hi[d] = max(hi[d], v[i, d])
+    o = 0.5 * (lo + hi)
+    vol = 0.0
+    m = np.zeros(3)
+    area = np.zeros(3)
+    for t in range(f.shape[0]):
+        i, j, k = f[t, 0], f[t, 1], f[t, 2]
+        ax, ay, az = v[i, 0] - o[0], v[i, 1] - o[1], v[i, 2] - o[2]
+        bx, by, bz = v[j, 0] - o[0], v[j, 1] - o[1], v[j, 2] - o[2]
+        cx, cy, cz = v[k, 0] - o[0], v[k, 1] - o[1], v[k, 2] - o[2]
+        d = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        vol += d
+        m[0] += (ax + bx + cx) * d
+        m[1] += (ay + by + cy) * d
+        m[2] += (az + bz + cz) * d
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        wx, wy, wz = cx - ax, cy - ay, cz - az
+        area[0] += uy * wz - uz * wy
+        area[1] += uz * wx - ux * wz
+        area[2] += ux * wy - uy * wx
+    return vol / 6.0, m / 24.0, area / 2.0, lo, hi
+
+
+def _boundary_edges(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Half-edges ``(a, b)`` of the faces whose reverse ``b -> a`` no face has.
+
+    Only half-edges between *signed* vertices are sorted: for a closed, consistently oriented
+    mesh ``sum(x for v -> x) - sum(x for x -> v)`` is 0 at every vertex ``v``, and on a
+    boundary loop through ``v`` it is ``next - previous``."""
+    src = faces.reshape(-1)
+    dst = faces[:, [1, 2, 0]].reshape(-1)
+    sig = np.bincount(src, weights=dst, minlength=n) - np.bincount(dst, weights=src, minlength=n)
+    flagged = sig != 0
+    cand = np.flatnonzero(flagged[src] & flagged[dst])
+    a, b = src[cand], dst[cand]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * n + hi
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    single = np.ones(len(ks), bool)
+    same = ks[1:] == ks[:-1]
+    single[1:] &= ~same
+    single[:-1] &= ~same
+    keep = order[single]
+    return a[keep], b[keep]
+
+
+def _boundary_caps(v: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """(k, 3, 3) float: triangles closing each boundary loop of a mesh by a fan from the loop's
+    mean vertex (oriented like the faces), or None when no edge is a boundary edge."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(v)
+    a, b = _boundary_edges(faces, n)
+    if len(a) == 0:
+        return None
+    nodes, idx = np.unique(np.r_[a, b], return_inverse=True)
+    ia, ib = idx[:len(a)], idx[len(a):]
+    graph = coo_matrix((np.ones(len(a)), (ia, ib)), shape=(len(nodes), len(nodes)))
+    _, label = connected_components(graph, directed=False)
+    loop = label[ia]
+    k = int(label.max()) + 1
+    count = np.bincount(label, minlength=k).astype(float)
+    centre = np.stack([np.bincount(label, weights=v[nodes, d], minlength=k) for d in range(3)],
+                      axis=1) / count[:, None]
+    return np.stack([v[b], v[a], centre[loop]], axis=1)
+
+
+def mesh_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[float, np.ndarray]:
+    """``(volume m^3, first moment (3,) m^4)`` of the solid a triangle mesh bounds (outward
+    faces), from its triangles; the volume centroid is ``moment / volume``.
+
+    Exact for a closed mesh. Boundary loops (holes of a non-watertight capture) are capped by a
+    fan from each loop's mean vertex, so a nearly closed mesh gives nearly its closed volume
+    wherever it lies (an open surface's sum would depend on the origin). Overlapping
+    components count twice (the sum of their volumes)."""
+    vol, m1, _ = _moments_and_box(vertices, faces)
+    return vol, m1
+
+
+def _moments_and_box(vertices, faces) -> tuple[float, np.ndarray, np.ndarray]:
+    """`mesh_moments` and the ``(2, 3)`` box ``[min, max]`` of the vertices."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0 or len(v) == 0:
+        return 0.0, np.zeros(3), np.zeros((2, 3))
+    vol, m1, area, lo, hi = _moments_kernel(v, f)
+    o = 0.5 * (lo + hi)
+    extent = float(np.max(hi - lo))
+    if np.linalg.norm(area) > 1e-9 * extent * extent:
+        caps = _boundary_caps(v - o, f)
+        if caps is not None:
+            cv, cm = _tri_moments(caps[:, 0], caps[:, 1], caps[:, 2])
+            vol, m1 = vol + cv, m1 + cm
+    return float(vol), m1 + vol * o, np.stack([lo, hi])
+
+
+@dataclass(frozen=True)
+class FrameShape:
+    """What one load of a frame's meshes gives (`frame_shapes`).
+
+    Attributes
+    ----------
+    frame : int
+    root : (3,) float
+        Metres: the volume centroid of the parts together (`mesh_moments` summed over parts).
+    volume : float
+        Cubic metres, the parts' volumes summed.
+    boxes : dict[str, (2, 3) float]
+        Per part, the bounding box ``[min, max]`` of its vertices, metres.
+    """
+
+    frame: int
+    root: np.ndarray
+    volume: float
+    boxes: dict
+
+
+def _part_arrays(seq, f: int) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(seq, "arrays"):
+        return seq.arrays(f)
+    mesh = seq[f]
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+
+
+def frame_shapes(actor: "Actor", frames: Sequence[int], *,
+                 workers: int | None = None) -> dict[int, FrameShape]:
+    """``{frame: FrameShape}`` of the distinct given source frames of `actor`: every part's
+    mesh loaded once, on `workers` forked processes (the result does not depend on it)."""
+    from ..errors import MeshError
+
+    name = str(getattr(actor, "name", ""))
+    parts = dict(actor.parts)
+
+    def one(f: int) -> FrameShape:
+        vol, m1, boxes = 0.0, np.zeros(3), {}
+        for p, seq in parts.items():
+            pv, pm, boxes[p] = _moments_and_box(*_part_arrays(seq, f))
+            vol, m1 = vol + pv, m1 + pm
+        if not vol > 0:
+            raise MeshError(f"actor {name!r} frame {f}: its meshes enclose no volume "
+                            f"({vol:g} m^3); check that the faces point outwards")
+        return FrameShape(frame=int(f), root=m1 / vol, volume=vol, boxes=boxes)
+
+    distinct = list(dict.fromkeys(int(f) for f in np.asarray(frames).reshape(-1)))
+    return dict(zip(distinct, forked_map(one, distinct, workers)))
+
+
+class _LazyRuns(Mapping):
+    """``{part: (n, 4) int32 runs}`` of one frame, each part voxelised on first use."""
+
+    def __init__(self, of: dict, f: int):
+        self._of, self._f, self._memo = of, f, {}
+
+    def __getitem__(self, part):
+        if part not in self._memo:
+            if part not in self._of:
+                raise KeyError(part)
+            self._memo[part] = runs_of(self._of[part](self._f), is_sorted=True)
+        return self._memo[part]
+
+    def __contains__(self, part) -> bool:
+        return part in self._of
+
+    def __iter__(self):
+        return iter(self._of)
+
+    def __len__(self) -> int:
+        return len(self._of)
+
+
+class _ActorFrames(Mapping):
+    """``{source frame: FrameVoxels}`` of one actor's stored frames, voxelised on demand."""
+
+    def __init__(self, actor, shapes: dict, pitch: float):
+        name = str(getattr(actor, "name", ""))
+        self._of = {p: _part_voxelizer(s, float(pitch), f"actor {name}/{p}")
+                    for p, s in dict(actor.parts).items()}
+        self._shapes, self._pitch, self._memo = shapes, float(pitch), {}
+
+    def __getitem__(self, f):
+        f = int(f)
+        if f not in self._memo:
+            self._memo[f] = FrameVoxels(frame=f, root=self._shapes[f].root,
+                                        runs=_LazyRuns(self._of, f), pitch=self._pitch)
+        return self._memo[f]
+
+    def __contains__(self, f) -> bool:
+        return int(f) in self._shapes
+
+    def __iter__(self):
+        return iter(self._shapes)
+
+    def __len__(self) -> int:
+        return len(self._shapes)
+
+
+class FrameStore(Mapping):
+    """An edit's transitional frames: ``store[actor][source frame]`` is a `FrameVoxels` whose
+    parts are voxelised on first use; `shape` / `root` / `box` come from one load of each mesh.
+
+    Parameters
+    ----------
+    actors : dict[str, Actor]
+    shapes : dict[str, dict[int, FrameShape]]
+        Per actor, the stored frames (`frame_shapes`, or a cache of them).
+    pitch : float
+        Voxel edge of the voxels made on demand, metres.
+    """
+
+    def __init__(self, actors: dict, shapes: dict, pitch: float):
+        self.shapes = {a: dict(s) for a, s in shapes.items()}
+        self.pitch = float(pitch)
+        self._frames = {a: _ActorFrames(actors[a], self.shapes[a], pitch) for a in self.shapes}
+
+    @classmethod
+    def load(cls, actors: dict, needed: dict, *, pitch: float,
+             workers: int | None = None) -> "FrameStore":
+        """The store of the source frames ``needed[actor]`` (any iterable of ints)."""
+        return cls(actors, {a: frame_shapes(actors[a], fr, workers=workers)
+                            for a, fr in needed.items()}, pitch)
+
+    def __getitem__(self, actor: str) -> Mapping:
+        return self._frames[actor]
+
+    def __iter__(self):
+        return iter(self._frames)
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def voxelised(self) -> dict:
+        """``{actor: {frame: {part: runs}}}`` of every part voxelised so far (for `adopt`)."""
+        return {a: {f: dict(fv.runs._memo) for f, fv in fr._memo.items() if fv.runs._memo}
+                for a, fr in self._frames.items()}
+
+    def adopt(self, made: dict) -> None:
+        """Take voxel runs made elsewhere (`voxelised` of a forked copy of this store)."""
+        for a, frames in made.items():
+            for f, runs in frames.items():
+                self._frames[a][f].runs._memo.update(runs)
+
+    def root(self, actor: str, frame: int) -> np.ndarray:
+        """(3,) float metres, the frame's root (`FrameShape.root`)."""
+        return self.shapes[actor][int(frame)].root
+
+    def box(self, actor: str, frame: int, part: str | None) -> np.ndarray | None:
+        """(2, 3) float ``[min, max]`` metres of `part`'s vertices (None: every part), or None
+        for a frame not stored."""
+        s = self.shapes.get(actor, {}).get(int(frame))
+        if s is None:
+            return None
+        if part is None:
+            b = np.stack(list(s.boxes.values()))
+            return np.stack([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
+        return s.boxes.get(part)
