@@ -139,3 +139,26 @@ def test_overlap_with_box_culling_equals_the_eager_check():
     assert v_eager[0] > 0 and v_eager[-1] == 0
     far = [f for f in range(n) if gaps[f] > 0.4 + 2 * PITCH]
     assert far and all(not store[a][f].runs._memo for a in "AB" for f in far)
+
+
+def test_rerun_from_the_cache_gives_the_same_roots(reach_run, tmp_path):
+    """The frame shapes come back from ``DIR/cache`` on a second run into the same folder: the
+    roots and the whole result stay the same."""
+    import json
+    import shutil
+
+    from mhvcsp.cli import main
+
+    script, out = reach_run
+    again = tmp_path / "again"
+    shutil.copytree(out, again)
+    shapes = list((again / "cache" / "frames").glob("*.npz"))
+    assert shapes and all("boxes" in np.load(f).files for f in shapes)
+    assert main(["-q", "edit", str(script), "--out", str(again), "--workers", "1"]) == 0
+    assert (out / "roots.json").read_bytes() == (again / "roots.json").read_bytes()
+    a, b = (json.loads((d / "result.json").read_text()) for d in (out, again))
+    for r in (a, b):
+        r.pop("timing")
+        for k in r["key"]:
+            k.pop("seconds")
+    assert a == b
