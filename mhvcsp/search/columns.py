@@ -16,8 +16,7 @@ from typing import Any, Hashable, Iterator, Mapping
 import numpy as np
 
 from ..constraints import KeyProblem
-from ..geometry.placement import Pose, place_columns
-from ..geometry.rigid import rotation_2d
+from ..geometry.placement import Pose, place_columns, rotation_of
 from ..volumes.mhv import MHV
 from . import kernels
 
@@ -223,8 +222,8 @@ class Placer:
 
     def rotation(self) -> np.ndarray:
         """``rotation_2d`` of the rotation (2, 2), the matrix `place_columns` uses."""
-        if "R" not in self._memo:
-            self._memo["R"] = rotation_2d(self.pose.phi)
+        if "R" not in self._memo:   # cached per angle: every key places at the same angles
+            self._memo["R"] = rotation_of(self.pose.phi)
         return self._memo["R"]
 
     def _place(self, fp: MHV) -> tuple[np.ndarray, np.ndarray]:

@@ -243,9 +243,29 @@ def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
 
 
 @njit(cache=True, nogil=True)
-def _sphere(cx, cy, cz, rho, apex, axis, half_rad, max_range, margin, reach):
+def _cone_trig(half_rad, margin):
+    """``(4,)``: cos and sin of ``half_rad + margin`` and of ``half_rad - margin``, what
+    `_sphere` compares with (no inverse trigonometric function per sphere)."""
+    out = np.empty(4)
+    out[0] = np.cos(half_rad + margin)
+    out[1] = np.sin(half_rad + margin)
+    out[2] = np.cos(half_rad - margin)
+    out[3] = np.sin(half_rad - margin)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _sphere(cx, cy, cz, rho, apex, axis, trig, max_range, margin, reach):
     """-1: the sphere is outside the cone (or out of range); 1: inside (and nearer than
-    `reach`); 0: undecided."""
+    `reach`); 0: undecided. `trig` = `_cone_trig` ``(half_rad, margin)``.
+
+    With ``alpha`` the angle of the centre from the axis and ``sigma = asin(rho / D)`` the
+    sphere's angular radius: outside when ``alpha > half + margin + sigma``, inside when
+    ``alpha < half - margin - sigma``, compared as cosines (``cos(a +- b)`` and ``sin(a +- b)``
+    expanded, the bound's sine positive so that it lies in ``(0, pi)`` where the cosine
+    decreases) with 1e-12 to spare for rounding: a decision the angles would not make is never
+    made.
+    """
     sx = cx - apex[0]
     sy = cy - apex[1]
     sz = cz - apex[2]
@@ -256,13 +276,14 @@ def _sphere(cx, cy, cz, rho, apex, axis, half_rad, max_range, margin, reach):
     if D <= rho:
         return 0
     c = (sx * axis[0] + sy * axis[1] + sz * axis[2]) / D
-    c = min(1.0, max(-1.0, c))
-    alpha = np.arccos(c)
-    spread = np.arcsin(min(1.0, rho / D))
-    if alpha - spread > half_rad + margin:
+    ss = rho / D
+    cs = np.sqrt(max(0.0, 1.0 - ss * ss))
+    # beta = half + margin + sigma, outside when 0 < beta < pi and cos(alpha) < cos(beta)
+    if trig[1] * cs + trig[0] * ss > 1e-12 and c < trig[0] * cs - trig[1] * ss - 1e-12:
         return -1
-    if (alpha + spread < half_rad - margin and (max_range <= 0 or D + rho < max_range - margin)
-            and D + rho < reach - margin):
+    # gamma = half - margin - sigma, inside when 0 < gamma < pi and cos(alpha) > cos(gamma)
+    if (trig[3] * cs - trig[2] * ss > 1e-12 and c > trig[2] * cs + trig[3] * ss + 1e-12
+            and (max_range <= 0 or D + rho < max_range - margin) and D + rho < reach - margin):
         return 1
     return 0
 
@@ -340,15 +361,13 @@ def _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, m
 @njit(cache=True, nogil=True)
 def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
                basis, delta, start, free):
-    """A voxel of entry `e` that `_voxel_seen` accepts, or -1: with a table, the middle of
-    the first run of accepted voxels (the next query, one grid step away, most likely
-    accepts it too, where the first of the run lies at the edge of what is seen)."""
+    """A voxel of entry `e` that `_voxel_seen` accepts, or -1: the middle of the first run
+    of accepted voxels (the next query, one grid step away, most likely accepts it too,
+    where the first of the run lies at the edge of what is seen)."""
     v1 = entries[e, 3]
     for v in range(entries[e, 2], v1):
         if _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
                        max_range, basis, delta, start, free):
-            if free.shape[0] == 0:
-                return v
             w = v + 1
             while w < v1 and w < v + 64 and _voxel_seen(e, w, s_x, s_y, s_z, entries, vz,
                                                         pitch, apex, axis, cos_half,
@@ -418,7 +437,7 @@ def _occluded(cx, cy, cz, rho, apex, basis, delta, start, cmin, cmax, pad, G):
 
 @njit(cache=True, nogil=True)
 def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz, pitch,
-               apex, axis, cos_half, half_rad, max_range, basis, delta, start, free, cmin, cmax,
+               apex, axis, cos_half, trig, max_range, basis, delta, start, free, cmin, cmax,
                pad, G):
     """``(r, v)``: r = -1: no centre of brick `b` in the cone (or seen); -2: all of them
     (sphere inside, and nearer than every free depth it may meet); else the entry whose voxel
@@ -430,7 +449,7 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
     cx = b_centre[b, 0] + ox
     cy = b_centre[b, 1] + oy
     cz = b_centre[b, 2] + oz
-    state = _sphere(cx, cy, cz, b_radius[b], apex, axis, half_rad, max_range, 1e-9, np.inf)
+    state = _sphere(cx, cy, cz, b_radius[b], apex, axis, trig, max_range, 1e-9, np.inf)
     if state < 0:
         return -1, -1
     if cmin.shape[1] > 0:
@@ -453,6 +472,15 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
         if v >= 0:
             return e, v
     return -1, -1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _middle_voxel(b, b_start, entries):
+    """``(e, v)``: the middle voxel of the middle entry of non-empty brick `b`: the next
+    query's first try after the brick was accepted whole (a voxel near its centre stays
+    inside the cone longest)."""
+    e = (b_start[b] + b_start[b + 1] - 1) // 2
+    return e, (entries[e, 2] + entries[e, 3] - 1) // 2
 
 
 @njit(cache=True, nogil=True)
@@ -484,6 +512,7 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
     n = shifts.shape[0]
     out = np.zeros(n, dtype=np.bool_)
     ns = s_centre.shape[0]
+    trig = _cone_trig(half_rad, 1e-9)
     last_b = -1
     last_e = -1
     last_v = -1
@@ -507,17 +536,19 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
                 last_v = v
         if not found and last_b >= 0:
             r, v = _brick_hit(last_b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
-                              entries, vz, pitch, apex, axis, cos_half, half_rad, max_range,
+                              entries, vz, pitch, apex, axis, cos_half, trig, max_range,
                               basis, delta, start, free, cmin, cmax, pad, G)
             if r != -1:
                 found = True
                 if r >= 0:
                     last_e = r
                     last_v = v
+                else:
+                    last_e, last_v = _middle_voxel(last_b, b_start, entries)
         if not found:
             for si in range(ns):
                 if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
-                           s_radius[si], apex, axis, half_rad, max_range, 1e-9, np.inf) < 0:
+                           s_radius[si], apex, axis, trig, max_range, 1e-9, np.inf) < 0:
                     continue
                 if _occluded(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
                              s_radius[si], apex, basis, delta, start, cmin, cmax, pad, G):
@@ -527,7 +558,7 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
                         continue
                     r, v = _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius,
                                       b_start, entries, vz, pitch, apex, axis, cos_half,
-                                      half_rad, max_range, basis, delta, start, free, cmin,
+                                      trig, max_range, basis, delta, start, free, cmin,
                                       cmax, pad, G)
                     if r != -1:
                         found = True
@@ -535,6 +566,8 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
                         if r >= 0:
                             last_e = r
                             last_v = v
+                        else:
+                            last_e, last_v = _middle_voxel(b, b_start, entries)
                         break
                 if found:
                     break
