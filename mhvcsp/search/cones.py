@@ -28,6 +28,7 @@ __all__ = ["ConeTree", "SourceBricks", "tree_of_voxels", "source_bricks", "any_i
 
 BRICK = 8
 SUPER = 4
+_HISTORY = 8
 # placed centres lie within sqrt(2)/2 voxel of their source centre moved rigidly; the translation
 # is quantised to 2**-20 voxel (`mhvcsp.geometry.placement.split_translation`): 0.75 covers both
 _GROW = 0.75
@@ -516,6 +517,11 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
     last_b = -1
     last_e = -1
     last_v = -1
+    # earlier witnesses (a ring, newest at `h - 1`): with occlusion what is seen is patchy, and
+    # one of them often answers where the last has just moved out of sight
+    hist_e = np.full(_HISTORY, -1, dtype=np.int64)
+    hist_v = np.full(_HISTORY, -1, dtype=np.int64)
+    h = 0
     for q in range(n):
         apex = apexes[q]
         s_x = shifts[q, 0]
@@ -546,6 +552,17 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
                 else:
                     last_e, last_v = _middle_voxel(last_b, b_start, entries)
         if not found:
+            for u in range(1, min(h, _HISTORY) + 1):
+                e = hist_e[(h - u) % _HISTORY]
+                v = hist_v[(h - u) % _HISTORY]
+                if (v != last_v or e != last_e) and _voxel_seen(
+                        e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                        max_range, basis, delta, start, free):
+                    found = True
+                    last_e = e
+                    last_v = v
+                    break
+        if not found:
             for si in range(ns):
                 if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
                            s_radius[si], apex, axis, trig, max_range, 1e-9, np.inf) < 0:
@@ -571,5 +588,9 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
                         break
                 if found:
                     break
+            if found and last_v >= 0:
+                hist_e[h % _HISTORY] = last_e
+                hist_v[h % _HISTORY] = last_v
+                h += 1
         out[q] = found
     return out
