@@ -50,6 +50,7 @@ def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: flo
     from scipy.spatial import cKDTree
 
     n_keys = len(stages)
+    classes = [_classes(phi) for _, phi in stages]
     suffix = [None] * n_keys
     suffix[-1] = np.where(prefix[-1] <= bound, 0.0, np.inf)
     edges = [None] * (n_keys - 1)
@@ -57,26 +58,30 @@ def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: flo
         pa, phia = stages[i]
         pb, phib = stages[i + 1]
         f, g = prefix[i], suffix[i + 1]
-        pred = pa + rotate_2d(np.broadcast_to(roots[i + 1, :2] - roots[i, :2], pa.shape), phia)
-        ang_a, cls_a = _classes(phia)
-        ang_b, cls_b = _classes(phib)
+        ang_a, cls_a = classes[i]
+        ang_b, cls_b = classes[i + 1]
         trees = {}
         ea, eb, ew = [], [], []
+        live_b = np.flatnonzero(np.isfinite(g))
+        live_cls = np.unique(cls_b[live_b])
+        reach = np.flatnonzero(f <= bound)
+        pred = np.zeros_like(pa)   # where a's successor would stand, for the reachable a
+        pred[reach] = pa[reach] + rotate_2d(
+            np.broadcast_to(roots[i + 1, :2] - roots[i, :2], (len(reach), 2)), phia[reach])
+        order = reach[np.argsort(cls_a[reach], kind="stable")]
+        starts = np.searchsorted(cls_a[order], np.arange(len(ang_a) + 1))
         for ca in range(len(ang_a)):
-            members = np.flatnonzero((cls_a == ca) & (f <= bound))
+            members = order[starts[ca]:starts[ca + 1]]
             if len(members) == 0:
                 continue
-            for cb in range(len(ang_b)):
-                turn = lam * (2.0 - 2.0 * np.cos(np.radians(ang_b[cb] - ang_a[ca])))
+            turns = lam * (2.0 - 2.0 * np.cos(np.radians(ang_b[live_cls] - ang_a[ca])))
+            fits = bound - f[members].min() - turns >= 0
+            for cb, turn in zip(live_cls[fits].tolist(), turns[fits].tolist()):
                 room = bound - f[members] - turn
-                if room.max() < 0:
-                    continue
                 if cb not in trees:
-                    live = np.flatnonzero((cls_b == cb) & np.isfinite(g))
-                    trees[cb] = (live, cKDTree(pb[live]) if len(live) else None)
+                    live = live_b[cls_b[live_b] == cb]
+                    trees[cb] = (live, cKDTree(pb[live]))
                 live, tree = trees[cb]
-                if tree is None:
-                    continue
                 ok = members[room >= 0]
                 hits = tree.query_ball_point(pred[ok], np.sqrt(room[room >= 0]))
                 counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))

@@ -65,17 +65,19 @@ def relative_objective(prob: ChoiceProblem, indices: np.ndarray) -> Objective:
 @numba.njit(cache=True)
 def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
                b_ix, b_iy, b_order, b_start, b_angles, a_cls_angle, c_order, nx_b, ny_b,
-               scale, lam):
-    """Best predecessor of every b: ``min_a values[a] + scale |p_a - x_b|^2 + lam c(dphi)``.
+               scale, lam, cutoff):
+    """Best predecessor of every b: ``min_a values[a] + scale |p_a - x_b|^2 + lam c(dphi)``,
+    exact where it is below `cutoff` (``inf`` elsewhere is allowed).
 
     Rotation classes of a are visited coarse to fine (`c_order`); a class of b is skipped
-    for a class of a whose turn cost alone, ``lam (2 - 2 cos dphi)``, is at least the worst
-    best cost found so far among its members, since the distance term is never negative:
+    for a class of a whose turn cost plus its smallest value is at least the worst best cost
+    found so far among b's members (or `cutoff`), since the distance term is never negative:
     exact, and most (class, class) pairs are skipped once every b has a near candidate.
     """
     nb_ = b_ix.shape[0]
     n_bcls = b_angles.shape[0]
-    bound = np.full(n_bcls, np.inf)
+    bound = np.full(n_bcls, cutoff)
+    need = np.zeros(n_bcls, np.bool_)
     best = np.full(nb_, np.inf)
     best_a = np.full(nb_, -1, np.int64)
     grid = np.empty((nx_a, ny_a))
@@ -97,22 +99,29 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
     ay = np.empty(ny_b, np.int64)
     row_used = np.zeros(nx_a, np.bool_)
     col_used = np.zeros(ny_b, np.bool_)
-    for b in range(nb_):
-        col_used[b_iy[b]] = True
     for cc in range(n_cls):
         c = c_order[cc]
+        low = np.inf
+        for r in range(a_start[c], a_start[c + 1]):
+            low = min(low, values[a_order[r]])
         needed = False
         for beta in range(n_bcls):
-            if lam * (2.0 - 2.0 * np.cos(b_angles[beta] - a_cls_angle[c])) < bound[beta]:
-                needed = True
-                break
+            need[beta] = low + lam * (2.0 - 2.0 * np.cos(b_angles[beta] - a_cls_angle[c])) < bound[beta]
+            needed |= need[beta]
         if not needed:
             continue
+        col_used[:] = False
+        for beta in range(n_bcls):
+            if need[beta]:
+                for r in range(b_start[beta], b_start[beta + 1]):
+                    col_used[b_iy[b_order[r]]] = True
         grid[:, :] = np.inf
         owner[:, :] = -1
         row_used[:] = False
         for r in range(a_start[c], a_start[c + 1]):
             a = a_order[r]
+            if not np.isfinite(values[a]):
+                continue
             grid[a_ix[a], a_iy[a]] = values[a] / scale
             owner[a_ix[a], a_iy[a]] = a
             row_used[a_ix[a]] = True
@@ -141,9 +150,9 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
                 dist[i, j] = dcol[i]
                 darg[i, j] = acol[i]
         for beta in range(n_bcls):
-            turn = lam * (2.0 - 2.0 * np.cos(b_angles[beta] - a_cls_angle[c]))
-            if turn >= bound[beta]:
+            if not need[beta]:
                 continue
+            turn = lam * (2.0 - 2.0 * np.cos(b_angles[beta] - a_cls_angle[c]))
             worst = 0.0
             for r in range(b_start[beta], b_start[beta + 1]):
                 b = b_order[r]
@@ -157,7 +166,7 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
                         best_a[b] = owner[ix, iy]
                 if best[b] > worst:
                     worst = best[b]
-            bound[beta] = worst
+            bound[beta] = min(worst, cutoff)
     return best, best_a
 
 
@@ -316,21 +325,24 @@ class _GridStage:
         return int(self.ix.max()) + 1, int(self.iy.max()) + 1
 
 
-def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
-        ) -> tuple[np.ndarray, list]:
-    """The relative DP over the solutions `rows[i]` (int64 arrays) of every key.
+def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None,
+        cutoff: float = np.inf, grids: list | None = None) -> tuple[np.ndarray, list, list]:
+    """The relative DP over the solutions `rows[i]` (int64 arrays, None for all) of every key.
 
     Returns ``(values, back, prefix)``: the best chain cost ending at each of ``rows[-1]``,
     the predecessor tables in positions of ``rows`` (see `_chains`), and per key the best cost
     of a chain of the keys up to it ending at each of its rows (``prefix[-1] is values``).
+    Costs of `cutoff` or more are ``inf``: every cost below it is exact (a chain's prefix
+    costs never exceed its cost), and the transitions skip what cannot get below it.
+    `grids` (`_grid_stages` of the same rows) saves building them again.
     """
     n_keys = len(prob.poses)
     roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
-    sub = [(pos[r], phi[r]) for (pos, phi), r in zip(stages, rows)]
-    grids: list = [None] * n_keys
-    if prob.anchor == "A" and step_xy is not None and step_xy > 0:
-        grids = [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in sub]
-    values = np.zeros(len(rows[0]))
+    sub = [(pos, phi) if r is None else (pos[r], phi[r]) for (pos, phi), r in zip(stages, rows)]
+    if grids is None:
+        grids = _grid_stages(prob, sub, step_xy)
+    cutoff = float(cutoff)
+    values = np.zeros(len(sub[0][1]))
     back, prefix = [], [values]
     for i in range(n_keys - 1):
         dC = roots[i + 1, :2] - roots[i, :2]
@@ -345,128 +357,175 @@ def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None
                 ga.ix, ga.iy, ga.order, ga.start, values, shifts, len(ga.angles), *ga.shape,
                 gb.ix, gb.iy, gb.order, gb.start, np.radians(gb.angles), np.radians(ga.angles),
                 _coarse_to_fine(len(ga.angles)), *gb.shape, float(step_xy) ** 2,
-                float(prob.lam))
+                float(prob.lam), cutoff)
         else:
             pa, phia = sub[i]
             pb, phib = sub[i + 1]
             pred = pa + rotate_2d(np.broadcast_to(dC, pa.shape), phia)
             best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
+        best[best >= cutoff] = np.inf
         back.append(arg)
         values = best
         prefix.append(values)
     return values, back, prefix
 
 
-def _max_margin(prob: ChoiceProblem, stages: list, prefix: list, chains: np.ndarray,
-                margins: list, grid: list, *, tie: float, step_xy: float | None):
-    """The margin rule (METHOD.md 7): among the chains within `tie` of the optimum, one of the
-    largest margin, then the leximin-best sorted pose margins, then the smallest grid indices
+def _grid_stages(prob: ChoiceProblem, sub: list, step_xy: float | None) -> list:
+    """Per key the `_GridStage` of its poses ``sub[i] = (pos, phi)`` (None off the grid, or
+    for anchor B, whose transitions are dense)."""
+    if prob.anchor == "A" and step_xy is not None and step_xy > 0:
+        return [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in sub]
+    return [None] * len(sub)
+
+
+def _pruned_dp(prob: ChoiceProblem, stages: list, step_xy: float | None, tie: float):
+    """`_dp` over every solution, exact for every cost within `tie` of the optimum.
+
+    The cutoff starts at four ties (the optimum of a well-posed edit is a small fraction of
+    a grid step squared); a DP whose optimum is finite found it exactly, and it is rerun only
+    when the optimum plus the tie reaches the cutoff (then with that cutoff), and with a
+    sixteen times larger cutoff when nothing was below it. The equally good chains, the
+    prefixes within the tie and the predecessors on them are those of the full DP.
+    """
+    full = [None] * len(stages)
+    grids = _grid_stages(prob, stages, step_xy)
+    cutoff = 4.0 * tie if tie > 0 else np.inf
+    scale = 1.0 + 1e-9
+    while True:
+        values, back, prefix = _dp(prob, stages, full, step_xy, cutoff, grids)
+        if not np.isfinite(cutoff):
+            return values, back, prefix
+        best = float(values.min())
+        if np.isfinite(best):
+            need = (best + tie) * scale + 1e-300
+            if need < cutoff:
+                return values, back, prefix
+            cutoff = need * 2.0
+        else:
+            cutoff = cutoff * 16.0 if cutoff < 1e6 else np.inf
+
+
+def _bound(prefix: list, tie: float) -> float:
+    """The cost within which a chain is equally good: the optimum plus `tie`, widened by a
+    relative 1e-12 since the graph's edge sums round differently from the DP's."""
+    bound = float(prefix[-1].min()) + tie
+    return bound + 1e-12 * max(1.0, abs(bound))
+
+
+def _forward(edges: list, ok: list) -> list:
+    """Per key the best cost of a chain over `edges` through the nodes `ok` ((n_i,) bool) of
+    every key up to it (``inf`` where none)."""
+    f = [np.where(ok[0], 0.0, np.inf)]
+    for i, (a, b, w) in enumerate(edges):
+        keep = ok[i][a] & ok[i + 1][b]
+        nxt = np.full(len(ok[i + 1]), np.inf)
+        np.minimum.at(nxt, b[keep], f[i][a[keep]] + w[keep])
+        f.append(nxt)
+    return f
+
+
+def _backward(edges: list, ok: list) -> list:
+    """Per key the best cost of the rest of a chain over `edges` through the nodes `ok`."""
+    g = [None] * len(ok)
+    g[-1] = np.where(ok[-1], 0.0, np.inf)
+    for i in range(len(edges) - 1, -1, -1):
+        a, b, w = edges[i]
+        keep = ok[i][a] & ok[i + 1][b]
+        s = np.full(len(ok[i]), np.inf)
+        np.minimum.at(s, a[keep], w[keep] + g[i + 1][b[keep]])
+        g[i] = s
+    return g
+
+
+def _subgraph(edges: list, ok: list, bound: float) -> tuple[list, list]:
+    """``(suffix, edges)`` of the chains within `bound` through the nodes `ok` only."""
+    f, g = _forward(edges, ok), _backward(edges, ok)
+    out = []
+    for i, (a, b, w) in enumerate(edges):
+        keep = ok[i][a] & ok[i + 1][b]
+        keep[keep] = f[i][a[keep]] + w[keep] + g[i + 1][b[keep]] <= bound
+        out.append((a[keep], b[keep], w[keep]))
+    suffix = [np.where(fi + gi <= bound, gi, np.inf) for fi, gi in zip(f, g)]
+    return suffix, out
+
+
+def _max_margin(family: list, suffix: list, edges: list, chains: np.ndarray, grid: list,
+                bound: float) -> tuple[np.ndarray, list]:
+    """The margin rule (METHOD.md 7): among the chains within `bound`, one of the largest
+    margin, then the leximin-best sorted pose margins, then the smallest grid indices
     ``(i, j, k)`` key after key.
 
-    The largest margin ``M`` of an equally good chain is found exactly by bisection over the
-    distinct pose margins: a threshold ``T`` is reachable when the DP over the poses of margin
-    ``>= T`` alone still has a chain within `tie` of the unrestricted optimum (reachability
-    only shrinks as ``T`` grows). The bisection starts at the best margin of the DP's own
-    equally good `chains` ``(m, I)`` (reachable by them), so every DP it runs holds only the
-    poses at least that deep, and only those a chain of the keys before can reach within the
-    tie (`prefix`: a chain costs at least its prefix, exact pruning). At ``M`` every such chain
-    has margin exactly ``M``; of all of them the one whose sorted pose margins are largest
-    lexicographically (leximin, `_leximin`), then the smallest ``(i, j, k)``, is taken.
-    Returns ``(indices (I,), chain margin)``.
+    `family`, `suffix`, `edges` are the equally good graph (`equally_good`): every chain within
+    the bound runs along its edges through its nodes, so only their margins are measured
+    (exactly, `margins_of`). The largest margin ``M`` of an equally good chain is found by
+    bisection over the distinct pose margins: a threshold ``T`` is reachable when the graph
+    restricted to the nodes of margin ``>= T`` still has a chain within the bound
+    (reachability only shrinks as ``T`` grows); the bisection starts at the best margin of
+    the DP's own equally good `chains` ``(m, I)`` (reachable by them). At ``M`` every such
+    chain has margin exactly ``M``; of all of them the one whose sorted pose margins are
+    largest lexicographically (leximin, `mhvcsp.choice.leximin`), then the smallest
+    ``(i, j, k)``, is taken. Returns ``(indices (I,), margins)``: per key the exact margins of
+    the family's nodes (``nan`` elsewhere).
     """
-    bound = float(prefix[-1].min()) + tie
-    bound += 1e-12 * max(1.0, abs(bound))  # the restricted DP rounds its sums differently
-    keys = range(len(margins))
-    rounded = [np.round(m, 9) for m in margins]
-    lower = float(np.max(np.min([rounded[i][chains[:, i]] for i in keys], axis=0)))
-    ceiling = min(float(m.max()) for m in rounded)
-    cands = np.unique(np.concatenate([m[(m >= lower) & (m <= ceiling)] for m in rounded]))
-
-    reach = [f <= bound for f in prefix]
-
-    def run(threshold):
-        rows = [np.flatnonzero((m >= threshold) & r) for m, r in zip(rounded, reach)]
-        if any(len(r) == 0 for r in rows):
-            return None
-        v, b, pre = _dp(prob, stages, rows, step_xy)
-        return (rows, v, b, pre) if v.min() <= bound else None
-
-    lo, hi, best = 0, len(cands) - 1, None
-    while lo < hi:
-        mid = (lo + hi + 1) // 2
-        found = run(cands[mid])
-        if found is not None:
-            lo, best = mid, found
-        else:
-            hi = mid - 1
-    if best is None:
-        best = run(cands[lo])
-    if best is not None:
-        rows, v, b, pre = best
-        chosen = _leximin(prob, stages, grid, margins, rows, pre, bound)
-        if chosen is not None:
-            return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
-        local = _chains(np.flatnonzero(v <= bound), b)
-        chains = np.stack([rows[i][local[:, i]] for i in keys], axis=1)
-    else:  # only rounding can get here: keep the DP's own chains of that margin
-        deep = np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower
-        chains = chains[deep]
-    cols = [g[c][chains[:, i]] for i, g in enumerate(grid) for c in range(3)]  # (i, j, k) per key
-    order = np.lexsort(cols[::-1])
-    chosen = chains[order[0]]
-    return chosen, float(min(margins[i][j] for i, j in enumerate(chosen)))
-
-
-def _leximin(prob: ChoiceProblem, stages: list, grid: list, margins: list, rows: list,
-             prefix: list, bound: float) -> np.ndarray | None:
-    """Of every chain within `bound` through the poses `rows` (those of the largest chain
-    margin and their restricted DP's `prefix`), the leximin-best by exact pose margins, then
-    the smallest ``(i, j, k)`` (`mhvcsp.choice.leximin`). None if rounding left no chain.
-
-    `margins` (`_margins`) are exact below their key's cap and equal to it above, so only the
-    poses at a key's largest value, on some equally good chain, are measured again exactly."""
-    from .leximin import equally_good_graph, leximin_chain
+    from .leximin import leximin_chain
     from .margin import margins_of
 
-    roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
-    sub = [(pos[r], phi[r]) for (pos, phi), r in zip(stages, rows)]
-    suffix, edges = equally_good_graph(sub, roots, prefix, bound, float(prob.lam))
-    exact, cells = [], []
-    for g, mg, r, s in zip(grid, margins, rows, suffix):
-        m = mg[r].copy()
-        again = np.flatnonzero(np.isfinite(s) & (m >= mg.max()))
-        m[again] = margins_of(*g, r[again])
-        exact.append(np.round(m, 9))
-        cells.append(np.stack([g[0][r], g[1][r], g[2][r]], axis=1))
-    found = leximin_chain(suffix, edges, exact, cells, bound)
-    if found is None:
-        return None
-    return np.array([r[p] for r, p in zip(rows, found[0])], dtype=np.int64)
+    keys = range(len(grid))
+    margins = []
+    for g, rows in zip(grid, family):
+        m = np.full(len(g[0]), np.nan)
+        m[rows] = margins_of(*g, rows)
+        margins.append(m)
+    rounded = [np.round(m, 9) for m in margins]
+    lower = float(np.max(np.min([rounded[i][chains[:, i]] for i in keys], axis=0)))
+    ceiling = min(float(m[r].max()) for m, r in zip(rounded, family))
+    cands = np.unique(np.concatenate([m[r][(m[r] >= lower) & (m[r] <= ceiling)]
+                                      for m, r in zip(rounded, family)]))
+    live = [np.isfinite(s) for s in suffix]
 
+    def deep(threshold):
+        return [lv & (m >= threshold) for lv, m in zip(live, rounded)]
 
-_CAPPED_WORK = 3e7   # pose x offset look-ups above which a whole distance transform is cheaper
-
-
-def _margins(grid: list) -> list:
-    """Per key the margins of its poses, capped where that cannot change the choice.
-
-    A chain's margin is at most the smallest, over the keys, of each group's deepest margin, so
-    margins are only ever compared below that cap: the groups are taken smallest first, each
-    by a whole distance transform (`group_margins`) while the cap is unknown or large, then by
-    `capped_margins` (exact below the cap, the cap above it), which for the thin groups of
-    contact keys (margin 1-2 steps) is a few look-ups per pose.
-    """
-    from .margin import capped_margins, group_margins, offsets_within
-
-    out: list = [None] * len(grid)
-    cap = np.inf
-    for i in np.argsort([len(g[0]) for g in grid], kind="stable"):
-        g = grid[i]
-        if np.isfinite(cap) and len(offsets_within(cap)) * len(g[0]) <= _CAPPED_WORK:
-            out[i] = capped_margins(*g, cap)
+    lo, hi = 0, len(cands) - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if _forward(edges, deep(cands[mid]))[-1].min() <= bound:
+            lo = mid
         else:
-            out[i] = group_margins(*g)
-            cap = min(cap, float(out[i].max()))
+            hi = mid - 1
+    sub_suffix, sub_edges = _subgraph(edges, deep(cands[lo]), bound)
+    cells = [np.stack(g[:3], axis=1) for g in grid]
+    found = leximin_chain(sub_suffix, sub_edges, rounded, cells, bound)
+    if found is not None:
+        return found[0], margins
+    # only rounding can get here: keep the DP's own chains of that margin
+    chains = chains[np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower]
+    cols = [g[c][chains[:, i]] for i, g in enumerate(grid) for c in range(3)]  # (i, j, k) per key
+    return chains[np.lexsort(cols[::-1])[0]], margins
+
+
+def equally_good(prob: ChoiceProblem, stages: list, prefix: list, bound: float
+                 ) -> tuple[list, list, list]:
+    """``(family, suffix, edges)``: per key the rows (sorted) some chain within `bound` passes
+    through, and the graph of those chains (`mhvcsp.choice.leximin.equally_good_graph`)."""
+    from .leximin import equally_good_graph
+
+    suffix, edges = equally_good_graph(stages, prob.moving_roots, prefix, bound, float(prob.lam))
+    return [np.flatnonzero(np.isfinite(s)) for s in suffix], suffix, edges
+
+
+def _spread(stages: list, family: list) -> list:
+    """Per key ``{"poses", "spread_mm", "spread_deg"}``: how many poses the family holds and
+    the largest distance of one from their centre (mean position, circular mean rotation)."""
+    out = []
+    for (pos, phi), rows in zip(stages, family):
+        p = pos[rows]
+        rad = np.radians(phi[rows])
+        mean = np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())
+        d = np.sqrt(np.sum((p - p.mean(axis=0)) ** 2, axis=1))
+        turn = np.degrees(np.abs(np.angle(np.exp(1j * (rad - mean)))))
+        out.append({"poses": int(len(rows)), "spread_mm": round(float(d.max()) * 1e3, 3),
+                    "spread_deg": round(float(turn.max()), 3)})
     return out
 
 
@@ -486,19 +545,29 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
     from .margin import grid_indices, margins_of
 
     stages = _moving_stages(prob)
-    full = [np.arange(len(p), dtype=np.int64) for p in prob.poses]
-    values, back, prefix = _dp(prob, stages, full, step_xy)
+    values, back, prefix = _pruned_dp(prob, stages, step_xy, tie)
     indices, info, chains = _central(values, stages, back, tie=tie, lam=float(prob.lam))
     grid = None
     if step_xy and step_deg and step_xy > 0 and step_deg > 0:
         grid = [grid_indices(p, float(step_xy), float(step_deg)) for p in prob.poses]
-    if grid is not None and all(g is not None for g in grid):
-        margins = _margins(grid)
-        if tie > 0:
-            indices, _ = _max_margin(prob, stages, prefix, chains, margins, grid, tie=tie,
-                                     step_xy=step_xy)
-        info["margins"] = [float(margins_of(*g, [j])[0]) for g, j in zip(grid, indices)]
+    on_grid = grid is not None and all(g is not None for g in grid)
+    family = margins = None
+    if tie > 0:
+        bound = _bound(prefix, tie)
+        family, suffix, edges = equally_good(prob, stages, prefix, bound)
+        if any(len(f) == 0 for f in family):   # only rounding can get here
+            family = None
+        elif on_grid:
+            indices, margins = _max_margin(family, suffix, edges, chains, grid, bound)
+    if on_grid:
+        if margins is None:
+            info["margins"] = [float(margins_of(*g, [j])[0]) for g, j in zip(grid, indices)]
+        else:
+            info["margins"] = [float(m[j]) for m, j in zip(margins, indices)]
         info["margin"] = min(info["margins"])
     indices = np.asarray(indices, dtype=np.int64)
-    family = [np.unique(np.append(chains[:, i], j)) for i, j in enumerate(indices)]
+    if family is None:
+        family = [np.unique(np.append(chains[:, i], j)) for i, j in enumerate(indices)]
+    family = [np.union1d(f, [j]) for f, j in zip(family, indices)]
+    info["family"] = _spread(stages, family)
     return indices, info, family
