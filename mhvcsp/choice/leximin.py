@@ -34,7 +34,11 @@ __all__ = ["equally_good_graph", "leximin_chain"]
 
 def _classes(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(angles (c,), class of each (n,))`` of rotations `phi` (degrees)."""
-    return np.unique(np.round(np.asarray(phi, dtype=np.float64) % 360.0, 9), return_inverse=True)
+    key = np.round(np.asarray(phi, dtype=np.float64) % 360.0, 9)
+    if len(key) and np.all(key[1:] >= key[:-1]):    # a search's group comes sorted by rotation
+        change = np.concatenate([[False], key[1:] != key[:-1]])
+        return key[np.concatenate([[True], change[1:]])], np.cumsum(change)
+    return np.unique(key, return_inverse=True)
 
 
 def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: float, lam: float
@@ -65,31 +69,35 @@ def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: flo
         live_b = np.flatnonzero(np.isfinite(g))
         live_cls = np.unique(cls_b[live_b])
         reach = np.flatnonzero(f <= bound)
-        pred = np.zeros_like(pa)   # where a's successor would stand, for the reachable a
-        pred[reach] = pa[reach] + rotate_2d(
-            np.broadcast_to(roots[i + 1, :2] - roots[i, :2], (len(reach), 2)), phia[reach])
         order = reach[np.argsort(cls_a[reach], kind="stable")]
         starts = np.searchsorted(cls_a[order], np.arange(len(ang_a) + 1))
+        dC = roots[i + 1, :2] - roots[i, :2]
         for ca in range(len(ang_a)):
             members = order[starts[ca]:starts[ca + 1]]
-            if len(members) == 0:
+            if len(members) == 0 or len(live_cls) == 0:
                 continue
+            fm = f[members]
             turns = lam * (2.0 - 2.0 * np.cos(np.radians(ang_b[live_cls] - ang_a[ca])))
-            fits = bound - f[members].min() - turns >= 0
+            fits = bound - fm.min() - turns >= 0
+            if not fits.any():
+                continue
+            # where each member's successor would stand
+            pred = pa[members] + rotate_2d(np.broadcast_to(dC, (len(members), 2)), phia[members])
             for cb, turn in zip(live_cls[fits].tolist(), turns[fits].tolist()):
-                room = bound - f[members] - turn
+                room = bound - fm - turn
                 if cb not in trees:
                     live = live_b[cls_b[live_b] == cb]
                     trees[cb] = (live, cKDTree(pb[live]))
                 live, tree = trees[cb]
-                ok = members[room >= 0]
-                hits = tree.query_ball_point(pred[ok], np.sqrt(room[room >= 0]))
+                ok = room >= 0
+                hits = tree.query_ball_point(pred[ok], np.sqrt(room[ok]))
                 counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
                 if counts.sum() == 0:
                     continue
-                a = np.repeat(ok, counts)
+                local = np.repeat(np.flatnonzero(ok), counts)
+                a = members[local]
                 b = live[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])]
-                w = np.sum((pb[b] - pred[a]) ** 2, axis=1) + turn
+                w = np.sum((pb[b] - pred[local]) ** 2, axis=1) + turn
                 keep = f[a] + w + g[b] <= bound
                 ea.append(a[keep]), eb.append(b[keep]), ew.append(w[keep])
         a = np.concatenate(ea) if ea else np.zeros(0, np.int64)

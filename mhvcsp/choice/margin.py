@@ -24,20 +24,22 @@ from .envelope import envelope_1d
 __all__ = ["grid_indices", "group_margins", "capped_margins", "pose_margins"]
 
 
-def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float
+def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float, *,
+                 cells: tuple | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
     """``(i, j, k, n_rot)`` of poses ``(n, 3)`` ``(x, y, phi)`` (metres, degrees) on the grid.
 
     ``i, j`` (n,) int64 count steps of `step_xy` from the group's smallest x and y, ``k`` (n,)
     int64 in ``0..n_rot-1`` steps of `step_deg`. None when a pose is off the grid (by more
-    than 1e-4 step) or `step_deg` does not divide 360.
+    than 1e-4 step) or `step_deg` does not divide 360. `cells`, ``(i, j)`` already known
+    (the same convention), saves computing them again.
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     n_rot = int(round(360.0 / float(step_deg)))
     if n_rot < 1 or abs(n_rot * float(step_deg) - 360.0) > 1e-9 * 360.0:
         return None
-    out = []
-    for col, step, lo in ((0, step_xy, None), (1, step_xy, None), (2, step_deg, 0.0)):
+    out = [] if cells is None else list(cells)
+    for col, step, lo in ((0, step_xy, None), (1, step_xy, None), (2, step_deg, 0.0))[len(out):]:
         v = poses[:, col]
         u = (v - (v.min() if lo is None else lo)) / float(step) if len(v) else v
         r = np.round(u)

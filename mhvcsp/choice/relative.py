@@ -379,7 +379,8 @@ def _grid_stages(prob: ChoiceProblem, sub: list, step_xy: float | None) -> list:
 
 
 def _pruned_dp(prob: ChoiceProblem, stages: list, step_xy: float | None, tie: float):
-    """`_dp` over every solution, exact for every cost within `tie` of the optimum.
+    """`_dp` over every solution, exact for every cost within `tie` of the optimum; also the
+    `_grid_stages` of the groups.
 
     The cutoff starts at four ties (the optimum of a well-posed edit is a small fraction of
     a grid step squared); a DP whose optimum is finite found it exactly, and it is rerun only
@@ -394,12 +395,12 @@ def _pruned_dp(prob: ChoiceProblem, stages: list, step_xy: float | None, tie: fl
     while True:
         values, back, prefix = _dp(prob, stages, full, step_xy, cutoff, grids)
         if not np.isfinite(cutoff):
-            return values, back, prefix
+            return values, back, prefix, grids
         best = float(values.min())
         if np.isfinite(best):
             need = (best + tie) * scale + 1e-300
             if need < cutoff:
-                return values, back, prefix
+                return values, back, prefix, grids
             cutoff = need * 2.0
         else:
             cutoff = cutoff * 16.0 if cutoff < 1e6 else np.inf
@@ -471,12 +472,14 @@ def _max_margin(family: list, suffix: list, edges: list, chains: np.ndarray, gri
     from .margin import margins_of
 
     keys = range(len(grid))
-    margins = []
+    margins, rounded = [], []
     for g, rows in zip(grid, family):
         m = np.full(len(g[0]), np.nan)
         m[rows] = margins_of(*g, rows)
+        r = np.full(len(g[0]), np.nan)
+        r[rows] = np.round(m[rows], 9)
         margins.append(m)
-    rounded = [np.round(m, 9) for m in margins]
+        rounded.append(r)
     lower = float(np.max(np.min([rounded[i][chains[:, i]] for i in keys], axis=0)))
     ceiling = min(float(m[r].max()) for m, r in zip(rounded, family))
     cands = np.unique(np.concatenate([m[r][(m[r] >= lower) & (m[r] <= ceiling)]
@@ -545,11 +548,12 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
     from .margin import grid_indices, margins_of
 
     stages = _moving_stages(prob)
-    values, back, prefix = _pruned_dp(prob, stages, step_xy, tie)
+    values, back, prefix, grids = _pruned_dp(prob, stages, step_xy, tie)
     indices, info, chains = _central(values, stages, back, tie=tie, lam=float(prob.lam))
     grid = None
     if step_xy and step_deg and step_xy > 0 and step_deg > 0:
-        grid = [grid_indices(p, float(step_xy), float(step_deg)) for p in prob.poses]
+        grid = [grid_indices(p, float(step_xy), float(step_deg), cells=None if gs is None
+                             else (gs.ix, gs.iy)) for p, gs in zip(prob.poses, grids)]
     on_grid = grid is not None and all(g is not None for g in grid)
     family = margins = None
     if tie > 0:
