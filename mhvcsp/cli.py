@@ -157,17 +157,22 @@ def _print_edit_summary(result) -> None:
     eg = result.choice.equally_good or {}
     margins = eg.get("margins") or [None] * len(result.searches)
     family = result.choice.family or [None] * len(result.searches)
-    for s, pose, m, fam in zip(result.searches, result.choice.poses, margins, family):
+    spread = eg.get("keys") or [None] * len(result.searches)
+    for s, pose, m, fam, sp in zip(result.searches, result.choice.poses, margins, family, spread):
         deep = "" if m is None else f", margin {m:.2f} grid steps"
-        among = "" if fam is None or len(fam) < 2 else f" of {len(fam)} equally good poses"
+        among = "" if fam is None or len(fam) < 2 else (
+            f" of {len(fam)} equally good poses" + ("" if sp is None else
+                                                    f" (up to {sp['spread_mm']:.0f} mm and "
+                                                    f"{sp['spread_deg']:.1f} deg from their centre)"))
         print(f"  {s.name}: {len(s.group)} solutions in {s.seconds:.2f} s; chosen x={pose[0]:.3f} "
               f"y={pose[1]:.3f} phi={pose[2]:.1f}{among}{deep}")
-    if eg and eg["solutions"] > 1:
+    if eg and eg.get("poses", eg["solutions"]) > len(result.searches):
         rule = (f"the one deepest inside the groups was chosen (margin {eg['margin']:.2f} grid "
                 "steps)" if "margin" in eg else "the most central one was chosen")
-        print(f"  {eg['solutions']} equally good chains (within {eg['tie']:.2g} m^2 of the "
-              f"optimum), up to {eg['spread_m'] * 1000:.0f} mm and {eg['spread_deg']:.1f} degrees "
-              f"from their centre; {rule}; add a key segment or bounds to pin it down")
+        print(f"  equally good chains (within {eg['tie']:.2g} m^2 of the optimum) pass through "
+              f"{eg.get('poses', '?')} poses and end at {eg['solutions']}, up to "
+              f"{eg['spread_m'] * 1000:.0f} mm and {eg['spread_deg']:.1f} degrees from their "
+              f"key's centre; {rule}; add a key segment or bounds to pin it down")
     if getattr(result, "check", None) is not None:
         print(f"  interpenetration: {result.check.line()}")
     for c in getattr(result, "collisions", []):

@@ -325,7 +325,8 @@ class EditResult:
                        **self.choice.objective.as_dict(),
                        "group_sizes": self.choice.group_sizes.tolist(),
                        "reduced_sizes": self.choice.reduced_sizes.tolist(),
-                       **({"equally_good": self.choice.equally_good}
+                       **({"equally_good": {k: v for k, v in self.choice.equally_good.items()
+                                            if k != "keys"}}
                           if self.choice.equally_good is not None else {}),
                        **self._family_json()},
             "metrics": quality_metrics(self),
@@ -336,14 +337,17 @@ class EditResult:
 
     def _family_json(self) -> dict:
         """``{"family": [...]}``: per key the rows of solutions/NAME.csv that an equally good
-        chain passes through and the chosen pose's margin (grid steps, METHOD.md 7)."""
+        chain passes through (the exact family), how far they spread from their centre (mm,
+        degrees) and the chosen pose's margin (grid steps, METHOD.md 7)."""
         fam, eg = self.choice.family, self.choice.equally_good or {}
         if fam is None:
             return {}
         margins = eg.get("margins") or [None] * len(fam)
+        spread = eg.get("keys") or [{}] * len(fam)
         return {"family": [{"name": s.name, "poses": int(len(rows)), "margin": m,
+                            **{k: sp[k] for k in ("spread_mm", "spread_deg") if k in sp},
                             "rows": [int(r) for r in rows]}
-                           for s, rows, m in zip(self.searches, fam, margins)]}
+                           for s, rows, m, sp in zip(self.searches, fam, margins, spread)]}
 
     def write(self, out, *, meshes: bool = False, usd: bool = False) -> Path:
         """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""

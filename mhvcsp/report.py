@@ -53,6 +53,11 @@ def _fig(fig) -> str:
     return f'<img style="max-width:100%" src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
 
 
+def _num(value, fmt: str) -> str:
+    """`value` formatted, ``-`` when it is missing."""
+    return "-" if value is None else format(value, fmt)
+
+
 def _table(rows: list[list], head: list[str]) -> str:
     th = "".join(f"<th>{html.escape(str(h))}</th>" for h in head)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>"
@@ -249,13 +254,17 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
         rule = (f"the chain deepest inside its groups was chosen: its margin, the smallest "
                 f"distance of its poses to a pose outside their group, is {eg['margin']:.2f} "
                 "grid steps" if "margin" in eg else "the most central one was chosen")
-        parts.append(f"<p>{eg['solutions']} equally good chains (within {eg['tie']:.2g} "
-                     f"m&sup2; of the optimum), spread up to {eg['spread_m'] * 1000:.0f} mm and "
-                     f"{eg['spread_deg']:.1f} degrees from their centre; {rule} (METHOD.md 7).</p>")
+        parts.append(f"<p>The equally good chains (within {eg['tie']:.2g} m&sup2; of the "
+                     f"optimum) pass through {eg.get('poses', '?')} poses and end at "
+                     f"{eg['solutions']}, spread up to {eg['spread_m'] * 1000:.0f} mm and "
+                     f"{eg['spread_deg']:.1f} degrees from their key's centre; {rule} "
+                     "(METHOD.md 7).</p>")
         if families:
-            parts.append(_table([[n, f["poses"], "-" if f["margin"] is None else
-                                  f"{f['margin']:.2f}"] for n, f in families.items()],
-                                ["key", "poses on equally good chains", "margin (grid steps)"]))
+            parts.append(_table([[n, f["poses"], _num(f.get("spread_mm"), ".0f"),
+                                  _num(f.get("spread_deg"), ".1f"), _num(f["margin"], ".2f")]
+                                 for n, f in families.items()],
+                                ["key", "poses on equally good chains", "spread (mm)",
+                                 "spread (deg)", "chosen margin (grid steps)"]))
     for i, k in enumerate(result["key"]):
         name = k["name"]
         parts.append(f"<h3>{html.escape(name)}</h3>")

@@ -193,7 +193,7 @@ def _brute_leximin(groups, roots_B, step, deg, tie):
         vec = tuple(sorted(round(float(m[r]), 9) for m, r in zip(pose_m, c)))
         return tuple(-v for v in vec), tuple(tuple(cells[i][r]) for i, r in enumerate(c))
 
-    return min((tuple(c) for c in good), key=key), pose_m
+    return min((tuple(c) for c in good), key=key), pose_m, good
 
 
 @settings(max_examples=25, deadline=None)
@@ -213,8 +213,12 @@ def test_choice_is_the_leximin_chain_of_the_equally_good(seed, n_keys):
     tie = float(rng.choice([0.003, 0.02, 0.3]))
     choice = choose_solutions(groups, np.zeros((n_keys, 3)), roots_B, f, f, objective="relative",
                               step_xy=step, step_deg=deg, tie=tie)
-    best, _ = _brute_leximin(groups, roots_B, step, deg, tie)
+    best, _, good = _brute_leximin(groups, roots_B, step, deg, tie)
     assert tuple(choice.indices) == best
+    # the family is exact: every row some chain within the tie passes through, and only those
+    for i, rows in enumerate(choice.family):
+        np.testing.assert_array_equal(rows, np.unique(good[:, i]))
+    assert choice.equally_good["poses"] == sum(len(np.unique(good[:, i])) for i in range(n_keys))
 
 
 def test_the_second_smallest_margin_decides_when_the_smallest_ties():
@@ -237,7 +241,7 @@ def test_the_second_smallest_margin_decides_when_the_smallest_ties():
     c = choose_solutions(groups, np.zeros((2, 3)), roots_B, f, f, objective="relative",
                          step_xy=step, step_deg=deg, tie=tie)
     assert c.equally_good["solutions"] == 11
-    best, pose_m = _brute_leximin(groups, roots_B, step, deg, tie)
+    best, pose_m, _ = _brute_leximin(groups, roots_B, step, deg, tie)
     assert tuple(c.indices) == best
     margins = [m[r] for m, r in zip(pose_m, c.indices)]
     assert margins[0] == pytest.approx(1.0)

@@ -94,14 +94,17 @@ class Choice:
     group_sizes, reduced_sizes : (I,) int64
         Solutions per key segment before and after the exact reduction.
     equally_good : dict or None
-        Relative objective only: ``{"tie", "optimum", "solutions", "spread_m", "spread_deg"}``,
-        how many chain ends are within ``tie`` (m^2) of the optimal cost and how far they
-        spread from their centre (metres, degrees). A large spread says the key segments leave the placement
-        under-determined: add a key segment or bounds. On the pose grid also ``"margin"``, the
-        chosen chain's margin, and ``"margins"``, each key's (grid steps, METHOD.md 7).
+        Relative objective only: ``{"tie", "optimum", "solutions", "poses", "spread_m",
+        "spread_deg", "keys"}``: how many chain ends are within ``tie`` (m^2) of the optimal
+        cost, how many poses the equally good chains pass through (all keys), how far those
+        spread from their key's centre at most (metres, degrees), and per key ``{"poses",
+        "spread_mm", "spread_deg"}``. A large spread says the key segments leave the
+        placement under-determined: add a key segment or bounds. On the pose grid also
+        ``"margin"``, the chosen chain's margin, and ``"margins"``, each key's (grid steps,
+        METHOD.md 7).
     family : list of (m_i,) int64 or None
-        Relative objective only: per key the sorted rows of its group that an equally good
-        chain passes through (the chosen one included), for display.
+        Relative objective only: per key the sorted rows of its group that some chain within
+        the tie passes through (the exact family, the chosen one included).
     """
 
     indices: np.ndarray

@@ -541,9 +541,13 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
     With the grid (`step_xy` and `step_deg`, poses on it) the margin rule picks among them
     (`_max_margin`, `mhvcsp.choice.margin`); otherwise the one nearest their centre
     (`_central`). ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good,
-    family)``: ``{"tie", "optimum", "solutions", "spread_m", "spread_deg"}`` (with the grid also
-    ``"margin"``, the chosen chain's margin in grid steps, and ``"margins"``, each key's pose
-    margin), and per key the rows (sorted) that some equally good chain passes through.
+    family)``: per key the rows (sorted) that some chain within `tie` of the optimum passes
+    through (the exact family, `equally_good`; with ``tie == 0`` the optimum), and
+    ``{"tie", "optimum", "solutions", "poses", "spread_m", "spread_deg", "keys"}``: the chain
+    ends within the tie, the family's poses over all keys, the largest distance of a family
+    pose from its key's family centre (metres, degrees), and per key ``{"poses",
+    "spread_mm", "spread_deg"}``; with the grid also ``"margin"``, the chosen chain's margin
+    in grid steps, and ``"margins"``, each key's pose margin.
     """
     from .margin import grid_indices, margins_of
 
@@ -573,5 +577,8 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
     if family is None:
         family = [np.unique(np.append(chains[:, i], j)) for i, j in enumerate(indices)]
     family = [np.union1d(f, [j]) for f, j in zip(family, indices)]
-    info["family"] = _spread(stages, family)
+    info["keys"] = _spread(stages, family)
+    info["poses"] = int(sum(k["poses"] for k in info["keys"]))
+    info["spread_m"] = max(k["spread_mm"] for k in info["keys"]) / 1e3
+    info["spread_deg"] = max(k["spread_deg"] for k in info["keys"])
     return indices, info, family
