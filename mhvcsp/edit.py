@@ -645,6 +645,7 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
         np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
         lam=lam, anchor=anchor, objective=objective,
         step_xy=float(plan.script.grid.step_xy) / FACTOR,
+        step_deg=float(plan.script.grid.step_deg) / FACTOR,
     )
     return refined, fine
 

@@ -154,6 +154,16 @@ def key_frames(kind: str, b1: Build, b2: Build, shift: float) -> tuple[list, lis
         d0 = make_state((D, 0), 180, n2["rhand"], np.degrees(n2["sword"]), n2["lhand"])
         d1 = replace_state(d0, rhand=(0.15, -0.30, 1.45), sword=np.radians([-30, 75]),
                            lhand=(0.10, 0.32, 1.40))
+        if kind == "push":
+            # B gives way: it starts PRESS nearer and is pushed back to its place by 15 % of
+            # the segment, so that every voxel of B near the glove's end is deep inside B at
+            # the first frames. Held still, a voxel of its chest 0.1 mm inside the surface
+            # flickered empty through the first 6 frames of the re-meshed capture (t_start 6 >
+            # e_t), and the truth broke end&start (METHOD.md 2 closes gaps, not a late start)
+            near = replace_state(d0, root=(D - PRESS, 0))
+            return ([(0, p0, "lin"), (0.15, p0, "lin"), (0.80, p_meet, "in2"), (1, p1, "lin")],
+                    [(0, near, "lin"), (0.15, d0, "out2"), (0.2, d0, "lin"),
+                     (0.9, d1, "smooth"), (1, d1, "lin")])
         return ([(0, p0, "lin"), (0.15, p0, "lin"), (0.80, p_meet, "in2"), (1, p1, "lin")],
                 [(0, d0, "lin"), (0.2, d0, "lin"), (0.9, d1, "smooth"), (1, d1, "lin")])
     raise ValueError(f"unknown key design {kind!r}")
