@@ -30,7 +30,9 @@ chains within ``tie`` of the optimum as equally good and, on the pose grid, take
 poses lie deepest inside their groups (the margin rule, METHOD.md 7, `_max_margin`: the largest
 chain margin, then leximin over the sorted pose margins, `mhvcsp.choice.leximin`), off the
 grid the one nearest their centre (`_central`); it says how many there were and how far they
-spread.
+spread. The DP runs with a cost cutoff a few ties above the optimum (`_pruned_dp`: exact below
+it), and the equally good graph (`equally_good`) gives the exact family, every pose some chain
+within the tie passes through; the margins are measured on the family only.
 """
 from __future__ import annotations
 
@@ -325,20 +327,19 @@ class _GridStage:
         return int(self.ix.max()) + 1, int(self.iy.max()) + 1
 
 
-def _dp(prob: ChoiceProblem, stages: list, rows: list, step_xy: float | None,
+def _dp(prob: ChoiceProblem, sub: list, step_xy: float | None,
         cutoff: float = np.inf, grids: list | None = None) -> tuple[np.ndarray, list, list]:
-    """The relative DP over the solutions `rows[i]` (int64 arrays, None for all) of every key.
+    """The relative DP over the poses ``sub[i] = (pos, phi)`` of every key (`_moving_stages`).
 
-    Returns ``(values, back, prefix)``: the best chain cost ending at each of ``rows[-1]``,
-    the predecessor tables in positions of ``rows`` (see `_chains`), and per key the best cost
-    of a chain of the keys up to it ending at each of its rows (``prefix[-1] is values``).
+    Returns ``(values, back, prefix)``: the best chain cost ending at each pose of the last
+    key, the predecessor tables (see `_chains`), and per key the best cost of a chain of the
+    keys up to it ending at each of its poses (``prefix[-1] is values``).
     Costs of `cutoff` or more are ``inf``: every cost below it is exact (a chain's prefix
     costs never exceed its cost), and the transitions skip what cannot get below it.
-    `grids` (`_grid_stages` of the same rows) saves building them again.
+    `grids` (`_grid_stages` of the same poses) saves building them again.
     """
     n_keys = len(prob.poses)
     roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
-    sub = [(pos, phi) if r is None else (pos[r], phi[r]) for (pos, phi), r in zip(stages, rows)]
     if grids is None:
         grids = _grid_stages(prob, sub, step_xy)
     cutoff = float(cutoff)
@@ -388,12 +389,11 @@ def _pruned_dp(prob: ChoiceProblem, stages: list, step_xy: float | None, tie: fl
     sixteen times larger cutoff when nothing was below it. The equally good chains, the
     prefixes within the tie and the predecessors on them are those of the full DP.
     """
-    full = [None] * len(stages)
     grids = _grid_stages(prob, stages, step_xy)
     cutoff = 4.0 * tie if tie > 0 else np.inf
     scale = 1.0 + 1e-9
     while True:
-        values, back, prefix = _dp(prob, stages, full, step_xy, cutoff, grids)
+        values, back, prefix = _dp(prob, stages, step_xy, cutoff, grids)
         if not np.isfinite(cutoff):
             return values, back, prefix, grids
         best = float(values.min())
@@ -480,10 +480,13 @@ def _max_margin(family: list, suffix: list, edges: list, chains: np.ndarray, gri
         r[rows] = np.round(m[rows], 9)
         margins.append(m)
         rounded.append(r)
-    lower = float(np.max(np.min([rounded[i][chains[:, i]] for i in keys], axis=0)))
+    chain_m = np.min([rounded[i][chains[:, i]] for i in keys], axis=0)
+    chain_m = chain_m[np.isfinite(chain_m)]   # nan: a DP chain the graph rounded away
     ceiling = min(float(m[r].max()) for m, r in zip(rounded, family))
+    lower = float(chain_m.max()) if len(chain_m) else min(float(m[r].min())
+                                                          for m, r in zip(rounded, family))
     cands = np.unique(np.concatenate([m[r][(m[r] >= lower) & (m[r] <= ceiling)]
-                                      for m, r in zip(rounded, family)]))
+                                      for m, r in zip(rounded, family)] + [[min(lower, ceiling)]]))
     live = [np.isfinite(s) for s in suffix]
 
     def deep(threshold):
@@ -502,7 +505,8 @@ def _max_margin(family: list, suffix: list, edges: list, chains: np.ndarray, gri
     if found is not None:
         return found[0], margins
     # only rounding can get here: keep the DP's own chains of that margin
-    chains = chains[np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower]
+    deep = np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower
+    chains = chains[deep] if deep.any() else chains
     cols = [g[c][chains[:, i]] for i, g in enumerate(grid) for c in range(3)]  # (i, j, k) per key
     return chains[np.lexsort(cols[::-1])[0]], margins
 
