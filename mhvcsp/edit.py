@@ -311,7 +311,8 @@ class EditResult:
                        **self.choice.objective.as_dict(),
                        "group_sizes": self.choice.group_sizes.tolist(),
                        "reduced_sizes": self.choice.reduced_sizes.tolist(),
-                       **({"equally_good": self.choice.equally_good}
+                       **({"equally_good": {k: v for k, v in self.choice.equally_good.items()
+                                            if k != "keys"}}
                           if self.choice.equally_good is not None else {}),
                        **self._family_json()},
             "metrics": quality_metrics(self),
@@ -322,14 +323,17 @@ class EditResult:
 
     def _family_json(self) -> dict:
         """``{"family": [...]}``: per key the rows of solutions/NAME.csv that an equally good
-        chain passes through and the chosen pose's margin (grid steps, METHOD.md 7)."""
+        chain passes through (the exact family), how far they spread from their centre (mm,
+        degrees) and the chosen pose's margin (grid steps, METHOD.md 7)."""
         fam, eg = self.choice.family, self.choice.equally_good or {}
         if fam is None:
             return {}
         margins = eg.get("margins") or [None] * len(fam)
+        spread = eg.get("keys") or [{}] * len(fam)
         return {"family": [{"name": s.name, "poses": int(len(rows)), "margin": m,
+                            **{k: sp[k] for k in ("spread_mm", "spread_deg") if k in sp},
                             "rows": [int(r) for r in rows]}
-                           for s, rows, m in zip(self.searches, fam, margins)]}
+                           for s, rows, m, sp in zip(self.searches, fam, margins, spread)]}
 
     def write(self, out, *, meshes: bool = False, usd: bool = False) -> Path:
         """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""
@@ -627,6 +631,7 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
         np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
         lam=lam, anchor=anchor, objective=objective,
         step_xy=float(plan.script.grid.step_xy) / FACTOR,
+        step_deg=float(plan.script.grid.step_deg) / FACTOR,
     )
     return refined, fine
 
