@@ -37,7 +37,8 @@ def _not_built(what: str) -> Callable[[argparse.Namespace], int]:
 def _cmd_synth(args: argparse.Namespace) -> int:
     from .synth import write_synthetic
 
-    path = write_synthetic(args.out, size=args.size, seed=args.seed, progress=not args.quiet)
+    path = write_synthetic(args.out, size=args.size, seed=args.seed, actors=args.actors,
+                           progress=not args.quiet)
     print(f"synthetic capture written to {path} (edit script: {path / 'edit.toml'})")
     return 0
 
@@ -232,6 +233,17 @@ def _cmd_scene_edit(args: argparse.Namespace) -> int:
             if sm["collision_free"] else
             f"{sm['frames_overlapping']} of {sm['frames']} timeline frames overlap (worst "
             f"{sm['worst_m3'] * 1e6:.1f} cm^3, {sm['worst_pair']}, frame {sm['worst_frame']})"))
+    metrics = result.result_json()["metrics"]
+    if "truth" in metrics:
+        rows = metrics["truth"]
+        inside = sum(r["truth_in_group"] for r in rows)
+        print(f"  ground truth: in {inside} of {len(rows)} solution groups; chosen poses within "
+              f"{max(r['error_mm'] for r in rows):.1f} mm and "
+              f"{max(r['error_deg'] for r in rows):.1f} deg of it")
+        placed = metrics.get("placement_truth")
+        if placed:
+            print(f"  placed actors within {placed['worst_mm']:.1f} mm and "
+                  f"{placed['worst_deg']:.1f} deg of their true placement at every key")
     for cyc in c.cycles:
         state = "consistent" if cyc["consistent"] else "INCONSISTENT"
         print(f"  cycle {'-'.join(cyc['cycle'])} closed by {cyc['name']}: {state}, "
@@ -408,6 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--size", choices=["demo", "paper"], default="demo")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--actors", type=int, choices=[2, 3], default=2,
+                   help="2: the sword fight; 3: a key segment per pair, the third watching")
     p.set_defaults(run=lambda a: _cmd_synth(a))
 
     p = sub.add_parser("validate", help="check an edit script and its inputs without editing")

@@ -44,7 +44,7 @@ from .errors import NoSolutionError, ScriptError
 from .io import versions
 
 __all__ = ["SceneResult", "scene_keys", "choose", "fidelity_filter", "scene_transforms",
-           "check_scene",
+           "check_scene", "placement_truth",
            "edit_scene", "run_scene_edit"]
 
 
@@ -344,10 +344,22 @@ class SceneResult:
             "key": keys,
             "transitional": [self._path_json(k, v) for k, v in self.paths.items()],
             "choice": {"objective": "relative", **self.choice.summary()},
-            "metrics": {"frames": self.check} if self.check is not None else {},
+            "metrics": self._metrics(),
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
             "versions": versions(),
         }
+
+    def _metrics(self) -> dict:
+        from .metrics import truth_comparison
+
+        out = {"frames": self.check} if self.check is not None else {}
+        truth = truth_comparison(self)
+        if truth is not None:
+            out["truth"] = truth
+            placed = placement_truth(self)
+            if placed is not None:
+                out["placement_truth"] = placed
+        return out
 
     @staticmethod
     def _path_json(span: tuple, rec: dict) -> dict:
@@ -376,6 +388,34 @@ class SceneResult:
             s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
         write_json(folder / "result.json", self.result_json())
+
+
+def placement_truth(result) -> dict | None:
+    """Every placed actor's chosen edit at each of its keys against the ``edits`` of
+    ``ground_truth.json`` beside the script (`mhvcsp synth --actors 3`), or None: per actor and
+    key the distance (mm) between where the chosen and the true edit put its root, and the
+    difference of their turns (degrees); and the worst of each."""
+    import json
+
+    from .geometry.rigid import apply_edit, wrap_deg
+
+    path = Path(result.plan.script.base_dir) / "ground_truth.json"
+    try:
+        edits = json.loads(path.read_text())["edits"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    rows = []
+    for i, spec in enumerate(result.plan.script.keys):
+        for a in spec.between:
+            if a == result.choice.anchor or a not in edits:
+                continue
+            got, want = result.choice.edit(a, i), np.asarray(edits[a]["edit"], float)
+            root = np.asarray(_volume(result.plan, result.problems, i, a).root)[:2]
+            err = float(np.hypot(*(apply_edit(got, root) - apply_edit(want, root))))
+            rows.append({"actor": a, "key": spec.name, "error_mm": round(err * 1000.0, 3),
+                         "error_deg": round(abs(float(wrap_deg(got[0] - want[0]))), 4)})
+    return {"rows": rows, "worst_mm": max((r["error_mm"] for r in rows), default=0.0),
+            "worst_deg": max((r["error_deg"] for r in rows), default=0.0)}
 
 
 def _refuse_unsupported(script) -> None:

@@ -13,6 +13,9 @@ transforms; its methods give capsules, normalised frames and head poses. `frame_
 obvious evaluation of every interaction and fidelity condition of a key segment on the signed
 distance field, which the tests use to prove the data right.
 On disk: `write_synthetic(out, size=..., seed=...)` (command ``mhvcsp synth``).
+Three actors (``mhvcsp synth --actors 3``, `write_synthetic(..., actors=3)`): `mhvcsp.synth.group`,
+A, B and a third actor C meeting pair by pair with the same key designs, the ground truth an
+edit per actor.
 
 Modules: `humanoid` (the capsule body and its pose), `design` (the key segments, the plans of
 the sizes, the script's grid), `choreography` (the joint scene), `capture` (frame meshes and
@@ -95,6 +98,7 @@ from __future__ import annotations
 from .capture import frame_meshes, head_track
 from .choreography import Choreography, MotionSegment, make_choreography
 from .design import KEYS, PLANS, SIZES, KeyDesign
+from .group import GROUP_PLANS, group_edit_toml, group_truth, make_group_choreography
 from .humanoid import PARTS, BodyPose, Build
 from .truth import KeyCheck, check_key, grid_pose, ground_truth, segment_voxels
 from .write import edit_toml, write_ply, write_synthetic
@@ -120,4 +124,8 @@ __all__ = [
     "edit_toml",
     "write_ply",
     "write_synthetic",
+    "GROUP_PLANS",
+    "make_group_choreography",
+    "group_edit_toml",
+    "group_truth",
 ]

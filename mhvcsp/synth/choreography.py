@@ -81,10 +81,11 @@ class MotionSegment:
     length: int         # true frames
     lengths: dict       # {"A": capture frames, "B": capture frames}
     design: KeyDesign | None = None
+    between: tuple = ("A", "B")   # a key's two actors (role 1, role 2); a scene's: all
 
     @property
     def tau(self) -> int:
-        return min(self.lengths["A"], self.lengths["B"])
+        return min(self.lengths[a] for a in self.between)
 
 
 @dataclass(frozen=True, eq=False)
@@ -323,12 +324,7 @@ def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:
                     key_tracks[ki][actor] = tuple((t, _unwrap(st, prev["yaw"]), p)
                                                   for t, st, p in key_tracks[ki][actor])
                     nxt = key_tracks[ki][actor][0][1]
-                if name == "hold":
-                    tracks[actor].append(_Track(keys=((0, prev, "lin"), (1, nxt, "lin"))))
-                else:
-                    bend = rng.choice([-1, 1]) * rng.uniform(0.25, 0.5)
-                    tracks[actor].append(_Track(keys=((0, prev, "lin"), (1, nxt, "lin")),
-                                                walk=True, bend=bend, neutral=neutral))
+                tracks[actor].append(_joining(name, prev, nxt, neutral, rng, (0.25, 0.5)))
             else:
                 tracks[actor].append(_Track(keys=key_tracks[ki][actor]))
         if name not in ("walk", "hold"):
@@ -371,6 +367,15 @@ def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:
         dist = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(roots, axis=0).T))])
         choreo.gait[actor] = (times, dist)
     return choreo
+
+
+def _joining(name: str, prev: dict, nxt: dict, neutral: dict, rng, bend: tuple) -> _Track:
+    """The transitional track from state `prev` to `nxt`: a ``hold`` moves straight, a walk
+    bulges sideways by a random `bend` ``(low, high)`` metres and relaxes the arms."""
+    if name == "hold":
+        return _Track(keys=((0, prev, "lin"), (1, nxt, "lin")))
+    b = rng.choice([-1, 1]) * rng.uniform(*bend)
+    return _Track(keys=((0, prev, "lin"), (1, nxt, "lin")), walk=True, bend=b, neutral=neutral)
 
 
 def _unwrap(state: dict, ref_yaw: float) -> dict:

@@ -77,36 +77,53 @@ def edit_toml(choreo: Choreography) -> str:
             continue
         d = s.design
         ra, rb = choreo.capture_range("A", i), choreo.capture_range("B", i)
-        forbid = ", ".join(f'["{x}", "{y}"]' for x, y in d.forbid)
         lines += ["[[key]]", f'name = "{s.name}"', f"A = [{ra[0]}, {ra[1]}]",
-                  f"B = [{rb[0]}, {rb[1]}]", f'type = "{d.type}"']
-        if d.mode:
-            lines.append(f'mode = "{d.mode}"')
-        lines += [f'parts = ["{d.parts[0]}", "{d.parts[1]}"]', f"forbid = [{forbid}]",
-                  "visibility = { half_angle = 40.0 }",
-                  f"tolerance = {{ frames = {d.frames}, contact = {d.contact:.3f} }}", ""]
-    lines += ["[path]", "delta = 0.5", "lambda = 1.0", "alpha = 20.0", "v_k = 0.02",
+                  f"B = [{rb[0]}, {rb[1]}]", *key_design_lines(d)]
+    return "\n".join(lines + PATH_LINES)
+
+
+PATH_LINES = ["[path]", "delta = 0.5", "lambda = 1.0", "alpha = 20.0", "v_k = 0.02",
               "r_k = 0.02", ""]
-    return "\n".join(lines)
+
+
+def key_design_lines(d) -> list:
+    """The lines of a ``[[key]]`` table after its frame ranges, from its `KeyDesign`."""
+    forbid = ", ".join(f'["{x}", "{y}"]' for x, y in d.forbid)
+    lines = [f'type = "{d.type}"'] + ([f'mode = "{d.mode}"'] if d.mode else [])
+    return lines + [f'parts = ["{d.parts[0]}", "{d.parts[1]}"]', f"forbid = [{forbid}]",
+                    "visibility = { half_angle = 40.0 }",
+                    f"tolerance = {{ frames = {d.frames}, contact = {d.contact:.3f} }}", ""]
 
 
 def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0,
-                    progress: bool = True, workers: int | None = None) -> Path:
+                    actors: int = 2, progress: bool = True, workers: int | None = None) -> Path:
     """Write the synthetic capture, its edit script and ground truth into folder `out`.
 
-    The folder is written atomically (`mhvcsp.io.atomic_output_dir`); the same `size` and
-    `seed` always give the same bytes. `workers` processes build the frames (default: the
-    CPU count, at most 4; 1 = in this process). Returns the folder (absolute path).
+    `actors` is 2 (the sword fight) or 3 (`mhvcsp.synth.group`: a key per pair, the third
+    actor watching). The folder is written atomically (`mhvcsp.io.atomic_output_dir`); the
+    same `size`, `seed` and `actors` always give the same bytes. `workers` processes build the
+    frames (default: the CPU count, at most 4; 1 = in this process). Returns the folder
+    (absolute path).
     """
     if size not in PLANS:
         raise ScriptError(f"--size {size!r} is not known; use one of {list(SIZES)}")
-    choreo = make_choreography(size, seed)
-    jobs = [(_write_frame, (a, f, None)) for a in "AB" for f in range(choreo.n_frames(a))]
+    if isinstance(actors, bool) or actors not in (2, 3):
+        raise ScriptError(f"--actors {actors!r} is not supported; use 2 or 3")
+    if actors == 3:
+        from .group import group_edit_toml, group_truth, make_group_choreography
+
+        choreo = make_group_choreography(size, seed)
+        script_of, truth_of = group_edit_toml, group_truth
+    else:
+        choreo = make_choreography(size, seed)
+        script_of, truth_of = edit_toml, ground_truth
+    names = tuple(choreo.builds)
+    jobs = [(_write_frame, (a, f, None)) for a in names for f in range(choreo.n_frames(a))]
     vjobs = [(_voxel_job, (a, i)) for i, s in enumerate(choreo.segments) if s.kind == "key"
-             for a in "AB"]
+             for a in (names if actors == 2 else s.between)]
     workers = min(4, os.cpu_count() or 1) if workers is None else max(1, int(workers))
     with atomic_output_dir(out) as tmp:
-        for a in "AB":
+        for a in names:
             (tmp / a).mkdir()
         jobs = [(fn, (a, f, str(tmp))) for fn, (a, f, _) in jobs]
         voxels, counts = {}, {}
@@ -134,17 +151,17 @@ def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0
                     report()
         if progress and tty:
             print(file=sys.stderr)
-        for a in "AB":
+        for a in names:
             eye, gaze = head_track(choreo, a)
             with open(tmp / a / "head.csv", "w", encoding="ascii") as fh:
                 fh.write("frame,eye_x,eye_y,eye_z,gaze_x,gaze_y,gaze_z\n")
                 for f in range(len(eye)):
                     fh.write(f"{f},{eye[f, 0]:.3f},{eye[f, 1]:.3f},{eye[f, 2]:.3f},"
                              f"{gaze[f, 0]:.6f},{gaze[f, 1]:.6f},{gaze[f, 2]:.6f}\n")
-        truth = ground_truth(choreo, voxels=voxels)
+        truth = truth_of(choreo, voxels=voxels)
         truth["triangles"] = {a: {p: [counts[(a, f)][p] for f in range(choreo.n_frames(a))]
-                                  for p in PARTS} for a in "AB"}
-        (tmp / "edit.toml").write_text(edit_toml(choreo), encoding="utf-8")
+                                  for p in PARTS} for a in names}
+        (tmp / "edit.toml").write_text(script_of(choreo), encoding="utf-8")
         write_json(tmp / "ground_truth.json", truth)
     return Path(out).expanduser().absolute()
 

@@ -1,0 +1,112 @@
+"""`mhvcsp synth --actors 3` (issue 18): a key per pair, the truth for every placed actor, each
+actor written as captured alone; and the whole edit of it through the command line."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mhvcsp.cli import main
+from mhvcsp.errors import ScriptError
+from mhvcsp.geometry.rigid import apply_edit, compose_edits, invert_edit, wrap_deg
+
+
+@pytest.fixture(scope="module")
+def choreo():
+    from mhvcsp.synth.group import make_group_choreography
+
+    return make_group_choreography("demo", 0)
+
+
+def test_every_pair_meets_and_the_third_watches(choreo):
+    pairs = [frozenset(s.between) for s in choreo.segments if s.kind == "key"]
+    assert set(pairs) == {frozenset("AB"), frozenset("BC"), frozenset("AC")}
+    assert tuple(choreo.builds) == ("A", "B", "C")
+    for s in choreo.segments:
+        if s.kind == "key":
+            (third,) = set("ABC") - set(s.between)
+            poses = [choreo.pose(third, u) for u in (s.start, s.start + s.length - 1)]
+            assert np.allclose(poses[0].root, poses[1].root)   # stands still while it watches
+            for a in s.between:
+                d = np.hypot(*(choreo.pose(a, s.start).root - poses[0].root))
+                assert d > 1.5, (s.name, a, third, d)
+
+
+def test_no_two_bodies_meet_outside_their_keys_in_the_edited_timeline(choreo):
+    from mhvcsp.synth.group import CLEARANCE, NEAR_KEY, closest_bodies
+
+    gaps = closest_bodies(choreo)
+    assert gaps.pop("ok")
+    assert set(gaps) == {"A-B", "A-C", "B-C"}
+    for name, g in gaps.items():
+        assert g["gap_m"] >= g["need_m"] and g["need_m"] in (CLEARANCE, NEAR_KEY), (name, g)
+
+
+def test_truth_edits_compose_to_every_keys_pose(choreo):
+    """The pose of a key's second actor in its first's capture (what its search looks for) is the
+    composition of the two actors' true edits into the anchor's coordinates."""
+    from mhvcsp.synth.group import group_truth
+
+    truth = group_truth(choreo)
+    assert truth["actors"] == ["A", "B", "C"] and truth["anchor"] == "A"
+    assert np.allclose(truth["edits"]["A"]["edit"], 0.0, atol=1e-9)
+    for k in truth["key"]:
+        p, q = k["between"]
+        rel = compose_edits(invert_edit(truth["edits"][p]["edit"]), truth["edits"][q]["edit"])
+        xy = apply_edit(rel, np.asarray(k["roots"][q])[:2])
+        assert np.allclose(xy, [k["x"], k["y"]], atol=1e-9), k["name"]
+        assert abs(wrap_deg(rel[0] - k["phi"])) < 1e-9
+        # the world is the same for both: the roots, mapped to the world, stand L apart
+        m = {a: np.linalg.inv(np.asarray(truth["capture"][a]["matrix"])) for a in (p, q)}
+        wp = m[p] @ np.r_[k["roots"][p], 1.0]
+        wq = m[q] @ np.r_[k["roots"][q], 1.0]
+        assert math.isclose(np.hypot(*(wp - wq)[:2]), k["L"], abs_tol=1e-9)
+
+
+def test_script_parses_and_its_timeline_is_the_checked_one(choreo, tmp_path):
+    from mhvcsp.inputs.script import load_script
+    from mhvcsp.synth.group import group_edit_toml, group_timeline
+
+    (tmp_path / "edit.toml").write_text(group_edit_toml(choreo))
+    script = load_script(tmp_path / "edit.toml", check_inputs=False)
+    assert not script.is_pair and script.anchor == "A"
+    assert [k.between for k in script.keys] == [s.between for s in choreo.segments
+                                                if s.kind == "key"]
+    counts = {a: choreo.n_frames(a) for a in "ABC"}
+    from mhvcsp.timeline import Timeline
+
+    tl = Timeline.from_script(script, counts=counts)
+    ref = group_timeline(choreo)
+    assert tl.n_frames == ref.n_frames
+    for a in "ABC":
+        assert np.array_equal(tl.source[a], ref.source[a])
+
+
+def test_unknown_actor_count_is_refused(tmp_path):
+    from mhvcsp.synth import write_synthetic
+
+    with pytest.raises(ScriptError, match="--actors 4"):
+        write_synthetic(tmp_path / "x", actors=4)
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_three_actor_demo_edits_with_the_truth_in_every_group(tmp_path):
+    data, out = tmp_path / "data", tmp_path / "run"
+    assert main(["-q", "synth", "--actors", "3", "--size", "demo", "--out", str(data)]) == 0
+    truth = json.loads((data / "ground_truth.json").read_text())
+    assert truth["actors"] == ["A", "B", "C"] and len(truth["key"]) == 3
+    for a in "ABC":
+        assert (data / a / "head.csv").exists() and (data / a / "body_0000.ply").exists()
+    assert main(["-q", "edit", str(data / "edit.toml"), "--out", str(out)]) == 0
+    res = json.loads((out / "result.json").read_text())
+    assert res["actors"] == ["A", "B", "C"]
+    rows = res["metrics"]["truth"]
+    assert [r["name"] for r in rows] == [k["name"] for k in truth["key"]]
+    assert all(r["truth_in_group"] for r in rows), rows
+    placed = res["metrics"]["placement_truth"]
+    assert {r["actor"] for r in placed["rows"]} == {"B", "C"}
+    assert placed["worst_mm"] < 50.0 and placed["worst_deg"] <= 4.0 + 1e-9, placed
+    assert res["metrics"]["frames"]["summary"]["collision_free"], res["metrics"]["frames"]["summary"]
