@@ -18,7 +18,7 @@ from .humanoid import BodyPose, Build, posed_parts
 
 __all__ = [
     "FPS", "VOXEL", "STEP_XY", "STEP_DEG", "SIZES", "KeyDesign", "KEYS", "PLANS", "BIND_SHIFT",
-    "make_state", "neutral_arms", "replace_state", "key_frames",
+    "PATH_LINES", "key_design_lines", "make_state", "neutral_arms", "replace_state", "key_frames",
 ]
 
 FPS = 25
@@ -80,6 +80,19 @@ BIND_SHIFT = 0.30
 GLOVE_TARGET = np.array([0.54, 0.06, 1.30])
 GLOVE_PENETRATION = 0.008
 PRESS = 0.005   # metres a contact presses on while it is held
+
+
+PATH_LINES = ["[path]", "delta = 0.5", "lambda = 1.0", "alpha = 20.0", "v_k = 0.02",
+              "r_k = 0.02", ""]
+
+
+def key_design_lines(d) -> list:
+    """The lines of a ``[[key]]`` table after its frame ranges, from its `KeyDesign`."""
+    forbid = ", ".join(f'["{x}", "{y}"]' for x, y in d.forbid)
+    lines = [f'type = "{d.type}"'] + ([f'mode = "{d.mode}"'] if d.mode else [])
+    return lines + [f'parts = ["{d.parts[0]}", "{d.parts[1]}"]', f"forbid = [{forbid}]",
+                    "visibility = { half_angle = 40.0 }",
+                    f"tolerance = {{ frames = {d.frames}, contact = {d.contact:.3f} }}", ""]
 
 
 def make_state(root, yaw_deg, rhand, sword_deg, lhand) -> dict:

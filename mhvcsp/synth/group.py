@@ -29,7 +29,8 @@ import numpy as np
 from ..errors import ScriptError
 from .choreography import (BUILDS, Choreography, MotionSegment, _check_reach, _joining, _Track,
                            _unwrap)
-from .design import FPS, KEYS, STEP_DEG, STEP_XY, VOXEL, key_frames, neutral_arms, replace_state
+from .design import (FPS, KEYS, PATH_LINES, STEP_DEG, STEP_XY, VOXEL, key_design_lines, key_frames,
+                     neutral_arms, replace_state)
 from .humanoid import Build, posed_parts
 
 __all__ = ["GROUP_PLANS", "GROUP_SIZES", "BUILD_C", "WAIT", "CLEARANCE",
@@ -267,8 +268,6 @@ def make_group_choreography(size: str = "demo", seed: int = 0) -> Choreography:
 
 def group_edit_toml(choreo: Choreography) -> str:
     """The edit script of the three-actor data set (FORMATS.md), key ranges by actor."""
-    from .write import PATH_LINES, key_design_lines
-
     lines = [
         "# synthetic three-actor capture written by `mhvcsp synth --actors 3` "
         f"(size {choreo.size!r}, seed {choreo.seed}); ground truth in ground_truth.json",

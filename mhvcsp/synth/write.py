@@ -12,7 +12,8 @@ from ..io import atomic_output_dir, write_json
 from ..parallel import forked_pool, inherited
 from .capture import frame_meshes, head_track
 from .choreography import Choreography, make_choreography
-from .design import FPS, PLANS, SIZES, STEP_DEG, STEP_XY, VOXEL
+from .design import (FPS, PATH_LINES, PLANS, SIZES, STEP_DEG, STEP_XY, VOXEL,
+                     key_design_lines)
 from .humanoid import PARTS
 from .truth import ground_truth, segment_voxels
 
@@ -81,18 +82,6 @@ def edit_toml(choreo: Choreography) -> str:
                   f"B = [{rb[0]}, {rb[1]}]", *key_design_lines(d)]
     return "\n".join(lines + PATH_LINES)
 
-
-PATH_LINES = ["[path]", "delta = 0.5", "lambda = 1.0", "alpha = 20.0", "v_k = 0.02",
-              "r_k = 0.02", ""]
-
-
-def key_design_lines(d) -> list:
-    """The lines of a ``[[key]]`` table after its frame ranges, from its `KeyDesign`."""
-    forbid = ", ".join(f'["{x}", "{y}"]' for x, y in d.forbid)
-    lines = [f'type = "{d.type}"'] + ([f'mode = "{d.mode}"'] if d.mode else [])
-    return lines + [f'parts = ["{d.parts[0]}", "{d.parts[1]}"]', f"forbid = [{forbid}]",
-                    "visibility = { half_angle = 40.0 }",
-                    f"tolerance = {{ frames = {d.frames}, contact = {d.contact:.3f} }}", ""]
 
 
 def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0,
