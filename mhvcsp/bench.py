@@ -18,7 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["run_bench", "PAPER_MINUTES", "TARGETS"]
+__all__ = ["run_bench", "run_scene_bench", "format_table", "format_scene_table", "PAPER_MINUTES",
+           "TARGETS"]
 
 PAPER_MINUTES = {"mhv_per_object_segment": 1.0, "search_per_key": 5.0, "dp": 98.0,
                  "paths_per_transitional": 7.0, "total": 287.0}
@@ -170,3 +171,84 @@ def format_table(f: dict) -> str:
 
 def write_json_figures(figures: dict, path) -> None:
     Path(path).write_text(json.dumps(figures, indent=2) + "\n")
+
+
+def run_scene_bench(*, size: str = "paper", out="bench-out", workers: int | None = None,
+                    progress=None) -> dict:
+    """The three-actor benchmark (``mhvcsp bench --actors 3``, issue 18): the edit of
+    ``mhvcsp synth --actors 3`` of `size` (the fight's key segments over the three pairs) with
+    no cache, the seconds of every stage and of every key's search, and the share of the
+    whole that the key segments (MHVs and searches) take: a scene should cost about what its
+    keys cost, not a product of grids."""
+    from .parallel import default_workers
+    from .scene import edit_scene, placement_truth
+    from .synth import write_synthetic
+
+    out = Path(out).absolute()
+    data = out / f"data-{size}-3actors"
+    if not (data / "edit.toml").exists():
+        write_synthetic(data, size=size, seed=0, actors=3, progress=progress is not None)
+    result = edit_scene(data / "edit.toml", workers=workers, progress=progress)
+    t = result.timing
+    keys = t.get("mhv", 0.0) + t.get("search", 0.0)
+    check = result.check["summary"] if result.check else {}
+    pairs = sorted({"-".join(sorted(k.between)) for k in result.plan.script.keys})
+    return {
+        "actors": list(result.plan.script.actor_names),
+        "seconds": {k: float(v) for k, v in t.items()},
+        "key_segments_s": keys,
+        "key_share": keys / t["total"] if t.get("total") else None,
+        "search_per_key": [round(s.seconds, 4) for s in result.searches],
+        "solutions_per_key": [len(s.group) for s in result.searches],
+        "workload": {"frames": int(result.plan.timeline.n_frames),
+                     "key_segments": len(result.searches), "pairs": pairs,
+                     "keys_per_pair": {p: sum("-".join(sorted(k.between)) == p
+                                              for k in result.plan.script.keys) for p in pairs},
+                     "voxel": result.plan.script.grid.voxel,
+                     "step_xy": result.plan.script.grid.step_xy,
+                     "step_deg": result.plan.script.grid.step_deg},
+        "truth": result.result_json()["metrics"].get("truth"),
+        "placement_truth": placement_truth(result),
+        "overlap": {"collision_free": check.get("collision_free"),
+                    "frames_overlapping": check.get("frames_overlapping"),
+                    "worst_m3_per_pair": {k: v["worst_m3"]
+                                          for k, v in (result.check or {}).get("pairs", {}).items()}},
+        "peak_memory_bytes": _peak_memory(),
+        "cores": os.cpu_count(),
+        "workers": default_workers() if workers is None else workers,
+        "cpu_seconds": time.process_time(),
+    }
+
+
+def format_scene_table(f: dict) -> str:
+    """The three-actor benchmark as a plain-text table."""
+    s, w = f["seconds"], f["workload"]
+    lines = [f"workload: {len(f['actors'])} actors, {w['frames']} timeline frames, "
+             f"{w['key_segments']} key segments ("
+             + ", ".join(f"{p}: {n}" for p, n in w["keys_per_pair"].items())
+             + f"), voxel {w['voxel'] * 1000:g} mm, {w['step_deg']:g} deg; {f['cores']} cores "
+             f"({f['workers']} workers)",
+             f"{'stage':40s} {'seconds':>9s}"]
+    names = {"load": "load (all actors)", "mhv": "MHV building (all keys)",
+             "search": "constraint search (all keys)", "choice": "choice over the key graph",
+             "roots": "frame voxels (all shown frames)", "paths": "path optimisation (all)",
+             "check": "per-frame overlap, every pair", "total": "whole edit"}
+    for k, label in names.items():
+        if k in s:
+            lines.append(f"{label:40s} {s[k]:9.3f}")
+    lines.append("search per key (s): " + ", ".join(f"{v:.3f}" for v in f["search_per_key"]))
+    if f["key_share"] is not None:
+        lines.append(f"key segments (MHV + search): {f['key_segments_s']:.2f} s, "
+                     f"{100 * f['key_share']:.0f} % of the whole edit")
+    if f["truth"]:
+        inside = sum(r["truth_in_group"] for r in f["truth"])
+        lines.append(f"ground truth in {inside} of {len(f['truth'])} groups; chosen poses within "
+                     f"{max(r['error_mm'] for r in f['truth']):.1f} mm, "
+                     f"{max(r['error_deg'] for r in f['truth']):.1f} deg")
+    o = f["overlap"]
+    lines.append(f"overlap: {'none in any frame' if o['collision_free'] else str(o['frames_overlapping']) + ' frames'}"
+                 " (worst per pair " + ", ".join(f"{k} {v * 1e6:.1f} cm^3"
+                                                 for k, v in o["worst_m3_per_pair"].items()) + ")")
+    lines.append(f"peak memory: {f['peak_memory_bytes'] / 2**30:.2f} GiB; "
+                 f"CPU {f['cpu_seconds']:.1f} s in this process")
+    return "\n".join(lines)

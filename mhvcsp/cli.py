@@ -359,6 +359,16 @@ def _render_timer(n_frames: int = 40, size: tuple[int, int] = (640, 480)):
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import format_table, run_bench, write_json_figures
 
+    if args.actors == 3:
+        from .bench import format_scene_table, run_scene_bench
+
+        figures = run_scene_bench(size=args.size, out=args.out, workers=args.workers,
+                                  progress=_progress(args))
+        print(format_scene_table(figures))
+        if args.json:
+            write_json_figures(figures, args.json)
+            print(f"figures written to {args.json}")
+        return 0
     figures = run_bench(size=args.size, out=args.out, workers=args.workers,
                         render_timer=None if args.no_render else _render_timer(),
                         progress=_progress(args))
@@ -510,6 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="bench-out", help="working folder (data is reused)")
     p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--no-render", action="store_true", help="skip the render timing")
+    p.add_argument("--actors", type=int, choices=[2, 3], default=2,
+                   help="3: the three-actor scene of `mhvcsp synth --actors 3` (no render)")
     p.set_defaults(run=lambda a: _cmd_bench(a))
     return parser
 

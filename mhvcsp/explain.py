@@ -138,6 +138,8 @@ class Explanation:
         None for an empty group.
     seconds : dict
         Wall-clock seconds per stage (``load``, ``evaluate``, ``nearest``, ``line``).
+    between : (str, str)
+        The key's two actors; the pose places the second in the first's coordinates.
     """
 
     key: str
@@ -150,6 +152,7 @@ class Explanation:
     in_group: bool | None
     nearest: Nearest | None
     seconds: dict = field(default_factory=dict, compare=False)
+    between: tuple = ("A", "B")
 
     @property
     def holds(self) -> bool:
@@ -182,7 +185,7 @@ class Explanation:
         where = (f"grid pose k={round(k)} i={round(i)} j={round(j)}, "
                  + ("in the group" if self.in_group else "not in the group")) if on else \
             f"off the grid, at k={k:.2f} i={i:.2f} j={j:.2f}"
-        lines = [f"key {self.key}: B at x={p.x:.4f} m y={p.y:.4f} m phi={p.phi:.2f} deg "
+        lines = [f"key {self.key}: {self.between[1]} at x={p.x:.4f} m y={p.y:.4f} m phi={p.phi:.2f} deg "
                  f"({self.source}; {where}); L={L:.3f} m, theta_A={ta:.1f} deg, "
                  f"theta_B={tb:.1f} deg"]
         width = max([len(v.name) for v in self.verdicts] + [5])
@@ -664,6 +667,14 @@ def chosen_pose(run, key: str) -> Pose:
                     "give the folder an 'mhvcsp edit' wrote with --run DIR", field="chosen")
 
 
+def _between(plan, key) -> tuple:
+    """The two actors of key segment `key` (``("A", "B")`` when the plan does not say)."""
+    keys = getattr(getattr(plan, "script", None), "keys", None)
+    if not keys:
+        return ("A", "B")
+    return tuple(keys[key_index(plan, key)].between)
+
+
 def key_index(plan, key) -> int:
     """Index of key segment `key` (name or index) in the script; `ScriptError` naming the
     closest name otherwise."""
@@ -774,7 +785,7 @@ def explain(plan, key, pose, *, cache=None, workers: int | None = None,
                        relative=tuple(float(v) for v in problem.relative(pose)),
                        grid=tuple(float(g) for g in grid), verdicts=tuple(verdicts),
                        group_size=len(group), in_group=in_group, nearest=nearest,
-                       seconds=seconds)
+                       seconds=seconds, between=_between(plan, key))
 
 
 def _reference_sentence(constraint, problem, pose: Pose) -> str:

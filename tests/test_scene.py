@@ -192,3 +192,13 @@ def test_an_actor_is_not_placed_into_a_third_one(tmp_path):
     assert kept.indices[0] == loose.indices[0]               # B's key has no third actor placed
     chk = check_scene(plan, scene_transforms(plan, problems, kept), workers=1)
     assert chk["summary"]["collision_free"], chk["summary"]
+
+
+def test_explain_names_the_second_actor_of_a_key(group):
+    from mhvcsp.explain import explain
+
+    _, result = group
+    e = explain(result.plan, "BC", tuple(result.choice.poses[1]), problem=result.problems[1],
+                search=result.searches[1])
+    assert str(e).startswith("key BC: C at x=") and e.between == ("B", "C")
+    assert e.holds
