@@ -40,7 +40,7 @@ def _lerp_state(s0: dict, s1: dict, w: float) -> dict:
 
 
 @dataclass(frozen=True, eq=False)
-class _Track:
+class Track:
     """One segment of one actor: keyframes in the world, or a walk between two states."""
 
     keys: tuple                 # ((tau, state, profile), ...)
@@ -106,7 +106,7 @@ class Choreography:
     builds: dict
     segments: tuple
     capture: dict
-    tracks: dict = field(repr=False)        # {"A": [_Track per segment], "B": [...]}
+    tracks: dict = field(repr=False)        # {"A": [Track per segment], "B": [...]}
     gait: dict = field(repr=False)          # {"A": (times, cumulative distance)}
 
     # -- time ------------------------------------------------------------------------------
@@ -293,7 +293,7 @@ def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:
             world[actor] = tuple(
                 (t, replace_state(st, root=W + R @ st["root"], yaw=st["yaw"] + rho), prof)
                 for t, st, prof in keys[actor])
-            _check_reach(builds[actor], world[actor], name, actor)
+            check_reach(builds[actor], world[actor], name, actor)
         key_tracks.append(world)
         names.append(name)
         prev_kind = name
@@ -319,14 +319,14 @@ def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:
                     nxt = replace_state(
                         prev, root=prev["root"] + 1.8 * np.array([math.cos(ang), math.sin(ang)]),
                         yaw=prev["yaw"] + rng.uniform(-1.5, 1.5), **neutral)
-                nxt = _unwrap(nxt, prev["yaw"])
+                nxt = unwrap_yaw(nxt, prev["yaw"])
                 if ki < len(key_tracks):
-                    key_tracks[ki][actor] = tuple((t, _unwrap(st, prev["yaw"]), p)
+                    key_tracks[ki][actor] = tuple((t, unwrap_yaw(st, prev["yaw"]), p)
                                                   for t, st, p in key_tracks[ki][actor])
                     nxt = key_tracks[ki][actor][0][1]
-                tracks[actor].append(_joining(name, prev, nxt, neutral, rng, (0.25, 0.5)))
+                tracks[actor].append(joining_track(name, prev, nxt, neutral, rng, (0.25, 0.5)))
             else:
-                tracks[actor].append(_Track(keys=key_tracks[ki][actor]))
+                tracks[actor].append(Track(keys=key_tracks[ki][actor]))
         if name not in ("walk", "hold"):
             ki += 1
 
@@ -369,21 +369,21 @@ def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:
     return choreo
 
 
-def _joining(name: str, prev: dict, nxt: dict, neutral: dict, rng, bend: tuple) -> _Track:
+def joining_track(name: str, prev: dict, nxt: dict, neutral: dict, rng, bend: tuple) -> Track:
     """The transitional track from state `prev` to `nxt`: a ``hold`` moves straight, a walk
     bulges sideways by a random `bend` ``(low, high)`` metres and relaxes the arms."""
     if name == "hold":
-        return _Track(keys=((0, prev, "lin"), (1, nxt, "lin")))
+        return Track(keys=((0, prev, "lin"), (1, nxt, "lin")))
     b = rng.choice([-1, 1]) * rng.uniform(*bend)
-    return _Track(keys=((0, prev, "lin"), (1, nxt, "lin")), walk=True, bend=b, neutral=neutral)
+    return Track(keys=((0, prev, "lin"), (1, nxt, "lin")), walk=True, bend=b, neutral=neutral)
 
 
-def _unwrap(state: dict, ref_yaw: float) -> dict:
+def unwrap_yaw(state: dict, ref_yaw: float) -> dict:
     k = round((ref_yaw - state["yaw"]) / (2 * math.pi))
     return replace_state(state, yaw=state["yaw"] + 2 * math.pi * k) if k else state
 
 
-def _check_reach(build: Build, keys, name: str, actor: str) -> None:
+def check_reach(build: Build, keys, name: str, actor: str) -> None:
     for _, st, _ in keys:
         for side, hand in ((-1, st["rhand"]), (1, st["lhand"])):
             d = float(np.linalg.norm(np.asarray(hand) - build.shoulder(side)))

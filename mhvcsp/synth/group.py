@@ -27,8 +27,8 @@ import math
 import numpy as np
 
 from ..errors import ScriptError
-from .choreography import (BUILDS, Choreography, MotionSegment, _check_reach, _joining, _Track,
-                           _unwrap)
+from .choreography import (BUILDS, Choreography, MotionSegment, Track, check_reach, joining_track,
+                           unwrap_yaw)
 from .design import (FPS, KEYS, PATH_LINES, STEP_DEG, STEP_XY, VOXEL, key_design_lines, key_frames,
                      neutral_arms, replace_state)
 from .humanoid import Build, posed_parts
@@ -127,7 +127,7 @@ def _layout(plan, builds, rng, size, seed) -> Choreography:
         if name == "bind":
             shift += 0.30
         for actor in ACTORS:
-            _check_reach(builds[actor], world[actor], name, actor)
+            check_reach(builds[actor], world[actor], name, actor)
         key_tracks.append(world)
         prev_kind = name
 
@@ -137,7 +137,7 @@ def _layout(plan, builds, rng, size, seed) -> Choreography:
         for actor in ACTORS:
             neutral = neutral_arms(builds[actor])
             if roles is not None:
-                tracks[actor].append(_Track(keys=key_tracks[ki][actor]))
+                tracks[actor].append(Track(keys=key_tracks[ki][actor]))
                 continue
             prev = key_tracks[ki - 1][actor][-1][1] if ki > 0 else None
             nxt = key_tracks[ki][actor][0][1] if ki < len(key_tracks) else None
@@ -151,12 +151,12 @@ def _layout(plan, builds, rng, size, seed) -> Choreography:
                     ref, root=ref["root"] + 1.8 * np.array([math.cos(ang), math.sin(ang)]),
                     yaw=ref["yaw"] + rng.uniform(-1.5, 1.5), **neutral)
                 prev, nxt = (far, nxt) if prev is None else (prev, far)
-            nxt = _unwrap(nxt, prev["yaw"])
+            nxt = unwrap_yaw(nxt, prev["yaw"])
             if ki < len(key_tracks):
-                key_tracks[ki][actor] = tuple((t, _unwrap(st, prev["yaw"]), p)
+                key_tracks[ki][actor] = tuple((t, unwrap_yaw(st, prev["yaw"]), p)
                                               for t, st, p in key_tracks[ki][actor])
                 nxt = key_tracks[ki][actor][0][1]
-            tracks[actor].append(_joining(name, prev, nxt, neutral, rng, (0.05, 0.2)))
+            tracks[actor].append(joining_track(name, prev, nxt, neutral, rng, (0.05, 0.2)))
         if roles is not None:
             ki += 1
 
@@ -300,7 +300,7 @@ def group_truth(choreo: Choreography, *, pitch: float = VOXEL, voxels: dict | No
     """The ``ground_truth.json`` content of a three-actor scene (module docstring)."""
     from .. import __version__ as version
     from .capture import head_track
-    from .truth import _facing, _root, _rot2, _signed_deg, grid_pose, segment_voxels
+    from .truth import grid_pose, mean_facing, rot2, segment_voxels, signed_deg, voxel_root
 
     actors = tuple(choreo.builds)
     cap = {a: choreo.capture_matrix(a) for a in actors}
@@ -313,16 +313,16 @@ def group_truth(choreo: Choreography, *, pitch: float = VOXEL, voxels: dict | No
         roots, facings = {}, {}
         for a in (p, q):
             vox = (voxels or {}).get((a, i)) or segment_voxels(choreo, a, i, pitch=pitch)
-            roots[a] = _root(vox, pitch)
-            facings[a] = _facing(gaze[a][choreo.normalised_frames(a, i)])
+            roots[a] = voxel_root(vox, pitch)
+            facings[a] = mean_facing(gaze[a][choreo.normalised_frames(a, i)])
         rel = cap[p] @ np.linalg.inv(cap[q])
         phi = math.degrees(math.atan2(rel[1, 0], rel[0, 0])) % 360.0
         cq = rel[:3, :3] @ roots[q] + rel[:3, 3]
         d = cq[:2] - roots[p][:2]
         entry = {"name": s.name, "type": s.design.type, "between": [p, q],
                  "x": float(cq[0]), "y": float(cq[1]), "phi": float(phi),
-                 "L": float(np.hypot(*d)), "theta_A": _signed_deg(facings[p], d),
-                 "theta_B": _signed_deg(_rot2(phi) @ facings[q], -d)}
+                 "L": float(np.hypot(*d)), "theta_A": signed_deg(facings[p], d),
+                 "theta_B": signed_deg(rot2(phi) @ facings[q], -d)}
         entry["grid_pose"] = grid_pose(entry, roots[p], step_xy=STEP_XY, step_deg=STEP_DEG)
         entry.update({"roots": {a: roots[a].tolist() for a in (p, q)},
                       "facings": {a: facings[a].tolist() for a in (p, q)},

@@ -21,12 +21,12 @@ from .humanoid import PARTS
 __all__ = ["segment_voxels", "grid_pose", "ground_truth", "KeyCheck", "check_key"]
 
 
-def _signed_deg(a: np.ndarray, b: np.ndarray) -> float:
+def signed_deg(a: np.ndarray, b: np.ndarray) -> float:
     ang = math.degrees(math.atan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1]))
     return 180.0 if ang <= -180.0 else ang
 
 
-def _rot2(deg: float) -> np.ndarray:
+def rot2(deg: float) -> np.ndarray:
     r = math.radians(deg)
     return np.array([[math.cos(r), -math.sin(r)], [math.sin(r), math.cos(r)]])
 
@@ -62,12 +62,12 @@ def _decode(k: np.ndarray) -> np.ndarray:
     return v - (1 << (_KEY_BITS - 1))
 
 
-def _root(frames: dict, pitch: float) -> np.ndarray:
+def voxel_root(frames: dict, pitch: float) -> np.ndarray:
     keys = np.unique(np.concatenate([_encode(v) for p in frames.values() for v in p]))
     return (_decode(keys).mean(axis=0) + 0.5) * pitch
 
 
-def _facing(gaze_file: np.ndarray) -> np.ndarray:
+def mean_facing(gaze_file: np.ndarray) -> np.ndarray:
     g = np.stack([gaze_file[:, 0], -gaze_file[:, 2]], axis=1)    # back to capture (x, y)
     g = g / np.linalg.norm(g, axis=1, keepdims=True)
     m = g.mean(axis=0)
@@ -98,16 +98,16 @@ def ground_truth(choreo: Choreography, *, pitch: float = VOXEL, voxels: dict | N
         roots, facings = {}, {}
         for a in "AB":
             vox = (voxels or {}).get((a, i)) or segment_voxels(choreo, a, i, pitch=pitch)
-            roots[a] = _root(vox, pitch)
-            facings[a] = _facing(gaze[a][choreo.normalised_frames(a, i)])
+            roots[a] = voxel_root(vox, pitch)
+            facings[a] = mean_facing(gaze[a][choreo.normalised_frames(a, i)])
         cb = rel[:3, :3] @ roots["B"] + rel[:3, 3]
         d = cb[:2] - roots["A"][:2]
-        fb = _rot2(phi) @ facings["B"]
+        fb = rot2(phi) @ facings["B"]
         entry = {
             "name": s.name, "type": s.design.type,
             "x": float(cb[0]), "y": float(cb[1]), "phi": float(phi),
             "L": float(np.hypot(*d)),
-            "theta_A": _signed_deg(facings["A"], d), "theta_B": _signed_deg(fb, -d),
+            "theta_A": signed_deg(facings["A"], d), "theta_B": signed_deg(fb, -d),
         }
         entry["grid_pose"] = grid_pose(entry, roots["A"])
         entry.update({
@@ -215,12 +215,12 @@ def check_key(choreo: Choreography, key: int | str, *, pose: dict | None = None,
     des = seg.design
     vox_a = (voxels or {}).get(("A", i)) or segment_voxels(choreo, "A", i, pitch=pitch)
     vox_b_own = (voxels or {}).get(("B", i)) or segment_voxels(choreo, "B", i, pitch=pitch)
-    root_b = _root(vox_b_own, pitch)
+    root_b = voxel_root(vox_b_own, pitch)
     if pose is None:
         rel = choreo.relative_matrix()
     else:
         rel = np.eye(4)
-        R = _rot2(pose["phi"])
+        R = rot2(pose["phi"])
         rel[:2, :2] = R
         rel[:2, 3] = np.array([pose["x"], pose["y"]]) - R @ root_b[:2]
     placed = rel @ choreo.capture_matrix("B")
