@@ -33,33 +33,38 @@ for s, t in zip(searches, truth["key"]):
     print("key", s.name, t["between"], "solutions", len(g), "truth_in_group", bool(near.any()),
           "x-extent m", round(float(g.x.max() - g.x.min()), 3), round(float(g.y.max() - g.y.min()), 3), flush=True)
 keys = scene_keys(plan, problems, searches)
-tree_keys = [k for k in keys if k.name != keys[-1].name]
+closing = set(keys[-1].between)    # the pair of the last key closes the cycle (synth --actors 3)
+tree_keys = [k for k in keys if set(k.between) != closing]
 c = choose_scene(tree_keys, plan.script.actor_names, anchor="A", lam=float(plan.script.path.lam),
                  step_xy=float(step), step_deg=float(sdeg))
 print("tree", c.parent, "on_grid", c.on_grid)
-edits = {"A": np.zeros(3)}
+edits = {"A": np.zeros(3)}   # per actor the edit of its first placing key (rigid carry below)
 for a in ("B", "C"):
-    i = c.placing[a][0]
-    edits[a] = c.edit(a, i)
-    want = np.asarray(truth["edits"][a]["edit"])
-    root = np.asarray(problems[i].B.root)[:2]
-    err = np.hypot(*(apply_edit(edits[a], root) - apply_edit(want, root)))
-    print("placed", a, "by", keys[i].name, "error_mm", round(err * 1000, 1), "error_deg",
-          round(abs(float(wrap_deg(edits[a][0] - want[0]))), 3))
-    for r, t in zip([c.poses[i]], [truth["key"][i]]):
-        print("  chosen pose vs truth mm", round(1000 * np.hypot(r[0] - t["x"], r[1] - t["y"]), 1),
-              "deg", round(abs((r[2] - t["phi"] + 180) % 360 - 180), 3))
-# the cycle key: its pose composed from the tree's edits, against its group and its truth
-k, s, t = keys[-1], searches[-1], truth["key"][-1]
-p, q = k.between
-rel = compose_edits(invert_edit(edits[p]), edits[q])
-xy = apply_edit(rel, np.asarray(k.roots[1])[:2]); phi = rel[0] % 360
-g = s.group
-d = np.sqrt(((g.x - xy[0]) / step) ** 2 + ((g.y - xy[1]) / step) ** 2
-            + (((g.phi - phi + 180) % 360 - 180) / sdeg) ** 2)
-print("cycle key", k.name, "composed vs nearest solution grid steps", round(float(d.min()), 2),
-      "composed vs truth mm", round(1000 * np.hypot(xy[0] - t["x"], xy[1] - t["y"]), 1),
-      "deg", round(abs((phi - t["phi"] + 180) % 360 - 180), 3))
+    for n, i in enumerate(c.placing[a]):
+        e = c.edit(a, i)
+        edits.setdefault(a, e)
+        want = np.asarray(truth["edits"][a]["edit"])
+        vol = problems[i].A if keys[i].between[0] == a else problems[i].B
+        root = np.asarray(vol.root)[:2]
+        err = np.hypot(*(apply_edit(e, root) - apply_edit(want, root)))
+        r, t = c.poses[i], truth["key"][i]
+        print("placed", a, "by", keys[i].name, "error_mm", round(err * 1000, 1), "error_deg",
+              round(abs(float(wrap_deg(e[0] - want[0]))), 3), "| chosen pose vs truth mm",
+              round(1000 * np.hypot(r[0] - t["x"], r[1] - t["y"]), 1))
+# the keys closing the cycle: their poses composed from the tree's edits, against group and truth
+for i, k in enumerate(keys):
+    if set(k.between) != closing:
+        continue
+    s, t = searches[i], truth["key"][i]
+    p, q = k.between
+    rel = compose_edits(invert_edit(edits[p]), edits[q])
+    xy = apply_edit(rel, np.asarray(k.roots[1])[:2]); phi = rel[0] % 360
+    g = s.group
+    d = np.sqrt(((g.x - xy[0]) / step) ** 2 + ((g.y - xy[1]) / step) ** 2
+                + (((g.phi - phi + 180) % 360 - 180) / sdeg) ** 2)
+    print("cycle key", k.name, "composed vs nearest solution grid steps", round(float(d.min()), 2),
+          "composed vs truth mm", round(1000 * np.hypot(xy[0] - t["x"], xy[1] - t["y"]), 1),
+          "deg", round(abs((phi - t["phi"] + 180) % 360 - 180), 3))
 tl = plan.timeline
 transforms = {a: np.repeat(transform_4x4(edits[a])[None], tl.n_frames, axis=0) for a in edits}
 chk = check_scene(plan, transforms, workers=2)
