@@ -24,7 +24,9 @@ Not yet (stage 6 of issue 18): the collision-free transitions for more than two 
 (transitions are optimised per actor without the non-penetration constraints, and every pair
 is checked), time shifts and sub-grid
 refinement in a scene (a script using ``shift`` or ``refine`` is refused), renders and the
-viewer for N actors. A two-actor script goes to `mhvcsp.edit` as before.
+viewer for N actors; and scale: on groups of ~1e5 solutions (`mhvcsp synth --actors 3`) the
+fidelity filter's per-row voxel test and the dense transition of a chain off the grid do not
+finish (README, "Known blocker"). A two-actor script goes to `mhvcsp.edit` as before.
 
     from mhvcsp.scene import edit_scene
     result = edit_scene("group/edit.toml")

@@ -97,7 +97,9 @@ def test_unknown_actor_count_is_refused(tmp_path):
     "issue 18 blocker: on the synthetic groups (~1e5 solutions per key) the scene edit does not "
     "finish: mhvcsp.scene.fidelity_filter tests every near row with voxel_overlap in Python "
     "(py-spy: 14 min and counting), and C's chain (keys with B and A, a cycle) is off the grid, "
-    "where choose_solutions' transition is dense (n1 x n2). Remove this mark when both scale."))
+    "where choose_solutions' transition is dense (n1 x n2); and with one key per pair the tree's "
+    "choice is 0.7-1.2 m off the truth, so the cycle key does not close (CycleError). "
+    "benchmarks/bench_scene_truth.py measures it. Remove this mark when these are solved."))
 def test_three_actor_demo_edits_with_the_truth_in_every_group(tmp_path):
     data, out = tmp_path / "data", tmp_path / "run"
     assert main(["-q", "synth", "--actors", "3", "--size", "demo", "--out", str(data)]) == 0
