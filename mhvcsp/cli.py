@@ -37,7 +37,8 @@ def _not_built(what: str) -> Callable[[argparse.Namespace], int]:
 def _cmd_synth(args: argparse.Namespace) -> int:
     from .synth import write_synthetic
 
-    path = write_synthetic(args.out, size=args.size, seed=args.seed, progress=not args.quiet)
+    path = write_synthetic(args.out, size=args.size, seed=args.seed, actors=args.actors,
+                           progress=not args.quiet)
     print(f"synthetic capture written to {path} (edit script: {path / 'edit.toml'})")
     return 0
 
@@ -237,6 +238,17 @@ def _cmd_scene_edit(args: argparse.Namespace) -> int:
             if sm["collision_free"] else
             f"{sm['frames_overlapping']} of {sm['frames']} timeline frames overlap (worst "
             f"{sm['worst_m3'] * 1e6:.1f} cm^3, {sm['worst_pair']}, frame {sm['worst_frame']})"))
+    metrics = result.result_json()["metrics"]
+    if "truth" in metrics:
+        rows = metrics["truth"]
+        inside = sum(r["truth_in_group"] for r in rows)
+        print(f"  ground truth: in {inside} of {len(rows)} solution groups; chosen poses within "
+              f"{max(r['error_mm'] for r in rows):.1f} mm and "
+              f"{max(r['error_deg'] for r in rows):.1f} deg of it")
+        placed = metrics.get("placement_truth")
+        if placed:
+            print(f"  placed actors within {placed['worst_mm']:.1f} mm and "
+                  f"{placed['worst_deg']:.1f} deg of their true placement at every key")
     for cyc in c.cycles:
         state = "consistent" if cyc["consistent"] else "INCONSISTENT"
         print(f"  cycle {'-'.join(cyc['cycle'])} closed by {cyc['name']}: {state}, "
@@ -368,6 +380,20 @@ def _render_timer(n_frames: int = 40, size: tuple[int, int] = (640, 480)):
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import format_table, run_bench, write_json_figures
 
+    if args.actors == 3:
+        from .bench import format_scene_table, run_scene_bench
+
+        if args.cold:
+            print("mhvcsp bench: error: --cold is not yet available with --actors 3; run "
+                  "without one of them", file=sys.stderr)
+            return 2
+        figures = run_scene_bench(size=args.size, out=args.out, workers=args.workers,
+                                  progress=_progress(args))
+        print(format_scene_table(figures))
+        if args.json:
+            write_json_figures(figures, args.json)
+            print(f"figures written to {args.json}")
+        return 0
     figures = run_bench(size=args.size, out=args.out, workers=args.workers,
                         render_timer=None if args.no_render else _render_timer(),
                         cold=args.cold, progress=_progress(args))
@@ -437,6 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--size", choices=["demo", "paper"], default="demo")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--actors", type=int, choices=[2, 3], default=2,
+                   help="2: the sword fight; 3: a key segment per pair, the third watching")
     p.set_defaults(run=lambda a: _cmd_synth(a))
 
     p = sub.add_parser("validate", help="check an edit script and its inputs without editing")
@@ -531,6 +559,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cold", action="store_true",
                    help="also time the edit in a new process with an empty numba cache (a fresh "
                    "NUMBA_CACHE_DIR), as on the first run after installing; about a minute more")
+    p.add_argument("--actors", type=int, choices=[2, 3], default=2,
+                   help="3: the three-actor scene of `mhvcsp synth --actors 3` (no render)")
     p.set_defaults(run=lambda a: _cmd_bench(a))
     return parser
 
