@@ -29,9 +29,11 @@ bind           lateral&lateral   sword, sword            blades crossed, both si
                always                                    (paper only)
 after-guard*   start&start       sword, sword            the blades start together and part
 dodge*         lateral&lateral   sword, body             A thrusts at head height through where B's
-               never                                     head was, after B stepped back
+               never                                     head was, after B stepped back (demo:
+                                                         from a less folded arm)
 punch*         end&lateral       glove, body             A's glove ends on B's chest while B
-                                                         moves sideways into it
+                                                         moves sideways into it (demo: B is
+                                                         in place; both lower their swords)
 after-punch    start&lateral     glove, body             the glove starts on B and withdraws, B
                                                          moves on sideways (paper only)
 push           end&start         glove, body             A's glove reaches B's still chest at the

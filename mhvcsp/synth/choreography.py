@@ -282,7 +282,7 @@ def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:
             rho = rho + rng.choice([-1, 1]) * rng.uniform(math.radians(40), math.radians(120))
             shift = 0.0
         r1, r2 = _ROLES.get(name, ("A", "B"))
-        k1, k2 = key_frames(name, builds[r1], builds[r2], shift)
+        k1, k2 = key_frames(name, builds[r1], builds[r2], shift, size=size)
         if name == "bind":
             shift += BIND_SHIFT
         keys = {r1: k1, r2: k2}

@@ -80,6 +80,12 @@ BIND_SHIFT = 0.30
 GLOVE_TARGET = np.array([0.54, 0.06, 1.30])
 GLOVE_PENETRATION = 0.008
 PRESS = 0.005   # metres a contact presses on while it is held
+# The demo's own variants of two shared designs (the paper's data keeps the shared ones): in
+# its dodge A thrusts from a less folded arm; in its punch B is already in place (it slides
+# into the glove in the walk before) and both lower their sword hands by DEMO_LOWER; see
+# `key_frames`.
+DEMO_THRUST_FROM = np.array([0.12, -0.30, 1.30])
+DEMO_LOWER = 0.06
 
 
 def make_state(root, yaw_deg, rhand, sword_deg, lhand) -> dict:
@@ -101,8 +107,18 @@ def replace_state(state: dict, **kw) -> dict:
     return out
 
 
-def key_frames(kind: str, b1: Build, b2: Build, shift: float) -> tuple[list, list]:
-    """Keyframes ``[(tau, state, profile)]`` of roles 1 and 2 in the pair frame."""
+def key_frames(kind: str, b1: Build, b2: Build, shift: float, *, size: str = "paper"
+               ) -> tuple[list, list]:
+    """Keyframes ``[(tau, state, profile)]`` of roles 1 and 2 in the pair frame.
+
+    ``size="demo"`` gives the demo's variants of dodge and punch: every motion in them is
+    one-directional, so no voxel is occupied in two intervals of frames (METHOD.md 2). The
+    paper's thrust starts from a folded arm, whose upper arm then sweeps through where the
+    hand was; its B slides 0.23 m sideways, so that limb, gap and limb pass over one voxel;
+    its A holds the sword still, so the re-meshed capture's surface voxels flicker for longer
+    than ``e_t``.
+    """
+    demo = size == "demo"
     n1, n2 = neutral_arms(b1), neutral_arms(b2)
     D = AG_DISTANCE
     if kind in ("attack-guard", "counter", "bind", "after-guard"):
@@ -129,7 +145,8 @@ def key_frames(kind: str, b1: Build, b2: Build, shift: float) -> tuple[list, lis
     if kind == "dodge":
         # a thrust: every frame's blade overlaps the previous one along its axis, so the
         # swept volume is continuous however the normalisation samples it
-        a0 = make_state((0, 0), 0, (-0.05, -0.28, 1.40), (0, 8), n1["lhand"])
+        a0 = make_state((0, 0), 0, DEMO_THRUST_FROM if demo else (-0.05, -0.28, 1.40), (0, 8),
+                        n1["lhand"])
         a1 = replace_state(a0, rhand=(0.50, -0.02, 1.47), sword=np.radians([2, 8]))
         d0 = make_state((DODGE_DISTANCE, 0), 180, n2["rhand"], np.degrees(n2["sword"]), n2["lhand"])
         d1 = replace_state(d0, root=(DODGE_DISTANCE + 0.55, 0))
@@ -141,6 +158,16 @@ def key_frames(kind: str, b1: Build, b2: Build, shift: float) -> tuple[list, lis
         p0 = make_state((0, 0), 0, n1["rhand"], np.degrees(n1["sword"]), (0.15, 0.24, 1.12))
         p1 = replace_state(p0, lhand=GLOVE_TARGET)
         p_meet = replace_state(p0, lhand=GLOVE_TARGET - [PRESS, 0, 0])
+        if kind == "punch" and demo:
+            # the sword hands move down at one speed through the whole segment
+            d1 = make_state((D, yg + 0.05), 180, n2["rhand"], np.degrees(n2["sword"]),
+                            n2["lhand"])
+            d0 = replace_state(d1, rhand=n2["rhand"] + [0, 0, DEMO_LOWER])
+            r0, lower = p0["rhand"], np.array([0, 0, -DEMO_LOWER])
+            p0, p_meet, p1 = (replace_state(s, rhand=r0 + w * lower)
+                              for s, w in ((p0, 0.0), (p_meet, 0.8), (p1, 1.0)))
+            return ([(0, p0, "lin"), (0.80, p_meet, "lin"), (1, p1, "lin")],
+                    [(0, d0, "lin"), (1, d1, "lin")])
         if kind == "punch":
             d0 = make_state((D, yg + 0.28), 180, n2["rhand"], np.degrees(n2["sword"]), n2["lhand"])
             d1 = replace_state(d0, root=(D, yg + 0.05))
