@@ -48,9 +48,10 @@ def test_truth_satisfies_every_constraint(demo):
         assert ok, f"{spec.name}: no pose near the truth satisfies the script; failing: {tried}"
 
 
-def test_edit_finds_the_truth_in_every_group(demo, tmp_path):
+def test_edit_finds_the_truth_in_every_group(demo, tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["-q", "edit", str(demo / "edit.toml"), "--out", str(out)]) == 0
+    assert "warning" not in capsys.readouterr().err   # the demo's keys are one-directional
     result = json.loads((out / "result.json").read_text())
     truth = result["metrics"]["truth"]
     assert [t["name"] for t in truth] == [k["name"] for k in result["key"]]
@@ -63,9 +64,9 @@ def test_edit_finds_the_truth_in_every_group(demo, tmp_path):
         assert k["contact"]["points"] > 0 and k["contact"]["mesh_check"]["real"]
     # the demo's four keys leave a family of exact solutions about 0.5 m long (B turns about the
     # contacts); no choice can be held to one member of it (issue 17), so the margin rule of
-    # METHOD.md 7 takes the chain deepest inside its groups, which on this seed lies at one end
-    # of the family (0.3-0.42 m and 10 degrees from the truth): the test holds the rule, not
-    # the distance
+    # METHOD.md 7 takes the chain deepest inside its groups, which on this seed lies towards one
+    # end of the family (0.16-0.23 m and 6 degrees from the truth): the test holds the rule,
+    # not the distance
     eg = result["choice"]["equally_good"]
     assert eg["solutions"] > 1 and eg["spread_m"] > 0.1
     assert eg["margin"] >= 1.0 and eg["margin"] == min(eg["margins"])

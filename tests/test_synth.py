@@ -193,6 +193,24 @@ def test_every_key_holds_at_truth_and_grid_pose(size):
             assert r.ok, (e["name"], pose, r)
 
 
+@pytest.mark.slow
+def test_demo_keys_are_one_directional(demo):
+    """METHOD.md 2 asks key segments to be one-directional: in every demo key, on the exact
+    voxels of the signed distance field (no capture flicker), at most 0.2 % of any part's voxels
+    are occupied in more than one interval of frames after the closing. The paper's designs
+    of dodge (a folded arm unfolds: 0.53 % of A's body) and punch (B slides 0.23 m sideways
+    past its own limbs: 5.3 %) are not, and are kept for the paper only."""
+    from mhvcsp.volumes.mhv import MHV
+
+    for i, s in enumerate(demo.segments):
+        if s.kind != "key":
+            continue
+        for actor in "AB":
+            for part, frames in synth.segment_voxels(demo, actor, i).items():
+                m = MHV.from_frames(frames, pitch=0.010, e_t=s.design.frames)
+                assert m.non_interval <= 0.002 * len(m), (s.name, actor, part, m.non_interval, len(m))
+
+
 # -- files ----------------------------------------------------------------------------------
 
 
