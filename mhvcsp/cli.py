@@ -294,7 +294,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from .explain import explain_run
 
     n = result.plan.timeline.n_frames
-    scene = RunScene(load_run(run), actors=result.plan.actors, script=result.plan.script)
+    for actor in result.plan.actors.values():  # renders, figures and viewer: each frame read once
+        for seq in actor.parts.values():
+            seq.cache_size = max(seq.cache_size, len(seq))
+    volumes = {p.name: {p.A.name: p.A.whole, p.B.name: p.B.whole} for p in result.problems}
+    scene = RunScene(load_run(run), actors=result.plan.actors, script=result.plan.script,
+                     volumes=volumes)
     render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet,
                scene=scene)
     why = explain_run(run)    # once, for the viewer and the report; before the cache goes

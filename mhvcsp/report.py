@@ -67,6 +67,23 @@ def _solutions(path: Path) -> dict[str, np.ndarray]:
     return {c: table[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
 
 
+def _visible(x: np.ndarray, y: np.ndarray, *, cells: int = 1600) -> np.ndarray:
+    """Indices (ascending) of the points of a scatter that can show: of the points in one cell
+    of a `cells` x `cells` grid over their box (a few cells a pixel of the report's plots) the
+    last one drawn, which covers the others, and the points at the box's edges, which set the
+    axis limits. Half a million poses draw in a second instead of a minute."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) <= 4 * cells:
+        return np.arange(len(x))
+    lo_x, lo_y = x.min(), y.min()
+    ix = np.minimum(((x - lo_x) * (cells / max(x.max() - lo_x, 1e-12))).astype(np.int64), cells)
+    iy = np.minimum(((y - lo_y) * (cells / max(y.max() - lo_y, 1e-12))).astype(np.int64), cells)
+    cell = ix * (cells + 1) + iy
+    _, last = np.unique(cell[::-1], return_index=True)
+    edges = [x.argmin(), x.argmax(), y.argmin(), y.argmax()]
+    return np.unique(np.concatenate([len(x) - 1 - last, edges]))
+
+
 def _group_plot(sol, chosen, truth, family=None) -> str:
     """The group in ``(theta_A, L)``, ``(theta_B, L)`` and plan view ``(x, y)``, with the
     poses of the equally good chains (`family`: result.json ``choice.family`` entry) and the
@@ -80,10 +97,13 @@ def _group_plot(sol, chosen, truth, family=None) -> str:
     rows = rows[rows < len(sol["L"])]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), layout="constrained")
     for ax, (xa, ya) in zip(axes, (("theta_A", "L"), ("theta_B", "L"), ("x", "y"))):
-        sc = ax.scatter(sol[xa], sol[ya], c=sol["theta_B" if xa == "theta_A" else "theta_A"],
-                        s=4, cmap="viridis", rasterized=True)
+        c = sol["theta_B" if xa == "theta_A" else "theta_A"]
+        keep = _visible(sol[xa], sol[ya])
+        sc = ax.scatter(sol[xa][keep], sol[ya][keep], c=c[keep], s=4, cmap="viridis",
+                        rasterized=True, **({"vmin": c.min(), "vmax": c.max()} if len(c) else {}))
         if len(rows) > 1:
-            ax.scatter(sol[xa][rows], sol[ya][rows], s=9, facecolors="none",
+            keep = rows[_visible(sol[xa][rows], sol[ya][rows])]
+            ax.scatter(sol[xa][keep], sol[ya][keep], s=9, facecolors="none",
                        edgecolors="tab:orange", lw=0.6, label="equally good", rasterized=True)
         ax.plot(chosen[xa], chosen[ya], "r*", ms=14, label="chosen")
         if truth is not None and xa in truth:

@@ -130,11 +130,16 @@ class RunScene:
         (`mhvcsp.inputs.sequence.Actor`); loaded from the run's script when omitted.
     script : EditScript, optional
         The run's script, when `actors` are given (an edit's ``plan.script``): the figures need it.
+    volumes : dict[str, dict[str, MHV]], optional
+        Key name -> actor -> that actor's whole MHV over the key segment, as the edit built it
+        (``EditResult.problems``); the figures draw these instead of rebuilding them.
     """
 
-    def __init__(self, run: RunData, actors: Mapping | None = None, script=None):
+    def __init__(self, run: RunData, actors: Mapping | None = None, script=None,
+                 volumes: Mapping | None = None):
         self.run = run
         self.script = script
+        self.volumes = {k: dict(v) for k, v in (volumes or {}).items()}
         if actors is None:
             from mhvcsp.inputs.script import load_script
             from mhvcsp.inputs.actors import load_actor
@@ -387,8 +392,10 @@ def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]
         written.append(write_image(out / f"fig8_first_person_{seg.name}.png", img,
                                    metadata={"frame": t, "view": "fig8", "key": seg.name}))
         for a in scene.run.actors:
-            vol = build_actor_volumes(scene.actors[a], seg.frames[a], pitch=scene.script.grid.voxel,
-                                      name=a, non_interval_warn=None).whole
+            vol = scene.volumes.get(seg.name, {}).get(a)
+            if vol is None:
+                vol = build_actor_volumes(scene.actors[a], seg.frames[a], pitch=scene.script.grid.voxel,
+                                          name=a, non_interval_warn=None).whole
             for by, fig in (("t_end", "fig3_mhv_t_end"), ("labels", "fig4_labels")):
                 img = render_mhv(vol, color_by=by, size=size, frames_tol=spec.tolerance.frames,
                                  renderer=r,
