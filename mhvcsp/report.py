@@ -69,9 +69,9 @@ def _solutions(path: Path) -> dict[str, np.ndarray]:
 
 def _visible(x: np.ndarray, y: np.ndarray, *, cells: int = 300) -> np.ndarray:
     """Indices (ascending) of the points of a scatter that can show: of the points in one cell
-    of a `cells` x `cells` grid over their box (about a pixel of the report's plots, whose markers are 2.5 wide) the
-    last one drawn, which covers the others, and the points at the box's edges, which set the
-    axis limits. Half a million poses draw in a second instead of a minute."""
+    of a `cells` x `cells` grid over their box (about a pixel of the report's plots, whose
+    markers are 2.5 pixels wide) the last one drawn, which covers the others, and the points
+    at the box's edges, which set the axis limits. Half a million poses draw in a second."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     if len(x) <= 4 * cells:
         return np.arange(len(x))
