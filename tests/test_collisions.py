@@ -232,19 +232,20 @@ def test_every_optimised_frame_keeps_the_clearance(seed):
 # ---------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_edit_of_the_demo_capture_has_no_overlapping_frame(tmp_path):
-    """Seed 2 of the demo capture walks the bodies into each other after the last key segment
-    (measured before the prevention: 65 cm^3 at frames 137-138); the edit keeps every timeline
-    frame within 5 cm^3 and says so."""
+    """Seed 3 of the demo capture walks the bodies into each other in a transitional segment
+    (measured before the prevention: 28 cm^3 at frame 124 of T3; seed 2 did so in the tail with
+    the demo's earlier dodge and punch designs); the edit keeps every timeline frame within
+    5 cm^3 and says so."""
     from mhvcsp.cli import main
 
     data, out = tmp_path / "data", tmp_path / "run"
-    assert main(["-q", "synth", "--out", str(data), "--size", "demo", "--seed", "2"]) == 0
+    assert main(["-q", "synth", "--out", str(data), "--size", "demo", "--seed", "3"]) == 0
     assert main(["-q", "edit", str(data / "edit.toml"), "--out", str(out)]) == 0
     result = json.loads((out / "result.json").read_text())
     frames = result["metrics"]["frames"]
     assert frames["unit"] == "m3" and len(frames["volume_m3"]) == result["frames"]
     assert frames["summary"]["collision_free"]
     assert max(frames["volume_m3"]) <= 5e-6
-    assert result["collisions"], "the tail overlapped before the prevention; it must be reported"
+    assert result["collisions"], "T3 overlapped before the prevention; it must be reported"
     for c in result["collisions"]:
         assert c["collision_free"] and c["objective"]["increase"] >= 0
