@@ -9,7 +9,8 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
    exact chain per placed actor, cycles checked against the composition), with fidelity against
    the actors already placed (`fidelity_filter`: in each key, the solutions that would put the
    actor being placed into an actor placed before it and not in the key, body/body in some
-   frame of the key, are dropped before its chain is solved);
+   frame of the key, are dropped: lazily, the chain is solved, its chosen rows and equally
+   good family tested, the failing ones dropped and the chain solved again until they pass);
 4. every actor's transform per timeline frame: at its keys the chosen edit; in each of its own
    transitional segments between two keys the path NLP of METHOD.md 8 (`mhvcsp.paths.
    transitional_path`, per actor, from the frame roots and facings, the two key edits fixed;
@@ -25,8 +26,8 @@ Not yet (stage 6 of issue 18): the collision-free transitions for more than two 
 is checked), time shifts and sub-grid
 refinement in a scene (a script using ``shift`` or ``refine`` is refused), renders and the
 viewer for N actors; and scale: on groups of ~1e5 solutions (`mhvcsp synth --actors 3`) the
-fidelity filter's per-row voxel test and the dense transition of a chain off the grid do not
-finish (README, "Known blocker"). A two-actor script goes to `mhvcsp.edit` as before.
+dense transition of a chain off the grid does not finish (README, "Known blocker"). A
+two-actor script goes to `mhvcsp.edit` as before.
 
     from mhvcsp.scene import edit_scene
     result = edit_scene("group/edit.toml")
@@ -63,10 +64,12 @@ def scene_keys(plan, problems: list, searches: list) -> list:
 
 
 def choose(plan, problems: list, searches: list, *, lam: float | None = None,
-           cycles: str = "error", fidelity: bool = True, workers: int | None = None):
+           cycles: str = "error", fidelity: bool = True, workers: int | None = None,
+           lazy: bool = True):
     """The `SceneChoice` of a scene's searches (the relative objective, the margin rule); with
     `fidelity`, no actor placed into one placed before it in a key they do not share
-    (`fidelity_filter`)."""
+    (`fidelity_filter`), tested on the rows the choice reaches (`lazy`, `choose_scene`) or on
+    every row first."""
     from .choice.scene import choose_scene
 
     for s in searches:
@@ -79,7 +82,7 @@ def choose(plan, problems: list, searches: list, *, lam: float | None = None,
                         lam=float(plan.script.path.lam if lam is None else lam),
                         step_xy=float(grid.step_xy), step_deg=float(grid.step_deg),
                         cycles=cycles, exclude=fidelity_filter(plan, problems, workers=workers)
-                        if fidelity else None)
+                        if fidelity else None, lazy=lazy)
 
 
 def _blend(e0: np.ndarray, e1: np.ndarray, pivot: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -202,3 +202,31 @@ def test_explain_names_the_second_actor_of_a_key(group):
                 search=result.searches[1])
     assert str(e).startswith("key BC: C at x=") and e.between == ("B", "C")
     assert e.holds
+
+
+def test_the_lazy_fidelity_filter_agrees_with_testing_every_row(tmp_path):
+    """The scene above (B beside where C shakes A's hand): the filter that tests every row first
+    drops 278 of the A-C key's 487 poses; the lazy one (solve, test the chosen rows and the
+    family, drop, solve again) reaches the same cost, the same equally good family, and a
+    chosen row the eager filter keeps, having tested fewer rows."""
+    from mhvcsp.edit import search_keys
+    from mhvcsp.plan import plan_edit
+    from mhvcsp.scene import choose, fidelity_filter
+
+    world = {"A": (0.0, 0.0, 0.0), "B": (1.0, -0.40, 180.0), "C": (1.0, 0.0, 180.0)}
+    script = write_group_scene(tmp_path, keys=(("A", "B", 4, 12), ("A", "C", 16, 24)),
+                               world=world, n_frames=28)
+    plan = plan_edit(script)
+    searches, problems = search_keys(plan, workers=1)
+    eager = choose(plan, problems, searches, workers=1, lazy=False)
+    lazy = choose(plan, problems, searches, workers=1)
+    assert len(searches[1].group) == 487 and eager.excluded == {1: 278}
+    assert 0 < lazy.excluded[1] <= 278 and 0 not in lazy.excluded
+    assert lazy.cost == pytest.approx(eager.cost, abs=1e-12)
+    assert lazy.indices[0] == eager.indices[0]
+    keep = fidelity_filter(plan, problems, workers=1)(
+        1, "C", np.array([eager.edits["C"][1], lazy.edits["C"][1]]), eager.edit, ("A", "B"))
+    assert keep.all()
+    fam_e, fam_l = eager.chains["C"].family, lazy.chains["C"].family
+    assert fam_e is not None and fam_l is not None
+    assert len(fam_e[0]) == len(fam_l[0])

@@ -216,7 +216,7 @@ def _scene_poses(poses: np.ndarray, key: SceneKey, actor: str, parent_edit: np.n
 def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str | None = None,
                  lam: float = 1.0, step_xy: float | None = None, step_deg: float | None = None,
                  tie: float | None = None, cycles: str = "error", cycle_steps: float = 1.0,
-                 exclude=None) -> SceneChoice:
+                 exclude=None, lazy: bool = True) -> SceneChoice:
     """Choose one solution per key segment of a scene (module docstring).
 
     Parameters
@@ -238,6 +238,13 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         3)``; `edit_of(name, key)` gives an actor's edit so far and `placed` the actors placed
         before (the caller's fidelity against them, `mhvcsp.scene`). A key left without a
         solution is an `EmptyGroupError`.
+    lazy : bool
+        With `exclude`, test only the rows the choice reaches: solve the chain, test its chosen
+        rows and its equally good family (`Choice.family`), drop the failing ones, solve again
+        until every tested row passes. The optimum (cost) and the family are those of testing
+        every row first (``lazy=False``); the chosen chain within the family can differ only
+        by the margin rule, whose margins see the untested failing rows as solutions.
+        `SceneChoice.excluded` then counts the rows tested and dropped.
 
     Raises
     ------
@@ -304,35 +311,59 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         facings_p = np.stack([np.asarray(keys[i].facings[1 - keys[i].between.index(v)],
                                          float)[:2] for i in chain])
         scene = [_scene_poses(poses[i], keys[i], v, e) for i, e in zip(chain, parent_edits)]
-        rows = [np.arange(len(poses[i])) for i in chain]
-        if exclude is not None:
-            for n, i in enumerate(chain):
-                keep = np.asarray(exclude(i, v, scene[n][0], edit_of, tuple(placed_by)), bool)
-                if not keep.all():
-                    excluded[i] = int((~keep).sum())
-                if not keep.any():
-                    raise EmptyGroupError(
-                        f"key segment {keys[i].name!r} ({keys[i].between[0]}-"
-                        f"{keys[i].between[1]}): every one of its {len(keep)} solutions puts "
-                        f"{v} into an actor placed before it (fidelity against the other "
-                        f"actors); relax that key or move the keys apart in time")
-                rows[n] = np.flatnonzero(keep)
-                scene[n] = (scene[n][0][keep], scene[n][1][keep])
-        if grid:
-            c = choose_solutions([poses[i][r] for i, r in zip(chain, rows)], roots_p, roots_v,
-                                 facings_p, facings_v, lam=lam, anchor="A",
-                                 objective="relative", step_xy=step_xy, step_deg=step_deg,
-                                 tie=tie)
-        else:
-            c = choose_solutions([s[1] for s in scene], roots_p, roots_v, facings_p, facings_v,
-                                 lam=lam, anchor="A", objective="relative", tie=tie if tie
-                                 is not None else (float(step_xy) ** 2 if step_xy else 0.0))
+        alive = [np.ones(len(poses[i]), bool) for i in chain]
+        tested = [np.zeros(len(poses[i]), bool) for i in chain]
+
+        def test(n: int, cand: np.ndarray) -> bool:
+            """Test rows `cand` of chain key `n` not tested yet; whether one failed."""
+            i = chain[n]
+            cand = cand[~tested[n][cand]]
+            if len(cand) == 0:
+                return False
+            keep = np.asarray(exclude(i, v, scene[n][0][cand], edit_of, tuple(placed_by)),
+                              bool)
+            tested[n][cand] = True
+            alive[n][cand[~keep]] = False
+            if not keep.all():
+                excluded[i] = excluded.get(i, 0) + int((~keep).sum())
+            if not alive[n].any():
+                raise EmptyGroupError(
+                    f"key segment {keys[i].name!r} ({keys[i].between[0]}-"
+                    f"{keys[i].between[1]}): every one of its {len(alive[n])} solutions puts "
+                    f"{v} into an actor placed before it (fidelity against the other "
+                    f"actors); relax that key or move the keys apart in time")
+            return not keep.all()
+
+        if exclude is not None and not lazy:
+            for n in range(len(chain)):
+                test(n, np.arange(len(alive[n])))
+        while True:
+            rows = [np.flatnonzero(a) for a in alive]
+            if grid:
+                c = choose_solutions([poses[i][r] for i, r in zip(chain, rows)], roots_p,
+                                     roots_v, facings_p, facings_v, lam=lam, anchor="A",
+                                     objective="relative", step_xy=step_xy,
+                                     step_deg=step_deg, tie=tie)
+            else:
+                c = choose_solutions([scene[n][1][r] for n, r in enumerate(rows)], roots_p,
+                                     roots_v, facings_p, facings_v, lam=lam, anchor="A",
+                                     objective="relative", tie=tie if tie is not None
+                                     else (float(step_xy) ** 2 if step_xy else 0.0))
+            if exclude is None or not lazy:
+                break
+            failed = False
+            for n, r in enumerate(rows):
+                reach = [int(c.indices[n])] if c.family is None else \
+                    np.union1d(c.family[n], [int(c.indices[n])])
+                failed |= test(n, r[np.asarray(reach, dtype=np.int64)])
+            if not failed:
+                break
         tree = [n for n, i in enumerate(chain) if _other(keys[i], v) == p]
         placed_by[v] = {}
         for n, i in enumerate(chain):
             j = int(c.indices[n])
             indices[i] = int(rows[n][j])
-            e = scene[n][0][j]
+            e = scene[n][0][rows[n][j]]
             if grid and not np.any(parent_edits[n]):
                 e = c.edits_B[n]   # the two-actor edit itself, bit for bit
             edits[v][i] = e
