@@ -208,7 +208,8 @@ def test_the_lazy_fidelity_filter_agrees_with_testing_every_row(tmp_path):
     """The scene above (B beside where C shakes A's hand): the filter that tests every row first
     drops 278 of the A-C key's 487 poses; the lazy one (solve, test the chosen rows and the
     family, drop, solve again) reaches the same cost, the same equally good family, and a
-    chosen row the eager filter keeps, having tested fewer rows."""
+    chosen row the eager filter keeps. (Here every pose of the one-key chain is exact, so the
+    family is the whole group and the lazy filter tests every row too.)"""
     from mhvcsp.edit import search_keys
     from mhvcsp.plan import plan_edit
     from mhvcsp.scene import choose, fidelity_filter

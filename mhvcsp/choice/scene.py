@@ -244,7 +244,9 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         until every tested row passes. The optimum (cost) and the family are those of testing
         every row first (``lazy=False``); the chosen chain within the family can differ only
         by the margin rule, whose margins see the untested failing rows as solutions.
-        `SceneChoice.excluded` then counts the rows tested and dropped.
+        `SceneChoice.excluded` then counts the rows tested and dropped. It saves only when the
+        family is small: in a one-key chain whose poses are all exact the family is the whole
+        group and every row is tested.
 
     Raises
     ------
