@@ -172,53 +172,98 @@ class JointResult:
         return float(sum(p.objective for p in self.paths.values()))
 
 
+def _pair_key(item):
+    """Sort key of a `constrained` entry: by pair, then frame (a legacy frame sorts alone)."""
+    k = item[0]
+    return (k[0], k[1], k[2]) if isinstance(k, tuple) else ("", "", k)
+
+
 def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
                 options: PathOptions | None = None, cache: dict | None = None,
-                window: tuple | None = None) -> JointResult:
-    """Solve both actors' path NLP of one transitional segment with non-penetration constraints.
+                window: tuple | None = None, obstacles: dict | None = None) -> JointResult:
+    """Solve the path NLP of several actors' transitional segments together with
+    non-penetration constraints between every constrained pair.
 
     Parameters
     ----------
-    segments : {"A": seg, "B": seg}
-        Per actor a dict with ``roots`` (m+1, 3) and ``facings`` (m+1, 2) as captured,
-        ``fixed`` (m+1,) bool, and the edited ``start_roots`` (m+1, 2) and ``start_facings``
-        (m+1, 2) (the values of the fixed frames, and the warm start of the free ones). Both
-        actors have the same m.
-    proxies : {"A": {frame: BodyProxy}, "B": {...}}
-        The proxies of the constrained frames (capture coordinates).
-    constrained : {frame: clearance (metres)}
-        Frames (0..m, free in both actors) to keep apart, each with its clearance (the gap to
-        keep between the proxies; may be negative, to only stop them coming closer).
+    segments : {name: seg}
+        Per actor (any names, any number) a dict with ``roots`` (m+1, 3) and ``facings``
+        (m+1, 2) as captured, ``fixed`` (m+1,) bool, and the edited ``start_roots`` (m+1, 2)
+        and ``start_facings`` (m+1, 2) (the values of the fixed frames, and the warm start of
+        the free ones); optionally ``offset`` (int, default 0): the common frame of its path
+        frame 0, so that segments of different lengths and starts share one frame count
+        (a multi-party scene's timeline frames).
+    proxies : {name: {frame: BodyProxy}}
+        The proxies of the constrained frames (capture coordinates), by common frame.
+    constrained : {(name, other, frame): clearance (metres)} or {frame: clearance}
+        The pairs to keep apart at a common frame, each with its clearance (the gap to keep
+        between the proxies; may be negative, to only stop them coming closer). `other` is
+        another segment's name or an `obstacles` name. The second form (two segments, the same
+        m, no offsets) keeps the two segments apart at each frame, as the two-actor edit does.
+    obstacles : {name: {frame: BodyProxy}}, optional
+        Actors fixed at those frames (in a key segment, or the anchor): their proxies already
+        placed in the scene (world coordinates); they enter as constants (CasADi parameters).
     window : (lo, hi), optional
         Only frames ``lo..hi`` are unknowns; a head's frames before ``lo`` and a tail's after
         ``hi`` (free frames) carry the edit of frame ``lo`` / ``hi`` rigidly. With the
         covariant objective their terms are then exactly 0, so the objective is the whole
         segment's, at a fraction of the size (a long tail bends where it must, then carries).
+        Only for segments of the same m without offsets.
     cache : dict, optional
-        Solvers of earlier calls for the same segment and proxies, by constrained frame set:
-        the clearances only change the constraints' bounds, so a solver is built once.
+        Solvers of earlier calls for the same segments and proxies, by constrained set: the
+        clearances (and the obstacles' places) only change bounds and parameters, so a solver
+        is built once.
+
+    Returns
+    -------
+    JointResult
+        ``paths`` per segment name; ``gaps`` keyed as `constrained`.
     """
     import casadi as ca
 
     o = options or PathOptions()
-    names = ("A", "B")
-    m = len(segments["A"]["roots"]) - 1
-    if len(segments["B"]["roots"]) - 1 != m:
-        raise ValueError("both actors of a transitional segment need the same number of frames")
+    names = tuple(segments)
+    obstacles = obstacles or {}
+    ms = {a: len(segments[a]["roots"]) - 1 for a in names}
+    offset = {a: int(segments[a].get("offset", 0)) for a in names}
+    legacy = not any(isinstance(k, tuple) for k in constrained)
+    if legacy:
+        if len(names) != 2:
+            raise ValueError("constraints by frame alone need exactly two segments; name the "
+                             "pair: {(name, other, frame): clearance}")
+        if ms[names[1]] != ms[names[0]]:
+            raise ValueError("both actors of a transitional segment need the same number of "
+                             "frames")
+        pairs_of = {(names[0], names[1], i): c for i, c in constrained.items()}
+    else:
+        pairs_of = dict(constrained)
+        for a, b, i in pairs_of:
+            if a not in segments or (b not in segments and b not in obstacles) or a == b:
+                raise ValueError(f"constrained pair ({a!r}, {b!r}) at frame {i}: the first must "
+                                 f"name a segment, the second another segment or an obstacle")
+    m = max(ms.values())
+    if window is not None and (len(set(ms.values())) > 1 or any(offset.values())):
+        raise ValueError("a window needs segments of the same length without offsets")
     lo, hi = (0, m) if window is None else (max(0, int(window[0])), min(m, int(window[1])))
-    unknown = {a: [j for j in range(lo, hi + 1) if not segments[a]["fixed"][j]] for a in names}
+    if window is None:
+        span = {a: (0, ms[a]) for a in names}
+    else:
+        span = {a: (lo, hi) for a in names}
+    unknown = {a: [j for j in range(span[a][0], span[a][1] + 1) if not segments[a]["fixed"][j]]
+               for a in names}
     for a in names:  # outside the window only free frames, which carry the window end's edit
-        if any(segments[a]["fixed"][j] for j in range(m + 1) if j < lo or j > hi):
+        if any(segments[a]["fixed"][j] for j in range(ms[a] + 1) if j < lo or j > hi):
             raise ValueError("frames outside the window must be free (a head's or a tail's)")
     x = ca.SX.sym("x", 4 * sum(len(u) for u in unknown.values()))
     x0, Z, k = [], {}, 0
     unit = {}
     for a in names:
         s = segments[a]
+        la, ha = span[a]
         fa = np.asarray(s["facings"], float)
         unit[a] = fa / np.linalg.norm(fa, axis=1, keepdims=True)
-        cols: list = [None] * (m + 1)
-        for i in range(lo, hi + 1):
+        cols: list = [None] * (ms[a] + 1)
+        for i in range(la, ha + 1):
             value = np.r_[np.asarray(s["start_roots"][i], float)[:2], s["start_facings"][i]]
             if s["fixed"][i]:
                 cols[i] = ca.SX(ca.DM(value))
@@ -227,20 +272,20 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
                 x0.append(value)
                 k += 4
         c = np.asarray(s["roots"], float)
-        for j, end in ((lo - 1, lo), (hi + 1, hi)):
-            if 0 <= j <= m:  # the first carried frame, for the terms at the window's ends
+        for j, end in ((la - 1, la), (ha + 1, ha)):
+            if 0 <= j <= ms[a]:  # the first carried frame, for the terms at the window's ends
                 ze, fe = cols[end], unit[a][end]
                 cols[j] = ca.vertcat(ze[:2] + _turn(ze, fe, c[j, :2] - c[end, :2]),
                                      _turn(ze, fe, unit[a][j]))
         Z[a] = cols  # per frame (C'x, C'y, F'x, F'y), None where not needed
     f = 0
     term = frame_term(o.covariant)
-    i0, i1 = max(1, lo), min(m - 1, hi)
     for a in names:
         s = segments[a]
         c = np.asarray(s["roots"], float)
         fa = unit[a]
-        if m >= 2 and i1 >= i0:
+        i0, i1 = max(1, span[a][0]), min(ms[a] - 1, span[a][1])
+        if ms[a] >= 2 and i1 >= i0:
             wc, wf = path_weights(c, fa, options=o)
             n = i1 - i0 + 1
             orig = ca.DM(np.c_[c[:, :2], fa].T)
@@ -255,51 +300,91 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
             g.append(Z[a][j][2] ** 2 + Z[a][j][3] ** 2 - 1)
             lbg.append(0.0)
     ubg = list(lbg)
-    # every same-band circle pair of every constrained frame, as index and coefficient rows
-    rows = {a: ([], [], []) for a in names}  # frame, along, across
-    bound = []
+
+    def path_frame(a, i):
+        j = i - offset[a]
+        if not span[a][0] <= j <= span[a][1]:
+            raise ValueError(f"constrained frame {i} lies outside the window "
+                             f"{span[a][0] + offset[a]}..{span[a][1] + offset[a]} of {a!r}")
+        return j
+
+    def coefficients(a, i, p):
+        j = path_frame(a, i)
+        d = p.centres - np.asarray(segments[a]["roots"][j], float)[:2]
+        fu = unit[a][j]
+        return j, d @ fu, d @ np.array([-fu[1], fu[0]])
+
+    # every same-band circle pair of every constrained pair and frame, as index and coefficient
+    # rows, one block per pair of names (a block's second side is a segment or an obstacle)
+    blocks: dict = {}
+    bound_of: dict = {}
     placed = {}
-    for i, clear in sorted(constrained.items()):
-        if not lo <= i <= hi:
-            raise ValueError(f"constrained frame {i} lies outside the window {lo}..{hi}")
-        pa, pb = proxies["A"][i], proxies["B"][i]
-        placed[i] = (pa, pb)
-        coef = {}
-        for a, p in (("A", pa), ("B", pb)):
-            d = p.centres - np.asarray(segments[a]["roots"][i], float)[:2]
-            fu = unit[a][i]
-            coef[a] = (d @ fu, d @ np.array([-fu[1], fu[0]]))
+    params: list = []
+    for (a, b, i), clear in sorted(pairs_of.items(), key=_pair_key):
+        path_frame(a, i)
+        if b in segments:
+            path_frame(b, i)
+        pa = proxies[a][i]
+        pb = proxies[b][i] if b in segments else obstacles[b][i]
+        placed[(a, b, i)] = (pa, pb)
+        rows = blocks.setdefault((a, b), ([], [], [], [], [], []))  # frame, along, across x2
+        bounds = bound_of.setdefault((a, b), [])
+        ja, al_a, ac_a = coefficients(a, i, pa)
+        if b in segments:
+            jb, al_b, ac_b = coefficients(b, i, pb)
         for u, v in _pairs(pa, pb):
-            for a, q in (("A", u), ("B", v)):
-                rows[a][0].append(i)
-                rows[a][1].append(coef[a][0][q])
-                rows[a][2].append(coef[a][1][q])
-            bound.append(max(0.0, pa.radii[u] + pb.radii[v] + float(clear)) ** 2)
-    n_pairs = len(bound)
-    if n_pairs:
-        world = {}
-        for a in names:
-            fr, al, ac = rows[a]
-            zi = ca.horzcat(*[Z[a][j] for j in fr])
-            al, ac = ca.DM(al).T, ca.DM(ac).T
-            world[a] = (zi[0, :] + zi[2, :] * al - zi[3, :] * ac,
-                        zi[1, :] + zi[3, :] * al + zi[2, :] * ac)
-        d2 = (world["A"][0] - world["B"][0]) ** 2 + (world["A"][1] - world["B"][1]) ** 2
+            rows[0].append(ja)
+            rows[1].append(al_a[u])
+            rows[2].append(ac_a[u])
+            if b in segments:
+                rows[3].append(jb)
+                rows[4].append(al_b[v])
+                rows[5].append(ac_b[v])
+            else:
+                rows[3].append(len(params))
+                params.append(pb.centres[v])
+            bounds.append(max(0.0, pa.radii[u] + pb.radii[v] + float(clear)) ** 2)
+    n_pairs = sum(len(v) for v in bound_of.values())
+    p_sym = ca.SX.sym("p", 2 * len(params)) if params else None
+
+    def world(a, fr, al, ac):
+        zi = ca.horzcat(*[Z[a][j] for j in fr])
+        al, ac = ca.DM(al).T, ca.DM(ac).T
+        return (zi[0, :] + zi[2, :] * al - zi[3, :] * ac,
+                zi[1, :] + zi[3, :] * al + zi[2, :] * ac)
+
+    for (a, b), rows in blocks.items():
+        if not rows[0]:
+            continue
+        wa = world(a, *rows[:3])
+        if b in segments:
+            wb = world(b, *rows[3:])
+        else:
+            idx = rows[3]
+            wb = (ca.horzcat(*[p_sym[2 * q] for q in idx]),
+                  ca.horzcat(*[p_sym[2 * q + 1] for q in idx]))
+        d2 = (wa[0] - wb[0]) ** 2 + (wa[1] - wb[1]) ** 2
         g.append(ca.transpose(d2))
-        lbg += bound
-        ubg += [np.inf] * n_pairs
-    key = (lo, hi) + tuple(sorted(constrained))
+        lbg += bound_of[(a, b)]
+        ubg += [np.inf] * len(bound_of[(a, b)])
+    key = (lo, hi) + tuple(k for k, _ in sorted(pairs_of.items(), key=_pair_key)) \
+        if not legacy else (lo, hi) + tuple(sorted(constrained))
     solver = None if cache is None else cache.get(key)
     if solver is None:
         nlp = {"x": x, "f": f, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
+        if p_sym is not None:
+            nlp["p"] = p_sym
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter))}
         solver = ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)
         if cache is not None:
             cache[key] = solver
     start = np.concatenate(x0) if x0 else np.zeros(0)
+    call = {"x0": start, "lbg": lbg, "ubg": ubg}
+    if p_sym is not None:
+        call["p"] = np.concatenate(params)
     try:
-        sol = solver(x0=start, lbg=lbg, ubg=ubg)
+        sol = solver(**call)
         stats = solver.stats()
         out = np.asarray(sol["x"], float).reshape(-1)
         status = str(stats.get("return_status", "unknown"))
@@ -312,6 +397,7 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
     paths, k = {}, 0
     for a in names:
         s = segments[a]
+        la, ha = span[a]
         c = np.asarray(s["roots"], float)
         fa = np.asarray(s["facings"], float)
         fa = fa / np.linalg.norm(fa, axis=1, keepdims=True)
@@ -321,11 +407,11 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
             roots_xy[i], facings[i] = out[k:k + 2], out[k + 2:k + 4]
             k += 4
         facings = facings / np.linalg.norm(facings, axis=1, keepdims=True)
-        for span, end in ((range(0, lo), lo), (range(hi + 1, m + 1), hi)):
-            if len(span):  # carried frames: the window end's edit, rigidly
+        for carried, end in ((range(0, la), la), (range(ha + 1, ms[a] + 1), ha)):
+            if len(carried):  # carried frames: the window end's edit, rigidly
                 e = edit_from_frames(c[[end]], fa[[end]], roots_xy[[end]], facings[[end]])[0]
-                roots_xy[list(span)] = apply_edit(e, c[list(span), :2])
-                facings[list(span)] = apply_edit_to_facings(e, fa[list(span)])
+                roots_xy[list(carried)] = apply_edit(e, c[list(carried), :2])
+                facings[list(carried)] = apply_edit_to_facings(e, fa[list(carried)])
         edited_roots = np.concatenate([roots_xy, c[:, 2:]], 1)
         edits = edit_from_frames(c, fa, edited_roots, facings)
         paths[a] = PathResult(
@@ -334,9 +420,16 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
             status=status, success=success, iterations=iterations, method="ipopt-collisions",
             metrics=segment_metrics(c, fa, edited_roots, facings, edits, o))
     gaps = {}
-    for i, (pa, pb) in placed.items():
-        frame = {a: (segments[a]["roots"][i], segments[a]["facings"][i], paths[a].roots[i],
-                     paths[a].facings[i]) for a in names}
-        gaps[i] = proxy_gaps(pa, frame["A"], pb, frame["B"])
+    for (a, b, i), (pa, pb) in placed.items():
+        ja = i - offset[a]
+        fa_ = (segments[a]["roots"][ja], segments[a]["facings"][ja], paths[a].roots[ja],
+               paths[a].facings[ja])
+        if b in segments:
+            jb = i - offset[b]
+            fb_ = (segments[b]["roots"][jb], segments[b]["facings"][jb], paths[b].roots[jb],
+                   paths[b].facings[jb])
+        else:  # an obstacle, already placed: the identity frame
+            fb_ = ((0.0, 0.0), (1.0, 0.0), (0.0, 0.0), (1.0, 0.0))
+        gaps[i if legacy else (a, b, i)] = proxy_gaps(pa, fa_, pb, fb_)
     return JointResult(paths=paths, gaps=gaps, status=status, success=success,
                        iterations=iterations, constraints=n_pairs)

@@ -17,15 +17,17 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
    an empty one reports its jump), carried rigidly before its first and after its last key
    (`scene_paths`; while the choice is made, a placed actor's transitions are taken as the
    linear blend of its key edits, `_span_edits`);
-5. the check of every pair of actors in every timeline frame (`check_scene`): the overlap
+5. collision-free transitions for every pair (`avoid_scene`): where two actors overlap in a
+   frame where one of them is in transition, the transitions in progress at the same time are
+   re-solved together (`mhvcsp.collisions.joint_paths`) with non-penetration constraints
+   between every such pair, actors fixed there (in a key, the anchor) as obstacles;
+6. the check of every pair of actors in every timeline frame (`check_scene`): the overlap
    volume of its forbidden parts on the edited frames, at the MHV pitch: in a key, its own
    ``forbid`` for its two actors; every other pair, and every pair outside keys, body/body.
 
-Not yet (stage 6 of issue 18): the collision-free transitions for more than two actors
-(transitions are optimised per actor without the non-penetration constraints, and every pair
-is checked), time shifts and sub-grid
-refinement in a scene (a script using ``shift`` or ``refine`` is refused), renders and the
-viewer for N actors; and scale: on groups of ~1e5 solutions (`mhvcsp synth --actors 3`) the
+Not yet (issue 18): rigid heads and tails (before an actor's first and after its last key)
+are not re-solved when they collide (reported by the check), time shifts and sub-grid
+refinement in a scene (a script using ``shift`` or ``refine`` is refused); and scale: on groups of ~1e5 solutions (`mhvcsp synth --actors 3`) the
 dense transition of a chain off the grid does not finish (README, "Known blocker"). A
 two-actor script goes to `mhvcsp.edit` as before.
 
@@ -47,7 +49,7 @@ from .errors import NoSolutionError, ScriptError
 from .io import versions
 
 __all__ = ["SceneResult", "scene_keys", "choose", "fidelity_filter", "scene_transforms",
-           "check_scene", "placement_truth",
+           "check_scene", "avoid_scene", "placement_truth",
            "edit_scene", "run_scene_edit"]
 
 
@@ -168,8 +170,284 @@ def scene_paths(plan, choice, voxels: dict) -> dict:
             path = transitional_path(roots, f, edit_before=choice.edit(a, sp.before),
                                      edit_after=choice.edit(a, sp.after), options=plan.script.path)
             out[(a, sp.start, sp.stop)] = {"edits": path.edits[1:-1], "path": path,
-                                           "before": sp.before, "after": sp.after}
+                                           "before": sp.before, "after": sp.after,
+                                           "roots": roots, "facings": f}
     return out
+
+
+def _pair_forbid(plan, a: str, b: str, key: int):
+    """The forbidden part pairs ``(a part, b part)`` of actors `a`, `b` in a timeline frame of
+    key `key` (-1: no key): the key's own ``forbid`` for its two actors, else body/body."""
+    from .overlap import DEFAULT_PAIRS
+
+    spec = plan.script.keys[key] if key >= 0 else None
+    if spec is not None and set(spec.between) == {a, b}:
+        return spec.forbid if spec.between == (a, b) else tuple((pb, pa) for pa, pb in spec.forbid)
+    return DEFAULT_PAIRS
+
+
+class _PairOverlap:
+    """The overlap volume (m^3) of two placed actors at a timeline frame (`check_scene`)."""
+
+    def __init__(self, plan, voxels: dict):
+        tl = plan.timeline
+        self.plan, self.vox, self.memo = plan, voxels, {}
+        self.key_of = np.full(tl.n_frames, -1, np.int64)
+        for i, seg in enumerate(tl.keys):
+            self.key_of[seg.start:seg.stop] = i
+
+    def runs(self, a, t, part):
+        from .volumes.frames import runs_of
+
+        f = int(self.plan.timeline.source[a][t])
+        if (a, f, part) not in self.memo:
+            fv = self.vox[a][f]
+            self.memo[(a, f, part)] = runs_of(fv.voxels(None)) if part is None else fv.runs[part]
+        return self.memo[(a, f, part)]
+
+    def __call__(self, a, b, t, transforms) -> float:
+        from .geometry.interpenetration import voxel_overlap
+
+        plan, pitch, vol = self.plan, self.plan.pitch, 0.0
+        for pa, pb in _pair_forbid(plan, a, b, int(self.key_of[t])):
+            if (pa is not None and pa not in plan.actors[a].parts) or \
+                    (pb is not None and pb not in plan.actors[b].parts):
+                continue
+            n = voxel_overlap(self.runs(a, t, pa), transforms[a][t], self.runs(b, t, pb),
+                              transforms[b][t], pitch)
+            vol = max(vol, n * pitch ** 3)
+        return vol
+
+
+AVOID_ROUNDS = 8
+"""Re-solves of the scene's transitions at most (`avoid_scene`)."""
+
+AVOID_NEIGHBOURS = 3
+"""Frames on each side of an overlapping frame that are constrained too."""
+
+
+def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
+                tolerance_m3: float | None = None) -> tuple[dict, list]:
+    """Make the scene's transitions collision-free for every pair of actors where the roots can
+    do it (METHOD.md 8, pairwise; the two-actor `mhvcsp.avoid`, generalised).
+
+    Every timeline frame where an actor is in a transitional segment of `paths` (between two of
+    its keys) is checked against every other actor (`_PairOverlap`: body/body outside a key
+    shared by the pair). Where a pair overlaps, the transitions of the actors in transition at
+    that frame are re-solved together (`mhvcsp.collisions.joint_paths`), one NLP per connected
+    set of transitions (two transitions are connected by a constrained pair of frames), with
+    non-penetration constraints between body proxies on the overlapping frames and their
+    neighbours; an actor fixed at a frame (in a key segment, the anchor, a rigid head or tail)
+    is an obstacle there. Overlaps left after a solve raise the clearance targets (up to the
+    script's ``path.clearance``) or join the constrained set, up to `AVOID_ROUNDS` times; the
+    best round (least overlap) is kept. Paths that never overlap are kept exactly.
+
+    Returns
+    -------
+    (paths, reports)
+        `paths` with the re-solved transitions swapped in, and per connected set one report
+        (``result.json``'s ``"collisions"``).
+    """
+    from .collisions import fit_proxy, joint_paths, proxy_gaps
+    from .overlap import DEFAULT_PAIRS, TOLERANCE_M3
+
+    opt = plan.script.path
+    if not opt.collisions or not paths:
+        return paths, []
+    tol = TOLERANCE_M3 if tolerance_m3 is None else float(tolerance_m3)
+    tl, pitch = plan.timeline, plan.pitch
+    actors = plan.script.actor_names
+    free: dict = {}   # (actor, timeline frame) -> span key of its optimised transition
+    for span in paths:
+        a, start, stop = span
+        for t in range(start, stop):
+            free[(a, t)] = span
+    overlap = _PairOverlap(plan, voxels)
+    (part_a, part_b), = DEFAULT_PAIRS
+    proxy_memo: dict = {}
+
+    def proxy(a, t):
+        f = int(tl.source[a][t])
+        if (a, f) not in proxy_memo:
+            proxy_memo[(a, f)] = fit_proxy(voxels[a][f].runs[part_a], pitch)
+        return proxy_memo[(a, f)]
+
+    def frames_of(span):
+        return range(span[1], span[2])
+
+    def bad_pairs(current):
+        transforms = scene_transforms(plan, problems, choice, current)
+        out, seen = {}, set()
+        for (a, t) in sorted(free, key=lambda k: (k[1], k[0])):
+            for b in actors:
+                if b == a or (min(a, b), max(a, b), t) in seen:
+                    continue
+                seen.add((min(a, b), max(a, b), t))
+                if part_b not in plan.actors[b].parts or part_a not in plan.actors[a].parts:
+                    continue
+                v = overlap(a, b, t, transforms)
+                if v > tol:
+                    out[(a, b, t) if (b, t) not in free or a < b else (b, a, t)] = v
+        return out, transforms
+
+    def name(span):
+        return f"{span[0]}:{span[1]}"
+
+    def placed_gap(a, b, t, current, transforms):
+        def frame(x):
+            if (x, t) in free:
+                sp = free[(x, t)]
+                rec, j = current[sp], t - sp[1] + 1
+                return (rec["roots"][j], rec["facings"][j], rec["path"].roots[j],
+                        rec["path"].facings[j])
+            return None
+        fa, fb = frame(a), frame(b)
+        pa, pb = proxy(a, t), proxy(b, t)
+        if fb is None:
+            return proxy_gaps(pa, fa, _placed_proxy(pb, transforms[b][t]),
+                              ((0.0, 0.0), (1.0, 0.0), (0.0, 0.0), (1.0, 0.0)))
+        return proxy_gaps(pa, fa, pb, fb)
+
+    def step(volume):  # how much farther apart: about the overlap's depth, two voxels at least
+        return max(2 * pitch, float(volume) ** (1 / 3))
+
+    bad, transforms = bad_pairs(paths)
+    if not bad:
+        return paths, []
+    before = dict(bad)
+    clear = float(opt.clearance)
+    constrained: dict = {}
+
+    def constrain(a, b, t, v, current, transforms, first: bool):
+        width = AVOID_NEIGHBOURS if first else 1
+        raised = False
+        for u in range(t - width, t + width + 1):
+            if (a, u) not in free and (b, u) not in free:
+                continue
+            x, y = (a, b) if (a, u) in free else (b, a)
+            if (y, u) in free and (x, u) in free and y < x:
+                x, y = y, x
+            now = placed_gap(x, y, u, current, transforms)
+            k = (x, y, u)
+            if first:
+                want = now + (step(v) if u == t else 0.5 * step(v))
+                want = min(clear, max(constrained.get(k, -np.inf), want))
+            else:
+                want = min(clear, max(constrained.get(k, -np.inf), now) + step(v))
+            if want > constrained.get(k, -np.inf) + 1e-9:
+                constrained[k] = want
+                raised = True
+        return raised
+
+    for (a, b, t), v in bad.items():
+        constrain(a, b, t, v, paths, transforms, True)
+    current = dict(paths)
+    best, best_vol, rounds, status = dict(paths), float(sum(bad.values())), 0, {}
+    remaining = dict(bad)
+    solvers: dict = {}
+    for rounds in range(1, AVOID_ROUNDS + 1):
+        comps = _components(constrained, free)
+        for comp in comps:
+            spans = sorted(comp)
+            segs, prox, obst, cons = {}, {}, {}, {}
+            for sp in spans:
+                rec = current[sp]
+                m = len(rec["roots"]) - 1
+                fixed = np.zeros(m + 1, bool)
+                fixed[[0, m]] = True
+                segs[name(sp)] = {"roots": rec["roots"], "facings": rec["facings"],
+                                  "fixed": fixed, "offset": sp[1] - 1,
+                                  "start_roots": rec["path"].roots[:, :2],
+                                  "start_facings": rec["path"].facings}
+                prox[name(sp)] = {}
+            for (x, y, u), c in constrained.items():
+                if free.get((x, u)) not in comp:
+                    continue
+                nx = name(free[(x, u)])
+                prox[nx][u] = proxy(x, u)
+                if (y, u) in free:
+                    ny = name(free[(y, u)])
+                    prox[ny][u] = proxy(y, u)
+                else:
+                    ny = f"{y}@fixed"
+                    obst.setdefault(ny, {})[u] = _placed_proxy(proxy(y, u), transforms[y][u])
+                cons[(nx, ny, u)] = c
+            key = tuple(spans)
+            res = joint_paths(segs, prox, cons, options=opt, cache=solvers.setdefault(key, {}),
+                              obstacles=obst)
+            status[key] = res.status
+            for sp in spans:
+                p = res.paths[name(sp)]
+                current[sp] = {**current[sp], "edits": p.edits[1:-1], "path": p}
+        still, transforms = bad_pairs(current)
+        vol = float(sum(still.values()))
+        if vol < best_vol:
+            best, best_vol, remaining = dict(current), vol, still
+        if not still:
+            break
+        raised = False
+        for (a, b, t), v in still.items():
+            first = not any(k[2] == t and {k[0], k[1]} == {a, b} for k in constrained)
+            raised |= constrain(a, b, t, v, current, transforms, first)
+        if not raised:
+            break
+    reports = []
+    for comp in _components(constrained, free):
+        spans = sorted(comp)
+        f0 = {sp: float(paths[sp]["path"].objective) for sp in spans}
+        f1 = {sp: float(best[sp]["path"].objective) for sp in spans}
+        touch = lambda k: free.get((k[0], k[2])) in comp or free.get((k[1], k[2])) in comp
+        reports.append({
+            "segments": [{"actor": sp[0], "frames": {"timeline": [sp[1], sp[2]]},
+                          "objective": {"unconstrained": f0[sp], "constrained": f1[sp]}}
+                         for sp in spans],
+            "overlapping_before": [{"pair": f"{k[0]}-{k[1]}", "frame": k[2], "volume_m3": v}
+                                   for k, v in sorted(before.items(), key=lambda kv: kv[0][2])
+                                   if touch(k)],
+            "constrained": len([k for k in constrained if touch(k)]),
+            "rounds": rounds,
+            "status": status.get(tuple(spans), "not solved"),
+            "objective": {"unconstrained": sum(f0.values()), "constrained": sum(f1.values()),
+                          "increase": sum(f1.values()) - sum(f0.values())},
+            "remaining": [{"pair": f"{k[0]}-{k[1]}", "frame": k[2], "volume_m3": v,
+                           "suggestion": "the motions walk into each other here with no room "
+                           "to pass by moving the roots: move a key segment next to it or "
+                           "shorten the transition"}
+                          for k, v in sorted(remaining.items(), key=lambda kv: kv[0][2])
+                          if touch(k)],
+            "collision_free": not any(touch(k) for k in remaining)})
+    return best, reports
+
+
+def _placed_proxy(proxy, transform):
+    """`proxy` (capture coordinates) placed by a (4, 4) transform (world coordinates)."""
+    from .collisions import BodyProxy
+
+    c = proxy.centres @ np.asarray(transform)[:2, :2].T + np.asarray(transform)[:2, 3]
+    return BodyProxy(c, proxy.radii, proxy.bands)
+
+
+def _components(constrained: dict, free: dict) -> list:
+    """The connected sets of transitions (span keys) joined by a constrained pair of frames."""
+    parent: dict = {}
+
+    def root(x):
+        while parent.setdefault(x, x) != x:
+            x = parent[x]
+        return x
+
+    for (x, y, u) in constrained:
+        sx = free.get((x, u))
+        if sx is None:
+            continue
+        root(sx)
+        sy = free.get((y, u))
+        if sy is not None:
+            parent[root(sy)] = root(sx)
+    groups: dict = {}
+    for sp in parent:
+        groups.setdefault(root(sp), set()).add(sp)
+    return [groups[k] for k in sorted(groups)]
 
 
 def fidelity_filter(plan, problems: list, *, workers: int | None = None):
@@ -234,7 +512,7 @@ def fidelity_filter(plan, problems: list, *, workers: int | None = None):
 
 def check_scene(plan, transforms: dict, *, workers: int | None = None,
                 tolerance_m3: float | None = None, voxels: dict | None = None) -> dict:
-    """The overlap of every pair of actors in every timeline frame (module docstring, 5).
+    """The overlap of every pair of actors in every timeline frame (module docstring, 6).
 
     Each actor's source frames are voxelised at the script's pitch (`frame_voxels`), placed by
     `transforms` and tested against the other actor's (`voxel_overlap`). Returns the
@@ -245,44 +523,18 @@ def check_scene(plan, transforms: dict, *, workers: int | None = None,
     """
     from itertools import combinations
 
-    from .geometry.interpenetration import voxel_overlap
-    from .overlap import DEFAULT_PAIRS, TOLERANCE_M3
-    from .volumes.frames import runs_of
+    from .overlap import TOLERANCE_M3
 
     tol = TOLERANCE_M3 if tolerance_m3 is None else float(tolerance_m3)
     tl, pitch = plan.timeline, plan.pitch
     actors = plan.script.actor_names
-    vox = voxels if voxels is not None else scene_voxels(plan, workers=workers)
-    key_of = np.full(tl.n_frames, -1, np.int64)
-    for i, seg in enumerate(tl.keys):
-        key_of[seg.start:seg.stop] = i
-    memo: dict = {}
-
-    def runs(a, t, part):
-        f = int(tl.source[a][t])
-        if (a, f, part) not in memo:
-            fv = vox[a][f]
-            memo[(a, f, part)] = runs_of(fv.voxels(None)) if part is None else fv.runs[part]
-        return memo[(a, f, part)]
-
+    overlap = _PairOverlap(plan, voxels if voxels is not None
+                           else scene_voxels(plan, workers=workers))
     pairs = {}
     worst = (0.0, -1, None)
     bad = np.zeros(tl.n_frames, bool)
     for a, b in combinations(actors, 2):
-        vol = np.zeros(tl.n_frames)
-        for t in range(tl.n_frames):
-            spec = plan.script.keys[key_of[t]] if key_of[t] >= 0 else None
-            forbid = DEFAULT_PAIRS
-            if spec is not None and set(spec.between) == {a, b}:
-                forbid = spec.forbid if spec.between == (a, b) else \
-                    tuple((pb, pa) for pa, pb in spec.forbid)
-            for pa, pb in forbid:
-                if (pa is not None and pa not in plan.actors[a].parts) or \
-                        (pb is not None and pb not in plan.actors[b].parts):
-                    continue
-                n = voxel_overlap(runs(a, t, pa), transforms[a][t], runs(b, t, pb),
-                                  transforms[b][t], pitch)
-                vol[t] = max(vol[t], n * pitch ** 3)
+        vol = np.array([overlap(a, b, t, transforms) for t in range(tl.n_frames)])
         name = f"{a}-{b}"
         pairs[name] = {"volume_m3": [float(v) for v in vol], "worst_m3": float(vol.max()),
                        "frames_overlapping": int(np.sum(vol > tol))}
@@ -318,7 +570,8 @@ class SceneResult:
     transforms: dict
     timing: dict = field(default_factory=dict)
     check: dict | None = None   # `check_scene`
-    paths: dict = field(default_factory=dict)   # `scene_paths`
+    paths: dict = field(default_factory=dict)   # `scene_paths`, `avoid_scene`
+    collisions: list = field(default_factory=list)   # `avoid_scene` reports
 
     def timeline_json(self) -> dict:
         tl = self.plan.timeline
@@ -348,6 +601,7 @@ class SceneResult:
             "anchor": self.choice.anchor,
             "key": keys,
             "transitional": [self._path_json(k, v) for k, v in self.paths.items()],
+            "collisions": self.collisions,
             "choice": {"objective": "relative", **self.choice.summary()},
             "metrics": self._metrics(),
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
@@ -458,15 +712,19 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     timing["roots"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     paths = scene_paths(plan, choice, voxels)
-    transforms = scene_transforms(plan, problems, choice, paths)
     progress("paths", 1, 1)
     timing["paths"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    paths, collisions = avoid_scene(plan, problems, choice, voxels, paths)
+    transforms = scene_transforms(plan, problems, choice, paths)
+    timing["collisions"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     check = check_scene(plan, transforms, voxels=voxels)
     timing["check"] = time.perf_counter() - t1
     timing["total"] = time.perf_counter() - t0
     return SceneResult(plan=plan, problems=problems, searches=searches, choice=choice,
-                       transforms=transforms, timing=timing, check=check, paths=paths)
+                       transforms=transforms, timing=timing, check=check, paths=paths,
+                       collisions=collisions)
 
 
 def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,

@@ -192,6 +192,68 @@ def test_tail_that_collides_when_carried_bends():
     assert res.objective > 0
 
 
+def test_the_pair_form_of_the_constraints_is_the_two_actor_form():
+    """Naming the pair ``(A, B, frame)`` builds the same NLP as the two-actor form by frame:
+    bit-identical paths."""
+    m, r, clear = 12, 0.2, 0.04
+    fixed = [True] + [False] * (m - 1) + [True]
+    a = _segment(_walk((-1.0, 0.0), (1.0, 0.0), m), (1, 0), fixed)
+    b = _segment(_walk((1.0, -0.01), (-1.0, -0.01), m), (-1, 0), fixed)
+    free = range(1, m)
+    px = {"A": _capsule_proxies(a, r, free), "B": _capsule_proxies(b, r, free)}
+    old = joint_paths({"A": a, "B": b}, px, {j: clear for j in free}, options=PathOptions())
+    new = joint_paths({"A": a, "B": b}, px, {("A", "B", j): clear for j in free},
+                      options=PathOptions())
+    for x in "AB":
+        assert np.array_equal(old.paths[x].roots, new.paths[x].roots)
+        assert np.array_equal(old.paths[x].facings, new.paths[x].facings)
+    assert new.gaps == {("A", "B", j): old.gaps[j] for j in free}
+    with pytest.raises(ValueError, match="name the pair"):
+        joint_paths({"A": a, "B": b, "C": a}, px, {1: clear}, options=PathOptions())
+
+
+def test_three_capsules_two_transitions_pass_a_standing_third():
+    """A walks +x through the origin (frames 0..20); B walks +y through it over frames 4..16 of
+    the same clock (its own 0..12, `offset` 4); C stands at the origin (an obstacle, already
+    placed). Unedited, all three meet at frame 10. Solved together, every constrained frame keeps
+    the clearance between every pair, checked in closed form on the capsules' circles
+    (``|c_i - c_j| - 2 r``), and the fixed ends stay."""
+    r, clear = 0.2, 0.05
+    m_a, m_b, off_b = 20, 12, 4
+    a = _segment(_walk((-1.0, 0.0), (1.0, 0.0), m_a), (1, 0), [True] + [False] * (m_a - 1) + [True])
+    b = _segment(_walk((0.02, -0.7), (0.02, 0.7), m_b), (0, 1),
+                 [True] + [False] * (m_b - 1) + [True])
+    b["offset"] = off_b
+    c_xy = np.array([0.0, 0.01])
+    t_a, t_b = range(1, m_a), range(off_b + 1, off_b + m_b)
+    pa = {t: BodyProxy(a["roots"][t][None, :2].copy(), np.array([r]), np.array([3])) for t in t_a}
+    pb = {t: BodyProxy(b["roots"][t - off_b][None, :2].copy(), np.array([r]), np.array([3]))
+          for t in t_b}
+    pc = {t: BodyProxy(c_xy[None].copy(), np.array([r]), np.array([3])) for t in t_a}
+    assert np.linalg.norm(a["roots"][10, :2] - c_xy) < 0.02
+    assert np.linalg.norm(b["roots"][10 - off_b, :2] - c_xy) < 0.03
+    cons = {**{("A", "C", t): clear for t in t_a}, **{("B", "C", t): clear for t in t_b},
+            **{("A", "B", t): clear for t in t_b}}
+    res = joint_paths({"A": a, "B": b}, {"A": pa, "B": pb}, cons, options=PathOptions(),
+                      obstacles={"C": pc})
+    assert res.success, res.status
+    ra, rb = res.paths["A"].roots[:, :2], res.paths["B"].roots[:, :2]
+    assert len(rb) == m_b + 1
+    for t in t_a:
+        assert np.linalg.norm(ra[t] - c_xy) - 2 * r >= clear - 1e-6, t
+        assert res.gaps[("A", "C", t)] == pytest.approx(np.linalg.norm(ra[t] - c_xy) - 2 * r)
+    for t in t_b:
+        assert np.linalg.norm(rb[t - off_b] - c_xy) - 2 * r >= clear - 1e-6, t
+        assert np.linalg.norm(ra[t] - rb[t - off_b]) - 2 * r >= clear - 1e-6, t
+    # some constraint is active: the detours are no longer than they must be
+    assert min(min(res.gaps.values()) - clear, 1.0) == pytest.approx(0.0, abs=1e-5)
+    assert np.allclose(ra[[0, m_a]], a["roots"][[0, m_a], :2])
+    assert np.allclose(rb[[0, m_b]], b["roots"][[0, m_b], :2])
+    with pytest.raises(ValueError, match="outside the window"):
+        joint_paths({"A": a, "B": b}, {"A": pa, "B": pb}, {("B", "C", 2): clear},
+                    options=PathOptions(), obstacles={"C": pc})
+
+
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 10_000))
 def test_every_optimised_frame_keeps_the_clearance(seed):
