@@ -231,3 +231,53 @@ def test_the_lazy_fidelity_filter_agrees_with_testing_every_row(tmp_path):
     fam_e, fam_l = eager.chains["C"].family, lazy.chains["C"].family
     assert fam_e is not None and fam_l is not None
     assert len(fam_e[0]) == len(fam_l[0])
+
+
+def test_the_scene_keeps_its_transitions_when_nothing_overlaps(group):
+    _, result = group
+    assert result.collisions == []
+    assert result.check["summary"]["collision_free"]
+
+
+def test_a_transition_walked_into_a_standing_pair_is_re_solved(group):
+    """A's transition between its keys AB and AC (timeline 12..24) is bent to walk 0.9 of the way
+    onto B, who stands in key BC (frames 14..22): A overlaps B there. `avoid_scene` re-solves A's
+    transition (with B's, in progress at its first frames, where the constraints reach it) with
+    B and C as obstacles in their key: no pair overlaps any more, the ends stay, and the
+    transitions not re-solved are kept exactly."""
+    from dataclasses import replace
+
+    from mhvcsp.geometry.rigid import apply_edit_to_facings
+    from mhvcsp.scene import avoid_scene, check_scene, scene_transforms, scene_voxels
+
+    _, result = group
+    plan, tl = result.plan, result.plan.timeline
+    span = next(k for k in result.paths if k[0] == "A")
+    rec = result.paths[span]
+    m = len(rec["roots"]) - 1
+    t_mid = 18
+    voxels = scene_voxels(plan, workers=1)
+    b_root = voxels["B"][int(tl.source["B"][t_mid])].root
+    b_world = (result.transforms["B"][t_mid] @ np.r_[b_root, 1.0])[:2]
+    d = 0.9 * (b_world - rec["roots"][t_mid - span[1] + 1][:2])
+    w = np.sin(np.pi * np.arange(m + 1) / m) ** 4
+    edits = np.c_[np.zeros(m + 1), w[:, None] * d]
+    path = replace(rec["path"], roots=np.c_[rec["roots"][:, :2] + edits[:, 1:], rec["roots"][:, 2]],
+                   facings=apply_edit_to_facings(edits, rec["facings"]), edits=edits)
+    bumped = {**result.paths, span: {**rec, "edits": edits[1:-1], "path": path}}
+    before = check_scene(plan, scene_transforms(plan, result.problems, result.choice, bumped),
+                         voxels=voxels)
+    assert before["pairs"]["A-B"]["frames_overlapping"] > 0
+    paths, reports = avoid_scene(plan, result.problems, result.choice, voxels, bumped)
+    after = check_scene(plan, scene_transforms(plan, result.problems, result.choice, paths),
+                        voxels=voxels)
+    assert after["summary"]["collision_free"], after["summary"]
+    (rep,) = reports
+    solved = {(s["actor"], *s["frames"]["timeline"]) for s in rep["segments"]}
+    assert span in solved and rep["collision_free"] and rep["remaining"] == []
+    assert {o["pair"] for o in rep["overlapping_before"]} == {"A-B"}
+    new = paths[span]["path"]
+    assert np.allclose(new.roots[[0, m], :2], rec["roots"][[0, m], :2])
+    for k, r in result.paths.items():
+        if k not in solved:
+            assert paths[k] is r
