@@ -134,7 +134,8 @@ def _paths_plot(roots: dict, timeline_keys: list) -> str:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), layout="constrained")
-    colours = {"A": "tab:orange", "B": "tab:blue"}
+    cycle = ("tab:orange", "tab:blue", "tab:green", "tab:purple", "tab:brown", "tab:pink")
+    colours = {a: cycle[i % len(cycle)] for i, a in enumerate(roots)}
     for a, r in roots.items():
         orig = np.array(r["original"])
         axes[0].plot(orig[:, 0], orig[:, 1], color=colours[a], label=f"{a} as captured")
@@ -163,17 +164,37 @@ def _frames_plot(frames: dict, timeline_keys: list) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    vol = np.array(frames["volume_m3"]) * 1e6
     fig, ax = plt.subplots(figsize=(11, 2.6), layout="constrained")
     for k0, k1 in timeline_keys:
         ax.axvspan(k0 - 0.5, k1 - 0.5, color="0.88", lw=0)
-    ax.bar(np.arange(len(vol)), vol, width=1.0, color="tab:red")
+    if "pairs" in frames:  # a scene of N actors: one bar series per pair
+        series = {n: np.array(p["volume_m3"]) * 1e6 for n, p in frames["pairs"].items()}
+        for n, v in series.items():
+            ax.bar(np.arange(len(v)), v, width=1.0, alpha=0.6, label=f"pair {n}")
+        vol = next(iter(series.values()), np.zeros(0))
+    else:
+        vol = np.array(frames["volume_m3"]) * 1e6
+        ax.bar(np.arange(len(vol)), vol, width=1.0, color="tab:red")
     ax.axhline(frames["tolerance_m3"] * 1e6, color="k", ls=":", lw=1, label="tolerance")
     ax.set_xlim(-0.5, len(vol) - 0.5)
     ax.set_xlabel("timeline frame (grey: key segments)")
     ax.set_ylabel("overlap (cm$^3$)")
     ax.legend(fontsize=7, loc="upper right")
     return _fig(fig)
+
+
+def _collision_name(c: dict) -> str:
+    """A collisions entry's segment (two actors) or its actors' transitions (a scene)."""
+    if "segment" in c:
+        return str(c["segment"])
+    return " + ".join(f"{s['actor']} {s['frames']['timeline'][0]}..{s['frames']['timeline'][1]}"
+                      for s in c.get("segments", []))
+
+
+def _worst_before(c: dict) -> float:
+    if "worst_before_m3" in c:
+        return float(c["worst_before_m3"])
+    return max((float(o["volume_m3"]) for o in c.get("overlapping_before", [])), default=0.0)
 
 
 def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report",
@@ -244,7 +265,8 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                                  for n, f in families.items()],
                                 ["key", "poses on equally good chains", "spread (mm)",
                                  "spread (deg)", "chosen margin (grid steps)"]))
-    for i, k in enumerate(result["key"]):
+    shown: set = set()
+    for k in result["key"]:
         name = k["name"]
         parts.append(f"<h3>{html.escape(name)}</h3>")
         span = (k.get("frames") or {}).get("timeline")
@@ -277,10 +299,18 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                          f"<code>{html.escape(row.command)}</code></p>")
             if row.explanation is not None:
                 parts.append(f"<pre>{html.escape(str(row.explanation))}</pre>")
+        pair = list(k.get("between") or ("A", "B"))
         parts.append(_img(figs / f"fig8_first_person_{name}.png",
-                          f"Fig. 8: first-person views of A and B, {name}"))
-        if i == 0:
-            for a in ("A", "B"):
+                          f"Fig. 8: first-person views of {' and '.join(pair)}, {name}"))
+        for w in k.get("watch") or []:
+            parts.append(f"<p>Watcher {html.escape(w['actor'])}: "
+                         + ", ".join(f"sees {html.escape(a)} in {v['frames_seen']} of "
+                                     f"{v['frames']} frames" for a, v in w["sees"].items())
+                         + ("" if w["ok"] else " <strong>(not watching as asked)</strong>")
+                         + ".</p>")
+        if frozenset(pair) not in shown:  # Figs. 3 and 4 at the first key of each pair
+            shown.add(frozenset(pair))
+            for a in pair:
                 parts.append(_img(figs / f"fig3_mhv_t_end_{name}_{a}.png",
                                   f"Fig. 3: MHV of {a} coloured by t_end, {name}", "48%"))
                 parts.append(_img(figs / f"fig4_labels_{name}_{a}.png",
@@ -293,28 +323,48 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
     frames = metrics.get("frames")
     if frames:
         sm = frames["summary"]
+        where = sm.get("worst_segment") if "worst_segment" in sm else \
+            f"pair {sm.get('worst_pair')}"
         parts.append("<h2>Interpenetration on every frame</h2>")
         parts.append(
             f"<p>{sm['frames_overlapping']} of {sm['frames']} timeline frames overlap by more than "
             f"{frames['tolerance_m3'] * 1e6:g} cm&sup3; (largest {sm['worst_m3'] * 1e6:.1f} cm&sup3; "
-            f"at frame {sm['worst_frame']}, {html.escape(str(sm['worst_segment']))}), measured on the "
+            f"at frame {sm['worst_frame']}, {html.escape(str(where))}), measured on the "
             f"edited frames' {frames['pitch_m'] * 1000:g} mm voxels ({html.escape(frames['method'])}).</p>")
         parts.append(_frames_plot(frames, [tuple(k["frames"]["timeline"]) for k in result["key"]]))
-    fixes = [[c["segment"], len(c["overlapping_before"]), f"{c['worst_before_m3'] * 1e6:.1f}",
+    fixes = [[_collision_name(c), len(c["overlapping_before"]),
+              f"{_worst_before(c) * 1e6:.1f}",
               c["rounds"], f"{c['objective'].get('increase', float('nan')):.3g}",
               "yes" if c["collision_free"] else
-              "; ".join(f"frame {r['frame']}: {r['volume_m3'] * 1e6:.1f} cm3" for r in c["remaining"])]
+              "; ".join(f"frame {r['frame']}{' ' + r['pair'] if 'pair' in r else ''}: "
+                        f"{r['volume_m3'] * 1e6:.1f} cm3" for r in c["remaining"])]
              for c in result.get("collisions", [])]
     if fixes:
-        parts.append("<p>Transitional segments re-solved to keep the bodies apart (both actors "
-                     "together): frames that overlapped before, the worst volume then, solver rounds, "
+        parts.append("<p>Transitional segments re-solved to keep the bodies apart (the actors "
+                     "in transition at the same time together): frames that overlapped before, the worst volume then, solver rounds, "
                      "the increase of the paper's objective over the unconstrained paths.</p>")
         parts.append(_table(fixes, ["segment", "frames overlapping before", "worst cm3 before",
                                     "rounds", "objective increase", "collision-free"]))
         for c in result.get("collisions", []):
             if c["remaining"]:
-                parts.append(f"<p><strong>{html.escape(c['segment'])}</strong>: "
+                parts.append(f"<p><strong>{html.escape(_collision_name(c))}</strong>: "
                              f"{html.escape(c['remaining'][0]['suggestion'])}.</p>")
+    placed = metrics.get("placement_truth")
+    if placed:
+        parts.append("<h2>Placed actors against the truth</h2>")
+        parts.append(_table([[r["actor"], r["key"], f"{r['error_mm']:.1f}", f"{r['error_deg']:.1f}"]
+                             for r in placed["rows"]], ["actor", "key", "root error (mm)",
+                                                        "turn error (deg)"]))
+    scene_paths = [t for t in result.get("transitional", []) if "between_keys" in t]
+    if scene_paths:
+        names = [k["name"] for k in result["key"]]
+        parts.append("<h2>Transitional segments of every actor</h2>")
+        parts.append(_table([[t["actor"], " to ".join(names[i] for i in t["between_keys"]),
+                              "..".join(str(v) for v in t["frames"]["timeline"]), t["method"],
+                              f"{t['objective']:.4g}", "yes" if t["success"] else "NO",
+                              f"{t['jump']['metres'] * 1000:.1f}"] for t in scene_paths],
+                            ["actor", "between keys", "timeline frames", "method", "objective",
+                             "solved", "jump mm"]))
     rows = []
     for t in metrics.get("transitional", []):
         lin = t.get("linear", {})

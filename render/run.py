@@ -382,16 +382,18 @@ def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]
         box = np.stack([box.min(axis=0), box.max(axis=0)])
         cam = _side_camera(box, w / h, f"key {seg.name}")
         img = naive_vs_edited(scene.items(t, naive=True),
-                              scene.items(t) + _contact_markers(scene, seg.name, t), cam,
+                              scene.items(t) + _contact_markers(scene, seg.name, t,
+                                                                spec.between[0]), cam,
                               renderer=r)
         written.append(write_image(out / f"fig7_naive_vs_edited_{seg.name}.png", img,
                                    metadata={"frame": t, "view": "fig7", "key": seg.name}))
-        cams = {a: scene.first_person(t, a, yfov=fov) for a in scene.run.actors}
-        cuts = {a: scene.head_cut(t, a) for a in scene.run.actors}
+        pair = tuple(spec.between)  # the key's two actors (A, B in a two-actor script)
+        cams = {a: scene.first_person(t, a, yfov=fov) for a in pair}
+        cuts = {a: scene.head_cut(t, a) for a in pair}
         img = first_person_pair(scene.items(t), cams, renderer=r, cuts=cuts)
         written.append(write_image(out / f"fig8_first_person_{seg.name}.png", img,
                                    metadata={"frame": t, "view": "fig8", "key": seg.name}))
-        for a in scene.run.actors:
+        for a in pair:
             vol = scene.volumes.get(seg.name, {}).get(a)
             if vol is None:
                 vol = build_actor_volumes(scene.actors[a], seg.frames[a], pitch=scene.script.grid.voxel,
@@ -410,22 +412,23 @@ def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]
 CONTACT_COLOR = (1.0, 0.85, 0.0)
 
 
-def _contact_markers(scene: RunScene, key: str, t: int) -> list[SceneItem]:
+def _contact_markers(scene: RunScene, key: str, t: int, first: str = "A") -> list[SceneItem]:
     """Small yellow balls at the ray contact points of `key` (``metrics.key[].contact
-    .positions``, A's capture coordinates) moved with A at timeline frame `t`."""
+    .positions``, the capture coordinates of the key's first actor `first`) moved with it at
+    timeline frame `t`."""
     import trimesh
 
     metrics = (scene.run.result.get("metrics") or {}).get("key") or []
     entry = next((m for m in metrics if m.get("name") == key), None)
     pts = np.asarray((entry or {}).get("contact", {}).get("positions") or [], dtype=float)
-    if pts.size == 0 or "A" not in scene.run.actors:
+    if pts.size == 0 or first not in scene.run.actors:
         return []
     radius = 1.5 * float(scene.script.grid.voxel) if scene.script is not None else 0.015
     balls = [trimesh.creation.icosphere(subdivisions=1, radius=radius) for _ in pts]
     for ball, q in zip(balls, pts.reshape(-1, 3)):
         ball.apply_translation(q)
     return [SceneItem(f"contact/{key}", trimesh.util.concatenate(balls),
-                      scene.run.transform["A"][t], CONTACT_COLOR)]
+                      scene.run.transform[first][t], CONTACT_COLOR)]
 
 
 class _Quiet:

@@ -113,6 +113,7 @@ def viewer_data(scene, *, max_points: int = 20000, explanations: bool | dict = T
                           "margin": f.get("margin")}
         rows = why.get(name, [])
         keys.append({"name": name, "start": int(frames[0]), "stop": int(frames[1]),
+                     "between": list(k.get("between") or ("A", "B")),
                      "chosen": _pose(k.get("chosen")),
                      "chosen_index": (k.get("chosen") or {}).get("index"),
                      "truth": next(({"x": r.pose.x, "y": r.pose.y, "phi": r.pose.phi}

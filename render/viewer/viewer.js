@@ -267,16 +267,21 @@ function togglePlay() {
   } else writeURL();
 }
 
-// B placed at pose p instead of the chosen one, in the edited scene, at frame t of key k:
-// M_A(t) Q M_A(t)^-1 M_B(t), Q = T(p.xy) Rz(p.phi - c.phi) T(-c.xy) in A's capture coordinates.
+// the key's second actor (B of a two-actor run) placed at pose p instead of the chosen one, in
+// the edited scene, at frame t of key k: M_1(t) Q M_1(t)^-1 M_2(t),
+// Q = T(p.xy) Rz(p.phi - c.phi) T(-c.xy) in the first actor's capture coordinates.
+function keyPair(k) {
+  return k.between || [data.anchor, data.actors.find((a) => a !== data.anchor) || data.actors[1]];
+}
+
 function ghostMatrix(k, p, t) {
   const c = k.chosen;
   const d = THREE.MathUtils.degToRad(p.phi - c.phi);
   const q = new THREE.Matrix4().makeTranslation(p.x, p.y, 0)
     .multiply(new THREE.Matrix4().makeRotationZ(d))
     .multiply(new THREE.Matrix4().makeTranslation(-c.x, -c.y, 0));
-  const other = data.actors.find((a) => a !== data.anchor) || data.actors[1];
-  const ma = rowMajor(data.transform[data.anchor][t]);
+  const [first, other] = keyPair(k);
+  const ma = rowMajor(data.transform[first][t]);
   const mb = rowMajor(data.transform[other][t]);
   return { m: ma.clone().multiply(q).multiply(ma.clone().invert()).multiply(mb), actor: other };
 }
@@ -367,7 +372,7 @@ function apply(url = true, redraw = true) {
   ghost.clear();
   const k = data.keys[state.key];
   const p = pickedPose();
-  if (p && !state.naive && t >= k.start && t < k.stop && nodes[data.actors.find((a) => a !== data.anchor) || data.actors[1]][t]) {
+  if (p && !state.naive && t >= k.start && t < k.stop && nodes[keyPair(k)[1]][t]) {
     const g = ghostMatrix(k, p, t);
     ghost.matrix.copy(g.m);
     const inner = nodes[g.actor][t].children[0].clone();
