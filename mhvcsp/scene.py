@@ -49,7 +49,7 @@ from .errors import NoSolutionError, ScriptError
 from .io import versions
 
 __all__ = ["SceneResult", "scene_keys", "choose", "fidelity_filter", "scene_transforms",
-           "check_scene", "avoid_scene", "placement_truth",
+           "check_scene", "avoid_scene", "watch_report", "WatchWarning", "placement_truth",
            "edit_scene", "run_scene_edit"]
 
 
@@ -549,6 +549,68 @@ def check_scene(plan, transforms: dict, *, workers: int | None = None,
                         "worst_frame": worst[1], "worst_pair": worst[2]}}
 
 
+class WatchWarning(UserWarning):
+    """A key's watcher (``watch = ["C"]``) does not see the key's actors at the chosen
+    placement (`watch_report`)."""
+
+
+def watch_report(plan, transforms: dict, voxels: dict) -> list:
+    """Per key segment (script order) the check of its watchers (``watch = ["C"]``) on the
+    chosen placement: in every timeline frame of the key, each watcher's view cone (its edited
+    eye and gaze, the key's ``visibility`` half-angle and range, else the defaults of
+    `VisibilitySpec`) must hold the root (volume centroid) of each of the key's two actors.
+    A cone test of points: occlusion is not considered. It is a check after the choice, not a
+    constraint of the search; a watcher that does not see gives a `WatchWarning`. Each entry is
+    ``[{"actor", "half_angle_deg", "range_m", "sees": {X: {"frames", "frames_seen",
+    "worst_angle_deg", "farthest_m"}}, "ok"}]`` (empty without watchers)."""
+    import warnings
+
+    from .inputs.script import VisibilitySpec
+
+    tl = plan.timeline
+    out = []
+    for spec, seg in zip(plan.script.keys, tl.keys):
+        vis = spec.visibility or VisibilitySpec()
+        rows = []
+        for w in spec.watch:
+            head = plan.actors[w].head
+            sees = {}
+            for x in spec.between:
+                angles, dists = [], []
+                for t in range(seg.start, seg.stop):
+                    m_w, m_x = transforms[w][t], transforms[x][t]
+                    f = int(tl.source[w][t])
+                    eye = m_w[:3, :3] @ np.asarray(head.eye[f], float) + m_w[:3, 3]
+                    gaze = m_w[:3, :3] @ np.asarray(head.gaze[f], float)
+                    root = voxels[x][int(tl.source[x][t])].root
+                    d = m_x[:3, :3] @ np.asarray(root, float) + m_x[:3, 3] - eye
+                    n = float(np.linalg.norm(d))
+                    cos = float(gaze @ d) / max(n * float(np.linalg.norm(gaze)), 1e-12)
+                    angles.append(float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))))
+                    dists.append(n)
+                a, dd = np.array(angles), np.array(dists)
+                seen = (a <= vis.half_angle) & (dd <= (np.inf if vis.range is None
+                                                       else vis.range))
+                sees[x] = {"frames": int(len(a)), "frames_seen": int(seen.sum()),
+                           "worst_angle_deg": round(float(a.max()), 3) if len(a) else 0.0,
+                           "farthest_m": round(float(dd.max()), 4) if len(dd) else 0.0}
+            ok = all(v["frames_seen"] == v["frames"] for v in sees.values())
+            rows.append({"actor": w, "half_angle_deg": float(vis.half_angle),
+                         "range_m": None if vis.range is None else float(vis.range),
+                         "sees": sees, "ok": ok})
+            if not ok:
+                miss = "; ".join(f"{x} in {v['frames'] - v['frames_seen']} of {v['frames']} "
+                                 f"frames (up to {v['worst_angle_deg']:.0f} deg off its gaze)"
+                                 for x, v in sees.items() if v["frames_seen"] < v["frames"])
+                warnings.warn(WatchWarning(
+                    f"key {spec.name!r}: watcher {w} does not see {miss} at the chosen "
+                    f"placement (half-angle {vis.half_angle:g} deg); watching is checked, not "
+                    f"searched for: move {w}'s keys or widen the key's visibility.half_angle"),
+                    stacklevel=2)
+        out.append(rows)
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class SceneResult:
     """A finished multi-party edit.
@@ -572,6 +634,7 @@ class SceneResult:
     check: dict | None = None   # `check_scene`
     paths: dict = field(default_factory=dict)   # `scene_paths`, `avoid_scene`
     collisions: list = field(default_factory=list)   # `avoid_scene` reports
+    watch: list = field(default_factory=list)   # `watch_report`, per key
 
     def timeline_json(self) -> dict:
         tl = self.plan.timeline
@@ -588,6 +651,8 @@ class SceneResult:
             L, ta, tb = p.relative_arrays(np.array([x]), np.array([y]), np.array([phi]))
             spec, seg = self.plan.script.keys[i], self.plan.timeline.keys[i]
             entry["between"] = list(spec.between)
+            if spec.watch:
+                entry["watch"] = self.watch[i] if i < len(self.watch) else []
             entry["chosen"] = {"L": float(L[0]), "theta_A": float(ta[0]),
                                "theta_B": float(tb[0]), "x": x, "y": y, "phi": phi,
                                "index": int(self.choice.indices[i])}
@@ -720,11 +785,12 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     timing["collisions"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     check = check_scene(plan, transforms, voxels=voxels)
+    watch = watch_report(plan, transforms, voxels)
     timing["check"] = time.perf_counter() - t1
     timing["total"] = time.perf_counter() - t0
     return SceneResult(plan=plan, problems=problems, searches=searches, choice=choice,
                        transforms=transforms, timing=timing, check=check, paths=paths,
-                       collisions=collisions)
+                       collisions=collisions, watch=watch)
 
 
 def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,

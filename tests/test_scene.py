@@ -281,3 +281,60 @@ def test_a_transition_walked_into_a_standing_pair_is_re_solved(group):
     for k, r in result.paths.items():
         if k not in solved:
             assert paths[k] is r
+
+
+def test_a_watcher_is_checked_on_the_chosen_placement(group):
+    """A watches key BC (B at (1, 0), C at (0.5, 0.87) of the triangle, A at the origin looking
+    along +x from its eye at (0.1, 0, 1.5)): in closed form B's root (~0.8 m high) is
+    atan(0.7 / 0.9) = 37.9 deg off A's gaze and C's acos(0.4 / 1.18) = 70.2 deg. A cone of 80 deg
+    holds both in every frame; the default 30 deg neither, with a warning."""
+    from dataclasses import replace
+
+    from mhvcsp.inputs.script import VisibilitySpec
+    from mhvcsp.scene import WatchWarning, scene_voxels, watch_report
+
+    _, result = group
+    plan = result.plan
+    voxels = scene_voxels(plan, workers=1)
+
+    def with_watch(vis):
+        keys = tuple(replace(k, watch=("A",), visibility=vis) if k.name == "BC" else k
+                     for k in plan.script.keys)
+        return replace(plan, script=replace(plan.script, keys=keys))
+
+    def angle(p):
+        d = np.array(p) - [0.1, 0.0, 1.5]
+        return np.degrees(np.arccos(d[0] / np.linalg.norm(d)))
+
+    wide = watch_report(with_watch(VisibilitySpec(half_angle=80.0)), result.transforms, voxels)
+    assert [len(r) for r in wide] == [0, 1, 0]
+    (row,) = wide[1]
+    assert row["actor"] == "A" and row["ok"] and row["half_angle_deg"] == 80.0
+    n = result.plan.timeline.keys[1].length
+    for x, p in (("B", (1.0, 0.0, 0.8)), ("C", (0.5, 0.866, 0.8))):
+        assert row["sees"][x]["frames"] == row["sees"][x]["frames_seen"] == n
+        assert row["sees"][x]["worst_angle_deg"] == pytest.approx(angle(p), abs=4.0), x
+    with pytest.warns(WatchWarning, match="watcher A does not see B in 8 of 8 frames"):
+        narrow = watch_report(with_watch(None), result.transforms, voxels)
+    assert not narrow[1][0]["ok"] and narrow[1][0]["sees"]["C"]["frames_seen"] == 0
+
+
+@pytest.mark.parametrize("watch, message", [
+    ('["B"]', "key\\[1\\].watch\\[0\\].*one of the key's two actors"),
+    ('["D"]', "key\\[1\\].watch\\[0\\].*'D' is not an actor of this script"),
+    ('["A", "A"]', "names A twice"),
+    ('[]', "must be a non-empty list of actor names"),
+])
+def test_a_bad_watcher_is_refused_with_its_fix(tmp_path, watch, message):
+    from mhvcsp.errors import ScriptError
+    from mhvcsp.inputs.script import load_script
+
+    script = write_group_scene(tmp_path / "w")
+    text = script.read_text().split("\n[[key]]")
+    text[2] += f"watch = {watch}\n"
+    script.write_text("\n[[key]]".join(text))
+    with pytest.raises(ScriptError, match=message):
+        load_script(script, check_inputs=False)
+    text[2] = text[2].replace(f"watch = {watch}\n", 'watch = ["A"]\n')
+    script.write_text("\n[[key]]".join(text))
+    assert load_script(script, check_inputs=False).keys[1].watch == ("A",)

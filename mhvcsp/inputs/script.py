@@ -113,7 +113,7 @@ _BVH_ONLY = ("bvh_units", "bvh_scale", "bvh_up", "start", "stop", "mirror", "del
 _PROP_KEYS = ("joint", "length", "offset", "axis", "radius")
 BVH_UNIT_NAMES = ("m", "cm", "mm", "in", "inch", "inches", "cmu")
 _KEY_FIELDS = ("name", "between", "type", "mode", "parts", "forbid", "visibility", "tolerance",
-               "bounds", "shift")
+               "bounds", "shift", "watch")
 _VIS_KEYS = ("half_angle", "range", "occlusion", "frames")
 _TOL_KEYS = ("frames", "contact")
 _BOUNDS_KEYS = ("L", "theta_A", "theta_B")
@@ -299,6 +299,9 @@ class KeySpec:
         Frames B's range may slide by (``lo <= 0 <= hi``); None: B's range as given.
     between : (str, str)
         The names of the key's two actors, first the one the second is placed against.
+    watch : tuple of str
+        Other actors whose view cones must hold the key's two actors (``watch = ["C"]``: the
+        referee watches), checked on the chosen placement (`mhvcsp.scene.watch_report`).
     """
 
     index: int
@@ -314,6 +317,7 @@ class KeySpec:
     bounds: BoundsSpec = field(default_factory=BoundsSpec)
     shift: tuple[int, int] | None = None
     between: tuple[str, str] = ACTOR_NAMES
+    watch: tuple[str, ...] = ()
 
     def range(self, actor: str) -> tuple[int, int]:
         """The ``(start, stop)`` range of the actor named `actor` (one of `between`)."""
@@ -511,6 +515,8 @@ class EditScript:
             entry.update({k.between[0]: list(k.A), k.between[1]: list(k.B), "type": k.type})
             if k.mode is not None:
                 entry["mode"] = k.mode
+            if k.watch:
+                entry["watch"] = list(k.watch)
             entry["parts"] = [WHOLE if p is None else p for p in k.parts]
             entry["forbid"] = [[WHOLE if p is None else p for p in pair] for pair in k.forbid]
             if k.visibility is not None:
@@ -1298,9 +1304,33 @@ def _parse_key(ctx: _Ctx, value: Any, i: int, actors: dict[str, ActorSpec], grid
                                 f"key[{before.index}].{second} slid by {before.shift[1]}; narrow "
                                 f"one of the shifts", KeyRangeError)
         shift = (lo, hi)
+    watch = _watch(ctx, t["watch"], f"{where}.watch", actors, between) if "watch" in t else ()
     return KeySpec(index=i, name=name, A=ranges[first], B=ranges[second], type=itype, mode=mode,
                    parts=parts, forbid=forbid, visibility=visibility, tolerance=tolerance,
-                   bounds=bounds, shift=shift, between=between)
+                   bounds=bounds, shift=shift, between=between, watch=watch)
+
+
+def _watch(ctx: _Ctx, value, where: str, actors: dict, between) -> tuple[str, ...]:
+    """A key's watchers: ``watch = ["C"]``, actors of the script other than the key's two."""
+    names = tuple(actors)
+    if not isinstance(value, list) or not value:
+        raise ctx.error(where, f"must be a non-empty list of actor names, e.g. watch = "
+                               f"[\"{next((n for n in names if n not in between), 'C')}\"]")
+    out = []
+    for j, v in enumerate(value):
+        name = _string(ctx, v, f"{where}[{j}]")
+        if name not in actors:
+            raise ctx.error(f"{where}[{j}]", f"{name!r} is not an actor of this script"
+                                             f"{_suggest(name, names)}; the actors are "
+                                             f"{', '.join(names)}")
+        if name in between:
+            raise ctx.error(f"{where}[{j}]", f"{name!r} is one of the key's two actors; a "
+                                             f"watcher is a third actor (the key's own pair "
+                                             f"has its visibility = {{...}}); remove it")
+        if name in out:
+            raise ctx.error(f"{where}[{j}]", f"names {name} twice; name each watcher once")
+        out.append(name)
+    return tuple(out)
 
 
 def _previous_of(previous: list[KeySpec], actor: str) -> KeySpec | None:
