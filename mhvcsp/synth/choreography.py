@@ -319,12 +319,8 @@ def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:
                     nxt = replace_state(
                         prev, root=prev["root"] + 1.8 * np.array([math.cos(ang), math.sin(ang)]),
                         yaw=prev["yaw"] + rng.uniform(-1.5, 1.5), **neutral)
-                nxt = unwrap_yaw(nxt, prev["yaw"])
-                if ki < len(key_tracks):
-                    key_tracks[ki][actor] = tuple((t, unwrap_yaw(st, prev["yaw"]), p)
-                                                  for t, st, p in key_tracks[ki][actor])
-                    nxt = key_tracks[ki][actor][0][1]
-                tracks[actor].append(joining_track(name, prev, nxt, neutral, rng, (0.25, 0.5)))
+                tracks[actor].append(join_key(name, prev, nxt, key_tracks, ki, actor, neutral,
+                                              rng, (0.25, 0.5)))
             else:
                 tracks[actor].append(Track(keys=key_tracks[ki][actor]))
         if name not in ("walk", "hold"):
@@ -376,6 +372,19 @@ def joining_track(name: str, prev: dict, nxt: dict, neutral: dict, rng, bend: tu
         return Track(keys=((0, prev, "lin"), (1, nxt, "lin")))
     b = rng.choice([-1, 1]) * rng.uniform(*bend)
     return Track(keys=((0, prev, "lin"), (1, nxt, "lin")), walk=True, bend=b, neutral=neutral)
+
+
+def join_key(name: str, prev: dict, nxt: dict, key_tracks: list, ki: int, actor: str,
+             neutral: dict, rng, bend: tuple) -> Track:
+    """The transitional track of `actor` from state `prev` into key ``ki`` of `key_tracks`
+    (``[{actor: keyframes}]``; past the last key, to `nxt`): the key's states are turned by
+    whole turns to `prev`'s yaw (in place), so the walk does not spin, then `joining_track`."""
+    nxt = unwrap_yaw(nxt, prev["yaw"])
+    if ki < len(key_tracks):
+        key_tracks[ki][actor] = tuple((t, unwrap_yaw(st, prev["yaw"]), p)
+                                      for t, st, p in key_tracks[ki][actor])
+        nxt = key_tracks[ki][actor][0][1]
+    return joining_track(name, prev, nxt, neutral, rng, bend)
 
 
 def unwrap_yaw(state: dict, ref_yaw: float) -> dict:

@@ -18,7 +18,8 @@ from .humanoid import BodyPose, Build, posed_parts
 
 __all__ = [
     "FPS", "VOXEL", "STEP_XY", "STEP_DEG", "SIZES", "KeyDesign", "KEYS", "PLANS", "BIND_SHIFT",
-    "PATH_LINES", "key_design_lines", "make_state", "neutral_arms", "replace_state", "key_frames",
+    "PATH_LINES", "key_design_lines", "script_header_lines", "actor_script_lines",
+    "key_script_lines", "make_state", "neutral_arms", "replace_state", "key_frames",
 ]
 
 FPS = 25
@@ -90,6 +91,30 @@ DEMO_LOWER = 0.06
 
 PATH_LINES = ["[path]", "delta = 0.5", "lambda = 1.0", "alpha = 20.0", "v_k = 0.02",
               "r_k = 0.02", ""]
+
+
+def script_header_lines(comment: str, *, anchor: str | None = None) -> list:
+    """The lines of a synthetic edit script before its actors: `comment`, units, the grid."""
+    return [comment, f"fps = {FPS}", 'units = "mm"', 'up = "y"',
+            *([f'anchor = "{anchor}"'] if anchor is not None else []), "",
+            "[grid]", f"voxel = {VOXEL:.3f}", f"step_xy = {STEP_XY:.3f}",
+            f"step_deg = {STEP_DEG:.1f}", ""]
+
+
+def actor_script_lines(name: str) -> list:
+    """The ``[actors.NAME]`` table of a synthetic actor (body, sword and glove, head track)."""
+    return [f"[actors.{name}]", f'frames = "{name}/body_{{frame:04d}}.ply"',
+            f'parts = {{ sword = "{name}/sword_{{frame:04d}}.ply", '
+            f'glove = "{name}/glove_{{frame:04d}}.ply" }}',
+            f'head = "{name}/head.csv"', ""]
+
+
+def key_script_lines(name: str, design, ranges: dict, *, between: bool) -> list:
+    """A ``[[key]]`` table: `ranges` ``{actor: (start, stop)}`` of its two actors in order,
+    ``between = [...]`` when `between` (a scene of more than two actors), the design's lines."""
+    (p, rp), (q, rq) = ranges.items()
+    return ["[[key]]", f'name = "{name}"', *([f'between = ["{p}", "{q}"]'] if between else []),
+            f"{p} = [{rp[0]}, {rp[1]}]", f"{q} = [{rq[0]}, {rq[1]}]", *key_design_lines(design)]
 
 
 def key_design_lines(d) -> list:

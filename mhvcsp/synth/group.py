@@ -27,10 +27,10 @@ import math
 import numpy as np
 
 from ..errors import ScriptError
-from .choreography import (BUILDS, Choreography, MotionSegment, Track, check_reach, joining_track,
-                           unwrap_yaw)
-from .design import (FPS, KEYS, PATH_LINES, STEP_DEG, STEP_XY, VOXEL, key_design_lines, key_frames,
-                     neutral_arms, replace_state)
+from .choreography import BUILDS, Choreography, MotionSegment, Track, check_reach, join_key
+from .design import (FPS, KEYS, PATH_LINES, STEP_DEG, STEP_XY, VOXEL, actor_script_lines,
+                     key_frames,
+                     key_script_lines, neutral_arms, replace_state, script_header_lines)
 from .humanoid import Build, posed_parts
 
 __all__ = ["GROUP_PLANS", "GROUP_SIZES", "BUILD_C", "WAIT", "CLEARANCE",
@@ -151,12 +151,8 @@ def _layout(plan, builds, rng, size, seed) -> Choreography:
                     ref, root=ref["root"] + 1.8 * np.array([math.cos(ang), math.sin(ang)]),
                     yaw=ref["yaw"] + rng.uniform(-1.5, 1.5), **neutral)
                 prev, nxt = (far, nxt) if prev is None else (prev, far)
-            nxt = unwrap_yaw(nxt, prev["yaw"])
-            if ki < len(key_tracks):
-                key_tracks[ki][actor] = tuple((t, unwrap_yaw(st, prev["yaw"]), p)
-                                              for t, st, p in key_tracks[ki][actor])
-                nxt = key_tracks[ki][actor][0][1]
-            tracks[actor].append(joining_track(name, prev, nxt, neutral, rng, (0.05, 0.2)))
+            tracks[actor].append(join_key(name, prev, nxt, key_tracks, ki, actor, neutral, rng,
+                                          (0.05, 0.2)))
         if roles is not None:
             ki += 1
 
@@ -268,26 +264,16 @@ def make_group_choreography(size: str = "demo", seed: int = 0) -> Choreography:
 
 def group_edit_toml(choreo: Choreography) -> str:
     """The edit script of the three-actor data set (FORMATS.md), key ranges by actor."""
-    lines = [
+    lines = script_header_lines(
         "# synthetic three-actor capture written by `mhvcsp synth --actors 3` "
         f"(size {choreo.size!r}, seed {choreo.seed}); ground truth in ground_truth.json",
-        f"fps = {FPS}", 'units = "mm"', 'up = "y"', 'anchor = "A"', "",
-        "[grid]", f"voxel = {VOXEL:.3f}", f"step_xy = {STEP_XY:.3f}", f"step_deg = {STEP_DEG:.1f}",
-        "",
-    ]
+        anchor="A")
     for a in choreo.builds:
-        lines += [f"[actors.{a}]", f'frames = "{a}/body_{{frame:04d}}.ply"',
-                  f'parts = {{ sword = "{a}/sword_{{frame:04d}}.ply", '
-                  f'glove = "{a}/glove_{{frame:04d}}.ply" }}',
-                  f'head = "{a}/head.csv"', ""]
+        lines += actor_script_lines(a)
     for i, s in enumerate(choreo.segments):
-        if s.kind != "key":
-            continue
-        d, (p, q) = s.design, s.between
-        rp, rq = choreo.capture_range(p, i), choreo.capture_range(q, i)
-        lines += ["[[key]]", f'name = "{s.name}"', f'between = ["{p}", "{q}"]',
-                  f"{p} = [{rp[0]}, {rp[1]}]", f"{q} = [{rq[0]}, {rq[1]}]",
-                  *key_design_lines(d)]
+        if s.kind == "key":
+            lines += key_script_lines(s.name, s.design, {a: choreo.capture_range(a, i)
+                                                         for a in s.between}, between=True)
     return "\n".join(lines + PATH_LINES)
 
 

@@ -12,8 +12,8 @@ from ..io import atomic_output_dir, write_json
 from ..parallel import forked_pool, inherited
 from .capture import frame_meshes, head_track
 from .choreography import Choreography, make_choreography
-from .design import (FPS, PATH_LINES, PLANS, SIZES, STEP_DEG, STEP_XY, VOXEL,
-                     key_design_lines)
+from .design import (PATH_LINES, PLANS, SIZES, actor_script_lines, key_script_lines,
+                     script_header_lines)
 from .humanoid import PARTS
 from .truth import ground_truth, segment_voxels
 
@@ -61,25 +61,15 @@ def _run_inherited(job):
 
 def edit_toml(choreo: Choreography) -> str:
     """The edit script of the data set (FORMATS.md), key ranges in each capture's frames."""
-    lines = [
+    lines = script_header_lines(
         "# synthetic two-actor capture written by `mhvcsp synth` "
-        f"(size {choreo.size!r}, seed {choreo.seed}); ground truth in ground_truth.json",
-        f"fps = {FPS}", 'units = "mm"', 'up = "y"', "",
-        "[grid]", f"voxel = {VOXEL:.3f}", f"step_xy = {STEP_XY:.3f}", f"step_deg = {STEP_DEG:.1f}",
-        "",
-    ]
+        f"(size {choreo.size!r}, seed {choreo.seed}); ground truth in ground_truth.json")
     for a in "AB":
-        lines += [f"[actors.{a}]", f'frames = "{a}/body_{{frame:04d}}.ply"',
-                  f'parts = {{ sword = "{a}/sword_{{frame:04d}}.ply", '
-                  f'glove = "{a}/glove_{{frame:04d}}.ply" }}',
-                  f'head = "{a}/head.csv"', ""]
+        lines += actor_script_lines(a)
     for i, s in enumerate(choreo.segments):
-        if s.kind != "key":
-            continue
-        d = s.design
-        ra, rb = choreo.capture_range("A", i), choreo.capture_range("B", i)
-        lines += ["[[key]]", f'name = "{s.name}"', f"A = [{ra[0]}, {ra[1]}]",
-                  f"B = [{rb[0]}, {rb[1]}]", *key_design_lines(d)]
+        if s.kind == "key":
+            lines += key_script_lines(s.name, s.design, {a: choreo.capture_range(a, i)
+                                                         for a in "AB"}, between=False)
     return "\n".join(lines + PATH_LINES)
 
 
