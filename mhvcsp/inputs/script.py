@@ -1318,11 +1318,7 @@ def _watch(ctx: _Ctx, value, where: str, actors: dict, between) -> tuple[str, ..
                                f"[\"{next((n for n in names if n not in between), 'C')}\"]")
     out = []
     for j, v in enumerate(value):
-        name = _string(ctx, v, f"{where}[{j}]")
-        if name not in actors:
-            raise ctx.error(f"{where}[{j}]", f"{name!r} is not an actor of this script"
-                                             f"{_suggest(name, names)}; the actors are "
-                                             f"{', '.join(names)}")
+        name = _actor_name(ctx, v, f"{where}[{j}]", actors)
         if name in between:
             raise ctx.error(f"{where}[{j}]", f"{name!r} is one of the key's two actors; a "
                                              f"watcher is a third actor (the key's own pair "
@@ -1331,6 +1327,16 @@ def _watch(ctx: _Ctx, value, where: str, actors: dict, between) -> tuple[str, ..
             raise ctx.error(f"{where}[{j}]", f"names {name} twice; name each watcher once")
         out.append(name)
     return tuple(out)
+
+
+def _actor_name(ctx: _Ctx, value, where: str, actors: dict) -> str:
+    """`value`, the name of one of the script's `actors` (else an error naming them)."""
+    name = _string(ctx, value, where)
+    if name not in actors:
+        names = tuple(actors)
+        raise ctx.error(where, f"{name!r} is not an actor of this script"
+                               f"{_suggest(name, names)}; the actors are {', '.join(names)}")
+    return name
 
 
 def _previous_of(previous: list[KeySpec], actor: str) -> KeySpec | None:
@@ -1351,11 +1357,7 @@ def _between(ctx: _Ctx, t: Mapping[str, Any], where: str, actors: dict) -> tuple
         return ACTOR_NAMES
     pv = _pair(ctx, t["between"], f"{where}.between", "the key's two actors, e.g. [\"A\", \"C\"]")
     for j, v in enumerate(pv):
-        name = _string(ctx, v, f"{where}.between[{j}]")
-        if name not in actors:
-            raise ctx.error(f"{where}.between[{j}]", f"{name!r} is not an actor of this script"
-                                                     f"{_suggest(name, names)}; the actors are "
-                                                     f"{', '.join(names)}")
+        _actor_name(ctx, v, f"{where}.between[{j}]", actors)
     if pv[0] == pv[1]:
         raise ctx.error(f"{where}.between", f"names {pv[0]} twice; a key segment is between "
                                             f"two different actors")
