@@ -231,6 +231,15 @@ def _cmd_scene_edit(args: argparse.Namespace) -> int:
     for a in c.actors:
         if a != c.anchor:
             print(f"  {a} placed through {c.parent[a]} by {len(c.placing[a])} key(s)")
+    for rep in result.collisions:
+        who = ", ".join(f"{x['actor']} {x['frames']['timeline'][0]}..{x['frames']['timeline'][1]}"
+                        for x in rep["segments"])
+        pairs = sorted({o["pair"] for o in rep["overlapping_before"]})
+        print(f"  transitions {who}: pairs {', '.join(pairs)} overlapped at "
+              f"{len(rep['overlapping_before'])} frame(s); re-solved together, " +
+              ("kept apart" if rep["collision_free"] else
+               f"{len(rep['remaining'])} still overlapping") +
+              f" (path objective {rep['objective']['increase']:+.3g})")
     if result.check is not None:
         sm = result.check["summary"]
         print("  interpenetration: " + (
