@@ -338,3 +338,25 @@ def test_a_bad_watcher_is_refused_with_its_fix(tmp_path, watch, message):
     text[2] = text[2].replace(f"watch = {watch}\n", 'watch = ["A"]\n')
     script.write_text("\n[[key]]".join(text))
     assert load_script(script, check_inputs=False).keys[1].watch == ("A",)
+
+
+def test_the_report_and_viewer_data_of_a_three_actor_run(group, tmp_path):
+    """The report of a scene's run folder names each key's pair and lists every actor's
+    transitions; viewer.json gives every actor and each key's `between`."""
+    import re
+
+    from mhvcsp.report import write_report
+    from render.run import RunScene, load_run
+    from render.viewer import viewer_data
+
+    _, result = group
+    run = result.write(tmp_path / "run")
+    text = write_report(run, tmp_path / "report.html", explanations=False).read_text()
+    for spec in result.plan.script.keys:
+        assert f"first-person views of {' and '.join(spec.between)}, {spec.name}" in text
+    assert "Transitional segments of every actor" in text
+    rows = re.findall(r"<tr><td>([ABC])</td><td>(\w+) to (\w+)</td>", text)
+    assert sorted(rows) == [("A", "AB", "AC"), ("B", "AB", "BC"), ("C", "BC", "AC")]
+    data = viewer_data(RunScene(load_run(run)), explanations=False)
+    assert data["actors"] == ["A", "B", "C"] and data["anchor"] == "A"
+    assert [k["between"] for k in data["keys"]] == [list(k.between) for k in result.plan.script.keys]
