@@ -1,9 +1,11 @@
 """Collision-free transitional paths (METHOD.md section 8, beyond the paper).
 
-The path NLP of `mhvcsp.paths` keeps each actor's dynamics but lets the two walk through each
-other. Here both actors of one transitional segment are optimised together, with the paper's
-objective (the sum of both actors' eq. 19) and, on the frames given, non-penetration
-constraints between differentiable *body proxies*:
+The path NLP of `mhvcsp.paths` keeps each actor's dynamics but lets the actors walk through
+each other. Here the actors of one transitional segment (two in the two-actor edit; in a scene,
+every transition in progress at the same time, each with its own frames on a common clock) are
+optimised together, with the paper's objective (the sum of their eq. 19) and, on the frames
+given, non-penetration constraints between differentiable *body proxies* of every constrained
+pair, or against actors fixed there (*obstacles*, already placed):
 
 - A frame's proxy (`fit_proxy`) covers the part's voxels by circles in the ground plane, a few
   per horizontal band of `band` metres: every voxel centre of a band lies in one of its circles,
@@ -17,8 +19,8 @@ constraints between differentiable *body proxies*:
 Frames are fixed or free per actor (a segment between two key segments fixes its first and last
 frame; one before the first or after the last key segment fixes only its key end, so that a
 head or tail bends instead of carrying the edit rigidly). `joint_paths` returns one
-`mhvcsp.paths.PathResult` per actor, the smallest proxy clearance per constrained frame, and the
-solver's status; it never raises for an infeasible problem.
+`mhvcsp.paths.PathResult` per actor, the smallest proxy clearance per constrained frame (and
+pair), and the solver's status; it never raises for an infeasible problem.
 """
 from __future__ import annotations
 
