@@ -231,3 +231,132 @@ def test_the_lazy_fidelity_filter_agrees_with_testing_every_row(tmp_path):
     fam_e, fam_l = eager.chains["C"].family, lazy.chains["C"].family
     assert fam_e is not None and fam_l is not None
     assert len(fam_e[0]) == len(fam_l[0])
+
+
+def test_the_scene_keeps_its_transitions_when_nothing_overlaps(group):
+    _, result = group
+    assert result.collisions == []
+    assert result.check["summary"]["collision_free"]
+
+
+def test_a_transition_walked_into_a_standing_pair_is_re_solved(group):
+    """A's transition between its keys AB and AC (timeline 12..24) is bent to walk 0.9 of the way
+    onto B, who stands in key BC (frames 14..22): A overlaps B there. `avoid_scene` re-solves A's
+    transition (with B's, in progress at its first frames, where the constraints reach it) with
+    B and C as obstacles in their key: no pair overlaps any more, the ends stay, and the
+    transitions not re-solved are kept exactly."""
+    from dataclasses import replace
+
+    from mhvcsp.geometry.rigid import apply_edit_to_facings
+    from mhvcsp.scene import avoid_scene, check_scene, scene_transforms, scene_voxels
+
+    _, result = group
+    plan, tl = result.plan, result.plan.timeline
+    span = next(k for k in result.paths if k[0] == "A")
+    rec = result.paths[span]
+    m = len(rec["roots"]) - 1
+    t_mid = 18
+    voxels = scene_voxels(plan, workers=1)
+    b_root = voxels["B"][int(tl.source["B"][t_mid])].root
+    b_world = (result.transforms["B"][t_mid] @ np.r_[b_root, 1.0])[:2]
+    d = 0.9 * (b_world - rec["roots"][t_mid - span[1] + 1][:2])
+    w = np.sin(np.pi * np.arange(m + 1) / m) ** 4
+    edits = np.c_[np.zeros(m + 1), w[:, None] * d]
+    path = replace(rec["path"], roots=np.c_[rec["roots"][:, :2] + edits[:, 1:], rec["roots"][:, 2]],
+                   facings=apply_edit_to_facings(edits, rec["facings"]), edits=edits)
+    bumped = {**result.paths, span: {**rec, "edits": edits[1:-1], "path": path}}
+    before = check_scene(plan, scene_transforms(plan, result.problems, result.choice, bumped),
+                         voxels=voxels)
+    assert before["pairs"]["A-B"]["frames_overlapping"] > 0
+    paths, reports = avoid_scene(plan, result.problems, result.choice, voxels, bumped)
+    after = check_scene(plan, scene_transforms(plan, result.problems, result.choice, paths),
+                        voxels=voxels)
+    assert after["summary"]["collision_free"], after["summary"]
+    (rep,) = reports
+    solved = {(s["actor"], *s["frames"]["timeline"]) for s in rep["segments"]}
+    assert span in solved and rep["collision_free"] and rep["remaining"] == []
+    assert {o["pair"] for o in rep["overlapping_before"]} == {"A-B"}
+    new = paths[span]["path"]
+    assert np.allclose(new.roots[[0, m], :2], rec["roots"][[0, m], :2])
+    for k, r in result.paths.items():
+        if k not in solved:
+            assert paths[k] is r
+
+
+def test_a_watcher_is_checked_on_the_chosen_placement(group):
+    """A watches key BC (B at (1, 0), C at (0.5, 0.87) of the triangle, A at the origin looking
+    along +x from its eye at (0.1, 0, 1.5)): in closed form B's root (~0.8 m high) is
+    atan(0.7 / 0.9) = 37.9 deg off A's gaze and C's acos(0.4 / 1.18) = 70.2 deg. A cone of 80 deg
+    holds both in every frame; the default 30 deg neither, with a warning."""
+    from dataclasses import replace
+
+    from mhvcsp.inputs.script import VisibilitySpec
+    from mhvcsp.scene import WatchWarning, scene_voxels, watch_report
+
+    _, result = group
+    plan = result.plan
+    voxels = scene_voxels(plan, workers=1)
+
+    def with_watch(vis):
+        keys = tuple(replace(k, watch=("A",), visibility=vis) if k.name == "BC" else k
+                     for k in plan.script.keys)
+        return replace(plan, script=replace(plan.script, keys=keys))
+
+    def angle(p):
+        d = np.array(p) - [0.1, 0.0, 1.5]
+        return np.degrees(np.arccos(d[0] / np.linalg.norm(d)))
+
+    wide = watch_report(with_watch(VisibilitySpec(half_angle=80.0)), result.transforms, voxels)
+    assert [len(r) for r in wide] == [0, 1, 0]
+    (row,) = wide[1]
+    assert row["actor"] == "A" and row["ok"] and row["half_angle_deg"] == 80.0
+    n = result.plan.timeline.keys[1].length
+    for x, p in (("B", (1.0, 0.0, 0.8)), ("C", (0.5, 0.866, 0.8))):
+        assert row["sees"][x]["frames"] == row["sees"][x]["frames_seen"] == n
+        assert row["sees"][x]["worst_angle_deg"] == pytest.approx(angle(p), abs=4.0), x
+    with pytest.warns(WatchWarning, match="watcher A does not see B in 8 of 8 frames"):
+        narrow = watch_report(with_watch(None), result.transforms, voxels)
+    assert not narrow[1][0]["ok"] and narrow[1][0]["sees"]["C"]["frames_seen"] == 0
+
+
+@pytest.mark.parametrize("watch, message", [
+    ('["B"]', "key\\[1\\].watch\\[0\\].*one of the key's two actors"),
+    ('["D"]', "key\\[1\\].watch\\[0\\].*'D' is not an actor of this script"),
+    ('["A", "A"]', "names A twice"),
+    ('[]', "must be a non-empty list of actor names"),
+])
+def test_a_bad_watcher_is_refused_with_its_fix(tmp_path, watch, message):
+    from mhvcsp.errors import ScriptError
+    from mhvcsp.inputs.script import load_script
+
+    script = write_group_scene(tmp_path / "w")
+    text = script.read_text().split("\n[[key]]")
+    text[2] += f"watch = {watch}\n"
+    script.write_text("\n[[key]]".join(text))
+    with pytest.raises(ScriptError, match=message):
+        load_script(script, check_inputs=False)
+    text[2] = text[2].replace(f"watch = {watch}\n", 'watch = ["A"]\n')
+    script.write_text("\n[[key]]".join(text))
+    assert load_script(script, check_inputs=False).keys[1].watch == ("A",)
+
+
+def test_the_report_and_viewer_data_of_a_three_actor_run(group, tmp_path):
+    """The report of a scene's run folder names each key's pair and lists every actor's
+    transitions; viewer.json gives every actor and each key's `between`."""
+    import re
+
+    from mhvcsp.report import write_report
+    from render.run import RunScene, load_run
+    from render.viewer import viewer_data
+
+    _, result = group
+    run = result.write(tmp_path / "run")
+    text = write_report(run, tmp_path / "report.html", explanations=False).read_text()
+    for spec in result.plan.script.keys:
+        assert f"first-person views of {' and '.join(spec.between)}, {spec.name}" in text
+    assert "Transitional segments of every actor" in text
+    rows = re.findall(r"<tr><td>([ABC])</td><td>(\w+) to (\w+)</td>", text)
+    assert sorted(rows) == [("A", "AB", "AC"), ("B", "AB", "BC"), ("C", "BC", "AC")]
+    data = viewer_data(RunScene(load_run(run)), explanations=False)
+    assert data["actors"] == ["A", "B", "C"] and data["anchor"] == "A"
+    assert [k["between"] for k in data["keys"]] == [list(k.between) for k in result.plan.script.keys]
