@@ -174,14 +174,16 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
         files = [fingerprint(s, frames) for s in act.parts.values()]
         key = None
         if all(f is not None for f in files):
-            key = Cache.key({"v": 4, "frame-shapes": a, "frames": frames.tolist(),
+            key = Cache.key({"v": 5, "frame-shapes": a, "frames": frames.tolist(),
                              "files": files, "units": plan.script.units, "up": plan.script.up})
             hit = cache.load("frames", key)
             if hit is not None and len(hit["frames"]) == len(frames):
                 parts = [str(p) for p in hit["parts"]]
                 shapes[a] = {f: FrameShape(frame=f, root=hit["roots"][n],
                                            volume=float(hit["volumes"][n]),
-                                           boxes={p: hit["boxes"][n, k] for k, p in enumerate(parts)})
+                                           boxes={p: hit["boxes"][n, k] for k, p in enumerate(parts)},
+                                           extents={p: hit["extents"][n, k]
+                                                    for k, p in enumerate(parts)})
                              for n, f in enumerate(frames.tolist())}
                 continue
         shapes[a] = frame_shapes(act, frames, workers=workers)
@@ -192,7 +194,9 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
                 "frames": frames, "parts": np.array(parts),
                 "roots": np.stack([shapes[a][f].root for f in fl]),
                 "volumes": np.array([shapes[a][f].volume for f in fl]),
-                "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts]) for f in fl])})
+                "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts]) for f in fl]),
+                "extents": np.stack([np.stack([shapes[a][f].extents[p] for p in parts])
+                                     for f in fl])})
     return FrameStore(plan.actors, shapes, plan.pitch)
 
 

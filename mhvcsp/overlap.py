@@ -9,8 +9,10 @@ built), elsewhere those voxelised once for the frame roots (`mhvcsp.volumes.fram
 voxels are placed by the timeline's rigid transforms and tested against the other actor
 (`mhvcsp.geometry.interpenetration`): by its voxels (``method="voxels"``, the default) or by
 Embree ray parity against its mesh (``method="rays"``). Volumes are in cubic metres. Where the
-frames come from a `mhvcsp.volumes.frames.FrameStore`, a frame whose two placed bounding boxes
-stay more than a voxel apart overlaps by nothing and is never voxelised (``method="voxels"``).
+frames come from a `mhvcsp.volumes.frames.FrameStore`, a frame whose two placed bounding boxes,
+or ground-plane polygons (each part's vertices' extents along
+`mhvcsp.volumes.frames.N_DIRECTIONS` directions), stay
+more than a voxel apart overlaps by nothing and is never voxelised (``method="voxels"``).
 
 Contact is not overlap: a frame counts as overlapping when its volume exceeds `TOLERANCE_M3`
 (5 cm^3, five 10 mm voxels).
@@ -92,6 +94,13 @@ class FrameSource:
             return None
         return self.frames.box(actor, int(self.timeline.source[actor][t]), part)
 
+    def extents(self, actor: str, t: int, part) -> np.ndarray | None:
+        """(N_DIRECTIONS,) float metres, the ground-plane extents of `part` at timeline frame `t`
+        outside key segments when the frames know them (`FrameStore.extents`), else None."""
+        if self.key_index(t) >= 0 or not hasattr(self.frames, "extents"):
+            return None
+        return self.frames.extents(actor, int(self.timeline.source[actor][t]), part)
+
     def has_part(self, actor: str, part) -> bool:
         if part is None:
             return True
@@ -115,6 +124,28 @@ def _boxes_near(box_a, box_b, to_b, pitch: float) -> bool:
     return bool(np.all(moved.max(0) >= box_b[0] - pitch) and np.all(moved.min(0) <= box_b[1] + pitch))
 
 
+def _extents_apart(ext_a, ext_b, to_b, pitch: float) -> bool:
+    """Whether A's ground polygon (`ground_extents` ``(n,)``, n even) mapped by `to_b` (a turn
+    about z and a shift) stays more than a voxel from B's along one of the directions: A's voxel
+    centres lie in the convex hull of its vertices, B's cells count within half a voxel diagonal
+    of its centres, which lie in B's hull. ``R^T u_k`` lies between two directions ``d_j``,
+    ``d_j+1``: ``R^T u_k = a d_j + b d_j+1`` (a, b >= 0) bounds A's support by
+    ``a h_j + b h_j+1``."""
+    r = np.asarray(to_b, float)
+    if abs(r[2, 2] - 1.0) > 1e-9 or abs(r[0, 2]) > 1e-9 or abs(r[1, 2]) > 1e-9:
+        return False   # not a turn about z: the boxes decide
+    n = len(ext_a)
+    step = 2.0 * np.pi / n
+    q = (-np.arctan2(r[1, 0], r[0, 0]) / step) % n
+    j0 = int(np.floor(q))
+    rest = (q - j0) * step
+    a, b = np.sin(step - rest) / np.sin(step), np.sin(rest) / np.sin(step)
+    support = a * np.roll(ext_a, -j0) + b * np.roll(ext_a, -j0 - 1)   # of A along R^T u_k
+    u = np.c_[np.cos(np.arange(n) * step), np.sin(np.arange(n) * step)]
+    lowest = u @ r[:2, 3] - np.roll(support, -(n // 2))   # min of u_k . (R x + t) over A
+    return bool(np.any(lowest > ext_b + pitch))
+
+
 def overlap_runs(source: FrameSource, t: int, pair, transforms: dict, *, method: str = "voxels",
                  meshes: Callable | None = None) -> int:
     """Voxels of A's part inside B's part at timeline frame `t` (see the module docstring)."""
@@ -122,9 +153,14 @@ def overlap_runs(source: FrameSource, t: int, pair, transforms: dict, *, method:
     ta, tb = transforms["A"][t], transforms["B"][t]
     if method == "voxels":
         box_a, box_b = source.box("A", t, pa), source.box("B", t, pb)
-        if box_a is not None and box_b is not None and not _boxes_near(
-                box_a, box_b, mapping(ta, tb), source.pitch):
-            return 0
+        if box_a is not None and box_b is not None:
+            to_b = mapping(ta, tb)
+            if not _boxes_near(box_a, box_b, to_b, source.pitch):
+                return 0
+            ext_a, ext_b = source.extents("A", t, pa), source.extents("B", t, pb)
+            if ext_a is not None and ext_b is not None and _extents_apart(
+                    ext_a, ext_b, to_b, source.pitch):
+                return 0
     runs_a = source.runs("A", t, pa)
     if method == "voxels":
         return voxel_overlap(runs_a, ta, source.runs("B", t, pb), tb, source.pitch)

@@ -14,6 +14,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mhvcsp.geometry.rigid import transform_4x4
 from mhvcsp.volumes.frames import (ROOT_TOLERANCE_M, FrameStore, frame_shapes, frame_voxels,
@@ -139,6 +141,63 @@ def test_overlap_with_box_culling_equals_the_eager_check():
     assert v_eager[0] > 0 and v_eager[-1] == 0
     far = [f for f in range(n) if gaps[f] > 0.4 + 2 * PITCH]
     assert far and all(not store[a][f].runs._memo for a in "AB" for f in far)
+
+
+def _slab(length, width, turn_deg, centre):
+    """A box `length` x `width` x 1 m standing on the ground, turned about z."""
+    m = trimesh.creation.box(extents=[length, width, 1.0])
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.radians(turn_deg), [0, 0, 1]))
+    return m.apply_translation([centre[0], centre[1], 0.5])
+
+
+def test_diagonal_slabs_side_by_side_are_culled_by_their_polygons():
+    """Two long slabs at 45 degrees, 5 cm apart across their long sides: their bounding boxes
+    overlap by most of their area, their ground polygons do not; the check gives 0 without
+    voxels, and 5 cm closer they overlap and are voxelised."""
+    from mhvcsp.overlap import FrameSource, check_frames
+
+    n = 2
+    a = _slab(1.0, 0.1, 45.0, (0.0, 0.0))
+    b = _slab(1.0, 0.1, 45.0, (0.0, 0.0))
+    actors = {"A": SimpleNamespace(name="A", parts={"body": [a] * n}, head=None),
+              "B": SimpleNamespace(name="B", parts={"body": [b] * n}, head=None)}
+    timeline = SimpleNamespace(n_frames=n, keys=[], source={x: np.arange(n) for x in "AB"})
+    store = FrameStore(actors, {x: frame_shapes(actors[x], range(n), workers=1) for x in "AB"},
+                       PITCH)
+    across = np.array([-1.0, 1.0]) / np.sqrt(2)            # normal of the long sides
+    shift = np.array([0.15, 0.05])[:, None] * across       # 5 cm gap, then 5 cm overlap
+    transforms = {"A": transform_4x4(np.zeros((n, 3))),
+                  "B": transform_4x4(np.c_[np.zeros(n), shift])}
+    eager = {x: frame_voxels(actors[x], range(n), pitch=PITCH, workers=1) for x in "AB"}
+    v_store, _ = check_frames(FrameSource(timeline, [], store, PITCH), transforms, range(n), [])
+    v_eager, _ = check_frames(FrameSource(timeline, [], eager, PITCH), transforms, range(n), [])
+    np.testing.assert_array_equal(v_store, v_eager)
+    assert v_eager[0] == 0 and v_eager[1] > 0
+    assert not store["A"][0].runs._memo and not store["B"][0].runs._memo
+    assert store["A"][1].runs._memo
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000))
+def test_overlap_with_polygon_culling_equals_the_eager_check(seed):
+    """Random turned slabs (one actor each), random turns about z and shifts near contact: the
+    culled check (boxes, then ground polygons) equals the eager one on every frame."""
+    from mhvcsp.overlap import FrameSource, check_frames
+
+    rng = np.random.default_rng(seed)
+    n = 4
+    meshes = {x: [_slab(*rng.uniform([0.2, 0.05], [1.0, 0.4]), rng.uniform(0, 180),
+                        rng.uniform(-0.2, 0.2, 2)) for _ in range(n)] for x in "AB"}
+    actors = {x: SimpleNamespace(name=x, parts={"body": meshes[x]}, head=None) for x in "AB"}
+    timeline = SimpleNamespace(n_frames=n, keys=[], source={x: np.arange(n) for x in "AB"})
+    store = FrameStore(actors, {x: frame_shapes(actors[x], range(n), workers=1) for x in "AB"},
+                       PITCH)
+    eager = {x: frame_voxels(actors[x], range(n), pitch=PITCH, workers=1) for x in "AB"}
+    transforms = {x: transform_4x4(np.c_[rng.uniform(-180, 180, n), rng.uniform(-0.6, 0.6, (n, 2))])
+                  for x in "AB"}
+    v_store, _ = check_frames(FrameSource(timeline, [], store, PITCH), transforms, range(n), [])
+    v_eager, _ = check_frames(FrameSource(timeline, [], eager, PITCH), transforms, range(n), [])
+    np.testing.assert_array_equal(v_store, v_eager)
 
 
 def test_rerun_from_the_cache_gives_the_same_roots(reach_run, tmp_path):

@@ -32,7 +32,36 @@ if TYPE_CHECKING:
     from ..inputs.sequence import Actor
 
 __all__ = ["FrameVoxels", "runs_of", "voxels_of_runs", "frame_voxels", "mesh_moments",
-           "FrameShape", "frame_shapes", "FrameStore", "ROOT_TOLERANCE_M"]
+           "FrameShape", "frame_shapes", "FrameStore", "ROOT_TOLERANCE_M", "N_DIRECTIONS",
+           "directions", "ground_extents"]
+
+N_DIRECTIONS = 16
+"""Ground-plane directions of a part's extents (`ground_extents`), evenly spaced from +x."""
+
+
+def directions(n: int = N_DIRECTIONS) -> np.ndarray:
+    """(n, 2) float unit vectors at angles ``2 pi k / n``."""
+    a = np.arange(n) * (2.0 * np.pi / n)
+    return np.c_[np.cos(a), np.sin(a)]
+
+
+@njit(cache=True, nogil=True)
+def _extents_kernel(v, d):  # pragma: no cover - compiled
+    out = np.full(d.shape[0], -np.inf)
+    for i in range(v.shape[0]):
+        for k in range(d.shape[0]):
+            s = v[i, 0] * d[k, 0] + v[i, 1] * d[k, 1]
+            if s > out[k]:
+                out[k] = s
+    return out
+
+
+def ground_extents(vertices: np.ndarray, n: int = N_DIRECTIONS) -> np.ndarray:
+    """(n,) float metres: the largest ``u . (x, y)`` of the vertices along each of the ground
+    directions ``u`` of `directions` (a polygon holding the vertices' ground-plane convex
+    hull; -inf for no vertex)."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+    return _extents_kernel(v, directions(n))
 
 ROOT_TOLERANCE_M = 0.005
 """Metres: how far the triangle-sum root (`mesh_moments`) may lie from the voxel centroid of
@@ -255,12 +284,15 @@ class FrameShape:
         Cubic metres, the parts' volumes summed.
     boxes : dict[str, (2, 3) float]
         Per part, the bounding box ``[min, max]`` of its vertices, metres.
+    extents : dict[str, (N_DIRECTIONS,) float] or None
+        Per part, `ground_extents` of its vertices, metres (None: not known).
     """
 
     frame: int
     root: np.ndarray
     volume: float
     boxes: dict
+    extents: dict | None = None
 
 
 def _part_arrays(seq, f: int) -> tuple[np.ndarray, np.ndarray]:
@@ -280,14 +312,17 @@ def frame_shapes(actor: "Actor", frames: Sequence[int], *,
     parts = dict(actor.parts)
 
     def one(f: int) -> FrameShape:
-        vol, m1, boxes = 0.0, np.zeros(3), {}
+        vol, m1, boxes, extents = 0.0, np.zeros(3), {}, {}
         for p, seq in parts.items():
-            pv, pm, boxes[p] = _moments_and_box(*_part_arrays(seq, f))
+            v, faces = _part_arrays(seq, f)
+            pv, pm, boxes[p] = _moments_and_box(v, faces)
+            extents[p] = ground_extents(v)
             vol, m1 = vol + pv, m1 + pm
         if not vol > 0:
             raise MeshError(f"actor {name!r} frame {f}: its meshes enclose no volume "
                             f"({vol:g} m^3); check that the faces point outwards")
-        return FrameShape(frame=int(f), root=m1 / vol, volume=vol, boxes=boxes)
+        return FrameShape(frame=int(f), root=m1 / vol, volume=vol, boxes=boxes,
+                          extents=extents)
 
     distinct = list(dict.fromkeys(int(f) for f in np.asarray(frames).reshape(-1)))
     return dict(zip(distinct, forked_map(one, distinct, workers)))
@@ -401,3 +436,13 @@ class FrameStore(Mapping):
             b = np.stack(list(s.boxes.values()))
             return np.stack([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
         return s.boxes.get(part)
+
+    def extents(self, actor: str, frame: int, part: str | None) -> np.ndarray | None:
+        """(N_DIRECTIONS,) float metres, `ground_extents` of `part`'s vertices (None: every
+        part), or None when not known."""
+        s = self.shapes.get(actor, {}).get(int(frame))
+        if s is None or s.extents is None:
+            return None
+        if part is None:
+            return np.max(np.stack(list(s.extents.values())), axis=0)
+        return s.extents.get(part)
