@@ -67,14 +67,17 @@ def _cover(cells: np.ndarray, k: int, half_diagonal: float) -> tuple[np.ndarray,
     w, v = np.linalg.eigh(d.T @ d)
     s = d @ v[:, -1]
     order = np.argsort(s, kind="stable")
-    groups = np.array_split(order, k)
-    centres = np.stack([0.5 * (cells[g].min(0) + cells[g].max(0)) for g in groups if len(g)])
+    size, extra = divmod(len(cells), k)     # the groups of np.array_split(order, k)
+    starts = np.arange(k) * size + np.minimum(np.arange(k), extra)
+    starts = starts[starts < len(cells)]
+    by = cells[order]
+    centres = 0.5 * (np.minimum.reduceat(by, starts, axis=0) + np.maximum.reduceat(by, starts, axis=0))
     dist = np.linalg.norm(cells[:, None, :] - centres[None], axis=2)
     near = np.argmin(dist, axis=1)
-    radii = np.array([dist[near == j, j].max() if np.any(near == j) else 0.0
-                      for j in range(len(centres))]) + half_diagonal
-    keep = np.array([np.any(near == j) for j in range(len(centres))])
-    return centres[keep], radii[keep]
+    radii = np.full(len(centres), -np.inf)
+    np.maximum.at(radii, near, dist[np.arange(len(cells)), near])
+    keep = radii > -np.inf
+    return centres[keep], radii[keep] + half_diagonal
 
 
 def fit_proxy(runs: np.ndarray, pitch: float, *, band: float = BAND_M, per_band: int = 2
@@ -91,14 +94,23 @@ def fit_proxy(runs: np.ndarray, pitch: float, *, band: float = BAND_M, per_band:
     ij = r[row, :2]
     lo = ij.min(0)
     span = ij.max(0) - lo + 1
-    flat = np.unique((bands - bands.min()) * (span[0] * span[1])
-                     + (ij[:, 0] - lo[0]) * span[1] + (ij[:, 1] - lo[1]))
+    flat = ((bands - bands.min()) * (span[0] * span[1])
+            + (ij[:, 0] - lo[0]) * span[1] + (ij[:, 1] - lo[1]))
+    size = int(flat.max()) + 1
+    if size <= 64 * len(flat) + 4096:   # a mark per cell: np.unique's sorted values, cheaper
+        seen = np.zeros(size, bool)
+        seen[flat] = True
+        flat = np.flatnonzero(seen)
+    else:
+        flat = np.unique(flat)
     kb, rest = np.divmod(flat, span[0] * span[1])
     keys = np.c_[kb + bands.min(), rest // span[1] + lo[0], rest % span[1] + lo[1]]
     centres, radii, out_bands = [], [], []
-    for b in np.unique(keys[:, 0]):
-        cells = (keys[keys[:, 0] == b, 1:] + 0.5) * pitch
-        c, rad = _cover(cells, per_band, pitch * np.sqrt(0.5))
+    cells_all = (keys[:, 1:] + 0.5) * pitch
+    cut = np.flatnonzero(np.diff(keys[:, 0])) + 1    # keys are sorted by band
+    for lo_, hi_ in zip(np.r_[0, cut], np.r_[cut, len(keys)]):
+        b = keys[lo_, 0]
+        c, rad = _cover(cells_all[lo_:hi_], per_band, pitch * np.sqrt(0.5))
         centres.append(c)
         radii.append(rad)
         out_bands.append(np.full(len(rad), b))
