@@ -126,9 +126,10 @@ def _boxes_near(box_a, box_b, to_b, pitch: float) -> bool:
 
 def _extents_apart(ext_a, ext_b, to_b, pitch: float) -> bool:
     """Whether A's ground polygon (`ground_extents` ``(n,)``, n even) mapped by `to_b` (a turn
-    about z and a shift) stays more than a voxel from B's along one of the directions: A's voxel
-    centres lie in the convex hull of its vertices, B's cells count within half a voxel diagonal
-    of its centres, which lie in B's hull. ``R^T u_k`` lies between two directions ``d_j``,
+    about z and a shift) stays more than a voxel from B's along one of the directions. A voxel
+    centre lies in the plan hull of its mesh's vertices (outside it, its z line misses the mesh
+    and its x and y lines each have an empty half-line: at least 4 of the voxeliser's 6 votes
+    say outside); B's cells count within half a voxel diagonal of their centres. ``R^T u_k`` lies between two directions ``d_j``,
     ``d_j+1``: ``R^T u_k = a d_j + b d_j+1`` (a, b >= 0) bounds A's support by
     ``a h_j + b h_j+1``."""
     r = np.asarray(to_b, float)
