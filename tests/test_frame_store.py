@@ -18,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mhvcsp.geometry.rigid import transform_4x4
-from mhvcsp.volumes.frames import (ROOT_TOLERANCE_M, FrameStore, frame_shapes, frame_voxels,
-                                   mesh_moments)
+from mhvcsp.volumes.frames import (ROOT_TOLERANCE_M, FrameStore, directions, frame_shapes,
+                                   frame_voxels, mesh_moments)
 from mhvcsp.volumes.mhv import frame_roots
 
 PITCH = 0.01
@@ -164,6 +164,8 @@ def test_diagonal_slabs_side_by_side_are_culled_by_their_polygons():
     timeline = SimpleNamespace(n_frames=n, keys=[], source={x: np.arange(n) for x in "AB"})
     store = FrameStore(actors, {x: frame_shapes(actors[x], range(n), workers=1) for x in "AB"},
                        PITCH)
+    np.testing.assert_allclose(store.extents("A", 0, "body"),               # support values
+                               (a.vertices[:, :2] @ directions().T).max(axis=0), atol=1e-12)
     across = np.array([-1.0, 1.0]) / np.sqrt(2)            # normal of the long sides
     shift = np.array([0.15, 0.05])[:, None] * across       # 5 cm gap, then 5 cm overlap
     transforms = {"A": transform_4x4(np.zeros((n, 3))),

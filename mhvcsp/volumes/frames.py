@@ -47,19 +47,23 @@ def directions(n: int = N_DIRECTIONS) -> np.ndarray:
 
 @njit(cache=True, nogil=True)
 def _extents_kernel(v, d):  # pragma: no cover - compiled
-    out = np.full(d.shape[0], -np.inf)
+    """Along the first half of the directions (the rest are their opposites): max and -min."""
+    h = d.shape[0] // 2
+    hi = np.full(h, -np.inf)
+    lo = np.full(h, np.inf)
     for i in range(v.shape[0]):
-        for k in range(d.shape[0]):
-            s = v[i, 0] * d[k, 0] + v[i, 1] * d[k, 1]
-            if s > out[k]:
-                out[k] = s
-    return out
+        x, y = v[i, 0], v[i, 1]
+        for k in range(h):
+            s = x * d[k, 0] + y * d[k, 1]
+            hi[k] = max(hi[k], s)
+            lo[k] = min(lo[k], s)
+    return np.concatenate((hi, -lo))
 
 
 def ground_extents(vertices: np.ndarray, n: int = N_DIRECTIONS) -> np.ndarray:
     """(n,) float metres: the largest ``u . (x, y)`` of the vertices along each of the ground
     directions ``u`` of `directions` (a polygon holding the vertices' ground-plane convex
-    hull; -inf for no vertex)."""
+    hull; -inf for no vertex). `n` even."""
     v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     return _extents_kernel(v, directions(n))
 
