@@ -21,8 +21,9 @@ For anchor A the poses of one key segment lie on a regular grid per rotation, so
 squared-Euclidean distance transform (Felzenszwalb and Huttenlocher's lower envelope of
 parabolas, separable, evaluated at shifted grid positions), followed by a minimum over the
 rotation classes: ``O(n_phi (grid + n))`` per stage instead of ``O(n_a n_b)``, and exact.
-For anchor B (whose edits are inverse placements, not on a grid) the transitions are evaluated
-densely in bounded blocks.
+For anchor B (whose edits are inverse placements, not on a grid) and off the grid the
+transitions are evaluated densely in bounded blocks when small, else as exact nearest-neighbour
+queries in an embedding where the cost is a squared distance (`_tree_transition`).
 
 Since a constant rigid edit costs 0, key segments that leave the moving actor free to turn about
 a contact or slide along it give a whole family of optimal chains. `choose_relative` treats the
@@ -209,7 +210,15 @@ def _grid_index(values: np.ndarray, step: float) -> tuple[np.ndarray, float] | N
     return (out, lo) if _grid_cells(values, lo, float(step), out) else None
 
 
+DENSE_PAIRS = 4_000_000
+"""Off the grid, transitions over at most this many (a, b) pairs are evaluated densely; larger
+ones by an exact nearest-neighbour query (`_tree_transition`)."""
+
+
 def _dense_transition(values, pa, phia, pb, phib, lam, chunk=2048):
+    """Off-grid transition by every pair: ``(best (n_b,), arg (n_b,))`` of
+    ``min_a values[a] + |pa[a] - pb[b]|^2 + lam (2 - 2 cos(phia[a] - phib[b]))`` (lowest ``a``
+    on ties)."""
     best = np.full(len(pb), np.inf)
     arg = np.zeros(len(pb), np.int64)
     ga = np.stack([np.cos(np.radians(phia)), np.sin(np.radians(phia))], -1)
@@ -223,6 +232,46 @@ def _dense_transition(values, pa, phia, pb, phib, lam, chunk=2048):
         arg[lo:hi] = j
         best[lo:hi] = m[np.arange(hi - lo), j]
     return best, arg
+
+
+def _tree_transition(values, pa, phia, pb, phib, lam, cutoff=np.inf):
+    """`_dense_transition` without comparing every pair, exact: the cost is a squared
+    Euclidean distance in 5-D, ``|(pa, sqrt(lam) g_a, sqrt(values - v0)) - (pb, sqrt(lam) g_b,
+    0)|^2 + v0`` with the unit facings ``g = (cos phi, sin phi)`` (``|g_a - g_b|^2 = 2 - 2
+    cos(phi_a - phi_b)``) and ``v0`` the smallest finite value, so each b's best predecessor is
+    its nearest neighbour (`scipy.spatial.cKDTree`, exact). Costs of `cutoff` or more are
+    ``inf``. The best costs are recomputed by the dense formula at the neighbours found; on
+    exact ties the predecessor can differ from the dense one's (same cost)."""
+    from scipy.spatial import cKDTree
+
+    best = np.full(len(pb), np.inf)
+    arg = np.zeros(len(pb), np.int64)
+    live = np.flatnonzero(np.isfinite(values) & (values < cutoff))
+    if len(live) == 0 or len(pb) == 0:
+        return best, arg
+    v0 = float(values[live].min())
+    s = np.sqrt(lam)
+    ra, rb = np.radians(phia[live]), np.radians(phib)
+    tree = cKDTree(np.column_stack([pa[live], s * np.cos(ra), s * np.sin(ra),
+                                    np.sqrt(values[live] - v0)]), balanced_tree=False)
+    bound = np.sqrt(cutoff - v0) * (1.0 + 1e-9) if np.isfinite(cutoff) else np.inf
+    _, j = tree.query(np.column_stack([pb, s * np.cos(rb), s * np.sin(rb), np.zeros(len(pb))]),
+                      k=1, distance_upper_bound=bound)
+    ok = j < len(live)
+    a = live[j[ok]]
+    ga = np.stack([np.cos(np.radians(phia[a])), np.sin(np.radians(phia[a]))], -1)
+    gb = np.stack([np.cos(rb[ok]), np.sin(rb[ok])], -1)
+    turn = 2.0 - 2.0 * np.sum(ga * gb, axis=1)
+    best[ok] = values[a] + ((pb[ok] - pa[a]) ** 2).sum(-1) + lam * turn
+    arg[ok] = a
+    return best, arg
+
+
+def _off_grid_transition(values, pa, phia, pb, phib, lam, cutoff=np.inf):
+    """The off-grid transition: dense up to `DENSE_PAIRS` pairs, else `_tree_transition`."""
+    if len(pa) * len(pb) <= DENSE_PAIRS:
+        return _dense_transition(values, pa, phia, pb, phib, lam)
+    return _tree_transition(values, pa, phia, pb, phib, lam, cutoff)
 
 
 def _chains(ends: np.ndarray, back: list) -> np.ndarray:
@@ -363,7 +412,8 @@ def _dp(prob: ChoiceProblem, sub: list, step_xy: float | None,
             pa, phia = sub[i]
             pb, phib = sub[i + 1]
             pred = pa + rotate_2d(np.broadcast_to(dC, pa.shape), phia)
-            best, arg = _dense_transition(values, pred, phia, pb, phib, float(prob.lam))
+            best, arg = _off_grid_transition(values, pred, phia, pb, phib, float(prob.lam),
+                                             cutoff)
         best[best >= cutoff] = np.inf
         back.append(arg)
         values = best
