@@ -58,6 +58,7 @@ def choose_solutions(
     step_xy: float | None = None,
     step_deg: float | None = None,
     tie: float | None = None,
+    allowed: Sequence[np.ndarray] | None = None,
 ) -> Choice:
     """Pick one solution per key segment minimising eq. 16 exactly, by dynamic programming.
 
@@ -99,6 +100,10 @@ def choose_solutions(
         ``step_xy ** 2``: a total disagreement of one grid step is below what the grid
         resolves. Separately captured actors often leave a family of exact solutions (e.g. B
         free to turn about a contact); the lowest-index optimum would then be a corner of it.
+    allowed : sequence of (n_i,) bool, optional
+        Relative objective only: the solutions a chain may pass through (the others stay in
+        the groups, so the margins are still measured against every solution). A scene uses it
+        for the rows that can close a cycle of keys (`mhvcsp.choice.scene`).
 
     Returns
     -------
@@ -124,7 +129,8 @@ def choose_solutions(
         if not np.isfinite(tie) or tie < 0:
             raise ValueError(f"tie must be a finite cost >= 0 (m^2), got {tie}")
         indices, equally_good, family = choose_relative(prob, step_xy=step_xy,
-                                                        step_deg=step_deg, tie=tie)
+                                                        step_deg=step_deg, tie=tie,
+                                                        allowed=allowed)
         return make_choice(prob, indices, [p.shape[0] for p in prob.poses], relative_objective,
                            equally_good, family)
     indices, reduced_sizes = choose_paper(prob, reduce=reduce, chunk_bytes=chunk_bytes)

@@ -377,7 +377,8 @@ class _GridStage:
 
 
 def _dp(prob: ChoiceProblem, sub: list, step_xy: float | None,
-        cutoff: float = np.inf, grids: list | None = None) -> tuple[np.ndarray, list, list]:
+        cutoff: float = np.inf, grids: list | None = None,
+        allowed: list | None = None) -> tuple[np.ndarray, list, list]:
     """The relative DP over the poses ``sub[i] = (pos, phi)`` of every key (`_moving_stages`).
 
     Returns ``(values, back, prefix)``: the best chain cost ending at each pose of the last
@@ -385,7 +386,8 @@ def _dp(prob: ChoiceProblem, sub: list, step_xy: float | None,
     keys up to it ending at each of its poses (``prefix[-1] is values``).
     Costs of `cutoff` or more are ``inf``: every cost below it is exact (a chain's prefix
     costs never exceed its cost), and the transitions skip what cannot get below it.
-    `grids` (`_grid_stages` of the same poses) saves building them again.
+    `grids` (`_grid_stages` of the same poses) saves building them again; chains pass only
+    through the poses `allowed` (per key (n_i,) bool, default all).
     """
     n_keys = len(prob.poses)
     roots = prob.roots_B if prob.anchor == "A" else prob.roots_A
@@ -393,6 +395,8 @@ def _dp(prob: ChoiceProblem, sub: list, step_xy: float | None,
         grids = _grid_stages(prob, sub, step_xy)
     cutoff = float(cutoff)
     values = np.zeros(len(sub[0][1]))
+    if allowed is not None:
+        values[~allowed[0]] = np.inf
     back, prefix = [], [values]
     for i in range(n_keys - 1):
         dC = roots[i + 1, :2] - roots[i, :2]
@@ -415,6 +419,8 @@ def _dp(prob: ChoiceProblem, sub: list, step_xy: float | None,
             best, arg = _off_grid_transition(values, pred, phia, pb, phib, float(prob.lam),
                                              cutoff)
         best[best >= cutoff] = np.inf
+        if allowed is not None:
+            best[~allowed[i + 1]] = np.inf
         back.append(arg)
         values = best
         prefix.append(values)
@@ -429,7 +435,8 @@ def _grid_stages(prob: ChoiceProblem, sub: list, step_xy: float | None) -> list:
     return [None] * len(sub)
 
 
-def _pruned_dp(prob: ChoiceProblem, stages: list, step_xy: float | None, tie: float):
+def _pruned_dp(prob: ChoiceProblem, stages: list, step_xy: float | None, tie: float,
+               allowed: list | None = None):
     """`_dp` over every solution, exact for every cost within `tie` of the optimum; also the
     `_grid_stages` of the groups.
 
@@ -443,7 +450,7 @@ def _pruned_dp(prob: ChoiceProblem, stages: list, step_xy: float | None, tie: fl
     cutoff = 4.0 * tie if tie > 0 else np.inf
     scale = 1.0 + 1e-9
     while True:
-        values, back, prefix = _dp(prob, stages, step_xy, cutoff, grids)
+        values, back, prefix = _dp(prob, stages, step_xy, cutoff, grids, allowed)
         if not np.isfinite(cutoff):
             return values, back, prefix, grids
         best = float(values.min())
@@ -587,14 +594,15 @@ def _spread(stages: list, family: list) -> list:
 
 
 def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
-                    step_deg: float | None = None, tie: float = 0.0
-                    ) -> tuple[np.ndarray, dict, list]:
+                    step_deg: float | None = None, tie: float = 0.0,
+                    allowed: list | None = None) -> tuple[np.ndarray, dict, list]:
     """Indices minimising the relative objective exactly (see the module docstring).
 
     `tie` (m^2, >= 0): chains whose cost is within `tie` of the optimum count as equally good.
     With the grid (`step_xy` and `step_deg`, poses on it) the margin rule picks among them
     (`_max_margin`, `mhvcsp.choice.margin`); otherwise the one nearest their centre
-    (`_central`). ``0`` keeps the lowest-index optimum. Returns ``(indices, equally_good,
+    (`_central`). ``0`` keeps the lowest-index optimum. `allowed` (per key (n_i,) bool): the
+    poses chains may pass through; the margins still see every pose. Returns ``(indices, equally_good,
     family)``: per key the rows (sorted) that some chain within `tie` of the optimum passes
     through (the exact family, `equally_good`; with ``tie == 0`` the optimum), and
     ``{"tie", "optimum", "solutions", "poses", "spread_m", "spread_deg", "keys"}``: the chain
@@ -606,7 +614,13 @@ def choose_relative(prob: ChoiceProblem, *, step_xy: float | None = None,
     from .margin import grid_indices, margins_of
 
     stages = _moving_stages(prob)
-    values, back, prefix, grids = _pruned_dp(prob, stages, step_xy, tie)
+    if allowed is not None:
+        allowed = [np.asarray(a, bool) for a in allowed]
+        if [len(a) for a in allowed] != [len(p) for p in prob.poses] or \
+                not all(a.any() for a in allowed):
+            raise ValueError("allowed must give every key's group a mask of its length with "
+                             "at least one pose allowed")
+    values, back, prefix, grids = _pruned_dp(prob, stages, step_xy, tie, allowed)
     indices, info, chains = _central(values, stages, back, tie=tie, lam=float(prob.lam))
     grid = None
     if step_xy and step_deg and step_xy > 0 and step_deg > 0:

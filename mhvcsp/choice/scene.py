@@ -290,6 +290,9 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
     found: list = []
     excluded: dict = {}
     placed_by: dict = {anchor: {i: e for i, e in edits[anchor].items()}}
+    closing = [i for i, k in enumerate(keys)
+               if parent[k.between[0]] != k.between[1] and parent[k.between[1]] != k.between[0]]
+    narrowed: dict = {}
 
     def edit_of(actor: str, i: int) -> np.ndarray:
         if actor == anchor:
@@ -315,6 +318,12 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         scene = [_scene_poses(poses[i], keys[i], v, e) for i, e in zip(chain, parent_edits)]
         alive = [np.ones(len(poses[i]), bool) for i in chain]
         tested = [np.zeros(len(poses[i]), bool) for i in chain]
+        allow = [np.ones(len(poses[i]), bool) for i in chain]
+        checks = []
+        if step_xy and step_deg:
+            checks = _narrow_to_cycles(v, chain, allow, scene, keys, poses, parent, placed_by, edit_of,
+                              closing, narrowed, step_xy=step_xy, step_deg=step_deg,
+                              cycle_steps=cycle_steps)
 
         def test(n: int, cand: np.ndarray) -> bool:
             """Test rows `cand` of chain key `n` not tested yet; whether one failed."""
@@ -345,12 +354,15 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
                 c = choose_solutions([poses[i][r] for i, r in zip(chain, rows)], roots_p,
                                      roots_v, facings_p, facings_v, lam=lam, anchor="A",
                                      objective="relative", step_xy=step_xy,
-                                     step_deg=step_deg, tie=tie)
+                                     step_deg=step_deg, tie=tie, allowed=_allowed(allow, rows))
             else:
                 c = choose_solutions([scene[n][1][r] for n, r in enumerate(rows)], roots_p,
                                      roots_v, facings_p, facings_v, lam=lam, anchor="A",
                                      objective="relative", tie=tie if tie is not None
-                                     else (float(step_xy) ** 2 if step_xy else 0.0))
+                                     else (float(step_xy) ** 2 if step_xy else 0.0),
+                                     allowed=_allowed(allow, rows))
+            if _cycle_rows_fail(checks, allow, rows, c.indices, scene):
+                continue
             if exclude is None or not lazy:
                 break
             failed = False
@@ -380,6 +392,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
             found.append(_close_cycle(i, keys, poses, parent, edit_of, step_xy=step_xy,
                                       step_deg=step_deg, cycles=cycles,
                                       cycle_steps=cycle_steps))
+            found[-1]["narrowed"] = narrowed.get(i, {})
             k, j = keys[i], found[-1]["row"]
             indices[i] = j
             first = k.between[0]
@@ -392,6 +405,88 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
                        edits=edits, parent=parent, placing=placing, chains=chains,
                        on_grid=on_grid, cycles=found, excluded=excluded,
                        cost=float(sum(c.cost for c in chains.values())))
+
+
+def _allowed(allow: list, rows: list) -> list | None:
+    """The cycle masks `allow` on the chain's live `rows` (all allowed where none is left)."""
+    out = [a[r] if a[r].any() else np.ones(len(r), bool) for a, r in zip(allow, rows)]
+    return None if all(o.all() for o in out) else out
+
+
+def _cycle_rows_fail(checks: list, allow: list, rows: list, indices, scene: list) -> bool:
+    """Verify the chosen rows of the joint cycles (`_narrow_to_cycles`'s `checks`) exactly;
+    drop from `allow` those that cannot close their cycle. Whether one was dropped (then the
+    chain is solved again)."""
+    failed = False
+    for n, check in list(checks):
+        j = int(rows[n][int(indices[n])])
+        if allow[n][j] and not check(scene[n][0][j]):
+            allow[n][j] = False
+            failed = True
+            if not allow[n].any():    # nothing closes: `_close_cycle` says how far apart
+                allow[n][:] = True
+                checks.remove((n, check))
+    return failed
+
+
+def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses, parent,
+                      placed_by: dict, edit_of, closing: list, narrowed: dict, *, step_xy,
+                      step_deg, cycle_steps) -> list:
+    """Keep, of `v`'s placing key, only the rows that can close each cycle through `v`.
+
+    For a key ``i`` closing a cycle between `v` and ``w``, `v` placed by one key with its parent
+    (so its edit at ``i`` is that key's, carried rigidly): when ``w`` is placed already, the rows
+    whose composition with ``w``'s edit at ``i`` lies within `cycle_steps` grid steps of a
+    solution of ``i``; when not, but ``w``'s parent is and ``w`` too is placed by one key, the
+    rows for which some row of ``w``'s placing key and some solution of ``i`` close the cycle
+    (`mhvcsp.choice.cycle.closable`: the choice of the pair is joint, not `v` first and the cycle
+    checked after). Where no row can close a cycle nothing is dropped (`_close_cycle` then says
+    how far apart the keys are). `alive` (the rows a chain may pass through; they stay in the
+    group for the margins) is narrowed in place; `narrowed[i][v]` counts it. The joint case
+    keeps a superset (`closable`); the returned ``[(n, check)]`` verify a chosen row exactly
+    (``check(edit) -> bool``: some row of ``w``'s placing key closes the cycle with it).
+    """
+    from .cycle import closable
+
+    checks: list = []
+
+    own = [n for n, j in enumerate(chain) if _other(keys[j], v) == parent[v]]
+    if len(own) != 1:
+        return checks
+    n_v = own[0]
+    for i in closing:
+        k = keys[i]
+        if v not in k.between:
+            continue
+        w = _other(k, v)
+        if w in placed_by:
+            other = edit_of(w, i)[None, :]
+        else:
+            p_w = parent[w]
+            ko = [j for j, kk in enumerate(keys) if set(kk.between) == {w, p_w}]
+            if p_w not in placed_by or len(ko) != 1:
+                continue
+            other = _scene_poses(poses[ko[0]], keys[ko[0]], w, edit_of(p_w, ko[0]))[0]
+        mine = scene[n_v][0]
+        first = k.between[0] == v
+        opts = dict(step_xy=float(step_xy), step_deg=float(step_deg), steps=float(cycle_steps))
+        ok = closable(mine if first else other, other if first else mine, k.roots[1], poses[i],
+                      side="first" if first else "second", **opts)
+        if ok.any() and w not in placed_by:
+            def check(e, other=other, first=first, k=k, i=i):
+                return bool(closable(e[None, :] if first else other, other if first else
+                                     e[None, :], k.roots[1], poses[i], side="second" if first
+                                     else "first", **opts).any())
+            checks.append((n_v, check))
+        if ok.any():
+            before = alive[n_v].copy()
+            alive[n_v] &= ok
+            if not alive[n_v].any():   # no row closes this cycle and the ones before: not it
+                alive[n_v] = before
+            narrowed.setdefault(i, {})[v] = {"key": int(chain[n_v]), "rows": int(before.sum()),
+                                             "closing": int(alive[n_v].sum()),
+                                             "joint": w not in placed_by}
+    return checks
 
 
 def _other(key: SceneKey, actor: str) -> str:
