@@ -122,10 +122,12 @@ def test_an_inconsistent_cycle_stops_the_edit(tmp_path):
     from mhvcsp.scene import edit_scene
 
     # C's capture of the B-C handshake is off: its frames there were written as if C's capture
-    # coordinates had jumped 0.3 m (a calibration slip), so where C stands by A-C and where it
-    # stands by B-C disagree, and the cycle cannot close
+    # coordinates had jumped 1.5 m (a calibration slip), so where C stands by A-C and where it
+    # stands by B-C disagree, and the cycle cannot close. (A slip of 0.3 m is absorbed: the
+    # three groups still hold placements that agree, and the joint choice of the cycle takes
+    # one, 0.96 grid steps from closing.)
     script = write_group_scene(tmp_path / "bad", keys=(("A", "B", 4, 12), ("A", "C", 14, 22)))
-    slipped = dict(TRIANGLE_CAPTURES, C=(-70.0, (-1.2, 2.5)))
+    slipped = dict(TRIANGLE_CAPTURES, C=(-70.0, (0.0, 2.5)))
     bc = write_group_scene(tmp_path / "bc", keys=(("B", "C", 24, 32),), captures=slipped)
     import shutil
 
@@ -139,7 +141,7 @@ def test_an_inconsistent_cycle_stops_the_edit(tmp_path):
     script.write_text(text)
     with pytest.raises(CycleError, match=r"key segment 'BC' closes the cycle B-A-C-B, and the "
                                          r"keys disagree: composed through B-A-C, C stands "
-                                         r"0\.\d+ m"):
+                                         r"\d\.\d+ m"):
         edit_scene(script, workers=1)
 
 

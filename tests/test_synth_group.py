@@ -92,28 +92,43 @@ def test_unknown_actor_count_is_refused(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(run=False, strict=True, reason=(
-    "issue 18 blocker: on the synthetic groups (~1e5 solutions per key) the scene edit does not "
-    "finish: mhvcsp.scene.fidelity_filter tests every near row with voxel_overlap in Python "
-    "(py-spy: 14 min and counting), and C's chain (keys with B and A, a cycle) is off the grid, "
-    "where choose_solutions' transition is dense (n1 x n2); and with one key per pair the tree's "
-    "choice is 0.7-1.2 m off the truth, so the cycle key does not close (CycleError). "
-    "benchmarks/bench_scene_truth.py measures it. Remove this mark when these are solved."))
-def test_three_actor_demo_edits_with_the_truth_in_every_group(tmp_path):
-    data, out = tmp_path / "data", tmp_path / "run"
+@pytest.fixture(scope="module")
+def three_actor_edit(tmp_path_factory):
+    """`mhvcsp synth --actors 3 --size demo` edited by `mhvcsp edit`: (truth, result.json)."""
+    tmp = tmp_path_factory.mktemp("three")
+    data, out = tmp / "data", tmp / "run"
     assert main(["-q", "synth", "--actors", "3", "--size", "demo", "--out", str(data)]) == 0
     truth = json.loads((data / "ground_truth.json").read_text())
     assert truth["actors"] == ["A", "B", "C"] and len(truth["key"]) == 3
     for a in "ABC":
         assert (data / a / "head.csv").exists() and (data / a / "body_0000.ply").exists()
     assert main(["-q", "edit", str(data / "edit.toml"), "--out", str(out)]) == 0
-    res = json.loads((out / "result.json").read_text())
+    return truth, json.loads((out / "result.json").read_text())
+
+
+@pytest.mark.slow
+def test_three_actor_demo_edits_with_the_truth_in_every_group(three_actor_edit):
+    truth, res = three_actor_edit
     assert res["actors"] == ["A", "B", "C"]
     rows = res["metrics"]["truth"]
     assert [r["name"] for r in rows] == [k["name"] for k in truth["key"]]
     assert all(r["truth_in_group"] for r in rows), rows
+    # the cycle (dodge B-C closing B-A-C) was chosen jointly and closes within one grid step
+    (cyc,) = res["choice"]["cycles"]
+    assert cyc["consistent"] and cyc["distance_steps"] <= 1.0, cyc
+    assert cyc["narrowed"]["B"]["joint"] and cyc["narrowed"]["C"]["closing"] >= 1, cyc
+    assert res["metrics"]["frames"]["summary"]["collision_free"], res["metrics"]["frames"]["summary"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 18: with one key per pair (the demo) the three groups leave a large family of "
+    "jointly consistent placements (on seed 5 the rows of attack-guard that can close the "
+    "cycle are ~1e5 of 519,367, spread over metres); the margin rule picks one of them, not "
+    "the truth (seed 5: B 632 mm / 29 deg, C 974 mm / 37 deg). More keys per pair "
+    "(--size paper) or bounds pin it down."))
+def test_three_actor_demo_places_every_actor_near_the_truth(three_actor_edit):
+    _, res = three_actor_edit
     placed = res["metrics"]["placement_truth"]
     assert {r["actor"] for r in placed["rows"]} == {"B", "C"}
     assert placed["worst_mm"] < 50.0 and placed["worst_deg"] <= 4.0 + 1e-9, placed
-    assert res["metrics"]["frames"]["summary"]["collision_free"], res["metrics"]["frames"]["summary"]
