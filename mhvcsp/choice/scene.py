@@ -31,6 +31,18 @@ actor is placed through a chain of keys that connects it to the anchor:
   how far apart the composition and the group are, or with ``cycles="warn"`` a `CycleWarning`
   and the same snapping (the key's constraints hold, the second actor's edit jumps there).
 
+- **Cycles in the choice.** Checked only afterwards, a cycle would fail whenever one key per pair
+  leaves the earlier actor free (attack-guard's group spans metres): the cycle keys take part
+  in the choice. When an actor ``u`` placed by one key meets, in a key closing a cycle, an actor
+  ``w`` not placed yet whose single placing key is with a placed actor, ``u``'s chain passes only
+  through the rows for which some row of ``w``'s placing key and some solution of the cycle key
+  close the cycle within `cycle_steps` (`mhvcsp.choice.cycle.closable`, a superset computed
+  without forming the product; the chosen row verified exactly and, if it cannot close, dropped
+  and the chain solved again); when ``w`` is placed, its placing key's rows are those that close
+  the cycle with ``u``'s chosen edit (exact). The margins still see the whole groups
+  (`choose_solutions(allowed=)`). Where no row closes a cycle nothing is narrowed and the check
+  above raises `CycleError`. Actors placed by several keys are only checked afterwards.
+
 The joint choice over the tree is made actor by actor (each chain exact given its parent), not
 over all chains at once: a placed parent's edits at its children's keys come from its own chain.
 """
