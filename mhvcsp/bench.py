@@ -25,10 +25,11 @@ PAPER_MINUTES = {"mhv_per_object_segment": 1.0, "search_per_key": 5.0, "dp": 98.
                  "paths_per_transitional": 7.0, "total": 287.0}
 """The paper's timings (section 5.3), minutes."""
 
-TARGETS = {"total": 10.0, "cold_extra": 15.0, "search": 5.0, "search_per_key": 0.5, "mhv": 2.0, "dp": 1.0,
-           "paths": 0.5, "collisions": 1.0,
+TARGETS = {"total": 6.0, "cold_extra": 15.0, "search": 3.0, "mhv": 1.5, "roots": 0.5, "dp": 1.0,
+           "paths": 1.0, "collisions": 1.0,
            "search_vs_reference": 1e4, "peak_memory_bytes": 4 * 2**30}
-"""This project's targets on a 2-core machine (seconds, ratio, bytes)."""
+"""This project's targets on a 2-core machine (issue 20: seconds of the warm paper edit; the
+cold edit, with an empty numba cache, at most `cold_extra` seconds slower; ratio, bytes)."""
 
 
 def _peak_memory() -> int:
@@ -242,44 +243,55 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
 
 
 def format_table(f: dict) -> str:
-    """The benchmark as a plain-text table beside the paper's figures."""
+    """The benchmark as a plain-text table: each stage warm and (with ``--cold``) with an empty
+    numba cache, beside the paper's figures (speed-up = paper / ours) and the targets."""
     s = f["seconds"]
     k = f["workload"]["key_segments"]
     n_t = max(1, f["workload"]["transitional_segments_optimised"])
     pm = f["paper_minutes"]
-    rows = [
-        ("MHV building (all keys, both actors)", s["mhv"], pm["mhv_per_object_segment"] * 60 * 2 * k * 2,
-         TARGETS["mhv"]),
-        ("constraint search (all keys)", s["search"], pm["search_per_key"] * 60 * k, TARGETS["search"]),
-        ("optimal solution choice (DP)", s["dp"], pm["dp"] * 60, TARGETS["dp"]),
-        ("path optimisation (all)", s["paths"], pm["paths_per_transitional"] * 60 * n_t,
-         TARGETS["paths"]),
-        ("collision-free paths (check, re-solve)", s.get("collisions", 0.0), float("nan"),
-         TARGETS["collisions"]),
-        ("per-frame overlap check (whole timeline)", s.get("check", 0.0), float("nan"),
-         TARGETS["collisions"]),
-        ("frame roots of the transitional frames", s.get("roots", 0.0), float("nan"), float("nan")),
-        ("whole edit", s["total"], pm["total"] * 60, TARGETS["total"]),
-    ]
+    nan = float("nan")
     cold = f.get("cold")
-    if cold:
-        rows.append(("whole edit, empty numba cache", cold["total"], pm["total"] * 60,
-                     s["total"] + TARGETS["cold_extra"]))
+    rows = [  # (label, timing key, paper seconds, target seconds)
+        ("MHV building (all keys, both actors)", "mhv", pm["mhv_per_object_segment"] * 60 * 2 * k * 2,
+         TARGETS["mhv"]),
+        ("constraint search (all keys)", "search", pm["search_per_key"] * 60 * k, TARGETS["search"]),
+        ("optimal solution choice (DP)", "dp", pm["dp"] * 60, TARGETS["dp"]),
+        ("path optimisation (all)", "paths", pm["paths_per_transitional"] * 60 * n_t,
+         TARGETS["paths"]),
+        ("collision-free paths (check, re-solve)", "collisions", nan, TARGETS["collisions"]),
+        ("per-frame overlap check (whole timeline)", "check", nan, TARGETS["collisions"]),
+        ("frame roots of the transitional frames", "roots", nan, TARGETS["roots"]),
+        ("whole edit", "total", pm["total"] * 60, TARGETS["total"]),
+    ]
     lines = [f"workload: {f['workload']['frames']} timeline frames, {k} key segments, voxel "
              f"{f['workload']['voxel'] * 1000:g} mm, {f['workload']['step_deg']:g} deg, "
              f"{f['workload']['triangles_per_frame'][0]}-{f['workload']['triangles_per_frame'][1]} "
              f"triangles per frame; {f['cores']} cores ({f['workers']} workers); {f['machine']}",
-             f"{'stage':40s} {'seconds':>9s} {'paper s':>9s} {'speed-up':>9s} {'target s':>9s}"]
-    for name, ours, paper, target in rows:
+             f"{'stage':40s} {'warm s':>9s} {'cold s':>9s} {'paper s':>9s} {'speed-up':>9s} "
+             f"{'cold x':>9s} {'target s':>9s}"]
+
+    def fmt(v, spec):
+        return f"{'-':>9s}" if v is None or v != v else format(v, spec)
+
+    for name, key, paper, target in rows:
+        ours = s.get(key, 0.0)
+        c = cold.get(key) if cold else None
         mark = "" if not ours > target else "  (target missed)"
-        lines.append(f"{name:40s} {ours:9.3f} {paper:9.0f} {paper / max(ours, 1e-9):9.0f} "
-                     f"{target:9.2f}{mark}")
+        lines.append(f"{name:40s} {ours:9.3f} {fmt(c, '9.3f')} {fmt(paper, '9.0f')} "
+                     f"{fmt(paper / max(ours, 1e-9), '9.0f')} "
+                     f"{fmt(None if c is None else paper / max(c, 1e-9), '9.0f')} {target:9.2f}{mark}")
+    if cold:
+        target = s["total"] + TARGETS["cold_extra"]
+        mark = "" if not cold["total"] > target else "  (target missed)"
+        lines.append(f"{'whole edit, empty numba cache':40s} {cold['total']:9.3f} {'':9s} "
+                     f"{pm['total'] * 60:9.0f} {pm['total'] * 60 / max(cold['total'], 1e-9):9.0f} "
+                     f"{'':9s} {target:9.2f}{mark}")
     per_key = f["search_per_key"]
     lines.append(f"search per key (s, each on its own process): "
                  f"{', '.join(f'{v:.3f}' for v in per_key)}")
     if per_key:
         lines.append(f"search per key of the workload (all keys / {len(per_key)}): "
-                     f"{s['search'] / len(per_key):.3f} s (target {TARGETS['search_per_key']:.2f})")
+                     f"{s['search'] / len(per_key):.3f} s (target {TARGETS['search'] / len(per_key):.2f})")
     lines.append(f"fast search vs reference per-pose evaluation: {f['search_vs_reference']:.3g}x "
                  f"(target >= {TARGETS['search_vs_reference']:.0e})")
     if s.get("render_per_frame") is not None:

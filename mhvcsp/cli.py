@@ -38,7 +38,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     from .synth import write_synthetic
 
     path = write_synthetic(args.out, size=args.size, seed=args.seed, actors=args.actors,
-                           progress=not args.quiet)
+                           progress=_progress(args))
     print(f"synthetic capture written to {path} (edit script: {path / 'edit.toml'})")
     return 0
 
@@ -74,19 +74,13 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _progress(args: argparse.Namespace):
-    """A progress callback ``(stage, done, total)`` printing one line per step to stderr."""
-    if args.quiet:
-        return lambda stage, done, total: None
-    import time
+    """The command's progress (`mhvcsp.progress.Reporter`, silent with ``-q``), one for all
+    its stages (their lines count time from the command's start); `_run` closes it."""
+    if getattr(args, "reporter", None) is None:
+        from .progress import Reporter
 
-    start = time.perf_counter()
-
-    def report(stage: str, done: int, total: int) -> None:
-        if total and done < total:
-            print(f"[{time.perf_counter() - start:6.1f} s] {stage} {done + 1}/{total}",
-                  file=sys.stderr, flush=True)
-
-    return report
+        args.reporter = Reporter(not args.quiet)
+    return args.reporter
 
 
 def _cmd_mhv(args: argparse.Namespace) -> int:
@@ -260,7 +254,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from render.run import render_run
 
     files = render_run(args.dir, views=args.views.split(","), size=args.size, frames=args.frames,
-                       progress=not args.quiet)
+                       progress=_progress(args))
     for view, paths in files.items():
         print(f"{view}: {len(paths)} file(s)" + (f" in {paths[0].parent}" if paths else ""))
     return 0
@@ -302,28 +296,27 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"building the synthetic two-actor capture in {data} (mhvcsp synth --size "
                   "demo) ...", file=sys.stderr)
-        write_synthetic(data, size="demo", seed=0, progress=not args.quiet)
+        write_synthetic(data, size="demo", seed=0, progress=_progress(args))
     run = out / "run"
-    result = run_edit(data / "edit.toml", run, workers=None, progress=_progress(args))
+    result = run_edit(data / "edit.toml", run, workers=None, hold_frames=True,
+                      progress=_progress(args))   # renders, figures and viewer read each frame once
     from render.run import RunScene, load_run, render_run
     from render.viewer import build_viewer
 
     from .explain import explain_run
 
     n = result.plan.timeline.n_frames
-    for actor in result.plan.actors.values():  # renders, figures and viewer: each frame read once
-        for seq in actor.parts.values():
-            seq.cache_size = max(seq.cache_size, len(seq))
     volumes = {p.name: {p.A.name: p.A.whole, p.B.name: p.B.whole} for p in result.problems}
+    groups = {name: g for name, (g, _) in result.solution_groups().items()}
     scene = RunScene(load_run(run), actors=result.plan.actors, script=result.plan.script,
-                     volumes=volumes)
-    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=not args.quiet,
+                     volumes=volumes, groups=groups)
+    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=_progress(args),
                scene=scene)
     why = explain_run(run)    # once, for the viewer and the report; before the cache goes
     viewer = build_viewer(run, out / "viewer", scene=scene, explanations=why,
                           progress=_progress(args))
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
-                          viewer="viewer", explanations=why)
+                          viewer="viewer", explanations=why, groups=groups)
     dropped = []
     for name, keep in (("cache", args.keep_cache), ("solutions", args.keep_solutions)):
         if not keep and (run / name).exists():
@@ -617,7 +610,11 @@ def _main(argv: Sequence[str] | None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     try:
-        return int(args.run(args) or 0)
+        try:
+            return int(args.run(args) or 0)
+        finally:
+            if getattr(args, "reporter", None) is not None:
+                args.reporter.close()
     except MhvcspError as exc:
         if args.debug:
             raise

@@ -343,17 +343,22 @@ class EditResult:
             self.write_into(tmp, meshes=meshes, usd=usd)
         return Path(out).absolute()
 
+    def solution_groups(self) -> dict[str, tuple[SolutionGroup, Any]]:
+        """Key name -> (the group written to ``solutions/NAME.csv``, its ``dt`` column or None):
+        a shifted key's group over every shift, else the search's group."""
+        out = {}
+        for i, s in enumerate(self.searches):
+            shifted = self.shifts is not None and i in self.shifts
+            out[s.name] = self.shifts[i]["group"] if shifted else (s.group, None)
+        return out
+
     def write_into(self, folder: Path, *, meshes: bool = False, usd: bool = False) -> None:
         from .io import write_json
 
         folder = Path(folder)
         (folder / "solutions").mkdir(parents=True, exist_ok=True)
-        for i, s in enumerate(self.searches):
-            if self.shifts is not None and i in self.shifts:
-                group, dt = self.shifts[i]["group"]
-                group.to_csv(folder / "solutions" / f"{s.name}.csv", dt=dt)
-                continue
-            s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
+        for name, (group, dt) in self.solution_groups().items():
+            group.to_csv(folder / "solutions" / f"{name}.csv", dt=dt)
         for s in self.refined or ():
             s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
@@ -637,12 +642,13 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
 
 
 def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int | None = None,
-         client=None, cache: Cache | None = None, path_options=None,
+         client=None, cache: Cache | None = None, path_options=None, hold_frames: bool = False,
          progress: Progress = _noop) -> EditResult:
-    """The whole edit of a script (an `EditScript` or a TOML path), in memory."""
+    """The whole edit of a script (an `EditScript` or a TOML path), in memory; `hold_frames`:
+    the plan's actors keep every frame read (`mhvcsp.inputs.actors.load_actor`)."""
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
-    plan = plan_edit(script)
+    plan = plan_edit(script, hold_frames=hold_frames)
     if not plan.script.is_pair:
         from .errors import ScriptError
 
@@ -662,8 +668,9 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
 
 def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative",
              workers: int | None = None, client=None, meshes: bool = False, usd: bool = False,
-             progress: Progress = _noop) -> EditResult:
-    """`mhvcsp edit`: the edit with its cache in ``out/cache``, written atomically to `out`.
+             hold_frames: bool = False, progress: Progress = _noop) -> EditResult:
+    """`mhvcsp edit`: the edit with its cache in ``out/cache``, written atomically to `out`
+    (`hold_frames` as in `edit`).
 
     Everything, the cache included, is built in a temporary folder beside `out` that replaces it
     at the end; an earlier run's cache is read, and its entries carried over. An interrupted or
@@ -675,7 +682,7 @@ def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative"
     with atomic_output_dir(out, keep=("renders",)) as tmp:
         cache = Cache(tmp / "cache", previous=out / "cache")
         result = edit(script_path, anchor=anchor, objective=objective, workers=workers,
-                      client=client, cache=cache, progress=progress)
+                      client=client, cache=cache, hold_frames=hold_frames, progress=progress)
         result.write_into(tmp, meshes=meshes, usd=usd)
         cache.adopt_previous()
     return result

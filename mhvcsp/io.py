@@ -62,9 +62,9 @@ def atomic_output_dir(out: str | os.PathLike, *, keep: tuple[str, ...] = ()) -> 
 
 def write_json(path: str | os.PathLike, data, *, indent: int = 2) -> None:
     """Write JSON deterministically (sorted keys are not used: order is the writer's)."""
+    text = json.dumps(data, indent=indent, allow_nan=False)   # dumps: C encoder when indent is None
     with open(path, "w", encoding="utf-8") as fh:
-        json.dump(data, fh, indent=indent, allow_nan=False)
-        fh.write("\n")
+        fh.write(text + "\n")
 
 
 def versions() -> dict[str, str]:

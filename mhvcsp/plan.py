@@ -44,15 +44,16 @@ class EditPlan:
         return float(self.script.grid.voxel)
 
 
-def plan_edit(script) -> EditPlan:
-    """The plan of a script (an `EditScript`, or the path of a TOML file to load)."""
+def plan_edit(script, *, hold_frames: bool = False) -> EditPlan:
+    """The plan of a script (an `EditScript`, or the path of a TOML file to load);
+    `hold_frames` as in `mhvcsp.inputs.actors.load_actor`."""
     from .inputs.script import EditScript, load_script
     from .inputs.actors import load_actor
     from .timeline import Timeline
 
     if not isinstance(script, EditScript):
         script = load_script(script)
-    actors = {name: load_actor(script, name) for name in script.actors}
+    actors = {name: load_actor(script, name, hold_frames=hold_frames) for name in script.actors}
     timeline = Timeline.from_script(
         script, counts={n: len(a.parts["body"]) for n, a in actors.items()})
     plan = EditPlan(script=script, actors=actors, timeline=timeline)

@@ -13,6 +13,7 @@ import base64
 import html
 import io
 import json
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -43,12 +44,29 @@ def _img(path: Path, alt: str, width: str = "100%") -> str:
             f'src="data:image/png;base64,{data}"><figcaption>{html.escape(alt)}</figcaption></figure>')
 
 
-def _fig(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight", metadata={"Software": None})
+def _fig(fig, *, dpi: int = 90, pad_inches: float = 0.1) -> str:
+    """`fig` as an embedded PNG at `dpi`, cropped to its artists plus `pad_inches` (what
+    ``savefig(bbox_inches="tight")`` writes, drawn once instead of twice: the crop is taken
+    from the one full-size drawing, rounded to whole pixels)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
     import matplotlib.pyplot as plt
 
+    fig.set_dpi(dpi)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    box = fig.get_tightbbox(canvas.get_renderer()).padded(pad_inches)   # inches
+    rgba = np.asarray(canvas.buffer_rgba())
+    height = rgba.shape[0]
+    left, top = round(box.x0 * dpi), round(height - box.y1 * dpi)
+    w, h = int(box.width * dpi), int(box.height * dpi)
+    out = np.empty((h, w, 4), np.uint8)
+    out[...] = np.round(np.asarray(fig.get_facecolor()) * 255).astype(np.uint8)
+    src = rgba[max(top, 0):top + h, max(left, 0):left + w]
+    out[max(-top, 0):max(-top, 0) + src.shape[0], max(-left, 0):max(-left, 0) + src.shape[1]] = src
     plt.close(fig)
+    buf = io.BytesIO()
+    Image.fromarray(out, "RGBA").save(buf, format="png", dpi=(dpi, dpi))
     return f'<img style="max-width:100%" src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
 
 
@@ -177,7 +195,8 @@ def _frames_plot(frames: dict, timeline_keys: list) -> str:
 
 
 def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report",
-                 explanations: bool | dict = True, viewer: str | None = None) -> Path:
+                 explanations: bool | dict = True, viewer: str | None = None,
+                 groups: Mapping | None = None) -> Path:
     """Write the HTML report of the run folder `run` to `path`; return `path`.
 
     `viewer`: the interactive viewer's folder relative to the report (``mhvcsp view``), linked
@@ -188,7 +207,12 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
     `mhvcsp.explain.explain_run`, or taken from `explanations` when it is what that returned
     (``mhvcsp demo`` computes them once for the report and the viewer); the commands that print
     them are given even where the explanations could not be computed.
+
+    `groups`: key name -> that key's `SolutionGroup` as the edit made it (``EditResult.searches``),
+    plotted instead of reading ``solutions/NAME.csv`` again (which holds the same values).
     """
+    from .search.result import SOLUTION_COLUMNS
+
     run = Path(run)
     path = Path(path)
     result = json.loads((run / "result.json").read_text())
@@ -257,9 +281,10 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
         surv = [[s["stage"], s["poses"]] for s in k["survivors"]]
         parts.append(_table(surv, ["after", "poses left"]))
         csv_path = run / "solutions" / f"{name}.csv"
-        if csv_path.exists() and k["solutions"]:
-            parts.append(_group_plot(_solutions(csv_path), k["chosen"], truth.get(name),
-                                     families.get(name)))
+        if k["solutions"] and (name in (groups or {}) or csv_path.exists()):
+            sol = (_solutions(csv_path) if name not in (groups or {}) else
+                   {c: np.asarray(getattr(groups[name], c)) for c in SOLUTION_COLUMNS})
+            parts.append(_group_plot(sol, k["chosen"], truth.get(name), families.get(name)))
         mk = next((m for m in metrics.get("key", []) if m["name"] == name), None)
         if mk:
             c = mk.get("contact", {})

@@ -45,6 +45,9 @@ def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
+_LINEAR_BYTE = np.round(255 * _srgb_to_linear(np.arange(256) / 255.0)).astype(np.uint8)
+
+
 def actor_frame_mesh(scene, actor: str, source: int):
     """(vertices (n, 3) float64 metres, faces (m, 3) int64, colours (n, 4) uint8 sRGB) of the
     union of `actor`'s parts at its capture frame `source`, in capture coordinates."""
@@ -140,10 +143,12 @@ class _Builder:
 
 
 def _optimise(faces: np.ndarray, n_vertices: int, mo) -> tuple[np.ndarray, np.ndarray]:
-    """Faces reordered for the vertex cache and a vertex order for fetch (better compression)."""
+    """Faces reordered for the vertex cache and a vertex order for fetch (better compression).
+    The FIFO cache model: 4x faster than meshoptimizer's default, the encoded indices ~15 %
+    larger."""
     idx = faces.astype(np.uint32).reshape(-1)
     opt = np.zeros_like(idx)
-    mo.optimize_vertex_cache(opt, idx, len(idx), n_vertices)
+    mo.optimize_vertex_cache_fifo(opt, idx, len(idx), n_vertices, 16)
     remap = np.zeros(n_vertices, dtype=np.uint32)
     mo.optimize_vertex_fetch_remap(remap, opt, len(opt), n_vertices)
     return opt.reshape(-1, 3), remap
@@ -171,8 +176,7 @@ def _mesh_primitive(b: _Builder, verts, faces, cols, with_normals: bool) -> tupl
     q[:, :3] = np.clip(np.round((verts - lo) / step), 0, top)
     nq = np.zeros((len(verts), 4), dtype=np.int8)
     nq[:, :3] = np.clip(np.round(normals * 127.0), -127, 127)
-    lin = np.round(255 * _srgb_to_linear(cols[:, :3].astype(np.float64) / 255.0))
-    cq = np.concatenate([lin.astype(np.uint8), cols[:, 3:4]], axis=1)
+    cq = np.concatenate([_LINEAR_BYTE[cols[:, :3]], cols[:, 3:4]], axis=1)   # sRGB bytes -> linear
     n = len(verts)
     index_type = 5123 if n < 65536 else 5125
     fidx = faces.astype(np.uint16 if index_type == 5123 else np.uint32).reshape(-1)

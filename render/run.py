@@ -133,13 +133,17 @@ class RunScene:
     volumes : dict[str, dict[str, MHV]], optional
         Key name -> actor -> that actor's whole MHV over the key segment, as the edit built it
         (``EditResult.problems``); the figures draw these instead of rebuilding them.
+    groups : dict[str, SolutionGroup], optional
+        Key name -> its solution group as the edit made it (``EditResult.searches``); the viewer
+        takes the poses from these instead of reading ``solutions/NAME.csv`` (the same values).
     """
 
     def __init__(self, run: RunData, actors: Mapping | None = None, script=None,
-                 volumes: Mapping | None = None):
+                 volumes: Mapping | None = None, groups: Mapping | None = None):
         self.run = run
         self.script = script
         self.volumes = {k: dict(v) for k, v in (volumes or {}).items()}
+        self.groups = dict(groups or {})
         if actors is None:
             from mhvcsp.inputs.script import load_script
             from mhvcsp.inputs.actors import load_actor
@@ -245,7 +249,7 @@ def render_run(
     frames: str | range | None = None,
     fov: float = 70.0,
     camera_path: str | Path | None = None,
-    progress: bool = True,
+    progress=True,
     scene: RunScene | None = None,
 ) -> dict[str, list[Path]]:
     """Render the views of the run in `folder` into ``folder/renders``; returns the files by view.
@@ -258,6 +262,7 @@ def render_run(
     fov : vertical field of view of the first-person cameras, degrees
     camera_path : CSV or JSON of one camera per selected frame (`render.camera.load_camera_path`);
         adds the view ``path`` (``renders/path/frame_TTTT.png``)
+    progress : show it (`mhvcsp.progress.Reporter`), or the reporter to show it on
     """
     from mhvcsp.errors import suggest
     from mhvcsp.io import atomic_output_dir, write_json
@@ -428,56 +433,22 @@ def _contact_markers(scene: RunScene, key: str, t: int) -> list[SceneItem]:
                       scene.run.transform["A"][t], CONTACT_COLOR)]
 
 
-class _Quiet:
-    def add_task(self, *a, **k):
-        return 0
+def _progress(show):
+    """`show` if it is a `mhvcsp.progress.Reporter` (the command's, shared by its stages), else
+    a new one, silent when `show` is false (the bars of a terminal, timed lines otherwise)."""
+    from mhvcsp.progress import Reporter
 
-    def advance(self, *a, **k):
-        pass
+    return _Shared(show) if isinstance(show, Reporter) else Reporter(bool(show))
+
+
+class _Shared:
+    """A reporter used as a context manager without closing it (its owner does)."""
+
+    def __init__(self, reporter):
+        self.reporter = reporter
 
     def __enter__(self):
-        return self
+        return self.reporter
 
     def __exit__(self, *exc):
-        return None
-
-
-class _Lines(_Quiet):
-    """Progress as the edit prints it (``[   3.2 s] rendering frames 40/140`` on stderr), for
-    output that is not a terminal: a line at each quarter of a task and at its end."""
-
-    def __init__(self):
-        import time
-
-        self._clock = time.perf_counter
-        self._start = self._clock()
-        self._tasks: list[list] = []
-
-    def add_task(self, description, total=None, **k):
-        self._tasks.append([description, 0, int(total or 0)])
-        return len(self._tasks) - 1
-
-    def advance(self, task, advance=1):
-        import sys
-
-        entry = self._tasks[task]
-        entry[1] += advance
-        name, done, total = entry
-        if total and (done == total or done % max(1, total // 4) == 0):
-            print(f"[{self._clock() - self._start:6.1f} s] {name} {done}/{total}",
-                  file=sys.stderr, flush=True)
-
-
-def _progress(show: bool):
-    """Rich bars on a terminal (stderr), timed lines otherwise, nothing when not `show`."""
-    import sys
-
-    if not show:
-        return _Quiet()
-    if not sys.stderr.isatty():
-        return _Lines()
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-    return Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                    TimeRemainingColumn(), transient=False, console=Console(stderr=True))
+        return False

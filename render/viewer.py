@@ -101,8 +101,10 @@ def viewer_data(scene, *, max_points: int = 20000, explanations: bool | dict = T
             continue
         csv_path = run.folder / "solutions" / f"{name}.csv"
         sols = family = grid = None
-        if csv_path.is_file():
-            poses = _read_solutions(csv_path)
+        group = getattr(scene, "groups", {}).get(name)
+        if group is not None or csv_path.is_file():
+            poses = (_read_solutions(csv_path) if group is None else
+                     np.column_stack([np.asarray(getattr(group, c), float) for c in ("x", "y", "phi")]))
             sols = _points(poses, np.arange(len(poses)), max_points)
             # the exact coordinates on the grid, for the explain command of a picked pose
             grid = {c: np.unique(poses[:, j]).tolist() for j, c in enumerate(("x", "y", "phi"))}

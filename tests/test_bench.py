@@ -50,3 +50,17 @@ def test_cold_edit_compiles_in_its_own_empty_cache(tmp_path, monkeypatch):
     assert timing["process"] >= timing["total"] > timing["search"] > 0
     assert not (tmp_path / "mine").exists()   # the caller's cache was not the one used
     assert os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "mine")
+
+
+def test_table_shows_each_stage_warm_and_cold_against_the_paper_and_the_goals():
+    cold = {"total": 17.22, "cpu": 30.0, "compile": 8.0, "kernels": 42, "mhv": 4.0, "search": 9.0}
+    lines = format_table(_figures(cold)).splitlines()
+    mhv = next(line for line in lines if line.startswith("MHV building"))
+    # warm 2 s, cold 4 s; the paper 1 min per object and segment: 2 keys x 2 actors x 2 = 480 s
+    assert mhv.split()[-8:] == ["2.000", "4.000", "480", "240", "120", "1.50", "(target", "missed)"]
+    search = next(line for line in lines if line.startswith("constraint search"))
+    assert search.split()[-6:] == ["3.000", "9.000", "600", "200", "67", "3.00"]
+    roots = next(line for line in lines if line.startswith("frame roots"))
+    assert roots.split()[-6:] == ["0.400", "-", "-", "-", "-", "0.50"]   # no cold figure given
+    whole = next(line for line in lines if line.startswith("whole edit "))
+    assert whole.split()[-6:] == ["6.000", "17.220", "17220", "2870", "1000", "6.00"]

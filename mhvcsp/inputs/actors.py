@@ -16,13 +16,18 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["load_actor"]
 
 
-def load_actor(script: "EditScript", name: str, *, cache_size: int = 16) -> Actor:
-    """Build actor `name` ("A" or "B") of a validated script; lists files, opens no mesh."""
+def load_actor(script: "EditScript", name: str, *, cache_size: int = 16,
+               hold_frames: bool = False) -> Actor:
+    """Build actor `name` ("A" or "B") of a validated script; lists files, opens no mesh.
+
+    Each part keeps its last `cache_size` frames read; `hold_frames` keeps every frame once
+    read (a process that reads each frame several times, as ``mhvcsp demo``'s renders, figures
+    and viewer do; memory grows with the capture)."""
     if name not in script.actors:
         raise KeyError(f"the script has no actor {name!r}; it has {sorted(script.actors)}")
     spec = script.actors[name]
     if getattr(spec, "bvh", None) is not None:
-        return _bvh_actor(script, name, cache_size=cache_size)
+        return _held(_bvh_actor(script, name, cache_size=cache_size), hold_frames)
     parts = {}
     for part, source in spec.parts.items():
         where = f"actors.{name}.frames" if part == "body" else f"actors.{name}.parts.{part}"
@@ -35,8 +40,16 @@ def load_actor(script: "EditScript", name: str, *, cache_size: int = 16) -> Acto
     if spec.head is not None:
         head = HeadTrack.from_csv(spec.head, units=script.units, up=script.up, n_frames=n)
     gaze = convert_directions(spec.gaze, up=script.up)[0]
-    return Actor(name, parts, head, fallback_gaze=gaze,
-                 eye_height=spec.eye_height * UNIT_SCALE[script.units])
+    return _held(Actor(name, parts, head, fallback_gaze=gaze,
+                       eye_height=spec.eye_height * UNIT_SCALE[script.units]), hold_frames)
+
+
+def _held(actor: Actor, hold_frames: bool) -> Actor:
+    """`actor`, its parts' frame caches as long as the parts when `hold_frames`."""
+    if hold_frames:
+        for seq in actor.parts.values():
+            seq.cache_size = max(seq.cache_size, len(seq))
+    return actor
 
 
 def _bvh_actor(script: "EditScript", name: str, *, cache_size: int) -> Actor:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -85,8 +84,10 @@ def edit_toml(choreo: Choreography) -> str:
 
 
 def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0,
-                    actors: int = 2, progress: bool = True, workers: int | None = None) -> Path:
+                    actors: int = 2, progress=True, workers: int | None = None) -> Path:
     """Write the synthetic capture, its edit script and ground truth into folder `out`.
+
+    `progress`: show it (`mhvcsp.progress.Reporter`), or the reporter to show it on.
 
     `actors` is 2 (the sword fight) or 3 (`mhvcsp.synth.group`: a key per pair, the third
     actor watching). The folder is written atomically (`mhvcsp.io.atomic_output_dir`); the
@@ -119,13 +120,14 @@ def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0
         total = len(jobs) + len(vjobs)
         done = 0
 
-        tty = sys.stderr.isatty()
+        from ..progress import Reporter
+
+        shown = progress if isinstance(progress, Reporter) else Reporter(bool(progress))
+        stage = f"synth {size}: frames and key volumes"
+        shown(stage, 0, total)
 
         def report():
-            # a terminal gets one line rewritten in place, a log file a line per quarter
-            if progress and (done == total or done % max(1, total // (20 if tty else 4)) == 0):
-                print(f"{chr(13) if tty else ''}synth {size}: {done}/{total} frames and key "
-                      "volumes", end="" if tty else "\n", file=sys.stderr, flush=True)
+            shown(stage, done, total)
 
         if workers == 1:
             for r in (fn(choreo, *args) for fn, args in vjobs + jobs):
@@ -138,8 +140,8 @@ def write_synthetic(out: str | os.PathLike, *, size: str = "demo", seed: int = 0
                     _collect(r, voxels, counts)
                     done += 1
                     report()
-        if progress and tty:
-            print(file=sys.stderr)
+        if shown is not progress:
+            shown.close()
         for a in names:
             eye, gaze = head_track(choreo, a)
             with open(tmp / a / "head.csv", "w", encoding="ascii") as fh:
