@@ -572,3 +572,19 @@ def test_synthetic_capture_frames_take_the_fast_path(tmp_path):
     loaded = load_mesh(tmp_path / "f.ply", units="mm", up="y")
     assert loaded.visual.kind == "vertex" and np.array_equal(loaded.visual.vertex_colors[:, :3],
                                                              colours)
+
+
+def test_hold_frames_keeps_every_frame_a_process_reads_again(tmp_path):
+    """`plan_edit(hold_frames=True)` (mhvcsp demo: renders, figures and viewer after the edit)
+    reads each frame file once however often it is asked for; by default only the last 16."""
+    from scenes import write_reach_scene
+
+    from mhvcsp.plan import plan_edit
+
+    script = write_reach_scene(tmp_path, n_frames=30)
+    for hold, loads in ((True, 30), (False, 60)):
+        seq = plan_edit(script, hold_frames=hold).actors["B"].parts["body"]
+        for _ in range(2):
+            for k in range(len(seq)):
+                seq[k]
+        assert len(seq) == 30 and seq.loads == loads
