@@ -855,7 +855,7 @@ def test_subprocess_ctrl_c_during_an_edit(scene):
                              "--out", str(out), "--workers", "1"], stderr=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True, env=env)
     first = proc.stderr.readline()
-    assert "mhv 1/2" in first, first
+    assert "mhv 0/2" in first, first   # the first stage has started, none of its steps done
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
