@@ -33,6 +33,38 @@ def test_voxel_runs_equal_field_runs(seed):
     np.testing.assert_array_equal(got_start, want_start)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4))
+def test_column_runs_equal_runs_of_each_bucket(seed, n_groups):
+    """Runs of (group, layer) buckets: the y-runs of each bucket's (x, y) set, in (x, y0)
+    order; target columns copy shuffled source columns; layers outside [z0, z0 + nz) dropped."""
+    rng = np.random.default_rng(seed)
+    vox = np.unique(rng.integers([-3, -6, -2, 0], [4, 30, 6, n_groups],
+                                 (int(rng.integers(1, 200)), 4)), axis=0)
+    txy, src, col_start, vz, vg = _placed_columns(vox)
+    # the same voxels read through a permuted source table
+    perm = rng.permutation(len(src))
+    lens = np.diff(col_start)
+    new_start = np.concatenate([[0], np.cumsum(lens[perm])]).astype(np.int64)
+    order = np.concatenate([np.arange(col_start[p], col_start[p + 1]) for p in perm])
+    tsrc = np.argsort(perm).astype(np.int64)
+    z0, nz = int(rng.integers(-3, 2)), int(rng.integers(1, 6))
+    runs, start = bits.column_runs(txy, tsrc, new_start, np.ascontiguousarray(vz[order]),
+                                   np.ascontiguousarray(vg[order]), n_groups, z0, nz)
+    assert start.shape == (n_groups * nz + 1,) and start[-1] == len(runs)
+    for g in range(n_groups):
+        for z in range(nz):
+            cells = sorted({(x, y) for x, y, zz, gg in vox.tolist() if gg == g and zz == z0 + z})
+            want = []
+            for x, y in cells:
+                if want and want[-1][0] == x and want[-1][2] + 1 == y:
+                    want[-1][2] = y
+                else:
+                    want.append([x, y, y])
+            b = g * nz + z
+            assert runs[start[b]:start[b + 1]].tolist() == want
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 3), st.booleans())
 def test_meet_frames_equals_brute_force(seed, s, every):

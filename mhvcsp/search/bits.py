@@ -81,48 +81,53 @@ def column_runs(txy, tsrc, col_start, vz, vg, n_groups, z0, nz):
     and layer ``z0 + z`` are ``start[g * nz + z]:start[g * nz + z + 1]``, sorted by (x, y0).
     """
     nb = n_groups * nz
-    count = np.zeros(nb + 1, dtype=np.int64)
     nc = txy.shape[0]
-    first = np.empty(nc, dtype=np.int64)
+    nv = 0
+    for c in range(nc):
+        nv += col_start[tsrc[c] + 1] - col_start[tsrc[c]]
+    # one pass in (x, y) order: a voxel extends the last run of its bucket or starts one
+    rx = np.empty(nv, dtype=np.int64)
+    ry0 = np.empty(nv, dtype=np.int64)
+    ry1 = np.empty(nv, dtype=np.int64)
+    rb = np.empty(nv, dtype=np.int64)
+    last = np.empty(nb, dtype=np.int64)
+    for b in range(nb):
+        last[b] = -1
+    start = np.zeros(nb + 1, dtype=np.int64)
+    nr = 0
     for c in range(nc):
         src = tsrc[c]
-        v = _first_at_or_above(vz, col_start[src], col_start[src + 1], z0)
-        first[c] = v
-        for v in range(v, col_start[src + 1]):
-            z = vz[v] - z0
-            if z >= nz:
-                break
-            count[vg[v] * nz + z + 1] += 1
-    for b in range(nb):
-        count[b + 1] += count[b]
-    fill = count[:-1].copy()
-    xs = np.empty(count[nb], dtype=np.int64)
-    ys = np.empty(count[nb], dtype=np.int64)
-    for c in range(nc):   # in (x, y) order: every bucket stays sorted
-        src = tsrc[c]
-        for v in range(first[c], col_start[src + 1]):
+        x = txy[c, 0]
+        y = txy[c, 1]
+        for v in range(_first_at_or_above(vz, col_start[src], col_start[src + 1], z0),
+                       col_start[src + 1]):
             z = vz[v] - z0
             if z >= nz:
                 break
             b = vg[v] * nz + z
-            xs[fill[b]] = txy[c, 0]
-            ys[fill[b]] = txy[c, 1]
-            fill[b] += 1
-    runs = np.empty((count[nb], 3), dtype=np.int64)
-    start = np.zeros(nb + 1, dtype=np.int64)
-    nr = 0
-    for b in range(nb):
-        start[b] = nr
-        for q in range(count[b], count[b + 1]):
-            if (nr > start[b] and runs[nr - 1, 0] == xs[q] and runs[nr - 1, 2] + 1 == ys[q]):
-                runs[nr - 1, 2] = ys[q]
+            r = last[b]
+            if r >= 0 and rx[r] == x and ry1[r] + 1 == y:
+                ry1[r] = y
             else:
-                runs[nr, 0] = xs[q]
-                runs[nr, 1] = ys[q]
-                runs[nr, 2] = ys[q]
+                rx[nr] = x
+                ry0[nr] = y
+                ry1[nr] = y
+                rb[nr] = b
+                last[b] = nr
+                start[b + 1] += 1
                 nr += 1
-    start[nb] = nr
-    return runs[:nr].copy(), start
+    for b in range(nb):
+        start[b + 1] += start[b]
+    # stable counting sort by bucket: each bucket's runs stay in (x, y0) order
+    fill = start[:-1].copy()
+    runs = np.empty((nr, 3), dtype=np.int64)
+    for r in range(nr):
+        q = fill[rb[r]]
+        runs[q, 0] = rx[r]
+        runs[q, 1] = ry0[r]
+        runs[q, 2] = ry1[r]
+        fill[rb[r]] = q + 1
+    return runs, start
 
 
 @njit(cache=True, nogil=True)
