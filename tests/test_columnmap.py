@@ -80,3 +80,25 @@ def test_place_columns_empty_and_large_spread():
     got = place_mhv(far, pivot=(0.3, 0.1, 0), pose=pose)
     want = numpy_place(far, (0.3, 0.1, 0), pose)
     np.testing.assert_array_equal(got.ijk, want.ijk)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0.01, 0.005]))
+def test_placed_column_boxes_equal_box_of_place_columns(seed, pitch):
+    """One compiled pass over several poses gives each pose's box of `place_columns` targets."""
+    from mhvcsp.geometry.placement import placed_column_boxes
+
+    rng = np.random.default_rng(seed)
+    ijk = np.unique(rng.integers(-30, 30, (int(rng.integers(1, 300)), 3)), axis=0)
+    mhv = MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=pitch)
+    pivot = rng.uniform(-1, 1, 3)
+    poses = [Pose(float(rng.uniform(-3, 3)), float(rng.uniform(-3, 3)),
+                  float(rng.choice([rng.uniform(0, 360), 2.0 * rng.integers(0, 180)])))
+             for _ in range(int(rng.integers(1, 8)))]
+    boxes = placed_column_boxes(mhv, pivot=pivot, poses=poses)
+    for pose, box in zip(poses, boxes):
+        t, _ = place_columns(mhv, pivot=pivot, pose=pose)
+        assert box.tolist() == [t[:, 0].min(), t[:, 0].max(), t[:, 1].min(), t[:, 1].max()]
+    empty = MHV.from_occupancy(np.zeros((0, 3), int), np.zeros((0, 1), bool), pitch=pitch)
+    assert (placed_column_boxes(empty, pivot=pivot, poses=poses).tolist()
+            == [[0, -1, 0, -1]] * len(poses))

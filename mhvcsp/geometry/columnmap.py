@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["column_targets"]
+__all__ = ["column_targets", "column_boxes"]
 
 
 @njit(cache=True, nogil=True)
@@ -83,3 +83,55 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
         target[w, 1] = tj[r]
         col[w] = tc[r]
     return target, col
+
+
+@njit(cache=True, nogil=True)
+def column_boxes(cols, rot, frac, c0, c1):
+    """The box of `column_targets` of ``cols (n, 2) float64`` under each of several motions:
+    rotation ``rot[m] = (r00, r01, r10, r11)`` and fraction ``frac[m] = (f0, f1)``, without the
+    targets themselves. Returns ``(len(rot), 4) int64`` ``(i_lo, i_hi, j_lo, j_hi)`` of the
+    targets, ``i_lo > i_hi`` when there is none; the same tests as `column_targets`, in the
+    same order, so the same targets."""
+    nm = rot.shape[0]
+    out = np.empty((nm, 4), dtype=np.int64)
+    for k in range(nm):
+        r00 = rot[k, 0]
+        r01 = rot[k, 1]
+        r10 = rot[k, 2]
+        r11 = rot[k, 3]
+        f0 = frac[k, 0]
+        f1 = frac[k, 1]
+        h0 = 0.5 - f0
+        h1 = 0.5 - f1
+        i_lo = np.iinfo(np.int64).max
+        i_hi = np.iinfo(np.int64).min
+        j_lo = np.iinfo(np.int64).max
+        j_hi = np.iinfo(np.int64).min
+        for q in range(cols.shape[0]):
+            u = cols[q, 0] + 0.5 - c0
+            v = cols[q, 1] + 0.5 - c1
+            bi = np.floor(r00 * u + r01 * v + f0)
+            bj = np.floor(r10 * u + r11 * v + f1)
+            for a in range(-1, 2):
+                ci = bi + np.float64(a)
+                du = ci + h0
+                for b in range(-1, 2):
+                    cj = bj + np.float64(b)
+                    dv = cj + h1
+                    if (np.floor(r00 * du + r10 * dv + c0) == cols[q, 0]
+                            and np.floor(r01 * du + r11 * dv + c1) == cols[q, 1]):
+                        ti = np.int64(ci)
+                        tj = np.int64(cj)
+                        if ti < i_lo:
+                            i_lo = ti
+                        if ti > i_hi:
+                            i_hi = ti
+                        if tj < j_lo:
+                            j_lo = tj
+                        if tj > j_hi:
+                            j_hi = tj
+        out[k, 0] = i_lo
+        out[k, 1] = i_hi
+        out[k, 2] = j_lo
+        out[k, 3] = j_hi
+    return out

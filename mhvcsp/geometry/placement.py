@@ -18,11 +18,11 @@ import numpy as np
 
 from ..volumes.mhv import MHV
 from ..volumes.surface import LabelledSurface, labelled_surface
-from .columnmap import column_targets
+from .columnmap import column_boxes, column_targets
 from .rigid import rotation_2d, signed_angle_deg
 
 __all__ = [
-    "Pose", "place_mhv", "place_columns", "place_points", "place_vectors", "split_translation",
+    "Pose", "place_mhv", "place_columns", "placed_column_boxes", "place_points", "place_vectors", "split_translation",
     "rotation_of", "relative_placement", "placed_surface", "place_surface_mesh",
 ]
 
@@ -134,6 +134,36 @@ def place_columns(mhv: MHV, *, pivot: np.ndarray | Sequence[float],
                                  float(frac[0]), float(frac[1]), float(c[0]), float(c[1]))
     target += shift
     return target, col
+
+
+def placed_column_boxes(mhv: MHV, *, pivot: np.ndarray | Sequence[float],
+                        poses: Sequence[Pose]) -> np.ndarray:
+    """``(len(poses), 4) int64``: the box ``(i_lo, i_hi, j_lo, j_hi)`` of the target columns of
+    `place_columns` at each pose (``i_lo > i_hi`` when there is none), in one compiled pass,
+    without the targets: the same box as their min and max, to the bit."""
+    if not isinstance(mhv, MHV):
+        raise TypeError(f"placed_column_boxes needs an MHV, got {type(mhv).__name__}")
+    pivot = _checked_pivot(pivot)
+    n = len(poses)
+    empty = np.tile(np.array([0, -1, 0, -1], dtype=np.int64), (n, 1))
+    if len(mhv) == 0 or n == 0:
+        return empty
+    p = mhv.pitch
+    rot = np.empty((n, 4), dtype=np.float64)
+    frac = np.empty((n, 2), dtype=np.float64)
+    shift = np.empty((n, 2), dtype=np.int64)
+    for m, pose in enumerate(poses):
+        if not isinstance(pose, Pose):
+            raise TypeError(f"placed_column_boxes needs Poses, got {type(pose).__name__}")
+        rot[m] = rotation_of(pose.phi).reshape(4)
+        shift[m], frac[m] = split_translation(pose.x, pose.y, p)
+    c = pivot[:2] / p
+    box = column_boxes(_columns(mhv)[2], rot, frac, float(c[0]), float(c[1]))
+    none = box[:, 0] > box[:, 1]
+    box[:, 0:2] += shift[:, 0:1]
+    box[:, 2:4] += shift[:, 1:2]
+    box[none] = empty[none]
+    return box
 
 
 def place_mhv(mhv: MHV, *, pivot: np.ndarray | Sequence[float], pose: Pose) -> MHV:

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..constraints import Bounds, Fidelity, Interaction, KeyProblem, Visibility
 from . import bounds, fidelity, interaction, shifts, visibility
-from .columns import BColumns, ColumnsBuilder, Placer, ReadOnlyMap
+from .columns import BColumns, ColumnsBuilder, Placer, ReadOnlyMap, placed_boxes
 from .result import Window, grid_steps
 from .stage import Candidates, ReferenceStage, Rotation, Setup, Stage
 
@@ -67,19 +67,20 @@ def _ordered(constraints) -> list:
     return [c for _, c in indexed]
 
 
-def window_ranges(problem: KeyProblem, s: int, reach: int, txy: np.ndarray,
+def window_ranges(problem: KeyProblem, s: int, reach: int, box: np.ndarray,
                   window: Window | None) -> tuple[int, int, int, int] | None:
-    """Inclusive translation index ranges where A's box and B's placed box (of its placed
-    boundary columns `txy (n, 2)`) can touch within `reach` voxels, or None if empty."""
-    if len(txy) == 0:
+    """Inclusive translation index ranges where A's box and B's placed box ``box (4,)``
+    ``(i_lo, i_hi, j_lo, j_hi)`` (of its placed boundary columns, `columns.placed_boxes`;
+    ``i_lo > i_hi``: empty) can touch within `reach` voxels, or None if empty."""
+    if box[0] > box[1]:
         return None
     a_lo, a_hi = problem.A.whole.bounds
     b_lo, b_hi = problem.B.whole.bounds
     r = reach
     if int(b_lo[2]) > a_hi[2] + r or int(b_hi[2]) < a_lo[2] - r:
         return None
-    blo = txy.min(axis=0)
-    bhi = txy.max(axis=0)
+    blo = (int(box[0]), int(box[2]))
+    bhi = (int(box[1]), int(box[3]))
     i0 = int(-((-(a_lo[0] - r - bhi[0])) // s))
     i1 = int((a_hi[0] + r - blo[0]) // s)
     j0 = int(-((-(a_lo[1] - r - bhi[1])) // s))
@@ -106,9 +107,9 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
     reach = max((interaction.contact_reach(problem, c) for c in ordered
                  if isinstance(c, Interaction)), default=0)
     builder = ColumnsBuilder(problem)
-    windows = ReadOnlyMap({k: window_ranges(problem, s, reach,
-                                            Placer(problem, builder, k).boundary(), window)
-                           for k in rotations})
+    boxes = placed_boxes(problem, builder, rotations)
+    windows = ReadOnlyMap({k: window_ranges(problem, s, reach, box, window)
+                           for k, box in zip(rotations, boxes)})
     setup = Setup(problem, s, windows, builder)
     preparers = dict(_STAGES)
     stages = tuple(preparers[type(c)](setup, c) if type(c) in preparers else ReferenceStage(c)

@@ -16,12 +16,13 @@ from typing import Any, Hashable, Iterator, Mapping
 import numpy as np
 
 from ..constraints import KeyProblem
-from ..geometry.placement import Pose, place_columns, rotation_of
+from ..geometry.placement import Pose, place_columns, placed_column_boxes, rotation_of
 from ..volumes.mhv import MHV
 from . import kernels
 
 __all__ = ["Columns", "ReadOnlyMap", "BColumns", "ColumnsBuilder", "Placer", "footprint",
-           "columns_of", "column_interior", "boundary_columns", "column_map", "expand"]
+           "columns_of", "column_interior", "boundary_columns", "column_map", "expand",
+           "placed_boxes"]
 
 
 class ReadOnlyMap(Mapping):
@@ -210,8 +211,7 @@ class ColumnsBuilder:
 
 class Placer:
     """B placed at rotation `k`, grid translation (0, 0): column maps made on demand (a working
-    memo of one rotation's evaluation, not prepared data). `b` may be the builder while the
-    tables are being made: only `boundary` is placed then."""
+    memo of one rotation's evaluation, not prepared data)."""
 
     def __init__(self, problem: KeyProblem, b: BColumns | ColumnsBuilder, k: int) -> None:
         c = problem.grid_origin
@@ -230,12 +230,6 @@ class Placer:
         # the column map of `place_mhv`: a footprint's rows are its columns, so the source
         # column of a target is the id `place_mhv` would copy into its t_start
         return place_columns(fp, pivot=self.problem.pivot, pose=self.pose)
-
-    def boundary(self) -> np.ndarray:
-        """(n, 2) target columns of B's boundary: their box is the placed box of B."""
-        if "boundary" not in self._memo:
-            self._memo["boundary"] = self._place(self.b.boundary)[0]
-        return self._memo["boundary"]
 
     def rows(self, txy: np.ndarray):
         """`kernels.footprint_rows` of placed columns `txy`, kept with them."""
@@ -261,3 +255,14 @@ class Placer:
                 self._memo[memo_key] = kernels.restrict_columns(txy, src, self.b.maps[key]) + (
                     cols,)
         return self._memo[memo_key]
+
+
+def placed_boxes(problem: KeyProblem, b: BColumns | ColumnsBuilder,
+                 rotations) -> np.ndarray:
+    """``(len(rotations), 4) int64``: the box ``(i_lo, i_hi, j_lo, j_hi)`` of B placed at each
+    rotation index, grid translation (0, 0), as that of its placed boundary columns
+    (`column_interior`; ``i_lo > i_hi``: none), all rotations in one compiled pass."""
+    c = problem.grid_origin
+    step = float(problem.step_deg)
+    return placed_column_boxes(b.boundary, pivot=problem.pivot,
+                               poses=[Pose(c[0], c[1], k * step) for k in rotations])
