@@ -11,6 +11,31 @@ from numba import njit
 __all__ = ["column_targets", "column_boxes"]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _targets_of(cols, q, r00, r01, r10, r11, f0, f1, c0, c1, found):
+    """The targets of source column `q`, written to ``found (9, 2)`` in ``(i, j)`` order;
+    returns how many: the 3 x 3 columns around its forward image that map back into it."""
+    h0 = 0.5 - f0
+    h1 = 0.5 - f1
+    u = cols[q, 0] + 0.5 - c0
+    v = cols[q, 1] + 0.5 - c1
+    bi = np.floor(r00 * u + r01 * v + f0)
+    bj = np.floor(r10 * u + r11 * v + f1)
+    m = 0
+    for a in range(-1, 2):
+        ci = bi + np.float64(a)
+        du = ci + h0
+        for b in range(-1, 2):
+            cj = bj + np.float64(b)
+            dv = cj + h1
+            if (np.floor(r00 * du + r10 * dv + c0) == cols[q, 0]
+                    and np.floor(r01 * du + r11 * dv + c1) == cols[q, 1]):
+                found[m, 0] = np.int64(ci)
+                found[m, 1] = np.int64(cj)
+                m += 1
+    return m
+
+
 @njit(cache=True, nogil=True)
 def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
     """Target columns of source columns ``cols (n, 2) float64`` (voxel indices ``i, j``).
@@ -27,26 +52,14 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
     ti = np.empty(9 * n, dtype=np.int64)
     tj = np.empty(9 * n, dtype=np.int64)
     tc = np.empty(9 * n, dtype=np.int64)
-    h0 = 0.5 - f0
-    h1 = 0.5 - f1
+    found = np.empty((9, 2), dtype=np.int64)
     m = 0
     for q in range(n):
-        u = cols[q, 0] + 0.5 - c0
-        v = cols[q, 1] + 0.5 - c1
-        bi = np.floor(r00 * u + r01 * v + f0)
-        bj = np.floor(r10 * u + r11 * v + f1)
-        for a in range(-1, 2):
-            ci = bi + np.float64(a)
-            du = ci + h0
-            for b in range(-1, 2):
-                cj = bj + np.float64(b)
-                dv = cj + h1
-                if (np.floor(r00 * du + r10 * dv + c0) == cols[q, 0]
-                        and np.floor(r01 * du + r11 * dv + c1) == cols[q, 1]):
-                    ti[m] = np.int64(ci)
-                    tj[m] = np.int64(cj)
-                    tc[m] = q
-                    m += 1
+        for w in range(_targets_of(cols, q, r00, r01, r10, r11, f0, f1, c0, c1, found)):
+            ti[m] = found[w, 0]
+            tj[m] = found[w, 1]
+            tc[m] = q
+            m += 1
     target = np.empty((m, 2), dtype=np.int64)
     col = np.empty(m, dtype=np.int64)
     if m == 0:
@@ -90,10 +103,11 @@ def column_boxes(cols, rot, frac, c0, c1):
     """The box of `column_targets` of ``cols (n, 2) float64`` under each of several motions:
     rotation ``rot[m] = (r00, r01, r10, r11)`` and fraction ``frac[m] = (f0, f1)``, without the
     targets themselves. Returns ``(len(rot), 4) int64`` ``(i_lo, i_hi, j_lo, j_hi)`` of the
-    targets, ``i_lo > i_hi`` when there is none; the same tests as `column_targets`, in the
-    same order, so the same targets."""
+    targets, ``i_lo > i_hi`` when there is none; the same tests as `column_targets`
+    (`_targets_of`), so the same targets."""
     nm = rot.shape[0]
     out = np.empty((nm, 4), dtype=np.int64)
+    found = np.empty((9, 2), dtype=np.int64)
     for k in range(nm):
         r00 = rot[k, 0]
         r01 = rot[k, 1]
@@ -101,35 +115,16 @@ def column_boxes(cols, rot, frac, c0, c1):
         r11 = rot[k, 3]
         f0 = frac[k, 0]
         f1 = frac[k, 1]
-        h0 = 0.5 - f0
-        h1 = 0.5 - f1
         i_lo = np.iinfo(np.int64).max
         i_hi = np.iinfo(np.int64).min
         j_lo = np.iinfo(np.int64).max
         j_hi = np.iinfo(np.int64).min
         for q in range(cols.shape[0]):
-            u = cols[q, 0] + 0.5 - c0
-            v = cols[q, 1] + 0.5 - c1
-            bi = np.floor(r00 * u + r01 * v + f0)
-            bj = np.floor(r10 * u + r11 * v + f1)
-            for a in range(-1, 2):
-                ci = bi + np.float64(a)
-                du = ci + h0
-                for b in range(-1, 2):
-                    cj = bj + np.float64(b)
-                    dv = cj + h1
-                    if (np.floor(r00 * du + r10 * dv + c0) == cols[q, 0]
-                            and np.floor(r01 * du + r11 * dv + c1) == cols[q, 1]):
-                        ti = np.int64(ci)
-                        tj = np.int64(cj)
-                        if ti < i_lo:
-                            i_lo = ti
-                        if ti > i_hi:
-                            i_hi = ti
-                        if tj < j_lo:
-                            j_lo = tj
-                        if tj > j_hi:
-                            j_hi = tj
+            for w in range(_targets_of(cols, q, r00, r01, r10, r11, f0, f1, c0, c1, found)):
+                i_lo = min(i_lo, found[w, 0])
+                i_hi = max(i_hi, found[w, 0])
+                j_lo = min(j_lo, found[w, 1])
+                j_hi = max(j_hi, found[w, 1])
         out[k, 0] = i_lo
         out[k, 1] = i_hi
         out[k, 2] = j_lo
