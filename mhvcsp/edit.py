@@ -34,7 +34,7 @@ import numpy as np
 from .cache import Cache, fingerprint
 from .errors import NoSolutionError
 from .io import versions
-from .plan import EditPlan, key_problem, plan_edit, shifted_plan
+from .plan import EditPlan, iter_key_problems, key_problem, plan_edit, shifted_plan
 
 __all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit"]
 
@@ -112,12 +112,12 @@ def search_keys(
     from .search import search_many
 
     problems = []
-    for n, i in enumerate(indices):
-        progress("mhv", n, len(indices))
-        t0 = time.perf_counter()
-        problems.append(key_problem(plan, i, cache=cache))
-        timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
-    progress("mhv", len(indices), len(indices))
+    progress("mhv", 0, len(indices))
+    t0 = time.perf_counter()
+    for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
+        problems.append(problem)
+        progress("mhv", n + 1, len(indices))
+    timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
     alternatives = []   # (n, dt): the shifted problems, searched beside the keys
     t0 = time.perf_counter()
     for n, i in enumerate(indices):

@@ -64,10 +64,12 @@ def can_fork() -> bool:
 
 
 @contextlib.contextmanager
-def ahead(fn: Callable, items: Sequence, workers: int | None = None) -> Iterator[Iterator]:
+def ahead(fn: Callable, items: Sequence, workers: int | None = None, *,
+          window: int | None = None) -> Iterator[Iterator]:
     """An iterator over ``fn(x) for x in items``, in order, computed ahead on `workers`
     threads (for kernels that release the GIL); the first failing item, in order, raises
-    when reached, and work not started by then is dropped."""
+    when reached, and work not started by then is dropped. With `window`, at most that many
+    items are submitted and not yet taken (bounded memory when the consumer is slower)."""
     workers = _workers(workers)
     if workers <= 1 or len(items) < 2:
         yield (fn(x) for x in items)
@@ -76,9 +78,22 @@ def ahead(fn: Callable, items: Sequence, workers: int | None = None) -> Iterator
 
     pool = ThreadPoolExecutor(max_workers=min(workers, len(items)))
     try:
-        yield pool.map(fn, items)
+        yield pool.map(fn, items) if window is None else _windowed(pool, fn, items, window)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _windowed(pool, fn: Callable, items: Sequence, window: int) -> Iterator:
+    import collections
+
+    rest = iter(items)
+    pending = collections.deque(pool.submit(fn, x) for _, x in zip(range(max(1, window)), rest))
+    while pending:
+        future = pending.popleft()
+        for x in rest:
+            pending.append(pool.submit(fn, x))
+            break
+        yield future.result()
 
 
 def thread_map(fn: Callable, items: Sequence, workers: int | None = None) -> list:

@@ -19,7 +19,8 @@ import numpy as np
 from .cache import Cache, fingerprint, mhv_from_arrays, mhv_to_arrays
 from .volumes.mhv import MHV, ActorVolumes
 
-__all__ = ["EditPlan", "plan_edit", "key_problem", "key_volumes", "constraints_of", "shifted_plan"]
+__all__ = ["EditPlan", "plan_edit", "key_problem", "key_volumes", "iter_key_problems",
+           "iter_key_volumes", "constraints_of", "shifted_plan"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,45 +124,66 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
                 ) -> ActorVolumes:
     """`ActorVolumes` over the normalised key segment `index` of its first (`actor` = "A") or
     second ("B") actor of ``between``; they carry that actor's name."""
-    from .volumes.mhv import build_actor_volumes
+    return next(iter_key_volumes(plan, [(index, actor)], cache=cache))
 
-    seg = plan.timeline.keys[index]
-    actor = plan.script.keys[index].between["AB".index(actor)]
-    frames = np.asarray(seg.frames[actor], dtype=np.int64)
-    e_t = int(plan.script.keys[index].tolerance.frames)  # the flicker closing (METHOD.md 2)
-    act = plan.actors[actor]
+
+def iter_key_volumes(plan: EditPlan, wanted, *, cache: Cache | None = None):
+    """`key_volumes` of every ``(index, actor)`` of `wanted`, in order, as an iterator.
+
+    The parts not in the cache are built by one `mhvcsp.volumes.mhv.iter_actor_volumes` over
+    all of them (one thread pool for every key and actor, no pause between them); each is
+    saved to the cache and warned about (`NonIntervalWarning`) as it is reached.
+    """
+    from .volumes.mhv import iter_actor_volumes
+
     cache = cache or Cache(None)
-    parts: dict[str, MHV] = {}
-    missing = []
-    keys = {}
-    for part, seq in act.parts.items():
-        files = fingerprint(seq, frames)
-        desc = {"v": 1, "part": part, "files": files,
-                "frames": frames.tolist(), "pitch": plan.pitch,
-                "units": plan.script.units, "up": plan.script.up, "e_t": e_t}
-        keys[part] = Cache.key(desc) if files is not None else None
-        hit = cache.load("mhv", keys[part]) if keys[part] is not None else None
-        if hit is None:
-            missing.append(part)
-        else:
-            parts[part] = mhv_from_arrays(hit, f"{actor}/{part}")
-    if missing:
-        class _Subset:  # the actor restricted to the parts still to build
-            name = act.name
-            head = act.head
-            parts = {p: act.parts[p] for p in missing}
+    todo = []       # (index, actor name, frames, parts from the cache, keys, missing parts)
+    requests = []
+    for index, which in wanted:
+        actor = plan.script.keys[index].between["AB".index(which)]
+        frames = np.asarray(plan.timeline.keys[index].frames[actor], dtype=np.int64)
+        e_t = int(plan.script.keys[index].tolerance.frames)  # the flicker closing (METHOD.md 2)
+        act = plan.actors[actor]
+        parts: dict[str, MHV] = {}
+        missing = []
+        keys = {}
+        for part, seq in act.parts.items():
+            files = fingerprint(seq, frames)
+            desc = {"v": 1, "part": part, "files": files,
+                    "frames": frames.tolist(), "pitch": plan.pitch,
+                    "units": plan.script.units, "up": plan.script.up, "e_t": e_t}
+            keys[part] = Cache.key(desc) if files is not None else None
+            hit = cache.load("mhv", keys[part]) if keys[part] is not None else None
+            if hit is None:
+                missing.append(part)
+            else:
+                parts[part] = mhv_from_arrays(hit, f"{actor}/{part}")
+        if missing:
+            class _Subset:  # the actor restricted to the parts still to build
+                name = act.name
+                head = act.head
+                parts = {p: act.parts[p] for p in missing}
 
-        built = build_actor_volumes(_Subset, frames, pitch=plan.pitch, name=actor,
-                                    non_interval_warn=None, e_t=e_t)
-        for part in missing:
-            parts[part] = built.parts[part]
-            if keys[part] is not None:
-                cache.save("mhv", keys[part], mhv_to_arrays(built.parts[part]))
-    ordered = {p: parts[p] for p in act.parts}
-    _warn_non_interval(seg.name, actor, ordered)
-    eye = np.asarray(act.head.eye, dtype=float)[frames]
-    gaze = np.asarray(act.head.gaze, dtype=float)[frames]
-    return ActorVolumes(name=actor, parts=ordered, eye=eye, gaze=gaze)
+            requests.append((_Subset, frames, dict(pitch=plan.pitch, name=actor,
+                                                   non_interval_warn=None, e_t=e_t)))
+        todo.append((index, actor, frames, parts, keys, missing))
+    built = iter_actor_volumes(requests)
+    try:
+        for index, actor, frames, parts, keys, missing in todo:
+            act = plan.actors[actor]
+            if missing:
+                vol = next(built)
+                for part in missing:
+                    parts[part] = vol.parts[part]
+                    if keys[part] is not None:
+                        cache.save("mhv", keys[part], mhv_to_arrays(vol.parts[part]))
+            ordered = {p: parts[p] for p in act.parts}
+            _warn_non_interval(plan.timeline.keys[index].name, actor, ordered)
+            eye = np.asarray(act.head.eye, dtype=float)[frames]
+            gaze = np.asarray(act.head.gaze, dtype=float)[frames]
+            yield ActorVolumes(name=actor, parts=ordered, eye=eye, gaze=gaze)
+    finally:
+        built.close()
 
 
 def constraints_of(key_spec, *, voxel: float) -> tuple:
@@ -187,14 +209,26 @@ def constraints_of(key_spec, *, voxel: float) -> tuple:
 
 def key_problem(plan: EditPlan, index: int, *, cache: Cache | None = None):
     """The `KeyProblem` of key segment `index` (script order)."""
+    return next(iter_key_problems(plan, [index], cache=cache))
+
+
+def iter_key_problems(plan: EditPlan, indices, *, cache: Cache | None = None):
+    """`key_problem` of every key segment of `indices`, in order, as an iterator; the MHVs of
+    all of them are built together (`iter_key_volumes`)."""
     from .constraints import KeyProblem
 
-    spec = plan.script.keys[index]
-    return KeyProblem(
-        name=spec.name,
-        A=key_volumes(plan, index, "A", cache=cache),
-        B=key_volumes(plan, index, "B", cache=cache),
-        constraints=constraints_of(spec, voxel=plan.pitch),
-        step_xy=plan.script.grid.step_xy,
-        step_deg=plan.script.grid.step_deg,
-    )
+    indices = list(indices)
+    volumes = iter_key_volumes(plan, [(i, a) for i in indices for a in "AB"], cache=cache)
+    try:
+        for index in indices:
+            spec = plan.script.keys[index]
+            yield KeyProblem(
+                name=spec.name,
+                A=next(volumes),
+                B=next(volumes),
+                constraints=constraints_of(spec, voxel=plan.pitch),
+                step_xy=plan.script.grid.step_xy,
+                step_deg=plan.script.grid.step_deg,
+            )
+    finally:
+        volumes.close()

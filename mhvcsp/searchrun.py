@@ -68,7 +68,7 @@ def run_search(
     -------
     list of SearchResult, in script order.
     """
-    from .plan import key_problem, plan_edit
+    from .plan import iter_key_problems, plan_edit
     from .search import search_many
 
     out = check_output_dir(out)
@@ -85,10 +85,12 @@ def run_search(
         indices = list(range(len(names)))
     t0 = time.perf_counter()
     problems = []
-    for n, i in enumerate(indices):
-        if progress is not None:
-            progress("mhv", n, len(indices))
-        problems.append(key_problem(plan, i))
+    if progress is not None:
+        progress("mhv", 0, len(indices))
+    for n, problem in enumerate(iter_key_problems(plan, indices)):
+        problems.append(problem)
+        if progress is not None and n + 1 < len(indices):
+            progress("mhv", n + 1, len(indices))
     if progress is not None:
         progress("search", 0, len(indices))
     results = search_many(problems, workers=workers, client=client,

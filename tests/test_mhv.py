@@ -375,3 +375,60 @@ def test_flicker_closing_keeps_the_closed_form_times_of_a_moving_sphere(moving):
     np.testing.assert_array_equal(lost.frames[rows], complete.frames[spans])
     np.testing.assert_array_equal(lost.t_start[rows], complete.t_start[spans])
     np.testing.assert_array_equal(lost.t_end[rows], complete.t_end[spans])
+
+
+def test_batched_actor_volumes_equal_separate_builds(moving):
+    """`iter_actor_volumes` over several requests (one thread pool, MHV building overlapping
+    the next request's voxelising) gives each request's separate `build_actor_volumes`, in
+    order, bit for bit; a bad request fails before any work, naming its frame."""
+    from mhvcsp.volumes.mhv import iter_actor_volumes
+
+    tau, centers, meshes = moving
+    stick = [trimesh.creation.box(extents=(0.02, 0.02, 0.3)).apply_translation(c) for c in centers]
+    head = SimpleNamespace(eye=np.zeros((tau, 3)), gaze=np.tile([1.0, 0.5, 0.0], (tau, 1)))
+    one = SimpleNamespace(name="A", parts={"body": meshes, "stick": stick}, head=head)
+    two = SimpleNamespace(name="B", parts={"stick": stick}, head=head)
+    requests = [(one, [0, 1, 1, 4], dict(pitch=P)), (two, [3, 2, 5], dict(pitch=P, e_t=1)),
+                (one, [7, 9, 11, 13, 15], dict(pitch=P, name="C", e_t=2))]
+    for workers in (1, 2, 3):
+        got = list(iter_actor_volumes(requests, workers=workers))
+        assert [g.name for g in got] == ["A", "B", "C"]
+        for g, (actor, frames, opts) in zip(got, requests):
+            want = build_actor_volumes(actor, frames, workers=1, **opts)
+            assert list(g.parts) == list(want.parts)
+            for part in want.parts:
+                for attr in ("ijk", "t_start", "t_end", "frames", "facing"):
+                    x, y = getattr(g.parts[part], attr), getattr(want.parts[part], attr)
+                    assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), (part, attr)
+    with pytest.raises(SegmentError, match="frame 20"):
+        iter_actor_volumes(requests + [(two, [1, 20], dict(pitch=P))]).__next__()
+
+
+@pytest.mark.parametrize("window", [None, 1, 3, 100])
+def test_ahead_keeps_order_and_raises_the_first_failure_in_order(window):
+    import threading
+    import time
+
+    from mhvcsp.parallel import ahead
+
+    started = []
+    lock = threading.Lock()
+
+    def fn(x):
+        with lock:
+            started.append(x)
+        time.sleep(0.001 * (x % 3))
+        if x in (7, 5) and window != 100:
+            raise ValueError(f"bad {x}")
+        return x * x
+
+    items = list(range(12))
+    with ahead(fn, items, 2, window=window) as results:
+        if window == 100:
+            assert list(results) == [x * x for x in items]
+        else:
+            assert [next(results) for _ in range(5)] == [x * x for x in range(5)]
+            with pytest.raises(ValueError, match="bad 5"):
+                next(results)
+            if window is not None:   # never more than `window` items ahead of the consumer
+                assert max(started) < 6 + window

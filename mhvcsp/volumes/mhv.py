@@ -30,7 +30,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "MHV", "ActorVolumes", "pack_frames", "frame_mask_words", "NonIntervalWarning",
-    "mhv_from_voxels", "build_mhv", "build_actor_volumes", "frame_roots", "mean_facing",
+    "mhv_from_voxels", "build_mhv", "build_actor_volumes", "iter_actor_volumes", "frame_roots",
+    "mean_facing",
 ]
 
 
@@ -672,9 +673,30 @@ def build_actor_volumes(
         Threads voxelising the frames of all parts (default: every core); the result does
         not depend on it.
     e_t : int
-        Time tolerance of the flicker closing, frames (`mhv_from_voxels`): the key segment's
+        Time tolerance, frames, of the flicker closing (`mhv_from_voxels`): the key segment's
         ``tolerance.frames``.
     """
+    options = dict(pitch=pitch, name=name, method=method, non_interval_warn=non_interval_warn,
+                   e_t=e_t)
+    return next(iter_actor_volumes([(actor, frames, options)], workers=workers))
+
+
+@dataclass(frozen=True)
+class _Request:
+    """One checked `build_actor_volumes` call: what its MHVs are built from."""
+
+    name: str
+    fr: np.ndarray
+    distinct: list
+    voxelizers: dict
+    eye: np.ndarray
+    gaze: np.ndarray
+    facing: np.ndarray
+    options: dict
+
+
+def _request(actor, frames, *, pitch: float, name: str | None = None, method: str = "auto",
+             non_interval_warn: float | None = 0.01, e_t: int = 0) -> _Request:
     name = str(getattr(actor, "name", "")) if name is None else name
     parts = dict(actor.parts)
     if not parts:
@@ -683,32 +705,54 @@ def build_actor_volumes(
     gaze_all = np.asarray(actor.head.gaze, dtype=float).reshape(-1, 3)
     n = min([len(eye_all), len(gaze_all)] + [len(s) for s in parts.values() if hasattr(s, "__len__")])
     fr = _check_frames(frames, n, f"actor {name!r}")
-    eye, gaze = eye_all[fr], gaze_all[fr]
-    facing = mean_facing(gaze)
-    distinct = list(dict.fromkeys(fr.tolist()))
-    jobs, voxelizers = [], {}
+    voxelizers = {}
     for part, seq in parts.items():
         label = f"{name}/{part}"
         of, count = _voxelizer(seq, pitch=pitch, method=method, label=label,
                                what=f"MHV {label!r}")
         _check_frames(fr, count, f"MHV {label!r}")
         voxelizers[part] = of
-        jobs += [(part, f) for f in distinct]
+    return _Request(name=name, fr=fr, distinct=list(dict.fromkeys(fr.tolist())),
+                    voxelizers=voxelizers, eye=eye_all[fr], gaze=gaze_all[fr],
+                    facing=mean_facing(gaze_all[fr]),
+                    options=dict(pitch=pitch, non_interval_warn=non_interval_warn, e_t=e_t))
+
+
+def iter_actor_volumes(requests: Sequence[tuple], *, workers: int | None = None):
+    """``build_actor_volumes(actor, frames, **options)`` of every ``(actor, frames, options)``
+    of `requests`, in order, as an iterator.
+
+    One pool of `workers` threads (default: every core) voxelises the frames of every part of
+    every request, in order and ahead of this thread, which builds each part's MHV from them
+    as they come: the MHV building of one request overlaps the voxelising of the next, with no
+    pause between requests. The results are those of separate calls. Every request is checked
+    before any work starts.
+    """
+    checked = [_request(actor, frames, **dict(options)) for actor, frames, options in requests]
+    jobs = [(r.voxelizers[part], f) for r in checked for part in r.voxelizers for f in r.distinct]
+    window = 4 * max(1, max((len(r.distinct) for r in checked), default=1))
+    with ahead(lambda job: job[0](job[1]), jobs, workers, window=window) as results:
+        for r in checked:
+            yield _collect(r, results)
+
+
+def _collect(r: _Request, results) -> ActorVolumes:
+    """The `ActorVolumes` of request `r` from the next voxel arrays of `results`."""
     mhvs = {}
-    # the threads voxelise ahead, part after part, while this one builds each part's MHV
-    with ahead(lambda job: voxelizers[job[0]](job[1]), jobs, workers) as results:
-        for part in parts:
-            voxels = {f: next(results) for f in distinct}
-            mhvs[part] = mhv_from_voxels([voxels[f] for f in fr.tolist()], pitch=pitch,
-                                         facing=facing, name=f"{name}/{part}",
-                                         non_interval_warn=non_interval_warn, e_t=e_t)
+    opts = r.options
+    for part in r.voxelizers:
+        voxels = {f: next(results) for f in r.distinct}
+        mhvs[part] = mhv_from_voxels([voxels[f] for f in r.fr.tolist()], pitch=opts["pitch"],
+                                     facing=r.facing, name=f"{r.name}/{part}",
+                                     non_interval_warn=opts["non_interval_warn"], e_t=opts["e_t"])
     if all(len(m) == 0 for m in mhvs.values()):
         from ..errors import MeshError
 
-        raise MeshError(f"actor {name!r}: no voxel centre of {pitch:g} m lies inside any part in "
-                        f"frames {int(fr.min())}..{int(fr.max())}; check the script's units (a "
-                        f"mesh in mm declared as m, or the reverse) or use a finer grid.voxel")
-    return ActorVolumes(name=name, parts=mhvs, eye=eye, gaze=gaze)
+        raise MeshError(f"actor {r.name!r}: no voxel centre of {opts['pitch']:g} m lies inside any "
+                        f"part in frames {int(r.fr.min())}..{int(r.fr.max())}; check the script's "
+                        f"units (a mesh in mm declared as m, or the reverse) or use a finer "
+                        f"grid.voxel")
+    return ActorVolumes(name=r.name, parts=mhvs, eye=r.eye, gaze=r.gaze)
 
 
 def frame_roots(
