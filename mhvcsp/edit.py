@@ -165,9 +165,10 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
     """The `mhvcsp.volumes.frames.FrameStore` of the given source frames of each actor: each
     frame's meshes loaded once on `workers` processes (all cores by default) for its root,
     volume and part boxes, cached on disk when their files identify them; voxels on demand."""
-    from .volumes.frames import FrameShape, FrameStore, frame_shapes
+    from .volumes.frames import FrameShape, FrameStore, frame_shapes_of
 
     shapes: dict = {}
+    todo: dict = {}     # actor -> (frames, cache key), loaded together below
     for a, frames in needed.items():
         frames = np.unique(np.asarray(frames, dtype=np.int64))
         act = plan.actors[a]
@@ -184,7 +185,12 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
                                            boxes={p: hit["boxes"][n, k] for k, p in enumerate(parts)})
                              for n, f in enumerate(frames.tolist())}
                 continue
-        shapes[a] = frame_shapes(act, frames, workers=workers)
+        todo[a] = (frames, key)
+    loaded = frame_shapes_of({a: (plan.actors[a], fr) for a, (fr, _) in todo.items()},
+                             workers=workers)
+    for a, (frames, key) in todo.items():
+        shapes[a] = loaded[a]
+        act = plan.actors[a]
         if key is not None:
             parts = list(act.parts)
             fl = frames.tolist()
@@ -193,7 +199,7 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
                 "roots": np.stack([shapes[a][f].root for f in fl]),
                 "volumes": np.array([shapes[a][f].volume for f in fl]),
                 "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts]) for f in fl])})
-    return FrameStore(plan.actors, shapes, plan.pitch)
+    return FrameStore(plan.actors, {a: shapes[a] for a in needed}, plan.pitch)
 
 
 @dataclass(frozen=True, eq=False)

@@ -112,10 +112,10 @@ def read_triangle_ply(path: str | os.PathLike) -> PlyArrays | None:
     return None if out is None else out[:3]
 
 
-def read_triangle_frame(path: str | os.PathLike) -> tuple | None:
+def read_triangle_frame(path: str | os.PathLike, *, colours: bool = True) -> tuple | None:
     """`read_triangle_ply` and the largest side of the vertices' bounding box (input units):
     ``(vertices, faces, colours, extent)``, or None. One compiled pass over the file's bytes
-    (`mhvcsp.inputs.plykernel`)."""
+    (`mhvcsp.inputs.plykernel`). Without `colours` the colours are None (not looked at)."""
     from .plykernel import decode_triangles
 
     with open(path, "rb") as fh:
@@ -123,7 +123,7 @@ def read_triangle_frame(path: str | os.PathLike) -> tuple | None:
     parsed = _header(data)
     if parsed is None:
         return None
-    start, nv, vdtype, colours, nf, fdtype = parsed
+    start, nv, vdtype, names, nf, fdtype = parsed
     vbytes, fbytes = nv * vdtype.itemsize, nf * fdtype.itemsize
     if len(data) - start != vbytes + fbytes:
         return None
@@ -134,6 +134,8 @@ def read_triangle_frame(path: str | os.PathLike) -> tuple | None:
         fdtype["i"].base.kind == "i")
     if not ok:
         return None
-    vert = np.frombuffer(data, dtype=vdtype, count=nv, offset=start)
-    cols = structured_to_unstructured(vert[colours]) if colours else None  # a view
+    cols = None
+    if names and colours:
+        vert = np.frombuffer(data, dtype=vdtype, count=nv, offset=start)
+        cols = structured_to_unstructured(vert[names])  # a view
     return vertices, faces, cols, float((hi - lo).max())

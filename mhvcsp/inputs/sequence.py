@@ -347,12 +347,13 @@ def _copy(mesh):
     return _Frame.of(mesh).mesh()
 
 
-def _read(path) -> "_Frame | trimesh.Trimesh | object":
+def _read(path, colours: bool = True) -> "_Frame | trimesh.Trimesh | object":
     """The contents of one file: a `_Frame` (input units and axes) for common binary triangle
-    PLY files (`mhvcsp.inputs.ply`, the same arrays as trimesh's reader), otherwise whatever trimesh's
-    loader gives, flattened to one mesh where it can be."""
+    PLY files (`mhvcsp.inputs.ply`, the same arrays as trimesh's reader; its colours only with
+    `colours`), otherwise whatever trimesh's loader gives, flattened to one mesh where it can
+    be."""
     if os.fspath(path).lower().endswith(".ply"):
-        arrays = read_triangle_frame(path)
+        arrays = read_triangle_frame(path, colours=colours)
         if arrays is not None:
             vertices, faces, colours, extent = arrays
             return _PlyFrame(vertices, faces, colours, extent=extent)
@@ -364,8 +365,9 @@ def _read(path) -> "_Frame | trimesh.Trimesh | object":
 
 
 def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
-                frame: int | None = None) -> _Frame:
-    """`load_mesh` without building a Trimesh: the frame's read-only arrays."""
+                frame: int | None = None, colours: bool = True) -> _Frame:
+    """`load_mesh` without building a Trimesh: the frame's read-only arrays (a common binary
+    PLY file's colours only with `colours`)."""
     _check_units(units, up)
     label = _frame_label(path, frame)
     if not os.path.isfile(path):
@@ -374,7 +376,7 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
         raise MeshError(f"{label} is empty (0 bytes) and has no triangles; the export or copy "
                         f"did not finish, re-export the frame")
     try:
-        loaded = _read(path)
+        loaded = _read(path, colours)
     except Exception as exc:  # any reader failure is a bad input file
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
@@ -519,22 +521,41 @@ class MeshSequence:
                 self._cache.move_to_end(k)
                 return frame
         frame = _load_frame(self._files[k], units=self.units, up=self.up, frame=k)
+        self._check_scale(frame, k)
         with self._lock:
-            self.loads += 1
-            if not self._checked_scale:
-                self._checked_scale = True
-                _scale_warning(frame.vertices, _frame_label(self._files[k], k), self.units)
             self._cache[k] = frame
             self._cache.move_to_end(k)
             while len(self._cache) > self.cache_size:
                 self._cache.popitem(last=False)
         return frame
 
+    def _check_scale(self, frame: _Frame, k: int) -> None:
+        """Count a load; the first loaded frame is checked for a plausible size."""
+        with self._lock:
+            self.loads += 1
+            if not self._checked_scale:
+                self._checked_scale = True
+                _scale_warning(frame.vertices, _frame_label(self._files[k], k), self.units)
+
     def arrays(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """``(vertices (n, 3) float, metres z up; faces (f, 3) int)`` of frame `k`: read-only
         views of the cached frame, no mesh is built (what voxelisation needs)."""
         k = self.frame_index(k)
         frame = _Frame.of(self._meshes[k]) if self._meshes is not None else self._frame(k)
+        return frame.vertices, frame.faces
+
+    def read_arrays(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """`arrays` of frame `k` read from its file now and not kept in the cache (colours
+        not read): for a frame used once. The same arrays, checks and warnings as `arrays`."""
+        k = self.frame_index(k)
+        if self._meshes is not None:
+            return self.arrays(k)
+        with self._lock:
+            frame = self._cache.get(k)
+        if frame is None:
+            frame = _load_frame(self._files[k], units=self.units, up=self.up, frame=k,
+                                colours=False)
+            self._check_scale(frame, k)
         return frame.vertices, frame.faces
 
     def __iter__(self):

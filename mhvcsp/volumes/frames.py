@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from ..inputs.sequence import Actor
 
 __all__ = ["FrameVoxels", "runs_of", "voxels_of_runs", "frame_voxels", "mesh_moments",
-           "FrameShape", "frame_shapes", "FrameStore", "ROOT_TOLERANCE_M"]
+           "FrameShape", "frame_shapes", "frame_shapes_of", "FrameStore", "ROOT_TOLERANCE_M"]
 
 ROOT_TOLERANCE_M = 0.005
 """Metres: how far the triangle-sum root (`mesh_moments`) may lie from the voxel centroid of
@@ -146,24 +146,30 @@ def _moments_kernel(v, f):  # pragma: no cover - compiled
             lo[d] = min(lo[d], v[i, d])
             hi[d] = max(hi[d], v[i, d])
     o = 0.5 * (lo + hi)
+    ox, oy, oz = o[0], o[1], o[2]
+    # scalar accumulators (registers, not array slots), added in the same order
     vol = 0.0
-    m = np.zeros(3)
-    area = np.zeros(3)
+    m0 = m1 = m2 = 0.0
+    a0 = a1 = a2 = 0.0
     for t in range(f.shape[0]):
         i, j, k = f[t, 0], f[t, 1], f[t, 2]
-        ax, ay, az = v[i, 0] - o[0], v[i, 1] - o[1], v[i, 2] - o[2]
-        bx, by, bz = v[j, 0] - o[0], v[j, 1] - o[1], v[j, 2] - o[2]
-        cx, cy, cz = v[k, 0] - o[0], v[k, 1] - o[1], v[k, 2] - o[2]
+        ax, ay, az = v[i, 0] - ox, v[i, 1] - oy, v[i, 2] - oz
+        bx, by, bz = v[j, 0] - ox, v[j, 1] - oy, v[j, 2] - oz
+        cx, cy, cz = v[k, 0] - ox, v[k, 1] - oy, v[k, 2] - oz
         d = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
         vol += d
-        m[0] += (ax + bx + cx) * d
-        m[1] += (ay + by + cy) * d
-        m[2] += (az + bz + cz) * d
+        m0 += (ax + bx + cx) * d
+        m1 += (ay + by + cy) * d
+        m2 += (az + bz + cz) * d
         ux, uy, uz = bx - ax, by - ay, bz - az
         wx, wy, wz = cx - ax, cy - ay, cz - az
-        area[0] += uy * wz - uz * wy
-        area[1] += uz * wx - ux * wz
-        area[2] += ux * wy - uy * wx
+        a0 += uy * wz - uz * wy
+        a1 += uz * wx - ux * wz
+        a2 += ux * wy - uy * wx
+    m = np.empty(3)
+    m[0], m[1], m[2] = m0, m1, m2
+    area = np.empty(3)
+    area[0], area[1], area[2] = a0, a1, a2
     return vol / 6.0, m / 24.0, area / 2.0, lo, hi
 
 
@@ -264,6 +270,8 @@ class FrameShape:
 
 
 def _part_arrays(seq, f: int) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(seq, "read_arrays"):  # read once, not kept in the sequence's cache
+        return seq.read_arrays(f)
     if hasattr(seq, "arrays"):
         return seq.arrays(f)
     mesh = seq[f]
@@ -274,23 +282,31 @@ def frame_shapes(actor: "Actor", frames: Sequence[int], *,
                  workers: int | None = None) -> dict[int, FrameShape]:
     """``{frame: FrameShape}`` of the distinct given source frames of `actor`: every part's
     mesh loaded once, on `workers` forked processes (the result does not depend on it)."""
+    return frame_shapes_of({"": (actor, frames)}, workers=workers)[""]
+
+
+def frame_shapes_of(wanted: dict, *, workers: int | None = None) -> dict:
+    """``{key: {frame: FrameShape}}`` of ``wanted = {key: (actor, frames)}``: `frame_shapes`
+    of every actor, all their frames on one pool of `workers` forked processes."""
     from ..errors import MeshError
 
-    name = str(getattr(actor, "name", ""))
-    parts = dict(actor.parts)
-
-    def one(f: int) -> FrameShape:
+    def one(job) -> FrameShape:
+        actor, f = job
         vol, m1, boxes = 0.0, np.zeros(3), {}
-        for p, seq in parts.items():
+        for p, seq in dict(actor.parts).items():
             pv, pm, boxes[p] = _moments_and_box(*_part_arrays(seq, f))
             vol, m1 = vol + pv, m1 + pm
         if not vol > 0:
+            name = str(getattr(actor, "name", ""))
             raise MeshError(f"actor {name!r} frame {f}: its meshes enclose no volume "
                             f"({vol:g} m^3); check that the faces point outwards")
         return FrameShape(frame=int(f), root=m1 / vol, volume=vol, boxes=boxes)
 
-    distinct = list(dict.fromkeys(int(f) for f in np.asarray(frames).reshape(-1)))
-    return dict(zip(distinct, forked_map(one, distinct, workers)))
+    distinct = {key: list(dict.fromkeys(int(f) for f in np.asarray(frames).reshape(-1)))
+                for key, (_, frames) in wanted.items()}
+    jobs = [(wanted[key][0], f) for key, fl in distinct.items() for f in fl]
+    done = iter(forked_map(one, jobs, workers))
+    return {key: {f: next(done) for f in fl} for key, fl in distinct.items()}
 
 
 class _LazyRuns(Mapping):
@@ -364,8 +380,8 @@ class FrameStore(Mapping):
     def load(cls, actors: dict, needed: dict, *, pitch: float,
              workers: int | None = None) -> "FrameStore":
         """The store of the source frames ``needed[actor]`` (any iterable of ints)."""
-        return cls(actors, {a: frame_shapes(actors[a], fr, workers=workers)
-                            for a, fr in needed.items()}, pitch)
+        return cls(actors, frame_shapes_of({a: (actors[a], fr) for a, fr in needed.items()},
+                                           workers=workers), pitch)
 
     def __getitem__(self, actor: str) -> Mapping:
         return self._frames[actor]
