@@ -259,3 +259,70 @@ def test_one_pass_scans_equal_three_scans(seed, kind, pitch):
         ref = voxel._scan(G, F, along, lo, hi)
         for a, b in zip(ref, got):
             assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), along
+
+
+def _three_scan_auto(voxel, V, F, pitch):
+    """What ``method="auto"`` gave before its closed-mesh shortcut: all three scans, the z
+    winding fill when every line is closed, else the vote on every suspect line."""
+    G = voxel._grid_vertices(V, pitch)
+    lo, hi = voxel._bounds(G)
+    k_lo, k_hi = int(np.ceil(lo[2])), int(np.floor(hi[2]))
+    z, x, y = voxel._scan3(G, F, lo, hi)
+    if z[8].any() or x[8].any() or y[8].any():
+        return voxel._assemble_dense(*z, *x, *y, k_lo, k_hi, False), False
+    return voxel._assemble(*z, *x, *y, k_lo, k_hi, np.zeros(z[2] * z[3], bool), False), True
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1),
+       st.sampled_from(["sphere", "soup", "holes", "side-hole", "dup-same", "dup-flipped",
+                        "dup-copied-vertices", "sheet", "two-spheres"]),
+       st.sampled_from([0.01, 0.013]))
+def test_closed_shortcut_equals_the_three_scans(seed, kind, pitch):
+    """The closed-mesh shortcut of ``method="auto"`` (x and y lines only summed, duplicate
+    faces looked for) gives the three-scan result bit for bit, and is taken only when all
+    three scans find every line closed (and then always, unless faces are duplicated); on closed, leaky (also only in a side wall, which no
+    z line sees), duplicated (same or flipped orientation, shared or copied vertices) and
+    random meshes."""
+    from mhvcsp.volumes import voxel
+
+    rng = np.random.default_rng(seed)
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.08)
+    V = m.vertices + rng.normal(0.0, 0.004, m.vertices.shape) + rng.random(3) * 0.02
+    F = m.faces
+    if kind == "soup":
+        V = rng.normal(0.0, 0.05, (60, 3))
+        F = rng.integers(0, 60, (80, 3))
+    elif kind == "holes":
+        F = F[rng.random(len(F)) > 0.05]
+    elif kind == "side-hole":   # drop faces whose normal is nearly horizontal
+        n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        side = np.abs(n[:, 2]) < 0.2 * np.linalg.norm(n, axis=1)
+        F = np.delete(F, np.flatnonzero(side)[:1 + rng.integers(0, 3)], axis=0)
+    elif kind in ("dup-same", "dup-flipped", "dup-copied-vertices"):
+        pick = F[rng.integers(0, len(F), 1 + rng.integers(0, 4))]
+        if kind == "dup-flipped":
+            pick = pick[:, ::-1]
+        if kind == "dup-copied-vertices":
+            pick = pick[:, [1, 2, 0]] + len(V)
+            V = np.vstack([V, V])
+        F = np.vstack([F, pick])
+    elif kind == "sheet":       # a double-sided open sheet: each face with both orientations
+        F = F[V[F].mean(axis=1)[:, 2] > V[:, 2].mean()]
+        F = np.vstack([F, F[:, ::-1]])
+    elif kind == "two-spheres":
+        F = np.vstack([F, F + len(V)])
+        V = np.vstack([V, V + rng.normal(0.0, 0.03, 3)])
+    F = np.ascontiguousarray(F, np.int64)
+    want, closed = _three_scan_auto(voxel, V, F, pitch)
+    got = voxel.voxelize_arrays(V, F, pitch)
+    assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+    G = voxel._grid_vertices(V, pitch)
+    lo, hi = voxel._bounds(G)
+    short = voxel._closed_or_none(G, F, lo, hi)
+    assert short is None or closed
+    if not kind.startswith("dup"):  # duplicate faces make it decline (conservatively)
+        assert (short is not None) == closed
+    if short is not None:
+        for a, b in zip(voxel._scan(G, F, "z", lo, hi), short):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()

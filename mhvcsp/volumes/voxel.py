@@ -62,6 +62,9 @@ METHODS = ("auto", "fast", "vote")
 _DUP_TOL = 1e-7
 # Largest bounding box (in voxels) one mesh may span: 5 m x 5 m x 4 m at 10 mm.
 _MAX_CELLS = 1e8
+# `_raster3`'s summing arrays when it does not sum.
+_NO_WIND = np.zeros(0, np.int64)
+_NO_TOUCH = np.zeros(0, np.bool_)
 
 
 # ---------------------------------------------------------------------------------------
@@ -97,6 +100,15 @@ def _edge_sign(au, av, bu, bv, pu, pv):
     if au < bu or (au == bu and av < bv):
         return _canon_edge_sign(au, av, bu, bv, pu, pv)
     return -_canon_edge_sign(bu, bv, au, av, pu, pv)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _inside(Au, Av, Bu, Bv, Cu, Cv, pu, pv, orient):
+    """Whether lattice point p is inside the projected triangle of orientation `orient`
+    (each edge evaluated canonically, ties broken by simulation of simplicity)."""
+    return (_edge_sign(Au, Av, Bu, Bv, pu, pv) == orient
+            and _edge_sign(Bu, Bv, Cu, Cv, pu, pv) == orient
+            and _edge_sign(Cu, Cv, Au, Av, pu, pv) == orient)
 
 
 @njit(cache=True, nogil=True)
@@ -150,11 +162,7 @@ def _raster_face(f, Au, Av, Aw, Bu, Bv, Bw, Cu, Cv, Cw, umin, umax, vmin, vmax,
         pu = float(i)
         for j in range(vmin, vmax + 1):
             pv = float(j)
-            if _edge_sign(Au, Av, Bu, Bv, pu, pv) != orient:
-                continue
-            if _edge_sign(Bu, Bv, Cu, Cv, pu, pv) != orient:
-                continue
-            if _edge_sign(Cu, Cv, Au, Av, pu, pv) != orient:
+            if not _inside(Au, Av, Bu, Bv, Cu, Cv, pu, pv, orient):
                 continue
             if n < cap:
                 Lout[n] = (i - i0) * nJ + (j - j0)
@@ -165,13 +173,9 @@ def _raster_face(f, Au, Av, Aw, Bu, Bv, Bw, Cu, Cv, Cw, umin, umax, vmin, vmax,
     return n
 
 
-@njit(cache=True, nogil=True)
-def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS, xF,
-             yi0, yj0, ynJ, yL, yW, yS, yF):
-    """`_raster` along z, x and y in one pass over the triangles; the three counts.
-
-    The lattice bounds use ``ceil(min(.)) = min(ceil(.))`` and ``floor(max(.)) =
-    max(floor(.))`` on per-vertex integer coordinates, computed once per vertex."""
+@njit(cache=True, nogil=True, inline="always")
+def _vertex_lattice(G):
+    """``ceil`` and ``floor`` (nv, 3) int64 of every vertex coordinate (voxel units)."""
     nv = G.shape[0]
     up = np.empty((nv, 3), np.int64)
     dn = np.empty((nv, 3), np.int64)
@@ -179,6 +183,37 @@ def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS,
         for d in range(3):
             up[q, d] = int(np.ceil(G[q, d]))
             dn[q, d] = int(np.floor(G[q, d]))
+    return up, dn
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _face_lattice(up, dn, a, b, c):
+    """The lattice lines of a triangle's bounding box, ``x0, x1, y0, y1, z0, z1``, using
+    ``ceil(min(.)) = min(ceil(.))`` and ``floor(max(.)) = max(floor(.))``."""
+    return (min(up[a, 0], up[b, 0], up[c, 0]), max(dn[a, 0], dn[b, 0], dn[c, 0]),
+            min(up[a, 1], up[b, 1], up[c, 1]), max(dn[a, 1], dn[b, 1], dn[c, 1]),
+            min(up[a, 2], up[b, 2], up[c, 2]), max(dn[a, 2], dn[b, 2], dn[c, 2]))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _crosses_some_line(x0, x1, y0, y1, z0, z1):
+    """Whether the box spans a lattice line of at least one axis (two non-empty ranges)."""
+    hx = x0 <= x1
+    hy = y0 <= y1
+    hz = z0 <= z1
+    return (hx and hy) or (hy and hz) or (hz and hx)
+
+
+@njit(cache=True, nogil=True)
+def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS, xF,
+             yi0, yj0, ynJ, yL, yW, yS, yF, count_xy, xwind, ywind, touched):
+    """`_raster` along z, x and y in one pass over the triangles; the three counts.
+
+    The lattice bounds use ``ceil(min(.)) = min(ceil(.))`` and ``floor(max(.)) =
+    max(floor(.))`` on per-vertex integer coordinates, computed once per vertex. With
+    `count_xy` the x and y scans are only summed (`_count_face` into `xwind`, `ywind`,
+    `touched`; their buffers are not written, their counts are 0)."""
+    up, dn = _vertex_lattice(G)
     nz = 0
     nx = 0
     ny = 0
@@ -186,33 +221,87 @@ def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS,
         a = faces[f, 0]
         b = faces[f, 1]
         c = faces[f, 2]
-        x0 = min(up[a, 0], up[b, 0], up[c, 0])
-        x1 = max(dn[a, 0], dn[b, 0], dn[c, 0])
-        y0 = min(up[a, 1], up[b, 1], up[c, 1])
-        y1 = max(dn[a, 1], dn[b, 1], dn[c, 1])
-        z0 = min(up[a, 2], up[b, 2], up[c, 2])
-        z1 = max(dn[a, 2], dn[b, 2], dn[c, 2])
-        hx = x0 <= x1
-        hy = y0 <= y1
-        hz = z0 <= z1
-        if not ((hx and hy) or (hy and hz) or (hz and hx)):
+        x0, x1, y0, y1, z0, z1 = _face_lattice(up, dn, a, b, c)
+        if not _crosses_some_line(x0, x1, y0, y1, z0, z1):
             continue
-        Ax = G[a, 0]
-        Ay = G[a, 1]
-        Az = G[a, 2]
-        Bx = G[b, 0]
-        By = G[b, 1]
-        Bz = G[b, 2]
-        Cx = G[c, 0]
-        Cy = G[c, 1]
-        Cz = G[c, 2]
+        Ax, Ay, Az = G[a, 0], G[a, 1], G[a, 2]
+        Bx, By, Bz = G[b, 0], G[b, 1], G[b, 2]
+        Cx, Cy, Cz = G[c, 0], G[c, 1], G[c, 2]
         nz = _raster_face(f, Ax, Ay, Az, Bx, By, Bz, Cx, Cy, Cz, x0, x1, y0, y1,
                           zi0, zj0, znJ, zL, zW, zS, zF, nz)
+        if count_xy:
+            _count_face(f, Ay, Az, By, Bz, Cy, Cz, y0, y1, z0, z1, xi0, xj0, xnJ, xwind,
+                        touched)
+            _count_face(f, Az, Ax, Bz, Bx, Cz, Cx, z0, z1, x0, x1, yi0, yj0, ynJ, ywind,
+                        touched)
+            continue
         nx = _raster_face(f, Ay, Az, Ax, By, Bz, Bx, Cy, Cz, Cx, y0, y1, z0, z1,
                           xi0, xj0, xnJ, xL, xW, xS, xF, nx)
         ny = _raster_face(f, Az, Ax, Ay, Bz, Bx, By, Cz, Cx, Cy, z0, z1, x0, x1,
                           yi0, yj0, ynJ, yL, yW, yS, yF, ny)
     return nz, nx, ny
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _count_face(f, Au, Av, Bu, Bv, Cu, Cv, umin, umax, vmin, vmax, i0, j0, nJ, wind, touched):
+    """`_raster_face`'s inside tests, bit for bit, without the crossings: each line the
+    triangle crosses gets the crossing's sign added to `wind`; marks the face in `touched`."""
+    if umin > umax or vmin > vmax:
+        return
+    d1u = Bu - Au
+    d1v = Bv - Av
+    d2u = Cu - Au
+    d2v = Cv - Av
+    nw = d1u * d2v - d1v * d2u
+    if nw == 0.0:
+        return
+    orient = 1 if nw > 0.0 else -1
+    for i in range(umin, umax + 1):
+        pu = float(i)
+        for j in range(vmin, vmax + 1):
+            pv = float(j)
+            if not _inside(Au, Av, Bu, Bv, Cu, Cv, pu, pv, orient):
+                continue
+            wind[(i - i0) * nJ + (j - j0)] -= orient
+            touched[f] = True
+
+
+@njit(cache=True, nogil=True)
+def _maybe_duplicates(G, faces, touched):
+    """True when two of the `touched` faces may have the same three vertex positions (a
+    hash of each face's coordinate set; a collision only answers True needlessly)."""
+    nt = 0
+    for f in range(faces.shape[0]):
+        if touched[f]:
+            nt += 1
+    if nt < 2:
+        return False
+    size = 1
+    while size < 2 * nt:
+        size *= 2
+    table = np.zeros(size, np.uint64)
+    bits = G.view(np.uint64)
+    vh = np.empty(G.shape[0], np.uint64)
+    for v in range(G.shape[0]):
+        x = np.uint64(0x9E3779B97F4A7C15)
+        for d in range(3):
+            x = (x ^ bits[v, d]) * np.uint64(0xBF58476D1CE4E5B9)
+            x ^= x >> np.uint64(31)
+        vh[v] = x
+    for f in range(faces.shape[0]):
+        if not touched[f]:
+            continue
+        # a sum: the same for any order of the three vertices
+        h = vh[faces[f, 0]] + vh[faces[f, 1]] + vh[faces[f, 2]]
+        if h == 0:
+            h = np.uint64(1)
+        slot = np.int64(h & np.uint64(size - 1))
+        while table[slot] != 0:
+            if table[slot] == h:
+                return True
+            slot = (slot + 1) & (size - 1)
+        table[slot] = h
+    return False
 
 
 @njit(cache=True, nogil=True)
@@ -549,7 +638,7 @@ def _scan3(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         args = []
         for (i0, j0, _, nJ), buf in zip(grids, bufs):
             args += [i0, j0, nJ, *buf]
-        counts = _raster3(G, faces, *args)
+        counts = _raster3(G, faces, *args, False, _NO_WIND, _NO_WIND, _NO_TOUCH)
         if all(n <= c for n, c in zip(counts, caps)):
             break
         caps = [max(n, c) for n, c in zip(counts, caps)]
@@ -559,6 +648,43 @@ def _scan3(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         lens, status = _finish_lines(G, faces, offsets, cnt, W2, S2, F2, _DUP_TOL)
         out.append((i0, j0, nI, nJ, offsets, lens, W2, S2, status))
     return out
+
+
+def _closed_or_none(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """The z scan (as `_scan`) when every line of all three scans is closed, else None.
+
+    The x and y lines are only summed: a line's status is 0 exactly when its crossing signs
+    sum to zero and none of its crossings is merged with another, and crossings are merged
+    only between faces with the same three vertex positions; so when every x and y sum is
+    zero and no two faces crossing such lines may be the same, `_scan3` would find every x
+    and y line closed. Otherwise (or when a z line is not closed) None: the caller scans."""
+    grids = [_lattice(a, lo, hi) for a in "zxy"]
+    (zi0, zj0, znI, znJ), (xi0, xj0, xnI, xnJ), (yi0, yj0, ynI, ynJ) = grids
+    cap = 4 * znI * znJ + 1024
+    xwind = np.zeros(xnI * xnJ, np.int64)
+    ywind = np.zeros(ynI * ynJ, np.int64)
+    touched = np.zeros(len(faces), np.bool_)
+    none = (np.empty(0, np.int64), np.empty(0, np.float64), np.empty(0, np.int8),
+            np.empty(0, np.int64))
+    while True:
+        L = np.empty(cap, np.int64)
+        W = np.empty(cap, np.float64)
+        S = np.empty(cap, np.int8)
+        F = np.empty(cap, np.int64)
+        n = _raster3(G, faces, zi0, zj0, znJ, L, W, S, F, xi0, xj0, xnJ, *none,
+                     yi0, yj0, ynJ, *none, True, xwind, ywind, touched)[0]
+        if n <= cap:
+            break
+        cap = n
+        xwind[:] = 0
+        ywind[:] = 0
+    if xwind.any() or ywind.any():
+        return None
+    offsets, counts, W, S, F = _bucket(L, W, S, F, n, znI * znJ)
+    lens, status = _finish_lines(G, faces, offsets, counts, W, S, F, _DUP_TOL)
+    if status.any() or _maybe_duplicates(G, faces, touched):
+        return None
+    return zi0, zj0, znI, znJ, offsets, lens, W, S, status
 
 
 def _empty_scan():
@@ -639,6 +765,11 @@ def voxelize_arrays(
             x = _scan(G, Fc, "x", lo, hi)
             y = _scan(G, Fc, "y", lo, hi)
         return _assemble(*z, *x, *y, k_lo, k_hi, vote_line, suspect)
+    if method == "auto":
+        z = _closed_or_none(G, Fc, lo, hi)
+        if z is not None:
+            return _assemble(*z, *_empty_scan(), *_empty_scan(), k_lo, k_hi,
+                             np.zeros(z[2] * z[3], bool), False)
     z, x, y = _scan3(G, Fc, lo, hi)
     if method == "vote" or z[8].any() or x[8].any() or y[8].any():
         return _assemble_dense(*z, *x, *y, k_lo, k_hi, method == "vote")
