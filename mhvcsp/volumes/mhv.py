@@ -579,14 +579,15 @@ def _check_frames(frames, n: int | None, what: str) -> np.ndarray:
 def _voxelizer(meshes, *, pitch: float, method: str, label: str, what: str):
     """``(frame -> (m, 3) int32 voxels, number of frames or None)`` of a mesh source.
 
-    A `mhvcsp.inputs.sequence.MeshSequence` hands its cached arrays straight to the voxeliser (no
-    mesh is built); any other source is asked for a Trimesh per frame."""
+    A `mhvcsp.inputs.sequence.MeshSequence` hands its arrays straight to the voxeliser (no mesh
+    is built; read for this use, not kept in its cache, colours not read); any other source is
+    asked for a Trimesh per frame."""
     from ..inputs.sequence import MeshSequence
     from .voxel import voxelize, voxelize_arrays
 
     if isinstance(meshes, MeshSequence):
         def of(f: int) -> np.ndarray:
-            vertices, faces = meshes.arrays(f)
+            vertices, faces = meshes.read_arrays(f)
             return voxelize_arrays(vertices, faces, pitch, method=method,
                                    name=f"{label} frame {f}")
 
