@@ -14,7 +14,11 @@ a globally flipped orientation. Exact duplicate faces are counted once.
 are odd in number (a hole on it), when its winding does not return to zero, or when a crossing
 has no orientation (a face duplicated with both orientations). The mesh is therefore
 scan-converted along x and along y as well; when every line of all three scans is closed, the
-z winding fill is the answer. Otherwise every voxel of a suspect z column, x row or y row is
+z winding fill is the answer. (That is first tried cheaply: the x and y lines only sum their
+crossing signs, and faces with the same three vertex positions are looked for by a hash; only
+if a sum is not zero, such faces may exist or a z line is not closed are the three scans done
+in full. A line is closed exactly when its signs sum to zero and none of its crossings is
+merged, so the answer is the same bit for bit.) Otherwise every voxel of a suspect z column, x row or y row is
 decided by a vote of six half-lines (``+-x, +-y, +-z``): a closed line gives two votes from its
 winding (or parity, when its orientation is inconsistent), a leaky line one vote per half-line
 from the parity of the crossings on that side. Ties count as inside: holes remove crossings,
