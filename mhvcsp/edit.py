@@ -34,7 +34,7 @@ import numpy as np
 from .cache import Cache, fingerprint
 from .errors import NoSolutionError
 from .io import versions
-from .plan import EditPlan, key_problem, plan_edit, shifted_plan
+from .plan import EditPlan, iter_key_problems, key_problem, plan_edit, shifted_plan
 
 __all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit"]
 
@@ -112,12 +112,12 @@ def search_keys(
     from .search import search_many
 
     problems = []
-    for n, i in enumerate(indices):
-        progress("mhv", n, len(indices))
-        t0 = time.perf_counter()
-        problems.append(key_problem(plan, i, cache=cache))
-        timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
-    progress("mhv", len(indices), len(indices))
+    progress("mhv", 0, len(indices))
+    t0 = time.perf_counter()
+    for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
+        problems.append(problem)
+        progress("mhv", n + 1, len(indices))
+    timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
     alternatives = []   # (n, dt): the shifted problems, searched beside the keys
     t0 = time.perf_counter()
     for n, i in enumerate(indices):
@@ -165,9 +165,10 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
     """The `mhvcsp.volumes.frames.FrameStore` of the given source frames of each actor: each
     frame's meshes loaded once on `workers` processes (all cores by default) for its root,
     volume and part boxes, cached on disk when their files identify them; voxels on demand."""
-    from .volumes.frames import FrameShape, FrameStore, frame_shapes
+    from .volumes.frames import FrameShape, FrameStore, frame_shapes_of
 
     shapes: dict = {}
+    todo: dict = {}     # actor -> (frames, cache key), loaded together below
     for a, frames in needed.items():
         frames = np.unique(np.asarray(frames, dtype=np.int64))
         act = plan.actors[a]
@@ -186,7 +187,12 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
                                                     for k, p in enumerate(parts)})
                              for n, f in enumerate(frames.tolist())}
                 continue
-        shapes[a] = frame_shapes(act, frames, workers=workers)
+        todo[a] = (frames, key)
+    loaded = frame_shapes_of({a: (plan.actors[a], fr) for a, (fr, _) in todo.items()},
+                             workers=workers)
+    for a, (frames, key) in todo.items():
+        shapes[a] = loaded[a]
+        act = plan.actors[a]
         if key is not None:
             parts = list(act.parts)
             fl = frames.tolist()
@@ -197,7 +203,7 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
                 "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts]) for f in fl]),
                 "extents": np.stack([np.stack([shapes[a][f].extents[p] for p in parts])
                                      for f in fl])})
-    return FrameStore(plan.actors, shapes, plan.pitch)
+    return FrameStore(plan.actors, {a: shapes[a] for a in needed}, plan.pitch)
 
 
 @dataclass(frozen=True, eq=False)
