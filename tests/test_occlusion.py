@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from analytic_shapes import actor, box, identity, problem
 from mhvcsp.constraints import Visibility, own_free_depths, sees_reference
@@ -140,3 +142,57 @@ def test_rays_and_sampled_segments_agree_but_at_the_silhouette():
                         if rays[v] != seg[v]:
                             assert grown[v] != shrunk[v], (k, i, j, v)
     assert differ <= n // 10
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_seen_table_kernel_equals_per_voxel_test(seed):
+    """A's memo kernel (`cones.any_seen_from_table`) against the tree kernel and against testing
+    every shifted voxel centre (in the cone and nearer than its ray's free depth), on a random
+    own volume in front of the eye and a random target; the memo covers part of the grid (and
+    is reused by a second batch of queries), then all of it."""
+    from mhvcsp.geometry.rays import free_depths
+    from mhvcsp.search import cones
+    from mhvcsp.volumes.surface import labelled_surface
+
+    rng = np.random.default_rng(seed)
+    p = 0.02
+    own_ijk = np.unique(np.concatenate([rng.integers(0, 4, (40, 3)),
+                                        rng.integers(0, 12, (int(rng.integers(1, 60)), 3))
+                                        + np.array([6, -6, -6])]), axis=0)
+    own = MHV.from_occupancy(own_ijk, np.ones((len(own_ijk), 1), bool), pitch=p)
+    apex = np.array([2.1, 2.0, 1.9]) * p
+    axis = np.array([1.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)])
+    axis /= np.linalg.norm(axis)
+    half = float(rng.choice([15.0, 40.0, 70.0]))
+    free = free_depths(apex, axis, labelled_surface(own), half_angle=half, pitch=p,
+                       clearance=0.05)
+    coarse = cones.coarse_free(free)
+    tgt = np.unique(rng.integers(0, int(rng.integers(3, 20)), (int(rng.integers(1, 300)), 3))
+                    + np.array([10, -8, -8]), axis=0)
+    tree = cones.tree_of_voxels(tgt, p)
+    cos_half, half_rad, rmax = float(np.cos(np.radians(half))), float(np.radians(half)), -1.0
+    part = cones.SeenTable(np.array([5, -12, -2], np.int64), (20, 14, 3))
+    whole = cones.SeenTable(np.array([-4, -24, -2], np.int64), (50, 50, 4))
+    reused = part.memo()
+    for table, tab in [(part, reused), (part, reused), (whole, whole.memo())]:
+        nq = 40
+        shifts = np.zeros((nq, 3), np.int64)
+        shifts[:, :2] = rng.integers(-12, 12, (nq, 2))
+        got = cones.any_seen_from_table(*tree.arrays(), shifts, p, apex, axis, cos_half,
+                                        half_rad, rmax, free.basis, free.delta, free.start,
+                                        free.free, *coarse, tab, table.lo)
+        tree_ans = cones.any_seen_in_cone_tree(
+            *tree.arrays(), shifts, p, np.repeat(apex[None], nq, axis=0), axis, cos_half,
+            half_rad, rmax, free.basis, free.delta, free.start, free.free, *coarse)
+        want = []
+        for q in range(nq):
+            c = (tgt + shifts[q] + 0.5) * p
+            v = c - apex                       # written out as the kernels' sums
+            d = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+            inside = (v[:, 0] * axis[0] + v[:, 1] * axis[1] + v[:, 2] * axis[2]
+                      >= cos_half * d - 1e-12)
+            want.append(bool((inside & free.seen(c, apex=apex)).any()))
+        np.testing.assert_array_equal(got, tree_ans)
+        np.testing.assert_array_equal(got, np.array(want))
+    assert (tab & 255).any() == got.any()      # the whole grid covered: the memo answered

@@ -47,14 +47,18 @@ class RayScene:
         Metres. A `LabelledSurface` is used without building its Trimesh.
     """
 
-    def __init__(self, mesh, *, keep: np.ndarray | None = None) -> None:
+    def __init__(self, mesh, *, keep: np.ndarray | None = None, ids: np.ndarray | None = None,
+                 bounds: np.ndarray | None = None) -> None:
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         vertices, faces = _arrays(mesh)
-        self.bounds = (np.stack([vertices.min(axis=0), vertices.max(axis=0)])
-                       if len(vertices) else np.zeros((2, 3)))
-        self._ids = None
+        if bounds is not None:     # of a larger mesh `mesh` was cut from, with `ids` its faces
+            self.bounds = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+        else:
+            self.bounds = (np.stack([vertices.min(axis=0), vertices.max(axis=0)])
+                           if len(vertices) else np.zeros((2, 3)))
+        self._ids = None if ids is None else np.asarray(ids, dtype=np.int64)
         if keep is not None:
             self._ids = np.flatnonzero(keep) if np.asarray(keep).dtype == bool else \
                 np.asarray(keep, dtype=np.int64)
@@ -127,6 +131,8 @@ def _cone_scene(mesh_or_scene, apex: np.ndarray, axis: np.ndarray, half_angle: f
     """
     if isinstance(mesh_or_scene, RayScene):
         return mesh_or_scene
+    if isinstance(mesh_or_scene, LabelledSurface) and "_faces" not in mesh_or_scene.__dict__:
+        return _surface_cone_scene(mesh_or_scene, apex, axis, half_angle, reach)
     vertices, faces = _arrays(mesh_or_scene)
     if len(faces) == 0:
         return RayScene((vertices, faces))
@@ -138,6 +144,15 @@ def _cone_scene(mesh_or_scene, apex: np.ndarray, axis: np.ndarray, half_angle: f
         tri = vertices[faces]
         centre = tri.mean(axis=1)
         radius = np.sqrt(((tri - centre[:, None, :]) ** 2).sum(axis=2).max(axis=1))
+    keep = _cone_keep(centre, radius, apex, axis, half_angle, reach)
+    if isinstance(mesh_or_scene, LabelledSurface):
+        keep = keep[mesh_or_scene.face_boundary]
+    return RayScene((vertices, faces), keep=keep)
+
+
+def _cone_keep(centre: np.ndarray, radius, apex: np.ndarray, axis: np.ndarray,
+               half_angle: float, reach: float | None) -> np.ndarray:
+    """Balls ``(centre (n, 3), radius)`` that meet the cone (and lie within `reach`)."""
     v = centre - apex
     d = np.sqrt((v * v).sum(axis=1))
     safe = np.where(d > 0, d, 1.0)
@@ -146,9 +161,23 @@ def _cone_scene(mesh_or_scene, apex: np.ndarray, axis: np.ndarray, half_angle: f
     keep = (d <= radius) | (angle <= math.radians(half_angle) + slack + 1e-9)
     if reach is not None:
         keep &= d - radius <= reach
-    if isinstance(mesh_or_scene, LabelledSurface):
-        keep = keep[mesh_or_scene.face_boundary]
-    return RayScene((vertices, faces), keep=keep)
+    return keep
+
+
+def _surface_cone_scene(surface: LabelledSurface, apex: np.ndarray, axis: np.ndarray,
+                        half_angle: float, reach: float | None) -> RayScene:
+    """`_cone_scene` of a labelled surface whose mesh is not built: the triangles of the kept
+    voxels only (`LabelledSurface.quads_of`), the same triangles in the same order, face
+    indices and bounds of the whole mesh, so every query answers as on the whole mesh."""
+    if len(surface) == 0:
+        return RayScene((np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
+    ijk = surface.ijk
+    bounds = np.stack([ijk.min(axis=0).astype(np.int64).astype(np.float64) * surface.pitch,
+                       (ijk.max(axis=0).astype(np.int64) + 1).astype(np.float64) * surface.pitch])
+    keep = _cone_keep((ijk + 0.5) * surface.pitch, math.sqrt(3.0) / 2.0 * surface.pitch, apex,
+                      axis, half_angle, reach)
+    vertices, faces, ids = surface.quads_of(keep)
+    return RayScene((vertices, faces), ids=ids, bounds=bounds)
 
 
 def cone_spacing(pitch: float, distance: float) -> float:

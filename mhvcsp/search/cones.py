@@ -23,8 +23,9 @@ from numba import njit
 
 from .kernels import centre_in_cone
 
-__all__ = ["ConeTree", "SourceBricks", "tree_of_voxels", "source_bricks", "any_in_cone_tree",
-           "any_seen_in_cone_tree", "free_depth", "coarse_free"]
+__all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_bricks",
+           "any_in_cone_tree", "any_seen_in_cone_tree", "free_depth", "coarse_free",
+           "any_seen_from_table"]
 
 BRICK = 8
 SUPER = 4
@@ -56,6 +57,25 @@ class ConeTree:
     def arrays(self) -> tuple:
         return (self.s_centre, self.s_radius, self.s_start, self.b_centre, self.b_radius,
                 self.b_start, self.entries, self.vz)
+
+
+@dataclass(frozen=True, eq=False)
+class SeenTable:
+    """Where a memo of a fixed viewer's answers per grid voxel lies: cell ``(x, y, z)`` of the
+    ``shape`` array holds grid column ``(lo[0] + x, lo[1] + y)``, layers ``8 (lo[2] + z)`` to
+    ``8 (lo[2] + z) + 7``, as ``uint16``: bit ``8 + l`` set once layer ``l`` is tested, bit
+    ``l`` its answer (`any_seen_from_table`). Voxels outside are tested directly."""
+
+    lo: np.ndarray         # (3,) int64
+    shape: tuple[int, int, int]
+
+    @property
+    def nbytes(self) -> int:
+        return 2 * int(np.prod(self.shape))
+
+    def memo(self) -> np.ndarray:
+        """A new, empty memo (nothing tested yet)."""
+        return np.zeros(self.shape, dtype=np.uint16)
 
 
 def _group(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -592,5 +612,132 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
                 hist_e[h % _HISTORY] = last_e
                 hist_v[h % _HISTORY] = last_v
                 h += 1
+        out[q] = found
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# a fixed viewer (A): its answers per grid voxel remembered (`SeenTable`)
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half, max_range,
+              basis, delta, start, free, tab, tlo):
+    """The `_voxel_seen` answers for the layers `em` (bit ``l``: layer ``8 zb + l``) of
+    z-brick `zb` of entry `e`'s column shifted by ``(s_x, s_y)``, as bits, from the memo `tab`
+    (`SeenTable`), tested where not yet known; -1 where the memo does not reach."""
+    x = entries[e, 0] + s_x - tlo[0]
+    y = entries[e, 1] + s_y - tlo[1]
+    z = zb - tlo[2]
+    if (x < 0 or y < 0 or z < 0 or x >= tab.shape[0] or y >= tab.shape[1]
+            or z >= tab.shape[2]):
+        return -1
+    c = np.int64(tab[x, y, z])
+    need = em & ~(c >> 8)
+    if need != 0:
+        bits = c & 255
+        v0 = entries[e, 2]
+        for l in range(BRICK):      # layer 8 zb + l as a z shift of the entry's first voxel
+            if (need >> l) & 1 and _voxel_seen(e, v0, s_x, s_y, zb * BRICK + l - vz[v0],
+                                               entries, vz, pitch, apex, axis, cos_half,
+                                               max_range, basis, delta, start, free):
+                bits |= np.int64(1) << l
+        c = (((c >> 8) | need) << 8) | bits
+        tab[x, y, z] = np.uint16(c)
+    return c & em & 255
+
+
+@njit(cache=True, nogil=True)
+def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
+                delta, start, free, tab, tlo):
+    """`_entry_hit` (no z shift) answered from the memo: an entry's layers lie in one z-brick
+    (`_column_brick_starts`), so one lookup."""
+    v0 = entries[e, 2]
+    v1 = entries[e, 3]
+    zb = vz[v0] // BRICK
+    em = np.int64(0)
+    for v in range(v0, v1):
+        em |= np.int64(1) << (vz[v] - zb * BRICK)
+    bits = _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half,
+                     max_range, basis, delta, start, free, tab, tlo)
+    if bits < 0:
+        return _entry_hit(e, s_x, s_y, 0, entries, vz, pitch, apex, axis, cos_half, max_range,
+                          basis, delta, start, free)
+    for v in range(v0, v1):
+        if (bits >> (vz[v] - zb * BRICK)) & 1:
+            w = v + 1
+            while w < v1 and (bits >> (vz[w] - zb * BRICK)) & 1:
+                w += 1
+            return (v + w - 1) // 2
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start, entries, vz, pitch, apex,
+                axis, cos_half, trig, max_range, basis, delta, start, free, tab, tlo):
+    """``(e, v)``: an entry of brick `b` and its voxel `v` seen (`_entry_seen`), or (-1, -1);
+    the brick's sphere culls what lies outside the cone."""
+    if _sphere(b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2], b_radius[b], apex,
+               axis, trig, max_range, 1e-9, np.inf) < 0:
+        return -1, -1
+    for e in range(b_start[b], b_start[b + 1]):
+        v = _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
+                        delta, start, free, tab, tlo)
+        if v >= 0:
+            return e, v
+    return -1, -1
+
+
+@njit(cache=True, nogil=True)
+def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
+                        shifts, pitch, apex, axis, cos_half, half_rad, max_range, basis, delta,
+                        start, free, cmin, cmax, pad, G, tab, tlo):
+    """`any_seen_in_cone_tree` for one fixed cone (apex ``(3,)``, shifts in x and y only, the
+    z shift ignored), with the memo ``tab, tlo`` of a `SeenTable` (filled as it goes) in place
+    of per-voxel tests and of the free-depth bounds of bricks. ``(n,) bool``, the same answers.
+
+    Tried first: the entry that answered the previous query, then earlier ones, then the tree;
+    super-bricks outside the cone or hidden (`_occluded`) are skipped.
+    """
+    n = shifts.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    ns = s_centre.shape[0]
+    trig = _cone_trig(half_rad, 1e-9)
+    hist = np.full(_HISTORY, -1, dtype=np.int64)      # entries that answered, newest at h - 1
+    h = 0
+    for q in range(n):
+        s_x = shifts[q, 0]
+        s_y = shifts[q, 1]
+        ox = s_x * pitch
+        oy = s_y * pitch
+        found = False
+        for u in range(1, min(h, _HISTORY) + 1):
+            e = hist[(h - u) % _HISTORY]
+            if _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range,
+                           basis, delta, start, free, tab, tlo) >= 0:
+                found = True
+                if u > 1:
+                    hist[h % _HISTORY] = e
+                    h += 1
+                break
+        if not found:
+            for si in range(ns):
+                cx = s_centre[si, 0] + ox
+                cy = s_centre[si, 1] + oy
+                if (_sphere(cx, cy, s_centre[si, 2], s_radius[si], apex, axis, trig, max_range,
+                            1e-9, np.inf) < 0
+                        or _occluded(cx, cy, s_centre[si, 2], s_radius[si], apex, basis, delta,
+                                     start, cmin, cmax, pad, G)):
+                    continue
+                for b in range(s_start[si], s_start[si + 1]):
+                    e, v = _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start,
+                                       entries, vz, pitch, apex, axis, cos_half, trig,
+                                       max_range, basis, delta, start, free, tab, tlo)
+                    if e >= 0:
+                        found = True
+                        hist[h % _HISTORY] = e
+                        h += 1
+                        break
+                if found:
+                    break
         out[q] = found
     return out

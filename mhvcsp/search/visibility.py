@@ -5,10 +5,15 @@ viewer's cone rays are cast once (Embree, `mhvcsp.geometry.rays.free_depths`) ag
 labelled surface, in its own coordinates, since the eye and the own MHV move together: a centre
 then counts only when it is nearer than the free depth of its ray, the same test as the
 reference `Visibility.holds`.
+
+A's cone and free depths are the same at every pose (A is the anchor) and B's placed voxels lie
+on A's grid, so A's answer per grid voxel is remembered (`cones.SeenTable`, 8 layers a cell):
+the voxels that neighbouring translations and rotations share are tested once. B's cone moves
+with the pose, so its test is made afresh per query.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Hashable
 
 import numpy as np
@@ -16,7 +21,7 @@ import numpy as np
 from ..constraints import Visibility, cone_of, own_free_depths
 from ..geometry.rays import FreeDepths
 from . import cones
-from .stage import Candidates, Rotation, Setup
+from .stage import Candidates, Rotation, Setup, union_of_windows
 
 __all__ = ["VisibilityStage", "prepare"]
 
@@ -35,9 +40,21 @@ class VisibilityStage:
     free_b: FreeDepths | None
     coarse_a: tuple | None         # their `cones.coarse_free` maps
     coarse_b: tuple | None
+    seen_a: cones.SeenTable | None = None   # with occlusion: where A's memo lies
     name: str = "visibility"
     nbytes: int = 0
     window_bytes_per_cell: int = 0
+    _memo: dict = field(default_factory=dict, repr=False)   # this process's memo of A
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_memo"] = {}          # a memo is filled per process
+        return state
+
+    def _a_table(self) -> tuple[np.ndarray, np.ndarray]:
+        if "a" not in self._memo:
+            self._memo["a"] = self.seen_a.memo()
+        return self._memo["a"], self.seen_a.lo
 
     def filter(self, rotation: Rotation, candidates: Candidates) -> Candidates:
         cand = candidates.as_list()
@@ -76,9 +93,15 @@ class VisibilityStage:
                                             self.axis_a, cos_half, half, rmax)
         else:
             f = self.free_a
-            a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
-                                                 self.axis_a, cos_half, half, rmax, f.basis,
-                                                 f.delta, f.start, f.free, *self.coarse_a)
+            if self.seen_a is None:
+                a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
+                                                     self.axis_a, cos_half, half, rmax, f.basis,
+                                                     f.delta, f.start, f.free, *self.coarse_a)
+            else:
+                a_sees = cones.any_seen_from_table(
+                    *b_tree.arrays(), shifts, p, np.asarray(self.apex_a, float), self.axis_a,
+                    cos_half, half, rmax, f.basis, f.delta, f.start, f.free, *self.coarse_a,
+                    *self._a_table())
         b_sees = np.zeros(len(cand), dtype=bool)
         sel = np.flatnonzero(a_sees)
         if len(sel) and self.free_b is None:
@@ -107,9 +130,36 @@ def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
     free_b = own_free_depths(problem, vis, "B") if vis.occlusion else None
     coarse_a = None if free_a is None else cones.coarse_free(free_a)
     coarse_b = None if free_b is None else cones.coarse_free(free_b)
+    seen_a = None if free_a is None else _seen_table(setup)
     nbytes = 0 if free_a is None else int(
-        free_a.nbytes + free_b.nbytes + sum(a.nbytes for a in coarse_a[:3] + coarse_b[:3]))
+        free_a.nbytes + free_b.nbytes + sum(a.nbytes for a in coarse_a[:3] + coarse_b[:3])
+        + (0 if seen_a is None else seen_a.nbytes))
     return VisibilityStage(vis, apex_a, axis_a, apex_b, axis_b, key,
                            cones.source_bricks(cols.ijk, cols.col_start, problem.pitch),
                            cones.tree_of_voxels(problem.A.whole.ijk, problem.pitch),
-                           free_a, free_b, coarse_a, coarse_b, nbytes=nbytes)
+                           free_a, free_b, coarse_a, coarse_b, seen_a, nbytes=nbytes)
+
+
+_MAX_TABLE_BYTES = 1 << 27
+
+
+def _seen_table(setup: Setup) -> cones.SeenTable | None:
+    """Where A's memo lies: every grid voxel B's placed voxels can reach in the search's windows
+    (B's centres lie within its largest distance from the pivot of the placed pivot, the grid
+    origin, shifted by the translations), or None when that is larger than `_MAX_TABLE_BYTES`."""
+    problem = setup.problem
+    union = union_of_windows(setup.windows)
+    b = problem.B.whole
+    if union is None or len(b) == 0:
+        return None
+    p = float(problem.pitch)
+    centres = (b.ijk[:, :2].astype(np.float64) + 0.5) * p
+    r = float(np.sqrt(((centres - np.asarray(problem.pivot, float)[:2]) ** 2).sum(axis=1)).max())
+    o = np.asarray(problem.grid_origin, float)[:2]
+    lo = np.floor((o - r) / p).astype(np.int64) - 2 + np.array([union[0], union[2]]) * setup.s
+    hi = np.ceil((o + r) / p).astype(np.int64) + 2 + np.array([union[1], union[3]]) * setup.s
+    z = b.ijk[:, 2].astype(np.int64)
+    zlo, zhi = int(z.min()) // cones.BRICK, int(z.max()) // cones.BRICK
+    table = cones.SeenTable(np.array([lo[0], lo[1], zlo], dtype=np.int64),
+                            (int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1), zhi - zlo + 1))
+    return table if table.nbytes <= _MAX_TABLE_BYTES else None

@@ -198,6 +198,38 @@ class LabelledSurface:
         row = np.repeat(self.index[vox], 2)
         return verts, tri, row, np.repeat(vox, 2)
 
+    def quads_of(self, keep: np.ndarray):
+        """The mesh's triangles of the boundary voxels ``keep (m,) bool`` without building the
+        whole mesh: ``(vertices (4q, 3) float metres, triangles (2q, 3) int64, face (2q,)
+        int64)``, `face` the index of each triangle in `triangles` (same order). One vertex per
+        position (`vertices` splits some where voxels touch only along an edge; ray queries do
+        not mind), so the same points and triangles."""
+        sel = np.flatnonzero(keep)
+        bits = np.unpackbits(self.exposed[sel, None], axis=1, bitorder="little")[:, :6]
+        vox, d = np.nonzero(bits)                      # voxel-major, then direction, as _faces
+        corners = self.mhv.ijk[self.index[sel[vox]]].astype(np.int64)[:, None, :] + _QUADS[d]
+        flat = corners.reshape(-1, 3)
+        if len(flat):                                  # one vertex per position
+            lo = flat.min(axis=0)
+            ext = flat.max(axis=0) - lo + 1
+            uniq, inverse = np.unique(voxel_keys(flat, lo, ext), return_inverse=True)
+            first = np.zeros(len(uniq), dtype=np.int64)
+            first[inverse.reshape(-1)[::-1]] = np.arange(len(flat))[::-1]
+            flat = flat[first]
+            inverse = inverse.reshape(-1)
+        else:
+            inverse = np.zeros(0, dtype=np.int64)
+        verts = flat.astype(np.float64) * self.pitch
+        quad = inverse.reshape(-1, 4)
+        tri = np.stack([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]], axis=1).reshape(-1, 3)
+        # the face's rank: exposed faces of the voxels before it, then its direction's rank
+        count = np.unpackbits(self.exposed[:, None], axis=1).sum(axis=1).astype(np.int64)
+        before = np.cumsum(count) - count
+        lower = np.cumsum(bits, axis=1) - bits         # exposed directions below d, per voxel
+        rank = before[sel[vox]] + lower[vox, d]
+        face = np.stack([2 * rank, 2 * rank + 1], axis=1).reshape(-1)
+        return verts, tri, face
+
     @property
     def face_voxel(self) -> np.ndarray:
         """(F,) int64: per triangle, the row of its voxel in ``mhv.ijk``."""
