@@ -171,3 +171,31 @@ def test_pinched_edge_is_the_one_documented_exception():
     counts = _edge_counts(s)
     assert np.count_nonzero(counts == 4) == 1 and np.all((counts == 2) | (counts == 4))
     assert np.isclose(s.mesh.volume, len(m) * P ** 3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_quads_of_are_the_meshs_triangles(seed):
+    """`quads_of` of some boundary voxels: the same triangles (corner positions, in order) as
+    the whole mesh's triangles it names, and a cone's scene made from them (`free_depths`,
+    `cone_hits`) answers as the scene cut from the whole mesh."""
+    from mhvcsp.geometry import rays
+
+    rng = np.random.default_rng(seed)
+    ijk = np.unique(rng.integers(0, int(rng.integers(2, 9)), (int(rng.integers(1, 120)), 3)),
+                    axis=0)
+    s = labelled_surface(MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=P))
+    keep = rng.random(len(s)) < 0.6
+    verts, tri, face = s.quads_of(keep)
+    np.testing.assert_array_equal(verts[tri], s.vertices[s.triangles[face]])
+    assert set(np.flatnonzero(np.isin(s.face_boundary, np.flatnonzero(keep)))) == set(face)
+    apex = np.array([-0.03, rng.uniform(0, 0.08), rng.uniform(0, 0.08)])
+    axis = np.array([1.0, rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)])
+    axis /= np.linalg.norm(axis)
+    cut = rays._surface_cone_scene(s, apex, axis, 35.0, None)
+    full = rays._cone_scene(s, apex, axis, 35.0, None)     # the mesh is built by now
+    np.testing.assert_array_equal(cut.bounds, full.bounds)
+    dirs = rays.cone_directions(axis, 35.0, 0.02)
+    for a, b in zip(cut.first_hit(np.broadcast_to(apex, dirs.shape), dirs),
+                    full.first_hit(np.broadcast_to(apex, dirs.shape), dirs)):
+        np.testing.assert_array_equal(a, b)

@@ -225,7 +225,8 @@ class LabelledSurface:
         # the face's rank: exposed faces of the voxels before it, then its direction's rank
         count = np.unpackbits(self.exposed[:, None], axis=1).sum(axis=1).astype(np.int64)
         before = np.cumsum(count) - count
-        lower = np.cumsum(bits, axis=1) - bits         # exposed directions below d, per voxel
+        b64 = bits.astype(np.int64)
+        lower = np.cumsum(b64, axis=1) - b64           # exposed directions below d, per voxel
         rank = before[sel[vox]] + lower[vox, d]
         face = np.stack([2 * rank, 2 * rank + 1], axis=1).reshape(-1)
         return verts, tri, face
