@@ -26,7 +26,7 @@ PAPER_MINUTES = {"mhv_per_object_segment": 1.0, "search_per_key": 5.0, "dp": 98.
 """The paper's timings (section 5.3), minutes."""
 
 TARGETS = {"total": 10.0, "cold_extra": 15.0, "search": 5.0, "search_per_key": 0.5, "mhv": 2.0, "dp": 1.0,
-           "paths": 0.5, "collisions": 1.0,
+           "paths": 0.5, "collisions": 1.0, "refine": 1.5,
            "search_vs_reference": 1e4, "peak_memory_bytes": 4 * 2**30}
 """This project's targets on a 2-core machine (seconds, ratio, bytes)."""
 
@@ -211,7 +211,8 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
     n_trans = sum(1 for t in result.transitional if t.path.method == "ipopt")
     figures = {
         "seconds": {"mhv": timing.get("mhv", 0.0), "search": timing.get("search", 0.0),
-                    "dp": timing.get("dp", 0.0), "paths": timing.get("paths", 0.0),
+                    "dp": timing.get("dp", 0.0), "refine": timing.get("refine"),
+                    "paths": timing.get("paths", 0.0),
                     "roots": timing.get("roots", 0.0),
                     "collisions": timing.get("collisions", 0.0),
                     "check": timing.get("check", 0.0),
@@ -252,6 +253,8 @@ def format_table(f: dict) -> str:
          TARGETS["mhv"]),
         ("constraint search (all keys)", s["search"], pm["search_per_key"] * 60 * k, TARGETS["search"]),
         ("optimal solution choice (DP)", s["dp"], pm["dp"] * 60, TARGETS["dp"]),
+        *([("sub-grid refinement (search, choice)", s["refine"], float("nan"),
+            TARGETS["refine"])] if s.get("refine") is not None else []),
         ("path optimisation (all)", s["paths"], pm["paths_per_transitional"] * 60 * n_t,
          TARGETS["paths"]),
         ("collision-free paths (check, re-solve)", s.get("collisions", 0.0), float("nan"),
@@ -291,7 +294,8 @@ def format_table(f: dict) -> str:
                      f"+{TARGETS['cold_extra']:g} s); its main process compiled {cold['kernels']} "
                      f"kernels in {cold['compile']:.1f} s; stages " +
                      ", ".join(f"{k} {cold[k]:.2f}" for k in ("mhv", "search", "dp", "roots",
-                                                                "paths", "collisions", "check")
+                                                                "refine", "paths", "collisions",
+                                                                "check")
                                if k in cold))
     if f.get("cpu_seconds") is not None:
         lines.append(f"CPU time of the edit (all processes): {f['cpu_seconds']:.1f} s warm"

@@ -436,7 +436,7 @@ def assemble(
     timing["dp"] = time.perf_counter() - t0
     progress("choose", 1, 1)
     refined = None
-    if plan.script.grid.refine:
+    if plan.script.grid.refine is not False:   # on unless the script says refine = false
         t0 = time.perf_counter()
         refined, choice = _refine(plan, problems, searches, choice, lam=lam, anchor=anchor,
                                   objective=objective, workers=workers, progress=progress)
@@ -619,8 +619,10 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
         g = s.group
         regions.append(fine_region(g.k[rows], g.i[rows], g.j[rows], problems[i].n_rotations))
     progress("refine", 0, len(problems))
-    refined = forked_map(lambda n: refine(problems[n], regions[n]), list(range(len(problems))),
-                         workers)
+    # the slowest first (the coarse search's seconds as the estimate), so the last is a quick one
+    order = sorted(range(len(problems)), key=lambda n: (-searches[n].seconds, n))
+    done = forked_map(lambda n: refine(problems[n], regions[n]), order, workers)
+    refined = [r for _, r in sorted(zip(order, done), key=lambda t: t[0])]
     progress("refine", len(problems), len(problems))
     for r in refined:
         if len(r.group) == 0:   # cannot happen: the coarse solutions are on the fine grid

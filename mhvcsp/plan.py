@@ -101,7 +101,8 @@ def shifted_plan(plan: EditPlan, dts: dict) -> EditPlan:
     return EditPlan(script=script, actors=plan.actors, timeline=timeline)
 
 
-def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01) -> None:
+def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01,
+                       e_t: int = 0) -> None:
     """One `NonIntervalWarning` per key segment and actor, naming the parts above `fraction`
     (METHOD.md section 2); the same whether the MHVs were built or read from the cache."""
     import warnings
@@ -115,8 +116,11 @@ def _warn_non_interval(key: str, actor: str, parts: dict, fraction: float = 0.01
     what = ", ".join(f"{100.0 * n / total:.1f} % of its {p} voxels ({n} of {total})"
                      for p, n, total in bad)
     warnings.warn(f"key {key!r}, actor {actor}: {what} are occupied in more than one interval "
-                  "of frames, so the motion is not one-directional; split the key segment "
-                  "where the motion turns back", NonIntervalWarning, stacklevel=3)
+                  "of frames: either the motion is not one-directional (split the key segment "
+                  "where it turns back) or a still part flickers in the capture with a late "
+                  f"start or a gap longer than e_t = {e_t} frames (raise the key's "
+                  "tolerance.frames or check the capture for flicker)", NonIntervalWarning,
+                  stacklevel=3)
 
 
 def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None = None
@@ -158,7 +162,7 @@ def key_volumes(plan: EditPlan, index: int, actor: str, *, cache: Cache | None =
             if keys[part] is not None:
                 cache.save("mhv", keys[part], mhv_to_arrays(built.parts[part]))
     ordered = {p: parts[p] for p in act.parts}
-    _warn_non_interval(seg.name, actor, ordered)
+    _warn_non_interval(seg.name, actor, ordered, e_t=e_t)
     eye = np.asarray(act.head.eye, dtype=float)[frames]
     gaze = np.asarray(act.head.gaze, dtype=float)[frames]
     return ActorVolumes(name=actor, parts=ordered, eye=eye, gaze=gaze)

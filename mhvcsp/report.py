@@ -256,7 +256,8 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                           f"Fig. 7: naive composition (left) and edited result (right), {name}"))
         surv = [[s["stage"], s["poses"]] for s in k["survivors"]]
         parts.append(_table(surv, ["after", "poses left"]))
-        csv_path = run / "solutions" / f"{name}.csv"
+        # the family's rows are rows of the refined group when the edit refined
+        csv_path = run / "solutions" / f"{name}{'.refined' if k.get('refined') else ''}.csv"
         if csv_path.exists() and k["solutions"]:
             parts.append(_group_plot(_solutions(csv_path), k["chosen"], truth.get(name),
                                      families.get(name)))

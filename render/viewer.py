@@ -99,7 +99,8 @@ def viewer_data(scene, *, max_points: int = 20000, explanations: bool | dict = T
         frames = (k.get("frames") or {}).get("timeline")
         if not frames:
             continue
-        csv_path = run.folder / "solutions" / f"{name}.csv"
+        # the choice's family and chosen index are rows of the refined group when refined
+        csv_path = run.folder / "solutions" / f"{name}{'.refined' if k.get('refined') else ''}.csv"
         sols = family = grid = None
         if csv_path.is_file():
             poses = _read_solutions(csv_path)

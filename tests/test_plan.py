@@ -32,6 +32,11 @@ def test_motion_turning_back_warns_once_per_actor_naming_the_key(tmp_path):
         assert re.match(r"key 'reach0', actor A: [\d.]+ % of its hand voxels \(\d+ of \d+\) are "
                         r"occupied in more than one interval", messages[0])
         assert "body" not in messages[0]   # the body walks one way: no warning for it
+        # both causes and the fix of each, on one line
+        assert "\n" not in messages[0]
+        for words in ("not one-directional", "split the key segment", "flickers",
+                      "e_t = ", "tolerance.frames"):
+            assert words in messages[0], (words, messages[0])
         assert vol.parts["hand"].non_interval > 0 and vol.parts["body"].non_interval == 0
 
 

@@ -19,7 +19,7 @@ def _reference(problem, region):
         for J in range(region.j[0], region.j[1] + 1):
             sub = fine_problem(problem, I % f, J % f, f)
             for K in region.rotations:
-                if region.contains(K, I, J) and sub.check(sub.grid_pose(I // f, J // f, K))[0]:
+                if sub.check(sub.grid_pose(I // f, J // f, K))[0]:
                     out.add((K, I, J))
     return out
 
@@ -45,13 +45,10 @@ def test_refine_is_exact_on_the_fine_grid(extra):
     ref = _reference(problem, region)
     assert res.group.keys() == ref and len(ref) > len(rows)
     # the coarse solutions of the region are fine solutions (every 4th index)
-    inside = 0
     for k, i, j in zip(g.k.tolist(), g.i.tolist(), g.j.tolist()):
-        if region.contains(4 * k, 4 * i, 4 * j):
+        if 4 * k in region.rotations and region.i[0] <= 4 * i <= region.i[1] \
+                and region.j[0] <= 4 * j <= region.j[1]:
             assert (4 * k, 4 * i, 4 * j) in ref
-            inside += 1
-    assert inside >= len(rows)
-    assert dict(res.survivors)["window"] == region.poses
     # poses, angles and relative placement agree with the fine grid's reference values
     for n in range(0, len(res.group), max(1, len(res.group) // 7)):
         K, I, J = (int(v[n]) for v in (res.group.k, res.group.i, res.group.j))
@@ -83,38 +80,3 @@ def test_fine_region():
     assert r.rotations == tuple(sorted({*range(0, 5), *range(44, 48)}))
     with pytest.raises(ValueError):
         fine_region([], [], [], 12)
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_fine_region_is_the_union_of_balls(seed):
-    """`contains`, `cells` and `poses` against a brute-force union of one ball (radius one
-    coarse step, in fine steps) per coarse pose (rotations around the circle, the poses spread
-    so that their box holds many more)."""
-    rng = np.random.default_rng(seed)
-    n_rot, f = 9, 4
-    k = rng.integers(-1, n_rot + 1, 6)      # wraps: -1 and n_rot are rotations 8 and 0
-    i, j = rng.integers(-4, 5, 6), rng.integers(-3, 4, 6)
-    r = fine_region(k, i, j, n_rot, factor=f)
-    want = set()
-    for kk, ii, jj in zip(k.tolist(), i.tolist(), j.tolist()):
-        for dK in range(-f, f + 1):
-            for dI in range(-f, f + 1):
-                for dJ in range(-f, f + 1):
-                    if dK * dK + dI * dI + dJ * dJ <= f * f:
-                        want.add(((f * kk + dK) % (f * n_rot), f * ii + dI, f * jj + dJ))
-    K, I, J = np.meshgrid(np.arange(f * n_rot), np.arange(r.i[0] - 3, r.i[1] + 4),
-                          np.arange(r.j[0] - 3, r.j[1] + 4), indexing="ij")
-    inside = r.contains(K, I, J)
-    assert set(zip(K[inside].tolist(), I[inside].tolist(), J[inside].tolist())) == want
-    got = set()
-    for K_ in range(f * n_rot):
-        for a in range(f):
-            for b in range(f):
-                c = r.cells(K_, a, b)
-                if c is None:
-                    continue
-                (i0, _, j0, _), mask = c
-                for p, q in zip(*np.nonzero(mask)):
-                    got.add((K_, f * (int(p) + i0) + a, f * (int(q) + j0) + b))
-    assert got == want and r.poses == len(want)
-    assert set(r.rotations) == {K_ for K_, _, _ in want}

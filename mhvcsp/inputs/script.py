@@ -15,7 +15,8 @@ Defaults
 ``fps``                   25.0 (frames per second of both captures)
 ``units`` / ``up``        ``"m"`` / ``"z"``
 ``grid``                  ``voxel = 0.010``, ``step_xy = 0.010`` (metres), ``step_deg = 2.0``,
-                          ``refine = false`` (sub-grid refinement after the choice)
+                          ``refine``: on for a pair, off in a scene of more actors (sub-grid
+                          refinement after the choice, METHOD.md 7; not yet in a scene)
 ``actors.X.gaze``         ``[1, 0, 0]`` in input axes (used only without ``head``)
 ``actors.X.eye_height``   1.6 m expressed in the input ``units`` (used only without ``head``)
 ``key[i].name``           ``"key<i>"``
@@ -137,12 +138,13 @@ class ScriptWarning(UserWarning):
 class GridOptions:
     """Voxel pitch and placement grid: `voxel`, `step_xy` in metres, `step_deg` in degrees;
     `refine`: search each key again on a grid four times finer near its equally good poses
-    (METHOD.md section 7)."""
+    (METHOD.md section 7); None (not given) means on for a pair and off in a scene of more
+    actors (not yet supported there; an explicit true is refused in a scene)."""
 
     voxel: float = 0.010
     step_xy: float = 0.010
     step_deg: float = 2.0
-    refine: bool = False
+    refine: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -534,7 +536,7 @@ class EditScript:
             "fps": self.fps, "units": self.units, "up": self.up,
             "grid": {"voxel": self.grid.voxel, "step_xy": self.grid.step_xy,
                      "step_deg": self.grid.step_deg,
-                     **({"refine": True} if self.grid.refine else {})},
+                     **({} if self.grid.refine is None else {"refine": self.grid.refine})},
             **({"anchor": self.anchor} if self.anchor != next(iter(self.actors)) else {}),
             "actors": actors,
             "key": keys,
@@ -912,7 +914,8 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
         raise ctx.error("grid.step_deg", f"{step_deg:g} does not divide 360 degrees; use a "
                                          f"divisor such as {near:g}")
     grid = GridOptions(voxel=lengths["voxel"], step_xy=lengths["step_xy"], step_deg=step_deg,
-                       refine=_bool(ctx, grid_t, "refine", "grid", False))
+                       refine=(_bool(ctx, grid_t, "refine", "grid", False)
+                               if "refine" in grid_t else None))
 
     if "actors" not in top:
         raise ctx.error("actors", "is missing; add [actors.A] and [actors.B] tables with "

@@ -154,24 +154,15 @@ class RotationResult:
     j: np.ndarray
 
 
-def evaluate_rotation(prep: Prepared, k: int, cells=None) -> RotationResult:
-    """Every stage of the cascade for rotation index `k`; exact on the grid.
-
-    `cells` ``(window, mask)`` limits it to the translations of a bool mask over an inclusive
-    ``(i0, i1, j0, j1)`` inside the rotation's window (sub-grid refinement's region)."""
+def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
+    """Every stage of the cascade for rotation index `k`; exact on the grid."""
     rng = prep.windows[k]
     if rng is None:
         return RotationResult(k, (0,) * len(prep.stage_names), np.zeros(0, np.int64),
                               np.zeros(0, np.int64))
-    mask = None
-    if cells is not None:
-        rng, mask = cells
-        candidates = Candidates(rng, mask=mask, bounded=True)
-        counts = [int(mask.sum())]
-    else:
-        candidates = Candidates.whole_window(rng)
-        counts = [candidates.mask.size]
     rotation = Rotation(prep.problem, k, prep.s, rng, Placer(prep.problem, prep.b, k))
+    candidates = Candidates.whole_window(rng)
+    counts = [candidates.mask.size]
     off = prep.off_grid.within(rng)
     for stage in prep.stages:
         if counts[-1] == 0:
@@ -181,5 +172,5 @@ def evaluate_rotation(prep: Prepared, k: int, cells=None) -> RotationResult:
         counts.append(len(candidates))
     cand = candidates.as_list()
     if off is not None:
-        cand = prep.off_grid.fix(prep.problem, k, cand, off, rng, mask)
+        cand = prep.off_grid.fix(prep.problem, k, cand, off, rng)
     return RotationResult(k, tuple(counts), cand[:, 0].copy(), cand[:, 1].copy())

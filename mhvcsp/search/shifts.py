@@ -35,10 +35,9 @@ class OffGrid:
         return bi, bj
 
     @staticmethod
-    def fix(problem: KeyProblem, k: int, cand: np.ndarray, off, window,
-            mask: np.ndarray | None = None) -> np.ndarray:
+    def fix(problem: KeyProblem, k: int, cand: np.ndarray, off, window) -> np.ndarray:
         """`cand` with the translations on an off-grid index decided by the reference
-        instead (those of `mask` over `window` only, when given), sorted by ``(i, j)``."""
+        instead, sorted by ``(i, j)``."""
         i0, i1, j0, j1 = window
         bi, bj = set(off[0].tolist()), set(off[1].tolist())
         keep = [not (a in bi or b in bj) for a, b in cand.tolist()]
@@ -46,8 +45,7 @@ class OffGrid:
         extra = []
         for a in range(i0, i1 + 1):
             for b in range(j0, j1 + 1):
-                if ((a in bi or b in bj) and (mask is None or mask[a - i0, b - j0])
-                        and problem.check(problem.grid_pose(a, b, k))[0]):
+                if (a in bi or b in bj) and problem.check(problem.grid_pose(a, b, k))[0]:
                     extra.append((a, b))
         if extra:
             cand = np.concatenate([cand, np.array(extra, dtype=np.int64)])

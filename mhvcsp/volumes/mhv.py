@@ -540,8 +540,10 @@ def mhv_from_voxels(
     if non_interval_warn is not None and bad > non_interval_warn * n:
         warnings.warn(
             f"MHV {name!r}: {bad} of {n} voxels ({100.0 * bad / n:.1f} %) are occupied in more "
-            "than one interval of frames, so the motion of this segment is not "
-            "one-directional; split the key segment where the motion turns back",
+            "than one interval of frames: either the motion is not one-directional (split the "
+            "key segment where it turns back) or a still part flickers in the capture with a "
+            f"late start or a gap longer than e_t = {e_t} frames (raise e_t, the key's "
+            "tolerance.frames, or check the capture for flicker)",
             NonIntervalWarning, stacklevel=2,
         )
     return mhv
