@@ -21,7 +21,10 @@ up = "z"
 voxel = 0.02
 step_xy = 0.02
 step_deg = 10.0
+refine = false
 """
+"""The analytic scenes keep the coarse group's choice (their goldens and the viewer's checks are
+made on it); the default, refinement on, is tested end to end in tests/test_refine.py."""
 
 
 def _rot(deg: float) -> np.ndarray:

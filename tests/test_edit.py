@@ -79,6 +79,7 @@ def test_rerun_is_deterministic_and_uses_cache(reach_run, tmp_path):
         r.pop("timing")
         for k in r["key"]:
             k.pop("seconds")
+            k.get("refined", {}).pop("seconds", None)   # refined by default
     assert a == b
 
 

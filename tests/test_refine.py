@@ -80,3 +80,34 @@ def test_fine_region():
     assert r.rotations == tuple(sorted({*range(0, 5), *range(44, 48)}))
     with pytest.raises(ValueError):
         fine_region([], [], [], 12)
+
+
+def test_edit_refines_by_default(tmp_path):
+    """Without ``[grid] refine`` a pair edit refines: ``NAME.refined.csv`` holds the chosen pose
+    on the fine grid and result.json says so; ``refine = false`` writes no refined group."""
+    import csv
+    import json
+
+    from mhvcsp.cli import main
+    from scenes import write_reach_scene
+
+    script = write_reach_scene(tmp_path / "scene")
+    script.write_text(script.read_text().replace("refine = false\n", ""))
+    out = tmp_path / "on"
+    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 0
+    result = json.loads((out / "result.json").read_text())
+    for k in result["key"]:
+        with open(out / "solutions" / f"{k['name']}.refined.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        assert len(rows) == k["refined"]["solutions"] > 0
+        row = rows[k["chosen"]["index"]]
+        assert [float(row[c]) for c in ("x", "y", "phi")] == pytest.approx(
+            [k["chosen"][c] for c in ("x", "y", "phi")], abs=1e-9)
+        # the fine rotation step is a quarter of the coarse one
+        assert {round(float(r["phi"]) / 2.5, 6) % 1 for r in rows} <= {0.0}
+    script.write_text(script.read_text().replace("step_deg = 10.0\n",
+                                                 "step_deg = 10.0\nrefine = false\n"))
+    off = tmp_path / "off"
+    assert main(["-q", "edit", str(script), "--out", str(off), "--workers", "1"]) == 0
+    assert not list((off / "solutions").glob("*.refined.csv"))
+    assert all("refined" not in k for k in json.loads((off / "result.json").read_text())["key"])
