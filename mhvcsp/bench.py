@@ -26,7 +26,7 @@ PAPER_MINUTES = {"mhv_per_object_segment": 1.0, "search_per_key": 5.0, "dp": 98.
 """The paper's timings (section 5.3), minutes."""
 
 TARGETS = {"total": 6.0, "cold_extra": 15.0, "search": 3.0, "mhv": 1.5, "roots": 0.5, "dp": 1.0,
-           "paths": 1.0, "collisions": 1.0,
+           "paths": 1.0, "collisions": 1.0, "refine": 1.5,
            "search_vs_reference": 1e4, "peak_memory_bytes": 4 * 2**30}
 """This project's targets on a 2-core machine (issue 20: seconds of the warm paper edit; the
 cold edit, with an empty numba cache, at most `cold_extra` seconds slower; ratio, bytes)."""
@@ -212,7 +212,8 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
     n_trans = sum(1 for t in result.transitional if t.path.method == "ipopt")
     figures = {
         "seconds": {"mhv": timing.get("mhv", 0.0), "search": timing.get("search", 0.0),
-                    "dp": timing.get("dp", 0.0), "paths": timing.get("paths", 0.0),
+                    "dp": timing.get("dp", 0.0), "refine": timing.get("refine"),
+                    "paths": timing.get("paths", 0.0),
                     "roots": timing.get("roots", 0.0),
                     "collisions": timing.get("collisions", 0.0),
                     "check": timing.get("check", 0.0),
@@ -256,6 +257,8 @@ def format_table(f: dict) -> str:
          TARGETS["mhv"]),
         ("constraint search (all keys)", "search", pm["search_per_key"] * 60 * k, TARGETS["search"]),
         ("optimal solution choice (DP)", "dp", pm["dp"] * 60, TARGETS["dp"]),
+        *([("sub-grid refinement (search, choice)", "refine", nan, TARGETS["refine"])]
+          if s.get("refine") is not None else []),
         ("path optimisation (all)", "paths", pm["paths_per_transitional"] * 60 * n_t,
          TARGETS["paths"]),
         ("collision-free paths (check, re-solve)", "collisions", nan, TARGETS["collisions"]),
@@ -303,7 +306,8 @@ def format_table(f: dict) -> str:
                      f"+{TARGETS['cold_extra']:g} s); its main process compiled {cold['kernels']} "
                      f"kernels in {cold['compile']:.1f} s; stages " +
                      ", ".join(f"{k} {cold[k]:.2f}" for k in ("mhv", "search", "dp", "roots",
-                                                                "paths", "collisions", "check")
+                                                                "refine", "paths", "collisions",
+                                                                "check")
                                if k in cold))
     if f.get("cpu_seconds") is not None:
         lines.append(f"CPU time of the edit (all processes): {f['cpu_seconds']:.1f} s warm"

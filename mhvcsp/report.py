@@ -302,10 +302,13 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                           f"Fig. 7: naive composition (left) and edited result (right), {name}"))
         surv = [[s["stage"], s["poses"]] for s in k["survivors"]]
         parts.append(_table(surv, ["after", "poses left"]))
-        csv_path = run / "solutions" / f"{name}.csv"
-        if k["solutions"] and (name in (groups or {}) or csv_path.exists()):
-            sol = (_solutions(csv_path) if name not in (groups or {}) else
-                   {c: np.asarray(getattr(groups[name], c)) for c in SOLUTION_COLUMNS})
+        # the family's rows are rows of the refined group when the edit refined
+        refined = bool(k.get("refined"))
+        csv_path = run / "solutions" / f"{name}{'.refined' if refined else ''}.csv"
+        in_memory = not refined and name in (groups or {})
+        if k["solutions"] and (in_memory or csv_path.exists()):
+            sol = ({c: np.asarray(getattr(groups[name], c)) for c in SOLUTION_COLUMNS}
+                   if in_memory else _solutions(csv_path))
             parts.append(_group_plot(sol, k["chosen"], truth.get(name), families.get(name)))
         mk = next((m for m in metrics.get("key", []) if m["name"] == name), None)
         if mk:

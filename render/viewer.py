@@ -99,9 +99,10 @@ def viewer_data(scene, *, max_points: int = 20000, explanations: bool | dict = T
         frames = (k.get("frames") or {}).get("timeline")
         if not frames:
             continue
-        csv_path = run.folder / "solutions" / f"{name}.csv"
+        # the choice's family and chosen index are rows of the refined group when refined
+        csv_path = run.folder / "solutions" / f"{name}{'.refined' if k.get('refined') else ''}.csv"
         sols = family = grid = None
-        group = getattr(scene, "groups", {}).get(name)
+        group = None if k.get("refined") else getattr(scene, "groups", {}).get(name)
         if group is not None or csv_path.is_file():
             poses = (_read_solutions(csv_path) if group is None else
                      np.column_stack([np.asarray(getattr(group, c), float) for c in ("x", "y", "phi")]))
