@@ -168,6 +168,11 @@ def _print_edit_summary(result) -> None:
               f"{eg.get('poses', '?')} poses and end at {eg['solutions']}, up to "
               f"{eg['spread_m'] * 1000:.0f} mm and {eg['spread_deg']:.1f} degrees from their "
               f"key's centre; {rule}; add a key segment or bounds to pin it down")
+    ref = getattr(result, "refinement", None)
+    if ref:
+        print("  sub-grid refinement: " + (
+            f"done ({sum(ref['fine_poses']):,} fine grid poses searched)" if ref["done"]
+            else ref["reason"]))
     if getattr(result, "check", None) is not None:
         print(f"  interpenetration: {result.check.line()}")
     for c in getattr(result, "collisions", []):

@@ -249,6 +249,7 @@ class EditResult:
     check: Any = None  # mhvcsp.overlap.TimelineCheck of every timeline frame
     collisions: list = field(default_factory=list)  # mhvcsp.avoid.SegmentAvoidance
     refined: list | None = None  # SearchResult per key on the fine grid ([grid] refine)
+    refinement: dict | None = None  # what the refinement did: done, fine_poses per key, reason
     shifts: dict | None = None   # key index -> `_choose_shifts` record (keys with a shift)
 
     def roots_json(self) -> dict:
@@ -324,7 +325,8 @@ class EditResult:
                        **({"equally_good": {k: v for k, v in self.choice.equally_good.items()
                                             if k != "keys"}}
                           if self.choice.equally_good is not None else {}),
-                       **self._family_json()},
+                       **self._family_json(),
+                       **({"refinement": self.refinement} if self.refinement else {})},
             "metrics": quality_metrics(self),
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
             "versions": versions(),
@@ -450,11 +452,13 @@ def assemble(
     )
     timing["dp"] = time.perf_counter() - t0
     progress("choose", 1, 1)
-    refined = None
+    refined = refinement = None
     if plan.script.grid.refine is not False:   # on unless the script says refine = false
         t0 = time.perf_counter()
-        refined, choice = _refine(plan, problems, searches, choice, lam=lam, anchor=anchor,
-                                  objective=objective, workers=workers, progress=progress)
+        refined, choice, refinement = _refine(plan, problems, searches, choice, lam=lam,
+                                              anchor=anchor, objective=objective,
+                                              workers=workers, progress=progress,
+                                              forced=plan.script.grid.refine is True)
         timing["refine"] = time.perf_counter() - t0
 
     tl = plan.timeline
@@ -559,7 +563,7 @@ def assemble(
                       transitional=outcomes, transforms=transforms, timing=timing,
                       roots=roots, baseline_roots=baseline, objective=objective,
                       frame_voxels=frame_vox, check=check, collisions=collisions,
-                      refined=refined, shifts=shifts)
+                      refined=refined, refinement=refinement, shifts=shifts)
 
 
 def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict, *, lam: float,
@@ -617,12 +621,21 @@ def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict
     return out
 
 
+AUTO_REFINE_MAX_POSES = 1_000_000
+"""Fine grid poses of one key's refinement region above which the default refinement
+(``[grid] refine`` not given) is skipped: a family that broad is ambiguous in the data itself,
+so a finer grid costs minutes without pinning the placement (the demo's regions are 1.6-3.1
+million poses a key; the paper workload's, which its 9 keys pin, 46-152 thousand in the
+search window). ``refine = true`` refines whatever the size."""
+
+
 def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
-            objective: str, workers: int | None, progress: Progress):
+            objective: str, workers: int | None, progress: Progress, forced: bool = False):
     """Sub-grid refinement (METHOD.md section 7): every key searched again on the grid a quarter
     of ``step_xy`` and ``step_deg`` within one coarse step of its equally good poses (the chosen
-    one without a family), and the choice made again on the refined groups. Returns
-    ``(refined SearchResults, Choice)``."""
+    one without a family), and the choice made again on the refined groups. Unless `forced`,
+    skipped when a key's region exceeds `AUTO_REFINE_MAX_POSES`. Returns ``(refined
+    SearchResults or None, Choice, {"done", "fine_poses", "reason"?})``."""
     from .choice import choose_solutions
     from .parallel import forked_map
     from .search.refine import FACTOR, fine_region, refine
@@ -633,6 +646,14 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
                 else np.array([choice.indices[i]]))
         g = s.group
         regions.append(fine_region(g.k[rows], g.i[rows], g.j[rows], problems[i].n_rotations))
+    sizes = [int(r.poses) for r in regions]
+    if not forced and max(sizes) > AUTO_REFINE_MAX_POSES:
+        broad = [p.name for p, n in zip(problems, sizes) if n > AUTO_REFINE_MAX_POSES]
+        return None, choice, {
+            "done": False, "fine_poses": sizes,
+            "reason": (f"skipped: the equally good family of {', '.join(broad)} spans more than "
+                       f"{AUTO_REFINE_MAX_POSES:,} fine grid poses, too broad for a finer grid "
+                       f"to pin; [grid] refine = true refines anyway")}
     progress("refine", 0, len(problems))
     # the slowest first (the coarse search's seconds as the estimate), so the last is a quick one
     order = sorted(range(len(problems)), key=lambda n: (-searches[n].seconds, n))
@@ -650,7 +671,7 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
         step_xy=float(plan.script.grid.step_xy) / FACTOR,
         step_deg=float(plan.script.grid.step_deg) / FACTOR,
     )
-    return refined, fine
+    return refined, fine, {"done": True, "fine_poses": sizes}
 
 
 def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int | None = None,

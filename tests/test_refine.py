@@ -82,14 +82,19 @@ def test_fine_region():
         fine_region([], [], [], 12)
 
 
-def test_edit_refines_by_default(tmp_path):
-    """Without ``[grid] refine`` a pair edit refines: ``NAME.refined.csv`` holds the chosen pose
-    on the fine grid and result.json says so; ``refine = false`` writes no refined group."""
+def test_edit_refines_by_default(tmp_path, monkeypatch):
+    """Without ``[grid] refine`` a pair edit whose regions are within the default's size
+    refines: ``NAME.refined.csv`` holds the chosen pose on the fine grid and result.json says
+    so; ``refine = false`` writes no refined group. (This small scene's families are broad,
+    about a million fine poses, so the size limit is raised here.)"""
     import csv
     import json
 
+    import mhvcsp.edit as edit_mod
     from mhvcsp.cli import main
     from scenes import write_reach_scene
+
+    monkeypatch.setattr(edit_mod, "AUTO_REFINE_MAX_POSES", 10**12)
 
     script = write_reach_scene(tmp_path / "scene")
     script.write_text(script.read_text().replace("refine = false\n", ""))
@@ -111,3 +116,33 @@ def test_edit_refines_by_default(tmp_path):
     assert main(["-q", "edit", str(script), "--out", str(off), "--workers", "1"]) == 0
     assert not list((off / "solutions").glob("*.refined.csv"))
     assert all("refined" not in k for k in json.loads((off / "result.json").read_text())["key"])
+
+
+def test_default_refinement_skips_a_family_too_broad_to_pin(tmp_path, monkeypatch):
+    """The default refines only when every key's fine region is at most
+    ``AUTO_REFINE_MAX_POSES`` poses; above it the choice stays the coarse one and result.json
+    says why, with each key's region size; ``refine = true`` refines whatever the size."""
+    import json
+
+    import mhvcsp.edit as edit_mod
+    from mhvcsp.cli import main
+    from scenes import write_reach_scene
+
+    script = write_reach_scene(tmp_path / "scene")
+    script.write_text(script.read_text().replace("refine = false\n", ""))
+    monkeypatch.setattr(edit_mod, "AUTO_REFINE_MAX_POSES", 0)
+    out = tmp_path / "auto"
+    assert main(["-q", "edit", str(script), "--out", str(out), "--workers", "1"]) == 0
+    result = json.loads((out / "result.json").read_text())
+    ref = result["choice"]["refinement"]
+    assert ref["done"] is False and "refine = true" in ref["reason"]
+    assert len(ref["fine_poses"]) == len(result["key"]) and min(ref["fine_poses"]) > 0
+    assert not list((out / "solutions").glob("*.refined.csv"))
+    assert all("refined" not in k for k in result["key"])
+    script.write_text(script.read_text().replace("step_deg = 10.0\n",
+                                                 "step_deg = 10.0\nrefine = true\n"))
+    forced = tmp_path / "forced"
+    assert main(["-q", "edit", str(script), "--out", str(forced), "--workers", "1"]) == 0
+    result = json.loads((forced / "result.json").read_text())
+    assert result["choice"]["refinement"]["done"] is True
+    assert all(k["refined"]["solutions"] > 0 for k in result["key"])
