@@ -17,6 +17,7 @@ The few translations that are not exact shifts are decided by the reference afte
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,9 +120,10 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
                     off_grid=shifts.prepare(problem, s, windows), windows=windows)
 
 
-def with_offset(prep: Prepared, problem: KeyProblem) -> Prepared:
+def with_offset(prep: Prepared, problem: KeyProblem, *, window: Window | None = None) -> Prepared:
     """`prep` (made with an explicit `Window`) for `problem`, which differs from
-    ``prep.problem`` in its ``grid_offset`` only.
+    ``prep.problem`` in its ``grid_offset`` only; `window`: a translation window within
+    ``prep.window`` to search instead of it (its rotations are ignored).
 
     The fields of A, B's column tables, the windows and the interaction, fidelity and
     visibility stages see a translation only as an integer shift of B placed at grid
@@ -136,13 +138,23 @@ def with_offset(prep: Prepared, problem: KeyProblem) -> Prepared:
         raise ValueError("with_offset: the problems must differ in grid_offset only")
     if prep.window is None:
         raise ValueError("with_offset needs a problem prepared with an explicit Window")
-    setup = Setup(problem, prep.s, prep.windows, None)
+    windows = prep.windows
+    if window is not None:
+        (i0, i1), (j0, j1) = window.i, window.j
+        (pi0, pi1), (pj0, pj1) = prep.window.i, prep.window.j
+        if not (pi0 <= i0 and i1 <= pi1 and pj0 <= j0 and j1 <= pj1):
+            raise ValueError(f"with_offset: window {window} is not within {prep.window}")
+        windows = ReadOnlyMap({k: None if r is None or i0 > i1 or j0 > j1 else (i0, i1, j0, j1)
+                               for k, r in prep.windows.items()})
+    setup = Setup(problem, prep.s, windows, None)
     stages = []
     for c, st in zip(_ordered(problem.constraints), prep.stages):
         stages.append(bounds.prepare(setup, c) if isinstance(c, Bounds) else st)
     return Prepared(problem=problem, s=prep.s, n_rot=prep.n_rot, rotations=prep.rotations,
-                    window=prep.window, reach=prep.reach, b=prep.b, stages=tuple(stages),
-                    off_grid=shifts.prepare(problem, prep.s, prep.windows), windows=prep.windows)
+                    window=prep.window if window is None else dataclasses.replace(
+                        window, rotations=prep.window.rotations),
+                    reach=prep.reach, b=prep.b, stages=tuple(stages),
+                    off_grid=shifts.prepare(problem, prep.s, windows), windows=windows)
 
 
 @dataclass(frozen=True, eq=False)

@@ -95,8 +95,9 @@ def refine(problem, region: FineRegion) -> SearchResult:
             sub = fine_problem(problem, a, b, f)
             if base is None:
                 base = prep = cascade.prepare(sub, window=win)
-            else:
-                prep = cascade.with_offset(base, sub)
+            else:   # only the coarse indices whose fine ones I = f i + a lie in the region
+                prep = cascade.with_offset(base, sub, window=Window(
+                    i=(-((a - I0) // f), (I1 - a) // f), j=(-((b - J0) // f), (J1 - b) // f)))
             r = collect(sub, prep, run_rotations(prep, workers=1), t0)
             g = r.group
             I, J = f * g.i + a, f * g.j + b
