@@ -285,3 +285,30 @@ def forked_map(fn: Callable, items: Sequence, workers: int | None = None) -> lis
     if first_error is not None:
         raise first_error[1]
     return [done[r][0] for r in range(len(items))]
+
+
+def load_cached_kernels(*modules) -> int:
+    """Load, in this process, every compiled overload that numba's on-disk cache holds for the
+    jitted functions of `modules` and for their current code: worker processes forked after it
+    inherit them instead of each loading them again (about 0.1 s each, per worker). Never
+    compiles; returns how many overloads were loaded."""
+    try:
+        from numba.core.dispatcher import Dispatcher
+    except ImportError:   # pragma: no cover - numba is a dependency
+        return 0
+    n = 0
+    for m in modules:
+        for fn in vars(m).values():
+            cache = getattr(fn, "_cache", None)
+            if not isinstance(fn, Dispatcher) or not hasattr(cache, "_cache_file"):
+                continue
+            try:
+                codegen = fn.targetctx.codegen()
+                for key in cache._cache_file._load_index():
+                    sig = key[0]
+                    if sig not in fn.overloads and key == cache._index_key(sig, codegen):
+                        fn.compile(sig)
+                        n += 1
+            except Exception:   # a stale or unreadable cache: the workers load what they need
+                continue
+    return n
