@@ -360,11 +360,12 @@ def free_depth(dx, dy, dz, basis, delta, start, free):
     return free[start[k] + j]
 
 
-@njit(cache=True, nogil=True)
-def _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
-                basis, delta, start, free):
-    """Is voxel `v` of entry `e` inside the cone (and, with a table, nearer than its ray's
-    free depth)?"""
+@njit(cache=True, nogil=True, inline="always")
+def _voxel_seen_within(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                       max_range, basis, delta, start, free, near, far):
+    """`_voxel_seen` knowing that the free depth of the voxel's ray lies in ``[near, far]``
+    (its brick's `_free_range`): a centre nearer than `near` is seen, one at least `far` away
+    hidden, without the ray's lookup."""
     cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
     cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
     cz = (np.float64(vz[v] + s_z) + 0.5) * pitch
@@ -375,24 +376,38 @@ def _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, m
     dx = cx - apex[0]
     dy = cy - apex[1]
     dz = cz - apex[2]
-    return np.sqrt(dx * dx + dy * dy + dz * dz) < free_depth(dx, dy, dz, basis, delta, start,
-                                                              free)
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if d < near:
+        return True
+    if d >= far:
+        return False
+    return d < free_depth(dx, dy, dz, basis, delta, start, free)
+
+
+@njit(cache=True, nogil=True)
+def _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
+                basis, delta, start, free):
+    """Is voxel `v` of entry `e` inside the cone (and, with a table, nearer than its ray's
+    free depth)?"""
+    return _voxel_seen_within(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                              max_range, basis, delta, start, free, 0.0, np.inf)
 
 
 @njit(cache=True, nogil=True)
 def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
-               basis, delta, start, free):
+               basis, delta, start, free, near=0.0, far=np.inf):
     """A voxel of entry `e` that `_voxel_seen` accepts, or -1: the middle of the first run
     of accepted voxels (the next query, one grid step away, most likely accepts it too,
-    where the first of the run lies at the edge of what is seen)."""
+    where the first of the run lies at the edge of what is seen). ``near, far``: bounds of
+    the free depths, as `_voxel_seen_within`."""
     v1 = entries[e, 3]
     for v in range(entries[e, 2], v1):
-        if _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                       max_range, basis, delta, start, free):
+        if _voxel_seen_within(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                              max_range, basis, delta, start, free, near, far):
             w = v + 1
-            while w < v1 and w < v + 64 and _voxel_seen(e, w, s_x, s_y, s_z, entries, vz,
-                                                        pitch, apex, axis, cos_half,
-                                                        max_range, basis, delta, start, free):
+            while w < v1 and w < v + 64 and _voxel_seen_within(
+                    e, w, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
+                    basis, delta, start, free, near, far):
                 w += 1
             return (v + w - 1) // 2
     return -1
@@ -473,6 +488,8 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
     state = _sphere(cx, cy, cz, b_radius[b], apex, axis, trig, max_range, 1e-9, np.inf)
     if state < 0:
         return -1, -1
+    near = 0.0
+    far = np.inf
     if cmin.shape[1] > 0:
         f_lo, f_hi = _free_range(cx, cy, cz, b_radius[b], apex, basis, delta,
                                  start.shape[0] - 2, cmin, cmax, pad, G)
@@ -485,11 +502,13 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
         if state > 0 and D + b_radius[b] < f_lo * (1 - 1e-12) - 1e-9:
             return -2, -1
         state = 0
+        near = f_lo
+        far = f_hi
     if state > 0:
         return -2, -1
     for e in range(lo, hi):
         v = _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
-                       basis, delta, start, free)
+                       basis, delta, start, free, near, far)
         if v >= 0:
             return e, v
     return -1, -1
