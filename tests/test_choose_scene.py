@@ -157,3 +157,48 @@ def test_bad_scenes():
     with pytest.raises(ValueError, match="must be between two different actors"):
         choose_scene([SceneKey("x", ("A", "A"), keys[0].group, keys[0].roots, keys[0].facings,
                                0.0)], ["A", "B"])
+
+
+def _wide_scene(pairs, *, seed, wide, shift, half):
+    """`_scene` with the groups of keys `wide` the box of `half` around the truth shifted by
+    `shift` metres in x (the truth inside, off its centre: the margin rule leaves it)."""
+    rng = np.random.default_rng(seed)
+    roots = _roots(rng, sorted({a for pq in pairs for a in pq}), len(pairs))
+    keys = []
+    for i, (p, q) in enumerate(pairs):
+        rp, rq = roots[(p, i)], roots[(q, i)]
+        group = _box_group(_truth_pose(p, q, rq, TRUTH), rp, half=half if i in wide else 2,
+                           shift=(shift, 0.0) if i in wide else (0.0, 0.0))
+        f = rng.normal(size=(2, 2))
+        keys.append(SceneKey(name=f"{p}{q}{i}", between=(p, q), group=group, roots=(rp, rq),
+                             facings=(f[0], f[1]), time=10.0 * i))
+    return keys
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_cycle_narrows_the_placing_key_an_actor_of_several_carries_to_it(seed):
+    # B is placed by two keys whose groups lean 8 steps off the truth; the cycle key B-C comes
+    # after both, so B carries its edit at AB1 to it: AB1's rows are narrowed to those that can
+    # close the cycle (before, B took the lean and the cycle failed by ~3 grid steps)
+    keys = _wide_scene([("A", "B"), ("A", "B"), ("A", "C"), ("A", "C"), ("B", "C")],
+                       seed=seed, wide=(0, 1), shift=0.16, half=9)
+    sc = choose_scene(keys, ("A", "B", "C"), step_xy=STEP, step_deg=STEP_DEG)
+    assert sc.placing == {"B": (0, 1), "C": (2, 3)}
+    (cyc,) = sc.cycles
+    assert cyc["consistent"] and cyc["distance_steps"] <= 1.0
+    nb, nc = cyc["narrowed"]["B"], cyc["narrowed"]["C"]
+    assert nb["key"] == 1 and nb["joint"] and 0 < nb["closing"] < nb["rows"]
+    assert nc["key"] == 3 and not nc["joint"] and nc["closing"] >= 1
+
+
+def test_a_cycle_key_between_two_placing_keys_does_not_narrow_them():
+    # B-C lies between B's placing keys AB0 and AB3: B's edit there is interpolated from two
+    # rows, so no row of one key decides it; only C (placed by AC1 alone, B placed) is narrowed
+    keys = _wide_scene([("A", "B"), ("A", "C"), ("B", "C"), ("A", "B")], seed=5, wide=(),
+                       shift=0.0, half=2)
+    sc = choose_scene(keys, ("A", "B", "C"), step_xy=STEP, step_deg=STEP_DEG)
+    assert sc.placing == {"B": (0, 3), "C": (1,)}
+    (cyc,) = sc.cycles
+    assert cyc["consistent"] and set(cyc["narrowed"]) == {"C"}
+    assert cyc["narrowed"]["C"]["key"] == 1
+    _expect_truth(sc, keys)

@@ -120,14 +120,14 @@ def test_three_actor_demo_edits_with_the_truth_in_every_group(three_actor_edit):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 18: the transitions of N actors are not yet kept apart pairwise (collisions."
-    "joint_paths is for two actors): on this seed (0) A walks into B, rigidly carried after "
-    "its last key, in timeline frames 90-94 (4.5 litres at frame 92), away from the truth's "
-    "placement; seed 5 has no overlapping frame."))
 def test_three_actor_demo_has_no_pair_interpenetrating(three_actor_edit):
     _, res = three_actor_edit
     assert res["metrics"]["frames"]["summary"]["collision_free"], res["metrics"]["frames"]["summary"]
+    # on this seed (0) A's transition after its last key first walks into B (timeline frames
+    # 90-94, 4.5 litres at 92): avoid_scene re-solves it with B and keeps them apart
+    (rec,) = res["collisions"]
+    assert {o["pair"] for o in rec["overlapping_before"]} == {"A-B"}, rec["overlapping_before"]
+    assert rec["collision_free"] and not rec["remaining"], rec
 
 
 @pytest.mark.slow
@@ -135,9 +135,11 @@ def test_three_actor_demo_has_no_pair_interpenetrating(three_actor_edit):
     "issue 18: with one key per pair (the demo) the three groups leave a large family of "
     "jointly consistent placements (on seed 5 the rows of attack-guard that may close the "
     "cycle are 194,189 of 519,367, spread over metres); the margin rule picks one of them, not "
-    "the truth, which is not the deepest in its groups either (seed 0: B 1581 mm / 40 deg, C "
-    "1038 mm / 32 deg; seed 5: B 678 mm / 29 deg, C 974 mm / 37 deg). More keys per pair "
-    "(--size paper) or bounds must pin it down."))
+    "the truth, which is not the deepest in its groups either (at 29ebd2f, over the "
+    "placed actor's keys: seed 0, this test's, B 178-1581 mm / 40 deg, C 709-1038 mm / 32 deg; "
+    "seed 5: B 632-678 mm / 29 deg, C 239-974 mm / 37 deg; the pairwise avoidance moves "
+    "transitions, not placements). More keys per pair (--size paper) or bounds must pin it "
+    "down."))
 def test_three_actor_demo_places_every_actor_near_the_truth(three_actor_edit):
     _, res = three_actor_edit
     placed = res["metrics"]["placement_truth"]

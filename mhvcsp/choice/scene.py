@@ -33,15 +33,20 @@ actor is placed through a chain of keys that connects it to the anchor:
 
 - **Cycles in the choice.** Checked only afterwards, a cycle would fail whenever one key per pair
   leaves the earlier actor free (attack-guard's group spans metres): the cycle keys take part
-  in the choice. When an actor ``u`` placed by one key meets, in a key closing a cycle, an actor
-  ``w`` not placed yet whose single placing key is with a placed actor, ``u``'s chain passes only
-  through the rows for which some row of ``w``'s placing key and some solution of the cycle key
-  close the cycle within `cycle_steps` (`mhvcsp.choice.cycle.closable`, a superset computed
-  without forming the product; the chosen row verified exactly and, if it cannot close, dropped
-  and the chain solved again); when ``w`` is placed, its placing key's rows are those that close
-  the cycle with ``u``'s chosen edit (exact). The margins still see the whole groups
+  in the choice. An actor carries to a key closing a cycle the edit of one placing key when the
+  key lies before all its placing keys or after all (the first or the last one; with one placing
+  key always). When an actor ``u`` carries one placing key's edit to a key closing a cycle with
+  an actor ``w`` not placed yet, which too carries one placing key's edit there, that key being
+  with a placed actor, ``u``'s chain passes, at its carried key, only through the rows for which
+  some row of ``w``'s carried key and some solution of the cycle key close the cycle within
+  `cycle_steps` (`mhvcsp.choice.cycle.closable`, a superset computed without forming the
+  product; the chosen row verified exactly and, if it cannot close, dropped and the chain solved
+  again); when ``w`` is placed, ``u``'s carried key's rows are those that close the cycle with
+  ``w``'s edit there (exact). The margins still see the whole groups
   (`choose_solutions(allowed=)`). Where no row closes a cycle nothing is narrowed and the check
-  above raises `CycleError`. Actors placed by several keys are only checked afterwards.
+  above raises `CycleError`. A key closing a cycle in the time between two placing keys of an
+  actor (its edit there interpolated from two rows, so no row of one key decides it) does not
+  narrow that actor's chain; it is only checked afterwards.
 
 The joint choice over the tree is made actor by actor (each chain exact given its parent), not
 over all chains at once: a placed parent's edits at its children's keys come from its own chain.
@@ -444,13 +449,14 @@ def _cycle_rows_fail(checks: list, allow: list, rows: list, indices, scene: list
 def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses, parent,
                       placed_by: dict, edit_of, closing: list, narrowed: dict, *, step_xy,
                       step_deg, cycle_steps) -> list:
-    """Keep, of `v`'s placing key, only the rows that can close each cycle through `v`.
+    """Keep, of `v`'s placing keys, only the rows that can close each cycle through `v`.
 
-    For a key ``i`` closing a cycle between `v` and ``w``, `v` placed by one key with its parent
-    (so its edit at ``i`` is that key's, carried rigidly): when ``w`` is placed already, the rows
-    whose composition with ``w``'s edit at ``i`` lies within `cycle_steps` grid steps of a
-    solution of ``i``; when not, but ``w``'s parent is and ``w`` too is placed by one key, the
-    rows for which some row of ``w``'s placing key and some solution of ``i`` close the cycle
+    For a key ``i`` closing a cycle between `v` and ``w``, where `v` carries one placing key's
+    edit rigidly to ``i`` (`_carried`: ``i`` not between two of them), of that key: when ``w``
+    is placed already, the rows whose composition with ``w``'s edit at ``i`` lies within
+    `cycle_steps` grid steps of a solution of ``i``; when not, but ``w``'s parent is and ``w``
+    too carries one placing key's edit to ``i``, the rows for which some row of that key of
+    ``w`` and some solution of ``i`` close the cycle
     (`mhvcsp.choice.cycle.closable`: the choice of the pair is joint, not `v` first and the cycle
     checked after). Where no row can close a cycle nothing is dropped (`_close_cycle` then says
     how far apart the keys are). `alive` (the rows a chain may pass through; they stay in the
@@ -462,23 +468,25 @@ def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses
 
     checks: list = []
 
-    own = [n for n, j in enumerate(chain) if _other(keys[j], v) == parent[v]]
-    if len(own) != 1:
-        return checks
-    n_v = own[0]
+    own = [j for j in chain if _other(keys[j], v) == parent[v]]
     for i in closing:
         k = keys[i]
         if v not in k.between:
             continue
+        carried = _carried(keys, own, i)
+        if carried is None:
+            continue
+        n_v = chain.index(carried)
         w = _other(k, v)
         if w in placed_by:
             other = edit_of(w, i)[None, :]
         else:
             p_w = parent[w]
-            ko = [j for j, kk in enumerate(keys) if set(kk.between) == {w, p_w}]
-            if p_w not in placed_by or len(ko) != 1:
+            ko = _carried(keys, [j for j, kk in enumerate(keys)
+                                 if set(kk.between) == {w, p_w}], i)
+            if p_w not in placed_by or ko is None:
                 continue
-            other = _scene_poses(poses[ko[0]], keys[ko[0]], w, edit_of(p_w, ko[0]))[0]
+            other = _scene_poses(poses[ko], keys[ko], w, edit_of(p_w, ko))[0]
         mine = scene[n_v][0]
         first = k.between[0] == v
         opts = dict(step_xy=float(step_xy), step_deg=float(step_deg), steps=float(cycle_steps))
@@ -499,6 +507,20 @@ def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses
                                              "closing": int(alive[n_v].sum()),
                                              "joint": w not in placed_by}
     return checks
+
+
+def _carried(keys: Sequence[SceneKey], placing: list, i: int) -> int | None:
+    """The placing key (of `placing`) whose edit an actor carries rigidly to key `i`
+    (`_interpolated`: the last one at or before it, or the first one after it when none is
+    before), or None when `i` lies between two of them (its edit is interpolated from two rows,
+    so no row of one key alone decides it) or `placing` is empty."""
+    t = keys[i].time
+    times = sorted(placing, key=lambda j: (keys[j].time, j))
+    before = [j for j in times if keys[j].time <= t]
+    after = [j for j in times if keys[j].time > t]
+    if before and after or not times:
+        return None
+    return before[-1] if before else after[0]
 
 
 def _other(key: SceneKey, actor: str) -> str:
