@@ -575,10 +575,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     from .parallel import stop_on_signals
 
-    with stop_on_signals():   # SIGTERM, SIGHUP: as Ctrl-C, from here on
+    with stop_on_signals() as handled:   # Ctrl-C, SIGTERM, SIGHUP, from here on
         try:
-            code = _main(argv)
+            code = _main(argv, handled)
         except Interrupted as exc:   # before a command started: nothing to clean up
+            handled()
             print(f"mhvcsp: {exc}", file=sys.stderr)
             code = 128 + exc.signum
     if argv is None and code > 128:
@@ -600,7 +601,7 @@ def _exit_now(code: int) -> None:
     os._exit(code)
 
 
-def _main(argv: Sequence[str] | None) -> int:
+def _main(argv: Sequence[str] | None, handled=lambda: None) -> int:
     from .parallel import keep_freed_memory
 
     parser = build_parser()
@@ -614,13 +615,16 @@ def _main(argv: Sequence[str] | None) -> int:
     with warnings.catch_warnings():
         if not args.debug:
             warnings.showwarning = one_line
-        return _run(args)
+        return _run(args, handled)
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, handled=lambda: None) -> int:
     try:
         try:
             return int(args.run(args) or 0)
+        except BaseException:
+            handled()   # the command is over: no stop is delivered again from here on
+            raise
         finally:
             if getattr(args, "reporter", None) is not None:
                 args.reporter.close()
@@ -629,7 +633,7 @@ def _run(args: argparse.Namespace) -> int:
             raise
         print(f"mhvcsp {args.command}: {exc}", file=sys.stderr)
         return exc.exit_code
-    except Interrupted as exc:   # SIGTERM, SIGHUP (mhvcsp.parallel.stop_on_signals)
+    except Interrupted as exc:   # Ctrl-C, SIGTERM, SIGHUP (mhvcsp.parallel.stop_on_signals)
         print(f"mhvcsp {args.command}: {exc}; no partial output was kept", file=sys.stderr)
         return 128 + exc.signum
     except KeyboardInterrupt:

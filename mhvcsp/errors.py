@@ -69,15 +69,16 @@ class ClusterError(MhvcspError, ConnectionError):
 
 
 class Interrupted(KeyboardInterrupt):
-    """A stop asked for by a signal (SIGTERM, SIGHUP), raised in the main thread and handled
-    exactly as Ctrl-C is: work is abandoned, temporary output removed, nothing kept.
+    """A stop asked for by a signal (SIGINT, SIGTERM, SIGHUP), raised in the main thread and
+    handled exactly as Ctrl-C is: work is abandoned, temporary output removed, nothing kept.
     ``signum`` is the signal; ``128 + signum`` the conventional exit status."""
 
     def __init__(self, signum: int):
         import signal
 
         self.signum = int(signum)
-        super().__init__(f"stopped by {signal.Signals(self.signum).name}")
+        name = signal.Signals(self.signum).name
+        super().__init__("interrupted" if name == "SIGINT" else f"stopped by {name}")
 
 
 def suggest(word: str, choices: Iterable[str]) -> str:

@@ -16,8 +16,8 @@ __all__ = ["default_workers", "keep_freed_memory", "ahead", "thread_map", "forke
            "inherited", "forked_map", "can_fork", "stop_on_signals", "STOP_SIGNALS"]
 
 STOP_SIGNALS = ("SIGTERM", "SIGHUP")
-"""Signals that `stop_on_signals` turns into `mhvcsp.errors.Interrupted` (as Ctrl-C gives
-KeyboardInterrupt): what ``timeout``, a job scheduler, ``docker stop`` or a closed terminal send."""
+"""Signals that `stop_on_signals` turns into `mhvcsp.errors.Interrupted` besides Ctrl-C's SIGINT:
+what ``timeout``, a job scheduler, ``docker stop`` or a closed terminal send."""
 
 _INHERITED: Any = None
 
@@ -103,15 +103,20 @@ def thread_map(fn: Callable, items: Sequence, workers: int | None = None) -> lis
 
 
 @contextlib.contextmanager
-def stop_on_signals() -> Iterator[None]:
-    """While active (in the main thread), SIGTERM and SIGHUP raise `Interrupted` where the main
-    thread is, so every ``with``/``finally`` on the way out runs as for Ctrl-C: worker processes
-    stopped, shared memory and temporary folders removed. Signals arriving while that cleanup
-    runs are ignored, so that a second SIGTERM cannot cut it short. Elsewhere: does nothing.
+def stop_on_signals() -> Iterator[Callable[[], None]]:
+    """While active (in the main thread), SIGINT (Ctrl-C), SIGTERM and SIGHUP raise
+    `Interrupted` where the main thread is, so every ``with``/``finally`` on the way out runs:
+    worker processes stopped, shared memory and temporary folders removed. Yields `handled`:
+    call it where the stop is finally caught; from then on (and while the stop is still on its
+    way out) signals are ignored, so that a second one cannot cut the cleanup short.
+    Elsewhere: does nothing. A SIGINT ignored by the parent (``nohup``, ``&``) stays ignored.
 
-    Python discards an exception raised where it runs Python code on its own behalf (an
-    at-fork hook, a ``__del__``, a weakref callback: "Exception ignored in ..."); a signal
-    handled there would be lost, so such an `Interrupted` is delivered again 50 ms later.
+    A raised stop can be lost: Python discards exceptions raised where it runs code on its own
+    behalf (an at-fork hook, a ``__del__``, a weakref callback), and some libraries swallow
+    everything (Cython's memoryview set-up in every module using memoryviews, run while
+    numpy.random or scipy is imported, has a bare ``except: pass``). So until `handled` is
+    called, a watcher thread checks every 50 ms that the stop is still being raised or handled
+    in the main thread, and when it is not, delivers the signal again.
     """
     import signal
     import sys
@@ -120,39 +125,53 @@ def stop_on_signals() -> Iterator[None]:
     from .errors import Interrupted
 
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield lambda: None
         return
     main = threading.main_thread().ident
-    raised = []
+    raised: list = []          # every Interrupted raised (one may have been dropped)
+    done = threading.Event()   # handled, or the context left
+
+    def ours(exc) -> bool:
+        seen = set()
+        while exc is not None and id(exc) not in seen:
+            if any(exc is r for r in raised):
+                return True
+            seen.add(id(exc))
+            exc = exc.__cause__ or exc.__context__
+        return False
 
     def handler(signum, frame):
-        if raised:
+        if done.is_set() or (raised and ours(sys.exc_info()[1])):
             return
-        raised.append(signum)
-        raise Interrupted(signum)
+        exc = Interrupted(signum)
+        raised.append(exc)
+        if len(raised) == 1:
+            threading.Thread(target=watch, daemon=True, name="mhvcsp-stop").start()
+        raise exc
+
+    def watch():
+        while not done.wait(0.05):
+            now = sys._current_exceptions().get(main)
+            if isinstance(now, tuple):
+                now = now[1]
+            if not done.is_set() and not ours(now):
+                signal.pthread_kill(main, raised[-1].signum)
 
     previous_hook = sys.unraisablehook
-    active = [True]
 
-    def again(signum):
-        if active:
-            signal.pthread_kill(main, signum)
-
-    def unraisable(info):
+    def unraisable(info):   # a dropped stop: the watcher delivers it again
         if not isinstance(info.exc_value, Interrupted):
             return previous_hook(info)
-        raised.clear()
-        timer = threading.Timer(0.05, again, (info.exc_value.signum,))
-        timer.daemon = True
-        timer.start()
 
     names = [n for n in STOP_SIGNALS if hasattr(signal, n)]
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        names.append("SIGINT")
     before = {n: signal.signal(getattr(signal, n), handler) for n in names}
     sys.unraisablehook = unraisable
     try:
-        yield
+        yield done.set
     finally:
-        active.clear()
+        done.set()
         for n, old in before.items():
             signal.signal(getattr(signal, n), old)
         sys.unraisablehook = previous_hook

@@ -488,3 +488,26 @@ def test_a_sigterm_handled_inside_a_finaliser_is_delivered_again():
     assert caught.value.signum == signal.SIGTERM and swallowed == []
     assert time.monotonic() - t0 < 5
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+def test_a_ctrl_c_swallowed_by_a_bare_except_is_delivered_again():
+    """Cython's memoryview set-up (run while numpy.random or scipy is imported) swallows any
+    exception with a bare ``except: pass``; a Ctrl-C handled there was lost and an edit ran
+    to completion. stop_on_signals delivers it again, so the work still stops."""
+    from mhvcsp.errors import Interrupted
+    from mhvcsp.parallel import stop_on_signals
+
+    swallowed = []
+    t0 = time.monotonic()
+    with pytest.raises(Interrupted) as caught, stop_on_signals():
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(10_000):   # the handler runs here
+                pass
+        except:  # noqa: E722  (as Cython's generated code does)
+            swallowed.append(True)
+        time.sleep(10)                # delivered again here
+    assert caught.value.signum == signal.SIGINT and swallowed == [True]
+    assert str(caught.value) == "interrupted"
+    assert time.monotonic() - t0 < 5
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
