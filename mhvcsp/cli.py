@@ -272,7 +272,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from render.viewer import view
 
-    return view(args.dir, out=args.out, serve_it=args.serve, port=args.port, explanations=not args.no_explain,
+    return view(args.dir, out=args.out, serve_it=args.serve, port=args.port,
+                on_stop=getattr(args, 'handled', lambda: None), explanations=not args.no_explain,
                 progress=_progress(args))
 
 
@@ -621,6 +622,7 @@ def _main(argv: Sequence[str] | None, handled=lambda: None) -> int:
 def _run(args: argparse.Namespace, handled=lambda: None) -> int:
     try:
         try:
+            args.handled = handled
             return int(args.run(args) or 0)
         except BaseException:
             handled()   # the command is over: no stop is delivered again from here on

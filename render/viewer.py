@@ -244,9 +244,11 @@ def write_run_glb(folder, path=None, *, compress: bool = False) -> Path:
 
 
 def view(run, *, out=None, serve_it: bool = False, port: int = 8000, explanations: bool = True,
-         progress: Callable[[str, int, int], None] | None = None) -> int:
+         progress: Callable[[str, int, int], None] | None = None,
+         on_stop: Callable[[], None] = lambda: None) -> int:
     """``mhvcsp view``: build the viewer of the run folder `run` (or take `run` as a built viewer
-    folder) and, with `serve_it`, serve it on 127.0.0.1 until interrupted."""
+    folder) and, with `serve_it`, serve it on 127.0.0.1 until interrupted (Ctrl-C: `on_stop`
+    is called, then 0 returned)."""
     run = Path(run)
     built = (run / "index.html").is_file() and (run / "viewer.json").is_file() and not (run / "timeline.json").exists()
     if built and out is None:
@@ -270,7 +272,7 @@ def view(run, *, out=None, serve_it: bool = False, port: int = 8000, explanation
     try:
         server.serve_forever()
     except KeyboardInterrupt:
-        pass
+        on_stop()   # the stop is handled here (mhvcsp.parallel.stop_on_signals)
     finally:
         server.server_close()
     return 0
