@@ -292,6 +292,16 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0 if result.passed else 1
 
 
+def _demo_viewer_and_plots(run, viewer, scene, why, groups, progress):
+    """The demo's viewer and report plots (`mhvcsp.report.report_plots`): (folder, plots)."""
+    from render.viewer import build_viewer
+
+    from .report import report_plots
+
+    folder = build_viewer(run, viewer, scene=scene, explanations=why, progress=progress)
+    return folder, report_plots(run, groups=groups)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     """Synthetic capture -> edit -> renders -> report, in ``--out``; data is reused."""
     import json
@@ -316,22 +326,25 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     result = run_edit(data / "edit.toml", run, workers=None, hold_frames=True,
                       progress=_progress(args))   # renders, figures and viewer read each frame once
     from render.run import RunScene, load_run, render_run
-    from render.viewer import build_viewer
 
     from .explain import explain_run
+    from .parallel import beside
 
     n = result.plan.timeline.n_frames
     volumes = {p.name: {p.A.name: p.A.whole, p.B.name: p.B.whole} for p in result.problems}
     groups = {name: g for name, (g, _) in result.solution_groups().items()}
     scene = RunScene(load_run(run), actors=result.plan.actors, script=result.plan.script,
                      volumes=volumes, groups=groups)
-    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=_progress(args),
-               scene=scene)
     why = explain_run(run)    # once, for the viewer and the report; before the cache goes
-    viewer = build_viewer(run, out / "viewer", scene=scene, explanations=why,
-                          progress=_progress(args))
+    # the viewer and the report's plots in a forked process (it inherits the frames held in
+    # memory) while this one renders in its one OpenGL context: both cores
+    with beside(_demo_viewer_and_plots, (run, out / "viewer", scene, why, groups),
+                _progress(args)) as side:
+        render_run(run, views=("figures", "sheet"), size=(480, 360), progress=_progress(args),
+                   scene=scene)
+        viewer, plots = side()
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
-                          viewer="viewer", explanations=why, groups=groups)
+                          viewer="viewer", explanations=why, groups=groups, plots=plots)
     dropped = []
     for name, keep in (("cache", args.keep_cache), ("solutions", args.keep_solutions)):
         if not keep and (run / name).exists():

@@ -13,7 +13,7 @@ import os
 from typing import Any, Callable, Iterator, Sequence
 
 __all__ = ["default_workers", "keep_freed_memory", "ahead", "thread_map", "forked_pool",
-           "inherited", "forked_map", "can_fork", "stop_on_signals", "STOP_SIGNALS"]
+           "inherited", "forked_map", "beside", "can_fork", "stop_on_signals", "STOP_SIGNALS"]
 
 STOP_SIGNALS = ("SIGTERM", "SIGHUP")
 """Signals that `stop_on_signals` turns into `mhvcsp.errors.Interrupted` besides Ctrl-C's SIGINT:
@@ -304,6 +304,88 @@ def forked_map(fn: Callable, items: Sequence, workers: int | None = None) -> lis
     if first_error is not None:
         raise first_error[1]
     return [done[r][0] for r in range(len(items))]
+
+
+def _beside_child(fn: Callable, args: tuple, conn, parent: int) -> None:
+    _start_worker(None, True, parent)
+    try:
+        value = fn(*args, lambda *step: conn.send(("progress", step)))
+        message = ("done", value)
+    except BaseException as exc:  # noqa: BLE001  (raised in the parent)
+        message = ("error", exc)
+    try:
+        conn.send(message)
+    except Exception:  # noqa: BLE001  (an exception or value that does not pickle)
+        from .errors import WorkerError
+
+        conn.send(("error", WorkerError(f"the process beside failed: {message[1]!r}")))
+    conn.close()
+
+
+@contextlib.contextmanager
+def beside(fn: Callable, args: tuple = (), progress: Callable | None = None, *,
+           workers: int | None = None) -> Iterator[Callable[[], Any]]:
+    """Run ``fn(*args, report)`` in one forked process while the ``with`` body runs here; the
+    body calls the function it is given to wait for fn's value (fn's exception is raised
+    there). The child inherits `args` (not pickled: frames held in memory are not loaded
+    again); only the value comes back. ``report(stage, done, total)`` in the child calls
+    `progress` here, on a thread (the stages of both processes on one `Reporter`). With one
+    worker (`workers`, default all cores) or no fork, fn runs here when its value is asked for.
+
+    The child dies with this process and is killed at once when the body raises (Ctrl-C,
+    `Interrupted`, an error); a child that dies gives `mhvcsp.errors.WorkerError`.
+    """
+    quiet = progress or (lambda stage, done, total: None)
+    if _workers(workers) <= 1 or not can_fork():
+        yield lambda: fn(*args, quiet)
+        return
+    import multiprocessing as mp
+    import threading
+
+    from .errors import WorkerError
+
+    ctx = mp.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_beside_child, args=(fn, args, send, os.getpid()), daemon=True)
+    proc.start()
+    send.close()   # the child holds the only writing end: its exit ends the reader
+    outcome: list = []
+
+    def read() -> None:
+        try:
+            while True:
+                kind, value = receive.recv()
+                if kind == "progress":
+                    quiet(*value)
+                else:
+                    outcome.append((kind, value))
+                    return
+        except (EOFError, OSError):
+            return
+
+    reader = threading.Thread(target=read, name="mhvcsp-beside", daemon=True)
+    reader.start()
+
+    def result():
+        reader.join()
+        proc.join()
+        if not outcome:
+            raise WorkerError("the process beside died before finishing its work (killed from "
+                              "outside, or by the system when memory ran out); run again")
+        kind, value = outcome[0]
+        if kind == "error":
+            raise value
+        return value
+
+    try:
+        yield result
+    except BaseException:
+        proc.kill()
+        raise
+    finally:
+        proc.join()
+        reader.join(5.0)
+        receive.close()
 
 
 def load_cached_kernels(*modules) -> int:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_report"]
+__all__ = ["report_plots", "write_report"]
 
 
 def _mm(metres) -> str:
@@ -215,9 +215,50 @@ def _worst_before(c: dict) -> float:
     return max((float(o["volume_m3"]) for o in c.get("overlapping_before", [])), default=0.0)
 
 
+def _truth_keys(result: dict) -> dict:
+    """Key name -> its entry of ``ground_truth.json`` beside the run's script (none: empty)."""
+    truth_file = Path(result["script"]).parent / "ground_truth.json"
+    if not truth_file.exists():
+        return {}
+    return {k["name"]: k for k in json.loads(truth_file.read_text()).get("key", [])}
+
+
+def report_plots(run: str | Path, *, groups: Mapping | None = None) -> dict[str, str]:
+    """The plots of the report of the run folder `run`, each an embedded PNG (``<img>``):
+    ``"group NAME"`` per key segment with solutions, ``"paths"`` and ``"frames"`` when the run
+    has them. They need no renders, so ``mhvcsp demo`` draws them in a second process while
+    the first renders; `write_report` draws them itself unless given them. `groups` as there.
+    """
+    from .search.result import SOLUTION_COLUMNS
+
+    run = Path(run)
+    result = json.loads((run / "result.json").read_text())
+    truth = _truth_keys(result)
+    families = {f["name"]: f for f in result.get("choice", {}).get("family", [])}
+    plots = {}
+    for k in result["key"]:
+        name = k["name"]
+        # the family's rows are rows of the refined group when the edit refined
+        refined = bool(k.get("refined"))
+        csv_path = run / "solutions" / f"{name}{'.refined' if refined else ''}.csv"
+        in_memory = not refined and name in (groups or {})
+        if k["solutions"] and (in_memory or csv_path.exists()):
+            sol = ({c: np.asarray(getattr(groups[name], c)) for c in SOLUTION_COLUMNS}
+                   if in_memory else _solutions(csv_path))
+            plots[f"group {name}"] = _group_plot(sol, k["chosen"], truth.get(name),
+                                                 families.get(name))
+    keys = [tuple(k["frames"]["timeline"]) for k in result["key"]]
+    if (run / "roots.json").exists():
+        plots["paths"] = _paths_plot(json.loads((run / "roots.json").read_text()), keys)
+    frames = result.get("metrics", {}).get("frames")
+    if frames:
+        plots["frames"] = _frames_plot(frames, keys)
+    return plots
+
+
 def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report",
                  explanations: bool | dict = True, viewer: str | None = None,
-                 groups: Mapping | None = None) -> Path:
+                 groups: Mapping | None = None, plots: Mapping | None = None) -> Path:
     """Write the HTML report of the run folder `run` to `path`; return `path`.
 
     `viewer`: the interactive viewer's folder relative to the report (``mhvcsp view``), linked
@@ -231,18 +272,14 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
 
     `groups`: key name -> that key's `SolutionGroup` as the edit made it (``EditResult.searches``),
     plotted instead of reading ``solutions/NAME.csv`` again (which holds the same values).
-    """
-    from .search.result import SOLUTION_COLUMNS
 
+    `plots`: what `report_plots` returned for this run (drawn here when not given).
+    """
     run = Path(run)
     path = Path(path)
     result = json.loads((run / "result.json").read_text())
-    roots = json.loads((run / "roots.json").read_text()) if (run / "roots.json").exists() else None
-    script_dir = Path(result["script"]).parent
-    truth_file = script_dir / "ground_truth.json"
-    truth = {}
-    if truth_file.exists():
-        truth = {k["name"]: k for k in json.loads(truth_file.read_text()).get("key", [])}
+    if plots is None:
+        plots = report_plots(run, groups=groups)
     figs = run / "renders" / "figures"
     metrics = result.get("metrics", {})
     truth_rows = {t["name"]: t for t in metrics.get("truth", [])}
@@ -302,14 +339,7 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                           f"Fig. 7: naive composition (left) and edited result (right), {name}"))
         surv = [[s["stage"], s["poses"]] for s in k["survivors"]]
         parts.append(_table(surv, ["after", "poses left"]))
-        # the family's rows are rows of the refined group when the edit refined
-        refined = bool(k.get("refined"))
-        csv_path = run / "solutions" / f"{name}{'.refined' if refined else ''}.csv"
-        in_memory = not refined and name in (groups or {})
-        if k["solutions"] and (in_memory or csv_path.exists()):
-            sol = ({c: np.asarray(getattr(groups[name], c)) for c in SOLUTION_COLUMNS}
-                   if in_memory else _solutions(csv_path))
-            parts.append(_group_plot(sol, k["chosen"], truth.get(name), families.get(name)))
+        parts.append(plots.get(f"group {name}", ""))
         mk = next((m for m in metrics.get("key", []) if m["name"] == name), None)
         if mk:
             c = mk.get("contact", {})
@@ -344,10 +374,9 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
                 parts.append(_img(figs / f"fig4_labels_{name}_{a}.png",
                                   f"Fig. 4: labelled surface of {a} (start / end / lateral), {name}",
                                   "48%"))
-    if roots is not None:
+    if "paths" in plots:
         parts.append("<h2>Root paths (plan view)</h2>")
-        keys = [tuple(k["frames"]["timeline"]) for k in result["key"]]
-        parts.append(_paths_plot(roots, keys))
+        parts.append(plots["paths"])
     frames = metrics.get("frames")
     if frames:
         sm = frames["summary"]
@@ -359,7 +388,7 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
             f"{frames['tolerance_m3'] * 1e6:g} cm&sup3; (largest {sm['worst_m3'] * 1e6:.1f} cm&sup3; "
             f"at frame {sm['worst_frame']}, {html.escape(str(where))}), measured on the "
             f"edited frames' {frames['pitch_m'] * 1000:g} mm voxels ({html.escape(frames['method'])}).</p>")
-        parts.append(_frames_plot(frames, [tuple(k["frames"]["timeline"]) for k in result["key"]]))
+        parts.append(plots.get("frames", ""))
     fixes = [[_collision_name(c), len(c["overlapping_before"]),
               f"{_worst_before(c) * 1e6:.1f}",
               c["rounds"], f"{c['objective'].get('increase', float('nan')):.3g}",

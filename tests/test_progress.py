@@ -11,34 +11,75 @@ def _lines(text: str) -> list[str]:
     return [re.sub(r"^\[\s*[0-9.]+ s\] ", "", line) for line in text.splitlines()]
 
 
-def test_a_log_gets_a_timed_line_per_step_of_a_short_stage():
-    out = io.StringIO()
-    rep = Reporter(stream=out, terminal=False)
-    for done in range(4):
-        rep("search", done, 3)
-    rep("search", 3, 3)   # repeated: no second line
-    assert _lines(out.getvalue()) == ["search 0/3", "search 1/3", "search 2/3", "search 3/3"]
-    assert all(re.match(r"^\[\s*[0-9.]+ s\] ", line) for line in out.getvalue().splitlines())
+class _Clock:
+    """A clock the test moves: ``clock.now`` seconds."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
 
 
-def test_a_long_stage_shows_its_start_quarters_and_end_in_both_interfaces():
-    calls, tasks = io.StringIO(), io.StringIO()
-    rep = Reporter(stream=calls, terminal=False)
-    for done in range(101):
-        rep("frames", done, 100)
-    bar = Reporter(stream=tasks, terminal=False)
-    task = bar.add_task("frames", total=100)
-    for _ in range(100):
-        bar.advance(task)
-    want = ["frames 0/100", "frames 25/100", "frames 50/100", "frames 75/100", "frames 100/100"]
-    assert _lines(calls.getvalue()) == want and _lines(tasks.getvalue()) == want
+def test_a_short_stage_is_one_timed_line_in_a_log():
+    """The edit's paths stage of 20 steps was 21 lines on a pipe; now it is the line of its
+    start, in both interfaces (the edit's callback, rich's tasks of the renders)."""
+    calls, tasks, clock = io.StringIO(), io.StringIO(), _Clock()
+    rep = Reporter(stream=calls, terminal=False, clock=clock)
+    bar = Reporter(stream=tasks, terminal=False, clock=clock)
+    task = bar.add_task("paths", total=20)
+    for done in range(21):
+        rep("paths", done, 20)
+        bar.advance(task) if done else None
+        clock.now += 0.2
+    rep("paths", 20, 20)   # repeated: nothing more
+    assert _lines(calls.getvalue()) == ["paths 0/20"] == _lines(tasks.getvalue())
+    assert re.match(r"^\[\s*0\.0 s\] paths 0/20$", calls.getvalue().strip())
+
+
+def test_a_long_stage_shows_it_is_alive_every_ten_seconds():
+    out, clock = io.StringIO(), _Clock()
+    rep = Reporter(stream=out, terminal=False, clock=clock)
+    for done in range(10):
+        rep("search", done, 9)
+        clock.now += 4.0      # 4 s a step: a line at 0, 12, 24, 36 s, none at the end
+    assert _lines(out.getvalue()) == ["search 0/9", "search 3/9", "search 6/9"]
+    assert [float(v) for v in re.findall(r"\[\s*([0-9.]+) s\]", out.getvalue())] == [0, 12, 24]
 
 
 def test_a_stage_run_again_starts_again():
     out = io.StringIO()
     rep = Reporter(stream=out, terminal=False)
     rep("mhv", 0, 2), rep("mhv", 2, 2), rep("mhv", 0, 2)
-    assert _lines(out.getvalue()) == ["mhv 0/2", "mhv 2/2", "mhv 0/2"]
+    assert _lines(out.getvalue()) == ["mhv 0/2", "mhv 0/2"]
+
+
+def test_the_edit_on_a_pipe_prints_one_line_per_stage(tmp_path):
+    """`mhvcsp edit` of a small scene with stderr a pipe: a line per stage, another only 10 s
+    after it (a stage of 20 steps printed 21 lines before)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from scenes import write_reach_scene
+
+    script = write_reach_scene(tmp_path / "scene")
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.run([sys.executable, "-m", "mhvcsp", "edit", str(script), "--out",
+                           str(tmp_path / "run"), "--workers", "1"], capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(root)},
+                          timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr
+    lines = [(float(m[1]), m[2], int(m[3]), int(m[4])) for m in
+             (re.match(r"^\[\s*([0-9.]+) s\] (\w+) (\d+)/(\d+)$", line)
+              for line in proc.stderr.splitlines()) if m]
+    assert {"mhv", "search", "paths"} <= {name for _, name, _, _ in lines}, proc.stderr
+    assert any(total > 1 for *_, total in lines), proc.stderr   # a stage of several steps
+    last = {}
+    for t, name, done, total in lines:   # a stage again only 10 s after its last line
+        assert done == 0 or t >= last[name] + 9.9, proc.stderr
+        last[name] = t
 
 
 def test_quiet_shows_nothing_and_a_terminal_gets_bars():
