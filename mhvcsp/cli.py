@@ -293,13 +293,14 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _demo_viewer_and_plots(run, viewer, scene, why, groups, progress):
-    """The demo's viewer and report plots (`mhvcsp.report.report_plots`): (folder, plots)."""
+    """The demo's viewer and the report's group plots (`mhvcsp.report.report_plots`):
+    (folder, plots)."""
     from render.viewer import build_viewer
 
     from .report import report_plots
 
     folder = build_viewer(run, viewer, scene=scene, explanations=why, progress=progress)
-    return folder, report_plots(run, groups=groups)
+    return folder, report_plots(run, groups=groups, which=("group",))
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -336,15 +337,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     scene = RunScene(load_run(run), actors=result.plan.actors, script=result.plan.script,
                      volumes=volumes, groups=groups)
     why = explain_run(run)    # once, for the viewer and the report; before the cache goes
-    # the viewer and the report's plots in a forked process (it inherits the frames held in
-    # memory) while this one renders in its one OpenGL context: both cores
+    # the viewer and the report's group plots in a forked process (it inherits the frames held
+    # in memory) while this one renders in its one OpenGL context: both cores, about even
     with beside(_demo_viewer_and_plots, (run, out / "viewer", scene, why, groups),
                 _progress(args)) as side:
         render_run(run, views=("figures", "sheet"), size=(480, 360), progress=_progress(args),
                    scene=scene)
         viewer, plots = side()
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
-                          viewer="viewer", explanations=why, groups=groups, plots=plots)
+                          viewer="viewer", explanations=why, groups=groups, plots=plots,
+                          given=("group",))
     dropped = []
     for name, keep in (("cache", args.keep_cache), ("solutions", args.keep_solutions)):
         if not keep and (run / name).exists():

@@ -101,10 +101,10 @@ def _visible(x: np.ndarray, y: np.ndarray, *, cells: int = 300) -> np.ndarray:
     lo_x, lo_y = x.min(), y.min()
     ix = np.minimum(((x - lo_x) * (cells / max(x.max() - lo_x, 1e-12))).astype(np.int64), cells)
     iy = np.minimum(((y - lo_y) * (cells / max(y.max() - lo_y, 1e-12))).astype(np.int64), cells)
-    cell = ix * (cells + 1) + iy
-    _, last = np.unique(cell[::-1], return_index=True)
+    last = np.full((cells + 1) ** 2, -1, np.int64)
+    np.maximum.at(last, ix * (cells + 1) + iy, np.arange(len(x)))   # O(n), no sort
     edges = [x.argmin(), x.argmax(), y.argmin(), y.argmax()]
-    return np.unique(np.concatenate([len(x) - 1 - last, edges]))
+    return np.unique(np.concatenate([last[last >= 0], edges]))
 
 
 def _group_plot(sol, chosen, truth, family=None) -> str:
@@ -122,8 +122,11 @@ def _group_plot(sol, chosen, truth, family=None) -> str:
     for ax, (xa, ya) in zip(axes, (("theta_A", "L"), ("theta_B", "L"), ("x", "y"))):
         c = sol["theta_B" if xa == "theta_A" else "theta_A"]
         keep = _visible(sol[xa], sol[ya])
-        sc = ax.scatter(sol[xa][keep], sol[ya][keep], c=c[keep], s=4, cmap="viridis",
-                        rasterized=True, **({"vmin": c.min(), "vmax": c.max()} if len(c) else {}))
+        # discs of 3.5 pt filled, no edge: what s=4 with its default 1.5 pt edge of the face
+        # colour draws, at a third less of the drawing's time
+        sc = ax.scatter(sol[xa][keep], sol[ya][keep], c=c[keep], s=3.5 ** 2, linewidths=0,
+                        cmap="viridis", rasterized=True,
+                        **({"vmin": c.min(), "vmax": c.max()} if len(c) else {}))
         if len(rows) > 1:
             keep = rows[_visible(sol[xa][rows], sol[ya][rows])]
             ax.scatter(sol[xa][keep], sol[ya][keep], s=9, facecolors="none",
@@ -223,11 +226,16 @@ def _truth_keys(result: dict) -> dict:
     return {k["name"]: k for k in json.loads(truth_file.read_text()).get("key", [])}
 
 
-def report_plots(run: str | Path, *, groups: Mapping | None = None) -> dict[str, str]:
+PLOTS = ("group", "paths", "frames")
+
+
+def report_plots(run: str | Path, *, groups: Mapping | None = None,
+                 which: tuple = PLOTS) -> dict[str, str]:
     """The plots of the report of the run folder `run`, each an embedded PNG (``<img>``):
     ``"group NAME"`` per key segment with solutions, ``"paths"`` and ``"frames"`` when the run
-    has them. They need no renders, so ``mhvcsp demo`` draws them in a second process while
-    the first renders; `write_report` draws them itself unless given them. `groups` as there.
+    has them, of the kinds in `which` (`PLOTS`). They need no renders, so ``mhvcsp demo`` draws
+    the group plots in a second process while the first renders; `write_report` draws the
+    kinds it is not given. `groups` as there.
     """
     from .search.result import SOLUTION_COLUMNS
 
@@ -236,7 +244,7 @@ def report_plots(run: str | Path, *, groups: Mapping | None = None) -> dict[str,
     truth = _truth_keys(result)
     families = {f["name"]: f for f in result.get("choice", {}).get("family", [])}
     plots = {}
-    for k in result["key"]:
+    for k in result["key"] if "group" in which else ():
         name = k["name"]
         # the family's rows are rows of the refined group when the edit refined
         refined = bool(k.get("refined"))
@@ -248,17 +256,18 @@ def report_plots(run: str | Path, *, groups: Mapping | None = None) -> dict[str,
             plots[f"group {name}"] = _group_plot(sol, k["chosen"], truth.get(name),
                                                  families.get(name))
     keys = [tuple(k["frames"]["timeline"]) for k in result["key"]]
-    if (run / "roots.json").exists():
+    if "paths" in which and (run / "roots.json").exists():
         plots["paths"] = _paths_plot(json.loads((run / "roots.json").read_text()), keys)
     frames = result.get("metrics", {}).get("frames")
-    if frames:
+    if "frames" in which and frames:
         plots["frames"] = _frames_plot(frames, keys)
     return plots
 
 
 def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit report",
                  explanations: bool | dict = True, viewer: str | None = None,
-                 groups: Mapping | None = None, plots: Mapping | None = None) -> Path:
+                 groups: Mapping | None = None, plots: Mapping | None = None,
+                 given: tuple = ()) -> Path:
     """Write the HTML report of the run folder `run` to `path`; return `path`.
 
     `viewer`: the interactive viewer's folder relative to the report (``mhvcsp view``), linked
@@ -273,13 +282,14 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
     `groups`: key name -> that key's `SolutionGroup` as the edit made it (``EditResult.searches``),
     plotted instead of reading ``solutions/NAME.csv`` again (which holds the same values).
 
-    `plots`: what `report_plots` returned for this run (drawn here when not given).
+    `plots`: what `report_plots` returned for this run, of the kinds `given` (the kinds not
+    given are drawn here).
     """
     run = Path(run)
     path = Path(path)
     result = json.loads((run / "result.json").read_text())
-    if plots is None:
-        plots = report_plots(run, groups=groups)
+    missing = tuple(kind for kind in PLOTS if kind not in given)
+    plots = {**report_plots(run, groups=groups, which=missing), **(plots or {})}
     figs = run / "renders" / "figures"
     metrics = result.get("metrics", {})
     truth_rows = {t["name"]: t for t in metrics.get("truth", [])}

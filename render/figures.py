@@ -41,25 +41,32 @@ def voxel_mesh(surface, face_colors: np.ndarray):
                            process=False, validate=False)
 
 
-def mhv_t_end_mesh(mhv, *, cmap: str = "viridis"):
-    """Fig. 3: the MHV's exposed voxel faces coloured by ``t_end / T_end`` (matplotlib `cmap`)."""
+def mhv_t_end_mesh(mhv, *, cmap: str = "viridis", surface=None):
+    """Fig. 3: the MHV's exposed voxel faces coloured by ``t_end / T_end`` (matplotlib `cmap`).
+
+    `surface`: ``labelled_surface(mhv)`` of any ``e_t`` when already made (the faces do not
+    depend on it; Fig. 4 of the same MHV then shares them).
+    """
     import matplotlib
 
     from mhvcsp.volumes.surface import labelled_surface
 
-    surface = labelled_surface(mhv)
+    surface = surface if surface is not None else labelled_surface(mhv)
     t = np.asarray(surface.mesh.face_attributes["t_end"], dtype=float) / max(mhv.T_end, 1)
     return voxel_mesh(surface, matplotlib.colormaps[cmap](np.clip(t, 0, 1))[:, :3])
 
 
-def mhv_label_mesh(mhv, *, frames_tol: int = 0, colors: Mapping[int, Sequence[float]] = LABEL_COLORS):
+def mhv_label_mesh(mhv, *, frames_tol: int = 0, colors: Mapping[int, Sequence[float]] = LABEL_COLORS,
+                   surface=None):
     """Fig. 4: the labelled boundary, start blue, end red, lateral grey (start+end purple).
 
-    Labels follow METHOD.md section 3 with time tolerance `frames_tol` (``e_t``, frames).
+    Labels follow METHOD.md section 3 with time tolerance `frames_tol` (``e_t``, frames);
+    `surface`: ``labelled_surface(mhv, frames_tol=frames_tol)`` when already made.
     """
     from mhvcsp.volumes.surface import labelled_surface
 
-    surface = labelled_surface(mhv, frames_tol=int(frames_tol))
+    if surface is None or surface.frames_tol != int(frames_tol):
+        surface = labelled_surface(mhv, frames_tol=int(frames_tol))
     bits = np.asarray(surface.face_labels, dtype=int)
     table = np.array([colors.get(b, (0.0, 0.0, 0.0)) for b in range(8)], dtype=float)
     return voxel_mesh(surface, table[bits])
@@ -105,14 +112,15 @@ def render_items(items: Sequence[SceneItem], camera: Camera, *, size=(640, 480),
 
 def render_mhv(mhv, *, color_by: str = "t_end", size=(640, 480), camera: Camera | None = None,
                frames_tol: int = 0, cmap: str = "viridis", title: str | None = None,
-               renderer: Renderer | None = None) -> np.ndarray:
+               renderer: Renderer | None = None, surface=None) -> np.ndarray:
     """Fig. 3 (``color_by="t_end"``) or Fig. 4 (``color_by="labels"``) of one MHV, titled
-    (drawn by `renderer`, of `size`, when given; a fresh one otherwise)."""
+    (drawn by `renderer`, of `size`, when given; a fresh one otherwise). `surface`:
+    ``labelled_surface(mhv, frames_tol=frames_tol)`` when already made (both figures use it)."""
     if color_by == "t_end":
-        mesh = mhv_t_end_mesh(mhv, cmap=cmap)
+        mesh = mhv_t_end_mesh(mhv, cmap=cmap, surface=surface)
         default = f"{mhv.name}: t_end / T_end ({cmap}, T_end = {mhv.T_end})"
     elif color_by == "labels":
-        mesh = mhv_label_mesh(mhv, frames_tol=frames_tol)
+        mesh = mhv_label_mesh(mhv, frames_tol=frames_tol, surface=surface)
         default = f"{mhv.name}: start blue, end red, lateral grey (e_t = {frames_tol})"
     else:
         raise ValueError(f"color_by must be 't_end' or 'labels', got {color_by!r}")

@@ -366,8 +366,9 @@ def _thumb(img: np.ndarray, width: int) -> np.ndarray:
 
 def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]:
     """Fig. 3, 4, 7 and 8 for every key segment of the run's script."""
-    from mhvcsp.volumes.mhv import build_actor_volumes
     from mhvcsp.timeline import Timeline
+    from mhvcsp.volumes.mhv import build_actor_volumes
+    from mhvcsp.volumes.surface import labelled_surface
 
     from .figures import first_person_pair, naive_vs_edited, render_mhv
     from .images import write_image
@@ -403,9 +404,10 @@ def _figures(scene: RunScene, out: Path, r, size, fov: float, bar) -> list[Path]
             if vol is None:
                 vol = build_actor_volumes(scene.actors[a], seg.frames[a], pitch=scene.script.grid.voxel,
                                           name=a, non_interval_warn=None).whole
+            surface = labelled_surface(vol, frames_tol=spec.tolerance.frames)   # for both
             for by, fig in (("t_end", "fig3_mhv_t_end"), ("labels", "fig4_labels")):
                 img = render_mhv(vol, color_by=by, size=size, frames_tol=spec.tolerance.frames,
-                                 renderer=r,
+                                 renderer=r, surface=surface,
                                  title=f"{seg.name} {a}: " + ("t_end / T_end" if by == "t_end"
                                                              else "start blue, end red, lateral grey"))
                 written.append(write_image(out / f"{fig}_{seg.name}_{a}.png", img,
