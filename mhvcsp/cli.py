@@ -292,15 +292,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0 if result.passed else 1
 
 
-def _demo_viewer_and_plots(run, viewer, scene, why, groups, progress):
-    """The demo's viewer and the report's group plots (`mhvcsp.report.report_plots`):
-    (folder, plots)."""
+def _demo_viewer_and_plots(run, viewer, scene, why, groups, claims, progress):
+    """The demo's viewer and the report's group plots (`mhvcsp.report.report_plots`) that the
+    renders' process has not claimed by then: (folder, plots)."""
     from render.viewer import build_viewer
 
     from .report import report_plots
 
     folder = build_viewer(run, viewer, scene=scene, explanations=why, progress=progress)
-    return folder, report_plots(run, groups=groups, which=("group",))
+    return folder, report_plots(run, groups=groups, which=("group",), claim=claims.claim)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -311,7 +311,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     from .edit import run_edit
     from .io import check_output_dir
-    from .report import write_report
+    from .report import PLOTS, report_plots, write_report
     from .synth import write_synthetic
 
     out = check_output_dir(args.out)
@@ -329,7 +329,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from render.run import RunScene, load_run, render_run
 
     from .explain import explain_run
-    from .parallel import beside
+    from .parallel import Claims, beside
 
     n = result.plan.timeline.n_frames
     volumes = {p.name: {p.A.name: p.A.whole, p.B.name: p.B.whole} for p in result.problems}
@@ -338,15 +338,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                      volumes=volumes, groups=groups)
     why = explain_run(run)    # once, for the viewer and the report; before the cache goes
     # the viewer and the report's group plots in a forked process (it inherits the frames held
-    # in memory) while this one renders in its one OpenGL context: both cores, about even
-    with beside(_demo_viewer_and_plots, (run, out / "viewer", scene, why, groups),
+    # in memory) while this one renders in its one OpenGL context, then draws the group plots
+    # the other has not begun: both cores busy to the end
+    claims = Claims(k["name"] for k in json.loads((run / "result.json").read_text())["key"])
+    with beside(_demo_viewer_and_plots, (run, out / "viewer", scene, why, groups, claims),
                 _progress(args)) as side:
         render_run(run, views=("figures", "sheet"), size=(480, 360), progress=_progress(args),
                    scene=scene)
-        viewer, plots = side()
+        plots = report_plots(run, groups=groups, claim=claims.claim)   # and paths, frames
+        viewer, theirs = side()
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
-                          viewer="viewer", explanations=why, groups=groups, plots=plots,
-                          given=("group",))
+                          viewer="viewer", explanations=why, groups=groups,
+                          plots={**plots, **theirs}, given=PLOTS)
     dropped = []
     for name, keep in (("cache", args.keep_cache), ("solutions", args.keep_solutions)):
         if not keep and (run / name).exists():

@@ -13,7 +13,7 @@ import os
 from typing import Any, Callable, Iterator, Sequence
 
 __all__ = ["default_workers", "keep_freed_memory", "ahead", "thread_map", "forked_pool",
-           "inherited", "forked_map", "beside", "can_fork", "stop_on_signals", "STOP_SIGNALS"]
+           "inherited", "forked_map", "beside", "Claims", "can_fork", "stop_on_signals", "STOP_SIGNALS"]
 
 STOP_SIGNALS = ("SIGTERM", "SIGHUP")
 """Signals that `stop_on_signals` turns into `mhvcsp.errors.Interrupted` besides Ctrl-C's SIGINT:
@@ -304,6 +304,27 @@ def forked_map(fn: Callable, items: Sequence, workers: int | None = None) -> lis
     if first_error is not None:
         raise first_error[1]
     return [done[r][0] for r in range(len(items))]
+
+
+class Claims:
+    """Names each taken once, by whichever process asks first: made before a fork (`beside`),
+    it is shared by the parent and the child, so both can work through one list of items
+    (the demo's group plots) without either doing one twice."""
+
+    def __init__(self, names):
+        import multiprocessing as mp
+
+        self.names = tuple(names)
+        self._taken = mp.get_context("fork" if can_fork() else "spawn").Array("b", len(self.names))
+
+    def claim(self, name) -> bool:
+        """Whether `name` was not taken yet (it is now)."""
+        i = self.names.index(name)
+        with self._taken.get_lock():
+            if self._taken[i]:
+                return False
+            self._taken[i] = 1
+            return True
 
 
 def _beside_child(fn: Callable, args: tuple, conn, parent: int) -> None:

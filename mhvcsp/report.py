@@ -230,12 +230,13 @@ PLOTS = ("group", "paths", "frames")
 
 
 def report_plots(run: str | Path, *, groups: Mapping | None = None,
-                 which: tuple = PLOTS) -> dict[str, str]:
+                 which: tuple = PLOTS, claim=None) -> dict[str, str]:
     """The plots of the report of the run folder `run`, each an embedded PNG (``<img>``):
     ``"group NAME"`` per key segment with solutions, ``"paths"`` and ``"frames"`` when the run
     has them, of the kinds in `which` (`PLOTS`). They need no renders, so ``mhvcsp demo`` draws
     the group plots in a second process while the first renders; `write_report` draws the
-    kinds it is not given. `groups` as there.
+    kinds it is not given. `groups` as there. `claim(name)`: whether to draw the group plot of
+    key `name` (`mhvcsp.parallel.Claims.claim`: both processes draw those the other has not).
     """
     from .search.result import SOLUTION_COLUMNS
 
@@ -250,7 +251,7 @@ def report_plots(run: str | Path, *, groups: Mapping | None = None,
         refined = bool(k.get("refined"))
         csv_path = run / "solutions" / f"{name}{'.refined' if refined else ''}.csv"
         in_memory = not refined and name in (groups or {})
-        if k["solutions"] and (in_memory or csv_path.exists()):
+        if k["solutions"] and (in_memory or csv_path.exists()) and (claim is None or claim(name)):
             sol = ({c: np.asarray(getattr(groups[name], c)) for c in SOLUTION_COLUMNS}
                    if in_memory else _solutions(csv_path))
             plots[f"group {name}"] = _group_plot(sol, k["chosen"], truth.get(name),

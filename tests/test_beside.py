@@ -55,3 +55,19 @@ def test_an_error_here_kills_it_at_once():
         raise ValueError("the body failed")
     assert time.monotonic() - t0 < 10
     assert not child.is_running() or child.status() == psutil.STATUS_ZOMBIE
+
+
+def _claim_all(claims, report):
+    return [n for n in claims.names if claims.claim(n)]
+
+
+def test_claims_are_taken_once_between_the_two_processes():
+    from mhvcsp.parallel import Claims
+
+    claims = Claims(["a", "b", "c", "d"])
+    assert claims.claim("b")
+    with beside(_claim_all, (claims,)) as result:
+        theirs = result()
+    mine = [n for n in claims.names if claims.claim(n)]
+    assert sorted(theirs + mine) == ["a", "c", "d"] and not set(theirs) & set(mine)
+    assert theirs == ["a", "c", "d"]   # they ran to the end before we asked again
