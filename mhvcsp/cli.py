@@ -292,6 +292,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0 if result.passed else 1
 
 
+def _demo_viewer_and_plots(run, viewer, scene, why, groups, claims, progress):
+    """The demo's viewer and the report's group plots (`mhvcsp.report.report_plots`) that the
+    renders' process has not claimed by then: (folder, plots)."""
+    from render.viewer import build_viewer
+
+    from .report import report_plots
+
+    folder = build_viewer(run, viewer, scene=scene, explanations=why, progress=progress)
+    return folder, report_plots(run, groups=groups, which=("group",), claim=claims.claim)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     """Synthetic capture -> edit -> renders -> report, in ``--out``; data is reused."""
     import json
@@ -300,7 +311,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     from .edit import run_edit
     from .io import check_output_dir
-    from .report import write_report
+    from .report import PLOTS, report_plots, write_report
     from .synth import write_synthetic
 
     out = check_output_dir(args.out)
@@ -316,22 +327,29 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     result = run_edit(data / "edit.toml", run, workers=None, hold_frames=True,
                       progress=_progress(args))   # renders, figures and viewer read each frame once
     from render.run import RunScene, load_run, render_run
-    from render.viewer import build_viewer
 
     from .explain import explain_run
+    from .parallel import Claims, beside
 
     n = result.plan.timeline.n_frames
     volumes = {p.name: {p.A.name: p.A.whole, p.B.name: p.B.whole} for p in result.problems}
     groups = {name: g for name, (g, _) in result.solution_groups().items()}
     scene = RunScene(load_run(run), actors=result.plan.actors, script=result.plan.script,
                      volumes=volumes, groups=groups)
-    render_run(run, views=("figures", "sheet"), size=(480, 360), progress=_progress(args),
-               scene=scene)
     why = explain_run(run)    # once, for the viewer and the report; before the cache goes
-    viewer = build_viewer(run, out / "viewer", scene=scene, explanations=why,
-                          progress=_progress(args))
+    # the viewer and the report's group plots in a forked process (it inherits the frames held
+    # in memory) while this one renders in its one OpenGL context, then draws the group plots
+    # the other has not begun: both cores busy to the end
+    claims = Claims(k["name"] for k in json.loads((run / "result.json").read_text())["key"])
+    with beside(_demo_viewer_and_plots, (run, out / "viewer", scene, why, groups, claims),
+                _progress(args)) as side:
+        render_run(run, views=("figures", "sheet"), size=(480, 360), progress=_progress(args),
+                   scene=scene)
+        plots = report_plots(run, groups=groups, claim=claims.claim)   # and paths, frames
+        viewer, theirs = side()
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
-                          viewer="viewer", explanations=why, groups=groups)
+                          viewer="viewer", explanations=why, groups=groups,
+                          plots={**plots, **theirs}, given=PLOTS)
     dropped = []
     for name, keep in (("cache", args.keep_cache), ("solutions", args.keep_solutions)):
         if not keep and (run / name).exists():
