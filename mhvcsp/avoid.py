@@ -19,7 +19,8 @@ import numpy as np
 from .overlap import DEFAULT_PAIRS, TOLERANCE_M3, FrameSource, check_frames
 from .parallel import forked_map
 
-__all__ = ["SegmentAvoidance", "avoid_collisions", "replace_paths", "ROUNDS", "NEIGHBOURS"]
+__all__ = ["NEIGHBOURS", "ROUNDS", "STRETCH_STEPS", "SegmentAvoidance", "avoid_collisions",
+           "replace_paths", "retimed_timeline", "warp"]
 
 ROUNDS = 8
 """Re-solves per segment at most."""
@@ -45,15 +46,17 @@ class SegmentAvoidance:
     worst_before_m3: float
     remaining: list         # [{"frame", "volume_m3", "suggestion"}]
     seconds: float
+    retimed: dict | None = None  # {"actor", "factor", "bend", "slow_first", "source_frames"}
 
     def to_json(self) -> dict:
         return {"segment": self.segment, "overlapping_before": self.frames,
                 "worst_before_m3": self.worst_before_m3, "constrained": self.constrained,
                 "rounds": self.rounds, "status": self.status, "objective": self.objective,
-                "remaining": self.remaining, "collision_free": not self.remaining}
+                "remaining": self.remaining, "collision_free": not self.remaining,
+                **({"retimed": self.retimed} if self.retimed else {})}
 
 
-def _suggestion(seg, keys, before: bool, after: bool) -> str:
+def _suggestion(seg, keys, before: bool, after: bool, stretch: float = 1.0) -> str:
     near = []
     if before:
         near.append(f"key segment {keys[seg.index - 1].name!r} before it")
@@ -62,8 +65,10 @@ def _suggestion(seg, keys, before: bool, after: bool) -> str:
     where = " or ".join(near) if near else "a key segment"
     return (f"the original motions walk into each other here with no room to pass by moving the "
             f"roots: move {where} (its edit sets where the actors start), shorten {seg.name} "
-            f"(end or start its source ranges where they still pass), or let its timing stretch "
-            f"(not built yet)")
+            f"(end or start its source ranges where they still pass), or "
+            + (f"let its timing stretch further than [path] stretch = {stretch:g} (at most 8)"
+               if stretch > 1.0 else "let its timing stretch ([path] stretch = 2 in the edit "
+               "script: one actor may wait or hurry, up to that factor)"))
 
 
 def _transforms_with(edits: dict, seg, first: int, paths: dict):
@@ -160,10 +165,8 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
 def _avoid_segment(seg, per, *, source, plan, edits, options, pairs, tolerance_m3, frame_voxels):
     """`avoid_collisions` of one segment: ``(SegmentAvoidance or None, [(segment index, actor,
     PathResult)], {actor: (seg.length, 3) edits})``."""
-    from .collisions import joint_paths, proxy_gaps
 
     keys = plan.timeline.keys
-    pitch = plan.pitch
     t_start = time.perf_counter()
     first = per["A"]["first"]
     frames_t = list(range(seg.start, seg.stop))
@@ -177,13 +180,91 @@ def _avoid_segment(seg, per, *, source, plan, edits, options, pairs, tolerance_m
     fixed = np.zeros(m + 1, bool)
     fixed[0] = per["A"]["before"]
     fixed[m] = fixed[m] or per["A"]["after"]
-    free = {j for j in range(m + 1) if not fixed[j]}
-    part_a, part_b = pairs[0]
-    proxies = _LazyProxies(per, frame_voxels, {"A": part_a, "B": part_b}, pitch)
+    ctx = _Context(seg=seg, first=first, frames_t=frames_t, fixed=fixed, source=source,
+                   plan=plan, edits=edits, options=options, pairs=pairs,
+                   tolerance_m3=tolerance_m3, frame_voxels=frame_voxels)
+    best, remaining, rounds, status, constrained = _rounds(ctx, per, current, vol)
+    retimed: dict = {}
+    if remaining and options.stretch > 1.0:
+        found = _retime(ctx, per, current, remaining)
+        if found is not None:
+            best, remaining, rounds2, status, retimed = found
+            rounds += rounds2
+    to_j = ctx.to_j
+    before_f = {a: float(current[a].objective) for a in ("A", "B")}
+    objective = {"unconstrained": sum(before_f.values())}
+    replaced, new_edits = [], {}
+    if best is not None:
+        for a in ("A", "B"):
+            new_edits[a] = best[a].edits[first:first + seg.length]
+            replaced.append((seg.index, a, best[a]))
+        after_f = {a: float(best[a].objective) for a in ("A", "B")}
+        objective.update({"constrained": sum(after_f.values()),
+                          "increase": sum(after_f.values()) - sum(before_f.values()),
+                          **{a: {"unconstrained": before_f[a], "constrained": after_f[a]}
+                             for a in ("A", "B")}})
+    suggestion = _suggestion(seg, keys, bool(per["A"]["before"]), bool(per["A"]["after"]),
+                             options.stretch)
+    report = SegmentAvoidance(
+        segment=seg.name, frames=bad, constrained=sorted(t for t in frames_t
+                                                         if to_j[t] in constrained),
+        rounds=rounds, status=status, objective=objective,
+        worst_before_m3=float(np.max(vol)),
+        remaining=[{"frame": t, "volume_m3": v, "suggestion": suggestion}
+                   for t, v in remaining],
+        seconds=time.perf_counter() - t_start, retimed=retimed or None)
+    return report, replaced, new_edits
+
+
+@dataclass(frozen=True, eq=False)
+class _Context:
+    """What every solve of one segment shares."""
+
+    seg: object
+    first: int
+    frames_t: list
+    fixed: np.ndarray
+    source: object
+    plan: object
+    edits: dict
+    options: object
+    pairs: tuple
+    tolerance_m3: float
+    frame_voxels: object
+
+    @property
+    def m(self) -> int:
+        return len(self.fixed) - 1
+
+    @property
+    def free(self) -> set:
+        return {j for j in range(self.m + 1) if not self.fixed[j]}
+
+    @property
+    def to_j(self) -> dict:
+        return {t: self.first + (t - self.seg.start) for t in self.frames_t}
+
+    def check(self, paths, source=None) -> np.ndarray:
+        """(len(frames_t),) m^3: the segment's frames with these paths."""
+        return check_frames(source or self.source,
+                            _transforms_with(self.edits, self.seg, self.first, paths),
+                            self.frames_t, self.plan.script.keys, default=self.pairs)[0]
+
+
+def _rounds(ctx: _Context, per: dict, current: dict, vol: np.ndarray, source=None):
+    """The joint re-solve of one segment, raising the constraints' targets up to `ROUNDS`
+    times: ``(best paths {actor: PathResult} or None, remaining [(frame, m^3)], rounds, status,
+    constrained {path frame: clearance})``."""
+    from .collisions import joint_paths, proxy_gaps
+
+    pitch = ctx.plan.pitch
+    free, fixed, m, to_j = ctx.free, ctx.fixed, ctx.m, ctx.to_j
+    tolerance_m3, options = ctx.tolerance_m3, ctx.options
+    part_a, part_b = ctx.pairs[0]
+    proxies = _LazyProxies(per, ctx.frame_voxels, {"A": part_a, "B": part_b}, pitch)
     seg_in = {a: {"roots": per[a]["roots"], "facings": per[a]["facings"], "fixed": fixed,
                   "start_roots": current[a].roots[:, :2], "start_facings": current[a].facings}
               for a in ("A", "B")}
-    to_j = {t: first + (t - seg.start) for t in frames_t}
     clear = float(options.clearance)
 
     def gap(j, paths):
@@ -197,13 +278,13 @@ def _avoid_segment(seg, per, *, source, plan, edits, options, pairs, tolerance_m
     # targets for the proxies' gap, raised only as far as the voxels need (at most to the
     # clearance, where the proxies alone guarantee no overlap)
     constrained: dict = {}
-    for t, v in zip(frames_t, vol):
+    for t, v in zip(ctx.frames_t, vol):
         if v > tolerance_m3:
             for j in _dilate([to_j[t]], free, NEIGHBOURS):
                 want = gap(j, current) + (step(v) if j == to_j[t] else 0.5 * step(v))
                 constrained[j] = min(clear, max(constrained.get(j, -np.inf), want))
     best, best_vol, rounds, status = None, float(np.sum(vol)), 0, "not solved"
-    remaining = [(t, float(v)) for t, v in zip(frames_t, vol) if v > tolerance_m3]
+    remaining = [(t, float(v)) for t, v in zip(ctx.frames_t, vol) if v > tolerance_m3]
     solvers: dict = {}
     start = seg_in
     for rounds in range(1, ROUNDS + 1):
@@ -218,11 +299,10 @@ def _avoid_segment(seg, per, *, source, plan, edits, options, pairs, tolerance_m
             start = {a: {**seg_in[a], "start_roots": res.paths[a].roots[:, :2],
                          "start_facings": res.paths[a].facings} for a in ("A", "B")}
         status = res.status
-        v2, _ = check_frames(source, _transforms_with(edits, seg, first, res.paths),
-                             frames_t, plan.script.keys, default=pairs)
-        still = [(t, float(v)) for t, v in zip(frames_t, v2) if v > tolerance_m3]
+        v2 = ctx.check(res.paths, source)
+        still = [(t, float(v)) for t, v in zip(ctx.frames_t, v2) if v > tolerance_m3]
         if float(np.sum(v2)) < best_vol or (not still and best is None):
-            best, best_vol, remaining = res, float(np.sum(v2)), still
+            best, best_vol, remaining = res.paths, float(np.sum(v2)), still
         if not still:
             break
         raised = False
@@ -236,28 +316,101 @@ def _avoid_segment(seg, per, *, source, plan, edits, options, pairs, tolerance_m
                     raised = True
         if not raised:
             break  # every target is at the clearance already: the proxies cannot help more
-    before_f = {a: float(current[a].objective) for a in ("A", "B")}
-    objective = {"unconstrained": sum(before_f.values())}
-    replaced, new_edits = [], {}
-    if best is not None:
-        for a in ("A", "B"):
-            new_edits[a] = best.paths[a].edits[first:first + seg.length]
-            replaced.append((seg.index, a, best.paths[a]))
-        after_f = {a: float(best.paths[a].objective) for a in ("A", "B")}
-        objective.update({"constrained": sum(after_f.values()),
-                          "increase": sum(after_f.values()) - sum(before_f.values()),
-                          **{a: {"unconstrained": before_f[a], "constrained": after_f[a]}
-                             for a in ("A", "B")}})
-    suggestion = _suggestion(seg, keys, bool(per["A"]["before"]), bool(per["A"]["after"]))
-    report = SegmentAvoidance(
-        segment=seg.name, frames=bad, constrained=sorted(t for t in frames_t
-                                                         if to_j[t] in constrained),
-        rounds=rounds, status=status, objective=objective,
-        worst_before_m3=float(np.max(vol)),
-        remaining=[{"frame": t, "volume_m3": v, "suggestion": suggestion}
-                   for t, v in remaining],
-        seconds=time.perf_counter() - t_start)
-    return report, replaced, new_edits
+    return best, remaining, rounds, status, constrained
+
+
+STRETCH_STEPS = (1.25, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+"""Re-timing factors tried, smallest first, up to the script's ``stretch``."""
+
+BENDS = (0.5, 0.25, 0.75)
+"""Where (fraction of the segment) a re-timing changes from its slow part to its fast one."""
+
+
+def warp(m: int, factor: float, bend: float, slow_first: bool) -> np.ndarray | None:
+    """(m+1,) int64: the path frame shown at each path frame ``0..m`` under a re-timing.
+
+    Piecewise linear, monotone, both ends kept: slope ``1 / factor`` up to `bend` (of the
+    segment) and the rest as fast as needed to catch up (`slow_first`: the actor waits
+    first, then hurries), or mirrored (hurries first, then waits). None when catching up would
+    need a slope above `factor`, or when it changes no frame."""
+    if not (factor > 1.0 and 0.0 < bend < 1.0 and m >= 2):
+        return None
+    u = np.arange(m + 1) / m
+    b = bend if slow_first else 1.0 - bend
+    v_b = b / factor if slow_first else 1.0 - (1.0 - b) / factor
+    if v_b / b > factor + 1e-12 or (1.0 - v_b) / (1.0 - b) > factor + 1e-12:
+        return None
+    g = np.where(u <= b, u * v_b / b, v_b + (u - b) * (1.0 - v_b) / (1.0 - b))
+    w = np.clip(np.floor(g * m + 0.5).astype(np.int64), 0, m)
+    w[0], w[m] = 0, m
+    w = np.maximum.accumulate(w)
+    return None if np.array_equal(w, np.arange(m + 1)) else w
+
+
+def retimed_timeline(timeline, actor: str, seg, shown: np.ndarray):
+    """`timeline` with `actor`'s source frames at `seg`'s timeline frames replaced."""
+    import dataclasses
+
+    source = {a: np.array(s) for a, s in timeline.source.items()}
+    source[actor][seg.start:seg.stop] = shown
+    for s in source.values():
+        s.setflags(write=False)
+    if not dataclasses.is_dataclass(timeline):   # a stand-in (tests)
+        out = type(timeline)(**vars(timeline))
+        out.source = source
+        return out
+    segments = tuple(dataclasses.replace(s, frames={**s.frames, actor: np.array(shown)})
+                     if s is seg or (s.kind == seg.kind and s.index == seg.index) else s
+                     for s in timeline.segments)
+    return dataclasses.replace(timeline, segments=segments, source=source)
+
+
+def _retime(ctx: _Context, per: dict, current: dict, remaining: list):
+    """Re-time one actor's source frames over the segment (`warp`, factors up to the script's
+    ``stretch``, smallest first) where the roots alone left frames overlapping: each re-timing
+    is tried with the paper's path of the re-timed actor, then (for the two closest) with the
+    joint re-solve. ``(paths, remaining, rounds, status, retimed)`` of the first that frees
+    every frame, or None (nothing is changed)."""
+    from .paths import transitional_path
+
+    seg, m, first = ctx.seg, ctx.m, ctx.first
+    options = ctx.options
+    tried = []
+    for factor in [f for f in STRETCH_STEPS if f < options.stretch] + [float(options.stretch)]:
+        for actor in ("A", "B"):
+            for slow_first in (True, False):
+                for bend in BENDS:
+                    w = warp(m, factor, bend, slow_first)
+                    if w is None or any(np.array_equal(w, x[2]) and actor == x[1]
+                                        for x in tried):
+                        continue
+                    p = per[actor]
+                    mine = {**p, "frames": np.asarray(p["frames"])[w], "roots": p["roots"][w],
+                            "facings": p["facings"][w]}
+                    e = current[actor].edits
+                    path = transitional_path(
+                        mine["roots"], mine["facings"],
+                        edit_before=e[0] if p["before"] else None,
+                        edit_after=e[m] if p["after"] else None, options=options)
+                    mine["path"] = path
+                    per_w = {**per, actor: mine}
+                    paths = {**current, actor: path}
+                    shown = mine["frames"][first:first + seg.length]
+                    src = FrameSource(retimed_timeline(ctx.source.timeline, actor, seg, shown),
+                                      ctx.source.problems, ctx.source.frames, ctx.source.pitch)
+                    vol = ctx.check(paths, src)
+                    record = {"actor": actor, "factor": float(factor), "bend": float(bend),
+                              "slow_first": bool(slow_first),
+                              "source_frames": [int(f) for f in shown]}
+                    if not np.any(vol > ctx.tolerance_m3):
+                        return paths, [], 0, path.status, record
+                    tried.append((float(np.sum(vol)), actor, w, per_w, paths, src, vol, record))
+    tried.sort(key=lambda x: x[0])
+    for _, actor, w, per_w, paths, src, vol, record in tried[:2]:
+        best, still, rounds, status, _ = _rounds(ctx, per_w, paths, vol, src)
+        if best is not None and not still:
+            return best, [], rounds, status, record
+    return None
 
 
 def replace_paths(outcomes: list, replaced: list) -> list:

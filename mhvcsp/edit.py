@@ -543,6 +543,19 @@ def assemble(
     collisions, replaced = avoid_collisions(plan, problems, frame_vox, collision_inputs, edits,
                                             options, workers=workers)
     outcomes = replace_paths(outcomes, replaced)
+    retimed = [(next(s for s in trans if s.name == r.segment), r.retimed) for r in collisions
+               if r.retimed]
+    if retimed:  # [path] stretch re-timed an actor there: the timeline shows its new frames
+        import dataclasses
+
+        from .avoid import retimed_timeline
+
+        for seg, rec in retimed:
+            shown = np.asarray(rec["source_frames"], dtype=np.int64)
+            tl = retimed_timeline(tl, rec["actor"], seg, shown)
+            roots[rec["actor"]][seg.start:seg.stop] = np.stack(
+                [frame_vox.root(rec["actor"], int(f)) for f in shown])
+        plan = dataclasses.replace(plan, timeline=tl)
     timing["collisions"] = time.perf_counter() - t0
     transforms = {a: transform_4x4(edits[a]) for a in ("A", "B")}
     baseline = {}

@@ -19,8 +19,38 @@ import numpy as np
 from .volumes.mhv import MHV, unpack_frames as _bits
 from .volumes.voxel import voxel_keys as _keys
 
-__all__ = ["quality_metrics", "overlap_per_frame", "contact_summary", "truth_comparison",
+__all__ = ["quality_metrics", "dynamics_summary", "overlap_per_frame", "contact_summary", "truth_comparison",
            "truth_chain"]
+
+
+def dynamics_summary(transitional: list) -> dict:
+    """``metrics.dynamics``: the transitional paths between two key segments against linear
+    interpolation of the key edits. The path NLP minimises eq. 19 (`objective`, acceleration
+    and velocity terms weighted by ``delta``), so a path solved alone never exceeds linear
+    interpolation's objective; linear interpolation keeps the accelerations almost exactly
+    (its edit is affine in time), so its ``acceleration_rms`` is the floor, not a bar. A path
+    re-solved to keep the bodies apart (``method`` ``ipopt-collisions``) is compared with a
+    linear interpolation that walks through the other actor."""
+    rows = [t for t in transitional if "linear" in t]
+    alone = [t for t in rows if t["method"] != "ipopt-collisions"]
+    apart = [t for t in rows if t["method"] == "ipopt-collisions"]
+    tol = 1e-12
+
+    def worst(items, key):
+        return max((float(t[key]) for t in items), default=0.0)
+
+    return {"paths": len(rows),
+            "objective_at_most_linear": sum(t["objective"] <= t["linear"]["objective"] + tol
+                                            for t in rows),
+            "acceleration_at_most_linear": sum(
+                t["acceleration_rms"] <= t["linear"]["acceleration_rms"] + tol for t in rows),
+            "solved_alone": {"paths": len(alone), "objective_at_most_linear": sum(
+                t["objective"] <= t["linear"]["objective"] + tol for t in alone),
+                "worst_acceleration_rms": worst(alone, "acceleration_rms")},
+            "kept_apart": {"paths": len(apart), "segments": sorted({t["name"] for t in apart}),
+                           "worst_acceleration_rms": worst(apart, "acceleration_rms"),
+                           "worst_velocity_rms": worst(apart, "velocity_rms")},
+            "unit": "m/frame^2 (acceleration), m/frame (velocity)"}
 
 
 def _match(a: MHV, b: MHV, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -243,11 +273,12 @@ def quality_metrics(result) -> dict:
                 "acceleration_rms": float(p.metrics.acceleration_rms),
                 "velocity_rms": float(p.metrics.velocity_rms)}
         if base is not None:
+            item["objective"] = float(p.objective)
             item["linear"] = {"objective": float(base.objective),
                               "acceleration_rms": float(base.metrics.acceleration_rms),
                               "velocity_rms": float(base.metrics.velocity_rms)}
         trans.append(item)
-    out = {"key": keys, "transitional": trans}
+    out = {"key": keys, "transitional": trans, "dynamics": dynamics_summary(trans)}
     if getattr(result, "check", None) is not None:
         out["frames"] = result.check.to_json()  # every timeline frame (mhvcsp.overlap)
     truth = truth_comparison(result)

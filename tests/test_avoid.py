@@ -77,3 +77,121 @@ def test_frames_the_solver_cannot_free_are_reported_with_a_suggestion(monkeypatc
     assert np.all(edits["A"] == 0) and np.all(edits["B"] == 0)   # nothing half-applied
     assert "increase" not in r.objective
     assert r.objective["unconstrained"] == pytest.approx(0.0, abs=1e-20)
+
+
+def _capsules(xa, xb, radius=0.12):
+    """Timeline = path frames 0..m (key 'k0' at 0, key 'k1' at m, T1 between): upright
+    capsules (`radius` m, 1 m tall) at x = xa[j] (A) and xb[j] (B) on the ground line y = 0."""
+    m = len(xa) - 1
+    n = m + 1
+
+    def at(x):
+        return trimesh.creation.capsule(height=1.0, radius=radius, count=[16, 16]) \
+            .apply_translation([x, 0.0, 1.0])
+
+    actors = {a: SimpleNamespace(name=a, parts={"body": [at(x) for x in xs]}, head=None)
+              for a, xs in (("A", xa), ("B", xb))}
+    store = FrameStore(actors, {a: frame_shapes(actors[a], range(n), workers=1) for a in "AB"},
+                       PITCH)
+    keys = [SimpleNamespace(name="k0", start=0, stop=1),
+            SimpleNamespace(name="k1", start=m, stop=m + 1)]
+    timeline = SimpleNamespace(n_frames=n, keys=keys, source={a: np.arange(n) for a in "AB"})
+    plan = SimpleNamespace(timeline=timeline, pitch=PITCH, script=SimpleNamespace(keys=[]))
+    seg = SimpleNamespace(name="T1", index=1, start=1, stop=m, length=m - 1)
+    per = {}
+    for a in "AB":
+        roots = np.array([store.root(a, f) for f in range(n)])
+        facings = np.repeat(np.array([[1.0, 0.0]]), n, axis=0)
+        per[a] = {"frames": np.arange(n), "roots": roots, "facings": facings, "first": 1,
+                  "before": True, "after": True,
+                  "path": carry_path(roots, facings, edit=[0.0, 0.0, 0.0])}
+    edits = {a: np.zeros((n, 3)) for a in "AB"}
+    return plan, store, seg, per, edits
+
+
+# A waits at x = 0 and leaves after frame 4; B walks in and reaches x = 0 at frame 4: on frames
+# 3..5 the capsules (0.24 m apart at contact) stand 0.15 m and less apart. Only B waiting
+# (slowing down first, then catching up) lets them pass without moving either root.
+XA = [0.0, 0.0, 0.0, 0.0, 0.0, 0.15, 0.3, 0.45, 0.6]
+XB = [-0.6, -0.45, -0.3, -0.15, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+
+def _roots_stay(monkeypatch):
+    """The joint re-solve cannot move the roots (returns its warm start), as when IPOPT fails."""
+    def stuck(segments, proxies, constrained, **_):
+        paths = {a: carry_path(segments[a]["roots"], segments[a]["facings"], edit=[0.0, 0.0, 0.0])
+                 for a in segments}
+        return JointResult(paths=paths, gaps={}, status="Maximum_Iterations_Exceeded",
+                           success=False, iterations=0, constraints=0)
+
+    monkeypatch.setattr(mhvcsp.collisions, "joint_paths", stuck)
+
+
+def test_capsules_that_cannot_pass_in_time_are_reported_with_the_stretch_suggestion(monkeypatch):
+    _roots_stay(monkeypatch)
+    plan, store, seg, per, edits = _capsules(XA, XB)
+    (r,), _ = avoid_collisions(plan, [], store, [(seg, per)], edits, PathOptions(), workers=1)
+    assert [x["frame"] for x in r.remaining] == [3, 4, 5]    # |xa - xb| = 0.15, 0, 0.15 m
+    assert all("[path] stretch = 2" in x["suggestion"] for x in r.remaining)
+    assert r.retimed is None and "retimed" not in r.to_json()
+
+
+def test_stretch_retimes_one_actor_and_frees_every_frame(monkeypatch):
+    from mhvcsp.avoid import FrameSource, check_frames, retimed_timeline
+
+    _roots_stay(monkeypatch)
+    plan, store, seg, per, edits = _capsules(XA, XB)
+    (r,), replaced = avoid_collisions(plan, [], store, [(seg, per)], edits,
+                                      PathOptions(stretch=4.0), workers=1)
+    assert not r.remaining and r.to_json()["collision_free"]
+    rt = r.to_json()["retimed"]
+    assert 1.0 < rt["factor"] <= 4.0
+    assert {a for _, a, _ in replaced} == {"A", "B"}
+    shown = rt["source_frames"]
+    assert len(shown) == 7 and shown == sorted(shown) and 0 <= shown[0] and shown[-1] <= 8
+    # the closed form: either B waits or A hurries; at every frame they stay >= 0.24 m apart
+    xa = [XA[f] for f in shown] if rt["actor"] == "A" else XA[1:8]
+    xb = [XB[f] for f in shown] if rt["actor"] == "B" else XB[1:8]
+    assert rt["slow_first"] == (rt["actor"] == "B")
+    assert all(a - b >= 0.24 - 1e-9 for a, b in zip(xa, xb))
+    assert np.allclose(edits["A"], 0) and np.allclose(edits["B"], 0)   # no root moved
+    # the re-timed timeline passes the per-frame check with the actual voxels
+    tl = retimed_timeline(plan.timeline, rt["actor"], seg, np.array(shown))
+    from mhvcsp.geometry.rigid import transform_4x4
+
+    vol, _ = check_frames(FrameSource(tl, [], store, PITCH),
+                          {a: transform_4x4(edits[a]) for a in "AB"}, range(1, 8), [])
+    assert np.all(vol <= 5e-6)
+    vol0, _ = check_frames(FrameSource(plan.timeline, [], store, PITCH),
+                           {a: transform_4x4(edits[a]) for a in "AB"}, range(1, 8), [])
+    assert np.sum(vol0 > 5e-6) == 3
+
+
+def test_stretch_is_not_used_where_the_roots_suffice():
+    plan, store, seg, per, edits = _setup()
+    (r,), _ = avoid_collisions(plan, [], store, [(seg, per)], edits, PathOptions(stretch=8.0),
+                               workers=1)
+    plan2, store2, seg2, per2, edits2 = _setup()
+    (r2,), _ = avoid_collisions(plan2, [], store2, [(seg2, per2)], edits2, PathOptions(),
+                                workers=1)
+    assert r.retimed is None and not r.remaining and r.to_json() == r2.to_json()
+    assert np.array_equal(edits["A"], edits2["A"]) and np.array_equal(edits["B"], edits2["B"])
+
+
+@pytest.mark.parametrize("m", [2, 5, 8, 30])
+@pytest.mark.parametrize("factor", [1.25, 2.0, 4.0, 8.0])
+def test_warp_is_monotone_keeps_its_ends_and_its_factor(m, factor):
+    from mhvcsp.avoid import BENDS, warp
+
+    for bend in BENDS:
+        for slow_first in (True, False):
+            w = warp(m, factor, bend, slow_first)
+            if w is None:
+                continue
+            assert w[0] == 0 and w[-1] == m and np.all(np.diff(w) >= 0)
+            assert not np.array_equal(w, np.arange(m + 1))
+            # a step of the piecewise-linear map is at most `factor` frames, rounded
+            assert np.diff(w).max() <= int(np.ceil(factor)) + 1
+    assert warp(8, 1.0, 0.5, True) is None
+    # slow first: the first half shows half as many frames at factor 2
+    assert list(warp(8, 2.0, 0.5, True)) == [0, 1, 1, 2, 2, 4, 5, 7, 8]

@@ -298,6 +298,9 @@ BAD = [
     (["path", "delta"], 1.5, "path.delta", "at most 1"),
     (["path", "lamda"], 1.0, "path.lamda", "did you mean 'lambda'"),
     (["path", "v_k"], -1, "path.v_k", "at least 0"),
+    (["path", "stretch"], 0.5, "path.stretch", "at least 1"),
+    (["path", "stretch"], 9, "path.stretch", "at most 8"),
+    (["path", "stretch"], "2", "path.stretch", "must be a number"),
 ]
 
 

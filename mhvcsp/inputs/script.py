@@ -35,7 +35,10 @@ Defaults
                           slide by every ``dt`` in ``lo..hi`` (B's shifted ranges must stay in
                           B's capture and keep the key order, checked with the capture)
 ``path``                  ``delta = 0.5``, ``lambda = 1.0``, ``alpha = 20.0``, ``v_k = 0.02``
-                          (metres per frame), ``r_k = 0.02`` (facing change per frame)
+                          (metres per frame), ``r_k = 0.02`` (facing change per frame),
+                          ``clearance = 0.02``, ``collisions = true``, ``stretch = 1`` (in
+                          [1, 8]: how far a transitional segment may be re-timed where moving
+                          the roots cannot keep the bodies apart; 1 never re-times)
 ========================  ==========================================================
 
 Motion-capture actors
@@ -118,7 +121,7 @@ _KEY_FIELDS = ("name", "between", "type", "mode", "parts", "forbid", "visibility
 _VIS_KEYS = ("half_angle", "range", "occlusion", "frames")
 _TOL_KEYS = ("frames", "contact")
 _BOUNDS_KEYS = ("L", "theta_A", "theta_B")
-_PATH_KEYS = ("delta", "lambda", "alpha", "v_k", "r_k", "clearance", "collisions")
+_PATH_KEYS = ("delta", "lambda", "alpha", "v_k", "r_k", "clearance", "collisions", "stretch")
 
 
 class KeyRangeError(ScriptError, SegmentError):
@@ -363,6 +366,11 @@ class PathOptions:
         paths constrain (`mhvcsp.collisions`), >= 0.
     collisions : bool
         Keep the forbidden pairs apart on every transitional frame (METHOD.md section 8).
+    stretch : float
+        Largest factor by which a transitional segment's source frames may be slowed down (and
+        sped up) where moving the roots cannot keep the bodies apart (`mhvcsp.avoid`): a
+        monotone re-timing with both ends fixed, tried only for such frames. 1 (the default)
+        never re-times.
     """
 
     delta: float = 0.5
@@ -375,6 +383,7 @@ class PathOptions:
     max_iter: int = 200
     clearance: float = 0.02
     collisions: bool = True
+    stretch: float = 1.0
 
     def __post_init__(self):
         checks = {
@@ -385,6 +394,8 @@ class PathOptions:
             "r_k": (self.r_k >= 0.0, "a turn rate >= 0 in radians per frame"),
             "tol": (self.tol > 0.0, "a positive number"),
             "clearance": (self.clearance >= 0.0, "a distance >= 0 in metres"),
+            "stretch": (1.0 <= self.stretch <= 8.0,
+                        "a factor in [1, 8] (1: never re-time a transitional segment)"),
         }
         for name, (ok, what) in checks.items():
             value = getattr(self, name)
@@ -547,7 +558,8 @@ class EditScript:
             "actors": actors,
             "key": keys,
             "path": {"delta": p.delta, "lambda": p.lam, "alpha": p.alpha, "v_k": p.v_k,
-                     "r_k": p.r_k, "clearance": p.clearance, "collisions": p.collisions},
+                     "r_k": p.r_k, "clearance": p.clearance, "collisions": p.collisions,
+                     **({} if p.stretch == 1.0 else {"stretch": p.stretch})},
         }
 
 
@@ -964,6 +976,8 @@ def _parse(ctx: _Ctx, data: Mapping[str, Any]) -> EditScript:
         r_k=_number(ctx, path_t, "r_k", "path", 0.02, lo=0.0),
         clearance=_number(ctx, path_t, "clearance", "path", 0.02, lo=0.0, unit=" metres"),
         collisions=_bool(ctx, path_t, "collisions", "path", True),
+        stretch=_number(ctx, path_t, "stretch", "path", 1.0, lo=1.0, hi=8.0,
+                        unit=" (a re-timing factor; 1 never re-times)"),
     )
     return EditScript(source=ctx.source, base_dir=ctx.base_dir, fps=fps, units=units, up=up,
                       grid=grid, actors=actors, keys=tuple(keys), path=path, anchor=anchor)
