@@ -195,3 +195,21 @@ def test_warp_is_monotone_keeps_its_ends_and_its_factor(m, factor):
     assert warp(8, 1.0, 0.5, True) is None
     # slow first: the first half shows half as many frames at factor 2
     assert list(warp(8, 2.0, 0.5, True)) == [0, 1, 1, 2, 2, 4, 5, 7, 8]
+
+
+def test_retimed_timeline_changes_only_that_actor_on_that_segment():
+    from mhvcsp.avoid import retimed_timeline
+    from mhvcsp.timeline import build_timeline
+
+    tl = build_timeline([(5, 10), (20, 25)], [(3, 8), (18, 23)], 30, 30)
+    seg = next(s for s in tl.transitionals if s.index == 1)   # A 10..20, B 8..18: 10 frames
+    shown = np.array([10, 10, 11, 12, 14, 16, 17, 18, 19, 19])
+    out = retimed_timeline(tl, "A", seg, shown)
+    assert np.array_equal(out.source["A"][seg.start:seg.stop], shown)
+    assert np.array_equal(np.delete(out.source["A"], range(seg.start, seg.stop)),
+                          np.delete(tl.source["A"], range(seg.start, seg.stop)))
+    assert np.array_equal(out.source["B"], tl.source["B"]) and out.n_frames == tl.n_frames
+    new = next(s for s in out.transitionals if s.index == 1)
+    assert np.array_equal(new.frames["A"], shown) and np.array_equal(new.frames["B"], seg.frames["B"])
+    assert [k.name for k in out.keys] == [k.name for k in tl.keys]
+    assert not out.source["A"].flags.writeable
