@@ -180,6 +180,11 @@ def _print_edit_summary(result) -> None:
         done = "kept apart" if not c.remaining else "NOT collision-free"
         print(f"  {c.segment}: bodies overlapped at {len(c.frames)} frame(s); re-solved both paths "
               f"together, {done}" + (f" (path objective +{inc:.3g})" if inc is not None else ""))
+        if getattr(c, "retimed", None):
+            rt = c.retimed
+            print(f"    re-timed {rt['actor']} there ([path] stretch): "
+                  + ("waits, then hurries" if rt["slow_first"] else "hurries, then waits")
+                  + f", by a factor of {rt['factor']:g} at most")
         for r in c.remaining:
             print(f"    warning: frame {r['frame']} still overlaps by {r['volume_m3'] * 1e6:.1f} cm^3: "
                   f"{r['suggestion']}")
