@@ -310,6 +310,17 @@ def test_placed_source_bricks_equal_plain_kernel(seed, phi):
     want = np.array([kernels.any_centre_in_cone(vox, shifts[q:q + 1], P, apexes[q], axis,
                                                 cos_half, rmax)[0] for q in range(nq)])
     np.testing.assert_array_equal(got, want)
+    # the lazy tree: the same answers, and every brick a query opened holds what `placed` wrote
+    lazy_tree, lazy = sb.placed_lazy(ptxy, psrc, rotation_2d(pose.phi), pivot[:2],
+                                     np.array([pose.x, pose.y]))
+    np.testing.assert_array_equal(lazy_tree.b_start, tree.b_start)
+    np.testing.assert_array_equal(
+        cones.any_in_placed_tree(*lazy_tree.arrays(), lazy, shifts, P, apexes, axis, cos_half,
+                                 half, rmax), want)
+    for bi in np.flatnonzero(lazy[0]):
+        sl = slice(tree.b_start[bi], tree.b_start[bi + 1])
+        np.testing.assert_array_equal(lazy_tree.entries[sl], tree.entries[sl])
+    assert lazy[0].any() or not want.any()   # a hit opened its brick
     # the spheres really bound the placed centres (not only the answers agree), and the bricks
     # hold every placed voxel once
     listed = []

@@ -25,7 +25,7 @@ from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_bricks",
            "any_in_cone_tree", "any_seen_in_cone_tree", "free_depth", "coarse_free",
-           "any_seen_from_table"]
+           "any_seen_from_table", "any_in_placed_tree"]
 
 BRICK = 8
 SUPER = 4
@@ -203,6 +203,22 @@ class SourceBricks:
         ``q' = rot (q - pivot_xy) + to_xy`` (xy metres, z kept) at translation (0, 0)."""
         b_start, entries = _placed_entries(txy, tsrc, self.ncols, self.b_start, self.e_col,
                                            self.e_v0, self.e_v1)
+        return self._moved(b_start, entries, rot, pivot_xy, to_xy)
+
+    def placed_lazy(self, txy: np.ndarray, tsrc: np.ndarray, rot: np.ndarray,
+                    pivot_xy: np.ndarray, to_xy: np.ndarray) -> tuple[ConeTree, tuple]:
+        """`placed` with the entries of each brick written only when a query first opens it:
+        ``(tree, lazy)`` for `any_in_placed_tree` (the tree's entries are garbage until then).
+        A query opens few bricks, and writing every entry of every brick is the most of what
+        `placed` costs."""
+        b_start, filled, t_start, targets = _placed_starts(txy, tsrc, self.ncols, self.b_start,
+                                                           self.e_col)
+        entries = np.empty((int(b_start[-1]), 4), dtype=np.int64)
+        lazy = (filled, self.b_start, self.e_col, self.e_v0, self.e_v1, t_start, targets,
+                np.ascontiguousarray(txy, dtype=np.int64))
+        return self._moved(b_start, entries, rot, pivot_xy, to_xy), lazy
+
+    def _moved(self, b_start, entries, rot, pivot_xy, to_xy) -> ConeTree:
         def move(c):
             out = c.copy()
             out[:, :2] = (c[:, :2] - pivot_xy) @ rot.T + to_xy
@@ -229,6 +245,19 @@ def source_bricks(ijk: np.ndarray, col_start: np.ndarray, pitch: float) -> Sourc
 def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
     """Entries ``(x, y, v0, v1)`` of the placed bricks: every source entry once per target
     column that copies its column."""
+    out_start, filled, t_start, targets = _placed_starts(txy, tsrc, ncols, b_start, e_col)
+    entries = np.empty((out_start[-1], 4), dtype=np.int64)
+    lazy = (filled, b_start, e_col, e_v0, e_v1, t_start, targets, txy)
+    for b in range(b_start.shape[0] - 1):
+        _open_brick(b, out_start, entries, lazy)
+    return out_start, entries
+
+
+@njit(cache=True, nogil=True)
+def _placed_starts(txy, tsrc, ncols, b_start, e_col):
+    """What `_placed_entries` knows before writing an entry: ``(out_start (nb + 1,), filled
+    (nb,) bool all False, t_start (ncols + 1,), targets (nc,))``, the target columns of source
+    column ``col`` being ``targets[t_start[col]:t_start[col + 1]]`` (in `txy` order)."""
     nc = txy.shape[0]
     t_start = np.zeros(ncols + 1, dtype=np.int64)
     for c in range(nc):
@@ -248,19 +277,38 @@ def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
         for e in range(b_start[b], b_start[b + 1]):
             total += t_start[e_col[e] + 1] - t_start[e_col[e]]
     out_start[nb] = total
-    entries = np.empty((total, 4), dtype=np.int64)
-    q = 0
-    for b in range(nb):
-        for e in range(b_start[b], b_start[b + 1]):
-            col = e_col[e]
-            for u in range(t_start[col], t_start[col + 1]):
-                c = targets[u]
-                entries[q, 0] = txy[c, 0]
-                entries[q, 1] = txy[c, 1]
-                entries[q, 2] = e_v0[e]
-                entries[q, 3] = e_v1[e]
-                q += 1
-    return out_start, entries
+    return out_start, np.zeros(nb, dtype=np.bool_), t_start, targets
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _open_brick(b, b_start, entries, lazy):
+    """Write brick `b`'s placed entries (as `_placed_entries` does) if `lazy` (from
+    `SourceBricks.placed_lazy`; an empty ``filled``: every entry is written already) has not."""
+    filled = lazy[0]
+    if filled.shape[0] == 0 or filled[b]:
+        return
+    src_start, e_col, e_v0, e_v1, t_start, targets, txy = (lazy[1], lazy[2], lazy[3], lazy[4],
+                                                           lazy[5], lazy[6], lazy[7])
+    q = b_start[b]
+    for e in range(src_start[b], src_start[b + 1]):
+        col = e_col[e]
+        for u in range(t_start[col], t_start[col + 1]):
+            c = targets[u]
+            entries[q, 0] = txy[c, 0]
+            entries[q, 1] = txy[c, 1]
+            entries[q, 2] = e_v0[e]
+            entries[q, 3] = e_v1[e]
+            q += 1
+    filled[b] = True
+
+
+@njit(cache=True, nogil=True)
+def _all_open():
+    """The `lazy` argument of a tree whose entries are all written."""
+    one = np.zeros(1, dtype=np.int64)
+    none = np.zeros(0, dtype=np.int64)
+    return (np.zeros(0, dtype=np.bool_), one, none, none, none, one, none,
+            np.zeros((0, 2), dtype=np.int64))
 
 
 @njit(cache=True, nogil=True)
@@ -474,10 +522,10 @@ def _occluded(cx, cy, cz, rho, apex, basis, delta, start, cmin, cmax, pad, G):
 @njit(cache=True, nogil=True)
 def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz, pitch,
                apex, axis, cos_half, trig, max_range, basis, delta, start, free, cmin, cmax,
-               pad, G):
+               pad, G, lazy):
     """``(r, v)``: r = -1: no centre of brick `b` in the cone (or seen); -2: all of them
     (sphere inside, and nearer than every free depth it may meet); else the entry whose voxel
-    `v` is inside (and seen)."""
+    `v` is inside (and seen). The brick's entries are written first if `lazy` has not."""
     lo = b_start[b]
     hi = b_start[b + 1]
     if lo == hi:
@@ -488,6 +536,7 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
     state = _sphere(cx, cy, cz, b_radius[b], apex, axis, trig, max_range, 1e-9, np.inf)
     if state < 0:
         return -1, -1
+    _open_brick(b, b_start, entries, lazy)
     near = 0.0
     far = np.inf
     if cmin.shape[1] > 0:
@@ -537,9 +586,30 @@ def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, e
 
 
 @njit(cache=True, nogil=True)
+def any_in_placed_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
+                       lazy, shifts, pitch, apexes, axis, cos_half, half_rad, max_range):
+    """`any_in_cone_tree` of a tree from `SourceBricks.placed_lazy` (its `lazy` tuple after
+    the tree's arrays): the same answers; bricks are written as the queries open them."""
+    return _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
+                     shifts, pitch, apexes, axis, cos_half, half_rad, max_range,
+                     np.zeros((3, 3)), 1.0, np.zeros(1, np.int64), np.zeros(0),
+                     np.zeros((1, 0, 1)), np.zeros((1, 0, 1)), np.zeros(0), 1, lazy)
+
+
+@njit(cache=True, nogil=True)
 def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                           vz, shifts, pitch, apexes, axis, cos_half, half_rad, max_range,
                           basis, delta, start, free, cmin, cmax, pad, G):
+    """`any_in_cone_tree` with occlusion (`_any_seen`), every entry of the tree written."""
+    return _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
+                     shifts, pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta,
+                     start, free, cmin, cmax, pad, G, _all_open())
+
+
+@njit(cache=True, nogil=True)
+def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz, shifts,
+              pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta, start, free,
+              cmin, cmax, pad, G, lazy):
     """`any_in_cone_tree` with occlusion: a centre counts only when it is also nearer than the
     free depth of its ray (`free_depth` of the viewer's table ``basis, delta, start, free``;
     an empty `free` turns occlusion off). ``(n,) bool``.
@@ -582,7 +652,7 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
         if not found and last_b >= 0:
             r, v = _brick_hit(last_b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
                               entries, vz, pitch, apex, axis, cos_half, trig, max_range,
-                              basis, delta, start, free, cmin, cmax, pad, G)
+                              basis, delta, start, free, cmin, cmax, pad, G, lazy)
             if r != -1:
                 found = True
                 if r >= 0:
@@ -615,7 +685,7 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
                     r, v = _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius,
                                       b_start, entries, vz, pitch, apex, axis, cos_half,
                                       trig, max_range, basis, delta, start, free, cmin,
-                                      cmax, pad, G)
+                                      cmax, pad, G, lazy)
                     if r != -1:
                         found = True
                         last_b = b

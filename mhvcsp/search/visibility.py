@@ -83,15 +83,16 @@ class VisibilityStage:
         # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels, the bricks
         # of the unplaced B moved rigidly (`mhvcsp.search.cones`)
         ptxy, psrc, _ = placer.part(self.b_columns)
-        b_tree = self.b_bricks.placed(ptxy, psrc, R, np.asarray(problem.pivot, float)[:2],
-                                      np.asarray(ca, float)[:2])
+        pivot_xy, to_xy = np.asarray(problem.pivot, float)[:2], np.asarray(ca, float)[:2]
         shifts = np.zeros((len(cand), 3), dtype=np.int64)
         shifts[:, :2] = cand * s
         apex_a_rep = np.repeat(np.asarray(self.apex_a, float)[None], len(cand), axis=0)
-        if self.free_a is None:
-            a_sees = cones.any_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
-                                            self.axis_a, cos_half, half, rmax)
+        if self.free_a is None:   # few bricks are opened: write only theirs
+            b_tree, lazy = self.b_bricks.placed_lazy(ptxy, psrc, R, pivot_xy, to_xy)
+            a_sees = cones.any_in_placed_tree(*b_tree.arrays(), lazy, shifts, p, apex_a_rep,
+                                              self.axis_a, cos_half, half, rmax)
         else:
+            b_tree = self.b_bricks.placed(ptxy, psrc, R, pivot_xy, to_xy)
             f = self.free_a
             if self.seen_a is None:
                 a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
