@@ -256,6 +256,30 @@ class Placer:
                     cols,)
         return self._memo[memo_key]
 
+    def part_within(self, key: Hashable, org: np.ndarray, shape, s: int, window):
+        """`part` restricted to the placed columns that land in the field box ``org (2,)``,
+        ``shape (2,)`` (voxels) at some translation of `window` ``(i0, i1, j0, j1)`` (``s``
+        voxels a step): the others cannot meet the field, so a stage that only looks there
+        may drop them (exact); cut from the whole B's column map in one pass, not kept."""
+        i0, i1, j0, j1 = window
+        box = (int(org[0]) - s * i1, int(org[0]) + int(shape[0]) - 1 - s * i0,
+               int(org[1]) - s * j1, int(org[1]) + int(shape[1]) - 1 - s * j0)
+        txy, tsrc, _ = self.part(None)
+        if "box" not in self._memo:
+            self._memo["box"] = ((int(txy[:, 0].min()), int(txy[:, 0].max()),
+                                  int(txy[:, 1].min()), int(txy[:, 1].max())) if len(txy)
+                                 else (0, -1, 0, -1))
+        lo_x, hi_x, lo_y, hi_y = self._memo["box"]
+        if box[0] <= lo_x and hi_x <= box[1] and box[2] <= lo_y and hi_y <= box[3]:
+            return self.part(key)           # nothing to drop: the part as every stage has it
+        ptxy, psrc = kernels.restrict_columns_within(
+            txy, tsrc, _no_part() if key is None else self.b.maps[key], *box)
+        return ptxy, psrc, self.b.tables[key]
+
+
+def _no_part() -> np.ndarray:
+    return np.zeros(0, dtype=np.int64)
+
 
 def placed_boxes(problem: KeyProblem, b: BColumns | ColumnsBuilder,
                  rotations) -> np.ndarray:

@@ -457,7 +457,9 @@ class FidelityStage:
         for ff, key in zip(self.fields, self.columns):
             if len(cand) == 0:
                 break
-            ptxy, psrc, cols = placer.part(key)
+            # only B's columns that can land on A's field at a translation of the window
+            ptxy, psrc, cols = placer.part_within(key, ff.org[:2], ff.a_sig.shape, rotation.s,
+                                                  rotation.window)
             if len(ptxy) == 0:
                 continue
             # no prefilter of overlapping footprints by runs: the tiles reject those

@@ -343,22 +343,6 @@ def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols
     return good & ~bad, False
 
 
-def _reaching(ptxy: np.ndarray, psrc: np.ndarray, data: InteractionData, s: int,
-              window) -> tuple[np.ndarray, np.ndarray]:
-    """The placed columns ``(ptxy, psrc)`` that land inside A's field box at some translation
-    of `window`: the others meet no A voxel (every kernel skips them), so dropping them is
-    exact; it pays when the window is small (sub-grid refinement)."""
-    i0, i1, j0, j1 = window
-    lo = data.org[:2]
-    hi = lo + np.asarray(data.gfield.shape[:2], dtype=np.int64) - 1
-    x, y = ptxy[:, 0], ptxy[:, 1]
-    keep = (x >= lo[0] - s * i1) & (x <= hi[0] - s * i0) & (y >= lo[1] - s * j1) & (
-        y <= hi[1] - s * j0)
-    if keep.all():
-        return ptxy, psrc
-    return ptxy[keep], psrc[keep]
-
-
 def _vote_pairs(data: InteractionData, cols: Columns) -> float:
     """Pairs of voxels the votes of good pairs look at (B unplaced: about the same placed)."""
     nz, m1 = data.layer_group_start.shape
@@ -395,8 +379,10 @@ class InteractionStage:
 
     def filter(self, rotation: Rotation, candidates: Candidates) -> Candidates:
         data = self.data
-        ptxy, psrc, cols = rotation.placer.part(self.columns)
-        ptxy, psrc = _reaching(ptxy, psrc, data, rotation.s, rotation.window)
+        # only the columns that can reach A's field within the window (small when refining)
+        ptxy, psrc, cols = rotation.placer.part_within(self.columns, data.org[:2],
+                                                       data.gfield.shape[:2], rotation.s,
+                                                       rotation.window)
         mask = candidates.as_mask()
         bounded = candidates.bounded or candidates.listed is not None
         win_lo = rotation.win_lo

@@ -67,6 +67,30 @@ def restrict_columns(txy, tsrc, part_of):
 
 
 @njit(cache=True, nogil=True)
+def restrict_columns_within(txy, tsrc, part_of, x0, x1, y0, y1):
+    """`restrict_columns` keeping only the placed columns with ``x0 <= x <= x1`` and
+    ``y0 <= y <= y1`` (voxels), in order; an empty `part_of` keeps every source column as
+    it is (the whole volume)."""
+    whole = part_of.shape[0] == 0
+    n = 0
+    for c in range(tsrc.shape[0]):
+        if ((whole or part_of[tsrc[c]] >= 0) and x0 <= txy[c, 0] <= x1
+                and y0 <= txy[c, 1] <= y1):
+            n += 1
+    out_xy = np.empty((n, 2), dtype=np.int64)
+    out_src = np.empty(n, dtype=np.int64)
+    q = 0
+    for c in range(tsrc.shape[0]):
+        m = tsrc[c] if whole else part_of[tsrc[c]]
+        if m >= 0 and x0 <= txy[c, 0] <= x1 and y0 <= txy[c, 1] <= y1:
+            out_xy[q, 0] = txy[c, 0]
+            out_xy[q, 1] = txy[c, 1]
+            out_src[q] = m
+            q += 1
+    return out_xy, out_src
+
+
+@njit(cache=True, nogil=True)
 def vote_candidates(
     txy, tsrc, col_start, vz, vg,
     a_xy, a_z0, layer_group_start, good_groups, good_start,
