@@ -8,7 +8,7 @@ survivors of each under ``stage.name``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Mapping, Protocol, runtime_checkable
 
 import numpy as np
@@ -107,10 +107,10 @@ class Candidates:
         return mask
 
     def with_list(self, listed: np.ndarray) -> "Candidates":
-        return replace(self, mask=None, bounded=True, listed=listed)
+        return Candidates(self.window, None, True, listed)   # not `replace`: it is slow
 
     def with_mask(self, mask: np.ndarray) -> "Candidates":
-        return replace(self, mask=mask, bounded=True, listed=None)
+        return Candidates(self.window, mask, True, None)
 
 
 @dataclass(frozen=True, eq=False)
