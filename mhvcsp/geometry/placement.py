@@ -68,6 +68,16 @@ def split_translation(x: float, y: float, pitch: float) -> tuple[np.ndarray, np.
     return shift, frac
 
 
+@functools.lru_cache(maxsize=4096)
+def _split_of(x: float, y: float, pitch: float) -> tuple[np.ndarray, np.ndarray]:
+    """`split_translation`, cached and read-only (the search places at the same few grid
+    origins again and again)."""
+    shift, frac = split_translation(x, y, pitch)
+    shift.setflags(write=False)
+    frac.setflags(write=False)
+    return shift, frac
+
+
 _COLUMNS: "weakref.WeakKeyDictionary[MHV, tuple]" = weakref.WeakKeyDictionary()
 
 
@@ -126,7 +136,7 @@ def place_columns(mhv: MHV, *, pivot: np.ndarray | Sequence[float],
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
     p = mhv.pitch
     R = rotation_of(pose.phi)
-    shift, frac = split_translation(pose.x, pose.y, p)
+    shift, frac = _split_of(pose.x, pose.y, float(p))
     c = pivot[:2] / p
     cols = _columns(mhv)[2]
     (r00, r01), (r10, r11) = R
