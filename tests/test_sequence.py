@@ -588,3 +588,31 @@ def test_hold_frames_keeps_every_frame_a_process_reads_again(tmp_path):
             for k in range(len(seq)):
                 seq[k]
         assert len(seq) == 30 and seq.loads == loads
+
+
+@pytest.mark.parametrize("units,up", [("mm", "y"), ("cm", "z"), ("m", "y"), ("m", "z")])
+def test_fast_load_converts_and_checks_area_as_numpy_does(tmp_path, units, up):
+    """The binary PLY path converts units and axes and checks for area in compiled code:
+    the vertices are those of the matrix product bit for bit (signed zeros included), a frame
+    whose only face with area comes after the first chunks loads, one without fails."""
+    rng = np.random.default_rng(3)
+    v = rng.normal(0.0, 300.0, (5000, 3)).astype(np.float32)
+    v[:7] = [0.0, -0.0, 0.0]
+    v[7:9] = -0.0
+    flat = np.c_[np.arange(9000) % 4000, np.arange(9000) % 4000, (np.arange(9000) + 1) % 4000]
+    faces = np.r_[flat, [[4000, 4001, 4002]]]          # area only in the last face
+    path = tmp_path / "f.ply"
+    _write_ply(path, v, faces, None, fmt="binary_little_endian", real="float", count="uchar",
+               index="int", alpha=False, normals=False, comment="")
+    frame = sequence._load_frame(path, units=units, up=up)
+    raw = v.astype(np.float64)
+    expected = raw @ sequence.input_transform(units=units, up=up)[:3, :3].T
+    if units == "m" and up == "z":
+        expected = raw
+    assert frame.vertices.tobytes() == np.ascontiguousarray(expected).tobytes()
+    assert not frame.vertices.flags.writeable
+    assert sequence._has_area(raw, faces[-1:], 600.0)
+    _write_ply(path, v, flat, None, fmt="binary_little_endian", real="float", count="uchar",
+               index="int", alpha=False, normals=False, comment="")
+    with pytest.raises(MeshError, match="degenerate"):
+        sequence._load_frame(path, units=units, up=up)

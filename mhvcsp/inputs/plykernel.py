@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["decode_triangles"]
+__all__ = ["decode_triangles", "has_area", "transform_in_place"]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -83,3 +83,36 @@ def decode_triangles(buf, start, nv, vstride, real, nf, fstride, count, index_si
                 return vertices, faces, lo, hi, False
             faces[f, c] = i
     return vertices, faces, lo, hi, True
+
+
+@njit(cache=True, nogil=True)
+def has_area(vertices, faces, tol):
+    """Whether some face's doubled area ``|(b - a) x (c - a)|`` exceeds `tol` (the arithmetic
+    of ``np.linalg.norm(np.cross(...), axis=1)``, bit for bit); faces in order, stops at the
+    first."""
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        u0 = vertices[b, 0] - vertices[a, 0]
+        u1 = vertices[b, 1] - vertices[a, 1]
+        u2 = vertices[b, 2] - vertices[a, 2]
+        w0 = vertices[c, 0] - vertices[a, 0]
+        w1 = vertices[c, 1] - vertices[a, 1]
+        w2 = vertices[c, 2] - vertices[a, 2]
+        c0 = u1 * w2 - u2 * w1
+        c1 = u2 * w0 - u0 * w2
+        c2 = u0 * w1 - u1 * w0
+        if np.sqrt(c0 * c0 + c1 * c1 + c2 * c2) > tol:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def transform_in_place(vertices, m):
+    """``vertices = vertices @ m.T`` for a (3, 3) `m` with one non-zero per row (a scale and
+    a change of axes, `mhvcsp.inputs.sequence.input_transform`): each coordinate is one
+    product, as the matrix product gives it (the other terms are exact zeros; summed onto
+    ``+0.0`` as the product does, so a zero coordinate is ``+0.0`` there too)."""
+    for v in range(vertices.shape[0]):
+        x, y, z = vertices[v, 0], vertices[v, 1], vertices[v, 2]
+        for r in range(3):
+            vertices[v, r] = 0.0 + m[r, 0] * x + m[r, 1] * y + m[r, 2] * z

@@ -190,10 +190,11 @@ def _extent(vertices: np.ndarray) -> float:
 
 
 def _validate_arrays(vertices: np.ndarray, faces: np.ndarray, label: str, *,
-                     extent: float | None = None) -> None:
+                     extent: float | None = None, area=None) -> None:
     """Raise `MeshError` for an empty, non-finite, badly indexed or degenerate frame; an
     `extent` (`_extent` of the vertices) says the vertices are known finite and the faces
-    known to index them."""
+    known to index them. `area` (`mhvcsp.inputs.plykernel.has_area`, float64 vertices and
+    int64 faces) replaces the chunked numpy check by a compiled one, with the same answer."""
     if len(faces) == 0 or len(vertices) == 0:
         raise MeshError(f"{label} has no triangles; the frame file is empty or only holds "
                         f"points, re-export it with faces")
@@ -210,7 +211,9 @@ def _validate_arrays(vertices: np.ndarray, faces: np.ndarray, label: str, *,
     extent = _extent(vertices) if extent is None else extent
     # a few faces first: a real frame has area there, and the cross products are the cost
     chunks = [(0, 64)] + [(i, i + 4096) for i in range(64, len(faces), 4096)]
-    if extent == 0.0 or not any(_has_area(vertices, faces[a:b], extent) for a, b in chunks):
+    if extent == 0.0 or not (
+            area(vertices, faces, 1e-12 * extent * extent) if area is not None
+            else any(_has_area(vertices, faces[a:b], extent) for a, b in chunks)):
         raise MeshError(f"{label} has only degenerate (zero-area) triangles; the frame holds no "
                         f"surface, re-export it")
 
@@ -380,15 +383,23 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
     except Exception as exc:  # any reader failure is a bad input file
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
+    transform = input_transform(units=units, up=up)
+    identity = np.array_equal(transform, np.eye(4))
     if isinstance(loaded, _PlyFrame):
-        _validate_arrays(loaded.vertices, loaded.faces, label, extent=loaded.extent)
+        # compiled: the area check and the conversion in place (the decoder's own array)
+        from .plykernel import has_area, transform_in_place
+
+        _validate_arrays(loaded.vertices, loaded.faces, label, extent=loaded.extent,
+                         area=has_area)
+        vertices = loaded.vertices
+        if not identity:
+            transform_in_place(vertices, np.ascontiguousarray(transform[:3, :3]))
     else:
         validate_mesh(loaded, label)
         loaded = _Frame.of(loaded)
-    transform = input_transform(units=units, up=up)
-    vertices = loaded.vertices
-    if not np.array_equal(transform, np.eye(4)):
-        vertices = np.ascontiguousarray(vertices) @ transform[:3, :3].T
+        vertices = loaded.vertices
+        if not identity:
+            vertices = np.ascontiguousarray(vertices) @ transform[:3, :3].T
     return _Frame(_readonly_view(np.ascontiguousarray(vertices, dtype=np.float64)),
                   _readonly_view(np.ascontiguousarray(loaded.faces, dtype=np.int64)),
                   *(None if c is None else _readonly_view(c)

@@ -18,6 +18,7 @@ holes capped), not a voxelisation; on the synthetic captures it lies within
 """
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
@@ -60,12 +61,13 @@ def _extents_kernel(v, d):  # pragma: no cover - compiled
     return np.concatenate((hi, -lo))
 
 
-def ground_extents(vertices: np.ndarray, n: int = N_DIRECTIONS) -> np.ndarray:
+def ground_extents(vertices: np.ndarray, n: int = N_DIRECTIONS, *,
+                   units: np.ndarray | None = None) -> np.ndarray:
     """(n,) float metres: the largest ``u . (x, y)`` of the vertices along each of the ground
     directions ``u`` of `directions` (a polygon holding the vertices' ground-plane convex
-    hull; -inf for no vertex). `n` even."""
+    hull; -inf for no vertex). `n` even; `units` is ``directions(n)`` when the caller has it."""
     v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
-    return _extents_kernel(v, directions(n))
+    return _extents_kernel(v, directions(n) if units is None else units)
 
 ROOT_TOLERANCE_M = 0.005
 """Metres: how far the triangle-sum root (`mesh_moments`) may lie from the voxel centroid of
@@ -325,6 +327,10 @@ def frame_shapes_of(wanted: dict, *, workers: int | None = None) -> dict:
     """``{key: {frame: FrameShape}}`` of ``wanted = {key: (actor, frames)}``: `frame_shapes`
     of every actor, all their frames on one pool of `workers` forked processes."""
     from ..errors import MeshError
+    from ..inputs import plykernel
+    from ..parallel import load_cached_kernels
+
+    units = directions()
 
     def one(job) -> FrameShape:
         actor, f = job
@@ -332,7 +338,7 @@ def frame_shapes_of(wanted: dict, *, workers: int | None = None) -> dict:
         for p, seq in dict(actor.parts).items():
             v, faces = _part_arrays(seq, f)
             pv, pm, boxes[p] = _moments_and_box(v, faces)
-            extents[p] = ground_extents(v)
+            extents[p] = ground_extents(v, units=units)
             vol, m1 = vol + pv, m1 + pm
         if not vol > 0:
             name = str(getattr(actor, "name", ""))
@@ -344,6 +350,7 @@ def frame_shapes_of(wanted: dict, *, workers: int | None = None) -> dict:
     distinct = {key: list(dict.fromkeys(int(f) for f in np.asarray(frames).reshape(-1)))
                 for key, (_, frames) in wanted.items()}
     jobs = [(wanted[key][0], f) for key, fl in distinct.items() for f in fl]
+    load_cached_kernels(sys.modules[__name__], plykernel)   # once here, not in every worker
     done = iter(forked_map(one, jobs, workers))
     return {key: {f: next(done) for f in fl} for key, fl in distinct.items()}
 
