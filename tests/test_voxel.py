@@ -319,10 +319,33 @@ def test_closed_shortcut_equals_the_three_scans(seed, kind, pitch):
     assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
     G = voxel._grid_vertices(V, pitch)
     lo, hi = voxel._bounds(G)
-    short = voxel._closed_or_none(G, F, lo, hi)
-    assert short is None or closed
+    code, G2, lo2, hi2, short = voxel._closed_voxels(V, F, 1.0 / pitch, voxel._MAX_CELLS)
+    assert G2.tobytes() == G.tobytes() and lo2.tobytes() == lo.tobytes()
+    assert hi2.tobytes() == hi.tobytes()
+    assert code in (0, 2) and (code == 2 or closed)
     if not kind.startswith("dup"):  # duplicate faces make it decline (conservatively)
-        assert (short is not None) == closed
-    if short is not None:
-        for a, b in zip(voxel._scan(G, F, "z", lo, hi), short):
-            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+        assert (code == 0) == closed
+    if code == 0:
+        assert short.tobytes() == want.tobytes()
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "index-high", "index-negative", "huge"])
+def test_closed_shortcut_leaves_bad_input_to_the_checks(bad):
+    """The compiled shortcut declines bad input (code 1) and `voxelize_arrays` raises the
+    checks' own error for it."""
+    from mhvcsp.volumes import voxel
+
+    m = trimesh.creation.icosphere(subdivisions=1, radius=0.05)
+    V, F = m.vertices.copy(), np.ascontiguousarray(m.faces, np.int64)
+    if bad in ("nan", "inf"):
+        V[3, 1] = np.nan if bad == "nan" else -np.inf
+    elif bad == "index-high":
+        F[5, 2] = len(V)
+    elif bad == "index-negative":
+        F[0, 0] = -1
+    else:
+        V[0] = (60.0, 60.0, 60.0)
+    assert voxel._closed_voxels(V, F, 100.0, voxel._MAX_CELLS)[0] == 1
+    error = ResourceError if bad == "huge" else MeshError
+    with pytest.raises(error, match="frame 7"):
+        voxel.voxelize_arrays(V, F, 0.01, name="A/body frame 7")

@@ -626,10 +626,7 @@ def _scan(G: np.ndarray, faces: np.ndarray, along: str, lo: np.ndarray, hi: np.n
 
 def _lattice(along: str, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int, int, int]:
     au, av, _ = _AXES[along]
-    i0, j0 = int(np.ceil(lo[au])), int(np.ceil(lo[av]))
-    nI = max(0, int(np.floor(hi[au])) - i0 + 1)
-    nJ = max(0, int(np.floor(hi[av])) - j0 + 1)
-    return i0, j0, nI, nJ
+    return _lattice_of(lo, hi, au, av)
 
 
 def _scan3(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
@@ -654,41 +651,94 @@ def _scan3(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     return out
 
 
-def _closed_or_none(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """The z scan (as `_scan`) when every line of all three scans is closed, else None.
+@njit(cache=True, nogil=True)
+def _closed_voxels(V, faces, scale, max_cells):
+    """`voxelize_arrays`'s ``method="auto"`` for a closed mesh in one compiled call: the grid
+    vertices (``V * scale - 0.5``, as `_grid_vertices`), `_bounds`, the checks, the z scan
+    (as `_scan`) and `_assemble` of it when every line of all three scans is closed.
 
     The x and y lines are only summed: a line's status is 0 exactly when its crossing signs
     sum to zero and none of its crossings is merged with another, and crossings are merged
     only between faces with the same three vertex positions; so when every x and y sum is
     zero and no two faces crossing such lines may be the same, `_scan3` would find every x
-    and y line closed. Otherwise (or when a z line is not closed) None: the caller scans."""
-    grids = [_lattice(a, lo, hi) for a in "zxy"]
-    (zi0, zj0, znI, znJ), (xi0, xj0, xnI, xnJ), (yi0, yj0, ynI, ynJ) = grids
+    and y line closed, and the z winding fill is the three scans' answer.
+
+    Returns ``(code, G, lo, hi, voxels)``: code 0 with the voxels (as `voxelize_arrays`
+    gives them); 1 when the input is bad (a non-finite vertex, a face index outside
+    ``0..nv-1``, more than `max_cells` cells: the caller's checks raise); 2 when some line
+    is not closed or faces may be duplicated (the caller scans the three axes).
+    """
+    nv = V.shape[0]
+    G = np.empty((nv, 3), np.float64)
+    none = np.zeros((0, 3), np.int32)
+    lo = np.zeros(3)
+    hi = np.zeros(3)
+    for q in range(nv):
+        for d in range(3):
+            x = V[q, d]
+            if not np.isfinite(x):
+                return 1, G, lo, hi, none
+            G[q, d] = x * scale - 0.5
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            if faces[f, c] < 0 or faces[f, c] >= nv:
+                return 1, G, lo, hi, none
+    lo, hi = _bounds(G)
+    cells = 1.0
+    for d in range(3):
+        cells *= np.floor(hi[d]) - np.ceil(lo[d]) + 1
+    if cells > max_cells:
+        return 1, G, lo, hi, none
+    zi0, zj0, znI, znJ = _lattice_of(lo, hi, 0, 1)
+    xi0, xj0, xnI, xnJ = _lattice_of(lo, hi, 1, 2)
+    yi0, yj0, ynI, ynJ = _lattice_of(lo, hi, 2, 0)
     cap = 4 * znI * znJ + 1024
     xwind = np.zeros(xnI * xnJ, np.int64)
     ywind = np.zeros(ynI * ynJ, np.int64)
-    touched = np.zeros(len(faces), np.bool_)
-    none = (np.empty(0, np.int64), np.empty(0, np.float64), np.empty(0, np.int8),
-            np.empty(0, np.int64))
+    touched = np.zeros(faces.shape[0], np.bool_)
+    eL = np.empty(0, np.int64)
+    eW = np.empty(0, np.float64)
+    eS = np.empty(0, np.int8)
     while True:
         L = np.empty(cap, np.int64)
         W = np.empty(cap, np.float64)
         S = np.empty(cap, np.int8)
         F = np.empty(cap, np.int64)
-        n = _raster3(G, faces, zi0, zj0, znJ, L, W, S, F, xi0, xj0, xnJ, *none,
-                     yi0, yj0, ynJ, *none, True, xwind, ywind, touched)[0]
+        n = _raster3(G, faces, zi0, zj0, znJ, L, W, S, F, xi0, xj0, xnJ, eL, eW, eS, eL,
+                     yi0, yj0, ynJ, eL, eW, eS, eL, True, xwind, ywind, touched)[0]
         if n <= cap:
             break
         cap = n
         xwind[:] = 0
         ywind[:] = 0
-    if xwind.any() or ywind.any():
-        return None
+    for w in (xwind, ywind):
+        for line in range(w.shape[0]):
+            if w[line] != 0:
+                return 2, G, lo, hi, none
     offsets, counts, W, S, F = _bucket(L, W, S, F, n, znI * znJ)
     lens, status = _finish_lines(G, faces, offsets, counts, W, S, F, _DUP_TOL)
-    if status.any() or _maybe_duplicates(G, faces, touched):
-        return None
-    return zi0, zj0, znI, znJ, offsets, lens, W, S, status
+    for line in range(status.shape[0]):
+        if status[line] != 0:
+            return 2, G, lo, hi, none
+    if _maybe_duplicates(G, faces, touched):
+        return 2, G, lo, hi, none
+    e = np.zeros(1, np.int64)
+    e8 = np.zeros(0, np.int8)
+    out = _assemble(zi0, zj0, znI, znJ, offsets, lens, W, S, status,
+                    0, 0, 0, 0, e, eL, eW, e8, e8, 0, 0, 0, 0, e, eL, eW, e8, e8,
+                    int(np.ceil(lo[2])), int(np.floor(hi[2])),
+                    np.zeros(znI * znJ, np.bool_), False)
+    return 0, G, lo, hi, out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lattice_of(lo, hi, au, av):
+    """`_lattice` of the lines along the third axis, lattice axes `au`, `av`."""
+    i0 = int(np.ceil(lo[au]))
+    j0 = int(np.ceil(lo[av]))
+    nI = max(0, int(np.floor(hi[au])) - i0 + 1)
+    nJ = max(0, int(np.floor(hi[av])) - j0 + 1)
+    return i0, j0, nI, nJ
 
 
 def _empty_scan():
@@ -745,6 +795,10 @@ def voxelize_arrays(
     Fc = np.ascontiguousarray(np.asarray(faces).reshape(-1, 3), dtype=np.int64)
     if len(Fc) == 0 or len(V) == 0:
         return np.zeros((0, 3), np.int32)
+    if method == "auto":   # a closed mesh in one call; bad input is told below
+        code, _, _, _, out = _closed_voxels(V, Fc, 1.0 / p, _MAX_CELLS)
+        if code == 0:
+            return out
     if not np.isfinite(V).all():
         raise MeshError(f"{name}: vertices contain NaN or infinity; repair or drop the frame")
     if Fc.min() < 0 or Fc.max() >= len(V):
@@ -769,11 +823,6 @@ def voxelize_arrays(
             x = _scan(G, Fc, "x", lo, hi)
             y = _scan(G, Fc, "y", lo, hi)
         return _assemble(*z, *x, *y, k_lo, k_hi, vote_line, suspect)
-    if method == "auto":
-        z = _closed_or_none(G, Fc, lo, hi)
-        if z is not None:
-            return _assemble(*z, *_empty_scan(), *_empty_scan(), k_lo, k_hi,
-                             np.zeros(z[2] * z[3], bool), False)
     z, x, y = _scan3(G, Fc, lo, hi)
     if method == "vote" or z[8].any() or x[8].any() or y[8].any():
         return _assemble_dense(*z, *x, *y, k_lo, k_hi, method == "vote")
