@@ -18,7 +18,8 @@ z winding fill is the answer. (That is first tried cheaply: the x and y lines on
 crossing signs, and faces with the same three vertex positions are looked for by a hash; only
 if a sum is not zero, such faces may exist or a z line is not closed are the three scans done
 in full. A line is closed exactly when its signs sum to zero and none of its crossings is
-merged, so the answer is the same bit for bit.) Otherwise every voxel of a suspect z column, x row or y row is
+merged, so the answer is the same bit for bit. That try is one compiled call,
+`_closed_voxels`, from the vertices to the voxels.) Otherwise every voxel of a suspect z column, x row or y row is
 decided by a vote of six half-lines (``+-x, +-y, +-z``): a closed line gives two votes from its
 winding (or parity, when its orientation is inconsistent), a leaky line one vote per half-line
 from the parity of the crossings on that side. Ties count as inside: holes remove crossings,
