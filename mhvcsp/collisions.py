@@ -186,6 +186,63 @@ class JointResult:
         return float(sum(p.objective for p in self.paths.values()))
 
 
+def _hessian_of_lagrangian(x, f, p, unit_at: list, circle_rows: list):
+    """IPOPT's ``hess_lag`` Function ``(x, p, lam_f, lam_g) -> triu(lam_f H_f + sum lam_g H_g)``
+    of the joint NLP, whose objective and constraints are all quadratic in ``x``: every Hessian
+    is constant, so the Lagrangian's is one sparse matrix times ``(lam_f, lam_g)`` (built in
+    milliseconds, where CasADi's symbolic Hessian of the whole Lagrangian takes a tenth of a
+    second on the paper workload).
+
+    `unit_at`: per unit-facing row (``|F'|^2 - 1``, the first rows of ``g``), the offset of its
+    frame's unknowns; `circle_rows`: per block of circle-pair rows (``|w_a - w_b|^2``, in ``g``'s
+    order), ``(offsets of a, along_a, across_a, offsets of b, along_b, across_b)``, offset -1
+    for a frame that is not an unknown (fixed, or an obstacle's).
+    """
+    import casadi as ca
+
+    n = int(x.shape[0])
+    hf = ca.Function("hf", [x], [ca.triu(ca.hessian(f, x)[0])])(np.zeros(n))
+    fi, fj, fv = (np.asarray(v) for v in hf.sparsity().get_triplet()[:2] + (hf.nonzeros(),))
+    ii, jj, cc, vv = [np.asarray(fi, np.int64)], [np.asarray(fj, np.int64)], \
+        [np.zeros(len(fi), np.int64)], [np.asarray(fv, float)]
+    u = np.asarray(unit_at, np.int64)
+    for d in (2, 3):   # d^2/dF'^2 of |F'|^2 - 1 = 2 I
+        ii.append(u + d)
+        jj.append(u + d)
+        cc.append(1 + np.arange(len(u)))
+        vv.append(np.full(len(u), 2.0))
+    row = 1 + len(u)
+    for ka, al_a, ac_a, kb, al_b, ac_b in circle_rows:
+        # w = (Cx + Fx al - Fy ac, Cy + Fy al + Fx ac) is linear in a frame's unknowns: the row
+        # |w_a - w_b|^2 has Hessian 2 (c0 c0^T + c1 c1^T), c_k the coefficients of w_a - w_b
+        r = len(ka)
+        one, zero = np.ones(r), np.zeros(r)
+        al_a, ac_a, al_b, ac_b = (np.asarray(v, float) for v in (al_a, ac_a, al_b, ac_b))
+        c0 = np.c_[one, zero, al_a, -ac_a, -one, zero, -al_b, ac_b]
+        c1 = np.c_[zero, one, ac_a, al_a, zero, -one, -ac_b, -al_b]
+        ka, kb = np.asarray(ka, np.int64)[:, None], np.asarray(kb, np.int64)[:, None]
+        idx = np.c_[np.where(ka >= 0, ka + np.arange(4), -1), np.where(kb >= 0, kb + np.arange(4), -1)]
+        h = 2.0 * (c0[:, :, None] * c0[:, None, :] + c1[:, :, None] * c1[:, None, :])
+        pi, qi = idx[:, :, None], idx[:, None, :]
+        keep = (pi >= 0) & (qi >= 0) & (pi <= qi) & (h != 0.0)
+        ii.append(np.broadcast_to(pi, h.shape)[keep])
+        jj.append(np.broadcast_to(qi, h.shape)[keep])
+        cc.append(np.broadcast_to((row + np.arange(r))[:, None, None], h.shape)[keep])
+        vv.append(h[keep])
+        row += r
+    i, j, c, v = (np.concatenate(a) for a in (ii, jj, cc, vv))
+    at, where = np.unique(j * n + i, return_inverse=True)   # CasADi's column-major order
+    cell, summed = np.unique(c * len(at) + where, return_inverse=True)   # column-major too
+    value = np.bincount(summed, weights=v, minlength=len(cell))
+    m = ca.DM(ca.Sparsity.triplet(len(at), row, (cell % len(at)).tolist(),
+                                  (cell // len(at)).tolist()), value)
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", row - 1)
+    h = ca.SX(ca.Sparsity.triplet(n, n, (at % n).tolist(), (at // n).tolist()),
+              ca.mtimes(m, ca.vertcat(lam_f, lam_g)))
+    p = p if p is not None else ca.SX.sym("p", 0)
+    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [h])
+
+
 def _pair_key(item):
     """Sort key of a `constrained` entry: by pair, then frame (a legacy frame sorts alone)."""
     k = item[0]
@@ -270,7 +327,7 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
             raise ValueError("frames outside the window must be free (a head's or a tail's)")
     x = ca.SX.sym("x", 4 * sum(len(u) for u in unknown.values()))
     x0, Z, k = [], {}, 0
-    unit = {}
+    unit, xoff = {}, {}   # xoff[(name, path frame)]: where that frame's 4 unknowns start in x
     for a in names:
         s = segments[a]
         la, ha = span[a]
@@ -283,6 +340,7 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
                 cols[i] = ca.SX(ca.DM(value))
             else:
                 cols[i] = x[k:k + 4]
+                xoff[(a, i)] = k
                 x0.append(value)
                 k += 4
         c = np.asarray(s["roots"], float)
@@ -309,10 +367,12 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
             f = f + ca.sum2(term.map(n)(z[:, :-2], z[:, 1:-1], z[:, 2:], orig[:, i0 - 1:i1],
                                         orig[:, i0:i1 + 1], orig[:, i0 + 1:i1 + 2], w))
     g, lbg = [], []
+    unit_at = []   # x offset of each unit-facing row's frame
     for a in names:
         for j in unknown[a]:
             g.append(Z[a][j][2] ** 2 + Z[a][j][3] ** 2 - 1)
             lbg.append(0.0)
+            unit_at.append(xoff[(a, j)])
     ubg = list(lbg)
 
     def path_frame(a, i):
@@ -367,9 +427,14 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
         return (zi[0, :] + zi[2, :] * al - zi[3, :] * ac,
                 zi[1, :] + zi[3, :] * al + zi[2, :] * ac)
 
+    circle_rows = []   # per block, the x offsets and coefficients of its rows (for the Hessian)
     for (a, b), rows in blocks.items():
         if not rows[0]:
             continue
+        circle_rows.append(([xoff.get((a, j), -1) for j in rows[0]], rows[1], rows[2],
+                            [xoff.get((b, j), -1) for j in rows[3]] if b in segments
+                            else [-1] * len(rows[0]), rows[4] or [0.0] * len(rows[0]),
+                            rows[5] or [0.0] * len(rows[0])))
         wa = world(a, *rows[:3])
         if b in segments:
             wb = world(b, *rows[3:])
@@ -389,7 +454,8 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
         if p_sym is not None:
             nlp["p"] = p_sym
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
-                "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter))}
+                "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter)),
+                "hess_lag": _hessian_of_lagrangian(x, f, p_sym, unit_at, circle_rows)}
         solver = ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)
         if cache is not None:
             cache[key] = solver
