@@ -388,8 +388,61 @@ def build_path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-
         "ipopt.tol": float(tol),
         "ipopt.max_iter": int(max_iter),
         "expand": True,  # SX evaluation: 2-3x faster solves for ~2x the build time (measured)
+        "hess_lag": _path_hessian(frame_term(covariant), n, M, _n_params(M)),
     }
     return ca.nlpsol(f"mhvcsp_path_{M}", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
+
+
+def _path_hessian(term, n: int, M: int, n_params: int):
+    """IPOPT's ``hess_lag`` of the path NLP of `build_path_solver` (`n` = M - 1 interior frames):
+    the objective is quadratic in the unknowns, so its Hessian is each frame term's 12 x 12
+    Hessian (constant in the unknowns, a function of the originals and weights in ``p``) mapped
+    over the frames and added into the banded upper triangle; the unit rows add ``2 lam_g`` on
+    the facings. Built in a fraction of the time of CasADi's symbolic Hessian of the whole
+    Lagrangian (measured: 30 ms against ~90 ms at M = 64), the same values to round-off."""
+    import casadi as ca
+
+    x, p = ca.SX.sym("x", 4 * n), ca.SX.sym("p", n_params)
+    zs = ca.SX.sym("zs", 12)
+    os_ = ca.SX.sym("os", 12)
+    w = ca.SX.sym("w", 5)
+    t = term(zs[0:4], zs[4:8], zs[8:12], os_[0:4], os_[4:8], os_[8:12], w)
+    hs = ca.hessian(t, zs)[0]
+    pattern = np.zeros((12, 12), bool)
+    pattern[tuple(np.asarray(v) for v in hs.sparsity().get_triplet())] = True
+    ht = ca.Function("ht", [os_, w], [ca.densify(hs)])
+    original = ca.reshape(p[: 4 * (M + 1)], 4, M + 1)
+    weights = ca.reshape(p[4 * (M + 1) + 8:], 5, n)
+    stacked = ca.vertcat(original[:, :-2], original[:, 1:-1], original[:, 2:])   # 12 x n
+    blocks = ht.map(n)(stacked, weights)   # 12 x 12n, frame i's block in columns 12i..12i+11
+    # entry (r, c) of frame i's block is d2/dv_r dv_c with v = edited columns i, i+1, i+2:
+    # unknown index 4 (i - 1) + r when 0 <= i - 1 + r // 4 <= n - 1
+    i = np.arange(n)[:, None, None]
+    r = np.arange(12)[None, :, None]
+    c = np.arange(12)[None, None, :]
+    vr, vc = 4 * (i - 1) + r, 4 * (i - 1) + c
+    ok = ((vr >= 0) & (vr < 4 * n) & (vc >= 0) & (vc < 4 * n) & (vr <= vc) & pattern[None])
+    ok = np.broadcast_to(ok, (n, 12, 12))
+    src = (12 * i + c) * 12 + r          # column-major position in blocks (12 x 12n)
+    src = np.broadcast_to(src, ok.shape)[ok]
+    dst_r, dst_c = np.broadcast_to(vr, ok.shape)[ok], np.broadcast_to(vc, ok.shape)[ok]
+    # unit rows |F'_k|^2 - 1: 2 at (4k + 2, 4k + 2) and (4k + 3, 4k + 3)
+    k = np.arange(n)
+    ur = np.r_[4 * k + 2, 4 * k + 3]
+    key_f, key_u = dst_c * (4 * n) + dst_r, ur * (4 * n) + ur
+    at, where = np.unique(np.r_[key_f, key_u], return_inverse=True)
+    nf = len(key_f)
+    total = 144 * n + n                     # inputs: vec(blocks), lam_g (n)
+    col = np.r_[src, 144 * n + np.r_[k, k]]
+    val = np.r_[np.ones(nf), np.full(2 * n, 2.0)]
+    cell, summed = np.unique(col * len(at) + where[:len(col)], return_inverse=True)
+    value = np.bincount(summed, weights=val, minlength=len(cell))
+    m = ca.DM(ca.Sparsity.triplet(len(at), total, (cell % len(at)).tolist(),
+                                  (cell // len(at)).tolist()), value)
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", n)
+    nz = ca.mtimes(m, ca.vertcat(lam_f * ca.vec(blocks), lam_g))
+    sp = ca.Sparsity.triplet(4 * n, 4 * n, (at % (4 * n)).tolist(), (at // (4 * n)).tolist())
+    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.SX(sp, nz)])
 
 
 def path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-10, max_iter: int = 200) -> Any:
