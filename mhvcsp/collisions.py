@@ -149,10 +149,12 @@ def proxy_gaps(proxy_a: BodyProxy, frame_a, proxy_b: BodyProxy, frame_b) -> floa
     edited facing)``."""
     qa = np.array(_place(proxy_a, *frame_a), float).reshape(-1, 2)
     qb = np.array(_place(proxy_b, *frame_b), float).reshape(-1, 2)
-    best = np.inf
-    for i, j in _pairs(proxy_a, proxy_b):
-        best = min(best, float(np.linalg.norm(qa[i] - qb[j]) - proxy_a.radii[i] - proxy_b.radii[j]))
-    return best
+    i, j = np.nonzero(np.asarray(proxy_a.bands)[:, None] == np.asarray(proxy_b.bands)[None, :])
+    if len(i) == 0:
+        return np.inf
+    d = qa[i] - qb[j]
+    return float(np.min(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+                        - proxy_a.radii[i] - proxy_b.radii[j]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,7 +188,33 @@ class JointResult:
         return float(sum(p.objective for p in self.paths.values()))
 
 
-def _hessian_of_lagrangian(x, f, p, unit_at: list, circle_rows: list):
+def _objective_hessian(x, term, pieces: list) -> tuple:
+    """The upper triangle ``(rows, cols, values)`` of the joint objective's Hessian in ``x``
+    (constant: the objective is quadratic). Each piece is one actor's ``(z, n, originals,
+    weights)``: ``z`` (4, n + 2) its edited frames, affine in ``x``, and the inputs of `term`
+    mapped over its ``n`` interior frames; the Hessian is the sum over frames of
+    ``A^T H_term A``, ``A`` the frame's three columns' constant Jacobian in ``x``."""
+    import casadi as ca
+
+    n_x = int(x.shape[0])
+    zs, os_, w = ca.SX.sym("zs", 12), ca.SX.sym("os", 12), ca.SX.sym("w", 5)
+    one = term(zs[0:4], zs[4:8], zs[8:12], os_[0:4], os_[4:8], os_[8:12], w)
+    ht = ca.Function("ht", [os_, w], [ca.densify(ca.hessian(one, zs)[0])])
+    h = np.zeros((n_x, n_x))
+    for z, n, orig, weights in pieces:
+        jac = ca.Function("jz", [x], [ca.densify(ca.jacobian(ca.vec(z), x))])(
+            np.zeros(n_x)).full()
+        blocks = ht.map(n)(orig, weights).full()
+        for i in range(n):
+            a = jac[4 * i:4 * i + 12]
+            cols = np.flatnonzero(np.any(a != 0.0, axis=0))
+            sub = a[:, cols]
+            h[np.ix_(cols, cols)] += sub.T @ blocks[:, 12 * i:12 * i + 12] @ sub
+    rows, cols = np.nonzero(np.triu(h))
+    return rows, cols, h[rows, cols]
+
+
+def _hessian_of_lagrangian(x, hf: tuple, p, unit_at: list, circle_rows: list):
     """IPOPT's ``hess_lag`` Function ``(x, p, lam_f, lam_g) -> triu(lam_f H_f + sum lam_g H_g)``
     of the joint NLP, whose objective and constraints are all quadratic in ``x``: every Hessian
     is constant, so the Lagrangian's is one sparse matrix times ``(lam_f, lam_g)`` (built in
@@ -201,8 +229,7 @@ def _hessian_of_lagrangian(x, f, p, unit_at: list, circle_rows: list):
     import casadi as ca
 
     n = int(x.shape[0])
-    hf = ca.Function("hf", [x], [ca.triu(ca.hessian(f, x)[0])])(np.zeros(n))
-    fi, fj, fv = (np.asarray(v) for v in hf.sparsity().get_triplet()[:2] + (hf.nonzeros(),))
+    fi, fj, fv = hf
     ii, jj, cc, vv = [np.asarray(fi, np.int64)], [np.asarray(fj, np.int64)], \
         [np.zeros(len(fi), np.int64)], [np.asarray(fv, float)]
     u = np.asarray(unit_at, np.int64)
@@ -352,6 +379,7 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
         Z[a] = cols  # per frame (C'x, C'y, F'x, F'y), None where not needed
     f = 0
     term = frame_term(o.covariant)
+    pieces: list = []   # per actor, its objective's (z, n, originals, weights) for the Hessian
     for a in names:
         s = segments[a]
         c = np.asarray(s["roots"], float)
@@ -366,6 +394,8 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
             z = ca.horzcat(*Z[a][i0 - 1:i1 + 2])
             f = f + ca.sum2(term.map(n)(z[:, :-2], z[:, 1:-1], z[:, 2:], orig[:, i0 - 1:i1],
                                         orig[:, i0:i1 + 1], orig[:, i0 + 1:i1 + 2], w))
+            pieces.append((z, n, ca.vertcat(orig[:, i0 - 1:i1], orig[:, i0:i1 + 1],
+                                            orig[:, i0 + 1:i1 + 2]), w))
     g, lbg = [], []
     unit_at = []   # x offset of each unit-facing row's frame
     for a in names:
@@ -455,7 +485,8 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
             nlp["p"] = p_sym
         opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter)),
-                "hess_lag": _hessian_of_lagrangian(x, f, p_sym, unit_at, circle_rows)}
+                "hess_lag": _hessian_of_lagrangian(
+                    x, _objective_hessian(x, term, pieces), p_sym, unit_at, circle_rows)}
         solver = ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)
         if cache is not None:
             cache[key] = solver
