@@ -217,7 +217,8 @@ def run_bench(*, size: str = "paper", out="bench-out", workers: int | None = Non
                     "roots": timing.get("roots", 0.0),
                     "collisions": timing.get("collisions", 0.0),
                     "check": timing.get("check", 0.0),
-                    "load": timing.get("load", 0.0), "total": timing["total"],
+                    "load": timing.get("load", 0.0), "jit": timing.get("jit", 0.0),
+                    "total": timing["total"],
                     "render_per_frame": render_s},
         "cpu_seconds": timing["cpu"],
         "compile": {"seconds": timing["compile"], "kernels": int(timing["kernels"])},
@@ -305,7 +306,7 @@ def format_table(f: dict) -> str:
                      f"{cold['total'] - s['total']:+.1f} s on the warm run (target <= "
                      f"+{TARGETS['cold_extra']:g} s); its main process compiled {cold['kernels']} "
                      f"kernels in {cold['compile']:.1f} s; stages " +
-                     ", ".join(f"{k} {cold[k]:.2f}" for k in ("mhv", "search", "dp", "roots",
+                     ", ".join(f"{k} {cold[k]:.2f}" for k in ("jit", "mhv", "search", "dp", "roots",
                                                                 "refine", "paths", "collisions",
                                                                 "check")
                                if k in cold))

@@ -88,6 +88,21 @@ def _save_search(problem, cache: Cache, result) -> None:
     })
 
 
+def compile_kernels(*, workers: int | None = None) -> dict:
+    """Every numba kernel the edit calls, compiled where numba's cache lacks it on `workers`
+    forked processes and loaded here, before any stage or worker needs it
+    (`mhvcsp.jit.compile_ahead`; ``{"compiled", "loaded"}``)."""
+    from .choice import margin, relative
+    from .geometry import columnmap
+    from .inputs import plykernel
+    from .jit import compile_ahead
+    from .search import bits, cones, fidelity, kernels
+    from .volumes import closing, frames, lut, voxel
+
+    return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, kernels, bits,
+                          fidelity, cones, relative, margin), workers=workers)
+
+
 def search_keys(
     plan: EditPlan,
     *,
@@ -110,6 +125,10 @@ def search_keys(
     indices = list(range(len(plan.script.keys))) if keys is None else list(keys)
     timing = {} if timing is None else timing
     from .search import search_many
+
+    t0 = time.perf_counter()
+    compile_kernels(workers=workers)
+    timing["jit"] = time.perf_counter() - t0
 
     problems = []
     progress("mhv", 0, len(indices))

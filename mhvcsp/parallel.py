@@ -278,17 +278,20 @@ def _run_forked_rows(rows: list) -> tuple[list, tuple | None]:
     return out, None
 
 
-def forked_map(fn: Callable, items: Sequence, workers: int | None = None) -> list:
+def forked_map(fn: Callable, items: Sequence, workers: int | None = None, *,
+               one_by_one: bool = False) -> list:
     """``[fn(x) for x in items]`` on `workers` forked processes; `fn` and `items` are inherited,
     not pickled, and only the results come back, with the warnings each call gave (warned
     again here, in item order). Falls back to `thread_map` where processes cannot be forked.
-    As there, the first failing item, in order, raises."""
+    As there, the first failing item, in order, raises. The items are handed out in
+    interleaved shares, or with `one_by_one` one at a time in order, each to the first free
+    worker (items of very unequal cost, the costliest first)."""
     import warnings
 
     workers = _workers(workers)
     if workers <= 1 or len(items) < 2 or not can_fork():
         return thread_map(fn, items, workers)
-    n = min(len(items), 4 * workers)
+    n = len(items) if one_by_one else min(len(items), 4 * workers)
     chunks = [list(range(c, len(items), n)) for c in range(n)]   # interleaved: fair shares
     done: dict = {}
     first_error: tuple | None = None

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ..jit import ahead
 from .envelope import envelope_1d
 
 __all__ = ["grid_indices", "group_margins", "capped_margins", "pose_margins"]
@@ -147,6 +148,8 @@ def offsets_within(radius: float) -> np.ndarray:
     return o[np.argsort(d2[keep], kind="stable")]
 
 
+@ahead("(boolean[:, :, ::1], int64[::1], int64[::1], int64[::1], int64[:, ::1], float64[::1], "
+       "float64[::1])")
 @numba.njit(cache=True)
 def _first_outside_kernel(box, i, j, k, offsets, norms, out):
     nx, ny, n_rot = box.shape

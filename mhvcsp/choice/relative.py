@@ -43,6 +43,7 @@ import numba
 import numpy as np
 
 from ..geometry.rigid import rotate_2d
+from ..jit import ahead
 from .envelope import envelope_1d
 from .objective import ChoiceProblem, Objective
 
@@ -65,6 +66,9 @@ def relative_objective(prob: ChoiceProblem, indices: np.ndarray) -> Objective:
                      facing_A=turn(ea), facing_B=turn(eb), lam=prob.lam)
 
 
+@ahead("(int64[::1], int64[::1], int64[::1], int64[::1], float64[::1], float64[:, ::1], int64, "
+       "int64, int64, int64[::1], int64[::1], int64[::1], int64[::1], float64[::1], "
+       "float64[::1], int64[::1], int64, int64, float64, float64, float64)")
 @numba.njit(cache=True)
 def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
                b_ix, b_iy, b_order, b_start, b_angles, a_cls_angle, c_order, nx_b, ny_b,
@@ -189,6 +193,7 @@ def _coarse_to_fine(n: int) -> np.ndarray:
     return np.array(order, dtype=np.int64)
 
 
+@ahead("(Array(float64, 1, 'A'), float64, float64, int64[::1])")
 @numba.njit(cache=True)
 def _grid_cells(values, lo, step, out):
     """``out[n] = round((values[n] - lo) / step)``; False if some value is off the grid by

@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..jit import ahead
+
 __all__ = ["column_targets", "column_boxes"]
 
 
@@ -36,6 +38,7 @@ def _targets_of(cols, q, r00, r01, r10, r11, f0, f1, c0, c1, found):
     return m
 
 
+@ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64)")
 @njit(cache=True, nogil=True)
 def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
     """Target columns of source columns ``cols (n, 2) float64`` (voxel indices ``i, j``).
@@ -98,6 +101,7 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
     return target, col
 
 
+@ahead("(float64[:, ::1], float64[:, ::1], float64[:, ::1], float64, float64)")
 @njit(cache=True, nogil=True)
 def column_boxes(cols, rot, frac, c0, c1):
     """The box of `column_targets` of ``cols (n, 2) float64`` under each of several motions:

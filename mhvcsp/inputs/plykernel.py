@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..jit import ahead
+
 __all__ = ["decode_triangles"]
 
 
@@ -33,6 +35,7 @@ def _count(buf, at, count):
     return n - (1 << 32) if count < 0 and n >= (1 << 31) else n
 
 
+@ahead("(Array(uint8, 1, 'C', True), int64, int64, int64, int64, int64, int64, int64, boolean)")
 @njit(cache=True, nogil=True)
 def decode_triangles(buf, start, nv, vstride, real, nf, fstride, count, index_signed):
     """``(vertices (nv, 3) float64, faces (nf, 3) int64, lo (3,), hi (3,), ok)`` of a PLY body.

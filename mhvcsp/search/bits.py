@@ -14,6 +14,8 @@ import numpy as np
 from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
 
+from ..jit import ahead
+
 __all__ = ["field_runs", "column_runs", "meet", "bits_to_mask", "mask_words", "voxel_runs",
            "meet_frames", "meet_rows", "mask_to_bits", "bits_to_list", "full_bits"]
 
@@ -29,6 +31,7 @@ def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return runs, start, int(org[2])
 
 
+@ahead("(boolean[:, :, ::1], int64, int64)")
 @njit(cache=True, nogil=True)
 def _field_runs(occ, ox, oy):
     nx, ny, nz = occ.shape
@@ -69,6 +72,7 @@ def _first_at_or_above(vz, lo, hi, z):
     return lo
 
 
+@ahead("(int64[:, ::1], int64[::1], int64[::1], int64[::1], int64[::1], int64, int64, int64)")
 @njit(cache=True, nogil=True)
 def column_runs(txy, tsrc, col_start, vz, vg, n_groups, z0, nz):
     """Runs along y of B's placed voxels, per (group, layer).
@@ -130,6 +134,8 @@ def column_runs(txy, tsrc, col_start, vz, vg, n_groups, z0, nz):
     return runs, start
 
 
+@ahead("(uint64[:, ::1], int64[:, ::1], int64[::1], int64, int64[:, ::1], int64[::1], int64, "
+       "int64, int64, int64, int64[::1])")
 @njit(cache=True, nogil=True)
 def meet(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s, win_lo):
     """OR into ``out (ni, nw) uint64`` every translation where a run of B (group `b_group`)
@@ -163,6 +169,7 @@ def full_bits(ni: int, nj: int) -> np.ndarray:
     return bits
 
 
+@ahead("(uint64[:, ::1], int64[::1])")
 @njit(cache=True, nogil=True)
 def bits_to_list(bits, win_lo):
     """``(n, 2) int64`` translations ``win_lo + (i, j)`` of the set bits of a window bit set
@@ -270,6 +277,8 @@ def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_
                     out[ti, w] |= bits
 
 
+@ahead("(uint64[:, ::1], int64[:, ::1], int64[:, ::1], int64, int64[:, ::1], int64[::1], int64, "
+       "int64, boolean, int64, int64[::1])")
 @njit(cache=True, nogil=True)
 def meet_frames(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, every, s, win_lo):
     """Translations where A and B meet at every frame (`every`) or at some frame.

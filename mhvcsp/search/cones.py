@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..jit import ahead
 from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_bricks",
@@ -105,6 +106,7 @@ def _super(b_index: np.ndarray, b_centre: np.ndarray, b_radius: np.ndarray):
     return order, np.ascontiguousarray(s_centre), s_radius, start
 
 
+@ahead("(int64[:, ::1],)")
 @njit(cache=True, nogil=True)
 def _column_brick_starts(ijk):
     """First row of every (column, brick layer) run of a voxel set sorted by (i, j, k)."""
@@ -225,6 +227,7 @@ def source_bricks(ijk: np.ndarray, col_start: np.ndarray, pitch: float) -> Sourc
                         int(len(col_start) - 1))
 
 
+@ahead("(int64[:, ::1], int64[::1], int64, int64[::1], int64[::1], int64[::1], int64[::1])")
 @njit(cache=True, nogil=True)
 def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
     """Entries ``(x, y, v0, v1)`` of the placed bricks: every source entry once per target
@@ -523,6 +526,9 @@ def _middle_voxel(b, b_start, entries):
     return e, (entries[e, 2] + entries[e, 3] - 1) // 2
 
 
+@ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
+       "int64[:, ::1], int64[::1], int64[:, ::1], float64, float64[:, ::1], float64[::1], "
+       "float64, float64, float64)")
 @njit(cache=True, nogil=True)
 def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                      shifts, pitch, apexes, axis, cos_half, half_rad, max_range):

@@ -31,6 +31,7 @@ from numba import njit
 from numba.cpython.unsafe.numbers import trailing_zeros
 
 from ..constraints import Fidelity
+from ..jit import ahead
 from ..volumes.mhv import MHV
 from . import kernels
 from .columns import Columns
@@ -77,6 +78,7 @@ def _signature(acc_frames, tmask, nzb, ntb):
     return sig
 
 
+@ahead("(uint64[:, :, :, ::1], int64, int64, uint64[:, ::1])")
 @njit(cache=True, nogil=True)
 def _column_signatures(field, bz, nzb, tmask):
     nx, ny, nz, nw = field.shape
@@ -98,6 +100,7 @@ def _column_signatures(field, bz, nzb, tmask):
     return out
 
 
+@ahead("(int64[::1], int64[::1], uint64[:, ::1], int64, int64, int64, int64, uint64[:, ::1])")
 @njit(cache=True, nogil=True)
 def _source_signatures(col_start, vz, vf, z0, nz, bz, nzb, tmask):
     nc = col_start.shape[0] - 1
@@ -135,6 +138,7 @@ def source_signatures(col_start: np.ndarray, vz: np.ndarray, vf: np.ndarray, z0:
                               _frame_block_masks(tau, bt, ntb, vf.shape[1]))
 
 
+@ahead("(uint64[:, ::1], int64)")
 @njit(cache=True, nogil=True)
 def window_or(sig, tile):
     """``(nx + tile - 1, ny + tile - 1) uint64``: element ``[x + tile - 1, y + tile - 1]`` is the
@@ -158,6 +162,7 @@ def window_or(sig, tile):
     return out
 
 
+@ahead("(int64[:, ::1], int64[::1], uint64[::1], int64)")
 @njit(cache=True, nogil=True)
 def placed_signatures(b_colmap, tsrc, src_sig, tile):
     """Signature image of B's placed columns and its tiles.
@@ -215,6 +220,7 @@ def frame_layers(col_start, vz, vf, z0, nz, tau):
     return out
 
 
+@ahead("(int64[:, ::1], uint64[:, ::1], int64, int64, int64, int64)")
 @njit(cache=True, nogil=True)
 def field_tables(rel, frames, nx, ny, nz, tau):
     """Per-column tables of A's voxels ``rel (n, 3) int64`` (field indices, sorted by (x, y, z))
@@ -260,6 +266,7 @@ def field_tables(rel, frames, nx, ny, nz, tau):
     return zlo, zhi, colz, colf, index, cf, layers
 
 
+@ahead("(int64[::1], int64[::1], uint64[:, ::1], int64, int64, int64)")
 @njit(cache=True, nogil=True)
 def source_tables(col_start, vz, vf, z0, nz, tau):
     """Per-column tables of B's source columns (voxels ``col_start[c]:col_start[c + 1]`` of
@@ -296,6 +303,9 @@ def _pair_clash(ac, bc, a_colf, b_colf, a_layers, b_layers):
     return False
 
 
+@ahead("(int64[:, ::1], int64, int64[::1], uint64[:, ::1], uint64[:, ::1], int64[:, ::1], "
+       "int64[:, ::1], int64[::1], uint64[:, ::1], uint64[:, :, ::1], uint64[:, ::1], uint64[:, "
+       "::1], int64[:, ::1], uint64[:, ::1], uint64[:, :, ::1], int64)")
 @njit(cache=True, nogil=True)
 def verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, b_colf, b_layers,
            a_sig, a_win, a_index, a_colf, a_layers, tile):

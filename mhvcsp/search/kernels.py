@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..jit import ahead
+
 __all__ = [
     "scatter_or", "dense_or", "restrict_columns", "centre_in_cone",
     "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
@@ -22,6 +24,7 @@ __all__ = [
 ]
 
 
+@ahead("(uint64[:, ::1], int64[::1], uint64[:, ::1])")
 @njit(cache=True, nogil=True)
 def scatter_or(out, lin, values):
     """``out[lin[v], :] |= values[v, :]`` for every row `v` (out is ``(cells, w)`` uint64)."""
@@ -44,6 +47,7 @@ def dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
     return out
 
 
+@ahead("(int64[:, ::1], int64[::1], int64[::1])")
 @njit(cache=True, nogil=True)
 def restrict_columns(txy, tsrc, part_of):
     """The placed columns ``txy (nc, 2), tsrc (nc,)`` of a volume restricted to a part:
@@ -110,6 +114,9 @@ def vote_candidates(
     return out
 
 
+@ahead("(int64[:, ::1], int64[:, ::1], int64[::1], int64[::1], int64[::1], int64[::1], uint64[:, "
+       "::1], uint64[:, :, :, ::1], int64[::1], uint64[:, ::1], uint64[:, :, :, ::1], int64, "
+       "uint64[::1], int64, int64[:, ::1], int64[:, ::1])")
 @njit(cache=True, nogil=True)
 def verify_interaction(
     cand, txy, tsrc, col_start, vz, vg, vf,
@@ -283,6 +290,7 @@ def any_centre_in_cone_apex(ijk, pitch, apexes, axis, cos_half, max_range):
     return out
 
 
+@ahead("(int64[:, ::1],)")
 @njit(cache=True, nogil=True)
 def footprint_rows(txy):
     """Bit rows of placed columns ``txy (nc, 2)``: ``(lo (2,), rows (nx, nw) uint64, colmap

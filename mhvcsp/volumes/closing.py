@@ -12,9 +12,12 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ..jit import ahead
+
 __all__ = ["close_bits", "close_occupancy"]
 
 
+@ahead("(uint64[:, ::1], int64[::1], int64[::1], int64, int32[::1])")
 @numba.njit(cache=True)
 def _close(bits, t_start, t_end, e_t, count):
     n = bits.shape[0]

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from numba import njit
 
+from ..jit import ahead
 from ..parallel import forked_map
 from .voxel import union_moments, voxelize, voxelize_arrays
 
@@ -45,6 +46,7 @@ def directions(n: int = N_DIRECTIONS) -> np.ndarray:
     return np.c_[np.cos(a), np.sin(a)]
 
 
+@ahead("(Array(float64, 2, 'C', True), float64[:, ::1])")
 @njit(cache=True, nogil=True)
 def _extents_kernel(v, d):  # pragma: no cover - compiled
     """Along the first half of the directions (the rest are their opposites): max and -min."""
@@ -167,6 +169,7 @@ def _tri_moments(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[float, np
     return float(d.sum()) / 6.0, ((a + b + c) * d[:, None]).sum(axis=0) / 24.0
 
 
+@ahead("(Array(float64, 2, 'C', True), Array(int64, 2, 'C', True))")
 @njit(cache=True, nogil=True)
 def _moments_kernel(v, f):  # pragma: no cover - compiled
     """The vertices' box ``lo, hi (3,)``, then one pass over the faces, vertices relative to

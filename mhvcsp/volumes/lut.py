@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..jit import ahead
+
 __all__ = ["cell", "mark_cells", "number_cells", "add_frame", "merge_rows", "add_moments"]
 
 
@@ -19,6 +21,7 @@ def cell(vox, q, lo, s1, s2):
     return ((vox[q, 0] - lo[0]) * s1 + (vox[q, 1] - lo[1])) * s2 + (vox[q, 2] - lo[2])
 
 
+@ahead("(int32[::1], int32[:, ::1], int64[::1], int64[::1])")
 @njit(cache=True, nogil=True)
 def mark_cells(lut, vox, lo, shape):
     """Mark the cells of voxels (m, 3) int32 in a lookup table of the box ``lo + [0, shape)``;
@@ -34,6 +37,7 @@ def mark_cells(lut, vox, lo, shape):
     return n
 
 
+@ahead("(int32[::1], int64[::1], int64[::1], int64)")
 @njit(cache=True, nogil=True)
 def number_cells(lut, lo, shape, n):
     """Number the `n` marked cells 1.. in cell (= lexicographic) order; their indices (n, 3)."""
@@ -53,6 +57,8 @@ def number_cells(lut, lo, shape, n):
     return ijk
 
 
+@ahead("(int32[::1], int32[:, ::1], int64[::1], int64[::1], int64, int32[::1], int32[::1], "
+       "uint64[:, ::1], int32[::1])")
 @njit(cache=True, nogil=True)
 def add_frame(lut, vox, lo, shape, t, t_start, t_end, bits, count):
     """Record segment frame `t` (frames in increasing order) for voxels (m, 3) int32 of a
@@ -71,6 +77,8 @@ def add_frame(lut, vox, lo, shape, t, t_start, t_end, bits, count):
             count[m] += 1
 
 
+@ahead("(int32[::1], int32[:, ::1], int64[::1], int64[::1], int32[::1], int32[::1], uint64[:, "
+       "::1], int32[::1], int32[::1], uint64[:, ::1])")
 @njit(cache=True, nogil=True)
 def merge_rows(lut, vox, lo, shape, t_start, t_end, frames, out_start, out_end, out_frames):
     """Unite rows of an MHV into the numbered lookup table's rows: min start, max end, OR

@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import MeshError, ResourceError
+from ..jit import ahead
 from .lut import add_moments
 
 if TYPE_CHECKING:
@@ -208,6 +209,10 @@ def _crosses_some_line(x0, x1, y0, y1, z0, z1):
     return (hx and hy) or (hy and hz) or (hz and hx)
 
 
+@ahead("(float64[:, ::1], Array(int64, 2, 'C', True), int64, int64, int64, int64[::1], "
+       "float64[::1], int8[::1], int64[::1], int64, int64, int64, int64[::1], float64[::1], "
+       "int8[::1], int64[::1], int64, int64, int64, int64[::1], float64[::1], int8[::1], "
+       "int64[::1], boolean, int64[::1], int64[::1], boolean[::1])")
 @njit(cache=True, nogil=True)
 def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS, xF,
              yi0, yj0, ynJ, yL, yW, yS, yF, count_xy, xwind, ywind, touched):
@@ -270,6 +275,7 @@ def _count_face(f, Au, Av, Bu, Bv, Cu, Cv, umin, umax, vmin, vmax, i0, j0, nJ, w
             touched[f] = True
 
 
+@ahead("(float64[:, ::1], Array(int64, 2, 'C', True), boolean[::1])")
 @njit(cache=True, nogil=True)
 def _maybe_duplicates(G, faces, touched):
     """True when two of the `touched` faces may have the same three vertex positions (a
@@ -308,6 +314,7 @@ def _maybe_duplicates(G, faces, touched):
     return False
 
 
+@ahead("(int64[::1], float64[::1], int8[::1], int64[::1], int64, int64)")
 @njit(cache=True, nogil=True)
 def _bucket(L, W, S, F, n, nlines):
     """Counting sort of the first `n` crossings by line: ``offsets (nlines + 1,)``, counts."""
@@ -331,6 +338,7 @@ def _bucket(L, W, S, F, n, nlines):
     return offsets, counts, W2, S2, F2
 
 
+@ahead("(float64[:, ::1],)")
 @njit(cache=True, nogil=True)
 def _bounds(G):
     lo = G[0].copy()
@@ -360,6 +368,8 @@ def _same_triangle(G, faces, f1, f2):
     return True
 
 
+@ahead("(float64[:, ::1], Array(int64, 2, 'C', True), int64[::1], int64[::1], float64[::1], "
+       "int8[::1], int64[::1], float64)")
 @njit(cache=True, nogil=True)
 def _finish_lines(G, faces, offsets, counts, W, S, F, tol):
     """Sort every line's crossings, merge exact duplicate faces, classify the line.
@@ -445,6 +455,10 @@ def _line_votes(i0, j0, nI, nJ, offsets, lens, W, S, status, u, v, t):
     return (below % 2) + ((n - below) % 2)
 
 
+@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, boolean[::1], boolean)")
 @njit(cache=True, nogil=True)
 def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
               xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst,
@@ -530,6 +544,14 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
     return out
 
 
+@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, boolean)")
+@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, boolean)")
 @njit(cache=True, nogil=True)
 def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
                     xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst,
@@ -594,6 +616,7 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
     return out
 
 
+@ahead("(int32[:, ::1],)")
 @njit(cache=True, nogil=True)
 def _index_bounds(vox):
     """Inclusive (lo, hi) (3,) int64 of voxel indices (m, 3) int32, m >= 1."""

@@ -1,0 +1,106 @@
+"""`mhvcsp.jit`: kernels compiled ahead into an empty numba cache, on worker processes, and the
+edit's kernels declaring the signatures the pipeline calls them with."""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import pkgutil
+import subprocess
+import sys
+import textwrap
+
+import mhvcsp
+
+MODULE = textwrap.dedent("""
+    import numba
+    from mhvcsp.jit import ahead
+
+    @ahead("(float64,)", "(int64[::1],)")
+    @numba.njit(cache=True)
+    def twice(x):
+        return 2 * x
+
+    @ahead("(float64,)")
+    @numba.njit(cache=True)
+    def thrice(x):
+        return 3 * x
+""")
+
+PROBE = textwrap.dedent("""
+    import json, sys
+    sys.path.insert(0, sys.argv[1])
+    import numpy as np
+    import kmod
+    from mhvcsp.jit import compile_ahead, missing_from_cache
+    before = len(missing_from_cache(kmod))
+    done = compile_ahead([kmod], workers=int(sys.argv[2]))
+    n = len(kmod.twice.overloads) + len(kmod.thrice.overloads)
+    out = (kmod.twice(1.5), int(kmod.twice(np.arange(3))[2]), kmod.thrice(2.0))
+    print(json.dumps([before, done, n, len(kmod.twice.overloads), out]))
+""")
+
+
+def _probe(folder, workers):
+    out = subprocess.run([sys.executable, "-c", PROBE, str(folder), str(workers)], check=True,
+                         capture_output=True, text=True,
+                         env=dict(os.environ, NUMBA_CACHE_DIR=str(folder / "cache"),
+                                  PYTHONPATH=os.pathsep.join(p for p in sys.path if p)))
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_compiles_what_the_cache_lacks_on_workers_then_loads_it(tmp_path):
+    (tmp_path / "kmod.py").write_text(MODULE)
+    # empty cache: three signatures compiled on two forked workers, loaded here
+    before, done, n, n_twice, out = _probe(tmp_path, 2)
+    assert before == 3 and done == {"compiled": 3, "loaded": 3} and n == 3
+    assert out == [3.0, 4, 6.0]
+    assert n_twice == 2          # the calls with the declared types compiled nothing more
+    # a new process: nothing to compile, everything loaded from the cache
+    before, done, n, _, out = _probe(tmp_path, 2)
+    assert before == 0 and done == {"compiled": 0, "loaded": 3} and n == 3
+    assert out == [3.0, 4, 6.0]
+
+
+def test_one_worker_compiles_here(tmp_path):
+    (tmp_path / "kmod.py").write_text(MODULE)
+    before, done, n, _, _ = _probe(tmp_path, 1)
+    assert before == 3 and done == {"compiled": 3, "loaded": 0} and n == 3
+
+
+def _kernel_modules():
+    """Every module of mhvcsp that has a kernel with `ahead` signatures."""
+    found = []
+    for info in pkgutil.walk_packages(mhvcsp.__path__, "mhvcsp."):
+        if info.name in ("mhvcsp.__main__",):
+            continue
+        m = importlib.import_module(info.name)
+        if any(getattr(v, "ahead_signatures", None) for v in vars(m).values()):
+            found.append(m)
+    return found
+
+
+def test_the_edit_compiles_every_module_with_signatures(monkeypatch):
+    from mhvcsp import edit, jit
+
+    seen = []
+    monkeypatch.setattr(jit, "compile_ahead", lambda modules, workers=None: seen.extend(modules))
+    edit.compile_kernels(workers=1)
+    assert {m.__name__ for m in _kernel_modules()} <= {m.__name__ for m in seen}
+
+
+def test_the_edit_calls_its_kernels_with_the_declared_signatures_only(reach_run):
+    """After an edit in this process (`reach_run`), no kernel with `ahead` signatures has been
+    compiled (or loaded) for other argument types: one specialisation each, the declared one."""
+    from numba.core import sigutils
+
+    extra = {}
+    for m in _kernel_modules():
+        for name, fn in vars(m).items():
+            declared = {tuple(sigutils.normalize_signature(s)[0])
+                        for s in getattr(fn, "ahead_signatures", ())}
+            if declared:
+                other = [str(s) for s in fn.signatures if tuple(s) not in declared]
+                if other:
+                    extra[f"{m.__name__}.{name}"] = other
+    assert extra == {}
