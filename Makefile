@@ -19,6 +19,7 @@ $(STAMP): pyproject.toml | $(VENV)/bin/python
 	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
 	$(VENV)/bin/python -m pip install --quiet -e '.[viewer]' || \
 	  echo "meshoptimizer could not be built (C++ compiler, python3-dev?): the viewer's scenes stay uncompressed" >&2
+	$(VENV)/bin/mhvcsp warm
 	touch $(STAMP)
 
 osmesa:

@@ -43,6 +43,15 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_warm(args: argparse.Namespace) -> int:
+    from .edit import compile_kernels
+
+    done = compile_kernels(workers=args.workers)
+    print(f"numba kernels of the edit: {done['compiled']} compiled into numba's cache, "
+          f"{done['loaded']} loaded from it")
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .inputs.script import load_script
     from .inputs.actors import load_actor
@@ -479,6 +488,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actors", type=int, choices=[2, 3], default=2,
                    help="2: the sword fight; 3: a key segment per pair, the third watching")
     p.set_defaults(run=lambda a: _cmd_synth(a))
+
+    p = sub.add_parser("warm", help="compile the edit's numba kernels into numba's cache once "
+                       "(what the first edit would otherwise do)")
+    p.add_argument("--workers", type=_positive_int, default=None,
+                   help="local processes (default: all cores)")
+    p.set_defaults(run=lambda a: _cmd_warm(a))
 
     p = sub.add_parser("validate", help="check an edit script and its inputs without editing")
     p.add_argument("script", help="edit script (TOML)")

@@ -34,6 +34,9 @@ def ahead_signatures(*modules) -> list[tuple[Any, tuple]]:
     out = []
     for m in modules:
         for fn in vars(m).values():
+            if (not hasattr(fn, "overloads")   # not a dispatcher (NUMBA_DISABLE_JIT)
+                    or fn.py_func.__module__ != m.__name__):   # imported from another module
+                continue
             for sig in getattr(fn, "ahead_signatures", ()):
                 args, _ = sigutils.normalize_signature(sig)
                 out.append((fn, tuple(args)))

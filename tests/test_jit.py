@@ -75,7 +75,8 @@ def _kernel_modules():
         if info.name in ("mhvcsp.__main__",):
             continue
         m = importlib.import_module(info.name)
-        if any(getattr(v, "ahead_signatures", None) for v in vars(m).values()):
+        if any(getattr(v, "ahead_signatures", None) and v.py_func.__module__ == m.__name__
+               for v in vars(m).values()):
             found.append(m)
     return found
 
@@ -97,6 +98,8 @@ def test_the_edit_calls_its_kernels_with_the_declared_signatures_only(reach_run)
     extra = {}
     for m in _kernel_modules():
         for name, fn in vars(m).items():
+            if getattr(fn, "py_func", None) is None or fn.py_func.__module__ != m.__name__:
+                continue
             declared = {tuple(sigutils.normalize_signature(s)[0])
                         for s in getattr(fn, "ahead_signatures", ())}
             if declared:

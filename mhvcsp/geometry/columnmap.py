@@ -38,6 +38,32 @@ def _targets_of(cols, q, r00, r01, r10, r11, f0, f1, c0, c1, found):
     return m
 
 
+@njit(cache=True, nogil=True)
+def _stable_order(key):
+    """``np.argsort(key, kind="mergesort")`` of ``key (m,) int64`` (the stable order, so the
+    same permutation), by a bottom-up merge sort: NumPy's argsort compiles several seconds."""
+    m = key.shape[0]
+    order = np.arange(m)
+    spare = np.empty(m, dtype=np.int64)
+    width = 1
+    while width < m:
+        for lo in range(0, m, 2 * width):
+            mid = min(lo + width, m)
+            hi = min(lo + 2 * width, m)
+            a = lo
+            b = mid
+            for o in range(lo, hi):
+                if a < mid and (b >= hi or key[order[a]] <= key[order[b]]):
+                    spare[o] = order[a]
+                    a += 1
+                else:
+                    spare[o] = order[b]
+                    b += 1
+        order, spare = spare, order
+        width *= 2
+    return order
+
+
 @ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64)")
 @njit(cache=True, nogil=True)
 def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
@@ -67,10 +93,15 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
     col = np.empty(m, dtype=np.int64)
     if m == 0:
         return target, col
-    lo_i = ti[:m].min()
-    lo_j = tj[:m].min()
-    ni = ti[:m].max() - lo_i + 1
-    nj = tj[:m].max() - lo_j + 1
+    lo_i = hi_i = ti[0]
+    lo_j = hi_j = tj[0]
+    for r in range(1, m):   # loops, not .min()/.max(): they compile several times slower
+        lo_i = min(lo_i, ti[r])
+        hi_i = max(hi_i, ti[r])
+        lo_j = min(lo_j, tj[r])
+        hi_j = max(hi_j, tj[r])
+    ni = hi_i - lo_i + 1
+    nj = hi_j - lo_j + 1
     if ni * nj <= 16 * m + 1024:
         # counting sort through a dense grid of the targets' box
         grid = np.full(ni * nj, -1, dtype=np.int64)
@@ -91,8 +122,10 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
                     col[w] = tc[r]
                     w += 1
             return target, col
-    key = (ti[:m] - lo_i) * nj + (tj[:m] - lo_j)
-    order = np.argsort(key, kind="mergesort")
+    key = np.empty(m, dtype=np.int64)
+    for r in range(m):
+        key[r] = (ti[r] - lo_i) * nj + (tj[r] - lo_j)
+    order = _stable_order(key)
     for w in range(m):
         r = order[w]
         target[w, 0] = ti[r]

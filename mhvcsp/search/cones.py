@@ -526,22 +526,30 @@ def _middle_voxel(b, b_start, entries):
     return e, (entries[e, 2] + entries[e, 3] - 1) // 2
 
 
-@ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
-       "int64[:, ::1], int64[::1], int64[:, ::1], float64, float64[:, ::1], float64[::1], "
-       "float64, float64, float64)")
-@njit(cache=True, nogil=True)
+_NO_BASIS = np.zeros((3, 3))
+_NO_START = np.zeros(1, np.int64)
+_NO_FREE = np.zeros(0)
+_NO_COARSE = np.zeros((1, 0, 1))
+
+
 def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                      shifts, pitch, apexes, axis, cos_half, half_rad, max_range):
     """Per query ``q``: is some voxel centre of the tree, moved by ``shifts[q] (3,)`` voxels,
     inside the cone with apex ``apexes[q]``, unit `axis`, ``cos_half``/``half_rad`` and range
     `max_range` (``<= 0``: none)? Same answer as `kernels.any_centre_in_cone`. ``(n,) bool``.
+    (`any_seen_in_cone_tree` without occlusion: not a kernel of its own, which would compile
+    all of that one's code again.)
     """
     return any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start,
-                                 entries, vz, shifts, pitch, apexes, axis, cos_half, half_rad,
-                                 max_range, np.zeros((3, 3)), 1.0, np.zeros(1, np.int64),
-                                 np.zeros(0), np.zeros((1, 0, 1)), np.zeros((1, 0, 1)), np.zeros(0), 1)
+                                 entries, vz, shifts, float(pitch), apexes, axis,
+                                 float(cos_half), float(half_rad), float(max_range), _NO_BASIS,
+                                 1.0, _NO_START, _NO_FREE, _NO_COARSE, _NO_COARSE, _NO_FREE, 1)
 
 
+@ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
+       "int64[:, ::1], int64[::1], int64[:, ::1], float64, float64[:, ::1], float64[::1], "
+       "float64, float64, float64, float64[:, ::1], float64, int64[::1], float64[::1], "
+       "float64[:, :, ::1], float64[:, :, ::1], float64[::1], int64)")
 @njit(cache=True, nogil=True)
 def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                           vz, shifts, pitch, apexes, axis, cos_half, half_rad, max_range,

@@ -296,11 +296,18 @@ def footprint_rows(txy):
     """Bit rows of placed columns ``txy (nc, 2)``: ``(lo (2,), rows (nx, nw) uint64, colmap
     (nx, ny) int64)``; bit ``y - lo[1]`` of row ``x - lo[0]`` is set for every column, and
     ``colmap`` holds its row in `txy` (-1 elsewhere)."""
+    if txy.shape[0] == 0:
+        raise ValueError("zero-size array to reduction operation minimum which has no identity")
     lo = np.empty(2, dtype=np.int64)
-    lo[0] = txy[:, 0].min()
-    lo[1] = txy[:, 1].min()
-    nx = txy[:, 0].max() - lo[0] + 1
-    ny = txy[:, 1].max() - lo[1] + 1
+    lo[0] = hi_x = txy[0, 0]
+    lo[1] = hi_y = txy[0, 1]
+    for c in range(1, txy.shape[0]):   # loops: .min()/.max() of a column compile slowly
+        lo[0] = min(lo[0], txy[c, 0])
+        lo[1] = min(lo[1], txy[c, 1])
+        hi_x = max(hi_x, txy[c, 0])
+        hi_y = max(hi_y, txy[c, 1])
+    nx = hi_x - lo[0] + 1
+    ny = hi_y - lo[1] + 1
     rows = np.zeros((nx, (ny + 63) // 64), dtype=np.uint64)
     colmap = np.full((nx, ny), -1, dtype=np.int64)
     for c in range(txy.shape[0]):

@@ -143,11 +143,13 @@ def _raster(G, faces, au, av, aw, i0, j0, nJ, Lout, Wout, Sout, Fout):
     return n
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _raster_face(f, Au, Av, Aw, Bu, Bv, Bw, Cu, Cv, Cw, umin, umax, vmin, vmax,
                  i0, j0, nJ, Lout, Wout, Sout, Fout, n):
     """`_raster`'s work for one triangle and one axis (the same arithmetic, bit for bit);
-    ``umin..umax``, ``vmin..vmax`` are the lattice lines of its bounding box."""
+    ``umin..umax``, ``vmin..vmax`` are the lattice lines of its bounding box. Not inlined by
+    numba: at `_raster3`'s five call sites of it and `_count_face` that made most of its
+    compile time (about 3x)."""
     if umin > umax or vmin > vmax:
         return n
     d1u = Bu - Au
@@ -251,7 +253,7 @@ def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS,
     return nz, nx, ny
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _count_face(f, Au, Av, Bu, Bv, Cu, Cv, umin, umax, vmin, vmax, i0, j0, nJ, wind, touched):
     """`_raster_face`'s inside tests, bit for bit, without the crossings: each line the
     triangle crosses gets the crossing's sign added to `wind`; marks the face in `touched`."""
