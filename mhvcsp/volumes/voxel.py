@@ -340,7 +340,7 @@ def _bucket(L, W, S, F, n, nlines):
     return offsets, counts, W2, S2, F2
 
 
-@ahead("(float64[:, ::1],)")
+@ahead("(float64[:, ::1],)", "(int32[:, ::1],)")
 @njit(cache=True, nogil=True)
 def _bounds(G):
     lo = G[0].copy()
