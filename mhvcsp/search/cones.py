@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..jit import ahead
 from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_bricks",
@@ -105,6 +106,7 @@ def _super(b_index: np.ndarray, b_centre: np.ndarray, b_radius: np.ndarray):
     return order, np.ascontiguousarray(s_centre), s_radius, start
 
 
+@ahead("(int64[:, ::1],)")
 @njit(cache=True, nogil=True)
 def _column_brick_starts(ijk):
     """First row of every (column, brick layer) run of a voxel set sorted by (i, j, k)."""
@@ -241,6 +243,7 @@ def source_bricks(ijk: np.ndarray, col_start: np.ndarray, pitch: float) -> Sourc
                         int(len(col_start) - 1))
 
 
+@ahead("(int64[:, ::1], int64[::1], int64, int64[::1], int64[::1], int64[::1], int64[::1])")
 @njit(cache=True, nogil=True)
 def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
     """Entries ``(x, y, v0, v1)`` of the placed bricks: every source entry once per target
@@ -572,19 +575,30 @@ def _middle_voxel(b, b_start, entries):
     return e, (entries[e, 2] + entries[e, 3] - 1) // 2
 
 
-@njit(cache=True, nogil=True)
+_NO_BASIS = np.zeros((3, 3))
+_NO_START = np.zeros(1, np.int64)
+_NO_FREE = np.zeros(0)
+_NO_COARSE = np.zeros((1, 0, 1))
+
+
 def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                      shifts, pitch, apexes, axis, cos_half, half_rad, max_range):
     """Per query ``q``: is some voxel centre of the tree, moved by ``shifts[q] (3,)`` voxels,
     inside the cone with apex ``apexes[q]``, unit `axis`, ``cos_half``/``half_rad`` and range
     `max_range` (``<= 0``: none)? Same answer as `kernels.any_centre_in_cone`. ``(n,) bool``.
+    (`any_seen_in_cone_tree` without occlusion: not a kernel of its own, which would compile
+    all of that one's code again.)
     """
     return any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start,
-                                 entries, vz, shifts, pitch, apexes, axis, cos_half, half_rad,
-                                 max_range, np.zeros((3, 3)), 1.0, np.zeros(1, np.int64),
-                                 np.zeros(0), np.zeros((1, 0, 1)), np.zeros((1, 0, 1)), np.zeros(0), 1)
+                                 entries, vz, shifts, float(pitch), apexes, axis,
+                                 float(cos_half), float(half_rad), float(max_range), _NO_BASIS,
+                                 1.0, _NO_START, _NO_FREE, _NO_COARSE, _NO_COARSE, _NO_FREE, 1)
 
 
+@ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
+       "int64[:, ::1], int64[::1], int64[:, ::1], float64, float64[:, ::1], float64[::1], "
+       "float64, float64, float64, float64[:, ::1], float64, int64[::1], float64[::1], "
+       "float64[:, :, ::1], float64[:, :, ::1], float64[::1], int64)")
 @njit(cache=True, nogil=True)
 def any_in_placed_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                        lazy, shifts, pitch, apexes, axis, cos_half, half_rad, max_range):

@@ -43,6 +43,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import MeshError, ResourceError
+from ..jit import ahead
 from .lut import add_moments
 
 if TYPE_CHECKING:
@@ -143,11 +144,13 @@ def _raster(G, faces, au, av, aw, i0, j0, nJ, Lout, Wout, Sout, Fout):
     return n
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _raster_face(f, Au, Av, Aw, Bu, Bv, Bw, Cu, Cv, Cw, umin, umax, vmin, vmax,
                  i0, j0, nJ, Lout, Wout, Sout, Fout, n):
     """`_raster`'s work for one triangle and one axis (the same arithmetic, bit for bit);
-    ``umin..umax``, ``vmin..vmax`` are the lattice lines of its bounding box."""
+    ``umin..umax``, ``vmin..vmax`` are the lattice lines of its bounding box. Not inlined by
+    numba: at `_raster3`'s five call sites of it and `_count_face` that made most of its
+    compile time (about 3x)."""
     if umin > umax or vmin > vmax:
         return n
     d1u = Bu - Au
@@ -209,6 +212,10 @@ def _crosses_some_line(x0, x1, y0, y1, z0, z1):
     return (hx and hy) or (hy and hz) or (hz and hx)
 
 
+@ahead("(float64[:, ::1], Array(int64, 2, 'C', True), int64, int64, int64, int64[::1], "
+       "float64[::1], int8[::1], int64[::1], int64, int64, int64, int64[::1], float64[::1], "
+       "int8[::1], int64[::1], int64, int64, int64, int64[::1], float64[::1], int8[::1], "
+       "int64[::1], boolean, int64[::1], int64[::1], boolean[::1])")
 @njit(cache=True, nogil=True)
 def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS, xF,
              yi0, yj0, ynJ, yL, yW, yS, yF, count_xy, xwind, ywind, touched):
@@ -247,7 +254,7 @@ def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS,
     return nz, nx, ny
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _count_face(f, Au, Av, Bu, Bv, Cu, Cv, umin, umax, vmin, vmax, i0, j0, nJ, wind, touched):
     """`_raster_face`'s inside tests, bit for bit, without the crossings: each line the
     triangle crosses gets the crossing's sign added to `wind`; marks the face in `touched`."""
@@ -271,6 +278,7 @@ def _count_face(f, Au, Av, Bu, Bv, Cu, Cv, umin, umax, vmin, vmax, i0, j0, nJ, w
             touched[f] = True
 
 
+@ahead("(float64[:, ::1], Array(int64, 2, 'C', True), boolean[::1])")
 @njit(cache=True, nogil=True)
 def _maybe_duplicates(G, faces, touched):
     """True when two of the `touched` faces may have the same three vertex positions (a
@@ -309,6 +317,7 @@ def _maybe_duplicates(G, faces, touched):
     return False
 
 
+@ahead("(int64[::1], float64[::1], int8[::1], int64[::1], int64, int64)")
 @njit(cache=True, nogil=True)
 def _bucket(L, W, S, F, n, nlines):
     """Counting sort of the first `n` crossings by line: ``offsets (nlines + 1,)``, counts."""
@@ -332,6 +341,7 @@ def _bucket(L, W, S, F, n, nlines):
     return offsets, counts, W2, S2, F2
 
 
+@ahead("(float64[:, ::1],)", "(int32[:, ::1],)")
 @njit(cache=True, nogil=True)
 def _bounds(G):
     lo = G[0].copy()
@@ -361,6 +371,8 @@ def _same_triangle(G, faces, f1, f2):
     return True
 
 
+@ahead("(float64[:, ::1], Array(int64, 2, 'C', True), int64[::1], int64[::1], float64[::1], "
+       "int8[::1], int64[::1], float64)")
 @njit(cache=True, nogil=True)
 def _finish_lines(G, faces, offsets, counts, W, S, F, tol):
     """Sort every line's crossings, merge exact duplicate faces, classify the line.
@@ -446,6 +458,10 @@ def _line_votes(i0, j0, nI, nJ, offsets, lens, W, S, status, u, v, t):
     return (below % 2) + ((n - below) % 2)
 
 
+@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, boolean[::1], boolean)")
 @njit(cache=True, nogil=True)
 def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
               xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst,
@@ -531,6 +547,14 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
     return out
 
 
+@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, boolean)")
+@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
+       "int64, int64, boolean)")
 @njit(cache=True, nogil=True)
 def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
                     xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst,
@@ -595,6 +619,7 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
     return out
 
 
+@ahead("(int32[:, ::1],)")
 @njit(cache=True, nogil=True)
 def _index_bounds(vox):
     """Inclusive (lo, hi) (3,) int64 of voxel indices (m, 3) int32, m >= 1."""
