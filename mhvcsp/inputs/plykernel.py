@@ -88,6 +88,7 @@ def decode_triangles(buf, start, nv, vstride, real, nf, fstride, count, index_si
     return vertices, faces, lo, hi, True
 
 
+@ahead("(float64[:, ::1], int64[:, ::1], float64)")
 @njit(cache=True, nogil=True)
 def has_area(vertices, faces, tol):
     """Whether some face's doubled area ``|(b - a) x (c - a)|`` exceeds `tol` (the arithmetic

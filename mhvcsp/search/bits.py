@@ -222,6 +222,7 @@ def voxel_runs(ijk: np.ndarray, z0: int, nz: int) -> tuple[np.ndarray, np.ndarra
     return np.ascontiguousarray(runs), start
 
 
+@ahead("(uint64[:, ::1], boolean[::1], int64[:, ::1], int64[::1], int64, int64[:, ::1], int64[::1], int64, int64, int64, int64, int64[::1])")
 @njit(cache=True, nogil=True)
 def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
               win_lo):

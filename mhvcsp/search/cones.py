@@ -256,6 +256,7 @@ def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
     return out_start, entries
 
 
+@ahead("(int64[:, ::1], int64[::1], int64, int64[::1], int64[::1])")
 @njit(cache=True, nogil=True)
 def _placed_starts(txy, tsrc, ncols, b_start, e_col):
     """What `_placed_entries` knows before writing an entry: ``(out_start (nb + 1,), filled
@@ -305,8 +306,7 @@ def _open_brick(b, b_start, entries, lazy):
     filled[b] = True
 
 
-@njit(cache=True, nogil=True)
-def _all_open():
+def _all_open() -> tuple:
     """The `lazy` argument of a tree whose entries are all written."""
     one = np.zeros(1, dtype=np.int64)
     none = np.zeros(0, dtype=np.int64)
@@ -595,31 +595,37 @@ def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, e
                                  1.0, _NO_START, _NO_FREE, _NO_COARSE, _NO_COARSE, _NO_FREE, 1)
 
 
-@ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
-       "int64[:, ::1], int64[::1], int64[:, ::1], float64, float64[:, ::1], float64[::1], "
-       "float64, float64, float64, float64[:, ::1], float64, int64[::1], float64[::1], "
-       "float64[:, :, ::1], float64[:, :, ::1], float64[::1], int64)")
-@njit(cache=True, nogil=True)
 def any_in_placed_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                        lazy, shifts, pitch, apexes, axis, cos_half, half_rad, max_range):
     """`any_in_cone_tree` of a tree from `SourceBricks.placed_lazy` (its `lazy` tuple after
     the tree's arrays): the same answers; bricks are written as the queries open them."""
     return _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
-                     shifts, pitch, apexes, axis, cos_half, half_rad, max_range,
-                     np.zeros((3, 3)), 1.0, np.zeros(1, np.int64), np.zeros(0),
-                     np.zeros((1, 0, 1)), np.zeros((1, 0, 1)), np.zeros(0), 1, lazy)
+                     shifts, float(pitch), apexes, axis, float(cos_half), float(half_rad),
+                     float(max_range), _NO_BASIS, 1.0, _NO_START, _NO_FREE, _NO_COARSE,
+                     _NO_COARSE, _NO_FREE, 1, lazy)
 
 
-@njit(cache=True, nogil=True)
 def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                           vz, shifts, pitch, apexes, axis, cos_half, half_rad, max_range,
                           basis, delta, start, free, cmin, cmax, pad, G):
-    """`any_in_cone_tree` with occlusion (`_any_seen`), every entry of the tree written."""
+    """`any_in_cone_tree` with occlusion (`_any_seen`), every entry of the tree written.
+    (The three entry points are plain calls of the one kernel `_any_seen`: a kernel each
+    would compile all of its code again, issue 20's cold start.)"""
     return _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
-                     shifts, pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta,
-                     start, free, cmin, cmax, pad, G, _all_open())
+                     shifts, float(pitch), apexes, axis, float(cos_half), float(half_rad),
+                     float(max_range), basis, float(delta), start, free, cmin, cmax, pad,
+                     int(G), _ALL_OPEN)
 
 
+_ALL_OPEN = _all_open()
+
+
+@ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
+       "int64[:, ::1], int64[::1], int64[:, ::1], float64, float64[:, ::1], float64[::1], "
+       "float64, float64, float64, float64[:, ::1], float64, int64[::1], float64[::1], "
+       "float64[:, :, ::1], float64[:, :, ::1], float64[::1], int64, "
+       "Tuple((boolean[::1], int64[::1], int64[::1], int64[::1], int64[::1], int64[::1], "
+       "int64[::1], int64[:, ::1])))")
 @njit(cache=True, nogil=True)
 def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz, shifts,
               pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta, start, free,

@@ -677,6 +677,7 @@ def _scan3(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     return out
 
 
+@ahead("(Array(float64, 2, 'C', True), Array(int64, 2, 'C', True), float64, float64)")
 @njit(cache=True, nogil=True)
 def _closed_voxels(V, faces, scale, max_cells):
     """`voxelize_arrays`'s ``method="auto"`` for a closed mesh in one compiled call: the grid
