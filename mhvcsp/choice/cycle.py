@@ -14,10 +14,11 @@ Several keys between the same two actors may close cycles with the same two edit
 carries one placing key's edit to all of them): a *link* is one such key (`Link`), and a pair
 of edits closes a set of links *jointly* when it closes every one of them.
 
-- `closing_rows`: which of many candidate edits of one actor close every link with one edit of
-  the other, exactly: per rotation class the composed positions are looked up among the group's
-  positions of that class within the radius (nearest-neighbour queries, `scipy.spatial.cKDTree`,
-  built once per class, `GroupIndex`).
+- `closes_any`: which of many candidate edits of one actor close every link with some one of
+  the other's candidates, exactly, over every pair: per relative turn the composed positions are
+  looked up among the group's positions of each rotation class within the radius
+  (nearest-neighbour queries, `scipy.spatial.cKDTree`, built once per class, `GroupIndex`);
+  `closing_rows` with one edit of the other.
 - `closable_jointly`: which candidate edits of one actor close every link with *some one*
   candidate of the other (the joint choice of a cycle), as a superset. Writing ``d = t_w - t_v``
   for the candidates' translations (``v`` the asked actor, ``w`` the other), a link with
@@ -28,7 +29,7 @@ of edits closes a set of links *jointly* when it closes every one of them.
   intersected, and that one set summed with the other's translations by one FFT correlation,
   read at every candidate's cell. Every row of a jointly consistent pair is kept; rows kept may
   miss a radius by up to twice the rounding, ``2 (1/sqrt 2 + sqrt 2) h``. No product of the
-  candidates is formed. The caller verifies the row it chooses with `closing_rows`.
+  candidates is formed. The caller verifies the rows it chooses with `closes_any`.
 - `closable`: the one-link form (the rows of one side of one key).
 """
 from __future__ import annotations
@@ -39,7 +40,7 @@ import numpy as np
 
 from ..geometry.rigid import apply_edit, rotate_2d, wrap_deg
 
-__all__ = ["GroupIndex", "Link", "closable", "closable_jointly", "closing_rows"]
+__all__ = ["GroupIndex", "Link", "closable", "closable_jointly", "closes_any", "closing_rows"]
 
 _SLACK = 1.0 / np.sqrt(2.0) + np.sqrt(2.0)
 
@@ -98,42 +99,68 @@ def _radius(delta, *, step_xy, step_deg, steps):
     return step_xy * np.sqrt(np.maximum(steps ** 2 - (np.asarray(delta) / step_deg) ** 2, 0.0))
 
 
-def closing_rows(one, many, links, *, step_xy: float, step_deg: float, steps: float = 1.0
-                 ) -> np.ndarray:
-    """(n,) bool: which of the edits `many` ``(n, 3)`` ``(phi_deg, tx, ty)`` close every link of
-    `links` (sequence of `Link`, each asking about `many`'s actor) together with the one edit
-    `one` ``(3,)`` of the other actor, within `steps` grid steps (module docstring); exact."""
-    many = np.asarray(many, float).reshape(-1, 3)
-    one = np.asarray(one, float).reshape(3)
-    keep = np.ones(len(many), bool)
+def _pair_hits(t_f, phi_f, q, phi_s, link: Link, *, step_xy, step_deg, steps) -> np.ndarray:
+    """(N,) bool: whether each pair of the key's first actor's edit ``(t_f (N, 2), phi_f
+    (N,))`` and the second's placed root ``q (N, 2)`` and turn ``phi_s (N,)`` closes `link`
+    (module docstring), exactly; the pairs grouped by their relative turn, each group looked up
+    in the trees of the group's rotation classes within the step."""
+    pos = rotate_2d(q - t_f, -phi_f)
+    rel = wrap_deg(phi_s - phi_f)
     limit = float(steps) * float(step_deg) * (1.0 + 1e-12)
-    for link in links:
-        rows = np.flatnonzero(keep)
-        if len(rows) == 0:
-            break
-        e = many[rows]
-        if link.first:     # many's actor first: t_f, phi_f its own; q of the one
-            t_f, phi_f = e[:, 1:], e[:, 0]
-            q, phi_s = apply_edit(one, link.root)[None, :], np.array([one[0]])
-        else:
-            t_f, phi_f = one[None, 1:], np.array([one[0]])
-            q, phi_s = apply_edit(e, link.root), e[:, 0]
-        n = len(rows)
-        pos = rotate_2d(np.broadcast_to(q, (n, 2)) - np.broadcast_to(t_f, (n, 2)),
-                        -np.broadcast_to(phi_f, (n,)))
-        rel = np.broadcast_to(wrap_deg(phi_s - phi_f), (n,))
-        hit = np.zeros(n, bool)
-        for c, ka in enumerate(link.index.angles):
-            delta = wrap_deg(rel - ka)
-            sel = np.flatnonzero((np.abs(delta) <= limit) & ~hit)
+    hit = np.zeros(len(pos), bool)
+    kinds, members = _classes(rel)
+    for val, idx in zip(kinds, members):
+        near = np.flatnonzero(np.abs(wrap_deg(val - link.index.angles)) <= limit + 1e-5)
+        for c in near:
+            sel = idx[~hit[idx]]
+            if len(sel) == 0:
+                break
+            delta = wrap_deg(rel[sel] - link.index.angles[c])
+            sel, delta = sel[np.abs(delta) <= limit], delta[np.abs(delta) <= limit]
             if len(sel) == 0:
                 continue
-            r = _radius(delta[sel], step_xy=step_xy, step_deg=step_deg, steps=steps)
+            r = _radius(delta, step_xy=step_xy, step_deg=step_deg, steps=steps)
             d, _ = link.index.tree(c).query(pos[sel], k=1, distance_upper_bound=float(r.max())
                                             * (1 + 1e-12) + 1e-15)
             hit[sel] = d <= r * (1.0 + 1e-12) + 1e-15
-        keep[rows[~hit]] = False
-    return keep
+    return hit
+
+
+def closes_any(mine, other, links, *, step_xy: float, step_deg: float, steps: float = 1.0,
+               pairs: int = 1 << 21) -> np.ndarray:
+    """(n,) bool: which of the edits `mine` ``(n, 3)`` ``(phi_deg, tx, ty)`` close every link of
+    `links` (sequence of `Link`, each asking about `mine`'s actor) together with some one edit
+    of `other` ``(m, 3)`` (the other actor), within `steps` grid steps; exact, over every
+    pair, at most `pairs` at once."""
+    mine = np.asarray(mine, float).reshape(-1, 3)
+    other = np.asarray(other, float).reshape(-1, 3)
+    out = np.zeros(len(mine), bool)
+    if len(other) == 0:
+        return out
+    opts = {"step_xy": float(step_xy), "step_deg": float(step_deg), "steps": float(steps)}
+    rows_at_once = max(1, pairs // len(other))
+    for start in range(0, len(mine), rows_at_once):
+        m = mine[start:start + rows_at_once]
+        pm, po = np.repeat(m, len(other), axis=0), np.tile(other, (len(m), 1))
+        ok = np.ones(len(pm), bool)
+        for link in links:
+            sel = np.flatnonzero(ok)
+            if len(sel) == 0:
+                break
+            f, s = (pm[sel], po[sel]) if link.first else (po[sel], pm[sel])
+            ok[sel] = _pair_hits(f[:, 1:], f[:, 0], apply_edit(s, link.root), s[:, 0], link,
+                                 **opts)
+        out[start:start + len(m)] = ok.reshape(len(m), len(other)).any(axis=1)
+    return out
+
+
+def closing_rows(one, many, links, *, step_xy: float, step_deg: float, steps: float = 1.0
+                 ) -> np.ndarray:
+    """(n,) bool: which of the edits `many` ``(n, 3)`` close every link of `links` (each asking
+    about `many`'s actor) together with the one edit `one` ``(3,)`` of the other actor
+    (`closes_any` with one edit); exact."""
+    return closes_any(many, np.asarray(one, float).reshape(1, 3), links, step_xy=step_xy,
+                      step_deg=step_deg, steps=steps)
 
 
 def _link_cells(link: Link, phi_v: float, phi_w: float, *, h, limit, step_xy, step_deg, steps):

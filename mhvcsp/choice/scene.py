@@ -467,7 +467,7 @@ def _cycle_rows_fail(checks: list, allow: list, rows: list, choice, scene: list)
         todo = todo[allow[n][todo] & ~check["verified"][todo]]
         if len(todo) == 0:
             continue
-        ok = np.array([check["closes"](scene[n][0][j]) for j in todo], bool)
+        ok = check["closes"](scene[n][0][todo])
         check["verified"][todo] = True
         allow[n][todo[~ok]] = False
         if not ok[todo == chosen].all():
@@ -519,9 +519,9 @@ def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses
     nothing is dropped (`_close_cycle` then says how far apart the keys are). `alive` (the rows
     a chain may pass through; they stay in the group for the margins) is narrowed in place;
     `narrowed[i][v]` counts it. The returned checks verify a chosen row of the joint case
-    exactly (`_cycle_rows_fail`: ``closes(edit) -> bool``).
+    exactly (`_cycle_rows_fail`: ``closes(edits (n, 3)) -> (n,) bool``, `closes_any`).
     """
-    from .cycle import GroupIndex, Link, closable_jointly, closing_rows
+    from .cycle import GroupIndex, Link, closable_jointly, closes_any, closing_rows
 
     opts = {"step_xy": float(step_xy), "step_deg": float(step_deg),
             "steps": float(cycle_steps)}
@@ -578,10 +578,9 @@ def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses
             if joint:
                 narrowed[i][v]["candidates"] = int(len(other))
         if joint:
-            seen = [lk.seen_from_other() for lk in links]
             checks.append({"n": n_v, "verified": np.zeros(len(mine), bool),
-                           "closes": lambda e, other=other, seen=seen:
-                           bool(closing_rows(e, other, seen, **opts).any())})
+                           "closes": lambda e, other=other, links=links:
+                           closes_any(e, other, links, **opts)})
     return checks
 
 
