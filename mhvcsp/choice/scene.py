@@ -35,18 +35,20 @@ actor is placed through a chain of keys that connects it to the anchor:
   leaves the earlier actor free (attack-guard's group spans metres): the cycle keys take part
   in the choice. An actor carries to a key closing a cycle the edit of one placing key when the
   key lies before all its placing keys or after all (the first or the last one; with one placing
-  key always). When an actor ``u`` carries one placing key's edit to a key closing a cycle with
-  an actor ``w`` not placed yet, which too carries one placing key's edit there, that key being
-  with a placed actor, ``u``'s chain passes, at its carried key, only through the rows for which
-  some row of ``w``'s carried key and some solution of the cycle key close the cycle within
-  `cycle_steps` (`mhvcsp.choice.cycle.closable`, a superset computed without forming the
-  product; the chosen row verified exactly and, if it cannot close, dropped and the chain solved
-  again); when ``w`` is placed, ``u``'s carried key's rows are those that close the cycle with
+  key always). The keys closing cycles between an actor ``u`` and an actor ``w`` with the same
+  carried key of each are closed *jointly* (one row of each closing all of them). When ``w`` is
+  not placed yet but its parent is, ``u``'s chain passes, at its carried key, only through the
+  rows for which one row of ``w``'s carried key closes every one of those keys within
+  `cycle_steps` (`mhvcsp.choice.cycle.closable_jointly`, a superset computed without forming
+  the product; the chosen row and the chain's equally good rows at that key verified exactly,
+  `closes_any`, the failing ones dropped and the chain solved again); ``w``'s candidates are
+  the rows on an equally good chain of ``w``'s placing keys alone (`_placing_family`). When
+  ``w`` is placed, ``u``'s carried key's rows are those that close every one of them with
   ``w``'s edit there (exact). The margins still see the whole groups
-  (`choose_solutions(allowed=)`). Where no row closes a cycle nothing is narrowed and the check
-  above raises `CycleError`. A key closing a cycle in the time between two placing keys of an
-  actor (its edit there interpolated from two rows, so no row of one key decides it) does not
-  narrow that actor's chain; it is only checked afterwards.
+  (`choose_solutions(allowed=)`). Where no row closes a set of cycle keys nothing is narrowed
+  and the check above raises `CycleError`. A key closing a cycle in the time between two
+  placing keys of an actor (its edit there interpolated from two rows, so no row of one key
+  decides it) does not narrow that actor's chain; it is only checked afterwards.
 
 The joint choice over the tree is made actor by actor (each chain exact given its parent), not
 over all chains at once: a placed parent's edits at its children's keys come from its own chain.
