@@ -726,13 +726,14 @@ def _closed_voxels(V, faces, scale, max_cells):
     eL = np.empty(0, np.int64)
     eW = np.empty(0, np.float64)
     eS = np.empty(0, np.int8)
+    sums = nv >= 0   # True, typed as `_raster3`'s declared boolean (not a literal: one compile)
     while True:
         L = np.empty(cap, np.int64)
         W = np.empty(cap, np.float64)
         S = np.empty(cap, np.int8)
         F = np.empty(cap, np.int64)
         n = _raster3(G, faces, zi0, zj0, znJ, L, W, S, F, xi0, xj0, xnJ, eL, eW, eS, eL,
-                     yi0, yj0, ynJ, eL, eW, eS, eL, True, xwind, ywind, touched)[0]
+                     yi0, yj0, ynJ, eL, eW, eS, eL, sums, xwind, ywind, touched)[0]
         if n <= cap:
             break
         cap = n
@@ -751,10 +752,11 @@ def _closed_voxels(V, faces, scale, max_cells):
         return 2, G, lo, hi, none
     e = np.zeros(1, np.int64)
     e8 = np.zeros(0, np.int8)
+    o = e[0]   # 0 and False typed as `_assemble`'s declared int64 and boolean, not literals
     out = _assemble(zi0, zj0, znI, znJ, offsets, lens, W, S, status,
-                    0, 0, 0, 0, e, eL, eW, e8, e8, 0, 0, 0, 0, e, eL, eW, e8, e8,
+                    o, o, o, o, e, eL, eW, e8, e8, o, o, o, o, e, eL, eW, e8, e8,
                     int(np.ceil(lo[2])), int(np.floor(hi[2])),
-                    np.zeros(znI * znJ, np.bool_), False)
+                    np.zeros(znI * znJ, np.bool_), o != 0)
     return 0, G, lo, hi, out
 
 
