@@ -144,6 +144,21 @@ def test_rays_and_sampled_segments_agree_but_at_the_silhouette():
     assert differ <= n // 10
 
 
+def _random_viewer(rng, own_ijk, p, tilt):
+    """An eye at voxel (2.1, 2.0, 1.9) looking along +x (tilted by up to `tilt` in y and z),
+    a random half-angle, and its free depths against the own voxels `own_ijk`."""
+    from mhvcsp.geometry.rays import free_depths
+    from mhvcsp.volumes.surface import labelled_surface
+
+    own = MHV.from_occupancy(own_ijk, np.ones((len(own_ijk), 1), bool), pitch=p)
+    apex = np.array([2.1, 2.0, 1.9]) * p
+    axis = np.array([1.0, rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt)])
+    axis /= np.linalg.norm(axis)
+    half = float(rng.choice([15.0, 40.0, 70.0]))
+    return apex, axis, half, free_depths(apex, axis, labelled_surface(own), half_angle=half,
+                                         pitch=p, clearance=0.05)
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_seen_table_kernel_equals_per_voxel_test(seed):
@@ -151,22 +166,14 @@ def test_seen_table_kernel_equals_per_voxel_test(seed):
     every shifted voxel centre (in the cone and nearer than its ray's free depth), on a random
     own volume in front of the eye and a random target; the memo covers part of the grid (and
     is reused by a second batch of queries), then all of it."""
-    from mhvcsp.geometry.rays import free_depths
     from mhvcsp.search import cones
-    from mhvcsp.volumes.surface import labelled_surface
 
     rng = np.random.default_rng(seed)
     p = 0.02
     own_ijk = np.unique(np.concatenate([rng.integers(0, 4, (40, 3)),
                                         rng.integers(0, 12, (int(rng.integers(1, 60)), 3))
                                         + np.array([6, -6, -6])]), axis=0)
-    own = MHV.from_occupancy(own_ijk, np.ones((len(own_ijk), 1), bool), pitch=p)
-    apex = np.array([2.1, 2.0, 1.9]) * p
-    axis = np.array([1.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)])
-    axis /= np.linalg.norm(axis)
-    half = float(rng.choice([15.0, 40.0, 70.0]))
-    free = free_depths(apex, axis, labelled_surface(own), half_angle=half, pitch=p,
-                       clearance=0.05)
+    apex, axis, half, free = _random_viewer(rng, own_ijk, p, 0.3)
     coarse = cones.coarse_free(free)
     tgt = np.unique(rng.integers(0, int(rng.integers(3, 20)), (int(rng.integers(1, 300)), 3))
                     + np.array([10, -8, -8]), axis=0)
@@ -196,3 +203,37 @@ def test_seen_table_kernel_equals_per_voxel_test(seed):
         np.testing.assert_array_equal(got, tree_ans)
         np.testing.assert_array_equal(got, np.array(want))
     assert (tab & 255).any() == got.any()      # the whole grid covered: the memo answered
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_free_range_bounds_the_free_depth_of_every_direction_into_the_sphere(seed):
+    """`cones._free_range` (the brick bounds the kernels skip, accept and shortcut with) holds
+    the free depth of the ray of every direction from the apex into the sphere, at spheres of
+    every angular size (the inverse sines bounded from above below 0.5, exact above), the
+    test directions drawn on the sphere's surface as well as inside it."""
+    from mhvcsp.search import cones
+
+    rng = np.random.default_rng(seed)
+    p = 0.02
+    own_ijk = np.unique(rng.integers(0, 14, (int(rng.integers(20, 200)), 3))
+                        + np.array([4, -7, -7]), axis=0)
+    apex, axis, _half, free = _random_viewer(rng, own_ijk, p, 0.5)
+    cmin, cmax, pad, G = cones.coarse_free(free)
+    K = free.start.shape[0] - 2
+    for _ in range(20):
+        d = rng.normal(size=3)
+        d = axis + rng.uniform(0, 1.5) * d / np.linalg.norm(d)
+        dist = rng.uniform(0.05, 0.6)
+        c = apex + dist * d / np.linalg.norm(d)
+        rho = dist * float(rng.choice([0.01, 0.1, 0.45, 0.55, 0.9]))
+        lo, hi = cones._free_range(c[0], c[1], c[2], rho, apex, free.basis, free.delta, K,
+                                   cmin, cmax, pad, G)
+        u = rng.normal(size=(300, 3))
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        r = rho * np.where(np.arange(300) < 150, 1 - 1e-12, rng.uniform(0, 1, 300) ** (1 / 3))
+        for q in c + u * r[:, None]:
+            v = q - apex
+            f = cones.free_depth(v[0], v[1], v[2], free.basis, free.delta, free.start,
+                                 free.free)
+            assert lo <= f <= hi, (c, rho, q, lo, f, hi)

@@ -427,8 +427,13 @@ def _free_range(cx, cy, cz, rho, apex, basis, delta, K, cmin, cmax, pad, G):
     x = dx * basis[1, 0] + dy * basis[1, 1] + dz * basis[1, 2]
     y = dx * basis[2, 0] + dy * basis[2, 1] + dz * basis[2, 2]
     z = dx * basis[0, 0] + dy * basis[0, 1] + dz * basis[0, 2]
-    theta = np.arctan2(np.hypot(x, y), z)
-    sigma = np.arcsin(min(1.0, rho / D)) + 1e-9       # + rounding of the angles
+    h = np.hypot(x, y)
+    theta = np.arctan2(h, z)
+    # the sphere's angular radius asin(rho / D) and the azimuth half-width of its cap,
+    # asin(sin(asin(rho / D) + 1e-9) / sin(theta)), bounded from above by tan(asin(u)) =
+    # u / sqrt(1 - u^2) >= asin(u) (no inverse sine): a wider range of bins, never a narrower
+    u = rho / D
+    sigma = u / np.sqrt(1.0 - u * u) + 1e-9 if u < 0.5 else np.arcsin(min(1.0, u)) + 1e-9
     k_lo = np.int64(np.floor((theta - sigma) / delta + 0.5))
     k_hi = np.int64(np.floor((theta + sigma) / delta + 0.5))
     k_lo = min(max(k_lo, 0), K)
@@ -437,7 +442,8 @@ def _free_range(cx, cy, cz, rho, apex, basis, delta, K, cmin, cmax, pad, G):
     full = theta <= sigma
     w = 0.0
     if not full:
-        w = np.arcsin(min(1.0, np.sin(sigma) / np.sin(theta)))
+        sw = (u + 2e-9) * D / h            # >= sin(asin(u) + 1e-9) / sin(theta)
+        w = sw / np.sqrt(1.0 - sw * sw) if sw < 0.5 else np.arcsin(min(1.0, sw))
     psi = np.arctan2(y, x)
     lo = np.inf
     hi = 0.0
