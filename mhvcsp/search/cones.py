@@ -30,6 +30,7 @@ __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_br
 BRICK = 8
 SUPER = 4
 _HISTORY = 8
+_ENTRY_BOUND = 1      # B's scans bound a column spanning this many layers or more on its own
 # placed centres lie within sqrt(2)/2 voxel of their source centre moved rigidly; the translation
 # is quantised to 2**-20 voxel (`mhvcsp.geometry.placement.split_translation`): 0.75 covers both
 _GROW = 0.75
@@ -513,8 +514,30 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
     if state > 0:
         return -2, -1
     for e in range(lo, hi):
+        e_near = near
+        e_far = far
+        z0 = vz[entries[e, 2]]
+        z1 = vz[entries[e, 3] - 1]
+        if z1 - z0 >= _ENTRY_BOUND and cmin.shape[1] > 0:
+            # a column of two layers or more: its sphere may lie outside the cone or beyond
+            # every free depth it meets, or have tighter bounds than the brick's
+            ex = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
+            ey = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
+            ez = (0.5 * np.float64(z0 + z1) + np.float64(s_z) + 0.5) * pitch
+            er = 0.5 * np.float64(z1 - z0) * pitch * (1 + 1e-12)
+            if _sphere(ex, ey, ez, er, apex, axis, trig, max_range, 1e-9, np.inf) < 0:
+                continue
+            f_lo, f_hi = _free_range(ex, ey, ez, er, apex, basis, delta, start.shape[0] - 2,
+                                     cmin, cmax, pad, G)
+            dx = ex - apex[0]
+            dy = ey - apex[1]
+            dz = ez - apex[2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) - er >= f_hi * (1 + 1e-12) + 1e-9:
+                continue
+            e_near = max(near, f_lo)
+            e_far = min(far, f_hi)
         v = _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
-                       basis, delta, start, free, near, far)
+                       basis, delta, start, free, e_near, e_far)
         if v >= 0:
             return e, v
     return -1, -1
