@@ -495,7 +495,10 @@ def _free_range(cx, cy, cz, rho, apex, basis, delta, K, cmin, cmax, pad, G):
     w = 0.0
     if not full:
         sw = (u + 2e-9) * D / h            # >= sin(asin(u) + 1e-9) / sin(theta)
-        w = sw / np.sqrt(1.0 - sw * sw) if sw < 0.5 else np.arcsin(min(1.0, sw))
+        if sw >= 1.0:   # the cap holds the opposite pole: every azimuth
+            full = True
+        else:
+            w = sw / np.sqrt(1.0 - sw * sw) if sw < 0.5 else np.arcsin(sw)
     psi = np.arctan2(y, x)
     lo = np.inf
     hi = 0.0

@@ -820,8 +820,9 @@ def voxelize_arrays(
     p = _check_pitch(pitch)
     if method not in METHODS:
         raise ValueError(f"unknown voxelisation method {method!r}; use one of {METHODS}")
-    V = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    V = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     Fc = np.ascontiguousarray(np.asarray(faces).reshape(-1, 3), dtype=np.int64)
+    V, Fc = _read_only(V), _read_only(Fc)   # the kernels' declared types, whatever the caller's
     if len(Fc) == 0 or len(V) == 0:
         return np.zeros((0, 3), np.int32)
     if method == "auto":   # a closed mesh in one call; bad input is told below
@@ -856,6 +857,13 @@ def voxelize_arrays(
     if method == "vote" or z[8].any() or x[8].any() or y[8].any():
         return _assemble_dense(*z, *x, *y, k_lo, k_hi, method == "vote")
     return _assemble(*z, *x, *y, k_lo, k_hi, np.zeros(z[2] * z[3], bool), False)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only view of `a` (the caller's array keeps its flags)."""
+    v = a.view()
+    v.flags.writeable = False
+    return v
 
 
 def _as_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
