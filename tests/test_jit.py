@@ -10,6 +10,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 import mhvcsp
 
 MODULE = textwrap.dedent("""
@@ -90,13 +92,21 @@ def test_the_edit_compiles_every_module_with_signatures(monkeypatch):
     assert {m.__name__ for m in _kernel_modules()} <= {m.__name__ for m in seen}
 
 
-def test_the_edit_calls_its_kernels_with_the_declared_signatures_only(reach_run):
-    """After an edit in this process (`reach_run`), no kernel with `ahead` signatures has been
-    compiled (or loaded) for other argument types: one specialisation each, the declared one."""
+SIGNATURES = textwrap.dedent("""
+    import importlib, json, pathlib, pkgutil, sys
+    sys.path.insert(0, sys.argv[1])
     from numba.core import sigutils
-
+    import mhvcsp
+    from mhvcsp.cli import main
+    from scenes import write_reach_scene
+    root = pathlib.Path(sys.argv[2])
+    script = write_reach_scene(root)
+    assert main(["-q", "edit", str(script), "--out", str(root / "run"), "--workers", "1"]) == 0
     extra = {}
-    for m in _kernel_modules():
+    for info in pkgutil.walk_packages(mhvcsp.__path__, "mhvcsp."):
+        if info.name == "mhvcsp.__main__":
+            continue
+        m = importlib.import_module(info.name)
         for name, fn in vars(m).items():
             if getattr(fn, "py_func", None) is None or fn.py_func.__module__ != m.__name__:
                 continue
@@ -106,4 +116,19 @@ def test_the_edit_calls_its_kernels_with_the_declared_signatures_only(reach_run)
                 other = [str(s) for s in fn.signatures if tuple(s) not in declared]
                 if other:
                     extra[f"{m.__name__}.{name}"] = other
-    assert extra == {}
+    print(json.dumps(extra))
+""")
+
+
+@pytest.mark.slow
+def test_the_edit_calls_its_kernels_with_the_declared_signatures_only(tmp_path):
+    """After an edit of the reach scene (tests/scenes.py) in a new process with an empty numba
+    cache (other tests call kernels with other types, and `compile_ahead` loads every cached
+    overload), no kernel with `ahead` signatures has been compiled for other argument types:
+    one specialisation each, the declared one. About a minute: it compiles every kernel."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    out = subprocess.run([sys.executable, "-c", SIGNATURES, here, str(tmp_path)], check=True,
+                         capture_output=True, text=True,
+                         env=dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"),
+                                  PYTHONPATH=os.pathsep.join(p for p in sys.path if p)))
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == {}
