@@ -146,3 +146,20 @@ def test_default_refinement_skips_a_family_too_broad_to_pin(tmp_path, monkeypatc
     result = json.loads((forced / "result.json").read_text())
     assert result["choice"]["refinement"]["done"] is True
     assert all(k["refined"]["solutions"] > 0 for k in result["key"])
+
+
+def test_frozen_heap_freezes_and_always_unfreezes():
+    """The refinement's heap is frozen only within the block, also when the block raises."""
+    import gc
+
+    from mhvcsp.edit import _frozen_heap
+
+    before = gc.get_freeze_count()
+    keep = [object() for _ in range(100)]
+    with _frozen_heap():
+        assert gc.get_freeze_count() >= before + len(keep)
+    assert gc.get_freeze_count() == 0
+    with pytest.raises(RuntimeError), _frozen_heap():
+        assert gc.get_freeze_count() > 0
+        raise RuntimeError("stop")
+    assert gc.get_freeze_count() == 0
