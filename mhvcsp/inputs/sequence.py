@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import csv
+import functools
 import math
 import os
 import re
@@ -75,6 +76,19 @@ def input_transform(*, units: str = "m", up: str = "z") -> np.ndarray:
     out = np.eye(4)
     out[:3, :3] = (Y_UP if up == "y" else np.eye(3)) * UNIT_SCALE[units]
     return out
+
+
+_HEAD_BYTES = 4096
+"""Bytes of a frame file holding a usual PLY header (`MeshSequence.read_moments`)."""
+
+
+@functools.cache
+def _transform3(units: str, up: str) -> tuple[np.ndarray, bool]:
+    """``(input_transform's (3, 3) block, whether the transform is the identity)``, made once
+    per units and axes (the block is shared: not to be written)."""
+    transform = input_transform(units=units, up=up)
+    return (np.ascontiguousarray(transform[:3, :3]),
+            bool(np.array_equal(transform, np.eye(4))))
 
 
 def convert_points(points, *, units: str = "m", up: str = "z") -> np.ndarray:
@@ -462,6 +476,7 @@ class MeshSequence:
     def _init_cache(self) -> None:
         self._cache: collections.OrderedDict[int, object] = collections.OrderedDict()
         self._lock = threading.Lock()
+        self._buffers = threading.local()   # each thread's file buffer (`_file_bytes`)
         self._checked_scale = False
         self.loads = 0
 
@@ -569,6 +584,61 @@ class MeshSequence:
             self._check_scale(frame, k)
         return frame.vertices, frame.faces
 
+    def read_moments(self, k: int, directions: np.ndarray) -> tuple | None:
+        """What `mhvcsp.volumes.frames` needs of frame `k`, read from its file now in one
+        compiled pass (`mhvcsp.inputs.plykernel.decode_moments`), no array of faces made:
+        ``(volume, moment (3,), area (3,), lo (3,), hi (3,), extents (n,))`` of the vertices
+        in metres z up, as `read_arrays` would give them, or None when this fast path does not
+        apply (a frame in memory, a file not in the common PLY layout or failing the reader's
+        checks, the scale not yet checked): the caller then uses `read_arrays`, which gives
+        the arrays or the error."""
+        k = self.frame_index(k)
+        if self._meshes is not None or not self._checked_scale:
+            return None
+        path = self._files[k]
+        if not os.fspath(path).lower().endswith(".ply"):
+            return None
+        from .ply import _header
+        from .plykernel import decode_moments
+
+        data = self._file_bytes(path)
+        if data is None:
+            return None
+        head = bytes(data[:_HEAD_BYTES])
+        parsed = _header(head)
+        if parsed is None or parsed[0] >= len(head):   # not the whole header: the slow path
+            return None
+        start, nv, vdtype, _, nf, fdtype = parsed
+        if len(data) - start != nv * vdtype.itemsize + nf * fdtype.itemsize:
+            return None
+        m, identity = _transform3(self.units, self.up)
+        count = fdtype["n"]
+        code, *out = decode_moments(
+            data, start, nv, vdtype.itemsize, vdtype["x"].itemsize,
+            nf, fdtype.itemsize, count.itemsize * (-1 if count.kind == "i" else 1),
+            fdtype["i"].base.kind == "i", m, identity,
+            np.ascontiguousarray(directions, dtype=np.float64))
+        if code != 0:
+            return None
+        with self._lock:
+            self.loads += 1
+        return tuple(out)
+
+    def _file_bytes(self, path) -> np.ndarray | None:
+        """(n,) uint8: the bytes of file `path` in this thread's buffer of this sequence
+        (reused from file to file: no fresh memory to fault in; valid until this thread's next
+        read), or None when it cannot be read or grew while read."""
+        buf = getattr(self._buffers, "data", None)
+        try:
+            with open(path, "rb", buffering=0) as fh:
+                size = os.fstat(fh.fileno()).st_size
+                if buf is None or len(buf) <= size:
+                    buf = self._buffers.data = np.empty(size + size // 4 + 1, np.uint8)
+                n = fh.readinto(memoryview(buf)[:size + 1])
+        except OSError:
+            return None
+        return None if n is None or n > size else buf[:n]
+
     def __iter__(self):
         for k in range(len(self)):
             yield self[k]
@@ -581,7 +651,7 @@ class MeshSequence:
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for key in ("_cache", "_lock"):
+        for key in ("_cache", "_lock", "_buffers"):
             state.pop(key, None)
         return state
 

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from numba import njit
 
+from ..inputs.plykernel import tet_sums, tet_terms
 from ..jit import ahead
 from ..parallel import forked_map
 from .voxel import union_moments, voxelize, voxelize_arrays
@@ -186,29 +187,12 @@ def _moments_kernel(v, f):  # pragma: no cover - compiled
     o = 0.5 * (lo + hi)
     ox, oy, oz = o[0], o[1], o[2]
     # scalar accumulators (registers, not array slots), added in the same order
-    vol = 0.0
-    m0 = m1 = m2 = 0.0
-    a0 = a1 = a2 = 0.0
+    vol = m0 = m1 = m2 = a0 = a1 = a2 = 0.0
     for t in range(f.shape[0]):
-        i, j, k = f[t, 0], f[t, 1], f[t, 2]
-        ax, ay, az = v[i, 0] - ox, v[i, 1] - oy, v[i, 2] - oz
-        bx, by, bz = v[j, 0] - ox, v[j, 1] - oy, v[j, 2] - oz
-        cx, cy, cz = v[k, 0] - ox, v[k, 1] - oy, v[k, 2] - oz
-        d = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
-        vol += d
-        m0 += (ax + bx + cx) * d
-        m1 += (ay + by + cy) * d
-        m2 += (az + bz + cz) * d
-        ux, uy, uz = bx - ax, by - ay, bz - az
-        wx, wy, wz = cx - ax, cy - ay, cz - az
-        a0 += uy * wz - uz * wy
-        a1 += uz * wx - ux * wz
-        a2 += ux * wy - uy * wx
-    m = np.empty(3)
-    m[0], m[1], m[2] = m0, m1, m2
-    area = np.empty(3)
-    area[0], area[1], area[2] = a0, a1, a2
-    return vol / 6.0, m / 24.0, area / 2.0, lo, hi
+        d, t0, t1, t2, s0, s1, s2 = tet_terms(v, f[t, 0], f[t, 1], f[t, 2], ox, oy, oz)
+        vol, m0, m1, m2 = vol + d, m0 + t0, m1 + t1, m2 + t2
+        a0, a1, a2 = a0 + s0, a1 + s1, a2 + s2
+    return (*tet_sums(vol, m0, m1, m2, a0, a1, a2), lo, hi)
 
 
 def _boundary_edges(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -319,6 +303,24 @@ def _part_arrays(seq, f: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices), np.asarray(mesh.faces)
 
 
+def _fast_part(seq, f: int, units: np.ndarray) -> tuple | None:
+    """``(volume, moment (3,), box (2, 3), extents)`` of one part's frame, the values of
+    `_moments_and_box` and `ground_extents` bit for bit, from one compiled pass over the file
+    (`MeshSequence.read_moments`); None where that does not apply or the mesh has holes
+    (their caps need the faces)."""
+    if not hasattr(seq, "read_moments"):
+        return None
+    got = seq.read_moments(f, units)
+    if got is None:
+        return None
+    vol, m1, area, lo, hi, extents = got
+    extent = float(np.max(hi - lo))
+    if np.linalg.norm(area) > 1e-9 * extent * extent:
+        return None
+    o = 0.5 * (lo + hi)
+    return float(vol), m1 + vol * o, np.stack([lo, hi]), extents
+
+
 def frame_shapes(actor: "Actor", frames: Sequence[int], *,
                  workers: int | None = None) -> dict[int, FrameShape]:
     """``{frame: FrameShape}`` of the distinct given source frames of `actor`: every part's
@@ -339,9 +341,13 @@ def frame_shapes_of(wanted: dict, *, workers: int | None = None) -> dict:
         actor, f = job
         vol, m1, boxes, extents = 0.0, np.zeros(3), {}, {}
         for p, seq in dict(actor.parts).items():
-            v, faces = _part_arrays(seq, f)
-            pv, pm, boxes[p] = _moments_and_box(v, faces)
-            extents[p] = ground_extents(v, units=units)
+            fast = _fast_part(seq, f, units)
+            if fast is None:
+                v, faces = _part_arrays(seq, f)
+                pv, pm, boxes[p] = _moments_and_box(v, faces)
+                extents[p] = ground_extents(v, units=units)
+            else:
+                pv, pm, boxes[p], extents[p] = fast
             vol, m1 = vol + pv, m1 + pm
         if not vol > 0:
             name = str(getattr(actor, "name", ""))
