@@ -17,7 +17,8 @@ import os
 import numpy as np
 from numpy.lib.recfunctions import structured_to_unstructured
 
-__all__ = ["read_triangle_ply", "read_triangle_frame", "PlyArrays"]
+__all__ = ["HEAD_BYTES", "PlyArrays", "header_of", "read_triangle_bytes", "read_triangle_frame",
+           "read_triangle_ply"]
 
 PlyArrays = tuple  # (vertices (n, 3) float64, faces (f, 3) int64, colours (n, 3|4) uint8 | None)
 
@@ -116,11 +117,41 @@ def read_triangle_frame(path: str | os.PathLike, *, colours: bool = True) -> tup
     """`read_triangle_ply` and the largest side of the vertices' bounding box (input units):
     ``(vertices, faces, colours, extent)``, or None. One compiled pass over the file's bytes
     (`mhvcsp.inputs.plykernel`). Without `colours` the colours are None (not looked at)."""
-    from .plykernel import decode_triangles
-
     with open(path, "rb") as fh:
         data = fh.read()
-    parsed = _header(data)
+    return _decode(data, _header(data), colours)
+
+
+def read_triangle_bytes(data: np.ndarray) -> tuple | None:
+    """`read_triangle_frame` without colours of a file's bytes ``(n,) uint8`` (a buffer the
+    caller reuses: nothing returned refers to it), or None as there, or when the header does
+    not end within the first `HEAD_BYTES` (then `read_triangle_frame` answers)."""
+    parsed = header_of(data)
+    if parsed is None:
+        return None
+    view = data.view()
+    view.flags.writeable = False   # the kernel's declared type
+    return _decode(view, parsed, False)
+
+
+HEAD_BYTES = 4096
+"""Bytes of a file that hold a usual PLY header (`header_of`)."""
+
+
+def header_of(data: np.ndarray) -> tuple | None:
+    """The supported layout's ``(body start, vertex count, vertex dtype, colour names, face
+    count, face dtype)`` of a file's bytes ``(n,) uint8``, or None (another layout, or a
+    header not ending within the first `HEAD_BYTES`)."""
+    head = bytes(data[:HEAD_BYTES])
+    parsed = _header(head)
+    return None if parsed is None or parsed[0] >= len(head) else parsed
+
+
+def _decode(data, parsed, colours: bool) -> tuple | None:
+    """`read_triangle_frame` of the file's bytes `data` (bytes or read-only uint8) and their
+    `_header` `parsed`; the colours are a view of `data`."""
+    from .plykernel import decode_triangles
+
     if parsed is None:
         return None
     start, nv, vdtype, names, nf, fdtype = parsed
@@ -128,9 +159,9 @@ def read_triangle_frame(path: str | os.PathLike, *, colours: bool = True) -> tup
     if len(data) - start != vbytes + fbytes:
         return None
     count = fdtype["n"]
+    buf = np.frombuffer(data, np.uint8) if isinstance(data, bytes) else data
     vertices, faces, lo, hi, ok = decode_triangles(
-        np.frombuffer(data, np.uint8), start, nv, vdtype.itemsize, vdtype["x"].itemsize, nf,
-        fdtype.itemsize, count.itemsize * (-1 if count.kind == "i" else 1),
+        buf, start, nv, vdtype.itemsize, vdtype["x"].itemsize, nf, fdtype.itemsize, count.itemsize * (-1 if count.kind == "i" else 1),
         fdtype["i"].base.kind == "i")
     if not ok:
         return None

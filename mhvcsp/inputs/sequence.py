@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Iterable, Sequence
 import numpy as np
 
 from ..errors import HeadTrackError, InputNotFoundError, MeshError, suggest
-from .ply import read_triangle_frame
+from .ply import read_triangle_bytes, read_triangle_frame
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
@@ -76,10 +76,6 @@ def input_transform(*, units: str = "m", up: str = "z") -> np.ndarray:
     out = np.eye(4)
     out[:3, :3] = (Y_UP if up == "y" else np.eye(3)) * UNIT_SCALE[units]
     return out
-
-
-_HEAD_BYTES = 4096
-"""Bytes of a frame file holding a usual PLY header (`MeshSequence.read_moments`)."""
 
 
 @functools.cache
@@ -364,13 +360,17 @@ def _copy(mesh):
     return _Frame.of(mesh).mesh()
 
 
-def _read(path, colours: bool = True) -> "_Frame | trimesh.Trimesh | object":
+def _read(path, colours: bool = True, reader=None) -> "_Frame | trimesh.Trimesh | object":
     """The contents of one file: a `_Frame` (input units and axes) for common binary triangle
     PLY files (`mhvcsp.inputs.ply`, the same arrays as trimesh's reader; its colours only with
     `colours`), otherwise whatever trimesh's loader gives, flattened to one mesh where it can
-    be."""
+    be. `reader` (without `colours`): ``path -> (n,) uint8 bytes or None``, the file read
+    into a reused buffer (`MeshSequence._file_bytes`)."""
     if os.fspath(path).lower().endswith(".ply"):
-        arrays = read_triangle_frame(path, colours=colours)
+        data = reader(path) if reader is not None and not colours else None
+        arrays = read_triangle_bytes(data) if data is not None else None
+        if arrays is None:
+            arrays = read_triangle_frame(path, colours=colours)
         if arrays is not None:
             vertices, faces, colours, extent = arrays
             return _PlyFrame(vertices, faces, colours, extent=extent)
@@ -382,9 +382,9 @@ def _read(path, colours: bool = True) -> "_Frame | trimesh.Trimesh | object":
 
 
 def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
-                frame: int | None = None, colours: bool = True) -> _Frame:
+                frame: int | None = None, colours: bool = True, reader=None) -> _Frame:
     """`load_mesh` without building a Trimesh: the frame's read-only arrays (a common binary
-    PLY file's colours only with `colours`)."""
+    PLY file's colours only with `colours`; `reader` as in `_read`)."""
     _check_units(units, up)
     label = _frame_label(path, frame)
     if not os.path.isfile(path):
@@ -393,12 +393,11 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
         raise MeshError(f"{label} is empty (0 bytes) and has no triangles; the export or copy "
                         f"did not finish, re-export the frame")
     try:
-        loaded = _read(path, colours)
+        loaded = _read(path, colours, reader)
     except Exception as exc:  # any reader failure is a bad input file
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
-    transform = input_transform(units=units, up=up)
-    identity = np.array_equal(transform, np.eye(4))
+    m, identity = _transform3(units, up)
     if isinstance(loaded, _PlyFrame):
         # compiled: the area check and the conversion in place (the decoder's own array)
         from .plykernel import has_area, transform_in_place
@@ -407,13 +406,13 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
                          area=has_area)
         vertices = loaded.vertices
         if not identity:
-            transform_in_place(vertices, np.ascontiguousarray(transform[:3, :3]))
+            transform_in_place(vertices, m)
     else:
         validate_mesh(loaded, label)
         loaded = _Frame.of(loaded)
         vertices = loaded.vertices
         if not identity:
-            vertices = np.ascontiguousarray(vertices) @ transform[:3, :3].T
+            vertices = np.ascontiguousarray(vertices) @ m.T
     return _Frame(_readonly_view(np.ascontiguousarray(vertices, dtype=np.float64)),
                   _readonly_view(np.ascontiguousarray(loaded.faces, dtype=np.int64)),
                   *(None if c is None else _readonly_view(c)
@@ -580,7 +579,7 @@ class MeshSequence:
             frame = self._cache.get(k)
         if frame is None:
             frame = _load_frame(self._files[k], units=self.units, up=self.up, frame=k,
-                                colours=False)
+                                colours=False, reader=self._file_bytes)
             self._check_scale(frame, k)
         return frame.vertices, frame.faces
 
@@ -598,15 +597,12 @@ class MeshSequence:
         path = self._files[k]
         if not os.fspath(path).lower().endswith(".ply"):
             return None
-        from .ply import _header
+        from .ply import header_of
         from .plykernel import decode_moments
 
         data = self._file_bytes(path)
-        if data is None:
-            return None
-        head = bytes(data[:_HEAD_BYTES])
-        parsed = _header(head)
-        if parsed is None or parsed[0] >= len(head):   # not the whole header: the slow path
+        parsed = None if data is None else header_of(data)
+        if parsed is None:
             return None
         start, nv, vdtype, _, nf, fdtype = parsed
         if len(data) - start != nv * vdtype.itemsize + nf * fdtype.itemsize:
