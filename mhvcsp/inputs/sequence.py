@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import csv
+import functools
 import math
 import os
 import re
@@ -31,7 +32,7 @@ from typing import TYPE_CHECKING, Iterable, Sequence
 import numpy as np
 
 from ..errors import HeadTrackError, InputNotFoundError, MeshError, suggest
-from .ply import read_triangle_frame
+from .ply import read_triangle_bytes, read_triangle_frame
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
@@ -75,6 +76,15 @@ def input_transform(*, units: str = "m", up: str = "z") -> np.ndarray:
     out = np.eye(4)
     out[:3, :3] = (Y_UP if up == "y" else np.eye(3)) * UNIT_SCALE[units]
     return out
+
+
+@functools.cache
+def _transform3(units: str, up: str) -> tuple[np.ndarray, bool]:
+    """``(input_transform's (3, 3) block, whether the transform is the identity)``, made once
+    per units and axes (the block is shared: not to be written)."""
+    transform = input_transform(units=units, up=up)
+    return (np.ascontiguousarray(transform[:3, :3]),
+            bool(np.array_equal(transform, np.eye(4))))
 
 
 def convert_points(points, *, units: str = "m", up: str = "z") -> np.ndarray:
@@ -350,13 +360,17 @@ def _copy(mesh):
     return _Frame.of(mesh).mesh()
 
 
-def _read(path, colours: bool = True) -> "_Frame | trimesh.Trimesh | object":
+def _read(path, colours: bool = True, reader=None) -> "_Frame | trimesh.Trimesh | object":
     """The contents of one file: a `_Frame` (input units and axes) for common binary triangle
     PLY files (`mhvcsp.inputs.ply`, the same arrays as trimesh's reader; its colours only with
     `colours`), otherwise whatever trimesh's loader gives, flattened to one mesh where it can
-    be."""
+    be. `reader` (without `colours`): ``path -> (n,) uint8 bytes or None``, the file read
+    into a reused buffer (`MeshSequence._file_bytes`)."""
     if os.fspath(path).lower().endswith(".ply"):
-        arrays = read_triangle_frame(path, colours=colours)
+        data = reader(path) if reader is not None and not colours else None
+        arrays = read_triangle_bytes(data) if data is not None else None
+        if arrays is None:
+            arrays = read_triangle_frame(path, colours=colours)
         if arrays is not None:
             vertices, faces, colours, extent = arrays
             return _PlyFrame(vertices, faces, colours, extent=extent)
@@ -368,9 +382,9 @@ def _read(path, colours: bool = True) -> "_Frame | trimesh.Trimesh | object":
 
 
 def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
-                frame: int | None = None, colours: bool = True) -> _Frame:
+                frame: int | None = None, colours: bool = True, reader=None) -> _Frame:
     """`load_mesh` without building a Trimesh: the frame's read-only arrays (a common binary
-    PLY file's colours only with `colours`)."""
+    PLY file's colours only with `colours`; `reader` as in `_read`)."""
     _check_units(units, up)
     label = _frame_label(path, frame)
     if not os.path.isfile(path):
@@ -379,12 +393,11 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
         raise MeshError(f"{label} is empty (0 bytes) and has no triangles; the export or copy "
                         f"did not finish, re-export the frame")
     try:
-        loaded = _read(path, colours)
+        loaded = _read(path, colours, reader)
     except Exception as exc:  # any reader failure is a bad input file
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
-    transform = input_transform(units=units, up=up)
-    identity = np.array_equal(transform, np.eye(4))
+    m, identity = _transform3(units, up)
     if isinstance(loaded, _PlyFrame):
         # compiled: the area check and the conversion in place (the decoder's own array)
         from .plykernel import has_area, transform_in_place
@@ -393,13 +406,13 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
                          area=has_area)
         vertices = loaded.vertices
         if not identity:
-            transform_in_place(vertices, np.ascontiguousarray(transform[:3, :3]))
+            transform_in_place(vertices, m)
     else:
         validate_mesh(loaded, label)
         loaded = _Frame.of(loaded)
         vertices = loaded.vertices
         if not identity:
-            vertices = np.ascontiguousarray(vertices) @ transform[:3, :3].T
+            vertices = np.ascontiguousarray(vertices) @ m.T
     return _Frame(_readonly_view(np.ascontiguousarray(vertices, dtype=np.float64)),
                   _readonly_view(np.ascontiguousarray(loaded.faces, dtype=np.int64)),
                   *(None if c is None else _readonly_view(c)
@@ -462,6 +475,7 @@ class MeshSequence:
     def _init_cache(self) -> None:
         self._cache: collections.OrderedDict[int, object] = collections.OrderedDict()
         self._lock = threading.Lock()
+        self._buffers = threading.local()   # each thread's file buffer (`_file_bytes`)
         self._checked_scale = False
         self.loads = 0
 
@@ -565,9 +579,61 @@ class MeshSequence:
             frame = self._cache.get(k)
         if frame is None:
             frame = _load_frame(self._files[k], units=self.units, up=self.up, frame=k,
-                                colours=False)
+                                colours=False, reader=self._file_bytes)
             self._check_scale(frame, k)
         return frame.vertices, frame.faces
+
+    def read_moments(self, k: int, directions: np.ndarray) -> tuple | None:
+        """What `mhvcsp.volumes.frames` needs of frame `k`, read from its file now in one
+        compiled pass (`mhvcsp.inputs.plykernel.decode_moments`), no array of faces made:
+        ``(volume, moment (3,), area (3,), lo (3,), hi (3,), extents (n,))`` of the vertices
+        in metres z up, as `read_arrays` would give them, or None when this fast path does not
+        apply (a frame in memory, a file not in the common PLY layout or failing the reader's
+        checks, the scale not yet checked): the caller then uses `read_arrays`, which gives
+        the arrays or the error."""
+        k = self.frame_index(k)
+        if self._meshes is not None or not self._checked_scale:
+            return None
+        path = self._files[k]
+        if not os.fspath(path).lower().endswith(".ply"):
+            return None
+        from .ply import header_of
+        from .plykernel import decode_moments
+
+        data = self._file_bytes(path)
+        parsed = None if data is None else header_of(data)
+        if parsed is None:
+            return None
+        start, nv, vdtype, _, nf, fdtype = parsed
+        if len(data) - start != nv * vdtype.itemsize + nf * fdtype.itemsize:
+            return None
+        m, identity = _transform3(self.units, self.up)
+        count = fdtype["n"]
+        code, *out = decode_moments(
+            data, start, nv, vdtype.itemsize, vdtype["x"].itemsize,
+            nf, fdtype.itemsize, count.itemsize * (-1 if count.kind == "i" else 1),
+            fdtype["i"].base.kind == "i", m, identity,
+            np.ascontiguousarray(directions, dtype=np.float64))
+        if code != 0:
+            return None
+        with self._lock:
+            self.loads += 1
+        return tuple(out)
+
+    def _file_bytes(self, path) -> np.ndarray | None:
+        """(n,) uint8: the bytes of file `path` in this thread's buffer of this sequence
+        (reused from file to file: no fresh memory to fault in; valid until this thread's next
+        read), or None when it cannot be read or grew while read."""
+        buf = getattr(self._buffers, "data", None)
+        try:
+            with open(path, "rb", buffering=0) as fh:
+                size = os.fstat(fh.fileno()).st_size
+                if buf is None or len(buf) <= size:
+                    buf = self._buffers.data = np.empty(size + size // 4 + 1, np.uint8)
+                n = fh.readinto(memoryview(buf)[:size + 1])
+        except OSError:
+            return None
+        return None if n is None or n > size else buf[:n]
 
     def __iter__(self):
         for k in range(len(self)):
@@ -581,7 +647,7 @@ class MeshSequence:
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for key in ("_cache", "_lock"):
+        for key in ("_cache", "_lock", "_buffers"):
             state.pop(key, None)
         return state
 
