@@ -127,6 +127,25 @@ def test_known_clash_and_miss():
     np.testing.assert_array_equal(_new(ff2, cols2, txy, src, cand, 1, 8), [False, True, True])
 
 
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans())
+def test_field_like_another_equals_fresh(seed, tall):
+    """A field made `like` one of the same A part against other B columns (the stage's pairs
+    that share A's part) has every table of a field made afresh."""
+    import dataclasses
+
+    a, cols, *_ = _random_case(seed, tall)
+    other = columns.columns_of(a, None)      # other columns, the same frames
+    fresh = fidelity.fidelity_field(a, "p", "q", cols)
+    like = fidelity.fidelity_field(a, "p", "q", cols,
+                                   like=fidelity.fidelity_field(a, "p", "r", other))
+    assert (like.a_part, like.b_part) == ("p", "q")
+    for f in dataclasses.fields(fresh):
+        v = getattr(fresh, f.name)
+        if isinstance(v, np.ndarray):
+            np.testing.assert_array_equal(getattr(like, f.name), v, err_msg=f.name)
+
+
 @pytest.mark.parametrize("tau", [1, 7, 8, 64, 65])
 def test_signature_blocks_cover(tau):
     for nz in (1, 5, 63, 180, 1000):

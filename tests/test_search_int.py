@@ -63,6 +63,33 @@ def test_column_runs_equal_runs_of_each_bucket(seed, n_groups):
                     want.append([x, y, y])
             b = g * nz + z
             assert runs[start[b]:start[b + 1]].tolist() == want
+    # the fast path from per-column layer bit sets: the same arrays
+    colbits = bits.column_layer_bits(new_start, np.ascontiguousarray(vz[order]),
+                                     np.ascontiguousarray(vg[order]), n_groups, z0, nz)
+    fast_runs, fast_start = bits.layer_runs(txy, tsrc, *colbits, nz)
+    np.testing.assert_array_equal(fast_runs, runs)
+    np.testing.assert_array_equal(fast_start, start)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 3))
+def test_layer_runs_equal_column_runs_over_several_words(seed, n_groups):
+    """`bits.layer_runs` of `bits.column_layer_bits` is `bits.column_runs` when the layers
+    span several 64-bit words, columns are tall and rows of y are long (runs cross columns)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 3000))
+    vox = np.unique(np.stack([rng.integers(0, 4, n), rng.integers(-2, 40, n),
+                              rng.integers(-5, 200, n), rng.integers(0, n_groups, n)], 1),
+                    axis=0)
+    txy, src, col_start, vz, vg = _placed_columns(vox)
+    keep = rng.random(len(src)) < 0.9       # a part: some target columns left out
+    txy, src = np.ascontiguousarray(txy[keep]), np.ascontiguousarray(src[keep])
+    z0, nz = int(rng.integers(-8, 20)), int(rng.integers(1, 190))
+    want = bits.column_runs(txy, src, col_start, vz, vg, n_groups, z0, nz)
+    got = bits.layer_runs(txy, src, *bits.column_layer_bits(col_start, vz, vg, n_groups, z0, nz),
+                          nz)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
 
 
 @settings(max_examples=40, deadline=None)

@@ -17,7 +17,8 @@ from numba.cpython.unsafe.numbers import trailing_zeros
 from ..jit import ahead
 
 __all__ = ["field_runs", "column_runs", "meet", "bits_to_mask", "mask_words", "voxel_runs",
-           "meet_frames", "meet_rows", "mask_to_bits", "bits_to_list", "full_bits"]
+           "meet_frames", "meet_rows", "column_layer_bits", "layer_runs", "mask_to_bits",
+           "bits_to_list", "full_bits"]
 
 
 def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -131,6 +132,106 @@ def column_runs(txy, tsrc, col_start, vz, vg, n_groups, z0, nz):
         runs[q, 1] = ry0[r]
         runs[q, 2] = ry1[r]
         fill[rb[r]] = q + 1
+    return runs, start
+
+
+@ahead("(int64[::1], int64[::1], int64[::1], int64, int64, int64)")
+@njit(cache=True, nogil=True)
+def column_layer_bits(col_start, vz, vg, n_groups, z0, nz):
+    """Per source column and group, the bit set of its layers ``z - z0`` (voxels
+    ``col_start[c]:col_start[c + 1]`` of layers ``vz``, groups ``vg``; layers outside
+    ``z0 <= z < z0 + nz`` are left out), for `layer_runs`.
+
+    Returns ``bits (ncols, n_groups, nzw) uint64`` (``nzw = ceil(nz / 64)``) and its non-zero
+    words column by column: those of column ``c`` are ``words[word_start[c]:word_start[c + 1]]``
+    (``g * nzw + w``, ascending).
+    """
+    nc = col_start.shape[0] - 1
+    nzw = max(1, (nz + 63) // 64)
+    ng = max(n_groups, 1)
+    out = np.zeros((nc, ng, nzw), dtype=np.uint64)
+    for c in range(nc):
+        for v in range(col_start[c], col_start[c + 1]):
+            z = vz[v] - z0
+            if 0 <= z < nz:
+                out[c, vg[v], z >> 6] |= np.uint64(1) << np.uint64(z & 63)
+    word_start = np.zeros(nc + 1, dtype=np.int64)
+    for c in range(nc):
+        k = 0
+        for g in range(ng):
+            for w in range(nzw):
+                if out[c, g, w] != 0:
+                    k += 1
+        word_start[c + 1] = word_start[c] + k
+    words = np.empty(word_start[nc], dtype=np.int64)
+    q = 0
+    for c in range(nc):
+        for g in range(ng):
+            for w in range(nzw):
+                if out[c, g, w] != 0:
+                    words[q] = g * nzw + w
+                    q += 1
+    return out, word_start, words
+
+
+@ahead("(int64[:, ::1], int64[::1], uint64[:, :, ::1], int64[::1], int64[::1], int64)")
+@njit(cache=True, nogil=True)
+def layer_runs(txy, tsrc, colbits, word_start, words, nz):
+    """`column_runs` from the source columns' layer bit sets (``colbits, word_start, words``:
+    `column_layer_bits` of the same ``col_start, vz, vg, n_groups, z0, nz``): the same
+    ``(runs, start)``.
+
+    A run of bucket ``(g, z)`` starts at a column whose bit is not set in the column just
+    before it in y (the previous row of `txy` when that is ``(x, y - 1)``) and ends where it is
+    not set in the next, so a column costs a few operations per non-zero word and one step per
+    run end instead of one per voxel.
+    """
+    nc = txy.shape[0]
+    ng = colbits.shape[1]
+    nzw = colbits.shape[2]
+    nb = ng * nz
+    start = np.zeros(nb + 1, dtype=np.int64)
+    fill = np.zeros(nb, dtype=np.int64)
+    open_run = np.zeros(nb, dtype=np.int64)
+    runs = np.empty((0, 3), dtype=np.int64)
+    for fill_pass in range(2):   # count the runs of each bucket, then write them
+        for c in range(nc):
+            src = tsrc[c]
+            x = txy[c, 0]
+            y = txy[c, 1]
+            prev = -1
+            if c > 0 and txy[c - 1, 0] == x and txy[c - 1, 1] + 1 == y:
+                prev = tsrc[c - 1]
+            nxt = -1
+            if c + 1 < nc and txy[c + 1, 0] == x and txy[c + 1, 1] == y + 1:
+                nxt = tsrc[c + 1]
+            for e in range(word_start[src], word_start[src + 1]):
+                g = words[e] // nzw
+                w = words[e] - g * nzw
+                cur = colbits[src, g, w]
+                for side in range(1 + fill_pass):   # runs starting here, then ending here
+                    other = prev if side == 0 else nxt
+                    m = cur
+                    if other >= 0:
+                        m &= ~colbits[other, g, w]
+                    while m != 0:
+                        b = g * nz + 64 * w + trailing_zeros(m)
+                        m &= m - np.uint64(1)
+                        if fill_pass == 0:
+                            start[b + 1] += 1
+                        elif side == 0:
+                            q = fill[b]
+                            runs[q, 0] = x
+                            runs[q, 1] = y
+                            fill[b] = q + 1
+                            open_run[b] = q
+                        else:
+                            runs[open_run[b], 2] = y
+        if fill_pass == 0:
+            for b in range(nb):
+                start[b + 1] += start[b]
+                fill[b] = start[b]
+            runs = np.empty((start[nb], 3), dtype=np.int64)
     return runs, start
 
 

@@ -24,6 +24,7 @@ Every test before the layer sets only skips what cannot clash, so the result is 
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -422,8 +423,18 @@ def bit_rows(occ: np.ndarray) -> np.ndarray:
     return np.packbits(pad, axis=1, bitorder="little").view("<u8").astype(np.uint64)
 
 
-def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns) -> FidelityField:
-    """The tables of A's part `mhv` against B's columns `bcols` (parts named for the record)."""
+def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns, *,
+                   like: FidelityField | None = None) -> FidelityField:
+    """The tables of A's part `mhv` against B's columns `bcols` (parts named for the record).
+
+    `like`: a field of the same A part (against other columns of B), whose A tables are taken
+    as they are (they depend on A's part only): B's are made afresh.
+    """
+    if like is not None:
+        lo, shape = like.org, like.field.shape[:3]
+        b_colz, b_colf, b_layers, b_sig = _b_tables(bcols, lo, shape, mhv.tau)
+        return dataclasses.replace(like, a_part=a_part, b_part=b_part, b_colz=b_colz,
+                                   b_colf=b_colf, b_layers=b_layers, b_sig=b_sig)
     ijk = mhv.ijk.astype(np.int64)   # sorted by (i, j, k)
     if len(ijk):
         lo, hi = mhv.bounds
@@ -434,15 +445,22 @@ def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns) -> FidelityField:
     fieldv = kernels.dense_or(ijk, frames, lo, shape)
     zlo, zhi, a_colz, a_colf, a_index, a_cf, a_layers = field_tables(
         np.ascontiguousarray(ijk - lo), frames, *shape, mhv.tau)
-    b_colz, b_colf, b_layers = source_tables(bcols.col_start, bcols.vz, bcols.vf,
-                                                      int(lo[2]), shape[2], mhv.tau)
+    b_colz, b_colf, b_layers, b_sig = _b_tables(bcols, lo, shape, mhv.tau)
     a_sig = column_signatures(fieldv, mhv.tau)
-    b_sig = source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), shape[2],
-                                       mhv.tau)
     return FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, bit_rows(zhi >= 0), a_colz,
                           a_colf, b_colz, b_colf, a_sig,
                           window_or(a_sig, TILE), b_sig, a_index, a_cf,
                           a_layers, b_layers)
+
+
+def _b_tables(bcols: Columns, lo, shape, tau: int):
+    """``(b_colz, b_colf, b_layers, b_sig)`` of `FidelityField`: B's columns `bcols` in the
+    layers of A's field (lower corner `lo`, `shape`)."""
+    b_colz, b_colf, b_layers = source_tables(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]),
+                                             int(shape[2]), tau)
+    b_sig = source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), int(shape[2]),
+                              tau)
+    return b_colz, b_colf, b_layers, b_sig
 
 
 @dataclass(frozen=True, eq=False)
@@ -485,8 +503,13 @@ class FidelityStage:
 
 def prepare(setup: Setup, c: Fidelity) -> FidelityStage:
     fields, keys = [], []
+    of_a: dict = {}   # A's part -> its first field: pairs with the same A part share A's tables
     for pa, pb in c.pairs:
         key = setup.b.part(pb)
-        fields.append(fidelity_field(setup.problem.A.part(pa), pa, pb, setup.b[key]))
+        a_key = None if pa in (None, "*") else pa
+        ff = fidelity_field(setup.problem.A.part(pa), pa, pb, setup.b[key],
+                            like=of_a.get(a_key))
+        of_a.setdefault(a_key, ff)
+        fields.append(ff)
         keys.append(key)
     return FidelityStage(c, tuple(fields), tuple(keys))

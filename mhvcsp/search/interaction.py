@@ -280,7 +280,7 @@ _COST_VOTE, _COST_RUNS, _COST_COLUMN, _COST_VOXEL = 3.0, 3.5, 1.1, 0.1
 
 def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols: Columns,
                       s: int, win_lo: np.ndarray, mask: np.ndarray,
-                      bounded: bool) -> tuple[np.ndarray, bool]:
+                      bounded: bool, layer_bits: tuple = ()) -> tuple[np.ndarray, bool]:
     """``(hits, verify)``: the window bit set (`mhvcsp.search.bits`) of the translations of
     `mask` (every one unless `bounded`) with a good contacting pair and, unless `verify` is True
     (then each one still has to be verified), no bad pair.
@@ -291,7 +291,11 @@ def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols
     or by verifying each candidate, whichever is estimated cheaper. With no bad pair, "some
     pair" and "some good pair" are the same. For the per-frame modes every pair is good and
     the frames are met one by one (`bits.meet_frames`), except under the method ``"votes"``
-    (then they are verified per candidate).
+    (then they are verified per candidate). `layer_bits`: `bits.column_layer_bits` of `cols`
+    per B group in the field's layers; B's runs then come from `bits.layer_runs` (the same as
+    `bits.column_runs`, a few word operations a column instead of a step a voxel: over the 9
+    paper keys 0.37 s instead of 0.76 s; with a group per frame, as the per-frame modes have,
+    no faster, so those keep `bits.column_runs`).
     """
     ni, nj = mask.shape
     nz = data.gfield.shape[2]
@@ -309,7 +313,11 @@ def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols
                                 data.mode == 1, s, win_lo)
         return hits, False
     ng = data.n_bgroups
-    b_runs, b_start = bits.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng, z0, nz)
+    if layer_bits:
+        b_runs, b_start = bits.layer_runs(ptxy, psrc, *layer_bits, nz)
+    else:
+        b_runs, b_start = bits.column_runs(ptxy, psrc, cols.col_start, cols.vz, cols.vg, ng, z0,
+                                           nz)
     nw = bits.mask_words(nj)
     # runs of B per (group, layer) against the field's: pairs the runs would meet (integers,
     # so the sums are exact in any order)
@@ -370,12 +378,13 @@ class InteractionStage:
     data: InteractionData
     columns: Hashable              # key of B's grouped column table (`ColumnsBuilder`)
     vote_pairs: float              # `_vote_pairs`: cost of the votes
+    layer_bits: tuple              # `bits.column_layer_bits` of the columns, per B group
     name: str = "interaction"
     window_bytes_per_cell: int = 0
 
     @property
     def nbytes(self) -> int:
-        return self.data.nbytes
+        return self.data.nbytes + sum(a.nbytes for a in self.layer_bits)
 
     def filter(self, rotation: Rotation, candidates: Candidates) -> Candidates:
         data = self.data
@@ -387,7 +396,7 @@ class InteractionStage:
         bounded = candidates.bounded or candidates.listed is not None
         win_lo = rotation.win_lo
         hits, verify = _interaction_bits(data, self.vote_pairs, ptxy, psrc, cols, rotation.s,
-                                         win_lo, mask, bounded)
+                                         win_lo, mask, bounded, self.layer_bits)
         cand = bits.bits_to_list(hits, win_lo)
         if verify and len(cand):
             ok = kernels.verify_interaction(
@@ -401,4 +410,7 @@ class InteractionStage:
 def prepare(setup: Setup, c: Interaction) -> InteractionStage:
     data, groups = _interaction_data(setup.problem, c)
     key = setup.b.add("interaction", columns_of(setup.problem.B.part(c.parts[1]), groups))
-    return InteractionStage(data, key, _vote_pairs(data, setup.b[key]))
+    cols = setup.b[key]
+    layer_bits = bits.column_layer_bits(cols.col_start, cols.vz, cols.vg, data.n_bgroups,
+                                        int(data.org[2]), int(data.gfield.shape[2]))
+    return InteractionStage(data, key, _vote_pairs(data, cols), layer_bits)
