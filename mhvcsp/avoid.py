@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .overlap import DEFAULT_PAIRS, TOLERANCE_M3, FrameSource, check_frames
+from .overlap import DEFAULT_PAIRS, TOLERANCE_M3, FrameSource, check_frames, frames_apart
 from .parallel import forked_map
 
 __all__ = ["NEIGHBOURS", "ROUNDS", "STRETCH_STEPS", "SegmentAvoidance", "avoid_collisions",
@@ -148,8 +148,15 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
                              pairs=pairs, tolerance_m3=tolerance_m3, frame_voxels=frame_voxels)
         return out + ((store_memo() if store_memo else None),)
 
+    # a segment whose frames are all proven apart by the culling bounds overlaps nowhere and
+    # keeps its paths (exact); the others go out costliest first (most frames left to count),
+    # one at a time, so that the re-solves spread over the workers
+    near = [_frames_left(source, seg, per, edits, plan.script.keys, pairs) for seg, per in work]
+    order = sorted((k for k in range(len(work)) if near[k]), key=lambda k: (-near[k], k))
+    done = dict(zip(order, forked_map(one, [work[k] for k in order], workers,
+                                      one_by_one=True)))
     reports, replaced = [], []
-    for report, rep, new_edits, made in forked_map(one, work, workers):
+    for report, rep, new_edits, made in (done[k] for k in sorted(done)):
         if made and hasattr(frame_voxels, "adopt"):
             frame_voxels.adopt(made)   # the voxels made in a worker serve the whole-timeline check
         if report is None:
@@ -160,6 +167,23 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
         reports.append(report)
         replaced.extend(rep)
     return reports, replaced
+
+
+def _frames_left(source, seg, per, edits, script_keys, pairs) -> int:
+    """Frames of `seg` that its paths so far leave for the voxel count: not proven apart for
+    some forbidden pair by `mhvcsp.overlap.frames_apart`."""
+    frames_t = list(range(seg.start, seg.stop))
+    transforms = _transforms_with(edits, seg, per["A"]["first"], {a: per[a]["path"]
+                                                                  for a in ("A", "B")})
+    left = np.zeros(len(frames_t), bool)
+    by_pair: dict = {}
+    for n, t in enumerate(frames_t):
+        for pair in source.pairs(t, script_keys, pairs):
+            if source.has_part("A", pair[0]) and source.has_part("B", pair[1]):
+                by_pair.setdefault(tuple(pair), []).append(n)
+    for pair, rows in by_pair.items():
+        left[rows] |= ~frames_apart(source, transforms, [frames_t[n] for n in rows], pair)
+    return int(np.count_nonzero(left))
 
 
 def _avoid_segment(seg, per, *, source, plan, edits, options, pairs, tolerance_m3, frame_voxels):

@@ -29,7 +29,7 @@ from .geometry.interpenetration import mapping, mhv_overlap, ray_overlap, voxel_
 from .volumes.frames import runs_of
 
 __all__ = ["DEFAULT_PAIRS", "TOLERANCE_M3", "TimelineCheck", "FrameSource", "check_frames",
-           "check_timeline", "overlap_runs"]
+           "check_timeline", "frames_apart", "overlap_runs"]
 
 DEFAULT_PAIRS = (("body", "body"),)
 """Forbidden pairs ``(A part, B part)`` outside key segments."""
@@ -147,6 +147,80 @@ def _extents_apart(ext_a, ext_b, to_b, pitch: float) -> bool:
     return bool(np.any(lowest > ext_b + pitch))
 
 
+def frames_apart(source: FrameSource, transforms: dict, frames: Sequence[int], pair) -> np.ndarray:
+    """(n,) bool: per timeline frame, whether `pair`'s parts are proven apart there by their
+    placed bounding boxes or ground polygons (`_boxes_near`, `_extents_apart`, all frames at
+    once): such a frame overlaps by nothing (``method="voxels"``). False where the frames do
+    not know their boxes (key segments, or frames not in a `FrameStore`)."""
+    frames = np.asarray(frames, np.int64).reshape(-1)
+    out = np.zeros(len(frames), bool)
+    pa, pb = pair
+    rows, boxes_a, boxes_b = [], [], []
+    for n, t in enumerate(frames.tolist()):
+        box_a, box_b = source.box("A", t, pa), source.box("B", t, pb)
+        if box_a is not None and box_b is not None:
+            rows.append(n)
+            boxes_a.append(box_a)
+            boxes_b.append(box_b)
+    if not rows:
+        return out
+    rows = np.asarray(rows)
+    t_sel = frames[rows]
+    to_b = np.linalg.solve(np.asarray(transforms["B"], float)[t_sel],
+                           np.asarray(transforms["A"], float)[t_sel])
+    box_a, box_b = np.asarray(boxes_a, float), np.asarray(boxes_b, float)
+    pitch = source.pitch
+    pick = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
+    corners = np.stack([box_a[:, pick[:, d], d] for d in range(3)], axis=2)   # (k, 8, 3)
+    moved = np.einsum("kij,kcj->kci", to_b[:, :3, :3], corners) + to_b[:, None, :3, 3]
+    near = np.all(moved.max(1) >= box_b[:, 0] - pitch, axis=1) & np.all(
+        moved.min(1) <= box_b[:, 1] + pitch, axis=1)
+    apart = ~near
+    ext = [(k, source.extents("A", int(t), pa), source.extents("B", int(t), pb))
+           for k, t in enumerate(t_sel.tolist()) if near[k]]
+    ext = [e for e in ext if e[1] is not None and e[2] is not None]
+    if ext:
+        k = np.array([e[0] for e in ext])
+        apart[k] = _extents_apart_many(np.array([e[1] for e in ext], float),
+                                       np.array([e[2] for e in ext], float), to_b[k], pitch)
+    out[rows] = apart
+    return out
+
+
+def _extents_apart_many(ext_a, ext_b, to_b, pitch: float) -> np.ndarray:
+    """`_extents_apart` of ``k`` frames at once: extents ``(k, n)``, mappings ``(k, 4, 4)``."""
+    r = np.asarray(to_b, float)
+    flat = (np.abs(r[:, 2, 2] - 1.0) <= 1e-9) & (np.abs(r[:, 0, 2]) <= 1e-9) & (
+        np.abs(r[:, 1, 2]) <= 1e-9)
+    n = ext_a.shape[1]
+    step = 2.0 * np.pi / n
+    q = (-np.arctan2(r[:, 1, 0], r[:, 0, 0]) / step) % n
+    j0 = np.floor(q).astype(np.int64)
+    rest = (q - j0) * step
+    a, b = np.sin(step - rest) / np.sin(step), np.sin(rest) / np.sin(step)
+    k = np.arange(n)
+    rows = np.arange(len(ext_a))[:, None]
+    support = a[:, None] * ext_a[rows, (k + j0[:, None]) % n] \
+        + b[:, None] * ext_a[rows, (k + j0[:, None] + 1) % n]   # of A along R^T u_k
+    u = np.c_[np.cos(k * step), np.sin(k * step)]
+    lowest = r[:, :2, 3] @ u.T - support[:, (k + n // 2) % n]   # min of u_k . (R x + t) over A
+    return flat & np.any(lowest > ext_b + pitch, axis=1)
+
+
+def _count(source: FrameSource, t: int, pair, transforms: dict, method: str,
+           meshes: Callable | None) -> int:
+    """`overlap_runs` without the culling by boxes and polygons."""
+    pa, pb = pair
+    ta, tb = transforms["A"][t], transforms["B"][t]
+    runs_a = source.runs("A", t, pa)
+    if method == "voxels":
+        return voxel_overlap(runs_a, ta, source.runs("B", t, pb), tb, source.pitch)
+    if method == "rays":
+        return ray_overlap(runs_a, ta, meshes(int(source.timeline.source["B"][t]), pb), tb,
+                           source.pitch)
+    raise ValueError(f"unknown overlap method {method!r}; use 'voxels' or 'rays'")
+
+
 def overlap_runs(source: FrameSource, t: int, pair, transforms: dict, *, method: str = "voxels",
                  meshes: Callable | None = None) -> int:
     """Voxels of A's part inside B's part at timeline frame `t` (see the module docstring)."""
@@ -162,13 +236,7 @@ def overlap_runs(source: FrameSource, t: int, pair, transforms: dict, *, method:
             if ext_a is not None and ext_b is not None and _extents_apart(
                     ext_a, ext_b, to_b, source.pitch):
                 return 0
-    runs_a = source.runs("A", t, pa)
-    if method == "voxels":
-        return voxel_overlap(runs_a, ta, source.runs("B", t, pb), tb, source.pitch)
-    if method == "rays":
-        return ray_overlap(runs_a, ta, meshes(int(source.timeline.source["B"][t]), pb), tb,
-                           source.pitch)
-    raise ValueError(f"unknown overlap method {method!r}; use 'voxels' or 'rays'")
+    return _count(source, t, pair, transforms, method, meshes)
 
 
 @dataclass(frozen=True, eq=False)
@@ -273,15 +341,23 @@ def check_frames(source: FrameSource, transforms: dict, frames: Sequence[int], s
                 for n, t in rows:
                     record(n, pair, counts[t - seg.start] * p3)
             done.update(t for _, t in rows)
-    for n, t in enumerate(frames):
-        if t in done:
-            continue
+    rest = [(n, t) for n, t in enumerate(frames) if t not in done]
+    apart: dict = {}
+    if method == "voxels":   # the culling of `overlap_runs`, every frame of a pair at once
+        by_pair: dict = {}
+        for n, t in rest:
+            for pair in source.pairs(t, script_keys, default):
+                by_pair.setdefault(tuple(pair), []).append(t)
+        for pair, ts in by_pair.items():
+            apart[pair] = dict(zip(ts, frames_apart(source, transforms, ts, pair).tolist()))
+    for n, t in rest:
         for pair in source.pairs(t, script_keys, default):
             pair = tuple(pair)
             if not (source.has_part("A", pair[0]) and source.has_part("B", pair[1])):
                 continue
-            record(n, pair, overlap_runs(source, t, pair, transforms, method=method,
-                                         meshes=meshes) * p3)
+            count = 0 if apart.get(pair, {}).get(t, False) else _count(
+                source, t, pair, transforms, method, meshes)
+            record(n, pair, count * p3)
     return vol, worst
 
 
