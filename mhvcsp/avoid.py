@@ -16,7 +16,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .overlap import DEFAULT_PAIRS, TOLERANCE_M3, FrameSource, check_frames, frames_apart
+from .overlap import (
+    DEFAULT_PAIRS,
+    TOLERANCE_M3,
+    FrameSource,
+    check_frames,
+    frames_apart,
+)
 from .parallel import forked_map
 
 __all__ = ["NEIGHBOURS", "ROUNDS", "STRETCH_STEPS", "SegmentAvoidance", "avoid_collisions",

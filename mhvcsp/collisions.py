@@ -276,6 +276,91 @@ def _pair_key(item):
     return (k[0], k[1], k[2]) if isinstance(k, tuple) else ("", "", k)
 
 
+def _build_joint(segments: dict, names: tuple, ms: dict, span: dict, unknown: dict, unit: dict,
+                 blocks: dict, params: list, unit_at: list, *, options: PathOptions):
+    """The IPOPT solver of `joint_paths`' NLP: unknowns the free frames of `unknown` in order
+    (4 each), objective the sum of eq. 19 over the segments, constraints the unit facings, then
+    the circle-pair rows of `blocks` (parameters: the obstacles' circle centres, `params`)."""
+    import casadi as ca
+
+    o = options
+    x = ca.SX.sym("x", 4 * sum(len(u) for u in unknown.values()))
+    Z, k = {}, 0
+    xoff = {}
+    for a in names:
+        s = segments[a]
+        la, ha = span[a]
+        cols: list = [None] * (ms[a] + 1)
+        for i in range(la, ha + 1):
+            if s["fixed"][i]:
+                value = np.r_[np.asarray(s["start_roots"][i], float)[:2], s["start_facings"][i]]
+                cols[i] = ca.SX(ca.DM(value))
+            else:
+                cols[i] = x[k:k + 4]
+                xoff[(a, i)] = k
+                k += 4
+        c = np.asarray(s["roots"], float)
+        for j, end in ((la - 1, la), (ha + 1, ha)):
+            if 0 <= j <= ms[a]:  # the first carried frame, for the terms at the window's ends
+                ze, fe = cols[end], unit[a][end]
+                cols[j] = ca.vertcat(ze[:2] + _turn(ze, fe, c[j, :2] - c[end, :2]),
+                                     _turn(ze, fe, unit[a][j]))
+        Z[a] = cols  # per frame (C'x, C'y, F'x, F'y), None where not needed
+    f = 0
+    term = frame_term(o.covariant)
+    pieces: list = []   # per actor, its objective's (z, n, originals, weights) for the Hessian
+    for a in names:
+        s = segments[a]
+        c = np.asarray(s["roots"], float)
+        fa = unit[a]
+        i0, i1 = max(1, span[a][0]), min(ms[a] - 1, span[a][1])
+        if ms[a] >= 2 and i1 >= i0:
+            wc, wf = path_weights(c, fa, options=o)
+            n = i1 - i0 + 1
+            orig = ca.DM(np.c_[c[:, :2], fa].T)
+            w = ca.DM(np.c_[wc[i0 - 1:i1], wf[i0 - 1:i1], np.ones(n), np.full(n, o.delta),
+                            np.full(n, o.lam)].T)
+            z = ca.horzcat(*Z[a][i0 - 1:i1 + 2])
+            f = f + ca.sum2(term.map(n)(z[:, :-2], z[:, 1:-1], z[:, 2:], orig[:, i0 - 1:i1],
+                                        orig[:, i0:i1 + 1], orig[:, i0 + 1:i1 + 2], w))
+            pieces.append((z, n, ca.vertcat(orig[:, i0 - 1:i1], orig[:, i0:i1 + 1],
+                                            orig[:, i0 + 1:i1 + 2]), w))
+    g = [Z[a][j][2] ** 2 + Z[a][j][3] ** 2 - 1 for a in names for j in unknown[a]]
+    p_sym = ca.SX.sym("p", 2 * len(params)) if params else None
+
+    def world(a, fr, al, ac):
+        zi = ca.horzcat(*[Z[a][j] for j in fr])
+        al, ac = ca.DM(al).T, ca.DM(ac).T
+        return (zi[0, :] + zi[2, :] * al - zi[3, :] * ac,
+                zi[1, :] + zi[3, :] * al + zi[2, :] * ac)
+
+    circle_rows = []   # per block, the x offsets and coefficients of its rows (for the Hessian)
+    for (a, b), rows in blocks.items():
+        if not rows[0]:
+            continue
+        circle_rows.append(([xoff.get((a, j), -1) for j in rows[0]], rows[1], rows[2],
+                            [xoff.get((b, j), -1) for j in rows[3]] if b in segments
+                            else [-1] * len(rows[0]), rows[4] or [0.0] * len(rows[0]),
+                            rows[5] or [0.0] * len(rows[0])))
+        wa = world(a, *rows[:3])
+        if b in segments:
+            wb = world(b, *rows[3:])
+        else:
+            idx = rows[3]
+            wb = (ca.horzcat(*[p_sym[2 * q] for q in idx]),
+                  ca.horzcat(*[p_sym[2 * q + 1] for q in idx]))
+        d2 = (wa[0] - wb[0]) ** 2 + (wa[1] - wb[1]) ** 2
+        g.append(ca.transpose(d2))
+    nlp = {"x": x, "f": f, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
+    if p_sym is not None:
+        nlp["p"] = p_sym
+    opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
+            "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter)),
+            "hess_lag": _hessian_of_lagrangian(
+                x, _objective_hessian(x, term, pieces), p_sym, unit_at, circle_rows)}
+    return ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)
+
+
 def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
                 options: PathOptions | None = None, cache: dict | None = None,
                 window: tuple | None = None, obstacles: dict | None = None) -> JointResult:
@@ -317,8 +402,6 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
     JointResult
         ``paths`` per segment name; ``gaps`` keyed as `constrained`.
     """
-    import casadi as ca
-
     o = options or PathOptions()
     names = tuple(segments)
     obstacles = obstacles or {}
@@ -352,57 +435,20 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
     for a in names:  # outside the window only free frames, which carry the window end's edit
         if any(segments[a]["fixed"][j] for j in range(ms[a] + 1) if j < lo or j > hi):
             raise ValueError("frames outside the window must be free (a head's or a tail's)")
-    x = ca.SX.sym("x", 4 * sum(len(u) for u in unknown.values()))
-    x0, Z, k = [], {}, 0
+    x0, k = [], 0
     unit, xoff = {}, {}   # xoff[(name, path frame)]: where that frame's 4 unknowns start in x
     for a in names:
         s = segments[a]
-        la, ha = span[a]
         fa = np.asarray(s["facings"], float)
         unit[a] = fa / np.linalg.norm(fa, axis=1, keepdims=True)
-        cols: list = [None] * (ms[a] + 1)
-        for i in range(la, ha + 1):
-            value = np.r_[np.asarray(s["start_roots"][i], float)[:2], s["start_facings"][i]]
-            if s["fixed"][i]:
-                cols[i] = ca.SX(ca.DM(value))
-            else:
-                cols[i] = x[k:k + 4]
+        for i in range(span[a][0], span[a][1] + 1):
+            if not s["fixed"][i]:
                 xoff[(a, i)] = k
-                x0.append(value)
+                x0.append(np.r_[np.asarray(s["start_roots"][i], float)[:2],
+                                s["start_facings"][i]])
                 k += 4
-        c = np.asarray(s["roots"], float)
-        for j, end in ((la - 1, la), (ha + 1, ha)):
-            if 0 <= j <= ms[a]:  # the first carried frame, for the terms at the window's ends
-                ze, fe = cols[end], unit[a][end]
-                cols[j] = ca.vertcat(ze[:2] + _turn(ze, fe, c[j, :2] - c[end, :2]),
-                                     _turn(ze, fe, unit[a][j]))
-        Z[a] = cols  # per frame (C'x, C'y, F'x, F'y), None where not needed
-    f = 0
-    term = frame_term(o.covariant)
-    pieces: list = []   # per actor, its objective's (z, n, originals, weights) for the Hessian
-    for a in names:
-        s = segments[a]
-        c = np.asarray(s["roots"], float)
-        fa = unit[a]
-        i0, i1 = max(1, span[a][0]), min(ms[a] - 1, span[a][1])
-        if ms[a] >= 2 and i1 >= i0:
-            wc, wf = path_weights(c, fa, options=o)
-            n = i1 - i0 + 1
-            orig = ca.DM(np.c_[c[:, :2], fa].T)
-            w = ca.DM(np.c_[wc[i0 - 1:i1], wf[i0 - 1:i1], np.ones(n), np.full(n, o.delta),
-                            np.full(n, o.lam)].T)
-            z = ca.horzcat(*Z[a][i0 - 1:i1 + 2])
-            f = f + ca.sum2(term.map(n)(z[:, :-2], z[:, 1:-1], z[:, 2:], orig[:, i0 - 1:i1],
-                                        orig[:, i0:i1 + 1], orig[:, i0 + 1:i1 + 2], w))
-            pieces.append((z, n, ca.vertcat(orig[:, i0 - 1:i1], orig[:, i0:i1 + 1],
-                                            orig[:, i0 + 1:i1 + 2]), w))
-    g, lbg = [], []
-    unit_at = []   # x offset of each unit-facing row's frame
-    for a in names:
-        for j in unknown[a]:
-            g.append(Z[a][j][2] ** 2 + Z[a][j][3] ** 2 - 1)
-            lbg.append(0.0)
-            unit_at.append(xoff[(a, j)])
+    lbg = [0.0] * sum(len(u) for u in unknown.values())   # the unit facings, |F'|^2 - 1 = 0
+    unit_at = [xoff[(a, j)] for a in names for j in unknown[a]]
     ubg = list(lbg)
 
     def path_frame(a, i):
@@ -449,50 +495,21 @@ def joint_paths(segments: dict, proxies: dict, constrained: dict, *,
                 params.append(pb.centres[v])
             bounds.append(max(0.0, pa.radii[u] + pb.radii[v] + float(clear)) ** 2)
     n_pairs = sum(len(v) for v in bound_of.values())
-    p_sym = ca.SX.sym("p", 2 * len(params)) if params else None
-
-    def world(a, fr, al, ac):
-        zi = ca.horzcat(*[Z[a][j] for j in fr])
-        al, ac = ca.DM(al).T, ca.DM(ac).T
-        return (zi[0, :] + zi[2, :] * al - zi[3, :] * ac,
-                zi[1, :] + zi[3, :] * al + zi[2, :] * ac)
-
-    circle_rows = []   # per block, the x offsets and coefficients of its rows (for the Hessian)
     for (a, b), rows in blocks.items():
-        if not rows[0]:
-            continue
-        circle_rows.append(([xoff.get((a, j), -1) for j in rows[0]], rows[1], rows[2],
-                            [xoff.get((b, j), -1) for j in rows[3]] if b in segments
-                            else [-1] * len(rows[0]), rows[4] or [0.0] * len(rows[0]),
-                            rows[5] or [0.0] * len(rows[0])))
-        wa = world(a, *rows[:3])
-        if b in segments:
-            wb = world(b, *rows[3:])
-        else:
-            idx = rows[3]
-            wb = (ca.horzcat(*[p_sym[2 * q] for q in idx]),
-                  ca.horzcat(*[p_sym[2 * q + 1] for q in idx]))
-        d2 = (wa[0] - wb[0]) ** 2 + (wa[1] - wb[1]) ** 2
-        g.append(ca.transpose(d2))
-        lbg += bound_of[(a, b)]
-        ubg += [np.inf] * len(bound_of[(a, b)])
+        if rows[0]:
+            lbg += bound_of[(a, b)]
+            ubg += [np.inf] * len(bound_of[(a, b)])
     key = (lo, hi) + tuple(k for k, _ in sorted(pairs_of.items(), key=_pair_key)) \
         if not legacy else (lo, hi) + tuple(sorted(constrained))
     solver = None if cache is None else cache.get(key)
-    if solver is None:
-        nlp = {"x": x, "f": f, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
-        if p_sym is not None:
-            nlp["p"] = p_sym
-        opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
-                "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter)),
-                "hess_lag": _hessian_of_lagrangian(
-                    x, _objective_hessian(x, term, pieces), p_sym, unit_at, circle_rows)}
-        solver = ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)
+    if solver is None:  # the symbolic NLP, only for a constrained set not solved before
+        solver = _build_joint(segments, names, ms, span, unknown, unit, blocks, params,
+                              unit_at, options=o)
         if cache is not None:
             cache[key] = solver
     start = np.concatenate(x0) if x0 else np.zeros(0)
     call = {"x0": start, "lbg": lbg, "ubg": ubg}
-    if p_sym is not None:
+    if params:
         call["p"] = np.concatenate(params)
     try:
         sol = solver(**call)
