@@ -31,6 +31,7 @@ __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_br
 BRICK = 8
 SUPER = 4
 _HISTORY = 8
+_SCAN_BOUND = 8       # A's memo kernel bounds the free depths of bricks of this many entries
 _ENTRY_BOUND = 1      # B's scans bound a column spanning this many layers or more on its own
 # placed centres lie within sqrt(2)/2 voxel of their source centre moved rigidly; the translation
 # is quantised to 2**-20 voxel (`mhvcsp.geometry.placement.split_translation`): 0.75 covers both
@@ -533,12 +534,29 @@ def _occluded(cx, cy, cz, rho, apex, basis, delta, start, cmin, cmax, pad, G):
 
 
 @njit(cache=True, nogil=True)
+def _first_in_cone(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range):
+    """The first voxel of entry `e` whose centre is inside the cone (no occlusion), or -1."""
+    cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
+    cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
+    for v in range(entries[e, 2], entries[e, 3]):
+        cz = (np.float64(vz[v] + s_z) + 0.5) * pitch
+        if centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
+            return v
+    return -1
+
+
+@njit(cache=True, nogil=True)
 def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz, pitch,
                apex, axis, cos_half, trig, max_range, basis, delta, start, free, cmin, cmax,
                pad, G, lazy):
     """``(r, v)``: r = -1: no centre of brick `b` in the cone (or seen); -2: all of them
     (sphere inside, and nearer than every free depth it may meet); else the entry whose voxel
-    `v` is inside (and seen). The brick's entries are written first if `lazy` has not."""
+    `v` is inside (and seen). The brick's entries are written first if `lazy` has not.
+
+    With occlusion, the free-depth bounds of the brick (`_free_range`) and of a column entry
+    of two layers or more are looked up only once one of their centres is found inside the
+    cone: most bricks a query opens meet the cone's edge and hold none.
+    """
     lo = b_start[b]
     hi = b_start[b + 1]
     if lo == hi:
@@ -550,40 +568,65 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
     if state < 0:
         return -1, -1
     _open_brick(b, b_start, entries, lazy)
+    occl = cmin.shape[1] > 0
+    if not occl:
+        if state > 0:
+            return -2, -1
+        for e in range(lo, hi):
+            v = _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                           max_range, basis, delta, start, free)
+            if v >= 0:
+                return e, v
+        return -1, -1
+    K = start.shape[0] - 2
+    have = False            # the brick's bounds `near, far` looked up
     near = 0.0
     far = np.inf
-    if cmin.shape[1] > 0:
-        f_lo, f_hi = _free_range(cx, cy, cz, b_radius[b], apex, basis, delta,
-                                 start.shape[0] - 2, cmin, cmax, pad, G)
+    if state > 0:           # inside the cone: every centre is, the bounds are needed at once
+        f_lo, f_hi = _free_range(cx, cy, cz, b_radius[b], apex, basis, delta, K, cmin, cmax,
+                                 pad, G)
         dx = cx - apex[0]
         dy = cy - apex[1]
         dz = cz - apex[2]
         D = np.sqrt(dx * dx + dy * dy + dz * dz)
         if D - b_radius[b] >= f_hi * (1 + 1e-12) + 1e-9:
             return -1, -1
-        if state > 0 and D + b_radius[b] < f_lo * (1 - 1e-12) - 1e-9:
+        if D + b_radius[b] < f_lo * (1 - 1e-12) - 1e-9:
             return -2, -1
-        state = 0
+        have = True
         near = f_lo
         far = f_hi
-    if state > 0:
-        return -2, -1
     for e in range(lo, hi):
-        e_near = near
-        e_far = far
         z0 = vz[entries[e, 2]]
         z1 = vz[entries[e, 3] - 1]
-        if z1 - z0 >= _ENTRY_BOUND and cmin.shape[1] > 0:
-            # a column of two layers or more: its sphere may lie outside the cone or beyond
-            # every free depth it meets, or have tighter bounds than the brick's
+        multi = z1 - z0 >= _ENTRY_BOUND
+        if multi:
+            # a column of two layers or more: its sphere may lie outside the cone
             ex = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
             ey = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
             ez = (0.5 * np.float64(z0 + z1) + np.float64(s_z) + 0.5) * pitch
             er = 0.5 * np.float64(z1 - z0) * pitch * (1 + 1e-12)
             if _sphere(ex, ey, ez, er, apex, axis, trig, max_range, 1e-9, np.inf) < 0:
                 continue
-            f_lo, f_hi = _free_range(ex, ey, ez, er, apex, basis, delta, start.shape[0] - 2,
-                                     cmin, cmax, pad, G)
+        if state <= 0 and _first_in_cone(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis,
+                                         cos_half, max_range) < 0:
+            continue
+        if not have:
+            f_lo, f_hi = _free_range(cx, cy, cz, b_radius[b], apex, basis, delta, K, cmin,
+                                     cmax, pad, G)
+            dx = cx - apex[0]
+            dy = cy - apex[1]
+            dz = cz - apex[2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) - b_radius[b] >= f_hi * (1 + 1e-12) + 1e-9:
+                return -1, -1
+            have = True
+            near = f_lo
+            far = f_hi
+        e_near = near
+        e_far = far
+        if multi:
+            # beyond every free depth it meets, or with tighter bounds than the brick's
+            f_lo, f_hi = _free_range(ex, ey, ez, er, apex, basis, delta, K, cmin, cmax, pad, G)
             dx = ex - apex[0]
             dy = ey - apex[1]
             dz = ez - apex[2]
@@ -814,11 +857,16 @@ def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range
 
 @njit(cache=True, nogil=True)
 def _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start, entries, vz, pitch, apex,
-                axis, cos_half, trig, max_range, basis, delta, start, free, tab, tlo):
+                axis, cos_half, trig, max_range, basis, delta, start, free, cmin, cmax, pad, G,
+                tab, tlo):
     """``(e, v)``: an entry of brick `b` and its voxel `v` seen (`_entry_seen`), or (-1, -1);
     the brick's sphere culls what lies outside the cone."""
     if _sphere(b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2], b_radius[b], apex,
                axis, trig, max_range, 1e-9, np.inf) < 0:
+        return -1, -1
+    if b_start[b + 1] - b_start[b] >= _SCAN_BOUND and _occluded(
+            b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2], b_radius[b], apex, basis,
+            delta, start, cmin, cmax, pad, G):
         return -1, -1
     for e in range(b_start[b], b_start[b + 1]):
         v = _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
@@ -872,7 +920,8 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
                 for b in range(s_start[si], s_start[si + 1]):
                     e, v = _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start,
                                        entries, vz, pitch, apex, axis, cos_half, trig,
-                                       max_range, basis, delta, start, free, tab, tlo)
+                                       max_range, basis, delta, start, free, cmin, cmax,
+                                       pad, G, tab, tlo)
                     if e >= 0:
                         found = True
                         hist[h % _HISTORY] = e
