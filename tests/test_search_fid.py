@@ -24,8 +24,9 @@ def _random_case(seed: int, tall: bool):
     b_ijk = np.unique(np.stack([rng.integers(-3, 7, 300), rng.integers(-3, 7, 300),
                                 rng.integers(-5, zspan + 5, 300)], 1), axis=0)
     b_ijk = b_ijk[:int(rng.integers(1, len(b_ijk) + 1))]
-    b = MHV.from_occupancy(b_ijk, rng.random((len(b_ijk), tau)) < rng.uniform(0.05, 0.6),
-                           pitch=P, facing=(1.0, 0.0))
+    b_occ = rng.random((len(b_ijk), tau)) < rng.uniform(0.05, 0.6)
+    b_occ[0, 0] = True       # B has at least one column (a placement copies one)
+    b = MHV.from_occupancy(b_ijk, b_occ, pitch=P, facing=(1.0, 0.0))
     cols = columns.columns_of(b, None)
     ncols = len(cols.col_start) - 1
     # an arbitrary placement: distinct target columns, each copying some source column
