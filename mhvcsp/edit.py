@@ -687,11 +687,6 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
                        f"{AUTO_REFINE_MAX_POSES:,} fine grid poses, too broad for a finer grid "
                        f"to pin; [grid] refine = true refines anyway")}
     progress("refine", 0, len(problems))
-    from .geometry import columnmap
-    from .parallel import load_cached_kernels
-    from .search import bits, cones, fidelity, kernels
-
-    load_cached_kernels(bits, cones, fidelity, kernels, columnmap)   # once, not per worker
     # the slowest first (the coarse search's seconds as the estimate), so the last is a quick one
     order = sorted(range(len(problems)), key=lambda n: (-searches[n].seconds, n))
     done = forked_map(lambda n: refine(problems[n], regions[n]), order, workers)

@@ -18,7 +18,6 @@ holes capped), not a voxelisation; on the synthetic captures it lies within
 """
 from __future__ import annotations
 
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
@@ -330,8 +329,6 @@ def frame_shapes_of(wanted: dict, *, workers: int | None = None) -> dict:
     """``{key: {frame: FrameShape}}`` of ``wanted = {key: (actor, frames)}``: `frame_shapes`
     of every actor, all their frames on one pool of `workers` forked processes."""
     from ..errors import MeshError
-    from ..inputs import plykernel
-    from ..parallel import load_cached_kernels
 
     units = directions()
 
@@ -353,7 +350,6 @@ def frame_shapes_of(wanted: dict, *, workers: int | None = None) -> dict:
     distinct = {key: list(dict.fromkeys(int(f) for f in np.asarray(frames).reshape(-1)))
                 for key, (_, frames) in wanted.items()}
     jobs = [(wanted[key][0], f) for key, fl in distinct.items() for f in fl]
-    load_cached_kernels(sys.modules[__name__], plykernel)   # once here, not in every worker
     done = iter(forked_map(one, jobs, workers))
     return {key: {f: next(done) for f in fl} for key, fl in distinct.items()}
 
