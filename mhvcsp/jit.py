@@ -142,7 +142,7 @@ def compile_ahead(modules: Sequence, *, workers: int | None = None) -> dict:
 
     missing = missing_from_cache(*modules)
     workers = default_workers() if workers is None else int(workers)
-    shares = _shares(missing, workers if can_fork() else 1) if missing else [[]]
+    shares = _shares(missing, max(1, workers) if can_fork() else 1) if missing else [[]]
     if len(shares) > 1:
         with forked_pool(len(shares) - 1, shares, keep_memory=False) as pool:
             others = [pool.submit(_compile_share, k) for k in range(1, len(shares))]
