@@ -5,10 +5,9 @@ it, and writes numba's on-disk cache. With an empty cache the edit would compile
 one after the other where each stage first needs them, and every forked worker again for
 itself (the two search workers compiled the same search kernels side by side). Instead the
 kernels carry the signatures the pipeline calls them with (`ahead`), and `compile_ahead`
-compiles the ones numba's cache lacks at the start of the edit, shared out over this process
-and forked ones (the cache written by each; a kernel's callees go with it, so that no two
-processes compile the same callee), then loads the others' into this process, where the workers
-forked later inherit them. It never changes what a kernel computes; a call with other
+compiles the ones numba's cache lacks at the start of the edit, shared out over forked
+processes (the cache written by each), then loads every one of them in this process, where the
+workers forked later inherit them. It never changes what a kernel computes; a call with other
 types still compiles where it happens, as without it.
 """
 from __future__ import annotations
@@ -67,92 +66,42 @@ def missing_from_cache(*modules) -> list[tuple[Any, tuple]]:
             if args not in fn.overloads and not _cached(fn, args, index)]
 
 
-def _is_dispatcher(f) -> bool:
-    return hasattr(f, "py_func") and hasattr(f, "overloads")
-
-
-def _parts(fn, args: tuple) -> dict:
-    """``{key: rough compile cost}`` of `fn` with argument types `args` and of every kernel it
-    calls that is compiled on its own (not ``inline="always"``, which is compiled into each
-    caller): the bytecode of each, its inlined callees' included. A process compiles each of
-    them once, whichever of its kernels calls it first. The key is the kernel's id, and
-    ``(id, args)`` for `fn` itself when it has more than one signature."""
-    parts: dict = {}
-    todo = [fn]
+def _weight(fn) -> int:
+    """A rough compile cost: the bytecode of the kernel and of the kernels it calls."""
+    seen, todo, size = set(), [fn], 0
     while todo:
-        head = todo.pop()
-        key = ((id(head), args) if head is fn and len(getattr(fn, "ahead_signatures", ())) > 1
-               else id(head))
-        if key in parts:
+        f = todo.pop()
+        py = getattr(f, "py_func", None)
+        if py is None or id(py) in seen:
             continue
-        size, seen, inner = 0, set(), [head]
-        while inner:
-            f = inner.pop()
-            py = f.py_func
-            if id(py) in seen:
-                continue
-            seen.add(id(py))
-            size += len(py.__code__.co_code)
-            for name in py.__code__.co_names:
-                g = py.__globals__.get(name)
-                if not _is_dispatcher(g):
-                    continue
-                if g.targetoptions.get("inline", "never") == "always":
-                    inner.append(g)
-                else:
-                    todo.append(g)
-        parts[key] = size
-    return parts
+        seen.add(id(py))
+        size += len(py.__code__.co_code)
+        todo.extend(py.__globals__.get(n) for n in py.__code__.co_names)
+    return size
 
 
-def _shares(missing: list, n: int) -> list[list]:
-    """`missing` ``[(kernel, argument types)]`` split into `n` lists, each for one process, by a
-    greedy plan: the costliest first, each to the process where it adds least to the largest
-    total (the callees a process already compiles cost it nothing again)."""
-    parts = [_parts(fn, args) for fn, args in missing]
-    order = sorted(range(len(missing)), key=lambda i: (-sum(parts[i].values()), i))
-    shares: list[list] = [[] for _ in range(n)]
-    known: list[set] = [set() for _ in range(n)]
-    load = [0] * n
-    for i in order:
-        extra = [sum(c for k, c in parts[i].items() if k not in known[w]) for w in range(n)]
-        w = min(range(n), key=lambda w: (max(load[w] + extra[w], max(load)), load[w] + extra[w], w))
-        shares[w].append(missing[i])
-        known[w].update(parts[i])
-        load[w] += extra[w]
-    return [s for s in shares if s]
-
-
-def _compile_share(share: int) -> int:
-    from .parallel import inherited
-
-    for fn, args in inherited()[share]:
-        fn.compile(args)
-    return len(inherited()[share])
+def _compile_one(item: tuple) -> int:
+    fn, args = item
+    fn.compile(args)
+    return 1
 
 
 def compile_ahead(modules: Sequence, *, workers: int | None = None) -> dict:
-    """Compile the `ahead` signatures of the kernels of `modules` that numba's cache lacks,
-    shared out over `workers` processes (`_shares`): this one compiles the first share, forked
-    processes the others (each writing the cache), and this process then loads what they
-    compiled (`mhvcsp.parallel.load_cached_kernels`). Where processes cannot be forked, or
-    with one worker, everything compiles here. Returns ``{"compiled": n, "loaded": n}`` (the
-    signatures compiled anywhere, the overloads loaded from the cache here)."""
-    from .parallel import can_fork, default_workers, forked_pool, load_cached_kernels
+    """Compile the `ahead` signatures of the kernels of `modules` that numba's cache lacks, on
+    `workers` forked processes (the largest first; each writes the cache), then load every
+    signature into this process (`mhvcsp.parallel.load_cached_kernels`). Where processes
+    cannot be forked, or with one worker or one kernel to compile, they compile here.
+    Returns ``{"compiled": n, "loaded": n}``."""
+    from .parallel import can_fork, default_workers, forked_map, load_cached_kernels
 
     missing = missing_from_cache(*modules)
+    missing.sort(key=lambda item: -_weight(item[0]))
     workers = default_workers() if workers is None else int(workers)
-    shares = _shares(missing, max(1, workers) if can_fork() else 1) if missing else [[]]
-    if len(shares) > 1:
-        with forked_pool(len(shares) - 1, shares, keep_memory=False) as pool:
-            others = [pool.submit(_compile_share, k) for k in range(1, len(shares))]
-            for fn, args in shares[0]:
-                fn.compile(args)
-            for f in others:
-                f.result()
+    if len(missing) > 1 and workers > 1 and can_fork():
+        forked_map(_compile_one, missing, workers, one_by_one=True)
     else:
-        for fn, args in shares[0]:
-            fn.compile(args)
+        for item in missing:
+            _compile_one(item)
     loaded = load_cached_kernels(*modules)
     for fn, args in missing_from_cache(*modules):   # the cache is not writable: compile here
         fn.compile(args)

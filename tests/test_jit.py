@@ -53,10 +53,9 @@ def _probe(folder, workers):
 
 def test_compiles_what_the_cache_lacks_on_workers_then_loads_it(tmp_path):
     (tmp_path / "kmod.py").write_text(MODULE)
-    # empty cache: three signatures compiled, some here, the others on a forked worker and
-    # loaded here
+    # empty cache: three signatures compiled on two forked workers, loaded here
     before, done, n, n_twice, out = _probe(tmp_path, 2)
-    assert before == 3 and done["compiled"] == 3 and 1 <= done["loaded"] <= 2 and n == 3
+    assert before == 3 and done == {"compiled": 3, "loaded": 3} and n == 3
     assert out == [3.0, 4, 6.0]
     assert n_twice == 2          # the calls with the declared types compiled nothing more
     # a new process: nothing to compile, everything loaded from the cache
@@ -133,53 +132,3 @@ def test_the_edit_calls_its_kernels_with_the_declared_signatures_only(tmp_path):
                          env=dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"),
                                   PYTHONPATH=os.pathsep.join(p for p in sys.path if p)))
     assert json.loads(out.stdout.strip().splitlines()[-1]) == {}
-
-
-SHARED = textwrap.dedent("""
-    import numba
-
-    @numba.njit(cache=True)
-    def helper(x):
-        s = 0.0
-        for i in range(10):
-            s += x * i + x * x - i
-        return s
-
-    @numba.njit(cache=True, inline="always")
-    def inlined(x):
-        return x + 1.0
-
-    @numba.njit(cache=True)
-    def big(x):
-        return helper(x) + helper(x + 1.0) + inlined(x)
-
-    @numba.njit(cache=True)
-    def also_helper(x):
-        return helper(x) * 2.0
-
-    @numba.njit(cache=True)
-    def alone(x):
-        s = 0.0
-""" + "".join(f"        s += x * {i} + x * x - {i} + x / ({i} + 1.0)\n" for i in range(40)) + """
-        return s
-""")
-
-
-def test_a_kernel_and_its_callees_compile_in_one_process(tmp_path, monkeypatch):
-    from mhvcsp import jit
-
-    (tmp_path / "shared_kmod.py").write_text(SHARED)
-    monkeypatch.syspath_prepend(str(tmp_path))
-    m = importlib.import_module("shared_kmod")
-    parts = jit._parts(m.big, ())
-    assert set(parts) == {id(m.big), id(m.helper)}     # the inlined one is part of big
-    assert parts[id(m.big)] == (len(m.big.py_func.__code__.co_code)
-                                + len(m.inlined.py_func.__code__.co_code))
-    for fn in (m.big, m.also_helper, m.alone):
-        fn.ahead_signatures = ("(float64,)",)
-    items = [(m.big, ("f8",)), (m.also_helper, ("f8",)), (m.alone, ("f8",))]
-    shares = jit._shares(items, 2)
-    names = sorted(sorted(fn.__name__ for fn, _ in s) for s in shares)
-    # the largest alone; helper's two callers together, so helper compiles in one process
-    assert names == [["alone"], ["also_helper", "big"]]
-    assert [len(s) for s in jit._shares(items, 1)] == [3]
