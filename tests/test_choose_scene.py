@@ -202,3 +202,82 @@ def test_a_cycle_key_between_two_placing_keys_does_not_narrow_them():
     assert cyc["consistent"] and set(cyc["narrowed"]) == {"C"}
     assert cyc["narrowed"]["C"]["key"] == 1
     _expect_truth(sc, keys)
+
+
+JOINT_DEG = 1.0   # a fine rotation step: the rotation classes around a cluster stay near it
+
+
+def _cluster_group(poses, root_p, halves):
+    """The union of grid boxes (half sizes ``(xy, rotation)`` in steps, rotation in
+    `JOINT_DEG`) around `poses`."""
+    out = []
+    for pose, (half, half_rot) in zip(poses, halves):
+        i0 = np.round((pose[0] - root_p[0]) / STEP)
+        j0 = np.round((pose[1] - root_p[1]) / STEP)
+        k0 = np.round(pose[2] / JOINT_DEG)
+        d, dk = np.arange(-half, half + 1), np.arange(-half_rot, half_rot + 1)
+        ii, jj, kk = np.meshgrid(i0 + d, j0 + d, k0 + dk, indexing="ij")
+        out.append(np.column_stack([root_p[0] + ii.ravel() * STEP, root_p[1] + jj.ravel() * STEP,
+                                    wrap_deg360(kk.ravel() * JOINT_DEG)]))
+    return np.unique(np.concatenate(out), axis=0)
+
+
+def _moved(truth, actor, shift):
+    """`truth` with `actor`'s edit translated by `shift` metres in the scene."""
+    out = dict(truth)
+    out[actor] = truth[actor] + np.r_[0.0, shift]
+    return out
+
+
+def _joint_scene(seed):
+    """B placed by two A-B keys, C by one A-C key, and two B-C keys closing cycles between
+    them (B carries its second key's edit to both, C its A-C key's). Every group also holds a
+    second, "decoy" placement: B moved by -s (deeper in the A-B groups, so the margin rule
+    prefers it), C moved by e (in the A-C group); the first B-C key agrees with (B - s, C + e),
+    the second with (B - s, C). Key by key some row of C closes each cycle with B - s, but no
+    one row closes both: only the truth closes them jointly. The roots lie near their capture
+    origins, so that a rotation step moves no root by more than a fraction of a grid step."""
+    rng = np.random.default_rng(seed)
+    s, e = np.array([0.30, -0.05]), np.array([0.05, 0.30])   # |s|, |e|, |s + e| >= 0.3 m
+    pairs = [("A", "B"), ("A", "B"), ("B", "C"), ("B", "C"), ("A", "C")]
+    roots = {(a, i): np.r_[rng.uniform(-0.3, 0.3, 2), 0.9] for a in "ABC" for i in range(5)}
+    decoy_b = _moved(TRUTH, "B", -s)
+    variants = [[(TRUTH, (2, 1)), (decoy_b, (4, 2))], [(TRUTH, (2, 1)), (decoy_b, (4, 2))],
+                [(TRUTH, (2, 1)), (_moved(decoy_b, "C", e), (2, 1))],
+                [(TRUTH, (2, 1)), (decoy_b, (2, 1))],
+                [(TRUTH, (2, 1)), (_moved(TRUTH, "C", e), (2, 1))]]
+    keys = []
+    for i, ((p, q), var) in enumerate(zip(pairs, variants)):
+        rp, rq = roots[(p, i)], roots[(q, i)]
+        group = _cluster_group([_truth_pose(p, q, rq, t) for t, _ in var], rp,
+                               [h for _, h in var])
+        f = rng.normal(size=(2, 2))
+        keys.append(SceneKey(name=f"{p}{q}{i}", between=(p, q), group=group, roots=(rp, rq),
+                             facings=(f[0], f[1]), time=10.0 * i))
+    return keys, s
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_row_closes_every_cycle_key_it_carries_to(seed):
+    from mhvcsp.choice.cycle import GroupIndex, Link, closable, closable_jointly
+
+    keys, s = _joint_scene(seed)
+    sc = choose_scene(keys, ("A", "B", "C"), step_xy=STEP, step_deg=JOINT_DEG)
+    assert sc.placing == {"B": (0, 1), "C": (4,)}
+    assert [c["name"] for c in sc.cycles] == ["BC2", "BC3"]
+    assert all(c["consistent"] and c["distance_steps"] <= 1.0 for c in sc.cycles), sc.cycles
+    nb = sc.cycles[0]["narrowed"]["B"]
+    assert nb["key"] == 1 and nb["joint"] and nb["together"] == ["BC2", "BC3"]
+    _expect_truth(sc, keys)
+    # the decoy is what a choice closing each key on its own would take: B - s closes BC2 and
+    # BC3 each with some row of C's A-C key, but no one row closes both
+    b_rows = edit_from_pose(*keys[1].group.T, np.asarray(keys[1].roots[1]))
+    c_rows = invert_edit(edit_from_pose(*keys[4].group.T, np.asarray(keys[4].roots[1])))
+    decoy = np.hypot(*(apply_edit(b_rows, keys[1].roots[1][:2])
+                       - apply_edit(TRUTH["B"] + np.r_[0.0, -s], keys[1].roots[1][:2])).T) < 1e-6
+    decoy &= np.abs(wrap_deg(b_rows[:, 0] - TRUTH["B"][0])) < 1e-6
+    opts = {"step_xy": STEP, "step_deg": JOINT_DEG}
+    for i in (2, 3):
+        assert closable(b_rows[decoy], c_rows, keys[i].roots[1], keys[i].group, **opts).all()
+    links = [Link(keys[i].roots[1][:2], GroupIndex(keys[i].group), True) for i in (2, 3)]
+    assert not closable_jointly(b_rows[decoy], c_rows, links, cell=STEP / 2, **opts).any()

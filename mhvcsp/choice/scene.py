@@ -35,18 +35,20 @@ actor is placed through a chain of keys that connects it to the anchor:
   leaves the earlier actor free (attack-guard's group spans metres): the cycle keys take part
   in the choice. An actor carries to a key closing a cycle the edit of one placing key when the
   key lies before all its placing keys or after all (the first or the last one; with one placing
-  key always). When an actor ``u`` carries one placing key's edit to a key closing a cycle with
-  an actor ``w`` not placed yet, which too carries one placing key's edit there, that key being
-  with a placed actor, ``u``'s chain passes, at its carried key, only through the rows for which
-  some row of ``w``'s carried key and some solution of the cycle key close the cycle within
-  `cycle_steps` (`mhvcsp.choice.cycle.closable`, a superset computed without forming the
-  product; the chosen row verified exactly and, if it cannot close, dropped and the chain solved
-  again); when ``w`` is placed, ``u``'s carried key's rows are those that close the cycle with
+  key always). The keys closing cycles between an actor ``u`` and an actor ``w`` with the same
+  carried key of each are closed *jointly* (one row of each closing all of them). When ``w`` is
+  not placed yet but its parent is, ``u``'s chain passes, at its carried key, only through the
+  rows for which one row of ``w``'s carried key closes every one of those keys within
+  `cycle_steps` (`mhvcsp.choice.cycle.closable_jointly`, a superset computed without forming
+  the product; the chosen row and the chain's equally good rows at that key verified exactly,
+  `closes_any`, the failing ones dropped and the chain solved again); ``w``'s candidates are
+  the rows on an equally good chain of ``w``'s placing keys alone (`_placing_family`). When
+  ``w`` is placed, ``u``'s carried key's rows are those that close every one of them with
   ``w``'s edit there (exact). The margins still see the whole groups
-  (`choose_solutions(allowed=)`). Where no row closes a cycle nothing is narrowed and the check
-  above raises `CycleError`. A key closing a cycle in the time between two placing keys of an
-  actor (its edit there interpolated from two rows, so no row of one key decides it) does not
-  narrow that actor's chain; it is only checked afterwards.
+  (`choose_solutions(allowed=)`). Where no row closes a set of cycle keys nothing is narrowed
+  and the check above raises `CycleError`. A key closing a cycle in the time between two
+  placing keys of an actor (its edit there interpolated from two rows, so no row of one key
+  decides it) does not narrow that actor's chain; it is only checked afterwards.
 
 The joint choice over the tree is made actor by actor (each chain exact given its parent), not
 over all chains at once: a placed parent's edits at its children's keys come from its own chain.
@@ -274,8 +276,6 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
     ValueError
         Unknown actors, an unconnected actor, bad options.
     """
-    from . import choose_solutions
-
     actors = tuple(actors)
     anchor = actors[0] if anchor is None else anchor
     if len(set(actors)) != len(actors) or len(actors) < 2:
@@ -310,37 +310,31 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
     closing = [i for i, k in enumerate(keys)
                if parent[k.between[0]] != k.between[1] and parent[k.between[1]] != k.between[0]]
     narrowed: dict = {}
+    indexes: dict = {}
 
     def edit_of(actor: str, i: int) -> np.ndarray:
         if actor == anchor:
             return np.zeros(3)
         return _interpolated(placed_by[actor], keys, actor, i)
 
+    families: dict = {}
+    opts = {"lam": lam, "step_xy": step_xy, "step_deg": step_deg, "tie": tie}
     for v in order[1:]:
         p = parent[v]
         chain = [i for i, k in enumerate(keys) if v in k.between
                  and _other(k, v) in placed_by]
         chain.sort(key=lambda i: (keys[i].time, i))
-        parent_edits = [edit_of(_other(keys[i], v), i) for i in chain]
-        grid = all(keys[i].between == (p, v) for i in chain) and \
-            all(np.allclose(e, parent_edits[0], rtol=0, atol=1e-12) for e in parent_edits)
-        roots_v = np.stack([np.asarray(keys[i].roots[keys[i].between.index(v)], float)[:3]
-                            for i in chain])
-        facings_v = np.stack([np.asarray(keys[i].facings[keys[i].between.index(v)], float)[:2]
-                              for i in chain])
-        roots_p = np.stack([np.asarray(keys[i].roots[1 - keys[i].between.index(v)], float)[:3]
-                            for i in chain])
-        facings_p = np.stack([np.asarray(keys[i].facings[1 - keys[i].between.index(v)],
-                                         float)[:2] for i in chain])
-        scene = [_scene_poses(poses[i], keys[i], v, e) for i, e in zip(chain, parent_edits)]
+        prob = _chain_problem(v, chain, keys, poses, parent, edit_of)
+        parent_edits, grid, scene = prob["parent_edits"], prob["grid"], prob["scene"]
         alive = [np.ones(len(poses[i]), bool) for i in chain]
         tested = [np.zeros(len(poses[i]), bool) for i in chain]
         allow = [np.ones(len(poses[i]), bool) for i in chain]
         checks = []
         if step_xy and step_deg:
-            checks = _narrow_to_cycles(v, chain, allow, scene, keys, poses, parent, placed_by, edit_of,
-                              closing, narrowed, step_xy=step_xy, step_deg=step_deg,
-                              cycle_steps=cycle_steps)
+            checks = _narrow_to_cycles(
+                v, chain, allow, scene, keys, poses, parent, placed_by, edit_of, closing,
+                narrowed, indexes, families, step_xy=step_xy, step_deg=step_deg,
+                cycle_steps=cycle_steps, chain_opts=opts)
 
         def test(n: int, cand: np.ndarray) -> bool:
             """Test rows `cand` of chain key `n` not tested yet; whether one failed."""
@@ -367,18 +361,8 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
                 test(n, np.arange(len(alive[n])))
         while True:
             rows = [np.flatnonzero(a) for a in alive]
-            if grid:
-                c = choose_solutions([poses[i][r] for i, r in zip(chain, rows)], roots_p,
-                                     roots_v, facings_p, facings_v, lam=lam, anchor="A",
-                                     objective="relative", step_xy=step_xy,
-                                     step_deg=step_deg, tie=tie, allowed=_allowed(allow, rows))
-            else:
-                c = choose_solutions([scene[n][1][r] for n, r in enumerate(rows)], roots_p,
-                                     roots_v, facings_p, facings_v, lam=lam, anchor="A",
-                                     objective="relative", tie=tie if tie is not None
-                                     else (float(step_xy) ** 2 if step_xy else 0.0),
-                                     allowed=_allowed(allow, rows))
-            if _cycle_rows_fail(checks, allow, rows, c.indices, scene):
+            c = _solve_chain(prob, chain, poses, rows, _allowed(allow, rows), **opts)
+            if _cycle_rows_fail(checks, allow, rows, c, scene):
                 continue
             if exclude is None or not lazy:
                 break
@@ -424,51 +408,127 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
                        cost=float(sum(c.cost for c in chains.values())))
 
 
+def _chain_problem(v: str, chain: list, keys: Sequence[SceneKey], poses: list, parent: dict,
+                   edit_of) -> dict:
+    """What `_solve_chain` needs of `v`'s chain `chain` (its keys in time order): the other
+    actors' edits there (``parent_edits``), whether it is the two-actor problem on the pose grid
+    (``grid``), the roots and facings of both sides and every row's scene edit and pose
+    (``scene``: per key ``(edits (n, 3), poses (n, 3))``)."""
+    p = parent[v]
+    parent_edits = [edit_of(_other(keys[i], v), i) for i in chain]
+    grid = all(keys[i].between == (p, v) for i in chain) and \
+        all(np.allclose(e, parent_edits[0], rtol=0, atol=1e-12) for e in parent_edits)
+
+    def side(what: str, mine: bool) -> np.ndarray:
+        n = 3 if what == "roots" else 2
+        return np.stack([np.asarray(getattr(keys[i], what)[
+            keys[i].between.index(v) if mine else 1 - keys[i].between.index(v)], float)[:n]
+            for i in chain])
+
+    return {"parent_edits": parent_edits, "grid": bool(grid),
+            "roots_v": side("roots", True), "facings_v": side("facings", True),
+            "roots_p": side("roots", False), "facings_p": side("facings", False),
+            "scene": [_scene_poses(poses[i], keys[i], v, e)
+                      for i, e in zip(chain, parent_edits)]}
+
+
+def _solve_chain(prob: dict, chain: list, poses: list, rows: list, allowed, *, lam, step_xy,
+                 step_deg, tie):
+    """The two-actor DP over the chain's rows `rows` (relative objective, margin rule on the
+    grid; off it the poses in scene coordinates, ties to the most central chain)."""
+    from . import choose_solutions
+
+    args = (prob["roots_p"], prob["roots_v"], prob["facings_p"], prob["facings_v"])
+    if prob["grid"]:
+        return choose_solutions([poses[i][r] for i, r in zip(chain, rows)], *args, lam=lam,
+                                anchor="A", objective="relative", step_xy=step_xy,
+                                step_deg=step_deg, tie=tie, allowed=allowed)
+    return choose_solutions([prob["scene"][n][1][r] for n, r in enumerate(rows)], *args,
+                            lam=lam, anchor="A", objective="relative",
+                            tie=tie if tie is not None else
+                            (float(step_xy) ** 2 if step_xy else 0.0), allowed=allowed)
+
+
 def _allowed(allow: list, rows: list) -> list | None:
     """The cycle masks `allow` on the chain's live `rows` (all allowed where none is left)."""
     out = [a[r] if a[r].any() else np.ones(len(r), bool) for a, r in zip(allow, rows)]
     return None if all(o.all() for o in out) else out
 
 
-def _cycle_rows_fail(checks: list, allow: list, rows: list, indices, scene: list) -> bool:
-    """Verify the chosen rows of the joint cycles (`_narrow_to_cycles`'s `checks`) exactly;
-    drop from `allow` those that cannot close their cycle. Whether one was dropped (then the
-    chain is solved again)."""
+def _cycle_rows_fail(checks: list, allow: list, rows: list, choice, scene: list) -> bool:
+    """Verify the chosen rows of the joint cycles (`_narrow_to_cycles`'s `checks`) exactly,
+    and with them the allowed rows of the chain's equally good family at that key (`Choice.
+    family`, so that one solve drops them all); drop from `allow` those that cannot close their
+    cycles. Whether the chosen one was dropped (then the chain is solved again)."""
     failed = False
-    for n, check in list(checks):
-        j = int(rows[n][int(indices[n])])
-        if allow[n][j] and not check(scene[n][0][j]):
-            allow[n][j] = False
+    for check in list(checks):
+        n = check["n"]
+        chosen = int(rows[n][int(choice.indices[n])])
+        fam = [] if choice.family is None else rows[n][np.asarray(choice.family[n], np.int64)]
+        todo = np.unique(np.r_[chosen, fam]).astype(np.int64)
+        todo = todo[allow[n][todo] & ~check["verified"][todo]]
+        if len(todo) == 0:
+            continue
+        ok = check["closes"](scene[n][0][todo])
+        check["verified"][todo] = True
+        allow[n][todo[~ok]] = False
+        if not ok[todo == chosen].all():
             failed = True
-            if not allow[n].any():    # nothing closes: `_close_cycle` says how far apart
-                allow[n][:] = True
-                checks.remove((n, check))
+        if not allow[n].any():    # nothing closes: `_close_cycle` says how far apart
+            allow[n][:] = True
+            checks.remove(check)
+            failed = True
     return failed
 
 
+def _placing_family(w: str, ko: int, keys: Sequence[SceneKey], poses: list, parent: dict,
+                    edit_of, families: dict, opts: dict) -> np.ndarray:
+    """Rows of key `ko` (a placing key of `w`, whose parent is placed) on some equally good
+    chain of `w`'s placing keys alone (the chain `w` would have with its parent only: `Choice.
+    family`), and `w`'s scene edits ``(m, 3)`` by them. Cached in `families`."""
+    if (w, ko) not in families:
+        chain = sorted((j for j, k in enumerate(keys) if set(k.between) == {w, parent[w]}),
+                       key=lambda j: (keys[j].time, j))
+        prob = _chain_problem(w, chain, keys, poses, parent, edit_of)
+        c = _solve_chain(prob, chain, poses, [np.arange(len(poses[i])) for i in chain], None,
+                         **opts)
+        for n, j in enumerate(chain):
+            fam = np.asarray([c.indices[n]] if c.family is None else
+                             np.union1d(c.family[n], [c.indices[n]]), np.int64)
+            families[(w, j)] = (fam, prob["scene"][n][0][fam])
+    return families[(w, ko)]
+
+
 def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses, parent,
-                      placed_by: dict, edit_of, closing: list, narrowed: dict, *, step_xy,
-                      step_deg, cycle_steps) -> list:
-    """Keep, of `v`'s placing keys, only the rows that can close each cycle through `v`.
+                      placed_by: dict, edit_of, closing: list, narrowed: dict, indexes: dict,
+                      families: dict, *, step_xy, step_deg, cycle_steps, chain_opts: dict
+                      ) -> list:
+    """Keep, of `v`'s placing keys, only the rows that can close the cycles through `v`, all
+    the keys that one row must close together at once.
 
-    For a key ``i`` closing a cycle between `v` and ``w``, where `v` carries one placing key's
-    edit rigidly to ``i`` (`_carried`: ``i`` not between two of them), of that key: when ``w``
-    is placed already, the rows whose composition with ``w``'s edit at ``i`` lies within
-    `cycle_steps` grid steps of a solution of ``i``; when not, but ``w``'s parent is and ``w``
-    too carries one placing key's edit to ``i``, the rows for which some row of that key of
-    ``w`` and some solution of ``i`` close the cycle
-    (`mhvcsp.choice.cycle.closable`: the choice of the pair is joint, not `v` first and the cycle
-    checked after). Where no row can close a cycle nothing is dropped (`_close_cycle` then says
-    how far apart the keys are). `alive` (the rows a chain may pass through; they stay in the
-    group for the margins) is narrowed in place; `narrowed[i][v]` counts it. The joint case
-    keeps a superset (`closable`); the returned ``[(n, check)]`` verify a chosen row exactly
-    (``check(edit) -> bool``: some row of ``w``'s placing key closes the cycle with it).
+    A key ``i`` closing a cycle between `v` and ``w``, where `v` carries one placing key's edit
+    rigidly to ``i`` (`_carried`: ``i`` not between two of them), narrows that key's rows. The
+    keys closed with the same carried key of `v` and the same edit of ``w`` (``w`` carrying one
+    key's edit to all of them, or ``w`` placed and its edit the same) are closed *jointly*: one
+    row of `v` and one edit of ``w`` must close every one of them. When ``w`` is placed, the
+    rows kept are those whose composition with ``w``'s edit lies within `cycle_steps` grid steps
+    of a solution of every key (`mhvcsp.choice.cycle.closing_rows`, exact). When not, but
+    ``w``'s parent is and ``w`` carries one placing key ``ko``'s edit to them, the rows for which
+    one row of ``ko`` closes them all (`mhvcsp.choice.cycle.closable_jointly`, a superset), of
+    the rows of ``ko`` that lie on an equally good chain of ``w``'s placing keys alone
+    (`_placing_family`; all of ``ko``'s rows when none of them can close): ``w`` is then placed
+    by its own keys as it will be, and `v` where ``w`` can meet it. Where no row can close a set
+    nothing is dropped (`_close_cycle` then says how far apart the keys are). `alive` (the rows
+    a chain may pass through; they stay in the group for the margins) is narrowed in place;
+    `narrowed[i][v]` counts it. The returned checks verify a chosen row of the joint case
+    exactly (`_cycle_rows_fail`: ``closes(edits (n, 3)) -> (n,) bool``, `closes_any`).
     """
-    from .cycle import closable
+    from .cycle import GroupIndex, Link, closable_jointly, closes_any, closing_rows
 
-    checks: list = []
-
+    opts = {"step_xy": float(step_xy), "step_deg": float(step_deg),
+            "steps": float(cycle_steps)}
     own = [j for j in chain if _other(keys[j], v) == parent[v]]
+    sets: dict = {}
     for i in closing:
         k = keys[i]
         if v not in k.between:
@@ -476,36 +536,53 @@ def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses
         carried = _carried(keys, own, i)
         if carried is None:
             continue
-        n_v = chain.index(carried)
         w = _other(k, v)
         if w in placed_by:
-            other = edit_of(w, i)[None, :]
+            ko = _carried(keys, list(placed_by[w]), i)
+        else:
+            ko = _carried(keys, [j for j, kk in enumerate(keys)
+                                 if set(kk.between) == {w, parent[w]}], i)
+            if parent[w] not in placed_by or ko is None:
+                continue
+        sets.setdefault((chain.index(carried), w, ("key", i) if ko is None else ko),
+                        []).append(i)
+    checks: list = []
+    for (n_v, w, ko), members in sets.items():
+        for i in members:
+            if i not in indexes:
+                indexes[i] = GroupIndex(poses[i])
+        links = [Link(np.asarray(keys[i].roots[1], float)[:2], indexes[i],
+                      keys[i].between[0] == v) for i in members]
+        mine = scene[n_v][0]
+        joint = w not in placed_by
+        if not joint:
+            ok = closing_rows(edit_of(w, members[0]), mine, links, **opts)
+            other = None
         else:
             p_w = parent[w]
-            ko = _carried(keys, [j for j, kk in enumerate(keys)
-                                 if set(kk.between) == {w, p_w}], i)
-            if p_w not in placed_by or ko is None:
-                continue
-            other = _scene_poses(poses[ko], keys[ko], w, edit_of(p_w, ko))[0]
-        mine = scene[n_v][0]
-        first = k.between[0] == v
-        opts = dict(step_xy=float(step_xy), step_deg=float(step_deg), steps=float(cycle_steps))
-        ok = closable(mine if first else other, other if first else mine, k.roots[1], poses[i],
-                      side="first" if first else "second", **opts)
-        if ok.any() and w not in placed_by:
-            def check(e, other=other, first=first, k=k, i=i):
-                return bool(closable(e[None, :] if first else other, other if first else
-                                     e[None, :], k.roots[1], poses[i], side="second" if first
-                                     else "first", **opts).any())
-            checks.append((n_v, check))
-        if ok.any():
-            before = alive[n_v].copy()
-            alive[n_v] &= ok
-            if not alive[n_v].any():   # no row closes this cycle and the ones before: not it
-                alive[n_v] = before
-            narrowed.setdefault(i, {})[v] = {"key": int(chain[n_v]), "rows": int(before.sum()),
-                                             "closing": int(alive[n_v].sum()),
-                                             "joint": w not in placed_by}
+            _, other = _placing_family(w, ko, keys, poses, parent, edit_of, families,
+                                       chain_opts)
+            ok = closable_jointly(mine, other, links, cell=0.5 * float(step_xy), **opts)
+            if not ok.any():
+                other = _scene_poses(poses[ko], keys[ko], w, edit_of(p_w, ko))[0]
+                ok = closable_jointly(mine, other, links, cell=0.5 * float(step_xy), **opts)
+        if not ok.any():
+            continue
+        before = alive[n_v].copy()
+        alive[n_v] &= ok
+        if not alive[n_v].any():   # no row closes these and the ones before: not these
+            alive[n_v] = before
+        for i in members:
+            narrowed.setdefault(i, {})[v] = {
+                "key": int(chain[n_v]), "rows": int(before.sum()),
+                "closing": int(alive[n_v].sum()), "joint": joint,
+                "together": [keys[j].name for j in members]}
+            if joint:
+                narrowed[i][v]["candidates"] = int(len(other))
+        if joint:
+            checks.append({"n": n_v, "verified": np.zeros(len(mine), bool),
+                           "closes": lambda e, other=other, links=links:
+                           closes_any(e, other, links, **opts)})
     return checks
 
 

@@ -81,7 +81,7 @@ class MotionSegment:
     length: int         # true frames
     lengths: dict       # {"A": capture frames, "B": capture frames}
     design: KeyDesign | None = None
-    between: tuple = ("A", "B")   # a key's two actors (role 1, role 2); a scene's: all
+    between: tuple = ("A", "B")   # a key's two actors as its script names them; a scene's: all
 
     @property
     def tau(self) -> int:
@@ -249,6 +249,9 @@ BUILDS = {
 }
 
 _ROLES = {"counter": ("B", "A"), "push-back": ("B", "A")}   # (role 1, role 2); else (A, B)
+SECOND_IS_ROLE_1 = frozenset(_ROLES)
+"""The designs whose role 1 (its `key_frames`' first actor) is the key's second actor in the
+script (its ``parts`` and ``type`` name role 2 first: push-back's glove is role 1's)."""
 
 
 def make_choreography(size: str = "demo", seed: int = 0) -> Choreography:

@@ -27,7 +27,8 @@ import math
 import numpy as np
 
 from ..errors import ScriptError
-from .choreography import BUILDS, Choreography, MotionSegment, Track, check_reach, join_key
+from .choreography import (BUILDS, SECOND_IS_ROLE_1, Choreography, MotionSegment, Track,
+                           check_reach, join_key)
 from .design import (FPS, KEYS, PATH_LINES, STEP_DEG, STEP_XY, VOXEL, actor_script_lines,
                      key_frames,
                      key_script_lines, neutral_arms, replace_state, script_header_lines)
@@ -47,7 +48,8 @@ CLEARANCE = 0.10
 (`NEAR_KEY` in the transitional pieces next to a key of the pair, where the key leaves them)."""
 NEAR_KEY = 0.010
 
-# (segment or key name, true frames, (role 1, role 2) of a key)
+# (segment or key name, true frames, (role 1, role 2) of a key: `key_frames`' actors; the
+# script's `between` is (role 2, role 1) for the designs of `SECOND_IS_ROLE_1`, as in the fight)
 GROUP_PLANS = {
     "demo": [("walk", 14, None), ("attack-guard", 22, ("A", "B")), ("walk", 24, None),
              ("dodge", 26, ("B", "C")), ("walk", 24, None), ("punch", 20, ("C", "A")),
@@ -162,7 +164,8 @@ def _layout(plan, builds, rng, size, seed) -> Choreography:
         kind = "transitional" if roles is None else "key"
         segments.append(MotionSegment(kind=kind, name=name, start=start, length=int(dur),
                                       lengths=n, design=KEYS.get(name),
-                                      between=ACTORS if roles is None else tuple(roles)))
+                                      between=ACTORS if roles is None else
+                                      _script_between(name, roles)))
         start += int(dur)
     capture = {a: (rng.uniform(0, 2 * math.pi), rng.uniform(-2.0, 2.0, 2)) for a in ACTORS}
     choreo = Choreography(size=size, seed=int(seed), builds=builds, segments=tuple(segments),
@@ -173,6 +176,11 @@ def _layout(plan, builds, rng, size, seed) -> Choreography:
         dist = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(roots, axis=0).T))])
         choreo.gait[actor] = (times, dist)
     return choreo
+
+
+def _script_between(name: str, roles: tuple) -> tuple:
+    """A key's two actors in script order (its design's parts and type name them so)."""
+    return tuple(roles[::-1]) if name in SECOND_IS_ROLE_1 else tuple(roles)
 
 
 def group_timeline(choreo: Choreography):
