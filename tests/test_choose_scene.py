@@ -281,3 +281,59 @@ def test_one_row_closes_every_cycle_key_it_carries_to(seed):
         assert closable(b_rows[decoy], c_rows, keys[i].roots[1], keys[i].group, **opts).all()
     links = [Link(keys[i].roots[1][:2], GroupIndex(keys[i].group), True) for i in (2, 3)]
     assert not closable_jointly(b_rows[decoy], c_rows, links, cell=STEP / 2, **opts).any()
+
+
+def _fake_check(closing, n_rows):
+    """A joint cycle check (`_narrow_to_cycles`' form) whose exact test is `closing` (n_rows,)
+    bool, counting the rows it is asked about."""
+    asked = []
+
+    def closes(edits):
+        rows = np.rint(edits[:, 1]).astype(int)
+        asked.append(rows)
+        return closing[rows]
+
+    return {"n": 0, "verified": np.zeros(n_rows, bool), "fails": 0, "rows": 0,
+            "names": ["BC"], "step_xy": 1.0, "step_deg": 1.0, "closes": closes}, asked
+
+
+def test_the_joint_check_verifies_the_chosen_row_then_its_nearest_family():
+    from types import SimpleNamespace
+
+    from mhvcsp.choice import scene as sc
+
+    n = 1000
+    edits = np.column_stack([np.zeros(n), np.arange(n, dtype=float), np.zeros(n)])
+    poses = np.column_stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)])
+    rows = [np.arange(n)]
+    closing = np.arange(n) >= 600          # rows 600.. close
+    check, asked = _fake_check(closing, n)
+    allow = [np.ones(n, bool)]
+    fam = [np.arange(0, n, 2)]             # the equally good family: the even rows
+    # the chosen row closes: only it is verified
+    choice = SimpleNamespace(indices=np.array([700]), family=fam)
+    assert not sc._cycle_rows_fail([check], allow, rows, choice, [(edits, poses)])
+    assert [a.tolist() for a in asked] == [[700]] and allow[0].all()
+    # it fails: dropped; the next failure verifies it and the 64 family rows nearest it
+    choice = SimpleNamespace(indices=np.array([300]), family=fam)
+    checks = [check]
+    assert sc._cycle_rows_fail(checks, allow, rows, choice, [(edits, poses)])
+    assert asked[-1].tolist() == [300] and not allow[0][300] and allow[0].sum() == n - 1
+    choice = SimpleNamespace(indices=np.array([100]), family=fam)
+    assert sc._cycle_rows_fail(checks, allow, rows, choice, [(edits, poses)])
+    near = sorted(range(0, n, 2), key=lambda r: (abs(r - 100), r))
+    near = [r for r in near if r not in (100, 300)][:64]
+    assert asked[-1].tolist() == [100] + near
+    assert np.array_equal(np.flatnonzero(~allow[0]), np.sort([300, 100] + near))
+    # the budget: after CYCLE_SOLVES failures the check gives up, with a warning
+    for k in range(sc.CYCLE_SOLVES - 3):
+        choice = SimpleNamespace(indices=np.array([np.flatnonzero(allow[0])[0]]), family=fam)
+        assert sc._cycle_rows_fail(checks, allow, rows, choice, [(edits, poses)])
+    assert checks == [check]
+    choice = SimpleNamespace(indices=np.array([np.flatnonzero(allow[0])[0]]), family=fam)
+    with pytest.warns(CycleWarning, match="gave up after .* rows verified and "
+                      f"{sc.CYCLE_SOLVES} solves"):
+        assert sc._cycle_rows_fail(checks, allow, rows, choice, [(edits, poses)])
+    assert checks == [] and check["rows"] <= sc.CYCLE_ROWS + 64 * 4 ** sc.CYCLE_SOLVES
+    assert not np.any(allow[0] & ~closing & check["verified"])   # no failing row left allowed
+    assert allow[0][closing].all()

@@ -125,6 +125,8 @@ def test_several_keys_close_jointly(seed):
         got = closing_rows(ef[i], es, [lk.seen_from_other() for lk in links], **opts)
         assert np.array_equal(got, brute[i])
     assert np.array_equal(closes_any(ef, es, links, pairs=7, **opts), brute.any(axis=1))
+    assert np.array_equal(closes_any(ef, es, links, pairs=7, prefilter=0, **opts),
+                          brute.any(axis=1))   # the other side cut by closable_jointly first
     for cell in (None, 0.5 * STEP):
         loose = _brute_links(ef, es, keys, steps, extra=2 * _SLACK * (cell or STEP))
         got = closable_jointly(ef, es, links, cell=cell, **opts)

@@ -127,17 +127,24 @@ def _pair_hits(t_f, phi_f, q, phi_s, link: Link, *, step_xy, step_deg, steps) ->
 
 
 def closes_any(mine, other, links, *, step_xy: float, step_deg: float, steps: float = 1.0,
-               pairs: int = 1 << 21) -> np.ndarray:
+               pairs: int = 1 << 21, prefilter: int = 1 << 16) -> np.ndarray:
     """(n,) bool: which of the edits `mine` ``(n, 3)`` ``(phi_deg, tx, ty)`` close every link of
     `links` (sequence of `Link`, each asking about `mine`'s actor) together with some one edit
     of `other` ``(m, 3)`` (the other actor), within `steps` grid steps; exact, over every
-    pair, at most `pairs` at once."""
+    pair, at most `pairs` at once. When there are more than `prefilter` pairs, `other` is first
+    cut to the rows that may close every link with some row of `mine` (`closable_jointly` the
+    other way round, a superset: the answer is the same)."""
     mine = np.asarray(mine, float).reshape(-1, 3)
     other = np.asarray(other, float).reshape(-1, 3)
     out = np.zeros(len(mine), bool)
-    if len(other) == 0:
+    if len(other) == 0 or len(mine) == 0:
         return out
     opts = {"step_xy": float(step_xy), "step_deg": float(step_deg), "steps": float(steps)}
+    if links and len(mine) * len(other) > prefilter:
+        other = other[closable_jointly(other, mine, [lk.seen_from_other() for lk in links],
+                                       cell=0.5 * float(step_xy), **opts)]
+        if len(other) == 0:
+            return out
     rows_at_once = max(1, pairs // len(other))
     for start in range(0, len(mine), rows_at_once):
         m = mine[start:start + rows_at_once]

@@ -455,29 +455,61 @@ def _allowed(allow: list, rows: list) -> list | None:
     return None if all(o.all() for o in out) else out
 
 
+CYCLE_SOLVES = 24
+"""How many times a chain is solved again because its chosen row failed the exact joint cycle
+check (`_cycle_rows_fail`), per set of cycle keys, before that check gives up (a
+`CycleWarning`; the cycle is then only checked afterwards, `_close_cycle`)."""
+CYCLE_ROWS = 1 << 14
+"""How many rows of a chain's equally good family the exact joint cycle check verifies, per set
+of cycle keys, before it gives up (as `CYCLE_SOLVES`)."""
+
+
 def _cycle_rows_fail(checks: list, allow: list, rows: list, choice, scene: list) -> bool:
-    """Verify the chosen rows of the joint cycles (`_narrow_to_cycles`'s `checks`) exactly,
-    and with them the allowed rows of the chain's equally good family at that key (`Choice.
-    family`, so that one solve drops them all); drop from `allow` those that cannot close their
-    cycles. Whether the chosen one was dropped (then the chain is solved again)."""
+    """Verify the chosen rows of the joint cycles (`_narrow_to_cycles`'s `checks`) exactly
+    (`closes_any`); drop from `allow` those that cannot close their cycles. Whether a chosen one
+    was dropped (then the chain is solved again).
+
+    Only the chosen row is verified while it closes. When it fails, the allowed rows of the
+    chain's equally good family at that key (`Choice.family`) nearest it (grid steps, in scene
+    coordinates) are verified with it, 64 the first time and four times as many each time
+    after, so that one solve drops a whole failing neighbourhood. A check that has verified
+    `CYCLE_ROWS` rows or failed `CYCLE_SOLVES` times gives up: a `CycleWarning` names its keys,
+    the rows it dropped stay dropped, and the chain's choice stands unverified (the cycles are
+    checked afterwards as every cycle is, `_close_cycle`)."""
     failed = False
     for check in list(checks):
         n = check["n"]
         chosen = int(rows[n][int(choice.indices[n])])
-        fam = [] if choice.family is None else rows[n][np.asarray(choice.family[n], np.int64)]
-        todo = np.unique(np.r_[chosen, fam]).astype(np.int64)
-        todo = todo[allow[n][todo] & ~check["verified"][todo]]
-        if len(todo) == 0:
-            continue
+        if check["verified"][chosen] or not allow[n][chosen]:
+            continue        # verified and closing, or no allowed row left (`_allowed`)
+        todo = np.array([chosen], np.int64)
+        if check["fails"]:
+            fam = np.array([], np.int64) if choice.family is None else \
+                rows[n][np.asarray(choice.family[n], np.int64)]
+            fam = fam[allow[n][fam] & ~check["verified"][fam] & (fam != chosen)]
+            pose = scene[n][1]
+            d = np.hypot(*((pose[fam, :2] - pose[chosen, :2]) / check["step_xy"]).T) ** 2 + \
+                (wrap_deg(pose[fam, 2] - pose[chosen, 2]) / check["step_deg"]) ** 2
+            more = 64 * 4 ** (check["fails"] - 1)
+            todo = np.r_[todo, fam[np.lexsort((fam, d))][:more]]
         ok = check["closes"](scene[n][0][todo])
         check["verified"][todo] = True
+        check["rows"] += len(todo)
         allow[n][todo[~ok]] = False
-        if not ok[todo == chosen].all():
-            failed = True
+        if ok[0]:
+            continue
+        failed = True
+        check["fails"] += 1
         if not allow[n].any():    # nothing closes: `_close_cycle` says how far apart
             allow[n][:] = True
             checks.remove(check)
-            failed = True
+        elif check["fails"] >= CYCLE_SOLVES or check["rows"] >= CYCLE_ROWS:
+            checks.remove(check)
+            warnings.warn(
+                f"the joint check of the cycle keys {', '.join(check['names'])} gave up after "
+                f"{check['rows']} rows verified and {check['fails']} solves (CYCLE_ROWS, "
+                f"CYCLE_SOLVES of mhvcsp.choice.scene): the chain's choice is not verified to "
+                f"close them jointly; they are checked afterwards", CycleWarning, stacklevel=4)
     return failed
 
 
@@ -580,7 +612,9 @@ def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses
             if joint:
                 narrowed[i][v]["candidates"] = int(len(other))
         if joint:
-            checks.append({"n": n_v, "verified": np.zeros(len(mine), bool),
+            checks.append({"n": n_v, "verified": np.zeros(len(mine), bool), "fails": 0,
+                           "rows": 0, "names": [keys[j].name for j in members],
+                           "step_xy": float(step_xy), "step_deg": float(step_deg),
                            "closes": lambda e, other=other, links=links:
                            closes_any(e, other, links, **opts)})
     return checks
