@@ -268,6 +268,7 @@ def test_one_row_closes_every_cycle_key_it_carries_to(seed):
     assert all(c["consistent"] and c["distance_steps"] <= 1.0 for c in sc.cycles), sc.cycles
     nb = sc.cycles[0]["narrowed"]["B"]
     assert nb["key"] == 1 and nb["joint"] and nb["together"] == ["BC2", "BC3"]
+    assert nb["verified"] >= 1 and not nb["gave_up"]   # the chosen row, checked exactly
     _expect_truth(sc, keys)
     # the decoy is what a choice closing each key on its own would take: B - s closes BC2 and
     # BC3 each with some row of C's A-C key, but no one row closes both

@@ -40,8 +40,9 @@ actor is placed through a chain of keys that connects it to the anchor:
   not placed yet but its parent is, ``u``'s chain passes, at its carried key, only through the
   rows for which one row of ``w``'s carried key closes every one of those keys within
   `cycle_steps` (`mhvcsp.choice.cycle.closable_jointly`, a superset computed without forming
-  the product; the chosen row and the chain's equally good rows at that key verified exactly,
-  `closes_any`, the failing ones dropped and the chain solved again); ``w``'s candidates are
+  the product; the chosen row verified exactly, `closes_any`, and when it fails dropped with
+  the failing equally good rows nearest it and the chain solved again, within a budget,
+  `_cycle_rows_fail`); ``w``'s candidates are
   the rows on an equally good chain of ``w``'s placing keys alone (`_placing_family`). When
   ``w`` is placed, ``u``'s carried key's rows are those that close every one of them with
   ``w``'s edit there (exact). The margins still see the whole groups
@@ -496,6 +497,8 @@ def _cycle_rows_fail(checks: list, allow: list, rows: list, choice, scene: list)
         check["verified"][todo] = True
         check["rows"] += len(todo)
         allow[n][todo[~ok]] = False
+        for rec in check.get("records", []):
+            rec["verified"] = int(check["rows"])
         if ok[0]:
             continue
         failed = True
@@ -505,6 +508,8 @@ def _cycle_rows_fail(checks: list, allow: list, rows: list, choice, scene: list)
             checks.remove(check)
         elif check["fails"] >= CYCLE_SOLVES or check["rows"] >= CYCLE_ROWS:
             checks.remove(check)
+            for rec in check.get("records", []):
+                rec["gave_up"] = True
             warnings.warn(
                 f"the joint check of the cycle keys {', '.join(check['names'])} gave up after "
                 f"{check['rows']} rows verified and {check['fails']} solves (CYCLE_ROWS, "
@@ -610,11 +615,12 @@ def _narrow_to_cycles(v: str, chain: list, alive: list, scene: list, keys, poses
                 "closing": int(alive[n_v].sum()), "joint": joint,
                 "together": [keys[j].name for j in members]}
             if joint:
-                narrowed[i][v]["candidates"] = int(len(other))
+                narrowed[i][v].update(candidates=int(len(other)), verified=0, gave_up=False)
         if joint:
             checks.append({"n": n_v, "verified": np.zeros(len(mine), bool), "fails": 0,
                            "rows": 0, "names": [keys[j].name for j in members],
                            "step_xy": float(step_xy), "step_deg": float(step_deg),
+                           "records": [narrowed[i][v] for i in members],
                            "closes": lambda e, other=other, links=links:
                            closes_any(e, other, links, **opts)})
     return checks
