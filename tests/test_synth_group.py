@@ -117,6 +117,8 @@ def test_three_actor_demo_edits_with_the_truth_in_every_group(three_actor_edit):
     (cyc,) = res["choice"]["cycles"]
     assert cyc["consistent"] and cyc["distance_steps"] <= 1.0, cyc
     assert cyc["narrowed"]["B"]["joint"] and cyc["narrowed"]["C"]["closing"] >= 1, cyc
+    # the exact joint check of B's chosen row, within its budget (was: the whole family)
+    assert 1 <= cyc["narrowed"]["B"]["verified"] and not cyc["narrowed"]["B"]["gave_up"], cyc
 
 
 @pytest.mark.slow
