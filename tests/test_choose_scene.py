@@ -202,3 +202,139 @@ def test_a_cycle_key_between_two_placing_keys_does_not_narrow_them():
     assert cyc["consistent"] and set(cyc["narrowed"]) == {"C"}
     assert cyc["narrowed"]["C"]["key"] == 1
     _expect_truth(sc, keys)
+
+
+JOINT_DEG = 1.0   # a fine rotation step: the rotation classes around a cluster stay near it
+
+
+def _cluster_group(poses, root_p, halves):
+    """The union of grid boxes (half sizes ``(xy, rotation)`` in steps, rotation in
+    `JOINT_DEG`) around `poses`."""
+    out = []
+    for pose, (half, half_rot) in zip(poses, halves):
+        i0 = np.round((pose[0] - root_p[0]) / STEP)
+        j0 = np.round((pose[1] - root_p[1]) / STEP)
+        k0 = np.round(pose[2] / JOINT_DEG)
+        d, dk = np.arange(-half, half + 1), np.arange(-half_rot, half_rot + 1)
+        ii, jj, kk = np.meshgrid(i0 + d, j0 + d, k0 + dk, indexing="ij")
+        out.append(np.column_stack([root_p[0] + ii.ravel() * STEP, root_p[1] + jj.ravel() * STEP,
+                                    wrap_deg360(kk.ravel() * JOINT_DEG)]))
+    return np.unique(np.concatenate(out), axis=0)
+
+
+def _moved(truth, actor, shift):
+    """`truth` with `actor`'s edit translated by `shift` metres in the scene."""
+    out = dict(truth)
+    out[actor] = truth[actor] + np.r_[0.0, shift]
+    return out
+
+
+def _joint_scene(seed):
+    """B placed by two A-B keys, C by one A-C key, and two B-C keys closing cycles between
+    them (B carries its second key's edit to both, C its A-C key's). Every group also holds a
+    second, "decoy" placement: B moved by -s (deeper in the A-B groups, so the margin rule
+    prefers it), C moved by e (in the A-C group); the first B-C key agrees with (B - s, C + e),
+    the second with (B - s, C). Key by key some row of C closes each cycle with B - s, but no
+    one row closes both: only the truth closes them jointly. The roots lie near their capture
+    origins, so that a rotation step moves no root by more than a fraction of a grid step."""
+    rng = np.random.default_rng(seed)
+    s, e = np.array([0.30, -0.05]), np.array([0.05, 0.30])   # |s|, |e|, |s + e| >= 0.3 m
+    pairs = [("A", "B"), ("A", "B"), ("B", "C"), ("B", "C"), ("A", "C")]
+    roots = {(a, i): np.r_[rng.uniform(-0.3, 0.3, 2), 0.9] for a in "ABC" for i in range(5)}
+    decoy_b = _moved(TRUTH, "B", -s)
+    variants = [[(TRUTH, (2, 1)), (decoy_b, (4, 2))], [(TRUTH, (2, 1)), (decoy_b, (4, 2))],
+                [(TRUTH, (2, 1)), (_moved(decoy_b, "C", e), (2, 1))],
+                [(TRUTH, (2, 1)), (decoy_b, (2, 1))],
+                [(TRUTH, (2, 1)), (_moved(TRUTH, "C", e), (2, 1))]]
+    keys = []
+    for i, ((p, q), var) in enumerate(zip(pairs, variants)):
+        rp, rq = roots[(p, i)], roots[(q, i)]
+        group = _cluster_group([_truth_pose(p, q, rq, t) for t, _ in var], rp,
+                               [h for _, h in var])
+        f = rng.normal(size=(2, 2))
+        keys.append(SceneKey(name=f"{p}{q}{i}", between=(p, q), group=group, roots=(rp, rq),
+                             facings=(f[0], f[1]), time=10.0 * i))
+    return keys, s
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_row_closes_every_cycle_key_it_carries_to(seed):
+    from mhvcsp.choice.cycle import GroupIndex, Link, closable, closable_jointly
+
+    keys, s = _joint_scene(seed)
+    sc = choose_scene(keys, ("A", "B", "C"), step_xy=STEP, step_deg=JOINT_DEG)
+    assert sc.placing == {"B": (0, 1), "C": (4,)}
+    assert [c["name"] for c in sc.cycles] == ["BC2", "BC3"]
+    assert all(c["consistent"] and c["distance_steps"] <= 1.0 for c in sc.cycles), sc.cycles
+    nb = sc.cycles[0]["narrowed"]["B"]
+    assert nb["key"] == 1 and nb["joint"] and nb["together"] == ["BC2", "BC3"]
+    assert nb["verified"] >= 1 and not nb["gave_up"]   # the chosen row, checked exactly
+    _expect_truth(sc, keys)
+    # the decoy is what a choice closing each key on its own would take: B - s closes BC2 and
+    # BC3 each with some row of C's A-C key, but no one row closes both
+    b_rows = edit_from_pose(*keys[1].group.T, np.asarray(keys[1].roots[1]))
+    c_rows = invert_edit(edit_from_pose(*keys[4].group.T, np.asarray(keys[4].roots[1])))
+    decoy = np.hypot(*(apply_edit(b_rows, keys[1].roots[1][:2])
+                       - apply_edit(TRUTH["B"] + np.r_[0.0, -s], keys[1].roots[1][:2])).T) < 1e-6
+    decoy &= np.abs(wrap_deg(b_rows[:, 0] - TRUTH["B"][0])) < 1e-6
+    opts = {"step_xy": STEP, "step_deg": JOINT_DEG}
+    for i in (2, 3):
+        assert closable(b_rows[decoy], c_rows, keys[i].roots[1], keys[i].group, **opts).all()
+    links = [Link(keys[i].roots[1][:2], GroupIndex(keys[i].group), True) for i in (2, 3)]
+    assert not closable_jointly(b_rows[decoy], c_rows, links, cell=STEP / 2, **opts).any()
+
+
+def _fake_check(closing, n_rows):
+    """A joint cycle check (`_narrow_to_cycles`' form) whose exact test is `closing` (n_rows,)
+    bool, counting the rows it is asked about."""
+    asked = []
+
+    def closes(edits):
+        rows = np.rint(edits[:, 1]).astype(int)
+        asked.append(rows)
+        return closing[rows]
+
+    return {"n": 0, "verified": np.zeros(n_rows, bool), "fails": 0, "rows": 0,
+            "names": ["BC"], "step_xy": 1.0, "step_deg": 1.0, "closes": closes}, asked
+
+
+def test_the_joint_check_verifies_the_chosen_row_then_its_nearest_family():
+    from types import SimpleNamespace
+
+    from mhvcsp.choice import scene as sc
+
+    n = 1000
+    edits = np.column_stack([np.zeros(n), np.arange(n, dtype=float), np.zeros(n)])
+    poses = np.column_stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)])
+    rows = [np.arange(n)]
+    closing = np.arange(n) >= 600          # rows 600.. close
+    check, asked = _fake_check(closing, n)
+    allow = [np.ones(n, bool)]
+    fam = [np.arange(0, n, 2)]             # the equally good family: the even rows
+    # the chosen row closes: only it is verified
+    choice = SimpleNamespace(indices=np.array([700]), family=fam)
+    assert not sc._cycle_rows_fail([check], allow, rows, choice, [(edits, poses)])
+    assert [a.tolist() for a in asked] == [[700]] and allow[0].all()
+    # it fails: dropped; the next failure verifies it and the 64 family rows nearest it
+    choice = SimpleNamespace(indices=np.array([300]), family=fam)
+    checks = [check]
+    assert sc._cycle_rows_fail(checks, allow, rows, choice, [(edits, poses)])
+    assert asked[-1].tolist() == [300] and not allow[0][300] and allow[0].sum() == n - 1
+    choice = SimpleNamespace(indices=np.array([100]), family=fam)
+    assert sc._cycle_rows_fail(checks, allow, rows, choice, [(edits, poses)])
+    near = sorted(range(0, n, 2), key=lambda r: (abs(r - 100), r))
+    near = [r for r in near if r not in (100, 300)][:64]
+    assert asked[-1].tolist() == [100] + near
+    assert np.array_equal(np.flatnonzero(~allow[0]), np.sort([300, 100] + near))
+    # the budget: after CYCLE_SOLVES failures the check gives up, with a warning
+    for k in range(sc.CYCLE_SOLVES - 3):
+        choice = SimpleNamespace(indices=np.array([np.flatnonzero(allow[0])[0]]), family=fam)
+        assert sc._cycle_rows_fail(checks, allow, rows, choice, [(edits, poses)])
+    assert checks == [check]
+    choice = SimpleNamespace(indices=np.array([np.flatnonzero(allow[0])[0]]), family=fam)
+    with pytest.warns(CycleWarning, match="gave up after .* rows verified and "
+                      f"{sc.CYCLE_SOLVES} solves"):
+        assert sc._cycle_rows_fail(checks, allow, rows, choice, [(edits, poses)])
+    assert checks == [] and check["rows"] <= sc.CYCLE_ROWS + 64 * 4 ** sc.CYCLE_SOLVES
+    assert not np.any(allow[0] & ~closing & check["verified"])   # no failing row left allowed
+    assert allow[0][closing].all()
