@@ -145,3 +145,43 @@ def test_three_actor_demo_places_every_actor_near_the_truth(three_actor_edit):
     placed = res["metrics"]["placement_truth"]
     assert {r["actor"] for r in placed["rows"]} == {"B", "C"}
     assert placed["worst_mm"] < 50.0 and placed["worst_deg"] <= 4.0 + 1e-9, placed
+
+
+def _places(plan):
+    """The paper plan's keys as ``(place, name, script between)``: a walk starts a new place,
+    a hold keeps it (the linked keys of the fight)."""
+    from mhvcsp.synth.group import _script_between
+
+    place, out = -1, []
+    for name, _, roles in plan:
+        if roles is None:
+            place += name == "walk"
+            continue
+        out.append((place, name, _script_between(name, roles)))
+    return out
+
+
+def test_paper_plan_pins_every_placed_actor_with_keys_in_three_places():
+    """Each placed actor meets the anchor in at least three places with at least three kinds of
+    contact (as B in the two-actor fight, whose keys pin it); B and C also meet, once, between
+    B's keys with A and after C's, so the choice closes that cycle with B's edit fixed."""
+    from mhvcsp.synth.design import KEYS
+    from mhvcsp.synth.group import GROUP_PLANS, _design
+
+    keys = _places(GROUP_PLANS["paper"])
+    assert len({n for _, n, _ in keys}) == len(keys)   # key names are unique in a script
+    by_pair = {}
+    for i, (place, name, between) in enumerate(keys):
+        by_pair.setdefault(frozenset(between), []).append((i, place, KEYS[_design(name)]))
+    assert set(by_pair) == {frozenset("AB"), frozenset("AC"), frozenset("BC")}
+    for actor in "BC":
+        mine = by_pair[frozenset("A" + actor)]
+        assert len({p for _, p, _ in mine}) >= 3, (actor, mine)
+        assert len({d.parts for _, _, d in mine}) >= 2 and len({d.type for _, _, d in mine}) >= 3
+    # B is reached first (the first key is A-B), so C is placed after it, through C-A
+    assert keys[0][2] == ("A", "B")
+    ((bc, place, _),) = by_pair[frozenset("BC")]
+    b_times = [i for i, _, _ in by_pair[frozenset("AB")]]
+    assert min(b_times) < bc < max(b_times)
+    assert bc > max(i for i, _, _ in by_pair[frozenset("AC")])
+    assert place not in {p for _, p, _ in by_pair[frozenset("AB")] + by_pair[frozenset("AC")]}

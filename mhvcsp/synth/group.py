@@ -1,8 +1,10 @@
 """A synthetic three-actor scene (``mhvcsp synth --actors 3``, issue 18).
 
 Three humanoids (A and B of the two-actor fight, and C, 1.75 m) meet pair by pair: every key
-segment is one of the fight's designs (`design.KEYS`) between two of them, in the pair frame of
-`design.key_frames` (its first actor in role 1), and every pair meets at least once. While two
+segment is one of the fight's designs (`design.KEYS`; a key named apart from its design in
+`DESIGN_OF`) between two of them, in the pair frame of `design.key_frames` (its first actor in
+role 1), and every pair meets at least once. The paper plan pins each placed actor as the
+fight's keys pin B: its keys with the anchor lie in three places and are of three kinds. While two
 actors are in a key, the third stands and watches from `WAIT` metres beside the pair; between
 keys all three walk to their next places. Each actor is written as captured alone, as in the
 two-actor data set (`mhvcsp.synth.write`).
@@ -54,15 +56,22 @@ GROUP_PLANS = {
     "demo": [("walk", 14, None), ("attack-guard", 22, ("A", "B")), ("walk", 24, None),
              ("dodge", 26, ("B", "C")), ("walk", 24, None), ("punch", 20, ("C", "A")),
              ("walk", 14, None)],
+    # every placed actor is pinned as B in the fight: B by its A-B keys in three places of
+    # three kinds (the sword exchange, the dodge, the punch and its release), C by its three
+    # C-A keys in three places (push, push-back, counter); the one B-C key (C dodges B's
+    # thrust) lies between B's placing keys and after C's, where the choice closes it exactly
+    # with B's edit (`mhvcsp.choice.scene`)
     "paper": [("walk", 24, None), ("attack-guard", 22, ("A", "B")), ("hold", 3, None),
               ("bind", 20, ("A", "B")), ("hold", 3, None), ("after-guard", 18, ("A", "B")),
-              ("walk", 30, None), ("dodge", 26, ("B", "C")), ("walk", 30, None),
-              ("punch", 20, ("C", "B")), ("hold", 3, None), ("after-punch", 16, ("C", "B")),
               ("walk", 30, None), ("push", 20, ("C", "A")), ("walk", 30, None),
-              ("push-back", 20, ("A", "C")), ("walk", 30, None), ("counter", 22, ("C", "A")),
-              ("walk", 24, None)],
+              ("push-back", 20, ("C", "A")), ("walk", 30, None), ("dodge", 26, ("A", "B")),
+              ("walk", 30, None), ("counter", 22, ("C", "A")), ("walk", 30, None),
+              ("dodge-c", 26, ("B", "C")), ("walk", 30, None), ("punch", 20, ("A", "B")),
+              ("hold", 3, None), ("after-punch", 16, ("A", "B")), ("walk", 24, None)],
 }
 GROUP_SIZES = tuple(GROUP_PLANS)
+DESIGN_OF = {"dodge-c": "dodge"}
+"""Keys of a plan named apart from the design (`design.KEYS`) they perform."""
 ACTORS = ("A", "B", "C")
 TEMPO_RANGE = (0.75, 1.35)
 ATTEMPTS = 400
@@ -79,7 +88,7 @@ def _placed(name, roles, builds, shift, side, W, rho) -> dict:
     """Every actor's keyframes of one key in the world: the pair in its pair frame at `W`
     turned by `rho`, the third watching from `side`."""
     r1, r2 = roles
-    k1, k2 = key_frames(name, builds[r1], builds[r2], shift)
+    k1, k2 = key_frames(_design(name), builds[r1], builds[r2], shift)
     (third,) = [a for a in ACTORS if a not in roles]
     wait = _wait_state(k1, k2, side, builds[third])
     keys = {r1: k1, r2: k2, third: [(0, wait, "lin"), (1, wait, "lin")]}
@@ -163,7 +172,7 @@ def _layout(plan, builds, rng, size, seed) -> Choreography:
         n = {a: max(2, int(round(dur * rng.uniform(*TEMPO_RANGE)))) for a in ACTORS}
         kind = "transitional" if roles is None else "key"
         segments.append(MotionSegment(kind=kind, name=name, start=start, length=int(dur),
-                                      lengths=n, design=KEYS.get(name),
+                                      lengths=n, design=KEYS.get(_design(name)),
                                       between=ACTORS if roles is None else
                                       _script_between(name, roles)))
         start += int(dur)
@@ -180,7 +189,12 @@ def _layout(plan, builds, rng, size, seed) -> Choreography:
 
 def _script_between(name: str, roles: tuple) -> tuple:
     """A key's two actors in script order (its design's parts and type name them so)."""
-    return tuple(roles[::-1]) if name in SECOND_IS_ROLE_1 else tuple(roles)
+    return tuple(roles[::-1]) if _design(name) in SECOND_IS_ROLE_1 else tuple(roles)
+
+
+def _design(name: str) -> str:
+    """The `design.KEYS` design a plan's key `name` performs."""
+    return DESIGN_OF.get(name, name)
 
 
 def group_timeline(choreo: Choreography):
@@ -257,7 +271,7 @@ def closest_bodies(choreo: Choreography, timeline=None, *, stop: bool = False) -
 
 def make_group_choreography(size: str = "demo", seed: int = 0) -> Choreography:
     """The joint scene of three actors (no files); `size` ``"demo"`` (3 keys, one per pair)
-    or ``"paper"`` (the fight's 9 keys spread over the three pairs)."""
+    or ``"paper"`` (10 keys: six A-B in three places, three C-A in three, one B-C)."""
     if size not in GROUP_PLANS:
         raise ScriptError(f"synthetic size {size!r} is not known; use one of {list(GROUP_SIZES)}")
     rng = np.random.default_rng([int(seed), 7919, 3])
