@@ -162,9 +162,9 @@ def _places(plan):
 
 
 def test_paper_plan_pins_every_placed_actor_with_keys_in_three_places():
-    """Each placed actor meets the anchor in at least three places with at least three kinds of
-    contact (as B in the two-actor fight, whose keys pin it); B and C also meet, once, between
-    B's keys with A and after C's, so the choice closes that cycle with B's edit fixed."""
+    """Each placed actor meets the anchor in at least three places with a glove contact (as B
+    in the two-actor fight, whose keys pin it); B and C also meet, once, between B's keys with
+    A and after C's, so the choice closes that cycle with B's edit fixed."""
     from mhvcsp.synth.design import KEYS
     from mhvcsp.synth.group import GROUP_PLANS, _design
 
@@ -177,7 +177,9 @@ def test_paper_plan_pins_every_placed_actor_with_keys_in_three_places():
     for actor in "BC":
         mine = by_pair[frozenset("A" + actor)]
         assert len({p for _, p, _ in mine}) >= 3, (actor, mine)
-        assert len({d.parts for _, _, d in mine}) >= 2 and len({d.type for _, _, d in mine}) >= 3
+        # three places with a glove contact (thin groups), of three types
+        assert len({p for _, p, d in mine if "glove" in d.parts}) >= 3, (actor, mine)
+        assert len({d.type for _, _, d in mine}) >= 3, (actor, mine)
     # B is reached first (the first key is A-B), so C is placed after it, through C-A
     assert keys[0][2] == ("A", "B")
     ((bc, place, _),) = by_pair[frozenset("BC")]

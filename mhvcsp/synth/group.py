@@ -4,7 +4,8 @@ Three humanoids (A and B of the two-actor fight, and C, 1.75 m) meet pair by pai
 segment is one of the fight's designs (`design.KEYS`; a key named apart from its design in
 `DESIGN_OF`) between two of them, in the pair frame of `design.key_frames` (its first actor in
 role 1), and every pair meets at least once. The paper plan pins each placed actor as the
-fight's keys pin B: its keys with the anchor lie in three places and are of three kinds. While two
+fight's keys pin B: its keys with the anchor lie in three or four places, three of them glove
+contacts. While two
 actors are in a key, the third stands and watches from `WAIT` metres beside the pair; between
 keys all three walk to their next places. Each actor is written as captured alone, as in the
 two-actor data set (`mhvcsp.synth.write`).
@@ -56,21 +57,25 @@ GROUP_PLANS = {
     "demo": [("walk", 14, None), ("attack-guard", 22, ("A", "B")), ("walk", 24, None),
              ("dodge", 26, ("B", "C")), ("walk", 24, None), ("punch", 20, ("C", "A")),
              ("walk", 14, None)],
-    # every placed actor is pinned as B in the fight: B by its A-B keys in three places of
-    # three kinds (the sword exchange, the dodge, the punch and its release), C by its three
-    # C-A keys in three places (push, push-back, counter); the one B-C key (C dodges B's
-    # thrust) lies between B's placing keys and after C's, where the choice closes it exactly
-    # with B's edit (`mhvcsp.choice.scene`)
+    # every placed actor is pinned as B in the fight, by its keys with A in four or three
+    # places, three of each actor's places a glove contact (their groups are thin): B by the
+    # sword exchange, push, punch/after-punch and push-back, C by push-ca (C pushes A),
+    # punch-ca/after-punch-ca and push-ac (A pushes C); the one B-C key (C dodges B's thrust)
+    # lies between B's placing keys and after C's, where the choice closes it exactly with B's
+    # edit (`mhvcsp.choice.scene`); a key's name ends in its roles when its design is reused
     "paper": [("walk", 24, None), ("attack-guard", 22, ("A", "B")), ("hold", 3, None),
               ("bind", 20, ("A", "B")), ("hold", 3, None), ("after-guard", 18, ("A", "B")),
-              ("walk", 30, None), ("push", 20, ("C", "A")), ("walk", 30, None),
-              ("push-back", 20, ("C", "A")), ("walk", 30, None), ("dodge", 26, ("A", "B")),
-              ("walk", 30, None), ("counter", 22, ("C", "A")), ("walk", 30, None),
-              ("dodge-c", 26, ("B", "C")), ("walk", 30, None), ("punch", 20, ("A", "B")),
-              ("hold", 3, None), ("after-punch", 16, ("A", "B")), ("walk", 24, None)],
+              ("walk", 30, None), ("push-ca", 20, ("C", "A")), ("walk", 30, None),
+              ("push", 20, ("A", "B")), ("walk", 30, None), ("punch-ca", 20, ("C", "A")),
+              ("hold", 3, None), ("after-punch-ca", 16, ("C", "A")), ("walk", 30, None),
+              ("push-ac", 20, ("A", "C")), ("walk", 30, None), ("dodge-bc", 26, ("B", "C")),
+              ("walk", 30, None), ("punch", 20, ("A", "B")), ("hold", 3, None),
+              ("after-punch", 16, ("A", "B")), ("walk", 30, None), ("push-back", 20, ("B", "A")),
+              ("walk", 24, None)],
 }
 GROUP_SIZES = tuple(GROUP_PLANS)
-DESIGN_OF = {"dodge-c": "dodge"}
+DESIGN_OF = {"push-ca": "push", "punch-ca": "punch", "after-punch-ca": "after-punch",
+             "push-ac": "push", "dodge-bc": "dodge"}
 """Keys of a plan named apart from the design (`design.KEYS`) they perform."""
 ACTORS = ("A", "B", "C")
 TEMPO_RANGE = (0.75, 1.35)
@@ -271,7 +276,7 @@ def closest_bodies(choreo: Choreography, timeline=None, *, stop: bool = False) -
 
 def make_group_choreography(size: str = "demo", seed: int = 0) -> Choreography:
     """The joint scene of three actors (no files); `size` ``"demo"`` (3 keys, one per pair)
-    or ``"paper"`` (10 keys: six A-B in three places, three C-A in three, one B-C)."""
+    or ``"paper"`` (12 keys: seven A-B in four places, four C-A in three, one B-C)."""
     if size not in GROUP_PLANS:
         raise ScriptError(f"synthetic size {size!r} is not known; use one of {list(GROUP_SIZES)}")
     rng = np.random.default_rng([int(seed), 7919, 3])
