@@ -10,7 +10,9 @@ every timeline frame) at the chosen edits carried rigidly and at the true edits.
     mhvcsp synth --actors 3 --size demo --seed 5 --out /tmp/g5
     PYTHONPATH=. .venv/bin/python benchmarks/bench_scene_truth.py /tmp/g5
 """
-import json, sys, time
+import json
+import sys
+import time
 import numpy as np
 from mhvcsp.plan import plan_edit
 from mhvcsp.edit import search_keys
@@ -58,7 +60,8 @@ for i, k in enumerate(keys):
     s, t = searches[i], truth["key"][i]
     p, q = k.between
     rel = compose_edits(invert_edit(edits[p]), edits[q])
-    xy = apply_edit(rel, np.asarray(k.roots[1])[:2]); phi = rel[0] % 360
+    xy = apply_edit(rel, np.asarray(k.roots[1])[:2])
+    phi = rel[0] % 360
     g = s.group
     d = np.sqrt(((g.x - xy[0]) / step) ** 2 + ((g.y - xy[1]) / step) ** 2
                 + (((g.phi - phi + 180) % 360 - 180) / sdeg) ** 2)

@@ -49,7 +49,6 @@ def _reference_ratio(problem, search_result, *, n_sample: int, seed: int = 0) ->
     if len(g):
         take = rng.choice(len(g), size=min(n_sample // 2, len(g)), replace=False)
         poses += [Pose(float(g.x[i]), float(g.y[i]), float(g.phi[i])) for i in sorted(take)]
-    ca = problem.A.root
     reach = 1.5
     while len(poses) < n_sample:
         i, j = rng.integers(-int(reach / problem.step_xy), int(reach / problem.step_xy), 2)

@@ -28,7 +28,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -36,6 +36,9 @@ from .cache import Cache, fingerprint
 from .errors import NoSolutionError
 from .io import versions
 from .plan import EditPlan, iter_key_problems, key_problem, plan_edit, shifted_plan
+
+if TYPE_CHECKING:
+    from .search import SolutionGroup
 
 __all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit"]
 

@@ -46,7 +46,7 @@ def write_meshes(result, folder, *, progress: Callable[[str, int, int], None] | 
 def write_usd(result, path, *, progress: Callable[[str, int, int], None] | None = None) -> Path:
     """Write the edited sequence as a USD stage (binary crate) at `path`."""
     optional_import("pxr", "usd")
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    from pxr import Gf, Usd, UsdGeom, Vt
 
     path = Path(path)
     stage = Usd.Stage.CreateNew(str(path))

@@ -396,7 +396,10 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
         spans = sorted(comp)
         f0 = {sp: float(paths[sp]["path"].objective) for sp in spans}
         f1 = {sp: float(best[sp]["path"].objective) for sp in spans}
-        touch = lambda k: free.get((k[0], k[2])) in comp or free.get((k[1], k[2])) in comp
+
+        def touch(k):
+            return free.get((k[0], k[2])) in comp or free.get((k[1], k[2])) in comp
+
         reports.append({
             "segments": [{"actor": sp[0], "frames": {"timeline": [sp[1], sp[2]]},
                           "objective": {"unconstrained": f0[sp], "constrained": f1[sp]}}

@@ -192,7 +192,7 @@ class Timeline:
         """`actor`'s own segments in time order (`Span`): its keys and the transitional segments
         between them, each over the timeline frames it covers."""
         if self.spans_of is None:
-            out, kind = [], None
+            out = []
             for seg in self.segments:
                 k = seg.index if seg.kind == "key" else None
                 before = seg.index - 1 if seg.kind == "transitional" and seg.index > 0 else None

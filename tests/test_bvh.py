@@ -211,14 +211,20 @@ def test_mirror_swaps_sides_and_keeps_the_start():
     m = bvh.bvh_motion(EXAMPLE, fps=25, units="cmu")
     mm = bvh.bvh_motion(EXAMPLE, fps=25, units="cmu", mirror=True)
     np.testing.assert_allclose(mm.positions[0, 0], m.positions[0, 0], atol=1e-12)
-    d = lambda x, i, j: np.linalg.norm(x.positions[:, i] - x.positions[:, j], axis=-1)
+
+    def d(x, i, j):
+        return np.linalg.norm(x.positions[:, i] - x.positions[:, j], axis=-1)
+
     np.testing.assert_allclose(d(mm, 0, 20), d(m, 0, 20), atol=1e-12)
     assert bvh.mirror_name("LeftHand") == "RightHand" and bvh.mirror_name("RThumb") == "LThumb"
     # the mirrored right hand lies on the other side of the plane than the original
     h = m.index("Head")
     g = m.rotations[0, h] @ [0, 0, 1]
     side = np.array([-g[1], g[0], 0.0])
-    rel = lambda x, j: (x.positions[:, j] - m.positions[0, 0]) @ side
+
+    def rel(x, j):
+        return (x.positions[:, j] - m.positions[0, 0]) @ side
+
     np.testing.assert_allclose(rel(mm, mm.index("RightHand")), -rel(m, m.index("LeftHand")),
                                atol=1e-9)
     # a reflection flips triangle winding; the mirrored body must still be wound outwards

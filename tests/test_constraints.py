@@ -16,7 +16,6 @@ from mhvcsp.constraints import (
     Bounds,
     Fidelity,
     Interaction,
-    KeyProblem,
     Visibility,
     build_constraints,
 )

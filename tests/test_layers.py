@@ -140,7 +140,7 @@ def test_no_private_name_imported_across_modules():
     bad = []
     for name, path in modules.items():
         for target, names, line in _imports(name, path, modules):
-            if not target.split(".")[0] in PACKAGES:
+            if target.split(".")[0] not in PACKAGES:
                 continue
             for n in names:
                 if n.startswith("_") and not n.startswith("__"):

@@ -307,7 +307,7 @@ def _square_warning_on_odd(x):
     if x == 13 or x == 25:
         raise ValueError(f"item {x} is bad")
     if x % 2:
-        warnings.warn(f"odd {x}", UserWarning)
+        warnings.warn(f"odd {x}", UserWarning, stacklevel=2)
     return x * x
 
 

@@ -13,7 +13,6 @@ import os
 import shutil
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mhvcsp.cli import main
-from mhvcsp.errors import InputNotFoundError, MeshError
+from mhvcsp.errors import MeshError
 
 from scenes import write_reach_scene
 
@@ -895,8 +894,6 @@ def test_workers_dying_is_reported(monkeypatch, tmp_path, capsys):
     import distributed
 
     from scenes import write_reach_scene
-
-    import mhvcsp.search.executors as ex
 
     def dying(futures):
         from types import SimpleNamespace

@@ -75,9 +75,9 @@ def test_prepared_is_immutable_and_every_stage_has_the_interface():
     for mapping in (prep.windows, prep.b.tables, prep.b.maps):
         with pytest.raises(TypeError):
             mapping[0] = None
-    for st in prep.stages:
+    for stage in prep.stages:
         with pytest.raises(dataclasses.FrozenInstanceError):
-            st.name = "other"
+            stage.name = "other"
     before = [cascade.evaluate_rotation(prep, k) for k in prep.rotations]
     again = [cascade.evaluate_rotation(prep, k) for k in prep.rotations]
     for a, b in zip(before, again):

@@ -146,7 +146,7 @@ def _layouts(draw):
     out = {}
     for actor in "AB":
         cuts = sorted(draw(st.lists(st.integers(0, 60), min_size=2 * k, max_size=2 * k)))
-        ranges, ok = [], True
+        ranges = []
         for i in range(k):
             s, e = cuts[2 * i], cuts[2 * i + 1]
             if e <= s:

@@ -72,7 +72,7 @@ from ..geometry.rigid import (
     wrap_deg,
     wrap_deg360,
 )
-from .objective import Choice, EmptyGroupError, as_poses
+from .objective import EmptyGroupError, as_poses
 
 __all__ = ["SceneKey", "SceneChoice", "CycleError", "CycleWarning", "choose_scene"]
 

@@ -584,7 +584,8 @@ def load_script(path: str | os.PathLike, *, check_inputs: bool = True) -> EditSc
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise ScriptError(f"{path}: cannot be read as UTF-8 text ({exc}); save it as UTF-8 TOML")
+        raise ScriptError(f"{path}: cannot be read as UTF-8 text ({exc}); save it as UTF-8 TOML"
+                          ) from exc
     script = parse_script(text, base_dir=path.absolute().parent, source_name=str(path))
     if check_inputs:
         script = _check_inputs(script)
@@ -607,7 +608,8 @@ def parse_script(
         try:
             data = tomllib.loads(text_or_dict)
         except tomllib.TOMLDecodeError as exc:
-            raise ScriptError(f"{source_name}: is not valid TOML ({exc}); fix the syntax there")
+            raise ScriptError(f"{source_name}: is not valid TOML ({exc}); fix the syntax there"
+                              ) from exc
     elif isinstance(text_or_dict, Mapping):
         data = text_or_dict
     else:
@@ -862,7 +864,7 @@ def _check_pattern(ctx: _Ctx, text: str, keypath: str) -> None:
     except ValueError as exc:
         raise ctx.error(keypath, f"is not a valid frame pattern ({exc}); write e.g. "
                                  f"\"A/body_{{frame:04d}}.ply\" "
-                                 f"(use {{{{ }}}} for a literal brace)")
+                                 f"(use {{{{ }}}} for a literal brace)") from exc
     names = [f[1] for f in fields if f[1] is not None]
     for name, spec, conv in ((f[1], f[2], f[3]) for f in fields if f[1] is not None):
         if name != "frame" or conv is not None or "{" in (spec or ""):
@@ -873,7 +875,7 @@ def _check_pattern(ctx: _Ctx, text: str, keypath: str) -> None:
             format(0, spec or "")
         except (ValueError, TypeError):
             raise ctx.error(keypath, f"has the format spec {spec!r}, which does not format an "
-                                     f"integer; use e.g. {{frame:04d}}")
+                                     f"integer; use e.g. {{frame:04d}}") from None
     if not names:
         raise ctx.error(keypath, "contains '{' but no {frame} field; write e.g. "
                                  "\"A/body_{frame:04d}.ply\"")

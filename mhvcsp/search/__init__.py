@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from .result import SearchResult, SolutionGroup, Window, grid_steps
+from .result import SearchResult, SolutionGroup, Window
 
 __all__ = ["search", "search_many", "SearchResult", "SolutionGroup", "Window", "explain_survivors",
            "DEFAULT_MAX_MEMORY"]
