@@ -195,16 +195,20 @@ def _disk(rho: float) -> np.ndarray:
     return di[:, None] ** 2 + di[None, :] ** 2 <= rho ** 2 + 1e-9
 
 
-def _joint_cells(parts: list) -> tuple | None:
+def _part_box(pts: list) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` (2,) int: the box of one link's cells, each dilated by its radius."""
+    lo = np.min([c.min(0) - int(np.floor(rho + 1e-9)) for c, rho in pts], axis=0)
+    hi = np.max([c.max(0) + int(np.floor(rho + 1e-9)) for c, rho in pts], axis=0)
+    return lo, hi
+
+
+def _joint_cells(parts: list, boxes: list | None = None) -> tuple | None:
     """``(lo (2,), image)``: the cells of ``d`` every link's set holds (each dilated), or None
-    when they share none."""
+    when they share none. `boxes`: each part's `_part_box`, if already made."""
     from scipy.ndimage import binary_dilation
 
-    boxes = []
-    for pts in parts:
-        lo = np.min([c.min(0) - int(np.floor(rho + 1e-9)) for c, rho in pts], axis=0)
-        hi = np.max([c.max(0) + int(np.floor(rho + 1e-9)) for c, rho in pts], axis=0)
-        boxes.append((lo, hi))
+    if boxes is None:
+        boxes = [_part_box(pts) for pts in parts]
     lo = np.max([b[0] for b in boxes], axis=0)
     hi = np.min([b[1] for b in boxes], axis=0)
     if np.any(lo > hi):
@@ -213,7 +217,11 @@ def _joint_cells(parts: list) -> tuple | None:
     joint = np.ones(shape, bool)
     for pts in parts:
         img = np.zeros(shape, bool)
+        by_rho: dict[float, list] = {}     # one dilation per radius: it distributes over unions
         for cells, rho in pts:
+            by_rho.setdefault(rho, []).append(cells)
+        for rho, same in by_rho.items():
+            cells = np.concatenate(same) if len(same) > 1 else same[0]
             k = int(np.floor(rho + 1e-9))
             inside = np.all((cells >= lo - k) & (cells <= hi + k), axis=1)
             if not inside.any():
@@ -266,6 +274,7 @@ def closable_jointly(mine, other, links, *, step_xy: float, step_deg: float,
     cw = np.rint(other[:, 1:] / h).astype(np.int64)
     ang_v, mem_v = _classes(mine[:, 0])
     ang_w, mem_w = _classes(other[:, 0])
+    boxes_w = [(cw[m].min(0), cw[m].max(0)) for m in mem_w]
     for b, av in enumerate(ang_v):
         for g, aw in enumerate(ang_w):
             todo = mem_v[b][~keep[mem_v[b]]]
@@ -275,23 +284,20 @@ def closable_jointly(mine, other, links, *, step_xy: float, step_deg: float,
             if any(p is None for p in parts):
                 continue
             # a cheap box test first: t_v's cell must lie in cells(t_w) - D
-            lo = np.max([np.min([c.min(0) - int(np.floor(rho + 1e-9)) for c, rho in p], 0)
-                         for p in parts], axis=0)
-            hi = np.min([np.max([c.max(0) + int(np.floor(rho + 1e-9)) for c, rho in p], 0)
-                         for p in parts], axis=0)
-            w = cw[mem_w[g]]
-            todo = todo[np.all((cv[todo] >= w.min(0) - hi) & (cv[todo] <= w.max(0) - lo),
-                               axis=1)]
+            boxes = [_part_box(p) for p in parts]
+            lo = np.max([bx[0] for bx in boxes], axis=0)
+            hi = np.min([bx[1] for bx in boxes], axis=0)
+            wl, wh = boxes_w[g]
+            todo = todo[np.all((cv[todo] >= wl - hi) & (cv[todo] <= wh - lo), axis=1)]
             if len(todo) == 0 or np.any(lo > hi):
                 continue
-            joint = _joint_cells(parts)
+            joint = _joint_cells(parts, boxes)
             if joint is None:
                 continue
             lo, img = joint
             hi = lo + np.array(img.shape) - 1
-            wl = w.min(0)
-            img_w = np.zeros(tuple(w.max(0) - wl + 1), np.float32)
-            img_w[tuple((w - wl).T)] = 1.0
+            img_w = np.zeros(tuple(wh - wl + 1), np.float32)
+            img_w[tuple((cw[mem_w[g]] - wl).T)] = 1.0
             occupied = fftconvolve(img_w, img[::-1, ::-1].astype(np.float32)) > 0.5
             at = cv[todo] - (wl - hi)
             inside = np.all((at >= 0) & (at < np.array(occupied.shape)), axis=1)
