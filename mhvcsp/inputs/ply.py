@@ -17,7 +17,7 @@ import os
 import numpy as np
 from numpy.lib.recfunctions import structured_to_unstructured
 
-__all__ = ["HEAD_BYTES", "PlyArrays", "header_of", "read_triangle_bytes", "read_triangle_frame",
+__all__ = ["HEAD_BYTES", "PlyArrays", "body_layout", "header_of", "read_triangle_bytes", "read_triangle_frame",
            "read_triangle_ply"]
 
 PlyArrays = tuple  # (vertices (n, 3) float64, faces (f, 3) int64, colours (n, 3|4) uint8 | None)
@@ -147,6 +147,19 @@ def header_of(data: np.ndarray) -> tuple | None:
     return None if parsed is None or parsed[0] >= len(head) else parsed
 
 
+def body_layout(parsed: tuple, size: int) -> tuple | None:
+    """The compiled decoders' layout arguments ``(start, vertex count, vertex bytes, coordinate
+    bytes, face count, face bytes, count bytes (negative: signed), signed indices)`` of a
+    `header_of` result `parsed` and a file of `size` bytes, or None when the body's size is
+    not what the header says."""
+    start, nv, vdtype, _, nf, fdtype = parsed
+    if size - start != nv * vdtype.itemsize + nf * fdtype.itemsize:
+        return None
+    count = fdtype["n"]
+    return (start, nv, vdtype.itemsize, vdtype["x"].itemsize, nf, fdtype.itemsize,
+            count.itemsize * (-1 if count.kind == "i" else 1), fdtype["i"].base.kind == "i")
+
+
 def _decode(data, parsed, colours: bool) -> tuple | None:
     """`read_triangle_frame` of the file's bytes `data` (bytes or read-only uint8) and their
     `_header` `parsed`; the colours are a view of `data`."""
@@ -154,15 +167,12 @@ def _decode(data, parsed, colours: bool) -> tuple | None:
 
     if parsed is None:
         return None
-    start, nv, vdtype, names, nf, fdtype = parsed
-    vbytes, fbytes = nv * vdtype.itemsize, nf * fdtype.itemsize
-    if len(data) - start != vbytes + fbytes:
+    layout = body_layout(parsed, len(data))
+    if layout is None:
         return None
-    count = fdtype["n"]
+    start, nv, vdtype, names = parsed[:4]
     buf = np.frombuffer(data, np.uint8) if isinstance(data, bytes) else data
-    vertices, faces, lo, hi, ok = decode_triangles(
-        buf, start, nv, vdtype.itemsize, vdtype["x"].itemsize, nf, fdtype.itemsize, count.itemsize * (-1 if count.kind == "i" else 1),
-        fdtype["i"].base.kind == "i")
+    vertices, faces, lo, hi, ok = decode_triangles(buf, *layout)
     if not ok:
         return None
     cols = None

@@ -597,23 +597,17 @@ class MeshSequence:
         path = self._files[k]
         if not os.fspath(path).lower().endswith(".ply"):
             return None
-        from .ply import header_of
+        from .ply import body_layout, header_of
         from .plykernel import decode_moments
 
         data = self._file_bytes(path)
         parsed = None if data is None else header_of(data)
-        if parsed is None:
-            return None
-        start, nv, vdtype, _, nf, fdtype = parsed
-        if len(data) - start != nv * vdtype.itemsize + nf * fdtype.itemsize:
+        layout = None if parsed is None else body_layout(parsed, len(data))
+        if layout is None:
             return None
         m, identity = _transform3(self.units, self.up)
-        count = fdtype["n"]
-        code, *out = decode_moments(
-            data, start, nv, vdtype.itemsize, vdtype["x"].itemsize,
-            nf, fdtype.itemsize, count.itemsize * (-1 if count.kind == "i" else 1),
-            fdtype["i"].base.kind == "i", m, identity,
-            np.ascontiguousarray(directions, dtype=np.float64))
+        code, *out = decode_moments(data, *layout, m, identity,
+                                    np.ascontiguousarray(directions, dtype=np.float64))
         if code != 0:
             return None
         with self._lock:

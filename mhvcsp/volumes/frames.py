@@ -260,13 +260,19 @@ def _moments_and_box(vertices, faces) -> tuple[float, np.ndarray, np.ndarray]:
         return 0.0, np.zeros(3), np.zeros((2, 3))
     vol, m1, area, lo, hi = _moments_kernel(v, f)
     o = 0.5 * (lo + hi)
-    extent = float(np.max(hi - lo))
-    if np.linalg.norm(area) > 1e-9 * extent * extent:
+    if _has_holes(area, lo, hi):
         caps = _boundary_caps(v - o, f)
         if caps is not None:
             cv, cm = _tri_moments(caps[:, 0], caps[:, 1], caps[:, 2])
             vol, m1 = vol + cv, m1 + cm
     return float(vol), m1 + vol * o, np.stack([lo, hi])
+
+
+def _has_holes(area: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Whether a mesh is open: its vector area (3,) (zero for a closed surface) is not small
+    against its box ``lo``, ``hi`` (3,)."""
+    extent = float(np.max(hi - lo))
+    return bool(np.linalg.norm(area) > 1e-9 * extent * extent)
 
 
 @dataclass(frozen=True)
@@ -313,8 +319,7 @@ def _fast_part(seq, f: int, units: np.ndarray) -> tuple | None:
     if got is None:
         return None
     vol, m1, area, lo, hi, extents = got
-    extent = float(np.max(hi - lo))
-    if np.linalg.norm(area) > 1e-9 * extent * extent:
+    if _has_holes(area, lo, hi):
         return None
     o = 0.5 * (lo + hi)
     return float(vol), m1 + vol * o, np.stack([lo, hi]), extents
