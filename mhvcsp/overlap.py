@@ -25,7 +25,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .geometry.interpenetration import mapping, mhv_overlap, ray_overlap, voxel_overlap
+from .geometry.interpenetration import mhv_overlap, ray_overlap, voxel_overlap
 from .volumes.frames import runs_of
 
 __all__ = ["DEFAULT_PAIRS", "TOLERANCE_M3", "TimelineCheck", "FrameSource", "check_frames",
@@ -115,43 +115,16 @@ class FrameSource:
         return tuple(script_keys[i].forbid) if i >= 0 else tuple(default)
 
 
-def _boxes_near(box_a, box_b, to_b, pitch: float) -> bool:
-    """Whether box `box_a` ``(2, 3)`` mapped by `to_b` can come within a voxel of `box_b`: A's
-    voxel centres lie in its box, and a centre counts inside B only in a cell of B whose centre
-    lies in B's box, within half a voxel diagonal."""
-    corners = np.array([[x, y, z] for x in box_a[:, 0] for y in box_a[:, 1] for z in box_a[:, 2]])
-    moved = corners @ to_b[:3, :3].T + to_b[:3, 3]
-    return bool(np.all(moved.max(0) >= box_b[0] - pitch) and np.all(moved.min(0) <= box_b[1] + pitch))
-
-
-def _extents_apart(ext_a, ext_b, to_b, pitch: float) -> bool:
-    """Whether A's ground polygon (`ground_extents` ``(n,)``, n even) mapped by `to_b` (a turn
-    about z and a shift) stays more than a voxel from B's along one of the directions. A voxel
-    centre lies in the plan hull of its mesh's vertices (outside it, its z line misses the mesh
-    and its x and y lines each have an empty half-line: at least 4 of the voxeliser's 6 votes
-    say outside); B's cells count within half a voxel diagonal of their centres. ``R^T u_k`` lies between two directions ``d_j``,
-    ``d_j+1``: ``R^T u_k = a d_j + b d_j+1`` (a, b >= 0) bounds A's support by
-    ``a h_j + b h_j+1``."""
-    r = np.asarray(to_b, float)
-    if abs(r[2, 2] - 1.0) > 1e-9 or abs(r[0, 2]) > 1e-9 or abs(r[1, 2]) > 1e-9:
-        return False   # not a turn about z: the boxes decide
-    n = len(ext_a)
-    step = 2.0 * np.pi / n
-    q = (-np.arctan2(r[1, 0], r[0, 0]) / step) % n
-    j0 = int(np.floor(q))
-    rest = (q - j0) * step
-    a, b = np.sin(step - rest) / np.sin(step), np.sin(rest) / np.sin(step)
-    support = a * np.roll(ext_a, -j0) + b * np.roll(ext_a, -j0 - 1)   # of A along R^T u_k
-    u = np.c_[np.cos(np.arange(n) * step), np.sin(np.arange(n) * step)]
-    lowest = u @ r[:2, 3] - np.roll(support, -(n // 2))   # min of u_k . (R x + t) over A
-    return bool(np.any(lowest > ext_b + pitch))
-
-
 def frames_apart(source: FrameSource, transforms: dict, frames: Sequence[int], pair) -> np.ndarray:
     """(n,) bool: per timeline frame, whether `pair`'s parts are proven apart there by their
-    placed bounding boxes or ground polygons (`_boxes_near`, `_extents_apart`, all frames at
-    once): such a frame overlaps by nothing (``method="voxels"``). False where the frames do
-    not know their boxes (key segments, or frames not in a `FrameStore`)."""
+    placed bounding boxes or ground polygons, all frames at once: such a frame overlaps by
+    nothing (``method="voxels"``). False where the frames do not know their boxes (key
+    segments, or frames not in a `FrameStore`).
+
+    Boxes: A's voxel centres lie in its box, and a centre counts inside B only in a cell of B
+    whose centre lies in B's box, within half a voxel diagonal (so a voxel of slack). Ground
+    polygons (`_extents_apart_many`): where A's polygon mapped into B stays more than a voxel
+    from B's along one of the directions."""
     frames = np.asarray(frames, np.int64).reshape(-1)
     out = np.zeros(len(frames), bool)
     pa, pb = pair
@@ -188,7 +161,14 @@ def frames_apart(source: FrameSource, transforms: dict, frames: Sequence[int], p
 
 
 def _extents_apart_many(ext_a, ext_b, to_b, pitch: float) -> np.ndarray:
-    """`_extents_apart` of ``k`` frames at once: extents ``(k, n)``, mappings ``(k, 4, 4)``."""
+    """Per frame, whether A's ground polygon (`ground_extents` ``(k, n)``, n even) mapped by
+    `to_b` ``(k, 4, 4)`` (a turn about z and a shift; other mappings: False, the boxes decide)
+    stays more than a voxel from B's ``(k, n)`` along one of the directions. A voxel centre
+    lies in the plan hull of its mesh's vertices (outside it, its z line misses the mesh and
+    its x and y lines each have an empty half-line: at least 4 of the voxeliser's 6 votes say
+    outside); B's cells count within half a voxel diagonal of their centres. ``R^T u_k`` lies
+    between two directions ``d_j``, ``d_j+1``: ``R^T u_k = a d_j + b d_j+1`` (a, b >= 0)
+    bounds A's support by ``a h_j + b h_j+1``."""
     r = np.asarray(to_b, float)
     flat = (np.abs(r[:, 2, 2] - 1.0) <= 1e-9) & (np.abs(r[:, 0, 2]) <= 1e-9) & (
         np.abs(r[:, 1, 2]) <= 1e-9)
@@ -224,18 +204,8 @@ def _count(source: FrameSource, t: int, pair, transforms: dict, method: str,
 def overlap_runs(source: FrameSource, t: int, pair, transforms: dict, *, method: str = "voxels",
                  meshes: Callable | None = None) -> int:
     """Voxels of A's part inside B's part at timeline frame `t` (see the module docstring)."""
-    pa, pb = pair
-    ta, tb = transforms["A"][t], transforms["B"][t]
-    if method == "voxels":
-        box_a, box_b = source.box("A", t, pa), source.box("B", t, pb)
-        if box_a is not None and box_b is not None:
-            to_b = mapping(ta, tb)
-            if not _boxes_near(box_a, box_b, to_b, source.pitch):
-                return 0
-            ext_a, ext_b = source.extents("A", t, pa), source.extents("B", t, pb)
-            if ext_a is not None and ext_b is not None and _extents_apart(
-                    ext_a, ext_b, to_b, source.pitch):
-                return 0
+    if method == "voxels" and frames_apart(source, transforms, [t], pair)[0]:
+        return 0
     return _count(source, t, pair, transforms, method, meshes)
 
 
@@ -343,7 +313,7 @@ def check_frames(source: FrameSource, transforms: dict, frames: Sequence[int], s
             done.update(t for _, t in rows)
     rest = [(n, t) for n, t in enumerate(frames) if t not in done]
     apart: dict = {}
-    if method == "voxels":   # the culling of `overlap_runs`, every frame of a pair at once
+    if method == "voxels":   # the culling of `overlap_runs`, all frames of a pair at once
         by_pair: dict = {}
         for n, t in rest:
             for pair in source.pairs(t, script_keys, default):
