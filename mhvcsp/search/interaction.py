@@ -378,7 +378,7 @@ class InteractionStage:
     data: InteractionData
     columns: Hashable              # key of B's grouped column table (`ColumnsBuilder`)
     vote_pairs: float              # `_vote_pairs`: cost of the votes
-    layer_bits: tuple              # `bits.column_layer_bits` of the columns, per B group
+    layer_bits: tuple              # `bits.column_layer_bits` of the columns per B group, or ()
     name: str = "interaction"
     window_bytes_per_cell: int = 0
 
@@ -411,6 +411,8 @@ def prepare(setup: Setup, c: Interaction) -> InteractionStage:
     data, groups = _interaction_data(setup.problem, c)
     key = setup.b.add("interaction", columns_of(setup.problem.B.part(c.parts[1]), groups))
     cols = setup.b[key]
-    layer_bits = bits.column_layer_bits(cols.col_start, cols.vz, cols.vg, data.n_bgroups,
-                                        int(data.org[2]), int(data.gfield.shape[2]))
+    layer_bits = ()   # the per-frame modes meet frame by frame (`_interaction_bits`): no use
+    if data.mode == 0 or INTERACTION_METHOD == "votes":
+        layer_bits = bits.column_layer_bits(cols.col_start, cols.vz, cols.vg, data.n_bgroups,
+                                            int(data.org[2]), int(data.gfield.shape[2]))
     return InteractionStage(data, key, _vote_pairs(data, cols), layer_bits)
