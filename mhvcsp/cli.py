@@ -338,8 +338,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                   "demo) ...", file=sys.stderr)
         write_synthetic(data, size="demo", seed=0, progress=_progress(args))
     run = out / "run"
+    # renders, figures and viewer read each frame once; they take the groups from memory, so
+    # the solution CSVs are written only when kept
     result = run_edit(data / "edit.toml", run, workers=None, hold_frames=True,
-                      progress=_progress(args))   # renders, figures and viewer read each frame once
+                      solutions=args.keep_solutions, progress=_progress(args))
     from render.run import RunScene, load_run, render_run
 
     from .explain import explain_run
@@ -364,11 +366,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     report = write_report(run, out / "report.html", title="mhvcsp demo: a synthetic sword fight",
                           viewer="viewer", explanations=why, groups=groups,
                           plots={**plots, **theirs}, given=PLOTS)
-    dropped = []
-    for name, keep in (("cache", args.keep_cache), ("solutions", args.keep_solutions)):
-        if not keep and (run / name).exists():
-            shutil.rmtree(run / name)
-            dropped.append(name)
+    dropped = [] if args.keep_solutions else ["solutions"]
+    if not args.keep_cache and (run / "cache").exists():
+        shutil.rmtree(run / "cache")
+        dropped.insert(0, "cache")
     summary = json.loads((run / "result.json").read_text())
     truth = summary["metrics"].get("truth", [])
     print(f"report: {report}")

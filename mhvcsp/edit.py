@@ -387,15 +387,17 @@ class EditResult:
             out[s.name] = self.shifts[i]["group"] if shifted else (s.group, None)
         return out
 
-    def write_into(self, folder: Path, *, meshes: bool = False, usd: bool = False) -> None:
+    def write_into(self, folder: Path, *, meshes: bool = False, usd: bool = False,
+                   solutions: bool = True) -> None:
         from .io import write_json
 
         folder = Path(folder)
-        (folder / "solutions").mkdir(parents=True, exist_ok=True)
-        for name, (group, dt) in self.solution_groups().items():
-            group.to_csv(folder / "solutions" / f"{name}.csv", dt=dt)
-        for s in self.refined or ():
-            s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
+        if solutions:
+            (folder / "solutions").mkdir(parents=True, exist_ok=True)
+            for name, (group, dt) in self.solution_groups().items():
+                group.to_csv(folder / "solutions" / f"{name}.csv", dt=dt)
+            for s in self.refined or ():
+                s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
         if self.roots:
             write_json(folder / "roots.json", self.roots_json(), indent=None)
@@ -755,9 +757,11 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
 
 def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative",
              workers: int | None = None, client=None, meshes: bool = False, usd: bool = False,
-             hold_frames: bool = False, progress: Progress = _noop) -> EditResult:
+             hold_frames: bool = False, solutions: bool = True,
+             progress: Progress = _noop) -> EditResult:
     """`mhvcsp edit`: the edit with its cache in ``out/cache``, written atomically to `out`
-    (`hold_frames` as in `edit`).
+    (`hold_frames` as in `edit`; without `solutions` no ``solutions/*.csv``, for a caller that
+    keeps the groups in memory, as the demo does).
 
     Everything, the cache included, is built in a temporary folder beside `out` that replaces it
     at the end; an earlier run's cache is read, and its entries carried over. An interrupted or
@@ -770,6 +774,6 @@ def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative"
         cache = Cache(tmp / "cache", previous=out / "cache")
         result = edit(script_path, anchor=anchor, objective=objective, workers=workers,
                       client=client, cache=cache, hold_frames=hold_frames, progress=progress)
-        result.write_into(tmp, meshes=meshes, usd=usd)
+        result.write_into(tmp, meshes=meshes, usd=usd, solutions=solutions)
         cache.adopt_previous()
     return result
