@@ -233,8 +233,9 @@ def decode_moments(buf, start, nv, vstride, real, nf, fstride, count, index_sign
             s = x * d[k, 0] + y * d[k, 1]
             ehi[k] = max(ehi[k], s)
             elo[k] = min(elo[k], s)
-    ext[:h] = ehi
-    ext[h:] = -elo
+    for k in range(h):   # not ext[:h] = ehi: a slice copy compiles numba's shape check (~2 s)
+        ext[k] = ehi[k]
+        ext[h + k] = -elo[k]
     ox = 0.5 * (blo[0] + bhi[0])
     oy = 0.5 * (blo[1] + bhi[1])
     oz = 0.5 * (blo[2] + bhi[2])
