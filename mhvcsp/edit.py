@@ -312,14 +312,7 @@ class EditResult:
             seg = self.plan.timeline.keys[i]
             entry["frames"] = {"timeline": [seg.start, seg.stop],
                                "A": list(seg.source["A"]), "B": list(seg.source["B"])}
-            if self.shifts is not None and i in self.shifts:
-                rec = self.shifts[i]
-                entry["chosen"]["dt"] = int(rec["dt"])
-                entry["shift"] = {"dt": int(rec["dt"]), "equally_good": rec["equally_good"],
-                                  "candidates": rec["candidates"]}
-            if self.refined is not None:
-                r = self.refined[i].to_json()
-                entry["refined"] = {n: r[n] for n in ("solutions", "survivors", "seconds")}
+            _add_shift_and_refined(entry, i, self.shifts, self.refined)
             keys.append(entry)
         trans = []
         for tr in self.transitional:
@@ -409,6 +402,20 @@ class EditResult:
                 export.write_usd(self, folder / "scene.usdc")
         self.timing["export"] = time.perf_counter() - t0
         write_json(folder / "result.json", self.result_json())
+
+
+def _add_shift_and_refined(entry: dict, i: int, shifts: dict | None,
+                           refined: list | None) -> None:
+    """Key `i`'s ``chosen.dt`` and ``shift`` (a key with a shift) and ``refined`` (an edit that
+    refined) added to its result.json entry `entry` (which has ``chosen``)."""
+    if shifts is not None and i in shifts:
+        rec = shifts[i]
+        entry["chosen"]["dt"] = int(rec["dt"])
+        entry["shift"] = {"dt": int(rec["dt"]), "equally_good": rec["equally_good"],
+                          "candidates": rec["candidates"]}
+    if refined is not None:
+        r = refined[i].to_json()
+        entry["refined"] = {n: r[n] for n in ("solutions", "survivors", "seconds")}
 
 
 def _relative_placement_at(problem, x, y, phi):
@@ -603,7 +610,7 @@ def assemble(
 
 
 def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict, *, lam: float,
-                   anchor: str, objective: str) -> dict:
+                   anchor: str, objective: str, score=None) -> dict:
     """Choose ``dt`` of every key with a shift (METHOD.md section 7); `problems` and `searches`
     are updated in place to the chosen ``dt``.
 
@@ -614,12 +621,15 @@ def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict
     without an equally good chain is outside), ties to the smallest ``|dt|``, then the smaller.
     Returns per key index ``{"dt", "equally_good", "candidates": [{"dt", "solutions",
     "seconds", "optimum"}], "group": (SolutionGroup of every dt, (n,) dt)}``.
+    `score(problems, searches, dts)`, when given, is the optimum of the whole choice instead of
+    the two-actor DP's (a scene's, `mhvcsp.scene`; `dts` the shift of every key scored so far,
+    this one's included), or None when that ``dt`` leaves no choice.
     """
     from .choice import choose_solutions
     from .search import SolutionGroup
 
     tie = float(plan.script.grid.step_xy) ** 2
-    out = {}
+    out, dts = {}, {}
     for n in sorted(shifted):
         alts = shifted[n]
         cands, optima = [], {}
@@ -628,6 +638,14 @@ def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict
             if len(r.group):
                 probs = list(problems)
                 probs[n] = p
+                if score is not None:
+                    trial = list(searches)
+                    trial[n] = r
+                    value = score(probs, trial, {**dts, n: int(dt)})
+                    if value is not None:
+                        optima[dt] = entry["optimum"] = float(value)
+                    cands.append(entry)
+                    continue
                 groups = [s.group for s in searches]
                 groups[n] = r.group
                 c = choose_solutions(
@@ -648,6 +666,7 @@ def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict
         dt = max(good, key=lambda d: (min(abs(d - o) for o in outside), -abs(d), -d))
         pick = next(a for a in alts if a[0] == dt)
         problems[n], searches[n] = pick[1], pick[2]
+        dts[n] = int(dt)
         with_rows = [a for a in alts if len(a[2].group)]
         cols = {c: np.concatenate([getattr(a[2].group, c) for a in with_rows])
                 for c in ("x", "y", "phi", "L", "theta_A", "theta_B")}
@@ -666,12 +685,15 @@ search window). ``refine = true`` refines whatever the size."""
 
 
 def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
-            objective: str, workers: int | None, progress: Progress, forced: bool = False):
+            objective: str, workers: int | None, progress: Progress, forced: bool = False,
+            chooser=None):
     """Sub-grid refinement (METHOD.md section 7): every key searched again on the grid a quarter
     of ``step_xy`` and ``step_deg`` within one coarse step of its equally good poses (the chosen
     one without a family), and the choice made again on the refined groups. Unless `forced`,
     skipped when a key's region exceeds `AUTO_REFINE_MAX_POSES`. Returns ``(refined
-    SearchResults or None, Choice, {"done", "fine_poses", "reason"?})``."""
+    SearchResults or None, Choice, {"done", "fine_poses", "reason"?})``. `chooser(refined)`,
+    when given, makes the choice on the refined groups instead of `choose_solutions` (a scene's,
+    `mhvcsp.scene.refine_scene`; `choice` then needs only ``family`` and ``indices``)."""
     from .choice import choose_solutions
     from .parallel import forked_map
     from .search.refine import FACTOR, fine_region, refine
@@ -701,7 +723,7 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
             if len(r.group) == 0:   # cannot happen: the coarse solutions are on the fine grid
                 raise NoSolutionError(
                     f"key segment {r.name!r} has no solution on the refined grid")
-        fine = choose_solutions(
+        fine = chooser(refined) if chooser is not None else choose_solutions(
             [r.group for r in refined],
             np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
             np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),

@@ -25,11 +25,14 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
    volume of its forbidden parts on the edited frames, at the MHV pitch: in a key, its own
    ``forbid`` for its two actors; every other pair, and every pair outside keys, body/body.
 
-Not yet (issue 18): rigid heads and tails (before an actor's first and after its last key)
-are not re-solved when they collide (reported by the check), time shifts and sub-grid
-refinement in a scene (a script using ``shift`` or ``refine`` is refused); and scale: on groups of ~1e5 solutions (`mhvcsp synth --actors 3`) the
-dense transition of a chain off the grid does not finish (README, "Known blocker"). A
-two-actor script goes to `mhvcsp.edit` as before.
+Time shifts (``shift``) and sub-grid refinement (``refine = true``) are those of two actors,
+scored and chosen over the whole scene (`scene_shifts`, `refine_scene`, README "Time shifts and
+sub-grid refinement in a scene"); refinement is not on by default (`SCENE_REFINE_OFF`).
+
+Not yet (issue 18): rigid heads and tails (before an actor's first and after its last key) are
+not re-solved when they collide (reported by the check); a refinement that improves a scene
+(`SCENE_REFINE_OFF` says why it does not yet). A two-actor script goes to `mhvcsp.edit` as
+before.
 
     from mhvcsp.scene import edit_scene
     result = edit_scene("group/edit.toml")
@@ -45,12 +48,12 @@ from typing import Any
 import numpy as np
 
 from .cache import Cache
-from .errors import NoSolutionError, ScriptError
+from .errors import NoSolutionError
 from .io import versions
 
-__all__ = ["SceneResult", "scene_keys", "choose", "fidelity_filter", "scene_transforms",
+__all__ = ["SceneResult", "scene_keys", "choose", "refine_scene", "fidelity_filter", "scene_transforms",
            "check_scene", "avoid_scene", "watch_report", "WatchWarning", "placement_truth",
-           "edit_scene", "run_scene_edit"]
+           "edit_scene", "run_scene_edit", "scene_shifts"]
 
 
 def scene_keys(plan, problems: list, searches: list) -> list:
@@ -67,11 +70,13 @@ def scene_keys(plan, problems: list, searches: list) -> list:
 
 def choose(plan, problems: list, searches: list, *, lam: float | None = None,
            cycles: str = "error", fidelity: bool = True, workers: int | None = None,
-           lazy: bool = True):
+           lazy: bool = True, exclude=None, factor: int = 1):
     """The `SceneChoice` of a scene's searches (the relative objective, the margin rule); with
     `fidelity`, no actor placed into one placed before it in a key they do not share
-    (`fidelity_filter`), tested on the rows the choice reaches (`lazy`, `choose_scene`) or on
-    every row first."""
+    (`fidelity_filter`, or the `exclude` given), tested on the rows the choice reaches (`lazy`,
+    `choose_scene`) or on every row first. `factor`: the groups lie on the grid `factor` times
+    finer than the script's (refined, `refine_scene`); a cycle closes within the same distance,
+    `factor` fine steps."""
     from .choice.scene import choose_scene
 
     for s in searches:
@@ -79,12 +84,87 @@ def choose(plan, problems: list, searches: list, *, lam: float | None = None,
             raise NoSolutionError(f"key segment {s.name!r} has no solution: "
                                   f"{s.explanation or 'no pose survived'}")
     grid = plan.script.grid
+    if fidelity and exclude is None:
+        exclude = fidelity_filter(plan, problems, workers=workers)
     return choose_scene(scene_keys(plan, problems, searches), plan.script.actor_names,
                         anchor=plan.script.anchor,
                         lam=float(plan.script.path.lam if lam is None else lam),
-                        step_xy=float(grid.step_xy), step_deg=float(grid.step_deg),
-                        cycles=cycles, exclude=fidelity_filter(plan, problems, workers=workers)
-                        if fidelity else None, lazy=lazy)
+                        step_xy=float(grid.step_xy) / factor,
+                        step_deg=float(grid.step_deg) / factor, cycles=cycles,
+                        cycle_steps=float(factor), exclude=exclude if fidelity else None,
+                        lazy=lazy)
+
+
+SCENE_REFINE_OFF = ("not by default in a scene ([grid] refine = true refines): where a key's "
+                    "equally good family is broad, the margin rule on the refined groups is "
+                    "drawn to the centre of the refinement region, not of the group, and the "
+                    "placement moves away from the truth (mhvcsp synth --actors 3 --size paper "
+                    "--seed 13: median 6.9 mm coarse, 30.6 mm refined)")
+"""Why a scene is not refined unless its script says ``refine = true`` (`refine_scene`)."""
+
+
+def refine_scene(plan, problems: list, searches: list, choice, *, cycles: str = "error",
+                 exclude=None, workers: int | None = None, progress=None):
+    """Sub-grid refinement of a scene (METHOD.md 7; module docstring, 3): every key searched
+    again on the grid a quarter of ``step_xy`` and ``step_deg`` within one coarse step of its
+    equally good family (`SceneChoice.family`), by the two-actor driver (`mhvcsp.edit._refine`:
+    skipped as there when a key's region is too broad and ``[grid] refine`` is not given), and
+    the scene's choice made again on the refined groups (`choose` on the fine grid, `exclude`
+    the fidelity filter). Returns ``(refined SearchResults or None, SceneChoice, {"done",
+    "fine_poses", "reason"?})``."""
+    from .edit import _refine
+    from .search.refine import FACTOR
+
+    refined, fine, rec = _refine(
+        plan, problems, searches, choice, lam=float(plan.script.path.lam),
+        anchor=plan.script.anchor, objective="relative", workers=workers,
+        progress=progress or (lambda stage, done, total: None),
+        forced=plan.script.grid.refine is True,
+        chooser=lambda found: choose(plan, problems, found, cycles=cycles, exclude=exclude,
+                                     workers=workers, factor=FACTOR))
+    return refined, (choice if refined is None else fine), rec
+
+
+def scene_shifts(plan, problems: list, searches: list, shifted: dict, *,
+                 cycles: str = "error"):
+    """Choose ``dt`` of every key with a ``shift`` (METHOD.md 7, as the two-actor
+    `mhvcsp.edit._choose_shifts`: key by key in script order, each ``dt`` scored by the optimum
+    of the whole scene's choice with the other keys as chosen so far, the equally good shifts
+    within ``step_xy**2`` of the best, the deepest of them taken); the scene's optimum is the sum
+    of its chains' optima (`choose` on the timeline of those shifts, without the fidelity filter
+    against third actors, which the final choice applies), and a ``dt`` whose keys form an
+    inconsistent cycle has none. `shifted` as `mhvcsp.edit.search_keys` fills it. Returns
+    ``(plan, problems, searches, shifts)``: the plan whose timeline follows the chosen shifts,
+    the lists at the chosen ``dt``, and per key index the `_choose_shifts` record."""
+    import warnings
+
+    from .choice.scene import CycleError, CycleWarning
+    from .edit import _choose_shifts
+    from .plan import shifted_plan
+
+    problems, searches = list(problems), list(searches)
+    failed: list = []
+
+    def score(probs, trial, dts):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", CycleWarning)
+                c = choose(shifted_plan(plan, dts), probs, trial, fidelity=False, cycles=cycles)
+        except CycleError as exc:
+            failed.append(exc)
+            return None
+        return sum(float((ch.equally_good or {}).get("optimum", ch.cost))
+                   for ch in c.chains.values())
+
+    try:
+        shifts = _choose_shifts(plan, problems, searches, shifted, lam=float(plan.script.path.lam),
+                                anchor=plan.script.anchor, objective="relative", score=score)
+    except NoSolutionError:
+        if failed:   # every shift with solutions closes a cycle inconsistently: say that
+            raise failed[-1] from None
+        raise
+    return (shifted_plan(plan, {i: rec["dt"] for i, rec in shifts.items()}), problems,
+            searches, shifts)
 
 
 def _blend(e0: np.ndarray, e1: np.ndarray, pivot: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -638,6 +718,9 @@ class SceneResult:
     paths: dict = field(default_factory=dict)   # `scene_paths`, `avoid_scene`
     collisions: list = field(default_factory=list)   # `avoid_scene` reports
     watch: list = field(default_factory=list)   # `watch_report`, per key
+    refined: list | None = None   # SearchResult per key on the fine grid (`refine_scene`)
+    refinement: dict | None = None   # what the refinement did: done, fine_poses, reason
+    shifts: dict | None = None   # key index -> `scene_shifts` record (keys with a shift)
 
     def timeline_json(self) -> dict:
         tl = self.plan.timeline
@@ -647,6 +730,8 @@ class SceneResult:
                             for a in actors} for t in range(tl.n_frames)]}
 
     def result_json(self) -> dict:
+        from .edit import _add_shift_and_refined
+
         keys = []
         for i, (s, p) in enumerate(zip(self.searches, self.problems)):
             entry = s.to_json()
@@ -661,6 +746,7 @@ class SceneResult:
                                "index": int(self.choice.indices[i])}
             entry["frames"] = {"timeline": [seg.start, seg.stop],
                                **{a: list(seg.source[a]) for a in spec.between}}
+            _add_shift_and_refined(entry, i, self.shifts, self.refined)
             keys.append(entry)
         return {
             "script": str(Path(self.plan.script.source).absolute()),
@@ -670,7 +756,8 @@ class SceneResult:
             "key": keys,
             "transitional": [self._path_json(k, v) for k, v in self.paths.items()],
             "collisions": self.collisions,
-            "choice": {"objective": "relative", **self.choice.summary()},
+            "choice": {"objective": "relative", **self.choice.summary(),
+                       **({"refinement": self.refinement} if self.refinement else {})},
             "metrics": self._metrics(),
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
             "versions": versions(),
@@ -711,8 +798,12 @@ class SceneResult:
 
         folder = Path(folder)
         (folder / "solutions").mkdir(parents=True, exist_ok=True)
-        for s in self.searches:
-            s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
+        for i, s in enumerate(self.searches):
+            group, dt = (self.shifts[i]["group"] if self.shifts is not None and i in self.shifts
+                         else (s.group, None))
+            group.to_csv(folder / "solutions" / f"{s.name}.csv", dt=dt)
+        for s in self.refined or ():
+            s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
         write_json(folder / "result.json", self.result_json())
 
@@ -745,15 +836,6 @@ def placement_truth(result) -> dict | None:
             "worst_deg": max((r["error_deg"] for r in rows), default=0.0)}
 
 
-def _refuse_unsupported(script) -> None:
-    for k in script.keys:
-        if k.shift is not None:
-            raise ScriptError(f"{script.source}: key[{k.index}].shift: time shifts are not yet "
-                              f"supported in a scene of {len(script.actors)} actors; remove it")
-    if script.grid.refine:
-        raise ScriptError(f"{script.source}: grid.refine: sub-grid refinement is not yet "
-                          f"supported in a scene of {len(script.actors)} actors; remove it")
-
 
 def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache | None = None,
                cycles: str = "error", progress=None) -> SceneResult:
@@ -765,15 +847,31 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     plan = plan_edit(script)
-    _refuse_unsupported(plan.script)
     timing["load"] = time.perf_counter() - t0
+    shifted: dict = {}
     searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
-                                     progress=progress, timing=timing)
+                                     progress=progress, timing=timing, shifted=shifted)
     t1 = time.perf_counter()
     progress("choose", 0, 1)
-    choice = choose(plan, problems, searches, cycles=cycles, workers=workers)
+    shifts = None
+    if shifted:
+        plan, problems, searches, shifts = scene_shifts(plan, problems, searches, shifted,
+                                                        cycles=cycles)
+        timing["shift_choice"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+    exclude = fidelity_filter(plan, problems, workers=workers)
+    choice = choose(plan, problems, searches, cycles=cycles, workers=workers, exclude=exclude)
     progress("choose", 1, 1)
     timing["choice"] = time.perf_counter() - t1
+    refined = refinement = None
+    if plan.script.grid.refine is None:
+        refinement = {"done": False, "reason": SCENE_REFINE_OFF}
+    elif plan.script.grid.refine:
+        t1 = time.perf_counter()
+        refined, choice, refinement = refine_scene(plan, problems, searches, choice,
+                                                   cycles=cycles, exclude=exclude,
+                                                   workers=workers, progress=progress)
+        timing["refine"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     progress("paths", 0, 1)
     voxels = scene_voxels(plan, workers=workers)
@@ -793,7 +891,8 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     timing["total"] = time.perf_counter() - t0
     return SceneResult(plan=plan, problems=problems, searches=searches, choice=choice,
                        transforms=transforms, timing=timing, check=check, paths=paths,
-                       collisions=collisions, watch=watch)
+                       collisions=collisions, watch=watch, refined=refined,
+                       refinement=refinement, shifts=shifts)
 
 
 def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,

@@ -362,3 +362,78 @@ def test_the_report_and_viewer_data_of_a_three_actor_run(group, tmp_path):
     data = viewer_data(RunScene(load_run(run)), explanations=False)
     assert data["actors"] == ["A", "B", "C"] and data["anchor"] == "A"
     assert [k["between"] for k in data["keys"]] == [list(k.between) for k in result.plan.script.keys]
+
+
+def test_a_key_marked_late_is_shifted_back_and_the_timeline_follows(tmp_path):
+    """C's range of the B-C handshake is marked two frames late (C = [16, 24] for the
+    handshake captured in 14..21) with ``shift = [-4, 0]``: only ``dt = -2`` lets the hands
+    meet in every frame (``always``), so it is chosen, the timeline shows C's frames 14..21
+    there, and the run writes the ``dt`` column and ``chosen.dt``."""
+    from mhvcsp.scene import edit_scene
+
+    script = write_group_scene(tmp_path / "late")
+    text = script.read_text()
+    bc = text.index('name = "BC"')
+    head, tail = text[:bc], text[bc:]
+    assert "C = [14, 22]" in tail
+    script.write_text(head + tail.replace("C = [14, 22]", "C = [16, 24]\nshift = [-4, 0]", 1))
+    result = edit_scene(script, workers=1)
+    rec = result.shifts[1]
+    assert rec["dt"] == -2 and rec["equally_good"] == [-2]
+    assert [c["dt"] for c in rec["candidates"] if c["solutions"]] == [-2]
+    seg = result.plan.timeline.keys[1]
+    assert list(result.plan.timeline.source["C"][seg.start:seg.stop]) == list(range(14, 22))
+    truth = group_truth()
+    got = result.choice.edit("C", 1)
+    assert abs(wrap_deg(got[0] - truth["C"][0])) < 1e-6
+    root = result.problems[1].B.root[:2]
+    assert np.hypot(*(apply_edit(got, root) - apply_edit(truth["C"], root))) < 0.07
+    run = result.write(tmp_path / "run")
+    res = json.loads((run / "result.json").read_text())
+    assert res["key"][1]["chosen"]["dt"] == -2 and res["key"][1]["shift"]["dt"] == -2
+    assert res["key"][1]["frames"]["C"] == [14, 22]
+    lines = (run / "solutions" / "BC.csv").read_text().splitlines()
+    assert lines[0] == "x,y,phi,L,theta_A,theta_B,dt"
+    assert len(lines) == len(result.searches[1].group) + 1
+    assert {ln.rsplit(",", 1)[1] for ln in lines[1:]} == {"-2"}
+
+
+def test_a_scene_refined_on_the_fine_grid(tmp_path):
+    """``refine = true``: every key searched again a quarter step finer around its equally good
+    family (`refine_scene`), and the scene chosen again on the refined groups: each refined
+    group lies on the fine grid and holds the coarse chosen pose (the coarse grid is part of
+    the fine one), the chosen poses are rows of the refined groups, the pair of every key stands
+    exactly as its chosen solution, and the run writes ``NAME.refined.csv``."""
+    from mhvcsp.scene import SCENE_REFINE_OFF, edit_scene
+
+    script = write_group_scene(tmp_path / "fine", slack=4.0)
+    text = script.read_text()
+    script.write_text(text.replace("refine = false\n", ""))
+    coarse = edit_scene(script, workers=1)   # not refined by default
+    assert coarse.refined is None
+    assert coarse.refinement == {"done": False, "reason": SCENE_REFINE_OFF}
+    script.write_text(text.replace("refine = false", "refine = true"))
+    result = edit_scene(script, workers=1)
+    assert result.refinement["done"] and len(result.refined) == 3
+    c = result.choice
+    for i, (s, r) in enumerate(zip(coarse.searches, result.refined)):
+        g = r.group
+        fine = STEP / 4
+        assert np.allclose((g.x - result.problems[i].A.root[0]) / fine,
+                           np.round((g.x - result.problems[i].A.root[0]) / fine), atol=1e-6)
+        assert np.allclose(g.phi / (STEP_DEG / 4), np.round(g.phi / (STEP_DEG / 4)), atol=1e-6)
+        x0, y0, p0 = coarse.choice.poses[i]
+        assert np.any((np.abs(g.x - x0) < 1e-9) & (np.abs(g.y - y0) < 1e-9)
+                      & (np.abs(wrap_deg(g.phi - p0)) < 1e-6)), s.name
+        assert np.allclose(c.poses[i], [g.x[c.indices[i]], g.y[c.indices[i]],
+                                        g.phi[c.indices[i]]])
+        first, second = result.plan.script.keys[i].between
+        rel = compose_edits(invert_edit(c.edit(first, i)), c.edit(second, i))
+        assert np.allclose(apply_edit(rel, result.problems[i].B.root[:2]), c.poses[i][:2],
+                           atol=1e-9)
+    run = result.write(tmp_path / "run")
+    res = json.loads((run / "result.json").read_text())
+    assert res["choice"]["refinement"]["done"]
+    for s, r, k in zip(result.searches, result.refined, res["key"]):
+        lines = (run / "solutions" / f"{s.name}.refined.csv").read_text().splitlines()
+        assert len(lines) == len(r.group) + 1 and k["refined"]["solutions"] == len(r.group)

@@ -147,6 +147,10 @@ class SceneChoice:
         The sum of the chains' costs.
     excluded : dict[int, int]
         Per key, how many of its solutions `exclude` removed before the choice.
+    family : list of (m_i,) int64
+        Per key, the rows of its group on an equally good chain of the chain that chose it
+        (`Choice.family`, the chosen row included; a key closing a cycle adds the row it takes),
+        sorted: what a finer grid has to search around (`mhvcsp.scene.refine_scene`).
     """
 
     anchor: str
@@ -161,6 +165,7 @@ class SceneChoice:
     cycles: list = field(default_factory=list)
     cost: float = 0.0
     excluded: dict = field(default_factory=dict)
+    family: list = field(default_factory=list)
 
     def edit(self, actor: str, key: int) -> np.ndarray:
         """(3,) float: `actor`'s edit at key `key` (an actor of that key)."""
@@ -304,6 +309,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         if anchor in k.between:
             edits[anchor][i] = np.zeros(3)
     indices = np.full(len(keys), -1, dtype=np.int64)
+    family: list = [np.zeros(0, np.int64) for _ in keys]
     placing, chains, on_grid = {}, {}, {}
     found: list = []
     excluded: dict = {}
@@ -379,6 +385,8 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
         for n, i in enumerate(chain):
             j = int(c.indices[n])
             indices[i] = int(rows[n][j])
+            family[i] = rows[n][np.union1d([] if c.family is None else c.family[n], [j])
+                                .astype(np.int64)]
             e = scene[n][0][rows[n][j]]
             if grid and not np.any(parent_edits[n]):
                 e = c.edits_B[n]   # the two-actor edit itself, bit for bit
@@ -397,6 +405,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
             found[-1]["narrowed"] = narrowed.get(i, {})
             k, j = keys[i], found[-1]["row"]
             indices[i] = j
+            family[i] = np.union1d(family[i], [j]).astype(np.int64)
             first = k.between[0]
             edits[first][i] = edit_of(first, i)
             edits[k.between[1]][i] = compose_edits(edits[first][i], edit_from_pose(
@@ -405,7 +414,7 @@ def choose_scene(keys: Sequence[SceneKey], actors: Sequence[str], *, anchor: str
     return SceneChoice(anchor=anchor, actors=actors, indices=indices,
                        poses=np.stack([poses[i][j] for i, j in enumerate(indices)]),
                        edits=edits, parent=parent, placing=placing, chains=chains,
-                       on_grid=on_grid, cycles=found, excluded=excluded,
+                       on_grid=on_grid, cycles=found, excluded=excluded, family=family,
                        cost=float(sum(c.cost for c in chains.values())))
 
 
