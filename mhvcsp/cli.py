@@ -227,13 +227,12 @@ def _cmd_scene_edit(args: argparse.Namespace) -> int:
     """`mhvcsp edit` of a script with three or more actors (`mhvcsp.scene`)."""
     from .scene import run_scene_edit
 
-    asked = [f"--{o}" for o in ("meshes", "usd", "gltf") if getattr(args, o)]
-    if asked:
-        print(f"mhvcsp edit: error: {' and '.join(asked)} are not yet available for a scene of "
-              f"three or more actors; run without them", file=sys.stderr)
-        return 2
     result = run_scene_edit(args.script, args.out, workers=args.workers, client=args.scheduler,
-                            progress=_progress(args))
+                            meshes=args.meshes, usd=args.usd, progress=_progress(args))
+    if args.gltf:
+        from render.viewer import write_run_glb
+
+        print(f"glTF scene: {write_run_glb(args.out)}")
     c = result.choice
     print(f"edit written to {os.path.abspath(args.out)} ({result.plan.timeline.n_frames} frames, "
           f"{len(result.searches)} key segments, {len(c.actors)} actors, anchor {c.anchor}, "

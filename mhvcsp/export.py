@@ -2,8 +2,9 @@
 
 ``meshes/A_0000.ply``, ``meshes/B_0000.ply``, ... hold each actor's mesh (the union of its
 parts, vertex colours kept) at every timeline frame, already moved into the edited scene
-(metres, z up). ``scene.usdc`` (extra ``usd``) holds one ``Mesh`` prim per actor
-(``/Scene/A``, ``/Scene/B``) with time-sampled points, topology and display colours, one time
+(metres, z up); every actor of the result's transforms, so a scene's three or more too.
+``scene.usdc`` (extra ``usd``) holds one ``Mesh`` prim per actor (``/Scene/A``, ``/Scene/B``,
+...) with time-sampled points, topology and display colours, one time
 sample per timeline frame at the capture's frame rate; usdview and Blender open it.
 """
 from __future__ import annotations
@@ -28,7 +29,8 @@ def edited_mesh(result, actor: str, t: int):
 
 def write_meshes(result, folder, *, progress: Callable[[str, int, int], None] | None = None
                  ) -> list[Path]:
-    """Write every edited frame of both actors as PLY into `folder`; return the paths."""
+    """Write every edited frame of every actor (of ``result.transforms``: an `EditResult` or a
+    `mhvcsp.scene.SceneResult`) as PLY into `folder`; return the paths."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     n = result.plan.timeline.n_frames
@@ -36,7 +38,7 @@ def write_meshes(result, folder, *, progress: Callable[[str, int, int], None] | 
     for t in range(n):
         if progress:
             progress("meshes", t, n)
-        for actor in ("A", "B"):
+        for actor in result.transforms:
             path = folder / f"{actor}_{t:04d}.ply"
             edited_mesh(result, actor, t).export(path)
             paths.append(path)
@@ -59,7 +61,7 @@ def write_usd(result, path, *, progress: Callable[[str, int, int], None] | None 
     stage.SetFramesPerSecond(float(result.plan.script.fps))
     root = UsdGeom.Xform.Define(stage, "/Scene")
     stage.SetDefaultPrim(root.GetPrim())
-    meshes = {a: UsdGeom.Mesh.Define(stage, f"/Scene/{a}") for a in ("A", "B")}
+    meshes = {a: UsdGeom.Mesh.Define(stage, f"/Scene/{a}") for a in result.transforms}
     colours = {a: meshes[a].CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex) for a in meshes}
     for t in range(n):
         if progress:

@@ -785,18 +785,29 @@ class SceneResult:
                 "iterations": int(path.iterations),
                 "jump": {"metres": float(path.jump_distance), "degrees": float(path.jump_deg)}}
 
-    def write(self, out) -> Path:
-        """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""
+    def write(self, out, *, meshes: bool = False, usd: bool = False) -> Path:
+        """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically); with
+        `meshes` every actor's edited frames as PLY (``meshes/``), with `usd` ``scene.usdc``
+        (`mhvcsp.export`)."""
         from .io import atomic_output_dir
 
         with atomic_output_dir(out, keep=("cache", "renders")) as tmp:
-            self.write_into(tmp)
+            self.write_into(tmp, meshes=meshes, usd=usd)
         return Path(out).absolute()
 
-    def write_into(self, folder: Path) -> None:
+    def write_into(self, folder: Path, *, meshes: bool = False, usd: bool = False) -> None:
         from .io import write_json
 
         folder = Path(folder)
+        if meshes or usd:
+            from . import export
+
+            t0 = time.perf_counter()
+            if meshes:
+                export.write_meshes(self, folder / "meshes")
+            if usd:
+                export.write_usd(self, folder / "scene.usdc")
+            self.timing["export"] = time.perf_counter() - t0
         (folder / "solutions").mkdir(parents=True, exist_ok=True)
         for i, s in enumerate(self.searches):
             group, dt = (self.shifts[i]["group"] if self.shifts is not None and i in self.shifts
@@ -896,8 +907,10 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
 
 
 def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,
-                   cycles: str = "error", progress=None) -> SceneResult:
-    """`mhvcsp edit` of a multi-party script: the cache in ``out/cache``, written atomically."""
+                   cycles: str = "error", meshes: bool = False, usd: bool = False,
+                   progress=None) -> SceneResult:
+    """`mhvcsp edit` of a multi-party script: the cache in ``out/cache``, written atomically
+    (`meshes`, `usd` as `SceneResult.write`)."""
     from .io import atomic_output_dir, check_output_dir
 
     out = check_output_dir(out)
@@ -905,6 +918,6 @@ def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,
         cache = Cache(tmp / "cache", previous=out / "cache")
         result = edit_scene(script_path, workers=workers, client=client, cache=cache,
                             cycles=cycles, progress=progress)
-        result.write_into(tmp)
+        result.write_into(tmp, meshes=meshes, usd=usd)
         cache.adopt_previous()
     return result

@@ -98,7 +98,8 @@ def test_mhvcsp_edit_writes_a_three_actor_run(group, tmp_path):
     script, result = group
     out = tmp_path / "run"
     run = subprocess.run([sys.executable, "-m", "mhvcsp", "edit", str(script), "--out", str(out),
-                          "--workers", "1"], capture_output=True, text=True, timeout=600)
+                          "--workers", "1", "--meshes", "--usd", "--gltf"],
+                         capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "3 actors, anchor A" in run.stdout and "cycle B-A-C-B closed by BC: consistent" in run.stdout
     assert "no pair of actors overlaps in any of the 36 timeline frames" in run.stdout
@@ -116,6 +117,35 @@ def test_mhvcsp_edit_writes_a_three_actor_run(group, tmp_path):
     for s in result.searches:
         lines = (out / "solutions" / f"{s.name}.csv").read_text().splitlines()
         assert lines[0] == "x,y,phi,L,theta_A,theta_B" and len(lines) == len(s.group) + 1
+    _check_scene_exports(script, out, frames)
+
+
+def _check_scene_exports(script, out, frames):
+    """--meshes, --usd and --gltf of a scene: every actor's frame as its source body moved by its
+    timeline transform (PLY and USD), and one glb node per actor and frame."""
+    import struct
+
+    import trimesh
+    from pxr import Usd
+
+    n, t = len(frames), 20
+    stage = Usd.Stage.Open(str(out / "scene.usdc"))
+    for a in "ABC":
+        src = frames[t][a]["source"]
+        body = trimesh.load(script.parent / a / f"body_{src:04d}.ply", process=False)
+        moved = trimesh.transform_points(body.vertices, np.array(frames[t][a]["transform"]))
+        mesh = trimesh.load(out / "meshes" / f"{a}_{t:04d}.ply", process=False)
+        np.testing.assert_allclose(mesh.vertices[:len(moved)], moved, atol=1e-5)
+        points = stage.GetPrimAtPath(f"/Scene/{a}").GetAttribute("points")
+        assert len(points.GetTimeSamples()) == n
+        np.testing.assert_allclose(np.array(points.Get(t))[:len(moved)], moved, atol=1e-4)
+    assert len(list((out / "meshes").glob("*.ply"))) == 3 * n
+    data = (out / "scene.glb").read_bytes()
+    size = struct.unpack("<I", data[12:16])[0]
+    gltf = json.loads(data[20:20 + size])
+    root = gltf["nodes"][0]
+    assert [gltf["nodes"][i]["name"] for i in root["children"]] == \
+        [f"{a}_{k:04d}" for a in "ABC" for k in range(n)]
 
 
 def test_an_inconsistent_cycle_stops_the_edit(tmp_path):

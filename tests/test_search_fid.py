@@ -153,3 +153,21 @@ def test_signature_blocks_cover(tau):
         bz, bt, nzb, ntb = fidelity.signature_blocks(nz, tau)
         assert nzb * ntb <= 64
         assert (nz - 1) // bz < nzb and (tau - 1) // bt < ntb
+
+
+def test_placer_rows_are_never_those_of_a_freed_array_at_the_same_address():
+    """`Placer.rows` memoises by ``id``: an entry left by an array that was freed (its address
+    taken by a new one, as `part_within`'s are) must not answer for the new array (the refine's
+    fidelity kernels read out of bounds on such stale rows)."""
+    from mhvcsp.search import kernels
+    from mhvcsp.search.columns import Placer
+
+    placer = object.__new__(Placer)
+    placer._memo = {}
+    old = np.array([[0, 0], [5, 7]], dtype=np.int64)
+    new = np.array([[1, 2], [1, 3], [2, 2]], dtype=np.int64)
+    placer._memo[("rows", id(new))] = (old, kernels.footprint_rows(old))   # the stale entry
+    lo, rows, colmap = placer.rows(new)
+    want = kernels.footprint_rows(new)
+    assert np.array_equal(lo, want[0]) and np.array_equal(colmap, want[2])
+    assert placer.rows(new)[2] is colmap        # and then memoised for `new`

@@ -232,11 +232,14 @@ class Placer:
         return place_columns(fp, pivot=self.problem.pivot, pose=self.pose)
 
     def rows(self, txy: np.ndarray):
-        """`kernels.footprint_rows` of placed columns `txy`, kept with them."""
+        """`kernels.footprint_rows` of placed columns `txy`, kept with them (and `txy` kept
+        alive with its answer: a memo by ``id`` alone handed the rows of a freed array to a new
+        one at its address, `part_within`'s, and the fidelity kernels read out of bounds)."""
         key = ("rows", id(txy))
-        if key not in self._memo:
-            self._memo[key] = kernels.footprint_rows(txy)
-        return self._memo[key]
+        hit = self._memo.get(key)
+        if hit is None or hit[0] is not txy:
+            hit = self._memo[key] = (txy, kernels.footprint_rows(txy))
+        return hit[1]
 
     def part(self, key: Hashable):
         """``(txy, src, columns)`` of B's table `key` (see `mhvcsp.search.kernels`).
