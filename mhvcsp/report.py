@@ -427,7 +427,9 @@ def write_report(run: str | Path, path: str | Path, *, title: str = "mhvcsp edit
     if scene_paths:
         names = [k["name"] for k in result["key"]]
         parts.append("<h2>Transitional segments of every actor</h2>")
-        parts.append(_table([[t["actor"], " to ".join(names[i] for i in t["between_keys"]),
+        parts.append(_table([[t["actor"], " to ".join(   # a re-solved head or tail: None
+                                  ("the end" if n else "the start") if i is None else names[i]
+                                  for n, i in enumerate(t["between_keys"])),
                               "..".join(str(v) for v in t["frames"]["timeline"]), t["method"],
                               f"{t['objective']:.4g}", "yes" if t["success"] else "NO",
                               f"{t['jump']['metres'] * 1000:.1f}"] for t in scene_paths],

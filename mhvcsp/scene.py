@@ -20,7 +20,9 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
 5. collision-free transitions for every pair (`avoid_scene`): where two actors overlap in a
    frame where one of them is in transition, the transitions in progress at the same time are
    re-solved together (`mhvcsp.collisions.joint_paths`) with non-penetration constraints
-   between every such pair, actors fixed there (in a key, the anchor) as obstacles;
+   between every such pair, actors fixed there (in a key, the anchor) as obstacles; a rigid
+   head or tail that collides is re-solved the same way, free but for its key's frame
+   (`scene_ends`);
 6. the check of every pair of actors in every timeline frame (`check_scene`): the overlap
    volume of its forbidden parts on the edited frames, at the MHV pitch: in a key, its own
    ``forbid`` for its two actors; every other pair, and every pair outside keys, body/body.
@@ -29,10 +31,8 @@ Time shifts (``shift``) and sub-grid refinement (``refine = true``) are those of
 scored and chosen over the whole scene (`scene_shifts`, `refine_scene`, README "Time shifts and
 sub-grid refinement in a scene"); refinement is not on by default (`SCENE_REFINE_OFF`).
 
-Not yet (issue 18): rigid heads and tails (before an actor's first and after its last key) are
-not re-solved when they collide (reported by the check); a refinement that improves a scene
-(`SCENE_REFINE_OFF` says why it does not yet). A two-actor script goes to `mhvcsp.edit` as
-before.
+Not yet (issue 18): a refinement that improves a scene (`SCENE_REFINE_OFF` says why it is not
+on by default). A two-actor script goes to `mhvcsp.edit` as before.
 
     from mhvcsp.scene import edit_scene
     result = edit_scene("group/edit.toml")
@@ -53,7 +53,7 @@ from .io import versions
 
 __all__ = ["SceneResult", "scene_keys", "choose", "refine_scene", "fidelity_filter", "scene_transforms",
            "check_scene", "avoid_scene", "watch_report", "WatchWarning", "placement_truth",
-           "edit_scene", "run_scene_edit", "scene_shifts"]
+           "edit_scene", "run_scene_edit", "scene_shifts", "scene_ends"]
 
 
 def scene_keys(plan, problems: list, searches: list) -> list:
@@ -251,7 +251,47 @@ def scene_paths(plan, choice, voxels: dict) -> dict:
                                      edit_after=choice.edit(a, sp.after), options=plan.script.path)
             out[(a, sp.start, sp.stop)] = {"edits": path.edits[1:-1], "path": path,
                                            "before": sp.before, "after": sp.after,
-                                           "roots": roots, "facings": f}
+                                           "roots": roots, "facings": f,
+                                           "offset": sp.start - 1, "inner": (1, len(frames) - 1),
+                                           "fixed": (True, True)}
+    return out
+
+
+def scene_ends(plan, choice, voxels: dict) -> dict:
+    """Every actor's rigid head and tail (its transitional span before its first or after its
+    last key), as `scene_paths` gives a transition: ``{(actor, start, stop): {"edits" (length,
+    3), "path", "before", "after", "roots", "facings", "offset", "inner", "fixed"}}``, the path
+    the key's edit carried rigidly (`mhvcsp.paths.carry_path`, the edits `scene_transforms`
+    gives it without one) over the span's frames and the key's frame beside it (``fixed``: only
+    that one); for `avoid_scene` to bend where it collides."""
+    from .paths import transitional_path
+
+    tl = plan.timeline
+    out = {}
+    for a in plan.script.actor_names:
+        gaze = np.asarray(plan.actors[a].head.gaze, dtype=float)[:, :2]
+        for sp in tl.spans(a):
+            if sp.kind != "transitional" or sp.length == 0 or \
+                    (sp.before is None) == (sp.after is None):
+                continue
+            inner = tl.source[a][sp.start:sp.stop]
+            if sp.before is not None:    # a tail: the key's last frame, then the span
+                frames = np.r_[tl.source[a][tl.keys[sp.before].stop - 1], inner]
+                offset, lo, fixed = sp.start - 1, 1, (True, False)
+            else:                        # a head: the span, then the key's first frame
+                frames = np.r_[inner, tl.source[a][tl.keys[sp.after].start]]
+                offset, lo, fixed = sp.start, 0, (False, True)
+            roots = np.stack([voxels[a][int(f)].root for f in frames])
+            f = gaze[frames]
+            f = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+            key = sp.before if sp.before is not None else sp.after
+            path = transitional_path(roots, f, edit_before=choice.edit(a, key) if fixed[0]
+                                     else None, edit_after=None if fixed[0]
+                                     else choice.edit(a, key), options=plan.script.path)
+            out[(a, sp.start, sp.stop)] = {"edits": path.edits[lo:lo + sp.length], "path": path,
+                                           "before": sp.before, "after": sp.after,
+                                           "roots": roots, "facings": f, "offset": offset,
+                                           "inner": (lo, lo + sp.length), "fixed": fixed}
     return out
 
 
@@ -307,7 +347,8 @@ AVOID_NEIGHBOURS = 3
 
 
 def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
-                tolerance_m3: float | None = None) -> tuple[dict, list]:
+                tolerance_m3: float | None = None, ends: dict | None = None
+                ) -> tuple[dict, list]:
     """Make the scene's transitions collision-free for every pair of actors where the roots can
     do it (METHOD.md 8, pairwise; the two-actor `mhvcsp.avoid`, generalised).
 
@@ -320,28 +361,31 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
     neighbours; an actor fixed at a frame (in a key segment, the anchor, a rigid head or tail)
     is an obstacle there. Overlaps left after a solve raise the clearance targets (up to the
     script's ``path.clearance``) or join the constrained set, up to `AVOID_ROUNDS` times; the
-    best round (least overlap) is kept. Paths that never overlap are kept exactly.
+    best round (least overlap) is kept. Paths that never overlap are kept exactly. `ends`
+    (`scene_ends`): the rigid heads and tails are checked and re-solved the same way (free but
+    for their key's frame; carried rigidly until then).
 
     Returns
     -------
     (paths, reports)
-        `paths` with the re-solved transitions swapped in, and per connected set one report
-        (``result.json``'s ``"collisions"``).
+        `paths` with the re-solved transitions swapped in, and the heads and tails that were
+        re-solved added, and per connected set one report (``result.json``'s ``"collisions"``).
     """
     from .collisions import fit_proxy, joint_paths, proxy_gaps
     from .overlap import DEFAULT_PAIRS, TOLERANCE_M3
 
     opt = plan.script.path
-    if not opt.collisions or not paths:
+    ends = ends or {}
+    if not opt.collisions or not (paths or ends):
         return paths, []
+    start = {**paths, **ends}
     tol = TOLERANCE_M3 if tolerance_m3 is None else float(tolerance_m3)
     tl, pitch = plan.timeline, plan.pitch
     actors = plan.script.actor_names
     free: dict = {}   # (actor, timeline frame) -> span key of its optimised transition
-    for span in paths:
-        a, start, stop = span
-        for t in range(start, stop):
-            free[(a, t)] = span
+    for span in start:
+        for t in range(span[1], span[2]):
+            free[(span[0], t)] = span
     overlap = _PairOverlap(plan, voxels)
     (part_a, part_b), = DEFAULT_PAIRS
     proxy_memo: dict = {}
@@ -376,8 +420,8 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
     def placed_gap(a, b, t, current, transforms):
         def frame(x):
             if (x, t) in free:
-                sp = free[(x, t)]
-                rec, j = current[sp], t - sp[1] + 1
+                rec = current[free[(x, t)]]
+                j = t - rec["offset"]
                 return (rec["roots"][j], rec["facings"][j], rec["path"].roots[j],
                         rec["path"].facings[j])
             return None
@@ -391,7 +435,7 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
     def step(volume):  # how much farther apart: about the overlap's depth, two voxels at least
         return max(2 * pitch, float(volume) ** (1 / 3))
 
-    bad, transforms = bad_pairs(paths)
+    bad, transforms = bad_pairs(start)
     if not bad:
         return paths, []
     before = dict(bad)
@@ -420,9 +464,9 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
         return raised
 
     for (a, b, t), v in bad.items():
-        constrain(a, b, t, v, paths, transforms, True)
-    current = dict(paths)
-    best, best_vol, rounds, status = dict(paths), float(sum(bad.values())), 0, {}
+        constrain(a, b, t, v, start, transforms, True)
+    current = dict(start)
+    best, best_vol, rounds, status = dict(start), float(sum(bad.values())), 0, {}
     remaining = dict(bad)
     solvers: dict = {}
     for rounds in range(1, AVOID_ROUNDS + 1):
@@ -434,9 +478,9 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
                 rec = current[sp]
                 m = len(rec["roots"]) - 1
                 fixed = np.zeros(m + 1, bool)
-                fixed[[0, m]] = True
+                fixed[[0, m]] = rec["fixed"]
                 segs[name(sp)] = {"roots": rec["roots"], "facings": rec["facings"],
-                                  "fixed": fixed, "offset": sp[1] - 1,
+                                  "fixed": fixed, "offset": rec["offset"],
                                   "start_roots": rec["path"].roots[:, :2],
                                   "start_facings": rec["path"].facings}
                 prox[name(sp)] = {}
@@ -458,7 +502,8 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
             status[key] = res.status
             for sp in spans:
                 p = res.paths[name(sp)]
-                current[sp] = {**current[sp], "edits": p.edits[1:-1], "path": p}
+                lo, hi = current[sp]["inner"]
+                current[sp] = {**current[sp], "edits": p.edits[lo:hi], "path": p}
         still, transforms = bad_pairs(current)
         vol = float(sum(still.values()))
         if vol < best_vol:
@@ -472,9 +517,11 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
         if not raised:
             break
     reports = []
+    solved = set()
     for comp in _components(constrained, free):
         spans = sorted(comp)
-        f0 = {sp: float(paths[sp]["path"].objective) for sp in spans}
+        solved |= set(spans)
+        f0 = {sp: float(start[sp]["path"].objective) for sp in spans}
         f1 = {sp: float(best[sp]["path"].objective) for sp in spans}
 
         def touch(k):
@@ -499,7 +546,7 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
                           for k, v in sorted(remaining.items(), key=lambda kv: kv[0][2])
                           if touch(k)],
             "collision_free": not any(touch(k) for k in remaining)})
-    return best, reports
+    return {k: v for k, v in best.items() if k in paths or k in solved}, reports
 
 
 def _placed_proxy(proxy, transform):
@@ -778,7 +825,8 @@ class SceneResult:
     @staticmethod
     def _path_json(span: tuple, rec: dict) -> dict:
         (actor, start, stop), path = span, rec["path"]
-        return {"actor": actor, "between_keys": [int(rec["before"]), int(rec["after"])],
+        return {"actor": actor, "between_keys": [None if rec[k] is None else int(rec[k])
+                                                 for k in ("before", "after")],
                 "frames": {"timeline": [int(start), int(stop)]},
                 "method": path.method, "objective": float(path.objective),
                 "status": path.status, "success": bool(path.success),
@@ -892,7 +940,8 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     progress("paths", 1, 1)
     timing["paths"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    paths, collisions = avoid_scene(plan, problems, choice, voxels, paths)
+    paths, collisions = avoid_scene(plan, problems, choice, voxels, paths,
+                                    ends=scene_ends(plan, choice, voxels))
     transforms = scene_transforms(plan, problems, choice, paths)
     timing["collisions"] = time.perf_counter() - t1
     t1 = time.perf_counter()

@@ -102,7 +102,7 @@ TRIANGLE_CAPTURES = {"A": (0.0, (0.0, 0.0)), "B": (30.0, (2.0, -1.0)), "C": (-70
 def write_group_scene(folder: Path, *, n_frames: int = 36,
                       keys=(("A", "B", 4, 12), ("B", "C", 14, 22), ("A", "C", 24, 32)),
                       world=TRIANGLE, captures=TRIANGLE_CAPTURES, hand: float = 0.06,
-                      slack: float = 12.0) -> Path:
+                      slack: float = 12.0, walks: dict | None = None) -> Path:
     """Write one folder per actor and ``edit.toml`` of a scene of standing actors; return the
     script path.
 
@@ -116,6 +116,8 @@ def write_group_scene(folder: Path, *, n_frames: int = 36,
     The truth: the edit of X is ``captures[X]`` undone (`group_truth`). Every key bounds
     ``theta_A`` and ``theta_B`` to the true angles +- `slack` degrees, which leaves a narrow
     group around the truth (the hands alone leave B free to turn about the contact).
+    `walks` ``{X: (frame, (vx, vy))}``: from that frame on X walks (the whole actor) by
+    ``(vx, vy)`` metres of the scene a frame.
     """
     folder = Path(folder)
     for name, (wx, wy, face) in world.items():
@@ -126,20 +128,22 @@ def write_group_scene(folder: Path, *, n_frames: int = 36,
         ahead = np.array([np.cos(np.radians(face)), np.sin(np.radians(face)), 0.0])
         head = ["frame,eye_x,eye_y,eye_z,gaze_x,gaze_y,gaze_z"]
         for k in range(n_frames):
-            tip = here + 0.2 * ahead + [0.0, 0.0, 1.2]
+            w0, v = (walks or {}).get(name, (n_frames, (0.0, 0.0)))
+            at = here + max(0, k - w0) * np.array([v[0], v[1], 0.0])
+            tip = at + 0.2 * ahead + [0.0, 0.0, 1.2]
             for p, q, a, b in keys:
                 if name in (p, q) and a <= k < b:
                     other = np.array(world[q if name == p else p][:2] + (0.0,))
                     tip = (here + other) / 2 + [0.0, 0.0, 1.1 + 0.2 * (k - a) / (b - a - 1)]
             body = trimesh.creation.box(extents=(0.3, 0.4, 1.6))
             body.apply_transform(_rot(face))
-            body.apply_translation(here + [0.0, 0.0, 0.8])
+            body.apply_translation(at + [0.0, 0.0, 0.8])
             ball = trimesh.creation.icosphere(subdivisions=3, radius=hand)
             ball.apply_translation(tip)
             for part, mesh in (("body", body), ("hand", ball)):
                 mesh.apply_transform(to_capture)
                 mesh.export(folder / name / f"{part}_{k:04d}.ply")
-            eye = to_capture @ np.r_[here + 0.1 * ahead + [0.0, 0.0, 1.5], 1.0]
+            eye = to_capture @ np.r_[at + 0.1 * ahead + [0.0, 0.0, 1.5], 1.0]
             gaze = to_capture[:3, :3] @ ahead
             head.append(f"{k},{eye[0]:.6f},{eye[1]:.6f},{eye[2]:.6f},"
                         f"{gaze[0]:.6f},{gaze[1]:.6f},{gaze[2]:.6f}")

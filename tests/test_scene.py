@@ -18,7 +18,7 @@ import pytest
 from mhvcsp.choice.scene import CycleError
 from mhvcsp.geometry.rigid import apply_edit, compose_edits, invert_edit, wrap_deg, wrap_deg360
 
-from scenes import TRIANGLE_CAPTURES, group_truth, write_group_scene
+from scenes import TRIANGLE, TRIANGLE_CAPTURES, group_truth, write_group_scene
 
 STEP, STEP_DEG = 0.02, 10.0
 
@@ -467,3 +467,32 @@ def test_a_scene_refined_on_the_fine_grid(tmp_path):
     for s, r, k in zip(result.searches, result.refined, res["key"]):
         lines = (run / "solutions" / f"{s.name}.refined.csv").read_text().splitlines()
         assert len(lines) == len(r.group) + 1 and k["refined"]["solutions"] == len(r.group)
+
+
+def test_a_tail_walked_into_a_standing_actor_is_re_solved(tmp_path):
+    """After its last key (A-C, frames 24..31) C walks 4 cm a frame straight at B, who stands
+    still after B-C: carried rigidly, C's tail walks into B's (the check of the rigid carry
+    overlaps), so `avoid_scene` re-solves the tails (`scene_ends`), free but for their key's
+    frame, and the scene comes out collision-free, the keys as chosen."""
+    from mhvcsp.scene import check_scene, edit_scene, scene_transforms
+
+    (bx, by, _), (cx, cy, _) = TRIANGLE["B"], TRIANGLE["C"]
+    v = 0.04 * np.array([bx - cx, by - cy]) / np.hypot(bx - cx, by - cy)
+    script = write_group_scene(tmp_path / "walk", n_frames=56, walks={"C": (32, tuple(v))})
+    result = edit_scene(script, workers=1)
+    rigid = check_scene(result.plan, scene_transforms(result.plan, result.problems,
+                                                      result.choice))
+    assert rigid["pairs"]["B-C"]["frames_overlapping"] > 0
+    assert result.check["summary"]["collision_free"], result.check["summary"]
+    tails = [sp for sp in result.paths if sp[0] in "BC" and sp[2] == result.plan.timeline.n_frames]
+    assert tails and all(result.paths[sp]["after"] is None for sp in tails)
+    assert any(seg["actor"] in "BC" for rep in result.collisions for seg in rep["segments"])
+    for a in "ABC":   # the keys are untouched
+        for i, seg in enumerate(result.plan.timeline.keys):
+            if a in result.plan.script.keys[i].between:
+                from mhvcsp.geometry.rigid import transform_4x4
+
+                assert np.allclose(result.transforms[a][seg.start:seg.stop],
+                                   transform_4x4(result.choice.edit(a, i)), atol=1e-12)
+    res = result.result_json()
+    assert any(t["between_keys"][1] is None for t in res["transitional"])
