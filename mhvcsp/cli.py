@@ -237,9 +237,14 @@ def _cmd_scene_edit(args: argparse.Namespace) -> int:
     print(f"edit written to {os.path.abspath(args.out)} ({result.plan.timeline.n_frames} frames, "
           f"{len(result.searches)} key segments, {len(c.actors)} actors, anchor {c.anchor}, "
           f"{result.timing.get('total', 0):.1f} s)")
-    for s, spec, pose in zip(result.searches, result.plan.script.keys, c.poses):
+    for i, (s, spec, pose) in enumerate(zip(result.searches, result.plan.script.keys, c.poses)):
+        dt = f" dt={result.shifts[i]['dt']:+d}" if result.shifts and i in result.shifts else ""
         print(f"  {s.name} ({spec.between[0]}-{spec.between[1]}): {len(s.group)} solutions in "
-              f"{s.seconds:.2f} s; chosen x={pose[0]:.3f} y={pose[1]:.3f} phi={pose[2]:.1f}")
+              f"{s.seconds:.2f} s; chosen x={pose[0]:.3f} y={pose[1]:.3f} phi={pose[2]:.1f}{dt}")
+    ref = result.refinement
+    if ref and ref["done"]:
+        print(f"  sub-grid refinement: done ({sum(ref['fine_poses']):,} fine grid poses "
+              f"searched); the chosen poses are the refined choice's")
     for a in c.actors:
         if a != c.anchor:
             print(f"  {a} placed through {c.parent[a]} by {len(c.placing[a])} key(s)")

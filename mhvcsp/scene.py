@@ -98,8 +98,9 @@ def choose(plan, problems: list, searches: list, *, lam: float | None = None,
 SCENE_REFINE_OFF = ("not by default in a scene ([grid] refine = true refines): where a key's "
                     "equally good family is broad, the margin rule on the refined groups is "
                     "drawn to the centre of the refinement region, not of the group, and the "
-                    "placement moves away from the truth (mhvcsp synth --actors 3 --size paper "
-                    "--seed 13: median 6.9 mm coarse, 30.6 mm refined)")
+                    "placement moves away from the truth (mhvcsp synth --actors 3 --size paper, "
+                    "seeds 13, 17, 11, 5: median 6.9, 10.9, 16.7, 23.6 mm coarse, 30.6, 15.9, "
+                    "20.0, 26.1 mm refined)")
 """Why a scene is not refined unless its script says ``refine = true`` (`refine_scene`)."""
 
 
