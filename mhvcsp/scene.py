@@ -20,16 +20,19 @@ The stages are the two-actor edit's (`mhvcsp.edit`), for every actor:
 5. collision-free transitions for every pair (`avoid_scene`): where two actors overlap in a
    frame where one of them is in transition, the transitions in progress at the same time are
    re-solved together (`mhvcsp.collisions.joint_paths`) with non-penetration constraints
-   between every such pair, actors fixed there (in a key, the anchor) as obstacles;
+   between every such pair, actors fixed there (in a key, the anchor) as obstacles; a rigid
+   head or tail that collides is re-solved the same way, free but for its key's frame
+   (`scene_ends`);
 6. the check of every pair of actors in every timeline frame (`check_scene`): the overlap
    volume of its forbidden parts on the edited frames, at the MHV pitch: in a key, its own
    ``forbid`` for its two actors; every other pair, and every pair outside keys, body/body.
 
-Not yet (issue 18): rigid heads and tails (before an actor's first and after its last key)
-are not re-solved when they collide (reported by the check), time shifts and sub-grid
-refinement in a scene (a script using ``shift`` or ``refine`` is refused); and scale: on groups of ~1e5 solutions (`mhvcsp synth --actors 3`) the
-dense transition of a chain off the grid does not finish (README, "Known blocker"). A
-two-actor script goes to `mhvcsp.edit` as before.
+Time shifts (``shift``) and sub-grid refinement (``refine = true``) are those of two actors,
+scored and chosen over the whole scene (`scene_shifts`, `refine_scene`, README "Time shifts and
+sub-grid refinement in a scene"); refinement is not on by default (`SCENE_REFINE_OFF`).
+
+Not yet (issue 18): a refinement that improves a scene (`SCENE_REFINE_OFF` says why it is not
+on by default). A two-actor script goes to `mhvcsp.edit` as before.
 
     from mhvcsp.scene import edit_scene
     result = edit_scene("group/edit.toml")
@@ -45,12 +48,12 @@ from typing import Any
 import numpy as np
 
 from .cache import Cache
-from .errors import NoSolutionError, ScriptError
+from .errors import NoSolutionError
 from .io import versions
 
-__all__ = ["SceneResult", "scene_keys", "choose", "fidelity_filter", "scene_transforms",
+__all__ = ["SceneResult", "scene_keys", "choose", "refine_scene", "fidelity_filter", "scene_transforms",
            "check_scene", "avoid_scene", "watch_report", "WatchWarning", "placement_truth",
-           "edit_scene", "run_scene_edit"]
+           "edit_scene", "run_scene_edit", "scene_shifts", "scene_ends"]
 
 
 def scene_keys(plan, problems: list, searches: list) -> list:
@@ -67,11 +70,13 @@ def scene_keys(plan, problems: list, searches: list) -> list:
 
 def choose(plan, problems: list, searches: list, *, lam: float | None = None,
            cycles: str = "error", fidelity: bool = True, workers: int | None = None,
-           lazy: bool = True):
+           lazy: bool = True, exclude=None, factor: int = 1):
     """The `SceneChoice` of a scene's searches (the relative objective, the margin rule); with
     `fidelity`, no actor placed into one placed before it in a key they do not share
-    (`fidelity_filter`), tested on the rows the choice reaches (`lazy`, `choose_scene`) or on
-    every row first."""
+    (`fidelity_filter`, or the `exclude` given), tested on the rows the choice reaches (`lazy`,
+    `choose_scene`) or on every row first. `factor`: the groups lie on the grid `factor` times
+    finer than the script's (refined, `refine_scene`); a cycle closes within the same distance,
+    `factor` fine steps."""
     from .choice.scene import choose_scene
 
     for s in searches:
@@ -79,12 +84,88 @@ def choose(plan, problems: list, searches: list, *, lam: float | None = None,
             raise NoSolutionError(f"key segment {s.name!r} has no solution: "
                                   f"{s.explanation or 'no pose survived'}")
     grid = plan.script.grid
+    if fidelity and exclude is None:
+        exclude = fidelity_filter(plan, problems, workers=workers)
     return choose_scene(scene_keys(plan, problems, searches), plan.script.actor_names,
                         anchor=plan.script.anchor,
                         lam=float(plan.script.path.lam if lam is None else lam),
-                        step_xy=float(grid.step_xy), step_deg=float(grid.step_deg),
-                        cycles=cycles, exclude=fidelity_filter(plan, problems, workers=workers)
-                        if fidelity else None, lazy=lazy)
+                        step_xy=float(grid.step_xy) / factor,
+                        step_deg=float(grid.step_deg) / factor, cycles=cycles,
+                        cycle_steps=float(factor), exclude=exclude if fidelity else None,
+                        lazy=lazy)
+
+
+SCENE_REFINE_OFF = ("not by default in a scene ([grid] refine = true refines): where a key's "
+                    "equally good family is broad, the margin rule on the refined groups is "
+                    "drawn to the centre of the refinement region, not of the group, and the "
+                    "placement moves away from the truth (mhvcsp synth --actors 3 --size paper, "
+                    "seeds 13, 17, 11, 5: median 6.9, 10.9, 16.7, 23.6 mm coarse, 30.6, 15.9, "
+                    "20.0, 26.1 mm refined)")
+"""Why a scene is not refined unless its script says ``refine = true`` (`refine_scene`)."""
+
+
+def refine_scene(plan, problems: list, searches: list, choice, *, cycles: str = "error",
+                 exclude=None, workers: int | None = None, progress=None):
+    """Sub-grid refinement of a scene (METHOD.md 7; module docstring, 3): every key searched
+    again on the grid a quarter of ``step_xy`` and ``step_deg`` within one coarse step of its
+    equally good family (`SceneChoice.family`), by the two-actor driver (`mhvcsp.edit._refine`:
+    skipped as there when a key's region is too broad and ``[grid] refine`` is not given), and
+    the scene's choice made again on the refined groups (`choose` on the fine grid, `exclude`
+    the fidelity filter). Returns ``(refined SearchResults or None, SceneChoice, {"done",
+    "fine_poses", "reason"?})``."""
+    from .edit import _refine
+    from .search.refine import FACTOR
+
+    refined, fine, rec = _refine(
+        plan, problems, searches, choice, lam=float(plan.script.path.lam),
+        anchor=plan.script.anchor, objective="relative", workers=workers,
+        progress=progress or (lambda stage, done, total: None),
+        forced=plan.script.grid.refine is True,
+        chooser=lambda found: choose(plan, problems, found, cycles=cycles, exclude=exclude,
+                                     workers=workers, factor=FACTOR))
+    return refined, (choice if refined is None else fine), rec
+
+
+def scene_shifts(plan, problems: list, searches: list, shifted: dict, *,
+                 cycles: str = "error"):
+    """Choose ``dt`` of every key with a ``shift`` (METHOD.md 7, as the two-actor
+    `mhvcsp.edit._choose_shifts`: key by key in script order, each ``dt`` scored by the optimum
+    of the whole scene's choice with the other keys as chosen so far, the equally good shifts
+    within ``step_xy**2`` of the best, the deepest of them taken); the scene's optimum is the sum
+    of its chains' optima (`choose` on the timeline of those shifts, without the fidelity filter
+    against third actors, which the final choice applies), and a ``dt`` whose keys form an
+    inconsistent cycle has none. `shifted` as `mhvcsp.edit.search_keys` fills it. Returns
+    ``(plan, problems, searches, shifts)``: the plan whose timeline follows the chosen shifts,
+    the lists at the chosen ``dt``, and per key index the `_choose_shifts` record."""
+    import warnings
+
+    from .choice.scene import CycleError, CycleWarning
+    from .edit import _choose_shifts
+    from .plan import shifted_plan
+
+    problems, searches = list(problems), list(searches)
+    failed: list = []
+
+    def score(probs, trial, dts):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", CycleWarning)
+                c = choose(shifted_plan(plan, dts), probs, trial, fidelity=False, cycles=cycles)
+        except CycleError as exc:
+            failed.append(exc)
+            return None
+        return sum(float((ch.equally_good or {}).get("optimum", ch.cost))
+                   for ch in c.chains.values())
+
+    try:
+        shifts = _choose_shifts(plan, problems, searches, shifted, lam=float(plan.script.path.lam),
+                                anchor=plan.script.anchor, objective="relative", score=score)
+    except NoSolutionError:
+        if failed:   # every shift with solutions closes a cycle inconsistently: say that
+            raise failed[-1] from None
+        raise
+    return (shifted_plan(plan, {i: rec["dt"] for i, rec in shifts.items()}), problems,
+            searches, shifts)
 
 
 def _blend(e0: np.ndarray, e1: np.ndarray, pivot: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -171,7 +252,47 @@ def scene_paths(plan, choice, voxels: dict) -> dict:
                                      edit_after=choice.edit(a, sp.after), options=plan.script.path)
             out[(a, sp.start, sp.stop)] = {"edits": path.edits[1:-1], "path": path,
                                            "before": sp.before, "after": sp.after,
-                                           "roots": roots, "facings": f}
+                                           "roots": roots, "facings": f,
+                                           "offset": sp.start - 1, "inner": (1, len(frames) - 1),
+                                           "fixed": (True, True)}
+    return out
+
+
+def scene_ends(plan, choice, voxels: dict) -> dict:
+    """Every actor's rigid head and tail (its transitional span before its first or after its
+    last key), as `scene_paths` gives a transition: ``{(actor, start, stop): {"edits" (length,
+    3), "path", "before", "after", "roots", "facings", "offset", "inner", "fixed"}}``, the path
+    the key's edit carried rigidly (`mhvcsp.paths.carry_path`, the edits `scene_transforms`
+    gives it without one) over the span's frames and the key's frame beside it (``fixed``: only
+    that one); for `avoid_scene` to bend where it collides."""
+    from .paths import transitional_path
+
+    tl = plan.timeline
+    out = {}
+    for a in plan.script.actor_names:
+        gaze = np.asarray(plan.actors[a].head.gaze, dtype=float)[:, :2]
+        for sp in tl.spans(a):
+            if sp.kind != "transitional" or sp.length == 0 or \
+                    (sp.before is None) == (sp.after is None):
+                continue
+            inner = tl.source[a][sp.start:sp.stop]
+            if sp.before is not None:    # a tail: the key's last frame, then the span
+                frames = np.r_[tl.source[a][tl.keys[sp.before].stop - 1], inner]
+                offset, lo, fixed = sp.start - 1, 1, (True, False)
+            else:                        # a head: the span, then the key's first frame
+                frames = np.r_[inner, tl.source[a][tl.keys[sp.after].start]]
+                offset, lo, fixed = sp.start, 0, (False, True)
+            roots = np.stack([voxels[a][int(f)].root for f in frames])
+            f = gaze[frames]
+            f = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
+            key = sp.before if sp.before is not None else sp.after
+            path = transitional_path(roots, f, edit_before=choice.edit(a, key) if fixed[0]
+                                     else None, edit_after=None if fixed[0]
+                                     else choice.edit(a, key), options=plan.script.path)
+            out[(a, sp.start, sp.stop)] = {"edits": path.edits[lo:lo + sp.length], "path": path,
+                                           "before": sp.before, "after": sp.after,
+                                           "roots": roots, "facings": f, "offset": offset,
+                                           "inner": (lo, lo + sp.length), "fixed": fixed}
     return out
 
 
@@ -227,7 +348,8 @@ AVOID_NEIGHBOURS = 3
 
 
 def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
-                tolerance_m3: float | None = None) -> tuple[dict, list]:
+                tolerance_m3: float | None = None, ends: dict | None = None
+                ) -> tuple[dict, list]:
     """Make the scene's transitions collision-free for every pair of actors where the roots can
     do it (METHOD.md 8, pairwise; the two-actor `mhvcsp.avoid`, generalised).
 
@@ -240,28 +362,31 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
     neighbours; an actor fixed at a frame (in a key segment, the anchor, a rigid head or tail)
     is an obstacle there. Overlaps left after a solve raise the clearance targets (up to the
     script's ``path.clearance``) or join the constrained set, up to `AVOID_ROUNDS` times; the
-    best round (least overlap) is kept. Paths that never overlap are kept exactly.
+    best round (least overlap) is kept. Paths that never overlap are kept exactly. `ends`
+    (`scene_ends`): the rigid heads and tails are checked and re-solved the same way (free but
+    for their key's frame; carried rigidly until then).
 
     Returns
     -------
     (paths, reports)
-        `paths` with the re-solved transitions swapped in, and per connected set one report
-        (``result.json``'s ``"collisions"``).
+        `paths` with the re-solved transitions swapped in, and the heads and tails that were
+        re-solved added, and per connected set one report (``result.json``'s ``"collisions"``).
     """
     from .collisions import fit_proxy, joint_paths, proxy_gaps
     from .overlap import DEFAULT_PAIRS, TOLERANCE_M3
 
     opt = plan.script.path
-    if not opt.collisions or not paths:
+    ends = ends or {}
+    if not opt.collisions or not (paths or ends):
         return paths, []
+    start = {**paths, **ends}
     tol = TOLERANCE_M3 if tolerance_m3 is None else float(tolerance_m3)
     tl, pitch = plan.timeline, plan.pitch
     actors = plan.script.actor_names
     free: dict = {}   # (actor, timeline frame) -> span key of its optimised transition
-    for span in paths:
-        a, start, stop = span
-        for t in range(start, stop):
-            free[(a, t)] = span
+    for span in start:
+        for t in range(span[1], span[2]):
+            free[(span[0], t)] = span
     overlap = _PairOverlap(plan, voxels)
     (part_a, part_b), = DEFAULT_PAIRS
     proxy_memo: dict = {}
@@ -296,8 +421,8 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
     def placed_gap(a, b, t, current, transforms):
         def frame(x):
             if (x, t) in free:
-                sp = free[(x, t)]
-                rec, j = current[sp], t - sp[1] + 1
+                rec = current[free[(x, t)]]
+                j = t - rec["offset"]
                 return (rec["roots"][j], rec["facings"][j], rec["path"].roots[j],
                         rec["path"].facings[j])
             return None
@@ -311,7 +436,7 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
     def step(volume):  # how much farther apart: about the overlap's depth, two voxels at least
         return max(2 * pitch, float(volume) ** (1 / 3))
 
-    bad, transforms = bad_pairs(paths)
+    bad, transforms = bad_pairs(start)
     if not bad:
         return paths, []
     before = dict(bad)
@@ -340,9 +465,9 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
         return raised
 
     for (a, b, t), v in bad.items():
-        constrain(a, b, t, v, paths, transforms, True)
-    current = dict(paths)
-    best, best_vol, rounds, status = dict(paths), float(sum(bad.values())), 0, {}
+        constrain(a, b, t, v, start, transforms, True)
+    current = dict(start)
+    best, best_vol, rounds, status = dict(start), float(sum(bad.values())), 0, {}
     remaining = dict(bad)
     solvers: dict = {}
     for rounds in range(1, AVOID_ROUNDS + 1):
@@ -354,9 +479,9 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
                 rec = current[sp]
                 m = len(rec["roots"]) - 1
                 fixed = np.zeros(m + 1, bool)
-                fixed[[0, m]] = True
+                fixed[[0, m]] = rec["fixed"]
                 segs[name(sp)] = {"roots": rec["roots"], "facings": rec["facings"],
-                                  "fixed": fixed, "offset": sp[1] - 1,
+                                  "fixed": fixed, "offset": rec["offset"],
                                   "start_roots": rec["path"].roots[:, :2],
                                   "start_facings": rec["path"].facings}
                 prox[name(sp)] = {}
@@ -378,7 +503,8 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
             status[key] = res.status
             for sp in spans:
                 p = res.paths[name(sp)]
-                current[sp] = {**current[sp], "edits": p.edits[1:-1], "path": p}
+                lo, hi = current[sp]["inner"]
+                current[sp] = {**current[sp], "edits": p.edits[lo:hi], "path": p}
         still, transforms = bad_pairs(current)
         vol = float(sum(still.values()))
         if vol < best_vol:
@@ -392,9 +518,11 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
         if not raised:
             break
     reports = []
+    solved = set()
     for comp in _components(constrained, free):
         spans = sorted(comp)
-        f0 = {sp: float(paths[sp]["path"].objective) for sp in spans}
+        solved |= set(spans)
+        f0 = {sp: float(start[sp]["path"].objective) for sp in spans}
         f1 = {sp: float(best[sp]["path"].objective) for sp in spans}
 
         def touch(k):
@@ -419,7 +547,7 @@ def avoid_scene(plan, problems: list, choice, voxels: dict, paths: dict, *,
                           for k, v in sorted(remaining.items(), key=lambda kv: kv[0][2])
                           if touch(k)],
             "collision_free": not any(touch(k) for k in remaining)})
-    return best, reports
+    return {k: v for k, v in best.items() if k in paths or k in solved}, reports
 
 
 def _placed_proxy(proxy, transform):
@@ -638,6 +766,9 @@ class SceneResult:
     paths: dict = field(default_factory=dict)   # `scene_paths`, `avoid_scene`
     collisions: list = field(default_factory=list)   # `avoid_scene` reports
     watch: list = field(default_factory=list)   # `watch_report`, per key
+    refined: list | None = None   # SearchResult per key on the fine grid (`refine_scene`)
+    refinement: dict | None = None   # what the refinement did: done, fine_poses, reason
+    shifts: dict | None = None   # key index -> `scene_shifts` record (keys with a shift)
 
     def timeline_json(self) -> dict:
         tl = self.plan.timeline
@@ -647,6 +778,8 @@ class SceneResult:
                             for a in actors} for t in range(tl.n_frames)]}
 
     def result_json(self) -> dict:
+        from .edit import _add_shift_and_refined
+
         keys = []
         for i, (s, p) in enumerate(zip(self.searches, self.problems)):
             entry = s.to_json()
@@ -661,6 +794,7 @@ class SceneResult:
                                "index": int(self.choice.indices[i])}
             entry["frames"] = {"timeline": [seg.start, seg.stop],
                                **{a: list(seg.source[a]) for a in spec.between}}
+            _add_shift_and_refined(entry, i, self.shifts, self.refined)
             keys.append(entry)
         return {
             "script": str(Path(self.plan.script.source).absolute()),
@@ -670,7 +804,8 @@ class SceneResult:
             "key": keys,
             "transitional": [self._path_json(k, v) for k, v in self.paths.items()],
             "collisions": self.collisions,
-            "choice": {"objective": "relative", **self.choice.summary()},
+            "choice": {"objective": "relative", **self.choice.summary(),
+                       **({"refinement": self.refinement} if self.refinement else {})},
             "metrics": self._metrics(),
             "timing": {k: round(float(v), 4) for k, v in self.timing.items()},
             "versions": versions(),
@@ -691,28 +826,44 @@ class SceneResult:
     @staticmethod
     def _path_json(span: tuple, rec: dict) -> dict:
         (actor, start, stop), path = span, rec["path"]
-        return {"actor": actor, "between_keys": [int(rec["before"]), int(rec["after"])],
+        return {"actor": actor, "between_keys": [None if rec[k] is None else int(rec[k])
+                                                 for k in ("before", "after")],
                 "frames": {"timeline": [int(start), int(stop)]},
                 "method": path.method, "objective": float(path.objective),
                 "status": path.status, "success": bool(path.success),
                 "iterations": int(path.iterations),
                 "jump": {"metres": float(path.jump_distance), "degrees": float(path.jump_deg)}}
 
-    def write(self, out) -> Path:
-        """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically)."""
+    def write(self, out, *, meshes: bool = False, usd: bool = False) -> Path:
+        """Write result.json, timeline.json, solutions/NAME.csv into `out` (atomically); with
+        `meshes` every actor's edited frames as PLY (``meshes/``), with `usd` ``scene.usdc``
+        (`mhvcsp.export`)."""
         from .io import atomic_output_dir
 
         with atomic_output_dir(out, keep=("cache", "renders")) as tmp:
-            self.write_into(tmp)
+            self.write_into(tmp, meshes=meshes, usd=usd)
         return Path(out).absolute()
 
-    def write_into(self, folder: Path) -> None:
+    def write_into(self, folder: Path, *, meshes: bool = False, usd: bool = False) -> None:
         from .io import write_json
 
         folder = Path(folder)
+        if meshes or usd:
+            from . import export
+
+            t0 = time.perf_counter()
+            if meshes:
+                export.write_meshes(self, folder / "meshes")
+            if usd:
+                export.write_usd(self, folder / "scene.usdc")
+            self.timing["export"] = time.perf_counter() - t0
         (folder / "solutions").mkdir(parents=True, exist_ok=True)
-        for s in self.searches:
-            s.group.to_csv(folder / "solutions" / f"{s.name}.csv")
+        for i, s in enumerate(self.searches):
+            group, dt = (self.shifts[i]["group"] if self.shifts is not None and i in self.shifts
+                         else (s.group, None))
+            group.to_csv(folder / "solutions" / f"{s.name}.csv", dt=dt)
+        for s in self.refined or ():
+            s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
         write_json(folder / "result.json", self.result_json())
 
@@ -745,15 +896,6 @@ def placement_truth(result) -> dict | None:
             "worst_deg": max((r["error_deg"] for r in rows), default=0.0)}
 
 
-def _refuse_unsupported(script) -> None:
-    for k in script.keys:
-        if k.shift is not None:
-            raise ScriptError(f"{script.source}: key[{k.index}].shift: time shifts are not yet "
-                              f"supported in a scene of {len(script.actors)} actors; remove it")
-    if script.grid.refine:
-        raise ScriptError(f"{script.source}: grid.refine: sub-grid refinement is not yet "
-                          f"supported in a scene of {len(script.actors)} actors; remove it")
-
 
 def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache | None = None,
                cycles: str = "error", progress=None) -> SceneResult:
@@ -765,15 +907,31 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     plan = plan_edit(script)
-    _refuse_unsupported(plan.script)
     timing["load"] = time.perf_counter() - t0
+    shifted: dict = {}
     searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
-                                     progress=progress, timing=timing)
+                                     progress=progress, timing=timing, shifted=shifted)
     t1 = time.perf_counter()
     progress("choose", 0, 1)
-    choice = choose(plan, problems, searches, cycles=cycles, workers=workers)
+    shifts = None
+    if shifted:
+        plan, problems, searches, shifts = scene_shifts(plan, problems, searches, shifted,
+                                                        cycles=cycles)
+        timing["shift_choice"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+    exclude = fidelity_filter(plan, problems, workers=workers)
+    choice = choose(plan, problems, searches, cycles=cycles, workers=workers, exclude=exclude)
     progress("choose", 1, 1)
     timing["choice"] = time.perf_counter() - t1
+    refined = refinement = None
+    if plan.script.grid.refine is None:
+        refinement = {"done": False, "reason": SCENE_REFINE_OFF}
+    elif plan.script.grid.refine:
+        t1 = time.perf_counter()
+        refined, choice, refinement = refine_scene(plan, problems, searches, choice,
+                                                   cycles=cycles, exclude=exclude,
+                                                   workers=workers, progress=progress)
+        timing["refine"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     progress("paths", 0, 1)
     voxels = scene_voxels(plan, workers=workers)
@@ -783,7 +941,8 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     progress("paths", 1, 1)
     timing["paths"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    paths, collisions = avoid_scene(plan, problems, choice, voxels, paths)
+    paths, collisions = avoid_scene(plan, problems, choice, voxels, paths,
+                                    ends=scene_ends(plan, choice, voxels))
     transforms = scene_transforms(plan, problems, choice, paths)
     timing["collisions"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -793,12 +952,15 @@ def edit_scene(script, *, workers: int | None = None, client=None, cache: Cache 
     timing["total"] = time.perf_counter() - t0
     return SceneResult(plan=plan, problems=problems, searches=searches, choice=choice,
                        transforms=transforms, timing=timing, check=check, paths=paths,
-                       collisions=collisions, watch=watch)
+                       collisions=collisions, watch=watch, refined=refined,
+                       refinement=refinement, shifts=shifts)
 
 
 def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,
-                   cycles: str = "error", progress=None) -> SceneResult:
-    """`mhvcsp edit` of a multi-party script: the cache in ``out/cache``, written atomically."""
+                   cycles: str = "error", meshes: bool = False, usd: bool = False,
+                   progress=None) -> SceneResult:
+    """`mhvcsp edit` of a multi-party script: the cache in ``out/cache``, written atomically
+    (`meshes`, `usd` as `SceneResult.write`)."""
     from .io import atomic_output_dir, check_output_dir
 
     out = check_output_dir(out)
@@ -806,6 +968,6 @@ def run_scene_edit(script_path, out, *, workers: int | None = None, client=None,
         cache = Cache(tmp / "cache", previous=out / "cache")
         result = edit_scene(script_path, workers=workers, client=client, cache=cache,
                             cycles=cycles, progress=progress)
-        result.write_into(tmp)
+        result.write_into(tmp, meshes=meshes, usd=usd)
         cache.adopt_previous()
     return result

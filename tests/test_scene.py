@@ -18,7 +18,7 @@ import pytest
 from mhvcsp.choice.scene import CycleError
 from mhvcsp.geometry.rigid import apply_edit, compose_edits, invert_edit, wrap_deg, wrap_deg360
 
-from scenes import TRIANGLE_CAPTURES, group_truth, write_group_scene
+from scenes import TRIANGLE, TRIANGLE_CAPTURES, group_truth, write_group_scene
 
 STEP, STEP_DEG = 0.02, 10.0
 
@@ -98,7 +98,8 @@ def test_mhvcsp_edit_writes_a_three_actor_run(group, tmp_path):
     script, result = group
     out = tmp_path / "run"
     run = subprocess.run([sys.executable, "-m", "mhvcsp", "edit", str(script), "--out", str(out),
-                          "--workers", "1"], capture_output=True, text=True, timeout=600)
+                          "--workers", "1", "--meshes", "--usd", "--gltf"],
+                         capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "3 actors, anchor A" in run.stdout and "cycle B-A-C-B closed by BC: consistent" in run.stdout
     assert "no pair of actors overlaps in any of the 36 timeline frames" in run.stdout
@@ -116,6 +117,35 @@ def test_mhvcsp_edit_writes_a_three_actor_run(group, tmp_path):
     for s in result.searches:
         lines = (out / "solutions" / f"{s.name}.csv").read_text().splitlines()
         assert lines[0] == "x,y,phi,L,theta_A,theta_B" and len(lines) == len(s.group) + 1
+    _check_scene_exports(script, out, frames)
+
+
+def _check_scene_exports(script, out, frames):
+    """--meshes, --usd and --gltf of a scene: every actor's frame as its source body moved by its
+    timeline transform (PLY and USD), and one glb node per actor and frame."""
+    import struct
+
+    import trimesh
+    from pxr import Usd
+
+    n, t = len(frames), 20
+    stage = Usd.Stage.Open(str(out / "scene.usdc"))
+    for a in "ABC":
+        src = frames[t][a]["source"]
+        body = trimesh.load(script.parent / a / f"body_{src:04d}.ply", process=False)
+        moved = trimesh.transform_points(body.vertices, np.array(frames[t][a]["transform"]))
+        mesh = trimesh.load(out / "meshes" / f"{a}_{t:04d}.ply", process=False)
+        np.testing.assert_allclose(mesh.vertices[:len(moved)], moved, atol=1e-5)
+        points = stage.GetPrimAtPath(f"/Scene/{a}").GetAttribute("points")
+        assert len(points.GetTimeSamples()) == n
+        np.testing.assert_allclose(np.array(points.Get(t))[:len(moved)], moved, atol=1e-4)
+    assert len(list((out / "meshes").glob("*.ply"))) == 3 * n
+    data = (out / "scene.glb").read_bytes()
+    size = struct.unpack("<I", data[12:16])[0]
+    gltf = json.loads(data[20:20 + size])
+    root = gltf["nodes"][0]
+    assert [gltf["nodes"][i]["name"] for i in root["children"]] == \
+        [f"{a}_{k:04d}" for a in "ABC" for k in range(n)]
 
 
 def test_an_inconsistent_cycle_stops_the_edit(tmp_path):
@@ -362,3 +392,107 @@ def test_the_report_and_viewer_data_of_a_three_actor_run(group, tmp_path):
     data = viewer_data(RunScene(load_run(run)), explanations=False)
     assert data["actors"] == ["A", "B", "C"] and data["anchor"] == "A"
     assert [k["between"] for k in data["keys"]] == [list(k.between) for k in result.plan.script.keys]
+
+
+def test_a_key_marked_late_is_shifted_back_and_the_timeline_follows(tmp_path):
+    """C's range of the B-C handshake is marked two frames late (C = [16, 24] for the
+    handshake captured in 14..21) with ``shift = [-4, 0]``: only ``dt = -2`` lets the hands
+    meet in every frame (``always``), so it is chosen, the timeline shows C's frames 14..21
+    there, and the run writes the ``dt`` column and ``chosen.dt``."""
+    from mhvcsp.scene import edit_scene
+
+    script = write_group_scene(tmp_path / "late")
+    text = script.read_text()
+    bc = text.index('name = "BC"')
+    head, tail = text[:bc], text[bc:]
+    assert "C = [14, 22]" in tail
+    script.write_text(head + tail.replace("C = [14, 22]", "C = [16, 24]\nshift = [-4, 0]", 1))
+    result = edit_scene(script, workers=1)
+    rec = result.shifts[1]
+    assert rec["dt"] == -2 and rec["equally_good"] == [-2]
+    assert [c["dt"] for c in rec["candidates"] if c["solutions"]] == [-2]
+    seg = result.plan.timeline.keys[1]
+    assert list(result.plan.timeline.source["C"][seg.start:seg.stop]) == list(range(14, 22))
+    truth = group_truth()
+    got = result.choice.edit("C", 1)
+    assert abs(wrap_deg(got[0] - truth["C"][0])) < 1e-6
+    root = result.problems[1].B.root[:2]
+    assert np.hypot(*(apply_edit(got, root) - apply_edit(truth["C"], root))) < 0.07
+    run = result.write(tmp_path / "run")
+    res = json.loads((run / "result.json").read_text())
+    assert res["key"][1]["chosen"]["dt"] == -2 and res["key"][1]["shift"]["dt"] == -2
+    assert res["key"][1]["frames"]["C"] == [14, 22]
+    lines = (run / "solutions" / "BC.csv").read_text().splitlines()
+    assert lines[0] == "x,y,phi,L,theta_A,theta_B,dt"
+    assert len(lines) == len(result.searches[1].group) + 1
+    assert {ln.rsplit(",", 1)[1] for ln in lines[1:]} == {"-2"}
+
+
+def test_a_scene_refined_on_the_fine_grid(tmp_path):
+    """``refine = true``: every key searched again a quarter step finer around its equally good
+    family (`refine_scene`), and the scene chosen again on the refined groups: each refined
+    group lies on the fine grid and holds the coarse chosen pose (the coarse grid is part of
+    the fine one), the chosen poses are rows of the refined groups, the pair of every key stands
+    exactly as its chosen solution, and the run writes ``NAME.refined.csv``."""
+    from mhvcsp.scene import SCENE_REFINE_OFF, edit_scene
+
+    script = write_group_scene(tmp_path / "fine", slack=4.0)
+    text = script.read_text()
+    script.write_text(text.replace("refine = false\n", ""))
+    coarse = edit_scene(script, workers=1)   # not refined by default
+    assert coarse.refined is None
+    assert coarse.refinement == {"done": False, "reason": SCENE_REFINE_OFF}
+    script.write_text(text.replace("refine = false", "refine = true"))
+    result = edit_scene(script, workers=1)
+    assert result.refinement["done"] and len(result.refined) == 3
+    c = result.choice
+    for i, (s, r) in enumerate(zip(coarse.searches, result.refined)):
+        g = r.group
+        fine = STEP / 4
+        assert np.allclose((g.x - result.problems[i].A.root[0]) / fine,
+                           np.round((g.x - result.problems[i].A.root[0]) / fine), atol=1e-6)
+        assert np.allclose(g.phi / (STEP_DEG / 4), np.round(g.phi / (STEP_DEG / 4)), atol=1e-6)
+        x0, y0, p0 = coarse.choice.poses[i]
+        assert np.any((np.abs(g.x - x0) < 1e-9) & (np.abs(g.y - y0) < 1e-9)
+                      & (np.abs(wrap_deg(g.phi - p0)) < 1e-6)), s.name
+        assert np.allclose(c.poses[i], [g.x[c.indices[i]], g.y[c.indices[i]],
+                                        g.phi[c.indices[i]]])
+        first, second = result.plan.script.keys[i].between
+        rel = compose_edits(invert_edit(c.edit(first, i)), c.edit(second, i))
+        assert np.allclose(apply_edit(rel, result.problems[i].B.root[:2]), c.poses[i][:2],
+                           atol=1e-9)
+    run = result.write(tmp_path / "run")
+    res = json.loads((run / "result.json").read_text())
+    assert res["choice"]["refinement"]["done"]
+    for s, r, k in zip(result.searches, result.refined, res["key"]):
+        lines = (run / "solutions" / f"{s.name}.refined.csv").read_text().splitlines()
+        assert len(lines) == len(r.group) + 1 and k["refined"]["solutions"] == len(r.group)
+
+
+def test_a_tail_walked_into_a_standing_actor_is_re_solved(tmp_path):
+    """After its last key (A-C, frames 24..31) C walks 4 cm a frame straight at B, who stands
+    still after B-C: carried rigidly, C's tail walks into B's (the check of the rigid carry
+    overlaps), so `avoid_scene` re-solves the tails (`scene_ends`), free but for their key's
+    frame, and the scene comes out collision-free, the keys as chosen."""
+    from mhvcsp.scene import check_scene, edit_scene, scene_transforms
+
+    (bx, by, _), (cx, cy, _) = TRIANGLE["B"], TRIANGLE["C"]
+    v = 0.04 * np.array([bx - cx, by - cy]) / np.hypot(bx - cx, by - cy)
+    script = write_group_scene(tmp_path / "walk", n_frames=56, walks={"C": (32, tuple(v))})
+    result = edit_scene(script, workers=1)
+    rigid = check_scene(result.plan, scene_transforms(result.plan, result.problems,
+                                                      result.choice))
+    assert rigid["pairs"]["B-C"]["frames_overlapping"] > 0
+    assert result.check["summary"]["collision_free"], result.check["summary"]
+    tails = [sp for sp in result.paths if sp[0] in "BC" and sp[2] == result.plan.timeline.n_frames]
+    assert tails and all(result.paths[sp]["after"] is None for sp in tails)
+    assert any(seg["actor"] in "BC" for rep in result.collisions for seg in rep["segments"])
+    for a in "ABC":   # the keys are untouched
+        for i, seg in enumerate(result.plan.timeline.keys):
+            if a in result.plan.script.keys[i].between:
+                from mhvcsp.geometry.rigid import transform_4x4
+
+                assert np.allclose(result.transforms[a][seg.start:seg.stop],
+                                   transform_4x4(result.choice.edit(a, i)), atol=1e-12)
+    res = result.result_json()
+    assert any(t["between_keys"][1] is None for t in res["transitional"])
