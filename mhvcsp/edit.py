@@ -100,11 +100,11 @@ def compile_kernels(*, workers: int | None = None) -> dict:
     from .geometry import columnmap
     from .inputs import plykernel
     from .jit import compile_ahead
-    from .search import bits, cones, fidelity, kernels
+    from .search import bits, cones, fidelity, finegrid, kernels
     from .volumes import closing, frames, lut, voxel
 
     return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, kernels, bits,
-                          fidelity, cones, relative, margin), workers=workers)
+                          fidelity, cones, finegrid, relative, margin), workers=workers)
 
 
 def search_keys(
@@ -665,6 +665,20 @@ million poses a key; the paper workload's, which its 9 keys pin, 46-152 thousand
 search window). ``refine = true`` refines whatever the size."""
 
 
+def fine_regions(problems: list, searches: list, choice) -> list:
+    """Per key the `mhvcsp.search.refine.FineRegion` `_refine` searches: within one coarse
+    step of the key's equally good poses of `choice` (the chosen one without a family)."""
+    from .search.refine import fine_region
+
+    regions = []
+    for i, s in enumerate(searches):
+        rows = (np.asarray(choice.family[i]) if choice.family is not None
+                else np.array([choice.indices[i]]))
+        g = s.group
+        regions.append(fine_region(g.k[rows], g.i[rows], g.j[rows], problems[i].n_rotations))
+    return regions
+
+
 def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
             objective: str, workers: int | None, progress: Progress, forced: bool = False):
     """Sub-grid refinement (METHOD.md section 7): every key searched again on the grid a quarter
@@ -674,14 +688,9 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
     SearchResults or None, Choice, {"done", "fine_poses", "reason"?})``."""
     from .choice import choose_solutions
     from .parallel import forked_map
-    from .search.refine import FACTOR, fine_region, refine
+    from .search.refine import FACTOR, refine
 
-    regions = []
-    for i, s in enumerate(searches):
-        rows = (np.asarray(choice.family[i]) if choice.family is not None
-                else np.array([choice.indices[i]]))
-        g = s.group
-        regions.append(fine_region(g.k[rows], g.i[rows], g.j[rows], problems[i].n_rotations))
+    regions = fine_regions(problems, searches, choice)
     sizes = [int(r.poses) for r in regions]
     if not forced and max(sizes) > AUTO_REFINE_MAX_POSES:
         broad = [p.name for p, n in zip(problems, sizes) if n > AUTO_REFINE_MAX_POSES]

@@ -1,6 +1,8 @@
 """Sub-grid refinement against the reference on the fine grid (METHOD.md section 7)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -163,3 +165,43 @@ def test_frozen_heap_freezes_and_always_unfreezes():
         assert gc.get_freeze_count() > 0
         raise RuntimeError("stop")
     assert gc.get_freeze_count() == 0
+
+
+def test_offset_placements_are_place_columns_at_every_offset():
+    """`finegrid.OffsetPlacements`: B's column map at all 16 offset grids of a rotation in one
+    pass, the same arrays as `place_columns` at each grid origin (and the box of its targets),
+    at rotations about 0, 90 degrees and the last before 360 (wrapping round)."""
+    from mhvcsp.geometry.placement import Pose, place_columns
+    from mhvcsp.search.columns import ColumnsBuilder
+    from mhvcsp.search.finegrid import OffsetPlacements
+
+    problem = dataclasses.replace(_problem(), step_deg=7.5)
+    subs = [fine_problem(problem, a, b) for a in range(4) for b in range(4)]
+    fp = ColumnsBuilder(subs[0]).freeze().tables[None].footprint
+    placements = OffsetPlacements(subs, fp)
+    n_fine = 4 * problem.n_rotations
+    for k in (0, 1, 5, n_fine // 4 + 1, n_fine - 1, n_fine):
+        for sub, (target, col, box) in zip(subs, placements.at(k)):
+            c = sub.grid_origin
+            want_t, want_c = place_columns(fp, pivot=sub.pivot,
+                                           pose=Pose(c[0], c[1], k * float(sub.step_deg)))
+            assert np.array_equal(target, want_t) and np.array_equal(col, want_c)
+            assert box == (int(want_t[:, 0].min()), int(want_t[:, 0].max()),
+                           int(want_t[:, 1].min()), int(want_t[:, 1].max()))
+    # the 16 maps are not all the same: the offsets move B by fractions of a voxel
+    assert len({placed[0].tobytes() for placed in placements.at(3)}) > 1
+
+
+def test_refine_wrapping_round_rotation_zero_is_exact():
+    """A region about coarse rotation 0 holds fine rotations on both sides of 0 (``K`` near
+    ``4 n_rot``): the refinement against the reference pose by pose over the region."""
+    problem = _problem((Visibility(half_angle=60.0),))
+    coarse = search(problem, workers=1)
+    g = coarse.group
+    rows = np.flatnonzero(g.k == 0)[:2]
+    assert len(rows)
+    region = fine_region(g.k[rows], g.i[rows], g.j[rows], problem.n_rotations)
+    assert max(region.rotations) == 4 * problem.n_rotations - 1 and 0 in region.rotations
+    res = refine(problem, region)
+    ref = _reference(problem, region)
+    assert res.group.keys() == ref and len(ref) > len(rows)

@@ -167,13 +167,17 @@ class RotationResult:
     j: np.ndarray
 
 
-def evaluate_rotation(prep: Prepared, k: int) -> RotationResult:
-    """Every stage of the cascade for rotation index `k`; exact on the grid."""
+def evaluate_rotation(prep: Prepared, k: int, *, placer: Placer | None = None
+                      ) -> RotationResult:
+    """Every stage of the cascade for rotation index `k`; exact on the grid. `placer`: B placed
+    at `k` for ``prep.problem`` when the caller made it (sub-grid refinement places every
+    offset grid of a rotation at once)."""
     rng = prep.windows[k]
     if rng is None:
         return RotationResult(k, (0,) * len(prep.stage_names), np.zeros(0, np.int64),
                               np.zeros(0, np.int64))
-    rotation = Rotation(prep.problem, k, prep.s, rng, Placer(prep.problem, prep.b, k))
+    rotation = Rotation(prep.problem, k, prep.s, rng,
+                        Placer(prep.problem, prep.b, k) if placer is None else placer)
     candidates = Candidates.whole_window(rng)
     counts = [candidates.mask.size]
     off = prep.off_grid.within(rng)

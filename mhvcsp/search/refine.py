@@ -77,10 +77,12 @@ def refine(problem, region: FineRegion) -> SearchResult:
     The group's ``k, i, j`` are fine indices (``phi = k step_deg / factor``, B's root at
     ``C^A_xy + (i, j) step_xy / factor``), rows sorted by them; survivors are summed over the
     offset grids (their windows cover the region's box with whole coarse steps, a little more
-    than the region, and the poses outside it are dropped).
+    than the region, and the poses outside it are dropped before their values are formed).
+    Per rotation, B is placed at every offset grid's origin in one pass
+    (`mhvcsp.search.finegrid`).
     """
-    from . import cascade, collect
-    from .executors import run_rotations
+    from . import cascade, explain_survivors, relative_of_grid_poses
+    from .finegrid import GivenPlacer, OffsetPlacements
 
     t0 = time.perf_counter()
     f = region.factor
@@ -88,34 +90,46 @@ def refine(problem, region: FineRegion) -> SearchResult:
     # coarse indices covering the box for every offset a in 0..f-1: I = f i' + a
     win = Window(i=(-((f - 1 - I0) // f), I1 // f), j=(-((f - 1 - J0) // f), J1 // f),
                  rotations=region.rotations)
-    base = None
-    parts, survivors = [], None
-    for a in range(f):
-        for b in range(f):
-            sub = fine_problem(problem, a, b, f)
-            if base is None:
-                base = prep = cascade.prepare(sub, window=win)
-            else:   # only the coarse indices whose fine ones I = f i + a lie in the region
-                prep = cascade.with_offset(base, sub, window=Window(
-                    i=(-((a - I0) // f), (I1 - a) // f), j=(-((b - J0) // f), (J1 - b) // f)))
-            r = collect(sub, prep, run_rotations(prep, workers=1), t0)
-            g = r.group
-            I, J = f * g.i + a, f * g.j + b
-            keep = (I >= I0) & (I <= I1) & (J >= J0) & (J <= J1)
-            parts.append((g, keep, I, J))
-            counts = np.array([n for _, n in r.survivors], dtype=np.int64)
-            survivors = counts if survivors is None else survivors + counts
-    names = [n for n, _ in r.survivors]
-    cols = {c: np.concatenate([getattr(g, c)[keep] for g, keep, _, _ in parts])
-            for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k")}
-    I = np.concatenate([I[keep] for _, keep, I, _ in parts])
-    J = np.concatenate([J[keep] for _, keep, _, J in parts])
+    offsets = [(a, b) for a in range(f) for b in range(f)]
+    subs = [fine_problem(problem, a, b, f) for a, b in offsets]
+    base = cascade.prepare(subs[0], window=win)
+    # only the coarse indices whose fine ones I = f i + a lie in the region
+    preps = [base] + [cascade.with_offset(base, sub, window=Window(
+        i=(-((a - I0) // f), (I1 - a) // f), j=(-((b - J0) // f), (J1 - b) // f)))
+        for (a, b), sub in zip(offsets[1:], subs[1:])]
+    placements = OffsetPlacements(subs, base.b.tables[None].footprint)
+    results = [[] for _ in offsets]
+    for k in base.rotations:
+        if all(prep.windows[k] is None for prep in preps):
+            results[0].append(cascade.evaluate_rotation(base, k))   # counts of nothing
+            continue
+        for o, placed in enumerate(placements.at(k)):
+            prep = preps[o]
+            results[o].append(cascade.evaluate_rotation(
+                prep, k, placer=GivenPlacer(prep.problem, prep.b, k, placed)))
+    survivors = np.sum([r.counts for rs in results for r in rs], axis=0, dtype=np.int64)
+    cols = {c: [] for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k")}
+    I_parts, J_parts = [], []
+    for (a, b), sub, rs in zip(offsets, subs, results):
+        k, i, j = (np.concatenate(v) for v in zip(*(
+            (np.full(len(r.i), r.k, np.int64), r.i, r.j) for r in rs)))
+        I, J = f * i + a, f * j + b
+        keep = (I >= I0) & (I <= I1) & (J >= J0) & (J <= J1)
+        k, i, j = k[keep], i[keep], j[keep]
+        o = sub.grid_origin
+        step = float(sub.step_xy)
+        L, ta, tb = relative_of_grid_poses(sub, i, j, k)
+        for c, v in zip(cols, (o[0] + i * step, o[1] + j * step,
+                               k * float(sub.step_deg) % 360.0, L, ta, tb, k)):
+            cols[c].append(v)
+        I_parts.append(I[keep])
+        J_parts.append(J[keep])
+    cols = {c: np.concatenate(v) for c, v in cols.items()}
+    I, J = np.concatenate(I_parts), np.concatenate(J_parts)
     order = np.lexsort((J, I, cols["k"]))
     group = SolutionGroup(*(cols[c][order] for c in ("x", "y", "phi", "L", "theta_A",
                                                        "theta_B", "k")), I[order], J[order])
-    survivors = tuple((n, int(c)) for n, c in zip(names, survivors))
-    from . import explain_survivors
-
+    survivors = tuple((n, int(c)) for n, c in zip(base.stage_names, survivors))
     status = "ok" if len(group) else "empty"
     return SearchResult(name=problem.name, status=status, group=group, survivors=survivors,
                         seconds=time.perf_counter() - t0,
