@@ -205,3 +205,13 @@ def test_refine_wrapping_round_rotation_zero_is_exact():
     res = refine(problem, region)
     ref = _reference(problem, region)
     assert res.group.keys() == ref and len(ref) > len(rows)
+
+
+def test_refine_far_from_every_solution_is_empty_and_explained():
+    """A region where B cannot reach A: no fine pose, every offset grid's window counted, and
+    the explanation of an empty group."""
+    problem = _problem()
+    region = fine_region([0], [60], [60], problem.n_rotations)
+    res = refine(problem, region)
+    assert len(res.group) == 0 and res.status == "empty" and res.explanation
+    assert res.survivors[0] == ("window", region.poses)

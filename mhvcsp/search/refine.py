@@ -107,12 +107,17 @@ def refine(problem, region: FineRegion) -> SearchResult:
             prep = preps[o]
             results[o].append(cascade.evaluate_rotation(
                 prep, k, placer=GivenPlacer(prep.problem, prep.b, k, placed)))
-    survivors = np.sum([r.counts for rs in results for r in rs], axis=0, dtype=np.int64)
+    survivors = np.zeros(len(base.stage_names), dtype=np.int64)
+    for rs in results:
+        for r in rs:
+            survivors += r.counts
     cols = {c: [] for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k")}
     I_parts, J_parts = [], []
     for (a, b), sub, rs in zip(offsets, subs, results):
-        k, i, j = (np.concatenate(v) for v in zip(*(
-            (np.full(len(r.i), r.k, np.int64), r.i, r.j) for r in rs)))
+        none = np.zeros(0, np.int64)
+        k = np.concatenate([none] + [np.full(len(r.i), r.k, np.int64) for r in rs])
+        i = np.concatenate([none] + [r.i for r in rs])
+        j = np.concatenate([none] + [r.j for r in rs])
         I, J = f * i + a, f * j + b
         keep = (I >= I0) & (I <= I1) & (J >= J0) & (J <= J1)
         k, i, j = k[keep], i[keep], j[keep]
