@@ -23,6 +23,7 @@ an atomic output folder.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import time
@@ -385,12 +386,13 @@ class EditResult:
         from .io import write_json
 
         folder = Path(folder)
+        jobs = []
         if solutions:
             (folder / "solutions").mkdir(parents=True, exist_ok=True)
-            for name, (group, dt) in self.solution_groups().items():
-                group.to_csv(folder / "solutions" / f"{name}.csv", dt=dt)
-            for s in self.refined or ():
-                s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
+            jobs = [(group, folder / "solutions" / f"{name}.csv", dt)
+                    for name, (group, dt) in self.solution_groups().items()]
+            jobs += [(s.group, folder / "solutions" / f"{s.name}.refined.csv", None)
+                     for s in self.refined or ()]
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
         if self.roots:
             write_json(folder / "roots.json", self.roots_json(), indent=None)
@@ -403,7 +405,27 @@ class EditResult:
             if usd:
                 export.write_usd(self, folder / "scene.usdc")
         self.timing["export"] = time.perf_counter() - t0
-        write_json(folder / "result.json", self.result_json())
+        write_json(folder / "result.json", _write_csvs_beside(jobs, self.result_json))
+
+
+def _write_csvs_beside(jobs: list, summary: Callable[[], Any]) -> Any:
+    """``SolutionGroup.to_csv`` of every ``(group, path, dt)`` job and ``summary()`` (result.json:
+    its metrics cast rays, about 1.5 s on the paper workload) on forked processes, the summary
+    and then the largest groups first (a million rows take about 2 s to format); the summary's
+    value."""
+    from .parallel import forked_map
+
+    tasks = [summary] + [functools.partial(_write_one_csv, *j)
+                         for j in sorted(jobs, key=lambda j: -len(j[0]))]
+    return forked_map(_call, tasks, one_by_one=True)[0]
+
+
+def _call(fn: Callable[[], Any]) -> Any:
+    return fn()
+
+
+def _write_one_csv(group, path, dt) -> None:
+    group.to_csv(path, dt=dt)
 
 
 def _add_shift_and_refined(entry: dict, i: int, shifts: dict | None,
