@@ -186,8 +186,8 @@ def test_seen_table_kernel_equals_per_voxel_test(seed):
         nq = 40
         shifts = np.zeros((nq, 3), np.int64)
         shifts[:, :2] = rng.integers(-12, 12, (nq, 2))
-        got = cones.any_seen_from_table(*tree.arrays(), shifts, p, apex, axis, cos_half,
-                                        half_rad, rmax, free.basis, free.delta, free.start,
+        got = cones.any_seen_from_table(*tree.arrays(), cones.all_open(), shifts, p, apex, axis,
+                                        cos_half, half_rad, rmax, free.basis, free.delta, free.start,
                                         free.free, *coarse, tab, table.lo)
         tree_ans = cones.any_seen_in_cone_tree(
             *tree.arrays(), shifts, p, np.repeat(apex[None], nq, axis=0), axis, cos_half,

@@ -26,7 +26,7 @@ from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_bricks",
            "any_in_cone_tree", "any_seen_in_cone_tree", "free_depth", "coarse_free",
-           "any_seen_from_table", "any_in_placed_tree"]
+           "any_seen_from_table", "any_in_placed_tree", "all_open"]
 
 BRICK = 8
 SUPER = 4
@@ -250,11 +250,10 @@ def source_bricks(ijk: np.ndarray, col_start: np.ndarray, pitch: float) -> Sourc
 def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
     """Entries ``(x, y, v0, v1)`` of the placed bricks: every source entry once per target
     column that copies its column."""
-    out_start, filled, t_start, targets = _placed_starts(txy, tsrc, ncols, b_start, e_col)
+    out_start, _, t_start, targets = _placed_starts(txy, tsrc, ncols, b_start, e_col)
     entries = np.empty((out_start[-1], 4), dtype=np.int64)
-    lazy = (filled, b_start, e_col, e_v0, e_v1, t_start, targets, txy)
-    for b in range(b_start.shape[0] - 1):
-        _open_brick(b, out_start, entries, lazy)
+    # the bricks' entries follow each other: one pass over the source entries
+    _write_entries(0, e_col.shape[0], 0, e_col, e_v0, e_v1, t_start, targets, txy, entries)
     return out_start, entries
 
 
@@ -293,10 +292,16 @@ def _open_brick(b, b_start, entries, lazy):
     filled = lazy[0]
     if filled.shape[0] == 0 or filled[b]:
         return
-    src_start, e_col, e_v0, e_v1, t_start, targets, txy = (lazy[1], lazy[2], lazy[3], lazy[4],
-                                                           lazy[5], lazy[6], lazy[7])
-    q = b_start[b]
-    for e in range(src_start[b], src_start[b + 1]):
+    src_start = lazy[1]
+    _write_entries(src_start[b], src_start[b + 1], b_start[b], lazy[2], lazy[3], lazy[4],
+                   lazy[5], lazy[6], lazy[7], entries)
+    filled[b] = True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _write_entries(e0, e1, q, e_col, e_v0, e_v1, t_start, targets, txy, entries):
+    """Write the placed entries of source entries ``e0:e1`` from row `q` of `entries` on."""
+    for e in range(e0, e1):
         col = e_col[e]
         for u in range(t_start[col], t_start[col + 1]):
             c = targets[u]
@@ -305,10 +310,9 @@ def _open_brick(b, b_start, entries, lazy):
             entries[q, 2] = e_v0[e]
             entries[q, 3] = e_v1[e]
             q += 1
-    filled[b] = True
 
 
-def _all_open() -> tuple:
+def all_open() -> tuple:
     """The `lazy` argument of a tree whose entries are all written."""
     one = np.zeros(1, dtype=np.int64)
     none = np.zeros(0, dtype=np.int64)
@@ -318,14 +322,25 @@ def _all_open() -> tuple:
 
 @njit(cache=True, nogil=True)
 def _cone_trig(half_rad, margin):
-    """``(4,)``: cos and sin of ``half_rad + margin`` and of ``half_rad - margin``, what
+    """4-tuple: cos and sin of ``half_rad + margin`` and of ``half_rad - margin``, what
     `_sphere` compares with (no inverse trigonometric function per sphere)."""
-    out = np.empty(4)
-    out[0] = np.cos(half_rad + margin)
-    out[1] = np.sin(half_rad + margin)
-    out[2] = np.cos(half_rad - margin)
-    out[3] = np.sin(half_rad - margin)
-    return out
+    return (np.cos(half_rad + margin), np.sin(half_rad + margin), np.cos(half_rad - margin),
+            np.sin(half_rad - margin))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _vec(a):
+    """A ``(3,)`` array as a 3-tuple: the kernels pass cones' vectors to their helpers as
+    tuples, which numba passes by value (an array argument costs two atomic reference count
+    updates per call, the most of what a sphere test cost)."""
+    return (a[0], a[1], a[2])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _mat(m):
+    """A ``(3, 3)`` array as a tuple of row tuples (as `_vec`)."""
+    return ((m[0, 0], m[0, 1], m[0, 2]), (m[1, 0], m[1, 1], m[1, 2]),
+            (m[2, 0], m[2, 1], m[2, 2]))
 
 
 @njit(cache=True, nogil=True)
@@ -399,9 +414,9 @@ def coarse_free(free, *, rings: int = 4, sectors: int = 128):
 def free_depth(dx, dy, dz, basis, delta, start, free):
     """The free depth (metres) of the ray whose bin holds the direction ``(dx, dy, dz)``:
     `mhvcsp.geometry.rays.FreeDepths.bins` with the viewer's (placed) `basis` ``(3, 3)``."""
-    x = dx * basis[1, 0] + dy * basis[1, 1] + dz * basis[1, 2]
-    y = dx * basis[2, 0] + dy * basis[2, 1] + dz * basis[2, 2]
-    z = dx * basis[0, 0] + dy * basis[0, 1] + dz * basis[0, 2]
+    x = dx * basis[1][0] + dy * basis[1][1] + dz * basis[1][2]
+    y = dx * basis[2][0] + dy * basis[2][1] + dz * basis[2][2]
+    z = dx * basis[0][0] + dy * basis[0][1] + dz * basis[0][2]
     theta = np.arctan2(np.hypot(x, y), z)
     K = start.shape[0] - 2
     k = np.int64(np.floor(theta / delta + 0.5))
@@ -437,7 +452,7 @@ def _voxel_seen_within(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_
     return d < free_depth(dx, dy, dz, basis, delta, start, free)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
                 basis, delta, start, free):
     """Is voxel `v` of entry `e` inside the cone (and, with a table, nearer than its ray's
@@ -477,9 +492,9 @@ def _free_range(cx, cy, cz, rho, apex, basis, delta, K, cmin, cmax, pad, G):
     D = np.sqrt(dx * dx + dy * dy + dz * dz)
     if D <= rho:
         return 0.0, np.inf
-    x = dx * basis[1, 0] + dy * basis[1, 1] + dz * basis[1, 2]
-    y = dx * basis[2, 0] + dy * basis[2, 1] + dz * basis[2, 2]
-    z = dx * basis[0, 0] + dy * basis[0, 1] + dz * basis[0, 2]
+    x = dx * basis[1][0] + dy * basis[1][1] + dz * basis[1][2]
+    y = dx * basis[2][0] + dy * basis[2][1] + dz * basis[2][2]
+    z = dx * basis[0][0] + dy * basis[0][1] + dz * basis[0][2]
     h = np.hypot(x, y)
     theta = np.arctan2(h, z)
     # the sphere's angular radius asin(rho / D) and the azimuth half-width of its cap,
@@ -545,13 +560,24 @@ def _first_in_cone(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, m
     return -1
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex, axis, trig, max_range):
+    """`_sphere` of brick `b` moved by ``(ox, oy, oz)`` metres; -1 also for an empty brick."""
+    if b_start[b] == b_start[b + 1]:
+        return -1
+    return _sphere(b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2] + oz, b_radius[b],
+                   apex, axis, trig, max_range, 1e-9, np.inf)
+
+
 @njit(cache=True, nogil=True)
-def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz, pitch,
-               apex, axis, cos_half, trig, max_range, basis, delta, start, free, cmin, cmax,
-               pad, G, lazy):
-    """``(r, v)``: r = -1: no centre of brick `b` in the cone (or seen); -2: all of them
-    (sphere inside, and nearer than every free depth it may meet); else the entry whose voxel
-    `v` is inside (and seen). The brick's entries are written first if `lazy` has not.
+def _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz,
+               pitch, apex, axis, cos_half, trig, max_range, basis, delta, start, free, cmin,
+               cmax, pad, G, lazy):
+    """``(r, v)``: r = -1: no centre of non-empty brick `b` in the cone (or seen); -2: all of
+    them (sphere inside, and nearer than every free depth it may meet); else the entry whose
+    voxel `v` is inside (and seen). The brick's entries are written first if `lazy` has not.
+    ``state >= 0``: `_brick_state`, which the callers test first (a call passes some twenty
+    arrays, dearer than the sphere test that culls most bricks).
 
     With occlusion, the free-depth bounds of the brick (`_free_range`) and of a column entry
     of two layers or more are looked up only once one of their centres is found inside the
@@ -559,14 +585,9 @@ def _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entrie
     """
     lo = b_start[b]
     hi = b_start[b + 1]
-    if lo == hi:
-        return -1, -1
     cx = b_centre[b, 0] + ox
     cy = b_centre[b, 1] + oy
     cz = b_centre[b, 2] + oz
-    state = _sphere(cx, cy, cz, b_radius[b], apex, axis, trig, max_range, 1e-9, np.inf)
-    if state < 0:
-        return -1, -1
     _open_brick(b, b_start, entries, lazy)
     occl = cmin.shape[1] > 0
     if not occl:
@@ -692,7 +713,7 @@ def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_sta
                      int(G), _ALL_OPEN)
 
 
-_ALL_OPEN = _all_open()
+_ALL_OPEN = all_open()
 
 
 @ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
@@ -718,6 +739,8 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
     out = np.zeros(n, dtype=np.bool_)
     ns = s_centre.shape[0]
     trig = _cone_trig(half_rad, 1e-9)
+    axis = _vec(axis)
+    basis = _mat(basis)
     last_b = -1
     last_e = -1
     last_v = -1
@@ -727,7 +750,7 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
     hist_v = np.full(_HISTORY, -1, dtype=np.int64)
     h = 0
     for q in range(n):
-        apex = apexes[q]
+        apex = (apexes[q, 0], apexes[q, 1], apexes[q, 2])
         s_x = shifts[q, 0]
         s_y = shifts[q, 1]
         s_z = shifts[q, 2]
@@ -744,10 +767,14 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
             if v >= 0:
                 found = True
                 last_v = v
+        state = -1
         if not found and last_b >= 0:
-            r, v = _brick_hit(last_b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
-                              entries, vz, pitch, apex, axis, cos_half, trig, max_range,
-                              basis, delta, start, free, cmin, cmax, pad, G, lazy)
+            state = _brick_state(last_b, ox, oy, oz, b_centre, b_radius, b_start, apex, axis,
+                                 trig, max_range)
+        if state >= 0:
+            r, v = _brick_hit(last_b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius,
+                              b_start, entries, vz, pitch, apex, axis, cos_half, trig,
+                              max_range, basis, delta, start, free, cmin, cmax, pad, G, lazy)
             if r != -1:
                 found = True
                 if r >= 0:
@@ -777,10 +804,14 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                 for b in range(s_start[si], s_start[si + 1]):
                     if b == last_b:
                         continue
-                    r, v = _brick_hit(b, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius,
-                                      b_start, entries, vz, pitch, apex, axis, cos_half,
-                                      trig, max_range, basis, delta, start, free, cmin,
-                                      cmax, pad, G, lazy)
+                    state = _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex,
+                                         axis, trig, max_range)
+                    if state < 0:
+                        continue
+                    r, v = _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre,
+                                      b_radius, b_start, entries, vz, pitch, apex, axis,
+                                      cos_half, trig, max_range, basis, delta, start, free,
+                                      cmin, cmax, pad, G, lazy)
                     if r != -1:
                         found = True
                         last_b = b
@@ -803,7 +834,7 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
 # ---------------------------------------------------------------------------------------------
 # a fixed viewer (A): its answers per grid voxel remembered (`SeenTable`)
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half, max_range,
               basis, delta, start, free, tab, tlo):
     """The `_voxel_seen` answers for the layers `em` (bit ``l``: layer ``8 zb + l``) of
@@ -830,7 +861,7 @@ def _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half, max
     return c & em & 255
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
                 delta, start, free, tab, tlo):
     """`_entry_hit` (no z shift) answered from the memo: an entry's layers lie in one z-brick
@@ -860,10 +891,7 @@ def _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start, entries, vz, p
                 axis, cos_half, trig, max_range, basis, delta, start, free, cmin, cmax, pad, G,
                 tab, tlo):
     """``(e, v)``: an entry of brick `b` and its voxel `v` seen (`_entry_seen`), or (-1, -1);
-    the brick's sphere culls what lies outside the cone."""
-    if _sphere(b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2], b_radius[b], apex,
-               axis, trig, max_range, 1e-9, np.inf) < 0:
-        return -1, -1
+    the caller has culled the brick by its sphere (`_brick_state`)."""
     if b_start[b + 1] - b_start[b] >= _SCAN_BOUND and _occluded(
             b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2], b_radius[b], apex, basis,
             delta, start, cmin, cmax, pad, G):
@@ -876,13 +904,22 @@ def _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start, entries, vz, p
     return -1, -1
 
 
+@ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
+       "int64[:, ::1], int64[::1], "
+       "Tuple((boolean[::1], int64[::1], int64[::1], int64[::1], int64[::1], int64[::1], "
+       "int64[::1], int64[:, ::1])), int64[:, ::1], float64, float64[::1], float64[::1], "
+       "float64, float64, float64, float64[:, ::1], float64, int64[::1], float64[::1], "
+       "float64[:, :, ::1], float64[:, :, ::1], float64[::1], int64, uint16[:, :, ::1], "
+       "int64[::1])")
 @njit(cache=True, nogil=True)
 def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
-                        shifts, pitch, apex, axis, cos_half, half_rad, max_range, basis, delta,
-                        start, free, cmin, cmax, pad, G, tab, tlo):
+                        lazy, shifts, pitch, apex, axis, cos_half, half_rad, max_range, basis,
+                        delta, start, free, cmin, cmax, pad, G, tab, tlo):
     """`any_seen_in_cone_tree` for one fixed cone (apex ``(3,)``, shifts in x and y only, the
     z shift ignored), with the memo ``tab, tlo`` of a `SeenTable` (filled as it goes) in place
     of per-voxel tests and of the free-depth bounds of bricks. ``(n,) bool``, the same answers.
+    `lazy`: as `any_in_placed_tree` (`SourceBricks.placed_lazy`), or `all_open()` for a tree
+    whose entries are all written.
 
     Tried first: the entry that answered the previous query, then earlier ones, then the tree;
     super-bricks outside the cone or hidden (`_occluded`) are skipped.
@@ -891,6 +928,9 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
     out = np.zeros(n, dtype=np.bool_)
     ns = s_centre.shape[0]
     trig = _cone_trig(half_rad, 1e-9)
+    apex = _vec(apex)
+    axis = _vec(axis)
+    basis = _mat(basis)
     hist = np.full(_HISTORY, -1, dtype=np.int64)      # entries that answered, newest at h - 1
     h = 0
     for q in range(n):
@@ -918,6 +958,10 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
                                      start, cmin, cmax, pad, G)):
                     continue
                 for b in range(s_start[si], s_start[si + 1]):
+                    if _brick_state(b, ox, oy, 0.0, b_centre, b_radius, b_start, apex, axis,
+                                    trig, max_range) < 0:
+                        continue
+                    _open_brick(b, b_start, entries, lazy)
                     e, v = _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start,
                                        entries, vz, pitch, apex, axis, cos_half, trig,
                                        max_range, basis, delta, start, free, cmin, cmax,

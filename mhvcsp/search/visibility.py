@@ -87,22 +87,22 @@ class VisibilityStage:
         shifts = np.zeros((len(cand), 3), dtype=np.int64)
         shifts[:, :2] = cand * s
         apex_a_rep = np.repeat(np.asarray(self.apex_a, float)[None], len(cand), axis=0)
-        if self.free_a is None:   # few bricks are opened: write only theirs
-            b_tree, lazy = self.b_bricks.placed_lazy(ptxy, psrc, R, pivot_xy, to_xy)
-            a_sees = cones.any_in_placed_tree(*b_tree.arrays(), lazy, shifts, p, apex_a_rep,
-                                              self.axis_a, cos_half, half, rmax)
-        else:
+        f = self.free_a
+        if f is not None and self.seen_a is None:
             b_tree = self.b_bricks.placed(ptxy, psrc, R, pivot_xy, to_xy)
-            f = self.free_a
-            if self.seen_a is None:
-                a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
-                                                     self.axis_a, cos_half, half, rmax, f.basis,
-                                                     f.delta, f.start, f.free, *self.coarse_a)
+            a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
+                                                 self.axis_a, cos_half, half, rmax, f.basis,
+                                                 f.delta, f.start, f.free, *self.coarse_a)
+        else:   # few bricks are opened: write only theirs
+            b_tree, lazy = self.b_bricks.placed_lazy(ptxy, psrc, R, pivot_xy, to_xy)
+            if f is None:
+                a_sees = cones.any_in_placed_tree(*b_tree.arrays(), lazy, shifts, p,
+                                                  apex_a_rep, self.axis_a, cos_half, half, rmax)
             else:
                 a_sees = cones.any_seen_from_table(
-                    *b_tree.arrays(), shifts, p, np.asarray(self.apex_a, float), self.axis_a,
-                    cos_half, half, rmax, f.basis, f.delta, f.start, f.free, *self.coarse_a,
-                    *self._a_table())
+                    *b_tree.arrays(), lazy, shifts, p, np.asarray(self.apex_a, float),
+                    self.axis_a, cos_half, half, rmax, f.basis, f.delta, f.start, f.free,
+                    *self.coarse_a, *self._a_table())
         b_sees = np.zeros(len(cand), dtype=bool)
         sel = np.flatnonzero(a_sees)
         if len(sel) and self.free_b is None:
