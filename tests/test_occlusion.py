@@ -159,6 +159,19 @@ def _random_viewer(rng, own_ijk, p, tilt):
                                          pitch=p, clearance=0.05)
 
 
+def _random_own_viewer(seed):
+    """`_random_viewer` of a random own volume at 0.02 m: ``(rng, p, apex, axis, half, free,
+    coarse_free(free), K)``."""
+    from mhvcsp.search import cones
+
+    rng = np.random.default_rng(seed)
+    p = 0.02
+    own_ijk = np.unique(rng.integers(0, 14, (int(rng.integers(20, 200)), 3))
+                        + np.array([4, -7, -7]), axis=0)
+    apex, axis, half, free = _random_viewer(rng, own_ijk, p, 0.5)
+    return rng, p, apex, axis, half, free, cones.coarse_free(free), free.start.shape[0] - 2
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_seen_table_kernel_equals_per_voxel_test(seed):
@@ -205,6 +218,52 @@ def test_seen_table_kernel_equals_per_voxel_test(seed):
     assert (tab & 255).any() == got.any()      # the whole grid covered: the memo answered
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_entry_hit_is_the_middle_of_the_first_run_of_seen_voxels(seed):
+    """`cones._entry_hit` (its voxel loop tests scalars, the ray's lookup only between the
+    bounds) against `_voxel_seen` voxel by voxel: the middle of the first run of accepted
+    voxels, a run counted up to 64 voxels, or -1; with and without occlusion, with the free
+    depth bounds of the entry (`_free_range`) and without."""
+    from mhvcsp.search import cones
+
+    rng, p, apex, axis, half, free, (cmin, cmax, pad, G), K = _random_own_viewer(seed)
+    cos_half = float(np.cos(np.radians(half)))
+    a, x = tuple(apex), tuple(axis)
+    basis = tuple(tuple(r) for r in free.basis)
+    for _ in range(20):
+        n = int(rng.integers(1, 120))
+        vz = np.sort(rng.choice(np.arange(-40, 90), n, replace=False)).astype(np.int64)
+        entries = np.array([[int(rng.integers(0, 30)), int(rng.integers(-15, 15)), 0, n]],
+                           dtype=np.int64)
+        rmax = float(rng.choice([-1.0, 0.3]))
+        tables = [(np.zeros(1, np.int64), np.zeros(0))]
+        tables.append((free.start, free.free))
+        for start, fr in tables:
+            bounds = [(0.0, np.inf)]
+            if len(fr):
+                ez = (0.5 * (vz[0] + vz[-1]) + 0.5) * p
+                ex = (entries[0, 0] + 0.5) * p
+                ey = (entries[0, 1] + 0.5) * p
+                er = 0.5 * (vz[-1] - vz[0]) * p * (1 + 1e-12)
+                bounds.append(cones._free_range(ex, ey, ez, er, a, basis, free.delta, K, cmin,
+                                                cmax, pad, G))
+            for near, far in bounds:
+                seen = [cones._voxel_seen(0, v, 0, 0, 0, entries, vz, p, a, x, cos_half, rmax,
+                                          basis, free.delta, start, fr) for v in range(n)]
+                want = -1
+                for v in range(n):
+                    if seen[v]:
+                        w = v + 1
+                        while w < n and w < v + 64 and seen[w]:
+                            w += 1
+                        want = (v + w - 1) // 2
+                        break
+                got = cones._entry_hit(0, 0, 0, 0, entries, vz, p, a, x, cos_half, rmax, basis,
+                                       free.delta, start, fr, near, far)
+                assert got == want, (near, far, seen)
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_free_range_bounds_the_free_depth_of_every_direction_into_the_sphere(seed):
@@ -214,13 +273,7 @@ def test_free_range_bounds_the_free_depth_of_every_direction_into_the_sphere(see
     test directions drawn on the sphere's surface as well as inside it."""
     from mhvcsp.search import cones
 
-    rng = np.random.default_rng(seed)
-    p = 0.02
-    own_ijk = np.unique(rng.integers(0, 14, (int(rng.integers(20, 200)), 3))
-                        + np.array([4, -7, -7]), axis=0)
-    apex, axis, _half, free = _random_viewer(rng, own_ijk, p, 0.5)
-    cmin, cmax, pad, G = cones.coarse_free(free)
-    K = free.start.shape[0] - 2
+    rng, p, apex, axis, _half, free, (cmin, cmax, pad, G), K = _random_own_viewer(seed)
     for _ in range(20):
         d = rng.normal(size=3)
         d = axis + rng.uniform(0, 1.5) * d / np.linalg.norm(d)

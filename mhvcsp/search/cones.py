@@ -461,6 +461,26 @@ def _voxel_seen(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, m
                               max_range, basis, delta, start, free, 0.0, np.inf)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _centre_code(cx, cy, cz, apex, axis, cos_half, max_range, occl, near, far):
+    """`_voxel_seen_within` of a centre, but for the ray's lookup: 0 not seen, 1 seen, 2 in the
+    cone at a distance in ``[near, far)``, seen when nearer than its ray's free depth (scalars
+    only: an inlined helper with array arguments updates their reference counts per call)."""
+    if not centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
+        return 0
+    if not occl:
+        return 1
+    dx = cx - apex[0]
+    dy = cy - apex[1]
+    dz = cz - apex[2]
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if d < near:
+        return 1
+    if d >= far:
+        return 0
+    return 2
+
+
 @njit(cache=True, nogil=True)
 def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
                basis, delta, start, free, near=0.0, far=np.inf):
@@ -469,16 +489,27 @@ def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_r
     where the first of the run lies at the edge of what is seen). ``near, far``: bounds of
     the free depths, as `_voxel_seen_within`."""
     v1 = entries[e, 3]
-    for v in range(entries[e, 2], v1):
-        if _voxel_seen_within(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                              max_range, basis, delta, start, free, near, far):
-            w = v + 1
-            while w < v1 and w < v + 64 and _voxel_seen_within(
-                    e, w, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
-                    basis, delta, start, free, near, far):
-                w += 1
-            return (v + w - 1) // 2
-    return -1
+    cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
+    cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
+    occl = free.shape[0] > 0
+    first = -1
+    w = entries[e, 2]
+    while w < v1 and (first < 0 or w < first + 64):
+        cz = (np.float64(vz[w] + s_z) + 0.5) * pitch
+        code = _centre_code(cx, cy, cz, apex, axis, cos_half, max_range, occl, near, far)
+        if code == 2:
+            dx = cx - apex[0]
+            dy = cy - apex[1]
+            dz = cz - apex[2]
+            code = 1 if np.sqrt(dx * dx + dy * dy + dz * dz) < free_depth(
+                dx, dy, dz, basis, delta, start, free) else 0
+        if first < 0:
+            if code == 1:
+                first = w
+        elif code != 1:
+            break
+        w += 1
+    return -1 if first < 0 else (first + w - 1) // 2
 
 
 @njit(cache=True, nogil=True)
