@@ -893,16 +893,24 @@ def _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half, max
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _layer_mask(e, entries, vz):
+    """``(zb, em)``: the z-brick of entry `e` and its layers in it as bits (bit ``l``: layer
+    ``8 zb + l``)."""
+    zb = vz[entries[e, 2]] // BRICK
+    em = np.int64(0)
+    for v in range(entries[e, 2], entries[e, 3]):
+        em |= np.int64(1) << (vz[v] - zb * BRICK)
+    return zb, em
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
                 delta, start, free, tab, tlo):
     """`_entry_hit` (no z shift) answered from the memo: an entry's layers lie in one z-brick
     (`_column_brick_starts`), so one lookup."""
     v0 = entries[e, 2]
     v1 = entries[e, 3]
-    zb = vz[v0] // BRICK
-    em = np.int64(0)
-    for v in range(v0, v1):
-        em |= np.int64(1) << (vz[v] - zb * BRICK)
+    zb, em = _layer_mask(e, entries, vz)
     bits = _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half,
                      max_range, basis, delta, start, free, tab, tlo)
     if bits < 0:
@@ -963,6 +971,8 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
     axis = _vec(axis)
     basis = _mat(basis)
     hist = np.full(_HISTORY, -1, dtype=np.int64)      # entries that answered, newest at h - 1
+    hist_zb = np.zeros(_HISTORY, dtype=np.int64)      # their z-brick and layer mask
+    hist_em = np.zeros(_HISTORY, dtype=np.int64)
     h = 0
     for q in range(n):
         s_x = shifts[q, 0]
@@ -971,12 +981,29 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
         oy = s_y * pitch
         found = False
         for u in range(1, min(h, _HISTORY) + 1):
-            e = hist[(h - u) % _HISTORY]
-            if _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range,
-                           basis, delta, start, free, tab, tlo) >= 0:
+            k = (h - u) % _HISTORY
+            e = hist[k]
+            # the memo's cell read here when it answers every layer (no call: `_entry_seen`'s
+            # array arguments would cost their reference counts), else `_entry_seen`
+            x = entries[e, 0] + s_x - tlo[0]
+            y = entries[e, 1] + s_y - tlo[1]
+            z = hist_zb[k] - tlo[2]
+            em = hist_em[k]
+            known = False
+            if (0 <= x < tab.shape[0] and 0 <= y < tab.shape[1] and 0 <= z < tab.shape[2]):
+                c = np.int64(tab[x, y, z])
+                if em & ~(c >> 8) == 0:
+                    known = True
+                    seen = (c & em & 255) != 0
+            if not known:
+                seen = _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half,
+                                   max_range, basis, delta, start, free, tab, tlo) >= 0
+            if seen:
                 found = True
                 if u > 1:
                     hist[h % _HISTORY] = e
+                    hist_zb[h % _HISTORY] = hist_zb[k]
+                    hist_em[h % _HISTORY] = em
                     h += 1
                 break
         if not found:
@@ -1000,6 +1027,8 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
                     if e >= 0:
                         found = True
                         hist[h % _HISTORY] = e
+                        hist_zb[h % _HISTORY], hist_em[h % _HISTORY] = _layer_mask(e, entries,
+                                                                                   vz)
                         h += 1
                         break
                 if found:
