@@ -93,10 +93,11 @@ def _save_search(problem, cache: Cache, result) -> None:
     })
 
 
-def compile_kernels(*, workers: int | None = None) -> dict:
+def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None) -> dict:
     """Every numba kernel the edit calls, compiled where numba's cache lacks it on `workers`
     forked processes and loaded here, before any stage or worker needs it
-    (`mhvcsp.jit.compile_ahead`; ``{"compiled", "loaded"}``)."""
+    (`mhvcsp.jit.compile_ahead`; ``{"compiled", "loaded"}``). With a `plan`, only the kernels
+    of the stages it runs: occlusion where a key asks for it, refinement where the grid does."""
     from .choice import margin, relative
     from .geometry import columnmap
     from .inputs import plykernel
@@ -104,8 +105,14 @@ def compile_kernels(*, workers: int | None = None) -> dict:
     from .search import bits, cones, fidelity, finegrid, kernels
     from .volumes import closing, frames, lut, voxel
 
+    skip = set()
+    if plan is not None:
+        if not any(k.visibility is not None and k.visibility.occlusion for k in plan.script.keys):
+            skip.add("occlusion")
+        if not plan.script.grid.refine:
+            skip.add("refine")
     return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, kernels, bits,
-                          fidelity, cones, finegrid, relative, margin), workers=workers)
+                          fidelity, cones, finegrid, relative, margin), workers=workers, skip=skip)
 
 
 def search_keys(
@@ -132,7 +139,7 @@ def search_keys(
     from .search import search_many
 
     t0 = time.perf_counter()
-    compile_kernels(workers=workers)
+    compile_kernels(workers=workers, plan=plan)
     timing["jit"] = time.perf_counter() - t0
 
     problems = []

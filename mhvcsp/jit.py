@@ -12,30 +12,34 @@ types still compiles where it happens, as without it.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Collection, Sequence
 
 __all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache"]
 
 
-def ahead(*signatures: str) -> Callable:
+def ahead(*signatures: str, stage: str | None = None) -> Callable:
     """Decorator (above ``@njit``): the numba signatures (strings, e.g. ``"(float64[:, ::1],
-    int64)"``) this kernel is called with from Python; `compile_ahead` compiles them."""
+    int64)"``) this kernel is called with from Python; `compile_ahead` compiles them. A kernel
+    of an optional `stage` (``"occlusion"``, ``"refine"``) is left out where the caller says
+    that stage does not run (`compile_ahead`'s `skip`)."""
     def mark(dispatcher):
         dispatcher.ahead_signatures = tuple(signatures)
+        dispatcher.ahead_stage = stage
         return dispatcher
     return mark
 
 
-def ahead_signatures(*modules) -> list[tuple[Any, tuple]]:
+def ahead_signatures(*modules, skip: Collection[str] = ()) -> list[tuple[Any, tuple]]:
     """``[(dispatcher, argument types)]`` of every `ahead` signature of the kernels of
-    `modules`, in module and definition order."""
+    `modules`, in module and definition order, but those of the stages in `skip`."""
     from numba.core import sigutils
 
     out = []
     for m in modules:
         for fn in vars(m).values():
             if (not hasattr(fn, "overloads")   # not a dispatcher (NUMBA_DISABLE_JIT)
-                    or fn.py_func.__module__ != m.__name__):   # imported from another module
+                    or fn.py_func.__module__ != m.__name__   # imported from another module
+                    or getattr(fn, "ahead_stage", None) in skip):
                 continue
             for sig in getattr(fn, "ahead_signatures", ()):
                 args, _ = sigutils.normalize_signature(sig)
@@ -58,11 +62,11 @@ def _cached(fn, args: tuple, index: dict) -> bool:
         return False
 
 
-def missing_from_cache(*modules) -> list[tuple[Any, tuple]]:
-    """The `ahead_signatures` of `modules` neither compiled in this process nor in numba's
-    on-disk cache for the kernels' current code."""
+def missing_from_cache(*modules, skip: Collection[str] = ()) -> list[tuple[Any, tuple]]:
+    """The `ahead_signatures` of `modules` (but the stages in `skip`) neither compiled in this
+    process nor in numba's on-disk cache for the kernels' current code."""
     index: dict = {}
-    return [(fn, args) for fn, args in ahead_signatures(*modules)
+    return [(fn, args) for fn, args in ahead_signatures(*modules, skip=skip)
             if args not in fn.overloads and not _cached(fn, args, index)]
 
 
@@ -86,15 +90,17 @@ def _compile_one(item: tuple) -> int:
     return 1
 
 
-def compile_ahead(modules: Sequence, *, workers: int | None = None) -> dict:
+def compile_ahead(modules: Sequence, *, workers: int | None = None,
+                  skip: Collection[str] = ()) -> dict:
     """Compile the `ahead` signatures of the kernels of `modules` that numba's cache lacks, on
     `workers` forked processes (the largest first; each writes the cache), then load every
     signature into this process (`mhvcsp.parallel.load_cached_kernels`). Where processes
-    cannot be forked, or with one worker or one kernel to compile, they compile here.
+    cannot be forked, or with one worker or one kernel to compile, they compile here. Kernels
+    of the stages in `skip` are not compiled (they compile when first called, if ever).
     Returns ``{"compiled": n, "loaded": n}``."""
     from .parallel import can_fork, default_workers, forked_map, load_cached_kernels
 
-    missing = missing_from_cache(*modules)
+    missing = missing_from_cache(*modules, skip=skip)
     missing.sort(key=lambda item: -_weight(item[0]))
     workers = default_workers() if workers is None else int(workers)
     if len(missing) > 1 and workers > 1 and can_fork():
@@ -103,6 +109,6 @@ def compile_ahead(modules: Sequence, *, workers: int | None = None) -> dict:
         for item in missing:
             _compile_one(item)
     loaded = load_cached_kernels(*modules)
-    for fn, args in missing_from_cache(*modules):   # the cache is not writable: compile here
+    for fn, args in missing_from_cache(*modules, skip=skip):   # the cache is not writable
         fn.compile(args)
     return {"compiled": len(missing), "loaded": loaded}

@@ -87,9 +87,37 @@ def test_the_edit_compiles_every_module_with_signatures(monkeypatch):
     from mhvcsp import edit, jit
 
     seen = []
-    monkeypatch.setattr(jit, "compile_ahead", lambda modules, workers=None: seen.extend(modules))
+    monkeypatch.setattr(jit, "compile_ahead",
+                        lambda modules, workers=None, skip=(): seen.extend(modules))
     edit.compile_kernels(workers=1)
     assert {m.__name__ for m in _kernel_modules()} <= {m.__name__ for m in seen}
+
+
+def test_the_kernels_of_a_stage_the_plan_does_not_run_are_left_out(monkeypatch):
+    """Occlusion's and refinement's kernels are compiled ahead only for a plan that uses them
+    (`mhvcsp warm`, without a plan, compiles them all)."""
+    from types import SimpleNamespace
+
+    from mhvcsp import edit, jit
+    from mhvcsp.search import cones, finegrid
+
+    skipped = []
+    monkeypatch.setattr(jit, "compile_ahead",
+                        lambda modules, workers=None, skip=(): skipped.append(set(skip)))
+    vis = SimpleNamespace(occlusion=False)
+    grid = SimpleNamespace(refine=False)
+    plan = SimpleNamespace(script=SimpleNamespace(keys=[SimpleNamespace(visibility=None),
+                                                        SimpleNamespace(visibility=vis)],
+                                                  grid=grid))
+    edit.compile_kernels(plan=plan)
+    vis.occlusion, grid.refine = True, True
+    edit.compile_kernels(plan=plan)
+    edit.compile_kernels()
+    assert skipped == [{"occlusion", "refine"}, set(), set()]
+    names = {fn.__name__ for fn, _ in jit.ahead_signatures(cones, finegrid)}
+    left = {fn.__name__ for fn, _ in jit.ahead_signatures(cones, finegrid,
+                                                         skip={"occlusion", "refine"})}
+    assert names - left == {"any_seen_from_table", "offset_column_maps"}
 
 
 SIGNATURES = textwrap.dedent("""

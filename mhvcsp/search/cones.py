@@ -949,7 +949,7 @@ def _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start, entries, vz, p
        "int64[::1], int64[:, ::1])), int64[:, ::1], float64, float64[::1], float64[::1], "
        "float64, float64, float64, float64[:, ::1], float64, int64[::1], float64[::1], "
        "float64[:, :, ::1], float64[:, :, ::1], float64[::1], int64, uint16[:, :, ::1], "
-       "int64[::1])")
+       "int64[::1])", stage="occlusion")
 @njit(cache=True, nogil=True)
 def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                         lazy, shifts, pitch, apex, axis, cos_half, half_rad, max_range, basis,

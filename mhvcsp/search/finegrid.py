@@ -20,7 +20,7 @@ __all__ = ["offset_column_maps", "OffsetPlacements", "GivenPlacer"]
 
 
 @ahead("(float64[:, ::1], float64, float64, float64, float64, float64[:, ::1], int64[:, ::1], "
-       "float64, float64)")
+       "float64, float64)", stage="refine")
 @njit(cache=True, nogil=True)
 def offset_column_maps(cols, r00, r01, r10, r11, frac, shift, c0, c1):
     """`column_targets` of source columns ``cols (n, 2)`` at each fraction ``frac (g, 2)``,
