@@ -102,3 +102,27 @@ def test_placed_column_boxes_equal_box_of_place_columns(seed, pitch):
     empty = MHV.from_occupancy(np.zeros((0, 3), int), np.zeros((0, 1), bool), pitch=pitch)
     assert (placed_column_boxes(empty, pivot=pivot, poses=poses).tolist()
             == [[0, -1, 0, -1]] * len(poses))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1),
+       st.one_of(st.floats(0.0, 360.0), st.sampled_from([0.0, 90.0, 180.0, 270.0, 45.0, 2.0])))
+def test_compact_and_sparse_footprints_bit_identical_to_numpy(seed, phi):
+    """A body-like footprint (a filled blob with holes and stray columns, placed by the inverse
+    scan) and the same spread far apart (placed by the forward test) against the NumPy
+    formulation."""
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(np.arange(-40, 40), np.arange(-40, 40), indexing="ij"), -1)
+    g = g.reshape(-1, 2)
+    r = rng.uniform(2, 30)
+    keep = ((np.hypot(g[:, 0] - rng.uniform(-5, 5), g[:, 1] * rng.uniform(0.3, 1)) < r)
+            & (rng.random(len(g)) < 0.95)) | (rng.random(len(g)) < 0.01)
+    cols = g[keep] + rng.integers(-200, 200, 2)
+    for spread in (1, 1000):
+        ijk = np.concatenate([cols * spread, rng.integers(0, 5, (len(cols), 1))], axis=1)
+        mhv = MHV.from_occupancy(ijk, np.ones((len(ijk), 2), bool), pitch=0.01)
+        pivot = rng.uniform(-2, 2, 3)
+        pose = Pose(float(rng.uniform(-3, 3)), float(rng.uniform(-3, 3)), phi)
+        got = place_mhv(mhv, pivot=pivot, pose=pose)
+        want = numpy_place(mhv, pivot, pose)
+        np.testing.assert_array_equal(got.ijk, want.ijk)

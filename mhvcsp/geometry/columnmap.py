@@ -64,10 +64,77 @@ def _stable_order(key):
     return order
 
 
-@ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64)")
 @njit(cache=True, nogil=True)
-def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
-    """Target columns of source columns ``cols (n, 2) float64`` (voxel indices ``i, j``).
+def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
+    """`column_targets` by the inverse map alone: every target column beside a forward image
+    whose centre maps back into a source column (of the box ``[lo_i, hi_i] x [lo_j, hi_j]``,
+    looked up in a dense grid), row by row, so in ``(i, j)`` order without a sort.
+
+    The same targets as the forward test: a target whose centre maps back into column ``q``
+    lies within ``sqrt(2) / 2`` of ``q``'s forward image, so among the 3 x 3 columns
+    `_targets_of` tests, and the test (``du = t + h0``, ``floor(r00 du + r10 dv + c0)``...) is
+    the same expression; every target maps back into one column only.
+    """
+    n = cols.shape[0]
+    ni = hi_i - lo_i + 1
+    nj = hi_j - lo_j + 1
+    grid = np.full(ni * nj, -1, dtype=np.int64)
+    for q in range(n):
+        grid[(np.int64(cols[q, 0]) - lo_i) * nj + (np.int64(cols[q, 1]) - lo_j)] = q
+    # a target lies within one column of its source's forward image: per target row, the
+    # span of the forward images of the rows beside it, one column wider each side
+    bi_lo = np.iinfo(np.int64).max
+    bi_hi = np.iinfo(np.int64).min
+    fwd = np.empty((n, 2), dtype=np.int64)
+    for q in range(n):
+        u = cols[q, 0] + 0.5 - c0
+        v = cols[q, 1] + 0.5 - c1
+        fwd[q, 0] = np.int64(np.floor(r00 * u + r01 * v + f0))
+        fwd[q, 1] = np.int64(np.floor(r10 * u + r11 * v + f1))
+        bi_lo = min(bi_lo, fwd[q, 0])
+        bi_hi = max(bi_hi, fwd[q, 0])
+    row0 = bi_lo - 1
+    nrows = bi_hi - bi_lo + 3
+    span = np.empty((nrows, 2), dtype=np.int64)
+    span[:, 0] = np.iinfo(np.int64).max
+    span[:, 1] = np.iinfo(np.int64).min
+    for q in range(n):
+        for row in range(fwd[q, 0] - 1 - row0, fwd[q, 0] + 2 - row0):
+            span[row, 0] = min(span[row, 0], fwd[q, 1] - 1)
+            span[row, 1] = max(span[row, 1], fwd[q, 1] + 1)
+    cap = 0
+    for row in range(nrows):
+        if span[row, 0] > span[row, 1]:   # no forward image beside it
+            span[row, 0] = 0
+            span[row, 1] = -1
+        cap += span[row, 1] - span[row, 0] + 1
+    h0 = 0.5 - f0
+    h1 = 0.5 - f1
+    target = np.empty((cap, 2), dtype=np.int64)
+    col = np.empty(cap, dtype=np.int64)
+    m = 0
+    for row in range(nrows):
+        du = np.float64(row0 + row) + h0
+        for t in range(span[row, 0], span[row, 1] + 1):
+            dv = np.float64(t) + h1
+            si = np.int64(np.floor(r00 * du + r10 * dv + c0)) - lo_i
+            sj = np.int64(np.floor(r01 * du + r11 * dv + c1)) - lo_j
+            if 0 <= si < ni and 0 <= sj < nj:
+                q = grid[si * nj + sj]
+                if q >= 0:
+                    target[m, 0] = row0 + row + s0
+                    target[m, 1] = t + s1
+                    col[m] = q
+                    m += 1
+    return target[:m], col[:m]
+
+
+@ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64, "
+       "int64, int64)")
+@njit(cache=True, nogil=True)
+def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
+    """Target columns of source columns ``cols (n, 2) float64`` (voxel indices ``i, j``),
+    shifted by whole columns ``(s0, s1)``.
 
     Each source column is mapped forward, ``floor(R (col + 0.5 - c) + f)``, and the 3 x 3
     target columns around it are kept when the inverse map of their centre,
@@ -76,8 +143,24 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
 
     Returns ``(target (m, 2) int64, col (m,) int64)`` sorted by target ``(i, j)`` (stable for
     equal targets, which the inverse map excludes, so the order is lexicographic).
+
+    When the source columns fill a good part of their box (a body's footprint), the targets are
+    found the other way round, with the same expressions (`_scan_targets`).
     """
     n = cols.shape[0]
+    if n:
+        lo_j = hi_j = np.int64(cols[0, 1])
+        for q in range(1, n):
+            lo_j = min(lo_j, np.int64(cols[q, 1]))
+            hi_j = max(hi_j, np.int64(cols[q, 1]))
+        lo_i = np.int64(cols[0, 0])
+        hi_i = lo_i
+        for q in range(1, n):
+            lo_i = min(lo_i, np.int64(cols[q, 0]))
+            hi_i = max(hi_i, np.int64(cols[q, 0]))
+        if (hi_i - lo_i + 1) * (hi_j - lo_j + 1) <= 16 * n + 4096:
+            return _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1,
+                                 c0, c1, s0, s1)
     ti = np.empty(9 * n, dtype=np.int64)
     tj = np.empty(9 * n, dtype=np.int64)
     tc = np.empty(9 * n, dtype=np.int64)
@@ -117,8 +200,8 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
             for cell in range(ni * nj):
                 r = grid[cell]
                 if r >= 0:
-                    target[w, 0] = ti[r]
-                    target[w, 1] = tj[r]
+                    target[w, 0] = ti[r] + s0
+                    target[w, 1] = tj[r] + s1
                     col[w] = tc[r]
                     w += 1
             return target, col
@@ -128,8 +211,8 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1):
     order = _stable_order(key)
     for w in range(m):
         r = order[w]
-        target[w, 0] = ti[r]
-        target[w, 1] = tj[r]
+        target[w, 0] = ti[r] + s0
+        target[w, 1] = tj[r] + s1
         col[w] = tc[r]
     return target, col
 

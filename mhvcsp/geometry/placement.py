@@ -140,10 +140,8 @@ def place_columns(mhv: MHV, *, pivot: np.ndarray | Sequence[float],
     c = pivot[:2] / p
     cols = _columns(mhv)[2]
     (r00, r01), (r10, r11) = R
-    target, col = column_targets(cols, float(r00), float(r01), float(r10), float(r11),
-                                 float(frac[0]), float(frac[1]), float(c[0]), float(c[1]))
-    target += shift
-    return target, col
+    return column_targets(cols, float(r00), float(r01), float(r10), float(r11), float(frac[0]),
+                          float(frac[1]), float(c[0]), float(c[1]), int(shift[0]), int(shift[1]))
 
 
 def placed_column_boxes(mhv: MHV, *, pivot: np.ndarray | Sequence[float],
