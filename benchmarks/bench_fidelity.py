@@ -45,11 +45,12 @@ def main() -> None:
         key_of = {id(ff): key for st in stages for ff, key in zip(st.fields, st.columns)}
         stats = {id(ff): [0, 0, 0.0, 0.0] for ff in fields}
 
-        def timed(cand, s, shift, image, tiles, extent, b_colmap, tsrc, *rest):
+        def timed(cand, s, shift, image, tiles, extent, sup, sup_extent, b_colmap, tsrc, *rest):
             a_sig = rest[2]
             ff = next(f for f in fields if f.a_sig is a_sig)
             t0 = time.perf_counter()
-            ok = new_verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, *rest)
+            ok = new_verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_colmap, tsrc,
+                            *rest)
             t1 = time.perf_counter()
             cols = prep.b.tables[key_of[id(ff)]]
             cells = np.argwhere(b_colmap >= 0)

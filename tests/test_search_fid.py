@@ -12,17 +12,21 @@ from mhvcsp.search import columns, fidelity, kernels
 P = 0.01
 
 
-def _random_case(seed: int, tall: bool):
+def _random_case(seed: int, tall: bool, wide: int = 1):
+    """A and B with random voxels and frames, B placed by an arbitrary column map; `wide`
+    scales the footprints (B's spans several supertiles of `fidelity.TILE` at 3)."""
     rng = np.random.default_rng(seed)
     tau = int(rng.integers(1, 100))
     zspan = 150 if tall else 9
-    a_ijk = np.unique(np.stack([rng.integers(0, 9, 400), rng.integers(0, 9, 400),
-                                rng.integers(0, zspan, 400)], 1), axis=0)
+    na, nb = 400 * wide * wide, 300 * wide * wide
+    a_ijk = np.unique(np.stack([rng.integers(0, 9 * wide, na), rng.integers(0, 9 * wide, na),
+                                rng.integers(0, zspan, na)], 1), axis=0)
     a_ijk = a_ijk[:int(rng.integers(1, len(a_ijk) + 1))]
     a = MHV.from_occupancy(a_ijk, rng.random((len(a_ijk), tau)) < rng.uniform(0.05, 0.6),
                            pitch=P, facing=(1.0, 0.0))
-    b_ijk = np.unique(np.stack([rng.integers(-3, 7, 300), rng.integers(-3, 7, 300),
-                                rng.integers(-5, zspan + 5, 300)], 1), axis=0)
+    b_ijk = np.unique(np.stack([rng.integers(-3 * wide, 7 * wide, nb),
+                                rng.integers(-3 * wide, 7 * wide, nb),
+                                rng.integers(-5, zspan + 5, nb)], 1), axis=0)
     b_ijk = b_ijk[:int(rng.integers(1, len(b_ijk) + 1))]
     b_occ = rng.random((len(b_ijk), tau)) < rng.uniform(0.05, 0.6)
     b_occ[0, 0] = True       # B has at least one column (a placement copies one)
@@ -30,36 +34,61 @@ def _random_case(seed: int, tall: bool):
     cols = columns.columns_of(b, None)
     ncols = len(cols.col_start) - 1
     # an arbitrary placement: distinct target columns, each copying some source column
-    grid = np.stack(np.meshgrid(np.arange(-4, 9), np.arange(-4, 9), indexing="ij"), -1)
+    side = np.arange(-4 * wide, 9 * wide)
+    grid = np.stack(np.meshgrid(side, side, indexing="ij"), -1)
     grid = grid.reshape(-1, 2)
     nt = int(rng.integers(1, len(grid) + 1))
     txy = np.ascontiguousarray(np.sort(rng.choice(len(grid), nt, replace=False)))
     txy = np.ascontiguousarray(grid[txy], dtype=np.int64)
     src = rng.integers(0, ncols, nt).astype(np.int64)
-    cand = rng.integers(-8, 8, (80, 2)).astype(np.int64)
+    cand = rng.integers(-8 * wide, 8 * wide, (80, 2)).astype(np.int64)
     if rng.random() < 0.5:  # sorted, as the cascade hands them: the last clash is retried
         cand = cand[np.lexsort((cand[:, 1], cand[:, 0]))]
     return a, cols, txy, src, cand
 
 
-def _new(ff, cols, txy, src, cand, s, tile):
+def _new(ff, cols, txy, src, cand, s):
     b_lo, _, b_colmap = kernels.footprint_rows(txy)
-    win = fidelity.window_or(ff.a_sig, tile)
-    image, tiles, extent = fidelity.placed_signatures(b_colmap, src, ff.b_sig, tile)
-    return fidelity.verify(cand, s, b_lo - ff.org[:2], image, tiles, extent, b_colmap, src,
-                           ff.b_colf, ff.b_layers, ff.a_sig, win, ff.a_index, ff.a_cf,
-                           ff.a_layers, tile)
+    image, tiles, extent, sup, sup_extent = fidelity.placed_signatures(b_colmap, src, ff.b_sig,
+                                                                       fidelity.TILE)
+    return fidelity.verify(cand, s, b_lo - ff.org[:2], image, tiles, extent, sup, sup_extent,
+                           b_colmap, src, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_win2,
+                           ff.a_index, ff.a_cf, ff.a_layers)
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.integers(1, 2), st.sampled_from([1, 2, 3, 8]),
-       st.booleans())
-def test_verify_equals_plain_kernel(seed, s, tile, tall):
-    a, cols, txy, src, cand = _random_case(seed, tall)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 2), st.booleans(), st.sampled_from([1, 3]))
+def test_verify_equals_plain_kernel(seed, s, tall, wide):
+    a, cols, txy, src, cand = _random_case(seed, tall, wide)
     ff = fidelity.fidelity_field(a, None, None, cols)
     plain = kernels.verify_fidelity(cand, txy, src, cols.col_start, cols.vz, cols.vf, ff.field,
                                     ff.zlo, ff.zhi, ff.org, s)
-    np.testing.assert_array_equal(_new(ff, cols, txy, src, cand, s, tile), plain)
+    np.testing.assert_array_equal(_new(ff, cols, txy, src, cand, s), plain)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_supertiles_are_the_or_of_their_tiles(seed):
+    """`placed_signatures`: tiles and supertiles are the ORs of the image over their squares of
+    `fidelity.TILE` and twice that, and the extents bound their non-zero entries."""
+    _, cols, txy, src, _ = _random_case(seed, False, 3)
+    b_sig = np.random.default_rng(seed).integers(0, 2**63, len(cols.col_start) - 1,
+                                                 dtype=np.uint64)
+    _, _, b_colmap = kernels.footprint_rows(txy)
+    image, tiles, extent, sup, sup_extent = fidelity.placed_signatures(b_colmap, src, b_sig,
+                                                                       fidelity.TILE)
+    for blocks, ext, side in ((tiles, extent, fidelity.TILE), (sup, sup_extent,
+                                                               2 * fidelity.TILE)):
+        for t in range(blocks.shape[0]):
+            for u in range(blocks.shape[1]):
+                block = image[t * side:(t + 1) * side, u * side:(u + 1) * side]
+                assert int(blocks[t, u]) == int(np.bitwise_or.reduce(block.reshape(-1),
+                                                                     initial=0))
+            nz = np.flatnonzero(blocks[t])
+            if len(nz):
+                assert ext[t].tolist() == [nz[0], nz[-1]]
+            else:
+                assert ext[t, 0] > ext[t, 1]
 
 
 def _brute_signatures(occ_zt: np.ndarray, bz: int, bt: int, ntb: int) -> int:
@@ -120,12 +149,12 @@ def test_known_clash_and_miss():
     src = np.zeros(1, np.int64)
     cand = np.array([[0, 0], [1, 0], [0, -1]], np.int64)
     # layer 5: A at frame 0, B at 1-2; layer 6: A at frame 2, B at 0: never the same frame
-    np.testing.assert_array_equal(_new(ff, cols, txy, src, cand, 1, 8), [True, True, True])
+    np.testing.assert_array_equal(_new(ff, cols, txy, src, cand, 1), [True, True, True])
     b2 = MHV.from_occupancy(np.array([[0, 0, 6]]), np.array([[0, 0, 1]], bool), pitch=P,
                             facing=(1.0, 0.0))
     cols2 = columns.columns_of(b2, None)
     ff2 = fidelity.fidelity_field(a, None, None, cols2)
-    np.testing.assert_array_equal(_new(ff2, cols2, txy, src, cand, 1, 8), [False, True, True])
+    np.testing.assert_array_equal(_new(ff2, cols2, txy, src, cand, 1), [False, True, True])
 
 
 @settings(max_examples=20, deadline=None)

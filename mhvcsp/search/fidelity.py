@@ -10,13 +10,14 @@ hundreds of columns, so every column also carries a 64-bit *signature*: bit
 frame of frame block ``t // bt`` (layers counted from A's field, ``nzb x ntb <= 64`` blocks
 over the field's layers and the ``tau`` frames). A clash sets the same bit on both sides, so:
 
-* B's placed columns are laid out as a dense ``(nbx, nby)`` signature image per rotation, and
-  in *tiles* of ``T x T`` columns OR-ed together;
-* A's image is OR-ed over every ``T x T`` window (`window_or`), so one AND of a B tile with
-  A's window at the tile's landing corner says whether any column of the tile can clash;
-* only tiles that pass are opened, only column pairs whose signatures meet are tested exactly,
-  and the first clash ends the candidate;
-* the column pair that clashed last is tried first, then the tile rows from its row on:
+* B's placed columns are laid out as a dense ``(nbx, nby)`` signature image per rotation, in
+  *tiles* of ``T x T`` columns OR-ed together, and in *supertiles* of ``2 x 2`` tiles;
+* A's image is OR-ed over every ``T x T`` and every ``2T x 2T`` window (`window_or`), so one
+  AND of a B (super)tile with A's window at its landing corner says whether any column of it
+  can clash;
+* only supertiles that pass are opened, then only their tiles that pass, then only column
+  pairs whose signatures meet are tested exactly, and the first clash ends the candidate;
+* the column pair that clashed last is tried first, then the supertile rows from its row on:
   neighbouring candidates (sorted by translation) usually clash at the same place.
 
 Every test before the layer sets only skips what cannot clash, so the result is exactly
@@ -43,9 +44,11 @@ __all__ = ["FidelityStage", "FidelityField", "prepare", "fidelity_field", "bit_r
            "frame_layers", "field_tables", "source_tables", "placed_signatures", "verify"]
 
 TILE = 4
-"""Side of the square tiles of B's placed columns (columns). On the paper keys 3 to 6 are about
-equally fast; 2 and 8 are up to 1.9 times slower (too many tile tests, too many tiles opened),
-16 up to 3.6 times."""
+"""Side of the square tiles of B's placed columns (columns; supertiles have twice the side). On
+the paper keys 3 to 6 are about equally fast; 2 and 8 are up to 1.9 times slower (too many tile
+tests, too many tiles opened), 16 up to 3.6 times (measured before the supertiles, which took
+the fidelity kernel from 1.04 s to 0.79 s over the 9 paper keys). A compile-time constant of
+`verify`: its divisions and loops by the tile side compile to shifts and unrolled loops."""
 
 
 def signature_blocks(nz: int, tau: int) -> tuple[int, int, int, int]:
@@ -166,13 +169,14 @@ def window_or(sig, tile):
 @ahead("(int64[:, ::1], int64[::1], uint64[::1], int64)")
 @njit(cache=True, nogil=True)
 def placed_signatures(b_colmap, tsrc, src_sig, tile):
-    """Signature image of B's placed columns and its tiles.
+    """Signature image of B's placed columns, its tiles and its supertiles.
 
     ``b_colmap (nbx, nby)`` is the row of each placed column in ``tsrc`` (-1 where none, as made
     by `mhvcsp.search.kernels.footprint_rows`), ``src_sig`` the `source_signatures`. Returns
-    ``image (nbx, nby)``, ``tiles (ceil(nbx / tile), ceil(nby / tile))`` (OR over each tile) and
+    ``image (nbx, nby)``, ``tiles (ceil(nbx / tile), ceil(nby / tile))`` (OR over each tile),
     ``extent (ntx, 2) int64``: first and last non-zero tile of each tile row (first > last if
-    none).
+    none), and the same of the supertiles of ``2 x 2`` tiles: ``sup (ceil(ntx / 2),
+    ceil(nty / 2))`` and ``sup_extent``.
     """
     nbx, nby = b_colmap.shape
     image = np.zeros((nbx, nby), dtype=np.uint64)
@@ -186,6 +190,20 @@ def placed_signatures(b_colmap, tsrc, src_sig, tile):
                 g = src_sig[tsrc[c]]
                 image[r, y] = g
                 tiles[r // tile, y // tile] |= g
+    nsx = (ntx + 1) // 2
+    nsy = (nty + 1) // 2
+    sup = np.zeros((nsx, nsy), dtype=np.uint64)
+    for t in range(ntx):
+        for u in range(nty):
+            sup[t // 2, u // 2] |= tiles[t, u]
+    return image, tiles, _extent(tiles), sup, _extent(sup)
+
+
+@njit(cache=True, nogil=True)
+def _extent(tiles):
+    """``(ntx, 2) int64``: first and last non-zero tile of each row of `tiles` (first > last
+    if none)."""
+    ntx, nty = tiles.shape
     extent = np.empty((ntx, 2), dtype=np.int64)
     for t in range(ntx):
         extent[t, 0] = nty
@@ -195,7 +213,7 @@ def placed_signatures(b_colmap, tsrc, src_sig, tile):
                 if extent[t, 0] == nty:
                     extent[t, 0] = u
                 extent[t, 1] = u
-    return image, tiles, extent
+    return extent
 
 
 @njit(cache=True, nogil=True)
@@ -305,27 +323,33 @@ def _pair_clash(ac, bc, a_colf, b_colf, a_layers, b_layers):
 
 
 @ahead("(int64[:, ::1], int64, int64[::1], uint64[:, ::1], uint64[:, ::1], int64[:, ::1], "
-       "int64[:, ::1], int64[::1], uint64[:, ::1], uint64[:, :, ::1], uint64[:, ::1], uint64[:, "
-       "::1], int64[:, ::1], uint64[:, ::1], uint64[:, :, ::1], int64)")
+       "uint64[:, ::1], int64[:, ::1], int64[:, ::1], int64[::1], uint64[:, ::1], "
+       "uint64[:, :, ::1], uint64[:, ::1], uint64[:, ::1], uint64[:, ::1], int64[:, ::1], "
+       "uint64[:, ::1], uint64[:, :, ::1])")
 @njit(cache=True, nogil=True)
-def verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, b_colf, b_layers,
-           a_sig, a_win, a_index, a_colf, a_layers, tile):
+def verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_colmap, tsrc, b_colf,
+           b_layers, a_sig, a_win, a_win2, a_index, a_colf, a_layers):
     """``ok (n,) bool``: no B voxel shares a frame with A's voxel at its place, for each
     candidate translation ``cand (n, 2)`` (grid units, ``s`` voxels per step).
 
     Placed at translation 0, B's column ``(r, y)`` of ``image``/``b_colmap`` (made by
-    `mhvcsp.search.kernels.footprint_rows` and `placed_signatures`) lands on A's field column
-    ``(r, y) + shift (2,)``; ``tsrc[b_colmap[r, y]]`` is its source column, whose frame words
-    (OR over the column) are ``b_colf`` and `frame_layers` ``b_layers`` (layers of A's field).
-    A: ``a_sig`` = `column_signatures`, ``a_win`` = `window_or` ``(a_sig, tile)``, ``a_index``,
-    ``a_colf`` and ``a_layers`` = the ``index``, ``cf`` and ``layers`` of `field_tables`.
+    `mhvcsp.search.kernels.footprint_rows` and `placed_signatures` with `TILE`) lands on A's
+    field column ``(r, y) + shift (2,)``; ``tsrc[b_colmap[r, y]]`` is its source column, whose
+    frame words (OR over the column) are ``b_colf`` and `frame_layers` ``b_layers`` (layers of
+    A's field). A: ``a_sig`` = `column_signatures`, ``a_win`` and ``a_win2`` = `window_or`
+    ``(a_sig, TILE)`` and ``(a_sig, 2 TILE)``, ``a_index``, ``a_colf`` and ``a_layers`` = the
+    ``index``, ``cf`` and ``layers`` of `field_tables`.
     """
     n = cand.shape[0]
     ok = np.ones(n, dtype=np.bool_)
     nx, ny = a_sig.shape
     nbx, nby = image.shape
     ntx = tiles.shape[0]
+    nsx = sup.shape[0]
+    tile = TILE
     p = tile - 1
+    t2 = 2 * TILE
+    p2 = t2 - 1
     last_r = -1
     last_y = 0
     for q in range(n):
@@ -341,34 +365,52 @@ def verify(cand, s, shift, image, tiles, extent, b_colmap, tsrc, b_colf, b_layer
                 continue
         if sy > ny - 1:
             continue
-        # tile rows t whose window corner tile * t + sx lies in [-p, nx), likewise columns u
+        # supertile rows a whose window corner t2 * a + sx lies in [-p2, nx), likewise columns
+        # b; tile rows t whose corner tile * t + sx lies in [-p, nx), likewise columns u
+        a0 = 0 if sx >= -p2 else (-p2 - sx + t2 - 1) // t2
+        a1 = min(nsx, (nx - 1 - sx) // t2 + 1) if sx <= nx - 1 else 0
+        blo = 0 if sy >= -p2 else (-p2 - sy + t2 - 1) // t2
+        bhi = (ny - 1 - sy) // t2
         t0 = 0 if sx >= -p else (-p - sx + tile - 1) // tile
         t1 = min(ntx, (nx - 1 - sx) // tile + 1) if sx <= nx - 1 else 0
         ulo = 0 if sy >= -p else (-p - sy + tile - 1) // tile
         uhi = (ny - 1 - sy) // tile
         clash = False
-        # tile rows from the last clash's on (wrapping): a clash near it is likelier
-        span = t1 - t0
-        first = last_r // tile - t0
+        # supertile rows from the last clash's on (wrapping): a clash near it is likelier
+        span = a1 - a0
+        first = last_r // t2 - a0
         if last_r < 0 or first < 0 or first >= span:
             first = 0
         for k in range(span):
-            t = t0 + (first + k) % span
-            xw = tile * t + sx
-            for u in range(max(extent[t, 0], ulo), min(extent[t, 1], uhi) + 1):
-                if tiles[t, u] & a_win[xw + p, tile * u + sy + p] == 0:
+            a = a0 + first + k
+            if a >= a1:
+                a -= span
+            for b in range(max(sup_extent[a, 0], blo), min(sup_extent[a, 1], bhi) + 1):
+                if sup[a, b] & a_win2[t2 * a + sx + p2, t2 * b + sy + p2] == 0:
                     continue
-                for r in range(tile * t, min(nbx, tile * t + tile)):
-                    x = r + sx
-                    if x < 0 or x >= nx:
-                        continue
-                    for yb in range(max(tile * u, -sy), min(nby, tile * u + tile, ny - sy)):
-                        if (image[r, yb] & a_sig[x, yb + sy]
-                                and _pair_clash(a_index[x, yb + sy], tsrc[b_colmap[r, yb]],
-                                                a_colf, b_colf, a_layers, b_layers)):
-                            clash = True
-                            last_r = r
-                            last_y = yb
+                for t in range(max(2 * a, t0), min(2 * a + 2, t1)):
+                    xw = tile * t + sx
+                    for u in range(max(2 * b, ulo, extent[t, 0]),
+                                   min(2 * b + 1, uhi, extent[t, 1]) + 1):
+                        if tiles[t, u] & a_win[xw + p, tile * u + sy + p] == 0:
+                            continue
+                        for r in range(tile * t, min(nbx, tile * t + tile)):
+                            x = r + sx
+                            if x < 0 or x >= nx:
+                                continue
+                            for yb in range(max(tile * u, -sy),
+                                            min(nby, tile * u + tile, ny - sy)):
+                                if (image[r, yb] & a_sig[x, yb + sy]
+                                        and _pair_clash(a_index[x, yb + sy],
+                                                        tsrc[b_colmap[r, yb]], a_colf, b_colf,
+                                                        a_layers, b_layers)):
+                                    clash = True
+                                    last_r = r
+                                    last_y = yb
+                                    break
+                            if clash:
+                                break
+                        if clash:
                             break
                     if clash:
                         break
@@ -398,6 +440,7 @@ class FidelityField:
     # (layer block, frame block) signatures of `mhvcsp.search.fidelity`
     a_sig: np.ndarray          # (nx, ny) uint64
     a_win: np.ndarray          # (nx + TILE - 1, ny + TILE - 1) uint64, `window_or`
+    a_win2: np.ndarray         # (nx + 2 TILE - 1, ny + 2 TILE - 1) uint64, the same of 2 TILE
     b_sig: np.ndarray          # (nb_cols,) uint64
     # per column and frame, the layer sets (`frame_layers`); A's columns numbered
     a_index: np.ndarray        # (nx, ny) int64, -1 where empty
@@ -410,6 +453,7 @@ class FidelityField:
         return int(self.field.nbytes + self.zlo.nbytes * 2 + self.rows.nbytes
                    + self.a_colz.nbytes + self.a_colf.nbytes + self.b_colz.nbytes
                    + self.b_colf.nbytes + self.a_sig.nbytes + self.a_win.nbytes
+                   + self.a_win2.nbytes
                    + self.b_sig.nbytes + self.a_index.nbytes + self.a_cf.nbytes
                    + self.a_layers.nbytes + self.b_layers.nbytes)
 
@@ -449,7 +493,8 @@ def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns, *,
     a_sig = column_signatures(fieldv, mhv.tau)
     return FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, bit_rows(zhi >= 0), a_colz,
                           a_colf, b_colz, b_colf, a_sig,
-                          window_or(a_sig, TILE), b_sig, a_index, a_cf,
+                          window_or(a_sig, TILE), window_or(a_sig, 2 * TILE), b_sig,
+                          a_index, a_cf,
                           a_layers, b_layers)
 
 
@@ -493,11 +538,12 @@ class FidelityStage:
             # no prefilter of overlapping footprints by runs: the tiles reject those
             # candidates as fast (measured), without a window-sized mask per field
             b_lo, _, b_colmap = placer.rows(ptxy)
-            image, tiles, extent = placed_signatures(b_colmap, psrc, ff.b_sig, TILE)
+            image, tiles, extent, sup, sup_extent = placed_signatures(b_colmap, psrc,
+                                                                      ff.b_sig, TILE)
             cand = cand[verify(
-                cand, rotation.s, b_lo[:2] - ff.org[:2], image, tiles, extent, b_colmap, psrc,
-                ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_index, ff.a_cf,
-                ff.a_layers, TILE)]
+                cand, rotation.s, b_lo[:2] - ff.org[:2], image, tiles, extent, sup,
+                sup_extent, b_colmap, psrc, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win,
+                ff.a_win2, ff.a_index, ff.a_cf, ff.a_layers)]
         return candidates.with_list(cand)
 
 
