@@ -323,6 +323,28 @@ def voxel_runs(ijk: np.ndarray, z0: int, nz: int) -> tuple[np.ndarray, np.ndarra
     return np.ascontiguousarray(runs), start
 
 
+_ALL = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _or_interval(out, row, jlo, jhi):
+    """Set bits ``jlo..jhi`` (inclusive; none if ``jlo > jhi``) of row `row` of a window bit
+    set."""
+    if jlo > jhi:
+        return
+    wlo = jlo >> 6
+    whi = jhi >> 6
+    mlo = _ALL << np.uint64(jlo & 63)
+    mhi = _ALL >> np.uint64(63 - (jhi & 63))
+    if wlo == whi:
+        out[row, wlo] |= mlo & mhi
+    else:
+        out[row, wlo] |= mlo
+        for w in range(wlo + 1, whi):
+            out[row, w] = _ALL
+        out[row, whi] |= mhi
+
+
 @ahead("(uint64[:, ::1], boolean[::1], int64[:, ::1], int64[::1], int64, int64[:, ::1], int64[::1], int64, int64, int64, int64, int64[::1])")
 @njit(cache=True, nogil=True)
 def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
@@ -346,37 +368,26 @@ def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_
             xa = a_runs[u, 0]
             ya0 = a_runs[u, 1]
             ya1 = a_runs[u, 2]
+            if s == 1:   # the common case, without divisions: a tighter loop (-11 %)
+                xa -= i0
+                ya0 -= j0
+                ya1 -= j0
+                for v in range(b_lo, b_hi):
+                    ti = xa - b_runs[v, 0]
+                    if ti < 0 or ti >= ni or not alive[ti]:
+                        continue
+                    _or_interval(out, ti, max(ya0 - b_runs[v, 2], 0),
+                                 min(ya1 - b_runs[v, 1], nj - 1))
+                continue
             for v in range(b_lo, b_hi):
                 dx = xa - b_runs[v, 0]
-                lo = ya0 - b_runs[v, 2]
-                hi = ya1 - b_runs[v, 1]
-                if s == 1:
-                    ti = dx - i0
-                    jlo = lo - j0
-                    jhi = hi - j0
-                else:
-                    if dx % s != 0:
-                        continue
-                    ti = dx // s - i0
-                    jlo = -((-lo) // s) - j0
-                    jhi = hi // s - j0
+                if dx % s != 0:
+                    continue
+                ti = dx // s - i0
                 if ti < 0 or ti >= ni or not alive[ti]:
                     continue
-                if jlo < 0:
-                    jlo = 0
-                if jhi >= nj:
-                    jhi = nj - 1
-                if jlo > jhi:
-                    continue
-                wlo = jlo >> 6
-                whi = jhi >> 6
-                for w in range(wlo, whi + 1):
-                    bits = np.uint64(0xFFFFFFFFFFFFFFFF)
-                    if w == wlo:
-                        bits &= np.uint64(0xFFFFFFFFFFFFFFFF) << np.uint64(jlo & 63)
-                    if w == whi:
-                        bits &= np.uint64(0xFFFFFFFFFFFFFFFF) >> np.uint64(63 - (jhi & 63))
-                    out[ti, w] |= bits
+                _or_interval(out, ti, max(-((b_runs[v, 2] - ya0) // s) - j0, 0),
+                             min((ya1 - b_runs[v, 1]) // s - j0, nj - 1))
 
 
 @ahead("(uint64[:, ::1], int64[:, ::1], int64[:, ::1], int64, int64[:, ::1], int64[::1], int64, "

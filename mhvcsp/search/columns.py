@@ -266,9 +266,7 @@ class Placer:
                int(org[1]) - s * j1, int(org[1]) + int(shape[1]) - 1 - s * j0)
         txy, tsrc, _ = self.part(None)
         if "box" not in self._memo:
-            self._memo["box"] = ((int(txy[:, 0].min()), int(txy[:, 0].max()),
-                                  int(txy[:, 1].min()), int(txy[:, 1].max())) if len(txy)
-                                 else (0, -1, 0, -1))
+            self._memo["box"] = tuple(kernels.columns_box(txy).tolist())
         lo_x, hi_x, lo_y, hi_y = self._memo["box"]
         if box[0] <= lo_x and hi_x <= box[1] and box[2] <= lo_y and hi_y <= box[3]:
             return self.part(key)           # nothing to drop: the part as every stage has it

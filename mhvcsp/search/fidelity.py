@@ -540,10 +540,10 @@ class FidelityStage:
             b_lo, _, b_colmap = placer.rows(ptxy)
             image, tiles, extent, sup, sup_extent = placed_signatures(b_colmap, psrc,
                                                                       ff.b_sig, TILE)
-            cand = cand[verify(
+            cand = kernels.keep_rows(cand, verify(
                 cand, rotation.s, b_lo[:2] - ff.org[:2], image, tiles, extent, sup,
                 sup_extent, b_colmap, psrc, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win,
-                ff.a_win2, ff.a_index, ff.a_cf, ff.a_layers)]
+                ff.a_win2, ff.a_index, ff.a_cf, ff.a_layers))
         return candidates.with_list(cand)
 
 

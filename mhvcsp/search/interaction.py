@@ -403,7 +403,7 @@ class InteractionStage:
                 cand, ptxy, psrc, cols.col_start, cols.vz, cols.vg, cols.vf, data.gfield,
                 data.org, data.badmask, data.ffield, data.mode, data.full, rotation.s,
                 data.zlo, data.zhi)
-            cand = cand[ok]
+            cand = kernels.keep_rows(cand, ok)
         return candidates.with_list(cand)
 
 

@@ -20,7 +20,7 @@ from ..jit import ahead
 __all__ = [
     "scatter_or", "dense_or", "restrict_columns", "centre_in_cone",
     "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
-    "any_centre_in_cone_apex",
+    "any_centre_in_cone_apex", "keep_rows", "columns_box",
 ]
 
 
@@ -44,6 +44,42 @@ def dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
     rel = keys_xyz - lo
     lin = (rel[:, 0] * shape[1] + rel[:, 1]) * shape[2] + rel[:, 2]
     scatter_or(out.reshape(-1, w), lin, np.ascontiguousarray(values, dtype=np.uint64))
+    return out
+
+
+@ahead("(int64[:, ::1], boolean[::1])")
+@njit(cache=True, nogil=True)
+def keep_rows(rows, keep):
+    """``rows[keep]`` of ``rows (n, 2) int64`` (candidate translations): NumPy's boolean
+    indexing of an inner axis of 2 costs some 40 us a call of the cascade's sizes."""
+    n = 0
+    for q in range(keep.shape[0]):
+        if keep[q]:
+            n += 1
+    out = np.empty((n, 2), dtype=np.int64)
+    m = 0
+    for q in range(keep.shape[0]):
+        if keep[q]:
+            out[m, 0] = rows[q, 0]
+            out[m, 1] = rows[q, 1]
+            m += 1
+    return out
+
+
+@ahead("(int64[:, ::1],)")
+@njit(cache=True, nogil=True)
+def columns_box(txy):
+    """``(4,) int64`` ``(x_lo, x_hi, y_lo, y_hi)`` of placed columns ``txy (nc, 2)``
+    (``(0, -1, 0, -1)`` when none)."""
+    out = np.array([0, -1, 0, -1], dtype=np.int64)
+    if txy.shape[0]:
+        out[0] = out[1] = txy[0, 0]
+        out[2] = out[3] = txy[0, 1]
+        for c in range(1, txy.shape[0]):
+            out[0] = min(out[0], txy[c, 0])
+            out[1] = max(out[1], txy[c, 0])
+            out[2] = min(out[2], txy[c, 1])
+            out[3] = max(out[3], txy[c, 1])
     return out
 
 
