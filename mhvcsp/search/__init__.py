@@ -50,7 +50,7 @@ def relative_of_grid_poses(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray)
     when that box has fewer cells than there are solutions.
     """
     from ..geometry.placement import relative_placement
-    from ..geometry.rigid import rotation_2d, signed_angle_deg
+    from ..geometry.rigid import rotation_2d
 
     step = float(problem.step_xy)
     ca = np.asarray(problem.A.root, dtype=np.float64)
@@ -64,24 +64,33 @@ def relative_of_grid_poses(problem, i: np.ndarray, j: np.ndarray, k: np.ndarray)
     uk = k[first]
     fb = rotation_2d(uk * float(problem.step_deg) % 360.0) @ np.asarray(problem.B.facing,
                                                                         dtype=np.float64)
-    fb = np.repeat(fb, np.diff(np.append(first, len(k))), axis=0)
+    counts = np.diff(np.append(first, len(k)))
     i_lo, i_hi, j_lo, j_hi = int(i.min()), int(i.max()), int(j.min()), int(j.max())
     if (i_hi - i_lo + 1) * (j_hi - j_lo + 1) >= len(k):
         x = o[0] + i * step
         y = o[1] + j * step
-        return relative_placement(ca, problem.A.facing, np.stack([x, y], -1), fb)
+        return relative_placement(ca, problem.A.facing, np.stack([x, y], -1),
+                                  np.repeat(fb, counts, axis=0))
     # d = C'^B - C^A exactly as relative_placement forms it: (origin + i step) - C^A
     di = (o[0] + np.arange(i_lo, i_hi + 1, dtype=np.int64) * step) - ca[0]
     dj = (o[1] + np.arange(j_lo, j_hi + 1, dtype=np.int64) * step) - ca[1]
     dt = np.stack(np.broadcast_arrays(di[:, None], dj[None, :]), axis=-1)
     L_t, ta_t, _ = relative_placement(np.zeros(2), problem.A.facing, dt, problem.A.facing)
     cell = (i - i_lo) * (j_hi - j_lo + 1) + (j - j_lo)
-    # theta_B in blocks: the temporaries stay small (fresh memory is slow to fault in)
+    # theta_B = signed_angle_deg(F'^B, -d), its arithmetic component by component (the same
+    # operations on the same values, so the same bits): -d of a pose is (-di[i], -dj[j]), F'^B
+    # that of its rotation; in blocks, so that the temporaries stay small (fresh memory is
+    # slow to fault in)
     tb = np.empty(len(k))
-    dt = dt.reshape(-1, 2)
+    rot = np.repeat(np.arange(len(uk)), counts)
+    fb0, fb1, ndi, ndj = fb[:, 0].copy(), fb[:, 1].copy(), -di, -dj
     for lo in range(0, len(k), _BLOCK):
         sl = slice(lo, lo + _BLOCK)
-        tb[sl] = signed_angle_deg(fb[sl], -dt[cell[sl]])
+        r = rot[sl]
+        u0, u1 = fb0[r], fb1[r]
+        v0, v1 = ndi[i[sl] - i_lo], ndj[j[sl] - j_lo]
+        ang = np.degrees(np.arctan2(u0 * v1 - u1 * v0, u0 * v0 + u1 * v1))
+        tb[sl] = np.where(ang <= -180.0, 180.0, ang)
     return L_t.reshape(-1)[cell], ta_t.reshape(-1)[cell], tb
 
 
