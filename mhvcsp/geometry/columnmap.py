@@ -226,8 +226,10 @@ def column_boxes(cols, rot, frac, c0, c1):
     targets, ``i_lo > i_hi`` when there is none; the same tests as `column_targets`
     (`_targets_of`), so the same targets."""
     nm = rot.shape[0]
+    n = cols.shape[0]
     out = np.empty((nm, 4), dtype=np.int64)
     found = np.empty((9, 2), dtype=np.int64)
+    fwd = np.empty((n, 2), dtype=np.int64)
     for k in range(nm):
         r00 = rot[k, 0]
         r01 = rot[k, 1]
@@ -235,16 +237,39 @@ def column_boxes(cols, rot, frac, c0, c1):
         r11 = rot[k, 3]
         f0 = frac[k, 0]
         f1 = frac[k, 1]
+        # a target lies within one column of its source's forward image: only the columns
+        # whose image is within two of the images' box edges can hold the box's edges, unless
+        # none of them has a target there (then every column is tested)
+        mi_lo = mj_lo = np.iinfo(np.int64).max
+        mi_hi = mj_hi = np.iinfo(np.int64).min
+        for q in range(n):
+            u = cols[q, 0] + 0.5 - c0
+            v = cols[q, 1] + 0.5 - c1
+            fwd[q, 0] = np.int64(np.floor(r00 * u + r01 * v + f0))
+            fwd[q, 1] = np.int64(np.floor(r10 * u + r11 * v + f1))
+            mi_lo = min(mi_lo, fwd[q, 0])
+            mi_hi = max(mi_hi, fwd[q, 0])
+            mj_lo = min(mj_lo, fwd[q, 1])
+            mj_hi = max(mj_hi, fwd[q, 1])
         i_lo = np.iinfo(np.int64).max
         i_hi = np.iinfo(np.int64).min
         j_lo = np.iinfo(np.int64).max
         j_hi = np.iinfo(np.int64).min
-        for q in range(cols.shape[0]):
-            for w in range(_targets_of(cols, q, r00, r01, r10, r11, f0, f1, c0, c1, found)):
-                i_lo = min(i_lo, found[w, 0])
-                i_hi = max(i_hi, found[w, 0])
-                j_lo = min(j_lo, found[w, 1])
-                j_hi = max(j_hi, found[w, 1])
+        for every in range(2):
+            for q in range(n):
+                edge = (fwd[q, 0] <= mi_lo + 2 or fwd[q, 0] >= mi_hi - 2
+                        or fwd[q, 1] <= mj_lo + 2 or fwd[q, 1] >= mj_hi - 2)
+                if edge == (every == 1):   # the second pass: the columns the first left
+                    continue
+                for w in range(_targets_of(cols, q, r00, r01, r10, r11, f0, f1, c0, c1,
+                                           found)):
+                    i_lo = min(i_lo, found[w, 0])
+                    i_hi = max(i_hi, found[w, 0])
+                    j_lo = min(j_lo, found[w, 1])
+                    j_hi = max(j_hi, found[w, 1])
+            if (i_lo <= mi_lo + 2 and i_hi >= mi_hi - 2 and j_lo <= mj_lo + 2
+                    and j_hi >= mj_hi - 2):
+                break
         out[k, 0] = i_lo
         out[k, 1] = i_hi
         out[k, 2] = j_lo
