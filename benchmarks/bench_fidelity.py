@@ -45,17 +45,16 @@ def main() -> None:
         key_of = {id(ff): key for st in stages for ff, key in zip(st.fields, st.columns)}
         stats = {id(ff): [0, 0, 0.0, 0.0] for ff in fields}
 
-        def timed(cand, s, shift, image, tiles, extent, sup, sup_extent, b_colmap, tsrc, *rest):
+        def timed(cand, s, shift, image, tiles, extent, sup, sup_extent, b_src, *rest):
             a_sig = rest[2]
             ff = next(f for f in fields if f.a_sig is a_sig)
             t0 = time.perf_counter()
-            ok = new_verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_colmap, tsrc,
-                            *rest)
+            ok = new_verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_src, *rest)
             t1 = time.perf_counter()
             cols = prep.b.tables[key_of[id(ff)]]
-            cells = np.argwhere(b_colmap >= 0)
+            cells = np.argwhere(b_src >= 0)
             txy = np.ascontiguousarray(cells + (shift + ff.org[:2]), dtype=np.int64)
-            src = np.ascontiguousarray(tsrc[b_colmap[cells[:, 0], cells[:, 1]]])
+            src = np.ascontiguousarray(b_src[cells[:, 0], cells[:, 1]])
             old = kernels.verify_fidelity(cand, txy, src, cols.col_start, cols.vz, cols.vf,
                                           ff.field, ff.zlo, ff.zhi, ff.org, s)
             t2 = time.perf_counter()

@@ -48,11 +48,10 @@ def _random_case(seed: int, tall: bool, wide: int = 1):
 
 
 def _new(ff, cols, txy, src, cand, s):
-    b_lo, _, b_colmap = kernels.footprint_rows(txy)
-    image, tiles, extent, sup, sup_extent = fidelity.placed_signatures(b_colmap, src, ff.b_sig,
-                                                                       fidelity.TILE)
+    b_lo, b_src, image, tiles, extent, sup, sup_extent = fidelity.placed_signatures(
+        txy, src, ff.b_sig, fidelity.TILE)
     return fidelity.verify(cand, s, b_lo - ff.org[:2], image, tiles, extent, sup, sup_extent,
-                           b_colmap, src, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_win2,
+                           b_src, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_win2,
                            ff.a_index, ff.a_cf, ff.a_layers)
 
 
@@ -69,14 +68,20 @@ def test_verify_equals_plain_kernel(seed, s, tall, wide):
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_supertiles_are_the_or_of_their_tiles(seed):
-    """`placed_signatures`: tiles and supertiles are the ORs of the image over their squares of
+    """`placed_signatures`: every placed column's source and signature at its place in the
+    box, nothing elsewhere; tiles and supertiles are the ORs of the image over their squares of
     `fidelity.TILE` and twice that, and the extents bound their non-zero entries."""
     _, cols, txy, src, _ = _random_case(seed, False, 3)
     b_sig = np.random.default_rng(seed).integers(0, 2**63, len(cols.col_start) - 1,
                                                  dtype=np.uint64)
-    _, _, b_colmap = kernels.footprint_rows(txy)
-    image, tiles, extent, sup, sup_extent = fidelity.placed_signatures(b_colmap, src, b_sig,
-                                                                       fidelity.TILE)
+    lo, b_src, image, tiles, extent, sup, sup_extent = fidelity.placed_signatures(
+        txy, src, b_sig, fidelity.TILE)
+    assert lo.tolist() == txy.min(axis=0).tolist()
+    assert b_src.shape == tuple(txy.max(axis=0) - lo + 1)
+    want_src = np.full(b_src.shape, -1, dtype=np.int64)
+    want_src[txy[:, 0] - lo[0], txy[:, 1] - lo[1]] = src
+    np.testing.assert_array_equal(b_src, want_src)
+    np.testing.assert_array_equal(image, np.where(want_src >= 0, b_sig[want_src], 0))
     for blocks, ext, side in ((tiles, extent, fidelity.TILE), (sup, sup_extent,
                                                                2 * fidelity.TILE)):
         for t in range(blocks.shape[0]):

@@ -231,13 +231,6 @@ class Placer:
         # column of a target is the id `place_mhv` would copy into its t_start
         return place_columns(fp, pivot=self.problem.pivot, pose=self.pose)
 
-    def rows(self, txy: np.ndarray):
-        """`kernels.footprint_rows` of placed columns `txy`, kept with them."""
-        key = ("rows", id(txy))
-        if key not in self._memo:
-            self._memo[key] = kernels.footprint_rows(txy)
-        return self._memo[key]
-
     def part(self, key: Hashable):
         """``(txy, src, columns)`` of B's table `key` (see `mhvcsp.search.kernels`).
 

@@ -168,35 +168,40 @@ def window_or(sig, tile):
 
 @ahead("(int64[:, ::1], int64[::1], uint64[::1], int64)")
 @njit(cache=True, nogil=True)
-def placed_signatures(b_colmap, tsrc, src_sig, tile):
-    """Signature image of B's placed columns, its tiles and its supertiles.
+def placed_signatures(txy, tsrc, src_sig, tile):
+    """B's placed columns as dense tables: source columns, signatures, tiles and supertiles.
 
-    ``b_colmap (nbx, nby)`` is the row of each placed column in ``tsrc`` (-1 where none, as made
-    by `mhvcsp.search.kernels.footprint_rows`), ``src_sig`` the `source_signatures`. Returns
-    ``image (nbx, nby)``, ``tiles (ceil(nbx / tile), ceil(nby / tile))`` (OR over each tile),
-    ``extent (ntx, 2) int64``: first and last non-zero tile of each tile row (first > last if
-    none), and the same of the supertiles of ``2 x 2`` tiles: ``sup (ceil(ntx / 2),
-    ceil(nty / 2))`` and ``sup_extent``.
+    ``txy (nc, 2)`` are the placed columns (at least one), ``tsrc`` their source columns,
+    ``src_sig`` the `source_signatures`. Returns ``lo (2,) int64``, the lowest ``(x, y)`` of the
+    columns, and over their box ``(nbx, nby)`` from there: ``b_src (nbx, nby) int64``, the
+    source column of each (-1 where none), ``image (nbx, nby)`` its signature, ``tiles
+    (ceil(nbx / tile), ceil(nby / tile))`` (OR over each tile), ``extent (ntx, 2) int64``: first
+    and last non-zero tile of each tile row (first > last if none), and the same of the
+    supertiles of ``2 x 2`` tiles: ``sup (ceil(ntx / 2), ceil(nty / 2))`` and ``sup_extent``.
     """
-    nbx, nby = b_colmap.shape
+    box = kernels.columns_box(txy)
+    lo = np.array([box[0], box[2]], dtype=np.int64)
+    nbx = box[1] - box[0] + 1
+    nby = box[3] - box[2] + 1
+    b_src = np.full((nbx, nby), -1, dtype=np.int64)
     image = np.zeros((nbx, nby), dtype=np.uint64)
     ntx = (nbx + tile - 1) // tile
     nty = (nby + tile - 1) // tile
     tiles = np.zeros((ntx, nty), dtype=np.uint64)
-    for r in range(nbx):
-        for y in range(nby):
-            c = b_colmap[r, y]
-            if c >= 0:
-                g = src_sig[tsrc[c]]
-                image[r, y] = g
-                tiles[r // tile, y // tile] |= g
+    for c in range(txy.shape[0]):
+        r = txy[c, 0] - lo[0]
+        y = txy[c, 1] - lo[1]
+        g = src_sig[tsrc[c]]
+        b_src[r, y] = tsrc[c]
+        image[r, y] = g
+        tiles[r // tile, y // tile] |= g
     nsx = (ntx + 1) // 2
     nsy = (nty + 1) // 2
     sup = np.zeros((nsx, nsy), dtype=np.uint64)
     for t in range(ntx):
         for u in range(nty):
             sup[t // 2, u // 2] |= tiles[t, u]
-    return image, tiles, _extent(tiles), sup, _extent(sup)
+    return lo, b_src, image, tiles, _extent(tiles), sup, _extent(sup)
 
 
 @njit(cache=True, nogil=True)
@@ -323,20 +328,19 @@ def _pair_clash(ac, bc, a_colf, b_colf, a_layers, b_layers):
 
 
 @ahead("(int64[:, ::1], int64, int64[::1], uint64[:, ::1], uint64[:, ::1], int64[:, ::1], "
-       "uint64[:, ::1], int64[:, ::1], int64[:, ::1], int64[::1], uint64[:, ::1], "
+       "uint64[:, ::1], int64[:, ::1], int64[:, ::1], uint64[:, ::1], "
        "uint64[:, :, ::1], uint64[:, ::1], uint64[:, ::1], uint64[:, ::1], int64[:, ::1], "
        "uint64[:, ::1], uint64[:, :, ::1])")
 @njit(cache=True, nogil=True)
-def verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_colmap, tsrc, b_colf,
+def verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_src, b_colf,
            b_layers, a_sig, a_win, a_win2, a_index, a_colf, a_layers):
     """``ok (n,) bool``: no B voxel shares a frame with A's voxel at its place, for each
     candidate translation ``cand (n, 2)`` (grid units, ``s`` voxels per step).
 
-    Placed at translation 0, B's column ``(r, y)`` of ``image``/``b_colmap`` (made by
-    `mhvcsp.search.kernels.footprint_rows` and `placed_signatures` with `TILE`) lands on A's
-    field column ``(r, y) + shift (2,)``; ``tsrc[b_colmap[r, y]]`` is its source column, whose
-    frame words (OR over the column) are ``b_colf`` and `frame_layers` ``b_layers`` (layers of
-    A's field). A: ``a_sig`` = `column_signatures`, ``a_win`` and ``a_win2`` = `window_or`
+    Placed at translation 0, B's column ``(r, y)`` of ``image``/``b_src`` (made by
+    `placed_signatures` with `TILE`) lands on A's field column ``(r, y) + shift (2,)``;
+    ``b_src[r, y]`` is its source column, whose frame words (OR over the column) are ``b_colf``
+    and `frame_layers` ``b_layers`` (layers of A's field). A: ``a_sig`` = `column_signatures`, ``a_win`` and ``a_win2`` = `window_or`
     ``(a_sig, TILE)`` and ``(a_sig, 2 TILE)``, ``a_index``, ``a_colf`` and ``a_layers`` = the
     ``index``, ``cf`` and ``layers`` of `field_tables`.
     """
@@ -359,7 +363,7 @@ def verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_colmap, tsrc
             x = last_r + sx
             y = last_y + sy
             if (0 <= x < nx and 0 <= y < ny and image[last_r, last_y] & a_sig[x, y]
-                    and _pair_clash(a_index[x, y], tsrc[b_colmap[last_r, last_y]], a_colf,
+                    and _pair_clash(a_index[x, y], b_src[last_r, last_y], a_colf,
                                     b_colf, a_layers, b_layers)):
                 ok[q] = False
                 continue
@@ -402,7 +406,7 @@ def verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_colmap, tsrc
                                             min(nby, tile * u + tile, ny - sy)):
                                 if (image[r, yb] & a_sig[x, yb + sy]
                                         and _pair_clash(a_index[x, yb + sy],
-                                                        tsrc[b_colmap[r, yb]], a_colf, b_colf,
+                                                        b_src[r, yb], a_colf, b_colf,
                                                         a_layers, b_layers)):
                                     clash = True
                                     last_r = r
@@ -537,13 +541,12 @@ class FidelityStage:
                 continue
             # no prefilter of overlapping footprints by runs: the tiles reject those
             # candidates as fast (measured), without a window-sized mask per field
-            b_lo, _, b_colmap = placer.rows(ptxy)
-            image, tiles, extent, sup, sup_extent = placed_signatures(b_colmap, psrc,
-                                                                      ff.b_sig, TILE)
+            b_lo, b_src, image, tiles, extent, sup, sup_extent = placed_signatures(
+                ptxy, psrc, ff.b_sig, TILE)
             cand = kernels.keep_rows(cand, verify(
-                cand, rotation.s, b_lo[:2] - ff.org[:2], image, tiles, extent, sup,
-                sup_extent, b_colmap, psrc, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win,
-                ff.a_win2, ff.a_index, ff.a_cf, ff.a_layers))
+                cand, rotation.s, b_lo - ff.org[:2], image, tiles, extent, sup, sup_extent,
+                b_src, ff.b_colf, ff.b_layers, ff.a_sig, ff.a_win, ff.a_win2, ff.a_index,
+                ff.a_cf, ff.a_layers))
         return candidates.with_list(cand)
 
 

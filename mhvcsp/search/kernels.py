@@ -348,32 +348,3 @@ def any_centre_in_cone_apex(ijk, pitch, apexes, axis, cos_half, max_range):
                 out[q] = True
                 break
     return out
-
-
-@ahead("(int64[:, ::1],)")
-@njit(cache=True, nogil=True)
-def footprint_rows(txy):
-    """Bit rows of placed columns ``txy (nc, 2)``: ``(lo (2,), rows (nx, nw) uint64, colmap
-    (nx, ny) int64)``; bit ``y - lo[1]`` of row ``x - lo[0]`` is set for every column, and
-    ``colmap`` holds its row in `txy` (-1 elsewhere)."""
-    if txy.shape[0] == 0:
-        raise ValueError("zero-size array to reduction operation minimum which has no identity")
-    lo = np.empty(2, dtype=np.int64)
-    lo[0] = hi_x = txy[0, 0]
-    lo[1] = hi_y = txy[0, 1]
-    for c in range(1, txy.shape[0]):   # loops: .min()/.max() of a column compile slowly
-        lo[0] = min(lo[0], txy[c, 0])
-        lo[1] = min(lo[1], txy[c, 1])
-        hi_x = max(hi_x, txy[c, 0])
-        hi_y = max(hi_y, txy[c, 1])
-    nx = hi_x - lo[0] + 1
-    ny = hi_y - lo[1] + 1
-    rows = np.zeros((nx, (ny + 63) // 64), dtype=np.uint64)
-    colmap = np.full((nx, ny), -1, dtype=np.int64)
-    for c in range(txy.shape[0]):
-        x = txy[c, 0] - lo[0]
-        y = txy[c, 1] - lo[1]
-        rows[x, y >> 6] |= np.uint64(1) << np.uint64(y & 63)
-        colmap[x, y] = c
-    return lo, rows, colmap
-
