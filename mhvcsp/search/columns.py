@@ -21,6 +21,7 @@ from ..volumes.mhv import MHV
 from . import kernels
 
 __all__ = ["Columns", "ReadOnlyMap", "BColumns", "ColumnsBuilder", "Placer", "footprint",
+           "column_starts",
            "columns_of", "column_interior", "boundary_columns", "column_map", "expand",
            "placed_boxes"]
 
@@ -84,13 +85,21 @@ def footprint(cols_ij: np.ndarray, like: MHV, name: str) -> MHV:
                frames=np.zeros((n, 1), np.uint64), facing=like.facing, name=name)
 
 
+def column_starts(mhv: MHV) -> np.ndarray:
+    """``(ncols,) int64``: the first voxel row of every column of `mhv` (sorted by (i, j, k),
+    so every column is contiguous), found on ``(i, j)`` as one int64 per voxel."""
+    n = len(mhv)
+    key = np.ascontiguousarray(mhv.ijk[:, :2], dtype=np.int32).view(np.int64).reshape(n)
+    new = np.ones(n, dtype=bool)
+    np.not_equal(key[1:], key[:-1], out=new[1:])
+    return np.flatnonzero(new)
+
+
 def columns_of(mhv: MHV, groups: np.ndarray | None) -> Columns:
     """The column tables of `mhv`; `groups (nv,)` the interaction group of every voxel."""
-    ijk = mhv.ijk.astype(np.int64)  # sorted by (i, j, k): every column is contiguous
+    ijk = mhv.ijk.astype(np.int64)
     n = len(ijk)
-    new = np.ones(n, dtype=bool)
-    new[1:] = np.any(ijk[1:, :2] != ijk[:-1, :2], axis=1)
-    starts = np.flatnonzero(new)
+    starts = column_starts(mhv)
     col_start = np.append(starts, n).astype(np.int64)
     vg = np.zeros(n, np.int64) if groups is None else groups.astype(np.int64)
     return Columns(footprint(ijk[starts, :2], mhv, f"{mhv.name}/columns"), col_start,
@@ -113,11 +122,7 @@ def column_interior(mhv: MHV) -> tuple[np.ndarray, np.ndarray]:
     hit = _INTERIOR.get(mhv)
     if hit is not None:
         return hit
-    ij = mhv.ijk[:, :2].astype(np.int64)  # sorted: unique columns where (i, j) changes
-    if len(ij):
-        new = np.ones(len(ij), dtype=bool)
-        new[1:] = np.any(ij[1:] != ij[:-1], axis=1)
-        ij = ij[new]
+    ij = mhv.ijk[column_starts(mhv), :2].astype(np.int64)
     full = np.ones(len(ij), dtype=bool)
     if len(ij):
         lo = ij.min(axis=0) - 1

@@ -18,7 +18,7 @@ import numpy as np
 from ..constraints import Interaction, KeyProblem
 from ..volumes.mhv import MHV
 from . import bits, kernels
-from .columns import Columns, columns_of
+from .columns import Columns, column_starts, columns_of
 from .stage import Candidates, Rotation, Setup
 
 __all__ = ["InteractionStage", "InteractionData", "prepare", "contact_reach",
@@ -252,10 +252,7 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionD
     frame_runs, b_frames = (), ()
     if mode:
         frame_runs = _dilated_frame_runs(a, offsets, int(lo[2]), shape[2])
-        ijk_b = b.ijk.astype(np.int64)
-        new = np.ones(len(ijk_b), dtype=bool)
-        new[1:] = np.any(ijk_b[1:, :2] != ijk_b[:-1, :2], axis=1)
-        b_frames = _frame_columns(b, np.append(np.flatnonzero(new), len(ijk_b)))
+        b_frames = _frame_columns(b, np.append(column_starts(b), len(b)))
     data = InteractionData(
         constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
         a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
