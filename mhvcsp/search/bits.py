@@ -18,7 +18,7 @@ from ..jit import ahead
 
 __all__ = ["field_runs", "column_runs", "meet", "bits_to_mask", "mask_words", "voxel_runs",
            "meet_frames", "meet_rows", "column_layer_bits", "layer_runs", "mask_to_bits",
-           "bits_to_list", "full_bits"]
+           "bits_to_list", "full_bits", "meet_groups"]
 
 
 def field_runs(occ: np.ndarray, org: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -388,6 +388,18 @@ def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_
                     continue
                 _or_interval(out, ti, max(-((b_runs[v, 2] - ya0) // s) - j0, 0),
                              min((ya1 - b_runs[v, 1]) // s - j0, nj - 1))
+
+
+@ahead("(uint64[:, ::1], boolean[::1], int64[:, ::1], int64[:, ::1], int64, int64[:, ::1], "
+       "int64[::1], int64, int64, int64, int64[::1])")
+@njit(cache=True, nogil=True)
+def meet_groups(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, s, win_lo):
+    """`meet_rows` of every B group ``g`` with its own runs of A: ``a_runs[a_start[g, z]:
+    a_start[g, z + 1]]`` in layer ``a_z0 + z`` (one call for the groups, not one each)."""
+    for g in range(a_start.shape[0]):
+        if a_start[g, a_start.shape[1] - 1] > a_start[g, 0]:
+            meet_rows(out, alive, a_runs, a_start[g], a_z0, b_runs, b_start, b_z0, b_nz, g, s,
+                      win_lo)
 
 
 @ahead("(uint64[:, ::1], int64[:, ::1], int64[:, ::1], int64, int64[:, ::1], int64[::1], int64, "

@@ -75,10 +75,12 @@ class InteractionData:
     full: np.ndarray           # (nwf,) uint64 all frames
     reach: int                 # max |d| of the contact neighbourhood, voxels
     # runs (`mhvcsp.search.bits`) of the dilated field: any A voxel, and per B group the bad ones
-    good_runs: tuple = ()      # per B group: (runs, start, z0) or None (no good partner)
-    bad_runs: tuple = ()       # per B group: (runs, start, z0) or None (no bad partner)
+    # (all in layers from org[2]): ``(runs (nr, 3), start (n_bgroups, nz + 1))``, the runs of
+    # B group g's field ``runs[start[g, z]:start[g, z + 1]]`` (none: no such partner)
+    good_runs: tuple = ()
+    bad_runs: tuple = ()
     good_counts: np.ndarray = None   # (n_bgroups, nz) float64 runs per layer of good_runs
-    bad_counts: np.ndarray = None    # the same of bad_runs (0 where None)
+    bad_counts: np.ndarray = None    # the same of bad_runs
     # per-frame modes: A's dilated runs of every frame, ``(runs, start (tau, nz + 1))``, and B's
     # voxels once per frame they are occupied in, ``(col_start, vz, frame)`` (`_frame_columns`)
     frame_runs: tuple = ()
@@ -90,10 +92,9 @@ class InteractionData:
 
     @property
     def nbytes(self) -> int:
-        runs = {id(r): r for r in self.good_runs + self.bad_runs if r is not None}.values()
         return int(self.gfield.nbytes + self.ffield.nbytes + self.a_xy.nbytes
                    + self.layer_group_start.nbytes
-                   + sum(r[0].nbytes + r[1].nbytes for r in runs if r)
+                   + sum(a.nbytes for a in self.good_runs + self.bad_runs)
                    + sum(a.nbytes for a in self.frame_runs + self.b_frames))
 
 
@@ -125,13 +126,18 @@ def _dilated_frame_runs(a: MHV, offsets: np.ndarray, z0: int, nz: int):
     return np.ascontiguousarray(allr, dtype=np.int64), starts
 
 
-def _layer_counts(field_runs: list, nz: int) -> np.ndarray:
-    """``(len(field_runs), nz) float64``: runs per layer of each group's field (0 for None)."""
-    out = np.zeros((len(field_runs), nz), dtype=np.float64)
+def _group_runs(field_runs: list, nz: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each group's `bits.field_runs` (None: none) in one table, for `bits.meet_groups`:
+    ``(runs (nr, 3), start (len(field_runs), nz + 1))``."""
+    start = np.zeros((len(field_runs), nz + 1), dtype=np.int64)
+    parts, n = [], 0
     for g, fr in enumerate(field_runs):
+        start[g] = n if fr is None else fr[1] + n
         if fr is not None:
-            out[g] = np.diff(fr[1])
-    return out
+            parts.append(fr[0])
+            n += len(fr[0])
+    runs = np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)
+    return np.ascontiguousarray(runs, dtype=np.int64), start
 
 
 def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionData, np.ndarray]:
@@ -246,6 +252,7 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionD
             bad |= (gfield[..., w] & badmask[gb, w]) != 0
         good_runs.append(bits.field_runs(good, lo) if good.any() else None)
         bad_runs.append(bits.field_runs(bad, lo) if bad.any() else None)
+    good_all, bad_all = _group_runs(good_runs, shape[2]), _group_runs(bad_runs, shape[2])
     has = occ.any(axis=2)
     zlo = np.where(has, np.argmax(occ, axis=2), 1).astype(np.int64)
     zhi = np.where(has, occ.shape[2] - 1 - np.argmax(occ[:, :, ::-1], axis=2), 0).astype(np.int64)
@@ -257,8 +264,9 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionD
         constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
         a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
         good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach,
-        good_runs=tuple(good_runs), bad_runs=tuple(bad_runs),
-        good_counts=_layer_counts(good_runs, shape[2]), bad_counts=_layer_counts(bad_runs, shape[2]),
+        good_runs=good_all, bad_runs=bad_all,
+        good_counts=np.diff(good_all[1], axis=1).astype(np.float64),
+        bad_counts=np.diff(bad_all[1], axis=1).astype(np.float64),
         frame_runs=frame_runs,
         b_frames=b_frames)
     return data, gb_vox
@@ -326,10 +334,8 @@ def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols
             data.layer_group_start, data.good_groups, data.good_start, s, win_lo, mask))
     else:
         good = np.zeros((ni, nw), dtype=np.uint64)
-        for gb in range(ng):
-            fr = data.good_runs[gb]
-            if fr is not None:
-                bits.meet(good, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s, win_lo)
+        bits.meet_groups(good, np.ones(ni, dtype=bool), *data.good_runs, z0, b_runs, b_start,
+                         z0, nz, s, win_lo)
         good &= within
     if data.mode != 0:
         return good, True
@@ -340,11 +346,7 @@ def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols
         return good, True
     bad = np.zeros((ni, nw), dtype=np.uint64)
     alive = good.any(axis=1)   # bad pairs matter only where there is a good one
-    for gb in range(ng):
-        fr = data.bad_runs[gb]
-        if fr is not None:
-            bits.meet_rows(bad, alive, fr[0], fr[1], fr[2], b_runs, b_start, z0, nz, gb, s,
-                           win_lo)
+    bits.meet_groups(bad, alive, *data.bad_runs, z0, b_runs, b_start, z0, nz, s, win_lo)
     return good & ~bad, False
 
 
