@@ -46,8 +46,8 @@ def main() -> None:
         stats = {id(ff): [0, 0, 0.0, 0.0] for ff in fields}
 
         def timed(cand, s, shift, image, tiles, extent, sup, sup_extent, b_src, *rest):
-            a_sig = rest[2]
-            ff = next(f for f in fields if f.a_sig is a_sig)
+            b_colf, a_sig = rest[0], rest[2]   # fields of one A part share its tables
+            ff = next(f for f in fields if f.a_sig is a_sig and f.b_colf is b_colf)
             t0 = time.perf_counter()
             ok = new_verify(cand, s, shift, image, tiles, extent, sup, sup_extent, b_src, *rest)
             t1 = time.perf_counter()
