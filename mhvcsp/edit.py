@@ -100,11 +100,11 @@ def compile_kernels(*, workers: int | None = None) -> dict:
     from .geometry import columnmap
     from .inputs import plykernel
     from .jit import compile_ahead
-    from .search import bits, cones, fidelity, kernels
+    from .search import bits, cones, fidelity, finegrid, kernels
     from .volumes import closing, frames, lut, voxel
 
     return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, kernels, bits,
-                          fidelity, cones, relative, margin), workers=workers)
+                          fidelity, cones, finegrid, relative, margin), workers=workers)
 
 
 def search_keys(
@@ -312,14 +312,7 @@ class EditResult:
             seg = self.plan.timeline.keys[i]
             entry["frames"] = {"timeline": [seg.start, seg.stop],
                                "A": list(seg.source["A"]), "B": list(seg.source["B"])}
-            if self.shifts is not None and i in self.shifts:
-                rec = self.shifts[i]
-                entry["chosen"]["dt"] = int(rec["dt"])
-                entry["shift"] = {"dt": int(rec["dt"]), "equally_good": rec["equally_good"],
-                                  "candidates": rec["candidates"]}
-            if self.refined is not None:
-                r = self.refined[i].to_json()
-                entry["refined"] = {n: r[n] for n in ("solutions", "survivors", "seconds")}
+            _add_shift_and_refined(entry, i, self.shifts, self.refined)
             keys.append(entry)
         trans = []
         for tr in self.transitional:
@@ -387,15 +380,17 @@ class EditResult:
             out[s.name] = self.shifts[i]["group"] if shifted else (s.group, None)
         return out
 
-    def write_into(self, folder: Path, *, meshes: bool = False, usd: bool = False) -> None:
+    def write_into(self, folder: Path, *, meshes: bool = False, usd: bool = False,
+                   solutions: bool = True) -> None:
         from .io import write_json
 
         folder = Path(folder)
-        (folder / "solutions").mkdir(parents=True, exist_ok=True)
-        for name, (group, dt) in self.solution_groups().items():
-            group.to_csv(folder / "solutions" / f"{name}.csv", dt=dt)
-        for s in self.refined or ():
-            s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
+        if solutions:
+            (folder / "solutions").mkdir(parents=True, exist_ok=True)
+            for name, (group, dt) in self.solution_groups().items():
+                group.to_csv(folder / "solutions" / f"{name}.csv", dt=dt)
+            for s in self.refined or ():
+                s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
         if self.roots:
             write_json(folder / "roots.json", self.roots_json(), indent=None)
@@ -409,6 +404,20 @@ class EditResult:
                 export.write_usd(self, folder / "scene.usdc")
         self.timing["export"] = time.perf_counter() - t0
         write_json(folder / "result.json", self.result_json())
+
+
+def _add_shift_and_refined(entry: dict, i: int, shifts: dict | None,
+                           refined: list | None) -> None:
+    """Key `i`'s ``chosen.dt`` and ``shift`` (a key with a shift) and ``refined`` (an edit that
+    refined) added to its result.json entry `entry` (which has ``chosen``)."""
+    if shifts is not None and i in shifts:
+        rec = shifts[i]
+        entry["chosen"]["dt"] = int(rec["dt"])
+        entry["shift"] = {"dt": int(rec["dt"]), "equally_good": rec["equally_good"],
+                          "candidates": rec["candidates"]}
+    if refined is not None:
+        r = refined[i].to_json()
+        entry["refined"] = {n: r[n] for n in ("solutions", "survivors", "seconds")}
 
 
 def _relative_placement_at(problem, x, y, phi):
@@ -603,7 +612,7 @@ def assemble(
 
 
 def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict, *, lam: float,
-                   anchor: str, objective: str) -> dict:
+                   anchor: str, objective: str, score=None) -> dict:
     """Choose ``dt`` of every key with a shift (METHOD.md section 7); `problems` and `searches`
     are updated in place to the chosen ``dt``.
 
@@ -614,12 +623,15 @@ def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict
     without an equally good chain is outside), ties to the smallest ``|dt|``, then the smaller.
     Returns per key index ``{"dt", "equally_good", "candidates": [{"dt", "solutions",
     "seconds", "optimum"}], "group": (SolutionGroup of every dt, (n,) dt)}``.
+    `score(problems, searches, dts)`, when given, is the optimum of the whole choice instead of
+    the two-actor DP's (a scene's, `mhvcsp.scene`; `dts` the shift of every key scored so far,
+    this one's included), or None when that ``dt`` leaves no choice.
     """
     from .choice import choose_solutions
     from .search import SolutionGroup
 
     tie = float(plan.script.grid.step_xy) ** 2
-    out = {}
+    out, dts = {}, {}
     for n in sorted(shifted):
         alts = shifted[n]
         cands, optima = [], {}
@@ -628,6 +640,14 @@ def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict
             if len(r.group):
                 probs = list(problems)
                 probs[n] = p
+                if score is not None:
+                    trial = list(searches)
+                    trial[n] = r
+                    value = score(probs, trial, {**dts, n: int(dt)})
+                    if value is not None:
+                        optima[dt] = entry["optimum"] = float(value)
+                    cands.append(entry)
+                    continue
                 groups = [s.group for s in searches]
                 groups[n] = r.group
                 c = choose_solutions(
@@ -648,6 +668,7 @@ def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict
         dt = max(good, key=lambda d: (min(abs(d - o) for o in outside), -abs(d), -d))
         pick = next(a for a in alts if a[0] == dt)
         problems[n], searches[n] = pick[1], pick[2]
+        dts[n] = int(dt)
         with_rows = [a for a in alts if len(a[2].group)]
         cols = {c: np.concatenate([getattr(a[2].group, c) for a in with_rows])
                 for c in ("x", "y", "phi", "L", "theta_A", "theta_B")}
@@ -665,16 +686,10 @@ million poses a key; the paper workload's, which its 9 keys pin, 46-152 thousand
 search window). ``refine = true`` refines whatever the size."""
 
 
-def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
-            objective: str, workers: int | None, progress: Progress, forced: bool = False):
-    """Sub-grid refinement (METHOD.md section 7): every key searched again on the grid a quarter
-    of ``step_xy`` and ``step_deg`` within one coarse step of its equally good poses (the chosen
-    one without a family), and the choice made again on the refined groups. Unless `forced`,
-    skipped when a key's region exceeds `AUTO_REFINE_MAX_POSES`. Returns ``(refined
-    SearchResults or None, Choice, {"done", "fine_poses", "reason"?})``."""
-    from .choice import choose_solutions
-    from .parallel import forked_map
-    from .search.refine import FACTOR, fine_region, refine
+def fine_regions(problems: list, searches: list, choice) -> list:
+    """Per key the `mhvcsp.search.refine.FineRegion` `_refine` searches: within one coarse
+    step of the key's equally good poses of `choice` (the chosen one without a family)."""
+    from .search.refine import fine_region
 
     regions = []
     for i, s in enumerate(searches):
@@ -682,6 +697,24 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
                 else np.array([choice.indices[i]]))
         g = s.group
         regions.append(fine_region(g.k[rows], g.i[rows], g.j[rows], problems[i].n_rotations))
+    return regions
+
+
+def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
+            objective: str, workers: int | None, progress: Progress, forced: bool = False,
+            chooser=None):
+    """Sub-grid refinement (METHOD.md section 7): every key searched again on the grid a quarter
+    of ``step_xy`` and ``step_deg`` within one coarse step of its equally good poses (the chosen
+    one without a family), and the choice made again on the refined groups. Unless `forced`,
+    skipped when a key's region exceeds `AUTO_REFINE_MAX_POSES`. Returns ``(refined
+    SearchResults or None, Choice, {"done", "fine_poses", "reason"?})``. `chooser(refined)`,
+    when given, makes the choice on the refined groups instead of `choose_solutions` (a scene's,
+    `mhvcsp.scene.refine_scene`; `choice` then needs only ``family`` and ``indices``)."""
+    from .choice import choose_solutions
+    from .parallel import forked_map
+    from .search.refine import FACTOR, refine
+
+    regions = fine_regions(problems, searches, choice)
     sizes = [int(r.poses) for r in regions]
     if not forced and max(sizes) > AUTO_REFINE_MAX_POSES:
         broad = [p.name for p, n in zip(problems, sizes) if n > AUTO_REFINE_MAX_POSES]
@@ -701,7 +734,7 @@ def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: floa
             if len(r.group) == 0:   # cannot happen: the coarse solutions are on the fine grid
                 raise NoSolutionError(
                     f"key segment {r.name!r} has no solution on the refined grid")
-        fine = choose_solutions(
+        fine = chooser(refined) if chooser is not None else choose_solutions(
             [r.group for r in refined],
             np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
             np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
@@ -755,9 +788,11 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
 
 def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative",
              workers: int | None = None, client=None, meshes: bool = False, usd: bool = False,
-             hold_frames: bool = False, progress: Progress = _noop) -> EditResult:
+             hold_frames: bool = False, solutions: bool = True,
+             progress: Progress = _noop) -> EditResult:
     """`mhvcsp edit`: the edit with its cache in ``out/cache``, written atomically to `out`
-    (`hold_frames` as in `edit`).
+    (`hold_frames` as in `edit`; without `solutions` no ``solutions/*.csv``, for a caller that
+    keeps the groups in memory, as the demo does).
 
     Everything, the cache included, is built in a temporary folder beside `out` that replaces it
     at the end; an earlier run's cache is read, and its entries carried over. An interrupted or
@@ -770,6 +805,6 @@ def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative"
         cache = Cache(tmp / "cache", previous=out / "cache")
         result = edit(script_path, anchor=anchor, objective=objective, workers=workers,
                       client=client, cache=cache, hold_frames=hold_frames, progress=progress)
-        result.write_into(tmp, meshes=meshes, usd=usd)
+        result.write_into(tmp, meshes=meshes, usd=usd, solutions=solutions)
         cache.adopt_previous()
     return result
