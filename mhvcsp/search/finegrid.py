@@ -34,7 +34,7 @@ def offset_column_maps(cols, r00, r01, r10, r11, frac, shift, c0, c1):
     maps = []
     total = 0
     for o in range(g):
-        t, c = column_targets(cols, r00, r01, r10, r11, frac[o, 0], frac[o, 1], c0, c1)
+        t, c = column_targets(cols, r00, r01, r10, r11, frac[o, 0], frac[o, 1], c0, c1, 0, 0)
         maps.append((t, c))
         total += t.shape[0]
     target = np.empty((total, 2), dtype=np.int64)
