@@ -31,10 +31,12 @@ def offset_column_maps(cols, r00, r01, r10, r11, frac, shift, c0, c1):
     (``(0, -1, 0, -1)`` when empty).
     """
     g = frac.shape[0]
+    none = np.int64(0)   # no whole-column shift there (added below); typed int64, not literal
     maps = []
     total = 0
     for o in range(g):
-        t, c = column_targets(cols, r00, r01, r10, r11, frac[o, 0], frac[o, 1], c0, c1, 0, 0)
+        t, c = column_targets(cols, r00, r01, r10, r11, frac[o, 0], frac[o, 1], c0, c1, none,
+                              none)
         maps.append((t, c))
         total += t.shape[0]
     target = np.empty((total, 2), dtype=np.int64)
