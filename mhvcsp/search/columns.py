@@ -21,6 +21,7 @@ from ..volumes.mhv import MHV
 from . import kernels
 
 __all__ = ["Columns", "ReadOnlyMap", "BColumns", "ColumnsBuilder", "Placer", "footprint",
+           "column_starts",
            "columns_of", "column_interior", "boundary_columns", "column_map", "expand",
            "placed_boxes"]
 
@@ -84,13 +85,21 @@ def footprint(cols_ij: np.ndarray, like: MHV, name: str) -> MHV:
                frames=np.zeros((n, 1), np.uint64), facing=like.facing, name=name)
 
 
+def column_starts(mhv: MHV) -> np.ndarray:
+    """``(ncols,) int64``: the first voxel row of every column of `mhv` (sorted by (i, j, k),
+    so every column is contiguous), found on ``(i, j)`` as one int64 per voxel."""
+    n = len(mhv)
+    key = np.ascontiguousarray(mhv.ijk[:, :2], dtype=np.int32).view(np.int64).reshape(n)
+    new = np.ones(n, dtype=bool)
+    np.not_equal(key[1:], key[:-1], out=new[1:])
+    return np.flatnonzero(new)
+
+
 def columns_of(mhv: MHV, groups: np.ndarray | None) -> Columns:
     """The column tables of `mhv`; `groups (nv,)` the interaction group of every voxel."""
-    ijk = mhv.ijk.astype(np.int64)  # sorted by (i, j, k): every column is contiguous
+    ijk = mhv.ijk.astype(np.int64)
     n = len(ijk)
-    new = np.ones(n, dtype=bool)
-    new[1:] = np.any(ijk[1:, :2] != ijk[:-1, :2], axis=1)
-    starts = np.flatnonzero(new)
+    starts = column_starts(mhv)
     col_start = np.append(starts, n).astype(np.int64)
     vg = np.zeros(n, np.int64) if groups is None else groups.astype(np.int64)
     return Columns(footprint(ijk[starts, :2], mhv, f"{mhv.name}/columns"), col_start,
@@ -113,11 +122,7 @@ def column_interior(mhv: MHV) -> tuple[np.ndarray, np.ndarray]:
     hit = _INTERIOR.get(mhv)
     if hit is not None:
         return hit
-    ij = mhv.ijk[:, :2].astype(np.int64)  # sorted: unique columns where (i, j) changes
-    if len(ij):
-        new = np.ones(len(ij), dtype=bool)
-        new[1:] = np.any(ij[1:] != ij[:-1], axis=1)
-        ij = ij[new]
+    ij = mhv.ijk[column_starts(mhv), :2].astype(np.int64)
     full = np.ones(len(ij), dtype=bool)
     if len(ij):
         lo = ij.min(axis=0) - 1
@@ -231,16 +236,6 @@ class Placer:
         # column of a target is the id `place_mhv` would copy into its t_start
         return place_columns(fp, pivot=self.problem.pivot, pose=self.pose)
 
-    def rows(self, txy: np.ndarray):
-        """`kernels.footprint_rows` of placed columns `txy`, kept with them (and `txy` kept
-        alive with its answer: a memo by ``id`` alone handed the rows of a freed array to a new
-        one at its address, `part_within`'s, and the fidelity kernels read out of bounds)."""
-        key = ("rows", id(txy))
-        hit = self._memo.get(key)
-        if hit is None or hit[0] is not txy:
-            hit = self._memo[key] = (txy, kernels.footprint_rows(txy))
-        return hit[1]
-
     def part(self, key: Hashable):
         """``(txy, src, columns)`` of B's table `key` (see `mhvcsp.search.kernels`).
 
@@ -269,9 +264,7 @@ class Placer:
                int(org[1]) - s * j1, int(org[1]) + int(shape[1]) - 1 - s * j0)
         txy, tsrc, _ = self.part(None)
         if "box" not in self._memo:
-            self._memo["box"] = ((int(txy[:, 0].min()), int(txy[:, 0].max()),
-                                  int(txy[:, 1].min()), int(txy[:, 1].max())) if len(txy)
-                                 else (0, -1, 0, -1))
+            self._memo["box"] = tuple(kernels.columns_box(txy).tolist())
         lo_x, hi_x, lo_y, hi_y = self._memo["box"]
         if box[0] <= lo_x and hi_x <= box[1] and box[2] <= lo_y and hi_y <= box[3]:
             return self.part(key)           # nothing to drop: the part as every stage has it
