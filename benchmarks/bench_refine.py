@@ -3,7 +3,7 @@
 Plans the edit, searches every key and makes the first choice once (or loads them from
 ``--load``, written by an earlier ``--save``), then times in this one process, in CPU seconds:
 per key the coarse search (`mhvcsp.search.search`, one worker: the baseline of the same run)
-and its refinement (`mhvcsp.search.refine.refine` over the region `mhvcsp.edit._refine`
+and its refinement (`mhvcsp.search.refine.refine` over the region `mhvcsp.edit.refine_keys`
 searches), with the fine poses, the solutions and the evaluations (rotation and offset grid
 pairs, each one pass of the cascade); then the choice made again on the refined groups. With
 ``--kernels`` every numba kernel call is timed too: what the refinement spends in compiled code
@@ -30,7 +30,7 @@ import numpy as np
 
 
 def _prepared(script: str, workers: int):
-    """``(problems, regions, choice inputs)`` of the edit `script` just before `_refine`."""
+    """``(problems, regions, choice inputs)`` of the edit `script` just before `refine_keys`."""
     from mhvcsp.cache import Cache
     from mhvcsp.choice import choose_solutions
     from mhvcsp.edit import fine_regions, search_keys

@@ -281,7 +281,7 @@ class EditResult:
     collisions: list = field(default_factory=list)  # mhvcsp.avoid.SegmentAvoidance
     refined: list | None = None  # SearchResult per key on the fine grid ([grid] refine)
     refinement: dict | None = None  # what the refinement did: done, fine_poses per key, reason
-    shifts: dict | None = None   # key index -> `_choose_shifts` record (keys with a shift)
+    shifts: dict | None = None   # key index -> `choose_shifts` record (keys with a shift)
 
     def roots_json(self) -> dict:
         """Per actor and timeline frame: original root (capture coordinates), edited root, and
@@ -320,7 +320,7 @@ class EditResult:
             seg = self.plan.timeline.keys[i]
             entry["frames"] = {"timeline": [seg.start, seg.stop],
                                "A": list(seg.source["A"]), "B": list(seg.source["B"])}
-            _add_shift_and_refined(entry, i, self.shifts, self.refined)
+            add_shift_and_refined(entry, i, self.shifts, self.refined)
             keys.append(entry)
         trans = []
         for tr in self.transitional:
@@ -435,7 +435,7 @@ def _write_one_csv(group, path, dt) -> None:
     group.to_csv(path, dt=dt)
 
 
-def _add_shift_and_refined(entry: dict, i: int, shifts: dict | None,
+def add_shift_and_refined(entry: dict, i: int, shifts: dict | None,
                            refined: list | None) -> None:
     """Key `i`'s ``chosen.dt`` and ``shift`` (a key with a shift) and ``refined`` (an edit that
     refined) added to its result.json entry `entry` (which has ``chosen``)."""
@@ -473,7 +473,7 @@ def assemble(
     """Choose one solution per key segment (DP) and optimise every transitional path.
 
     `shifted` (from `search_keys`) holds the searches of the keys with a ``shift``: their
-    ``dt`` is chosen first (`_choose_shifts`), and the plan's timeline follows it.
+    ``dt`` is chosen first (`choose_shifts`), and the plan's timeline follows it.
 
     `objective` is the DP's form of eq. 16: ``"relative"`` (default; invariant to the capture
     coordinates, see `mhvcsp.choice.relative`) or ``"paper"`` (eq. 16 as written).
@@ -499,7 +499,7 @@ def assemble(
     shifts = None
     if shifted:
         problems, searches = list(problems), list(searches)
-        shifts = _choose_shifts(plan, problems, searches, shifted, lam=lam, anchor=anchor,
+        shifts = choose_shifts(plan, problems, searches, shifted, lam=lam, anchor=anchor,
                                 objective=objective)
         plan = shifted_plan(plan, {i: rec["dt"] for i, rec in shifts.items()})
         timing["shift_choice"] = time.perf_counter() - t0
@@ -516,7 +516,7 @@ def assemble(
     refined = refinement = None
     if plan.script.grid.refine is not False:   # on unless the script says refine = false
         t0 = time.perf_counter()
-        refined, choice, refinement = _refine(plan, problems, searches, choice, lam=lam,
+        refined, choice, refinement = refine_keys(plan, problems, searches, choice, lam=lam,
                                               anchor=anchor, objective=objective,
                                               workers=workers, progress=progress,
                                               forced=plan.script.grid.refine is True)
@@ -640,7 +640,7 @@ def assemble(
                       refined=refined, refinement=refinement, shifts=shifts)
 
 
-def _choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict, *, lam: float,
+def choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict, *, lam: float,
                    anchor: str, objective: str, score=None) -> dict:
     """Choose ``dt`` of every key with a shift (METHOD.md section 7); `problems` and `searches`
     are updated in place to the chosen ``dt``.
@@ -716,7 +716,7 @@ search window). ``refine = true`` refines whatever the size."""
 
 
 def fine_regions(problems: list, searches: list, choice) -> list:
-    """Per key the `mhvcsp.search.refine.FineRegion` `_refine` searches: within one coarse
+    """Per key the `mhvcsp.search.refine.FineRegion` `refine_keys` searches: within one coarse
     step of the key's equally good poses of `choice` (the chosen one without a family)."""
     from .search.refine import fine_region
 
@@ -729,7 +729,7 @@ def fine_regions(problems: list, searches: list, choice) -> list:
     return regions
 
 
-def _refine(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
+def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: float, anchor: str,
             objective: str, workers: int | None, progress: Progress, forced: bool = False,
             chooser=None):
     """Sub-grid refinement (METHOD.md section 7): every key searched again on the grid a quarter

@@ -108,15 +108,15 @@ def refine_scene(plan, problems: list, searches: list, choice, *, cycles: str = 
                  exclude=None, workers: int | None = None, progress=None):
     """Sub-grid refinement of a scene (METHOD.md 7; module docstring, 3): every key searched
     again on the grid a quarter of ``step_xy`` and ``step_deg`` within one coarse step of its
-    equally good family (`SceneChoice.family`), by the two-actor driver (`mhvcsp.edit._refine`:
+    equally good family (`SceneChoice.family`), by the two-actor driver (`mhvcsp.edit.refine_keys`:
     skipped as there when a key's region is too broad and ``[grid] refine`` is not given), and
     the scene's choice made again on the refined groups (`choose` on the fine grid, `exclude`
     the fidelity filter). Returns ``(refined SearchResults or None, SceneChoice, {"done",
     "fine_poses", "reason"?})``."""
-    from .edit import _refine
+    from .edit import refine_keys
     from .search.refine import FACTOR
 
-    refined, fine, rec = _refine(
+    refined, fine, rec = refine_keys(
         plan, problems, searches, choice, lam=float(plan.script.path.lam),
         anchor=plan.script.anchor, objective="relative", workers=workers,
         progress=progress or (lambda stage, done, total: None),
@@ -129,18 +129,18 @@ def refine_scene(plan, problems: list, searches: list, choice, *, cycles: str = 
 def scene_shifts(plan, problems: list, searches: list, shifted: dict, *,
                  cycles: str = "error"):
     """Choose ``dt`` of every key with a ``shift`` (METHOD.md 7, as the two-actor
-    `mhvcsp.edit._choose_shifts`: key by key in script order, each ``dt`` scored by the optimum
+    `mhvcsp.edit.choose_shifts`: key by key in script order, each ``dt`` scored by the optimum
     of the whole scene's choice with the other keys as chosen so far, the equally good shifts
     within ``step_xy**2`` of the best, the deepest of them taken); the scene's optimum is the sum
     of its chains' optima (`choose` on the timeline of those shifts, without the fidelity filter
     against third actors, which the final choice applies), and a ``dt`` whose keys form an
     inconsistent cycle has none. `shifted` as `mhvcsp.edit.search_keys` fills it. Returns
     ``(plan, problems, searches, shifts)``: the plan whose timeline follows the chosen shifts,
-    the lists at the chosen ``dt``, and per key index the `_choose_shifts` record."""
+    the lists at the chosen ``dt``, and per key index the `choose_shifts` record."""
     import warnings
 
     from .choice.scene import CycleError, CycleWarning
-    from .edit import _choose_shifts
+    from .edit import choose_shifts
     from .plan import shifted_plan
 
     problems, searches = list(problems), list(searches)
@@ -158,7 +158,7 @@ def scene_shifts(plan, problems: list, searches: list, shifted: dict, *,
                    for ch in c.chains.values())
 
     try:
-        shifts = _choose_shifts(plan, problems, searches, shifted, lam=float(plan.script.path.lam),
+        shifts = choose_shifts(plan, problems, searches, shifted, lam=float(plan.script.path.lam),
                                 anchor=plan.script.anchor, objective="relative", score=score)
     except NoSolutionError:
         if failed:   # every shift with solutions closes a cycle inconsistently: say that
@@ -778,7 +778,7 @@ class SceneResult:
                             for a in actors} for t in range(tl.n_frames)]}
 
     def result_json(self) -> dict:
-        from .edit import _add_shift_and_refined
+        from .edit import add_shift_and_refined
 
         keys = []
         for i, (s, p) in enumerate(zip(self.searches, self.problems)):
@@ -794,7 +794,7 @@ class SceneResult:
                                "index": int(self.choice.indices[i])}
             entry["frames"] = {"timeline": [seg.start, seg.stop],
                                **{a: list(seg.source[a]) for a in spec.between}}
-            _add_shift_and_refined(entry, i, self.shifts, self.refined)
+            add_shift_and_refined(entry, i, self.shifts, self.refined)
             keys.append(entry)
         return {
             "script": str(Path(self.plan.script.source).absolute()),

@@ -69,7 +69,7 @@ def split_translation(x: float, y: float, pitch: float) -> tuple[np.ndarray, np.
 
 
 @functools.lru_cache(maxsize=4096)
-def _split_of(x: float, y: float, pitch: float) -> tuple[np.ndarray, np.ndarray]:
+def split_cached(x: float, y: float, pitch: float) -> tuple[np.ndarray, np.ndarray]:
     """`split_translation`, cached and read-only (the search places at the same few grid
     origins again and again)."""
     shift, frac = split_translation(x, y, pitch)
@@ -81,7 +81,7 @@ def _split_of(x: float, y: float, pitch: float) -> tuple[np.ndarray, np.ndarray]
 _COLUMNS: "weakref.WeakKeyDictionary[MHV, tuple]" = weakref.WeakKeyDictionary()
 
 
-def _columns(mhv: MHV) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def mhv_columns(mhv: MHV) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vertical columns of a sorted MHV: first row, row count, ``(i, j)`` (float) of each, and
     the k index of every voxel (contiguous).
 
@@ -136,9 +136,9 @@ def place_columns(mhv: MHV, *, pivot: np.ndarray | Sequence[float],
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
     p = mhv.pitch
     R = rotation_of(pose.phi)
-    shift, frac = _split_of(pose.x, pose.y, float(p))
+    shift, frac = split_cached(pose.x, pose.y, float(p))
     c = pivot[:2] / p
-    cols = _columns(mhv)[2]
+    cols = mhv_columns(mhv)[2]
     (r00, r01), (r10, r11) = R
     return column_targets(cols, float(r00), float(r01), float(r10), float(r11), float(frac[0]),
                           float(frac[1]), float(c[0]), float(c[1]), int(shift[0]), int(shift[1]))
@@ -166,7 +166,7 @@ def placed_column_boxes(mhv: MHV, *, pivot: np.ndarray | Sequence[float],
         rot[m] = rotation_of(pose.phi).reshape(4)
         shift[m], frac[m] = split_translation(pose.x, pose.y, p)
     c = pivot[:2] / p
-    box = column_boxes(_columns(mhv)[2], rot, frac, float(c[0]), float(c[1]))
+    box = column_boxes(mhv_columns(mhv)[2], rot, frac, float(c[0]), float(c[1]))
     none = box[:, 0] > box[:, 1]
     box[:, 0:2] += shift[:, 0:1]
     box[:, 2:4] += shift[:, 1:2]
@@ -212,7 +212,7 @@ def place_mhv(mhv: MHV, *, pivot: np.ndarray | Sequence[float], pose: Pose) -> M
         return MHV(pitch=p, tau=mhv.tau, ijk=mhv.ijk.copy(), t_start=mhv.t_start.copy(),
                    t_end=mhv.t_end.copy(), frames=mhv.frames.copy(), facing=facing,
                    name=mhv.name)
-    starts, counts, _, k_column = _columns(mhv)
+    starts, counts, _, k_column = mhv_columns(mhv)
     target, col_idx = place_columns(mhv, pivot=pivot, pose=pose)
     reps = counts[col_idx]
     total = int(reps.sum())

@@ -81,15 +81,15 @@ class OffsetPlacements:
     """
 
     def __init__(self, problems, footprint) -> None:
-        from ..geometry.placement import _columns, _split_of
+        from ..geometry.placement import mhv_columns, split_cached
 
         p = float(footprint.pitch)
         first = problems[0]
         self.step_deg = float(first.step_deg)
-        self.cols = _columns(footprint)[2]
+        self.cols = mhv_columns(footprint)[2]
         pivot = np.asarray(first.pivot, dtype=np.float64)
         self.c = (float(pivot[0] / p), float(pivot[1] / p))
-        splits = [_split_of(*(float(v) for v in pr.grid_origin[:2]), p) for pr in problems]
+        splits = [split_cached(*(float(v) for v in pr.grid_origin[:2]), p) for pr in problems]
         self.shift = np.ascontiguousarray([s for s, _ in splits], dtype=np.int64)
         self.frac = np.ascontiguousarray([f for _, f in splits], dtype=np.float64)
 

@@ -102,7 +102,7 @@ def _frame_columns(mhv: MHV, col_start: np.ndarray) -> tuple[np.ndarray, np.ndar
     """B's voxels repeated once per frame they are occupied in, still grouped by column.
 
     ``(col_start (ncols + 1,), vz (ne,), frame (ne,))`` int64, for `bits.column_runs` with one
-    group per frame; `col_start` are the columns of `_columns` (voxel rows).
+    group per frame; `col_start` are the columns of `mhv_columns` (voxel rows).
     """
     v, t = np.nonzero(mhv.occupancy)          # sorted by voxel: columns stay contiguous
     starts = np.searchsorted(v, col_start).astype(np.int64)
