@@ -109,7 +109,8 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
     if plan is not None:
         if not any(k.visibility is not None and k.visibility.occlusion for k in plan.script.keys):
             skip.add("occlusion")
-        if not plan.script.grid.refine:
+        refine = plan.script.grid.refine   # None: on for a pair, off in a scene
+        if not (refine is True or (refine is None and plan.script.is_pair)):
             skip.add("refine")
     return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, kernels, bits,
                           fidelity, cones, finegrid, relative, margin), workers=workers, skip=skip)

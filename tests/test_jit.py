@@ -106,14 +106,18 @@ def test_the_kernels_of_a_stage_the_plan_does_not_run_are_left_out(monkeypatch):
                         lambda modules, workers=None, skip=(): skipped.append(set(skip)))
     vis = SimpleNamespace(occlusion=False)
     grid = SimpleNamespace(refine=False)
-    plan = SimpleNamespace(script=SimpleNamespace(keys=[SimpleNamespace(visibility=None),
-                                                        SimpleNamespace(visibility=vis)],
-                                                  grid=grid))
+    script = SimpleNamespace(keys=[SimpleNamespace(visibility=None),
+                                   SimpleNamespace(visibility=vis)], grid=grid, is_pair=True)
+    plan = SimpleNamespace(script=script)
     edit.compile_kernels(plan=plan)
     vis.occlusion, grid.refine = True, True
     edit.compile_kernels(plan=plan)
+    grid.refine = None                      # the default: on for a pair, off in a scene
+    edit.compile_kernels(plan=plan)
+    script.is_pair = False
+    edit.compile_kernels(plan=plan)
     edit.compile_kernels()
-    assert skipped == [{"occlusion", "refine"}, set(), set()]
+    assert skipped == [{"occlusion", "refine"}, set(), set(), {"refine"}, set()]
     names = {fn.__name__ for fn, _ in jit.ahead_signatures(cones, finegrid)}
     left = {fn.__name__ for fn, _ in jit.ahead_signatures(cones, finegrid,
                                                          skip={"occlusion", "refine"})}

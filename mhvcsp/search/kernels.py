@@ -106,6 +106,7 @@ def restrict_columns(txy, tsrc, part_of):
     return out_xy, out_src
 
 
+@ahead("(int64[:, ::1], int64[::1], int64[::1], int64, int64, int64, int64)")
 @njit(cache=True, nogil=True)
 def restrict_columns_within(txy, tsrc, part_of, x0, x1, y0, y1):
     """`restrict_columns` keeping only the placed columns with ``x0 <= x <= x1`` and

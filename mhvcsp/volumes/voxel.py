@@ -760,6 +760,7 @@ def _closed_voxels(V, faces, scale, max_cells):
     return 0, G, lo, hi, out
 
 
+@ahead("(float64[::1], float64[::1], int64, int64)")
 @njit(cache=True, nogil=True, inline="always")
 def _lattice_of(lo, hi, au, av):
     """`_lattice` of the lines along the third axis, lattice axes `au`, `av`."""
