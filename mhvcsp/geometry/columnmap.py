@@ -65,6 +65,25 @@ def _stable_order(key):
 
 
 @njit(cache=True, nogil=True)
+def _forward_images(cols, r00, r01, r10, r11, f0, f1, c0, c1, fwd):
+    """Each source column's forward image ``fwd (n, 2)`` (written; the column holding the
+    image of its centre, the expression `_targets_of` inverts) and their box
+    ``(i_lo, i_hi, j_lo, j_hi)``."""
+    i_lo = j_lo = np.iinfo(np.int64).max
+    i_hi = j_hi = np.iinfo(np.int64).min
+    for q in range(cols.shape[0]):
+        u = cols[q, 0] + 0.5 - c0
+        v = cols[q, 1] + 0.5 - c1
+        fwd[q, 0] = np.int64(np.floor(r00 * u + r01 * v + f0))
+        fwd[q, 1] = np.int64(np.floor(r10 * u + r11 * v + f1))
+        i_lo = min(i_lo, fwd[q, 0])
+        i_hi = max(i_hi, fwd[q, 0])
+        j_lo = min(j_lo, fwd[q, 1])
+        j_hi = max(j_hi, fwd[q, 1])
+    return i_lo, i_hi, j_lo, j_hi
+
+
+@njit(cache=True, nogil=True)
 def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
     """`column_targets` by the inverse map alone: every target column beside a forward image
     whose centre maps back into a source column (of the box ``[lo_i, hi_i] x [lo_j, hi_j]``,
@@ -83,16 +102,8 @@ def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, 
         grid[(np.int64(cols[q, 0]) - lo_i) * nj + (np.int64(cols[q, 1]) - lo_j)] = q
     # a target lies within one column of its source's forward image: per target row, the
     # span of the forward images of the rows beside it, one column wider each side
-    bi_lo = np.iinfo(np.int64).max
-    bi_hi = np.iinfo(np.int64).min
     fwd = np.empty((n, 2), dtype=np.int64)
-    for q in range(n):
-        u = cols[q, 0] + 0.5 - c0
-        v = cols[q, 1] + 0.5 - c1
-        fwd[q, 0] = np.int64(np.floor(r00 * u + r01 * v + f0))
-        fwd[q, 1] = np.int64(np.floor(r10 * u + r11 * v + f1))
-        bi_lo = min(bi_lo, fwd[q, 0])
-        bi_hi = max(bi_hi, fwd[q, 0])
+    bi_lo, bi_hi, _, _ = _forward_images(cols, r00, r01, r10, r11, f0, f1, c0, c1, fwd)
     row0 = bi_lo - 1
     nrows = bi_hi - bi_lo + 3
     span = np.empty((nrows, 2), dtype=np.int64)
@@ -240,17 +251,8 @@ def column_boxes(cols, rot, frac, c0, c1):
         # a target lies within one column of its source's forward image: only the columns
         # whose image is within two of the images' box edges can hold the box's edges, unless
         # none of them has a target there (then every column is tested)
-        mi_lo = mj_lo = np.iinfo(np.int64).max
-        mi_hi = mj_hi = np.iinfo(np.int64).min
-        for q in range(n):
-            u = cols[q, 0] + 0.5 - c0
-            v = cols[q, 1] + 0.5 - c1
-            fwd[q, 0] = np.int64(np.floor(r00 * u + r01 * v + f0))
-            fwd[q, 1] = np.int64(np.floor(r10 * u + r11 * v + f1))
-            mi_lo = min(mi_lo, fwd[q, 0])
-            mi_hi = max(mi_hi, fwd[q, 0])
-            mj_lo = min(mj_lo, fwd[q, 1])
-            mj_hi = max(mj_hi, fwd[q, 1])
+        mi_lo, mi_hi, mj_lo, mj_hi = _forward_images(cols, r00, r01, r10, r11, f0, f1, c0, c1,
+                                                     fwd)
         i_lo = np.iinfo(np.int64).max
         i_hi = np.iinfo(np.int64).min
         j_lo = np.iinfo(np.int64).max

@@ -15,6 +15,7 @@ from numba import njit
 from ..geometry.columnmap import column_targets
 from ..jit import ahead
 from .columns import Placer
+from .kernels import columns_box
 
 __all__ = ["offset_column_maps", "OffsetPlacements", "GivenPlacer"]
 
@@ -26,9 +27,8 @@ def offset_column_maps(cols, r00, r01, r10, r11, frac, shift, c0, c1):
     """`column_targets` of source columns ``cols (n, 2)`` at each fraction ``frac (g, 2)``,
     shifted by ``shift (g, 2)`` voxels: what `place_columns` returns at each of ``g`` origins.
 
-    Returns ``(target (m, 2) int64, col (m,) int64, start (g + 1,) int64, box (g, 4) int64)``:
-    origin ``o``'s map is rows ``start[o]:start[o + 1]``, its box ``(x_lo, x_hi, y_lo, y_hi)``
-    (``(0, -1, 0, -1)`` when empty).
+    Returns ``(target (m, 2) int64, col (m,) int64, start (g + 1,) int64)``: origin ``o``'s
+    map is rows ``start[o]:start[o + 1]``.
     """
     g = frac.shape[0]
     none = np.int64(0)   # no whole-column shift there (added below); typed int64, not literal
@@ -42,33 +42,16 @@ def offset_column_maps(cols, r00, r01, r10, r11, frac, shift, c0, c1):
     target = np.empty((total, 2), dtype=np.int64)
     col = np.empty(total, dtype=np.int64)
     start = np.zeros(g + 1, dtype=np.int64)
-    box = np.empty((g, 4), dtype=np.int64)
     q = 0
     for o in range(g):
         t, c = maps[o]
-        sx = shift[o, 0]
-        sy = shift[o, 1]
-        box[o, 0] = 0
-        box[o, 1] = -1
-        box[o, 2] = 0
-        box[o, 3] = -1
         for r in range(t.shape[0]):
-            x = t[r, 0] + sx
-            y = t[r, 1] + sy
-            if r == 0:
-                box[o, 0] = box[o, 1] = x
-                box[o, 2] = box[o, 3] = y
-            else:
-                box[o, 0] = min(box[o, 0], x)
-                box[o, 1] = max(box[o, 1], x)
-                box[o, 2] = min(box[o, 2], y)
-                box[o, 3] = max(box[o, 3], y)
-            target[q, 0] = x
-            target[q, 1] = y
+            target[q, 0] = t[r, 0] + shift[o, 0]
+            target[q, 1] = t[r, 1] + shift[o, 1]
             col[q] = c[r]
             q += 1
         start[o + 1] = q
-    return target, col, start, box
+    return target, col, start
 
 
 class OffsetPlacements:
@@ -97,11 +80,14 @@ class OffsetPlacements:
         from ..geometry.placement import Pose, rotation_of
 
         (r00, r01), (r10, r11) = rotation_of(Pose(0.0, 0.0, k * self.step_deg).phi)
-        target, col, start, box = offset_column_maps(
+        target, col, start = offset_column_maps(
             self.cols, float(r00), float(r01), float(r10), float(r11), self.frac, self.shift,
             *self.c)
-        return [(target[start[o]:start[o + 1]], col[start[o]:start[o + 1]],
-                 tuple(int(v) for v in box[o])) for o in range(len(start) - 1)]
+        out = []
+        for o in range(len(start) - 1):
+            t = target[start[o]:start[o + 1]]
+            out.append((t, col[start[o]:start[o + 1]], tuple(columns_box(t).tolist())))
+        return out
 
 
 class GivenPlacer(Placer):
