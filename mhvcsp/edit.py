@@ -413,10 +413,10 @@ class EditResult:
             if usd:
                 export.write_usd(self, folder / "scene.usdc")
         self.timing["export"] = time.perf_counter() - t0
-        write_json(folder / "result.json", _write_csvs_beside(jobs, self.result_json))
+        write_json(folder / "result.json", write_csvs_beside(jobs, self.result_json))
 
 
-def _write_csvs_beside(jobs: list, summary: Callable[[], Any]) -> Any:
+def write_csvs_beside(jobs: list, summary: Callable[[], Any]) -> Any:
     """``SolutionGroup.to_csv`` of every ``(group, path, dt)`` job and ``summary()`` (result.json:
     its metrics cast rays, about 1.5 s on the paper workload) on forked processes, the summary
     and then the largest groups first (a million rows take about 2 s to format); the summary's

@@ -857,15 +857,18 @@ class SceneResult:
             if usd:
                 export.write_usd(self, folder / "scene.usdc")
             self.timing["export"] = time.perf_counter() - t0
+        from .edit import write_csvs_beside
+
         (folder / "solutions").mkdir(parents=True, exist_ok=True)
+        jobs = []
         for i, s in enumerate(self.searches):
             group, dt = (self.shifts[i]["group"] if self.shifts is not None and i in self.shifts
                          else (s.group, None))
-            group.to_csv(folder / "solutions" / f"{s.name}.csv", dt=dt)
-        for s in self.refined or ():
-            s.group.to_csv(folder / "solutions" / f"{s.name}.refined.csv")
+            jobs.append((group, folder / "solutions" / f"{s.name}.csv", dt))
+        jobs += [(s.group, folder / "solutions" / f"{s.name}.refined.csv", None)
+                 for s in self.refined or ()]
         write_json(folder / "timeline.json", self.timeline_json(), indent=None)
-        write_json(folder / "result.json", self.result_json())
+        write_json(folder / "result.json", write_csvs_beside(jobs, self.result_json))
 
 
 def placement_truth(result) -> dict | None:
