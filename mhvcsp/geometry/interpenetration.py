@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["mapping", "candidate_points", "voxel_overlap", "mhv_overlap", "ray_overlap",
+__all__ = ["mapping", "candidate_points", "voxel_overlap", "is_flat", "mhv_overlap", "ray_overlap",
            "parity_inside", "inside_runs"]
 
 
@@ -31,9 +31,27 @@ def candidate_points(runs_a: np.ndarray, pitch: float, to_b: np.ndarray,
                      lo_b: np.ndarray, hi_b: np.ndarray) -> np.ndarray:
     """(n, 3) float: centres of the first actor's voxels (runs ``(r, 4)``) mapped by `to_b`
     ``(4, 4)`` that fall in the box ``[lo_b, hi_b]`` (metres, the second actor's coordinates)."""
-    r = np.asarray(runs_a, dtype=np.int64).reshape(-1, 4)
+    r, k0, k1 = _runs_near(runs_a, pitch, to_b, lo_b, hi_b)
     if len(r) == 0:
         return np.zeros((0, 3))
+    R, t = to_b[:3, :3], to_b[:3, 3]
+    n = k1 - k0 + 1
+    row = np.repeat(np.arange(len(r)), n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n) + k0[row]
+    ijk = np.c_[r[row, :2], k]
+    p = (ijk + 0.5) * pitch
+    out = p @ R.T + t
+    inside = np.all((out >= lo_b) & (out <= hi_b), axis=1)
+    return out[inside]
+
+
+def _runs_near(runs_a, pitch: float, to_b, lo_b, hi_b) -> tuple:
+    """``(runs (r, 4) int64, k0 (r,), k1 (r,))``: the runs whose mapped column can reach the
+    box ``[lo_b, hi_b]``, each cut to the rows ``k0..k1`` that can (a voxel of margin)."""
+    r = np.asarray(runs_a, dtype=np.int64).reshape(-1, 4)
+    empty = np.zeros(0, np.int64)
+    if len(r) == 0:
+        return r, empty, empty
     R, t = to_b[:3, :3], to_b[:3, 3]
     col = (r[:, :2] + 0.5) * pitch
     xy = col @ R[:2, :2].T + t[:2]
@@ -44,19 +62,11 @@ def candidate_points(runs_a: np.ndarray, pitch: float, to_b: np.ndarray,
     near &= (z1 >= lo_b[2] - reach) & (z0 <= hi_b[2] + reach)
     r = r[near]
     if len(r) == 0:
-        return np.zeros((0, 3))
+        return r, empty, empty
     k0 = np.maximum(r[:, 2], np.floor((lo_b[2] - t[2]) / pitch - 1).astype(np.int64))
     k1 = np.minimum(r[:, 3], np.ceil((hi_b[2] - t[2]) / pitch + 1).astype(np.int64))
     keep = k1 >= k0
-    r, k0, k1 = r[keep], k0[keep], k1[keep]
-    n = k1 - k0 + 1
-    row = np.repeat(np.arange(len(r)), n)
-    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n) + k0[row]
-    ijk = np.c_[r[row, :2], k]
-    p = (ijk + 0.5) * pitch
-    out = p @ R.T + t
-    inside = np.all((out >= lo_b) & (out <= hi_b), axis=1)
-    return out[inside]
+    return r[keep], k0[keep], k1[keep]
 
 
 def _boxes_meet(lo_a, hi_a, pitch: float, to_b, lo_b, hi_b) -> bool:
@@ -108,10 +118,42 @@ def voxel_overlap(runs_a: np.ndarray, transform_a, runs_b: np.ndarray, transform
     to_b = mapping(transform_a, transform_b)
     if not _boxes_meet(*_runs_box(runs_a), pitch, to_b, lo_i, hi_i):
         return 0
+    if is_flat(to_b):
+        return _flat_overlap(runs_a, pitch, to_b, lo_i * pitch, (hi_i + 1) * pitch, runs_b)
     pts = candidate_points(runs_a, pitch, to_b, lo_i * pitch, (hi_i + 1) * pitch)
     if len(pts) == 0:
         return 0
     return int(np.count_nonzero(inside_runs(pts, runs_b, pitch)))
+
+
+def is_flat(to_b: np.ndarray) -> bool:
+    """Whether a (4, 4) rigid mapping only turns about z and shifts (the edits of METHOD.md:
+    z is never edited), exactly: then a voxel column maps onto a column."""
+    r = to_b[:3, :3]
+    return bool(r[2, 0] == 0.0 and r[2, 1] == 0.0 and r[0, 2] == 0.0 and r[1, 2] == 0.0
+                and r[2, 2] == 1.0)
+
+
+def _flat_overlap(runs_a, pitch: float, to_b, lo_b, hi_b, runs_b) -> int:
+    """`voxel_overlap` under a flat mapping (`is_flat`), column by column: the culling of
+    `candidate_points` per run, each run's column centre mapped by the same product (a
+    voxel's x and y do not depend on its z: the z terms are exact zeros), then the voxels of
+    each column counted against the second actor's runs (`overlapkernel.column_overlap`,
+    z and cells as `candidate_points` and `inside_runs` compute them). The same count."""
+    from .overlapkernel import column_overlap
+
+    r, k0, k1 = _runs_near(runs_a, pitch, to_b, lo_b, hi_b)
+    if len(r) == 0:
+        return 0
+    R, t = to_b[:3, :3], to_b[:3, 3]
+    p = (np.c_[r[:, :2], k0] + 0.5) * pitch
+    out = p @ R.T + t
+    inside = np.all((out[:, :2] >= lo_b[:2]) & (out[:, :2] <= hi_b[:2]), axis=1)
+    q = np.floor(out[inside, :2] / pitch).astype(np.int64)
+    return int(column_overlap(np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1]),
+                              k0[inside], k1[inside], float(t[2]), float(pitch),
+                              float(lo_b[2]), float(hi_b[2]),
+                              np.ascontiguousarray(runs_b, dtype=np.int32)))
 
 
 def mhv_overlap(mhv_a, transform_a, mhv_b, transform_b) -> np.ndarray:
