@@ -194,11 +194,38 @@ def _facings(actor, frames: np.ndarray) -> np.ndarray:
     return g / np.where(n > 0, n, 1.0)
 
 
-def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None):
-    """The `mhvcsp.volumes.frames.FrameStore` of the given source frames of each actor: each
-    frame's meshes loaded once on `workers` processes (all cores by default) for its root,
-    volume and part boxes, cached on disk when their files identify them; voxels on demand."""
-    from .volumes.frames import FrameShape, FrameStore, frame_shapes_of
+def _transitional_frames(plan: EditPlan) -> dict:
+    """``{actor: [source frame]}``: the frames of every transitional segment and the key
+    segments' frames beside them (the paths' boundary frames)."""
+    keys = plan.timeline.keys
+    needed: dict = {"A": [], "B": []}
+    for seg in plan.timeline.transitionals:
+        i = seg.index
+        for a in ("A", "B"):
+            needed[a].extend(np.asarray(seg.frames[a]).tolist())
+            if i > 0:
+                needed[a].append(int(keys[i - 1].frames[a][-1]))
+            if i < len(keys):
+                needed[a].append(int(keys[i].frames[a][0]))
+    return needed
+
+
+def _load_frame_shapes(plan: EditPlan, todo: dict, report=None) -> dict:
+    """`frame_shapes_of` of ``todo = {actor: (frames, cache key)}`` on this process."""
+    from .volumes.frames import frame_shapes_of
+
+    return frame_shapes_of({a: (plan.actors[a], fr) for a, (fr, _) in todo.items()}, workers=1)
+
+
+@contextlib.contextmanager
+def _frame_store_beside(plan: EditPlan, needed: dict, cache: Cache, workers: int | None):
+    """The `mhvcsp.volumes.frames.FrameStore` of the given source frames of each actor, loaded
+    on one forked process (`mhvcsp.parallel.beside`) while the ``with`` body runs here: each
+    frame's meshes loaded once for its root, volume and part boxes, cached on disk when their
+    files identify them; voxels on demand. Yields the function that waits for the store. With
+    one worker (or no fork) they are loaded here when asked for."""
+    from .parallel import beside
+    from .volumes.frames import FrameShape, FrameStore
 
     shapes: dict = {}
     todo: dict = {}     # actor -> (frames, cache key), loaded together below
@@ -221,22 +248,29 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
                              for n, f in enumerate(frames.tolist())}
                 continue
         todo[a] = (frames, key)
-    loaded = frame_shapes_of({a: (plan.actors[a], fr) for a, (fr, _) in todo.items()},
-                             workers=workers)
-    for a, (frames, key) in todo.items():
-        shapes[a] = loaded[a]
-        act = plan.actors[a]
-        if key is not None:
-            parts = list(act.parts)
-            fl = frames.tolist()
-            cache.save("frames", key, {
-                "frames": frames, "parts": np.array(parts),
-                "roots": np.stack([shapes[a][f].root for f in fl]),
-                "volumes": np.array([shapes[a][f].volume for f in fl]),
-                "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts]) for f in fl]),
-                "extents": np.stack([np.stack([shapes[a][f].extents[p] for p in parts])
-                                     for f in fl])})
-    return FrameStore(plan.actors, {a: shapes[a] for a in needed}, plan.pitch)
+
+    def store(loaded: dict):
+        for a, (frames, key) in todo.items():
+            shapes[a] = loaded[a]
+            act = plan.actors[a]
+            if key is not None:
+                parts = list(act.parts)
+                fl = frames.tolist()
+                cache.save("frames", key, {
+                    "frames": frames, "parts": np.array(parts),
+                    "roots": np.stack([shapes[a][f].root for f in fl]),
+                    "volumes": np.array([shapes[a][f].volume for f in fl]),
+                    "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts])
+                                       for f in fl]),
+                    "extents": np.stack([np.stack([shapes[a][f].extents[p] for p in parts])
+                                         for f in fl])})
+        return FrameStore(plan.actors, {a: shapes[a] for a in needed}, plan.pitch)
+
+    if not todo:
+        yield lambda: store({})
+        return
+    with beside(_load_frame_shapes, (plan, todo), workers=workers) as loaded:
+        yield lambda: store(loaded())
 
 
 @dataclass(frozen=True, eq=False)
@@ -506,23 +540,30 @@ def assemble(
         plan = shifted_plan(plan, {i: rec["dt"] for i, rec in shifts.items()})
         timing["shift_choice"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-    choice = choose_solutions(
-        [s.group for s in searches],
-        np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
-        np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
-        lam=lam, anchor=anchor, objective=objective, step_xy=float(plan.script.grid.step_xy),
-        step_deg=float(plan.script.grid.step_deg),
-    )
-    timing["dp"] = time.perf_counter() - t0
-    progress("choose", 1, 1)
-    refined = refinement = None
-    if plan.script.grid.refine is not False:   # on unless the script says refine = false
+    t_roots = time.perf_counter()
+    with _frame_store_beside(plan, _transitional_frames(plan), cache, workers) as frame_store:
+        timing["roots"] = time.perf_counter() - t_roots
         t0 = time.perf_counter()
-        refined, choice, refinement = refine_keys(plan, problems, searches, choice, lam=lam,
-                                              anchor=anchor, objective=objective,
-                                              workers=workers, progress=progress,
-                                              forced=plan.script.grid.refine is True)
-        timing["refine"] = time.perf_counter() - t0
+        choice = choose_solutions(
+            [s.group for s in searches],
+            np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
+            np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
+            lam=lam, anchor=anchor, objective=objective, step_xy=float(plan.script.grid.step_xy),
+            step_deg=float(plan.script.grid.step_deg),
+        )
+        timing["dp"] = time.perf_counter() - t0
+        progress("choose", 1, 1)
+        refined = refinement = None
+        if plan.script.grid.refine is not False:   # on unless the script says refine = false
+            t0 = time.perf_counter()
+            refined, choice, refinement = refine_keys(plan, problems, searches, choice, lam=lam,
+                                                  anchor=anchor, objective=objective,
+                                                  workers=workers, progress=progress,
+                                                  forced=plan.script.grid.refine is True)
+            timing["refine"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        frame_vox = frame_store()   # loaded beside the choice, on a core the DP leaves idle
+        timing["roots"] += time.perf_counter() - t0
 
     tl = plan.timeline
     n = tl.n_frames
@@ -537,19 +578,7 @@ def assemble(
             counts = np.maximum(occ.sum(axis=0), 1.0)
             roots[a][seg.start:seg.stop] = (occ.T @ whole.centers) / counts[:, None]
 
-    t0 = time.perf_counter()
     keys = tl.keys
-    needed: dict = {"A": [], "B": []}
-    for seg in tl.transitionals:
-        i = seg.index
-        for a in ("A", "B"):
-            needed[a].extend(np.asarray(seg.frames[a]).tolist())
-            if i > 0:
-                needed[a].append(int(keys[i - 1].frames[a][-1]))
-            if i < len(keys):
-                needed[a].append(int(keys[i].frames[a][0]))
-    frame_vox = _frame_store(plan, needed, cache, workers)
-    timing["roots"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     outcomes = []
     collision_inputs: list = []  # (segment, {actor: path inputs}) for mhvcsp.avoid

@@ -223,3 +223,24 @@ def test_rerun_from_the_cache_gives_the_same_roots(reach_run, tmp_path):
         for k in r["key"]:
             k.pop("seconds")
     assert a == b
+
+
+def test_roots_loaded_beside_the_choice_equal_the_ones_loaded_here(reach_run, tmp_path):
+    """With two workers the frame shapes are loaded on a process beside the DP and the
+    refinement (`mhvcsp.edit._frame_store_beside`); with one, here: the same roots and result."""
+    import json
+
+    from mhvcsp.cli import main
+
+    script, out = reach_run
+    two = tmp_path / "two"
+    assert main(["-q", "edit", str(script), "--out", str(two), "--workers", "2"]) == 0
+    assert (out / "roots.json").read_bytes() == (two / "roots.json").read_bytes()
+    a, b = (json.loads((d / "result.json").read_text()) for d in (out, two))
+    for r in (a, b):
+        r.pop("timing")
+        for k in r["key"]:
+            k.pop("seconds")
+        for c in r.get("collisions") or []:
+            c.pop("seconds", None)
+    assert a == b
