@@ -210,21 +210,23 @@ def _transitional_frames(plan: EditPlan) -> dict:
     return needed
 
 
-def _load_frame_shapes(plan: EditPlan, todo: dict, report=None) -> dict:
-    """`frame_shapes_of` of ``todo = {actor: (frames, cache key)}`` on this process."""
+def _load_frame_shapes(plan: EditPlan, todo: dict, workers: int, report=None) -> dict:
+    """`frame_shapes_of` of ``todo = {actor: (frames, cache key)}`` on `workers` processes."""
     from .volumes.frames import frame_shapes_of
 
-    return frame_shapes_of({a: (plan.actors[a], fr) for a, (fr, _) in todo.items()}, workers=1)
+    return frame_shapes_of({a: (plan.actors[a], fr) for a, (fr, _) in todo.items()},
+                           workers=workers)
 
 
 @contextlib.contextmanager
 def _frame_store_beside(plan: EditPlan, needed: dict, cache: Cache, workers: int | None):
     """The `mhvcsp.volumes.frames.FrameStore` of the given source frames of each actor, loaded
-    on one forked process (`mhvcsp.parallel.beside`) while the ``with`` body runs here: each
-    frame's meshes loaded once for its root, volume and part boxes, cached on disk when their
-    files identify them; voxels on demand. Yields the function that waits for the store. With
-    one worker (or no fork) they are loaded here when asked for."""
-    from .parallel import beside
+    on a forked process (`mhvcsp.parallel.beside`, with the cores but one: the ``with`` body
+    runs here meanwhile, on the other): each frame's meshes loaded once for its root, volume
+    and part boxes, cached on disk when their files identify them; voxels on demand. Yields
+    the function that waits for the store. With one worker (or no fork) they are loaded here
+    when asked for."""
+    from .parallel import beside, default_workers
     from .volumes.frames import FrameShape, FrameStore
 
     shapes: dict = {}
@@ -269,7 +271,8 @@ def _frame_store_beside(plan: EditPlan, needed: dict, cache: Cache, workers: int
     if not todo:
         yield lambda: store({})
         return
-    with beside(_load_frame_shapes, (plan, todo), workers=workers) as loaded:
+    n = default_workers() if workers is None else int(workers)
+    with beside(_load_frame_shapes, (plan, todo, max(1, n - 1)), workers=n) as loaded:
         yield lambda: store(loaded())
 
 
