@@ -153,7 +153,7 @@ def _flat_overlap(runs_a, pitch: float, to_b, lo_b, hi_b, runs_b) -> int:
     return int(column_overlap(np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1]),
                               k0[inside], k1[inside], float(t[2]), float(pitch),
                               float(lo_b[2]), float(hi_b[2]),
-                              np.ascontiguousarray(runs_b, dtype=np.int32)))
+                              np.require(runs_b, np.int32, ['C', 'W'])))   # the declared type
 
 
 def mhv_overlap(mhv_a, transform_a, mhv_b, transform_b) -> np.ndarray:

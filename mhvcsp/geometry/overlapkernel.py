@@ -28,9 +28,7 @@ def _first_run(runs_b, i, j):
 
 
 @ahead("(int64[::1], int64[::1], int64[::1], int64[::1], float64, float64, float64, float64, "
-       "int32[:, ::1])",
-       "(int64[::1], int64[::1], int64[::1], int64[::1], float64, float64, float64, float64, "
-       "Array(int32, 2, 'C', True))")
+       "int32[:, ::1])")
 @njit(cache=True, nogil=True)
 def column_overlap(qi, qj, k0, k1, tz, pitch, zlo, zhi, runs_b):  # pragma: no cover - compiled
     """Voxels ``k0[r]..k1[r]`` of the columns ``r`` of the first actor, each column mapped (a
