@@ -99,7 +99,7 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
     (`mhvcsp.jit.compile_ahead`; ``{"compiled", "loaded"}``). With a `plan`, only the kernels
     of the stages it runs: occlusion where a key asks for it, refinement where the grid does."""
     from .choice import margin, relative
-    from .geometry import columnmap
+    from .geometry import columnmap, overlapkernel
     from .inputs import plykernel
     from .jit import compile_ahead
     from .search import bits, cones, fidelity, finegrid, kernels
@@ -112,8 +112,9 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
         refine = plan.script.grid.refine   # None: on for a pair, off in a scene
         if not (refine is True or (refine is None and plan.script.is_pair)):
             skip.add("refine")
-    return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, kernels, bits,
-                          fidelity, cones, finegrid, relative, margin), workers=workers, skip=skip)
+    return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, overlapkernel, kernels,
+                          bits, fidelity, cones, finegrid, relative, margin), workers=workers,
+                         skip=skip)
 
 
 def search_keys(
@@ -193,11 +194,40 @@ def _facings(actor, frames: np.ndarray) -> np.ndarray:
     return g / np.where(n > 0, n, 1.0)
 
 
-def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None):
-    """The `mhvcsp.volumes.frames.FrameStore` of the given source frames of each actor: each
-    frame's meshes loaded once on `workers` processes (all cores by default) for its root,
-    volume and part boxes, cached on disk when their files identify them; voxels on demand."""
-    from .volumes.frames import FrameShape, FrameStore, frame_shapes_of
+def _transitional_frames(plan: EditPlan) -> dict:
+    """``{actor: [source frame]}``: the frames of every transitional segment and the key
+    segments' frames beside them (the paths' boundary frames)."""
+    keys = plan.timeline.keys
+    needed: dict = {"A": [], "B": []}
+    for seg in plan.timeline.transitionals:
+        i = seg.index
+        for a in ("A", "B"):
+            needed[a].extend(np.asarray(seg.frames[a]).tolist())
+            if i > 0:
+                needed[a].append(int(keys[i - 1].frames[a][-1]))
+            if i < len(keys):
+                needed[a].append(int(keys[i].frames[a][0]))
+    return needed
+
+
+def _load_frame_shapes(plan: EditPlan, todo: dict, workers: int, report=None) -> dict:
+    """`frame_shapes_of` of ``todo = {actor: (frames, cache key)}`` on `workers` processes."""
+    from .volumes.frames import frame_shapes_of
+
+    return frame_shapes_of({a: (plan.actors[a], fr) for a, (fr, _) in todo.items()},
+                           workers=workers)
+
+
+@contextlib.contextmanager
+def _frame_store_beside(plan: EditPlan, needed: dict, cache: Cache, workers: int | None):
+    """The `mhvcsp.volumes.frames.FrameStore` of the given source frames of each actor, loaded
+    on a forked process (`mhvcsp.parallel.beside`, with the cores but one: the ``with`` body
+    runs here meanwhile, on the other): each frame's meshes loaded once for its root, volume
+    and part boxes, cached on disk when their files identify them; voxels on demand. Yields
+    the function that waits for the store. With one worker (or no fork) they are loaded here
+    when asked for."""
+    from .parallel import beside, default_workers
+    from .volumes.frames import FrameShape, FrameStore
 
     shapes: dict = {}
     todo: dict = {}     # actor -> (frames, cache key), loaded together below
@@ -220,22 +250,30 @@ def _frame_store(plan: EditPlan, needed: dict, cache: Cache, workers: int | None
                              for n, f in enumerate(frames.tolist())}
                 continue
         todo[a] = (frames, key)
-    loaded = frame_shapes_of({a: (plan.actors[a], fr) for a, (fr, _) in todo.items()},
-                             workers=workers)
-    for a, (frames, key) in todo.items():
-        shapes[a] = loaded[a]
-        act = plan.actors[a]
-        if key is not None:
-            parts = list(act.parts)
-            fl = frames.tolist()
-            cache.save("frames", key, {
-                "frames": frames, "parts": np.array(parts),
-                "roots": np.stack([shapes[a][f].root for f in fl]),
-                "volumes": np.array([shapes[a][f].volume for f in fl]),
-                "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts]) for f in fl]),
-                "extents": np.stack([np.stack([shapes[a][f].extents[p] for p in parts])
-                                     for f in fl])})
-    return FrameStore(plan.actors, {a: shapes[a] for a in needed}, plan.pitch)
+
+    def store(loaded: dict):
+        for a, (frames, key) in todo.items():
+            shapes[a] = loaded[a]
+            act = plan.actors[a]
+            if key is not None:
+                parts = list(act.parts)
+                fl = frames.tolist()
+                cache.save("frames", key, {
+                    "frames": frames, "parts": np.array(parts),
+                    "roots": np.stack([shapes[a][f].root for f in fl]),
+                    "volumes": np.array([shapes[a][f].volume for f in fl]),
+                    "boxes": np.stack([np.stack([shapes[a][f].boxes[p] for p in parts])
+                                       for f in fl]),
+                    "extents": np.stack([np.stack([shapes[a][f].extents[p] for p in parts])
+                                         for f in fl])})
+        return FrameStore(plan.actors, {a: shapes[a] for a in needed}, plan.pitch)
+
+    if not todo:
+        yield lambda: store({})
+        return
+    n = default_workers() if workers is None else int(workers)
+    with beside(_load_frame_shapes, (plan, todo, max(1, n - 1)), workers=n) as loaded:
+        yield lambda: store(loaded())
 
 
 @dataclass(frozen=True, eq=False)
@@ -505,23 +543,30 @@ def assemble(
         plan = shifted_plan(plan, {i: rec["dt"] for i, rec in shifts.items()})
         timing["shift_choice"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-    choice = choose_solutions(
-        [s.group for s in searches],
-        np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
-        np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
-        lam=lam, anchor=anchor, objective=objective, step_xy=float(plan.script.grid.step_xy),
-        step_deg=float(plan.script.grid.step_deg),
-    )
-    timing["dp"] = time.perf_counter() - t0
-    progress("choose", 1, 1)
-    refined = refinement = None
-    if plan.script.grid.refine is not False:   # on unless the script says refine = false
+    t_roots = time.perf_counter()
+    with _frame_store_beside(plan, _transitional_frames(plan), cache, workers) as frame_store:
+        timing["roots"] = time.perf_counter() - t_roots
         t0 = time.perf_counter()
-        refined, choice, refinement = refine_keys(plan, problems, searches, choice, lam=lam,
-                                              anchor=anchor, objective=objective,
-                                              workers=workers, progress=progress,
-                                              forced=plan.script.grid.refine is True)
-        timing["refine"] = time.perf_counter() - t0
+        choice = choose_solutions(
+            [s.group for s in searches],
+            np.stack([p.A.root for p in problems]), np.stack([p.B.root for p in problems]),
+            np.stack([p.A.facing for p in problems]), np.stack([p.B.facing for p in problems]),
+            lam=lam, anchor=anchor, objective=objective, step_xy=float(plan.script.grid.step_xy),
+            step_deg=float(plan.script.grid.step_deg),
+        )
+        timing["dp"] = time.perf_counter() - t0
+        progress("choose", 1, 1)
+        refined = refinement = None
+        if plan.script.grid.refine is not False:   # on unless the script says refine = false
+            t0 = time.perf_counter()
+            refined, choice, refinement = refine_keys(plan, problems, searches, choice, lam=lam,
+                                                  anchor=anchor, objective=objective,
+                                                  workers=workers, progress=progress,
+                                                  forced=plan.script.grid.refine is True)
+            timing["refine"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        frame_vox = frame_store()   # loaded beside the choice, on a core the DP leaves idle
+        timing["roots"] += time.perf_counter() - t0
 
     tl = plan.timeline
     n = tl.n_frames
@@ -536,19 +581,7 @@ def assemble(
             counts = np.maximum(occ.sum(axis=0), 1.0)
             roots[a][seg.start:seg.stop] = (occ.T @ whole.centers) / counts[:, None]
 
-    t0 = time.perf_counter()
     keys = tl.keys
-    needed: dict = {"A": [], "B": []}
-    for seg in tl.transitionals:
-        i = seg.index
-        for a in ("A", "B"):
-            needed[a].extend(np.asarray(seg.frames[a]).tolist())
-            if i > 0:
-                needed[a].append(int(keys[i - 1].frames[a][-1]))
-            if i < len(keys):
-                needed[a].append(int(keys[i].frames[a][0]))
-    frame_vox = _frame_store(plan, needed, cache, workers)
-    timing["roots"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     outcomes = []
     collision_inputs: list = []  # (segment, {actor: path inputs}) for mhvcsp.avoid
