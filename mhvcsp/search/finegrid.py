@@ -1,4 +1,4 @@
-"""Sub-grid refinement's placements: B's column map at every offset grid of one rotation at once.
+"""Sub-grid refinement's evaluation: every offset grid of one rotation at once.
 
 The fine grid is searched as ``factor**2`` grids of the coarse pitch (`mhvcsp.search.refine`),
 each placing B per rotation at its own grid origin. The origins differ by fractions of a voxel,
@@ -6,6 +6,14 @@ so every offset has its own column map; they share the rotation, the source colu
 pivot, and are made here in one compiled pass per rotation (`offset_column_maps`) instead of
 ``factor**2`` calls of `mhvcsp.geometry.placement.place_columns`, each one the same as that
 call's (`column_targets`, then the integer shift).
+
+The cascade's stages are then applied to all offset grids of the rotation together
+(`evaluate_offsets`): the interaction stage (`offsets_interaction`) and the fidelity stage
+(`offsets_fidelity`, one call per field) in one compiled call each, which runs per offset what
+the stage's ``filter`` runs (the same kernels, the same choices between exact methods), so
+the per-call and Python work is paid once a rotation instead of once an offset; any other
+stage is applied offset by offset through its ``filter``. The survivors are the same, in the
+same order, as `mhvcsp.search.cascade.evaluate_rotation` of each offset's preparation.
 """
 from __future__ import annotations
 
@@ -14,10 +22,14 @@ from numba import njit
 
 from ..geometry.columnmap import column_targets
 from ..jit import ahead
+from .bits import bits_to_list, column_runs, layer_runs, meet_frames, meet_groups
 from .columns import Placer
-from .kernels import columns_box
+from .fidelity import TILE, placed_signatures, verify
+from .kernels import (columns_box, keep_rows, restrict_columns_within, verify_interaction,
+                      vote_candidates)
 
-__all__ = ["offset_column_maps", "OffsetPlacements", "GivenPlacer"]
+__all__ = ["offset_column_maps", "OffsetPlacements", "GivenPlacer", "offsets_interaction",
+           "offsets_fidelity", "OffsetStages", "evaluate_offsets"]
 
 
 @ahead("(float64[:, ::1], float64, float64, float64, float64, float64[:, ::1], int64[:, ::1], "
@@ -76,13 +88,16 @@ class OffsetPlacements:
         self.shift = np.ascontiguousarray([s for s, _ in splits], dtype=np.int64)
         self.frac = np.ascontiguousarray([f for _, f in splits], dtype=np.float64)
 
-    def at(self, k: int) -> list:
+    def maps(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`offset_column_maps` at rotation index `k`: ``(target, col, start)``."""
         from ..geometry.placement import Pose, rotation_of
 
         (r00, r01), (r10, r11) = rotation_of(Pose(0.0, 0.0, k * self.step_deg).phi)
-        target, col, start = offset_column_maps(
-            self.cols, float(r00), float(r01), float(r10), float(r11), self.frac, self.shift,
-            *self.c)
+        return offset_column_maps(self.cols, float(r00), float(r01), float(r10), float(r11),
+                                  self.frac, self.shift, *self.c)
+
+    def at(self, k: int) -> list:
+        target, col, start = self.maps(k)
         out = []
         for o in range(len(start) - 1):
             t = target[start[o]:start[o + 1]]
@@ -102,3 +117,318 @@ class GivenPlacer(Placer):
 
     def _place(self, fp):
         return self._given
+
+
+_INTERACTION_SIG = (
+    "(int64[:, ::1], int64[::1], int64[::1], int64[:, ::1], int64[::1], int64[::1], int64, "
+    "int64, int64, int64, uint64[:, :, ::1], int64[::1], int64[::1], int64[:, ::1], "
+    "int64[:, ::1], int64[:, ::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], "
+    "float64[::1], int64[::1], int64[::1], int64[::1], uint64[:, ::1], int64[:, ::1], int64, "
+    "int64[:, ::1], int64[::1], int64[::1], uint64[:, :, :, ::1], int64[::1], uint64[:, ::1], "
+    "uint64[:, :, :, ::1], uint64[::1], int64[:, ::1], int64[:, ::1], int64[::1], int64[::1], "
+    "int64[::1], int64[:, ::1], int64[:, ::1])")
+
+
+@njit(cache=True, nogil=True)
+def _concat(parts, n_parts):
+    """``(rows (n, 2) int64, start (n_parts + 1,) int64)``: the candidate lists `parts`."""
+    start = np.zeros(n_parts + 1, dtype=np.int64)
+    for o in range(n_parts):
+        start[o + 1] = start[o] + parts[o].shape[0]
+    out = np.empty((start[n_parts], 2), dtype=np.int64)
+    for o in range(n_parts):
+        p = parts[o]
+        for r in range(p.shape[0]):
+            out[start[o] + r, 0] = p[r, 0]
+            out[start[o] + r, 1] = p[r, 1]
+    return out, start
+
+
+@njit(cache=True, nogil=True)
+def _runs_cost(counts, b_start, nz):
+    """Pairs of runs met (`mhvcsp.search.interaction`'s estimate): ``counts (ng, nz)`` runs of
+    A's field per (group, layer) times B's runs there."""
+    total = 0.0
+    for g in range(counts.shape[0]):
+        for z in range(nz):
+            total += counts[g, z] * float(b_start[g * nz + z + 1] - b_start[g * nz + z])
+    return total
+
+
+@ahead(_INTERACTION_SIG, stage="refine")
+@njit(cache=True, nogil=True)
+def offsets_interaction(target, col, start, windows, part_of, fbox, s, mode, z0, nz,
+                        colbits, word_start, words, good_runs, good_start, bad_runs, bad_start,
+                        good_counts, bad_counts, costs, col_start, vz, vg, vf, a_xy, a_z0,
+                        layer_group_start, good_groups, good_gstart, gfield, org, badmask,
+                        ffield, full, zlo, zhi, t_col_start, t_vz, t_frame, frame_runs,
+                        frame_start):
+    """The interaction stage (`mhvcsp.search.interaction.InteractionStage.filter` on whole
+    windows, method "auto") of every offset grid ``o`` of one rotation: B's whole column map
+    ``target[start[o]:start[o + 1]], col[...]`` (`offset_column_maps`), window ``windows[o]``
+    ``(i0, i1, j0, j1)`` (``i0 > i1``: none). The rest are the stage's tables: ``part_of`` its
+    column map of B's part, ``fbox`` the field's ``(x0, y0, nx, ny)``, ``costs`` the
+    estimates ``(votes' cost, runs, column, voxel)`` (ns; `interaction.COSTS`); a per-frame
+    `mode` uses ``t_*`` and ``frame_*`` (`InteractionData.b_frames`, ``frame_runs``), mode 0
+    the layer bits ``colbits, word_start, words``. Returns ``(cand (n, 2) int64, cstart
+    (g + 1,) int64)``: offset ``o``'s survivors, in ``(i, j)`` order, are rows
+    ``cstart[o]:cstart[o + 1]``."""
+    g = windows.shape[0]
+    parts = []
+    full_word = np.uint64(0xFFFFFFFFFFFFFFFF)
+    for o in range(g):
+        i0, i1, j0, j1 = windows[o, 0], windows[o, 1], windows[o, 2], windows[o, 3]
+        if i0 > i1 or j0 > j1:
+            parts.append(np.empty((0, 2), dtype=np.int64))
+            continue
+        ptxy, psrc = restrict_columns_within(
+            target[start[o]:start[o + 1]], col[start[o]:start[o + 1]], part_of,
+            fbox[0] - s * i1, fbox[0] + fbox[2] - 1 - s * i0,
+            fbox[1] - s * j1, fbox[1] + fbox[3] - 1 - s * j0)
+        ni = i1 - i0 + 1
+        nj = j1 - j0 + 1
+        nw = max(1, (nj + 63) // 64)
+        win_lo = np.array([i0, j0], dtype=np.int64)
+        within = np.full((ni, nw), full_word, dtype=np.uint64)
+        if nj % 64:
+            for i in range(ni):
+                within[i, nw - 1] = (np.uint64(1) << np.uint64(nj % 64)) - np.uint64(1)
+        check = False
+        if mode != 0:
+            b_runs, b_start = column_runs(ptxy, psrc, t_col_start, t_vz, t_frame,
+                                          frame_start.shape[0], z0, nz)
+            hits = meet_frames(within, frame_runs, frame_start, z0, b_runs, b_start, z0, nz,
+                               mode == 1, s, win_lo)
+        else:
+            b_runs, b_start = layer_runs(ptxy, psrc, colbits, word_start, words, nz)
+            if costs[0] < costs[1] * _runs_cost(good_counts, b_start, nz):
+                voted = vote_candidates(ptxy, psrc, col_start, vz, vg, a_xy, a_z0,
+                                        layer_group_start, good_groups, good_gstart, s, win_lo,
+                                        np.ones((ni, nj), dtype=np.bool_))
+                good = np.zeros((ni, nw), dtype=np.uint64)
+                for i in range(ni):
+                    for j in range(nj):
+                        if voted[i, j]:
+                            good[i, j >> 6] |= np.uint64(1) << np.uint64(j & 63)
+            else:
+                good = np.zeros((ni, nw), dtype=np.uint64)
+                meet_groups(good, np.ones(ni, dtype=np.bool_), good_runs, good_start, z0,
+                            b_runs, b_start, z0, nz, s, win_lo)
+                for i in range(ni):
+                    for w in range(nw):
+                        good[i, w] &= within[i, w]
+            n_good = 0
+            alive = np.zeros(ni, dtype=np.bool_)
+            for i in range(ni):
+                for w in range(nw):
+                    m = good[i, w]
+                    if m != 0:
+                        alive[i] = True
+                    while m != 0:
+                        m &= m - np.uint64(1)
+                        n_good += 1
+            bad_cost = costs[1] * _runs_cost(bad_counts, b_start, nz)
+            if float(n_good) * (costs[2] * ptxy.shape[0] + costs[3] * vz.shape[0]) < bad_cost:
+                hits = good
+                check = True
+            else:
+                bad = np.zeros((ni, nw), dtype=np.uint64)
+                meet_groups(bad, alive, bad_runs, bad_start, z0, b_runs, b_start, z0, nz, s,
+                            win_lo)
+                hits = good & ~bad
+        cand = bits_to_list(hits, win_lo)
+        if check and cand.shape[0]:
+            cand = keep_rows(cand, verify_interaction(
+                cand, ptxy, psrc, col_start, vz, vg, vf, gfield, org, badmask, ffield, mode,
+                full, s, zlo, zhi))
+        parts.append(cand)
+    return _concat(parts, g)
+
+
+@ahead("(int64[:, ::1], int64[::1], int64[::1], int64[:, ::1], int64[:, ::1], int64[::1], "
+       "int64[::1], int64[::1], int64, uint64[::1], uint64[:, ::1], uint64[:, :, ::1], "
+       "uint64[:, ::1], uint64[:, ::1], uint64[:, ::1], int64[:, ::1], uint64[:, ::1], "
+       "uint64[:, :, ::1])", stage="refine")
+@njit(cache=True, nogil=True)
+def offsets_fidelity(target, col, start, windows, cand, cstart, part_of, fbox, s, b_sig, b_colf,
+                     b_layers, a_sig, a_win, a_win2, a_index, a_cf, a_layers):
+    """One field of the fidelity stage (`mhvcsp.search.fidelity.FidelityStage.filter`) for the
+    candidates ``cand[cstart[o]:cstart[o + 1]]`` of every offset grid ``o`` (maps and windows
+    as in `offsets_interaction`; ``part_of``: the field's B part, empty for the whole;
+    ``fbox``: the field's ``(x0, y0, nx, ny)``; the rest: the field's tables). Returns the
+    survivors as ``(cand, cstart)``, in order."""
+    g = windows.shape[0]
+    parts = []
+    for o in range(g):
+        c = cand[cstart[o]:cstart[o + 1]].copy()
+        if c.shape[0] == 0:
+            parts.append(c)
+            continue
+        i0, i1, j0, j1 = windows[o, 0], windows[o, 1], windows[o, 2], windows[o, 3]
+        ptxy, psrc = restrict_columns_within(
+            target[start[o]:start[o + 1]], col[start[o]:start[o + 1]], part_of,
+            fbox[0] - s * i1, fbox[0] + fbox[2] - 1 - s * i0,
+            fbox[1] - s * j1, fbox[1] + fbox[3] - 1 - s * j0)
+        if ptxy.shape[0] == 0:
+            parts.append(c)
+            continue
+        b_lo, b_src, image, tiles, extent, sup, sup_extent = placed_signatures(
+            ptxy, psrc, b_sig, TILE)
+        shift = np.array([b_lo[0] - fbox[0], b_lo[1] - fbox[1]], dtype=np.int64)
+        parts.append(keep_rows(c, verify(c, s, shift, image, tiles, extent, sup, sup_extent,
+                                         b_src, b_colf, b_layers, a_sig, a_win, a_win2, a_index,
+                                         a_cf, a_layers)))
+    return _concat(parts, g)
+
+
+def _c(a, dtype):
+    return np.ascontiguousarray(a, dtype=dtype)
+
+
+class OffsetStages:
+    """The stages of the offset grids' preparations `preps` (`mhvcsp.search.cascade.
+    with_offset` of one, so the interaction and fidelity stages are shared objects) with the
+    arguments of their batched kernels, made once a key: per stage ``("interaction", args)``,
+    ``("fidelity", [args per field])`` or None (applied offset by offset)."""
+
+    def __init__(self, preps) -> None:
+        from . import interaction
+        from .fidelity import FidelityStage
+        from .interaction import InteractionStage
+
+        base = preps[0]
+        self.preps = preps
+        self.plans = []
+        for n, st in enumerate(base.stages):
+            shared = all(p.stages[n] is st for p in preps)
+            if (shared and isinstance(st, InteractionStage)
+                    and interaction.INTERACTION_METHOD == "auto"
+                    and (st.data.mode != 0 or st.layer_bits)):
+                self.plans.append(("interaction", self._interaction_args(base, st)))
+            elif shared and isinstance(st, FidelityStage):
+                self.plans.append(("fidelity", self._fidelity_args(base, st)))
+            else:
+                self.plans.append(None)
+
+    @staticmethod
+    def _part_of(b, key) -> np.ndarray:
+        return np.zeros(0, np.int64) if key is None else _c(b.maps[key], np.int64)
+
+    @classmethod
+    def _interaction_args(cls, prep, st) -> tuple:
+        from .interaction import COSTS
+
+        d = st.data
+        cols = prep.b.tables[st.columns]
+        none2 = np.zeros((0, 2), np.int64)
+        if d.mode != 0:
+            t_col_start, t_vz, t_frame = (_c(a, np.int64) for a in d.b_frames)
+            frame_runs, frame_start = _c(d.frame_runs[0], np.int64), _c(d.frame_runs[1],
+                                                                         np.int64)
+            layer_bits = (np.zeros((0, 1, 1), np.uint64), np.zeros(1, np.int64),
+                          np.zeros(0, np.int64))
+        else:
+            t_col_start = t_vz = t_frame = np.zeros(1, np.int64)
+            frame_runs, frame_start = none2, np.zeros((1, 1), np.int64)
+            layer_bits = (_c(st.layer_bits[0], np.uint64), _c(st.layer_bits[1], np.int64),
+                          _c(st.layer_bits[2], np.int64))
+        fbox = np.array([d.org[0], d.org[1], d.gfield.shape[0], d.gfield.shape[1]], np.int64)
+        costs = np.array([COSTS[0] * st.vote_pairs, COSTS[1], COSTS[2], COSTS[3]], np.float64)
+        return (cls._part_of(prep.b, st.columns), fbox, int(prep.s), int(d.mode), int(d.org[2]), int(d.gfield.shape[2]), *layer_bits,
+                _c(d.good_runs[0], np.int64), _c(d.good_runs[1], np.int64),
+                _c(d.bad_runs[0], np.int64), _c(d.bad_runs[1], np.int64),
+                _c(d.good_counts, np.float64), _c(d.bad_counts, np.float64), costs,
+                _c(cols.col_start, np.int64), _c(cols.vz, np.int64), _c(cols.vg, np.int64),
+                _c(cols.vf, np.uint64), _c(d.a_xy, np.int64), int(d.a_z0),
+                _c(d.layer_group_start, np.int64), _c(d.good_groups, np.int64),
+                _c(d.good_start, np.int64), _c(d.gfield, np.uint64), _c(d.org, np.int64),
+                _c(d.badmask, np.uint64), _c(d.ffield, np.uint64), _c(d.full, np.uint64),
+                _c(d.zlo, np.int64), _c(d.zhi, np.int64), t_col_start, t_vz, t_frame,
+                frame_runs, frame_start)
+
+    @classmethod
+    def _fidelity_args(cls, prep, st) -> list:
+        out = []
+        for ff, key in zip(st.fields, st.columns):
+            fbox = np.array([ff.org[0], ff.org[1], ff.a_sig.shape[0], ff.a_sig.shape[1]],
+                            np.int64)
+            out.append((cls._part_of(prep.b, key), fbox, int(prep.s),
+                        _c(ff.b_sig, np.uint64), _c(ff.b_colf, np.uint64),
+                        _c(ff.b_layers, np.uint64), _c(ff.a_sig, np.uint64),
+                        _c(ff.a_win, np.uint64), _c(ff.a_win2, np.uint64),
+                        _c(ff.a_index, np.int64), _c(ff.a_cf, np.uint64),
+                        _c(ff.a_layers, np.uint64)))
+        return out
+
+
+def evaluate_offsets(stages: OffsetStages, k: int, maps) -> list:
+    """`mhvcsp.search.cascade.evaluate_rotation` of every offset grid's preparation at
+    rotation index `k`, B placed by ``maps = OffsetPlacements.maps(k)``: one
+    `mhvcsp.search.cascade.RotationResult` per offset, the same counts and survivors."""
+    from .cascade import RotationResult
+    from .stage import Candidates, Rotation
+
+    preps = stages.preps
+    target, col, start = maps
+    g = len(preps)
+    ranges = [p.windows[k] for p in preps]
+    windows = np.array([(0, -1, 0, -1) if r is None else r for r in ranges], dtype=np.int64)
+    counts = [[0 if r is None else (r[1] - r[0] + 1) * (r[3] - r[2] + 1)] for r in ranges]
+    per = [None if r is None else Candidates.whole_window(r) for r in ranges]
+    listed = None                       # (cand, cstart) once a batched stage has listed them
+    rotations: dict = {}
+
+    def rotation(o):
+        if o not in rotations:
+            t = target[start[o]:start[o + 1]]
+            placed = (t, col[start[o]:start[o + 1]], tuple(columns_box(t).tolist()))
+            p = preps[o]
+            rotations[o] = Rotation(p.problem, k, p.s, ranges[o],
+                                    GivenPlacer(p.problem, p.b, k, placed))
+        return rotations[o]
+
+    for n, plan in enumerate(stages.plans):
+        fresh = listed is None and all(c is None or not c.bounded for c in per)
+        if plan is not None and plan[0] == "interaction" and fresh:
+            live = np.array([[0, -1, 0, -1] if c[-1] == 0 else w
+                             for c, w in zip(counts, windows.tolist())], dtype=np.int64)
+            listed = offsets_interaction(target, col, start, live, *plan[1])
+        elif plan is not None and plan[0] == "fidelity":
+            if listed is None:
+                parts = [np.zeros((0, 2), np.int64) if c is None or cn[-1] == 0
+                         else c.as_list() for c, cn in zip(per, counts)]
+                listed = (np.concatenate(parts), np.cumsum([0] + [len(q) for q in parts]))
+                listed = (np.ascontiguousarray(listed[0], dtype=np.int64),
+                          np.ascontiguousarray(listed[1], dtype=np.int64))
+            for args in plan[1]:
+                listed = offsets_fidelity(target, col, start, windows, *listed, *args)
+        else:
+            if listed is not None:
+                cand, cstart = listed
+                per = [None if r is None else Candidates(r).with_list(
+                    cand[cstart[o]:cstart[o + 1]]) for o, r in enumerate(ranges)]
+                listed = None
+            for o in range(g):
+                if counts[o][-1] == 0:
+                    continue
+                per[o] = preps[o].stages[n].filter(rotation(o), per[o])
+        for o in range(g):
+            if counts[o][-1] == 0:
+                counts[o].append(0)
+            elif listed is not None:
+                counts[o].append(int(listed[1][o + 1] - listed[1][o]))
+            else:
+                counts[o].append(len(per[o]))
+    out = []
+    for o, (p, r) in enumerate(zip(preps, ranges)):
+        if r is None:
+            out.append(RotationResult(k, (0,) * len(p.stage_names), np.zeros(0, np.int64),
+                                      np.zeros(0, np.int64)))
+            continue
+        cand = (listed[0][listed[1][o]:listed[1][o + 1]] if listed is not None
+                else per[o].as_list())
+        off = p.off_grid.within(r)
+        if off is not None:
+            cand = p.off_grid.fix(p.problem, k, cand, off, r)
+        out.append(RotationResult(k, tuple(counts[o]), cand[:, 0].copy(), cand[:, 1].copy()))
+    return out

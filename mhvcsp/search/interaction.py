@@ -22,7 +22,7 @@ from .columns import Columns, column_starts, columns_of
 from .stage import Candidates, Rotation, Setup
 
 __all__ = ["InteractionStage", "InteractionData", "prepare", "contact_reach",
-           "unique_rows_inverse", "INTERACTION_METHOD"]
+           "unique_rows_inverse", "INTERACTION_METHOD", "COSTS"]
 
 
 def unique_rows_inverse(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -281,6 +281,8 @@ the slower path, kept to test the other against)."""
 # nanoseconds per operation of each kind, measured on the demo and the benchmark: a pair of
 # voxels voted, a pair of runs met, a B column and a B voxel looked at per verified candidate
 _COST_VOTE, _COST_RUNS, _COST_COLUMN, _COST_VOXEL = 3.0, 3.5, 1.1, 0.1
+COSTS = (_COST_VOTE, _COST_RUNS, _COST_COLUMN, _COST_VOXEL)
+"""The same estimates, for the stage batched over offset grids (`mhvcsp.search.finegrid`)."""
 
 
 def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols: Columns,

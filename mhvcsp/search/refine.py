@@ -78,11 +78,11 @@ def refine(problem, region: FineRegion) -> SearchResult:
     ``C^A_xy + (i, j) step_xy / factor``), rows sorted by them; survivors are summed over the
     offset grids (their windows cover the region's box with whole coarse steps, a little more
     than the region, and the poses outside it are dropped before their values are formed).
-    Per rotation, B is placed at every offset grid's origin in one pass
-    (`mhvcsp.search.finegrid`).
+    Per rotation, B is placed at every offset grid's origin in one pass and the stages are
+    applied to all offset grids together (`mhvcsp.search.finegrid`).
     """
     from . import cascade, explain_survivors, relative_of_grid_poses
-    from .finegrid import GivenPlacer, OffsetPlacements
+    from .finegrid import OffsetPlacements, OffsetStages, evaluate_offsets
 
     t0 = time.perf_counter()
     f = region.factor
@@ -98,15 +98,14 @@ def refine(problem, region: FineRegion) -> SearchResult:
         i=(-((a - I0) // f), (I1 - a) // f), j=(-((b - J0) // f), (J1 - b) // f)))
         for (a, b), sub in zip(offsets[1:], subs[1:])]
     placements = OffsetPlacements(subs, base.b.tables[None].footprint)
+    stages = OffsetStages(preps)
     results = [[] for _ in offsets]
     for k in base.rotations:
         if all(prep.windows[k] is None for prep in preps):
             results[0].append(cascade.evaluate_rotation(base, k))   # counts of nothing
             continue
-        for o, placed in enumerate(placements.at(k)):
-            prep = preps[o]
-            results[o].append(cascade.evaluate_rotation(
-                prep, k, placer=GivenPlacer(prep.problem, prep.b, k, placed)))
+        for o, r in enumerate(evaluate_offsets(stages, k, placements.maps(k))):
+            results[o].append(r)
     survivors = np.zeros(len(base.stage_names), dtype=np.int64)
     for rs in results:
         for r in rs:
