@@ -29,7 +29,7 @@ import numpy as np
 
 from ..geometry.rigid import rotate_2d
 
-__all__ = ["equally_good_graph", "leximin_chain"]
+__all__ = ["equally_good_graph", "leximin_chain", "near_any"]
 
 
 def _classes(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -39,6 +39,29 @@ def _classes(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         change = np.concatenate([[False], key[1:] != key[:-1]])
         return key[np.concatenate([[True], change[1:]])], np.cumsum(change)
     return np.unique(key, return_inverse=True)
+
+
+def near_any(queries: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
+    """``(n,) bool``, True for every query ``queries (n, 2)`` within `radius` of one of
+    ``points (m, 2)`` (m >= 1), and for some a little farther: whether a point lies in the
+    3 x 3 cells round the query's on a grid of cells a little wider than `radius` (a point
+    within `radius` of a query lies there, whatever the rounding)."""
+    h = 1.01 * float(radius) + 1e-12
+    lo = points.min(axis=0)
+    c = np.floor((points - lo) / h).astype(np.int64) + 1
+    shape = tuple(int(v) + 2 for v in c.max(axis=0))
+    occ = np.zeros(shape, dtype=bool)
+    occ[c[:, 0], c[:, 1]] = True
+    near = np.zeros((shape[0] + 2, shape[1] + 2), dtype=bool)
+    for dx in range(3):
+        for dy in range(3):
+            near[dx:dx + shape[0], dy:dy + shape[1]] |= occ
+    q = np.floor((queries - lo) / h) + 2          # cell (x, y) of the grid is near[x + 1, y + 1]
+    inside = np.all((q >= 0) & (q < np.array(near.shape)), axis=1)
+    out = np.zeros(len(queries), dtype=bool)
+    qi = q[inside].astype(np.int64)
+    out[inside] = near[qi[:, 0], qi[:, 1]]
+    return out
 
 
 def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: float, lam: float
@@ -90,6 +113,10 @@ def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: flo
                     trees[cb] = (live, cKDTree(pb[live]))
                 live, tree = trees[cb]
                 ok = room >= 0
+                if ok.any():   # only the members near a live successor can have one
+                    ok[ok] = near_any(pred[ok], pb[live], float(np.sqrt(room[ok].max())))
+                if not ok.any():
+                    continue
                 hits = tree.query_ball_point(pred[ok], np.sqrt(room[ok]))
                 counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
                 if counts.sum() == 0:
