@@ -250,3 +250,24 @@ def test_the_second_smallest_margin_decides_when_the_smallest_ties():
     assert margins[1] == pytest.approx(np.sqrt(10.0))
     np.testing.assert_allclose(c.poses[0], [0.02, 0.0, 0.0], atol=1e-9)
     assert c.equally_good["margin"] == pytest.approx(1.0)
+
+
+def test_near_any_holds_every_query_within_the_radius():
+    """`leximin.near_any` (which members `equally_good_graph` asks the k-d tree about): True
+    for every query within the radius of a point, exactly at it included, on a grid and off;
+    False for those farther than twice the cell (3 x 3 cells of 1.01 radius) from every
+    point."""
+    from mhvcsp.choice.leximin import near_any
+
+    rng = np.random.default_rng(3)
+    h = 0.0025
+    points = np.stack([np.arange(40) % 7, np.arange(40) // 7], 1) * h + 0.0101
+    for radius in (h, 0.7 * h, 2.3 * h):
+        q = np.concatenate([points + rng.uniform(-4 * h, 4 * h, points.shape),
+                            points + [radius, 0.0], points - [0.0, radius],
+                            rng.uniform(-0.01, 0.04, (400, 2))])
+        d = np.sqrt(((q[:, None, :] - points[None, :, :]) ** 2).sum(-1)).min(axis=1)
+        got = near_any(q, points, radius)
+        assert got[d <= radius].all() and (d <= radius).sum() > 40
+        assert not got[d > 2 * 1.01 * radius * np.sqrt(2) + 1e-9].any()
+        assert not got.all()

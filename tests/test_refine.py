@@ -215,3 +215,58 @@ def test_refine_far_from_every_solution_is_empty_and_explained():
     res = refine(problem, region)
     assert len(res.group) == 0 and res.status == "empty" and res.explanation
     assert res.survivors[0] == ("window", region.poses)
+
+
+def _per_offset(preps, placements, k):
+    """`cascade.evaluate_rotation` of every offset grid's preparation at rotation `k`, B given
+    by `placements` (what `finegrid.evaluate_offsets` does in one pass)."""
+    from mhvcsp.search import cascade
+    from mhvcsp.search.finegrid import GivenPlacer
+
+    return [cascade.evaluate_rotation(p, k, placer=GivenPlacer(p.problem, p.b, k, placed))
+            for p, placed in zip(preps, placements.at(k))]
+
+
+@pytest.mark.parametrize("mode,part,extra", [
+    ("sometimes", "sword", ()), ("always", "body", (Visibility(half_angle=60.0),)),
+    (None, "body", ()), (None, "*", (Visibility(half_angle=60.0),)), ("never", "sword", ()),
+    (None, "*", (Bounds(L=(0.0, 0.2)),))],
+    ids=["sometimes", "always-visibility", "pairs", "pairs-visibility", "never", "bounds-first"])
+def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
+    """`finegrid.evaluate_offsets` (the interaction and fidelity stages of all 16 offset grids
+    of a rotation in one compiled call each) against `cascade.evaluate_rotation` of each offset
+    grid alone: the same counts per stage and the same survivors in the same order, at
+    rotations wrapping round 0, for every per-frame mode and the pairs mode, and under every
+    choice between the interaction's exact methods (votes or runs; bad pairs by runs or by
+    verifying each candidate), forced through the cost estimates."""
+    from mhvcsp.search.finegrid import OffsetPlacements, OffsetStages, evaluate_offsets
+    from mhvcsp.search.refine import offset_preparations
+
+    A, B = sword_pair()
+    itype = (interaction_type("lateral&lateral", mode) if mode else
+             interaction_type("end&end"))
+    parts = ("*", "*") if part == "*" else ("sword", part)
+    problem = KeyProblem("r", A, B, (Interaction(itype, parts=parts),
+                                     Fidelity((("body", "body"), ("sword", "body"))))
+                         + tuple(extra), step_xy=P, step_deg=30.0)
+    g = search(problem, workers=1).group
+    assert len(g) and 0 in g.k
+    rows = np.array([np.flatnonzero(g.k == 0)[0], len(g) // 2, len(g) - 1])
+    region = fine_region(g.k[rows], g.i[rows], g.j[rows], problem.n_rotations)
+    assert 4 * problem.n_rotations - 1 in region.rotations
+    _, subs, preps = offset_preparations(problem, region)
+    placements = OffsetPlacements(subs, preps[0].b.tables[None].footprint)
+    forced = [None, (-1.0, 3.5, 1.1, 0.1), (np.inf, 3.5, 0.0, 0.0), (np.inf, 3.5, np.inf, 1.0)]
+    survivors = 0
+    for costs in forced:
+        stages = OffsetStages(preps, costs=costs)
+        kinds = [plan and plan[0] for plan in stages.plans]
+        assert "fidelity" in kinds and "interaction" in kinds   # bounds-first: not used
+        for k in region.rotations:
+            want = _per_offset(preps, placements, k)
+            got = evaluate_offsets(stages, k, placements.maps(k))
+            for w, g in zip(want, got):
+                assert g.k == w.k and g.counts == w.counts
+                assert np.array_equal(g.i, w.i) and np.array_equal(g.j, w.j)
+                survivors += len(w.i)
+    assert survivors > 0

@@ -289,9 +289,11 @@ class OffsetStages:
     """The stages of the offset grids' preparations `preps` (`mhvcsp.search.cascade.
     with_offset` of one, so the interaction and fidelity stages are shared objects) with the
     arguments of their batched kernels, made once a key: per stage ``("interaction", args)``,
-    ``("fidelity", [args per field])`` or None (applied offset by offset)."""
+    ``("fidelity", [args per field])`` or None (applied offset by offset). `costs`: the
+    interaction stage's estimates (ns, `mhvcsp.search.interaction.COSTS` by default) by which
+    `offsets_interaction` chooses between its exact methods."""
 
-    def __init__(self, preps) -> None:
+    def __init__(self, preps, *, costs: tuple | None = None) -> None:
         from . import interaction
         from .fidelity import FidelityStage
         from .interaction import InteractionStage
@@ -304,7 +306,8 @@ class OffsetStages:
             if (shared and isinstance(st, InteractionStage)
                     and interaction.INTERACTION_METHOD == "auto"
                     and (st.data.mode != 0 or st.layer_bits)):
-                self.plans.append(("interaction", self._interaction_args(base, st)))
+                self.plans.append(("interaction", self._interaction_args(
+                    base, st, interaction.COSTS if costs is None else costs)))
             elif shared and isinstance(st, FidelityStage):
                 self.plans.append(("fidelity", self._fidelity_args(base, st)))
             else:
@@ -315,9 +318,7 @@ class OffsetStages:
         return np.zeros(0, np.int64) if key is None else _c(b.maps[key], np.int64)
 
     @classmethod
-    def _interaction_args(cls, prep, st) -> tuple:
-        from .interaction import COSTS
-
+    def _interaction_args(cls, prep, st, costs) -> tuple:
         d = st.data
         cols = prep.b.tables[st.columns]
         none2 = np.zeros((0, 2), np.int64)
@@ -333,7 +334,7 @@ class OffsetStages:
             layer_bits = (_c(st.layer_bits[0], np.uint64), _c(st.layer_bits[1], np.int64),
                           _c(st.layer_bits[2], np.int64))
         fbox = np.array([d.org[0], d.org[1], d.gfield.shape[0], d.gfield.shape[1]], np.int64)
-        costs = np.array([COSTS[0] * st.vote_pairs, COSTS[1], COSTS[2], COSTS[3]], np.float64)
+        costs = np.array([costs[0] * st.vote_pairs, *costs[1:]], np.float64)
         return (cls._part_of(prep.b, st.columns), fbox, int(prep.s), int(d.mode), int(d.org[2]), int(d.gfield.shape[2]), *layer_bits,
                 _c(d.good_runs[0], np.int64), _c(d.good_runs[1], np.int64),
                 _c(d.bad_runs[0], np.int64), _c(d.bad_runs[1], np.int64),

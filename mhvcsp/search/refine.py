@@ -21,7 +21,8 @@ import numpy as np
 
 from .result import SearchResult, SolutionGroup, Window
 
-__all__ = ["FACTOR", "FineRegion", "fine_region", "fine_problem", "refine"]
+__all__ = ["FACTOR", "FineRegion", "fine_region", "fine_problem", "offset_preparations",
+           "refine"]
 
 FACTOR = 4
 """Fine steps per coarse step (a quarter of ``step_xy`` and of ``step_deg``)."""
@@ -71,6 +72,27 @@ def fine_problem(problem, a: int, b: int, factor: int = FACTOR):
                                    problem.grid_offset[1] + b * step / factor))
 
 
+def offset_preparations(problem, region: FineRegion) -> tuple[list, list, list]:
+    """``(offsets, problems, preps)``: the ``factor**2`` offset grids ``(a, b)`` of `region`,
+    `problem` on each (`fine_problem`) and its preparation, windowed to the coarse indices
+    whose fine ones ``I = factor i + a`` lie in the region (one `mhvcsp.search.cascade.prepare`,
+    the others `mhvcsp.search.cascade.with_offset` of it)."""
+    from . import cascade
+
+    f = region.factor
+    (I0, I1), (J0, J1) = region.i, region.j
+    # coarse indices covering the box for every offset a in 0..f-1: I = f i' + a
+    win = Window(i=(-((f - 1 - I0) // f), I1 // f), j=(-((f - 1 - J0) // f), J1 // f),
+                 rotations=region.rotations)
+    offsets = [(a, b) for a in range(f) for b in range(f)]
+    subs = [fine_problem(problem, a, b, f) for a, b in offsets]
+    base = cascade.prepare(subs[0], window=win)
+    preps = [base] + [cascade.with_offset(base, sub, window=Window(
+        i=(-((a - I0) // f), (I1 - a) // f), j=(-((b - J0) // f), (J1 - b) // f)))
+        for (a, b), sub in zip(offsets[1:], subs[1:])]
+    return offsets, subs, preps
+
+
 def refine(problem, region: FineRegion) -> SearchResult:
     """The solution group of `problem` on the fine grid of `region`, exact.
 
@@ -87,16 +109,8 @@ def refine(problem, region: FineRegion) -> SearchResult:
     t0 = time.perf_counter()
     f = region.factor
     (I0, I1), (J0, J1) = region.i, region.j
-    # coarse indices covering the box for every offset a in 0..f-1: I = f i' + a
-    win = Window(i=(-((f - 1 - I0) // f), I1 // f), j=(-((f - 1 - J0) // f), J1 // f),
-                 rotations=region.rotations)
-    offsets = [(a, b) for a in range(f) for b in range(f)]
-    subs = [fine_problem(problem, a, b, f) for a, b in offsets]
-    base = cascade.prepare(subs[0], window=win)
-    # only the coarse indices whose fine ones I = f i + a lie in the region
-    preps = [base] + [cascade.with_offset(base, sub, window=Window(
-        i=(-((a - I0) // f), (I1 - a) // f), j=(-((b - J0) // f), (J1 - b) // f)))
-        for (a, b), sub in zip(offsets[1:], subs[1:])]
+    offsets, subs, preps = offset_preparations(problem, region)
+    base = preps[0]
     placements = OffsetPlacements(subs, base.b.tables[None].footprint)
     stages = OffsetStages(preps)
     results = [[] for _ in offsets]
