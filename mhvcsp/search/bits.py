@@ -349,7 +349,11 @@ def _or_interval(out, row, jlo, jhi):
 @njit(cache=True, nogil=True)
 def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
               win_lo):
-    """`meet` restricted to the window rows with ``alive[row]`` (others are left as they are)."""
+    """`meet` restricted to the window rows with ``alive[row]`` (others are left as they are).
+
+    B's runs of a layer are sorted by x, so only those whose x puts the translation's row in
+    the window are looked at: the first found by bisection (a narrow window, as sub-grid
+    refinement's, meets a few of them)."""
     ni = out.shape[0]
     nj = out.shape[1] * 64
     i0 = win_lo[0]
@@ -368,18 +372,33 @@ def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_
             xa = a_runs[u, 0]
             ya0 = a_runs[u, 1]
             ya1 = a_runs[u, 2]
+            # rows 0..ni-1: B's x from xa - s (i0 + ni - 1) to xa - s i0
+            x_hi = xa - s * i0
+            lo = b_lo
+            hi = b_hi
+            x_lo = x_hi - s * (ni - 1)
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if b_runs[mid, 0] < x_lo:
+                    lo = mid + 1
+                else:
+                    hi = mid
             if s == 1:   # the common case, without divisions: a tighter loop (-11 %)
                 xa -= i0
                 ya0 -= j0
                 ya1 -= j0
-                for v in range(b_lo, b_hi):
+                for v in range(lo, b_hi):
+                    if b_runs[v, 0] > x_hi:
+                        break
                     ti = xa - b_runs[v, 0]
-                    if ti < 0 or ti >= ni or not alive[ti]:
+                    if not alive[ti]:
                         continue
                     _or_interval(out, ti, max(ya0 - b_runs[v, 2], 0),
                                  min(ya1 - b_runs[v, 1], nj - 1))
                 continue
-            for v in range(b_lo, b_hi):
+            for v in range(lo, b_hi):
+                if b_runs[v, 0] > x_hi:
+                    break
                 dx = xa - b_runs[v, 0]
                 if dx % s != 0:
                     continue
