@@ -107,13 +107,15 @@ class OffsetPlacements:
 
 class GivenPlacer(Placer):
     """A `Placer` whose whole-B column map ``placed = (target, col, box)`` is given (one of
-    `OffsetPlacements.at`) instead of made by `place_columns`."""
+    `OffsetPlacements.at`) instead of made by `place_columns` (``box`` None: found when a stage
+    asks, `Placer.part_within`)."""
 
     def __init__(self, problem, b, k: int, placed) -> None:
         super().__init__(problem, b, k)
         target, col, box = placed
         self._given = (target, col)
-        self._memo["box"] = box
+        if box is not None:
+            self._memo["box"] = box
 
     def _place(self, fp):
         return self._given
@@ -381,8 +383,7 @@ def evaluate_offsets(stages: OffsetStages, k: int, maps) -> list:
 
     def rotation(o):
         if o not in rotations:
-            t = target[start[o]:start[o + 1]]
-            placed = (t, col[start[o]:start[o + 1]], tuple(columns_box(t).tolist()))
+            placed = (target[start[o]:start[o + 1]], col[start[o]:start[o + 1]], None)
             p = preps[o]
             rotations[o] = Rotation(p.problem, k, p.s, ranges[o],
                                     GivenPlacer(p.problem, p.b, k, placed))
