@@ -275,7 +275,7 @@ def offsets_fidelity(target, col, start, windows, cand, cstart, part_of, fbox, s
             parts.append(c)
             continue
         b_lo, b_src, image, tiles, extent, sup, sup_extent = placed_signatures(
-            ptxy, psrc, b_sig, TILE)
+            ptxy, psrc, b_sig, np.int64(TILE))   # int64, as declared (not a literal)
         shift = np.array([b_lo[0] - fbox[0], b_lo[1] - fbox[1]], dtype=np.int64)
         parts.append(keep_rows(c, verify(c, s, shift, image, tiles, extent, sup, sup_extent,
                                          b_src, b_colf, b_layers, a_sig, a_win, a_win2, a_index,
