@@ -186,15 +186,18 @@ def capped_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
 def margins_of(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
                rows: np.ndarray) -> np.ndarray:
     """(len(rows),) float: the exact margin of poses `rows` of the group ``(i, j, k)`` alone,
-    searching ever larger balls around each."""
+    searching ever larger balls around each (each ball's shell only: the poses left have
+    every offset of the ball before inside the group)."""
     box, i, j, k = _box(i, j, k, n_rot)
     rows = np.asarray(rows, dtype=np.int64)
     out = np.full(len(rows), np.inf)
-    radius = 2.0
+    radius, seen = 2.0, 0
     while np.isinf(out).any():
         todo = np.flatnonzero(np.isinf(out))
+        offsets = offsets_within(radius)    # nearest first: the last ball's come first
         out[todo] = _first_outside(box, i[rows[todo]], j[rows[todo]], k[rows[todo]],
-                                   offsets_within(radius))
+                                   offsets[seen:])
+        seen = len(offsets)
         radius *= 2.0
     return out
 
