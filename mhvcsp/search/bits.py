@@ -345,6 +345,18 @@ def _or_interval(out, row, jlo, jhi):
         out[row, whi] |= mhi
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _first_x_above(runs, lo, hi, x):
+    """First row of ``runs[lo:hi]`` (sorted by x) with x > `x` (`hi` if none)."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if runs[mid, 0] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @ahead("(uint64[:, ::1], boolean[::1], int64[:, ::1], int64[::1], int64, int64[:, ::1], int64[::1], int64, int64, int64, int64, int64[::1])")
 @njit(cache=True, nogil=True)
 def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
@@ -352,8 +364,8 @@ def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_
     """`meet` restricted to the window rows with ``alive[row]`` (others are left as they are).
 
     B's runs of a layer are sorted by x, so only those whose x puts the translation's row in
-    the window are looked at: the first found by bisection (a narrow window, as sub-grid
-    refinement's, meets a few of them)."""
+    the window are looked at, found by bisection where the window cuts them (a narrow window,
+    as sub-grid refinement's, meets a few of them; a wide one all, without a test each)."""
     ni = out.shape[0]
     nj = out.shape[1] * 64
     i0 = win_lo[0]
@@ -372,33 +384,28 @@ def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_
             xa = a_runs[u, 0]
             ya0 = a_runs[u, 1]
             ya1 = a_runs[u, 2]
-            # rows 0..ni-1: B's x from xa - s (i0 + ni - 1) to xa - s i0
+            # rows 0..ni-1: B's runs with x from xa - s (i0 + ni - 1) to xa - s i0, rows
+            # v_lo:v_hi (bisected only where the window cuts B's runs of the layer)
             x_hi = xa - s * i0
-            lo = b_lo
-            hi = b_hi
             x_lo = x_hi - s * (ni - 1)
-            while lo < hi:
-                mid = (lo + hi) >> 1
-                if b_runs[mid, 0] < x_lo:
-                    lo = mid + 1
-                else:
-                    hi = mid
+            v_lo = b_lo
+            if b_runs[b_lo, 0] < x_lo:
+                v_lo = _first_x_above(b_runs, b_lo, b_hi, x_lo - 1)
+            v_hi = b_hi
+            if b_runs[b_hi - 1, 0] > x_hi:
+                v_hi = _first_x_above(b_runs, v_lo, b_hi, x_hi)
             if s == 1:   # the common case, without divisions: a tighter loop (-11 %)
                 xa -= i0
                 ya0 -= j0
                 ya1 -= j0
-                for v in range(lo, b_hi):
-                    if b_runs[v, 0] > x_hi:
-                        break
+                for v in range(v_lo, v_hi):
                     ti = xa - b_runs[v, 0]
                     if not alive[ti]:
                         continue
                     _or_interval(out, ti, max(ya0 - b_runs[v, 2], 0),
                                  min(ya1 - b_runs[v, 1], nj - 1))
                 continue
-            for v in range(lo, b_hi):
-                if b_runs[v, 0] > x_hi:
-                    break
+            for v in range(v_lo, v_hi):
                 dx = xa - b_runs[v, 0]
                 if dx % s != 0:
                     continue
