@@ -21,7 +21,8 @@ import numpy as np
 
 from .result import SearchResult, SolutionGroup, Window
 
-__all__ = ["FACTOR", "FineRegion", "fine_region", "fine_problem", "refine"]
+__all__ = ["FACTOR", "FineRegion", "fine_region", "fine_problem", "offset_preparations",
+           "refine"]
 
 FACTOR = 4
 """Fine steps per coarse step (a quarter of ``step_xy`` and of ``step_deg``)."""
@@ -71,20 +72,13 @@ def fine_problem(problem, a: int, b: int, factor: int = FACTOR):
                                    problem.grid_offset[1] + b * step / factor))
 
 
-def refine(problem, region: FineRegion) -> SearchResult:
-    """The solution group of `problem` on the fine grid of `region`, exact.
+def offset_preparations(problem, region: FineRegion) -> tuple[list, list, list]:
+    """``(offsets, problems, preps)``: the ``factor**2`` offset grids ``(a, b)`` of `region`,
+    `problem` on each (`fine_problem`) and its preparation, windowed to the coarse indices
+    whose fine ones ``I = factor i + a`` lie in the region (one `mhvcsp.search.cascade.prepare`,
+    the others `mhvcsp.search.cascade.with_offset` of it)."""
+    from . import cascade
 
-    The group's ``k, i, j`` are fine indices (``phi = k step_deg / factor``, B's root at
-    ``C^A_xy + (i, j) step_xy / factor``), rows sorted by them; survivors are summed over the
-    offset grids (their windows cover the region's box with whole coarse steps, a little more
-    than the region, and the poses outside it are dropped before their values are formed).
-    Per rotation, B is placed at every offset grid's origin in one pass
-    (`mhvcsp.search.finegrid`).
-    """
-    from . import cascade, explain_survivors, relative_of_grid_poses
-    from .finegrid import GivenPlacer, OffsetPlacements
-
-    t0 = time.perf_counter()
     f = region.factor
     (I0, I1), (J0, J1) = region.i, region.j
     # coarse indices covering the box for every offset a in 0..f-1: I = f i' + a
@@ -93,20 +87,39 @@ def refine(problem, region: FineRegion) -> SearchResult:
     offsets = [(a, b) for a in range(f) for b in range(f)]
     subs = [fine_problem(problem, a, b, f) for a, b in offsets]
     base = cascade.prepare(subs[0], window=win)
-    # only the coarse indices whose fine ones I = f i + a lie in the region
     preps = [base] + [cascade.with_offset(base, sub, window=Window(
         i=(-((a - I0) // f), (I1 - a) // f), j=(-((b - J0) // f), (J1 - b) // f)))
         for (a, b), sub in zip(offsets[1:], subs[1:])]
+    return offsets, subs, preps
+
+
+def refine(problem, region: FineRegion) -> SearchResult:
+    """The solution group of `problem` on the fine grid of `region`, exact.
+
+    The group's ``k, i, j`` are fine indices (``phi = k step_deg / factor``, B's root at
+    ``C^A_xy + (i, j) step_xy / factor``), rows sorted by them; survivors are summed over the
+    offset grids (their windows cover the region's box with whole coarse steps, a little more
+    than the region, and the poses outside it are dropped before their values are formed).
+    Per rotation, B is placed at every offset grid's origin in one pass and the stages are
+    applied to all offset grids together (`mhvcsp.search.finegrid`).
+    """
+    from . import cascade, explain_survivors, relative_of_grid_poses
+    from .finegrid import OffsetPlacements, OffsetStages, evaluate_offsets
+
+    t0 = time.perf_counter()
+    f = region.factor
+    (I0, I1), (J0, J1) = region.i, region.j
+    offsets, subs, preps = offset_preparations(problem, region)
+    base = preps[0]
     placements = OffsetPlacements(subs, base.b.tables[None].footprint)
+    stages = OffsetStages(preps)
     results = [[] for _ in offsets]
     for k in base.rotations:
         if all(prep.windows[k] is None for prep in preps):
             results[0].append(cascade.evaluate_rotation(base, k))   # counts of nothing
             continue
-        for o, placed in enumerate(placements.at(k)):
-            prep = preps[o]
-            results[o].append(cascade.evaluate_rotation(
-                prep, k, placer=GivenPlacer(prep.problem, prep.b, k, placed)))
+        for o, r in enumerate(evaluate_offsets(stages, k, placements.maps(k))):
+            results[o].append(r)
     survivors = np.zeros(len(base.stage_names), dtype=np.int64)
     for rs in results:
         for r in rs:
