@@ -99,7 +99,7 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
     (`mhvcsp.jit.compile_ahead`; ``{"compiled", "loaded"}``). With a `plan`, only the kernels
     of the stages it runs: occlusion where a key asks for it, refinement where the grid does."""
     from .choice import margin, relative
-    from .geometry import columnmap
+    from .geometry import columnmap, conerays
     from .inputs import plykernel
     from .jit import compile_ahead
     from .search import bits, cones, fidelity, finegrid, kernels
@@ -112,8 +112,9 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
         refine = plan.script.grid.refine   # None: on for a pair, off in a scene
         if not (refine is True or (refine is None and plan.script.is_pair)):
             skip.add("refine")
-    return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, kernels, bits,
-                          fidelity, cones, finegrid, relative, margin), workers=workers, skip=skip)
+    return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, conerays, kernels,
+                          bits, fidelity, cones, finegrid, relative, margin), workers=workers,
+                         skip=skip)
 
 
 def search_keys(

@@ -290,3 +290,46 @@ def test_free_range_bounds_the_free_depth_of_every_direction_into_the_sphere(see
             f = cones.free_depth(v[0], v[1], v[2], free.basis, free.delta, free.start,
                                  free.free)
             assert lo <= f <= hi, (c, rho, q, lo, f, hi)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_free_depths_cast_only_rays_that_can_hit_and_agree_with_casting_all(seed):
+    """`free_depths` casts only the rays that can meet a ball about a kept own voxel beyond
+    the clearance (`conerays.rays_reaching`); its table is bit for bit that of casting every
+    ray, on random own volumes (a head about the eye, blobs in and beside the cone) at random
+    half-angles, gazes and clearances; and it casts fewer rays than all."""
+    from unittest import mock
+
+    from mhvcsp.geometry import rays
+    from mhvcsp.volumes.surface import labelled_surface
+
+    rng = np.random.default_rng(seed)
+    p = 0.02
+    head = np.stack(np.meshgrid(*[np.arange(-3, 4)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    blobs = [rng.integers(0, int(rng.integers(2, 8)), (int(rng.integers(5, 80)), 3))
+             + rng.integers(-25, 25, 3) for _ in range(int(rng.integers(1, 5)))]
+    ijk = np.unique(np.concatenate([head] + blobs), axis=0)
+    own = MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=p)
+    surface = labelled_surface(own)
+    apex = (np.array([0.5, 0.5, 0.5]) + rng.uniform(-0.4, 0.4, 3)) * p
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    kw = dict(half_angle=float(rng.choice([10.0, 40.0, 75.0])), pitch=p,
+              max_range=float(rng.choice([0.3, 2.0])),
+              clearance=float(rng.choice([0.0, 0.05, 0.16])))
+    cast = []
+    real = rays._rays_to_cast
+
+    def counted(*a):
+        out = real(*a)
+        cast.append(len(out))
+        return out
+    with mock.patch.object(rays, "_rays_to_cast", counted):
+        got = rays.free_depths(apex, axis, surface, **kw)
+    with mock.patch.object(rays, "_rays_to_cast", lambda *a: None):
+        want = rays.free_depths(apex, axis, surface, **kw)
+    np.testing.assert_array_equal(got.start, want.start)
+    np.testing.assert_array_equal(got.free.view(np.uint64), want.free.view(np.uint64))
+    if kw["clearance"] > 0.15:          # the head lies within it: it reaches no ray
+        assert cast and (cast[0] < len(got.free) or np.isfinite(got.free).all())

@@ -65,6 +65,7 @@ class RayScene:
             used, faces = np.unique(faces[self._ids], return_inverse=True)
             vertices, faces = vertices[used], faces.reshape(-1, 3)
         self.n_faces = len(faces)
+        self.balls: tuple[np.ndarray, float] | None = None   # set by `_cone_scene`
         self.origin = vertices.min(axis=0) if len(vertices) else np.zeros(3)
         self._scene = rtcore_scene.EmbreeScene()
         if self.n_faces:
@@ -146,7 +147,9 @@ def _cone_scene(mesh_or_scene, apex: np.ndarray, axis: np.ndarray, half_angle: f
         radius = np.sqrt(((tri - centre[:, None, :]) ** 2).sum(axis=2).max(axis=1))
     keep = _cone_keep(centre, radius, apex, axis, half_angle, reach)
     if isinstance(mesh_or_scene, LabelledSurface):
-        keep = keep[mesh_or_scene.face_boundary]
+        scene = RayScene((vertices, faces), keep=keep[mesh_or_scene.face_boundary])
+        scene.balls = (centre[keep], radius)
+        return scene
     return RayScene((vertices, faces), keep=keep)
 
 
@@ -156,7 +159,8 @@ def _cone_keep(centre: np.ndarray, radius, apex: np.ndarray, axis: np.ndarray,
     v = centre - apex
     d = np.sqrt((v * v).sum(axis=1))
     safe = np.where(d > 0, d, 1.0)
-    angle = np.arccos(np.clip((v @ axis) / safe, -1.0, 1.0))
+    dot = v[:, 0] * axis[0] + v[:, 1] * axis[1] + v[:, 2] * axis[2]   # no BLAS threads
+    angle = np.arccos(np.clip(dot / safe, -1.0, 1.0))
     slack = np.arcsin(np.clip(radius / safe, 0.0, 1.0))
     keep = (d <= radius) | (angle <= math.radians(half_angle) + slack + 1e-9)
     if reach is not None:
@@ -174,10 +178,13 @@ def _surface_cone_scene(surface: LabelledSurface, apex: np.ndarray, axis: np.nda
     ijk = surface.ijk
     bounds = np.stack([ijk.min(axis=0).astype(np.int64).astype(np.float64) * surface.pitch,
                        (ijk.max(axis=0).astype(np.int64) + 1).astype(np.float64) * surface.pitch])
-    keep = _cone_keep((ijk + 0.5) * surface.pitch, math.sqrt(3.0) / 2.0 * surface.pitch, apex,
-                      axis, half_angle, reach)
+    centre = (ijk + 0.5) * surface.pitch
+    radius = math.sqrt(3.0) / 2.0 * surface.pitch
+    keep = _cone_keep(centre, radius, apex, axis, half_angle, reach)
     vertices, faces, ids = surface.quads_of(keep)
-    return RayScene((vertices, faces), ids=ids, bounds=bounds)
+    scene = RayScene((vertices, faces), ids=ids, bounds=bounds)
+    scene.balls = (centre[keep], radius)
+    return scene
 
 
 def cone_spacing(pitch: float, distance: float) -> float:
@@ -231,10 +238,17 @@ def cone_directions(axis: np.ndarray, half_angle: float, spacing: float,
     return _ring_directions(cone_basis(axis) if basis is None else basis, delta, m)
 
 
-def _ring_directions(basis: np.ndarray, delta: float, m: np.ndarray) -> np.ndarray:
+def _ring_directions(basis: np.ndarray, delta: float, m: np.ndarray,
+                     rays: np.ndarray | None = None) -> np.ndarray:
+    """The directions of all rays, or of the ray indices `rays` only (the same values)."""
     axis, u, v = basis
-    k = np.repeat(np.arange(len(m)), m)
-    j = np.arange(len(k)) - np.repeat(np.cumsum(m) - m, m)
+    if rays is None:
+        k = np.repeat(np.arange(len(m)), m)
+        j = np.arange(len(k)) - np.repeat(np.cumsum(m) - m, m)
+    else:
+        start = np.append(0, np.cumsum(m))
+        k = np.searchsorted(start, rays, side="right") - 1
+        j = rays - start[k]
     theta = k * delta
     psi = (j + 0.5 * (k % 2)) * (2.0 * math.pi / m[k])
     st = np.sin(theta)
@@ -322,10 +336,35 @@ def free_depths(apex, axis, own, *, half_angle: float, pitch: float,
     start = np.append(0, np.cumsum(m)).astype(np.int64)
     free = np.full(int(start[-1]), np.inf)
     if sc.n_faces and R > clearance:
-        dirs = _ring_directions(basis, delta, m)
+        rays = _rays_to_cast(sc, apex, basis, delta, start, clearance)
+        dirs = _ring_directions(basis, delta, m, rays)
         _, dist = sc.first_hit(apex + clearance * dirs, dirs, R - clearance + pitch)
-        free = clearance + dist
+        if rays is None:
+            free = clearance + dist
+        else:
+            free[rays] = clearance + dist
     return FreeDepths(apex, basis, float(delta), start, free, clearance)
+
+
+def _rays_to_cast(scene: RayScene, apex: np.ndarray, basis: np.ndarray, delta: float,
+                  start: np.ndarray, clearance: float) -> np.ndarray | None:
+    """The indices of the rays that can hit a triangle of `scene` (those of a labelled
+    surface lie in balls about their voxels, `RayScene.balls`; `conerays.rays_reaching`) beyond
+    `clearance`, where the rays start, or None for all. The rest miss: their free depth is
+    infinite without a cast. The balls are grown by 1e-5 m and a millionth, far more than
+    Embree's float32 rounding."""
+    if scene.balls is None:
+        return None
+    from .conerays import rays_reaching
+
+    centre, radius = scene.balls
+    c = centre - apex
+    local = np.empty((len(c), 3))
+    for a, row in enumerate((basis[1], basis[2], basis[0])):   # no BLAS threads
+        local[:, a] = c[:, 0] * row[0] + c[:, 1] * row[1] + c[:, 2] * row[2]
+    reach = rays_reaching(local, float(radius) * (1 + 1e-6) + 1e-5, float(clearance) - 1e-5,
+                          float(delta), np.ascontiguousarray(start, dtype=np.int64))
+    return np.flatnonzero(reach)
 
 
 def _farthest_corner(bounds: np.ndarray, apex: np.ndarray) -> float:

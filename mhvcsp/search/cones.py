@@ -19,7 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
 from ..jit import ahead
 from .kernels import centre_in_cone
@@ -33,6 +34,7 @@ SUPER = 4
 _HISTORY = 8
 _SCAN_BOUND = 8       # A's memo kernel bounds the free depths of bricks of this many entries
 _ENTRY_BOUND = 1      # B's scans bound a column spanning this many layers or more on its own
+_WITNESS_REACH = 0.05  # metres: the tree kernel's witness keeps its free depth bounds this far
 # placed centres lie within sqrt(2)/2 voxel of their source centre moved rigidly; the translation
 # is quantised to 2**-20 voxel (`mhvcsp.geometry.placement.split_translation`): 0.75 covers both
 _GROW = 0.75
@@ -318,6 +320,50 @@ def all_open() -> tuple:
     none = np.zeros(0, dtype=np.int64)
     return (np.zeros(0, dtype=np.bool_), one, none, none, none, one, none,
             np.zeros((0, 2), dtype=np.int64))
+
+
+@intrinsic
+def _borrow(typingctx, arr):
+    """A view of array `arr` without its reference count (a null meminfo): what a kernel passes
+    to its helpers. Numba updates the reference count of every array argument of a call that
+    is not inlined, two atomic operations per array, some 30 % of the visibility kernels'
+    time (perf); on a null meminfo they are skipped. Valid while `arr` is, the kernel's
+    argument."""
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(sig.args[0])(context, builder, value=args[0])
+        out = context.make_array(sig.return_type)(context, builder)
+        out.meminfo = context.get_constant_null(types.MemInfoPointer(types.voidptr))
+        out.parent = context.get_constant_null(types.pyobject)
+        out.nitems = src.nitems
+        out.itemsize = src.itemsize
+        out.data = src.data
+        out.shape = src.shape
+        out.strides = src.strides
+        return out._getvalue()
+    return arr(arr), codegen
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _borrow_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz):
+    """`_borrow` of each array of a `ConeTree`."""
+    return (_borrow(s_centre), _borrow(s_radius), _borrow(s_start), _borrow(b_centre),
+            _borrow(b_radius), _borrow(b_start), _borrow(entries), _borrow(vz))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _borrow_free(start, free, cmin, cmax, pad):
+    """`_borrow` of a free-depth table's arrays and of its coarse map's."""
+    return _borrow(start), _borrow(free), _borrow(cmin), _borrow(cmax), _borrow(pad)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _borrow_lazy(lazy):
+    """`_borrow` of each array of a `lazy` tuple (`SourceBricks.placed_lazy`)."""
+    return (_borrow(lazy[0]), _borrow(lazy[1]), _borrow(lazy[2]), _borrow(lazy[3]),
+            _borrow(lazy[4]), _borrow(lazy[5]), _borrow(lazy[6]), _borrow(lazy[7]))
 
 
 @njit(cache=True, nogil=True)
@@ -772,6 +818,20 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
     trig = _cone_trig(half_rad, 1e-9)
     axis = _vec(axis)
     basis = _mat(basis)
+    # the helpers get views without reference counts (`_borrow`)
+    s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz = _borrow_tree(
+        s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz)
+    start, free, cmin, cmax, pad = _borrow_free(start, free, cmin, cmax, pad)
+    lazy = _borrow_lazy(lazy)
+    occl = cmin.shape[1] > 0
+    K = start.shape[0] - 2
+    w_e = -1                # the witness whose bounds `w_lo, w_hi` are known, and where
+    w_v = -1
+    w_px = 0.0
+    w_py = 0.0
+    w_pz = 0.0
+    w_lo = 0.0
+    w_hi = np.inf
     last_b = -1
     last_e = -1
     last_v = -1
@@ -789,7 +849,27 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
         oy = s_y * pitch
         oz = s_z * pitch
         found = False
-        if last_v >= 0:
+        if last_v >= 0 and occl:
+            # the witness's free depth bounds: those of a sphere of radius `_WITNESS_REACH`
+            # about where it lay from the apex when they were looked up, valid while it stays
+            # inside (the apex or the shift moves a step per query)
+            px = (np.float64(entries[last_e, 0] + s_x) + 0.5) * pitch - apex[0]
+            py = (np.float64(entries[last_e, 1] + s_y) + 0.5) * pitch - apex[1]
+            pz = (np.float64(vz[last_v] + s_z) + 0.5) * pitch - apex[2]
+            if (w_e != last_e or w_v != last_v or (px - w_px) ** 2 + (py - w_py) ** 2
+                    + (pz - w_pz) ** 2 > _WITNESS_REACH ** 2):
+                w_lo, w_hi = _free_range(px + apex[0], py + apex[1], pz + apex[2],
+                                         _WITNESS_REACH * (1 + 1e-9) + 1e-12, apex, basis,
+                                         delta, K, cmin, cmax, pad, G)
+                w_e = last_e
+                w_v = last_v
+                w_px = px
+                w_py = py
+                w_pz = pz
+            found = _voxel_seen_within(last_e, last_v, s_x, s_y, s_z, entries, vz, pitch, apex,
+                                       axis, cos_half, max_range, basis, delta, start, free,
+                                       w_lo, w_hi)
+        elif last_v >= 0:
             found = _voxel_seen(last_e, last_v, s_x, s_y, s_z, entries, vz, pitch, apex, axis,
                                 cos_half, max_range, basis, delta, start, free)
         if not found and last_e >= 0:
@@ -970,6 +1050,13 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
     apex = _vec(apex)
     axis = _vec(axis)
     basis = _mat(basis)
+    # the helpers get views without reference counts (`_borrow`)
+    s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz = _borrow_tree(
+        s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz)
+    start, free, cmin, cmax, pad = _borrow_free(start, free, cmin, cmax, pad)
+    lazy = _borrow_lazy(lazy)
+    tab = _borrow(tab)
+    tlo = _borrow(tlo)
     hist = np.full(_HISTORY, -1, dtype=np.int64)      # entries that answered, newest at h - 1
     hist_zb = np.zeros(_HISTORY, dtype=np.int64)      # their z-brick and layer mask
     hist_em = np.zeros(_HISTORY, dtype=np.int64)
