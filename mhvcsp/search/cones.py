@@ -32,6 +32,7 @@ __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_br
 BRICK = 8
 SUPER = 4
 _HISTORY = 8
+_HISTORY_TREE = 16   # the tree kernel's ring of earlier witnesses
 _SCAN_BOUND = 8       # A's memo kernel bounds the free depths of bricks of this many entries
 _ENTRY_BOUND = 1      # B's scans bound a column spanning this many layers or more on its own
 _WITNESS_REACH = 0.05  # metres: the tree kernel's witness keeps its free depth bounds this far
@@ -837,8 +838,8 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
     last_v = -1
     # earlier witnesses (a ring, newest at `h - 1`): with occlusion what is seen is patchy, and
     # one of them often answers where the last has just moved out of sight
-    hist_e = np.full(_HISTORY, -1, dtype=np.int64)
-    hist_v = np.full(_HISTORY, -1, dtype=np.int64)
+    hist_e = np.full(_HISTORY_TREE, -1, dtype=np.int64)
+    hist_v = np.full(_HISTORY_TREE, -1, dtype=np.int64)
     h = 0
     for q in range(n):
         apex = (apexes[q, 0], apexes[q, 1], apexes[q, 2])
@@ -872,6 +873,17 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
         elif last_v >= 0:
             found = _voxel_seen(last_e, last_v, s_x, s_y, s_z, entries, vz, pitch, apex, axis,
                                 cos_half, max_range, basis, delta, start, free)
+        if not found:
+            for u in range(1, min(h, _HISTORY_TREE) + 1):
+                e = hist_e[(h - u) % _HISTORY_TREE]
+                v = hist_v[(h - u) % _HISTORY_TREE]
+                if (v != last_v or e != last_e) and _voxel_seen(
+                        e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                        max_range, basis, delta, start, free):
+                    found = True
+                    last_e = e
+                    last_v = v
+                    break
         if not found and last_e >= 0:
             v = _entry_hit(last_e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
                            max_range, basis, delta, start, free)
@@ -893,17 +905,6 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                     last_v = v
                 else:
                     last_e, last_v = _middle_voxel(last_b, b_start, entries)
-        if not found:
-            for u in range(1, min(h, _HISTORY) + 1):
-                e = hist_e[(h - u) % _HISTORY]
-                v = hist_v[(h - u) % _HISTORY]
-                if (v != last_v or e != last_e) and _voxel_seen(
-                        e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                        max_range, basis, delta, start, free):
-                    found = True
-                    last_e = e
-                    last_v = v
-                    break
         if not found:
             for si in range(ns):
                 if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
@@ -935,8 +936,8 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                 if found:
                     break
             if found and last_v >= 0:
-                hist_e[h % _HISTORY] = last_e
-                hist_v[h % _HISTORY] = last_v
+                hist_e[h % _HISTORY_TREE] = last_e
+                hist_v[h % _HISTORY_TREE] = last_v
                 h += 1
         out[q] = found
     return out
