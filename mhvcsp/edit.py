@@ -93,17 +93,86 @@ def _save_search(problem, cache: Cache, result) -> None:
     })
 
 
-def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None) -> dict:
-    """Every numba kernel the edit calls, compiled where numba's cache lacks it on `workers`
-    forked processes and loaded here, before any stage or worker needs it
-    (`mhvcsp.jit.compile_ahead`; ``{"compiled", "loaded"}``). With a `plan`, only the kernels
-    of the stages it runs: occlusion where a key asks for it, refinement where the grid does."""
+# CPU seconds of each kernel's `ahead` signature compiled into an empty numba cache, one after
+# the other in `kernel_modules` order (callees with their first caller; `benchmarks/
+# bench_compile.py --table`): how `compile_kernels` deals them out to the processes.
+COMPILE_SECONDS = {
+    "inputs.plykernel.decode_triangles": 1.69,
+    "inputs.plykernel.has_area": 0.16,
+    "inputs.plykernel.decode_moments": 3.31,
+    "volumes.voxel._raster3": 4.04,
+    "volumes.voxel._maybe_duplicates": 0.65,
+    "volumes.voxel._bucket": 0.74,
+    "volumes.voxel._bounds": 0.17,
+    "volumes.voxel._finish_lines": 0.80,
+    "volumes.voxel._assemble": 1.71,
+    "volumes.voxel._assemble_dense": 1.88,
+    "volumes.voxel._index_bounds": 0.16,
+    "volumes.voxel._closed_voxels": 2.12,
+    "volumes.voxel._lattice_of": 0.17,
+    "volumes.lut.mark_cells": 0.15,
+    "volumes.lut.number_cells": 0.21,
+    "volumes.lut.add_frame": 0.21,
+    "volumes.lut.merge_rows": 0.25,
+    "volumes.closing._close": 0.43,
+    "volumes.frames._extents_kernel": 0.37,
+    "volumes.frames._moments_kernel": 0.53,
+    "geometry.columnmap.column_targets": 2.99,
+    "geometry.columnmap.column_boxes": 0.64,
+    "search.kernels.scatter_or": 0.11,
+    "search.kernels.keep_rows": 0.17,
+    "search.kernels.columns_box": 0.28,
+    "search.kernels.restrict_columns": 0.41,
+    "search.kernels.restrict_columns_within": 0.34,
+    "search.kernels.verify_interaction": 0.88,
+    "search.bits._field_runs": 0.74,
+    "search.bits.column_runs": 0.60,
+    "search.bits.column_layer_bits": 0.67,
+    "search.bits.layer_runs": 0.76,
+    "search.bits.meet": 0.97,
+    "search.bits.bits_to_list": 0.28,
+    "search.bits.meet_rows": 0.00,
+    "search.bits.meet_groups": 0.26,
+    "search.bits.meet_frames": 0.98,
+    "search.fidelity._column_signatures": 0.36,
+    "search.fidelity._source_signatures": 0.40,
+    "search.fidelity.window_or": 0.29,
+    "search.fidelity.placed_signatures": 0.78,
+    "search.fidelity.field_tables": 0.76,
+    "search.fidelity.source_tables": 0.59,
+    "search.fidelity.verify": 1.49,
+    "search.cones._column_brick_starts": 0.18,
+    "search.cones._placed_entries": 0.68,
+    "search.cones._placed_starts": 0.00,
+    "search.cones._any_seen": 7.91,
+    "search.cones.any_seen_from_table": 4.82,
+    "search.finegrid.offset_column_maps": 0.79,
+    "choice.relative.transition": 2.41,
+    "choice.relative._grid_cells": 0.36,
+    "choice.margin._first_outside_kernel": 0.23,
+}
+
+
+def kernel_modules() -> tuple:
+    """The modules whose numba kernels the edit calls (those with `mhvcsp.jit.ahead`
+    signatures), in the order `compile_kernels` hands them to `mhvcsp.jit.compile_ahead`."""
     from .choice import margin, relative
     from .geometry import columnmap
     from .inputs import plykernel
-    from .jit import compile_ahead
     from .search import bits, cones, fidelity, finegrid, kernels
     from .volumes import closing, frames, lut, voxel
+
+    return (plykernel, voxel, lut, closing, frames, columnmap, kernels, bits, fidelity, cones,
+            finegrid, relative, margin)
+
+
+def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None) -> dict:
+    """Every numba kernel the edit calls, compiled where numba's cache lacks it on `workers`
+    forked processes and loaded here, before any stage or worker needs it
+    (`mhvcsp.jit.compile_ahead`, dealt out by `COMPILE_SECONDS`; ``{"compiled", "here",
+    "loaded"}``). With a `plan`, only the kernels of the stages it runs: occlusion where a
+    key asks for it, refinement where the grid does."""
+    from .jit import compile_ahead
 
     skip = set()
     if plan is not None:
@@ -112,8 +181,8 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
         refine = plan.script.grid.refine   # None: on for a pair, off in a scene
         if not (refine is True or (refine is None and plan.script.is_pair)):
             skip.add("refine")
-    return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, kernels, bits,
-                          fidelity, cones, finegrid, relative, margin), workers=workers, skip=skip)
+    return compile_ahead(kernel_modules(), workers=workers, skip=skip,
+                         costs={f"mhvcsp.{k}": v for k, v in COMPILE_SECONDS.items()})
 
 
 def search_keys(

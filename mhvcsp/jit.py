@@ -5,16 +5,19 @@ it, and writes numba's on-disk cache. With an empty cache the edit would compile
 one after the other where each stage first needs them, and every forked worker again for
 itself (the two search workers compiled the same search kernels side by side). Instead the
 kernels carry the signatures the pipeline calls them with (`ahead`), and `compile_ahead`
-compiles the ones numba's cache lacks at the start of the edit, shared out over forked
-processes (the cache written by each), then loads every one of them in this process, where the
-workers forked later inherit them. It never changes what a kernel computes; a call with other
-types still compiles where it happens, as without it.
+compiles the ones numba's cache lacks at the start of the edit, dealt out to this process and
+forked ones (`shares`: by measured seconds, the kernels that call a common helper together,
+as each process would compile the helper again; the cache written by each), then loads what
+the others compiled in this process, where the workers forked later inherit them. It never
+changes what a kernel computes; a call with other types still compiles where it happens, as
+without it.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Collection, Sequence
+from typing import Any, Callable, Collection, Mapping, Sequence
 
-__all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache"]
+__all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache", "shares",
+           "kernel_name"]
 
 
 def ahead(*signatures: str, stage: str | None = None) -> Callable:
@@ -70,45 +73,114 @@ def missing_from_cache(*modules, skip: Collection[str] = ()) -> list[tuple[Any, 
             if args not in fn.overloads and not _cached(fn, args, index)]
 
 
-def _weight(fn) -> int:
-    """A rough compile cost: the bytecode of the kernel and of the kernels it calls."""
-    seen, todo, size = set(), [fn], 0
+def _called(fn) -> list:
+    """`fn` and the kernels it calls, through any depth of helpers (read from the names its
+    code and theirs use), each once."""
+    seen, todo, out = set(), [fn], []
     while todo:
         f = todo.pop()
         py = getattr(f, "py_func", None)
         if py is None or id(py) in seen:
             continue
         seen.add(id(py))
-        size += len(py.__code__.co_code)
+        out.append(f)
         todo.extend(py.__globals__.get(n) for n in py.__code__.co_names)
-    return size
+    return out
 
 
-def _compile_one(item: tuple) -> int:
-    fn, args = item
-    fn.compile(args)
-    return 1
+def _reached(fn) -> set:
+    """The ids of the kernels `_called` by `fn` that compile on their own: not those numba
+    inlines (``inline="always"``)."""
+    return {id(f) for f in _called(fn)
+            if getattr(f, "targetoptions", {}).get("inline", "never") != "always"}
+
+
+def _bytecode(fn) -> int:
+    """The bytecode size of `fn` and of every kernel it calls, inlined or not (bytes)."""
+    return sum(len(f.py_func.__code__.co_code) for f in _called(fn))
+
+
+SECONDS_PER_BYTE = 5e-4   # of `_bytecode`: the median of the kernels' measured compile seconds
+
+
+def kernel_name(fn) -> str:
+    """``module.function`` of a kernel, the key of `compile_ahead`'s `costs`."""
+    return f"{fn.py_func.__module__}.{fn.__name__}"
+
+
+def shares(items: Sequence[tuple[Any, tuple]], n: int, costs: Mapping[str, float] = {},
+           ) -> list[list[tuple[Any, tuple]]]:
+    """`items` (``(dispatcher, argument types)``) dealt out to at most `n` processes, costliest
+    group first to the least loaded: the signatures whose kernels call a common kernel go
+    together (each process would compile that callee again), and a signature costs its
+    kernel's `costs` entry (seconds, by `kernel_name`), or its `_bytecode` times
+    `SECONDS_PER_BYTE` when the table lacks it. Each share lists its items in their given
+    order; the first share is the costliest."""
+    parent = list(range(len(items)))
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    owner: dict = {}
+    for i, (fn, _) in enumerate(items):
+        for k in _reached(fn):
+            j = owner.setdefault(k, i)
+            parent[root(i)] = root(j)
+    groups: dict = {}
+    for i in range(len(items)):
+        groups.setdefault(root(i), []).append(i)
+    cost = [costs.get(kernel_name(fn), _bytecode(fn) * SECONDS_PER_BYTE) for fn, _ in items]
+    load = [0.0] * max(1, min(int(n), len(groups)))
+    out: list[list[int]] = [[] for _ in load]
+    for g in sorted(groups.values(), key=lambda g: (-sum(cost[i] for i in g), g[0])):
+        k = min(range(len(load)), key=lambda k: (load[k], k))
+        load[k] += sum(cost[i] for i in g)
+        out[k].extend(g)
+    out.sort(key=lambda rows: -sum(cost[i] for i in rows))
+    return [[items[i] for i in sorted(rows)] for rows in out if rows]
+
+
+def _compile_all(items: Sequence[tuple[Any, tuple]], report=None) -> int:
+    for fn, args in items:
+        fn.compile(args)
+    return len(items)
+
+
+def _compile_shares(rest: list, report=None) -> int:
+    from .parallel import forked_map
+
+    return sum(forked_map(_compile_all, rest, len(rest)))
 
 
 def compile_ahead(modules: Sequence, *, workers: int | None = None,
-                  skip: Collection[str] = ()) -> dict:
-    """Compile the `ahead` signatures of the kernels of `modules` that numba's cache lacks, on
-    `workers` forked processes (the largest first; each writes the cache), then load every
-    signature into this process (`mhvcsp.parallel.load_cached_kernels`). Where processes
-    cannot be forked, or with one worker or one kernel to compile, they compile here. Kernels
-    of the stages in `skip` are not compiled (they compile when first called, if ever).
-    Returns ``{"compiled": n, "loaded": n}``."""
-    from .parallel import can_fork, default_workers, forked_map, load_cached_kernels
+                  skip: Collection[str] = (), costs: Mapping[str, float] = {}) -> dict:
+    """Compile the `ahead` signatures of the kernels of `modules` that numba's cache lacks,
+    dealt out (`shares`, by their `costs`) to this process and `workers` - 1 forked ones,
+    each writing the cache, then load here what the others compiled. Where processes cannot
+    be forked, or with one worker, they all compile here. Kernels of the stages in `skip` are
+    neither compiled nor loaded (they compile when first called, if ever), and nor are the
+    kernels' other specialisations in the cache or their helpers (loaded where called).
+    Returns ``{"compiled": n, "here": n, "loaded": n}``: compiled in all, of them in this
+    process, and signatures loaded from the cache into this process."""
+    from .parallel import beside, can_fork, default_workers
 
+    declared = ahead_signatures(*modules, skip=skip)
     missing = missing_from_cache(*modules, skip=skip)
-    missing.sort(key=lambda item: -_weight(item[0]))
     workers = default_workers() if workers is None else int(workers)
-    if len(missing) > 1 and workers > 1 and can_fork():
-        forked_map(_compile_one, missing, workers, one_by_one=True)
-    else:
-        for item in missing:
-            _compile_one(item)
-    loaded = load_cached_kernels(*modules)
-    for fn, args in missing_from_cache(*modules, skip=skip):   # the cache is not writable
-        fn.compile(args)
-    return {"compiled": len(missing), "loaded": loaded}
+    here = 0
+    parts = shares(missing, workers if can_fork() else 1, costs)
+    if len(parts) > 1:
+        with beside(_compile_shares, (parts[1:],), workers=workers) as rest:
+            here += _compile_all(parts[0])
+            rest()
+    elif parts:
+        here += _compile_all(parts[0])
+    loaded = 0
+    for fn, args in declared:
+        if args not in fn.overloads:
+            fn.compile(args)   # from the cache; compiled where the cache is not writable
+            loaded += 1
+    return {"compiled": len(missing), "here": here, "loaded": loaded}

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 
+import numba
 import pytest
 
 import mhvcsp
@@ -53,21 +54,74 @@ def _probe(folder, workers):
 
 def test_compiles_what_the_cache_lacks_on_workers_then_loads_it(tmp_path):
     (tmp_path / "kmod.py").write_text(MODULE)
-    # empty cache: three signatures compiled on two forked workers, loaded here
+    # empty cache: three signatures compiled here and on a forked process, its share loaded
     before, done, n, n_twice, out = _probe(tmp_path, 2)
-    assert before == 3 and done == {"compiled": 3, "loaded": 3} and n == 3
+    assert before == 3 and done["compiled"] == 3 and n == 3
+    assert done["here"] >= 1 and done["loaded"] >= 1 and done["here"] + done["loaded"] == 3
     assert out == [3.0, 4, 6.0]
     assert n_twice == 2          # the calls with the declared types compiled nothing more
     # a new process: nothing to compile, everything loaded from the cache
     before, done, n, _, out = _probe(tmp_path, 2)
-    assert before == 0 and done == {"compiled": 0, "loaded": 3} and n == 3
+    assert before == 0 and done == {"compiled": 0, "here": 0, "loaded": 3} and n == 3
     assert out == [3.0, 4, 6.0]
+
+
+@numba.njit
+def _helper(x):
+    return x + 1
+
+
+@numba.njit
+def _calls_helper(x):
+    return _helper(x)
+
+
+@numba.njit
+def _calls_helper_too(x):
+    return 2 * _helper(x)
+
+
+@numba.njit
+def _alone(x):
+    return 3 * x
+
+
+@numba.njit(inline="always")
+def _inlined(x):
+    return x - 1
+
+
+@numba.njit
+def _inlines(x):
+    return _inlined(x)
+
+
+@numba.njit
+def _inlines_too(x):
+    return _inlined(x) + 1
+
+
+def test_shares_keep_kernels_with_a_common_callee_together_and_balance_the_seconds():
+    from numba import float64
+
+    from mhvcsp.jit import kernel_name, shares
+
+    kernels = [_calls_helper, _calls_helper_too, _alone, _inlines, _inlines_too]
+    items = [(fn, (float64,)) for fn in kernels]
+    costs = {kernel_name(fn): t for fn, t in zip(kernels, [1.0, 1.0, 3.0, 0.5, 0.5])}
+    a, b, c, d, e = items
+    # groups {a, b} (2 s: both compile _helper), {c} 3 s, {d}, {e} 0.5 s each (an inlined
+    # helper is no common callee); the costliest group first to the least loaded process
+    assert shares(items, 2, costs) == [[c], [a, b, d, e]]
+    assert shares(items, 3, costs) == [[c], [a, b], [d, e]]
+    assert shares(items, 1, costs) == [items]
+    assert shares([], 2, costs) == []
 
 
 def test_one_worker_compiles_here(tmp_path):
     (tmp_path / "kmod.py").write_text(MODULE)
     before, done, n, _, _ = _probe(tmp_path, 1)
-    assert before == 3 and done == {"compiled": 3, "loaded": 0} and n == 3
+    assert before == 3 and done == {"compiled": 3, "here": 3, "loaded": 0} and n == 3
 
 
 def _kernel_modules():
@@ -88,7 +142,7 @@ def test_the_edit_compiles_every_module_with_signatures(monkeypatch):
 
     seen = []
     monkeypatch.setattr(jit, "compile_ahead",
-                        lambda modules, workers=None, skip=(): seen.extend(modules))
+                        lambda modules, workers=None, skip=(), costs=None: seen.extend(modules))
     edit.compile_kernels(workers=1)
     assert {m.__name__ for m in _kernel_modules()} <= {m.__name__ for m in seen}
 
@@ -103,7 +157,8 @@ def test_the_kernels_of_a_stage_the_plan_does_not_run_are_left_out(monkeypatch):
 
     skipped = []
     monkeypatch.setattr(jit, "compile_ahead",
-                        lambda modules, workers=None, skip=(): skipped.append(set(skip)))
+                        lambda modules, workers=None, skip=(), costs=None:
+                        skipped.append(set(skip)))
     vis = SimpleNamespace(occlusion=False)
     grid = SimpleNamespace(refine=False)
     script = SimpleNamespace(keys=[SimpleNamespace(visibility=None),

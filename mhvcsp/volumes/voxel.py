@@ -226,9 +226,9 @@ def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS,
     `count_xy` the x and y scans are only summed (`_count_face` into `xwind`, `ywind`,
     `touched`; their buffers are not written, their counts are 0)."""
     up, dn = _vertex_lattice(G)
-    nz = 0
-    nx = 0
-    ny = 0
+    nz = np.int64(0)   # not the literal 0: `_raster_face` would compile for it too
+    nx = np.int64(0)
+    ny = np.int64(0)
     for f in range(faces.shape[0]):
         a = faces[f, 0]
         b = faces[f, 1]
