@@ -149,12 +149,6 @@ def _compile_all(items: Sequence[tuple[Any, tuple]], report=None) -> int:
     return len(items)
 
 
-def _compile_shares(rest: list, report=None) -> int:
-    from .parallel import forked_map
-
-    return sum(forked_map(_compile_all, rest, len(rest)))
-
-
 def compile_ahead(modules: Sequence, *, workers: int | None = None,
                   skip: Collection[str] = (), costs: Mapping[str, float] = {}) -> dict:
     """Compile the `ahead` signatures of the kernels of `modules` that numba's cache lacks,
@@ -165,6 +159,8 @@ def compile_ahead(modules: Sequence, *, workers: int | None = None,
     kernels' other specialisations in the cache or their helpers (loaded where called).
     Returns ``{"compiled": n, "here": n, "loaded": n}``: compiled in all, of them in this
     process, and signatures loaded from the cache into this process."""
+    import contextlib
+
     from .parallel import beside, can_fork, default_workers
 
     declared = ahead_signatures(*modules, skip=skip)
@@ -172,12 +168,13 @@ def compile_ahead(modules: Sequence, *, workers: int | None = None,
     workers = default_workers() if workers is None else int(workers)
     here = 0
     parts = shares(missing, workers if can_fork() else 1, costs)
-    if len(parts) > 1:
-        with beside(_compile_shares, (parts[1:],), workers=workers) as rest:
-            here += _compile_all(parts[0])
-            rest()
-    elif parts:
-        here += _compile_all(parts[0])
+    with contextlib.ExitStack() as stack:
+        others = [stack.enter_context(beside(_compile_all, (part,), workers=workers))
+                  for part in parts[1:]]   # forked before this process compiles anything
+        if parts:
+            here = _compile_all(parts[0])
+        for done in others:
+            done()
     loaded = 0
     for fn, args in declared:
         if args not in fn.overloads:

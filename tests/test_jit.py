@@ -118,6 +118,20 @@ def test_shares_keep_kernels_with_a_common_callee_together_and_balance_the_secon
     assert shares([], 2, costs) == []
 
 
+def test_three_workers_compile_a_share_each(tmp_path):
+    """Three shares: `twice`'s two signatures together (one kernel), `thrice`, `four`; the
+    costliest here, the other two on a forked process each."""
+    (tmp_path / "kmod.py").write_text(MODULE + textwrap.dedent("""
+        @ahead("(float64,)")
+        @numba.njit(cache=True)
+        def four(x):
+            return 4 * x
+    """))
+    before, done, n, _, out = _probe(tmp_path, 3)
+    assert before == 4 and done == {"compiled": 4, "here": 2, "loaded": 2} and n == 3
+    assert out == [3.0, 4, 6.0]
+
+
 def test_one_worker_compiles_here(tmp_path):
     (tmp_path / "kmod.py").write_text(MODULE)
     before, done, n, _, _ = _probe(tmp_path, 1)
