@@ -93,17 +93,90 @@ def _save_search(problem, cache: Cache, result) -> None:
     })
 
 
-def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None) -> dict:
-    """Every numba kernel the edit calls, compiled where numba's cache lacks it on `workers`
-    forked processes and loaded here, before any stage or worker needs it
-    (`mhvcsp.jit.compile_ahead`; ``{"compiled", "loaded"}``). With a `plan`, only the kernels
-    of the stages it runs: occlusion where a key asks for it, refinement where the grid does."""
+# CPU seconds of each kernel's `ahead` signature compiled into an empty numba cache, one after
+# the other in `kernel_modules` order (callees with their first caller; `benchmarks/
+# bench_compile.py --table`): how `compile_kernels` deals them out to the processes.
+COMPILE_SECONDS = {
+    "inputs.plykernel.decode_triangles": 1.73,
+    "inputs.plykernel.has_area": 0.19,
+    "inputs.plykernel.decode_moments": 3.35,
+    "volumes.voxel._raster3": 3.77,
+    "volumes.voxel._maybe_duplicates": 0.63,
+    "volumes.voxel._bucket": 0.67,
+    "volumes.voxel._bounds": 0.16,
+    "volumes.voxel._finish_lines": 0.83,
+    "volumes.voxel._assemble": 1.80,
+    "volumes.voxel._assemble_dense": 2.04,
+    "volumes.voxel._index_bounds": 0.17,
+    "volumes.voxel._closed_voxels": 2.04,
+    "volumes.voxel._lattice_of": 0.18,
+    "volumes.lut.mark_cells": 0.16,
+    "volumes.lut.number_cells": 0.21,
+    "volumes.lut.add_frame": 0.22,
+    "volumes.lut.merge_rows": 0.26,
+    "volumes.closing._close": 0.39,
+    "volumes.frames._extents_kernel": 0.38,
+    "volumes.frames._moments_kernel": 0.52,
+    "geometry.columnmap.column_targets": 3.08,
+    "geometry.columnmap.column_boxes": 0.69,
+    "geometry.overlapkernel.column_overlap": 0.42,
+    "geometry.conerays.rays_reaching": 0.76,
+    "search.kernels.scatter_or": 0.11,
+    "search.kernels.keep_rows": 0.17,
+    "search.kernels.columns_box": 0.29,
+    "search.kernels.restrict_columns": 0.22,
+    "search.kernels.restrict_columns_within": 0.36,
+    "search.kernels.verify_interaction": 0.92,
+    "search.bits._field_runs": 0.51,
+    "search.bits.column_runs": 0.57,
+    "search.bits.column_layer_bits": 0.63,
+    "search.bits.layer_runs": 0.75,
+    "search.bits.meet": 0.94,
+    "search.bits.bits_to_list": 0.24,
+    "search.bits.meet_rows": 0.00,
+    "search.bits.meet_groups": 0.44,
+    "search.bits.meet_frames": 0.77,
+    "search.fidelity._column_signatures": 0.39,
+    "search.fidelity._source_signatures": 0.43,
+    "search.fidelity.window_or": 0.31,
+    "search.fidelity.placed_signatures": 1.07,
+    "search.fidelity.field_tables": 0.54,
+    "search.fidelity.source_tables": 0.61,
+    "search.fidelity.verify": 1.55,
+    "search.cones._column_brick_starts": 0.19,
+    "search.cones._placed_entries": 0.90,
+    "search.cones._placed_starts": 0.00,
+    "search.cones._any_seen": 6.51,
+    "search.cones.any_seen_from_table": 5.21,
+    "search.finegrid.offset_column_maps": 0.81,
+    "search.finegrid.offsets_interaction": 4.21,
+    "search.finegrid.offsets_fidelity": 1.11,
+    "choice.relative.transition": 2.53,
+    "choice.relative._grid_cells": 0.31,
+    "choice.margin._first_outside_kernel": 0.25,
+}
+
+
+def kernel_modules() -> tuple:
+    """The modules whose numba kernels the edit calls (those with `mhvcsp.jit.ahead`
+    signatures), in the order `compile_kernels` hands them to `mhvcsp.jit.compile_ahead`."""
     from .choice import margin, relative
     from .geometry import columnmap, conerays, overlapkernel
     from .inputs import plykernel
-    from .jit import compile_ahead
     from .search import bits, cones, fidelity, finegrid, kernels
     from .volumes import closing, frames, lut, voxel
+
+    return (plykernel, voxel, lut, closing, frames, columnmap, overlapkernel, conerays, kernels,
+            bits, fidelity, cones, finegrid, relative, margin)
+
+
+def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None) -> dict:
+    """Every numba kernel the edit calls, compiled where numba's cache lacks it on `workers`
+    forked processes and loaded here, before any stage or worker needs it
+    (`mhvcsp.jit.compile_ahead`, dealt out by `COMPILE_SECONDS`; ``{"compiled", "here",
+    "loaded"}``). With a `plan`, only the kernels of the stages it runs: occlusion where a
+    key asks for it, refinement where the grid does."""
+    from .jit import compile_ahead
 
     skip = set()
     if plan is not None:
@@ -112,9 +185,8 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
         refine = plan.script.grid.refine   # None: on for a pair, off in a scene
         if not (refine is True or (refine is None and plan.script.is_pair)):
             skip.add("refine")
-    return compile_ahead((plykernel, voxel, lut, closing, frames, columnmap, overlapkernel,
-                          conerays, kernels, bits, fidelity, cones, finegrid, relative, margin),
-                         workers=workers, skip=skip)
+    return compile_ahead(kernel_modules(), workers=workers, skip=skip,
+                         costs={f"mhvcsp.{k}": v for k, v in COMPILE_SECONDS.items()})
 
 
 def search_keys(

@@ -826,16 +826,16 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
     lazy = _borrow_lazy(lazy)
     occl = cmin.shape[1] > 0
     K = start.shape[0] - 2
-    w_e = -1                # the witness whose bounds `w_lo, w_hi` are known, and where
-    w_v = -1
+    w_e = np.int64(-1)      # the witness whose bounds `w_lo, w_hi` are known, and where
+    w_v = np.int64(-1)
     w_px = 0.0
     w_py = 0.0
     w_pz = 0.0
     w_lo = 0.0
     w_hi = np.inf
-    last_b = -1
-    last_e = -1
-    last_v = -1
+    last_b = np.int64(-1)   # typed, not literal: one specialisation of each helper it calls
+    last_e = np.int64(-1)
+    last_v = np.int64(-1)
     # earlier witnesses (a ring, newest at `h - 1`): with occlusion what is seen is patchy, and
     # one of them often answers where the last has just moved out of sight
     hist_e = np.full(_HISTORY_TREE, -1, dtype=np.int64)
