@@ -175,9 +175,11 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
     forked processes and loaded here, before any stage or worker needs it
     (`mhvcsp.jit.compile_ahead`, dealt out by `COMPILE_SECONDS`; ``{"compiled", "here",
     "loaded"}``). With a `plan`, only the kernels of the stages it runs: occlusion where a
-    key asks for it, refinement where the grid does."""
-    from .jit import compile_ahead
+    key asks for it, refinement where the grid does. A cache written before a change to any
+    module that uses numba is emptied first (`mhvcsp.jit.drop_stale_caches`)."""
+    from .jit import compile_ahead, drop_stale_caches
 
+    drop_stale_caches(kernel_modules())
     skip = set()
     if plan is not None:
         if not any(k.visibility is not None and k.visibility.occlusion for k in plan.script.keys):

@@ -17,7 +17,9 @@ from __future__ import annotations
 from typing import Any, Callable, Collection, Mapping, Sequence
 
 __all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache", "shares",
-           "kernel_name"]
+           "kernel_name", "drop_stale_caches"]
+
+FINGERPRINT = "mhvcsp-kernel-sources.sha256"   # beside the first kernel's numba cache
 
 
 def ahead(*signatures: str, stage: str | None = None) -> Callable:
@@ -141,6 +143,72 @@ def shares(items: Sequence[tuple[Any, tuple]], n: int, costs: Mapping[str, float
         out[k].extend(g)
     out.sort(key=lambda rows: -sum(cost[i] for i in rows))
     return [[items[i] for i in sorted(rows)] for rows in out if rows]
+
+
+def _numba_sources(package) -> list:
+    """``(relative path, bytes)`` of every module of `package` whose source mentions numba."""
+    from pathlib import Path
+
+    root = Path(package.__file__).parent
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        data = path.read_bytes()
+        if b"numba" in data:
+            out.append((path.relative_to(root).as_posix(), data))
+    return out
+
+
+def drop_stale_caches(modules: Sequence, *, package=None) -> int:
+    """Empty numba's on-disk cache of every kernel of `package` (default: this package) when
+    any of its modules that use numba changed since the cache was written; the number of
+    kernels whose cache was emptied (0 when nothing changed).
+
+    Numba keys a kernel's cache on its own file only: a kernel that calls or inlines a helper
+    of another module keeps its compiled copy of the old helper when only that module changes
+    (a checkout, an editable install's update). A fingerprint of those modules' sources is
+    kept beside the cache of the first kernel of `modules`; when it differs, every kernel of
+    the package compiles again, once. Installed upgrades rewrite every file and never needed
+    this; a working tree does."""
+    import hashlib
+    import importlib
+    import os
+    from pathlib import Path
+
+    if package is None:
+        package = importlib.import_module(__name__.rpartition(".")[0])
+    declared = ahead_signatures(*modules)
+    cache = getattr(declared[0][0], "_cache", None) if declared else None
+    if not hasattr(cache, "_cache_path"):
+        return 0   # no kernels, or NUMBA_DISABLE_JIT
+    sources = _numba_sources(package)
+    digest = hashlib.sha256()
+    for name, data in sources:
+        digest.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
+    mark = Path(cache._cache_path) / FINGERPRINT
+    try:
+        if mark.read_text().strip() == digest.hexdigest():
+            return 0
+    except OSError:
+        pass
+    dropped = 0
+    for name, _ in sources:
+        module = importlib.import_module(
+            package.__name__ + "." + name.removesuffix(".py").replace("/", ".")
+            .removesuffix(".__init__"))
+        for fn in vars(module).values():
+            if (getattr(fn, "py_func", None) is not None and hasattr(getattr(fn, "_cache", None),
+                                                                      "flush")
+                    and fn.py_func.__module__ == module.__name__):
+                fn._cache.flush()
+                dropped += 1
+    try:
+        os.makedirs(mark.parent, exist_ok=True)
+        tmp = mark.with_name(f"{mark.name}.{os.getpid()}")
+        tmp.write_text(digest.hexdigest() + "\n")
+        os.replace(tmp, mark)
+    except OSError:   # a read-only cache: numba falls back to compiling in memory
+        pass
+    return dropped
 
 
 def _compile_all(items: Sequence[tuple[Any, tuple]], report=None) -> int:

@@ -234,3 +234,56 @@ def test_the_edit_calls_its_kernels_with_the_declared_signatures_only(tmp_path):
                          env=dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"),
                                   PYTHONPATH=os.pathsep.join(p for p in sys.path if p)))
     assert json.loads(out.stdout.strip().splitlines()[-1]) == {}
+
+
+STALE = textwrap.dedent("""
+    import json, sys
+    sys.path.insert(0, sys.argv[1])
+    from mhvcsp.jit import drop_stale_caches
+    import pkg
+    from pkg import k
+    dropped = drop_stale_caches([k], package=pkg)
+    print(json.dumps([dropped, k.kern(1.0)]))
+""")
+
+
+def test_a_kernel_compiles_again_when_only_its_helpers_module_changed(tmp_path):
+    """Numba keys a kernel's cache on the kernel's own file: `k.kern` inlines `h.helper`, and
+    after a change to h.py alone the cache would still hold the old helper. The fingerprint of
+    the package's numba modules empties the cache then, once."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    helper = textwrap.dedent("""
+        import numba
+
+        @numba.njit(cache=True)
+        def helper(x):
+            return x + {}
+    """)
+    (pkg / "h.py").write_text(helper.format(1))
+    (pkg / "k.py").write_text(textwrap.dedent("""
+        import numba
+        from mhvcsp.jit import ahead
+        from .h import helper
+
+        @ahead("(float64,)")
+        @numba.njit(cache=True)
+        def kern(x):
+            return 10 * helper(x)
+    """))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"),
+               PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", STALE, str(tmp_path)], check=True,
+                             capture_output=True, text=True, env=env)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first = run()
+    assert first[1] == 20.0
+    assert run() == [0, 20.0]                 # nothing changed: the cache is kept
+    (pkg / "h.py").write_text(helper.format(2))
+    dropped, value = run()
+    assert dropped >= 1 and value == 30.0     # the new helper, not the cached old one
+    assert run() == [0, 30.0]
