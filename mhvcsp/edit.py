@@ -849,6 +849,7 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
     `mhvcsp.scene.refine_scene`; `choice` then needs only ``family`` and ``indices``)."""
     from .choice import choose_solutions
     from .parallel import forked_map
+    from .search.handoff import hand_back, handoff_folder, take_back
     from .search.refine import FACTOR, refine
 
     regions = fine_regions(problems, searches, choice)
@@ -864,11 +865,11 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
     # the slowest first (the coarse search's seconds as the estimate), each key to the first
     # free worker, so the last is a quick one
     order = sorted(range(len(problems)), key=lambda n: (-searches[n].seconds, n))
-    slots = SharedGroups(sizes)
-    with _frozen_heap():
-        done = forked_map(lambda n: slots.put(n, refine(problems[n], regions[n])), order,
+    with _frozen_heap(), handoff_folder() as folder:
+        # the refined groups (48 MB on the paper workload) come back through shared memory
+        done = forked_map(lambda n: hand_back(refine(problems[n], regions[n]), folder), order,
                           workers, one_by_one=True)
-        refined = [slots.get(n, r) for n, r in sorted(zip(order, done), key=lambda t: t[0])]
+        refined = [take_back(r) for _, r in sorted(zip(order, done), key=lambda t: t[0])]
         progress("refine", len(problems), len(problems))
         for r in refined:
             if len(r.group) == 0:   # cannot happen: the coarse solutions are on the fine grid
@@ -883,58 +884,6 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
             step_deg=float(plan.script.grid.step_deg) / FACTOR,
         )
     return refined, fine, {"done": True, "fine_poses": sizes}
-
-
-class SharedGroups:
-    """Room for the refined groups of keys of at most `sizes` poses in memory shared with the
-    workers forked after it is made: a worker writes its key's group there (`put`) and sends
-    back only the rest of the `SearchResult`, which `get` completes (the groups hold up to
-    72 bytes a fine pose, 48 MB on the paper workload: through a pipe they cost some 0.25 s
-    of CPU to pickle and read back, and the wall time of the last one). In this process
-    (no fork), or for a group larger than its room, the result passes as it is."""
-
-    _COLUMNS = ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j")
-
-    def __init__(self, sizes) -> None:
-        import mmap
-        import os
-
-        self.sizes = [int(n) for n in sizes]
-        self.starts = np.concatenate([[0], np.cumsum(self.sizes)]).astype(np.int64)
-        self.buffer = mmap.mmap(-1, max(1, 8 * len(self._COLUMNS) * int(self.starts[-1])))
-        self.pid = os.getpid()
-
-    def _columns(self, n: int, rows: int) -> list:
-        base = 8 * len(self._COLUMNS) * int(self.starts[n])
-        cap = self.sizes[n]
-        return [np.frombuffer(self.buffer, dtype=np.int64 if c in "kij" else np.float64,
-                              count=rows, offset=base + 8 * cap * m)
-                for m, c in enumerate(self._COLUMNS)]
-
-    def put(self, n: int, result):
-        """`result` (key `n`'s) to send back: its group written here when this is a worker."""
-        import dataclasses
-        import os
-
-        g = result.group
-        if os.getpid() == self.pid or len(g) > self.sizes[n] or len(g.k) != len(g):
-            return result
-        for out, c in zip(self._columns(n, len(g)), self._COLUMNS):
-            out[:] = getattr(g, c)
-        empty = type(g)(*(np.zeros(0) for _ in range(6)))
-        return ("shared", len(g), dataclasses.replace(result, group=empty))
-
-    def get(self, n: int, sent):
-        """Key `n`'s `SearchResult` from what `put` sent."""
-        import dataclasses
-
-        from .search.result import SolutionGroup
-
-        if not (isinstance(sent, tuple) and sent[0] == "shared"):
-            return sent
-        _, rows, result = sent
-        return dataclasses.replace(result, group=SolutionGroup(
-            *self._columns(n, rows)))
 
 
 @contextlib.contextmanager

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import os
+
 import numpy as np
 import pytest
 
@@ -272,12 +274,12 @@ def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
     assert survivors > 0
 
 
-def test_shared_groups_carry_the_refined_groups_back_from_forked_workers():
-    """`edit.SharedGroups`: groups written by forked workers into shared memory come back
-    equal, column by column and dtype; in this process, or when a group exceeds its room,
-    the result passes as it is."""
-    from mhvcsp.edit import SharedGroups
+def test_refined_groups_come_back_from_forked_workers_through_shared_memory():
+    """`search.handoff.hand_back` / `take_back`, as `edit.refine_keys` returns the refined
+    groups from its workers: they come back equal, column by column and dtype, with the rest
+    of each result; an empty group too."""
     from mhvcsp.parallel import can_fork, forked_map
+    from mhvcsp.search.handoff import hand_back, handoff_folder, take_back
     from mhvcsp.search.result import SearchResult, SolutionGroup
 
     rng = np.random.default_rng(0)
@@ -288,16 +290,17 @@ def test_shared_groups_carry_the_refined_groups_back_from_forked_workers():
         return SearchResult(name=f"k{n}", status="ok", group=g, survivors=(("window", 9),),
                             seconds=0.5)
 
-    sizes = [5, 0, 300, 7]
-    made = [result(0, 5), result(1, 0), result(2, 211), result(3, 9)]   # key 3: over its room
-    slots = SharedGroups(sizes)
-    sent = forked_map(lambda n: slots.put(n, made[n]), list(range(4)), 2, one_by_one=True)
-    if can_fork():
-        assert [isinstance(s, tuple) for s in sent] == [True, True, True, False]
-    assert slots.put(0, made[0]) is made[0]          # no fork: nothing to share
-    for n, s in enumerate(sent):
-        got = slots.get(n, s)
-        assert (got.name, got.survivors, got.seconds) == (made[n].name, (("window", 9),), 0.5)
-        for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j"):
-            a, b = getattr(got.group, c), getattr(made[n].group, c)
-            assert a.dtype == b.dtype and np.array_equal(a, b)
+    made = [result(0, 5), result(1, 0), result(2, 211), result(3, 9)]
+    with handoff_folder() as folder:
+        sent = forked_map(lambda n: hand_back(made[n], folder), list(range(4)), 2,
+                          one_by_one=True)
+        if can_fork():
+            assert all(handed is not None and len(r.group) == 0 for r, handed in sent)
+        for n, s in enumerate(sent):
+            got = take_back(s)
+            assert (got.name, got.survivors, got.seconds) == (made[n].name, (("window", 9),),
+                                                              0.5)
+            for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j"):
+                a, b = getattr(got.group, c), getattr(made[n].group, c)
+                assert a.dtype == b.dtype and np.array_equal(a, b)
+        assert os.listdir(folder) == []    # every file taken over and removed

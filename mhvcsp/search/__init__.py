@@ -200,18 +200,11 @@ def _search_one(index: int, held: int, limit: int, folder: str):
     """`_search` of problem `index` of the `forked_pool` payload, in a worker: the result
     without its group, and the group handed over through shared memory
     (`mhvcsp.search.handoff`); or the whole result and None when the group does not fit there."""
-    import dataclasses
-
     from ..parallel import inherited
-    from .handoff import hand_over
+    from .handoff import hand_back
 
-    r = _search(inherited()[index], held=held, run_workers=1, client=None, window=None,
-                limit=limit, progress=None, floor_checked=True)
-    try:
-        handed = hand_over(r.group, folder)
-    except OSError:   # no room in shared memory (a small /dev/shm): through the pipe
-        return r, None
-    return dataclasses.replace(r, group=SolutionGroup.empty()), handed
+    return hand_back(_search(inherited()[index], held=held, run_workers=1, client=None,
+                             window=None, limit=limit, progress=None, floor_checked=True), folder)
 
 
 def search_many(
@@ -259,12 +252,11 @@ def search_many(
             if progress is not None:
                 progress(n + 1, len(problems))
         return out
-    import dataclasses
     from concurrent.futures import as_completed
     from concurrent.futures.process import BrokenProcessPool
 
     from ..parallel import forked_pool
-    from .handoff import handoff_folder, take_over
+    from .handoff import handoff_folder, take_back
 
     # largest first, so that the last key to finish is a small one
     order = sorted(range(len(problems)), key=lambda i: (-alone[i], i))
@@ -275,9 +267,7 @@ def search_many(
         for fut in as_completed(futures):
             i = futures[fut]
             try:
-                r, handed = fut.result()
-                results[i] = r if handed is None else dataclasses.replace(
-                    r, group=take_over(handed))
+                results[i] = take_back(fut.result())
             except BrokenProcessPool:   # a worker died: forked_pool says so, at once
                 raise
             except Exception as exc:   # raised below, the first key's in script order

@@ -17,7 +17,8 @@ import numpy as np
 
 from .result import SolutionGroup
 
-__all__ = ["Handed", "hand_over", "take_over", "handoff_folder", "remove_orphans", "PREFIX"]
+__all__ = ["Handed", "hand_over", "take_over", "hand_back", "take_back", "handoff_folder",
+           "remove_orphans", "PREFIX"]
 
 _FIELDS = ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j")
 
@@ -112,3 +113,24 @@ def take_over(handed: Handed) -> SolutionGroup:
         arrays[name] = np.frombuffer(buf, dtype=dt, count=n, offset=offset)
         offset += np.dtype(dt).itemsize * n
     return SolutionGroup(**arrays)
+
+
+def hand_back(result, folder: str) -> tuple:
+    """What a worker returns for `result` (a `SearchResult`): ``(result without its group,
+    Handed)``, the group handed over through `folder` (`hand_over`); ``(result, None)`` when
+    shared memory has no room for it (a small /dev/shm: the group goes through the pipe)."""
+    import dataclasses
+
+    try:
+        handed = hand_over(result.group, folder)
+    except OSError:
+        return result, None
+    return dataclasses.replace(result, group=SolutionGroup.empty()), handed
+
+
+def take_back(sent: tuple):
+    """The `SearchResult` of what `hand_back` returned, its group taken over (`take_over`)."""
+    import dataclasses
+
+    result, handed = sent
+    return result if handed is None else dataclasses.replace(result, group=take_over(handed))
