@@ -232,15 +232,19 @@ def _per_offset(preps, placements, k):
 @pytest.mark.parametrize("mode,part,extra", [
     ("sometimes", "sword", ()), ("always", "body", (Visibility(half_angle=60.0),)),
     (None, "body", ()), (None, "*", (Visibility(half_angle=60.0),)), ("never", "sword", ()),
-    (None, "*", (Bounds(L=(0.0, 0.2)),))],
-    ids=["sometimes", "always-visibility", "pairs", "pairs-visibility", "never", "bounds-first"])
+    (None, "*", (Bounds(L=(0.0, 0.2)),)),
+    ("sometimes", "sword", (Visibility(half_angle=40.0, max_range=0.5),)),
+    (None, "body", (Visibility(half_angle=60.0, occlusion=True),))],
+    ids=["sometimes", "always-visibility", "pairs", "pairs-visibility", "never", "bounds-first",
+         "visibility-range", "visibility-occlusion"])
 def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
     """`finegrid.evaluate_offsets` (the interaction and fidelity stages of all 16 offset grids
     of a rotation in one compiled call each) against `cascade.evaluate_rotation` of each offset
     grid alone: the same counts per stage and the same survivors in the same order, at
     rotations wrapping round 0, for every per-frame mode and the pairs mode, and under every
     choice between the interaction's exact methods (votes or runs; bad pairs by runs or by
-    verifying each candidate), forced through the cost estimates."""
+    verifying each candidate), forced through the cost estimates; the visibility stage
+    batched too without occlusion (`finegrid.offsets_visibility`), offset by offset with."""
     from mhvcsp.search.finegrid import OffsetPlacements, OffsetStages, evaluate_offsets
     from mhvcsp.search.refine import offset_preparations
 
@@ -259,11 +263,14 @@ def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
     _, subs, preps = offset_preparations(problem, region)
     placements = OffsetPlacements(subs, preps[0].b.tables[None].footprint)
     forced = [None, (-1.0, 3.5, 1.1, 0.1), (np.inf, 3.5, 0.0, 0.0), (np.inf, 3.5, np.inf, 1.0)]
-    survivors = 0
+    survivors = culled = 0
+    names = preps[0].stage_names
     for costs in forced:
         stages = OffsetStages(preps, costs=costs)
         kinds = [plan and plan[0] for plan in stages.plans]
         assert "fidelity" in kinds and "interaction" in kinds   # bounds-first: not used
+        plain = [c for c in extra if isinstance(c, Visibility) and not c.occlusion]
+        assert ("visibility" in kinds) == bool(plain)
         for k in region.rotations:
             want = _per_offset(preps, placements, k)
             got = evaluate_offsets(stages, k, placements.maps(k))
@@ -271,7 +278,10 @@ def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
                 assert g.k == w.k and g.counts == w.counts
                 assert np.array_equal(g.i, w.i) and np.array_equal(g.j, w.j)
                 survivors += len(w.i)
-    assert survivors > 0
+                if "visibility" in names:   # the stage drops some: the test can fail
+                    n = names.index("visibility")
+                    culled += w.counts[n - 1] - w.counts[n]
+    assert survivors > 0 and (culled > 0 or not any(isinstance(c, Visibility) for c in extra))
 
 
 def test_refined_groups_come_back_from_forked_workers_through_shared_memory():

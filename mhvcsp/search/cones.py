@@ -27,7 +27,7 @@ from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_bricks",
            "any_in_cone_tree", "any_seen_in_cone_tree", "free_depth", "coarse_free",
-           "any_seen_from_table", "any_in_placed_tree", "all_open"]
+           "any_seen_from_table", "any_in_placed_tree", "all_open", "any_seen", "placed_starts"]
 
 BRICK = 8
 SUPER = 4
@@ -1123,3 +1123,8 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
                     break
         out[q] = found
     return out
+
+
+# the kernels themselves, for compiled callers (`mhvcsp.search.finegrid.offsets_visibility`)
+any_seen = _any_seen
+placed_starts = _placed_starts

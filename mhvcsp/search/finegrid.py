@@ -9,7 +9,8 @@ call's (`column_targets`, then the integer shift).
 
 The cascade's stages are then applied to all offset grids of the rotation together
 (`evaluate_offsets`): the interaction stage (`offsets_interaction`) and the fidelity stage
-(`offsets_fidelity`, one call per field) in one compiled call each, which runs per offset what
+(`offsets_fidelity`, one call per field) and the visibility stage without occlusion
+(`offsets_visibility`) in one compiled call each, which runs per offset what
 the stage's ``filter`` runs (the same kernels, the same choices between exact methods), so
 the per-call and Python work is paid once a rotation instead of once an offset; any other
 stage is applied offset by offset through its ``filter``. The survivors are the same, in the
@@ -24,12 +25,13 @@ from ..geometry.columnmap import column_targets
 from ..jit import ahead
 from .bits import bits_to_list, column_runs, layer_runs, meet_frames, meet_groups
 from .columns import Placer
+from .cones import any_seen, placed_starts
 from .fidelity import TILE, placed_signatures, verify
 from .kernels import (columns_box, keep_rows, restrict_columns_within, verify_interaction,
                       vote_candidates)
 
 __all__ = ["offset_column_maps", "OffsetPlacements", "GivenPlacer", "offsets_interaction",
-           "offsets_fidelity", "OffsetStages", "evaluate_offsets"]
+           "offsets_fidelity", "offsets_visibility", "OffsetStages", "evaluate_offsets"]
 
 
 @ahead("(float64[:, ::1], float64, float64, float64, float64, float64[:, ::1], int64[:, ::1], "
@@ -283,6 +285,104 @@ def offsets_fidelity(target, col, start, windows, cand, cstart, part_of, fbox, s
     return _concat(parts, g)
 
 
+_VISIBILITY_SIG = (
+    "(int64[:, ::1], int64[::1], int64[::1], int64[:, ::1], int64[::1], int64, float64[:, ::1], "
+    "float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
+    "int64[::1], int64[::1], int64[::1], int64[::1], int64, float64[::1], float64[::1], "
+    "float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
+    "int64[:, ::1], int64[::1], float64[::1], float64[::1], float64, float64, float64, float64, "
+    "float64)")
+
+
+@ahead(_VISIBILITY_SIG, stage="refine")
+@njit(cache=True, nogil=True)
+def offsets_visibility(target, col, start, cand, cstart, s, origins, s_turned, s_radius,
+                       s_start, b_turned, b_radius, src_start, e_col, e_v0, e_v1, vz, ncols,
+                       apex_a, axis_a, a_s_centre, a_s_radius, a_s_start, a_b_centre,
+                       a_b_radius, a_b_start, a_entries, a_vz, apex_b, axis_b, step, pitch,
+                       cos_half, half_rad, max_range):
+    """The visibility stage without occlusion (`mhvcsp.search.visibility.VisibilityStage.
+    filter`) for the candidates ``cand[cstart[o]:cstart[o + 1]]`` of every offset grid ``o``
+    of one rotation (maps as in `offsets_interaction`; ``origins (g, 2)``: each grid's
+    origin, metres). B's unplaced bricks (`mhvcsp.search.cones.SourceBricks`: ``s_radius,
+    s_start, b_radius, src_start, e_col, e_v0, e_v1, vz, ncols``) come turned by the rotation
+    about the pivot, ``s_turned (ns, 3)``, ``b_turned (nb, 3)`` (xy of ``(c - pivot) R^T``, z
+    kept): each offset's tree adds its origin (`SourceBricks.placed_lazy`); ``apex_b (3,)``
+    is B's apex turned the same way (z kept), ``axis_b (3,)`` its axis placed; ``a_*`` A's
+    `ConeTree`. A's cone is tested per offset against that offset's placed B, B's cone of
+    every candidate A sees against A's tree in one pass. Returns the survivors as ``(cand,
+    cstart)``, in order."""
+    g = cstart.shape[0] - 1
+    n_all = cand.shape[0]
+    no_basis = np.zeros((3, 3))
+    no_start = np.zeros(1, np.int64)
+    no_free = np.zeros(0)
+    no_coarse = np.zeros((1, 0, 1))
+    a_sees = np.zeros(n_all, dtype=np.bool_)
+    for o in range(g):
+        c0 = cstart[o]
+        n = cstart[o + 1] - c0
+        if n == 0:
+            continue
+        txy = target[start[o]:start[o + 1]].copy()
+        tsrc = col[start[o]:start[o + 1]].copy()
+        b_start, filled, t_start, targets = placed_starts(txy, tsrc, ncols, src_start, e_col)
+        entries = np.empty((b_start[-1], 4), dtype=np.int64)
+        lazy = (filled, src_start, e_col, e_v0, e_v1, t_start, targets, txy)
+        sc = s_turned.copy()
+        for r in range(sc.shape[0]):
+            sc[r, 0] = s_turned[r, 0] + origins[o, 0]
+            sc[r, 1] = s_turned[r, 1] + origins[o, 1]
+        bc = b_turned.copy()
+        for r in range(bc.shape[0]):
+            bc[r, 0] = b_turned[r, 0] + origins[o, 0]
+            bc[r, 1] = b_turned[r, 1] + origins[o, 1]
+        shifts = np.zeros((n, 3), dtype=np.int64)
+        apexes = np.empty((n, 3))
+        for q in range(n):
+            shifts[q, 0] = cand[c0 + q, 0] * s
+            shifts[q, 1] = cand[c0 + q, 1] * s
+            apexes[q, 0] = apex_a[0]
+            apexes[q, 1] = apex_a[1]
+            apexes[q, 2] = apex_a[2]
+        seen = any_seen(sc, s_radius, s_start, bc, b_radius, b_start, entries, vz, shifts,
+                        pitch, apexes, axis_a, cos_half, half_rad, max_range, no_basis, 1.0,
+                        no_start, no_free, no_coarse, no_coarse, no_free, 1, lazy)
+        a_sees[c0:c0 + n] = seen
+    sel = np.flatnonzero(a_sees)
+    m = sel.shape[0]
+    apexes = np.empty((m, 3))
+    for u in range(m):
+        o = np.searchsorted(cstart, sel[u], side="right") - 1
+        x = origins[o, 0] + np.float64(cand[sel[u], 0]) * step
+        y = origins[o, 1] + np.float64(cand[sel[u], 1]) * step
+        apexes[u, 0] = apex_b[0] + x
+        apexes[u, 1] = apex_b[1] + y
+        apexes[u, 2] = apex_b[2]
+    one = np.zeros(1, np.int64)
+    none = np.zeros(0, np.int64)
+    opened = (np.zeros(0, dtype=np.bool_), one, none, none, none, one, none,
+              np.zeros((0, 2), dtype=np.int64))
+    b_sees = any_seen(a_s_centre, a_s_radius, a_s_start, a_b_centre, a_b_radius, a_b_start,
+                      a_entries, a_vz, np.zeros((m, 3), np.int64), pitch, apexes, axis_b,
+                      cos_half, half_rad, max_range, no_basis, 1.0, no_start, no_free,
+                      no_coarse, no_coarse, no_free, 1, opened)
+    keep = np.zeros(n_all, dtype=np.bool_)
+    for u in range(m):
+        keep[sel[u]] = b_sees[u]
+    out = np.empty((m, 2), dtype=np.int64)
+    out_start = np.zeros(g + 1, dtype=np.int64)
+    w = 0
+    for o in range(g):
+        for r in range(cstart[o], cstart[o + 1]):
+            if keep[r]:
+                out[w, 0] = cand[r, 0]
+                out[w, 1] = cand[r, 1]
+                w += 1
+        out_start[o + 1] = w
+    return out[:w].copy(), out_start
+
+
 def _c(a, dtype):
     return np.ascontiguousarray(a, dtype=dtype)
 
@@ -293,15 +393,19 @@ class OffsetStages:
     arguments of their batched kernels, made once a key: per stage ``("interaction", args)``,
     ``("fidelity", [args per field])`` or None (applied offset by offset). `costs`: the
     interaction stage's estimates (ns, `mhvcsp.search.interaction.COSTS` by default) by which
-    `offsets_interaction` chooses between its exact methods."""
+    `offsets_interaction` chooses between its exact methods. A visibility stage with occlusion
+    is applied offset by offset; without, ``("visibility", PlainVisibility)``."""
 
     def __init__(self, preps, *, costs: tuple | None = None) -> None:
         from . import interaction
         from .fidelity import FidelityStage
         from .interaction import InteractionStage
+        from .visibility import VisibilityStage
 
         base = preps[0]
         self.preps = preps
+        self.origins = np.ascontiguousarray([np.asarray(p.problem.grid_origin, float)[:2]
+                                             for p in preps], dtype=np.float64)
         self.plans = []
         for n, st in enumerate(base.stages):
             shared = all(p.stages[n] is st for p in preps)
@@ -312,6 +416,9 @@ class OffsetStages:
                     base, st, interaction.COSTS if costs is None else costs)))
             elif shared and isinstance(st, FidelityStage):
                 self.plans.append(("fidelity", self._fidelity_args(base, st)))
+            elif (shared and isinstance(st, VisibilityStage) and st.free_a is None
+                  and st.free_b is None and st.b_columns is None):
+                self.plans.append(("visibility", PlainVisibility(base, st)))
             else:
                 self.plans.append(None)
 
@@ -364,6 +471,54 @@ class OffsetStages:
         return out
 
 
+class PlainVisibility:
+    """The arguments of `offsets_visibility` for a visibility stage without occlusion ``st``
+    of preparation `prep`: fixed ones made once a key, ``args(k)`` per rotation index."""
+
+    def __init__(self, prep, st) -> None:
+        problem = prep.problem
+        vis = st.constraint
+        bricks = st.b_bricks
+        self.step_deg = float(problem.step_deg)
+        self.pivot = np.asarray(problem.pivot, float)[:2]
+        self.apex_b = np.asarray(st.apex_b, dtype=np.float64)
+        self.axis_b = np.asarray(st.axis_b, dtype=np.float64)
+        self.centres = (_c(bricks.s_centre, np.float64), _c(bricks.centre, np.float64))
+        self.fixed = (
+            _c(bricks.s_radius, np.float64), _c(bricks.s_start, np.int64),
+            _c(bricks.radius, np.float64), _c(bricks.b_start, np.int64),
+            _c(bricks.e_col, np.int64), _c(bricks.e_v0, np.int64), _c(bricks.e_v1, np.int64),
+            _c(bricks.vz, np.int64), int(bricks.ncols), _c(st.apex_a, np.float64),
+            _c(st.axis_a, np.float64),
+            *(_c(a, a.dtype) for a in st.a_tree.arrays()))
+        self.cone = (float(np.cos(np.radians(vis.half_angle))),
+                     float(np.radians(vis.half_angle)),
+                     -1.0 if vis.max_range is None else float(vis.max_range))
+        self.s = int(prep.s)
+        self.step = float(problem.step_xy)
+        self.pitch = float(problem.pitch)
+
+    def args(self, k: int, origins: np.ndarray) -> tuple:
+        """`offsets_visibility`'s arguments after ``(target, col, start, cand, cstart)`` at
+        rotation index `k`, the offset grids' origins ``origins (g, 2)``: the turns of B's
+        bricks, apex and axis that `VisibilityStage.filter` makes per offset, made once."""
+        from ..geometry.placement import Pose, rotation_of
+
+        R = rotation_of(Pose(0.0, 0.0, k * self.step_deg).phi)
+        turned = []
+        for c in self.centres:
+            t = c.copy()
+            t[:, :2] = (c[:, :2] - self.pivot) @ R.T
+            turned.append(t)
+        axis_b = self.axis_b.copy()
+        axis_b[:2] = axis_b[:2] @ R.T
+        apex_b = self.apex_b.copy()
+        apex_b[:2] = (self.apex_b[:2] - self.pivot) @ R.T
+        f = self.fixed
+        return (self.s, origins, turned[0], f[0], f[1], turned[1], *f[2:], apex_b, axis_b,
+                self.step, self.pitch, *self.cone)
+
+
 def evaluate_offsets(stages: OffsetStages, k: int, maps) -> list:
     """`mhvcsp.search.cascade.evaluate_rotation` of every offset grid's preparation at
     rotation index `k`, B placed by ``maps = OffsetPlacements.maps(k)``: one
@@ -395,15 +550,20 @@ def evaluate_offsets(stages: OffsetStages, k: int, maps) -> list:
             live = np.array([[0, -1, 0, -1] if c[-1] == 0 else w
                              for c, w in zip(counts, windows.tolist())], dtype=np.int64)
             listed = offsets_interaction(target, col, start, live, *plan[1])
-        elif plan is not None and plan[0] == "fidelity":
+        elif plan is not None and plan[0] in ("fidelity", "visibility"):
             if listed is None:
                 parts = [np.zeros((0, 2), np.int64) if c is None or cn[-1] == 0
                          else c.as_list() for c, cn in zip(per, counts)]
                 listed = (np.concatenate(parts), np.cumsum([0] + [len(q) for q in parts]))
                 listed = (np.ascontiguousarray(listed[0], dtype=np.int64),
                           np.ascontiguousarray(listed[1], dtype=np.int64))
-            for args in plan[1]:
-                listed = offsets_fidelity(target, col, start, windows, *listed, *args)
+            if plan[0] == "visibility":
+                if len(listed[0]):
+                    listed = offsets_visibility(target, col, start, *listed,
+                                                *plan[1].args(k, stages.origins))
+            else:
+                for args in plan[1]:
+                    listed = offsets_fidelity(target, col, start, windows, *listed, *args)
         else:
             if listed is not None:
                 cand, cstart = listed
