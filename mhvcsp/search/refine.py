@@ -144,7 +144,10 @@ def refine(problem, region: FineRegion) -> SearchResult:
         J_parts.append(J[keep])
     cols = {c: np.concatenate(v) for c, v in cols.items()}
     I, J = np.concatenate(I_parts), np.concatenate(J_parts)
-    order = np.lexsort((J, I, cols["k"]))
+    # sorted by (k, I, J): one int64 key, each offset's rows already a sorted run (the
+    # rotations in order, survivors in (i, j) order), which the stable sort merges
+    nI, nJ = I1 - I0 + 1, J1 - J0 + 1
+    order = np.argsort((cols["k"] * nI + (I - I0)) * nJ + (J - J0), kind="stable")
     group = SolutionGroup(*(cols[c][order] for c in ("x", "y", "phi", "L", "theta_A",
                                                        "theta_B", "k")), I[order], J[order])
     survivors = tuple((n, int(c)) for n, c in zip(base.stage_names, survivors))
