@@ -589,7 +589,8 @@ def evaluate_offsets(stages: OffsetStages, k: int, maps) -> list:
             continue
         cand = (listed[0][listed[1][o]:listed[1][o + 1]] if listed is not None
                 else per[o].as_list())
-        off = p.off_grid.within(r)
+        og = p.off_grid
+        off = og.within(r) if len(og.i) or len(og.j) else None   # within: None for none
         if off is not None:
             cand = p.off_grid.fix(p.problem, k, cand, off, r)
         out.append(RotationResult(k, tuple(counts[o]), cand[:, 0].copy(), cand[:, 1].copy()))
