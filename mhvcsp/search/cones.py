@@ -1125,6 +1125,19 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
     return out
 
 
-# the kernels themselves, for compiled callers (`mhvcsp.search.finegrid.offsets_visibility`)
-any_seen = _any_seen
-placed_starts = _placed_starts
+# for compiled callers in other modules (`mhvcsp.search.finegrid.offsets_visibility`): inlined
+# calls of the kernels, not aliases (an alias would list their `ahead` signatures twice)
+@njit(cache=True, nogil=True, inline="always")
+def any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz, shifts,
+             pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta, start, free,
+             cmin, cmax, pad, G, lazy):
+    """`_any_seen` (the arguments of `any_in_placed_tree` and `any_seen_in_cone_tree`)."""
+    return _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
+                     shifts, pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta,
+                     start, free, cmin, cmax, pad, G, lazy)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def placed_starts(txy, tsrc, ncols, b_start, e_col):
+    """`_placed_starts` (what `SourceBricks.placed_lazy` starts from)."""
+    return _placed_starts(txy, tsrc, ncols, b_start, e_col)

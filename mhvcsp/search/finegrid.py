@@ -318,6 +318,7 @@ def offsets_visibility(target, col, start, cand, cstart, s, origins, s_turned, s
     no_start = np.zeros(1, np.int64)
     no_free = np.zeros(0)
     no_coarse = np.zeros((1, 0, 1))
+    one_g = np.int64(1)   # typed, not a literal: the declared signature of `any_seen`
     a_sees = np.zeros(n_all, dtype=np.bool_)
     for o in range(g):
         c0 = cstart[o]
@@ -346,8 +347,9 @@ def offsets_visibility(target, col, start, cand, cstart, s, origins, s_turned, s
             apexes[q, 1] = apex_a[1]
             apexes[q, 2] = apex_a[2]
         seen = any_seen(sc, s_radius, s_start, bc, b_radius, b_start, entries, vz, shifts,
-                        pitch, apexes, axis_a, cos_half, half_rad, max_range, no_basis, 1.0,
-                        no_start, no_free, no_coarse, no_coarse, no_free, 1, lazy)
+                        pitch, apexes, axis_a, cos_half, half_rad, max_range, no_basis,
+                        np.float64(1.0), no_start, no_free, no_coarse, no_coarse, no_free,
+                        one_g, lazy)
         a_sees[c0:c0 + n] = seen
     sel = np.flatnonzero(a_sees)
     m = sel.shape[0]
@@ -365,8 +367,8 @@ def offsets_visibility(target, col, start, cand, cstart, s, origins, s_turned, s
               np.zeros((0, 2), dtype=np.int64))
     b_sees = any_seen(a_s_centre, a_s_radius, a_s_start, a_b_centre, a_b_radius, a_b_start,
                       a_entries, a_vz, np.zeros((m, 3), np.int64), pitch, apexes, axis_b,
-                      cos_half, half_rad, max_range, no_basis, 1.0, no_start, no_free,
-                      no_coarse, no_coarse, no_free, 1, opened)
+                      cos_half, half_rad, max_range, no_basis, np.float64(1.0), no_start, no_free,
+                      no_coarse, no_coarse, no_free, one_g, opened)
     keep = np.zeros(n_all, dtype=np.bool_)
     for u in range(m):
         keep[sel[u]] = b_sees[u]
