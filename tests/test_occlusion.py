@@ -292,6 +292,16 @@ def test_free_range_bounds_the_free_depth_of_every_direction_into_the_sphere(see
             assert lo <= f <= hi, (c, rho, q, lo, f, hi)
 
 
+def _head_and_blobs(rng, p: float, size: int, count: int, spread: int, blobs: int) -> MHV:
+    """A random own volume: a head of 7^3 voxels about the origin and 1 to ``blobs - 1`` random
+    blobs (up to `size` voxels across, `count` voxels) within `spread` voxels."""
+    head = np.stack(np.meshgrid(*[np.arange(-3, 4)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    parts = [rng.integers(0, int(rng.integers(2, size)), (int(rng.integers(5, count)), 3))
+             + rng.integers(-spread, spread, 3) for _ in range(int(rng.integers(1, blobs)))]
+    ijk = np.unique(np.concatenate([head] + parts), axis=0)
+    return MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=p)
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_free_depths_cast_only_rays_that_can_hit_and_agree_with_casting_all(seed):
@@ -306,11 +316,7 @@ def test_free_depths_cast_only_rays_that_can_hit_and_agree_with_casting_all(seed
 
     rng = np.random.default_rng(seed)
     p = 0.02
-    head = np.stack(np.meshgrid(*[np.arange(-3, 4)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    blobs = [rng.integers(0, int(rng.integers(2, 8)), (int(rng.integers(5, 80)), 3))
-             + rng.integers(-25, 25, 3) for _ in range(int(rng.integers(1, 5)))]
-    ijk = np.unique(np.concatenate([head] + blobs), axis=0)
-    own = MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=p)
+    own = _head_and_blobs(rng, p, 8, 80, 25, 5)
     surface = labelled_surface(own)
     apex = (np.array([0.5, 0.5, 0.5]) + rng.uniform(-0.4, 0.4, 3)) * p
     axis = rng.normal(size=3)
@@ -333,3 +339,37 @@ def test_free_depths_cast_only_rays_that_can_hit_and_agree_with_casting_all(seed
     np.testing.assert_array_equal(got.free.view(np.uint64), want.free.view(np.uint64))
     if kw["clearance"] > 0.15:          # the head lies within it: it reaches no ray
         assert cast and (cast[0] < len(got.free) or np.isfinite(got.free).all())
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_free_depths_of_an_mhv_are_those_of_its_whole_labelled_surface(seed):
+    """`free_depths` of an own `MHV` (`rays._own_cone_scene`: the exposed faces looked up only
+    for the voxels a cheap bound keeps, the exact ball test on those) against the scene of its
+    whole labelled surface: the same balls (voxels kept) and a table bit for bit the same, on
+    random own volumes at random half-angles (89 degrees and up skip the bound), gazes,
+    ranges and apexes inside, beside and far from the volume."""
+    from mhvcsp.geometry import rays
+    from mhvcsp.volumes.surface import labelled_surface
+
+    rng = np.random.default_rng(seed)
+    p = 0.02
+    own = _head_and_blobs(rng, p, 9, 120, 20, 6)
+    apex = (np.array([0.5, 0.5, 0.5]) + rng.uniform(-1.0, 1.0, 3)
+            * float(rng.choice([0.4, 8.0, 30.0]))) * p
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    half = float(rng.choice([5.0, 25.0, 40.0, 70.0, 89.5]))
+    reach = None if rng.random() < 0.5 else float(rng.uniform(0.05, 0.6))
+    unit = rays.cone_basis(axis)[0]
+    fast = rays._cone_scene(own, apex, unit, half, reach)
+    slow = rays._cone_scene(labelled_surface(own), apex, unit, half, reach)
+    assert fast.n_faces == slow.n_faces
+    np.testing.assert_array_equal(fast.balls[0], slow.balls[0])
+    np.testing.assert_array_equal(fast.bounds, slow.bounds)
+    np.testing.assert_array_equal(fast.origin, slow.origin)
+    kw = dict(half_angle=half, pitch=p, max_range=reach, clearance=float(rng.choice([0.0, 0.05])))
+    got = rays.free_depths(apex, axis, own, **kw)
+    want = rays.free_depths(apex, axis, labelled_surface(own), **kw)
+    np.testing.assert_array_equal(got.start, want.start)
+    np.testing.assert_array_equal(got.free.view(np.uint64), want.free.view(np.uint64))

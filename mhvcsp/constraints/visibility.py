@@ -86,14 +86,13 @@ def own_free_depths(problem: "KeyProblem", vis: "Visibility", viewer: str):
     in its capture coordinates (B unplaced): the eye and the own MHV move together, so one
     table serves every pose. Made once per problem and cone."""
     from ..geometry.rays import free_depths
-    from ..volumes.surface import labelled_surface
 
     key = ("free_depths", viewer, vis.half_angle, vis.max_range, vis.clearance, vis.frames)
     memo = problem.memo
     if key not in memo:
         actor = problem.A if viewer == "A" else problem.B
         apex, axis = cone_of(actor, vis.frames)
-        memo[key] = free_depths(apex, axis, labelled_surface(actor.whole),
+        memo[key] = free_depths(apex, axis, actor.whole,
                                 half_angle=vis.half_angle, pitch=problem.pitch,
                                 max_range=vis.max_range, clearance=vis.clearance)
     return memo[key]

@@ -23,7 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..tolerances import Tolerances
-from ..volumes.surface import DIRECTIONS, Label, LabelledSurface
+from ..volumes.mhv import MHV
+from ..volumes.surface import (DIRECTIONS, Label, LabelledSurface, exposed_faces,
+                               exposed_quads)
 from ..volumes.voxel import voxel_keys
 
 __all__ = [
@@ -132,6 +134,8 @@ def _cone_scene(mesh_or_scene, apex: np.ndarray, axis: np.ndarray, half_angle: f
     """
     if isinstance(mesh_or_scene, RayScene):
         return mesh_or_scene
+    if isinstance(mesh_or_scene, MHV):
+        return _own_cone_scene(mesh_or_scene, apex, axis, half_angle, reach)
     if isinstance(mesh_or_scene, LabelledSurface) and "_faces" not in mesh_or_scene.__dict__:
         return _surface_cone_scene(mesh_or_scene, apex, axis, half_angle, reach)
     vertices, faces = _arrays(mesh_or_scene)
@@ -183,6 +187,43 @@ def _surface_cone_scene(surface: LabelledSurface, apex: np.ndarray, axis: np.nda
     keep = _cone_keep(centre, radius, apex, axis, half_angle, reach)
     vertices, faces, ids = surface.quads_of(keep)
     scene = RayScene((vertices, faces), ids=ids, bounds=bounds)
+    scene.balls = (centre[keep], radius)
+    return scene
+
+
+def _own_cone_scene(mhv: MHV, apex: np.ndarray, axis: np.ndarray, half_angle: float,
+                    reach: float | None) -> RayScene:
+    """`_surface_cone_scene` of ``labelled_surface(mhv)`` without building that surface: the
+    same triangles in the same order, balls and bounds (its face indices are the scene's own).
+
+    A ball ``(c, r)`` that `_cone_keep` keeps has ``(c - apex) . axis >= |c - apex| cos(half) -
+    2 r`` (its angle from the axis is at most ``half + asin(r / |c - apex|)``, below 180
+    degrees), a test of products and one square root: only the voxels that pass it have their
+    exposed faces looked up (`exposed_faces`), and the exposed ones `_cone_keep`'s exact test.
+    """
+    ijk = mhv.ijk
+    if len(ijk) == 0:
+        return RayScene((np.zeros((0, 3)), np.zeros((0, 3), np.int64)))
+    p = mhv.pitch
+    radius = math.sqrt(3.0) / 2.0 * p
+    rows = np.arange(len(ijk))
+    if half_angle < 89.0:
+        v = [(ijk[:, a] + 0.5) * p - apex[a] for a in range(3)]
+        d = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        dot = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2]
+        near = (d <= radius + 1e-6) | (dot >= d * math.cos(math.radians(half_angle))
+                                       - 2.0 * radius - 1e-6)
+        if reach is not None:
+            near &= d - radius <= reach + 1e-6
+        rows = np.flatnonzero(near)
+    exposed = exposed_faces(mhv, rows)
+    rows, exposed = rows[exposed != 0], exposed[exposed != 0]
+    centre = (ijk[rows] + 0.5) * p
+    keep = _cone_keep(centre, radius, apex, axis, half_angle, reach)
+    vertices, faces, _, _, _ = exposed_quads(ijk[rows[keep]], exposed[keep], p)
+    box = mhv.bounds                     # the surface's: the extreme voxels are exposed
+    bounds = np.stack([box[0].astype(np.float64) * p, (box[1] + 1).astype(np.float64) * p])
+    scene = RayScene((vertices, faces), bounds=bounds)
     scene.balls = (centre[keep], radius)
     return scene
 
@@ -322,7 +363,8 @@ def free_depths(apex, axis, own, *, half_angle: float, pitch: float,
     The spacing is `cone_spacing` ``(pitch, R)`` with ``R`` the distance to the farthest
     corner of `own`'s box (at most `max_range`): every own voxel whose centre lies in the cone
     is crossed by a ray, so none is missed as an occluder. `own` is a `LabelledSurface`,
-    Trimesh or `RayScene` in the frame of `apex` and `axis`.
+    Trimesh or `RayScene` in the frame of `apex` and `axis`, or an `MHV`: its labelled
+    surface's rays cast without building all of it (`_own_cone_scene`, the same table).
     """
     apex = np.asarray(apex, dtype=np.float64).reshape(3)
     basis = cone_basis(axis)

@@ -24,7 +24,8 @@ from .mhv import MHV
 from .voxel import voxel_keys
 
 __all__ = [
-    "Label", "LabelledSurface", "labelled_surface", "START", "END", "LATERAL", "DIRECTIONS",
+    "Label", "LabelledSurface", "labelled_surface", "exposed_quads", "exposed_faces", "START",
+    "END", "LATERAL", "DIRECTIONS",
 ]
 
 
@@ -205,23 +206,8 @@ class LabelledSurface:
         position (`vertices` splits some where voxels touch only along an edge; ray queries do
         not mind), so the same points and triangles."""
         sel = np.flatnonzero(keep)
-        bits = np.unpackbits(self.exposed[sel, None], axis=1, bitorder="little")[:, :6]
-        vox, d = np.nonzero(bits)                      # voxel-major, then direction, as _faces
-        corners = self.mhv.ijk[self.index[sel[vox]]].astype(np.int64)[:, None, :] + _QUADS[d]
-        flat = corners.reshape(-1, 3)
-        if len(flat):                                  # one vertex per position
-            lo = flat.min(axis=0)
-            ext = flat.max(axis=0) - lo + 1
-            uniq, inverse = np.unique(voxel_keys(flat, lo, ext), return_inverse=True)
-            first = np.zeros(len(uniq), dtype=np.int64)
-            first[inverse.reshape(-1)[::-1]] = np.arange(len(flat))[::-1]
-            flat = flat[first]
-            inverse = inverse.reshape(-1)
-        else:
-            inverse = np.zeros(0, dtype=np.int64)
-        verts = flat.astype(np.float64) * self.pitch
-        quad = inverse.reshape(-1, 4)
-        tri = np.stack([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]], axis=1).reshape(-1, 3)
+        verts, tri, bits, vox, d = exposed_quads(self.mhv.ijk[self.index[sel]], self.exposed[sel],
+                                                 self.pitch)
         # the face's rank: exposed faces of the voxels before it, then its direction's rank
         count = np.unpackbits(self.exposed[:, None], axis=1).sum(axis=1).astype(np.int64)
         before = np.cumsum(count) - count
@@ -278,6 +264,49 @@ class LabelledSurface:
         }
         return trimesh.Trimesh(vertices=verts.astype(np.float64) * self.pitch, faces=tri,
                                face_attributes=attrs, process=False, validate=False)
+
+
+def exposed_quads(ijk: np.ndarray, exposed: np.ndarray, pitch: float):
+    """The triangles of the exposed faces of voxels ``ijk (q, 3)`` (``exposed (q,) uint8``, bit
+    ``d``: face towards ``DIRECTIONS[d]``), voxel by voxel, then by direction (the order of
+    `LabelledSurface.quads_of`): ``(vertices (v, 3) float metres, triangles (2f, 3) int64,
+    bits (q, 6) uint8, vox (f,), d (f,))``, ``vox, d`` the voxel row and direction of each face.
+    One vertex per position."""
+    bits = np.unpackbits(exposed[:, None], axis=1, bitorder="little")[:, :6]
+    vox, d = np.nonzero(bits)                          # voxel-major, then direction, as _faces
+    corners = np.asarray(ijk)[vox].astype(np.int64)[:, None, :] + _QUADS[d]
+    flat = corners.reshape(-1, 3)
+    if len(flat):                                      # one vertex per position
+        lo = flat.min(axis=0)
+        ext = flat.max(axis=0) - lo + 1
+        uniq, inverse = np.unique(voxel_keys(flat, lo, ext), return_inverse=True)
+        first = np.zeros(len(uniq), dtype=np.int64)
+        first[inverse.reshape(-1)[::-1]] = np.arange(len(flat))[::-1]
+        flat = flat[first]
+        inverse = inverse.reshape(-1)
+    else:
+        inverse = np.zeros(0, dtype=np.int64)
+    verts = flat.astype(np.float64) * pitch
+    quad = inverse.reshape(-1, 4)
+    tri = np.stack([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]], axis=1).reshape(-1, 3)
+    return verts, tri, bits, vox, d
+
+
+def exposed_faces(mhv: MHV, rows: np.ndarray) -> np.ndarray:
+    """``(r,) uint8``: the exposed faces of the voxels ``rows`` of `mhv` as in
+    `labelled_surface` (bit ``d``: its neighbour towards ``DIRECTIONS[d]`` is not in `mhv`),
+    without the rest of the surface: a few rows cost a search each, not the whole box."""
+    rows = np.asarray(rows, dtype=np.int64)
+    lo = mhv.bounds[0] - 1
+    ext = mhv.bounds[1] - lo + 2
+    keys = voxel_keys(mhv.ijk, lo, ext)               # sorted, since ijk is
+    strides = np.array([ext[1] * ext[2], ext[2], 1], dtype=np.int64)
+    own = keys[rows]
+    exposed = np.zeros(len(rows), dtype=np.uint8)
+    for d, direction in enumerate(DIRECTIONS):
+        inside = _member(keys, own + int(direction @ strides))
+        exposed |= (~inside).view(np.uint8) << np.uint8(d)
+    return exposed
 
 
 def labelled_surface(mhv: MHV, *, frames_tol: int = 0) -> LabelledSurface:
