@@ -426,17 +426,17 @@ FRAME_SHAPE_KERNELS = ("inputs.plykernel", "volumes.frames")
 @contextlib.contextmanager
 def frame_store_ahead(plan: EditPlan, *, cache: Cache | None = None,
                       workers: int | None = None, timing: dict | None = None):
-    """The transitional frames' `_frame_store_beside`, started before the searches (its
-    process forked at once, while this one loads the kernels and builds the MHVs: the
-    kernels' loading leaves a core idle); yields the function that waits for the store, to
-    give `assemble` as `frame_store`, or None where it cannot start this early: a key with a
+    """The transitional frames' `_frame_store_beside`, started before the searches: the
+    kernels of `FRAME_SHAPE_KERNELS` loaded here first (numba's start-up done once, inherited),
+    then its process forked, while this one loads the other kernels (which leaves a core
+    idle) and builds the MHVs. Yields the function that waits for the store, to give
+    `assemble` as `frame_store`, or None where it cannot start this early: a key with a
     ``shift`` (the choice of its ``dt`` moves the transitional frames), or a numba cache
-    without the kernels of `FRAME_SHAPE_KERNELS` (they would compile twice, there and in
-    `compile_kernels`). The store is the same either way. `timing["roots"]` receives the
-    seconds spent here."""
+    without those kernels (the cold start compiles them in `compile_kernels`). The store is
+    the same either way. `timing["roots"]` receives the seconds spent here."""
     import importlib
 
-    from .jit import drop_stale_caches, missing_from_cache
+    from .jit import ahead_signatures, drop_stale_caches, missing_from_cache
 
     t0 = time.perf_counter()
     if any(k.shift is not None for k in plan.script.keys):
@@ -447,6 +447,9 @@ def frame_store_ahead(plan: EditPlan, *, cache: Cache | None = None,
     if missing_from_cache(*modules):
         yield None
         return
+    for fn, args in ahead_signatures(*modules):
+        if args not in fn.overloads:
+            fn.compile(args)   # from the cache (the `compile_kernels` of these, done here)
     with _frame_store_beside(plan, _transitional_frames(plan), cache or Cache(None),
                              workers) as store:
         if timing is not None:
