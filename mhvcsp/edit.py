@@ -258,7 +258,7 @@ def search_keys(
 
     t0 = time.perf_counter()
     compile_kernels(workers=workers, plan=plan)
-    timing["jit"] = time.perf_counter() - t0
+    timing["jit"] = timing.get("jit", 0.0) + time.perf_counter() - t0
 
     problems = []
     progress("mhv", 0, len(indices))
@@ -433,7 +433,8 @@ def frame_store_ahead(plan: EditPlan, *, cache: Cache | None = None,
     `assemble` as `frame_store`, or None where it cannot start this early: a key with a
     ``shift`` (the choice of its ``dt`` moves the transitional frames), or a numba cache
     without those kernels (the cold start compiles them in `compile_kernels`). The store is
-    the same either way. `timing["roots"]` receives the seconds spent here."""
+    the same either way. `timing["jit"]` receives the seconds of those kernels' loading,
+    `timing["roots"]` the rest spent here."""
     import importlib
 
     from .jit import ahead_signatures, drop_stale_caches, missing_from_cache
@@ -447,13 +448,17 @@ def frame_store_ahead(plan: EditPlan, *, cache: Cache | None = None,
     if missing_from_cache(*modules):
         yield None
         return
+    t_jit = time.perf_counter()
     for fn, args in ahead_signatures(*modules):
         if args not in fn.overloads:
             fn.compile(args)   # from the cache (the `compile_kernels` of these, done here)
+    t_jit = time.perf_counter() - t_jit
+    if timing is not None:   # numba's start-up and these loads: the jit stage's
+        timing["jit"] = timing.get("jit", 0.0) + t_jit
     with _frame_store_beside(plan, _transitional_frames(plan), cache or Cache(None),
                              workers) as store:
         if timing is not None:
-            timing["roots"] = timing.get("roots", 0.0) + time.perf_counter() - t0
+            timing["roots"] = timing.get("roots", 0.0) + time.perf_counter() - t0 - t_jit
         yield store
 
 

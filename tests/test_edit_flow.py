@@ -18,7 +18,7 @@ def test_frame_store_started_ahead_equals_the_one_loaded_after_the_search(reach_
     needed = _transitional_frames(plan)
     timing: dict = {}
     with frame_store_ahead(plan, cache=Cache(None), workers=2, timing=timing) as early:
-        assert early is not None and timing["roots"] >= 0
+        assert early is not None and timing["roots"] >= 0 and timing["jit"] >= 0
         store = early()
     with _frame_store_beside(plan, needed, Cache(None), 1) as here:
         ref = here()
