@@ -14,6 +14,7 @@ without it.
 """
 from __future__ import annotations
 
+import re
 from typing import Any, Callable, Collection, Mapping, Sequence
 
 __all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache", "shares",
@@ -145,15 +146,21 @@ def shares(items: Sequence[tuple[Any, tuple]], n: int, costs: Mapping[str, float
     return [[items[i] for i in sorted(rows)] for rows in out if rows]
 
 
+_KERNEL_DECORATOR = re.compile(rb"^@(?:ahead|njit|numba\.njit)\b", re.MULTILINE)
+"""A module-level kernel's decorator: what makes a module one whose kernels numba caches."""
+
+
 def _numba_sources(package) -> list:
-    """``(relative path, bytes)`` of every module of `package` whose source mentions numba."""
+    """``(relative path, bytes)`` of every module of `package` that defines a kernel (a
+    module-level ``@ahead``, ``@njit`` or ``@numba.njit``): modules that only mention numba
+    (the edit's driver, the bench) change without emptying the cache."""
     from pathlib import Path
 
     root = Path(package.__file__).parent
     out = []
     for path in sorted(root.rglob("*.py")):
         data = path.read_bytes()
-        if b"numba" in data:
+        if _KERNEL_DECORATOR.search(data):
             out.append((path.relative_to(root).as_posix(), data))
     return out
 

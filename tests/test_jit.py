@@ -287,3 +287,8 @@ def test_a_kernel_compiles_again_when_only_its_helpers_module_changed(tmp_path):
     dropped, value = run()
     assert dropped >= 1 and value == 30.0     # the new helper, not the cached old one
     assert run() == [0, 30.0]
+    driver = '"""Calls numba kernels ({}), defines none."""\nimport numba\n'
+    (pkg / "d.py").write_text(driver.format(1))
+    assert run() == [0, 30.0]                 # a module without kernels is not fingerprinted
+    (pkg / "d.py").write_text(driver.format(2))
+    assert run() == [0, 30.0]
