@@ -226,6 +226,29 @@ def test_memory_floor_is_below_the_estimate(problem, explicit, workers):
         assert cells == exact_cells
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(-40, 40), st.integers(-40, 40)), min_size=1, max_size=300),
+       st.floats(0.0, 360.0))
+def test_row_ends_give_the_widths_of_all_columns(cells, phi_deg):
+    """`memory.row_ends` keeps the ends of every row of sorted columns: the floor's rotated
+    extents over them are those over all the columns, bit for bit (the floor then needs no
+    convex hull)."""
+    cols = np.unique(np.array(cells, dtype=np.int64), axis=0)
+    ends = memory.row_ends(cols)
+    assert set(map(tuple, ends.tolist())) <= set(map(tuple, cols.tolist()))
+    assert set(np.unique(cols[:, 0]).tolist()) == set(ends[:, 0].tolist())
+    phi = np.radians(np.array([phi_deg, 0.0, 90.0, 74.0]))
+    c, sn = np.cos(phi)[:, None], np.sin(phi)[:, None]
+
+    def extents(pts):
+        pts = pts.astype(np.float64)
+        u = c * pts[None, :, 0] - sn * pts[None, :, 1]
+        v = sn * pts[None, :, 0] + c * pts[None, :, 1]
+        return np.concatenate([u.min(axis=1), u.max(axis=1), v.min(axis=1), v.max(axis=1)])
+
+    assert extents(ends).tobytes() == extents(cols).tobytes()
+
+
 def test_huge_request_refused_before_prepare(monkeypatch):
     """0.01 degree steps: 36,000 rotations, refused from the problem alone (prepare would place
     B 36,000 times first)."""

@@ -349,3 +349,73 @@ def test_closed_shortcut_leaves_bad_input_to_the_checks(bad):
     error = ResourceError if bad == "huge" else MeshError
     with pytest.raises(error, match="frame 7"):
         voxel.voxelize_arrays(V, F, 0.01, name="A/body frame 7")
+
+
+def _paired_reference(F) -> bool:
+    """Every unordered vertex pair run as often one way as the other (a Counter of edges)."""
+    from collections import Counter
+
+    runs = Counter()
+    for a, b, c in np.asarray(F).tolist():
+        if a == b or b == c or c == a:
+            return False
+        for u, v in ((a, b), (b, c), (c, a)):
+            runs[(u, v)] += 1
+    return all(runs[(u, v)] == runs[(v, u)] for u, v in runs)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1),
+       st.sampled_from(["sphere", "flip-one", "drop-one", "dup-flipped", "dup-same", "soup",
+                        "two-spheres", "degenerate"]))
+def test_paired_edges_and_the_z_only_raster(seed, kind):
+    """`_paired_edges` is the Counter reference on closed, flipped, holed, duplicated and random
+    meshes; when it holds, every x and y sum of `_raster3` is zero, `_raster_z` gives its z
+    crossings bit for bit and marks at least the faces it marks."""
+    from mhvcsp.volumes import voxel
+
+    rng = np.random.default_rng(seed)
+    m = trimesh.creation.icosphere(subdivisions=2, radius=0.08)
+    V = m.vertices + rng.normal(0.0, 0.004, m.vertices.shape) + rng.random(3) * 0.02
+    F = np.array(m.faces)
+    if kind == "flip-one":
+        F[rng.integers(len(F))] = F[rng.integers(len(F))][::-1]
+    elif kind == "drop-one":
+        F = np.delete(F, rng.integers(len(F)), axis=0)
+    elif kind in ("dup-flipped", "dup-same"):
+        pick = F[rng.choice(len(F), 1 + rng.integers(0, 4), replace=False)]
+        # dup-flipped: each picked face once more each way (paired), dup-same: once more
+        F = np.vstack([F, pick, pick[:, ::-1]] if kind == "dup-flipped" else [F, pick])
+    elif kind == "soup":
+        V = rng.normal(0.0, 0.05, (60, 3))
+        F = rng.integers(0, 60, (80, 3))
+    elif kind == "two-spheres":
+        F = np.vstack([F, F + len(V)])
+        V = np.vstack([V, V + rng.normal(0.0, 0.03, 3)])
+    elif kind == "degenerate":
+        F[rng.integers(len(F)), 1] = F[0, 0]
+        F[0, 1] = F[0, 0]
+    F = np.ascontiguousarray(F, np.int64)
+    paired = voxel._paired_edges(F, len(V))
+    assert paired == _paired_reference(F)
+    assert paired == (kind in ("sphere", "dup-flipped", "two-spheres"))
+    G = voxel._grid_vertices(V, 0.01)
+    lo, hi = voxel._bounds(G)
+    zi0, zj0, znI, znJ = voxel._lattice_of(lo, hi, 0, 1)
+    xi0, xj0, xnI, xnJ = voxel._lattice_of(lo, hi, 1, 2)
+    yi0, yj0, ynI, ynJ = voxel._lattice_of(lo, hi, 2, 0)
+    cap = 4 * znI * znJ + 1024
+    bufs = [(np.empty(cap, np.int64), np.empty(cap), np.empty(cap, np.int8),
+             np.empty(cap, np.int64)) for _ in range(2)]
+    e = (np.empty(0, np.int64), np.empty(0), np.empty(0, np.int8), np.empty(0, np.int64))
+    xw, yw = np.zeros(xnI * xnJ, np.int64), np.zeros(ynI * ynJ, np.int64)
+    t3, tz = np.zeros(len(F), bool), np.zeros(len(F), bool)
+    n3 = voxel._raster3(G, F, zi0, zj0, znJ, *bufs[0], xi0, xj0, xnJ, *e, yi0, yj0, ynJ, *e,
+                        True, xw, yw, t3)[0]
+    nz = voxel._raster_z(G, F, zi0, zj0, znJ, *bufs[1], tz)
+    assert nz == n3 <= cap
+    for a, b in zip(*bufs):
+        assert a[:n3].tobytes() == b[:n3].tobytes()
+    assert not (t3 & ~tz).any()
+    if paired:
+        assert not xw.any() and not yw.any()

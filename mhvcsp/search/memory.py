@@ -13,7 +13,7 @@ from .columns import column_interior
 from .interaction import contact_reach
 from .result import Window, grid_steps
 
-__all__ = ["estimate_memory", "check_memory", "memory_floor", "check_memory_floor"]
+__all__ = ["estimate_memory", "check_memory", "memory_floor", "check_memory_floor", "row_ends"]
 
 
 def estimate_memory(prep, *, workers: int = 1) -> tuple[int, int]:
@@ -99,14 +99,7 @@ def memory_floor(problem: KeyProblem, *, window: Window | None = None,
             sizes[:] = (window.i[1] - window.i[0] + 1) * (window.j[1] - window.j[0] + 1)
         else:
             cols, interior = column_interior(whole)
-            inner = cols[interior].astype(np.float64).reshape(-1, 2)
-            if len(inner) > 64:
-                from scipy.spatial import ConvexHull, QhullError
-
-                try:
-                    inner = inner[ConvexHull(inner).vertices]
-                except QhullError:   # collinear: every point is kept
-                    pass
+            inner = row_ends(cols[interior]).astype(np.float64).reshape(-1, 2)
             phi = np.radians(rotations * float(problem.step_deg))
             c, sn = np.cos(phi)[:, None], np.sin(phi)[:, None]
             counts = []
@@ -124,6 +117,20 @@ def memory_floor(problem: KeyProblem, *, window: Window | None = None,
     per_cell = 8 * 4 if has_bounds else 8 * 2
     per_worker = fields + sum(col_bytes.values()) + int(sizes.max(initial=0)) * per_cell
     return int(per_worker * max(1, workers) + cells * 16), cells, len(rotations)
+
+
+def row_ends(cols: np.ndarray) -> np.ndarray:
+    """The first and last of every run of equal ``i`` of the columns ``cols (n, 2)``, sorted
+    by ``(i, j)``: in every direction the widths of `memory_floor` take their extremes there
+    (``c i - s j`` is monotone in ``j`` along a run, also as rounded), so the widths over
+    these rows are those over all of them, bit for bit, from a few hundred rows instead of
+    thousands (and without a convex hull, whose import alone cost more)."""
+    if len(cols) < 3:
+        return cols
+    new = np.flatnonzero(np.diff(cols[:, 0])) + 1
+    first = np.concatenate([[0], new])
+    last = np.concatenate([new - 1, [len(cols) - 1]])
+    return cols[np.unique(np.concatenate([first, last]))]
 
 
 def check_memory_floor(problem: KeyProblem, *, window: Window | None, workers: int,

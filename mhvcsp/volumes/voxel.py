@@ -204,6 +204,15 @@ def _face_lattice(up, dn, a, b, c):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _face_box(up, dn, faces, f):
+    """Face `f`'s vertices ``a, b, c`` and its `_face_lattice`."""
+    a = faces[f, 0]
+    b = faces[f, 1]
+    c = faces[f, 2]
+    return (a, b, c) + _face_lattice(up, dn, a, b, c)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _crosses_some_line(x0, x1, y0, y1, z0, z1):
     """Whether the box spans a lattice line of at least one axis (two non-empty ranges)."""
     hx = x0 <= x1
@@ -230,22 +239,24 @@ def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS,
     nx = np.int64(0)
     ny = np.int64(0)
     for f in range(faces.shape[0]):
-        a = faces[f, 0]
-        b = faces[f, 1]
-        c = faces[f, 2]
-        x0, x1, y0, y1, z0, z1 = _face_lattice(up, dn, a, b, c)
+        a, b, c, x0, x1, y0, y1, z0, z1 = _face_box(up, dn, faces, f)
         if not _crosses_some_line(x0, x1, y0, y1, z0, z1):
             continue
         Ax, Ay, Az = G[a, 0], G[a, 1], G[a, 2]
         Bx, By, Bz = G[b, 0], G[b, 1], G[b, 2]
         Cx, Cy, Cz = G[c, 0], G[c, 1], G[c, 2]
-        nz = _raster_face(f, Ax, Ay, Az, Bx, By, Bz, Cx, Cy, Cz, x0, x1, y0, y1,
-                          zi0, zj0, znJ, zL, zW, zS, zF, nz)
+        # each call only where its lines cross the box (the callee's own first test, made
+        # here: most small triangles cross the lines of one axis or none)
+        if x0 <= x1 and y0 <= y1:
+            nz = _raster_face(f, Ax, Ay, Az, Bx, By, Bz, Cx, Cy, Cz, x0, x1, y0, y1,
+                              zi0, zj0, znJ, zL, zW, zS, zF, nz)
         if count_xy:
-            _count_face(f, Ay, Az, By, Bz, Cy, Cz, y0, y1, z0, z1, xi0, xj0, xnJ, xwind,
-                        touched)
-            _count_face(f, Az, Ax, Bz, Bx, Cz, Cx, z0, z1, x0, x1, yi0, yj0, ynJ, ywind,
-                        touched)
+            if y0 <= y1 and z0 <= z1:
+                _count_face(f, Ay, Az, By, Bz, Cy, Cz, y0, y1, z0, z1, xi0, xj0, xnJ, xwind,
+                            touched)
+            if z0 <= z1 and x0 <= x1:
+                _count_face(f, Az, Ax, Bz, Bx, Cz, Cx, z0, z1, x0, x1, yi0, yj0, ynJ, ywind,
+                            touched)
             continue
         nx = _raster_face(f, Ay, Az, Ax, By, Bz, Bx, Cy, Cz, Cx, y0, y1, z0, z1,
                           xi0, xj0, xnJ, xL, xW, xS, xF, nx)
@@ -276,6 +287,83 @@ def _count_face(f, Au, Av, Bu, Bv, Cu, Cv, umin, umax, vmin, vmax, i0, j0, nJ, w
                 continue
             wind[(i - i0) * nJ + (j - j0)] -= orient
             touched[f] = True
+
+
+@njit(cache=True, nogil=True)
+def _paired_edges(faces, nv):
+    """Whether every edge of the triangles ``faces (nf, 3)`` (vertex indices ``0..nv-1``) is
+    run as often from ``a`` to ``b`` as from ``b`` to ``a`` (a closed, consistently oriented
+    surface by its indices: a 2-cycle).
+
+    Then every lattice line's crossing signs sum to zero (`_count_face`'s winding sums, on
+    any axis): the signed count of the triangles over a point is the degree of the cycle's
+    projection there, zero for a cycle, and the tests are made canonically per edge
+    (`_edge_sign`), so a point on a shared edge or vertex falls in exactly one of its
+    triangles; equal indices are equal positions. One hash table of the unordered pairs.
+    """
+    nf = faces.shape[0]
+    if nv >= 2**31 - 1:
+        return False
+    # the directed edges bucketed by their lower vertex (a counting sort: faces list nearby
+    # vertices together, so this stays in cache), then each bucket summed per upper vertex
+    start = np.zeros(nv + 1, np.int32)
+    for f in range(nf):
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        if a == b or b == c or c == a:
+            return False                # a degenerate edge: left to the scans
+        start[min(a, b) + 1] += 1
+        start[min(b, c) + 1] += 1
+        start[min(c, a) + 1] += 1
+    for v in range(nv):
+        start[v + 1] += start[v]
+    fill = start[:nv].copy()
+    other = np.empty(3 * nf, np.int32)   # the upper vertex, negated when run downwards
+    for f in range(nf):
+        for c in range(3):
+            a = faces[f, c]
+            b = faces[f, 1 if c == 0 else (2 if c == 1 else 0)]
+            lo_ = min(a, b)
+            fill[lo_] += 1
+            other[fill[lo_] - 1] = b if a == lo_ else -a - 1
+    total = np.zeros(nv, np.int32)
+    for v in range(nv):
+        s0 = start[v]
+        s1 = start[v + 1]
+        for q in range(s0, s1):
+            u = other[q]
+            if u >= 0:
+                total[u] += 1
+            else:
+                total[-u - 1] -= 1
+        for q in range(s0, s1):
+            u = other[q]
+            if total[u if u >= 0 else -u - 1] != 0:
+                return False
+        for q in range(s0, s1):
+            u = other[q]
+            total[u if u >= 0 else -u - 1] = 0
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _raster_z(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, touched):
+    """`_raster3`'s z crossings (the same, in the same order) without the x and y sums, for a
+    surface whose edges are paired (`_paired_edges`: every sum would be zero); `touched`
+    marks every face whose box spans an x or a y line (those the sums could have marked,
+    and maybe more: `_maybe_duplicates` may then decline needlessly, never wrongly)."""
+    up, dn = _vertex_lattice(G)
+    nz = np.int64(0)
+    for f in range(faces.shape[0]):
+        a, b, c, x0, x1, y0, y1, z0, z1 = _face_box(up, dn, faces, f)
+        if z0 <= z1 and (y0 <= y1 or x0 <= x1):
+            touched[f] = True
+        if x0 <= x1 and y0 <= y1:
+            nz = _raster_face(f, G[a, 0], G[a, 1], G[a, 2], G[b, 0], G[b, 1], G[b, 2],
+                              G[c, 0], G[c, 1], G[c, 2], x0, x1, y0, y1,
+                              zi0, zj0, znJ, zL, zW, zS, zF, nz)
+    return nz
 
 
 @ahead("(float64[:, ::1], Array(int64, 2, 'C', True), boolean[::1])")
@@ -727,13 +815,18 @@ def _closed_voxels(V, faces, scale, max_cells):
     eW = np.empty(0, np.float64)
     eS = np.empty(0, np.int8)
     sums = nv >= 0   # True, typed as `_raster3`'s declared boolean (not a literal: one compile)
+    # paired edges: every x and y sum is zero (`_paired_edges`), only the z lines are needed
+    paired = _paired_edges(faces, nv)
     while True:
         L = np.empty(cap, np.int64)
         W = np.empty(cap, np.float64)
         S = np.empty(cap, np.int8)
         F = np.empty(cap, np.int64)
-        n = _raster3(G, faces, zi0, zj0, znJ, L, W, S, F, xi0, xj0, xnJ, eL, eW, eS, eL,
-                     yi0, yj0, ynJ, eL, eW, eS, eL, sums, xwind, ywind, touched)[0]
+        if paired:
+            n = _raster_z(G, faces, zi0, zj0, znJ, L, W, S, F, touched)
+        else:
+            n = _raster3(G, faces, zi0, zj0, znJ, L, W, S, F, xi0, xj0, xnJ, eL, eW, eS, eL,
+                         yi0, yj0, ynJ, eL, eW, eS, eL, sums, xwind, ywind, touched)[0]
         if n <= cap:
             break
         cap = n
