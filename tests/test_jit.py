@@ -287,3 +287,24 @@ def test_a_kernel_compiles_again_when_only_its_helpers_module_changed(tmp_path):
     dropped, value = run()
     assert dropped >= 1 and value == 30.0     # the new helper, not the cached old one
     assert run() == [0, 30.0]
+
+
+def test_without_cyclic_gc_turns_the_collector_off_and_back_as_it_was():
+    import gc
+
+    from mhvcsp.jit import without_cyclic_gc
+
+    assert gc.isenabled()
+    with without_cyclic_gc():
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with without_cyclic_gc():
+            assert not gc.isenabled()
+        assert not gc.isenabled()   # left off, as the caller had it
+    finally:
+        gc.enable()
+    with pytest.raises(ValueError), without_cyclic_gc():
+        raise ValueError
+    assert gc.isenabled()

@@ -36,10 +36,11 @@ def _count(buf, at, count):
     return n - (1 << 32) if count < 0 and n >= (1 << 31) else n
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _vertices(buf, start, nv, vstride, real):
     """``(vertices (nv, 3) float64, lo (3,), hi (3,), ok)`` of the PLY body's vertices
-    (`decode_triangles`); not ok at the first vertex that is not finite."""
+    (`decode_triangles`); not ok at the first vertex that is not finite. Not inlined: called
+    once a body, compiled once for both decoders."""
     vertices = np.empty((nv, 3), np.float64)
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
@@ -178,8 +179,8 @@ def _face(buf, at, csize, count, index_signed, nv):
     return i, j, k, good
 
 
-@ahead("(uint8[::1], int64, int64, int64, int64, int64, int64, int64, boolean, float64[:, ::1], "
-       "boolean, float64[:, ::1])")
+@ahead("(Array(uint8, 1, 'C', True), int64, int64, int64, int64, int64, int64, int64, boolean, "
+       "float64[:, ::1], boolean, float64[:, ::1])")
 @njit(cache=True, nogil=True)
 def decode_moments(buf, start, nv, vstride, real, nf, fstride, count, index_signed, m,
                    identity, d):

@@ -606,6 +606,8 @@ class MeshSequence:
         if layout is None:
             return None
         m, identity = _transform3(self.units, self.up)
+        data = data.view()
+        data.flags.writeable = False   # the kernel's declared type, `decode_triangles`'s too
         code, *out = decode_moments(data, *layout, m, identity,
                                     np.ascontiguousarray(directions, dtype=np.float64))
         if code != 0:

@@ -102,10 +102,14 @@ def _canon_edge_sign(q0u, q0v, q1u, q1v, pu, pv):
 @njit(cache=True, nogil=True, inline="always")
 def _edge_sign(au, av, bu, bv, pu, pv):
     """Orientation of p against the directed edge a->b, evaluated canonically (bitwise the
-    same for the two triangles that share the edge, with opposite sign)."""
-    if au < bu or (au == bu and av < bv):
-        return _canon_edge_sign(au, av, bu, bv, pu, pv)
-    return -_canon_edge_sign(bu, bv, au, av, pu, pv)
+    same for the two triangles that share the edge, with opposite sign). The ends are swapped
+    into order for one inlined copy of `_canon_edge_sign`: two copies (one per order) made
+    half of `_raster3`'s compile time."""
+    s = 1
+    if not (au < bu or (au == bu and av < bv)):
+        au, av, bu, bv = bu, bv, au, av
+        s = -1
+    return s * _canon_edge_sign(au, av, bu, bv, pu, pv)
 
 
 @njit(cache=True, nogil=True, inline="always")
