@@ -8,7 +8,8 @@ kernels carry the signatures the pipeline calls them with (`ahead`), and `compil
 compiles the ones numba's cache lacks at the start of the edit, dealt out to this process and
 forked ones (`shares`: by measured seconds, the kernels that call a common helper together,
 as each process would compile the helper again; the cache written by each), then loads what
-the others compiled in this process, where the workers forked later inherit them. It never
+the others compiled in this process, where the workers forked later inherit them; each
+compiles with Python's cyclic garbage collector off (`without_cyclic_gc`). It never
 changes what a kernel computes; a call with other types still compiles where it happens, as
 without it.
 """
@@ -223,9 +224,11 @@ def _compile_all(items: Sequence[tuple[Any, tuple]], report=None) -> int:
 def without_cyclic_gc() -> Iterator[None]:
     """Python's cyclic garbage collector off in the ``with`` body (as it was after it).
 
-    Numba's compiler makes millions of short-lived objects that the collector scans again and
-    again as it compiles: off, the edit's kernels compile in 12-18 % less CPU (for a few
-    hundred MB held until the next collection; a forked compiler exits without one)."""
+    Numba's compiler makes millions of objects that the collector scans again and again as it
+    compiles: off, the paper edit's signatures compile in about 15 % less CPU, one after the
+    other (59.6 -> 48.9 s, and 1.7 s for the collection after them; about 400 MB held until
+    then, half that in each of two compiling processes; a forked compiler exits without
+    collecting)."""
     import gc
 
     was = gc.isenabled()
