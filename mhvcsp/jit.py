@@ -8,17 +8,19 @@ kernels carry the signatures the pipeline calls them with (`ahead`), and `compil
 compiles the ones numba's cache lacks at the start of the edit, dealt out to this process and
 forked ones (`shares`: by measured seconds, the kernels that call a common helper together,
 as each process would compile the helper again; the cache written by each), then loads what
-the others compiled in this process, where the workers forked later inherit them. It never
+the others compiled in this process, where the workers forked later inherit them; each
+compiles with Python's cyclic garbage collector off (`without_cyclic_gc`). It never
 changes what a kernel computes; a call with other types still compiles where it happens, as
 without it.
 """
 from __future__ import annotations
 
+import contextlib
 import re
-from typing import Any, Callable, Collection, Mapping, Sequence
+from typing import Any, Callable, Collection, Iterator, Mapping, Sequence
 
 __all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache", "shares",
-           "kernel_name", "drop_stale_caches"]
+           "kernel_name", "drop_stale_caches", "without_cyclic_gc"]
 
 FINGERPRINT = "mhvcsp-kernel-sources.sha256"   # beside the first kernel's numba cache
 
@@ -219,9 +221,30 @@ def drop_stale_caches(modules: Sequence, *, package=None) -> int:
 
 
 def _compile_all(items: Sequence[tuple[Any, tuple]], report=None) -> int:
-    for fn, args in items:
-        fn.compile(args)
+    with without_cyclic_gc():
+        for fn, args in items:
+            fn.compile(args)
     return len(items)
+
+
+@contextlib.contextmanager
+def without_cyclic_gc() -> Iterator[None]:
+    """Python's cyclic garbage collector off in the ``with`` body (as it was after it).
+
+    Numba's compiler makes millions of objects that the collector scans again and again as it
+    compiles: off, the paper edit's signatures compile in about 15 % less CPU, one after the
+    other (59.6 -> 48.9 s, and 1.7 s for the collection after them; about 400 MB held until
+    then, half that in each of two compiling processes; a forked compiler exits without
+    collecting)."""
+    import gc
+
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def compile_ahead(modules: Sequence, *, workers: int | None = None,
@@ -234,8 +257,6 @@ def compile_ahead(modules: Sequence, *, workers: int | None = None,
     kernels' other specialisations in the cache or their helpers (loaded where called).
     Returns ``{"compiled": n, "here": n, "loaded": n}``: compiled in all, of them in this
     process, and signatures loaded from the cache into this process."""
-    import contextlib
-
     from .parallel import beside, can_fork, default_workers
 
     declared = ahead_signatures(*modules, skip=skip)

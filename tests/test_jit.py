@@ -292,3 +292,24 @@ def test_a_kernel_compiles_again_when_only_its_helpers_module_changed(tmp_path):
     assert run() == [0, 30.0]                 # a module without kernels is not fingerprinted
     (pkg / "d.py").write_text(driver.format(2))
     assert run() == [0, 30.0]
+
+
+def test_without_cyclic_gc_turns_the_collector_off_and_back_as_it_was():
+    import gc
+
+    from mhvcsp.jit import without_cyclic_gc
+
+    assert gc.isenabled()
+    with without_cyclic_gc():
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with without_cyclic_gc():
+            assert not gc.isenabled()
+        assert not gc.isenabled()   # left off, as the caller had it
+    finally:
+        gc.enable()
+    with pytest.raises(ValueError), without_cyclic_gc():
+        raise ValueError
+    assert gc.isenabled()
