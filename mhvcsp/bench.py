@@ -120,7 +120,7 @@ def _timed_edit(script, *, workers: int | None, progress=None):
     workers' compiles are in the stages' wall time but not counted here).
     """
     from .choice import choose_solutions  # noqa: F401  (imported before timing starts)
-    from .edit import assemble, edit_prefetch, frame_store_ahead, search_keys
+    from .edit import assemble, search_keys
     from .plan import plan_edit
 
     timing: dict[str, float] = {}
@@ -129,13 +129,10 @@ def _timed_edit(script, *, workers: int | None, progress=None):
         t_start = time.perf_counter()
         plan = plan_edit(script)
         timing["load"] = time.perf_counter() - t_start
-        with frame_store_ahead(plan, workers=workers, timing=timing) as frame_store:
-            searches, problems = search_keys(plan, workers=workers,
-                                             progress=progress or (lambda *a: None),
-                                             timing=timing,
-                                             prefetch=edit_prefetch(plan))
-            result = assemble(plan, problems, searches, path_options=plan.script.path,
-                              timing=timing, frame_store=frame_store)
+        searches, problems = search_keys(plan, workers=workers,
+                                         progress=progress or (lambda *a: None), timing=timing)
+        result = assemble(plan, problems, searches, path_options=plan.script.path,
+                          timing=timing)
         timing["total"] = time.perf_counter() - t_start
         timing["cpu"] = _cpu_seconds() - cpu0
     timing["compile"], timing["kernels"] = meter.seconds, meter.kernels

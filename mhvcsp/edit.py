@@ -41,7 +41,7 @@ from .plan import EditPlan, iter_key_problems, key_problem, plan_edit, shifted_p
 if TYPE_CHECKING:
     from .search import SolutionGroup
 
-__all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit", "frame_store_ahead"]
+__all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit"]
 
 Progress = Callable[[str, int, int], None]
 
@@ -192,45 +192,6 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
                          costs={f"mhvcsp.{k}": v for k, v in COMPILE_SECONDS.items()})
 
 
-EDIT_IMPORTS = ("scipy.spatial", "casadi")
-"""What the stages after the searches import (the choice's nearest-neighbour trees, the
-paths' solvers): about 0.3 CPU seconds on the critical path of the choice otherwise."""
-
-
-def edit_prefetch(plan: EditPlan, path_options=None) -> tuple:
-    """`search_keys`' `prefetch` of a whole edit: `EDIT_IMPORTS` and, without shifts (which
-    move the transitional frames), `build_path_solvers`."""
-    if any(k.shift is not None for k in plan.script.keys):
-        return EDIT_IMPORTS
-    return EDIT_IMPORTS + (functools.partial(build_path_solvers, plan, path_options),)
-
-
-@contextlib.contextmanager
-def imported_beside(names):
-    """The modules `names` imported (and the callables among them called) on a thread while
-    the ``with`` body runs here, waited for at the exit, so that no process is forked while
-    an import is half done: the MHVs' kernels leave the interpreter free most of the time.
-    What fails is left alone (it raises again where it is used)."""
-    import threading
-
-    def load():
-        import importlib
-
-        for name in names:
-            with contextlib.suppress(Exception):
-                name() if callable(name) else importlib.import_module(name)
-
-    if not names:
-        yield
-        return
-    thread = threading.Thread(target=load, name="mhvcsp-imports", daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        thread.join()
-
-
 def search_keys(
     plan: EditPlan,
     *,
@@ -241,16 +202,13 @@ def search_keys(
     progress: Progress = _noop,
     timing: dict | None = None,
     shifted: dict | None = None,
-    prefetch: tuple = (),
 ):
     """Build the MHVs and search every key segment (or those in `keys`).
 
     Returns ``(searches, problems)``, lists in script order. Nothing is raised for an empty
     group: its `SearchResult` says so and why. A key with a ``shift`` is searched at every
     ``dt``; the lists hold its ``dt = 0`` search, and `shifted` (a dict, when given) receives
-    ``{n: [(dt, problem, result), ...]}`` for the n-th of them, by ``dt``. The modules named
-    in `prefetch` (`EDIT_IMPORTS`: what the later stages import) are imported on a thread
-    while the MHVs are built (`imported_beside`).
+    ``{n: [(dt, problem, result), ...]}`` for the n-th of them, by ``dt``.
     """
     cache = cache or Cache(None)
     indices = list(range(len(plan.script.keys))) if keys is None else list(keys)
@@ -259,15 +217,14 @@ def search_keys(
 
     t0 = time.perf_counter()
     compile_kernels(workers=workers, plan=plan)
-    timing["jit"] = timing.get("jit", 0.0) + time.perf_counter() - t0
+    timing["jit"] = time.perf_counter() - t0
 
     problems = []
     progress("mhv", 0, len(indices))
     t0 = time.perf_counter()
-    with imported_beside(prefetch):   # done before the searches fork their workers
-        for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
-            problems.append(problem)
-            progress("mhv", n + 1, len(indices))
+    for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
+        problems.append(problem)
+        progress("mhv", n + 1, len(indices))
     timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
     alternatives = []   # (n, dt): the shifted problems, searched beside the keys
     t0 = time.perf_counter()
@@ -326,32 +283,6 @@ def _transitional_frames(plan: EditPlan) -> dict:
             if i < len(keys):
                 needed[a].append(int(keys[i].frames[a][0]))
     return needed
-
-
-def path_capacities(plan: EditPlan) -> list:
-    """The `mhvcsp.paths.solver_capacity` of every transitional path `assemble` optimises
-    (an actor's segment between two key segments with an interior frame), each once."""
-    from .paths import solver_capacity
-
-    keys = plan.timeline.keys
-    out = set()
-    for seg in plan.timeline.transitionals:
-        if 0 < seg.index < len(keys):
-            for a in ("A", "B"):
-                m = len(seg.frames[a]) + 1
-                if m >= 2:
-                    out.add(solver_capacity(m))
-    return sorted(out)
-
-
-def build_path_solvers(plan: EditPlan, options=None) -> None:
-    """The cached path solvers (`mhvcsp.paths.path_solver`) of `path_capacities`, built now
-    (tens of ms each; the paths' stage and the collision workers forked after it find them)."""
-    from .paths import path_solver
-
-    o = options or plan.script.path
-    for capacity in path_capacities(plan):
-        path_solver(capacity, covariant=o.covariant, tol=o.tol, max_iter=o.max_iter)
 
 
 def _load_frame_shapes(plan: EditPlan, todo: dict, workers: int, report=None) -> dict:
@@ -418,49 +349,6 @@ def _frame_store_beside(plan: EditPlan, needed: dict, cache: Cache, workers: int
     n = default_workers() if workers is None else int(workers)
     with beside(_load_frame_shapes, (plan, todo, max(1, n - 1)), workers=n) as loaded:
         yield lambda: store(loaded())
-
-
-FRAME_SHAPE_KERNELS = ("inputs.plykernel", "volumes.frames")
-"""The modules of the kernels `mhvcsp.volumes.frames.frame_shapes_of` calls (under `mhvcsp`)."""
-
-
-@contextlib.contextmanager
-def frame_store_ahead(plan: EditPlan, *, cache: Cache | None = None,
-                      workers: int | None = None, timing: dict | None = None):
-    """The transitional frames' `_frame_store_beside`, started before the searches: the
-    kernels of `FRAME_SHAPE_KERNELS` loaded here first (numba's start-up done once, inherited),
-    then its process forked, while this one loads the other kernels (which leaves a core
-    idle) and builds the MHVs. Yields the function that waits for the store, to give
-    `assemble` as `frame_store`, or None where it cannot start this early: a key with a
-    ``shift`` (the choice of its ``dt`` moves the transitional frames), or a numba cache
-    without those kernels (the cold start compiles them in `compile_kernels`). The store is
-    the same either way. `timing["jit"]` receives the seconds of those kernels' loading,
-    `timing["roots"]` the rest spent here."""
-    import importlib
-
-    from .jit import ahead_signatures, drop_stale_caches, missing_from_cache
-
-    t0 = time.perf_counter()
-    if any(k.shift is not None for k in plan.script.keys):
-        yield None
-        return
-    modules = [importlib.import_module(f"mhvcsp.{m}") for m in FRAME_SHAPE_KERNELS]
-    drop_stale_caches(modules[:1])   # the first of `kernel_modules`: the same fingerprint
-    if missing_from_cache(*modules):
-        yield None
-        return
-    t_jit = time.perf_counter()
-    for fn, args in ahead_signatures(*modules):
-        if args not in fn.overloads:
-            fn.compile(args)   # from the cache (the `compile_kernels` of these, done here)
-    t_jit = time.perf_counter() - t_jit
-    if timing is not None:   # numba's start-up and these loads: the jit stage's
-        timing["jit"] = timing.get("jit", 0.0) + t_jit
-    with _frame_store_beside(plan, _transitional_frames(plan), cache or Cache(None),
-                             workers) as store:
-        if timing is not None:
-            timing["roots"] = timing.get("roots", 0.0) + time.perf_counter() - t0 - t_jit
-        yield store
 
 
 @dataclass(frozen=True, eq=False)
@@ -695,15 +583,11 @@ def assemble(
     progress: Progress = _noop,
     timing: dict | None = None,
     shifted: dict | None = None,
-    frame_store: Callable | None = None,
 ) -> EditResult:
     """Choose one solution per key segment (DP) and optimise every transitional path.
 
     `shifted` (from `search_keys`) holds the searches of the keys with a ``shift``: their
     ``dt`` is chosen first (`choose_shifts`), and the plan's timeline follows it.
-    `frame_store` (from `frame_store_ahead` of the same plan, without shifts) gives the
-    transitional frames' store loaded since before the searches; by default it is loaded
-    beside the choice.
 
     `objective` is the DP's form of eq. 16: ``"relative"`` (default; invariant to the capture
     coordinates, see `mhvcsp.choice.relative`) or ``"paper"`` (eq. 16 as written).
@@ -735,12 +619,8 @@ def assemble(
         timing["shift_choice"] = time.perf_counter() - t0
         t0 = time.perf_counter()
     t_roots = time.perf_counter()
-    if frame_store is not None and shifted:
-        raise ValueError("frame_store is for a plan without shifts (frame_store_ahead)")
-    loading = (contextlib.nullcontext(frame_store) if frame_store is not None
-               else _frame_store_beside(plan, _transitional_frames(plan), cache, workers))
-    with loading as frame_store:
-        timing["roots"] = timing.get("roots", 0.0) + time.perf_counter() - t_roots
+    with _frame_store_beside(plan, _transitional_frames(plan), cache, workers) as frame_store:
+        timing["roots"] = time.perf_counter() - t_roots
         t0 = time.perf_counter()
         choice = choose_solutions(
             [s.group for s in searches],
@@ -760,7 +640,7 @@ def assemble(
                                                   forced=plan.script.grid.refine is True)
             timing["refine"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        frame_vox = frame_store()   # loaded beside (since the start, or the choice)
+        frame_vox = frame_store()   # loaded beside the choice, on a core the DP leaves idle
         timing["roots"] += time.perf_counter() - t0
 
     tl = plan.timeline
@@ -1039,14 +919,11 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
                           f"edit_scene (mhvcsp edit does)")
     timing["load"] = time.perf_counter() - t0
     shifted: dict = {}
-    with frame_store_ahead(plan, cache=cache, workers=workers, timing=timing) as frame_store:
-        searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
-                                         progress=progress, timing=timing, shifted=shifted,
-                                         prefetch=edit_prefetch(plan, path_options))
-        result = assemble(plan, problems, searches, anchor=anchor, objective=objective,
-                          path_options=path_options, cache=cache, workers=workers,
-                          progress=progress, timing=timing, shifted=shifted,
-                          frame_store=frame_store)
+    searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
+                                     progress=progress, timing=timing, shifted=shifted)
+    result = assemble(plan, problems, searches, anchor=anchor, objective=objective,
+                      path_options=path_options, cache=cache, workers=workers,
+                      progress=progress, timing=timing, shifted=shifted)
     timing["total"] = time.perf_counter() - t0
     return result
 
