@@ -16,6 +16,8 @@ was 50-100x slower on the demo's 500k-pose groups (a feature transform over the 
 """
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
@@ -139,6 +141,29 @@ def _box(i, j, k, n_rot):
 
 def offsets_within(radius: float) -> np.ndarray:
     """(m, 3) int64 grid offsets ``0 < |o| <= radius``, nearest first."""
+    return _ball(float(radius))[0].copy()
+
+
+def _ball(radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """`offsets_within` and their lengths ``(m,) float``; not to be written to: up to
+    `BALL_CACHED` made once (every key's margins search the same balls)."""
+    if radius <= BALL_CACHED:
+        return _cached_ball(radius)
+    o = _offsets_within(radius)
+    return o, np.sqrt((o ** 2).sum(1).astype(np.float64))
+
+
+BALL_CACHED = 32.0
+"""Grid steps: the largest ball `_ball` keeps (137 thousand offsets, 4.4 MB)."""
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_ball(radius: float) -> tuple[np.ndarray, np.ndarray]:
+    o = _offsets_within(radius)
+    return o, np.sqrt((o ** 2).sum(1).astype(np.float64))
+
+
+def _offsets_within(radius: float) -> np.ndarray:
     r = int(np.floor(radius))
     g = np.arange(-r, r + 1)
     o = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
@@ -163,15 +188,17 @@ def _first_outside_kernel(box, i, j, k, offsets, norms, out):
                 break
 
 
-def _first_outside(box, i, j, k, offsets) -> np.ndarray:
-    """(n,) float: distance of the nearest offset (of `offsets`, nearest first) that leaves the
-    group from each pose, ``inf`` where none does."""
+def _first_outside(box, i, j, k, offsets, norms=None) -> np.ndarray:
+    """(n,) float: distance of the nearest offset (of `offsets`, nearest first; `norms` their
+    lengths when known) that leaves the group from each pose, ``inf`` where none does."""
     out = np.empty(len(i))
     offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    if norms is None:
+        norms = np.sqrt((offsets ** 2).sum(1).astype(np.float64))
     _first_outside_kernel(box, np.ascontiguousarray(i, dtype=np.int64),
                           np.ascontiguousarray(j, dtype=np.int64),
                           np.ascontiguousarray(k, dtype=np.int64), offsets,
-                          np.sqrt((offsets ** 2).sum(1).astype(np.float64)), out)
+                          np.ascontiguousarray(norms, dtype=np.float64), out)
     return out
 
 
@@ -180,7 +207,7 @@ def capped_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
     """(n,) float: ``min(margin, cap)`` of every pose, by looking at the grid poses within
     `cap` of each (exact below `cap`); for a small `cap` far cheaper than `group_margins`."""
     box, i, j, k = _box(i, j, k, n_rot)
-    return np.minimum(_first_outside(box, i, j, k, offsets_within(cap)), cap)
+    return np.minimum(_first_outside(box, i, j, k, *_ball(float(cap))), cap)
 
 
 def margins_of(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
@@ -194,9 +221,9 @@ def margins_of(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
     radius, seen = 2.0, 0
     while np.isinf(out).any():
         todo = np.flatnonzero(np.isinf(out))
-        offsets = offsets_within(radius)    # nearest first: the last ball's come first
+        offsets, norms = _ball(radius)    # nearest first: the last ball's come first
         out[todo] = _first_outside(box, i[rows[todo]], j[rows[todo]], k[rows[todo]],
-                                   offsets[seen:])
+                                   offsets[seen:], norms[seen:])
         seen = len(offsets)
         radius *= 2.0
     return out
