@@ -446,7 +446,8 @@ class OffsetStages:
                           _c(st.layer_bits[2], np.int64))
         fbox = np.array([d.org[0], d.org[1], d.gfield.shape[0], d.gfield.shape[1]], np.int64)
         costs = np.array([costs[0] * st.vote_pairs, *costs[1:]], np.float64)
-        return (cls._part_of(prep.b, st.columns), fbox, int(prep.s), int(d.mode), int(d.org[2]), int(d.gfield.shape[2]), *layer_bits,
+        return (cls._part_of(prep.b, st.columns), fbox, int(prep.s), int(d.mode),
+                int(d.org[2]), int(d.gfield.shape[2]), *layer_bits,
                 _c(d.good_runs[0], np.int64), _c(d.good_runs[1], np.int64),
                 _c(d.bad_runs[0], np.int64), _c(d.bad_runs[1], np.int64),
                 _c(d.good_counts, np.float64), _c(d.bad_counts, np.float64), costs,
