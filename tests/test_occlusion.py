@@ -122,6 +122,35 @@ def test_search_with_occlusion_matches_the_reference(forearms):
     assert ref and ref < plain.group.keys()
 
 
+def test_a_memo_covers_every_voxel_b_can_reach():
+    """The stage's `cones.SeenTable` (from B's columns, not its voxels) holds every grid voxel of
+    B placed at every pose of the window, and its box is the one B's voxels give: their
+    largest distance from the pivot about the grid origin, shifted by the window, two voxels
+    to spare, z-bricks of their layers."""
+    from mhvcsp.search import cascade, cones
+    from mhvcsp.search.visibility import VisibilityStage
+
+    A, B = _pair(True, True)
+    pr = problem(A, B, [Visibility(half_angle=40.0, occlusion=True)], step_xy=STEP,
+                 step_deg=30.0)
+    prep = cascade.prepare(pr, window=WINDOW)
+    table = next(st for st in prep.stages if isinstance(st, VisibilityStage)).seen_a
+    b = pr.B.whole
+    r = float(np.sqrt((((b.ijk[:, :2] + 0.5) * P - np.asarray(pr.pivot)[:2]) ** 2).sum(1)).max())
+    o = np.asarray(pr.grid_origin)[:2]
+    lo = np.floor((o - r) / P).astype(np.int64) - 2 + np.array([WINDOW.i[0], WINDOW.j[0]]) * 2
+    hi = np.ceil((o + r) / P).astype(np.int64) + 2 + np.array([WINDOW.i[1], WINDOW.j[1]]) * 2
+    zb = b.ijk[:, 2] // cones.BRICK
+    assert tuple(table.lo) == (lo[0], lo[1], zb.min())
+    assert table.shape == (hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, zb.max() - zb.min() + 1)
+    for k in range(pr.n_rotations):
+        for i, j in ((WINDOW.i[0], WINDOW.j[0]), (WINDOW.i[1], WINDOW.j[1]),
+                     (WINDOW.i[0], WINDOW.j[1]), (WINDOW.i[1], WINDOW.j[0])):
+            ijk = pr.placed(None, pr.grid_pose(i, j, k)).ijk.astype(np.int64)
+            cell = np.concatenate([ijk[:, :2], ijk[:, 2:] // cones.BRICK], axis=1) - table.lo
+            assert (cell >= 0).all() and (cell < np.array(table.shape)).all()
+
+
 def test_rays_and_sampled_segments_agree_but_at_the_silhouette():
     """Over the window, the ray definition and the sampled-segment check give the same answer
     wherever growing or shrinking the own volume by one voxel does not change the latter."""

@@ -131,7 +131,7 @@ def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
     free_b = own_free_depths(problem, vis, "B") if vis.occlusion else None
     coarse_a = None if free_a is None else cones.coarse_free(free_a)
     coarse_b = None if free_b is None else cones.coarse_free(free_b)
-    seen_a = None if free_a is None else _seen_table(setup)
+    seen_a = None if free_a is None else _seen_table(setup, cols)
     nbytes = 0 if free_a is None else int(
         free_a.nbytes + free_b.nbytes + sum(a.nbytes for a in coarse_a[:3] + coarse_b[:3])
         + (0 if seen_a is None else seen_a.nbytes))
@@ -144,23 +144,23 @@ def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
 _MAX_TABLE_BYTES = 1 << 27
 
 
-def _seen_table(setup: Setup) -> cones.SeenTable | None:
+def _seen_table(setup: Setup, cols) -> cones.SeenTable | None:
     """Where A's memo lies: every grid voxel B's placed voxels can reach in the search's windows
     (B's centres lie within its largest distance from the pivot of the placed pivot, the grid
-    origin, shifted by the translations), or None when that is larger than `_MAX_TABLE_BYTES`."""
+    origin, shifted by the translations), or None when that is larger than `_MAX_TABLE_BYTES`.
+    `cols`: the whole B's `mhvcsp.search.columns.Columns` (its columns give the distance, its
+    layers the heights: a pass over the columns, not over the voxels)."""
     problem = setup.problem
     union = union_of_windows(setup.windows)
-    b = problem.B.whole
-    if union is None or len(b) == 0:
+    if union is None or len(cols.vz) == 0:
         return None
     p = float(problem.pitch)
-    centres = (b.ijk[:, :2].astype(np.float64) + 0.5) * p
+    centres = (cols.footprint.ijk[:, :2].astype(np.float64) + 0.5) * p
     r = float(np.sqrt(((centres - np.asarray(problem.pivot, float)[:2]) ** 2).sum(axis=1)).max())
     o = np.asarray(problem.grid_origin, float)[:2]
     lo = np.floor((o - r) / p).astype(np.int64) - 2 + np.array([union[0], union[2]]) * setup.s
     hi = np.ceil((o + r) / p).astype(np.int64) + 2 + np.array([union[1], union[3]]) * setup.s
-    z = b.ijk[:, 2].astype(np.int64)
-    zlo, zhi = int(z.min()) // cones.BRICK, int(z.max()) // cones.BRICK
+    zlo, zhi = int(cols.vz.min()) // cones.BRICK, int(cols.vz.max()) // cones.BRICK
     table = cones.SeenTable(np.array([lo[0], lo[1], zlo], dtype=np.int64),
                             (int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1), zhi - zlo + 1))
     return table if table.nbytes <= _MAX_TABLE_BYTES else None
