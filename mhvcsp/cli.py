@@ -45,8 +45,10 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 def _cmd_warm(args: argparse.Namespace) -> int:
     from .edit import compile_kernels
+    from .io import write_bytecode
 
     done = compile_kernels(workers=args.workers)
+    write_bytecode()
     print(f"numba kernels of the edit: {done['compiled']} compiled into numba's cache, "
           f"{done['loaded']} loaded from it")
     return 0

@@ -15,7 +15,7 @@ from typing import Iterator
 
 from .errors import OutputError
 
-__all__ = ["atomic_output_dir", "check_output_dir", "write_json", "versions"]
+__all__ = ["atomic_output_dir", "check_output_dir", "write_json", "versions", "write_bytecode"]
 
 
 def check_output_dir(out: str | os.PathLike) -> Path:
@@ -80,3 +80,42 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[dist] = "not installed"
     return out
+
+
+def write_bytecode(package=None) -> int:
+    """Write the cached bytecode (``__pycache__/*.pyc``, as `py_compile` does) of every module
+    of `package` (default: this package) that lacks it or whose source changed since; the
+    number written. A module already current costs a stat and a 16-byte read.
+
+    With ``PYTHONDONTWRITEBYTECODE`` set, or from a read-only tree, Python compiles every module
+    of the package from its source again in every process (about 0.3 s of CPU before an edit's
+    first stage on the paper workload's machine); the edit writes them here instead, beside
+    numba's cache of the same modules (which that variable never stopped either). Nothing is
+    written where the folder is not writable; it never changes what a module does."""
+    import importlib
+    import importlib.util
+    import py_compile
+
+    if package is None:
+        package = importlib.import_module(__name__.rpartition(".")[0])
+    magic = importlib.util.MAGIC_NUMBER
+    written = 0
+    for path in sorted(Path(package.__file__).parent.rglob("*.py")):
+        cfile = importlib.util.cache_from_source(str(path))
+        try:
+            st = path.stat()
+            with open(cfile, "rb") as fh:
+                head = fh.read(16)
+            if (head[:4] == magic and head[4:8] == bytes(4)
+                    and int.from_bytes(head[8:12], "little") == int(st.st_mtime) & 0xFFFFFFFF
+                    and int.from_bytes(head[12:16], "little") == st.st_size & 0xFFFFFFFF):
+                continue   # current: what the import system checks for a timestamp pyc
+        except OSError:
+            pass
+        try:
+            py_compile.compile(str(path), cfile=cfile, doraise=True,
+                               invalidation_mode=py_compile.PycInvalidationMode.TIMESTAMP)
+            written += 1
+        except (OSError, py_compile.PyCompileError):
+            pass   # a read-only tree, or a module that does not compile (its import says why)
+    return written

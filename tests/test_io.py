@@ -40,3 +40,42 @@ def test_output_that_is_a_file(tmp_path):
     f.write_text("x")
     with pytest.raises(OutputError, match="is a file"):
         check_output_dir(f)
+
+
+def test_write_bytecode_writes_what_the_import_system_reads(tmp_path, monkeypatch):
+    import importlib
+    import importlib.util
+    import os
+    import sys
+    import types
+
+    from mhvcsp.io import write_bytecode
+
+    pkg = tmp_path / "bcpkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "mod.py").write_text("VALUE = 1\n")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "deep.py").write_text("VALUE = 2\n")
+    (pkg / "broken.py").write_text("def (:\n")   # does not compile: skipped, nothing raised
+    fake = types.SimpleNamespace(__file__=str(pkg / "__init__.py"))
+    assert write_bytecode(fake) == 4
+    assert write_bytecode(fake) == 0            # current: nothing written again
+    mod = pkg / "mod.py"
+    mod.write_text("VALUE = 10\n")
+    st = mod.stat()
+    os.utime(mod, (st.st_atime, st.st_mtime + 5))
+    assert write_bytecode(fake) == 1            # a changed source: its bytecode again
+    # the import system takes the written file as current: it loads it without compiling
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    compiled = []
+    real = compile
+    monkeypatch.setattr("builtins.compile", lambda *a, **k: compiled.append(a[1]) or real(*a, **k))
+    importlib.invalidate_caches()
+    assert importlib.import_module("bcpkg.mod").VALUE == 10
+    assert importlib.import_module("bcpkg.sub.deep").VALUE == 2
+    assert compiled == []
+    assert os.path.exists(importlib.util.cache_from_source(str(mod)))
+    for name in ("bcpkg.sub.deep", "bcpkg.sub", "bcpkg.mod", "bcpkg"):
+        sys.modules.pop(name, None)
