@@ -34,3 +34,21 @@ def test_fast_writer_matches_plain_writer(tmp_path_factory, seed, n, levels):
     for c in SOLUTION_COLUMNS:
         np.testing.assert_array_equal(np.signbit(getattr(back, c)), np.signbit(getattr(group, c)))
         np.testing.assert_array_equal(getattr(back, c), getattr(group, c))
+
+
+def test_fast_writer_across_chunks_with_dt(tmp_path):
+    """More rows than one chunk of the writer (65536), a dt column: the plain writer's bytes."""
+    rng = np.random.default_rng(7)
+    n = 65536 + 7
+    grid = rng.integers(0, 50, (n, 3)) * np.array([0.01, 0.01, 2.0]) + [1.234, -0.5, 0.0]
+    free = rng.normal(size=(n, 3)) * 100
+    free[::9] = -0.0
+    group = SolutionGroup(*grid.T, *free.T)
+    dt = rng.integers(-3, 4, n)
+    group.to_csv(tmp_path / "fast.csv", dt=dt)
+    with open(tmp_path / "plain.csv", "w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(SOLUTION_COLUMNS + ("dt",))
+        for row, d in zip(zip(*(getattr(group, c) for c in SOLUTION_COLUMNS)), dt.tolist()):
+            writer.writerow([repr(float(v)) for v in row] + [str(d)])
+    assert (tmp_path / "fast.csv").read_bytes() == (tmp_path / "plain.csv").read_bytes()

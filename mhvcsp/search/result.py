@@ -143,9 +143,16 @@ class SolutionGroup:
                 if len(dt) != len(self):
                     raise ValueError(f"dt has {len(dt)} rows, the group {len(self)}")
                 text.append([str(v) for v in dt.tolist()])
+            k = len(text)
             for lo in range(0, len(self), 65536):
-                fh.write("".join(",".join(r) + "\r\n"
-                                 for r in zip(*(t[lo:lo + 65536] for t in text))))
+                # the fields of the rows interleaved with their separators: one join, no
+                # string made per row
+                rows = min(65536, len(self) - lo)
+                fields = [","] * (2 * k * rows)
+                for c, t in enumerate(text):
+                    fields[2 * c::2 * k] = t[lo:lo + rows]
+                fields[2 * k - 1::2 * k] = ["\r\n"] * rows
+                fh.write("".join(fields))
 
     @classmethod
     def from_csv(cls, path: str | os.PathLike) -> "SolutionGroup":
@@ -188,12 +195,11 @@ def read_solution_columns(path: str | os.PathLike, columns=SOLUTION_COLUMNS) -> 
 def _repr_column(values: np.ndarray) -> list[str]:
     """``repr`` of every value (the shortest text that reads back exactly); grid columns repeat
     few values, so those are formatted once each."""
-    bits, first, inverse = np.unique(values.view(np.int64), return_index=True,
-                                     return_inverse=True)   # by bits: -0.0 stays -0.0
+    bits, inverse = np.unique(values.view(np.int64), return_inverse=True)  # -0.0 stays -0.0
     if 2 * len(bits) > len(values):
         return list(map(repr, values.tolist()))
-    text = list(map(repr, values[first].tolist()))
-    return [text[i] for i in inverse.tolist()]
+    text = np.array(list(map(repr, bits.view(np.float64).tolist())), dtype=object)
+    return text[inverse].tolist()
 
 
 @dataclass(frozen=True, eq=False)
