@@ -87,11 +87,11 @@ def write_bytecode(package=None) -> int:
     of `package` (default: this package) that lacks it or whose source changed since; the
     number written. A module already current costs a stat and a 16-byte read.
 
-    With ``PYTHONDONTWRITEBYTECODE`` set, or from a read-only tree, Python compiles every module
-    of the package from its source again in every process (about 0.3 s of CPU before an edit's
-    first stage on the paper workload's machine); the edit writes them here instead, beside
-    numba's cache of the same modules (which that variable never stopped either). Nothing is
-    written where the folder is not writable; it never changes what a module does."""
+    With ``PYTHONDONTWRITEBYTECODE`` set, Python compiles every module of the package from its
+    source again in every process (0.3 s of CPU in an edit's parent on the paper workload's
+    machine, on its serial path); the edit writes the bytecode here instead, beside numba's
+    cache of the same modules (which that variable never stopped either). Nothing is written
+    where the folder is not writable; it never changes what a module does."""
     import importlib
     import importlib.util
     import py_compile
