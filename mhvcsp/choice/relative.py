@@ -549,23 +549,29 @@ def _max_margin(family: list, suffix: list, edges: list, chains: np.ndarray, gri
                                                           for m, r in zip(rounded, family))
     cands = np.unique(np.concatenate([m[r][(m[r] >= lower) & (m[r] <= ceiling)]
                                       for m, r in zip(rounded, family)] + [[min(lower, ceiling)]]))
-    live = [np.isfinite(s) for s in suffix]
+    # the graph on its own nodes only: every edge joins two of the family's (sorted) rows, so
+    # they are renumbered in order (the same comparisons, arrays of thousands, not of the
+    # whole groups)
+    live = [np.isfinite(s[r]) for s, r in zip(suffix, family)]
+    near = [m[r] for m, r in zip(rounded, family)]
+    local = [(np.searchsorted(family[i], a), np.searchsorted(family[i + 1], b), w)
+             for i, (a, b, w) in enumerate(edges)]
 
     def deep(threshold):
-        return [lv & (m >= threshold) for lv, m in zip(live, rounded)]
+        return [lv & (m >= threshold) for lv, m in zip(live, near)]
 
     lo, hi = 0, len(cands) - 1
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if _forward(edges, deep(cands[mid]))[-1].min() <= bound:
+        if _forward(local, deep(cands[mid]))[-1].min() <= bound:
             lo = mid
         else:
             hi = mid - 1
-    sub_suffix, sub_edges = _subgraph(edges, deep(cands[lo]), bound)
-    cells = [np.stack(g[:3], axis=1) for g in grid]
-    found = leximin_chain(sub_suffix, sub_edges, rounded, cells, bound)
+    sub_suffix, sub_edges = _subgraph(local, deep(cands[lo]), bound)
+    cells = [np.stack([c[r] for c in g[:3]], axis=1) for g, r in zip(grid, family)]
+    found = leximin_chain(sub_suffix, sub_edges, near, cells, bound)
     if found is not None:
-        return found[0], margins
+        return np.array([r[n] for r, n in zip(family, found[0].tolist())], np.int64), margins
     # only rounding can get here: keep the DP's own chains of that margin
     deep = np.min([rounded[i][chains[:, i]] for i in keys], axis=0) >= lower
     chains = chains[deep] if deep.any() else chains
