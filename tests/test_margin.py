@@ -271,3 +271,23 @@ def test_near_any_holds_every_query_within_the_radius():
         assert got[d <= radius].all() and (d <= radius).sum() > 40
         assert not got[d > 2 * 1.01 * radius * np.sqrt(2) + 1e-9].any()
         assert not got.all()
+
+
+def test_rotation_classes_of_a_sorted_group_and_of_any_other():
+    """`leximin._classes`: every rotation's class holds its angle rounded to 1e-9 degrees in
+    0..360, one class per distinct angle, in increasing order, whether the rotations come
+    sorted (a search's group: found from their runs) or not."""
+    from mhvcsp.choice.leximin import _classes
+
+    rng = np.random.default_rng(3)
+    values = np.array([0.0, -0.0, 2.0, 2.0 + 1e-13, 358.0, 360.0, -2.0, 720.0, 1e-10, 4.0])
+    for trial in range(300):
+        phi = rng.choice(values, int(rng.integers(1, 60)))
+        if trial % 3:
+            phi = np.sort(phi)
+        angles, cls = _classes(phi)
+        key = np.round(phi % 360.0, 9)
+        assert cls.dtype == np.int64 and cls.shape == phi.shape
+        np.testing.assert_array_equal(angles[cls], key)
+        assert np.all(np.diff(angles) > 0)
+        assert len(angles) == len(np.unique(key))

@@ -34,11 +34,15 @@ __all__ = ["equally_good_graph", "leximin_chain", "near_any"]
 
 def _classes(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(angles (c,), class of each (n,))`` of rotations `phi` (degrees)."""
-    key = np.round(np.asarray(phi, dtype=np.float64) % 360.0, 9)
-    if len(key) and np.all(key[1:] >= key[:-1]):    # a search's group comes sorted by rotation
-        change = np.concatenate([[False], key[1:] != key[:-1]])
-        return key[np.concatenate([[True], change[1:]])], np.cumsum(change)
-    return np.unique(key, return_inverse=True)
+    phi = np.asarray(phi, dtype=np.float64)
+    if len(phi):   # a search's group comes sorted by rotation: its runs of one value rounded
+        starts = np.flatnonzero(np.concatenate([[True], phi[1:] != phi[:-1]]))
+        key = np.round(phi[starts] % 360.0, 9)
+        if np.all(key[1:] >= key[:-1]):
+            change = np.concatenate([[False], key[1:] != key[:-1]])
+            return (key[np.concatenate([[True], change[1:]])],
+                    np.repeat(np.cumsum(change), np.diff(np.r_[starts, len(phi)])))
+    return np.unique(np.round(phi % 360.0, 9), return_inverse=True)
 
 
 def near_any(queries: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
