@@ -112,6 +112,9 @@ def write_bytecode(package=None) -> int:
                 continue   # current: what the import system checks for a timestamp pyc
         except OSError:
             pass
+        folder = os.path.dirname(cfile)
+        if not os.access(folder if os.path.isdir(folder) else path.parent, os.W_OK):
+            continue   # read-only: compiling it here would be wasted
         try:
             py_compile.compile(str(path), cfile=cfile, doraise=True,
                                invalidation_mode=py_compile.PycInvalidationMode.TIMESTAMP)

@@ -79,3 +79,24 @@ def test_write_bytecode_writes_what_the_import_system_reads(tmp_path, monkeypatc
     assert os.path.exists(importlib.util.cache_from_source(str(mod)))
     for name in ("bcpkg.sub.deep", "bcpkg.sub", "bcpkg.mod", "bcpkg"):
         sys.modules.pop(name, None)
+
+
+def test_write_bytecode_skips_a_read_only_tree(tmp_path, monkeypatch):
+    """Where the folder cannot be written nothing is compiled (not even to be thrown away)."""
+    import os
+    import py_compile
+    import types
+
+    from mhvcsp.io import write_bytecode
+
+    pkg = tmp_path / "ropkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "mod.py").write_text("VALUE = 1\n")
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if str(p).startswith(str(pkg))
+                        else real(p, mode))
+    compiled = []
+    monkeypatch.setattr(py_compile, "compile", lambda *a, **k: compiled.append(a))
+    assert write_bytecode(types.SimpleNamespace(__file__=str(pkg / "__init__.py"))) == 0
+    assert compiled == [] and not (pkg / "__pycache__").exists()
