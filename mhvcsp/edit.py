@@ -66,11 +66,11 @@ def _problem_digest(problem) -> str:
     return h.hexdigest()[:32]
 
 
-def _cached_search_result(problem, cache: Cache):
-    """The cached `SearchResult` of `problem`, or None."""
+def _cached_search_result(problem, cache: Cache, key: str | None):
+    """The cached `SearchResult` of `problem` (`_problem_digest` `key`), or None."""
     from .search import SearchResult, SolutionGroup
 
-    hit = cache.load("search", _problem_digest(problem))
+    hit = None if key is None else cache.load("search", key)
     if hit is None:
         return None
     meta = json.loads(str(hit["meta"]))
@@ -81,8 +81,9 @@ def _cached_search_result(problem, cache: Cache):
                         seconds=float(meta["seconds"]), explanation=meta["explanation"])
 
 
-def _save_search(problem, cache: Cache, result) -> None:
-    key = _problem_digest(problem)
+def _save_search(key: str | None, cache: Cache, result) -> None:
+    if key is None:
+        return
     g = result.group
     cache.save("search", key, {
         "x": g.x, "y": g.y, "phi": g.phi, "L": g.L, "theta_A": g.theta_A, "theta_B": g.theta_B,
@@ -239,14 +240,16 @@ def search_keys(
     if alternatives:
         timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
     t0 = time.perf_counter()
-    searches = [_cached_search_result(p, cache) for p in problems]
+    # the digests hash every MHV: made once each, and not at all without a cache
+    keys = [_problem_digest(p) if cache.root is not None else None for p in problems]
+    searches = [_cached_search_result(p, cache, k) for p, k in zip(problems, keys)]
     todo = [n for n, r in enumerate(searches) if r is None]
     done = len(problems) - len(todo)
     progress("search", done, len(problems))
     found = search_many([problems[n] for n in todo], workers=workers, client=client,
                         progress=lambda d, _: progress("search", done + d, len(problems)))
     for n, r in zip(todo, found):
-        _save_search(problems[n], cache, r)
+        _save_search(keys[n], cache, r)
         searches[n] = r
     timing["search"] = timing.get("search", 0.0) + time.perf_counter() - t0
     progress("search", len(problems), len(problems))

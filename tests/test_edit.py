@@ -175,3 +175,28 @@ def test_cache_carries_over_between_runs(reach_run):
     entries = sorted(p.relative_to(out) for p in (out / "cache").rglob("*.npz"))
     assert any(p.parts[1] == "mhv" for p in entries)
     assert any(p.parts[1] == "search" for p in entries)
+
+
+def test_search_cache_digests_once_and_not_without_a_cache(reach_run, tmp_path, monkeypatch):
+    """A rerun takes every key's search from the cache, each problem's digest made once; with
+    no cache no digest is made (it hashes every MHV) and the groups are the same."""
+    import mhvcsp.edit as E
+    import mhvcsp.search as S
+    from mhvcsp.cache import Cache
+    from mhvcsp.plan import plan_edit
+
+    script, out = reach_run
+    plan = plan_edit(script)
+    digests, searched = [], []
+    real_digest, real_many = E._problem_digest, S.search_many
+    monkeypatch.setattr(E, "_problem_digest", lambda p: digests.append(p.name) or real_digest(p))
+    monkeypatch.setattr(S, "search_many",
+                        lambda probs, **k: searched.append(len(probs)) or real_many(probs, **k))
+    cached, problems = E.search_keys(plan, cache=Cache(tmp_path / "c", previous=out / "cache"),
+                                     workers=1)
+    assert searched == [0] and sorted(digests) == sorted(p.name for p in problems)
+    digests.clear(), searched.clear()
+    fresh, _ = E.search_keys(plan, workers=1)
+    assert digests == [] and searched == [len(problems)]
+    for a, b in zip(cached, fresh):
+        assert a.name == b.name and a.group.keys() == b.group.keys()
