@@ -35,7 +35,7 @@ import numpy as np
 
 from .cache import Cache, fingerprint
 from .errors import NoSolutionError
-from .io import versions, write_bytecode
+from .io import versions
 from .plan import EditPlan, iter_key_problems, key_problem, plan_edit, shifted_plan
 
 if TYPE_CHECKING:
@@ -218,7 +218,6 @@ def search_keys(
 
     t0 = time.perf_counter()
     compile_kernels(workers=workers, plan=plan)
-    write_bytecode()   # the next run imports the package without compiling its sources
     timing["jit"] = time.perf_counter() - t0
 
     problems = []

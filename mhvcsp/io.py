@@ -89,9 +89,10 @@ def write_bytecode(package=None) -> int:
 
     With ``PYTHONDONTWRITEBYTECODE`` set, Python compiles every module of the package from its
     source again in every process (0.3 s of CPU in an edit's parent on the paper workload's
-    machine, on its serial path); the edit writes the bytecode here instead, beside numba's
-    cache of the same modules (which that variable never stopped either). Nothing is written
-    where the folder is not writable; it never changes what a module does."""
+    machine, on its serial path). `mhvcsp warm`, the install step that fills numba's cache of
+    the same modules (which that variable never stopped either), writes it here; an edit never
+    does, so the variable still holds for it. Nothing is written where the folder is not
+    writable; it never changes what a module does."""
     import importlib
     import importlib.util
     import py_compile
