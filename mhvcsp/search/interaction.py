@@ -329,7 +329,7 @@ def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols
     # runs of B per (group, layer) against the field's: pairs the runs would meet (integers,
     # so the sums are exact in any order)
     b_counts = np.diff(b_start).reshape(ng, nz).astype(np.float64)
-    good_cost = _COST_RUNS * float((data.good_counts * b_counts).sum())
+    good_cost = _COST_RUNS * float(np.vdot(data.good_counts, b_counts))
     if method == "votes" or (method == "auto" and _COST_VOTE * vote_pairs < good_cost):
         good = bits.mask_to_bits(kernels.vote_candidates(
             ptxy, psrc, cols.col_start, cols.vz, cols.vg, data.a_xy, data.a_z0,
@@ -341,7 +341,7 @@ def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols
         good &= within
     if data.mode != 0:
         return good, True
-    bad_cost = _COST_RUNS * float((data.bad_counts * b_counts).sum())
+    bad_cost = _COST_RUNS * float(np.vdot(data.bad_counts, b_counts))
     verify_cost = float(np.bitwise_count(good).sum()) * (_COST_COLUMN * len(ptxy)
                                                          + _COST_VOXEL * len(cols.vz))
     if method == "votes" or (method == "auto" and verify_cost < bad_cost):
