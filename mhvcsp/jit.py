@@ -9,7 +9,8 @@ compiles the ones numba's cache lacks at the start of the edit, dealt out to thi
 forked ones (`shares`: by measured seconds, the kernels that call a common helper together,
 as each process would compile the helper again; the cache written by each), then loads what
 the others compiled in this process, where the workers forked later inherit them; each
-compiles with Python's cyclic garbage collector off (`without_cyclic_gc`). It never
+compiles with Python's cyclic garbage collector off (`without_cyclic_gc`) and without the
+work numba does for nothing here (`lean_compile`). It never
 changes what a kernel computes; a call with other types still compiles where it happens, as
 without it.
 """
@@ -20,7 +21,7 @@ import re
 from typing import Any, Callable, Collection, Iterator, Mapping, Sequence
 
 __all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache", "shares",
-           "kernel_name", "drop_stale_caches", "without_cyclic_gc"]
+           "kernel_name", "drop_stale_caches", "without_cyclic_gc", "lean_compile"]
 
 FINGERPRINT = "mhvcsp-kernel-sources.sha256"   # beside the first kernel's numba cache
 
@@ -221,10 +222,48 @@ def drop_stale_caches(modules: Sequence, *, package=None) -> int:
 
 
 def _compile_all(items: Sequence[tuple[Any, tuple]], report=None) -> int:
-    with without_cyclic_gc():
+    with without_cyclic_gc(), lean_compile():
         for fn, args in items:
             fn.compile(args)
     return len(items)
+
+
+@contextlib.contextmanager
+def lean_compile() -> Iterator[None]:
+    """Numba compiles less in the ``with`` body, for the same machine code of every kernel.
+
+    No C-callable wrapper (``cfunc``) is made for the kernels and helpers compiled: numba makes
+    one beside the CPython wrapper of every function it compiles, numba's own array helpers
+    too, for `numba.cfunc` and first-class function values, which the kernels never are (a
+    kernel called from Python goes through its CPython wrapper, one called from a kernel
+    directly). And a helper inlined at the IR level (``inline="always"``) is translated from
+    its bytecode and through numba's untyped passes once per process, not again at each of
+    its call sites (numba copies that IR before it changes it at each site). Numba's
+    functions are put back as they were after it (the edit's other compiles, if any, are
+    numba's own)."""
+    from numba.core import inline_closurecall, lowering
+
+    worker = inline_closurecall.InlineWorker
+    saved = (lowering.BaseLower.create_cfunc_wrapper, worker.inline_function)
+    seen: dict = {}
+
+    def inline_function(self, caller_ir, block, i, function, arg_typs=None):
+        self.flags.enable_ssa = False   # as numba's `run_untyped_passes` sets the caller's
+        # (the target context is a copy per compile, made from the flags: its class and the
+        # flags key the IR)
+        key = (function, self.flags.copy(), self.typingctx, type(self.targetctx),
+               tuple(sorted((self.locals or {}).items(), key=repr)))
+        if key not in seen:
+            seen[key] = self.run_untyped_passes(function)
+        return self.inline_ir(caller_ir, block, i, seen[key], function.__code__.co_freevars,
+                              arg_typs=arg_typs)
+
+    lowering.BaseLower.create_cfunc_wrapper = lambda self: None
+    worker.inline_function = inline_function
+    try:
+        yield
+    finally:
+        lowering.BaseLower.create_cfunc_wrapper, worker.inline_function = saved
 
 
 @contextlib.contextmanager

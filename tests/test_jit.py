@@ -313,3 +313,49 @@ def test_without_cyclic_gc_turns_the_collector_off_and_back_as_it_was():
     with pytest.raises(ValueError), without_cyclic_gc():
         raise ValueError
     assert gc.isenabled()
+
+
+@numba.njit(inline="always")
+def _lean_inlined(x):
+    return 3.0 * x + 1.0
+
+
+@numba.njit
+def _lean_kernel(x):
+    return _lean_inlined(x) - _lean_inlined(2.0 * x)   # the helper inlined at two sites
+
+
+@numba.njit
+def _lean_kernel_too(x):
+    return _lean_inlined(x)
+
+
+def test_lean_compile_makes_no_cfunc_wrapper_and_translates_an_inlined_helper_once(monkeypatch):
+    from numba.core import inline_closurecall, lowering
+
+    from mhvcsp.jit import lean_compile
+
+    before = (lowering.BaseLower.create_cfunc_wrapper,
+              inline_closurecall.InlineWorker.inline_function)
+    translated = []
+    untyped = inline_closurecall.InlineWorker.run_untyped_passes
+    monkeypatch.setattr(inline_closurecall.InlineWorker, "run_untyped_passes",
+                        lambda self, func, enable_ssa=False:
+                        translated.append(func) or untyped(self, func, enable_ssa))
+    with lean_compile():
+        _lean_kernel.compile((numba.float64,))
+        _lean_kernel_too.compile((numba.float64,))
+    assert translated == [_lean_inlined.py_func]   # three call sites, translated once
+    assert (lowering.BaseLower.create_cfunc_wrapper,
+            inline_closurecall.InlineWorker.inline_function) == before
+    assert _lean_kernel(2.0) == (3.0 * 2.0 + 1.0) - (3.0 * 4.0 + 1.0)
+    assert _lean_kernel_too(2.0) == 7.0
+    _lean_kernel_too.compile((numba.int64,))        # outside: numba's own, wrapper and all
+    assert len(translated) == 2
+
+    def cfunc_address(fn, sig):
+        cres = fn.overloads[sig]
+        return cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+
+    assert cfunc_address(_lean_kernel, (numba.float64,)) == 0
+    assert cfunc_address(_lean_kernel_too, (numba.int64,)) != 0
