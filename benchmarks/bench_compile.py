@@ -2,7 +2,8 @@
 
 With an empty numba cache (a new temporary ``NUMBA_CACHE_DIR``), every signature that
 `mhvcsp.edit.compile_kernels` compiles ahead is compiled in one process, one after the other
-in declaration order (``fn.compile(args)``), and its CPU seconds printed (a signature's callees
+in declaration order (``fn.compile(args)``, inside `mhvcsp.jit.lean_compile` as
+`compile_ahead` compiles), and its CPU seconds printed (a signature's callees
 compile with the first signature that needs them), then their sum and numba's one-time start-up
 (the first compile in a process). `--isolated` also compiles each signature alone in a forked
 child of a process that has compiled nothing of mhvcsp's (its own cost with every callee: the
@@ -78,11 +79,16 @@ def _in_fork(work):
 
 
 def _timed(items) -> list[float]:
+    """CPU seconds of compiling each of `items`, as `mhvcsp.jit.compile_ahead` compiles them
+    (`mhvcsp.jit.lean_compile`; the cyclic collector left on, as in earlier tables)."""
+    from mhvcsp.jit import lean_compile
+
     out = []
-    for fn, args in items:
-        t0 = _cpu()
-        fn.compile(args)
-        out.append(_cpu() - t0)
+    with lean_compile():
+        for fn, args in items:
+            t0 = _cpu()
+            fn.compile(args)
+            out.append(_cpu() - t0)
     return out
 
 
