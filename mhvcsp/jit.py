@@ -21,9 +21,10 @@ import re
 from typing import Any, Callable, Collection, Iterator, Mapping, Sequence
 
 __all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache", "shares",
-           "kernel_name", "drop_stale_caches", "without_cyclic_gc", "lean_compile"]
+           "kernel_name", "drop_stale_caches", "without_cyclic_gc", "lean_compile", "LEAN_NUMBA"]
 
 FINGERPRINT = "mhvcsp-kernel-sources.sha256"   # beside the first kernel's numba cache
+LEAN_NUMBA = ("0.68",)   # numba releases whose private functions `lean_compile` replaces
 
 
 def ahead(*signatures: str, stage: str | None = None) -> Callable:
@@ -240,8 +241,15 @@ def lean_compile() -> Iterator[None]:
     its bytecode and through numba's untyped passes once per process, not again at each of
     its call sites (numba copies that IR before it changes it at each site). Numba's
     functions are put back as they were after it (the edit's other compiles, if any, are
-    numba's own)."""
+    numba's own). Both replace private numba functions, so they are made only on the numba
+    releases they were checked against (`LEAN_NUMBA`); on any other the body compiles as
+    numba does."""
+    import numba
     from numba.core import inline_closurecall, lowering
+
+    if ".".join(numba.__version__.split(".")[:2]) not in LEAN_NUMBA:
+        yield
+        return
 
     worker = inline_closurecall.InlineWorker
     saved = (lowering.BaseLower.create_cfunc_wrapper, worker.inline_function)

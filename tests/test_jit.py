@@ -333,7 +333,10 @@ def _lean_kernel_too(x):
 def test_lean_compile_makes_no_cfunc_wrapper_and_translates_an_inlined_helper_once(monkeypatch):
     from numba.core import inline_closurecall, lowering
 
-    from mhvcsp.jit import lean_compile
+    from mhvcsp.jit import LEAN_NUMBA, lean_compile
+
+    if ".".join(numba.__version__.split(".")[:2]) not in LEAN_NUMBA:
+        pytest.skip(f"lean_compile is plain numba on numba {numba.__version__}")
 
     before = (lowering.BaseLower.create_cfunc_wrapper,
               inline_closurecall.InlineWorker.inline_function)
@@ -359,3 +362,16 @@ def test_lean_compile_makes_no_cfunc_wrapper_and_translates_an_inlined_helper_on
 
     assert cfunc_address(_lean_kernel, (numba.float64,)) == 0
     assert cfunc_address(_lean_kernel_too, (numba.int64,)) != 0
+
+
+def test_lean_compile_leaves_numba_alone_on_an_unchecked_release(monkeypatch):
+    from numba.core import inline_closurecall, lowering
+
+    from mhvcsp.jit import lean_compile
+
+    before = (lowering.BaseLower.create_cfunc_wrapper,
+              inline_closurecall.InlineWorker.inline_function)
+    monkeypatch.setattr(numba, "__version__", "0.99.0")
+    with lean_compile():
+        assert (lowering.BaseLower.create_cfunc_wrapper,
+                inline_closurecall.InlineWorker.inline_function) == before
