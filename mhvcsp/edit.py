@@ -132,7 +132,6 @@ COMPILE_SECONDS = {
     "search.bits.column_runs": 0.57,
     "search.bits.column_layer_bits": 0.63,
     "search.bits.layer_runs": 0.71,
-    "search.bits.meet": 0.92,
     "search.bits.bits_to_list": 0.24,
     "search.bits.meet_rows": 0.00,
     "search.bits.meet_groups": 0.44,

@@ -235,12 +235,10 @@ def layer_runs(txy, tsrc, colbits, word_start, words, nz):
     return runs, start
 
 
-@ahead("(uint64[:, ::1], int64[:, ::1], int64[::1], int64, int64[:, ::1], int64[::1], int64, "
-       "int64, int64, int64, int64[::1])")
-@njit(cache=True, nogil=True)
-def meet(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s, win_lo):
+def meet(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s, win_lo) -> None:
     """OR into ``out (ni, nw) uint64`` every translation where a run of B (group `b_group`)
-    lands on a run of A in the same layer.
+    lands on a run of A in the same layer: `meet_rows` over every row (not a kernel of its
+    own: the edit never calls it, so it costs no compile there).
 
     ``a_runs/a_start/a_z0`` as returned by `field_runs`; ``b_runs/b_start/b_z0/b_nz`` as
     returned by `column_runs` (group `b_group` is used). Translation ``(i, j)`` moves B by
