@@ -244,7 +244,7 @@ def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
     rotations wrapping round 0, for every per-frame mode and the pairs mode, and under every
     choice between the interaction's exact methods (votes or runs; bad pairs by runs or by
     verifying each candidate), forced through the cost estimates; the visibility stage
-    batched too without occlusion (`finegrid.offsets_visibility`), offset by offset with."""
+    batched too without occlusion (`finegrid.PlainVisibility`), offset by offset with."""
     from mhvcsp.search.finegrid import OffsetPlacements, OffsetStages, evaluate_offsets
     from mhvcsp.search.refine import offset_preparations
 

@@ -9,11 +9,12 @@ call's (`column_targets`, then the integer shift).
 
 The cascade's stages are then applied to all offset grids of the rotation together
 (`evaluate_offsets`): the interaction stage (`offsets_interaction`) and the fidelity stage
-(`offsets_fidelity`, one call per field) and the visibility stage without occlusion
-(`offsets_visibility`) in one compiled call each, which runs per offset what
-the stage's ``filter`` runs (the same kernels, the same choices between exact methods), so
-the per-call and Python work is paid once a rotation instead of once an offset; any other
-stage is applied offset by offset through its ``filter``. The survivors are the same, in the
+(`offsets_fidelity`, one call per field) in one compiled call each, which runs per offset
+what the stage's ``filter`` runs (the same kernels, the same choices between exact methods),
+so the per-call and Python work is paid once a rotation instead of once an offset; the
+visibility stage without occlusion (`PlainVisibility`) with B's turns made once a rotation and
+the coarse stage's kernels called per offset; any other stage is applied offset by offset
+through its ``filter``. The survivors are the same, in the
 same order, as `mhvcsp.search.cascade.evaluate_rotation` of each offset's preparation.
 """
 from __future__ import annotations
@@ -25,13 +26,14 @@ from ..geometry.columnmap import column_targets
 from ..jit import ahead
 from .bits import bits_to_list, column_runs, layer_runs, meet_frames, meet_groups
 from .columns import Placer
-from .cones import any_seen, placed_starts
+from .cones import placed_starts
 from .fidelity import TILE, placed_signatures, verify
 from .kernels import (columns_box, keep_rows, restrict_columns_within, verify_interaction,
                       vote_candidates)
 
 __all__ = ["offset_column_maps", "OffsetPlacements", "GivenPlacer", "offsets_interaction",
-           "offsets_fidelity", "offsets_visibility", "OffsetStages", "evaluate_offsets"]
+           "offsets_fidelity", "offsets_placed_bricks", "OffsetStages", "PlainVisibility",
+           "evaluate_offsets"]
 
 
 @ahead("(float64[:, ::1], float64, float64, float64, float64, float64[:, ::1], int64[:, ::1], "
@@ -285,104 +287,48 @@ def offsets_fidelity(target, col, start, windows, cand, cstart, part_of, fbox, s
     return _concat(parts, g)
 
 
-_VISIBILITY_SIG = (
-    "(int64[:, ::1], int64[::1], int64[::1], int64[:, ::1], int64[::1], int64, float64[:, ::1], "
-    "float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
-    "int64[::1], int64[::1], int64[::1], int64[::1], int64, float64[::1], float64[::1], "
-    "float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
-    "int64[:, ::1], int64[::1], float64[::1], float64[::1], float64, float64, float64, float64, "
-    "float64)")
-
-
-@ahead(_VISIBILITY_SIG, stage="refine")
+@ahead("(int64[:, ::1], int64[::1], int64[::1], int64[::1], int64, int64[::1], int64[::1], "
+       "float64[:, ::1], float64[:, ::1], float64[:, ::1])", stage="refine")
 @njit(cache=True, nogil=True)
-def offsets_visibility(target, col, start, cand, cstart, s, origins, s_turned, s_radius,
-                       s_start, b_turned, b_radius, src_start, e_col, e_v0, e_v1, vz, ncols,
-                       apex_a, axis_a, a_s_centre, a_s_radius, a_s_start, a_b_centre,
-                       a_b_radius, a_b_start, a_entries, a_vz, apex_b, axis_b, step, pitch,
-                       cos_half, half_rad, max_range):
-    """The visibility stage without occlusion (`mhvcsp.search.visibility.VisibilityStage.
-    filter`) for the candidates ``cand[cstart[o]:cstart[o + 1]]`` of every offset grid ``o``
-    of one rotation (maps as in `offsets_interaction`; ``origins (g, 2)``: each grid's
-    origin, metres). B's unplaced bricks (`mhvcsp.search.cones.SourceBricks`: ``s_radius,
-    s_start, b_radius, src_start, e_col, e_v0, e_v1, vz, ncols``) come turned by the rotation
-    about the pivot, ``s_turned (ns, 3)``, ``b_turned (nb, 3)`` (xy of ``(c - pivot) R^T``, z
-    kept): each offset's tree adds its origin (`SourceBricks.placed_lazy`); ``apex_b (3,)``
-    is B's apex turned the same way (z kept), ``axis_b (3,)`` its axis placed; ``a_*`` A's
-    `ConeTree`. A's cone is tested per offset against that offset's placed B, B's cone of
-    every candidate A sees against A's tree in one pass. Returns the survivors as ``(cand,
-    cstart)``, in order."""
-    g = cstart.shape[0] - 1
-    n_all = cand.shape[0]
-    no_basis = np.zeros((3, 3))
-    no_start = np.zeros(1, np.int64)
-    no_free = np.zeros(0)
-    no_coarse = np.zeros((1, 0, 1))
-    one_g = np.int64(1)   # typed, not a literal: the declared signature of `any_seen`
-    a_sees = np.zeros(n_all, dtype=np.bool_)
+def offsets_placed_bricks(target, col, start, cstart, ncols, b_start, e_col, s_turned,
+                          b_turned, origins):
+    """`mhvcsp.search.cones.SourceBricks.placed_lazy` of B's bricks (``b_start (nb + 1,)``,
+    ``e_col``, ``ncols`` source columns) at every offset grid ``o`` of one rotation: placed by
+    its whole column map ``target[start[o]:start[o + 1]], col[...]`` (`offset_column_maps`),
+    the super-bricks' and bricks' centres ``s_turned (ns, 3)``, ``b_turned (nb, 3)`` (xy
+    turned about the pivot, z kept) moved to its origin ``origins[o] (2,)``. Returns
+    ``(out_start, t_start, targets, s_centre (g, ns, 3), b_centre (g, nb, 3))``, the first
+    three lists of ``g`` arrays (``(nb + 1,)``, ``(ncols + 1,)``, ``(start[o + 1] - start[o],)``
+    int64, `mhvcsp.search.cones.placed_starts`); only for the offsets with candidates
+    (``cstart[o] < cstart[o + 1]``, as in `offsets_interaction`), the others' empty and their
+    centres unset."""
+    g = start.shape[0] - 1
+    nb = b_start.shape[0] - 1
+    ns = s_turned.shape[0]
+    none = np.zeros(0, dtype=np.int64)
+    out_start = [none] * g
+    t_start = [none] * g
+    targets = [none] * g
+    s_centre = np.empty((g, ns, 3))
+    b_centre = np.empty((g, nb, 3))
     for o in range(g):
-        c0 = cstart[o]
-        n = cstart[o + 1] - c0
-        if n == 0:
+        if cstart[o + 1] == cstart[o]:
             continue
-        txy = target[start[o]:start[o + 1]].copy()
-        tsrc = col[start[o]:start[o + 1]].copy()
-        b_start, filled, t_start, targets = placed_starts(txy, tsrc, ncols, src_start, e_col)
-        entries = np.empty((b_start[-1], 4), dtype=np.int64)
-        lazy = (filled, src_start, e_col, e_v0, e_v1, t_start, targets, txy)
-        sc = s_turned.copy()
-        for r in range(sc.shape[0]):
-            sc[r, 0] = s_turned[r, 0] + origins[o, 0]
-            sc[r, 1] = s_turned[r, 1] + origins[o, 1]
-        bc = b_turned.copy()
-        for r in range(bc.shape[0]):
-            bc[r, 0] = b_turned[r, 0] + origins[o, 0]
-            bc[r, 1] = b_turned[r, 1] + origins[o, 1]
-        shifts = np.zeros((n, 3), dtype=np.int64)
-        apexes = np.empty((n, 3))
-        for q in range(n):
-            shifts[q, 0] = cand[c0 + q, 0] * s
-            shifts[q, 1] = cand[c0 + q, 1] * s
-            apexes[q, 0] = apex_a[0]
-            apexes[q, 1] = apex_a[1]
-            apexes[q, 2] = apex_a[2]
-        seen = any_seen(sc, s_radius, s_start, bc, b_radius, b_start, entries, vz, shifts,
-                        pitch, apexes, axis_a, cos_half, half_rad, max_range, no_basis,
-                        np.float64(1.0), no_start, no_free, no_coarse, no_coarse, no_free,
-                        one_g, lazy)
-        a_sees[c0:c0 + n] = seen
-    sel = np.flatnonzero(a_sees)
-    m = sel.shape[0]
-    apexes = np.empty((m, 3))
-    for u in range(m):
-        o = np.searchsorted(cstart, sel[u], side="right") - 1
-        x = origins[o, 0] + np.float64(cand[sel[u], 0]) * step
-        y = origins[o, 1] + np.float64(cand[sel[u], 1]) * step
-        apexes[u, 0] = apex_b[0] + x
-        apexes[u, 1] = apex_b[1] + y
-        apexes[u, 2] = apex_b[2]
-    one = np.zeros(1, np.int64)
-    none = np.zeros(0, np.int64)
-    opened = (np.zeros(0, dtype=np.bool_), one, none, none, none, one, none,
-              np.zeros((0, 2), dtype=np.int64))
-    b_sees = any_seen(a_s_centre, a_s_radius, a_s_start, a_b_centre, a_b_radius, a_b_start,
-                      a_entries, a_vz, np.zeros((m, 3), np.int64), pitch, apexes, axis_b,
-                      cos_half, half_rad, max_range, no_basis, np.float64(1.0), no_start, no_free,
-                      no_coarse, no_coarse, no_free, one_g, opened)
-    keep = np.zeros(n_all, dtype=np.bool_)
-    for u in range(m):
-        keep[sel[u]] = b_sees[u]
-    out = np.empty((m, 2), dtype=np.int64)
-    out_start = np.zeros(g + 1, dtype=np.int64)
-    w = 0
-    for o in range(g):
-        for r in range(cstart[o], cstart[o + 1]):
-            if keep[r]:
-                out[w, 0] = cand[r, 0]
-                out[w, 1] = cand[r, 1]
-                w += 1
-        out_start[o + 1] = w
-    return out[:w].copy(), out_start
+        # copies, typed C-contiguous: the specialisation of `_placed_starts` the coarse
+        # stage compiles (slices would compile another; measured: 0.8 s of compiling for
+        # this kernel instead of 3.3 s)
+        out_start[o], _, t_start[o], targets[o] = placed_starts(
+            target[start[o]:start[o + 1]].copy(), col[start[o]:start[o + 1]].copy(), ncols,
+            b_start, e_col)
+        for r in range(ns):
+            s_centre[o, r, 0] = s_turned[r, 0] + origins[o, 0]
+            s_centre[o, r, 1] = s_turned[r, 1] + origins[o, 1]
+            s_centre[o, r, 2] = s_turned[r, 2]
+        for r in range(nb):
+            b_centre[o, r, 0] = b_turned[r, 0] + origins[o, 0]
+            b_centre[o, r, 1] = b_turned[r, 1] + origins[o, 1]
+            b_centre[o, r, 2] = b_turned[r, 2]
+    return out_start, t_start, targets, s_centre, b_centre
 
 
 def _c(a, dtype):
@@ -475,25 +421,31 @@ class OffsetStages:
 
 
 class PlainVisibility:
-    """The arguments of `offsets_visibility` for a visibility stage without occlusion ``st``
-    of preparation `prep`: fixed ones made once a key, ``args(k)`` per rotation index."""
+    """The visibility stage without occlusion ``st`` of preparation `prep` for every offset grid
+    of a rotation (`survivors`): what `mhvcsp.search.visibility.VisibilityStage.filter` does per
+    offset, with B's bricks, apex and axis turned once a rotation and the placed bricks' tables
+    of every offset made in one call (`offsets_placed_bricks`).
+
+    Not a kernel of its own: it calls the coarse stage's compiled `mhvcsp.search.cones.
+    any_in_placed_tree` once per offset and `mhvcsp.search.cones.any_in_cone_tree` once per
+    rotation. A kernel calling them would link their code and have LLVM optimise and generate
+    it again (issue 20's cold start: 5.6 CPU-s of compiling for some 0.1 s of Python calls on
+    the paper workload).
+    """
 
     def __init__(self, prep, st) -> None:
         problem = prep.problem
         vis = st.constraint
-        bricks = st.b_bricks
+        self.bricks = st.b_bricks
+        self.a_tree = st.a_tree.arrays()
         self.step_deg = float(problem.step_deg)
         self.pivot = np.asarray(problem.pivot, float)[:2]
+        self.apex_a = np.asarray(st.apex_a, dtype=np.float64)
+        self.axis_a = np.asarray(st.axis_a, dtype=np.float64)
         self.apex_b = np.asarray(st.apex_b, dtype=np.float64)
         self.axis_b = np.asarray(st.axis_b, dtype=np.float64)
-        self.centres = (_c(bricks.s_centre, np.float64), _c(bricks.centre, np.float64))
-        self.fixed = (
-            _c(bricks.s_radius, np.float64), _c(bricks.s_start, np.int64),
-            _c(bricks.radius, np.float64), _c(bricks.b_start, np.int64),
-            _c(bricks.e_col, np.int64), _c(bricks.e_v0, np.int64), _c(bricks.e_v1, np.int64),
-            _c(bricks.vz, np.int64), int(bricks.ncols), _c(st.apex_a, np.float64),
-            _c(st.axis_a, np.float64),
-            *(_c(a, a.dtype) for a in st.a_tree.arrays()))
+        self.centres = (np.asarray(self.bricks.s_centre, np.float64),
+                        np.asarray(self.bricks.centre, np.float64))
         self.cone = (float(np.cos(np.radians(vis.half_angle))),
                      float(np.radians(vis.half_angle)),
                      -1.0 if vis.max_range is None else float(vis.max_range))
@@ -501,14 +453,19 @@ class PlainVisibility:
         self.step = float(problem.step_xy)
         self.pitch = float(problem.pitch)
 
-    def args(self, k: int, origins: np.ndarray) -> tuple:
-        """`offsets_visibility`'s arguments after ``(target, col, start, cand, cstart)`` at
-        rotation index `k`, the offset grids' origins ``origins (g, 2)``: the turns of B's
-        bricks, apex and axis that `VisibilityStage.filter` makes per offset, made once."""
+    def survivors(self, target, col, start, cand, cstart, k: int,
+                  origins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The candidates ``cand[cstart[o]:cstart[o + 1]] (n, 2)`` of each offset grid ``o``
+        (origin ``origins[o] (2,)`` metres, B's whole column map ``target[start[o]:start[o +
+        1]], col[...]``, `offset_column_maps`) at rotation index `k` that the stage keeps:
+        ``(cand, cstart)``, in order. A's cone is tested per offset against that offset's
+        placed B, B's cone of every candidate A sees against A's tree in one call."""
         from ..geometry.placement import Pose, rotation_of
+        from .cones import any_in_cone_tree, any_in_placed_tree
 
         R = rotation_of(Pose(0.0, 0.0, k * self.step_deg).phi)
-        turned = []
+        g = len(cstart) - 1
+        turned = []   # `SourceBricks.placed_lazy`'s move, the origins added per offset
         for c in self.centres:
             t = c.copy()
             t[:, :2] = (c[:, :2] - self.pivot) @ R.T
@@ -517,9 +474,40 @@ class PlainVisibility:
         axis_b[:2] = axis_b[:2] @ R.T
         apex_b = self.apex_b.copy()
         apex_b[:2] = (self.apex_b[:2] - self.pivot) @ R.T
-        f = self.fixed
-        return (self.s, origins, turned[0], f[0], f[1], turned[1], *f[2:], apex_b, axis_b,
-                self.step, self.pitch, *self.cone)
+        cos_half, half, rmax = self.cone
+        bricks = self.bricks
+        out_start, t_start, targets, s_c, b_c = offsets_placed_bricks(
+            target, col, start, cstart, bricks.ncols, bricks.b_start, bricks.e_col, *turned,
+            origins)
+        filled = np.zeros((g, len(bricks.b_start) - 1), dtype=np.bool_)
+        shifts = np.zeros((len(cand), 3), dtype=np.int64)
+        shifts[:, :2] = cand * self.s
+        apex_a = np.repeat(self.apex_a[None], len(cand), axis=0)
+        a_sees = np.zeros(len(cand), dtype=np.bool_)
+        for o in range(g):
+            c0, c1 = int(cstart[o]), int(cstart[o + 1])
+            if c1 == c0:
+                continue
+            lazy = (filled[o], bricks.b_start, bricks.e_col, bricks.e_v0, bricks.e_v1,
+                    t_start[o], targets[o], target[start[o]:start[o + 1]])
+            a_sees[c0:c1] = any_in_placed_tree(
+                s_c[o], bricks.s_radius, bricks.s_start, b_c[o], bricks.radius,
+                out_start[o], np.empty((out_start[o][-1], 4), dtype=np.int64), bricks.vz,
+                lazy, shifts[c0:c1], self.pitch, apex_a[c0:c1], self.axis_a, cos_half, half,
+                rmax)
+        sel = np.flatnonzero(a_sees)
+        keep = np.zeros(len(cand), dtype=np.bool_)
+        if len(sel):
+            o = np.searchsorted(cstart, sel, side="right") - 1
+            apexes = np.empty((len(sel), 3))
+            apexes[:, 0] = apex_b[0] + (origins[o, 0] + cand[sel, 0] * self.step)
+            apexes[:, 1] = apex_b[1] + (origins[o, 1] + cand[sel, 1] * self.step)
+            apexes[:, 2] = apex_b[2]
+            keep[sel] = any_in_cone_tree(*self.a_tree, np.zeros((len(sel), 3), np.int64),
+                                         self.pitch, apexes, axis_b, cos_half, half, rmax)
+        kept = np.concatenate([[0], np.cumsum(keep)])
+        return (np.ascontiguousarray(cand[keep], dtype=np.int64),
+                np.ascontiguousarray(kept[cstart], dtype=np.int64))
 
 
 def evaluate_offsets(stages: OffsetStages, k: int, maps) -> list:
@@ -562,8 +550,7 @@ def evaluate_offsets(stages: OffsetStages, k: int, maps) -> list:
                           np.ascontiguousarray(listed[1], dtype=np.int64))
             if plan[0] == "visibility":
                 if len(listed[0]):
-                    listed = offsets_visibility(target, col, start, *listed,
-                                                *plan[1].args(k, stages.origins))
+                    listed = plan[1].survivors(target, col, start, *listed, k, stages.origins)
             else:
                 for args in plan[1]:
                     listed = offsets_fidelity(target, col, start, windows, *listed, *args)
