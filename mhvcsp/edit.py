@@ -151,7 +151,7 @@ COMPILE_SECONDS = {
     "search.finegrid.offset_column_maps": 0.80,
     "search.finegrid.offsets_interaction": 4.05,
     "search.finegrid.offsets_fidelity": 1.06,
-    "search.finegrid.offsets_placed_bricks": 0.90,
+    "search.finegrid.offsets_placed_bricks": 0.79,
     "choice.relative.transition": 2.28,
     "choice.relative._grid_cells": 0.27,
     "choice.margin._first_outside_kernel": 0.22,
