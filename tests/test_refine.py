@@ -284,6 +284,50 @@ def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
     assert survivors > 0 and (culled > 0 or not any(isinstance(c, Visibility) for c in extra))
 
 
+def test_placed_bricks_of_every_offset_equal_placed_lazy_of_each():
+    """`finegrid.offsets_placed_bricks` (B's placed-brick tables of the 16 offset grids of a
+    rotation in one call) against `cones.SourceBricks.placed_lazy` of each offset's column map:
+    the same brick starts, target lists and (bit for bit) centres; offsets without candidates
+    are left out."""
+    from mhvcsp.geometry.placement import Pose, rotation_of
+    from mhvcsp.search.finegrid import (OffsetPlacements, OffsetStages, PlainVisibility,
+                                        offsets_placed_bricks)
+    from mhvcsp.search.refine import offset_preparations
+
+    problem = _problem((Visibility(half_angle=60.0),))
+    g = search(problem, workers=1).group
+    region = fine_region(g.k[:1], g.i[:1], g.j[:1], problem.n_rotations)
+    _, subs, preps = offset_preparations(problem, region)
+    vis = [p[1] for p in OffsetStages(preps).plans if p and p[0] == "visibility"][0]
+    assert isinstance(vis, PlainVisibility)
+    bricks = vis.bricks
+    placements = OffsetPlacements(subs, preps[0].b.tables[None].footprint)
+    origins = np.ascontiguousarray([p.problem.grid_origin[:2] for p in preps], dtype=float)
+    k = region.rotations[1]
+    target, col, start = placements.maps(k)
+    R = rotation_of(Pose(0.0, 0.0, k * float(subs[0].step_deg)).phi)
+    turned = []
+    for c in (bricks.s_centre, bricks.centre):
+        t = np.array(c, dtype=float)
+        t[:, :2] = (c[:, :2] - vis.pivot) @ R.T
+        turned.append(t)
+    cstart = np.arange(len(start), dtype=np.int64)   # one candidate each but the last offset
+    cstart[-1] = cstart[-2]
+    out_start, t_start, targets, s_c, b_c = offsets_placed_bricks(
+        target, col, start, cstart, bricks.ncols, bricks.b_start, bricks.e_col, *turned,
+        origins)
+    assert len(out_start) == len(t_start) == len(targets) == len(start) - 1
+    for o in range(len(start) - 1):
+        if o == len(start) - 2:
+            assert len(out_start[o]) == len(t_start[o]) == len(targets[o]) == 0
+            continue
+        tree, lazy = bricks.placed_lazy(target[start[o]:start[o + 1]],
+                                        col[start[o]:start[o + 1]], R, vis.pivot, origins[o])
+        assert np.array_equal(out_start[o], tree.b_start) and tree.b_start[-1] > 0
+        assert np.array_equal(t_start[o], lazy[5]) and np.array_equal(targets[o], lazy[6])
+        assert np.array_equal(s_c[o], tree.s_centre) and np.array_equal(b_c[o], tree.b_centre)
+
+
 def test_refined_groups_come_back_from_forked_workers_through_shared_memory():
     """`search.handoff.hand_back` / `take_back`, as `edit.refine_keys` returns the refined
     groups from its workers: they come back equal, column by column and dtype, with the rest
