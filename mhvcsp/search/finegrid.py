@@ -314,12 +314,10 @@ def offsets_placed_bricks(target, col, start, cstart, ncols, b_start, e_col, s_t
     for o in range(g):
         if cstart[o + 1] == cstart[o]:
             continue
-        # copies, typed C-contiguous: the specialisation of `_placed_starts` the coarse
-        # stage compiles (slices would compile another; measured: 0.8 s of compiling for
-        # this kernel instead of 3.3 s)
+        # lists of `placed_starts`'s arrays, not rows of 2-d ones: row assignments cost
+        # 3.3 s of compiling instead of 0.8 s (measured)
         out_start[o], _, t_start[o], targets[o] = placed_starts(
-            target[start[o]:start[o + 1]].copy(), col[start[o]:start[o + 1]].copy(), ncols,
-            b_start, e_col)
+            target[start[o]:start[o + 1]], col[start[o]:start[o + 1]], ncols, b_start, e_col)
         for r in range(ns):
             s_centre[o, r, 0] = s_turned[r, 0] + origins[o, 0]
             s_centre[o, r, 1] = s_turned[r, 1] + origins[o, 1]
