@@ -4,6 +4,8 @@ against the own labelled surface), the sampled-segment check (`sees_reference` w
 the search's visibility stage agree, in both directions (A viewing B, B viewing A)."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -18,6 +20,22 @@ from mhvcsp.volumes.mhv import MHV
 P = 0.02
 STEP = 2 * P
 WINDOW = Window(i=(20, 30), j=(-14, 14))
+
+
+@functools.cache
+def _shim(name: str):
+    """A Python entry point of the helper `cones.<name>`, which the kernels call and which is
+    compiled without one (`cones._callee`): a compiled function calling it."""
+    from numba import njit
+
+    from mhvcsp.search import cones
+
+    fn = getattr(cones, name)
+
+    @njit
+    def call(*args):
+        return fn(*args)
+    return call
 
 
 def _pair(forearm_a: bool, forearm_b: bool):
@@ -227,6 +245,7 @@ def test_entry_hit_is_the_middle_of_the_first_run_of_seen_voxels(seed):
     depth bounds of the entry (`_free_range`) and without."""
     from mhvcsp.search import cones
 
+    entry_hit, free_range = _shim("_entry_hit"), _shim("_free_range")
     rng, p, apex, axis, half, free, (cmin, cmax, pad, G), K = _random_own_viewer(seed)
     cos_half = float(np.cos(np.radians(half)))
     a, x = tuple(apex), tuple(axis)
@@ -246,8 +265,8 @@ def test_entry_hit_is_the_middle_of_the_first_run_of_seen_voxels(seed):
                 ex = (entries[0, 0] + 0.5) * p
                 ey = (entries[0, 1] + 0.5) * p
                 er = 0.5 * (vz[-1] - vz[0]) * p * (1 + 1e-12)
-                bounds.append(cones._free_range(ex, ey, ez, er, a, basis, free.delta, K, cmin,
-                                                cmax, pad, G))
+                bounds.append(free_range(ex, ey, ez, er, a, basis, free.delta, K, cmin, cmax,
+                                         pad, G))
             for near, far in bounds:
                 seen = [cones._voxel_seen(0, v, 0, 0, 0, entries, vz, p, a, x, cos_half, rmax,
                                           basis, free.delta, start, fr) for v in range(n)]
@@ -259,8 +278,8 @@ def test_entry_hit_is_the_middle_of_the_first_run_of_seen_voxels(seed):
                             w += 1
                         want = (v + w - 1) // 2
                         break
-                got = cones._entry_hit(0, 0, 0, 0, entries, vz, p, a, x, cos_half, rmax, basis,
-                                       free.delta, start, fr, near, far)
+                got = entry_hit(0, 0, 0, 0, entries, vz, p, a, x, cos_half, rmax, basis,
+                                free.delta, start, fr, near, far)
                 assert got == want, (near, far, seen)
 
 
@@ -271,8 +290,8 @@ def test_free_range_bounds_the_free_depth_of_every_direction_into_the_sphere(see
     the free depth of the ray of every direction from the apex into the sphere, at spheres of
     every angular size (the inverse sines bounded from above below 0.5, exact above), the
     test directions drawn on the sphere's surface as well as inside it."""
-    from mhvcsp.search import cones
 
+    free_range, free_depth = _shim("_free_range"), _shim("free_depth")
     rng, p, apex, axis, _half, free, (cmin, cmax, pad, G), K = _random_own_viewer(seed)
     for _ in range(20):
         d = rng.normal(size=3)
@@ -280,14 +299,14 @@ def test_free_range_bounds_the_free_depth_of_every_direction_into_the_sphere(see
         dist = rng.uniform(0.05, 0.6)
         c = apex + dist * d / np.linalg.norm(d)
         rho = dist * float(rng.choice([0.01, 0.1, 0.45, 0.55, 0.9]))
-        lo, hi = cones._free_range(c[0], c[1], c[2], rho, apex, free.basis, free.delta, K,
-                                   cmin, cmax, pad, G)
+        lo, hi = free_range(c[0], c[1], c[2], rho, apex, free.basis, free.delta, K, cmin,
+                            cmax, pad, G)
         u = rng.normal(size=(300, 3))
         u /= np.linalg.norm(u, axis=1)[:, None]
         r = rho * np.where(np.arange(300) < 150, 1 - 1e-12, rng.uniform(0, 1, 300) ** (1 / 3))
         for q in c + u * r[:, None]:
             v = q - apex
-            f = cones.free_depth(v[0], v[1], v[2], free.basis, free.delta, free.start,
+            f = free_depth(v[0], v[1], v[2], free.basis, free.delta, free.start,
                                  free.free)
             assert lo <= f <= hi, (c, rho, q, lo, f, hi)
 

@@ -39,6 +39,9 @@ _WITNESS_REACH = 0.05  # metres: the tree kernel's witness keeps its free depth 
 # placed centres lie within sqrt(2)/2 voxel of their source centre moved rigidly; the translation
 # is quantised to 2**-20 voxel (`mhvcsp.geometry.placement.split_translation`): 0.75 covers both
 _GROW = 0.75
+# the helpers that only kernels call: no Python entry point (a wrapper unboxing every argument,
+# compiled with each signature and never used; tests call them through a compiled shim)
+_callee = njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -367,7 +370,7 @@ def _borrow_lazy(lazy):
             _borrow(lazy[4]), _borrow(lazy[5]), _borrow(lazy[6]), _borrow(lazy[7]))
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def _cone_trig(half_rad, margin):
     """4-tuple: cos and sin of ``half_rad + margin`` and of ``half_rad - margin``, what
     `_sphere` compares with (no inverse trigonometric function per sphere)."""
@@ -390,7 +393,7 @@ def _mat(m):
             (m[2, 0], m[2, 1], m[2, 2]))
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def _sphere(cx, cy, cz, rho, apex, axis, trig, max_range, margin, reach):
     """-1: the sphere is outside the cone (or out of range); 1: inside (and nearer than
     `reach`); 0: undecided. `trig` = `_cone_trig` ``(half_rad, margin)``.
@@ -457,7 +460,7 @@ def coarse_free(free, *, rings: int = 4, sectors: int = 128):
     return lo, hi, pad, G
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def free_depth(dx, dy, dz, basis, delta, start, free):
     """The free depth (metres) of the ray whose bin holds the direction ``(dx, dy, dz)``:
     `mhvcsp.geometry.rays.FreeDepths.bins` with the viewer's (placed) `basis` ``(3, 3)``."""
@@ -528,9 +531,9 @@ def _centre_code(cx, cy, cz, apex, axis, cos_half, max_range, occl, near, far):
     return 2
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range,
-               basis, delta, start, free, near=0.0, far=np.inf):
+               basis, delta, start, free, near, far):
     """A voxel of entry `e` that `_voxel_seen` accepts, or -1: the middle of the first run
     of accepted voxels (the next query, one grid step away, most likely accepts it too,
     where the first of the run lies at the edge of what is seen). ``near, far``: bounds of
@@ -559,7 +562,7 @@ def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_r
     return -1 if first < 0 else (first + w - 1) // 2
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def _free_range(cx, cy, cz, rho, apex, basis, delta, K, cmin, cmax, pad, G):
     """``(lo, hi)``: bounds of the free depth of every ray whose bin may hold a direction from
     the apex into the sphere, from the coarse map (`coarse_free`); ``(0, inf)`` when the sphere
@@ -613,7 +616,7 @@ def _free_range(cx, cy, cz, rho, apex, basis, delta, K, cmin, cmax, pad, G):
     return lo, hi
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def _occluded(cx, cy, cz, rho, apex, basis, delta, start, cmin, cmax, pad, G):
     """Is every centre of the sphere at least as far as the free depth of its ray?"""
     if cmin.shape[1] == 0:
@@ -626,7 +629,7 @@ def _occluded(cx, cy, cz, rho, apex, basis, delta, start, cmin, cmax, pad, G):
     return np.sqrt(dx * dx + dy * dy + dz * dz) - rho >= hi * (1 + 1e-12) + 1e-9
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def _first_in_cone(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range):
     """The first voxel of entry `e` whose centre is inside the cone (no occlusion), or -1."""
     cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
@@ -647,7 +650,7 @@ def _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex, axis, trig, m
                    apex, axis, trig, max_range, 1e-9, np.inf)
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz,
                pitch, apex, axis, cos_half, trig, max_range, basis, delta, start, free, cmin,
                cmax, pad, G, lazy):
@@ -673,7 +676,7 @@ def _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
             return -2, -1
         for e in range(lo, hi):
             v = _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                           max_range, basis, delta, start, free)
+                           max_range, basis, delta, start, free, 0.0, np.inf)
             if v >= 0:
                 return e, v
         return -1, -1
@@ -886,7 +889,7 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                     break
         if not found and last_e >= 0:
             v = _entry_hit(last_e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                           max_range, basis, delta, start, free)
+                           max_range, basis, delta, start, free, 0.0, np.inf)
             if v >= 0:
                 found = True
                 last_v = v
@@ -984,7 +987,7 @@ def _layer_mask(e, entries, vz):
     return zb, em
 
 
-@njit(cache=True, nogil=True, inline="always")
+@_callee
 def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
                 delta, start, free, tab, tlo):
     """`_entry_hit` (no z shift) answered from the memo: an entry's layers lie in one z-brick
@@ -995,8 +998,8 @@ def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range
     bits = _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half,
                      max_range, basis, delta, start, free, tab, tlo)
     if bits < 0:
-        return _entry_hit(e, s_x, s_y, 0, entries, vz, pitch, apex, axis, cos_half, max_range,
-                          basis, delta, start, free)
+        return _entry_hit(e, s_x, s_y, np.int64(0), entries, vz, pitch, apex, axis, cos_half,
+                          max_range, basis, delta, start, free, 0.0, np.inf)
     for v in range(v0, v1):
         if (bits >> (vz[v] - zb * BRICK)) & 1:
             w = v + 1
@@ -1006,7 +1009,7 @@ def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range
     return -1
 
 
-@njit(cache=True, nogil=True)
+@_callee
 def _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start, entries, vz, pitch, apex,
                 axis, cos_half, trig, max_range, basis, delta, start, free, cmin, cmax, pad, G,
                 tab, tlo):
