@@ -987,7 +987,7 @@ def _layer_mask(e, entries, vz):
     return zb, em
 
 
-@_callee
+@njit(cache=True, nogil=True, inline="always")
 def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
                 delta, start, free, tab, tlo):
     """`_entry_hit` (no z shift) answered from the memo: an entry's layers lie in one z-brick
