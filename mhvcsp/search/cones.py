@@ -27,7 +27,7 @@ from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_bricks",
            "any_in_cone_tree", "any_seen_in_cone_tree", "free_depth", "coarse_free",
-           "any_seen_from_table", "any_in_placed_tree", "all_open", "any_seen", "placed_starts"]
+           "any_seen_from_table", "any_in_placed_tree", "all_open", "placed_starts"]
 
 BRICK = 8
 SUPER = 4
@@ -1128,18 +1128,8 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
     return out
 
 
-# for compiled callers in other modules (`mhvcsp.search.finegrid.offsets_visibility`): inlined
-# calls of the kernels, not aliases (an alias would list their `ahead` signatures twice)
-@njit(cache=True, nogil=True, inline="always")
-def any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz, shifts,
-             pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta, start, free,
-             cmin, cmax, pad, G, lazy):
-    """`_any_seen` (the arguments of `any_in_placed_tree` and `any_seen_in_cone_tree`)."""
-    return _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
-                     shifts, pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta,
-                     start, free, cmin, cmax, pad, G, lazy)
-
-
+# for compiled callers in other modules (`mhvcsp.search.finegrid.offsets_placed_bricks`): an
+# inlined call of the kernel, not an alias (an alias would list its `ahead` signature twice)
 @njit(cache=True, nogil=True, inline="always")
 def placed_starts(txy, tsrc, ncols, b_start, e_col):
     """`_placed_starts` (what `SourceBricks.placed_lazy` starts from)."""
