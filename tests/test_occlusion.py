@@ -320,7 +320,7 @@ def test_free_range_bounds_the_free_depth_of_every_direction_into_the_sphere(see
     every angular size (the inverse sines bounded from above below 0.5, exact above), the
     test directions drawn on the sphere's surface as well as inside it."""
 
-    free_range, free_depth = _shim("_free_range"), _shim("free_depth")
+    free_range, free_depth = _shim("_free_range"), _shim("_free_depth")
     rng, p, apex, axis, _half, free, (cmin, cmax, pad, G), K = _random_own_viewer(seed)
     for _ in range(20):
         d = rng.normal(size=3)

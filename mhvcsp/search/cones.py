@@ -26,7 +26,7 @@ from ..jit import ahead
 from .kernels import centre_in_cone
 
 __all__ = ["ConeTree", "SourceBricks", "SeenTable", "tree_of_voxels", "source_bricks",
-           "any_in_cone_tree", "any_seen_in_cone_tree", "free_depth", "coarse_free",
+           "any_in_cone_tree", "any_seen_in_cone_tree", "coarse_free",
            "any_seen_from_table", "any_in_placed_tree", "all_open", "placed_starts"]
 
 BRICK = 8
@@ -461,7 +461,7 @@ def coarse_free(free, *, rings: int = 4, sectors: int = 128):
 
 
 @_callee
-def free_depth(dx, dy, dz, basis, delta, start, free):
+def _free_depth(dx, dy, dz, basis, delta, start, free):
     """The free depth (metres) of the ray whose bin holds the direction ``(dx, dy, dz)``:
     `mhvcsp.geometry.rays.FreeDepths.bins` with the viewer's (placed) `basis` ``(3, 3)``."""
     x = dx * basis[1][0] + dy * basis[1][1] + dz * basis[1][2]
@@ -499,7 +499,7 @@ def _voxel_seen_within(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_
         return True
     if d >= far:
         return False
-    return d < free_depth(dx, dy, dz, basis, delta, start, free)
+    return d < _free_depth(dx, dy, dz, basis, delta, start, free)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -551,7 +551,7 @@ def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_r
             dx = cx - apex[0]
             dy = cy - apex[1]
             dz = cz - apex[2]
-            code = 1 if np.sqrt(dx * dx + dy * dy + dz * dz) < free_depth(
+            code = 1 if np.sqrt(dx * dx + dy * dy + dz * dz) < _free_depth(
                 dx, dy, dz, basis, delta, start, free) else 0
         if first < 0:
             if code == 1:
@@ -808,7 +808,7 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
               pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta, start, free,
               cmin, cmax, pad, G, lazy):
     """`any_in_cone_tree` with occlusion: a centre counts only when it is also nearer than the
-    free depth of its ray (`free_depth` of the viewer's table ``basis, delta, start, free``;
+    free depth of its ray (`_free_depth` of the viewer's table ``basis, delta, start, free``;
     an empty `free` turns occlusion off). ``(n,) bool``.
 
     The column entry and the brick that answered the previous query are tried first
