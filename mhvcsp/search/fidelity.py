@@ -55,9 +55,9 @@ def signature_blocks(nz: int, tau: int) -> tuple[int, int, int, int]:
     """``(bz, bt, nzb, ntb)``: layers per block, frames per block and block counts for a field of
     `nz` layers over `tau` frames (``nzb * ntb <= 64``).
 
-    Four frame blocks by sixteen layer blocks: on the 9 paper keys the column pairs whose
-    signatures meet but that do not clash (each such pair costs its per-frame layer sets,
-    some 50 ns) cost `verify` about 7 % less than with eight by eight."""
+    Four frame blocks by sixteen layer blocks: on the 9 paper keys fewer column pairs whose
+    signatures meet do not clash (each such pair costs its per-frame layer sets, some 50 ns)
+    than with eight by eight: `verify` 4 % faster on the keys' 4,539 calls replayed."""
     ntb = max(1, min(int(tau), 4))
     nzb = 64 // ntb
     bz = max(1, -(-int(nz) // nzb))
