@@ -208,24 +208,78 @@ def _own_cone_scene(mhv: MHV, apex: np.ndarray, axis: np.ndarray, half_angle: fl
     radius = math.sqrt(3.0) / 2.0 * p
     rows = np.arange(len(ijk))
     if half_angle < 89.0:
-        v = [(ijk[:, a] + 0.5) * p - apex[a] for a in range(3)]
-        d = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        dot = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2]
-        near = (d <= radius + 1e-6) | (dot >= d * math.cos(math.radians(half_angle))
-                                       - 2.0 * radius - 1e-6)
-        if reach is not None:
-            near &= d - radius <= reach + 1e-6
-        rows = np.flatnonzero(near)
-    exposed = exposed_faces(mhv, rows)
-    rows, exposed = rows[exposed != 0], exposed[exposed != 0]
+        rows = _near_cone(mhv, apex, axis, math.cos(math.radians(half_angle)), radius, reach)
     centre = (ijk[rows] + 0.5) * p
     keep = _cone_keep(centre, radius, apex, axis, half_angle, reach)
-    vertices, faces, _, _, _ = exposed_quads(ijk[rows[keep]], exposed[keep], p)
+    rows, centre = rows[keep], centre[keep]
+    exposed = exposed_faces(mhv, rows)
+    out = exposed != 0
+    rows, exposed, centre = rows[out], exposed[out], centre[out]
+    vertices, faces, _, _, _ = exposed_quads(ijk[rows], exposed, p)
     box = mhv.bounds                     # the surface's: the extreme voxels are exposed
     bounds = np.stack([box[0].astype(np.float64) * p, (box[1] + 1).astype(np.float64) * p])
     scene = RayScene((vertices, faces), bounds=bounds)
-    scene.balls = (centre[keep], radius)
+    scene.balls = (centre, radius)
     return scene
+
+
+def _near_cone(mhv: MHV, apex: np.ndarray, axis: np.ndarray, cos_half: float, radius: float,
+               reach: float | None) -> np.ndarray:
+    """The rows of `mhv`'s voxels whose centre ``c`` (metres) has ``(c - apex) . axis >= |c -
+    apex| cos_half - 2 radius`` or lies within `radius` of the apex (and within ``reach +
+    radius``), with 1e-6 m to spare: `_own_cone_scene`'s bound (``cos_half >= 0``).
+
+    Its voxels are sorted (``i, j, k``), so the first and last of every `_BLOCK` rows bound
+    the block's box (the whole box's ``j`` or ``k`` range where ``i`` or ``i, j`` change
+    within it); a block whose ball about that box cannot pass (the ball's nearest distance
+    and largest dot product, 1e-9 m to spare) is passed over, and the voxels of the others
+    get the exact test."""
+    ijk, p = mhv.ijk, mhv.pitch
+    n = len(ijk)
+    first = np.arange(0, n, _BLOCK)
+    a = ijk[first].astype(np.int64)
+    b = ijk[np.minimum(first + _BLOCK, n) - 1].astype(np.int64)
+    same_i = a[:, 0] == b[:, 0]
+    same_ij = same_i & (a[:, 1] == b[:, 1])
+    box = mhv.bounds
+    lo = [a[:, 0], np.where(same_i, a[:, 1], box[0, 1]), np.where(same_ij, a[:, 2], box[0, 2])]
+    hi = [b[:, 0], np.where(same_i, b[:, 1], box[1, 1]), np.where(same_ij, b[:, 2], box[1, 2])]
+    c = [(lo[i] + hi[i] + 1) * (0.5 * p) - apex[i] for i in range(3)]
+    e = [(hi[i] - lo[i]) * (0.5 * p) for i in range(3)]
+    rho = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    near = np.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) - rho
+    dot = c[0] * axis[0] + c[1] * axis[1] + c[2] * axis[2] + rho
+    slack = 1e-6 + 1e-9
+    maybe = (near <= radius + slack) | (dot >= near * cos_half - 2.0 * radius - slack)
+    if reach is not None:
+        maybe &= near - radius <= reach + slack
+    rows = (first[maybe][:, None] + np.arange(_BLOCK)).reshape(-1)
+    rows = rows[rows < n]
+    v = []
+    for i in range(3):
+        x = ijk[rows, i] + 0.5
+        x *= p
+        x -= apex[i]
+        v.append(x)
+    d = v[0] * v[0]
+    d += v[1] * v[1]
+    d += v[2] * v[2]
+    np.sqrt(d, out=d)
+    dot = v[0] * axis[0]
+    dot += v[1] * axis[1]
+    dot += v[2] * axis[2]
+    bound = d * cos_half
+    bound -= 2.0 * radius
+    bound -= 1e-6
+    keep = dot >= bound
+    keep |= d <= radius + 1e-6
+    if reach is not None:
+        d -= radius
+        keep &= d <= reach + 1e-6
+    return rows[keep]
+
+
+_BLOCK = 16
 
 
 def cone_spacing(pitch: float, distance: float) -> float:
@@ -260,9 +314,10 @@ def cone_rings(half_angle: float, spacing: float) -> tuple[float, np.ndarray]:
     h = math.radians(float(half_angle))
     K = max(1, math.ceil(h / spacing))
     delta = h / K
-    m = [1] + [max(3, math.ceil(2.0 * math.pi * math.sin(min(k * delta + delta / 2, math.pi / 2))
-                                / delta)) for k in range(1, K + 1)]
-    return delta, np.array(m, dtype=np.int64)
+    theta = np.minimum(np.arange(1, K + 1) * delta + delta / 2, math.pi / 2)
+    m = np.ones(K + 1, dtype=np.int64)
+    m[1:] = np.maximum(3, np.ceil(2.0 * math.pi * np.sin(theta) / delta))
+    return delta, m
 
 
 def cone_directions(axis: np.ndarray, half_angle: float, spacing: float,
@@ -290,11 +345,17 @@ def _ring_directions(basis: np.ndarray, delta: float, m: np.ndarray,
         start = np.append(0, np.cumsum(m))
         k = np.searchsorted(start, rays, side="right") - 1
         j = rays - start[k]
-    theta = k * delta
-    psi = (j + 0.5 * (k % 2)) * (2.0 * math.pi / m[k])
-    st = np.sin(theta)
-    return (np.cos(theta)[:, None] * axis + (st * np.cos(psi))[:, None] * u
-            + (st * np.sin(psi))[:, None] * v)
+    # per ring: ``theta_k = k delta``, its sine and cosine, the azimuth step and offset (the
+    # same values as computed per ray)
+    ring = np.arange(len(m))
+    theta = ring * delta
+    ct, st = np.cos(theta)[k], np.sin(theta)[k]
+    psi = (j + (0.5 * (ring % 2))[k]) * (2.0 * math.pi / m)[k]
+    cp, sp = st * np.cos(psi), st * np.sin(psi)
+    out = np.empty((len(k), 3))
+    for a in range(3):
+        out[:, a] = ct * axis[a] + cp * u[a] + sp * v[a]
+    return out
 
 
 @dataclass(frozen=True)

@@ -438,16 +438,22 @@ def coarse_free(free, *, rings: int = 4, sectors: int = 128):
     K = len(m) - 1
     G = max(1, int(rings))
     nb = (K + G) // G
-    k = np.repeat(np.arange(K + 1), m)
-    j = np.arange(len(k)) - np.repeat(free.start[:-1], m)
-    psi = (j + 0.5 * (k % 2)) * (2.0 * np.pi / m[k])
-    sec = np.floor(psi / (2.0 * np.pi) * sectors).astype(np.int64) % sectors
-    cell = (k // G) * sectors + sec
+    ring = np.arange(K + 1)
+    # per ray ``psi = (j + (k mod 2) / 2) 2 pi / m_k`` from per-ring values (the same numbers);
+    # ``0 <= psi < 2 pi``, so its sector ``floor(psi / (2 pi) sectors)`` is in [0, sectors)
+    j = np.arange(int(free.start[-1])) - np.repeat(free.start[:-1], m)
+    psi = (j + np.repeat(0.5 * (ring % 2), m)) * np.repeat(2.0 * np.pi / m, m)
+    psi /= 2.0 * np.pi
+    psi *= sectors
+    cell = psi.astype(np.int64)
+    cell += np.repeat((ring // G) * sectors, m)
     cmin = np.full(nb * sectors, np.inf)
     cmax = np.zeros(nb * sectors)
     np.minimum.at(cmin, cell, free.free)
     np.maximum.at(cmax, cell, free.free)
-    pad = np.array([np.pi / m[b * G:(b + 1) * G].min() for b in range(nb)])
+    mb = np.full(nb * G, np.iinfo(np.int64).max)
+    mb[:K + 1] = m
+    pad = np.pi / mb.reshape(nb, G).min(axis=1)
     # sparse tables over the circular sectors: level L holds the min / max of 2**L sectors
     levels = max(1, int(sectors).bit_length())
     lo = np.empty((levels, nb, sectors))
@@ -455,8 +461,10 @@ def coarse_free(free, *, rings: int = 4, sectors: int = 128):
     lo[0], hi[0] = cmin.reshape(nb, sectors), cmax.reshape(nb, sectors)
     for L in range(1, levels):
         h = 1 << (L - 1)
-        lo[L] = np.minimum(lo[L - 1], np.roll(lo[L - 1], -h, axis=1))
-        hi[L] = np.maximum(hi[L - 1], np.roll(hi[L - 1], -h, axis=1))
+        for table, op in ((lo, np.minimum), (hi, np.maximum)):
+            a, out = table[L - 1], table[L]           # out = op(a, a rolled by -h sectors)
+            op(a[:, :sectors - h], a[:, h:], out=out[:, :sectors - h])
+            op(a[:, sectors - h:], a[:, :h], out=out[:, sectors - h:])
     return lo, hi, pad, G
 
 
