@@ -421,3 +421,91 @@ def test_free_depths_of_an_mhv_are_those_of_its_whole_labelled_surface(seed):
     want = rays.free_depths(apex, axis, labelled_surface(own), **kw)
     np.testing.assert_array_equal(got.start, want.start)
     np.testing.assert_array_equal(got.free.view(np.uint64), want.free.view(np.uint64))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_near_cone_keeps_the_voxels_of_the_per_voxel_bound(seed):
+    """`rays._near_cone` (blocks of sorted rows culled by a ball about their box, then the exact
+    test) keeps exactly the rows that the bound written out per voxel keeps, in order, on random
+    own volumes (tall columns and scattered voxels, so blocks within a column, across columns
+    and across ``i``), apexes inside and outside, half-angles and ranges."""
+    import math
+
+    from mhvcsp.geometry import rays
+
+    rng = np.random.default_rng(seed)
+    p = 0.02
+    own = _head_and_blobs(rng, p, 30, 400, 20, 6)
+    apex = rng.uniform(-25.0, 25.0, 3) * p
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    half = float(rng.choice([2.0, 20.0, 40.0, 70.0, 88.0]))
+    reach = None if rng.random() < 0.5 else float(rng.uniform(0.02, 0.6))
+    radius = math.sqrt(3.0) / 2.0 * p
+    cos_half = math.cos(math.radians(half))
+    c = (own.ijk + 0.5) * p - apex
+    d = np.sqrt(c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1] + c[:, 2] * c[:, 2])
+    dot = c[:, 0] * axis[0] + c[:, 1] * axis[1] + c[:, 2] * axis[2]
+    want = (d <= radius + 1e-6) | (dot >= d * cos_half - 2.0 * radius - 1e-6)
+    if reach is not None:
+        want &= d - radius <= reach + 1e-6
+    got = rays._near_cone(own, apex, axis, cos_half, radius, reach)
+    np.testing.assert_array_equal(got, np.flatnonzero(want))
+
+
+def test_ring_directions_are_the_per_ray_formula():
+    """`rays._ring_directions` (trigonometry once per ring) gives, bit for bit, ray ``j`` of ring
+    ``k`` at ``cos(k delta) axis + sin(k delta) (cos(psi) u + sin(psi) v)``, ``psi = (j + (k mod
+    2) / 2) 2 pi / m_k``, for all rays and for a subset."""
+    from mhvcsp.geometry import rays
+
+    rng = np.random.default_rng(3)
+    basis = rays.cone_basis(rng.normal(size=3))
+    delta, m = rays.cone_rings(40.0, rays.cone_spacing(0.01, 1.5))
+    k = np.repeat(np.arange(len(m)), m)
+    j = np.arange(len(k)) - np.repeat(np.cumsum(m) - m, m)
+    psi = (j + 0.5 * (k % 2)) * (2.0 * np.pi / m[k])
+    st = np.sin(k * delta)
+    want = (np.cos(k * delta)[:, None] * basis[0] + (st * np.cos(psi))[:, None] * basis[1]
+            + (st * np.sin(psi))[:, None] * basis[2])
+    np.testing.assert_array_equal(rays._ring_directions(basis, delta, m), want)
+    some = np.sort(rng.choice(len(k), 500, replace=False))
+    np.testing.assert_array_equal(rays._ring_directions(basis, delta, m, some), want[some])
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_coarse_free_is_the_min_and_max_per_ring_block_and_sector_run(seed):
+    """`cones.coarse_free` against loops: level ``L`` of ``cmin``/``cmax`` is the smallest and
+    largest free depth of the rays of ring block ``b`` whose azimuth ``psi`` lies in sectors
+    ``s .. s + 2**L - 1`` (circularly), ``inf``/0 where there is none, and ``pad`` is ``pi``
+    over the block's smallest ray count, on random tables (misses as ``inf``)."""
+    from mhvcsp.geometry import rays
+    from mhvcsp.search import cones
+
+    rng = np.random.default_rng(seed)
+    delta, m = rays.cone_rings(float(rng.uniform(5.0, 60.0)), float(rng.uniform(0.02, 0.2)))
+    start = np.append(0, np.cumsum(m)).astype(np.int64)
+    free = rng.uniform(0.1, 2.0, int(start[-1]))
+    free[rng.random(len(free)) < 0.3] = np.inf
+    table = rays.FreeDepths(np.zeros(3), np.eye(3), delta, start, free, 0.0)
+    G, sectors = int(rng.integers(1, 5)), int(rng.choice([8, 12, 128]))
+    lo, hi, pad, g = cones.coarse_free(table, rings=G, sectors=sectors)
+    K = len(m) - 1
+    nb = (K + G) // G
+    assert g == G and lo.shape == hi.shape == (sectors.bit_length(), nb, sectors)
+    cell_lo = np.full((nb, sectors), np.inf)
+    cell_hi = np.zeros((nb, sectors))
+    for k in range(K + 1):
+        for j in range(m[k]):
+            s = int(np.floor((j + 0.5 * (k % 2)) * (2.0 * np.pi / m[k]) / (2.0 * np.pi)
+                             * sectors)) % sectors
+            f = free[start[k] + j]
+            cell_lo[k // G, s] = min(cell_lo[k // G, s], f)
+            cell_hi[k // G, s] = max(cell_hi[k // G, s], f)
+    for L in range(lo.shape[0]):
+        run = (np.arange(sectors)[:, None] + np.arange(1 << L)) % sectors
+        np.testing.assert_array_equal(lo[L], cell_lo[:, run].min(axis=2))
+        np.testing.assert_array_equal(hi[L], cell_hi[:, run].max(axis=2))
+    np.testing.assert_array_equal(pad, [np.pi / m[b * G:(b + 1) * G].min() for b in range(nb)])
