@@ -198,8 +198,9 @@ def _own_cone_scene(mhv: MHV, apex: np.ndarray, axis: np.ndarray, half_angle: fl
 
     A ball ``(c, r)`` that `_cone_keep` keeps has ``(c - apex) . axis >= |c - apex| cos(half) -
     2 r`` (its angle from the axis is at most ``half + asin(r / |c - apex|)``, below 180
-    degrees), a test of products and one square root: only the voxels that pass it have their
-    exposed faces looked up (`exposed_faces`), and the exposed ones `_cone_keep`'s exact test.
+    degrees), a test of products and one square root (`_near_cone`, by blocks of rows first):
+    only the voxels that pass it get `_cone_keep`'s exact test, and only those it keeps have
+    their exposed faces looked up (`exposed_faces`).
     """
     ijk = mhv.ijk
     if len(ijk) == 0:
