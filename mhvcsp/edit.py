@@ -148,8 +148,6 @@ COMPILE_SECONDS = {
     "search.cones._placed_starts": 0.00,
     "search.cones._any_seen": 4.83,
     "search.cones.any_seen_from_table": 4.28,
-    "search.finegrid.offset_column_maps": 0.81,
-    "search.finegrid.offsets_interaction": 3.84,
     "search.finegrid.offsets_fidelity": 1.03,
     "search.finegrid.offsets_placed_bricks": 0.69,
     "choice.relative.transition": 2.22,

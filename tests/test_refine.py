@@ -239,12 +239,12 @@ def _per_offset(preps, placements, k):
          "visibility-range", "visibility-occlusion"])
 def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
     """`finegrid.evaluate_offsets` (the interaction and fidelity stages of all 16 offset grids
-    of a rotation in one compiled call each) against `cascade.evaluate_rotation` of each offset
-    grid alone: the same counts per stage and the same survivors in the same order, at
-    rotations wrapping round 0, for every per-frame mode and the pairs mode, and under every
-    choice between the interaction's exact methods (votes or runs; bad pairs by runs or by
-    verifying each candidate), forced through the cost estimates; the visibility stage
-    batched too without occlusion (`finegrid.PlainVisibility`), offset by offset with."""
+    of a rotation batched, their arguments made once a key) against `cascade.evaluate_rotation`
+    of each offset grid alone: the same counts per stage and the same survivors in the same
+    order, at rotations wrapping round 0, for every per-frame mode and the pairs mode, and
+    under every choice between the interaction's exact methods (votes or runs; bad pairs by
+    runs or by verifying each candidate), forced through the cost estimates; the visibility
+    stage batched too without occlusion (`finegrid.PlainVisibility`), offset by offset with."""
     from mhvcsp.search.finegrid import OffsetPlacements, OffsetStages, evaluate_offsets
     from mhvcsp.search.refine import offset_preparations
 

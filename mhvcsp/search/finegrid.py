@@ -3,19 +3,22 @@
 The fine grid is searched as ``factor**2`` grids of the coarse pitch (`mhvcsp.search.refine`),
 each placing B per rotation at its own grid origin. The origins differ by fractions of a voxel,
 so every offset has its own column map; they share the rotation, the source columns and the
-pivot, and are made here in one compiled pass per rotation (`offset_column_maps`) instead of
-``factor**2`` calls of `mhvcsp.geometry.placement.place_columns`, each one the same as that
-call's (`column_targets`, then the integer shift).
+pivot, and are made here per rotation (`offset_column_maps`), each one the same as
+`mhvcsp.geometry.placement.place_columns`'s (`column_targets`).
 
 The cascade's stages are then applied to all offset grids of the rotation together
 (`evaluate_offsets`): the interaction stage (`offsets_interaction`) and the fidelity stage
-(`offsets_fidelity`, one call per field) in one compiled call each, which runs per offset
-what the stage's ``filter`` runs (the same kernels, the same choices between exact methods),
-so the per-call and Python work is paid once a rotation instead of once an offset; the
-visibility stage without occlusion (`PlainVisibility`) with B's turns made once a rotation and
-the coarse stage's kernels called per offset; any other stage is applied offset by offset
-through its ``filter``. The survivors are the same, in the
-same order, as `mhvcsp.search.cascade.evaluate_rotation` of each offset's preparation.
+(`offsets_fidelity`, one call per field) with their tables' arguments made once a key, which
+run per offset what the stage's ``filter`` runs (the same kernels, the same choices between
+exact methods); the visibility stage without occlusion (`PlainVisibility`) with B's apex and
+axis turned once a rotation; any other stage is applied offset by offset through its
+``filter``. The survivors are the same, in the same order, as
+`mhvcsp.search.cascade.evaluate_rotation` of each offset's preparation.
+
+Nothing here is a kernel: the coarse search's compiled kernels are called once per offset grid.
+Kernels looping over the offsets linked those kernels' code and had LLVM optimise and generate
+it again: 6.4 CPU-s of the cold start's compiling (issue 20) for about 0.1 s of Python calls a
+paper edit.
 """
 from __future__ import annotations
 
@@ -24,7 +27,8 @@ from numba import njit
 
 from ..geometry.columnmap import column_targets
 from ..jit import ahead
-from .bits import bits_to_list, column_runs, layer_runs, meet_frames, meet_groups
+from .bits import (bits_to_list, column_runs, layer_runs, mask_to_bits, meet_frames,
+                   meet_groups)
 from .columns import Placer
 from .cones import placed_starts
 from .fidelity import TILE, placed_signatures, verify
@@ -36,38 +40,21 @@ __all__ = ["offset_column_maps", "OffsetPlacements", "GivenPlacer", "offsets_int
            "evaluate_offsets"]
 
 
-@ahead("(float64[:, ::1], float64, float64, float64, float64, float64[:, ::1], int64[:, ::1], "
-       "float64, float64)", stage="refine")
-@njit(cache=True, nogil=True)
 def offset_column_maps(cols, r00, r01, r10, r11, frac, shift, c0, c1):
     """`column_targets` of source columns ``cols (n, 2)`` at each fraction ``frac (g, 2)``,
     shifted by ``shift (g, 2)`` voxels: what `place_columns` returns at each of ``g`` origins.
 
     Returns ``(target (m, 2) int64, col (m,) int64, start (g + 1,) int64)``: origin ``o``'s
-    map is rows ``start[o]:start[o + 1]``.
+    map is rows ``start[o]:start[o + 1]``. One call of the coarse search's compiled
+    `column_targets` per origin (a kernel looping over them linked its code again: 0.81 CPU-s
+    of compiling for some 10 ms of calls on the paper workload).
     """
-    g = frac.shape[0]
-    none = np.int64(0)   # no whole-column shift there (added below); typed int64, not literal
-    maps = []
-    total = 0
-    for o in range(g):
-        t, c = column_targets(cols, r00, r01, r10, r11, frac[o, 0], frac[o, 1], c0, c1, none,
-                              none)
-        maps.append((t, c))
-        total += t.shape[0]
-    target = np.empty((total, 2), dtype=np.int64)
-    col = np.empty(total, dtype=np.int64)
-    start = np.zeros(g + 1, dtype=np.int64)
-    q = 0
-    for o in range(g):
-        t, c = maps[o]
-        for r in range(t.shape[0]):
-            target[q, 0] = t[r, 0] + shift[o, 0]
-            target[q, 1] = t[r, 1] + shift[o, 1]
-            col[q] = c[r]
-            q += 1
-        start[o + 1] = q
-    return target, col, start
+    maps = [column_targets(cols, r00, r01, r10, r11, float(f0), float(f1), c0, c1, int(s0),
+                           int(s1))
+            for (f0, f1), (s0, s1) in zip(frac.tolist(), shift.tolist())]
+    start = np.zeros(len(maps) + 1, dtype=np.int64)
+    start[1:] = np.cumsum([len(t) for t, _ in maps])
+    return (np.concatenate([t for t, _ in maps]), np.concatenate([c for _, c in maps]), start)
 
 
 class OffsetPlacements:
@@ -125,18 +112,17 @@ class GivenPlacer(Placer):
         return self._given
 
 
-_INTERACTION_SIG = (
-    "(int64[:, ::1], int64[::1], int64[::1], int64[:, ::1], int64[::1], int64[::1], int64, "
-    "int64, int64, int64, uint64[:, :, ::1], int64[::1], int64[::1], int64[:, ::1], "
-    "int64[:, ::1], int64[:, ::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], "
-    "float64[::1], int64[::1], int64[::1], int64[::1], uint64[:, ::1], int64[:, ::1], int64, "
-    "int64[:, ::1], int64[::1], int64[::1], uint64[:, :, :, ::1], int64[::1], uint64[:, ::1], "
-    "uint64[:, :, :, ::1], uint64[::1], int64[:, ::1], int64[:, ::1], int64[::1], int64[::1], "
-    "int64[::1], int64[:, ::1], int64[:, ::1])")
+def _concat(parts) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows (n, 2) int64, start (len(parts) + 1,) int64)``: the candidate lists `parts`."""
+    start = np.zeros(len(parts) + 1, dtype=np.int64)
+    start[1:] = np.cumsum([len(q) for q in parts])
+    if not len(parts):
+        return np.zeros((0, 2), np.int64), start
+    return np.ascontiguousarray(np.concatenate(parts), dtype=np.int64), start
 
 
 @njit(cache=True, nogil=True)
-def _concat(parts, n_parts):
+def _concat_rows(parts, n_parts):
     """``(rows (n, 2) int64, start (n_parts + 1,) int64)``: the candidate lists `parts`."""
     start = np.zeros(n_parts + 1, dtype=np.int64)
     for o in range(n_parts):
@@ -150,19 +136,6 @@ def _concat(parts, n_parts):
     return out, start
 
 
-@njit(cache=True, nogil=True)
-def _runs_cost(counts, b_start, nz):
-    """Pairs of runs met (`mhvcsp.search.interaction`'s estimate): ``counts (ng, nz)`` runs of
-    A's field per (group, layer) times B's runs there."""
-    total = 0.0
-    for g in range(counts.shape[0]):
-        for z in range(nz):
-            total += counts[g, z] * float(b_start[g * nz + z + 1] - b_start[g * nz + z])
-    return total
-
-
-@ahead(_INTERACTION_SIG, stage="refine")
-@njit(cache=True, nogil=True)
 def offsets_interaction(target, col, start, windows, part_of, fbox, s, mode, z0, nz,
                         colbits, word_start, words, good_runs, good_start, bad_runs, bad_start,
                         good_counts, bad_counts, costs, col_start, vz, vg, vf, a_xy, a_z0,
@@ -178,77 +151,67 @@ def offsets_interaction(target, col, start, windows, part_of, fbox, s, mode, z0,
     `mode` uses ``t_*`` and ``frame_*`` (`InteractionData.b_frames`, ``frame_runs``), mode 0
     the layer bits ``colbits, word_start, words``. Returns ``(cand (n, 2) int64, cstart
     (g + 1,) int64)``: offset ``o``'s survivors, in ``(i, j)`` order, are rows
-    ``cstart[o]:cstart[o + 1]``."""
-    g = windows.shape[0]
+    ``cstart[o]:cstart[o + 1]``.
+
+    Not a kernel: it calls the coarse stage's compiled kernels once per offset grid. A kernel
+    calling them linked their code and had LLVM optimise and generate it again (3.84 CPU-s of
+    compiling, issue 20's cold start)."""
+    from .bits import full_bits
+
     parts = []
-    full_word = np.uint64(0xFFFFFFFFFFFFFFFF)
-    for o in range(g):
-        i0, i1, j0, j1 = windows[o, 0], windows[o, 1], windows[o, 2], windows[o, 3]
+    m = start.tolist()
+    x0, y0, nx, ny = fbox.tolist()
+    x1, y1 = x0 + nx - 1, y0 + ny - 1
+    c_votes, c_runs, c_column, c_voxel = costs.tolist()
+    # runs of B per (group, layer) times the field's: integers, so the sums are exact
+    good_flat, bad_flat = good_counts.ravel(), bad_counts.ravel()
+    rows = np.ones(int(max(1, (windows[:, 1] - windows[:, 0] + 1).max())), dtype=np.bool_)
+    n_vz = vz.shape[0]
+    for o, (i0, i1, j0, j1) in enumerate(windows.tolist()):
         if i0 > i1 or j0 > j1:
-            parts.append(np.empty((0, 2), dtype=np.int64))
+            parts.append(np.zeros((0, 2), dtype=np.int64))
             continue
-        ptxy, psrc = restrict_columns_within(
-            target[start[o]:start[o + 1]], col[start[o]:start[o + 1]], part_of,
-            fbox[0] - s * i1, fbox[0] + fbox[2] - 1 - s * i0,
-            fbox[1] - s * j1, fbox[1] + fbox[3] - 1 - s * j0)
-        ni = i1 - i0 + 1
-        nj = j1 - j0 + 1
-        nw = max(1, (nj + 63) // 64)
+        ptxy, psrc = restrict_columns_within(target[m[o]:m[o + 1]], col[m[o]:m[o + 1]], part_of,
+                                             x0 - s * i1, x1 - s * i0, y0 - s * j1, y1 - s * j0)
+        ni, nj = i1 - i0 + 1, j1 - j0 + 1
         win_lo = np.array([i0, j0], dtype=np.int64)
-        within = np.full((ni, nw), full_word, dtype=np.uint64)
-        if nj % 64:
-            for i in range(ni):
-                within[i, nw - 1] = (np.uint64(1) << np.uint64(nj % 64)) - np.uint64(1)
         check = False
         if mode != 0:
             b_runs, b_start = column_runs(ptxy, psrc, t_col_start, t_vz, t_frame,
                                           frame_start.shape[0], z0, nz)
-            hits = meet_frames(within, frame_runs, frame_start, z0, b_runs, b_start, z0, nz,
-                               mode == 1, s, win_lo)
+            hits = meet_frames(full_bits(ni, nj), frame_runs, frame_start, z0, b_runs, b_start,
+                               z0, nz, mode == 1, s, win_lo)
         else:
             b_runs, b_start = layer_runs(ptxy, psrc, colbits, word_start, words, nz)
-            if costs[0] < costs[1] * _runs_cost(good_counts, b_start, nz):
-                voted = vote_candidates(ptxy, psrc, col_start, vz, vg, a_xy, a_z0,
-                                        layer_group_start, good_groups, good_gstart, s, win_lo,
-                                        np.ones((ni, nj), dtype=np.bool_))
-                good = np.zeros((ni, nw), dtype=np.uint64)
-                for i in range(ni):
-                    for j in range(nj):
-                        if voted[i, j]:
-                            good[i, j >> 6] |= np.uint64(1) << np.uint64(j & 63)
+            b_counts = np.diff(b_start)
+            if c_votes < c_runs * float(good_flat @ b_counts):
+                good = mask_to_bits(vote_candidates(
+                    ptxy, psrc, col_start, vz, vg, a_xy, a_z0, layer_group_start, good_groups,
+                    good_gstart, s, win_lo, np.ones((ni, nj), dtype=np.bool_)))
             else:
-                good = np.zeros((ni, nw), dtype=np.uint64)
-                meet_groups(good, np.ones(ni, dtype=np.bool_), good_runs, good_start, z0,
-                            b_runs, b_start, z0, nz, s, win_lo)
-                for i in range(ni):
-                    for w in range(nw):
-                        good[i, w] &= within[i, w]
-            n_good = 0
-            alive = np.zeros(ni, dtype=np.bool_)
-            for i in range(ni):
-                for w in range(nw):
-                    m = good[i, w]
-                    if m != 0:
-                        alive[i] = True
-                    while m != 0:
-                        m &= m - np.uint64(1)
-                        n_good += 1
-            bad_cost = costs[1] * _runs_cost(bad_counts, b_start, nz)
-            if float(n_good) * (costs[2] * ptxy.shape[0] + costs[3] * vz.shape[0]) < bad_cost:
+                good = np.zeros((ni, (nj + 63) // 64), dtype=np.uint64)
+                meet_groups(good, rows[:ni], good_runs, good_start, z0, b_runs, b_start, z0, nz,
+                            s, win_lo)
+                if nj % 64:
+                    good[:, -1] &= np.uint64((1 << (nj % 64)) - 1)
+            n_good = int(np.bitwise_count(good).sum())
+            if (float(n_good) * (c_column * ptxy.shape[0] + c_voxel * n_vz)
+                    < c_runs * float(bad_flat @ b_counts)):
                 hits = good
                 check = True
             else:
-                bad = np.zeros((ni, nw), dtype=np.uint64)
-                meet_groups(bad, alive, bad_runs, bad_start, z0, b_runs, b_start, z0, nz, s,
-                            win_lo)
-                hits = good & ~bad
+                bad = np.zeros_like(good)
+                meet_groups(bad, good.any(axis=1), bad_runs, bad_start, z0, b_runs, b_start, z0,
+                            nz, s, win_lo)
+                good &= ~bad
+                hits = good
         cand = bits_to_list(hits, win_lo)
-        if check and cand.shape[0]:
+        if check and len(cand):
             cand = keep_rows(cand, verify_interaction(
                 cand, ptxy, psrc, col_start, vz, vg, vf, gfield, org, badmask, ffield, mode,
                 full, s, zlo, zhi))
         parts.append(cand)
-    return _concat(parts, g)
+    return _concat(parts)
 
 
 @ahead("(int64[:, ::1], int64[::1], int64[::1], int64[:, ::1], int64[:, ::1], int64[::1], "
@@ -284,7 +247,7 @@ def offsets_fidelity(target, col, start, windows, cand, cstart, part_of, fbox, s
         parts.append(keep_rows(c, verify(c, s, shift, image, tiles, extent, sup, sup_extent,
                                          b_src, b_colf, b_layers, a_sig, a_win, a_win2, a_index,
                                          a_cf, a_layers)))
-    return _concat(parts, g)
+    return _concat_rows(parts, g)
 
 
 @ahead("(int64[:, ::1], int64[::1], int64[::1], int64[::1], int64, int64[::1], int64[::1], "
@@ -436,14 +399,14 @@ class PlainVisibility:
         vis = st.constraint
         self.bricks = st.b_bricks
         self.a_tree = st.a_tree.arrays()
+        self.centres = (np.asarray(self.bricks.s_centre, np.float64),
+                        np.asarray(self.bricks.centre, np.float64))
         self.step_deg = float(problem.step_deg)
         self.pivot = np.asarray(problem.pivot, float)[:2]
         self.apex_a = np.asarray(st.apex_a, dtype=np.float64)
         self.axis_a = np.asarray(st.axis_a, dtype=np.float64)
         self.apex_b = np.asarray(st.apex_b, dtype=np.float64)
         self.axis_b = np.asarray(st.axis_b, dtype=np.float64)
-        self.centres = (np.asarray(self.bricks.s_centre, np.float64),
-                        np.asarray(self.bricks.centre, np.float64))
         self.cone = (float(np.cos(np.radians(vis.half_angle))),
                      float(np.radians(vis.half_angle)),
                      -1.0 if vis.max_range is None else float(vis.max_range))
