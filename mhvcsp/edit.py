@@ -101,6 +101,7 @@ COMPILE_SECONDS = {
     "inputs.plykernel.decode_triangles": 1.76,
     "inputs.plykernel.has_area": 0.17,
     "inputs.plykernel.decode_moments": 2.39,
+    "inputs.plykernel.transform_in_place": 0.05,
     "volumes.voxel._raster3": 2.45,
     "volumes.voxel._maybe_duplicates": 0.71,
     "volumes.voxel._bucket": 0.50,
@@ -171,14 +172,27 @@ def kernel_modules() -> tuple:
             bits, fidelity, cones, finegrid, relative, margin)
 
 
-def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None) -> dict:
+def mhv_kernel_modules() -> tuple:
+    """The modules of `kernel_modules` whose kernels the MHV stage calls (reading the frames,
+    voxelising them, building the MHVs)."""
+    from .inputs import plykernel
+    from .volumes import closing, frames, lut, voxel
+
+    return (plykernel, voxel, lut, closing, frames)
+
+
+def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None,
+                    mhv_first: bool = False) -> dict:
     """Every numba kernel the edit calls, compiled where numba's cache lacks it on `workers`
     forked processes and loaded here, before any stage or worker needs it
     (`mhvcsp.jit.compile_ahead`, dealt out by `COMPILE_SECONDS`; ``{"compiled", "here",
     "loaded"}``). With a `plan`, only the kernels of the stages it runs: occlusion where a
     key asks for it, refinement where the grid does. A cache written before a change to any
-    module that uses numba is emptied first (`mhvcsp.jit.drop_stale_caches`)."""
-    from .jit import compile_ahead, drop_stale_caches
+    module that uses numba is emptied first (`mhvcsp.jit.drop_stale_caches`). With
+    `mhv_first`, only the MHV stage's kernels (`mhv_kernel_modules`) are loaded here (all are
+    still compiled where missing), and ``"load_rest"`` is the function that loads the
+    others' (`mhvcsp.jit.load_ahead`; returns how many), for a thread beside the MHVs."""
+    from .jit import compile_ahead, drop_stale_caches, load_ahead
 
     drop_stale_caches(kernel_modules())
     skip = set()
@@ -188,8 +202,14 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None)
         refine = plan.script.grid.refine   # None: on for a pair, off in a scene
         if not (refine is True or (refine is None and plan.script.is_pair)):
             skip.add("refine")
-    return compile_ahead(kernel_modules(), workers=workers, skip=skip,
-                         costs={f"mhvcsp.{k}": v for k, v in COMPILE_SECONDS.items()})
+    modules, first = kernel_modules(), mhv_kernel_modules()
+    done = compile_ahead(modules, workers=workers, skip=skip,
+                         costs={f"mhvcsp.{k}": v for k, v in COMPILE_SECONDS.items()},
+                         **({"load": first} if mhv_first else {}))
+    if mhv_first:
+        rest = [m for m in modules if m not in first]
+        done["load_rest"] = lambda: load_ahead(*rest, skip=skip)
+    return done
 
 
 def search_keys(
@@ -216,15 +236,24 @@ def search_keys(
     from .search import search_many
 
     t0 = time.perf_counter()
-    compile_kernels(workers=workers, plan=plan)
+    jit = compile_kernels(workers=workers, plan=plan, mhv_first=True)
     timing["jit"] = time.perf_counter() - t0
 
     problems = []
     progress("mhv", 0, len(indices))
     t0 = time.perf_counter()
-    for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
-        problems.append(problem)
-        progress("mhv", n + 1, len(indices))
+    # the other stages' kernels are loaded on a thread beside the MHVs (their frames are
+    # voxelised in compiled code that leaves the interpreter free), not on one core before
+    loading = _on_thread(jit["load_rest"])
+    try:
+        for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
+            problems.append(problem)
+            progress("mhv", n + 1, len(indices))
+    except BaseException:
+        with contextlib.suppress(BaseException):
+            loading()
+        raise
+    loading()   # before anything forks
     timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
     alternatives = []   # (n, dt): the shifted problems, searched beside the keys
     t0 = time.perf_counter()
@@ -641,6 +670,9 @@ def assemble(
                                                   workers=workers, progress=progress,
                                                   forced=plan.script.grid.refine is True)
             timing["refine"] = time.perf_counter() - t0
+        # the key frames' roots on a thread beside the paths, which run on one core (numpy's
+        # casts and products there leave the interpreter free)
+        key_roots = _on_thread(_key_frame_roots, plan.timeline, problems)
         t0 = time.perf_counter()
         frame_vox = frame_store()   # loaded beside the choice, on a core the DP leaves idle
         timing["roots"] += time.perf_counter() - t0
@@ -651,12 +683,8 @@ def assemble(
     roots = {a: np.full((n, 3), np.nan) for a in ("A", "B")}
     key_edits = {"A": choice.edits_A, "B": choice.edits_B}
     for i, seg in enumerate(tl.keys):
-        for a, vol in (("A", problems[i].A), ("B", problems[i].B)):
+        for a in ("A", "B"):
             edits[a][seg.start:seg.stop] = key_edits[a][i]
-            whole = vol.whole
-            occ = whole.occupancy.astype(np.float64)  # (n_vox, tau): per-frame centroids
-            counts = np.maximum(occ.sum(axis=0), 1.0)
-            roots[a][seg.start:seg.stop] = (occ.T @ whole.centers) / counts[:, None]
 
     keys = tl.keys
     t0 = time.perf_counter()
@@ -708,6 +736,9 @@ def assemble(
                                               "before": before is not None,
                                               "after": after is not None, "path": path}
     progress("paths", total, total)
+    for a, rows in key_roots().items():   # before any fork: the thread is done
+        for seg in tl.keys:
+            roots[a][seg.start:seg.stop] = rows[seg.start:seg.stop]
     timing["paths"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     from .avoid import avoid_collisions, replace_paths
@@ -749,6 +780,44 @@ def assemble(
                       roots=roots, baseline_roots=baseline, objective=objective,
                       frame_voxels=frame_vox, check=check, collisions=collisions,
                       refined=refined, refinement=refinement, shifts=shifts)
+
+
+def _key_frame_roots(timeline, problems: list) -> dict:
+    """``{actor: (n_frames, 3) float}``, metres: at every frame of a key segment the root of
+    the actor there, the centroid of its whole MHV's voxels occupied at that frame; NaN at
+    the other frames."""
+    roots = {a: np.full((timeline.n_frames, 3), np.nan) for a in ("A", "B")}
+    for i, seg in enumerate(timeline.keys):
+        for a, vol in (("A", problems[i].A), ("B", problems[i].B)):
+            whole = vol.whole
+            occ = whole.occupancy.astype(np.float64)  # (n_vox, tau): per-frame centroids
+            counts = np.maximum(occ.sum(axis=0), 1.0)
+            roots[a][seg.start:seg.stop] = (occ.T @ whole.centers) / counts[:, None]
+    return roots
+
+
+def _on_thread(fn: Callable, *args) -> Callable[[], Any]:
+    """``fn(*args)`` started on a new thread; returns the function that waits for its value
+    (and raises what it raised)."""
+    import threading
+
+    out: dict = {}
+
+    def run():
+        try:
+            out["value"] = fn(*args)
+        except BaseException as exc:   # noqa: BLE001  (raised again in the waiting thread)
+            out["error"] = exc
+
+    thread = threading.Thread(target=run, name=f"mhvcsp-{fn.__name__}", daemon=True)
+    thread.start()
+
+    def wait():
+        thread.join()
+        if "error" in out:
+            raise out["error"]
+        return out["value"]
+    return wait
 
 
 def choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict, *, lam: float,

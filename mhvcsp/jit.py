@@ -20,8 +20,9 @@ import contextlib
 import re
 from typing import Any, Callable, Collection, Iterator, Mapping, Sequence
 
-__all__ = ["ahead", "compile_ahead", "ahead_signatures", "missing_from_cache", "shares",
-           "kernel_name", "drop_stale_caches", "without_cyclic_gc", "lean_compile", "LEAN_NUMBA"]
+__all__ = ["ahead", "compile_ahead", "load_ahead", "ahead_signatures", "missing_from_cache", "shares",
+           "kernel_name", "drop_stale_caches", "without_cyclic_gc", "lean_compile", "lean_load",
+           "LEAN_NUMBA"]
 
 FINGERPRINT = "mhvcsp-kernel-sources.sha256"   # beside the first kernel's numba cache
 LEAN_NUMBA = ("0.68",)   # numba releases whose private functions `lean_compile` replaces
@@ -295,18 +296,19 @@ def without_cyclic_gc() -> Iterator[None]:
 
 
 def compile_ahead(modules: Sequence, *, workers: int | None = None,
-                  skip: Collection[str] = (), costs: Mapping[str, float] = {}) -> dict:
+                  skip: Collection[str] = (), costs: Mapping[str, float] = {},
+                  load: Sequence | None = None) -> dict:
     """Compile the `ahead` signatures of the kernels of `modules` that numba's cache lacks,
     dealt out (`shares`, by their `costs`) to this process and `workers` - 1 forked ones,
-    each writing the cache, then load here what the others compiled. Where processes cannot
-    be forked, or with one worker, they all compile here. Kernels of the stages in `skip` are
-    neither compiled nor loaded (they compile when first called, if ever), and nor are the
-    kernels' other specialisations in the cache or their helpers (loaded where called).
-    Returns ``{"compiled": n, "here": n, "loaded": n}``: compiled in all, of them in this
-    process, and signatures loaded from the cache into this process."""
+    each writing the cache, then load here what the others compiled: the kernels of the
+    modules `load` (default: all of `modules`; `load_ahead` loads the others' when asked).
+    Where processes cannot be forked, or with one worker, they all compile here. Kernels of
+    the stages in `skip` are neither compiled nor loaded (they compile when first called, if
+    ever), and nor are the kernels' other specialisations in the cache or their helpers
+    (loaded where called). Returns ``{"compiled": n, "here": n, "loaded": n}``: compiled in
+    all, of them in this process, and signatures loaded from the cache into this process."""
     from .parallel import beside, can_fork, default_workers
 
-    declared = ahead_signatures(*modules, skip=skip)
     missing = missing_from_cache(*modules, skip=skip)
     workers = default_workers() if workers is None else int(workers)
     here = 0
@@ -318,9 +320,53 @@ def compile_ahead(modules: Sequence, *, workers: int | None = None,
             here = _compile_all(parts[0])
         for done in others:
             done()
-    loaded = 0
-    for fn, args in declared:
-        if args not in fn.overloads:
-            fn.compile(args)   # from the cache; compiled where the cache is not writable
-            loaded += 1
+    loaded = load_ahead(*(modules if load is None else load), skip=skip)
     return {"compiled": len(missing), "here": here, "loaded": loaded}
+
+
+def load_ahead(*modules, skip: Collection[str] = ()) -> int:
+    """Load into this process the `ahead` signatures of the kernels of `modules` (but the
+    stages in `skip`) that it lacks, from numba's cache (compiled here where the cache lacks
+    them); how many. Safe beside threads that call other kernels (numba loads under its
+    compiler lock), not beside a fork."""
+    loaded = 0
+    with lean_load():
+        for fn, args in ahead_signatures(*modules, skip=skip):
+            if args not in fn.overloads:
+                fn.compile(args)   # from the cache; compiled where the cache is not writable
+                loaded += 1
+    return loaded
+
+
+@contextlib.contextmanager
+def lean_load() -> Iterator[None]:
+    """Numba loads kernels from its on-disk cache in the ``with`` body (on any thread)
+    without first filling its typing and lowering registries, which only compiling uses.
+
+    Before every cache load numba refreshes its target context: the first time that imports
+    and installs its whole library of implementations (about 0.3 s). A kernel loaded from
+    the cache is machine code that needs only numba's runtime (`rtsys`, started here as the
+    refresh would); what a loaded kernel's environment imports is still imported, and a
+    compile, in the body or after it, still refreshes first (numba's ``compile_extra``
+    does). Made only on the numba releases `LEAN_NUMBA` names; on any other the loads are
+    numba's own."""
+    import numba
+    from numba.core import caching
+
+    if ".".join(numba.__version__.split(".")[:2]) not in LEAN_NUMBA:
+        yield
+        return
+    from numba.core.runtime import rtsys
+
+    saved = caching.Cache.load_overload
+
+    def load_overload(self, sig, target_context):
+        rtsys.initialize(target_context)
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
+
+    caching.Cache.load_overload = load_overload
+    try:
+        yield
+    finally:
+        caching.Cache.load_overload = saved

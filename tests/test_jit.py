@@ -375,3 +375,60 @@ def test_lean_compile_leaves_numba_alone_on_an_unchecked_release(monkeypatch):
     with lean_compile():
         assert (lowering.BaseLower.create_cfunc_wrapper,
                 inline_closurecall.InlineWorker.inline_function) == before
+
+
+LEAN_LOAD = textwrap.dedent("""
+    import json, sys
+    sys.path.insert(0, sys.argv[1])
+    from numba.core import base
+    refreshed = []
+    was = base.BaseContext.refresh
+    base.BaseContext.refresh = lambda self: (refreshed.append(1), was(self))[1]
+    import numpy as np
+    import kmod
+    from mhvcsp.jit import compile_ahead, load_ahead
+    if sys.argv[2] == "compile":
+        compile_ahead([kmod], workers=1)
+    else:
+        n = load_ahead(kmod)
+        loaded = (len(refreshed), n, kmod.twice(1.5), int(kmod.twice(np.arange(3))[2]),
+                  kmod.thrice(2.0))
+        kmod.thrice(np.arange(2.0))   # another type: compiled, so numba refreshes first
+        print(json.dumps([*loaded, len(refreshed) > loaded[0]]))
+""")
+
+
+def test_load_ahead_loads_from_the_cache_without_refreshing_numbas_registries(tmp_path):
+    """`load_ahead` (under `lean_load`) gives the cached kernels, the same values, without the
+    target context's refresh; a compile after it still refreshes first."""
+    (tmp_path / "kmod.py").write_text(MODULE)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+               PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    for mode in ("compile", "load"):
+        out = subprocess.run([sys.executable, "-c", LEAN_LOAD, str(tmp_path), mode], check=True,
+                             capture_output=True, text=True, env=env)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    from mhvcsp.jit import LEAN_NUMBA
+
+    lean = ".".join(numba.__version__.split(".")[:2]) in LEAN_NUMBA
+    assert got == [0 if lean else got[0], 3, 3.0, 4, 6.0, True]
+
+
+def test_the_edit_loads_the_mhv_kernels_first_and_the_others_when_asked(monkeypatch):
+    """With ``mhv_first`` the MHV stage's kernels are loaded by `compile_kernels` and the
+    other modules' by its ``load_rest`` (on a thread beside the MHVs, `search_keys`)."""
+    from mhvcsp import edit, jit
+
+    calls = []
+    monkeypatch.setattr(jit, "compile_ahead", lambda modules, workers=None, skip=(), costs=None,
+                        load=None: calls.append(("compile", [m.__name__ for m in modules],
+                                                 load)) or {"compiled": 0})
+    monkeypatch.setattr(jit, "load_ahead", lambda *modules, skip=():
+                        calls.append(("load", [m.__name__ for m in modules], set(skip))) or 7)
+    done = edit.compile_kernels(workers=1, mhv_first=True)
+    first = [m.__name__ for m in edit.mhv_kernel_modules()]
+    every = [m.__name__ for m in edit.kernel_modules()]
+    assert calls == [("compile", every, edit.mhv_kernel_modules())]
+    assert done["load_rest"]() == 7
+    assert calls[1] == ("load", [m for m in every if m not in first], set())
+    assert set(first) < set(every)

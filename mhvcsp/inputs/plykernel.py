@@ -152,6 +152,7 @@ def has_area(vertices, faces, tol):
     return False
 
 
+@ahead("(float64[:, ::1], float64[:, ::1])")
 @njit(cache=True, nogil=True)
 def transform_in_place(vertices, m):
     """``vertices = vertices @ m.T`` for a (3, 3) `m` with one non-zero per row (a scale and
