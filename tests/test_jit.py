@@ -190,8 +190,8 @@ def test_the_kernels_of_a_stage_the_plan_does_not_run_are_left_out(monkeypatch):
     names = {fn.__name__ for fn, _ in jit.ahead_signatures(cones, finegrid)}
     left = {fn.__name__ for fn, _ in jit.ahead_signatures(cones, finegrid,
                                                          skip={"occlusion", "refine"})}
-    assert names - left == {"any_seen_from_table", "offset_column_maps", "offsets_interaction",
-                            "offsets_fidelity", "offsets_placed_bricks"}
+    assert names - left == {"_any_seen", "any_seen_from_table", "offset_column_maps",
+                            "offsets_interaction", "offsets_fidelity", "offsets_placed_bricks"}
 
 
 SIGNATURES = textwrap.dedent("""

@@ -271,10 +271,12 @@ def test_entry_hit_is_the_middle_of_the_first_run_of_seen_voxels(seed):
     """`cones._entry_hit` (its voxel loop tests scalars, the ray's lookup only between the
     bounds) against `_voxel_seen` voxel by voxel: the middle of the first run of accepted
     voxels, a run counted up to 64 voxels, or -1; with and without occlusion, with the free
-    depth bounds of the entry (`_free_range`) and without."""
+    depth bounds of the entry (`_free_range`) and without; without occlusion also the plain
+    kernel's `_run_in_cone`."""
     from mhvcsp.search import cones
 
     entry_hit, free_range = _shim("_entry_hit"), _shim("_free_range")
+    run_in_cone = _shim("_run_in_cone")
     rng, p, apex, axis, half, free, (cmin, cmax, pad, G), K = _random_own_viewer(seed)
     cos_half = float(np.cos(np.radians(half)))
     a, x = tuple(apex), tuple(axis)
@@ -310,6 +312,9 @@ def test_entry_hit_is_the_middle_of_the_first_run_of_seen_voxels(seed):
                 got = entry_hit(0, 0, 0, 0, entries, vz, p, a, x, cos_half, rmax, basis,
                                 free.delta, start, fr, near, far)
                 assert got == want, (near, far, seen)
+                if not len(fr):     # the plain kernel's own loop
+                    assert run_in_cone(0, 0, 0, 0, entries, vz, p, a, x, cos_half,
+                                       rmax) == want
 
 
 @settings(max_examples=40, deadline=None)

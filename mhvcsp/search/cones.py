@@ -211,9 +211,18 @@ class SourceBricks:
                to_xy: np.ndarray) -> ConeTree:
         """The `ConeTree` of B placed by the column map ``txy (nc, 2), tsrc (nc,)`` of a pose
         ``q' = rot (q - pivot_xy) + to_xy`` (xy metres, z kept) at translation (0, 0)."""
-        b_start, entries = _placed_entries(txy, tsrc, self.ncols, self.b_start, self.e_col,
-                                           self.e_v0, self.e_v1)
-        return self._moved(b_start, entries, rot, pivot_xy, to_xy)
+        txy = np.ascontiguousarray(txy, dtype=np.int64)
+        b_start, _, t_start, targets = _placed_starts(txy, np.ascontiguousarray(tsrc, np.int64),
+                                                      self.ncols, self.b_start, self.e_col)
+        # every source entry once per target column that copies its column, in entry order
+        # (numpy, not a kernel: one more kernel to compile, for a path the search seldom takes)
+        count = t_start[self.e_col + 1] - t_start[self.e_col]
+        rep = np.repeat(np.arange(len(count)), count)
+        u = np.arange(len(rep)) - np.repeat(np.cumsum(count) - count, count)
+        c = targets[t_start[self.e_col[rep]] + u]
+        entries = np.stack([txy[c, 0], txy[c, 1], self.e_v0[rep], self.e_v1[rep]], axis=1)
+        return self._moved(b_start, np.ascontiguousarray(entries, dtype=np.int64), rot,
+                           pivot_xy, to_xy)
 
     def placed_lazy(self, txy: np.ndarray, tsrc: np.ndarray, rot: np.ndarray,
                     pivot_xy: np.ndarray, to_xy: np.ndarray) -> tuple[ConeTree, tuple]:
@@ -251,22 +260,10 @@ def source_bricks(ijk: np.ndarray, col_start: np.ndarray, pitch: float) -> Sourc
                         int(len(col_start) - 1))
 
 
-@ahead("(int64[:, ::1], int64[::1], int64, int64[::1], int64[::1], int64[::1], int64[::1])")
-@njit(cache=True, nogil=True)
-def _placed_entries(txy, tsrc, ncols, b_start, e_col, e_v0, e_v1):
-    """Entries ``(x, y, v0, v1)`` of the placed bricks: every source entry once per target
-    column that copies its column."""
-    out_start, _, t_start, targets = _placed_starts(txy, tsrc, ncols, b_start, e_col)
-    entries = np.empty((out_start[-1], 4), dtype=np.int64)
-    # the bricks' entries follow each other: one pass over the source entries
-    _write_entries(0, e_col.shape[0], 0, e_col, e_v0, e_v1, t_start, targets, txy, entries)
-    return out_start, entries
-
-
 @ahead("(int64[:, ::1], int64[::1], int64, int64[::1], int64[::1])")
 @njit(cache=True, nogil=True)
 def _placed_starts(txy, tsrc, ncols, b_start, e_col):
-    """What `_placed_entries` knows before writing an entry: ``(out_start (nb + 1,), filled
+    """What `SourceBricks.placed` knows before writing an entry: ``(out_start (nb + 1,), filled
     (nb,) bool all False, t_start (ncols + 1,), targets (nc,))``, the target columns of source
     column ``col`` being ``targets[t_start[col]:t_start[col + 1]]`` (in `txy` order)."""
     nc = txy.shape[0]
@@ -293,7 +290,7 @@ def _placed_starts(txy, tsrc, ncols, b_start, e_col):
 
 @njit(cache=True, nogil=True, inline="always")
 def _open_brick(b, b_start, entries, lazy):
-    """Write brick `b`'s placed entries (as `_placed_entries` does) if `lazy` (from
+    """Write brick `b`'s placed entries (as `SourceBricks.placed` does) if `lazy` (from
     `SourceBricks.placed_lazy`; an empty ``filled``: every entry is written already) has not."""
     filled = lazy[0]
     if filled.shape[0] == 0 or filled[b]:
@@ -479,14 +476,20 @@ def _free_depth(dx, dy, dz, basis, delta, start, free):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _voxel_centre(e, v, s_x, s_y, s_z, entries, vz, pitch):
+    """The centre (metres) of voxel `v` of entry `e` shifted by ``(s_x, s_y, s_z)`` voxels."""
+    return ((np.float64(entries[e, 0] + s_x) + 0.5) * pitch,
+            (np.float64(entries[e, 1] + s_y) + 0.5) * pitch,
+            (np.float64(vz[v] + s_z) + 0.5) * pitch)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _voxel_seen_within(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
                        max_range, basis, delta, start, free, near, far):
     """`_voxel_seen` knowing that the free depth of the voxel's ray lies in ``[near, far]``
     (its brick's `_free_range`): a centre nearer than `near` is seen, one at least `far` away
     hidden, without the ray's lookup."""
-    cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
-    cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
-    cz = (np.float64(vz[v] + s_z) + 0.5) * pitch
+    cx, cy, cz = _voxel_centre(e, v, s_x, s_y, s_z, entries, vz, pitch)
     if not centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
         return False
     if free.shape[0] == 0:
@@ -557,6 +560,27 @@ def _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_r
             if code == 1:
                 first = w
         elif code != 1:
+            break
+        w += 1
+    return -1 if first < 0 else (first + w - 1) // 2
+
+
+@_callee
+def _run_in_cone(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range):
+    """`_entry_hit` without occlusion: the middle of the first run of entry `e`'s voxels whose
+    centres are inside the cone, or -1."""
+    v1 = entries[e, 3]
+    cx = (np.float64(entries[e, 0] + s_x) + 0.5) * pitch
+    cy = (np.float64(entries[e, 1] + s_y) + 0.5) * pitch
+    first = -1
+    w = entries[e, 2]
+    while w < v1 and (first < 0 or w < first + 64):
+        inside = centre_in_cone(cx, cy, (np.float64(vz[w] + s_z) + 0.5) * pitch, apex, axis,
+                                cos_half, max_range)
+        if first < 0:
+            if inside:
+                first = w
+        elif not inside:
             break
         w += 1
     return -1 if first < 0 else (first + w - 1) // 2
@@ -651,35 +675,39 @@ def _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex, axis, trig, m
 
 
 @_callee
+def _brick_in_cone(b, state, s_x, s_y, s_z, b_start, entries, vz, pitch, apex, axis, cos_half,
+                   max_range, lazy):
+    """``(r, v)``: r = -1: no centre of non-empty brick `b` in the cone; -2: all of them (its
+    sphere inside, ``state > 0``); else the entry whose voxel `v` is inside. The brick's
+    entries are written first if `lazy` has not. ``state >= 0``: `_brick_state`, which the
+    callers test first (a call passes a dozen arrays, dearer than the sphere test that culls
+    most bricks)."""
+    _open_brick(b, b_start, entries, lazy)
+    if state > 0:
+        return -2, -1
+    for e in range(b_start[b], b_start[b + 1]):
+        v = _run_in_cone(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half, max_range)
+        if v >= 0:
+            return e, v
+    return -1, -1
+
+
+@_callee
 def _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz,
                pitch, apex, axis, cos_half, trig, max_range, basis, delta, start, free, cmin,
-               cmax, pad, G, lazy):
-    """``(r, v)``: r = -1: no centre of non-empty brick `b` in the cone (or seen); -2: all of
-    them (sphere inside, and nearer than every free depth it may meet); else the entry whose
-    voxel `v` is inside (and seen). The brick's entries are written first if `lazy` has not.
-    ``state >= 0``: `_brick_state`, which the callers test first (a call passes some twenty
-    arrays, dearer than the sphere test that culls most bricks).
+               cmax, pad, G):
+    """`_brick_in_cone` with occlusion (a centre counts when it is also seen), every entry of
+    the tree written; -2: the sphere is inside and nearer than every free depth it may meet.
 
-    With occlusion, the free-depth bounds of the brick (`_free_range`) and of a column entry
-    of two layers or more are looked up only once one of their centres is found inside the
-    cone: most bricks a query opens meet the cone's edge and hold none.
+    The free-depth bounds of the brick (`_free_range`) and of a column entry of two layers or
+    more are looked up only once one of their centres is found inside the cone: most bricks a
+    query opens meet the cone's edge and hold none.
     """
     lo = b_start[b]
     hi = b_start[b + 1]
     cx = b_centre[b, 0] + ox
     cy = b_centre[b, 1] + oy
     cz = b_centre[b, 2] + oz
-    _open_brick(b, b_start, entries, lazy)
-    occl = cmin.shape[1] > 0
-    if not occl:
-        if state > 0:
-            return -2, -1
-        for e in range(lo, hi):
-            v = _entry_hit(e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                           max_range, basis, delta, start, free, 0.0, np.inf)
-            if v >= 0:
-                return e, v
-        return -1, -1
     K = start.shape[0] - 2
     have = False            # the brick's bounds `near, far` looked up
     near = 0.0
@@ -752,46 +780,40 @@ def _middle_voxel(b, b_start, entries):
     return e, (entries[e, 2] + entries[e, 3] - 1) // 2
 
 
-_NO_BASIS = np.zeros((3, 3))
-_NO_START = np.zeros(1, np.int64)
-_NO_FREE = np.zeros(0)
-_NO_COARSE = np.zeros((1, 0, 1))
-
-
 def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                      shifts, pitch, apexes, axis, cos_half, half_rad, max_range):
     """Per query ``q``: is some voxel centre of the tree, moved by ``shifts[q] (3,)`` voxels,
     inside the cone with apex ``apexes[q]``, unit `axis`, ``cos_half``/``half_rad`` and range
     `max_range` (``<= 0``: none)? Same answer as `kernels.any_centre_in_cone`. ``(n,) bool``.
-    (`any_seen_in_cone_tree` without occlusion: not a kernel of its own, which would compile
-    all of that one's code again.)
     """
-    return any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start,
-                                 entries, vz, shifts, float(pitch), apexes, axis,
-                                 float(cos_half), float(half_rad), float(max_range), _NO_BASIS,
-                                 1.0, _NO_START, _NO_FREE, _NO_COARSE, _NO_COARSE, _NO_FREE, 1)
+    return any_in_placed_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start,
+                              entries, vz, _ALL_OPEN, shifts, pitch, apexes, axis, cos_half,
+                              half_rad, max_range)
 
 
 def any_in_placed_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                        lazy, shifts, pitch, apexes, axis, cos_half, half_rad, max_range):
     """`any_in_cone_tree` of a tree from `SourceBricks.placed_lazy` (its `lazy` tuple after
     the tree's arrays): the same answers; bricks are written as the queries open them."""
-    return _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
-                     shifts, float(pitch), apexes, axis, float(cos_half), float(half_rad),
-                     float(max_range), _NO_BASIS, 1.0, _NO_START, _NO_FREE, _NO_COARSE,
-                     _NO_COARSE, _NO_FREE, 1, lazy)
+    return _any_in_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
+                        shifts, float(pitch), apexes, axis, float(cos_half), float(half_rad),
+                        float(max_range), lazy)
 
 
 def any_seen_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                           vz, shifts, pitch, apexes, axis, cos_half, half_rad, max_range,
                           basis, delta, start, free, cmin, cmax, pad, G):
-    """`any_in_cone_tree` with occlusion (`_any_seen`), every entry of the tree written.
-    (The three entry points are plain calls of the one kernel `_any_seen`: a kernel each
-    would compile all of its code again, issue 20's cold start.)"""
+    """`any_in_cone_tree` with occlusion (`_any_seen`), every entry of the tree written;
+    without a coarse map (``cmin`` of no blocks) `any_in_cone_tree`. (Two kernels, not one:
+    a plain edit compiles only the plain one, issue 20's cold start.)"""
+    if cmin.shape[1] == 0:
+        return any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start,
+                                entries, vz, shifts, pitch, apexes, axis, cos_half, half_rad,
+                                max_range)
     return _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
                      shifts, float(pitch), apexes, axis, float(cos_half), float(half_rad),
                      float(max_range), basis, float(delta), start, free, cmin, cmax, pad,
-                     int(G), _ALL_OPEN)
+                     int(G))
 
 
 _ALL_OPEN = all_open()
@@ -799,48 +821,29 @@ _ALL_OPEN = all_open()
 
 @ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
        "int64[:, ::1], int64[::1], int64[:, ::1], float64, float64[:, ::1], float64[::1], "
-       "float64, float64, float64, float64[:, ::1], float64, int64[::1], float64[::1], "
-       "float64[:, :, ::1], float64[:, :, ::1], float64[::1], int64, "
+       "float64, float64, float64, "
        "Tuple((boolean[::1], int64[::1], int64[::1], int64[::1], int64[::1], int64[::1], "
        "int64[::1], int64[:, ::1])))")
 @njit(cache=True, nogil=True)
-def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz, shifts,
-              pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta, start, free,
-              cmin, cmax, pad, G, lazy):
-    """`any_in_cone_tree` with occlusion: a centre counts only when it is also nearer than the
-    free depth of its ray (`_free_depth` of the viewer's table ``basis, delta, start, free``;
-    an empty `free` turns occlusion off). ``(n,) bool``.
+def _any_in_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz, shifts,
+                 pitch, apexes, axis, cos_half, half_rad, max_range, lazy):
+    """`any_in_placed_tree`. ``(n,) bool``.
 
-    The column entry and the brick that answered the previous query are tried first
-    (neighbouring queries share them). The coarse map ``cmin, cmax, pad, G`` (`coarse_free`)
-    bounds the free depths a sphere may meet: a sphere beyond all of them is skipped, a brick
-    inside the cone and nearer than all of them is accepted whole.
+    The voxel that answered the previous query, then earlier ones (a ring), its column entry
+    and its brick are tried first (neighbouring queries share them), then the tree.
     """
     n = shifts.shape[0]
     out = np.zeros(n, dtype=np.bool_)
     ns = s_centre.shape[0]
     trig = _cone_trig(half_rad, 1e-9)
     axis = _vec(axis)
-    basis = _mat(basis)
     # the helpers get views without reference counts (`_borrow`)
     s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz = _borrow_tree(
         s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz)
-    start, free, cmin, cmax, pad = _borrow_free(start, free, cmin, cmax, pad)
     lazy = _borrow_lazy(lazy)
-    occl = cmin.shape[1] > 0
-    K = start.shape[0] - 2
-    w_e = np.int64(-1)      # the witness whose bounds `w_lo, w_hi` are known, and where
-    w_v = np.int64(-1)
-    w_px = 0.0
-    w_py = 0.0
-    w_pz = 0.0
-    w_lo = 0.0
-    w_hi = np.inf
     last_b = np.int64(-1)   # typed, not literal: one specialisation of each helper it calls
     last_e = np.int64(-1)
     last_v = np.int64(-1)
-    # earlier witnesses (a ring, newest at `h - 1`): with occlusion what is seen is patchy, and
-    # one of them often answers where the last has just moved out of sight
     hist_e = np.full(_HISTORY_TREE, -1, dtype=np.int64)
     hist_v = np.full(_HISTORY_TREE, -1, dtype=np.int64)
     h = 0
@@ -853,7 +856,120 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
         oy = s_y * pitch
         oz = s_z * pitch
         found = False
-        if last_v >= 0 and occl:
+        for u in range(0 if last_v >= 0 else 1, min(h, _HISTORY_TREE) + 1):
+            e = last_e
+            v = last_v
+            if u > 0:
+                e = hist_e[(h - u) % _HISTORY_TREE]
+                v = hist_v[(h - u) % _HISTORY_TREE]
+                if v == last_v and e == last_e:
+                    continue
+            cx, cy, cz = _voxel_centre(e, v, s_x, s_y, s_z, entries, vz, pitch)
+            if centre_in_cone(cx, cy, cz, apex, axis, cos_half, max_range):
+                found = True
+                last_e = e
+                last_v = v
+                break
+        if not found and last_e >= 0:
+            v = _run_in_cone(last_e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
+                             max_range)
+            if v >= 0:
+                found = True
+                last_v = v
+        tree = False
+        if not found:
+            for si in range(-1 if last_b >= 0 else 0, ns):
+                b0 = last_b
+                b1 = last_b + 1
+                if si >= 0:
+                    if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy,
+                               s_centre[si, 2] + oz, s_radius[si], apex, axis, trig,
+                               max_range, 1e-9, np.inf) < 0:
+                        continue
+                    b0 = s_start[si]
+                    b1 = s_start[si + 1]
+                for b in range(b0, b1):
+                    if si >= 0 and b == last_b:
+                        continue
+                    state = _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex,
+                                         axis, trig, max_range)
+                    if state < 0:
+                        continue
+                    r, v = _brick_in_cone(b, state, s_x, s_y, s_z, b_start, entries, vz,
+                                          pitch, apex, axis, cos_half, max_range, lazy)
+                    if r != -1:
+                        found = True
+                        tree = si >= 0
+                        last_b = b
+                        if r >= 0:
+                            last_e = r
+                            last_v = v
+                        else:
+                            last_e, last_v = _middle_voxel(b, b_start, entries)
+                        break
+                if found:
+                    break
+        if tree and last_v >= 0:
+            hist_e[h % _HISTORY_TREE] = last_e
+            hist_v[h % _HISTORY_TREE] = last_v
+            h += 1
+        out[q] = found
+    return out
+
+
+@ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
+       "int64[:, ::1], int64[::1], int64[:, ::1], float64, float64[:, ::1], float64[::1], "
+       "float64, float64, float64, float64[:, ::1], float64, int64[::1], float64[::1], "
+       "float64[:, :, ::1], float64[:, :, ::1], float64[::1], int64)", stage="occlusion")
+@njit(cache=True, nogil=True)
+def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz, shifts,
+              pitch, apexes, axis, cos_half, half_rad, max_range, basis, delta, start, free,
+              cmin, cmax, pad, G):
+    """`_any_in_tree` with occlusion, every entry of the tree written: a centre counts only
+    when it is also nearer than the free depth of its ray (`_free_depth` of the viewer's table
+    ``basis, delta, start, free``; an empty `free`: every centre in the cone is). ``(n,)
+    bool``.
+
+    Tried first as there; the coarse map ``cmin, cmax, pad, G`` (`coarse_free`, of one block
+    or more) bounds the free depths a sphere may meet: a sphere beyond all of them is skipped,
+    a brick inside the cone and nearer than all of them is accepted whole.
+    """
+    n = shifts.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    ns = s_centre.shape[0]
+    trig = _cone_trig(half_rad, 1e-9)
+    axis = _vec(axis)
+    basis = _mat(basis)
+    # the helpers get views without reference counts (`_borrow`)
+    s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz = _borrow_tree(
+        s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz)
+    start, free, cmin, cmax, pad = _borrow_free(start, free, cmin, cmax, pad)
+    K = start.shape[0] - 2
+    w_e = np.int64(-1)      # the witness whose bounds `w_lo, w_hi` are known, and where
+    w_v = np.int64(-1)
+    w_px = 0.0
+    w_py = 0.0
+    w_pz = 0.0
+    w_lo = 0.0
+    w_hi = np.inf
+    last_b = np.int64(-1)   # typed, not literal: one specialisation of each helper it calls
+    last_e = np.int64(-1)
+    last_v = np.int64(-1)
+    hist_e = np.full(_HISTORY_TREE, -1, dtype=np.int64)
+    hist_v = np.full(_HISTORY_TREE, -1, dtype=np.int64)
+    h = 0
+    for q in range(n):
+        apex = (apexes[q, 0], apexes[q, 1], apexes[q, 2])
+        s_x = shifts[q, 0]
+        s_y = shifts[q, 1]
+        s_z = shifts[q, 2]
+        ox = s_x * pitch
+        oy = s_y * pitch
+        oz = s_z * pitch
+        found = False
+        near = 0.0
+        far = np.inf
+        if last_v >= 0:
             # the witness's free depth bounds: those of a sphere of radius `_WITNESS_REACH`
             # about where it lay from the apex when they were looked up, valid while it stays
             # inside (the apex or the shift moves a step per query)
@@ -870,54 +986,54 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                 w_px = px
                 w_py = py
                 w_pz = pz
-            found = _voxel_seen_within(last_e, last_v, s_x, s_y, s_z, entries, vz, pitch, apex,
-                                       axis, cos_half, max_range, basis, delta, start, free,
-                                       w_lo, w_hi)
-        elif last_v >= 0:
-            found = _voxel_seen(last_e, last_v, s_x, s_y, s_z, entries, vz, pitch, apex, axis,
-                                cos_half, max_range, basis, delta, start, free)
-        if not found:
-            for u in range(1, min(h, _HISTORY_TREE) + 1):
+            near = w_lo
+            far = w_hi
+        # the witness (u = 0), then earlier witnesses (a ring, newest at `h - 1`): with
+        # occlusion what is seen is patchy, and one of them often answers where the last has
+        # just moved out of sight. One call site of the inlined `_voxel_seen_within`: each
+        # site is typed, lowered and optimised again (issue 20's cold start)
+        for u in range(0 if last_v >= 0 else 1, min(h, _HISTORY_TREE) + 1):
+            e = last_e
+            v = last_v
+            if u > 0:
                 e = hist_e[(h - u) % _HISTORY_TREE]
                 v = hist_v[(h - u) % _HISTORY_TREE]
-                if (v != last_v or e != last_e) and _voxel_seen(
-                        e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
-                        max_range, basis, delta, start, free):
-                    found = True
-                    last_e = e
-                    last_v = v
-                    break
+                if v == last_v and e == last_e:
+                    continue
+                near = 0.0
+                far = np.inf
+            if _voxel_seen_within(e, v, s_x, s_y, s_z, entries, vz, pitch, apex, axis,
+                                  cos_half, max_range, basis, delta, start, free, near, far):
+                found = True
+                last_e = e
+                last_v = v
+                break
         if not found and last_e >= 0:
             v = _entry_hit(last_e, s_x, s_y, s_z, entries, vz, pitch, apex, axis, cos_half,
                            max_range, basis, delta, start, free, 0.0, np.inf)
             if v >= 0:
                 found = True
                 last_v = v
-        state = -1
-        if not found and last_b >= 0:
-            state = _brick_state(last_b, ox, oy, oz, b_centre, b_radius, b_start, apex, axis,
-                                 trig, max_range)
-        if state >= 0:
-            r, v = _brick_hit(last_b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius,
-                              b_start, entries, vz, pitch, apex, axis, cos_half, trig,
-                              max_range, basis, delta, start, free, cmin, cmax, pad, G, lazy)
-            if r != -1:
-                found = True
-                if r >= 0:
-                    last_e = r
-                    last_v = v
-                else:
-                    last_e, last_v = _middle_voxel(last_b, b_start, entries)
+        # the brick that answered last (si = -1), then the tree; one call site of each helper
+        # (as above)
+        tree = False
         if not found:
-            for si in range(ns):
-                if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
-                           s_radius[si], apex, axis, trig, max_range, 1e-9, np.inf) < 0:
-                    continue
-                if _occluded(s_centre[si, 0] + ox, s_centre[si, 1] + oy, s_centre[si, 2] + oz,
-                             s_radius[si], apex, basis, delta, start, cmin, cmax, pad, G):
-                    continue
-                for b in range(s_start[si], s_start[si + 1]):
-                    if b == last_b:
+            for si in range(-1 if last_b >= 0 else 0, ns):
+                b0 = last_b
+                b1 = last_b + 1
+                if si >= 0:
+                    if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy,
+                               s_centre[si, 2] + oz, s_radius[si], apex, axis, trig,
+                               max_range, 1e-9, np.inf) < 0:
+                        continue
+                    if _occluded(s_centre[si, 0] + ox, s_centre[si, 1] + oy,
+                                 s_centre[si, 2] + oz, s_radius[si], apex, basis, delta,
+                                 start, cmin, cmax, pad, G):
+                        continue
+                    b0 = s_start[si]
+                    b1 = s_start[si + 1]
+                for b in range(b0, b1):
+                    if si >= 0 and b == last_b:
                         continue
                     state = _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex,
                                          axis, trig, max_range)
@@ -926,9 +1042,10 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                     r, v = _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre,
                                       b_radius, b_start, entries, vz, pitch, apex, axis,
                                       cos_half, trig, max_range, basis, delta, start, free,
-                                      cmin, cmax, pad, G, lazy)
+                                      cmin, cmax, pad, G)
                     if r != -1:
                         found = True
+                        tree = si >= 0
                         last_b = b
                         if r >= 0:
                             last_e = r
@@ -938,10 +1055,10 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                         break
                 if found:
                     break
-            if found and last_v >= 0:
-                hist_e[h % _HISTORY_TREE] = last_e
-                hist_v[h % _HISTORY_TREE] = last_v
-                h += 1
+        if tree and last_v >= 0:
+            hist_e[h % _HISTORY_TREE] = last_e
+            hist_v[h % _HISTORY_TREE] = last_v
+            h += 1
         out[q] = found
     return out
 
@@ -1010,16 +1127,18 @@ def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range
 
 
 @_callee
-def _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start, entries, vz, pitch, apex,
-                axis, cos_half, trig, max_range, basis, delta, start, free, cmin, cmax, pad, G,
-                tab, tlo):
-    """``(e, v)``: an entry of brick `b` and its voxel `v` seen (`_entry_seen`), or (-1, -1);
-    the caller has culled the brick by its sphere (`_brick_state`)."""
-    if b_start[b + 1] - b_start[b] >= _SCAN_BOUND and _occluded(
+def _entries_seen(b, e0, e1, s_x, s_y, ox, oy, b_centre, b_radius, entries, vz, pitch, apex,
+                  axis, cos_half, max_range, basis, delta, start, free, cmin, cmax, pad, G, tab,
+                  tlo):
+    """``(e, v)``: the first of the entries ``e0:e1`` and its voxel `v` seen (`_entry_seen`),
+    or (-1, -1). Those of brick ``b >= 0``, which the caller has culled by its sphere
+    (`_brick_state`), are skipped at once when it is hidden (`_occluded`); ``b = -1``: no
+    brick (one entry of the kernel's history, where the memo does not answer)."""
+    if b >= 0 and e1 - e0 >= _SCAN_BOUND and _occluded(
             b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2], b_radius[b], apex, basis,
             delta, start, cmin, cmax, pad, G):
         return -1, -1
-    for e in range(b_start[b], b_start[b + 1]):
+    for e in range(e0, e1):
         v = _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
                         delta, start, free, tab, tlo)
         if v >= 0:
@@ -1061,6 +1180,7 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
     lazy = _borrow_lazy(lazy)
     tab = _borrow(tab)
     tlo = _borrow(tlo)
+    no_b = np.int64(-1)     # typed, not literal: one specialisation of `_entries_seen`
     hist = np.full(_HISTORY, -1, dtype=np.int64)      # entries that answered, newest at h - 1
     hist_zb = np.zeros(_HISTORY, dtype=np.int64)      # their z-brick and layer mask
     hist_em = np.zeros(_HISTORY, dtype=np.int64)
@@ -1074,8 +1194,8 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
         for u in range(1, min(h, _HISTORY) + 1):
             k = (h - u) % _HISTORY
             e = hist[k]
-            # the memo's cell read here when it answers every layer (no call: `_entry_seen`'s
-            # array arguments would cost their reference counts), else `_entry_seen`
+            # the memo's cell read here when it answers every layer, else `_entries_seen`
+            # (a call: one inlined `_entry_seen` in all, issue 20's cold start)
             x = entries[e, 0] + s_x - tlo[0]
             y = entries[e, 1] + s_y - tlo[1]
             z = hist_zb[k] - tlo[2]
@@ -1087,8 +1207,10 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
                     known = True
                     seen = (c & em & 255) != 0
             if not known:
-                seen = _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half,
-                                   max_range, basis, delta, start, free, tab, tlo) >= 0
+                seen = _entries_seen(no_b, e, e + 1, s_x, s_y, ox, oy, b_centre, b_radius,
+                                     entries, vz, pitch, apex, axis, cos_half, max_range,
+                                     basis, delta, start, free, cmin, cmax, pad, G, tab,
+                                     tlo)[0] >= 0
             if seen:
                 found = True
                 if u > 1:
@@ -1111,10 +1233,10 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
                                     trig, max_range) < 0:
                         continue
                     _open_brick(b, b_start, entries, lazy)
-                    e, v = _brick_seen(b, s_x, s_y, ox, oy, b_centre, b_radius, b_start,
-                                       entries, vz, pitch, apex, axis, cos_half, trig,
-                                       max_range, basis, delta, start, free, cmin, cmax,
-                                       pad, G, tab, tlo)
+                    e, v = _entries_seen(b, b_start[b], b_start[b + 1], s_x, s_y, ox, oy,
+                                         b_centre, b_radius, entries, vz, pitch, apex, axis,
+                                         cos_half, max_range, basis, delta, start, free, cmin,
+                                         cmax, pad, G, tab, tlo)
                     if e >= 0:
                         found = True
                         hist[h % _HISTORY] = e
