@@ -772,12 +772,80 @@ def _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _middle_voxel(b, b_start, entries):
-    """``(e, v)``: the middle voxel of the middle entry of non-empty brick `b`: the next
-    query's first try after the brick was accepted whole (a voxel near its centre stays
-    inside the cone longest)."""
+def _witness(b, r, v, b_start, entries):
+    """``(e, v)``: the voxel that answers for brick `b` after `_brick_in_cone` or `_brick_hit`
+    gave ``(r, v)``: entry `r`'s voxel `v`, or (the brick accepted whole, ``r = -2``) the middle
+    voxel of its middle entry, the next query's first try (a voxel near the brick's centre
+    stays inside the cone longest)."""
+    if r >= 0:
+        return r, v
     e = (b_start[b] + b_start[b + 1] - 1) // 2
     return e, (entries[e, 2] + entries[e, 3] - 1) // 2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _tree_hit(last_b, ox, oy, oz, s_centre, s_radius, s_start, b_centre, b_radius, b_start,
+              apex, axis, trig, max_range, hidden, hidden_args, hit, hit_args):
+    """``(b, r, v, si)``: the first brick `b` (of super-brick `si`, -1: brick `last_b`, tried
+    first) of the tree moved by ``(ox, oy, oz)`` metres for which ``hit(b, state, hit_args)``
+    (an inlined `_brick_in_cone` or `_brick_hit`; `state`: `_brick_state`) gives ``(r, v)``
+    with ``r != -1``, or all -1. Super-bricks outside the cone or ``hidden(cx, cy, cz, rho,
+    hidden_args)`` and bricks outside the cone are skipped. (The tree kernels' one walk:
+    `hit` and `hidden` are inlined here, each kernel compiles only its own.)"""
+    for si in range(-1 if last_b >= 0 else 0, s_centre.shape[0]):
+        b0 = last_b
+        b1 = last_b + 1
+        if si >= 0:
+            cx = s_centre[si, 0] + ox
+            cy = s_centre[si, 1] + oy
+            cz = s_centre[si, 2] + oz
+            if (_sphere(cx, cy, cz, s_radius[si], apex, axis, trig, max_range, 1e-9, np.inf) < 0
+                    or hidden(cx, cy, cz, s_radius[si], hidden_args)):
+                continue
+            b0 = s_start[si]
+            b1 = s_start[si + 1]
+        for b in range(b0, b1):
+            if si >= 0 and b == last_b:
+                continue
+            state = _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex, axis, trig,
+                                 max_range)
+            if state < 0:
+                continue
+            r, v = hit(b, state, hit_args)
+            if r != -1:
+                return b, r, v, np.int64(si)
+    return np.int64(-1), np.int64(-1), np.int64(-1), np.int64(-1)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _never_hidden(cx, cy, cz, rho, args):
+    """`_tree_hit`'s `hidden` without occlusion."""
+    return False
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hidden(cx, cy, cz, rho, args):
+    """`_tree_hit`'s `hidden` with occlusion: `_occluded`, ``args = (apex, basis, delta, start,
+    cmin, cmax, pad, G)``."""
+    return _occluded(cx, cy, cz, rho, args[0], args[1], args[2], args[3], args[4], args[5],
+                     args[6], args[7])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hit_in_cone(b, state, args):
+    """`_tree_hit`'s `hit` without occlusion: `_brick_in_cone` (``args``: its arguments after
+    `state`)."""
+    return _brick_in_cone(b, state, args[0], args[1], args[2], args[3], args[4], args[5],
+                          args[6], args[7], args[8], args[9], args[10], args[11])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hit_seen(b, state, args):
+    """`_tree_hit`'s `hit` with occlusion: `_brick_hit` (as `_hit_in_cone`)."""
+    return _brick_hit(b, state, args[0], args[1], args[2], args[3], args[4], args[5], args[6],
+                      args[7], args[8], args[9], args[10], args[11], args[12], args[13],
+                      args[14], args[15], args[16], args[17], args[18], args[19], args[20],
+                      args[21], args[22], args[23], args[24])
 
 
 def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
@@ -834,7 +902,6 @@ def _any_in_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entri
     """
     n = shifts.shape[0]
     out = np.zeros(n, dtype=np.bool_)
-    ns = s_centre.shape[0]
     trig = _cone_trig(half_rad, 1e-9)
     axis = _vec(axis)
     # the helpers get views without reference counts (`_borrow`)
@@ -878,37 +945,16 @@ def _any_in_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entri
                 last_v = v
         tree = False
         if not found:
-            for si in range(-1 if last_b >= 0 else 0, ns):
-                b0 = last_b
-                b1 = last_b + 1
-                if si >= 0:
-                    if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy,
-                               s_centre[si, 2] + oz, s_radius[si], apex, axis, trig,
-                               max_range, 1e-9, np.inf) < 0:
-                        continue
-                    b0 = s_start[si]
-                    b1 = s_start[si + 1]
-                for b in range(b0, b1):
-                    if si >= 0 and b == last_b:
-                        continue
-                    state = _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex,
-                                         axis, trig, max_range)
-                    if state < 0:
-                        continue
-                    r, v = _brick_in_cone(b, state, s_x, s_y, s_z, b_start, entries, vz,
-                                          pitch, apex, axis, cos_half, max_range, lazy)
-                    if r != -1:
-                        found = True
-                        tree = si >= 0
-                        last_b = b
-                        if r >= 0:
-                            last_e = r
-                            last_v = v
-                        else:
-                            last_e, last_v = _middle_voxel(b, b_start, entries)
-                        break
-                if found:
-                    break
+            b, r, v, si = _tree_hit(last_b, ox, oy, oz, s_centre, s_radius, s_start, b_centre,
+                                    b_radius, b_start, apex, axis, trig, max_range,
+                                    _never_hidden, (), _hit_in_cone,
+                                    (s_x, s_y, s_z, b_start, entries, vz, pitch, apex, axis,
+                                     cos_half, max_range, lazy))
+            if b >= 0:
+                found = True
+                tree = si >= 0
+                last_b = b
+                last_e, last_v = _witness(b, r, v, b_start, entries)
         if tree and last_v >= 0:
             hist_e[h % _HISTORY_TREE] = last_e
             hist_v[h % _HISTORY_TREE] = last_v
@@ -936,7 +982,6 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
     """
     n = shifts.shape[0]
     out = np.zeros(n, dtype=np.bool_)
-    ns = s_centre.shape[0]
     trig = _cone_trig(half_rad, 1e-9)
     axis = _vec(axis)
     basis = _mat(basis)
@@ -1014,47 +1059,22 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
             if v >= 0:
                 found = True
                 last_v = v
-        # the brick that answered last (si = -1), then the tree; one call site of each helper
-        # (as above)
+        # the brick that answered last, then the tree
         tree = False
         if not found:
-            for si in range(-1 if last_b >= 0 else 0, ns):
-                b0 = last_b
-                b1 = last_b + 1
-                if si >= 0:
-                    if _sphere(s_centre[si, 0] + ox, s_centre[si, 1] + oy,
-                               s_centre[si, 2] + oz, s_radius[si], apex, axis, trig,
-                               max_range, 1e-9, np.inf) < 0:
-                        continue
-                    if _occluded(s_centre[si, 0] + ox, s_centre[si, 1] + oy,
-                                 s_centre[si, 2] + oz, s_radius[si], apex, basis, delta,
-                                 start, cmin, cmax, pad, G):
-                        continue
-                    b0 = s_start[si]
-                    b1 = s_start[si + 1]
-                for b in range(b0, b1):
-                    if si >= 0 and b == last_b:
-                        continue
-                    state = _brick_state(b, ox, oy, oz, b_centre, b_radius, b_start, apex,
-                                         axis, trig, max_range)
-                    if state < 0:
-                        continue
-                    r, v = _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre,
-                                      b_radius, b_start, entries, vz, pitch, apex, axis,
-                                      cos_half, trig, max_range, basis, delta, start, free,
-                                      cmin, cmax, pad, G)
-                    if r != -1:
-                        found = True
-                        tree = si >= 0
-                        last_b = b
-                        if r >= 0:
-                            last_e = r
-                            last_v = v
-                        else:
-                            last_e, last_v = _middle_voxel(b, b_start, entries)
-                        break
-                if found:
-                    break
+            b, r, v, si = _tree_hit(last_b, ox, oy, oz, s_centre, s_radius, s_start, b_centre,
+                                    b_radius, b_start, apex, axis, trig, max_range,
+                                    _hidden, (apex, basis, delta, start, cmin, cmax, pad, G),
+                                    _hit_seen,
+                                    (s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
+                                     entries, vz, pitch, apex, axis, cos_half, trig,
+                                     max_range, basis, delta, start, free, cmin, cmax, pad,
+                                     G))
+            if b >= 0:
+                found = True
+                tree = si >= 0
+                last_b = b
+                last_e, last_v = _witness(b, r, v, b_start, entries)
         if tree and last_v >= 0:
             hist_e[h % _HISTORY_TREE] = last_e
             hist_v[h % _HISTORY_TREE] = last_v
