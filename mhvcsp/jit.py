@@ -237,11 +237,11 @@ def lean_compile() -> Iterator[None]:
     one beside the CPython wrapper of every function it compiles, numba's own array helpers
     too, for `numba.cfunc` and first-class function values, which the kernels never are (a
     kernel called from Python goes through its CPython wrapper, one called from a kernel
-    directly). And a helper inlined at the IR level (``inline="always"``) is translated from
+    directly). A helper inlined at the IR level (``inline="always"``) is translated from
     its bytecode and through numba's untyped passes once per process, not again at each of
-    its call sites (numba copies that IR before it changes it at each site). Numba's
+    its call sites, and its IR is copied once per site, not twice (`_one_copy`). Numba's
     functions are put back as they were after it (the edit's other compiles, if any, are
-    numba's own). Both replace private numba functions, so they are made only on the numba
+    numba's own). All replace private numba functions, so they are made only on the numba
     releases they were checked against (`LEAN_NUMBA`); on any other the body compiles as
     numba does."""
     import numba
@@ -252,7 +252,7 @@ def lean_compile() -> Iterator[None]:
         return
 
     worker = inline_closurecall.InlineWorker
-    saved = (lowering.BaseLower.create_cfunc_wrapper, worker.inline_function)
+    saved = (lowering.BaseLower.create_cfunc_wrapper, worker.inline_function, worker.inline_ir)
     seen: dict = {}
 
     def inline_function(self, caller_ir, block, i, function, arg_typs=None):
@@ -268,10 +268,43 @@ def lean_compile() -> Iterator[None]:
 
     lowering.BaseLower.create_cfunc_wrapper = lambda self: None
     worker.inline_function = inline_function
+    worker.inline_ir = _one_copy(saved[2])
     try:
         yield
     finally:
-        lowering.BaseLower.create_cfunc_wrapper, worker.inline_function = saved
+        (lowering.BaseLower.create_cfunc_wrapper, worker.inline_function,
+         worker.inline_ir) = saved
+
+
+def _one_copy(inline_ir: Callable) -> Callable:
+    """numba 0.68's ``InlineWorker.inline_ir`` (`inline_ir`) copying the callee's IR once, not
+    twice: numba copies it block by block before it changes it, then copies that copy for a
+    result both of its callers drop; here the first copy is made before the call, and numba's
+    two are that copy itself (`_SameBlocks` as its module's `copy`)."""
+    import copy
+
+    from numba.core import inline_closurecall
+
+    def one_copy(self, caller_ir, block, i, callee_ir, callee_freevars, arg_typs=None):
+        fresh = callee_ir.copy()
+        fresh.blocks = {label: copy.deepcopy(b) for label, b in callee_ir.blocks.items()}
+        module_copy = inline_closurecall.copy
+        inline_closurecall.copy = _SameBlocks
+        try:
+            return inline_ir(self, caller_ir, block, i, fresh, callee_freevars,
+                             arg_typs=arg_typs)
+        finally:
+            inline_closurecall.copy = module_copy
+    return one_copy
+
+
+class _SameBlocks:
+    """The `copy` module as numba's ``inline_ir`` sees it under `_one_copy`: a block's deep
+    copy is the block itself."""
+
+    @staticmethod
+    def deepcopy(x, memo=None):
+        return x
 
 
 @contextlib.contextmanager

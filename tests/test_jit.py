@@ -364,14 +364,47 @@ def test_lean_compile_makes_no_cfunc_wrapper_and_translates_an_inlined_helper_on
     assert cfunc_address(_lean_kernel_too, (numba.int64,)) != 0
 
 
+@numba.njit
+def _lean_two_sites(x):
+    return _lean_inlined(x) * _lean_inlined(x + 1.0)
+
+
+def test_lean_compile_copies_an_inlined_helpers_ir_once_per_call_site(monkeypatch):
+    import copy
+
+    from numba.core import inline_closurecall, ir
+
+    from mhvcsp.jit import LEAN_NUMBA, lean_compile
+
+    if ".".join(numba.__version__.split(".")[:2]) not in LEAN_NUMBA:
+        pytest.skip(f"lean_compile is plain numba on numba {numba.__version__}")
+
+    copied = []
+    deepcopy = copy.deepcopy
+    monkeypatch.setattr(copy, "deepcopy", lambda x, memo=None: (
+        copied.append(x) if isinstance(x, ir.Block) else None) or deepcopy(x, memo))
+    before = inline_closurecall.InlineWorker.inline_ir
+    with lean_compile():
+        _lean_two_sites.compile((numba.float64,))
+    lean = len(copied)
+    assert inline_closurecall.InlineWorker.inline_ir is before
+    assert inline_closurecall.copy is copy
+    _lean_two_sites.compile((numba.int64,))   # numba's own: two copies per site
+    assert lean >= 2 and len(copied) - lean == 2 * lean
+    assert _lean_two_sites(1.0) == 4.0 * 7.0
+    assert _lean_two_sites(1) == 4.0 * 7.0
+
+
 def test_lean_compile_leaves_numba_alone_on_an_unchecked_release(monkeypatch):
     from numba.core import inline_closurecall, lowering
 
     from mhvcsp.jit import lean_compile
 
     before = (lowering.BaseLower.create_cfunc_wrapper,
-              inline_closurecall.InlineWorker.inline_function)
+              inline_closurecall.InlineWorker.inline_function,
+              inline_closurecall.InlineWorker.inline_ir)
     monkeypatch.setattr(numba, "__version__", "0.99.0")
     with lean_compile():
         assert (lowering.BaseLower.create_cfunc_wrapper,
-                inline_closurecall.InlineWorker.inline_function) == before
+                inline_closurecall.InlineWorker.inline_function,
+                inline_closurecall.InlineWorker.inline_ir) == before
