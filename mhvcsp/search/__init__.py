@@ -171,20 +171,22 @@ def collect(problem, prep, results, t0: float) -> SearchResult:
     """The `SearchResult` of `problem` from its rotations' `results` (`run_rotations` of
     `prep`), timed from `t0` (``time.perf_counter``)."""
     counts = np.zeros(len(prep.stage_names), dtype=np.int64)
-    ks, ii, jj = [], [], []
+    ii, jj = [], []
     for r in results:
         counts += np.asarray(r.counts, dtype=np.int64)
-        ks.append(np.full(len(r.i), r.k, dtype=np.int64))
         ii.append(r.i)
         jj.append(r.j)
-    k = np.concatenate(ks) if ks else np.zeros(0, np.int64)
     i = np.concatenate(ii) if ii else np.zeros(0, np.int64)
     j = np.concatenate(jj) if jj else np.zeros(0, np.int64)
+    # each rotation's k and phi once, repeated over its solutions (the same values)
+    uk = np.array([r.k for r in results], dtype=np.int64)
+    lens = np.array([len(r.i) for r in results], dtype=np.int64)
+    k = np.repeat(uk, lens)
     o = problem.grid_origin
     step = float(problem.step_xy)
     x = o[0] + i * step
     y = o[1] + j * step
-    phi = k * float(problem.step_deg) % 360.0
+    phi = np.repeat(uk * float(problem.step_deg) % 360.0, lens)
     L, ta, tb = relative_of_grid_poses(problem, i, j, k)
     group = SolutionGroup(x, y, phi, L, ta, tb, k, i, j)
     survivors = tuple((name, int(c)) for name, c in zip(prep.stage_names, counts))

@@ -11,6 +11,7 @@ against B's placed voxels of frame t, the window bit sets ANDed ("always") or OR
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Hashable
 
 import numpy as np
@@ -62,9 +63,8 @@ class InteractionData:
     org: np.ndarray            # (3,) int64 lower corner of the dilated field
     gfield: np.ndarray         # (nx, ny, nz, nwg) uint64 A-group bit sets
     ffield: np.ndarray         # (nx, ny, nz, nwf) or (1, 1, 1, nwf) frame words
-    a_xy: np.ndarray           # (na, 2) int64 dilated voxels sorted by (z, group)
-    a_z0: int
-    layer_group_start: np.ndarray  # (nz, m + 1) int64
+    a_z0: int                  # lowest layer of the dilated field (0 when empty)
+    vote_counts: np.ndarray    # (nz, m) float64 dilated cells of each layer and A group
     # B side
     badmask: np.ndarray        # (n_bgroups, nwg) uint64
     good_groups: np.ndarray    # flattened A groups pairing well with each B group
@@ -90,10 +90,30 @@ class InteractionData:
     def n_bgroups(self) -> int:
         return int(self.badmask.shape[0])
 
+    @cached_property
+    def _votes(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.vote_counts.sum() == 0:
+            return np.zeros((0, 2), np.int64), np.zeros((1, self.vote_counts.shape[1] + 1),
+                                                         np.int64)
+        return _voting_lists(self.gfield, self.org, self.vote_counts.shape[1])
+
+    @property
+    def a_xy(self) -> np.ndarray:
+        """``(na, 2) int64``: the dilated cells of every A group, sorted by (layer, group);
+        made when first asked for (only the votes need them, `_interaction_bits`)."""
+        return self._votes[0]
+
+    @property
+    def layer_group_start(self) -> np.ndarray:
+        """``(nz, m + 1) int64``: the cells of layer ``a_z0 + z`` and group ``g`` are
+        ``a_xy[layer_group_start[z, g]:layer_group_start[z, g + 1]]``."""
+        return self._votes[1]
+
     @property
     def nbytes(self) -> int:
-        return int(self.gfield.nbytes + self.ffield.nbytes + self.a_xy.nbytes
-                   + self.layer_group_start.nbytes
+        nz, m = self.vote_counts.shape
+        return int(self.gfield.nbytes + self.ffield.nbytes + 16 * int(self.vote_counts.sum())
+                   + 8 * nz * (m + 1)
                    + sum(a.nbytes for a in self.good_runs + self.bad_runs)
                    + sum(a.nbytes for a in self.frame_runs + self.b_frames))
 
@@ -138,6 +158,43 @@ def _group_runs(field_runs: list, nz: int) -> tuple[np.ndarray, np.ndarray]:
             n += len(fr[0])
     runs = np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)
     return np.ascontiguousarray(runs, dtype=np.int64), start
+
+
+def _word_dtype(bits_used: int):
+    """The narrowest unsigned type holding `bits_used` (1..64 and more) bits of a word."""
+    for dt in (np.uint8, np.uint16, np.uint32):
+        if bits_used <= np.iinfo(dt).bits:
+            return dt
+    return np.uint64
+
+
+def _group_bit(words: list, g: int) -> np.ndarray:
+    """``(nx, ny, nz) bool``: the cells of a dilated field (group bit set ``words``, one array
+    a word) with A group `g`."""
+    wd = words[g // 64]
+    return (wd & wd.dtype.type(1 << (g % 64))) != 0
+
+
+def _voting_lists(gfield: np.ndarray, lo: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(a_xy (na, 2) int64, layer_group_start (nz, m + 1) int64)`` of `InteractionData`: the
+    cells of every group bit of ``gfield (nx, ny, nz, nwg)`` (lower corner `lo`), sorted by
+    (z, g, x, y) through one int64 key."""
+    nx, ny, nz, _ = gfield.shape
+    keys = []
+    for g in range(m):
+        has = ((gfield[..., g // 64] >> np.uint64(g % 64)) & np.uint64(1)).astype(bool)
+        idx = np.flatnonzero(np.transpose(has, (2, 0, 1)))   # (z, x, y) order
+        keys.append((idx // (nx * ny) * m + g) * (nx * ny) + idx % (nx * ny))
+    key = keys[0] if m == 1 else np.sort(np.concatenate(keys))
+    zg = key // (nx * ny)
+    xy = key % (nx * ny)
+    uniq = np.stack([xy // ny + lo[0], xy % ny + lo[1]], axis=1)
+    bounds_ = np.searchsorted(zg, np.arange(nz * m + 1))
+    layer_group_start = np.empty((nz, m + 1), dtype=np.int64)
+    # start of (z, g) for g = 0..m-1; column m is the end of layer z's last group
+    for g in range(m + 1):
+        layer_group_start[:, g] = bounds_[np.arange(nz) * m + g]
+    return np.ascontiguousarray(uniq[:, :2]), layer_group_start
 
 
 def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionData, np.ndarray]:
@@ -191,14 +248,21 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionD
         lo = np.zeros(3, np.int64)
         hi = -np.ones(3, np.int64)
     shape = tuple(int(v) for v in (hi - lo + 1).clip(min=1))
-    gfield = np.zeros(shape + (nwg,), dtype=np.uint64)
+    # the group bit sets word by word, each in the narrowest unsigned type its groups need (the
+    # paper's few groups: one byte a cell, not eight), made uint64 words for the kernels last
+    words = [np.zeros(shape, dtype=_word_dtype(m - 64 * w)) for w in range(nwg)]
     ffield = (np.zeros(shape + (nwf,), dtype=np.uint64) if mode
               else np.zeros((1, 1, 1, nwf), dtype=np.uint64))
     if len(aijk) and len(offsets):
         core = tuple(int(v) for v in a_hi - a_lo + 1)
-        group_bits = np.zeros((len(aijk), nwg), dtype=np.uint64)
-        group_bits[np.arange(len(aijk)), ga // 64] = np.uint64(1) << (ga % 64).astype(np.uint64)
-        fields = [(gfield, kernels.dense_or(aijk, group_bits, a_lo, core))]
+        rel = aijk - a_lo
+        fields = []
+        for w, out in enumerate(words):
+            base = np.zeros(core, dtype=out.dtype)
+            sel = ga // 64 == w
+            base[rel[sel, 0], rel[sel, 1], rel[sel, 2]] = (
+                np.left_shift(1, ga[sel] % 64).astype(out.dtype))   # voxels are unique
+            fields.append((out, base))
         if mode:
             fields.append((ffield, kernels.dense_or(aijk, np.ascontiguousarray(a.frames,
                                                                         dtype=np.uint64),
@@ -208,33 +272,19 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionD
             sl = tuple(slice(int(o[i]), int(o[i]) + core[i]) for i in range(3))
             for out, base in fields:
                 out[sl] |= base
+    gfield = (words[0].astype(np.uint64).reshape(shape + (1,)) if nwg == 1
+              else np.stack([wd.astype(np.uint64) for wd in words], axis=3))
     full = np.zeros(nwf, dtype=np.uint64)
     for t in range(tau):
         full[t // 64] |= np.uint64(1) << np.uint64(t % 64)
-    # voting lists: the cells of every group bit, sorted by (z, g, x, y) through one int64 key
+    # per layer and A group, the dilated cells with the group's bit: what the votes look at
+    vote_counts = np.zeros((shape[2] if len(aijk) and len(offsets) else 1, m), np.float64)
     if len(aijk) and len(offsets):
-        nx, ny, nz = shape
-        keys = []
         for g in range(m):
-            has = ((gfield[..., g // 64] >> np.uint64(g % 64)) & np.uint64(1)).astype(bool)
-            idx = np.flatnonzero(np.transpose(has, (2, 0, 1)))   # (z, x, y) order
-            keys.append((idx // (nx * ny) * m + g) * (nx * ny) + idx % (nx * ny))
-        key = keys[0] if m == 1 else np.sort(np.concatenate(keys))
-        a_z0 = int(lo[2])
-        zg = key // (nx * ny)
-        xy = key % (nx * ny)
-        uniq = np.stack([xy // ny + lo[0], xy % ny + lo[1]], axis=1)
-        bounds_ = np.searchsorted(zg, np.arange(nz * m + 1))
-        layer_group_start = np.empty((nz, m + 1), dtype=np.int64)
-        # start of (z, g) for g = 0..m-1; column m is the end of layer z's last group
-        for g in range(m + 1):
-            layer_group_start[:, g] = bounds_[np.arange(nz) * m + g]
-        a_xy = np.ascontiguousarray(uniq[:, :2])
-    else:
-        a_z0 = 0
-        layer_group_start = np.zeros((1, m + 1), dtype=np.int64)
-        a_xy = np.zeros((0, 2), np.int64)
-    occ = gfield.any(axis=3)
+            vote_counts[:, g] = np.count_nonzero(_group_bit(words, g), axis=(0, 1))
+    occ = words[0] != 0
+    for wd in words[1:]:
+        occ |= wd != 0
     contact_runs = bits.field_runs(occ, lo)
     good_runs, bad_runs = [], []
     for gb in range(badmask.shape[0]):
@@ -247,9 +297,9 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionD
         goodmask = np.zeros(nwg, dtype=np.uint64)
         for g in np.flatnonzero(M[:, gb]) if gb < nbg else ():
             goodmask[g // 64] |= np.uint64(1) << np.uint64(g % 64)
-        for w in range(nwg):
-            good |= (gfield[..., w] & goodmask[w]) != 0
-            bad |= (gfield[..., w] & badmask[gb, w]) != 0
+        for w, wd in enumerate(words):
+            good |= (wd & wd.dtype.type(goodmask[w])) != 0
+            bad |= (wd & wd.dtype.type(badmask[gb, w])) != 0
         good_runs.append(bits.field_runs(good, lo) if good.any() else None)
         bad_runs.append(bits.field_runs(bad, lo) if bad.any() else None)
     good_all, bad_all = _group_runs(good_runs, shape[2]), _group_runs(bad_runs, shape[2])
@@ -262,7 +312,8 @@ def _interaction_data(problem: KeyProblem, c: Interaction) -> tuple[InteractionD
         b_frames = _frame_columns(b, np.append(column_starts(b), len(b)))
     data = InteractionData(
         constraint=c, zlo=zlo, zhi=zhi, b_part=c.parts[1], org=lo.astype(np.int64), gfield=gfield, ffield=ffield,
-        a_xy=a_xy, a_z0=a_z0, layer_group_start=layer_group_start, badmask=badmask,
+        a_z0=int(lo[2]) if len(aijk) and len(offsets) else 0, vote_counts=vote_counts,
+        badmask=badmask,
         good_groups=good_groups, good_start=good_start, mode=mode, full=full, reach=reach,
         good_runs=good_all, bad_runs=bad_all,
         good_counts=np.diff(good_all[1], axis=1).astype(np.float64),
@@ -354,8 +405,8 @@ def _interaction_bits(data: InteractionData, vote_pairs: float, ptxy, psrc, cols
 
 def _vote_pairs(data: InteractionData, cols: Columns) -> float:
     """Pairs of voxels the votes of good pairs look at (B unplaced: about the same placed)."""
-    nz, m1 = data.layer_group_start.shape
-    per_group = np.diff(data.layer_group_start, axis=1).astype(np.float64)   # (nz, m)
+    nz = data.vote_counts.shape[0]
+    per_group = data.vote_counts   # (nz, m)
     z = cols.vz - data.a_z0
     keep = (z >= 0) & (z < nz)
     ng = data.n_bgroups
