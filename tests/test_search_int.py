@@ -209,6 +209,67 @@ def test_per_frame_closed_form(mode):
     assert_exact(prob)
 
 
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_problem_strategy())
+def test_interaction_fields_equal_their_definitions(problem):
+    """The dilated group field (ORed in the narrowest word type, then uint64 words), the vote
+    counts per layer and group and the voting lists (made when first asked for) against their
+    definitions: field cell ``c`` has the bit of A group ``g`` when a voxel of that group lies
+    at ``c - d`` for a contact offset ``d``; the lists hold the cells of each (layer, group)."""
+    c = next((c for c in problem.constraints if isinstance(c, Interaction)), None)
+    if c is None:
+        c = Interaction(interaction_type("lateral&lateral", "sometimes"))
+    data, _ = interaction._interaction_data(problem, c)
+    a = problem.A.part(c.parts[0])
+    if len(a) == 0:
+        return
+    offsets = c.tol.contact_offsets(problem.pitch).astype(np.int64)
+    # the A groups as the stage makes them: classes of (t_start, t_end) with the same partners
+    b = problem.B.part(c.parts[1])
+    ca, inv_a = interaction.unique_rows_inverse(np.stack([a.t_start, a.t_end], 1).astype(np.int64))
+    cb, _ = interaction.unique_rows_inverse(np.stack([b.t_start, b.t_end], 1).astype(np.int64))
+    ok = np.asarray(c.type.pairs_ok(ca[:, None, 0], ca[:, None, 1], cb[None, :, 0],
+                                    cb[None, :, 1], tau=problem.tau, frames_tol=c.tol.frames),
+                    dtype=bool)
+    rows, group_of_ca = interaction.unique_rows_inverse(ok.astype(np.uint8))
+    groups = group_of_ca[inv_a]
+    m = len(rows)
+    want = np.zeros(data.gfield.shape, dtype=np.uint64)
+    for v, g in zip(a.ijk.astype(np.int64), groups):
+        for d in offsets:
+            x, y, z = v + d - data.org
+            want[x, y, z, g // 64] |= np.uint64(1) << np.uint64(g % 64)
+    np.testing.assert_array_equal(data.gfield, want)
+    nz = want.shape[2]
+    has = [((want[..., g // 64] >> np.uint64(g % 64)) & np.uint64(1)).astype(bool)
+           for g in range(m)]
+    counts = np.array([[h[:, :, z].sum() for h in has] for z in range(nz)], dtype=np.float64)
+    np.testing.assert_array_equal(data.vote_counts, counts)
+    assert data.a_z0 == int(data.org[2])
+    lgs = data.layer_group_start
+    assert lgs.shape == (nz, m + 1)
+    np.testing.assert_array_equal(np.diff(lgs, axis=1), counts.astype(np.int64))
+    for z in range(nz):
+        for g in range(m):
+            xs, ys = np.nonzero(has[g][:, :, z])
+            cells = np.stack([xs + data.org[0], ys + data.org[1]], 1)
+            np.testing.assert_array_equal(data.a_xy[lgs[z, g]:lgs[z, g + 1]], cells)
+    assert data.nbytes >= data.gfield.nbytes + data.a_xy.nbytes + lgs.nbytes
+
+
+def test_group_words_of_many_groups():
+    """Group bits past the first word: 70 groups take a uint64 word, then a byte for the 6 left;
+    `_group_bit` reads bit ``g % 64`` of word ``g // 64``."""
+    assert [interaction._word_dtype(70 - 64 * w) for w in range(2)] == [np.uint64, np.uint8]
+    assert interaction._word_dtype(16) is np.uint16 and interaction._word_dtype(17) is np.uint32
+    words = [np.zeros((2, 1, 1), np.uint64), np.zeros((2, 1, 1), np.uint8)]
+    words[0][0, 0, 0] = np.uint64(1) << np.uint64(63)
+    words[1][1, 0, 0] = np.uint8(1 << 5)
+    assert interaction._group_bit(words, 63)[:, 0, 0].tolist() == [True, False]
+    assert interaction._group_bit(words, 69)[:, 0, 0].tolist() == [False, True]
+    assert not interaction._group_bit(words, 64).any()
+
+
 # --- memory: refused before the preparation ------------------------------------------------------
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(_problem_strategy(), st.booleans(), st.integers(1, 3))
