@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numba import njit
@@ -36,7 +37,7 @@ from ..constraints import Fidelity
 from ..jit import ahead
 from ..volumes.mhv import MHV
 from . import kernels
-from .columns import Columns
+from .columns import Columns, column_starts
 from .stage import Candidates, Rotation, Setup
 
 __all__ = ["FidelityStage", "FidelityField", "prepare", "fidelity_field", "bit_rows", "TILE",
@@ -436,7 +437,8 @@ class FidelityField:
     a_part: str | None
     b_part: str | None
     org: np.ndarray
-    field: np.ndarray          # (nx, ny, nz, w) uint64
+    a_mhv: MHV                 # A's part, of which `field` is made when asked for
+    shape: tuple               # (nx, ny, nz) of the field
     zlo: np.ndarray            # (nx, ny) int64
     zhi: np.ndarray
     rows: np.ndarray           # (nx, ceil(ny / 64)) uint64 bit rows of the non-empty columns
@@ -456,9 +458,19 @@ class FidelityField:
     a_layers: np.ndarray       # (na_cols, tau, nzw) uint64
     b_layers: np.ndarray       # (nb_cols, tau, nzw) uint64
 
+    @cached_property
+    def field(self) -> np.ndarray:
+        """``(nx, ny, nz, w) uint64``: A's frame words at every voxel of the field (zero where
+        A is never). Made when first asked for: the stage reads the column tables only (the
+        plain kernel `kernels.verify_fidelity` and the tests read this)."""
+        return kernels.dense_or(self.a_mhv.ijk.astype(np.int64),
+                                np.ascontiguousarray(self.a_mhv.frames, dtype=np.uint64),
+                                self.org, self.shape)
+
     @property
     def nbytes(self) -> int:
-        return int(self.field.nbytes + self.zlo.nbytes * 2 + self.rows.nbytes
+        return int(8 * int(np.prod(self.shape)) * self.a_mhv.frames.shape[1]
+                   + self.zlo.nbytes * 2 + self.rows.nbytes
                    + self.a_colz.nbytes + self.a_colf.nbytes + self.b_colz.nbytes
                    + self.b_colf.nbytes + self.a_sig.nbytes + self.a_win.nbytes
                    + self.a_win2.nbytes
@@ -483,7 +495,7 @@ def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns, *,
     as they are (they depend on A's part only): B's are made afresh.
     """
     if like is not None:
-        lo, shape = like.org, like.field.shape[:3]
+        lo, shape = like.org, like.shape
         b_colz, b_colf, b_layers, b_sig = _b_tables(bcols, lo, shape, mhv.tau)
         return dataclasses.replace(like, a_part=a_part, b_part=b_part, b_colz=b_colz,
                                    b_colf=b_colf, b_layers=b_layers, b_sig=b_sig)
@@ -494,12 +506,17 @@ def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns, *,
         lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
     shape = tuple(int(v) for v in (hi - lo + 1))
     frames = np.ascontiguousarray(mhv.frames, dtype=np.uint64)
-    fieldv = kernels.dense_or(ijk, frames, lo, shape)
     zlo, zhi, a_colz, a_colf, a_index, a_cf, a_layers = field_tables(
         np.ascontiguousarray(ijk - lo), frames, *shape, mhv.tau)
     b_colz, b_colf, b_layers, b_sig = _b_tables(bcols, lo, shape, mhv.tau)
-    a_sig = column_signatures(fieldv, mhv.tau)
-    return FidelityField(a_part, b_part, lo, fieldv, zlo, zhi, bit_rows(zhi >= 0), a_colz,
+    # A's signatures from its own columns (the same bits as `column_signatures` of the dense
+    # field, at the cost of A's voxels instead of the field's cells)
+    starts = column_starts(mhv)
+    a_sig = np.zeros(shape[:2], dtype=np.uint64)
+    a_sig[ijk[starts, 0] - lo[0], ijk[starts, 1] - lo[1]] = source_signatures(
+        np.append(starts, len(ijk)).astype(np.int64), np.ascontiguousarray(ijk[:, 2]), frames,
+        int(lo[2]), int(shape[2]), mhv.tau)
+    return FidelityField(a_part, b_part, lo, mhv, shape, zlo, zhi, bit_rows(zhi >= 0), a_colz,
                           a_colf, b_colz, b_colf, a_sig,
                           window_or(a_sig, TILE), window_or(a_sig, 2 * TILE), b_sig,
                           a_index, a_cf,
