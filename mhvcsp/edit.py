@@ -39,6 +39,8 @@ from .io import versions
 from .plan import EditPlan, iter_key_problems, key_problem, plan_edit, shifted_plan
 
 if TYPE_CHECKING:
+    from concurrent.futures import Future
+
     from .search import SolutionGroup
 
 __all__ = ["EditResult", "edit", "search_keys", "assemble", "run_edit"]
@@ -250,9 +252,9 @@ def search_keys(
             progress("mhv", n + 1, len(indices))
     except BaseException:
         with contextlib.suppress(BaseException):
-            loading()
+            loading.result()
         raise
-    loading()   # before anything forks
+    loading.result()   # before anything forks
     timing["mhv"] = timing.get("mhv", 0.0) + time.perf_counter() - t0
     alternatives = []   # (n, dt): the shifted problems, searched beside the keys
     t0 = time.perf_counter()
@@ -735,7 +737,7 @@ def assemble(
                                               "before": before is not None,
                                               "after": after is not None, "path": path}
     progress("paths", total, total)
-    for a, rows in key_roots().items():   # before any fork: the thread is done
+    for a, rows in key_roots.result().items():   # before any fork: the thread is done
         for seg in tl.keys:
             roots[a][seg.start:seg.stop] = rows[seg.start:seg.stop]
     timing["paths"] = time.perf_counter() - t0
@@ -795,28 +797,16 @@ def _key_frame_roots(timeline, problems: list) -> dict:
     return roots
 
 
-def _on_thread(fn: Callable, *args) -> Callable[[], Any]:
-    """``fn(*args)`` started on a new thread; returns the function that waits for its value
-    (and raises what it raised)."""
-    import threading
+def _on_thread(fn: Callable, *args) -> Future:
+    """``fn(*args)`` started on a thread of its own; its `concurrent.futures.Future`
+    (``.result()`` waits for the value and raises what `fn` raised)."""
+    from concurrent.futures import ThreadPoolExecutor
 
-    out: dict = {}
-
-    def run():
-        try:
-            out["value"] = fn(*args)
-        except BaseException as exc:   # noqa: BLE001  (raised again in the waiting thread)
-            out["error"] = exc
-
-    thread = threading.Thread(target=run, name=f"mhvcsp-{fn.__name__}", daemon=True)
-    thread.start()
-
-    def wait():
-        thread.join()
-        if "error" in out:
-            raise out["error"]
-        return out["value"]
-    return wait
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"mhvcsp-{fn.__name__}")
+    try:
+        return pool.submit(fn, *args)
+    finally:
+        pool.shutdown(wait=False)   # the thread ends when `fn` returns
 
 
 def choose_shifts(plan: EditPlan, problems: list, searches: list, shifted: dict, *, lam: float,
