@@ -275,7 +275,8 @@ def search_keys(
     done = len(problems) - len(todo)
     progress("search", done, len(problems))
     found = search_many([problems[n] for n in todo], workers=workers, client=client,
-                        progress=lambda d, _: progress("search", done + d, len(problems)))
+                        progress=lambda d, _: progress("search", done + d, len(problems)),
+                        prepared=plan.script.grid.refine is not False)
     for n, r in zip(todo, found):
         _save_search(keys[n], cache, r)
         searches[n] = r
@@ -913,6 +914,8 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
     from .search.handoff import hand_back, handoff_folder, take_back
     from .search.refine import FACTOR, refine
 
+    # what the coarse searches prepared and the fine ones reuse, let go once used (or skipped)
+    shared = [None if s.prepared is None else s.prepared.take() for s in searches]
     regions = fine_regions(problems, searches, choice)
     sizes = [int(r.poses) for r in regions]
     if not forced and max(sizes) > AUTO_REFINE_MAX_POSES:
@@ -928,8 +931,9 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
     order = sorted(range(len(problems)), key=lambda n: (-searches[n].seconds, n))
     with _frozen_heap(), handoff_folder() as folder:
         # the refined groups (48 MB on the paper workload) come back through shared memory
-        done = forked_map(lambda n: hand_back(refine(problems[n], regions[n]), folder), order,
-                          workers, one_by_one=True)
+        done = forked_map(lambda n: hand_back(refine(problems[n], regions[n], shared=shared[n]),
+                                              folder), order, workers, one_by_one=True)
+        shared.clear()
         refined = [take_back(r) for _, r in sorted(zip(order, done), key=lambda t: t[0])]
         progress("refine", len(problems), len(problems))
         for r in refined:

@@ -150,10 +150,11 @@ def search(
 
 
 def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
-            progress, floor_checked: bool = False) -> SearchResult:
+            progress, floor_checked: bool = False, keep: list | None = None) -> SearchResult:
     """`search` once its options are checked: memory judged for `held` worker processes,
     rotations evaluated by `run_workers` processes (or `client`); `floor_checked` when the
-    caller has already checked `memory.memory_floor`."""
+    caller has already checked `memory.memory_floor`; `keep`, a list, receives the
+    preparation."""
     from . import cascade, memory
     from .executors import run_rotations
 
@@ -163,6 +164,8 @@ def _search(problem, *, held: int, run_workers: int, client, window, limit: int,
         memory.check_memory_floor(problem, window=window, workers=held, max_memory=limit)
     prep = cascade.prepare(problem, window=window)
     memory.check_memory(prep, workers=held, max_memory=limit)
+    if keep is not None:
+        keep.append(prep)
     results = run_rotations(prep, workers=run_workers, client=client, progress=progress)
     return collect(problem, prep, results, t0)
 
@@ -198,15 +201,30 @@ def collect(problem, prep, results, t0: float) -> SearchResult:
     )
 
 
-def _search_one(index: int, held: int, limit: int, folder: str):
+def _search_one(index: int, held: int, limit: int, folder: str, prepared: bool = False):
     """`_search` of problem `index` of the `forked_pool` payload, in a worker: the result
     without its group, and the group handed over through shared memory
-    (`mhvcsp.search.handoff`); or the whole result and None when the group does not fit there."""
+    (`mhvcsp.search.handoff`); or the whole result and None when the group does not fit there.
+    With `prepared`, the result's ``prepared`` is the grid-independent part of its preparation
+    (`mhvcsp.search.cascade.shared_part`) handed over the same way (`handoff.hand_over_object`;
+    None when it does not fit or has no such part), for the sub-grid refinement."""
     from ..parallel import inherited
-    from .handoff import hand_back
+    from .cascade import shared_part
+    from .handoff import hand_back, hand_over_object
 
-    return hand_back(_search(inherited()[index], held=held, run_workers=1, client=None,
-                             window=None, limit=limit, progress=None, floor_checked=True), folder)
+    kept: list = []
+    result = _search(inherited()[index], held=held, run_workers=1, client=None, window=None,
+                     limit=limit, progress=None, floor_checked=True, keep=kept)
+    if prepared and kept:
+        part = shared_part(kept.pop())
+        if part is not None:
+            import dataclasses
+
+            try:
+                result = dataclasses.replace(result, prepared=hand_over_object(part, folder))
+            except OSError:   # no room in shared memory: refinement prepares again
+                pass
+    return hand_back(result, folder)
 
 
 def search_many(
@@ -216,6 +234,7 @@ def search_many(
     client=None,
     max_memory: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    prepared: bool = False,
 ) -> list[SearchResult]:
     """`search` of several key segments; the same results, in the same order.
 
@@ -224,7 +243,10 @@ def search_many(
     memory together; otherwise, and with a Dask `client`, one after the other with their
     rotations spread as `search` does. Memory is judged per key exactly as `search` judges it
     with `workers` processes, so what is refused does not depend on the way chosen.
-    `progress(done, total)` is called as key segments finish.
+    `progress(done, total)` is called as key segments finish. With `prepared`, the results of
+    keys run side by side hold in ``prepared`` (`SearchResult`) the grid-independent part of
+    their preparation (`mhvcsp.search.cascade.Kept`), which `mhvcsp.search.refine.refine`
+    takes instead of making it again.
     """
     from ..constraints import KeyProblem
     from ..parallel import default_workers
@@ -265,7 +287,7 @@ def search_many(
     results: dict[int, SearchResult] = {}
     failed: dict[int, BaseException] = {}
     with handoff_folder() as folder, forked_pool(n_procs, problems) as pool:
-        futures = {pool.submit(_search_one, i, n_workers, limit, folder): i for i in order}
+        futures = {pool.submit(_search_one, i, n_workers, limit, folder, prepared): i for i in order}
         for fut in as_completed(futures):
             i = futures[fut]
             try:

@@ -29,7 +29,7 @@ from .result import Window, grid_steps
 from .stage import Candidates, ReferenceStage, Rotation, Setup, Stage
 
 __all__ = ["Prepared", "prepare", "evaluate_rotation", "RotationResult", "window_ranges",
-           "with_offset"]
+           "with_offset", "Shared", "shared_part", "Kept"]
 
 _STAGES = ((Bounds, bounds.prepare), (Interaction, interaction.prepare),
            (Fidelity, fidelity.prepare), (Visibility, visibility.prepare))
@@ -94,8 +94,12 @@ def window_ranges(problem: KeyProblem, s: int, reach: int, box: np.ndarray,
     return i0, i1, j0, j1
 
 
-def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
-    """Precompute the fields of A and the column tables of B for `problem`."""
+def prepare(problem: KeyProblem, *, window: Window | None = None,
+            shared: Shared | None = None) -> Prepared:
+    """Precompute the fields of A and the column tables of B for `problem`; `shared`: the
+    grid-independent part of a preparation of the same A, B and constraints on another grid
+    (`shared_part`; the coarse search's, for sub-grid refinement), taken instead of made
+    again when it was made for the same constraints (else ignored)."""
     if not isinstance(problem, KeyProblem):
         raise TypeError(f"search needs a KeyProblem, got {type(problem).__name__}")
     s, n_rot = grid_steps(problem.pitch, float(problem.step_xy), float(problem.step_deg),
@@ -107,17 +111,64 @@ def prepare(problem: KeyProblem, *, window: Window | None = None) -> Prepared:
     ordered = _ordered(problem.constraints)
     reach = max((interaction.contact_reach(problem, c) for c in ordered
                  if isinstance(c, Interaction)), default=0)
-    builder = ColumnsBuilder(problem)
+    if shared is not None and shared.constraints != tuple(ordered):
+        shared = None
+    builder = ColumnsBuilder(problem) if shared is None else shared.b
     boxes = placed_boxes(problem, builder, rotations)
     windows = ReadOnlyMap({k: window_ranges(problem, s, reach, box, window)
                            for k, box in zip(rotations, boxes)})
     setup = Setup(problem, s, windows, builder)
     preparers = dict(_STAGES)
-    stages = tuple(preparers[type(c)](setup, c) if type(c) in preparers else ReferenceStage(c)
-                   for c in ordered)
+    if shared is None:
+        stages = tuple(preparers[type(c)](setup, c) if type(c) in preparers
+                       else ReferenceStage(c) for c in ordered)
+    else:   # what depends on the grid made again: the bounds stage (and the reference stages)
+        stages = tuple(st if st is not None else bounds.prepare(setup, c)
+                       if isinstance(c, Bounds) else ReferenceStage(c)
+                       for c, st in zip(ordered, shared.stages))
     return Prepared(problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window,
-                    reach=reach, b=builder.freeze(), stages=stages,
-                    off_grid=shifts.prepare(problem, s, windows), windows=windows)
+                    reach=reach, b=builder if shared is not None else builder.freeze(),
+                    stages=stages, off_grid=shifts.prepare(problem, s, windows),
+                    windows=windows)
+
+
+@dataclass(frozen=True, eq=False)
+class Shared:
+    """The part of a `Prepared` that does not depend on the grid (its step, offset, rotations
+    and windows): B's column tables and the interaction, fidelity and plain visibility stages
+    (None for every other stage), made for the constraints `constraints` (in applied order).
+    These stages read the problem's A, B and constraints only (the visibility stage with
+    occlusion also its windows: not shared)."""
+
+    constraints: tuple
+    b: BColumns
+    stages: tuple
+
+
+def shared_part(prep: Prepared) -> Shared | None:
+    """`Shared` of `prep`, or None when it has a stage that depends on its grid besides the
+    bounds (and reference) stages: a visibility stage with occlusion."""
+    out = []
+    for st in prep.stages:
+        if isinstance(st, visibility.VisibilityStage) and st.free_a is not None:
+            return None
+        plain = isinstance(st, (interaction.InteractionStage, fidelity.FidelityStage,
+                                visibility.VisibilityStage))
+        out.append(st if plain else None)
+    return Shared(constraints=tuple(_ordered(prep.problem.constraints)), b=prep.b,
+                  stages=tuple(out))
+
+
+class Kept:
+    """A `Shared` held for one later use: `take` returns it once (then None), so that what it
+    holds (tens of MB a key) is let go once used."""
+
+    def __init__(self, shared: Shared | None) -> None:
+        self._shared = shared
+
+    def take(self) -> Shared | None:
+        shared, self._shared = self._shared, None
+        return shared
 
 
 def with_offset(prep: Prepared, problem: KeyProblem, *, window: Window | None = None) -> Prepared:

@@ -18,7 +18,7 @@ import numpy as np
 from .result import SolutionGroup
 
 __all__ = ["Handed", "hand_over", "take_over", "hand_back", "take_back", "handoff_folder",
-           "remove_orphans", "PREFIX"]
+           "remove_orphans", "PREFIX", "hand_over_object", "take_over_object"]
 
 _FIELDS = ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j")
 
@@ -115,6 +115,57 @@ def take_over(handed: Handed) -> SolutionGroup:
     return SolutionGroup(**arrays)
 
 
+_ALIGN = 64
+"""Bytes: every buffer `hand_over_object` writes starts at a multiple (numba types an unaligned
+array apart, another specialisation of every kernel it reaches)."""
+
+
+def hand_over_object(obj, folder: str) -> Handed:
+    """Write `obj` (picklable; its arrays' data out of band, protocol 5) into a new file in
+    `folder`: the pickle, then every buffer at a multiple of `_ALIGN` bytes. ``layout``:
+    ``(pickle bytes, ((offset, bytes, readonly), ...))``."""
+    import pickle
+
+    buffers: list = []
+    data = pickle.dumps(obj, protocol=5, buffer_callback=buffers.append)
+    fd, path = tempfile.mkstemp(prefix="prepared-", dir=folder)
+    parts = []
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            at = len(data)
+            for b in buffers:
+                raw = b.raw()
+                pad = -at % _ALIGN
+                fh.write(b"\0" * pad)
+                at += pad
+                fh.write(raw)
+                parts.append((at, raw.nbytes, bool(raw.readonly)))
+                at += raw.nbytes
+    except BaseException:
+        os.unlink(path)
+        raise
+    return Handed(path, (len(data), tuple(parts)))
+
+
+def take_over_object(handed: Handed):
+    """The object of `handed` (`hand_over_object`), its arrays mapped from the file in place
+    (copy-on-write; read-only where they were); the file is deleted."""
+    import pickle
+
+    n, parts = handed.layout
+    size = max([n] + [at + nb for at, nb, _ in parts])
+    try:
+        with open(handed.path, "rb") as fh:
+            buf = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_COPY)
+    finally:
+        os.unlink(handed.path)
+    view = memoryview(buf)
+    buffers = [view[at:at + nb].toreadonly() if ro else view[at:at + nb]
+               for at, nb, ro in parts]
+    return pickle.loads(view[:n], buffers=buffers)
+
+
 def hand_back(result, folder: str) -> tuple:
     """What a worker returns for `result` (a `SearchResult`): ``(result without its group,
     Handed)``, the group handed over through `folder` (`hand_over`); ``(result, None)`` when
@@ -129,8 +180,16 @@ def hand_back(result, folder: str) -> tuple:
 
 
 def take_back(sent: tuple):
-    """The `SearchResult` of what `hand_back` returned, its group taken over (`take_over`)."""
+    """The `SearchResult` of what `hand_back` returned, its group taken over (`take_over`), and
+    its ``prepared``, when handed over (`hand_over_object`), taken over into a
+    `mhvcsp.search.cascade.Kept`."""
     import dataclasses
 
     result, handed = sent
-    return result if handed is None else dataclasses.replace(result, group=take_over(handed))
+    if handed is not None:
+        result = dataclasses.replace(result, group=take_over(handed))
+    if isinstance(result.prepared, Handed):
+        from .cascade import Kept
+
+        result = dataclasses.replace(result, prepared=Kept(take_over_object(result.prepared)))
+    return result

@@ -72,11 +72,13 @@ def fine_problem(problem, a: int, b: int, factor: int = FACTOR):
                                    problem.grid_offset[1] + b * step / factor))
 
 
-def offset_preparations(problem, region: FineRegion) -> tuple[list, list, list]:
+def offset_preparations(problem, region: FineRegion, *, shared=None
+                        ) -> tuple[list, list, list]:
     """``(offsets, problems, preps)``: the ``factor**2`` offset grids ``(a, b)`` of `region`,
     `problem` on each (`fine_problem`) and its preparation, windowed to the coarse indices
     whose fine ones ``I = factor i + a`` lie in the region (one `mhvcsp.search.cascade.prepare`,
-    the others `mhvcsp.search.cascade.with_offset` of it)."""
+    given `shared`, the coarse search's `mhvcsp.search.cascade.Shared`, when there is one; the
+    others `mhvcsp.search.cascade.with_offset` of it)."""
     from . import cascade
 
     f = region.factor
@@ -86,15 +88,17 @@ def offset_preparations(problem, region: FineRegion) -> tuple[list, list, list]:
                  rotations=region.rotations)
     offsets = [(a, b) for a in range(f) for b in range(f)]
     subs = [fine_problem(problem, a, b, f) for a, b in offsets]
-    base = cascade.prepare(subs[0], window=win)
+    base = cascade.prepare(subs[0], window=win, shared=shared)
     preps = [base] + [cascade.with_offset(base, sub, window=Window(
         i=(-((a - I0) // f), (I1 - a) // f), j=(-((b - J0) // f), (J1 - b) // f)))
         for (a, b), sub in zip(offsets[1:], subs[1:])]
     return offsets, subs, preps
 
 
-def refine(problem, region: FineRegion) -> SearchResult:
-    """The solution group of `problem` on the fine grid of `region`, exact.
+def refine(problem, region: FineRegion, *, shared=None) -> SearchResult:
+    """The solution group of `problem` on the fine grid of `region`, exact; `shared`: the
+    grid-independent part of the coarse search's preparation (`mhvcsp.search.cascade.Shared`,
+    taken from its result's ``prepared``), reused instead of made again.
 
     The group's ``k, i, j`` are fine indices (``phi = k step_deg / factor``, B's root at
     ``C^A_xy + (i, j) step_xy / factor``), rows sorted by them; survivors are summed over the
@@ -109,7 +113,7 @@ def refine(problem, region: FineRegion) -> SearchResult:
     t0 = time.perf_counter()
     f = region.factor
     (I0, I1), (J0, J1) = region.i, region.j
-    offsets, subs, preps = offset_preparations(problem, region)
+    offsets, subs, preps = offset_preparations(problem, region, shared=shared)
     base = preps[0]
     placements = OffsetPlacements(subs, base.b.tables[None].footprint)
     stages = OffsetStages(preps)

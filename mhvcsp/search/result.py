@@ -220,6 +220,9 @@ class SearchResult:
         Wall-clock time of the search.
     explanation : str or None
         For an empty group: which constraint removed the last poses, how many, and what to relax.
+    prepared : mhvcsp.search.cascade.Kept or None
+        What the sub-grid refinement may reuse of the search's preparation (`search_many`
+        with ``prepared``); not part of the result's value (no file or cache holds it).
     """
 
     name: str
@@ -228,6 +231,7 @@ class SearchResult:
     survivors: tuple
     seconds: float
     explanation: str | None = None
+    prepared: object = field(default=None, repr=False)
 
     def to_json(self) -> dict:
         """The result.json entry of FORMATS.md (name, solutions, survivors, seconds)."""
