@@ -358,3 +358,52 @@ def test_refined_groups_come_back_from_forked_workers_through_shared_memory():
                 a, b = getattr(got.group, c), getattr(made[n].group, c)
                 assert a.dtype == b.dtype and np.array_equal(a, b)
         assert os.listdir(folder) == []    # every file taken over and removed
+
+
+@pytest.mark.parametrize("extra", [(), (Visibility(half_angle=60.0), Bounds(L=(0.0, 0.2)))],
+                         ids=["interaction-fidelity", "with-visibility-bounds"])
+def test_refine_with_the_coarse_preparation_shared_is_the_same(extra):
+    """The coarse search's grid-independent preparation (`cascade.shared_part`) taken by the
+    refinement gives the same group, survivors and stages' counts as preparing again."""
+    from mhvcsp.search import cascade
+
+    problem = _problem(extra)
+    coarse = search(problem, workers=1)
+    g = coarse.group
+    rows = np.arange(0, len(g), max(1, len(g) // 3))[:3]
+    region = fine_region(g.k[rows], g.i[rows], g.j[rows], problem.n_rotations)
+    coarse_prep = cascade.prepare(problem)
+    shared = cascade.shared_part(coarse_prep)
+    assert [sh is None for sh in shared.stages] == [   # the bounds stage depends on the grid
+        type(st).__name__ not in ("InteractionStage", "FidelityStage", "VisibilityStage")
+        for st in coarse_prep.stages]
+    assert len(extra) == 0 or shared.stages[0] is None
+    alone, given = refine(problem, region), refine(problem, region, shared=shared)
+    assert alone.survivors == given.survivors and len(given.group) > len(rows)
+    for name in ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j"):
+        np.testing.assert_array_equal(getattr(alone.group, name), getattr(given.group, name))
+    # taken as it is: B's tables and the grid-independent stages are the shared objects
+    prep = cascade.prepare(fine_problem(problem, 0, 0), window=Window(
+        i=region.i, j=region.j, rotations=region.rotations), shared=shared)
+    assert prep.b is shared.b
+    assert [st is sh for st, sh in zip(prep.stages, shared.stages)] == [
+        sh is not None for sh in shared.stages]
+
+
+def test_shared_preparation_of_other_constraints_or_with_occlusion_is_not_taken():
+    from mhvcsp.search import cascade
+
+    problem = _problem((Visibility(half_angle=60.0),))
+    other = cascade.shared_part(cascade.prepare(_problem()))
+    prep = cascade.prepare(problem, shared=other)        # other constraints: made again
+    assert prep.b is not other.b
+    occluded = _problem((Visibility(half_angle=60.0, occlusion=True),))
+    assert cascade.shared_part(cascade.prepare(occluded)) is None
+
+
+def test_kept_is_taken_once():
+    from mhvcsp.search.cascade import Kept
+
+    marker = object()
+    kept = Kept(marker)
+    assert kept.take() is marker and kept.take() is None
