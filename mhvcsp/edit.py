@@ -276,7 +276,7 @@ def search_keys(
     progress("search", done, len(problems))
     found = search_many([problems[n] for n in todo], workers=workers, client=client,
                         progress=lambda d, _: progress("search", done + d, len(problems)),
-                        prepared=plan.script.grid.refine is not False)
+                        prepared=plan.script.is_pair and plan.script.grid.refine is not False)
     for n, r in zip(todo, found):
         _save_search(keys[n], cache, r)
         searches[n] = r

@@ -382,12 +382,23 @@ def test_refine_with_the_coarse_preparation_shared_is_the_same(extra):
     assert alone.survivors == given.survivors and len(given.group) > len(rows)
     for name in ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j"):
         np.testing.assert_array_equal(getattr(alone.group, name), getattr(given.group, name))
-    # taken as it is: B's tables and the grid-independent stages are the shared objects
+    # the grid-independent stages and the interaction's grouped table taken as they are, the
+    # parts' plain tables made again: B's tables the same as the coarse preparation's
     prep = cascade.prepare(fine_problem(problem, 0, 0), window=Window(
         i=region.i, j=region.j, rotations=region.rotations), shared=shared)
-    assert prep.b is shared.b
     assert [st is sh for st, sh in zip(prep.stages, shared.stages)] == [
         sh is not None for sh in shared.stages]
+    assert list(prep.b.tables) == list(coarse_prep.b.tables) == [k for k, _ in shared.tables]
+    assert any(c is not None for _, c in shared.tables) and any(c is None for _, c in
+                                                                 shared.tables)
+    for key, cols in shared.tables:
+        mine, theirs = prep.b.tables[key], coarse_prep.b.tables[key]
+        assert cols is None or mine is cols
+        for f in ("col_start", "vz", "vg", "vf", "ijk"):
+            np.testing.assert_array_equal(getattr(mine, f), getattr(theirs, f))
+        np.testing.assert_array_equal(mine.footprint.ijk, theirs.footprint.ijk)
+    for key in coarse_prep.b.maps:
+        np.testing.assert_array_equal(prep.b.maps[key], coarse_prep.b.maps[key])
 
 
 def test_shared_preparation_of_other_constraints_or_with_occlusion_is_not_taken():
@@ -396,7 +407,7 @@ def test_shared_preparation_of_other_constraints_or_with_occlusion_is_not_taken(
     problem = _problem((Visibility(half_angle=60.0),))
     other = cascade.shared_part(cascade.prepare(_problem()))
     prep = cascade.prepare(problem, shared=other)        # other constraints: made again
-    assert prep.b is not other.b
+    assert not any(st is sh for st in prep.stages for sh in other.stages if sh is not None)
     occluded = _problem((Visibility(half_angle=60.0, occlusion=True),))
     assert cascade.shared_part(cascade.prepare(occluded)) is None
 

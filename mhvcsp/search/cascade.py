@@ -113,7 +113,13 @@ def prepare(problem: KeyProblem, *, window: Window | None = None,
                  if isinstance(c, Interaction)), default=0)
     if shared is not None and shared.constraints != tuple(ordered):
         shared = None
-    builder = ColumnsBuilder(problem) if shared is None else shared.b
+    builder = ColumnsBuilder(problem)
+    if shared is not None:
+        for key, cols in shared.tables:   # in the order the stages made them: the same keys
+            made = builder.part(key) if cols is None else builder.add(key[0], cols)
+            if made != key:
+                raise ValueError(f"prepare: B's table {key!r} of the shared preparation came "
+                                 f"back as {made!r}")
     boxes = placed_boxes(problem, builder, rotations)
     windows = ReadOnlyMap({k: window_ranges(problem, s, reach, box, window)
                            for k, box in zip(rotations, boxes)})
@@ -127,21 +133,23 @@ def prepare(problem: KeyProblem, *, window: Window | None = None,
                        if isinstance(c, Bounds) else ReferenceStage(c)
                        for c, st in zip(ordered, shared.stages))
     return Prepared(problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window,
-                    reach=reach, b=builder if shared is not None else builder.freeze(),
-                    stages=stages, off_grid=shifts.prepare(problem, s, windows),
-                    windows=windows)
+                    reach=reach, b=builder.freeze(), stages=stages,
+                    off_grid=shifts.prepare(problem, s, windows), windows=windows)
 
 
 @dataclass(frozen=True, eq=False)
 class Shared:
     """The part of a `Prepared` that does not depend on the grid (its step, offset, rotations
-    and windows): B's column tables and the interaction, fidelity and plain visibility stages
-    (None for every other stage), made for the constraints `constraints` (in applied order).
-    These stages read the problem's A, B and constraints only (the visibility stage with
-    occlusion also its windows: not shared)."""
+    and windows), made for the constraints `constraints` (in applied order): the interaction,
+    fidelity and plain visibility stages (None for every other stage), which read the
+    problem's A, B and constraints only (the visibility stage with occlusion also its windows:
+    not shared), and B's column tables as ``tables``, ``(key, Columns or None)`` in the order
+    they were made: None for a part's plain table (`ColumnsBuilder.part`, made again from B:
+    it is most of the bytes and little of the time), the table itself for one a stage made
+    (`ColumnsBuilder.add`, the interaction's grouped one)."""
 
     constraints: tuple
-    b: BColumns
+    tables: tuple
     stages: tuple
 
 
@@ -155,7 +163,9 @@ def shared_part(prep: Prepared) -> Shared | None:
         plain = isinstance(st, (interaction.InteractionStage, fidelity.FidelityStage,
                                 visibility.VisibilityStage))
         out.append(st if plain else None)
-    return Shared(constraints=tuple(_ordered(prep.problem.constraints)), b=prep.b,
+    tables = tuple((key, None if key is None or isinstance(key, str) else cols)
+                   for key, cols in prep.b.tables.items())
+    return Shared(constraints=tuple(_ordered(prep.problem.constraints)), tables=tables,
                   stages=tuple(out))
 
 

@@ -26,7 +26,8 @@ _FIELDS = ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j")
 @dataclass(frozen=True)
 class Handed:
     """A solution group written by `hand_over`: the file and the ``(field, dtype, rows)`` of
-    each array, stored one after the other."""
+    each array, stored one after the other; or an object written by `hand_over_object` (its
+    ``layout`` as said there)."""
 
     path: str
     layout: tuple
