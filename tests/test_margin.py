@@ -291,27 +291,3 @@ def test_rotation_classes_of_a_sorted_group_and_of_any_other():
         np.testing.assert_array_equal(angles[cls], key)
         assert np.all(np.diff(angles) > 0)
         assert len(angles) == len(np.unique(key))
-
-
-def test_margins_shared_out_to_threads_equal_one_pass(monkeypatch):
-    """From `SPLIT_POSES` poses on, `_first_outside` splits them over the cores' threads: the
-    same margins as the exact transform (and as one pass)."""
-    import mhvcsp.choice.margin as margin
-
-    rng = np.random.default_rng(5)
-    i, j, k = (rng.integers(0, 12, 3000) for _ in range(3))
-    one = margins_of(i, j, k, 12, np.arange(len(i)))
-    monkeypatch.setattr(margin, "SPLIT_POSES", 100)
-    monkeypatch.setattr("mhvcsp.parallel.default_workers", lambda: 3)   # 3 shares, any cores
-    import mhvcsp.parallel as parallel
-
-    calls = []
-    real = parallel.thread_map
-    monkeypatch.setattr(parallel, "thread_map", lambda fn, items, w=None: calls.append(
-        len(items)) or real(fn, items, w))
-    split = margins_of(i, j, k, 12, np.arange(len(i)))
-    assert calls and calls[0] == 3
-    np.testing.assert_array_equal(split, one)
-    np.testing.assert_allclose(split, group_margins(i, j, k, 12))
-    np.testing.assert_array_equal(capped_margins(i, j, k, 12, 2.5),
-                                  np.minimum(group_margins(i, j, k, 12), 2.5))

@@ -175,7 +175,7 @@ def _offsets_within(radius: float) -> np.ndarray:
 
 @ahead("(boolean[:, :, ::1], int64[::1], int64[::1], int64[::1], int64[:, ::1], float64[::1], "
        "float64[::1])")
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _first_outside_kernel(box, i, j, k, offsets, norms, out):
     nx, ny, n_rot = box.shape
     for p in range(i.shape[0]):
@@ -188,31 +188,17 @@ def _first_outside_kernel(box, i, j, k, offsets, norms, out):
                 break
 
 
-SPLIT_POSES = 4096
-"""Poses from which `_first_outside` shares them out to the cores' threads (its kernel leaves
-the interpreter free)."""
-
-
 def _first_outside(box, i, j, k, offsets, norms=None) -> np.ndarray:
     """(n,) float: distance of the nearest offset (of `offsets`, nearest first; `norms` their
-    lengths when known) that leaves the group from each pose, ``inf`` where none does; from
-    `SPLIT_POSES` poses on, in equal shares on every core's thread."""
-    from ..parallel import default_workers, thread_map
-
+    lengths when known) that leaves the group from each pose, ``inf`` where none does."""
     out = np.empty(len(i))
     offsets = np.ascontiguousarray(offsets, dtype=np.int64)
     if norms is None:
         norms = np.sqrt((offsets ** 2).sum(1).astype(np.float64))
-    i, j, k = (np.ascontiguousarray(v, dtype=np.int64) for v in (i, j, k))
-    norms = np.ascontiguousarray(norms, dtype=np.float64)
-    shares = min(default_workers(), len(i) // SPLIT_POSES) if len(offsets) else 1
-    if shares <= 1:
-        _first_outside_kernel(box, i, j, k, offsets, norms, out)
-        return out
-    cut = np.linspace(0, len(i), shares + 1).astype(np.int64).tolist()
-    thread_map(lambda s: _first_outside_kernel(box, i[cut[s]:cut[s + 1]], j[cut[s]:cut[s + 1]],
-                                               k[cut[s]:cut[s + 1]], offsets, norms,
-                                               out[cut[s]:cut[s + 1]]), range(shares), shares)
+    _first_outside_kernel(box, np.ascontiguousarray(i, dtype=np.int64),
+                          np.ascontiguousarray(j, dtype=np.int64),
+                          np.ascontiguousarray(k, dtype=np.int64), offsets,
+                          np.ascontiguousarray(norms, dtype=np.float64), out)
     return out
 
 
