@@ -91,3 +91,21 @@ def test_groups_without_room_in_shared_memory_come_through_the_pipe(monkeypatch)
     monkeypatch.setattr(handoff, "hand_over", full)   # inherited by the forked workers
     for a, b in zip(one, search_many(problems, workers=2)):
         _same(a, b)
+
+
+def test_side_by_side_hands_over_the_preparation_when_asked():
+    """With ``prepared`` every key run side by side comes back with the grid-independent part
+    of its preparation (taken once); without, none; the results the same."""
+    from mhvcsp.search import cascade
+
+    problems = _problems()[:2]
+    plain = search_many(problems, workers=2)
+    kept = search_many(problems, workers=2, prepared=True)
+    assert all(r.prepared is None for r in plain)
+    for p, a, b in zip(problems, plain, kept):
+        _same(a, b)
+        shared = b.prepared.take()
+        assert isinstance(shared, cascade.Shared) and b.prepared.take() is None
+        assert shared.constraints == tuple(cascade.prepare(p).problem.constraints)
+        assert [type(st).__name__ for st in shared.stages] == [
+            "InteractionStage", "FidelityStage"]
