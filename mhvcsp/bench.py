@@ -130,7 +130,8 @@ def _timed_edit(script, *, workers: int | None, progress=None):
         plan = plan_edit(script)
         timing["load"] = time.perf_counter() - t_start
         searches, problems = search_keys(plan, workers=workers,
-                                         progress=progress or (lambda *a: None), timing=timing)
+                                         progress=progress or (lambda *a: None), timing=timing,
+                                         path_options=plan.script.path)
         result = assemble(plan, problems, searches, path_options=plan.script.path,
                           timing=timing)
         timing["total"] = time.perf_counter() - t_start

@@ -223,13 +223,17 @@ def search_keys(
     progress: Progress = _noop,
     timing: dict | None = None,
     shifted: dict | None = None,
+    path_options=None,
 ):
     """Build the MHVs and search every key segment (or those in `keys`).
 
     Returns ``(searches, problems)``, lists in script order. Nothing is raised for an empty
     group: its `SearchResult` says so and why. A key with a ``shift`` is searched at every
     ``dt``; the lists hold its ``dt = 0`` search, and `shifted` (a dict, when given) receives
-    ``{n: [(dt, problem, result), ...]}`` for the n-th of them, by ``dt``.
+    ``{n: [(dt, problem, result), ...]}`` for the n-th of them, by ``dt``. With
+    `path_options` (`mhvcsp.inputs.script.PathOptions`, for an `assemble` to follow), the
+    path NLP solvers of the plan's transitional segments are built beside the MHVs
+    (`prepare_assemble`).
     """
     cache = cache or Cache(None)
     indices = list(range(len(plan.script.keys))) if keys is None else list(keys)
@@ -245,7 +249,7 @@ def search_keys(
     t0 = time.perf_counter()
     # the other stages' kernels are loaded on a thread beside the MHVs (their frames are
     # voxelised in compiled code that leaves the interpreter free), not on one core before
-    loading = _on_thread(jit["load_rest"])
+    loading = _on_thread(_beside_mhvs, jit["load_rest"], plan, path_options)
     try:
         for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
             problems.append(problem)
@@ -290,6 +294,33 @@ def search_keys(
             out[n].sort(key=lambda alt: alt[0])
         problems, searches = problems[:len(indices)], searches[:len(indices)]
     return searches, problems
+
+
+def _beside_mhvs(load_rest: Callable[[], int], plan: EditPlan, path_options) -> int:
+    """The thread beside the MHVs: the other stages' kernels loaded, then (with
+    `path_options`) `prepare_assemble`. Joined before anything forks."""
+    loaded = load_rest()
+    if path_options is not None:
+        prepare_assemble(plan, path_options)
+    return loaded
+
+
+def prepare_assemble(plan: EditPlan, options) -> None:
+    """What `assemble` would otherwise do first on one core, done ahead (the results the same):
+    the DP's and the paths' imports (`scipy.spatial`, CasADi) and the cached path NLP solver
+    (`mhvcsp.paths.path_solver`) of every capacity the plan's transitional segments need
+    (with both ends fixed and an interior frame) under `options` (`PathOptions`)."""
+    import scipy.spatial  # noqa: F401  (the equally good chains' k-d trees)
+
+    from .paths import path_solver, solver_capacity
+
+    keys = plan.timeline.keys
+    sizes = {solver_capacity(len(seg.frames[a]) + 1)   # m: the inner frames and both ends
+             for seg in plan.timeline.transitionals for a in ("A", "B")
+             if 0 < seg.index < len(keys) and len(seg.frames[a]) >= 1}
+    for capacity in sorted(sizes):
+        path_solver(capacity, covariant=options.covariant, tol=options.tol,
+                    max_iter=options.max_iter)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -790,11 +821,43 @@ def _key_frame_roots(timeline, problems: list) -> dict:
     roots = {a: np.full((timeline.n_frames, 3), np.nan) for a in ("A", "B")}
     for i, seg in enumerate(timeline.keys):
         for a, vol in (("A", problems[i].A), ("B", problems[i].B)):
-            whole = vol.whole
-            occ = whole.occupancy.astype(np.float64)  # (n_vox, tau): per-frame centroids
-            counts = np.maximum(occ.sum(axis=0), 1.0)
-            roots[a][seg.start:seg.stop] = (occ.T @ whole.centers) / counts[:, None]
+            roots[a][seg.start:seg.stop] = frame_centroids(vol.whole)
     return roots
+
+
+_LOW_BITS = np.array([(1 << n) - 1 for n in range(65)], dtype=np.uint64)   # n lowest bits set
+
+
+def frame_centroids(mhv) -> np.ndarray:
+    """``(tau, 3) float``, metres: per frame of `mhv` (an `mhvcsp.volumes.mhv.MHV`) the
+    centroid of the voxels occupied then (0 at a frame with none). The voxel indices are summed
+    exactly, in integers: every voxel adds its ``ijk`` from ``t_start`` to ``t_end`` (totals
+    per frame where each starts and after each ends, summed up), and the few not occupied over
+    that whole interval take back the frames they miss."""
+    tau, w = int(mhv.tau), mhv.frames.shape[1]
+    ts = np.asarray(mhv.t_start, dtype=np.intp)
+    after = np.asarray(mhv.t_end, dtype=np.intp) + 1
+    cells = np.asarray(mhv.ijk).T.astype(np.float64)   # (3, n)
+    counts = np.bincount(ts, minlength=tau + 1) - np.bincount(after, minlength=tau + 1)
+    sums = np.empty((tau + 1, 3), np.int64)
+    for c in range(3):   # float64 totals of integers below 2**53: exact
+        sums[:, c] = np.bincount(ts, cells[c], tau + 1) - np.bincount(after, cells[c], tau + 1)
+    counts, sums = np.cumsum(counts)[:tau], np.cumsum(sums, axis=0)[:tau]
+    word = 64 * np.arange(w, dtype=np.intp)
+    span = (_LOW_BITS[np.clip(after[:, None] - word, 0, 64)]
+            & ~_LOW_BITS[np.clip(ts[:, None] - word, 0, 64)])   # (n, w): frames t_start..t_end
+    odd = np.flatnonzero(np.any(np.asarray(mhv.frames, dtype=np.uint64) != span, axis=1))
+    if len(odd):
+        from .volumes.mhv import unpack_frames
+
+        t = np.arange(tau)
+        missed = ((ts[odd, None] <= t) & (t < after[odd, None])
+                  & ~unpack_frames(mhv.frames[odd], tau)).astype(np.int64)   # (n_odd, tau)
+        counts = counts - missed.sum(axis=0)
+        sums = sums - missed.T @ np.asarray(mhv.ijk, dtype=np.int64)[odd]
+    out = (sums / np.maximum(counts, 1)[:, None] + 0.5) * float(mhv.pitch)
+    out[counts == 0] = 0.0
+    return out
 
 
 def _on_thread(fn: Callable, *args) -> Future:
@@ -980,7 +1043,8 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
     timing["load"] = time.perf_counter() - t0
     shifted: dict = {}
     searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
-                                     progress=progress, timing=timing, shifted=shifted)
+                                     progress=progress, timing=timing, shifted=shifted,
+                                     path_options=path_options or plan.script.path)
     result = assemble(plan, problems, searches, anchor=anchor, objective=objective,
                       path_options=path_options, cache=cache, workers=workers,
                       progress=progress, timing=timing, shifted=shifted)
