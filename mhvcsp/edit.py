@@ -254,6 +254,10 @@ def search_keys(
         for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
             problems.append(problem)
             progress("mhv", n + 1, len(indices))
+        # the MHVs' roots once, here (while the loads finish): the search's workers and the
+        # DP inherit them
+        for problem in problems:
+            problem.A.root, problem.B.root
     except BaseException:
         with contextlib.suppress(BaseException):
             loading.result()
