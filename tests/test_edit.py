@@ -200,3 +200,24 @@ def test_search_cache_digests_once_and_not_without_a_cache(reach_run, tmp_path, 
     assert digests == [] and searched == [len(problems)]
     for a, b in zip(cached, fresh):
         assert a.name == b.name and a.group.keys() == b.group.keys()
+
+
+def test_prepare_assemble_builds_every_path_solver_the_paths_use(reach_run, tmp_path):
+    """`prepare_assemble` builds the path NLP solver of every capacity the edit's paths then
+    ask for, and no other: the paths build none."""
+    import mhvcsp.edit as E
+    import mhvcsp.paths as P
+    from mhvcsp.cache import Cache
+    from mhvcsp.plan import plan_edit
+
+    script, out = reach_run
+    plan = plan_edit(script)
+    searches, problems = E.search_keys(plan, cache=Cache(tmp_path / "c", previous=out / "cache"),
+                                       workers=1)
+    P._cached_solver.cache_clear()
+    E.prepare_assemble(plan, plan.script.path)
+    built = P._cached_solver.cache_info().misses
+    assert built >= 1
+    E.assemble(plan, problems, searches, workers=1)
+    info = P._cached_solver.cache_info()
+    assert info.misses == built and info.hits >= built
