@@ -267,6 +267,44 @@ def test_seen_table_kernel_equals_per_voxel_test(seed):
 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**32 - 1))
+def test_tree_kernel_along_a_walk_of_the_apex_equals_per_voxel_test(seed):
+    """B's kernel (`cones.any_seen_in_cone_tree`) on queries whose apex walks in small steps
+    (as the search's translations do: the witness, the earlier ones and the last brick answer
+    most, the last brick walked from the entry after the witness's) against testing every
+    voxel centre, on a dense random target (bricks of many entries) behind a random own
+    volume."""
+    from mhvcsp.search import cones
+
+    rng = np.random.default_rng(seed)
+    p = 0.02
+    own_ijk = np.unique(rng.integers(0, 10, (int(rng.integers(60, 300)), 3))
+                        + np.array([4, -5, -5]), axis=0)
+    apex0, axis, half, free = _random_viewer(rng, own_ijk, p, 0.3)
+    coarse = cones.coarse_free(free)
+    n = int(rng.integers(50, 1500))
+    tgt = np.unique(rng.integers(0, 24, (n, 3)) + np.array([16, -12, -12]), axis=0)
+    tree = cones.tree_of_voxels(tgt, p)
+    nq = 200
+    steps = rng.uniform(-0.6, 0.6, (nq, 3)) * p
+    steps[:, 0] = 0.0
+    apexes = apex0 + np.cumsum(steps, axis=0)
+    cos_half, half_rad = float(np.cos(np.radians(half))), float(np.radians(half))
+    got = cones.any_seen_in_cone_tree(
+        *tree.arrays(), np.zeros((nq, 3), np.int64), p, apexes, axis, cos_half, half_rad, -1.0,
+        free.basis, free.delta, free.start, free.free, *coarse)
+    c = (tgt + 0.5) * p
+    want = []
+    for q in range(nq):
+        v = c - apexes[q]                  # written out as the kernels' sums
+        d = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+        inside = (v[:, 0] * axis[0] + v[:, 1] * axis[1] + v[:, 2] * axis[2]
+                  >= cos_half * d - 1e-12)
+        want.append(bool((inside & free.seen(c, apex=apexes[q])).any()))
+    np.testing.assert_array_equal(got, np.array(want))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
 def test_entry_hit_is_the_middle_of_the_first_run_of_seen_voxels(seed):
     """`cones._entry_hit` (its voxel loop tests scalars, the ray's lookup only between the
     bounds) against `_voxel_seen` voxel by voxel: the middle of the first run of accepted

@@ -701,15 +701,18 @@ def _brick_in_cone(b, state, s_x, s_y, s_z, b_start, entries, vz, pitch, apex, a
 
 
 @_callee
-def _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start, entries, vz,
-               pitch, apex, axis, cos_half, trig, max_range, basis, delta, start, free, cmin,
-               cmax, pad, G):
+def _brick_hit(b, state, e_from, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
+               entries, vz, pitch, apex, axis, cos_half, trig, max_range, basis, delta, start,
+               free, cmin, cmax, pad, G):
     """`_brick_in_cone` with occlusion (a centre counts when it is also seen), every entry of
     the tree written; -2: the sphere is inside and nearer than every free depth it may meet.
 
     The free-depth bounds of the brick (`_free_range`) and of a column entry of two layers or
     more are looked up only once one of their centres is found inside the cone: most bricks a
-    query opens meet the cone's edge and hold none.
+    query opens meet the cone's edge and hold none. The entries are tried from `e_from` on
+    (when it is one of the brick's; then from the first, up to `e_from`): the kernel passes
+    the one after its last witness's entry, since the entries before it held nothing seen at
+    the query that found it, and most often still hold nothing.
     """
     lo = b_start[b]
     hi = b_start[b + 1]
@@ -734,7 +737,11 @@ def _brick_hit(b, state, s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
         have = True
         near = f_lo
         far = f_hi
-    for e in range(lo, hi):
+    e0 = e_from if lo <= e_from < hi else lo
+    for t in range(hi - lo):
+        e = e0 + t
+        if e >= hi:
+            e -= hi - lo
         z0 = vz[entries[e, 2]]
         z1 = vz[entries[e, 3] - 1]
         multi = z1 - z0 >= _ENTRY_BOUND
@@ -853,7 +860,7 @@ def _hit_seen(b, state, args):
     return _brick_hit(b, state, args[0], args[1], args[2], args[3], args[4], args[5], args[6],
                       args[7], args[8], args[9], args[10], args[11], args[12], args[13],
                       args[14], args[15], args[16], args[17], args[18], args[19], args[20],
-                      args[21], args[22], args[23], args[24])
+                      args[21], args[22], args[23], args[24], args[25])
 
 
 def any_in_cone_tree(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries, vz,
@@ -1074,10 +1081,10 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
                                     b_radius, b_start, apex, axis, trig, max_range,
                                     _hidden, (apex, basis, delta, start, cmin, cmax, pad, G),
                                     _hit_seen,
-                                    (s_x, s_y, s_z, ox, oy, oz, b_centre, b_radius, b_start,
-                                     entries, vz, pitch, apex, axis, cos_half, trig,
-                                     max_range, basis, delta, start, free, cmin, cmax, pad,
-                                     G))
+                                    (last_e + 1, s_x, s_y, s_z, ox, oy, oz, b_centre,
+                                     b_radius, b_start, entries, vz, pitch, apex, axis,
+                                     cos_half, trig, max_range, basis, delta, start, free,
+                                     cmin, cmax, pad, G))
             if b >= 0:
                 found = True
                 tree = si >= 0
@@ -1159,10 +1166,9 @@ def _entries_seen(b, e0, e1, s_x, s_y, ox, oy, b_centre, b_radius, entries, vz, 
                   axis, cos_half, max_range, basis, delta, start, free, cmin, cmax, pad, G, tab,
                   tlo):
     """``(e, v)``: the first of the entries ``e0:e1`` and its voxel `v` seen (`_entry_seen`),
-    or (-1, -1). Those of brick ``b >= 0``, which the caller has culled by its sphere
-    (`_brick_state`), are skipped at once when it is hidden (`_occluded`); ``b = -1``: no
-    brick (one entry of the kernel's history, where the memo does not answer)."""
-    if b >= 0 and e1 - e0 >= _SCAN_BOUND and _occluded(
+    or (-1, -1). Those of brick `b`, which the caller has culled by its sphere
+    (`_brick_state`), are skipped at once when it is hidden (`_occluded`)."""
+    if e1 - e0 >= _SCAN_BOUND and _occluded(
             b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2], b_radius[b], apex, basis,
             delta, start, cmin, cmax, pad, G):
         return -1, -1
@@ -1208,7 +1214,6 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
     lazy = _borrow_lazy(lazy)
     tab = _borrow(tab)
     tlo = _borrow(tlo)
-    no_b = np.int64(-1)     # typed, not literal: one specialisation of `_entries_seen`
     hist = np.full(_HISTORY, -1, dtype=np.int64)      # entries that answered, newest at h - 1
     hist_zb = np.zeros(_HISTORY, dtype=np.int64)      # their z-brick and layer mask
     hist_em = np.zeros(_HISTORY, dtype=np.int64)
@@ -1222,8 +1227,10 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
         for u in range(1, min(h, _HISTORY) + 1):
             k = (h - u) % _HISTORY
             e = hist[k]
-            # the memo's cell read here when it answers every layer, else `_entries_seen`
-            # (a call: one inlined `_entry_seen` in all, issue 20's cold start)
+            # the memo's cell read here when it answers every layer, else `_entry_seen`
+            # inlined (through the callee `_entries_seen`, as in session 13, the kernel ran
+            # ~16 % longer on the paper replays: this fallback is frequent, each query's
+            # shift moves to new cells; a second inlined copy, ~0.9 CPU-s of compile)
             x = entries[e, 0] + s_x - tlo[0]
             y = entries[e, 1] + s_y - tlo[1]
             z = hist_zb[k] - tlo[2]
@@ -1235,10 +1242,8 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
                     known = True
                     seen = (c & em & 255) != 0
             if not known:
-                seen = _entries_seen(no_b, e, e + 1, s_x, s_y, ox, oy, b_centre, b_radius,
-                                     entries, vz, pitch, apex, axis, cos_half, max_range,
-                                     basis, delta, start, free, cmin, cmax, pad, G, tab,
-                                     tlo)[0] >= 0
+                seen = _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half,
+                                   max_range, basis, delta, start, free, tab, tlo) >= 0
             if seen:
                 found = True
                 if u > 1:
