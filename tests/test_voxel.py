@@ -317,11 +317,7 @@ def test_closed_shortcut_equals_the_three_scans(seed, kind, pitch):
     want, closed = _three_scan_auto(voxel, V, F, pitch)
     got = voxel.voxelize_arrays(V, F, pitch)
     assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
-    G = voxel._grid_vertices(V, pitch)
-    lo, hi = voxel._bounds(G)
-    code, G2, lo2, hi2, short = voxel._closed_voxels(V, F, 1.0 / pitch, voxel._MAX_CELLS)
-    assert G2.tobytes() == G.tobytes() and lo2.tobytes() == lo.tobytes()
-    assert hi2.tobytes() == hi.tobytes()
+    code, short = voxel._closed_voxels(V, F, 1.0 / pitch, voxel._MAX_CELLS)
     assert code in (0, 2) and (code == 2 or closed)
     if not kind.startswith("dup"):  # duplicate faces make it decline (conservatively)
         assert (code == 0) == closed

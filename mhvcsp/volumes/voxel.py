@@ -36,6 +36,7 @@ No ray casting is done here; every ray query of the project goes through Embree
 """
 from __future__ import annotations
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Sequence
 
@@ -193,8 +194,8 @@ def _vertex_lattice(G):
     dn = np.empty((nv, 3), np.int64)
     for q in range(nv):
         for d in range(3):
-            up[q, d] = int(np.ceil(G[q, d]))
-            dn[q, d] = int(np.floor(G[q, d]))
+            up[q, d] = math.ceil(G[q, d])
+            dn[q, d] = math.floor(G[q, d])
     return up, dn
 
 
@@ -546,16 +547,64 @@ def _line_votes(i0, j0, nI, nJ, offsets, lens, W, S, status, u, v, t):
     return (below % 2) + ((n - below) % 2)
 
 
-@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
-       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
-       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
-       "int64, int64, boolean[::1], boolean)")
+@njit(cache=True, nogil=True, inline="always")
+def _wind_count(off, lens, W, S, line):
+    """The voxels of z line `line` inside by its winding (a closed line)."""
+    st = off[line]
+    wind = 0
+    cnt = 0
+    for q in range(st, st + lens[line] - 1):
+        wind += S[q]
+        if wind != 0:
+            ka = math.ceil(W[q])
+            kb = math.ceil(W[q + 1])
+            if kb > ka:
+                cnt += kb - ka
+    return cnt
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _wind_write(off, lens, W, S, line, i, j, out, pos):
+    """`_wind_count`'s voxels of line `line` (at ``i, j``) written into `out` from row `pos`;
+    the next row."""
+    st = off[line]
+    wind = 0
+    for q in range(st, st + lens[line] - 1):
+        wind += S[q]
+        if wind != 0:
+            ka = math.ceil(W[q])
+            kb = math.ceil(W[q + 1])
+            for k in range(ka, kb):
+                out[pos, 0] = i
+                out[pos, 1] = j
+                out[pos, 2] = k
+                pos += 1
+    return pos
+
+
+@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1])")
+@njit(cache=True, nogil=True)
+def _wind_fill(i0, j0, nI, nJ, off, lens, W, S):
+    """Occupied voxels, lexicographically sorted, of a z scan whose every line is closed: each
+    line filled by its winding (`_assemble` without suspect lines, bit for bit)."""
+    total = 0
+    for line in range(nI * nJ):
+        total += _wind_count(off, lens, W, S, line)
+    out = np.empty((total, 3), np.int32)
+    pos = 0
+    for line in range(nI * nJ):
+        li = line // nJ
+        pos = _wind_write(off, lens, W, S, line, i0 + li, j0 + line - li * nJ, out, pos)
+    return out
+
+
 @njit(cache=True, nogil=True)
 def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
               xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst,
               yi0, yj0, ynI, ynJ, yoff, ylen, yW, yS, yst,
               k_lo, k_hi, vote_line, with_xy):
-    """Occupied voxels, lexicographically sorted: good columns by winding, the rest by vote."""
+    """Occupied voxels, lexicographically sorted: good columns by winding, the rest by vote
+    (``method="fast"``; not compiled ahead: an edit voxelises with ``"auto"``)."""
     nl = nI * nJ
     nk = max(0, k_hi - k_lo + 1)
     per_line = np.zeros(nl, np.int64)
@@ -566,19 +615,8 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
     votes = np.zeros((nsus, nk), np.bool_)
     sid = 0
     for line in range(nl):
-        st = zoff[line]
-        n = zlen[line]
         if not vote_line[line]:
-            wind = 0
-            cnt = 0
-            for q in range(st, st + n - 1):
-                wind += zS[q]
-                if wind != 0:
-                    ka = int(np.ceil(zW[q]))
-                    kb = int(np.ceil(zW[q + 1]))
-                    if kb > ka:
-                        cnt += kb - ka
-            per_line[line] = cnt
+            per_line[line] = _wind_count(zoff, zlen, zW, zS, line)
             continue
         li = line // nJ
         lj = line - li * nJ
@@ -611,19 +649,7 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
         i = zi0 + li
         j = zj0 + lj
         if not vote_line[line]:
-            st = zoff[line]
-            n = zlen[line]
-            wind = 0
-            for q in range(st, st + n - 1):
-                wind += zS[q]
-                if wind != 0:
-                    ka = int(np.ceil(zW[q]))
-                    kb = int(np.ceil(zW[q + 1]))
-                    for k in range(ka, kb):
-                        out[pos, 0] = i
-                        out[pos, 1] = j
-                        out[pos, 2] = k
-                        pos += 1
+            pos = _wind_write(zoff, zlen, zW, zS, line, i, j, out, pos)
             continue
         for kk in range(nk):
             if votes[sid, kk]:
@@ -635,10 +661,6 @@ def _assemble(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
     return out
 
 
-@ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
-       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
-       "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
-       "int64, int64, boolean)")
 @ahead("(int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
        "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
        "int64, int64, int64, int64, int64[::1], int64[::1], float64[::1], int8[::1], int8[::1], "
@@ -659,27 +681,30 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
         li = line // nJ
         lj = line - li * nJ
         if vote_all or zst[line] != 0:
-            mark[li, lj, :] = True
+            for kk in range(nK):
+                mark[li, lj, kk] = True
             continue
         st = zoff[line]
         wind = 0
         for q in range(st, st + zlen[line] - 1):
             wind += zS[q]
             if wind != 0:
-                ka = max(int(np.ceil(zW[q])), k_lo)
-                kb = min(int(np.ceil(zW[q + 1])), k_hi + 1)
+                ka = max(math.ceil(zW[q]), k_lo)
+                kb = min(math.ceil(zW[q + 1]), k_hi + 1)
                 for k in range(ka, kb):
                     occ[li, lj, k - k_lo] = True
     for line in range(xnI * xnJ):  # rows along x, lattice (j, k)
         if xst[line] != 0:
             lj = line // xnJ
             kk = line - lj * xnJ
-            mark[:, lj, kk] = True
+            for li in range(nI):
+                mark[li, lj, kk] = True
     for line in range(ynI * ynJ):  # rows along y, lattice (k, i)
         if yst[line] != 0:
             kk = line // ynJ
             li = line - kk * ynJ
-            mark[li, :, kk] = True
+            for lj in range(nJ):
+                mark[li, lj, kk] = True
     total = 0
     for li in range(nI):
         i = zi0 + li
@@ -770,7 +795,7 @@ def _scan3(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
 def _closed_voxels(V, faces, scale, max_cells):
     """`voxelize_arrays`'s ``method="auto"`` for a closed mesh in one compiled call: the grid
     vertices (``V * scale - 0.5``, as `_grid_vertices`), `_bounds`, the checks, the z scan
-    (as `_scan`) and `_assemble` of it when every line of all three scans is closed.
+    (as `_scan`) and `_wind_fill` of it when every line of all three scans is closed.
 
     The x and y lines are only summed: a line's status is 0 exactly when its crossing signs
     sum to zero and none of its crossings is merged with another, and crossings are merged
@@ -778,7 +803,7 @@ def _closed_voxels(V, faces, scale, max_cells):
     zero and no two faces crossing such lines may be the same, `_scan3` would find every x
     and y line closed, and the z winding fill is the three scans' answer.
 
-    Returns ``(code, G, lo, hi, voxels)``: code 0 with the voxels (as `voxelize_arrays`
+    Returns ``(code, voxels)``: code 0 with the voxels (as `voxelize_arrays`
     gives them); 1 when the input is bad (a non-finite vertex, a face index outside
     ``0..nv-1``, more than `max_cells` cells: the caller's checks raise); 2 when some line
     is not closed or faces may be duplicated (the caller scans the three axes).
@@ -786,27 +811,26 @@ def _closed_voxels(V, faces, scale, max_cells):
     nv = V.shape[0]
     G = np.empty((nv, 3), np.float64)
     none = np.zeros((0, 3), np.int32)
-    lo = np.zeros(3)
-    hi = np.zeros(3)
     for q in range(nv):
         for d in range(3):
             x = V[q, d]
-            if not np.isfinite(x):
-                return 1, G, lo, hi, none
+            if not math.isfinite(x):
+                return 1, none
             G[q, d] = x * scale - 0.5
     for f in range(faces.shape[0]):
         for c in range(3):
             if faces[f, c] < 0 or faces[f, c] >= nv:
-                return 1, G, lo, hi, none
+                return 1, none
     lo, hi = _bounds(G)
     cells = 1.0
     for d in range(3):
         cells *= np.floor(hi[d]) - np.ceil(lo[d]) + 1
     if cells > max_cells:
-        return 1, G, lo, hi, none
-    zi0, zj0, znI, znJ = _lattice_of(lo, hi, 0, 1)
-    xi0, xj0, xnI, xnJ = _lattice_of(lo, hi, 1, 2)
-    yi0, yj0, ynI, ynJ = _lattice_of(lo, hi, 2, 0)
+        return 1, none
+    x_, y_, z_ = np.int64(0), np.int64(1), np.int64(2)   # not literals: one compile
+    zi0, zj0, znI, znJ = _lattice_of(lo, hi, x_, y_)
+    xi0, xj0, xnI, xnJ = _lattice_of(lo, hi, y_, z_)
+    yi0, yj0, ynI, ynJ = _lattice_of(lo, hi, z_, x_)
     cap = 4 * znI * znJ + 1024
     xwind = np.zeros(xnI * xnJ, np.int64)
     ywind = np.zeros(ynI * ynJ, np.int64)
@@ -835,32 +859,25 @@ def _closed_voxels(V, faces, scale, max_cells):
     for w in (xwind, ywind):
         for line in range(w.shape[0]):
             if w[line] != 0:
-                return 2, G, lo, hi, none
+                return 2, none
     offsets, counts, W, S, F = _bucket(L, W, S, F, n, znI * znJ)
     lens, status = _finish_lines(G, faces, offsets, counts, W, S, F, _DUP_TOL)
     for line in range(status.shape[0]):
         if status[line] != 0:
-            return 2, G, lo, hi, none
+            return 2, none
     if _maybe_duplicates(G, faces, touched):
-        return 2, G, lo, hi, none
-    e = np.zeros(1, np.int64)
-    e8 = np.zeros(0, np.int8)
-    o = e[0]   # 0 and False typed as `_assemble`'s declared int64 and boolean, not literals
-    out = _assemble(zi0, zj0, znI, znJ, offsets, lens, W, S, status,
-                    o, o, o, o, e, eL, eW, e8, e8, o, o, o, o, e, eL, eW, e8, e8,
-                    int(np.ceil(lo[2])), int(np.floor(hi[2])),
-                    np.zeros(znI * znJ, np.bool_), o != 0)
-    return 0, G, lo, hi, out
+        return 2, none
+    return 0, _wind_fill(zi0, zj0, znI, znJ, offsets, lens, W, S)
 
 
 @ahead("(float64[::1], float64[::1], int64, int64)")
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _lattice_of(lo, hi, au, av):
     """`_lattice` of the lines along the third axis, lattice axes `au`, `av`."""
-    i0 = int(np.ceil(lo[au]))
-    j0 = int(np.ceil(lo[av]))
-    nI = max(0, int(np.floor(hi[au])) - i0 + 1)
-    nJ = max(0, int(np.floor(hi[av])) - j0 + 1)
+    i0 = math.ceil(lo[au])
+    j0 = math.ceil(lo[av])
+    nI = max(0, math.floor(hi[au]) - i0 + 1)
+    nJ = max(0, math.floor(hi[av]) - j0 + 1)
     return i0, j0, nI, nJ
 
 
@@ -920,7 +937,7 @@ def voxelize_arrays(
     if len(Fc) == 0 or len(V) == 0:
         return np.zeros((0, 3), np.int32)
     if method == "auto":   # a closed mesh in one call; bad input is told below
-        code, _, _, _, out = _closed_voxels(V, Fc, 1.0 / p, _MAX_CELLS)
+        code, out = _closed_voxels(V, Fc, 1.0 / p, _MAX_CELLS)
         if code == 0:
             return out
     if not np.isfinite(V).all():
@@ -950,7 +967,7 @@ def voxelize_arrays(
     z, x, y = _scan3(G, Fc, lo, hi)
     if method == "vote" or z[8].any() or x[8].any() or y[8].any():
         return _assemble_dense(*z, *x, *y, k_lo, k_hi, method == "vote")
-    return _assemble(*z, *x, *y, k_lo, k_hi, np.zeros(z[2] * z[3], bool), False)
+    return _wind_fill(*z[:8])
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
