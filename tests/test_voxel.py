@@ -366,8 +366,8 @@ def _paired_reference(F) -> bool:
                         "two-spheres", "degenerate"]))
 def test_paired_edges_and_the_z_only_raster(seed, kind):
     """`_paired_edges` is the Counter reference on closed, flipped, holed, duplicated and random
-    meshes; when it holds, every x and y sum of `_raster3` is zero, `_raster_z` gives its z
-    crossings bit for bit and marks at least the faces it marks."""
+    meshes; when it holds, every x and y sum of `_raster3` is zero, and its `paired` mode (no
+    sums) gives the z crossings bit for bit and marks at least the faces the sums mark."""
     from mhvcsp.volumes import voxel
 
     rng = np.random.default_rng(seed)
@@ -407,8 +407,11 @@ def test_paired_edges_and_the_z_only_raster(seed, kind):
     xw, yw = np.zeros(xnI * xnJ, np.int64), np.zeros(ynI * ynJ, np.int64)
     t3, tz = np.zeros(len(F), bool), np.zeros(len(F), bool)
     n3 = voxel._raster3(G, F, zi0, zj0, znJ, *bufs[0], xi0, xj0, xnJ, *e, yi0, yj0, ynJ, *e,
-                        True, xw, yw, t3)[0]
-    nz = voxel._raster_z(G, F, zi0, zj0, znJ, *bufs[1], tz)
+                        True, False, xw, yw, t3)[0]
+    xw2, yw2 = np.zeros_like(xw), np.zeros_like(yw)
+    nz = voxel._raster3(G, F, zi0, zj0, znJ, *bufs[1], xi0, xj0, xnJ, *e, yi0, yj0, ynJ, *e,
+                        True, True, xw2, yw2, tz)[0]
+    assert not xw2.any() and not yw2.any()
     assert nz == n3 <= cap
     for a, b in zip(*bufs):
         assert a[:n3].tobytes() == b[:n3].tobytes()

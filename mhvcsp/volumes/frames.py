@@ -52,15 +52,19 @@ def directions(n: int = N_DIRECTIONS) -> np.ndarray:
 def _extents_kernel(v, d):  # pragma: no cover - compiled
     """Along the first half of the directions (the rest are their opposites): max and -min."""
     h = d.shape[0] // 2
-    hi = np.full(h, -np.inf)
-    lo = np.full(h, np.inf)
+    out = np.empty(2 * h)   # plain loops: numpy's full, concatenate and negation compile long
+    for k in range(h):
+        out[k] = -np.inf
+        out[h + k] = np.inf
     for i in range(v.shape[0]):
         x, y = v[i, 0], v[i, 1]
         for k in range(h):
             s = x * d[k, 0] + y * d[k, 1]
-            hi[k] = max(hi[k], s)
-            lo[k] = min(lo[k], s)
-    return np.concatenate((hi, -lo))
+            out[k] = max(out[k], s)
+            out[h + k] = min(out[h + k], s)
+    for k in range(h):
+        out[h + k] = -out[h + k]
+    return out
 
 
 def ground_extents(vertices: np.ndarray, n: int = N_DIRECTIONS, *,
@@ -183,8 +187,7 @@ def _moments_kernel(v, f):  # pragma: no cover - compiled
         for d in range(3):
             lo[d] = min(lo[d], v[i, d])
             hi[d] = max(hi[d], v[i, d])
-    o = 0.5 * (lo + hi)
-    ox, oy, oz = o[0], o[1], o[2]
+    ox, oy, oz = 0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])
     # scalar accumulators (registers, not array slots), added in the same order
     vol = m0 = m1 = m2 = a0 = a1 = a2 = 0.0
     for t in range(f.shape[0]):

@@ -194,8 +194,8 @@ def _vertex_lattice(G):
     dn = np.empty((nv, 3), np.int64)
     for q in range(nv):
         for d in range(3):
-            up[q, d] = math.ceil(G[q, d])
-            dn[q, d] = math.floor(G[q, d])
+            up[q, d] = int(np.ceil(G[q, d]))
+            dn[q, d] = int(np.floor(G[q, d]))
     return up, dn
 
 
@@ -229,16 +229,20 @@ def _crosses_some_line(x0, x1, y0, y1, z0, z1):
 @ahead("(float64[:, ::1], Array(int64, 2, 'C', True), int64, int64, int64, int64[::1], "
        "float64[::1], int8[::1], int64[::1], int64, int64, int64, int64[::1], float64[::1], "
        "int8[::1], int64[::1], int64, int64, int64, int64[::1], float64[::1], int8[::1], "
-       "int64[::1], boolean, int64[::1], int64[::1], boolean[::1])")
+       "int64[::1], boolean, boolean, int64[::1], int64[::1], boolean[::1])")
 @njit(cache=True, nogil=True)
 def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS, xF,
-             yi0, yj0, ynJ, yL, yW, yS, yF, count_xy, xwind, ywind, touched):
+             yi0, yj0, ynJ, yL, yW, yS, yF, count_xy, paired, xwind, ywind, touched):
     """`_raster` along z, x and y in one pass over the triangles; the three counts.
 
     The lattice bounds use ``ceil(min(.)) = min(ceil(.))`` and ``floor(max(.)) =
     max(floor(.))`` on per-vertex integer coordinates, computed once per vertex. With
     `count_xy` the x and y scans are only summed (`_count_face` into `xwind`, `ywind`,
-    `touched`; their buffers are not written, their counts are 0)."""
+    `touched`; their buffers are not written, their counts are 0); with `paired`
+    too, for a surface whose edges are paired (`_paired_edges`: every sum would be zero),
+    not even summed: `touched` marks every face whose box spans an x or a y line (those
+    the sums could have marked, and maybe more: `_maybe_duplicates` may then decline
+    needlessly, never wrongly)."""
     up, dn = _vertex_lattice(G)
     nz = np.int64(0)   # not the literal 0: `_raster_face` would compile for it too
     nx = np.int64(0)
@@ -256,6 +260,10 @@ def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS,
             nz = _raster_face(f, Ax, Ay, Az, Bx, By, Bz, Cx, Cy, Cz, x0, x1, y0, y1,
                               zi0, zj0, znJ, zL, zW, zS, zF, nz)
         if count_xy:
+            if paired:
+                if z0 <= z1 and (y0 <= y1 or x0 <= x1):
+                    touched[f] = True
+                continue
             if y0 <= y1 and z0 <= z1:
                 _count_face(f, Ay, Az, By, Bz, Cy, Cz, y0, y1, z0, z1, xi0, xj0, xnJ, xwind,
                             touched)
@@ -346,25 +354,6 @@ def _paired_edges(faces, nv):
             bad |= total[u]
             total[u] = 0
     return bad == 0
-
-
-@njit(cache=True, nogil=True)
-def _raster_z(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, touched):
-    """`_raster3`'s z crossings (the same, in the same order) without the x and y sums, for a
-    surface whose edges are paired (`_paired_edges`: every sum would be zero); `touched`
-    marks every face whose box spans an x or a y line (those the sums could have marked,
-    and maybe more: `_maybe_duplicates` may then decline needlessly, never wrongly)."""
-    up, dn = _vertex_lattice(G)
-    nz = np.int64(0)
-    for f in range(faces.shape[0]):
-        a, b, c, x0, x1, y0, y1, z0, z1 = _face_box(up, dn, faces, f)
-        if z0 <= z1 and (y0 <= y1 or x0 <= x1):
-            touched[f] = True
-        if x0 <= x1 and y0 <= y1:
-            nz = _raster_face(f, G[a, 0], G[a, 1], G[a, 2], G[b, 0], G[b, 1], G[b, 2],
-                              G[c, 0], G[c, 1], G[c, 2], x0, x1, y0, y1,
-                              zi0, zj0, znJ, zL, zW, zS, zF, nz)
-    return nz
 
 
 @ahead("(float64[:, ::1], Array(int64, 2, 'C', True), boolean[::1])")
@@ -521,7 +510,7 @@ def _finish_lines(G, faces, offsets, counts, W, S, F, tol):
     return lens, status
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _line_votes(i0, j0, nI, nJ, offsets, lens, W, S, status, u, v, t):
     """Inside votes (0, 1 or 2) of the two half-lines through lattice point t of line (u, v)."""
     li = u - i0
@@ -556,8 +545,8 @@ def _wind_count(off, lens, W, S, line):
     for q in range(st, st + lens[line] - 1):
         wind += S[q]
         if wind != 0:
-            ka = math.ceil(W[q])
-            kb = math.ceil(W[q + 1])
+            ka = int(np.ceil(W[q]))
+            kb = int(np.ceil(W[q + 1]))
             if kb > ka:
                 cnt += kb - ka
     return cnt
@@ -572,8 +561,8 @@ def _wind_write(off, lens, W, S, line, i, j, out, pos):
     for q in range(st, st + lens[line] - 1):
         wind += S[q]
         if wind != 0:
-            ka = math.ceil(W[q])
-            kb = math.ceil(W[q + 1])
+            ka = int(np.ceil(W[q]))
+            kb = int(np.ceil(W[q + 1]))
             for k in range(ka, kb):
                 out[pos, 0] = i
                 out[pos, 1] = j
@@ -689,8 +678,8 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
         for q in range(st, st + zlen[line] - 1):
             wind += zS[q]
             if wind != 0:
-                ka = max(math.ceil(zW[q]), k_lo)
-                kb = min(math.ceil(zW[q + 1]), k_hi + 1)
+                ka = max(int(np.ceil(zW[q])), k_lo)
+                kb = min(int(np.ceil(zW[q + 1])), k_hi + 1)
                 for k in range(ka, kb):
                     occ[li, lj, k - k_lo] = True
     for line in range(xnI * xnJ):  # rows along x, lattice (j, k)
@@ -778,7 +767,7 @@ def _scan3(G: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         args = []
         for (i0, j0, _, nJ), buf in zip(grids, bufs):
             args += [i0, j0, nJ, *buf]
-        counts = _raster3(G, faces, *args, False, _NO_WIND, _NO_WIND, _NO_TOUCH)
+        counts = _raster3(G, faces, *args, False, False, _NO_WIND, _NO_WIND, _NO_TOUCH)
         if all(n <= c for n, c in zip(counts, caps)):
             break
         caps = [max(n, c) for n, c in zip(counts, caps)]
@@ -846,11 +835,8 @@ def _closed_voxels(V, faces, scale, max_cells):
         W = np.empty(cap, np.float64)
         S = np.empty(cap, np.int8)
         F = np.empty(cap, np.int64)
-        if paired:
-            n = _raster_z(G, faces, zi0, zj0, znJ, L, W, S, F, touched)
-        else:
-            n = _raster3(G, faces, zi0, zj0, znJ, L, W, S, F, xi0, xj0, xnJ, eL, eW, eS, eL,
-                         yi0, yj0, ynJ, eL, eW, eS, eL, sums, xwind, ywind, touched)[0]
+        n = _raster3(G, faces, zi0, zj0, znJ, L, W, S, F, xi0, xj0, xnJ, eL, eW, eS, eL,
+                     yi0, yj0, ynJ, eL, eW, eS, eL, sums, paired, xwind, ywind, touched)[0]
         if n <= cap:
             break
         cap = n
@@ -874,10 +860,10 @@ def _closed_voxels(V, faces, scale, max_cells):
 @njit(cache=True, nogil=True)
 def _lattice_of(lo, hi, au, av):
     """`_lattice` of the lines along the third axis, lattice axes `au`, `av`."""
-    i0 = math.ceil(lo[au])
-    j0 = math.ceil(lo[av])
-    nI = max(0, math.floor(hi[au]) - i0 + 1)
-    nJ = max(0, math.floor(hi[av]) - j0 + 1)
+    i0 = int(np.ceil(lo[au]))
+    j0 = int(np.ceil(lo[av]))
+    nI = max(0, int(np.floor(hi[au])) - i0 + 1)
+    nJ = max(0, int(np.floor(hi[av])) - j0 + 1)
     return i0, j0, nI, nJ
 
 
