@@ -664,14 +664,14 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
 
     The three scans span the same lattice (``zi0, zj0, k_lo`` are their first lines)."""
     nK = max(0, k_hi - k_lo + 1)
-    occ = np.zeros((nI, nJ, nK), np.bool_)
-    mark = np.zeros((nI, nJ, nK), np.bool_)
+    # flat (nI, nJ, nK) flags, cell ``(li * nJ + lj) * nK + kk`` (fewer index computations
+    # for numba to type and lower than 3D arrays)
+    occ = np.zeros(nI * nJ * nK, np.bool_)
+    mark = np.zeros(nI * nJ * nK, np.bool_)
     for line in range(nI * nJ):
-        li = line // nJ
-        lj = line - li * nJ
         if vote_all or zst[line] != 0:
             for kk in range(nK):
-                mark[li, lj, kk] = True
+                mark[line * nK + kk] = True
             continue
         st = zoff[line]
         wind = 0
@@ -681,43 +681,44 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
                 ka = max(int(np.ceil(zW[q])), k_lo)
                 kb = min(int(np.ceil(zW[q + 1])), k_hi + 1)
                 for k in range(ka, kb):
-                    occ[li, lj, k - k_lo] = True
+                    occ[line * nK + k - k_lo] = True
     for line in range(xnI * xnJ):  # rows along x, lattice (j, k)
         if xst[line] != 0:
             lj = line // xnJ
             kk = line - lj * xnJ
             for li in range(nI):
-                mark[li, lj, kk] = True
+                mark[(li * nJ + lj) * nK + kk] = True
     for line in range(ynI * ynJ):  # rows along y, lattice (k, i)
         if yst[line] != 0:
             kk = line // ynJ
             li = line - kk * ynJ
             for lj in range(nJ):
-                mark[li, lj, kk] = True
+                mark[(li * nJ + lj) * nK + kk] = True
     total = 0
     for li in range(nI):
         i = zi0 + li
         for lj in range(nJ):
             j = zj0 + lj
             for kk in range(nK):
-                if mark[li, lj, kk]:
+                cell = (li * nJ + lj) * nK + kk
+                if mark[cell]:
                     k = k_lo + kk
                     v = _line_votes(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst, i, j, k)
                     v += _line_votes(xi0, xj0, xnI, xnJ, xoff, xlen, xW, xS, xst, j, k, i)
                     v += _line_votes(yi0, yj0, ynI, ynJ, yoff, ylen, yW, yS, yst, k, i, j)
-                    occ[li, lj, kk] = v >= 3
-                if occ[li, lj, kk]:
+                    occ[cell] = v >= 3
+                if occ[cell]:
                     total += 1
     out = np.empty((total, 3), np.int32)
     pos = 0
-    for li in range(nI):
-        for lj in range(nJ):
-            for kk in range(nK):
-                if occ[li, lj, kk]:
-                    out[pos, 0] = zi0 + li
-                    out[pos, 1] = zj0 + lj
-                    out[pos, 2] = k_lo + kk
-                    pos += 1
+    for cell in range(nI * nJ * nK):
+        if occ[cell]:
+            line = cell // nK
+            li = line // nJ
+            out[pos, 0] = zi0 + li
+            out[pos, 1] = zj0 + line - li * nJ
+            out[pos, 2] = k_lo + cell - line * nK
+            pos += 1
     return out
 
 
@@ -840,8 +841,9 @@ def _closed_voxels(V, faces, scale, max_cells):
         if n <= cap:
             break
         cap = n
-        xwind[:] = 0
-        ywind[:] = 0
+        for w in (xwind, ywind):
+            for line in range(w.shape[0]):
+                w[line] = 0
     for w in (xwind, ywind):
         for line in range(w.shape[0]):
             if w[line] != 0:
