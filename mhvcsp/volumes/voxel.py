@@ -100,12 +100,13 @@ def _canon_edge_sign(q0u, q0v, q1u, q1v, pu, pv):
     return 0
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _edge_sign(au, av, bu, bv, pu, pv):
     """Orientation of p against the directed edge a->b, evaluated canonically (bitwise the
     same for the two triangles that share the edge, with opposite sign). The ends are swapped
     into order for one inlined copy of `_canon_edge_sign`: two copies (one per order) made
-    half of `_raster3`'s compile time."""
+    half of `_raster3`'s compile time. A callee, typed once, not at `_inside`'s three sites
+    in each of its callers (LLVM inlines it there)."""
     s = 1
     if not (au < bu or (au == bu and av < bv)):
         au, av, bu, bv = bu, bv, au, av
