@@ -307,6 +307,13 @@ def test_runs_meet_equals_brute_force(seed, s, n_groups):
                 if (x + s * i, y + s * j, z) in aset:
                     want[ti, tj] = True
     np.testing.assert_array_equal(got, want)
+    # every group against its own runs of A, OR-ed into the rows still alive (`meet_groups`)
+    alive = rng.random(ni) < 0.7
+    starts = np.zeros((n_groups, len(a_start)), dtype=np.int64)
+    starts[group] = a_start
+    out = np.zeros((ni, bits.mask_words(nj)), dtype=np.uint64)
+    bits.meet_groups(out, alive, a_runs, starts, a_z0, b_runs, b_start, z0, nz, s, win_lo)
+    np.testing.assert_array_equal(bits.bits_to_mask(out, nj), want & alive[:, None])
 
 
 @pytest.mark.parametrize("method", ["votes", "runs"])

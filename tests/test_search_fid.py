@@ -121,6 +121,22 @@ def test_signatures_and_window(seed):
             zt[rel[sel, 2]] = occ[sel]
             want[x, y] = _brute_signatures(zt, bz, bt, ntb)
     np.testing.assert_array_equal(ff.a_sig.astype(object), want)
+    # the dense field's columns give the same signatures, and A's column tables are the field's
+    np.testing.assert_array_equal(fidelity.column_signatures(ff.field, a.tau), ff.a_sig)
+    present = ff.field.any(axis=3)
+    np.testing.assert_array_equal(ff.zhi >= 0, present.any(axis=2))
+    for x, y in zip(*np.nonzero(present.any(axis=2))):
+        zs = np.flatnonzero(present[x, y])
+        assert (ff.zlo[x, y], ff.zhi[x, y]) == (zs[0], zs[-1])
+        assert int(ff.a_colz[x, y, 0]) == sum(1 << int(z) for z in zs if z < 64)
+        np.testing.assert_array_equal(ff.a_colf[x, y],
+                                      np.bitwise_or.reduce(ff.field[x, y], axis=0))
+        c = ff.a_index[x, y]
+        np.testing.assert_array_equal(ff.a_cf[c], ff.a_colf[x, y])
+        for t in range(a.tau):
+            on = [z for z in zs if (int(ff.field[x, y, z, t // 64]) >> (t % 64)) & 1]
+            assert int(ff.a_layers[c, t, 0]) == sum(1 << int(z) for z in on if z < 64)
+    assert sorted(ff.a_index[ff.a_index >= 0].tolist()) == list(range(len(ff.a_cf)))
     ncols = len(cols.col_start) - 1
     for c in range(ncols):
         zt = np.zeros((nz, a.tau), dtype=bool)
@@ -187,3 +203,23 @@ def test_signature_blocks_cover(tau):
         bz, bt, nzb, ntb = fidelity.signature_blocks(nz, tau)
         assert nzb * ntb <= 64
         assert (nz - 1) // bz < nzb and (tau - 1) // bt < ntb
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans())
+def test_dense_or_ors_repeated_cells(seed, repeat):
+    """`kernels.dense_or`: each cell holds the OR of the values given for it (cells given once,
+    sorted, as an MHV's voxels, or repeated and in any order)."""
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 5)), int(rng.integers(1, 5)), int(rng.integers(1, 5)))
+    lo = rng.integers(-3, 3, 3)
+    n = int(rng.integers(0, 30))
+    rel = np.stack([rng.integers(0, m, n) for m in shape], 1).astype(np.int64)
+    if not repeat:
+        rel = np.unique(rel, axis=0)
+    values = rng.integers(0, 2**63, (len(rel), 2), dtype=np.int64).astype(np.uint64)
+    got = kernels.dense_or(rel + lo, values, lo, shape)
+    want = np.zeros(shape + (2,), dtype=np.uint64)
+    for (x, y, z), v in zip(rel.tolist(), values):
+        want[x, y, z] |= v
+    np.testing.assert_array_equal(got, want)

@@ -135,43 +135,30 @@ def column_runs(txy, tsrc, col_start, vz, vg, n_groups, z0, nz):
     return runs, start
 
 
-@ahead("(int64[::1], int64[::1], int64[::1], int64, int64, int64)")
-@njit(cache=True, nogil=True)
-def column_layer_bits(col_start, vz, vg, n_groups, z0, nz):
+def column_layer_bits(col_start: np.ndarray, vz: np.ndarray, vg: np.ndarray, n_groups: int,
+                      z0: int, nz: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per source column and group, the bit set of its layers ``z - z0`` (voxels
     ``col_start[c]:col_start[c + 1]`` of layers ``vz``, groups ``vg``; layers outside
     ``z0 <= z < z0 + nz`` are left out), for `layer_runs`.
 
     Returns ``bits (ncols, n_groups, nzw) uint64`` (``nzw = ceil(nz / 64)``) and its non-zero
     words column by column: those of column ``c`` are ``words[word_start[c]:word_start[c + 1]]``
-    (``g * nzw + w``, ascending).
+    (``g * nzw + w``, ascending). NumPy: a few calls a key, a few ms in all.
     """
-    nc = col_start.shape[0] - 1
-    nzw = max(1, (nz + 63) // 64)
-    ng = max(n_groups, 1)
+    nc = len(col_start) - 1
+    nzw = max(1, (int(nz) + 63) // 64)
+    ng = max(int(n_groups), 1)
+    col = np.repeat(np.arange(nc, dtype=np.int64), np.diff(col_start))
+    z = np.asarray(vz, dtype=np.int64) - int(z0)
+    keep = (z >= 0) & (z < nz)
+    z = z[keep]
     out = np.zeros((nc, ng, nzw), dtype=np.uint64)
-    for c in range(nc):
-        for v in range(col_start[c], col_start[c + 1]):
-            z = vz[v] - z0
-            if 0 <= z < nz:
-                out[c, vg[v], z >> 6] |= np.uint64(1) << np.uint64(z & 63)
+    np.bitwise_or.at(out.reshape(-1), (col[keep] * ng + vg[keep]) * nzw + (z >> 6),
+                     np.left_shift(np.uint64(1), (z & 63).astype(np.uint64)))
+    cols, words = np.nonzero(out.reshape(nc, ng * nzw))
     word_start = np.zeros(nc + 1, dtype=np.int64)
-    for c in range(nc):
-        k = 0
-        for g in range(ng):
-            for w in range(nzw):
-                if out[c, g, w] != 0:
-                    k += 1
-        word_start[c + 1] = word_start[c] + k
-    words = np.empty(word_start[nc], dtype=np.int64)
-    q = 0
-    for c in range(nc):
-        for g in range(ng):
-            for w in range(nzw):
-                if out[c, g, w] != 0:
-                    words[q] = g * nzw + w
-                    q += 1
-    return out, word_start, words
+    np.cumsum(np.bincount(cols, minlength=nc), out=word_start[1:])
+    return out, word_start, words.astype(np.int64)
 
 
 @ahead("(int64[:, ::1], int64[::1], uint64[:, :, ::1], int64[::1], int64[::1], int64)")
@@ -355,15 +342,10 @@ def _first_x_above(runs, lo, hi, x):
     return lo
 
 
-@ahead("(uint64[:, ::1], boolean[::1], int64[:, ::1], int64[::1], int64, int64[:, ::1], int64[::1], int64, int64, int64, int64, int64[::1])")
-@njit(cache=True, nogil=True)
-def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
-              win_lo):
-    """`meet` restricted to the window rows with ``alive[row]`` (others are left as they are).
-
-    B's runs of a layer are sorted by x, so only those whose x puts the translation's row in
-    the window are looked at, found by bisection where the window cuts them (a narrow window,
-    as sub-grid refinement's, meets a few of them; a wide one all, without a test each)."""
+@njit(cache=True, nogil=True, inline="always")
+def _meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
+               win_lo):
+    """`meet_rows` of one group (inlined at `_meet_each`'s one call site)."""
     ni = out.shape[0]
     nj = out.shape[1] * 64
     i0 = win_lo[0]
@@ -415,64 +397,81 @@ def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_
 
 
 @ahead("(uint64[:, ::1], boolean[::1], int64[:, ::1], int64[:, ::1], int64, int64[:, ::1], "
-       "int64[::1], int64, int64, int64, int64[::1])")
+       "int64[::1], int64, int64, int64, int64[::1], int64)")
 @njit(cache=True, nogil=True)
-def meet_groups(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, s, win_lo):
-    """`meet_rows` of every B group ``g`` with its own runs of A: ``a_runs[a_start[g, z]:
-    a_start[g, z + 1]]`` in layer ``a_z0 + z`` (one call for the groups, not one each)."""
-    for g in range(a_start.shape[0]):
-        if a_start[g, a_start.shape[1] - 1] > a_start[g, 0]:
-            meet_rows(out, alive, a_runs, a_start[g], a_z0, b_runs, b_start, b_z0, b_nz, g, s,
-                      win_lo)
-
-
-@ahead("(uint64[:, ::1], int64[:, ::1], int64[:, ::1], int64, int64[:, ::1], int64[::1], int64, "
-       "int64, boolean, int64, int64[::1])")
-@njit(cache=True, nogil=True)
-def meet_frames(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, every, s, win_lo):
-    """Translations where A and B meet at every frame (`every`) or at some frame.
-
-    Frame ``t`` of A has the runs ``a_runs[a_start[t, z]:a_start[t, z + 1]]`` in layer
-    ``a_z0 + z``; B's runs of frame ``t`` are its group ``t`` (`column_runs` with one group per
-    frame). ``out (ni, nw) uint64`` is the incoming window bit set (as for `meet`); it is
-    replaced by its intersection with the AND (`every`) or the OR over the frames of `meet`.
-    For `every` the frames are met on the rows still alive only and stop once none is.
-    """
+def _meet_each(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, s, win_lo, mode):
+    """`meet_rows` of every B group ``g`` with its own runs of A, ``a_runs[a_start[g, z]:
+    a_start[g, z + 1]]`` in layer ``a_z0 + z``, on the rows with ``alive[row]``: OR-ed into
+    `out` (`mode` 0, `meet_groups`), or `out` replaced by its intersection with the AND over
+    the groups (1: rows that die are dropped from `alive`, and the loop stops once none is
+    left) or with their OR (2) (`meet_frames`). One kernel for the three, one copy of
+    `_meet_rows`: each kernel that calls a helper links it and compiles it again. Returns
+    `out`."""
     ni, nw = out.shape
-    tau = a_start.shape[0]
-    alive = np.zeros(ni, dtype=np.bool_)
-    for i in range(ni):
-        for w in range(nw):
-            if out[i, w] != 0:
-                alive[i] = True
-    acc = np.zeros((ni, nw), dtype=np.uint64)
-    cur = np.zeros((ni, nw), dtype=np.uint64)
-    for t in range(tau):
-        if every:
-            cur[:, :] = 0
-            meet_rows(cur, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
-                      s, win_lo)
+    acc = out if mode == 0 else np.zeros((ni, nw), dtype=np.uint64)
+    last = a_start.shape[1] - 1
+    for g in range(a_start.shape[0]):
+        if mode != 1 and a_start[g, last] <= a_start[g, 0]:
+            continue
+        if mode == 1:
+            acc[:, :] = 0
+        _meet_rows(acc, alive, a_runs, a_start[g], a_z0, b_runs, b_start, b_z0, b_nz, g, s,
+                   win_lo)
+        if mode == 1:
             left = False
             for i in range(ni):
                 if not alive[i]:
                     continue
                 row = False
                 for w in range(nw):
-                    out[i, w] &= cur[i, w]
+                    out[i, w] &= acc[i, w]
                     if out[i, w] != 0:
                         row = True
                 alive[i] = row
                 left = left or row
             if not left:
                 break
-        else:
-            meet_rows(acc, alive, a_runs, a_start[t], a_z0, b_runs, b_start, b_z0, b_nz, t,
-                      s, win_lo)
-    if not every:
+    if mode == 2:
         for i in range(ni):
             for w in range(nw):
                 out[i, w] &= acc[i, w]
     return out
+
+
+def meet_rows(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, b_group, s,
+              win_lo) -> None:
+    """`meet` restricted to the window rows with ``alive[row] (ni,) bool`` (others are left as
+    they are).
+
+    B's runs of a layer are sorted by x, so only those whose x puts the translation's row in
+    the window are looked at, found by bisection where the window cuts them (a narrow window,
+    as sub-grid refinement's, meets a few of them; a wide one all, without a test each).
+    `_meet_each` with A's runs as those of group `b_group` (no runs for the groups before)."""
+    starts = np.zeros((int(b_group) + 1, len(a_start)), dtype=np.int64)
+    starts[-1] = a_start
+    _meet_each(out, alive, a_runs, starts, a_z0, b_runs, b_start, b_z0, b_nz, s, win_lo, 0)
+
+
+def meet_groups(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, s,
+                win_lo) -> None:
+    """`meet_rows` of every B group ``g`` with its own runs of A: ``a_runs[a_start[g, z]:
+    a_start[g, z + 1]]`` in layer ``a_z0 + z`` (one call for the groups, not one each); `out
+    (ni, nw) uint64` and ``alive (ni,) bool`` as for `meet_rows`."""
+    _meet_each(out, alive, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, s, win_lo, 0)
+
+
+def meet_frames(out, a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz, every, s, win_lo):
+    """Translations where A and B meet at every frame (`every`) or at some frame.
+
+    Frame ``t`` of A has the runs ``a_runs[a_start[t, z]:a_start[t, z + 1]]`` in layer
+    ``a_z0 + z``; B's runs of frame ``t`` are its group ``t`` (`column_runs` with one group per
+    frame). ``out (ni, nw) uint64`` is the incoming window bit set (as for `meet`); it is
+    replaced by its intersection with the AND (`every`) or the OR over the frames of `meet`,
+    and returned. For `every` the frames are met on the rows still alive only and stop once
+    none is.
+    """
+    return _meet_each(out, out.any(axis=1), a_runs, a_start, a_z0, b_runs, b_start, b_z0, b_nz,
+                      s, win_lo, 1 if every else 2)
 
 
 def mask_to_bits(mask: np.ndarray) -> np.ndarray:

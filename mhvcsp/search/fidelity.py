@@ -37,7 +37,7 @@ from ..constraints import Fidelity
 from ..jit import ahead
 from ..volumes.mhv import MHV
 from . import kernels
-from .columns import Columns, column_starts
+from .columns import Columns
 from .stage import Candidates, Rotation, Setup
 
 __all__ = ["FidelityStage", "FidelityField", "prepare", "fidelity_field", "bit_rows", "TILE",
@@ -87,87 +87,47 @@ def _signature(acc_frames, tmask, nzb, ntb):
     return sig
 
 
-@ahead("(uint64[:, :, :, ::1], int64, int64, uint64[:, ::1])")
-@njit(cache=True, nogil=True)
-def _column_signatures(field, bz, nzb, tmask):
-    nx, ny, nz, nw = field.shape
-    ntb = tmask.shape[0]
-    out = np.zeros((nx, ny), dtype=np.uint64)
-    acc = np.zeros((nzb, nw), dtype=np.uint64)
-    for x in range(nx):
-        for y in range(ny):
-            acc[:] = 0
-            empty = True
-            for z in range(nz):
-                for w in range(nw):
-                    m = field[x, y, z, w]
-                    if m != 0:
-                        acc[z // bz, w] |= m
-                        empty = False
-            if not empty:
-                out[x, y] = _signature(acc, tmask, nzb, ntb)
-    return out
-
-
-@ahead("(int64[::1], int64[::1], uint64[:, ::1], int64, int64, int64, int64, uint64[:, ::1])")
-@njit(cache=True, nogil=True)
-def _source_signatures(col_start, vz, vf, z0, nz, bz, nzb, tmask):
-    nc = col_start.shape[0] - 1
-    ntb = tmask.shape[0]
-    out = np.zeros(nc, dtype=np.uint64)
-    acc = np.zeros((nzb, vf.shape[1]), dtype=np.uint64)
-    for c in range(nc):
-        acc[:] = 0
-        empty = True
-        for v in range(col_start[c], col_start[c + 1]):
-            z = vz[v] - z0
-            if 0 <= z < nz:
-                for w in range(vf.shape[1]):
-                    acc[z // bz, w] |= vf[v, w]
-                empty = False
-        if not empty:
-            out[c] = _signature(acc, tmask, nzb, ntb)
-    return out
-
-
 def column_signatures(field: np.ndarray, tau: int) -> np.ndarray:
     """``(nx, ny) uint64`` signatures of A's field columns ``field (nx, ny, nz, w)`` (frame
-    words per voxel, zero where A is never) over `tau` frames; zero for empty columns."""
-    bz, bt, nzb, ntb = signature_blocks(field.shape[2], tau)
-    return _column_signatures(field, bz, nzb, _frame_block_masks(tau, bt, ntb, field.shape[3]))
+    words per voxel, zero where A is never) over `tau` frames; zero for empty columns (the
+    field's non-empty voxels as columns, through `source_tables`: not a kernel of its own, the
+    edit never calls it)."""
+    nx, ny, nz, nw = field.shape
+    x, y, z = np.nonzero(field.any(axis=3))
+    out = np.zeros((nx, ny), dtype=np.uint64)
+    if len(x) == 0:
+        return out
+    starts = np.flatnonzero(np.r_[True, (x[1:] != x[:-1]) | (y[1:] != y[:-1])])
+    col_start = np.append(starts, len(x)).astype(np.int64)
+    vf = np.ascontiguousarray(field[x, y, z], dtype=np.uint64)
+    out[x[starts], y[starts]] = source_tables(col_start, z.astype(np.int64), vf, 0, nz,
+                                              tau)[3]
+    return out
 
 
 def source_signatures(col_start: np.ndarray, vz: np.ndarray, vf: np.ndarray, z0: int, nz: int,
                       tau: int) -> np.ndarray:
     """``(ncols,) uint64`` signatures of B's source columns (voxels ``col_start[c]:col_start[c+1]``
     of layers ``vz``, frame words ``vf (nv, w)``) in the layer blocks of A's field of `nz`
-    layers from `z0`; voxels outside those layers cannot meet A and are left out."""
-    bz, bt, nzb, ntb = signature_blocks(nz, tau)
-    return _source_signatures(col_start, vz, vf, int(z0), int(nz), bz, nzb,
-                              _frame_block_masks(tau, bt, ntb, vf.shape[1]))
+    layers from `z0`; voxels outside those layers cannot meet A and are left out (the last
+    table of `source_tables`)."""
+    return source_tables(col_start, vz, vf, z0, nz, tau)[3]
 
 
-@ahead("(uint64[:, ::1], int64)")
-@njit(cache=True, nogil=True)
-def window_or(sig, tile):
+def window_or(sig: np.ndarray, tile: int) -> np.ndarray:
     """``(nx + tile - 1, ny + tile - 1) uint64``: element ``[x + tile - 1, y + tile - 1]`` is the
-    OR of ``sig[x:x + tile, y:y + tile]`` (zero outside), for ``-tile < x < nx``, likewise y."""
+    OR of ``sig[x:x + tile, y:y + tile]`` (zero outside), for ``-tile < x < nx``, likewise y
+    (NumPy: a few calls per field, not worth a kernel's compile)."""
     nx, ny = sig.shape
-    p = tile - 1
-    tmp = np.zeros((nx + p, ny), dtype=np.uint64)
-    for x in range(-p, nx):
-        for d in range(tile):
-            if 0 <= x + d < nx:
-                for y in range(ny):
-                    tmp[x + p, y] |= sig[x + d, y]
-    out = np.zeros((nx + p, ny + p), dtype=np.uint64)
-    for x in range(nx + p):
-        for y in range(-p, ny):
-            acc = np.uint64(0)
-            for d in range(tile):
-                if 0 <= y + d < ny:
-                    acc |= tmp[x, y + d]
-            out[x, y + p] = acc
+    p = int(tile) - 1
+    pad = np.zeros((nx + 2 * p, ny + 2 * p), dtype=np.uint64)
+    pad[p:p + nx, p:p + ny] = sig
+    rows = pad[:nx + p].copy()
+    for d in range(1, p + 1):
+        rows |= pad[d:d + nx + p]
+    out = rows[:, :ny + p].copy()
+    for d in range(1, p + 1):
+        out |= rows[:, d:d + ny + p]
     return out
 
 
@@ -249,18 +209,69 @@ def frame_layers(col_start, vz, vf, z0, nz, tau):
     return out
 
 
-@ahead("(int64[:, ::1], uint64[:, ::1], int64, int64, int64, int64)")
+@ahead("(int64[::1], int64[::1], uint64[:, ::1], int64, int64, int64, int64, int64, "
+       "uint64[:, ::1])")
 @njit(cache=True, nogil=True)
-def field_tables(rel, frames, nx, ny, nz, tau):
-    """Per-column tables of A's voxels ``rel (n, 3) int64`` (field indices, sorted by (x, y, z))
-    with frame words ``frames (n, w)`` in a field of shape ``(nx, ny, nz)``.
+def _source_tables(col_start, vz, vf, z0, nz, tau, bz, nzb, tmask):
+    nc = col_start.shape[0] - 1
+    nw = vf.shape[1]
+    ntb = tmask.shape[0]
+    nzw = max(1, (nz + 63) // 64)
+    colz = np.zeros((nc, nzw), dtype=np.uint64)
+    colf = np.zeros((nc, nw), dtype=np.uint64)
+    sig = np.zeros(nc, dtype=np.uint64)
+    layers = np.zeros((nc, tau, nzw), dtype=np.uint64)
+    acc = np.zeros((nzb, nw), dtype=np.uint64)
+    for c in range(nc):
+        acc[:] = 0
+        inside = False
+        for v in range(col_start[c], col_start[c + 1]):
+            for w in range(nw):
+                colf[c, w] |= vf[v, w]
+            z = vz[v] - z0
+            if z < 0 or z >= nz:
+                continue
+            inside = True
+            bit = np.uint64(1) << np.uint64(z & 63)
+            colz[c, z >> 6] |= bit
+            for w in range(nw):
+                m = vf[v, w]
+                acc[z // bz, w] |= m
+                while m != 0:
+                    t = 64 * w + trailing_zeros(m)
+                    m &= m - np.uint64(1)
+                    layers[c, t, z >> 6] |= bit
+        if inside:
+            sig[c] = _signature(acc, tmask, nzb, ntb)
+    return colz, colf, layers, sig
+
+
+def source_tables(col_start: np.ndarray, vz: np.ndarray, vf: np.ndarray, z0: int, nz: int,
+                  tau: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-column tables of B's source columns (voxels ``col_start[c]:col_start[c + 1]`` of
+    layers ``vz``, frame words ``vf (nv, w)``) against A's field of `nz` layers from `z0`:
+    ``colz (ncols, nzw)`` layer bit sets (layers ``z - z0`` in the field), ``colf (ncols, w)``
+    frame words (all voxels), ``layers (ncols, tau, nzw)`` (`frame_layers`) and ``sig
+    (ncols,)`` the (layer block, frame block) signatures (`signature_blocks`; voxels outside
+    the field's layers cannot meet A and are left out)."""
+    bz, bt, nzb, ntb = signature_blocks(nz, tau)
+    return _source_tables(col_start, vz, vf, int(z0), int(nz), int(tau), bz, nzb,
+                          _frame_block_masks(tau, bt, ntb, vf.shape[1]))
+
+
+def field_tables(ijk: np.ndarray, frames: np.ndarray, lo: np.ndarray, shape: tuple,
+                 tau: int) -> tuple[np.ndarray, ...]:
+    """Per-column tables of A's voxels ``ijk (n, 3) int64`` (sorted by (i, j, k), all in the
+    field) with frame words ``frames (n, w)`` in a field of lower corner ``lo (3,)`` and shape
+    ``(nx, ny, nz)``: `source_tables` of A's columns, spread over the field's columns.
 
     Returns ``zlo, zhi (nx, ny) int64`` (lowest and highest layer; ``zlo > zhi`` if empty),
     ``colz (nx, ny, nzw)`` layer bit sets and ``colf (nx, ny, w)`` frame words of each column,
-    ``index (nx, ny) int64`` (the columns numbered in order, -1 where empty), and per numbered
-    column ``cf (na, w)`` frame words and ``layers (na, tau, nzw)`` (`frame_layers`).
+    ``index (nx, ny) int64`` (the columns numbered in order, -1 where empty), per numbered
+    column ``cf (na, w)`` frame words and ``layers (na, tau, nzw)`` (`frame_layers`), and
+    ``sig (nx, ny) uint64`` the signatures (zero where empty).
     """
-    n = rel.shape[0]
+    nx, ny, nz = shape
     nw = frames.shape[1]
     nzw = max(1, (nz + 63) // 64)
     zlo = np.full((nx, ny), np.iinfo(np.int64).max // 2, dtype=np.int64)
@@ -268,56 +279,29 @@ def field_tables(rel, frames, nx, ny, nz, tau):
     colz = np.zeros((nx, ny, nzw), dtype=np.uint64)
     colf = np.zeros((nx, ny, nw), dtype=np.uint64)
     index = np.full((nx, ny), -1, dtype=np.int64)
-    na = 0
-    for v in range(n):
-        x, y, z = rel[v, 0], rel[v, 1], rel[v, 2]
-        if index[x, y] < 0:
-            index[x, y] = na
-            na += 1
-        zlo[x, y] = min(zlo[x, y], z)
-        zhi[x, y] = max(zhi[x, y], z)
-        colz[x, y, z >> 6] |= np.uint64(1) << np.uint64(z & 63)
-        for w in range(nw):
-            colf[x, y, w] |= frames[v, w]
-    cf = np.zeros((na, nw), dtype=np.uint64)
-    layers = np.zeros((na, tau, nzw), dtype=np.uint64)
-    for v in range(n):
-        x, y, z = rel[v, 0], rel[v, 1], rel[v, 2]
-        c = index[x, y]
-        bit = np.uint64(1) << np.uint64(z & 63)
-        for w in range(nw):
-            m = frames[v, w]
-            cf[c, w] |= m
-            while m != 0:
-                t = 64 * w + trailing_zeros(m)
-                m &= m - np.uint64(1)
-                layers[c, t, z >> 6] |= bit
-    return zlo, zhi, colz, colf, index, cf, layers
+    sig = np.zeros((nx, ny), dtype=np.uint64)
+    if len(ijk) == 0:
+        return (zlo, zhi, colz, colf, index, np.zeros((0, nw), np.uint64),
+                np.zeros((0, tau, nzw), np.uint64), sig)
+    n = len(ijk)
+    starts = np.flatnonzero(np.r_[True, (ijk[1:, 0] != ijk[:-1, 0])
+                                  | (ijk[1:, 1] != ijk[:-1, 1])])
+    ends = np.append(starts[1:], n)
+    vz = np.ascontiguousarray(ijk[:, 2])
+    a_colz, cf, layers, a_sig = source_tables(np.append(starts, n).astype(np.int64), vz,
+                                              frames, int(lo[2]), nz, tau)
+    x = ijk[starts, 0] - lo[0]
+    y = ijk[starts, 1] - lo[1]
+    zlo[x, y] = vz[starts] - lo[2]
+    zhi[x, y] = vz[ends - 1] - lo[2]
+    colz[x, y] = a_colz
+    colf[x, y] = cf
+    index[x, y] = np.arange(len(starts))
+    sig[x, y] = a_sig
+    return zlo, zhi, colz, colf, index, cf, layers, sig
 
 
-@ahead("(int64[::1], int64[::1], uint64[:, ::1], int64, int64, int64)")
 @njit(cache=True, nogil=True)
-def source_tables(col_start, vz, vf, z0, nz, tau):
-    """Per-column tables of B's source columns (voxels ``col_start[c]:col_start[c + 1]`` of
-    layers ``vz``, frame words ``vf (nv, w)``) against A's field of `nz` layers from `z0`:
-    ``colz (ncols, nzw)`` layer bit sets (layers ``z - z0`` in the field), ``colf (ncols, w)``
-    frame words (all voxels) and ``layers (ncols, tau, nzw)`` (`frame_layers`)."""
-    nc = col_start.shape[0] - 1
-    nw = vf.shape[1]
-    nzw = max(1, (nz + 63) // 64)
-    colz = np.zeros((nc, nzw), dtype=np.uint64)
-    colf = np.zeros((nc, nw), dtype=np.uint64)
-    for c in range(nc):
-        for v in range(col_start[c], col_start[c + 1]):
-            for w in range(nw):
-                colf[c, w] |= vf[v, w]
-            z = vz[v] - z0
-            if 0 <= z < nz:
-                colz[c, z >> 6] |= np.uint64(1) << np.uint64(z & 63)
-    return colz, colf, frame_layers(col_start, vz, vf, z0, nz, tau)
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _pair_clash(ac, bc, a_colf, b_colf, a_layers, b_layers):
     """Do A's column `ac` and B's source column `bc` share a layer at a frame?"""
     nzw = a_layers.shape[2]
@@ -506,16 +490,9 @@ def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns, *,
         lo, hi = np.zeros(3, np.int64), np.zeros(3, np.int64)
     shape = tuple(int(v) for v in (hi - lo + 1))
     frames = np.ascontiguousarray(mhv.frames, dtype=np.uint64)
-    zlo, zhi, a_colz, a_colf, a_index, a_cf, a_layers = field_tables(
-        np.ascontiguousarray(ijk - lo), frames, *shape, mhv.tau)
+    zlo, zhi, a_colz, a_colf, a_index, a_cf, a_layers, a_sig = field_tables(
+        ijk, frames, lo, shape, mhv.tau)
     b_colz, b_colf, b_layers, b_sig = _b_tables(bcols, lo, shape, mhv.tau)
-    # A's signatures from its own columns (the same bits as `column_signatures` of the dense
-    # field, at the cost of A's voxels instead of the field's cells)
-    starts = column_starts(mhv)
-    a_sig = np.zeros(shape[:2], dtype=np.uint64)
-    a_sig[ijk[starts, 0] - lo[0], ijk[starts, 1] - lo[1]] = source_signatures(
-        np.append(starts, len(ijk)).astype(np.int64), np.ascontiguousarray(ijk[:, 2]), frames,
-        int(lo[2]), int(shape[2]), mhv.tau)
     return FidelityField(a_part, b_part, lo, mhv, shape, zlo, zhi, bit_rows(zhi >= 0), a_colz,
                           a_colf, b_colz, b_colf, a_sig,
                           window_or(a_sig, TILE), window_or(a_sig, 2 * TILE), b_sig,
@@ -526,11 +503,7 @@ def fidelity_field(mhv: MHV, a_part, b_part, bcols: Columns, *,
 def _b_tables(bcols: Columns, lo, shape, tau: int):
     """``(b_colz, b_colf, b_layers, b_sig)`` of `FidelityField`: B's columns `bcols` in the
     layers of A's field (lower corner `lo`, `shape`)."""
-    b_colz, b_colf, b_layers = source_tables(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]),
-                                             int(shape[2]), tau)
-    b_sig = source_signatures(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), int(shape[2]),
-                              tau)
-    return b_colz, b_colf, b_layers, b_sig
+    return source_tables(bcols.col_start, bcols.vz, bcols.vf, int(lo[2]), int(shape[2]), tau)
 
 
 @dataclass(frozen=True, eq=False)

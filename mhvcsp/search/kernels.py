@@ -18,19 +18,10 @@ from numba import njit
 from ..jit import ahead
 
 __all__ = [
-    "scatter_or", "dense_or", "restrict_columns", "centre_in_cone",
+    "dense_or", "restrict_columns", "restrict_columns_within", "centre_in_cone",
     "vote_candidates", "verify_interaction", "verify_fidelity", "any_centre_in_cone",
     "any_centre_in_cone_apex", "keep_rows", "columns_box",
 ]
-
-
-@ahead("(uint64[:, ::1], int64[::1], uint64[:, ::1])")
-@njit(cache=True, nogil=True)
-def scatter_or(out, lin, values):
-    """``out[lin[v], :] |= values[v, :]`` for every row `v` (out is ``(cells, w)`` uint64)."""
-    for v in range(lin.shape[0]):
-        for w in range(values.shape[1]):
-            out[lin[v], w] |= values[v, w]
 
 
 def dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
@@ -43,7 +34,13 @@ def dense_or(keys_xyz: np.ndarray, values: np.ndarray, lo: np.ndarray,
         return out
     rel = keys_xyz - lo
     lin = (rel[:, 0] * shape[1] + rel[:, 1]) * shape[2] + rel[:, 2]
-    scatter_or(out.reshape(-1, w), lin, np.ascontiguousarray(values, dtype=np.uint64))
+    flat = out.reshape(-1, w)
+    values = np.asarray(values, dtype=np.uint64)
+    if np.all(lin[1:] > lin[:-1]):   # distinct cells (an MHV's voxels, sorted): no OR needed
+        flat[lin] = values
+    else:
+        for k in range(w):
+            np.bitwise_or.at(flat[:, k], lin, values[:, k])
     return out
 
 
@@ -83,35 +80,14 @@ def columns_box(txy):
     return out
 
 
-@ahead("(int64[:, ::1], int64[::1], int64[::1])")
-@njit(cache=True, nogil=True)
-def restrict_columns(txy, tsrc, part_of):
-    """The placed columns ``txy (nc, 2), tsrc (nc,)`` of a volume restricted to a part:
-    ``part_of[src]`` is the part's column of source column `src` (-1 where the part has none).
-    Returns the kept ``txy`` rows and their part columns, in order."""
-    n = 0
-    for c in range(tsrc.shape[0]):
-        if part_of[tsrc[c]] >= 0:
-            n += 1
-    out_xy = np.empty((n, 2), dtype=np.int64)
-    out_src = np.empty(n, dtype=np.int64)
-    q = 0
-    for c in range(tsrc.shape[0]):
-        m = part_of[tsrc[c]]
-        if m >= 0:
-            out_xy[q, 0] = txy[c, 0]
-            out_xy[q, 1] = txy[c, 1]
-            out_src[q] = m
-            q += 1
-    return out_xy, out_src
-
-
 @ahead("(int64[:, ::1], int64[::1], int64[::1], int64, int64, int64, int64)")
 @njit(cache=True, nogil=True)
 def restrict_columns_within(txy, tsrc, part_of, x0, x1, y0, y1):
-    """`restrict_columns` keeping only the placed columns with ``x0 <= x <= x1`` and
-    ``y0 <= y <= y1`` (voxels), in order; an empty `part_of` keeps every source column as
-    it is (the whole volume)."""
+    """The placed columns ``txy (nc, 2), tsrc (nc,)`` of a volume restricted to a part
+    (``part_of[src]`` is the part's column of source column `src`, -1 where the part has
+    none) and to ``x0 <= x <= x1`` and ``y0 <= y <= y1`` (voxels): the kept ``txy`` rows and
+    their part columns, in order; an empty `part_of` keeps every source column as it is (the
+    whole volume)."""
     whole = part_of.shape[0] == 0
     n = 0
     for c in range(tsrc.shape[0]):
@@ -129,6 +105,21 @@ def restrict_columns_within(txy, tsrc, part_of, x0, x1, y0, y1):
             out_src[q] = m
             q += 1
     return out_xy, out_src
+
+
+_NO_LIMIT = 2 ** 62
+
+
+def restrict_columns(txy: np.ndarray, tsrc: np.ndarray,
+                     part_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The placed columns ``txy (nc, 2), tsrc (nc,)`` of a volume restricted to a part:
+    ``part_of[src]`` is the part's column of source column `src` (-1 where the part has none).
+    Returns the kept ``txy`` rows and their part columns, in order (`restrict_columns_within`
+    without limits; an empty `part_of` keeps nothing)."""
+    if len(part_of) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    return restrict_columns_within(txy, tsrc, part_of, -_NO_LIMIT, _NO_LIMIT, -_NO_LIMIT,
+                                   _NO_LIMIT)
 
 
 @njit(cache=True, nogil=True)
