@@ -101,10 +101,9 @@ def _save_search(key: str | None, cache: Cache, result) -> None:
 # bench_compile.py --table`): how `compile_kernels` deals them out to the processes
 # (each row the median of three runs).
 COMPILE_SECONDS = {
-    "inputs.plykernel.decode_triangles": 2.47,
     "inputs.plykernel.has_area": 0.18,
     "inputs.plykernel.transform_in_place": 0.13,
-    "inputs.plykernel.decode_moments": 2.61,
+    "inputs.plykernel.decode_body": 2.16,   # session 14 (ply10), alone: the lead re-measures
     "volumes.voxel._raster3": 2.33,
     "volumes.voxel._maybe_duplicates": 0.57,
     "volumes.voxel._bucket": 0.47,
