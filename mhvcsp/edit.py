@@ -121,7 +121,8 @@ COMPILE_SECONDS = {
     "volumes.closing._close": 0.42,
     "volumes.frames._extents_kernel": 0.39,
     "volumes.frames._moments_kernel": 0.57,
-    "geometry.columnmap.column_targets": 3.10,
+    "geometry.columnmap.dense_targets": 1.60,   # session 14 (ply10), alone: the lead re-measures
+    "geometry.columnmap.sparse_targets": 1.70,
     "geometry.columnmap.column_boxes": 0.89,
     "geometry.overlapkernel.column_overlap": 0.45,
     "geometry.conerays.rays_reaching": 0.61,
@@ -187,7 +188,9 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None,
     forked processes and loaded here, before any stage or worker needs it
     (`mhvcsp.jit.compile_ahead`, dealt out by `COMPILE_SECONDS`; ``{"compiled", "here",
     "loaded"}``). With a `plan`, only the kernels of the stages it runs: occlusion where a
-    key asks for it, refinement where the grid does. A cache written before a change to any
+    key asks for it, refinement where the grid does; the ``"sparse"`` stage's never (the
+    plan cannot tell: `mhvcsp.geometry.columnmap.sparse_targets` compiles where first
+    called, for footprints that fill little of their box). A cache written before a change to any
     module that uses numba is emptied first (`mhvcsp.jit.drop_stale_caches`). With
     `mhv_first`, only the MHV stage's kernels (`mhv_kernel_modules`) are loaded here (all are
     still compiled where missing), and ``"load_rest"`` is the function that loads the
@@ -197,6 +200,7 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None,
     drop_stale_caches(kernel_modules())
     skip = set()
     if plan is not None:
+        skip.add("sparse")
         if not any(k.visibility is not None and k.visibility.occlusion for k in plan.script.keys):
             skip.add("occlusion")
         refine = plan.script.grid.refine   # None: on for a pair, off in a scene

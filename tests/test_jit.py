@@ -186,7 +186,8 @@ def test_the_kernels_of_a_stage_the_plan_does_not_run_are_left_out(monkeypatch):
     script.is_pair = False
     edit.compile_kernels(plan=plan)
     edit.compile_kernels()
-    assert skipped == [{"occlusion", "refine"}, set(), set(), {"refine"}, set()]
+    assert skipped == [{"occlusion", "refine", "sparse"}, {"sparse"}, {"sparse"},
+                       {"refine", "sparse"}, set()]
     names = {fn.__name__ for fn, _ in jit.ahead_signatures(cones, finegrid)}
     left = {fn.__name__ for fn, _ in jit.ahead_signatures(cones, finegrid,
                                                          skip={"occlusion", "refine"})}

@@ -83,10 +83,17 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
     """
     nb_ = b_ix.shape[0]
     n_bcls = b_angles.shape[0]
-    bound = np.full(n_bcls, cutoff)
-    need = np.zeros(n_bcls, np.bool_)
-    best = np.full(nb_, np.inf)
-    best_a = np.full(nb_, -1, np.int64)
+    # every array filled by loops, not np.full or slice assignments (they compile numba's
+    # fill and broadcast code)
+    bound = np.empty(n_bcls)
+    need = np.empty(n_bcls, np.bool_)
+    for beta in range(n_bcls):
+        bound[beta] = cutoff
+    best = np.empty(nb_)
+    best_a = np.empty(nb_, np.int64)
+    for b in range(nb_):
+        best[b] = np.inf
+        best_a[b] = -1
     grid = np.empty((nx_a, ny_a))
     owner = np.empty((nx_a, ny_a), np.int64)
     tmp = np.empty((nx_a, ny_b))
@@ -104,8 +111,8 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
     fy = np.empty(ny_a)
     oy = np.empty(ny_b)
     ay = np.empty(ny_b, np.int64)
-    row_used = np.zeros(nx_a, np.bool_)
-    col_used = np.zeros(ny_b, np.bool_)
+    row_used = np.empty(nx_a, np.bool_)
+    col_used = np.empty(ny_b, np.bool_)
     for cc in range(n_cls):
         c = c_order[cc]
         low = np.inf
@@ -117,14 +124,17 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
             needed |= need[beta]
         if not needed:
             continue
-        col_used[:] = False
+        for j in range(ny_b):
+            col_used[j] = False
         for beta in range(n_bcls):
             if need[beta]:
                 for r in range(b_start[beta], b_start[beta + 1]):
                     col_used[b_iy[b_order[r]]] = True
-        grid[:, :] = np.inf
-        owner[:, :] = -1
-        row_used[:] = False
+        for i in range(nx_a):
+            row_used[i] = False
+            for j in range(ny_a):
+                grid[i, j] = np.inf
+                owner[i, j] = -1
         for r in range(a_start[c], a_start[c + 1]):
             a = a_order[r]
             if not np.isfinite(values[a]):
@@ -200,7 +210,7 @@ def _grid_cells(values, lo, step, out):
     more than 1e-4 step (one pass, no temporaries)."""
     for n in range(values.shape[0]):
         u = (values[n] - lo) / step
-        r = np.round(u)
+        r = np.rint(u)
         if abs(u - r) > 1e-4:
             return False
         out[n] = np.int64(r)

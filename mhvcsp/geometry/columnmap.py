@@ -10,7 +10,10 @@ from numba import njit
 
 from ..jit import ahead
 
-__all__ = ["column_targets", "column_boxes"]
+__all__ = ["column_targets", "column_boxes", "dense_targets", "sparse_targets"]
+
+_INT_MAX = np.iinfo(np.int64).max   # module constants: numba freezes them, no iinfo typed
+_INT_MIN = np.iinfo(np.int64).min
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -69,8 +72,8 @@ def _forward_images(cols, r00, r01, r10, r11, f0, f1, c0, c1, fwd):
     """Each source column's forward image ``fwd (n, 2)`` (written; the column holding the
     image of its centre, the expression `_targets_of` inverts) and their box
     ``(i_lo, i_hi, j_lo, j_hi)``."""
-    i_lo = j_lo = np.iinfo(np.int64).max
-    i_hi = j_hi = np.iinfo(np.int64).min
+    i_lo = j_lo = _INT_MAX
+    i_hi = j_hi = _INT_MIN
     for q in range(cols.shape[0]):
         u = cols[q, 0] + 0.5 - c0
         v = cols[q, 1] + 0.5 - c1
@@ -97,7 +100,9 @@ def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, 
     n = cols.shape[0]
     ni = hi_i - lo_i + 1
     nj = hi_j - lo_j + 1
-    grid = np.full(ni * nj, -1, dtype=np.int64)
+    grid = np.empty(ni * nj, dtype=np.int64)
+    for cell in range(ni * nj):
+        grid[cell] = -1
     for q in range(n):
         grid[(np.int64(cols[q, 0]) - lo_i) * nj + (np.int64(cols[q, 1]) - lo_j)] = q
     # a target lies within one column of its source's forward image: per target row, the
@@ -107,8 +112,9 @@ def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, 
     row0 = bi_lo - 1
     nrows = bi_hi - bi_lo + 3
     span = np.empty((nrows, 2), dtype=np.int64)
-    span[:, 0] = np.iinfo(np.int64).max
-    span[:, 1] = np.iinfo(np.int64).min
+    for row in range(nrows):   # loops, not slice assignments: they compile numba's broadcast
+        span[row, 0] = _INT_MAX
+        span[row, 1] = _INT_MIN
     for q in range(n):
         for row in range(fwd[q, 0] - 1 - row0, fwd[q, 0] + 2 - row0):
             span[row, 0] = min(span[row, 0], fwd[q, 1] - 1)
@@ -140,10 +146,8 @@ def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, 
     return target[:m], col[:m]
 
 
-@ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64, "
-       "int64, int64)")
-@njit(cache=True, nogil=True)
-def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
+def column_targets(cols: np.ndarray, r00: float, r01: float, r10: float, r11: float, f0: float,
+                   f1: float, c0: float, c1: float, s0: int, s1: int) -> tuple:
     """Target columns of source columns ``cols (n, 2) float64`` (voxel indices ``i, j``),
     shifted by whole columns ``(s0, s1)``.
 
@@ -155,23 +159,53 @@ def column_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
     Returns ``(target (m, 2) int64, col (m,) int64)`` sorted by target ``(i, j)`` (stable for
     equal targets, which the inverse map excludes, so the order is lexicographic).
 
-    When the source columns fill a good part of their box (a body's footprint), the targets are
-    found the other way round, with the same expressions (`_scan_targets`).
+    When the source columns fill a good part of their box (a body's footprint: every call of
+    the paper and demo edits), the targets are found the other way round, with the same
+    expressions (`dense_targets`); else column by column and sorted (`sparse_targets`, a
+    kernel of its own compiled where first needed).
     """
+    target, col, done = dense_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1)
+    if done:
+        return target, col
+    return sparse_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1)
+
+
+@ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64, "
+       "int64, int64)")
+@njit(cache=True, nogil=True)
+def dense_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
+    """``(target, col, True)`` of `column_targets` when the source columns ``cols (n, 2)`` fill
+    a good part of their box (or there are none), by `_scan_targets`; else ``(empty, empty,
+    False)`` (`sparse_targets` then answers)."""
     n = cols.shape[0]
-    if n:
-        lo_j = hi_j = np.int64(cols[0, 1])
-        for q in range(1, n):
-            lo_j = min(lo_j, np.int64(cols[q, 1]))
-            hi_j = max(hi_j, np.int64(cols[q, 1]))
-        lo_i = np.int64(cols[0, 0])
-        hi_i = lo_i
-        for q in range(1, n):
-            lo_i = min(lo_i, np.int64(cols[q, 0]))
-            hi_i = max(hi_i, np.int64(cols[q, 0]))
-        if (hi_i - lo_i + 1) * (hi_j - lo_j + 1) <= 16 * n + 4096:
-            return _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1,
-                                 c0, c1, s0, s1)
+    if n == 0:
+        return np.empty((0, 2), dtype=np.int64), np.empty(0, dtype=np.int64), True
+    lo_j = hi_j = np.int64(cols[0, 1])
+    for q in range(1, n):
+        lo_j = min(lo_j, np.int64(cols[q, 1]))
+        hi_j = max(hi_j, np.int64(cols[q, 1]))
+    lo_i = np.int64(cols[0, 0])
+    hi_i = lo_i
+    for q in range(1, n):
+        lo_i = min(lo_i, np.int64(cols[q, 0]))
+        hi_i = max(hi_i, np.int64(cols[q, 0]))
+    if (hi_i - lo_i + 1) * (hi_j - lo_j + 1) <= 16 * n + 4096:
+        target, col = _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1,
+                                    c0, c1, s0, s1)
+        return target, col, True
+    return np.empty((0, 2), dtype=np.int64), np.empty(0, dtype=np.int64), False
+
+
+@ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64, "
+       "int64, int64)", stage="sparse")
+@njit(cache=True, nogil=True)
+def sparse_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
+    """`column_targets` of any source columns ``cols (n, 2)``, column by column: the 3 x 3
+    target columns around each forward image tested (`_targets_of`), then sorted by target
+    (through a dense grid of the targets' box when they fill a good part of it, else a stable
+    merge sort). For the sparse footprints `dense_targets` declines: its stage (``"sparse"``)
+    is compiled ahead by ``mhvcsp warm`` only, in an edit where first called."""
+    n = cols.shape[0]
     ti = np.empty(9 * n, dtype=np.int64)
     tj = np.empty(9 * n, dtype=np.int64)
     tc = np.empty(9 * n, dtype=np.int64)
@@ -253,10 +287,8 @@ def column_boxes(cols, rot, frac, c0, c1):
         # none of them has a target there (then every column is tested)
         mi_lo, mi_hi, mj_lo, mj_hi = _forward_images(cols, r00, r01, r10, r11, f0, f1, c0, c1,
                                                      fwd)
-        i_lo = np.iinfo(np.int64).max
-        i_hi = np.iinfo(np.int64).min
-        j_lo = np.iinfo(np.int64).max
-        j_hi = np.iinfo(np.int64).min
+        i_lo = j_lo = _INT_MAX
+        i_hi = j_hi = _INT_MIN
         for every in range(2):
             for q in range(n):
                 edge = (fwd[q, 0] <= mi_lo + 2 or fwd[q, 0] >= mi_hi - 2
