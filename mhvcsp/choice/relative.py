@@ -134,6 +134,8 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
             row_used[i] = False
             for j in range(ny_a):
                 grid[i, j] = np.inf
+        for i in range(nx_a):
+            for j in range(ny_a):
                 owner[i, j] = -1
         for r in range(a_start[c], a_start[c + 1]):
             a = a_order[r]
