@@ -173,6 +173,13 @@ def mhv_kernel_modules() -> tuple:
     return (plykernel, voxel, lut, closing, frames)
 
 
+def _refines(plan: EditPlan) -> bool:
+    """Whether the edit of `plan` runs sub-grid refinement: ``[grid] refine = true``, or unset
+    for two actors (on by default there; a scene refines only when asked)."""
+    refine = plan.script.grid.refine
+    return refine is True or (refine is None and plan.script.is_pair)
+
+
 def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None,
                     mhv_first: bool = False) -> dict:
     """Every numba kernel the edit calls, compiled where numba's cache lacks it on `workers`
@@ -194,8 +201,7 @@ def compile_kernels(*, workers: int | None = None, plan: EditPlan | None = None,
         skip.add("sparse")
         if not any(k.visibility is not None and k.visibility.occlusion for k in plan.script.keys):
             skip.add("occlusion")
-        refine = plan.script.grid.refine   # None: on for a pair, off in a scene
-        if not (refine is True or (refine is None and plan.script.is_pair)):
+        if not _refines(plan):
             skip.add("refine")
     modules, first = kernel_modules(), mhv_kernel_modules()
     done = compile_ahead(modules, workers=workers, skip=skip,
@@ -278,7 +284,7 @@ def search_keys(
     progress("search", done, len(problems))
     found = search_many([problems[n] for n in todo], workers=workers, client=client,
                         progress=lambda d, _: progress("search", done + d, len(problems)),
-                        prepared=plan.script.is_pair and plan.script.grid.refine is not False)
+                        prepared=plan.script.is_pair and _refines(plan))
     for n, r in zip(todo, found):
         _save_search(keys[n], cache, r)
         searches[n] = r
@@ -694,7 +700,7 @@ def assemble(
         timing["dp"] = time.perf_counter() - t0
         progress("choose", 1, 1)
         refined = refinement = None
-        if plan.script.grid.refine is not False:   # on unless the script says refine = false
+        if _refines(plan):
             t0 = time.perf_counter()
             refined, choice, refinement = refine_keys(plan, problems, searches, choice, lam=lam,
                                                   anchor=anchor, objective=objective,
