@@ -109,3 +109,45 @@ def test_side_by_side_hands_over_the_preparation_when_asked():
         assert shared.constraints == tuple(cascade.prepare(p).problem.constraints)
         assert [type(st).__name__ for st in shared.stages] == [
             "InteractionStage", "FidelityStage"]
+
+
+def test_each_key_is_searched_once_by_this_process_or_the_worker(monkeypatch, tmp_path):
+    """Side by side, this process and its forked worker take the keys from one counter: every
+    key is prepared exactly once, by one of the two, this process among them."""
+    import os
+
+    from mhvcsp.search import cascade
+
+    log = tmp_path / "prepared.txt"
+    real = cascade.prepare
+
+    def logged(problem, **kw):
+        with open(log, "a") as fh:
+            fh.write(f"{problem.name} {os.getpid()}\n")
+        return real(problem, **kw)
+
+    monkeypatch.setattr(cascade, "prepare", logged)   # inherited by the forked worker
+    problems = _problems()
+    many = search_many(problems, workers=2)
+    monkeypatch.setattr(cascade, "prepare", real)
+    rows = [line.split() for line in log.read_text().splitlines()]
+    assert sorted(name for name, _ in rows) == ["k0", "k1", "k2"]
+    assert str(os.getpid()) in {pid for _, pid in rows}
+    for a, p in zip(many, problems):
+        _same(a, search(p, workers=1))
+
+
+def test_the_first_failing_key_in_script_order_is_raised(monkeypatch):
+    """Keys that raise, in whichever process they ran: the first in script order is raised."""
+    from mhvcsp.search import cascade
+
+    real = cascade.prepare
+
+    def failing(problem, **kw):
+        if problem.name in ("k1", "k2"):
+            raise ValueError(f"no good: {problem.name}")
+        return real(problem, **kw)
+
+    monkeypatch.setattr(cascade, "prepare", failing)
+    with pytest.raises(ValueError, match="no good: k1"):
+        search_many(_problems(), workers=2)
