@@ -104,7 +104,7 @@ def _prepared_out(finished, tmp_path: Path, stage: str) -> Path:
 
 
 # (command, stage, signal): a stage is waited for on stderr; "search" also waits for the forked
-# worker and its shared-memory folder, so the signal finds them running
+# workers and their shared-memory folder, so the signal finds them running
 SLOW = [pytest.mark.slow]
 CASES = [
     ("edit", "mhv", signal.SIGTERM, []),
@@ -133,8 +133,8 @@ def test_signal_in_a_stage_stops_everything(command, stage, signum, finished, tm
     _wait_for_stage(proc, stage)
     me = psutil.Process(proc.pid)
     if stage == "search":
-        _wait_for(lambda: len(me.children()) == 1 and _segments(proc.pid),
-                  "the search worker and its /dev/shm folder")
+        _wait_for(lambda: len(me.children()) == 2 and _segments(proc.pid),
+                  "the two search workers and their /dev/shm folder")
     children = me.children(recursive=True)
     if proc.poll() is not None:   # a loaded machine: the short stages can end before this line
         proc.communicate()
@@ -153,16 +153,15 @@ def test_signal_in_a_stage_stops_everything(command, stage, signum, finished, tm
 
 
 def _running_search(finished, tmp_path):
-    """An edit started on a copy of the finished run without its search cache, once its search
-    worker (the parent searches keys too: one worker beside it with ``--workers 2``) and its
-    /dev/shm folder exist: (proc, out, out listing, siblings, children)."""
+    """An edit started on a copy of the finished run without its search cache, once both
+    search workers and its /dev/shm folder exist: (proc, out, out listing, siblings, children)."""
     script, _ = finished
     out = _prepared_out(finished, tmp_path, "search")
     before, siblings = _listing(out), sorted(os.listdir(out.parent))
     proc = _start(["edit", str(script), "--out", str(out), "--workers", "2"])
     _wait_for_stage(proc, "search")
     me = psutil.Process(proc.pid)
-    _wait_for(lambda: len(me.children()) == 1 and _segments(proc.pid), "the search worker")
+    _wait_for(lambda: len(me.children()) == 2 and _segments(proc.pid), "the search workers")
     return proc, out, before, siblings, me.children(recursive=True)
 
 
@@ -179,8 +178,8 @@ def test_ctrl_c_to_the_process_group_during_the_search(finished, tmp_path):
 
 
 def test_a_search_worker_killed_is_one_sentence_and_leaves_nothing(finished, tmp_path):
-    """The forked search worker SIGKILLed (as the OOM killer does): the command stops with one
-    sentence (WorkerError) once its own key is done, nothing in /dev/shm, no result."""
+    """One forked search worker SIGKILLed (as the OOM killer does): the command stops with one
+    sentence (WorkerError), the other worker is stopped, nothing in /dev/shm, no result."""
     proc, out, before, siblings, children = _running_search(finished, tmp_path)
     children[0].kill()
     _, err = proc.communicate(timeout=30)

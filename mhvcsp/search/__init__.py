@@ -201,73 +201,30 @@ def collect(problem, prep, results, t0: float) -> SearchResult:
     )
 
 
-def _search_here(problem, held: int, limit: int, prepared: bool) -> SearchResult:
-    """`_search` of `problem` on this process alone (its memory floor already checked); with
-    `prepared`, the result's ``prepared`` is the grid-independent part of its preparation
-    (`mhvcsp.search.cascade.shared_part`) as a `mhvcsp.search.cascade.Kept` (None when it has
-    no such part)."""
-    import dataclasses
-
-    from .cascade import Kept, shared_part
+def _search_one(index: int, held: int, limit: int, folder: str, prepared: bool = False):
+    """`_search` of problem `index` of the `forked_pool` payload, in a worker: the result
+    without its group, and the group handed over through shared memory
+    (`mhvcsp.search.handoff`); or the whole result and None when the group does not fit there.
+    With `prepared`, the result's ``prepared`` is the grid-independent part of its preparation
+    (`mhvcsp.search.cascade.shared_part`) handed over the same way (`handoff.hand_over_object`;
+    None when it does not fit or has no such part), for the sub-grid refinement."""
+    from ..parallel import inherited
+    from .cascade import shared_part
+    from .handoff import hand_back, hand_over_object
 
     kept: list = []
-    result = _search(problem, held=held, run_workers=1, client=None, window=None, limit=limit,
-                     progress=None, floor_checked=True, keep=kept)
+    result = _search(inherited()[index], held=held, run_workers=1, client=None, window=None,
+                     limit=limit, progress=None, floor_checked=True, keep=kept)
     if prepared and kept:
         part = shared_part(kept.pop())
         if part is not None:
-            result = dataclasses.replace(result, prepared=Kept(part))
-    return result
+            import dataclasses
 
-
-def _search_one(index: int, held: int, limit: int, folder: str, prepared: bool = False):
-    """`_search_here` of problem `index` of the `forked_pool` payload ``(problems, taken,
-    finished)``, in a worker: the result without its group, and the group handed over through
-    shared memory (`mhvcsp.search.handoff`); or the whole result and None when the group does
-    not fit there. Its ``prepared`` is handed over the same way (`handoff.hand_over_object`;
-    None when it does not fit)."""
-    import dataclasses
-
-    from ..parallel import inherited
-    from .handoff import hand_back, hand_over_object
-
-    result = _search_here(inherited()[0][index], held, limit, prepared)
-    if result.prepared is not None:
-        try:
-            result = dataclasses.replace(
-                result, prepared=hand_over_object(result.prepared.take(), folder))
-        except OSError:   # no room in shared memory: refinement prepares again
-            result = dataclasses.replace(result, prepared=None)
+            try:
+                result = dataclasses.replace(result, prepared=hand_over_object(part, folder))
+            except OSError:   # no room in shared memory: refinement prepares again
+                pass
     return hand_back(result, folder)
-
-
-def _take_next(order: list, taken) -> int | None:
-    """The next key of `order` nobody has taken yet (`taken`: a shared counter), or None."""
-    with taken.get_lock():
-        n = taken.value
-        if n >= len(order):
-            return None
-        taken.value = n + 1
-    return order[n]
-
-
-def _search_taken(order: list, held: int, limit: int, folder: str, prepared: bool) -> list:
-    """In a worker of `search_many`'s pool: keys of `order` taken one by one (the payload's
-    shared counter, with the parent) until none is left, each `_search_one`; ``[(index, sent,
-    exception)]``, `sent` None where the key raised, the payload's second counter raised as
-    each finishes."""
-    from ..parallel import inherited
-
-    _, taken, finished = inherited()
-    out = []
-    while (i := _take_next(order, taken)) is not None:
-        try:
-            out.append((i, _search_one(i, held, limit, folder, prepared), None))
-        except Exception as exc:   # noqa: BLE001  (raised in the parent, in script order)
-            out.append((i, None, exc))
-        with finished.get_lock():
-            finished.value += 1
-    return out
 
 
 def search_many(
@@ -282,8 +239,7 @@ def search_many(
     """`search` of several key segments; the same results, in the same order.
 
     With local worker processes and at least two problems, whole key segments run side by side,
-    one per process, this one included (no serial preparation, no fork per key; each process
-    takes the next key left, largest first, when it is free), when the largest of them fit in
+    one per process (no serial preparation, no fork per key), when the largest of them fit in
     memory together; otherwise, and with a Dask `client`, one after the other with their
     rotations spread as `search` does. Memory is judged per key exactly as `search` judges it
     with `workers` processes, so what is refused does not depend on the way chosen.
@@ -320,56 +276,28 @@ def search_many(
             if progress is not None:
                 progress(n + 1, len(problems))
         return out
-    import multiprocessing as mp
+    from concurrent.futures import as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    from ..parallel import can_fork, forked_pool
+    from ..parallel import forked_pool
     from .handoff import handoff_folder, take_back
 
-    # largest first, so that the last key to finish is a small one; each process (this one
-    # and the forked workers) takes the next key left when it is free: the parent needs no
-    # hand-over of its own keys, and one process fewer is forked
+    # largest first, so that the last key to finish is a small one
     order = sorted(range(len(problems)), key=lambda i: (-alone[i], i))
     results: dict[int, SearchResult] = {}
     failed: dict[int, BaseException] = {}
-    ctx = mp.get_context("fork" if can_fork() else "spawn")
-    taken, finished = ctx.Value("q", 0), ctx.Value("q", 0)
-    reported = 0
-
-    def report(mine: int) -> None:
-        nonlocal reported
-        if progress is None:
-            return
-        with finished.get_lock():
-            done = mine + finished.value
-        for d in range(reported + 1, done + 1):
-            progress(d, len(problems))
-        reported = max(reported, done)
-
-    with handoff_folder() as folder, forked_pool(n_procs - 1, (problems, taken, finished)) as pool:
-        futures = [pool.submit(_search_taken, order, n_workers, limit, folder, prepared)
-                   for _ in range(n_procs - 1)]
-        mine = 0
-        while (i := _take_next(order, taken)) is not None:
+    with handoff_folder() as folder, forked_pool(n_procs, problems) as pool:
+        futures = {pool.submit(_search_one, i, n_workers, limit, folder, prepared): i for i in order}
+        for fut in as_completed(futures):
+            i = futures[fut]
             try:
-                results[i] = _search_here(problems[i], n_workers, limit, prepared)
+                results[i] = take_back(fut.result())
+            except BrokenProcessPool:   # a worker died: forked_pool says so, at once
+                raise
             except Exception as exc:   # raised below, the first key's in script order
                 failed[i] = exc
-            mine += 1
-            report(mine)
-            for fut in futures:   # a worker died: forked_pool says so, at once
-                if fut.done() and isinstance(fut.exception(), BrokenProcessPool):
-                    fut.result()
-        for fut in futures:
-            for i, sent, exc in fut.result():
-                if exc is not None:
-                    failed[i] = exc
-                    continue
-                try:
-                    results[i] = take_back(sent)
-                except Exception as err:   # noqa: BLE001  (raised below, in script order)
-                    failed[i] = err
-        report(mine)
+            if progress is not None:
+                progress(len(results) + len(failed), len(problems))
     if failed:
         raise failed[min(failed)]
     return [results[i] for i in range(len(problems))]
