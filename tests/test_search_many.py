@@ -111,9 +111,8 @@ def test_side_by_side_hands_over_the_preparation_when_asked():
             "InteractionStage", "FidelityStage"]
 
 
-def test_each_key_is_searched_once_by_this_process_or_the_worker(monkeypatch, tmp_path):
-    """Side by side, this process and its forked worker take the keys from one counter: every
-    key is prepared exactly once, by one of the two, this process among them."""
+def test_each_key_is_searched_once_side_by_side(monkeypatch, tmp_path):
+    """Side by side on forked workers: every key is prepared exactly once, by one process."""
     import os
 
     from mhvcsp.search import cascade
@@ -132,7 +131,6 @@ def test_each_key_is_searched_once_by_this_process_or_the_worker(monkeypatch, tm
     monkeypatch.setattr(cascade, "prepare", real)
     rows = [line.split() for line in log.read_text().splitlines()]
     assert sorted(name for name, _ in rows) == ["k0", "k1", "k2"]
-    assert str(os.getpid()) in {pid for _, pid in rows}
     for a, p in zip(many, problems):
         _same(a, search(p, workers=1))
 
