@@ -360,11 +360,16 @@ def test_refined_groups_come_back_from_forked_workers_through_shared_memory():
         assert os.listdir(folder) == []    # every file taken over and removed
 
 
-@pytest.mark.parametrize("extra", [(), (Visibility(half_angle=60.0), Bounds(L=(0.0, 0.2)))],
-                         ids=["interaction-fidelity", "with-visibility-bounds"])
+@pytest.mark.parametrize("extra", [(), (Visibility(half_angle=60.0), Bounds(L=(0.0, 0.2))),
+                                   (Visibility(half_angle=60.0, occlusion=True),)],
+                         ids=["interaction-fidelity", "with-visibility-bounds", "occlusion"])
 def test_refine_with_the_coarse_preparation_shared_is_the_same(extra):
     """The coarse search's grid-independent preparation (`cascade.shared_part`) taken by the
-    refinement gives the same group, survivors and stages' counts as preparing again."""
+    refinement gives the same group, survivors and stages' counts as preparing again; with
+    occlusion the visibility stage's free depths, maps, bricks and tree are taken, where A's
+    memo lies made again for the fine grid's windows (`visibility.for_setup`), as
+    `visibility.prepare` makes it."""
+    from mhvcsp.search import visibility
     from mhvcsp.search import cascade
 
     problem = _problem(extra)
@@ -377,17 +382,30 @@ def test_refine_with_the_coarse_preparation_shared_is_the_same(extra):
     assert [sh is None for sh in shared.stages] == [   # the bounds stage depends on the grid
         type(st).__name__ not in ("InteractionStage", "FidelityStage", "VisibilityStage")
         for st in coarse_prep.stages]
-    assert len(extra) == 0 or shared.stages[0] is None
+    assert not any(isinstance(c, Bounds) for c in extra) or shared.stages[0] is None
     alone, given = refine(problem, region), refine(problem, region, shared=shared)
     assert alone.survivors == given.survivors and len(given.group) > len(rows)
     for name in ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j"):
         np.testing.assert_array_equal(getattr(alone.group, name), getattr(given.group, name))
     # the grid-independent stages and the interaction's grouped table taken as they are, the
     # parts' plain tables made again: B's tables the same as the coarse preparation's
-    prep = cascade.prepare(fine_problem(problem, 0, 0), window=Window(
-        i=region.i, j=region.j, rotations=region.rotations), shared=shared)
+    window = Window(i=region.i, j=region.j, rotations=region.rotations)
+    prep = cascade.prepare(fine_problem(problem, 0, 0), window=window, shared=shared)
+    fresh = cascade.prepare(fine_problem(problem, 0, 0), window=window)
+    occluded = [isinstance(sh, visibility.VisibilityStage) and sh.free_a is not None
+                for sh in shared.stages]
     assert [st is sh for st, sh in zip(prep.stages, shared.stages)] == [
-        sh is not None for sh in shared.stages]
+        sh is not None and not o for sh, o in zip(shared.stages, occluded)]
+    assert any(occluded) == any(getattr(c, "occlusion", False) for c in extra)
+    for st, sh, new, o in zip(prep.stages, shared.stages, fresh.stages, occluded):
+        if not o:
+            continue
+        for f in ("free_a", "free_b", "coarse_a", "coarse_b", "b_bricks", "a_tree"):
+            assert getattr(st, f) is getattr(sh, f)
+        np.testing.assert_array_equal(st.free_b.free, new.free_b.free)
+        assert st.seen_a is not None and st.nbytes == new.nbytes
+        assert st.seen_a.shape == new.seen_a.shape != sh.seen_a.shape
+        np.testing.assert_array_equal(st.seen_a.lo, new.seen_a.lo)
     assert list(prep.b.tables) == list(coarse_prep.b.tables) == [k for k, _ in shared.tables]
     assert any(c is not None for _, c in shared.tables) and any(c is None for _, c in
                                                                  shared.tables)
@@ -401,7 +419,7 @@ def test_refine_with_the_coarse_preparation_shared_is_the_same(extra):
         np.testing.assert_array_equal(prep.b.maps[key], coarse_prep.b.maps[key])
 
 
-def test_shared_preparation_of_other_constraints_or_with_occlusion_is_not_taken():
+def test_shared_preparation_of_other_constraints_is_not_taken():
     from mhvcsp.search import cascade
 
     problem = _problem((Visibility(half_angle=60.0),))
@@ -409,7 +427,8 @@ def test_shared_preparation_of_other_constraints_or_with_occlusion_is_not_taken(
     prep = cascade.prepare(problem, shared=other)        # other constraints: made again
     assert not any(st is sh for st in prep.stages for sh in other.stages if sh is not None)
     occluded = _problem((Visibility(half_angle=60.0, occlusion=True),))
-    assert cascade.shared_part(cascade.prepare(occluded)) is None
+    prep = cascade.prepare(occluded, shared=cascade.shared_part(cascade.prepare(problem)))
+    assert prep.stages[-1].free_a is not None
 
 
 def test_kept_is_taken_once():

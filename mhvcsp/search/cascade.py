@@ -129,9 +129,10 @@ def prepare(problem: KeyProblem, *, window: Window | None = None,
         stages = tuple(preparers[type(c)](setup, c) if type(c) in preparers
                        else ReferenceStage(c) for c in ordered)
     else:   # what depends on the grid made again: the bounds stage (and the reference stages)
-        stages = tuple(st if st is not None else bounds.prepare(setup, c)
-                       if isinstance(c, Bounds) else ReferenceStage(c)
-                       for c, st in zip(ordered, shared.stages))
+        stages = tuple(visibility.for_setup(setup, st) if isinstance(
+            st, visibility.VisibilityStage) else st if st is not None else bounds.prepare(
+            setup, c) if isinstance(c, Bounds) else ReferenceStage(c)
+            for c, st in zip(ordered, shared.stages))
     return Prepared(problem=problem, s=s, n_rot=n_rot, rotations=rotations, window=window,
                     reach=reach, b=builder.freeze(), stages=stages,
                     off_grid=shifts.prepare(problem, s, windows), windows=windows)
@@ -141,9 +142,10 @@ def prepare(problem: KeyProblem, *, window: Window | None = None,
 class Shared:
     """The part of a `Prepared` that does not depend on the grid (its step, offset, rotations
     and windows), made for the constraints `constraints` (in applied order): the interaction,
-    fidelity and plain visibility stages (None for every other stage), which read the
-    problem's A, B and constraints only (the visibility stage with occlusion also its windows:
-    not shared), and B's column tables as ``tables``, ``(key, Columns or None)`` in the order
+    fidelity and visibility stages (None for every other stage), which read the problem's A,
+    B and constraints only (but for where the visibility stage's memo of A lies with
+    occlusion, which `prepare` makes again: `mhvcsp.search.visibility.for_setup`), and B's
+    column tables as ``tables``, ``(key, Columns or None)`` in the order
     they were made: None for a part's plain table (`ColumnsBuilder.part`, made again from B:
     it is most of the bytes and little of the time), the table itself for one a stage made
     (`ColumnsBuilder.add`, the interaction's grouped one)."""
@@ -153,13 +155,10 @@ class Shared:
     stages: tuple
 
 
-def shared_part(prep: Prepared) -> Shared | None:
-    """`Shared` of `prep`, or None when it has a stage that depends on its grid besides the
-    bounds (and reference) stages: a visibility stage with occlusion."""
+def shared_part(prep: Prepared) -> Shared:
+    """`Shared` of `prep`."""
     out = []
     for st in prep.stages:
-        if isinstance(st, visibility.VisibilityStage) and st.free_a is not None:
-            return None
         plain = isinstance(st, (interaction.InteractionStage, fidelity.FidelityStage,
                                 visibility.VisibilityStage))
         out.append(st if plain else None)

@@ -13,6 +13,7 @@ with the pose, so its test is made afresh per query.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Hashable
 
@@ -23,7 +24,7 @@ from ..geometry.rays import FreeDepths
 from . import cones
 from .stage import Candidates, Rotation, Setup, union_of_windows
 
-__all__ = ["VisibilityStage", "prepare"]
+__all__ = ["VisibilityStage", "prepare", "for_setup"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,13 +133,31 @@ def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
     coarse_a = None if free_a is None else cones.coarse_free(free_a)
     coarse_b = None if free_b is None else cones.coarse_free(free_b)
     seen_a = None if free_a is None else _seen_table(setup, cols)
-    nbytes = 0 if free_a is None else int(
-        free_a.nbytes + free_b.nbytes + sum(a.nbytes for a in coarse_a[:3] + coarse_b[:3])
-        + (0 if seen_a is None else seen_a.nbytes))
     return VisibilityStage(vis, apex_a, axis_a, apex_b, axis_b, key,
                            cones.source_bricks(cols.ijk, cols.col_start, problem.pitch),
                            cones.tree_of_voxels(problem.A.whole.ijk, problem.pitch),
-                           free_a, free_b, coarse_a, coarse_b, seen_a, nbytes=nbytes)
+                           free_a, free_b, coarse_a, coarse_b, seen_a,
+                           nbytes=_nbytes(free_a, free_b, coarse_a, coarse_b, seen_a))
+
+
+def _nbytes(free_a, free_b, coarse_a, coarse_b, seen_a) -> int:
+    if free_a is None:
+        return 0
+    return int(free_a.nbytes + free_b.nbytes + sum(a.nbytes for a in coarse_a[:3] + coarse_b[:3])
+               + (0 if seen_a is None else seen_a.nbytes))
+
+
+def for_setup(setup: Setup, st: VisibilityStage) -> VisibilityStage:
+    """What ``prepare(setup, st.constraint)`` makes, given `st`, made by `prepare` for the same
+    A, B and constraint on another grid (the coarse search's, handed to the sub-grid
+    refinement): the cones, B's bricks, A's tree and, with occlusion, the free depths and their
+    maps depend on A, B and the constraint only and are taken from `st`; what depends on the
+    windows, where A's memo lies (`_seen_table`), is made again, with an empty memo."""
+    if st.free_a is None:
+        return st
+    seen_a = _seen_table(setup, setup.b[st.b_columns])
+    return dataclasses.replace(st, seen_a=seen_a, _memo={}, nbytes=_nbytes(
+        st.free_a, st.free_b, st.coarse_a, st.coarse_b, seen_a))
 
 
 _MAX_TABLE_BYTES = 1 << 27
