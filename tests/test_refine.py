@@ -244,7 +244,7 @@ def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
     order, at rotations wrapping round 0, for every per-frame mode and the pairs mode, and
     under every choice between the interaction's exact methods (votes or runs; bad pairs by
     runs or by verifying each candidate), forced through the cost estimates; the visibility
-    stage batched too without occlusion (`finegrid.PlainVisibility`), offset by offset with."""
+    stage batched too (`finegrid.PlainVisibility`), with occlusion and A's memo as well."""
     from mhvcsp.search.finegrid import OffsetPlacements, OffsetStages, evaluate_offsets
     from mhvcsp.search.refine import offset_preparations
 
@@ -269,8 +269,9 @@ def test_offsets_evaluated_together_equal_each_offset_alone(mode, part, extra):
         stages = OffsetStages(preps, costs=costs)
         kinds = [plan and plan[0] for plan in stages.plans]
         assert "fidelity" in kinds and "interaction" in kinds   # bounds-first: not used
-        plain = [c for c in extra if isinstance(c, Visibility) and not c.occlusion]
-        assert ("visibility" in kinds) == bool(plain)
+        assert ("visibility" in kinds) == any(isinstance(c, Visibility) for c in extra)
+        assert [plan[1].stage is not None for plan in stages.plans if plan and plan[0] ==
+                "visibility"] == [c.occlusion for c in extra if isinstance(c, Visibility)]
         for k in region.rotations:
             want = _per_offset(preps, placements, k)
             got = evaluate_offsets(stages, k, placements.maps(k))

@@ -30,7 +30,8 @@ from ..jit import ahead
 from .bits import (bits_to_list, column_runs, layer_runs, mask_to_bits, meet_frames,
                    meet_groups)
 from .columns import Placer
-from .cones import placed_starts
+from .cones import (any_in_cone_tree, any_in_placed_tree, any_seen_from_table,
+                    any_seen_in_cone_tree, placed_starts)
 from .fidelity import TILE, placed_signatures, verify
 from .kernels import (columns_box, keep_rows, restrict_columns_within, verify_interaction,
                       vote_candidates)
@@ -325,8 +326,8 @@ class OffsetStages:
                     base, st, interaction.COSTS if costs is None else costs)))
             elif shared and isinstance(st, FidelityStage):
                 self.plans.append(("fidelity", self._fidelity_args(base, st)))
-            elif (shared and isinstance(st, VisibilityStage) and st.free_a is None
-                  and st.free_b is None and st.b_columns is None):
+            elif (shared and isinstance(st, VisibilityStage) and st.b_columns is None
+                  and (st.free_a is None or st.seen_a is not None)):
                 self.plans.append(("visibility", PlainVisibility(base, st)))
             else:
                 self.plans.append(None)
@@ -392,6 +393,12 @@ class PlainVisibility:
     rotation. A kernel calling them would link their code and have LLVM optimise and generate
     it again (issue 20's cold start: 5.6 CPU-s of compiling for some 0.1 s of Python calls on
     the paper workload).
+
+    With occlusion (and A's memo, `mhvcsp.search.visibility.VisibilityStage.seen_a`) the same
+    with the stage's occlusion kernels in their place: `mhvcsp.search.cones.
+    any_seen_from_table` per offset, sharing the stage's memo of A, and `mhvcsp.search.cones.
+    any_seen_in_cone_tree` once per rotation with B's free-depth basis turned as the stage
+    turns it.
     """
 
     def __init__(self, prep, st) -> None:
@@ -413,6 +420,32 @@ class PlainVisibility:
         self.s = int(prep.s)
         self.step = float(problem.step_xy)
         self.pitch = float(problem.pitch)
+        self.stage = st if st.free_a is not None else None
+
+    def _a_sees(self, tree, lazy, shifts, apex_a):
+        cos_half, half, rmax = self.cone
+        st = self.stage
+        if st is None:
+            return any_in_placed_tree(*tree, lazy, shifts, self.pitch, apex_a, self.axis_a,
+                                      cos_half, half, rmax)
+        f = st.free_a
+        return any_seen_from_table(*tree, lazy, shifts, self.pitch, self.apex_a, self.axis_a,
+                                   cos_half, half, rmax, f.basis, f.delta, f.start, f.free,
+                                   *st.coarse_a, *st.a_memo())
+
+    def _b_sees(self, apexes, axis_b, R):
+        cos_half, half, rmax = self.cone
+        queries = np.zeros((len(apexes), 3), np.int64)
+        st = self.stage
+        if st is None:
+            return any_in_cone_tree(*self.a_tree, queries, self.pitch, apexes, axis_b,
+                                    cos_half, half, rmax)
+        f = st.free_b
+        basis = f.basis.copy()                 # as the stage turns it
+        basis[:, :2] = f.basis[:, :2] @ R.T
+        return any_seen_in_cone_tree(*self.a_tree, queries, self.pitch, apexes, axis_b,
+                                     cos_half, half, rmax, np.ascontiguousarray(basis),
+                                     f.delta, f.start, f.free, *st.coarse_b)
 
     def survivors(self, target, col, start, cand, cstart, k: int,
                   origins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -422,7 +455,6 @@ class PlainVisibility:
         ``(cand, cstart)``, in order. A's cone is tested per offset against that offset's
         placed B, B's cone of every candidate A sees against A's tree in one call."""
         from ..geometry.placement import Pose, rotation_of
-        from .cones import any_in_cone_tree, any_in_placed_tree
 
         R = rotation_of(Pose(0.0, 0.0, k * self.step_deg).phi)
         g = len(cstart) - 1
@@ -435,7 +467,6 @@ class PlainVisibility:
         axis_b[:2] = axis_b[:2] @ R.T
         apex_b = self.apex_b.copy()
         apex_b[:2] = (self.apex_b[:2] - self.pivot) @ R.T
-        cos_half, half, rmax = self.cone
         bricks = self.bricks
         out_start, t_start, targets, s_c, b_c = offsets_placed_bricks(
             target, col, start, cstart, bricks.ncols, bricks.b_start, bricks.e_col, *turned,
@@ -451,11 +482,10 @@ class PlainVisibility:
                 continue
             lazy = (filled[o], bricks.b_start, bricks.e_col, bricks.e_v0, bricks.e_v1,
                     t_start[o], targets[o], target[start[o]:start[o + 1]])
-            a_sees[c0:c1] = any_in_placed_tree(
-                s_c[o], bricks.s_radius, bricks.s_start, b_c[o], bricks.radius,
-                out_start[o], np.empty((out_start[o][-1], 4), dtype=np.int64), bricks.vz,
-                lazy, shifts[c0:c1], self.pitch, apex_a[c0:c1], self.axis_a, cos_half, half,
-                rmax)
+            a_sees[c0:c1] = self._a_sees(
+                (s_c[o], bricks.s_radius, bricks.s_start, b_c[o], bricks.radius,
+                 out_start[o], np.empty((out_start[o][-1], 4), dtype=np.int64), bricks.vz),
+                lazy, shifts[c0:c1], apex_a[c0:c1])
         sel = np.flatnonzero(a_sees)
         keep = np.zeros(len(cand), dtype=np.bool_)
         if len(sel):
@@ -464,8 +494,7 @@ class PlainVisibility:
             apexes[:, 0] = apex_b[0] + (origins[o, 0] + cand[sel, 0] * self.step)
             apexes[:, 1] = apex_b[1] + (origins[o, 1] + cand[sel, 1] * self.step)
             apexes[:, 2] = apex_b[2]
-            keep[sel] = any_in_cone_tree(*self.a_tree, np.zeros((len(sel), 3), np.int64),
-                                         self.pitch, apexes, axis_b, cos_half, half, rmax)
+            keep[sel] = self._b_sees(apexes, axis_b, R)
         kept = np.concatenate([[0], np.cumsum(keep)])
         return (np.ascontiguousarray(cand[keep], dtype=np.int64),
                 np.ascontiguousarray(kept[cstart], dtype=np.int64))

@@ -52,7 +52,8 @@ class VisibilityStage:
         state["_memo"] = {}          # a memo is filled per process
         return state
 
-    def _a_table(self) -> tuple[np.ndarray, np.ndarray]:
+    def a_memo(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(memo, lo)`` of A's `cones.SeenTable` in this process (made at the first call)."""
         if "a" not in self._memo:
             self._memo["a"] = self.seen_a.memo()
         return self._memo["a"], self.seen_a.lo
@@ -103,7 +104,7 @@ class VisibilityStage:
                 a_sees = cones.any_seen_from_table(
                     *b_tree.arrays(), lazy, shifts, p, np.asarray(self.apex_a, float),
                     self.axis_a, cos_half, half, rmax, f.basis, f.delta, f.start, f.free,
-                    *self.coarse_a, *self._a_table())
+                    *self.coarse_a, *self.a_memo())
         b_sees = np.zeros(len(cand), dtype=bool)
         sel = np.flatnonzero(a_sees)
         if len(sel) and self.free_b is None:
