@@ -634,16 +634,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             handled()
             print(f"mhvcsp: {exc}", file=sys.stderr)
             code = 128 + exc.signum
-    if argv is None and code > 128:
-        _exit_now(code)
+    if argv is None:   # the command line's process: nothing is left to run after this
+        _exit_now(code, wait=code <= 128)
     return code
 
 
-def _exit_now(code: int) -> None:
-    """End the command stopped by a signal at once: its cleanup is done, and finalising the
-    interpreter (native libraries' threads and destructors) would take seconds more."""
+def _exit_now(code: int, *, wait: bool = False) -> None:
+    """End the process now that its command is done: its cleanup is done, and finalising the
+    interpreter would take a while more for nothing (every object of the command freed one
+    by one, native libraries' threads and destructors: some 0.2-0.6 s after a paper edit,
+    seconds after a signal). `wait`: first wait for the threads that are not daemons, as the
+    interpreter's own exit would (none are left after a finished command); the `atexit`
+    functions run (`multiprocessing`'s, `weakref.finalize`'s), the standard streams are
+    flushed; files are closed by every writer before it returns."""
     import atexit
+    import threading
 
+    if wait:
+        for t in threading.enumerate():
+            if t is not threading.current_thread() and not t.daemon:
+                t.join()
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:

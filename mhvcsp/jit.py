@@ -22,7 +22,7 @@ from typing import Any, Callable, Collection, Iterator, Mapping, Sequence
 
 __all__ = ["ahead", "compile_ahead", "load_ahead", "ahead_signatures", "missing_from_cache", "shares",
            "kernel_name", "drop_stale_caches", "without_cyclic_gc", "lean_compile", "lean_load",
-           "LEAN_NUMBA"]
+           "quiet_llvm_lock", "LEAN_NUMBA"]
 
 FINGERPRINT = "mhvcsp-kernel-sources.sha256"   # beside the first kernel's numba cache
 LEAN_NUMBA = ("0.68",)   # numba releases whose private functions `lean_compile` replaces
@@ -43,8 +43,6 @@ def ahead(*signatures: str, stage: str | None = None) -> Callable:
 def ahead_signatures(*modules, skip: Collection[str] = ()) -> list[tuple[Any, tuple]]:
     """``[(dispatcher, argument types)]`` of every `ahead` signature of the kernels of
     `modules`, in module and definition order, but those of the stages in `skip`."""
-    from numba.core import sigutils
-
     out = []
     for m in modules:
         for fn in vars(m).values():
@@ -52,10 +50,23 @@ def ahead_signatures(*modules, skip: Collection[str] = ()) -> list[tuple[Any, tu
                     or fn.py_func.__module__ != m.__name__   # imported from another module
                     or getattr(fn, "ahead_stage", None) in skip):
                 continue
-            for sig in getattr(fn, "ahead_signatures", ()):
-                args, _ = sigutils.normalize_signature(sig)
-                out.append((fn, tuple(args)))
+            if getattr(fn, "ahead_signatures", ()):
+                out.extend((fn, args) for args in _argument_types(fn))
     return out
+
+
+def _argument_types(fn) -> tuple:
+    """The argument types of `fn`'s `ahead` signatures, parsed once per process (numba's
+    parser evaluates each string: some 0.2 ms a signature, and an edit asks three times)."""
+    parsed = getattr(fn, "_ahead_argument_types", None)
+    if parsed is None or parsed[0] != fn.ahead_signatures:
+        from numba.core import sigutils
+
+        parsed = (fn.ahead_signatures,
+                  tuple(tuple(sigutils.normalize_signature(sig)[0])
+                        for sig in fn.ahead_signatures))
+        fn._ahead_argument_types = parsed
+    return parsed[1]
 
 
 def _cached(fn, args: tuple, index: dict) -> bool:
@@ -309,6 +320,30 @@ class _SameBlocks:
 
 
 @contextlib.contextmanager
+def quiet_llvm_lock() -> Iterator[None]:
+    """llvmlite's LLVM calls in the ``with`` body (this thread's) without the callbacks numba
+    hangs on llvmlite's lock: numba fires a ``"numba:llvm_lock"`` event when any LLVM call
+    takes the lock and another when it gives it back, for the ``llvm_lock`` timer of a
+    compile's metadata, which nothing here reads. Loading a kernel from the cache makes some
+    200 LLVM calls (its module's symbols walked three times), a compile many more; the events
+    were a fifth of a warm edit's loads. The lock is held for the whole body (numba's own
+    compiler lock already serialises what runs there), so no other thread's LLVM call sees
+    the callbacks gone; they are put back before it is released."""
+    from llvmlite.binding import ffi
+
+    lock = getattr(ffi.lib, "_lock", None)
+    if not isinstance(getattr(lock, "_cblist", None), list):   # another llvmlite: as it is
+        yield
+        return
+    with lock:
+        callbacks, lock._cblist = lock._cblist, []
+        try:
+            yield
+        finally:
+            lock._cblist = callbacks
+
+
+@contextlib.contextmanager
 def without_cyclic_gc() -> Iterator[None]:
     """Python's cyclic garbage collector off in the ``with`` body (as it was after it).
 
@@ -395,7 +430,7 @@ def lean_load() -> Iterator[None]:
 
     def load_overload(self, sig, target_context):
         rtsys.initialize(target_context)
-        with self._guard_against_spurious_io_errors():
+        with self._guard_against_spurious_io_errors(), quiet_llvm_lock():
             return self._load_overload(sig, target_context)
 
     caching.Cache.load_overload = load_overload

@@ -64,3 +64,28 @@ def test_demo_on_given_data_keeps_the_folder_small_unless_asked(tmp_path, capsys
     assert main(["-q", "demo", "--out", str(out), "--data", str(data), "--keep-cache",
                  "--keep-solutions"]) == 0
     assert any((out / "run" / "cache").iterdir()) and any((out / "run" / "solutions").glob("*.csv"))
+
+
+def test_the_command_lines_process_ends_at_once_after_its_threads_and_exit_functions(tmp_path):
+    """`main()` from the command line ends the process itself once the command returns
+    (`os._exit`, no interpreter finalisation): its exit code, the standard streams flushed,
+    its `atexit` functions run and a thread that is not a daemon waited for first."""
+    code = (
+        "import atexit, sys, threading, time\n"
+        "from mhvcsp import cli\n"
+        "def command(args):\n"
+        "    def later():\n"
+        "        time.sleep(0.3)\n"
+        "        sys.stdout.write('thread done\\n')\n"
+        "    threading.Thread(target=later).start()\n"
+        "    atexit.register(lambda: sys.stdout.write('atexit ran\\n'))\n"
+        "    sys.stdout.write('command done\\n')   # buffered: a pipe\n"
+        "    return 3\n"
+        "cli._cmd_validate = command\n"
+        f"sys.argv = ['mhvcsp', 'validate', {str(tmp_path / 'x.toml')!r}]\n"
+        "cli.main()\n"
+        "sys.stdout.write('not reached\\n')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 3
+    assert out.stdout.splitlines() == ["command done", "thread done", "atexit ran"]

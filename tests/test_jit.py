@@ -466,3 +466,47 @@ def test_the_edit_loads_the_mhv_kernels_first_and_the_others_when_asked(monkeypa
     assert done["load_rest"]() == 7
     assert calls[1] == ("load", [m for m in every if m not in first], set())
     assert set(first) < set(every)
+
+
+def test_quiet_llvm_lock_fires_no_lock_events_inside_and_puts_the_callbacks_back():
+    """Inside `quiet_llvm_lock` an LLVM call fires none of the callbacks hung on llvmlite's
+    lock (numba's ``numba:llvm_lock`` events); after it they fire again, the list as it was."""
+    from llvmlite import binding as ll
+    from llvmlite.binding import ffi
+
+    from mhvcsp.jit import quiet_llvm_lock
+
+    fired = []
+    ffi.register_lock_callback(lambda: fired.append("acq"), lambda: fired.append("rel"))
+    try:
+        before = list(ffi.lib._lock._cblist)
+        with quiet_llvm_lock():
+            fired.clear()
+            ll.get_process_triple()
+            assert fired == []
+        fired.clear()
+        ll.get_process_triple()   # two LLVM calls: the triple's string made, then freed
+        assert len(fired) >= 2 and fired == ["acq", "rel"] * (len(fired) // 2)
+        assert ffi.lib._lock._cblist == before
+    finally:
+        ffi.lib._lock._cblist.pop()
+
+
+def test_ahead_signatures_are_parsed_once_per_kernel(monkeypatch):
+    """`ahead_signatures` parses a kernel's signature strings the first time only (numba's
+    parser evaluates each), and again when its declared strings change."""
+    from numba.core import sigutils
+
+    from mhvcsp import jit
+    from mhvcsp.volumes import frames
+
+    first = jit.ahead_signatures(frames)
+    calls = []
+    real = sigutils.normalize_signature
+    monkeypatch.setattr(sigutils, "normalize_signature", lambda s: calls.append(s) or real(s))
+    assert jit.ahead_signatures(frames) == first and calls == []
+    fn = first[0][0]
+    monkeypatch.setattr(fn, "ahead_signatures", fn.ahead_signatures + ("(float64[:, ::1],)",))
+    again = jit.ahead_signatures(frames)
+    assert len(calls) == len(fn.ahead_signatures)
+    assert len(again) == len(first) + 1
