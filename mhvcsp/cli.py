@@ -643,17 +643,15 @@ def _exit_now(code: int, *, wait: bool = False) -> None:
     """End the process now that its command is done: its cleanup is done, and finalising the
     interpreter would take a while more for nothing (every object of the command freed one
     by one, native libraries' threads and destructors: some 0.2-0.6 s after a paper edit,
-    seconds after a signal). `wait`: first wait for the threads that are not daemons, as the
-    interpreter's own exit would (none are left after a finished command); the `atexit`
+    seconds after a signal). `wait`: first end the threads that are not daemons, as the
+    interpreter's own exit would (none are busy after a finished command); the `atexit`
     functions run (`multiprocessing`'s, `weakref.finalize`'s), the standard streams are
     flushed; files are closed by every writer before it returns."""
     import atexit
     import threading
 
-    if wait:
-        for t in threading.enumerate():
-            if t is not threading.current_thread() and not t.daemon:
-                t.join()
+    if wait:   # what the interpreter's own exit does first: idle thread pools woken and
+        threading._shutdown()   # ended, then every thread that is not a daemon joined
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
