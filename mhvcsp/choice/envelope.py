@@ -9,7 +9,7 @@ import numpy as np
 __all__ = ["envelope_1d"]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def envelope_1d(f, queries, out, arg, v, z):
     """Lower envelope of ``f[q] + (x - q)^2`` (finite f) at sorted `queries`."""
     n = f.shape[0]

@@ -84,7 +84,8 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
     nb_ = b_ix.shape[0]
     n_bcls = b_angles.shape[0]
     # every array filled by loops, not np.full or slice assignments (they compile numba's
-    # fill and broadcast code)
+    # fill and broadcast code); each envelope reads and writes rows of C arrays in place
+    # (`envelope_1d` compiled once, no copies in and out)
     bound = np.empty(n_bcls)
     need = np.empty(n_bcls, np.bool_)
     for beta in range(n_bcls):
@@ -94,24 +95,24 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
     for b in range(nb_):
         best[b] = np.inf
         best_a[b] = -1
+    # a's grid is inf but at the cells of the class at hand (written, then put back)
     grid = np.empty((nx_a, ny_a))
+    row_used = np.empty(nx_a, np.bool_)
+    for i in range(nx_a):
+        row_used[i] = False
+        for j in range(ny_a):
+            grid[i, j] = np.inf
     owner = np.empty((nx_a, ny_a), np.int64)
     tmp = np.empty((nx_a, ny_b))
     tmp_arg = np.empty((nx_a, ny_b), np.int64)
     col = np.empty(nx_a)
-    dcol = np.empty(nx_b)
-    acol = np.empty(nx_b, np.int64)
     size = max(nx_a, ny_a) + 2
     v = np.empty(size, np.int64)
     z = np.empty(size + 1)
     qy = np.empty(ny_b)
     qx = np.empty(nx_b)
-    dist = np.empty((nx_b, ny_b))
-    darg = np.empty((nx_b, ny_b), np.int64)
-    fy = np.empty(ny_a)
-    oy = np.empty(ny_b)
-    ay = np.empty(ny_b, np.int64)
-    row_used = np.empty(nx_a, np.bool_)
+    dist = np.empty((ny_b, nx_b))   # transposed: b's column j is dist[j]
+    darg = np.empty((ny_b, nx_b), np.int64)
     col_used = np.empty(ny_b, np.bool_)
     for cc in range(n_cls):
         c = c_order[cc]
@@ -130,13 +131,6 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
             if need[beta]:
                 for r in range(b_start[beta], b_start[beta + 1]):
                     col_used[b_iy[b_order[r]]] = True
-        for i in range(nx_a):
-            row_used[i] = False
-            for j in range(ny_a):
-                grid[i, j] = np.inf
-        for i in range(nx_a):
-            for j in range(ny_a):
-                owner[i, j] = -1
         for r in range(a_start[c], a_start[c + 1]):
             a = a_order[r]
             if not np.isfinite(values[a]):
@@ -149,25 +143,17 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
         for j in range(nx_b):
             qx[j] = j + shifts[c, 0]
         for i in range(nx_a):
-            if not row_used[i]:  # no a in this row: its envelope is empty
+            if row_used[i]:
+                envelope_1d(grid[i], qy, tmp[i], tmp_arg[i], v, z)
+            else:  # no a in this row: its envelope is empty
                 for j in range(ny_b):
                     tmp[i, j] = np.inf
-                continue
-            for j in range(ny_a):
-                fy[j] = grid[i, j]
-            envelope_1d(fy, qy, oy, ay, v, z)
-            for j in range(ny_b):
-                tmp[i, j] = oy[j]
-                tmp_arg[i, j] = ay[j]
         for j in range(ny_b):
             if not col_used[j]:  # no b in this column needs the distance
                 continue
             for i in range(nx_a):
                 col[i] = tmp[i, j]
-            envelope_1d(col, qx, dcol, acol, v, z)
-            for i in range(nx_b):
-                dist[i, j] = dcol[i]
-                darg[i, j] = acol[i]
+            envelope_1d(col, qx, dist[j], darg[j], v, z)
         for beta in range(n_bcls):
             if not need[beta]:
                 continue
@@ -175,17 +161,21 @@ def transition(a_ix, a_iy, a_order, a_start, values, shifts, n_cls, nx_a, ny_a,
             worst = 0.0
             for r in range(b_start[beta], b_start[beta + 1]):
                 b = b_order[r]
-                d = dist[b_ix[b], b_iy[b]]
+                d = dist[b_iy[b], b_ix[b]]
                 if np.isfinite(d):
                     cost = d * scale + turn
                     if cost < best[b]:
-                        ix = darg[b_ix[b], b_iy[b]]
+                        ix = darg[b_iy[b], b_ix[b]]
                         iy = tmp_arg[ix, b_iy[b]]
                         best[b] = cost
                         best_a[b] = owner[ix, iy]
                 if best[b] > worst:
                     worst = best[b]
             bound[beta] = min(worst, cutoff)
+        for r in range(a_start[c], a_start[c + 1]):   # the grid back to inf
+            a = a_order[r]
+            grid[a_ix[a], a_iy[a]] = np.inf
+            row_used[a_ix[a]] = False
     return best, best_a
 
 

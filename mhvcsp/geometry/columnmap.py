@@ -41,7 +41,7 @@ def _targets_of(cols, q, r00, r01, r10, r11, f0, f1, c0, c1, found):
     return m
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _stable_order(key):
     """``np.argsort(key, kind="mergesort")`` of ``key (m,) int64`` (the stable order, so the
     same permutation), by a bottom-up merge sort: NumPy's argsort compiles several seconds."""
@@ -67,7 +67,7 @@ def _stable_order(key):
     return order
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _forward_images(cols, r00, r01, r10, r11, f0, f1, c0, c1, fwd):
     """Each source column's forward image ``fwd (n, 2)`` (written; the column holding the
     image of its centre, the expression `_targets_of` inverts) and their box
@@ -86,7 +86,7 @@ def _forward_images(cols, r00, r01, r10, r11, f0, f1, c0, c1, fwd):
     return i_lo, i_hi, j_lo, j_hi
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
     """`column_targets` by the inverse map alone: every target column beside a forward image
     whose centre maps back into a source column (of the box ``[lo_i, hi_i] x [lo_j, hi_j]``,
@@ -178,22 +178,20 @@ def dense_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
     a good part of their box (or there are none), by `_scan_targets`; else ``(empty, empty,
     False)`` (`sparse_targets` then answers)."""
     n = cols.shape[0]
-    if n == 0:
-        return np.empty((0, 2), dtype=np.int64), np.empty(0, dtype=np.int64), True
-    lo_j = hi_j = np.int64(cols[0, 1])
-    for q in range(1, n):
-        lo_j = min(lo_j, np.int64(cols[q, 1]))
-        hi_j = max(hi_j, np.int64(cols[q, 1]))
-    lo_i = np.int64(cols[0, 0])
-    hi_i = lo_i
-    for q in range(1, n):
-        lo_i = min(lo_i, np.int64(cols[q, 0]))
-        hi_i = max(hi_i, np.int64(cols[q, 0]))
-    if (hi_i - lo_i + 1) * (hi_j - lo_j + 1) <= 16 * n + 4096:
-        target, col = _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1,
-                                    c0, c1, s0, s1)
-        return target, col, True
-    return np.empty((0, 2), dtype=np.int64), np.empty(0, dtype=np.int64), False
+    if n > 0:
+        lo_i = hi_i = np.int64(cols[0, 0])
+        lo_j = hi_j = np.int64(cols[0, 1])
+        for q in range(1, n):
+            lo_i = min(lo_i, np.int64(cols[q, 0]))
+            hi_i = max(hi_i, np.int64(cols[q, 0]))
+            lo_j = min(lo_j, np.int64(cols[q, 1]))
+            hi_j = max(hi_j, np.int64(cols[q, 1]))
+        if (hi_i - lo_i + 1) * (hi_j - lo_j + 1) <= 16 * n + 4096:
+            target, col = _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1,
+                                        c0, c1, s0, s1)
+            return target, col, True
+    # one return of the empty arrays: none to map (done) or too sparse for the scan
+    return np.empty((0, 2), dtype=np.int64), np.empty(0, dtype=np.int64), n == 0
 
 
 @ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64, "

@@ -41,16 +41,19 @@ def column_overlap(qi, qj, k0, k1, tz, pitch, zlo, zhi, runs_b):  # pragma: no c
     for r in range(qi.shape[0]):
         i, j = qi[r], qj[r]
         s = _first_run(runs_b, i, j)
-        if s >= m or runs_b[s, 0] != i or runs_b[s, 1] != j:
+        e = s   # the column's runs are s..e-1
+        while e < m and runs_b[e, 0] == i and runs_b[e, 1] == j:
+            e += 1
+        if s == e:
             continue
         for k in range(k0[r], k1[r] + 1):
             z = (k + 0.5) * pitch + tz
             if z < zlo or z > zhi:
                 continue
             q = np.floor(z / pitch)
-            while s < m and runs_b[s, 0] == i and runs_b[s, 1] == j and runs_b[s, 3] < q:
+            while s < e and runs_b[s, 3] < q:
                 s += 1
-            if s >= m or runs_b[s, 0] != i or runs_b[s, 1] != j:
+            if s == e:
                 break
             if runs_b[s, 2] <= q:
                 count += 1
