@@ -86,18 +86,60 @@ def _forward_images(cols, r00, r01, r10, r11, f0, f1, c0, c1, fwd):
     return i_lo, i_hi, j_lo, j_hi
 
 
-@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
-    """`column_targets` by the inverse map alone: every target column beside a forward image
-    whose centre maps back into a source column (of the box ``[lo_i, hi_i] x [lo_j, hi_j]``,
-    looked up in a dense grid), row by row, so in ``(i, j)`` order without a sort.
+def column_targets(cols: np.ndarray, r00: float, r01: float, r10: float, r11: float, f0: float,
+                   f1: float, c0: float, c1: float, s0: int, s1: int) -> tuple:
+    """Target columns of source columns ``cols (n, 2) float64`` (voxel indices ``i, j``),
+    shifted by whole columns ``(s0, s1)``.
 
-    The same targets as the forward test: a target whose centre maps back into column ``q``
-    lies within ``sqrt(2) / 2`` of ``q``'s forward image, so among the 3 x 3 columns
-    `_targets_of` tests, and the test (``du = t + h0``, ``floor(r00 du + r10 dv + c0)``...) is
-    the same expression; every target maps back into one column only.
+    Each source column is mapped forward, ``floor(R (col + 0.5 - c) + f)``, and the 3 x 3
+    target columns around it are kept when the inverse map of their centre,
+    ``floor(R^T (t + 0.5 - f) + c)``, falls back in the column. Every expression is evaluated
+    in the same order as the NumPy formulation it replaces, so the result is bit-identical.
+
+    Returns ``(target (m, 2) int64, col (m,) int64)`` sorted by target ``(i, j)`` (stable for
+    equal targets, which the inverse map excludes, so the order is lexicographic).
+
+    When the source columns fill a good part of their box (a body's footprint: every call of
+    the paper and demo edits), the targets are found the other way round, with the same
+    expressions (`dense_targets`); else column by column and sorted (`sparse_targets`, a
+    kernel of its own compiled where first needed).
+    """
+    target, col, done = dense_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1)
+    if done:
+        return target, col
+    return sparse_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1)
+
+
+@ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64, "
+       "int64, int64)")
+@njit(cache=True, nogil=True)
+def dense_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
+    """``(target, col, True)`` of `column_targets` when the source columns ``cols (n, 2)`` fill
+    a good part of their box ``[lo_i, hi_i] x [lo_j, hi_j]`` (or there are none); else
+    ``(empty, empty, False)`` (`sparse_targets` then answers).
+
+    By the inverse map alone: every target column beside a forward image whose centre maps
+    back into a source column (looked up in a dense grid of the box), row by row, so in
+    ``(i, j)`` order without a sort. The same targets as the forward test: a target whose
+    centre maps back into column ``q`` lies within ``sqrt(2) / 2`` of ``q``'s forward image,
+    so among the 3 x 3 columns `_targets_of` tests, and the test (``du = t + h0``,
+    ``floor(r00 du + r10 dv + c0)``...) is the same expression; every target maps back into
+    one column only. (One kernel: a callee's code is optimised and code-generated again in
+    its caller.)
     """
     n = cols.shape[0]
+    lo_i = hi_i = lo_j = hi_j = np.int64(0)
+    if n > 0:
+        lo_i = hi_i = np.int64(cols[0, 0])
+        lo_j = hi_j = np.int64(cols[0, 1])
+        for q in range(1, n):
+            lo_i = min(lo_i, np.int64(cols[q, 0]))
+            hi_i = max(hi_i, np.int64(cols[q, 0]))
+            lo_j = min(lo_j, np.int64(cols[q, 1]))
+            hi_j = max(hi_j, np.int64(cols[q, 1]))
+    if n == 0 or (hi_i - lo_i + 1) * (hi_j - lo_j + 1) > 16 * n + 4096:
+        # one return of the empty arrays: none to map (done) or too sparse for the scan
+        return np.empty((0, 2), dtype=np.int64), np.empty(0, dtype=np.int64), n == 0
     ni = hi_i - lo_i + 1
     nj = hi_j - lo_j + 1
     grid = np.empty(ni * nj, dtype=np.int64)
@@ -143,55 +185,7 @@ def _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1, c0, 
                     target[m, 1] = t + s1
                     col[m] = q
                     m += 1
-    return target[:m], col[:m]
-
-
-def column_targets(cols: np.ndarray, r00: float, r01: float, r10: float, r11: float, f0: float,
-                   f1: float, c0: float, c1: float, s0: int, s1: int) -> tuple:
-    """Target columns of source columns ``cols (n, 2) float64`` (voxel indices ``i, j``),
-    shifted by whole columns ``(s0, s1)``.
-
-    Each source column is mapped forward, ``floor(R (col + 0.5 - c) + f)``, and the 3 x 3
-    target columns around it are kept when the inverse map of their centre,
-    ``floor(R^T (t + 0.5 - f) + c)``, falls back in the column. Every expression is evaluated
-    in the same order as the NumPy formulation it replaces, so the result is bit-identical.
-
-    Returns ``(target (m, 2) int64, col (m,) int64)`` sorted by target ``(i, j)`` (stable for
-    equal targets, which the inverse map excludes, so the order is lexicographic).
-
-    When the source columns fill a good part of their box (a body's footprint: every call of
-    the paper and demo edits), the targets are found the other way round, with the same
-    expressions (`dense_targets`); else column by column and sorted (`sparse_targets`, a
-    kernel of its own compiled where first needed).
-    """
-    target, col, done = dense_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1)
-    if done:
-        return target, col
-    return sparse_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1)
-
-
-@ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64, "
-       "int64, int64)")
-@njit(cache=True, nogil=True)
-def dense_targets(cols, r00, r01, r10, r11, f0, f1, c0, c1, s0, s1):
-    """``(target, col, True)`` of `column_targets` when the source columns ``cols (n, 2)`` fill
-    a good part of their box (or there are none), by `_scan_targets`; else ``(empty, empty,
-    False)`` (`sparse_targets` then answers)."""
-    n = cols.shape[0]
-    if n > 0:
-        lo_i = hi_i = np.int64(cols[0, 0])
-        lo_j = hi_j = np.int64(cols[0, 1])
-        for q in range(1, n):
-            lo_i = min(lo_i, np.int64(cols[q, 0]))
-            hi_i = max(hi_i, np.int64(cols[q, 0]))
-            lo_j = min(lo_j, np.int64(cols[q, 1]))
-            hi_j = max(hi_j, np.int64(cols[q, 1]))
-        if (hi_i - lo_i + 1) * (hi_j - lo_j + 1) <= 16 * n + 4096:
-            target, col = _scan_targets(cols, lo_i, hi_i, lo_j, hi_j, r00, r01, r10, r11, f0, f1,
-                                        c0, c1, s0, s1)
-            return target, col, True
-    # one return of the empty arrays: none to map (done) or too sparse for the scan
-    return np.empty((0, 2), dtype=np.int64), np.empty(0, dtype=np.int64), n == 0
+    return target[:m], col[:m], True
 
 
 @ahead("(float64[:, ::1], float64, float64, float64, float64, float64, float64, float64, float64, "
