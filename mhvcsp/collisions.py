@@ -202,8 +202,12 @@ def _objective_hessian(x, term, pieces: list) -> tuple:
     ht = ca.Function("ht", [os_, w], [ca.densify(ca.hessian(one, zs)[0])])
     h = np.zeros((n_x, n_x))
     for z, n, orig, weights in pieces:
-        jac = ca.Function("jz", [x], [ca.densify(ca.jacobian(ca.vec(z), x))])(
-            np.zeros(n_x)).full()
+        # z is affine in x: its Jacobian's nonzeros, constants, written into a dense array
+        jz = ca.Function("jz", [x], [ca.jacobian(ca.vec(z), x)])(np.zeros(n_x))
+        jac = np.zeros((int(jz.size1()), n_x))
+        at_r, at_c = jz.sparsity().get_triplet()
+        jac[np.asarray(at_r, np.int64), np.asarray(at_c, np.int64)] = np.asarray(
+            jz.nonzeros(), float)
         blocks = ht.map(n)(orig, weights).full()
         for i in range(n):
             a = jac[4 * i:4 * i + 12]
@@ -325,7 +329,9 @@ def _build_joint(segments: dict, names: tuple, ms: dict, span: dict, unknown: di
                                         orig[:, i0:i1 + 1], orig[:, i0 + 1:i1 + 2], w))
             pieces.append((z, n, ca.vertcat(orig[:, i0 - 1:i1], orig[:, i0:i1 + 1],
                                             orig[:, i0 + 1:i1 + 2]), w))
-    g = [Z[a][j][2] ** 2 + Z[a][j][3] ** 2 - 1 for a in names for j in unknown[a]]
+    # the unit facings |F'|^2 - 1 of the unknown frames, in x's order (4 unknowns a frame)
+    frames_x = ca.reshape(x, 4, k // 4)
+    g = [ca.transpose(frames_x[2, :] ** 2 + frames_x[3, :] ** 2 - 1)] if k else []
     p_sym = ca.SX.sym("p", 2 * len(params)) if params else None
 
     def world(a, fr, al, ac):
