@@ -23,7 +23,6 @@ from .overlap import (
     check_frames,
     frames_apart,
 )
-from .parallel import forked_map
 
 __all__ = ["NEIGHBOURS", "ROUNDS", "STRETCH_STEPS", "SegmentAvoidance", "avoid_collisions",
            "replace_paths", "retimed_timeline", "warp"]
@@ -150,21 +149,20 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
     store_memo = getattr(frame_voxels, "voxelised", None)
 
     def one(item):
-        out = _avoid_segment(*item, source=source, plan=plan, edits=edits, options=options,
-                             pairs=pairs, tolerance_m3=tolerance_m3, frame_voxels=frame_voxels)
-        return out + ((store_memo() if store_memo else None),)
+        return _avoid_segment(*item, source=source, plan=plan, edits=edits, options=options,
+                              pairs=pairs, tolerance_m3=tolerance_m3, frame_voxels=frame_voxels)
 
     # a segment whose frames are all proven apart by the culling bounds overlaps nowhere and
-    # keeps its paths (exact); the others go out costliest first (most frames left to count),
-    # one at a time, so that the re-solves spread over the workers
+    # keeps its paths (exact); the others are taken costliest first (most frames left to
+    # count), one at a time, here and on one process forked beside (`_shared_map`)
     near = [_frames_left(source, seg, per, edits, plan.script.keys, pairs) for seg, per in work]
     order = sorted((k for k in range(len(work)) if near[k]), key=lambda k: (-near[k], k))
-    done = dict(zip(order, forked_map(one, [work[k] for k in order], workers,
-                                      one_by_one=True)))
+    results, made = _shared_map(one, [work[k] for k in order], workers, store_memo)
+    if made and hasattr(frame_voxels, "adopt"):
+        frame_voxels.adopt(made)   # the voxels made beside serve the whole-timeline check
+    done = dict(zip(order, results))
     reports, replaced = [], []
-    for report, rep, new_edits, made in (done[k] for k in sorted(done)):
-        if made and hasattr(frame_voxels, "adopt"):
-            frame_voxels.adopt(made)   # the voxels made in a worker serve the whole-timeline check
+    for report, rep, new_edits in (done[k] for k in sorted(done)):
         if report is None:
             continue
         seg = next(s for s, _ in work if s.name == report.segment)
@@ -173,6 +171,67 @@ def avoid_collisions(plan, problems, frame_voxels: dict, segments: list, edits: 
         reports.append(report)
         replaced.extend(rep)
     return reports, replaced
+
+
+def _claim_each(fn, items: list, claims, memo, report=None) -> tuple[dict, dict | None]:
+    """`_shared_map`'s loop, in both processes: ``({item: (value, warnings) or exception},
+    memo())`` of the items this process claimed first, up to its first failing one."""
+    import warnings
+
+    out: dict = {}
+    for k in range(len(items)):
+        if not claims.claim(k):
+            continue
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                out[k] = (fn(items[k]), [(w.category, str(w.message)) for w in caught])
+            except Exception as exc:  # noqa: BLE001  (raised by the caller, in item order)
+                out[k] = exc
+                break
+    return out, (memo() if memo is not None else None)
+
+
+def _shared_map(fn, items: list, workers: int | None, memo=None) -> tuple[list, dict | None]:
+    """``([fn(x) for x in items], memo of the process beside)``: the items taken one at a
+    time, in order, by whichever of this process and one forked beside it (`mhvcsp.parallel.
+    beside`, `Claims`) is free first; the process beside returns `memo()` (the voxels it
+    made). With one worker, one item or no fork, all here; with more than two workers on a
+    `forked_map` pool. Saves a pool's second fork and its executor; as `forked_map`, the first failing item, in order, raises and
+    the warnings are given again in item order."""
+    import warnings
+
+    from .parallel import Claims, beside, can_fork, default_workers
+
+    n = default_workers() if workers is None else int(workers)
+    if n <= 1 or len(items) < 2 or not can_fork():
+        return [fn(x) for x in items], None
+    if n > 2:   # more cores: a pool of them, each item's process handing back its memo
+        from .parallel import forked_map
+
+        both = forked_map(lambda x: (fn(x), memo() if memo is not None else None), items, n,
+                          one_by_one=True)
+        made: dict = {}
+        for _, m in both:
+            for a, frames in (m or {}).items():
+                for f, runs in frames.items():
+                    made.setdefault(a, {}).setdefault(f, {}).update(runs)
+        return [v for v, _ in both], made
+    claims = Claims(range(len(items)))
+    with beside(_claim_each, (fn, items, claims, memo), workers=2) as theirs:
+        mine, _ = _claim_each(fn, items, claims, None)
+        done, made = theirs()
+    done.update(mine)
+    out = []
+    for k in range(len(items)):
+        got = done.get(k)
+        if isinstance(got, Exception) or got is None:
+            raise got if got is not None else RuntimeError(f"item {k} was not done")
+        value, caught = got
+        for category, message in caught:
+            warnings.warn(message, category, stacklevel=3)
+        out.append(value)
+    return out, made
 
 
 def _frames_left(source, seg, per, edits, script_keys, pairs) -> int:
