@@ -213,3 +213,41 @@ def test_retimed_timeline_changes_only_that_actor_on_that_segment():
     assert np.array_equal(new.frames["A"], shown) and np.array_equal(new.frames["B"], seg.frames["B"])
     assert [k.name for k in out.keys] == [k.name for k in tl.keys]
     assert not out.source["A"].flags.writeable
+
+
+def test_segments_shared_with_a_process_beside_give_what_one_process_gives():
+    """Two overlapping segments re-solved here and beside (`workers=2`) give the reports and
+    edits of one process."""
+    import dataclasses
+
+    plan, store, seg, per, edits = _setup()
+    seg2 = SimpleNamespace(name="T2", index=1, start=1, stop=5, length=4)
+    work = [(seg, per), (seg2, per)]
+    one = avoid_collisions(plan, [], store, work, {a: e.copy() for a, e in edits.items()},
+                           PathOptions(), workers=1)
+    plan2, store2, _, per2, edits2 = _setup()
+    two = avoid_collisions(plan2, [], store2, [(seg, per2), (seg2, per2)], edits2,
+                           PathOptions(), workers=2)
+    for r1, r2 in zip(one[0], two[0], strict=True):
+        assert {**dataclasses.asdict(r1), "seconds": 0} == {**dataclasses.asdict(r2), "seconds": 0}
+    for (i1, a1, p1), (i2, a2, p2) in zip(one[1], two[1], strict=True):
+        assert (i1, a1) == (i2, a2) and np.array_equal(p1.edits, p2.edits)
+    assert len(one[0]) == 2
+
+
+def test_shared_map_keeps_item_order_and_raises_the_first_failing_item():
+    from mhvcsp.avoid import _shared_map
+
+    def fn(x):
+        if x in (3, 5):
+            raise ValueError(f"item {x}")
+        return x * x
+
+    import os
+
+    values, made = _shared_map(fn, list(range(3)), 2, os.getpid)
+    assert values == [0, 1, 4]
+    assert isinstance(made, int) and made != os.getpid()   # the memo of the process beside
+    assert _shared_map(fn, list(range(3)), 1, os.getpid) == ([0, 1, 4], None)
+    with pytest.raises(ValueError, match="item 3"):
+        _shared_map(fn, list(range(7)), 2, None)
