@@ -252,12 +252,11 @@ def search_keys(
     loading = _on_thread(_beside_mhvs, jit["load_rest"], plan, path_options)
     try:
         for n, problem in enumerate(iter_key_problems(plan, indices, cache=cache)):
+            # the MHVs' roots once, here, while the pool voxelises the next keys' frames (not
+            # after the last key, one core idle): the search's workers and the DP inherit them
+            problem.A.root, problem.B.root
             problems.append(problem)
             progress("mhv", n + 1, len(indices))
-        # the MHVs' roots once, here (while the loads finish): the search's workers and the
-        # DP inherit them
-        for problem in problems:
-            problem.A.root, problem.B.root
     except BaseException:
         with contextlib.suppress(BaseException):
             loading.result()

@@ -432,3 +432,27 @@ def test_ahead_keeps_order_and_raises_the_first_failure_in_order(window):
                 next(results)
             if window is not None:   # never more than `window` items ahead of the consumer
                 assert max(started) < 6 + window
+
+
+@pytest.mark.parametrize("tau", [1, 5, 23, 60, 62, 64, 65, 130])
+@pytest.mark.parametrize("e_t", [0, 1, 2, 5, 63, 70])
+def test_closing_on_bits_equals_the_closing_frame_by_frame(tau, e_t):
+    """`close_bits` (bit-parallel for a one-word voxel whose ``t_end + e_t`` stays in the word,
+    frame by frame otherwise) against `close_occupancy`, the obvious closing, with the counts."""
+    from mhvcsp.volumes.closing import close_bits, close_occupancy
+    from mhvcsp.volumes.mhv import pack_frames
+
+    rng = np.random.default_rng(1000 * tau + e_t)
+    occ = rng.random((400, tau)) < rng.choice([0.15, 0.5, 0.9], size=(400, 1))
+    occ[0] = False
+    occ[0, [0, tau - 1]] = True          # the first and the last frame
+    occ[1] = True
+    occ = occ[occ.any(axis=1)]
+    bits = pack_frames(occ, tau)
+    t_start = np.argmax(occ, axis=1).astype(np.int32)
+    t_end = (tau - 1 - np.argmax(occ[:, ::-1], axis=1)).astype(np.int32)
+    closed, count = close_bits(bits, t_start, t_end, e_t)
+    want = close_occupancy(occ, e_t)
+    assert np.array_equal(closed, pack_frames(want, tau))
+    assert np.array_equal(count, want.sum(axis=1))
+    assert np.array_equal(bits, pack_frames(occ, tau))   # the input is not modified
