@@ -16,7 +16,6 @@ soup) and faces are not reordered; vertex colours are kept (textures become vert
 from __future__ import annotations
 
 import collections
-import contextlib
 import csv
 import functools
 import math
@@ -618,34 +617,17 @@ class MeshSequence:
         return tuple(out)
 
     def _file_bytes(self, path) -> np.ndarray | None:
-        """(n,) uint8: the bytes of file `path`, valid until this thread's next read of this
-        sequence, or None when it cannot be read or grew while read. Mapped read-only with its
-        page-table entries filled at once (``MAP_POPULATE``, Linux): no copy of the file; a
-        690 kB body frame read and decoded in 0.67 ms instead of 0.87 read into a buffer (a
-        file cut short by another program while mapped would stop the process with SIGBUS:
-        frame files are not rewritten during an edit). Elsewhere read into this thread's
-        buffer (reused from file to file: no fresh memory to fault in)."""
-        import mmap
-
-        local = self._buffers
-        was = getattr(local, "map", None)
-        if was is not None:
-            local.map = None
-            with contextlib.suppress(BufferError):   # a view still held: closed when it goes
-                was.close()
-        populate = getattr(mmap, "MAP_POPULATE", None)
-        buf = getattr(local, "data", None)
+        """(n,) uint8: the bytes of file `path` in this thread's buffer of this sequence
+        (reused from file to file: no fresh memory to fault in; valid until this thread's next
+        read), or None when it cannot be read or grew while read."""
+        buf = getattr(self._buffers, "data", None)
         try:
             with open(path, "rb", buffering=0) as fh:
                 size = os.fstat(fh.fileno()).st_size
-                if populate is not None and size > 0:
-                    local.map = mmap.mmap(fh.fileno(), size, flags=mmap.MAP_SHARED | populate,
-                                          prot=mmap.PROT_READ)
-                    return np.frombuffer(local.map, np.uint8)
                 if buf is None or len(buf) <= size:
-                    buf = local.data = np.empty(size + size // 4 + 1, np.uint8)
+                    buf = self._buffers.data = np.empty(size + size // 4 + 1, np.uint8)
                 n = fh.readinto(memoryview(buf)[:size + 1])
-        except (OSError, ValueError):
+        except OSError:
             return None
         return None if n is None or n > size else buf[:n]
 
