@@ -360,17 +360,13 @@ def _copy(mesh):
     return _Frame.of(mesh).mesh()
 
 
-def _read(path, colours: bool = True, reader=None) -> "_Frame | trimesh.Trimesh | object":
+def _read(path, colours: bool = True) -> "_Frame | trimesh.Trimesh | object":
     """The contents of one file: a `_Frame` (input units and axes) for common binary triangle
     PLY files (`mhvcsp.inputs.ply`, the same arrays as trimesh's reader; its colours only with
     `colours`), otherwise whatever trimesh's loader gives, flattened to one mesh where it can
-    be. `reader` (without `colours`): ``path -> (n,) uint8 bytes or None``, the file read
-    into a reused buffer (`MeshSequence._file_bytes`)."""
+    be."""
     if os.fspath(path).lower().endswith(".ply"):
-        data = reader(path) if reader is not None and not colours else None
-        arrays = read_triangle_bytes(data) if data is not None else None
-        if arrays is None:
-            arrays = read_triangle_frame(path, colours=colours)
+        arrays = read_triangle_frame(path, colours=colours)
         if arrays is not None:
             vertices, faces, colours, extent = arrays
             return _PlyFrame(vertices, faces, colours, extent=extent)
@@ -384,19 +380,36 @@ def _read(path, colours: bool = True, reader=None) -> "_Frame | trimesh.Trimesh 
 def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
                 frame: int | None = None, colours: bool = True, reader=None) -> _Frame:
     """`load_mesh` without building a Trimesh: the frame's read-only arrays (a common binary
-    PLY file's colours only with `colours`; `reader` as in `_read`)."""
+    PLY file's colours only with `colours`). `reader` (without `colours`): ``path -> (n,)
+    uint8 bytes or None``, the file read into a reused buffer (`MeshSequence._file_bytes`),
+    tried first for a PLY file."""
     _check_units(units, up)
     label = _frame_label(path, frame)
-    if not os.path.isfile(path):
-        raise InputNotFoundError(f"{label} does not exist; check the frame files")
-    if os.path.getsize(path) == 0:
-        raise MeshError(f"{label} is empty (0 bytes) and has no triangles; the export or copy "
-                        f"did not finish, re-export the frame")
+    loaded = None
     try:
-        loaded = _read(path, colours, reader)
+        # a common PLY file read by `reader` first: the checks below are made (two stat
+        # calls, 24 us a frame of the interpreter's time in the MHVs' threads) only when
+        # that fails, with the same outcome (a missing or empty file is not read by it)
+        if reader is not None and not colours and os.fspath(path).lower().endswith(".ply"):
+            data = reader(path)
+            arrays = read_triangle_bytes(data) if data is not None else None
+            if arrays is not None:
+                loaded = _PlyFrame(arrays[0], arrays[1], arrays[2], extent=arrays[3])
     except Exception as exc:  # any reader failure is a bad input file
         raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
                         f"check that the file is complete and in a format trimesh reads") from exc
+    if loaded is None:
+        if not os.path.isfile(path):
+            raise InputNotFoundError(f"{label} does not exist; check the frame files")
+        if os.path.getsize(path) == 0:
+            raise MeshError(f"{label} is empty (0 bytes) and has no triangles; the export or "
+                            f"copy did not finish, re-export the frame")
+        try:
+            loaded = _read(path, colours)
+        except Exception as exc:  # any reader failure is a bad input file
+            raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
+                            f"check that the file is complete and in a format trimesh "
+                            f"reads") from exc
     m, identity = _transform3(units, up)
     if isinstance(loaded, _PlyFrame):
         # compiled: the area check and the conversion in place (the decoder's own array)
