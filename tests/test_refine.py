@@ -418,3 +418,39 @@ def test_kept_is_taken_once():
     marker = object()
     kept = Kept(marker)
     assert kept.take() is marker and kept.take() is None
+
+
+def test_refine_keys_on_threads_is_the_same_as_one_by_one(tmp_path):
+    """`edit.refine_keys` refines the keys on threads of its own process: with two workers
+    the refined groups (every column, in order), survivors and the refined choice are those
+    of one worker refining the keys one after the other."""
+    from mhvcsp.cache import Cache
+    from mhvcsp.choice import choose_solutions
+    from mhvcsp.edit import _noop, refine_keys, search_keys
+    from mhvcsp.plan import plan_edit
+    from scenes import write_reach_scene
+
+    script = write_reach_scene(tmp_path / "scene")
+    script.write_text(script.read_text().replace("refine = false\n", ""))
+    plan = plan_edit(script)
+    lam = float(plan.script.path.lam)
+    runs = []
+    for workers in (1, 2):
+        searches, problems = search_keys(plan, cache=Cache(None), workers=workers)
+        choice = choose_solutions(
+            [s.group for s in searches], np.stack([p.A.root for p in problems]),
+            np.stack([p.B.root for p in problems]), np.stack([p.A.facing for p in problems]),
+            np.stack([p.B.facing for p in problems]), lam=lam, anchor="A",
+            objective="relative", step_xy=float(plan.script.grid.step_xy),
+            step_deg=float(plan.script.grid.step_deg))
+        runs.append(refine_keys(plan, problems, searches, choice, lam=lam, anchor="A",
+                                objective="relative", workers=workers, progress=_noop,
+                                forced=True))
+    (one, fine1, rec1), (two, fine2, rec2) = runs
+    assert rec1 == rec2 and rec1["done"] is True
+    assert [r.name for r in one] == [r.name for r in two] == [k.name for k in plan.script.keys]
+    for a, b in zip(one, two):
+        assert len(a.group) > 0 and a.survivors == b.survivors
+        for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j"):
+            assert np.array_equal(getattr(a.group, c), getattr(b.group, c))
+    assert np.array_equal(fine1.indices, fine2.indices)
