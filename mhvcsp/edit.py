@@ -995,9 +995,9 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
     # the slowest first (the coarse search's seconds as the estimate), each key to the first
     # free worker, so the last is a quick one
     order = sorted(range(len(problems)), key=lambda n: (-searches[n].seconds, n))
-    # on threads of this process, not forked workers: the kernels release the GIL, and a
-    # forked worker paid some 0.3 CPU-s a key set of page faults (copy-on-write of the heap it
-    # writes) and the hand-back of its group through shared memory
+    # on threads of this process, not forked workers: the kernels release the GIL, and forked
+    # workers paid some 0.3-0.5 CPU-s more on the paper workload (copy-on-write faults of the
+    # inherited heap they write, the groups handed back through shared memory)
     with _frozen_heap():
         done = thread_map(lambda n: refine(problems[n], regions[n], shared=shared[n]), order,
                           workers)

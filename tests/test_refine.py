@@ -329,9 +329,9 @@ def test_placed_bricks_of_every_offset_equal_placed_lazy_of_each():
 
 
 def test_refined_groups_come_back_from_forked_workers_through_shared_memory():
-    """`search.handoff.hand_back` / `take_back`, as `edit.refine_keys` returns the refined
-    groups from its workers: they come back equal, column by column and dtype, with the rest
-    of each result; an empty group too."""
+    """`search.handoff.hand_back` / `take_back`, as the search's forked workers return their
+    groups (`search.search_many`): they come back equal, column by column and dtype, with the
+    rest of each result; an empty group too."""
     from mhvcsp.parallel import can_fork, forked_map
     from mhvcsp.search.handoff import hand_back, handoff_folder, take_back
     from mhvcsp.search.result import SearchResult, SolutionGroup
