@@ -977,7 +977,8 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
     when given, makes the choice on the refined groups instead of `choose_solutions` (a scene's,
     `mhvcsp.scene.refine_scene`; `choice` then needs only ``family`` and ``indices``)."""
     from .choice import choose_solutions
-    from .parallel import thread_map
+    from .parallel import forked_map
+    from .search.handoff import hand_back, handoff_folder, take_back
     from .search.refine import FACTOR, refine
 
     # what the coarse searches prepared and the fine ones reuse, let go once used (or skipped)
@@ -995,14 +996,12 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
     # the slowest first (the coarse search's seconds as the estimate), each key to the first
     # free worker, so the last is a quick one
     order = sorted(range(len(problems)), key=lambda n: (-searches[n].seconds, n))
-    # on threads of this process, not forked workers: the kernels release the GIL, and forked
-    # workers paid some 0.3-0.5 CPU-s more on the paper workload (copy-on-write faults of the
-    # inherited heap they write, the groups handed back through shared memory)
-    with _frozen_heap():
-        done = thread_map(lambda n: refine(problems[n], regions[n], shared=shared[n]), order,
-                          workers)
+    with _frozen_heap(), handoff_folder() as folder:
+        # the refined groups (48 MB on the paper workload) come back through shared memory
+        done = forked_map(lambda n: hand_back(refine(problems[n], regions[n], shared=shared[n]),
+                                              folder), order, workers, one_by_one=True)
         shared.clear()
-        refined = [r for _, r in sorted(zip(order, done), key=lambda t: t[0])]
+        refined = [take_back(r) for _, r in sorted(zip(order, done), key=lambda t: t[0])]
         progress("refine", len(problems), len(problems))
         for r in refined:
             if len(r.group) == 0:   # cannot happen: the coarse solutions are on the fine grid
@@ -1022,9 +1021,10 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
 @contextlib.contextmanager
 def _frozen_heap():
     """The objects alive on entry moved out of the cyclic garbage collector's reach until the
-    exit (`gc.freeze`): its full passes during the refinement (whose threads allocate here) no
-    longer walk the whole edit's heap (measured: about 12 % of the stage's CPU). Nothing frozen
-    is lost: `gc.unfreeze` puts it back in the oldest generation."""
+    exit (`gc.freeze`): its full passes during the refinement, here and in the workers forked
+    from here (where walking them also copies their pages), no longer walk the whole edit's
+    heap (measured: about 12 % of the stage's CPU). Nothing frozen is lost: `gc.unfreeze` puts
+    it back in the oldest generation."""
     import gc
 
     gc.freeze()

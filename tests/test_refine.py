@@ -329,9 +329,9 @@ def test_placed_bricks_of_every_offset_equal_placed_lazy_of_each():
 
 
 def test_refined_groups_come_back_from_forked_workers_through_shared_memory():
-    """`search.handoff.hand_back` / `take_back`, as the search's forked workers return their
-    groups (`search.search_many`): they come back equal, column by column and dtype, with the
-    rest of each result; an empty group too."""
+    """`search.handoff.hand_back` / `take_back`, as `edit.refine_keys` returns the refined
+    groups from its workers: they come back equal, column by column and dtype, with the rest
+    of each result; an empty group too."""
     from mhvcsp.parallel import can_fork, forked_map
     from mhvcsp.search.handoff import hand_back, handoff_folder, take_back
     from mhvcsp.search.result import SearchResult, SolutionGroup
@@ -420,10 +420,10 @@ def test_kept_is_taken_once():
     assert kept.take() is marker and kept.take() is None
 
 
-def test_refine_keys_on_threads_is_the_same_as_one_by_one(tmp_path):
-    """`edit.refine_keys` refines the keys on threads of its own process: with two workers
-    the refined groups (every column, in order), survivors and the refined choice are those
-    of one worker refining the keys one after the other."""
+def test_refine_keys_on_two_workers_is_the_same_as_one_by_one(tmp_path):
+    """`edit.refine_keys` with two workers (forked, the groups handed back through shared
+    memory) gives the refined groups (every column, in order), survivors and refined choice of
+    one worker refining the keys one after the other in this process."""
     from mhvcsp.cache import Cache
     from mhvcsp.choice import choose_solutions
     from mhvcsp.edit import _noop, refine_keys, search_keys
