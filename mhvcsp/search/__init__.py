@@ -207,7 +207,7 @@ def _search_one(index: int, held: int, limit: int, folder: str, prepared: bool =
     (`mhvcsp.search.handoff`); or the whole result and None when the group does not fit there.
     With `prepared`, the result's ``prepared`` is the grid-independent part of its preparation
     (`mhvcsp.search.cascade.shared_part`) handed over the same way (`handoff.hand_over_object`;
-    None when it does not fit or has no such part), for the sub-grid refinement."""
+    None when it does not fit), for the sub-grid refinement."""
     from ..parallel import inherited
     from .cascade import shared_part
     from .handoff import hand_back, hand_over_object
@@ -216,14 +216,13 @@ def _search_one(index: int, held: int, limit: int, folder: str, prepared: bool =
     result = _search(inherited()[index], held=held, run_workers=1, client=None, window=None,
                      limit=limit, progress=None, floor_checked=True, keep=kept)
     if prepared and kept:
-        part = shared_part(kept.pop())
-        if part is not None:
-            import dataclasses
+        import dataclasses
 
-            try:
-                result = dataclasses.replace(result, prepared=hand_over_object(part, folder))
-            except OSError:   # no room in shared memory: refinement prepares again
-                pass
+        try:
+            result = dataclasses.replace(result, prepared=hand_over_object(shared_part(kept.pop()),
+                                                                           folder))
+        except OSError:   # no room in shared memory: refinement prepares again
+            pass
     return hand_back(result, folder)
 
 
