@@ -30,8 +30,7 @@ from ..jit import ahead
 from .bits import (bits_to_list, column_runs, layer_runs, mask_to_bits, meet_frames,
                    meet_groups)
 from .columns import Placer
-from .cones import (any_in_cone_tree, any_in_placed_tree, any_seen_from_table,
-                    any_seen_in_cone_tree, placed_starts)
+from .cones import any_in_placed_tree, any_seen_from_table, placed_starts
 from .fidelity import TILE, placed_signatures, verify
 from .kernels import (columns_box, keep_rows, restrict_columns_within, verify_interaction,
                       vote_candidates)
@@ -397,15 +396,14 @@ class PlainVisibility:
     With occlusion (and A's memo, `mhvcsp.search.visibility.VisibilityStage.seen_a`) the same
     with the stage's occlusion kernels in their place: `mhvcsp.search.cones.
     any_seen_from_table` per offset, sharing the stage's memo of A, and `mhvcsp.search.cones.
-    any_seen_in_cone_tree` once per rotation with B's free-depth basis turned as the stage
-    turns it.
+    any_seen_in_cone_tree` once per rotation (`mhvcsp.search.visibility.VisibilityStage.
+    b_sees`, B's free-depth basis turned as the stage turns it).
     """
 
     def __init__(self, prep, st) -> None:
         problem = prep.problem
         vis = st.constraint
         self.bricks = st.b_bricks
-        self.a_tree = st.a_tree.arrays()
         self.centres = (np.asarray(self.bricks.s_centre, np.float64),
                         np.asarray(self.bricks.centre, np.float64))
         self.step_deg = float(problem.step_deg)
@@ -420,6 +418,7 @@ class PlainVisibility:
         self.s = int(prep.s)
         self.step = float(problem.step_xy)
         self.pitch = float(problem.pitch)
+        self.st = st
         self.stage = st if st.free_a is not None else None
 
     def _a_sees(self, tree, lazy, shifts, apex_a):
@@ -432,20 +431,6 @@ class PlainVisibility:
         return any_seen_from_table(*tree, lazy, shifts, self.pitch, self.apex_a, self.axis_a,
                                    cos_half, half, rmax, f.basis, f.delta, f.start, f.free,
                                    *st.coarse_a, *st.a_memo())
-
-    def _b_sees(self, apexes, axis_b, R):
-        cos_half, half, rmax = self.cone
-        queries = np.zeros((len(apexes), 3), np.int64)
-        st = self.stage
-        if st is None:
-            return any_in_cone_tree(*self.a_tree, queries, self.pitch, apexes, axis_b,
-                                    cos_half, half, rmax)
-        f = st.free_b
-        basis = f.basis.copy()                 # as the stage turns it
-        basis[:, :2] = f.basis[:, :2] @ R.T
-        return any_seen_in_cone_tree(*self.a_tree, queries, self.pitch, apexes, axis_b,
-                                     cos_half, half, rmax, np.ascontiguousarray(basis),
-                                     f.delta, f.start, f.free, *st.coarse_b)
 
     def survivors(self, target, col, start, cand, cstart, k: int,
                   origins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -494,7 +479,7 @@ class PlainVisibility:
             apexes[:, 0] = apex_b[0] + (origins[o, 0] + cand[sel, 0] * self.step)
             apexes[:, 1] = apex_b[1] + (origins[o, 1] + cand[sel, 1] * self.step)
             apexes[:, 2] = apex_b[2]
-            keep[sel] = self._b_sees(apexes, axis_b, R)
+            keep[sel] = self.st.b_sees(apexes, axis_b, R, self.pitch, self.cone)
         kept = np.concatenate([[0], np.cumsum(keep)])
         return (np.ascontiguousarray(cand[keep], dtype=np.int64),
                 np.ascontiguousarray(kept[cstart], dtype=np.int64))

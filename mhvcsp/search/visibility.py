@@ -107,19 +107,27 @@ class VisibilityStage:
                     *self.coarse_a, *self.a_memo())
         b_sees = np.zeros(len(cand), dtype=bool)
         sel = np.flatnonzero(a_sees)
-        if len(sel) and self.free_b is None:
-            b_sees[sel] = cones.any_in_cone_tree(
-                *self.a_tree.arrays(), np.zeros((len(sel), 3), np.int64), p,
-                np.ascontiguousarray(apex_b[sel]), axis_b, cos_half, half, rmax)
-        elif len(sel):
-            f = self.free_b
-            basis = f.basis.copy()                 # `place_vectors` of the basis, as axis_b
-            basis[:, :2] = f.basis[:, :2] @ R.T
-            b_sees[sel] = cones.any_seen_in_cone_tree(
-                *self.a_tree.arrays(), np.zeros((len(sel), 3), np.int64), p,
-                np.ascontiguousarray(apex_b[sel]), axis_b, cos_half, half, rmax,
-                np.ascontiguousarray(basis), f.delta, f.start, f.free, *self.coarse_b)
+        if len(sel):
+            b_sees[sel] = self.b_sees(apex_b[sel], axis_b, R, p, (cos_half, half, rmax))
         return candidates.with_list(cand[a_sees & b_sees])
+
+    def b_sees(self, apexes: np.ndarray, axis_b: np.ndarray, R: np.ndarray, pitch: float,
+               cone: tuple) -> np.ndarray:
+        """``(n,) bool``: whether B's cone from each of `apexes` (``(n, 3)`` float, metres;
+        B placed, its axis `axis_b` turned by the rotation ``R`` ``(2, 2)``) reaches a voxel of
+        A's whole MHV, with occlusion nearer than B's own free depth of its direction (B's
+        free-depth basis turned by ``R`` as the axis is); `cone`: ``(cos_half, half, rmax)``."""
+        queries = np.zeros((len(apexes), 3), np.int64)
+        apexes = np.ascontiguousarray(apexes)
+        f = self.free_b
+        if f is None:
+            return cones.any_in_cone_tree(*self.a_tree.arrays(), queries, pitch, apexes, axis_b,
+                                          *cone)
+        basis = f.basis.copy()                 # `place_vectors` of the basis, as axis_b
+        basis[:, :2] = f.basis[:, :2] @ R.T
+        return cones.any_seen_in_cone_tree(*self.a_tree.arrays(), queries, pitch, apexes, axis_b,
+                                           *cone, np.ascontiguousarray(basis), f.delta,
+                                           f.start, f.free, *self.coarse_b)
 
 
 def prepare(setup: Setup, vis: Visibility) -> VisibilityStage:
