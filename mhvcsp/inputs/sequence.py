@@ -377,6 +377,11 @@ def _read(path, colours: bool = True) -> "_Frame | trimesh.Trimesh | object":
         return _flatten(trimesh.load(os.fspath(path), process=False))
 
 
+def _unreadable(label: str, exc: Exception) -> MeshError:
+    return MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); check "
+                     f"that the file is complete and in a format trimesh reads")
+
+
 def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
                 frame: int | None = None, colours: bool = True, reader=None) -> _Frame:
     """`load_mesh` without building a Trimesh: the frame's read-only arrays (a common binary
@@ -396,8 +401,7 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
             if arrays is not None:
                 loaded = _PlyFrame(arrays[0], arrays[1], arrays[2], extent=arrays[3])
     except Exception as exc:  # any reader failure is a bad input file
-        raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
-                        f"check that the file is complete and in a format trimesh reads") from exc
+        raise _unreadable(label, exc) from exc
     if loaded is None:
         if not os.path.isfile(path):
             raise InputNotFoundError(f"{label} does not exist; check the frame files")
@@ -407,9 +411,7 @@ def _load_frame(path: str | os.PathLike, *, units: str = "m", up: str = "z",
         try:
             loaded = _read(path, colours)
         except Exception as exc:  # any reader failure is a bad input file
-            raise MeshError(f"{label} cannot be read as a mesh ({type(exc).__name__}: {exc}); "
-                            f"check that the file is complete and in a format trimesh "
-                            f"reads") from exc
+            raise _unreadable(label, exc) from exc
     m, identity = _transform3(units, up)
     if isinstance(loaded, _PlyFrame):
         # compiled: the area check and the conversion in place (the decoder's own array)
