@@ -6,11 +6,12 @@ source frame files of a mesh sequence (paths, sizes, modification times), and `m
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -50,6 +51,38 @@ class Cache:
         self.root = None if root is None else Path(root)
         self.previous = None if previous is None else Path(previous)
         self.stale: list[tuple[Path, str]] = []
+        self._behind: dict | None = None   # (kind, key) -> Future, inside `writing_behind`
+        self._writer: Any = None
+        self._owner = 0
+
+    @contextlib.contextmanager
+    def writing_behind(self) -> Iterator["Cache"]:
+        """In the ``with`` body, `save` hands each entry to one thread of this process that
+        writes them in order, and returns: the copy into the page cache and the checksums
+        leave the interpreter free (the paper edit's 65 entries, 212 MB, cost about 0.3-0.45
+        CPU-s, and their wall time stalled the main thread between the stages). `load` of an
+        entry still being written waits for it; a forked process saves as without it. On exit
+        every entry is written and the first failed write raises (on an exception in the
+        body, the writes not started are dropped and the body's exception raised). Nested,
+        the outermost waits."""
+        if self.root is None or self._behind is not None:
+            yield self
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._behind, self._owner = {}, os.getpid()
+        self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mhvcsp-cache")
+        try:
+            yield self
+        except BaseException:
+            self._writer.shutdown(wait=True, cancel_futures=True)
+            raise
+        else:
+            self._writer.shutdown(wait=True)
+            for done in self._behind.values():
+                done.result()
+        finally:
+            self._behind, self._writer = None, None
 
     def adopt_previous(self) -> None:
         """Move the earlier run's entries that this cache does not have into it."""
@@ -71,6 +104,10 @@ class Cache:
     def load(self, kind: str, key: str) -> dict[str, np.ndarray] | None:
         if self.root is None:
             return None
+        pending = (self._behind.get((kind, key))
+                   if self._behind is not None and os.getpid() == self._owner else None)
+        if pending is not None:
+            pending.result()
         for folder in (self.root, self.previous):
             if folder is None:
                 continue
@@ -113,10 +150,18 @@ class Cache:
         self.stale.append((path, reason))
 
     def save(self, kind: str, key: str, arrays: dict[str, np.ndarray]) -> None:
-        from . import __version__
-
+        """Write the entry `key` of `kind` (its `arrays` not changed until it is written:
+        `writing_behind`)."""
         if self.root is None:
             return
+        if self._behind is not None and os.getpid() == self._owner:
+            self._behind[kind, key] = self._writer.submit(self._write, kind, key, arrays)
+        else:
+            self._write(kind, key, arrays)
+
+    def _write(self, kind: str, key: str, arrays: dict[str, np.ndarray]) -> None:
+        from . import __version__
+
         folder = self.root / kind
         folder.mkdir(parents=True, exist_ok=True)
         tmp = folder / f".{key}.{os.getpid()}.npz"

@@ -1049,12 +1049,14 @@ def edit(script, *, anchor: str = "A", objective: str = "relative", workers: int
                           f"edit_scene (mhvcsp edit does)")
     timing["load"] = time.perf_counter() - t0
     shifted: dict = {}
-    searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
-                                     progress=progress, timing=timing, shifted=shifted,
-                                     path_options=path_options or plan.script.path)
-    result = assemble(plan, problems, searches, anchor=anchor, objective=objective,
-                      path_options=path_options, cache=cache, workers=workers,
-                      progress=progress, timing=timing, shifted=shifted)
+    cache = cache or Cache(None)
+    with cache.writing_behind():   # the MHVs and groups cached beside the stages
+        searches, problems = search_keys(plan, cache=cache, workers=workers, client=client,
+                                         progress=progress, timing=timing, shifted=shifted,
+                                         path_options=path_options or plan.script.path)
+        result = assemble(plan, problems, searches, anchor=anchor, objective=objective,
+                          path_options=path_options, cache=cache, workers=workers,
+                          progress=progress, timing=timing, shifted=shifted)
     timing["total"] = time.perf_counter() - t0
     return result
 
@@ -1076,8 +1078,10 @@ def run_edit(script_path, out, *, anchor: str = "A", objective: str = "relative"
     out = check_output_dir(out)
     with atomic_output_dir(out, keep=("renders",)) as tmp:
         cache = Cache(tmp / "cache", previous=out / "cache")
-        result = edit(script_path, anchor=anchor, objective=objective, workers=workers,
-                      client=client, cache=cache, hold_frames=hold_frames, progress=progress)
-        result.write_into(tmp, meshes=meshes, usd=usd, solutions=solutions)
+        with cache.writing_behind():   # the last entries written beside the result's files
+            result = edit(script_path, anchor=anchor, objective=objective, workers=workers,
+                          client=client, cache=cache, hold_frames=hold_frames,
+                          progress=progress)
+            result.write_into(tmp, meshes=meshes, usd=usd, solutions=solutions)
         cache.adopt_previous()
     return result
