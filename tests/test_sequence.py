@@ -12,7 +12,8 @@ from mhvcsp.errors import HeadTrackError, InputNotFoundError, MeshError
 from mhvcsp.inputs import sequence
 from mhvcsp.inputs.actors import load_actor
 from mhvcsp.inputs.sequence import (
-    Actor, HeadTrack, InputWarning, MeshSequence, convert_points, frame_files, frame_root,
+    Actor, HeadTrack, InputWarning, MeshSequence, convert_points, frame_count, frame_files,
+    frame_root,
     load_mesh, natural_key,
 )
 
@@ -182,6 +183,17 @@ def test_missing_sources(tmp_path, source, text):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputNotFoundError, match=text):
         frame_files(str(tmp_path / source))
+    with pytest.raises(InputNotFoundError, match=text):
+        frame_count(str(tmp_path / source))
+
+
+def test_frame_count_is_the_number_of_frame_files(tmp_path):
+    _write_frames(tmp_path / "A", 4, start=7)
+    for source in (str(tmp_path / "A/body_{frame:04d}.ply"), tmp_path / "A"):
+        assert frame_count(source) == len(frame_files(source)) == 4
+    (tmp_path / "A/body_0009.ply").unlink()
+    with pytest.raises(InputNotFoundError, match=r"frame 2 is missing: .*body_0009\.ply"):
+        frame_count(str(tmp_path / "A/body_{frame:04d}.ply"))
 
 
 # ---------------------------------------------------------------------------------------

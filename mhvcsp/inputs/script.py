@@ -625,7 +625,7 @@ def _check_inputs(script: EditScript) -> EditScript:
 
     Returns the script with `capture_frames` filled in. Frame files are listed, not opened.
     """
-    from .sequence import frame_files
+    from .sequence import frame_count
 
     counts: dict[str, int] = {}
     for name, spec in script.actors.items():
@@ -635,7 +635,7 @@ def _check_inputs(script: EditScript) -> EditScript:
         n_body = None
         for part, source in spec.parts.items():
             where = f"actors.{name}.frames" if part == "body" else f"actors.{name}.parts.{part}"
-            n = len(frame_files(source, what=f"{script.source}: {where}"))
+            n = frame_count(source, what=f"{script.source}: {where}")
             if n_body is None:
                 n_body = n
             elif n != n_body:

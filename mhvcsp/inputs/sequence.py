@@ -39,7 +39,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "MeshSequence", "HeadTrack", "Actor", "InputWarning", "MESH_EXTENSIONS", "HEAD_COLUMNS",
-    "UNIT_SCALE", "Y_UP", "load_mesh", "validate_mesh", "frame_files", "natural_key",
+    "UNIT_SCALE", "Y_UP", "load_mesh", "validate_mesh", "frame_files", "frame_count", "natural_key",
     "input_transform", "convert_points", "convert_directions", "frame_root",
 ]
 
@@ -123,6 +123,23 @@ def frame_files(source: str | os.PathLike, *, what: str = "") -> list[Path]:
     whose mesh files (`MESH_EXTENSIONS`) are taken in natural order. `what` prefixes messages
     (e.g. ``"edit.toml: actors.A.frames"``). Nothing is opened.
     """
+    found = _listed_frames(source, what)
+    if isinstance(found, list):
+        return found
+    folder, name_pattern, first, last = found
+    return [folder / name_pattern.format(frame=n) for n in range(first, last + 1)]
+
+
+def frame_count(source: str | os.PathLike, *, what: str = "") -> int:
+    """``len(frame_files(source, what=what))``, with the same errors, without making a path
+    per frame (the script's check counts every part's frames before they are loaded)."""
+    found = _listed_frames(source, what)
+    return len(found) if isinstance(found, list) else found[3] - found[2] + 1
+
+
+def _listed_frames(source: str | os.PathLike, what: str):
+    """`frame_files` of a folder (a list), or of a pattern ``(folder, file name pattern,
+    first number, last number)``: the files checked, their paths not made."""
     source = os.fspath(source)
     label = f"{what} " if what else ""
     if not _is_pattern(source):
@@ -175,7 +192,7 @@ def frame_files(source: str | os.PathLike, *, what: str = "") -> list[Path]:
             f"does not exist although frames {first}..{last} of {source} do; frame numbers must "
             f"be consecutive, fill the gap or renumber the files"
         )
-    return [folder / name_pattern.format(frame=n) for n in numbers]
+    return folder, name_pattern, first, last
 
 
 # ---------------------------------------------------------------------------------------
@@ -479,7 +496,7 @@ class MeshSequence:
         _check_units(units, up)
         if isinstance(cache_size, bool) or not isinstance(cache_size, int) or cache_size < 1:
             raise ValueError(f"cache_size must be a positive integer, got {cache_size!r}")
-        self._files = tuple(Path(f) for f in files)
+        self._files = tuple(f if isinstance(f, Path) else Path(f) for f in files)
         self._meshes = None  # in-memory frames (from_frames), or None for files
         self.name = name
         self.units = units
