@@ -58,3 +58,17 @@ def test_no_cache_and_a_forked_process_write_at_once(tmp_path):
             os._exit(0 if (tmp_path / "mhv" / "child.npz").exists() else 1)
         _, status = os.waitpid(pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0
+
+
+def test_an_error_in_the_body_is_raised_after_the_writes_end(tmp_path):
+    cache = Cache(tmp_path)
+    with pytest.raises(KeyError), cache.writing_behind():
+        for k in range(3):
+            cache.save("mhv", f"k{k}", _arrays(100_000))
+        raise KeyError("the body failed")
+    assert cache._behind is None
+    # what was written is whole; nothing half-written is left
+    names = sorted(p.name for p in (tmp_path / "mhv").iterdir())
+    assert all(not n.startswith(".") for n in names)
+    for n in names:
+        assert cache.load("mhv", n.removesuffix(".npz"))["a"].size == 100_000
