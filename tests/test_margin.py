@@ -291,3 +291,36 @@ def test_rotation_classes_of_a_sorted_group_and_of_any_other():
         np.testing.assert_array_equal(angles[cls], key)
         assert np.all(np.diff(angles) > 0)
         assert len(angles) == len(np.unique(key))
+
+
+def test_equally_good_graph_of_a_sorted_group_and_of_a_shuffled_one():
+    """`leximin.equally_good_graph` on groups sorted by rotation (a search's: the classes in
+    order, one rotation turning all of a class's predicted positions) and on the same groups
+    shuffled (sorted by class there), with one angle per class or several (each member turned
+    alone): the same suffix costs and the same edges, weights bit for bit."""
+    from mhvcsp.choice.leximin import equally_good_graph
+
+    rng = np.random.default_rng(5)
+    for trial in range(12):
+        n_keys = int(rng.integers(2, 5))
+        stages, prefix = [], []
+        for _ in range(n_keys):
+            n = int(rng.integers(20, 120))
+            # 345 and 360 are classes -15 and 0 again: members of one class turned alone
+            angles = np.arange(8) * 7.5 - 15.0
+            phi = np.sort(rng.choice(np.r_[angles, 345.0, 360.0] if trial % 2 else angles, n))
+            stages.append((rng.uniform(0.0, 0.05, (n, 2)), phi))
+            prefix.append(rng.uniform(0.0, 1e-3, n))
+        roots = rng.uniform(0.0, 0.02, (n_keys, 3))
+        bound, lam = 1.5e-3, float(rng.choice([1e-4, 1e-3]))
+        suffix, edges = equally_good_graph(stages, roots, prefix, bound, lam)
+        perms = [rng.permutation(len(p)) for p in prefix]
+        shuffled = [(pos[q], phi[q]) for (pos, phi), q in zip(stages, perms)]
+        s2, e2 = equally_good_graph(shuffled, roots, [p[q] for p, q in zip(prefix, perms)],
+                                    bound, lam)
+        assert sum(len(a) for a, _, _ in edges) > 0 or trial % 4
+        for i in range(n_keys):
+            np.testing.assert_array_equal(s2[i], suffix[i][perms[i]])
+        for i, ((a, b, w), (a2, b2, w2)) in enumerate(zip(edges, e2)):
+            got = sorted(zip(perms[i][a2].tolist(), perms[i + 1][b2].tolist(), w2.tolist()))
+            assert got == sorted(zip(a.tolist(), b.tolist(), w.tolist()))

@@ -78,6 +78,8 @@ def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: flo
     best cost of the rest of a chain from each candidate (``inf`` where no chain within `bound`
     passes), and per pair of keys ``(a (e,), b (e,), w (e,))`` int64, int64, float edges.
     """
+    import itertools
+
     from scipy.spatial import cKDTree
 
     n_keys = len(stages)
@@ -96,7 +98,10 @@ def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: flo
         live_b = np.flatnonzero(np.isfinite(g))
         live_cls = np.unique(cls_b[live_b])
         reach = np.flatnonzero(f <= bound)
-        order = reach[np.argsort(cls_a[reach], kind="stable")]
+        ca_reach = cls_a[reach]
+        # a search's group is sorted by rotation, so its classes come in order already
+        order = (reach if np.all(ca_reach[1:] >= ca_reach[:-1])
+                 else reach[np.argsort(ca_reach, kind="stable")])
         starts = np.searchsorted(cls_a[order], np.arange(len(ang_a) + 1))
         dC = roots[i + 1, :2] - roots[i, :2]
         for ca in range(len(ang_a)):
@@ -108,8 +113,13 @@ def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: flo
             fits = bound - fm.min() - turns >= 0
             if not fits.any():
                 continue
-            # where each member's successor would stand
-            pred = pa[members] + rotate_2d(np.broadcast_to(dC, (len(members), 2)), phia[members])
+            # where each member's successor would stand: dC turned by the member's rotation,
+            # once for the class when its members share one value (a search's group)
+            phim = phia[members]
+            if np.all(phim == phim[0]):
+                pred = pa[members] + rotate_2d(dC[None], phim[:1])
+            else:
+                pred = pa[members] + rotate_2d(np.broadcast_to(dC, (len(members), 2)), phim)
             for cb, turn in zip(live_cls[fits].tolist(), turns[fits].tolist()):
                 room = bound - fm - turn
                 if cb not in trees:
@@ -127,7 +137,8 @@ def equally_good_graph(stages: list, roots: np.ndarray, prefix: list, bound: flo
                     continue
                 local = np.repeat(np.flatnonzero(ok), counts)
                 a = members[local]
-                b = live[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])]
+                b = live[np.fromiter(itertools.chain.from_iterable(hits), dtype=np.int64,
+                                     count=int(counts.sum()))]
                 w = np.sum((pb[b] - pred[local]) ** 2, axis=1) + turn
                 keep = f[a] + w + g[b] <= bound
                 ea.append(a[keep]), eb.append(b[keep]), ew.append(w[keep])
