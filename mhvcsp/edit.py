@@ -978,7 +978,7 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
     from .choice import choose_solutions
     from .parallel import forked_map
     from .search.handoff import hand_back, handoff_folder, take_back
-    from .search.refine import FACTOR, refine
+    from .search.refine import FACTOR, estimated_seconds, refine
 
     # what the coarse searches prepared and the fine ones reuse, let go once used (or skipped)
     shared = [None if s.prepared is None else s.prepared.take() for s in searches]
@@ -992,9 +992,10 @@ def refine_keys(plan: EditPlan, problems: list, searches: list, choice, *, lam: 
                        f"{AUTO_REFINE_MAX_POSES:,} fine grid poses, too broad for a finer grid "
                        f"to pin; [grid] refine = true refines anyway")}
     progress("refine", 0, len(problems))
-    # the slowest first (the coarse search's seconds as the estimate), each key to the first
-    # free worker, so the last is a quick one
-    order = sorted(range(len(problems)), key=lambda n: (-searches[n].seconds, n))
+    # the dearest first (`estimated_seconds`), each key to the first free worker, so the last
+    # is a quick one
+    cost = [estimated_seconds(p, r) for p, r in zip(problems, regions)]
+    order = sorted(range(len(problems)), key=lambda n: (-cost[n], n))
     with _frozen_heap(), handoff_folder() as folder:
         # the refined groups (48 MB on the paper workload) come back through shared memory
         done = forked_map(lambda n: hand_back(refine(problems[n], regions[n], shared=shared[n]),

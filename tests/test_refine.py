@@ -474,3 +474,26 @@ def test_refine_keys_on_two_workers_is_the_same_as_one_by_one(tmp_path):
         for c in ("x", "y", "phi", "L", "theta_A", "theta_B", "k", "i", "j"):
             assert np.array_equal(getattr(a.group, c), getattr(b.group, c))
     assert np.array_equal(fine1.indices, fine2.indices)
+
+
+def test_estimated_seconds_counts_columns_as_column_starts_does():
+    """`refine.estimated_seconds` (the key order of `edit.refine_keys`): its column count read
+    in place from an int32 voxel table is `search.columns.column_starts`' (and so is its copy
+    of any other table); the estimate grows with the region's rotations and A's part."""
+    from mhvcsp.search.columns import column_starts
+    from mhvcsp.search.refine import REFINE_COSTS, _n_columns, estimated_seconds
+
+    A, B = sword_pair()
+    for mhv in (A.whole, B.whole, *A.parts.values()):
+        assert _n_columns(mhv) == len(column_starts(mhv)) > 0
+        wide = dataclasses.replace(mhv, ijk=mhv.ijk.astype(np.int64))
+        assert _n_columns(wide) == len(column_starts(mhv))
+    problem = _problem()
+    small, large = fine_region([0], [0], [0], 12), fine_region([0, 3], [0, 0], [0, 0], 12)
+    e = estimated_seconds(problem, small)
+    assert e > 16 * len(small.rotations) * REFINE_COSTS[0]
+    assert estimated_seconds(problem, large) > e
+    body = dataclasses.replace(problem, constraints=(
+        Interaction(interaction_type("lateral&lateral", "sometimes"), parts=("body", "sword")),
+        *problem.constraints[1:]))
+    assert estimated_seconds(body, small) > e

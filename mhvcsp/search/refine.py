@@ -22,7 +22,7 @@ import numpy as np
 from .result import SearchResult, SolutionGroup, Window
 
 __all__ = ["FACTOR", "FineRegion", "fine_region", "fine_problem", "offset_preparations",
-           "refine"]
+           "refine", "estimated_seconds", "REFINE_COSTS"]
 
 FACTOR = 4
 """Fine steps per coarse step (a quarter of ``step_xy`` and of ``step_deg``)."""
@@ -58,6 +58,46 @@ def fine_region(k, i, j, n_rot: int, *, factor: int = FACTOR) -> FineRegion:
     return FineRegion(i=(int(f * i.min() - f), int(f * i.max() + f)),
                       j=(int(f * j.min() - f), int(f * j.max() + f)),
                       rotations=tuple(int(r) for r in rot), factor=f)
+
+
+REFINE_COSTS = (139e-6, 4.05e-9, 2.25e-11)
+"""CPU seconds of `refine` per evaluation (an offset grid at a rotation): ``(fixed, per voxel
+of A's interaction part, per pair of A's and B's columns)`` (`estimated_seconds`)."""
+
+
+def _n_columns(mhv) -> int:
+    """The number of ``(i, j)`` columns of `mhv` (sorted by ``(i, j, k)``)."""
+    ijk = mhv.ijk
+    n = len(ijk)
+    if n == 0:
+        return 0
+    if ijk.dtype == np.int32 and ijk.flags.c_contiguous:
+        # (i, j) of each row read in place as one int64 (a copy of them costs 6x more)
+        key = ijk.view(np.uint8).reshape(n, 12)[:, :8].view(np.int64)[:, 0]
+    else:
+        key = np.ascontiguousarray(ijk[:, :2], dtype=np.int32).view(np.int64).reshape(n)
+    return 1 + int(np.count_nonzero(key[1:] != key[:-1]))
+
+
+def estimated_seconds(problem, region: FineRegion) -> float:
+    """`refine`'s CPU seconds for `problem` over `region`, estimated from what is known before
+    it runs, to order the keys (the dearest first): per evaluation (``factor**2`` offset grids
+    times the region's rotations) a fixed part (B's column maps, the batched stages' calls), a
+    part per voxel of A's interaction part (its dilated field's runs and the check of the
+    candidates, nearly every fine pose being one: the whole body's costs most) and a part per
+    pair of A's and B's columns (the fidelity stage's meets of the whole actors).
+    `REFINE_COSTS` are the least-squares fit over the 9 paper keys (session 16): error 13 ms
+    RMS, at most 23 ms, for 80-223 ms; left out of the fit in turn, 19 and 27 ms.
+    The coarse search's seconds do not predict it (push-back's is the cheapest coarse search
+    and one of the dearest refinements)."""
+    from ..constraints import Interaction
+
+    fixed, per_voxel, per_pair = REFINE_COSTS
+    part_a = sum(len(problem.A.part(c.parts[0])) for c in problem.constraints
+                 if isinstance(c, Interaction))
+    pairs = _n_columns(problem.A.whole) * _n_columns(problem.B.whole)
+    evaluations = region.factor ** 2 * len(region.rotations)
+    return evaluations * (fixed + per_voxel * part_a + per_pair * pairs)
 
 
 def fine_problem(problem, a: int, b: int, factor: int = FACTOR):
