@@ -30,7 +30,14 @@ import numpy as np
 
 from .geometry.rigid import apply_edit, apply_edit_to_facings, edit_from_frames
 from .inputs.script import PathOptions
-from .paths import PathResult, frame_term, path_objective, path_weights, segment_metrics
+from .paths import (
+    NLPSOL_OPTIONS,
+    PathResult,
+    frame_term,
+    path_objective,
+    path_weights,
+    segment_metrics,
+)
 
 __all__ = ["BodyProxy", "fit_proxy", "proxy_gaps", "JointResult", "joint_paths", "BAND_M"]
 
@@ -360,8 +367,7 @@ def _build_joint(segments: dict, names: tuple, ms: dict, span: dict, unknown: di
     nlp = {"x": x, "f": f, "g": ca.vertcat(*g) if g else ca.SX(0, 1)}
     if p_sym is not None:
         nlp["p"] = p_sym
-    opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
-            "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter)),
+    opts = {**NLPSOL_OPTIONS, "ipopt.tol": 1e-9, "ipopt.max_iter": max(200, 3 * int(o.max_iter)),
             "hess_lag": _hessian_of_lagrangian(
                 x, _objective_hessian(x, term, pieces), p_sym, unit_at, circle_rows)}
     return ca.nlpsol("mhvcsp_joint_path", "ipopt", nlp, opts)

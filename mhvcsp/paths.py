@@ -295,6 +295,15 @@ def segment_metrics(roots, facings, edited_roots, edited_facings, edits, options
     return PathMetrics(m.acceleration_rms, m.velocity_rms, rms(a - a2), rms(v - v2))
 
 
+NLPSOL_OPTIONS = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
+                  "no_nlp_grad": True, "calc_lam_p": False}
+"""`casadi.nlpsol` options of every IPOPT solver here and in `mhvcsp.collisions`: quiet, and
+without CasADi's ``nlp_grad`` (the gradient of the Lagrangian in ``x`` and ``p``, made at every
+build: about half of a build's derivative generation) and the parameters' multipliers it gives
+after a solve, which nothing reads; IPOPT's iterates do not use it (the same solutions to the
+bit)."""
+
+
 def _n_params(capacity: int) -> int:
     return 4 * (capacity + 1) + 8 + 5 * (capacity - 1)
 
@@ -382,9 +391,7 @@ def build_path_solver(capacity: int, *, covariant: bool = True, tol: float = 1e-
     ))
     g = ca.reshape(ca.sum1(inner[2:, :] ** 2) - 1, n, 1)
     opts = {
-        "ipopt.print_level": 0,
-        "print_time": 0,
-        "ipopt.sb": "yes",
+        **NLPSOL_OPTIONS,
         "ipopt.tol": float(tol),
         "ipopt.max_iter": int(max_iter),
         "expand": True,  # SX evaluation: 2-3x faster solves for ~2x the build time (measured)

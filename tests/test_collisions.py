@@ -62,6 +62,25 @@ def test_apart_is_zero():
     assert voxel_overlap(runs_of(a), np.eye(4), runs_of(a), transform_4x4([0, 0.41, 0]), PITCH) == 0
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([np.int32, np.int64]), st.booleans())
+def test_runs_equal_the_voxel_by_voxel_runs(seed, dtype, shuffled):
+    """`runs_of` (int32 kept as it is, int64 converted; sorted or not) against a loop over the
+    voxels in lexicographic order, a run broken wherever ``k`` does not step by one."""
+    rng = np.random.default_rng(seed)
+    vox = np.unique(rng.integers(-5, 5, (int(rng.integers(1, 400)), 3)), axis=0)
+    slow = []
+    for i, j, k in vox.tolist():
+        if slow and slow[-1][:2] == [i, j] and slow[-1][3] == k - 1:
+            slow[-1][3] = k
+        else:
+            slow.append([i, j, k, k])
+    given_ = vox[rng.permutation(len(vox))] if shuffled else vox
+    r = runs_of(given_.astype(dtype), is_sorted=not shuffled)
+    assert r.dtype == np.int32 and r.flags["C_CONTIGUOUS"] and r.tolist() == slow
+    assert runs_of(np.zeros((0, 3), dtype)).shape == (0, 4)
+
+
 def test_runs_round_trip():
     a = voxelize(_ball((0.1, -0.2, 0.5), 0.15), PITCH)
     r = runs_of(a[::-1])
@@ -167,6 +186,35 @@ def test_capsules_walking_head_on_pass_by_at_exactly_the_clearance():
         assert np.allclose(p.roots[[0, m], :2], a["roots"][[0, m], :2]) or \
             np.allclose(p.roots[[0, m], :2], b["roots"][[0, m], :2])
     assert res.objective > 0
+
+
+def test_joint_solver_without_the_lagrangian_gradient_solves_to_the_bit(monkeypatch):
+    """The joint NLP built with `mhvcsp.paths.NLPSOL_OPTIONS` (no ``nlp_grad``) and with
+    CasADi's defaults: the same paths bit for bit, obstacles (parameters) included."""
+    import mhvcsp.collisions as collisions
+
+    m, r, clear = 12, 0.2, 0.04
+    fixed = [True] + [False] * (m - 1) + [True]
+    a = _segment(_walk((-1.0, 0.0), (1.0, 0.0), m), (1, 0), fixed)
+    b = _segment(_walk((1.0, -0.01), (-1.0, -0.01), m), (-1, 0), fixed)
+    free = range(1, m)
+    pa, pb = _capsule_proxies(a, r, free), _capsule_proxies(b, r, free)
+    still = {j: BodyProxy(np.array([[0.0, 0.6]]), np.array([r]), np.array([3])) for j in free}
+    pairs = {**{("A", "B", j): clear for j in free}, **{("A", "C@fixed", j): clear for j in free}}
+
+    def run():
+        return joint_paths({"A": a, "B": b}, {"A": pa, "B": pb}, pairs, options=PathOptions(),
+                           obstacles={"C@fixed": still})
+
+    lean = run()
+    defaults = {k: v for k, v in collisions.NLPSOL_OPTIONS.items()
+                if k not in ("no_nlp_grad", "calc_lam_p")}
+    monkeypatch.setattr(collisions, "NLPSOL_OPTIONS", defaults)
+    full = run()
+    assert lean.success and lean.iterations == full.iterations
+    for name in ("A", "B"):
+        assert np.array_equal(lean.paths[name].roots, full.paths[name].roots)
+        assert np.array_equal(lean.paths[name].facings, full.paths[name].facings)
 
 
 def test_tail_that_collides_when_carried_bends():

@@ -182,6 +182,31 @@ def test_reused_solver_matches_a_fresh_one():
     assert abs(a1.objective - a2.objective) > 1e-6  # two different problems really were solved
 
 
+def test_solver_without_the_lagrangian_gradient_solves_to_the_bit(monkeypatch):
+    """`NLPSOL_OPTIONS` leaves out CasADi's ``nlp_grad`` (the parameters' multipliers): a
+    solver built with it gives the solution of one built with CasADi's defaults bit for bit."""
+    import mhvcsp.paths as paths
+
+    m = 13
+    c, f = _walk(m, 7)
+    e0, e1 = [5.0, 0.1, -0.2], [-40.0, 0.4, 0.3]
+
+    def run(solver):
+        return optimise_path(
+            c, f,
+            root_0=rigid.apply_edit(e0, c[0]), facing_0=rigid.apply_edit_to_facings(e0, f[0]),
+            root_m=rigid.apply_edit(e1, c[-1]), facing_m=rigid.apply_edit_to_facings(e1, f[-1]),
+            solver=solver)
+
+    lean = run(build_path_solver(16))
+    defaults = {k: v for k, v in paths.NLPSOL_OPTIONS.items()
+                if k not in ("no_nlp_grad", "calc_lam_p")}
+    monkeypatch.setattr(paths, "NLPSOL_OPTIONS", defaults)
+    full = run(build_path_solver(16))
+    assert lean.success and lean.iterations == full.iterations
+    assert np.array_equal(lean.roots, full.roots) and np.array_equal(lean.facings, full.facings)
+
+
 def test_single_interior_frame():
     c, f = _walk(2, 7)
     r = transitional_path(c, f, edit_before=[0, 0, 0], edit_after=[20.0, 0.1, 0.0])
