@@ -84,16 +84,27 @@ voxelisation's own error)."""
 def runs_of(ijk: np.ndarray, *, is_sorted: bool = False) -> np.ndarray:
     """(n, 4) int32 runs ``(i, j, k0, k1)`` of unique voxel indices ``(m, 3)``, in any order
     (or already lexicographic, `is_sorted`, as the voxeliser and the MHVs give them)."""
-    v = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+    v = np.asarray(ijk)
+    if v.dtype != np.int32 or v.ndim != 2 or v.shape[1] != 3:   # int32 (n, 3): as it is
+        v = np.asarray(v, dtype=np.int64).reshape(-1, 3)
     if len(v) == 0:
         return np.zeros((0, 4), np.int32)
     if not is_sorted:
         v = v[np.lexsort((v[:, 2], v[:, 1], v[:, 0]))]
-    brk = np.ones(len(v), bool)
-    brk[1:] = (v[1:, 0] != v[:-1, 0]) | (v[1:, 1] != v[:-1, 1]) | (v[1:, 2] != v[:-1, 2] + 1)
+    k = v[:, 2]
+    brk = np.empty(len(v), bool)
+    brk[0] = True
+    # a step of k other than 1 (int32 wrap-around included: it only happens where i or j
+    # changes) or a new column
+    np.not_equal(k[1:] - k[:-1], 1, out=brk[1:])
+    brk[1:] |= v[1:, 0] != v[:-1, 0]
+    brk[1:] |= v[1:, 1] != v[:-1, 1]
     start = np.flatnonzero(brk)
-    stop = np.r_[start[1:], len(v)] - 1
-    return np.c_[v[start], v[stop, 2]].astype(np.int32)
+    out = np.empty((len(start), 4), np.int32)
+    out[:, :3] = v[start]
+    out[:-1, 3] = k[start[1:] - 1]
+    out[-1, 3] = k[-1]
+    return out
 
 
 def voxels_of_runs(runs: np.ndarray) -> np.ndarray:
