@@ -75,6 +75,33 @@ def test_groups_sorted_by_rotation_give_the_same_choice(seed):
                                    abs=1e-9)
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_grid_stage_of_a_sorted_group_is_that_of_any_order(seed):
+    """`_GridStage.of` on rotations sorted (the classes found where phi changes, its order
+    lent by `identity`) against the same poses shuffled (classes by `np.unique`): the same
+    classes, each holding the same poses; rotations within 1e-9 degrees are one class."""
+    from mhvcsp.choice.relative import _GridStage
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 60))
+    phi = np.sort(rng.choice(np.arange(0, 360, 30.0), n) + rng.choice([0.0, 1e-11, -1e-11], n))
+    pos = rng.integers(-5, 5, (n, 2)) * 0.02 + 0.1
+    a = _GridStage.of(pos, phi, 0.02, np.arange(n + int(rng.integers(0, 3)), dtype=np.int64))
+    perm = rng.permutation(n)
+    if np.all(phi[perm][1:] >= phi[perm][:-1]):
+        perm = perm[::-1]
+    b = _GridStage.of(pos[perm], phi[perm], 0.02)
+    np.testing.assert_array_equal(a.angles, np.unique(np.round(phi, 9)))
+    np.testing.assert_array_equal(a.angles, b.angles)
+    np.testing.assert_array_equal(a.start, b.start)
+    np.testing.assert_array_equal(a.order, np.arange(n))
+    for c in range(len(a.angles)):
+        rows_a = a.order[a.start[c]:a.start[c + 1]]
+        rows_b = perm[b.order[b.start[c]:b.start[c + 1]]]
+        assert sorted(rows_a.tolist()) == sorted(rows_b.tolist())
+
+
 def test_constant_rigid_edit_costs_nothing_whatever_the_capture_yaw():
     """A chain of poses that all come from one rigid placement of B has zero relative cost,
     while the paper's literal objective charges it for B's capture yaw."""

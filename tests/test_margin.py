@@ -52,6 +52,51 @@ def test_margins_match_brute_force(seed, n_rot, fill, span):
     np.testing.assert_allclose(margins_of(i, j, k, n_rot, rows), brute[rows])
 
 
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6), wraps=st.integers(-2, 2))
+def test_margins_of_any_rotation_index_are_those_of_its_class(seed, wraps):
+    """Rotation indices outside ``0..n_rot-1`` count as their class (``k % n_rot``)."""
+    rng = np.random.default_rng(seed)
+    n_rot = 6
+    box = rng.random((n_rot, 5, 5)) < 0.7
+    box[0, 0, 0] = True
+    k, i, j = np.nonzero(box)
+    rows = np.arange(len(i))
+    far = k + wraps * n_rot * rng.integers(0, 3, len(k))
+    np.testing.assert_array_equal(margins_of(i, j, far, n_rot, rows),
+                                  margins_of(i, j, k, n_rot, rows))
+    np.testing.assert_array_equal(capped_margins(i, j, far, n_rot, 1.5),
+                                  capped_margins(i, j, k, n_rot, 1.5))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10**6), off=st.sampled_from([0.0, 2e-5, 3e-4]))
+def test_grid_indices_are_the_rounded_steps(seed, off):
+    """`grid_indices` against ``round((v - lo) / step)`` column by column in NumPy, None
+    when a pose is more than 1e-4 step off the grid; rotations wrapped into ``0..n_rot-1``."""
+    from mhvcsp.choice.margin import grid_indices
+
+    rng = np.random.default_rng(seed)
+    n, step, deg = int(rng.integers(1, 50)), 0.01, 2.0
+    poses = np.c_[rng.integers(-20, 20, (n, 2)) * step + 0.3, rng.integers(-200, 200, n) * deg]
+    poses[rng.integers(0, n), int(rng.integers(0, 3))] += off * (deg if rng.random() < 0.5
+                                                                  else step)
+    out = grid_indices(poses, step, deg)
+    cols = []
+    for c, s_, lo in ((0, step, poses[:, 0].min()), (1, step, poses[:, 1].min()), (2, deg, 0.0)):
+        u = (poses[:, c] - lo) / s_
+        cols.append(None if np.max(np.abs(u - np.round(u))) > 1e-4 else
+                    np.round(u).astype(np.int64))
+    if any(c is None for c in cols):
+        assert out is None
+        return
+    assert out[3] == 180
+    for got, want in zip(out[:3], (cols[0], cols[1], cols[2] % 180)):
+        assert got.dtype == np.int64 and np.array_equal(got, want)
+    cells = grid_indices(poses, step, deg, cells=out[:2])
+    assert all(np.array_equal(a, b) for a, b in zip(cells[:3], out[:3]))
+
+
 def test_margins_wrap_around_the_rotation_axis():
     """A solid block over every rotation is as deep as its xy extent allows; over rotations
     178..182 degrees (classes 89, 90 and 0 ... of 180) the rotation axis limits it, across 0."""

@@ -37,6 +37,8 @@ def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float, *,
     than 1e-4 step) or `step_deg` does not divide 360. `cells`, ``(i, j)`` already known
     (the same convention), saves computing them again.
     """
+    from .relative import _grid_cells   # round((v - lo) / step) in one compiled pass
+
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     n_rot = int(round(360.0 / float(step_deg)))
     if n_rot < 1 or abs(n_rot * float(step_deg) - 360.0) > 1e-9 * 360.0:
@@ -44,12 +46,17 @@ def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float, *,
     out = [] if cells is None else list(cells)
     for col, step, lo in ((0, step_xy, None), (1, step_xy, None), (2, step_deg, 0.0))[len(out):]:
         v = poses[:, col]
-        u = (v - (v.min() if lo is None else lo)) / float(step) if len(v) else v
-        r = np.round(u)
-        if len(v) and np.max(np.abs(u - r)) > 1e-4:
+        r = np.empty(len(v), np.int64)
+        if not _grid_cells(v, (float(v.min()) if len(v) else 0.0) if lo is None else lo,
+                           float(step), r):
             return None
-        out.append(r.astype(np.int64))
-    return out[0], out[1], out[2] % n_rot, n_rot
+        out.append(r)
+    return out[0], out[1], _wrapped(out[2], n_rot), n_rot
+
+
+def _wrapped(k: np.ndarray, n_rot: int) -> np.ndarray:
+    """``k % n_rot`` (int64), without the division where every ``k`` is in range already."""
+    return k if len(k) == 0 or (k.min() >= 0 and k.max() < n_rot) else k % n_rot
 
 
 
@@ -127,16 +134,22 @@ def group_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int) -> np
 
 
 def _box(i, j, k, n_rot):
-    """The group as a dense ``(nx, ny, n_rot)`` bool box with one empty row round x and y, and
-    the poses' cells in it."""
+    """The group as a dense ``(nx, ny, n_rot)`` bool box with one empty row round x and y:
+    ``(box, i0, j0, k)``, pose ``p``'s cell ``(i[p] - i0, j[p] - j0, k[p])`` (k wrapped)."""
+    n_rot = int(n_rot)
     i = np.asarray(i, dtype=np.int64).reshape(-1)
     j = np.asarray(j, dtype=np.int64).reshape(-1)
-    k = np.asarray(k, dtype=np.int64).reshape(-1) % int(n_rot)
-    i = i - i.min() + 1
-    j = j - j.min() + 1
-    box = np.zeros((int(i.max()) + 2, int(j.max()) + 2, int(n_rot)), dtype=np.bool_)
-    box[i, j, k] = True
-    return box, i, j, k
+    k = _wrapped(np.asarray(k, dtype=np.int64).reshape(-1), n_rot)
+    i0, j0 = int(i.min()) - 1, int(j.min()) - 1
+    nx, ny = int(i.max()) - i0 + 2, int(j.max()) - j0 + 2
+    box = np.zeros(nx * ny * n_rot, dtype=np.bool_)
+    flat = i * ny    # one flat index ((i - i0) ny + j - j0) n_rot + k: cheaper than three
+    flat += j
+    flat *= n_rot
+    flat += k
+    flat -= (i0 * ny + j0) * n_rot
+    box[flat] = True
+    return box.reshape(nx, ny, n_rot), i0, j0, k
 
 
 def offsets_within(radius: float) -> np.ndarray:
@@ -206,8 +219,10 @@ def capped_margins(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
                    cap: float) -> np.ndarray:
     """(n,) float: ``min(margin, cap)`` of every pose, by looking at the grid poses within
     `cap` of each (exact below `cap`); for a small `cap` far cheaper than `group_margins`."""
-    box, i, j, k = _box(i, j, k, n_rot)
-    return np.minimum(_first_outside(box, i, j, k, *_ball(float(cap))), cap)
+    box, i0, j0, k = _box(i, j, k, n_rot)
+    return np.minimum(_first_outside(box, np.asarray(i, dtype=np.int64).reshape(-1) - i0,
+                                     np.asarray(j, dtype=np.int64).reshape(-1) - j0, k,
+                                     *_ball(float(cap))), cap)
 
 
 def margins_of(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
@@ -215,15 +230,19 @@ def margins_of(i: np.ndarray, j: np.ndarray, k: np.ndarray, n_rot: int,
     """(len(rows),) float: the exact margin of poses `rows` of the group ``(i, j, k)`` alone,
     searching ever larger balls around each (each ball's shell only: the poses left have
     every offset of the ball before inside the group)."""
-    box, i, j, k = _box(i, j, k, n_rot)
+    box, i0, j0, k = _box(i, j, k, n_rot)
     rows = np.asarray(rows, dtype=np.int64)
+    # the rows' cells alone (the family: thousands of a group's hundreds of thousands)
+    i = np.asarray(i, dtype=np.int64).reshape(-1)[rows] - i0
+    j = np.asarray(j, dtype=np.int64).reshape(-1)[rows] - j0
+    k = k[rows]
     out = np.full(len(rows), np.inf)
     radius, seen = 2.0, 0
     while np.isinf(out).any():
         todo = np.flatnonzero(np.isinf(out))
         offsets, norms = _ball(radius)    # nearest first: the last ball's come first
-        out[todo] = _first_outside(box, i[rows[todo]], j[rows[todo]], k[rows[todo]],
-                                   offsets[seen:], norms[seen:])
+        out[todo] = _first_outside(box, i[todo], j[todo], k[todo], offsets[seen:],
+                                   norms[seen:])
         seen = len(offsets)
         radius *= 2.0
     return out

@@ -363,16 +363,26 @@ class _GridStage:
     start: np.ndarray       # (n_cls + 1,) class boundaries in `order`
 
     @classmethod
-    def of(cls, pos: np.ndarray, phi: np.ndarray, step: float) -> "_GridStage | None":
+    def of(cls, pos: np.ndarray, phi: np.ndarray, step: float,
+           identity: np.ndarray | None = None) -> "_GridStage | None":
+        """The stage of poses ``pos (n, 2)``, ``phi (n,)`` on the grid of `step` (None off it);
+        `identity`, ``arange(>= n)`` int64, lends its first ``n`` as the order of a group
+        sorted by rotation (one for every key, not a fresh one each)."""
         gx, gy = _grid_index(pos[:, 0], step), _grid_index(pos[:, 1], step)
         if gx is None or gy is None:
             return None
-        key = np.round(phi, 9)
-        if np.all(key[1:] >= key[:-1]):     # a search's group comes sorted by rotation
-            cut = np.flatnonzero(key[1:] != key[:-1]) + 1
-            start = np.concatenate([[0], cut, [len(key)]]).astype(np.int64)
-            angles, order = key[start[:-1]], np.arange(len(key), dtype=np.int64)
+        n = len(phi)
+        if np.all(phi[1:] >= phi[:-1]):     # a search's group comes sorted by rotation
+            # then so are the classes (rounding keeps the order), and they change only where
+            # phi does: only those poses are rounded
+            at = np.flatnonzero(phi[1:] != phi[:-1]) + 1
+            cut = at[np.round(phi[at], 9) != np.round(phi[at - 1], 9)]
+            start = np.concatenate([[0], cut, [n]]).astype(np.int64)
+            angles = np.round(phi[start[:-1]], 9)
+            order = identity[:n] if identity is not None and len(identity) >= n else \
+                np.arange(n, dtype=np.int64)
         else:
+            key = np.round(phi, 9)
             angles, classes = np.unique(key, return_inverse=True)
             order = np.argsort(classes, kind="stable").astype(np.int64)
             start = np.searchsorted(classes[order], np.arange(len(angles) + 1)).astype(np.int64)
@@ -438,7 +448,8 @@ def _grid_stages(prob: ChoiceProblem, sub: list, step_xy: float | None) -> list:
     """Per key the `_GridStage` of its poses ``sub[i] = (pos, phi)`` (None off the grid, or
     for anchor B, whose transitions are dense)."""
     if prob.anchor == "A" and step_xy is not None and step_xy > 0:
-        return [_GridStage.of(pos, phi, float(step_xy)) for pos, phi in sub]
+        identity = np.arange(max(len(phi) for _, phi in sub), dtype=np.int64)
+        return [_GridStage.of(pos, phi, float(step_xy), identity) for pos, phi in sub]
     return [None] * len(sub)
 
 
