@@ -829,36 +829,21 @@ def _key_frame_roots(timeline, problems: list) -> dict:
     return roots
 
 
-_LOW_BITS = np.array([(1 << n) - 1 for n in range(65)], dtype=np.uint64)   # n lowest bits set
-
-
 def frame_centroids(mhv) -> np.ndarray:
     """``(tau, 3) float``, metres: per frame of `mhv` (an `mhvcsp.volumes.mhv.MHV`) the
     centroid of the voxels occupied then (0 at a frame with none). The voxel indices are summed
-    exactly, in integers: every voxel adds its ``ijk`` from ``t_start`` to ``t_end`` (totals
-    per frame where each starts and after each ends, summed up), and the few not occupied over
-    that whole interval take back the frames they miss."""
-    tau, w = int(mhv.tau), mhv.frames.shape[1]
-    ts = np.asarray(mhv.t_start, dtype=np.intp)
-    after = np.asarray(mhv.t_end, dtype=np.intp) + 1
-    cells = np.asarray(mhv.ijk).T.astype(np.float64)   # (3, n)
-    counts = np.bincount(ts, minlength=tau + 1) - np.bincount(after, minlength=tau + 1)
-    sums = np.empty((tau + 1, 3), np.int64)
-    for c in range(3):   # float64 totals of integers below 2**53: exact
-        sums[:, c] = np.bincount(ts, cells[c], tau + 1) - np.bincount(after, cells[c], tau + 1)
-    counts, sums = np.cumsum(counts)[:tau], np.cumsum(sums, axis=0)[:tau]
-    word = 64 * np.arange(w, dtype=np.intp)
-    span = (_LOW_BITS[np.clip(after[:, None] - word, 0, 64)]
-            & ~_LOW_BITS[np.clip(ts[:, None] - word, 0, 64)])   # (n, w): frames t_start..t_end
-    odd = np.flatnonzero(np.any(np.asarray(mhv.frames, dtype=np.uint64) != span, axis=1))
-    if len(odd):
-        from .volumes.mhv import unpack_frames
+    exactly, in integers (`mhvcsp.volumes.lut.frame_sums`, one compiled pass): every voxel adds
+    its ``ijk`` from ``t_start`` to ``t_end``, and the few not occupied over that whole interval
+    take back the frames they miss."""
+    from .volumes.lut import frame_sums
 
-        t = np.arange(tau)
-        missed = ((ts[odd, None] <= t) & (t < after[odd, None])
-                  & ~unpack_frames(mhv.frames[odd], tau)).astype(np.int64)   # (n_odd, tau)
-        counts = counts - missed.sum(axis=0)
-        sums = sums - missed.T @ np.asarray(mhv.ijk, dtype=np.int64)[odd]
+    tau = int(mhv.tau)
+    counts, sums = np.zeros(tau + 1, np.int64), np.zeros((tau + 1, 3), np.int64)
+    frame_sums(np.ascontiguousarray(mhv.ijk, dtype=np.int32),
+               np.ascontiguousarray(mhv.t_start, dtype=np.int32),
+               np.ascontiguousarray(mhv.t_end, dtype=np.int32),
+               np.ascontiguousarray(mhv.frames, dtype=np.uint64), counts, sums)
+    counts, sums = counts[:tau], sums[:tau]
     out = (sums / np.maximum(counts, 1)[:, None] + 0.5) * float(mhv.pitch)
     out[counts == 0] = 0.0
     return out

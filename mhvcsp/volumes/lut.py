@@ -13,7 +13,8 @@ from numba import njit
 
 from ..jit import ahead
 
-__all__ = ["cell", "mark_cells", "number_cells", "add_frame", "merge_rows", "add_moments"]
+__all__ = ["cell", "mark_cells", "number_cells", "add_frame", "merge_rows", "add_moments",
+           "frame_sums"]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -113,6 +114,40 @@ def add_moments(flags, vox, lo, shape):
             sj += vox[q, 1]
             sk += vox[q, 2]
     return n, si, sj, sk
+
+
+@ahead("(int32[:, ::1], int32[::1], int32[::1], uint64[:, ::1], int64[::1], int64[:, ::1])")
+@njit(cache=True, nogil=True)
+def frame_sums(ijk, t_start, t_end, frames, counts, sums):
+    """Per frame ``t`` of an MHV (voxels ``ijk`` (n, 3), occupied frames ``t_start..t_end``
+    (n,), bit masks ``frames`` (n, w)): into ``counts`` (tau + 1,) and ``sums`` (tau + 1, 3)
+    int64, both zero, how many voxels are occupied at ``t < tau`` and the sum of their indices,
+    exactly. Each voxel adds itself from ``t_start`` to ``t_end`` (a difference table, summed
+    up), and one whose bits miss some of those frames takes itself back from them."""
+    one = np.uint64(1)
+    for n in range(ijk.shape[0]):
+        a, b = t_start[n], t_end[n] + 1
+        counts[a] += 1
+        counts[b] -= 1
+        for c in range(3):
+            sums[a, c] += ijk[n, c]
+            sums[b, c] -= ijk[n, c]
+        for q in range(a >> 6, ((b - 1) >> 6) + 1):   # word q's frames of a..b-1 it lacks
+            lo, hi = max(a - 64 * q, 0), min(b - 64 * q, 64)
+            span = (one << np.uint64(hi - lo)) - one if hi - lo < 64 else ~np.uint64(0)
+            missed = (span << np.uint64(lo)) & ~frames[n, q]
+            if missed:
+                for t in range(64 * q + lo, 64 * q + hi):
+                    if (missed >> np.uint64(t - 64 * q)) & one:
+                        counts[t] -= 1
+                        counts[t + 1] += 1
+                        for c in range(3):
+                            sums[t, c] -= ijk[n, c]
+                            sums[t + 1, c] += ijk[n, c]
+    for t in range(1, counts.shape[0]):
+        counts[t] += counts[t - 1]
+        for c in range(3):
+            sums[t, c] += sums[t - 1, c]
 
 
 # ---------------------------------------------------------------------------------------
