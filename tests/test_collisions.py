@@ -151,6 +151,16 @@ def _capsule_proxies(seg, r, frames):
             for j in frames}
 
 
+def _head_on(m, r):
+    """A walks +x, B walks -x 1 cm beside A's line, both ends fixed: ``(a, b, free frames,
+    A's capsule proxies, B's)``."""
+    fixed = [True] + [False] * (m - 1) + [True]
+    a = _segment(_walk((-1.0, 0.0), (1.0, 0.0), m), (1, 0), fixed)
+    b = _segment(_walk((1.0, -0.01), (-1.0, -0.01), m), (-1, 0), fixed)
+    free = range(1, m)
+    return a, b, free, _capsule_proxies(a, r, free), _capsule_proxies(b, r, free)
+
+
 def _gap_at(res, seg_a, seg_b, pa, pb, j):
     return proxy_gaps(pa[j], (seg_a["roots"][j], seg_a["facings"][j], res.paths["A"].roots[j],
                               res.paths["A"].facings[j]),
@@ -165,11 +175,7 @@ def test_capsules_walking_head_on_pass_by_at_exactly_the_clearance():
     symmetric under the half turn about (0, -0.005) that swaps A and B, so at frame 10 the two
     roots sit at x = 0, symmetric about y = -0.005, 2 r + clearance apart."""
     m, r, clear = 20, 0.2, 0.05
-    fixed = [True] + [False] * (m - 1) + [True]
-    a = _segment(_walk((-1.0, 0.0), (1.0, 0.0), m), (1, 0), fixed)
-    b = _segment(_walk((1.0, -0.01), (-1.0, -0.01), m), (-1, 0), fixed)
-    free = range(1, m)
-    pa, pb = _capsule_proxies(a, r, free), _capsule_proxies(b, r, free)
+    a, b, free, pa, pb = _head_on(m, r)
     before = min(np.linalg.norm(a["roots"][j, :2] - b["roots"][j, :2]) for j in free)
     assert before < 0.02
     res = joint_paths({"A": a, "B": b}, {"A": pa, "B": pb}, {j: clear for j in free},
@@ -194,11 +200,7 @@ def test_joint_solver_without_the_lagrangian_gradient_solves_to_the_bit(monkeypa
     import mhvcsp.collisions as collisions
 
     m, r, clear = 12, 0.2, 0.04
-    fixed = [True] + [False] * (m - 1) + [True]
-    a = _segment(_walk((-1.0, 0.0), (1.0, 0.0), m), (1, 0), fixed)
-    b = _segment(_walk((1.0, -0.01), (-1.0, -0.01), m), (-1, 0), fixed)
-    free = range(1, m)
-    pa, pb = _capsule_proxies(a, r, free), _capsule_proxies(b, r, free)
+    a, b, free, pa, pb = _head_on(m, r)
     still = {j: BodyProxy(np.array([[0.0, 0.6]]), np.array([r]), np.array([3])) for j in free}
     pairs = {**{("A", "B", j): clear for j in free}, **{("A", "C@fixed", j): clear for j in free}}
 
@@ -244,11 +246,8 @@ def test_the_pair_form_of_the_constraints_is_the_two_actor_form():
     """Naming the pair ``(A, B, frame)`` builds the same NLP as the two-actor form by frame:
     bit-identical paths."""
     m, r, clear = 12, 0.2, 0.04
-    fixed = [True] + [False] * (m - 1) + [True]
-    a = _segment(_walk((-1.0, 0.0), (1.0, 0.0), m), (1, 0), fixed)
-    b = _segment(_walk((1.0, -0.01), (-1.0, -0.01), m), (-1, 0), fixed)
-    free = range(1, m)
-    px = {"A": _capsule_proxies(a, r, free), "B": _capsule_proxies(b, r, free)}
+    a, b, free, pa, pb = _head_on(m, r)
+    px = {"A": pa, "B": pb}
     old = joint_paths({"A": a, "B": b}, px, {j: clear for j in free}, options=PathOptions())
     new = joint_paths({"A": a, "B": b}, px, {("A", "B", j): clear for j in free},
                       options=PathOptions())
