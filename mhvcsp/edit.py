@@ -146,7 +146,7 @@ COMPILE_SECONDS = {
     "search.finegrid.offsets_fidelity": 1.24,
     "search.finegrid.offsets_placed_bricks": 0.69,
     "choice.relative.transition": 1.93,
-    "choice.relative._grid_cells": 0.09,
+    "choice.margin._grid_cells": 0.09,
     "choice.margin._first_outside_kernel": 0.21,
 }
 

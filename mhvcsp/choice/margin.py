@@ -27,6 +27,20 @@ from .envelope import envelope_1d
 __all__ = ["grid_indices", "group_margins", "capped_margins", "pose_margins"]
 
 
+@ahead("(Array(float64, 1, 'A'), float64, float64, int64[::1])")
+@numba.njit(cache=True)
+def _grid_cells(values, lo, step, out):
+    """``out[n] = round((values[n] - lo) / step)``; False if some value is off the grid by
+    more than 1e-4 step (one pass, no temporaries)."""
+    for n in range(values.shape[0]):
+        u = (values[n] - lo) / step
+        r = np.rint(u)
+        if abs(u - r) > 1e-4:
+            return False
+        out[n] = np.int64(r)
+    return True
+
+
 def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float, *,
                  cells: tuple | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
@@ -37,8 +51,6 @@ def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float, *,
     than 1e-4 step) or `step_deg` does not divide 360. `cells`, ``(i, j)`` already known
     (the same convention), saves computing them again.
     """
-    from .relative import _grid_cells   # round((v - lo) / step) in one compiled pass
-
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     n_rot = int(round(360.0 / float(step_deg)))
     if n_rot < 1 or abs(n_rot * float(step_deg) - 360.0) > 1e-9 * 360.0:

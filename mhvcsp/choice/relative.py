@@ -195,22 +195,10 @@ def _coarse_to_fine(n: int) -> np.ndarray:
     return np.array(order, dtype=np.int64)
 
 
-@ahead("(Array(float64, 1, 'A'), float64, float64, int64[::1])")
-@numba.njit(cache=True)
-def _grid_cells(values, lo, step, out):
-    """``out[n] = round((values[n] - lo) / step)``; False if some value is off the grid by
-    more than 1e-4 step (one pass, no temporaries)."""
-    for n in range(values.shape[0]):
-        u = (values[n] - lo) / step
-        r = np.rint(u)
-        if abs(u - r) > 1e-4:
-            return False
-        out[n] = np.int64(r)
-    return True
-
-
 def _grid_index(values: np.ndarray, step: float) -> tuple[np.ndarray, float] | None:
     """``(cells (n,) int64, lo)`` with ``values = lo + cells * step``, or None off the grid."""
+    from .margin import _grid_cells
+
     values = np.asarray(values, dtype=np.float64)
     lo = float(values.min()) if len(values) else 0.0
     out = np.empty(len(values), dtype=np.int64)
