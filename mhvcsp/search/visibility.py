@@ -21,7 +21,7 @@ import numpy as np
 
 from ..constraints import Visibility, cone_of, own_free_depths
 from ..geometry.rays import FreeDepths
-from . import cones
+from . import cones, kernels
 from .stage import Candidates, Rotation, Setup, union_of_windows
 
 __all__ = ["VisibilityStage", "prepare", "for_setup"]
@@ -82,6 +82,9 @@ class VisibilityStage:
         cos_half = float(np.cos(np.radians(vis.half_angle)))
         rmax = -1.0 if vis.max_range is None else float(vis.max_range)
         half = float(np.radians(vis.half_angle))
+        if self.free_a is None:
+            return candidates.with_list(self._plain(rotation, cand, apex_b, axis_b, R,
+                                                    (cos_half, half, rmax)))
         # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels, the bricks
         # of the unplaced B moved rigidly (`mhvcsp.search.cones`)
         ptxy, psrc, _ = placer.part(self.b_columns)
@@ -110,6 +113,38 @@ class VisibilityStage:
         if len(sel):
             b_sees[sel] = self.b_sees(apex_b[sel], axis_b, R, p, (cos_half, half, rmax))
         return candidates.with_list(cand[a_sees & b_sees])
+
+    def _plain(self, rotation: Rotation, cand: np.ndarray, apex_b: np.ndarray,
+               axis_b: np.ndarray, R: np.ndarray, cone: tuple) -> np.ndarray:
+        """The candidates ``cand (n, 2)`` that pass without occlusion, in order: B's cone first
+        (it needs no placed bricks and rejects the most: 9 % of the paper search's candidates
+        against A's 2 %, and every one of a fifth of its rotations, which then place no
+        bricks), then A's cone against B's bricks on what is left."""
+        problem = rotation.problem
+        p = problem.pitch
+        ok = self.b_sees(apex_b, axis_b, R, p, cone)
+        if not ok.all():
+            cand = kernels.keep_rows(cand, ok)
+            if len(cand) == 0:
+                return cand
+        ptxy, psrc, _ = rotation.placer.part(self.b_columns)
+        ca = problem.grid_origin
+        pivot_xy, to_xy = np.asarray(problem.pivot, float)[:2], np.asarray(ca, float)[:2]
+        shifts = np.zeros((len(cand), 3), dtype=np.int64)
+        shifts[:, :2] = cand * rotation.s
+        b_tree, lazy = self.b_bricks.placed_lazy(ptxy, psrc, R, pivot_xy, to_xy)
+        a_sees = cones.any_in_placed_tree(*b_tree.arrays(), lazy, shifts, p,
+                                          self._apexes_a(len(cand)), self.axis_a, *cone)
+        return kernels.keep_rows(cand, a_sees)
+
+    def _apexes_a(self, n: int) -> np.ndarray:
+        """``(n, 3)`` rows of A's apex (C-contiguous, as the cone kernels take them): a view
+        of one array kept in this process's memo, grown as needed, not a repeat per call."""
+        rep = self._memo.get("apex_a")
+        if rep is None or len(rep) < n:
+            rep = np.repeat(np.asarray(self.apex_a, float)[None], max(n, 1024), axis=0)
+            self._memo["apex_a"] = rep
+        return rep[:n]
 
     def b_sees(self, apexes: np.ndarray, axis_b: np.ndarray, R: np.ndarray, pitch: float,
                cone: tuple) -> np.ndarray:
