@@ -136,6 +136,12 @@ def test_signatures_and_window(seed):
         for t in range(a.tau):
             on = [z for z in zs if (int(ff.field[x, y, z, t // 64]) >> (t % 64)) & 1]
             assert int(ff.a_layers[c, t, 0]) == sum(1 << int(z) for z in on if z < 64)
+        # the last row: the column's layers over all frames, what `_pair_clash` tests first
+        np.testing.assert_array_equal(ff.a_layers[c, a.tau], ff.a_colz[x, y])
+    assert ff.a_layers.shape[1] == ff.b_layers.shape[1] == a.tau + 1
+    np.testing.assert_array_equal(ff.b_layers[:, a.tau], ff.b_colz)
+    np.testing.assert_array_equal(ff.b_layers[:, a.tau], np.bitwise_or.reduce(
+        ff.b_layers[:, :a.tau], axis=1))
     assert sorted(ff.a_index[ff.a_index >= 0].tolist()) == list(range(len(ff.a_cf)))
     ncols = len(cols.col_start) - 1
     for c in range(ncols):
