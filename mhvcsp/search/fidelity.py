@@ -306,11 +306,20 @@ def field_tables(ijk: np.ndarray, frames: np.ndarray, lo: np.ndarray, shape: tup
 
 @njit(cache=True, nogil=True)
 def _pair_clash(ac, bc, a_colf, b_colf, a_layers, b_layers):
-    """Do A's column `ac` and B's source column `bc` share a layer at a frame? Their layer
-    sets over all frames (the tables' last row) first: of the pairs whose signatures meet,
-    most do not clash, and these words tell many of them apart at once (`verify` 5 % faster
-    on the paper search's calls replayed)."""
+    """Do A's column `ac` and B's source column `bc` share a layer at a frame? A common frame
+    first (one word a column, dense), then their layer sets over all frames (the tables' last
+    row): of the column pairs whose signatures meet most do not clash, and these tell many of
+    them apart before the per-frame rows are read (`verify` some 9 % faster on the paper
+    search's calls replayed)."""
     nzw = a_layers.shape[2]
+    nw = a_colf.shape[1]
+    common = False
+    for w in range(nw):
+        if a_colf[ac, w] & b_colf[bc, w]:
+            common = True
+            break
+    if not common:
+        return False
     tz = a_layers.shape[1] - 1
     meet = False
     for k in range(nzw):
@@ -319,7 +328,7 @@ def _pair_clash(ac, bc, a_colf, b_colf, a_layers, b_layers):
             break
     if not meet:
         return False
-    for w in range(a_colf.shape[1]):
+    for w in range(nw):
         m = a_colf[ac, w] & b_colf[bc, w]
         while m != 0:
             t = 64 * w + trailing_zeros(m)
