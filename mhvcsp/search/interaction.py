@@ -31,17 +31,18 @@ def unique_rows_inverse(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rows = np.asarray(rows)
     if rows.shape[0] == 0 or rows.shape[1] == 0:
         return np.unique(rows, axis=0, return_inverse=True)[0], np.zeros(len(rows), np.int64)
-    r = rows.astype(np.int64)
-    lo = r.min(axis=0)
-    span = r.max(axis=0) - lo + 1
+    # one row a column: NumPy reduces a long (n, 2) array along axis 0 four times slower
+    r = np.ascontiguousarray(rows.T, dtype=np.int64)
+    lo = r.min(axis=1)
+    span = r.max(axis=1) - lo + 1
     if np.prod(span.astype(float)) > 2.0 ** 62:
         uniq, inv = np.unique(rows, axis=0, return_inverse=True)
         return uniq, inv.reshape(-1)
-    key = np.zeros(len(r), dtype=np.int64)
-    for c in range(r.shape[1]):
-        key = key * span[c] + (r[:, c] - lo[c])
+    key = r[0] - lo[0]
+    for c in range(1, r.shape[0]):
+        key = key * span[c] + (r[c] - lo[c])
     size = float(np.prod(span.astype(float)))
-    if size > 4 * len(r) + 4096:
+    if size > 4 * r.shape[1] + 4096:
         _, first, inv = np.unique(key, return_index=True, return_inverse=True)
         return rows[first], inv.reshape(-1)
     # few possible keys (temporal classes: t_start, t_end < tau): rank them without sorting
@@ -49,8 +50,8 @@ def unique_rows_inverse(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     present[key] = True
     uniq = np.flatnonzero(present)
     rank = np.cumsum(present, dtype=np.int64) - 1
-    out = np.empty((len(uniq), r.shape[1]), dtype=np.int64)
-    for c in range(r.shape[1] - 1, -1, -1):
+    out = np.empty((len(uniq), r.shape[0]), dtype=np.int64)
+    for c in range(r.shape[0] - 1, -1, -1):
         out[:, c] = uniq % span[c] + lo[c]
         uniq = uniq // span[c]
     return out.astype(rows.dtype), rank[key]
