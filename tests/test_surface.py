@@ -199,3 +199,23 @@ def test_quads_of_are_the_meshs_triangles(seed):
     for a, b in zip(cut.first_hit(np.broadcast_to(apex, dirs.shape), dirs),
                     full.first_hit(np.broadcast_to(apex, dirs.shape), dirs)):
         np.testing.assert_array_equal(a, b)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_exposed_faces_of_some_rows_are_the_surfaces(seed):
+    """`exposed_faces` of a sorted subset of rows (its keys only over the slab of their ``i``
+    range) against the labelled surface's exposed faces of those voxels (none for the inner
+    ones), for random volumes and row sets, a single row and none."""
+    from mhvcsp.volumes.surface import exposed_faces
+
+    rng = np.random.default_rng(seed)
+    ijk = np.unique(rng.integers(0, int(rng.integers(2, 12)), (int(rng.integers(1, 400)), 3)),
+                    axis=0)
+    m = MHV.from_occupancy(ijk, np.ones((len(ijk), 1), bool), pitch=P)
+    s = labelled_surface(m)
+    want = np.zeros(len(m), np.uint8)
+    want[s.index] = s.exposed
+    for rows in (np.flatnonzero(rng.random(len(m)) < rng.uniform(0.05, 1.0)),
+                 np.array([int(rng.integers(0, len(m)))]), np.zeros(0, np.int64)):
+        np.testing.assert_array_equal(exposed_faces(m, rows), want[rows])

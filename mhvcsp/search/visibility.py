@@ -88,8 +88,9 @@ class VisibilityStage:
         pivot_xy, to_xy = np.asarray(problem.pivot, float)[:2], np.asarray(ca, float)[:2]
         shifts = np.zeros((len(cand), 3), dtype=np.int64)
         shifts[:, :2] = cand * s
-        apex_a_rep = np.repeat(np.asarray(self.apex_a, float)[None], len(cand), axis=0)
         f = self.free_a
+        if f is None or self.seen_a is None:    # per-query apexes: the memo kernel takes one
+            apex_a_rep = np.repeat(np.asarray(self.apex_a, float)[None], len(cand), axis=0)
         if f is not None and self.seen_a is None:
             b_tree = self.b_bricks.placed(ptxy, psrc, R, pivot_xy, to_xy)
             a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,

@@ -297,12 +297,18 @@ def exposed_faces(mhv: MHV, rows: np.ndarray) -> np.ndarray:
     `labelled_surface` (bit ``d``: its neighbour towards ``DIRECTIONS[d]`` is not in `mhv`),
     without the rest of the surface: a few rows cost a search each, not the whole box."""
     rows = np.asarray(rows, dtype=np.int64)
+    exposed = np.zeros(len(rows), dtype=np.uint8)
+    if len(rows) == 0:
+        return exposed
     lo = mhv.bounds[0] - 1
     ext = mhv.bounds[1] - lo + 2
-    keys = voxel_keys(mhv.ijk, lo, ext)               # sorted, since ijk is
+    # every neighbour lies within one layer of the rows' i range: the keys of that slab of
+    # the sorted voxels only (the same membership, fewer keys)
+    i = mhv.ijk[:, 0]
+    a, b = np.searchsorted(i, [int(i[rows].min()) - 1, int(i[rows].max()) + 2])
+    keys = voxel_keys(mhv.ijk[a:b], lo, ext)          # sorted, since ijk is
     strides = np.array([ext[1] * ext[2], ext[2], 1], dtype=np.int64)
-    own = keys[rows]
-    exposed = np.zeros(len(rows), dtype=np.uint8)
+    own = keys[rows - a]
     for d, direction in enumerate(DIRECTIONS):
         inside = _member(keys, own + int(direction @ strides))
         exposed |= (~inside).view(np.uint8) << np.uint8(d)
