@@ -1102,11 +1102,13 @@ def _any_seen(s_centre, s_radius, s_start, b_centre, b_radius, b_start, entries,
 # a fixed viewer (A): its answers per grid voxel remembered (`SeenTable`)
 # ---------------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, inline="always")
-def _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half, max_range,
+def _tab_seen(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half, max_range,
               basis, delta, start, free, tab, tlo):
-    """The `_voxel_seen` answers for the layers `em` (bit ``l``: layer ``8 zb + l``) of
-    z-brick `zb` of entry `e`'s column shifted by ``(s_x, s_y)``, as bits, from the memo `tab`
-    (`SeenTable`), tested where not yet known; -1 where the memo does not reach."""
+    """1 when some layer of `em` (bit ``l``: layer ``8 zb + l``) of z-brick `zb` of entry
+    `e`'s column shifted by ``(s_x, s_y)`` is seen (`_voxel_seen`), else 0, from the memo
+    `tab` (`SeenTable`): a layer known seen answers at once, else the layers not yet known are
+    tested in order up to the first seen one, each then known; -1 where the memo does not
+    reach."""
     x = entries[e, 0] + s_x - tlo[0]
     y = entries[e, 1] + s_y - tlo[1]
     z = zb - tlo[2]
@@ -1114,18 +1116,23 @@ def _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half, max
             or z >= tab.shape[2]):
         return -1
     c = np.int64(tab[x, y, z])
+    if c & em & 255 != 0:
+        return 1
     need = em & ~(c >> 8)
-    if need != 0:
-        bits = c & 255
-        v0 = entries[e, 2]
-        for l in range(BRICK):      # layer 8 zb + l as a z shift of the entry's first voxel
-            if (need >> l) & 1 and _voxel_seen(e, v0, s_x, s_y, zb * BRICK + l - vz[v0],
-                                               entries, vz, pitch, apex, axis, cos_half,
-                                               max_range, basis, delta, start, free):
-                bits |= np.int64(1) << l
-        c = (((c >> 8) | need) << 8) | bits
-        tab[x, y, z] = np.uint16(c)
-    return c & em & 255
+    if need == 0:
+        return 0
+    seen = 0
+    v0 = entries[e, 2]
+    for l in range(BRICK):      # layer 8 zb + l as a z shift of the entry's first voxel
+        if (need >> l) & 1:
+            c |= np.int64(1) << (8 + l)
+            if _voxel_seen(e, v0, s_x, s_y, zb * BRICK + l - vz[v0], entries, vz, pitch, apex,
+                           axis, cos_half, max_range, basis, delta, start, free):
+                c |= np.int64(1) << l
+                seen = 1
+                break
+    tab[x, y, z] = np.uint16(c)
+    return seen
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -1142,42 +1149,34 @@ def _layer_mask(e, entries, vz):
 @njit(cache=True, nogil=True, inline="always")
 def _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
                 delta, start, free, tab, tlo):
-    """`_entry_hit` (no z shift) answered from the memo: an entry's layers lie in one z-brick
-    (`_column_brick_starts`), so one lookup."""
-    v0 = entries[e, 2]
-    v1 = entries[e, 3]
+    """Is a voxel of entry `e` (no z shift) seen (`_voxel_seen`)? From the memo
+    (`_tab_seen`): an entry's layers lie in one z-brick (`_column_brick_starts`), so one
+    cell; by `_entry_hit` where the memo does not reach."""
     zb, em = _layer_mask(e, entries, vz)
-    bits = _tab_bits(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half,
-                     max_range, basis, delta, start, free, tab, tlo)
-    if bits < 0:
+    r = _tab_seen(e, s_x, s_y, zb, em, entries, vz, pitch, apex, axis, cos_half, max_range,
+                  basis, delta, start, free, tab, tlo)
+    if r < 0:
         return _entry_hit(e, s_x, s_y, np.int64(0), entries, vz, pitch, apex, axis, cos_half,
-                          max_range, basis, delta, start, free, 0.0, np.inf)
-    for v in range(v0, v1):
-        if (bits >> (vz[v] - zb * BRICK)) & 1:
-            w = v + 1
-            while w < v1 and (bits >> (vz[w] - zb * BRICK)) & 1:
-                w += 1
-            return (v + w - 1) // 2
-    return -1
+                          max_range, basis, delta, start, free, 0.0, np.inf) >= 0
+    return r > 0
 
 
 @_callee
 def _entries_seen(b, e0, e1, s_x, s_y, ox, oy, b_centre, b_radius, entries, vz, pitch, apex,
                   axis, cos_half, max_range, basis, delta, start, free, cmin, cmax, pad, G, tab,
                   tlo):
-    """``(e, v)``: the first of the entries ``e0:e1`` and its voxel `v` seen (`_entry_seen`),
-    or (-1, -1). Those of brick `b`, which the caller has culled by its sphere
-    (`_brick_state`), are skipped at once when it is hidden (`_occluded`)."""
+    """The first of the entries ``e0:e1`` seen (`_entry_seen`), or -1. Those of brick `b`,
+    which the caller has culled by its sphere (`_brick_state`), are skipped at once when it is
+    hidden (`_occluded`)."""
     if e1 - e0 >= _SCAN_BOUND and _occluded(
             b_centre[b, 0] + ox, b_centre[b, 1] + oy, b_centre[b, 2], b_radius[b], apex, basis,
             delta, start, cmin, cmax, pad, G):
-        return -1, -1
+        return -1
     for e in range(e0, e1):
-        v = _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
-                        delta, start, free, tab, tlo)
-        if v >= 0:
-            return e, v
-    return -1, -1
+        if _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half, max_range, basis,
+                       delta, start, free, tab, tlo):
+            return e
+    return -1
 
 
 @ahead("(float64[:, ::1], float64[::1], int64[::1], float64[:, ::1], float64[::1], int64[::1], "
@@ -1238,12 +1237,11 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
             known = False
             if (0 <= x < tab.shape[0] and 0 <= y < tab.shape[1] and 0 <= z < tab.shape[2]):
                 c = np.int64(tab[x, y, z])
-                if em & ~(c >> 8) == 0:
-                    known = True
-                    seen = (c & em & 255) != 0
+                seen = (c & em & 255) != 0          # a layer known seen answers
+                known = seen or em & ~(c >> 8) == 0
             if not known:
                 seen = _entry_seen(e, s_x, s_y, entries, vz, pitch, apex, axis, cos_half,
-                                   max_range, basis, delta, start, free, tab, tlo) >= 0
+                                   max_range, basis, delta, start, free, tab, tlo)
             if seen:
                 found = True
                 if u > 1:
@@ -1266,10 +1264,10 @@ def any_seen_from_table(s_centre, s_radius, s_start, b_centre, b_radius, b_start
                                     trig, max_range) < 0:
                         continue
                     _open_brick(b, b_start, entries, lazy)
-                    e, v = _entries_seen(b, b_start[b], b_start[b + 1], s_x, s_y, ox, oy,
-                                         b_centre, b_radius, entries, vz, pitch, apex, axis,
-                                         cos_half, max_range, basis, delta, start, free, cmin,
-                                         cmax, pad, G, tab, tlo)
+                    e = _entries_seen(b, b_start[b], b_start[b + 1], s_x, s_y, ox, oy,
+                                      b_centre, b_radius, entries, vz, pitch, apex, axis,
+                                      cos_half, max_range, basis, delta, start, free, cmin,
+                                      cmax, pad, G, tab, tlo)
                     if e >= 0:
                         found = True
                         hist[h % _HISTORY] = e
