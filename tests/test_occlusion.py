@@ -274,12 +274,11 @@ def test_seen_table_holds_the_per_voxel_answers_of_the_layers_it_knows(seed):
     entries of many layers), the kernel still answers as testing every shifted voxel."""
     from mhvcsp.search import cones
 
-    rng = np.random.default_rng(seed)
-    p = 0.02
-    own_ijk = np.unique(rng.integers(0, 8, (int(rng.integers(20, 120)), 3))
-                        + np.array([4, -4, -4]), axis=0)
-    apex, axis, half, free = _random_viewer(rng, own_ijk, p, 0.3)
-    coarse = cones.coarse_free(free)
+    rng, p = np.random.default_rng(seed), 0.02
+    apex, axis, half, free = _random_viewer(
+        rng, np.unique(rng.integers(0, 8, (int(rng.integers(20, 120)), 3)) + [4, -4, -4],
+                       axis=0), p, 0.3)
+    cos_half, half_rad = float(np.cos(np.radians(half))), float(np.radians(half))
     cols = rng.integers(0, 12, (int(rng.integers(1, 40)), 2)) + np.array([10, -6])
     tgt = np.unique(np.concatenate([np.column_stack([np.repeat(c[None], h, 0),
                                                      np.arange(h) + z0])
@@ -287,7 +286,6 @@ def test_seen_table_holds_the_per_voxel_answers_of_the_layers_it_knows(seed):
                                                         rng.integers(-12, 4, len(cols)))]),
                     axis=0)
     tree = cones.tree_of_voxels(tgt, p)
-    cos_half, half_rad = float(np.cos(np.radians(half))), float(np.radians(half))
     table = cones.SeenTable(np.array([-4, -24, -3], np.int64), (50, 50, 5))
     tab = table.memo()
     for _ in range(3):
@@ -296,28 +294,29 @@ def test_seen_table_holds_the_per_voxel_answers_of_the_layers_it_knows(seed):
         shifts[:, :2] = np.cumsum(rng.integers(-1, 2, (nq, 2)), axis=0)
         got = cones.any_seen_from_table(*tree.arrays(), cones.all_open(), shifts, p, apex, axis,
                                         cos_half, half_rad, -1.0, free.basis, free.delta,
-                                        free.start, free.free, *coarse, tab, table.lo)
-        want = []
-        for q in range(nq):
-            c = (tgt + shifts[q] + 0.5) * p
-            v = c - apex
-            d = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
-            inside = (v[:, 0] * axis[0] + v[:, 1] * axis[1] + v[:, 2] * axis[2]
-                      >= cos_half * d - 1e-12)
-            want.append(bool((inside & free.seen(c, apex=apex)).any()))
+                                        free.start, free.free, *cones.coarse_free(free), tab,
+                                        table.lo)
+        want = [_seen_centres((tgt + shifts[q] + 0.5) * p, apex, axis, cos_half, free).any()
+                for q in range(nq)]
         np.testing.assert_array_equal(got, np.array(want))
     x, y, z = np.nonzero(tab >> 8)
     for layer in range(cones.BRICK):
         known = ((tab[x, y, z] >> (8 + layer)) & 1).astype(bool)
         ijk = np.column_stack([x, y, z * cones.BRICK + layer])[known] + \
             table.lo * np.array([1, 1, cones.BRICK])
-        c = (ijk + 0.5) * p
-        v = c - apex
-        d = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
-        inside = v[:, 0] * axis[0] + v[:, 1] * axis[1] + v[:, 2] * axis[2] >= cos_half * d - 1e-12
-        seen = inside & free.seen(c, apex=apex) if len(c) else np.zeros(0, bool)
         bits = ((tab[x, y, z] >> layer) & 1).astype(bool)[known]
-        np.testing.assert_array_equal(bits, seen)
+        if len(ijk):
+            np.testing.assert_array_equal(
+                bits, _seen_centres((ijk + 0.5) * p, apex, axis, cos_half, free))
+
+
+def _seen_centres(c: np.ndarray, apex, axis, cos_half: float, free) -> np.ndarray:
+    """Per centre ``c (n, 3)``: inside the cone (written out as the kernels' sums) and nearer
+    than its ray's free depth."""
+    v = c - apex
+    d = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    inside = v[:, 0] * axis[0] + v[:, 1] * axis[1] + v[:, 2] * axis[2] >= cos_half * d - 1e-12
+    return inside & free.seen(c, apex=apex)
 
 
 @settings(max_examples=30, deadline=None)
