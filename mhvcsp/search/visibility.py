@@ -92,23 +92,18 @@ class VisibilityStage:
         shifts = np.zeros((len(cand), 3), dtype=np.int64)
         shifts[:, :2] = cand * s
         f = self.free_a
-        if f is None or self.seen_a is None:    # per-query apexes: the memo kernel takes one
-            apex_a_rep = np.repeat(np.asarray(self.apex_a, float)[None], len(cand), axis=0)
-        if f is not None and self.seen_a is None:
+        if self.seen_a is None:
             b_tree = self.b_bricks.placed(ptxy, psrc, R, pivot_xy, to_xy)
-            a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p, apex_a_rep,
-                                                 self.axis_a, cos_half, half, rmax, f.basis,
-                                                 f.delta, f.start, f.free, *self.coarse_a)
-        else:   # few bricks are opened: write only theirs
+            a_sees = cones.any_seen_in_cone_tree(*b_tree.arrays(), shifts, p,
+                                                 self._apexes_a(len(cand)), self.axis_a,
+                                                 cos_half, half, rmax, f.basis, f.delta,
+                                                 f.start, f.free, *self.coarse_a)
+        else:   # the memo kernel takes one apex; few bricks are opened: write only theirs
             b_tree, lazy = self.b_bricks.placed_lazy(ptxy, psrc, R, pivot_xy, to_xy)
-            if f is None:
-                a_sees = cones.any_in_placed_tree(*b_tree.arrays(), lazy, shifts, p,
-                                                  apex_a_rep, self.axis_a, cos_half, half, rmax)
-            else:
-                a_sees = cones.any_seen_from_table(
-                    *b_tree.arrays(), lazy, shifts, p, np.asarray(self.apex_a, float),
-                    self.axis_a, cos_half, half, rmax, f.basis, f.delta, f.start, f.free,
-                    *self.coarse_a, *self.a_memo())
+            a_sees = cones.any_seen_from_table(
+                *b_tree.arrays(), lazy, shifts, p, np.asarray(self.apex_a, float),
+                self.axis_a, cos_half, half, rmax, f.basis, f.delta, f.start, f.free,
+                *self.coarse_a, *self.a_memo())
         b_sees = np.zeros(len(cand), dtype=bool)
         sel = np.flatnonzero(a_sees)
         if len(sel):
