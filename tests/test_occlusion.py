@@ -355,6 +355,10 @@ def test_tree_kernel_along_a_walk_of_the_apex_equals_per_voxel_test(seed):
                   >= cos_half * d - 1e-12)
         want.append(bool((inside & free.seen(c, apex=apexes[q])).any()))
     np.testing.assert_array_equal(got, np.array(want))
+    # the plain kernel holds wherever this one does (the occlusion filter's first test)
+    plain = cones.any_in_cone_tree(*tree.arrays(), np.zeros((nq, 3), np.int64), p, apexes,
+                                   axis, cos_half, half_rad, -1.0)
+    assert not (got & ~plain).any()
 
 
 @settings(max_examples=30, deadline=None)

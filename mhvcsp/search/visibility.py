@@ -85,6 +85,14 @@ class VisibilityStage:
         if self.free_a is None:
             return candidates.with_list(self._plain(rotation, cand, apex_b, axis_b, R,
                                                     (cos_half, half, rmax)))
+        # B's cone without occlusion holds wherever B's cone with it does and needs no placed
+        # bricks: the candidates it rejects skip both occlusion kernels
+        ok = cones.any_in_cone_tree(*self.a_tree.arrays(), np.zeros((len(cand), 3), np.int64),
+                                    p, apex_b, axis_b, cos_half, half, rmax)
+        if not ok.all():
+            cand, apex_b = kernels.keep_rows(cand, ok), apex_b[ok]
+            if len(cand) == 0:
+                return candidates.with_list(cand)
         # A's cone against B's placed whole MHV: centres of (ijk0 + shift) voxels, the bricks
         # of the unplaced B moved rigidly (`mhvcsp.search.cones`)
         ptxy, psrc, _ = placer.part(self.b_columns)
