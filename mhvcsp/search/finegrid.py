@@ -30,7 +30,7 @@ from ..jit import ahead
 from .bits import (bits_to_list, column_runs, layer_runs, mask_to_bits, meet_frames,
                    meet_groups)
 from .columns import Placer
-from .cones import any_in_placed_tree, any_seen_from_table, placed_starts
+from .cones import any_in_cone_tree, any_in_placed_tree, any_seen_from_table, placed_starts
 from .fidelity import TILE, placed_signatures, verify
 from .kernels import (columns_box, keep_rows, restrict_columns_within, verify_interaction,
                       vote_candidates)
@@ -437,49 +437,59 @@ class PlainVisibility:
         """The candidates ``cand[cstart[o]:cstart[o + 1]] (n, 2)`` of each offset grid ``o``
         (origin ``origins[o] (2,)`` metres, B's whole column map ``target[start[o]:start[o +
         1]], col[...]``, `offset_column_maps`) at rotation index `k` that the stage keeps:
-        ``(cand, cstart)``, in order. A's cone is tested per offset against that offset's
-        placed B, B's cone of every candidate A sees against A's tree in one call."""
+        ``(cand, cstart)``, in order. B's cone without occlusion is tested first, every
+        candidate against A's tree in one call (it needs no placed bricks and rejects the most,
+        as in `mhvcsp.search.visibility.VisibilityStage.filter`), A's cone per offset on what
+        is left against that offset's placed B, and, with occlusion, B's occluded cone of
+        every candidate A sees in one call (it holds only where the plain one does)."""
         from ..geometry.placement import Pose, rotation_of
 
         R = rotation_of(Pose(0.0, 0.0, k * self.step_deg).phi)
         g = len(cstart) - 1
-        turned = []   # `SourceBricks.placed_lazy`'s move, the origins added per offset
-        for c in self.centres:
-            t = c.copy()
-            t[:, :2] = (c[:, :2] - self.pivot) @ R.T
-            turned.append(t)
         axis_b = self.axis_b.copy()
         axis_b[:2] = axis_b[:2] @ R.T
         apex_b = self.apex_b.copy()
         apex_b[:2] = (self.apex_b[:2] - self.pivot) @ R.T
-        bricks = self.bricks
-        out_start, t_start, targets, s_c, b_c = offsets_placed_bricks(
-            target, col, start, cstart, bricks.ncols, bricks.b_start, bricks.e_col, *turned,
-            origins)
-        filled = np.zeros((g, len(bricks.b_start) - 1), dtype=np.bool_)
-        shifts = np.zeros((len(cand), 3), dtype=np.int64)
-        shifts[:, :2] = cand * self.s
-        apex_a = np.repeat(self.apex_a[None], len(cand), axis=0)
-        a_sees = np.zeros(len(cand), dtype=np.bool_)
-        for o in range(g):
-            c0, c1 = int(cstart[o]), int(cstart[o + 1])
-            if c1 == c0:
-                continue
-            lazy = (filled[o], bricks.b_start, bricks.e_col, bricks.e_v0, bricks.e_v1,
-                    t_start[o], targets[o], target[start[o]:start[o + 1]])
-            a_sees[c0:c1] = self._a_sees(
-                (s_c[o], bricks.s_radius, bricks.s_start, b_c[o], bricks.radius,
-                 out_start[o], np.empty((out_start[o][-1], 4), dtype=np.int64), bricks.vz),
-                lazy, shifts[c0:c1], apex_a[c0:c1])
-        sel = np.flatnonzero(a_sees)
+        o_of = np.repeat(np.arange(g), np.diff(cstart))
+        apexes = np.empty((len(cand), 3))
+        apexes[:, 0] = apex_b[0] + (origins[o_of, 0] + cand[:, 0] * self.step)
+        apexes[:, 1] = apex_b[1] + (origins[o_of, 1] + cand[:, 1] * self.step)
+        apexes[:, 2] = apex_b[2]
+        live = np.flatnonzero(any_in_cone_tree(
+            *self.st.a_tree.arrays(), np.zeros((len(cand), 3), np.int64), self.pitch, apexes,
+            axis_b, *self.cone))
+        lstart = np.searchsorted(live, cstart).astype(np.int64)
         keep = np.zeros(len(cand), dtype=np.bool_)
-        if len(sel):
-            o = np.searchsorted(cstart, sel, side="right") - 1
-            apexes = np.empty((len(sel), 3))
-            apexes[:, 0] = apex_b[0] + (origins[o, 0] + cand[sel, 0] * self.step)
-            apexes[:, 1] = apex_b[1] + (origins[o, 1] + cand[sel, 1] * self.step)
-            apexes[:, 2] = apex_b[2]
-            keep[sel] = self.st.b_sees(apexes, axis_b, R, self.pitch, self.cone)
+        if len(live):
+            turned = []   # `SourceBricks.placed_lazy`'s move, the origins added per offset
+            for c in self.centres:
+                t = c.copy()
+                t[:, :2] = (c[:, :2] - self.pivot) @ R.T
+                turned.append(t)
+            bricks = self.bricks
+            out_start, t_start, targets, s_c, b_c = offsets_placed_bricks(
+                target, col, start, lstart, bricks.ncols, bricks.b_start, bricks.e_col,
+                *turned, origins)
+            filled = np.zeros((g, len(bricks.b_start) - 1), dtype=np.bool_)
+            shifts = np.zeros((len(live), 3), dtype=np.int64)
+            shifts[:, :2] = cand[live] * self.s
+            apex_a = np.repeat(self.apex_a[None], len(live), axis=0)
+            a_sees = np.zeros(len(live), dtype=np.bool_)
+            for o in range(g):
+                c0, c1 = int(lstart[o]), int(lstart[o + 1])
+                if c1 == c0:
+                    continue
+                lazy = (filled[o], bricks.b_start, bricks.e_col, bricks.e_v0, bricks.e_v1,
+                        t_start[o], targets[o], target[start[o]:start[o + 1]])
+                a_sees[c0:c1] = self._a_sees(
+                    (s_c[o], bricks.s_radius, bricks.s_start, b_c[o], bricks.radius,
+                     out_start[o], np.empty((out_start[o][-1], 4), dtype=np.int64), bricks.vz),
+                    lazy, shifts[c0:c1], apex_a[c0:c1])
+            sel = live[a_sees]
+            if self.stage is None:
+                keep[sel] = True
+            elif len(sel):
+                keep[sel] = self.st.b_sees(apexes[sel], axis_b, R, self.pitch, self.cone)
         kept = np.concatenate([[0], np.cumsum(keep)])
         return (np.ascontiguousarray(cand[keep], dtype=np.int64),
                 np.ascontiguousarray(kept[cstart], dtype=np.int64))
