@@ -209,6 +209,30 @@ def test_fast_builder_equals_from_frames(frame_sets, data, dense, dtype, e_t):
         assert np.array_equal(getattr(fast, attr), getattr(slow, attr)), attr
     assert fast.tau == slow.tau
     assert fast.non_interval == MHV.from_frames(frames, pitch=0.02, e_t=e_t).non_interval
+    if any(len(a) for a in frames):   # any box holding the voxels gives the same MHV
+        allv = np.concatenate(frames)
+        grow = np.array(data.draw(st.lists(st.integers(0, 2), min_size=6, max_size=6)))
+        box = (allv.min(axis=0) - grow[:3], allv.max(axis=0) + grow[3:])
+        boxed = mhv_from_voxels(frames, pitch=0.02, facing=(0, 3), non_interval_warn=None,
+                                e_t=e_t, box=box)
+        for attr in ("ijk", "t_start", "t_end", "frames"):
+            assert np.array_equal(getattr(boxed, attr), getattr(slow, attr)), attr
+        assert boxed.non_interval == fast.non_interval
+
+
+@pytest.mark.parametrize("tau", [60, 61, 62, 63, 64, 65])
+@pytest.mark.parametrize("e_t", [1, 3])
+def test_fast_builder_closing_at_the_word_end(tau, e_t):
+    """The closing in `lut.sort_rows` (one word, every ``t_end + e_t < 64``) and after it
+    (`close_bits`) where that does not hold: the obvious closing either way."""
+    rng = np.random.default_rng(tau * 10 + e_t)
+    cells = np.array([(i, j, k) for i in range(3) for j in range(3) for k in range(3)], np.int32)
+    frames = [cells[rng.random(len(cells)) < 0.6] for _ in range(tau)]
+    fast = mhv_from_voxels(frames, pitch=0.02, non_interval_warn=None, e_t=e_t)
+    slow = MHV.from_frames(frames, pitch=0.02, e_t=e_t)
+    for attr in ("ijk", "t_start", "t_end", "frames"):
+        assert np.array_equal(getattr(fast, attr), getattr(slow, attr)), attr
+    assert fast.non_interval == MHV.from_frames(frames, pitch=0.02, e_t=e_t).non_interval
 
 
 @pytest.mark.parametrize("dense", [True, False])

@@ -438,6 +438,7 @@ def mhv_from_voxels(
     name: str = "",
     non_interval_warn: float | None = 0.01,
     e_t: int = 0,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> MHV:
     """The same MHV as `MHV.from_frames`, built in O(total voxels) with integer keys.
 
@@ -456,6 +457,10 @@ def mhv_from_voxels(
     e_t : int
         Time tolerance, frames (METHOD.md 2): runs of at most `e_t` empty frames between two
         occupied frames of a voxel count as occupied (`mhvcsp.volumes.closing`).
+    box : (lo (3,), hi (3,)) int, optional
+        Inclusive voxel index bounds holding every voxel (as `mhvcsp.volumes.voxel.index_bounds`
+        gives them, e.g. united from each frame's, taken where it was voxelised); found here
+        when not given. The MHV is the same for any box that holds the voxels.
     """
     import warnings
 
@@ -474,10 +479,13 @@ def mhv_from_voxels(
                   frames=np.zeros((0, w), np.uint64), facing=_unit_facing(facing), name=name)
         mhv.__dict__["non_interval"] = 0
         return mhv
-    from .lut import add_frame, mark_cells, number_cells
+    from .closing import close_bits
+    from .lut import add_frame, sort_rows
     from .voxel import index_bounds
 
-    if all(a.dtype == np.int32 for a in nonempty):  # what voxelize gives
+    if box is not None:
+        lo, hi = (np.asarray(b, np.int64) for b in box)
+    elif all(a.dtype == np.int32 for a in nonempty):  # what voxelize gives
         lo, hi = index_bounds([np.ascontiguousarray(a) for a in nonempty])
     else:  # per-column reductions: numpy reduces (n, 3) along axis 0 several times slower
         lo = np.array([min(int(a[:, d].min()) for a in nonempty) for d in range(3)], np.int64)
@@ -486,21 +494,26 @@ def mhv_from_voxels(
     if float(np.prod(shape.astype(float))) >= 2.0**62:
         raise ValueError(f"MHV {name!r}: voxel index range {shape.tolist()} is too large")
     cells = int(np.prod(shape))
-    count = None
+    bad = None
     if cells <= _DENSE_CELLS:
-        # the usual case: a dense lookup table of the bounding box, no sorting (numba), each
-        # distinct frame marked once, then every segment frame recorded in order
+        # the usual case: a dense lookup table of the bounding box, no sorting (numba), every
+        # segment frame recorded in order, each cell numbered when first seen, then the rows
+        # put in cell order with the closing (one-word masks) and the frame counts
         rows = {k: np.ascontiguousarray(a, dtype=np.int32) for k, a in distinct.items()}
         lut = np.zeros(cells, np.int32)
-        marked = sum(mark_cells(lut, a, lo, shape) for a in rows.values())
-        ijk = number_cells(lut, lo, shape, marked)
-        n = len(ijk)
-        t_start = np.full(n, -1, np.int32)
-        t_end = np.full(n, -1, np.int32)
-        bits = np.zeros((n, w), np.uint64)
-        count = np.zeros(n, np.int32)
+        cap = min(cells, sum(len(a) for a in rows.values()))
+        t_start = np.empty(cap, np.int32)
+        t_end = np.empty(cap, np.int32)
+        bits = np.empty((cap, w), np.uint64)
+        n = 0
         for t, v in enumerate(frame_voxels):
-            add_frame(lut, rows[id(v)], lo, shape, t, t_start, t_end, bits, count)
+            n = add_frame(lut, rows[id(v)], lo, shape, t, n, t_start, t_end, bits)
+        in_word = w == 1 and 0 <= e_t and tau - 1 + e_t < 64   # `close_bits` in the word
+        ijk, t_start, t_end, bits, count, bad = sort_rows(lut, lo, shape, n, t_start, t_end, bits,
+                                                          e_t if in_word else 0)
+        if e_t and not in_word:
+            bits, count = close_bits(bits, t_start, t_end, e_t)
+            bad = None
     else:
         def keys(a: np.ndarray) -> np.ndarray:
             d = a.astype(np.int64) - lo
@@ -526,18 +539,18 @@ def mhv_from_voxels(
         k = d % shape[2]
         d = d // shape[2]
         ijk = np.stack([d // shape[1] + lo[0], d % shape[1] + lo[1], k + lo[2]], axis=1)
+        if e_t:
+            bits, count = close_bits(bits, t_start, t_end, e_t)
+        else:
+            count = np.bitwise_count(bits).sum(axis=1)
     n = len(ijk)
-    if e_t:
-        from .closing import close_bits
-
-        bits, count = close_bits(bits, t_start, t_end, e_t)
     mhv = MHV(
         pitch=float(pitch), tau=int(tau), ijk=np.ascontiguousarray(ijk, dtype=np.int32),
         t_start=t_start, t_end=t_end, frames=bits, facing=_unit_facing(facing), name=name,
     )
-    occupied = np.bitwise_count(bits).sum(axis=1) if count is None else count
-    bad = int(np.count_nonzero(occupied != (t_end - t_start + 1)))
-    mhv.__dict__["non_interval"] = bad  # the cached_property's value, computed cheaply here
+    if bad is None:
+        bad = int(np.count_nonzero(count != (t_end - t_start + 1)))
+    mhv.__dict__["non_interval"] = int(bad)  # the cached_property's value, computed cheaply here
     if non_interval_warn is not None and bad > non_interval_warn * n:
         warnings.warn(
             f"MHV {name!r}: {bad} of {n} voxels ({100.0 * bad / n:.1f} %) are occupied in more "
@@ -734,9 +747,17 @@ def iter_actor_volumes(requests: Sequence[tuple], *, workers: int | None = None)
     checked = [_request(actor, frames, **dict(options)) for actor, frames, options in requests]
     jobs = [(r.voxelizers[part], f) for r in checked for part in r.voxelizers for f in r.distinct]
     window = 4 * max(1, max((len(r.distinct) for r in checked), default=1))
-    with ahead(lambda job: job[0](job[1]), jobs, workers, window=window) as results:
+    with ahead(lambda job: _boxed(job[0](job[1])), jobs, workers, window=window) as results:
         for r in checked:
             yield _collect(r, results)
+
+
+def _boxed(voxels: np.ndarray) -> tuple[np.ndarray, tuple | None]:
+    """A frame's voxels (m, 3) int32 and their `index_bounds` (None when empty), found on the
+    thread that made them (while they are in its cache: a third of the fold's passes)."""
+    from .voxel import index_bounds
+
+    return voxels, index_bounds([np.ascontiguousarray(voxels, dtype=np.int32)])
 
 
 def _collect(r: _Request, results) -> ActorVolumes:
@@ -744,10 +765,14 @@ def _collect(r: _Request, results) -> ActorVolumes:
     mhvs = {}
     opts = r.options
     for part in r.voxelizers:
-        voxels = {f: next(results) for f in r.distinct}
-        mhvs[part] = mhv_from_voxels([voxels[f] for f in r.fr.tolist()], pitch=opts["pitch"],
+        made = {f: next(results) for f in r.distinct}
+        boxes = [b for _, b in made.values() if b is not None]
+        box = (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+               ) if boxes else None
+        mhvs[part] = mhv_from_voxels([made[f][0] for f in r.fr.tolist()], pitch=opts["pitch"],
                                      facing=r.facing, name=f"{r.name}/{part}",
-                                     non_interval_warn=opts["non_interval_warn"], e_t=opts["e_t"])
+                                     non_interval_warn=opts["non_interval_warn"], e_t=opts["e_t"],
+                                     box=box)
     if all(len(m) == 0 for m in mhvs.values()):
         from ..errors import MeshError
 
