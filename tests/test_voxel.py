@@ -363,17 +363,30 @@ def _paired_reference(F) -> bool:
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**31 - 1),
        st.sampled_from(["sphere", "flip-one", "drop-one", "dup-flipped", "dup-same", "soup",
-                        "two-spheres", "degenerate"]))
+                        "two-spheres", "degenerate", "fan", "fan-flip"]))
 def test_paired_edges_and_the_z_only_raster(seed, kind):
     """`_paired_edges` is the Counter reference on closed, flipped, holed, duplicated and random
     meshes; when it holds, every x and y sum of `_raster3` is zero, and its `paired` mode (no
-    sums) gives the z crossings bit for bit and marks at least the faces the sums mark."""
+    sums) gives the z crossings bit for bit and marks at least the faces the sums mark. A
+    fan (a bipyramid of 7-40 sides, its apexes vertices 0 and 1) gives a vertex more edges
+    than `_PAIR_SLOTS` slots: the counted buckets."""
     from mhvcsp.volumes import voxel
 
     rng = np.random.default_rng(seed)
     m = trimesh.creation.icosphere(subdivisions=2, radius=0.08)
+    if kind.startswith("fan"):
+        sides = int(rng.integers(7, 41))
+        ring = np.linspace(0.0, 2 * np.pi, sides, endpoint=False)
+        rim = np.stack([0.08 * np.cos(ring), 0.08 * np.sin(ring), np.zeros(sides)], axis=1)
+        nxt = 2 + (np.arange(sides) + 1) % sides
+        cur = 2 + np.arange(sides)
+        faces = np.vstack([np.stack([np.zeros(sides, int), cur, nxt], axis=1),
+                           np.stack([np.ones(sides, int), nxt, cur], axis=1)])
+        m = trimesh.Trimesh(np.vstack([[0, 0, 0.1], [0, 0, -0.1], rim]), faces, process=False)
     V = m.vertices + rng.normal(0.0, 0.004, m.vertices.shape) + rng.random(3) * 0.02
     F = np.array(m.faces)
+    if kind == "fan-flip":
+        F[rng.integers(len(F))] = F[rng.integers(len(F))][::-1]
     if kind == "flip-one":
         F[rng.integers(len(F))] = F[rng.integers(len(F))][::-1]
     elif kind == "drop-one":
@@ -394,7 +407,7 @@ def test_paired_edges_and_the_z_only_raster(seed, kind):
     F = np.ascontiguousarray(F, np.int64)
     paired = voxel._paired_edges(F, len(V))
     assert paired == _paired_reference(F)
-    assert paired == (kind in ("sphere", "dup-flipped", "two-spheres"))
+    assert paired == (kind in ("sphere", "dup-flipped", "two-spheres", "fan"))
     G = voxel._grid_vertices(V, 0.01)
     lo, hi = voxel._bounds(G)
     zi0, zj0, znI, znJ = voxel._lattice_of(lo, hi, 0, 1)

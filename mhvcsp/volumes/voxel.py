@@ -143,10 +143,10 @@ def _raster(G, faces, au, av, aw, i0, j0, nJ, Lout, Wout, Sout, Fout):
         Av = G[a, av]
         Bv = G[b, av]
         Cv = G[c, av]
+        umin, umax = _lines_of(Au, Bu, Cu)
+        vmin, vmax = _lines_of(Av, Bv, Cv)
         n = _raster_face(f, Au, Av, G[a, aw], Bu, Bv, G[b, aw], Cu, Cv, G[c, aw],
-                         int(np.ceil(min(Au, Bu, Cu))), int(np.floor(max(Au, Bu, Cu))),
-                         int(np.ceil(min(Av, Bv, Cv))), int(np.floor(max(Av, Bv, Cv))),
-                         i0, j0, nJ, Lout, Wout, Sout, Fout, n)
+                         umin, umax, vmin, vmax, i0, j0, nJ, Lout, Wout, Sout, Fout, n)
     return n
 
 
@@ -188,43 +188,10 @@ def _raster_face(f, Au, Av, Aw, Bu, Bv, Bw, Cu, Cv, Cw, umin, umax, vmin, vmax,
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _vertex_lattice(G):
-    """``ceil`` and ``floor`` (nv, 3) int64 of every vertex coordinate (voxel units)."""
-    nv = G.shape[0]
-    up = np.empty((nv, 3), np.int64)
-    dn = np.empty((nv, 3), np.int64)
-    for q in range(nv):
-        for d in range(3):
-            up[q, d] = int(np.ceil(G[q, d]))
-            dn[q, d] = int(np.floor(G[q, d]))
-    return up, dn
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _face_lattice(up, dn, a, b, c):
-    """The lattice lines of a triangle's bounding box, ``x0, x1, y0, y1, z0, z1``, using
-    ``ceil(min(.)) = min(ceil(.))`` and ``floor(max(.)) = max(floor(.))``."""
-    return (min(up[a, 0], up[b, 0], up[c, 0]), max(dn[a, 0], dn[b, 0], dn[c, 0]),
-            min(up[a, 1], up[b, 1], up[c, 1]), max(dn[a, 1], dn[b, 1], dn[c, 1]),
-            min(up[a, 2], up[b, 2], up[c, 2]), max(dn[a, 2], dn[b, 2], dn[c, 2]))
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _face_box(up, dn, faces, f):
-    """Face `f`'s vertices ``a, b, c`` and its `_face_lattice`."""
-    a = faces[f, 0]
-    b = faces[f, 1]
-    c = faces[f, 2]
-    return (a, b, c) + _face_lattice(up, dn, a, b, c)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _crosses_some_line(x0, x1, y0, y1, z0, z1):
-    """Whether the box spans a lattice line of at least one axis (two non-empty ranges)."""
-    hx = x0 <= x1
-    hy = y0 <= y1
-    hz = z0 <= z1
-    return (hx and hy) or (hy and hz) or (hz and hx)
+def _lines_of(a, b, c):
+    """The first and the last lattice line, ``ceil(min(.))`` and ``floor(max(.))``, that a
+    triangle's coordinates ``a, b, c`` span on one axis (voxel units; empty when first > last)."""
+    return int(np.ceil(min(a, b, c))), int(np.floor(max(a, b, c)))
 
 
 @ahead("(float64[:, ::1], Array(int64, 2, 'C', True), int64, int64, int64, int64[::1], "
@@ -236,39 +203,45 @@ def _raster3(G, faces, zi0, zj0, znJ, zL, zW, zS, zF, xi0, xj0, xnJ, xL, xW, xS,
              yi0, yj0, ynJ, yL, yW, yS, yF, count_xy, paired, xwind, ywind, touched):
     """`_raster` along z, x and y in one pass over the triangles; the three counts.
 
-    The lattice bounds use ``ceil(min(.)) = min(ceil(.))`` and ``floor(max(.)) =
-    max(floor(.))`` on per-vertex integer coordinates, computed once per vertex. With
-    `count_xy` the x and y scans are only summed (`_count_face` into `xwind`, `ywind`,
+    With `count_xy` the x and y scans are only summed (`_count_face` into `xwind`, `ywind`,
     `touched`; their buffers are not written, their counts are 0); with `paired`
     too, for a surface whose edges are paired (`_paired_edges`: every sum would be zero),
     not even summed: `touched` marks every face whose box spans an x or a y line (those
     the sums could have marked, and maybe more: `_maybe_duplicates` may then decline
-    needlessly, never wrongly)."""
-    up, dn = _vertex_lattice(G)
+    needlessly, never wrongly). Each face's lattice box is found from its coordinates, which
+    the rasters read anyway, and the paired mode's mark is stored without a branch: per-vertex
+    ``ceil`` and ``floor`` arrays and a test of the box first made the paired pass 25 % slower
+    (most small triangles cross the lines of one axis or none, as good as at random)."""
     nz = np.int64(0)   # not the literal 0: `_raster_face` would compile for it too
     nx = np.int64(0)
     ny = np.int64(0)
     for f in range(faces.shape[0]):
-        a, b, c, x0, x1, y0, y1, z0, z1 = _face_box(up, dn, faces, f)
-        if not _crosses_some_line(x0, x1, y0, y1, z0, z1):
-            continue
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
         Ax, Ay, Az = G[a, 0], G[a, 1], G[a, 2]
         Bx, By, Bz = G[b, 0], G[b, 1], G[b, 2]
         Cx, Cy, Cz = G[c, 0], G[c, 1], G[c, 2]
+        x0, x1 = _lines_of(Ax, Bx, Cx)
+        y0, y1 = _lines_of(Ay, By, Cy)
+        z0, z1 = _lines_of(Az, Bz, Cz)
+        hx = x0 <= x1
+        hy = y0 <= y1
+        hz = z0 <= z1
+        if count_xy and paired:
+            touched[f] = hz & (hx | hy)
         # each call only where its lines cross the box (the callee's own first test, made
         # here: most small triangles cross the lines of one axis or none)
-        if x0 <= x1 and y0 <= y1:
+        if hx & hy:
             nz = _raster_face(f, Ax, Ay, Az, Bx, By, Bz, Cx, Cy, Cz, x0, x1, y0, y1,
                               zi0, zj0, znJ, zL, zW, zS, zF, nz)
         if count_xy:
             if paired:
-                if z0 <= z1 and (y0 <= y1 or x0 <= x1):
-                    touched[f] = True
                 continue
-            if y0 <= y1 and z0 <= z1:
+            if hy & hz:
                 _count_face(f, Ay, Az, By, Bz, Cy, Cz, y0, y1, z0, z1, xi0, xj0, xnJ, xwind,
                             touched)
-            if z0 <= z1 and x0 <= x1:
+            if hz & hx:
                 _count_face(f, Az, Ax, Bz, Bx, Cz, Cx, z0, z1, x0, x1, yi0, yj0, ynJ, ywind,
                             touched)
             continue
@@ -303,6 +276,11 @@ def _count_face(f, Au, Av, Bu, Bv, Cu, Cv, umin, umax, vmin, vmax, i0, j0, nJ, w
             touched[f] = True
 
 
+# Slots per vertex for its edges to higher vertices in `_paired_edges`'s first try (two per
+# edge: one for each direction; the paper's body frames need up to 14).
+_PAIR_SLOTS = 16
+
+
 @njit(cache=True, nogil=True)
 def _paired_edges(faces, nv):
     """Whether every edge of the triangles ``faces (nf, 3)`` (vertex indices ``0..nv-1``) is
@@ -313,48 +291,76 @@ def _paired_edges(faces, nv):
     any axis): the signed count of the triangles over a point is the degree of the cycle's
     projection there, zero for a cycle, and the tests are made canonically per edge
     (`_edge_sign`), so a point on a shared edge or vertex falls in exactly one of its
-    triangles; equal indices are equal positions. About 0.8 ms for a 34k-triangle frame, where
+    triangles; equal indices are equal positions. About 0.5 ms for a 34k-triangle frame, where
     the x and y sums it saves cost 1.7 ms.
+
+    The directed edges are bucketed by their lower vertex (`_pairs_in`), first into
+    `_PAIR_SLOTS` slots per vertex (one pass over the faces), and when some vertex has more,
+    into buckets of the exact sizes counted first (a counting sort: 0.7 ms).
     """
     nf = faces.shape[0]
-    if nv >= 2**31 - 1 or 3 * nf >= 2**31 - 1:
-        return False                    # `start` is int32
-    # the directed edges bucketed by their lower vertex (a counting sort: faces list nearby
-    # vertices together, so this stays in cache), then each bucket's signs summed per upper
-    # vertex in `total` (and cleared again)
-    start = np.zeros(nv + 1, np.int32)
+    if nv >= 2**30 or 3 * nf >= 2**31 - 1:
+        return False                    # the buckets' entries are int32
+    start = np.empty(nv + 1, np.int64)
+    if nv * _PAIR_SLOTS < 2**40:
+        for v in range(nv + 1):
+            start[v] = v * _PAIR_SLOTS
+        got = _pairs_in(faces, start)
+        if got >= 0:
+            return got == 1
+    start[:] = 0
     for f in range(nf):
         a = faces[f, 0]
         b = faces[f, 1]
         c = faces[f, 2]
-        if a == b or b == c or c == a:
-            return False                # a degenerate edge: left to the scans
         start[min(a, b) + 1] += 1
         start[min(b, c) + 1] += 1
         start[min(c, a) + 1] += 1
     for v in range(nv):
         start[v + 1] += start[v]
-    fill = start[:nv].copy()
-    other = np.empty(3 * nf, np.int64)   # 2 x the upper vertex, + 1 when run downwards
-    for f in range(nf):
-        for c in range(3):
-            a = faces[f, c]
-            b = faces[f, 1 if c == 0 else (2 if c == 1 else 0)]
-            lo_ = min(a, b)
-            other[fill[lo_]] = 2 * max(a, b) + (a != lo_)
-            fill[lo_] += 1
-    total = np.zeros(nv, np.int64)
-    bad = np.int64(0)
+    return _pairs_in(faces, start) == 1
+
+
+@njit(cache=True, nogil=True)
+def _pairs_in(faces, start):
+    """`_paired_edges` with the directed edges of lower vertex ``v`` in the slots
+    ``start[v]..start[v + 1] - 1``: 1 when they are paired, 0 when not (or a face is
+    degenerate), -1 when some vertex has more edges than slots. Each bucket's signs are
+    summed per upper vertex in `total` (and cleared again); faces list nearby vertices
+    together, so all of it stays in cache."""
+    nv = start.shape[0] - 1
+    used = np.zeros(nv, np.int64)
+    other = np.empty(start[nv], np.int32)   # 2 x the upper vertex, + 1 when run downwards
+    for f in range(faces.shape[0]):
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        if a == b or b == c or c == a:
+            return 0                    # a degenerate edge: left to the scans
+        for p, q in ((a, b), (b, c), (c, a)):
+            if p < q:
+                lo_ = p
+                e = 2 * q
+            else:
+                lo_ = q
+                e = 2 * p + 1
+            slot = start[lo_] + used[lo_]
+            if slot >= start[lo_ + 1]:
+                return -1
+            other[slot] = e
+            used[lo_] += 1
+    total = np.zeros(nv, np.int32)
+    bad = 0
     for v in range(nv):
         # no branch on the (as good as random) directions: add, then OR in each sum once
-        for q in range(start[v], start[v + 1]):
+        for q in range(start[v], start[v] + used[v]):
             e = other[q]
             total[e >> 1] += 1 - 2 * (e & 1)
-        for q in range(start[v], start[v + 1]):
+        for q in range(start[v], start[v] + used[v]):
             u = other[q] >> 1
             bad |= total[u]
             total[u] = 0
-    return bad == 0
+    return 1 if bad == 0 else 0
 
 
 @ahead("(float64[:, ::1], Array(int64, 2, 'C', True), boolean[::1])")
