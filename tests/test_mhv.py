@@ -235,33 +235,43 @@ def test_fast_builder_closing_at_the_word_end(tau, e_t):
     assert fast.non_interval == MHV.from_frames(frames, pitch=0.02, e_t=e_t).non_interval
 
 
-@pytest.mark.parametrize("dense", [True, False])
-def test_union_on_bit_masks_matches_dense_union(dense, monkeypatch):
-    """`MHV.union` (a dense lookup table, or sorted keys for huge boxes; OR of masks) equals
-    the union of unpacked occupancies."""
-    import mhvcsp.volumes.mhv as mhv_module
-    from mhvcsp.volumes.mhv import MHV
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_union_on_bit_masks_matches_dense_union(shuffled):
+    """`MHV.union` and `ActorVolumes.whole` (sorted rows merged, or sorted keys when some MHV's
+    rows are not in order; OR of masks) equal the union of unpacked occupancies."""
+    from mhvcsp.volumes.mhv import MHV, ActorVolumes
 
-    if not dense:
-        monkeypatch.setattr(mhv_module, "_DENSE_CELLS", 0)
     rng = np.random.default_rng(3)
     for tau in (1, 64, 130):
         vols = []
-        for n in (400, 300):
-            ijk = np.unique(rng.integers(0, 12, (n, 3)), axis=0)
+        for n in (400, 300, 0, 50):
+            ijk = np.unique(rng.integers(0, 12, (n, 3)), axis=0).reshape(-1, 3)
             occ = rng.random((len(ijk), tau)) < 0.3
             occ[:, 0] |= ~occ.any(axis=1)
             vols.append(MHV.from_occupancy(ijk, occ, pitch=0.01))
-        u = vols[0].union(vols[1])
+        if shuffled:   # rows out of order (not an MHV's contract, but the union copes)
+            v = vols[1]
+            order = rng.permutation(len(v))
+            vols[1] = MHV(pitch=v.pitch, tau=v.tau, ijk=v.ijk[order], t_start=v.t_start[order],
+                          t_end=v.t_end[order], frames=v.frames[order])
         ijk = np.concatenate([v.ijk for v in vols])
         occ = np.concatenate([v.occupancy for v in vols])
         keys, inv = np.unique(ijk, axis=0, return_inverse=True)
         merged = np.zeros((len(keys), tau), bool)
         np.logical_or.at(merged, inv.reshape(-1), occ)
         ref = MHV.from_occupancy(keys, merged, pitch=0.01)
-        for name in ("ijk", "t_start", "t_end", "frames"):
-            np.testing.assert_array_equal(getattr(u, name), getattr(ref, name))
-            assert getattr(u, name).dtype == getattr(ref, name).dtype
+        whole = ActorVolumes(name="A", parts=dict(zip("abcd", vols)), eye=np.zeros((tau, 3)),
+                             gaze=np.tile([1.0, 0.0, 0.0], (tau, 1))).whole
+        pair = vols[0].union(vols[1])
+        keys2, inv2 = np.unique(np.concatenate([v.ijk for v in vols[:2]]), axis=0,
+                                return_inverse=True)
+        merged2 = np.zeros((len(keys2), tau), bool)
+        np.logical_or.at(merged2, inv2.reshape(-1), np.concatenate([v.occupancy for v in vols[:2]]))
+        ref2 = MHV.from_occupancy(keys2, merged2, pitch=0.01)
+        for u, want in ((whole, ref), (pair, ref2)):
+            for name in ("ijk", "t_start", "t_end", "frames"):
+                np.testing.assert_array_equal(getattr(u, name), getattr(want, name))
+                assert getattr(u, name).dtype == getattr(want, name).dtype
 
 
 def test_frames_from_files_equal_frames_from_meshes(moving, tmp_path):

@@ -1,11 +1,11 @@
-"""Dense lookup tables over a box of voxels: the compiled kernels that unite voxel sets.
+"""The compiled kernels that unite voxel sets, most over a dense lookup table of their box.
 
 A table ``lut`` is a flat int array over the box ``lo + [0, shape)`` (cell order is
-lexicographic ``(i, j, k)``). Voxels are ``(m, 3) int32`` indices inside the box. `mark_cells`
-marks cells, `number_cells` numbers the marked ones 1.. in cell order (so the numbered voxels come
-out sorted), and `merge_rows` and `add_moments` accumulate per numbered cell; `add_frame`
-numbers cells at first sight as it accumulates a frame, `sort_rows` puts its rows in cell order. Used by
-`mhvcsp.volumes.voxel` (unions, moments) and `mhvcsp.volumes.mhv` (MHVs from per-frame voxels).
+lexicographic ``(i, j, k)``). Voxels are ``(m, 3) int32`` indices inside the box.
+`add_frame` numbers cells at first sight as it records a frame's voxels, `sort_rows` puts
+its rows in cell order (so the voxels come out sorted), `add_moments` counts and sums the
+voxels not yet flagged; `merge_rows` unites two sorted MHVs' rows without a table. Used by
+`mhvcsp.volumes.voxel` (moments) and `mhvcsp.volumes.mhv` (MHVs from per-frame voxels, unions).
 """
 from __future__ import annotations
 
@@ -14,49 +14,12 @@ from numba import njit
 
 from ..jit import ahead
 
-__all__ = ["cell", "mark_cells", "number_cells", "add_frame", "sort_rows", "merge_rows",
-           "add_moments"]
+__all__ = ["cell", "add_frame", "sort_rows", "merge_rows", "add_moments"]
 
 
 @njit(cache=True, nogil=True, inline="always")
 def cell(vox, q, lo, s1, s2):
     return ((vox[q, 0] - lo[0]) * s1 + (vox[q, 1] - lo[1])) * s2 + (vox[q, 2] - lo[2])
-
-
-@ahead("(int32[::1], int32[:, ::1], int64[::1], int64[::1])")
-@njit(cache=True, nogil=True)
-def mark_cells(lut, vox, lo, shape):
-    """Mark the cells of voxels (m, 3) int32 in a lookup table of the box ``lo + [0, shape)``;
-    the number of cells newly marked."""
-    s1 = shape[1]
-    s2 = shape[2]
-    n = 0
-    for q in range(vox.shape[0]):
-        c = cell(vox, q, lo, s1, s2)
-        if lut[c] == 0:
-            lut[c] = -1
-            n += 1
-    return n
-
-
-@ahead("(int32[::1], int64[::1], int64[::1], int64)")
-@njit(cache=True, nogil=True)
-def number_cells(lut, lo, shape, n):
-    """Number the `n` marked cells 1.. in cell (= lexicographic) order; their indices (n, 3)."""
-    ijk = np.empty((n, 3), np.int32)
-    m = 0
-    c = 0
-    for i in range(shape[0]):
-        for j in range(shape[1]):
-            for k in range(shape[2]):
-                if lut[c] != 0:
-                    ijk[m, 0] = i + lo[0]
-                    ijk[m, 1] = j + lo[1]
-                    ijk[m, 2] = k + lo[2]
-                    m += 1
-                    lut[c] = m
-                c += 1
-    return ijk
 
 
 @ahead("(int32[::1], int32[:, ::1], int64[::1], int64[::1], int64, int64, int32[::1], int32[::1], "
@@ -147,22 +110,70 @@ def sort_rows(lut, lo, shape, n, t_start, t_end, bits, e_t):
     return ijk, ts, te, frames, count, bad
 
 
-@ahead("(int32[::1], int32[:, ::1], int64[::1], int64[::1], int32[::1], int32[::1], uint64[:, "
-       "::1], int32[::1], int32[::1], uint64[:, ::1])")
+@njit(cache=True, nogil=True, inline="always")
+def _order(x, p, y, q):
+    """-1, 0 or 1 as voxel ``x[p]`` comes before, is, or comes after ``y[q]`` (lexicographic)."""
+    for d in range(3):
+        if x[p, d] != y[q, d]:
+            return -1 if x[p, d] < y[q, d] else 1
+    return 0
+
+
 @njit(cache=True, nogil=True)
-def merge_rows(lut, vox, lo, shape, t_start, t_end, frames, out_start, out_end, out_frames):
-    """Unite rows of an MHV into the numbered lookup table's rows: min start, max end, OR
-    (`out_start`, `out_end` start at the int32 maximum and minimum)."""
-    s1 = shape[1]
-    s2 = shape[2]
-    for q in range(vox.shape[0]):
-        m = lut[cell(vox, q, lo, s1, s2)] - 1
-        if t_start[q] < out_start[m]:
-            out_start[m] = t_start[q]
-        if t_end[q] > out_end[m]:
-            out_end[m] = t_end[q]
-        for w in range(frames.shape[1]):
-            out_frames[m, w] |= frames[q, w]
+def _put(ijk, t_start, t_end, frames, r, src_ijk, src_start, src_end, src_frames, at):
+    """Row `at` of the source arrays written as row `r` (`merge_rows`; a callee, where the
+    source arrays chosen into variables cost reference counts in the loop, 7x slower)."""
+    for d in range(3):
+        ijk[r, d] = src_ijk[at, d]
+    t_start[r] = src_start[at]
+    t_end[r] = src_end[at]
+    for x in range(frames.shape[1]):
+        frames[r, x] = src_frames[at, x]
+
+
+@ahead("(int32[:, ::1], int32[::1], int32[::1], uint64[:, ::1], int32[:, ::1], int32[::1], "
+       "int32[::1], uint64[:, ::1])")
+@njit(cache=True, nogil=True)
+def merge_rows(ijk_a, start_a, end_a, frames_a, ijk_b, start_b, end_b, frames_b):
+    """The union of two MHVs' rows (voxels ``(n, 3)`` int32 each lexicographically sorted and
+    unique, first and last frames, frame masks ``(n, w)``), merged in order: a voxel of both
+    gets the earlier start, the later end and the OR of the masks.
+
+    Returns ``(ok, ijk, t_start, t_end, frames)``; not ok (the rows then incomplete) when the
+    merged voxels do not increase strictly, that is when a side is not sorted and unique."""
+    na = ijk_a.shape[0]
+    nb = ijk_b.shape[0]
+    w = frames_a.shape[1]
+    ijk = np.empty((na + nb, 3), np.int32)
+    t_start = np.empty(na + nb, np.int32)
+    t_end = np.empty(na + nb, np.int32)
+    frames = np.empty((na + nb, w), np.uint64)
+    p = 0
+    q = 0
+    r = 0
+    while p < na or q < nb:
+        if q == nb:
+            c = -1
+        elif p == na:
+            c = 1
+        else:
+            c = _order(ijk_a, p, ijk_b, q)
+        if c <= 0:
+            _put(ijk, t_start, t_end, frames, r, ijk_a, start_a, end_a, frames_a, p)
+            p += 1
+        else:
+            _put(ijk, t_start, t_end, frames, r, ijk_b, start_b, end_b, frames_b, q)
+            q += 1
+        if c == 0:   # the voxel of both: b's row joins a's
+            t_start[r] = min(t_start[r], start_b[q])
+            t_end[r] = max(t_end[r], end_b[q])
+            for x in range(w):
+                frames[r, x] |= frames_b[q, x]
+            q += 1
+        if r > 0 and _order(ijk, r - 1, ijk, r) >= 0:
+            return False, ijk, t_start, t_end, frames
+        r += 1
+    return True, ijk[:r], t_start[:r], t_end[:r], frames[:r]
 
 
 @njit(cache=True, nogil=True)

@@ -250,8 +250,8 @@ class MHV:
         """The MHV of the union of two volumes (e.g. the parts of one actor).
 
         Both must share pitch and ``tau``; the facing is kept from `self`. Works on the bit
-        masks directly (a dense lookup table of the joint bounding box, or sorted linear voxel
-        keys when that box is huge; OR-reduce), never on unpacked occupancy.
+        masks directly (the sorted rows merged, or sorted linear voxel keys when the rows are
+        not sorted and unique; OR-reduce), never on unpacked occupancy.
         """
         if other.pitch != self.pitch or other.tau != self.tau:
             raise ValueError(
@@ -349,7 +349,7 @@ class ActorVolumes:
 
 
 def _union_sorted(a: MHV, b: MHV, label: str, facing: np.ndarray) -> MHV:
-    """`MHV.union` by sorting linear voxel keys (for bounding boxes too big for a table)."""
+    """`MHV.union` by sorting linear voxel keys (for rows not sorted and unique)."""
     ijk = np.concatenate([a.ijk, b.ijk]).astype(np.int64)
     frames = np.concatenate([a.frames, b.frames])
     t_start = np.concatenate([a.t_start, b.t_start])
@@ -376,37 +376,34 @@ def _union_sorted(a: MHV, b: MHV, label: str, facing: np.ndarray) -> MHV:
 
 def _unite(mhvs: Sequence[MHV], label: str, facing: np.ndarray) -> MHV:
     """The union of MHVs of one pitch and ``tau``: sorted unique voxels, earliest start,
-    latest end, OR of the frame masks. A dense lookup table of the joint bounding box
-    (numba, no sort) unless that box is huge."""
-    from .lut import mark_cells, merge_rows, number_cells
-    from .voxel import index_bounds
+    latest end, OR of the frame masks. Their sorted rows merged (`lut.merge_rows`, compiled:
+    no table of the joint box, which a sword or a glove makes several times the body's),
+    by sorting keys when some MHV's voxels are not sorted and unique."""
+    from .lut import merge_rows
 
     first = mhvs[0]
-    rows = [np.ascontiguousarray(m.ijk, dtype=np.int32) for m in mhvs]
-    box = index_bounds(rows)
-    if box is None:
+    if all(len(m) == 0 for m in mhvs):
         return MHV(pitch=first.pitch, tau=first.tau, ijk=first.ijk, t_start=first.t_start,
                    t_end=first.t_end, frames=first.frames, facing=facing, name=label)
-    lo, hi = box
-    ext = hi - lo + 1
-    if float(np.prod(ext.astype(float))) > _DENSE_CELLS:
-        out = first
-        for other in mhvs[1:]:
-            out = _union_sorted(out, other, label, facing)
-        return out
-    lut = np.zeros(int(np.prod(ext)), np.int32)
-    marked = sum(mark_cells(lut, r, lo, ext) for r in rows)
-    ijk = number_cells(lut, lo, ext, marked)
-    n = len(ijk)
-    t_start = np.full(n, np.iinfo(np.int32).max, np.int32)
-    t_end = np.full(n, np.iinfo(np.int32).min, np.int32)
-    frames = np.zeros((n, first.frames.shape[1]), np.uint64)
-    for m, r in zip(mhvs, rows):
-        merge_rows(lut, r, lo, ext, np.ascontiguousarray(m.t_start),
-                    np.ascontiguousarray(m.t_end),
-                    np.ascontiguousarray(m.frames, dtype=np.uint64), t_start, t_end, frames)
+    rows = _rows(first)
+    for m in mhvs[1:]:
+        ok, *rows = merge_rows(*rows, *_rows(m))
+        if not ok:
+            out = first
+            for other in mhvs[1:]:
+                out = _union_sorted(out, other, label, facing)
+            return out
+    ijk, t_start, t_end, frames = rows
     return MHV(pitch=first.pitch, tau=first.tau, ijk=ijk, t_start=t_start, t_end=t_end,
                frames=frames, facing=facing, name=label)
+
+
+def _rows(m: MHV) -> tuple:
+    """An MHV's ``ijk, t_start, t_end, frames`` in `lut.merge_rows`'s types."""
+    return (np.ascontiguousarray(m.ijk, dtype=np.int32),
+            np.ascontiguousarray(m.t_start, dtype=np.int32),
+            np.ascontiguousarray(m.t_end, dtype=np.int32),
+            np.ascontiguousarray(m.frames, dtype=np.uint64))
 
 
 # ---------------------------------------------------------------------------------------
