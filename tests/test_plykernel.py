@@ -126,3 +126,24 @@ def test_the_area_check_finds_a_late_face_and_the_moments_sum_every_face():
     without = frames._moments_kernel(v, faces[2:])
     assert code == 0 and vol == want[0] and want[1].tobytes() != without[1].tobytes()
     assert mom.tobytes() == want[1].tobytes() and area.tobytes() == want[2].tobytes()
+
+
+def test_u32_is_the_little_endian_word_at_any_byte():
+    """`plykernel._u32` (one unaligned load) reads the little-endian uint32 at every offset,
+    the top bit included."""
+    from numba import njit
+
+    @njit
+    def words(buf):
+        out = np.empty(buf.shape[0] - 3, np.int64)
+        for at in range(out.shape[0]):
+            out[at] = plykernel._u32(buf, at)
+        return out
+
+    buf = np.random.default_rng(5).integers(0, 256, 203).astype(np.uint8)
+    buf[:8] = 255
+    want = [int(np.frombuffer(buf[at:at + 4].tobytes(), "<u4")[0]) for at in range(200)]
+    assert words(buf).tolist() == want
+    ro = buf.view()
+    ro.flags.writeable = False   # the decoders' read-only type
+    assert words(ro).tolist() == want

@@ -5,6 +5,8 @@ Kept apart from `mhvcsp.inputs.ply` so that importing the reader does not import
 """
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from llvmlite import ir as llvm_ir
 from numba import njit, types
@@ -16,11 +18,20 @@ __all__ = ["decode_body", "decode_moments", "decode_triangles", "doubled_area", 
            "tet_sums", "tet_terms", "transform_in_place"]
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _u32(buf, at):
-    """The little-endian uint32 at byte `at` (as int64)."""
-    return (np.int64(buf[at]) | (np.int64(buf[at + 1]) << 8) | (np.int64(buf[at + 2]) << 16)
-            | (np.int64(buf[at + 3]) << 24))
+@intrinsic
+def _u32(typingctx, buf, at):
+    """The little-endian uint32 at byte `at` of the uint8 array `buf` (as int64): one
+    unaligned load (byte-swapped on a big-endian machine), where the four bytes shifted and
+    ORed compiled to four loads (the faces' decoding 3x slower). Not bounds-checked: the
+    callers' layouts lie within the buffer (`mhvcsp.inputs.ply.body_layout`)."""
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        word = builder.bitcast(builder.gep(data, [args[1]]), llvm_ir.IntType(32).as_pointer())
+        value = builder.load(word, align=1)
+        if sys.byteorder == "big":
+            value = builder.bswap(value)
+        return builder.zext(value, llvm_ir.IntType(64))
+    return types.int64(buf, types.int64), codegen
 
 
 @intrinsic
