@@ -490,3 +490,17 @@ def test_closing_on_bits_equals_the_closing_frame_by_frame(tau, e_t):
     assert np.array_equal(closed, pack_frames(want, tau))
     assert np.array_equal(count, want.sum(axis=1))
     assert np.array_equal(bits, pack_frames(occ, tau))   # the input is not modified
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_root_is_the_mean_of_the_centres_bit_for_bit(seed):
+    """`MHV.root` (`lut.centroid`, no array of centres) is ``centers.mean(axis=0)`` exactly."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.choice([1, 2, 7, 1000, 250_000]))
+    ijk = np.unique(rng.integers(-400, 400, (n, 3)), axis=0).astype(np.int32)
+    m = MHV(pitch=float(rng.choice([0.01, 0.013, 0.02])), tau=1, ijk=ijk,
+            t_start=np.zeros(len(ijk), np.int32), t_end=np.zeros(len(ijk), np.int32),
+            frames=np.ones((len(ijk), 1), np.uint64))
+    fast = m.root
+    assert "centers" not in m.__dict__
+    assert fast.tobytes() == m.centers.mean(axis=0).tobytes()

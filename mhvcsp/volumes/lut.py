@@ -4,8 +4,9 @@ A table ``lut`` is a flat int array over the box ``lo + [0, shape)`` (cell order
 lexicographic ``(i, j, k)``). Voxels are ``(m, 3) int32`` indices inside the box.
 `add_frame` numbers cells at first sight as it records a frame's voxels, `sort_rows` puts
 its rows in cell order (so the voxels come out sorted), `add_moments` counts and sums the
-voxels not yet flagged; `merge_rows` unites two sorted MHVs' rows without a table. Used by
-`mhvcsp.volumes.voxel` (moments) and `mhvcsp.volumes.mhv` (MHVs from per-frame voxels, unions).
+voxels not yet flagged; `merge_rows` unites two sorted MHVs' rows without a table, `centroid`
+is their voxel centres' mean. Used by `mhvcsp.volumes.voxel` (moments) and
+`mhvcsp.volumes.mhv` (MHVs from per-frame voxels, unions, roots).
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from numba import njit
 
 from ..jit import ahead
 
-__all__ = ["cell", "add_frame", "sort_rows", "merge_rows", "add_moments"]
+__all__ = ["cell", "add_frame", "sort_rows", "merge_rows", "centroid", "add_moments"]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -174,6 +175,27 @@ def merge_rows(ijk_a, start_a, end_a, frames_a, ijk_b, start_b, end_b, frames_b)
             return False, ijk, t_start, t_end, frames
         r += 1
     return True, ijk[:r], t_start[:r], t_end[:r], frames[:r]
+
+
+@ahead("(int32[:, ::1], float64)")
+@njit(cache=True, nogil=True)
+def centroid(ijk, pitch):
+    """(3,) float, metres: the mean of the voxel centres ``(ijk + 0.5) * pitch`` of voxels
+    (n >= 1, 3) int32, summed row after row as NumPy's ``centers.mean(axis=0)`` sums them
+    (bit for bit), without the (n, 3) array of centres."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for q in range(ijk.shape[0]):
+        s0 += (np.float64(ijk[q, 0]) + 0.5) * pitch
+        s1 += (np.float64(ijk[q, 1]) + 0.5) * pitch
+        s2 += (np.float64(ijk[q, 2]) + 0.5) * pitch
+    out = np.empty(3)
+    n = ijk.shape[0]
+    out[0] = s0 / n
+    out[1] = s1 / n
+    out[2] = s2 / n
+    return out
 
 
 @njit(cache=True, nogil=True)

@@ -200,7 +200,11 @@ class MHV:
         """(3,) float, metres: the MHV's root ``C``, the centroid of ``V``."""
         if len(self) == 0:
             return np.full(3, np.nan)
-        return self.centers.mean(axis=0)
+        if "centers" in self.__dict__:
+            return self.centers.mean(axis=0)
+        from .lut import centroid   # the same sums, without the centres (one compiled pass)
+
+        return centroid(np.ascontiguousarray(self.ijk, dtype=np.int32), float(self.pitch))
 
     @cached_property
     def occupancy(self) -> np.ndarray:
