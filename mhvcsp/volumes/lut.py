@@ -62,21 +62,18 @@ def _popcount(x):
     return (x * np.uint64(0x0101010101010101)) >> np.uint64(56)
 
 
-@ahead("(int32[::1], int64[::1], int64[::1], int64, int32[::1], int32[::1], uint64[:, ::1], int64)")
+@ahead("(int32[::1], int64[::1], int64[::1], int32[::1], int32[::1], uint64[:, ::1], int64, "
+       "int32[:, ::1], int32[::1], int32[::1], uint64[:, ::1], int32[::1])")
 @njit(cache=True, nogil=True)
-def sort_rows(lut, lo, shape, n, t_start, t_end, bits, e_t):
-    """The `n` rows of `add_frame` in cell (= lexicographic) order, their frame masks closed
-    by `e_t` frames in the word (`mhvcsp.volumes.closing._close_word`, bit for bit; the
-    caller passes ``e_t > 0`` only for one-word masks whose every ``t_end + e_t`` is below
-    64): ``(ijk (n, 3) int32, t_start, t_end (n,) int32, frames (n, w) uint64, count (n,)
-    int32 frames occupied, non_interval)``, the last the rows whose count is not
-    ``t_end - t_start + 1``."""
+def sort_rows(lut, lo, shape, t_start, t_end, bits, e_t, ijk, ts, te, frames, count):
+    """The rows of `add_frame` in cell (= lexicographic) order, written into ``ijk (n, 3)
+    int32, ts, te (n,) int32, frames (n, w) uint64`` and ``count (n,) int32`` (frames
+    occupied), their frame masks closed by `e_t` frames in the word
+    (`mhvcsp.volumes.closing._close_word`, bit for bit; the caller passes ``e_t > 0`` only for
+    one-word masks whose every ``t_end + e_t`` is below 64). Returns the rows whose count is
+    not ``t_end - t_start + 1`` (the arrays made here and returned: 0.63 CPU-s to compile,
+    this 0.48)."""
     w = bits.shape[1]
-    ijk = np.empty((n, 3), np.int32)
-    ts = np.empty(n, np.int32)
-    te = np.empty(n, np.int32)
-    frames = np.empty((n, w), np.uint64)
-    count = np.empty(n, np.int32)
     bad = 0
     r = 0
     c = 0
@@ -108,73 +105,67 @@ def sort_rows(lut, lo, shape, n, t_start, t_end, bits, e_t):
                         bad += 1
                     r += 1
                 c += 1
-    return ijk, ts, te, frames, count, bad
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _order(x, p, y, q):
-    """-1, 0 or 1 as voxel ``x[p]`` comes before, is, or comes after ``y[q]`` (lexicographic)."""
-    for d in range(3):
-        if x[p, d] != y[q, d]:
-            return -1 if x[p, d] < y[q, d] else 1
-    return 0
-
-
-@njit(cache=True, nogil=True)
-def _put(ijk, t_start, t_end, frames, r, src_ijk, src_start, src_end, src_frames, at):
-    """Row `at` of the source arrays written as row `r` (`merge_rows`; a callee, where the
-    source arrays chosen into variables cost reference counts in the loop, 7x slower)."""
-    for d in range(3):
-        ijk[r, d] = src_ijk[at, d]
-    t_start[r] = src_start[at]
-    t_end[r] = src_end[at]
-    for x in range(frames.shape[1]):
-        frames[r, x] = src_frames[at, x]
+    return bad
 
 
 @ahead("(int32[:, ::1], int32[::1], int32[::1], uint64[:, ::1], int32[:, ::1], int32[::1], "
-       "int32[::1], uint64[:, ::1])")
+       "int32[::1], uint64[:, ::1], int32[:, ::1], int32[::1], int32[::1], uint64[:, ::1])")
 @njit(cache=True, nogil=True)
-def merge_rows(ijk_a, start_a, end_a, frames_a, ijk_b, start_b, end_b, frames_b):
+def merge_rows(ijk_a, start_a, end_a, frames_a, ijk_b, start_b, end_b, frames_b,
+               ijk, t_start, t_end, frames):
     """The union of two MHVs' rows (voxels ``(n, 3)`` int32 each lexicographically sorted and
-    unique, first and last frames, frame masks ``(n, w)``), merged in order: a voxel of both
-    gets the earlier start, the later end and the OR of the masks.
+    unique, first and last frames, frame masks ``(n, w)``), merged in order into the last
+    four arrays (room for ``n_a + n_b`` rows): a voxel of both gets the earlier start, the
+    later end and the OR of the masks.
 
-    Returns ``(ok, ijk, t_start, t_end, frames)``; not ok (the rows then incomplete) when the
-    merged voxels do not increase strictly, that is when a side is not sorted and unique."""
+    Returns the number of rows written, or -1 (the rows then incomplete) when the merged
+    voxels do not increase strictly, that is when a side is not sorted and unique. The
+    arrays are the caller's and each side's row copied in its own branch (returned arrays and
+    callees for the copy and the order made it 0.8-1.0 CPU-s to compile, this 0.5; the
+    source arrays chosen into one variable cost reference counts in the loop, 7x slower)."""
     na = ijk_a.shape[0]
     nb = ijk_b.shape[0]
-    w = frames_a.shape[1]
-    ijk = np.empty((na + nb, 3), np.int32)
-    t_start = np.empty(na + nb, np.int32)
-    t_end = np.empty(na + nb, np.int32)
-    frames = np.empty((na + nb, w), np.uint64)
+    w = frames.shape[1]
     p = 0
     q = 0
     r = 0
     while p < na or q < nb:
-        if q == nb:
-            c = -1
-        elif p == na:
-            c = 1
-        else:
-            c = _order(ijk_a, p, ijk_b, q)
+        c = -1 if q == nb else 1
+        if p < na and q < nb:
+            for d in range(3):
+                x = ijk_a[p, d] - ijk_b[q, d]
+                if x != 0:
+                    c = -1 if x < 0 else 1
+                    break
+                c = 0
         if c <= 0:
-            _put(ijk, t_start, t_end, frames, r, ijk_a, start_a, end_a, frames_a, p)
-            p += 1
-        else:
-            _put(ijk, t_start, t_end, frames, r, ijk_b, start_b, end_b, frames_b, q)
-            q += 1
-        if c == 0:   # the voxel of both: b's row joins a's
-            t_start[r] = min(t_start[r], start_b[q])
-            t_end[r] = max(t_end[r], end_b[q])
+            ijk[r, 0] = ijk_a[p, 0]
+            ijk[r, 1] = ijk_a[p, 1]
+            ijk[r, 2] = ijk_a[p, 2]
+            t_start[r] = start_a[p]
+            t_end[r] = end_a[p]
             for x in range(w):
-                frames[r, x] |= frames_b[q, x]
+                frames[r, x] = frames_a[p, x]
+            p += 1
+            if c == 0:   # the voxel of both: b's row joins a's
+                t_start[r] = min(t_start[r], start_b[q])
+                t_end[r] = max(t_end[r], end_b[q])
+                for x in range(w):
+                    frames[r, x] |= frames_b[q, x]
+                q += 1
+        else:
+            ijk[r, 0] = ijk_b[q, 0]
+            ijk[r, 1] = ijk_b[q, 1]
+            ijk[r, 2] = ijk_b[q, 2]
+            t_start[r] = start_b[q]
+            t_end[r] = end_b[q]
+            for x in range(w):
+                frames[r, x] = frames_b[q, x]
             q += 1
-        if r > 0 and _order(ijk, r - 1, ijk, r) >= 0:
-            return False, ijk, t_start, t_end, frames
+        if r > 0 and (ijk[r, 0], ijk[r, 1], ijk[r, 2]) <= (ijk[r - 1, 0], ijk[r - 1, 1], ijk[r - 1, 2]):
+            return -1
         r += 1
-    return True, ijk[:r], t_start[:r], t_end[:r], frames[:r]
+    return r
 
 
 @ahead("(int32[:, ::1], float64)")

@@ -391,12 +391,17 @@ def _unite(mhvs: Sequence[MHV], label: str, facing: np.ndarray) -> MHV:
                    t_end=first.t_end, frames=first.frames, facing=facing, name=label)
     rows = _rows(first)
     for m in mhvs[1:]:
-        ok, *rows = merge_rows(*rows, *_rows(m))
-        if not ok:
-            out = first
+        more = _rows(m)
+        n = len(rows[0]) + len(more[0])
+        out = (np.empty((n, 3), np.int32), np.empty(n, np.int32), np.empty(n, np.int32),
+               np.empty((n, rows[3].shape[1]), np.uint64))
+        n = merge_rows(*rows, *more, *out)
+        if n < 0:
+            united = first
             for other in mhvs[1:]:
-                out = _union_sorted(out, other, label, facing)
-            return out
+                united = _union_sorted(united, other, label, facing)
+            return united
+        rows = tuple(a[:n] for a in out)
     ijk, t_start, t_end, frames = rows
     return MHV(pitch=first.pitch, tau=first.tau, ijk=ijk, t_start=t_start, t_end=t_end,
                frames=frames, facing=facing, name=label)
@@ -510,8 +515,10 @@ def mhv_from_voxels(
         for t, v in enumerate(frame_voxels):
             n = add_frame(lut, rows[id(v)], lo, shape, t, n, t_start, t_end, bits)
         in_word = w == 1 and 0 <= e_t and tau - 1 + e_t < 64   # `close_bits` in the word
-        ijk, t_start, t_end, bits, count, bad = sort_rows(lut, lo, shape, n, t_start, t_end, bits,
-                                                          e_t if in_word else 0)
+        rows = (np.empty((n, 3), np.int32), np.empty(n, np.int32), np.empty(n, np.int32),
+                np.empty((n, w), np.uint64), np.empty(n, np.int32))
+        bad = sort_rows(lut, lo, shape, t_start, t_end, bits, e_t if in_word else 0, *rows)
+        ijk, t_start, t_end, bits, count = rows
         if e_t and not in_word:
             bits, count = close_bits(bits, t_start, t_end, e_t)
             bad = None
