@@ -209,35 +209,69 @@ def test_fast_builder_equals_from_frames(frame_sets, data, dense, dtype, e_t):
         assert np.array_equal(getattr(fast, attr), getattr(slow, attr)), attr
     assert fast.tau == slow.tau
     assert fast.non_interval == MHV.from_frames(frames, pitch=0.02, e_t=e_t).non_interval
+    if any(len(a) for a in frames):   # any box holding the voxels gives the same MHV
+        allv = np.concatenate(frames)
+        grow = np.array(data.draw(st.lists(st.integers(0, 2), min_size=6, max_size=6)))
+        box = (allv.min(axis=0) - grow[:3], allv.max(axis=0) + grow[3:])
+        boxed = mhv_from_voxels(frames, pitch=0.02, facing=(0, 3), non_interval_warn=None,
+                                e_t=e_t, box=box)
+        for attr in ("ijk", "t_start", "t_end", "frames"):
+            assert np.array_equal(getattr(boxed, attr), getattr(slow, attr)), attr
+        assert boxed.non_interval == fast.non_interval
 
 
-@pytest.mark.parametrize("dense", [True, False])
-def test_union_on_bit_masks_matches_dense_union(dense, monkeypatch):
-    """`MHV.union` (a dense lookup table, or sorted keys for huge boxes; OR of masks) equals
-    the union of unpacked occupancies."""
-    import mhvcsp.volumes.mhv as mhv_module
-    from mhvcsp.volumes.mhv import MHV
+@pytest.mark.parametrize("tau", [60, 61, 62, 63, 64, 65])
+@pytest.mark.parametrize("e_t", [1, 3])
+def test_fast_builder_closing_at_the_word_end(tau, e_t):
+    """The closing in `lut.sort_rows` (one word, every ``t_end + e_t < 64``) and after it
+    (`close_bits`) where that does not hold: the obvious closing either way."""
+    rng = np.random.default_rng(tau * 10 + e_t)
+    cells = np.array([(i, j, k) for i in range(3) for j in range(3) for k in range(3)], np.int32)
+    frames = [cells[rng.random(len(cells)) < 0.6] for _ in range(tau)]
+    fast = mhv_from_voxels(frames, pitch=0.02, non_interval_warn=None, e_t=e_t)
+    slow = MHV.from_frames(frames, pitch=0.02, e_t=e_t)
+    for attr in ("ijk", "t_start", "t_end", "frames"):
+        assert np.array_equal(getattr(fast, attr), getattr(slow, attr)), attr
+    assert fast.non_interval == MHV.from_frames(frames, pitch=0.02, e_t=e_t).non_interval
 
-    if not dense:
-        monkeypatch.setattr(mhv_module, "_DENSE_CELLS", 0)
+
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_union_on_bit_masks_matches_dense_union(shuffled):
+    """`MHV.union` and `ActorVolumes.whole` (sorted rows merged, or sorted keys when some MHV's
+    rows are not in order; OR of masks) equal the union of unpacked occupancies."""
+    from mhvcsp.volumes.mhv import MHV, ActorVolumes
+
     rng = np.random.default_rng(3)
     for tau in (1, 64, 130):
         vols = []
-        for n in (400, 300):
-            ijk = np.unique(rng.integers(0, 12, (n, 3)), axis=0)
+        for n in (400, 300, 0, 50):
+            ijk = np.unique(rng.integers(0, 12, (n, 3)), axis=0).reshape(-1, 3)
             occ = rng.random((len(ijk), tau)) < 0.3
             occ[:, 0] |= ~occ.any(axis=1)
             vols.append(MHV.from_occupancy(ijk, occ, pitch=0.01))
-        u = vols[0].union(vols[1])
+        if shuffled:   # rows out of order (not an MHV's contract, but the union copes)
+            v = vols[1]
+            order = rng.permutation(len(v))
+            vols[1] = MHV(pitch=v.pitch, tau=v.tau, ijk=v.ijk[order], t_start=v.t_start[order],
+                          t_end=v.t_end[order], frames=v.frames[order])
         ijk = np.concatenate([v.ijk for v in vols])
         occ = np.concatenate([v.occupancy for v in vols])
         keys, inv = np.unique(ijk, axis=0, return_inverse=True)
         merged = np.zeros((len(keys), tau), bool)
         np.logical_or.at(merged, inv.reshape(-1), occ)
         ref = MHV.from_occupancy(keys, merged, pitch=0.01)
-        for name in ("ijk", "t_start", "t_end", "frames"):
-            np.testing.assert_array_equal(getattr(u, name), getattr(ref, name))
-            assert getattr(u, name).dtype == getattr(ref, name).dtype
+        whole = ActorVolumes(name="A", parts=dict(zip("abcd", vols)), eye=np.zeros((tau, 3)),
+                             gaze=np.tile([1.0, 0.0, 0.0], (tau, 1))).whole
+        pair = vols[0].union(vols[1])
+        keys2, inv2 = np.unique(np.concatenate([v.ijk for v in vols[:2]]), axis=0,
+                                return_inverse=True)
+        merged2 = np.zeros((len(keys2), tau), bool)
+        np.logical_or.at(merged2, inv2.reshape(-1), np.concatenate([v.occupancy for v in vols[:2]]))
+        ref2 = MHV.from_occupancy(keys2, merged2, pitch=0.01)
+        for u, want in ((whole, ref), (pair, ref2)):
+            for name in ("ijk", "t_start", "t_end", "frames"):
+                np.testing.assert_array_equal(getattr(u, name), getattr(want, name))
+                assert getattr(u, name).dtype == getattr(want, name).dtype
 
 
 def test_frames_from_files_equal_frames_from_meshes(moving, tmp_path):
@@ -456,3 +490,17 @@ def test_closing_on_bits_equals_the_closing_frame_by_frame(tau, e_t):
     assert np.array_equal(closed, pack_frames(want, tau))
     assert np.array_equal(count, want.sum(axis=1))
     assert np.array_equal(bits, pack_frames(occ, tau))   # the input is not modified
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_root_is_the_mean_of_the_centres_bit_for_bit(seed):
+    """`MHV.root` (`lut.centroid`, no array of centres) is ``centers.mean(axis=0)`` exactly."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.choice([1, 2, 7, 1000, 250_000]))
+    ijk = np.unique(rng.integers(-400, 400, (n, 3)), axis=0).astype(np.int32)
+    m = MHV(pitch=float(rng.choice([0.01, 0.013, 0.02])), tau=1, ijk=ijk,
+            t_start=np.zeros(len(ijk), np.int32), t_end=np.zeros(len(ijk), np.int32),
+            frames=np.ones((len(ijk), 1), np.uint64))
+    fast = m.root
+    assert "centers" not in m.__dict__
+    assert fast.tobytes() == m.centers.mean(axis=0).tobytes()
