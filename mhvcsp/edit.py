@@ -111,7 +111,7 @@ COMPILE_SECONDS = {
     "volumes.voxel._finish_lines": 0.55,
     "volumes.voxel._wind_fill": 0.31,
     "volumes.voxel._assemble_dense": 0.95,
-    "volumes.voxel._index_bounds": 0.11,
+    "volumes.voxel.voxel_bounds": 0.11,
     "volumes.voxel._closed_voxels": 1.64,
     "volumes.voxel._lattice_of": 0.00,
     "volumes.lut.add_frame": 0.15,
@@ -147,7 +147,7 @@ COMPILE_SECONDS = {
     "search.finegrid.offsets_fidelity": 1.25,
     "search.finegrid.offsets_placed_bricks": 0.53,
     "choice.relative.transition": 1.54,
-    "choice.margin._grid_cells": 0.08,
+    "choice.margin.grid_cells": 0.08,
     "choice.margin._first_outside_kernel": 0.17,
 }
 

@@ -29,7 +29,7 @@ __all__ = ["grid_indices", "group_margins", "capped_margins", "pose_margins"]
 
 @ahead("(Array(float64, 1, 'A'), float64, float64, int64[::1])")
 @numba.njit(cache=True)
-def _grid_cells(values, lo, step, out):
+def grid_cells(values, lo, step, out):
     """``out[n] = round((values[n] - lo) / step)``; False if some value is off the grid by
     more than 1e-4 step (one pass, no temporaries)."""
     for n in range(values.shape[0]):
@@ -59,7 +59,7 @@ def grid_indices(poses: np.ndarray, step_xy: float, step_deg: float, *,
     for col, step, lo in ((0, step_xy, None), (1, step_xy, None), (2, step_deg, 0.0))[len(out):]:
         v = poses[:, col]
         r = np.empty(len(v), np.int64)
-        if not _grid_cells(v, (float(v.min()) if len(v) else 0.0) if lo is None else lo,
+        if not grid_cells(v, (float(v.min()) if len(v) else 0.0) if lo is None else lo,
                            float(step), r):
             return None
         out.append(r)

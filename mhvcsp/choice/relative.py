@@ -197,12 +197,12 @@ def _coarse_to_fine(n: int) -> np.ndarray:
 
 def _grid_index(values: np.ndarray, step: float) -> tuple[np.ndarray, float] | None:
     """``(cells (n,) int64, lo)`` with ``values = lo + cells * step``, or None off the grid."""
-    from .margin import _grid_cells
+    from .margin import grid_cells
 
     values = np.asarray(values, dtype=np.float64)
     lo = float(values.min()) if len(values) else 0.0
     out = np.empty(len(values), dtype=np.int64)
-    return (out, lo) if _grid_cells(values, lo, float(step), out) else None
+    return (out, lo) if grid_cells(values, lo, float(step), out) else None
 
 
 DENSE_PAIRS = 4_000_000

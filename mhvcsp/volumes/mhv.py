@@ -764,9 +764,9 @@ def _boxed(voxels: np.ndarray) -> tuple[np.ndarray, tuple | None]:
     """A frame's voxels (m, 3) int32 and their `index_bounds` (None when empty), found on the
     thread that made them (while they are in its cache: a third of the fold's passes), by
     its kernel (`index_bounds` of a list costs as much again in the interpreter)."""
-    from .voxel import _index_bounds
+    from .voxel import voxel_bounds
 
-    return voxels, (_index_bounds(np.ascontiguousarray(voxels, dtype=np.int32)) if len(voxels)
+    return voxels, (voxel_bounds(np.ascontiguousarray(voxels, dtype=np.int32)) if len(voxels)
                     else None)
 
 

@@ -731,7 +731,7 @@ def _assemble_dense(zi0, zj0, nI, nJ, zoff, zlen, zW, zS, zst,
 
 @ahead("(int32[:, ::1],)")
 @njit(cache=True, nogil=True)
-def _index_bounds(vox):
+def voxel_bounds(vox):
     """Inclusive (lo, hi) (3,) int64 of voxel indices (m, 3) int32, m >= 1."""
     lo, hi = _bounds(vox)
     return lo.astype(np.int64), hi.astype(np.int64)
@@ -1011,7 +1011,7 @@ def union_voxels(parts: Sequence[np.ndarray]) -> np.ndarray:
 def index_bounds(parts: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
     """Inclusive ``(lo, hi)`` (3,) int64 over voxel index arrays ``(m, 3)`` int32; None when
     all are empty."""
-    box = [_index_bounds(a) for a in parts if len(a)]
+    box = [voxel_bounds(a) for a in parts if len(a)]
     if not box:
         return None
     return (np.min([b[0] for b in box], axis=0), np.max([b[1] for b in box], axis=0))
